@@ -1,0 +1,91 @@
+"""From the QP to the applied input of MPC-DF: solve, plan, fallback, input map, input guard.
+
+Call contract
+-------------
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_solve_qp(rows)`` is one
+backend solve with the current gs, warm-started as the options say; ``_apply(t, res)`` takes the
+plan from a solved result or applies the fallback (the shifted previous plan clipped to the v
+bounds, an event, ``last_status = FALLBACK``); ``_input_map(x, dbar)`` evaluates u for the
+plan's first move into the u buffer; ``_finish_u(t, x, dbar, u)`` makes the applied u safe in
+place (non-finite or singular: the last input; clipped to the input limits, logged).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatmpc.controllers.base import ControllerEvent, StepStatus
+from flatmpc.qp import QPResult
+
+__all__ = ["ApplyMixin"]
+
+
+class ApplyMixin:
+    """Solve, plan update, fallback and applied input of :class:`MPCDFController` (module docstring)."""
+
+    def _solve_qp(self, rows: dict[str, np.ndarray]) -> QPResult:
+        """One backend solve with the current gs (and rows), warm-started as the options say."""
+        x0 = None
+        if self.qp.accepts_x0 and self.options.warm_start:
+            nu = self.nu
+            x0 = np.concatenate([self._plan[nu:], self._plan[-nu:]]) / self.Dv if self._have_plan else self._ref_x0()
+        res = self.qp.solve(self._gs, x0=x0, **rows)
+        self._last_qp = res
+        self.n_qp += 1
+        return res
+
+    def _apply(self, t: float, res: QPResult | None) -> None:
+        """The plan from a QP result, or the fallback when there is none or it failed."""
+        if res is not None and res.ok:
+            np.multiply(self.Dv, res.x, out=self._plan)
+            self._have_plan = True
+            self.last_status = StepStatus.OK
+        else:
+            why = "non-finite flat coordinates or QP data" if res is None else (
+                f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
+                + self._violated_rows(res)
+            )
+            self._fallback(t, why)
+
+    def _fallback(self, t: float, why: str) -> None:
+        nu = self.nu
+        shifted = np.concatenate([self._plan[nu:], self._plan[-nu:]]) if self._have_plan else np.zeros(self.NU)
+        lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
+        self._plan[:] = np.clip(shifted, lo, hi)
+        self.last_status = StepStatus.FALLBACK
+        self.n_fallbacks += 1
+        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{why}; applied the shifted previous plan."))
+
+    def _input_map(self, x: np.ndarray, dbar: np.ndarray) -> np.ndarray:
+        """u = input_map(x, v(k), dbar) through its own FastFunction, into the u buffer."""
+        a = self._alpha_u
+        a.arg["x"][:] = x
+        a.arg["v"][:] = self._v
+        a.arg["dbar"][:] = dbar[: self.n_dbar] if self._slice_dbar else dbar
+        a()
+        u = self._u_buf
+        u[:] = a.res["u"]
+        return u
+
+    def _nonfinite_u(self, t: float, u: np.ndarray) -> None:
+        u[:] = self._guard.safe_input(self._u_last)
+        self.last_status = StepStatus.FALLBACK
+        self.events.append(
+            ControllerEvent(self._k, float(t), "nonfinite_u", "input map returned a non-finite u (singular "
+                            f"decoupling?); applied the last input clipped to the limits, u = {u.tolist()}.")
+        )
+
+    def _finish_u(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> None:
+        """Applied-input safety: non-finite or singular -> safe input; clip to the limits (logged)."""
+        guard = self._guard
+        if not np.isfinite(u.sum()):
+            self._nonfinite_u(t, u)
+        elif guard._check is not None and guard.singular(x, u, dbar):
+            guard.event_singular(self.events, self._k, t, x)
+            u[:] = guard.safe_input(self._u_last)
+            self.last_status = StepStatus.FALLBACK
+        guard.clip(u, self.events, self._k, t)  # the linearization's residual overshoot: an event, status kept
+        if self._u_last is None:
+            self._u_last = u.copy()
+        else:
+            self._u_last[:] = u

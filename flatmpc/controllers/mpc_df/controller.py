@@ -1,0 +1,360 @@
+"""The MPC-DF controller: construction, reset and the controller protocol.
+
+Call contract
+-------------
+``MPCDFController(system, maps, options, p=None, name=None)`` does all the work once (package
+docstring): weights, the condensed prediction and cost (:mod:`.condensing`), the linearization
+of the state map, the quantity weights (:mod:`.quantities`), the scaling, the rows
+(:mod:`.rows`), the QP backend, the per-step function (:mod:`.hot_path`) and the reference terms
+(:mod:`.references`). ``step`` (:mod:`.hot_path`, :mod:`.nonlinear`) then returns u per sample;
+``reset()`` restores the constructed state bitwise (to the QP backend's determinism). The class is
+assembled from one mixin per part; they share the controller's attributes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from flatmpc.compiled.fast import FastFunction
+from flatmpc.controllers.base import ControllerEvent, StepStatus
+from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
+from flatmpc.controllers.mpc_df.apply import ApplyMixin
+from flatmpc.controllers.mpc_df.condensing import (
+    condensed_hessian,
+    condensed_prediction,
+    decision_scaling,
+    quantity_prediction,
+    stage_weights,
+)
+from flatmpc.controllers.mpc_df.hot_path import HotPathMixin
+from flatmpc.controllers.mpc_df.inspection import InspectionMixin
+from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
+from flatmpc.controllers.mpc_df.options import MPCDFOptions, _per_input, _weight_matrix
+from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
+from flatmpc.controllers.mpc_df.references import ReferenceMixin
+from flatmpc.controllers.mpc_df.rows import RowsMixin
+from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.qp import QPResult, QPStatus, make_qp_solver
+from flatmpc.references.base import BoundReference
+from flatmpc.system import FlatSystem
+
+__all__ = ["MPCDFController"]
+
+
+class MPCDFController(HotPathMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin, ApplyMixin, InspectionMixin):
+    """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant model.
+    maps : FlatnessMaps
+        Its derived flatness maps (``derive_flatness(system)``).
+    options : MPCDFOptions
+        Frozen options.
+    p : numpy.ndarray, optional
+        Parameters (default ``system.p_default``).
+    name : str
+        Name in tables (the factories use ``"mpc-df"`` / ``"mpc-df-preview"``).
+
+    Attributes
+    ----------
+    H, F, G : numpy.ndarray
+        Unscaled condensed Hessian (Np*nu, Np*nu), and (linear maps) the gradient matrices
+        (Np*nu, nz) and (Np*nu, Np*n_dbar) of ``g = F z + G dbar_pred``.
+    Dv, cost_scale : numpy.ndarray, float
+        Decision scaling ``V = Dv Vs`` and cost scale (``Dv = 1, c = 1`` without scaling).
+    timing : numpy.ndarray, shape (4,)
+        Breakdown of the last step [s]: map (z and linearization), g update (incl. rows), solve,
+        input map.
+    last_qp : QPResult or None
+        The last QP result (scaled variables).
+    """
+
+    flat_input_hold: bool = True  # u is input_map(x, v, dbar): an inner loop may hold v
+
+    def __init__(
+        self,
+        system: FlatSystem,
+        maps: FlatnessMaps,
+        options: MPCDFOptions,
+        p: np.ndarray | None = None,
+        name: str | None = None,
+    ) -> None:
+        if not isinstance(options, MPCDFOptions):
+            raise ConfigurationError(
+                f"MPCDFController: options must be MPCDFOptions, received {type(options).__name__}. "
+                "Build them with MPCDFOptions(Ts=..., Np=..., Q=..., R=...) or use make_mpc_df."
+            )
+        from flatmpc.flatness.maps import check_maps_match  # maps of another system: a clear error (issue 14)
+        check_maps_match(system, maps, "MPCDFController")
+        self.system, self.maps, self.options = system, maps, options
+        o = options
+        nx, nu = system.nx, system.nu
+        self.nx, self.nu, self.Np = nx, nu, o.Np
+        self.name = name or ("mpc-df-preview" if o.disturbance_model == "preview" else "mpc-df")
+        self.p = system.p_default if p is None else np.asarray(p, dtype=float).reshape(-1)
+        if self.p.shape != (system.n_p,):
+            raise DimensionError(f"MPCDFController: p must have shape ({system.n_p},), received {self.p.shape}.")
+        self.n_dbar = maps.n_dbar
+        # The simulator wants >= 1 order; a disturbance-free map has 0 (then dbar is sliced to n_dbar).
+        self.n_dbar_orders = max(1, maps.n_dbar_orders)
+        self._slice_dbar = maps.n_dbar_orders == 0 and system.nd > 0
+        self.preview_model = o.disturbance_model == "preview"
+        self.n_preview = o.Np if self.preview_model else 0
+        self.linear = maps.state_map_kind == "linear"
+        self.reference: BoundReference | None = o.reference.bind(maps) if o.reference is not None else None
+        names = system.state_names
+
+        # Weights and bounds.
+        self.Q = _weight_matrix(o.Q, names, "Q")
+        self.Qf = _weight_matrix(o.terminal, names, "terminal")
+        r = np.asarray(o.R, dtype=float)
+        if r.ndim == 0:
+            r = np.full(nu, float(r))
+        self.R = np.diag(r) if r.ndim == 1 else r
+        if self.R.shape != (nu, nu):
+            raise DimensionError(f"MPCDFOptions.R: expected 1, {nu} or ({nu}, {nu}) weights, received {r.shape}.")
+        if np.min(np.linalg.eigvalsh(0.5 * (self.R + self.R.T))) <= 0:
+            raise ConfigurationError("MPCDFOptions.R must be positive definite (the QP needs a strictly convex cost).")
+        self.v_min, self.v_max = _per_input(o.v_min, nu, "v_min"), _per_input(o.v_max, nu, "v_max")
+        NU = o.Np * nu
+        self.NU = NU
+
+        # Prediction (paper eqs. 8-11).
+        Ad, Bd = maps.brunovsky_discrete(o.Ts)
+        self.Ad, self.Bd = np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)
+        self.Phi, self.Psi = condensed_prediction(self.Ad, self.Bd, o.Np)
+        self._Psi3 = self.Psi.reshape(o.Np, nx, NU)
+        self._Phi3 = self.Phi.reshape(o.Np, nx, nx)
+        self.Rbar = np.kron(np.eye(o.Np), self.R)
+
+        # Flat coordinates and the state map.
+        self._lin = FastFunction(self._linearization_function(), mode=o.fast_mode)
+        self._lin.arg["p"][:] = self.p
+        if self.linear:
+            S, Dr = maps.state_map_matrices(self.p)
+            self._lin.arg["x"][:] = 0.0
+            self._lin.arg["dbar"][:] = 0.0
+            self._lin()
+            self.M = self._lin.res["Jx"].copy()
+            self.N = self._lin.res["Jd"].copy()
+            self.z_offset = self._lin.res["z"].copy()
+            self._has_offset = bool(np.any(self.z_offset != 0.0))
+            self._check_linear(S, Dr)
+        else:
+            z0 = np.zeros(nx)
+            # linearize where the controller will operate: at the reference's state at t = 0
+            x_lin = np.zeros(nx) if self.reference is None else self.reference.x(0.0, p=self.p)
+            S, Dr = self._linearize(x_lin, np.zeros(self.n_dbar), z0)
+            if not (np.all(np.isfinite(x_lin)) and np.all(np.isfinite(S)) and np.all(np.isfinite(Dr))):
+                at = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, x_lin, strict=True))
+                where = "the flat origin (x = 0)" if self.reference is None else f"the reference at t = 0 ({at})"
+                raise ConfigurationError(
+                    f"MPCDFController: the state map of {system.name!r} is singular at {where}: its Jacobian "
+                    "dz/dx cannot be inverted there, so the flat chain cannot be linearized. "
+                    + ("Give the operating point as reference=Setpoint({...}) (flatmpc.references)."
+                       if self.reference is None
+                       else "Choose a reference inside the region where the maps are regular.")
+                )
+        self.S, self.Dr = np.asarray(S, dtype=float), np.asarray(Dr, dtype=float).reshape(nx, self.n_dbar)
+        self._S_H = self.S.copy()
+        nb = self.n_dbar
+
+        # Weighted named quantities: q_k = Cz z_k + Cv v_k + Cd dbar_k + q0 (package docstring).
+        qnames = system.quantity_names
+        for k in o.quantities:
+            if k not in qnames:
+                raise UnknownOptionError("quantity in MPCDFOptions.quantities", k, qnames)
+        nq = len(o.quantities)
+        if nq and not self.linear:
+            raise ConfigurationError(
+                f"MPCDFOptions.quantities: quantity weights need a linear state map; {system.name!r} has a "
+                f"{maps.state_map_kind} one (relinearized every step). Weight the states in Q, or use NMPC."
+            )
+        v_scale = np.where(np.isfinite(self.v_min) & np.isfinite(self.v_max),
+                           np.maximum(np.abs(self.v_min), np.abs(self.v_max)), 1.0)
+        self.Cz, self.Cv, self.Cd, self.q0 = flat_quantity_matrices(
+            system, maps, tuple(o.quantities), self.p, v_scale=v_scale
+        )
+        self.Wq = np.diag(np.array(list(o.quantities.values()), dtype=float).reshape(nq))
+
+        if o.terminal_cost == "dare":
+            self.Qf = self.Qf + self._dare_terminal()
+        self.Qbar = stage_weights(self.Q, self.Qf, o.Np)
+        self._Q3 = np.stack([self.Qbar[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] for i in range(o.Np)])
+        self.H, self._W = condensed_hessian(self.S, self.Psi, self.Qbar, self.Rbar)
+        sigma = np.kron(np.eye(o.Np), self.S)
+        self.F = self._W.T @ self.Qbar @ sigma @ self.Phi
+        self.G = self._W.T @ self.Qbar @ np.kron(np.eye(o.Np), self.Dr)
+        self.Gd = np.zeros((NU, nb))  # coefficient of the current dbar (quantities, "preview")
+        self.g0 = np.zeros(NU)  # constant part (quantities with an offset q0)
+        if nq:
+            Wq_stack, Eq = quantity_prediction(self.Cz, self.Cv, self.Phi, self.Psi, o.Np)
+            WtW = Wq_stack.T @ np.kron(np.eye(o.Np), self.Wq)
+            H = self.H + WtW @ Wq_stack
+            self.H = 0.5 * (H + H.T)
+            self.F = self.F + WtW @ Eq
+            if nb and self.preview_model:  # dbar_0 = dbar, dbar_k = preview[k-1]; the last row enters no q_k
+                Gq = WtW @ np.kron(np.eye(o.Np), self.Cd)
+                self.Gd = Gq[:, :nb].copy()
+                self.G = self.G + np.hstack([Gq[:, nb:], np.zeros((NU, nb))])
+            self.g0 = WtW @ np.tile(self.q0, o.Np)
+
+        # Scaling.
+        if o.scaling:
+            self.Dv, self.cost_scale = decision_scaling(self.H, self.v_min, self.v_max, o.Np)
+        else:
+            self.Dv, self.cost_scale = np.ones(NU), 1.0
+        dv, c = self.Dv, self.cost_scale
+        self.Hs = dv[:, None] * self.H * dv[None, :] / c
+        self.Fs = dv[:, None] * self.F / c
+        self.Gs = dv[:, None] * self.G / c
+        self.Gds = dv[:, None] * self.Gd / c
+        self.g0s = dv * self.g0 / c
+        self._lbs = np.tile(self.v_min, o.Np) / dv
+        self._ubs = np.tile(self.v_max, o.Np) / dv
+
+        self._setup_rows()
+        self._make_qp()
+        self._guard = InputGuard(system, maps, self.u_min, self.u_max, self.name, self.p)
+        self._u_last: np.ndarray | None = None
+
+        # Input map.
+        self._alpha_u = FastFunction(maps.input_map, mode=o.fast_mode)
+        self._alpha_u.arg["p"][:] = self.p
+
+        # Buffers.
+        self._z = np.zeros(nx)
+        self._gs = np.zeros(NU)
+        self._dpred = np.zeros(o.Np * nb)
+        self._plan = np.zeros(NU)
+        self._v = self._plan[:nu]  # last_v: a view of the plan's first move
+        self._u_buf = np.zeros(nu)
+        self._u_ret = self._u_buf
+        self.timing = np.zeros(4)
+        self._profile = bool(o.profile)
+
+        # The per-step function (linear state maps): one FastFunction call from (x, dbar, preview)
+        # to z, the scaled linear term gs, the unconstrained plan and its input (package docstring).
+        self._fused = False
+        self._step_ff: FastFunction | None = None
+        if self.linear:
+            self._build_step_function()
+        self.unconstrained_path = bool(
+            self.linear and o.unconstrained_fast_path and o.scaling and self._A.shape[0] == 0
+        )
+        self._setup_reference()
+        self.reset()
+
+    def _dare_terminal(self) -> np.ndarray:
+        """``S^-T P S^-1 - Q``: the terminal weight that makes x(k+Np)'s weight the DARE's P [weight on x].
+
+        P solves the discrete Riccati equation of the chain (Ad, Bd) with the stage cost in flat
+        coordinates ``z' Qz z + 2 z' Nz v + v' Rz v``: ``Qz = S' Q S + Cz' W Cz``, ``Rz = R + Cv' W
+        Cv``, ``Nz = Cz' W Cv`` (the quantities' dbar part is a disturbance and left out). The
+        horizon's cost is ``sum_{k=0}^{Np-1} l(z_k, v_k) + x_Np' (Q + Q_f) x_Np`` up to the
+        constant ``x_0' Q x_0`` (the state cost runs over x_1 .. x_Np), so the terminal weight
+        that makes it the infinite-horizon cost is ``Q_f = S^-T P S^-1 - Q`` (PSD for Cz = 0).
+        """
+        from scipy.linalg import solve_discrete_are
+
+        S = self.S
+        Qz = S.T @ self.Q @ S + self.Cz.T @ self.Wq @ self.Cz
+        Rz = self.R + self.Cv.T @ self.Wq @ self.Cv
+        Nz = self.Cz.T @ self.Wq @ self.Cv
+        try:
+            P = solve_discrete_are(self.Ad, self.Bd, Qz, Rz, s=Nz)
+            Si = np.linalg.inv(S)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ConfigurationError(
+                f"MPCDFOptions.terminal_cost='dare': the Riccati equation has no stabilizing solution ({exc}). "
+                "Give Q weight on the states the flat output needs, or use terminal_cost='none'."
+            ) from exc
+        P = Si.T @ P @ Si - self.Q
+        return 0.5 * (P + P.T)
+
+    def _check_linear(self, S: np.ndarray, Dr: np.ndarray) -> None:
+        """The Jacobians of to_flat must invert state_map_matrices (both describe one affine map)."""
+        err = np.max(np.abs(self.M @ S - np.eye(self.nx)))
+        err_d = np.max(np.abs(self.M @ np.asarray(Dr).reshape(self.nx, -1) + self.N), initial=0.0)
+        scale_d = max(1.0, np.max(np.abs(self.N), initial=0.0))
+        if err > 1e-8 or err_d > 1e-8 * scale_d:
+            raise ConfigurationError(
+                f"MPCDFController: maps.state_map_matrices() is not the inverse of to_flat's Jacobian "
+                f"(|M S - I| = {err:.2e}, |M Dr + N| = {err_d:.2e}); the maps are inconsistent. Re-derive them."
+            )
+
+    def _make_qp(self) -> None:
+        """The QP backend on the constructed problem (soft rows wrapped when there are any)."""
+        o, p0 = self.options, self._qp_problem0
+        problem = dataclasses.replace(p0, **{k: np.array(getattr(p0, k), copy=True) for k in
+                                             ("H", "g", "lb", "ub", "A", "l", "u") if getattr(p0, k) is not None})
+        if self._soft_mask.any():
+            self.qp = SoftRowsQP(o.solver, problem, o.qp_settings(), self._soft_mask, *self._soft_weights())
+        else:
+            self.qp = make_qp_solver(o.solver, problem, o.qp_settings())
+
+    def reset(self) -> None:
+        """Restore the constructed state: plan, warm starts, events, counters, the relinearized Hessian.
+
+        A reset controller reproduces a freshly built one bitwise (to the QP backend's determinism).
+        """
+        if not hasattr(self, "_initial"):  # the first call, from the constructor: remember that state
+            self._initial = {k: np.array(getattr(self, k), copy=True) for k in ("_S_H", "H", "Hs", "_W")}
+            self.qp.reset_warm_start()
+        else:
+            if self._H_moved:  # the nonlinear path changed H: back to the constructed one
+                for k, val in self._initial.items():
+                    setattr(self, k, val.copy())
+            if self._k:  # the backend's workspace holds the last step's data: a new one on the constructed QP
+                self._make_qp()
+            else:
+                self.qp.reset_warm_start()
+        self._H_moved = False
+        self._u_last = None
+        self._pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._guard.reset()
+        self._z[:] = 0.0
+        self._gs[:] = 0.0
+        self._dpred[:] = 0.0
+        self.timing[:] = 0.0
+        self.last_v: np.ndarray | None = None
+        self.last_status = StepStatus.OK
+        self.events: list[ControllerEvent] = []
+        self._last_qp: QPResult | None = None
+        self._last_unconstrained = False
+        self._plan[:] = 0.0
+        self._have_plan = False
+        self._k = 0
+        self.n_fallbacks = 0
+        self.n_unconstrained = 0
+        self.n_qp = 0
+
+    @property
+    def fast_mode(self) -> str:
+        """Evaluation path of the per-step CasADi calls in use: ``"compiled"`` or ``"buffer"``."""
+        ff = getattr(self, "_step_ff", None) or self._alpha_u
+        return str(ff.mode)
+
+    @property
+    def last_qp(self) -> QPResult | None:
+        """The QP result of the last step (scaled variables); None before the first step.
+
+        After a step on the unconstrained path it is built on access from the plan: status
+        SOLVED, 0 iterations, zero multipliers, ``backend_status = "unconstrained"``.
+        """
+        if self._last_unconstrained:
+            xs = self._plan / self.Dv
+            obj = float(0.5 * xs @ self.Hs @ xs + self._gs @ xs)
+            m = self._A.shape[0]
+            return QPResult(xs, QPStatus.SOLVED, 0, 0.0, obj, np.zeros(m), np.zeros(self.NU), "unconstrained")
+        return self._last_qp
+
+    @property
+    def _u_out(self) -> np.ndarray:
+        """The buffer holding the last returned u (nu,)."""
+        return self._u_ret

@@ -1,0 +1,93 @@
+"""Factories of MPC-DF from a scenario (the registry's ``"mpc-df"`` and ``"mpc-df-preview"``).
+
+Call contract
+-------------
+``make_mpc_df(system, maps, scenario, **overrides)`` / ``make_mpc_df_preview(...)`` build the
+:class:`~flatmpc.controllers.mpc_df.MPCDFOptions` from the scenario (Ts, Np, cost, v bounds,
+reference, controller options, limits: input limits as ``u_min``/``u_max``, state limits as
+soft rows, DAQP with a capped iteration count) merged with ``overrides`` (unknown names raise
+UnknownOptionError), and return the controller; ``maps=None`` derives the maps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from flatmpc.controllers.limits_support import soft_state_rows
+from flatmpc.controllers.mpc_df.controller import MPCDFController
+from flatmpc.controllers.mpc_df.options import (
+    _LIMITED_MAX_ITER,
+    _LIMITED_SOLVER,
+    DisturbanceModel,
+    MPCDFOptions,
+    StateConstraint,
+)
+from flatmpc.errors import UnknownOptionError
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.scenario import Scenario
+from flatmpc.system import FlatSystem
+
+__all__ = ["make_mpc_df", "make_mpc_df_preview"]
+
+def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: DisturbanceModel,
+                           key: str, overrides: Mapping[str, Any]) -> MPCDFOptions:
+    vmin, vmax = scenario.v_bounds_array(system.nu)
+    base: dict[str, Any] = {
+        "Ts": scenario.Ts,
+        "Np": scenario.Np,
+        "Q": dict(scenario.cost.Q),
+        "R": scenario.cost.R,
+        "terminal": dict(scenario.cost.terminal) if scenario.cost.terminal is not None else None,
+        "quantities": dict(scenario.cost.quantities),
+        "v_min": tuple(vmin),
+        "v_max": tuple(vmax),
+        "disturbance_model": model,
+        "reference": scenario.reference,
+    }
+    limits = scenario.resolve_limits(system)
+    if limits.has_input_limits or limits.soft:
+        base["max_iter"] = _LIMITED_MAX_ITER
+        base["solver"] = _LIMITED_SOLVER
+    if limits.has_input_limits:
+        base["u_min"], base["u_max"] = tuple(limits.u_lo), tuple(limits.u_hi)
+    if limits.soft:
+        base["soft_constraints"] = tuple(
+            StateConstraint(a, lo, hi, name) for name, a, lo, hi, _ in soft_state_rows(system, limits)
+        )
+        base["soft_penalty"] = limits.soft_penalty
+    merged = {**base, **dict(scenario.controller_options.get(key, {})), **overrides}
+    valid = [f.name for f in dataclasses.fields(MPCDFOptions)]
+    for k in merged:
+        if k not in valid:
+            raise UnknownOptionError(f"{key} option", k, valid)
+    return MPCDFOptions(**merged)
+
+
+def _maps(system: FlatSystem, maps: FlatnessMaps | None) -> FlatnessMaps:
+    if maps is not None:
+        return maps
+    from flatmpc.flatness import derive_flatness
+
+    return derive_flatness(system)
+
+
+def make_mpc_df(system: FlatSystem, maps: FlatnessMaps | None, scenario: Scenario, **overrides: Any) -> MPCDFController:
+    """MPC-DF as in the paper (``disturbance_model="paper"``) from the scenario's Ts, Np, Q, R, v bounds.
+
+    ``overrides`` are :class:`MPCDFOptions` fields (e.g. ``solver="daqp"``); unknown names raise
+    UnknownOptionError. ``maps=None`` derives them.
+    """
+    overrides = {"disturbance_model": "paper", **overrides}
+    opts = _options_from_scenario(system, scenario, overrides.pop("disturbance_model"), "mpc-df", overrides)
+    return MPCDFController(system, _maps(system, maps), opts, name="mpc-df")
+
+
+def make_mpc_df_preview(
+    system: FlatSystem, maps: FlatnessMaps | None, scenario: Scenario, **overrides: Any
+) -> MPCDFController:
+    """MPC-DF with the previewed disturbance in the prediction (``n_preview = Np``)."""
+    overrides = {"disturbance_model": "preview", **overrides}
+    opts = _options_from_scenario(system, scenario, overrides.pop("disturbance_model"), "mpc-df-preview", overrides)
+    return MPCDFController(system, _maps(system, maps), opts, name="mpc-df-preview")

@@ -1,0 +1,202 @@
+"""The hot path of MPC-DF for linear state maps: one compiled call per step (package docstring).
+
+Call contract
+-------------
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_build_step_function()``
+(constructor, linear state maps only) generates the per-step FastFunction from (x, dbar,
+preview, v_qp) and the constant matrices (passed as inputs, set once) to z, gs, the
+unconstrained plan, its largest scaled bound violation, ``chk`` and, for an explicit input map,
+u; it binds the argument and result buffers as attributes. ``step(t, x, dbar, preview)``
+returns u (a buffer of the controller): one call, the QP backend only when the plan leaves the
+box or there are rows, then one more call for u; a nonlinear state map is delegated to
+``_step_general`` (:mod:`.nonlinear`).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.compiled.fast import FastFunction
+from flatmpc.controllers.base import StepStatus
+from flatmpc.errors import DimensionError
+
+__all__ = ["HotPathMixin"]
+
+_ns = time.perf_counter_ns
+
+
+class HotPathMixin:
+    """The linear-state-map step of :class:`MPCDFController` (module docstring)."""
+
+    def _build_step_function(self) -> None:
+        """The per-step FastFunction of a linear state map (package docstring, "Hot path").
+
+        Inputs: x, dbar, preview (row-major (Np, n_dbar)), v_qp, and the constant matrices, set
+        once here (they are inputs, not constants, so the generated C depends only on the
+        dimensions and the input map and is compiled once per model, horizon and model kind).
+        Outputs: z, gs, the unconstrained plan V = Dv (-Hs^-1 gs) [unit(v)], viol = the largest
+        scaled bound violation of that plan (<= 0: inside the box), chk = sum(gs) + sum(z) (non-finite
+        when any of them is), and, for an explicit input map, u = input_map(x, V_0, dbar) and
+        u_qp = input_map(x, v_qp, dbar).
+        """
+        s, o = self.system, self.options
+        nx, nu, nb, Np, NU = self.nx, self.nu, self.n_dbar, self.Np, self.NU
+        pv_model = self.preview_model and nb > 0
+        sx = ca.SX.sym
+        ins: dict[str, ca.SX] = {"x": sx("x", nx)}
+        if nb:
+            ins["dbar"] = sx("dbar", nb)
+        if pv_model:
+            ins["preview"] = sx("preview", Np * nb)
+        ins.update({"v_qp": sx("v_qp", nu), "p": sx("p", s.n_p), "M": sx("M", nx, nx), "z0": sx("z0", nx)})
+        if nb:
+            ins["N"] = sx("N", nx, nb)
+        ins.update({"Fs": sx("Fs", NU, nx), "g0s": sx("g0s", NU)})
+        if pv_model:
+            ins.update({"Gs": sx("Gs", NU, Np * nb), "Gds": sx("Gds", NU, nb)})
+        ins.update({"K": sx("K", NU, NU), "Dv": sx("Dv", NU), "lbs": sx("lbs", NU), "ubs": sx("ubs", NU)})
+        x = ins["x"]
+        d = ins.get("dbar", ca.SX(0, 1))
+        z = ca.mtimes(ins["M"], x) + ins["z0"]
+        if nb:
+            z += ca.mtimes(ins["N"], d)
+        gs = ca.mtimes(ins["Fs"], z) + ins["g0s"]
+        if pv_model:
+            gs += ca.mtimes(ins["Gs"], ins["preview"]) + ca.mtimes(ins["Gds"], d)
+        Vs = ca.mtimes(ins["K"], gs)
+        V = ins["Dv"] * Vs
+        outs: dict[str, ca.SX] = {
+            "z": z,
+            "gs": gs,
+            "V": V,
+            "viol": ca.mmax(ca.vertcat(Vs - ins["ubs"], ins["lbs"] - Vs)),
+            "chk": ca.sum1(gs) + ca.sum1(z),
+        }
+        try:
+            outs["u"] = self.maps.input_map(x, V[:nu], d, ins["p"])
+            outs["u_qp"] = self.maps.input_map(x, ins["v_qp"], d, ins["p"])
+            self._fused = True
+        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
+            self._fused = False
+        tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
+        f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
+        ff = FastFunction(f, mode=o.fast_mode)
+        a = ff.arg
+        a["p"][:] = self.p
+        a["M"][:] = self.M
+        a["z0"][:] = self.z_offset
+        if nb:
+            a["N"][:] = self.N
+        a["Fs"][:] = self.Fs
+        a["g0s"][:] = self.g0s
+        if pv_model:
+            a["Gs"][:] = self.Gs
+            a["Gds"][:] = self.Gds
+        a["K"][:] = -np.linalg.inv(self.Hs)
+        a["Dv"][:] = self.Dv
+        a["lbs"][:] = self._lbs
+        a["ubs"][:] = self._ubs
+        self._step_ff = ff
+        self._ax, self._avqp = a["x"], a["v_qp"]
+        self._ad = a["dbar"] if nb else None
+        if pv_model:
+            self._dpred = a["preview"]  # the previewed dbar, used by the rows too
+            self._apv = self._dpred.reshape(Np, nb)
+        else:
+            self._apv = None
+        r = ff.res
+        self._z = r["z"]
+        self._gs = r["gs"]
+        self._resV = r["V"]
+        self._viol, self._chk = r["viol"], r["chk"]
+        self._u_unc = r["u"] if self._fused else None
+        self._u_qp = r["u_qp"] if self._fused else None
+
+    def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
+
+        The returned array is a buffer of the controller, overwritten by the next step.
+        """
+        ff = self._step_ff
+        if ff is None:
+            return self._step_general(t, x, dbar, preview)
+        prof = self._profile
+        if prof:
+            t0 = _ns()
+        self._ax[:] = x
+        if self._ad is not None:
+            self._ad[:] = dbar
+        if self._apv is not None:
+            if preview.shape != self._apv.shape:
+                raise DimensionError(
+                    f"{self.name}.step: preview must have shape {self._apv.shape}, received {preview.shape}; "
+                    "the simulator must honour controller.n_preview."
+                )
+            self._apv[:] = preview
+        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
+            self._ref_linear_terms()
+        ff()
+        if prof:
+            t1 = _ns()
+        chk = self._chk[0]
+        if self.unconstrained_path and self._viol[0] <= 0.0 and chk - chk == 0.0:
+            # the unconstrained minimizer is inside the box: it is the QP's solution (convex QP)
+            self._plan[:] = self._resV
+            self._have_plan = True
+            self._last_unconstrained = True
+            self.last_status = StepStatus.OK
+            self.n_unconstrained += 1
+            if self._fused:
+                u = self._u_unc
+            else:
+                u = self._input_map(x, dbar)
+            if prof:
+                t2 = t3 = _ns()
+        else:
+            self._last_unconstrained = False
+            if chk - chk == 0.0:
+                rows: dict[str, np.ndarray] = {}
+                if self.n_state_rows:
+                    rows.update(self._state_rows(self.S, self.Dr, x, dbar, self._z))
+                if self.force_limits:
+                    rows.update(self._force_rows(self.S, self.Dr, x, dbar, self._z))
+                if prof:
+                    t2 = _ns()
+                res = self._solve_qp(rows)
+                if self.force_limits:
+                    res = self._relinearize(res, rows, self.S, self.Dr, x, dbar, self._z)
+            else:
+                if prof:
+                    t2 = _ns()
+                res = None
+            if prof:
+                t3 = _ns()
+            self._apply(t, res)
+            if self._fused:
+                self._avqp[:] = self._v
+                ff()
+                u = self._u_qp
+            else:
+                u = self._input_map(x, dbar)
+        if self.force_limits or self._guard._check is not None:
+            self._finish_u(t, x, dbar, u)
+        else:
+            for ui in u:
+                if ui - ui != 0.0:  # nan or inf
+                    self._nonfinite_u(t, u)
+                    break
+        self._u_ret = u
+        if prof:
+            t4 = _ns()
+            tm = self.timing
+            tm[0] = (t1 - t0) * 1e-9
+            tm[1] = (t2 - t1) * 1e-9
+            tm[2] = (t3 - t2) * 1e-9
+            tm[3] = (t4 - t3) * 1e-9
+        self.last_v = self._v
+        self._k += 1
+        return u

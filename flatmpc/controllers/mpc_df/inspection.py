@@ -1,0 +1,80 @@
+"""Read-only views of an MPC-DF controller: its QP, condition numbers and a readable summary.
+
+Call contract
+-------------
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`; nothing here changes the
+controller's state. ``qp_problem(scaled=True)`` is the last step's QP, ``condition_numbers()``
+those of H and Hs, ``describe()`` the formulation, the hot path and the solver as text.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatmpc.qp import QPProblem
+
+__all__ = ["InspectionMixin"]
+
+
+class InspectionMixin:
+    """Read-only views of :class:`MPCDFController` (module docstring)."""
+
+    def qp_problem(self, scaled: bool = True) -> QPProblem:
+        """The QP of the last step (scaled as the solver sees it, or in V's units).
+
+        Built from the controller's own data (H, the last gs, the box and rows), so it is the
+        step's QP also when the unconstrained path did not call the backend.
+        """
+        p = QPProblem(self.Hs, self._gs, self._lbs, self._ubs, self._A, self._l, self._u)
+        if scaled:
+            return p
+        dv, c = self.Dv, self.cost_scale
+        A = p.A / dv[None, :]
+        return QPProblem(self.H, p.g * c / dv, p.lb * dv, p.ub * dv, A, p.l, p.u)
+
+    def condition_numbers(self) -> dict[str, float]:
+        """2-norm condition numbers and diagonal ranges of H unscaled and scaled."""
+        return {
+            "cond_H": float(np.linalg.cond(self.H)),
+            "cond_Hs": float(np.linalg.cond(self.Hs)),
+            "H_minus_R_max": float(np.max(np.abs(self.H - self.Rbar))),
+            "H_diag_max": float(np.max(np.diag(self.H))),
+            "Hs_diag_max": float(np.max(np.diag(self.Hs))),
+        }
+
+    def describe(self) -> str:
+        """Readable summary of the formulation, the hot path and the solver."""
+        o = self.options
+        lines = [
+            f"{self.name}: MPC-DF on {self.system.name}, Ts = {o.Ts} s, Np = {o.Np}, nu = {self.nu}, "
+            f"disturbance model {o.disturbance_model!r} (n_preview = {self.n_preview}), terminal cost "
+            f"{o.terminal_cost!r}",
+            f"state map {self.maps.state_map_kind!r}: "
+            + (
+                "z = M x + N dbar from precomputed matrices, constant H (no CasADi call for z)"
+                if self.linear
+                else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
+                f"than {o.hessian_update_tol:g} (relative)"
+            ),
+            f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
+            f"actuator, the latter linearized along the previous plan); solver {self.qp.name!r} via {self.qp.path}",
+            f"scaling: {'on' if o.scaling else 'OFF'}, cond(H) = {np.linalg.cond(self.H):.3g}, "
+            f"cond(Hs) = {np.linalg.cond(self.Hs):.3g}, max diag H = {np.max(np.diag(self.H)):.3g}, cost scale "
+            f"c = {self.cost_scale:.3g}",
+            f"input map: {self.maps.input_map.name()} ({self.maps.input_map_kind}), "
+            f"FastFunction mode {self._alpha_u.mode}",
+        ]
+        if self._step_ff is not None:
+            lines.append(
+                f"hot path: one {self._step_ff.mode} call x, dbar, preview -> z, gs, -Hs^-1 gs"
+                + (" and u" if self._fused else "")
+                + ("; the QP backend only when that leaves the box (exact)" if self.unconstrained_path
+                   else "; the QP backend every step")
+            )
+        lines.append("reference: flat origin (regulation)" if self.reference is None else
+                     f"reference: {self.reference!r}, previewed over the horizon"
+                     + (" (constant: folded into g once)" if not self._ref_live else ""))
+        if self.options.quantities:
+            lines.append("quantity weights: " + ", ".join(f"{k} {w:g}" for k, w in self.options.quantities.items())
+                         + " (linear in z, v, dbar; stages k = 0 .. Np-1)")
+        return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""The nonlinear-state-map path of MPC-DF (steps 1-4 of the package docstring, general case).
+
+Call contract
+-------------
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`; reads and writes its
+attributes. ``_linearize(x, dbar, z_out)`` writes ``z = to_flat(x, dbar)`` and returns (S, Dr)
+of the inverse map there (one FastFunction call); ``_step_general(t, x, dbar, preview)`` is
+``step`` for a nonlinear state map: linearize, rebuild the scaled g (and H when S moved by more
+than ``hessian_update_tol``, ``_relinearized_terms``), rows, one solve, the input map.
+``_prediction(S, z)`` (cached per S) and ``_offsets(...)`` give ``x_i = W3_i V + free_i + c_i``,
+also used by the rows (:mod:`.rows`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.errors import DimensionError
+
+__all__ = ["NonlinearMapMixin"]
+
+
+class NonlinearMapMixin:
+    """The nonlinear-state-map path of :class:`MPCDFController` (module docstring)."""
+
+    def _linearization_function(self) -> ca.Function:
+        m, s = self.maps, self.system
+        z = m.z_expr
+        return ca.Function(
+            "mpcdf_flat_lin",
+            [s.x, m.dbar, s.p],
+            [z, ca.jacobian(z, s.x), ca.jacobian(z, m.dbar)],
+            ["x", "dbar", "p"],
+            ["z", "Jx", "Jd"],
+        )
+
+    def _linearize(self, x: np.ndarray, dbar: np.ndarray, z_out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """z = to_flat(x, dbar) into z_out, and (S, Dr) of the inverse map at that point."""
+        lin = self._lin
+        lin.arg["x"][:] = x
+        lin.arg["dbar"][:] = dbar
+        lin()
+        z_out[:] = lin.res["z"]
+        Jx = lin.res["Jx"]
+        try:
+            S = np.linalg.inv(Jx)
+        except np.linalg.LinAlgError:
+            S = np.full((self.nx, self.nx), np.nan)
+        # Jd is (nx, n_dbar); a single dbar column comes back 1-D from the buffer
+        Dr = -S @ lin.res["Jd"].reshape(self.nx, self.n_dbar) if self.n_dbar else np.zeros((self.nx, 0))
+        return S, Dr
+
+    def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
+        t0 = time.perf_counter()
+        if self._slice_dbar:
+            dbar = dbar[: self.n_dbar]
+            preview = preview[:, : self.n_dbar]
+        z = self._z
+        S, Dr = self._linearize(x, dbar, z)
+        if self.preview_model:
+            if preview.shape != (self.Np, self.n_dbar):
+                raise DimensionError(
+                    f"{self.name}.step: preview must have shape ({self.Np}, {self.n_dbar}), received "
+                    f"{preview.shape}; the simulator must honour controller.n_preview."
+                )
+            self._dpred[:] = preview.reshape(-1)
+        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or (self.preview_model and self.n_dbar)):
+            self._ref_states()
+        t1 = time.perf_counter()
+        gs = self._gs
+        H_new = self._relinearized_terms(S, Dr, x, dbar, z, gs)
+        rows: dict[str, np.ndarray] = {}
+        if self.n_state_rows:
+            rows.update(self._state_rows(S, Dr, x, dbar, z))
+        if self.force_limits:
+            rows.update(self._force_rows(S, Dr, x, dbar, z))
+        t2 = time.perf_counter()
+        self._last_unconstrained = False
+        res = None
+        if np.isfinite(gs.sum() + z.sum()):
+            x0 = None
+            if self.qp.accepts_x0 and self.options.warm_start:
+                x0 = (np.concatenate([self._plan[self.nu:], self._plan[-self.nu:]]) / self.Dv if self._have_plan
+                      else self._ref_x0())
+            res = self.qp.solve(gs, x0=x0, H=H_new, **rows)
+            self._last_qp = res
+            self.n_qp += 1
+            if self.force_limits:
+                res = self._relinearize(res, rows, S, Dr, x, dbar, z)
+        t3 = time.perf_counter()
+        self._apply(t, res)
+        u = self._input_map(x, dbar)
+        self._finish_u(t, x, dbar, u)
+        self._u_ret = u
+        t4 = time.perf_counter()
+        if self._profile:
+            self.timing[:] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        self.last_v = self._v
+        self._k += 1
+        return u
+
+    def _offsets(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                 for_cost: bool) -> np.ndarray:
+        """c_i (Np, nx): the disturbance/linearization part of x_i = S Z_i + c_i."""
+        Np = self.Np
+        c = np.zeros((Np, self.nx))
+        if not self.linear:
+            c += x - S @ z - (Dr @ dbar if self.n_dbar else 0.0)
+        if self.n_dbar:
+            if self.preview_model:
+                c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
+            elif not for_cost:
+                c += Dr @ dbar  # constraints in the paper model: current dbar held over the horizon
+        return c
+
+    def _prediction(self, S: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(W3, free) of x(k+i) = W3_i V + free_i + c_i at this step's linearization S (computed once per S).
+
+        W3 (Np, nx, NU) = S Psi_i and free (Np, nx) = S Phi_i z, as matmuls (the three-operand
+        einsums they replace took ~2 ms of a 6 ms step at Np = 30).
+        """
+        cache = self._pred_cache
+        if cache is not None and cache[0] is S:
+            return cache[1], cache[2]
+        W3 = np.matmul(S, self._Psi3)
+        free = np.matmul(self._Phi3, z) @ S.T
+        self._pred_cache = (S, W3, free)
+        return W3, free
+
+    def _relinearized_terms(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
+                            z: np.ndarray, gs: np.ndarray) -> np.ndarray | None:
+        """Nonlinear state map: scaled g into gs; a new scaled H when S moved (else None)."""
+        self._pred_cache = None  # a new step: S and z are new
+        W3, free = self._prediction(S, z)  # (Np, nx, NU), (Np, nx)
+        e = free + self._offsets(S, Dr, x, dbar, z, for_cost=True)
+        if self._ref is not None:
+            e -= self._ref_X  # the predicted states' error to x_ref = from_flat(z_ref, dbar_i)
+        W = W3.reshape(-1, self.NU)
+        g = W.T @ np.matmul(self._Q3, e[:, :, None]).reshape(-1)  # sum_i W_i' Q_i e_i
+        if self._ref is not None:
+            g -= self.Rbar @ self._ref_V
+        np.multiply(self.Dv, g, out=gs)
+        gs /= self.cost_scale
+        ref = np.max(np.abs(self._S_H))
+        if np.max(np.abs(S - self._S_H)) > self.options.hessian_update_tol * ref and np.all(np.isfinite(S)):
+            H = W.T @ np.matmul(self._Q3, W3).reshape(-1, self.NU) + self.Rbar  # sum_i W_i' Q_i W_i
+            self._S_H[:] = S
+            self._W = W3.reshape(-1, self.NU)
+            self.H = 0.5 * (H + H.T)
+            self.Hs = self.Dv[:, None] * self.H * self.Dv[None, :] / self.cost_scale
+            self._H_moved = True
+            return self.Hs
+        return None

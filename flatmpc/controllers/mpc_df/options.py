@@ -1,0 +1,343 @@
+"""Options of MPC-DF: :class:`MPCDFOptions`, :class:`StateConstraint` and their validation.
+
+Call contract
+-------------
+``MPCDFOptions(Ts=..., Np=..., Q=..., R=..., ...)`` validates every field in its constructor
+(types, finiteness, ranges, names of the solver, disturbance model, terminal cost and fast
+mode) and raises :class:`~flatmpc.errors.ConfigurationError` (or a subclass) with the expected
+and received value; shapes that need the system (Q over the states, one bound per input) are
+checked by :class:`~flatmpc.controllers.mpc_df.MPCDFController` through
+:func:`_weight_matrix` and :func:`_per_input`. ``_LIMITED_SOLVER`` and ``_LIMITED_MAX_ITER``
+are the backend and iteration cap the factories choose when the scenario has limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Literal
+
+import numpy as np
+
+from flatmpc.compiled.fast import FastMode
+from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.qp import QPSettings, validate_solver_name
+from flatmpc.qp.factory import DEFAULT_SOLVER
+from flatmpc.references.base import check_reference
+
+__all__ = ["DisturbanceModel", "MPCDFOptions", "StateConstraint", "TerminalCost", "WeightSpec"]
+
+_LIMITED_SOLVER = "daqp"
+"""QP backend when the scenario has limits (unless chosen): measured on the quarter car's highway_bump
+scenario at Np = 20, ProxSuite needs ~450 ms per step on the softened QP (and hits MAX_ITER on
+feasible ones), DAQP's active set 1-5 ms."""
+_LIMITED_MAX_ITER = 100
+"""QP iterations per attempt with limits from the scenario (a feasible step needs 2-20 on the quarter car;
+an infeasible or cycling QP then costs about 10 solves instead of hundreds)."""
+
+DisturbanceModel = Literal["paper", "preview"]
+_DIST_MODELS = ("paper", "preview")
+TerminalCost = Literal["none", "dare"]
+_TERMINAL_COSTS = ("none", "dare")
+_FAST_MODES = ("auto", "buffer", "compiled")
+
+WeightSpec = Mapping[str, float] | np.ndarray | Sequence[Sequence[float]]
+
+
+@dataclass(frozen=True)
+class StateConstraint:
+    """``lo <= a' x <= hi`` on every predicted state x(k+i), i = 1..Np.
+
+    Parameters
+    ----------
+    coefficients : mapping of state name to float, or array of shape (nx,)
+        The vector a [unit of the quantity / unit of each state].
+    lo, hi : float
+        Bounds in the unit of ``a' x`` (-inf / +inf allowed, not both).
+    name : str
+        Label used in messages (e.g. ``"suspension_travel"``).
+    """
+
+    coefficients: Mapping[str, float] | np.ndarray | Sequence[float]
+    lo: float = -np.inf
+    hi: float = np.inf
+    name: str = "state_constraint"
+
+    def __post_init__(self) -> None:
+        lo, hi = float(self.lo), float(self.hi)
+        if np.isnan(lo) or np.isnan(hi) or lo > hi or (np.isinf(lo) and np.isinf(hi)):
+            raise ConfigurationError(
+                f"StateConstraint {self.name!r}: need lo <= hi with at least one finite, received ({lo}, {hi})."
+            )
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        if isinstance(self.coefficients, Mapping):
+            object.__setattr__(self, "coefficients", dict(self.coefficients))
+
+    def vector(self, state_names: Sequence[str]) -> np.ndarray:
+        """a as an array of shape (nx,) in the order of ``state_names``."""
+        if isinstance(self.coefficients, Mapping):
+            a = np.zeros(len(state_names))
+            for k, w in self.coefficients.items():
+                if k not in state_names:
+                    raise UnknownOptionError(f"state in StateConstraint {self.name!r}", k, list(state_names))
+                a[list(state_names).index(k)] = float(w)
+            return a
+        a = np.asarray(self.coefficients, dtype=float).reshape(-1)
+        if a.shape != (len(state_names),):
+            raise DimensionError(
+                f"StateConstraint {self.name!r}: expected {len(state_names)} coefficients, received {a.size}."
+            )
+        return a
+
+
+def _as_float_tuple(v: float | Sequence[float] | None, what: str = "bound") -> tuple[float, ...] | None:
+    if v is None:
+        return None
+    try:
+        return tuple(float(x) for x in np.atleast_1d(np.asarray(v, dtype=float)).reshape(-1))
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"MPCDFOptions.{what}: expected a number or one number per input, received {v!r}."
+        ) from None
+
+
+_INT_OPTIONS = ("Np", "max_iter", "relinearize_iter", "input_hard_stages", "input_limit_stages")
+_FLOAT_OPTIONS = ("Ts", "eps_abs", "eps_rel", "hessian_update_tol", "relinearize_tol")
+
+
+def _check_number(name: str, val: Any, *, integer: bool) -> None:
+    """ConfigurationError unless ``val`` is a finite real number (an integer value when ``integer``)."""
+    ok = (not isinstance(val, (bool, np.bool_)) and isinstance(val, (int, float, np.integer, np.floating))
+          and math.isfinite(val) and (not integer or float(val).is_integer()))
+    if not ok:
+        kind = "an integer" if integer else "a finite number"
+        raise ConfigurationError(f"MPCDFOptions.{name} must be {kind}, received {val!r}. Give a finite "
+                                 f"{'integer' if integer else 'number'} (see the MPCDFOptions docstring).")
+
+
+@dataclass(frozen=True)
+class MPCDFOptions:
+    """Options of :class:`MPCDFController` (validated here; shapes checked against the system in
+    the controller's constructor).
+
+    Parameters
+    ----------
+    Ts : float
+        Control sample time [s].
+    Np : int
+        Prediction horizon [steps].
+    Q : mapping of state name to weight, or array (nx, nx)
+        Stage weight on the physical states [1/unit(x)^2]; names not given get 0.
+    R : float, sequence of float, or array (nu, nu)
+        Weight on v [1/unit(v)^2]; a scalar applies to every v_i.
+    v_min, v_max : float or sequence of float
+        Bounds on every v_i over the horizon [unit(v)] (may be +-inf).
+    terminal : mapping or array (nx, nx), optional
+        Extra weight on x(k+Np).
+    terminal_cost : {"none", "dare"}
+        ``"dare"`` adds the unconstrained infinite-horizon cost-to-go to the terminal weight:
+        P from the discrete Riccati equation of (Ad, Bd, S' Q S, R), mapped to x as
+        ``S^-T P S^-1`` (S at the origin, or at the reference's state at t = 0, for nonlinear
+        maps). With it the unconstrained MPC
+        equals the LQR of the stage cost for any Np (standard terminal-cost MPC). ``"none"``
+        (the paper's cost) leaves only ``terminal``.
+    disturbance_model : {"paper", "preview"}
+        Drop Dr from the prediction as the paper does, or predict with the previewed dbar.
+    solver : str
+        QP backend (:mod:`flatmpc.qp.factory`): ``"daqp"`` (direct, default:
+        :data:`flatmpc.qp.factory.DEFAULT_SOLVER`, the fastest backend that passes the KKT check on
+        every recorded box-active QP, ``benchmarks/README.md``), ``"proxsuite"`` (direct),
+        ``"osqp"``, ``"quadprog"``, ``"piqp"``, ``"clarabel"``, ``"proxqp"`` (qpsolvers)...
+    eps_abs, eps_rel, max_iter : float, float, int
+        Solver tolerances on the scaled QP (:class:`flatmpc.qp.QPSettings`).
+    warm_start : bool
+        Warm-start each solve (direct backends: from their previous solution; qpsolvers
+        backends: from the shifted previous plan).
+    box_as_rows : bool
+        ProxSuite only: box as ``C = I`` rows (see :class:`flatmpc.qp.QPSettings`).
+    state_constraints : sequence of StateConstraint
+        Linear constraints on predicted states (package docstring).
+    u_min, u_max : float or sequence of float, optional
+        Actuator limits [unit(u)], linearized along the previous plan (package docstring).
+    scaling : bool
+        Scale decision variables and cost (True). False exists to show that the unscaled QP
+        fails the KKT check; do not use it for control.
+    hessian_update_tol : float
+        Nonlinear state maps: rebuild H when ``max|S - S_H| > tol * max|S_H|`` (0: whenever S
+        changes).
+    fast_mode : {"auto", "buffer", "compiled"}
+        Evaluation path of the maps' FastFunctions and of the per-step function.
+    quantities : mapping of quantity name to weight
+        Diagonal weights W on the system's named quantities [1/unit(q)^2], stage cost
+        ``q_k' W q_k`` at k = 0 .. Np-1 (package docstring). Each weighted quantity must be linear
+        in (z, v, dbar) (checked at construction, :func:`flat_quantity_matrices`; a nonlinear
+        one raises ConfigurationError naming it), and the state map must be linear.
+    unconstrained_fast_path : bool
+        Linear state map, no rows, ``scaling=True``: skip the QP backend whenever the
+        unconstrained minimizer ``-Hs^-1 gs`` lies inside the box (then it is the QP's solution,
+        exactly). False always calls the backend.
+    profile : bool
+        Record the per-step breakdown in :attr:`MPCDFController.timing` (``perf_counter_ns``
+        around each part; False leaves ``timing`` at zero and skips the clock reads).
+    reference : Reference, optional
+        What to track (:mod:`flatmpc.references`: a ``Setpoint`` or a ``FlatTrajectory``), read
+        over the whole horizon every step (package docstring, "References"); None (default)
+        regulates the flat outputs to the origin.
+    """
+
+    Ts: float
+    Np: int
+    Q: WeightSpec
+    R: float | Sequence[float] | np.ndarray
+    v_min: float | Sequence[float] = -np.inf
+    v_max: float | Sequence[float] = np.inf
+    terminal: WeightSpec | None = None
+    terminal_cost: TerminalCost = "none"
+    disturbance_model: DisturbanceModel = "paper"
+    solver: str = DEFAULT_SOLVER
+    eps_abs: float = 1e-9
+    eps_rel: float = 0.0
+    max_iter: int = 1000
+    warm_start: bool = True
+    box_as_rows: bool = False
+    state_constraints: tuple[StateConstraint, ...] = ()
+    u_min: float | Sequence[float] | None = None
+    u_max: float | Sequence[float] | None = None
+    scaling: bool = True
+    hessian_update_tol: float = 0.0
+    fast_mode: FastMode = "auto"
+    quantities: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    unconstrained_fast_path: bool = True
+    profile: bool = False
+    reference: Any = None
+    soft_constraints: tuple[StateConstraint, ...] = ()
+    soft_penalty: tuple[float, float] = (1e4, 1e6)
+    relinearize_iter: int = 4
+    relinearize_tol: float = 1e-3
+    input_hard_stages: int = 1
+    input_limit_stages: int = 1
+
+    def __post_init__(self) -> None:
+        check_reference(self.reference, "MPCDFOptions.reference")
+        for k in _INT_OPTIONS + _FLOAT_OPTIONS:  # type and finiteness first: NaN/inf/str never reach int()
+            _check_number(k, getattr(self, k), integer=k in _INT_OPTIONS)
+        soft = tuple(self.soft_constraints)
+        for c in soft:
+            if not isinstance(c, StateConstraint):
+                raise ConfigurationError(
+                    f"MPCDFOptions.soft_constraints: expected StateConstraint entries, received {type(c).__name__}."
+                )
+        object.__setattr__(self, "soft_constraints", soft)
+        l1, l2 = (float(v) for v in self.soft_penalty)
+        if not (np.isfinite(l1) and np.isfinite(l2) and l1 > 0 and l2 > 0):
+            raise ConfigurationError(f"MPCDFOptions.soft_penalty: need finite l1, l2 > 0, received {(l1, l2)}.")
+        object.__setattr__(self, "soft_penalty", (l1, l2))
+        if isinstance(self.relinearize_iter, bool) or int(self.relinearize_iter) != self.relinearize_iter \
+                or self.relinearize_iter < 1:
+            raise ConfigurationError(
+                f"MPCDFOptions.relinearize_iter must be an integer >= 1, received {self.relinearize_iter!r}."
+            )
+        if not (np.isfinite(self.relinearize_tol) and self.relinearize_tol > 0):
+            raise ConfigurationError(f"MPCDFOptions.relinearize_tol must be > 0, received {self.relinearize_tol!r}.")
+        if not (isinstance(self.Ts, (int, float)) and np.isfinite(self.Ts) and self.Ts > 0):
+            raise ConfigurationError(f"MPCDFOptions.Ts must be a finite sample time > 0 [s], received {self.Ts!r}.")
+        if int(self.Np) != self.Np or self.Np < 1:
+            raise ConfigurationError(f"MPCDFOptions.Np must be a positive integer, received {self.Np!r}.")
+        object.__setattr__(self, "Np", int(self.Np))
+        if self.disturbance_model not in _DIST_MODELS:
+            raise UnknownOptionError("MPC-DF disturbance_model", str(self.disturbance_model), _DIST_MODELS)
+        if self.terminal_cost not in _TERMINAL_COSTS:
+            raise UnknownOptionError("MPC-DF terminal_cost", str(self.terminal_cost), _TERMINAL_COSTS)
+        if self.fast_mode not in _FAST_MODES:
+            raise UnknownOptionError("MPC-DF fast_mode", str(self.fast_mode), _FAST_MODES)
+        validate_solver_name(self.solver)
+        QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)
+        if self.box_as_rows and self.solver != "proxsuite":
+            raise ConfigurationError(
+                f"MPCDFOptions.box_as_rows applies to solver='proxsuite' only, received solver={self.solver!r}. "
+                "Leave box_as_rows False."
+            )
+        vmin, vmax = _as_float_tuple(self.v_min, "v_min"), _as_float_tuple(self.v_max, "v_max")
+        object.__setattr__(self, "v_min", vmin)
+        object.__setattr__(self, "v_max", vmax)
+        if len(vmin) != len(vmax) and 1 not in (len(vmin), len(vmax)):
+            raise DimensionError(f"MPCDFOptions: v_min has {len(vmin)} entries, v_max {len(vmax)}; give equal lengths.")
+        if np.any(np.asarray(vmin) >= np.asarray(vmax)) or np.any(np.isnan(vmin)) or np.any(np.isnan(vmax)):
+            raise ConfigurationError(f"MPCDFOptions: need v_min < v_max, received {vmin} and {vmax}.")
+        umin, umax = _as_float_tuple(self.u_min, "u_min"), _as_float_tuple(self.u_max, "u_max")
+        object.__setattr__(self, "u_min", umin)
+        object.__setattr__(self, "u_max", umax)
+        if (umin is None) != (umax is None):
+            raise ConfigurationError("MPCDFOptions: give both u_min and u_max (use -inf/inf for a one-sided limit).")
+        if umin is not None and np.any(np.asarray(umin) >= np.asarray(umax)):
+            raise ConfigurationError(f"MPCDFOptions: need u_min < u_max, received {umin} and {umax}.")
+        sc = tuple(self.state_constraints)
+        for c in sc:
+            if not isinstance(c, StateConstraint):
+                raise ConfigurationError(
+                    f"MPCDFOptions.state_constraints: expected StateConstraint entries, received {type(c).__name__}. "
+                    "Wrap each as StateConstraint({'zs': 1, 'zu': -1}, lo, hi)."
+                )
+        object.__setattr__(self, "state_constraints", sc)
+        if not (np.isfinite(self.hessian_update_tol) and self.hessian_update_tol >= 0):
+            raise ConfigurationError(
+                f"MPCDFOptions.hessian_update_tol must be finite and >= 0, received {self.hessian_update_tol}."
+            )
+        r = np.asarray(self.R, dtype=float)
+        if np.any(~np.isfinite(r)) or (r.ndim < 2 and np.any(r <= 0)):
+            raise ConfigurationError(f"MPCDFOptions.R must be finite and > 0, received {self.R!r}.")
+        if not isinstance(self.quantities, Mapping):
+            raise ConfigurationError(
+                f"MPCDFOptions.quantities: expected a mapping quantity name -> weight, received "
+                f"{type(self.quantities).__name__}. Give e.g. {{'chassis_acceleration': 1.0}}."
+            )
+        qw = {}
+        for k, w in self.quantities.items():
+            if not (isinstance(w, (int, float, np.floating, np.integer)) and np.isfinite(w) and w >= 0):
+                raise ConfigurationError(
+                    f"MPCDFOptions.quantities: the weight of {k!r} must be finite and >= 0 [1/unit^2], received {w!r}."
+                )
+            qw[str(k)] = float(w)
+        object.__setattr__(self, "quantities", MappingProxyType(qw))
+        for k in ("unconstrained_fast_path", "profile", "warm_start", "scaling"):
+            if not isinstance(getattr(self, k), (bool, np.bool_)):
+                raise ConfigurationError(f"MPCDFOptions.{k} must be a bool, received {getattr(self, k)!r}.")
+
+    def qp_settings(self) -> QPSettings:
+        """The QP backend settings these options imply."""
+        return QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)
+
+
+def _weight_matrix(w: WeightSpec | None, names: Sequence[str], what: str) -> np.ndarray:
+    n = len(names)
+    if w is None:
+        return np.zeros((n, n))
+    if isinstance(w, Mapping):
+        q = np.zeros(n)
+        for k, val in w.items():
+            if k not in names:
+                raise UnknownOptionError(f"state in MPCDFOptions.{what}", k, list(names))
+            q[list(names).index(k)] = float(val)
+        M = np.diag(q)
+    else:
+        M = np.asarray(w, dtype=float)
+        if M.shape == (n,):
+            M = np.diag(M)
+        if M.shape != (n, n):
+            raise DimensionError(f"MPCDFOptions.{what}: expected a mapping or an ({n}, {n}) array, received {M.shape}.")
+    if not np.all(np.isfinite(M)) or np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) < -1e-12 * max(1.0, np.abs(M).max()):
+        raise ConfigurationError(f"MPCDFOptions.{what} must be finite, symmetric and positive semidefinite.")
+    return 0.5 * (M + M.T)
+
+
+def _per_input(v: tuple[float, ...], nu: int, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.size == 1:
+        a = np.full(nu, float(a[0]))
+    if a.size != nu:
+        raise DimensionError(f"MPCDFOptions.{what}: expected 1 or {nu} values, received {a.size}.")
+    return a

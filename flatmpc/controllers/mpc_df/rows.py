@@ -1,0 +1,228 @@
+"""The QP rows of MPC-DF: state constraints and actuator limits (package docstring, "Constraints").
+
+Call contract
+-------------
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_setup_rows()`` (constructor,
+after the scaling) allocates A, l, u for the ``n_state_rows`` state rows (soft ones first) and the
+``n_force_rows`` actuator rows, builds the constant parts, the soft-row mask and widths and the
+constructed QP data ``_qp_problem0``. Per step, ``_state_rows(S, Dr, x, dbar, z)`` and
+``_force_rows(S, Dr, x, dbar, z, V=None)`` update the rows in place and return the keyword
+arguments of the backend's ``solve``; ``_relinearize`` re-linearizes the actuator rows along the
+new plan and re-solves while it moves; ``_violated_rows(res)`` names the hard rows a returned
+point violates (for the fallback event).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.compiled.fast import FastFunction
+from flatmpc.controllers.mpc_df.options import _per_input
+from flatmpc.qp import QPProblem, QPResult
+from flatmpc.scenario import Limits
+
+__all__ = ["RowsMixin"]
+
+
+class RowsMixin:
+    """The QP rows of :class:`MPCDFController`: state constraints and actuator limits (module docstring)."""
+
+    def _setup_rows(self) -> None:
+        """The rows, the soft-row mask and widths and the constructed QP data (constructor, after the scaling)."""
+        system, o = self.system, self.options
+        nx, nu, NU = self.nx, self.nu, self.NU
+        names = system.state_names
+        # Rows: state constraints (Np per constraint) and actuator limits (Np*nu).
+        cons = (*o.soft_constraints, *o.state_constraints)  # soft ones first (limits_support.SoftRowsQP)
+        self._a = np.array([sc.vector(names) for sc in cons]).reshape(-1, nx)
+        self._a_lo = np.array([sc.lo for sc in cons])
+        self._a_hi = np.array([sc.hi for sc in cons])
+        self.n_state_rows = self._a.shape[0] * o.Np
+        self._row_names = [f"{sc.name}[{i + 1}]" for i in range(o.Np) for sc in cons]
+        self.force_limits = o.u_min is not None
+        self.u_min = _per_input(o.u_min, nu, "u_min") if self.force_limits else None
+        self.u_max = _per_input(o.u_max, nu, "u_max") if self.force_limits else None
+        self._nK = min(o.input_limit_stages, o.Np)  # stages whose input limits are rows
+        self.n_force_rows = self._nK * nu if self.force_limits else 0
+        m = self.n_state_rows + self.n_force_rows
+        self._A = np.zeros((m, NU))
+        self._l = np.full(m, -np.inf)
+        self._u = np.full(m, np.inf)
+        self._row_scale = np.ones(m)
+        if self.n_state_rows:
+            self._build_state_rows()
+        if self.force_limits:
+            self._alpha = FastFunction(self._input_linearization_function(), mode=o.fast_mode)
+            self._alpha.arg["p"][:] = self.p
+        self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
+                            if self.force_limits else [])
+        problem = QPProblem(self.Hs, np.zeros(NU), self._lbs, self._ubs, self._A, self._l, self._u)
+        nsc = len(o.soft_constraints)
+        self._soft_mask = np.zeros(m, dtype=bool)
+        self._force_scale = None
+        widths = []
+        if nsc:
+            self._soft_mask[: self.n_state_rows] = np.tile(np.arange(len(cons)) < nsc, o.Np)
+            widths = list(np.tile([Limits.soft_scale(sc.lo, sc.hi) for sc in cons[:nsc]], o.Np))
+        n_hard = min(o.input_hard_stages, self._nK) * nu
+        if self.force_limits and n_hard < self.n_force_rows:
+            # stages >= input_hard_stages: exact-penalty soft rows in units of the limit's width
+            fw = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
+            self._force_scale = np.tile(fw, self._nK)
+            r0 = self.n_state_rows
+            self._row_scale[r0:] = 1.0 / self._force_scale
+            self._soft_mask[r0 + n_hard:] = True
+            widths += list(self._force_scale[n_hard:])
+        if self._soft_mask.any():
+            self._soft_width = np.array(widths)
+        # the constructed QP data, kept to rebuild the backend on reset() (its workspace holds the last data)
+        self._qp_problem0 = dataclasses.replace(problem, **{
+            k: np.array(getattr(problem, k), copy=True) for k in ("H", "g", "lb", "ub", "A", "l", "u")
+            if getattr(problem, k) is not None})
+
+    def _input_linearization_function(self) -> ca.Function:
+        m, s = self.maps, self.system
+        x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
+        u = m.input_map(x, v, d, s.p)
+        f = ca.Function("mpcdf_alpha_lin", [x, v, d, s.p], [u, ca.jacobian(u, x), ca.jacobian(u, v)])
+        fm = f.map(self.Np)
+        X = ca.SX.sym("X", s.nx, self.Np)
+        Vv = ca.SX.sym("V", s.nu, self.Np)
+        D = ca.SX.sym("D", m.n_dbar, self.Np)
+        P = ca.SX.sym("p", s.n_p)
+        U, Jx, Jv = fm(X, Vv, D, ca.repmat(P, 1, self.Np))
+        return ca.Function("mpcdf_alpha_lin_map", [X, Vv, D, P], [U, Jx, Jv], ["X", "V", "D", "p"], ["U", "Jx", "Jv"])
+
+    def _build_state_rows(self) -> None:
+        """Constant parts of the state-constraint rows (linear maps; rebuilt per step otherwise)."""
+        Np, nx = self.Np, self.nx
+        a = self._a
+        W3 = self._W.reshape(Np, nx, self.NU)
+        rows = np.einsum("cx,ixn->icn", a, W3).reshape(-1, self.NU)  # row (i, c): a_c' W_i
+        self._row_scale = np.ones(self._A.shape[0])
+        nr = self.n_state_rows
+        scale = np.max(np.abs(rows * self.Dv[None, :]), axis=1)
+        scale[scale <= 0] = 1.0
+        self._row_scale[:nr] = 1.0 / scale
+        self._A[:nr] = rows * self.Dv[None, :] * self._row_scale[:nr, None]
+        # offsets: a' (S Phi_i z + c_i) = Kz z + Kd dbar_i
+        S3Phi = np.einsum("xy,iyz->ixz", self.S, self._Phi3)
+        self._Kz = np.einsum("cx,ixz->icz", a, S3Phi).reshape(nr, nx)
+        self._Kd = a @ self.Dr  # (nc, n_dbar)
+        self._lo_rows = np.tile(self._a_lo, Np)
+        self._hi_rows = np.tile(self._a_hi, Np)
+
+    def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
+                    z: np.ndarray) -> dict[str, np.ndarray]:
+        nr, Np = self.n_state_rows, self.Np
+        out: dict[str, np.ndarray] = {}
+        if self.linear:
+            off = self._Kz @ z
+            if self.n_dbar:
+                d = self._dpred.reshape(Np, self.n_dbar) if self.preview_model else np.tile(dbar, (Np, 1))
+                off += (d @ self._Kd.T).reshape(-1)
+        else:
+            W3, free = self._prediction(S, z)
+            rows = np.matmul(self._a, W3).reshape(nr, self.NU)  # row (i, c): a_c' W_i
+            scale = np.max(np.abs(rows * self.Dv[None, :]), axis=1)
+            scale[scale <= 0] = 1.0
+            self._row_scale[:nr] = 1.0 / scale
+            if self.options.soft_constraints:
+                self.qp.set_penalty(*self._soft_weights())  # type: ignore[union-attr]
+            self._A[:nr] = rows * self.Dv[None, :] * self._row_scale[:nr, None]
+            e = free + self._offsets(S, Dr, x, dbar, z, for_cost=False)
+            off = (e @ self._a.T).reshape(-1)
+            out["A"] = self._A
+        rs = self._row_scale[:nr]
+        self._l[:nr] = (self._lo_rows - off) * rs
+        self._u[:nr] = (self._hi_rows - off) * rs
+        out["l"], out["u"] = self._l, self._u
+        return out
+
+    def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
+                    z: np.ndarray, V: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Actuator limits linearized along V, by default the shifted previous plan (package docstring)."""
+        Np, nx, nu, NU = self.Np, self.nx, self.nu, self.NU
+        if V is not None:
+            Vp = V
+        else:
+            Vp = np.concatenate([self._plan[nu:], self._plan[-nu:]]) if self._have_plan else np.zeros(NU)
+        self._Vlin = Vp.copy()
+        if self.linear:
+            W3, free = self._W.reshape(Np, nx, NU), np.matmul(self._Phi3, z) @ S.T
+        else:
+            W3, free = self._prediction(S, z)
+        c = self._offsets(S, Dr, x, dbar, z, for_cost=False)
+        Xp = free + W3 @ Vp + c  # x(k+1..k+Np)
+        al = self._alpha
+        X = np.vstack([x, Xp[:-1]])  # x(k..k+Np-1)
+        al.arg["X"][:] = X.T
+        al.arg["V"][:] = Vp.reshape(Np, nu).T
+        if self.n_dbar:
+            if self.preview_model:
+                D = np.vstack([dbar, self._dpred.reshape(Np, self.n_dbar)[:-1]])
+            else:
+                D = np.tile(dbar, (Np, 1))
+            al.arg["D"][:] = D.T
+        al()
+        U = al.res["U"].reshape(nu, Np, order="F").T  # (Np, nu)
+        Jx = al.res["Jx"].reshape(nu, Np, nx, order="F")  # horzcat of (nu, nx) blocks
+        Jv = al.res["Jv"].reshape(nu, Np, nu, order="F")
+        nK = self.n_force_rows
+        rows = np.zeros((self._nK, nu, NU))  # only the stages with limit rows (input_limit_stages)
+        for i in range(self._nK):
+            if i > 0:
+                rows[i] += Jx[:, i, :] @ W3[i - 1]
+            rows[i][:, i * nu : (i + 1) * nu] += Jv[:, i, :]
+        rows = rows.reshape(nK, NU)
+        base = U.reshape(-1)[:nK] - rows @ Vp
+        lo = np.tile(self.u_min, self._nK) - base
+        hi = np.tile(self.u_max, self._nK) - base
+        r0 = self.n_state_rows
+        As = rows * self.Dv[None, :]
+        if self._force_scale is not None:  # fixed: the soft stages' penalty stays constant
+            scale = self._force_scale
+        else:
+            scale = np.max(np.abs(As), axis=1)
+            scale[scale <= 0] = 1.0
+        self._A[r0:] = As / scale[:, None]
+        self._l[r0:] = lo / scale
+        self._u[r0:] = hi / scale
+        return {"A": self._A, "l": self._l, "u": self._u}
+
+    def _relinearize(self, res: QPResult, rows: dict[str, np.ndarray], S: np.ndarray, Dr: np.ndarray,
+                     x: np.ndarray, dbar: np.ndarray, z: np.ndarray) -> QPResult:
+        """Re-linearize the input limits along the new plan and re-solve while the plan moves."""
+        o = self.options
+        for _ in range(o.relinearize_iter - 1):
+            if not res.ok:
+                break
+            V = self.Dv * res.x
+            ref = float(np.max(np.abs(V))) + 1e-12
+            if float(np.max(np.abs(V - self._Vlin))) <= o.relinearize_tol * ref:
+                break
+            rows.update(self._force_rows(S, Dr, x, dbar, z, V))
+            res = self._solve_qp(rows)
+        return res
+
+    def _soft_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Slack penalty of the soft rows in the scaled QP's units (QP cost = J / (2 c))."""
+        l1, l2 = self.options.soft_penalty
+        rs = self._row_scale[self._soft_mask] * self._soft_width  # scaled row units per unit excess / width
+        c = self.cost_scale
+        return l1 / (2.0 * c * rs), l2 / (c * rs**2)
+
+    def _violated_rows(self, res: QPResult) -> str:
+        """The names of the rows the returned point violates (for the fallback event)."""
+        if not self._row_names or not np.all(np.isfinite(res.x)):
+            return ""
+        r = self._A @ res.x
+        tol = 1e-6 * (1.0 + np.abs(r))
+        bad = np.flatnonzero(((self._l - r > tol) | (r - self._u > tol)) & ~self._soft_mask)  # soft rows: slack
+        if not bad.size:
+            return ""
+        names = [self._row_names[i] for i in bad[:8]]
+        return f"; violated rows {', '.join(names)}" + (f" and {bad.size - 8} more" if bad.size > 8 else "")
