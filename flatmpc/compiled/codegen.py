@@ -28,15 +28,19 @@ The C source is ``casadi.CodeGenerator`` output (``casadi_real`` = double, ``cas
 long) plus a small binding layer (below). The shared object is cached as
 ``<cache>/compiled/fn_<sha256>.so``, the hash taken over the source, the compiler command and its
 ``--version`` text, and the flags, so a different model, horizon, step or option gives a
-different file and a second construction only loads. ``<cache>`` is ``$FLATMPC_CACHE_DIR``, else
-``$XDG_CACHE_HOME/flatmpc``, else ``~/.cache/flatmpc``. Builds run in a
-``build_<pid>_*`` folder and are ``os.replace``-d into place, then a manifest (size and sha256)
-is written; a cached file is loaded only when it matches its manifest, else it is rebuilt (a
-truncated ``.so`` would otherwise die with SIGBUS inside ``dlopen``), so concurrent processes and
-damaged caches are safe. The compiler runs with a timeout in its own process group, which dies
-with the Python process (:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set
-(split like a shell word list, used as given, never silently replaced), else the first of ``cc``,
-``gcc``, ``clang`` on ``PATH``; flags :data:`CFLAGS`.
+different file and a second construction only loads. A source over the size cap
+(``$FLATMPC_MAX_C_MB``, default 64 MB; :mod:`flatmpc.compiled.size_cap`) is not compiled (nor,
+when an SX Function's instruction count already proves it, generated): the build fails with a
+message naming the Function, its size, the cap and the fix, whether or not a cached build exists.
+``<cache>`` is ``$FLATMPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/flatmpc``, else
+``~/.cache/flatmpc``. Builds run in a ``build_<pid>_*`` folder and are ``os.replace``-d into
+place, then a manifest (size and sha256) is written; a cached file is loaded only when it matches
+its manifest, else it is rebuilt (a truncated ``.so`` would otherwise die with SIGBUS inside
+``dlopen``), so concurrent processes and damaged caches are safe. The compiler runs with a
+timeout in its own process group, which dies with the Python process
+(:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set (split like a shell word list,
+used as given, never silently replaced), else the first of ``cc``, ``gcc``, ``clang`` on
+``PATH``; flags :data:`CFLAGS`.
 
 Per-call cost
 -------------
@@ -69,6 +73,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.cache import CacheEntry, CompilerTimeoutError, new_build_dir, run_compiler, sweep_stale_builds
+from flatmpc.compiled.size_cap import CodeSizeError, check_estimate, check_source, max_c_bytes
 from flatmpc.errors import ConfigurationError, DimensionError, SolverError
 
 __all__ = [
@@ -224,7 +229,7 @@ def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]
         try:
             code, output = run_compiler(cmd, tmp)
         except CompilerTimeoutError as e:
-            raise _BuildError(str(e)) from e
+            raise _BuildError(str(e), fix="") from e
         except (OSError, subprocess.SubprocessError) as e:
             raise _BuildError(f"running {shlex.join(cmd)} failed: {e}") from e
         if code != 0 or not tmp_so.is_file():
@@ -236,8 +241,18 @@ def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]
     return entry.so, False
 
 
+_COMPILER_FIX = (
+    "Expected a working C compiler; install gcc (or clang), set CC to a compiler, set "
+    "FLATMPC_CACHE_DIR to a writable directory if the cache is the problem, or use mode='buffer'."
+)
+
+
 class _BuildError(Exception):
-    pass
+    """The compiled path is unavailable; ``fix`` is what the user can do about it."""
+
+    def __init__(self, message: str, fix: str = _COMPILER_FIX) -> None:
+        super().__init__(message)
+        self.fix = fix
 
 
 # ---------------------------------------------------------------------------------------------
@@ -324,8 +339,13 @@ def bind_compiled_reason(
         compiler, identity = find_compiler()
         if compiler is None:
             raise _BuildError(identity)
+        cap = max_c_bytes()
         try:
+            check_estimate(f, cap)
             source = generate_source(f)
+            check_source(f, source, cap)
+        except CodeSizeError as e:
+            raise _BuildError(str(e), fix="") from e
         except RuntimeError as e:
             raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
         try:
@@ -346,11 +366,7 @@ def bind_compiled_reason(
     except _BuildError as e:
         reason = f"compiled mode unavailable for {f.name()}: {e}"
         if required:
-            raise ConfigurationError(
-                f"{reason}. Expected a working C compiler; install gcc (or clang), set CC to "
-                "a compiler, set FLATMPC_CACHE_DIR to a writable directory if the cache is the "
-                "problem, or use mode='buffer'."
-            ) from e
+            raise ConfigurationError(f"{reason}. {e.fix}".rstrip()) from e
         return None, reason
     if cached:
         stats["loaded"] += 1

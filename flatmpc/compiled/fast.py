@@ -21,8 +21,9 @@ No CasADi objects are created per call. Modes:
     The Function generated to C, compiled once with the system's C compiler, cached on disk
     per Function and called through ctypes with the same buffers (see :mod:`flatmpc.compiled.codegen`).
 ``"auto"``
-    ``"compiled"`` when a C compiler is available and the build succeeds, else ``"buffer"``
-    (the reason is kept in ``ff.fallback_reason``). The environment variable
+    ``"compiled"`` when a C compiler is available and the build succeeds (its generated C
+    within the size cap ``FLATMPC_MAX_C_MB``, :mod:`flatmpc.compiled.size_cap`), else
+    ``"buffer"`` (the reason is kept in ``ff.fallback_reason``). The environment variable
     ``FLATMPC_FAST_MODE`` (``auto``, ``buffer`` or ``compiled``) overrides ``"auto"`` only; an
     explicit ``mode`` argument always wins. ``FLATMPC_FAST_MODE=compiled`` makes a failed build an
     error, ``FLATMPC_FAST_MODE=buffer`` never invokes the compiler.
