@@ -15,6 +15,27 @@ Call contract
 * :class:`InputGuard` clips an applied u to the input limits (logging a ``"clip"`` event when it
   acts) and checks the decoupling matrix's conditioning before the input map is trusted
   (``"singular"`` events, or :class:`~flatmpc.errors.SingularityError` outside a closed loop).
+
+The decoupling check on the hot path
+------------------------------------
+``B = dv/du`` (nu x nu) is *singular* at (x, u, dbar) iff its measure (``|B|`` for one input, the
+smallest singular value otherwise) is not ``> singular_tol * decoupling_box_max`` or is not
+finite. :meth:`InputGuard.singular` decides this with one call of a generated CasADi Function
+through :class:`~flatmpc.compiled.fast.FastFunction` (compiled C or CasADi's buffer mode,
+``fast_mode``), whose input buffers are written in place (no per-call arrays), and a screening
+quantity computed in the same call:
+
+* nu = 1: ``|B|``, which *is* the measure (no numpy at all);
+* 2 <= nu <= ``SCREEN_MAX_NU`` (4): the lower bound ``sigma_min >= |det B| / ||B||_F^(nu-1)``
+  (``|det B| = prod sigma_i <= sigma_min sigma_max^(nu-1)`` and ``sigma_max <= ||B||_F``), with
+  B itself as a second output. A bound above the tolerance proves the point regular (no SVD);
+  otherwise (rare: near the singular set, or where the bound is loose) B's smallest singular
+  value is computed exactly with ``numpy.linalg.svd`` from the same call's output;
+* nu > ``SCREEN_MAX_NU``: no screening (a symbolic determinant grows as nu!); B comes from the
+  FastFunction and numpy's SVD decides every call.
+
+The decision is the exact one (the bound only skips SVDs whose answer it already knows), and
+:meth:`InputGuard.measure` always returns the exact value.
 """
 
 from __future__ import annotations
@@ -24,6 +45,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from flatmpc.compiled.fast import FastFunction, FastMode
 from flatmpc.controllers.base import ControllerEvent
 from flatmpc.errors import ConfigurationError, SingularityError
 from flatmpc.flatness.maps import FlatnessMaps
@@ -31,10 +53,43 @@ from flatmpc.qp import QPProblem, QPResult, QPSettings, make_qp_solver
 from flatmpc.scenario import Limits
 from flatmpc.system import FlatSystem
 
-__all__ = ["CLIP_REL_TOL", "InputGuard", "SoftRowsQP", "soft_state_rows"]
+__all__ = ["CLIP_REL_TOL", "SCREEN_MAX_NU", "InputGuard", "SoftRowsQP", "decoupling_screen", "soft_state_rows"]
 
 CLIP_REL_TOL = 1e-9
 """Overshoot of an input limit, relative to the limit span, that :meth:`InputGuard.clip` treats as rounding."""
+
+_INF = float("inf")
+
+SCREEN_MAX_NU = 4
+"""Largest number of inputs for which the decoupling check screens with ``|det B| / ||B||_F^(nu-1)``."""
+
+
+def decoupling_screen(decoupling: ca.Function) -> ca.Function:
+    """The decoupling check's Function (module docstring, "The decoupling check on the hot path").
+
+    Parameters
+    ----------
+    decoupling : casadi.Function
+        ``decoupling(x, u, dbar, p) -> Bdec`` (nu x nu), as in :class:`~flatmpc.flatness.maps.FlatnessMaps`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, u, dbar, p) -> screen`` for nu = 1 (``|B|``); ``-> (screen, B)`` for
+        ``2 <= nu <= SCREEN_MAX_NU`` (``screen = |det B| / ||B||_F^(nu-1)``, a lower bound of
+        sigma_min, same unit as B); ``-> B`` for larger nu.
+    """
+    sym = ca.SX.sym if decoupling.is_a("SXFunction") else ca.MX.sym
+    ins = [sym(decoupling.name_in(i), *decoupling.size_in(i)) for i in range(decoupling.n_in())]
+    B = decoupling.call(ins)[0]
+    nu = int(B.size1())
+    name = f"{decoupling.name()}_screen"
+    if nu == 1:
+        return ca.Function(name, ins, [ca.fabs(B)], decoupling.name_in(), ["screen"])
+    if nu > SCREEN_MAX_NU:
+        return ca.Function(name, ins, [B], decoupling.name_in(), ["B"])
+    screen = ca.fabs(ca.det(B)) / ca.norm_fro(B) ** (nu - 1)
+    return ca.Function(name, ins, [screen, B], decoupling.name_in(), ["screen", "B"])
 
 
 def soft_state_rows(system: FlatSystem, limits: Limits) -> list[tuple[str, np.ndarray, float, float, float]]:
@@ -215,11 +270,14 @@ class InputGuard:
         How far [unit(u)] a solver itself may end outside a limit it holds (IPOPT relaxes every
         bound by ``bound_relax_factor`` times max(1, |scaled bound|)); overshoots within it are not
         clips either.
+    fast_mode : {"auto", "buffer", "compiled"}
+        How the decoupling check is evaluated (:class:`~flatmpc.compiled.fast.FastFunction`);
+        the parameters ``p`` are written into its buffer once, here.
     """
 
     def __init__(self, system: FlatSystem, maps: FlatnessMaps | None, u_lo: np.ndarray | None,
                  u_hi: np.ndarray | None, name: str, p: np.ndarray | None = None,
-                 solver_slack: float | np.ndarray = 0.0) -> None:
+                 solver_slack: float | np.ndarray = 0.0, *, fast_mode: FastMode = "auto") -> None:
         self.name = name
         self.u_lo = None if u_lo is None else np.asarray(u_lo, dtype=float).reshape(system.nu)
         self.u_hi = None if u_hi is None else np.asarray(u_hi, dtype=float).reshape(system.nu)
@@ -236,9 +294,38 @@ class InputGuard:
         self.n_clipped = 0
         self.n_singular = 0
         self._check = None
+        self._fast: FastFunction | None = None
         if maps is not None and maps.decoupling is not None and maps.verification.decoupling_varies:
             self._check = maps.decoupling
             self._tol = maps.verification.singular_tol * maps.verification.decoupling_box_max
+            self._fast = ff = FastFunction(decoupling_screen(maps.decoupling), fast_mode)
+            ff.arg["p"][:] = self.p
+            self._ax, self._au, self._ad = ff.arg["x"], ff.arg["u"], ff.arg["dbar"]
+            self._nb = self._ad.size
+            self._screen = ff.res.get("screen")
+            self._B = ff.res.get("B")
+            self._nu1 = self._B is None  # one input: the screen is |B|, the measure itself
+            self._screened = self._screen is not None
+
+    @property
+    def fast_mode(self) -> str | None:
+        """The decoupling check's evaluation path ("compiled" or "buffer"; None: no check)."""
+        return None if self._fast is None else self._fast.mode
+
+    def _eval(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> None:
+        """Evaluate the check's Function at (x, u, dbar) into its output buffers."""
+        self._ax[:] = x
+        self._au[:] = u
+        if self._nb:
+            self._ad[:] = dbar[: self._nb]
+        self._fast()  # type: ignore[misc]
+
+    def _exact(self) -> float:
+        """The exact measure from the last evaluation's output buffers."""
+        if self._nu1:
+            return float(self._screen[0])  # type: ignore[index]
+        B = self._B
+        return float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else 0.0  # type: ignore[arg-type]
 
     def reset(self) -> None:
         """Zero the counters."""
@@ -286,18 +373,39 @@ class InputGuard:
         """
         if self._check is None:
             return float("inf")
-        nb = self.maps.n_dbar  # type: ignore[union-attr]
-        B = np.asarray(self._check(x, u, dbar[:nb], self.p), dtype=float)
-        if B.size == 1:
-            return float(abs(B.reshape(-1)[0]))
-        return float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else 0.0
+        self._eval(x, u, dbar)
+        return self._exact()
+
+    def screen(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> float:
+        """The screening lower bound of :meth:`measure` (module docstring; inf without a check).
+
+        ``|B|`` for one input (equal to the measure), ``|det B| / ||B||_F^(nu-1)`` for
+        2 <= nu <= ``SCREEN_MAX_NU``, and the exact measure for larger nu (no screening).
+        """
+        if self._check is None:
+            return float("inf")
+        self._eval(x, u, dbar)
+        return float(self._screen[0]) if self._screened else self._exact()  # type: ignore[index]
 
     def singular(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> bool:
-        """True when the decoupling matrix is within the derivation's singular tolerance (or not finite)."""
+        """True when the decoupling matrix is within the derivation's singular tolerance (or not finite).
+
+        One FastFunction call; the SVD runs only when the screening bound does not prove the point
+        regular (module docstring).
+        """
         if self._check is None:
             return False
-        val = self.measure(x, u, dbar)
-        return not val > self._tol
+        self._ax[:] = x
+        self._au[:] = u
+        if self._nb:
+            self._ad[:] = dbar[: self._nb]
+        self._fast()  # type: ignore[misc]
+        if self._screened:
+            if self._tol < self._screen[0] < _INF:  # type: ignore[index]
+                return False
+            if self._nu1:  # the screen is the measure: at or below the tolerance, or not finite
+                return True
+        return not self._exact() > self._tol
 
     def require_regular(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> None:
         """Raise SingularityError when (x, u, dbar) is near the singular set (outside a closed loop)."""
