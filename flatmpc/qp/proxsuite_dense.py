@@ -62,6 +62,9 @@ from flatmpc.errors import ConfigurationError, SolverUnavailableError
 from flatmpc.qp.base import QPSolver
 from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
+_MAX_ITER_IN = 10
+"""ProxSuite's inner iterations per outer one (its default 1500; see ``_init_workspace``)."""
+
 __all__ = ["ProxsuiteDenseSolver"]
 
 
@@ -109,6 +112,12 @@ class ProxsuiteDenseSolver(QPSolver):
         qp.settings.eps_abs = s.eps_abs
         qp.settings.eps_rel = s.eps_rel
         qp.settings.max_iter = int(s.max_iter)
+        # ProxSuite tests max_iter (outer BCL iterations) and counts the inner semi-smooth Newton ones,
+        # up to max_iter_in = 1500 per outer one: an infeasible softened QP (20 stages of input rows)
+        # ran 1e5 iterations, 5 s, under max_iter = 100; with max_iter_in = max_iter still 1e4 (0.5 s).
+        # Capped at 10 the same step stops at ~1e3, within 10 feasible steps, and every recorded
+        # box-active QP at Np = 5, 20, 100 still passes the KKT check (benchmarks/bench_qp_box.py).
+        qp.settings.max_iter_in = min(int(qp.settings.max_iter_in), _MAX_ITER_IN)
         qp.settings.verbose = False
         qp.settings.compute_timings = False
         qp.settings.check_duality_gap = True

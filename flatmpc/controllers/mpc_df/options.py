@@ -187,6 +187,19 @@ class MPCDFOptions:
         What to track (:mod:`flatmpc.references`: a ``Setpoint`` or a ``FlatTrajectory``), read
         over the whole horizon every step (package docstring, "References"); None (default)
         regulates the flat outputs to the origin.
+    soft_constraints : sequence of StateConstraint
+        Like ``state_constraints`` but soft: one slack per row and stage with the exact penalty
+        ``soft_penalty`` = (l1, l2) on the excess relative to the limit's width [cost units].
+    relinearize_iter, relinearize_tol : int, float
+        Input-limit rows: at most ``relinearize_iter`` solves per step, re-linearizing along the
+        new plan while it moves by more than ``relinearize_tol`` (relative, max-norm).
+    input_limit_stages : int or None
+        Stages i = 0 .. n-1 whose input limits ``u_min <= u_i <= u_max`` are QP rows; None
+        (default): every stage of the horizon, the same constraint set as NMPC's.
+    input_hard_stages : int
+        Of those, the first ones are hard (default 1: the applied stage); the later ones are soft
+        with the exact penalty (in units of the limit's width), so a v box or a bad linearization
+        cannot make the QP infeasible.
     """
 
     Ts: float
@@ -219,12 +232,19 @@ class MPCDFOptions:
     relinearize_iter: int = 4
     relinearize_tol: float = 1e-3
     input_hard_stages: int = 1
-    input_limit_stages: int = 1
+    input_limit_stages: int | None = None
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
         for k in _INT_OPTIONS + _FLOAT_OPTIONS:  # type and finiteness first: NaN/inf/str never reach int()
+            if k == "input_limit_stages" and self.input_limit_stages is None:
+                continue
             _check_number(k, getattr(self, k), integer=k in _INT_OPTIONS)
+        for k in ("input_hard_stages", "input_limit_stages"):
+            val = getattr(self, k)
+            if val is not None and val < 1:
+                alt = " or None (every stage)" if k == "input_limit_stages" else ""
+                raise ConfigurationError(f"MPCDFOptions.{k} must be an integer >= 1{alt}, received {val!r}.")
         soft = tuple(self.soft_constraints)
         for c in soft:
             if not isinstance(c, StateConstraint):

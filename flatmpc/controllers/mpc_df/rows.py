@@ -45,7 +45,8 @@ class RowsMixin:
         self.force_limits = o.u_min is not None
         self.u_min = _per_input(o.u_min, nu, "u_min") if self.force_limits else None
         self.u_max = _per_input(o.u_max, nu, "u_max") if self.force_limits else None
-        self._nK = min(o.input_limit_stages, o.Np)  # stages whose input limits are rows
+        # stages whose input limits are rows
+        self._nK = o.Np if o.input_limit_stages is None else min(o.input_limit_stages, o.Np)
         self.n_force_rows = self._nK * nu if self.force_limits else 0
         m = self.n_state_rows + self.n_force_rows
         self._A = np.zeros((m, NU))
@@ -169,14 +170,15 @@ class RowsMixin:
             al.arg["D"][:] = D.T
         al()
         U = al.res["U"].reshape(nu, Np, order="F").T  # (Np, nu)
-        Jx = al.res["Jx"].reshape(nu, Np, nx, order="F")  # horzcat of (nu, nx) blocks
-        Jv = al.res["Jv"].reshape(nu, Np, nu, order="F")
+        # horzcat over the stages of (nu, nx) and (nu, nu) blocks: stage i is [:, :, i]
+        Jx = al.res["Jx"].reshape(nu, nx, Np, order="F")
+        Jv = al.res["Jv"].reshape(nu, nu, Np, order="F")
         nK = self.n_force_rows
         rows = np.zeros((self._nK, nu, NU))  # only the stages with limit rows (input_limit_stages)
         for i in range(self._nK):
             if i > 0:
-                rows[i] += Jx[:, i, :] @ W3[i - 1]
-            rows[i][:, i * nu : (i + 1) * nu] += Jv[:, i, :]
+                rows[i] += Jx[:, :, i] @ W3[i - 1]
+            rows[i][:, i * nu : (i + 1) * nu] += Jv[:, :, i]
         rows = rows.reshape(nK, NU)
         base = U.reshape(-1)[:nK] - rows @ Vp
         lo = np.tile(self.u_min, self._nK) - base
