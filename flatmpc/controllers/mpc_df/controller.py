@@ -31,6 +31,7 @@ from flatmpc.controllers.mpc_df.condensing import (
 from flatmpc.controllers.mpc_df.hot_path import HotPathMixin
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
+from flatmpc.controllers.mpc_df.nonlinear_compiled import CompiledNonlinearMixin
 from flatmpc.controllers.mpc_df.options import MPCDFOptions, _per_input, _weight_matrix
 from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
@@ -44,7 +45,8 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(HotPathMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin, ApplyMixin, InspectionMixin):
+class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin, ApplyMixin,
+                     InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -248,6 +250,7 @@ class MPCDFController(HotPathMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin
             self.linear and o.unconstrained_fast_path and o.scaling and self._A.shape[0] == 0
         )
         self._setup_reference()
+        self._build_nonlinear_terms()
         self.reset()
 
     def _dare_terminal(self) -> np.ndarray:

@@ -55,6 +55,8 @@ class NonlinearMapMixin:
 
     def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
+        if self._nl_ff is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
+            return self._step_nl_compiled(t, x, dbar, preview)
         t0 = time.perf_counter()
         if self._slice_dbar:
             dbar = dbar[: self.n_dbar]
