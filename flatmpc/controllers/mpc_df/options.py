@@ -109,6 +109,18 @@ _INT_OPTIONS = ("Np", "max_iter", "relinearize_iter", "input_hard_stages", "inpu
 _FLOAT_OPTIONS = ("Ts", "eps_abs", "eps_rel", "hessian_update_tol", "relinearize_tol")
 
 
+def _constraints(field: str, seq: Sequence[Any]) -> tuple[StateConstraint, ...]:
+    """``seq`` as a tuple of StateConstraint, or ConfigurationError naming the field and the entry's type."""
+    out = tuple(seq)
+    for c in out:
+        if not isinstance(c, StateConstraint):
+            raise ConfigurationError(
+                f"MPCDFOptions.{field}: expected StateConstraint entries, received {type(c).__name__}. "
+                "Wrap each as StateConstraint({'zs': 1, 'zu': -1}, lo, hi)."
+            )
+    return out
+
+
 def _check_number(name: str, val: Any, *, integer: bool) -> None:
     """ConfigurationError unless ``val`` is a finite real number (an integer value when ``integer``)."""
     ok = (not isinstance(val, (bool, np.bool_)) and isinstance(val, (int, float, np.integer, np.floating))
@@ -245,13 +257,8 @@ class MPCDFOptions:
             if val is not None and val < 1:
                 alt = " or None (every stage)" if k == "input_limit_stages" else ""
                 raise ConfigurationError(f"MPCDFOptions.{k} must be an integer >= 1{alt}, received {val!r}.")
-        soft = tuple(self.soft_constraints)
-        for c in soft:
-            if not isinstance(c, StateConstraint):
-                raise ConfigurationError(
-                    f"MPCDFOptions.soft_constraints: expected StateConstraint entries, received {type(c).__name__}."
-                )
-        object.__setattr__(self, "soft_constraints", soft)
+        for k in ("soft_constraints", "state_constraints"):
+            object.__setattr__(self, k, _constraints(k, getattr(self, k)))
         l1, l2 = (float(v) for v in self.soft_penalty)
         if not (np.isfinite(l1) and np.isfinite(l2) and l1 > 0 and l2 > 0):
             raise ConfigurationError(f"MPCDFOptions.soft_penalty: need finite l1, l2 > 0, received {(l1, l2)}.")
@@ -295,14 +302,6 @@ class MPCDFOptions:
             raise ConfigurationError("MPCDFOptions: give both u_min and u_max (use -inf/inf for a one-sided limit).")
         if umin is not None and np.any(np.asarray(umin) >= np.asarray(umax)):
             raise ConfigurationError(f"MPCDFOptions: need u_min < u_max, received {umin} and {umax}.")
-        sc = tuple(self.state_constraints)
-        for c in sc:
-            if not isinstance(c, StateConstraint):
-                raise ConfigurationError(
-                    f"MPCDFOptions.state_constraints: expected StateConstraint entries, received {type(c).__name__}. "
-                    "Wrap each as StateConstraint({'zs': 1, 'zu': -1}, lo, hi)."
-                )
-        object.__setattr__(self, "state_constraints", sc)
         if not (np.isfinite(self.hessian_update_tol) and self.hessian_update_tol >= 0):
             raise ConfigurationError(
                 f"MPCDFOptions.hessian_update_tol must be finite and >= 0, received {self.hessian_update_tol}."
