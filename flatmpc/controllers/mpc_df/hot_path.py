@@ -3,7 +3,8 @@
 Call contract
 -------------
 Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_build_step_function()``
-(constructor, linear state maps only) generates the per-step FastFunction from (x, dbar,
+(constructor, linear state maps only; MX symbols beyond a small size, :func:`step_symbols`, so
+that the generated C does not grow with Np) generates the per-step FastFunction from (x, dbar,
 preview, v_qp) and the constant matrices (passed as inputs, set once) to z, gs, the
 unconstrained plan, its largest scaled bound violation, ``chk`` and, for an explicit input map,
 u; it binds the argument and result buffers as attributes. ``step(t, x, dbar, preview)``
@@ -24,9 +25,63 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import DimensionError
 
-__all__ = ["HotPathMixin"]
+__all__ = ["SX_MAX_PRODUCT_TERMS", "HotPathMixin", "product_terms", "step_symbols"]
 
 _ns = time.perf_counter_ns
+
+
+SX_MAX_PRODUCT_TERMS = 200
+"""Largest :func:`product_terms` built with SX symbols; larger step functions use MX (see
+:func:`step_symbols`, where the value is measured)."""
+
+
+def product_terms(NU: int, nx: int, n_pv: int, Np: int) -> int:
+    """Scalar multiply-adds of the step function's matrix products with SX symbols.
+
+    M x (nx^2), Fs z (NU nx), K gs (NU^2) and, with the preview model (``n_pv`` = n_dbar, else
+    0), Gs preview + Gds dbar (NU (Np + 1) n_pv); N dbar (nx n_dbar, independent of Np) is left
+    out. This is what makes an SX source grow with Np (NU = Np nu).
+    """
+    return nx * nx + NU * nx + NU * NU + NU * (Np + 1) * n_pv
+
+
+def step_symbols(NU: int, nx: int, n_pv: int, Np: int) -> str:
+    """``"SX"`` when ``product_terms(...) <= SX_MAX_PRODUCT_TERMS``, else ``"MX"``.
+
+    Why (measured 2026-12-15, compiled step function of the quarter car, nx = 4, nu = 1,
+    n_dbar = 3, min of 7 x 20000 calls, machine shared, load average 1.9-2.4 on 2 vCPUs, so the
+    call times scatter by about +-0.3 us between runs):
+
+    ============================  ======  ===========================  ==================
+    case (product terms)          NU      call SX / MX [us]            C source SX / MX [MB]
+    ============================  ======  ===========================  ==================
+    default, Np 3 (37)            3       0.26 / 0.88                  0.013 / 0.013
+    default, Np 5 (61)            5       0.48-0.70 / 0.51-1.18        0.015 / 0.013
+    default, Np 10 (156)          10      0.79-1.02 / 0.67-1.27        0.023 / 0.013
+    default, Np 20 (496)          20      1.38 / 1.16                  0.048 / 0.013
+    highway_bump, Np 5 (151)      5       0.36-0.76 / 0.64-0.71        0.022 / 0.013
+    highway_bump, Np 10 (486)     10      0.72 / 1.06                  0.047 / 0.014
+    highway_bump, Np 20 (1756)    20      2.26 / 2.93                  0.136 / 0.014
+    ============================  ======  ===========================  ==================
+
+    The MX source is ~0.013 MB at any Np (0.0128 MB at Np 20 and at Np 400 on the default
+    scenario); the SX source grows with the product terms (about Np^2: 3.1 MB at Np 200, 12.4 MB
+    with preview). SX is at most ~0.7 us per call faster, and only on the small cases; the rule
+    keeps it where its source stays within 2x of the MX one (<= 200 terms, <= 0.023 MB) and the
+    difference is within the scatter or in SX's favour, and uses MX from there on so that the
+    build cost does not grow with Np. Both give the same results (the buffer-mode closed loops
+    of tests/test_mpc_df_build_size.py agree to 1e-10 relative).
+    """
+    return "SX" if product_terms(NU, nx, n_pv, Np) <= SX_MAX_PRODUCT_TERMS else "MX"
+
+
+def _sx_callable(f: ca.Function, nx: int, nu: int, nb: int, n_p: int) -> bool:
+    """Whether the input map ``f(x, v, dbar, p)`` takes SX symbols (not a rootfinder)."""
+    try:
+        f(ca.SX.sym("x", nx), ca.SX.sym("v", nu), ca.SX.sym("d", nb), ca.SX.sym("p", n_p))
+    except (RuntimeError, NotImplementedError, TypeError):
+        return False
+    return True
 
 
 class HotPathMixin:
@@ -42,12 +97,18 @@ class HotPathMixin:
         scaled bound violation of that plan (<= 0: inside the box), chk = sum(gs) + sum(z) (non-finite
         when any of them is), and, for an explicit input map, u = input_map(x, V_0, dbar) and
         u_qp = input_map(x, v_qp, dbar).
+
+        Symbols: see :func:`step_symbols`. With MX the products with the constant matrices are
+        ``casadi_mtimes`` loops in the generated C, whose size does not depend on Np; with SX
+        every product expands into its scalar operations (NU^2 for K gs alone).
         """
         s, o = self.system, self.options
         nx, nu, nb, Np, NU = self.nx, self.nu, self.n_dbar, self.Np, self.NU
         pv_model = self.preview_model and nb > 0
-        sx = ca.SX.sym
-        ins: dict[str, ca.SX] = {"x": sx("x", nx)}
+        kind = step_symbols(NU, nx, nb if pv_model else 0, Np)
+        T = ca.SX if kind == "SX" else ca.MX
+        sx = T.sym
+        ins: dict[str, ca.SX | ca.MX] = {"x": sx("x", nx)}
         if nb:
             ins["dbar"] = sx("dbar", nb)
         if pv_model:
@@ -60,7 +121,7 @@ class HotPathMixin:
             ins.update({"Gs": sx("Gs", NU, Np * nb), "Gds": sx("Gds", NU, nb)})
         ins.update({"K": sx("K", NU, NU), "Dv": sx("Dv", NU), "lbs": sx("lbs", NU), "ubs": sx("ubs", NU)})
         x = ins["x"]
-        d = ins.get("dbar", ca.SX(0, 1))
+        d = ins.get("dbar", T(0, 1))
         z = ca.mtimes(ins["M"], x) + ins["z0"]
         if nb:
             z += ca.mtimes(ins["N"], d)
@@ -69,19 +130,20 @@ class HotPathMixin:
             gs += ca.mtimes(ins["Gs"], ins["preview"]) + ca.mtimes(ins["Gds"], d)
         Vs = ca.mtimes(ins["K"], gs)
         V = ins["Dv"] * Vs
-        outs: dict[str, ca.SX] = {
+        outs: dict[str, ca.SX | ca.MX] = {
             "z": z,
             "gs": gs,
             "V": V,
             "viol": ca.mmax(ca.vertcat(Vs - ins["ubs"], ins["lbs"] - Vs)),
             "chk": ca.sum1(gs) + ca.sum1(z),
         }
-        try:
+        # Fused only for an input map that can be generated to C (SX-callable): an MX call would
+        # accept a rootfinder map too, but CasADi's Newton rootfinder has no C code generation,
+        # so the whole step function would lose its compiled build.
+        self._fused = _sx_callable(self.maps.input_map, nx, nu, nb, s.n_p)
+        if self._fused:
             outs["u"] = self.maps.input_map(x, V[:nu], d, ins["p"])
             outs["u_qp"] = self.maps.input_map(x, ins["v_qp"], d, ins["p"])
-            self._fused = True
-        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
-            self._fused = False
         tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
         f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
         ff = FastFunction(f, mode=o.fast_mode)
