@@ -121,3 +121,29 @@ def test_planned_inputs_respect_the_limits_on_every_stage(setup) -> None:
     assert np.any(np.isclose(U, ctrl.u_min, atol=1e-3 * span) | np.isclose(U, ctrl.u_max, atol=1e-3 * span)), \
         f"the limits should bind on this step: {U}"
     np.testing.assert_allclose(u, U[0], atol=1e-6 * span.max())
+
+
+def test_affine_input_maps_skip_the_relinearization():
+    """u affine in (x, v): the rows are exact along any plan, so each step solves once; else it re-solves."""
+    from flatmpc.controllers.mpc_df import MPCDFController, MPCDFOptions
+    from flatmpc.simulation import simulate
+
+    p, w, f = ca.SX.sym("p"), ca.SX.sym("w"), ca.SX.sym("f")
+    lin = FlatSystem(name="damped_mass", states=[Signal(p, "m", range=(-2, 2)), Signal(w, "m/s", range=(-3, 3))],
+                     inputs=[Signal(f, "N", range=(-5, 5))], parameters=[Parameter(ca.SX.sym("c"), 0.4, "N s/m")],
+                     dynamics=[w, f - 0.4 * w - 2.0 * p], flat_output=[p], output_names=["y"])
+    opts = {"Ts": 0.02, "Np": 10, "Q": {"p": 50.0, "w": 1.0}, "R": 1e-3, "u_min": -1.0, "u_max": 1.0}
+    ctrl = MPCDFController(lin, derive_flatness(lin), MPCDFOptions(**opts))
+    assert ctrl._rows_exact
+    res = simulate(lin, ctrl, None, 0.6, 0.02, x0={"p": 0.8})
+    assert np.min(res.u) == pytest.approx(-1.0)  # the limit binds
+    assert ctrl.n_qp == res.n_steps  # one solve per step
+    assert not _nonaffine_controller()._rows_exact  # tanh(px) fx and cubic drag
+
+
+def _nonaffine_controller():
+    from flatmpc.controllers.mpc_df import MPCDFController, MPCDFOptions
+
+    system = _coupled_skid()
+    opts = MPCDFOptions(Ts=TS, Np=NP, Q={"px": 1.0}, R=1e-2, u_min=(-3.0, 0.0), u_max=(3.0, 6.0))
+    return MPCDFController(system, derive_flatness(system), opts)

@@ -68,7 +68,7 @@ warm-started from v_ref.
 
 Limits from the scenario (:meth:`flatmpc.scenario.Scenario.resolve_limits`, ``docs/limits.md``):
 input limits become ``u_min``/``u_max`` with rows on the first ``input_limit_stages`` stages (default
-None: every stage; the first ``input_hard_stages`` = 1 hard, later ones soft), re-linearized along the new plan while
+None: every stage, all hard unless ``input_hard_stages`` makes later ones soft), re-linearized along the new plan while
 it moves (``relinearize_iter``, ``relinearize_tol``); state limits and limits on quantities affine
 in x become ``soft_constraints``: rows ``lo - s <= a' x_i <= hi + s`` with one slack per row and
 stage and the exact penalty ``soft_penalty`` (:class:`~flatmpc.controllers.limits_support.SoftRowsQP`),

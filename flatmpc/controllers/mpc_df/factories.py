@@ -12,6 +12,7 @@ UnknownOptionError), and return the controller; ``maps=None`` derives the maps.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -48,7 +49,13 @@ def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: Distur
     }
     limits = scenario.resolve_limits(system)
     if limits.has_input_limits or limits.soft:
-        base["max_iter"] = _LIMITED_MAX_ITER
+        # a cold active-set solve needs about one iteration per variable of the softened QP (measured
+        # on highway_bump: 40 at Np = 20 with 59 variables, 227 at Np = 100 with 299): twice the
+        # variables, at least _LIMITED_MAX_ITER, so that an infeasible QP still stops early
+        Np_ = overrides.get("Np", scenario.Np)  # an invalid one is MPCDFOptions' error to raise
+        Np = int(Np_) if isinstance(Np_, (int, float)) and math.isfinite(Np_) and Np_ >= 1 else 1
+        n_qp = Np * system.nu * (2 if limits.has_input_limits else 1) + Np * len(limits.soft)
+        base["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
         base["solver"] = _LIMITED_SOLVER
     if limits.has_input_limits:
         base["u_min"], base["u_max"] = tuple(limits.u_lo), tuple(limits.u_hi)

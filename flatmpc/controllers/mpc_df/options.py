@@ -208,10 +208,12 @@ class MPCDFOptions:
     input_limit_stages : int or None
         Stages i = 0 .. n-1 whose input limits ``u_min <= u_i <= u_max`` are QP rows; None
         (default): every stage of the horizon, the same constraint set as NMPC's.
-    input_hard_stages : int
-        Of those, the first ones are hard (default 1: the applied stage); the later ones are soft
-        with the exact penalty (in units of the limit's width), so a v box or a bad linearization
-        cannot make the QP infeasible.
+    input_hard_stages : int or None
+        Of those, the first ones are hard; None (default): all of them, as NMPC's bounds. Later
+        stages beyond a given number are soft with the exact penalty (in units of the limit's
+        width, one slack each), so that a v box cannot make them infeasible; measured on
+        highway_bump at Np = 100 the slacks cost 57 ms per step against 18 ms with hard rows, for
+        the same closed loop (the penalty is exact there).
     """
 
     Ts: float
@@ -243,20 +245,20 @@ class MPCDFOptions:
     soft_penalty: tuple[float, float] = (1e4, 1e6)
     relinearize_iter: int = 4
     relinearize_tol: float = 1e-3
-    input_hard_stages: int = 1
+    input_hard_stages: int | None = None
     input_limit_stages: int | None = None
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
         for k in _INT_OPTIONS + _FLOAT_OPTIONS:  # type and finiteness first: NaN/inf/str never reach int()
-            if k == "input_limit_stages" and self.input_limit_stages is None:
+            if k in ("input_limit_stages", "input_hard_stages") and getattr(self, k) is None:
                 continue
             _check_number(k, getattr(self, k), integer=k in _INT_OPTIONS)
         for k in ("input_hard_stages", "input_limit_stages"):
             val = getattr(self, k)
             if val is not None and val < 1:
-                alt = " or None (every stage)" if k == "input_limit_stages" else ""
-                raise ConfigurationError(f"MPCDFOptions.{k} must be an integer >= 1{alt}, received {val!r}.")
+                raise ConfigurationError(
+                    f"MPCDFOptions.{k} must be an integer >= 1 or None (every stage), received {val!r}.")
         for k in ("soft_constraints", "state_constraints"):
             object.__setattr__(self, k, _constraints(k, getattr(self, k)))
         l1, l2 = (float(v) for v in self.soft_penalty)

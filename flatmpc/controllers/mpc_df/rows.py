@@ -55,9 +55,11 @@ class RowsMixin:
         self._row_scale = np.ones(m)
         if self.n_state_rows:
             self._build_state_rows()
+        self._rows_exact = False
         if self.force_limits:
             self._alpha = FastFunction(self._input_linearization_function(), mode=o.fast_mode)
             self._alpha.arg["p"][:] = self.p
+            self._rows_exact = self._input_map_is_affine()
         self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
                             if self.force_limits else [])
         problem = QPProblem(self.Hs, np.zeros(NU), self._lbs, self._ubs, self._A, self._l, self._u)
@@ -68,7 +70,7 @@ class RowsMixin:
         if nsc:
             self._soft_mask[: self.n_state_rows] = np.tile(np.arange(len(cons)) < nsc, o.Np)
             widths = list(np.tile([Limits.soft_scale(sc.lo, sc.hi) for sc in cons[:nsc]], o.Np))
-        n_hard = min(o.input_hard_stages, self._nK) * nu
+        n_hard = (self._nK if o.input_hard_stages is None else min(o.input_hard_stages, self._nK)) * nu
         if self.force_limits and n_hard < self.n_force_rows:
             # stages >= input_hard_stages: exact-penalty soft rows in units of the limit's width
             fw = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
@@ -83,6 +85,19 @@ class RowsMixin:
         self._qp_problem0 = dataclasses.replace(problem, **{
             k: np.array(getattr(problem, k), copy=True) for k in ("H", "g", "lb", "ub", "A", "l", "u")
             if getattr(problem, k) is not None})
+
+    def _input_map_is_affine(self) -> bool:
+        """True when u = input_map(x, v, dbar) is affine in (x, v): its rows are then exact along any
+        plan (the prediction is affine in V), and re-linearizing along the new plan would give the
+        same rows, so ``_relinearize`` does not re-solve. Decided symbolically (no sampling)."""
+        m, s = self.maps, self.system
+        x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
+        try:
+            u = m.input_map(x, v, d, s.p)
+        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
+            return False
+        xv = ca.vertcat(x, v)
+        return not ca.depends_on(ca.jacobian(u, xv), xv)
 
     def _input_linearization_function(self) -> ca.Function:
         m, s = self.maps, self.system
@@ -174,11 +189,12 @@ class RowsMixin:
         Jx = al.res["Jx"].reshape(nu, nx, Np, order="F")
         Jv = al.res["Jv"].reshape(nu, nu, Np, order="F")
         nK = self.n_force_rows
-        rows = np.zeros((self._nK, nu, NU))  # only the stages with limit rows (input_limit_stages)
-        for i in range(self._nK):
-            if i > 0:
-                rows[i] += Jx[:, :, i] @ W3[i - 1]
-            rows[i][:, i * nu : (i + 1) * nu] += Jv[:, :, i]
+        K = self._nK  # only the stages with limit rows (input_limit_stages)
+        rows = np.zeros((K, nu, NU))
+        if K > 1:  # stage i >= 1: du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ...
+            np.matmul(Jx[:, :, 1:K].transpose(2, 0, 1), W3[: K - 1], out=rows[1:])
+        idx = np.arange(K)
+        rows.reshape(K, nu, Np, nu)[idx, :, idx, :] += Jv[:, :, :K].transpose(2, 0, 1)  # du_i/dv_i
         rows = rows.reshape(nK, NU)
         base = U.reshape(-1)[:nK] - rows @ Vp
         lo = np.tile(self.u_min, self._nK) - base
@@ -199,7 +215,7 @@ class RowsMixin:
                      x: np.ndarray, dbar: np.ndarray, z: np.ndarray) -> QPResult:
         """Re-linearize the input limits along the new plan and re-solve while the plan moves."""
         o = self.options
-        for _ in range(o.relinearize_iter - 1):
+        for _ in range(0 if self._rows_exact else o.relinearize_iter - 1):
             if not res.ok:
                 break
             V = self.Dv * res.x
