@@ -78,7 +78,8 @@ class ApplyMixin:
     def _finish_u(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> None:
         """Applied-input safety: non-finite or singular -> safe input; clip to the limits (logged)."""
         guard = self._guard
-        if not np.isfinite(u.sum()):
+        s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
+        if s - s != 0.0:  # nan or inf
             self._nonfinite_u(t, u)
         elif guard._check is not None and guard.singular(x, u, dbar):
             guard.event_singular(self.events, self._k, t, x)

@@ -247,10 +247,9 @@ class HotPathMixin:
         if self.force_limits or self._guard._check is not None:
             self._finish_u(t, x, dbar, u)
         else:
-            for ui in u:
-                if ui - ui != 0.0:  # nan or inf
-                    self._nonfinite_u(t, u)
-                    break
+            s = sum(u.tolist())
+            if s - s != 0.0:  # nan or inf
+                self._nonfinite_u(t, u)
         self._u_ret = u
         if prof:
             t4 = _ns()
