@@ -124,7 +124,7 @@ def test_named_scenario_rows(tmp_path: Path) -> None:
     rep = run_bench(["dfff", "dfff@scenario=slow"], model=str(model), steps=60, repeat=1, warmup=5)
     assert rep.passed
     slow, base = rep.row("dfff@scenario=slow"), rep.row("dfff")
-    assert slow.scenario == "slow" and base.scenario is None
+    assert slow.scenario == "slow" and base.scenario == "default"  # the row states the scenario it ran
     assert slow.figures != base.figures and slow.step.n == base.step.n == 55  # 60 steps of its own Ts each
     with pytest.raises(UnknownOptionError, match="slow"):
         run_bench(["dfff@scenario=fast"], model=str(model), steps=60, repeat=1, warmup=5)

@@ -182,8 +182,12 @@ def _finite_or_none(v: float | None) -> float | None:
 
 
 def load_reference(reference: str | Path | Mapping[str, Any] | None, model: str, road: str,
-                    steps: int) -> dict[str, dict[str, float]]:
-    """Figures per label from a recorded report (file or dict) or a plain ``{label: figures}`` mapping."""
+                    steps: int, scenario: str | None = None) -> dict[str, dict[str, float]]:
+    """Figures per label from a recorded report (file or dict) or a plain ``{label: figures}`` mapping.
+
+    A report must have been recorded on the same model, road and steps, and on the same scenario
+    when it names one (reports written before ``scenario`` was recorded do not).
+    """
     if reference is None:
         return {}
     if isinstance(reference, (str, Path)):
@@ -204,6 +208,11 @@ def load_reference(reference: str | Path | Mapping[str, Any] | None, model: str,
         raise ConfigurationError(
             f"bench reference was recorded on model/road/steps {got}, this run is {(model, road, steps)}; "
             "a reference only makes sense on the same scenario. Rerun with the reference's --model/--road/--steps."
+        )
+    if "scenario" in doc and doc["scenario"] != scenario:
+        raise ConfigurationError(
+            f"bench reference was recorded on scenario {doc['scenario']!r}, this run is on {scenario!r}; "
+            "rerun with the reference's --scenario."
         )
     return {r["label"]: {k: (math.nan if v is None else float(v)) for k, v in r["figures"].items()}
             for r in doc["rows"]}

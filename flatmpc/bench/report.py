@@ -112,7 +112,8 @@ class CaseResult:
     input_hold : str
         The plant's input hold this row ran under (``"zoh"`` or ``"inner_loop"``).
     scenario : str or None
-        The model's named scenario of the row (None: its default ``scenario()``).
+        The model's named scenario the row ran on: its ``scenario=``, else the bench's
+        (:attr:`BenchReport.scenario`; None: a model without named scenarios).
     inner_loop : StepStats or None
         Under ``inner_loop``: the plant's input-map evaluations per step, replayed and timed
         (:mod:`flatmpc.bench.runner`); already included in ``step`` [s].
@@ -217,6 +218,9 @@ class BenchReport:
         The issue's targets on this report.
     wall_s : float
         Wall time of the whole benchmark [s].
+    scenario : str or None
+        The model's named scenario of the rows without ``scenario=`` (``--scenario``, else the
+        model's bench default; ``"default"`` is ``scenario()``; None: a model without any).
     """
 
     options: BenchOptions
@@ -234,6 +238,7 @@ class BenchReport:
     skipped: tuple[tuple[str, str], ...] = ()
     targets: tuple[TargetResult, ...] = ()
     wall_s: float = 0.0
+    scenario: str | None = None
 
     @property
     def passed(self) -> bool:
@@ -264,6 +269,7 @@ class BenchReport:
             "kind": "controllers",
             "date_utc": self.date_utc,
             "model": self.model,
+            "scenario": self.scenario,
             "road": self.road,
             "Ts_s": self.Ts,
             "duration_s": self.duration,
@@ -304,7 +310,8 @@ class BenchReport:
                          _fmt(us * s.p90), _fmt(us * s.p99), _fmt(us * s.max), _fmt(us * s.mean),
                          _fmt(100 * s.over_budget), sp, chk])
         lines = [
-            f"{self.model}: road {self.road!r}, {self.steps} steps at Ts = {1e3 * self.Ts:g} ms "
+            f"{self.model}: scenario {_scenario_text(self.scenario)}, road {self.road!r}, "
+            f"{self.steps} steps at Ts = {1e3 * self.Ts:g} ms "
             f"({self.duration:g} s), {self.options.repeat} timed run(s) per configuration after "
             f"{self.options.warmup} warm-up steps each, default input hold {self.input_hold}; {self.date_utc}",
             f"machine: {self.machine.summary()}",
@@ -332,7 +339,8 @@ class BenchReport:
         if self.skipped:
             lines += ["", "skipped: " + "; ".join(f"{a} ({b})" for a, b in self.skipped)]
         if self.targets:
-            lines += ["", "targets (stated for the paper scenario):", *[t.line() for t in self.targets]]
+            lines += ["", "targets (each measured on rows of the scenario it is stated for):",
+                      *[t.line() for t in self.targets]]
         fails = self.failures()
         lines += ["", (f"correctness: {len(self.rows) - len(fails)}/{len(self.rows)} passed"
                        + ("" if not fails else "; FAILED: " + "; ".join(
@@ -367,11 +375,19 @@ class BenchReport:
         ax.set_yticks(range(len(rows)))
         ax.set_yticklabels([r.label + ("" if r.check.passed else " (FAILED)") for r in reversed(rows)], fontsize=7)
         ax.set_xlabel("controller step time [s] (box p25..p75, whiskers p1..p99, o median, x max)")
-        ax.set_title(f"{self.model}, road {self.road!r}: {self.steps} steps x {self.options.repeat} run(s), "
+        ax.set_title(f"{self.model}, scenario {_scenario_text(self.scenario)}, road {self.road!r}: "
+                     f"{self.steps} steps x {self.options.repeat} run(s), "
                      f"{self.date_utc}", fontsize=9)
         ax.grid(True, which="both", axis="x", lw=0.3)
         ax.legend(fontsize=7, loc="lower right")
         return save_figure(fig, path, self.machine.summary()[:160], y=0.005)
+
+
+def _scenario_text(name: str | None) -> str:
+    """A scenario name for a header (``default`` is the model's ``scenario()``)."""
+    if name is None:
+        return "(the system's default)"
+    return f"{name!r}" + (" (the model's scenario())" if name == "default" else "")
 
 
 def _fmt(v: float | None) -> str:

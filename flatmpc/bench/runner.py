@@ -11,7 +11,9 @@ Call contract
 
 Protocol
 --------
-1. One :class:`~flatmpc.experiment.Experiment` per (scenario, hold) of the rows (``steps``
+1. One :class:`~flatmpc.experiment.Experiment` per (scenario, hold) of the rows (the bench's
+   scenario: ``BenchOptions.scenario``, else the model's bench default; a row's ``scenario=``
+   wins; ``steps``
    shortens it to ``steps * Ts``); divergence is recorded, not raised. ``box=binding`` rows get
    their v limits (:func:`flatmpc.bench.qp_cases.binding_bounds`) before any timing.
 2. Every controller is built first (an unknown name or option fails before any run).
@@ -36,7 +38,8 @@ Protocol
    ``step`` statistics are then the controller's cost under that hold.
 6. Statistics per case (:class:`~flatmpc.bench.report.StepStats`): median, p90, p99, max,
    mean [s], share of steps above the deadline (default Ts); the speed-up against NMPC-IPOPT is
-   the ratio of the pooled medians of ``"nmpc-ipopt"`` and the case, both measured in this run
+   the ratio of the pooled medians of ``"nmpc-ipopt"`` on the same scenario and road (a row
+   ``mpc-df@scenario=default`` against ``nmpc-ipopt@scenario=default``) and the case, both measured in this run
    (its spread over the repeats is the range of the per-repeat ratios).
 
 The correctness check is in :mod:`flatmpc.bench.checks`.
@@ -60,11 +63,11 @@ from flatmpc.bench.report import BenchReport, CaseResult, StepStats
 from flatmpc.bench.rows import BoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
 from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_spec
 from flatmpc.bench.specs import option_fields as _option_fields
-from flatmpc.bench.targets import DEFAULT_TARGETS, Target, evaluate_targets
+from flatmpc.bench.targets import DEFAULT_TARGETS, Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
-__all__ = ["BREAKDOWN_NAMES", "run_bench"]
+__all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
 
 BREAKDOWN_NAMES: tuple[str, ...] = ("map", "g_update", "solve", "input_map")
 """Names of MPC-DF's ``timing`` entries (module :mod:`flatmpc.controllers.mpc_df`)."""
@@ -183,9 +186,25 @@ def _record_run(case: _Case, result: Any) -> tuple[dict[str, float], dict[str, s
     return closed_loop_figures(result) if result.n_steps else ({}, {})
 
 
+def bench_scenario_name(loaded: Any, name: str | None) -> str | None:
+    """The name of the scenario a bench runs: ``name``, else the model's ``COMMAND_SCENARIOS["bench"]``,
+    else ``"default"`` (its ``scenario()``); None for a model without named scenarios."""
+    if name is None:
+        name = loaded.command_scenarios.get("bench")
+    if name is None and "default" in loaded.scenarios:
+        name = "default"
+    return name
+
+
+def _ipopt_key(spec: CaseSpec, scenario: str | None) -> tuple[str | None, Any]:
+    """What a row's NMPC-IPOPT comparison must share with it: the scenario and the road."""
+    return spec.row.get("scenario", scenario), spec.row.get("road")
+
+
 def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any,
            external: Mapping[str, Mapping[str, float]], skipped: Sequence[tuple[str, str]],
-           progress: Callable[[str], None] | None, targets: Sequence[Target]) -> BenchReport:
+           progress: Callable[[str], None] | None, targets: Sequence[Target],
+           scenario: str | None = None) -> BenchReport:
     t_start = time.perf_counter()
     date = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     sc = exp.scenario
@@ -274,7 +293,9 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         say(f"  timed run {rep}/{opts.repeat} of {len(timed_labels)} configuration(s) done")
 
     # 4. statistics, checks, speed-ups
-    ipopt = cases.get("nmpc-ipopt") if "nmpc-ipopt" in timed_labels else None
+    ipopts = {_ipopt_key(c.spec, scenario): c for lab, c in cases.items()  # plain nmpc-ipopt, per scenario/road
+              if lab in timed_labels and c.spec.controller == "nmpc-ipopt" and set(c.spec.kwargs) == set()
+              and set(c.spec.row) <= {"scenario", "road"}}
     rows: list[CaseResult] = []
     for s in specs:
         c = cases[s.label]
@@ -299,6 +320,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             its = its[its >= 0]
             iterations = {"median": float(np.median(its)), "max": float(its.max())} if its.size else None
         speed = speed_rng = None
+        ipopt = ipopts.get(_ipopt_key(s, scenario))
         if ipopt is not None and ipopt.times and c.times:
             ip = np.concatenate(ipopt.times)
             speed = float(np.median(ip) / step.median) if step.median > 0 else None
@@ -313,17 +335,18 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             check=check_case(c, cases, refs[s.label], opts, external), figures=dict(c.figures),
             figure_units=dict(c.units), status_counts=dict(c.status_counts),
             qp_calls=_int_or_none(getattr(c.ctrl, "n_qp", None)), build_s=c.build_s, run_s=c.run_s, samples=pooled,
-            input_hold=c.hold, scenario=s.row.get("scenario"), inner_loop=inner, box_share=c.box_share,
+            input_hold=c.hold, scenario=s.row.get("scenario", scenario), inner_loop=inner, box_share=c.box_share,
             inner_loop_evaluations=None if c.inner is None else c.inner.n_eval,
         ))
     references = {lab: dict(c.figures) for lab, c in cases.items() if not c.timed}
     road = getattr(exp.disturbance, "name", exp.road_name)
     partial = BenchReport(opts, exp.model.name, str(road), float(sc.Ts), float(sc.duration), deadline, steps,
-                          str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped))
+                          str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped),
+                          scenario=scenario)
     tres = evaluate_targets(partial, targets)
     return BenchReport(opts, exp.model.name, str(road), float(sc.Ts), float(sc.duration), deadline, steps,
                        str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped), tres,
-                       time.perf_counter() - t_start)
+                       time.perf_counter() - t_start, scenario)
 
 
 def run_bench(
@@ -378,14 +401,17 @@ def run_bench(
             if k not in valid:
                 raise UnknownOptionError("run_bench option", k, valid)
         options = BenchOptions(**option_fields)
-    specs, skipped = expand_specs(controllers)
+    expand_specs(controllers)  # an unknown name or a malformed case fails before the model loads
     loaded = load_model(options.model)
-    sc = loaded.select_scenario(None, "bench") or default_scenario(loaded.system)
+    name = bench_scenario_name(loaded, options.scenario)
+    specs, skipped = expand_specs(controllers, target_specs(targets, loaded.name, name, loaded.scenario_names()))
+    sc = loaded.select_scenario(options.scenario, "bench") or default_scenario(loaded.system)
     duration = None if options.steps is None else options.steps * sc.Ts
-    exp = Experiment.from_model(loaded, road=options.road, duration=duration, input_hold=options.input_hold,  # type: ignore[arg-type]
+    exp = Experiment.from_model(loaded, scenario=options.scenario, road=options.road, duration=duration,
+                                input_hold=options.input_hold,  # type: ignore[arg-type]
                                 keep_going_on_divergence=True, command="bench")
     steps = round(exp.scenario.duration / exp.scenario.Ts)
     road = str(getattr(exp.disturbance, "name", exp.road_name))
-    external = load_reference(reference, loaded.name, road, steps)
-    return _bench(exp, specs, options, machine_info(), external, skipped, progress, targets)
+    external = load_reference(reference, loaded.name, road, steps, name)
+    return _bench(exp, specs, options, machine_info(), external, skipped, progress, targets, name)
 

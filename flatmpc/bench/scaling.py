@@ -31,7 +31,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flatmpc.bench.report import BenchReport, StepStats, _align, _fmt, save_figure, write_report_json
+from flatmpc.bench.report import (
+    BenchReport,
+    StepStats,
+    _align,
+    _fmt,
+    _scenario_text,
+    save_figure,
+    write_report_json,
+)
 from flatmpc.bench.runner import _bench
 from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs
 from flatmpc.errors import ConfigurationError, UnknownOptionError
@@ -79,6 +87,10 @@ class ScalingOptions:
         Timed runs per point and steps dropped per run (as :class:`~flatmpc.bench.BenchOptions`).
     backend_rtol, sqp_rtol : float
         Correctness tolerances (as :class:`~flatmpc.bench.BenchOptions`) [relative].
+    scenario : str or None
+        A named scenario of the model file (``"default"`` is ``scenario()``; None: ``scenario()``),
+        checked against the model (as :attr:`~flatmpc.bench.BenchOptions.scenario`); ``road``
+        still replaces its road.
     """
 
     model: str | Path = "quarter_car"
@@ -91,6 +103,7 @@ class ScalingOptions:
     warmup: int = 20
     backend_rtol: float = 1e-4
     sqp_rtol: float = 1e-3
+    scenario: str | None = None
 
     def __post_init__(self) -> None:
         hz = tuple(self.horizons)
@@ -112,9 +125,9 @@ class ScalingOptions:
             if "Np" in s.kwargs:
                 raise ConfigurationError(f"ScalingOptions.controllers: {s.label!r} sets Np; the study sets it.")
         object.__setattr__(self, "controllers", tuple(self.controllers))
-        # validates steps, repeat, warmup and the tolerances
+        # validates steps, repeat, warmup, the tolerances and the scenario
         BenchOptions(model=self.model, road=self.road, steps=self.steps, repeat=self.repeat, warmup=self.warmup,
-                     backend_rtol=self.backend_rtol, sqp_rtol=self.sqp_rtol)
+                     backend_rtol=self.backend_rtol, sqp_rtol=self.sqp_rtol, scenario=self.scenario)
 
     def steps_for(self, controller: str, Np: int) -> int:
         """Steps per run of one controller at horizon Np."""
@@ -193,6 +206,8 @@ class ScalingReport:
         By horizon, then configuration.
     wall_s : float
         Wall time [s].
+    scenario : str or None
+        The model's named scenario it ran (``"default"``: ``scenario()``; None: a model without any).
     """
 
     options: ScalingOptions
@@ -205,6 +220,7 @@ class ScalingReport:
     machine: Any
     points: tuple[ScalingPoint, ...]
     wall_s: float
+    scenario: str | None = None
 
     @property
     def passed(self) -> bool:
@@ -237,7 +253,8 @@ class ScalingReport:
         """Every figure, JSON-friendly (schema ``flatmpc-bench-scaling/1``, ``benchmarks/README.md``)."""
         o = self.options
         return {"schema": SCALING_SCHEMA, "kind": "scaling", "date_utc": self.date_utc, "model": self.model,
-                "road": self.road, "Ts_s": self.Ts, "nu": self.nu, "nx": self.nx, "horizons": list(o.horizons),
+                "scenario": self.scenario, "road": self.road,
+                "Ts_s": self.Ts, "nu": self.nu, "nx": self.nx, "horizons": list(o.horizons),
                 "steps": o.steps, "nmpc_steps": {str(k): v for k, v in o.nmpc_steps.items()}, "repeat": o.repeat,
                 "warmup": o.warmup, "machine": self.machine.as_dict(), "passed": self.passed,
                 "points": [p.as_dict() for p in self.points], "wall_s": self.wall_s}
@@ -266,7 +283,8 @@ class ScalingReport:
                 sp = [self.point(lab, n).speedup_vs_ipopt for n in hz]
                 body.append([f"  IPOPT / {lab}", *["-" if v is None else (f"{v:.0f}x" if v >= 100 else f"{v:.3g}x")
                                                     for v in sp], ""])
-        lines = [f"{self.model}: road {self.road!r}, Ts = {1e3 * self.Ts:g} ms; median (p99) step time [us] over "
+        lines = [f"{self.model}: scenario {_scenario_text(self.scenario)}, road {self.road!r}, "
+                 f"Ts = {1e3 * self.Ts:g} ms; median (p99) step time [us] over "
                  f"Np {list(hz)}; {self.date_utc}",
                  f"machine: {self.machine.summary()}", "", *_align(head, body, left=1), "",
                  f"{self.options.repeat} timed run(s) per point, {self.options.warmup} warm-up steps dropped per run",
@@ -302,7 +320,8 @@ class ScalingReport:
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(f"prediction horizon Np (MPC-DF QP variables = Np * nu = Np * {self.nu})")
         ax.set_ylabel("controller step time [s]")
-        ax.set_title(f"{self.model}, road {self.road!r}: step time vs horizon (band: median..p99)", fontsize=9)
+        ax.set_title(f"{self.model}, scenario {_scenario_text(self.scenario)}, road {self.road!r}: "
+                     f"step time vs horizon (band: median..p99)", fontsize=9)
         ax.grid(True, which="both", lw=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         return save_figure(fig, path, self.machine.summary()[:150])
@@ -350,7 +369,8 @@ def run_scaling(
     date = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     machine = machine_info()
     loaded = load_model(options.model)
-    sc = loaded.scenario or default_scenario(loaded.system)
+    sc = loaded.select_scenario(options.scenario) or default_scenario(loaded.system)
+    name = options.scenario if options.scenario is not None else ("default" if loaded.scenario is not None else None)
     base, _ = expand_specs(list(options.controllers))
     say = progress or (lambda _s: None)
     exps: dict[int, Any] = {}
@@ -363,14 +383,15 @@ def run_scaling(
         reports: dict[str, tuple[BenchReport, Any]] = {}
         for steps, specs in groups.items():
             if steps not in exps:
-                exps[steps] = Experiment.from_model(loaded, road=options.road, duration=steps * sc.Ts,
+                exps[steps] = Experiment.from_model(loaded, scenario=sc, road=options.road, duration=steps * sc.Ts,
                                                     keep_going_on_divergence=True)
             exp = exps[steps]
             road = str(getattr(exp.disturbance, "name", exp.road_name))
             bopts = BenchOptions(model=options.model, road=options.road, steps=steps, repeat=options.repeat,
-                                 warmup=options.warmup, backend_rtol=options.backend_rtol, sqp_rtol=options.sqp_rtol)
+                                 warmup=options.warmup, backend_rtol=options.backend_rtol, sqp_rtol=options.sqp_rtol,
+                                 scenario=options.scenario)
             say(f"Np = {Np}: {', '.join(s.label for s in specs)} over {steps} steps")
-            rep = _bench(exp, [s.with_overrides(Np=Np) for s in specs], bopts, machine, {}, (), progress, ())
+            rep = _bench(exp, [s.with_overrides(Np=Np) for s in specs], bopts, machine, {}, (), progress, (), name)
             for s in specs:
                 reports[s.label] = (rep, rep.row(s.with_overrides(Np=Np).label))
         ip = reports.get("nmpc-ipopt")
@@ -384,4 +405,4 @@ def run_scaling(
             points.append(ScalingPoint(Np, s.label, s.controller, nvar, reports[s.label][0].steps, row.step,
                                        row.solver, speed, row.check.passed, row.check.as_dict()))
     return ScalingReport(options, loaded.name, road, float(sc.Ts), loaded.system.nu, loaded.system.nx, date, machine,
-                         tuple(points), time.perf_counter() - t0)
+                         tuple(points), time.perf_counter() - t0, name)

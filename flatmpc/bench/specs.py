@@ -10,8 +10,9 @@ the *row keys* (:data:`ROW_KEYS`) say under which experiment the row runs instea
 
 ``scenario=NAME``
     A named scenario of the model file (its ``scenarios()`` mapping, e.g. the quarter car's
-    ``highway_bump``; ``default`` is ``scenario()``) instead of the bench's scenario (the model's
-    ``COMMAND_SCENARIOS["bench"]``, else ``scenario()``).
+    ``highway_bump``; ``default`` is ``scenario()``) instead of the bench's scenario
+    (:attr:`BenchOptions.scenario`, ``--scenario``; else the model's ``COMMAND_SCENARIOS["bench"]``,
+    else ``scenario()``).
 ``road=NAME``
     Another road for this row (:func:`flatmpc.roads.resolve_road`; default the bench's road).
 ``hold=zoh|inner_loop``
@@ -26,7 +27,10 @@ the *row keys* (:data:`ROW_KEYS`) say under which experiment the row runs instea
     reach that share without the loop diverging, the row runs with the most binding limits found
     and its check fails ("not binding").
 
-``"suite"`` expands to :func:`suite_specs`. :func:`reference_spec` names the configuration a case
+``"suite"`` expands to :func:`suite_specs`, followed by the rows that the targets need on their own
+scenario when the bench runs another one (:func:`flatmpc.bench.targets.target_specs`; the quarter
+car's targets are stated for ``default``, its bench scenario is ``highway_bump``).
+:func:`reference_spec` names the configuration a case
 is checked against (:mod:`flatmpc.bench.checks`).
 """
 
@@ -222,8 +226,12 @@ def suite_specs() -> tuple[list[CaseSpec], list[tuple[str, str]]]:
     return out, skipped
 
 
-def expand_specs(controllers: str | Sequence[str | CaseSpec]) -> tuple[list[CaseSpec], list[tuple[str, str]]]:
+def expand_specs(controllers: str | Sequence[str | CaseSpec],
+                 suite_extra: Sequence[CaseSpec] = ()) -> tuple[list[CaseSpec], list[tuple[str, str]]]:
     """Case specs from names (``"suite"`` expands; a comma-separated string is split).
+
+    ``suite_extra`` is appended when ``"suite"`` is among the names, each spec only if no other
+    case has its label (the target rows of :func:`flatmpc.bench.targets.target_specs`).
 
     Raises
     ------
@@ -246,6 +254,8 @@ def expand_specs(controllers: str | Sequence[str | CaseSpec]) -> tuple[list[Case
             skipped += k
         else:
             specs.append(CaseSpec.parse(it))
+    if any(isinstance(it, str) and it.strip() == "suite" for it in items):
+        specs += [x for x in suite_extra if x.label not in {y.label for y in specs}]
     if not specs:
         raise ConfigurationError("bench: no controllers given. Name at least one, e.g. 'mpc-df,passive', or 'suite'.")
     labels = [s.label for s in specs]
@@ -321,6 +331,10 @@ class BenchOptions:
     box_share : float
         ``box=binding`` rows: the share of steps (0..1) with the box active that the limits are
         chosen for and that the row's check requires [-].
+    scenario : str or None
+        A named scenario of the model file (``scenarios()``; ``"default"`` is ``scenario()``) for
+        the rows without ``scenario=`` (None: the model's ``COMMAND_SCENARIOS["bench"]``, else
+        ``scenario()``). Checked against the model here (:meth:`LoadedModel.select_scenario`).
     """
 
     model: str | Path = "quarter_car"
@@ -336,6 +350,7 @@ class BenchOptions:
     silence_backends: bool = True
     input_hold: str | None = None
     box_share: float = 0.5
+    scenario: str | None = None
 
     def __post_init__(self) -> None:
         from flatmpc.compare import DEFAULT_INPUT_HOLD
@@ -368,6 +383,14 @@ class BenchOptions:
             raise ConfigurationError(
                 f"BenchOptions.silence_backends must be True or False, received {self.silence_backends!r}."
             )
+        if self.scenario is not None:
+            if not (isinstance(self.scenario, str) and self.scenario.strip()):
+                raise ConfigurationError(
+                    f"BenchOptions.scenario must be a scenario name or None, received {self.scenario!r}."
+                )
+            from flatmpc.model_loader import load_model
+
+            load_model(self.model).select_scenario(self.scenario)  # UnknownOptionError listing the names
 
     def tolerance(self, which: str) -> float:
         """The tolerance named by :func:`reference_spec` [relative]."""

@@ -2,7 +2,8 @@
 
 Examples::
 
-    flatmpc bench                                         # the suite on the model's scenario
+    flatmpc bench                                         # the suite on the model's bench scenario
+    flatmpc bench --scenario default --controllers mpc-df,mpc-df@box=binding   # the quarter car's paper scenario
     flatmpc bench --controllers mpc-df,mpc-df@solver=daqp,nmpc-ipopt --steps 1000 --repeat 5
     flatmpc bench --json out.json --reference benchmarks/results/bench_controllers.json
     flatmpc bench --scaling --json scaling.json --png scaling.png
@@ -10,7 +11,10 @@ Examples::
 
 Without ``--scaling`` it runs :func:`flatmpc.bench.run_bench` and prints the timing table
 (median/p90/p99/max/mean, share over the deadline, speed-up against NMPC-IPOPT in the same run),
-MPC-DF's breakdown, NMPC's solver time, the issue's targets and the machine. Every row states
+MPC-DF's breakdown, NMPC's solver time, the issue's targets and the machine; its header names the
+scenario (``--scenario``, else the model's bench scenario; a row's ``@scenario=`` wins). Each
+target is measured on rows of the scenario it is stated for (the quarter car's: ``default``, the
+paper scenario; the suite adds those rows as ``...@scenario=default``). Every row states
 its input hold (``--hold``, default the same as ``flatmpc compare``; a row's ``@hold=`` wins);
 under ``inner_loop`` the plant's input-map evaluations are timed into the step. ``--scaling`` runs
 :func:`flatmpc.bench.run_scaling` (step time against Np, a table and, with ``--png``, a log-log
@@ -18,7 +22,7 @@ plot). ``--json FILE`` writes every figure (schema in ``benchmarks/README.md``);
 the step-time distributions (or the scaling plot).
 
 Exit codes: 0 every configuration passed its correctness check, 1 one failed (everything is
-still printed and written), 2 a usage error (unknown controller, option, model or road; the
+still printed and written), 2 a usage error (unknown controller, option, model, scenario or road; the
 message lists the valid names).
 """
 
@@ -42,6 +46,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "step, nmpc-ipopt, nmpc-sqp)",
     )
     parser.add_argument("--model", default="quarter_car", help="bundled model name or model .py (default quarter_car)")
+    parser.add_argument("--scenario", default=None, metavar="NAME",
+                        help="a named scenario of the model file (its scenarios(); 'default' is scenario()) for the "
+                        "rows without @scenario= (default: the model's bench scenario, the quarter car's "
+                        "highway_bump; with --scaling: scenario())")
     parser.add_argument("--road", default=None,
                         help="road name (default: the scenario's road; with --scaling: bump)")
     parser.add_argument("--steps", type=positive_int, default=None,
@@ -84,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     kw = {k: getattr(args, k) for k in ("repeat", "warmup") if getattr(args, k) is not None}
     opts = BenchOptions(model=args.model, road=args.road, steps=args.steps, deadline=args.deadline,
-                        input_hold=args.hold, **kw)
+                        input_hold=args.hold, scenario=args.scenario, **kw)
     # run_bench parses every configuration before any work: an unknown name costs nothing
     report = run_bench(args.controllers or "suite", opts, reference=args.reference, progress=print)
     print(report.table())
@@ -104,8 +112,8 @@ def _run_scaling(args: argparse.Namespace) -> int:
     kw: dict = {"model": args.model}
     if args.controllers is not None:
         kw["controllers"] = tuple(p.strip() for p in args.controllers.split(",") if p.strip())
-    for name, key in (("road", "road"), ("steps", "steps"), ("repeat", "repeat"), ("warmup", "warmup"),
-                      ("horizons", "horizons")):
+    for name, key in (("scenario", "scenario"), ("road", "road"), ("steps", "steps"), ("repeat", "repeat"),
+                      ("warmup", "warmup"), ("horizons", "horizons")):
         if getattr(args, name) is not None:
             kw[key] = getattr(args, name)
     if args.nmpc_steps is not None:
