@@ -123,3 +123,21 @@ def test_non_finite_v_is_divergence():
     system = singular_system(x1_range=(-0.2, 1.2))
     with pytest.raises(DivergenceError, match="non-finite auxiliary input v"):
         simulate(system, _HeldV(float("nan")), None, 0.1, 0.02, x0={"x1": 0.1})
+
+
+@pytest.mark.parametrize("x1", [math.pi / 2, math.pi / 2 - 1e-9])
+def test_mpc_df_compiled_step_checks_the_decoupling_at_the_singular_point(x1):
+    """No limits, a nonlinear state map: MPC-DF's one-call step carries the decoupling screen; at
+    (and next to) the singular point it must not trust it: a finite, safe u and an event."""
+    from flatmpc.controllers.mpc_df import MPCDFController, MPCDFOptions
+
+    system = singular_system()
+    maps = derive_flatness(system)
+    ctrl = MPCDFController(system, maps, MPCDFOptions(Ts=0.02, Np=5, Q={"x1": 10.0, "x2": 1.0}, R=0.1))
+    assert ctrl._nl_ff is not None and ctrl._nl_screen is not None  # the screen is in the compiled call
+    u = ctrl.step(0.0, np.array([x1, 0.3]), np.zeros(ctrl.n_dbar), np.zeros((0, ctrl.n_dbar)))
+    assert np.all(np.isfinite(u))
+    assert {e.kind for e in ctrl.events} & {"singular", "nonfinite_u"}
+    assert ctrl.last_status == StepStatus.FALLBACK
+    u2 = ctrl.step(0.02, np.array([0.3, 0.0]), np.zeros(ctrl.n_dbar), np.zeros((0, ctrl.n_dbar)))
+    assert np.all(np.isfinite(u2)) and ctrl.last_status == StepStatus.OK  # away from it: regular, no event

@@ -307,6 +307,23 @@ class InputGuard:
             self._nu1 = self._B is None  # one input: the screen is |B|, the measure itself
             self._screened = self._screen is not None
 
+    def screen_expression(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX, dbar: ca.SX | ca.MX,
+                          p: ca.SX | ca.MX) -> ca.SX | ca.MX | None:
+        """The screening bound at symbolic (x, u, dbar, p), for a controller's own compiled step.
+
+        None when there is nothing to check or no screen (nu > ``SCREEN_MAX_NU``). A value
+        ``regular_above < screen < inf`` proves the point regular (:meth:`singular` is False there
+        and need not be called); any other value leaves the decision to :meth:`singular`.
+        """
+        if self._check is None or not self._screened:
+            return None
+        return decoupling_screen(self._check)(x, u, dbar[: self._nb], p)[0]
+
+    @property
+    def regular_above(self) -> float:
+        """The singular tolerance: a screen above it (and finite) proves the point regular."""
+        return float(self._tol) if self._check is not None else -_INF
+
     @property
     def fast_mode(self) -> str | None:
         """The decoupling check's evaluation path ("compiled" or "buffer"; None: no check)."""

@@ -17,6 +17,8 @@ import numpy as np
 from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.qp import QPResult
 
+_INF = float("inf")
+
 __all__ = ["ApplyMixin"]
 
 
@@ -74,6 +76,19 @@ class ApplyMixin:
             ControllerEvent(self._k, float(t), "nonfinite_u", "input map returned a non-finite u (singular "
                             f"decoupling?); applied the last input clipped to the limits, u = {u.tolist()}.")
         )
+
+    def _finish_screened(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, screen: float) -> None:
+        """``_finish_u`` with the decoupling screen computed in the step's compiled call: a finite u
+        at a point the screen proves regular is only clipped; anything else takes ``_finish_u``."""
+        s = sum(u.tolist())
+        if s - s == 0.0 and self._guard.regular_above < screen < _INF:
+            self._guard.clip(u, self.events, self._k, t)
+            if self._u_last is None:
+                self._u_last = u.copy()
+            else:
+                self._u_last[:] = u
+        else:
+            self._finish_u(t, x, dbar, u)
 
     def _finish_u(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> None:
         """Applied-input safety: non-finite or singular -> safe input; clip to the limits (logged)."""

@@ -144,6 +144,11 @@ class HotPathMixin:
         if self._fused:
             outs["u"] = self.maps.input_map(x, V[:nu], d, ins["p"])
             outs["u_qp"] = self.maps.input_map(x, ins["v_qp"], d, ins["p"])
+            # the decoupling check's screen at both inputs, in the same call (InputGuard.screen_expression)
+            scr = self._guard.screen_expression(x, outs["u"], d, ins["p"])
+            if scr is not None:
+                outs["screen"] = scr
+                outs["screen_qp"] = self._guard.screen_expression(x, outs["u_qp"], d, ins["p"])
         tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
         f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
         ff = FastFunction(f, mode=o.fast_mode)
@@ -177,6 +182,7 @@ class HotPathMixin:
         self._viol, self._chk = r["viol"], r["chk"]
         self._u_unc = r["u"] if self._fused else None
         self._u_qp = r["u_qp"] if self._fused else None
+        self._screen_unc, self._screen_qp = r.get("screen"), r.get("screen_qp")
 
     def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
@@ -244,7 +250,9 @@ class HotPathMixin:
                 u = self._u_qp
             else:
                 u = self._input_map(x, dbar)
-        if self.force_limits or self._guard._check is not None:
+        if self._screen_unc is not None:  # the decoupling check's screen came with u
+            self._finish_screened(t, x, dbar, u, (self._screen_unc if self._last_unconstrained else self._screen_qp)[0])
+        elif self.force_limits or self._guard._check is not None:
             self._finish_u(t, x, dbar, u)
         else:
             s = sum(u.tolist())

@@ -108,6 +108,10 @@ class CompiledNonlinearMixin:
             outs["u"] = m.input_map(x, V[: self.nu], d, ins["p"])
         except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
             pass
+        else:  # the decoupling check's screen at that input, in the same call
+            scr = self._guard.screen_expression(x, outs["u"], d, ins["p"])
+            if scr is not None:
+                outs["screen"] = scr
         f = ca.Function(f"mpcdf_nl_terms_{nx}_{nb}_{Np}_{int(pv_model)}_{int(self.reference is not None)}",
                         list(ins.values()), list(outs.values()), list(ins), list(outs))
         ff = FastFunction(f, mode=o.fast_mode)
@@ -134,6 +138,7 @@ class CompiledNonlinearMixin:
         self._nl_always_H = o.hessian_update_tol == 0.0
         self._nl_viol, self._nl_V = r["viol"], r["V"]
         self._nl_u = r.get("u")
+        self._nl_screen = r.get("screen")
         self._nl_fast = bool(o.unconstrained_fast_path and o.scaling)
 
     def _step_nl_compiled(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
@@ -202,7 +207,8 @@ class CompiledNonlinearMixin:
                               t1: float) -> np.ndarray:
         """The unconstrained minimizer is inside the box: it is the QP's solution (convex QP, exact)."""
         r = self._nl_ff.res
-        self._S_H[:] = r["S"]
+        if not self._nl_always_H:  # the reference for the next QP step's "H moved" test
+            self._S_H[:] = r["S"]
         self.H, self.Hs = r["H"], r["Hs"]
         self._H_moved = True
         self._z[:] = self._nl_z
@@ -217,7 +223,10 @@ class CompiledNonlinearMixin:
             u[:] = self._nl_u
         else:
             u = self._input_map(x, dbar)
-        self._finish_u(t, x, dbar, u)
+        if self._nl_screen is not None:
+            self._finish_screened(t, x, dbar, u, self._nl_screen[0])
+        else:
+            self._finish_u(t, x, dbar, u)
         self._u_ret = u
         if prof:
             t4 = time.perf_counter()
