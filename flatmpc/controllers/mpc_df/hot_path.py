@@ -183,6 +183,10 @@ class HotPathMixin:
         self._u_unc = r["u"] if self._fused else None
         self._u_qp = r["u_qp"] if self._fused else None
         self._screen_unc, self._screen_qp = r.get("screen"), r.get("screen_qp")
+        # after a QP solve, u from a second call of the whole function while it is small (SX); with
+        # MX (large horizons) that call repeats the Np-sized products (~100 us at Np = 200): the
+        # input map's own FastFunction instead
+        self._fused_qp_u = self._fused and kind == "SX"
 
     def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
@@ -244,13 +248,14 @@ class HotPathMixin:
             if prof:
                 t3 = _ns()
             self._apply(t, res)
-            if self._fused:
+            if self._fused_qp_u:
                 self._avqp[:] = self._v
                 ff()
                 u = self._u_qp
-            else:
+            else:  # large (MX) step functions: the input map alone, not the whole call again
                 u = self._input_map(x, dbar)
-        if self._screen_unc is not None:  # the decoupling check's screen came with u
+        if self._screen_unc is not None and (self._last_unconstrained or self._fused_qp_u):
+            # the decoupling check's screen came with u
             self._finish_screened(t, x, dbar, u, (self._screen_unc if self._last_unconstrained else self._screen_qp)[0])
         elif self.force_limits or self._guard._check is not None:
             self._finish_u(t, x, dbar, u)
