@@ -260,6 +260,10 @@ class Experiment:
                 f"Experiment.run: option overrides ({', '.join(overrides)}) apply to a controller built by name; "
                 f"received a built {type(controller).__name__}. Pass its name, or build it with those options."
             )
+        if overrides.get("reference") is not None and self.maps is not None:
+            from flatmpc.references import check_reference_in_box
+
+            check_reference_in_box(overrides["reference"], self.maps)  # as the command line does, before any work
         ctrl = self.make_controller(controller, **overrides) if isinstance(controller, str) else controller
         sc = self.scenario
         reference = getattr(getattr(ctrl, "options", None), "reference", overrides.get("reference", sc.reference))

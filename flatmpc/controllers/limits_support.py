@@ -113,7 +113,7 @@ def soft_state_rows(system: FlatSystem, limits: Limits) -> list[tuple[str, np.nd
         if ca.depends_on(e, ca.vertcat(system.u, system.d)) or ca.depends_on(J, system.x):
             raise ConfigurationError(
                 f"limit on quantity {name!r}: MPC-DF constrains quantities affine in the states alone "
-                f"(e.g. suspension travel zs - zu); {name!r} = {e} depends on the input, the disturbance or "
+                f"(e.g. a difference of two positions); {name!r} = {e} depends on the input, the disturbance or "
                 "nonlinearly on x. Limit a state instead, or use NMPC (nmpc-ipopt), which takes any quantity."
             )
         Jf = ca.Function("qa", [system.p], [J, ca.substitute(e, system.x, ca.DM.zeros(system.nx))])

@@ -159,8 +159,8 @@ def _not_flat_message(system: FlatSystem, rel: list[int]) -> str:
     return (
         f"{head}: not flat through this output with static feedback (sum of relative degrees {total} != "
         f"nx = {nx}). Choose an output whose relative degree equals nx (sum over outputs for several inputs), "
-        "e.g. a combination of positions whose first nx - 1 derivatives are free of the input; for the quarter "
-        "car L = ms*zs + mu*zu."
+        "e.g. a combination of positions whose first nx - 1 derivatives are free of the input (for two masses "
+        "coupled by springs, their momentum-weighted position m1*x1 + m2*x2)."
     )
 
 

@@ -142,19 +142,24 @@ def tracking_errors(result: Any, reference: Any, maps: FlatnessMaps) -> tuple[np
     return Z[:, cols], bound.z(t)[:, cols]
 
 
-def _output_changes(bound: BoundReference, cols: Sequence[int], t0: float) -> np.ndarray:
-    """The time each flat output's reference last changes [s] (t0 for an output that never does).
+def _output_changes(bound: BoundReference, cols: Sequence[int], t0: float, t_end: float = math.inf) -> np.ndarray:
+    """The time each flat output's reference last changes in [t0, t_end] [s] (t0 for one that never does).
 
     A setpoint step counts for the outputs whose value differs across it; a planned motion
-    (segment t0..t0+T) for the outputs that move in it (its start time is the change).
+    (segment t0..t0+T) for the outputs that move in it (its start time is the change). Changes
+    after ``t_end`` (the end of the run) are not part of the run and do not count.
     """
     last = np.full(len(cols), float(t0))
     for tc in getattr(bound, "change_times", None) if getattr(bound, "change_times", None) is not None else ():
+        if float(tc) > t_end:
+            continue
         eps = 1e-9 * max(1.0, abs(float(tc)))
         zz = bound.z(np.array([float(tc) - eps, float(tc)]))[:, cols]
         moved = np.abs(zz[1] - zz[0]) > 0
         last[moved] = np.maximum(last[moved], float(tc))
     for a, T in getattr(bound, "segments", None) or ():
+        if float(a) > t_end:
+            continue
         zz = bound.z(np.linspace(float(a), float(a) + float(T), 9))[:, cols]
         moved = np.ptp(zz, axis=0) > 0
         last[moved] = np.maximum(last[moved], float(a))
@@ -223,7 +228,9 @@ def tracking_metrics(
     t = np.asarray(result.t, dtype=float)
     e = y - yr
     cols = output_offsets(maps)
-    starts = _output_changes(bound, cols, float(t[0])) if since is None else np.full(len(names), float(since))
+    # the last change inside the run (a step scheduled after its end does not count)
+    starts = (_output_changes(bound, cols, float(t[0]), float(t[-1])) if since is None
+              else np.full(len(names), float(since)))
     after = yr[-1]
     win = t >= skip
     units = {s.name: s.unit for s in maps.system.states}

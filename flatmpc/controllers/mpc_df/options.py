@@ -254,11 +254,28 @@ class MPCDFOptions:
             if k in ("input_limit_stages", "input_hard_stages") and getattr(self, k) is None:
                 continue
             _check_number(k, getattr(self, k), integer=k in _INT_OPTIONS)
+        for k in ("relinearize_iter", "input_hard_stages", "input_limit_stages"):  # whole floats -> int
+            if getattr(self, k) is not None:
+                object.__setattr__(self, k, int(getattr(self, k)))
         for k in ("input_hard_stages", "input_limit_stages"):
             val = getattr(self, k)
-            if val is not None and val < 1:
+            if val is not None and not 1 <= val <= int(self.Np):
                 raise ConfigurationError(
-                    f"MPCDFOptions.{k} must be an integer >= 1 or None (every stage), received {val!r}.")
+                    f"MPCDFOptions.{k} must be an integer in 1..Np = {int(self.Np)} or None (every stage), received "
+                    f"{val!r}. Give a stage count within the horizon, or None for all of them."
+                )
+        ls, hs = self.input_limit_stages, self.input_hard_stages
+        if ls is not None and hs is not None and hs > ls:
+            raise ConfigurationError(
+                f"MPCDFOptions.input_hard_stages ({hs}) exceeds input_limit_stages ({ls}): only stages with limit "
+                "rows can be hard. Lower input_hard_stages, or raise input_limit_stages."
+            )
+        if (ls is not None or hs is not None) and self.u_min is None:
+            raise ConfigurationError(
+                "MPCDFOptions.input_limit_stages / input_hard_stages apply to input-limit rows, but no u_min/u_max "
+                f"is given (received input_limit_stages={ls!r}, input_hard_stages={hs!r}). Give the limits (u_min, "
+                "u_max, or Signal/Scenario limits), or leave both None."
+            )
         for k in ("soft_constraints", "state_constraints"):
             object.__setattr__(self, k, _constraints(k, getattr(self, k)))
         l1, l2 = (float(v) for v in self.soft_penalty)
