@@ -104,11 +104,13 @@ class RowsMixin:
         x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
         u = m.input_map(x, v, d, s.p)
         f = ca.Function("mpcdf_alpha_lin", [x, v, d, s.p], [u, ca.jacobian(u, x), ca.jacobian(u, v)])
-        fm = f.map(self.Np)
-        X = ca.SX.sym("X", s.nx, self.Np)
-        Vv = ca.SX.sym("V", s.nu, self.Np)
-        D = ca.SX.sym("D", m.n_dbar, self.Np)
-        P = ca.SX.sym("p", s.n_p)
+        # a serial map over MX: the generated C loops over the stages (its size does not grow with Np;
+        # an SX map copies the stage code Np times: 0.31 MB of C at Np = 200 on highway_bump)
+        fm = f.map(self.Np, "serial")
+        X = ca.MX.sym("X", s.nx, self.Np)
+        Vv = ca.MX.sym("V", s.nu, self.Np)
+        D = ca.MX.sym("D", m.n_dbar, self.Np)
+        P = ca.MX.sym("p", s.n_p)
         U, Jx, Jv = fm(X, Vv, D, ca.repmat(P, 1, self.Np))
         return ca.Function("mpcdf_alpha_lin_map", [X, Vv, D, P], [U, Jx, Jv], ["X", "V", "D", "p"], ["U", "Jx", "Jv"])
 
