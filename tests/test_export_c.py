@@ -73,6 +73,9 @@ CASES = {
     "flexible_joint": ("flexible_joint", "mpc-df", {}, True),
     "flexible_joint_free": ("flexible_joint", "mpc-df", {"v_min": -math.inf, "v_max": math.inf}, False),
     "own": ("own", "mpc-df-preview", {}, True),
+    # linear state map, decoupling that varies with x: the step function carries the guard's
+    # screens, which the C does not export (regression: KeyError 'screen')
+    "two_link_arm": ("two_link_arm", "mpc-df", {}, True),
 }
 ACTIVE = [k for k, c in CASES.items() if c[3]]
 
@@ -135,7 +138,9 @@ def test_box_activity_is_as_the_case_says(case, exports, replays):
     cmp = replays(case)
     rec = res.recording
     vmax = np.max(np.abs(res.data.v_hi[: res.data.nu]))
-    at_bound = int(np.sum(np.abs(rec.v) >= vmax * (1 - 1e-12))) if np.isfinite(vmax) else 0
+    # steps with a v at the bound (any input: n_qp_steps counts steps, also for nu > 1)
+    on = np.abs(np.asarray(rec.v).reshape(rec.n_steps, -1)) >= vmax * (1 - 1e-12)
+    at_bound = int(np.sum(np.any(on, axis=1))) if np.isfinite(vmax) else 0
     if CASES[case][3]:
         assert at_bound > 0 and cmp.n_qp_steps >= at_bound
     else:

@@ -394,7 +394,10 @@ def extract(controller: Any) -> ExportData:
             )
         f = _dense(ff.function)  # what FastFunction evaluates
         values = {k: np.asarray(v) for k, v in ff.arg.items()}
-        for role, keep in (("step", [n for n in f.name_out() if n != "u_qp"]), ("u_qp", ["u_qp"])):
+        # the decoupling screens (InputGuard.screen_expression) serve the Python guard, which the C does
+        # not reproduce (notes above): not exported
+        py_only = ("u_qp", "screen", "screen_qp")
+        for role, keep in (("step", [n for n in f.name_out() if n not in py_only]), ("u_qp", ["u_qp"])):
             g = _select_outputs(f, keep, f"{f.name()}_{role}", values)
             funcs[role] = StepFunction(g, _constants(g, values))
     else:
