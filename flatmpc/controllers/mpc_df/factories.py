@@ -48,14 +48,8 @@ def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: Distur
         "reference": scenario.reference,
     }
     limits = scenario.resolve_limits(system)
-    if limits.has_input_limits or limits.soft:
-        # a cold active-set solve needs about one iteration per variable of the softened QP (measured
-        # on highway_bump: 40 at Np = 20 with 59 variables, 227 at Np = 100 with 299): twice the
-        # variables, at least _LIMITED_MAX_ITER, so that an infeasible QP still stops early
-        Np_ = overrides.get("Np", scenario.Np)  # an invalid one is MPCDFOptions' error to raise
-        Np = int(Np_) if isinstance(Np_, (int, float)) and math.isfinite(Np_) and Np_ >= 1 else 1
-        n_qp = Np * system.nu * (2 if limits.has_input_limits else 1) + Np * len(limits.soft)
-        base["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
+    limited = limits.has_input_limits or limits.soft
+    if limited:
         base["solver"] = _LIMITED_SOLVER
     if limits.has_input_limits:
         base["u_min"], base["u_max"] = tuple(limits.u_lo), tuple(limits.u_hi)
@@ -64,7 +58,17 @@ def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: Distur
             StateConstraint(a, lo, hi, name) for name, a, lo, hi, _ in soft_state_rows(system, limits)
         )
         base["soft_penalty"] = limits.soft_penalty
-    merged = {**base, **dict(scenario.controller_options.get(key, {})), **overrides}
+    given = {**dict(scenario.controller_options.get(key, {})), **overrides}
+    merged = {**base, **given}
+    if limited and "max_iter" not in given:
+        # a cold active-set solve needs about one iteration per QP variable (measured on highway_bump
+        # with soft input rows: 40 at Np = 20 with 59 variables, 227 at Np = 100 with 299): twice the
+        # horizon's v, input-limit rows and soft rows, at least _LIMITED_MAX_ITER, so that an
+        # infeasible QP still stops early; Np is the merged one (an invalid one is MPCDFOptions' error)
+        Np_ = merged["Np"]
+        Np = int(Np_) if isinstance(Np_, (int, float)) and math.isfinite(Np_) and Np_ >= 1 else 1
+        n_qp = Np * system.nu * (2 if limits.has_input_limits else 1) + Np * len(limits.soft)
+        merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
     valid = [f.name for f in dataclasses.fields(MPCDFOptions)]
     for k in merged:
         if k not in valid:
