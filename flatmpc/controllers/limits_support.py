@@ -298,7 +298,8 @@ class InputGuard:
         if maps is not None and maps.decoupling is not None and maps.verification.decoupling_varies:
             self._check = maps.decoupling
             self._tol = maps.verification.singular_tol * maps.verification.decoupling_box_max
-            self._fast = ff = FastFunction(decoupling_screen(maps.decoupling), fast_mode)
+            self._screen_fn = decoupling_screen(maps.decoupling)
+            self._fast = ff = FastFunction(self._screen_fn, fast_mode)
             ff.arg["p"][:] = self.p
             self._ax, self._au, self._ad = ff.arg["x"], ff.arg["u"], ff.arg["dbar"]
             self._nb = self._ad.size
@@ -317,7 +318,7 @@ class InputGuard:
         """
         if self._check is None or not self._screened:
             return None
-        return decoupling_screen(self._check)(x, u, dbar[: self._nb], p)[0]
+        return self._screen_fn(x, u, dbar[: self._nb], p)[0]
 
     @property
     def regular_above(self) -> float:

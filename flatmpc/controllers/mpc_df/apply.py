@@ -25,13 +25,21 @@ __all__ = ["ApplyMixin"]
 class ApplyMixin:
     """Solve, plan update, fallback and applied input of :class:`MPCDFController` (module docstring)."""
 
-    def _solve_qp(self, rows: dict[str, np.ndarray]) -> QPResult:
-        """One backend solve with the current gs (and rows), warm-started as the options say."""
+    def _shifted_plan(self) -> np.ndarray:
+        """The previous plan shifted one step, its last move repeated [unit(v)]; zeros before any plan."""
+        if not self._have_plan:
+            return np.zeros(self.NU)
+        nu = self.nu
+        return np.concatenate([self._plan[nu:], self._plan[-nu:]])
+
+    def _solve_qp(self, rows: dict[str, np.ndarray], H: np.ndarray | None = None) -> QPResult:
+        """One backend solve with the current gs (and rows, and a new scaled H), warm-started as the
+        options say: backends that take a primal guess get the shifted previous plan (scaled), or
+        v_ref before the first plan."""
         x0 = None
         if self.qp.accepts_x0 and self.options.warm_start:
-            nu = self.nu
-            x0 = np.concatenate([self._plan[nu:], self._plan[-nu:]]) / self.Dv if self._have_plan else self._ref_x0()
-        res = self.qp.solve(self._gs, x0=x0, **rows)
+            x0 = self._shifted_plan() / self.Dv if self._have_plan else self._ref_x0()
+        res = self.qp.solve(self._gs, x0=x0, H=H, **rows)
         self._last_qp = res
         self.n_qp += 1
         return res
@@ -50,10 +58,8 @@ class ApplyMixin:
             self._fallback(t, why)
 
     def _fallback(self, t: float, why: str) -> None:
-        nu = self.nu
-        shifted = np.concatenate([self._plan[nu:], self._plan[-nu:]]) if self._have_plan else np.zeros(self.NU)
         lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
-        self._plan[:] = np.clip(shifted, lo, hi)
+        self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
         self.last_status = StepStatus.FALLBACK
         self.n_fallbacks += 1
         self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{why}; applied the shifted previous plan."))
@@ -83,10 +89,7 @@ class ApplyMixin:
         s = sum(u.tolist())
         if s - s == 0.0 and self._guard.regular_above < screen < _INF:
             self._guard.clip(u, self.events, self._k, t)
-            if self._u_last is None:
-                self._u_last = u.copy()
-            else:
-                self._u_last[:] = u
+            self._remember_u(u)
         else:
             self._finish_u(t, x, dbar, u)
 
@@ -101,6 +104,10 @@ class ApplyMixin:
             u[:] = guard.safe_input(self._u_last)
             self.last_status = StepStatus.FALLBACK
         guard.clip(u, self.events, self._k, t)  # the linearization's residual overshoot: an event, status kept
+        self._remember_u(u)
+
+    def _remember_u(self, u: np.ndarray) -> None:
+        """Keep a copy of the applied u: the safe input of a later fallback."""
         if self._u_last is None:
             self._u_last = u.copy()
         else:

@@ -53,6 +53,15 @@ class NonlinearMapMixin:
         Dr = -S @ lin.res["Jd"].reshape(self.nx, self.n_dbar) if self.n_dbar else np.zeros((self.nx, 0))
         return S, Dr
 
+    def _read_preview(self, preview: np.ndarray) -> None:
+        """The previewed dbar (Np, n_dbar) into ``_dpred``, or DimensionError naming the shapes."""
+        if preview.shape != (self.Np, self.n_dbar):
+            raise DimensionError(
+                f"{self.name}.step: preview must have shape ({self.Np}, {self.n_dbar}), received "
+                f"{preview.shape}; the simulator must honour controller.n_preview."
+            )
+        self._dpred[:] = preview.reshape(-1)
+
     def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
         if self._nl_ff is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
@@ -64,12 +73,7 @@ class NonlinearMapMixin:
         z = self._z
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
-            if preview.shape != (self.Np, self.n_dbar):
-                raise DimensionError(
-                    f"{self.name}.step: preview must have shape ({self.Np}, {self.n_dbar}), received "
-                    f"{preview.shape}; the simulator must honour controller.n_preview."
-                )
-            self._dpred[:] = preview.reshape(-1)
+            self._read_preview(preview)
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or (self.preview_model and self.n_dbar)):
             self._ref_states()
         t1 = time.perf_counter()
@@ -84,13 +88,7 @@ class NonlinearMapMixin:
         self._last_unconstrained = False
         res = None
         if np.isfinite(gs.sum() + z.sum()):
-            x0 = None
-            if self.qp.accepts_x0 and self.options.warm_start:
-                x0 = (np.concatenate([self._plan[self.nu:], self._plan[-self.nu:]]) / self.Dv if self._have_plan
-                      else self._ref_x0())
-            res = self.qp.solve(gs, x0=x0, H=H_new, **rows)
-            self._last_qp = res
-            self.n_qp += 1
+            res = self._solve_qp(rows, H=H_new)
             if self.force_limits:
                 res = self._relinearize(res, rows, S, Dr, x, dbar, z)
         t3 = time.perf_counter()

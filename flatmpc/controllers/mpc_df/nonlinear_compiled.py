@@ -19,10 +19,11 @@ symbolically, so nx <= ``_MAX_NX_SYMBOLIC``), ``Dr = -S dz/ddbar``, the predicti
 Rbar``, expanded into scalar code (SX) while ``NU^2 Np nx <= _MAX_EXPANDED_OPS``. Per step: one
 call; when the unconstrained plan lies inside the v box it is the QP's solution (a convex QP's
 unconstrained minimizer, when feasible, is its minimizer) and the step ends there, with u from
-the same call; otherwise one QP solve (H passed, as the numpy path does when the linearization
-moved) and one input-map call. The numpy path of :mod:`.nonlinear` runs instead with QP rows
-(input limits, state constraints: its rows need the per-stage prediction), for nx above the
-symbolic limit and for horizons above the expanded-code cap (BLAS is faster there, measured).
+the same call; otherwise one QP solve with this step's H and one input-map call. The numpy path
+of :mod:`.nonlinear` runs instead with QP rows (input limits, state constraints: its rows need the
+per-stage prediction), for nx above the symbolic limit, for horizons above the expanded-code cap
+(BLAS is faster there, measured) and with ``hessian_update_tol > 0`` (whose point, keeping H while
+S moves little, is that path's: the compiled call forms H at every step anyway).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
-from flatmpc.errors import DimensionError
+from flatmpc.controllers.mpc_df.hot_path import _sx_callable
 
 __all__ = ["CompiledNonlinearMixin"]
 
@@ -56,10 +57,11 @@ class CompiledNonlinearMixin:
 
     def _build_nonlinear_terms(self) -> None:
         self._nl_ff: FastFunction | None = None
+        o = self.options
         if (self.linear or self.nx > _MAX_NX_SYMBOLIC or self._A.shape[0] or self.force_limits
-                or self.NU**2 * self.Np * self.nx > _MAX_EXPANDED_OPS):
+                or self.NU**2 * self.Np * self.nx > _MAX_EXPANDED_OPS or o.hessian_update_tol != 0.0):
             return
-        s, m, o = self.system, self.maps, self.options
+        s, m = self.system, self.maps
         nx, nb, Np, NU = self.nx, self.n_dbar, self.Np, self.NU
         # the linearization in SX: z, S = inv(dz/dx), Dr = -S dz/ddbar
         z_e = m.z_expr
@@ -68,15 +70,15 @@ class CompiledNonlinearMixin:
         Dr_e = -ca.mtimes(S_e, ca.jacobian(z_e, m.dbar)) if nb else ca.SX(nx, 0)
         lin = ca.Function("mpcdf_nl_lin", [s.x, m.dbar, s.p], [z_e, S_e, Dr_e])
         pv_model = self.preview_model and nb > 0
-        mx = ca.SX.sym
-        ins: dict[str, ca.SX] = {"x": mx("x", nx), "dbar": mx("dbar", nb), "p": mx("p", s.n_p)}
+        sym = ca.SX.sym
+        ins: dict[str, ca.SX] = {"x": sym("x", nx), "dbar": sym("dbar", nb), "p": sym("p", s.n_p)}
         if pv_model:
-            ins["preview"] = mx("preview", Np * nb)
+            ins["preview"] = sym("preview", Np * nb)
         if self.reference is not None:
-            ins["xref"] = mx("xref", Np * nx)
-            ins["vref"] = mx("vref", NU)
-        ins.update({"Psi": mx("Psi", Np * nx, NU), "Phi": mx("Phi", Np * nx, nx), "Qh": mx("Qh", nx, Np * nx),
-                    "Rbar": mx("Rbar", NU, NU), "Dv": mx("Dv", NU), "cinv": mx("cinv", 1)})
+            ins["xref"] = sym("xref", Np * nx)
+            ins["vref"] = sym("vref", NU)
+        ins.update({"Psi": sym("Psi", Np * nx, NU), "Phi": sym("Phi", Np * nx, nx), "Qh": sym("Qh", nx, Np * nx),
+                    "Rbar": sym("Rbar", NU, NU), "Dv": sym("Dv", NU), "cinv": sym("cinv", 1)})
         x, d = ins["x"], ins["dbar"]
         z, S, Dr = lin(x, d, ins["p"])
         c0 = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb else 0)  # x_i = S Z_i + c0 (+ Dr dbar_i)
@@ -99,16 +101,14 @@ class CompiledNonlinearMixin:
         Dv = ins["Dv"]
         gs = Dv * g * ins["cinv"]
         Hs = ca.mtimes(ca.mtimes(ca.diag(Dv), H), ca.diag(Dv)) * ins["cinv"]
-        ins.update({"lbs": mx("lbs", NU), "ubs": mx("ubs", NU)})
+        ins.update({"lbs": sym("lbs", NU), "ubs": sym("ubs", NU)})
         Vs = -ca.solve(Hs, gs)  # the unconstrained minimizer (symbolic: NU is small here)
         V = Dv * Vs
         outs = {"z": z, "S": S, "Dr": Dr, "gs": gs, "H": H, "Hs": Hs, "chk": ca.sum1(gs) + ca.sum1(z), "V": V,
                 "viol": ca.mmax(ca.vertcat(Vs - ins["ubs"], ins["lbs"] - Vs))}
-        try:
+        if _sx_callable(m.input_map, nx, self.nu, nb, s.n_p):  # not a rootfinder map
             outs["u"] = m.input_map(x, V[: self.nu], d, ins["p"])
-        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
-            pass
-        else:  # the decoupling check's screen at that input, in the same call
+            # the decoupling check's screen at that input, in the same call
             scr = self._guard.screen_expression(x, outs["u"], d, ins["p"])
             if scr is not None:
                 outs["screen"] = scr
@@ -135,7 +135,6 @@ class CompiledNonlinearMixin:
         self._nl_vref = a.get("vref")
         r = ff.res
         self._nl_chk, self._nl_gs, self._nl_z = r["chk"], r["gs"], r["z"]
-        self._nl_always_H = o.hessian_update_tol == 0.0
         self._nl_viol, self._nl_V = r["viol"], r["V"]
         self._nl_u = r.get("u")
         self._nl_screen = r.get("screen")
@@ -151,12 +150,7 @@ class CompiledNonlinearMixin:
         if self.n_dbar:
             self._nl_d[:] = dbar[: self.n_dbar] if self._slice_dbar else dbar
         if self._nl_pv is not None:
-            if preview.shape != (self.Np, self.n_dbar):
-                raise DimensionError(
-                    f"{self.name}.step: preview must have shape ({self.Np}, {self.n_dbar}), received "
-                    f"{preview.shape}; the simulator must honour controller.n_preview."
-                )
-            self._dpred[:] = preview.reshape(-1)
+            self._read_preview(preview)
             self._nl_pv[:] = self._dpred
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or self._nl_pv is not None):
             self._ref_states()
@@ -171,23 +165,10 @@ class CompiledNonlinearMixin:
         self._last_unconstrained = False
         res = None
         if chk - chk == 0.0:
-            r = ff.res
-            H_new = None
-            S = r["S"]
-            if self._nl_always_H or np.max(np.abs(S - self._S_H)) > self.options.hessian_update_tol * np.max(
-                    np.abs(self._S_H)):
-                self._S_H[:] = S
-                self.H, self.Hs = r["H"], r["Hs"]
-                self._H_moved = True
-                H_new = self.Hs
-            self._z[:] = self._nl_z
-            self._gs[:] = self._nl_gs
+            self._take_terms()  # hessian_update_tol = 0: H is new with every linearization
             if prof:
                 t2 = time.perf_counter()
-            res = self.qp.solve(self._gs, H=H_new) if not (self.qp.accepts_x0 and self.options.warm_start) else \
-                self.qp.solve(self._gs, H=H_new, x0=self._warm_x0())
-            self._last_qp = res
-            self.n_qp += 1
+            res = self._solve_qp({}, H=self.Hs)
         elif prof:
             t2 = time.perf_counter()
         if prof:
@@ -206,13 +187,7 @@ class CompiledNonlinearMixin:
     def _finish_unconstrained(self, t: float, x: np.ndarray, dbar: np.ndarray, prof: bool, t0: float,
                               t1: float) -> np.ndarray:
         """The unconstrained minimizer is inside the box: it is the QP's solution (convex QP, exact)."""
-        r = self._nl_ff.res
-        if not self._nl_always_H:  # the reference for the next QP step's "H moved" test
-            self._S_H[:] = r["S"]
-        self.H, self.Hs = r["H"], r["Hs"]
-        self._H_moved = True
-        self._z[:] = self._nl_z
-        self._gs[:] = self._nl_gs
+        self._take_terms()
         self._plan[:] = self._nl_V
         self._have_plan = True
         self._last_unconstrained = True
@@ -235,9 +210,10 @@ class CompiledNonlinearMixin:
         self._k += 1
         return u
 
-    def _warm_x0(self) -> np.ndarray | None:
-        """The shifted previous plan (scaled), or v_ref before the first plan (backends that take x0)."""
-        if self._have_plan:
-            nu = self.nu
-            return np.concatenate([self._plan[nu:], self._plan[-nu:]]) / self.Dv
-        return self._ref_x0()
+    def _take_terms(self) -> None:
+        """This step's H, Hs, z and gs from the terms call (H is bound to its output buffer)."""
+        r = self._nl_ff.res
+        self.H, self.Hs = r["H"], r["Hs"]
+        self._H_moved = True
+        self._z[:] = self._nl_z
+        self._gs[:] = self._nl_gs

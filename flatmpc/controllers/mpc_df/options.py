@@ -282,8 +282,7 @@ class MPCDFOptions:
         if not (np.isfinite(l1) and np.isfinite(l2) and l1 > 0 and l2 > 0):
             raise ConfigurationError(f"MPCDFOptions.soft_penalty: need finite l1, l2 > 0, received {(l1, l2)}.")
         object.__setattr__(self, "soft_penalty", (l1, l2))
-        if isinstance(self.relinearize_iter, bool) or int(self.relinearize_iter) != self.relinearize_iter \
-                or self.relinearize_iter < 1:
+        if self.relinearize_iter < 1:  # an integer by now (_check_number, then int above)
             raise ConfigurationError(
                 f"MPCDFOptions.relinearize_iter must be an integer >= 1, received {self.relinearize_iter!r}."
             )

@@ -86,30 +86,30 @@ class RowsMixin:
             k: np.array(getattr(problem, k), copy=True) for k in ("H", "g", "lb", "ub", "A", "l", "u")
             if getattr(problem, k) is not None})
 
+    def _input_map_sx(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """``(x, v, dbar, u)``: u = input_map(x, v, dbar, p) on SX symbols (p the system's symbols)."""
+        m, s = self.maps, self.system
+        x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
+        return x, v, d, m.input_map(x, v, d, s.p)
+
     def _input_map_is_affine(self) -> bool:
         """True when u = input_map(x, v, dbar) is affine in (x, v): its rows are then exact along any
         plan (the prediction is affine in V), and re-linearizing along the new plan would give the
         same rows, so ``_relinearize`` does not re-solve. Decided symbolically (no sampling)."""
-        m, s = self.maps, self.system
-        x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
-        try:
-            u = m.input_map(x, v, d, s.p)
-        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder input map takes no SX
-            return False
+        x, v, _, u = self._input_map_sx()
         xv = ca.vertcat(x, v)
         return not ca.depends_on(ca.jacobian(u, xv), xv)
 
     def _input_linearization_function(self) -> ca.Function:
-        m, s = self.maps, self.system
-        x, v, d = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar)
-        u = m.input_map(x, v, d, s.p)
+        s = self.system
+        x, v, d, u = self._input_map_sx()
         f = ca.Function("mpcdf_alpha_lin", [x, v, d, s.p], [u, ca.jacobian(u, x), ca.jacobian(u, v)])
         # a serial map over MX: the generated C loops over the stages (its size does not grow with Np;
         # an SX map copies the stage code Np times: 0.31 MB of C at Np = 200 on highway_bump)
         fm = f.map(self.Np, "serial")
         X = ca.MX.sym("X", s.nx, self.Np)
         Vv = ca.MX.sym("V", s.nu, self.Np)
-        D = ca.MX.sym("D", m.n_dbar, self.Np)
+        D = ca.MX.sym("D", self.maps.n_dbar, self.Np)
         P = ca.MX.sym("p", s.n_p)
         U, Jx, Jv = fm(X, Vv, D, ca.repmat(P, 1, self.Np))
         return ca.Function("mpcdf_alpha_lin_map", [X, Vv, D, P], [U, Jx, Jv], ["X", "V", "D", "p"], ["U", "Jx", "Jv"])
@@ -167,7 +167,7 @@ class RowsMixin:
         if V is not None:
             Vp = V
         else:
-            Vp = np.concatenate([self._plan[nu:], self._plan[-nu:]]) if self._have_plan else np.zeros(NU)
+            Vp = self._shifted_plan()
         self._Vlin = Vp.copy()
         if self.linear:
             W3, free = self._W.reshape(Np, nx, NU), np.matmul(self._Phi3, z) @ S.T
