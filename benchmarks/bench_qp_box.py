@@ -4,9 +4,10 @@ For each horizon Np (default 5, 20, 100, 200) it finds v limits under which MPC-
 active on at least half of the quarter car's closed-loop steps
 (:func:`flatmpc.bench.binding_bounds`), records the QPs MPC-DF hands to its backend at every step
 of that closed loop (:func:`flatmpc.bench.record_qp_sequence`), and solves the recorded sequence
-with DAQP direct, ProxSuite direct and every installed qpsolvers backend, **interleaved** (solve k
-with every backend, rotating the order, before solve k + 1) so that load from other processes
-spreads over all of them. Every solution is KKT-checked (:func:`flatmpc.qp.kkt_residuals`,
+with DAQP direct, ProxSuite direct, boxqp direct (flatmpc's own box-QP C solver, the exported
+controller's; :mod:`flatmpc.qp.boxqp_direct`) and every installed qpsolvers backend,
+**interleaved** (solve k with every backend, rotating the order, before solve k + 1) so that load
+from other processes spreads over all of them. Every solution is KKT-checked (:func:`flatmpc.qp.kkt_residuals`,
 relative residuals <= 1e-6). The recommended default is the backend with the lowest median over
 the cases among those that pass on every case (solved and KKT) and at every Np.
 
@@ -60,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args(argv)
     horizons = [int(h) for h in a.horizons.split(",") if h.strip()]
-    solvers = ["daqp", "proxsuite", *(f"qpsolvers:{b}" for b in installed_qpsolvers())]
+    solvers = ["daqp", "proxsuite", "boxqp", *(f"qpsolvers:{b}" for b in installed_qpsolvers())]
     settings = QPSettings()
     m0 = machine_info()
     print(f"machine: {m0.summary()}")

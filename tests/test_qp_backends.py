@@ -20,6 +20,7 @@ from flatmpc.qp import (
 
 QPSOLVERS_BACKENDS = ("daqp", "osqp", "quadprog", "piqp", "clarabel", "proxqp")
 ALL = ("proxsuite", "daqp", *(f"qpsolvers:{b}" for b in QPSOLVERS_BACKENDS))
+BOX_ONLY = ("boxqp",)  # direct backends for box QPs (no rows)
 
 
 def _backend(name: str) -> str:
@@ -40,7 +41,7 @@ def _random_qp(seed: int, n: int = 6, m: int = 0, box: float = np.inf) -> QPProb
     return QPProblem(H, g, -np.full(n, box), np.full(n, box), A, lo, up)
 
 
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", (*ALL, *BOX_ONLY))
 def test_unconstrained_optimum(name: str) -> None:
     """No bound active: x = -H^-1 g to 1e-8 relative, for two successive g (warm start path)."""
     name = _backend(name)
@@ -97,8 +98,9 @@ def test_kkt_detects_wrong_points(active_problem: QPProblem) -> None:
 
 
 def test_direct_adapters_reject_x0(active_problem: QPProblem) -> None:
-    for name in ("proxsuite", "daqp"):
-        s = make_qp_solver(name, active_problem)
+    box = QPProblem(active_problem.H, active_problem.g, active_problem.lb, active_problem.ub)
+    for name in ("proxsuite", "daqp", *BOX_ONLY):
+        s = make_qp_solver(name, box if name in BOX_ONLY else active_problem)
         with pytest.raises(ConfigurationError, match="without x0"):
             s.solve(active_problem.g, x0=np.zeros(6))
 

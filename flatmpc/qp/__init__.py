@@ -26,9 +26,16 @@ names the measured choice. ProxSuite direct stays a first-class backend: it is s
 updates only the changed vectors, warm-starts, and retries cold when a warm start stalls
 (:mod:`flatmpc.qp.proxsuite_dense`): no unsolved QP and no closed-loop fallback at Np = 100
 and 200 on those sequences.
+
+``"boxqp"`` (:mod:`flatmpc.qp.boxqp_direct`) is flatmpc's own dense primal active-set box-QP
+solver, the C that ``flatmpc export`` ships, compiled once per machine into the compile cache and
+called through ctypes; box QPs only (rows raise ConfigurationError: use ``"daqp"``). It needs a C
+compiler (else SolverUnavailableError). Its numbers are in ``benchmarks/bench_qp_box.py``'s
+output; whether it becomes the default is decided from that measurement.
 """
 
 from flatmpc.qp.base import QPSolver
+from flatmpc.qp.boxqp_direct import BoxQPSolver
 from flatmpc.qp.daqp_direct import DaqpSolver
 from flatmpc.qp.factory import DIRECT_SOLVERS, make_qp_solver, solver_names, validate_solver_name
 from flatmpc.qp.kkt import KKTResiduals, kkt_residuals
@@ -38,6 +45,7 @@ from flatmpc.qp.qpsolvers_backend import QpsolversSolver, installed_qpsolvers, k
 
 __all__ = [
     "DIRECT_SOLVERS",
+    "BoxQPSolver",
     "DaqpSolver",
     "KKTResiduals",
     "ProxsuiteDenseSolver",

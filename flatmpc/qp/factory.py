@@ -6,6 +6,9 @@ name                   path                                       per solve
 ``"proxsuite"``        ProxSuite dense ProxQP, direct             ``update(g)`` + ``solve()``
 ``"daqp"``             DAQP ``Model`` workspace, direct           ``update(f)`` + ``solve()``
                        (:data:`DEFAULT_SOLVER`, measured)
+``"boxqp"``            flatmpc's own box-QP C solver (the         one C call (ctypes)
+                       exported controller's), direct; box QPs
+                       only (m = 0), compiled once per machine
 ``"osqp"``,            qpsolvers (``qpsolvers.solve_problem``)    full setup + solve
 ``"quadprog"``,
 ``"piqp"``,
@@ -15,7 +18,7 @@ name                   path                                       per solve
                        e.g. ``"qpsolvers:daqp"``
 =====================  =========================================  ===========================
 
-A bare name other than ``proxsuite`` and ``daqp`` is a qpsolvers backend: ``"proxqp"`` is
+A bare name other than ``proxsuite``, ``daqp`` and ``boxqp`` is a qpsolvers backend: ``"proxqp"`` is
 ProxQP *through qpsolvers* (set up per call), ``"proxsuite"`` the direct adapter. Any name in
 ``qpsolvers.available_solvers`` works; a name qpsolvers knows but that is not installed raises
 :class:`~flatmpc.errors.SolverUnavailableError` naming the installed ones and the pip command;
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 from flatmpc.errors import SolverUnavailableError, UnknownOptionError
 from flatmpc.qp.base import QPSolver
+from flatmpc.qp.boxqp_direct import BoxQPSolver
 from flatmpc.qp.daqp_direct import DaqpSolver
 from flatmpc.qp.problem import QPProblem, QPSettings
 from flatmpc.qp.proxsuite_dense import ProxsuiteDenseSolver
@@ -38,7 +42,11 @@ DEFAULT_SOLVER = "daqp"
 quarter car's closed loop at Np = 5, 20, 100, 200, ``benchmarks/bench_qp_box.py``; the numbers
 are in the :mod:`flatmpc.qp` docstring). Controllers' ``solver`` options should default to it."""
 
-DIRECT_SOLVERS: dict[str, type[QPSolver]] = {"proxsuite": ProxsuiteDenseSolver, "daqp": DaqpSolver}
+DIRECT_SOLVERS: dict[str, type[QPSolver]] = {
+    "proxsuite": ProxsuiteDenseSolver,
+    "daqp": DaqpSolver,
+    "boxqp": BoxQPSolver,
+}
 """Names served by a direct adapter."""
 
 _PREFIX = "qpsolvers:"
@@ -87,8 +95,8 @@ def make_qp_solver(name: str, problem: QPProblem, settings: QPSettings | None = 
     Parameters
     ----------
     name : str
-        ``"daqp"`` (:data:`DEFAULT_SOLVER`), ``"proxsuite"``, a qpsolvers backend name, or
-        ``"qpsolvers:<backend>"``.
+        ``"daqp"`` (:data:`DEFAULT_SOLVER`), ``"proxsuite"``, ``"boxqp"`` (box QPs only), a
+        qpsolvers backend name, or ``"qpsolvers:<backend>"``.
     problem : QPProblem
         The QP; H and the box stay fixed for the adapter's lifetime.
     settings : QPSettings, optional
