@@ -48,10 +48,9 @@ def test_row_keys_are_not_factory_arguments_and_survive_the_reference() -> None:
     with pytest.raises(ConfigurationError):
         CaseSpec.parse("mpc-df@box=binding@v_max=3")  # the bench sets the limits
     labels = {x.label for x in suite_specs()[0]}
-    other = "proxsuite" if DEFAULT_SOLVER == "daqp" else "daqp"  # the binding row of a non-default backend
-    assert {"mpc-df@box=binding", f"mpc-df@box=binding@solver={other}", "mpc-df@hold=inner_loop",
-            "dfff@hold=inner_loop"} <= labels
-    assert f"mpc-df@box=binding@solver={DEFAULT_SOLVER}" not in labels  # the default's row is mpc-df@box=binding
+    # MPC-DF's default solver is "auto" (boxqp or DAQP by the problem): a binding row for every named backend
+    assert {"mpc-df@box=binding", "mpc-df@box=binding@solver=proxsuite", f"mpc-df@box=binding@solver={DEFAULT_SOLVER}",
+            "mpc-df@box=binding@engine=python", "mpc-df@hold=inner_loop", "dfff@hold=inner_loop"} <= labels
 
 
 def test_bench_and_compare_share_the_default_hold() -> None:

@@ -18,6 +18,7 @@ import pytest
 
 from flatmpc.controllers.base import StepStatus
 from flatmpc.controllers.mpc_df import make_mpc_df, make_mpc_df_preview
+from flatmpc.export import compiler_or_reason
 from flatmpc.roads import make_road
 from flatmpc.simulation import simulate
 
@@ -88,12 +89,19 @@ def test_regulates_to_origin(loaded_model, derived_maps, model: str, overrides: 
     assert np.max(np.abs(r.x[-1])) < 1e-3 * np.max(np.abs(x0)), r.x[-1]
 
 
-def test_flexible_joint_is_relinearized(loaded_model, derived_maps) -> None:
-    """Nonlinear state map: S follows the state, and H is rebuilt from it."""
+@pytest.mark.parametrize("engine", ["python", "c"])
+def test_flexible_joint_is_relinearized(loaded_model, derived_maps, engine: str) -> None:
+    """Nonlinear state map: S follows the state, and the scaled H the QP uses is rebuilt from it (both
+    engines: with the C step, ``Hs`` is a view of the C state)."""
     m = loaded_model("flexible_joint")
-    c = make_mpc_df(m.system, derived_maps("flexible_joint"), m.scenario)
-    H0 = c.H.copy()
+    if engine == "c" and compiler_or_reason()[0] is None:
+        pytest.skip(compiler_or_reason()[1])
+    c = make_mpc_df(m.system, derived_maps("flexible_joint"), m.scenario, engine=engine)
+    assert c.engine == engine
+    H0 = c.Hs.copy()
     c.step(0.0, np.array([1.2, 0.5, 1.3, 0.0]), np.zeros(0), np.zeros((0, 0)))
     assert c.last_status == StepStatus.OK and not c.linear
-    assert np.max(np.abs(c.H - H0)) > 1e-6 * np.max(np.abs(H0))
+    assert np.max(np.abs(c.Hs - H0)) > 1e-6 * np.max(np.abs(H0))
     assert "linearized" in c.describe()
+    c.reset()
+    assert np.array_equal(c.Hs, H0)  # reset restores the constructed Hessian

@@ -134,13 +134,14 @@ def record_qp_sequence(exp: Any, overrides: Mapping[str, Any] | None = None, con
         The scenario (its duration sets the number of steps unless ``steps`` is given).
     overrides : mapping, optional
         MPC-DF options (``Np``, ``v_min``/``v_max``, ``solver``...); ``unconstrained_fast_path``
-        is forced False.
+        is forced False, and ``engine`` "python" (the C step solves inside C, where no QP can be
+        recorded; the QPs are the same).
     controller : str
         An MPC-DF registry name.
     steps : int, optional
         Record only the first ``steps`` solves.
     """
-    ov = {**dict(overrides or {}), "unconstrained_fast_path": False}
+    ov = {**dict(overrides or {}), "unconstrained_fast_path": False, "engine": "python"}
     ctrl = exp.make_controller(controller, **ov)
     qp = getattr(ctrl, "qp", None)
     if qp is None or not hasattr(qp, "current_problem"):

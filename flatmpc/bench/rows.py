@@ -72,6 +72,25 @@ class BoxCounter:
         return res
 
 
+class CStepBoxCounter:
+    """The same count for an MPC-DF whose step runs in C (``engine == "c"``: no Python QP adapter to
+    wrap): wraps the controller's ``step`` and reads the C plan after each solve."""
+
+    def __init__(self, controller: Any) -> None:
+        self.controller, self._step = controller, controller.step
+        self._lb, self._ub = np.asarray(controller._lbs), np.asarray(controller._ubs)
+        self.active = 0
+
+    def __call__(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        from flatmpc.bench.qp_cases import box_active
+
+        u = self._step(t, x, dbar, preview)
+        eng = self.controller._engine
+        code, qs = eng.status.tolist()[:2]
+        self.active += bool(qs >= 0 and code == 0 and box_active(eng.plan / self.controller.Dv, self._lb, self._ub))
+        return u
+
+
 class InnerLoopTimer:
     """The plant's input-map evaluations of one step under ``hold=inner_loop``, replayed and timed.
 

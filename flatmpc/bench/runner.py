@@ -60,7 +60,7 @@ import numpy as np
 
 from flatmpc.bench.checks import check_case, closed_loop_figures, compare_figures, load_reference
 from flatmpc.bench.report import BenchReport, CaseResult, StepStats
-from flatmpc.bench.rows import BoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
+from flatmpc.bench.rows import BoxCounter, CStepBoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
 from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_spec
 from flatmpc.bench.specs import option_fields as _option_fields
 from flatmpc.bench.targets import DEFAULT_TARGETS, Target, evaluate_targets, target_specs
@@ -250,8 +250,11 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
 
     # 2. run 0: instrumented (cases) or plain (reference-only)
     for c in cases.values():
-        counter = None
-        if c.spec.row.get("box") == "binding" and hasattr(getattr(c.instr_ctrl, "qp", None), "current_problem"):
+        counter: BoxCounter | CStepBoxCounter | None = None
+        if c.spec.row.get("box") == "binding" and getattr(c.instr_ctrl, "engine", None) == "c":
+            counter = CStepBoxCounter(c.instr_ctrl)
+            c.instr_ctrl.step = counter  # type: ignore[method-assign]
+        elif c.spec.row.get("box") == "binding" and hasattr(getattr(c.instr_ctrl, "qp", None), "current_problem"):
             counter = BoxCounter(c.instr_ctrl.qp)  # type: ignore[attr-defined]
             c.instr_ctrl.qp = counter  # type: ignore[attr-defined]
         n_row = round(c.exp.scenario.duration / c.exp.scenario.Ts)  # a named scenario may have its own Ts
@@ -259,7 +262,9 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         try:
             res = run(c, wrapped)
         finally:
-            if counter is not None:
+            if isinstance(counter, CStepBoxCounter):
+                c.instr_ctrl.step = counter._step  # type: ignore[method-assign]
+            elif counter is not None:
                 c.instr_ctrl.qp = counter._inner  # type: ignore[attr-defined]
         if counter is not None:
             c.box_share = counter.active / max(res.n_steps, 1)

@@ -180,7 +180,9 @@ def suite_specs() -> tuple[list[CaseSpec], list[tuple[str, str]]]:
 
     * ``mpc-df`` as configured by default, and with FastFunction ``compiled`` and ``buffer``
       ("pure-Python") mode;
-    * the backends on the QP path: ``mpc-df@solver=<name>`` for ProxSuite direct, DAQP direct
+    * the default's step in Python: ``mpc-df@engine=python`` and ``mpc-df@box=binding@engine=python``
+      (the same backend; the default runs its step in C where it can, :mod:`flatmpc.controllers.mpc_df.c_engine`);
+    * the backends on the QP path: ``mpc-df@solver=<name>`` for flatmpc's box QP, ProxSuite direct, DAQP direct
       and every installed qpsolvers backend, each with ``unconstrained_fast_path=false`` when
       MPC-DF has that option (the backend then solves at every step), plus DAQP in buffer mode;
     * the backends where the box binds: ``mpc-df@box=binding`` (default backend) and
@@ -210,11 +212,17 @@ def suite_specs() -> tuple[list[CaseSpec], list[tuple[str, str]]]:
         specs.append(CaseSpec("mpc-df", (("fast_mode", "compiled"),)))
     specs.append(CaseSpec("mpc-df", (("fast_mode", "buffer"),)))
     every_step: dict[str, Any] = {"unconstrained_fast_path": False} if "unconstrained_fast_path" in fields else {}
-    backends = ["proxsuite", "daqp", *(f"qpsolvers:{b}" for b in installed_qpsolvers())]
+    backends = ["boxqp", "proxsuite", "daqp", *(f"qpsolvers:{b}" for b in installed_qpsolvers())]
+    if compiler is None:
+        skipped.append(("mpc-df@solver=boxqp", f"flatmpc's box QP is C compiled on this machine: {reason}"))
+        backends.remove("boxqp")
     for b in backends:
         specs.append(CaseSpec("mpc-df", tuple({"solver": b, **every_step}.items())))
     specs.append(CaseSpec("mpc-df", tuple({"solver": "daqp", "fast_mode": "buffer", **every_step}.items())))
     specs.append(CaseSpec("mpc-df", (("box", "binding"),)))
+    if compiler is not None:  # the default's step in Python (same backend): what the C engine saves
+        specs += [CaseSpec("mpc-df", (("engine", "python"),)),
+                  CaseSpec("mpc-df", (("box", "binding"), ("engine", "python")))]
     specs += [CaseSpec("mpc-df", (("box", "binding"), ("solver", b))) for b in backends if b != default_solver]
     specs += [CaseSpec("mpc-df", (("hold", "inner_loop"),)), CaseSpec("dfff", (("hold", "inner_loop"),))]
     specs += [CaseSpec("nmpc-ipopt"), CaseSpec("nmpc-sqp"), CaseSpec("dfff"), CaseSpec("passive")]

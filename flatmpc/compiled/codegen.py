@@ -81,6 +81,7 @@ __all__ = [
     "N_SLOTS",
     "bind_compiled",
     "bind_compiled_reason",
+    "build_library",
     "cache_dir",
     "find_compiler",
     "generate_source",
@@ -328,6 +329,32 @@ def bind_compiled(
     global last_failure
     ev, last_failure = bind_compiled_reason(f, args, ress, required)
     return ev
+
+
+def build_library(source: str, what: str) -> tuple[Path | None, str | None]:
+    """A C source (one translation unit, libm only) compiled into the cache: ``(path, None)`` or
+    ``(None, reason)``.
+
+    The same cache, size cap, supervised compiler and flags as the generated Functions (module
+    docstring, "Build and cache"); ``what`` names the source in the reason. The caller loads the
+    shared object itself.
+    """
+    try:
+        compiler, identity = find_compiler()
+        if compiler is None:
+            raise _BuildError(identity)
+        cap = max_c_bytes()
+        size = len(source.encode())
+        if size > cap:
+            raise _BuildError(f"the C source of {what} is {size / 1e6:.3g} MB, over the size cap of {cap / 1e6:g} MB "
+                              "(FLATMPC_MAX_C_MB)", fix="")
+        try:
+            path, _ = _build(source, compiler, identity)
+        except OSError as e:
+            raise _BuildError(f"cannot write the build cache under {cache_dir()}: {e}") from e
+    except _BuildError as e:
+        return None, f"{what}: {e}"
+    return path, None
 
 
 def bind_compiled_reason(

@@ -29,7 +29,8 @@ import numpy as np
 from flatmpc.errors import ConfigurationError
 from flatmpc.export.extract import ExportData, StepFunction
 
-__all__ = ["C_SOURCES", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "write_sources"]
+__all__ = ["C_SOURCES", "RUNTIME_STATE_FIELDS", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "render_sources",
+           "write_sources"]
 
 TEMPLATES = Path(__file__).with_name("templates")
 """Static C files copied verbatim (solver, config, harness, bench, build files)."""
@@ -82,21 +83,46 @@ def _work_sizes(f: ca.Function) -> tuple[int, int, int, int]:
     return max(f.sz_arg(), f.n_in(), 1), max(f.sz_res(), f.n_out(), 1), max(f.sz_iw(), 1), max(f.sz_w(), 1)
 
 
-def _bind(role: str, sf: StepFunction, tag: str, buffers: dict[str, str]) -> tuple[str, str]:
-    """C data arrays of a function's constant inputs, and the statements binding its arg/res pointers."""
+def _bind(role: str, sf: StepFunction, tag: str, buffers: dict[str, str], data: list[tuple[str, np.ndarray]] | None
+          ) -> tuple[str, str]:
+    """C data arrays of a function's constant inputs, and the statements binding its arg/res pointers.
+
+    With ``data`` (runtime data) the constants become fields ``d_<role>_<name>`` of the state,
+    appended to ``data`` as (field, values), and no array is declared.
+    """
     f = sf.function
     decl, stmts = [], []
     for i in range(f.n_in()):
         name = f.name_in(i)
         if name in sf.constants:
-            arr = f"{tag}_{role}_{name}"
-            decl.append(_c_array(arr, sf.constants[name]))
-            stmts.append(f"  c->{role}_arg[{i}] = {arr};")
+            if data is not None:
+                data.append((f"{role}_{name}", sf.constants[name]))
+                stmts.append(f"  c->{role}_arg[{i}] = c->d_{role}_{name};")
+            else:
+                arr = f"{tag}_{role}_{name}"
+                decl.append(_c_array(arr, sf.constants[name]))
+                stmts.append(f"  c->{role}_arg[{i}] = {arr};")
         else:
             stmts.append(f"  c->{role}_arg[{i}] = {buffers[name]};")
     for i in range(f.n_out()):
         stmts.append(f"  c->{role}_res[{i}] = {buffers[f.name_out(i)]};")
     return "\n".join(decl), "\n".join(stmts)
+
+
+RUNTIME_STATE_FIELDS = ("Hs", "S_H", "gs", "z")
+"""State fields of a runtime-data library reached through ``<tag>_data`` after the data fields (see
+:func:`render_sources`): the Hessian and the S it was built at, which the caller writes after
+``<tag>_init`` (that copies them from static data otherwise), and the step's scaled gradient and
+flat coordinates, which the caller reads."""
+
+
+def _data_accessor(tag: str, data: list[tuple[str, np.ndarray]]) -> str:
+    """``<tag>_data(c, k)``: the k-th runtime data field (the order of ``data``, then
+    :data:`RUNTIME_STATE_FIELDS`), NULL past the end."""
+    exprs = [f"c->d_{name}" for name, _ in data] + [f"c->{f}" for f in RUNTIME_STATE_FIELDS]
+    cases = "\n".join(f"    case {k}: return {e};" for k, e in enumerate(exprs))
+    return (f"flatmpc_real* {tag}_data({tag}_t* c, int k) {{\n  switch (k) {{\n{cases}\n"
+            "    default: return 0;\n  }\n}")
 
 
 def _template(name: str, tag: str, data: ExportData) -> str:
@@ -116,22 +142,30 @@ def _header(data: ExportData, tag: str, extra_fields: str) -> str:
     return _template("controller.h.in", tag, data).replace("@DIMS@", dims).replace("@FIELDS@", extra_fields)
 
 
-def write_sources(data: ExportData, out_dir: str | Path) -> dict[str, Path]:
-    """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def render_sources(data: ExportData, runtime_data: bool = False) -> tuple[dict[str, str], list[tuple[str, np.ndarray]]]:
+    """The library's texts by role (module docstring), and its runtime data.
+
+    ``runtime_data=False`` (``flatmpc export``): the constants are static arrays in ``<tag>.c``, the
+    data list is empty. ``runtime_data=True`` (:mod:`flatmpc.controllers.mpc_df.c_engine`): they
+    are fields of ``<tag>_t`` that the caller fills after ``<tag>_init`` through ``<tag>_data(c, k)``,
+    ``k`` indexing the returned list of (field name, values in CasADi's column-major order) and then
+    :data:`RUNTIME_STATE_FIELDS` (Hs, S_H: write ``data.Hs``, ``data.S_H`` column-major; gs, z:
+    read), so the C depends on the controller's structure only. Roles: header, controller, casadi, config,
+    qp_header, qp, test, bench, replay_io, makefile, cmake, license.
+    """
     tag = data.tag
     cas_src, _ = _casadi_source(data, tag)
     fields: list[str] = []
     decls: list[str] = []
     binds: list[str] = []
     protos: list[str] = []
+    rt: list[tuple[str, np.ndarray]] | None = [] if runtime_data else None
     if data.linear:
         f = data.functions["step"].function
         fq = data.functions["u_qp"].function
         bufs = {"x": "c->x", "dbar": "c->dbar", "preview": "c->preview", "v_qp": "c->v_qp", "z": "c->z",
                 "gs": "c->gs", "V": "c->V", "viol": "&c->viol", "chk": "&c->chk", "u": "c->u_unc",
-                "u_qp": "c->u_qp"}
+                "u_qp": "c->u_qp", "screen": "&c->screen_unc", "screen_qp": "&c->screen_qp"}
         roles = {"step": f, "u_qp": fq}
     else:
         f = data.functions["lin"].function
@@ -149,26 +183,46 @@ def write_sources(data: ExportData, out_dir: str | Path) -> dict[str, Path]:
         a, r, iw, w = _work_sizes(fn)
         fields.append(f"  const flatmpc_real* {role}_arg[{a}];\n  flatmpc_real* {role}_res[{r}];\n"
                       f"  int {role}_iw[{iw}];\n  flatmpc_real {role}_w[{w}];")
-        d, b = _bind(role, data.functions[role], tag, bufs)
+        d, b = _bind(role, data.functions[role], tag, bufs, rt)
         decls.append(d)
         binds.append(b)
         protos.append(f"int {tag}_cas_{role}(const flatmpc_real** arg, flatmpc_real** res, int* iw, "
                       f"flatmpc_real* w, int mem);")
-    decls.append(_c_array(f"{tag}_lbs", data.lbs))
-    decls.append(_c_array(f"{tag}_ubs", data.ubs))
-    decls.append(_c_array(f"{tag}_Dv", data.Dv))
-    decls.append(_c_array(f"{tag}_v_lo", data.v_lo))
-    decls.append(_c_array(f"{tag}_v_hi", data.v_hi))
-    decls.append(_c_array(f"{tag}_Hs0", data.Hs.reshape(-1, order="F")))
-    decls.append(_c_array(f"{tag}_S_H0", data.S_H.reshape(-1, order="F")))
+    arrays = {"lbs": data.lbs, "ubs": data.ubs, "Dv": data.Dv, "v_lo": data.v_lo, "v_hi": data.v_hi}
+    if rt is None:
+        arrays.update({"Hs0": data.Hs.reshape(-1, order="F"), "S_H0": data.S_H.reshape(-1, order="F")})
+        decls.extend(_c_array(f"{tag}_{k}", v) for k, v in arrays.items())
+        accessor = ""
+    else:  # Hs and S_H are state fields already: the caller writes them after init
+        rt.extend(arrays.items())
+        fields.extend(f"  flatmpc_real d_{k}[{max(np.asarray(v).size, 1)}];" for k, v in rt)
+        accessor = _data_accessor(tag, rt)
+        protos.append(f"flatmpc_real* {tag}_data({tag}_t* c, int k);")
     header = _header(data, tag, "\n".join(fields))
     body = _template("controller.c.in", tag, data)
     body = (body.replace("@PROTOS@", "\n".join(protos)).replace("@DATA@", "\n\n".join(x for x in decls if x))
             .replace("@BIND@", "\n".join(binds))
+            .replace("@RUNTIME_DATA@", str(int(rt is not None))).replace("@DATA_ACCESSOR@", accessor)
             .replace("@FAST_PATH@", str(int(data.fast_path)))
             .replace("@HOLD_LAST_U@", str(int(data.hold_last_u)))
             .replace("@MAX_ITER@", str(int(data.max_iter)))
             .replace("@HTOL@", _c_number(data.hessian_update_tol)))
+    texts = {"header": header, "controller": body, "casadi": cas_src}
+    for role, name in (("config", "flatmpc_config.h"), ("qp_header", "flatmpc_boxqp.h"), ("qp", "flatmpc_boxqp.c"),
+                       ("replay_io", "flatmpc_replay.h"), ("license", "LICENSE")):
+        texts[role] = (TEMPLATES / name).read_text()
+    for role, name in (("test", "test.c.in"), ("bench", "bench.c.in"), ("makefile", "Makefile.in"),
+                       ("cmake", "CMakeLists.txt.in")):
+        texts[role] = _template(name, tag, data)
+    return texts, [] if rt is None else rt
+
+
+def write_sources(data: ExportData, out_dir: str | Path) -> dict[str, Path]:
+    """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = data.tag
+    texts, _ = render_sources(data)
     paths = {
         "header": out / f"{tag}.h",
         "controller": out / f"{tag}.c",
@@ -183,13 +237,6 @@ def write_sources(data: ExportData, out_dir: str | Path) -> dict[str, Path]:
         "cmake": out / "CMakeLists.txt",
         "license": out / "LICENSE",
     }
-    paths["header"].write_text(header)
-    paths["controller"].write_text(body)
-    paths["casadi"].write_text(cas_src)
-    for role, name in (("config", "flatmpc_config.h"), ("qp_header", "flatmpc_boxqp.h"), ("qp", "flatmpc_boxqp.c"),
-                       ("replay_io", "flatmpc_replay.h"), ("license", "LICENSE")):
-        paths[role].write_text((TEMPLATES / name).read_text())
-    for role, name in (("test", "test.c.in"), ("bench", "bench.c.in"), ("makefile", "Makefile.in"),
-                       ("cmake", "CMakeLists.txt.in")):
-        paths[role].write_text(_template(name, tag, data))
+    for role, path in paths.items():
+        path.write_text(texts[role])
     return paths

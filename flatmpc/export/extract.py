@@ -190,8 +190,14 @@ def _select_outputs(f: ca.Function, names: list[str], new_name: str,
 
     A constant input (in ``constants``, dense values) becomes a symbol with the sparsity of its
     nonzeros: the products with its exact zeros drop out (``0 * y = 0`` and ``a + 0 = a`` exactly for
-    finite y), so the results are bit-for-bit those of ``f`` for finite data.
+    finite y), so the results are bit-for-bit those of ``f`` for finite data. An MX ``f`` (the
+    controller's step function at large horizons) stays MX with dense inputs: its products with the
+    constant matrices remain loops, so the C does not grow as Np^2.
     """
+    if f.is_a("MXFunction"):  # loops over the constant matrices in C (size independent of Np); dense inputs
+        mins = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        mres = f.call(dict(zip(f.name_in(), mins, strict=True)), True, False)  # inlined: unused nodes pruned
+        return ca.Function(new_name, mins, [mres[n] for n in names], list(f.name_in()), names)
     ins = []
     for i in range(f.n_in()):
         name, shape = f.name_in(i), f.size_in(i)
@@ -345,8 +351,11 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     return StepFunction(f, MappingProxyType(consts))
 
 
-def extract(controller: Any) -> ExportData:
+def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
     """The export data of an MPC-DF controller (module docstring lists the attributes read).
+
+    ``sparse_constants=False`` keeps the linear step function's constant inputs dense, so that the
+    generated C does not depend on where their values are zero (the C engine's runtime data).
 
     Raises
     ------
@@ -394,11 +403,13 @@ def extract(controller: Any) -> ExportData:
             )
         f = _dense(ff.function)  # what FastFunction evaluates
         values = {k: np.asarray(v) for k, v in ff.arg.items()}
-        # the decoupling screens (InputGuard.screen_expression) serve the Python guard, which the C does
-        # not reproduce (notes above): not exported
+        # the decoupling screens (InputGuard.screen_expression) serve the Python guard, which the exported C
+        # does not reproduce (notes above): only flatmpc's own C step (sparse_constants=False) computes them
+        screens = [n for n in ("screen", "screen_qp") if n in f.name_out() and not sparse_constants]
         py_only = ("u_qp", "screen", "screen_qp")
-        for role, keep in (("step", [n for n in f.name_out() if n not in py_only]), ("u_qp", ["u_qp"])):
-            g = _select_outputs(f, keep, f"{f.name()}_{role}", values)
+        step_outs = [n for n in f.name_out() if n not in py_only] + [n for n in screens if n == "screen"]
+        for role, keep in (("step", step_outs), ("u_qp", ["u_qp"] + [n for n in screens if n == "screen_qp"])):
+            g = _select_outputs(f, keep, f"{f.name()}_{role}", values if sparse_constants else None)
             funcs[role] = StepFunction(g, _constants(g, values))
     else:
         funcs["lin"] = general_step_function(c)
@@ -426,7 +437,7 @@ def extract(controller: Any) -> ExportData:
         hessian_update_tol=float(c.options.hessian_update_tol),
         fast_path=bool(c.unconstrained_path),
         max_iter=int(c.options.max_iter),
-        reference_solver=str(c.options.solver),
+        reference_solver=str(getattr(c, "solver_name", c.options.solver)),
         hold_last_u=bool(hold_last_u),
         notes=notes,
     )

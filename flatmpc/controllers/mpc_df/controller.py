@@ -21,6 +21,7 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
+from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
 from flatmpc.controllers.mpc_df.condensing import (
     condensed_hessian,
     condensed_prediction,
@@ -36,17 +37,18 @@ from flatmpc.controllers.mpc_df.options import MPCDFOptions, _per_input, _weight
 from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
 from flatmpc.controllers.mpc_df.rows import RowsMixin
-from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, DimensionError, SolverUnavailableError, UnknownOptionError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPResult, QPStatus, make_qp_solver
+from flatmpc.qp.factory import DEFAULT_SOLVER
 from flatmpc.references.base import BoundReference
 from flatmpc.system import FlatSystem
 
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin, ApplyMixin,
-                     InspectionMixin):
+class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin,
+                     ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -221,6 +223,7 @@ class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, R
         self._ubs = np.tile(self.v_max, o.Np) / dv
 
         self._setup_rows()
+        self.solver_name = o.solver if o.solver != "auto" else auto_solver(self)
         self._make_qp()
         self._guard = InputGuard(system, maps, self.u_min, self.u_max, self.name, self.p)
         self._u_last: np.ndarray | None = None
@@ -251,6 +254,8 @@ class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, R
         )
         self._setup_reference()
         self._build_nonlinear_terms()
+        self._engine = None
+        self._setup_engine()
         self.reset()
 
     def _dare_terminal(self) -> np.ndarray:
@@ -297,9 +302,15 @@ class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, R
         problem = dataclasses.replace(p0, **{k: np.array(getattr(p0, k), copy=True) for k in
                                              ("H", "g", "lb", "ub", "A", "l", "u") if getattr(p0, k) is not None})
         if self._soft_mask.any():
-            self.qp = SoftRowsQP(o.solver, problem, o.qp_settings(), self._soft_mask, *self._soft_weights())
-        else:
-            self.qp = make_qp_solver(o.solver, problem, o.qp_settings())
+            self.qp = SoftRowsQP(self.solver_name, problem, o.qp_settings(), self._soft_mask, *self._soft_weights())
+            return
+        try:
+            self.qp = make_qp_solver(self.solver_name, problem, o.qp_settings())
+        except SolverUnavailableError:
+            if o.solver != "auto" or self.solver_name == DEFAULT_SOLVER:
+                raise
+            self.solver_name = DEFAULT_SOLVER  # "auto" chose boxqp, whose C could not be built here
+            self.qp = make_qp_solver(self.solver_name, problem, o.qp_settings())
 
     def reset(self) -> None:
         """Restore the constructed state: plan, warm starts, events, counters, the relinearized Hessian.
@@ -318,6 +329,8 @@ class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, R
             else:
                 self.qp.reset_warm_start()
         self._H_moved = False
+        if self._engine is not None:
+            self._engine.reset()
         self._u_last = None
         self._pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._guard.reset()
@@ -350,6 +363,8 @@ class MPCDFController(HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, R
         After a step on the unconstrained path it is built on access from the plan: status
         SOLVED, 0 iterations, zero multipliers, ``backend_status = "unconstrained"``.
         """
+        if self._engine is not None and self._k:
+            return self._c_last_qp()
         if self._last_unconstrained:
             xs = self._plan / self.Dv
             obj = float(0.5 * xs @ self.Hs @ xs + self._gs @ xs)

@@ -193,6 +193,8 @@ class HotPathMixin:
 
         The returned array is a buffer of the controller, overwritten by the next step.
         """
+        if self._engine is not None:
+            return self._step_c(t, x, dbar, preview)
         ff = self._step_ff
         if ff is None:
             return self._step_general(t, x, dbar, preview)

@@ -64,7 +64,13 @@ class InspectionMixin:
             f"input map: {self.maps.input_map.name()} ({self.maps.input_map_kind}), "
             f"FastFunction mode {self._alpha_u.mode}",
         ]
-        if self._step_ff is not None:
+        if self._engine is not None:
+            lines.append(f"step: one C call per step (engine 'c', {self._engine.library}): flat coordinates, condensed "
+                         "gradient" + ("" if self.linear else " and Hessian") + ", box QP (boxqp) and input map")
+        else:
+            why = "" if self.engine_reason is None else f": {self.engine_reason}"
+            lines.append(f"step: Python (engine 'python'{why})")
+        if self._step_ff is not None and self._engine is None:
             lines.append(
                 f"hot path: one {self._step_ff.mode} call x, dbar, preview -> z, gs, -Hs^-1 gs"
                 + (" and u" if self._fused else "")

@@ -25,7 +25,6 @@ import numpy as np
 from flatmpc.compiled.fast import FastMode
 from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
 from flatmpc.qp import QPSettings, validate_solver_name
-from flatmpc.qp.factory import DEFAULT_SOLVER
 from flatmpc.references.base import check_reference
 
 __all__ = ["DisturbanceModel", "MPCDFOptions", "StateConstraint", "TerminalCost", "WeightSpec"]
@@ -43,6 +42,8 @@ _DIST_MODELS = ("paper", "preview")
 TerminalCost = Literal["none", "dare"]
 _TERMINAL_COSTS = ("none", "dare")
 _FAST_MODES = ("auto", "buffer", "compiled")
+Engine = Literal["auto", "c", "python"]
+_ENGINES = ("auto", "c", "python")
 
 WeightSpec = Mapping[str, float] | np.ndarray | Sequence[Sequence[float]]
 
@@ -160,10 +161,14 @@ class MPCDFOptions:
     disturbance_model : {"paper", "preview"}
         Drop Dr from the prediction as the paper does, or predict with the previewed dbar.
     solver : str
-        QP backend (:mod:`flatmpc.qp.factory`): ``"daqp"`` (direct, default:
-        :data:`flatmpc.qp.factory.DEFAULT_SOLVER`, the fastest backend that passes the KKT check on
-        every recorded box-active QP, ``benchmarks/README.md``), ``"proxsuite"`` (direct),
-        ``"osqp"``, ``"quadprog"``, ``"piqp"``, ``"clarabel"``, ``"proxqp"`` (qpsolvers)...
+        QP backend (:mod:`flatmpc.qp.factory`): ``"auto"`` (default: :func:`~flatmpc.controllers.
+        mpc_df.c_engine.auto_solver`, ``"boxqp"`` for a box-only QP of at most
+        :data:`~flatmpc.controllers.mpc_df.c_engine.BOXQP_MAX_NU` variables when a C compiler is
+        available, else :data:`flatmpc.qp.factory.DEFAULT_SOLVER`, ``"daqp"``: the fastest that
+        pass the KKT check on every recorded box-active QP, ``benchmarks/README.md``), ``"boxqp"``,
+        ``"daqp"``, ``"proxsuite"`` (direct), ``"osqp"``, ``"quadprog"``, ``"piqp"``,
+        ``"clarabel"``, ``"proxqp"`` (qpsolvers)... The one in use is
+        ``MPCDFController.solver_name``.
     eps_abs, eps_rel, max_iter : float, float, int
         Solver tolerances on the scaled QP (:class:`flatmpc.qp.QPSettings`).
     warm_start : bool
@@ -208,6 +213,15 @@ class MPCDFOptions:
     input_limit_stages : int or None
         Stages i = 0 .. n-1 whose input limits ``u_min <= u_i <= u_max`` are QP rows; None
         (default): every stage of the horizon, the same constraint set as NMPC's.
+    engine : {"auto", "c", "python"}
+        Who runs the step. ``"c"``: the whole step (flat coordinates, condensed gradient and, for
+        nonlinear state maps, Hessian, the box QP, the input map) is one call of C code generated
+        for this controller (:mod:`flatmpc.controllers.mpc_df.c_engine`, the code ``flatmpc
+        export`` writes), with ``solver="boxqp"``, box bounds on v only, no reference; a
+        configuration it does not support raises ConfigurationError with the reason. ``"auto"``
+        (default): the C step where supported and a C compiler is available, else the Python
+        step (the reason is kept in ``MPCDFController.engine_reason``). ``"python"``: always the
+        Python step (every backend, rows, references).
     input_hard_stages : int or None
         Of those, the first ones are hard; None (default): all of them, as NMPC's bounds. Later
         stages beyond a given number are soft with the exact penalty (in units of the limit's
@@ -225,7 +239,7 @@ class MPCDFOptions:
     terminal: WeightSpec | None = None
     terminal_cost: TerminalCost = "none"
     disturbance_model: DisturbanceModel = "paper"
-    solver: str = DEFAULT_SOLVER
+    solver: str = "auto"
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 1000
@@ -247,6 +261,7 @@ class MPCDFOptions:
     relinearize_tol: float = 1e-3
     input_hard_stages: int | None = None
     input_limit_stages: int | None = None
+    engine: Engine = "auto"
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -299,7 +314,10 @@ class MPCDFOptions:
             raise UnknownOptionError("MPC-DF terminal_cost", str(self.terminal_cost), _TERMINAL_COSTS)
         if self.fast_mode not in _FAST_MODES:
             raise UnknownOptionError("MPC-DF fast_mode", str(self.fast_mode), _FAST_MODES)
-        validate_solver_name(self.solver)
+        if self.engine not in _ENGINES:
+            raise UnknownOptionError("MPC-DF engine", str(self.engine), _ENGINES)
+        if self.solver != "auto":
+            validate_solver_name(self.solver)
         QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)
         if self.box_as_rows and self.solver != "proxsuite":
             raise ConfigurationError(

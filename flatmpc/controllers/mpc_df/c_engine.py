@@ -1,0 +1,304 @@
+"""MPC-DF's whole step as one C call: the export's library, built with runtime data, through ctypes.
+
+Call contract
+-------------
+``engine, reason = build_c_engine(controller)`` (constructor of
+:class:`~flatmpc.controllers.mpc_df.MPCDFController`, ``engine="auto"`` or ``"c"``) returns a
+:class:`CEngine` or ``(None, why not)``. Per step::
+
+    engine.x[:] = x; engine.dbar[:] = dbar; engine.preview[:] = preview   # input buffers
+    status = engine.call()          # 0 OK, 2 FALLBACK (the C <tag>_step, one ctypes call)
+    engine.u, engine.plan           # views of the C output and plan [unit(u)], [unit(v)]
+    engine.status                   # int32 view: status, qp_status (-1: no QP), qp_iterations,
+                                    #   fallback_why (0, 1 QP failed, 2 non-finite data, 3 non-finite u)
+
+``engine.reset()`` is ``<tag>_reset`` plus the constructed Hessian written back.
+
+What runs in C is exactly what ``flatmpc export`` writes (:mod:`flatmpc.export`: the same
+extraction, templates and box-QP solver ``flatmpc_boxqp``), compiled as one translation unit with
+*runtime data*: the constant matrices are fields of the C state filled from the controller's
+arrays after ``<tag>_init`` (:func:`flatmpc.export.cgen.render_sources`), so the C depends on the
+controller's structure (model, horizon, sparsity, options compiled in) and not on its numbers, and
+one cached library serves every controller of that structure (:func:`flatmpc.compiled.codegen.
+build_library`). Supported: the configurations the export supports (box bounds on v, no QP rows,
+no reference; linear state maps, and nonlinear ones within the compiled-nonlinear size rule) with
+``solver="boxqp"``; anything else returns the reason and the controller keeps its Python step.
+
+Per-call cost (measured 2026-12-15, quarter car, Np = 5, 2-vCPU Xeon @ 2.00 GHz): the ctypes call
+with pre-converted ``c_void_p`` arguments 0.9 us including the C step; with ``argtypes`` set the
+same call took 4.1 us, so none are set.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+import re
+import time
+from typing import Any
+
+import numpy as np
+
+from flatmpc.controllers.base import StepStatus
+from flatmpc.errors import ConfigurationError, DimensionError
+
+__all__ = ["BOXQP_MAX_NU", "CEngine", "CEngineMixin", "amalgamate", "auto_solver", "build_c_engine",
+           "c_engine_unsupported"]
+
+_LOCAL_INCLUDE = re.compile(r'^\s*#include\s+"[^"]+"\s*$', re.MULTILINE)
+_ORDER = ("config", "qp_header", "header", "qp", "casadi", "controller")
+_LIBS: dict[str, ctypes.CDLL] = {}
+
+
+def amalgamate(texts: dict[str, str]) -> str:
+    """One translation unit from the export's texts (local includes dropped, dependency order)."""
+    return "\n".join(_LOCAL_INCLUDE.sub("", texts[role]) for role in _ORDER)
+
+
+BOXQP_MAX_NU = 40
+"""Largest number of QP variables (Np nu) for which ``solver="auto"`` takes ``"boxqp"`` (its dense
+refactorization per active-set change costs O(n^3); DAQP's updates O(n^2)); see
+``benchmarks/README.md`` (bench_qp_box) for the measurement behind it."""
+
+
+def auto_solver(controller: Any) -> str:
+    """The backend of ``solver="auto"``: ``"boxqp"`` for a box-only QP of at most
+    :data:`BOXQP_MAX_NU` variables with a C compiler and compiled mode allowed, else
+    :data:`flatmpc.qp.factory.DEFAULT_SOLVER`."""
+    from flatmpc.compiled.codegen import find_compiler
+    from flatmpc.compiled.fast import ENV_MODE
+    from flatmpc.qp.factory import DEFAULT_SOLVER
+
+    c = controller
+    if c._A.shape[0] or c.force_limits or c.NU > BOXQP_MAX_NU:
+        return DEFAULT_SOLVER
+    mode = c.options.fast_mode
+    if mode == "buffer" or (mode == "auto" and os.environ.get(ENV_MODE, "").strip() == "buffer"):
+        return DEFAULT_SOLVER
+    return "boxqp" if find_compiler()[0] is not None else DEFAULT_SOLVER
+
+
+def c_engine_unsupported(controller: Any) -> str | None:
+    """Why the C engine cannot run this controller's step, or None when it can."""
+    from flatmpc.compiled.codegen import find_compiler
+    from flatmpc.compiled.fast import ENV_MODE
+    from flatmpc.controllers.mpc_df.nonlinear_compiled import _MAX_EXPANDED_OPS, _MAX_NX_SYMBOLIC
+
+    c, o = controller, controller.options
+    if c._A.shape[0] or c.force_limits:
+        return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
+    if c.reference is not None:
+        return "a reference (the C step regulates to the flat origin)"
+    cc, why = find_compiler()
+    if cc is None:
+        return f"no C compiler ({why}; install gcc or set CC)"
+    if c.solver_name != "boxqp":
+        return f"solver {c.solver_name!r} (the C step solves with flatmpc's box QP: solver='boxqp')"
+    if o.fast_mode == "buffer":
+        return "fast_mode='buffer' (no compiler)"
+    if o.fast_mode == "auto" and os.environ.get(ENV_MODE, "").strip() == "buffer":
+        return f"{ENV_MODE}=buffer (no compiler)"
+    if not c.linear and (c.nx > _MAX_NX_SYMBOLIC or c.NU**2 * c.Np * c.nx > _MAX_EXPANDED_OPS):
+        return (f"a nonlinear state map at NU^2 Np nx = {c.NU**2 * c.Np * c.nx} (> {_MAX_EXPANDED_OPS}) or "
+                f"nx = {c.nx} (> {_MAX_NX_SYMBOLIC}): its generated Hessian grows as Np^3")
+    if c.linear and not c._fused:
+        return "an input map that cannot be generated to C"
+    return None
+
+
+class CEngine:
+    """A loaded C step bound to its buffers (module docstring)."""
+
+    def __init__(self, lib: ctypes.CDLL, tag: str, data: Any, runtime: list[tuple[str, np.ndarray]]) -> None:
+        fn = functools.partial(getattr, lib)
+        self.tag, self.library = tag, lib._name
+        fn(f"{tag}_sizeof").restype = ctypes.c_ulong
+        size = int(fn(f"{tag}_sizeof")())
+        self._state = np.zeros(size // 8 + 2)  # 8-byte aligned
+        ptr = ctypes.c_void_p(self._state.ctypes.data)
+        for name in ("data", "status_ptr", "counters_ptr", "last_v", "screen_ptr"):
+            fn(f"{tag}_{name}").restype = ctypes.c_void_p
+        fn(f"{tag}_init")(ptr)
+        self._data_fn = functools.partial(fn(f"{tag}_data"), ptr)
+        self.x = np.zeros(data.nx)
+        self.dbar = np.zeros(max(data.n_dbar, 1))
+        self.n_preview = data.Np * data.n_dbar if data.preview else 0
+        self.preview = np.zeros(max(self.n_preview, 1))
+        self.u = np.zeros(data.nu)
+        args = [ctypes.c_void_p(a.ctypes.data) for a in (self.x, self.dbar, self.preview, self.u)]
+        self.call = functools.partial(fn(f"{tag}_step"), ptr, *args)
+        self._reset_fn = functools.partial(fn(f"{tag}_reset"), ptr)
+        self._keep = (lib, ptr, args)
+        self._runtime = [*runtime, ("Hs", data.Hs.reshape(-1, order="F")), ("S_H", data.S_H.reshape(-1, order="F"))]
+        self._fields = [self._field(k, np.asarray(v).size) for k, (_, v) in enumerate(self._runtime)]
+        for view, (_, v) in zip(self._fields, self._runtime, strict=True):
+            view[:] = np.asarray(v, dtype=float).reshape(-1)
+        k = len(self._runtime)
+        self.gs = self._field(k, data.NU)
+        """The step's scaled linear term gs (NU,), a view of the C state."""
+        self.z = self._field(k + 1, data.nx)
+        """The step's flat coordinates z (nx,), a view of the C state."""
+        self.Hs = self._fields[-2].reshape(data.NU, data.NU, order="F")
+        """The scaled Hessian the C holds now (NU, NU), a view (moves with a nonlinear state map)."""
+        self.status = np.frombuffer((ctypes.c_int * 4).from_address(fn(f"{tag}_status_ptr")(ptr)), dtype=np.int32)
+        self.counters = np.frombuffer((ctypes.c_long * 4).from_address(fn(f"{tag}_counters_ptr")(ptr)),
+                                      dtype=np.int64)
+        self.plan = np.frombuffer((ctypes.c_double * data.NU).from_address(fn(f"{tag}_last_v")(ptr)))
+        self.screens = np.frombuffer((ctypes.c_double * 2).from_address(fn(f"{tag}_screen_ptr")(ptr)))
+        """The decoupling screens at the unconstrained and the QP input (linear maps with a varying decoupling)."""
+        self.has_screen = bool(data.linear and "screen" in data.functions["step"].function.name_out())
+
+    def _field(self, k: int, n: int) -> np.ndarray:
+        addr = self._data_fn(k)
+        if not addr:
+            raise ConfigurationError(f"C engine {self.tag}: runtime data field {k} does not exist in the library; "
+                                     "the cached library does not match the controller. Clear the flatmpc cache.")
+        return np.frombuffer((ctypes.c_double * max(n, 1)).from_address(addr))[:n]
+
+    def reset(self) -> None:
+        """``<tag>_reset`` and the constructed Hessian and its S written back (a fresh engine's state)."""
+        self._reset_fn()
+        for view, (name, v) in zip(self._fields, self._runtime, strict=True):
+            if name in ("Hs", "S_H"):
+                view[:] = np.asarray(v, dtype=float).reshape(-1)
+
+
+def build_c_engine(controller: Any) -> tuple[CEngine | None, str | None]:
+    """The C engine of a controller, or ``(None, reason)`` (module docstring)."""
+    from flatmpc.compiled.codegen import build_library
+    from flatmpc.export.cgen import render_sources
+    from flatmpc.export.extract import extract
+
+    why = c_engine_unsupported(controller)
+    if why is not None:
+        return None, why
+    try:
+        data = extract(controller, sparse_constants=False)
+        texts, runtime = render_sources(data, runtime_data=True)
+    except ConfigurationError as e:
+        return None, str(e)
+    path, why = build_library(amalgamate(texts), f"the C step of {controller.name} ({data.tag})")
+    if path is None:
+        return None, why
+    try:
+        lib = _LIBS.get(str(path)) or _LIBS.setdefault(str(path), ctypes.PyDLL(str(path)))
+        return CEngine(lib, data.tag, data, runtime), None
+    except (OSError, AttributeError) as e:
+        return None, f"cannot load the C step {path}: {e}"
+
+
+_copyto = np.copyto
+_OK = StepStatus.OK
+_QP_STATUS = {1: "MAX_ITER", 2: "NOT_CONVEX", 3: "NONFINITE"}
+"""The box QP's codes (flatmpc_boxqp.h) other than SOLVED = 0, for the fallback events."""
+
+
+class CEngineMixin:
+    """The C step inside :class:`MPCDFController` (module docstring)."""
+
+    def _setup_engine(self) -> None:
+        """Build the C step as the options say (constructor, after every other part)."""
+        self._engine: CEngine | None = None
+        self.engine_reason: str | None = None
+        if self.options.engine != "python":
+            self._engine, why = build_c_engine(self)
+            if self._engine is None:
+                if self.options.engine == "c":
+                    raise ConfigurationError(
+                        f"MPCDFOptions.engine='c': {self.name} cannot run its step in C: {why}. Use engine='auto' "
+                        "(the C step where possible, else Python) or engine='python'."
+                    )
+                self.engine_reason = why
+            else:
+                self._plan = self._engine.plan  # the plan, v and u live in the C state
+                self._v = self._plan[: self.nu]
+                self._u_buf = self._engine.u
+                self._u_ret = self._u_buf
+                self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
+                self.step = self._step_c  # type: ignore[method-assign]  # no dispatch per step (0.4 us)
+        self.engine = "c" if self._engine is not None else "python"
+
+    def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """``step`` as one C call (module docstring); events and counters kept here.
+
+        Written for its cost: ~2 us of Python around the C call (0.9 us) on the quarter car
+        (np.copyto 0.56 us per input against 0.66 us for a slice assignment; one ``tolist`` of the
+        status view 0.2 us against 0.25 us per ``int(view[i])``).
+        """
+        eng = self._engine
+        if self._profile:
+            t0 = time.perf_counter_ns()
+        _copyto(eng.x, x)
+        if self.n_dbar:
+            _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
+        if eng.n_preview:
+            if preview.shape != (self.Np, self.n_dbar):
+                raise DimensionError(
+                    f"{self.name}.step: preview must have shape {(self.Np, self.n_dbar)}, received {preview.shape}; "
+                    "the simulator must honour controller.n_preview."
+                )
+            _copyto(eng.preview, preview.reshape(-1))
+        eng.call()
+        if self._profile:
+            t1 = time.perf_counter_ns()
+        code, qs, iterations, why = eng.status.tolist()
+        if qs >= 0:
+            self.n_qp += 1
+            self._last_unconstrained = False
+        elif code == 0:
+            self.n_unconstrained += 1
+            self._last_unconstrained = True
+        else:
+            self._last_unconstrained = False
+        self._have_plan = True
+        u = eng.u
+        if code:
+            self._c_fallback(t, why, qs, iterations)
+        else:
+            self.last_status = _OK
+        if self._guard._check is not None:
+            if eng.has_screen and not code:  # the screen came with u (hot_path's _finish_screened)
+                self._finish_screened(t, x, dbar, u, eng.screens[0 if qs < 0 else 1])
+            else:
+                self._finish_u(t, x, dbar, u)
+        if self._profile:
+            self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
+        self.last_v = self._v
+        self._k += 1
+        return u
+
+    def _c_fallback(self, t: float, why: int, qs: int, iterations: int) -> None:
+        """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""
+        from flatmpc.controllers.base import ControllerEvent
+
+        self.last_status = StepStatus.FALLBACK
+        if why == 3:
+            self.events.append(ControllerEvent(
+                self._k, float(t), "nonfinite_u", "input map returned a non-finite u (singular decoupling?); "
+                f"applied the last input, u = {self._engine.u.tolist()}."))
+            return
+        if why == 1:
+            msg = f"QP status {_QP_STATUS.get(qs, qs)} (boxqp, {iterations} iterations)"
+        else:
+            msg = "non-finite flat coordinates or QP data"
+        self.n_fallbacks += 1
+        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{msg}; applied the shifted previous plan."))
+
+    def _c_last_qp(self) -> Any:
+        """The C step's last QP as a QPResult (scaled variables): SOLVED with 0 iterations on the
+        unconstrained path, else the box QP's status; multipliers of the box from the gradient."""
+        from flatmpc.qp import QPResult, QPStatus
+
+        eng = self._engine
+        _, qs, iterations, why = eng.status.tolist()
+        xs = eng.plan / self.Dv
+        grad = self.Hs @ xs + eng.gs
+        at = (xs <= self._lbs) | (xs >= self._ubs)
+        status = {0: QPStatus.SOLVED, 1: QPStatus.MAX_ITER}.get(qs, QPStatus.SOLVED if qs < 0 else QPStatus.FAILED)
+        if why == 2 or (why == 1 and qs < 0):
+            status = QPStatus.FAILED
+        obj = float(0.5 * xs @ self.Hs @ xs + eng.gs @ xs)
+        m = self._A.shape[0]
+        return QPResult(xs, status, max(iterations, 0), 0.0, obj, np.zeros(m), np.where(at, -grad, 0.0),
+                        "unconstrained" if qs < 0 else f"boxqp {qs}")
