@@ -1,6 +1,6 @@
 """Every QP backend on box-active QPs recorded from real closed-loop steps; picks the default.
 
-For each horizon Np (default 5, 20, 100, 200) it finds v limits under which MPC-DF's box is
+For each horizon Np (default 5, 20, 40, 100, 200) it finds v limits under which MPC-DF's box is
 active on at least half of the quarter car's closed-loop steps
 (:func:`flatmpc.bench.binding_bounds`), records the QPs MPC-DF hands to its backend at every step
 of that closed loop (:func:`flatmpc.bench.record_qp_sequence`), and solves the recorded sequence
@@ -8,8 +8,11 @@ with DAQP direct, ProxSuite direct, boxqp direct (flatmpc's own box-QP C solver,
 controller's; :mod:`flatmpc.qp.boxqp_direct`) and every installed qpsolvers backend,
 **interleaved** (solve k with every backend, rotating the order, before solve k + 1) so that load
 from other processes spreads over all of them. Every solution is KKT-checked (:func:`flatmpc.qp.kkt_residuals`,
-relative residuals <= 1e-6). The recommended default is the backend with the lowest median over
-the cases among those that pass on every case (solved and KKT) and at every Np.
+relative residuals <= 1e-6). It reports the backend with the lowest median over the cases among
+those that pass on every case (solved and KKT) and at every Np, and per case the fastest passing
+backend beside the one MPC-DF's ``solver="auto"`` takes there
+(:data:`flatmpc.controllers.mpc_df.c_engine.BOXQP_MAX_NU`): the per-case line is the measurement
+behind that rule.
 
     python benchmarks/bench_qp_box.py [--horizons 5,20,100,200] [--steps N] [--out DIR]
 
@@ -30,8 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from flatmpc.bench import binding_bounds, machine_info, record_qp_sequence, replay_qp_sequence
+from flatmpc.controllers.mpc_df.c_engine import BOXQP_MAX_NU
 from flatmpc.experiment import Experiment
 from flatmpc.qp import QPSettings, installed_qpsolvers
+from flatmpc.qp.factory import DEFAULT_SOLVER
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KKT_TOL = 1e-6
@@ -55,7 +60,7 @@ def _quiet():
 def main(argv: list[str] | None = None) -> int:
     """Run the study and write the two files; returns 0 when some backend passes every case."""
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--horizons", default="5,20,100,200")
+    ap.add_argument("--horizons", default="5,20,40,100,200")
     ap.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the whole scenario)")
     ap.add_argument("--share", type=float, default=0.5, help="required share of box-active steps (default 0.5)")
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -87,6 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     passing = [s for s in solvers if all(c["backends"].get(s, {}).get("passed") for c in cases)]
     score = {s: float(np.median([c["backends"][s]["median_s"] for c in cases])) for s in passing}
     default = min(score, key=score.__getitem__) if score else None
+    # per case: the fastest backend that passes it, against what MPC-DF's solver="auto" takes there
+    for c in cases:
+        ok = {s: d["median_s"] for s, d in c["backends"].items() if d.get("passed") and d["median_s"] is not None}
+        c["fastest_passing"] = min(ok, key=ok.__getitem__) if ok else None
+        c["auto_solver"] = "boxqp" if c["n"] <= BOXQP_MAX_NU else DEFAULT_SOLVER
     m1 = machine_info()
     doc = {"schema": "flatmpc-bench-qp-box/1", "model": "quarter_car", "hold": "zoh", "kkt_tol": KKT_TOL,
            "settings": {"eps_abs": settings.eps_abs, "eps_rel": settings.eps_rel, "max_iter": settings.max_iter,
@@ -111,7 +121,10 @@ def main(argv: list[str] | None = None) -> int:
            f"cond(H) {c['hessian_condition']:.3g}, ProxSuite cold retries {c['backends']['proxsuite']['cold_retries']}"
            for c in cases]
     lines += ["", "per case: " + "; ".join(per), "(Nu/Mk: N solves not SOLVED, M failing the KKT check)",
-              f"fastest backend passing every case (lowest median of the per-case medians): {default}"]
+              f"fastest backend passing every case (lowest median of the per-case medians): {default}",
+              "fastest passing backend per case, and MPC-DF's solver='auto' there (boxqp up to "
+              f"{BOXQP_MAX_NU} variables, else {DEFAULT_SOLVER}): "
+              + "; ".join(f"Np={c['Np']}: {c['fastest_passing']} / auto {c['auto_solver']}" for c in cases)]
     text = "\n".join(lines)
     print(text)
     a.out.mkdir(parents=True, exist_ok=True)

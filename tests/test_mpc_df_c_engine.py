@@ -206,3 +206,18 @@ def test_without_a_compiler_auto_runs_python_and_daqp(monkeypatch, tmp_path) -> 
         _controller("offset_drag", engine="c")
     with pytest.raises(SolverUnavailableError, match=r"boxqp.*CC="):
         _controller("offset_drag", solver="boxqp")
+
+
+@pytest.mark.parametrize("name", ["mpc-df", "mpc-df-preview"])
+def test_c_step_reads_dbar_and_the_preview_as_the_python_step(loaded_model, name: str) -> None:
+    """A model with a previewed disturbance (the quarter car's road: dbar has derivatives, and the
+    preview model reads Np samples ahead): both engines give the same closed loop."""
+    from flatmpc.experiment import Experiment
+
+    exp = Experiment.from_model(loaded_model("quarter_car"), input_hold="zoh")
+    c = exp.make_controller(name, v_min=(-4.5,), v_max=(4.5,))
+    p = exp.make_controller(name, v_min=(-4.5,), v_max=(4.5,), engine="python")
+    assert c.engine == "c" and p.engine == "python" and p.solver_name == "boxqp"
+    rc, rp = exp.run(c), exp.run(p)
+    assert c.n_qp > 0.3 * len(rc.u) and c.n_unconstrained > 0  # the box binds on many steps, not all
+    np.testing.assert_allclose(rc.u, rp.u, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(rp.u))))

@@ -39,8 +39,11 @@ __all__ = ["DEFAULT_SOLVER", "DIRECT_SOLVERS", "make_qp_solver", "solver_names",
 
 DEFAULT_SOLVER = "daqp"
 """The fastest backend that passes the KKT check on every measured case (box-active QPs from the
-quarter car's closed loop at Np = 5, 20, 100, 200, ``benchmarks/bench_qp_box.py``; the numbers
-are in the :mod:`flatmpc.qp` docstring). Controllers' ``solver`` options should default to it."""
+quarter car's closed loop at Np = 5, 20, 40, 100, 200, ``benchmarks/bench_qp_box.py``; the numbers
+are in ``benchmarks/README.md``), and the one for QPs with rows. MPC-DF's ``solver="auto"`` takes
+``"boxqp"`` instead for box-only QPs of at most
+:data:`flatmpc.controllers.mpc_df.c_engine.BOXQP_MAX_NU` variables, where it is the fastest
+passing one (and its step then runs in C)."""
 
 DIRECT_SOLVERS: dict[str, type[QPSolver]] = {
     "proxsuite": ProxsuiteDenseSolver,

@@ -31,6 +31,14 @@ backend is called only when it leaves the box; then the same function is called 
 with the solver's v(k) for u. ``n_unconstrained`` / ``n_qp`` count the two paths. Nonlinear
 state maps take the general path above (one linearization call, numpy, the backend).
 
+C step (``engine="auto"``, the default, where supported; :mod:`.c_engine`): the whole step of the
+two paths above -- flat coordinates, gs (and, for nonlinear state maps, the relinearized Hs),
+the box QP with flatmpc's own solver (``solver="boxqp"``, which ``solver="auto"`` chooses for a
+box-only QP of at most ``BOXQP_MAX_NU`` variables), the input map and the fallback -- is one C
+call: the code ``flatmpc export`` writes, compiled with the controller's matrices as run-time data.
+Rows (actuator limits, state constraints), references and other backends keep the Python step
+(``engine_reason`` says why); ``engine="python"`` always does.
+
 Weighted named quantities (``quantities``): each weighted quantity q(x, u, d) composed with
 ``x = from_flat(z, dbar)`` and ``u = input_map(x, v, dbar)`` must be affine in (z, v, dbar)
 (:func:`flat_quantity_matrices`; otherwise ConfigurationError naming it: no silent
