@@ -105,7 +105,12 @@ class SolverError(FlatMPCError, RuntimeError):
 
 
 class SolverUnavailableError(UnknownOptionError, ImportError):
-    """A solver backend was asked for that is not installed."""
+    """A solver backend was asked for that is known but not installed or not buildable here."""
+
+    def __init__(self, kind: str, received: str, valid: list[str] | tuple[str, ...], hint: str = "") -> None:
+        super().__init__(kind, received, valid, hint)
+        msg = f"{kind} {received!r} is not available on this machine; available: {', '.join(self.valid) or '(none)'}."
+        self.args = (f"{msg} {hint}" if hint else msg,)
 
 
 class DivergenceError(FlatMPCError, RuntimeError):

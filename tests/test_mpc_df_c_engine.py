@@ -184,12 +184,12 @@ def test_a_qp_cut_off_falls_back_inside_the_box_and_names_the_status() -> None:
 def test_what_the_c_step_does_not_run_keeps_the_python_step_and_says_why() -> None:
     lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows
     assert lim.engine == "python" and "rows" in lim.engine_reason and lim.solver_name == "daqp"
-    ref = _controller("offset_drag", reference=Setpoint({"Y": 0.1}))
+    ref = _controller("bent_chain", reference=Setpoint({"Y": 0.1}))  # nonlinear state map
     assert ref.engine == "python" and "reference" in ref.engine_reason and ref.solver_name == "boxqp"
     other = _controller("offset_drag", solver="daqp")
     assert other.engine == "python" and "daqp" in other.engine_reason
     with pytest.raises(ConfigurationError, match=r"engine='c'.*reference"):
-        _controller("offset_drag", engine="c", reference=Setpoint({"Y": 0.1}))
+        _controller("bent_chain", engine="c", reference=Setpoint({"Y": 0.1}))
     big = _controller("offset_drag", Np=BOXQP_MAX_NU + 1)
     assert big.solver_name == "daqp"
     assert "engine 'c'" in _controller("offset_drag").describe()
@@ -221,3 +221,82 @@ def test_c_step_reads_dbar_and_the_preview_as_the_python_step(loaded_model, name
     rc, rp = exp.run(c), exp.run(p)
     assert c.n_qp > 0.3 * len(rc.u) and c.n_unconstrained > 0  # the box binds on many steps, not all
     np.testing.assert_allclose(rc.u, rp.u, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(rp.u))))
+
+
+@pytest.mark.parametrize("kind", ["steps", "plan"])
+def test_c_step_tracks_a_reference_on_a_linear_map_as_the_python_step(kind: str) -> None:
+    """A setpoint with steps and a planned rest-to-rest trajectory on skew_pair (linear state map):
+    the reference terms are rewritten into the C step's g0s as the reference moves."""
+    from flatmpc.references import plan_point_to_point
+
+    _, maps = _setup("skew_pair")
+    ref = (Setpoint({"X": [(0.0, 0.3), (0.4, -0.2)], "Y": 0.25}) if kind == "steps"
+           else plan_point_to_point(maps, {"X": 1.0, "Y": -0.8}, {"X": 0.2, "Y": 0.4}, T=0.6, t0=0.1))
+    c = _controller("skew_pair", 8, reference=ref)
+    p = _controller("skew_pair", 8, reference=ref, engine="python", solver="boxqp")
+    assert c.engine == "c", c.engine_reason
+    rc, rp = _run(c, "skew_pair", 3.0), _run(p, "skew_pair", 3.0)
+    np.testing.assert_allclose(rc.u, rp.u, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(rp.u))))
+    assert c.n_qp > 0  # the box binds on the way
+    target = (-0.2, 0.25) if kind == "steps" else (0.2, 0.4)
+    np.testing.assert_allclose(rc.x[-1, [0, 2]], target, atol=0.03)  # tracked, not regulated to 0
+
+
+def test_a_controller_freed_by_the_gc_inside_a_library_load_does_not_deadlock(monkeypatch, tmp_path) -> None:
+    """Regression (new-user test): the cyclic GC can run a bound evaluator's finalizer (which takes
+    codegen's lock) while codegen._library holds that lock on the same thread. The controller here is
+    put in a reference cycle on purpose, so only the GC frees it, at the library load of the next build."""
+    import ctypes
+    import gc
+    import threading
+    import weakref
+
+    c = _controller("bent_chain", 7, engine="c")
+    c._cycle = c  # only the cyclic GC frees it
+    wr = weakref.ref(c)
+    del c
+    real = ctypes.PyDLL
+    loads = []
+
+    def pydll_with_gc(*a, **k):
+        loads.append(a)
+        gc.collect()  # what CPython may do at any allocation
+        return real(*a, **k)
+
+    monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path))  # new shared objects: codegen must load them
+
+    monkeypatch.setattr(ctypes, "PyDLL", pydll_with_gc)
+    done = threading.Event()
+
+    def build() -> None:
+        _controller("skew_pair", 6, engine="python", fast_mode="compiled")  # loads shared objects
+        done.set()
+
+    th = threading.Thread(target=build, daemon=True)
+    th.start()
+    th.join(60)
+    assert done.is_set(), "deadlock: the GC's finalizer waited on codegen's lock held by the same thread"
+    assert loads and wr() is None
+
+
+def test_copy_and_pickle_are_refused_with_the_fix() -> None:
+    import copy
+    import pickle
+
+    c = _controller("offset_drag", engine="c")
+    for f in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(ConfigurationError, match=r"cannot be pickled or copied.*MPCDFOptions"):
+            f(c)
+
+
+def test_a_nan_state_is_one_fallback_without_a_singularity_event() -> None:
+    """The first cause (non-finite data) is what the event says, as on the Python step; the decoupling
+    check is not run on a NaN state (the C already replaced u)."""
+    for engine in ("c", "python"):
+        c = _controller("skew_pair", engine=engine, solver="boxqp")
+        c.step(0.0, np.array([0.5, 0.0, -0.3, 0.0]), np.zeros(0), np.zeros((0, 0)))
+        u = c.step(TS, np.array([np.nan, 0.0, -0.3, 0.0]), np.zeros(0), np.zeros((0, 0)))
+        assert np.all(np.isfinite(u)) and c.n_fallbacks == 1, engine
+        kinds = [e.kind for e in c.events]
+        assert kinds[0] == "fallback" and "non-finite" in c.events[0].message, (engine, kinds)
+        assert "singular" not in kinds, (engine, kinds)

@@ -93,7 +93,7 @@ def test_not_convex_is_reported_not_raised() -> None:
     P = QPProblem(np.diag([1.0, -1.0, 2.0]), [0.3, 0.1, -0.2], -np.ones(3), np.ones(3))
     s = make_qp_solver("boxqp", P)
     r = s.solve(np.array(P.g))
-    assert r.status != QPStatus.SOLVED and not r.ok and r.backend_status == "NOT_CONVEX"
+    assert r.status != QPStatus.SOLVED and not r.ok and r.backend_status == "boxqp NOT_CONVEX"
     assert np.all(np.isfinite(r.x))
     # the adapter stays usable: a convex H afterwards solves
     r2 = s.solve(np.array(P.g), H=np.diag([1.0, 1.0, 2.0]))
@@ -107,7 +107,7 @@ def test_nan_g_fails_safely_and_recovers() -> None:
     g = np.array(P.g)
     g[3] = np.nan
     r = s.solve(g)
-    assert r.status == QPStatus.FAILED and r.backend_status == "NONFINITE" and np.isnan(r.objective)
+    assert r.status == QPStatus.FAILED and r.backend_status == "boxqp NONFINITE" and np.isnan(r.objective)
     assert np.all(np.isfinite(r.x)) and np.all(r.z == 0.0)
     again = s.solve(np.array(P.g))
     assert again.ok and np.allclose(again.x, good.x, atol=1e-12)
@@ -160,7 +160,7 @@ def test_no_compiler_is_solver_unavailable(monkeypatch: pytest.MonkeyPatch, tmp_
         make_qp_solver("boxqp", box)
     msg = str(e.value)
     assert "install gcc" in msg.lower() and "CC" in msg and "solver='daqp'" in msg
-    assert "'boxqp'" in msg and "valid: " in msg and "boxqp," not in msg
+    assert "'boxqp' is not available" in msg and "available: " in msg and "boxqp," not in msg
     assert not (tmp_path / "empty-cache").exists() or not any((tmp_path / "empty-cache").rglob("*.so"))
 
 

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flatmpc.bench.specs import BenchOptions, CaseSpec
 from flatmpc.errors import ConfigurationError
 
@@ -54,7 +56,9 @@ def closed_loop_figures(result: Any) -> tuple[dict[str, float], dict[str, str]]:
     Peak and RMS of every performance quantity (``<quantity>.peak``, ``<quantity>.rms``), the
     W_k-weighted RMS of the comfort quantity (``comfort.wk_rms``) and the actuator energies
     (``actuator_energy``, ``actuator_positive_energy`` [J]) of
-    :func:`flatmpc.metrics.compute_metrics` over the whole run.
+    :func:`flatmpc.metrics.compute_metrics` over the whole run. A model without named quantities
+    (so none of those) is checked on the peak and RMS of its states and inputs instead
+    (``state.<name>.peak``, ``input.<name>.rms``...), so that its rows are not "no figures".
     """
     from flatmpc.metrics import compute_metrics
 
@@ -72,6 +76,14 @@ def closed_loop_figures(result: Any) -> tuple[dict[str, float], dict[str, str]]:
         vals["actuator_energy"] = float(m.actuator_energy)
         vals["actuator_positive_energy"] = float(m.actuator_positive_energy)
         units["actuator_energy"] = units["actuator_positive_energy"] = "J"
+    if not vals and result.n_steps:
+        for kind, names, data in (("state", result.state_names, result.x), ("input", result.input_names, result.u)):
+            arr = np.asarray(data, dtype=float)
+            for j, name in enumerate(names):
+                col = arr[:, j]
+                vals[f"{kind}.{name}.peak"] = float(np.max(np.abs(col)))
+                vals[f"{kind}.{name}.rms"] = float(np.sqrt(np.mean(col**2)))
+                units[f"{kind}.{name}.peak"] = units[f"{kind}.{name}.rms"] = ""  # no units in the result
     return vals, units
 
 

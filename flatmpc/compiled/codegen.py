@@ -273,7 +273,9 @@ class _Library:
 
 
 _LIBS: dict[str, _Library] = {}
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()
+# re-entrant: the garbage collector may run a bound evaluator's finalizer (_release, which takes the
+# lock) inside _library on the same thread; a plain Lock deadlocked there (found by a new-user test)
 
 
 def _discard(path: Path, why: str) -> None:

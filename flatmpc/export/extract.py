@@ -34,7 +34,8 @@ attribute                   used as
 ``Rbar``                    general path: blockdiag(R)
 ``_S_H, Hs``                general path: the S the current Hessian was built at, and that Hs
 ``maps.input_map``          general path: u = input_map(x, v, dbar, p)
-``reference``               must be None (references are not exported)
+``reference``               must be None (references are not exported; the C engine's
+                            runtime data admit one on a linear map: ``g0s``)
 ``_guard``                  InputGuard: whether a non-finite u becomes the last applied u
                             (where ``_finish_u`` runs) or 0, and whether the singular-decoupling
                             check is on (not exported: noted in ``ExportData.notes``)
@@ -355,7 +356,10 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
     """The export data of an MPC-DF controller (module docstring lists the attributes read).
 
     ``sparse_constants=False`` keeps the linear step function's constant inputs dense, so that the
-    generated C does not depend on where their values are zero (the C engine's runtime data).
+    generated C does not depend on where their values are zero (the C engine's runtime data). It
+    also admits a reference on a linear state map: its terms are the step function's ``g0s``
+    input, which the C engine rewrites at run time as the reference moves (the exported C, whose
+    data are static, would track only the value at construction, so export rejects it).
 
     Raises
     ------
@@ -379,7 +383,7 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
             "u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=(); v bounds are "
             "supported)."
         )
-    if getattr(c, "reference", None) is not None:
+    if getattr(c, "reference", None) is not None and (sparse_constants or not c.linear):
         raise ConfigurationError(
             f"flatmpc export: {c.name} tracks a reference ({type(c.reference).__name__}); the exported C "
             "regulates to the flat origin only. Export without reference= (references are not exported yet)."

@@ -65,7 +65,7 @@ QP_TOL = 1e-12
 """Multiplier tolerance passed to the C (``FLATMPC_QP_TOL`` of flatmpc_config.h in double)."""
 
 _STATUS = {0: QPStatus.SOLVED, 1: QPStatus.MAX_ITER, 2: QPStatus.FAILED, 3: QPStatus.FAILED}
-_NAMES = {0: "SOLVED", 1: "MAX_ITER", 2: "NOT_CONVEX", 3: "NONFINITE"}
+_NAMES = {0: "boxqp SOLVED", 1: "boxqp MAX_ITER", 2: "boxqp NOT_CONVEX", 3: "boxqp NONFINITE"}
 _TEMPLATE_FILES = ("flatmpc_config.h", "flatmpc_boxqp.h", "flatmpc_boxqp.c")
 
 _BINDING = r"""
@@ -127,7 +127,7 @@ def boxqp_source() -> str:
 
 _LIBS: dict[str, ctypes.CDLL] = {}
 """Loaded libraries by compiler identity (one load per process)."""
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()  # re-entrant, as flatmpc.compiled.codegen's
 
 
 def _unavailable(reason: str, fix: str) -> SolverUnavailableError:

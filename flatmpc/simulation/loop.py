@@ -456,6 +456,11 @@ def _build_result(
         "input_units": [sg.unit for sg in system.inputs],
         "disturbance_units": [sg.unit for sg in system.disturbances],
     }
+    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", and the QP backend in use)
+    for key, attr in (("controller_engine", "engine"), ("controller_solver", "solver_name")):
+        val = getattr(controller, attr, None)
+        if isinstance(val, str):
+            meta[key] = val
     return SimulationResult(
         system_name=system.name,
         controller_name=controller.name,

@@ -20,9 +20,11 @@ extraction, templates and box-QP solver ``flatmpc_boxqp``), compiled as one tran
 arrays after ``<tag>_init`` (:func:`flatmpc.export.cgen.render_sources`), so the C depends on the
 controller's structure (model, horizon, sparsity, options compiled in) and not on its numbers, and
 one cached library serves every controller of that structure (:func:`flatmpc.compiled.codegen.
-build_library`). Supported: the configurations the export supports (box bounds on v, no QP rows,
-no reference; linear state maps, and nonlinear ones within the compiled-nonlinear size rule) with
-``solver="boxqp"``; anything else returns the reason and the controller keeps its Python step.
+build_library`). Supported: the configurations the export supports (box bounds on v, no QP rows; linear state
+maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver="boxqp"``, plus a
+reference on a linear state map (its terms are the runtime data ``g0s``, rewritten from Python
+when the reference moves, :mod:`.references`); anything else returns the reason and the
+controller keeps its Python step.
 
 Per-call cost (measured 2026-12-15, quarter car, Np = 5, 2-vCPU Xeon @ 2.00 GHz): the ctypes call
 with pre-converted ``c_void_p`` arguments 0.9 us including the C step; with ``argtypes`` set the
@@ -88,20 +90,25 @@ def c_engine_unsupported(controller: Any) -> str | None:
     c, o = controller, controller.options
     if c._A.shape[0] or c.force_limits:
         return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
-    if c.reference is not None:
-        return "a reference (the C step regulates to the flat origin)"
+    if c.reference is not None and not c.linear:
+        return "a reference on a nonlinear state map (the C step's relinearized path regulates to the flat origin)"
     cc, why = find_compiler()
     if cc is None:
         return f"no C compiler ({why}; install gcc or set CC)"
-    if c.solver_name != "boxqp":
-        return f"solver {c.solver_name!r} (the C step solves with flatmpc's box QP: solver='boxqp')"
     if o.fast_mode == "buffer":
         return "fast_mode='buffer' (no compiler)"
     if o.fast_mode == "auto" and os.environ.get(ENV_MODE, "").strip() == "buffer":
         return f"{ENV_MODE}=buffer (no compiler)"
-    if not c.linear and (c.nx > _MAX_NX_SYMBOLIC or c.NU**2 * c.Np * c.nx > _MAX_EXPANDED_OPS):
-        return (f"a nonlinear state map at NU^2 Np nx = {c.NU**2 * c.Np * c.nx} (> {_MAX_EXPANDED_OPS}) or "
-                f"nx = {c.nx} (> {_MAX_NX_SYMBOLIC}): its generated Hessian grows as Np^3")
+    if c.solver_name != "boxqp":
+        if o.solver == "auto" and c.NU > BOXQP_MAX_NU:
+            return (f"{c.NU} QP variables (Np nu) > BOXQP_MAX_NU = {BOXQP_MAX_NU}: solver='auto' takes "
+                    f"{c.solver_name!r} there, measured faster than the C step's box QP (solver='boxqp' forces it)")
+        return f"solver {c.solver_name!r} (the C step solves with flatmpc's box QP: solver='boxqp')"
+    if not c.linear and c.nx > _MAX_NX_SYMBOLIC:
+        return f"a nonlinear state map with nx = {c.nx} > {_MAX_NX_SYMBOLIC} (inverted symbolically in C)"
+    if not c.linear and c.NU**2 * c.Np * c.nx > _MAX_EXPANDED_OPS:
+        return (f"a nonlinear state map at NU^2 Np nx = {c.NU**2 * c.Np * c.nx} > {_MAX_EXPANDED_OPS}: the "
+                "generated Hessian update grows as Np^3 (the numpy path is faster there)")
     if c.linear and not c._fused:
         return "an input map that cannot be generated to C"
     return None
@@ -148,6 +155,14 @@ class CEngine:
         self.screens = np.frombuffer((ctypes.c_double * 2).from_address(fn(f"{tag}_screen_ptr")(ptr)))
         """The decoupling screens at the unconstrained and the QP input (linear maps with a varying decoupling)."""
         self.has_screen = bool(data.linear and "screen" in data.functions["step"].function.name_out())
+
+    def field(self, name: str) -> np.ndarray:
+        """The runtime data field ``name`` (e.g. ``"step_g0s"``), a writable view of the C state."""
+        for (nm, _), view in zip(self._runtime, self._fields, strict=True):
+            if nm == name:
+                return view
+        raise ConfigurationError(f"C engine {self.tag}: no runtime data field {name!r}; fields: "
+                                 f"{[nm for nm, _ in self._runtime]}.")
 
     def _field(self, k: int, n: int) -> np.ndarray:
         addr = self._data_fn(k)
@@ -216,7 +231,8 @@ class CEngineMixin:
                 self._u_buf = self._engine.u
                 self._u_ret = self._u_buf
                 self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
-                self.step = self._step_c  # type: ignore[method-assign]  # no dispatch per step (0.4 us)
+                if self._ref is not None:  # the reference terms go into the C step's g0s (references.py)
+                    self._g0s_arg = self._engine.field("step_g0s")
         self.engine = "c" if self._engine is not None else "python"
 
     def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
@@ -229,6 +245,8 @@ class CEngineMixin:
         eng = self._engine
         if self._profile:
             t0 = time.perf_counter_ns()
+        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
+            self._ref_linear_terms()  # into the C step's g0s
         _copyto(eng.x, x)
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
@@ -257,7 +275,7 @@ class CEngineMixin:
             self._c_fallback(t, why, qs, iterations)
         else:
             self.last_status = _OK
-        if self._guard._check is not None:
+        if self._guard._check is not None and why < 2:  # (why 2, 3: the C replaced u by a safe input)
             if eng.has_screen and not code:  # the screen came with u (hot_path's _finish_screened)
                 self._finish_screened(t, x, dbar, u, eng.screens[0 if qs < 0 else 1])
             else:

@@ -258,6 +258,15 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._setup_engine()
         self.reset()
 
+    def __reduce_ex__(self, protocol: object) -> tuple:
+        """Not picklable or copyable (raises ConfigurationError): see the message."""
+        raise ConfigurationError(
+            f"{type(self).__name__} {self.name!r} cannot be pickled or copied: it holds compiled code and buffers "
+            "bound to its own memory (a copy would share them). Build another one from the same inputs, "
+            "MPCDFController(system, maps, options) or make_mpc_df(...); to send it to a worker, send the frozen "
+            "options (MPCDFOptions) and build it there."
+        )
+
     def _dare_terminal(self) -> np.ndarray:
         """``S^-T P S^-1 - Q``: the terminal weight that makes x(k+Np)'s weight the DARE's P [weight on x].
 
