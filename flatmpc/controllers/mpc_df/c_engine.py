@@ -26,6 +26,14 @@ reference on a linear state map (its terms are the runtime data ``g0s``, rewritt
 when the reference moves, :mod:`.references`); anything else returns the reason and the
 controller keeps its Python step.
 
+Agreement with the Python step (``engine="python"``, ``solver="boxqp"``): the same closed loop to
+rounding (tests/test_mpc_df_c_engine.py: 1e-9 relative on u, on systems of our own). Where it can
+differ: a QP cut off by ``max_iter`` (far below what the QP needs) is a fallback on both, but the next
+solve starts from the clipped unconstrained plan in C and from the cut-off iterate in the Python
+adapter, so the loops part; and the C step's nonlinear path solves the QP at every step (the
+Python step skips it when the unconstrained plan is inside the box: the same solution, other
+``n_qp`` / ``n_unconstrained`` counts).
+
 Per-call cost (measured 2026-12-15, quarter car, Np = 5, 2-vCPU Xeon @ 2.00 GHz): the ctypes call
 with pre-converted ``c_void_p`` arguments 0.9 us including the C step; with ``argtypes`` set the
 same call took 4.1 us, so none are set.
