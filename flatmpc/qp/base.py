@@ -38,7 +38,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from flatmpc.errors import DimensionError, FlatMPCError
+from flatmpc.errors import ConfigurationError, DimensionError, FlatMPCError
 from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
 __all__ = ["QPSolver"]
@@ -145,11 +145,17 @@ class QPSolver(abc.ABC):
 
 def _guarded(raw: Callable[..., QPResult]) -> Callable[..., QPResult]:
     """``raw`` (an adapter's solve) with backend exceptions and non-finite SOLVED results turned
-    into FAILED results (module docstring, Failures); one Python frame and one finiteness sum."""
+    into FAILED results (module docstring, Failures), and an ``x0`` refused by adapters without
+    ``accepts_x0`` (ConfigurationError); one Python frame and one finiteness sum."""
     solved = QPStatus.SOLVED
 
     @functools.wraps(raw)
     def solve(self: QPSolver, *args: object, **kwargs: object) -> QPResult:
+        if kwargs.get("x0") is not None and not self.accepts_x0:
+            raise ConfigurationError(
+                f"{type(self).__name__}.solve: {self.name} takes no primal guess (it warm-starts from its own "
+                "previous solve: solution or active set). Call solve without x0."
+            )
         try:
             res = raw(self, *args, **kwargs)
         except FlatMPCError:

@@ -262,11 +262,6 @@ class BoxQPSolver(QPSolver):
         H: np.ndarray | None = None,
     ) -> QPResult:
         """One C call with the current data after replacing the given parts (module docstring)."""
-        if x0 is not None:
-            raise ConfigurationError(
-                "BoxQPSolver.solve: boxqp takes no primal guess (it warm-starts from its previous solution). "
-                "Call solve without x0."
-            )
         if g is not None and A is None and l is None and u is None and H is None and self._warm:
             # the MPC hot path: only the linear term changes
             if g.shape != self._gshape:

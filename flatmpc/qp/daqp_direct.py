@@ -112,11 +112,6 @@ class DaqpSolver(QPSolver):
         H: np.ndarray | None = None,
     ) -> QPResult:
         """One ``update`` and one ``solve`` (see the module docstring)."""
-        if x0 is not None:
-            raise ConfigurationError(
-                "DaqpSolver.solve: DAQP's reusable workspace takes no primal guess (it warm-starts from "
-                "the previous active set). Call solve without x0."
-            )
         n, m = self.n, self.m
         if A is None and l is None and u is None and H is None and g is not None and self._warm:
             # the MPC hot path: only the linear term changes (no dict, no clip, no numpy reductions)

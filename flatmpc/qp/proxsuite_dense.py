@@ -58,7 +58,7 @@ import time
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, SolverUnavailableError
+from flatmpc.errors import SolverUnavailableError
 from flatmpc.qp.base import QPSolver
 from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
@@ -166,11 +166,6 @@ class ProxsuiteDenseSolver(QPSolver):
         H: np.ndarray | None = None,
     ) -> QPResult:
         """One ``update`` of the changed data and one ``solve``, a cold retry on MAX_ITER (module docstring)."""
-        if x0 is not None:
-            raise ConfigurationError(
-                "ProxsuiteDenseSolver.solve: no explicit primal guess (ProxSuite warm-starts from its previous "
-                "primal-dual result; see the module docstring). Call solve without x0."
-            )
         self._store(g, A, l, u, H)
         qp, m = self._qp, self.m
         rows_changed = A is not None or l is not None or u is not None
