@@ -222,6 +222,9 @@ def test_ctrl_c_during_a_run(tmp_path: Path, model: Path) -> None:
         [sys.executable, "-m", "flatmpc", "simulate", "--model", str(model), "--controller", "nmpc-ipopt",
          "--duration", "200", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(tmp_path), text=True,
+        # a runner started in the background (nohup ... &) ignores SIGINT, and a child inherits that: Python
+        # then installs no KeyboardInterrupt handler and the signal below would be lost
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     time.sleep(8)  # startup (imports, derivation, build) and part of the run
     proc.send_signal(signal.SIGINT)
