@@ -184,12 +184,12 @@ def test_a_qp_cut_off_falls_back_inside_the_box_and_names_the_status() -> None:
 def test_what_the_c_step_does_not_run_keeps_the_python_step_and_says_why() -> None:
     lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows
     assert lim.engine == "python" and "rows" in lim.engine_reason and lim.solver_name == "daqp"
-    ref = _controller("bent_chain", reference=Setpoint({"Y": 0.1}))  # nonlinear state map
-    assert ref.engine == "python" and "reference" in ref.engine_reason and ref.solver_name == "boxqp"
+    ref = _controller("bent_chain", reference=Setpoint({"Y": 0.1}), u_min=-30.0, u_max=30.0)
+    assert ref.engine == "python" and "rows" in ref.engine_reason
     other = _controller("offset_drag", solver="daqp")
     assert other.engine == "python" and "daqp" in other.engine_reason
-    with pytest.raises(ConfigurationError, match=r"engine='c'.*reference"):
-        _controller("bent_chain", engine="c", reference=Setpoint({"Y": 0.1}))
+    with pytest.raises(ConfigurationError, match=r"engine='c'.*rows"):
+        _controller("bent_chain", engine="c", u_min=-30.0, u_max=30.0)
     big = _controller("offset_drag", Np=BOXQP_MAX_NU + 1)
     assert big.solver_name == "daqp"
     assert "engine 'c'" in _controller("offset_drag").describe()
@@ -224,22 +224,29 @@ def test_c_step_reads_dbar_and_the_preview_as_the_python_step(loaded_model, name
 
 
 @pytest.mark.parametrize("kind", ["steps", "plan"])
-def test_c_step_tracks_a_reference_on_a_linear_map_as_the_python_step(kind: str) -> None:
-    """A setpoint with steps and a planned rest-to-rest trajectory on skew_pair (linear state map):
-    the reference terms are rewritten into the C step's g0s as the reference moves."""
+@pytest.mark.parametrize("name", ["skew_pair", "bent_chain"])
+def test_c_step_tracks_a_reference_as_the_python_step(name: str, kind: str) -> None:
+    """A setpoint with steps and a planned rest-to-rest trajectory, on a linear state map (skew_pair:
+    the reference terms are rewritten into the C step's g0s) and a nonlinear one (bent_chain: x_ref
+    and v_ref over the horizon are per-step inputs of the C step)."""
     from flatmpc.references import plan_point_to_point
 
-    _, maps = _setup("skew_pair")
-    ref = (Setpoint({"X": [(0.0, 0.3), (0.4, -0.2)], "Y": 0.25}) if kind == "steps"
-           else plan_point_to_point(maps, {"X": 1.0, "Y": -0.8}, {"X": 0.2, "Y": 0.4}, T=0.6, t0=0.1))
-    c = _controller("skew_pair", 8, reference=ref)
-    p = _controller("skew_pair", 8, reference=ref, engine="python", solver="boxqp")
+    _, maps = _setup(name)
+    if name == "skew_pair":
+        ref = (Setpoint({"X": [(0.0, 0.3), (0.4, -0.2)], "Y": 0.25}) if kind == "steps"
+               else plan_point_to_point(maps, {"X": 1.0, "Y": -0.8}, {"X": 0.2, "Y": 0.4}, T=0.6, t0=0.1))
+        target, cols = (-0.2, 0.25) if kind == "steps" else (0.2, 0.4), [0, 2]
+    else:
+        ref = (Setpoint({"Y": [(0.0, 0.4), (0.5, -0.3)]}) if kind == "steps"
+               else plan_point_to_point(maps, {"Y": 1.0}, {"Y": 0.5}, T=0.6, t0=0.1))
+        target, cols = ((-0.3,) if kind == "steps" else (0.5,)), [0]
+    c = _controller(name, 8, reference=ref)
+    p = _controller(name, 8, reference=ref, engine="python", solver="boxqp")
     assert c.engine == "c", c.engine_reason
-    rc, rp = _run(c, "skew_pair", 3.0), _run(p, "skew_pair", 3.0)
+    rc, rp = _run(c, name, 3.0), _run(p, name, 3.0)
     np.testing.assert_allclose(rc.u, rp.u, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(rp.u))))
-    assert c.n_qp > 0  # the box binds on the way
-    target = (-0.2, 0.25) if kind == "steps" else (0.2, 0.4)
-    np.testing.assert_allclose(rc.x[-1, [0, 2]], target, atol=0.03)  # tracked, not regulated to 0
+    assert c.n_qp > 0
+    np.testing.assert_allclose(rc.x[-1, cols], target, atol=0.03)  # tracked, not regulated to 0
 
 
 def test_a_controller_freed_by_the_gc_inside_a_library_load_does_not_deadlock(monkeypatch, tmp_path) -> None:

@@ -28,7 +28,9 @@ def _whirl() -> FlatSystem:
 
 
 def _pair(system, maps, **opts):
-    """The same controller twice: compiled terms, and forced onto the numpy path."""
+    """The same controller twice, both with the Python step (the C step is tested in
+    test_mpc_df_c_engine.py): compiled terms, and forced onto the numpy path."""
+    opts = {"engine": "python", **opts}
     a = MPCDFController(system, maps, MPCDFOptions(**opts))
     b = MPCDFController(system, maps, MPCDFOptions(**opts))
     b._nl_ff = None

@@ -109,11 +109,12 @@ def _bind(role: str, sf: StepFunction, tag: str, buffers: dict[str, str], data: 
     return "\n".join(decl), "\n".join(stmts)
 
 
-RUNTIME_STATE_FIELDS = ("Hs", "S_H", "gs", "z")
+RUNTIME_STATE_FIELDS = ("Hs", "S_H", "gs", "z", "xref", "vref")
 """State fields of a runtime-data library reached through ``<tag>_data`` after the data fields (see
 :func:`render_sources`): the Hessian and the S it was built at, which the caller writes after
 ``<tag>_init`` (that copies them from static data otherwise), and the step's scaled gradient and
-flat coordinates, which the caller reads."""
+flat coordinates, which the caller reads, and the nonlinear path's reference over the horizon
+(x_ref, v_ref), which the caller writes per step."""
 
 
 def _data_accessor(tag: str, data: list[tuple[str, np.ndarray]]) -> str:
@@ -170,7 +171,8 @@ def render_sources(data: ExportData, runtime_data: bool = False) -> tuple[dict[s
     else:
         f = data.functions["lin"].function
         bufs = {"x": "c->x", "dbar": "c->dbar", "preview": "c->preview", "z": "c->z", "S": "c->S",
-                "gs": "c->gs", "Hs": "c->Hs_new", "chk": "&c->chk", "v": "c->plan", "u": "c->u_qp"}
+                "gs": "c->gs", "Hs": "c->Hs_new", "chk": "&c->chk", "v": "c->plan", "u": "c->u_qp",
+                "xref": "c->xref", "vref": "c->vref"}
         roles = {"lin": f, "input_map": data.functions["input_map"].function}
     for role, fn in roles.items():
         for i in range(fn.n_out()):

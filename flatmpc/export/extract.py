@@ -63,7 +63,7 @@ from flatmpc.errors import ConfigurationError
 
 __all__ = ["ExportData", "StepFunction", "extract", "general_step_function"]
 
-PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v")
+PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v", "xref", "vref")
 """Inputs of the exported CasADi Functions that change per step; every other input is constant."""
 
 
@@ -263,7 +263,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     Returns
     -------
     StepFunction
-        Inputs x, dbar, [preview], p, A (or Psi), Phi, Q, Rbar, Dv_c = Dv / c, DvDv_c = Dv Dv' / c;
+        Inputs x, dbar, [preview], [xref (Np nx), vref (NU): with a reference, ``e_i -= x_ref_i`` and
+        ``g -= Rbar v_ref``], p, A (or Psi), Phi, Q, Rbar, Dv_c = Dv / c, DvDv_c = Dv Dv' / c;
         outputs z, S, gs, Hs, chk.
     """
     c = controller
@@ -274,6 +275,9 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     ins: dict[str, ca.SX] = {"x": x, "dbar": d}
     if c.preview_model and nb:
         ins["preview"] = ca.SX.sym("preview", Np * nb)
+    if getattr(c, "reference", None) is not None:  # (C engine only: export rejects references)
+        ins["xref"] = ca.SX.sym("xref", Np * nx)
+        ins["vref"] = ca.SX.sym("vref", NU)
     p = ca.SX.sym("p", lin.size1_in(2))
     Psi3, Q3 = np.asarray(c._Psi3), np.asarray(c._Q3)
     a_num = _toeplitz_blocks(Psi3, nu) if structured else None
@@ -306,6 +310,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
         ei = ca.mtimes(S, ca.mtimes(Phi[i * nx : (i + 1) * nx, :], z)) + base
         if "preview" in ins:
             ei += ca.mtimes(Dr, ins["preview"][i * nb : (i + 1) * nb])
+        if "xref" in ins:
+            ei -= ins["xref"][i * nx : (i + 1) * nx]
         w.append(ca.mtimes(S.T, ca.mtimes(Qr[run_of[i]], ei)))
     g = ca.SX.zeros(NU)
     H = ca.SX.zeros(NU, NU)
@@ -340,6 +346,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
             H += ca.mtimes(Wi.T, ca.mtimes(Qr[run_of[i]], Wi))
         H = 0.5 * (H + H.T)
     H = H + Rbar
+    if "vref" in ins:
+        g -= ca.mtimes(Rbar, ins["vref"])
     gs = Dvc * g
     outs = {
         "z": ca.densify(z),
@@ -357,9 +365,10 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
 
     ``sparse_constants=False`` keeps the linear step function's constant inputs dense, so that the
     generated C does not depend on where their values are zero (the C engine's runtime data). It
-    also admits a reference on a linear state map: its terms are the step function's ``g0s``
-    input, which the C engine rewrites at run time as the reference moves (the exported C, whose
-    data are static, would track only the value at construction, so export rejects it).
+    also admits a reference: on a linear state map its terms are the step function's ``g0s``
+    input, which the C engine rewrites at run time as the reference moves; on a nonlinear one the
+    general step function takes x_ref and v_ref over the horizon as per-step inputs (the exported
+    C, whose data are static, would track only the value at construction, so export rejects it).
 
     Raises
     ------
@@ -383,7 +392,7 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
             "u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=(); v bounds are "
             "supported)."
         )
-    if getattr(c, "reference", None) is not None and (sparse_constants or not c.linear):
+    if getattr(c, "reference", None) is not None and sparse_constants:
         raise ConfigurationError(
             f"flatmpc export: {c.name} tracks a reference ({type(c.reference).__name__}); the exported C "
             "regulates to the flat origin only. Export without reference= (references are not exported yet)."

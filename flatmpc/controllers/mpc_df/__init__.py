@@ -36,8 +36,7 @@ two paths above -- flat coordinates, gs (and, for nonlinear state maps, the reli
 the box QP with flatmpc's own solver (``solver="boxqp"``, which ``solver="auto"`` chooses for a
 box-only QP of at most ``BOXQP_MAX_NU`` variables), the input map and the fallback -- is one C
 call: the code ``flatmpc export`` writes, compiled with the controller's matrices as run-time data.
-Rows (actuator limits, state constraints), references on nonlinear state maps and other
-backends keep the Python step
+Rows (actuator limits, state constraints) and other backends keep the Python step
 (``engine_reason`` says why); ``engine="python"`` always does.
 
 Weighted named quantities (``quantities``): each weighted quantity q(x, u, d) composed with

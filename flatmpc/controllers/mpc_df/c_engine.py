@@ -22,9 +22,9 @@ controller's structure (model, horizon, sparsity, options compiled in) and not o
 one cached library serves every controller of that structure (:func:`flatmpc.compiled.codegen.
 build_library`). Supported: the configurations the export supports (box bounds on v, no QP rows; linear state
 maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver="boxqp"``, plus a
-reference on a linear state map (its terms are the runtime data ``g0s``, rewritten from Python
-when the reference moves, :mod:`.references`); anything else returns the reason and the
-controller keeps its Python step.
+reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
+reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
+inputs of the C step); anything else returns the reason and the controller keeps its Python step.
 
 Agreement with the Python step (``engine="python"``, ``solver="boxqp"``): the same closed loop to
 rounding (tests/test_mpc_df_c_engine.py: 1e-9 relative on u, on systems of our own). Where it can
@@ -98,8 +98,6 @@ def c_engine_unsupported(controller: Any) -> str | None:
     c, o = controller, controller.options
     if c._A.shape[0] or c.force_limits:
         return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
-    if c.reference is not None and not c.linear:
-        return "a reference on a nonlinear state map (the C step's relinearized path regulates to the flat origin)"
     cc, why = find_compiler()
     if cc is None:
         return f"no C compiler ({why}; install gcc or set CC)"
@@ -154,6 +152,10 @@ class CEngine:
         """The step's scaled linear term gs (NU,), a view of the C state."""
         self.z = self._field(k + 1, data.nx)
         """The step's flat coordinates z (nx,), a view of the C state."""
+        self.xref = self._field(k + 2, data.Np * data.nx)
+        """The nonlinear path's x_ref(k+1..k+Np) (Np nx,), written by the controller (unused on the linear path)."""
+        self.vref = self._field(k + 3, data.NU)
+        """The nonlinear path's v_ref over the horizon (NU,)."""
         self.Hs = self._fields[-2].reshape(data.NU, data.NU, order="F")
         """The scaled Hessian the C holds now (NU, NU), a view (moves with a nonlinear state map)."""
         self.status = np.frombuffer((ctypes.c_int * 4).from_address(fn(f"{tag}_status_ptr")(ptr)), dtype=np.int32)
@@ -239,8 +241,13 @@ class CEngineMixin:
                 self._u_buf = self._engine.u
                 self._u_ret = self._u_buf
                 self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
-                if self._ref is not None:  # the reference terms go into the C step's g0s (references.py)
+                if self._ref is not None and self.linear:  # the reference terms go into the C step's g0s
                     self._g0s_arg = self._engine.field("step_g0s")
+                elif self._ref is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
+                    xr = self._engine.xref.reshape(self.Np, self.nx)
+                    xr[:] = self._ref_X
+                    self._ref_X = xr  # _ref_states() fills it in place
+                    self._engine.vref[:] = self._ref_V
         self.engine = "c" if self._engine is not None else "python"
 
     def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
@@ -253,8 +260,8 @@ class CEngineMixin:
         eng = self._engine
         if self._profile:
             t0 = time.perf_counter_ns()
-        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
-            self._ref_linear_terms()  # into the C step's g0s
+        if self._ref_live:
+            self._c_reference(t, preview)
         _copyto(eng.x, x)
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
@@ -293,6 +300,21 @@ class CEngineMixin:
         self.last_v = self._v
         self._k += 1
         return u
+
+    def _c_reference(self, t: float, preview: np.ndarray) -> None:
+        """The reference's terms for this step, into the C state (references.py): g0s (linear map), or
+        x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
+        moved = self._ref.update(t) | self._ref_v.update(t)
+        if self.linear:
+            if moved:
+                self._ref_linear_terms()
+            return
+        if self.preview_model and self.n_dbar:
+            self._read_preview(preview)  # x_ref depends on the previewed dbar
+        elif not moved:
+            return
+        self._ref_states()
+        self._engine.vref[:] = self._ref_V
 
     def _c_fallback(self, t: float, why: int, qs: int, iterations: int) -> None:
         """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""

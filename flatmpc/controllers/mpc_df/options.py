@@ -217,9 +217,8 @@ class MPCDFOptions:
         Who runs the step. ``"c"``: the whole step (flat coordinates, condensed gradient and, for
         nonlinear state maps, Hessian, the box QP, the input map) is one call of C code generated
         for this controller (:mod:`flatmpc.controllers.mpc_df.c_engine`, the code ``flatmpc
-        export`` writes), with ``solver="boxqp"``, box bounds on v only, a reference only with a
-        linear state map; a configuration it does not support raises ConfigurationError with the
-        reason. ``"auto"``
+        export`` writes), with ``solver="boxqp"`` and box bounds on v only (references included);
+        a configuration it does not support raises ConfigurationError with the reason. ``"auto"``
         (default): the C step where supported and a C compiler is available, else the Python
         step (the reason is kept in ``MPCDFController.engine_reason``). ``"python"``: always the
         Python step (every backend, rows, references).
