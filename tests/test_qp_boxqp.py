@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flatmpc.compiled import codegen
 from flatmpc.errors import ConfigurationError, SolverUnavailableError
-from flatmpc.qp import BoxQPSolver, QPProblem, QPSettings, QPStatus, boxqp_direct, kkt_residuals, make_qp_solver
+from flatmpc.qp import BoxQPSolver, QPProblem, QPSettings, QPStatus, kkt_residuals, make_qp_solver
 
 
 def _box_qp(seed: int, n: int, kind: str) -> QPProblem:
@@ -152,7 +153,7 @@ def test_reset_warm_start_reproduces_a_fresh_adapter_bitwise() -> None:
 
 
 def test_no_compiler_is_solver_unavailable(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
-    monkeypatch.setattr(boxqp_direct, "_LIBS", {})  # as in a process that has not loaded it yet
+    monkeypatch.setattr(codegen, "_LOADED", {})  # as in a process that has not loaded it yet
     monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path / "empty-cache"))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     box = QPProblem(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
@@ -170,7 +171,7 @@ def test_failed_build_is_solver_unavailable(monkeypatch: pytest.MonkeyPatch, tmp
 
     if shutil.which("true") is None:
         pytest.skip("no `true` program on PATH")
-    monkeypatch.setattr(boxqp_direct, "_LIBS", {})
+    monkeypatch.setattr(codegen, "_LOADED", {})
     monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "true")
     with pytest.raises(SolverUnavailableError, match=r"cannot: .*failed.*solver='daqp'"):
@@ -179,14 +180,12 @@ def test_failed_build_is_solver_unavailable(monkeypatch: pytest.MonkeyPatch, tmp
 
 def test_build_is_cached_across_processes(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
     """A second process (simulated: the loaded-library table cleared) only loads the cached build."""
-    from flatmpc.compiled import codegen
-
-    monkeypatch.setattr(boxqp_direct, "_LIBS", {})
+    monkeypatch.setattr(codegen, "_LOADED", {})
     monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path / "cache"))
     before = codegen.stats["compiled"]
     P = _box_qp(1, 4, "mixed")
     a = make_qp_solver("boxqp", P).solve()
     assert codegen.stats["compiled"] == before + 1 and len(list((tmp_path / "cache").rglob("*.so"))) == 1
-    monkeypatch.setattr(boxqp_direct, "_LIBS", {})
+    monkeypatch.setattr(codegen, "_LOADED", {})
     b = make_qp_solver("boxqp", P).solve()
     assert codegen.stats["compiled"] == before + 1 and np.array_equal(a.x, b.x)

@@ -61,6 +61,7 @@ import ctypes
 import functools
 import hashlib
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -81,11 +82,12 @@ __all__ = [
     "N_SLOTS",
     "bind_compiled",
     "bind_compiled_reason",
-    "build_library",
     "cache_dir",
     "find_compiler",
     "generate_source",
     "last_failure",
+    "load_library",
+    "one_translation_unit",
     "stats",
 ]
 
@@ -201,6 +203,11 @@ def generate_source(f: ca.Function) -> str:
     return cg.dump() + binding
 
 
+def _cache_key(source: str, identity: str) -> str:
+    """The cache key of a source built by the compiler ``identity`` with :data:`CFLAGS`."""
+    return hashlib.sha256("\0".join([source, identity, *CFLAGS]).encode()).hexdigest()[:32]
+
+
 def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]:
     """Path of the shared object for ``source`` (built now unless cached) and whether it was cached.
 
@@ -210,7 +217,7 @@ def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]
     build leaves no ``build_*`` folder behind.
     """
     global last_rebuild
-    key = hashlib.sha256("\0".join([source, identity, *CFLAGS]).encode()).hexdigest()[:32]
+    key = _cache_key(source, identity)
     root = cache_dir() / "compiled"
     entry = CacheEntry(root, key)
     why = entry.verify()
@@ -333,30 +340,59 @@ def bind_compiled(
     return ev
 
 
-def build_library(source: str, what: str) -> tuple[Path | None, str | None]:
-    """A C source (one translation unit, libm only) compiled into the cache: ``(path, None)`` or
-    ``(None, reason)``.
+_LOCAL_INCLUDE = re.compile(r'^[ \t]*#include[ \t]+"[^"]+"[ \t]*$', re.MULTILINE)
+
+
+def one_translation_unit(*texts: str) -> str:
+    """C sources and headers joined into one translation unit: their ``#include "local.h"`` lines
+    dropped (the caller passes every local file once, headers before their users; ``<system>``
+    includes stay)."""
+    return "\n".join(_LOCAL_INCLUDE.sub("", t) for t in texts)
+
+
+_LOADED: dict[tuple[str, str], ctypes.PyDLL] = {}
+"""Libraries loaded by :func:`load_library` in this process, by (cache folder, cache key)."""
+
+
+def load_library(source: str, what: str) -> tuple[ctypes.PyDLL | None, str | None]:
+    """A C source (one translation unit, libm only) compiled into the cache and loaded:
+    ``(library, None)`` or ``(None, reason)``.
 
     The same cache, size cap, supervised compiler and flags as the generated Functions (module
-    docstring, "Build and cache"); ``what`` names the source in the reason. The caller loads the
-    shared object itself.
+    docstring, "Build and cache"), loaded with ``ctypes.PyDLL`` once per process (a later call with
+    the same source returns the same handle without touching the cache); a cached file that fails
+    to load is discarded and rebuilt once. ``what`` names the source in the reason. The caller
+    binds the functions it needs.
     """
     try:
         compiler, identity = find_compiler()
         if compiler is None:
             raise _BuildError(identity)
+        memo = (str(cache_dir()), _cache_key(source, identity))
+        with _LOCK:
+            lib = _LOADED.get(memo)
+        if lib is not None:
+            return lib, None
         cap = max_c_bytes()
         size = len(source.encode())
         if size > cap:
             raise _BuildError(f"the C source of {what} is {size / 1e6:.3g} MB, over the size cap of {cap / 1e6:g} MB "
                               "(FLATMPC_MAX_C_MB)", fix="")
+        path, cached = _build(source, compiler, identity)
         try:
-            path, _ = _build(source, compiler, identity)
+            lib = ctypes.PyDLL(str(path))
         except OSError as e:
-            raise _BuildError(f"cannot write the build cache under {cache_dir()}: {e}") from e
+            if not cached:
+                raise _BuildError(f"cannot load the freshly built {path}: {e}") from e
+            _discard(path, f"dlopen failed ({e})")
+            path, _ = _build(source, compiler, identity)
+            lib = ctypes.PyDLL(str(path))
     except _BuildError as e:
         return None, f"{what}: {e}"
-    return path, None
+    except OSError as e:
+        return None, f"{what}: cannot build or load it under {cache_dir()}: {e}"
+    with _LOCK:
+        return _LOADED.setdefault(memo, lib), None
 
 
 def bind_compiled_reason(

@@ -48,7 +48,7 @@ import numpy as np
 
 from flatmpc.errors import UnknownOptionError
 
-__all__ = ["FastFunction", "FastMode"]
+__all__ = ["FastFunction", "FastMode", "effective_mode"]
 
 FastMode = Literal["auto", "buffer", "compiled"]
 _MODES = ("auto", "buffer", "compiled")
@@ -65,6 +65,25 @@ def _dense(f: ca.Function) -> ca.Function:
     ins = [sym(f.name_in(i), *f.size_in(i)) for i in range(f.n_in())]
     outs = [ca.densify(o) for o in f.call(ins)]
     return ca.Function(f.name(), ins, outs, f.name_in(), f.name_out())
+
+
+def effective_mode(mode: FastMode) -> FastMode:
+    """The mode a FastFunction built with ``mode`` uses before any build is tried: ``mode``, or for
+    ``"auto"`` the environment's ``FLATMPC_FAST_MODE`` when set (module docstring).
+
+    Raises
+    ------
+    UnknownOptionError
+        ``mode`` or the environment variable is not one of the modes.
+    """
+    if mode not in _MODES:
+        raise UnknownOptionError("FastFunction mode", str(mode), _MODES)
+    if mode == "auto" and os.environ.get(ENV_MODE, "").strip():
+        env = os.environ[ENV_MODE].strip()
+        if env not in _MODES:
+            raise UnknownOptionError(f"{ENV_MODE} value", env, _MODES, f"Set {ENV_MODE} to one of them or unset it.")
+        return env  # type: ignore[return-value]
+    return mode
 
 
 class FastFunction(functools.partial):
@@ -95,14 +114,7 @@ class FastFunction(functools.partial):
     """
 
     def __new__(cls, f: ca.Function, mode: FastMode = "auto") -> FastFunction:
-        if mode not in _MODES:
-            raise UnknownOptionError("FastFunction mode", str(mode), _MODES)
-        if mode == "auto" and os.environ.get(ENV_MODE, "").strip():
-            mode = os.environ[ENV_MODE].strip()  # type: ignore[assignment]
-            if mode not in _MODES:
-                raise UnknownOptionError(
-                    f"{ENV_MODE} value", str(mode), _MODES, f"Set {ENV_MODE} to one of them or unset it."
-                )
+        mode = effective_mode(mode)
         g = _dense(f)
         arg: dict[str, np.ndarray] = {}
         res: dict[str, np.ndarray] = {}

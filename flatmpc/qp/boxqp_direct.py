@@ -4,8 +4,8 @@ Call sequence::
 
     first use per process:  the C of flatmpc/export/templates (flatmpc_config.h, flatmpc_boxqp.h,
                             flatmpc_boxqp.c, inlined into one source) plus a small binding function is
-                            compiled once per machine into flatmpc's compile cache
-                            (:func:`flatmpc.compiled.codegen._build`) and loaded with ctypes.CDLL
+                            compiled once per machine into flatmpc's compile cache and loaded
+                            once per process (:func:`flatmpc.compiled.codegen.load_library`)
     constructor:            H copied into a Fortran-ordered buffer (the C reads column-major n*n),
                             the work arrays allocated, the call bound as a functools.partial over
                             preconverted ``c_void_p`` / ``c_int`` / ``c_double`` arguments
@@ -47,7 +47,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import importlib.resources
-import threading
 import time
 
 import numpy as np
@@ -103,31 +102,10 @@ class _Work(ctypes.Structure):
 
 
 def boxqp_source() -> str:
-    """The one C source compiled for this backend: the three template files inlined, plus the binding.
-
-    The ``#include "flatmpc_config.h"`` / ``#include "flatmpc_boxqp.h"`` lines are replaced by
-    those files' text (each once: the include guards would drop a second copy anyway).
-    """
+    """The one C source compiled for this backend: the three template files as one translation
+    unit (:func:`flatmpc.compiled.codegen.one_translation_unit`), plus the binding."""
     root = importlib.resources.files("flatmpc") / "export" / "templates"
-    text = {name: (root / name).read_text() for name in _TEMPLATE_FILES}
-
-    def inline(src: str) -> str:
-        out = []
-        for line in src.splitlines():
-            name = line.strip()[len("#include") :].strip().strip('"') if line.strip().startswith("#include") else ""
-            if name in _TEMPLATE_FILES:  # inlined on first sight, dropped after (include guards)
-                out.append(inline(text.pop(name)) if name in text else "")
-            else:
-                out.append(line)
-        return "\n".join(out)
-
-    body = inline(text.pop("flatmpc_boxqp.c"))
-    return body + "\n" + _BINDING
-
-
-_LIBS: dict[str, ctypes.CDLL] = {}
-"""Loaded libraries by compiler identity (one load per process)."""
-_LOCK = threading.RLock()  # re-entrant, as flatmpc.compiled.codegen's
+    return codegen.one_translation_unit(*((root / name).read_text() for name in _TEMPLATE_FILES)) + "\n" + _BINDING
 
 
 def _unavailable(reason: str, fix: str) -> SolverUnavailableError:
@@ -146,37 +124,18 @@ _FIX = "Install gcc (or clang) or set CC to a C compiler (and FLATMPC_CACHE_DIR 
 
 
 def _library() -> ctypes.CDLL:
-    """The loaded solver library, built into the compile cache on first use on this machine.
+    """The loaded solver library, built into the compile cache on first use on this machine
+    (:func:`flatmpc.compiled.codegen.load_library`: loaded once per process).
 
     Raises
     ------
     SolverUnavailableError
         No C compiler, or the build or the load failed (the message has the reason and the fix).
     """
-    compiler, identity = codegen.find_compiler()
-    if compiler is None:
-        raise _unavailable(identity, _FIX)
-    with _LOCK:
-        lib = _LIBS.get(identity)
-        if lib is not None:
-            return lib
-        source = boxqp_source()
-        try:
-            path, cached = codegen._build(source, compiler, identity)
-            try:
-                lib = ctypes.CDLL(str(path))
-            except OSError as e:
-                if not cached:
-                    raise codegen._BuildError(f"cannot load the freshly built {path}: {e}") from e
-                codegen._discard(path, f"dlopen failed ({e})")
-                path, _ = codegen._build(source, compiler, identity)
-                lib = ctypes.CDLL(str(path))
-        except codegen._BuildError as e:
-            raise _unavailable(str(e), _FIX) from e
-        except OSError as e:
-            raise _unavailable(f"cannot build or load it under {codegen.cache_dir()}: {e}", _FIX) from e
-        _LIBS[identity] = lib
-        return lib
+    lib, why = codegen.load_library(boxqp_source(), "the boxqp C solver")
+    if lib is None:
+        raise _unavailable(str(why), _FIX)
+    return lib
 
 
 def _ptr(a: np.ndarray) -> ctypes.c_void_p:

@@ -20,7 +20,7 @@ extraction, templates and box-QP solver ``flatmpc_boxqp``), compiled as one tran
 arrays after ``<tag>_init`` (:func:`flatmpc.export.cgen.render_sources`), so the C depends on the
 controller's structure (model, horizon, sparsity, options compiled in) and not on its numbers, and
 one cached library serves every controller of that structure (:func:`flatmpc.compiled.codegen.
-build_library`). Supported: the configurations the export supports (box bounds on v, no QP rows; linear state
+load_library`). Supported: the configurations the export supports (box bounds on v, no QP rows; linear state
 maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver="boxqp"``, plus a
 reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
 reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
@@ -43,27 +43,18 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import os
-import re
 import time
 from typing import Any
 
 import numpy as np
 
 from flatmpc.controllers.base import StepStatus
-from flatmpc.errors import ConfigurationError, DimensionError
+from flatmpc.errors import ConfigurationError
 
-__all__ = ["BOXQP_MAX_NU", "CEngine", "CEngineMixin", "amalgamate", "auto_solver", "build_c_engine",
-           "c_engine_unsupported"]
+__all__ = ["BOXQP_MAX_NU", "CEngine", "CEngineMixin", "auto_solver", "build_c_engine", "c_engine_unsupported"]
 
-_LOCAL_INCLUDE = re.compile(r'^\s*#include\s+"[^"]+"\s*$', re.MULTILINE)
 _ORDER = ("config", "qp_header", "header", "qp", "casadi", "controller")
-_LIBS: dict[str, ctypes.CDLL] = {}
-
-
-def amalgamate(texts: dict[str, str]) -> str:
-    """One translation unit from the export's texts (local includes dropped, dependency order)."""
-    return "\n".join(_LOCAL_INCLUDE.sub("", texts[role]) for role in _ORDER)
+"""The export's texts in the order of one translation unit (headers before their users)."""
 
 
 BOXQP_MAX_NU = 40
@@ -72,50 +63,48 @@ refactorization per active-set change costs O(n^3); DAQP's updates O(n^2)); see
 ``benchmarks/README.md`` (bench_qp_box) for the measurement behind it."""
 
 
+def _no_compiled_code(controller: Any) -> str | None:
+    """Why this controller may not run compiled C (no compiler, buffer mode), or None."""
+    from flatmpc.compiled.codegen import find_compiler
+    from flatmpc.compiled.fast import ENV_MODE, effective_mode
+
+    mode = controller.options.fast_mode
+    if effective_mode(mode) == "buffer":
+        return "fast_mode='buffer' (no compiler)" if mode == "buffer" else f"{ENV_MODE}=buffer (no compiler)"
+    cc, why = find_compiler()
+    return None if cc is not None else f"no C compiler ({why}; install gcc or set CC)"
+
+
 def auto_solver(controller: Any) -> str:
     """The backend of ``solver="auto"``: ``"boxqp"`` for a box-only QP of at most
     :data:`BOXQP_MAX_NU` variables with a C compiler and compiled mode allowed, else
     :data:`flatmpc.qp.factory.DEFAULT_SOLVER`."""
-    from flatmpc.compiled.codegen import find_compiler
-    from flatmpc.compiled.fast import ENV_MODE
     from flatmpc.qp.factory import DEFAULT_SOLVER
 
     c = controller
-    if c._A.shape[0] or c.force_limits or c.NU > BOXQP_MAX_NU:
+    if c._A.shape[0] or c.force_limits or c.NU > BOXQP_MAX_NU or _no_compiled_code(c) is not None:
         return DEFAULT_SOLVER
-    mode = c.options.fast_mode
-    if mode == "buffer" or (mode == "auto" and os.environ.get(ENV_MODE, "").strip() == "buffer"):
-        return DEFAULT_SOLVER
-    return "boxqp" if find_compiler()[0] is not None else DEFAULT_SOLVER
+    return "boxqp"
 
 
 def c_engine_unsupported(controller: Any) -> str | None:
     """Why the C engine cannot run this controller's step, or None when it can."""
-    from flatmpc.compiled.codegen import find_compiler
-    from flatmpc.compiled.fast import ENV_MODE
-    from flatmpc.controllers.mpc_df.nonlinear_compiled import _MAX_EXPANDED_OPS, _MAX_NX_SYMBOLIC
+    from flatmpc.controllers.mpc_df.nonlinear_compiled import expanded_size_reason
 
     c, o = controller, controller.options
     if c._A.shape[0] or c.force_limits:
         return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
-    cc, why = find_compiler()
-    if cc is None:
-        return f"no C compiler ({why}; install gcc or set CC)"
-    if o.fast_mode == "buffer":
-        return "fast_mode='buffer' (no compiler)"
-    if o.fast_mode == "auto" and os.environ.get(ENV_MODE, "").strip() == "buffer":
-        return f"{ENV_MODE}=buffer (no compiler)"
+    why = _no_compiled_code(c)
+    if why is not None:
+        return why
     if c.solver_name != "boxqp":
         if o.solver == "auto" and c.NU > BOXQP_MAX_NU:
             return (f"{c.NU} QP variables (Np nu) > BOXQP_MAX_NU = {BOXQP_MAX_NU}: solver='auto' takes "
                     f"{c.solver_name!r} there, measured faster than the C step's box QP (solver='boxqp' forces it)")
         return f"solver {c.solver_name!r} (the C step solves with flatmpc's box QP: solver='boxqp')"
-    if not c.linear and c.nx > _MAX_NX_SYMBOLIC:
-        return f"a nonlinear state map with nx = {c.nx} > {_MAX_NX_SYMBOLIC} (inverted symbolically in C)"
-    if not c.linear and c.NU**2 * c.Np * c.nx > _MAX_EXPANDED_OPS:
-        return (f"a nonlinear state map at NU^2 Np nx = {c.NU**2 * c.Np * c.nx} > {_MAX_EXPANDED_OPS}: the "
-                "generated Hessian update grows as Np^3 (the numpy path is faster there)")
-    if c.linear and not c._fused:
+    if not c.linear:
+        return expanded_size_reason(c.nx, c.NU, c.Np)
+    if not c._fused:
         return "an input map that cannot be generated to C"
     return None
 
@@ -130,7 +119,7 @@ class CEngine:
         size = int(fn(f"{tag}_sizeof")())
         self._state = np.zeros(size // 8 + 2)  # 8-byte aligned
         ptr = ctypes.c_void_p(self._state.ctypes.data)
-        for name in ("data", "status_ptr", "counters_ptr", "last_v", "screen_ptr"):
+        for name in ("data", "status_ptr", "last_v", "screen_ptr"):
             fn(f"{tag}_{name}").restype = ctypes.c_void_p
         fn(f"{tag}_init")(ptr)
         self._data_fn = functools.partial(fn(f"{tag}_data"), ptr)
@@ -143,24 +132,25 @@ class CEngine:
         self.call = functools.partial(fn(f"{tag}_step"), ptr, *args)
         self._reset_fn = functools.partial(fn(f"{tag}_reset"), ptr)
         self._keep = (lib, ptr, args)
-        self._runtime = [*runtime, ("Hs", data.Hs.reshape(-1, order="F")), ("S_H", data.S_H.reshape(-1, order="F"))]
-        self._fields = [self._field(k, np.asarray(v).size) for k, (_, v) in enumerate(self._runtime)]
-        for view, (_, v) in zip(self._fields, self._runtime, strict=True):
+        self._names = [name for name, _ in runtime]
+        self._data = [self._field(k, np.asarray(v).size) for k, (_, v) in enumerate(runtime)]
+        for view, (_, v) in zip(self._data, runtime, strict=True):
             view[:] = np.asarray(v, dtype=float).reshape(-1)
-        k = len(self._runtime)
-        self.gs = self._field(k, data.NU)
-        """The step's scaled linear term gs (NU,), a view of the C state."""
-        self.z = self._field(k + 1, data.nx)
-        """The step's flat coordinates z (nx,), a view of the C state."""
-        self.xref = self._field(k + 2, data.Np * data.nx)
-        """The nonlinear path's x_ref(k+1..k+Np) (Np nx,), written by the controller (unused on the linear path)."""
-        self.vref = self._field(k + 3, data.NU)
-        """The nonlinear path's v_ref over the horizon (NU,)."""
-        self.Hs = self._fields[-2].reshape(data.NU, data.NU, order="F")
+        from flatmpc.export.cgen import RUNTIME_STATE_FIELDS  # the state fields <tag>_data reaches after the data
+
+        sizes = {"Hs": data.NU**2, "S_H": data.nx**2, "gs": data.NU, "z": data.nx, "xref": data.Np * data.nx,
+                 "vref": data.NU}
+        state = {name: self._field(len(runtime) + i, sizes[name]) for i, name in enumerate(RUNTIME_STATE_FIELDS)}
+        self._built = {"Hs": data.Hs.reshape(-1, order="F").copy(), "S_H": data.S_H.reshape(-1, order="F").copy()}
+        self._Hs_flat, self._S_H = state["Hs"], state["S_H"]
+        self.gs, self.z = state["gs"], state["z"]
+        """The step's scaled linear term gs (NU,) and flat coordinates z (nx,), views of the C state."""
+        self.xref, self.vref = state["xref"], state["vref"]
+        """The nonlinear path's x_ref(k+1..k+Np) (Np nx,) and v_ref (NU,), written by the controller."""
+        self.Hs = self._Hs_flat.reshape(data.NU, data.NU, order="F")
         """The scaled Hessian the C holds now (NU, NU), a view (moves with a nonlinear state map)."""
+        self.reset()
         self.status = np.frombuffer((ctypes.c_int * 4).from_address(fn(f"{tag}_status_ptr")(ptr)), dtype=np.int32)
-        self.counters = np.frombuffer((ctypes.c_long * 4).from_address(fn(f"{tag}_counters_ptr")(ptr)),
-                                      dtype=np.int64)
         self.plan = np.frombuffer((ctypes.c_double * data.NU).from_address(fn(f"{tag}_last_v")(ptr)))
         self.screens = np.frombuffer((ctypes.c_double * 2).from_address(fn(f"{tag}_screen_ptr")(ptr)))
         """The decoupling screens at the unconstrained and the QP input (linear maps with a varying decoupling)."""
@@ -168,11 +158,9 @@ class CEngine:
 
     def field(self, name: str) -> np.ndarray:
         """The runtime data field ``name`` (e.g. ``"step_g0s"``), a writable view of the C state."""
-        for (nm, _), view in zip(self._runtime, self._fields, strict=True):
-            if nm == name:
-                return view
-        raise ConfigurationError(f"C engine {self.tag}: no runtime data field {name!r}; fields: "
-                                 f"{[nm for nm, _ in self._runtime]}.")
+        if name not in self._names:
+            raise ConfigurationError(f"C engine {self.tag}: no runtime data field {name!r}; fields: {self._names}.")
+        return self._data[self._names.index(name)]
 
     def _field(self, k: int, n: int) -> np.ndarray:
         addr = self._data_fn(k)
@@ -184,14 +172,13 @@ class CEngine:
     def reset(self) -> None:
         """``<tag>_reset`` and the constructed Hessian and its S written back (a fresh engine's state)."""
         self._reset_fn()
-        for view, (name, v) in zip(self._fields, self._runtime, strict=True):
-            if name in ("Hs", "S_H"):
-                view[:] = np.asarray(v, dtype=float).reshape(-1)
+        self._Hs_flat[:] = self._built["Hs"]
+        self._S_H[:] = self._built["S_H"]
 
 
 def build_c_engine(controller: Any) -> tuple[CEngine | None, str | None]:
     """The C engine of a controller, or ``(None, reason)`` (module docstring)."""
-    from flatmpc.compiled.codegen import build_library
+    from flatmpc.compiled.codegen import load_library, one_translation_unit
     from flatmpc.export.cgen import render_sources
     from flatmpc.export.extract import extract
 
@@ -203,15 +190,14 @@ def build_c_engine(controller: Any) -> tuple[CEngine | None, str | None]:
         texts, runtime = render_sources(data, runtime_data=True)
     except ConfigurationError as e:
         return None, str(e)
-    path, why = build_library(amalgamate(texts), f"the C step of {controller.name} ({data.tag})")
-    if path is None:
+    lib, why = load_library(one_translation_unit(*(texts[role] for role in _ORDER)),
+                            f"the C step of {controller.name} ({data.tag})")
+    if lib is None:
         return None, why
     try:
-        lib = _LIBS.get(str(path)) or _LIBS.setdefault(str(path), ctypes.PyDLL(str(path)))
         return CEngine(lib, data.tag, data, runtime), None
     except (OSError, AttributeError) as e:
-        return None, f"cannot load the C step {path}: {e}"
-
+        return None, f"cannot bind the C step {lib._name}: {e}"
 
 _copyto = np.copyto
 _OK = StepStatus.OK
@@ -241,6 +227,8 @@ class CEngineMixin:
                 self._u_buf = self._engine.u
                 self._u_ret = self._u_buf
                 self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
+                if self._engine.n_preview:  # the previewed dbar is read straight into the C input
+                    self._dpred = self._engine.preview[: self._engine.n_preview]
                 if self._ref is not None and self.linear:  # the reference terms go into the C step's g0s
                     self._g0s_arg = self._engine.field("step_g0s")
                 elif self._ref is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
@@ -260,18 +248,13 @@ class CEngineMixin:
         eng = self._engine
         if self._profile:
             t0 = time.perf_counter_ns()
-        if self._ref_live:
-            self._c_reference(t, preview)
         _copyto(eng.x, x)
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
         if eng.n_preview:
-            if preview.shape != (self.Np, self.n_dbar):
-                raise DimensionError(
-                    f"{self.name}.step: preview must have shape {(self.Np, self.n_dbar)}, received {preview.shape}; "
-                    "the simulator must honour controller.n_preview."
-                )
-            _copyto(eng.preview, preview.reshape(-1))
+            self._read_preview(preview)  # checked, into the C input buffer (_dpred is its view)
+        if self._ref_live:
+            self._c_reference(t)
         eng.call()
         if self._profile:
             t1 = time.perf_counter_ns()
@@ -301,7 +284,7 @@ class CEngineMixin:
         self._k += 1
         return u
 
-    def _c_reference(self, t: float, preview: np.ndarray) -> None:
+    def _c_reference(self, t: float) -> None:
         """The reference's terms for this step, into the C state (references.py): g0s (linear map), or
         x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
         moved = self._ref.update(t) | self._ref_v.update(t)
@@ -309,9 +292,7 @@ class CEngineMixin:
             if moved:
                 self._ref_linear_terms()
             return
-        if self.preview_model and self.n_dbar:
-            self._read_preview(preview)  # x_ref depends on the previewed dbar
-        elif not moved:
+        if not (moved or self._engine.n_preview):  # x_ref depends on the previewed dbar (read in _step_c)
             return
         self._ref_states()
         self._engine.vref[:] = self._ref_V

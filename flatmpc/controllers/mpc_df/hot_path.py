@@ -23,7 +23,6 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
-from flatmpc.errors import DimensionError
 
 __all__ = ["SX_MAX_PRODUCT_TERMS", "HotPathMixin", "product_terms", "step_symbols"]
 
@@ -172,9 +171,7 @@ class HotPathMixin:
         self._ad = a["dbar"] if nb else None
         if pv_model:
             self._dpred = a["preview"]  # the previewed dbar, used by the rows too
-            self._apv = self._dpred.reshape(Np, nb)
-        else:
-            self._apv = None
+        self._reads_preview = pv_model
         r = ff.res
         self._z = r["z"]
         self._gs = r["gs"]
@@ -204,13 +201,8 @@ class HotPathMixin:
         self._ax[:] = x
         if self._ad is not None:
             self._ad[:] = dbar
-        if self._apv is not None:
-            if preview.shape != self._apv.shape:
-                raise DimensionError(
-                    f"{self.name}.step: preview must have shape {self._apv.shape}, received {preview.shape}; "
-                    "the simulator must honour controller.n_preview."
-                )
-            self._apv[:] = preview
+        if self._reads_preview:
+            self._read_preview(preview)  # checked, into the step function's preview input (_dpred)
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
             self._ref_linear_terms()
         ff()

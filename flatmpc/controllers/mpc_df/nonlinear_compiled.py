@@ -37,7 +37,7 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
 from flatmpc.controllers.mpc_df.hot_path import _sx_callable
 
-__all__ = ["CompiledNonlinearMixin"]
+__all__ = ["CompiledNonlinearMixin", "expanded_size_reason"]
 
 _MAX_NX_SYMBOLIC = 6
 """Largest state dimension whose Jacobian is inverted symbolically in the compiled step (the
@@ -52,14 +52,26 @@ expanded call (its C stays below ~1 MB) and large ones the numpy path, whose cos
 grow faster than Np^2."""
 
 
+def expanded_size_reason(nx: int, NU: int, Np: int) -> str | None:
+    """Why a nonlinear state map of this size is not generated as expanded code (None: it is):
+    nx above :data:`_MAX_NX_SYMBOLIC`, or ``NU^2 Np nx`` above :data:`_MAX_EXPANDED_OPS` (the rule of
+    this module's compiled step and of the C step, :mod:`.c_engine`)."""
+    if nx > _MAX_NX_SYMBOLIC:
+        return f"a nonlinear state map with nx = {nx} > {_MAX_NX_SYMBOLIC} (inverted symbolically)"
+    if NU**2 * Np * nx > _MAX_EXPANDED_OPS:
+        return (f"a nonlinear state map at NU^2 Np nx = {NU**2 * Np * nx} > {_MAX_EXPANDED_OPS}: the expanded "
+                "Hessian update grows as Np^3 (the numpy path is faster there)")
+    return None
+
+
 class CompiledNonlinearMixin:
     """One compiled call per step for nonlinear state maps (module docstring)."""
 
     def _build_nonlinear_terms(self) -> None:
         self._nl_ff: FastFunction | None = None
         o = self.options
-        if (self.linear or self.nx > _MAX_NX_SYMBOLIC or self._A.shape[0] or self.force_limits
-                or self.NU**2 * self.Np * self.nx > _MAX_EXPANDED_OPS or o.hessian_update_tol != 0.0):
+        if (self.linear or self._A.shape[0] or self.force_limits or o.hessian_update_tol != 0.0
+                or expanded_size_reason(self.nx, self.NU, self.Np) is not None):
             return
         s, m = self.system, self.maps
         nx, nb, Np, NU = self.nx, self.n_dbar, self.Np, self.NU
