@@ -415,8 +415,29 @@ def run_bench(
     exp = Experiment.from_model(loaded, scenario=options.scenario, road=options.road, duration=duration,
                                 input_hold=options.input_hold,  # type: ignore[arg-type]
                                 keep_going_on_divergence=True, command="bench")
+    specs, skipped = _drop_box_only_rows(controllers, specs, skipped, exp)
     steps = round(exp.scenario.duration / exp.scenario.Ts)
     road = str(getattr(exp.disturbance, "name", exp.road_name))
     external = load_reference(reference, loaded.name, road, steps, name)
     return _bench(exp, specs, options, machine_info(), external, skipped, progress, targets, name)
 
+
+def _drop_box_only_rows(controllers: Any, specs: list[CaseSpec], skipped: list[tuple[str, str]],
+                        exp: Any) -> tuple[list[CaseSpec], list[tuple[str, str]]]:
+    """The suite's ``solver=boxqp`` rows, skipped with the reason on a scenario with limits (QP rows).
+
+    flatmpc's box QP solves box-only QPs; a scenario's limits give MPC-DF input-limit and soft rows
+    (highway_bump: 60 at Np = 20). A row asked for by name keeps its error (it says to use DAQP)."""
+    lim = exp.limits
+    asked = [c.strip() for c in controllers.split(",")] if isinstance(controllers, str) else []
+    if not (lim.has_input_limits or lim.soft) or "suite" not in asked:
+        return specs, skipped
+    named = set(asked)
+    keep, out = [], list(skipped)
+    for s in specs:
+        if s.controller.startswith("mpc-df") and s.kwargs.get("solver") == "boxqp" and s.label not in named:
+            out.append((s.label, "flatmpc's box QP solves box-only QPs, and this scenario's limits give MPC-DF "
+                                 "QP rows (input limits, soft state limits)"))
+        else:
+            keep.append(s)
+    return keep, out
