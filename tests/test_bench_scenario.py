@@ -156,3 +156,28 @@ def test_reference_of_another_scenario_is_refused(tmp_path: Path) -> None:
     doc["scenario"] = "default"
     with pytest.raises(ConfigurationError, match="scenario 'default'"):
         run_bench(["passive"], steps=60, repeat=1, warmup=5, reference=doc)
+
+
+def test_suite_box_qp_rows_are_skipped_with_the_reason_where_limits_give_qp_rows():
+    """highway_bump's limits give MPC-DF QP rows, which flatmpc's box QP does not solve: the suite skips its
+    rows with the reason (the default 'flatmpc bench' stopped at the first one); a row named by the user keeps
+    the error, and a scenario without limits keeps the rows."""
+    from flatmpc import Experiment
+    from flatmpc.bench.runner import _drop_box_only_rows
+    from flatmpc.compiled.codegen import find_compiler
+
+    if find_compiler()[0] is None:
+        pytest.skip("no C compiler: the suite has no boxqp rows")
+    specs, skipped = expand_specs("suite")
+    boxqp = [s.label for s in specs if s.kwargs.get("solver") == "boxqp"]
+    assert boxqp
+    limited = Experiment.from_model("quarter_car", scenario="highway_bump", duration=0.1)
+    kept, why = _drop_box_only_rows("suite", specs, skipped, limited)
+    assert not [s for s in kept if s.kwargs.get("solver") == "boxqp"]
+    assert {label for label, _ in why} >= set(boxqp)
+    assert all("box-only QPs" in r for label, r in why if label in boxqp)
+    named, _ = expand_specs(boxqp[0])  # asked for by name (alone, or beside the suite): kept, its error stands
+    assert _drop_box_only_rows(boxqp[0], named, [], limited)[0] == named
+    assert boxqp[0] in {s.label for s in _drop_box_only_rows(f"suite,{boxqp[0]}", specs, [], limited)[0]}
+    free = Experiment.from_model("quarter_car", scenario="default", duration=0.1)
+    assert _drop_box_only_rows("suite", specs, skipped, free)[0] == specs
