@@ -254,7 +254,8 @@ def test_non_finite_measurement_falls_back_like_python(case, exports):
     u_c, v_c, status, _ = lib.step(x, rec.dbar[n], rec.preview[n])
     assert int(ctrl.last_status) == status == 2
     np.testing.assert_allclose(u_c, u_py, rtol=0, atol=1e-9)  # 0 or the last applied u, as Python's path does
-    np.testing.assert_allclose(v_c, ctrl.last_v, rtol=1e-12, atol=0)
+    # the shifted plan after 50 solves in C and in Python: equal to rounding (1.5e-12 measured on flexible_joint)
+    np.testing.assert_allclose(v_c, ctrl.last_v, rtol=1e-10, atol=0)
 
 
 @needs_cc

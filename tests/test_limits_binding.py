@@ -44,12 +44,18 @@ def test_highway_bump_limits_hold_and_mpc_df_matches_nmpc():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 12: MPC-DF exceeds the soft travel limit at 2 samples (0.94 mm) "
-                   "against NMPC's 1 (0.18 mm) on highway_bump; cause in docs/limits.md")
 def test_highway_bump_soft_violations_no_larger_than_nmpc():
+    """Issue 12's item: on the binding-limits scenario (zoh, Np = 20) MPC-DF's soft travel violations are no
+    larger than NMPC-IPOPT's and its cost within 10 %. It holds since MPC-DF predicts with u held, re-discretized
+    where the damper's feedback moved (docs/limits.md; with the v-held prediction: 2 samples, 0.94 mm, against
+    NMPC's 1 sample, 0.18 mm)."""
     res = compare("quarter_car", ["mpc-df", "nmpc-ipopt"])
-    soft = {r.name: r.violations["suspension_deflection"] for r in res.runs}
-    assert soft["mpc-df"][0] <= soft["nmpc-ipopt"][0] and soft["mpc-df"][1] <= soft["nmpc-ipopt"][1]
+    run = {r.name: r for r in res.runs}
+    assert run["mpc-df"].result.metadata["controller_prediction_hold"] == "u"
+    soft = {n: r.violations["suspension_deflection"] for n, r in run.items()}
+    assert soft["mpc-df"][0] <= soft["nmpc-ipopt"][0] and soft["mpc-df"][1] <= soft["nmpc-ipopt"][1], soft
+    assert abs(run["mpc-df"].cost - run["nmpc-ipopt"].cost) <= 0.1 * run["nmpc-ipopt"].cost
+    assert all(r.violations["FA"][0] == 0 for r in res.runs)
 
 
 def test_compare_header_and_quantities_once_on_a_short_run(capsys):

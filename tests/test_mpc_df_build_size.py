@@ -78,7 +78,10 @@ def test_the_rule_picks_sx_for_small_products_only() -> None:
 @pytest.mark.parametrize("scenario", ["default", "highway_bump"])
 def test_closed_loop_equals_the_previous_code(scenario) -> None:
     exp = _experiment(scenario, duration=1.0)
-    ctrl = exp.make_controller("mpc-df", fast_mode="buffer", **({} if scenario == "default" else {"Np": 20}))
+    # the golden values were recorded with the v-held prediction; this test guards the build (SX/MX), not the
+    # model: highway_bump's zoh would choose the u-held one (tests/test_prediction_hold.py tests that)
+    ctrl = exp.make_controller("mpc-df", fast_mode="buffer",
+                               **({} if scenario == "default" else {"Np": 20, "prediction_hold": "v"}))
     assert ctrl._fused
     r = exp.run(ctrl)
     ref = REFERENCE[scenario]

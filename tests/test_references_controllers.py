@@ -199,8 +199,11 @@ def test_planned_trajectory_is_followed(cubic, name, hold, rms_max):
     plan = plan_point_to_point(maps, {"y": Y0}, {"y": Y1}, T=2.0, t0=0.5)
     sc = _scenario(plan)
     x0 = plan.x(0.0)
-    r = simulate(system, make_controller(name, system, maps, sc), None, DURATION, TS, x0=x0,
+    # MPC-DF predicts with the input the plant holds (the factories take it from the scenario's input_hold)
+    kw = {"prediction_hold": "v" if hold == "inner_loop" else "u"} if name == "mpc-df" else {}
+    r = simulate(system, make_controller(name, system, maps, sc, **kw), None, DURATION, TS, x0=x0,
                  options=SimulationOptions(input_hold=hold, maps=maps))
+    assert not [e for e in r.events if e.kind == "hold_mismatch"]
     e = r.x[:, 1] - plan.z(r.t)[:, 0]
     assert np.all(r.status == 0)
     assert float(np.sqrt(np.mean(e**2))) < rms_max

@@ -68,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference)
     print(res.table())
-    for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind == "reference_limits"):
+    from flatmpc.simulation.loop import WARNING_EVENTS
+
+    for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):
         print(f"warning: {msg}")
     from flatmpc.controllers.registry import fallback_warning
 

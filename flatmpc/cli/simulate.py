@@ -133,8 +133,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"wrote the log up to the divergence to {out / (stem + '_diverged')}.npz/.csv")
         raise
     wall = time.perf_counter() - t0
+    from flatmpc.simulation.loop import WARNING_EVENTS
+
     for e in result.events:
-        if e.kind == "reference_limits":
+        if e.kind in WARNING_EVENTS:
             print(f"warning: {e.message}")
     from flatmpc.controllers.registry import fallback_warning
 

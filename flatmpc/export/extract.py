@@ -247,7 +247,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     Mirrors ``_linearize`` and ``_relinearized_terms`` of the controller: ``z, Jx, Jd =
     to_flat(x, dbar)`` and its Jacobians, ``S = Jx^-1``, ``Dr = -S Jd``, per stage
     ``W_i = S Psi_i``, ``e_i = S Phi_i z + (x - S z - Dr dbar) + Dr dbar_i`` (the last term with
-    the preview model), ``gs = Dv (sum_i W_i' Q_i e_i) / c`` and
+    the preview model; with a u-held prediction's drift also ``+ S (Pd [dbar; preview])_i``, Pd a
+    constant input, :mod:`flatmpc.controllers.mpc_df.hold`), ``gs = Dv (sum_i W_i' Q_i e_i) / c`` and
     ``Hs = Dv (sum_i W_i' Q_i W_i + Rbar) Dv / c`` (symmetric by construction here; the scaling
     is applied as the constant multipliers Dv / c and Dv Dv' / c, equal up to rounding). The constant
     matrices are inputs with the sparsity of their nonzeros and their values are constant data.
@@ -297,6 +298,11 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     Dvc, DD = ca.SX.sym("Dv_c", NU), ca.SX.sym("DvDv_c", NU, NU)
     consts["Dv_c"], consts["DvDv_c"] = dv / cost, (np.outer(dv, dv) / cost).reshape(-1, order="F")
     ins.update({"Phi": Phi, "Q": Q, "Rbar": Rbar, "Dv_c": Dvc, "DvDv_c": DD})
+    zd = None
+    if getattr(c, "_Pd", None) is not None and "preview" in ins:  # a u-held prediction's drift (mpc_df.hold)
+        Pd, consts["Pd"] = _sparse_sym("Pd", np.asarray(c._Pd, dtype=float))
+        ins["Pd"] = Pd
+        zd = ca.mtimes(Pd, ca.vertcat(d, ins["preview"]))  # z(k+1..k+Np) moved by dbar's change per sample
 
     z, Jx, Jd = lin(x, d, p)
     S = ca.solve(Jx, ca.SX.eye(nx))
@@ -310,6 +316,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
         ei = ca.mtimes(S, ca.mtimes(Phi[i * nx : (i + 1) * nx, :], z)) + base
         if "preview" in ins:
             ei += ca.mtimes(Dr, ins["preview"][i * nb : (i + 1) * nb])
+        if zd is not None:
+            ei += ca.mtimes(S, zd[i * nx : (i + 1) * nx])
         if "xref" in ins:
             ei -= ins["xref"][i * nx : (i + 1) * nx]
         w.append(ca.mtimes(S.T, ca.mtimes(Qr[run_of[i]], ei)))

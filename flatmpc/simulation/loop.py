@@ -52,7 +52,11 @@ from flatmpc.simulation.result import SimulationResult
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import dbar_signal_names
 
-__all__ = ["simulate"]
+__all__ = ["WARNING_EVENTS", "simulate"]
+
+WARNING_EVENTS = ("reference_limits", "hold_mismatch")
+"""Event kinds the command line prints as warnings: a reference outside the limits (Experiment), and a
+controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0)."""
 
 _DEFAULT_OPTIONS = SimulationOptions()
 _INSIDE = 1e-9
@@ -268,6 +272,13 @@ def simulate(
     x_next = ff.res["x_next"]
     u0 = ff.res.get("u0")
     sim_events: list[ControllerEvent] = []
+    held = getattr(controller, "prediction_hold", None)  # "v" / "u": what a flat MPC predicts with
+    if held is not None and held != ("u" if options.input_hold == "zoh" else "v"):
+        sim_events.append(ControllerEvent(0, 0.0, "hold_mismatch", (
+            f"{controller.name} predicts with {held} held over each sample (prediction_hold={held!r}), but the plant "
+            f"runs input_hold={options.input_hold!r}, which holds {'u' if options.input_hold == 'zoh' else 'v'}: its "
+            f"prediction is not the plant's. Build it with prediction_hold={'u' if held == 'v' else 'v'!r} (the "
+            "factories choose it from the scenario's input_hold).")))
     has_v = False
     limit_reported = False
     ushape = (nu,)
@@ -456,8 +467,10 @@ def _build_result(
         "input_units": [sg.unit for sg in system.inputs],
         "disturbance_units": [sg.unit for sg in system.disturbances],
     }
-    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", and the QP backend in use)
-    for key, attr in (("controller_engine", "engine"), ("controller_solver", "solver_name")):
+    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", the QP backend in use and the
+    # input its prediction holds, "v" or "u")
+    for key, attr in (("controller_engine", "engine"), ("controller_solver", "solver_name"),
+                      ("controller_prediction_hold", "prediction_hold")):
         val = getattr(controller, attr, None)
         if isinstance(val, str):
             meta[key] = val

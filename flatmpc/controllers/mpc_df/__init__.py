@@ -2,8 +2,11 @@
 
 Call contract
 -------------
-``MPCDFController(system, maps, options, p=None)`` does all the work once: (Ad, Bd) from
-``maps.brunovsky_discrete(Ts)`` (exact ZOH), Phi and Psi (:mod:`.condensing`), the cost
+``MPCDFController(system, maps, options, p=None)`` does all the work once: (Ad, Bd) of the chain
+over one sample under ``prediction_hold`` (:mod:`.hold`: ``"v"``, the paper's exact ZOH of the
+Brunovsky chain ``maps.brunovsky_discrete(Ts)``; ``"u"``, the chain with the plant's u held, plus
+the drift of the previewed disturbance over each sample), Phi and Psi (:mod:`.condensing`,
+:mod:`.prediction`), the cost
 matrices H, F, G and their scaled forms, and one QP backend set up with the constant scaled
 Hessian and box (:func:`flatmpc.qp.make_qp_solver`). Per ``step(t, x, dbar, preview)``:
 

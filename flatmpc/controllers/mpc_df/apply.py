@@ -39,6 +39,9 @@ class ApplyMixin:
         x0 = None
         if self.qp.accepts_x0 and self.options.warm_start:
             x0 = self._shifted_plan() / self.Dv if self._have_plan else self._ref_x0()
+        if H is None and self._H_pending:  # a re-condensed prediction (.prediction)
+            H = self.Hs
+        self._H_pending = False
         res = self.qp.solve(self._gs, x0=x0, H=H, **rows)
         self._last_qp = res
         self.n_qp += 1

@@ -94,6 +94,8 @@ def c_engine_unsupported(controller: Any) -> str | None:
     c, o = controller, controller.options
     if c._A.shape[0] or c.force_limits:
         return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
+    if o.hold_update_tol is not None:
+        return "hold_update_tol: the prediction is re-discretized by the Python step"
     why = _no_compiled_code(c)
     if why is not None:
         return why

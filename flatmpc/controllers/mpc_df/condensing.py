@@ -40,7 +40,8 @@ import numpy as np
 
 from flatmpc.errors import DimensionError
 
-__all__ = ["condensed_hessian", "condensed_prediction", "decision_scaling", "quantity_prediction", "stage_weights"]
+__all__ = ["condensed_hessian", "condensed_prediction", "decision_scaling", "quantity_prediction", "stage_weights",
+           "toeplitz_blocks"]
 
 
 def condensed_prediction(Ad: np.ndarray, Bd: np.ndarray, Np: int) -> tuple[np.ndarray, np.ndarray]:
@@ -61,20 +62,34 @@ def condensed_prediction(Ad: np.ndarray, Bd: np.ndarray, Np: int) -> tuple[np.nd
     Psi : numpy.ndarray, shape (Np*nz, Np*nu)
     """
     Ad, Bd = np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)
-    nz, nu = Bd.shape
+    nz = Bd.shape[0]
     if Ad.shape != (nz, nz):
         raise DimensionError(
             f"condensed_prediction: Ad must be ({nz}, {nz}) to match Bd {Bd.shape}, received {Ad.shape}."
         )
-    powers = [np.eye(nz)]
-    for _ in range(Np):
-        powers.append(Ad @ powers[-1])
-    Phi = np.vstack(powers[1:])
-    Psi = np.zeros((Np * nz, Np * nu))
+    powers = np.empty((Np + 1, nz, nz))
+    powers[0] = np.eye(nz)
     for i in range(Np):
-        for j in range(i + 1):
-            Psi[i * nz : (i + 1) * nz, j * nu : (j + 1) * nu] = powers[i - j] @ Bd
-    return Phi, Psi
+        np.matmul(Ad, powers[i], out=powers[i + 1])
+    Phi = powers[1:].reshape(Np * nz, nz)
+    return Phi.copy(), toeplitz_blocks(powers[:Np] @ Bd)
+
+
+def toeplitz_blocks(blocks: np.ndarray) -> np.ndarray:
+    """The block lower-triangular Toeplitz matrix with block (i, j) = ``blocks[i - j]`` for j <= i.
+
+    Parameters
+    ----------
+    blocks : numpy.ndarray, shape (Np, n, m)
+
+    Returns
+    -------
+    numpy.ndarray, shape (Np*n, Np*m)
+    """
+    Np, n, m = blocks.shape
+    i, j = np.indices((Np, Np))
+    T = np.where((j <= i)[:, :, None, None], blocks[np.maximum(i - j, 0)], 0.0)  # (Np, Np, n, m)
+    return np.ascontiguousarray(T.transpose(0, 2, 1, 3)).reshape(Np * n, Np * m)
 
 
 def stage_weights(Q: np.ndarray, Q_terminal: np.ndarray, Np: int) -> np.ndarray:

@@ -22,18 +22,14 @@ from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
 from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
-from flatmpc.controllers.mpc_df.condensing import (
-    condensed_hessian,
-    condensed_prediction,
-    decision_scaling,
-    quantity_prediction,
-    stage_weights,
-)
+from flatmpc.controllers.mpc_df.condensing import stage_weights
+from flatmpc.controllers.mpc_df.hold import hold_discretization
 from flatmpc.controllers.mpc_df.hot_path import HotPathMixin
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
 from flatmpc.controllers.mpc_df.nonlinear_compiled import CompiledNonlinearMixin
 from flatmpc.controllers.mpc_df.options import MPCDFOptions, _per_input, _weight_matrix
+from flatmpc.controllers.mpc_df.prediction import PredictionMixin
 from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
 from flatmpc.controllers.mpc_df.rows import RowsMixin
@@ -47,8 +43,8 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, RowsMixin, ReferenceMixin,
-                     ApplyMixin, InspectionMixin):
+class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, PredictionMixin, RowsMixin,
+                     ReferenceMixin, ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -128,14 +124,6 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         NU = o.Np * nu
         self.NU = NU
 
-        # Prediction (paper eqs. 8-11).
-        Ad, Bd = maps.brunovsky_discrete(o.Ts)
-        self.Ad, self.Bd = np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)
-        self.Phi, self.Psi = condensed_prediction(self.Ad, self.Bd, o.Np)
-        self._Psi3 = self.Psi.reshape(o.Np, nx, NU)
-        self._Phi3 = self.Phi.reshape(o.Np, nx, nx)
-        self.Rbar = np.kron(np.eye(o.Np), self.R)
-
         # Flat coordinates and the state map.
         self._lin = FastFunction(self._linearization_function(), mode=o.fast_mode)
         self._lin.arg["p"][:] = self.p
@@ -149,10 +137,10 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self.z_offset = self._lin.res["z"].copy()
             self._has_offset = bool(np.any(self.z_offset != 0.0))
             self._check_linear(S, Dr)
-        else:
+        # linearize where the controller will operate: at the reference's state at t = 0
+        x_lin = np.zeros(nx) if self.reference is None else np.asarray(self.reference.x(0.0, p=self.p), dtype=float)
+        if not self.linear:
             z0 = np.zeros(nx)
-            # linearize where the controller will operate: at the reference's state at t = 0
-            x_lin = np.zeros(nx) if self.reference is None else self.reference.x(0.0, p=self.p)
             S, Dr = self._linearize(x_lin, np.zeros(self.n_dbar), z0)
             if not (np.all(np.isfinite(x_lin)) and np.all(np.isfinite(S)) and np.all(np.isfinite(Dr))):
                 at = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, x_lin, strict=True))
@@ -167,6 +155,14 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.S, self.Dr = np.asarray(S, dtype=float), np.asarray(Dr, dtype=float).reshape(nx, self.n_dbar)
         self._S_H = self.S.copy()
         nb = self.n_dbar
+
+        # The chain over one sample under the options' hold (.hold); condensed below (.prediction).
+        self.prediction_hold = o.prediction_hold  # the simulator warns when the plant holds the other input
+        self.hold = hold_discretization(maps, o.Ts, o.prediction_hold, x_lin, np.zeros(nb), self.p, self.S, self.Dr)
+        self._hold0 = self.hold
+        self.Ad, self.Bd = self.hold.Ad, self.hold.Bd
+        self.Rbar = np.kron(np.eye(o.Np), self.R)
+        self._dall = np.zeros((o.Np + 1) * nb)  # [dbar; preview] for a u-held prediction's drift (per step)
 
         # Weighted named quantities: q_k = Cz z_k + Cv v_k + Cd dbar_k + q0 (package docstring).
         qnames = system.quantity_names
@@ -190,35 +186,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self.Qf = self.Qf + self._dare_terminal()
         self.Qbar = stage_weights(self.Q, self.Qf, o.Np)
         self._Q3 = np.stack([self.Qbar[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] for i in range(o.Np)])
-        self.H, self._W = condensed_hessian(self.S, self.Psi, self.Qbar, self.Rbar)
-        sigma = np.kron(np.eye(o.Np), self.S)
-        self.F = self._W.T @ self.Qbar @ sigma @ self.Phi
-        self.G = self._W.T @ self.Qbar @ np.kron(np.eye(o.Np), self.Dr)
-        self.Gd = np.zeros((NU, nb))  # coefficient of the current dbar (quantities, "preview")
-        self.g0 = np.zeros(NU)  # constant part (quantities with an offset q0)
-        if nq:
-            Wq_stack, Eq = quantity_prediction(self.Cz, self.Cv, self.Phi, self.Psi, o.Np)
-            WtW = Wq_stack.T @ np.kron(np.eye(o.Np), self.Wq)
-            H = self.H + WtW @ Wq_stack
-            self.H = 0.5 * (H + H.T)
-            self.F = self.F + WtW @ Eq
-            if nb and self.preview_model:  # dbar_0 = dbar, dbar_k = preview[k-1]; the last row enters no q_k
-                Gq = WtW @ np.kron(np.eye(o.Np), self.Cd)
-                self.Gd = Gq[:, :nb].copy()
-                self.G = self.G + np.hstack([Gq[:, nb:], np.zeros((NU, nb))])
-            self.g0 = WtW @ np.tile(self.q0, o.Np)
-
-        # Scaling.
-        if o.scaling:
-            self.Dv, self.cost_scale = decision_scaling(self.H, self.v_min, self.v_max, o.Np)
-        else:
-            self.Dv, self.cost_scale = np.ones(NU), 1.0
-        dv, c = self.Dv, self.cost_scale
-        self.Hs = dv[:, None] * self.H * dv[None, :] / c
-        self.Fs = dv[:, None] * self.F / c
-        self.Gs = dv[:, None] * self.G / c
-        self.Gds = dv[:, None] * self.Gd / c
-        self.g0s = dv * self.g0 / c
+        self._condense()  # Phi, Psi, H, F, G, Gd, g0, the scaling and the scaled terms (.prediction)
+        dv = self.Dv
         self._lbs = np.tile(self.v_min, o.Np) / dv
         self._ubs = np.tile(self.v_max, o.Np) / dv
 
@@ -254,6 +223,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         )
         self._setup_reference()
         self._build_nonlinear_terms()
+        self._setup_hold_update()
         self._engine = None
         self._setup_engine()
         self.reset()
@@ -337,7 +307,14 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
+        if self.hold is not self._hold0:  # re-discretized while running (.prediction): the constructed one
+            self.hold = self._hold0
+            self._hold_K = self.hold.K.copy()
+            self._condense()
+            self._after_condense()
+        self.n_hold_updates = 0
         self._H_moved = False
+        self._H_pending = False
         if self._engine is not None:
             self._engine.reset()
         self._u_last = None

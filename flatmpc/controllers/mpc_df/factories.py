@@ -4,7 +4,8 @@ Call contract
 -------------
 ``make_mpc_df(system, maps, scenario, **overrides)`` / ``make_mpc_df_preview(...)`` build the
 :class:`~flatmpc.controllers.mpc_df.MPCDFOptions` from the scenario (Ts, Np, cost, v bounds,
-reference, controller options, limits: input limits as ``u_min``/``u_max``, state limits as
+reference, the prediction's hold from ``input_hold``: ``"u"`` for ``"zoh"``, re-discretized per step
+with limits, ``hold_update_tol``; controller options, limits: input limits as ``u_min``/``u_max``, state limits as
 soft rows, DAQP with a capped iteration count) merged with ``overrides`` (unknown names raise
 UnknownOptionError), and return the controller; ``maps=None`` derives the maps.
 """
@@ -19,6 +20,7 @@ from typing import Any
 from flatmpc.controllers.limits_support import soft_state_rows
 from flatmpc.controllers.mpc_df.controller import MPCDFController
 from flatmpc.controllers.mpc_df.options import (
+    _LIMITED_HOLD_UPDATE_TOL,
     _LIMITED_MAX_ITER,
     _LIMITED_SOLVER,
     DisturbanceModel,
@@ -32,7 +34,7 @@ from flatmpc.system import FlatSystem
 
 __all__ = ["make_mpc_df", "make_mpc_df_preview"]
 
-def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: DisturbanceModel,
+def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Scenario, model: DisturbanceModel,
                            key: str, overrides: Mapping[str, Any]) -> MPCDFOptions:
     vmin, vmax = scenario.v_bounds_array(system.nu)
     base: dict[str, Any] = {
@@ -46,6 +48,8 @@ def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: Distur
         "v_max": tuple(vmax),
         "disturbance_model": model,
         "reference": scenario.reference,
+        # predict with the input the plant holds (.hold): u under the zero-order hold, v under the inner loop
+        "prediction_hold": "u" if scenario.input_hold == "zoh" else "v",
     }
     limits = scenario.resolve_limits(system)
     limited = limits.has_input_limits or limits.soft
@@ -69,6 +73,11 @@ def _options_from_scenario(system: FlatSystem, scenario: Scenario, model: Distur
         Np = int(Np_) if isinstance(Np_, (int, float)) and math.isfinite(Np_) and Np_ >= 1 else 1
         n_qp = Np * system.nu * (2 if limits.has_input_limits else 1) + Np * len(limits.soft)
         merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
+    if (limited and merged["prediction_hold"] == "u" and "hold_update_tol" not in given
+            and maps.state_map_kind == "linear"):
+        # with limits the step runs in Python (QP rows) and the prediction decides the violations:
+        # re-discretize the u-held chain where the state moved its within-sample feedback (.prediction)
+        merged["hold_update_tol"] = _LIMITED_HOLD_UPDATE_TOL
     valid = [f.name for f in dataclasses.fields(MPCDFOptions)]
     for k in merged:
         if k not in valid:
@@ -91,8 +100,9 @@ def make_mpc_df(system: FlatSystem, maps: FlatnessMaps | None, scenario: Scenari
     UnknownOptionError. ``maps=None`` derives them.
     """
     overrides = {"disturbance_model": "paper", **overrides}
-    opts = _options_from_scenario(system, scenario, overrides.pop("disturbance_model"), "mpc-df", overrides)
-    return MPCDFController(system, _maps(system, maps), opts, name="mpc-df")
+    maps = _maps(system, maps)
+    opts = _options_from_scenario(system, maps, scenario, overrides.pop("disturbance_model"), "mpc-df", overrides)
+    return MPCDFController(system, maps, opts, name="mpc-df")
 
 
 def make_mpc_df_preview(
@@ -100,5 +110,7 @@ def make_mpc_df_preview(
 ) -> MPCDFController:
     """MPC-DF with the previewed disturbance in the prediction (``n_preview = Np``)."""
     overrides = {"disturbance_model": "preview", **overrides}
-    opts = _options_from_scenario(system, scenario, overrides.pop("disturbance_model"), "mpc-df-preview", overrides)
-    return MPCDFController(system, _maps(system, maps), opts, name="mpc-df-preview")
+    maps = _maps(system, maps)
+    opts = _options_from_scenario(system, maps, scenario, overrides.pop("disturbance_model"), "mpc-df-preview",
+                                  overrides)
+    return MPCDFController(system, maps, opts, name="mpc-df-preview")

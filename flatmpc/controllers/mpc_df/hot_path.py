@@ -161,7 +161,7 @@ class HotPathMixin:
         a["g0s"][:] = self.g0s
         if pv_model:
             a["Gs"][:] = self.Gs
-            a["Gds"][:] = self.Gds
+            a["Gds"][:] = self.Gds.reshape(a["Gds"].shape)  # one dbar entry: a 1-D buffer
         a["K"][:] = -np.linalg.inv(self.Hs)
         a["Dv"][:] = self.Dv
         a["lbs"][:] = self._lbs
@@ -198,6 +198,8 @@ class HotPathMixin:
         prof = self._profile
         if prof:
             t0 = _ns()
+        if self._hold_jac is not None:  # hold_update_tol: K at x (.prediction), before gs is computed
+            self._update_hold(x, dbar, self.S, self.Dr)
         self._ax[:] = x
         if self._ad is not None:
             self._ad[:] = dbar

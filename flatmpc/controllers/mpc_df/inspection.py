@@ -56,6 +56,15 @@ class InspectionMixin:
                 else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
                 f"than {o.hessian_update_tol:g} (relative)"
             ),
+            "prediction: " + (
+                "v held over each sample (the Brunovsky chain's exact ZOH; the plant must hold v: inner loop)"
+                if o.prediction_hold == "v"
+                else "u held over each sample (the plant's zero-order hold), v moving inside it with the state"
+                + (" and the previewed disturbance" if self._Pd is not None else "")
+                + (", K at the operating point" if self._hold_jac is None else
+                   f", re-discretized at the measured state when K moves by more than {o.hold_update_tol:g} "
+                   f"({self.n_hold_updates} times since the reset)")
+            ),
             f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
             f"actuator, the latter linearized along the previous plan); solver {self.qp.name!r} via {self.qp.path}",
             f"scaling: {'on' if o.scaling else 'OFF'}, cond(H) = {np.linalg.cond(self.H):.3g}, "

@@ -8,7 +8,8 @@ of the inverse map there (one FastFunction call); ``_step_general(t, x, dbar, pr
 ``step`` for a nonlinear state map: linearize, rebuild the scaled g (and H when S moved by more
 than ``hessian_update_tol``, ``_relinearized_terms``), rows, one solve, the input map.
 ``_prediction(S, z)`` (cached per S) and ``_offsets(...)`` give ``x_i = W3_i V + free_i + c_i``,
-also used by the rows (:mod:`.rows`).
+also used by the rows (:mod:`.rows`); c_i includes the drift of a u-held prediction
+(``_drift_z``, :mod:`.hold`).
 """
 
 from __future__ import annotations
@@ -115,7 +116,18 @@ class NonlinearMapMixin:
                 c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
             elif not for_cost:
                 c += Dr @ dbar  # constraints in the paper model: current dbar held over the horizon
+        if self._Pd is not None:  # the u-held prediction's drift (.hold), in x through S
+            c += self._drift_z(dbar) @ S.T
         return c
+
+    def _drift_z(self, dbar: np.ndarray) -> np.ndarray:
+        """(Np, nz): ``Pd [dbar; preview]``, the u-held prediction's move of z(k+1..k+Np) by the
+        disturbance's change over each sample (:mod:`.hold`); needs ``_Pd`` and this step's preview."""
+        nb = self.n_dbar
+        d = self._dall
+        d[:nb] = dbar
+        d[nb:] = self._dpred
+        return (self._Pd @ d).reshape(self.Np, self.nx)
 
     def _prediction(self, S: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(W3, free) of x(k+i) = W3_i V + free_i + c_i at this step's linearization S (computed once per S).

@@ -91,9 +91,13 @@ class CompiledNonlinearMixin:
             ins["vref"] = sym("vref", NU)
         ins.update({"Psi": sym("Psi", Np * nx, NU), "Phi": sym("Phi", Np * nx, nx), "Qh": sym("Qh", nx, Np * nx),
                     "Rbar": sym("Rbar", NU, NU), "Dv": sym("Dv", NU), "cinv": sym("cinv", 1)})
+        drift = pv_model and self._Pd is not None  # a u-held prediction's drift (.hold)
+        if drift:
+            ins["Pd"] = sym("Pd", Np * nx, (Np + 1) * nb)
         x, d = ins["x"], ins["dbar"]
         z, S, Dr = lin(x, d, ins["p"])
         c0 = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb else 0)  # x_i = S Z_i + c0 (+ Dr dbar_i)
+        zd = ca.mtimes(ins["Pd"], ca.vertcat(d, ins["preview"])) if drift else None
         g = ca.SX.zeros(NU)
         H = ins["Rbar"]
         for i in range(Np):
@@ -103,6 +107,8 @@ class CompiledNonlinearMixin:
             e = ca.mtimes(S, ca.mtimes(ins["Phi"][blk, :], z)) + c0
             if pv_model:
                 e += ca.mtimes(Dr, ins["preview"][i * nb : (i + 1) * nb])
+            if zd is not None:
+                e += ca.mtimes(S, zd[blk])
             if self.reference is not None:
                 e -= ins["xref"][blk]
             g += ca.mtimes(QW.T, e)
@@ -124,13 +130,15 @@ class CompiledNonlinearMixin:
             scr = self._guard.screen_expression(x, outs["u"], d, ins["p"])
             if scr is not None:
                 outs["screen"] = scr
-        f = ca.Function(f"mpcdf_nl_terms_{nx}_{nb}_{Np}_{int(pv_model)}_{int(self.reference is not None)}",
+        f = ca.Function(f"mpcdf_nl_terms_{nx}_{nb}_{Np}_{int(pv_model)}_{int(self.reference is not None)}_{int(drift)}",
                         list(ins.values()), list(outs.values()), list(ins), list(outs))
         ff = FastFunction(f, mode=o.fast_mode)
         a = ff.arg
         a["p"][:] = self.p
         a["Psi"][:] = self.Psi
         a["Phi"][:] = self.Phi
+        if drift:
+            a["Pd"][:] = self._Pd
         a["Qh"][:] = np.hstack(list(self._Q3))
         a["Rbar"][:] = self.Rbar
         a["Dv"][:] = self.Dv

@@ -23,6 +23,8 @@ from typing import Any, Literal
 import numpy as np
 
 from flatmpc.compiled.fast import FastMode
+from flatmpc.controllers.mpc_df.hold import HOLDS as _HOLDS
+from flatmpc.controllers.mpc_df.hold import PredictionHold
 from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
 from flatmpc.qp import QPSettings, validate_solver_name
 from flatmpc.references.base import check_reference
@@ -36,6 +38,10 @@ feasible ones), DAQP's active set 1-5 ms."""
 _LIMITED_MAX_ITER = 100
 """QP iterations per attempt with limits from the scenario (a feasible step needs 2-20 on the quarter car;
 an infeasible or cycling QP then costs about 10 solves instead of hundreds)."""
+
+_LIMITED_HOLD_UPDATE_TOL = 0.05
+"""hold_update_tol with limits from the scenario and a u-held prediction: on highway_bump (Np = 20) it
+re-discretizes on 24 of 200 steps and the soft travel limit then holds (docs/limits.md)."""
 
 DisturbanceModel = Literal["paper", "preview"]
 _DIST_MODELS = ("paper", "preview")
@@ -222,6 +228,22 @@ class MPCDFOptions:
         (default): the C step where supported and a C compiler is available, else the Python
         step (the reason is kept in ``MPCDFController.engine_reason``). ``"python"``: always the
         Python step (every backend, rows, references).
+    prediction_hold : {"v", "u"}
+        The input the prediction holds over each sample (:mod:`flatmpc.controllers.mpc_df.hold`).
+        ``"v"`` (default, the paper's): the flat chain with v held, exact when the plant's input
+        map runs continuously with v held (``input_hold="inner_loop"``). ``"u"``: the plant holds
+        u (``input_hold="zoh"``); the chain is discretized with v moving inside the sample as the
+        held u makes it (linearized at the operating point), and with the previewed disturbance's
+        change over the sample (``"preview"``). The factories (``make_mpc_df``, the registry,
+        ``Experiment``) choose the one matching the scenario's ``input_hold``.
+    hold_update_tol : float or None
+        ``prediction_hold="u"`` only. None (default): the within-sample feedback K is evaluated
+        once, at the operating point. A number: at every Python step K is evaluated at the
+        measured state (and the last applied u), and when it moved by more than this (relative,
+        max-norm) the chain is re-discretized there and the condensed terms and the QP's Hessian
+        are rebuilt (:mod:`flatmpc.controllers.mpc_df.prediction`; the C step does not do this,
+        so it runs the Python step). For plants whose damping or stiffness varies with the state
+        under binding limits (docs/limits.md measures it). Linear state maps only.
     input_hard_stages : int or None
         Of those, the first ones are hard; None (default): all of them, as NMPC's bounds. Later
         stages beyond a given number are soft with the exact penalty (in units of the limit's
@@ -262,6 +284,8 @@ class MPCDFOptions:
     input_hard_stages: int | None = None
     input_limit_stages: int | None = None
     engine: Engine = "auto"
+    prediction_hold: PredictionHold = "v"
+    hold_update_tol: float | None = None
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -316,6 +340,21 @@ class MPCDFOptions:
             raise UnknownOptionError("MPC-DF fast_mode", str(self.fast_mode), _FAST_MODES)
         if self.engine not in _ENGINES:
             raise UnknownOptionError("MPC-DF engine", str(self.engine), _ENGINES)
+        if self.prediction_hold not in _HOLDS:
+            raise UnknownOptionError("MPC-DF prediction_hold", str(self.prediction_hold), _HOLDS)
+        if self.hold_update_tol is not None:
+            _check_number("hold_update_tol", self.hold_update_tol, integer=False)
+            if self.hold_update_tol < 0:
+                raise ConfigurationError(
+                    f"MPCDFOptions.hold_update_tol must be >= 0 (relative) or None, received {self.hold_update_tol!r}."
+                )
+            if self.prediction_hold != "u":
+                raise ConfigurationError(
+                    f"MPCDFOptions.hold_update_tol={self.hold_update_tol!r} re-discretizes a u-held prediction, but "
+                    f"prediction_hold is {self.prediction_hold!r}. Set prediction_hold='u', or leave hold_update_tol "
+                    "None."
+                )
+            object.__setattr__(self, "hold_update_tol", float(self.hold_update_tol))
         if self.solver != "auto":
             validate_solver_name(self.solver)
         QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)

@@ -39,19 +39,23 @@ class ReferenceMixin:
         self._ref_v = HorizonReader(ref, o.Ts, np.arange(Np) + 0.5, Z=np.zeros((Np, nx)), V=Vv)
         self._ref_V = self._ref_buf[Np * nx :]  # v_ref at the hold intervals' middles, a view
         if self.linear:
-            dv, c = self.Dv, self.cost_scale
-            sigma = np.kron(np.eye(Np), self.S)
-            # g0s + K [Zref; Vref] with K = -Dv [W' Qbar blockdiag(S), Rbar] / c (package docstring)
-            self._Kref = -(dv[:, None] * np.hstack([self._W.T @ self.Qbar @ sigma, self.Rbar])) / c
             self._ref_g = np.zeros(NU)
             self._g0s_arg = self._step_ff.arg["g0s"]
-            self._ref_linear_terms()
+            self._setup_reference_terms()
             self._ref_live = not self._ref.constant
             return
         self._ref_xs = ReferenceStates(self.maps, self.p, o.fast_mode, capacity=8 * Np)
         self._ref_X = np.zeros((Np, nx))  # x_ref(k+1..k+Np)
         self._ref_live = not (self._ref.constant and not (self.preview_model and nb))  # else x_ref is fixed
         self._ref_states()
+
+    def _setup_reference_terms(self) -> None:
+        """Linear state map: the reference's gradient matrix from the condensed terms, and g0s with it."""
+        dv, c, Np = self.Dv, self.cost_scale, self.Np
+        sigma = np.kron(np.eye(Np), self.S)
+        # g0s + K [Zref; Vref] with K = -Dv [W' Qbar blockdiag(S), Rbar] / c (package docstring)
+        self._Kref = -(dv[:, None] * np.hstack([self._W.T @ self.Qbar @ sigma, self.Rbar])) / c
+        self._ref_linear_terms()
 
     def _ref_linear_terms(self) -> None:
         """Linear state map: g0s + scaled reference terms into the step function's g0s input (in place)."""

@@ -114,17 +114,21 @@ class RowsMixin:
         U, Jx, Jv = fm(X, Vv, D, ca.repmat(P, 1, self.Np))
         return ca.Function("mpcdf_alpha_lin_map", [X, Vv, D, P], [U, Jx, Jv], ["X", "V", "D", "p"], ["U", "Jx", "Jv"])
 
-    def _build_state_rows(self) -> None:
-        """Constant parts of the state-constraint rows (linear maps; rebuilt per step otherwise)."""
+    def _build_state_rows(self, rescale: bool = True) -> None:
+        """Constant parts of the state-constraint rows (linear maps; rebuilt per step otherwise).
+
+        ``rescale=False`` (a re-condensed prediction, :mod:`.prediction`) keeps the rows' scale, so
+        that the soft rows' penalty in the backend stays valid."""
         Np, nx = self.Np, self.nx
         a = self._a
         W3 = self._W.reshape(Np, nx, self.NU)
         rows = np.einsum("cx,ixn->icn", a, W3).reshape(-1, self.NU)  # row (i, c): a_c' W_i
-        self._row_scale = np.ones(self._A.shape[0])
         nr = self.n_state_rows
-        scale = np.max(np.abs(rows * self.Dv[None, :]), axis=1)
-        scale[scale <= 0] = 1.0
-        self._row_scale[:nr] = 1.0 / scale
+        if rescale:
+            self._row_scale = np.ones(self._A.shape[0])
+            scale = np.max(np.abs(rows * self.Dv[None, :]), axis=1)
+            scale[scale <= 0] = 1.0
+            self._row_scale[:nr] = 1.0 / scale
         self._A[:nr] = rows * self.Dv[None, :] * self._row_scale[:nr, None]
         # offsets: a' (S Phi_i z + c_i) = Kz z + Kd dbar_i
         S3Phi = np.einsum("xy,iyz->ixz", self.S, self._Phi3)
@@ -142,6 +146,8 @@ class RowsMixin:
             if self.n_dbar:
                 d = self._dpred.reshape(Np, self.n_dbar) if self.preview_model else np.tile(dbar, (Np, 1))
                 off += (d @ self._Kd.T).reshape(-1)
+            if self._Pd is not None:  # the u-held prediction's drift (.hold)
+                off += ((self._drift_z(dbar) @ S.T) @ self._a.T).reshape(-1)
         else:
             W3, free = self._prediction(S, z)
             rows = np.matmul(self._a, W3).reshape(nr, self.NU)  # row (i, c): a_c' W_i

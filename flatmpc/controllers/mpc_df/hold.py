@@ -1,0 +1,228 @@
+"""The input the prediction holds over each sample: the flat chain's v, or the plant's u.
+
+Call contract
+-------------
+``hold_discretization(maps, Ts, hold, x_lin, dbar_lin, p, S, Dr)`` returns a
+:class:`HoldDiscretization` ``(Ad, Bd, E, K, Kd)`` of the flat chain over one sample,
+
+    z(k+1) = Ad z(k) + Bd v(k) + E[0] a1(k) + E[1] a2(k)                      (shapes below)
+
+with v(k) the flat input at the sample's start t_k and ``dbar(t_k + tau Ts) - dbar(t_k) = tau a1(k)
++ tau^2 a2(k)`` the disturbance's move over the sample: the quadratic through three previewed
+samples (k, k+1, k+2; at the horizon's last sample k-1, k, k+1; a line for Np = 1), exact for a
+disturbance quadratic in time, error O(Ts^3 d^(3)). ``drift_prediction(Ad, E, Np)`` stacks the drift
+over a horizon: ``Z = Phi z + Psi V + Pd [dbar_0; dbar_1; ...; dbar_Np]``.
+
+=====  ===================  =======================================================
+name   shape                meaning
+=====  ===================  =======================================================
+Ad     (nz, nz)             chain over Ts
+Bd     (nz, nu)             [unit(z) / unit(v)]
+E      (2, nz, n_dbar)      drift per unit a1, a2 (0 for "v")
+K      (nu, nz)             dv/dz inside the sample, u held (0 for "v")
+Kd     (nu, n_dbar)         dv/ddbar inside the sample, u held (0 for "v")
+Pd     (Np*nz, (Np+1)*nb)   block (i, j): the effect of dbar_j on z(k+i+1)
+=====  ===================  =======================================================
+
+The two holds
+-------------
+``"v"`` (the paper's prediction): v held over [t_k, t_k+1), the exact zero-order hold of the
+Brunovsky chain ``z' = A z + B v``; exact when the plant is driven by the input map evaluated
+continuously with v held (``input_hold="inner_loop"``). ``E = 0``.
+
+``"u"``: the plant holds u(k) = input_map(x_k, v_k, dbar_k) (``input_hold="zoh"``), so inside the
+sample v(t) = flat_input(x(t), u(k), dbar(t)) moves with the state and the disturbance. Linearized
+in the increments over the sample, with x = from_flat(z, dbar),
+
+    v(t) ~ v_k + K (z(t) - z_k) + Kd (dbar(t) - dbar_k),
+    K = dpsi/dx S,  Kd = dpsi/dx Dr + dpsi/ddbar   (psi = flat_input; S, Dr = dx/dz, dx/ddbar).
+
+The chain then obeys ``e' = A z_k + B v_k + M e + B Kd (tau a1 + tau^2 a2)`` for ``e = z(t) - z_k``,
+``M = A + B K``, whose exact solution over Ts gives ``Ad = I + Gamma A``, ``Bd = Gamma B`` and
+``E[j] = Theta_j Kd`` with ``Gamma = int_0^Ts e^(M s) ds``, ``Theta_j = int_0^Ts e^(M (Ts - s)) B
+(s / Ts)^(j+1) ds`` (one matrix exponential). v(k) keeps its meaning (the flat input at t_k, so
+``u(k) = input_map(x_k, v_k, dbar_k)`` exactly), an equilibrium of the chain stays one, and for a
+linear plant with a linear flat output the prediction is the plant's exact zero-order hold (tested).
+
+K and Kd are evaluated once, at the controller's linearization point (x_lin, the input that holds
+it with v = 0, dbar_lin), or per step at the measured state (``hold_update_tol``,
+:mod:`.prediction`): the error is second order in the increments over one sample, where the v-held
+chain's error is first order (measured in docs/limits.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.errors import ConfigurationError, DimensionError
+from flatmpc.flatness.maps import FlatnessMaps
+
+__all__ = ["HOLDS", "HoldDiscretization", "PredictionHold", "discretize_feedback", "drift_prediction", "feedback_at",
+           "hold_discretization"]
+
+PredictionHold = Literal["v", "u"]
+HOLDS: tuple[str, ...] = ("v", "u")
+
+
+@dataclass(frozen=True)
+class HoldDiscretization:
+    """One sample of the flat chain under a hold (module docstring; arrays of the shapes listed there)."""
+
+    hold: str
+    Ad: np.ndarray
+    Bd: np.ndarray
+    E: np.ndarray
+    K: np.ndarray
+    Kd: np.ndarray
+
+    @property
+    def has_drift(self) -> bool:
+        """Whether a change of dbar over a sample moves the prediction (E != 0)."""
+        return bool(self.E.size and np.any(self.E != 0.0))
+
+
+def _flat_input_jacobians(maps: FlatnessMaps, x: np.ndarray, u: np.ndarray, dbar: np.ndarray,
+                          p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dpsi/dx, dpsi/ddbar) of psi = flat_input at (x, u, dbar): shapes (nu, nx), (nu, n_dbar)."""
+    s = maps.system
+    xs, us, ds = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("dbar", maps.n_dbar)
+    v = maps.flat_input(xs, us, ds, p)
+    f = ca.Function("flat_input_jac", [xs, us, ds], [ca.jacobian(v, xs), ca.jacobian(v, ds)])
+    jx, jd = f(x, u, dbar)
+    return (np.array(jx, dtype=float).reshape(s.nu, s.nx),
+            np.array(jd, dtype=float).reshape(s.nu, maps.n_dbar))
+
+
+def hold_discretization(maps: FlatnessMaps, Ts: float, hold: str, x_lin: np.ndarray, dbar_lin: np.ndarray,
+                        p: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> HoldDiscretization:
+    """The chain over one sample under ``hold`` (module docstring).
+
+    Parameters
+    ----------
+    maps : FlatnessMaps
+        The derived maps (their A, B, flat_input and input_map).
+    Ts : float
+        Sample time [s].
+    hold : {"v", "u"}
+        The input held over the sample.
+    x_lin : numpy.ndarray, shape (nx,)
+        Where K and Kd are evaluated (the controller's linearization point).
+    dbar_lin : numpy.ndarray, shape (n_dbar,)
+        The disturbance there.
+    p : numpy.ndarray, shape (n_p,)
+        Parameters.
+    S, Dr : numpy.ndarray, shapes (nx, nz), (nx, n_dbar)
+        The state map's Jacobians dx/dz, dx/ddbar at x_lin.
+
+    Raises
+    ------
+    UnknownOptionError
+        ``hold`` is not one of :data:`HOLDS` (MPCDFOptions validates it first).
+    ConfigurationError
+        The within-sample feedback is not finite at x_lin (a singular point).
+    """
+    B = np.asarray(maps.B, dtype=float)
+    nz, nu = B.shape
+    nb = maps.n_dbar
+    if hold == "v":
+        Ad, Bd = maps.brunovsky_discrete(Ts)
+        return HoldDiscretization("v", Ad, Bd, np.zeros((2, nz, nb)), np.zeros((nu, nz)), np.zeros((nu, nb)))
+    if hold != "u":
+        from flatmpc.errors import UnknownOptionError
+
+        raise UnknownOptionError("prediction hold", str(hold), HOLDS)
+    x_lin = np.asarray(x_lin, dtype=float).reshape(-1)
+    dbar_lin = np.asarray(dbar_lin, dtype=float).reshape(-1)
+    if S.shape != (x_lin.size, nz) or Dr.shape != (x_lin.size, nb):
+        raise DimensionError(f"hold_discretization: S {S.shape} and Dr {Dr.shape} do not match nx = {x_lin.size}, "
+                             f"nz = {nz}, n_dbar = {nb}.")
+    u_lin = np.array(maps.input_map(x_lin, np.zeros(nu), dbar_lin, p), dtype=float).reshape(nu)
+    K, Kd = feedback_at(maps, x_lin, u_lin, dbar_lin, p, S, Dr)
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(Kd)) and np.all(np.isfinite(u_lin))):
+        raise ConfigurationError(
+            f"MPCDFOptions.prediction_hold='u': the flat input's Jacobian is not finite at the linearization point "
+            f"x = {x_lin.tolist()} (a singular point of the maps). Linearize elsewhere (reference=Setpoint(...)) "
+            "or use prediction_hold='v'."
+        )
+    return discretize_feedback(maps, Ts, K, Kd)
+
+
+def feedback_at(maps: FlatnessMaps, x: np.ndarray, u: np.ndarray, dbar: np.ndarray, p: np.ndarray,
+                S: np.ndarray, Dr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, Kd) of the module docstring at (x, u, dbar): ``dpsi/dx S`` and ``dpsi/dx Dr + dpsi/ddbar``."""
+    jx, jd = _flat_input_jacobians(maps, np.asarray(x, dtype=float), np.asarray(u, dtype=float),
+                                   np.asarray(dbar, dtype=float), p)
+    return jx @ S, jx @ Dr + jd
+
+
+def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.ndarray) -> HoldDiscretization:
+    """The u-held chain over Ts for a within-sample feedback (K, Kd) (module docstring): one expm.
+
+    Parameters
+    ----------
+    maps : FlatnessMaps
+        Their chain (A, B).
+    Ts : float
+        Sample time [s].
+    K : numpy.ndarray, shape (nu, nz)
+        dv/dz inside the sample [unit(v) / unit(z)].
+    Kd : numpy.ndarray, shape (nu, n_dbar)
+        dv/ddbar inside the sample.
+    """
+    from scipy.linalg import expm
+
+    A, B = np.asarray(maps.A, dtype=float), np.asarray(maps.B, dtype=float)
+    nz, nu = B.shape
+    M = A + B @ K
+    # one exponential of the state [e; w_z; w_v; p0; p1; q0; q1; q2] (each w, p, q of size nu but w_z):
+    # e' = M e + A w_z + B w_v + B p1 + B q2 with p1 = tau p0 and q2 = tau^2 q0 (tau = s / Ts) from the
+    # chains p1' = p0 / Ts, q1' = q0 / Ts, q2' = 2 q1 / Ts; started at w_z = z_k, w_v = v_k, p0 = a1, q0 = a2
+    i_z, i_v = nz, 2 * nz
+    blk = [slice(i_v + j * nu, i_v + (j + 1) * nu) for j in range(6)]  # w_v, p0, p1, q0, q1, q2
+    n = 2 * nz + 6 * nu
+    G = np.zeros((n, n))
+    I_nu, rate = np.eye(nu), 1.0 / float(Ts)
+    G[:nz, :nz] = M
+    G[:nz, i_z:i_v] = A
+    for j in (0, 2, 5):  # B w_v, B p1, B q2
+        G[:nz, blk[j]] = B
+    G[blk[2], blk[1]] = rate * I_nu
+    G[blk[4], blk[3]] = rate * I_nu
+    G[blk[5], blk[4]] = 2.0 * rate * I_nu
+    Ef = expm(G * float(Ts))
+    Ad = np.eye(nz) + Ef[:nz, i_z:i_v]
+    Bd = Ef[:nz, blk[0]].copy()
+    E = np.stack([Ef[:nz, blk[1]] @ Kd, Ef[:nz, blk[3]] @ Kd])  # Theta_1 Kd, Theta_2 Kd
+    return HoldDiscretization("u", Ad, Bd, E, np.array(K, dtype=float), np.array(Kd, dtype=float))
+
+
+def _window(i: int, Np: int) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
+    """Samples and weights of a1, a2 (module docstring) for stage i of Np: ``a = sum_j w_j dbar_j``."""
+    if Np == 1:
+        return (0, 1), (-1.0, 1.0), (0.0, 0.0)
+    if i <= Np - 2:  # forward: i, i+1, i+2
+        return (i, i + 1, i + 2), (-1.5, 2.0, -0.5), (0.5, -1.0, 0.5)
+    return (i - 1, i, i + 1), (-0.5, 0.0, 0.5), (0.5, -1.0, 0.5)  # the last stage: centred on i
+
+
+def drift_prediction(Ad: np.ndarray, E: np.ndarray, Np: int) -> np.ndarray:
+    """Pd (Np*nz, (Np+1)*nb): ``Z_drift = Pd [dbar_0; ...; dbar_Np]`` (module docstring).
+
+    Stage i adds ``c_i = E[0] a1_i + E[1] a2_i`` and z(k+i+1) collects ``Ad^(i-m) c_m``, m = 0..i.
+    """
+    _, nz, nb = E.shape
+    Pd = np.zeros((Np * nz, (Np + 1) * nb))
+    prev = None
+    for i in range(Np):
+        C = np.zeros((nz, (Np + 1) * nb))
+        idx, w1, w2 = _window(i, Np)
+        for j, a, b in zip(idx, w1, w2, strict=True):
+            C[:, j * nb : (j + 1) * nb] += a * E[0] + b * E[1]
+        row = C if prev is None else Ad @ prev + C
+        Pd[i * nz : (i + 1) * nz] = row
+        prev = row
+    return Pd
