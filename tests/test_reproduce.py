@@ -205,3 +205,15 @@ def test_failing_reference_run_is_a_finding(tmp_path: Path) -> None:
     assert not bad.ok and bad.error is not None and bad.error.startswith("DivergenceError")
     report = (tmp_path / "report.md").read_text()
     assert "`dfff_bad` (diagnostic) did not complete" in report
+
+
+def test_zoh_diagnostics_run_the_papers_prediction_and_the_u_held_one(reproduced: tuple[Path, int, str]) -> None:
+    """The zero-order-hold diagnostics keep the paper's v-held prediction (the factories would choose u under the
+    zoh); the u-held one is its own run, and the report says how it compares."""
+    runs = {r.id: r for r in DEFAULT_RUNS}
+    assert dict(runs["mpc-df_zoh"].overrides)["prediction_hold"] == "v"
+    assert dict(runs["mpc-df-preview_zoh"].overrides)["prediction_hold"] == "v"
+    assert dict(runs["mpc-df_zoh_u"].overrides)["prediction_hold"] == "u" and runs["mpc-df_zoh_u"].input_hold == "zoh"
+    out, _, _ = reproduced
+    text = (out / "report.md").read_text()
+    assert "prediction_hold='u'" in text and "`mpc-df_zoh_u`" in text

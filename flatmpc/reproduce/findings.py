@@ -140,7 +140,8 @@ def compute_findings(records: Sequence[RunRecord], experiment: Any) -> dict[str,
     out["v_bound"] = vb
 
     # --- zero-order hold vs the inner loop
-    out["input_hold"] = {"mpc-df_zoh": _summary(records, "mpc-df_zoh"), "dfff_zoh": _summary(records, "dfff_zoh")}
+    out["input_hold"] = {"mpc-df_zoh": _summary(records, "mpc-df_zoh"), "dfff_zoh": _summary(records, "dfff_zoh"),
+                         "mpc-df_zoh_u": _summary(records, "mpc-df_zoh_u")}
 
     # --- the paper's cost: MPC-DF vs DF-FF
     pc: dict[str, Any] = {}

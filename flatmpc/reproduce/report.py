@@ -205,14 +205,31 @@ def _differ_md(res: Mapping[str, Any]) -> list[str]:
             f"{fmt(mpc_peak['chassis_acceleration'])} m/s^2) and its suspension deflection peak "
             f"{fmt(mz['suspension_deflection_peak'])} m (inner loop {fmt(mpc_peak['suspension_deflection'])} m, paper "
             f"{fmt(pub_mpc['suspension_deflection'])} m)")
+    mu_ = ih.get("mpc-df_zoh_u", {})
+    if not mu_ or mu_.get("completed") is None:
+        u_text = "not run"
+    elif not mu_["completed"]:
+        u_text = f"does not complete (t = {_n(mu_['failed_at_s'], 's')})"
+    else:
+        u_text = (f"chassis displacement peak {_n(mu_['chassis_displacement_peak'], 'm')}, chassis acceleration "
+                  f"peak {_n(mu_['chassis_acceleration_peak'], 'm/s^2')}, suspension deflection peak "
+                  f"{_n(mu_['suspension_deflection_peak'], 'm')}")
+        a, b = mu_["chassis_displacement_peak"], mz.get("chassis_displacement_peak")
+        if b and abs(a - b) <= 0.01 * abs(b):
+            u_text += (": within 1 % of the v-held prediction's, so the prediction's hold is not what degrades "
+                       "MPC-DF here (nor a road missing from the prediction: the preview variant, 7. below, fares "
+                       "alike under the zero-order hold); what differs is where eq. 15 acts: continuously in the "
+                       "inner loop, where its road terms (kt zr, kt zr'') cancel the road's force at every "
+                       "instant, and only at the samples under the zero-order hold")
     out += [
-        "**3. Zero-order hold vs the inner linearizing loop.** With u held over the 5 ms step, the flat chain the "
-        f"MPC predicts with is far from the plant between samples: {zoh_text}. The inner loop (v held, eq. 15 "
+        "**3. Zero-order hold vs the inner linearizing loop.** With u held over the 5 ms step instead of eq. 15 "
+        f"evaluated continuously: {zoh_text}. The inner loop (v held, eq. 15 "
         "evaluated at every integration stage, as a continuous Simulink block computes it) is what brings MPC-DF "
         "to DF-FF's numbers. DF-FF (unbounded v) is good under both holds: chassis displacement peak "
         f"{_n(dz['chassis_displacement_peak'], 'm')} with the zero-order hold vs "
         f"{fmt(dff_peak['chassis_displacement'])} m "
-        "with the inner loop. The scenario uses the inner loop.", "",
+        "with the inner loop. The scenario uses the inner loop. Not in the paper: MPC-DF whose prediction holds u "
+        f"as the plant does (`prediction_hold='u'`, docs/limits.md) under the zero-order hold: {u_text}.", "",
     ]
 
     # 4. paper cost
