@@ -78,8 +78,8 @@ def scenario() -> Scenario:
       We start on the flat origin of the road (the wheel already rolling with it):
       ``initial_state="flat_origin"``.
     * Input hold: eq. 15 evaluated continuously with v held (``"inner_loop"``), as a continuous
-      Simulink block computes it; with u held over 5 ms the flat chain is far from the plant
-      between samples (see the report).
+      Simulink block computes it; with u held over 5 ms eq. 15 cancels the road only at the
+      samples and MPC-DF does far worse, whichever input its prediction holds (the report, 3.).
     """
     return Scenario(
         cost=CostWeights(
