@@ -185,7 +185,7 @@ def test_the_hold_is_re_discretized_where_the_damping_moved_and_reset_restores_i
     H0, F0 = c.H.copy(), c.F.copy()
     first = exp.run(c)
     assert c.n_hold_updates > 0  # the quadratic damper's feedback moves with the velocity
-    assert "re-discretized at the measured state" in c.describe()
+    assert "re-discretized along the plan" in c.describe()
     # the backend solved with the re-condensed Hessian, not the constructed one
     np.testing.assert_array_equal(c.qp._H[: c.NU, : c.NU], c.Hs)
     assert not np.array_equal(c.Hs, c._initial["Hs"])
@@ -271,7 +271,55 @@ def test_hold_options_are_validated():
         MPCDFOptions(**base, prediction_hold="u", hold_update_tol=-1.0)
     with pytest.raises(ConfigurationError, match="hold_update_tol"):
         MPCDFOptions(**base, prediction_hold="u", hold_update_tol=float("nan"))
+    with pytest.raises(UnknownOptionError, match="valid: state, plan"):
+        MPCDFOptions(**base, prediction_hold="u", hold_update_tol=0.1, hold_update_along="stage")
     nl = bent_drift()
     with pytest.raises(ConfigurationError, match="linear state map"):
         MPCDFController(nl, derive_flatness(nl), MPCDFOptions(**{**base, "Q": {"x1": 1.0}}, prediction_hold="u",
                                                                hold_update_tol=0.1))
+
+
+def test_stacked_discretization_and_varying_prediction_equal_their_per_stage_forms(cart):
+    """discretize_feedback on a stack of K equals one call per stage; varying_prediction equals the recursion
+    z(k+i+1) = Ad_i z(k+i) + Bd_i v(k+i), and condensed_prediction when every stage is the same."""
+    from flatmpc.controllers.mpc_df.condensing import varying_prediction
+
+    _, maps = cart
+    rng = np.random.default_rng(11)
+    Np, nz = 4, 2
+    K, Kd = rng.standard_normal((Np, 1, nz)) * [600.0, 4.0], rng.standard_normal((Np, 1, 1))
+    st = discretize_feedback(maps, TS, K, Kd)
+    for i in range(Np):
+        one = discretize_feedback(maps, TS, K[i], Kd[i])
+        for a, b in ((st.Ad[i], one.Ad), (st.Bd[i], one.Bd), (st.E[i], one.E)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    Phi, Psi = varying_prediction(st.Ad, st.Bd)
+    z0, V = rng.standard_normal(nz), rng.standard_normal(Np)
+    z, want = z0, []
+    for i in range(Np):
+        z = st.Ad[i] @ z + st.Bd[i] @ V[i : i + 1]
+        want.append(z)
+    np.testing.assert_allclose(Phi @ z0 + Psi @ V, np.concatenate(want), rtol=1e-12, atol=1e-12)
+    same = discretize_feedback(maps, TS, np.repeat(K[:1], Np, axis=0), np.repeat(Kd[:1], Np, axis=0))
+    for a, b in zip(varying_prediction(same.Ad, same.Bd), condensed_prediction(same.Ad[0], same.Bd[0], Np),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    D = rng.standard_normal((Np + 1, 1))
+    np.testing.assert_allclose(drift_prediction(same.Ad, same.E, Np) @ D.reshape(-1),
+                               drift_prediction(same.Ad[0], same.E[0], Np) @ D.reshape(-1), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_along_the_plan_the_soft_limit_holds_closer_than_at_the_measured_state():
+    """The hard case above (7 cm, 160 N, 2.2 cm): with K along the shifted plan (the default) the excess is
+    far smaller than with K at the measured state for the whole horizon (measured 0.017 mm, 1 sample, against
+    0.31 mm, 2 samples; NMPC-IPOPT 1 sample, under 1 um)."""
+    from flatmpc.compare import compare
+
+    exp = _base_experiment(road=Bump(height=0.07, length=1.0, speed=8.0, start=0.1),
+                           limits={"F": (-160.0, 160.0), "x": (-0.022, 0.022)})
+    plan = compare(exp.model, ["mpc-df"]).runs[0]
+    state = compare(exp.model, ["mpc-df"], overrides={"mpc-df": {"hold_update_along": "state"}}).runs[0]
+    assert plan.result.metadata["controller_prediction_hold"] == "u"
+    (n_p, e_p), (n_s, e_s) = plan.violations["x"][:2], state.violations["x"][:2]
+    assert n_p <= n_s and e_p < 0.25 * e_s, (plan.violations["x"], state.violations["x"])

@@ -41,7 +41,7 @@ import numpy as np
 from flatmpc.errors import DimensionError
 
 __all__ = ["condensed_hessian", "condensed_prediction", "decision_scaling", "quantity_prediction", "stage_weights",
-           "toeplitz_blocks"]
+           "toeplitz_blocks", "varying_prediction"]
 
 
 def condensed_prediction(Ad: np.ndarray, Bd: np.ndarray, Np: int) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +73,33 @@ def condensed_prediction(Ad: np.ndarray, Bd: np.ndarray, Np: int) -> tuple[np.nd
         np.matmul(Ad, powers[i], out=powers[i + 1])
     Phi = powers[1:].reshape(Np * nz, nz)
     return Phi.copy(), toeplitz_blocks(powers[:Np] @ Bd)
+
+
+def varying_prediction(Ad: np.ndarray, Bd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Phi and Psi of ``Z = Phi z + Psi V`` for a chain that varies over the horizon, z(k+i+1) = Ad_i z(k+i) +
+    Bd_i v(k+i) (the u-held prediction re-discretized along the plan, :mod:`.prediction`).
+
+    Parameters
+    ----------
+    Ad : numpy.ndarray, shape (Np, nz, nz)
+    Bd : numpy.ndarray, shape (Np, nz, nu)
+
+    Returns
+    -------
+    Phi : numpy.ndarray, shape (Np*nz, nz)
+    Psi : numpy.ndarray, shape (Np*nz, Np*nu)
+    """
+    Np, nz, nu = Bd.shape
+    Phi = np.empty((Np, nz, nz))
+    Psi = np.zeros((Np, nz, Np * nu))
+    P = np.eye(nz)
+    for i in range(Np):
+        P = Ad[i] @ P
+        Phi[i] = P
+        if i:
+            np.matmul(Ad[i], Psi[i - 1], out=Psi[i])
+        Psi[i, :, i * nu : (i + 1) * nu] += Bd[i]
+    return Phi.reshape(Np * nz, nz), Psi.reshape(Np * nz, Np * nu)
 
 
 def toeplitz_blocks(blocks: np.ndarray) -> np.ndarray:

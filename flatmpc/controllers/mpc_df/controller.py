@@ -307,9 +307,12 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
-        if self.hold is not self._hold0:  # re-discretized while running (.prediction): the constructed one
+        if self.hold is not self._hold0 or getattr(self, "_stage_hold", None) is not None:
+            # re-discretized while running (.prediction): back to the constructed one
             self.hold = self._hold0
-            self._hold_K = self.hold.K.copy()
+            self._stage_hold = None
+            self._hold_K = (np.repeat(self.hold.K[None], self.Np, axis=0) if self.options.hold_update_along == "plan"
+                            else self.hold.K.copy())
             self._condense()
             self._after_condense()
         self.n_hold_updates = 0

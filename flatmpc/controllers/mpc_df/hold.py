@@ -168,15 +168,18 @@ def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.nda
         Their chain (A, B).
     Ts : float
         Sample time [s].
-    K : numpy.ndarray, shape (nu, nz)
-        dv/dz inside the sample [unit(v) / unit(z)].
-    Kd : numpy.ndarray, shape (nu, n_dbar)
+    K : numpy.ndarray, shape (nu, nz) or (Np, nu, nz)
+        dv/dz inside the sample [unit(v) / unit(z)]; a stack: one per stage (then every array of the
+        result has that leading stage axis: Ad (Np, nz, nz), Bd (Np, nz, nu), E (Np, 2, nz, nb)).
+    Kd : numpy.ndarray, shape (nu, n_dbar) or (Np, nu, n_dbar)
         dv/ddbar inside the sample.
     """
     from scipy.linalg import expm
 
     A, B = np.asarray(maps.A, dtype=float), np.asarray(maps.B, dtype=float)
+    K, Kd = np.asarray(K, dtype=float), np.asarray(Kd, dtype=float)
     nz, nu = B.shape
+    lead = K.shape[:-2]
     M = A + B @ K
     # one exponential of the state [e; w_z; w_v; p0; p1; q0; q1; q2] (each w, p, q of size nu but w_z):
     # e' = M e + A w_z + B w_v + B p1 + B q2 with p1 = tau p0 and q2 = tau^2 q0 (tau = s / Ts) from the
@@ -184,20 +187,20 @@ def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.nda
     i_z, i_v = nz, 2 * nz
     blk = [slice(i_v + j * nu, i_v + (j + 1) * nu) for j in range(6)]  # w_v, p0, p1, q0, q1, q2
     n = 2 * nz + 6 * nu
-    G = np.zeros((n, n))
+    G = np.zeros((*lead, n, n))
     I_nu, rate = np.eye(nu), 1.0 / float(Ts)
-    G[:nz, :nz] = M
-    G[:nz, i_z:i_v] = A
+    G[..., :nz, :nz] = M
+    G[..., :nz, i_z:i_v] = A
     for j in (0, 2, 5):  # B w_v, B p1, B q2
-        G[:nz, blk[j]] = B
-    G[blk[2], blk[1]] = rate * I_nu
-    G[blk[4], blk[3]] = rate * I_nu
-    G[blk[5], blk[4]] = 2.0 * rate * I_nu
-    Ef = expm(G * float(Ts))
-    Ad = np.eye(nz) + Ef[:nz, i_z:i_v]
-    Bd = Ef[:nz, blk[0]].copy()
-    E = np.stack([Ef[:nz, blk[1]] @ Kd, Ef[:nz, blk[3]] @ Kd])  # Theta_1 Kd, Theta_2 Kd
-    return HoldDiscretization("u", Ad, Bd, E, np.array(K, dtype=float), np.array(Kd, dtype=float))
+        G[..., :nz, blk[j]] = B
+    G[..., blk[2], blk[1]] = rate * I_nu
+    G[..., blk[4], blk[3]] = rate * I_nu
+    G[..., blk[5], blk[4]] = 2.0 * rate * I_nu
+    Ef = expm(G * float(Ts))  # stacked: one exponential per stage
+    Ad = np.eye(nz) + Ef[..., :nz, i_z:i_v]
+    Bd = Ef[..., :nz, blk[0]].copy()
+    E = np.stack([Ef[..., :nz, blk[1]] @ Kd, Ef[..., :nz, blk[3]] @ Kd], axis=-3)  # Theta_1 Kd, Theta_2 Kd
+    return HoldDiscretization("u", Ad, Bd, E, K.copy(), Kd.copy())
 
 
 def _window(i: int, Np: int) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
@@ -213,16 +216,21 @@ def drift_prediction(Ad: np.ndarray, E: np.ndarray, Np: int) -> np.ndarray:
     """Pd (Np*nz, (Np+1)*nb): ``Z_drift = Pd [dbar_0; ...; dbar_Np]`` (module docstring).
 
     Stage i adds ``c_i = E[0] a1_i + E[1] a2_i`` and z(k+i+1) collects ``Ad^(i-m) c_m``, m = 0..i.
+    ``Ad`` (nz, nz) and ``E`` (2, nz, nb) may also be stacks per stage, (Np, nz, nz) and (Np, 2, nz, nb):
+    then z(k+i+1) = Ad_i z(k+i) + c_i.
     """
-    _, nz, nb = E.shape
+    nz, nb = E.shape[-2:]
+    per_stage = E.ndim == 4
     Pd = np.zeros((Np * nz, (Np + 1) * nb))
     prev = None
     for i in range(Np):
+        Ei = E[i] if per_stage else E
+        Ai = Ad[i] if Ad.ndim == 3 else Ad
         C = np.zeros((nz, (Np + 1) * nb))
         idx, w1, w2 = _window(i, Np)
         for j, a, b in zip(idx, w1, w2, strict=True):
-            C[:, j * nb : (j + 1) * nb] += a * E[0] + b * E[1]
-        row = C if prev is None else Ad @ prev + C
+            C[:, j * nb : (j + 1) * nb] += a * Ei[0] + b * Ei[1]
+        row = C if prev is None else Ai @ prev + C
         Pd[i * nz : (i + 1) * nz] = row
         prev = row
     return Pd

@@ -198,13 +198,13 @@ class HotPathMixin:
         prof = self._profile
         if prof:
             t0 = _ns()
-        if self._hold_jac is not None:  # hold_update_tol: K at x (.prediction), before gs is computed
+        if self._reads_preview:
+            self._read_preview(preview)  # checked, into the step function's preview input (_dpred)
+        if self._hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
             self._update_hold(x, dbar, self.S, self.Dr)
         self._ax[:] = x
         if self._ad is not None:
             self._ad[:] = dbar
-        if self._reads_preview:
-            self._read_preview(preview)  # checked, into the step function's preview input (_dpred)
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
             self._ref_linear_terms()
         ff()

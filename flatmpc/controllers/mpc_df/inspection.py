@@ -62,7 +62,8 @@ class InspectionMixin:
                 else "u held over each sample (the plant's zero-order hold), v moving inside it with the state"
                 + (" and the previewed disturbance" if self._Pd is not None else "")
                 + (", K at the operating point" if self._hold_jac is None else
-                   f", re-discretized at the measured state when K moves by more than {o.hold_update_tol:g} "
+                   f", re-discretized {'along the plan' if o.hold_update_along == 'plan' else 'at the measured state'}"
+                   f" when K moves by more than {o.hold_update_tol:g} "
                    f"({self.n_hold_updates} times since the reset)")
             ),
             f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "

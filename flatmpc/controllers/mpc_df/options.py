@@ -39,6 +39,8 @@ _LIMITED_MAX_ITER = 100
 """QP iterations per attempt with limits from the scenario (a feasible step needs 2-20 on the quarter car;
 an infeasible or cycling QP then costs about 10 solves instead of hundreds)."""
 
+HoldUpdateAlong = Literal["state", "plan"]
+_ALONG = ("state", "plan")
 _LIMITED_HOLD_UPDATE_TOL = 0.05
 """hold_update_tol with limits from the scenario and a u-held prediction: on highway_bump (Np = 20) it
 re-discretizes on 24 of 200 steps and the soft travel limit then holds (docs/limits.md)."""
@@ -238,12 +240,17 @@ class MPCDFOptions:
         ``Experiment``) choose the one matching the scenario's ``input_hold``.
     hold_update_tol : float or None
         ``prediction_hold="u"`` only. None (default): the within-sample feedback K is evaluated
-        once, at the operating point. A number: at every Python step K is evaluated at the
-        measured state (and the last applied u), and when it moved by more than this (relative,
-        max-norm) the chain is re-discretized there and the condensed terms and the QP's Hessian
-        are rebuilt (:mod:`flatmpc.controllers.mpc_df.prediction`; the C step does not do this,
-        so it runs the Python step). For plants whose damping or stiffness varies with the state
-        under binding limits (docs/limits.md measures it). Linear state maps only.
+        once, at the operating point. A number: at every Python step K is evaluated anew
+        (``hold_update_along``), and when it moved by more than this (relative to the largest
+        entry of its column) the chain is re-discretized and the condensed terms and the QP's
+        Hessian are rebuilt (:mod:`flatmpc.controllers.mpc_df.prediction`; the C step does not do
+        this, so it runs the Python step). For plants whose damping or stiffness varies with the
+        state under binding limits (docs/limits.md measures it). Linear state maps only.
+    hold_update_along : {"plan", "state"}
+        Where ``hold_update_tol`` evaluates K: ``"plan"`` (default), at every stage's state and
+        input along the prediction of the shifted previous plan (a chain that varies over the
+        horizon); ``"state"``, at the measured state and the last applied u, one K for the whole
+        horizon (cheaper; less exact where the state moves the feedback within the horizon).
     input_hard_stages : int or None
         Of those, the first ones are hard; None (default): all of them, as NMPC's bounds. Later
         stages beyond a given number are soft with the exact penalty (in units of the limit's
@@ -286,6 +293,7 @@ class MPCDFOptions:
     engine: Engine = "auto"
     prediction_hold: PredictionHold = "v"
     hold_update_tol: float | None = None
+    hold_update_along: HoldUpdateAlong = "plan"
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -355,6 +363,8 @@ class MPCDFOptions:
                     "None."
                 )
             object.__setattr__(self, "hold_update_tol", float(self.hold_update_tol))
+        if self.hold_update_along not in _ALONG:
+            raise UnknownOptionError("MPC-DF hold_update_along", str(self.hold_update_along), _ALONG)
         if self.solver != "auto":
             validate_solver_name(self.solver)
         QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)

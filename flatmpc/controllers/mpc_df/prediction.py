@@ -9,9 +9,11 @@ g0 of ``g = F z + G dbar_pred + Gd dbar + g0`` (quantities included) and their s
 the decision scaling fixed at construction (``Dv``, ``cost_scale``).
 
 ``hold_update_tol`` (``prediction_hold="u"`` only): ``_update_hold(x, dbar)`` at the start of a
-Python step evaluates the within-sample feedback K at the measured x (and the last applied u),
-and when it moved by more than the tolerance (relative to the largest entry of its column, per
-flat coordinate) from the K in use, re-discretizes
+Python step evaluates the within-sample feedback K, along the shifted previous plan (one K_i per
+stage at the predicted state and input: ``hold_update_along="plan"``, one mapped call; the chain
+then varies over the horizon, :func:`~.condensing.varying_prediction`) or at the measured x and the
+last applied u (``"state"``), and when it moved by more than the tolerance (relative to the largest
+entry of its column, per flat coordinate) from the K in use (the last step's, shifted with the plan), re-discretizes
 the chain there and re-condenses: the step function's inputs (Fs, Gs, Gds, K), the state rows,
 the reference terms and the QP's Hessian (passed to the backend with this step's solve) follow.
 Returns whether it did. Cost measured in docs/limits.md.
@@ -23,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
-from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling
+from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling, varying_prediction
 from flatmpc.controllers.mpc_df.hold import discretize_feedback, drift_prediction
 from flatmpc.errors import ConfigurationError
 
@@ -36,12 +38,16 @@ class PredictionMixin:
     def _condense(self) -> None:
         """Phi, Psi, Pd, H, W, F, G, Gd, g0 and the scaled terms from ``self.hold`` (module docstring)."""
         o, nx, Np, NU, nb = self.options, self.nx, self.Np, self.NU, self.n_dbar
-        self.Ad, self.Bd = self.hold.Ad, self.hold.Bd
-        self.Phi, self.Psi = condensed_prediction(self.Ad, self.Bd, Np)
+        h = getattr(self, "_stage_hold", None) or self.hold  # per stage along the plan, or one for the horizon
+        if h.Ad.ndim == 3:
+            self.Phi, self.Psi = varying_prediction(h.Ad, h.Bd)
+        else:
+            self.Ad, self.Bd = h.Ad, h.Bd
+            self.Phi, self.Psi = condensed_prediction(self.Ad, self.Bd, Np)
         self._Psi3 = self.Psi.reshape(Np, nx, NU)
         self._Phi3 = self.Phi.reshape(Np, nx, nx)
         # the disturbance's change over each sample moves a u-held prediction (only the preview knows it)
-        self._Pd = drift_prediction(self.Ad, self.hold.E, Np) if self.preview_model and self.hold.has_drift else None
+        self._Pd = drift_prediction(h.Ad, h.E, Np) if self.preview_model and h.has_drift else None
         # the block-diagonal products stage by stage (kron(I, S) and friends cost ~1 ms at Np = 20)
         S, Dr = self.S, self.Dr
         W3 = np.matmul(S, self._Psi3)  # x_i's sensitivity to V, (Np, nx, NU)
@@ -112,9 +118,23 @@ class PredictionMixin:
         self._hold_jac = FastFunction(f, mode=self.options.fast_mode)
         self._hold_jac.arg["p"][:] = self.p
         self._hold_K = self.hold.K.copy()
+        self._stage_hold = None
+        if self.options.hold_update_along == "plan":  # K at every stage of the predicted plan: mapped calls
+            Np = self.Np
+            X, V, D = ca.MX.sym("X", s.nx, Np), ca.MX.sym("V", s.nu, Np), ca.MX.sym("D", m.n_dbar, Np)
+            pp = ca.MX.sym("p", s.n_p)
+            P = ca.repmat(pp, 1, Np)
+            U = m.input_map.map(Np, "serial")(X, V, D, P)
+            Jx, Jd = f.map(Np, "serial")(X, U, D, P)
+            g = ca.Function("mpcdf_hold_jac_plan", [X, V, D, pp], [U, Jx, Jd], ["X", "V", "D", "p"], ["U", "Jx", "Jd"])
+            self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
+            self._hold_plan.arg["p"][:] = self.p
+            self._hold_K = np.repeat(self.hold.K[None], Np, axis=0)
 
     def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """Re-discretize and re-condense at x when K moved by more than ``hold_update_tol`` (module docstring)."""
+        if self._stage_hold is not None or self.options.hold_update_along == "plan":
+            return self._update_hold_plan(x, dbar, S, Dr)
         f = self._hold_jac
         f.arg["x"][:] = x
         if self.n_dbar:
@@ -137,6 +157,48 @@ class PredictionMixin:
         self._condense()
         self._H_moved = True
         self._H_pending = True  # the backend gets the new Hessian with this step's solve
+        self.n_hold_updates += 1
+        self._after_condense()
+        return True
+
+    def _update_hold_plan(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
+        """``hold_update_along="plan"``: K_i at the states and inputs of the shifted previous plan's prediction."""
+        Np, nx, nu, nb = self.Np, self.nx, self.nu, self.n_dbar
+        z = self.M @ x + self.z_offset + (self.N.reshape(nx, nb) @ dbar if nb else 0.0)
+        Vp = self._shifted_plan()
+        Z = (self.Phi @ z + self.Psi @ Vp).reshape(Np, nx)
+        if nb:
+            D = (np.vstack([dbar, self._dpred.reshape(Np, nb)[:-1]]) if self.preview_model
+                 else np.tile(dbar, (Np, 1)))
+            if self._Pd is not None:
+                Z = Z + self._drift_z(dbar)
+        else:
+            D = np.zeros((Np, 0))
+        Xn = Z @ S.T  # x(k+1..k+Np) = S z + Dr dbar with the previewed dbar (or the current one held)
+        if nb:
+            Xn = Xn + (self._dpred.reshape(Np, nb) if self.preview_model else D) @ Dr.T
+        X = np.vstack([x, Xn[:-1]])  # the stage starts x(k), x(k+1), ..., x(k+Np-1)
+        f = self._hold_plan
+        f.arg["X"][:] = X.T
+        f.arg["V"][:] = Vp.reshape(Np, nu).T
+        if nb:
+            f.arg["D"][:] = D.T
+        f()
+        Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
+        K = Jx @ S
+        if not np.all(np.isfinite(K)):
+            return False  # a singular point on the plan: keep the last prediction (the step's guard acts)
+        old = np.concatenate([self._hold_K[1:], self._hold_K[-1:]])  # last step's stages, shifted as the plan
+        ref = np.max(np.abs(old), axis=(0, 1))
+        ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
+        if float(np.max(np.abs(K - old) / ref)) <= self.options.hold_update_tol:
+            return False
+        Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
+        self._stage_hold = discretize_feedback(self.maps, self.options.Ts, K, Jx @ Dr + Jd)
+        self._hold_K = K
+        self._condense()
+        self._H_moved = True
+        self._H_pending = True
         self.n_hold_updates += 1
         self._after_condense()
         return True
