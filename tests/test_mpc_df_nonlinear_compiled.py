@@ -89,3 +89,33 @@ def test_large_horizons_and_rows_keep_the_numpy_path():
     limited = MPCDFController(system, maps, MPCDFOptions(Ts=0.01, Np=8, Q={"th": 1.0}, R=1e-3,
                                                          u_min=-2.5, u_max=2.5))
     assert limited._nl_ff is None  # input-limit rows: the per-stage prediction of the numpy path
+
+
+@pytest.mark.parametrize(("Q", "R"), [({"x1": 1e4, "x2": 1e-4}, 1e-10), ({"x1": 1e6, "x2": 1e-3}, 1e-12)])
+def test_the_compiled_step_solves_an_ill_conditioned_qp_as_accurately_as_numpy(Q, R, monkeypatch):
+    """cond(Hs) ~ 6e5 on a nonlinear state map of our own (tests/hold_systems.bent_drift): the compiled step's
+    unconstrained plan (symbolic Cholesky, nonlinear_compiled.spd_solve) equals the numpy path's to 1e-10
+    relative; CasADi's symbolic solve it replaced was off by 1.7e-8 and 4.3e-7 (checked here too)."""
+    import casadi as ca
+    from hold_systems import bent_drift
+
+    import flatmpc.controllers.mpc_df.nonlinear_compiled as nc
+    from flatmpc.controllers.mpc_df import MPCDFController, MPCDFOptions
+
+    system = bent_drift()
+    maps = derive_flatness(system)
+    base = dict(Ts=0.02, Np=10, Q=Q, R=R, disturbance_model="preview", engine="python", solver="boxqp")
+    x, d, pv = np.array([0.8, -0.3]), np.zeros(1), np.zeros((10, 1))
+
+    def rel_error() -> float:
+        a = MPCDFController(system, maps, MPCDFOptions(**base))  # the compiled step
+        b = MPCDFController(system, maps, MPCDFOptions(**base, hessian_update_tol=1e-300))  # numpy path
+        assert a._nl_ff is not None and b._nl_ff is None
+        a.step(0.0, x, d, pv)
+        b.step(0.0, x, d, pv)
+        assert np.linalg.cond(a.Hs) > 1e5
+        return float(np.max(np.abs(a._plan - b._plan)) / np.max(np.abs(b._plan)))
+
+    assert rel_error() < 1e-10
+    monkeypatch.setattr(nc, "spd_solve", lambda H, g: ca.solve(H, g))
+    assert rel_error() > 1e-9  # the test tells the two solves apart
