@@ -126,7 +126,7 @@ def test_exported_inputs_equal_python_controller(case, exports, replays):
     rec = res.recording
     assert rec.n_steps == res.simulation.n_steps and rec.n_steps > 100
     assert cmp.max_abs_du <= 1e-9, f"max |u_C - u_py| = {cmp.max_abs_du:.3g} [unit of u]"
-    assert cmp.max_rel_dv <= 1e-9, f"max |v_C - v_py| / v_scale = {cmp.max_rel_dv:.3g}"
+    assert cmp.max_rel_dv <= 1e-9, f"max |v_C - v_py| / max(v_scale, |v_py|) = {cmp.max_rel_dv:.3g}"
     np.testing.assert_array_equal(cmp.status_C, cmp.status_py)
 
 

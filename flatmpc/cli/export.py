@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+import re
 from typing import TYPE_CHECKING
 
 from flatmpc.cli._args import positive_float
@@ -41,8 +42,12 @@ CONTROLLERS = ("mpc-df", "mpc-df-preview")
 """The registry's controllers that can be exported."""
 
 
+_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_:.\-]*")
+
+
 def _assignment(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` with VALUE a Python literal or inf/-inf."""
+    """``KEY=VALUE`` with VALUE a Python literal, inf/-inf, or a bare word taken as a string
+    (``--set prediction_hold=v``, ``--set solver=daqp``: the shell strips quotes)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. v_max=0.001), received {text!r}")
@@ -52,8 +57,11 @@ def _assignment(text: str) -> tuple[str, object]:
     try:
         return key.strip(), ast.literal_eval(v)
     except (ValueError, SyntaxError):
+        if _WORD.fullmatch(v):
+            return key.strip(), v
         raise argparse.ArgumentTypeError(
-            f"the value of {key.strip()!r} must be a number, a tuple or a string literal, received {v!r}"
+            f"the value of {key.strip()!r} must be a number, a tuple, a word or a quoted string, received {v!r} "
+            "(e.g. --set v_max=0.001, --set 'u_min=(-1.0,)', --set prediction_hold=v)"
         ) from None
 
 
@@ -110,14 +118,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"--check skipped: {why}")
         return 1
     from flatmpc.export import compare, load_library
+    from flatmpc.export.cgen import double_tolerance
 
     cmp = compare(load_library(res), res.recording)
-    print(f"ctypes replay: max |u_C - u_py| = {cmp.max_abs_du:.3g}, max |v_C - v_py| / v_scale = {cmp.max_rel_dv:.3g}, "
-          f"QP on {cmp.n_qp_steps} steps, max QP iterations {int(cmp.qp_iterations.max(initial=0))}")
+    print(f"ctypes replay: max |u_C - u_py| = {cmp.max_abs_du:.3g}, max |v_C - v_py| / max(v_scale, |v_py|) = "
+          f"{cmp.max_rel_dv:.3g}, QP on {cmp.n_qp_steps} steps, max QP iterations "
+          f"{int(cmp.qp_iterations.max(initial=0))}")
+    tol = double_tolerance(d)  # as make test: 1e-9, or 10 eps cond(Hs) for a worse-conditioned QP
     print(f"replay coverage: {cmp.coverage()}")
     if cmp.n_qp_steps == 0:
         print(f"warning: {_no_qp_hint(cmp, res.recording.v, d.v_hi[: d.nu], d.v_lo[: d.nu])}")
-    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]))
+    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)
     print(out.strip())
     if args.require_qp and cmp.n_qp_steps == 0:
         print("FAIL: --require-qp: the replay solved no QP")

@@ -126,11 +126,21 @@ def _data_accessor(tag: str, data: list[tuple[str, np.ndarray]]) -> str:
             "    default: return 0;\n  }\n}")
 
 
+def double_tolerance(data: ExportData) -> str:
+    """The double-precision replay tolerance of ``make test``: 1e-9, or ``10 eps cond(Hs)`` when the QP is
+    worse conditioned (a backward-stable solve is accurate to about eps cond; measured 2.9e-9 relative on v
+    at cond(Hs) = 4.4e7 on a nonlinear-state-map system of our own, where 1e-9 failed a correct export)."""
+    cond = float(np.linalg.cond(np.asarray(data.Hs, dtype=float)))
+    tol = max(1e-9, 10.0 * np.finfo(float).eps * cond) if np.isfinite(cond) else 1e-9
+    return f"{tol:.2g}"
+
+
 def _template(name: str, tag: str, data: ExportData) -> str:
     text = (TEMPLATES / name).read_text()
     TAG = tag.upper()
+    tol = double_tolerance(data) if "@TOL_DOUBLE@" in text else ""
     return (text.replace("@tag@", tag).replace("@TAG@", TAG).replace("@system@", data.system_name)
-            .replace("@TOL_U_F32@", SINGLE_TOL_U).replace("@TOL_V_F32@", SINGLE_TOL_V))
+            .replace("@TOL_U_F32@", SINGLE_TOL_U).replace("@TOL_V_F32@", SINGLE_TOL_V).replace("@TOL_DOUBLE@", tol))
 
 
 def _header(data: ExportData, tag: str, extra_fields: str) -> str:

@@ -398,7 +398,13 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
             f"{'on' if c.force_limits else 'off'}; the exported C solves the box-constrained QP only. "
             "Drop state_constraints, soft_constraints and u_min/u_max for the export (flatmpc export --set "
             "u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=(); v bounds are "
-            "supported)."
+            "supported; the per-step re-discretization that limits bring goes with them)."
+        )
+    if c.options.hold_update_tol is not None:
+        raise ConfigurationError(
+            f"flatmpc export: {c.name} re-discretizes its u-held prediction per step (hold_update_tol="
+            f"{c.options.hold_update_tol:g}), which the exported C does not: its data are the constructed "
+            "prediction's. Export with --set hold_update_tol=None (K at the operating point)."
         )
     if getattr(c, "reference", None) is not None and sparse_constants:
         raise ConfigurationError(

@@ -220,6 +220,8 @@ class ReplayComparison:
         Newton steps of the C QP (-1 where the step solved no QP: the unconstrained path, or the
         fallback on non-finite data).
     v_scale : numpy.ndarray, shape (nu,)
+    v_py : numpy.ndarray, shape (n, nu)
+        The Python controller's v [unit(v)] (the scale where it is larger than v_scale: unbounded v).
     at_bound : numpy.ndarray of bool, shape (n,)
         Steps whose C plan has a coordinate at a finite v bound (within 1e-9 of the v scale;
         all False when the library was loaded without ``v_lo`` / ``v_hi``).
@@ -231,6 +233,7 @@ class ReplayComparison:
     status_py: np.ndarray
     qp_iterations: np.ndarray
     v_scale: np.ndarray
+    v_py: np.ndarray
     at_bound: np.ndarray
 
     @property
@@ -240,8 +243,10 @@ class ReplayComparison:
 
     @property
     def max_rel_dv(self) -> float:
-        """max |v_C - v_py| / v_scale."""
-        return float(np.max(np.abs(self.dv) / self.v_scale, initial=0.0))
+        """max |v_C - v_py| / max(v_scale, |v_py|): relative to the bound, or to v itself where it is larger
+        (an unbounded v, whose scale Dv is 1 / sqrt(H_jj), not a magnitude of v)."""
+        ref = np.maximum(self.v_scale[None, :], np.abs(self.v_py))
+        return float(np.max(np.abs(self.dv) / np.where(ref > 0, ref, 1.0), initial=0.0))
 
     @property
     def n_qp_steps(self) -> int:
@@ -301,4 +306,4 @@ def compare(lib: ExportedLibrary, rec: Recording) -> ReplayComparison:
         if bounds:
             plan = lib.last_plan()
             at[k] = bool(np.any(lo_f & (plan <= lib.v_lo + tol)) or np.any(hi_f & (plan >= lib.v_hi - tol)))
-    return ReplayComparison(du, dv, st, rec.status.astype(int), it, scale, at)
+    return ReplayComparison(du, dv, st, rec.status.astype(int), it, scale, np.asarray(rec.v[:n], dtype=float), at)
