@@ -323,3 +323,41 @@ def test_along_the_plan_the_soft_limit_holds_closer_than_at_the_measured_state()
     assert plan.result.metadata["controller_prediction_hold"] == "u"
     (n_p, e_p), (n_s, e_s) = plan.violations["x"][:2], state.violations["x"][:2]
     assert n_p <= n_s and e_p < 0.25 * e_s, (plan.violations["x"], state.violations["x"])
+
+
+def test_the_re_discretization_goes_with_the_limits_and_export_refuses_it():
+    """The factory adds hold_update_tol only while the merged options keep QP rows; the exported C (whose data
+    are the constructed prediction's) refuses it with the fix; --set takes a bare word as a string."""
+    from flatmpc.cli.export import _assignment
+    from flatmpc.export.extract import extract
+
+    exp = _base_experiment()
+    assert exp.make_controller("mpc-df").options.hold_update_tol is not None
+    free = exp.make_controller("mpc-df", u_min=None, u_max=None, soft_constraints=())
+    assert free.options.hold_update_tol is None and free.options.prediction_hold == "u"
+    extract(free)  # exportable: K fixed, the drift included
+    with pytest.raises(ConfigurationError, match="hold_update_tol=None"):
+        extract(exp.make_controller("mpc-df", u_min=None, u_max=None, soft_constraints=(), hold_update_tol=0.05))
+    assert _assignment("prediction_hold=v") == ("prediction_hold", "v")
+    assert _assignment("u_min=None") == ("u_min", None) and _assignment("solver=qpsolvers:osqp")[1] == "qpsolvers:osqp"
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError, match="prediction_hold=v"):
+        _assignment("v_max=1 2")
+
+
+def test_an_explicit_disturbance_model_wins_over_the_scenarios():
+    """highway_bump's controller options say disturbance_model='preview'; an override says otherwise (it was lost)."""
+    exp = flatmpc.Experiment.from_model("quarter_car", scenario="highway_bump", duration=0.05)
+    assert exp.make_controller("mpc-df").options.disturbance_model == "preview"
+    assert exp.make_controller("mpc-df", disturbance_model="paper").options.disturbance_model == "paper"
+    assert exp.make_controller("mpc-df-preview", disturbance_model="paper").options.disturbance_model == "paper"
+
+
+def test_the_replay_tolerance_follows_the_conditioning():
+    from types import SimpleNamespace
+
+    from flatmpc.export.cgen import double_tolerance
+
+    assert double_tolerance(SimpleNamespace(Hs=np.diag([1.0, 2.0]))) == "1e-09"
+    assert float(double_tolerance(SimpleNamespace(Hs=np.diag([1.0, 1e-8])))) == pytest.approx(2.2e-7, rel=0.05)

@@ -73,9 +73,12 @@ def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Sce
         Np = int(Np_) if isinstance(Np_, (int, float)) and math.isfinite(Np_) and Np_ >= 1 else 1
         n_qp = Np * system.nu * (2 if limits.has_input_limits else 1) + Np * len(limits.soft)
         merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
-    if (limited and merged["prediction_hold"] == "u" and "hold_update_tol" not in given
+    rows_left = (merged.get("u_min") is not None or merged.get("u_max") is not None
+                 or bool(merged.get("soft_constraints")) or bool(merged.get("state_constraints")))
+    if (rows_left and merged["prediction_hold"] == "u" and "hold_update_tol" not in given
             and maps.state_map_kind == "linear"):
-        # with limits the step runs in Python (QP rows) and the prediction decides the violations:
+        # with limits left after the overrides the step runs in Python (QP rows) and the prediction decides the
+        # violations:
         # re-discretize the u-held chain where the state moved its within-sample feedback (.prediction)
         merged["hold_update_tol"] = _LIMITED_HOLD_UPDATE_TOL
     valid = [f.name for f in dataclasses.fields(MPCDFOptions)]
@@ -99,9 +102,8 @@ def make_mpc_df(system: FlatSystem, maps: FlatnessMaps | None, scenario: Scenari
     ``overrides`` are :class:`MPCDFOptions` fields (e.g. ``solver="daqp"``); unknown names raise
     UnknownOptionError. ``maps=None`` derives them.
     """
-    overrides = {"disturbance_model": "paper", **overrides}
-    maps = _maps(system, maps)
-    opts = _options_from_scenario(system, maps, scenario, overrides.pop("disturbance_model"), "mpc-df", overrides)
+    maps = _maps(system, maps)  # disturbance_model: "paper" unless the scenario's options or the overrides say
+    opts = _options_from_scenario(system, maps, scenario, "paper", "mpc-df", overrides)
     return MPCDFController(system, maps, opts, name="mpc-df")
 
 
@@ -109,8 +111,6 @@ def make_mpc_df_preview(
     system: FlatSystem, maps: FlatnessMaps | None, scenario: Scenario, **overrides: Any
 ) -> MPCDFController:
     """MPC-DF with the previewed disturbance in the prediction (``n_preview = Np``)."""
-    overrides = {"disturbance_model": "preview", **overrides}
     maps = _maps(system, maps)
-    opts = _options_from_scenario(system, maps, scenario, overrides.pop("disturbance_model"), "mpc-df-preview",
-                                  overrides)
+    opts = _options_from_scenario(system, maps, scenario, "preview", "mpc-df-preview", overrides)
     return MPCDFController(system, maps, opts, name="mpc-df-preview")

@@ -354,13 +354,14 @@ class MPCDFOptions:
             _check_number("hold_update_tol", self.hold_update_tol, integer=False)
             if self.hold_update_tol < 0:
                 raise ConfigurationError(
-                    f"MPCDFOptions.hold_update_tol must be >= 0 (relative) or None, received {self.hold_update_tol!r}."
+                    f"MPCDFOptions.hold_update_tol must be >= 0 (relative) or None, received {self.hold_update_tol!r}. "
+                    "Give a relative tolerance such as 0.05, or None to keep K at the operating point."
                 )
             if self.prediction_hold != "u":
                 raise ConfigurationError(
                     f"MPCDFOptions.hold_update_tol={self.hold_update_tol!r} re-discretizes a u-held prediction, but "
-                    f"prediction_hold is {self.prediction_hold!r}. Set prediction_hold='u', or leave hold_update_tol "
-                    "None."
+                    f"prediction_hold is {self.prediction_hold!r} (the default, the paper's, is 'v'). Set "
+                    "prediction_hold='u', or leave hold_update_tol None."
                 )
             object.__setattr__(self, "hold_update_tol", float(self.hold_update_tol))
         if self.hold_update_along not in _ALONG:
