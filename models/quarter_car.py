@@ -126,8 +126,9 @@ def scenarios() -> dict[str, Scenario]:
     10 cm (1 - cos) bump, 3 m long, at 25 m/s (90 km/h); the actuator limited to +-1.5 kN (hard)
     and the suspension travel to +-8 cm (soft, exact penalty); the cost on comfort (chassis
     acceleration, 1 m/s^2), road holding (tire deflection, 5 mm) and travel (4 cm), Bryson-style,
-    with a negligible weight on v. Np = 20 (100 ms of preview), u held over Ts (zero-order hold),
-    the wheel rolling with the road at t = 0. MPC-DF predicts with the previewed road, as NMPC
+    with a negligible weight on v; the travel limit's penalty exact (l1 = 1e6 per unit of its
+    width). Np = 20 (100 ms of preview), u held over Ts (zero-order hold), the wheel rolling with
+    the road at t = 0. MPC-DF predicts with the previewed road, as NMPC
     does, and solves its QP with DAQP.
     """
     return {
@@ -154,6 +155,9 @@ def scenarios() -> dict[str, Scenario]:
             initial_state="flat_origin",
             input_hold="zoh",
             limits={"FA": (-1500.0, 1500.0), "suspension_deflection": (-0.08, 0.08)},
+            # an exact penalty: with l1 = 1e6 a horizon on which the travel limit can be held holds it (NMPC's
+            # excess 2e-7 m at Np = 20); with the default 1e4 both MPC-DF and NMPC chose ~0.2 mm beyond it
+            soft_penalty=(1e6, 1e6),
             description="10 cm bump at 90 km/h, actuator +-1.5 kN, travel +-8 cm; cost on comfort, road holding "
             "and travel",
         )

@@ -44,12 +44,13 @@ def test_highway_bump_limits_hold_and_mpc_df_matches_nmpc():
 
 
 @pytest.mark.slow
-def test_highway_bump_soft_violations_no_larger_than_nmpc():
-    """Issue 12's item: on the binding-limits scenario (zoh, Np = 20) MPC-DF's soft travel violations are no
-    larger than NMPC-IPOPT's and its cost within 10 %. It holds since MPC-DF predicts with u held, re-discretized
-    where the damper's feedback moved (docs/limits.md; with the v-held prediction: 2 samples, 0.94 mm, against
-    NMPC's 1 sample, 0.18 mm)."""
-    res = compare("quarter_car", ["mpc-df", "nmpc-ipopt"])
+@pytest.mark.parametrize("Np", [5, 20, 50])
+def test_highway_bump_soft_violations_no_larger_than_nmpc(Np):
+    """Issue 12's item: on the binding-limits scenario (zoh; Np = 20 is its horizon) MPC-DF's soft travel
+    violations are no larger than NMPC-IPOPT's and its cost within 10 %. It holds since MPC-DF predicts with u
+    held, along the plan, with the plant's sample there, and the scenario's penalty is exact (docs/limits.md;
+    with the v-held prediction: 2 samples, 0.94 mm, against NMPC's 1 sample, 0.18 mm at Np = 20)."""
+    res = compare("quarter_car", ["mpc-df", "nmpc-ipopt"], overrides={"mpc-df": {"Np": Np}, "nmpc-ipopt": {"Np": Np}})
     run = {r.name: r for r in res.runs}
     assert run["mpc-df"].result.metadata["controller_prediction_hold"] == "u"
     soft = {n: r.violations["suspension_deflection"] for n, r in run.items()}

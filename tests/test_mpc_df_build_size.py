@@ -81,7 +81,8 @@ def test_closed_loop_equals_the_previous_code(scenario) -> None:
     # the golden values were recorded with the v-held prediction; this test guards the build (SX/MX), not the
     # model: highway_bump's zoh would choose the u-held one (tests/test_prediction_hold.py tests that)
     ctrl = exp.make_controller("mpc-df", fast_mode="buffer",
-                               **({} if scenario == "default" else {"Np": 20, "prediction_hold": "v"}))
+                               **({} if scenario == "default" else {"Np": 20, "prediction_hold": "v",
+                                                                     "soft_penalty": (1e4, 1e6)}))
     assert ctrl._fused
     r = exp.run(ctrl)
     ref = REFERENCE[scenario]

@@ -163,6 +163,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.Ad, self.Bd = self.hold.Ad, self.hold.Bd
         self.Rbar = np.kron(np.eye(o.Np), self.R)
         self._dall = np.zeros((o.Np + 1) * nb)  # [dbar; preview] for a u-held prediction's drift (per step)
+        self._Zr: np.ndarray | None = None  # the one-sample model's residual along the plan (.prediction)
+        self._g_res = np.zeros(NU)
 
         # Weighted named quantities: q_k = Cz z_k + Cv v_k + Cd dbar_k + q0 (package docstring).
         qnames = system.quantity_names
@@ -307,7 +309,9 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
-        if self.hold is not self._hold0 or getattr(self, "_stage_hold", None) is not None:
+        had_residual = getattr(self, "_Zr", None) is not None
+        self._Zr = None
+        if self.hold is not self._hold0 or getattr(self, "_stage_hold", None) is not None or had_residual:
             # re-discretized while running (.prediction): back to the constructed one
             self.hold = self._hold0
             self._stage_hold = None

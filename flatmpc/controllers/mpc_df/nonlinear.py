@@ -116,18 +116,24 @@ class NonlinearMapMixin:
                 c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
             elif not for_cost:
                 c += Dr @ dbar  # constraints in the paper model: current dbar held over the horizon
-        if self._Pd is not None:  # the u-held prediction's drift (.hold), in x through S
+        if self._Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold), in x through S
             c += self._drift_z(dbar) @ S.T
         return c
 
     def _drift_z(self, dbar: np.ndarray) -> np.ndarray:
         """(Np, nz): ``Pd [dbar; preview]``, the u-held prediction's move of z(k+1..k+Np) by the
-        disturbance's change over each sample (:mod:`.hold`); needs ``_Pd`` and this step's preview."""
+        disturbance's change over each sample (:mod:`.hold`; needs this step's preview), plus the
+        propagated residual of the one-sample model along the plan (``_Zr``, :mod:`.prediction`)."""
         nb = self.n_dbar
-        d = self._dall
-        d[:nb] = dbar
-        d[nb:] = self._dpred
-        return (self._Pd @ d).reshape(self.Np, self.nx)
+        out = np.zeros((self.Np, self.nx))
+        if self._Pd is not None:
+            d = self._dall
+            d[:nb] = dbar
+            d[nb:] = self._dpred
+            out += (self._Pd @ d).reshape(self.Np, self.nx)
+        if self._Zr is not None:  # the one-sample model's residual along the plan (.prediction)
+            out += self._Zr
+        return out
 
     def _prediction(self, S: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(W3, free) of x(k+i) = W3_i V + free_i + c_i at this step's linearization S (computed once per S).

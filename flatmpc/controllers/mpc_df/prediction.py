@@ -16,7 +16,12 @@ last applied u (``"state"``), and when it moved by more than the tolerance (rela
 entry of its column, per flat coordinate) from the K in use (the last step's, shifted with the plan), re-discretizes
 the chain there and re-condenses: the step function's inputs (Fs, Gs, Gds, K), the state rows,
 the reference terms and the QP's Hessian (passed to the backend with this step's solve) follow.
-Returns whether it did. Cost measured in docs/limits.md.
+Returns whether it did. In "plan" mode, every step also integrates the plant's sample at the plan's
+stages (``_apply_residual``: one mapped RK4 with u held and the previewed disturbance) and adds the
+one-sample model's residual there, propagated over the horizon (``_Zr``, with its gradient ``_Gr Zr``
+in the step function's g0s and through ``_drift_z`` in the rows): the prediction is then the plant's
+zero-order hold at the plan, to second order in the QP's move away from it. Cost measured in
+docs/limits.md.
 """
 
 from __future__ import annotations
@@ -26,10 +31,22 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling, varying_prediction
-from flatmpc.controllers.mpc_df.hold import discretize_feedback, drift_prediction
+from flatmpc.controllers.mpc_df.hold import _window, discretize_feedback, drift_prediction
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["PredictionMixin"]
+
+_RESIDUAL_SUBSTEPS = 4
+"""RK4 substeps of the plant's sample in the residual (the simulator's default integration)."""
+
+
+def _hermite_basis(K: int, tau: float) -> tuple[list[float], list[float]]:
+    """Hermite weights at tau in [0, 1] of d^(j) Ts^j at the start and the end, j < K (K = 2: cubic, 3: quintic)."""
+    t2, t3, t4, t5 = tau**2, tau**3, tau**4, tau**5
+    if K == 2:
+        return [2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + tau], [-2 * t3 + 3 * t2, t3 - t2]
+    return ([1 - 10 * t3 + 15 * t4 - 6 * t5, tau - 6 * t3 + 8 * t4 - 3 * t5, 0.5 * (t2 - 3 * t3 + 3 * t4 - t5)],
+            [10 * t3 - 15 * t4 + 6 * t5, -4 * t3 + 7 * t4 - 3 * t5, 0.5 * (t3 - 2 * t4 + t5)])
 
 
 class PredictionMixin:
@@ -84,12 +101,20 @@ class PredictionMixin:
                 self.G += Gq[:, nb:]
             self.g0 = WtW @ np.tile(self.q0, Np)
         self.H = 0.5 * (H + H.T)
+        if getattr(self, "_residual", False):  # the gradient of the residual offsets Zr (Np, nz): g += Gr Zr
+            Gr = np.matmul(WQ3, S).reshape(NU, Np * nx)  # W' Qbar blockdiag(S)
+            if nq:  # q_k = Cz z_k + ..., z_k = Zr[k-1] for k = 1..Np-1
+                Gq = np.matmul(WtW.reshape(NU, Np, nq)[:, 1:], self.Cz).reshape(NU, (Np - 1) * nx)
+                Gr[:, : (Np - 1) * nx] += Gq
+            self._Gr = Gr
         if not hasattr(self, "Dv"):  # the decision scaling: once, at construction
             if o.scaling:
                 self.Dv, self.cost_scale = decision_scaling(self.H, self.v_min, self.v_max, Np)
             else:
                 self.Dv, self.cost_scale = np.ones(NU), 1.0
         dv, c = self.Dv, self.cost_scale
+        if getattr(self, "_residual", False):
+            self._Gr *= dv[:, None] / c
         self.Hs = dv[:, None] * self.H * dv[None, :] / c
         self.Fs = dv[:, None] * self.F / c
         self.Gs = dv[:, None] * self.G / c
@@ -130,6 +155,120 @@ class PredictionMixin:
             self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
             self._hold_plan.arg["p"][:] = self.p
             self._hold_K = np.repeat(self.hold.K[None], Np, axis=0)
+            self._setup_residual()
+
+    def _setup_residual(self) -> None:
+        """The plant's exact sample at the plan's stages (module docstring): a mapped RK4 (4 substeps, u held,
+        d the quadratic through three previewed samples, as the drift's), when the disturbance is known
+        over the horizon (no disturbance, or the preview with d in dbar); else no residual."""
+        s, Np, nd = self.system, self.Np, self.system.nd
+        self._residual = nd == 0 or (self.preview_model and self.maps.n_dbar_orders >= 1)
+        if not self._residual:
+            return
+        x, u, p = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("p", s.n_p)
+        K = min(self.maps.n_dbar_orders, 3) if nd else 0
+        self._hermite = K >= 2  # d, d' (and d'') at both ends: the Hermite polynomial of the simulator's plant
+        Ts = self.options.Ts
+        if self._hermite:
+            e0, e1 = ca.SX.sym("e0", nd, K), ca.SX.sym("e1", nd, K)  # d^(j) Ts^j at t_k and t_k+1
+
+            def d_of(tau: float) -> ca.SX:
+                return sum((_hermite_basis(K, tau)[0][j] * e0[:, j] + _hermite_basis(K, tau)[1][j] * e1[:, j]
+                            for j in range(K)), ca.SX.zeros(nd))
+
+            dsyms = [e0, e1]
+        else:  # the quadratic through three previewed samples (the drift's)
+            d0, a1, a2 = ca.SX.sym("d0", nd), ca.SX.sym("a1", nd), ca.SX.sym("a2", nd)
+
+            def d_of(tau: float) -> ca.SX:
+                return d0 + a1 * tau + a2 * tau**2
+
+            dsyms = [d0, a1, a2]
+        n_sub = _RESIDUAL_SUBSTEPS
+        h = Ts / n_sub
+
+        def f(xx: ca.SX, tau: float) -> ca.SX:
+            return s.f(xx, u, d_of(tau), p)
+
+        xk = x
+        for j in range(n_sub):
+            t0, tm, t1 = j / n_sub, (j + 0.5) / n_sub, (j + 1) / n_sub
+            k1 = f(xk, t0)
+            k2 = f(xk + 0.5 * h * k1, tm)
+            k3 = f(xk + 0.5 * h * k2, tm)
+            k4 = f(xk + h * k3, t1)
+            xk = xk + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        one = ca.Function("mpcdf_zoh_sample", [x, u, *dsyms, p], [xk])
+        X, U = ca.MX.sym("X", s.nx, Np), ca.MX.sym("U", s.nu, Np)
+        dmx = [ca.MX.sym(f"D{i}", d.shape[0], d.shape[1] * Np) for i, d in enumerate(dsyms)]
+        pp = ca.MX.sym("p", s.n_p)
+        Xn = one.map(Np, "serial")(X, U, *dmx, ca.repmat(pp, 1, Np))
+        dnames = [f"D{i}" for i in range(len(dsyms))] if nd else []
+        self._sample = FastFunction(ca.Function("mpcdf_zoh_samples", [X, U, *(dmx if nd else []), pp], [Xn],
+                                                ["X", "U", *dnames, "p"], ["Xn"]), mode=self.options.fast_mode)
+        self._sample.arg["p"][:] = self.p
+        self._d_orders = K
+        W1, W2 = np.zeros((Np, Np + 1)), np.zeros((Np, Np + 1))  # a1, a2 of stage i from dbar_0..dbar_Np
+        for i in range(Np):
+            idx, w1, w2 = _window(i, Np)
+            W1[i, list(idx)], W2[i, list(idx)] = w1, w2
+        self._W12 = (W1, W2)
+        if not hasattr(self, "_g0s_arg"):
+            self._g0s_arg = self._step_ff.arg["g0s"]
+        self._condense()  # now with the residual's gradient matrix
+        self._after_condense()
+
+    def _apply_residual(self, X: np.ndarray, U: np.ndarray, Vp: np.ndarray, dbar: np.ndarray) -> None:
+        """Zr and its gradient from the plant's exact sample at the plan's stages (module docstring)."""
+        Np, nx, nu, nb, nd = self.Np, self.nx, self.nu, self.n_dbar, self.system.nd
+        f = self._sample
+        f.arg["X"][:] = X.T
+        f.arg["U"][:] = U.T
+        Dall = np.vstack([dbar, self._dpred.reshape(Np, nb)]) if nb else np.zeros((Np + 1, 0))
+        W1, W2 = self._W12
+        A1, A2 = W1 @ Dall, W2 @ Dall  # (Np, nb): the move of every dbar entry over each sample
+        if nd and self._hermite:  # d^(j) Ts^j at both ends of every stage, derivative-major in dbar
+            K, Ts = self._d_orders, self.options.Ts
+            ends = Dall[:, : K * nd].reshape(Np + 1, K, nd) * (Ts ** np.arange(K))[None, :, None]
+            # mapped input (nd, K Np): stage i's (nd, K) block, column j the j-th order
+            f.arg["D0"][:] = ends[:-1].transpose(2, 0, 1).reshape(nd, Np * K)
+            f.arg["D1"][:] = ends[1:].transpose(2, 0, 1).reshape(nd, Np * K)
+        elif nd:
+            f.arg["D0"][:] = Dall[:-1, :nd].T
+            f.arg["D1"][:] = A1[:, :nd].T
+            f.arg["D2"][:] = A2[:, :nd].T
+        f()
+        Xn = f.res["Xn"].reshape(nx, Np, order="F").T  # the plant's x(k+i+1) from x_i, u_i held
+        N = self.N.reshape(nx, nb) if nb else np.zeros((nx, 0))
+        zbar = X @ self.M.T + Dall[:-1] @ N.T + self.z_offset
+        zexact = Xn @ self.M.T + Dall[1:] @ N.T + self.z_offset
+        h = self._stage_hold if self._stage_hold is not None else self.hold
+        Ad = h.Ad if h.Ad.ndim == 3 else np.broadcast_to(h.Ad, (Np, nx, nx))
+        Bd = h.Bd if h.Bd.ndim == 3 else np.broadcast_to(h.Bd, (Np, nx, nu))
+        E = h.E if h.E.ndim == 4 else np.broadcast_to(h.E, (Np, *h.E.shape))
+        V = Vp.reshape(Np, nu)
+        model = (np.matmul(Ad, zbar[:, :, None])[:, :, 0] + np.matmul(Bd, V[:, :, None])[:, :, 0]
+                 + np.matmul(E[:, 0], A1[:, :, None])[:, :, 0] + np.matmul(E[:, 1], A2[:, :, None])[:, :, 0])
+        r = zexact - model
+        if not np.all(np.isfinite(r)):
+            self._Zr = None
+            return
+        Zr = np.empty((Np, nx))
+        Zr[0] = r[0]
+        for i in range(1, Np):
+            Zr[i] = Ad[i] @ Zr[i - 1] + r[i]
+        self._Zr = Zr
+        np.matmul(self._Gr, Zr.reshape(-1), out=self._g_res)
+
+    def _write_g0s(self) -> None:
+        """The step function's g0s: g0s, the reference terms and the residual's gradient."""
+        arg = self._g0s_arg
+        if self._ref is not None:
+            np.add(self.g0s, self._ref_g, out=arg)
+        else:
+            arg[:] = self.g0s
+        if self._Zr is not None:
+            arg += self._g_res
 
     def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """Re-discretize and re-condense at x when K moved by more than ``hold_update_tol`` (module docstring)."""
@@ -191,17 +330,20 @@ class PredictionMixin:
         old = np.concatenate([self._hold_K[1:], self._hold_K[-1:]])  # last step's stages, shifted as the plan
         ref = np.max(np.abs(old), axis=(0, 1))
         ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
-        if float(np.max(np.abs(K - old) / ref)) <= self.options.hold_update_tol:
-            return False
-        Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
-        self._stage_hold = discretize_feedback(self.maps, self.options.Ts, K, Jx @ Dr + Jd)
-        self._hold_K = K
-        self._condense()
-        self._H_moved = True
-        self._H_pending = True
-        self.n_hold_updates += 1
-        self._after_condense()
-        return True
+        moved = float(np.max(np.abs(K - old) / ref)) > self.options.hold_update_tol
+        if moved:
+            Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
+            self._stage_hold = discretize_feedback(self.maps, self.options.Ts, K, Jx @ Dr + Jd)
+            self._hold_K = K
+            self._condense()
+            self._H_moved = True
+            self._H_pending = True
+            self.n_hold_updates += 1
+            self._after_condense()
+        if self._residual:  # every step: the plan moves even where K does not
+            self._apply_residual(X, f.res["U"].reshape(nu, Np, order="F").T, Vp, dbar)
+            self._write_g0s()
+        return moved
 
     def _after_condense(self) -> None:
         """Push the new terms into their consumers (step function inputs, rows, references)."""

@@ -61,6 +61,8 @@ class ReferenceMixin:
         """Linear state map: g0s + scaled reference terms into the step function's g0s input (in place)."""
         np.matmul(self._Kref, self._ref_buf, out=self._ref_g)
         np.add(self.g0s, self._ref_g, out=self._g0s_arg)
+        if self._Zr is not None:  # the one-sample model's residual along the plan (.prediction)
+            self._g0s_arg += self._g_res
 
     def _ref_states(self) -> None:
         """Nonlinear state map: x_ref = from_flat(z_ref, dbar_i) at k+1..k+Np (dbar_i as the prediction's).
