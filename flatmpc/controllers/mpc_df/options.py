@@ -250,8 +250,9 @@ class MPCDFOptions:
         Where ``hold_update_tol`` evaluates K: ``"plan"`` (default), at every stage's state and
         input along the prediction of the shifted previous plan (a chain that varies over the
         horizon), with the plant's own sample integrated there and the model's residual added to
-        the prediction (when the disturbance is known over the horizon); ``"state"``, at the measured state and the last applied u, one K for the whole
-        horizon (cheaper; less exact where the state moves the feedback within the horizon).
+        the prediction (when the disturbance is known over the horizon); ``"state"``, at the
+        measured state and the last applied u, one K for the whole horizon (cheaper; less exact
+        where the state moves the feedback within the horizon).
     input_hard_stages : int or None
         Of those, the first ones are hard; None (default): all of them, as NMPC's bounds. Later
         stages beyond a given number are soft with the exact penalty (in units of the limit's
