@@ -165,6 +165,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._dall = np.zeros((o.Np + 1) * nb)  # [dbar; preview] for a u-held prediction's drift (per step)
         self._Zr: np.ndarray | None = None  # the one-sample model's residual along the plan (.prediction)
         self._g_res = np.zeros(NU)
+        self._stage_hold = None  # the chain per stage along the plan, once re-discretized (.prediction)
+        self._varies: bool | None = None  # whether dv/dx depends on (x, u): decided on first use (.prediction)
 
         # Weighted named quantities: q_k = Cz z_k + Cv v_k + Cd dbar_k + q0 (package docstring).
         qnames = system.quantity_names
@@ -188,6 +190,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self.Qf = self.Qf + self._dare_terminal()
         self.Qbar = stage_weights(self.Q, self.Qf, o.Np)
         self._Q3 = np.stack([self.Qbar[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] for i in range(o.Np)])
+        self._residual = self._plans_residual()  # the steps add the plant's sample along the plan (.prediction)
         self._condense()  # Phi, Psi, H, F, G, Gd, g0, the scaling and the scaled terms (.prediction)
         dv = self.Dv
         self._lbs = np.tile(self.v_min, o.Np) / dv
@@ -309,14 +312,13 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
-        had_residual = getattr(self, "_Zr", None) is not None
+        had_residual = self._Zr is not None
         self._Zr = None
-        if self.hold is not self._hold0 or getattr(self, "_stage_hold", None) is not None or had_residual:
+        if self.hold is not self._hold0 or self._stage_hold is not None or had_residual:
             # re-discretized while running (.prediction): back to the constructed one
             self.hold = self._hold0
             self._stage_hold = None
-            self._hold_K = (np.repeat(self.hold.K[None], self.Np, axis=0) if self.options.hold_update_along == "plan"
-                            else self.hold.K.copy())
+            self._hold_K = self._initial_hold_K()
             self._condense()
             self._after_condense()
         self.n_hold_updates = 0

@@ -62,7 +62,7 @@ from flatmpc.errors import ConfigurationError, DimensionError
 from flatmpc.flatness.maps import FlatnessMaps
 
 __all__ = ["HOLDS", "HoldDiscretization", "PredictionHold", "discretize_feedback", "drift_prediction", "feedback_at",
-           "hold_discretization"]
+           "flat_input_jacobian", "hold_discretization"]
 
 PredictionHold = Literal["v", "u"]
 HOLDS: tuple[str, ...] = ("v", "u")
@@ -85,16 +85,14 @@ class HoldDiscretization:
         return bool(self.E.size and np.any(self.E != 0.0))
 
 
-def _flat_input_jacobians(maps: FlatnessMaps, x: np.ndarray, u: np.ndarray, dbar: np.ndarray,
-                          p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(dpsi/dx, dpsi/ddbar) of psi = flat_input at (x, u, dbar): shapes (nu, nx), (nu, n_dbar)."""
+def flat_input_jacobian(maps: FlatnessMaps) -> ca.Function:
+    """``(x, u, dbar, p) -> (Jx, Jd)``: dpsi/dx (nu, nx) and dpsi/ddbar (nu, n_dbar) of psi = flat_input, the
+    within-sample feedback's derivatives (module docstring; symbolic p, so one Function serves any p)."""
     s = maps.system
     xs, us, ds = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("dbar", maps.n_dbar)
-    v = maps.flat_input(xs, us, ds, p)
-    f = ca.Function("flat_input_jac", [xs, us, ds], [ca.jacobian(v, xs), ca.jacobian(v, ds)])
-    jx, jd = f(x, u, dbar)
-    return (np.array(jx, dtype=float).reshape(s.nu, s.nx),
-            np.array(jd, dtype=float).reshape(s.nu, maps.n_dbar))
+    v = maps.flat_input(xs, us, ds, s.p)
+    return ca.Function("flat_input_jac", [xs, us, ds, s.p], [ca.jacobian(v, xs), ca.jacobian(v, ds)],
+                       ["x", "u", "dbar", "p"], ["Jx", "Jd"])
 
 
 def hold_discretization(maps: FlatnessMaps, Ts: float, hold: str, x_lin: np.ndarray, dbar_lin: np.ndarray,
@@ -154,9 +152,11 @@ def hold_discretization(maps: FlatnessMaps, Ts: float, hold: str, x_lin: np.ndar
 def feedback_at(maps: FlatnessMaps, x: np.ndarray, u: np.ndarray, dbar: np.ndarray, p: np.ndarray,
                 S: np.ndarray, Dr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(K, Kd) of the module docstring at (x, u, dbar): ``dpsi/dx S`` and ``dpsi/dx Dr + dpsi/ddbar``."""
-    jx, jd = _flat_input_jacobians(maps, np.asarray(x, dtype=float), np.asarray(u, dtype=float),
-                                   np.asarray(dbar, dtype=float), p)
-    return jx @ S, jx @ Dr + jd
+    s = maps.system
+    jx, jd = flat_input_jacobian(maps)(np.asarray(x, dtype=float), np.asarray(u, dtype=float),
+                                       np.asarray(dbar, dtype=float), p)
+    jx = np.array(jx, dtype=float).reshape(s.nu, s.nx)
+    return jx @ S, jx @ Dr + np.array(jd, dtype=float).reshape(s.nu, maps.n_dbar)
 
 
 def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.ndarray) -> HoldDiscretization:

@@ -167,6 +167,7 @@ class HotPathMixin:
         a["lbs"][:] = self._lbs
         a["ubs"][:] = self._ubs
         self._step_ff = ff
+        self._g0s_arg = a["g0s"]  # written by references._write_g0s (the C step points it at its own field)
         self._ax, self._avqp = a["x"], a["v_qp"]
         self._ad = a["dbar"] if nb else None
         if pv_model:

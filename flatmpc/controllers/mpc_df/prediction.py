@@ -31,7 +31,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling, varying_prediction
-from flatmpc.controllers.mpc_df.hold import _window, discretize_feedback, drift_prediction
+from flatmpc.controllers.mpc_df.hold import _window, discretize_feedback, drift_prediction, flat_input_jacobian
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["PredictionMixin"]
@@ -55,7 +55,7 @@ class PredictionMixin:
     def _condense(self) -> None:
         """Phi, Psi, Pd, H, W, F, G, Gd, g0 and the scaled terms from ``self.hold`` (module docstring)."""
         o, nx, Np, NU, nb = self.options, self.nx, self.Np, self.NU, self.n_dbar
-        h = getattr(self, "_stage_hold", None) or self.hold  # per stage along the plan, or one for the horizon
+        h = self._stage_hold or self.hold  # per stage along the plan, or one for the horizon
         if h.Ad.ndim == 3:
             self.Phi, self.Psi = varying_prediction(h.Ad, h.Bd)
         else:
@@ -101,25 +101,46 @@ class PredictionMixin:
                 self.G += Gq[:, nb:]
             self.g0 = WtW @ np.tile(self.q0, Np)
         self.H = 0.5 * (H + H.T)
-        if getattr(self, "_residual", False):  # the gradient of the residual offsets Zr (Np, nz): g += Gr Zr
-            Gr = np.matmul(WQ3, S).reshape(NU, Np * nx)  # W' Qbar blockdiag(S)
-            if nq:  # q_k = Cz z_k + ..., z_k = Zr[k-1] for k = 1..Np-1
-                Gq = np.matmul(WtW.reshape(NU, Np, nq)[:, 1:], self.Cz).reshape(NU, (Np - 1) * nx)
-                Gr[:, : (Np - 1) * nx] += Gq
-            self._Gr = Gr
+        self._WQS = np.matmul(WQ3, S).reshape(NU, Np * nx)  # W' Qbar blockdiag(S): references, the residual
         if not hasattr(self, "Dv"):  # the decision scaling: once, at construction
             if o.scaling:
                 self.Dv, self.cost_scale = decision_scaling(self.H, self.v_min, self.v_max, Np)
             else:
                 self.Dv, self.cost_scale = np.ones(NU), 1.0
         dv, c = self.Dv, self.cost_scale
-        if getattr(self, "_residual", False):
-            self._Gr *= dv[:, None] / c
+        if self._residual:  # the gradient of the residual offsets Zr (Np, nz): gs += Gr Zr
+            Gr = self._WQS.copy()
+            if nq:  # q_k = Cz z_k + ..., z_k = Zr[k-1] for k = 1..Np-1
+                Gr[:, : (Np - 1) * nx] += np.matmul(WtW.reshape(NU, Np, nq)[:, 1:], self.Cz).reshape(NU, -1)
+            self._Gr = dv[:, None] * Gr / c
         self.Hs = dv[:, None] * self.H * dv[None, :] / c
         self.Fs = dv[:, None] * self.F / c
         self.Gs = dv[:, None] * self.G / c
         self.Gds = dv[:, None] * self.Gd / c
         self.g0s = dv * self.g0 / c
+
+    def _feedback_varies(self) -> bool:
+        """Whether dv/dx = d flat_input / dx depends on (x, u), decided symbolically: with a linear state map
+        K is constant otherwise, and there is nothing to re-discretize."""
+        if self._varies is None:  # once per controller (asked by _plans_residual and _setup_hold_update)
+            s, m = self.system, self.maps
+            x, u, d = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("dbar", m.n_dbar)
+            self._varies = bool(ca.depends_on(ca.jacobian(m.flat_input(x, u, d, s.p), x), ca.vertcat(x, u)))
+        return self._varies
+
+    def _plans_residual(self) -> bool:
+        """Whether the steps will add the plant's sample along the plan (constructor, before the first
+        ``_condense``): ``hold_update_along="plan"`` re-discretizing a linear state map whose feedback varies,
+        with the disturbance known over the horizon (none, or the preview with d in dbar)."""
+        o = self.options
+        return (o.hold_update_tol is not None and o.hold_update_along == "plan" and self.linear
+                and (self.system.nd == 0 or (self.preview_model and self.maps.n_dbar_orders >= 1))
+                and self._feedback_varies())
+
+    def _initial_hold_K(self) -> np.ndarray:
+        """The K the first update compares with: the constructed one, per stage along the plan."""
+        K = self.hold.K
+        return np.repeat(K[None], self.Np, axis=0) if self.options.hold_update_along == "plan" else K.copy()
 
     def _setup_hold_update(self) -> None:
         """The within-sample feedback's Jacobian function for ``hold_update_tol`` (constructor)."""
@@ -133,17 +154,13 @@ class PredictionMixin:
                 f"map; {self.system.name!r} has a {self.maps.state_map_kind} one. Leave hold_update_tol None (K at "
                 "the operating point), or use NMPC."
             )
+        if not self._feedback_varies():
+            return  # K is constant: nothing to re-discretize
         s, m = self.system, self.maps
-        x, u, d = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("dbar", m.n_dbar)
-        v = m.flat_input(x, u, d, s.p)
-        if not ca.depends_on(ca.jacobian(v, x), ca.vertcat(x, u)):  # decided symbolically
-            return  # dv/dx is constant (with the linear state map, so is K): nothing to re-discretize
-        f = ca.Function("mpcdf_hold_jac", [x, u, d, s.p], [ca.jacobian(v, x), ca.jacobian(v, d)],
-                        ["x", "u", "dbar", "p"], ["Jx", "Jd"])
+        f = flat_input_jacobian(m)
         self._hold_jac = FastFunction(f, mode=self.options.fast_mode)
         self._hold_jac.arg["p"][:] = self.p
-        self._hold_K = self.hold.K.copy()
-        self._stage_hold = None
+        self._hold_K = self._initial_hold_K()
         if self.options.hold_update_along == "plan":  # K at every stage of the predicted plan: mapped calls
             Np = self.Np
             X, V, D = ca.MX.sym("X", s.nx, Np), ca.MX.sym("V", s.nu, Np), ca.MX.sym("D", m.n_dbar, Np)
@@ -154,17 +171,14 @@ class PredictionMixin:
             g = ca.Function("mpcdf_hold_jac_plan", [X, V, D, pp], [U, Jx, Jd], ["X", "V", "D", "p"], ["U", "Jx", "Jd"])
             self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
             self._hold_plan.arg["p"][:] = self.p
-            self._hold_K = np.repeat(self.hold.K[None], Np, axis=0)
-            self._setup_residual()
+            if self._residual:
+                self._setup_residual()
 
     def _setup_residual(self) -> None:
         """The plant's exact sample at the plan's stages (module docstring): a mapped RK4 (4 substeps, u held,
-        d the quadratic through three previewed samples, as the drift's), when the disturbance is known
-        over the horizon (no disturbance, or the preview with d in dbar); else no residual."""
+        d the Hermite polynomial of d and its previewed derivatives, or the quadratic through three previewed
+        samples when dbar holds d alone)."""
         s, Np, nd = self.system, self.Np, self.system.nd
-        self._residual = nd == 0 or (self.preview_model and self.maps.n_dbar_orders >= 1)
-        if not self._residual:
-            return
         x, u, p = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("p", s.n_p)
         K = min(self.maps.n_dbar_orders, 3) if nd else 0
         self._hermite = K >= 2  # d, d' (and d'') at both ends: the Hermite polynomial of the simulator's plant
@@ -173,8 +187,8 @@ class PredictionMixin:
             e0, e1 = ca.SX.sym("e0", nd, K), ca.SX.sym("e1", nd, K)  # d^(j) Ts^j at t_k and t_k+1
 
             def d_of(tau: float) -> ca.SX:
-                return sum((_hermite_basis(K, tau)[0][j] * e0[:, j] + _hermite_basis(K, tau)[1][j] * e1[:, j]
-                            for j in range(K)), ca.SX.zeros(nd))
+                b0, b1 = _hermite_basis(K, tau)
+                return sum((b0[j] * e0[:, j] + b1[j] * e1[:, j] for j in range(K)), ca.SX.zeros(nd))
 
             dsyms = [e0, e1]
         else:  # the quadratic through three previewed samples (the drift's)
@@ -213,18 +227,14 @@ class PredictionMixin:
             idx, w1, w2 = _window(i, Np)
             W1[i, list(idx)], W2[i, list(idx)] = w1, w2
         self._W12 = (W1, W2)
-        if not hasattr(self, "_g0s_arg"):
-            self._g0s_arg = self._step_ff.arg["g0s"]
-        self._condense()  # now with the residual's gradient matrix
-        self._after_condense()
 
-    def _apply_residual(self, X: np.ndarray, U: np.ndarray, Vp: np.ndarray, dbar: np.ndarray) -> None:
-        """Zr and its gradient from the plant's exact sample at the plan's stages (module docstring)."""
+    def _apply_residual(self, X: np.ndarray, U: np.ndarray, Vp: np.ndarray, Dall: np.ndarray) -> None:
+        """Zr and its gradient from the plant's exact sample at the plan's stages (module docstring); ``Dall``
+        (Np + 1, n_dbar) is dbar over the horizon, the current one first."""
         Np, nx, nu, nb, nd = self.Np, self.nx, self.nu, self.n_dbar, self.system.nd
         f = self._sample
         f.arg["X"][:] = X.T
         f.arg["U"][:] = U.T
-        Dall = np.vstack([dbar, self._dpred.reshape(Np, nb)]) if nb else np.zeros((Np + 1, 0))
         W1, W2 = self._W12
         A1, A2 = W1 @ Dall, W2 @ Dall  # (Np, nb): the move of every dbar entry over each sample
         if nd and self._hermite:  # d^(j) Ts^j at both ends of every stage, derivative-major in dbar
@@ -260,19 +270,9 @@ class PredictionMixin:
         self._Zr = Zr
         np.matmul(self._Gr, Zr.reshape(-1), out=self._g_res)
 
-    def _write_g0s(self) -> None:
-        """The step function's g0s: g0s, the reference terms and the residual's gradient."""
-        arg = self._g0s_arg
-        if self._ref is not None:
-            np.add(self.g0s, self._ref_g, out=arg)
-        else:
-            arg[:] = self.g0s
-        if self._Zr is not None:
-            arg += self._g_res
-
     def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """Re-discretize and re-condense at x when K moved by more than ``hold_update_tol`` (module docstring)."""
-        if self._stage_hold is not None or self.options.hold_update_along == "plan":
+        if self.options.hold_update_along == "plan":
             return self._update_hold_plan(x, dbar, S, Dr)
         f = self._hold_jac
         f.arg["x"][:] = x
@@ -285,20 +285,28 @@ class PredictionMixin:
         K = jx @ S
         if not np.all(np.isfinite(K)):
             return False  # a singular point: keep the last prediction (the step's guard handles the point)
-        # relative per flat coordinate (K's columns carry the units of v / z_j, decades apart)
-        ref = np.max(np.abs(self._hold_K), axis=0)
-        ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
-        if float(np.max(np.abs(K - self._hold_K) / ref)) <= self.options.hold_update_tol:
+        if not self._moved(K, self._hold_K):
             return False
         Kd = jx @ Dr + f.res["Jd"].reshape(nu, self.n_dbar, order="F") if self.n_dbar else np.zeros((nu, 0))
         self.hold = discretize_feedback(self.maps, self.options.Ts, K, Kd)
+        self._recondense(K)
+        return True
+
+    def _moved(self, K: np.ndarray, old: np.ndarray) -> bool:
+        """Whether K (one, or one per stage) moved from ``old`` by more than ``hold_update_tol``, relative to
+        the largest entry of each column: K's columns carry the units of v / z_j, decades apart."""
+        ref = np.max(np.abs(old), axis=tuple(range(old.ndim - 1)))
+        ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
+        return float(np.max(np.abs(K - old) / ref)) > self.options.hold_update_tol
+
+    def _recondense(self, K: np.ndarray) -> None:
+        """After a re-discretization: the condensed terms and their consumers, the QP's Hessian with the next solve."""
         self._hold_K = K
         self._condense()
         self._H_moved = True
         self._H_pending = True  # the backend gets the new Hessian with this step's solve
         self.n_hold_updates += 1
         self._after_condense()
-        return True
 
     def _update_hold_plan(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """``hold_update_along="plan"``: K_i at the states and inputs of the shifted previous plan's prediction."""
@@ -306,42 +314,33 @@ class PredictionMixin:
         z = self.M @ x + self.z_offset + (self.N.reshape(nx, nb) @ dbar if nb else 0.0)
         Vp = self._shifted_plan()
         Z = (self.Phi @ z + self.Psi @ Vp).reshape(Np, nx)
-        if nb:
-            D = (np.vstack([dbar, self._dpred.reshape(Np, nb)[:-1]]) if self.preview_model
-                 else np.tile(dbar, (Np, 1)))
+        if nb:  # dbar over the horizon, the current one first: the preview, or the current one held
+            Dall = (np.vstack([dbar, self._dpred.reshape(Np, nb)]) if self.preview_model
+                    else np.tile(dbar, (Np + 1, 1)))
             if self._Pd is not None:
                 Z = Z + self._drift_z(dbar)
         else:
-            D = np.zeros((Np, 0))
-        Xn = Z @ S.T  # x(k+1..k+Np) = S z + Dr dbar with the previewed dbar (or the current one held)
-        if nb:
-            Xn = Xn + (self._dpred.reshape(Np, nb) if self.preview_model else D) @ Dr.T
+            Dall = np.zeros((Np + 1, 0))
+        Xn = Z @ S.T + Dall[1:] @ Dr.T  # x(k+1..k+Np) = S z + Dr dbar
         X = np.vstack([x, Xn[:-1]])  # the stage starts x(k), x(k+1), ..., x(k+Np-1)
         f = self._hold_plan
         f.arg["X"][:] = X.T
         f.arg["V"][:] = Vp.reshape(Np, nu).T
         if nb:
-            f.arg["D"][:] = D.T
+            f.arg["D"][:] = Dall[:-1].T
         f()
         Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
         K = Jx @ S
         if not np.all(np.isfinite(K)):
             return False  # a singular point on the plan: keep the last prediction (the step's guard acts)
         old = np.concatenate([self._hold_K[1:], self._hold_K[-1:]])  # last step's stages, shifted as the plan
-        ref = np.max(np.abs(old), axis=(0, 1))
-        ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
-        moved = float(np.max(np.abs(K - old) / ref)) > self.options.hold_update_tol
+        moved = self._moved(K, old)
         if moved:
             Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
             self._stage_hold = discretize_feedback(self.maps, self.options.Ts, K, Jx @ Dr + Jd)
-            self._hold_K = K
-            self._condense()
-            self._H_moved = True
-            self._H_pending = True
-            self.n_hold_updates += 1
-            self._after_condense()
+            self._recondense(K)
         if self._residual:  # every step: the plan moves even where K does not
-            self._apply_residual(X, f.res["U"].reshape(nu, Np, order="F").T, Vp, dbar)
+            self._apply_residual(X, f.res["U"].reshape(nu, Np, order="F").T, Vp, Dall)
             self._write_g0s()
         return moved
 
@@ -355,9 +354,10 @@ class PredictionMixin:
                 a["Gs"][:] = self.Gs
                 a["Gds"][:] = self.Gds.reshape(a["Gds"].shape)
             a["K"][:] = -np.linalg.inv(self.Hs)
-            a["g0s"][:] = self.g0s
         if self.n_state_rows and self.linear:
             self._build_state_rows(rescale=False)
         if self._ref is not None and self.linear:
-            self._setup_reference_terms()
+            self._setup_reference_terms()  # writes g0s with the new reference terms
+        elif ff is not None:
+            self._write_g0s()
         self._pred_cache = None

@@ -40,7 +40,6 @@ class ReferenceMixin:
         self._ref_V = self._ref_buf[Np * nx :]  # v_ref at the hold intervals' middles, a view
         if self.linear:
             self._ref_g = np.zeros(NU)
-            self._g0s_arg = self._step_ff.arg["g0s"]
             self._setup_reference_terms()
             self._ref_live = not self._ref.constant
             return
@@ -51,18 +50,26 @@ class ReferenceMixin:
 
     def _setup_reference_terms(self) -> None:
         """Linear state map: the reference's gradient matrix from the condensed terms, and g0s with it."""
-        dv, c, Np = self.Dv, self.cost_scale, self.Np
-        sigma = np.kron(np.eye(Np), self.S)
+        dv, c = self.Dv, self.cost_scale
         # g0s + K [Zref; Vref] with K = -Dv [W' Qbar blockdiag(S), Rbar] / c (package docstring)
-        self._Kref = -(dv[:, None] * np.hstack([self._W.T @ self.Qbar @ sigma, self.Rbar])) / c
+        self._Kref = -(dv[:, None] * np.hstack([self._WQS, self.Rbar])) / c
         self._ref_linear_terms()
 
     def _ref_linear_terms(self) -> None:
-        """Linear state map: g0s + scaled reference terms into the step function's g0s input (in place)."""
+        """Linear state map: the scaled reference terms, then g0s with them (:meth:`_write_g0s`)."""
         np.matmul(self._Kref, self._ref_buf, out=self._ref_g)
-        np.add(self.g0s, self._ref_g, out=self._g0s_arg)
-        if self._Zr is not None:  # the one-sample model's residual along the plan (.prediction)
-            self._g0s_arg += self._g_res
+        self._write_g0s()
+
+    def _write_g0s(self) -> None:
+        """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
+        the reference terms and the gradient of the residual along the plan (:mod:`.prediction`)."""
+        arg = self._g0s_arg
+        if self._ref is not None:
+            np.add(self.g0s, self._ref_g, out=arg)
+        else:
+            arg[:] = self.g0s
+        if self._Zr is not None:
+            arg += self._g_res
 
     def _ref_states(self) -> None:
         """Nonlinear state map: x_ref = from_flat(z_ref, dbar_i) at k+1..k+Np (dbar_i as the prediction's).
