@@ -13,6 +13,7 @@ __all__ = [
     "DivergenceError",
     "FileError",
     "FlatMPCError",
+    "FlatnessDomainError",
     "MissingFileError",
     "ModelNotFoundError",
     "NameClashError",
@@ -97,6 +98,32 @@ class SingularityError(FlatMPCError, ArithmeticError):
     def __init__(self, message: str, point: dict[str, float] | None = None, value: float = float("nan")) -> None:
         self.point = dict(point or {})
         self.value = float(value)
+        super().__init__(message)
+
+
+class FlatnessDomainError(FlatMPCError, ArithmeticError):
+    """A flatness map cannot be evaluated at a point: its inverse has no (unique) solution there.
+
+    Raised by the checked map evaluations of :class:`~flatmpc.flatness.FlatnessMaps` when the
+    inverse state map or input map does not converge, leaves the branch verified in the box, or
+    meets a singular decoupling matrix.
+
+    Attributes
+    ----------
+    point : dict of str to float
+        The point (flat coordinates or states, inputs, disturbance derivatives by name).
+    residual : float
+        The relative residual of the forward map at the returned solution (inf when none).
+    map_name : str
+        ``"from_flat"`` or ``"input_map"``.
+    """
+
+    def __init__(
+        self, message: str, point: dict[str, float] | None = None, residual: float = float("inf"), map_name: str = ""
+    ) -> None:
+        self.point = dict(point or {})
+        self.residual = float(residual)
+        self.map_name = map_name
         super().__init__(message)
 
 
