@@ -61,6 +61,7 @@ from flatmpc.errors import (
     MissingFileError,
     UnknownOptionError,
 )
+from flatmpc.simulation.csv_table import read_numeric_csv
 from flatmpc.simulation.files import atomic_write, atomic_write_text, check_output_file, finite_json
 
 __all__ = ["SimulationResult"]
@@ -331,17 +332,15 @@ class SimulationResult:
                     f"{path}: the CSV columns do not match its sidecar {side.name}; expected "
                     f"{meta['csv_columns']}, received {header}."
                 )
-            try:
-                table = np.genfromtxt(path, delimiter=",", skip_header=1, ndmin=2, filling_values=np.nan)
-            except ValueError as exc:
-                raise FileError(f"{path}: not a readable flatmpc result CSV ({exc}).") from exc
-            if table.shape[1] != len(meta["csv_columns"]):
-                raise FileError(
-                    f"{path}: expected {len(meta['csv_columns'])} columns per row, received {table.shape[1]}; "
-                    "the file is damaged or truncated. Write it again with SimulationResult.save."
-                )
+            cols = meta["csv_columns"]
             nx, nu = len(meta["state_names"]), len(meta["input_names"])
-            nd, nq = len(meta["disturbance_names"]), len(meta["quantity_names"])
+            nq = len(meta["quantity_names"])
+            per_step = cols[1 + nx: 1 + nx + nu * (2 if meta["has_v"] else 1)] + cols[len(cols) - nq - 2:]
+            table = read_numeric_csv(path, cols, per_step)
+            nd = len(meta["disturbance_names"])
+            if table.shape[0] == 0:
+                raise FileError(f"{path}: no data row below the header; the file is damaged or truncated. Write it "
+                                "again with SimulationResult.save.")
             n = table.shape[0] - 1
             c = 0
 
