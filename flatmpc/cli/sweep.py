@@ -24,6 +24,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                        help="worker processes of the LocalCluster started for the sweep (default 2)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use a running Dask scheduler instead")
     where.add_argument("--serial", action="store_true", help="run in this process, without Dask")
+    parser.add_argument("--restart", action="store_true",
+                        help="start over: remove the results in DIR of a spec whose experiment differs (without it, "
+                             "such a folder is refused and the message names what changed)")
     parser.add_argument("--plot", action="store_true", help="also write pareto.png and distributions.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         table = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler, serial=args.serial,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, restart=args.restart)
     except SpecError as e:  # raised before anything is written (e.g. an unreachable scheduler)
         print(f"flatmpc sweep: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

@@ -2,17 +2,22 @@
 
 Call contract
 -------------
-``run_sweep(spec, out, *, workers=2, scheduler=None, client=None, serial=False, progress=True)
--> pandas.DataFrame``:
+``run_sweep(spec, out, *, workers=2, scheduler=None, client=None, serial=False, progress=True,
+restart=False) -> pandas.DataFrame``:
 
 1. ``validate(spec)`` loads the model and checks every name (controllers, plant parameters,
    noise signals, scenario fields, road options, the ``[reference]``'s flat outputs) and builds
    each controller once with the first value of each of its axes, so an unknown option fails
    here (and the compiled code lands in the on-disk cache the workers load from). Errors raise
    :class:`SpecError` (or the registry's UnknownOptionError) before anything is written.
-2. The rows (:func:`~flatmpc.sweep.sampling.expand`) already in ``out`` (``results.parquet``
-   and ``parts/*.parquet``) are skipped; the rest are submitted one task per row with the row
-   id as the Dask key, to ``client``, or a ``distributed.Client(scheduler)``, or a new
+2. A folder holding results of a spec whose experiment differs (any of
+   :data:`~flatmpc.sweep.sampling.EXPERIMENT_FIELDS`, compared with its ``spec.toml``) is
+   refused with a SpecError naming each changed field, before anything is written, unless
+   ``restart=True``, which removes those results first (adding controllers, axis values or
+   samples is a resume, not a change). The rows (:func:`~flatmpc.sweep.sampling.expand`)
+   already in ``out`` (``results.parquet`` and ``parts/*.parquet``) are skipped; the rest are
+   submitted one task per row with the row id as the Dask key, to ``client``, or a
+   ``distributed.Client(scheduler)``, or a new
    ``LocalCluster(n_workers=workers, threads_per_worker=1, processes=True)``; ``serial=True``
    runs them in this process instead. A scheduler that cannot be reached raises SpecError
    before anything is written. Tasks lost with a worker are recomputed by the scheduler.
@@ -39,11 +44,11 @@ from pathlib import Path
 from typing import Any
 
 from flatmpc.errors import FlatMPCError
-from flatmpc.sweep.sampling import Row, expand
-from flatmpc.sweep.spec import SpecError, SweepSpec
+from flatmpc.sweep.sampling import Row, changed_fields, expand
+from flatmpc.sweep.spec import SpecError, SweepSpec, load_spec
 from flatmpc.sweep.task import APPLICABLE_METRICS, build_controller, run_row
 
-__all__ = ["CONNECT_TIMEOUT", "FLUSH_ROWS", "FLUSH_SECONDS", "load_results", "run_sweep", "validate"]
+__all__ = ["CONNECT_TIMEOUT", "FLUSH_ROWS", "FLUSH_SECONDS", "check_resume", "load_results", "run_sweep", "validate"]
 
 FLUSH_ROWS = 200
 FLUSH_SECONDS = 10.0
@@ -107,6 +112,51 @@ def load_results(out: str | Path) -> Any:
         return pd.DataFrame()
     df = pd.concat(frames, ignore_index=True)
     return df.drop_duplicates("row_id", keep="first").reset_index(drop=True)
+
+
+def _result_files(out: Path) -> list[Path]:
+    """The result files of a sweep in ``out`` (the merged tables and the parts)."""
+    files = [out / n for n in (RESULTS, "results.csv") if (out / n).is_file()]
+    if (out / "parts").is_dir():
+        files += sorted((out / "parts").glob("*.parquet"))
+    return files
+
+
+def check_resume(spec: SweepSpec, out: str | Path, restart: bool = False) -> None:
+    """Refuse to resume into ``out`` when its results come from a spec with another experiment.
+
+    Compares ``spec`` with ``out/spec.toml`` on :data:`~flatmpc.sweep.sampling.EXPERIMENT_FIELDS`.
+    With ``restart=True`` the old results (and spec) are removed instead. Nothing is written or
+    removed when the spec is refused.
+    """
+    out = Path(out)
+    files = _result_files(out)
+    if not files:
+        return
+    saved = out / "spec.toml"
+    what = ""
+    if saved.is_file():
+        try:
+            old = load_spec(saved)
+        except SpecError as e:
+            what = f"its spec.toml is not a valid spec ({' '.join(str(e).split())})"
+        else:
+            diff = changed_fields(old, spec)
+            if diff:
+                what = "the spec changed: " + "; ".join(f"{k} {a} -> {b}" for k, a, b in diff)
+    elif spec.source:
+        what = "it holds results without their spec.toml"
+    if not what:
+        return
+    if not restart:
+        raise SpecError(
+            f"{out} holds {len(files)} result file(s) of another sweep: {what}. Resuming would mix runs of two "
+            "specs; give another --out, or --restart to remove those results and start over."
+        )
+    for f in [*files, saved]:
+        f.unlink(missing_ok=True)
+    if (out / "parts").is_dir() and not any((out / "parts").iterdir()):
+        (out / "parts").rmdir()
 
 
 def _write_atomic(df: Any, path: Path, kind: str) -> None:
@@ -179,6 +229,7 @@ def run_sweep(
     client: Any = None,
     serial: bool = False,
     progress: bool = True,
+    restart: bool = False,
 ) -> Any:
     """Run every missing row of ``spec`` into ``out`` and return the results table (module docstring)."""
     import pandas as pd
@@ -186,6 +237,7 @@ def run_sweep(
     out = Path(out)
     t_start = time.perf_counter()
     rows = validate(spec)
+    check_resume(spec, out, restart)
     t_valid = time.perf_counter()
     done = load_results(out)
     done_ids = set(done["row_id"]) if len(done) else set()

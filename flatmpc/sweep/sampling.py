@@ -17,8 +17,9 @@ Sample i has the run seed ``SeedSequence([seed, i]).generate_state(1)[0]`` whate
 controller and grid point (common random numbers: every controller meets the same plants, noise
 and draws), and random/LHS values of an axis are shared by the controllers it applies to.
 
-A row's id hashes the parts of the spec that define the experiment (model, scenario overrides,
-base road, plant dispersions, noise), the controller, the sample, the seed and the row's axis
+A row's id hashes the parts of the spec that define the experiment (:data:`EXPERIMENT_FIELDS`:
+model, named scenario, seed, sampling method, scenario overrides, base road, plant dispersions,
+noise, reference), the controller, the sample, the seed and the row's axis
 values, so a row keeps its id when the spec grows (more samples, controllers or grid values)
 and resuming a folder runs only the new rows.
 """
@@ -35,7 +36,11 @@ import numpy as np
 from flatmpc.sweep.spec import SweepSpec, _plain
 from flatmpc.uncertainty import Dispersion
 
-__all__ = ["Row", "expand", "experiment_key", "run_seed"]
+__all__ = ["EXPERIMENT_FIELDS", "Row", "changed_fields", "expand", "experiment_key", "run_seed"]
+
+EXPERIMENT_FIELDS = ("model", "scenario", "seed", "method", "duration", "Ts", "road", "input_hold", "plant", "noise",
+                     "reference")
+"""The spec fields every row of a sweep depends on (the rest, controllers, axes and n, add or remove rows)."""
 
 
 @dataclass(frozen=True)
@@ -75,9 +80,22 @@ def experiment_key(spec: SweepSpec) -> str:
     """Hash of the spec's experiment definition (everything but controllers, axes and n)."""
     data = {k: _plain(getattr(spec, k)) for k in ("model", "seed", "method", "duration", "Ts", "road", "input_hold",
                                                     "plant", "noise")}
-    if spec.scenario is not None:  # (absent from the key without one: ids of older specs stay valid)
+    # (absent from the key when not given: ids of older specs stay valid)
+    if spec.scenario is not None:
         data["scenario_name"] = spec.scenario
+    if spec.reference is not None:
+        data["reference"] = _plain(spec.reference)
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=repr).encode()).hexdigest()[:16]
+
+
+def changed_fields(old: SweepSpec, new: SweepSpec) -> list[tuple[str, str, str]]:
+    """The :data:`EXPERIMENT_FIELDS` that differ between two specs, as (field, old, new) JSON texts."""
+    out = []
+    for k in EXPERIMENT_FIELDS:
+        a, b = (json.dumps(_plain(getattr(s, k)), sort_keys=True, default=repr) for s in (old, new))
+        if a != b:
+            out.append((k, a, b))
+    return out
 
 
 def run_seed(spec: SweepSpec, i: int) -> int:
