@@ -4,8 +4,11 @@ Call contract
 -------------
 ``check_output_dir(path, what)``
     Before a run: ``path`` is a folder that exists and is writable, or does not exist and can be
-    created (its nearest existing parent is a writable folder). Nothing is created. Raises
-    :class:`~flatmpc.errors.FileError` (what is wrong, what to do) otherwise.
+    created (its nearest existing parent is a writable folder). Permission bits are not enough
+    (a read-only mount, a pseudo-filesystem such as /proc): a probe, a temporary file in an
+    existing folder or a temporary folder in the nearest existing parent of a new one, is
+    created and removed at once, so nothing is left. Raises :class:`~flatmpc.errors.FileError`
+    (what is wrong, what to do) otherwise.
 ``check_output_file(path, what)``
     Before a run: ``path`` is not a folder and its folder passes :func:`check_output_dir`.
 ``atomic_write(path, write)``
@@ -50,6 +53,7 @@ def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
                 f"the {what} {str(p)!r} is not writable; expected a folder you can write to. Give another path "
                 "or change its permissions."
             )
+        _probe(p, p, what, folder=False)
         return p
     parent = p.parent
     while not parent.exists() and parent != parent.parent:
@@ -63,7 +67,25 @@ def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
             f"the {what} {str(p)!r} cannot be created: {str(parent)!r} is not writable. Give another path or "
             "change its permissions."
         )
+    _probe(parent, p, what, folder=True)
     return p
+
+
+def _probe(where: Path, target: Path, what: str, folder: bool) -> None:
+    """Create and remove a temporary file (or folder) in ``where``; FileError if the system refuses."""
+    try:
+        if folder:
+            os.rmdir(tempfile.mkdtemp(prefix=".flatmpc_probe_", dir=where))
+        else:
+            fd, tmp = tempfile.mkstemp(prefix=".flatmpc_probe_", suffix=".tmp", dir=where)
+            os.close(fd)
+            os.unlink(tmp)
+    except OSError as exc:
+        made = "a folder cannot be created" if folder else "a file cannot be created"
+        raise FileError(
+            f"the {what} {str(target)!r} cannot hold results: {made} in {str(where)!r} "
+            f"({exc.strerror or exc}); expected a folder on a writable filesystem. Give another path."
+        ) from None
 
 
 def check_output_file(path: str | Path, what: str = "output file") -> Path:
