@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flatmpc.errors import ConfigurationError, NameClashError, NotFlatError, SolverError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, FlatnessDomainError, NameClashError, NotFlatError, UnknownOptionError
 from flatmpc.flatness import FlatnessMaps, derive_flatness
 from flatmpc.model_loader import bundled_models
 from flatmpc.system import FlatSystem, Parameter, Signal
@@ -119,7 +119,8 @@ def test_linearize_state_map_matches_finite_differences(derived_maps: Callable[[
 def test_kinds_of_the_bundled_models(derived_maps: Callable[[str], FlatnessMaps]) -> None:
     fj, arm = derived_maps("flexible_joint"), derived_maps("two_link_arm")
     assert fj.relative_degrees == (4,) and fj.state_map_kind == "nonlinear" and fj.input_map_kind == "affine"
-    assert "Newton" in fj.state_map_note and "Newton" in fj.summary()
+    assert "block-triangular solve" in fj.state_map_note and "block-triangular solve" in fj.summary()
+    assert fj.state_map_explicit and fj.input_map_explicit
     assert fj.n_dbar_orders == 0 and fj.dbar_names == () and fj.dbar.shape == (0, 1)
     assert fj.z_names == ("theta", "theta_d1", "theta_d2", "theta_d3") and fj.v_names == ("theta_d4",)
     assert arm.relative_degrees == (2, 2) and arm.state_map_kind == "linear" and arm.input_map_kind == "affine"
@@ -196,7 +197,8 @@ def test_box_bad_bounds_message() -> None:
 
 
 def test_n_samples_message() -> None:
-    with pytest.raises(ConfigurationError, match="n_samples must be a positive integer, received 0"):
+    with pytest.raises(ConfigurationError, match=r"n_samples must be a positive integer or None \(the default count\), "
+                       r"received 0"):
         derive_flatness(_two_disturbances(), n_samples=0)
 
 
@@ -249,10 +251,10 @@ def test_generated_derivative_name_clash_message() -> None:
 
 
 def test_newton_failure_in_linearize_state_map_message() -> None:
-    """y = sin(x1) cannot reach z1 = 2: the nonlinear inverse fails with a SolverError, not silently."""
+    """y = sin(x1) cannot reach z1 = 2: the nonlinear inverse fails with a FlatnessDomainError, not silently."""
     x1, x2, u = (ca.SX.sym(n) for n in ("x1", "x2", "u"))
     sys_ = FlatSystem(name="sine_out", states=[x1, x2], inputs=[u], dynamics=[x2, u], flat_output=[ca.sin(x1)])
     maps = derive_flatness(sys_)
     assert maps.state_map_kind == "nonlinear" and maps.verification.passed
-    with pytest.raises(SolverError, match=r"from_flat did not converge at z = \[2.0, 0.0\].*check the point"):
+    with pytest.raises(FlatnessDomainError, match=r"from_flat found no solution at z = \[2.0, 0.0\].*check the point"):
         maps.linearize_state_map([2.0, 0.0], [])

@@ -37,7 +37,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, DimensionError, SolverError
+from flatmpc.errors import ConfigurationError, DimensionError, FlatnessDomainError, SolverError
 from flatmpc.system import FlatSystem
 
 __all__ = ["FlatnessMaps", "MapKind", "Verification", "check_maps_match"]
@@ -100,6 +100,16 @@ class Verification:
         singular.
     message : str
         Why verification failed (empty when it passed).
+    failed_fraction : float
+        Share of samples at which a round trip failed (an inverse found no solution, or another).
+    worst_error : float
+        Largest relative round-trip error found (samples and the local search around the worst).
+    worst_point : mapping of name to float or None
+        Where it was found (states, inputs, dbar by name), when it is at least ``tolerance``.
+    worst_map : str
+        The map that fails there: ``"from_flat"`` or ``"input_map"`` (empty when none fails).
+    worst_reason : str
+        Why: no solution found, another branch, or the input not reproducing v.
     """
 
     n_samples: int
@@ -118,6 +128,11 @@ class Verification:
     singular_point: Mapping[str, float] | None = None
     singular_tol: float = 1e-6
     message: str = ""
+    failed_fraction: float = 0.0
+    worst_error: float = 0.0
+    worst_point: Mapping[str, float] | None = None
+    worst_map: str = ""
+    worst_reason: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,6 +181,12 @@ class FlatnessMaps:
         with respect to z and dbar (any kind; implicit-function derivatives for the rootfinder).
     state_map_note, input_map_note : str
         One sentence on how each inverse is computed (shown in the summary).
+    state_map_explicit, input_map_explicit : bool
+        Whether ``from_flat`` / ``input_map`` is one SX expression (no rootfinder inside): it then
+        accepts CasADi symbols, expands and generates to C with the rest.
+    cancellations : tuple of (str, int, tuple of str)
+        Where input terms cancel algebraically in the outputs' derivatives (output, order, inputs):
+        found by value on the box, the chain continuing with the input-free expression.
     derivation_seconds : float
         Wall time of the derivation [s] (symbolic work, Function construction, verification).
     """
@@ -194,6 +215,9 @@ class FlatnessMaps:
     state_map_note: str = ""
     input_map_note: str = ""
     derivation_seconds: float = float("nan")
+    state_map_explicit: bool = True
+    input_map_explicit: bool = True
+    cancellations: tuple[tuple[str, int, tuple[str, ...]], ...] = ()
 
     @property
     def n_dbar(self) -> int:
@@ -307,20 +331,109 @@ class FlatnessMaps:
         """
         if self.from_flat_linearization is None:
             raise ConfigurationError("linearize_state_map: these maps carry no from_flat_linearization Function.")
+        zv, dv = self._vector(z, self.nz, "z"), self._vector(dbar, self.n_dbar, "dbar")
         try:
-            out = self.from_flat_linearization(
-                z=self._vector(z, self.nz, "z"), dbar=self._vector(dbar, self.n_dbar, "dbar"), p=self._p(p)
-            )
-        except RuntimeError as exc:  # the Newton rootfinder of a nonlinear state map did not converge
+            out = self.from_flat_linearization(z=zv, dbar=dv, p=self._p(p))
+        except RuntimeError as exc:  # maps built elsewhere with a rootfinder that raises
             raise SolverError(
-                f"linearize_state_map: from_flat did not converge at z = {np.asarray(z).tolist()}, dbar = "
-                f"{np.asarray(dbar).tolist()} ({self.state_map_note}). Expected z inside the region where the "
-                "state map is invertible; check the point or linearize elsewhere."
+                f"linearize_state_map: from_flat did not converge at z = {zv.tolist()}, dbar = {dv.tolist()} "
+                f"({self.state_map_note}). Expected z inside the region where the state map is invertible; check "
+                "the point or linearize elsewhere."
             ) from exc
+        x0 = np.array(out["x"], dtype=float).reshape(-1)
+        if not np.all(np.isfinite(x0)):
+            raise FlatnessDomainError(
+                f"linearize_state_map: from_flat found no solution at z = {zv.tolist()}, dbar = {dv.tolist()} "
+                f"({self.state_map_note}). Expected z inside the region where the state map is invertible; check "
+                "the point or linearize elsewhere.",
+                point=self._names_point(self.z_names + self.dbar_names, zv, dv),
+                map_name="from_flat",
+            )
         return (
-            np.array(out["x"], dtype=float).reshape(-1),
+            x0,
             np.array(out["S"], dtype=float).reshape(self.nz, self.nz),
             np.array(out["Dr"], dtype=float).reshape(self.nz, self.n_dbar),
+        )
+
+    def _names_point(self, names: tuple[str, ...], *values: np.ndarray) -> dict[str, float]:
+        return {k: float(v) for k, v in zip(names, np.concatenate(values), strict=True)}
+
+    def evaluate_state(self, z: np.ndarray, dbar: np.ndarray | None = None, p: np.ndarray | None = None) -> np.ndarray:
+        """x = from_flat(z, dbar, p), checked: the state whose flat coordinates are z [state units].
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nx,)
+            Flat coordinates (units of the outputs and their derivatives).
+        dbar : numpy.ndarray, shape (n_dbar,), optional
+            Disturbance and its derivatives (default zeros).
+        p : numpy.ndarray, shape (np,), optional
+            Parameters (default :attr:`FlatSystem.p_default`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (nx,)
+
+        Raises
+        ------
+        FlatnessDomainError
+            No state has these flat coordinates on the branch the maps were verified on (the
+            inverse found no solution); the error names the point and the residual.
+        DimensionError
+            An argument has the wrong shape.
+        """
+        zv = self._vector(z, self.nz, "z")
+        dv = np.zeros(self.n_dbar) if dbar is None else self._vector(dbar, self.n_dbar, "dbar")
+        pv = self._p(p)
+        x = np.asarray(self.from_flat(zv, dv, pv), dtype=float).reshape(-1)
+        if np.all(np.isfinite(x)):
+            return x
+        point = self._names_point(self.z_names + self.dbar_names, zv, dv)
+        where = ", ".join(f"{k} = {v:.6g}" for k, v in point.items())
+        raise FlatnessDomainError(
+            f"from_flat: no state of {self.system.name!r} has the flat coordinates {where} on the verified branch "
+            f"({self.state_map_note}). Expected flat coordinates inside the region the maps were verified on "
+            f"(print(maps) shows the box); move the point (a reachable setpoint or plan) or widen the states' ranges "
+            "and derive again.",
+            point=point,
+            map_name="from_flat",
+        )
+
+    def evaluate_input(
+        self, x: np.ndarray, v: np.ndarray, dbar: np.ndarray | None = None, p: np.ndarray | None = None
+    ) -> np.ndarray:
+        """u = input_map(x, v, dbar, p), checked: the input that makes y^(r) = v [input units].
+
+        Raises
+        ------
+        FlatnessDomainError
+            No finite input gives v at x: the decoupling matrix is singular there, or the inverse
+            found no solution; the error names the point and the decoupling measure.
+        DimensionError
+            An argument has the wrong shape.
+        """
+        xv = self._vector(x, self.system.nx, "x")
+        vv = self._vector(v, self.system.nu, "v")
+        dv = np.zeros(self.n_dbar) if dbar is None else self._vector(dbar, self.n_dbar, "dbar")
+        pv = self._p(p)
+        u = np.asarray(self.input_map(xv, vv, dv, pv), dtype=float).reshape(-1)
+        if np.all(np.isfinite(u)):
+            return u
+        point = self._names_point(self.system.state_names + self.v_names + self.dbar_names, xv, vv, dv)
+        where = ", ".join(f"{k} = {val:.6g}" for k, val in point.items())
+        why = "the inverse found no solution"
+        if self.decoupling is not None:
+            u_probe = np.zeros(self.system.nu)
+            B = np.asarray(self.decoupling(xv, u_probe, dv, pv), dtype=float).reshape(self.system.nu, -1)
+            smin = float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else float("nan")
+            if not smin > 0:
+                why = f"the decoupling matrix dy^(r)/du is singular there (smallest singular value {smin:.3g})"
+        raise FlatnessDomainError(
+            f"input_map: no finite input of {self.system.name!r} gives {where}: {why}. Expected a state where the "
+            "inputs act on the outputs' highest derivatives; start away from the singular set (print(maps) names "
+            "it) or choose another flat output.",
+            point=point,
+            map_name="input_map",
         )
 
     def brunovsky_discrete(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
