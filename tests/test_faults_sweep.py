@@ -6,12 +6,14 @@ Serial runs (no Dask) on the own flat test system of ``tests/test_sweep_system.p
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from flatmpc.cli import main
+from flatmpc.errors import FileError
 from flatmpc.sweep import SpecError, load_spec, run_sweep
 from flatmpc.sweep import runner as sweep_runner
 
@@ -68,3 +70,45 @@ def test_growing_the_spec_is_still_a_resume(tmp_path: Path, monkeypatch: pytest.
     monkeypatch.setattr(sweep_runner, "run_row", lambda *a: pytest.fail("ran a row again"))
     again = run_sweep(load_spec(SPEC.replace('["dfff"]', '["dfff", "lqr"]')), out, serial=True, progress=False)
     assert again.attrs["timing"]["n_run"] == 0
+
+
+def test_out_naming_a_file_is_refused_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(SPEC)
+    (tmp_path / "taken").write_text("the user's file")
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(sweep_runner, "_connect", lambda *a: pytest.fail("started a cluster"))
+    code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "taken"), "--no-progress")
+    assert code == 2 and len(err) == 1 and "is not a folder" in err[0], err
+    assert (tmp_path / "taken").read_text() == "the user's file" and list((tmp_path / "tmp").iterdir()) == []
+    with pytest.raises(FileError, match="is not a folder"):
+        run_sweep(load_spec(SPEC), tmp_path / "taken", serial=True, progress=False)
+
+
+_BIG_GRID = ('\n[grid]\n"dfff.bandwidth" = [' + ", ".join(["1.0"] * 2000) + ']\n"road.height" = ['
+             + ", ".join(["0.1"] * 1000) + "]")
+
+
+@pytest.mark.parametrize(("change", "runs"), [(("y = 0.3", "y = 0.3\n[sampling]\nn = 200000000"), "2e+08"),
+                                             (("y = 0.3", "y = 0.3" + _BIG_GRID), "2e+06")])
+def test_a_sweep_too_large_is_refused_up_front(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                               change: tuple[str, str], runs: str) -> None:
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(SPEC.replace(*change))
+    t0 = time.perf_counter()
+    code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "out"), "--serial", "--no-progress")
+    assert time.perf_counter() - t0 < 5
+    assert code == 2 and len(err) == 1 and f"expands to {runs} runs" in err[0] and "at most 1,000,000" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_plan_with_too_many_points_is_refused_up_front(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    t0 = time.perf_counter()
+    code, err = _cli(capsys, "plan", "two_tank", "--from", "h2=10", "--to", "h2=15", "--T", "120",
+                     "--points", str(10**11), "--out", str(tmp_path / "out"))
+    assert time.perf_counter() - t0 < 10
+    assert code == 2 and len(err) == 1 and "--points 100000000000 would need about" in err[0], err
+    assert "nothing was allocated" in err[0] and "duration" not in err[0]
+    assert not (tmp_path / "out").exists()

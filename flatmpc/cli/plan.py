@@ -13,8 +13,9 @@ range (``Signal.range``): signal, first time, worst value, which bound; and with
 writes ``DIR/<model>_plan.csv`` (columns t, the flat coordinates, v, the states, the inputs; one
 row per sample) and ``DIR/<model>_plan.png``.
 Exit codes: 0 planned (also when it leaves a limit: the report says where), 2 bad input (an
-unknown output or state, NaN, T <= 0, a point outside the verification box, an unknown model),
-1 an output that cannot be written.
+unknown output or state, NaN, T <= 0, a point outside the verification box, an unknown model,
+more ``--points`` than memory holds: refused before any work), 1 an output that cannot be
+written.
 """
 
 from __future__ import annotations
@@ -119,6 +120,19 @@ def run(args: argparse.Namespace) -> int:
         scenario.resolve_limits(loaded.system, args.limits)  # unknown names fail before any work
         scenario = replace(scenario, limits={**scenario.limits, **dict(args.limits)})
     declared = scenario.resolve_limits(loaded.system).names
+    from flatmpc.simulation.memory import check_fits
+
+    system = loaded.system
+    columns = 1 + 2 * system.nx + system.nu + system.nu * 2  # t, z, v, x, u and the planner's temporaries
+    per_value = 8 * 4 + (25 if out is not None else 0)  # float64 arrays and their copies, CSV text
+    try:
+        check_fits(f"plan: --points {args.points}", args.points * columns * per_value,
+                   "Give fewer --points (a few thousand resolve any motion the flatness maps can represent).")
+    except FlatMPCError as exc:  # bad input: a usage error, refused before any work
+        import sys
+
+        print(f"flatmpc plan: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     maps = derive_flatness(loaded.system)
     try:
         plan = plan_point_to_point(maps, _point(args.start, "--from"), _point(args.end, "--to"), args.T, args.t0)

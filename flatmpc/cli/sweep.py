@@ -1,7 +1,8 @@
 """``flatmpc sweep SPEC.toml --out DIR``: many closed-loop runs on Dask into one results table.
 
-Exit codes: 0 done (diverged or failed runs are rows with their outcome), 2 a bad spec or an
-unreachable scheduler (one line on stderr, nothing written).
+Exit codes: 0 done (diverged or failed runs are rows with their outcome), 2 a bad spec, a spec
+too large, an ``--out`` that cannot be a results folder, or an unreachable scheduler (one line
+on stderr, nothing written).
 """
 
 from __future__ import annotations
@@ -34,9 +35,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate, run, write; bad input exits 2 before anything is written."""
     from flatmpc.errors import FlatMPCError
+    from flatmpc.simulation.files import check_output_dir
     from flatmpc.sweep import SpecError, load_spec, run_sweep, validate
 
     try:
+        check_output_dir(args.out, "--out folder")  # before any work: no cluster for an unusable folder
         spec = load_spec(args.spec)
         validate(spec)
     except FlatMPCError as e:

@@ -7,7 +7,9 @@ Call contract
 to do when the run's logs and disturbance tables would need more than :data:`MAX_FRACTION` of
 the memory available now (``MemAvailable`` of ``/proc/meminfo``, else the free physical pages);
 it returns the estimate [bytes] otherwise. When the available memory cannot be read, only the
-estimate is returned.
+estimate is returned. ``check_fits(what, est, todo)`` is the same test for any other estimate
+[bytes] (a planned trajectory's samples, ...): the message says ``what`` would need about
+``est``, the memory available, that nothing was allocated, and ``todo``.
 
 The estimate counts, per control step, the float64 arrays the simulator allocates (the sample
 grid, the disturbance values and derivatives the controller and the plant's integration stages
@@ -22,7 +24,7 @@ import os
 
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["MAX_FRACTION", "available_memory", "check_memory", "estimate_bytes"]
+__all__ = ["MAX_FRACTION", "available_memory", "check_fits", "check_memory", "estimate_bytes"]
 
 MAX_FRACTION = 0.5
 """A run may plan at most this fraction of the memory available when it starts."""
@@ -77,5 +79,16 @@ def check_memory(n_steps: int, system: object, controller: object, options: obje
             f"disturbance tables, more than {MAX_FRACTION:.0%} of the {_fmt(avail)} available now; nothing was "
             f"allocated. Expected at most about {int(n_steps * MAX_FRACTION * avail / est):d} steps: shorten the "
             "duration, raise the sample time, or split the run."
+        )
+    return est
+
+
+def check_fits(what: str, est: int, todo: str) -> int:
+    """``est`` [bytes] after refusing it when it exceeds :data:`MAX_FRACTION` of the memory available."""
+    avail = available_memory()
+    if avail is not None and est > MAX_FRACTION * avail:
+        raise ConfigurationError(
+            f"{what} would need about {_fmt(est)} of memory, more than {MAX_FRACTION:.0%} of the {_fmt(avail)} "
+            f"available now; nothing was allocated. {todo}"
         )
     return est

@@ -236,6 +236,9 @@ def run_sweep(
 
     out = Path(out)
     t_start = time.perf_counter()
+    from flatmpc.simulation.files import check_output_dir
+
+    check_output_dir(out, "sweep results folder")
     rows = validate(spec)
     check_resume(spec, out, restart)
     t_valid = time.perf_counter()

@@ -44,6 +44,10 @@ Controller-option keys are not interpreted here: any field of a controller's opt
 works (the registry rejects unknown ones when the sweep validates against the model). A nested
 key (``quantities.tire_deflection``) updates that one entry of the scenario's mapping.
 
+Size: a spec expands to ``SweepSpec.n_runs`` runs (per controller, the product of its axes'
+lengths times n); more than :data:`MAX_RUNS` is refused when the spec is parsed, before any
+row is expanded.
+
 Call contract
 -------------
 ``load_spec(path_or_text) -> SweepSpec`` raises :class:`SpecError` (a ConfigurationError) with
@@ -71,7 +75,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["METHODS", "Axis", "RangeAxis", "SpecError", "SweepSpec", "load_spec", "parse_reference", "parse_spec"]
+__all__ = ["MAX_RUNS", "METHODS", "Axis", "RangeAxis", "SpecError", "SweepSpec", "load_spec", "parse_reference",
+           "parse_spec"]
 
 Method = Literal["grid", "random", "lhs"]
 METHODS = ("grid", "random", "lhs")
@@ -79,6 +84,8 @@ _TOP = ("model", "scenario", "controllers", "seed", "duration", "Ts", "road", "i
         "ranges", "plant", "noise", "reference")
 _SAMPLING = ("method", "n")
 _NOISE = ("kind", "bandwidth", "delay", "std")
+MAX_RUNS = 1_000_000
+"""The most runs one sweep may expand to (its rows, records and tables are held in memory)."""
 GLOBAL_PREFIXES = ("road", "scenario", "plant", "noise")
 """Axis namespaces that apply to every controller; any other prefix names a controller."""
 
@@ -186,6 +193,19 @@ class SweepSpec:
                 raise _fail(f"grid.{k}", "expected <controller>.<option>, e.g. 'mpc-df.Np'.")
             if pre == "plant" and k.count(".") != 1:
                 raise _fail(f"grid.{k}", "expected plant.<parameter>, e.g. 'plant.ms'.")
+        if self.n_runs > MAX_RUNS:
+            per = ", ".join(f"{c}: {self._points(c)} grid point(s)" for c in self.controllers)
+            raise _fail("spec", f"it expands to {self.n_runs:.4g} runs ({per}, x n = {self.n} samples), "
+                        f"expected at most {MAX_RUNS:,}; nothing was expanded or run. Lower sampling.n or the number "
+                        "of axis values, or split the sweep into several specs (e.g. by seed).")
+
+    def _points(self, controller: str) -> int:
+        return math.prod(len(a.values) for a in self.axes_for(controller)[0])
+
+    @property
+    def n_runs(self) -> int:
+        """The number of runs (rows) the spec expands to (module docstring)."""
+        return self.n * sum(self._points(c) for c in self.controllers)
 
     @property
     def key(self) -> str:
