@@ -9,12 +9,14 @@ Bump, Pothole       one (1 - cos) obstacle of given height/depth, length, speed 
 ISO8608Road         random road of ISO 8608 class A-H (sum of sinusoids, seeded)
 CSVRoad             sampled (time, height) data, quintic smoothing spline
 ZeroDisturbance     d = 0 on nd channels (no road)
+AxleRoad            a one-channel road under a vehicle's front and rear axle, the rear delayed
 make_road           build one by name (``road_names()``), e.g. ``make_road("iso8608:C")``
 resolve_road        None / name / Disturbance -> a Disturbance with the system's nd
 plot_road           matplotlib plot of height and derivatives
 ==================  ========================================================================
 """
 
+from flatmpc.roads.axles import AxleRoad
 from flatmpc.roads.base import Disturbance
 from flatmpc.roads.bump import Bump, Pothole
 from flatmpc.roads.csv_road import CSVRoad
@@ -26,6 +28,7 @@ from flatmpc.roads.zero import ZeroDisturbance
 
 __all__ = [
     "ISO8608_CLASSES",
+    "AxleRoad",
     "Bump",
     "CSVRoad",
     "Disturbance",
