@@ -1,0 +1,201 @@
+"""The flat output of a linear system, or of a nonlinear system's linearization (Brunovsky form).
+
+For ``x' = A x + B u`` (A: (n, n), B: (n, m)) the controllability indices ``kappa_i`` come from
+Luenberger's selection: the columns ``b_1, ..., b_m, A b_1, ..., A b_m, A^2 b_1, ...`` are taken
+in this order, each kept when it is independent of those kept before; once ``A^k b_i`` is
+dependent, the higher powers of ``b_i`` are dropped too; ``kappa_i`` counts the kept columns of
+input i. With the kept columns reordered input by input,
+``C = [b_1, ..., A^(kappa_1 - 1) b_1, b_2, ..., A^(kappa_m - 1) b_m]`` is invertible and the flat
+output is ``y_i = q_i x`` with ``q_i`` the row ``sigma_i = kappa_1 + ... + kappa_i`` of ``C^-1``:
+its first ``kappa_i - 1`` derivatives are free of u, and the decoupling matrix is triangular with
+a nonzero diagonal, so ``y_i`` has relative degree ``kappa_i`` and ``sum(kappa_i) == n``.
+
+The rank decisions are made in the box's scaled coordinates (state i divided by the box's
+half-width), with each column normalized (which only rescales the rows of ``C^-1``). The rows
+are then normalized for display: ``"max"`` (the largest |coefficient| is 1) or ``"first"``
+(the first nonzero coefficient is 1); coefficients below ``rtol * n`` of the largest (in scaled
+coordinates) are set to 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.flatness.analysis.fields import numeric_rank
+
+__all__ = ["LinearFlatOutput", "Normalization", "brunovsky_output", "format_linear"]
+
+Normalization = Literal["max", "first"]
+NORMALIZATIONS: tuple[str, ...] = ("max", "first")
+
+
+@dataclass(frozen=True, eq=False)
+class LinearFlatOutput:
+    """The Brunovsky analysis of ``(A, B)``.
+
+    Attributes
+    ----------
+    A, B : numpy.ndarray
+        Shapes (n, n), (n, m): the system's matrices (a nonlinear system's Jacobians at ``point``).
+    point : dict of str to float
+        The linearization point (states, inputs, disturbances); empty for a linear system.
+    exact : bool
+        True when the system is linear (A and B do not depend on x, u), so that the output is a flat
+        output of the system itself, not only of its linearization.
+    kalman_rank : int
+        Rank of ``[B, AB, ..., A^(n-1) B]``.
+    indices : tuple of int
+        Controllability indices ``kappa_i``, in input order (0 for an input whose column depends on others).
+    coefficients : numpy.ndarray or None
+        Shape (m, n): the rows ``q_i`` after normalization (None when not controllable).
+    normalization : {"max", "first"}
+        How the rows are normalized (module docstring).
+    text : tuple of str
+        Each output as an expression in the state names, coefficients with 6 significant digits.
+    exact_text : tuple of str
+        The same with every digit (round-trips the coefficients; usable as ``--output``).
+    flat_output : casadi.SX or None
+        Shape (m, 1): ``q_i x`` in the system's state symbols, usable as ``flat_output=``.
+    message : str
+        Why there is no flat output (uncontrollable, dependent inputs), else empty.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    point: dict[str, float]
+    exact: bool
+    kalman_rank: int
+    indices: tuple[int, ...]
+    coefficients: np.ndarray | None
+    normalization: str
+    text: tuple[str, ...]
+    exact_text: tuple[str, ...]
+    flat_output: ca.SX | None
+    message: str
+
+    @property
+    def controllable(self) -> bool:
+        """Kalman rank n."""
+        return self.kalman_rank == self.A.shape[0]
+
+
+def _fmt(c: float, digits: int | None) -> str:
+    return repr(float(c)) if digits is None else f"{c:.{digits}g}"
+
+
+def format_linear(coeffs: np.ndarray, names: Sequence[str], digits: int | None = 6) -> str:
+    """``c_1*x_1 + c_2*x_2 ...`` (unit coefficients without the factor; None digits: exact repr)."""
+    parts: list[str] = []
+    for c, n in zip(coeffs, names, strict=True):
+        if c == 0:
+            continue
+        mag = abs(float(c))
+        term = n if mag == 1.0 else f"{_fmt(mag, digits)}*{n}"
+        if not parts:
+            parts.append(term if c > 0 else f"-{term}")
+        else:
+            parts.append(f"+ {term}" if c > 0 else f"- {term}")
+    return " ".join(parts) if parts else "0"
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    nv = float(np.linalg.norm(v))
+    return v / nv if nv > 0 else v
+
+
+def brunovsky_output(
+    A: np.ndarray,
+    B: np.ndarray,
+    state_symbols: ca.SX,
+    state_names: Sequence[str],
+    scale: np.ndarray,
+    *,
+    point: Mapping[str, float] | None = None,
+    exact: bool = False,
+    normalization: Normalization = "max",
+    rtol: float = 1e-9,
+) -> LinearFlatOutput:
+    """The controllability indices and flat output of ``(A, B)`` (module docstring).
+
+    Parameters
+    ----------
+    A, B : numpy.ndarray
+        Shapes (n, n) and (n, m).
+    state_symbols : casadi.SX
+        Shape (n, 1): the states the output is written in.
+    state_names : sequence of str
+        Their names.
+    scale : numpy.ndarray
+        Shape (n,): the scale of each state (the box's half-width).
+    point, exact, normalization, rtol
+        See :class:`LinearFlatOutput` and the module docstring.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, m = B.shape
+    S = np.asarray(scale, dtype=float)
+    As = A * S[None, :] / S[:, None]  # the matrices in scaled coordinates x = S xs
+    Bs = B / S[:, None]
+    kal = [Bs[:, i] for i in range(m)]
+    for _ in range(1, n):
+        kal.extend(_unit(As @ v) for v in kal[-m:])
+    kalman_rank, _ = numeric_rank(np.column_stack([_unit(v) for v in kal]), rtol) if n else (0, None)
+
+    kept: list[np.ndarray] = []
+    cols: dict[int, list[np.ndarray]] = {i: [] for i in range(m)}
+    active = [True] * m
+    current = [_unit(Bs[:, i]) for i in range(m)]
+    for _ in range(n):
+        for i in range(m):
+            if not active[i]:
+                continue
+            v = current[i]
+            r, _ = numeric_rank(np.column_stack([*kept, v]), rtol)
+            if np.linalg.norm(v) > 0 and r == len(kept) + 1:
+                kept.append(v)
+                cols[i].append(v)
+                current[i] = _unit(As @ v)
+            else:
+                active[i] = False
+        if not any(active) or len(kept) == n:
+            break
+    indices = tuple(len(cols[i]) for i in range(m))
+    pt = dict(point or {})
+    base = dict(A=A, B=B, point=pt, exact=bool(exact), kalman_rank=int(kalman_rank), indices=indices,
+                normalization=normalization)
+    if sum(indices) < n:
+        msg = (f"the {'system' if exact else 'linearization'} is not controllable (Kalman rank {kalman_rank} < "
+               f"n = {n}): no flat output with {m} components exists for it")
+        return LinearFlatOutput(**base, coefficients=None, text=(), exact_text=(), flat_output=None, message=msg)
+    if min(indices) == 0:
+        dep = [i for i in range(m) if indices[i] == 0]
+        msg = (f"the input column(s) {dep} of B depend on the others: the system is controllable with fewer "
+               f"inputs, and a flat output with {m} independent components does not exist (drop or combine those "
+               "inputs)")
+        return LinearFlatOutput(**base, coefficients=None, text=(), exact_text=(), flat_output=None, message=msg)
+    C = np.column_stack([v for i in range(m) for v in cols[i]])
+    Cinv = np.linalg.inv(C)
+    sigma = np.cumsum(indices) - 1
+    Qs = Cinv[sigma, :]  # rows in scaled coordinates: y_i = Qs_i xs
+    Q = Qs / S[None, :]  # in the user's coordinates: xs = x / S
+    tiny = np.abs(Qs) <= rtol * n * np.max(np.abs(Qs), axis=1, keepdims=True)
+    Q = np.where(tiny, 0.0, Q)
+    for i in range(m):
+        nz = np.flatnonzero(Q[i])
+        ref = Q[i, nz[0]] if normalization == "first" else Q[i, nz[np.argmax(np.abs(Q[i, nz]))]]
+        Q[i] = Q[i] / ref
+    names = list(state_names)
+    text = tuple(format_linear(Q[i], names, 6) for i in range(m))
+    exact_text = tuple(format_linear(Q[i], names, None) for i in range(m))
+    rows = []
+    for i in range(m):
+        nz = np.flatnonzero(Q[i])
+        terms = [state_symbols[j] if Q[i, j] == 1.0 else float(Q[i, j]) * state_symbols[j] for j in nz]
+        rows.append(sum(terms[1:], terms[0]))
+    expr = ca.vertcat(*rows)
+    return LinearFlatOutput(**base, coefficients=Q, text=text, exact_text=exact_text, flat_output=expr, message="")
