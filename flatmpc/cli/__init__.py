@@ -25,7 +25,7 @@ from flatmpc.errors import FlatMPCError, UnknownOptionError
 
 __all__ = ["main"]
 
-SUBCOMMANDS = ("derive", "simulate", "reproduce", "compare", "bench", "export", "sweep", "plan")
+SUBCOMMANDS = ("derive", "analyze", "simulate", "reproduce", "compare", "bench", "export", "sweep", "plan")
 
 
 class _Parser(argparse.ArgumentParser):
