@@ -25,7 +25,8 @@ def test_derive_model_path(
     assert main(["derive", "models/flexible_joint.py", "--samples", "16", "--seed", "4"]) == 0
     out = capsys.readouterr().out
     assert "flatness maps of 'flexible_joint'" in out
-    assert "nonlinear" in out and "Newton" in out and "16 random samples, seed 4" in out
+    assert "nonlinear" in out and "block-triangular solve" in out
+    assert "16 Sobol samples and a local search, seed 4" in out
 
 
 def test_derive_unknown_model_exits_2_with_the_bundled_list(capsys: pytest.CaptureFixture[str]) -> None:

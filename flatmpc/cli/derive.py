@@ -27,9 +27,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--samples",
         type=positive_int,
-        default=64,
+        default=None,
         metavar="N",
-        help="random sample points for the verification (default 64)",
+        help="Sobol points of the verification (default: 128 per box dimension, 1024 to 8192)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the verification samples (default 0)")
     parser.add_argument(

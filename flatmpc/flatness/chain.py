@@ -18,6 +18,9 @@ momentum output, a combination of states of a MIMO mechanism) even though u stil
 expression; the chain then continues with ``y_i^(k)`` at a fixed u (the box's centre), after
 checking at the same points that this changes no value. Input columns that cancel in the highest
 derivative are removed from it the same way, so the decoupling matrix has exact zeros there.
+States whose coefficient cancels the same way (a motor current whose torque acts on two bodies
+and cancels in their momentum) are removed from each derivative before the input test, with the
+sizes of the terms of ``d/dx (d y_i^(k-1)/dt)`` as the reference.
 
 The search stops at order nx (``relative_degrees[i] == -1`` when u never appears). The dbar
 stack ``d, d', ..., d^(m)`` has m the highest order appearing in the chain or in v.
@@ -63,7 +66,8 @@ class OutputChain:
     n_dbar_orders : int
         m + 1 (0 without disturbances).
     cancellations : tuple of (str, int, tuple of str)
-        Where input terms cancel by value: output name, derivative order, the inputs that cancel.
+        Where terms cancel by value: output name, derivative order, the states and inputs whose
+        coefficients vanish there although they appear in the expression.
     """
 
     relative_degrees: tuple[int, ...]
@@ -126,10 +130,11 @@ class _Sampler:
         P = np.tile(s.p_default[:, None], (1, self.n))
         return w, np.vstack([self._points, P])
 
-    def centre_u(self) -> ca.DM:
-        names = set(self.system.input_names)
-        ranges = box_ranges(self.system, (), {k: v for k, v in (self.box or {}).items() if k in names})
-        return ca.DM([0.5 * (ranges[n][0] + ranges[n][1]) for n in self.system.input_names])
+    def centre(self, names: tuple[str, ...]) -> ca.DM:
+        """The box's centre in the named states or inputs."""
+        known = set(names)
+        ranges = box_ranges(self.system, (), {k: v for k, v in (self.box or {}).items() if k in known})
+        return ca.DM([0.5 * (ranges[n][0] + ranges[n][1]) for n in names])
 
     def evaluate(self, *exprs: ca.SX) -> list[np.ndarray]:
         """Each expression at every point, as arrays of shape (numel, n)."""
@@ -140,33 +145,63 @@ class _Sampler:
         return [np.asarray(o, dtype=float) for o in out]
 
 
-def _cancelled_inputs(
-    e: ca.SX, prev: ca.SX, system: FlatSystem, sampler: _Sampler, rtol: float
+def _term_scale(prev: ca.SX, w: ca.SX, system: FlatSystem, diff: _Differentiator) -> ca.SX:
+    """Size of the terms whose sum is ``d/dw (d prev / dt)``, shape (1, numel(w)).
+
+    ``d prev/dt = dprev/dx f + sum_j dprev/dd_j d_(j+1)``, so its derivative with respect to w sums
+    ``dprev/dx df/dw``, ``f' d2prev/dxdw`` and ``d_(j+1)' d2prev/dd_j dw``; the absolute values of
+    those products, summed, are what a cancellation is measured against.
+    """
+    x, f = system.x, system.f_expr
+    gx = ca.jacobian(prev, x)
+    scale = ca.mtimes(ca.fabs(gx), ca.fabs(ca.jacobian(f, w)))
+    scale += ca.mtimes(ca.fabs(f).T, ca.fabs(ca.jacobian(gx.T, w)))
+    for j in range(len(diff.orders) - 1):
+        if ca.depends_on(prev, diff.orders[j]):
+            gd = ca.jacobian(prev, diff.orders[j])
+            scale += ca.mtimes(ca.fabs(diff.orders[j + 1]).T, ca.fabs(ca.jacobian(gd.T, w)))
+    return scale
+
+
+def _vanishing(
+    e: ca.SX, prev: ca.SX, w: ca.SX, system: FlatSystem, diff: _Differentiator, sampler: _Sampler, rtol: float
 ) -> tuple[list[int], list[int]]:
-    """Inputs on which ``e = d(prev)/dt`` depends symbolically, split into (present, cancelled by value)."""
-    J = ca.jacobian(e, system.u)
-    structural = [j for j in range(system.nu) if ca.depends_on(e, system.u[j])]
+    """Entries of w on which ``e = d(prev)/dt`` depends symbolically, split into (present, vanishing by value)."""
+    structural = [j for j in range(w.numel()) if ca.depends_on(e, w[j])]
     if not structural:
         return [], []
-    gx = ca.jacobian(prev, system.x)
-    fu = ca.jacobian(system.f_expr, system.u)
-    scale = ca.mtimes(ca.fabs(gx), ca.fabs(fu))
-    Jv, Sv = sampler.evaluate(J, scale)
-    present, cancelled = [], []
+    J = ca.jacobian(e, w)
+    Jv, Sv = sampler.evaluate(J, _term_scale(prev, w, system, diff))
+    present, vanishing = [], []
     for j in structural:
-        (cancelled if numerically_zero(Jv[j], Sv[j], rtol) else present).append(j)
-    return present, cancelled
+        (vanishing if numerically_zero(Jv[j], Sv[j], rtol) else present).append(j)
+    return present, vanishing
 
 
-def _fix_inputs(e: ca.SX, system: FlatSystem, cols: list[int], sampler: _Sampler, rtol: float) -> ca.SX | None:
-    """``e`` with the inputs ``cols`` fixed at the box's centre, if that changes no sampled value."""
+def _fix(e: ca.SX, w: ca.SX, cols: list[int], values: ca.DM, system: FlatSystem, sampler: _Sampler,
+         rtol: float) -> ca.SX | None:
+    """``e`` with the entries ``cols`` of w fixed at ``values``, if that changes no sampled value."""
     if not cols:
         return e
-    u_fix = ca.vertcat(*[(sampler.centre_u()[j] if j in cols else system.u[j]) for j in range(system.nu)])
-    e_fix = ca.simplify(ca.substitute(e, system.u, u_fix))
+    w_fix = ca.vertcat(*[(values[j] if j in cols else w[j]) for j in range(w.numel())])
+    e_fix = ca.simplify(ca.substitute(e, w, w_fix))
     terms = ca.mtimes(ca.fabs(ca.jacobian(e, system.x)), ca.fabs(system.f_expr)) + ca.fabs(e)
     d, s = sampler.evaluate(e - e_fix, terms)
     return e_fix if numerically_zero(d, s + 1e-300, 1e3 * rtol) else None
+
+
+def _clean(
+    e: ca.SX, prev: ca.SX, w: ca.SX, values: ca.DM, system: FlatSystem, diff: _Differentiator, sampler: _Sampler,
+    rtol: float,
+) -> tuple[ca.SX, list[int], list[int]]:
+    """``e`` without the entries of w it depends on only symbolically: (e, present, removed)."""
+    present, vanishing = _vanishing(e, prev, w, system, diff, sampler, rtol)
+    if not vanishing:
+        return e, present, []
+    e_fixed = _fix(e, w, vanishing, values, system, sampler, rtol)
+    if e_fixed is None:  # the fixed expression differs somewhere: keep them
+        return e, sorted(present + vanishing), []
+    return e_fixed, present, vanishing
 
 
 def output_chain(
@@ -198,17 +233,17 @@ def output_chain(
     v_list: list[ca.SX] = []
     rel: list[int] = []
     cancellations: list[tuple[str, int, tuple[str, ...]]] = []
+    x_centre, u_centre = sampler.centre(system.state_names), sampler.centre(system.input_names)
     for i, name in enumerate(system.output_names):
         chain = [ca.simplify(system.y_expr[i])]
         r = -1
         for k in range(1, system.nx + 1):
             e = diff.ddt(chain[-1])
-            present, cancelled = _cancelled_inputs(e, chain[-1], system, sampler, cancel_tol)
-            e_fixed = _fix_inputs(e, system, cancelled, sampler, cancel_tol) if cancelled else e
-            if e_fixed is None:  # the fixed expression differs somewhere: keep the input as present
-                present, e_fixed = sorted(present + cancelled), e
-            elif cancelled:
-                cancellations.append((name, k, tuple(system.input_names[j] for j in cancelled)))
+            e, _, gone = _clean(e, chain[-1], system.x, x_centre, system, diff, sampler, cancel_tol)
+            e_fixed, present, cancelled = _clean(e, chain[-1], system.u, u_centre, system, diff, sampler, cancel_tol)
+            names = tuple(system.state_names[j] for j in gone) + tuple(system.input_names[j] for j in cancelled)
+            if names:
+                cancellations.append((name, k, names))
             if present:
                 r = k
                 v_list.append(e_fixed)

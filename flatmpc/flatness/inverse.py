@@ -13,7 +13,8 @@ Method
 ------
 The Jacobian's sparsity is put in block-triangular form (Dulmage-Mendelsohn, CasADi
 ``Sparsity.btf``) and the blocks are solved in dependency order, each with the unknowns of the
-blocks before it known:
+blocks before it known. Inside a block, an equation linear in one unknown with a coefficient free
+of the block's unknowns is solved for it and substituted into the others (tearing), until:
 
 - a block linear in its unknowns: solved exactly (one scalar division, or a symbolic linear solve);
 - a scalar nonlinear block: a safeguarded Newton iteration (Newton inside a bracket kept by
@@ -49,6 +50,7 @@ _NEWTON_OPTS = {
     "max_iter": 30,
     "error_on_fail": False,
     "print_iteration": False,
+    "show_eval_warnings": False,
 }
 _RESIDUAL_TOL = 1e-8
 
@@ -109,9 +111,14 @@ def _blocks(J: ca.Sparsity, n: int) -> list[tuple[list[int], list[int]]]:
 
 
 def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: float, nominal: float) -> ca.SX:
-    """Root in t of the scalar ``expr(t, args)`` by safeguarded Newton in the first bracket with a sign change."""
-    g_fun = ca.Function("g", [t_sym, *args], [expr])
-    dg_fun = ca.Function("dg", [t_sym, *args], [ca.jacobian(expr, t_sym)])
+    """Root in ``t_sym`` of the scalar ``expr`` by safeguarded Newton in the first bracket with a sign change.
+
+    ``args`` are the other symbols of ``expr`` (``t_sym`` may be among them: it is replaced by a fresh one).
+    """
+    t = ca.SX.sym("t")
+    e = ca.substitute(expr, t_sym, t)
+    g_fun = ca.Function("g", [t, *args], [e])
+    dg_fun = ca.Function("dg", [t, *args], [ca.jacobian(e, t)])
 
     def g(t: ca.SX) -> ca.SX:
         return g_fun(t, *args)
@@ -144,6 +151,85 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
     return ca.if_else(ca.fabs(step) <= ca.fabs(b - a) + 1e-12 * (1 + ca.fabs(t)), t - step, t)
 
 
+def _linear_solution(R: ca.SX, wb: ca.SX, w0: np.ndarray) -> ca.SX:
+    """Exact solution of ``R(wb) = 0`` for R affine in wb (Jacobian independent of wb)."""
+    w0 = ca.DM(w0)
+    R0 = ca.substitute(R, wb, w0)
+    J0 = ca.substitute(ca.jacobian(R, wb), wb, w0)
+    return w0 - (R0 / J0 if wb.numel() == 1 else ca.solve(J0, R0))
+
+
+def _tear(
+    R: ca.SX, idx: list[int], w: ca.SX, free: list[ca.SX], lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray,
+    notes: list[str],
+) -> dict[int, ca.SX] | None:
+    """Solutions of the block ``R(w[idx]) = 0`` as SX, eliminating unknowns that enter an equation linearly.
+
+    An equation linear in one unknown with a coefficient free of the block's unknowns gives that
+    unknown in terms of the others; substituted into the rest, the block shrinks by one. A block
+    linear in all its unknowns is solved at once; one unknown left, by the bracketed Newton. None
+    when neither applies (the block then needs a Newton rootfinder).
+    """
+    wb = ca.vertcat(*[w[j] for j in idx])
+    J = ca.jacobian(R, wb)
+    label = ", ".join(str(w[j]) for j in idx)
+    if not ca.depends_on(J, wb):
+        sol = _linear_solution(R, wb, nominal[idx])
+        notes.append(f"linear {label}")
+        return {j: sol[k] for k, j in enumerate(idx)}
+    if len(idx) == 1:
+        j = idx[0]
+        notes.append(f"scalar Newton {label}")
+        return {j: _scalar_solve(R, w[j], free, float(lo[j]), float(hi[j]), float(nominal[j]))}
+    pairs = []
+    for i in range(R.numel()):
+        for k in range(len(idx)):
+            c = J[i, k]
+            if ca.simplify(c).is_zero() or ca.depends_on(c, wb):
+                continue
+            pairs.append((0 if c.is_constant() or not ca.depends_on(c, w) else 1, i, k))
+    for _, i, k in sorted(pairs):
+        j = idx[k]
+        expr = _linear_solution(R[i], w[j], nominal[[j]])  # w_j in terms of the block's other unknowns
+        rest = [r for r in range(R.numel()) if r != i]
+        R_rest = ca.substitute(R[rest], w[j], expr)
+        sub = _tear(R_rest, [m for m in idx if m != j], w, free, lo, hi, nominal, notes)
+        if sub is None:
+            return None
+        others = [m for m in idx if m != j]
+        sol_j = ca.substitute(expr, ca.vertcat(*[w[m] for m in others]), ca.vertcat(*[sub[m] for m in others]))
+        notes.append(f"linear {w[j]}")
+        return {**sub, j: sol_j}
+    return None
+
+
+def _newton_block(
+    residual: ca.SX, eqs: list[int], unk: list[int], w: ca.SX, par: ca.SX, nominal: np.ndarray, name: str
+) -> ca.Function:
+    """``block(w, par) -> w[unk]`` by Newton along the homotopy from the nominal point (MX)."""
+    n = w.numel()
+    wb = ca.vertcat(*[w[j] for j in unk])
+    others = [j for j in range(n) if j not in unk]
+    w_other = ca.vertcat(*[w[j] for j in others]) if others else ca.SX(0, 1)
+    Rb = residual[eqs]
+    s = ca.SX.sym("s")
+    r0 = ca.SX.sym("r0", len(eqs))
+    H = ca.Function(f"{name}_homotopy", [wb, ca.vertcat(w_other, par, s, r0)], [Rb - (1 - s) * r0])
+    rf = ca.rootfinder(f"{name}_newton", "newton", H, _NEWTON_OPTS)
+    R_fun = ca.Function(f"{name}_block_residual", [wb, w_other, par], [Rb])
+    w_m, par_m = ca.MX.sym("w", n), ca.MX.sym("par", par.numel())
+    w_other_m = ca.vertcat(*[w_m[j] for j in others]) if others else ca.MX(0, 1)
+    wb_nom = ca.DM(nominal[unk])
+    r_nom = R_fun(wb_nom, w_other_m, par_m)
+    sol = ca.MX(wb_nom)
+    for k in range(1, _HOMOTOPY_STAGES + 1):
+        sol = rf(sol, ca.vertcat(w_other_m, par_m, k / _HOMOTOPY_STAGES, r_nom))
+    res = R_fun(sol, w_other_m, par_m)
+    scale = 1.0 + ca.norm_inf(R_fun(ca.DM.zeros(len(unk)), w_other_m, par_m)) + ca.norm_inf(r_nom)
+    sol = ca.if_else(ca.norm_inf(res) <= _RESIDUAL_TOL * scale, sol, ca.MX(ca.DM.nan(len(unk))))
+    return ca.Function(f"{name}_block", [w_m, par_m], [sol])
+
+
 def solve_equations(
     residual: ca.SX,
     w: ca.SX,
@@ -157,84 +243,28 @@ def solve_equations(
 ) -> Inverse:
     """Solve ``residual(w, args) = 0`` for w (module docstring)."""
     n = w.numel()
-    J = ca.jacobian(residual, w)
-    plan = _blocks(J.sparsity(), n)
-    w_cur = ca.SX(ca.DM(nominal))  # unknowns not solved yet sit at the nominal point (they do not appear)
+    par = ca.vertcat(*[ca.vec(a) for a in args]) if args else ca.SX(0, 1)
+    plan = _blocks(ca.jacobian(residual, w).sparsity(), n)
     notes: list[str] = []
-    mx_blocks: list[tuple[list[int], list[int]]] = []
-    solved: list[ca.SX | None] = [None] * n
-    explicit = True
-    for eqs, unk in plan:
-        if not explicit:
-            mx_blocks.append((eqs, unk))
-            continue
-        wb = w[unk]
-        Rb = ca.substitute(residual[eqs], w, ca.vertcat(*[(w[j] if j in unk else w_cur[j]) for j in range(n)]))
-        Jb = ca.jacobian(Rb, wb)
-        label = ", ".join(str(w[j]) for j in unk)
-        if not ca.depends_on(Jb, wb):
-            w0 = ca.DM(nominal[unk])
-            R0 = ca.substitute(Rb, wb, w0)
-            J0 = ca.substitute(Jb, wb, w0)
-            sol = w0 - (R0 / J0 if len(unk) == 1 else ca.solve(J0, R0))
-            notes.append(f"linear {label}")
-        elif len(unk) == 1:
-            j = unk[0]
-            sol = _scalar_solve(Rb, wb, args, float(lo[j]), float(hi[j]), float(nominal[j]))
-            notes.append(f"scalar Newton {label}")
+    steps: list[tuple[list[int], ca.Function]] = []
+    for b, (eqs, unk) in enumerate(plan):
+        sols = _tear(residual[eqs], unk, w, [w, par], lo, hi, nominal, notes)
+        if sols is None:
+            steps.append((unk, _newton_block(residual, eqs, unk, w, par, nominal, f"{name}{b}")))
+            notes.append(f"Newton homotopy ({', '.join(str(w[j]) for j in unk)})")
         else:
-            explicit = False
-            mx_blocks.append((eqs, unk))
-            continue
-        for k, j in enumerate(unk):
-            solved[j] = ca.simplify(sol[k]) if len(unk) == 1 else sol[k]
-        w_cur = ca.vertcat(*[(solved[j] if solved[j] is not None else ca.SX(float(nominal[j]))) for j in range(n)])
+            steps.append((unk, ca.Function(f"{name}_block{b}", [w, par], [ca.vertcat(*[sols[j] for j in unk])])))
+    explicit = all(f.is_a("SXFunction") for _, f in steps)
     if explicit:
-        fun = ca.Function(name, args, [w_cur], arg_names, [out_name])
-        return Inverse(fun, True, tuple(notes))
-    return _with_rootfinders(residual, w, args, arg_names, nominal, name, out_name, w_cur, mx_blocks, notes)
-
-
-def _with_rootfinders(
-    residual: ca.SX,
-    w: ca.SX,
-    args: list[ca.SX],
-    arg_names: list[str],
-    nominal: np.ndarray,
-    name: str,
-    out_name: str,
-    w_explicit: ca.SX,
-    blocks: list[tuple[list[int], list[int]]],
-    notes: list[str],
-) -> Inverse:
-    """The blocks after the explicit ones by homotopy Newton (MX), composed with the explicit part."""
-    n = w.numel()
-    pre = ca.Function(f"{name}_explicit_part", args, [w_explicit])
-    margs = [ca.MX.sym(an, a.sparsity()) for an, a in zip(arg_names, args, strict=True)]
-    w_m = pre(*margs)
-    par_sym = ca.vertcat(*[ca.vec(a) for a in args])
-    par_m = ca.vertcat(*[ca.vec(a) for a in margs])
-    for eqs, unk in blocks:
-        wb = w[unk]
-        others = [j for j in range(n) if j not in unk]
-        w_other = ca.SX.sym("w_other", len(others))
-        full = ca.vertcat(*[(wb[unk.index(j)] if j in unk else w_other[others.index(j)]) for j in range(n)])
-        Rb = ca.substitute(residual[eqs], w, full)
-        s = ca.SX.sym("s")
-        r0 = ca.SX.sym("r0", len(eqs))
-        H = ca.Function(f"{name}_homotopy", [wb, ca.vertcat(w_other, par_sym, s, r0)], [Rb - (1 - s) * r0])
-        rf = ca.rootfinder(f"{name}_newton", "newton", H, _NEWTON_OPTS)
-        R_fun = ca.Function(f"{name}_block_residual", [wb, w_other, par_sym], [Rb])
-        w_other_m = ca.vertcat(*[w_m[j] for j in others]) if others else ca.MX(0, 1)
-        wb_nom = ca.DM(nominal[unk])
-        r_nom = R_fun(wb_nom, w_other_m, par_m)
-        sol = ca.MX(wb_nom)
-        for k in range(1, _HOMOTOPY_STAGES + 1):
-            sol = rf(sol, ca.vertcat(w_other_m, par_m, k / _HOMOTOPY_STAGES, r_nom))
-        res = R_fun(sol, w_other_m, par_m)
-        scale = 1.0 + ca.norm_inf(R_fun(ca.DM.zeros(len(unk)), w_other_m, par_m)) + ca.norm_inf(r_nom)
-        sol = ca.if_else(ca.norm_inf(res) <= _RESIDUAL_TOL * scale, sol, ca.MX(ca.DM.nan(len(unk))))
-        w_m = ca.vertcat(*[(sol[unk.index(j)] if j in unk else w_m[j]) for j in range(n)])
-        notes.append(f"Newton homotopy ({', '.join(str(w[j]) for j in unk)})")
-    fun = ca.Function(name, margs, [w_m], arg_names, [out_name])
-    return Inverse(fun, False, tuple(notes))
+        w_cur, p_cur, outer = ca.SX(ca.DM(nominal)), par, args
+    else:
+        outer = [ca.MX.sym(an, a.sparsity()) for an, a in zip(arg_names, args, strict=True)]
+        w_cur = ca.MX(ca.DM(nominal))
+        p_cur = ca.vertcat(*[ca.vec(a) for a in outer]) if outer else ca.MX(0, 1)
+    for unk, fun in steps:  # unknowns not solved yet sit at the nominal point (they do not appear)
+        vals = fun(w_cur, p_cur)
+        w_cur = ca.vertcat(*[(vals[unk.index(j)] if j in unk else w_cur[j]) for j in range(n)])
+    if explicit:
+        w_cur = ca.simplify(w_cur)
+    fun = ca.Function(name, outer, [w_cur], arg_names, [out_name])
+    return Inverse(fun, explicit, tuple(notes))

@@ -185,8 +185,9 @@ class FlatnessMaps:
         Whether ``from_flat`` / ``input_map`` is one SX expression (no rootfinder inside): it then
         accepts CasADi symbols, expands and generates to C with the rest.
     cancellations : tuple of (str, int, tuple of str)
-        Where input terms cancel algebraically in the outputs' derivatives (output, order, inputs):
-        found by value on the box, the chain continuing with the input-free expression.
+        Where terms cancel algebraically in the outputs' derivatives (output, order, the states and
+        inputs whose coefficients vanish): found by value on the box, the chain continuing with the
+        expression free of them.
     derivation_seconds : float
         Wall time of the derivation [s] (symbolic work, Function construction, verification).
     """

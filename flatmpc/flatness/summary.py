@@ -103,6 +103,9 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
     for i, (name, r) in enumerate(zip(sys_.output_names, maps.relative_degrees, strict=True)):
         lines.append(f"  {name} = {_expr(sys_.y_expr[i])}    relative degree {r}")
     lines.append(f"  sum of relative degrees {sum(maps.relative_degrees)} == nx = {sys_.nx}")
+    for out, order, names in maps.cancellations:
+        lines.append(f"  {out}^({order}): the terms in {', '.join(names)} cancel algebraically (checked by value on "
+                     "the box)")
     if maps.n_dbar:
         lines.append(
             f"  dbar ({maps.n_dbar_orders} derivative orders, derivative-major) = [{', '.join(maps.dbar_names)}]"
@@ -145,9 +148,12 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
         lines.append(f"  decoupling matrix dv/du = {_expr(Bd)}")
     lines.append("")
     ver = maps.verification
-    lines.append(f"verification ({ver.n_samples} random samples, seed {ver.seed}, tolerance {ver.tolerance:g})")
+    lines.append(f"verification ({ver.n_samples} Sobol samples and a local search, seed {ver.seed}, tolerance "
+                 f"{ver.tolerance:g})")
     lines.append(f"  round trip state  max |from_flat(to_flat(x)) - x| / (1 + |x|)      = {ver.round_trip_state:.3e}")
     lines.append(f"  round trip input  max |flat_input(input_map(v)) - v| / (1 + |v|)   = {ver.round_trip_input:.3e}")
+    lines.append(f"  failing samples   {100 * ver.failed_fraction:.3g} %, worst relative error found "
+                 f"{ver.worst_error:.3e}")
     if sys_.nu == 1:
         lines.append(
             f"  decoupling |dv/du| over the box: smallest {ver.decoupling_min:.4g}, largest sampled "
