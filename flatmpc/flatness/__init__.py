@@ -7,7 +7,8 @@ four CasADi Functions) is stated in :mod:`flatmpc.flatness.maps`, the method in
 
 from __future__ import annotations
 
+from flatmpc.flatness.analysis import FlatnessAnalysis, analyze
 from flatmpc.flatness.derive import derive_flatness
 from flatmpc.flatness.maps import FlatnessMaps, MapKind, Verification
 
-__all__ = ["FlatnessMaps", "MapKind", "Verification", "derive_flatness"]
+__all__ = ["FlatnessAnalysis", "FlatnessMaps", "MapKind", "Verification", "analyze", "derive_flatness"]
