@@ -33,6 +33,7 @@ _LAZY: dict[str, str] = {
     # flatness
     "derive_flatness": "flatmpc.flatness",
     "FlatnessMaps": "flatmpc.flatness",
+    "analyze": "flatmpc.flatness",
     # models
     "load_model": "flatmpc.model_loader",
     "bundled_models": "flatmpc.model_loader",
