@@ -63,7 +63,7 @@ def test_analyze_model_file_with_extension(tmp_path: Path, capsys: pytest.Captur
     out = capsys.readouterr().out
     assert "static feedback linearizable: NO" in out and "G_2 is not involutive" in out
     assert "prolonging T 2 times" in out and "(4, 4)" in out
-    assert "flat through the dynamic extension {'T': 2}" in out
+    assert "flat through the dynamic extension {'T': 2}" in out and "dynamic_extension={'T': 2}" in out
     assert "32 Sobol samples" in out
 
 

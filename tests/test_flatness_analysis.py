@@ -19,10 +19,6 @@ from flatmpc.flatness.analysis import analyze
 from flatmpc.flatness.extension import extend_system
 from flatmpc.system import FlatSystem, Signal
 
-# derive_flatness's cancellation test (flatness/chain.py) stops these chains one order early:
-# there the input coefficient's reference size, |d y^(k-1)/dx| |df/du|, is itself the cancelled sum.
-DERIVE_MISSES_CANCELLATION = {"two_masses", "suspension_deflections"}
-
 
 def _flat_by_matrices(A: np.ndarray, B: np.ndarray, C: np.ndarray, indices: tuple[int, ...]) -> None:
     """y = C x has relative degrees ``indices`` and an invertible decoupling matrix (checked on A, B)."""
@@ -58,12 +54,7 @@ def test_linear_system_flat_output(name: str) -> None:
         assert any(n in a.linear.text[i] for n in system.state_names)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(n, marks=pytest.mark.xfail(strict=True, raises=Exception, reason="derive_flatness's cancellation "
-                                             "test misses a cancelled chain term"))
-     if n in DERIVE_MISSES_CANCELLATION else n for n in sorted(LINEAR)],
-)
+@pytest.mark.parametrize("name", sorted(LINEAR))
 def test_linear_flat_output_derives(name: str) -> None:
     build, indices = LINEAR[name]
     system = build()

@@ -114,7 +114,7 @@ class FlatnessAnalysis:
         ext = self.suggested_extension
         if ext is not None:
             return (f"flat through the dynamic extension {ext} with the output ({names}): "
-                    f"derive_flatness(flatmpc.flatness.extend_system(system, {ext})).")
+                    f"derive_flatness(system, dynamic_extension={ext}).")
         if self.linear_check is not None and self.linear_check.flat:
             whose = "system's" if self.linear.exact else "linearization's"
             given = ", ".join(f"{n} = {t}" for n, t in zip(c.output_names, c.output_text, strict=True))
