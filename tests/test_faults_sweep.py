@@ -6,7 +6,10 @@ Serial runs (no Dask) on the own flat test system of ``tests/test_sweep_system.p
 
 from __future__ import annotations
 
+import socket
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -112,3 +115,47 @@ def test_plan_with_too_many_points_is_refused_up_front(tmp_path: Path, capsys: p
     assert code == 2 and len(err) == 1 and "--points 100000000000 would need about" in err[0], err
     assert "nothing was allocated" in err[0] and "duration" not in err[0]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.fixture()
+def silent_port() -> Iterator[int]:
+    """A TCP port on 127.0.0.1 that accepts connections and never answers."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(16)
+    accepted: list[socket.socket] = []
+
+    def accept() -> None:
+        while True:
+            try:
+                accepted.append(server.accept()[0])
+            except OSError:
+                return
+
+    thread = threading.Thread(target=accept, daemon=True)
+    thread.start()
+    yield server.getsockname()[1]
+    try:
+        server.shutdown(socket.SHUT_RDWR)  # wakes the accept() above
+    except OSError:
+        pass
+    server.close()
+    for conn in accepted:
+        conn.close()
+    thread.join(5)
+
+
+def test_scheduler_that_never_answers_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, silent_port: int
+) -> None:
+    monkeypatch.setattr(sweep_runner, "CONNECT_TIMEOUT", "2s")
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(SPEC)
+    out = tmp_path / "out"
+    t0 = time.perf_counter()
+    code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(out), "--scheduler",
+                     f"tcp://127.0.0.1:{silent_port}", "--no-progress")
+    assert time.perf_counter() - t0 < 30  # the 2 s stated, validation and imports
+    assert code == 2 and len(err) == 1, err
+    assert "cannot reach the Dask scheduler" in err[0] and "no answer within 2 s" in err[0]
+    assert not out.exists()

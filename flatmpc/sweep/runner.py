@@ -19,8 +19,9 @@ restart=False) -> pandas.DataFrame``:
    submitted one task per row with the row id as the Dask key, to ``client``, or a
    ``distributed.Client(scheduler)``, or a new
    ``LocalCluster(n_workers=workers, threads_per_worker=1, processes=True)``; ``serial=True``
-   runs them in this process instead. A scheduler that cannot be reached raises SpecError
-   before anything is written. Tasks lost with a worker are recomputed by the scheduler.
+   runs them in this process instead. A scheduler that cannot be reached, or does not answer
+   Dask's handshake within :data:`CONNECT_TIMEOUT` (a port that accepts and stays silent),
+   raises SpecError before anything is written. Tasks lost with a worker are recomputed by the scheduler.
 3. Completed records are appended to ``out/parts/`` (a Parquet file at most every
    ``FLUSH_SECONDS`` or ``FLUSH_ROWS``), so an interrupted sweep keeps what it finished. At
    the end the parts are merged into ``out/results.parquet`` and ``out/results.csv`` (one row
@@ -195,11 +196,57 @@ class _Sink:
         self.buffer = []
 
 
+def _seconds(text: str) -> float:
+    from dask.utils import parse_timedelta
+
+    return float(parse_timedelta(text, default="seconds"))
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Open a comm to ``address`` and ask its identity; TimeoutError unless it answers within ``timeout`` [s].
+
+    Dask's own ``connect`` bounds the TCP connection but not the handshake read after it, so a
+    port that accepts and never answers would hang the Client; this probe bounds both. It runs
+    its event loop in a thread of its own (the caller may be inside a running loop).
+    """
+    import asyncio
+    import threading
+
+    async def identity() -> object:
+        from distributed.comm import connect
+
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    outcome: dict[str, BaseException | object] = {}
+
+    def main() -> None:
+        try:
+            outcome["reply"] = asyncio.run(asyncio.wait_for(identity(), timeout))
+        except BaseException as e:  # reported by the caller
+            outcome["error"] = e
+
+    thread = threading.Thread(target=main, name="flatmpc-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 2.0)
+    err = outcome.get("error")
+    if thread.is_alive() or isinstance(err, TimeoutError):
+        raise TimeoutError(f"no answer within {timeout:g} s: the port accepts no connection, or accepts and no Dask "
+                           "scheduler replies there")
+    if err is not None:
+        raise err
+
+
 def _connect(scheduler: str | None, workers: int) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         try:
+            _probe_scheduler(scheduler, _seconds(CONNECT_TIMEOUT))
             return Client(scheduler, timeout=CONNECT_TIMEOUT), None
         except (OSError, TimeoutError, ValueError) as e:
             raise SpecError(
