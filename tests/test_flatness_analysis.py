@@ -249,3 +249,13 @@ def test_singular_decoupling_in_the_box_is_reported() -> None:
     assert c.relative_degrees == (4, 4) and c.extension is None
     assert c.derivation is not None and c.derivation.derived and not c.derivation.passed
     assert "singular" in c.derivation.message
+
+
+def test_equal_indices_are_recombined_to_positions() -> None:
+    """A puck pushed by two thrusters at +-45 degrees: the flat output is (x, y), not two momenta."""
+    x, vx, y, vy, F1, F2 = (ca.SX.sym(n) for n in ("x", "vx", "y", "vy", "F1", "F2"))
+    m, c = 2.0, 0.7071067811865476
+    system = FlatSystem("puck", [x, vx, y, vy], [F1, F2], [vx, c * (F1 + F2) / m, vy, c * (F1 - F2) / m], [vx, vy])
+    a = analyze(system)
+    assert a.linear.indices == (2, 2) and a.linear.text == ("x", "y")
+    assert a.linear_check is not None and a.linear_check.flat

@@ -1,6 +1,6 @@
 """A candidate flat output: relative degrees, the decoupling matrix, the dynamic extension.
 
-The chain is :func:`~flatmpc.flatness.analysis.relative_degree.candidate_chain`. The output is
+The chain is :func:`~flatmpc.flatness.analysis.relative_degree.candidate_chain` (the derivation's). The output is
 a (static-feedback) flat output when ``sum(r_i) == nx`` and the decoupling matrix has rank nu at
 every sample. When the decoupling matrix is singular at every sample, the dynamic extension is
 searched for (the standard algorithm on the original inputs): the inputs whose columns are
@@ -20,7 +20,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from flatmpc.errors import FlatMPCError, NotFlatError
-from flatmpc.flatness.analysis.box import box_ranges
 from flatmpc.flatness.analysis.relative_degree import CandidateChain, candidate_chain
 from flatmpc.flatness.extension import derivative_name, extend_system
 from flatmpc.system import FlatSystem
@@ -193,7 +192,7 @@ def _find_extension(
             f"appear(s) first, {', '.join(chain.zero_columns)} not: prolong {', '.join(names)}"
         )
         current = extend_system(system, ext)
-        chain = candidate_chain(current, box_ranges(current, box), n_samples=n_samples, seed=seed, rtol=rtol)
+        chain = candidate_chain(current, box, n_samples=n_samples, seed=seed, rtol=rtol)
     rel = chain.relative_degrees
     flat = sum(rel) == current.nx
     shown = ", ".join(f"{n} {'once' if k == 1 else f'{k} times'}" for n, k in ext.items())
@@ -219,8 +218,7 @@ def analyze_candidate(
 ) -> CandidateReport:
     """Relative degrees, decoupling matrix and (when it is singular everywhere) dynamic extension of
     ``system``'s flat output (module docstring)."""
-    ranges = box_ranges(system, box)
-    chain = candidate_chain(system, ranges, n_samples=n_samples, seed=seed, rtol=rtol)
+    chain = candidate_chain(system, box, n_samples=n_samples, seed=seed, rtol=rtol)
     rel = chain.relative_degrees
     nx, nu = system.nx, system.nu
     names = tuple(system.output_names)

@@ -8,7 +8,9 @@ input i. With the kept columns reordered input by input,
 ``C = [b_1, ..., A^(kappa_1 - 1) b_1, b_2, ..., A^(kappa_m - 1) b_m]`` is invertible and the flat
 output is ``y_i = q_i x`` with ``q_i`` the row ``sigma_i = kappa_1 + ... + kappa_i`` of ``C^-1``:
 its first ``kappa_i - 1`` derivatives are free of u, and the decoupling matrix is triangular with
-a nonzero diagonal, so ``y_i`` has relative degree ``kappa_i`` and ``sum(kappa_i) == n``.
+a nonzero diagonal, so ``y_i`` has relative degree ``kappa_i`` and ``sum(kappa_i) == n``. Rows
+with the same index are recombined into reduced row echelon form (still a flat output, and the
+simplest: ``q1, q2`` rather than two momenta).
 
 The rank decisions are made in the box's scaled coordinates (state i divided by the box's
 half-width), with each column normalized (which only rescales the rows of ``C^-1``). The rows
@@ -108,6 +110,41 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / nv if nv > 0 else v
 
 
+def _rref(M: np.ndarray, rtol: float) -> np.ndarray:
+    """The reduced row echelon form of ``M`` (full row rank), partial pivoting on the columns."""
+    R = M.astype(float).copy()
+    rows, cols = R.shape
+    r = 0
+    for c in range(cols):
+        if r == rows:
+            break
+        piv = r + int(np.argmax(np.abs(R[r:, c])))
+        if abs(R[piv, c]) <= rtol * cols * np.max(np.abs(M)):
+            continue
+        R[[r, piv]] = R[[piv, r]]
+        R[r] /= R[r, c]
+        for i in range(rows):
+            if i != r:
+                R[i] -= R[i, c] * R[r]
+        r += 1
+    return R
+
+
+def _recombine(Q: np.ndarray, indices: Sequence[int], rtol: float) -> np.ndarray:
+    """Rows of equal controllability index recombined to reduced row echelon form.
+
+    An invertible combination of outputs with the same index is again a flat output (the
+    decoupling matrix is multiplied by an invertible block), and the echelon form is the
+    simplest one (two positions rather than two momenta).
+    """
+    Q = Q.copy()
+    for k in sorted(set(indices)):
+        rows = [i for i, kk in enumerate(indices) if kk == k]
+        if len(rows) > 1:
+            Q[rows] = _rref(Q[rows], rtol)
+    return Q
+
+
 def brunovsky_output(
     A: np.ndarray,
     B: np.ndarray,
@@ -181,7 +218,7 @@ def brunovsky_output(
     C = np.column_stack([v for i in range(m) for v in cols[i]])
     Cinv = np.linalg.inv(C)
     sigma = np.cumsum(indices) - 1
-    Qs = Cinv[sigma, :]  # rows in scaled coordinates: y_i = Qs_i xs
+    Qs = _recombine(Cinv[sigma, :], indices, rtol)  # rows in scaled coordinates: y_i = Qs_i xs
     Q = Qs / S[None, :]  # in the user's coordinates: xs = x / S
     tiny = np.abs(Qs) <= rtol * n * np.max(np.abs(Qs), axis=1, keepdims=True)
     Q = np.where(tiny, 0.0, Q)

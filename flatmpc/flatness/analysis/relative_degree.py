@@ -1,12 +1,12 @@
 """Relative degrees and the decoupling matrix of a candidate output, decided on the box.
 
-Each output ``y_i(x, d, p)`` is differentiated along the dynamics (``d/dt e = de/dx f +
-sum_j de/d(d^(j)) d^(j+1)``, the disturbance derivatives ``<d>_d<k>`` as new symbols, the
-parameters at their defaults). The relative degree ``r_i`` is the first order whose derivative
-depends on u numerically: ``max |d y_i^(k)/du| * (half-width of u)`` over the samples above
-``rtol`` times ``max |y_i^(k)|``; input terms that cancel algebraically (``zs + (mu/ms) zu`` with
-numbers for the masses) thus count as absent, and are removed (u set to the box's centre) before
-differentiating further. The search stops at order n.
+The chain is the derivation's own, :func:`flatmpc.flatness.chain.output_chain` (relative degrees
+by value: input terms that cancel algebraically, ``zs + (mu/ms) zu`` with numbers for the
+masses, count as absent), so that the analysis and ``derive_flatness`` agree on it. The
+decoupling matrix ``dv/du`` is then evaluated at the Sobol samples of the box (parameters at
+their defaults): its numerical rank with the columns scaled by the inputs' half-widths and the
+rows normalized, the sample closest to singular, and the inputs whose column is zero at every
+sample (they do not appear in the highest derivatives).
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flatmpc.flatness.analysis.box import half_widths, nominal, sobol_samples
+from flatmpc.flatness.analysis.box import box_ranges, half_widths, sobol_samples
 from flatmpc.flatness.analysis.fields import numeric_rank
+from flatmpc.flatness.chain import output_chain
 from flatmpc.system import FlatSystem
 
 __all__ = ["CandidateChain", "candidate_chain"]
@@ -63,87 +64,35 @@ class CandidateChain:
     singular_fraction: float
 
 
-class _Differentiator:
-    """Time derivatives along ``x' = f`` with the disturbance derivatives created on first use."""
-
-    def __init__(self, system: FlatSystem, f: ca.SX) -> None:
-        self.system = system
-        self.f = f
-        self.orders: list[ca.SX] = [system.d] if system.nd else []
-
-    def order(self, j: int) -> ca.SX:
-        while len(self.orders) <= j:
-            k = len(self.orders)
-            self.orders.append(ca.vertcat(*[ca.SX.sym(f"{n}_d{k}") for n in self.system.disturbance_names]))
-        return self.orders[j]
-
-    def ddt(self, e: ca.SX) -> ca.SX:
-        out = ca.jtimes(e, self.system.x, self.f)
-        for j in range(len(self.orders)):
-            if ca.depends_on(e, self.orders[j]):
-                out = out + ca.jtimes(e, self.orders[j], self.order(j + 1))
-        return ca.simplify(out)
-
-    def dbar(self) -> tuple[ca.SX, tuple[str, ...]]:
-        if not self.orders:
-            return ca.SX(0, 1), ()
-        names = tuple(n if j == 0 else f"{n}_d{j}" for j in range(len(self.orders))
-                      for n in self.system.disturbance_names)
-        return ca.vertcat(*self.orders), names
-
-
 def candidate_chain(
     system: FlatSystem,
-    ranges: Mapping[str, tuple[float, float]],
+    box: Mapping[str, tuple[float, float]] | None = None,
     *,
     n_samples: int = 64,
     seed: int = 0,
     rtol: float = 1e-9,
 ) -> CandidateChain:
-    """The chain of ``system``'s flat output on the box ``ranges`` (module docstring)."""
-    n, nu = system.nx, system.nu
-    sub = (lambda e: ca.substitute(e, system.p, ca.DM(system.p_default))) if system.n_p else (lambda e: e)
-    f = sub(system.f_expr)
-    diff = _Differentiator(system, f)
-    diff.order(n + 1)  # every derivative order the chain can use, so that the samples are drawn once
-    dbar, dbar_names = diff.dbar()
+    """The chain of ``system``'s flat output on the box (module docstring)."""
+    nu = system.nu
+    chain = output_chain(system, box, n_points=max(int(n_samples), 64), seed=seed, cancel_tol=rtol)
+    ranges = box_ranges(system, box)
+    rel = tuple(chain.relative_degrees)
+    rows = iter(chain.v_expr[i] for i in range(chain.v_expr.numel()))
+    v_rows = [next(rows) if r > 0 else ca.SX(0) for r in rel]
+    v_expr = ca.vertcat(*v_rows)
+    D = ca.jacobian(v_expr, system.u)
+    dbar_names = tuple(chain.dbar_names)
     names = system.state_names + system.input_names + dbar_names
     W = sobol_samples(system, ranges, names, n_samples, seed)
     N = W.shape[1]
-    w = ca.vertcat(system.x, system.u, dbar)
+    w = ca.vertcat(system.x, system.u, chain.dbar)
     u_scale = half_widths(system, ranges, system.input_names)
-    u_nom = nominal(system, ranges, system.input_names)
-
-    def evaluate(exprs: list[ca.SX]) -> list[np.ndarray]:
-        out = ca.Function("chain_eval", [w], exprs).map(N)(W)
-        out = out if isinstance(out, tuple) else (out,)
-        return [np.asarray(o, dtype=float) for o in out]
-
-    rel: list[int] = []
-    v_rows: list[ca.SX] = []
-    for i in range(nu):
-        e = ca.simplify(sub(system.y_expr[i]))
-        r = -1
-        for k in range(1, n + 1):
-            e = diff.ddt(e)
-            if ca.depends_on(e, system.u):
-                J = ca.jacobian(e, system.u)
-                val, jac = evaluate([e, J])
-                term = float(np.max(np.abs(jac.reshape(nu, N).T * u_scale))) if jac.size else 0.0
-                size = float(np.max(np.abs(val))) if val.size else 0.0
-                if np.isfinite(term) and term > rtol * max(size, term * rtol, np.finfo(float).tiny):
-                    r = k
-                    break
-                e = ca.simplify(ca.substitute(e, system.u, ca.DM(u_nom)))
-        rel.append(r)
-        v_rows.append(e if r > 0 else ca.SX(0))
-    v_expr = ca.vertcat(*v_rows)
-    D = ca.jacobian(v_expr, system.u)
-    Dv = evaluate([D])[0].reshape(nu, N, nu) if nu else np.zeros((0, N, 0))  # (row, sample, column)
+    sub = ca.substitute(D, system.p, ca.DM(system.p_default)) if system.n_p else D
+    Dv = np.asarray(ca.Function("decoupling", [w], [sub]).map(N)(W), dtype=float).reshape(nu, N, nu)
     ranks = np.zeros(N, dtype=int)
     margin = np.zeros(N)
     col_max = np.zeros(nu)
-    for k in range(N):
+    for k in range(N):  # Dv: (row, sample, column)
         Dk = Dv[:, k, :] * u_scale[None, :]
         col_max = np.maximum(col_max, np.max(np.abs(Dk), axis=0) if Dk.size else 0.0)
         norms = np.linalg.norm(Dk, axis=1, keepdims=True)
@@ -152,20 +101,17 @@ def candidate_chain(
         ranks[k] = r
         margin[k] = float(s[-1] / s[0]) if s.size and s[0] > 0 else 0.0
     worst = int(np.lexsort((margin, ranks))[0])
-    used = ca.vertcat(v_expr, ca.vec(D))
-    shown = [j for j, nm in enumerate(names) if j < n + nu or ca.depends_on(used, w[j])]
-    dbar_used = tuple(names[j] for j in shown if j >= n + nu)
     ref = float(np.max(col_max)) if col_max.size else 0.0
     zero_cols = tuple(nm for nm, c in zip(system.input_names, col_max, strict=True) if not c > rtol * ref)
     return CandidateChain(
         relative_degrees=tuple(rel),
         v_expr=v_expr,
         decoupling=D,
-        dbar_names=dbar_used,
+        dbar_names=dbar_names,
         rank_min=int(ranks.min()),
         rank_max=int(ranks.max()),
         margin_min=float(margin.min()),
-        worst_point={names[j]: float(W[j, worst]) for j in shown},
+        worst_point={nm: float(W[j, worst]) for j, nm in enumerate(names)},
         zero_columns=zero_cols,
         singular_fraction=float(np.mean(ranks < nu)),
     )
