@@ -15,6 +15,12 @@ from flatmpc.flatness.analysis.linearizability import AccessibilityReport, Linea
 __all__ = ["FlatnessAnalysis"]
 
 
+def _tuple(items: object) -> str:
+    """``a`` for one item, ``(a, b)`` for several."""
+    seq = list(items)  # type: ignore[call-overload]
+    return seq[0] if len(seq) == 1 else f"({', '.join(seq)})"
+
+
 def _pt(point: dict[str, float] | None) -> str:
     return ", ".join(f"{k} = {v:.4g}" for k, v in (point or {}).items())
 
@@ -116,11 +122,12 @@ class FlatnessAnalysis:
             return (f"flat through the dynamic extension {ext} with the output ({names}): "
                     f"derive_flatness(system, dynamic_extension={ext}).")
         if self.linear_check is not None and self.linear_check.flat:
-            whose = "system's" if self.linear.exact else "linearization's"
-            given = ", ".join(f"{n} = {t}" for n, t in zip(c.output_names, c.output_text, strict=True))
-            return (f"flat, but {given} is not a flat output; the {whose} flat output "
-                    f"{'; '.join(self.linear.text)} is a flat output of the system (flat_output= "
-                    f"analysis.suggested_output, or exactly {'; '.join(self.linear.exact_text)}).")
+            given = _tuple(f"{n} = {t}" for n, t in zip(c.output_names, c.output_text, strict=True))
+            lin, exact = _tuple(self.linear.text), _tuple(self.linear.exact_text)
+            found = ("the Brunovsky flat output " + lin + " is a flat output" if self.linear.exact
+                     else "the linearization's flat output " + lin + " is also a flat output of the nonlinear system")
+            return (f"flat, but {given} is not a flat output; {found} (flat_output=analysis.suggested_output; "
+                    f"with every digit: {exact}).")
         if self.linearizable:
             return ("static feedback linearizable on the box, but no flat output was found here: the linearization's "
                     "flat output is not one of the nonlinear system (a flat output y solves dy G_(n-1) = 0).")
