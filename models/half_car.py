@@ -151,8 +151,9 @@ def scenario() -> Scenario:
 
     An 8 cm (1 - cos) bump, 3 m long, at 25 m/s (90 km/h), reached by the front wheel at 0.2 s and
     by the rear 2.8 m / 25 m/s = 112 ms later; Ts = 5 ms, Np = 20 (100 ms of preview of the front
-    road, which is most of the rear's). Both actuators limited to +-1.5 kN (hard), both suspension
-    deflections to +-5 cm (soft, exact penalty l1 = 1e6 per unit of the limit's width). The cost
+    road, which is most of the rear's). Both actuators limited to +-2 kN (hard), both suspension
+    deflections to +-6 cm (soft, exact penalty l1 = 1e6 per unit of the limit's width); passive, the
+    suspensions deflect by 8.2 cm. The cost
     on comfort (heave acceleration 1 m/s^2, pitch acceleration 1 rad/s^2), road holding (tire
     deflections 5 mm) and travel (4 cm), Bryson-style, with a negligible weight on v. u held over
     Ts (zero-order hold); the car starts at rest on the flat road.
@@ -192,6 +193,6 @@ def scenario() -> Scenario:
             "rear_suspension_deflection": (-0.06, 0.06),
         },
         soft_penalty=(1e6, 1e6),
-        description="8 cm bump at 90 km/h under both axles, actuators +-1.5 kN, travel +-5 cm; cost on heave and "
+        description="8 cm bump at 90 km/h under both axles, actuators +-2 kN, travel +-6 cm; cost on heave and "
         "pitch comfort, road holding and travel",
     )
