@@ -233,7 +233,7 @@ def test_output_text_and_validation(loaded_model) -> None:
 
 def test_deterministic_and_json() -> None:
     system = planar_quadrotor()
-    a, b = analyze(system, seed=3, n_samples=32), analyze(system, seed=3, n_samples=32)
+    a, b = (analyze(system, seed=3, n_samples=32, derive_check=False) for _ in range(2))
     assert a.linearizability.failure.point == b.linearizability.failure.point
     doc = json.loads(json.dumps(a.to_dict(), allow_nan=False))
     assert doc["suggested_extension"] == {"T": 2} and doc["linearizable"] is False

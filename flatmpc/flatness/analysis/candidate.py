@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from flatmpc.errors import FlatMPCError, NotFlatError
+from flatmpc.errors import FlatMPCError, NotFlatError, UnknownOptionError
 from flatmpc.flatness.analysis.relative_degree import CandidateChain, candidate_chain
 from flatmpc.flatness.extension import derivative_name, extend_system
 from flatmpc.system import FlatSystem
@@ -58,15 +58,20 @@ class DerivationCheck:
 
 
 def derivation_check(
-    system: FlatSystem, box: Mapping[str, tuple[float, float]] | None, n_samples: int, seed: int
+    system: FlatSystem, box: Mapping[str, tuple[float, float]] | None, seed: int, cancel_tol: float
 ) -> DerivationCheck:
-    """Run ``derive_flatness`` on ``system`` and report its answer."""
+    """Run ``derive_flatness`` on ``system`` (its own verification sample count) and report its answer."""
     from flatmpc.flatness import derive_flatness
 
-    known = set(system.state_names + system.input_names + system.disturbance_names)
-    sub_box = {k: v for k, v in (box or {}).items() if k in known}
     try:
-        maps = derive_flatness(system, box=sub_box or None, n_samples=n_samples, seed=seed)
+        try:
+            maps = derive_flatness(system, box=box, seed=seed, cancel_tol=cancel_tol)
+        except UnknownOptionError as exc:  # a derivative order in the box that this output does not use
+            if not box or exc.kind != "signal in box":
+                raise
+            valid = set(exc.valid)
+            maps = derive_flatness(system, box={k: v for k, v in box.items() if k in valid} or None, seed=seed,
+                                   cancel_tol=cancel_tol)
     except NotFlatError as exc:
         return DerivationCheck(False, False, tuple(exc.relative_degrees), " ".join(str(exc).split()))
     except (FlatMPCError, RuntimeError) as exc:
@@ -237,7 +242,7 @@ def analyze_candidate(
                f"static feedback. Dynamic extension: {extension.message}")
         if extension.found and derive_check:
             ext_sys = extend_system(system, extension.extension)
-            extension = _with_derivation(extension, derivation_check(ext_sys, box, n_samples, seed))
+            extension = _with_derivation(extension, derivation_check(ext_sys, box, seed, rtol))
     elif sum(rel) != nx:
         msg = (f"relative degrees {rel}, sum {sum(rel)} {'<' if sum(rel) < nx else '>'} nx = {nx}: not a flat output "
                f"with static feedback ({nx - sum(rel)} states are not determined by the output: zero dynamics); the "
@@ -250,7 +255,7 @@ def analyze_candidate(
     else:
         msg = f"relative degrees {rel}, sum {nx} == nx, decoupling matrix invertible at every sample: a flat output"
     point = chain.worst_point if chain.rank_min < nu else None
-    check = derivation_check(system, box, n_samples, seed) if derive_check else None
+    check = derivation_check(system, box, seed, rtol) if derive_check else None
     return CandidateReport(
         output_names=names, output_text=text, relative_degrees=rel, n_states=nx,
         decoupling_rank_min=chain.rank_min, decoupling_rank_max=chain.rank_max,

@@ -74,7 +74,7 @@ def candidate_chain(
 ) -> CandidateChain:
     """The chain of ``system``'s flat output on the box (module docstring)."""
     nu = system.nu
-    chain = output_chain(system, box, n_points=max(int(n_samples), 64), seed=seed, cancel_tol=rtol)
+    chain = output_chain(system, box, seed=seed, cancel_tol=rtol)  # as derive_flatness calls it
     ranges = box_ranges(system, box)
     rel = tuple(chain.relative_degrees)
     rows = iter(chain.v_expr[i] for i in range(chain.v_expr.numel()))
