@@ -259,3 +259,17 @@ def test_equal_indices_are_recombined_to_positions() -> None:
     a = analyze(system)
     assert a.linear.indices == (2, 2) and a.linear.text == ("x", "y")
     assert a.linear_check is not None and a.linear_check.flat
+
+
+def test_dependent_inputs_and_an_unreachable_output() -> None:
+    x1, x2, u1, u2 = (ca.SX.sym(n) for n in ("x1", "x2", "u1", "u2"))
+    twin = FlatSystem("twin_motors", [x1, x2], [u1, u2], [x2, u1 + u2], [x1, x2])  # two motors on one shaft
+    a = analyze(twin, derive_check=False)
+    assert a.linear.indices == (2, 0) and a.linear.flat_output is None
+    assert "input(s) u2 depend on the others" in a.verdict()
+    ext = a.candidate.extension
+    assert ext is not None and not ext.found and "every input appears" in ext.message
+    x, v, u = (ca.SX.sym(n) for n in ("x", "v", "u"))
+    drift = FlatSystem("drift", [x, v], [u], [u, -v], [v])  # v is not reached by u
+    c = analyze(drift, derive_check=False).candidate
+    assert c.relative_degrees == (-1,) and "never depend on the inputs" in c.message and not c.flat

@@ -237,15 +237,16 @@ def analyze_candidate(
                "(the inputs do not reach them)")
     elif chain.rank_max < nu:
         extension = _find_extension(system, chain, box, n_samples, seed, rtol)
+        absent = (f"input(s) {', '.join(chain.zero_columns)} do not appear" if chain.zero_columns
+                  else "every input appears")
         msg = (f"relative degrees {rel}; the decoupling matrix is singular at every sample (rank {chain.rank_max} < "
-               f"{nu}; input(s) {', '.join(chain.zero_columns) or '(none)'} do not appear): not a flat output with "
-               f"static feedback. Dynamic extension: {extension.message}")
+               f"{nu}; {absent}): not a flat output with static feedback. Dynamic extension: {extension.message}")
         if extension.found and derive_check:
             ext_sys = extend_system(system, extension.extension)
             extension = _with_derivation(extension, derivation_check(ext_sys, box, seed, rtol))
     elif sum(rel) != nx:
         msg = (f"relative degrees {rel}, sum {sum(rel)} {'<' if sum(rel) < nx else '>'} nx = {nx}: not a flat output "
-               f"with static feedback ({nx - sum(rel)} states are not determined by the output: zero dynamics); the "
+               f"with static feedback ({_states(nx - sum(rel))} not determined by the output: zero dynamics); the "
                "decoupling matrix is invertible, so a dynamic extension does not help. Choose an output whose "
                "relative degrees sum to nx")
     elif not full:
@@ -263,6 +264,10 @@ def analyze_candidate(
         singular_point=point, zero_columns=chain.zero_columns, flat=flat, message=msg,
         derivation=check, extension=extension,
     )
+
+
+def _states(k: int) -> str:
+    return "1 state is" if k == 1 else f"{k} states are"
 
 
 def _with_derivation(rep: ExtensionReport, check: DerivationCheck) -> ExtensionReport:

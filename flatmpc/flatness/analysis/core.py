@@ -133,7 +133,8 @@ def analyze(
     A, B, exact, point = _linearization(system, ranges)
     lin: LinearFlatOutput = brunovsky_output(
         A, B, system.x, system.state_names, half_widths(system, ranges, system.state_names),
-        point={} if exact else point, exact=exact, normalization=normalization, rtol=rtol,
+        point={} if exact else point, input_names=system.input_names, exact=exact, normalization=normalization,
+        rtol=rtol,
     )
     opts = dict(n_samples=n_samples, seed=seed, rtol=rtol, derive_check=derive_check)
     lin_check = None

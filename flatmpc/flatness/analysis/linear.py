@@ -153,6 +153,7 @@ def brunovsky_output(
     scale: np.ndarray,
     *,
     point: Mapping[str, float] | None = None,
+    input_names: Sequence[str] | None = None,
     exact: bool = False,
     normalization: Normalization = "max",
     rtol: float = 1e-9,
@@ -169,6 +170,8 @@ def brunovsky_output(
         Their names.
     scale : numpy.ndarray
         Shape (n,): the scale of each state (the box's half-width).
+    input_names : sequence of str, optional
+        The inputs' names, for the messages (default ``u0, u1, ...``).
     point, exact, normalization, rtol
         See :class:`LinearFlatOutput` and the module docstring.
     """
@@ -210,8 +213,9 @@ def brunovsky_output(
                f"n = {n}): no flat output with {m} components exists for it")
         return LinearFlatOutput(**base, coefficients=None, text=(), exact_text=(), flat_output=None, message=msg)
     if min(indices) == 0:
-        dep = [i for i in range(m) if indices[i] == 0]
-        msg = (f"the input column(s) {dep} of B depend on the others: the system is controllable with fewer "
+        names_u = list(input_names) if input_names is not None else [f"u{i}" for i in range(m)]
+        dep = ", ".join(names_u[i] for i in range(m) if indices[i] == 0)
+        msg = (f"the column(s) of B of input(s) {dep} depend on the others: the system is controllable with fewer "
                f"inputs, and a flat output with {m} independent components does not exist (drop or combine those "
                "inputs)")
         return LinearFlatOutput(**base, coefficients=None, text=(), exact_text=(), flat_output=None, message=msg)

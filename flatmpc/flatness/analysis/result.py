@@ -128,6 +128,8 @@ class FlatnessAnalysis:
                      else "the linearization's flat output " + lin + " is also a flat output of the nonlinear system")
             return (f"flat, but {given} is not a flat output; {found} (flat_output=analysis.suggested_output; "
                     f"with every digit: {exact}).")
+        if self.linearizable and self.linear.flat_output is None:
+            return f"static feedback linearizable on the box, but {self.linear.message}."
         if self.linearizable:
             return ("static feedback linearizable on the box, but no flat output was found here: the linearization's "
                     "flat output is not one of the nonlinear system (a flat output y solves dy G_(n-1) = 0).")
