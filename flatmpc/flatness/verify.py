@@ -31,12 +31,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flatmpc.errors import NotFlatError
-from flatmpc.flatness.maps import Verification
+from flatmpc.errors import DimensionError, NotFlatError
+from flatmpc.flatness.maps import FlatnessMaps, Verification
 from flatmpc.flatness.sampling import sobol_points
 from flatmpc.system import FlatSystem
 
-__all__ = ["MapFunctions", "verify_maps"]
+__all__ = ["MapFunctions", "round_trip_errors", "verify_maps"]
 
 _LOCAL_ROUNDS = 3
 _LOCAL_POINTS = 32
@@ -103,6 +103,36 @@ class _Checker:
             "X_rt": X_rt,
             "U_rt": U_rt,
         }
+
+
+def round_trip_errors(maps: FlatnessMaps, points: np.ndarray) -> dict[str, np.ndarray]:
+    """Relative round-trip errors of derived maps at given points.
+
+    Parameters
+    ----------
+    maps : FlatnessMaps
+        Derived maps.
+    points : numpy.ndarray, shape (nx + nu + n_dbar, n)
+        One point per column: states, inputs, then dbar (the names in that order:
+        ``system.state_names + system.input_names + maps.dbar_names``).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray, each of shape (n,)
+        ``"x"``: ``|from_flat(to_flat(x)) - x|_inf / (1 + |x|_inf)``; ``"u"`` and ``"v"``: the same
+        for the input map's u and the v it gives (inf where an inverse returned no solution).
+    """
+    W = np.asarray(points, dtype=float)
+    expected = maps.system.nx + maps.system.nu + maps.n_dbar
+    if W.ndim != 2 or W.shape[0] != expected:
+        raise DimensionError(
+            f"round_trip_errors: expected points of shape ({expected}, n) (states, inputs, dbar per column), "
+            f"received {W.shape}."
+        )
+    funcs = MapFunctions(maps.to_flat, maps.from_flat, maps.flat_input, maps.input_map, maps.decoupling, None,
+                         maps.dbar)
+    err = _Checker(funcs, maps.system, maps.n_dbar).errors(W)
+    return {k: err[k] for k in ("x", "u", "v")}
 
 
 def _worst_score(err: dict[str, np.ndarray]) -> np.ndarray:

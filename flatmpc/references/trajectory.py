@@ -78,6 +78,10 @@ class LimitViolation:
 
     def __str__(self) -> str:
         src = {"limit": " [limit]", "range": " [verification range]"}.get(self.source, "")
+        if not np.isfinite(self.value):  # the plan's flat coordinates have no state (or input) there
+            return (f"{self.kind} {self.signal} leaves [{self.lo:g}, {self.hi:g}] {self.unit} at t = "
+                    f"{self.t_first:.4g} s and has no value at t = {self.t_worst:.4g} s: the plan leaves the region "
+                    f"where the flatness maps have a solution (too fast a motion){src}")
         return (f"{self.kind} {self.signal} leaves [{self.lo:g}, {self.hi:g}] {self.unit} at t = {self.t_first:.4g} s "
                 f"(worst {self.value:.4g} {self.unit} at t = {self.t_worst:.4g} s){src}")
 
@@ -336,7 +340,33 @@ def _point_z(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, dbar: n
             )
         if not np.all(np.isfinite(x)):
             raise ConfigurationError(f"plan_point_to_point: {what} must be finite, received {x.tolist()}.")
+    _check_not_singular(maps, x, what, p, dbar)
     return np.asarray(maps.to_flat(x, dbar, p), dtype=float).reshape(-1)
+
+
+def _check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarray, dbar: np.ndarray) -> None:
+    """A state where the decoupling matrix vanishes cannot start or end a plan through the flat output."""
+    ver = maps.verification
+    if maps.decoupling is None or not ver.decoupling_varies or not np.isfinite(ver.decoupling_box_max):
+        return
+    system = maps.system
+    u_mid = np.array([0.5 * (float(s.range[0]) + float(s.range[1])) for s in system.inputs])
+    B = np.asarray(maps.decoupling(x, u_mid, dbar, p), dtype=float).reshape(system.nu, system.nu)
+    meas = (abs(float(B[0, 0])) if system.nu == 1 else float(np.linalg.svd(B, compute_uv=False)[-1])) \
+        if np.all(np.isfinite(B)) else 0.0
+    if meas <= ver.singular_tol * ver.decoupling_box_max:
+        from flatmpc.errors import SingularityError
+
+        xs = ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, x, strict=True))
+        point = dict(zip(system.state_names, (float(v) for v in x), strict=True))
+        raise SingularityError(
+            f"plan_point_to_point: the {what} state ({xs}) is a singular point of the flatness maps: the decoupling "
+            f"matrix dy^(r)/du is {meas:.3g} there ({ver.decoupling_box_max:.3g} elsewhere in the box), so the inputs "
+            "do not act on the flat outputs' highest derivatives and no plan through the flat outputs can start or "
+            f"end there; a larger box does not help. Give a {what} state where the inputs act (e.g. with the "
+            "actuated states away from that value), or bring the system there first with another controller.",
+            point=point, value=meas / ver.decoupling_box_max,
+        )
 
 
 def _check_in_box(maps: FlatnessMaps, z: np.ndarray, what: str, box: dict[str, tuple[float, float]],
@@ -350,10 +380,16 @@ def _check_in_box(maps: FlatnessMaps, z: np.ndarray, what: str, box: dict[str, t
             f"plan_point_to_point: {what} has no state through the maps ({exc}); choose a point inside the "
             "verification box."
         ) from None
+    zs = ", ".join(f"{n}={v:.4g}" for n, v in zip(maps.z_names, z, strict=True))
+    if not np.all(np.isfinite(x)):
+        raise ConfigurationError(
+            f"plan_point_to_point: no state has the {what}'s flat coordinates ({zs}) on the branch the maps were "
+            f"verified on (the inverse state map finds no solution there: {maps.state_map_note}). Choose {what} "
+            "inside the verification box (print(maps) shows it)."
+        )
     for sig, val in [*zip(system.states, x, strict=True), *zip(system.inputs, u, strict=True)]:
         lo, hi = box[sig.name]
         if not (np.isfinite(val) and lo <= val <= hi):
-            zs = ", ".join(f"{n}={v:.4g}" for n, v in zip(maps.z_names, z, strict=True))
             raise ConfigurationError(
                 f"plan_point_to_point: {what} ({zs}) maps to {sig.name} = {val:.4g} {sig.unit}, outside the "
                 f"verification box [{lo:g}, {hi:g}] {sig.unit} where the flatness maps are verified. Choose "

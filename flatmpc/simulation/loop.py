@@ -54,9 +54,10 @@ from flatmpc.uncertainty import dbar_signal_names
 
 __all__ = ["WARNING_EVENTS", "simulate"]
 
-WARNING_EVENTS = ("reference_limits", "hold_mismatch")
-"""Event kinds the command line prints as warnings: a reference outside the limits (Experiment), and a
-controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0)."""
+WARNING_EVENTS = ("reference_limits", "hold_mismatch", "unverified_maps")
+"""Event kinds the command line prints as warnings: a reference outside the limits (Experiment), a
+controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0), and a
+controller built on flatness maps that failed their verification (``unverified_maps``, step 0)."""
 
 _DEFAULT_OPTIONS = SimulationOptions()
 _INSIDE = 1e-9
@@ -279,6 +280,12 @@ def simulate(
             f"runs input_hold={options.input_hold!r}, which holds {'u' if options.input_hold == 'zoh' else 'v'}: its "
             f"prediction is not the plant's. Build it with prediction_hold={'u' if held == 'v' else 'v'!r} (the "
             "factories choose it from the scenario's input_hold).")))
+    ver = getattr(getattr(controller, "maps", None), "verification", None)
+    if ver is not None and not getattr(ver, "passed", True):
+        sim_events.append(ControllerEvent(0, 0.0, "unverified_maps", (
+            f"{controller.name} runs on flatness maps of {system.name!r} that failed their verification: "
+            f"{ver.message}. Its inputs may be wrong where the maps fail; shrink the box to where the system operates "
+            "(Signal.range or derive_flatness(box=...)) and derive again.")))
     has_v = False
     limit_reported = False
     ushape = (nu,)
