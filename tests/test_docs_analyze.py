@@ -27,3 +27,15 @@ def test_code_block_runs(index: int, capsys: pytest.CaptureFixture[str]) -> None
     out = capsys.readouterr().out
     for needle in EXPECTED[index]:
         assert needle in out, (needle, out)
+
+
+def test_the_printed_summary_is_what_the_command_prints(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatmpc.cli import main
+
+    text = DOC.read_text()
+    command = text.split("```\nflatmpc ", 1)[1].split("\n", 1)[0].split()
+    shown = text.split("prints (abridged):\n\n```\n", 1)[1].split("```", 1)[0]
+    assert main(command) == 0
+    out = capsys.readouterr().out
+    for line in shown.splitlines():
+        assert line.split("...")[0].rstrip(" ;.") in out, line

@@ -151,8 +151,9 @@ class FlatnessAnalysis:
         a = self.accessibility
         lines.append(f"controllability: strong accessibility rank {a.rank_min}"
                      + (f"..{a.rank_max}" if a.rank_max != a.rank_min else "")
-                     + f" of {a.n} ({'accessible' if a.accessible else 'NOT accessible'} at every sample; "
-                     f"spanned by {', '.join(a.fields)})")
+                     + f" of {a.n} ({'accessible at every sample' if a.accessible else 'NOT accessible'}; "
+                     f"spanned by {', '.join(a.fields)}; smallest s_min/s_max {a.margin_min:.3g} at "
+                     f"{_pt(a.worst_point)})")
         lz = self.linearizability
         ranks = ", ".join(f"G_{d.k}: {d.rank_min}" + (f"..{d.rank_max}" if d.rank_max != d.rank_min else "")
                           for d in lz.distributions)
@@ -236,8 +237,8 @@ class FlatnessAnalysis:
             "accessibility": {"rank": [a.rank_min, a.rank_max], "n": a.n, "accessible": a.accessible,
                               "fields": list(a.fields), "margin_min": a.margin_min, "worst_point": a.worst_point},
             "linearizable": lz.linearizable,
-            "distributions": [{"k": d.k, "rank": [d.rank_min, d.rank_max], "margin_min": d.margin_min}
-                              for d in lz.distributions],
+            "distributions": [{"k": d.k, "rank": [d.rank_min, d.rank_max], "margin_min": d.margin_min,
+                               "worst_point": d.worst_point} for d in lz.distributions],
             "linearizability_failure": None if f is None else {
                 "k": f.k, "kind": f.kind, "bracket": [f.a, f.b] if f.a else [], "point": f.point,
                 "outside": f.outside, "fraction": f.fraction, "message": f.describe()},
