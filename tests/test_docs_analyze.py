@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "analyze.md"
+if not DOC.is_file():  # an sdist ships tests without docs/
+    pytest.skip("docs/analyze.md is not in this source tree", allow_module_level=True)
 BLOCKS = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
 EXPECTED = [  # what each block's comments promise, in page order
     ["(2,)", "True", "('zs + 0.133103*zu',)", "(4,) True"],
