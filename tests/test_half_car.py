@@ -167,3 +167,22 @@ def test_derivation_relative_degrees_four_and_four_verified(derived_maps: Callab
     assert maps.n_dbar_orders == 3  # zr, zr', zr'' of both axles
     B = np.array(maps.decoupling(np.zeros(8), np.zeros(2), np.zeros(maps.n_dbar), maps.system.p_default))
     np.testing.assert_allclose(B, np.diag([200000.0 / 40.0, 200000.0 / 45.0]), rtol=1e-9, atol=1e-6)
+
+
+
+def test_to_flat_is_linear_in_the_state_by_value(
+    model: LoadedModel, derived_maps: Callable[[str], FlatnessMaps]
+) -> None:
+    """z = M x + N dbar: the derived to_flat's Jacobian in x is the same at every point (the springs'
+    terms cancel in y'' by value), and x = 0, dbar = 0 maps to z = 0."""
+    maps = derived_maps("half_car")
+    s = maps.system
+    Jx = ca.Function("Jx", [s.x, maps.dbar, s.p], [ca.jacobian(maps.z_expr, s.x)])
+    X, _, _ = _points(model, 20)
+    rng = np.random.default_rng(RNG_SEED + 2)
+    J0 = np.array(Jx(np.zeros(8), np.zeros(maps.n_dbar), s.p_default))
+    for x in X:
+        Jk = np.array(Jx(x, rng.uniform(-0.1, 0.1, maps.n_dbar), s.p_default))
+        assert np.max(np.abs(Jk - J0)) <= 1e-12 * np.max(np.abs(J0))
+    z0 = np.array(maps.to_flat(np.zeros(8), np.zeros(maps.n_dbar), s.p_default)).ravel()
+    assert np.max(np.abs(z0)) <= 1e-12 * np.max(np.abs(J0))
