@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         scenario.resolve_limits(loaded.system, args.limits)  # unknown names fail before any work
         scenario = replace(scenario, limits={**scenario.limits, **dict(args.limits)})
     declared = scenario.resolve_limits(loaded.system).names
-    from flatmpc.simulation.memory import check_fits
+    from flatmpc.resources import check_fits
 
     system = loaded.system
     columns = 1 + 2 * system.nx + system.nu + system.nu * 2  # t, z, v, x, u and the planner's temporaries

@@ -155,6 +155,10 @@ class SoftRowsQP:
         self._q = np.asarray(linear, dtype=float).reshape(ns)
         self._h = np.asarray(quadratic, dtype=float).reshape(ns)
         N, M = n + ns, m + ns
+        from flatmpc.qp.factory import validate_solver_name
+        from flatmpc.qp.setup_cost import check_qp_setup
+
+        check_qp_setup(N, M, validate_solver_name(solver_name)[1])  # before the arrays below are allocated
         self._H = np.zeros((N, N))
         self._H[:n, :n] = problem.H
         self._H[n:, n:] = np.diag(self._h)

@@ -22,7 +22,9 @@ A bare name other than ``proxsuite``, ``daqp`` and ``boxqp`` is a qpsolvers back
 ProxQP *through qpsolvers* (set up per call), ``"proxsuite"`` the direct adapter. Any name in
 ``qpsolvers.available_solvers`` works; a name qpsolvers knows but that is not installed raises
 :class:`~flatmpc.errors.SolverUnavailableError` naming the installed ones and the pip command;
-any other name raises :class:`~flatmpc.errors.UnknownOptionError`.
+any other name raises :class:`~flatmpc.errors.UnknownOptionError`. Before a backend is set up,
+:func:`flatmpc.qp.setup_cost.check_qp_setup` refuses a QP whose setup cannot finish (memory,
+time cap) and announces a long one with its estimate.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from flatmpc.qp.daqp_direct import DaqpSolver
 from flatmpc.qp.problem import QPProblem, QPSettings
 from flatmpc.qp.proxsuite_dense import ProxsuiteDenseSolver
 from flatmpc.qp.qpsolvers_backend import QpsolversSolver, installed_qpsolvers, known_qpsolvers
+from flatmpc.qp.setup_cost import check_qp_setup
 
 __all__ = ["DEFAULT_SOLVER", "DIRECT_SOLVERS", "make_qp_solver", "solver_names", "validate_solver_name"]
 
@@ -106,6 +109,7 @@ def make_qp_solver(name: str, problem: QPProblem, settings: QPSettings | None = 
         Tolerances and warm start (defaults: :class:`QPSettings`).
     """
     path, backend = validate_solver_name(name)
+    check_qp_setup(problem.n, problem.m, backend)  # a setup that cannot finish is refused, a long one said
     if path == "direct":
         return DIRECT_SOLVERS[backend](problem, settings)
     return QpsolversSolver(problem, settings, backend=backend)

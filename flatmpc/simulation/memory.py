@@ -7,9 +7,7 @@ Call contract
 to do when the run's logs and disturbance tables would need more than :data:`MAX_FRACTION` of
 the memory available now (``MemAvailable`` of ``/proc/meminfo``, else the free physical pages);
 it returns the estimate [bytes] otherwise. When the available memory cannot be read, only the
-estimate is returned. ``check_fits(what, est, todo)`` is the same test for any other estimate
-[bytes] (a planned trajectory's samples, ...): the message says ``what`` would need about
-``est``, the memory available, that nothing was allocated, and ``todo``.
+estimate is returned. The memory available and the share are those of :mod:`flatmpc.resources`.
 
 The estimate counts, per control step, the float64 arrays the simulator allocates (the sample
 grid, the disturbance values and derivatives the controller and the plant's integration stages
@@ -20,29 +18,10 @@ simulator's own arrays, not of what a controller or a road allocates by itself.
 
 from __future__ import annotations
 
-import os
-
 from flatmpc.errors import ConfigurationError
+from flatmpc.resources import MAX_FRACTION, available_memory, check_fits, fmt_bytes
 
 __all__ = ["MAX_FRACTION", "available_memory", "check_fits", "check_memory", "estimate_bytes"]
-
-MAX_FRACTION = 0.5
-"""A run may plan at most this fraction of the memory available when it starts."""
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available now (``MemAvailable``), or None when it cannot be read."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return None
 
 
 def estimate_bytes(n_steps: int, nx: int, nu: int, nd: int, nq: int, n_orders: int, n_stages: int) -> int:
@@ -56,14 +35,6 @@ def estimate_bytes(n_steps: int, nx: int, nu: int, nd: int, nq: int, n_orders: i
     return int(2 * 8 * per_step * (n_steps + 1))
 
 
-def _fmt(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB", "TB"):
-        if n < 1024 or unit == "TB":
-            return f"{n:.3g} {unit}"
-        n /= 1024
-    return f"{n:.3g} TB"
-
-
 def check_memory(n_steps: int, system: object, controller: object, options: object) -> int:
     """The estimate [bytes] after refusing a run that would not fit (module docstring)."""
     n_orders = int(getattr(controller, "n_dbar_orders", 3) or 0)
@@ -75,20 +46,10 @@ def check_memory(n_steps: int, system: object, controller: object, options: obje
     avail = available_memory()
     if avail is not None and est > MAX_FRACTION * avail:
         raise ConfigurationError(
-            f"simulate: {n_steps} control steps would need about {_fmt(est)} of memory for the logs and the "
-            f"disturbance tables, more than {MAX_FRACTION:.0%} of the {_fmt(avail)} available now; nothing was "
+            f"simulate: {n_steps} control steps would need about {fmt_bytes(est)} of memory for the logs and the "
+            f"disturbance tables, more than {MAX_FRACTION:.0%} of the {fmt_bytes(avail)} available now; nothing was "
             f"allocated. Expected at most about {int(n_steps * MAX_FRACTION * avail / est):d} steps: shorten the "
             "duration, raise the sample time, or split the run."
         )
     return est
 
-
-def check_fits(what: str, est: int, todo: str) -> int:
-    """``est`` [bytes] after refusing it when it exceeds :data:`MAX_FRACTION` of the memory available."""
-    avail = available_memory()
-    if avail is not None and est > MAX_FRACTION * avail:
-        raise ConfigurationError(
-            f"{what} would need about {_fmt(est)} of memory, more than {MAX_FRACTION:.0%} of the {_fmt(avail)} "
-            f"available now; nothing was allocated. {todo}"
-        )
-    return est
