@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy.stats import qmc
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 from flatmpc.system import FlatSystem
@@ -79,6 +78,8 @@ def sobol_samples(
 
     ``n`` is rounded up to a power of two (Sobol's balance); the box's centre is not among them.
     """
+    from scipy.stats import qmc  # imported here: scipy.stats takes a second to import
+
     n = 1 << max(0, int(np.ceil(np.log2(max(1, n)))))
     if not names:
         return np.zeros((0, n))
