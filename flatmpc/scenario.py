@@ -319,7 +319,7 @@ class Scenario:
         else:
             dbar0 = np.zeros(maps.n_dbar)
         pv = system.p_default if p is None else np.asarray(p, dtype=float)
-        return np.asarray(maps.from_flat(np.zeros(system.nx), dbar0, pv), dtype=float).reshape(-1)
+        return maps.evaluate_state(np.zeros(system.nx), dbar0, pv)  # FlatnessDomainError where no state has z = 0
 
 
 @dataclass(frozen=True, eq=False)
