@@ -3,6 +3,11 @@
 Every error a user can trigger is a subclass of :class:`FlatMPCError`, and also of the
 built-in exception that fits it, so ``except ValueError`` keeps working. Messages say what
 was expected, what was received, and end with what to do.
+
+Ctrl-C: a library may wrap a KeyboardInterrupt (CasADi re-raises one from inside its calls as a
+RuntimeError with its text; a caller may turn that into a FlatMPCError whose cause it is).
+Every handler broad enough to catch such a wrapper calls :func:`reraise_interrupt` first, so
+an interrupt is never taken for a failed solve, build or run.
 """
 
 from __future__ import annotations
@@ -22,7 +27,29 @@ __all__ = [
     "SolverError",
     "SolverUnavailableError",
     "UnknownOptionError",
+    "is_interrupt",
+    "reraise_interrupt",
 ]
+
+
+def is_interrupt(exc: BaseException) -> bool:
+    """True for a KeyboardInterrupt, also one a library wrapped (it, its text, or its cause or context chain)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def reraise_interrupt(exc: BaseException) -> None:
+    """Raise KeyboardInterrupt (chained to ``exc``) when ``exc`` is or wraps one; return otherwise."""
+    if isinstance(exc, KeyboardInterrupt):
+        raise exc
+    if is_interrupt(exc):
+        raise KeyboardInterrupt(f"interrupted (wrapped in {type(exc).__name__})") from exc
 
 
 class FlatMPCError(Exception):

@@ -26,7 +26,7 @@ from pathlib import Path
 from types import MappingProxyType, ModuleType
 from typing import NoReturn
 
-from flatmpc.errors import ConfigurationError, FlatMPCError, ModelNotFoundError
+from flatmpc.errors import ConfigurationError, FlatMPCError, ModelNotFoundError, reraise_interrupt
 from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
@@ -194,7 +194,8 @@ def _reraise_user_error(exc: BaseException, path: Path, doing: str) -> NoReturn:
     exception in ``build()``) becomes a :class:`~flatmpc.errors.ConfigurationError` whose
     ``__cause__`` keeps the original traceback.
     """
-    if isinstance(exc, FlatMPCError | KeyboardInterrupt | SystemExit):
+    reraise_interrupt(exc)
+    if isinstance(exc, FlatMPCError | SystemExit):
         raise exc
     line: int | None = None
     if isinstance(exc, SyntaxError) and exc.filename and Path(exc.filename).resolve() == path:

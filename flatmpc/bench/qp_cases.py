@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError
+from flatmpc.errors import ConfigurationError, reraise_interrupt
 from flatmpc.qp import QPProblem, QPSettings, kkt_residuals, make_qp_solver
 
 __all__ = [
@@ -324,6 +324,7 @@ def replay_qp_sequence(seq: BoxQPSequence, solvers: Sequence[str], settings: QPS
         try:
             qps[name] = make_qp_solver(name, seq.problem, s)
         except Exception as exc:  # a backend that cannot take this problem is a measured outcome
+            reraise_interrupt(exc)
             errors[name] = f"{type(exc).__name__}: {exc}"
     live = list(qps)
     n = len(seq)
@@ -344,6 +345,7 @@ def replay_qp_sequence(seq: BoxQPSequence, solvers: Sequence[str], settings: QPS
             try:
                 r = qp.solve(g, x0=x0, **rows) if x0 is not None else qp.solve(g, **rows)
             except Exception as exc:
+                reraise_interrupt(exc)
                 errors[b] = f"solve {k}: {type(exc).__name__}: {exc}"
                 live.remove(b)
                 continue

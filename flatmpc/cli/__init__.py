@@ -21,7 +21,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from flatmpc.errors import FlatMPCError, UnknownOptionError
+from flatmpc.errors import FlatMPCError, UnknownOptionError, is_interrupt
 
 __all__ = ["main"]
 
@@ -87,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _report(where: str, exc: BaseException) -> int:
     """Print the one-line message for ``exc`` and return its exit code."""
-    if _interrupted(exc):
+    if is_interrupt(exc):
         _say(f"{where}: interrupted; no partial result file was left (files are written whole or not at all).")
         return 130
     if isinstance(exc, UnknownOptionError) or getattr(exc, "usage_error", False) is True:
@@ -105,19 +105,6 @@ def _report(where: str, exc: BaseException) -> int:
         _say(f"{where}: internal error: {type(exc).__name__}: {text}. Rerun with --debug for the traceback "
              "and report it.")
     return 1
-
-
-def _interrupted(exc: BaseException) -> bool:
-    """True for Ctrl-C, also when a library wrapped it (CasADi turns it into a RuntimeError or a
-    SystemError whose cause or context is the KeyboardInterrupt)."""
-    seen: set[int] = set()
-    e: BaseException | None = exc
-    while e is not None and id(e) not in seen:
-        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e):
-            return True
-        seen.add(id(e))
-        e = e.__cause__ or e.__context__
-    return False
 
 
 def _say(line: str) -> None:

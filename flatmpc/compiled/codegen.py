@@ -75,7 +75,7 @@ import numpy as np
 
 from flatmpc.compiled.cache import CacheEntry, CompilerTimeoutError, new_build_dir, run_compiler, sweep_stale_builds
 from flatmpc.compiled.size_cap import CodeSizeError, check_estimate, check_source, max_c_bytes
-from flatmpc.errors import ConfigurationError, DimensionError, SolverError
+from flatmpc.errors import ConfigurationError, DimensionError, SolverError, reraise_interrupt
 
 __all__ = [
     "CFLAGS",
@@ -412,6 +412,7 @@ def bind_compiled_reason(
         except CodeSizeError as e:
             raise _BuildError(str(e), fix="") from e
         except RuntimeError as e:
+            reraise_interrupt(e)
             raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
         try:
             path, cached = _build(source, compiler, identity)

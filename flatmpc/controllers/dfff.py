@@ -46,7 +46,7 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction, FastMode
 from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.controllers.baselines import options_from
-from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.base import BoundReference, HorizonReader, check_reference
 from flatmpc.scenario import Scenario
@@ -263,7 +263,8 @@ class DFFFController:
                 z = maps.to_flat(x, dbar, p)
                 v = vref - ca.mtimes(Kdm, z - zref)
                 u = maps.input_map(x, v, dbar, p)
-            except (RuntimeError, NotImplementedError, TypeError):
+            except (RuntimeError, NotImplementedError, TypeError) as exc:
+                reraise_interrupt(exc)
                 if sym is ca.MX:
                     raise
                 continue

@@ -38,7 +38,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, DimensionError, FlatMPCError
+from flatmpc.errors import ConfigurationError, DimensionError, FlatMPCError, reraise_interrupt
 from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
 __all__ = ["QPSolver"]
@@ -161,6 +161,7 @@ def _guarded(raw: Callable[..., QPResult]) -> Callable[..., QPResult]:
         except FlatMPCError:
             raise
         except Exception as exc:  # a failure inside the backend: the controller falls back
+            reraise_interrupt(exc)
             return self._failed(f"exception: {type(exc).__name__}: {str(exc)[:300]}")
         if res.status == solved:
             s = sum(res.x.tolist()) + res.objective

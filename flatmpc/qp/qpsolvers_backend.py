@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flatmpc.errors import SolverUnavailableError
+from flatmpc.errors import SolverUnavailableError, reraise_interrupt
 from flatmpc.qp.base import QPSolver
 from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
@@ -165,6 +165,7 @@ class QpsolversSolver(QPSolver):
             sol = self._qpsolvers.solve_problem(prob, solver=self._backend, initvals=init, **self._kwargs)
             err = ""
         except Exception as exc:
+            reraise_interrupt(exc)
             sol, err = None, f"{type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - t0
         n, m = self.n, self.m

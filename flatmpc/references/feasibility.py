@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 
 __all__ = ["ReferenceInputError", "check_reference_in_box", "reference_limit_warnings"]
@@ -51,6 +51,7 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps) -> None:
     except UnknownOptionError:
         raise
     except FlatMPCError as exc:
+        reraise_interrupt(exc)
         raise ReferenceInputError(" ".join(str(exc).split())) from None
     if getattr(bound, "segments", None):  # a planned reference: its planner checked the end points
         return

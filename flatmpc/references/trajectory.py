@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.base import BoundReference, MissingNameError, output_offsets
 
@@ -376,6 +376,7 @@ def _check_in_box(maps: FlatnessMaps, z: np.ndarray, what: str, box: dict[str, t
         x = np.asarray(maps.from_flat(z, dbar, p), dtype=float).reshape(-1)
         u = np.asarray(maps.input_map(x, np.zeros(system.nu), dbar, p), dtype=float).reshape(-1)
     except RuntimeError as exc:  # a Newton map that does not converge: far outside
+        reraise_interrupt(exc)
         raise ConfigurationError(
             f"plan_point_to_point: {what} has no state through the maps ({exc}); choose a point inside the "
             "verification box."

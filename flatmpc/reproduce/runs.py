@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, DivergenceError, FlatMPCError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, DivergenceError, FlatMPCError, UnknownOptionError, reraise_interrupt
 from flatmpc.metrics import Metrics, compute_metrics
 from flatmpc.scenario import InitialState
 from flatmpc.simulation import SimulationResult
@@ -342,9 +342,11 @@ def _run_one(exp: Any, spec: RunSpec) -> RunRecord:
         result = exp.run(controller)
         metrics = compute_metrics(result)
     except DivergenceError as exc:
+        reraise_interrupt(exc)
         partial = exc.result if isinstance(exc.result, SimulationResult) else None
         return _failed(exp, spec, controller, hold, t0, exc, partial, float(exc.step) * exp.scenario.Ts)
     except FlatMPCError as exc:
+        reraise_interrupt(exc)
         return _failed(exp, spec, controller, hold, t0, exc, None, None)
     return RunRecord(
         spec, result, metrics, time.perf_counter() - t0, hold, np.array(exp.x0, dtype=float),

@@ -43,7 +43,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import Controller, ControllerEvent
-from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError
+from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError, reraise_interrupt
 from flatmpc.roads.base import Disturbance
 from flatmpc.simulation.memory import check_memory
 from flatmpc.simulation.options import SimulationOptions
@@ -424,7 +424,8 @@ def _inner_loop_model(
             args = [sym.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
             out = f(*args[:3], ca.DM(mp))
             break
-        except (RuntimeError, NotImplementedError, TypeError):
+        except (RuntimeError, NotImplementedError, TypeError) as exc:
+            reraise_interrupt(exc)
             if sym is ca.MX:
                 raise
     fixed = ca.Function(f"{f.name()}_model", args, [out], [f.name_in(i) for i in range(f.n_in())], [f.name_out(0)])

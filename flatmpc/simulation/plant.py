@@ -32,7 +32,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from flatmpc.errors import ConfigurationError
+from flatmpc.errors import ConfigurationError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.simulation.integrator import make_rk4, rk4_symbolic, stage_offsets
 from flatmpc.simulation.options import SimulationOptions
@@ -139,7 +139,8 @@ def _inner_rhs(
             u = _saturate(_call(maps.input_map, [x, v, dbar, p]), limits)
             d = dbar[:nd] if nd else sym(0, 1)
             xdot = _call(system.f, [x, u, d, p])
-        except (RuntimeError, NotImplementedError, TypeError):
+        except (RuntimeError, NotImplementedError, TypeError) as exc:
+            reraise_interrupt(exc)
             if sym is ca.MX:
                 raise
             continue
@@ -218,7 +219,8 @@ def make_plant(system: FlatSystem, Ts: float, options: SimulationOptions) -> Pla
                 {"abstol": options.atol, "reltol": options.rtol, "max_num_steps": 100000},
             )
             break
-        except (RuntimeError, NotImplementedError, TypeError):
+        except (RuntimeError, NotImplementedError, TypeError) as exc:
+            reraise_interrupt(exc)
             if sym is ca.MX:
                 raise
     X = ca.MX.sym("x", system.nx)

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import DivergenceError
+from flatmpc.errors import DivergenceError, reraise_interrupt
 from flatmpc.simulation.files import finite_json
 from flatmpc.sweep.sampling import Row
 from flatmpc.sweep.spec import SpecError, SweepSpec, _plain
@@ -200,10 +200,12 @@ def run_row(spec: SweepSpec, row: Row) -> dict[str, Any]:
             res = exp.run(ctrl, realization=realization)
             rec["outcome"], rec["message"] = "completed", ""
         except DivergenceError as e:  # the run ends where the plant leaves the divergence limit
+            reraise_interrupt(e)
             res = e.result
             rec["outcome"], rec["message"] = "diverged", " ".join(str(e).split())
         rec.update(_metrics(exp, res))
     except Exception as e:  # a failing run is a row, not a failed sweep
+        reraise_interrupt(e)
         rec["outcome"] = "error"
         rec["message"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
     rec["worker"] = f"{os.uname().nodename}:{os.getpid()}"
@@ -231,7 +233,8 @@ def _metrics(exp: Any, res: Any) -> dict[str, Any]:
     try:
         out["J"] = closed_loop_cost(res, dict(cost.Q), cost.R, quantity_weights=dict(cost.quantities),
                                     reference=ref, maps=exp.maps if ref is not None else None)
-    except Exception:  # no v (a baseline): J is not defined for it (an empty cell)
+    except Exception as e:  # no v (a baseline): J is not defined for it (an empty cell)
+        reraise_interrupt(e)
         out["J"] = None
     if ref is not None and exp.maps is not None:
         from flatmpc.metrics.tracking import tracking_errors

@@ -23,6 +23,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
+from flatmpc.errors import reraise_interrupt
 
 __all__ = ["SX_MAX_PRODUCT_TERMS", "HotPathMixin", "product_terms", "step_symbols"]
 
@@ -78,7 +79,8 @@ def _sx_callable(f: ca.Function, nx: int, nu: int, nb: int, n_p: int) -> bool:
     """Whether the input map ``f(x, v, dbar, p)`` takes SX symbols (not a rootfinder)."""
     try:
         f(ca.SX.sym("x", nx), ca.SX.sym("v", nu), ca.SX.sym("d", nb), ca.SX.sym("p", n_p))
-    except (RuntimeError, NotImplementedError, TypeError):
+    except (RuntimeError, NotImplementedError, TypeError) as exc:
+        reraise_interrupt(exc)
         return False
     return True
 

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, UnknownOptionError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.system import FlatSystem
 
@@ -94,6 +94,7 @@ def flat_quantity_matrices(
         x = maps.from_flat(z, d, ca.DM(pv))
         u = maps.input_map(x, v, d, ca.DM(pv))
     except (RuntimeError, NotImplementedError, TypeError) as exc:
+        reraise_interrupt(exc)
         raise ConfigurationError(
             f"quantity weights need explicit state and input maps (the {maps.state_map_kind} state map and "
             f"{maps.input_map_kind} input map of {system.name!r} cannot take CasADi symbols: {exc}). "

@@ -22,7 +22,7 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.nmpc.buffers import _Layout
 from flatmpc.controllers.nmpc.disturbance import _hermite_weights, _taylor_matrices
-from flatmpc.errors import ConfigurationError
+from flatmpc.errors import ConfigurationError, reraise_interrupt
 from flatmpc.scenario import Limits
 from flatmpc.simulation.integrator import rk4_symbolic
 
@@ -43,7 +43,8 @@ class _TranscriptionMixin:
             maps.input_map(ca.SX.sym("x", sysm.nx), ca.SX.sym("v", sysm.nu), ca.SX.sym("dbar", self._n_dbar_maps),
                            ca.SX.sym("p", sysm.n_p))
             explicit = True
-        except (RuntimeError, NotImplementedError, TypeError):  # a rootfinder map cannot take SX arguments
+        except (RuntimeError, NotImplementedError, TypeError) as exc:  # a rootfinder map cannot take SX arguments
+            reraise_interrupt(exc)
             explicit = False
         if explicit:
             return "v"
