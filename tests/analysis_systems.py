@@ -2,8 +2,9 @@
 
 Linear: a DC motor (3 states, 1 input), two masses on springs driven at the first (4, 1), a cart
 with an actuator lag and a heated damper (4 states, 2 inputs, controllability indices (3, 1)),
-two carts coupled by a spring, each with its own force (4, 2; indices (2, 2)), and an active
-suspension written in its deflections (4, 1; the flat output a combination of them).
+two carts coupled by a spring, each with its own force (4, 2; indices (2, 2)), an active
+suspension written in its deflections (4, 1; the flat output a combination of them) and three
+masses with an internal actuator in stroke coordinates (6, 2; indices (4, 2)).
 Nonlinear: a kinematic system that is not static feedback linearizable, and a planar
 quadrotor (PVTOL without the rolling-moment coupling) that is flat through a dynamic extension.
 Each system's own ``flat_output`` is a deliberately poor guess, so the analysis must find the
@@ -98,12 +99,32 @@ def suspension_deflections() -> FlatSystem:
     )
 
 
+def stroke_chain() -> FlatSystem:
+    """Three masses: an internal actuator Fa between m1 and m2, whose stroke s = x2 - x1 is a state,
+    a spring between m2 and m3, and a force Fb on m3: indices (4, 2), flat output
+    (x1 + m2/(m1 + m2) s, x3), the first pair's centre of mass and the third mass."""
+    x1, v1, s, ds, x3, v3, Fa, Fb = (ca.SX.sym(n) for n in ("x1", "v1", "s", "ds", "x3", "v3", "Fa", "Fb"))
+    m1, m2, m3, k0, c1, k2, c3 = 3.0, 1.0, 2.0, 5000.0, 15.0, 2000.0, 30.0
+    f2 = k2 * (x1 + s - x3)
+    a1 = (-k0 * x1 + c1 * ds - Fa) / m1
+    a2 = (-f2 - c1 * ds + Fa) / m2
+    return FlatSystem(
+        name="stroke_chain",
+        states=[Signal(x1, "m", range=(-0.05, 0.05)), Signal(v1, "m/s"), Signal(s, "m", range=(-0.05, 0.05)),
+                Signal(ds, "m/s"), Signal(x3, "m", range=(-0.05, 0.05)), Signal(v3, "m/s")],
+        inputs=[Signal(Fa, "N", range=(-300.0, 300.0)), Signal(Fb, "N", range=(-300.0, 300.0))],
+        dynamics=[v1, a1, ds, a2 - a1, v3, (f2 - c3 * v3 + Fb) / m3],
+        flat_output=[x1, x3],
+    )
+
+
 LINEAR = {
     "dc_motor": (dc_motor, (3,)),
     "two_masses": (two_masses, (4,)),
     "lagged_cart": (lagged_cart, (3, 1)),
     "coupled_carts": (coupled_carts, (2, 2)),
     "suspension_deflections": (suspension_deflections, (4,)),
+    "stroke_chain": (stroke_chain, (4, 2)),
 }
 """name -> (builder, controllability indices)."""
 

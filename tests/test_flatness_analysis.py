@@ -251,6 +251,12 @@ def test_singular_decoupling_in_the_box_is_reported() -> None:
     assert "singular" in c.derivation.message
 
 
+def test_lower_index_output_is_freed_of_the_higher_ones_pivots() -> None:
+    """(x1 + m2/(m1 + m2) s, x3), not x3 plus a multiple of the first output."""
+    a = analyze(LINEAR["stroke_chain"][0](), derive_check=False)
+    assert a.linear.text == ("x1 + 0.25*s", "x3")
+
+
 def test_equal_indices_are_recombined_to_positions() -> None:
     """A puck pushed by two thrusters at +-45 degrees: the flat output is (x, y), not two momenta."""
     x, vx, y, vy, F1, F2 = (ca.SX.sym(n) for n in ("x", "vx", "y", "vy", "F1", "F2"))

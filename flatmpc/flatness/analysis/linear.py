@@ -9,7 +9,8 @@ input i. With the kept columns reordered input by input,
 output is ``y_i = q_i x`` with ``q_i`` the row ``sigma_i = kappa_1 + ... + kappa_i`` of ``C^-1``:
 its first ``kappa_i - 1`` derivatives are free of u, and the decoupling matrix is triangular with
 a nonzero diagonal, so ``y_i`` has relative degree ``kappa_i`` and ``sum(kappa_i) == n``. Rows
-with the same index are recombined into reduced row echelon form (still a flat output, and the
+with the same index are recombined into reduced row echelon form and each row is freed of the
+pivot columns of the rows of higher index (still a flat output with the same indices, and the
 simplest: ``q1, q2`` rather than two momenta).
 
 The rank decisions are made in the box's scaled coordinates (state i divided by the box's
@@ -131,17 +132,28 @@ def _rref(M: np.ndarray, rtol: float) -> np.ndarray:
 
 
 def _recombine(Q: np.ndarray, indices: Sequence[int], rtol: float) -> np.ndarray:
-    """Rows of equal controllability index recombined to reduced row echelon form.
+    """The simplest equivalent flat output: rows of equal index in reduced row echelon form, and
+    each row free of the pivot columns of the rows of higher index.
 
-    An invertible combination of outputs with the same index is again a flat output (the
-    decoupling matrix is multiplied by an invertible block), and the echelon form is the
-    simplest one (two positions rather than two momenta).
+    Both keep the output flat with the same indices: an invertible combination of outputs with
+    the same index multiplies the decoupling matrix by an invertible block, and adding an output
+    of higher index to one of lower index leaves the lower one's derivatives up to its index,
+    hence its decoupling row, unchanged (the higher one's are free of u there). The result reads
+    as positions where it can (``x1 + 0.75*s, x3`` rather than ``x1 + 0.75*s, x3 - 0.22*x1 - ...``).
     """
     Q = Q.copy()
-    for k in sorted(set(indices)):
+    pivots: dict[int, int] = {}
+    for k in sorted(set(indices), reverse=True):
         rows = [i for i, kk in enumerate(indices) if kk == k]
-        if len(rows) > 1:
-            Q[rows] = _rref(Q[rows], rtol)
+        for i in rows:  # free of the pivots of the higher-index rows, highest first
+            for j, col in pivots.items():
+                Q[i] -= Q[i, col] * Q[j]
+        Q[rows] = _rref(Q[rows], rtol)
+        scale = np.max(np.abs(Q[rows]))
+        for i in rows:
+            nz = np.flatnonzero(np.abs(Q[i]) > rtol * Q.shape[1] * scale)
+            if nz.size:
+                pivots[i] = int(nz[0])
     return Q
 
 
