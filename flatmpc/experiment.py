@@ -28,7 +28,7 @@ from flatmpc.roads.base import Disturbance
 from flatmpc.scenario import CostWeights, Limits, Scenario
 from flatmpc.simulation import SimulationOptions, SimulationResult, simulate
 from flatmpc.system import FlatSystem
-from flatmpc.uncertainty import MeasurementModel, PlantRealization, sample_plant_parameters
+from flatmpc.uncertainty import Dispersion, MeasurementModel, PlantRealization, sample_plant_parameters
 
 __all__ = ["Experiment", "default_scenario"]
 
@@ -181,6 +181,9 @@ class Experiment:
             changes["measurement"] = measurement
         if changes:
             scenario = replace(scenario, **changes)
+        if scenario.plant_parameters:  # names and the given values checked before any work (draws: per run)
+            sample_plant_parameters(system, {k: v for k, v in scenario.plant_parameters.items()
+                                             if not isinstance(v, Dispersion)}, 0)
         source = road if road is not None else (scenario.road or "zero")
         disturbance = resolve_road(source, system.nd)
         road_name = source if isinstance(source, str) else str(getattr(source, "name", type(source).__name__))

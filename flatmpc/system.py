@@ -37,6 +37,7 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -150,7 +151,7 @@ class Signal:
 
 @dataclass(frozen=True)
 class Parameter:
-    """A named scalar parameter with its default value.
+    """A named scalar parameter with its default value and, optionally, its admissible values.
 
     Parameters
     ----------
@@ -162,24 +163,82 @@ class Parameter:
         Physical unit, for display only.
     description : str
         Human-readable meaning.
+    range : tuple of float, optional
+        Admissible closed interval ``(low, high)`` [unit]; either end may be infinite, e.g.
+        ``(0.0, inf)`` for a damping that may vanish. None: any finite value.
+    positive : bool
+        The value must be > 0 (a mass, a stiffness, a length); combines with ``range``.
+
+    Every value the parameter takes (its default, ``FlatSystem.params``, a plant value or a
+    dispersed sample, the vector a simulation is given) is checked by :meth:`check`: finite,
+    and admissible when declared.
     """
 
     symbol: ca.SX
     value: float
     unit: str = ""
     description: str = ""
+    range: tuple[float, float] | None = None
+    positive: bool = False
 
     def __post_init__(self) -> None:
         _check_scalar_symbol(self.symbol, "Parameter")
+        if self.range is not None:
+            try:
+                lo, hi = (float(v) for v in self.range)
+            except (TypeError, ValueError):
+                lo, hi = math.nan, math.nan
+            if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+                raise ConfigurationError(
+                    f"parameter {self.name!r}: range must be (low, high) with low <= high (either may be infinite), "
+                    f"received {self.range!r}. Give e.g. range=(0.0, math.inf)."
+                )
+            object.__setattr__(self, "range", (lo, hi))
+        if not isinstance(self.positive, bool):
+            raise ConfigurationError(f"parameter {self.name!r}: positive must be True or False, received "
+                                     f"{self.positive!r}.")
         v = float(self.value)
         if not np.isfinite(v):
             raise ConfigurationError(f"parameter {self.name!r}: default value must be finite, received {self.value}.")
-        object.__setattr__(self, "value", v)
+        object.__setattr__(self, "value", self.check(v, "default value of"))
 
     @property
     def name(self) -> str:
         """Name of the parameter (the CasADi symbol's name)."""
         return str(self.symbol.name())
+
+    def admissible(self) -> str:
+        """The admissible values in words, e.g. ``"> 0"``, ``"in [0, inf]"``, ``"finite"``."""
+        parts = ["> 0"] if self.positive else []
+        if self.range is not None:
+            parts.append(f"in [{self.range[0]:g}, {self.range[1]:g}]")
+        return " and ".join(parts) or "finite"
+
+    def check(self, value: float, what: str = "value of") -> float:
+        """``value`` as a float after checking it is finite and admissible (class docstring).
+
+        Raises
+        ------
+        ConfigurationError
+            ``"<what> parameter 'ms' must be > 0 [kg] (sprung mass), received -100"``.
+        """
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        ok = math.isfinite(v) and not (self.positive and v <= 0)
+        if ok and self.range is not None:
+            ok = self.range[0] <= v <= self.range[1]
+        if not ok:
+            desc = f" ({self.description})" if self.description else ""
+            unit = f" [{self.unit}]" if self.unit else ""
+            need = self.admissible() if math.isfinite(v) else "finite" + (
+                f" and {self.admissible()}" if self.admissible() != "finite" else "")
+            raise ConfigurationError(
+                f"{what} parameter {self.name!r} must be {need}{unit}{desc}, received {value!r}. Give a physical "
+                "value (the model declares what is admissible)."
+            )
+        return v
 
 
 @dataclass(frozen=True)
@@ -486,10 +545,19 @@ class FlatSystem:
         for k, v in overrides.items():
             if k not in names:
                 raise UnknownOptionError("parameter", k, names)
-            p[names.index(k)] = float(v)
-            if not np.isfinite(p[names.index(k)]):
-                raise ConfigurationError(f"params: parameter {k!r} must be finite, received {v!r}.")
+            p[names.index(k)] = self.parameters[names.index(k)].check(v, "params:")
         return p
+
+    def check_parameter_vector(self, p: np.ndarray, what: str = "value of") -> None:
+        """Check every entry of a parameter vector of shape (n_p,) with :meth:`Parameter.check`.
+
+        Raises
+        ------
+        ConfigurationError
+            The first entry that is not finite or not admissible (the message names it).
+        """
+        for par, v in zip(self.parameters, np.asarray(p, dtype=float).reshape(-1), strict=True):
+            par.check(float(v), what)
 
     def index(self, name: str) -> tuple[str, int]:
         """Kind (``"state"``, ``"input"``, ``"disturbance"``, ``"parameter"``) and index of a name."""

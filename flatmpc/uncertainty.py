@@ -171,8 +171,10 @@ def sample_plant_parameters(
     UnknownOptionError
         A name is not a parameter of the system (the message lists them).
     ConfigurationError
-        A sampled value is not finite and > 0 (a normal dispersion too wide for a physical
-        parameter): widen less or use a uniform one.
+        A plant value (given or sampled) that :meth:`flatmpc.system.Parameter.check` refuses (not
+        finite, or outside what the model declares admissible), or a dispersion of a parameter
+        without a declaration whose factor flips the nominal's sign (a normal dispersion too
+        wide): widen less or use a uniform one.
     """
     parsed = parse_plant_parameters(spec)
     check_parameter_names(system, list(parsed))
@@ -181,19 +183,22 @@ def sample_plant_parameters(
     sampled: dict[str, float] = {}
     for k, val in parsed.items():
         i = names.index(k)
+        par = system.parameters[i]
         if isinstance(val, Dispersion):
             if quantiles is not None and k in quantiles:
                 f = val.factor_at(quantiles[k])
             else:
                 f = val.factor(signal_stream(seed, _PLANT_DOMAIN, k))
             value = f * p[i]
-            if not (np.isfinite(value) and (value > 0) == (p[i] > 0)):
+            par.check(value, f"plant (dispersion {val}, factor {f:.4g}, seed {seed}):")
+            declared = par.positive or par.range is not None
+            if not declared and (value > 0) != (p[i] > 0):  # a relative factor keeps the nominal's sign
                 raise ConfigurationError(
                     f"plant parameter {k!r}: the dispersion {val} gave factor {f:.4g} (value {value:.4g}) for seed "
                     f"{seed}, which flips its sign; use a narrower or a uniform dispersion."
                 )
         else:
-            value = float(val)
+            value = par.check(val, "plant")
         p[i] = value
         sampled[k] = float(value)
     return p, sampled

@@ -195,6 +195,9 @@ def simulate(
             f"simulate: p must have shape ({system.n_p},) ({', '.join(system.parameter_names)}), "
             f"received {np.shape(p)}. Use system.params(name=value)."
         )
+    system.check_parameter_vector(p_vec, "simulate: the plant's")  # finite and physical, before any work
+    if model_p is not None:
+        system.check_parameter_vector(np.asarray(model_p, dtype=float).reshape(-1), "simulate: the model's")
     n_orders = int(controller.n_dbar_orders)
     n_preview = int(controller.n_preview)
     if n_orders < 0 or n_preview < 0:

@@ -62,7 +62,7 @@ def validate(spec: SweepSpec) -> list[Row]:
     """Check ``spec`` against its model (module docstring) and return its rows."""
     from flatmpc.controllers.registry import controller_names
     from flatmpc.experiment import Experiment
-    from flatmpc.uncertainty import check_parameter_names
+    from flatmpc.uncertainty import Dispersion, check_parameter_names
 
     exp = Experiment.from_model(spec.model, scenario=spec.scenario)  # unknown model or scenario: UnknownOptionError
     for c in spec.controllers:
@@ -73,6 +73,18 @@ def validate(spec: SweepSpec) -> list[Row]:
     check_parameter_names(exp.system, list(spec.plant))
     check_parameter_names(exp.system, [a.key.split(".", 1)[1] for a in (*spec.grid, *spec.ranges)
                                        if a.prefix == "plant"])
+    params = {par.name: par for par in exp.system.parameters}
+    for k, v in spec.plant.items():  # every plant value the sweep can give, finite and physical, up front
+        if not isinstance(v, Dispersion):
+            params[k].check(v, "plant:")
+    for a in spec.grid:
+        if a.prefix == "plant":
+            for v in a.values:
+                params[a.key.split(".", 1)[1]].check(v, f"grid.{a.key}:")
+    for r in spec.ranges:
+        if r.prefix == "plant":
+            for v in (r.lo, r.hi):
+                params[r.key.split(".", 1)[1]].check(v, f"ranges.{r.key}:")
     if spec.noise is not None:
         spec.noise.check_names(exp.system.state_names, exp.system.disturbance_names, exp.maps.n_dbar_orders)
     if spec.reference is not None:  # every flat output named, and only those
