@@ -180,6 +180,10 @@ class QPSettings:
         ProxSuite only: pass the box bounds as ``C = I`` rows instead of ProxSuite's native
         box-constraint support. Measured equal within noise in ``benchmarks/bench_mpc_df.py``
         (quarter car: 60 vs 59 us per solve); the native box (False) is the default.
+    time_limit : float or None
+        The time one solve may take [s] (an MPC's deadline, its sample time), or None. An
+        iterative backend (ProxSuite) caps its iterations from it; active-set and direct
+        backends finish in a bounded number of steps and ignore it.
     """
 
     eps_abs: float = 1e-9
@@ -187,6 +191,7 @@ class QPSettings:
     max_iter: int = 1000
     warm_start: bool = True
     box_as_rows: bool = False
+    time_limit: float | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.eps_abs) and self.eps_abs > 0):
@@ -195,6 +200,10 @@ class QPSettings:
             raise ConfigurationError(f"QPSettings.eps_rel must be finite and >= 0, received {self.eps_rel}.")
         if int(self.max_iter) != self.max_iter or self.max_iter < 1:
             raise ConfigurationError(f"QPSettings.max_iter must be a positive integer, received {self.max_iter}.")
+        if self.time_limit is not None and not (np.isfinite(self.time_limit) and self.time_limit > 0):
+            raise ConfigurationError(
+                f"QPSettings.time_limit must be a finite time > 0 [s] or None, received {self.time_limit!r}."
+            )
 
 
 @dataclass(eq=False, slots=True)

@@ -35,6 +35,18 @@ infeasible QP) the next solve starts cold and is not retried: one attempt of at 
 ``max_iter`` iterations per step while the QPs stay infeasible, instead of two (measured on
 ``tests/test_limits.py``'s infeasible set, 20 variables: 16.7 ms -> about half per step).
 
+Deadline: with ``settings.time_limit`` (MPC-DF passes its sample time) the outer iteration cap
+is lowered so that one solve, both attempts together, ends within about that time: the priming
+solve measures the time of one outer iteration, and when the cap it implies is below
+``max_iter`` the workspace is built once more with it (every setting is written before ``init``).
+
+Infeasibility: with native box constraints ProxSuite 0.8.0 does not detect an infeasible QP
+(measured: 20 variables in [-1, 1] and one row sum(x) >= 50 end at MAX_ITER after ~6000
+iterations, 48 ms, whatever ``eps_primal_inf``); a solve that ends at MAX_ITER is therefore
+decided by one linear program (:func:`flatmpc.qp.feasibility.constraints_feasible`, ~1-2 ms,
+cached while the rows and the box stay the same) and reported ``PRIMAL_INFEASIBLE`` when the
+constraints admit no point.
+
 ``WARM_START_WITH_PREVIOUS_RESULT`` reports ``PROXQP_SOLVED`` on points ~1e-5 inside an
 active bound unless ``check_duality_gap`` is on (the complementarity is then wrong by the
 same amount; measured again at Np = 100: 383 of 1500 solutions fail the KKT check without it),
@@ -64,6 +76,8 @@ from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 
 _MAX_ITER_IN = 10
 """ProxSuite's inner iterations per outer one (its default 1500; see ``_init_workspace``)."""
+_MIN_OUTER = 10
+"""The least outer iteration cap a time limit may set."""
 
 __all__ = ["ProxsuiteDenseSolver"]
 
@@ -89,12 +103,22 @@ class ProxsuiteDenseSolver(QPSolver):
         ``eps_abs`` -> ``eps_abs`` and ``eps_duality_gap_abs``; ``eps_rel`` -> ``eps_rel`` and
         ``eps_duality_gap_rel``; ``max_iter``; ``warm_start`` -> ``initial_guess =
         WARM_START_WITH_PREVIOUS_RESULT`` (else ``EQUALITY_CONSTRAINED_INITIAL_GUESS``);
-        ``box_as_rows`` -> box passed as ``C = I`` rows instead of ``l_box``/``u_box``.
+        ``box_as_rows`` -> box passed as ``C = I`` rows instead of ``l_box``/``u_box``;
+        ``time_limit`` -> a lower ``max_iter`` (module docstring, Deadline).
     """
 
     def __init__(self, problem: QPProblem, settings: QPSettings | None = None) -> None:
         super().__init__(problem, settings)
+        self.max_iter = int(self.settings.max_iter)
+        self._feasible: tuple[bytes, bool | None] | None = None
         self._init_workspace()
+        limit = self.settings.time_limit
+        if limit is not None:
+            attempts = 2 if self.settings.warm_start else 1
+            cap = max(_MIN_OUTER, int(limit / attempts / max(self._outer_seconds, 1e-9)))
+            if cap < self.max_iter:
+                self.max_iter = cap
+                self._init_workspace()
 
     def reset_warm_start(self) -> None:
         """A new ProxSuite workspace, initialised as in the constructor (its warm start lives there)."""
@@ -111,7 +135,7 @@ class ProxsuiteDenseSolver(QPSolver):
         # Every setting BEFORE init (proxsuite 0.8.0 segfaults otherwise; module docstring).
         qp.settings.eps_abs = s.eps_abs
         qp.settings.eps_rel = s.eps_rel
-        qp.settings.max_iter = int(s.max_iter)
+        qp.settings.max_iter = self.max_iter
         # ProxSuite tests max_iter (outer BCL iterations) and counts the inner semi-smooth Newton ones,
         # up to max_iter_in = 1500 per outer one: an infeasible softened QP (20 stages of input rows)
         # ran 1e5 iterations, 5 s, under max_iter = 100; with max_iter_in = max_iter still 1e4 (0.5 s).
@@ -134,7 +158,9 @@ class ProxsuiteDenseSolver(QPSolver):
         else:
             C = self._A if m else None
             qp.init(self._H, self._g, None, None, C, self._l if m else None, self._u if m else None, self._lb, self._ub)
+        t0 = time.perf_counter()
         qp.solve()  # prime (an update before the first solve segfaults with warm starts)
+        self._outer_seconds = (time.perf_counter() - t0) / max(int(qp.results.info.iter_ext), 1)
         if s.warm_start:  # only now: written between init and the first solve it segfaults
             qp.settings.initial_guess = self._warm_guess
         self._qp = qp
@@ -199,14 +225,27 @@ class ProxsuiteDenseSolver(QPSolver):
             res = qp.results
             info = res.info
             iters += info.iter
-        elapsed = time.perf_counter() - t0
         x = res.x
         zall = res.z  # [rows (m), box (n)] in both layouts
         y, z = zall[:m], zall[m:]
         status = self._status_map.get(info.status, QPStatus.FAILED)
+        backend_status = info.status.name
+        if status == QPStatus.MAX_ITER and self._infeasible():
+            status = QPStatus.PRIMAL_INFEASIBLE
+            backend_status += " (the constraints admit no point: a linear program proves it)"
         obj = info.objValue
         s_ = sum(x.tolist())
         if s_ - s_ != 0.0:  # nan or inf in x
             status, obj = QPStatus.FAILED, float("nan")
         self._prev_solved = status == QPStatus.SOLVED
-        return QPResult(x, status, iters, elapsed, obj, y, z, info.status.name)
+        return QPResult(x, status, iters, time.perf_counter() - t0, obj, y, z, backend_status)
+
+    def _infeasible(self) -> bool:
+        """Whether the current rows and box admit no point (module docstring, Infeasibility; cached)."""
+        from flatmpc.qp.feasibility import constraints_feasible
+
+        A = self._A if self.m else np.zeros((0, self.n))
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (A, self._l, self._u, self._lb, self._ub))
+        if self._feasible is None or self._feasible[0] != key:
+            self._feasible = (key, constraints_feasible(A, self._l, self._u, self._lb, self._ub))
+        return self._feasible[1] is False

@@ -415,8 +415,9 @@ class MPCDFOptions:
                 raise ConfigurationError(f"MPCDFOptions.{k} must be a bool, received {getattr(self, k)!r}.")
 
     def qp_settings(self) -> QPSettings:
-        """The QP backend settings these options imply."""
-        return QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows)
+        """The QP backend settings these options imply; one solve's time limit is the sample time Ts."""
+        return QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows,
+                          time_limit=self.Ts)
 
 
 def _weight_matrix(w: WeightSpec | None, names: Sequence[str], what: str) -> np.ndarray:
