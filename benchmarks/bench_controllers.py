@@ -11,6 +11,10 @@ NMPC-SQP, DF-FF, passive) over the full paper scenario (quarter car, paper road,
     python benchmarks/bench_controllers.py --model flexible_joint --stem bench_controllers_flexible_joint \
         --warmup 20 --controllers mpc-df,mpc-df@Np=5,mpc-df@box=binding,...
 
+The project's performance targets (:data:`flatmpc.bench.DEFAULT_TARGETS`, each measured on rows of
+the scenario it is stated for) are evaluated here and printed with the table; ``flatmpc bench``
+reports the run's own figures only.
+
 Exit code 1 when a configuration fails its correctness check (everything is still written).
 """
 
@@ -20,7 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flatmpc.bench import BenchOptions, run_bench
+from flatmpc.bench import DEFAULT_TARGETS, BenchOptions, run_bench
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -42,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     opts = BenchOptions(model=a.model, road=a.road, steps=a.steps, repeat=a.repeat, warmup=a.warmup,
                         input_hold=a.hold)
-    report = run_bench(a.controllers, opts, reference=a.reference, progress=print)
+    report = run_bench(a.controllers, opts, reference=a.reference, progress=print, targets=DEFAULT_TARGETS)
     text = report.table()
     print(text)
     a.out.mkdir(parents=True, exist_ok=True)

@@ -66,20 +66,9 @@ def test_cli_short_bench_schema_and_checks(short_bench: tuple[int, dict, Path]) 
     assert set(mpc["breakdown_s"]) >= {"map", "g_update", "solve", "input_map", "other"}
     assert mpc["solver_time_s"] is not None and mpc["qp_calls"] is not None
     assert doc["rows"][2]["breakdown_s"] is None and doc["rows"][2]["solver_time_s"] is None
-    # no nmpc-ipopt in this run: no speed-up, and the speed-up target says it was not measured
+    # no nmpc-ipopt in this run: no speed-up; flatmpc bench reports no project targets
     assert all(r["speedup_vs_nmpc_ipopt"] is None for r in doc["rows"])
-    tgt: dict = {}
-    for t in doc["targets"]:  # the first target of each quantity: issue 7's, on the fastest configuration
-        tgt.setdefault(t["quantity"], t)
-    named = {t["name"]: t for t in doc["targets"]}
-    # issue 13's quarter-car targets are stated for the paper scenario: this run (highway_bump) has no row there
-    unc = named["Quarter car unconstrained (mpc-df): median <= 3 us"]
-    assert unc["met"] is None and "mpc-df@scenario=default" in unc["note"]
-    nl = named["Nonlinear model MPC-DF (Np = 5): median <= 8 us"]
-    assert nl["met"] is None and "flexible_joint" in nl["note"]
-    assert named["Quarter car, box active >= 50 %, default backend: median <= 8 us"]["met"] is None
-    assert tgt["speedup"]["met"] is None and "not measured" in tgt["speedup"]["note"]
-    assert tgt["median"]["met"] is None and "scenario 'default'" in tgt["median"]["note"]  # issue 7's: paper scenario
+    assert doc["targets"] == []
     assert doc["scenario"] == "highway_bump" and all(r["scenario"] == "highway_bump" for r in doc["rows"])
     assert doc["passed"] is True
 

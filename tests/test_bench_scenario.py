@@ -82,8 +82,7 @@ def test_cli_scenario_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     doc = json.loads(path.read_text())
     assert (doc["scenario"], doc["road"], doc["options"]["scenario"]) == ("default", "paper", "default")
     assert doc["rows"][0]["scenario"] == "default"
-    unc = next(t for t in doc["targets"] if t["name"] == UNC)
-    assert unc["row"] == "mpc-df" and unc["value"] == pytest.approx(doc["rows"][0]["step_time_s"]["median"])
+    assert doc["targets"] == []  # the project's targets: benchmarks/bench_controllers.py
 
 
 def test_cli_unknown_scenario_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
@@ -95,7 +94,7 @@ def test_cli_unknown_scenario_exits_2(capsys: pytest.CaptureFixture[str]) -> Non
 
 def test_targets_pick_the_rows_on_their_scenario() -> None:
     # bench scenario highway_bump: "mpc-df" runs the limited controller there, the target takes the paper row
-    rep = run_bench(["mpc-df", "mpc-df@scenario=default"], steps=200, repeat=1, warmup=20)
+    rep = run_bench(["mpc-df", "mpc-df@scenario=default"], steps=200, repeat=1, warmup=20, targets=DEFAULT_TARGETS)
     assert rep.scenario == "highway_bump"
     t = _named(rep)
     assert t[UNC].row == "mpc-df@scenario=default"
@@ -108,13 +107,25 @@ def test_targets_pick_the_rows_on_their_scenario() -> None:
 
 
 def test_targets_na_without_a_row_on_their_scenario_or_road() -> None:
-    rep = run_bench(["mpc-df"], steps=200, repeat=1, warmup=20)  # highway_bump only
+    rep = run_bench(["mpc-df"], steps=200, repeat=1, warmup=20, targets=DEFAULT_TARGETS)  # highway_bump only
     t = _named(rep)
     assert t[UNC].met is None and "mpc-df@scenario=default" in t[UNC].note
+    nl = t["Nonlinear model MPC-DF (Np = 5): median <= 8 us"]
+    assert nl.met is None and "flexible_joint" in nl.note
+    assert t[BOX].met is None
+    first = {}
+    for r in rep.targets:  # the first target of each quantity: issue 7's, on the fastest configuration
+        first.setdefault(r.target.quantity, r)
+    assert first["speedup"].met is None and "not measured" in first["speedup"].note
+    assert first["median"].met is None and "scenario 'default'" in first["median"].note
     # the paper scenario on another road is not the paper scenario
-    rep = run_bench(["mpc-df"], scenario="default", road="bump", steps=100, repeat=1, warmup=10)
+    rep = run_bench(["mpc-df"], scenario="default", road="bump", steps=100, repeat=1, warmup=10,
+                    targets=DEFAULT_TARGETS)
     t = _named(rep)
     assert t[UNC].met is None and "--road" in t[UNC].note
+    rep = run_bench(["mpc-df"], scenario="default", steps=100, repeat=1, warmup=10, targets=DEFAULT_TARGETS)
+    unc = _named(rep)[UNC]
+    assert unc.row == "mpc-df" and unc.value == pytest.approx(rep.row("mpc-df").step.median)
 
 
 def test_speedup_against_nmpc_ipopt_of_the_same_scenario() -> None:

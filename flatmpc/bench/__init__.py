@@ -27,7 +27,15 @@ from flatmpc.bench.qp_cases import BoxQPSequence, ReplayResult, binding_bounds, 
 from flatmpc.bench.report import BenchReport, CaseResult, StepStats
 from flatmpc.bench.runner import run_bench
 from flatmpc.bench.scaling import ScalingOptions, ScalingPoint, ScalingReport, run_scaling
-from flatmpc.bench.specs import ROW_KEYS, BenchOptions, CaseSpec, expand_specs, reference_spec, suite_specs
+from flatmpc.bench.specs import (
+    ROW_KEYS,
+    BenchOptions,
+    CaseSpec,
+    expand_specs,
+    quick_specs,
+    reference_spec,
+    suite_specs,
+)
 from flatmpc.bench.targets import DEFAULT_TARGETS, Target, TargetResult, evaluate_targets
 
 __all__ = [
@@ -53,6 +61,7 @@ __all__ = [
     "evaluate_targets",
     "expand_specs",
     "machine_info",
+    "quick_specs",
     "record_qp_sequence",
     "reference_spec",
     "replay_qp_sequence",

@@ -221,6 +221,9 @@ class BenchReport:
     scenario : str or None
         The model's named scenario of the rows without ``scenario=`` (``--scenario``, else the
         model's bench default; ``"default"`` is ``scenario()``; None: a model without any).
+    interrupted : bool
+        The run was interrupted (Ctrl-C): ``rows`` holds the configurations finished before it,
+        ``skipped`` the others.
     """
 
     options: BenchOptions
@@ -239,6 +242,7 @@ class BenchReport:
     targets: tuple[TargetResult, ...] = ()
     wall_s: float = 0.0
     scenario: str | None = None
+    interrupted: bool = False
 
     @property
     def passed(self) -> bool:
@@ -286,6 +290,7 @@ class BenchReport:
             "skipped": [{"label": a, "reason": b} for a, b in self.skipped],
             "targets": [t.as_dict() for t in self.targets],
             "wall_s": self.wall_s,
+            "interrupted": self.interrupted,
         }
 
     def write_json(self, path: str | Path) -> Path:
@@ -337,7 +342,7 @@ class BenchReport:
                  for r in sv]
             lines += _align(h, b, left=1)
         if self.skipped:
-            lines += ["", "skipped: " + "; ".join(f"{a} ({b})" for a, b in self.skipped)]
+            lines += ["", "skipped:", *[f"  {a}: {b}" for a, b in self.skipped]]
         if self.targets:
             lines += ["", "targets (each measured on rows of the scenario it is stated for):",
                       *[t.line() for t in self.targets]]
@@ -345,6 +350,8 @@ class BenchReport:
         lines += ["", (f"correctness: {len(self.rows) - len(fails)}/{len(self.rows)} passed"
                        + ("" if not fails else "; FAILED: " + "; ".join(
                            f"{r.label}: {' '.join(r.check.messages)}" for r in fails)))]
+        if self.interrupted:
+            lines.append(f"interrupted (Ctrl-C): {len(self.rows)} configuration(s) finished and reported")
         lines.append(f"wall time {self.wall_s:.1f} s")
         return "\n".join(lines)
 

@@ -145,6 +145,7 @@ class RowExperiments:
         self.base, self.opts, self.say = base, opts, say
         self._exps: dict[tuple[str | None, str, str | None], Any] = {}
         self._bounds: dict[tuple[int, str], dict[str, Any]] = {}
+        self._shares: dict[tuple[int, str], float] = {}
 
     def hold_of(self, spec: CaseSpec) -> str:
         """The hold the row asks for (its ``hold=``, else the bench default)."""
@@ -195,6 +196,22 @@ class RowExperiments:
             with stdout_to_devnull(self.opts.silence_backends):
                 b = binding_bounds(exp, pilot.kwargs, self.opts.box_share, controller=spec.controller, strict=False)
             self._bounds[key] = {"v_min": b["v_min"], "v_max": b["v_max"]}
+            self._shares[key] = float(b["box_share"])
             self.say(f"  box=binding for {pilot.label}: v in [{b['v_min']}, {b['v_max']}], box active on "
                      f"{100 * b['box_share']:.0f} % of the pilot's steps ({time.perf_counter() - t0:.1f} s)")
         return {**kw, **self._bounds[key]}
+
+    def binding_shortfall(self, spec: CaseSpec) -> str | None:
+        """Why a ``box=binding`` row cannot bind on this experiment (None: it can, or it is no such row).
+
+        Valid after :meth:`factory_kwargs` of the row: the pilot's best share below the required one."""
+        if spec.row.get("box") != "binding":
+            return None
+        key = (id(self.get(spec)), reference_spec(spec)[0].label)
+        got = self._shares.get(key)
+        if got is None or got >= self.opts.box_share:
+            return None
+        sc = self.get(spec).scenario
+        return (f"no v limits bind on {100 * self.opts.box_share:.0f} % of this scenario's steps without the loop "
+                f"diverging or falling back (at most {100 * got:.0f} % over {sc.duration:g} s); name the row to run it "
+                "anyway, or use a scenario that excites the v box (--scenario default on the quarter car)")

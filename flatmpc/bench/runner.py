@@ -63,7 +63,7 @@ from flatmpc.bench.report import BenchReport, CaseResult, StepStats
 from flatmpc.bench.rows import BoxCounter, CStepBoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
 from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_spec
 from flatmpc.bench.specs import option_fields as _option_fields
-from flatmpc.bench.targets import DEFAULT_TARGETS, Target, evaluate_targets, target_specs
+from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
@@ -76,8 +76,10 @@ BREAKDOWN_NAMES: tuple[str, ...] = ("map", "g_update", "solve", "input_map")
 class _Instrumented:
     """A controller wrapper that copies the controller's own per-step figures after each step."""
 
-    def __init__(self, ctrl: Controller, n_steps: int) -> None:
+    def __init__(self, ctrl: Controller, n_steps: int, budget: float | None = None) -> None:
         self.inner = ctrl
+        self.budget = budget
+        self._t0: float | None = None
         self.name = ctrl.name
         self.n_preview = ctrl.n_preview
         self.n_dbar_orders = ctrl.n_dbar_orders
@@ -110,8 +112,15 @@ class _Instrumented:
     def reset(self) -> None:
         self.inner.reset()
         self._k = 0
+        self._t0 = None
 
     def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        if self.budget is not None:
+            now = time.perf_counter()
+            if self._t0 is None:
+                self._t0 = now
+            elif now - self._t0 > self.budget:
+                raise _OverBudgetError(self._k, now - self._t0)
         u = self.inner.step(t, x, dbar, preview)
         k = self._k
         if k < self.solver_time.size:
@@ -186,6 +195,81 @@ def _record_run(case: _Case, result: Any) -> tuple[dict[str, float], dict[str, s
     return closed_loop_figures(result) if result.n_steps else ({}, {})
 
 
+class _OverBudgetError(Exception):
+    """A row's run went over :attr:`BenchOptions.row_budget` (raised from its instrumented step)."""
+
+    def __init__(self, steps: int, seconds: float) -> None:
+        super().__init__(f"over budget after {steps} steps ({seconds:.1f} s)")
+        self.steps, self.seconds = steps, seconds
+
+
+def _is_interrupt(exc: BaseException) -> bool:
+    """Ctrl-C, also when a library wrapped it (CasADi re-raises it as a RuntimeError with its text)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
+             say: Callable[[str], None]) -> str | None:
+    """Run 0 of a row (instrumented, stopped at the row budget) and its timed runs; the reason it was
+    dropped (over the budget), or None."""
+    counter: BoxCounter | CStepBoxCounter | None = None
+    if c.spec.row.get("box") == "binding" and getattr(c.instr_ctrl, "engine", None) == "c":
+        counter = CStepBoxCounter(c.instr_ctrl)
+        c.instr_ctrl.step = counter  # type: ignore[method-assign]
+    elif c.spec.row.get("box") == "binding" and hasattr(getattr(c.instr_ctrl, "qp", None), "current_problem"):
+        counter = BoxCounter(c.instr_ctrl.qp)  # type: ignore[attr-defined]
+        c.instr_ctrl.qp = counter  # type: ignore[attr-defined]
+    n_row = round(c.exp.scenario.duration / c.exp.scenario.Ts)  # a named scenario may have its own Ts
+    wrapped = _Instrumented(c.instr_ctrl, n_row, opts.row_budget)
+    try:
+        res = run(c, wrapped)
+    except _OverBudgetError as over:
+        per = over.seconds / max(over.steps, 1)
+        say(f"  run 0 {c.spec.label}: stopped after {over.steps} of {n_row} steps ({over.seconds:.1f} s, "
+            f"{1e3 * per:.3g} ms per step), over the row budget")
+        return (f"one run would take about {per * n_row:.0f} s ({1e3 * per:.3g} ms per step over {n_row} steps), "
+                f"over the {opts.row_budget:g} s row budget; name it alone with --steps, or raise --row-budget")
+    finally:
+        if isinstance(counter, CStepBoxCounter):
+            c.instr_ctrl.step = counter._step  # type: ignore[method-assign]
+        elif counter is not None:
+            c.instr_ctrl.qp = counter._inner  # type: ignore[attr-defined]
+    if counter is not None:
+        c.box_share = counter.active / max(res.n_steps, 1)
+    c.figures, c.units = _record_run(c, res)
+    c.fallbacks = int(np.sum(res.status == int(StepStatus.FALLBACK)))
+    c.status_counts = {st.name: int(np.sum(res.status == int(st))) for st in StepStatus}
+    if c.timed:
+        c.instr = wrapped
+        c.instr_times = np.asarray(res.step_time, dtype=float).copy()
+    say(f"  run 0 {'(instrumented)' if c.timed else '(reference, untimed)'} {c.spec.label}: "
+        f"{res.n_steps} steps in {c.run_s:.2f} s, median {1e6 * StepStats.of(res.step_time, 1.0).median:.2f} us"
+        + ("" if c.box_share is None else f", box active on {100 * c.box_share:.0f} % of the steps"))
+    if not c.timed:
+        return None
+    for rep in range(1, opts.repeat + 1):
+        res = run(c, c.ctrl)
+        st = np.asarray(res.step_time, dtype=float).copy()
+        if c.inner is not None:
+            extra = c.inner.times(res)
+            c.inner_times.append(extra[opts.warmup:])
+            st = st + extra
+        c.times.append(st[opts.warmup:])
+        fig, _ = _record_run(c, res)
+        cmp_ = compare_figures(fig, c.figures, c.units, opts.repeat_rtol, opts.floor_fraction)
+        c.repeat_diffs.append(cmp_.max_diff)
+        if not cmp_.passed:
+            c.repeat_msgs.append(f"run {rep} differs from run 0: {cmp_.message}")
+    return None
+
+
 def bench_scenario_name(loaded: Any, name: str | None) -> str | None:
     """The name of the scenario a bench runs: ``name``, else the model's ``COMMAND_SCENARIOS["bench"]``,
     else ``"default"`` (its ``scenario()``); None for a model without named scenarios."""
@@ -204,7 +288,7 @@ def _ipopt_key(spec: CaseSpec, scenario: str | None) -> tuple[str | None, Any]:
 def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any,
            external: Mapping[str, Mapping[str, float]], skipped: Sequence[tuple[str, str]],
            progress: Callable[[str], None] | None, targets: Sequence[Target],
-           scenario: str | None = None) -> BenchReport:
+           scenario: str | None = None, optional: frozenset[str] = frozenset()) -> BenchReport:
     t_start = time.perf_counter()
     date = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     sc = exp.scenario
@@ -225,9 +309,16 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         if ref.label not in {s.label for s in order}:
             order.append(ref)
     timed_labels = {s.label for s in specs}
+    skipped = list(skipped)
+    unbound: set[str] = set()
     for s in order:
         e = exps.get(s)
         kw = exps.factory_kwargs(s)
+        short = exps.binding_shortfall(s)
+        if short is not None and s.label in optional:  # a set's row that cannot apply here: skipped, not failed
+            skipped.append((s.label, short))
+            unbound.add(s.label)
+            continue
         t0 = time.perf_counter()
         ctrl = e.make_controller(s.controller, **kw)
         build = time.perf_counter() - t0
@@ -248,54 +339,37 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         case.run_s += time.perf_counter() - t0
         return res
 
-    # 2. run 0: instrumented (cases) or plain (reference-only)
-    for c in cases.values():
-        counter: BoxCounter | CStepBoxCounter | None = None
-        if c.spec.row.get("box") == "binding" and getattr(c.instr_ctrl, "engine", None) == "c":
-            counter = CStepBoxCounter(c.instr_ctrl)
-            c.instr_ctrl.step = counter  # type: ignore[method-assign]
-        elif c.spec.row.get("box") == "binding" and hasattr(getattr(c.instr_ctrl, "qp", None), "current_problem"):
-            counter = BoxCounter(c.instr_ctrl.qp)  # type: ignore[attr-defined]
-            c.instr_ctrl.qp = counter  # type: ignore[attr-defined]
-        n_row = round(c.exp.scenario.duration / c.exp.scenario.Ts)  # a named scenario may have its own Ts
-        wrapped = _Instrumented(c.instr_ctrl, n_row) if c.timed else c.instr_ctrl
+    # 2.-3. row by row: run 0 instrumented (cases) or plain (reference-only), then the timed runs
+    specs = [s for s in specs if s.label not in unbound]
+    timed_labels -= unbound
+    dropped: dict[str, str] = {}
+    interrupted = False
+    todo = [c for c in cases.values() if not c.timed] + [c for c in cases.values() if c.timed]
+    t_rows = time.perf_counter()
+    for i, c in enumerate(todo):
         try:
-            res = run(c, wrapped)
-        finally:
-            if isinstance(counter, CStepBoxCounter):
-                c.instr_ctrl.step = counter._step  # type: ignore[method-assign]
-            elif counter is not None:
-                c.instr_ctrl.qp = counter._inner  # type: ignore[attr-defined]
-        if counter is not None:
-            c.box_share = counter.active / max(res.n_steps, 1)
-        c.figures, c.units = _record_run(c, res)
-        c.fallbacks = int(np.sum(res.status == int(StepStatus.FALLBACK)))
-        c.status_counts = {st.name: int(np.sum(res.status == int(st))) for st in StepStatus}
-        if c.timed:
-            c.instr = wrapped  # type: ignore[assignment]
-            c.instr_times = np.asarray(res.step_time, dtype=float).copy()
-        say(f"  run 0 {'(instrumented)' if c.timed else '(reference, untimed)'} {c.spec.label}: "
-            f"{res.n_steps} steps in {c.run_s:.2f} s, median {1e6 * StepStats.of(res.step_time, 1.0).median:.2f} us"
-            + ("" if c.box_share is None else f", box active on {100 * c.box_share:.0f} % of the steps"))
-
-    # 3. timed runs, interleaved
-    for rep in range(1, opts.repeat + 1):
-        for c in cases.values():
-            if not c.timed:
-                continue
-            res = run(c, c.ctrl)
-            st = np.asarray(res.step_time, dtype=float).copy()
-            if c.inner is not None:
-                extra = c.inner.times(res)
-                c.inner_times.append(extra[opts.warmup:])
-                st = st + extra
-            c.times.append(st[opts.warmup:])
-            fig, _ = _record_run(c, res)
-            cmp_ = compare_figures(fig, c.figures, c.units, opts.repeat_rtol, opts.floor_fraction)
-            c.repeat_diffs.append(cmp_.max_diff)
-            if not cmp_.passed:
-                c.repeat_msgs.append(f"run {rep} differs from run 0: {cmp_.message}")
-        say(f"  timed run {rep}/{opts.repeat} of {len(timed_labels)} configuration(s) done")
+            why = _run_row(c, run, opts, say)
+        except BaseException as exc:
+            if not _is_interrupt(exc):
+                raise
+            interrupted = True
+            say(f"  interrupted during {c.spec.label}: keeping the {i - len(dropped)} row(s) finished before it")
+            for rest in todo[i:]:
+                dropped.setdefault(rest.spec.label, "interrupted (Ctrl-C) before it finished")
+            break
+        if why is not None:
+            dropped[c.spec.label] = why
+        done = time.perf_counter() - t_rows
+        left = len(todo) - i - 1
+        say(f"  [{i + 1}/{len(todo)}] {c.spec.label} done; {done:.0f} s so far"
+            + (f", about {done / (i + 1) * left:.0f} s left" if left else ""))
+    for c in cases.values():  # a row whose reference did not finish cannot be checked
+        ref = refs.get(c.spec.label, (c.spec, ""))[0].label
+        if c.spec.label not in dropped and (ref in dropped or ref not in cases):
+            dropped[c.spec.label] = (f"its reference {ref} did not finish: {dropped[ref]}" if ref in dropped
+                                     else f"its reference {ref} was skipped")
+    skipped += [(lab, why) for lab, why in dropped.items() if lab in timed_labels]
+    specs = [s for s in specs if s.label not in dropped]
 
     # 4. statistics, checks, speed-ups
     ipopts = {_ipopt_key(c.spec, scenario): c for lab, c in cases.items()  # plain nmpc-ipopt, per scenario/road
@@ -343,24 +417,24 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             input_hold=c.hold, scenario=s.row.get("scenario", scenario), inner_loop=inner, box_share=c.box_share,
             inner_loop_evaluations=None if c.inner is None else c.inner.n_eval,
         ))
-    references = {lab: dict(c.figures) for lab, c in cases.items() if not c.timed}
+    references = {lab: dict(c.figures) for lab, c in cases.items() if not c.timed and lab not in dropped}
     road = getattr(exp.disturbance, "name", exp.road_name)
     partial = BenchReport(opts, exp.model.name, str(road), float(sc.Ts), float(sc.duration), deadline, steps,
                           str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped),
-                          scenario=scenario)
+                          scenario=scenario, interrupted=interrupted)
     tres = evaluate_targets(partial, targets)
     return BenchReport(opts, exp.model.name, str(road), float(sc.Ts), float(sc.duration), deadline, steps,
                        str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped), tres,
-                       time.perf_counter() - t_start, scenario)
+                       time.perf_counter() - t_start, scenario, interrupted)
 
 
 def run_bench(
-    controllers: str | Sequence[str | CaseSpec] = "suite",
+    controllers: str | Sequence[str | CaseSpec] = "quick",
     options: BenchOptions | None = None,
     *,
     reference: str | Path | Mapping[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
-    targets: Sequence[Target] = DEFAULT_TARGETS,
+    targets: Sequence[Target] = (),
     **option_fields: Any,
 ) -> BenchReport:
     """Time every configuration's step over the closed-loop scenario and check it (module docstring).
@@ -368,7 +442,8 @@ def run_bench(
     Parameters
     ----------
     controllers : str or sequence of str or CaseSpec
-        Case specs (``"suite"`` expands to the default suite; a string may be comma-separated).
+        Case specs (``"quick"``, the default, and ``"suite"`` expand to their sets,
+        :mod:`flatmpc.bench.specs`; a string may be comma-separated).
     options : BenchOptions, optional
         All options at once; or give its fields as keyword arguments (not both).
     reference : path or mapping, optional
@@ -377,7 +452,8 @@ def run_bench(
     progress : callable, optional
         Called with one line of text after each run (the CLI prints it).
     targets : sequence of Target
-        Targets to evaluate (default: the issue's).
+        Targets to evaluate (default none: the report holds the run's own figures;
+        ``benchmarks/bench_controllers.py`` passes the project's :data:`DEFAULT_TARGETS`).
     **option_fields
         :class:`BenchOptions` fields (``model``, ``road``, ``steps``, ``repeat``, ``warmup``, ...).
 
@@ -419,7 +495,23 @@ def run_bench(
     steps = round(exp.scenario.duration / exp.scenario.Ts)
     road = str(getattr(exp.disturbance, "name", exp.road_name))
     external = load_reference(reference, loaded.name, road, steps, name)
-    return _bench(exp, specs, options, machine_info(), external, skipped, progress, targets, name)
+    named = _named_labels(controllers)
+    optional = frozenset(s.label for s in specs if s.label not in named)
+    return _bench(exp, specs, options, machine_info(), external, skipped, progress, targets, name, optional)
+
+
+def _named_labels(controllers: str | Sequence[str | CaseSpec]) -> set[str]:
+    """Labels of the rows asked for by name (not through a set such as ``quick`` or ``suite``)."""
+    from flatmpc.bench.specs import SETS
+
+    items = controllers.split(",") if isinstance(controllers, str) else list(controllers)
+    out: set[str] = set()
+    for it in items:
+        if isinstance(it, CaseSpec):
+            out.add(it.label)
+        elif it.strip() and it.strip() not in SETS:
+            out.add(CaseSpec.parse(it).label)
+    return out
 
 
 def _drop_box_only_rows(controllers: Any, specs: list[CaseSpec], skipped: list[tuple[str, str]],

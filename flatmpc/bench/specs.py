@@ -27,7 +27,11 @@ the *row keys* (:data:`ROW_KEYS`) say under which experiment the row runs instea
     reach that share without the loop diverging, the row runs with the most binding limits found
     and its check fails ("not binding").
 
-``"suite"`` expands to :func:`suite_specs`, followed by the rows that the targets need on their own
+``"quick"`` (the default of :func:`flatmpc.bench.run_bench` and ``flatmpc bench``) expands to
+:func:`quick_specs`, a few rows that a user runs in about a minute: the default MPC-DF, its
+pure-Python mode and DAQP at every step, NMPC-IPOPT, DF-FF and passive.
+``"suite"`` (the project's recorded benchmark, ``benchmarks/bench_controllers.py``) expands to
+:func:`suite_specs`, followed by the rows that the targets need on their own
 scenario when the bench runs another one (:func:`flatmpc.bench.targets.target_specs`; the quarter
 car's targets are stated for ``default``, its bench scenario is ``highway_bump``).
 :func:`reference_spec` names the configuration a case
@@ -46,12 +50,15 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
-__all__ = ["ROW_KEYS", "BenchOptions", "CaseSpec", "expand_specs", "reference_spec", "suite_specs"]
+__all__ = ["ROW_KEYS", "SETS", "BenchOptions", "CaseSpec", "expand_specs", "quick_specs", "reference_spec",
+           "suite_specs"]
 
 ROW_KEYS: tuple[str, ...] = ("scenario", "road", "hold", "box")
 """Override keys that select the row's experiment and are not passed to the controller's factory."""
 _HOLDS = ("zoh", "inner_loop")
 _BOXES = ("binding",)
+SETS: tuple[str, ...] = ("quick", "suite")
+"""Names that expand to a set of rows: ``quick`` (:func:`quick_specs`), ``suite`` (:func:`suite_specs`)."""
 
 _IMPLEMENTATION_KEYS: dict[str, frozenset[str]] = {
     "mpc-df": frozenset({"solver", "fast_mode", "eps_abs", "eps_rel", "max_iter", "warm_start", "box_as_rows",
@@ -234,9 +241,24 @@ def suite_specs() -> tuple[list[CaseSpec], list[tuple[str, str]]]:
     return out, skipped
 
 
+def quick_specs() -> tuple[list[CaseSpec], list[tuple[str, str]]]:
+    """The default set, and the ``(label, reason)`` of what it skipped on this machine.
+
+    ``mpc-df`` as configured by default, ``mpc-df@fast_mode=buffer`` (its pure-Python mode),
+    ``mpc-df@solver=daqp@unconstrained_fast_path=false`` (a QP at every step, checked against the
+    default), ``nmpc-ipopt``, ``dfff`` and ``passive``: each row a few seconds on a bundled model.
+    """
+    fields = option_fields("mpc-df")
+    every_step: dict[str, Any] = {"unconstrained_fast_path": False} if "unconstrained_fast_path" in fields else {}
+    specs = [CaseSpec("mpc-df"), CaseSpec("mpc-df", (("fast_mode", "buffer"),)),
+             CaseSpec("mpc-df", tuple({"solver": "daqp", **every_step}.items())),
+             CaseSpec("nmpc-ipopt"), CaseSpec("dfff"), CaseSpec("passive")]
+    return specs, []
+
+
 def expand_specs(controllers: str | Sequence[str | CaseSpec],
                  suite_extra: Sequence[CaseSpec] = ()) -> tuple[list[CaseSpec], list[tuple[str, str]]]:
-    """Case specs from names (``"suite"`` expands; a comma-separated string is split).
+    """Case specs from names (``"quick"`` and ``"suite"`` expand; a comma-separated string is split).
 
     ``suite_extra`` is appended when ``"suite"`` is among the names, each spec only if no other
     case has its label (the target rows of :func:`flatmpc.bench.targets.target_specs`).
@@ -256,16 +278,17 @@ def expand_specs(controllers: str | Sequence[str | CaseSpec],
     for it in items:
         if isinstance(it, CaseSpec):
             specs.append(it)
-        elif it.strip() == "suite":
-            s, k = suite_specs()
-            specs += s
+        elif it.strip() in SETS:
+            s, k = (suite_specs if it.strip() == "suite" else quick_specs)()
+            specs += [x for x in s if x.label not in {y.label for y in specs}]
             skipped += k
         else:
             specs.append(CaseSpec.parse(it))
     if any(isinstance(it, str) and it.strip() == "suite" for it in items):
         specs += [x for x in suite_extra if x.label not in {y.label for y in specs}]
     if not specs:
-        raise ConfigurationError("bench: no controllers given. Name at least one, e.g. 'mpc-df,passive', or 'suite'.")
+        raise ConfigurationError("bench: no controllers given. Name at least one, e.g. 'mpc-df,passive', or 'quick' "
+                                 "or 'suite'.")
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})
     if dup:
@@ -343,6 +366,10 @@ class BenchOptions:
         A named scenario of the model file (``scenarios()``; ``"default"`` is ``scenario()``) for
         the rows without ``scenario=`` (None: the model's ``COMMAND_SCENARIOS["bench"]``, else
         ``scenario()``). Checked against the model here (:meth:`LoadedModel.select_scenario`).
+    row_budget : float or None
+        Wall time one closed-loop run of a row may take [s] (None: no limit). A row whose run goes
+        over it is stopped there and skipped with the reason (its step time and how far it got),
+        so that one slow configuration cannot hold up the others.
     """
 
     model: str | Path = "quarter_car"
@@ -359,6 +386,7 @@ class BenchOptions:
     input_hold: str | None = None
     box_share: float = 0.5
     scenario: str | None = None
+    row_budget: float | None = None
 
     def __post_init__(self) -> None:
         from flatmpc.compare import DEFAULT_INPUT_HOLD
@@ -383,6 +411,13 @@ class BenchOptions:
             if isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d > 0):
                 raise ConfigurationError(f"BenchOptions.deadline must be a finite time > 0 [s], received {d!r}.")
             object.__setattr__(self, "deadline", float(d))
+        if self.row_budget is not None:
+            r = self.row_budget
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 0):
+                raise ConfigurationError(
+                    f"BenchOptions.row_budget must be a finite time > 0 [s] or None, received {r!r}."
+                )
+            object.__setattr__(self, "row_budget", float(r))
         for name in ("backend_rtol", "sqp_rtol", "repeat_rtol", "floor_fraction"):
             object.__setattr__(self, name, _check_tol(name, getattr(self, name)))
         if self.road is not None and not isinstance(self.road, str):

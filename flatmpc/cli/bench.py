@@ -2,7 +2,8 @@
 
 Examples::
 
-    flatmpc bench                                         # the suite on the model's bench scenario
+    flatmpc bench                                         # the quick set on the model's bench scenario (~1 min)
+    flatmpc bench --controllers suite                     # every backend, box=binding and inner-loop rows
     flatmpc bench --scenario default --controllers mpc-df,mpc-df@box=binding   # the quarter car's paper scenario
     flatmpc bench --controllers mpc-df,mpc-df@solver=daqp,nmpc-ipopt --steps 1000 --repeat 5
     flatmpc bench --json out.json --reference benchmarks/results/bench_controllers.json
@@ -11,10 +12,15 @@ Examples::
 
 Without ``--scaling`` it runs :func:`flatmpc.bench.run_bench` and prints the timing table
 (median/p90/p99/max/mean, share over the deadline, speed-up against NMPC-IPOPT in the same run),
-MPC-DF's breakdown, NMPC's solver time, the issue's targets and the machine; its header names the
-scenario (``--scenario``, else the model's bench scenario; a row's ``@scenario=`` wins). Each
-target is measured on rows of the scenario it is stated for (the quarter car's: ``default``, the
-paper scenario; the suite adds those rows as ``...@scenario=default``). Every row states
+MPC-DF's breakdown, NMPC's solver time and the machine; its header names the scenario
+(``--scenario``, else the model's bench scenario; a row's ``@scenario=`` wins). The default rows
+are the ``quick`` set (:func:`flatmpc.bench.specs.quick_specs`); ``--controllers suite`` runs the
+project's full suite, whose rows that cannot apply to the scenario (a box that cannot bind, a
+box-only solver on a scenario with QP rows) are skipped with the reason. A row whose run takes
+longer than ``--row-budget`` seconds is stopped and skipped with its step time. Progress lines
+name each finished row and the time left; Ctrl-C keeps the finished rows (printed, and written
+with ``--json``; exit 130). The project's own performance targets are checked by
+``benchmarks/bench_controllers.py``, not here. Every row states
 its input hold (``--hold``, default the same as ``flatmpc compare``; a row's ``@hold=`` wins);
 under ``inner_loop`` the plant's input-map evaluations are timed into the step. ``--scaling`` runs
 :func:`flatmpc.bench.run_scaling` (step time against Np, a table and, with ``--png``, a log-log
@@ -22,7 +28,8 @@ plot). ``--json FILE`` writes every figure (schema in ``benchmarks/README.md``);
 the step-time distributions (or the scaling plot).
 
 Exit codes: 0 every configuration passed its correctness check, 1 one failed (everything is
-still printed and written), 2 a usage error (unknown controller, option, model, scenario or road; the
+still printed and written), 130 interrupted (the finished rows printed and written), 2 a usage
+error (unknown controller, option, model, scenario or road; the
 message lists the valid names).
 """
 
@@ -34,6 +41,9 @@ from flatmpc.cli._args import int_list, nonnegative_int, positive_float, positiv
 
 __all__ = ["HELP", "configure", "run"]
 
+DEFAULT_ROW_BUDGET = 30.0
+"""Seconds one closed-loop run of a bench row may take before the row is skipped (``--row-budget``)."""
+
 HELP = "time every controller's step over the closed-loop scenario (with a correctness check); --scaling for Np"
 
 
@@ -42,9 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controllers", default=None,
         help="comma-separated configurations NAME[@KEY=VALUE...], e.g. mpc-df,mpc-df@solver=daqp,nmpc-ipopt; "
-        "'suite' is the default set (default: suite; with --scaling: mpc-df with and without the QP at every "
-        "step, nmpc-ipopt, nmpc-sqp)",
+        "'quick' is the default set (about a minute), 'suite' every backend, box=binding and inner-loop row "
+        "(default: quick; with --scaling: mpc-df with and without the QP at every step, nmpc-ipopt, nmpc-sqp)",
     )
+    parser.add_argument("--row-budget", type=positive_float, default=DEFAULT_ROW_BUDGET, metavar="SECONDS",
+                        help="wall time one run of a row may take; a slower row is stopped and skipped with its "
+                        f"step time (default {DEFAULT_ROW_BUDGET:g})")
     parser.add_argument("--model", default="quarter_car", help="bundled model name or model .py (default quarter_car)")
     parser.add_argument("--scenario", default=None, metavar="NAME",
                         help="a named scenario of the model file (its scenarios(); 'default' is scenario()) for the "
@@ -92,15 +105,21 @@ def run(args: argparse.Namespace) -> int:
 
     kw = {k: getattr(args, k) for k in ("repeat", "warmup") if getattr(args, k) is not None}
     opts = BenchOptions(model=args.model, road=args.road, steps=args.steps, deadline=args.deadline,
-                        input_hold=args.hold, scenario=args.scenario, **kw)
+                        input_hold=args.hold, scenario=args.scenario, row_budget=args.row_budget, **kw)
     # run_bench parses every configuration before any work: an unknown name costs nothing
-    report = run_bench(args.controllers or "suite", opts, reference=args.reference, progress=print)
+    report = run_bench(args.controllers or "quick", opts, reference=args.reference, progress=_say)
     print(report.table())
     if args.json is not None:
         print(f"wrote {report.write_json(args.json)}")
-    if args.png is not None:
+    if args.png is not None and report.rows:
         print(f"wrote {report.plot(args.png)}")
+    if report.interrupted:
+        return 130
     return 0 if report.passed else 1
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
 
 
 def _run_scaling(args: argparse.Namespace) -> int:
@@ -109,6 +128,8 @@ def _run_scaling(args: argparse.Namespace) -> int:
 
     if args.reference is not None or args.deadline is not None or args.hold is not None:
         raise ConfigurationError("--reference, --deadline and --hold apply to the controller bench, not to --scaling.")
+    if args.row_budget != DEFAULT_ROW_BUDGET:
+        raise ConfigurationError("--row-budget applies to the controller bench, not to --scaling; drop it.")
     kw: dict = {"model": args.model}
     if args.controllers is not None:
         kw["controllers"] = tuple(p.strip() for p in args.controllers.split(",") if p.strip())
