@@ -23,8 +23,9 @@ Protocol
    and ``last_iterations``). Its closed-loop metrics are the case's first-repeat metrics. Its
    whole-step times are kept apart (``instrumented``), because the wrapper and the profiling
    clock reads add to each step.
-4. Runs 1..``repeat`` are the timed ones, bare controllers, interleaved over the cases (run 1 of
-   every case, then run 2, ...), so that load from other processes spreads over all cases.
+4. Runs 1..``repeat`` are the timed ones, bare controllers, right after the row's run 0 (rows one
+   after another, so that an interrupt keeps every finished row; a row whose run 0 goes over
+   :attr:`BenchOptions.row_budget` is stopped there and skipped with its step time).
    Whole-step time per step is the simulator's ``step_time`` (``perf_counter_ns`` around
    ``controller.step``: measurement in, u out); the first ``warmup`` steps of every run are
    dropped and the rest pooled.
