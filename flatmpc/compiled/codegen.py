@@ -40,7 +40,10 @@ its manifest, else it is rebuilt (a truncated ``.so`` would otherwise die with S
 timeout in its own process group, which dies with the Python process
 (:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set (split like a shell word list,
 used as given, never silently replaced), else the first of ``cc``, ``gcc``, ``clang`` on
-``PATH``; flags :data:`CFLAGS`.
+``PATH``; flags :data:`CFLAGS`. A build whose estimated compile time
+(:func:`compile_estimate`) exceeds :data:`NOTE_COMPILE_S` is announced first, once, as
+``note: compiling <what> (<size> of C, about <T> s; cached in <folder>)``
+(:func:`flatmpc.notes.note`, whose sink a caller may replace); a cached load says nothing.
 
 Per-call cost
 -------------
@@ -208,7 +211,30 @@ def _cache_key(source: str, identity: str) -> str:
     return hashlib.sha256("\0".join([source, identity, *CFLAGS]).encode()).hexdigest()[:32]
 
 
-def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]:
+NOTE_COMPILE_S = 1.0
+"""A compile estimated longer than this [s] is announced with a ``note:`` line (module docstring)."""
+
+
+def compile_estimate(n_bytes: int) -> float:
+    """Estimated wall time [s] to compile ``n_bytes`` of generated C with :data:`CFLAGS`.
+
+    ``0.1 + 1e-3 * kB**1.5``: measured on the shared 2-core development machine at load ~4 (6.8 kB
+    in 0.2 s, 83 kB in 0.75 s, 331 kB in 6.0 s; GCC -O2 on CasADi output grows faster than
+    linearly with the function's size). An order of magnitude, not a promise.
+    """
+    return 0.1 + 1e-3 * (max(int(n_bytes), 0) / 1e3) ** 1.5
+
+
+def _announce(what: str, source: str, root: Path) -> None:
+    from flatmpc.notes import note
+
+    n = len(source.encode())
+    est = compile_estimate(n)
+    if est > NOTE_COMPILE_S:
+        note(f"compiling {what} ({n / 1e3:.0f} kB of C, about {est:.0f} s; once: cached in {root})")
+
+
+def _build(source: str, compiler: list[str], identity: str, what: str = "generated C") -> tuple[Path, bool]:
     """Path of the shared object for ``source`` (built now unless cached) and whether it was cached.
 
     A cached file is used only when it matches its manifest (:mod:`flatmpc.compiled.cache`);
@@ -229,6 +255,7 @@ def _build(source: str, compiler: list[str], identity: str) -> tuple[Path, bool]
         entry.discard()
     root.mkdir(parents=True, exist_ok=True)
     sweep_stale_builds(root)
+    _announce(what, source, root)
     tmp = new_build_dir(root)
     try:
         c_file, tmp_so = tmp / f"fn_{key}.c", tmp / f"fn_{key}.so"
@@ -378,14 +405,14 @@ def load_library(source: str, what: str) -> tuple[ctypes.PyDLL | None, str | Non
         if size > cap:
             raise _BuildError(f"the C source of {what} is {size / 1e6:.3g} MB, over the size cap of {cap / 1e6:g} MB "
                               "(FLATMPC_MAX_C_MB)", fix="")
-        path, cached = _build(source, compiler, identity)
+        path, cached = _build(source, compiler, identity, what)
         try:
             lib = ctypes.PyDLL(str(path))
         except OSError as e:
             if not cached:
                 raise _BuildError(f"cannot load the freshly built {path}: {e}") from e
             _discard(path, f"dlopen failed ({e})")
-            path, _ = _build(source, compiler, identity)
+            path, _ = _build(source, compiler, identity, what)
             lib = ctypes.PyDLL(str(path))
     except _BuildError as e:
         return None, f"{what}: {e}"
@@ -415,7 +442,7 @@ def bind_compiled_reason(
             reraise_interrupt(e)
             raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
         try:
-            path, cached = _build(source, compiler, identity)
+            path, cached = _build(source, compiler, identity, f"CasADi Function {f.name()!r}")
         except OSError as e:
             raise _BuildError(f"cannot write the build cache under {cache_dir()}: {e}") from e
         try:
@@ -424,7 +451,7 @@ def bind_compiled_reason(
             if not cached:
                 raise _BuildError(f"cannot load the freshly built {path}: {e}") from e
             _discard(path, f"dlopen failed ({e})")
-            path, cached = _build(source, compiler, identity)
+            path, cached = _build(source, compiler, identity, f"CasADi Function {f.name()!r}")
             try:
                 lib = _library(path)
             except (OSError, AttributeError) as e2:
