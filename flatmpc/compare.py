@@ -370,7 +370,8 @@ def compare(
     road : str or None
         Road name for :func:`flatmpc.roads.resolve_road` (None: the scenario's road, else zero).
     duration : float or None
-        Simulated time [s] (None: the scenario's).
+        Simulated time [s] (None: the scenario's; with a ``road`` other than the scenario's, the
+        road's natural length, :func:`flatmpc.roads.length.natural_duration`, said in the header).
     budget : float or None
         Real-time budget per step [s] for the over-budget share (None: the sample time).
     overrides : mapping of controller name to mapping, optional
@@ -379,7 +380,8 @@ def compare(
         Plant options (default: RK4 with 4 substeps, the scenario's input hold; divergence is
         recorded, not raised).
     progress : callable, optional
-        Called with one line of text after each controller's run (the CLI prints it).
+        Called with one line of text after each controller's run, ``[i/n]`` and the time left
+        (the CLI prints it).
     input_hold : {"zoh", "inner_loop"}
         ``"zoh"`` (default): every controller drives the plant through a zero-order hold of u,
         the digital implementation for which NMPC solves the exact problem. ``"inner_loop"``:
@@ -423,6 +425,9 @@ def compare(
         model, road=road, duration=duration, input_hold=input_hold, keep_going_on_divergence=True,
         scenario=scenario, command="compare", limits=limits,
     )
+    length_note = None
+    if road is not None and duration is None:
+        exp, length_note = _road_length(exp)
     if options is not None:
         exp = replace(exp, options=options)
     if reference is not None:  # every controller tracks it (their reference defaults to the scenario's)
@@ -438,13 +443,14 @@ def compare(
     scenario.cost.quantity_vector(system.quantity_names)  # unknown quantity names fail before any run
     tb = scenario.Ts if budget is None else float(budget)
     lim = exp.limits
-    header = _header(exp, asked)
+    header = _header(exp, asked) + (() if length_note is None else (length_note,))
     units = {n: s.unit for n, s in zip(system.state_names + system.input_names,
                                         (*system.states, *system.inputs), strict=True)}
     units.update({q.name: q.unit for q in system.quantities})
 
     runs = []
-    for n in names:
+    t_runs = time.perf_counter()
+    for i, n in enumerate(names):
         t0 = time.perf_counter()
         ctrl = exp.make_controller(n, **dict(overrides.get(n, {})))
         t1 = time.perf_counter()
@@ -461,9 +467,11 @@ def compare(
                             diverged, counts, viol)
         runs.append(run)
         if progress is not None:
-            progress(f"  {n}: built in {t1 - t0:.2f} s, ran {result.n_steps} steps in {t2 - t1:.2f} s, "
-                     f"step median {1e3 * run.timing.median:.3f} ms, J = {cost:.6g}"
-                     + (" (diverged)" if diverged else ""))
+            done, left = time.perf_counter() - t_runs, len(names) - i - 1
+            progress(f"  [{i + 1}/{len(names)}] {n}: built in {t1 - t0:.2f} s, ran {result.n_steps} steps in "
+                     f"{t2 - t1:.2f} s, step median {1e3 * run.timing.median:.3f} ms, J = {cost:.6g}"
+                     + (" (diverged)" if diverged else "")
+                     + (f"; about {max(1.0, done / (i + 1) * left):.0f} s left" if left else ""))
     tracking: tuple[tuple[str, Any], ...] = ()
     if scenario.reference is not None:
         from flatmpc.metrics import tracking_metrics
@@ -473,6 +481,30 @@ def compare(
     return ComparisonResult(loaded.name, getattr(disturbance, "name", road_name), float(scenario.Ts),
                             float(scenario.duration), tuple(runs), time.perf_counter() - t_start, header, units,
                             scenario.reference, tracking)
+
+
+def _road_length(exp: Any) -> tuple[Any, str | None]:
+    """A ``--road`` other than the scenario's without a duration: run the road's natural length
+    (:func:`flatmpc.roads.length.natural_duration`), and the header line that says so."""
+    from flatmpc.roads.length import SETTLE_S, natural_duration
+
+    sc = exp.scenario
+    own = sc.road if isinstance(sc.road, str) or sc.road is None else getattr(sc.road, "name", None)
+    name = getattr(exp.disturbance, "name", exp.road_name)
+    if exp.road_name == own or name == own:
+        return exp, None
+    nat = natural_duration(exp.disturbance)
+    if nat is None:
+        return exp, (f"duration {sc.duration:g} s: the scenario's (road {name!r} has no natural length; "
+                     "--duration to change it)")
+    end = nat - SETTLE_S
+    nat = max(1, math.ceil(nat / sc.Ts - 1e-9)) * sc.Ts
+    if abs(nat - sc.duration) <= 1e-9 * max(1.0, nat):
+        return exp, None
+    exp = replace(exp, scenario=replace(sc, duration=nat))
+    return exp, (f"duration {nat:g} s: the natural length of road {name!r} (its events end at "
+                 f"{end:.4g} s, plus {SETTLE_S:g} s to settle) instead of the scenario's "
+                 f"{sc.duration:g} s; --duration to change it")
 
 
 def _header(exp: Any, asked: str | None) -> tuple[str, ...]:

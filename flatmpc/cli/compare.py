@@ -5,7 +5,9 @@ Example::
     flatmpc compare --controllers mpc-df,nmpc-ipopt,nmpc-sqp,dfff,passive --road paper --out results/
 
 builds every controller from the model's ``scenario()`` (same Ts, Np, Q, R, v bounds), simulates
-each on the same road (:func:`flatmpc.compare.compare`), prints one table (peak/RMS of the model's
+each on the same road (:func:`flatmpc.compare.compare`; a ``--road`` other than the scenario's
+without ``--duration`` runs the road's natural length, its events plus 2.5 s, and the header
+says so), prints a progress line per controller with the time left, then one table (peak/RMS of the model's
 quantities, ISO 2631 comfort, actuator force, closed-loop cost J with the scenario's Q and R,
 per-step controller time median/p99/max and the share of steps over the budget) and, with a
 reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``; or the
