@@ -111,12 +111,12 @@ class _HeldV:
         return self.u
 
 
-def test_inner_loop_non_finite_input_is_divergence():
+def test_inner_loop_at_the_singular_point_holds_the_controllers_input():
     system = singular_system("linear", x1_range=(-1.0, 1.0))
     maps = derive_flatness(system)
     opts = SimulationOptions(input_hold="inner_loop", maps=maps)
-    with pytest.raises(DivergenceError, match="inner loop"):
-        simulate(system, _HeldV(1.0), None, 0.1, 0.02, x0={"x1": 0.0}, options=opts)
+    res = simulate(system, _HeldV(1.0), None, 0.1, 0.02, x0={"x1": 0.0}, options=opts)
+    assert np.all(np.isfinite(res.u)) and any(e.kind == "singular" and "inner loop" in e.message for e in res.events)
 
 
 def test_non_finite_v_is_divergence():

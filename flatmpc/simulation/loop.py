@@ -275,6 +275,8 @@ def simulate(
     ff.arg["p"][:] = p_vec
     x_next = ff.res["x_next"]
     u0 = ff.res.get("u0")
+    held0 = ff.res.get("held")
+    arg_hold = ff.arg.get("u_hold")
     sim_events: list[ControllerEvent] = []
     held = getattr(controller, "prediction_hold", None)  # "v" / "u": what a flat MPC predicts with
     if held is not None and held != ("u" if options.input_hold == "zoh" else "v"):
@@ -308,7 +310,7 @@ def simulate(
             extra["x_measured"] = xm_log[:n_done].tolist()
         return dataclasses.replace(res, metadata={**res.metadata, **extra})
 
-    def diverge(k: int, what: str, bad: np.ndarray | None, fatal: bool) -> SimulationResult | None:
+    def diverge(k: int, what: str, bad: np.ndarray | None, fatal: bool, hint: str = "") -> SimulationResult | None:
         """Raise, record, or end the run early (see SimulationOptions.keep_going_on_divergence)."""
         nonlocal limit_reported
         detail = ""
@@ -319,9 +321,9 @@ def simulate(
             )
         msg = (
             f"closed loop diverged at step {k} (t = {k * Ts:.4f} s) with controller {controller.name!r}: {what}"
-            f"{detail}. The log up to t = {k * Ts:.4f} s is attached (DivergenceError.result). Check the "
-            "controller's gains or poles and the sample time; if the motion is physical, raise "
-            "SimulationOptions.divergence_limit."
+            f"{detail}. The log up to t = {k * Ts:.4f} s is attached (DivergenceError.result). "
+            + (hint or "Check the controller's gains or poles and the sample time; if the motion is physical, raise "
+               "SimulationOptions.divergence_limit.")
         )
         if options.keep_going_on_divergence:
             if not fatal:
@@ -382,12 +384,19 @@ def simulate(
         arg_x[:] = x_log[k]
         arg_w[:] = v_log[k] if inner else u_log[k]
         arg_d[:] = dist[k]
+        if arg_hold is not None:  # where the inner loop's input map is singular it holds the controller's u
+            arg_hold[:] = u_log[k]
         ff()
         if inner:
+            if held0 is not None and held0[0]:
+                sim_events.append(ControllerEvent(k, tk, "singular", (
+                    f"the inner loop's input map is singular at t = {tk:.4f} s (x = {x_log[k].tolist()}, v = "
+                    f"{v_log[k].tolist()}): the decoupling matrix is within the derivation's singular tolerance, so "
+                    f"the plant holds the controller's u = {u_log[k].tolist()} there instead.")))
             u_log[k] = u0  # the input the inner loop applies at t_k
-            if not np.isfinite(u_log[k].sum()):  # the inner loop's input map returned inf / nan (a singular point)
+            if not np.isfinite(u_log[k].sum()):  # not reached through the guard: kept as the last line of defence
                 early = diverge(k, f"the inner loop's input map applied a non-finite u = {u_log[k].tolist()} "
-                                "inside the step", None, True)
+                                "inside the step", None, True, _SINGULAR_HINT)
                 if early is not None:
                     return early
         np.abs(x_next, out=excess)
@@ -403,6 +412,11 @@ def simulate(
                 return early
         x_log[k + 1] = x_next
     return result(N)
+
+
+_SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "
+                  "value): start away from the singular set (flatmpc derive reports it), limit the states away from "
+                  "it, or choose another flat output.")
 
 
 def _inner_loop_model(

@@ -10,9 +10,11 @@ named inputs below (M = substeps, K = number of derivative orders in the Hermite
 integrator / input_hold  inputs                                                 outputs
 =======================  =====================================================  ============
 rk4 / zoh                x (nx), u (nu), d_stages (nd, 2M+1), p                 x_next
-rk4 / inner_loop         x (nx), v (nu), dbar_stages (n_dbar, 2M+1), p          x_next, u0
+rk4 / inner_loop         x (nx), v (nu), dbar_stages (n_dbar, 2M+1), p,         x_next, u0,
+                         u_hold (nu)                                            held
 cvodes / zoh             x (nx), u (nu), d_hermite (nd, 2K), p                  x_next
-cvodes / inner_loop      x (nx), v (nu), d_hermite (nd, 2K), p                  x_next, u0
+cvodes / inner_loop      x (nx), v (nu), d_hermite (nd, 2K), p, u_hold (nu)     x_next, u0,
+                                                                                held
 =======================  =====================================================  ============
 
 ``d_stages`` / ``dbar_stages`` hold the disturbance (and, for the inner loop, its derivatives
@@ -21,6 +23,15 @@ stacked as ``maps.dbar_names``) at the RK4 stage times t_k + j h/2, j = 0..2M
 derivatives ``d, d', ..., d^(K-1)`` at t_k followed by the same at t_k + Ts; inside the step the
 disturbance is the unique polynomial of degree 2K - 1 through them. ``u0`` is the input the
 inner loop applies at t_k (logged as the step's input).
+
+The inner loop's singularity guard: wherever the inner loop evaluates ``u = input_map(x, v,
+dbar)`` (every RK4 stage, every CVODES right-hand side), a point where the decoupling matrix is
+within the controllers' singular tolerance (:class:`~flatmpc.controllers.limits_support.
+InputGuard`'s criterion: ``|B|``, or ``|det B| / ||B||_F^(nu-1)`` for several inputs, at or
+below ``singular_tol * decoupling_box_max``) or where u is not finite applies ``u_hold``
+instead (the simulator passes the controller's own, guarded, input of that sample), before the
+actuator limits: the inner loop never applies an infinite input. ``held`` is 1 when ``u0`` is
+that hold (the sample itself is singular), else 0.
 """
 
 from __future__ import annotations
@@ -121,22 +132,44 @@ def _saturate(u: ca.SX | ca.MX, limits: tuple[tuple[float, ...], tuple[float, ..
     return ca.if_else(u != u, u, ca.fmin(ca.fmax(u, lo), hi))
 
 
+def _guarded_input(
+    maps: FlatnessMaps, x: ca.SX | ca.MX, v: ca.SX | ca.MX, dbar: ca.SX | ca.MX, p: ca.SX | ca.MX,
+    u_hold: ca.SX | ca.MX, limits: tuple[tuple[float, ...], tuple[float, ...]] | None,
+) -> tuple[ca.SX | ca.MX, ca.SX | ca.MX]:
+    """``(u, held)``: the input map at (x, v, dbar), or ``u_hold`` where it is singular or not finite,
+    saturated (module docstring, the inner loop's singularity guard)."""
+    u_map = _call(maps.input_map, [x, v, dbar, p])
+    ok = u_map[0] == u_map[0]
+    for i in range(int(u_map.numel())):  # every entry a number (not nan) and finite
+        ok = ca.logic_and(ok, ca.logic_and(u_map[i] == u_map[i], ca.fabs(u_map[i]) < np.inf))
+    ver = maps.verification
+    if maps.decoupling is not None and ver is not None and ver.decoupling_varies:
+        nb = int(maps.decoupling.size1_in(2))
+        B = _call(maps.decoupling, [x, u_map, dbar[:nb], p])
+        nu = int(B.size1())
+        screen = ca.fabs(B) if nu == 1 else ca.fabs(ca.det(B)) / ca.norm_fro(B) ** (nu - 1)
+        ok = ca.logic_and(ok, screen > float(ver.singular_tol * ver.decoupling_box_max))
+    u = ca.if_else(ok, u_map, u_hold)
+    return _saturate(u, limits), ca.if_else(ok, 0.0, 1.0)
+
+
 def _inner_rhs(
     system: FlatSystem, maps: FlatnessMaps, limits: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 ) -> tuple[ca.Function, ca.Function, type]:
-    """``f_inner(x, v, dbar, p) -> xdot`` (u = input_map(x, v, dbar) substituted) and ``u(x, v, dbar, p)``.
+    """``f_inner(x, w, dbar, p) -> xdot`` and ``u(x, w, dbar, p) -> (u, held)`` with ``w = [v; u_hold]``
+    (u = the guarded input map, module docstring).
 
     SX when the maps allow it (affine input maps), else MX (e.g. a rootfinder-based input map).
     Also returns the symbol class used.
     """
-    nd = system.nd
+    nd, nu = system.nd, system.nu
     for sym in (ca.SX, ca.MX):
         try:
             x = sym.sym("x", system.nx)
-            v = sym.sym("v", system.nu)
+            w = sym.sym("w", 2 * nu)
             dbar = sym.sym("dbar", maps.n_dbar)
             p = sym.sym("p", system.n_p)
-            u = _saturate(_call(maps.input_map, [x, v, dbar, p]), limits)
+            u, held = _guarded_input(maps, x, w[:nu], dbar, p, w[nu:], limits)
             d = dbar[:nd] if nd else sym(0, 1)
             xdot = _call(system.f, [x, u, d, p])
         except (RuntimeError, NotImplementedError, TypeError) as exc:
@@ -144,10 +177,10 @@ def _inner_rhs(
             if sym is ca.MX:
                 raise
             continue
-        names = ["x", "v", "dbar", "p"]
+        names = ["x", "w", "dbar", "p"]
         return (
-            ca.Function(f"{system.name}_f_inner", [x, v, dbar, p], [xdot], names, ["xdot"]),
-            ca.Function(f"{system.name}_u_inner", [x, v, dbar, p], [u], names, ["u"]),
+            ca.Function(f"{system.name}_f_inner", [x, w, dbar, p], [xdot], names, ["xdot"]),
+            ca.Function(f"{system.name}_u_inner", [x, w, dbar, p], [u, held], names, ["u", "held"]),
             sym,
         )
     raise AssertionError("unreachable")  # pragma: no cover
@@ -185,11 +218,13 @@ def make_plant(system: FlatSystem, Ts: float, options: SimulationOptions) -> Pla
         v = sym.sym("v", system.nu)
         ds = sym.sym("dbar_stages", maps.n_dbar, 2 * M + 1)
         p = sym.sym("p", system.n_p)
-        xn = rk4_symbolic(f_x, x, v, ds, p, Ts, M)
-        u0 = f_u(x, v, ds[:, 0], p)
+        uh = sym.sym("u_hold", system.nu)
+        w = ca.vertcat(v, uh)
+        xn = rk4_symbolic(f_x, x, w, ds, p, Ts, M)
+        u0, held = f_u(x, w, ds[:, 0], p)
         fn = ca.Function(
-            f"{system.name}_plant_step_inner", [x, v, ds, p], [xn, u0], ["x", "v", "dbar_stages", "p"],
-            ["x_next", "u0"],
+            f"{system.name}_plant_step_inner", [x, v, ds, p, uh], [xn, u0, held],
+            ["x", "v", "dbar_stages", "p", "u_hold"], ["x_next", "u0", "held"],
         )
         return PlantStep(fn, "dbar_stages", "v", offs, 0, maps.n_dbar_orders)
     # --- CVODES with a Hermite disturbance inside the step
@@ -199,21 +234,22 @@ def make_plant(system: FlatSystem, Ts: float, options: SimulationOptions) -> Pla
         try:
             x = sym.sym("x", system.nx)
             w = sym.sym("w", system.nu)  # u (zoh) or v (inner loop)
+            uh = sym.sym("u_hold", system.nu if inner else 0)
             dh = sym.sym("d_hermite", nd, 2 * K)
             p = sym.sym("p", system.n_p)
             tau = sym.sym("t")
             s = tau / Ts
             n_orders = maps.n_dbar_orders if (inner and maps is not None) else 1
-            sig = _hermite_signals(dh, s, Ts, K, n_orders) if nd else [sym(0, 1)] * n_orders
+            sig = _hermite_signals(dh, s, Ts, K, n_orders) if nd else [sym(0, 1)] * max(n_orders, 1)
             d = sig[0]
             if inner:
                 assert maps is not None
                 dbar = ca.vertcat(*sig)
-                u = _saturate(_call(maps.input_map, [x, w, dbar, p]), options.input_limits)
+                u = _guarded_input(maps, x, w, dbar, p, uh, options.input_limits)[0]
             else:
                 u = w
             ode = _call(system.f, [x, u, d, p])
-            pp = ca.vertcat(w, ca.vec(dh), p)
+            pp = ca.vertcat(w, ca.vec(dh), p, uh)
             integ = ca.integrator(
                 f"{system.name}_cvodes", "cvodes", {"x": x, "p": pp, "t": tau, "ode": ode}, 0.0, Ts,
                 {"abstol": options.atol, "reltol": options.rtol, "max_num_steps": 100000},
@@ -227,14 +263,18 @@ def make_plant(system: FlatSystem, Ts: float, options: SimulationOptions) -> Pla
     W = ca.MX.sym("v" if inner else "u", system.nu)
     DH = ca.MX.sym("d_hermite", nd, 2 * K)
     P = ca.MX.sym("p", system.n_p)
-    xf = integ(x0=X, p=ca.vertcat(W, ca.vec(DH), P))["xf"]
+    UH = ca.MX.sym("u_hold", system.nu if inner else 0)
+    xf = integ(x0=X, p=ca.vertcat(W, ca.vec(DH), P, UH))["xf"]
     outs, onames = [xf], ["x_next"]
+    ins, inames = [X, W, DH, P], ["x", "v" if inner else "u", "d_hermite", "p"]
     if inner:
         assert maps is not None
         d0 = ca.vertcat(*[DH[:, j] for j in range(maps.n_dbar_orders)]) if nd else ca.MX(0, 1)
-        outs.append(_saturate(_call(maps.input_map, [X, W, d0, P]), options.input_limits))
-        onames.append("u0")
+        outs += list(_guarded_input(maps, X, W, d0, P, UH, options.input_limits))
+        onames += ["u0", "held"]
+        ins.append(UH)
+        inames.append("u_hold")
     fn = ca.Function(
-        f"{system.name}_plant_step_cvodes", [X, W, DH, P], outs, ["x", "v" if inner else "u", "d_hermite", "p"], onames
+        f"{system.name}_plant_step_cvodes", ins, outs, inames, onames
     )
     return PlantStep(fn, "d_hermite", "v" if inner else "u", None, K, 0)
