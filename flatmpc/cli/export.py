@@ -108,6 +108,12 @@ def run(args: argparse.Namespace) -> int:
         r = controller
         print(f"replay.bin: {res.recording.n_steps} steps of the Python controller (QP solved on {r.n_qp} steps, "
               f"unconstrained path on {r.n_unconstrained}, fallbacks {r.n_fallbacks})")
+        import numpy as np
+
+        at_rest = not (np.any(np.asarray(res.recording.u) != 0) or np.any(np.asarray(res.recording.v) != 0))
+        if at_rest and not args.check:  # --check says it below, with what to do about the QP
+            print("warning: the recorded run is at rest (u = v = 0 at every step), so its replay checks nothing; "
+                  "record one with a disturbance or an initial offset (--scenario NAME with x0 or a road)")
     print(f"build: make -C {res.out_dir}   (test: make -C {res.out_dir} test, timing: make -C {res.out_dir} bench)")
     if not args.check:
         return 0
@@ -129,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
     if cmp.n_qp_steps == 0:
         print(f"warning: {_no_qp_hint(cmp, res.recording.v, d.v_hi[: d.nu], d.v_lo[: d.nu])}")
     code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)
-    print(out.strip())
+    # the harness's own at-rest warning repeats the one above
+    rest = "warning: the recorded run is at rest"
+    print("\n".join(line for line in out.strip().splitlines() if not line.startswith(rest)))
     if args.require_qp and cmp.n_qp_steps == 0:
         print("FAIL: --require-qp: the replay solved no QP")
         return 1

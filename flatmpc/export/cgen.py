@@ -20,6 +20,7 @@ static memory: the caller owns one ``<tag>_t`` (``sizeof`` is fixed at compile t
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -30,7 +31,7 @@ from flatmpc.errors import ConfigurationError
 from flatmpc.export.extract import ExportData, StepFunction
 
 __all__ = ["C_SOURCES", "RUNTIME_STATE_FIELDS", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "render_sources",
-           "write_sources"]
+           "single_tolerance", "write_sources"]
 
 TEMPLATES = Path(__file__).with_name("templates")
 """Static C files copied verbatim (solver, config, harness, bench, build files)."""
@@ -38,7 +39,9 @@ C_SOURCES = ("{tag}.c", "{tag}_casadi.c", "flatmpc_boxqp.c")
 """The library's translation units (the build compiles exactly these)."""
 
 SINGLE_TOL_U = "1e-3"
-"""Single-precision replay tolerance on u (relative to max(1, |u|)), used by ``make test``."""
+"""Single-precision replay tolerance on u (relative to max(1, |u|)) of ``make test``, at least
+(:func:`single_tolerance`); a replay that misses it is a warning of ``make test`` (``make test_single``
+fails on it)."""
 SINGLE_TOL_V = "-1"
 """Single-precision replay tolerance on v: negative = reported, not checked (docs/export_c.md)."""
 
@@ -135,12 +138,27 @@ def double_tolerance(data: ExportData) -> str:
     return f"{tol:.2g}"
 
 
+def single_tolerance(data: ExportData) -> tuple[str, str]:
+    """The single-precision tolerance on u of ``make test`` and the Makefile's line on where it comes from:
+    :data:`SINGLE_TOL_U`, or ``10 eps_float cond(Hs)`` when the QP is worse conditioned than that admits
+    (the QP's float solve is accurate to about eps_float cond(Hs))."""
+    cond = float(np.linalg.cond(np.asarray(data.Hs, dtype=float)))
+    floor = float(SINGLE_TOL_U)
+    from_cond = 10.0 * float(np.finfo(np.float32).eps) * cond if np.isfinite(cond) else math.inf
+    tol = max(floor, from_cond)
+    why = (f"max({SINGLE_TOL_U}, 10 eps_float cond(Hs)) with cond(Hs) = {cond:.3g}" if np.isfinite(cond)
+           else f"{SINGLE_TOL_U}; cond(Hs) is not finite")
+    return (f"{tol:.2g}" if math.isfinite(tol) else SINGLE_TOL_U), why
+
+
 def _template(name: str, tag: str, data: ExportData) -> str:
     text = (TEMPLATES / name).read_text()
     TAG = tag.upper()
     tol = double_tolerance(data) if "@TOL_DOUBLE@" in text else ""
+    tol_f, why_f = single_tolerance(data) if "@TOL_U_F32@" in text else ("", "")
     return (text.replace("@tag@", tag).replace("@TAG@", TAG).replace("@system@", data.system_name)
-            .replace("@TOL_U_F32@", SINGLE_TOL_U).replace("@TOL_V_F32@", SINGLE_TOL_V).replace("@TOL_DOUBLE@", tol))
+            .replace("@TOL_U_F32@", tol_f).replace("@TOL_V_F32@", SINGLE_TOL_V).replace("@TOL_DOUBLE@", tol)
+            .replace("@TOL_F32_WHY@", why_f))
 
 
 def _header(data: ExportData, tag: str, extra_fields: str) -> str:
