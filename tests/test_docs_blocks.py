@@ -25,11 +25,10 @@ if not (ROOT / "docs").is_dir():  # an sdist ships tests without docs/
 FENCE = re.compile(r"^```(\w+)\n(.*?)^```", flags=re.S | re.M)
 FILE_BLOCK = re.compile(r"#\s*([\w/]+\.py):")
 
-SLOW = {  # (page, block index among its Python blocks): runs over ~20 s (NMPC, C builds, long runs)
-    ("README.md", 1),  # two_tank 200 s with NMPC-IPOPT
-    ("define_your_own_system.md", 2),  # compare with NMPC-IPOPT on the page's motor
-    ("export_c.md", 0),  # flexible_joint exported and compiled
-}
+SLOW: set[tuple[str, int]] = set()
+"""(page, index among its Python blocks) of blocks over ~20 s, run with ``-m slow``. None today: the
+longest (README.md's two_tank with NMPC-IPOPT, the motor's compare, export_c.md's export and
+build) take 1.5-4.5 s each, also on an empty compile cache."""
 CLUSTER = {  # blocks that need a running SLURM or Kubernetes cluster: names checked, not run
     ("README.md", 2): "a SLURM cluster (dask-jobqueue)",
     ("README.md", 3): "a Kubernetes cluster with the Dask operator",

@@ -95,6 +95,9 @@ class Metrics:
     actuator_positive_energy : float or None
         ``integral max(actuator_power, 0) dt`` [J]: the energy the actuator must supply (the rest
         is absorbed, i.e. the actuator acts as a damper).
+    input_aliases : tuple of str
+        Inputs whose log equals a quantity's of the same unit (the motor voltage V and a quantity
+        ``voltage``): :meth:`rows` lists them once, under the quantity's name.
     """
 
     system_name: str
@@ -106,10 +109,12 @@ class Metrics:
     comfort_wk_rms: float | None = None
     actuator_energy: float | None = None
     actuator_positive_energy: float | None = None
+    input_aliases: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "quantities", tuple(self.quantities))
         object.__setattr__(self, "inputs", tuple(self.inputs))
+        object.__setattr__(self, "input_aliases", tuple(self.input_aliases))
         names = [s.name for s in self.quantities]
         if len(set(names)) != len(names):
             raise ConfigurationError(f"Metrics: quantity names must be unique, received {names}.")
@@ -149,8 +154,8 @@ class Metrics:
         out: list[tuple[str, str, float | None]] = []
         for kind, items in (("quantity", self.quantities), ("input", self.inputs)):
             for s in items:
-                if kind == "input" and any(q.name == s.name for q in self.quantities):
-                    continue
+                if kind == "input" and (s.name in self.input_aliases or any(q.name == s.name for q in self.quantities)):
+                    continue  # the same signal as a quantity: listed once, under the quantity's name
                 out.append((f"peak {s.name}", s.unit, s.peak))
                 out.append((f"rms {s.name}", s.unit, s.rms))
         if self.comfort_quantity is not None:
@@ -309,6 +314,10 @@ def compute_metrics(
     quantities = tuple(_stats(nm, un, q[k0:n, i]) for i, (nm, un) in enumerate(zip(names, units, strict=True)))
     units = list(result.metadata.get("input_units", ())) or [""] * len(result.input_names)
     inputs = tuple(_stats(nm, units[i], u[k0:n, i]) for i, nm in enumerate(result.input_names))
+    q_units = tuple(result.quantity_units)
+    aliases = tuple(nm for i, nm in enumerate(result.input_names)  # an input logged as a quantity too
+                    if n and any(q_units[j] == units[i] and np.array_equal(u[:n, i], q[:n, j])
+                                 for j in range(q.shape[1])))
 
     comfort_name: str | None = None
     comfort: float | None = None
@@ -339,6 +348,7 @@ def compute_metrics(
         comfort_wk_rms=comfort,
         actuator_energy=e_abs,
         actuator_positive_energy=e_pos,
+        input_aliases=aliases,
     )
 
 

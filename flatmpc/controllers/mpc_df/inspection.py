@@ -42,6 +42,13 @@ class InspectionMixin:
             "Hs_diag_max": float(np.max(np.diag(self.Hs))),
         }
 
+    def __repr__(self) -> str:
+        o = getattr(self, "options", None)
+        if o is None:
+            return f"{type(self).__name__}(under construction)"
+        return (f"{type(self).__name__}({self.name!r}, {self.system.name!r}, Ts={o.Ts:g}, Np={o.Np}, "
+                f"engine={getattr(self, 'engine', '?')!r}, solver={getattr(self, 'solver_name', '?')!r})")
+
     def describe(self) -> str:
         """Readable summary of the formulation, the hot path and the solver."""
         o = self.options

@@ -313,6 +313,12 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
                                 f"{'v_ref' if self._ref is not None else '0'}, clipped to the limits)")
         return u
 
+    def __repr__(self) -> str:
+        o = getattr(self, "options", None)
+        if o is None:
+            return f"{type(self).__name__}(under construction)"
+        return f"{type(self).__name__}({self.system.name!r}, solver={o.solver!r}, Ts={o.Ts:g}, Np={o.Np})"
+
     def describe(self) -> str:
         """One paragraph: solver, horizon, bounds and how the steps so far went (fallbacks, retries)."""
         o = self.options
