@@ -60,9 +60,15 @@ def run(args: argparse.Namespace) -> int:
     others = [r for r in res.records if not r.spec.main and not r.ok]
     if others:
         print()
-        print("Runs that did not complete (findings, see report.md; exit code stays 0):")
+        print("Findings: runs that do not complete, as expected (report.md explains them; the exit code stays 0):")
         for r in others:
-            print(f"  {r.spec.label} ({r.spec.id}): {r.error}")
+            print(f"  {r.spec.label} ({r.spec.id}): {_first_sentence(r.error or '')}")
     print()
     print(f"report: {res.out_dir / 'report.md'}  ({res.wall_s:.1f} s in total)")
     return 0
+
+
+def _first_sentence(text: str) -> str:
+    """The error's first sentence (what happened), without the advice that follows it."""
+    head = " ".join(text.split()).split(". ", 1)[0]
+    return head.rstrip(".") + "."

@@ -274,8 +274,6 @@ def _write(out: Path, final: Path, records: tuple[RunRecord, ...], experiment: A
         claims = evaluate_claims(metrics)
         figures = write_figures(out, mpc.result, dfff.result, experiment.disturbance)
         files += figures
-        if progress is not None:
-            progress(f"wrote {len(figures)} figures to {out}")
         results.update(
             complete=True,
             tables={t.statistic: t.as_dict() for t in tables},
@@ -295,5 +293,7 @@ def _write(out: Path, final: Path, records: tuple[RunRecord, ...], experiment: A
     files.append(results_path)
     published = publish(out, final, files)
     if progress is not None:
-        progress(f"wrote {'report.md, ' if not failed_main else ''}results.json and {len(records)} run logs to {final}")
+        n_fig = len(results.get("figures", ()))
+        progress(f"wrote {'report.md, ' if not failed_main else ''}results.json, "
+                 + (f"{n_fig} figures " if n_fig else "") + f"and {len(records)} run logs to {final}")
     return ReproductionResult(final, records, tables, claims, results, published, time.perf_counter() - t0)

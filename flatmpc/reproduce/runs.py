@@ -199,11 +199,14 @@ class RunRecord:
         """Control steps simulated (up to the failure for a failed run)."""
         return 0 if self.result is None else self.result.n_steps
 
-    def progress_line(self, index: int, total: int) -> str:
-        """One line for the progress display: index, label, steps, wall time, status."""
-        status = "ok" if self.ok else (
-            f"FAILED at t = {self.failed_at_s:.3f} s" if self.failed_at_s is not None else "FAILED")
-        return (f"[{index:>2}/{total}] {self.spec.label:<46} {self.n_steps:>5} steps {self.wall_s:6.2f} s  "
+    def progress_line(self, index: int, total: int, width: int = 46) -> str:
+        """One line for the progress display: index, label (padded to ``width``), steps, wall time, status.
+
+        A main run that fails is FAILED; another run that does not complete is a finding of the
+        reproduction, said as such."""
+        at = "" if self.failed_at_s is None else f" at t = {self.failed_at_s:.3f} s"
+        status = "ok" if self.ok else (f"FAILED{at}" if self.spec.main else f"did not complete{at} (a finding)")
+        return (f"[{index:>2}/{total}] {self.spec.label:<{width}} {self.n_steps:>5} steps {self.wall_s:6.2f} s  "
                 f"{status}")
 
 
@@ -316,7 +319,7 @@ def execute(
         record = _run_one(experiments[key], spec)
         records.append(record)
         if progress is not None:
-            progress(record.progress_line(i, len(specs)))
+            progress(record.progress_line(i, len(specs), max(len(sp.label) for sp in specs)))
     return tuple(records)
 
 
