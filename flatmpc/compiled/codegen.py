@@ -40,7 +40,7 @@ its manifest, else it is rebuilt (a truncated ``.so`` would otherwise die with S
 timeout in its own process group, which dies with the Python process
 (:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set (split like a shell word list,
 used as given, never silently replaced), else the first of ``cc``, ``gcc``, ``clang`` on
-``PATH``; flags :data:`CFLAGS`. A build whose estimated compile time
+``PATH``; flags :func:`cflags_for` the source's size (-O2, -O1 for a large one). A build whose estimated compile time
 (:func:`compile_estimate`) exceeds :data:`NOTE_COMPILE_S` is announced first, once, as
 ``note: compiling <what> (<size> of C, about <T> s; cached in <folder>)``
 (:func:`flatmpc.notes.note`, whose sink a caller may replace); a cached load says nothing.
@@ -82,10 +82,12 @@ from flatmpc.errors import ConfigurationError, DimensionError, SolverError, rera
 
 __all__ = [
     "CFLAGS",
+    "LARGE_SOURCE_BYTES",
     "N_SLOTS",
     "bind_compiled",
     "bind_compiled_reason",
     "cache_dir",
+    "cflags_for",
     "find_compiler",
     "generate_source",
     "last_failure",
@@ -95,7 +97,22 @@ __all__ = [
 ]
 
 CFLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared")
-"""Compiler flags (part of the cache key)."""
+"""Compiler flags of a source up to :data:`LARGE_SOURCE_BYTES` (part of the cache key)."""
+LARGE_SOURCE_BYTES = 200_000
+"""A larger source is built at ``-O1`` (:func:`cflags_for`)."""
+
+
+def cflags_for(n_bytes: int) -> tuple[str, ...]:
+    """The flags a source of ``n_bytes`` is built with: :data:`CFLAGS`, ``-O1`` above :data:`LARGE_SOURCE_BYTES`.
+
+    GCC's -O2 grows much faster than linearly on CasADi's long straight-line functions: measured on
+    the shared 2-core Xeon (load ~2.8), a 1.09 MB MPC-DF step function compiles in 44.8 s at -O2
+    and 4.6 s at -O1, and runs 3 % slower at -O1 (151.6 against 156.8 us per evaluation; -O0:
+    2.1 s and 183.4 us); at 330 kB, 5.5 s against 3.7 s. Below 200 kB -O2 costs under a second.
+    """
+    if n_bytes > LARGE_SOURCE_BYTES:
+        return ("-O1", *CFLAGS[1:])
+    return CFLAGS
 N_SLOTS = 16
 """Zero-argument entry points per shared object (see module docstring)."""
 
@@ -207,8 +224,9 @@ def generate_source(f: ca.Function) -> str:
 
 
 def _cache_key(source: str, identity: str) -> str:
-    """The cache key of a source built by the compiler ``identity`` with :data:`CFLAGS`."""
-    return hashlib.sha256("\0".join([source, identity, *CFLAGS]).encode()).hexdigest()[:32]
+    """The cache key of a source built by the compiler ``identity`` with :func:`cflags_for` its size."""
+    flags = cflags_for(len(source.encode()))
+    return hashlib.sha256("\0".join([source, identity, *flags]).encode()).hexdigest()[:32]
 
 
 NOTE_COMPILE_S = 1.0
@@ -216,13 +234,17 @@ NOTE_COMPILE_S = 1.0
 
 
 def compile_estimate(n_bytes: int) -> float:
-    """Estimated wall time [s] to compile ``n_bytes`` of generated C with :data:`CFLAGS`.
+    """Estimated wall time [s] to compile ``n_bytes`` of generated C with :func:`cflags_for` its size.
 
-    ``0.1 + 1e-3 * kB**1.5``: measured on the shared 2-core development machine at load ~4 (6.8 kB
-    in 0.2 s, 83 kB in 0.75 s, 331 kB in 6.0 s; GCC -O2 on CasADi output grows faster than
-    linearly with the function's size). An order of magnitude, not a promise.
+    At -O2, ``0.1 + 1e-3 * kB**1.5``: measured on the shared 2-core development machine at load ~4
+    (6.8 kB in 0.2 s, 83 kB in 0.75 s, 331 kB in 6.0 s; GCC -O2 on CasADi output grows faster than
+    linearly with the function's size); at -O1 (above :data:`LARGE_SOURCE_BYTES`) ``1 + 3.5e-3 * kB``
+    (330 kB in 3.7 s, 1087 kB in 4.6 s at load ~2.8). An order of magnitude, not a promise.
     """
-    return 0.1 + 1e-3 * (max(int(n_bytes), 0) / 1e3) ** 1.5
+    n = max(int(n_bytes), 0)
+    if n > LARGE_SOURCE_BYTES:
+        return 1.0 + 3.5e-3 * n / 1e3
+    return 0.1 + 1e-3 * (n / 1e3) ** 1.5
 
 
 def _announce(what: str, source: str, root: Path) -> None:
@@ -260,7 +282,7 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
     try:
         c_file, tmp_so = tmp / f"fn_{key}.c", tmp / f"fn_{key}.so"
         c_file.write_text(source)
-        cmd = [*compiler, *CFLAGS, "-o", str(tmp_so), str(c_file), "-lm"]
+        cmd = [*compiler, *cflags_for(len(source.encode())), "-o", str(tmp_so), str(c_file), "-lm"]
         try:
             code, output = run_compiler(cmd, tmp)
         except CompilerTimeoutError as e:
