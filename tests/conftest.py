@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,6 +12,29 @@ from flatmpc.flatness import FlatnessMaps, derive_flatness
 from flatmpc.model_loader import LoadedModel, load_model
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+_USER_FAST_MODE = os.environ.get("FLATMPC_FAST_MODE")
+"""FLATMPC_FAST_MODE as the test run was started with (None: unset)."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers",
+        "compiled: tests the generated-C path (FastFunction compiled, the C step): runs with FLATMPC_FAST_MODE as the "
+        "run was started with (unset: 'auto', which compiles); every other test runs with FLATMPC_FAST_MODE=buffer "
+        "unless the run sets it, so that only these pay for compiling",
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Before any fixture of the test: the evaluation path it runs on (the 'compiled' marker)."""
+    if _USER_FAST_MODE is not None:
+        os.environ["FLATMPC_FAST_MODE"] = _USER_FAST_MODE
+    elif item.get_closest_marker("compiled") is not None:
+        os.environ.pop("FLATMPC_FAST_MODE", None)
+    else:
+        os.environ["FLATMPC_FAST_MODE"] = "buffer"
 
 
 @pytest.fixture(scope="session")

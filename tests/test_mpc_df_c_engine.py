@@ -31,7 +31,10 @@ from flatmpc.flatness import derive_flatness
 from flatmpc.references import Setpoint
 from flatmpc.simulation import SimulationOptions, simulate
 
-pytestmark = pytest.mark.skipif(compiler_or_reason()[0] is None, reason=compiler_or_reason()[1] or "no compiler")
+pytestmark = [
+    pytest.mark.skipif(compiler_or_reason()[0] is None, reason=compiler_or_reason()[1] or "no compiler"),
+    pytest.mark.compiled,
+]
 
 TS = 0.02
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from hold_systems import bent_drift, spring_cart
@@ -36,18 +37,25 @@ def cart():
     return system, derive_flatness(system)
 
 
-def _plant_step(system, x, u, w_of_tau, Ts, n=4000):
-    """The plant's step with u held and w(tau) given (tau = s / Ts): RK4 with n substeps (error ~1e-15)."""
-    p, h = system.p_default, Ts / n
-    f = lambda x, tau: np.asarray(system.f(x, u, w_of_tau(tau), p)).ravel()  # noqa: E731
-    for i in range(n):
-        t = i / n
-        k1 = f(x, t)
-        k2 = f(x + h / 2 * k1, t + 0.5 / n)
-        k3 = f(x + h / 2 * k2, t + 0.5 / n)
-        k4 = f(x + h * k3, t + 1.0 / n)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+def _plant_step(system, x, u, w_coeffs, Ts, n=4000):
+    """The plant's step with u held and w(tau) = c0 + c1 tau + c2 tau^2 (tau = s / Ts): RK4 with n
+    substeps (error ~1e-15), as one CasADi mapaccum call."""
+    nx = system.nx
+    xs, t, c = ca.SX.sym("x", nx), ca.SX.sym("t"), ca.SX.sym("c", 3)
+    us = ca.SX.sym("u", system.nu)
+    h = Ts / n
+
+    def f(xx, tau):
+        return system.f(xx, us, c[0] + c[1] * tau + c[2] * tau**2, system.p_default)
+
+    k1 = f(xs, t)
+    k2 = f(xs + h / 2 * k1, t + 0.5 / n)
+    k3 = f(xs + h / 2 * k2, t + 0.5 / n)
+    k4 = f(xs + h * k3, t + 1.0 / n)
+    rk4 = ca.Function("rk4", [xs, t, us, c], [xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    steps = rk4.mapaccum("rk4_n", n, [0], [0])
+    X = steps(np.asarray(x, dtype=float), np.arange(n)[None, :] / n, np.asarray(u, dtype=float), np.asarray(w_coeffs))
+    return np.asarray(X, dtype=float)[:, -1]
 
 
 def test_u_hold_is_the_exact_zero_order_hold_of_a_linear_plant(cart):
@@ -64,7 +72,7 @@ def test_u_hold_is_the_exact_zero_order_hold_of_a_linear_plant(cart):
     for _ in range(8):
         x, u = rng.uniform(-0.5, 0.5, 2) * [0.1, 1.0], rng.uniform(-50, 50, 1)
         w0, a1, a2 = rng.uniform(-20, 20, 3)
-        exact_x = _plant_step(system, x, u, lambda tau, c=(w0, a1, a2): [c[0] + c[1] * tau + c[2] * tau**2], Ts)
+        exact_x = _plant_step(system, x, u, (w0, a1, a2), Ts)
         exact = np.asarray(maps.to_flat(exact_x, [w0 + a1 + a2], p)).ravel()
         z = np.asarray(maps.to_flat(x, [w0], p)).ravel()
         v = np.asarray(maps.flat_input(x, u, [w0], p)).ravel()
@@ -222,6 +230,7 @@ class _Wave(Disturbance):
         return out
 
 
+@pytest.mark.compiled
 @pytest.mark.skipif(compiler_or_reason()[0] is None, reason=compiler_or_reason()[1] or "no compiler")
 def test_the_drift_on_a_nonlinear_state_map_is_the_same_on_every_step_path():
     """bent_drift (z2 = x2 + 0.5 x1^2) with a previewed disturbance force, u held: the numpy path, the
