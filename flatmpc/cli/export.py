@@ -17,8 +17,11 @@ many steps took the QP path, the unconstrained path and the fallback, and had an
 A replay with no QP step (a run at rest, or a plan that never reaches the box) did not test the
 C box-QP solver: a warning line says so and how to get QP steps; ``--require-qp`` makes it a
 failed check (exit 1).
-Exit codes: 0 success, 1 a failed check or an unsupported controller (e.g. a scenario with limits:
-the export solves the box QP only), 2 an unknown model, scenario, controller or option.
+Exit codes: 0 success, 1 a failed check, an unsupported controller (e.g. a scenario with limits:
+the export solves the box QP only) or a C source over the size cap (``FLATMPC_MAX_C_MB``, the
+estimate is checked before anything is written), 2 an unknown model, scenario, controller or
+option, or ``--require-qp`` without ``--check``. The files are written into a temporary folder
+and moved into DIR only when all of them were written.
 """
 
 from __future__ import annotations
@@ -92,6 +95,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.controller not in CONTROLLERS:
         raise UnknownOptionError("export controller", args.controller, CONTROLLERS)
+    if args.require_qp and not args.check:
+        err = ConfigurationError("--require-qp applies to the replay of --check, which was not asked for; add --check "
+                                 "(needs a C compiler) or drop --require-qp.")
+        err.usage_error = True  # type: ignore[attr-defined]
+        raise err
     overrides = dict(args.overrides)
     # The replay reference solves the QP exactly (DAQP, active set); the solver does not enter the C.
     overrides.setdefault("solver", "daqp")

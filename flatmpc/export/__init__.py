@@ -10,19 +10,29 @@ experiment, runs the Python controller in closed loop over it and writes the rec
 (``"paper"`` or ``"preview"`` disturbance model), linear or nonlinear state maps, bounds on v;
 not supported (ConfigurationError): state constraints and actuator limits (QP rows).
 
+Files: the output folder is checked first (:func:`flatmpc.simulation.files.check_output_dir`),
+everything is written into a temporary folder inside it and moved into place only when all of
+it was written (``replay.bin`` last), so a failure (a full disk, Ctrl-C) leaves the folder as it
+was: no partial or truncated source.
+
 See ``docs/export_c.md`` for the C API and for dropping the library into a firmware project.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flatmpc.errors import FileError
 from flatmpc.export.build import build_program, build_shared, compiler_or_reason, run_program
-from flatmpc.export.cgen import write_sources
+from flatmpc.export.cgen import check_export_size, write_sources
 from flatmpc.export.extract import ExportData, extract
 from flatmpc.export.replay import ExportedLibrary, Recording, compare, read_replay, record, write_replay
+from flatmpc.simulation.files import check_output_dir
 
 __all__ = [
     "ExportData",
@@ -89,13 +99,34 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
     ConfigurationError
         The controller uses features the export does not support (the message says which).
     """
+    out = check_output_dir(out_dir, "export folder")
     data = extract(controller)
-    out = Path(out_dir)
-    files = write_sources(data, out)
+    check_export_size(data)  # before the recording run: a refused export costs nothing
     rec = sim = None
     if experiment is not None:
         rec, sim = record(experiment, controller)
-        files["replay"] = write_replay(out / "replay.bin", rec)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".partial_{os.getpid()}_", dir=out))
+    try:
+        try:
+            staged = write_sources(data, stage)
+            if rec is not None:
+                staged["replay"] = write_replay(stage / "replay.bin", rec)
+        except OSError as exc:
+            raise FileError(f"export: writing the C library into {str(out)!r} failed: {exc.strerror or exc}; "
+                            "nothing was written (the folder is as it was). Free disk space or write to another "
+                            "folder.") from exc
+        files = {}
+        for role, path in sorted(staged.items(), key=lambda kv: kv[0] == "replay"):  # replay.bin last
+            files[role] = out / path.name
+            os.replace(path, files[role])
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    shutil.rmtree(stage, ignore_errors=True)
     return ExportResult(out, data, files, rec, sim)
 
 

@@ -16,6 +16,16 @@ Call contract
 
 and returns the written paths by role. ``<tag>`` is :attr:`ExportData.tag`. Everything is
 static memory: the caller owns one ``<tag>_t`` (``sizeof`` is fixed at compile time).
+
+Size: the constants (the Hessian, the condensed matrices) are written as C arrays, so
+``<tag>.c`` grows as Np^2 (2.7 MB at Np = 200 on the quarter car, about 22 bytes per value),
+and a nonlinear state map's SX step functions make ``<tag>_casadi.c`` grow too (80 MB at
+Np = 250 on the fault tests' bent spring, about 25 bytes per SX instruction).
+The compiled layer's size cap (``$FLATMPC_MAX_C_MB``, :mod:`flatmpc.compiled.size_cap`)
+applies to every source: ``write_sources`` estimates the largest one from the number of values
+(:func:`estimate_source_bytes`) before rendering anything, says the estimate (a ``note:`` line)
+when it exceeds 1 MB, refuses (ConfigurationError, nothing rendered or written) when it
+exceeds the cap, and checks every rendered text against the cap before writing.
 """
 
 from __future__ import annotations
@@ -30,8 +40,8 @@ import numpy as np
 from flatmpc.errors import ConfigurationError
 from flatmpc.export.extract import ExportData, StepFunction
 
-__all__ = ["C_SOURCES", "RUNTIME_STATE_FIELDS", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "render_sources",
-           "single_tolerance", "write_sources"]
+__all__ = ["C_SOURCES", "RUNTIME_STATE_FIELDS", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "check_export_size",
+           "estimate_source_bytes", "render_sources", "single_tolerance", "write_sources"]
 
 TEMPLATES = Path(__file__).with_name("templates")
 """Static C files copied verbatim (solver, config, harness, bench, build files)."""
@@ -247,12 +257,71 @@ def render_sources(data: ExportData, runtime_data: bool = False) -> tuple[dict[s
     return texts, [] if rt is None else rt
 
 
+_BYTES_PER_VALUE = 22
+"""Measured bytes of one nonzero constant in ``<tag>.c`` (``repr`` of a double and a separator)."""
+_BYTES_PER_ZERO = 5
+"""Bytes of a zero constant (``0.0, ``)."""
+_BYTES_PER_INSTRUCTION = 25
+"""Measured bytes of C per SX instruction in ``<tag>_casadi.c`` (24.9 on the nonlinear step functions)."""
+
+
+def estimate_source_bytes(data: ExportData) -> dict[str, int]:
+    """Estimated sizes [bytes] of the two sources that grow with Np, by file name (module docstring).
+
+    ``<tag>.c``: its constant arrays, ``_BYTES_PER_VALUE`` per nonzero; ``<tag>_casadi.c``: the
+    SX step functions' instructions, ``_BYTES_PER_INSTRUCTION`` each (an MX function's code does
+    not grow with Np: its constants are inputs, written into ``<tag>.c``).
+    """
+    arrays = [np.asarray(v, dtype=float).reshape(-1) for sf in data.functions.values() for v in sf.constants.values()]
+    arrays += [np.asarray(getattr(data, k), dtype=float).reshape(-1) for k in ("lbs", "ubs", "Dv", "v_lo", "v_hi",
+                                                                               "Hs", "S_H")]
+    zeros = sum(int(np.count_nonzero(a == 0.0)) for a in arrays)
+    total = sum(a.size for a in arrays)
+    instructions = sum(int(sf.function.n_instructions()) for sf in data.functions.values()
+                       if sf.function.is_a("SXFunction"))
+    return {f"{data.tag}.c": _BYTES_PER_ZERO * zeros + _BYTES_PER_VALUE * (total - zeros) + 64_000,
+            f"{data.tag}_casadi.c": _BYTES_PER_INSTRUCTION * instructions + 20_000}
+
+
+def _too_large(data: ExportData, what: str, size: int, cap: int) -> ConfigurationError:
+    return ConfigurationError(
+        f"export: {what} of {data.tag} (Np = {data.Np}) is {size / 1e6:.3g} MB, over the size cap of {cap / 1e6:g} MB "
+        f"of one C source (it grows with Np); nothing was written. Export a shorter horizon (--set Np=...), or set "
+        "FLATMPC_MAX_C_MB (megabytes) above that."
+    )
+
+
+def check_export_size(data: ExportData) -> dict[str, int]:
+    """The estimated source sizes [bytes] after refusing or announcing them (module docstring)."""
+    from flatmpc.compiled.size_cap import max_c_bytes
+    from flatmpc.notes import note
+
+    cap = max_c_bytes()
+    est = estimate_source_bytes(data)
+    for name, size in est.items():
+        if size > cap:
+            raise _too_large(data, f"the estimated size of {name}", size, cap)
+    big = {n: v for n, v in est.items() if v > 1_000_000}
+    if big:
+        note(f"export: {', '.join(f'{n} will be about {v / 1e6:.3g} MB' for n, v in big.items())} of C "
+             f"(Np = {data.Np}; size cap {cap / 1e6:g} MB per source)")
+    return est
+
+
 def write_sources(data: ExportData, out_dir: str | Path) -> dict[str, Path]:
     """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
+    from flatmpc.compiled.size_cap import max_c_bytes
+
+    check_export_size(data)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     tag = data.tag
     texts, _ = render_sources(data)
+    cap = max_c_bytes()
+    for role, text in texts.items():
+        size = len(text.encode())
+        if size > cap:
+            raise _too_large(data, f"the {role} source", size, cap)
+    out.mkdir(parents=True, exist_ok=True)
     paths = {
         "header": out / f"{tag}.h",
         "controller": out / f"{tag}.c",
