@@ -182,6 +182,8 @@ class ComparisonResult:
     limit_units: Mapping[str, str] = field(default_factory=dict)
     reference: Any = None
     tracking: tuple[tuple[str, Any], ...] = ()
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    maps: Any = None
 
     def run(self, name: str) -> ControllerRun:
         """The run of one controller by name."""
@@ -262,47 +264,15 @@ class ComparisonResult:
         return paths
 
     def plot(self, path: str | Path) -> Path:
-        """Overlay of every controller's quantities and inputs over time, saved as PNG (matplotlib Agg)."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        """Every controller's trajectories overlaid, saved as PNG (:func:`flatmpc.plotting.plot_runs`): the
+        flat outputs and their setpoint / plan when there is a reference, every quantity and input once,
+        the limits, the disturbance as the model names it."""
+        from flatmpc.plotting import plot_runs
 
         if not self.runs:
             raise ConfigurationError("ComparisonResult.plot: no runs to plot. Compare at least one controller.")
-        r0 = self.runs[0].result
-        panels = [("q", i, f"{n} [{u}]" if u else n)
-                  for i, (n, u) in enumerate(zip(r0.quantity_names, r0.quantity_units, strict=True))]
-        qn = set(r0.quantity_names)
-        panels += [("u", i, n) for i, n in enumerate(r0.input_names) if n not in qn]
-        if r0.disturbance_names:
-            panels.append(("d", 0, f"{r0.disturbance_names[0]} (road)"))
-        ncol = 2 if len(panels) > 3 else 1
-        nrow = math.ceil(len(panels) / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(7 * ncol, 2.2 * nrow), sharex=True, squeeze=False)
-        for ax, (kind, i, label) in zip(axes.flat, panels, strict=False):
-            for r in self.runs:
-                res = r.result
-                t = res.t[: res.n_steps]
-                y = {"q": res.q[:, i] if kind == "q" else None, "u": res.u[:, i] if kind == "u" else None,
-                     "d": res.d[: res.n_steps, 0, 0] if kind == "d" else None}[kind]
-                if kind == "d":
-                    ax.plot(t, y, lw=0.9, color="k")
-                    break
-                ax.plot(t, y, lw=0.9, label=r.name)
-            ax.set_ylabel(label, fontsize=8)
-            ax.grid(True, lw=0.3)
-        for ax in axes.flat[len(panels):]:
-            ax.set_visible(False)
-        for ax in axes[-1]:
-            ax.set_xlabel("t [s]")
-        axes.flat[0].legend(fontsize=7, ncol=min(5, len(self.runs)))
-        fig.suptitle(f"{self.model}, road {self.road!r}", fontsize=10)
-        fig.tight_layout()
-        p = Path(path)
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        return p
+        return plot_runs([(r.name, r.result) for r in self.runs], path, maps=self.maps, reference=self.reference,
+                         limits=self.limits, profile=self.road)
 
 
 def _fmt(v: float | None) -> str:
@@ -480,7 +450,7 @@ def compare(
                          for r in runs if r.result.n_steps)
     return ComparisonResult(loaded.name, getattr(disturbance, "name", road_name), float(scenario.Ts),
                             float(scenario.duration), tuple(runs), time.perf_counter() - t_start, header, units,
-                            scenario.reference, tracking)
+                            scenario.reference, tracking, dict(lim.names), maps)
 
 
 def _road_length(exp: Any) -> tuple[Any, str | None]:

@@ -58,39 +58,69 @@ def _point(pairs: list[tuple[str, float]], flag: str) -> dict[str, float]:
     return out
 
 
-def _write_plot(path, t, Z, V, X, U, maps) -> None:  # arrays (n, .), FlatnessMaps
-    import matplotlib
+def _plan_figure(t, Z, X, U, maps, limits):  # arrays (n, .), FlatnessMaps, name -> (lo, hi); a Figure
+    """One panel per signal, each in its unit: the flat outputs (the plan), the states, the inputs and the
+    quantities (the plan mapped through them, the disturbance at 0), each with its limits and range."""
+    import math
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import numpy as np
 
-    from flatmpc.simulation.files import atomic_write
-
-    system = maps.system
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.5))
+    from flatmpc.metrics.tracking import _output_unit
+    from flatmpc.plotting.style import axis_label, draw_limits, draw_range, draw_reference, pyplot
     from flatmpc.references.base import output_offsets
 
-    for c, n in zip(output_offsets(maps), system.output_names, strict=True):  # y only: derivatives in the CSV
-        axes[0].plot(t, Z[:, c], label=n)
-    axes[0].set_ylabel("flat outputs")
+    system = maps.system
+    n = t.size
+    panels = []  # (label, y, is the plan, limits, range)
+    units = {s.name: s.unit for s in system.states}
+    state_of = {}
+    for i, (c, name) in enumerate(zip(output_offsets(maps), system.output_names, strict=True)):
+        unit = _output_unit(maps, i, units)
+        panels.append((axis_label(name, unit), Z[:, c], True, limits.get(name), None))
+        for j, s in enumerate(system.states):  # an output that is a state is drawn once, as the output
+            if unit and s.unit == unit and np.allclose(X[:, j], Z[:, c], rtol=1e-9, atol=1e-12):
+                state_of[s.name] = name
     for j, s in enumerate(system.states):
-        axes[1].plot(t, X[:, j], label=s.label())
-        for b in s.range:
-            axes[1].axhline(b, color=f"C{j}", lw=0.6, ls=":")
-    axes[1].set_ylabel("states")
+        if s.name not in state_of:
+            panels.append((axis_label(s.name, s.unit), X[:, j], False, limits.get(s.name), s.range))
     for j, s in enumerate(system.inputs):
-        axes[2].plot(t, U[:, j], label=s.label())
-        for b in s.range:
-            axes[2].axhline(b, color=f"C{j}", lw=0.6, ls=":")
-    axes[2].set_ylabel("inputs")
-    axes[2].set_xlabel("t [s]")
-    for ax in axes:
-        ax.legend(loc="best", fontsize=8)
+        panels.append((axis_label(s.name, s.unit), U[:, j], False, limits.get(s.name), s.range))
+    if system.quantities:
+        qf = system.quantities_function.map(n)
+        Q = np.array(qf(X.T, U.T, np.zeros((system.nd, n)), np.tile(system.p_default[:, None], (1, n))),
+                     dtype=float).reshape(-1, n).T
+        for j, q in enumerate(system.quantities):
+            if any(np.array_equal(Q[:, j], U[:, k]) and q.unit == s.unit for k, s in enumerate(system.inputs)):
+                continue  # an input under another name: drawn once
+            if any(np.allclose(Q[:, j], Z[:, c], rtol=1e-9, atol=1e-12) for c in output_offsets(maps)):
+                continue  # a flat output under another name: drawn as the plan
+            panels.append((axis_label(q.name, q.unit), Q[:, j], False, limits.get(q.name), None))
+    plt = pyplot()
+    ncol = 2 if len(panels) > 3 else 1
+    nrow = math.ceil(len(panels) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, sharex=True, figsize=(6.5 * ncol, 2.2 * nrow), squeeze=False)
+    for ax, (label, y, is_plan, lim, rng) in zip(axes.flat, panels, strict=False):
+        if is_plan:
+            draw_reference(ax, t, y, "plan")
+        else:
+            ax.plot(t, y, lw=1.0, color="C0")
+        if lim is not None:
+            draw_limits(ax, *lim)
+        if rng is not None:
+            draw_range(ax, *rng)
+        ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{system.name}: planned rest-to-rest motion (dotted: declared ranges)")
-    fig.tight_layout()
-    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
-    plt.close(fig)
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(loc="best", fontsize=7)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for c in range(ncol):
+        rows = [r for r in range(nrow) if r * ncol + c < len(panels)]
+        if rows:
+            axes[rows[-1], c].set_xlabel("t [s]")
+            axes[rows[-1], c].xaxis.set_tick_params(labelbottom=True)
+    fig.suptitle(f"{system.name}: planned rest-to-rest motion and the signals it needs", fontsize=10)
+    return fig
 
 
 def run(args: argparse.Namespace) -> int:
@@ -167,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
         lines = [",".join(cols)] + [",".join(f"{x:.17g}" for x in row) for row in data]
         csv = atomic_write_text(out / f"{loaded.name}_plan.csv", "\n".join(lines) + "\n")
         png = out / f"{loaded.name}_plan.png"
-        _write_plot(png, t, Z, V, X, U, maps)
+        from flatmpc.plotting.style import save
+
+        save(_plan_figure(t, Z, X, U, maps, dict(declared)), png)
         print(f"wrote {csv}, {png}")
     return 0

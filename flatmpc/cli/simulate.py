@@ -7,7 +7,8 @@ Example::
 builds the model's scenario (sample time, duration, weights, initial state), the controller from
 the registry (:mod:`flatmpc.controllers.registry`), the road (:func:`flatmpc.roads.make_road`),
 simulates, prints the metrics table and, with ``--out DIR``, writes
-``DIR/<model>_<controller>_<road>.npz``, ``.csv`` and the CSV's ``.json`` sidecar. Exit codes: 0
+``DIR/<model>_<controller>_<road>.npz``, ``.csv`` and the CSV's ``.json`` sidecar; ``--plot FILE``
+saves the trajectories as PNG (:func:`flatmpc.plotting.plot_runs`). Exit codes: 0
 success, 1 a diverging run (the truncated log is still written with ``--out``), 2 an unknown
 model, controller, road, solver or option (the message lists the valid names), or a bad
 ``--setpoint``.
@@ -59,6 +60,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--integrator", choices=("rk4", "cvodes"), default="rk4", help="plant integrator (default rk4)")
     parser.add_argument("--substeps", type=positive_int, default=4, help="RK4 substeps per Ts (default 4)")
     parser.add_argument("--out", default=None, metavar="DIR", help="write the result as .npz and .csv into DIR")
+    parser.add_argument("--plot", default=None, metavar="FILE",
+                        help="save the trajectories as PNG: every quantity and input with its unit and limits, "
+                        "the flat outputs and their setpoint / plan, the disturbance")
     add_setpoint_arguments(parser)
 
 
@@ -83,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
         from flatmpc.simulation.files import check_output_dir
 
         check_output_dir(args.out, "--out folder")
+    if args.plot is not None:
+        from flatmpc.simulation.files import check_output_file
+
+        check_output_file(args.plot, "--plot file")
     exp = Experiment.from_model(
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
@@ -163,4 +171,11 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         written = [result.save(out / f"{stem}{suffix}") for suffix in (".npz", ".csv")]
         print("wrote " + ", ".join(str(p) for p in [*written, (out / stem).with_suffix(".json")]))
+    if args.plot is not None:
+        from flatmpc.plotting import plot_runs
+
+        maps = None if args.controller in _NO_MAPS and reference is None else exp.maps
+        png = plot_runs([(controller.name, result)], args.plot, maps=maps, reference=reference,
+                        limits=exp.limits.names, profile=getattr(road, "name", road_name))
+        print(f"wrote {png}")
     return 0

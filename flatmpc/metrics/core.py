@@ -38,7 +38,7 @@ from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionErro
 from flatmpc.metrics.iso2631 import weighted_rms
 
 __all__ = ["DEFAULT_COMFORT_QUANTITY", "Metrics", "SignalStats", "closed_loop_cost", "compute_metrics",
-           "metrics_table"]
+           "input_aliases", "metrics_table"]
 
 DEFAULT_COMFORT_QUANTITY = "chassis_acceleration"
 POWER_QUANTITY = "actuator_power"
@@ -314,10 +314,7 @@ def compute_metrics(
     quantities = tuple(_stats(nm, un, q[k0:n, i]) for i, (nm, un) in enumerate(zip(names, units, strict=True)))
     units = list(result.metadata.get("input_units", ())) or [""] * len(result.input_names)
     inputs = tuple(_stats(nm, units[i], u[k0:n, i]) for i, nm in enumerate(result.input_names))
-    q_units = tuple(result.quantity_units)
-    aliases = tuple(nm for i, nm in enumerate(result.input_names)  # an input logged as a quantity too
-                    if n and any(q_units[j] == units[i] and np.array_equal(u[:n, i], q[:n, j])
-                                 for j in range(q.shape[1])))
+    aliases = tuple(input_aliases(result))
 
     comfort_name: str | None = None
     comfort: float | None = None
@@ -350,6 +347,22 @@ def compute_metrics(
         actuator_positive_energy=e_pos,
         input_aliases=aliases,
     )
+
+
+def input_aliases(result: Any) -> dict[str, str]:
+    """``{input: quantity}`` for the inputs whose log equals a quantity's of the same unit (one signal
+    under two names, e.g. a motor voltage ``V`` and its quantity ``voltage``): listed and drawn once."""
+    n = int(result.u.shape[0])
+    u = np.asarray(result.u, dtype=float)
+    q = np.asarray(result.q, dtype=float)
+    u_units = list(result.metadata.get("input_units", ())) or [""] * len(result.input_names)
+    out: dict[str, str] = {}
+    for i, name in enumerate(result.input_names):
+        for j, qname in enumerate(result.quantity_names):
+            if n and result.quantity_units[j] == u_units[i] and np.array_equal(u[:n, i], q[:n, j]):
+                out[name] = qname
+                break
+    return out
 
 
 def _weight_matrix(W: Any, names: Sequence[str], what: str) -> np.ndarray:
