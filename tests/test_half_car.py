@@ -10,6 +10,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from flatmpc.compare import ComparisonResult, ControllerRun, compare
+from flatmpc.errors import ConfigurationError
 from flatmpc.flatness import FlatnessMaps
 from flatmpc.model_loader import LoadedModel
 from flatmpc.roads import AxleRoad, Bump
@@ -186,3 +188,68 @@ def test_to_flat_is_linear_in_the_state_by_value(
         assert np.max(np.abs(Jk - J0)) <= 1e-12 * np.max(np.abs(J0))
     z0 = np.array(maps.to_flat(np.zeros(8), np.zeros(maps.n_dbar), s.p_default)).ravel()
     assert np.max(np.abs(z0)) <= 1e-12 * np.max(np.abs(J0))
+
+
+_NONLINEAR_KIND = (
+    "derive_flatness keeps the spring terms that cancel by value in y_f'' = -ktf (zuf - zrf) as an expression "
+    "nonlinear in zuf, so it classifies the state map 'nonlinear' (a block Newton solve) though it is linear by "
+    "value (test_to_flat_is_linear_in_the_state_by_value); MPC-DF then refuses the scenario's quantity weights"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=_NONLINEAR_KIND)
+def test_state_map_is_classified_linear(derived_maps: Callable[[str], FlatnessMaps]) -> None:
+    assert derived_maps("half_car").state_map_kind == "linear"
+
+
+F_LIMIT, TRAVEL_LIMIT = 2000.0, 0.06
+"""The scenario's actuator [N] and travel [m] limits."""
+
+
+def _check_physics(res: ComparisonResult) -> None:
+    """Every run of a comparison: complete, bounded, inside the input limits, a finite cost."""
+    for r in res.runs:
+        x = r.result.x
+        assert not r.diverged and r.result.n_steps == 200, r.name
+        assert np.all(np.isfinite(x)) and np.max(np.abs(x[:, [0, 4, 5]])) < 0.2, r.name  # heights [m]
+        assert np.max(np.abs(x[:, 1])) < 0.1, r.name  # pitch [rad]
+        assert np.all(np.abs(r.result.u) <= F_LIMIT * (1 + 1e-12)), r.name
+        assert np.isfinite(r.cost) and r.cost > 0, r.name
+
+
+def _check_limits_bind_and_hold(r: ControllerRun) -> None:
+    """Both actuators saturate, both travel limits are reached and held (to 10 um)."""
+    qn = r.result.quantity_names
+    assert r.status_counts.get("FALLBACK", 0) == 0, r.name
+    for axle, k in (("front", 0), ("rear", 1)):
+        defl = r.result.q[:, qn.index(f"{axle}_suspension_deflection")]
+        assert np.max(np.abs(defl)) > TRAVEL_LIMIT - 1e-3, (r.name, axle)
+        assert r.violations[f"{axle}_suspension_deflection"][1] < 1e-5, (r.name, axle)
+        assert np.sum(np.abs(r.result.u[:, k]) >= F_LIMIT - 1e-6) >= 3, (r.name, axle)
+
+
+@pytest.mark.slow
+def test_compare_nmpc_and_dfff_with_binding_limits() -> None:
+    """NMPC (IPOPT) and DF-FF on the scenario (bump at 90 km/h, +-2 kN, travel +-6 cm): bounded, inside
+    the input limits; NMPC saturates both actuators and holds both travel limits at 6 cm; DF-FF, with
+    no limits in its law, saturates and leaves the travel limit by more than 1 cm."""
+    res = compare("half_car", ["nmpc-ipopt", "dfff", "passive"])
+    _check_physics(res)
+    _check_limits_bind_and_hold(res.run("nmpc-ipopt"))
+    dfff = res.run("dfff")
+    assert dfff.status_counts.get("SATURATED", 0) > 0
+    assert dfff.violations["front_suspension_deflection"][1] > 0.01
+    assert res.run("nmpc-ipopt").cost < res.run("passive").cost
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=ConfigurationError, reason=_NONLINEAR_KIND)
+def test_compare_mpc_df_nmpc_dfff_with_binding_limits() -> None:
+    """MPC-DF beside NMPC and DF-FF: the same physics, both limits binding and held by MPC-DF too,
+    its closed-loop cost within 20 % of NMPC's."""
+    res = compare("half_car", ["mpc-df", "nmpc-ipopt", "dfff"])
+    _check_physics(res)
+    for name in ("mpc-df", "nmpc-ipopt"):
+        _check_limits_bind_and_hold(res.run(name))
+    ratio = res.run("mpc-df").cost / res.run("nmpc-ipopt").cost
+    assert 0.8 < ratio < 1.2, ratio
