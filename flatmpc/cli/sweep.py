@@ -55,8 +55,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(table)} runs in {args.out}/results.parquet and results.csv: "
           + ", ".join(f"{v} {k}" for k, v in counts.items()))
     if args.plot and len(table):
-        from flatmpc.sweep.plots import write_plots
+        from flatmpc.model_loader import load_model
+        from flatmpc.sweep.plots import column_units, write_plots
 
-        for p in write_plots(table, args.out):
+        for p in write_plots(table, args.out, units=column_units(load_model(spec.model).system)):
             print(f"wrote {p}")
     return 0

@@ -9,7 +9,13 @@ Call contract
   controller marker.
 * ``plot_distributions(table, metrics, kind="box" | "violin") -> Figure``: one panel per metric,
   one box (or violin) per controller over the completed rows (a Monte Carlo).
-* ``write_plots(table, out) -> list[Path]``: both figures as PNG into ``out``.
+* ``write_plots(table, out, units=None) -> list[Path]``: both figures as PNG into ``out``.
+* ``column_units(system) -> dict``: the unit of each results column of a model's sweep
+  (``<quantity>_peak``/``_rms``, ``<output>_error_peak``/``_rms``, ``comfort_wk_rms``, ``actuator_energy``),
+  for the axis labels (``units=``; a column without one is labelled ``[-]``).
+
+Without the suspension objectives in the table, a sweep with a ``[reference]`` is plotted over
+its tracking errors (``<output>_error_rms``), not over the outputs' absolute values.
 
 The default objectives are the suspension trade-off: comfort (chassis acceleration RMS), road
 holding (tire deflection RMS) and travel (suspension deflection RMS); any numeric columns of the
@@ -26,10 +32,34 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["DEFAULT_OBJECTIVES", "pareto_front", "plot_distributions", "plot_pareto", "write_plots"]
+__all__ = ["DEFAULT_OBJECTIVES", "column_units", "pareto_front", "plot_distributions", "plot_pareto", "write_plots"]
 
 DEFAULT_OBJECTIVES = ("chassis_acceleration_rms", "tire_deflection_rms", "suspension_deflection_rms")
 _MARKERS = "osD^v<>ph*"
+
+
+def column_units(system: Any) -> dict[str, str]:
+    """The unit of each results column of a sweep of ``system`` (module docstring)."""
+    import casadi as ca
+
+    out: dict[str, str] = {}
+    for q in system.quantities:
+        out[f"{q.name}_peak"] = out[f"{q.name}_rms"] = q.unit
+    for i, name in enumerate(system.output_names):
+        y = ca.vertcat(*system.flat_output)[i]
+        unit = next((s.unit for s in system.states if ca.is_equal(y, s.symbol, 1)), "")
+        out[f"{name}_error_peak"] = out[f"{name}_error_rms"] = unit
+    comfort = next((q for q in system.quantities if q.name == "chassis_acceleration"), None)
+    if comfort is not None:
+        out["comfort_wk_rms"] = comfort.unit
+    out["actuator_energy"] = "J"
+    return out
+
+
+def _label(column: str, units: Any) -> str:
+    from flatmpc.plotting.style import axis_label
+
+    return axis_label(column, (units or {}).get(column))
 
 
 def _completed(table: Any, columns: Sequence[str]) -> Any:
@@ -63,6 +93,7 @@ def plot_pareto(
     y: str = DEFAULT_OBJECTIVES[1],
     color: str | None = DEFAULT_OBJECTIVES[2],
     ax: Any = None,
+    units: Any = None,
 ) -> Any:
     """Scatter of every completed run with the Pareto front over (x, y, color) ringed (module docstring)."""
     import matplotlib.pyplot as plt
@@ -80,16 +111,17 @@ def plot_pareto(
         f = front[front["controller"] == name]
         ax.scatter(f[x], f[y], marker=m, s=80, facecolors="none", edgecolors="red", linewidths=1.0)
     if color and sc is not None:
-        ax.figure.colorbar(sc, ax=ax, label=color)
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
+        ax.figure.colorbar(sc, ax=ax, label=_label(color, units))
+    ax.set_xlabel(_label(x, units))
+    ax.set_ylabel(_label(y, units))
     ax.set_title(f"Pareto front (red rings) over {', '.join(cols)}")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     return ax
 
 
-def plot_distributions(table: Any, metrics: Sequence[str] = DEFAULT_OBJECTIVES, kind: str = "box") -> Any:
+def plot_distributions(table: Any, metrics: Sequence[str] = DEFAULT_OBJECTIVES, kind: str = "box",
+                       units: Any = None) -> Any:
     """One panel per metric, one box or violin per controller (module docstring)."""
     import matplotlib.pyplot as plt
 
@@ -108,6 +140,7 @@ def plot_distributions(table: Any, metrics: Sequence[str] = DEFAULT_OBJECTIVES, 
             ax.violinplot(data, showmedians=True)
             ax.set_xticks(range(1, len(names) + 1), names)
         ax.set_title(metric, fontsize=9)
+        ax.set_ylabel(_label(metric, units), fontsize=8)
         ax.tick_params(axis="x", rotation=30, labelsize=8)
         ax.grid(True, axis="y", alpha=0.3)
     n_runs = {n: int((ok["controller"] == n).sum()) for n in names}
@@ -116,11 +149,13 @@ def plot_distributions(table: Any, metrics: Sequence[str] = DEFAULT_OBJECTIVES, 
     return fig
 
 
-def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OBJECTIVES) -> list[Path]:
-    """``pareto.png`` and ``distributions.png`` in ``out``.
+def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OBJECTIVES,
+                units: Any = None) -> list[Path]:
+    """``pareto.png`` and ``distributions.png`` in ``out``, axes labelled with ``units`` (column -> unit).
 
     Metrics missing from the table are skipped; when none is present (a model without the
-    suspension quantities) the table's first three ``*_rms`` columns are used.
+    suspension quantities) the tracking errors (``*_error_rms``) are used, else the table's first
+    three ``*_rms`` columns.
     """
     import matplotlib
 
@@ -129,17 +164,19 @@ def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OB
 
     out = Path(out)
     present = [m for m in metrics if m in table.columns]
+    if not present:  # a tracking sweep: how far from the reference, not where the outputs are
+        present = [c for c in table.columns if c.endswith("_error_rms")][:3]
     if not present:  # another model's quantities: its first three RMS columns
         present = [c for c in table.columns if c.endswith("_rms")][:3]
     if not present:
         raise ConfigurationError(f"sweep plot: none of {', '.join(metrics)} is in the results table.")
     paths = []
     ax = plot_pareto(table, present[0], present[1] if len(present) > 1 else present[0],
-                     present[2] if len(present) > 2 else None)
+                     present[2] if len(present) > 2 else None, units=units)
     paths.append(out / "pareto.png")
     ax.figure.savefig(paths[-1], dpi=120, bbox_inches="tight")
     plt.close(ax.figure)
-    fig = plot_distributions(table, present)
+    fig = plot_distributions(table, present, units=units)
     paths.append(out / "distributions.png")
     fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)
