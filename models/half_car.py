@@ -178,9 +178,10 @@ def scenario() -> Scenario:
         road=road,
         dfff_bandwidth=30.0,
         controller_options={
-            # K evaluated at the measured state (one K per horizon): measured on this scenario, J 3054 with
-            # 2 + 4 samples at most 2e-9 m beyond the travel limits; along the plan J 3196, 7 + 4 samples at
-            # most 2e-10 m, and each re-discretization of the 8-state chain over 20 stages costs ~30 ms
+            # K evaluated at the measured state (one K per horizon): measured on this scenario with the linear
+            # state map, J 3054 with 2 + 4 samples at most 2e-9 m beyond the travel limits; along the plan
+            # J 3196, 7 + 4 samples at most 2e-10 m, and each re-discretization of the 8-state chain over 20
+            # stages costs ~30 ms
             "mpc-df": {"disturbance_model": "preview", "solver": "daqp", "hold_update_along": "state"},
             "mpc-df-preview": {"solver": "daqp"},
         },
