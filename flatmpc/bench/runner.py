@@ -312,6 +312,8 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
     timed_labels = {s.label for s in specs}
     skipped = list(skipped)
     unbound: set[str] = set()
+    say(f"  building {len(order)} configuration(s) (the first build of a model compiles its C; later ones load it)")
+    t_build = time.perf_counter()
     for s in order:
         e = exps.get(s)
         kw = exps.factory_kwargs(s)
@@ -339,6 +341,8 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             res = case.exp.run(ctrl)
         case.run_s += time.perf_counter() - t0
         return res
+
+    say(f"  built {len(cases)} configuration(s) in {time.perf_counter() - t_build:.1f} s")
 
     # 2.-3. row by row: run 0 instrumented (cases) or plain (reference-only), then the timed runs
     specs = [s for s in specs if s.label not in unbound]
