@@ -55,6 +55,15 @@ def test_row_over_its_budget_is_skipped_with_its_step_time(monkeypatch: pytest.M
     assert "0.2 s row budget" in why and "ms per step" in why
 
 
+def test_timed_runs_stay_within_the_row_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    _slow_dfff(monkeypatch, 0.004)  # 60 steps: about 0.25 s per run
+    lines: list[str] = []
+    rep = run_bench(["dfff"], steps=60, repeat=5, warmup=5, row_budget=0.8, progress=lines.append)
+    row = rep.row("dfff")
+    assert 1 <= len(row.repeat_medians) < 5 and rep.passed
+    assert any("timed run(s), the row budget of 0.8 s" in line for line in lines), lines
+
+
 def test_interrupt_keeps_the_finished_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     def interrupted(self, t, x, dbar, preview):  # type: ignore[no-untyped-def]

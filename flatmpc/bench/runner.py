@@ -25,7 +25,8 @@ Protocol
    clock reads add to each step.
 4. Runs 1..``repeat`` are the timed ones, bare controllers, right after the row's run 0 (rows one
    after another, so that an interrupt keeps every finished row; a row whose run 0 goes over
-   :attr:`BenchOptions.row_budget` is stopped there and skipped with its step time).
+   :attr:`BenchOptions.row_budget` is stopped there and skipped with its step time, and a row
+   gets only as many timed runs, at least one, as fit in the budget beside its run 0).
    Whole-step time per step is the simulator's ``step_time`` (``perf_counter_ns`` around
    ``controller.step``: measurement in, u out); the first ``warmup`` steps of every run are
    dropped and the rest pooled.
@@ -255,7 +256,13 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
         + ("" if c.box_share is None else f", box active on {100 * c.box_share:.0f} % of the steps"))
     if not c.timed:
         return None
-    for rep in range(1, opts.repeat + 1):
+    n_rep = opts.repeat
+    if opts.row_budget is not None and c.run_s > 0:  # the timed runs too stay within the row budget (at least one)
+        n_rep = max(1, min(opts.repeat, int((opts.row_budget - c.run_s) / c.run_s)))
+        if n_rep < opts.repeat:
+            say(f"  {c.spec.label}: {n_rep} of {opts.repeat} timed run(s), the row budget of {opts.row_budget:g} s "
+                f"holding {c.run_s:.1f} s runs")
+    for rep in range(1, n_rep + 1):
         res = run(c, c.ctrl)
         st = np.asarray(res.step_time, dtype=float).copy()
         if c.inner is not None:

@@ -369,7 +369,8 @@ class BenchOptions:
     row_budget : float or None
         Wall time one closed-loop run of a row may take [s] (None: no limit). A row whose run goes
         over it is stopped there and skipped with the reason (its step time and how far it got),
-        so that one slow configuration cannot hold up the others.
+        and a row gets only as many timed runs (at least one) as fit in the budget beside its
+        run 0, so that one slow configuration cannot hold up the others.
     """
 
     model: str | Path = "quarter_car"
