@@ -7,8 +7,9 @@ is one line.
 
 Call contract
 -------------
-``note(text)`` writes ``note: <text>`` to the current sink (default: ``sys.stderr``, looked up
-at each call, so pytest's capture and a redirected stderr see it) unless that text was already
+``note(text, key=None)`` writes ``note: <text>`` to the current sink (default: ``sys.stderr``,
+looked up at each call, so pytest's capture and a redirected stderr see it) unless that text
+(or, when given, that ``key``: one note for texts that differ only in detail) was already
 noted. ``set_sink(callable | None)`` replaces the sink (None: back to stderr) and returns the
 previous one; ``notes_said()`` returns the texts noted so far; ``forget()`` clears that memory
 (tests).
@@ -36,12 +37,13 @@ def _stderr(line: str) -> None:
         pass
 
 
-def note(text: str) -> None:
-    """Say ``note: <text>`` once per process (module docstring)."""
+def note(text: str, key: str | None = None) -> None:
+    """Say ``note: <text>`` once per process, per text or per ``key`` (module docstring)."""
     text = " ".join(str(text).split())
-    if text in _SAID:
+    ident = text if key is None else f"key:{key}"
+    if ident in _SAID:
         return
-    _SAID.append(text)
+    _SAID.append(ident)
     (_SINK[0] or _stderr)(f"note: {text}")
 
 
@@ -53,7 +55,7 @@ def set_sink(sink: Callable[[str], None] | None) -> Callable[[str], None] | None
 
 
 def notes_said() -> tuple[str, ...]:
-    """The texts noted so far in this process."""
+    """The texts (or ``key:<key>``) noted so far in this process."""
     return tuple(_SAID)
 
 

@@ -482,6 +482,11 @@ def bind_compiled_reason(
         reason = f"compiled mode unavailable for {f.name()}: {e}"
         if required:
             raise ConfigurationError(f"{reason}. {e.fix}".rstrip()) from e
+        from flatmpc.notes import note
+
+        cause = str(e)
+        note(f"compiled code unavailable ({cause}); CasADi's own evaluation is used instead (the same results, "
+             "slower)", key=cause.replace(f.name(), "").split(":", 1)[0])  # once per cause, not per Function
         return None, reason
     if cached:
         stats["loaded"] += 1

@@ -48,6 +48,7 @@ from flatmpc.roads.base import Disturbance
 from flatmpc.simulation.memory import check_memory
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.simulation.plant import make_plant
+from flatmpc.simulation.quiet import casadi_output
 from flatmpc.simulation.result import SimulationResult
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import dbar_signal_names
@@ -345,78 +346,96 @@ def simulate(
 
     controller.reset()
     wall_start = time.perf_counter()
-    for k in range(N):
-        tk = k * Ts
-        j = k
-        if meas is not None:  # the measurement taken `delay` samples ago, with its noise
-            j = k - delay if k >= delay else 0
-            np.add(x_log[j], noise_x[j], out=xm_log[k])
-        preview = dbar_ro[j + 1 : j + 1 + n_preview] if n_preview else no_preview
-        t0 = perf()
-        uk = controller.step(tk, xm_ro[k], dbar_ro[j], preview)
-        times[k] = perf() - t0
-        if np.shape(uk) != ushape:
-            raise DimensionError(
-                f"controller {controller.name!r}.step returned u of shape {np.shape(uk)} at step {k}; expected "
-                f"({nu},) ({', '.join(system.input_names)})."
-            )
-        u_log[k] = uk
-        status[k] = controller.last_status
-        lv = controller.last_v
-        if lv is not None:
-            v_log[k] = lv
-            has_v = True
-        elif inner:
-            raise ConfigurationError(
-                f"SimulationOptions.input_hold='inner_loop' holds the controller's auxiliary input v, but "
-                f"controller {controller.name!r} reports last_v = None. Use input_hold='zoh' for it."
-            )
-        if lv is not None and not np.isfinite(v_log[k].sum()):  # nan or inf in the held / reported v
-            early = diverge(k, f"the controller reported a non-finite auxiliary input v = {v_log[k].tolist()}", None,
-                            True)
-            if early is not None:
-                return early
-        us = u_log[k].sum()
-        if not us - us == 0.0:  # nan or inf somewhere in u
-            early = diverge(k, f"the controller returned a non-finite input u = {u_log[k].tolist()}", None, True)
-            if early is not None:
-                return early
-        arg_x[:] = x_log[k]
-        arg_w[:] = v_log[k] if inner else u_log[k]
-        arg_d[:] = dist[k]
-        if arg_hold is not None:  # where the inner loop's input map is singular it holds the controller's u
-            arg_hold[:] = u_log[k]
-        ff()
-        if inner:
-            if held0 is not None and held0[0]:
-                sim_events.append(ControllerEvent(k, tk, "singular", (
-                    f"the inner loop's input map is singular at t = {tk:.4f} s (x = {x_log[k].tolist()}, v = "
-                    f"{v_log[k].tolist()}): the decoupling matrix is within the derivation's singular tolerance, so "
-                    f"the plant holds the controller's u = {u_log[k].tolist()} there instead.")))
-            u_log[k] = u0  # the input the inner loop applies at t_k
-            if not np.isfinite(u_log[k].sum()):  # not reached through the guard: kept as the last line of defence
-                early = diverge(k, f"the inner loop's input map applied a non-finite u = {u_log[k].tolist()} "
-                                "inside the step", None, True, _SINGULAR_HINT)
+    def run_loop() -> SimulationResult:
+        nonlocal has_v
+        for k in range(N):
+            tk = k * Ts
+            j = k
+            if meas is not None:  # the measurement taken `delay` samples ago, with its noise
+                j = k - delay if k >= delay else 0
+                np.add(x_log[j], noise_x[j], out=xm_log[k])
+            preview = dbar_ro[j + 1 : j + 1 + n_preview] if n_preview else no_preview
+            t0 = perf()
+            uk = controller.step(tk, xm_ro[k], dbar_ro[j], preview)
+            times[k] = perf() - t0
+            if np.shape(uk) != ushape:
+                raise DimensionError(
+                    f"controller {controller.name!r}.step returned u of shape {np.shape(uk)} at step {k}; expected "
+                    f"({nu},) ({', '.join(system.input_names)})."
+                )
+            u_log[k] = uk
+            status[k] = controller.last_status
+            lv = controller.last_v
+            if lv is not None:
+                v_log[k] = lv
+                has_v = True
+            elif inner:
+                raise ConfigurationError(
+                    f"SimulationOptions.input_hold='inner_loop' holds the controller's auxiliary input v, but "
+                    f"controller {controller.name!r} reports last_v = None. Use input_hold='zoh' for it."
+                )
+            if lv is not None and not np.isfinite(v_log[k].sum()):  # nan or inf in the held / reported v
+                early = diverge(k, f"the controller reported a non-finite auxiliary input v = {v_log[k].tolist()}",
+                                None, True)
                 if early is not None:
                     return early
-        np.abs(x_next, out=excess)
-        excess -= limits
-        if not excess.max() <= 0.0:  # beyond a limit, or nan / inf
-            nonfinite = not np.isfinite(x_next).all()
-            if limit_reported and not nonfinite:  # already recorded (keep_going_on_divergence)
-                x_log[k + 1] = x_next
-                continue
-            what = "the plant state became non-finite" if nonfinite else "a state left the divergence limit"
-            early = diverge(k, what, x_next.copy(), nonfinite)
-            if early is not None:
-                return early
-        x_log[k + 1] = x_next
-    return result(N)
+            us = u_log[k].sum()
+            if not us - us == 0.0:  # nan or inf somewhere in u
+                early = diverge(k, f"the controller returned a non-finite input u = {u_log[k].tolist()}", None, True)
+                if early is not None:
+                    return early
+            arg_x[:] = x_log[k]
+            arg_w[:] = v_log[k] if inner else u_log[k]
+            arg_d[:] = dist[k]
+            if arg_hold is not None:  # where the inner loop's input map is singular it holds the controller's u
+                arg_hold[:] = u_log[k]
+            ff()
+            if inner:
+                if held0 is not None and held0[0]:
+                    sim_events.append(ControllerEvent(k, tk, "singular", (
+                        f"the inner loop's input map is singular at t = {tk:.4f} s (x = {x_log[k].tolist()}, v = "
+                        f"{v_log[k].tolist()}): the decoupling matrix is within the derivation's singular tolerance, "
+                        f"so the plant holds the controller's u = {u_log[k].tolist()} there instead.")))
+                u_log[k] = u0  # the input the inner loop applies at t_k
+                if not np.isfinite(u_log[k].sum()):  # not reached through the guard: kept as the last line of defence
+                    early = diverge(k, f"the inner loop's input map applied a non-finite u = {u_log[k].tolist()} "
+                                    "inside the step", None, True, _SINGULAR_HINT)
+                    if early is not None:
+                        return early
+            np.abs(x_next, out=excess)
+            np.subtract(excess, limits, out=excess)
+            if not excess.max() <= 0.0:  # beyond a limit, or nan / inf
+                nonfinite = not np.isfinite(x_next).all()
+                if limit_reported and not nonfinite:  # already recorded (keep_going_on_divergence)
+                    x_log[k + 1] = x_next
+                    continue
+                what = "the plant state became non-finite" if nonfinite else "a state left the divergence limit"
+                early = diverge(k, what, x_next.copy(), nonfinite)
+                if early is not None:
+                    return early
+            x_log[k + 1] = x_next
+        return result(N)
+
+    with casadi_output() as casadi_lines:  # CasADi's own stderr reports: the loop's outcome says it once
+        try:
+            res = run_loop()
+        except DivergenceError as exc:
+            if isinstance(exc.result, SimulationResult):
+                exc.result = _with_casadi_lines(exc.result, casadi_lines)
+            raise
+    return _with_casadi_lines(res, casadi_lines)
 
 
 _SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "
                   "value): start away from the singular set (flatmpc derive reports it), limit the states away from "
                   "it, or choose another flat output.")
+
+
+def _with_casadi_lines(res: SimulationResult, lines: list[str]) -> SimulationResult:
+    """``res`` with what CasADi wrote to stderr during the loop in ``metadata["casadi_messages"]`` (if any)."""
+    if not lines:
+        return res
+    return dataclasses.replace(res, metadata={**res.metadata, "casadi_messages": list(lines)})
 
 
 def _inner_loop_model(

@@ -252,7 +252,8 @@ def make_plant(system: FlatSystem, Ts: float, options: SimulationOptions) -> Pla
             pp = ca.vertcat(w, ca.vec(dh), p, uh)
             integ = ca.integrator(
                 f"{system.name}_cvodes", "cvodes", {"x": x, "p": pp, "t": tau, "ode": ode}, 0.0, Ts,
-                {"abstol": options.atol, "reltol": options.rtol, "max_num_steps": 100000},
+                {"abstol": options.atol, "reltol": options.rtol, "max_num_steps": 100000,
+                 "show_eval_warnings": False},  # a non-finite state is the simulator's DivergenceError
             )
             break
         except (RuntimeError, NotImplementedError, TypeError) as exc:

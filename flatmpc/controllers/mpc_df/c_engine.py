@@ -70,7 +70,8 @@ def _no_compiled_code(controller: Any) -> str | None:
 
     mode = controller.options.fast_mode
     if effective_mode(mode) == "buffer":
-        return "fast_mode='buffer' (no compiler)" if mode == "buffer" else f"{ENV_MODE}=buffer (no compiler)"
+        return ("fast_mode='buffer' (compiled code turned off)" if mode == "buffer"
+                else f"{ENV_MODE}=buffer (compiled code turned off)")
     cc, why = find_compiler()
     return None if cc is not None else f"no C compiler ({why}; install gcc or set CC)"
 

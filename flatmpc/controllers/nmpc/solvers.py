@@ -31,7 +31,9 @@ class _SolverMixin:
 
     def _plugin_options(self, converge: bool = False) -> dict[str, Any]:
         o = self.options
-        common: dict[str, Any] = {"print_time": False, "record_time": True, "error_on_fail": False}
+        # show_eval_warnings: CasADi's "NaN detected for output ..." lines; a failed solve is reported once, by flatmpc
+        common: dict[str, Any] = {"print_time": False, "record_time": True, "error_on_fail": False,
+                                  "show_eval_warnings": False}
         if o.solver == "ipopt":
             ipopt = {
                 "tol": o.tol,
