@@ -45,5 +45,6 @@ def test_the_expected_divergence_is_a_finding_in_one_sentence(console: tuple[str
 def test_only_the_published_folder_is_named(console: tuple[str, Path]) -> None:
     text, out_dir = console
     assert ".partial" not in text
-    assert f"wrote report.md, results.json, 6 figures and 14 run logs to {out_dir}" in text
+    assert f"published report.md, results.json, 6 figures and 14 run logs in {out_dir}" in text
+    assert "\nwrote 6 figures\n" in text  # made in the staging folder, which it does not name
     assert len(list(out_dir.glob("*.png"))) == 6

@@ -274,6 +274,8 @@ def _write(out: Path, final: Path, records: tuple[RunRecord, ...], experiment: A
         claims = evaluate_claims(metrics)
         figures = write_figures(out, mpc.result, dfff.result, experiment.disturbance)
         files += figures
+        if progress is not None:  # into the staging folder: the closing line names where they are published
+            progress(f"wrote {len(figures)} figures")
         results.update(
             complete=True,
             tables={t.statistic: t.as_dict() for t in tables},
@@ -294,6 +296,6 @@ def _write(out: Path, final: Path, records: tuple[RunRecord, ...], experiment: A
     published = publish(out, final, files)
     if progress is not None:
         n_fig = len(results.get("figures", ()))
-        progress(f"wrote {'report.md, ' if not failed_main else ''}results.json, "
-                 + (f"{n_fig} figures " if n_fig else "") + f"and {len(records)} run logs to {final}")
+        progress(f"published {'report.md, ' if not failed_main else ''}results.json, "
+                 + (f"{n_fig} figures " if n_fig else "") + f"and {len(records)} run logs in {final}")
     return ReproductionResult(final, records, tables, claims, results, published, time.perf_counter() - t0)
