@@ -28,7 +28,13 @@ from flatmpc.roads.base import Disturbance
 from flatmpc.scenario import CostWeights, Limits, Scenario
 from flatmpc.simulation import SimulationOptions, SimulationResult, simulate
 from flatmpc.system import FlatSystem
-from flatmpc.uncertainty import Dispersion, MeasurementModel, PlantRealization, sample_plant_parameters
+from flatmpc.uncertainty import (
+    Dispersion,
+    MeasurementModel,
+    PlantRealization,
+    check_parameter_names,
+    sample_plant_parameters,
+)
 
 __all__ = ["Experiment", "default_scenario"]
 
@@ -182,6 +188,7 @@ class Experiment:
         if changes:
             scenario = replace(scenario, **changes)
         if scenario.plant_parameters:  # names and the given values checked before any work (draws: per run)
+            check_parameter_names(system, list(scenario.plant_parameters))
             sample_plant_parameters(system, {k: v for k, v in scenario.plant_parameters.items()
                                              if not isinstance(v, Dispersion)}, 0)
         source = road if road is not None else (scenario.road or "zero")
