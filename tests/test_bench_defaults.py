@@ -108,3 +108,24 @@ def test_cli_bench_with_defaults_passes_on_the_quarter_car(capsys: pytest.Captur
     out = capsys.readouterr().out
     assert f"correctness: {len(QUICK)}/{len(QUICK)} passed" in out and "MISS" not in out
     assert time.perf_counter() - t0 < 300.0  # about a minute on an idle 2-core machine
+
+
+def test_set_rows_that_cannot_run_on_a_model_are_skipped_named_ones_are_not(monkeypatch: pytest.MonkeyPatch) -> None:
+    import flatmpc.bench.specs as specs
+    from flatmpc.errors import ConfigurationError
+
+    monkeypatch.setattr(specs, "quick_specs", lambda: ([CaseSpec("passive"), CaseSpec("dfff")], []))
+    rep = run_bench("quick", model="two_tank", steps=60, repeat=1, warmup=5)  # the tanks drain without control
+    assert [r.label for r in rep.rows] == ["dfff"] and rep.passed
+    assert "closed loop diverged" in dict(rep.skipped)["passive"]
+    named = run_bench(["passive"], model="two_tank", steps=60, repeat=1, warmup=5)
+    assert not named.passed and "diverged" in named.rows[0].check.failed
+    # half_car's derived state map is nonlinear, where MPC-DF refuses its quantity weights
+    monkeypatch.setattr(specs, "quick_specs", lambda: ([CaseSpec("mpc-df"), CaseSpec.parse("mpc-df@fast_mode=buffer"),
+                                                        CaseSpec("passive")], []))
+    rep = run_bench("quick", model="half_car", steps=40, repeat=1, warmup=5)
+    assert [r.label for r in rep.rows] == ["passive"]
+    why = dict(rep.skipped)
+    assert why["mpc-df"].startswith("cannot be built here: ") and "mpc-df@fast_mode=buffer" in why
+    with pytest.raises(ConfigurationError):
+        run_bench(["mpc-df"], model="half_car", steps=40, repeat=1, warmup=5)

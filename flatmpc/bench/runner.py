@@ -67,7 +67,7 @@ from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_
 from flatmpc.bench.specs import option_fields as _option_fields
 from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
-from flatmpc.errors import ConfigurationError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError
 
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
 
@@ -218,9 +218,9 @@ def _is_interrupt(exc: BaseException) -> bool:
 
 
 def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
-             say: Callable[[str], None]) -> str | None:
+             say: Callable[[str], None], optional: bool = False) -> str | None:
     """Run 0 of a row (instrumented, stopped at the row budget) and its timed runs; the reason it was
-    dropped (over the budget), or None."""
+    dropped (over the budget; a row of a set whose closed loop diverged on this scenario), or None."""
     counter: BoxCounter | CStepBoxCounter | None = None
     if c.spec.row.get("box") == "binding" and getattr(c.instr_ctrl, "engine", None) == "c":
         counter = CStepBoxCounter(c.instr_ctrl)
@@ -256,6 +256,9 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
         + ("" if c.box_share is None else f", box active on {100 * c.box_share:.0f} % of the steps"))
     if not c.timed:
         return None
+    if optional and c.diverged:  # e.g. passive on a plant that needs control: no step time to report
+        return (f"its closed loop diverged on this scenario after {res.n_steps} of {n_row} steps; a row of the "
+                "set that cannot run here (name it to run it and see its check)")
     n_rep = opts.repeat
     if opts.row_budget is not None and c.run_s > 0:  # the timed runs too stay within the row budget (at least one)
         n_rep = max(1, min(opts.repeat, int((opts.row_budget - c.run_s) / c.run_s)))
@@ -321,16 +324,28 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
     unbound: set[str] = set()
     say(f"  building {len(order)} configuration(s) (the first build of a model compiles its C; later ones load it)")
     t_build = time.perf_counter()
+    def only_for_set_rows(label: str) -> bool:  # a reference whose every user is a row of a set
+        users = [x.label for x in specs if refs[x.label][0].label == label]
+        return label not in timed_labels and all(u in optional for u in users)
+
     for s in order:
-        e = exps.get(s)
-        kw = exps.factory_kwargs(s)
-        short = exps.binding_shortfall(s)
-        if short is not None and s.label in optional:  # a set's row that cannot apply here: skipped, not failed
-            skipped.append((s.label, short))
+        try:
+            e = exps.get(s)
+            kw = exps.factory_kwargs(s)
+            short = exps.binding_shortfall(s)
+            if short is not None and s.label in optional:  # a set's row that cannot apply here: skipped, not failed
+                skipped.append((s.label, short))
+                unbound.add(s.label)
+                continue
+            t0 = time.perf_counter()
+            ctrl = e.make_controller(s.controller, **kw)
+        except FlatMPCError as exc:  # a set's row this model or scenario cannot build: skipped with the reason
+            if isinstance(exc, UnknownOptionError) or not (s.label in optional or only_for_set_rows(s.label)):
+                raise
+            if s.label in timed_labels:
+                skipped.append((s.label, "cannot be built here: " + " ".join(str(exc).split())))
             unbound.add(s.label)
             continue
-        t0 = time.perf_counter()
-        ctrl = e.make_controller(s.controller, **kw)
         build = time.perf_counter() - t0
         timed = s.label in timed_labels
         instr = ctrl
@@ -349,6 +364,10 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         case.run_s += time.perf_counter() - t0
         return res
 
+    for lab in [lab for lab in cases if refs.get(lab, (cases[lab].spec, ""))[0].label not in cases]:
+        skipped.append((lab, f"its reference {refs[lab][0].label} was skipped"))  # nothing to check it against
+        unbound.add(lab)
+        del cases[lab]
     say(f"  built {len(cases)} configuration(s) in {time.perf_counter() - t_build:.1f} s")
 
     # 2.-3. row by row: run 0 instrumented (cases) or plain (reference-only), then the timed runs
@@ -360,7 +379,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
     t_rows = time.perf_counter()
     for i, c in enumerate(todo):
         try:
-            why = _run_row(c, run, opts, say)
+            why = _run_row(c, run, opts, say, c.spec.label in optional)
         except BaseException as exc:
             if not _is_interrupt(exc):
                 raise
