@@ -15,8 +15,9 @@ Without ``--scaling`` it runs :func:`flatmpc.bench.run_bench` and prints the tim
 MPC-DF's breakdown, NMPC's solver time and the machine; its header names the scenario
 (``--scenario``, else the model's bench scenario; a row's ``@scenario=`` wins). The default rows
 are the ``quick`` set (:func:`flatmpc.bench.specs.quick_specs`); ``--controllers suite`` runs the
-project's full suite, whose rows that cannot apply to the scenario (a box that cannot bind, a
-box-only solver on a scenario with QP rows) are skipped with the reason. A row whose run takes
+project's full suite. A row of either set that cannot apply to the model or scenario (it cannot
+be built there, its closed loop diverges, a box that cannot bind, a box-only solver on a scenario
+with QP rows) is skipped with the reason; a row named in ``--controllers`` keeps its error. A row whose run takes
 longer than ``--row-budget`` seconds is stopped and skipped with its step time. Progress lines
 name each finished row and the time left; Ctrl-C keeps the finished rows (printed, and written
 with ``--json``; exit 130). The project's own performance targets are checked by
