@@ -55,7 +55,7 @@ from flatmpc.metrics import Metrics, closed_loop_cost, compute_metrics
 from flatmpc.simulation import SimulationOptions, SimulationResult
 from flatmpc.simulation.files import atomic_write_text, finite_json
 
-__all__ = ["DEFAULT_CONTROLLERS", "ComparisonResult", "ControllerRun", "StepTiming", "compare"]
+__all__ = ["DEFAULT_CONTROLLERS", "ComparisonResult", "ControllerRun", "StepTiming", "compare", "road_length"]
 
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("mpc-df", "nmpc-ipopt", "nmpc-sqp", "dfff", "passive")
 """The controllers ``flatmpc compare`` runs when none are named."""
@@ -397,7 +397,7 @@ def compare(
     )
     length_note = None
     if road is not None and duration is None:
-        exp, length_note = _road_length(exp)
+        exp, length_note = road_length(exp)
     if options is not None:
         exp = replace(exp, options=options)
     if reference is not None:  # every controller tracks it (their reference defaults to the scenario's)
@@ -453,7 +453,7 @@ def compare(
                             scenario.reference, tracking, dict(lim.names), maps)
 
 
-def _road_length(exp: Any) -> tuple[Any, str | None]:
+def road_length(exp: Any) -> tuple[Any, str | None]:
     """A ``--road`` other than the scenario's without a duration: run the road's natural length
     (:func:`flatmpc.roads.length.natural_duration`), and the header line that says so."""
     from flatmpc.roads.length import SETTLE_S, natural_duration

@@ -33,3 +33,15 @@ def test_a_road_without_a_length_keeps_the_scenario_duration_and_says_so() -> No
     assert any("has no natural length" in h for h in res.header)
     own = compare("quarter_car", ["passive"], "bump")  # highway_bump's own road: its own duration
     assert own.duration == pytest.approx(1.0) and not any("duration" in h for h in own.header[3:])
+
+
+def test_simulate_with_another_road_runs_its_length_and_says_so(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatmpc.cli import main
+
+    assert main(["simulate", "--scenario", "highway_bump", "--controller", "passive", "--road", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert "note: duration 14 s: the natural length of road 'paper'" in out and "14 s (2800 steps" in out
+    assert main(["simulate", "--scenario", "highway_bump", "--controller", "passive", "--road", "paper",
+                 "--duration", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "natural length" not in out and "0.5 s (100 steps" in out

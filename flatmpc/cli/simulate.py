@@ -8,7 +8,9 @@ builds the model's scenario (sample time, duration, weights, initial state), the
 the registry (:mod:`flatmpc.controllers.registry`), the road (:func:`flatmpc.roads.make_road`),
 simulates, prints the metrics table and, with ``--out DIR``, writes
 ``DIR/<model>_<controller>_<road>.npz``, ``.csv`` and the CSV's ``.json`` sidecar; ``--plot FILE``
-saves the trajectories as PNG (:func:`flatmpc.plotting.plot_runs`). Exit codes: 0
+saves the trajectories as PNG (:func:`flatmpc.plotting.plot_runs`). A ``--road`` other than the
+scenario's without ``--duration`` runs the road's natural length (its events plus 2.5 s) and says
+so in a ``note:`` line. Exit codes: 0
 success, 1 a diverging run (the truncated log is still written with ``--out``), 2 an unknown
 model, controller, road, solver or option (the message lists the valid names), or a bad
 ``--setpoint``.
@@ -98,6 +100,12 @@ def run(args: argparse.Namespace) -> int:
     )
     if exp.model.scenario is None:
         print(f"model {exp.model.name!r} defines no scenario(); using unit weights, Ts = {exp.scenario.Ts} s.")
+    if args.road is not None and args.duration is None:  # another road: its natural length, said
+        from flatmpc.compare import road_length
+
+        exp, length_note = road_length(exp)
+        if length_note is not None:
+            print(f"note: {length_note}")
     loaded, road, Ts = exp.model, exp.disturbance, exp.scenario.Ts
     road_name = exp.road_name
     overrides: dict[str, object] = {} if args.solver is None else {"solver": args.solver}
