@@ -34,16 +34,34 @@ def test_proxsuite_reports_an_infeasible_qp(time_limit: float | None) -> None:
 def test_proxsuite_iterations_are_capped_from_the_deadline() -> None:
     free = make_qp_solver("proxsuite", _problem(50.0))
     capped = make_qp_solver("proxsuite", _problem(50.0), QPSettings(time_limit=2e-3))
-    assert capped.max_iter < free.max_iter
     g = np.ones(20)
     free.solve(g)
-    capped.solve(g)  # the first: the feasibility verdict is computed (and cached)
+    capped.solve(g)  # the first: proven infeasible on the main workspace
+    capped.solve(g)  # the second builds the capped workspace
+    assert capped.capped_max_iter is not None and capped.capped_max_iter < 1000
     t0 = time.perf_counter()
-    res = capped.solve(g)
+    res = capped.solve(g)  # while the QPs stay infeasible: on the capped workspace
     wall = time.perf_counter() - t0
     slow = free.solve(g)
+    assert res.status == QPStatus.PRIMAL_INFEASIBLE
     assert res.iterations < slow.iterations / 3
     assert wall < 0.05  # about the 2 ms limit; generous for a loaded machine
+
+
+def test_feasible_solves_after_an_infeasible_streak_are_the_uncapped_ones() -> None:
+    """Feasible QPs never run to the cap: after the streak the result is the plain solver's."""
+    qp = make_qp_solver("proxsuite", _problem(15.0), QPSettings(time_limit=2e-3))
+    ref = make_qp_solver("proxsuite", _problem(15.0))
+    g = np.linspace(-1.0, 1.0, 20)
+    for low in (50.0, 50.0, 30.0, 15.0, 10.0):  # infeasible, infeasible, infeasible, feasible, feasible
+        res = qp.solve(g, l=np.array([low]))
+        if low > 20.0:
+            assert res.status == QPStatus.PRIMAL_INFEASIBLE
+            continue
+        ref.reset_warm_start()
+        want = ref.solve(g, l=np.array([low]))
+        assert res.status == want.status == QPStatus.SOLVED
+        np.testing.assert_allclose(res.x, want.x, atol=1e-7)
 
 
 def test_a_feasible_qp_still_solves_under_the_cap() -> None:

@@ -35,17 +35,24 @@ infeasible QP) the next solve starts cold and is not retried: one attempt of at 
 ``max_iter`` iterations per step while the QPs stay infeasible, instead of two (measured on
 ``tests/test_limits.py``'s infeasible set, 20 variables: 16.7 ms -> about half per step).
 
-Deadline: with ``settings.time_limit`` (MPC-DF passes its sample time) the outer iteration cap
-is lowered so that one solve, both attempts together, ends within about that time: the priming
-solve measures the time of one outer iteration, and when the cap it implies is below
-``max_iter`` the workspace is built once more with it (every setting is written before ``init``).
-
-Infeasibility: with native box constraints ProxSuite 0.8.0 does not detect an infeasible QP
-(measured: 20 variables in [-1, 1] and one row sum(x) >= 50 end at MAX_ITER after ~6000
+Infeasibility: with native box constraints ProxSuite 0.8.0 does not always detect an infeasible
+QP (measured: 20 variables in [-1, 1] and one row sum(x) >= 50 end at MAX_ITER after ~6000
 iterations, 48 ms, whatever ``eps_primal_inf``); a solve that ends at MAX_ITER is therefore
-decided by one linear program (:func:`flatmpc.qp.feasibility.constraints_feasible`, ~1-2 ms,
+decided by one linear program (:func:`flatmpc.qp.feasibility.constraints_feasible`, ~1-30 ms,
 cached while the rows and the box stay the same) and reported ``PRIMAL_INFEASIBLE`` when the
 constraints admit no point.
+
+Deadline: while the QPs stay proven infeasible (an MPC whose rows cannot be met for a while),
+every further solve would again run to ``max_iter``. With ``settings.time_limit`` (MPC-DF passes
+its sample time) those solves run on a second workspace, built on the first proven-infeasible
+solve, whose outer iteration cap is what fits in the time limit (the time of one outer iteration
+measured by the priming solve; at least :data:`_MIN_OUTER`) and which always starts cold; the
+first solve there that succeeds ends the streak, and the main workspace takes over again, cold
+and with all the current data. Feasible solves never run on the capped workspace, so their
+results do not depend on the machine's speed (highway_bump at Np = 20 and 50: the same
+fallbacks with and without the limit). Measured on the 20-variable infeasible QP with a 2 ms
+limit: ~200 instead of ~2000 iterations and 1.7 ms instead of 12.7 ms a step (cap 39 outer
+iterations).
 
 ``WARM_START_WITH_PREVIOUS_RESULT`` reports ``PROXQP_SOLVED`` on points ~1e-5 inside an
 active bound unless ``check_duality_gap`` is on (the complementarity is then wrong by the
@@ -77,7 +84,7 @@ from flatmpc.qp.problem import QPProblem, QPResult, QPSettings, QPStatus
 _MAX_ITER_IN = 10
 """ProxSuite's inner iterations per outer one (its default 1500; see ``_init_workspace``)."""
 _MIN_OUTER = 10
-"""The least outer iteration cap a time limit may set."""
+"""The least outer iteration cap of the capped workspace (module docstring, Deadline)."""
 
 __all__ = ["ProxsuiteDenseSolver"]
 
@@ -109,23 +116,38 @@ class ProxsuiteDenseSolver(QPSolver):
 
     def __init__(self, problem: QPProblem, settings: QPSettings | None = None) -> None:
         super().__init__(problem, settings)
-        self.max_iter = int(self.settings.max_iter)
         self._feasible: tuple[bytes, bool | None] | None = None
+        self._capped = None  # the deadline-capped workspace, built on the first proven-infeasible solve
+        self.capped_max_iter: int | None = None
+        if self.settings.time_limit is not None:
+            import scipy.optimize  # noqa: F401  (the infeasibility LP's import, here rather than inside a step)
         self._init_workspace()
-        limit = self.settings.time_limit
-        if limit is not None:
-            attempts = 2 if self.settings.warm_start else 1
-            cap = max(_MIN_OUTER, int(limit / attempts / max(self._outer_seconds, 1e-9)))
-            if cap < self.max_iter:
-                self.max_iter = cap
-                self._init_workspace()
 
     def reset_warm_start(self) -> None:
         """A new ProxSuite workspace, initialised as in the constructor (its warm start lives there)."""
         self._init_workspace()
 
     def _init_workspace(self) -> None:
-        """Create, configure (every setting before ``init``), initialise and prime the QP object."""
+        """The main workspace (created, configured, initialised and primed) and the solver state."""
+        ps = _import_proxsuite()
+        self._qp, self._outer_seconds = self._make_workspace(int(self.settings.max_iter), self.settings.warm_start)
+        self.n_cold_retries = 0
+        self._prev_solved = True  # the primed workspace is a solved start
+        self._streak = False  # the last solve was proven infeasible: the next ones run capped
+        self._main_stale = False  # the capped workspace solved last: the main one needs all the data, cold
+        out = ps.proxqp.QPSolverOutput
+        self._max_iter = out.PROXQP_MAX_ITER_REACHED
+        self._status_map = {
+            out.PROXQP_SOLVED: QPStatus.SOLVED,
+            out.PROXQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+            out.PROXQP_PRIMAL_INFEASIBLE: QPStatus.PRIMAL_INFEASIBLE,
+            out.PROXQP_DUAL_INFEASIBLE: QPStatus.DUAL_INFEASIBLE,
+            out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: QPStatus.INACCURATE,
+        }
+
+    def _make_workspace(self, max_iter: int, warm: bool) -> tuple[object, float]:
+        """A QP object (every setting before ``init``, module docstring) and the measured time of one
+        outer iteration of its priming solve [s]."""
         ps = _import_proxsuite()
         s = self.settings
         n, m = self.n, self.m
@@ -135,7 +157,7 @@ class ProxsuiteDenseSolver(QPSolver):
         # Every setting BEFORE init (proxsuite 0.8.0 segfaults otherwise; module docstring).
         qp.settings.eps_abs = s.eps_abs
         qp.settings.eps_rel = s.eps_rel
-        qp.settings.max_iter = self.max_iter
+        qp.settings.max_iter = int(max_iter)
         # ProxSuite tests max_iter (outer BCL iterations) and counts the inner semi-smooth Newton ones,
         # up to max_iter_in = 1500 per outer one: an infeasible softened QP (20 stages of input rows)
         # ran 1e5 iterations, 5 s, under max_iter = 100; with max_iter_in = max_iter still 1e4 (0.5 s).
@@ -160,21 +182,11 @@ class ProxsuiteDenseSolver(QPSolver):
             qp.init(self._H, self._g, None, None, C, self._l if m else None, self._u if m else None, self._lb, self._ub)
         t0 = time.perf_counter()
         qp.solve()  # prime (an update before the first solve segfaults with warm starts)
-        self._outer_seconds = (time.perf_counter() - t0) / max(int(qp.results.info.iter_ext), 1)
-        if s.warm_start:  # only now: written between init and the first solve it segfaults
+        outer = (time.perf_counter() - t0) / max(int(qp.results.info.iter_ext), 1)
+        if warm:  # only now: written between init and the first solve it segfaults
             qp.settings.initial_guess = self._warm_guess
-        self._qp = qp
-        self.n_cold_retries = 0
-        self._prev_solved = True  # the primed workspace is a solved start
-        out = ps.proxqp.QPSolverOutput
-        self._max_iter = out.PROXQP_MAX_ITER_REACHED
-        self._status_map = {
-            out.PROXQP_SOLVED: QPStatus.SOLVED,
-            out.PROXQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
-            out.PROXQP_PRIMAL_INFEASIBLE: QPStatus.PRIMAL_INFEASIBLE,
-            out.PROXQP_DUAL_INFEASIBLE: QPStatus.DUAL_INFEASIBLE,
-            out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: QPStatus.INACCURATE,
-        }
+        return qp, outer
+
 
     @property
     def name(self) -> str:
@@ -191,13 +203,22 @@ class ProxsuiteDenseSolver(QPSolver):
         u: np.ndarray | None = None,
         H: np.ndarray | None = None,
     ) -> QPResult:
-        """One ``update`` of the changed data and one ``solve``, a cold retry on MAX_ITER (module docstring)."""
+        """One ``update`` of the changed data and one ``solve``, a cold retry on MAX_ITER; while the QPs are
+        proven infeasible, on the capped workspace (module docstring)."""
         self._store(g, A, l, u, H)
+        t0 = time.perf_counter()
+        if self._streak and self.settings.time_limit is not None:
+            res = self._solve_capped(t0)
+            if res is not None:
+                return res
         qp, m = self._qp, self.m
         rows_changed = A is not None or l is not None or u is not None
         Hk = self._H if H is not None else None
-        t0 = time.perf_counter()
-        if rows_changed:
+        if self._main_stale:  # the capped workspace solved last: every current datum, and a cold start
+            self._full_update(qp)
+            self._main_stale = False
+            self._prev_solved = False
+        elif rows_changed:
             if self._rows:
                 self._C[:m] = self._A
                 self._cl[:m], self._cu[:m] = self._l, self._u
@@ -225,8 +246,17 @@ class ProxsuiteDenseSolver(QPSolver):
             res = qp.results
             info = res.info
             iters += info.iter
-        x = res.x
-        zall = res.z  # [rows (m), box (n)] in both layouts
+        out = self._result(res, iters, t0)
+        self._prev_solved = out.status == QPStatus.SOLVED
+        self._streak = out.status == QPStatus.PRIMAL_INFEASIBLE
+        return out
+
+    def _result(self, res: object, iters: int, t0: float) -> QPResult:
+        """The QPResult of ProxSuite's results, MAX_ITER decided by the feasibility LP (module docstring)."""
+        m = self.m
+        info = res.info  # type: ignore[attr-defined]
+        x = res.x  # type: ignore[attr-defined]
+        zall = res.z  # type: ignore[attr-defined]  # [rows (m), box (n)] in both layouts
         y, z = zall[:m], zall[m:]
         status = self._status_map.get(info.status, QPStatus.FAILED)
         backend_status = info.status.name
@@ -237,8 +267,45 @@ class ProxsuiteDenseSolver(QPSolver):
         s_ = sum(x.tolist())
         if s_ - s_ != 0.0:  # nan or inf in x
             status, obj = QPStatus.FAILED, float("nan")
-        self._prev_solved = status == QPStatus.SOLVED
         return QPResult(x, status, iters, time.perf_counter() - t0, obj, y, z, backend_status)
+
+    def _full_update(self, qp: object) -> None:
+        """Pass every current datum (H, g, rows) to a workspace, keeping its preconditioner."""
+        m = self.m
+        if self._rows:
+            self._C[:m] = self._A
+            self._cl[:m], self._cu[:m] = self._l, self._u
+            qp.update(H=self._H, g=self._g, C=self._C, l=self._cl, u=self._cu,  # type: ignore[attr-defined]
+                      update_preconditioner=False)
+        else:
+            qp.update(H=self._H, g=self._g, C=self._A if m else None, l=self._l if m else None,  # type: ignore[attr-defined]
+                      u=self._u if m else None, update_preconditioner=False)
+
+    def _solve_capped(self, t0: float) -> QPResult | None:
+        """One cold solve on the deadline-capped workspace; None when the main workspace must solve
+        (no cap would be lower than max_iter, or the QP turned out feasible but needs more iterations)."""
+        if self._capped is None:
+            limit = float(self.settings.time_limit)  # type: ignore[arg-type]
+            cap = max(_MIN_OUTER, int(limit / max(self._outer_seconds, 1e-9)))
+            if cap >= int(self.settings.max_iter):
+                self._streak = False
+                return None
+            self._capped, _ = self._make_workspace(cap, warm=False)  # initialised with the current data
+            self.capped_max_iter = cap
+        else:
+            self._full_update(self._capped)
+        qp = self._capped
+        qp.solve()  # type: ignore[attr-defined]
+        res = qp.results  # type: ignore[attr-defined]
+        if res.info.status == self._max_iter and not self._infeasible():
+            self._streak = False  # feasible after all: the main workspace solves it, cold, in full
+            self._main_stale = True
+            return None
+        out = self._result(res, res.info.iter, t0)
+        self._main_stale = True
+        self._prev_solved = False
+        self._streak = out.status == QPStatus.PRIMAL_INFEASIBLE
+        return out
 
     def _infeasible(self) -> bool:
         """Whether the current rows and box admit no point (module docstring, Infeasibility; cached)."""
