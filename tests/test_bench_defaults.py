@@ -120,12 +120,34 @@ def test_set_rows_that_cannot_run_on_a_model_are_skipped_named_ones_are_not(monk
     assert "closed loop diverged" in dict(rep.skipped)["passive"]
     named = run_bench(["passive"], model="two_tank", steps=60, repeat=1, warmup=5)
     assert not named.passed and "diverged" in named.rows[0].check.failed
-    # half_car's derived state map is nonlinear, where MPC-DF refuses its quantity weights
+    # a backend that falls back on most steps has no solve to time
+    from flatmpc.controllers.base import StepStatus
+
+    real_step = DFFFController.step
+
+    def failing(self, t, x, dbar, preview):  # type: ignore[no-untyped-def]
+        u = real_step(self, t, x, dbar, preview)
+        self.last_status = StepStatus.FALLBACK
+        return u
+
+    monkeypatch.setattr(DFFFController, "step", failing)
+    monkeypatch.setattr(specs, "quick_specs", lambda: ([CaseSpec("passive"), CaseSpec("dfff")], []))
+    rep = run_bench("quick", steps=60, repeat=1, warmup=5)
+    assert [r.label for r in rep.rows] == ["passive"] and "fell back on 60 of 60 steps" in dict(rep.skipped)["dfff"]
+    monkeypatch.setattr(DFFFController, "step", real_step)
+    # a configuration the model cannot build (as MPC-DF refuses quantity weights on a nonlinear state map)
+    import flatmpc.controllers.mpc_df as mpc_df
+
+    def refuse(*a, **k):  # type: ignore[no-untyped-def]
+        raise ConfigurationError("MPCDFOptions.quantities: quantity weights need a linear state map.")
+
+    monkeypatch.setattr(mpc_df, "make_mpc_df", refuse)
     monkeypatch.setattr(specs, "quick_specs", lambda: ([CaseSpec("mpc-df"), CaseSpec.parse("mpc-df@fast_mode=buffer"),
                                                         CaseSpec("passive")], []))
-    rep = run_bench("quick", model="half_car", steps=40, repeat=1, warmup=5)
+    rep = run_bench("quick", steps=40, repeat=1, warmup=5)
     assert [r.label for r in rep.rows] == ["passive"]
     why = dict(rep.skipped)
-    assert why["mpc-df"].startswith("cannot be built here: ") and "mpc-df@fast_mode=buffer" in why
+    assert why["mpc-df"].startswith("cannot be built here: MPCDFOptions.quantities")
+    assert "mpc-df@fast_mode=buffer" in why
     with pytest.raises(ConfigurationError):
-        run_bench(["mpc-df"], model="half_car", steps=40, repeat=1, warmup=5)
+        run_bench(["mpc-df"], steps=40, repeat=1, warmup=5)
