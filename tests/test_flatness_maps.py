@@ -109,11 +109,12 @@ def test_linearize_state_map_matches_finite_differences(derived_maps: Callable[[
         dz[k] = h
         fd = (np.array(maps.from_flat(z + dz, dbar, sys_.p_default)).ravel()
               - np.array(maps.from_flat(z - dz, dbar, sys_.p_default)).ravel()) / (2 * h)
-        np.testing.assert_allclose(S[:, k], fd, rtol=1e-5, atol=1e-8 * np.abs(S).max())
+        rounding = 10 * np.finfo(float).eps * (1.0 + np.abs(x).max()) / h  # of the central difference itself
+        np.testing.assert_allclose(S[:, k], fd, rtol=1e-5, atol=1e-8 * np.abs(S).max() + rounding)
     if maps.state_map_kind == "linear":
         S_lin, Dr_lin = maps.state_map_matrices()
-        np.testing.assert_allclose(S, S_lin, rtol=1e-12, atol=0)
-        np.testing.assert_allclose(Dr, Dr_lin, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(S, S_lin, rtol=1e-12, atol=1e-14 * np.abs(S_lin).max())
+        np.testing.assert_allclose(Dr, Dr_lin, rtol=1e-12, atol=1e-14 * max(np.abs(Dr_lin).max(initial=0.0), 1.0))
 
 
 def test_kinds_of_the_bundled_models(derived_maps: Callable[[str], FlatnessMaps]) -> None:

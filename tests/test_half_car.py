@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from flatmpc.compare import ComparisonResult, ControllerRun, compare
-from flatmpc.errors import ConfigurationError
 from flatmpc.flatness import FlatnessMaps
 from flatmpc.model_loader import LoadedModel
 from flatmpc.roads import AxleRoad, Bump
@@ -190,14 +189,6 @@ def test_to_flat_is_linear_in_the_state_by_value(
     assert np.max(np.abs(z0)) <= 1e-12 * np.max(np.abs(J0))
 
 
-_NONLINEAR_KIND = (
-    "derive_flatness keeps the spring terms that cancel by value in y_f'' = -ktf (zuf - zrf) as an expression "
-    "nonlinear in zuf, so it classifies the state map 'nonlinear' (a block Newton solve) though it is linear by "
-    "value (test_to_flat_is_linear_in_the_state_by_value); MPC-DF then refuses the scenario's quantity weights"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=_NONLINEAR_KIND)
 def test_state_map_is_classified_linear(derived_maps: Callable[[str], FlatnessMaps]) -> None:
     assert derived_maps("half_car").state_map_kind == "linear"
 
@@ -243,7 +234,6 @@ def test_compare_nmpc_and_dfff_with_binding_limits() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=ConfigurationError, reason=_NONLINEAR_KIND)
 def test_compare_mpc_df_nmpc_dfff_with_binding_limits() -> None:
     """MPC-DF beside NMPC and DF-FF: the same physics, both limits binding and held by MPC-DF too,
     its closed-loop cost within 20 % of NMPC's."""

@@ -261,9 +261,48 @@ def derive_flatness(
     )
 
 
-def _is_zero(e: ca.SX) -> bool:
+def _free_by_value(
+    M: ca.SX, syms: ca.SX, system: FlatSystem, dbar: ca.SX, ranges: Mapping[str, tuple[float, float]], seed: int = 0,
+    rtol: float = 1e-9, n: int = 256,
+) -> bool:
+    """Whether ``M`` does not depend on ``syms`` by value on the box (it may still do so symbolically).
+
+    M is evaluated at Sobol points of (x, u, dbar) and again with ``syms`` at the box's centre; the
+    two agree to ``rtol`` times M's largest entry when the dependence cancels algebraically (cubic
+    spring terms of two bodies cancelling in a momentum output's derivatives).
+    """
+    if not ca.depends_on(M, syms):
+        return True
+    from flatmpc.flatness.sampling import sobol_points
+
+    names = system.state_names + system.input_names + tuple(str(dbar[i]) for i in range(dbar.numel()))
+    w = ca.vertcat(system.x, system.u, dbar)
+    W = sobol_points(names, ranges, n, seed)
+    centre = np.array([0.5 * (ranges[k][0] + ranges[k][1]) for k in names])
+    mask = np.array([bool(ca.depends_on(syms, w[i])) for i in range(w.numel())])
+    Wc = np.where(mask[:, None], centre[:, None], W)
+    f = ca.Function("by_value", [w, system.p], [ca.vec(M)]).map(n)
+    P = np.tile(system.p_default[:, None], (1, n))
+    a, b = np.asarray(f(W, P), dtype=float), np.asarray(f(Wc, P), dtype=float)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return False
+    scale = max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), 1e-300)
+    return bool(np.max(np.abs(a - b)) <= rtol * scale)
+
+
+def _at_centre(M: ca.SX, syms: ca.SX, names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> ca.SX:
+    return ca.substitute(M, syms, ca.DM([0.5 * (ranges[k][0] + ranges[k][1]) for k in names]))
+
+
+def _zero_by_value(e: ca.SX, system: FlatSystem) -> bool:
+    """Whether ``e(p)`` is zero: symbolically, or at the default parameters to rounding."""
     e = ca.simplify(e)
-    return all(e[i].is_zero() for i in range(e.numel()))
+    if all(e[i].is_zero() for i in range(e.numel())):
+        return True
+    if ca.depends_on(e, ca.vertcat(system.x, system.u)):
+        return False
+    val = np.asarray(ca.Function("g0", [system.p], [e])(system.p_default), dtype=float)
+    return bool(np.all(np.abs(val) <= 1e-12))
 
 
 def _box(names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> tuple[np.ndarray, ...]:
@@ -281,12 +320,15 @@ def _state_map(
     Jx = ca.jacobian(z_expr, x)
     Jd = ca.jacobian(z_expr, dbar)
     name = f"{system.name}_from_flat"
-    if not ca.depends_on(Jx, x):
-        g = ca.substitute(z_expr, x, ca.SX.zeros(system.nx))  # z = Jx(dbar, p) x + g(dbar, p)
+    if _free_by_value(Jx, x, system, dbar, ranges):
+        Jx = _at_centre(Jx, x, system.state_names, ranges)  # the same values, without the cancelling x terms
+        if ca.depends_on(Jd, xd) and _free_by_value(Jd, xd, system, dbar, ranges):
+            Jd = _at_centre(Jd, xd, system.state_names + tuple(str(dbar[i]) for i in range(dbar.numel())), ranges)
+        g = ca.simplify(ca.substitute(z_expr - ca.mtimes(Jx, x), x, ca.SX.zeros(system.nx)))  # z = Jx x + g(dbar, p)
         x_expr = ca.simplify(ca.solve(Jx, z_sym - g))
         from_flat = ca.Function(name, [z_sym, dbar, p], [x_expr], ["z", "dbar", "p"], ["x"])
         g0 = ca.substitute(g, dbar, ca.SX.zeros(dbar.numel()))
-        if not ca.depends_on(ca.vertcat(ca.vec(Jx), ca.vec(Jd)), xd) and _is_zero(g0):
+        if not ca.depends_on(ca.vertcat(ca.vec(Jx), ca.vec(Jd)), xd) and _zero_by_value(g0, system):
             S = ca.solve(Jx, ca.SX.eye(system.nx))
             lin = ca.Function(
                 f"{system.name}_linear_state_map", [p], [ca.simplify(S), ca.simplify(-S @ Jd)], ["p"], ["S", "Dr"]
@@ -312,8 +354,9 @@ def _input_map(
     x, u, p = system.x, system.u, system.p
     Bdec = ca.jacobian(v_expr, u)
     name = f"{system.name}_input_map"
-    if not ca.depends_on(Bdec, u):
-        a = ca.substitute(v_expr, u, ca.SX.zeros(system.nu))
+    if _free_by_value(Bdec, u, system, dbar, ranges):
+        Bdec = _at_centre(Bdec, u, system.input_names, ranges)
+        a = ca.simplify(ca.substitute(v_expr - ca.mtimes(Bdec, u), u, ca.SX.zeros(system.nu)))
         u_expr = ca.simplify(ca.solve(Bdec, v_sym - a))
         fun = ca.Function(name, [x, v_sym, dbar, p], [u_expr], ["x", "v", "dbar", "p"], ["u"])
         note = "exact (control-affine): u = Bdec(x, dbar)^-1 (v - a(x, dbar)), a = flat_input at u = 0."
