@@ -27,7 +27,7 @@ import numpy as np
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 from flatmpc.system import FlatSystem
 
-__all__ = ["box_ranges", "default_sample_count", "numerically_zero", "sobol_points"]
+__all__ = ["box_ranges", "check_bounds", "default_sample_count", "numerically_zero", "sobol_points"]
 
 
 def box_ranges(
@@ -56,18 +56,29 @@ def box_ranges(
             raise UnknownOptionError(
                 "signal in box", key, list(ranges), hint="box keys are state, input, disturbance and dbar names."
             )
-        try:
-            lo, hi = (float(b) for b in value)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(
-                f"box[{key!r}]: expected a pair (low, high) of numbers, received {value!r}. Give e.g. (-0.1, 0.1)."
-            ) from exc
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise ConfigurationError(
-                f"box[{key!r}]: expected finite bounds with low < high, received ({lo}, {hi}). Give e.g. (-0.1, 0.1)."
-            )
-        ranges[key] = (lo, hi)
+        ranges[key] = check_bounds(key, value)
     return ranges
+
+
+def check_bounds(key: str, value: object) -> tuple[float, float]:
+    """A box entry as ``(low, high)``: finite numbers with low < high.
+
+    Raises
+    ------
+    ConfigurationError
+        It is not a pair of numbers, or not finite with low < high.
+    """
+    try:
+        lo, hi = (float(b) for b in value)  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(
+            f"box[{key!r}]: expected a pair (low, high) of numbers, received {value!r}. Give e.g. (-0.1, 0.1)."
+        ) from exc
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ConfigurationError(
+            f"box[{key!r}]: expected finite bounds with low < high, received ({lo}, {hi}). Give e.g. (-0.1, 0.1)."
+        )
+    return lo, hi
 
 
 def default_sample_count(dim: int) -> int:

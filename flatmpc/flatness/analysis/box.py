@@ -12,7 +12,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, UnknownOptionError
+from flatmpc.errors import UnknownOptionError
+from flatmpc.flatness.sampling import check_bounds, sobol_points
 from flatmpc.system import FlatSystem
 
 __all__ = ["box_ranges", "half_widths", "nominal", "range_of", "sobol_samples"]
@@ -47,17 +48,7 @@ def box_ranges(system: FlatSystem, box: BoxLike = None) -> dict[str, tuple[float
                 "signal in box", str(key), list(ranges),
                 hint="box keys are state, input, disturbance and disturbance-derivative (<d>_d1) names.",
             )
-        try:
-            lo, hi = (float(b) for b in value)
-        except (TypeError, ValueError):
-            raise ConfigurationError(
-                f"box[{key!r}]: expected a pair (low, high) of numbers, received {value!r}. Give e.g. (-0.1, 0.1)."
-            ) from None
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise ConfigurationError(
-                f"box[{key!r}]: expected finite bounds with low < high, received ({lo}, {hi}). Give e.g. (-0.1, 0.1)."
-            )
-        ranges[str(key)] = (lo, hi)
+        ranges[str(key)] = check_bounds(str(key), value)
     return ranges
 
 
@@ -78,15 +69,8 @@ def sobol_samples(
 
     ``n`` is rounded up to a power of two (Sobol's balance); the box's centre is not among them.
     """
-    from scipy.stats import qmc  # imported here: scipy.stats takes a second to import
-
     n = 1 << max(0, int(np.ceil(np.log2(max(1, n)))))
-    if not names:
-        return np.zeros((0, n))
-    lo = np.array([range_of(system, ranges, k)[0] for k in names])
-    hi = np.array([range_of(system, ranges, k)[1] for k in names])
-    unit = qmc.Sobol(d=len(names), scramble=True, seed=seed).random_base2(int(np.log2(n)))
-    return (lo + (hi - lo) * unit).T
+    return sobol_points(tuple(names), {k: range_of(system, ranges, k) for k in names}, n, seed)
 
 
 def nominal(system: FlatSystem, ranges: Mapping[str, tuple[float, float]], names: Sequence[str]) -> np.ndarray:
