@@ -176,6 +176,7 @@ def test_options_are_validated() -> None:
         run_bench(["passive"], BenchOptions(), steps=10)
 
 
+@pytest.mark.slow
 def test_scaling_smoke(tmp_path: Path) -> None:
     rep = run_scaling(horizons=(5, 10), steps=60, warmup=10, controllers=("mpc-df", "nmpc-sqp"))
     assert rep.passed

@@ -90,6 +90,7 @@ def test_replay_with_binding_bounds_counts_qp_and_active_bound_steps(model: Path
     assert not np.any(cmp.at_bound & (cmp.qp_iterations < 0))
 
 
+@pytest.mark.slow
 def test_cli_check_warns_when_no_qp_step_and_require_qp_fails(model: Path, tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["export", str(model), "--out", str(tmp_path / "rest"), "--check"])

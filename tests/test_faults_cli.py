@@ -216,6 +216,7 @@ def test_closed_stdout_ends_quietly(tmp_path: Path, model: Path) -> None:
     assert "Traceback" not in err and "BrokenPipe" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_run(tmp_path: Path, model: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.Popen(

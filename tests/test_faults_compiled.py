@@ -98,6 +98,7 @@ def test_damaged_cache_entry_is_rebuilt(fresh_cache: Path, damage: str) -> None:
     assert not list(fresh_cache.glob("build_*"))
 
 
+@pytest.mark.slow
 @needs_cc
 def test_truncated_cache_does_not_crash_a_new_process(tmp_path: Path) -> None:
     """The reproduction of the issue: every .so truncated to half, then a CLI run (was SIGBUS, exit 135)."""
@@ -124,6 +125,7 @@ def test_bad_compiler_timeout_setting(monkeypatch: pytest.MonkeyPatch, value: st
         cache.compiler_timeout()
 
 
+@pytest.mark.slow
 @linux_only
 def test_compiler_timeout_falls_back_and_cleans_up(
     fresh_cache: Path, slow_cc: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path

@@ -60,6 +60,7 @@ def _run(tmp_path: Path, debug: bool) -> subprocess.CompletedProcess[str]:
                           timeout=300)
 
 
+@pytest.mark.slow
 def test_casadi_nan_reports_stay_off_the_console(tmp_path: Path) -> None:
     quiet = _run(tmp_path, debug=False)
     assert quiet.returncode == 0, quiet.stderr

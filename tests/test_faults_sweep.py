@@ -145,6 +145,7 @@ def silent_port() -> Iterator[int]:
     thread.join(5)
 
 
+@pytest.mark.slow
 def test_scheduler_that_never_answers_is_a_one_line_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, silent_port: int
 ) -> None:

@@ -111,7 +111,7 @@ def _run(ctrl: MPCDFController, name: str, duration: float = 1.5, **sim):
                     options=SimulationOptions(keep_going_on_divergence=True, maps=maps, **sim))
 
 
-@pytest.mark.parametrize("Np", [5, 20])
+@pytest.mark.parametrize("Np", [5, pytest.param(20, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_c_step_equals_the_python_step_in_closed_loop(name: str, Np: int) -> None:
     c = _controller(name, Np, engine="c")
@@ -252,6 +252,7 @@ def test_c_step_tracks_a_reference_as_the_python_step(name: str, kind: str) -> N
     np.testing.assert_allclose(rc.x[-1, cols], target, atol=0.03)  # tracked, not regulated to 0
 
 
+@pytest.mark.slow
 def test_a_controller_freed_by_the_gc_inside_a_library_load_does_not_deadlock(monkeypatch, tmp_path) -> None:
     """Regression (new-user test): the cyclic GC can run a bound evaluator's finalizer (which takes
     codegen's lock) while codegen._library holds that lock on the same thread. The controller here is

@@ -89,7 +89,7 @@ def test_regulates_to_origin(loaded_model, derived_maps, model: str, overrides: 
     assert np.max(np.abs(r.x[-1])) < 1e-3 * np.max(np.abs(x0)), r.x[-1]
 
 
-@pytest.mark.parametrize("engine", ["python", pytest.param("c", marks=pytest.mark.compiled)])
+@pytest.mark.parametrize("engine", ["python", pytest.param("c", marks=[pytest.mark.compiled, pytest.mark.slow])])
 def test_flexible_joint_is_relinearized(loaded_model, derived_maps, engine: str) -> None:
     """Nonlinear state map: S follows the state, and the scaled H the QP uses is rebuilt from it (both
     engines: with the C step, ``Hs`` is a view of the C state)."""

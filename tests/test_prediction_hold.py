@@ -230,6 +230,7 @@ class _Wave(Disturbance):
         return out
 
 
+@pytest.mark.slow
 @pytest.mark.compiled
 @pytest.mark.skipif(compiler_or_reason()[0] is None, reason=compiler_or_reason()[1] or "no compiler")
 def test_the_drift_on_a_nonlinear_state_map_is_the_same_on_every_step_path():

@@ -131,6 +131,7 @@ def test_cli_bad_input_exit_2_nothing_written(
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_unreachable_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                    monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sweep_runner, "CONNECT_TIMEOUT", "2s")
