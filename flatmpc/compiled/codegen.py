@@ -106,7 +106,7 @@ def cflags_for(n_bytes: int) -> tuple[str, ...]:
     """The flags a source of ``n_bytes`` is built with: :data:`CFLAGS`, ``-O1`` above :data:`LARGE_SOURCE_BYTES`.
 
     GCC's -O2 grows much faster than linearly on CasADi's long straight-line functions: measured on
-    the shared 2-core Xeon (load ~2.8), a 1.09 MB MPC-DF step function compiles in 44.8 s at -O2
+    the shared 2-core AMD EPYC machine (load ~2.8), a 1.09 MB MPC-DF step function compiles in 44.8 s at -O2
     and 4.6 s at -O1, and runs 3 % slower at -O1 (151.6 against 156.8 us per evaluation; -O0:
     2.1 s and 183.4 us); at 330 kB, 5.5 s against 3.7 s. Below 200 kB -O2 costs under a second.
     """
