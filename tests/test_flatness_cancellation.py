@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from flatmpc import FlatSystem
-from flatmpc.errors import FlatnessDomainError, NotFlatError
+from flatmpc.errors import ConfigurationError, DimensionError, FlatnessDomainError, NotFlatError
 from flatmpc.flatness import derive_flatness
 from flatmpc.flatness.inverse import solve_equations
 from flatmpc.flatness.sampling import box_ranges
@@ -146,6 +146,10 @@ def test_checked_evaluations_raise_flatness_domain_errors() -> None:
     np.testing.assert_allclose(u, [10.0 * x[2]], rtol=1e-10)  # at rest: u = R i
     with pytest.raises(FlatnessDomainError, match=r"input_map: .*decoupling matrix dy\^\(r\)/du is singular"):
         maps.evaluate_input([0.01, 0.0, 0.0], [1.0])  # no current: the coil has no grip on the ball
+    with pytest.raises(ConfigurationError, match=r"evaluate_state: expected finite z"):
+        maps.evaluate_state([np.nan, 0.0, 0.0])
+    with pytest.raises(DimensionError, match=r"x: expected shape \(3,\)"):
+        maps.evaluate_input([0.01, 0.0], [1.0])
 
 
 def test_not_flat_output_is_still_rejected_with_the_value_test() -> None:

@@ -247,6 +247,11 @@ class FlatnessMaps:
             raise DimensionError(f"{what}: expected shape ({n},), received {np.shape(value)}.")
         return arr
 
+    def _finite(self, what: str, **values: np.ndarray) -> None:
+        for name, arr in values.items():
+            if not np.all(np.isfinite(arr)):
+                raise ConfigurationError(f"{what}: expected finite {name}, received {arr.tolist()}.")
+
     def stack_dbar(self, d_orders: np.ndarray) -> np.ndarray:
         """dbar from the disturbance and its derivatives, one row per derivative order.
 
@@ -379,13 +384,16 @@ class FlatnessMaps:
         ------
         FlatnessDomainError
             No state has these flat coordinates on the branch the maps were verified on (the
-            inverse found no solution); the error names the point and the residual.
+            inverse found no solution); the error names the point.
         DimensionError
             An argument has the wrong shape.
+        ConfigurationError
+            An argument is not finite.
         """
         zv = self._vector(z, self.nz, "z")
         dv = np.zeros(self.n_dbar) if dbar is None else self._vector(dbar, self.n_dbar, "dbar")
         pv = self._p(p)
+        self._finite("evaluate_state", z=zv, dbar=dv, p=pv)
         x = np.asarray(self.from_flat(zv, dv, pv), dtype=float).reshape(-1)
         if np.all(np.isfinite(x)):
             return x
@@ -412,11 +420,14 @@ class FlatnessMaps:
             found no solution; the error names the point and the decoupling measure.
         DimensionError
             An argument has the wrong shape.
+        ConfigurationError
+            An argument is not finite.
         """
         xv = self._vector(x, self.system.nx, "x")
         vv = self._vector(v, self.system.nu, "v")
         dv = np.zeros(self.n_dbar) if dbar is None else self._vector(dbar, self.n_dbar, "dbar")
         pv = self._p(p)
+        self._finite("evaluate_input", x=xv, v=vv, dbar=dv, p=pv)
         u = np.asarray(self.input_map(xv, vv, dv, pv), dtype=float).reshape(-1)
         if np.all(np.isfinite(u)):
             return u
