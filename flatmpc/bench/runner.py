@@ -67,7 +67,7 @@ from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_
 from flatmpc.bench.specs import option_fields as _option_fields
 from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
-from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError
+from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError, is_interrupt
 
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
 
@@ -203,18 +203,6 @@ class _OverBudgetError(Exception):
     def __init__(self, steps: int, seconds: float) -> None:
         super().__init__(f"over budget after {steps} steps ({seconds:.1f} s)")
         self.steps, self.seconds = steps, seconds
-
-
-def _is_interrupt(exc: BaseException) -> bool:
-    """Ctrl-C, also when a library wrapped it (CasADi re-raises it as a RuntimeError with its text)."""
-    seen: set[int] = set()
-    e: BaseException | None = exc
-    while e is not None and id(e) not in seen:
-        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e):
-            return True
-        seen.add(id(e))
-        e = e.__cause__ or e.__context__
-    return False
 
 
 def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
@@ -384,7 +372,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         try:
             why = _run_row(c, run, opts, say, c.spec.label in optional)
         except BaseException as exc:
-            if not _is_interrupt(exc):
+            if not is_interrupt(exc):
                 raise
             interrupted = True
             say(f"  interrupted during {c.spec.label}: keeping the {i - len(dropped)} row(s) finished before it")
