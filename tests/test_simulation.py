@@ -313,6 +313,18 @@ def test_non_finite_input_raises_divergence_with_truncated_log(qc):
     assert np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.u)) and res.metadata["diverged"]
 
 
+def test_divergence_names_the_controllers_events_before_it(qc):
+    """A controller that fell back before diverging: the message says so, with the last event, not the gains."""
+    with pytest.raises(DivergenceError) as info:
+        simulate(qc, NaNAfter(0, 1), CosBump(), 1.0, 0.01)
+    msg = str(info.value)
+    assert "the controller reported 1 fallback event(s), the last at step 3 (fallback: test event)" in msg
+    assert "gains" in msg.split("test event")[1]  # the gains come after the events' cause, not instead of it
+    opts = SimulationOptions(divergence_limit={"zu": 0.02})
+    with pytest.raises(DivergenceError, match=r"reported no event before it .*check its gains or poles"):
+        simulate(qc, PassiveController(qc), CosBump(), 2.0, 0.005, options=opts)
+
+
 def test_limit_violation_names_the_state_and_keep_going(qc):
     opts = SimulationOptions(divergence_limit={"zu": 0.02})
     with pytest.raises(DivergenceError, match=r"zu = .* m \(limit 0\.02\)") as info:

@@ -67,6 +67,23 @@ and t_k+1 - 1e-9 Ts, so a road with a breakpoint on the grid (the paper's profil
 s) gives each step its one-sided limits from inside the step."""
 
 
+def _events_before(controller: Controller, sim_events: list[ControllerEvent]) -> str:
+    """What the controller (and the loop) reported so far: counts by kind and the last event, or ''."""
+    own = getattr(controller, "events", None)
+    events = [*(own if isinstance(own, list) else []), *sim_events]
+    events = [e for e in events if isinstance(e, ControllerEvent) and e.kind not in WARNING_EVENTS]
+    if not events:
+        return ""
+    counts: dict[str, int] = {}
+    for e in events:
+        counts[e.kind] = counts.get(e.kind, 0) + 1
+    last = max(events, key=lambda e: e.step)
+    text = " ".join(last.message.split())
+    text = text if len(text) <= 200 else text[:197] + "..."
+    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return f"the controller reported {kinds} event(s), the last at step {last.step} ({last.kind}: {text})"
+
+
 def _steps(duration: float, Ts: float) -> int:
     if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
         raise ConfigurationError(f"simulate: Ts must be a finite sample time > 0 [s], received {Ts!r}.")
@@ -320,11 +337,15 @@ def simulate(
             detail = "; offending states: " + ", ".join(
                 f"{system.state_names[i]} = {bad[i]:.4g} {system.states[i].unit} (limit {limits[i]:.4g})" for i in idx
             )
+        events = _events_before(controller, sim_events)
         msg = (
             f"closed loop diverged at step {k} (t = {k * Ts:.4f} s) with controller {controller.name!r}: {what}"
             f"{detail}. The log up to t = {k * Ts:.4f} s is attached (DivergenceError.result). "
-            + (hint or "Check the controller's gains or poles and the sample time; if the motion is physical, raise "
-               "SimulationOptions.divergence_limit.")
+            + (hint or (f"Before it, {events}; the closed loop was not the controller's own: fix their cause (the "
+                        "events' messages say it) before the gains." if events else
+                        "The controller reported no event before it (no fallback, clip or singularity): check its "
+                        "gains or poles and the sample time; if the motion is physical, raise "
+                        "SimulationOptions.divergence_limit."))
         )
         if options.keep_going_on_divergence:
             if not fatal:
