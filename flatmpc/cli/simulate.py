@@ -11,7 +11,9 @@ simulates, prints the metrics table and, with ``--out DIR``, writes
 saves the trajectories as PNG (:func:`flatmpc.plotting.plot_runs`). A ``--road`` other than the
 scenario's without ``--duration`` runs the road's natural length (its events plus 2.5 s) and says
 so in a ``note:`` line. Exit codes: 0
-success, 1 a diverging run (the truncated log is still written with ``--out``), 2 an unknown
+success, 1 a diverging run (the truncated log is still written with ``--out``) or a run whose
+controller fell back on more than ``FALLBACK_WARN_SHARE`` (10 %) of its steps (the table and files
+are still written: the run is not the controller's closed loop), 2 an unknown
 model, controller, road, solver or option (the message lists the valid names), or a bad
 ``--setpoint``.
 
@@ -74,6 +76,7 @@ def _slug(text: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the simulation described by ``args``; returns the exit code."""
+    import sys
     import time
     from pathlib import Path
 
@@ -156,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {e.message}")
     from flatmpc.controllers.registry import fallback_warning
 
-    if (fb := fallback_warning(controller.name, result.events, result.n_steps)) is not None:
+    fb = fallback_warning(controller.name, result.events, result.n_steps)
+    if fb is not None:
         print(f"warning: {fb}")
 
     st = result.step_time
@@ -186,4 +190,7 @@ def run(args: argparse.Namespace) -> int:
         png = plot_runs([(controller.name, result)], args.plot, maps=maps, reference=reference,
                         limits=exp.limits.names, profile=getattr(road, "name", road_name))
         print(f"wrote {png}")
+    if fb is not None:  # the log and the table are kept, but this is not a run of the controller
+        print(f"flatmpc simulate: error: {fb} The run is reported and saved, but it failed.", file=sys.stderr)
+        return 1
     return 0
