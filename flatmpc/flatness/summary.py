@@ -56,7 +56,7 @@ def _operating_points(maps: FlatnessMaps, x_op: np.ndarray | None, x_op_label: s
     if x_op is not None:
         out.append((np.asarray(x_op, dtype=float).reshape(-1), x_op_label or "the given operating point"))
     centre = np.array([0.5 * (float(s.range[0]) + float(s.range[1])) for s in sys_.states])
-    out.append((centre, "the centre of the verification box (the Newton seed's nominal state)"))
+    out.append((centre, "the centre of the verification box"))
     out.append((np.zeros(sys_.nx), "x = 0"))
     return out
 
