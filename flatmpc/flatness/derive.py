@@ -40,7 +40,7 @@ from flatmpc.errors import ConfigurationError, NameClashError, NotFlatError
 from flatmpc.flatness.chain import output_chain
 from flatmpc.flatness.inverse import solve_equations
 from flatmpc.flatness.maps import FlatnessMaps, MapKind
-from flatmpc.flatness.sampling import box_ranges, default_sample_count
+from flatmpc.flatness.sampling import box_ranges, default_sample_count, sobol_points
 from flatmpc.flatness.verify import MapFunctions, verify_maps
 from flatmpc.system import FlatSystem
 
@@ -193,9 +193,9 @@ def derive_flatness(
     v_sym = _col([ca.SX.sym(n) for n in v_names])
     to_flat = ca.Function(f"{system.name}_to_flat", [x, dbar, p], [z_expr], ["x", "dbar", "p"], ["z"])
     flat_input = ca.Function(f"{system.name}_flat_input", [x, u, dbar, p], [v_expr], ["x", "u", "dbar", "p"], ["v"])
-    state = _state_map(system, z_expr, z_sym, dbar, ranges)
+    state = _state_map(system, z_expr, z_sym, dbar, dbar_names, ranges)
     state_kind, from_flat, linear_state_map, state_note, state_explicit = state
-    input_kind, input_map, input_note, input_explicit = _input_map(system, v_expr, v_sym, dbar, ranges)
+    input_kind, input_map, input_note, input_explicit = _input_map(system, v_expr, v_sym, dbar, dbar_names, ranges)
 
     # the implicit function's derivatives, dx/dz = (dz/dx)^-1 at x = from_flat(z): exact for every kind of
     # inverse, and not finite where dz/dx is singular
@@ -262,8 +262,8 @@ def derive_flatness(
 
 
 def _free_by_value(
-    M: ca.SX, syms: ca.SX, system: FlatSystem, dbar: ca.SX, ranges: Mapping[str, tuple[float, float]], seed: int = 0,
-    rtol: float = 1e-9, n: int = 256,
+    M: ca.SX, syms: ca.SX, system: FlatSystem, dbar: ca.SX, dbar_names: tuple[str, ...],
+    ranges: Mapping[str, tuple[float, float]], seed: int = 0, rtol: float = 1e-9, n: int = 256,
 ) -> bool:
     """Whether ``M`` does not depend on ``syms`` by value on the box (it may still do so symbolically).
 
@@ -273,12 +273,10 @@ def _free_by_value(
     """
     if not ca.depends_on(M, syms):
         return True
-    from flatmpc.flatness.sampling import sobol_points
-
-    names = system.state_names + system.input_names + tuple(str(dbar[i]) for i in range(dbar.numel()))
+    names = system.state_names + system.input_names + dbar_names
     w = ca.vertcat(system.x, system.u, dbar)
     W = sobol_points(names, ranges, n, seed)
-    centre = np.array([0.5 * (ranges[k][0] + ranges[k][1]) for k in names])
+    centre = _box(names, ranges)[2]
     mask = np.array([bool(ca.depends_on(syms, w[i])) for i in range(w.numel())])
     Wc = np.where(mask[:, None], centre[:, None], W)
     f = ca.Function("by_value", [w, system.p], [ca.vec(M)]).map(n)
@@ -291,7 +289,7 @@ def _free_by_value(
 
 
 def _at_centre(M: ca.SX, syms: ca.SX, names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> ca.SX:
-    return ca.substitute(M, syms, ca.DM([0.5 * (ranges[k][0] + ranges[k][1]) for k in names]))
+    return ca.substitute(M, syms, ca.DM(_box(names, ranges)[2]))
 
 
 def _zero_by_value(e: ca.SX, system: FlatSystem) -> bool:
@@ -312,7 +310,8 @@ def _box(names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> t
 
 
 def _state_map(
-    system: FlatSystem, z_expr: ca.SX, z_sym: ca.SX, dbar: ca.SX, ranges: Mapping[str, tuple[float, float]]
+    system: FlatSystem, z_expr: ca.SX, z_sym: ca.SX, dbar: ca.SX, dbar_names: tuple[str, ...],
+    ranges: Mapping[str, tuple[float, float]],
 ) -> tuple[MapKind, ca.Function, ca.Function | None, str, bool]:
     """Invert ``z = to_flat(x, dbar, p)`` for x: kind, from_flat, linear_state_map, note, explicit."""
     x, p = system.x, system.p
@@ -320,10 +319,10 @@ def _state_map(
     Jx = ca.jacobian(z_expr, x)
     Jd = ca.jacobian(z_expr, dbar)
     name = f"{system.name}_from_flat"
-    if _free_by_value(Jx, x, system, dbar, ranges):
+    if _free_by_value(Jx, x, system, dbar, dbar_names, ranges):
         Jx = _at_centre(Jx, x, system.state_names, ranges)  # the same values, without the cancelling x terms
-        if ca.depends_on(Jd, xd) and _free_by_value(Jd, xd, system, dbar, ranges):
-            Jd = _at_centre(Jd, xd, system.state_names + tuple(str(dbar[i]) for i in range(dbar.numel())), ranges)
+        if ca.depends_on(Jd, xd) and _free_by_value(Jd, xd, system, dbar, dbar_names, ranges):
+            Jd = _at_centre(Jd, xd, system.state_names + dbar_names, ranges)
         g = ca.simplify(ca.substitute(z_expr - ca.mtimes(Jx, x), x, ca.SX.zeros(system.nx)))  # z = Jx x + g(dbar, p)
         x_expr = ca.simplify(ca.solve(Jx, z_sym - g))
         from_flat = ca.Function(name, [z_sym, dbar, p], [x_expr], ["z", "dbar", "p"], ["x"])
@@ -348,13 +347,14 @@ def _state_map(
 
 
 def _input_map(
-    system: FlatSystem, v_expr: ca.SX, v_sym: ca.SX, dbar: ca.SX, ranges: Mapping[str, tuple[float, float]]
+    system: FlatSystem, v_expr: ca.SX, v_sym: ca.SX, dbar: ca.SX, dbar_names: tuple[str, ...],
+    ranges: Mapping[str, tuple[float, float]],
 ) -> tuple[MapKind, ca.Function, str, bool]:
     """Solve ``flat_input(x, u, dbar, p) = v`` for u: kind, input_map, note, explicit."""
     x, u, p = system.x, system.u, system.p
     Bdec = ca.jacobian(v_expr, u)
     name = f"{system.name}_input_map"
-    if _free_by_value(Bdec, u, system, dbar, ranges):
+    if _free_by_value(Bdec, u, system, dbar, dbar_names, ranges):
         Bdec = _at_centre(Bdec, u, system.input_names, ranges)
         a = ca.simplify(ca.substitute(v_expr - ca.mtimes(Bdec, u), u, ca.SX.zeros(system.nu)))
         u_expr = ca.simplify(ca.solve(Bdec, v_sym - a))

@@ -64,11 +64,12 @@ def _mapped(fun: ca.Function, *args: np.ndarray) -> np.ndarray:
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per column ``|a - b|_inf / (1 + |b|_inf)``; inf where a is not finite."""
+    """Per column ``|a - b|_inf / (1 + |b|_inf)``; inf where it is not finite (never NaN)."""
     if a.shape[0] == 0:
         return np.zeros(a.shape[1])
-    err = np.max(np.abs(a - b), axis=0) / (1.0 + np.max(np.abs(b), axis=0))
-    return np.where(np.all(np.isfinite(a), axis=0), err, np.inf)
+    with np.errstate(invalid="ignore"):
+        err = np.max(np.abs(a - b), axis=0) / (1.0 + np.max(np.abs(b), axis=0))
+    return np.where(np.all(np.isfinite(a), axis=0) & np.isfinite(err), err, np.inf)
 
 
 class _Checker:
@@ -153,7 +154,6 @@ def _local_search(
             cand = centre[:, None] + radius * width[:, None] * rng.uniform(-1, 1, (W.shape[0], _LOCAL_POINTS))
             cand = np.clip(cand, lo[:, None], hi[:, None])
             s = _worst_score(checker.errors(cand))
-            s = np.where(np.isnan(s), np.inf, s)
             j = int(np.argmax(s))
             if s[j] > centre_score:
                 centre, centre_score = cand[:, j].copy(), float(s[j])
@@ -290,21 +290,17 @@ def verify_maps(
 
     err = checker.errors(W)
     score = _worst_score(err)
-    score_nan = np.where(np.isnan(score), np.inf, score)
-    failing = score_nan >= tol
-    worst_w, worst = _local_search(checker, W, score_nan, lo, hi, seed)
-    if worst > float(np.max(score_nan)):
-        err_w = checker.errors(worst_w[:, None])
-        k_err, at = err_w, 0
+    failing = score >= tol
+    worst_w, worst = _local_search(checker, W, score, lo, hi, seed)
+    if worst > float(np.max(score)):
+        k_err, at = checker.errors(worst_w[:, None]), 0
     else:
-        k_err, at = err, int(np.argmax(score_nan))
+        k_err, at = err, int(np.argmax(score))
         worst_w = W[:, at]
     varies = bool(ca.depends_on(funcs.Bdec, ca.vertcat(system.x, system.u, funcs.dbar)))
     search = _singular_search(system, funcs, names, lo, hi, W, B_all, meas, varies, singular_tol, singular_starts)
 
-    rt_x = float(np.max(np.where(np.isnan(err["x"]), np.inf, err["x"]))) if err["x"].size else 0.0
-    rt_v = float(np.max(np.where(np.isnan(err["v"]), np.inf, err["v"]))) if err["v"].size else 0.0
-    rt_u = float(np.max(np.where(np.isnan(err["u"]), np.inf, err["u"]))) if err["u"].size else 0.0
+    rt_x, rt_v, rt_u = (float(np.max(err[k])) for k in ("x", "v", "u"))
     worst_point = None
     worst_map = worst_reason = ""
     reasons = []
