@@ -15,7 +15,18 @@ import casadi as ca
 
 from flatmpc.roads.bump import Bump
 from flatmpc.scenario import CostWeights, Scenario
+from flatmpc.sensors import Sensor
 from flatmpc.system import FlatSystem, Parameter, Quantity, Signal
+
+SENSORS = (
+    # a suspension-travel potentiometer / LVDT: 1e-5 m/sqrt(Hz) (0.14 mm std at 200 Hz)
+    Sensor("suspension_deflection", 1e-5, description="suspension travel sensor"),
+    # MEMS accelerometers, about 200 ug/sqrt(Hz) on the chassis, 500 ug/sqrt(Hz) (a wider range) on the wheel
+    Sensor("chassis_acceleration", 2e-3, description="accelerometer on the chassis"),
+    Sensor("wheel_acceleration", 5e-3, description="accelerometer on the wheel carrier"),
+)
+"""What an active suspension measures (the road and the absolute heights are not): sampled at the control
+rate; the estimators of flatmpc.estimation read them."""
 
 
 def build() -> FlatSystem:
@@ -62,6 +73,7 @@ def build() -> FlatSystem:
             Quantity("actuator_force", FA, "N", "actuator force FA"),
             Quantity("actuator_power", FA * dv, "W", "mechanical power delivered by the actuator FA*(zs' - zu')"),
         ],
+        sensors=SENSORS,
     )
 
 

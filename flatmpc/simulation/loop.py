@@ -28,6 +28,19 @@ Call contract
   ``delay`` samples earlier; the log keeps the truth, ``metadata["x_measured"]`` the controller's
   view, ``metadata["measurement"]`` the noise model and its seed.
 
+* With an estimator (``options.estimator``, :mod:`flatmpc.estimation`): per step k the sensors
+  (``options.sensors``, else the system's) measure ``y_k = h(x_k, u_(k-1), d_k, p) + n_k`` on the
+  plant (u_(k-1) the input acting just before t_k, zero at k = 0; under ``"inner_loop"`` the
+  inner loop's input map at (x_k, v_(k-1), dbar_k)), the noise n_k from the sensors' seeded
+  streams; on every m-th step for a slower rate. The estimator steps (predict with the input held
+  over the last step, update with y_k), timed on its own with ``perf_counter_ns``, and the
+  controller receives its x_hat, dbar_hat and preview (the chain's prediction) instead of the
+  plant's. The estimator is built here (once per run) for the controller's ``n_dbar_orders`` and
+  ``n_preview`` and the plant's hold, on the model's parameters (``model_p``, default ``p``),
+  and started at x0 with its disturbance chains at zero; the result's ``estimate``
+  (:class:`~flatmpc.simulation.result.EstimateLog`) keeps its estimate, covariance, the
+  measurements and its step times.
+
 The arrays given to the controller are read-only views of the simulator's buffers.
 """
 
@@ -49,7 +62,7 @@ from flatmpc.simulation.memory import check_memory
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.simulation.plant import make_plant
 from flatmpc.simulation.quiet import casadi_output
-from flatmpc.simulation.result import SimulationResult
+from flatmpc.simulation.result import EstimateLog, SimulationResult
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import dbar_signal_names
 
@@ -153,6 +166,7 @@ def simulate(
     p: np.ndarray | None = None,
     options: SimulationOptions = _DEFAULT_OPTIONS,
     model_p: np.ndarray | None = None,
+    estimator: Any = None,
 ) -> SimulationResult:
     """Simulate ``controller`` in closed loop with the nonlinear plant of ``system``.
 
@@ -177,7 +191,10 @@ def simulate(
         Integrator, input hold, divergence limit, measurement noise and delay.
     model_p : array of shape (np,), optional
         Parameters of the controller's model used by ``input_hold="inner_loop"``'s input map
-        (default: ``p``, perfect knowledge); the plant's dynamics always use ``p``.
+        and by the estimator (default: ``p``, perfect knowledge); the plant's dynamics always
+        use ``p``.
+    estimator : {"ekf", "ukf"}, EstimatorOptions, a built estimator, or None
+        Shorthand for ``options.estimator`` (replaces it when given).
 
     Returns
     -------
@@ -197,6 +214,8 @@ def simulate(
         raise ConfigurationError(
             f"simulate: options must be a SimulationOptions, received {type(options).__name__}."
         )
+    if estimator is not None:
+        options = dataclasses.replace(options, estimator=estimator)
     N = _steps(duration, Ts)
     Ts = float(Ts)
     nx, nu, nd = system.nx, system.nu, system.nd
@@ -261,6 +280,8 @@ def simulate(
         dbar_all += noise_dbar
     dbar_ro = _readonly(dbar_all)
     no_preview = _readonly(np.zeros((0, n_orders * nd)))
+    est = _Estimation(system, options, Ts, N, n_orders, n_preview, p_vec, model_p, vals) \
+        if options.estimator is not None else None
     if plant.stage_offsets is not None:
         offs = plant.stage_offsets.copy()
         offs[0] += _INSIDE * Ts  # one-sided values inside the step (module docstring)
@@ -320,6 +341,9 @@ def simulate(
             system, controller, Ts, t_grid, x_log, u_log, v_log if has_v else None, d_log, status, times, p_vec,
             sim_events, options, disturbance, n_done, wall_start, diverged, ff.mode,
         )
+        if est is not None:
+            res = dataclasses.replace(res, estimate=est.log(n_done),
+                                      metadata={**res.metadata, **est.describe()})
         if meas is None and model_p is None:
             return res
         extra: dict[str, Any] = {"model_p": (p_vec if model_p is None else np.asarray(model_p, float)).tolist()}
@@ -366,19 +390,27 @@ def simulate(
         )
 
     controller.reset()
+    if est is not None:
+        est.reset(x_init)
     wall_start = time.perf_counter()
     def run_loop() -> SimulationResult:
         nonlocal has_v
         for k in range(N):
             tk = k * Ts
             j = k
-            if meas is not None:  # the measurement taken `delay` samples ago, with its noise
-                j = k - delay if k >= delay else 0
-                np.add(x_log[j], noise_x[j], out=xm_log[k])
-            preview = dbar_ro[j + 1 : j + 1 + n_preview] if n_preview else no_preview
-            t0 = perf()
-            uk = controller.step(tk, xm_ro[k], dbar_ro[j], preview)
-            times[k] = perf() - t0
+            if est is not None:  # the sensors on the plant, the estimator's step: what the controller sees
+                est.step(k, x_log[k])
+                t0 = perf()
+                uk = controller.step(tk, est.x_ro, est.dbar_ro, est.preview_ro)
+                times[k] = perf() - t0
+            else:
+                if meas is not None:  # the measurement taken `delay` samples ago, with its noise
+                    j = k - delay if k >= delay else 0
+                    np.add(x_log[j], noise_x[j], out=xm_log[k])
+                preview = dbar_ro[j + 1 : j + 1 + n_preview] if n_preview else no_preview
+                t0 = perf()
+                uk = controller.step(tk, xm_ro[k], dbar_ro[j], preview)
+                times[k] = perf() - t0
             if np.shape(uk) != ushape:
                 raise DimensionError(
                     f"controller {controller.name!r}.step returned u of shape {np.shape(uk)} at step {k}; expected "
@@ -405,6 +437,8 @@ def simulate(
                 early = diverge(k, f"the controller returned a non-finite input u = {u_log[k].tolist()}", None, True)
                 if early is not None:
                     return early
+            if est is not None:  # the input held over this step, for the estimator's next prediction
+                est.held(u_log[k], v_log[k])
             arg_x[:] = x_log[k]
             arg_w[:] = v_log[k] if inner else u_log[k]
             arg_d[:] = dist[k]
@@ -445,6 +479,120 @@ def simulate(
                 exc.result = _with_casadi_lines(exc.result, casadi_lines)
             raise
     return _with_casadi_lines(res, casadi_lines)
+
+
+class _Estimation:
+    """The sensors on the plant and the estimator between them and the controller (module docstring)."""
+
+    def __init__(self, system: FlatSystem, options: SimulationOptions, Ts: float, N: int, n_orders: int,
+                 n_preview: int, p_vec: np.ndarray, model_p: np.ndarray | None, vals: np.ndarray) -> None:
+        from flatmpc.estimation import make_estimator
+        from flatmpc.estimation.factory import resolve_sensors
+        from flatmpc.estimation.options import as_options
+
+        spec = options.estimator
+        self.Ts = Ts
+        self.sensors = resolve_sensors(system, options.sensors, "simulate")
+        self.period = self.sensors.period_steps(Ts)
+        mp = p_vec if model_p is None else np.asarray(model_p, dtype=float).reshape(-1)
+        self.inner = options.input_hold == "inner_loop"
+        maps = _inner_loop_model(system, options, p_vec, model_p).maps if self.inner else options.maps
+        if callable(getattr(spec, "step", None)) and not isinstance(spec, str):
+            self.est = spec
+            self.spec_desc: dict[str, Any] = {"kind": str(getattr(spec, "name", type(spec).__name__))}
+        else:
+            opts = as_options(spec)
+            self.est = make_estimator(opts, system, sensors=self.sensors, Ts=Ts, n_dbar_orders=n_orders,
+                                      n_preview=n_preview, hold=options.input_hold, maps=maps, p=mp,
+                                      substeps=options.substeps, input_limits=options.input_limits)
+            self.spec_desc = opts.describe()
+        e = self.est
+        n_dbar = n_orders * system.nd
+        if int(e.n_dbar) != n_dbar or tuple(np.shape(e.preview)) != (n_preview, n_dbar):
+            raise DimensionError(
+                f"simulate: the estimator gives dbar of {e.n_dbar} entries and a preview of shape "
+                f"{np.shape(e.preview)}; "
+                f"the controller reads {n_dbar} and ({n_preview}, {n_dbar}). Build it for the controller's "
+                "n_dbar_orders and n_preview (make_estimator(..., n_dbar_orders=, n_preview=))."
+            )
+        self.x_ro, self.dbar_ro, self.preview_ro = _readonly(e.x_hat), _readonly(e.dbar_hat), _readonly(e.preview)
+        self.names = tuple(e.names)
+        ns, ny, nu = len(self.names), self.sensors.ny, system.nu
+        self.h = FastFunction(self.sensors.measurement_function(system), mode=options.fast_mode
+                              if options.integrator != "cvodes" else "buffer")
+        self.h.arg["p"][:] = p_vec
+        self.noise = self.sensors.noise(N + 1, Ts)
+        self.d_true = vals[:, 0, :]  # d at the samples (the plant's truth)
+        self.fu = None
+        if self.inner:
+            from flatmpc.simulation.plant import _inner_rhs
+
+            assert maps is not None
+            _, f_u, _ = _inner_rhs(system, maps, options.input_limits)
+            self.fu = FastFunction(f_u, mode=options.fast_mode if options.integrator != "cvodes" else "buffer")
+            self.fu.arg["p"][:] = mp
+            no = maps.n_dbar_orders
+            self.dbar_true = np.ascontiguousarray(vals[:, :no, :].reshape(vals.shape[0], -1))
+        self.w = np.zeros(2 * nu if self.inner else nu)
+        self.u_prev = np.zeros(nu)
+        self.s_log = np.zeros((N, ns))
+        self.P_log = np.zeros((N, ns, ns))
+        self.y_log = np.zeros((N, ny))
+        self.innov = np.zeros((N, ny))
+        self.measured = np.zeros(N, dtype=bool)
+        self.times = np.zeros(N, dtype=np.int64)
+        self.kind = str(self.spec_desc.get("kind", "estimator"))
+
+    def reset(self, x0: np.ndarray) -> None:
+        self.est.reset(x0)
+        self.w[:] = 0.0
+        self.u_prev[:] = 0.0
+
+    def step(self, k: int, xk: np.ndarray) -> None:
+        """Measure at t_k on the plant, step the estimator (timed), log."""
+        h = self.h
+        h.arg["x"][:] = xk
+        if self.fu is not None:  # the inner loop's input just before t_k: its map at (x_k, v_(k-1), dbar_k)
+            self.fu.arg["x"][:] = xk
+            self.fu.arg["w"][:] = self.w
+            self.fu.arg["dbar"][:] = self.dbar_true[k]
+            self.fu()
+            h.arg["u"][:] = self.fu.res["u"]
+        else:
+            h.arg["u"][:] = self.u_prev
+        h.arg["d"][:] = self.d_true[k]
+        h()
+        y = self.y_log[k]
+        np.add(h.res["y"], self.noise[k], out=y)
+        upd = k % self.period == 0
+        t0 = time.perf_counter_ns()
+        self.est.step(y, self.w, k > 0, upd)
+        self.times[k] = time.perf_counter_ns() - t0
+        self.measured[k] = upd
+        self.s_log[k] = self.est.s
+        self.P_log[k] = self.est.P.reshape(self.P_log.shape[1:])
+        self.innov[k] = self.est.innovation
+        if not upd:
+            y[:] = 0.0
+
+    def held(self, u: np.ndarray, v: np.ndarray) -> None:
+        """The controller's u (and v) held over step k: the estimator's next prediction input."""
+        self.u_prev[:] = u
+        if self.inner:
+            nu = u.size
+            self.w[:nu] = v
+            self.w[nu:] = u
+        else:
+            self.w[:] = u
+
+    def log(self, n: int) -> EstimateLog:
+        return EstimateLog(self.kind, self.names, self.s_log[:n].copy(), self.P_log[:n].copy(), self.sensors.names,
+                           self.y_log[:n].copy(), self.measured[:n].copy(), self.innov[:n].copy(),
+                           self.times[:n] * 1e-9)
+
+    def describe(self) -> dict[str, Any]:
+        return {"estimator": self.spec_desc, "sensors": self.sensors.describe(self.Ts), "estimator_eval":
+                getattr(self.est, "mode", None)}
 
 
 _SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "

@@ -35,6 +35,12 @@ disturbance_derivatives    what the controller sees as d', d'', ...: ``"analytic
 measurement                sensor noise and delay between plant and controller
                            (:class:`~flatmpc.uncertainty.MeasurementModel`); None: the
                            controller sees the plant's exact state and d
+estimator                  ``"ekf"``, ``"ukf"`` or :class:`~flatmpc.estimation.EstimatorOptions`:
+                           the controller receives the estimate of x, dbar and the preview
+                           from the sensors' measurements instead of the plant's (None: no
+                           estimator, the default)
+sensors                    the :class:`~flatmpc.sensors.SensorSet` the estimator reads (None:
+                           the system's declared sensors)
 =========================  ==================================================================
 """
 
@@ -49,7 +55,9 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastMode
 from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
+from flatmpc.estimation.options import ESTIMATOR_KINDS, EstimatorOptions
 from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.sensors import SensorSet
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import MeasurementModel
 
@@ -112,6 +120,15 @@ class SimulationOptions:
         Noise on the measured states and on dbar (and its preview), and a delay in samples:
         what ``controller.step`` receives; the plant, the log's ``x`` and ``d`` stay the truth
         and the measured state goes to ``metadata["x_measured"]``. None: exact measurements.
+    estimator : {"ekf", "ukf"}, EstimatorOptions or None
+        An estimator between the sensors and the controller (:mod:`flatmpc.estimation`): the
+        controller's x, dbar and preview are then the estimate from ``sensors``' noisy
+        measurements, the result keeps the estimate and its covariance (``result.estimate``) and
+        the estimator's own time per step. None (default): no estimator. Not combined with
+        ``measurement`` (the sensors carry the noise).
+    sensors : SensorSet or None
+        What the estimator reads (None: the system's declared ``sensors``); refused without an
+        estimator (nothing would read it).
 
     Raises
     ------
@@ -133,8 +150,35 @@ class SimulationOptions:
     input_limits: tuple[Sequence[float], Sequence[float]] | None = None
     disturbance_derivatives: DerivativeSource = "analytic"
     measurement: MeasurementModel | None = None
+    estimator: str | EstimatorOptions | None = None
+    sensors: SensorSet | None = None
 
     def __post_init__(self) -> None:
+        if self.estimator is not None:
+            if isinstance(self.estimator, str):
+                if self.estimator not in ESTIMATOR_KINDS:
+                    raise UnknownOptionError("estimator", self.estimator, ESTIMATOR_KINDS)
+            elif not (isinstance(self.estimator, EstimatorOptions) or callable(getattr(self.estimator, "step", None))):
+                raise ConfigurationError(
+                    f"SimulationOptions.estimator: expected {', '.join(map(repr, ESTIMATOR_KINDS))}, EstimatorOptions, "
+                    "a "
+                    f"built estimator or None, received {type(self.estimator).__name__}."
+                )
+            if self.measurement is not None:
+                raise ConfigurationError(
+                    "SimulationOptions: an estimator reads the sensors (their noise is declared on them); measurement= "
+                    "puts noise on the plant's state the controller reads directly. Give one of the two."
+                )
+        if self.sensors is not None:
+            if not isinstance(self.sensors, SensorSet):
+                raise ConfigurationError(f"SimulationOptions.sensors: expected a flatmpc.sensors.SensorSet or None, "
+                                         f"received {type(self.sensors).__name__}.")
+            if self.estimator is None:
+                raise ConfigurationError(
+                    "SimulationOptions.sensors: the sensors are read by an estimator, but estimator=None (the "
+                    "controller "
+                    "reads the plant's state). Give estimator='ekf' (or 'ukf') too, or leave sensors out."
+                )
         if self.input_limits is not None:
             try:
                 lo, hi = (tuple(float(v) for v in np.atleast_1d(b)) for b in self.input_limits)

@@ -15,6 +15,8 @@ q               (N, nq)         performance quantities (FlatSystem.quantities) a
 step_time       (N,)            controller compute time of each step [s], measured by the
                                 simulator around ``controller.step``
 status          (N,)            :class:`~flatmpc.controllers.base.StepStatus` codes (int8)
+estimate        EstimateLog     with an estimator (:mod:`flatmpc.estimation`): what it gave the
+                | None          controller at each step and its covariance (:class:`EstimateLog`)
 ==============  ==============  ============================================================
 
 Files
@@ -30,7 +32,10 @@ Files
     the derivatives, the quantity names, ``step_time`` [s] and ``status``; the per-step columns
     are empty in the last row (there is no step after t_N). Values are written with 17
     significant digits, so a round trip is exact. Events, names and metadata go to the JSON
-    sidecar ``path.with_suffix(".json")``, which :meth:`SimulationResult.load` needs.
+    sidecar ``path.with_suffix(".json")``, which :meth:`SimulationResult.load` needs. With an
+    estimate, the columns ``<entry>_hat`` and ``<entry>_std`` (every entry of the augmented
+    estimate), ``<sensor>_meas`` and ``estimator_step_time`` follow ``status`` (per step, empty in
+    the last row); a CSV keeps only the covariance's diagonal (the ``.npz`` the whole of it).
 
 Metadata values JSON cannot hold are stored as their ``repr`` string; non-finite floats in the
 metadata as ``null``. Every file is written to a temporary file and renamed into place (a
@@ -64,7 +69,78 @@ from flatmpc.errors import (
 from flatmpc.simulation.csv_table import read_numeric_csv
 from flatmpc.simulation.files import atomic_write, atomic_write_text, check_output_file, finite_json
 
-__all__ = ["SimulationResult"]
+__all__ = ["EstimateLog", "SimulationResult"]
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateLog:
+    """What an estimator gave the controller at each of the N steps (:mod:`flatmpc.estimation`).
+
+    Attributes
+    ----------
+    kind : str
+        The estimator (``"ekf"``, ``"ukf"``).
+    names : tuple of str
+        The augmented estimate's entries: the states, then each disturbance's chain (``zr``,
+        ``zr_d1``, ...).
+    s : numpy.ndarray, shape (N, ns)
+        The estimate the controller used at t_k (after the update with y_k) [units of the entries].
+    P : numpy.ndarray, shape (N, ns, ns)
+        Its covariance.
+    sensor_names : tuple of str
+    y : numpy.ndarray, shape (N, ny)
+        The measurement taken at t_k (noise included; zeros where none was taken).
+    measured : numpy.ndarray, shape (N,), bool
+        Whether a measurement arrived at t_k (multi-rate sensors).
+    innovation : numpy.ndarray, shape (N, ny)
+        y_k - y_hat_k (zeros without a measurement).
+    step_time : numpy.ndarray, shape (N,)
+        The estimator's own time per step [s] (``perf_counter_ns`` around its step, apart from
+        the controller's ``step_time``).
+    """
+
+    kind: str
+    names: tuple[str, ...]
+    s: np.ndarray
+    P: np.ndarray
+    sensor_names: tuple[str, ...]
+    y: np.ndarray
+    measured: np.ndarray
+    innovation: np.ndarray
+    step_time: np.ndarray
+
+    def __post_init__(self) -> None:
+        n, ns = np.shape(self.s) if np.ndim(self.s) == 2 else (-1, -1)
+        ny = len(self.sensor_names)
+        for name, shape in (("s", (n, len(self.names))), ("P", (n, ns, ns)), ("y", (n, ny)), ("measured", (n,)),
+                            ("innovation", (n, ny)), ("step_time", (n,))):
+            if np.shape(getattr(self, name)) != shape:
+                raise DimensionError(f"EstimateLog.{name}: expected shape {shape}, received "
+                                     f"{np.shape(getattr(self, name))}.")
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "sensor_names", tuple(self.sensor_names))
+
+    @property
+    def std(self) -> np.ndarray:
+        """The std of each entry, sqrt(diag P), shape (N, ns)."""
+        return np.sqrt(np.maximum(np.diagonal(self.P, axis1=1, axis2=2), 0.0))
+
+    def entry(self, name: str) -> np.ndarray:
+        """The estimate of one entry by name, shape (N,)."""
+        return self.s[:, _index("estimate entry", name, self.names)]
+
+    def truncated(self, n: int) -> EstimateLog:
+        """The first n steps."""
+        return replace(self, s=self.s[:n].copy(), P=self.P[:n].copy(), y=self.y[:n].copy(),
+                       measured=self.measured[:n].copy(), innovation=self.innovation[:n].copy(),
+                       step_time=self.step_time[:n].copy())
+
+    def _meta(self) -> dict[str, Any]:
+        return {"kind": self.kind, "names": list(self.names), "sensor_names": list(self.sensor_names)}
+
+    def _csv_columns(self) -> list[str]:
+        return ([f"{n}_hat" for n in self.names] + [f"{n}_std" for n in self.names]
+                + [f"{n}_meas" for n in self.sensor_names] + ["estimator_step_time"])
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +166,7 @@ class SimulationResult:
     quantity_units: tuple[str, ...]
     p: np.ndarray
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    estimate: EstimateLog | None = None
 
     def __post_init__(self) -> None:
         n = int(np.shape(self.u)[0]) if np.ndim(self.u) == 2 else -1
@@ -122,6 +199,13 @@ class SimulationResult:
             raise ConfigurationError(f"SimulationResult.Ts must be > 0 [s], received {self.Ts}.")
         object.__setattr__(self, "events", tuple(self.events))
         object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
+        if self.estimate is not None:
+            if not isinstance(self.estimate, EstimateLog):
+                raise ConfigurationError(f"SimulationResult.estimate: expected an EstimateLog or None, received "
+                                         f"{type(self.estimate).__name__}.")
+            if self.estimate.s.shape[0] != n:
+                raise DimensionError(f"SimulationResult.estimate: expected {n} steps, received "
+                                     f"{self.estimate.s.shape[0]}.")
 
     # ------------------------------------------------------------------ access
     @property
@@ -176,6 +260,7 @@ class SimulationResult:
             step_time=self.step_time[:k].copy(),
             status=self.status[:k].copy(),
             events=tuple(e for e in self.events if e.step <= k),
+            estimate=None if self.estimate is None else self.estimate.truncated(k),
         )
 
     # ------------------------------------------------------------------ files
@@ -197,6 +282,7 @@ class SimulationResult:
             "events": [{"step": e.step, "time": e.time, "kind": e.kind, "message": e.message} for e in self.events],
             "metadata": dict(self.metadata),
             "csv_columns": self._csv_columns(),
+            "estimate": None if self.estimate is None else self.estimate._meta(),
         }
 
     def _csv_columns(self) -> list[str]:
@@ -206,6 +292,8 @@ class SimulationResult:
         for j in range(3):
             cols += [n if j == 0 else f"{n}_d{j}" for n in self.disturbance_names]
         cols += [*self.quantity_names, "step_time", "status"]
+        if self.estimate is not None:
+            cols += self.estimate._csv_columns()
         return cols
 
     def save(self, path: str | Path) -> Path:
@@ -241,6 +329,10 @@ class SimulationResult:
             }
             if self.v is not None:
                 arrays["v"] = self.v
+            if self.estimate is not None:
+                e = self.estimate
+                arrays.update({"est_s": e.s, "est_P": e.P, "est_y": e.y, "est_measured": e.measured,
+                               "est_innovation": e.innovation, "est_step_time": e.step_time})
             return atomic_write(path, lambda fh: np.savez(fh, meta=np.array(meta), **arrays))
         cols = self._csv_columns()
         if len(set(cols)) != len(cols):
@@ -258,8 +350,13 @@ class SimulationResult:
     def _check_finite(self, path: Path) -> None:
         """FileError naming the first non-finite entry of the data (nothing is written)."""
         fields = ["t", "x", "u", "d", "q", "step_time", "p"] + (["v"] if self.v is not None else [])
+        if self.estimate is not None:
+            fields += ["estimate.s", "estimate.P", "estimate.y", "estimate.innovation", "estimate.step_time"]
         for name in fields:
-            a = np.asarray(getattr(self, name), dtype=float)
+            obj: Any = self
+            for part in name.split("."):
+                obj = getattr(obj, part)
+            a = np.asarray(obj, dtype=float)
             if a.size and not np.isfinite(a).all():
                 idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
                 raise FileError(
@@ -276,6 +373,9 @@ class SimulationResult:
         step = [self.u] + ([self.v] if self.v is not None else [])
         tail = [self.q.reshape(n, nq), self.step_time.reshape(n, 1)]
         status = self.status.tolist()
+        e = self.estimate
+        est = [] if e is None else [e.s, e.std, e.y, e.step_time.reshape(n, 1)]
+        n_est = sum(a.shape[1] for a in est)
         fmt = "%.17g"
         lines = [",".join(cols)]
         for k in range(n + 1):
@@ -283,6 +383,8 @@ class SimulationResult:
             parts += [""] * sum(a.shape[1] for a in step) if k == n else [fmt % v for a in step for v in a[k]]
             parts += [fmt % v for v in d2[k]]
             parts += [""] * (nq + 2) if k == n else [*(fmt % v for a in tail for v in a[k]), str(int(status[k]))]
+            if est:
+                parts += [""] * n_est if k == n else [fmt % v for a in est for v in a[k]]
             lines.append(",".join(parts))
         return "\n".join(lines) + "\n"
 
@@ -306,8 +408,14 @@ class SimulationResult:
                         raise ConfigurationError(f"{path}: not a flatmpc SimulationResult (no 'meta' entry).")
                     meta = _read_meta(str(f["meta"]), path)
                     arr = {k: f[k] for k in f.files if k != "meta"}
+                est = None
+                if meta.get("estimate"):
+                    em = meta["estimate"]
+                    est = EstimateLog(em["kind"], tuple(em["names"]), arr["est_s"], arr["est_P"],
+                                      tuple(em["sensor_names"]), arr["est_y"], arr["est_measured"].astype(bool),
+                                      arr["est_innovation"], arr["est_step_time"])
                 return cls._from(meta, arr["t"], arr["x"], arr["u"], arr.get("v"), arr["d"], arr["q"],
-                                 arr["step_time"], arr["status"].astype(np.int8))
+                                 arr["step_time"], arr["status"].astype(np.int8), est)
             except FlatMPCError:
                 raise
             except FileNotFoundError as exc:
@@ -335,7 +443,9 @@ class SimulationResult:
             cols = meta["csv_columns"]
             nx, nu = len(meta["state_names"]), len(meta["input_names"])
             nq = len(meta["quantity_names"])
-            per_step = cols[1 + nx: 1 + nx + nu * (2 if meta["has_v"] else 1)] + cols[len(cols) - nq - 2:]
+            em = meta.get("estimate")
+            n_est = 2 * len(em["names"]) + len(em["sensor_names"]) + 1 if em else 0
+            per_step = cols[1 + nx: 1 + nx + nu * (2 if meta["has_v"] else 1)] + cols[len(cols) - nq - 2 - n_est:]
             table = read_numeric_csv(path, cols, per_step)
             nd = len(meta["disturbance_names"])
             if table.shape[0] == 0:
@@ -358,12 +468,21 @@ class SimulationResult:
             q = take(nq)[:n].copy()
             step_time = take(1)[:n, 0].copy()
             status = take(1)[:n, 0].astype(np.int8)
-            return cls._from(meta, t, x, u, v, d, q, step_time, status)
+            est = None
+            if em:
+                ns, ny = len(em["names"]), len(em["sensor_names"])
+                es, sd, ey = take(ns)[:n].copy(), take(ns)[:n], take(ny)[:n].copy()
+                P = np.zeros((n, ns, ns))
+                P[:, np.arange(ns), np.arange(ns)] = sd**2
+                est = EstimateLog(em["kind"], tuple(em["names"]), es, P, tuple(em["sensor_names"]), ey,
+                                  np.ones(n, dtype=bool), np.zeros((n, ny)), take(1)[:n, 0].copy())
+            return cls._from(meta, t, x, u, v, d, q, step_time, status, est)
         raise UnknownOptionError("result file suffix", suffix or "(none)", (".npz", ".csv"))
 
     @classmethod
     def _from(cls, meta: dict[str, Any], t: np.ndarray, x: np.ndarray, u: np.ndarray, v: np.ndarray | None,
-              d: np.ndarray, q: np.ndarray, step_time: np.ndarray, status: np.ndarray) -> SimulationResult:
+              d: np.ndarray, q: np.ndarray, step_time: np.ndarray, status: np.ndarray,
+              estimate: EstimateLog | None = None) -> SimulationResult:
         return cls(
             system_name=meta["system_name"],
             controller_name=meta["controller_name"],
@@ -378,6 +497,7 @@ class SimulationResult:
             quantity_units=tuple(meta["quantity_units"]),
             p=np.asarray(meta["p"], dtype=float),
             metadata=meta["metadata"],
+            estimate=estimate,
         )
 
     def __repr__(self) -> str:
