@@ -227,6 +227,12 @@ class FlatTrajectory(BoundReference):
                 vals = _eval(seg, times[sel] - seg.t0)
                 Z[sel] = vals[:, :nz]
                 V[sel] = vals[:, nz:]
+        if self.after == "hold":  # the end points at rest (v may jump there in an optimal plan)
+            for z, v, sel in ((self._start_z, self._start_v, times < self.t_start),
+                              (self._end_z, self._end_v, times > self.t_end)):
+                if sel.any():
+                    Z[sel] = z
+                    V[sel] = v
 
     # ------------------------------------------------------------------ composition
     def then(self, end: Point, T: float, t0: float | None = None, *, end_input: Any = None,

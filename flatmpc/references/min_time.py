@@ -1,0 +1,221 @@
+"""Minimum time: the shortest T for which a plan within every limit exists, and the limit that binds.
+
+Call contract
+-------------
+::
+
+    plan = plan_minimum_time(maps, start, end, t0=0.0, *, limits=None, scenario=None,
+                             basis="bspline", n_coefficients=20, rtol=1e-3)
+    plan.report.T, plan.report.binding            # the shortest T [s] and what binds there
+    T = point_to_point_minimum_duration(maps, start, end, limits=...)   # the fixed polynomial's
+
+:func:`plan_minimum_time` bisects T on the feasibility NLP of :mod:`flatmpc.references.flatnlp`
+(a plan within every limit exists iff its slacks vanish), from a bracket [T_lo, T_hi] found by
+halving and doubling, until ``(T_hi - T_lo) <= rtol T_hi``; the plan returned is the optimal one
+(the cost as in :func:`~flatmpc.references.optimal.plan_optimal`) at T_hi, checked densely (the
+grid refined where it leaves a limit between collocation points, and the search repeated).
+The bang-bang optimum is approached as the basis grows (a double integrator with |u| <= 1 from
+rest to rest over D: 2 sqrt(D), within 0.1 % with 20 B-spline coefficients and the inputs free to step at the ends).
+
+:func:`point_to_point_minimum_duration` bisects the duration of the rest-to-rest polynomial of
+:func:`~flatmpc.references.plan_point_to_point` on its dense limit check (no NLP): the shortest T
+of that fixed shape within every limit and range.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from flatmpc.errors import reraise_interrupt
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.references.endpoints import Point
+from flatmpc.references.flatnlp import Solution
+from flatmpc.references.optimal import MAX_REFINE, PlanInfeasibleError, PlanSetup
+from flatmpc.references.trajectory import After, FlatTrajectory, check_duration, plan_point_to_point
+
+__all__ = ["plan_minimum_time", "point_to_point_minimum_duration", "search_minimum_time"]
+
+T_GROW = 1e6
+"""Largest factor the search grows T by before it gives up."""
+
+
+def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: float | None = None,
+                        rtol: float = 1e-3) -> tuple[Solution, float | None]:
+    """(the feasible solution at the shortest T found, the longest T found infeasible or None).
+
+    Raises
+    ------
+    PlanInfeasibleError
+        No feasible T up to ``T_GROW`` times the first guess.
+    """
+    feasible: dict[float, Solution] = {}
+
+    def ok(T: float) -> bool:
+        sol = setup.solve(T, "feasibility", warm=feasible[min(feasible)] if feasible else None)
+        if not sol.feasible and feasible:  # a warm start far away may fail: retry cold
+            sol = setup.solve(T, "feasibility")
+        if sol.feasible:
+            feasible[T] = sol
+        return sol.feasible
+
+    if T_hi is None:
+        T_hi = _first_guess(setup) if T_lo is None else 2.0 * T_lo
+    lo: float | None = T_lo
+    start = T_hi
+    while not ok(T_hi):
+        lo = T_hi
+        T_hi *= 2.0
+        if T_hi > T_GROW * start:
+            raise PlanInfeasibleError(
+                f"no duration up to {T_hi:.3g} s gives a plan within every limit (the limits cannot be met on the "
+                "way, however slowly: a limit the flat outputs' end values need, or a basis too small). Widen the "
+                "limits or move the end points.", limit="")
+    if lo is None:
+        lo = T_hi / 2.0
+        while ok(lo):
+            T_hi, lo = lo, lo / 2.0
+            if lo < 1e-9 * start:
+                return feasible[T_hi], None
+    while T_hi - lo > rtol * T_hi:
+        mid = 0.5 * (lo + T_hi)
+        if ok(mid):
+            T_hi = mid
+        else:
+            lo = mid
+    return feasible[T_hi], lo
+
+
+def _first_guess(setup: PlanSetup) -> float:
+    """The fixed polynomial's shortest duration (cheap), or 1 s when it has none."""
+    try:
+        T = point_to_point_minimum_duration(setup.maps, setup.start, setup.end,  # type: ignore[arg-type]
+                                            limits=setup.limits, p=setup.p, dbar=setup.dbar, box=setup.box_arg,
+                                            after="continue")
+    except Exception as exc:
+        reraise_interrupt(exc)
+        return 1.0
+    return T if T is not None else 1.0
+
+
+def plan_minimum_time(
+    maps: FlatnessMaps,
+    start: Point,
+    end: Point,
+    t0: float = 0.0,
+    *,
+    start_input: Any = None,
+    end_input: Any = None,
+    after: After = "hold",
+    cost: Any = None,
+    scenario: Any = None,
+    limits: Mapping[str, tuple[float, float]] | None = None,
+    basis: str = "bspline",
+    n_coefficients: int = 20,
+    degree: int | None = None,
+    n_intervals: int | None = None,
+    rtol: float = 1e-3,
+    T_guess: float | None = None,
+    free_end_inputs: bool = True,
+    p: np.ndarray | None = None,
+    dbar: np.ndarray | None = None,
+    box: Mapping[str, tuple[float, float]] | None = None,
+) -> FlatTrajectory:
+    """The plan from ``start`` to ``end`` of the shortest duration within every limit (module docstring).
+
+    Parameters
+    ----------
+    maps, start, end, t0, start_input, end_input, after, cost, scenario, limits, basis, n_coefficients, degree,
+    n_intervals, p, dbar, box
+        As :func:`~flatmpc.references.plan_optimal`.
+    rtol : float
+        Relative width of the final bracket [T_lo, T_hi] (default 0.1 %).
+    T_guess : float, optional
+        Where the bracket search starts [s] (default: the rest-to-rest polynomial's shortest T).
+    free_end_inputs : bool
+        Ends given without inputs leave v free there (default True: the input may step at t0 and
+        at the end, as a bang-bang optimum does; z still matches the end points). False: v = 0
+        at a rest end, continuous (the time is then longer by about 1 / n_coefficients).
+
+    Returns
+    -------
+    FlatTrajectory
+        Over [t0, t0 + T_min]; ``report`` (:class:`~flatmpc.references.optimal.PlanReport`) holds
+        T_min, the bracket's infeasible end and the binding limits.
+
+    Raises
+    ------
+    PlanInfeasibleError
+        No duration gives a plan within the limits (an end point outside one, or a limit the
+        motion cannot meet however slow).
+    """
+    _, t0 = check_duration(1.0, t0, "plan_minimum_time")
+    if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+        from flatmpc.errors import ConfigurationError
+
+        raise ConfigurationError(f"plan_minimum_time: rtol must be in (0, 1), received {rtol!r}.")
+    if T_guess is not None:
+        check_duration(T_guess, t0, "plan_minimum_time")
+    setup = PlanSetup.make(maps, start, end, t0, after=after, start_input=start_input, end_input=end_input,
+                           cost=cost, scenario=scenario, limits=limits, basis=basis, n_coefficients=n_coefficients,
+                           degree=degree, n_intervals=n_intervals, p=p, dbar=dbar, box=box,
+                           where="plan_minimum_time", free_end_inputs=free_end_inputs)
+    lo = None
+    hi = T_guess
+    for attempt in range(MAX_REFINE + 1):
+        best, lo = search_minimum_time(setup, T_lo=lo if attempt else None, T_hi=hi, rtol=rtol)
+        opt = setup.solve(best.T, "optimal", warm=best)
+        sol = opt if opt.feasible else best
+        traj = setup.trajectory(sol, "minimum_time", T_infeasible=lo)
+        found = traj.check()
+        if not found or attempt == MAX_REFINE:
+            return traj
+        setup.adjust(found, attempt)  # it leaves a limit between collocation points: the search again
+        hi = best.T * (1.0 + 4 * rtol)
+    return traj
+
+
+def point_to_point_minimum_duration(
+    maps: FlatnessMaps, start: Point, end: Point, *, limits: Mapping[str, tuple[float, float]] | None = None,
+    scenario: Any = None, start_input: Any = None, end_input: Any = None, after: After = "hold",
+    p: np.ndarray | None = None, dbar: np.ndarray | None = None, box: Mapping[str, tuple[float, float]] | None = None,
+    T_start: float = 1.0, rtol: float = 1e-3,
+) -> float | None:
+    """The shortest T [s] for which :func:`plan_point_to_point`'s polynomial stays within every limit and range.
+
+    ``limits`` are checked over the declared (and ``scenario``) ones, with the ranges. None when
+    no T up to ``T_GROW * T_start`` does (a limit the end points themselves leave).
+    """
+    def ok(T: float) -> bool:
+        plan = plan_point_to_point(maps, start, end, T, start_input=start_input, end_input=end_input, after=after,
+                                   p=p, dbar=dbar, box=box)
+        try:
+            return not _leaves(plan, limits, scenario)
+        except Exception as exc:
+            reraise_interrupt(exc)
+            return False
+
+    hi = float(T_start)
+    while not ok(hi):
+        hi *= 2.0
+        if hi > T_GROW * T_start:
+            return None
+    lo = hi / 2.0
+    while ok(lo):
+        hi, lo = lo, lo / 2.0
+        if lo < 1e-12:
+            return hi
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        hi, lo = (mid, lo) if ok(mid) else (hi, mid)
+    return hi
+
+
+def _leaves(plan: FlatTrajectory, limits: Mapping[str, tuple[float, float]] | None, scenario: Any) -> bool:
+    if limits is None:
+        return bool(plan.check(scenario=scenario))
+    planned = FlatTrajectory(plan.maps, plan._segments, (plan._start_z, plan._start_v), (plan._end_z, plan._end_v),
+                             plan._box, plan._plan_p, plan._plan_dbar, after=plan.after, limits=limits)
+    return bool(planned.check(scenario=scenario))

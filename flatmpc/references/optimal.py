@@ -1,0 +1,446 @@
+"""Optimal plans under limits: one CasADi NLP (IPOPT) over a flat output in a basis.
+
+Call contract
+-------------
+::
+
+    plan = plan_optimal(maps, start, end, T, t0=0.0, *, cost=None, scenario=None, limits=None,
+                        basis="bspline", n_coefficients=20, degree=None, n_intervals=None)
+    plan.report                       # PlanReport: cost, binding limits, basis, solver status
+    plan.check()                      # [] : every declared and planned limit holds, densely
+
+The end points are those of :func:`~flatmpc.references.plan_point_to_point` (setpoints,
+derivatives, states with inputs; ``after=`` as there). The limits enforced are the declared
+ones (``Signal.limits``, ``Quantity.limits``), overridden by ``scenario.limits``, then by
+``limits``; states and inputs also stay in their verification range. They hold at the
+collocation points of :mod:`flatmpc.references.flatnlp`; the plan is then checked densely
+(:meth:`FlatTrajectory.check`) and, where it leaves a limit between the points, solved again
+on a grid twice as fine (up to twice). The cost is ``cost`` (None: the integral of |v|^2; a
+``CostWeights``; a callable ``cost(x, u, v)``), or the scenario's weights when only a scenario
+is given.
+
+No plan within the limits over T: :class:`PlanInfeasibleError` names the limit that cannot be
+met, the smallest feasible T (:func:`flatmpc.references.min_time.plan_minimum_time`) and the
+limit that binds there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flatmpc.errors import ConfigurationError
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.references.basis import Basis
+from flatmpc.references.endpoints import Conditions, Point, box_of, check_in_box
+from flatmpc.references.flatnlp import FEASIBLE_SLACK, FlatNLP, Solution
+from flatmpc.references.trajectory import (
+    After,
+    FlatTrajectory,
+    _plan,
+    check_after,
+    check_duration,
+    plan_vectors,
+    resolve_ends,
+    segment_from_outputs,
+)
+
+__all__ = ["FEASIBLE_SLACK", "BindingLimit", "PlanInfeasibleError", "PlanReport", "PlanSetup", "infeasible_error",
+           "plan_optimal", "solve_optimal"]
+
+MAX_REFINE = 4
+
+
+class PlanInfeasibleError(ConfigurationError):
+    """No plan within every limit exists over the asked duration (a usage error: exit code 2).
+
+    Attributes
+    ----------
+    T : float
+        The duration asked for [s].
+    limit : str
+        The limit that cannot be met (a state, input or quantity name; "" when unknown).
+    T_min : float or None
+        The smallest feasible duration [s], None when none was found.
+    binding : tuple of BindingLimit
+        The limits that bind at T_min.
+    """
+
+    usage_error = True
+
+    def __init__(self, message: str, T: float = float("nan"), limit: str = "", T_min: float | None = None,
+                 binding: tuple[BindingLimit, ...] = ()) -> None:
+        super().__init__(message)
+        self.T, self.limit, self.T_min, self.binding = float(T), limit, T_min, tuple(binding)
+
+
+@dataclass(frozen=True)
+class BindingLimit:
+    """A limit the plan touches.
+
+    Attributes
+    ----------
+    signal : str
+        State, input or quantity name.
+    kind : str
+        ``"state"``, ``"input"`` or ``"quantity"``.
+    side : str
+        ``"upper"`` or ``"lower"``.
+    bound : float
+        The limit's value [unit].
+    t : float
+        Where the plan comes closest to it [s].
+    source : str
+        ``"limit"`` (a physical limit) or ``"range"`` (the verification range).
+    unit : str
+        The signal's unit.
+    """
+
+    signal: str
+    kind: str
+    side: str
+    bound: float
+    t: float
+    source: str
+    unit: str = ""
+
+    def __str__(self) -> str:
+        what = "limit" if self.source == "limit" else "verification range"
+        return f"{self.kind} {self.signal} at its {self.side} {what} {self.bound:g} {self.unit} (t = {self.t:.4g} s)"
+
+
+@dataclass(frozen=True)
+class PlanReport:
+    """What an optimal or minimum-time plan found.
+
+    Attributes
+    ----------
+    kind : str
+        ``"optimal"`` or ``"minimum_time"``.
+    T : float
+        Duration of the motion [s].
+    cost : float
+        The cost of the plan (the integral over [t0, t0 + T]).
+    binding : tuple of BindingLimit
+        Limits the plan touches (within 1e-4 of their width).
+    basis : str
+    n_coefficients : int
+    n_intervals : int
+        Collocation intervals of the last solve.
+    status : str
+        IPOPT's return status of the last solve.
+    T_infeasible : float or None
+        Minimum time: the longest duration found infeasible [s] (the bracket's lower end).
+    solves : int
+        NLP solves it took.
+    """
+
+    kind: str
+    T: float
+    cost: float
+    binding: tuple[BindingLimit, ...]
+    basis: str
+    n_coefficients: int
+    n_intervals: int
+    status: str
+    T_infeasible: float | None = None
+    solves: int = 1
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict, repr=False)
+
+    def __str__(self) -> str:
+        bind = "; ".join(str(b) for b in self.binding) or "none"
+        head = (f"minimum-time plan: T = {self.T:.6g} s" if self.kind == "minimum_time"
+                else f"optimal plan over T = {self.T:.6g} s")
+        extra = f" (infeasible at {self.T_infeasible:.6g} s)" if self.T_infeasible is not None else ""
+        return (f"{head}{extra}, cost {self.cost:.6g}, binding limits: {bind}; {self.basis} basis, "
+                f"{self.n_coefficients} coefficients per output, {self.n_intervals} collocation intervals, "
+                f"{self.solves} NLP solve(s)")
+
+
+def _limits_for(maps: FlatnessMaps, scenario: Any, limits: Mapping[str, tuple[float, float]] | None
+                ) -> tuple[dict[str, tuple[float, float]], dict[str, tuple[float, float]]]:
+    """(every limit to enforce, the limits given here or by the scenario) by name."""
+    from flatmpc.scenario import Limits
+
+    system = maps.system
+    if scenario is not None:
+        resolved = scenario.resolve_limits(system, limits)
+    else:
+        resolved = Limits.resolve(system, None, limits)
+    named = dict(getattr(scenario, "limits", None) or {})
+    named.update(dict(limits or {}))
+    return {k: (float(v[0]), float(v[1])) for k, v in resolved.names.items()}, named
+
+
+@dataclass
+class PlanSetup:
+    """Everything a planner solves with: the resolved ends, limits, basis and NLP (built once)."""
+
+    maps: FlatnessMaps
+    start: Conditions
+    end: Conditions
+    t0: float
+    after: After
+    limits: dict[str, tuple[float, float]]
+    named_limits: dict[str, tuple[float, float]]
+    box: dict[str, tuple[float, float]]
+    box_arg: Mapping[str, tuple[float, float]] | None
+    p: np.ndarray
+    dbar: np.ndarray
+    basis: Basis
+    n_intervals: int
+    cost: Any
+    free_v: tuple[str, ...] = ()
+    backoff: dict[str, float] = field(default_factory=dict)
+    nlp: FlatNLP | None = None
+    solves: int = 0
+
+    @classmethod
+    def make(cls, maps: FlatnessMaps, start: Point, end: Point, t0: float, *, after: After, start_input: Any,
+             end_input: Any, cost: Any, scenario: Any, limits: Any, basis: str, n_coefficients: int,
+             degree: int | None, n_intervals: int | None, p: Any, dbar: Any, box: Any, where: str,
+             free_end_inputs: bool = False) -> PlanSetup:
+        pv, db = plan_vectors(maps, p, dbar, where)
+        after = check_after(after, where)
+        check_duration(1.0, t0, where)
+        b = box_of(maps, box)
+        a, e = resolve_ends(maps, start, end, b, pv, db, after, start_input, end_input)
+        lim, named = _limits_for(maps, scenario, limits)
+        r_max = max(int(r) for r in maps.relative_degrees)
+        bs = Basis.make(basis, n_coefficients, degree, min_n=2 * r_max + 2, min_degree=r_max + 1)
+        if n_intervals is None:
+            n_intervals = max(40, 2 * (bs.n - bs.degree)) if bs.kind == "bspline" else max(40, 4 * bs.n)
+        if not (isinstance(n_intervals, (int, np.integer)) and n_intervals >= 2):
+            raise ConfigurationError(f"{where}: n_intervals must be an integer >= 2, received {n_intervals!r}.")
+        if cost is None and scenario is not None:
+            cost = scenario.cost
+        free = tuple(w for w, c in (("start", a), ("end", e)) if free_end_inputs and c.given in ("setpoint", "state"))
+        setup = cls(maps, a, e, float(t0), after, lim, named, b, box, pv, db, bs, int(n_intervals), cost, free)
+        setup._check_ends_within(where)
+        return setup
+
+    def _check_ends_within(self, where: str) -> None:
+        """An end point outside a limit: no duration helps (ConfigurationError naming it)."""
+        system = self.maps.system
+        from flatmpc.references.plan_limits import quantities_along
+
+        for what, cond in (("start", self.start), ("end", self.end)):
+            x, u = check_in_box(self.maps, cond, what, self.box, self.p, self.dbar)
+            q = quantities_along(system, x[None, :], u[None, :], self.dbar, self.p)[0]
+            vals = {**dict(zip(system.state_names, x, strict=True)), **dict(zip(system.input_names, u, strict=True)),
+                    **dict(zip(system.quantity_names, q, strict=True))}
+            for name, (lo, hi) in self.limits.items():
+                val = float(vals[name])
+                if not lo <= val <= hi:
+                    raise PlanInfeasibleError(
+                        f"{where}: the {what} point itself has {name} = {val:.6g}, outside its limit [{lo:g}, {hi:g}]: "
+                        f"no plan of any duration starts or ends there within the limits. Move the {what} point or "
+                        "widen the limit.", limit=name)
+
+    def ensure_nlp(self) -> FlatNLP:
+        if self.nlp is None:
+            x_end, u_end = check_in_box(self.maps, self.end, "end", self.box, self.p, self.dbar)
+            self.nlp = FlatNLP(self.maps, self.basis, self.n_intervals, self.limits, self.box, self.cost, self.p,
+                               self.dbar, x_end, u_end)
+        return self.nlp
+
+    def refine(self) -> None:
+        """Twice as many collocation intervals (the NLP is rebuilt at the next solve)."""
+        self.n_intervals *= 2
+        self.nlp = None
+
+    def adjust(self, found: list[Any], attempt: int) -> None:
+        """After a dense check found ``found`` (LimitViolations): tighten the limits left between the
+        collocation points by twice their excess, or (a range left, or the first time) refine the grid."""
+        nlp = self.ensure_nlp()
+        if attempt == 0 or any(v.signal not in nlp.widths for v in found):
+            self.refine()
+            return
+        for v in found:
+            lo, hi, w = nlp.widths[v.signal]
+            excess = max(v.value - hi, lo - v.value, 0.0) if np.isfinite(v.value) else 0.1 * w
+            self.backoff[v.signal] = self.backoff.get(v.signal, 0.0) + 2.0 * excess / w
+
+    def solve(self, T: float, phase: str, warm: Solution | None = None) -> Solution:
+        """One NLP solve at duration T [s] (warm-started from ``warm`` when given)."""
+        nlp = self.ensure_nlp()
+        P = nlp.parameters(T, self.start, self.end, 1.0)
+        if warm is not None and warm.w.size == nlp.nw:
+            w0 = warm.w
+        else:
+            guess = _plan(self.maps, self.start, self.end, T, self.t0, self.box_arg, self.p, self.dbar,
+                          after="continue")
+            w0 = nlp.guess(guess, T, P)
+        if phase == "optimal":  # normalize the cost by its value at the start point
+            j0 = abs(nlp.cost_of(w0, P))
+            P[-1] = 1.0 / j0 if j0 > 1e-300 else 1.0
+        else:
+            P[-1] = 1e-6 / max(abs(nlp.cost_of(w0, P)), 1e-300)
+        self.solves += 1
+        return nlp.solve(P, w0, phase, self.free_v, self.backoff)
+
+    def trajectory(self, sol: Solution, kind: str, **report: Any) -> FlatTrajectory:
+        """The solution as a FlatTrajectory (one piece per basis piece) with its PlanReport."""
+        segs = []
+        T = sol.T
+        pieces = [self.basis.local_polys(sol.coeffs[i]) for i in range(sol.coeffs.shape[0])]
+        for k, (sa, sb, _) in enumerate(pieces[0]):
+            segs.append(segment_from_outputs(self.maps, self.t0 + sa * T, (sb - sa) * T, [pc[k][2] for pc in pieces]))
+        ends = [(self.start.z, self.start.v), (self.end.z, self.end.v)]
+        if self.after == "continue":  # the chain continues with the plan's own v at its ends
+            for k, s_end in enumerate((0.0, 1.0)):
+                v = np.array([float((self.basis.matrix(np.array([s_end]), r) @ sol.coeffs[i])[0]) / T**r
+                              for i, r in enumerate(self.maps.relative_degrees)])
+                ends[k] = (ends[k][0], v)
+        traj = FlatTrajectory(self.maps, tuple(segs), ends[0], ends[1],
+                              self.box_arg, self.p, self.dbar, after=self.after, motions=((self.t0, T),),
+                              limits=self.named_limits)
+        binding = self.binding(sol)
+        rep = PlanReport(kind, T, sol.cost, binding, self.basis.kind, self.basis.n, self.n_intervals, sol.status,
+                         solves=self.solves, limits=dict(self.limits), **report)
+        traj.report = rep
+        return traj
+
+    def binding(self, sol: Solution, tol: float = 1e-4) -> tuple[BindingLimit, ...]:
+        """The limits (and verification ranges) within ``tol`` of their width at some collocation point."""
+        system = self.maps.system
+        from flatmpc.references.plan_limits import quantities_along
+
+        nlp = self.ensure_nlp()
+        t = self.t0 + nlp.s * sol.T
+        Q = quantities_along(system, sol.X, sol.U, self.dbar, self.p)
+        units = {**{s.name: s.unit for s in (*system.states, *system.inputs)},
+                 **{q.name: q.unit for q in system.quantities}}
+        out = []
+        layers = [("limit", self.limits), ("range", self.box)]
+        seen = set()
+        for source, layer in layers:
+            for name, (lo, hi) in layer.items():
+                if name in seen:
+                    continue
+                if name in system.state_names:
+                    kind, vals = "state", sol.X[:, system.state_names.index(name)]
+                elif name in system.input_names:
+                    kind, vals = "input", sol.U[:, system.input_names.index(name)]
+                else:
+                    kind, vals = "quantity", Q[:, system.quantity_names.index(name)]
+                w = nlp.widths.get(name, (lo, hi, max(hi - lo, 1.0) if np.isfinite(hi - lo) else 1.0))[2]
+                for side, bound, gap in (("upper", hi, hi - vals), ("lower", lo, vals - lo)):
+                    if np.isfinite(bound) and float(np.min(gap)) <= (tol + self.backoff.get(name, 0.0)) * w:
+                        k = int(np.argmin(gap))
+                        out.append(BindingLimit(name, kind, side, float(bound), float(t[k]), source, units[name]))
+                        seen.add(name)
+        return tuple(out)
+
+
+def plan_optimal(
+    maps: FlatnessMaps,
+    start: Point,
+    end: Point,
+    T: float,
+    t0: float = 0.0,
+    *,
+    start_input: Any = None,
+    end_input: Any = None,
+    after: After = "hold",
+    cost: Any = None,
+    scenario: Any = None,
+    limits: Mapping[str, tuple[float, float]] | None = None,
+    basis: str = "bspline",
+    n_coefficients: int = 20,
+    degree: int | None = None,
+    n_intervals: int | None = None,
+    free_end_inputs: bool = False,
+    p: np.ndarray | None = None,
+    dbar: np.ndarray | None = None,
+    box: Mapping[str, tuple[float, float]] | None = None,
+) -> FlatTrajectory:
+    """The plan of least cost from ``start`` to ``end`` over [t0, t0 + T] within every limit (module docstring).
+
+    Parameters
+    ----------
+    maps, start, end, T, t0, start_input, end_input, after, p, dbar, box
+        As :func:`~flatmpc.references.plan_point_to_point`.
+    cost : None, CostWeights or callable, optional
+        None: the scenario's weights if a scenario is given, else the integral of |v|^2.
+    scenario : Scenario, optional
+        Its limits override the declared ones; its cost is the default.
+    limits : mapping of name to (lo, hi), optional
+        Limits on states, inputs and quantities (over the scenario's and the declared ones).
+    basis : {"bspline", "poly"}
+        The flat outputs' basis.
+    n_coefficients : int
+        Coefficients per flat output (>= 2 r + 2).
+    degree : int, optional
+        B-spline degree (default r_max + 1: v continuous and piecewise linear).
+    n_intervals : int, optional
+        Collocation intervals (default: twice the B-spline's pieces or four per polynomial
+        coefficient, at least 40).
+    free_end_inputs : bool
+        Ends given without inputs (setpoints, states) leave v free there: z matches the end
+        point, v may jump at t0 and t0 + T (the input steps, as in a bang-bang optimum). False
+        (default): v = 0 at a rest end, continuous.
+
+    Returns
+    -------
+    FlatTrajectory
+        With ``report`` a :class:`PlanReport`.
+
+    Raises
+    ------
+    PlanInfeasibleError
+        No plan within the limits over T: names the limit, the smallest feasible T and the
+        limit that binds there; or an end point outside a limit.
+    ConfigurationError, UnknownOptionError, DimensionError
+        Bad input, as :func:`plan_point_to_point`.
+    """
+    T, t0 = check_duration(T, t0, "plan_optimal")
+    setup = PlanSetup.make(maps, start, end, t0, after=after, start_input=start_input, end_input=end_input,
+                           cost=cost, scenario=scenario, limits=limits, basis=basis, n_coefficients=n_coefficients,
+                           degree=degree, n_intervals=n_intervals, p=p, dbar=dbar, box=box, where="plan_optimal",
+                           free_end_inputs=free_end_inputs)
+    return solve_optimal(setup, T, "plan_optimal")
+
+
+def solve_optimal(setup: PlanSetup, T: float, where: str) -> FlatTrajectory:
+    """Feasibility, then the optimum, then the dense check (refining the grid), at duration T."""
+    traj = None
+    for attempt in range(MAX_REFINE + 1):
+        feas = setup.solve(T, "feasibility")
+        if not feas.feasible:
+            raise infeasible_error(setup, T, feas, where)
+        opt = setup.solve(T, "optimal", warm=feas)
+        sol = opt if opt.ok else feas
+        traj = setup.trajectory(sol, "optimal")
+        found = traj.check()
+        if not found:
+            return traj
+        setup.adjust(found, attempt)
+    return traj  # type: ignore[return-value]  (the dense check's violations stay visible in traj.check())
+
+
+def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> PlanInfeasibleError:
+    """The error for no plan over T: the limit, the smallest feasible T and what binds there."""
+    from flatmpc.references.min_time import search_minimum_time
+
+    worst = sol.worst()
+    limit = worst[0] if worst else ""
+    what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
+            f"{worst[1]:.3g} of the limit's width beyond it)" if worst else
+            "no plan inside the verification box exists (IPOPT: " + sol.status + ")")
+    try:
+        best, _ = search_minimum_time(setup, T_lo=T)
+    except PlanInfeasibleError as exc:
+        return PlanInfeasibleError(f"{where}: no plan over T = {T:g} s stays within every limit: {what}; {exc}",
+                                   T=T, limit=limit)
+    bind = setup.binding(best)
+    limit = limit or (bind[0].signal if bind else "")
+    at = f", where {'; '.join(str(b) for b in bind)} binds" if bind else ""
+    return PlanInfeasibleError(
+        f"{where}: no plan over T = {T:g} s stays within every limit: {what}. The shortest feasible duration is "
+        f"T = {best.T:.4g} s{at}. Give T >= {best.T:.4g} s, or widen the limit.",
+        T=T, limit=limit, T_min=best.T, binding=bind)
+
