@@ -1,21 +1,33 @@
-"""``flatmpc plan``: a rest-to-rest flat trajectory between two points, its limits, CSV and plot.
+"""``flatmpc plan``: a flat trajectory between two points, its limits, CSV and plot.
 
-Example::
+Examples::
 
     flatmpc plan two_tank --from h2=10 --to h2=15 --T 120 --out plans/
+    flatmpc plan two_tank --from h2=10 --to h2=15 --T 120 --optimal --limit pump_flow=0:20
+    flatmpc plan two_tank --from h2=10 --to h2=15 --min-time
 
-plans y(t) from the ``--from`` to the ``--to`` point over ``--T`` seconds
-(:func:`flatmpc.references.plan_point_to_point`: setpoints of every flat output, or values of
-every state), maps it to the state and input through the flatness maps, prints the planned
-extremes and every state or input that leaves its physical limit (``Signal.limits``, the
-model scenario's ``limits``, ``--limit NAME=LO:HI`` as in ``simulate``) or its verification
-range (``Signal.range``): signal, first time, worst value, which bound; and with ``--out DIR``
-writes ``DIR/<model>_plan.csv`` (columns t, the flat coordinates, v, the states, the inputs; one
-row per sample) and ``DIR/<model>_plan.png``.
-Exit codes: 0 planned (also when it leaves a limit: the report says where), 2 bad input (an
-unknown output or state, NaN, T <= 0, a point outside the verification box, an unknown model,
-more ``--points`` than memory holds: refused before any work), 1 an output that cannot be
-written.
+plans y(t) from the ``--from`` to the ``--to`` point over ``--T`` seconds. Points are setpoints
+of every flat output (at rest; a derivative such as ``h2_d1=0.01`` may be named too) or values
+of every state, optionally with every input (``--from x1=0 --from x2=0 --from u=0``, or
+``--start-input`` / ``--end-input``); an end in motion needs ``--after continue`` (the flat
+chain continues with the last v) or ``--after end`` (the plan ends at T). Without ``--optimal``
+the plan is the polynomial of :func:`flatmpc.references.plan_point_to_point`; with ``--optimal``
+the least-cost plan within every limit (:func:`flatmpc.references.plan_optimal`: the model
+scenario's weights, or ``--cost effort`` for the integral of v^2; ``--basis``,
+``--coefficients``); with ``--min-time`` the shortest plan within every limit
+(:func:`flatmpc.references.plan_minimum_time`), its T and the limit that binds. The plan is
+mapped to the state, input and quantities through the flatness maps; the command prints the
+planned extremes and every state, input or quantity that leaves its physical limit
+(``Signal.limits``, ``Quantity.limits``, the model scenario's ``limits``, ``--limit NAME=LO:HI``
+as in ``simulate``) or its verification range (``Signal.range``): signal, first time, worst
+value, which bound; and with ``--out DIR`` writes ``DIR/<model>_plan.csv`` (columns t, the flat
+coordinates, v, the states, the inputs; one row per sample) and ``DIR/<model>_plan.png``.
+Exit codes: 0 planned (also when it leaves a declared limit: the report says where), 2 bad input
+(an unknown output or state, NaN, T <= 0, a point outside the verification box, an unknown model,
+more ``--points`` than memory holds: refused before any work; a plan whose states the maps cannot
+give, too fast a motion, or one that leaves a ``--limit`` given here, or no ``--optimal`` plan
+within the limits: one line naming the limit and the shortest feasible T), 1 an output that
+cannot be written.
 """
 
 from __future__ import annotations
@@ -26,7 +38,8 @@ from flatmpc.cli._args import LimitAction, limit_spec, name_value, positive_floa
 
 __all__ = ["HELP", "configure", "run"]
 
-HELP = "plan a rest-to-rest flat trajectory between two points; print the limits it leaves, write CSV and PNG"
+HELP = ("plan a flat trajectory between two points (polynomial, optimal under limits, or minimum time); print the "
+        "limits it leaves, write CSV and PNG")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -36,15 +49,35 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         metavar="NAME=VALUE", help="start point: every flat output (at rest) or every state; repeat")
     parser.add_argument("--to", dest="end", type=name_value, action="append", required=True,
                         metavar="NAME=VALUE", help="end point, as --from")
-    parser.add_argument("--T", dest="T", type=positive_float, required=True, help="duration of the motion [s] (> 0)")
+    parser.add_argument("--T", dest="T", type=positive_float, default=None,
+                        help="duration of the motion [s] (> 0); not with --min-time")
     parser.add_argument("--t0", type=float, default=0.0, help="start time of the motion [s] (default 0)")
+    parser.add_argument("--start-input", dest="start_input", type=name_value, action="append", default=None,
+                        metavar="NAME=VALUE", help="input at the start (with a state --from): every input; repeat")
+    parser.add_argument("--end-input", dest="end_input", type=name_value, action="append", default=None,
+                        metavar="NAME=VALUE", help="input at the end (with a state --to): every input; repeat")
+    parser.add_argument("--after", choices=("hold", "continue", "end"), default="hold",
+                        help="what follows T: hold the end point (default; it must be at rest), continue the flat "
+                        "chain with the last v, or end the plan")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--optimal", action="store_true",
+                      help="the least-cost plan within every limit (one NLP, IPOPT)")
+    mode.add_argument("--min-time", dest="min_time", action="store_true",
+                      help="the shortest plan within every limit, and the limit that binds")
+    parser.add_argument("--cost", choices=("scenario", "effort"), default="scenario",
+                        help="with --optimal / --min-time: the scenario's weights (default) or the integral of v^2")
+    parser.add_argument("--basis", choices=("bspline", "poly"), default="bspline",
+                        help="with --optimal / --min-time: the flat outputs' basis (default bspline)")
+    parser.add_argument("--coefficients", type=positive_int, default=20,
+                        help="with --optimal / --min-time: basis coefficients per flat output (default 20)")
     parser.add_argument("--points", type=positive_int, default=201, help="samples over the motion (default 201)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write <model>_plan.csv and <model>_plan.png into DIR")
     parser.add_argument("--limit", dest="limits", type=limit_spec, action=LimitAction, default=None,
                         metavar="NAME=LO:HI",
-                        help="limit of a state or input the plan is checked against (over the model's declared "
-                        "and scenario limits), e.g. u=0:30; repeatable")
+                        help="limit of a state, input or quantity the plan is checked against (over the model's "
+                        "declared and scenario limits; enforced with --optimal / --min-time), e.g. u=0:30; "
+                        "repeatable")
 
 
 def _point(pairs: list[tuple[str, float]], flag: str) -> dict[str, float]:
@@ -123,6 +156,46 @@ def _plan_figure(t, Z, X, U, maps, limits):  # arrays (n, .), FlatnessMaps, name
     return fig
 
 
+def _fail(message: str) -> int:
+    import sys
+
+    print(f"flatmpc plan: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
+
+
+def _make_plan(args: argparse.Namespace, maps, scenario):  # the FlatTrajectory the flags ask for
+    from flatmpc.references import plan_minimum_time, plan_optimal, plan_point_to_point
+
+    start, end = _point(args.start, "--from"), _point(args.end, "--to")
+    ends = {"start_input": _point(args.start_input, "--start-input") if args.start_input else None,
+            "end_input": _point(args.end_input, "--end-input") if args.end_input else None, "after": args.after}
+    if not (args.optimal or args.min_time):
+        return plan_point_to_point(maps, start, end, args.T, args.t0, **ends)
+    opts = {"scenario": scenario, "basis": args.basis, "n_coefficients": args.coefficients,
+            "cost": None if args.cost == "scenario" else _effort(maps)}
+    if args.min_time:
+        return plan_minimum_time(maps, start, end, args.t0, **ends, **opts)
+    return plan_optimal(maps, start, end, args.T, args.t0, **ends, **opts)
+
+
+def _effort(maps):  # the integral of |v|^2 as a CostWeights-free callable
+    return lambda x, u, v: (v.T @ v)
+
+
+def _too_fast(plan, maps, scenario, args) -> str:
+    """The message for a polynomial plan the maps have no state for, or that leaves a --limit."""
+    from flatmpc.references import point_to_point_minimum_duration
+
+    T_min = point_to_point_minimum_duration(
+        maps, _point(args.start, "--from"), _point(args.end, "--to"), scenario=scenario, after=args.after,
+        start_input=_point(args.start_input, "--start-input") if args.start_input else None,
+        end_input=_point(args.end_input, "--end-input") if args.end_input else None, T_start=args.T)
+    if T_min is None:
+        return "no duration of the polynomial plan stays within every limit; try --min-time."
+    return (f"the shortest polynomial plan within every limit and range takes T = {T_min:.4g} s (--T {T_min:.4g}); "
+            "--min-time gives the shortest plan of any shape.")
+
+
 def run(args: argparse.Namespace) -> int:
     """Plan, report and write as ``args`` say; returns the exit code."""
     from pathlib import Path
@@ -132,9 +205,12 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.errors import FlatMPCError
     from flatmpc.flatness import derive_flatness
     from flatmpc.model_loader import load_model
-    from flatmpc.references import plan_point_to_point
     from flatmpc.simulation.files import atomic_write_text, check_output_dir, check_output_file
 
+    if args.min_time and args.T is not None:
+        return _fail("--min-time finds T itself; drop --T (or drop --min-time to plan over --T).")
+    if not args.min_time and args.T is None:
+        return _fail("give the duration --T SECONDS (or --min-time for the shortest plan within every limit).")
     out = Path(args.out) if args.out is not None else None
     loaded = load_model(args.model)
     if out is not None:
@@ -159,28 +235,37 @@ def run(args: argparse.Namespace) -> int:
         check_fits(f"plan: --points {args.points}", args.points * columns * per_value,
                    "Give fewer --points (a few thousand resolve any motion the flatness maps can represent).")
     except FlatMPCError as exc:  # bad input: a usage error, refused before any work
-        import sys
-
-        print(f"flatmpc plan: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        return _fail(str(exc))
     maps = derive_flatness(loaded.system)
     try:
-        plan = plan_point_to_point(maps, _point(args.start, "--from"), _point(args.end, "--to"), args.T, args.t0)
-    except FlatMPCError as exc:  # bad input: a usage error
-        import sys
-
-        print(f"flatmpc plan: error: {' '.join(str(exc).split())} (--from is the planner's start, --to its end)",
-              file=sys.stderr)
-        return 2
+        plan = _make_plan(args, maps, scenario)
+    except FlatMPCError as exc:  # bad input, or no plan within the limits: a usage error
+        text = " ".join(str(exc).split())
+        return _fail(text if "--from" in text or args.optimal or args.min_time
+                     else f"{text} (--from is the planner's start, --to its end)")
     system = maps.system
     t = np.linspace(plan.t_start, plan.t_end, args.points)
     Z, V = plan.flat(t)
     X, U = plan.state_input(t)
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        k = int(np.argmax(~(np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(U), axis=1))))
+        return _fail(f"the plan over T = {plan.t_end - plan.t_start:g} s is too fast: from t = {t[k]:.4g} s no state "
+                     "of the system has its flat coordinates (the flatness maps have no solution there, far outside "
+                     f"the verification box); {_too_fast(plan, maps, scenario, args)}")
+    from flatmpc.references.plan_limits import quantities_along
+
+    Q = quantities_along(system, X, U, np.zeros(maps.n_dbar), system.p_default)
     print(f"{loaded.name}: {plan!r}")
-    for sig, col in [*zip(system.states, X.T, strict=True), *zip(system.inputs, U.T, strict=True)]:
+    if plan.report is not None:
+        print(f"  {plan.report}")
+    rows = [*zip(system.states, X.T, strict=True), *zip(system.inputs, U.T, strict=True),
+            *zip(system.quantities, Q.T, strict=True)]
+    for sig, col in rows:
         lim = declared.get(sig.name)
-        print(f"  {sig.name:12s} planned [{np.min(col):.5g}, {np.max(col):.5g}] {sig.unit}   "
-              f"range [{sig.range[0]:g}, {sig.range[1]:g}]" + (f"   limits [{lim[0]:g}, {lim[1]:g}]" if lim else ""))
+        rng = getattr(sig, "range", None)
+        print(f"  {sig.name:12s} planned [{np.min(col):.5g}, {np.max(col):.5g}] {sig.unit}"
+              + (f"   range [{rng[0]:g}, {rng[1]:g}]" if rng is not None else "")
+              + (f"   limits [{lim[0]:g}, {lim[1]:g}]" if lim else ""))
     for j, n in enumerate(maps.v_names):
         print(f"  {n:12s} peak |v| {np.max(np.abs(V[:, j])):.5g}")
     violations = plan.check(scenario=scenario, n_per_motion=max(args.points, 2))
@@ -189,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
         for v in violations:
             print(f"  {v}")
     else:
-        print("the plan stays inside every state's and input's limits and declared range")
+        print("the plan stays inside every state's, input's and quantity's limits and declared range")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         cols = ["t", *maps.z_names, *maps.v_names, *system.state_names, *system.input_names]
@@ -201,4 +286,9 @@ def run(args: argparse.Namespace) -> int:
 
         save(_plan_figure(t, Z, X, U, maps, dict(declared)), png)
         print(f"wrote {csv}, {png}")
+    given = [v for v in violations if v.signal in (args.limits or {}) and v.source == "limit"]
+    if given:
+        v = given[0]
+        return _fail(f"the plan leaves --limit {v.signal}={v.lo:g}:{v.hi:g} (worst {v.value:.4g} {v.unit} at t = "
+                     f"{v.t_worst:.4g} s); {_too_fast(plan, maps, scenario, args)} Or --optimal to plan within it.")
     return 0

@@ -46,6 +46,8 @@ __all__ = ["BACKOFF", "FlatNLP", "Solution"]
 
 BACKOFF = 1e-7
 """Limits are enforced at collocation points this fraction of their width inside."""
+RANGE_BACKOFF = 1e-7
+"""States and inputs stay this fraction of their range's half width inside it at collocation points."""
 FEASIBLE_SLACK = 1e-6
 """Largest slack (relative to the limit's width) still taken as within the limit."""
 
@@ -277,12 +279,14 @@ class FlatNLP:
         return np.concatenate([c, Xn.reshape(-1), Un.reshape(-1), np.zeros(nl)])
 
     def solve(self, P: np.ndarray, w0: np.ndarray, phase: str, free_v: tuple[str, ...] = (),
-              backoff: Mapping[str, float] | None = None) -> Solution:
+              backoff: Mapping[str, float] | None = None,
+              range_backoff: Mapping[str, float] | None = None) -> Solution:
         """Solve with parameters P from w0; ``phase`` "feasibility" (slacks free) or "optimal" (slacks 0).
 
         ``free_v`` names the ends (``"start"``, ``"end"``) whose v is left free (not matched);
         ``backoff`` adds to a limit's back-off (relative to its width), where the plan left it
-        between collocation points.
+        between collocation points; ``range_backoff`` the same for a state's or input's verification
+        range (relative to its half width).
         """
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
         for name, extra in (backoff or {}).items():
@@ -292,9 +296,17 @@ class FlatNLP:
             lbg[self._v_rows[which]] = -np.inf
             ubg[self._v_rows[which]] = np.inf
         no, n, nx, nu, m, nl, _ = self._layout
-        lbx = np.concatenate([np.full(no * n, -np.inf), -np.ones(nx * m), -np.ones(nu * m), np.zeros(nl)])
-        ubx = np.concatenate([np.full(no * n, np.inf), np.ones(nx * m), np.ones(nu * m),
-                              np.full(nl, np.inf if phase == "feasibility" else 0.0)])
+        bx, bu = np.full(nx, 1.0 - RANGE_BACKOFF), np.full(nu, 1.0 - RANGE_BACKOFF)
+        names = {nm: k for k, nm in enumerate(self.maps.system.state_names)}
+        unames = {nm: k for k, nm in enumerate(self.maps.system.input_names)}
+        for name, extra in (range_backoff or {}).items():
+            if name in names:
+                bx[names[name]] -= extra
+            elif name in unames:
+                bu[unames[name]] -= extra
+        bx, bu = np.tile(bx, m), np.tile(bu, m)
+        lbx = np.concatenate([np.full(no * n, -np.inf), -bx, -bu, np.zeros(nl)])
+        ubx = np.concatenate([np.full(no * n, np.inf), bx, bu, np.full(nl, np.inf if phase == "feasibility" else 0.0)])
         w0 = np.array(w0, dtype=float)
         if phase != "feasibility" and nl:
             w0[-nl:] = 0.0

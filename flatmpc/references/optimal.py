@@ -195,6 +195,7 @@ class PlanSetup:
     cost: Any
     free_v: tuple[str, ...] = ()
     backoff: dict[str, float] = field(default_factory=dict)
+    range_backoff: dict[str, float] = field(default_factory=dict)
     nlp: FlatNLP | None = None
     solves: int = 0
 
@@ -256,13 +257,17 @@ class PlanSetup:
         """After a dense check found ``found`` (LimitViolations): tighten the limits left between the
         collocation points by twice their excess, or (a range left, or the first time) refine the grid."""
         nlp = self.ensure_nlp()
-        if attempt == 0 or any(v.signal not in nlp.widths for v in found):
+        if attempt == 0 or any(not np.isfinite(v.value) for v in found):
             self.refine()
             return
         for v in found:
-            lo, hi, w = nlp.widths[v.signal]
-            excess = max(v.value - hi, lo - v.value, 0.0) if np.isfinite(v.value) else 0.1 * w
-            self.backoff[v.signal] = self.backoff.get(v.signal, 0.0) + 2.0 * excess / w
+            excess = max(v.value - v.hi, v.lo - v.value, 0.0)
+            if v.source == "range" or v.signal not in nlp.widths:
+                half = 0.5 * (v.hi - v.lo)
+                self.range_backoff[v.signal] = self.range_backoff.get(v.signal, 0.0) + 2.0 * excess / half
+            else:
+                w = nlp.widths[v.signal][2]
+                self.backoff[v.signal] = self.backoff.get(v.signal, 0.0) + 2.0 * excess / w
 
     def solve(self, T: float, phase: str, warm: Solution | None = None) -> Solution:
         """One NLP solve at duration T [s] (warm-started from ``warm`` when given)."""
@@ -280,7 +285,7 @@ class PlanSetup:
         else:
             P[-1] = 1e-6 / max(abs(nlp.cost_of(w0, P)), 1e-300)
         self.solves += 1
-        return nlp.solve(P, w0, phase, self.free_v, self.backoff)
+        return nlp.solve(P, w0, phase, self.free_v, self.backoff, self.range_backoff)
 
     def trajectory(self, sol: Solution, kind: str, **report: Any) -> FlatTrajectory:
         """The solution as a FlatTrajectory (one piece per basis piece) with its PlanReport."""
@@ -329,7 +334,8 @@ class PlanSetup:
                     kind, vals = "quantity", Q[:, system.quantity_names.index(name)]
                 w = nlp.widths.get(name, (lo, hi, max(hi - lo, 1.0) if np.isfinite(hi - lo) else 1.0))[2]
                 for side, bound, gap in (("upper", hi, hi - vals), ("lower", lo, vals - lo)):
-                    if np.isfinite(bound) and float(np.min(gap)) <= (tol + self.backoff.get(name, 0.0)) * w:
+                    extra = self.backoff.get(name, 0.0) if source == "limit" else self.range_backoff.get(name, 0.0)
+                    if np.isfinite(bound) and float(np.min(gap)) <= (tol + 2.0 * extra) * w:
                         k = int(np.argmin(gap))
                         out.append(BindingLimit(name, kind, side, float(bound), float(t[k]), source, units[name]))
                         seen.add(name)
