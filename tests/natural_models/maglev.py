@@ -9,6 +9,13 @@ voltage u [V]::
 Flat output x (relative degree 3). The state map needs ``i = x sqrt(m (g - x'') / k)``: the
 current's sign is a branch, chosen by the box (i > 0); the decoupling (proportional to i / x^2)
 vanishes at i = 0, so the box keeps i away from 0. Operating point x = 1 cm, i = 0.70 A.
+
+``scenarios()["coil_start"]``: the ball released at a 12 mm gap just as the coil is switched on,
+at a coil current of 1 mA, where the decoupling is 4e-5 of its largest value over the box (the
+start lies outside the box, which begins at 0.2 A); the controller must build the current up
+before the ball falls away, then lift it to 1 cm. At exactly i = 0 the decoupling is zero: NMPC-IPOPT's
+solves fail there and the controllers' singularity guards hold the last input (0 V), so that no
+controller lifts the ball from there; from 1 mA NMPC-IPOPT lifts it at Np = 10, 20 and 50.
 """
 
 import casadi as ca
@@ -49,3 +56,19 @@ def scenario() -> Scenario:
         limits={"u": (0.0, 30.0)},
         reference=Setpoint({"gap": 0.01}),
     )
+
+
+def scenarios() -> dict[str, Scenario]:
+    return {
+        "coil_start": Scenario(
+            # velocity weighted 10x the default scenario: with 100, NMPC-IPOPT at Np = 10 (20 ms) drops the ball
+            cost=CostWeights(Q={"x": 1e6, "v": 1e3, "i": 1.0}, R=1e-4),
+            Ts=0.002, Np=20, duration=0.3,
+            x0={"x": 0.012, "v": 0.0, "i": 1.0e-3},
+            dfff_bandwidth=40.0,
+            limits={"u": (0.0, 30.0)},
+            reference=Setpoint({"gap": 0.01}),
+            description="coil switched on at t = 0 (i = 1 mA: the decoupling nearly vanishes), ball at 12 mm, "
+            "lifted to 1 cm",
+        )
+    }

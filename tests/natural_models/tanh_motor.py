@@ -8,11 +8,16 @@ disturbance: load torque tau_l [N m]::
 
 Flat output the shaft angle (named ``angle``; relative degree 3). The flat coordinates depend on w through tanh, so the
 state map is nonlinear; it is block-triangular (theta, then w, then i linearly).
+
+``scenarios()["speed_limit"]``: a 4 rad step of the angle at t = 0.05 s with the speed limited to
+|w| <= 8 rad/s (soft, exact penalty) and the voltage to +-12 V (hard). Unconstrained, the step
+drives the shaft past 20 rad/s; the limit holds it at 8 rad/s for most of the move.
 """
 
 import casadi as ca
 
 from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+from flatmpc.references import Setpoint
 
 
 def build() -> FlatSystem:
@@ -47,3 +52,18 @@ def scenario() -> Scenario:
         dfff_bandwidth=20.0,
         limits={"u": (-12.0, 12.0)},
     )
+
+
+def scenarios() -> dict[str, Scenario]:
+    return {
+        "speed_limit": Scenario(
+            cost=CostWeights(Q={"theta": 100.0, "w": 0.01, "i": 0.01}, R=1e-8),
+            Ts=0.005, Np=20, duration=1.0,
+            x0={},
+            dfff_bandwidth=20.0,
+            limits={"u": (-12.0, 12.0), "w": (-8.0, 8.0)},
+            soft_penalty=(1e6, 1e6),
+            reference=Setpoint({"angle": [(0.0, 0.0), (0.05, 4.0)]}),
+            description="4 rad angle step; speed within +-8 rad/s (soft), voltage within +-12 V",
+        )
+    }
