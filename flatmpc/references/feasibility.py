@@ -86,6 +86,8 @@ def _times(bound: Any, t_start: float, t_end: float) -> np.ndarray:
         ts.extend(np.linspace(float(a), float(a) + float(T), 41).tolist())
         ts.append(float(a) + float(T) + 1e-9)
     t = np.unique(np.asarray(ts, dtype=float))
+    if getattr(bound, "after", None) == "end":  # a plan that ends is not read outside its motions
+        t = t[(t >= bound.t_start) & (t <= bound.t_end)]
     return t[(t >= t_start) & (t <= t_end)]
 
 
