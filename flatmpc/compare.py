@@ -29,7 +29,10 @@ Per controller the comparison records
   or DF-FF it is the v their input amounts to), so J puts all on one scale;
 * the controller time per step measured by the simulator: median, 99th percentile, maximum and
   the share of steps over the real-time budget (default Ts);
-* the wall time of building the controller and of the run, and the step statuses and events.
+* the wall time of building the controller and of the run, and the step statuses and events;
+* with an estimator (``compare(estimator="ekf")``, the scenario's), the estimation metrics of
+  :func:`flatmpc.estimation.estimation_metrics` (RMS error per estimated entry, the share within
+  3 sigma, NEES) and the estimator's own step time, reported apart from the controller's.
 
 A run that diverges is kept up to the divergence (``keep_going_on_divergence``) and marked.
 """
@@ -120,6 +123,8 @@ class ControllerRun:
     violations : mapping of str to (int, float)
         Per limited input, state or quantity: the number of logged samples beyond its limit and
         the largest excess [its unit] (:meth:`flatmpc.scenario.Limits.violations`).
+    estimation : EstimationMetrics or None
+        With an estimator: its errors and step time (:func:`flatmpc.estimation.estimation_metrics`).
     """
 
     name: str
@@ -132,11 +137,13 @@ class ControllerRun:
     diverged: bool
     status_counts: Mapping[str, int] = field(default_factory=dict)
     violations: Mapping[str, tuple[int, float]] = field(default_factory=dict)
+    estimation: Any = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly summary (no time series)."""
         tm = self.timing
-        return {
+        extra = {} if self.estimation is None else {"estimation": self.estimation.as_dict()}
+        return {**extra,
             "controller": self.name,
             "metrics": self.metrics.as_dict(),
             "closed_loop_cost": float(self.cost),
@@ -220,6 +227,17 @@ class ComparisonResult:
         budget_ms = 1e3 * (self.runs[0].timing.budget if self.runs else self.Ts)
         out.append((f"steps over {budget_ms:g} ms budget", "%", [100.0 * r.timing.over_budget for r in self.runs]))
         out.append(("fallback steps", "-", [float(r.status_counts.get("FALLBACK", 0)) for r in self.runs]))
+        if any(r.estimation is not None for r in self.runs):
+            ests = [r.estimation for r in self.runs]
+            names = next(e for e in ests if e is not None).rms
+            units = dict(self.limit_units)
+            for k in names:
+                out.append((f"estimation error rms {k}", units.get(k, ""),
+                            [None if e is None else e.rms.get(k) for e in ests]))
+            out.append(("estimate within 3 sigma", "%", [None if e is None else 100.0 * e.within_3sigma_all
+                                                          for e in ests]))
+            out.append(("estimator step median", "ms", [None if e is None else 1e3 * e.step_median for e in ests]))
+            out.append(("estimator step p99", "ms", [None if e is None else 1e3 * e.step_p99 for e in ests]))
         return out
 
     def table(self) -> str:
@@ -328,6 +346,9 @@ def compare(
     scenario: str | None = None,
     limits: Mapping[str, tuple[float, float]] | None = None,
     reference: Any = None,
+    estimator: Any = None,
+    sensors: Any = None,
+    sensor_rate: float | None = None,
 ) -> ComparisonResult:
     """Simulate each controller on the model's scenario and collect the comparison.
 
@@ -357,6 +378,9 @@ def compare(
         the digital implementation for which NMPC solves the exact problem. ``"inner_loop"``:
         flat controllers (MPC-DF, DF-FF) hold v and their input map runs continuously; the
         others still hold u (the hold used is in each result's metadata).
+    estimator, sensors, sensor_rate : optional
+        An estimator between the sensors and every controller, its sensors and their rate
+        (:meth:`flatmpc.experiment.Experiment.from_model`; None: the scenario's).
 
     Returns
     -------
@@ -393,7 +417,8 @@ def compare(
     asked = scenario
     exp = Experiment.from_model(
         model, road=road, duration=duration, input_hold=input_hold, keep_going_on_divergence=True,
-        scenario=scenario, command="compare", limits=limits,
+        scenario=scenario, command="compare", limits=limits, estimator=estimator, sensors=sensors,
+        sensor_rate=sensor_rate,
     )
     length_note = None
     if road is not None and duration is None:
@@ -417,6 +442,7 @@ def compare(
     units = {n: s.unit for n, s in zip(system.state_names + system.input_names,
                                         (*system.states, *system.inputs), strict=True)}
     units.update({q.name: q.unit for q in system.quantities})
+    units.update({s.name: s.unit for s in system.disturbances})
 
     runs = []
     t_runs = time.perf_counter()
@@ -433,8 +459,13 @@ def compare(
                 if result.n_steps else math.nan)
         counts = {s.name: int(np.sum(result.status == int(s))) for s in StepStatus}
         viol = lim.violations(result.x, result.u, result.q)
+        estm = None
+        if result.estimate is not None and result.n_steps:
+            from flatmpc.estimation import estimation_metrics
+
+            estm = estimation_metrics(result)
         run = ControllerRun(n, result, metrics, float(cost), StepTiming.of(result.step_time, tb), t1 - t0, t2 - t1,
-                            diverged, counts, viol)
+                            diverged, counts, viol, estm)
         runs.append(run)
         if progress is not None:
             done, left = time.perf_counter() - t_runs, len(names) - i - 1
@@ -485,12 +516,19 @@ def _header(exp: Any, asked: str | None) -> tuple[str, ...]:
     cost = sc.cost
     terms = [f"{k} {w:.4g}" for k, w in cost.Q.items() if w] + [f"{k} {w:.4g}" for k, w in cost.quantities.items()]
     r = np.atleast_1d(np.asarray(cost.R, dtype=float))
+    est = ()
+    if exp.options.estimator is not None:
+        kind = getattr(exp.options.estimator, "kind", exp.options.estimator)
+        sens = exp.options.sensors
+        est = (f"estimator {kind} on the sensors {', '.join(sens.names)} at {sens.sample_rate(sc.Ts):g} Hz: the "
+               "controllers read its estimate, not the plant's state and road",)
     return (
         f"scenario {name!r}: {sc.description or 'no description'}",
         f"cost: sum over steps of {' + '.join(terms) or '0'} (weights on squared states/quantities) + "
         f"R {', '.join(f'{v:.4g}' for v in r)} on v^2; Np = {sc.Np}",
         f"input hold {exp.options.input_hold} (u held over Ts unless a flat controller runs the inner loop); "
         f"limits: {exp.limits.describe()}",
+        *est,
     )
 
 

@@ -132,6 +132,9 @@ class Experiment:
         scenario: str | Scenario | None = None,
         command: str | None = None,
         limits: Mapping[str, tuple[float, float]] | None = None,
+        estimator: Any = None,
+        sensors: Any = None,
+        sensor_rate: float | None = None,
     ) -> Experiment:
         """Resolve a model's scenario, with optional overrides.
 
@@ -158,6 +161,10 @@ class Experiment:
             The command asking (``"compare"``, ``"bench"``, ...), for its default scenario.
         limits : mapping of name to (low, high), optional
             Limits overriding the scenario's (``--limit``); checked against the system here.
+        estimator, sensors, sensor_rate : optional
+            Replace the scenario's estimator (``"ekf"``, ``"ukf"``, EstimatorOptions), its sensors
+            (a SensorSet, names or ``{name: density}`` among the model's) and their rate [Hz]
+            (``--estimator``, ``--sensors``, ``--sensor-rate``); checked against the system here.
 
         Raises
         ------
@@ -185,6 +192,12 @@ class Experiment:
             changes["plant_parameters"] = plant_parameters
         if measurement is not None:
             changes["measurement"] = measurement
+        if estimator is not None:
+            changes["estimator"] = estimator
+        if sensors is not None:
+            changes["sensors"] = sensors
+        if sensor_rate is not None:
+            changes["sensor_rate"] = float(sensor_rate)
         if changes:
             scenario = replace(scenario, **changes)
         if scenario.plant_parameters:  # names and the given values checked before any work (draws: per run)
@@ -194,6 +207,14 @@ class Experiment:
         source = road if road is not None else (scenario.road or "zero")
         disturbance = resolve_road(source, system.nd)
         road_name = source if isinstance(source, str) else str(getattr(source, "name", type(source).__name__))
+        if scenario.estimator is None and (scenario.sensors is not None or scenario.sensor_rate is not None):
+            from flatmpc.errors import ConfigurationError
+
+            raise ConfigurationError(
+                "sensors (--sensors / --sensor-rate) are read by an estimator, but none is chosen; give "
+                "estimator='ekf' (--estimator ekf) too."
+            )
+        sensor_set = scenario.resolve_sensors(system)  # names checked before any work
         maps = _maps_if_flat(system, scenario)
         options = SimulationOptions(
             substeps=substeps,
@@ -203,6 +224,8 @@ class Experiment:
             disturbance_derivatives=disturbance_derivatives,
             keep_going_on_divergence=keep_going_on_divergence,
             input_limits=_input_limits(scenario, system),
+            estimator=scenario.estimator,
+            sensors=sensor_set,
         )
         x0 = scenario.initial_state_vector(system, maps, disturbance)
         return cls(loaded, scenario, maps, disturbance, road_name, x0, options)
@@ -245,6 +268,11 @@ class Experiment:
         meas = sc.measurement.with_seed(seed) if sc.measurement is not None else None
         return PlantRealization(int(seed), p, MappingProxyType(sampled), meas)
 
+    @property
+    def estimator(self) -> Any:
+        """The estimator every run puts between the sensors and the controller (None: none)."""
+        return self.options.estimator
+
     def run(
         self, controller: Controller | str, *, realization: PlantRealization | None = None, **overrides: Any
     ) -> SimulationResult:
@@ -284,9 +312,12 @@ class Experiment:
             return self._warn_reference(res, reference)
         r = realization if realization is not None else self.realize(0)
         x0 = self.x0 if not r.sampled else sc.initial_state_vector(self.system, self.maps, self.disturbance, p=r.p)
+        opts = replace(self.options_for(ctrl), measurement=r.measurement)
+        if opts.sensors is not None:  # the run's seed draws the sensors' noise (common random numbers)
+            opts = replace(opts, sensors=opts.sensors.with_seed(r.seed))
         res = simulate(
             self.system, ctrl, self.disturbance, sc.duration, sc.Ts, x0=x0, p=r.p,
-            options=replace(self.options_for(ctrl), measurement=r.measurement), model_p=self.system.p_default,
+            options=opts, model_p=self.system.p_default,
         )
         res = replace(res, metadata={**res.metadata, "seed": r.seed, "plant_parameters": dict(r.sampled)})
         return self._warn_reference(res, reference)

@@ -181,6 +181,14 @@ class Scenario:
         What the controllers track (:mod:`flatmpc.references`: a ``Setpoint`` or a planned
         ``FlatTrajectory``); None regulates the flat outputs to the origin. ``exp.run(name,
         reference=...)`` overrides it per run.
+    estimator : {"ekf", "ukf"}, EstimatorOptions or None
+        An estimator between the sensors and every controller (:mod:`flatmpc.estimation`); None:
+        the controllers read the plant's state and road.
+    sensors : SensorSet, sequence of sensor names, mapping of name to density (or None), or None
+        The sensors the estimator reads: a set, or a choice among the model's declared ones
+        (``{"chassis_acceleration": 2e-3}`` with another density); None: all the model declares.
+    sensor_rate : float or None
+        The sensors' sample rate [Hz] (None: the set's, else the control rate).
     """
 
     cost: CostWeights
@@ -200,6 +208,9 @@ class Scenario:
     reference: Any = None
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     soft_penalty: tuple[float, float] = (1e4, 1e6)
+    estimator: Any = None
+    sensors: Any = None
+    sensor_rate: float | None = None
 
     def __post_init__(self) -> None:
         from flatmpc.errors import UnknownOptionError
@@ -251,11 +262,56 @@ class Scenario:
             self, "controller_options", _frozen_map({k: _frozen_map(v) for k, v in self.controller_options.items()})
         )
         object.__setattr__(self, "plant_parameters", parse_plant_parameters(self.plant_parameters))
+        if self.estimator is not None:
+            from flatmpc.estimation.options import as_options
+
+            as_options(self.estimator)  # an unknown kind or a wrong type fails here
+        if self.sensors is not None and not isinstance(self.sensors, (str, bytes)):
+            from flatmpc.sensors import SensorSet
+
+            if not isinstance(self.sensors, (SensorSet, Mapping, Sequence)):
+                raise ConfigurationError(
+                    f"Scenario.sensors: expected a SensorSet, sensor names or a mapping name -> density, received "
+                    f"{type(self.sensors).__name__}."
+                )
+            if isinstance(self.sensors, Mapping):
+                object.__setattr__(self, "sensors", _frozen_map(self.sensors))
+            elif not isinstance(self.sensors, SensorSet):
+                object.__setattr__(self, "sensors", tuple(str(n) for n in self.sensors))
+        elif self.sensors is not None:
+            object.__setattr__(self, "sensors", (str(self.sensors),))
+        if self.sensor_rate is not None and not _positive_number(self.sensor_rate):
+            raise ConfigurationError(f"Scenario.sensor_rate must be a finite rate > 0 [Hz], received "
+                                     f"{self.sensor_rate!r}.")
         if self.measurement is not None and not isinstance(self.measurement, MeasurementModel):
             raise ConfigurationError(
                 f"Scenario.measurement: expected a flatmpc.uncertainty.MeasurementModel or None, received "
                 f"{type(self.measurement).__name__}."
             )
+
+    def resolve_sensors(self, system: FlatSystem) -> Any:
+        """The SensorSet the scenario's estimator reads on ``system`` (None without an estimator).
+
+        Raises
+        ------
+        ConfigurationError
+            An estimator but no sensors (none declared by the model, none given).
+        UnknownOptionError
+            A chosen sensor the model does not declare.
+        """
+        if self.estimator is None:
+            return None
+        from flatmpc.estimation.factory import resolve_sensors
+        from flatmpc.sensors import SensorSet
+
+        if isinstance(self.sensors, SensorSet):
+            sens = self.sensors
+        else:
+            sens = resolve_sensors(system, None, "Scenario.estimator")
+            if self.sensors is not None:
+                sens = sens.select(self.sensors)
+        sens.expressions(system)  # names and expressions resolve on this system
+        return sens.with_rate(self.sensor_rate) if self.sensor_rate is not None else sens
 
     def resolve_limits(
         self, system: FlatSystem, overrides: Mapping[str, tuple[float, float]] | None = None

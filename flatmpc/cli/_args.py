@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["LimitAction", "SetpointAction", "add_scenario_arguments", "add_setpoint_arguments", "int_list",
-           "limit_spec", "name_value", "nonnegative_int", "positive_float", "positive_int", "setpoint_reference",
-           "setpoint_spec"]
+__all__ = ["LimitAction", "SetpointAction", "add_estimator_arguments", "add_scenario_arguments",
+           "add_setpoint_arguments", "int_list", "limit_spec", "name_value", "nonnegative_int", "positive_float",
+           "positive_int", "sensor_spec", "setpoint_reference", "setpoint_spec"]
 
 
 def positive_int(text: str) -> int:
@@ -158,6 +158,30 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", dest="limits", type=limit_spec, action=LimitAction, default=None,
                         metavar="NAME=LO:HI",
                         help="limit an input (hard), a state or a quantity (soft), e.g. FA=-1500:1500; repeatable")
+
+
+def sensor_spec(text: str) -> dict[str, float | None]:
+    """``NAME[=DENSITY],...`` (``--sensors``): a choice among the model's sensors, optional densities."""
+    from flatmpc.errors import FlatMPCError
+    from flatmpc.sensors import parse_sensor_spec
+
+    try:
+        return parse_sensor_spec(text)
+    except FlatMPCError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_estimator_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--estimator {ekf,ukf}``, ``--sensors NAME[=DENSITY],...`` and ``--sensor-rate HZ`` (simulate, compare)."""
+    parser.add_argument("--estimator", choices=("ekf", "ukf"), default=None,
+                        help="estimate the state and the road from the model's sensors (flatmpc.estimation): the "
+                        "controller reads the estimate, not the plant (default: the scenario's, else none)")
+    parser.add_argument("--sensors", type=sensor_spec, default=None, metavar="NAME[=DENSITY],...",
+                        help="which of the model's sensors the estimator reads, optionally with another noise "
+                        "density [unit/sqrt(Hz)], e.g. suspension_deflection,chassis_acceleration=2e-3")
+    parser.add_argument("--sensor-rate", type=positive_float, default=None, metavar="HZ",
+                        help="the sensors' sample rate [Hz], the control rate divided by a whole number "
+                        "(default: the control rate)")
 
 
 def add_setpoint_arguments(parser: argparse.ArgumentParser) -> None:

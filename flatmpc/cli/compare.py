@@ -21,7 +21,13 @@ from __future__ import annotations
 
 import argparse
 
-from flatmpc.cli._args import add_scenario_arguments, add_setpoint_arguments, positive_float, setpoint_reference
+from flatmpc.cli._args import (
+    add_estimator_arguments,
+    add_scenario_arguments,
+    add_setpoint_arguments,
+    positive_float,
+    setpoint_reference,
+)
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -43,6 +49,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="real-time budget per step [s] for the over-budget share (default: Ts)")
     add_scenario_arguments(parser)
     add_setpoint_arguments(parser)
+    add_estimator_arguments(parser)
     parser.add_argument("--out", default=None, metavar="DIR", help="write JSON, CSV and the PNG overlay into DIR")
     parser.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG")
     parser.add_argument(
@@ -68,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(args.out, "--out folder")
     reference = setpoint_reference(args)  # compare() checks its outputs (exit 2) before any run
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
-                  input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference)
+                  input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
+                  estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate)
     print(res.table())
     from flatmpc.simulation.loop import WARNING_EVENTS
 

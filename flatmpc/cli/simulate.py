@@ -27,7 +27,13 @@ from __future__ import annotations
 import argparse
 import re
 
-from flatmpc.cli._args import add_scenario_arguments, add_setpoint_arguments, positive_float, positive_int
+from flatmpc.cli._args import (
+    add_estimator_arguments,
+    add_scenario_arguments,
+    add_setpoint_arguments,
+    positive_float,
+    positive_int,
+)
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -68,6 +74,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="save the trajectories as PNG: every quantity and input with its unit and limits, "
                         "the flat outputs and their setpoint / plan, the disturbance")
     add_setpoint_arguments(parser)
+    add_estimator_arguments(parser)
 
 
 def _slug(text: str) -> str:
@@ -99,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
     exp = Experiment.from_model(
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
-        scenario=args.scenario, limits=args.limits,
+        scenario=args.scenario, limits=args.limits, estimator=args.estimator, sensors=args.sensors,
+        sensor_rate=args.sensor_rate,
     )
     if exp.model.scenario is None:
         print(f"model {exp.model.name!r} defines no scenario(); using unit weights, Ts = {exp.scenario.Ts} s.")
@@ -174,6 +182,14 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.metrics import compute_metrics, metrics_table
 
     print(metrics_table([(controller.name, compute_metrics(result))]))
+    if result.estimate is not None and result.n_steps:
+        from flatmpc.estimation import estimation_metrics
+        from flatmpc.estimation.metrics import estimation_table
+
+        sens = exp.options.sensors
+        print(f"estimator {result.estimate.kind} on {', '.join(sens.names)} at {sens.sample_rate(Ts):g} Hz "
+              f"({result.metadata.get('estimator_eval')}):")
+        print(estimation_table([(controller.name, estimation_metrics(result))]))
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table
 
