@@ -56,12 +56,15 @@ def test_plan(name: str, capfd: pytest.CaptureFixture[str], tmp_path: Path) -> N
 
 def test_a_run_that_mostly_fell_back_exits_1_with_the_table_kept(capfd: pytest.CaptureFixture[str],
                                                                  tmp_path: Path) -> None:
-    """MPC-DF on the voltage-driven reaction wheel with its 12 V limit falls back on most steps: exit 1, one line."""
+    """MPC-DF on the voltage-driven reaction wheel with its 12 V limit (NMPC loses the pendulum too): the
+    pendulum falls and swings inside the divergence limit: exit 1, one error line saying where; the
+    table and the log are kept."""
     code = main(["simulate", "--model", _model("wheel_motor"), "--controller", "mpc-df", "--out", str(tmp_path)])
     text = _quiet(capfd)
     assert code == 1
-    assert "flatmpc simulate: error: mpc-df:" in text and "fell back" in text and "but it failed" in text
-    assert "peak u" in text and list(tmp_path.glob("*.npz"))  # the table and the log are kept
+    err = [ln for ln in text.splitlines() if ln.startswith("flatmpc simulate: error:")]
+    assert len(err) == 1 and "left the operating region: theta" in err[0], err
+    assert "peak u" in text and list(tmp_path.glob("*.npz"))
 
 
 def test_plan_too_fast_and_from_a_singular_start(capfd: pytest.CaptureFixture[str]) -> None:

@@ -137,7 +137,7 @@ def test_dfff_and_lqr_saturate_and_log():
 
 @pytest.mark.parametrize(("solver", "factor"), [("daqp", 10.0), ("proxsuite", 30.0)])
 def test_infeasible_constraint_set_is_fast_named_and_stays_inside_the_limits(solver, factor):
-    """v bounds that contradict the input limits: every QP is infeasible.
+    """v bounds that contradict the input limits: every QP is infeasible, the all-soft QP recovers each step.
 
     At the setpoint's neighbourhood v = y'' ~ (2 + cos x1) u, so u >= 0.5 needs v >= ~1; with
     |v| <= 0.2 no v satisfies the hard input row. Per-step time against the feasible step: DAQP
@@ -158,11 +158,12 @@ def test_infeasible_constraint_set_is_fast_named_and_stays_inside_the_limits(sol
                        options=SimulationOptions(keep_going_on_divergence=True))
         assert np.all(np.isfinite(res.u)) and np.all(res.u >= 0.5 - 1e-12) and np.all(res.u <= 1.2 + 1e-12)
         times[key] = float(np.median(res.step_time))
-        if key == "infeasible":
-            fb = [e for e in res.events if e.kind == "fallback"]
-            assert len(fb) >= res.n_steps - 1
-            assert all(("INFEASIBLE" in e.message) or ("MAX_ITER" in e.message) for e in fb)
-            assert any("violated rows u[0]" in e.message for e in fb)
+        if key == "infeasible":  # each step: the all-soft QP of the same data (least violation), else the fallback
+            rec = [e for e in res.events if e.kind in ("soft_recovery", "fallback")]
+            assert len(rec) >= res.n_steps - 1
+            assert all(("INFEASIBLE" in e.message) or ("MAX_ITER" in e.message) for e in rec)
+            assert any("violated rows u[0]" in e.message and "relaxed u[0]" in e.message for e in rec)
+            assert all(e.kind == "soft_recovery" for e in rec)  # the softened QP (DAQP) solved every step
     assert times["infeasible"] <= factor * times["feasible"], times
 
 

@@ -140,15 +140,18 @@ def test_active_bounds_kkt_and_backends_agree(qc) -> None:
         assert np.max(np.abs(V - ref)) <= 1e-6 * np.max(np.abs(ref)), solver
 
 
-def test_fallback_on_infeasible_qp(qc) -> None:
-    """An infeasible state constraint: shifted previous plan, FALLBACK, an event, finite u."""
+def test_infeasible_qp_recovers_all_soft(qc) -> None:
+    """An infeasible hard state constraint: the all-soft QP of the same data, INACCURATE, an event
+    naming the relaxed rows, a finite u, and a plan that moves toward the constraint."""
     system, maps, sc = qc
     cons = (StateConstraint({"zs": 1.0, "zu": -1.0}, 0.5, 0.6, "suspension_travel"),)
     c = make_mpc_df(system, maps, sc, state_constraints=cons)
     u = c.step(0.0, X_TEST, D_TEST, NO_PREVIEW)
-    assert c.last_status == StepStatus.FALLBACK and np.all(np.isfinite(u))
-    assert c.events and c.events[-1].kind == "fallback" and c.events[-1].step == 0
-    assert np.all(c.last_v == 0.0)  # no previous plan: zero
+    assert c.last_status == StepStatus.INACCURATE and np.all(np.isfinite(u))
+    ev = c.events[-1]
+    assert ev.kind == "soft_recovery" and ev.step == 0 and "suspension_travel[1]" in ev.message, ev.message
+    assert c.n_recoveries == 1 and c.n_fallbacks == 0
+    assert np.all(c.last_v == 3000.0)  # every stage at the v bound that raises the travel fastest
 
 
 def test_state_constraint_rows_match_prediction(qc) -> None:

@@ -287,7 +287,7 @@ def test_rejects_bad_arguments(qc):
 
 
 def test_divergence_limit_resolution(qc):
-    assert SimulationOptions().state_limits(qc).tolist() == [15.0, 100.0, 15.0, 200.0]
+    assert SimulationOptions().state_limits(qc).tolist() == [1.5, 10.0, 1.5, 20.0]
     assert SimulationOptions(divergence_limit={"zs": 0.5}).state_limits(qc).tolist()[:2] == [0.5, np.inf]
     with pytest.raises(UnknownOptionError):
         SimulationOptions(divergence_limit={"zz": 0.5}).state_limits(qc)

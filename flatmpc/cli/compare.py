@@ -13,8 +13,8 @@ per-step controller time median/p99/max and the share of steps over the budget) 
 reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``; or the
 scenario's), J of the error to it and the tracking table (peak/RMS/settling per flat output); with
 ``--out DIR``, writes ``compare_<model>_<road>.json``, ``.csv`` and ``_trajectories.png``.
-Exit codes: 0 success, 1 a run diverged (everything is still written), 2 an unknown model,
-controller or road (the message lists the valid names).
+Exit codes: 0 success, 1 a run diverged or fell back on more than 10 % of its steps (everything is
+still written), 2 an unknown model, controller or road (the message lists the valid names).
 """
 
 from __future__ import annotations
@@ -84,9 +84,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {msg}")
     from flatmpc.controllers.registry import fallback_warning
 
+    fell_back = []
     for r in res.runs:
         if (fb := fallback_warning(r.name, r.result.events, r.result.n_steps)) is not None:
             print(f"warning: {fb}")
+            fell_back.append(r.name)
     if res.tracking:
         from flatmpc.metrics import tracking_table
 
@@ -98,5 +100,9 @@ def run(args: argparse.Namespace) -> int:
     diverged = [r.name for r in res.runs if r.diverged]
     if diverged:
         print(f"diverged: {', '.join(diverged)}")
+        return 1
+    if fell_back:  # the table is kept; the run was not the controllers' own closed loop
+        print(f"flatmpc compare: error: {', '.join(fell_back)} fell back on more than 10 % of the steps "
+              "(the warnings above say why); the comparison is not of the controllers themselves.")
         return 1
     return 0

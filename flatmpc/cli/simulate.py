@@ -13,7 +13,9 @@ scenario's without ``--duration`` runs the road's natural length (its events plu
 so in a ``note:`` line. Exit codes: 0
 success, 1 a diverging run (the truncated log is still written with ``--out``) or a run whose
 controller fell back on more than ``FALLBACK_WARN_SHARE`` (10 %) of its steps (the table and files
-are still written: the run is not the controller's closed loop), 2 an unknown
+are still written: the run is not the controller's closed loop) or whose state left its range by more
+than the range's width (a pendulum that fell, a reactor that ran away: the operating point is lost
+although the state stays inside the divergence limit), 2 an unknown
 model, controller, road, solver or option (the message lists the valid names), or a bad
 ``--setpoint``.
 
@@ -208,5 +210,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {png}")
     if fb is not None:  # the log and the table are kept, but this is not a run of the controller
         print(f"flatmpc simulate: error: {fb} The run is reported and saved, but it failed.", file=sys.stderr)
+        return 1
+    from flatmpc.controllers.registry import region_warning
+
+    lost = region_warning(controller.name, loaded.system, result.x)
+    if lost is not None:
+        print(f"flatmpc simulate: error: {lost}. The run is reported and saved, but it failed.", file=sys.stderr)
         return 1
     return 0

@@ -19,7 +19,8 @@ from flatmpc.flatness.maps import FlatnessMaps, check_maps_match
 from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
-__all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "controller_names", "fallback_warning", "make_controller"]
+__all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "controller_names", "fallback_warning", "make_controller",
+           "region_warning"]
 
 FALLBACK_WARN_SHARE = 0.1
 """Share of the steps that fell back above which :func:`fallback_warning` speaks."""
@@ -80,3 +81,43 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
         return None
     return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or the safe "
             "input (the solver failed); the closed loop is not the controller's. See the 'solver_failed' events.")
+
+
+def region_warning(name: str, system: Any, x: Any) -> str | None:
+    """A one-line message when a closed loop's state left its declared range by more than the range's width.
+
+    The ranges (``Signal.range``) are the box on which the flatness maps are verified and in which
+    the scenario operates; a state beyond it by a whole width has lost the operating point (a
+    pendulum that fell, a reactor that ran away) even when it stays inside the divergence limit.
+
+    Parameters
+    ----------
+    name : str
+        The controller's name.
+    system : FlatSystem
+        The plant model (its states' ranges).
+    x : numpy.ndarray, shape (N + 1, nx)
+        The logged states.
+    """
+    import numpy as np
+
+    X = np.asarray(x, dtype=float)
+    if X.size == 0:
+        return None
+    worst = None
+    for i, sig in enumerate(system.states):
+        lo, hi = (float(b) for b in sig.range)
+        w = hi - lo
+        if not np.isfinite(w) or w <= 0:
+            continue
+        col = X[:, i]
+        over = max(float(np.max(col)) - hi, lo - float(np.min(col))) / w
+        if over > 1.0 and (worst is None or over > worst[0]):
+            k = int(np.argmax(np.abs(col - 0.5 * (lo + hi))))
+            worst = (over, sig.name, float(col[k]), lo, hi, sig.unit)
+    if worst is None:
+        return None
+    _, nm, val, lo, hi, unit = worst
+    return (f"{name}: the closed loop left the operating region: {nm} reached {val:.4g} {unit}, more than one range "
+            f"width outside its range [{lo:.4g}, {hi:.4g}] {unit} (where the maps are verified)")
+

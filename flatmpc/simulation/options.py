@@ -71,9 +71,10 @@ _INTEGRATORS = ("rk4", "cvodes")
 _HOLDS = ("zoh", "inner_loop")
 _FAST_MODES = ("auto", "buffer", "compiled")
 
-DEFAULT_LIMIT_FACTOR = 100.0
+DEFAULT_LIMIT_FACTOR = 10.0
 """Default divergence limit: this many times the largest magnitude of each state's declared
-``Signal.range`` (15 m and 100 m/s for the quarter car's chassis)."""
+``Signal.range`` (1.5 m and 10 m/s for the quarter car's chassis): ten times the box in which the
+maps are verified is far outside any operating region, and a run that gets there has run away."""
 
 
 @dataclass(frozen=True, eq=False)

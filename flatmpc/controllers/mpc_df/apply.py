@@ -48,24 +48,72 @@ class ApplyMixin:
         return res
 
     def _apply(self, t: float, res: QPResult | None) -> None:
-        """The plan from a QP result, or the fallback when there is none or it failed."""
+        """The plan from a QP result; else the all-soft QP of the same data; else the fallback."""
         if res is not None and res.ok:
             np.multiply(self.Dv, res.x, out=self._plan)
             self._have_plan = True
             self.last_status = StepStatus.OK
-        else:
-            why = "non-finite flat coordinates or QP data" if res is None else (
-                f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
-                + self._violated_rows(res)
-            )
-            self._fallback(t, why)
+            self._fallback_run = 0
+            return
+        why = "non-finite flat coordinates or QP data" if res is None else (
+            f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
+            + self._violated_rows(res)
+        )
+        if res is not None and self._recover(t, why):
+            return
+        self._fallback(t, why)
+
+    def _recover(self, t: float, why: str) -> bool:
+        """Re-solve this step's QP with every row soft (the exact penalty): the same plan where the hard
+        problem is feasible, the least violation where it is not. True when it solved (an event names
+        the rows it had to relax)."""
+        from flatmpc.controllers.mpc_df.recovery import recovery_solve
+
+        res, relaxed = recovery_solve(self)
+        if res is None or not res.ok:
+            return False
+        np.multiply(self.Dv, res.x, out=self._plan)
+        self._have_plan = True
+        self.last_status = StepStatus.INACCURATE
+        self.n_recoveries += 1
+        self._fallback_run = 0
+        self.events.append(ControllerEvent(self._k, float(t), "soft_recovery",
+                                           f"{why}; solved the QP with every row soft (exact penalty): "
+                                           f"{relaxed or 'no row had to be relaxed'}."))
+        return True
 
     def _fallback(self, t: float, why: str) -> None:
+        """The shifted previous plan for a few steps; then (or without a plan) the flat chain's LQR law."""
         lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
-        self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
+        self._fallback_run += 1
+        nu = self.nu
+        if self._have_plan and self._fallback_run <= min(3, self.Np - 1):
+            self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
+            what = "applied the shifted previous plan"
+        else:
+            z_ref, v_ref = self._fallback_target(t)
+            if self._laws.flat_v(self._z, z_ref, v_ref, self.v_min, self.v_max, self._plan[:nu]):
+                self._plan[nu:] = np.tile(self._plan[:nu], self.Np - 1)
+                what = "applied the flat chain's LQR law v = v_ref - K (z - z_ref), clipped to the v bounds"
+            else:
+                self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
+                what = "applied the shifted previous plan (no flat LQR law at this point)"
         self.last_status = StepStatus.FALLBACK
         self.n_fallbacks += 1
-        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{why}; applied the shifted previous plan."))
+        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{why}; {what}."))
+
+    def _fallback_target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(z_ref, v_ref) of the flat law at t: the reference's, else the operating point at rest."""
+        ref = self.reference
+        if ref is None:
+            return self._z_eq, np.zeros(self.nu)
+        z = np.asarray(ref.z(float(t)), dtype=float).reshape(-1)
+        v = np.asarray(ref.v(float(t)), dtype=float).reshape(-1)
+        if z.shape != self._z_eq.shape or not np.all(np.isfinite(z)):
+            z = self._z_eq
+        if v.shape != (self.nu,) or not np.all(np.isfinite(v)):
+            v = np.zeros(self.nu)
+        return z, v
 
     def _input_map(self, x: np.ndarray, dbar: np.ndarray) -> np.ndarray:
         """u = input_map(x, v(k), dbar) through its own FastFunction, into the u buffer."""
@@ -78,12 +126,18 @@ class ApplyMixin:
         u[:] = a.res["u"]
         return u
 
-    def _nonfinite_u(self, t: float, u: np.ndarray) -> None:
-        u[:] = self._guard.safe_input(self._u_last)
+    def _nonfinite_u(self, t: float, u: np.ndarray, x: np.ndarray | None = None) -> None:
+        """A non-finite u: the plant's LQR law at x where there is one, else the last input (clipped later)."""
         self.last_status = StepStatus.FALLBACK
+        if x is not None and self._laws.physical_u(x, u):
+            what = f"applied the plant's LQR law at the operating point, u = {u.tolist()}"
+            self.n_fallbacks += 1
+        else:
+            u[:] = self._guard.safe_input(self._u_last)
+            what = f"applied the last input clipped to the limits, u = {u.tolist()}"
         self.events.append(
-            ControllerEvent(self._k, float(t), "nonfinite_u", "input map returned a non-finite u (singular "
-                            f"decoupling?); applied the last input clipped to the limits, u = {u.tolist()}.")
+            ControllerEvent(self._k, float(t), "nonfinite_u",
+                            f"input map returned a non-finite u (singular decoupling?); {what}.")
         )
 
     def _finish_screened(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, screen: float) -> None:
@@ -101,10 +155,16 @@ class ApplyMixin:
         guard = self._guard
         s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
         if s - s != 0.0:  # nan or inf
-            self._nonfinite_u(t, u)
+            self._nonfinite_u(t, u, x)
         elif guard._check is not None and guard.singular(x, u, dbar):
             guard.event_singular(self.events, self._k, t, x)
-            u[:] = guard.safe_input(self._u_last)
+            if self._laws.physical_u(x, u):  # the plant's LQR moves a state the input map cannot
+                self.events.append(ControllerEvent(self._k, float(t), "fallback",
+                                                   "input map singular here; applied the plant's LQR law at "
+                                                   "the operating point, u = u_eq - K (x - x_eq)."))
+                self.n_fallbacks += 1
+            else:
+                u[:] = guard.safe_input(self._u_last)
             self.last_status = StepStatus.FALLBACK
         guard.clip(u, self.events, self._k, t)  # the linearization's residual overshoot: an event, status kept
         self._remember_u(u)

@@ -33,6 +33,7 @@ from flatmpc.controllers.mpc_df.prediction import PredictionMixin
 from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
 from flatmpc.controllers.mpc_df.rows import RowsMixin
+from flatmpc.controllers.mpc_df.safeguard import fallback_laws
 from flatmpc.errors import ConfigurationError, DimensionError, SolverUnavailableError, UnknownOptionError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPResult, QPStatus, make_qp_solver
@@ -201,6 +202,12 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._make_qp()
         self._guard = InputGuard(system, maps, self.u_min, self.u_max, self.name, self.p)
         self._u_last: np.ndarray | None = None
+        # the stabilizing fallback laws (.safeguard): the flat chain's LQR, the plant's LQR at x_lin
+        self._z_eq = np.zeros(nx)
+        self._linearize(x_lin, np.zeros(nb), self._z_eq)
+        self._laws = fallback_laws(system, maps, self.Q, self.R, o.Ts, self.S, self.Ad, self.Bd, x_lin, self.p,
+                                   self.u_min, self.u_max)
+        self._qp_recovery = None  # the all-soft QP, built on the first infeasible step (.apply)
 
         # Input map.
         self._alpha_u = FastFunction(maps.input_map, mode=o.fast_mode)
@@ -342,6 +349,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._have_plan = False
         self._k = 0
         self.n_fallbacks = 0
+        self.n_recoveries = 0
+        self._fallback_run = 0
         self.n_unconstrained = 0
         self.n_qp = 0
 

@@ -261,7 +261,7 @@ class HotPathMixin:
         else:
             s = sum(u.tolist())
             if s - s != 0.0:  # nan or inf
-                self._nonfinite_u(t, u)
+                self._nonfinite_u(t, u, x)
         self._u_ret = u
         if prof:
             t4 = _ns()

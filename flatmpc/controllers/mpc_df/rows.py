@@ -214,6 +214,7 @@ class RowsMixin:
         else:
             scale = np.max(np.abs(As), axis=1)
             scale[scale <= 0] = 1.0
+        self._force_row_div = scale  # actuator row r in the QP = (its u-unit row) / scale[r] (.recovery)
         self._A[r0:] = As / scale[:, None]
         self._l[r0:] = lo / scale
         self._u[r0:] = hi / scale

@@ -1,0 +1,111 @@
+"""The all-soft re-solve of an MPC-DF step whose QP failed (infeasible rows, a backend error).
+
+Call contract
+-------------
+``recovery_solve(ctrl) -> (QPResult | None, relaxed)`` re-solves the step's QP (the current
+scaled Hessian, linear term, v box and rows of ``ctrl``) with **every** row soft: one slack per row
+with the exact penalty ``l1 e + l2 e^2`` of ``options.soft_penalty``, e the row's excess in units
+of its limit's width (the input limits' for actuator rows, the constraint's for state rows), as
+the soft state rows already have (:class:`~flatmpc.controllers.limits_support.SoftRowsQP`).
+With l1 above the rows' multipliers this is the hard QP's solution wherever the hard QP is
+feasible, and the least-violation plan where its rows contradict each other (a linearization
+that asks the impossible); the v box stays hard and is never empty. ``relaxed`` names the rows
+whose slack is positive (at most eight, then a count), "" when none was needed. When even that
+QP fails (the later actuator rows are linearized along a plan the prediction no longer supports,
+their bounds at 1e8 widths and more), it is solved once more with the measured stage's actuator
+rows only, which are exact in v_0 for a control-affine input map.
+
+The softened backend (:data:`RECOVERY_SOLVER`) is built on the first failure of a controller and kept on it
+(``ctrl._qp_recovery``): a failure-free run never pays for it. Returns (None, "") when the step
+has no rows (nothing to relax) or the QP data are not finite.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from flatmpc.controllers.limits_support import SoftRowsQP
+from flatmpc.errors import FlatMPCError
+from flatmpc.qp import QPProblem, QPResult
+from flatmpc.scenario import Limits
+
+__all__ = ["RECOVERY_SOLVER", "recovery_solve", "row_widths"]
+
+RECOVERY_SOLVER = "daqp"
+"""The backend of the softened QP, whatever the controller's: a dual active set solves these small dense
+QPs in a few iterations and proves nothing infeasible (measured on an own pendulum whose v bounds
+contradict its input limits: DAQP recovered every step in about the feasible step's time, ProxSuite
+ran into its iteration cap, 38x the feasible step's time)."""
+
+
+def row_widths(ctrl: Any) -> np.ndarray:
+    """The limit width of every QP row of ``ctrl`` (m,): state rows first, then the actuator rows [row unit]."""
+    o = ctrl.options
+    cons = (*o.soft_constraints, *o.state_constraints)
+    w_state = np.tile([Limits.soft_scale(c.lo, c.hi) for c in cons], o.Np) if cons else np.zeros(0)
+    w_force = np.zeros(0)
+    if ctrl.force_limits:
+        fw = [Limits.soft_scale(lo, hi) for lo, hi in zip(ctrl.u_min, ctrl.u_max, strict=True)]
+        w_force = np.tile(fw, ctrl._nK)
+    return np.concatenate([w_state, w_force])
+
+
+def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
+    """The step's QP with every row soft (module docstring)."""
+    A, lo, hi = ctrl._A, ctrl._l, ctrl._u
+    m = A.shape[0]
+    if m == 0 or not (np.all(np.isfinite(ctrl._gs)) and np.all(np.isfinite(A)) and np.all(np.isfinite(ctrl.Hs))):
+        return None, ""
+    nr = ctrl.n_state_rows
+    rs = np.array(ctrl._row_scale, dtype=float, copy=True)  # scaled row units per physical unit
+    div = getattr(ctrl, "_force_row_div", None)
+    if div is not None and m > nr:
+        rs[nr:] = 1.0 / div
+    per_width = rs * row_widths(ctrl)
+    per_width[~(per_width > 0)] = 1.0
+    l1, l2 = ctrl.options.soft_penalty
+    c = ctrl.cost_scale
+    # rows in units of their limit's width: one unit of slack is one width, the same penalty on every row
+    A = A / per_width[:, None]
+    lo, hi = lo / per_width, hi / per_width
+    ones = np.ones(m)
+    lin, quad = ones * (l1 / (2.0 * c)), ones * (l2 / c)
+    qp = ctrl._qp_recovery
+    if qp is None:
+        problem = QPProblem(np.array(ctrl.Hs, copy=True), np.array(ctrl._gs, copy=True), ctrl._lbs, ctrl._ubs,
+                            A, lo, hi)
+        try:
+            qp = SoftRowsQP(RECOVERY_SOLVER, problem, ctrl.options.qp_settings(), np.ones(m, dtype=bool), lin, quad)
+        except FlatMPCError:  # e.g. a Hessian the backend rejects at a singular point: no recovery here
+            return None, ""
+        ctrl._qp_recovery = qp
+    else:
+        qp.set_penalty(lin, quad)
+    res = _solve(qp, ctrl, A, lo, hi)
+    stage0 = ""
+    if (res is None or not res.ok) and m - nr > ctrl.nu:
+        # the later actuator rows are linearized along a plan the prediction no longer supports (their bounds
+        # then reach 1e8 widths and more): keep the measured stage's rows, exact in v_0, and drop the others
+        lo[nr + ctrl.nu:], hi[nr + ctrl.nu:] = -np.inf, np.inf
+        res = _solve(qp, ctrl, A, lo, hi)
+        stage0 = "; the actuator rows after stage 0 dropped (linearized along an unusable plan)"
+    if res is None or not res.ok:
+        return res, ""
+    slack = qp.last_slack
+    bad = np.flatnonzero(slack > 1e-9 * (1.0 + np.abs(slack).max()))
+    if not bad.size:
+        return res, stage0.lstrip("; ")
+    names = [ctrl._row_names[i] for i in bad[:8]]
+    worst = int(bad[np.argmax(slack[bad])])
+    more = f" and {bad.size - 8} more" if bad.size > 8 else ""
+    return res, (f"relaxed {', '.join(names)}{more} (largest excess {slack[worst]:.3g} limit widths, row "
+                 f"{ctrl._row_names[worst]}){stage0}")
+
+
+def _solve(qp: SoftRowsQP, ctrl: Any, A: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QPResult | None:
+    try:
+        return qp.solve(ctrl._gs, A=A, l=lo, u=hi, H=ctrl.Hs)
+    except FlatMPCError:  # a backend error on these data: no recovery at this step
+        return None

@@ -1,0 +1,62 @@
+"""MPC-DF's safeguards: the all-soft recovery, the flat chain's LQR fallback, the plant's LQR at a singular point."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import flatmpc.controllers.mpc_df.recovery as recovery
+from flatmpc.controllers.base import StepStatus
+from flatmpc.controllers.mpc_df import StateConstraint, make_mpc_df
+from flatmpc.controllers.mpc_df.safeguard import fallback_laws
+from flatmpc.experiment import Experiment
+from flatmpc.flatness import derive_flatness
+from flatmpc.model_loader import load_model
+
+MAGLEV = str(Path(__file__).with_name("natural_models") / "maglev.py")
+
+
+def test_maglev_from_a_near_zero_coil_current_is_lifted_as_nmpc_lifts_it() -> None:
+    """The decoupling vanishes at i = 0: the first QP is infeasible; the softened QP lifts the ball."""
+    exp = Experiment.from_model(MAGLEV, scenario="coil_start")
+    res = {name: exp.run(name) for name in ("mpc-df", "nmpc-ipopt")}
+    gap = {k: float(r.x[-1, 0]) for k, r in res.items()}
+    assert abs(gap["mpc-df"] - 0.01) < 0.1 * 0.01 and abs(gap["nmpc-ipopt"] - 0.01) < 0.1 * 0.01, gap
+    kinds = {e.kind for e in res["mpc-df"].events}
+    assert "soft_recovery" in kinds and "fallback" not in kinds, kinds
+    assert np.all(res["mpc-df"].u >= 0.0) and np.all(res["mpc-df"].u <= 30.0)
+
+
+def test_without_a_plan_and_a_recovery_the_flat_lqr_law_is_applied(monkeypatch) -> None:
+    loaded = load_model("quarter_car")
+    system, sc = loaded.system, loaded.scenario
+    maps = derive_flatness(system)
+    cons = (StateConstraint({"zs": 1.0, "zu": -1.0}, 0.5, 0.6, "suspension_travel"),)
+    c = make_mpc_df(system, maps, sc, state_constraints=cons)
+    monkeypatch.setattr(recovery, "recovery_solve", lambda ctrl: (None, ""))
+    x = np.array([0.01, 0.1, -0.005, 0.0])
+    u = c.step(0.0, x, np.zeros(maps.n_dbar), np.zeros((0, maps.n_dbar)))
+    assert c.last_status == StepStatus.FALLBACK and np.all(np.isfinite(u))
+    assert c.events[-1].kind == "fallback" and "flat chain's LQR law" in c.events[-1].message
+    K = c._laws.K_z
+    expect = np.clip(-K @ (c._z - c._z_eq), c.v_min, c.v_max)
+    assert np.allclose(c.last_v, expect, rtol=1e-12, atol=0.0)
+    assert np.max(np.abs(np.linalg.eigvals(c.Ad - c.Bd @ K))) < 1.0  # a stabilizing gain of the chain
+
+
+def test_the_plant_law_moves_a_state_the_input_map_cannot() -> None:
+    """At zero coil current the input map has no value; the plant's LQR at the operating point drives
+    the current up (a positive voltage), where holding the last input (0 V) would leave it at zero."""
+    exp = Experiment.from_model(MAGLEV)
+    system, maps = exp.system, exp.maps
+    c = exp.make_controller("mpc-df")
+    laws = c._laws
+    assert laws.K_x is not None
+    x = np.array([0.012, 0.0, 0.0])
+    u = np.zeros(1)
+    assert laws.physical_u(x, u) and u[0] > 0.0
+    x_eq = laws.x_eq
+    assert x_eq[2] > 0.2  # the operating point's current, inside the verified range
+    again = fallback_laws(system, maps, c.Q, c.R, c.options.Ts, c.S, c.Ad, c.Bd, x_eq, c.p, c.u_min, c.u_max)
+    assert np.allclose(again.K_x, laws.K_x)  # a pure function of the frozen inputs
