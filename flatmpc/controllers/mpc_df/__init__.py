@@ -86,11 +86,14 @@ stage and the exact penalty ``soft_penalty`` (:class:`~flatmpc.controllers.limit
 so the QP is feasible whatever they say. The applied u is clipped to the input limits after the
 input map (a ``"clip"`` event when it acts), so it never leaves them.
 
-If the solver does not report SOLVED (or returns non-finite values), the controller applies the
-shifted previous plan clipped to the v bounds (its u clipped to the input limits), sets
-``last_status = StepStatus.FALLBACK`` and appends a :class:`~flatmpc.controllers.base.ControllerEvent`
-with the solver status, its iterations and the hard rows the returned point violates; u is never
-non-finite (as a last resort the last applied u, clipped, with an event).
+If the solver does not report SOLVED (or returns non-finite values), the controller re-solves the
+same QP with every row soft (:mod:`.recovery`: the exact penalty, an ``"soft_recovery"`` event
+naming the relaxed rows, ``last_status = StepStatus.INACCURATE``); if that fails too it applies
+the shifted previous plan for at most 3 steps, then the flat chain's LQR law clipped to the v
+bounds (:mod:`.safeguard`), ``last_status = StepStatus.FALLBACK`` and a
+:class:`~flatmpc.controllers.base.ControllerEvent` with the solver status, its iterations and the
+hard rows the returned point violates. Where the input map is singular or not finite, the
+plant's LQR at the operating point replaces it; u is never non-finite (``docs/limits.md``).
 
 Modules
 -------
@@ -98,6 +101,7 @@ Modules
 (``flat_quantity_matrices``), :mod:`.condensing` (Phi, Psi, H, scaling), :mod:`.rows` (state and
 actuator rows), :mod:`.hot_path` (the linear-map step function and ``step``), :mod:`.nonlinear`
 (the nonlinear-map step), :mod:`.references`, :mod:`.apply` (solve, plan, fallback, applied u),
+:mod:`.recovery` (the all-soft re-solve), :mod:`.safeguard` (the fallback laws),
 :mod:`.inspection`, :mod:`.controller` (``MPCDFController``, assembled from their mixins) and
 :mod:`.factories` (``make_mpc_df``, ``make_mpc_df_preview``).
 """
