@@ -237,7 +237,8 @@ def run_case(case: Case, horizons: Sequence[int], quick: bool, progress: Any = p
             progress(f"  {case.name} Np={Np} {c}: {r['n_steps']} steps in {r['run_s']:.1f} s, J = {r['cost']:.6g}, "
                      f"{'bounded' if r['bounded'] else 'NOT bounded (' + (r['unbounded_why']) + ')'}, "
                      f"fallbacks {r['fallbacks']}")
-    return {"case": case.name, "model": case.model, "scenario": case.scenario or "default",
+    model = case.model.replace(str(ROOT) + os.sep, "")
+    return {"case": case.name, "model": model, "scenario": case.scenario or "default",
             "duration": duration, "input_hold": base.scenario.input_hold, "limits": base.limits.describe(),
             "runs": runs}
 
