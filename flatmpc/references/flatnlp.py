@@ -145,7 +145,6 @@ class FlatNLP:
         self._xb, self._ub = (lo_x, hi_x), (lo_u, hi_u)
         self.x_mid, self.x_sc = 0.5 * (lo_x + hi_x), np.maximum(0.5 * (hi_x - lo_x), 1e-9)
         self.u_mid, self.u_sc = 0.5 * (lo_u + hi_u), np.maximum(0.5 * (hi_u - lo_u), 1e-9)
-        self.y_sc = np.ones(no)  # set per solve through the parameters
         d_now = dbar[: system.nd] if dbar.size >= system.nd else np.zeros(system.nd)
 
         cs = ca.MX.sym("c", no * n)
