@@ -10,8 +10,9 @@ Flat output the shaft angle (named ``angle``; relative degree 3). The flat coord
 state map is nonlinear; it is block-triangular (theta, then w, then i linearly).
 
 ``scenarios()["speed_limit"]``: a 4 rad step of the angle at t = 0.05 s with the speed limited to
-|w| <= 8 rad/s (soft, exact penalty) and the voltage to +-12 V (hard). Unconstrained, the step
-drives the shaft past 20 rad/s; the limit holds it at 8 rad/s for most of the move.
+|w| <= 8 rad/s (soft, exact penalty) and the voltage to +-12 V (hard). Without the speed limit
+NMPC-IPOPT (Np = 20) drives the shaft to 45 rad/s; with it, it holds 8 rad/s for 0.4 s of the
+move (81 of 200 samples) and ends at 4.06 rad after 1 s.
 """
 
 import casadi as ca
