@@ -69,9 +69,9 @@ def test_a_run_that_mostly_fell_back_exits_1_with_the_table_kept(capfd: pytest.C
 
 def test_plan_too_fast_and_from_a_singular_start(capfd: pytest.CaptureFixture[str]) -> None:
     model = _model("maglev")
-    assert main(["plan", model, "--from", "gap=0.012", "--to", "gap=0.008", "--T", "0.002"]) in (0, 1)
+    assert main(["plan", model, "--from", "gap=0.012", "--to", "gap=0.008", "--T", "0.002"]) == 2
     text = _quiet(capfd)
-    assert "has no value at t" in text and "too fast a motion" in text
+    assert text.count("\n") == 1 and "is too fast" in text and "the shortest polynomial plan" in text
     code = main(["plan", model, "--from", "x=0.012", "--from", "v=0", "--from", "i=0", "--to", "gap=0.008",
                  "--T", "0.2"])
     text = _quiet(capfd)
