@@ -76,7 +76,7 @@ def test_chain_matrix() -> None:
 
 
 def test_augmented_model_and_step(qc) -> None:
-    est = make_estimator("ekf", qc, Ts=0.005, n_dbar_orders=3, n_preview=4)
+    est = make_estimator(EstimatorOptions(preview="chain"), qc, Ts=0.005, n_dbar_orders=3, n_preview=4)
     m = est.model
     assert m.names == ("zs", "vs", "zu", "vu", "zr", "zr_d1", "zr_d2")
     # dbar and the preview from the chain: a road moving at zr' = 0.1 m/s, zr'' = 2 m/s^2
@@ -89,6 +89,9 @@ def test_augmented_model_and_step(qc) -> None:
     est.step(np.zeros(3), np.zeros(1), True, False)
     np.testing.assert_allclose(est.s[4:], [0.01 + 0.1 * 0.005 + 0.005**2, 0.1 + 2.0 * 0.005, 2.0], rtol=1e-12)
     assert np.all(np.isfinite(est.P)) and np.allclose(est.P, est.P.T)
+    hold = make_estimator("ekf", qc, Ts=0.005, n_dbar_orders=3, n_preview=4)  # the default preview: dbar held
+    hold.reset(np.zeros(4), s0)
+    np.testing.assert_array_equal(hold.preview, np.tile([0.01, 0.1, 2.0], (4, 1)))
 
 
 def test_ekf_and_ukf_agree_on_a_nearly_linear_model(qc) -> None:
@@ -181,3 +184,27 @@ def test_inner_loop_hold(loaded_model) -> None:
     m = estimation_metrics(res)
     assert m.within_3sigma_all >= 0.99
     assert dataclasses.asdict(exp.options.sensors)["rate"] is None
+
+
+# ---------------------------------------------------------------------------------------------- sweep
+def test_sweep_with_an_estimator_axis(tmp_path) -> None:
+    """The same plant with exact and with estimated states (a grid axis), the estimator's tuning from the spec."""
+    from flatmpc.sweep import run_sweep
+    from flatmpc.sweep.spec import SpecError, load_spec
+
+    text = (
+        'model = "quarter_car"\nscenario = "highway_bump"\ncontrollers = ["dfff"]\nduration = 0.3\n'
+        '[grid]\nestimator = ["none", "ekf"]\n[plant]\nms = ["uniform", 0.8, 1.2]\n'
+        '[estimator_options]\nbandwidth = 2.0\n[sensors]\nsuspension_deflection = 1e-5\nwheel_acceleration = 5e-3\n'
+    )
+    table = run_sweep(load_spec(text), tmp_path / "out", serial=True, progress=False)
+    assert list(table["estimator"]) == ["none", "ekf"] and list(table["outcome"]) == ["completed"] * 2
+    assert table["p_ms"].iloc[0] == table["p_ms"].iloc[1]  # one plant, two views of it
+    est = table[table["estimator"] == "ekf"].iloc[0]
+    assert 0.0 < est["est_within_3sigma"] <= 1.0 and est["estimator_step_median"] > 0
+    assert "est_rms_zr" in table.columns and "J_plant" in table.columns
+    assert "suspension_deflection_limit_violations" in table.columns
+    with pytest.raises(SpecError):
+        load_spec(text.replace('estimator = ["none", "ekf"]', 'estimator = ["none", "mhe"]'))
+    with pytest.raises(SpecError):
+        load_spec(text.replace('[grid]\nestimator = ["none", "ekf"]\n', ""))  # sensors without an estimator

@@ -102,7 +102,9 @@ class KalmanEstimator:
         m = self.model
         Sel = ca.DM(m.Sel)
         dbar = ca.mtimes(Sel, s_out) if m.n_dbar else ca.SX(0, 1)
-        if m.n_preview and m.n_dbar:
+        if m.n_preview and m.n_dbar and self.options.preview == "hold":
+            prev = ca.repmat(dbar, 1, m.n_preview)
+        elif m.n_preview and m.n_dbar:
             prev = ca.reshape(ca.mtimes(ca.DM(m.Pre), s_out), m.n_dbar, m.n_preview)
         else:
             prev = ca.SX(max(m.n_dbar, 0), m.n_preview)
@@ -127,7 +129,9 @@ class KalmanEstimator:
         Sel, Pre = m.Sel, m.Pre
         if m.n_dbar:
             self.dbar_hat[:] = Sel @ self.s
-        if m.n_preview and m.n_dbar:
+        if m.n_preview and m.n_dbar and self.options.preview == "hold":
+            self.preview[:] = self.dbar_hat
+        elif m.n_preview and m.n_dbar:
             self.preview[:] = (Pre @ self.s).reshape(m.n_preview, m.n_dbar)
         self.innovation[:] = 0.0
 

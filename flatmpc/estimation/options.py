@@ -46,7 +46,11 @@ ESTIMATOR_KINDS: tuple[str, ...] = ("ekf", "ukf")
 DisturbanceKind = Literal["chain", "constant"]
 _DIST_KINDS = ("chain", "constant")
 DEFAULT_BANDWIDTH = 10.0
-"""Default bandwidth [Hz] of a disturbance chain (module docstring): a 3 m bump at 25 m/s lasts 0.12 s."""
+"""Default bandwidth [Hz] of a disturbance chain (module docstring): a consistent filter on the quarter car's roads
+(a 3 m bump at 25 m/s lasts 0.12 s: every entry within 3 sigma on >= 99 % of the samples). Measured on highway_bump
+over dispersed plants (2, 5, 10 Hz with MPC-DF, NMPC and DF-FF), 2 Hz gives the lower closed-loop cost (a smoother
+zr'' in the input map, a lag in the bump) but is not consistent there (zr', zr'' outside 3 sigma on ~10 % of the
+samples): the filter that is right about its error and the one that controls best differ; choose per use."""
 
 
 def _opt_positive(value: object, where: str, allow_zero: bool = False) -> float | None:
@@ -145,6 +149,10 @@ class EstimatorOptions:
         UKF sigma-point spread, prior and secondary scaling (``kind="ukf"``).
     fast_mode : {"auto", "buffer", "compiled"}
         Evaluation path of the per-step call (:class:`~flatmpc.compiled.fast.FastFunction`).
+    preview : {"chain", "hold"}
+        What a previewing controller receives as the future dbar: the chains' noise-free
+        prediction (``"chain"``: a polynomial extrapolation for pure integrators, decaying with a
+        ``leak``) or the current estimate held over the horizon (``"hold"``).
     """
 
     kind: EstimatorKind = "ekf"
@@ -156,8 +164,11 @@ class EstimatorOptions:
     beta: float = 2.0
     kappa: float = 0.0
     fast_mode: str = "auto"
+    preview: str = "hold"
 
     def __post_init__(self) -> None:
+        if self.preview not in ("chain", "hold"):
+            raise UnknownOptionError("estimator preview", str(self.preview), ("chain", "hold"))
         if self.kind not in ESTIMATOR_KINDS:
             raise UnknownOptionError("estimator", str(self.kind), ESTIMATOR_KINDS)
         if not isinstance(self.disturbances, Mapping):
@@ -189,6 +200,7 @@ class EstimatorOptions:
         """The options as plain data (for a result's metadata)."""
         return {
             "kind": self.kind,
+            "preview": self.preview,
             "disturbances": {k: {"kind": v.kind, "orders": v.orders, "intensity": v.intensity, "bandwidth": v.bandwidth,
                                  "leak": v.leak} for k, v in self.disturbances.items()},  # type: ignore[union-attr]
             "process_std": dict(self.process_std) if isinstance(self.process_std, Mapping) else self.process_std,

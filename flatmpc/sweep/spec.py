@@ -36,6 +36,17 @@ Format (every key optional unless marked)::
     [noise.std]
     zs = 1e-4                             # per measured state or dbar entry (zr, zr_d1, zr_d2)
 
+    estimator = "ekf"                     # an estimator between the sensors and every controller
+                                          # (flatmpc.estimation; "none" or absent: the plant's state)
+    sensor_rate = 200.0                   # the sensors' sample rate [Hz] (default: the control rate)
+    [estimator_options]                   # its tuning (flatmpc.estimation.EstimatorOptions): the
+    bandwidth = 2.0                       # chains' bandwidth [Hz], their leak [rad/s], the preview
+    preview = "hold"                      # ("hold", "chain") and the states' process_std
+    [sensors]                             # which of the model's sensors the estimator reads, and the
+    suspension_deflection = 1e-5          # noise density of each [unit/sqrt(Hz)] (default: all declared)
+    [grid]
+    estimator = ["none", "ekf"]           # an axis: the same plants with exact and with estimated states
+
     [reference]                           # setpoint of every flat output (flatmpc.references.Setpoint)
     y = 0.01                              # a constant value [output unit], or steps [[t [s], value], ...]
     theta = [[0.0, 0.0], [2.0, 0.5]]      # what every controller tracks (default: the scenario's reference)
@@ -81,12 +92,15 @@ __all__ = ["MAX_RUNS", "METHODS", "Axis", "RangeAxis", "SpecError", "SweepSpec",
 Method = Literal["grid", "random", "lhs"]
 METHODS = ("grid", "random", "lhs")
 _TOP = ("model", "scenario", "controllers", "seed", "duration", "Ts", "road", "input_hold", "sampling", "grid",
-        "ranges", "plant", "noise", "reference")
+        "ranges", "plant", "noise", "reference", "estimator", "estimator_options", "sensors", "sensor_rate")
+_EST_OPTIONS = ("bandwidth", "leak", "preview", "process_std")
+ESTIMATORS = ("none", "ekf", "ukf")
+"""Values of ``estimator`` (top level or a grid axis): ``"none"`` reads the plant's state."""
 _SAMPLING = ("method", "n")
 _NOISE = ("kind", "bandwidth", "delay", "std")
 MAX_RUNS = 1_000_000
 """The most runs one sweep may expand to (its rows, records and tables are held in memory)."""
-GLOBAL_PREFIXES = ("road", "scenario", "plant", "noise")
+GLOBAL_PREFIXES = ("road", "scenario", "plant", "noise", "estimator")
 """Axis namespaces that apply to every controller; any other prefix names a controller."""
 
 
@@ -165,9 +179,27 @@ class SweepSpec:
     noise: MeasurementModel | None = None
     reference: Setpoint | None = None
     source: str = ""
+    estimator: str | None = None
+    sensors: Mapping[str, float] | None = None
+    sensor_rate: float | None = None
+    estimator_options: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", parse_plant_parameters(self.plant))
+        if self.estimator is not None and self.estimator not in ESTIMATORS:
+            raise _fail("estimator", f"expected one of {', '.join(ESTIMATORS)}, received {self.estimator!r}.")
+        for a in self.grid:
+            if a.key == "estimator" and any(v not in ESTIMATORS for v in a.values):
+                raise _fail("grid.estimator", f"expected values among {', '.join(ESTIMATORS)}, received "
+                            f"{list(a.values)}.")
+        uses_est = (self.estimator not in (None, "none")) or any(
+            a.key == "estimator" and any(v != "none" for v in a.values) for a in self.grid)
+        if (self.sensors is not None or self.sensor_rate is not None) and not uses_est:
+            raise _fail("sensors", "the sensors are read by an estimator; give estimator = 'ekf' (or a grid axis "
+                        "estimator = ['none', 'ekf']) too.")
+        if self.noise is not None and uses_est:
+            raise _fail("noise", "an estimator reads the sensors, whose noise is their declared density ([sensors]); "
+                        "[noise] puts noise on the state the controller reads directly. Give one of the two.")
         if self.reference is not None and not isinstance(self.reference, Setpoint):
             raise _fail("reference", f"expected a flatmpc.references.Setpoint or None, received "
                         f"{type(self.reference).__name__}.")
@@ -189,6 +221,9 @@ class SweepSpec:
             if pre not in GLOBAL_PREFIXES and pre not in self.controllers:
                 raise _fail(f"grid.{k}", f"unknown axis prefix {pre!r}; valid: {', '.join(GLOBAL_PREFIXES)} or one "
                             f"of the sweep's controllers ({', '.join(self.controllers)}).")
+            if pre == "estimator" and k != "estimator":
+                raise _fail(f"grid.{k}", "expected the key 'estimator' with values among "
+                            f"{', '.join(ESTIMATORS)}.")
             if pre in self.controllers and "." not in k:
                 raise _fail(f"grid.{k}", "expected <controller>.<option>, e.g. 'mpc-df.Np'.")
             if pre == "plant" and k.count(".") != 1:
@@ -310,6 +345,31 @@ def parse_spec(data: Mapping[str, Any], source: str = "") -> SweepSpec:
             opt[k] = _number(k, data[k])
             if opt[k] <= 0:
                 raise _fail(k, f"expected a value > 0 [s], received {data[k]!r}.")
+    if "estimator" in data:
+        if not isinstance(data["estimator"], str):
+            raise _fail("estimator", f"expected one of {', '.join(ESTIMATORS)}, received {data['estimator']!r}.")
+        opt["estimator"] = data["estimator"]
+    if "estimator_options" in data:
+        eo = data["estimator_options"]
+        if not isinstance(eo, Mapping):
+            raise _fail("estimator_options", f"expected a table, received {eo!r}.")
+        _check_keys(eo, _EST_OPTIONS, "estimator_options")
+        try:
+            estimator_options_from({k: v for k, v in eo.items()}, "ekf", ())
+        except FlatMPCError as e:
+            raise _fail("estimator_options", " ".join(str(e).split())) from None
+        opt["estimator_options"] = dict(eo)
+    if "sensors" in data:
+        st = data["sensors"]
+        if not isinstance(st, Mapping) or not st:
+            raise _fail("sensors", f"expected a table of sensor name = noise density [unit/sqrt(Hz)], received {st!r}.")
+        opt["sensors"] = {str(k): _number(f"sensors.{k}", v) for k, v in st.items()}
+        if any(v < 0 for v in opt["sensors"].values()):
+            raise _fail("sensors", f"a noise density must be >= 0, received {dict(st)}.")
+    if "sensor_rate" in data:
+        opt["sensor_rate"] = _number("sensor_rate", data["sensor_rate"])
+        if opt["sensor_rate"] <= 0:
+            raise _fail("sensor_rate", f"expected a rate > 0 [Hz], received {data['sensor_rate']!r}.")
     for k in ("road", "input_hold", "scenario"):
         if k in data:
             if not isinstance(data[k], str):
@@ -325,6 +385,17 @@ def parse_spec(data: Mapping[str, Any], source: str = "") -> SweepSpec:
         raise
     except FlatMPCError as e:
         raise SpecError(str(e)) from None
+
+
+def estimator_options_from(table: Mapping[str, Any], kind: str, disturbances: Any) -> Any:
+    """EstimatorOptions of ``kind`` from a spec's ``[estimator_options]`` (the chains' bandwidth and leak apply
+    to each of ``disturbances``)."""
+    from flatmpc.estimation import DisturbanceModel, EstimatorOptions
+
+    chain = {k: table[k] for k in ("bandwidth", "leak") if k in table}
+    dist = {n: DisturbanceModel(**chain) for n in disturbances} if chain else {}
+    extra = {k: table[k] for k in ("preview", "process_std") if k in table}
+    return EstimatorOptions(kind=kind, disturbances=dist, **extra)  # type: ignore[arg-type]
 
 
 def parse_reference(table: Any) -> Setpoint:

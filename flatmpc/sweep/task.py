@@ -9,7 +9,14 @@ simulator's message) or ``"error"`` (with ``message``). The record holds the row
 controller, sample, seed and axis values, the sampled plant parameters (``p_<name>``), peak
 and RMS of every quantity (``<quantity>_peak``, ``<quantity>_rms``), the W_k comfort figure and
 actuator energy (only where they apply: no such column for a model without a comfort quantity),
-the closed-loop cost ``J`` (to the spec's reference; empty for a controller without v), with a
+the closed-loop cost ``J`` (to the spec's reference; empty for a controller without v; with an
+estimator, v is the one the applied input amounts to on the plant, ``flat_input(x, u, dbar)``, not
+the controller's v of its estimate) and ``J_plant``, J with that v for every row (as
+:func:`flatmpc.compare.compare` takes it: one scale for all controllers), per limited
+input, state or quantity the samples beyond its limit and the largest excess
+(``<name>_limit_violations``, ``<name>_limit_excess``), with an estimator (``estimator``: the
+row's, ``"none"`` without) its estimation figures (``est_within_3sigma``, ``est_nees``,
+``est_rms_<entry>``, ``estimator_step_median`` / ``_p99`` [s]), with a
 ``[reference]`` the peak and RMS tracking error of each flat output (``<output>_error_peak``,
 ``<output>_error_rms``, in its unit), the number of
 samples outside the declared state and input ranges (``range_violations``), the step-time
@@ -72,7 +79,12 @@ def _experiment_def(spec: SweepSpec, values: Mapping[str, Any]) -> dict[str, Any
                 noise[k] = v
             else:
                 raise SpecError(f"grid.noise.{k}: unknown noise key; valid: std.<signal>, delay, bandwidth, kind.")
-    return {"model": spec.model, "scenario_name": spec.scenario,
+    est = values.get("estimator", spec.estimator)
+    est = None if est in (None, "none") else est
+    return {"model": spec.model, "scenario_name": spec.scenario, "estimator": est,
+            "estimator_options": dict(spec.estimator_options) if (spec.estimator_options and est) else None,
+            "sensors": dict(spec.sensors) if (spec.sensors and est) else None,
+            "sensor_rate": spec.sensor_rate if est else None,
             "duration": spec.duration, "Ts": spec.Ts, "input_hold": spec.input_hold,
             "road": values.get("road", spec.road), "road_options": road_opts, "scenario": scen, "plant": plant,
             "noise": noise, "reference": _plain(spec.reference) if spec.reference is not None else None}
@@ -93,9 +105,16 @@ def build_experiment(definition: Mapping[str, Any]) -> Any:
         n = dict(d["noise"])
         n.pop("seed", None)
         meas = MeasurementModel(n["noise_std"], kind=n["kind"], bandwidth=n["bandwidth"], delay=n["delay"])
+    est = d.get("estimator")
+    if est is not None and d.get("estimator_options"):
+        from flatmpc.model_loader import load_model
+        from flatmpc.sweep.spec import estimator_options_from
+
+        est = estimator_options_from(d["estimator_options"], est, load_model(d["model"]).system.disturbance_names)
     exp = Experiment.from_model(
         d["model"], scenario=d["scenario_name"], road=road, duration=d["duration"], Ts=d["Ts"],
         input_hold=d["input_hold"], plant_parameters=d["plant"], measurement=meas,
+        estimator=est, sensors=d.get("sensors"), sensor_rate=d.get("sensor_rate"),
     )
     changes = dict(d["scenario"])
     if d["scenario"]:
@@ -192,6 +211,7 @@ def run_row(spec: SweepSpec, row: Row) -> dict[str, Any]:
     t0, c0 = time.perf_counter(), time.process_time()
     rec: dict[str, Any] = {"row_id": row.row_id, "controller": row.controller, "sample": row.sample, "seed": row.seed}
     rec.update({k: _scalar(v) for k, v in row.values})
+    rec.setdefault("estimator", spec.estimator or "none")
     try:
         exp, ctrl = build_controller(spec, row)
         realization = exp.realize(row.seed, dict(row.quantiles) or None)
@@ -230,8 +250,20 @@ def _metrics(exp: Any, res: Any) -> dict[str, Any]:
             out[k] = val
     cost = exp.scenario.cost
     ref = exp.scenario.reference
+    v_plant = None
+    if exp.maps is not None:
+        from flatmpc.compare import _flat_v
+
+        try:
+            v_plant = _flat_v(exp.maps, res)
+            out["J_plant"] = closed_loop_cost(res, dict(cost.Q), cost.R, v=v_plant,
+                                              quantity_weights=dict(cost.quantities), reference=ref,
+                                              maps=exp.maps if ref is not None else None)
+        except Exception as e:  # maps that cannot be evaluated along the log: no J_plant
+            reraise_interrupt(e)
     try:
-        out["J"] = closed_loop_cost(res, dict(cost.Q), cost.R, quantity_weights=dict(cost.quantities),
+        v = v_plant if res.estimate is not None else None  # the controller's v is of its estimate, not the plant
+        out["J"] = closed_loop_cost(res, dict(cost.Q), cost.R, v=v, quantity_weights=dict(cost.quantities),
                                     reference=ref, maps=exp.maps if ref is not None else None)
     except Exception as e:  # no v (a baseline): J is not defined for it (an empty cell)
         reraise_interrupt(e)
@@ -244,6 +276,18 @@ def _metrics(exp: Any, res: Any) -> dict[str, Any]:
         for i, name in enumerate(exp.system.output_names):
             out[f"{name}_error_peak"] = float(np.max(np.abs(e[:, i])))
             out[f"{name}_error_rms"] = float(np.sqrt(np.mean(e[:, i] ** 2)))
+    for name, (count, excess) in exp.limits.violations(res.x, res.u, res.q).items():
+        out[f"{name}_limit_violations"] = count
+        out[f"{name}_limit_excess"] = excess
+    if res.estimate is not None:
+        from flatmpc.estimation import estimation_metrics
+
+        em = estimation_metrics(res)
+        out["est_within_3sigma"] = em.within_3sigma_all
+        out["est_nees"] = em.nees
+        out.update({f"est_rms_{k}": v for k, v in em.rms.items()})
+        out["estimator_step_median"] = em.step_median
+        out["estimator_step_p99"] = em.step_p99
     sysm = exp.system
     lo = np.array([s.range[0] for s in sysm.states])
     hi = np.array([s.range[1] for s in sysm.states])
