@@ -1,4 +1,5 @@
-"""A flat system of the tests' own for estimation and offset-free control (not a bundled model).
+"""A flat system of our own for estimation and offset-free control (notebook 08 and
+tests/test_estimation_offset_free.py; not a bundled model).
 
 ``positioner``: a stage of mass m on a hardening spring with viscous friction, driven through an
 actuator lag, with an unknown constant load on the stage (an acceleration [m/s^2]) as a disturbance channel
