@@ -41,7 +41,8 @@ def test_reset_restores_the_constructed_state(tmp_path, system, controller, opts
 def test_relinearized_hessian_and_gradient_match_the_einsum_forms(tmp_path):
     """The matmul forms of the nonlinear path give the sum_i W_i' Q_i W_i Hessian and W' Q e gradient."""
     exp = Experiment.from_model(model_file("whirl", tmp_path), duration=0.1)
-    c = make_controller("mpc-df", exp.system, exp.maps, exp.scenario, reference=Setpoint({"y": 0.6}), Np=12)
+    c = make_controller("mpc-df", exp.system, exp.maps, exp.scenario, reference=Setpoint({"y": 0.6}), Np=12,
+                        linearization="state")  # the one-point linearization (.iterated has its own test)
     x, nb = np.array([0.2, -0.5]), c.n_dbar
     c.step(0.0, x, np.zeros(nb), np.zeros((c.n_preview, nb)))
     S, _ = c._linearize(x, np.zeros(nb), np.zeros(c.nx))

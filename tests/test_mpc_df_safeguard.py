@@ -18,13 +18,14 @@ MAGLEV = str(Path(__file__).with_name("natural_models") / "maglev.py")
 
 
 def test_maglev_from_a_near_zero_coil_current_is_lifted_as_nmpc_lifts_it() -> None:
-    """The decoupling vanishes at i = 0: the first QP is infeasible; the softened QP lifts the ball."""
+    """The decoupling vanishes at i = 0: the first step has no usable QP (infeasible rows, or a plan the
+    maps have no state for); a safeguard takes that step, the QP every later one, and the ball is lifted."""
     exp = Experiment.from_model(MAGLEV, scenario="coil_start")
     res = {name: exp.run(name) for name in ("mpc-df", "nmpc-ipopt")}
     gap = {k: float(r.x[-1, 0]) for k, r in res.items()}
     assert abs(gap["mpc-df"] - 0.01) < 0.1 * 0.01 and abs(gap["nmpc-ipopt"] - 0.01) < 0.1 * 0.01, gap
-    kinds = {e.kind for e in res["mpc-df"].events}
-    assert "soft_recovery" in kinds and "fallback" not in kinds, kinds
+    guarded = [e for e in res["mpc-df"].events if e.kind in ("soft_recovery", "fallback")]
+    assert guarded and all(e.step == 0 for e in guarded), guarded  # the safeguards act at the singular start only
     assert np.all(res["mpc-df"].u >= 0.0) and np.all(res["mpc-df"].u <= 30.0)
 
 

@@ -35,7 +35,8 @@ def test_the_expected_divergence_is_a_finding_in_one_sentence(console: tuple[str
     text, _ = console
     assert "FAILED" not in text
     row = next(line for line in text.splitlines() if "wheel at rest" in line and "steps" in line and "MPC-DF" in line)
-    assert row.endswith("did not complete at t = 1.210 s (a finding)"), row
+    # the divergence limit is 10x the state ranges: the chassis leaves it 0.56 s in
+    assert row.endswith("did not complete at t = 0.560 s (a finding)"), row
     head = text.index("Findings: runs that do not complete, as expected")
     assert text.index("DivergenceError") > head  # the note comes first
     tail = text[head:]

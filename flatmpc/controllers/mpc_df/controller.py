@@ -234,6 +234,16 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self.linear and o.unconstrained_fast_path and o.scaling and self._A.shape[0] == 0
         )
         self._setup_reference()
+        # where a nonlinear state map is linearized: along the plan, iterated (.iterated), or at the state
+        self.linearization = "state" if self.linear else (
+            o.linearization if o.linearization != "auto" else ("plan" if (self._A.shape[0] or self.force_limits)
+                                                               else "state"))
+        self._plan_lin = None
+        self._offsets_zero = False
+        if self.linearization == "plan":
+            from flatmpc.controllers.mpc_df.iterated import PlanLinearization
+
+            self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode)
         self._build_nonlinear_terms()
         self._setup_hold_update()
         self._engine = None
@@ -350,6 +360,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._k = 0
         self.n_fallbacks = 0
         self.n_recoveries = 0
+        self.last_iterations = 0  # QP solves of the last step's linearization iterations (.iterated)
+        self.n_iterations = 0
         self._fallback_run = 0
         self.n_unconstrained = 0
         self.n_qp = 0

@@ -75,8 +75,10 @@ def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Sce
         merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
     rows_left = (merged.get("u_min") is not None or merged.get("u_max") is not None
                  or bool(merged.get("soft_constraints")) or bool(merged.get("state_constraints")))
+    nonlinear_plan = maps.state_map_kind != "linear" and merged.get("linearization", "auto") in ("auto", "plan") \
+        and merged.get("hold_update_along", "plan") == "plan"
     if (rows_left and merged["prediction_hold"] == "u" and "hold_update_tol" not in given
-            and maps.state_map_kind == "linear"):
+            and (maps.state_map_kind == "linear" or nonlinear_plan)):
         # with limits left after the overrides the step runs in Python (QP rows) and the prediction decides the
         # violations:
         # re-discretize the u-held chain where the state moved its within-sample feedback (.prediction)

@@ -78,20 +78,31 @@ class NonlinearMapMixin:
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or (self.preview_model and self.n_dbar)):
             self._ref_states()
         t1 = time.perf_counter()
-        gs = self._gs
-        H_new = self._relinearized_terms(S, Dr, x, dbar, z, gs)
-        rows: dict[str, np.ndarray] = {}
-        if self.n_state_rows:
-            rows.update(self._state_rows(S, Dr, x, dbar, z))
-        if self.force_limits:
-            rows.update(self._force_rows(S, Dr, x, dbar, z))
-        t2 = time.perf_counter()
         self._last_unconstrained = False
-        res = None
-        if np.isfinite(gs.sum() + z.sum()):
-            res = self._solve_qp(rows, H=H_new)
+        if self._plan_lin is not None:  # every stage linearized along the plan, iterated (.iterated)
+            res = None
+            if np.all(np.isfinite(z)):
+                from flatmpc.controllers.mpc_df.iterated import iterate
+
+                res, self.last_iterations = iterate(self, x, dbar, z, S, Dr)
+                self.n_iterations += self.last_iterations
+            t2 = time.perf_counter()
+        else:
+            gs = self._gs
+            H_new = self._relinearized_terms(S, Dr, x, dbar, z, gs)
+            rows: dict[str, np.ndarray] = {}
+            if self.n_state_rows:
+                rows.update(self._state_rows(S, Dr, x, dbar, z))
             if self.force_limits:
-                res = self._relinearize(res, rows, S, Dr, x, dbar, z)
+                rows.update(self._force_rows(S, Dr, x, dbar, z))
+            t2 = time.perf_counter()
+            res = None
+            if np.isfinite(gs.sum() + z.sum()):
+                res = self._solve_qp(rows, H=H_new)
+                self.last_iterations = 1
+                self.n_iterations += 1
+                if self.force_limits:
+                    res = self._relinearize(res, rows, S, Dr, x, dbar, z)
         t3 = time.perf_counter()
         self._apply(t, res)
         u = self._input_map(x, dbar)
@@ -109,6 +120,8 @@ class NonlinearMapMixin:
         """c_i (Np, nx): the disturbance/linearization part of x_i = S Z_i + c_i."""
         Np = self.Np
         c = np.zeros((Np, self.nx))
+        if self._offsets_zero:  # linearized along the plan (.iterated): the prediction cache holds all of x_i
+            return c
         if not self.linear:
             c += x - S @ z - (Dr @ dbar if self.n_dbar else 0.0)
         if self.n_dbar:

@@ -95,6 +95,7 @@ class CompiledNonlinearMixin:
         self._nl_ff: FastFunction | None = None
         o = self.options
         if (self.linear or self._A.shape[0] or self.force_limits or o.hessian_update_tol != 0.0
+                or o.linearization == "plan"
                 or expanded_size_reason(self.nx, self.NU, self.Np) is not None):
             return
         s, m = self.system, self.maps

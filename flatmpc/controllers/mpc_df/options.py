@@ -52,6 +52,8 @@ _TERMINAL_COSTS = ("none", "dare")
 _FAST_MODES = ("auto", "buffer", "compiled")
 Engine = Literal["auto", "c", "python"]
 _ENGINES = ("auto", "c", "python")
+Linearization = Literal["auto", "state", "plan"]
+_LINEARIZATIONS = ("auto", "state", "plan")
 
 WeightSpec = Mapping[str, float] | np.ndarray | Sequence[Sequence[float]]
 
@@ -114,8 +116,9 @@ def _as_float_tuple(v: float | Sequence[float] | None, what: str = "bound") -> t
         ) from None
 
 
-_INT_OPTIONS = ("Np", "max_iter", "relinearize_iter", "input_hard_stages", "input_limit_stages")
-_FLOAT_OPTIONS = ("Ts", "eps_abs", "eps_rel", "hessian_update_tol", "relinearize_tol")
+_INT_OPTIONS = ("Np", "max_iter", "relinearize_iter", "input_hard_stages", "input_limit_stages",
+                "linearization_iterations")
+_FLOAT_OPTIONS = ("Ts", "eps_abs", "eps_rel", "hessian_update_tol", "relinearize_tol", "linearization_tol")
 
 
 def _constraints(field: str, seq: Sequence[Any]) -> tuple[StateConstraint, ...]:
@@ -259,6 +262,18 @@ class MPCDFOptions:
         width, one slack each), so that a v box cannot make them infeasible; measured on
         highway_bump at Np = 100 the slacks cost 57 ms per step against 18 ms with hard rows, for
         the same closed loop (the penalty is exact there).
+    linearization : {"auto", "state", "plan"}
+        Nonlinear state maps: where the state map is linearized for the prediction
+        (:mod:`flatmpc.controllers.mpc_df.iterated`). ``"state"``: once, at the measured state, one S
+        for the whole horizon. ``"plan"``: every stage at its own point of the plan, iterated
+        (re-linearized along the new plan and re-solved) up to ``linearization_iterations`` times
+        while the plan moves by more than ``linearization_tol`` (relative, max-norm).
+        ``"auto"`` (default): ``"plan"`` when the QP has rows (limits), else ``"state"`` (the
+        one-call compiled step). Linear state maps are exact either way (one solve).
+    linearization_iterations : int
+        The iteration budget of ``"plan"`` (>= 1; 1 is the real-time iteration). Default 3.
+    linearization_tol : float
+        The convergence test of ``"plan"`` (> 0). Default 1e-3.
     """
 
     Ts: float
@@ -296,6 +311,9 @@ class MPCDFOptions:
     prediction_hold: PredictionHold = "v"
     hold_update_tol: float | None = None
     hold_update_along: HoldUpdateAlong = "plan"
+    linearization: Linearization = "auto"
+    linearization_iterations: int = 3
+    linearization_tol: float = 1e-3
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -303,7 +321,7 @@ class MPCDFOptions:
             if k in ("input_limit_stages", "input_hard_stages") and getattr(self, k) is None:
                 continue
             _check_number(k, getattr(self, k), integer=k in _INT_OPTIONS)
-        for k in ("relinearize_iter", "input_hard_stages", "input_limit_stages"):  # whole floats -> int
+        for k in ("relinearize_iter", "input_hard_stages", "input_limit_stages", "linearization_iterations"):
             if getattr(self, k) is not None:
                 object.__setattr__(self, k, int(getattr(self, k)))
         for k in ("input_hard_stages", "input_limit_stages"):
@@ -366,6 +384,17 @@ class MPCDFOptions:
                     "prediction_hold='u', or leave hold_update_tol None."
                 )
             object.__setattr__(self, "hold_update_tol", float(self.hold_update_tol))
+        if self.linearization not in _LINEARIZATIONS:
+            raise UnknownOptionError("MPC-DF linearization", str(self.linearization), _LINEARIZATIONS)
+        if self.linearization_iterations < 1:
+            raise ConfigurationError(
+                f"MPCDFOptions.linearization_iterations must be an integer >= 1, received "
+                f"{self.linearization_iterations!r}."
+            )
+        if not self.linearization_tol > 0:
+            raise ConfigurationError(
+                f"MPCDFOptions.linearization_tol must be > 0, received {self.linearization_tol!r}."
+            )
         if self.hold_update_along not in _ALONG:
             raise UnknownOptionError("MPC-DF hold_update_along", str(self.hold_update_along), _ALONG)
         if self.solver != "auto":

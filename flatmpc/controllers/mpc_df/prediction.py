@@ -148,11 +148,12 @@ class PredictionMixin:
         self.n_hold_updates = 0  # re-discretizations since the last reset
         if self.options.hold_update_tol is None:
             return
-        if not self.linear:
+        if not self.linear and (self.linearization != "plan" or self.options.hold_update_along != "plan"):
             raise ConfigurationError(
-                f"MPCDFOptions.hold_update_tol: re-discretizing the u-held prediction per step needs a linear state "
-                f"map; {self.system.name!r} has a {self.maps.state_map_kind} one. Leave hold_update_tol None (K at "
-                "the operating point), or use NMPC."
+                f"MPCDFOptions.hold_update_tol: re-discretizing the u-held prediction of {self.system.name!r}'s "
+                f"{self.maps.state_map_kind} state map needs linearization='plan' and hold_update_along='plan' "
+                f"(received {self.linearization!r}, {self.options.hold_update_along!r}). Set both, or leave "
+                "hold_update_tol None (K at the operating point)."
             )
         if not self._feedback_varies():
             return  # K is constant: nothing to re-discretize

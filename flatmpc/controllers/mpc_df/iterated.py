@@ -1,0 +1,210 @@
+"""The iterated linearization of a nonlinear state map along the plan (real-time iterations on the flat chain).
+
+Call contract
+-------------
+The flat chain ``Z = Phi z + Psi V (+ drift)`` is exact in z; what is nonlinear is the state
+map ``x = from_flat(Z, dbar)`` through which the cost, the state rows and the actuator rows see
+the plan. Linearized once at the measured state (``linearization="state"``), the whole horizon
+is predicted with one S; far from that point (a reactor heating up, a motor at speed) the soft
+rows and the cost are predicted wrongly. Here, with ``linearization="plan"``, every stage is
+linearized at its own point of the current plan ``V_lin``::
+
+    Z_lin = Phi z + Psi V_lin (+ drift)               (Np, nz)
+    x_i  ~ from_flat(Z_lin_i, dbar_i) + S_i Psi_i (V - V_lin) = X_i + W_i (V - V_lin)
+    S_i  = d from_flat / dz at (Z_lin_i, dbar_i)    (implicit-function derivatives)
+
+with dbar_i the previewed disturbance (``"preview"``) or the current one held (``"paper"``). The
+cost ``sum_i (x_i - x_ref_i)' Q (x_i - x_ref_i) + V' Rbar V``, the state rows and the actuator
+rows (``u_i = input_map(x_i, v_i, dbar_i)`` linearized at (X_i, v_lin_i)) are rebuilt on that
+prediction and the QP is solved; the new plan is the next ``V_lin``. The iteration stops when the
+plan moves by at most ``linearization_tol`` (relative, max-norm) or after
+``linearization_iterations`` solves (a fixed budget: a deterministic step time); a fixed point
+is a KKT point of the flat problem with the exact state map. The first ``V_lin`` is the shifted
+previous plan (v_ref, else zero, before the first one): with one iteration this is the
+real-time iteration. A u-held prediction with ``hold_update_tol`` re-discretizes the chain per stage
+first, with the within-sample feedback K_i = dv/dz at each stage's start on that plan (where it
+moved by more than the tolerance): held-u feedback that varies with the state (tanh friction is
+4000 times steeper at rest than at speed) is then predicted where the plan goes.
+
+``PlanLinearization(maps, Np, p, fast_mode)`` is built once (one mapped ``from_flat_linearization``
+call per iteration); ``iterate(ctrl, x, dbar, z, S, Dr) -> (QPResult | None, iterations)`` runs one
+step's iterations on the controller ``ctrl``'s prediction, rows and QP backend.
+
+Shapes: Z_lin (Np, nz); D (Np, n_dbar); X (Np, nx); S3 (Np, nx, nz); W3 (Np, nx, Np*nu).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.compiled.fast import FastFunction
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.qp import QPResult
+
+__all__ = ["PlanLinearization", "iterate"]
+
+
+class PlanLinearization:
+    """``from_flat`` and dx/dz at every stage of a plan, one compiled call (module docstring).
+
+    Parameters
+    ----------
+    maps : FlatnessMaps
+        The flatness maps (``from_flat_linearization`` is used).
+    Np : int
+        Horizon [steps].
+    p : numpy.ndarray
+        Parameters.
+    fast_mode : str
+        Evaluation path (:class:`~flatmpc.compiled.fast.FastFunction`).
+    """
+
+    def __init__(self, maps: FlatnessMaps, Np: int, p: np.ndarray, fast_mode: str) -> None:
+        s = maps.system
+        nz, nb, nx = maps.nz, maps.n_dbar, s.nx
+        f = maps.from_flat_linearization
+        fm = f.map(Np, "serial")  # a loop in the generated code: its size does not grow with Np
+        Z = ca.MX.sym("Z", nz, Np)
+        D = ca.MX.sym("D", nb, Np)
+        P = ca.MX.sym("p", s.n_p)
+        X, S, Dr = fm(Z, D, ca.repmat(P, 1, Np))
+        self._ff = FastFunction(ca.Function("mpcdf_plan_lin", [Z, D, P], [X, S, Dr], ["Z", "D", "p"],
+                                            ["X", "S", "Dr"]), mode=fast_mode)
+        self._ff.arg["p"][:] = p
+        self.Np, self.nx, self.nz, self.nb = Np, nx, nz, nb
+
+    def __call__(self, Zlin: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(X (Np, nx), S3 (Np, nx, nz))`` at the stages ``Zlin`` (Np, nz) with disturbances D (Np, n_dbar);
+        ``dr()`` then gives dx/ddbar there, (Np, nx, n_dbar)."""
+        ff = self._ff
+        ff.arg["Z"][:] = Zlin.T.reshape(ff.arg["Z"].shape, order="F") if ff.arg["Z"].ndim == 2 else Zlin.reshape(-1)
+        if self.nb:
+            ff.arg["D"][:] = D.T.reshape(ff.arg["D"].shape, order="F") if ff.arg["D"].ndim == 2 else D.reshape(-1)
+        ff()
+        Np, nx, nz = self.Np, self.nx, self.nz
+        X = ff.res["X"].reshape(nx, Np, order="F").T
+        S3 = ff.res["S"].reshape(nx, nz, Np, order="F").transpose(2, 0, 1)
+        return X, S3
+
+    def dr(self) -> np.ndarray:
+        """dx/ddbar at the stages of the last call, (Np, nx, n_dbar)."""
+        if not self.nb:
+            return np.zeros((self.Np, self.nx, 0))
+        return self._ff.res["Dr"].reshape(self.nx, self.nb, self.Np, order="F").transpose(2, 0, 1)
+
+
+def _hold_along_plan(ctrl: Any, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray, D: np.ndarray,
+                     X: np.ndarray, S3: np.ndarray, Dr3: np.ndarray, V_lin: np.ndarray) -> bool:
+    """A u-held prediction (``hold_update_tol``): the within-sample feedback K_i = dv/dz at every stage's start
+    on this linearization of the plan; the chain re-discretized per stage when K moved (True)."""
+    from flatmpc.controllers.mpc_df.hold import discretize_feedback
+
+    Np, nx, nu, nb = ctrl.Np, ctrl.nx, ctrl.nu, ctrl.n_dbar
+    f = ctrl._hold_plan
+    f.arg["X"][:] = np.vstack([x, X[:-1]]).T  # the stages start at x(k), x(k+1), ..., x(k+Np-1)
+    f.arg["V"][:] = V_lin.reshape(Np, nu).T
+    if nb:
+        f.arg["D"][:] = np.vstack([dbar, D[:-1]]).T
+    f()
+    Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
+    S_start = np.concatenate([S[None], S3[:-1]])
+    K = np.matmul(Jx, S_start)
+    if not np.all(np.isfinite(K)):
+        return False  # a singular point on the plan: keep the last prediction (the step's guard acts)
+    old = ctrl._hold_K if ctrl._hold_K.ndim == 3 else np.repeat(ctrl._hold_K[None], Np, axis=0)
+    if not ctrl._moved(K, np.concatenate([old[1:], old[-1:]])):
+        return False
+    if nb:
+        Dr_start = np.concatenate([Dr[None], Dr3[:-1]])
+        Kd = np.matmul(Jx, Dr_start) + f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1)
+    else:
+        Kd = np.zeros((Np, nu, 0))
+    ctrl._stage_hold = discretize_feedback(ctrl.maps, ctrl.options.Ts, K, Kd)
+    ctrl._recondense(K)
+    return True
+
+
+def _stage_disturbance(ctrl: Any, dbar: np.ndarray) -> np.ndarray:
+    """dbar at x(k+1..k+Np) (Np, n_dbar): the preview, or the current dbar held over the horizon."""
+    nb, Np = ctrl.n_dbar, ctrl.Np
+    if not nb:
+        return np.zeros((Np, 0))
+    if ctrl.preview_model:
+        return ctrl._dpred.reshape(Np, nb)
+    return np.tile(dbar, (Np, 1))
+
+
+def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
+            Dr: np.ndarray) -> tuple[QPResult | None, int]:
+    """One step's iterations (module docstring): the last QP result and the number of QP solves."""
+    o = ctrl.options
+    Np, nx, NU = ctrl.Np, ctrl.nx, ctrl.NU
+    D = _stage_disturbance(ctrl, dbar)
+    if ctrl._have_plan:
+        V_lin = ctrl._shifted_plan()
+    elif ctrl._ref is not None:
+        V_lin = np.array(ctrl._ref_V, dtype=float, copy=True)
+    else:
+        V_lin = np.zeros(NU)
+    def linearize(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        base = np.matmul(ctrl._Phi3, z)  # (Np, nz)
+        if ctrl._Pd is not None or ctrl._Zr is not None:  # the u-held prediction's drift, in z
+            base = base + ctrl._drift_z(dbar)
+        X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V), D)
+        return base, X, S3
+
+    base, X, S3 = linearize(V_lin)
+    if (ctrl._hold_jac is not None and np.all(np.isfinite(X)) and np.all(np.isfinite(S3))
+            and _hold_along_plan(ctrl, x, dbar, S, Dr, D, X, S3, ctrl._plan_lin.dr(), V_lin)):
+        base, X, S3 = linearize(V_lin)  # the chain re-discretized along the plan: its prediction anew
+    Psi3, Q3, dv, c = ctrl._Psi3, ctrl._Q3, ctrl.Dv, ctrl.cost_scale
+    res: QPResult | None = None
+    n = 0
+    ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
+    try:
+        for it in range(o.linearization_iterations):
+            if it:
+                X, S3 = ctrl._plan_lin(base + np.matmul(Psi3, V_lin), D)
+            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(S3))):
+                break  # a plan the maps have no state for: keep the last solved one (or fail over)
+            W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
+            free = X - np.matmul(W3, V_lin)
+            ctrl._pred_cache = (S, W3, free)
+            e = free - ctrl._ref_X if ctrl._ref is not None else free
+            W = W3.reshape(Np * nx, NU)
+            QW = np.matmul(Q3, W3).reshape(Np * nx, NU)
+            g = W.T @ np.matmul(Q3, e[:, :, None]).reshape(-1)
+            if ctrl._ref is not None:
+                g -= ctrl.Rbar @ ctrl._ref_V
+            H = W.T @ QW + ctrl.Rbar
+            ctrl.H = 0.5 * (H + H.T)
+            ctrl.Hs = dv[:, None] * ctrl.H * dv[None, :] / c
+            ctrl._W = W
+            ctrl._H_moved = True
+            np.multiply(dv, g, out=ctrl._gs)
+            ctrl._gs /= c
+            rows: dict[str, np.ndarray] = {}
+            if ctrl.n_state_rows:
+                rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
+            if ctrl.force_limits:
+                rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
+            if not np.all(np.isfinite(ctrl._gs)):
+                break
+            step = ctrl._solve_qp(rows, H=ctrl.Hs)
+            n += 1
+            if not step.ok:
+                if res is None:
+                    res = step  # the first solve failed: the caller's recovery and fallback take it
+                break
+            res = step
+            V_new = dv * step.x
+            moved = float(np.max(np.abs(V_new - V_lin), initial=0.0))
+            V_lin = V_new
+            if moved <= o.linearization_tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12):
+                break
+    finally:
+        ctrl._offsets_zero = False
+    return res, n

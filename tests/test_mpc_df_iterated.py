@@ -1,0 +1,73 @@
+"""MPC-DF's iterated linearization of a nonlinear state map along the plan (``linearization="plan"``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.controllers.mpc_df.iterated import PlanLinearization
+from flatmpc.errors import ConfigurationError, UnknownOptionError
+from flatmpc.experiment import Experiment
+
+MODELS = Path(__file__).with_name("natural_models")
+
+
+@pytest.fixture(scope="module")
+def motor() -> Experiment:
+    return Experiment.from_model(str(MODELS / "tanh_motor.py"), scenario="speed_limit", duration=0.6)
+
+
+def test_plan_linearization_matches_the_pointwise_maps(motor: Experiment) -> None:
+    maps, p = motor.maps, motor.system.p_default
+    Np = 7
+    lin = PlanLinearization(maps, Np, p, "buffer")
+    rng = np.random.default_rng(3)
+    Z = rng.uniform(-1.0, 1.0, size=(Np, maps.nz)) * np.array([1.0, 5.0, 50.0])
+    D = rng.uniform(-0.01, 0.01, size=(Np, maps.n_dbar))
+    X, S3 = lin(Z, D)
+    Dr3 = lin.dr()
+    for i in range(Np):
+        x, S, Dr = (np.asarray(a, dtype=float) for a in maps.from_flat_linearization(Z[i], D[i], p))
+        np.testing.assert_allclose(X[i], x.reshape(-1), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(S3[i], S, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(Dr3[i], Dr.reshape(S.shape[0], -1), rtol=1e-13, atol=1e-13)
+
+
+def test_a_soft_speed_limit_holds_where_one_linearization_does_not(motor: Experiment) -> None:
+    """tanh friction, a soft |w| <= 8 rad/s limit, u held: linearized along the plan (with the held-u
+    feedback per stage) the limit holds and the angle arrives; linearized at the measured state once,
+    the prediction misses both (measured: |w| up to 13.7 rad/s, the angle stuck near 0.06 rad of 4)."""
+    out = {}
+    for lin in ("plan", "state"):
+        c = motor.make_controller("mpc-df", Np=20, linearization=lin)
+        r = motor.run(c)
+        out[lin] = (float(np.max(np.abs(r.x[:, 1]))), float(r.x[-1, 0]), c)
+    w_plan, th_plan, c = out["plan"]
+    assert c.linearization == "plan" and 1 <= c.n_iterations / 120 <= c.options.linearization_iterations
+    assert w_plan <= 8.0 + 1e-3 and abs(th_plan - 4.0) < 0.1, out
+    assert out["state"][0] > 9.0 and abs(out["state"][1] - 4.0) > 1.0, out
+
+
+def test_iterations_converge_to_a_fixed_point(motor: Experiment) -> None:
+    """With a large budget and a tight tolerance the iterations stop by the convergence test (the plan no
+    longer moves under re-linearization: a fixed point) before the budget, and reproducibly."""
+    c = motor.make_controller("mpc-df", Np=10, linearization="plan", linearization_iterations=30,
+                              linearization_tol=1e-10)
+    x = np.array([1.0, 6.0, 0.5])
+    nb = c.n_dbar
+    c.step(0.0, x, np.zeros(nb), np.zeros((c.n_preview, nb)))
+    assert 2 <= c.last_iterations < 30, c.last_iterations
+    first = c._plan.copy()
+    c2 = motor.make_controller("mpc-df", Np=10, linearization="plan", linearization_iterations=30,
+                               linearization_tol=1e-10)
+    c2.step(0.0, x, np.zeros(nb), np.zeros((c2.n_preview, nb)))
+    np.testing.assert_allclose(c2._plan, first, rtol=1e-9, atol=1e-9 * np.max(np.abs(first)))
+
+
+def test_options_are_checked(motor: Experiment) -> None:
+    with pytest.raises(UnknownOptionError, match="plan"):
+        motor.make_controller("mpc-df", linearization="stages")
+    with pytest.raises(ConfigurationError, match="linearization_iterations"):
+        motor.make_controller("mpc-df", linearization_iterations=0)
