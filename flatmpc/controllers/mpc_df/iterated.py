@@ -13,7 +13,9 @@ linearized at its own point of the current plan ``V_lin``::
     x_i  ~ from_flat(Z_lin_i, dbar_i) + S_i Psi_i (V - V_lin) = X_i + W_i (V - V_lin)
     S_i  = d from_flat / dz at (Z_lin_i, dbar_i)    (implicit-function derivatives)
 
-with dbar_i the previewed disturbance (``"preview"``) or the current one held (``"paper"``). The
+with dbar_i the previewed disturbance (``"preview"``) or the current one held (``"paper"``). A plan
+the maps have no state for (a motion the system cannot make, e.g. a magnet asked to push) ends the
+iterations: the last solved plan, or (none yet) the controller's recovery and fallback. The
 cost ``sum_i (x_i - x_ref_i)' Q (x_i - x_ref_i) + V' Rbar V``, the state rows and the actuator
 rows (``u_i = input_map(x_i, v_i, dbar_i)`` linearized at (X_i, v_lin_i)) are rebuilt on that
 prediction and the QP is solved; the new plan is the next ``V_lin``. The iteration stops when the
@@ -122,7 +124,11 @@ def _hold_along_plan(ctrl: Any, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, 
         Kd = np.matmul(Jx, Dr_start) + f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1)
     else:
         Kd = np.zeros((Np, nu, 0))
-    ctrl._stage_hold = discretize_feedback(ctrl.maps, ctrl.options.Ts, K, Kd)
+    with np.errstate(over="ignore", invalid="ignore"):
+        hold = discretize_feedback(ctrl.maps, ctrl.options.Ts, K, Kd)
+    if not (np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd))):
+        return False  # a feedback too steep to discretize (near a singular point): keep the last prediction
+    ctrl._stage_hold = hold
     ctrl._recondense(K)
     return True
 
