@@ -1,4 +1,4 @@
-"""C sources of an exported MPC-DF controller from :class:`~flatmpc.export.extract.ExportData`.
+"""C sources of an MPC-DF step from :class:`~flatmpc.cgen.data.ExportData` (``flatmpc export`` and the C engine).
 
 Call contract
 -------------
@@ -37,8 +37,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.data import ExportData, StepFunction
 from flatmpc.errors import ConfigurationError
-from flatmpc.export.extract import ExportData, StepFunction
 
 __all__ = ["C_SOURCES", "RUNTIME_STATE_FIELDS", "SINGLE_TOL_U", "SINGLE_TOL_V", "TEMPLATES", "check_export_size",
            "estimate_source_bytes", "render_sources", "single_tolerance", "write_sources"]
@@ -218,7 +218,7 @@ def render_sources(data: ExportData, runtime_data: bool = False) -> tuple[dict[s
             if n_out != n_exp:
                 raise ConfigurationError(
                     f"export: output {fn.name_out(i)!r} of {fn.name()} is sparse; the export binds dense outputs. "
-                    "Densify it in flatmpc/export/extract.py."
+                    "Densify it in flatmpc/controllers/mpc_df/extraction.py."
                 )
         a, r, iw, w = _work_sizes(fn)
         fields.append(f"  const flatmpc_real* {role}_arg[{a}];\n  flatmpc_real* {role}_res[{r}];\n"

@@ -3,8 +3,10 @@
 Call contract
 -------------
 ``res = export_mpc_df(controller, out_dir, experiment=exp)`` reads the controller once
-(:func:`flatmpc.export.extract.extract`, the only module that touches its internals), writes the
-C sources, header, Makefile and CMakeLists (:mod:`flatmpc.export.cgen`) and, with an
+(:func:`flatmpc.controllers.mpc_df.extraction.extract`, the only module that touches its internals),
+writes the C sources, header, Makefile and CMakeLists (:mod:`flatmpc.cgen`, the generator below the
+controllers that their C step uses too; ``flatmpc.export.cgen`` and ``flatmpc.export.extract``
+re-export both) and, with an
 experiment, runs the Python controller in closed loop over it and writes the recording as
 ``replay.bin`` (:mod:`flatmpc.export.replay`) for the C test and bench. Supported: MPC-DF
 (``"paper"`` or ``"preview"`` disturbance model), linear or nonlinear state maps, bounds on v;
@@ -30,6 +32,9 @@ from typing import Any
 from flatmpc.errors import FileError
 from flatmpc.export.build import build_program, build_shared, compiler_or_reason, run_program
 from flatmpc.export.cgen import check_export_size, write_sources
+
+# through the re-exporting submodule, so that ``flatmpc.export.extract`` stays the function once that
+# submodule is imported (an import binds the submodule on the package; this import binds the name after it)
 from flatmpc.export.extract import ExportData, extract
 from flatmpc.export.replay import ExportedLibrary, Recording, compare, read_replay, record, write_replay
 from flatmpc.simulation.files import check_output_dir

@@ -19,9 +19,9 @@ import shlex
 import subprocess
 from pathlib import Path
 
+from flatmpc.cgen.render import C_SOURCES
 from flatmpc.compiled.codegen import find_compiler
 from flatmpc.errors import ConfigurationError
-from flatmpc.export.cgen import C_SOURCES
 
 __all__ = ["CFLAGS", "build_program", "build_shared", "compiler_or_reason", "run_program"]
 

@@ -2,7 +2,7 @@
 
 Call sequence::
 
-    first use per process:  the C of flatmpc/export/templates (flatmpc_config.h, flatmpc_boxqp.h,
+    first use per process:  the C of flatmpc/cgen/templates (flatmpc_config.h, flatmpc_boxqp.h,
                             flatmpc_boxqp.c, inlined into one source) plus a small binding function is
                             compiled once per machine into flatmpc's compile cache and loaded
                             once per process (:func:`flatmpc.compiled.codegen.load_library`)
@@ -104,7 +104,7 @@ class _Work(ctypes.Structure):
 def boxqp_source() -> str:
     """The one C source compiled for this backend: the three template files as one translation
     unit (:func:`flatmpc.compiled.codegen.one_translation_unit`), plus the binding."""
-    root = importlib.resources.files("flatmpc") / "export" / "templates"
+    root = importlib.resources.files("flatmpc") / "cgen" / "templates"
     return codegen.one_translation_unit(*((root / name).read_text() for name in _TEMPLATE_FILES)) + "\n" + _BINDING
 
 

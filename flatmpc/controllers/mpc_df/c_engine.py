@@ -17,7 +17,7 @@ Call contract
 What runs in C is exactly what ``flatmpc export`` writes (:mod:`flatmpc.export`: the same
 extraction, templates and box-QP solver ``flatmpc_boxqp``), compiled as one translation unit with
 *runtime data*: the constant matrices are fields of the C state filled from the controller's
-arrays after ``<tag>_init`` (:func:`flatmpc.export.cgen.render_sources`), so the C depends on the
+arrays after ``<tag>_init`` (:func:`flatmpc.cgen.render.render_sources`), so the C depends on the
 controller's structure (model, horizon, sparsity, options compiled in) and not on its numbers, and
 one cached library serves every controller of that structure (:func:`flatmpc.compiled.codegen.
 load_library`). Supported: the configurations the export supports (box bounds on v, no QP rows; linear state
@@ -139,7 +139,7 @@ class CEngine:
         self._data = [self._field(k, np.asarray(v).size) for k, (_, v) in enumerate(runtime)]
         for view, (_, v) in zip(self._data, runtime, strict=True):
             view[:] = np.asarray(v, dtype=float).reshape(-1)
-        from flatmpc.export.cgen import RUNTIME_STATE_FIELDS  # the state fields <tag>_data reaches after the data
+        from flatmpc.cgen.render import RUNTIME_STATE_FIELDS  # the state fields <tag>_data reaches after the data
 
         sizes = {"Hs": data.NU**2, "S_H": data.nx**2, "gs": data.NU, "z": data.nx, "xref": data.Np * data.nx,
                  "vref": data.NU}
@@ -181,9 +181,9 @@ class CEngine:
 
 def build_c_engine(controller: Any) -> tuple[CEngine | None, str | None]:
     """The C engine of a controller, or ``(None, reason)`` (module docstring)."""
+    from flatmpc.cgen.render import render_sources
     from flatmpc.compiled.codegen import load_library, one_translation_unit
-    from flatmpc.export.cgen import render_sources
-    from flatmpc.export.extract import extract
+    from flatmpc.controllers.mpc_df.extraction import extract
 
     why = c_engine_unsupported(controller)
     if why is not None:

@@ -1,0 +1,29 @@
+"""flatmpc.cgen: the C sources of an MPC-DF step, generated from its data (below the controllers).
+
+Call contract
+-------------
+``texts, runtime = render_sources(data, runtime_data=...)`` and ``write_sources(data, out_dir)``
+(:mod:`.render`) turn an :class:`~.data.ExportData` (:mod:`.data`) into the C library's sources:
+the CasADi Functions through CasADi's CodeGenerator, the controller and its header from the
+templates (``templates/``), the box-QP solver, the replay harness and the build files.
+
+Layers: this package imports the compiled layer, never a controller or the export. The data come
+from :func:`flatmpc.controllers.mpc_df.extraction.extract` (the controller's layer); the
+controller's C step (:mod:`flatmpc.controllers.mpc_df.c_engine`) and ``flatmpc export``
+(:mod:`flatmpc.export`) both call it. ``flatmpc.export.cgen`` re-exports :mod:`.render`.
+"""
+
+from __future__ import annotations
+
+from flatmpc.cgen.data import PER_STEP_INPUTS, ExportData, StepFunction
+from flatmpc.cgen.render import (
+    C_SOURCES,
+    RUNTIME_STATE_FIELDS,
+    TEMPLATES,
+    check_export_size,
+    render_sources,
+    write_sources,
+)
+
+__all__ = ["C_SOURCES", "PER_STEP_INPUTS", "RUNTIME_STATE_FIELDS", "TEMPLATES", "ExportData", "StepFunction",
+           "check_export_size", "render_sources", "write_sources"]

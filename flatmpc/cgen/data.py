@@ -1,0 +1,116 @@
+"""The data the C sources of an MPC-DF step are generated from (the contract between extraction and generation).
+
+Call contract
+-------------
+:class:`ExportData` holds the dimensions, the CasADi Functions the C evaluates per step (each a
+:class:`StepFunction` with the values of its constant inputs) and the scaled box, decision scaling
+and Hessian. It is filled from a controller by
+:func:`flatmpc.controllers.mpc_df.extraction.extract` and rendered by :mod:`flatmpc.cgen.render`;
+nothing here knows the controller.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["PER_STEP_INPUTS", "ExportData", "StepFunction"]
+
+PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v", "xref", "vref")
+"""Inputs of the exported CasADi Functions that change per step; every other input is constant."""
+
+
+@dataclass(frozen=True)
+class StepFunction:
+    """A CasADi Function of the exported step and the values of its constant inputs.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        Named inputs and outputs.
+    constants : mapping of input name to numpy.ndarray
+        The nonzeros of each constant input in CasADi's column-major order.
+    """
+
+    function: ca.Function
+    constants: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+
+
+@dataclass(frozen=True)
+class ExportData:
+    """Everything the C export needs from one MPC-DF controller.
+
+    Attributes
+    ----------
+    name : str
+        The controller's name (``"mpc-df"`` / ``"mpc-df-preview"``).
+    system_name : str
+        The model's name.
+    nx, nu, n_dbar, Np, NU : int
+        Dimensions; ``NU = Np * nu``.
+    preview : bool
+        Whether ``step`` reads ``preview`` (Np x n_dbar, row-major).
+    linear : bool
+        True: one fused step function (z, gs, unconstrained plan, u); False: the general path.
+    functions : mapping of role to StepFunction
+        ``"step"`` and ``"u_qp"`` (linear: the controller's per-step function without, and with
+        only, its ``u_qp`` output) or ``"lin"`` and ``"input_map"`` (general).
+    lbs, ubs : numpy.ndarray, shape (NU,)
+        Scaled box of Vs (may hold +-inf).
+    Dv : numpy.ndarray, shape (NU,)
+        Decision scaling [unit(v)].
+    v_lo, v_hi : numpy.ndarray, shape (NU,)
+        Unscaled bounds on V (the fallback clips to them).
+    Hs : numpy.ndarray, shape (NU, NU)
+        The scaled Hessian the controller holds now (linear path: constant).
+    S_H : numpy.ndarray, shape (nx, nx)
+        General path: the S at which Hs was built.
+    hessian_update_tol : float
+        General path: rebuild Hs when ``max|S - S_H| > tol * max|S_H|``.
+    fast_path : bool
+        Linear path: skip the QP when the unconstrained plan is inside the box (the controller's
+        ``unconstrained_path``).
+    max_iter : int
+        QP iteration limit (the controller's ``options.max_iter``).
+    reference_solver : str
+        The controller's QP backend (only for reports).
+    hold_last_u : bool
+        A non-finite u is replaced by the last applied u (True) or by 0 (False), as the controller
+        does on its path (``_finish_u`` / ``_nonfinite_u``).
+    notes : tuple of str
+        Python behaviours the C does not reproduce (printed by ``flatmpc export``).
+    """
+
+    name: str
+    system_name: str
+    nx: int
+    nu: int
+    n_dbar: int
+    Np: int
+    NU: int
+    preview: bool
+    linear: bool
+    functions: MappingProxyType
+    lbs: np.ndarray
+    ubs: np.ndarray
+    Dv: np.ndarray
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+    Hs: np.ndarray
+    S_H: np.ndarray
+    hessian_update_tol: float
+    fast_path: bool
+    max_iter: int
+    reference_solver: str
+    hold_last_u: bool = False
+    notes: tuple[str, ...] = ()
+
+    @property
+    def tag(self) -> str:
+        """A C identifier naming this controller, e.g. ``mpcdf_quarter_car``."""
+        base = "mpcdf_preview" if self.preview else "mpcdf"
+        return re.sub(r"[^A-Za-z0-9_]", "_", f"{base}_{self.system_name}").lower()
