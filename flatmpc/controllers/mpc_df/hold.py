@@ -62,7 +62,7 @@ from flatmpc.errors import ConfigurationError, DimensionError
 from flatmpc.flatness.maps import FlatnessMaps
 
 __all__ = ["HOLDS", "HoldDiscretization", "PredictionHold", "discretize_feedback", "drift_prediction", "feedback_at",
-           "flat_input_jacobian", "hold_discretization"]
+           "flat_input_jacobian", "hold_discretization", "hold_from_exponential", "hold_generator"]
 
 PredictionHold = Literal["v", "u"]
 HOLDS: tuple[str, ...] = ("v", "u")
@@ -160,7 +160,9 @@ def feedback_at(maps: FlatnessMaps, x: np.ndarray, u: np.ndarray, dbar: np.ndarr
 
 
 def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.ndarray) -> HoldDiscretization:
-    """The u-held chain over Ts for a within-sample feedback (K, Kd) (module docstring): one expm.
+    """The u-held chain over Ts for a within-sample feedback (K, Kd) (module docstring): one expm (scipy; the
+    constructor's, and the reference of :class:`~.hold_expm.HoldExponential`, which evaluates the same exponential
+    per step as generated code).
 
     Parameters
     ----------
@@ -179,28 +181,38 @@ def discretize_feedback(maps: FlatnessMaps, Ts: float, K: np.ndarray, Kd: np.nda
     A, B = np.asarray(maps.A, dtype=float), np.asarray(maps.B, dtype=float)
     K, Kd = np.asarray(K, dtype=float), np.asarray(Kd, dtype=float)
     nz, nu = B.shape
-    lead = K.shape[:-2]
-    M = A + B @ K
-    # one exponential of the state [e; w_z; w_v; p0; p1; q0; q1; q2] (each w, p, q of size nu but w_z):
-    # e' = M e + A w_z + B w_v + B p1 + B q2 with p1 = tau p0 and q2 = tau^2 q0 (tau = s / Ts) from the
-    # chains p1' = p0 / Ts, q1' = q0 / Ts, q2' = 2 q1 / Ts; started at w_z = z_k, w_v = v_k, p0 = a1, q0 = a2
-    i_z, i_v = nz, 2 * nz
-    blk = [slice(i_v + j * nu, i_v + (j + 1) * nu) for j in range(6)]  # w_v, p0, p1, q0, q1, q2
-    n = 2 * nz + 6 * nu
-    G = np.zeros((*lead, n, n))
-    I_nu, rate = np.eye(nu), 1.0 / float(Ts)
-    G[..., :nz, :nz] = M
-    G[..., :nz, i_z:i_v] = A
-    for j in (0, 2, 5):  # B w_v, B p1, B q2
-        G[..., :nz, blk[j]] = B
-    G[..., blk[2], blk[1]] = rate * I_nu
-    G[..., blk[4], blk[3]] = rate * I_nu
-    G[..., blk[5], blk[4]] = 2.0 * rate * I_nu
-    Ef = expm(G * float(Ts))  # stacked: one exponential per stage
-    Ad = np.eye(nz) + Ef[..., :nz, i_z:i_v]
-    Bd = Ef[..., :nz, blk[0]].copy()
-    E = np.stack([Ef[..., :nz, blk[1]] @ Kd, Ef[..., :nz, blk[3]] @ Kd], axis=-3)  # Theta_1 Kd, Theta_2 Kd
-    return HoldDiscretization("u", Ad, Bd, E, K.copy(), Kd.copy())
+    G = np.broadcast_to(hold_generator(A, B, Ts), (*K.shape[:-2], 2 * nz + 3 * nu, 2 * nz + 3 * nu)).copy()
+    G[..., :nz, :nz] = A + B @ K
+    return hold_from_exponential(expm(G * float(Ts)), K, Kd, nz, nu)  # stacked: one exponential per stage
+
+
+def hold_generator(A: np.ndarray, B: np.ndarray, Ts: float) -> np.ndarray:
+    """The generator G of the u-held sample with its (0, 0) block M = A + B K left zero, (2 nz + 3 nu) square.
+
+    G moves the state ``[e; w; c0; c1; c2]`` (sizes nz, nz, nu, nu, nu): ``e' = M e + A w + B c0``, ``w' = 0``,
+    ``c0' = c1 / Ts``, ``c1' = 2 c2 / Ts``, ``c2' = 0``. Started at w = z_k, c0 = v_k, c1 = a1, c2 = a2 it gives
+    ``c0(s) = v_k + (s / Ts) a1 + (s / Ts)^2 a2`` (the within-sample v of the module docstring, Kd folded in
+    later), so the top rows of ``expm(G Ts)`` are ``[e^(M Ts), Gamma A, Gamma B, Theta_1, Theta_2]``.
+    """
+    nz, nu = B.shape
+    n, rate = 2 * nz + 3 * nu, 1.0 / float(Ts)
+    c0, c1, c2 = (slice(2 * nz + j * nu, 2 * nz + (j + 1) * nu) for j in range(3))
+    G = np.zeros((n, n))
+    G[:nz, nz : 2 * nz] = A
+    G[:nz, c0] = B
+    G[c0, c1] = rate * np.eye(nu)
+    G[c1, c2] = 2.0 * rate * np.eye(nu)
+    return G
+
+
+def hold_from_exponential(Ef: np.ndarray, K: np.ndarray, Kd: np.ndarray, nz: int, nu: int) -> HoldDiscretization:
+    """(Ad, Bd, E) from ``Ef = expm(G Ts)`` (..., n, n) of :func:`hold_generator`'s G with M = A + B K in its
+    (0, 0) block, for the feedback (K, Kd) it was built with (same leading axes)."""
+    c0, c1, c2 = (2 * nz + j * nu for j in range(3))
+    Ad = np.eye(nz) + Ef[..., :nz, nz : 2 * nz]
+    Bd = Ef[..., :nz, c0 : c0 + nu].copy()
+    E = np.stack([Ef[..., :nz, c1 : c1 + nu] @ Kd, Ef[..., :nz, c2 : c2 + nu] @ Kd], axis=-3)  # Theta_j Kd
+    return HoldDiscretization("u", Ad, Bd, E, np.array(K, dtype=float), np.array(Kd, dtype=float))
 
 
 def _window(i: int, Np: int) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:

@@ -14,7 +14,8 @@ stage at the predicted state and input: ``hold_update_along="plan"``, one mapped
 then varies over the horizon, :func:`~.condensing.varying_prediction`) or at the measured x and the
 last applied u (``"state"``), and when it moved by more than the tolerance (relative to the largest
 entry of its column, per flat coordinate) from the K in use (the last step's, shifted with the plan), re-discretizes
-the chain there and re-condenses: the step function's inputs (Fs, Gs, Gds, K), the state rows,
+the chain there (every stage's exponential in one generated call, :class:`~.hold_expm.HoldExponential`, built
+in the constructor) and re-condenses: the step function's inputs (Fs, Gs, Gds, K), the state rows,
 the reference terms and the QP's Hessian (passed to the backend with this step's solve) follow.
 Returns whether it did. In "plan" mode, every step also integrates the plant's sample at the plan's
 stages (``_apply_residual``: one mapped RK4 with u held and the previewed disturbance) and adds the
@@ -31,7 +32,8 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling, varying_prediction
-from flatmpc.controllers.mpc_df.hold import _window, discretize_feedback, drift_prediction, flat_input_jacobian
+from flatmpc.controllers.mpc_df.hold import HoldDiscretization, _window, drift_prediction, flat_input_jacobian
+from flatmpc.controllers.mpc_df.hold_expm import HoldExponential
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["PredictionMixin"]
@@ -162,7 +164,11 @@ class PredictionMixin:
         self._hold_jac = FastFunction(f, mode=self.options.fast_mode)
         self._hold_jac.arg["p"][:] = self.p
         self._hold_K = self._initial_hold_K()
-        if self.options.hold_update_along == "plan":  # K at every stage of the predicted plan: mapped calls
+        plan = self.options.hold_update_along == "plan"
+        # the re-discretization: the stages' exponentials in one generated call (.hold_expm), no scipy per step
+        self._hold_exp = HoldExponential(m, self.options.Ts, self.hold.K, self.Np if plan else 1,
+                                         mode=self.options.fast_mode)
+        if plan:  # K at every stage of the predicted plan: mapped calls
             Np = self.Np
             X, V, D = ca.MX.sym("X", s.nx, Np), ca.MX.sym("V", s.nu, Np), ca.MX.sym("D", m.n_dbar, Np)
             pp = ca.MX.sym("p", s.n_p)
@@ -289,7 +295,8 @@ class PredictionMixin:
         if not self._moved(K, self._hold_K):
             return False
         Kd = jx @ Dr + f.res["Jd"].reshape(nu, self.n_dbar, order="F") if self.n_dbar else np.zeros((nu, 0))
-        self.hold = discretize_feedback(self.maps, self.options.Ts, K, Kd)
+        h = self._hold_exp.discretize(K[None], Kd[None])
+        self.hold = HoldDiscretization("u", h.Ad[0], h.Bd[0], h.E[0], h.K[0], h.Kd[0])
         self._recondense(K)
         return True
 
@@ -338,7 +345,7 @@ class PredictionMixin:
         moved = self._moved(K, old)
         if moved:
             Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
-            self._stage_hold = discretize_feedback(self.maps, self.options.Ts, K, Jx @ Dr + Jd)
+            self._stage_hold = self._hold_exp.discretize(K, Jx @ Dr + Jd)
             self._recondense(K)
         if self._residual:  # every step: the plan moves even where K does not
             self._apply_residual(X, f.res["U"].reshape(nu, Np, order="F").T, Vp, Dall)
