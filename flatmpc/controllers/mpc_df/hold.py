@@ -52,6 +52,7 @@ chain's error is first order (measured in docs/limits.md).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -224,6 +225,18 @@ def _window(i: int, Np: int) -> tuple[tuple[int, ...], tuple[float, ...], tuple[
     return (i - 1, i, i + 1), (-0.5, 0.0, 0.5), (0.5, -1.0, 0.5)  # the last stage: centred on i
 
 
+@functools.lru_cache(maxsize=32)
+def _window_weights(Np: int) -> tuple[np.ndarray, np.ndarray]:
+    """W1, W2 (Np, Np + 1): ``a1_i = sum_j W1[i, j] dbar_j`` (and a2 with W2) for every stage (:func:`_window`)."""
+    W1, W2 = np.zeros((Np, Np + 1)), np.zeros((Np, Np + 1))
+    for i in range(Np):
+        idx, w1, w2 = _window(i, Np)
+        W1[i, list(idx)], W2[i, list(idx)] = w1, w2
+    W1.setflags(write=False)
+    W2.setflags(write=False)
+    return W1, W2
+
+
 def drift_prediction(Ad: np.ndarray, E: np.ndarray, Np: int) -> np.ndarray:
     """Pd (Np*nz, (Np+1)*nb): ``Z_drift = Pd [dbar_0; ...; dbar_Np]`` (module docstring).
 
@@ -232,17 +245,18 @@ def drift_prediction(Ad: np.ndarray, E: np.ndarray, Np: int) -> np.ndarray:
     then z(k+i+1) = Ad_i z(k+i) + c_i.
     """
     nz, nb = E.shape[-2:]
-    per_stage = E.ndim == 4
-    Pd = np.zeros((Np * nz, (Np + 1) * nb))
-    prev = None
-    for i in range(Np):
-        Ei = E[i] if per_stage else E
-        Ai = Ad[i] if Ad.ndim == 3 else Ad
-        C = np.zeros((nz, (Np + 1) * nb))
-        idx, w1, w2 = _window(i, Np)
-        for j, a, b in zip(idx, w1, w2, strict=True):
-            C[:, j * nb : (j + 1) * nb] += a * Ei[0] + b * Ei[1]
-        row = C if prev is None else Ai @ prev + C
-        Pd[i * nz : (i + 1) * nz] = row
-        prev = row
-    return Pd
+    W1, W2 = _window_weights(Np)
+    E = np.broadcast_to(E, (Np, 2, nz, nb))
+    # c_i over [dbar_0; ...; dbar_Np] for every stage at once: (Np, nz, Np + 1, nb)
+    C = (W1[:, None, :, None] * E[:, 0, :, None, :] + W2[:, None, :, None] * E[:, 1, :, None, :]).reshape(Np, nz, -1)
+    Pd = np.empty((Np, nz, (Np + 1) * nb))
+    Pd[0] = C[0]
+    if Ad.ndim == 3:
+        for i in range(1, Np):
+            np.matmul(Ad[i], Pd[i - 1], out=Pd[i])
+            Pd[i] += C[i]
+    else:
+        for i in range(1, Np):
+            np.matmul(Ad, Pd[i - 1], out=Pd[i])
+            Pd[i] += C[i]
+    return Pd.reshape(Np * nz, -1)
