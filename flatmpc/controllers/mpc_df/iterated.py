@@ -102,8 +102,6 @@ def _hold_along_plan(ctrl: Any, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, 
                      X: np.ndarray, S3: np.ndarray, Dr3: np.ndarray, V_lin: np.ndarray) -> bool:
     """A u-held prediction (``hold_update_tol``): the within-sample feedback K_i = dv/dz at every stage's start
     on this linearization of the plan; the chain re-discretized per stage when K moved (True)."""
-    from flatmpc.controllers.mpc_df.hold import discretize_feedback
-
     Np, nx, nu, nb = ctrl.Np, ctrl.nx, ctrl.nu, ctrl.n_dbar
     f = ctrl._hold_plan
     f.arg["X"][:] = np.vstack([x, X[:-1]]).T  # the stages start at x(k), x(k+1), ..., x(k+Np-1)
@@ -124,8 +122,8 @@ def _hold_along_plan(ctrl: Any, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, 
         Kd = np.matmul(Jx, Dr_start) + f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1)
     else:
         Kd = np.zeros((Np, nu, 0))
-    with np.errstate(over="ignore", invalid="ignore"):
-        hold = discretize_feedback(ctrl.maps, ctrl.options.Ts, K, Kd)
+    with np.errstate(over="ignore", invalid="ignore"):  # the generated Pade exponential, no scipy in the step
+        hold = ctrl._hold_exp.discretize(K, Kd)
     if not (np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd))):
         return False  # a feedback too steep to discretize (near a singular point): keep the last prediction
     ctrl._stage_hold = hold
