@@ -25,6 +25,11 @@ Hessian and box (:func:`flatmpc.qp.make_qp_solver`). Per ``step(t, x, dbar, prev
    solve, ``v(k) = Dv_0 Vs_0`` [unit of y^(r)].
 4. ``u = input_map(x, v(k), dbar)`` through a FastFunction (paper eq. 15 for the quarter car).
 
+Nonlinear state maps with rows (limits): ``linearization="plan"`` (the default then) linearizes
+every stage at its own point of the plan instead of once at the measured state, and iterates
+(:mod:`.iterated`): ``x_i ~ from_flat(Z_lin_i) + S_i Psi_i (V - V_lin)``, the cost and the rows
+rebuilt on it, re-solved up to ``linearization_iterations`` times; ``last_iterations`` counts them.
+
 Hot path (linear state maps, the quarter car): steps 1-4 are ONE :class:`FastFunction` call
 (generated C, or CasADi's buffer evaluator without a compiler) from (x, dbar, preview) to z, gs,
 the unconstrained plan ``V = Dv (-Hs^-1 gs)``, its largest scaled bound violation and
@@ -101,7 +106,9 @@ Modules
 (``flat_quantity_matrices``), :mod:`.condensing` (Phi, Psi, H, scaling), :mod:`.rows` (state and
 actuator rows), :mod:`.hot_path` (the linear-map step function and ``step``), :mod:`.nonlinear`
 (the nonlinear-map step), :mod:`.references`, :mod:`.apply` (solve, plan, fallback, applied u),
-:mod:`.recovery` (the all-soft re-solve), :mod:`.safeguard` (the fallback laws),
+:mod:`.iterated` (nonlinear state maps linearized along the plan, iterated), :mod:`.hold_expm` (the
+u-held chain's exponential, generated), :mod:`.extraction` (the data the generated C step and the
+export share), :mod:`.recovery` (the all-soft re-solve), :mod:`.safeguard` (the fallback laws),
 :mod:`.inspection`, :mod:`.controller` (``MPCDFController``, assembled from their mixins) and
 :mod:`.factories` (``make_mpc_df``, ``make_mpc_df_preview``).
 """
