@@ -71,3 +71,28 @@ def test_options_are_checked(motor: Experiment) -> None:
         motor.make_controller("mpc-df", linearization="stages")
     with pytest.raises(ConfigurationError, match="linearization_iterations"):
         motor.make_controller("mpc-df", linearization_iterations=0)
+
+
+@pytest.mark.slow
+def test_an_arrhenius_reactor_under_a_binding_coolant_limit_costs_what_nmpc_costs() -> None:
+    """The CSTR of our own (Arrhenius rate, coolant limit binding during a planned change), Np = 20:
+    linearized along the plan MPC-DF's closed-loop cost is within 10 % of NMPC-IPOPT's (measured 0.998x);
+    linearized once per step at the measured state it was 2.0x."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from limits_acceptance import _flat_v
+
+    from flatmpc.metrics import closed_loop_cost
+
+    exp = Experiment.from_model(str(MODELS / "cstr.py"))
+    sc, system = exp.scenario, exp.system
+
+    def cost(r) -> float:
+        return float(closed_loop_cost(r, sc.cost.Q_matrix(system.state_names) + 0.0, sc.cost.R_matrix(system.nu),
+                                      v=_flat_v(exp.maps, r), reference=sc.reference, maps=exp.maps))
+
+    J = {name: cost(exp.run(name, Np=20)) for name in ("mpc-df", "nmpc-ipopt")}
+    J["state"] = cost(exp.run("mpc-df", Np=20, linearization="state"))
+    assert J["mpc-df"] <= 1.10 * J["nmpc-ipopt"], J
+    assert J["state"] > 1.5 * J["nmpc-ipopt"], J  # what the one-point linearization costs here
