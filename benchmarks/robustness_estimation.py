@@ -91,7 +91,7 @@ def summarize(table) -> tuple[str, dict]:
         a = t[(t["controller"] == "mpc-df") & (t["estimator"] == est)].set_index(key)
         b = t[(t["controller"] == "nmpc-ipopt") & (t["estimator"] == est)].set_index(key)
         if len(a) and len(b):
-            j = a.join(b, lsuffix="_mpc", rsuffix="_nmpc", how="inner")
+            j = a.merge(b, left_index=True, right_index=True, suffixes=("_mpc", "_nmpc"))
             va, vb = j[f"{lim}_limit_violations_mpc"], j[f"{lim}_limit_violations_nmpc"]
             comp[f"mpc-df vs nmpc-ipopt ({est})"] = {
                 "plants": len(j),
@@ -107,7 +107,7 @@ def summarize(table) -> tuple[str, dict]:
         a = t[(t["controller"] == ctrl) & (t["estimator"] == "ekf")].set_index(key)
         b = t[(t["controller"] == ctrl) & (t["estimator"] == "none")].set_index(key)
         if len(a) and len(b):
-            j = a.join(b, lsuffix="_est", rsuffix="_exact", how="inner")
+            j = a.merge(b, left_index=True, right_index=True, suffixes=("_est", "_exact"))
             r = j["J_plant_est"] / j["J_plant_exact"]
             comp[f"{ctrl}: J estimated / J exact"] = {"plants": len(j), "median": float(r.median()),
                                                       "p10": float(r.quantile(0.1)), "p90": float(r.quantile(0.9))}
