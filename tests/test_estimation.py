@@ -208,3 +208,18 @@ def test_sweep_with_an_estimator_axis(tmp_path) -> None:
         load_spec(text.replace('estimator = ["none", "ekf"]', 'estimator = ["none", "mhe"]'))
     with pytest.raises(SpecError):
         load_spec(text.replace('[grid]\nestimator = ["none", "ekf"]\n', ""))  # sensors without an estimator
+
+
+def test_bench_row_with_an_estimator() -> None:
+    """``estimator=ekf`` is a bench row key: the row runs on the estimate, the estimator's step is reported apart."""
+    from flatmpc.bench import run_bench
+    from flatmpc.bench.specs import BenchOptions, CaseSpec
+
+    with pytest.raises(UnknownOptionError):
+        CaseSpec.parse("dfff@estimator=mhe")
+    rep = run_bench(["dfff", "dfff@estimator=ekf"], BenchOptions(model="quarter_car", steps=60, repeat=1, warmup=10))
+    rows = {r.label: r for r in rep.rows}
+    est = rows["dfff@estimator=ekf"]
+    assert est.estimator is not None and est.estimator.median > 0 and rows["dfff"].estimator is None
+    assert est.as_dict()["estimator_step_time_s"]["median"] == est.estimator.median
+    assert "est us" in rep.table()

@@ -121,6 +121,8 @@ class CaseResult:
         Input-map evaluations per step behind ``inner_loop``.
     box_share : float or None
         ``box=binding`` rows: share of run 0's steps whose QP solution has a bound active [-].
+    estimator : StepStats or None
+        ``estimator=`` rows: the estimator's own time per step over the timed runs [s] (not in ``step``).
     """
 
     spec: CaseSpec
@@ -147,6 +149,7 @@ class CaseResult:
     inner_loop: StepStats | None = None
     inner_loop_evaluations: int | None = None
     box_share: float | None = None
+    estimator: StepStats | None = None
 
     @property
     def label(self) -> str:
@@ -181,6 +184,7 @@ class CaseResult:
             "inner_loop_input_map_s": None if self.inner_loop is None else self.inner_loop.as_dict(),
             "inner_loop_evaluations_per_step": self.inner_loop_evaluations,
             "box_active_share": self.box_share,
+            "estimator_step_time_s": None if self.estimator is None else self.estimator.as_dict(),
         }
 
 
@@ -302,6 +306,9 @@ class BenchReport:
         us = 1e6
         head = ["configuration", "hold", "fast", "QP calls", "box %", "inner us", "median us", "p90", "p99", "max",
                 "mean", f">{us * self.deadline:g}us %", "vs IPOPT", "check"]
+        with_est = any(r.estimator is not None for r in self.rows)
+        if with_est:
+            head.insert(6, "est us")
         body = []
         for r in self.rows:
             s = r.step
@@ -311,9 +318,12 @@ class BenchReport:
             qp = "-" if r.qp_calls is None else str(r.qp_calls)
             box = "-" if r.box_share is None else f"{100 * r.box_share:.0f}"
             inner = "-" if r.inner_loop is None else _fmt(us * r.inner_loop.median)
-            body.append([r.label, r.input_hold, r.fast_mode or "-", qp, box, inner, _fmt(us * s.median),
-                         _fmt(us * s.p90), _fmt(us * s.p99), _fmt(us * s.max), _fmt(us * s.mean),
-                         _fmt(100 * s.over_budget), sp, chk])
+            row = [r.label, r.input_hold, r.fast_mode or "-", qp, box, inner, _fmt(us * s.median),
+                   _fmt(us * s.p90), _fmt(us * s.p99), _fmt(us * s.max), _fmt(us * s.mean),
+                   _fmt(100 * s.over_budget), sp, chk]
+            if with_est:
+                row.insert(6, "-" if r.estimator is None else _fmt(us * r.estimator.median))
+            body.append(row)
         lines = [
             f"{self.model}: scenario {_scenario_text(self.scenario)}, road {self.road!r}, "
             f"{self.steps} steps at Ts = {1e3 * self.Ts:g} ms "
@@ -321,7 +331,8 @@ class BenchReport:
             f"{self.options.warmup} warm-up steps each, default input hold {self.input_hold}; {self.date_utc}",
             f"machine: {self.machine.summary()}",
             "hold: the row's plant input hold; under inner_loop the step time includes the plant's input-map "
-            "evaluations ('inner us', median, timed by replay); box %: steps with a bound active (box=binding rows)",
+            "evaluations ('inner us', median, timed by replay); box %: steps with a bound active (box=binding rows)"
+            + ("; est us: the estimator's own step (median), apart from the controller's" if with_est else ""),
             "",
             *_align(head, body, left=3),
         ]

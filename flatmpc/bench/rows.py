@@ -143,7 +143,7 @@ class RowExperiments:
 
     def __init__(self, base: Any, opts: BenchOptions, say: Callable[[str], None]) -> None:
         self.base, self.opts, self.say = base, opts, say
-        self._exps: dict[tuple[str | None, str, str | None], Any] = {}
+        self._exps: dict[tuple[str | None, str, str | None, str | None], Any] = {}
         self._bounds: dict[tuple[int, str], dict[str, Any]] = {}
         self._shares: dict[tuple[int, str], float] = {}
 
@@ -157,7 +157,8 @@ class RowExperiments:
         from flatmpc.experiment import Experiment
 
         name, hold, road = spec.row.get("scenario"), self.hold_of(spec), spec.row.get("road")
-        key = (name, hold, road)
+        est = spec.row.get("estimator")
+        key = (name, hold, road, est)
         if key not in self._exps:
             base = self.base
             if name is not None or road is not None:
@@ -172,6 +173,11 @@ class RowExperiments:
                               options=replace(base.options, input_hold=hold))
             else:
                 exp = base
+            if est is not None:  # the row's controller reads the estimator's estimate from the model's sensors
+                from flatmpc.estimation.factory import resolve_sensors
+
+                sens = exp.options.sensors or resolve_sensors(exp.system, None, f"bench row {spec.label!r}")
+                exp = replace(exp, options=replace(exp.options, estimator=est, sensors=sens, measurement=None))
             n = round(exp.scenario.duration / exp.scenario.Ts)
             if n <= self.opts.warmup:
                 raise ConfigurationError(

@@ -185,6 +185,7 @@ class _Case:
     instr_times: np.ndarray | None = None
     times: list[np.ndarray] = field(default_factory=list)
     inner_times: list[np.ndarray] = field(default_factory=list)
+    est_times: list[np.ndarray] = field(default_factory=list)
     repeat_diffs: list[float] = field(default_factory=list)
     repeat_msgs: list[str] = field(default_factory=list)
     box_share: float | None = None
@@ -263,6 +264,8 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
             extra = c.inner.times(res)
             c.inner_times.append(extra[opts.warmup:])
             st = st + extra
+        if res.estimate is not None:  # the estimator's own time, apart from the controller's
+            c.est_times.append(np.asarray(res.estimate.step_time, dtype=float)[opts.warmup:])
         c.times.append(st[opts.warmup:])
         fig, _ = _record_run(c, res)
         cmp_ = compare_figures(fig, c.figures, c.units, opts.repeat_rtol, opts.floor_fraction)
@@ -429,6 +432,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
                       if a.size and b.size and np.median(b) > 0]
             speed_rng = (min(ratios), max(ratios)) if ratios else None
         inner = StepStats.of(np.concatenate(c.inner_times), deadline) if c.inner_times else None
+        est_st = StepStats.of(np.concatenate(c.est_times), deadline) if c.est_times else None
         rows.append(CaseResult(
             spec=s, fast_mode=_fast_mode_of(c.ctrl), backend=_backend_of(c.ctrl), step=step,
             repeat_medians=medians, instrumented=StepStats.of(it[w:], deadline), breakdown=breakdown, solver=solver,
@@ -437,7 +441,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             figure_units=dict(c.units), status_counts=dict(c.status_counts),
             qp_calls=_int_or_none(getattr(c.ctrl, "n_qp", None)), build_s=c.build_s, run_s=c.run_s, samples=pooled,
             input_hold=c.hold, scenario=s.row.get("scenario", scenario), inner_loop=inner, box_share=c.box_share,
-            inner_loop_evaluations=None if c.inner is None else c.inner.n_eval,
+            inner_loop_evaluations=None if c.inner is None else c.inner.n_eval, estimator=est_st,
         ))
     references = {lab: dict(c.figures) for lab, c in cases.items() if not c.timed and lab not in dropped}
     road = getattr(exp.disturbance, "name", exp.road_name)

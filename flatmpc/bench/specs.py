@@ -20,6 +20,10 @@ the *row keys* (:data:`ROW_KEYS`) say under which experiment the row runs instea
     same default as ``flatmpc compare``). Under ``inner_loop`` the plant evaluates the flat
     controller's input map at every integration stage; the bench times those evaluations and
     reports them as part of the controller's per-step cost (:mod:`flatmpc.bench.runner`).
+``estimator=ekf|ukf``
+    The row's controller reads the estimator's estimate from the model's declared sensors
+    (:mod:`flatmpc.estimation`) instead of the plant's state and road; the estimator's own time
+    per step is reported apart (``est us``, JSON ``estimator_step_time_s``), not in the step time.
 ``box=binding``
     MPC-DF's v limits scaled until the box is active on at least half of the closed-loop steps
     (:func:`flatmpc.bench.qp_cases.binding_bounds`, derived once per experiment and horizon from
@@ -53,7 +57,7 @@ from flatmpc.errors import ConfigurationError, UnknownOptionError
 __all__ = ["ROW_KEYS", "SETS", "BenchOptions", "CaseSpec", "expand_specs", "quick_specs", "reference_spec",
            "suite_specs"]
 
-ROW_KEYS: tuple[str, ...] = ("scenario", "road", "hold", "box")
+ROW_KEYS: tuple[str, ...] = ("scenario", "road", "hold", "box", "estimator")
 """Override keys that select the row's experiment and are not passed to the controller's factory."""
 _HOLDS = ("zoh", "inner_loop")
 _BOXES = ("binding",)
@@ -123,6 +127,8 @@ class CaseSpec:
         row = dict(ov)
         if "hold" in row and row["hold"] not in _HOLDS:
             raise UnknownOptionError("bench row hold", str(row["hold"]), _HOLDS)
+        if "estimator" in row and row["estimator"] not in ("ekf", "ukf"):
+            raise UnknownOptionError("bench row estimator", str(row["estimator"]), ("ekf", "ukf"))
         if "box" in row:
             if row["box"] not in _BOXES:
                 raise UnknownOptionError("bench row box", str(row["box"]), _BOXES)
@@ -163,7 +169,7 @@ class CaseSpec:
 
     @property
     def row(self) -> dict[str, Any]:
-        """The row keys given (``scenario``, ``road``, ``hold``, ``box``; module docstring)."""
+        """The row keys given (``scenario``, ``road``, ``hold``, ``box``, ``estimator``; module docstring)."""
         return {k: v for k, v in self.overrides if k in ROW_KEYS}
 
     def with_overrides(self, **changes: Any) -> CaseSpec:
