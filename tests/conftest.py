@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
-from pathlib import Path
 
-import pytest
+# One BLAS thread per test process: the run has one process per core (pytest-xdist), and OpenBLAS's
+# own threads on top of that spin against each other (scipy's expm took 150 ms instead of 1 ms on a
+# loaded 2-core machine). Set before numpy is first imported, in each worker; a value the user set wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from flatmpc.flatness import FlatnessMaps, derive_flatness
-from flatmpc.model_loader import LoadedModel, load_model
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from flatmpc.flatness import FlatnessMaps, derive_flatness  # noqa: E402
+from flatmpc.model_loader import LoadedModel, load_model  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
