@@ -76,11 +76,12 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     n_steps : int
         Control steps of the run.
     """
-    n = sum(1 for e in events if getattr(e, "kind", None) == "fallback")
+    n = len({getattr(e, "step", i) for i, e in enumerate(events) if getattr(e, "kind", None) == "fallback"})
     if n_steps <= 0 or n <= FALLBACK_WARN_SHARE * n_steps:
         return None
-    return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or the safe "
-            "input (the solver failed); the closed loop is not the controller's. See the 'solver_failed' events.")
+    return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or a fallback "
+            "law (the solver failed, or the maps have no state for its plan); the closed loop is not the "
+            "controller's. The 'fallback' events say why at each step.")
 
 
 def region_warning(name: str, system: Any, x: Any) -> str | None:

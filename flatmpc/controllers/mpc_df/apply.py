@@ -87,7 +87,10 @@ class ApplyMixin:
         lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
         self._fallback_run += 1
         nu = self.nu
-        if self._have_plan and self._fallback_run <= min(3, self.Np - 1):
+        # the shifted plan for a few steps, but not outside the box the maps are verified on: mapped
+        # through the input map there it asks for anything (full heating pulses while cooling, measured)
+        inside = not self._outside_box
+        if self._have_plan and inside and self._fallback_run <= min(3, self.Np - 1):
             self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
             what = "applied the shifted previous plan"
         else:

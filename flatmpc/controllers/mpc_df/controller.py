@@ -208,6 +208,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._laws = fallback_laws(system, maps, self.Q, self.R, o.Ts, self.S, self.Ad, self.Bd, x_lin, self.p,
                                    self.u_min, self.u_max)
         self._qp_recovery = None  # the all-soft QP, built on the first infeasible step (.apply)
+        self._x_lo = np.array([sig.range[0] for sig in system.states], dtype=float)  # the maps' verified box
+        self._x_hi = np.array([sig.range[1] for sig in system.states], dtype=float)
 
         # Input map.
         self._alpha_u = FastFunction(maps.input_map, mode=o.fast_mode)
@@ -360,6 +362,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._k = 0
         self.n_fallbacks = 0
         self.n_recoveries = 0
+        self._outside_box = False  # the measured state of this step is outside the states' ranges (.apply)
         self.last_iterations = 0  # QP solves of the last step's linearization iterations (.iterated)
         self.n_iterations = 0
         self._fallback_run = 0
