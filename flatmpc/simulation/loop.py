@@ -53,6 +53,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import Controller, ControllerEvent
@@ -471,7 +472,10 @@ def simulate(
             x_log[k + 1] = x_next
         return result(N)
 
-    with casadi_output() as casadi_lines:  # CasADi's own stderr reports: the loop's outcome says it once
+    # one BLAS thread while the loop runs: its linear algebra is small (a condensed Hessian of at most a
+    # few hundred rows), and OpenBLAS's threads on a loaded or shared machine spin against each other
+    # (a 100 x 100 inverse: 75 ms with them, 0.8 ms without, measured on a 2-core machine)
+    with casadi_output() as casadi_lines, threadpool_limits(limits=1, user_api="blas"):
         try:
             res = run_loop()
         except DivergenceError as exc:
