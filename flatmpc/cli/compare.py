@@ -82,8 +82,17 @@ def run(args: argparse.Namespace) -> int:
 
     for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):
         print(f"warning: {msg}")
+    import numpy as np
+
     from flatmpc.controllers.registry import fallback_warning
 
+    reads = {r.name: int(r.result.metadata.get("controller_n_preview", 0)) for r in res.runs}
+    if any(reads.values()) and not all(reads.values()) and res.runs and res.runs[0].result.d.size \
+            and np.any(res.runs[0].result.d != 0.0):
+        blind = [n for n, k in reads.items() if not k]
+        ahead = [f"{n} ({k} samples)" for n, k in reads.items() if k]
+        print(f"note: {', '.join(ahead)} read the disturbance ahead, {', '.join(blind)} only its present value: "
+              "the comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead.")
     fell_back = []
     for r in res.runs:
         if (fb := fallback_warning(r.name, r.result.events, r.result.n_steps)) is not None:

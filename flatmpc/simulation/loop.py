@@ -691,6 +691,7 @@ def _build_result(
         val = getattr(controller, attr, None)
         if isinstance(val, str):
             meta[key] = val
+    meta["controller_n_preview"] = int(getattr(controller, "n_preview", 0) or 0)  # disturbance samples it reads ahead
     return SimulationResult(
         system_name=system.name,
         controller_name=controller.name,
