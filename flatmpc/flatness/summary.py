@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from flatmpc.errors import FlatMPCError
+
 if TYPE_CHECKING:
     from flatmpc.flatness.maps import FlatnessMaps
 
@@ -70,7 +72,7 @@ def _state_map_linearization(maps: FlatnessMaps, x_op: np.ndarray | None, x_op_l
             with _quiet_stderr():
                 z = np.array(maps.to_flat(x, d0, maps.system.p_default), dtype=float).reshape(-1)
                 x_back, S, _ = maps.linearize_state_map(z, d0)
-        except RuntimeError:
+        except (RuntimeError, FlatMPCError):  # no state there (a point outside the maps' domain): the next one
             continue
         S, x_back = np.asarray(S, dtype=float), np.asarray(x_back, dtype=float).reshape(-1)
         width = np.array([float(s.range[1]) - float(s.range[0]) for s in maps.system.states])
