@@ -193,3 +193,15 @@ def test_function_reference_checks_shapes(cubic):
         FunctionReference(lambda t: (np.zeros(3), np.zeros(1))).bind(cubic)
     with pytest.raises(ConfigurationError, match="callable"):
         FunctionReference(3.0)  # type: ignore[arg-type]
+
+
+def test_check_takes_resolved_limits() -> None:
+    """``plan.check(exp.limits)`` (a resolved Limits) checks its named limits, as the mapping does."""
+    from flatmpc.experiment import Experiment
+    from flatmpc.references import plan_point_to_point
+
+    exp = Experiment.from_model("two_tank", limits={"h_lower": (0.0, 12.0)})
+    tr = plan_point_to_point(exp.maps, {"h2": 10.0}, {"h2": 15.0}, 120.0)
+    got = tr.check(exp.limits)
+    assert [v.signal for v in got] == [v.signal for v in tr.check(dict(exp.limits.names))]
+    assert any(v.signal == "h_lower" and v.hi == 12.0 for v in got), got

@@ -279,8 +279,10 @@ class FlatTrajectory(BoundReference):
 
         Parameters
         ----------
-        limits : mapping of state, input or quantity name to (lo, hi), optional
-            Limits in each signal's unit (only these are checked). None: the declared physical
+        limits : mapping of state, input or quantity name to (lo, hi), or Limits, optional
+            Limits in each signal's unit (only these are checked; a resolved
+            :class:`~flatmpc.scenario.Limits`, e.g. ``Experiment.limits``, checks its named
+            ones). None: the declared physical
             limits (``Signal.limits`` and ``Quantity.limits``, overridden by ``scenario.limits``
             when a scenario is given, then by the limits the plan was planned under) and every
             state's and input's verification ``Signal.range``; a signal that leaves both is
@@ -305,6 +307,10 @@ class FlatTrajectory(BoundReference):
             A limit is not a pair lo <= hi, or is NaN.
         """
         system = self.maps.system
+        from flatmpc.scenario import Limits
+
+        if isinstance(limits, Limits):  # resolved limits (Experiment.limits, Scenario.resolve_limits): their names
+            limits = dict(limits.names)
         layers = limit_layers(system, limits, scenario, self._limits)
         times = self.sample_times(n_per_motion)
         db = dbar if dbar is not None else self._plan_dbar
