@@ -133,11 +133,20 @@ def load_model(model: str | Path) -> LoadedModel:
         raise ConfigurationError(f"cannot import model file {path}.")
     module = importlib.util.module_from_spec(spec)
     sys.modules[mod_name] = module
+    # the model's own folder importable while it loads, as for a script run from there (a sibling module
+    # with shared parameters or helpers)
+    folder = str(path.parent)
+    added = folder not in sys.path
+    if added:
+        sys.path.insert(0, folder)
     try:
         spec.loader.exec_module(module)
     except BaseException as exc:
         sys.modules.pop(mod_name, None)
         _reraise_user_error(exc, path, "while importing it")
+    finally:
+        if added and folder in sys.path:
+            sys.path.remove(folder)
     build = getattr(module, "build", None)
     if not callable(build):
         raise ConfigurationError(

@@ -80,3 +80,26 @@ def test_two_link_arm_gravity_torque_at_rest(
     g1 = (p["m1"] * p["lc1"] + p["m2"] * p["l1"]) * p["g0"] + p["m2"] * p["lc2"] * p["g0"]
     g2 = p["m2"] * p["lc2"] * p["g0"]
     np.testing.assert_allclose(tau, [g1, g2], rtol=1e-12)
+
+
+def test_a_model_file_imports_its_sibling_module(tmp_path) -> None:
+    """A model file may import a module next to it (shared parameters), as a script run from there can;
+    the folder is not left on sys.path."""
+    import sys
+
+    from flatmpc.model_loader import load_model
+
+    (tmp_path / "shared_params.py").write_text("MASS = 2.0\n")
+    (tmp_path / "sib_model.py").write_text(
+        "import casadi as ca\n"
+        "from shared_params import MASS\n"
+        "from flatmpc import FlatSystem, Parameter, Signal\n"
+        "def build():\n"
+        "    x, v, u, m = (ca.SX.sym(n) for n in ('x', 'v', 'u', 'm'))\n"
+        "    return FlatSystem(name='sib', states=[Signal(x, 'm', 'pos', (-1, 1)), Signal(v, 'm/s', 'vel', (-1, 1))],\n"
+        "                      inputs=[Signal(u, 'N', 'force', (-10, 10))], parameters=[Parameter(m, MASS, 'kg')],\n"
+        "                      dynamics=[v, u / m], flat_output=[x], output_names=['pos'])\n"
+    )
+    loaded = load_model(tmp_path / "sib_model.py")
+    assert loaded.system.p_default.tolist() == [2.0]
+    assert str(tmp_path) not in sys.path
