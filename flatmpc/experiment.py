@@ -302,6 +302,11 @@ class Experiment:
             from flatmpc.references import check_reference_in_box
 
             check_reference_in_box(overrides["reference"], self.maps)  # as the command line does, before any work
+        if "reference" not in overrides and self.scenario.reference is not None and self.maps is not None:
+            from flatmpc.references import check_reference_in_box
+
+            # the scenario's own setpoint: refused where the maps have no value (a singular point), before any work
+            check_reference_in_box(self.scenario.reference, self.maps, defined_only=True)
         ctrl = self.make_controller(controller, **overrides) if isinstance(controller, str) else controller
         sc = self.scenario
         reference = getattr(getattr(ctrl, "options", None), "reference", overrides.get("reference", sc.reference))

@@ -231,3 +231,35 @@ def test_experiment_overrides_need_a_controller_by_name(loaded_model):
     with pytest.raises(ConfigurationError, match="apply to a controller built by name"):
         exp.run(ctrl, reference=Setpoint({"L": 0.0}))
     assert exp.run("dfff", reference=Setpoint({"L": 0.0})).n_steps == 10
+
+
+def test_a_scenario_setpoint_at_a_singular_point_is_refused_before_any_run(tmp_path) -> None:
+    """A coil heater held at ambient temperature needs zero current, where the voltage has no effect on the
+    temperature (the decoupling 2 R i vanishes): the scenario's setpoint is refused, naming the state."""
+    import pytest
+
+    from flatmpc.experiment import Experiment
+    from flatmpc.references.feasibility import ReferenceInputError
+
+    (tmp_path / "coil_heater.py").write_text(
+        "import casadi as ca\n"
+        "from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal\n"
+        "from flatmpc.references import Setpoint\n"
+        "def build():\n"
+        "    T, i, V = ca.SX.sym('T'), ca.SX.sym('i'), ca.SX.sym('V')\n"
+        "    C, Rh, G, L, R, Ta = (ca.SX.sym(n) for n in ('C', 'Rh', 'G', 'L', 'R', 'Ta'))\n"
+        "    return FlatSystem(name='coil_heater', states=[Signal(T, 'K', 'temperature', (295.0, 360.0)),\n"
+        "                      Signal(i, 'A', 'coil current', (0.05, 3.0))],\n"
+        "                      inputs=[Signal(V, 'V', 'voltage', (0.0, 24.0), limits=(0.0, 24.0))],\n"
+        "                      parameters=[Parameter(C, 50.0, 'J/K'), Parameter(Rh, 4.0, 'ohm'),\n"
+        "                                  Parameter(G, 0.5, 'W/K'), Parameter(L, 0.01, 'H'),\n"
+        "                                  Parameter(R, 4.0, 'ohm'), Parameter(Ta, 300.0, 'K')],\n"
+        "                      dynamics=[(Rh * i**2 - G * (T - Ta)) / C, (V - R * i) / L],\n"
+        "                      flat_output=[T], output_names=['temp'])\n"
+        "def scenario():\n"
+        "    return Scenario(cost=CostWeights(Q={'T': 1.0}, R=1e-6), Ts=0.005, Np=10, duration=0.2,\n"
+        "                    x0={'T': 320.0, 'i': 1.0}, reference=Setpoint({'temp': 300.0}))\n"
+    )
+    exp = Experiment.from_model(tmp_path / "coil_heater.py")
+    with pytest.raises(ReferenceInputError, match="has no i: the flatness maps have no value there"):
+        exp.run("mpc-df")

@@ -35,7 +35,7 @@ class ReferenceInputError(ConfigurationError):
     usage_error = True
 
 
-def check_reference_in_box(reference: Any, maps: FlatnessMaps) -> None:
+def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: bool = False) -> None:
     """Bind ``reference`` and check its held setpoint values inside the verification box.
 
     Raises
@@ -44,7 +44,9 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps) -> None:
         The reference names an unknown flat output or misses one.
     ReferenceInputError
         It cannot be bound (e.g. a planned step leaves the box), or a held setpoint value maps
-        (v = 0, dbar = 0, nominal p) to a state or input outside its ``Signal.range``.
+        (v = 0, dbar = 0, nominal p) to a state or input outside its ``Signal.range``; with
+        ``defined_only`` only to one the maps have no value for (a singular point of the maps, where
+        the input has no effect: no controller can hold it).
     """
     try:
         bound = reference.bind(maps)
@@ -66,10 +68,19 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps) -> None:
     for k in range(t.size):
         for sig, val in [*zip(system.states, X[k], strict=True), *zip(system.inputs, U[k], strict=True)]:
             lo, hi = (float(v) for v in sig.range)
+            if defined_only and np.isfinite(val):
+                continue
             if not (np.isfinite(val) and lo <= val <= hi):
                 ys = ", ".join(f"{n}={Y[k, c]:.4g}" for n, c in zip(system.output_names, output_offsets(maps),
                                                                      strict=True))
                 when = "" if k == 0 else f" from t = {t[k]:g} s"
+                if not np.isfinite(val):
+                    raise ReferenceInputError(
+                        f"the setpoint {ys}{when} has no {sig.name}: the flatness maps have no value there (a "
+                        "singular point, where the input does not act on the flat output, or no state at all), so "
+                        "no controller can hold it. Choose a setpoint away from it (flatmpc derive reports the "
+                        "singular set)."
+                    )
                 raise ReferenceInputError(
                     f"the setpoint {ys}{when} maps to {sig.name} = {val:.4g} {sig.unit}, outside the verification "
                     f"box [{lo:g}, {hi:g}] {sig.unit} where the flatness maps are verified. Choose a setpoint inside "
