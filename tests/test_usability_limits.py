@@ -77,3 +77,15 @@ def test_compare_prints_the_unreachable_setpoint_warning_once(capsys):
                  "--setpoint", "y1=5", "--setpoint", "y2=1"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("warning:")]
     assert len(lines) == 1 and "input u1 = 1.118 m/s" in lines[0]
+
+
+def test_a_setpoint_that_needs_a_limited_quantity_beyond_its_limit_is_warned_about() -> None:
+    """The quarter car held at L = 10 kg m needs 46 mm of suspension travel: against a 3 mm travel limit
+    the warning names the quantity, its value and the limit; inside the limit, no warning."""
+    from flatmpc.experiment import Experiment
+    from flatmpc.references import Setpoint, reference_limit_warnings
+
+    exp = Experiment.from_model("quarter_car", limits={"suspension_deflection": (-0.003, 0.003)})
+    (msg,) = reference_limit_warnings(Setpoint({"L": 10.0}), exp.maps, exp.limits, t_end=1.0)
+    assert "quantity suspension_deflection = 0.04614 m" in msg and "[-0.003, 0.003] m" in msg, msg
+    assert reference_limit_warnings(Setpoint({"L": 0.5}), exp.maps, exp.limits, t_end=1.0) == []

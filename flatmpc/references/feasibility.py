@@ -131,8 +131,16 @@ def reference_limit_warnings(
     cols = output_offsets(maps)
     system = maps.system
     out = []
-    for kind, sigs, vals, lo, hi in (("input", system.inputs, U, limits.u_lo, limits.u_hi),
-                                     ("state", system.states, X, limits.x_lo, limits.x_hi)):
+    checks = [("input", system.inputs, U, limits.u_lo, limits.u_hi),
+              ("state", system.states, X, limits.x_lo, limits.x_hi)]
+    qidx = tuple(getattr(limits, "quantity_index", ()))
+    if qidx:  # limited quantities at (x_ref, u_ref, d = 0), e.g. a suspension travel a ride height needs
+        from flatmpc.references.plan_limits import quantities_along
+
+        Qv = quantities_along(system, X, U, np.zeros(maps.n_dbar), system.p_default)[:, list(qidx)]
+        checks.append(("quantity", [system.quantities[j] for j in qidx], Qv,
+                       np.asarray(limits.q_lo, dtype=float), np.asarray(limits.q_hi, dtype=float)))
+    for kind, sigs, vals, lo, hi in checks:
         for i, sig in enumerate(sigs):
             exc = np.maximum(vals[:, i] - hi[i], lo[i] - vals[:, i])
             bad = ~np.isfinite(vals[:, i]) | (exc > 1e-9 * max(1.0, float(np.nanmax(np.abs(vals[:, i]), initial=0))))
