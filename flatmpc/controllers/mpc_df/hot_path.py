@@ -198,6 +198,7 @@ class HotPathMixin:
         ff = self._step_ff
         if ff is None:
             return self._step_general(t, x, dbar, preview)
+        n_qp0 = self.n_qp  # QP solves of this step (the rows' re-linearization may re-solve): last_iterations
         prof = self._profile
         if prof:
             t0 = _ns()
@@ -271,5 +272,7 @@ class HotPathMixin:
             tm[2] = (t3 - t2) * 1e-9
             tm[3] = (t4 - t3) * 1e-9
         self.last_v = self._v
+        self.last_iterations = self.n_qp - n_qp0
+        self.n_iterations += self.last_iterations
         self._k += 1
         return u
