@@ -32,13 +32,15 @@ Example
 ... )
 >>> sys.nx, sys.nu
 (2, 1)
+
+The named scalars (:class:`Signal`, :class:`Parameter`, :class:`Quantity`, ``check_limit_pair``)
+live in :mod:`flatmpc.signals`, the checks on symbols and expressions in :mod:`flatmpc.symbols`,
+:func:`with_disturbances` in :mod:`flatmpc.disturbance_channels`; all are importable from here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -46,273 +48,13 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from flatmpc.disturbance_channels import with_disturbances
 from flatmpc.errors import ConfigurationError, DimensionError, NameClashError
 from flatmpc.sensors import Sensor, SensorSet
+from flatmpc.signals import Parameter, Quantity, Signal, SignalLike, _as_signal, check_limit_pair
+from flatmpc.symbols import _NAME_RE, _check_constants, _check_free, _vec
 
 __all__ = ["FlatSystem", "Parameter", "Quantity", "Signal", "check_limit_pair", "with_disturbances"]
-
-_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-
-
-def _check_scalar_symbol(sym: object, where: str) -> ca.SX:
-    if not isinstance(sym, ca.SX):
-        raise DimensionError(
-            f"{where}: expected a scalar casadi.SX symbol, received {type(sym).__name__}. "
-            "Create it with casadi.SX.sym('name')."
-        )
-    if sym.shape != (1, 1) or not sym.is_symbolic():
-        raise DimensionError(
-            f"{where}: expected a scalar casadi.SX symbol (shape (1, 1)), received an expression "
-            f"of shape {sym.shape}{'' if sym.is_symbolic() else ' that is not a pure symbol'}. "
-            "Declare one SX.sym per scalar signal."
-        )
-    name = sym.name()
-    if not _NAME_RE.match(name):
-        raise ConfigurationError(
-            f"{where}: symbol name {name!r} is not an identifier (letters, digits, underscore). "
-            "Rename the symbol."
-        )
-    return sym
-
-
-def check_limit_pair(value: object, where: str) -> tuple[float, float] | None:
-    """A validated ``(low, high)`` limit pair (None passes through).
-
-    Raises
-    ------
-    ConfigurationError
-        Not a pair of numbers, a NaN, both sides infinite in the same direction, or low >= high
-        (``where`` names the argument in the message).
-    """
-    if value is None:
-        return None
-    try:
-        lo, hi = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ConfigurationError(
-            f"{where}: expected a pair (low, high) of numbers, received {value!r}. Give e.g. (-1500.0, 1500.0), "
-            "with -inf or inf for a one-sided limit."
-        ) from None
-    if np.isnan(lo) or np.isnan(hi):
-        raise ConfigurationError(f"{where}: received NaN in {value!r}; give numbers (use -inf/inf for no bound).")
-    if not lo < hi:
-        raise ConfigurationError(
-            f"{where}: expected low < high, received ({lo:g}, {hi:g}). Swap the bounds or widen them."
-        )
-    return (lo, hi)
-
-
-@dataclass(frozen=True)
-class Signal:
-    """A named scalar signal: a state, an input or a disturbance.
-
-    Parameters
-    ----------
-    symbol : casadi.SX
-        Scalar symbol; its name (``symbol.name()``) is the signal's name.
-    unit : str
-        Physical unit, for display only (e.g. ``"m/s"``).
-    description : str
-        Human-readable meaning (e.g. ``"chassis velocity"``).
-    range : tuple of float
-        ``(low, high)`` box used when sampling for verification and tests, in ``unit``.
-    limits : tuple of float, optional
-        ``(low, high)`` physical limits, in ``unit`` (inputs: actuator limits, enforced as hard
-        constraints; states: soft constraints), distinct from the verification ``range``; one
-        side may be infinite. None: no limit. A scenario may override them
-        (:attr:`flatmpc.scenario.Scenario.limits`).
-    """
-
-    symbol: ca.SX
-    unit: str = ""
-    description: str = ""
-    range: tuple[float, float] = (-1.0, 1.0)
-    limits: tuple[float, float] | None = None
-
-    def __post_init__(self) -> None:
-        _check_scalar_symbol(self.symbol, "Signal")
-        lo, hi = (float(v) for v in self.range)
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise ConfigurationError(
-                f"signal {self.name!r}: range must be finite with low < high, received {self.range}. "
-                "Give e.g. range=(-0.1, 0.1)."
-            )
-        object.__setattr__(self, "range", (lo, hi))
-        object.__setattr__(self, "limits", check_limit_pair(self.limits, f"signal {self.name!r}: limits"))
-
-    @property
-    def name(self) -> str:
-        """Name of the signal (the CasADi symbol's name)."""
-        return str(self.symbol.name())
-
-    def label(self) -> str:
-        """``"name [unit]"`` for axis labels and tables."""
-        return f"{self.name} [{self.unit}]" if self.unit else self.name
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """A named scalar parameter with its default value and, optionally, its admissible values.
-
-    Parameters
-    ----------
-    symbol : casadi.SX
-        Scalar symbol; its name is the parameter's name.
-    value : float
-        Default value, in ``unit``.
-    unit : str
-        Physical unit, for display only.
-    description : str
-        Human-readable meaning.
-    range : tuple of float, optional
-        Admissible closed interval ``(low, high)`` [unit]; either end may be infinite, e.g.
-        ``(0.0, inf)`` for a damping that may vanish. None: any finite value.
-    positive : bool
-        The value must be > 0 (a mass, a stiffness, a length); combines with ``range``.
-
-    Every value the parameter takes (its default, ``FlatSystem.params``, a plant value or a
-    dispersed sample, the vector a simulation is given) is checked by :meth:`check`: finite,
-    and admissible when declared.
-    """
-
-    symbol: ca.SX
-    value: float
-    unit: str = ""
-    description: str = ""
-    range: tuple[float, float] | None = None
-    positive: bool = False
-
-    def __post_init__(self) -> None:
-        _check_scalar_symbol(self.symbol, "Parameter")
-        if self.range is not None:
-            try:
-                lo, hi = (float(v) for v in self.range)
-            except (TypeError, ValueError):
-                lo, hi = math.nan, math.nan
-            if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
-                raise ConfigurationError(
-                    f"parameter {self.name!r}: range must be (low, high) with low <= high (either may be infinite), "
-                    f"received {self.range!r}. Give e.g. range=(0.0, math.inf)."
-                )
-            object.__setattr__(self, "range", (lo, hi))
-        if not isinstance(self.positive, bool):
-            raise ConfigurationError(f"parameter {self.name!r}: positive must be True or False, received "
-                                     f"{self.positive!r}.")
-        v = float(self.value)
-        if not np.isfinite(v):
-            raise ConfigurationError(f"parameter {self.name!r}: default value must be finite, received {self.value}.")
-        object.__setattr__(self, "value", self.check(v, "default value of"))
-
-    @property
-    def name(self) -> str:
-        """Name of the parameter (the CasADi symbol's name)."""
-        return str(self.symbol.name())
-
-    def admissible(self) -> str:
-        """The admissible values in words, e.g. ``"> 0"``, ``"in [0, inf]"``, ``"finite"``."""
-        parts = ["> 0"] if self.positive else []
-        if self.range is not None:
-            parts.append(f"in [{self.range[0]:g}, {self.range[1]:g}]")
-        return " and ".join(parts) or "finite"
-
-    def check(self, value: float, what: str = "value of") -> float:
-        """``value`` as a float after checking it is finite and admissible (class docstring).
-
-        Raises
-        ------
-        ConfigurationError
-            ``"<what> parameter 'ms' must be > 0 [kg] (sprung mass), received -100"``.
-        """
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            v = math.nan
-        ok = math.isfinite(v) and not (self.positive and v <= 0)
-        if ok and self.range is not None:
-            ok = self.range[0] <= v <= self.range[1]
-        if not ok:
-            desc = f" ({self.description})" if self.description else ""
-            unit = f" [{self.unit}]" if self.unit else ""
-            need = self.admissible() if math.isfinite(v) else "finite" + (
-                f" and {self.admissible()}" if self.admissible() != "finite" else "")
-            raise ConfigurationError(
-                f"{what} parameter {self.name!r} must be {need}{unit}{desc}, received {value!r}. Give a physical "
-                "value (the model declares what is admissible)."
-            )
-        return v
-
-
-@dataclass(frozen=True)
-class Quantity:
-    """A named performance quantity, an expression of ``(x, u, d, p)``.
-
-    Used by the metrics (peak, RMS) and plots, e.g. suspension deflection ``zs - zu`` or chassis
-    acceleration (write it with the dynamics expression of the velocity state).
-
-    Parameters
-    ----------
-    name : str
-        Identifier, unique among states, inputs, disturbances, parameters and quantities.
-    expression : casadi.SX
-        Scalar expression of the system's x, u, d, p.
-    unit : str
-        Physical unit.
-    description : str
-        Human-readable meaning.
-    limits : tuple of float, optional
-        ``(low, high)`` limits on the quantity [unit] (e.g. suspension travel), enforced by the
-        constrained controllers as soft constraints; one side may be infinite. None: no limit.
-    """
-
-    name: str
-    expression: ca.SX
-    unit: str = ""
-    description: str = ""
-    limits: tuple[float, float] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "limits", check_limit_pair(self.limits, f"quantity {self.name!r}: limits"))
-
-    def label(self) -> str:
-        """``"name [unit]"``."""
-        return f"{self.name} [{self.unit}]" if self.unit else self.name
-
-
-SignalLike = Signal | ca.SX
-
-
-def _as_signal(s: SignalLike, where: str) -> Signal:
-    return s if isinstance(s, Signal) else Signal(_check_scalar_symbol(s, where))
-
-
-def _vec(exprs: Sequence[ca.SX] | ca.SX, where: str) -> ca.SX:
-    if isinstance(exprs, ca.SX):
-        if exprs.shape[1] != 1 and exprs.shape[0] != 1:
-            raise DimensionError(f"{where}: expected a vector expression, received shape {exprs.shape}.")
-        return ca.vec(exprs)
-    items = []
-    for i, e in enumerate(exprs):
-        if isinstance(e, (int, float)):
-            e = ca.SX(float(e))
-        if not isinstance(e, ca.SX):
-            raise DimensionError(f"{where}[{i}]: expected a casadi.SX expression, received {type(e).__name__}.")
-        if e.shape != (1, 1):
-            raise DimensionError(f"{where}[{i}]: expected a scalar expression, received shape {e.shape}.")
-        items.append(e)
-    return ca.vertcat(*items) if items else ca.SX(0, 1)
-
-
-def _check_constants(expr: ca.SX, args: ca.SX, where: str, rows: Sequence[str]) -> None:
-    """ConfigurationError when a row of ``expr`` holds a nan or inf constant (e.g. ``m = float("nan")``)."""
-    for i, row in enumerate(rows):
-        fn = ca.Function("chk", [args], [expr[i]])
-        for k in range(fn.n_instructions()):
-            if fn.instruction_id(k) == ca.OP_CONST and not np.isfinite(fn.instruction_constant(k)):
-                raise ConfigurationError(
-                    f"{where}: the expression of {row} holds the constant {fn.instruction_constant(k)}; expected "
-                    "finite constants. Check the model's numeric values (a nan or inf in a constant, or a "
-                    "division by zero of constants), or make the value a Parameter."
-                )
 
 
 @dataclass(frozen=True, eq=False)
@@ -479,16 +221,7 @@ class FlatSystem:
             sens.expressions(self)  # names resolve and expressions use declared symbols, at construction
             set_("sensors", sens)
 
-    @staticmethod
-    def _check_free(expr: ca.SX, allowed: ca.SX, where: str) -> None:
-        free = ca.symvar(expr)
-        allowed_ids = {s.__hash__() for s in ca.symvar(allowed)} if allowed.numel() else set()
-        unknown = [str(s) for s in free if s.__hash__() not in allowed_ids]
-        if unknown:
-            raise ConfigurationError(
-                f"{where}: depends on undeclared symbols {unknown}. Declare each as a state, input, "
-                "disturbance or parameter."
-            )
+    _check_free = staticmethod(_check_free)
 
     # ----------------------------------------------------------------- sizes and names
     @property
@@ -647,104 +380,3 @@ class FlatSystem:
             f"disturbances={list(self.disturbance_names)}, parameters={list(self.parameter_names)}, "
             f"outputs={list(self.output_names)})"
         )
-
-
-def with_disturbances(
-    system: FlatSystem,
-    *,
-    inputs: Sequence[str] | Mapping[str, tuple[float, float]] = (),
-    states: Sequence[str] | Mapping[str, tuple[float, float]] = (),
-) -> FlatSystem:
-    """``system`` with unknown input or load disturbances added as new disturbance channels.
-
-    For offset-free control on a model whose error has no disturbance channel of its own: the
-    flatness maps of the returned system are derived with the new channels in dbar, an estimator
-    (:mod:`flatmpc.estimation`, ``DisturbanceModel(kind="constant")``) estimates them, and every
-    controller then cancels them through the maps it is built on.
-
-    Parameters
-    ----------
-    system : FlatSystem
-        The nominal system.
-    inputs : sequence of input names, or mapping of input name to (low, high)
-        For each, a disturbance ``<input>_offset`` [the input's unit] added to the input wherever
-        it acts (the dynamics, the quantities and the sensors see ``u + offset``; the flat output
-        does not depend on u). The range (for the maps' verification) defaults to the input's.
-    states : sequence of state names, or mapping of state name to (low, high)
-        For each, a disturbance ``<state>_load`` [state unit / s] added to that state's
-        derivative (a generalized force divided by the inertia, a leak, a heat load). The range
-        defaults to +-max |state range| per second.
-
-    Returns
-    -------
-    FlatSystem
-        Named ``<name>_dist``; the original disturbances first, then the input offsets in the
-        order given, then the loads. Its disturbance profile needs the extra channels (zero for a
-        plant without them: :class:`flatmpc.roads.ZeroDisturbance`, or ``pad_disturbance``).
-
-    Raises
-    ------
-    UnknownOptionError
-        A name is not an input / state of the system.
-    ConfigurationError
-        Nothing to add, or a name given twice.
-    """
-    from flatmpc.errors import UnknownOptionError
-
-    def ranges(spec: Sequence[str] | Mapping[str, tuple[float, float]], valid: tuple[str, ...], kind: str,
-               default: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-        items = dict(spec) if isinstance(spec, Mapping) else {str(n): None for n in spec}
-        if not isinstance(spec, Mapping) and len(items) != len(list(spec)):
-            raise ConfigurationError(f"with_disturbances: {kind} {list(spec)} names one twice; give each once.")
-        out = {}
-        for n, r in items.items():
-            if n not in valid:
-                raise UnknownOptionError(f"{kind} of {system.name!r}", n, valid)
-            out[n] = default[n] if r is None else (float(r[0]), float(r[1]))
-        return out
-
-    in_r = ranges(inputs, system.input_names, "input", {s.name: s.range for s in system.inputs})
-    st_r = ranges(states, system.state_names, "state",
-                  {s.name: (-max(map(abs, s.range)), max(map(abs, s.range))) for s in system.states})
-    if not in_r and not st_r:
-        raise ConfigurationError("with_disturbances: nothing to add; name inputs=[...] and/or states=[...].")
-    new: list[Signal] = []
-    u_eff = []
-    for i, s in enumerate(system.inputs):
-        if s.name in in_r:
-            sym = ca.SX.sym(f"{s.name}_offset")
-            new.append(Signal(sym, s.unit, f"unknown offset added to {s.name}", in_r[s.name]))
-            u_eff.append(system.u[i] + sym)
-        else:
-            u_eff.append(system.u[i])
-    u_sub = ca.vertcat(*u_eff)
-    f_expr = ca.substitute(system.f_expr, system.u, u_sub)
-    rows = [f_expr[i] for i in range(system.nx)]
-    for i, s in enumerate(system.states):
-        if s.name in st_r:
-            sym = ca.SX.sym(f"{s.name}_load")
-            unit = f"{s.unit}/s" if s.unit else "1/s"
-            new.append(Signal(sym, unit, f"unknown load on d{s.name}/dt", st_r[s.name]))
-            rows[i] = rows[i] + sym
-    quants = [dataclasses.replace(q, expression=ca.substitute(q.expression, system.u, u_sub))
-              for q in system.quantities]
-    sensors = None
-    if system.sensors is not None:
-        sset = system.sensors
-        sensors = dataclasses.replace(sset, sensors=tuple(
-            dataclasses.replace(s, expression=None if s.expression is None else
-                                ca.substitute(s.expression, system.u, u_sub)) for s in sset.sensors))
-    return FlatSystem(
-        name=f"{system.name}_dist",
-        states=system.states,
-        inputs=system.inputs,
-        dynamics=rows,
-        flat_output=[system.y_expr[i] for i in range(system.nu)],
-        disturbances=(*system.disturbances, *new),
-        parameters=system.parameters,
-        output_names=system.output_names,
-        quantities=quants,
-        description=f"{system.description or system.name} (with unknown "
-        + ", ".join([*(f"{n} offset" for n in in_r), *(f"{n} load" for n in st_r)]) + ")",
-        sensors=sensors,
-    )

@@ -42,118 +42,43 @@ Call contract
   measurements and its step times.
 
 The arrays given to the controller are read-only views of the simulator's buffers.
+
+The loop's pieces: the time grid and the disturbance on it (:mod:`~flatmpc.simulation.grid`), the
+inner loop's input map on the model's parameters (:mod:`~flatmpc.simulation.inner_loop`), the
+sensors and the estimator (:mod:`~flatmpc.simulation.sensing`), the loop's own events
+(:mod:`~flatmpc.simulation.events`, :data:`WARNING_EVENTS`) and the result
+(:mod:`~flatmpc.simulation.assembly`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import Controller, ControllerEvent
-from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError, reraise_interrupt
+from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError
 from flatmpc.roads.base import Disturbance
+from flatmpc.simulation.assembly import _build_result, _with_casadi_lines
+from flatmpc.simulation.events import _SINGULAR_HINT, WARNING_EVENTS, _events_before, _startup_events
+from flatmpc.simulation.grid import _backward_differences, _evaluate, _plant_disturbance, _readonly, _steps
+from flatmpc.simulation.inner_loop import _inner_loop_model
 from flatmpc.simulation.memory import check_memory
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.simulation.plant import make_plant
 from flatmpc.simulation.quiet import casadi_output
-from flatmpc.simulation.result import EstimateLog, SimulationResult
+from flatmpc.simulation.result import SimulationResult
+from flatmpc.simulation.sensing import _Estimation
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import dbar_signal_names
 
 __all__ = ["WARNING_EVENTS", "simulate"]
 
-WARNING_EVENTS = ("reference_limits", "hold_mismatch", "unverified_maps")
-"""Event kinds the command line prints as warnings: a reference outside the limits (Experiment), a
-controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0), and a
-controller built on flatness maps that failed their verification (``unverified_maps``, step 0)."""
-
 _DEFAULT_OPTIONS = SimulationOptions()
-_INSIDE = 1e-9
-"""Offset [in Ts] of the disturbance samples at the ends of a step: d is evaluated at t_k + 1e-9 Ts
-and t_k+1 - 1e-9 Ts, so a road with a breakpoint on the grid (the paper's profile at 3.5, 5, ...
-s) gives each step its one-sided limits from inside the step."""
-
-
-def _events_before(controller: Controller, sim_events: list[ControllerEvent]) -> str:
-    """What the controller (and the loop) reported so far: counts by kind and the last event, or ''."""
-    own = getattr(controller, "events", None)
-    events = [*(own if isinstance(own, list) else []), *sim_events]
-    events = [e for e in events if isinstance(e, ControllerEvent) and e.kind not in WARNING_EVENTS]
-    if not events:
-        return ""
-    counts: dict[str, int] = {}
-    for e in events:
-        counts[e.kind] = counts.get(e.kind, 0) + 1
-    last = max(events, key=lambda e: e.step)
-    text = " ".join(last.message.split())
-    text = text if len(text) <= 200 else text[:197] + "..."
-    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(counts.items(), key=lambda kv: -kv[1]))
-    return f"the controller reported {kinds} event(s), the last at step {last.step} ({last.kind}: {text})"
-
-
-def _steps(duration: float, Ts: float) -> int:
-    if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
-        raise ConfigurationError(f"simulate: Ts must be a finite sample time > 0 [s], received {Ts!r}.")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ConfigurationError(f"simulate: duration must be finite and > 0 [s], received {duration!r}.")
-    n = round(duration / Ts)
-    if n < 1 or abs(n * Ts - duration) > 1e-9 * max(1.0, duration):
-        raise ConfigurationError(
-            f"simulate: duration must be a whole number of sample times; received duration = {duration} s "
-            f"and Ts = {Ts} s ({duration / Ts:.6g} steps). Give e.g. duration = {max(n, 1) * Ts:g} s."
-        )
-    return n
-
-
-def _evaluate(disturbance: Disturbance | None, nd: int, t: np.ndarray, order: int) -> np.ndarray:
-    """d and its derivatives 0..order at times t, shape (len(t), order + 1, nd); zeros without a disturbance."""
-    if disturbance is None or nd == 0:
-        return np.zeros((t.size, order + 1, nd))
-    vals = np.asarray(disturbance.evaluate(t, order), dtype=float)
-    if vals.shape != (t.size, order + 1, nd):
-        raise DimensionError(
-            f"disturbance {getattr(disturbance, 'name', '?')!r}.evaluate(t, {order}): expected shape "
-            f"({t.size}, {order + 1}, {nd}), received {vals.shape}. See flatmpc.roads.base for the contract."
-        )
-    if not np.all(np.isfinite(vals)):
-        raise ConfigurationError(
-            f"disturbance {getattr(disturbance, 'name', '?')!r} returned non-finite values on "
-            f"[{t.min():g}, {t.max():g}] s; a disturbance must be finite everywhere (flat outside its data)."
-        )
-    return vals
-
-
-def _backward_differences(
-    disturbance: Disturbance | None, nd: int, t: np.ndarray, Ts: float, n_orders: int, d0: np.ndarray
-) -> np.ndarray:
-    """d and its backward-difference derivatives on the grid t, shape (len(t), n_orders, nd).
-
-    Order j at sample k is the j-th backward difference of d(k), ..., d(k - j) divided by Ts^j
-    (the paper's zrd and zr2d for j = 1, 2); samples before t = 0 come from the profile itself.
-    """
-    m = n_orders - 1
-    before = _evaluate(disturbance, nd, t[0] - Ts * np.arange(m, 0, -1), 0)[:, 0, :]  # d(-m Ts) .. d(-Ts)
-    h = np.concatenate([before, d0], axis=0)  # (m + nt, nd)
-    out = np.empty((t.size, n_orders, nd))
-    out[:, 0, :] = d0
-    diff = h
-    for j in range(1, n_orders):
-        diff = (diff[1:] - diff[:-1]) / Ts  # j-th backward difference, aligned to its last sample
-        out[:, j, :] = diff[m - j :]
-    return out
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    view = a.view()
-    view.flags.writeable = False
-    return view
 
 
 def simulate(
@@ -283,23 +208,7 @@ def simulate(
     no_preview = _readonly(np.zeros((0, n_orders * nd)))
     est = _Estimation(system, options, Ts, N, n_orders, n_preview, p_vec, model_p, vals) \
         if options.estimator is not None else None
-    if plant.stage_offsets is not None:
-        offs = plant.stage_offsets.copy()
-        offs[0] += _INSIDE * Ts  # one-sided values inside the step (module docstring)
-        offs[-1] -= _INSIDE * Ts
-        st = (t_grid[:N, None] + offs[None, :]).reshape(-1)
-        so = plant.stage_orders
-        sv = _evaluate(disturbance, nd, st, max(so - 1, 0))[:, :so, :]  # (N*S, so, nd)
-        S = plant.stage_offsets.size
-        # (N, S, so*nd) derivative-major per stage -> (N, so*nd, S) as the plant input wants
-        dist = np.ascontiguousarray(sv.reshape(N, S, so * nd).transpose(0, 2, 1))
-    else:
-        K = plant.hermite_orders
-        ends = _evaluate(disturbance, nd, np.concatenate([t_grid[:N] + _INSIDE * Ts, t_grid[1 : N + 1] - _INSIDE * Ts]),
-                         K - 1)
-        a = ends[:N].transpose(0, 2, 1)  # (N, nd, K): right limits at t_k
-        b = ends[N:].transpose(0, 2, 1)  # left limits at t_k+1
-        dist = np.ascontiguousarray(np.concatenate([a, b], axis=2))  # (N, nd, 2K)
+    dist = _plant_disturbance(plant, disturbance, nd, t_grid, N, Ts)
 
     # ---------------------------------------------------------------- buffers
     x_log = np.empty((N + 1, nx))
@@ -317,20 +226,7 @@ def simulate(
     u0 = ff.res.get("u0")
     held0 = ff.res.get("held")
     arg_hold = ff.arg.get("u_hold")
-    sim_events: list[ControllerEvent] = []
-    held = getattr(controller, "prediction_hold", None)  # "v" / "u": what a flat MPC predicts with
-    if held is not None and held != ("u" if options.input_hold == "zoh" else "v"):
-        sim_events.append(ControllerEvent(0, 0.0, "hold_mismatch", (
-            f"{controller.name} predicts with {held} held over each sample (prediction_hold={held!r}), but the plant "
-            f"runs input_hold={options.input_hold!r}, which holds {'u' if options.input_hold == 'zoh' else 'v'}: its "
-            f"prediction is not the plant's. Build it with prediction_hold={'u' if held == 'v' else 'v'!r} (the "
-            "factories choose it from the scenario's input_hold).")))
-    ver = getattr(getattr(controller, "maps", None), "verification", None)
-    if ver is not None and not getattr(ver, "passed", True):
-        sim_events.append(ControllerEvent(0, 0.0, "unverified_maps", (
-            f"{controller.name} runs on flatness maps of {system.name!r} that failed their verification: "
-            f"{ver.message}. Its inputs may be wrong where the maps fail; shrink the box to where the system operates "
-            "(Signal.range or derive_flatness(box=...)) and derive again.")))
+    sim_events = _startup_events(system, controller, options)
     has_v = False
     limit_reported = False
     ushape = (nu,)
@@ -483,234 +379,3 @@ def simulate(
                 exc.result = _with_casadi_lines(exc.result, casadi_lines)
             raise
     return _with_casadi_lines(res, casadi_lines)
-
-
-class _Estimation:
-    """The sensors on the plant and the estimator between them and the controller (module docstring)."""
-
-    def __init__(self, system: FlatSystem, options: SimulationOptions, Ts: float, N: int, n_orders: int,
-                 n_preview: int, p_vec: np.ndarray, model_p: np.ndarray | None, vals: np.ndarray) -> None:
-        from flatmpc.estimation import make_estimator
-        from flatmpc.estimation.factory import resolve_sensors
-        from flatmpc.estimation.options import as_options
-
-        spec = options.estimator
-        self.Ts = Ts
-        self.sensors = resolve_sensors(system, options.sensors, "simulate")
-        self.period = self.sensors.period_steps(Ts)
-        mp = p_vec if model_p is None else np.asarray(model_p, dtype=float).reshape(-1)
-        self.inner = options.input_hold == "inner_loop"
-        maps = _inner_loop_model(system, options, p_vec, model_p).maps if self.inner else options.maps
-        if callable(getattr(spec, "step", None)) and not isinstance(spec, str):
-            self.est = spec
-            self.spec_desc: dict[str, Any] = {"kind": str(getattr(spec, "name", type(spec).__name__))}
-        else:
-            opts = as_options(spec)
-            self.est = make_estimator(opts, system, sensors=self.sensors, Ts=Ts, n_dbar_orders=n_orders,
-                                      n_preview=n_preview, hold=options.input_hold, maps=maps, p=mp,
-                                      substeps=options.substeps, input_limits=options.input_limits)
-            self.spec_desc = opts.describe()
-        e = self.est
-        n_dbar = n_orders * system.nd
-        if int(e.n_dbar) != n_dbar or tuple(np.shape(e.preview)) != (n_preview, n_dbar):
-            raise DimensionError(
-                f"simulate: the estimator gives dbar of {e.n_dbar} entries and a preview of shape "
-                f"{np.shape(e.preview)}; "
-                f"the controller reads {n_dbar} and ({n_preview}, {n_dbar}). Build it for the controller's "
-                "n_dbar_orders and n_preview (make_estimator(..., n_dbar_orders=, n_preview=))."
-            )
-        self.x_ro, self.dbar_ro, self.preview_ro = _readonly(e.x_hat), _readonly(e.dbar_hat), _readonly(e.preview)
-        self.names = tuple(e.names)
-        ns, ny, nu = len(self.names), self.sensors.ny, system.nu
-        self.h = FastFunction(self.sensors.measurement_function(system), mode=options.fast_mode
-                              if options.integrator != "cvodes" else "buffer")
-        self.h.arg["p"][:] = p_vec
-        self.noise = self.sensors.noise(N + 1, Ts)
-        self.d_true = vals[:, 0, :]  # d at the samples (the plant's truth)
-        self.fu = None
-        if self.inner:
-            from flatmpc.simulation.plant import _inner_rhs
-
-            assert maps is not None
-            _, f_u, _ = _inner_rhs(system, maps, options.input_limits)
-            self.fu = FastFunction(f_u, mode=options.fast_mode if options.integrator != "cvodes" else "buffer")
-            self.fu.arg["p"][:] = mp
-            no = maps.n_dbar_orders
-            self.dbar_true = np.ascontiguousarray(vals[:, :no, :].reshape(vals.shape[0], -1))
-        self.w = np.zeros(2 * nu if self.inner else nu)
-        self.u_prev = np.zeros(nu)
-        self.s_log = np.zeros((N, ns))
-        self.P_log = np.zeros((N, ns, ns))
-        self.y_log = np.zeros((N, ny))
-        self.innov = np.zeros((N, ny))
-        self.measured = np.zeros(N, dtype=bool)
-        self.times = np.zeros(N, dtype=np.int64)
-        self.kind = str(self.spec_desc.get("kind", "estimator"))
-
-    def reset(self, x0: np.ndarray) -> None:
-        self.est.reset(x0)
-        self.w[:] = 0.0
-        self.u_prev[:] = 0.0
-
-    def step(self, k: int, xk: np.ndarray) -> None:
-        """Measure at t_k on the plant, step the estimator (timed), log."""
-        h = self.h
-        h.arg["x"][:] = xk
-        if self.fu is not None:  # the inner loop's input just before t_k: its map at (x_k, v_(k-1), dbar_k)
-            self.fu.arg["x"][:] = xk
-            self.fu.arg["w"][:] = self.w
-            self.fu.arg["dbar"][:] = self.dbar_true[k]
-            self.fu()
-            h.arg["u"][:] = self.fu.res["u"]
-        else:
-            h.arg["u"][:] = self.u_prev
-        h.arg["d"][:] = self.d_true[k]
-        h()
-        y = self.y_log[k]
-        np.add(h.res["y"], self.noise[k], out=y)
-        upd = k % self.period == 0
-        t0 = time.perf_counter_ns()
-        self.est.step(y, self.w, k > 0, upd)
-        self.times[k] = time.perf_counter_ns() - t0
-        self.measured[k] = upd
-        self.s_log[k] = self.est.s
-        self.P_log[k] = self.est.P.reshape(self.P_log.shape[1:])
-        self.innov[k] = self.est.innovation
-        if not upd:
-            y[:] = 0.0
-
-    def held(self, u: np.ndarray, v: np.ndarray) -> None:
-        """The controller's u (and v) held over step k: the estimator's next prediction input."""
-        self.u_prev[:] = u
-        if self.inner:
-            nu = u.size
-            self.w[:nu] = v
-            self.w[nu:] = u
-        else:
-            self.w[:] = u
-
-    def log(self, n: int) -> EstimateLog:
-        return EstimateLog(self.kind, self.names, self.s_log[:n].copy(), self.P_log[:n].copy(), self.sensors.names,
-                           self.y_log[:n].copy(), self.measured[:n].copy(), self.innov[:n].copy(),
-                           self.times[:n] * 1e-9)
-
-    def describe(self) -> dict[str, Any]:
-        return {"estimator": self.spec_desc, "sensors": self.sensors.describe(self.Ts), "estimator_eval":
-                getattr(self.est, "mode", None)}
-
-
-_SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "
-                  "value): start away from the singular set (flatmpc derive reports it), limit the states away from "
-                  "it, or choose another flat output.")
-
-
-def _with_casadi_lines(res: SimulationResult, lines: list[str]) -> SimulationResult:
-    """``res`` with what CasADi wrote to stderr during the loop in ``metadata["casadi_messages"]`` (if any)."""
-    if not lines:
-        return res
-    return dataclasses.replace(res, metadata={**res.metadata, "casadi_messages": list(lines)})
-
-
-def _inner_loop_model(
-    system: FlatSystem, options: SimulationOptions, p_vec: np.ndarray, model_p: np.ndarray | None
-) -> SimulationOptions:
-    """Options whose maps' input map uses the model's parameters, not the plant's (plant != model)."""
-    if model_p is None:
-        return options
-    mp = np.asarray(model_p, dtype=float).reshape(-1)
-    if mp.shape != (system.n_p,):
-        raise DimensionError(
-            f"simulate: model_p must have shape ({system.n_p},) ({', '.join(system.parameter_names)}), "
-            f"received {np.shape(model_p)}."
-        )
-    if np.array_equal(mp, p_vec):
-        return options
-    maps = options.maps
-    assert maps is not None  # inner_loop needs maps (SimulationOptions)
-    f = maps.input_map
-    for sym in (ca.SX, ca.MX):
-        try:
-            args = [sym.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
-            out = f(*args[:3], ca.DM(mp))
-            break
-        except (RuntimeError, NotImplementedError, TypeError) as exc:
-            reraise_interrupt(exc)
-            if sym is ca.MX:
-                raise
-    fixed = ca.Function(f"{f.name()}_model", args, [out], [f.name_in(i) for i in range(f.n_in())], [f.name_out(0)])
-    return dataclasses.replace(options, maps=dataclasses.replace(maps, input_map=fixed))
-
-
-def _build_result(
-    system: FlatSystem,
-    controller: Controller,
-    Ts: float,
-    t_grid: np.ndarray,
-    x_log: np.ndarray,
-    u_log: np.ndarray,
-    v_log: np.ndarray | None,
-    d_log: np.ndarray,
-    status: np.ndarray,
-    times: np.ndarray,
-    p_vec: np.ndarray,
-    sim_events: list[ControllerEvent],
-    options: SimulationOptions,
-    disturbance: Disturbance | None,
-    n: int,
-    wall_start: float,
-    diverged: bool,
-    plant_eval: str,
-) -> SimulationResult:
-    wall = time.perf_counter() - wall_start
-    x = x_log[: n + 1].copy()
-    u = u_log[:n].copy()
-    nq = len(system.quantities)
-    if n and nq:
-        qf = system.quantities_function.map(n)
-        q = np.array(qf(x[:n].T, u.T, d_log[:n, 0, :].T, p_vec)).T.reshape(n, nq)
-    else:
-        q = np.zeros((n, nq))
-    events = [e for e in controller.events if e.step <= n] + sim_events
-    events.sort(key=lambda e: e.step)
-    meta: dict[str, Any] = {
-        "integrator": options.integrator,
-        "substeps": options.substeps,
-        "input_hold": options.input_hold,
-        "disturbance": None if disturbance is None else disturbance.name,
-        "wall_time": wall,
-        "diverged": diverged,
-        "plant_eval": plant_eval,
-        "state_units": [sg.unit for sg in system.states],
-        "input_units": [sg.unit for sg in system.inputs],
-        "disturbance_units": [sg.unit for sg in system.disturbances],
-    }
-    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", the QP backend in use and the
-    # input its prediction holds, "v" or "u")
-    for key, attr in (("controller_engine", "engine"), ("controller_solver", "solver_name"),
-                      ("controller_prediction_hold", "prediction_hold")):
-        val = getattr(controller, attr, None)
-        if isinstance(val, str):
-            meta[key] = val
-    meta["controller_n_preview"] = int(getattr(controller, "n_preview", 0) or 0)  # disturbance samples it reads ahead
-    return SimulationResult(
-        system_name=system.name,
-        controller_name=controller.name,
-        Ts=Ts,
-        t=t_grid[: n + 1].copy(),
-        x=x,
-        u=u,
-        v=None if v_log is None else v_log[:n].copy(),
-        d=d_log[: n + 1].copy(),
-        q=q,
-        step_time=times[:n] * 1e-9,
-        status=status[:n].copy(),
-        events=tuple(events),
-        state_names=system.state_names,
-        input_names=system.input_names,
-        disturbance_names=system.disturbance_names,
-        quantity_names=system.quantity_names,
-        quantity_units=tuple(q_.unit for q_ in system.quantities),
-        p=p_vec.copy(),
-        metadata=meta,
-    )
-

@@ -1,0 +1,125 @@
+"""Unknown input offsets and state loads added to a :class:`~flatmpc.system.FlatSystem` as disturbance channels.
+
+Call contract
+-------------
+``with_disturbances(system, *, inputs=(), states=()) -> FlatSystem`` named ``<name>_dist``: the
+original disturbances first, then one ``<input>_offset`` per named input (added to u wherever u
+acts: dynamics, quantities, sensors), then one ``<state>_load`` per named state (added to that
+state's derivative). The flat output, parameters and output names are unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import casadi as ca
+
+from flatmpc.errors import ConfigurationError
+from flatmpc.signals import Signal
+
+if TYPE_CHECKING:
+    from flatmpc.system import FlatSystem
+
+
+def with_disturbances(
+    system: FlatSystem,
+    *,
+    inputs: Sequence[str] | Mapping[str, tuple[float, float]] = (),
+    states: Sequence[str] | Mapping[str, tuple[float, float]] = (),
+) -> FlatSystem:
+    """``system`` with unknown input or load disturbances added as new disturbance channels.
+
+    For offset-free control on a model whose error has no disturbance channel of its own: the
+    flatness maps of the returned system are derived with the new channels in dbar, an estimator
+    (:mod:`flatmpc.estimation`, ``DisturbanceModel(kind="constant")``) estimates them, and every
+    controller then cancels them through the maps it is built on.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The nominal system.
+    inputs : sequence of input names, or mapping of input name to (low, high)
+        For each, a disturbance ``<input>_offset`` [the input's unit] added to the input wherever
+        it acts (the dynamics, the quantities and the sensors see ``u + offset``; the flat output
+        does not depend on u). The range (for the maps' verification) defaults to the input's.
+    states : sequence of state names, or mapping of state name to (low, high)
+        For each, a disturbance ``<state>_load`` [state unit / s] added to that state's
+        derivative (a generalized force divided by the inertia, a leak, a heat load). The range
+        defaults to +-max |state range| per second.
+
+    Returns
+    -------
+    FlatSystem
+        Named ``<name>_dist``; the original disturbances first, then the input offsets in the
+        order given, then the loads. Its disturbance profile needs the extra channels (zero for a
+        plant without them: :class:`flatmpc.roads.ZeroDisturbance`, or ``pad_disturbance``).
+
+    Raises
+    ------
+    UnknownOptionError
+        A name is not an input / state of the system.
+    ConfigurationError
+        Nothing to add, or a name given twice.
+    """
+    from flatmpc.errors import UnknownOptionError
+    from flatmpc.system import FlatSystem  # lazy: flatmpc.system imports this module
+
+    def ranges(spec: Sequence[str] | Mapping[str, tuple[float, float]], valid: tuple[str, ...], kind: str,
+               default: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+        items = dict(spec) if isinstance(spec, Mapping) else {str(n): None for n in spec}
+        if not isinstance(spec, Mapping) and len(items) != len(list(spec)):
+            raise ConfigurationError(f"with_disturbances: {kind} {list(spec)} names one twice; give each once.")
+        out = {}
+        for n, r in items.items():
+            if n not in valid:
+                raise UnknownOptionError(f"{kind} of {system.name!r}", n, valid)
+            out[n] = default[n] if r is None else (float(r[0]), float(r[1]))
+        return out
+
+    in_r = ranges(inputs, system.input_names, "input", {s.name: s.range for s in system.inputs})
+    st_r = ranges(states, system.state_names, "state",
+                  {s.name: (-max(map(abs, s.range)), max(map(abs, s.range))) for s in system.states})
+    if not in_r and not st_r:
+        raise ConfigurationError("with_disturbances: nothing to add; name inputs=[...] and/or states=[...].")
+    new: list[Signal] = []
+    u_eff = []
+    for i, s in enumerate(system.inputs):
+        if s.name in in_r:
+            sym = ca.SX.sym(f"{s.name}_offset")
+            new.append(Signal(sym, s.unit, f"unknown offset added to {s.name}", in_r[s.name]))
+            u_eff.append(system.u[i] + sym)
+        else:
+            u_eff.append(system.u[i])
+    u_sub = ca.vertcat(*u_eff)
+    f_expr = ca.substitute(system.f_expr, system.u, u_sub)
+    rows = [f_expr[i] for i in range(system.nx)]
+    for i, s in enumerate(system.states):
+        if s.name in st_r:
+            sym = ca.SX.sym(f"{s.name}_load")
+            unit = f"{s.unit}/s" if s.unit else "1/s"
+            new.append(Signal(sym, unit, f"unknown load on d{s.name}/dt", st_r[s.name]))
+            rows[i] = rows[i] + sym
+    quants = [dataclasses.replace(q, expression=ca.substitute(q.expression, system.u, u_sub))
+              for q in system.quantities]
+    sensors = None
+    if system.sensors is not None:
+        sset = system.sensors
+        sensors = dataclasses.replace(sset, sensors=tuple(
+            dataclasses.replace(s, expression=None if s.expression is None else
+                                ca.substitute(s.expression, system.u, u_sub)) for s in sset.sensors))
+    return FlatSystem(
+        name=f"{system.name}_dist",
+        states=system.states,
+        inputs=system.inputs,
+        dynamics=rows,
+        flat_output=[system.y_expr[i] for i in range(system.nu)],
+        disturbances=(*system.disturbances, *new),
+        parameters=system.parameters,
+        output_names=system.output_names,
+        quantities=quants,
+        description=f"{system.description or system.name} (with unknown "
+        + ", ".join([*(f"{n} offset" for n in in_r), *(f"{n} load" for n in st_r)]) + ")",
+        sensors=sensors,
+    )
