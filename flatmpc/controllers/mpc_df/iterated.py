@@ -98,39 +98,6 @@ class PlanLinearization:
         return self._ff.res["Dr"].reshape(self.nx, self.nb, self.Np, order="F").transpose(2, 0, 1)
 
 
-def _hold_along_plan(ctrl: Any, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray, D: np.ndarray,
-                     X: np.ndarray, S3: np.ndarray, Dr3: np.ndarray, V_lin: np.ndarray) -> bool:
-    """A u-held prediction (``hold_update_tol``): the within-sample feedback K_i = dv/dz at every stage's start
-    on this linearization of the plan; the chain re-discretized per stage when K moved (True)."""
-    Np, nx, nu, nb = ctrl.Np, ctrl.nx, ctrl.nu, ctrl.n_dbar
-    f = ctrl._hold_plan
-    f.arg["X"][:] = np.vstack([x, X[:-1]]).T  # the stages start at x(k), x(k+1), ..., x(k+Np-1)
-    f.arg["V"][:] = V_lin.reshape(Np, nu).T
-    if nb:
-        f.arg["D"][:] = np.vstack([dbar, D[:-1]]).T
-    f()
-    Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
-    S_start = np.concatenate([S[None], S3[:-1]])
-    K = np.matmul(Jx, S_start)
-    if not np.all(np.isfinite(K)):
-        return False  # a singular point on the plan: keep the last prediction (the step's guard acts)
-    old = ctrl._hold_K if ctrl._hold_K.ndim == 3 else np.repeat(ctrl._hold_K[None], Np, axis=0)
-    if not ctrl._moved(K, np.concatenate([old[1:], old[-1:]])):
-        return False
-    if nb:
-        Dr_start = np.concatenate([Dr[None], Dr3[:-1]])
-        Kd = np.matmul(Jx, Dr_start) + f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1)
-    else:
-        Kd = np.zeros((Np, nu, 0))
-    with np.errstate(over="ignore", invalid="ignore"):  # the generated Pade exponential, no scipy in the step
-        hold = ctrl._hold_exp.discretize(K, Kd)
-    if not (np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd))):
-        return False  # a feedback too steep to discretize (near a singular point): keep the last prediction
-    ctrl._stage_hold = hold
-    ctrl._recondense(K)
-    return True
-
-
 def _stage_disturbance(ctrl: Any, dbar: np.ndarray) -> np.ndarray:
     """dbar at x(k+1..k+Np) (Np, n_dbar): the preview, or the current dbar held over the horizon."""
     nb, Np = ctrl.n_dbar, ctrl.Np
@@ -145,7 +112,7 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
             Dr: np.ndarray) -> tuple[QPResult | None, int]:
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
     o = ctrl.options
-    Np, nx, NU = ctrl.Np, ctrl.nx, ctrl.NU
+    Np, NU = ctrl.Np, ctrl.NU
     D = _stage_disturbance(ctrl, dbar)
     if ctrl._have_plan:
         V_lin = ctrl._shifted_plan()
@@ -153,18 +120,28 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         V_lin = np.array(ctrl._ref_V, dtype=float, copy=True)
     else:
         V_lin = np.zeros(NU)
-    def linearize(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        base = np.matmul(ctrl._Phi3, z)  # (Np, nz)
-        if ctrl._Pd is not None or ctrl._Zr is not None:  # the u-held prediction's drift, in z
+    def chain() -> np.ndarray:
+        """Z without the plan's part, (Np, nz): the free motion and the u-held prediction's drift."""
+        base = np.matmul(ctrl._Phi3, z)
+        if ctrl._Pd is not None or ctrl._Zr is not None:
             base = base + ctrl._drift_z(dbar)
-        X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V), D)
-        return base, X, S3
+        return base
 
-    base, X, S3 = linearize(V_lin)
-    if (ctrl._hold_jac is not None and np.all(np.isfinite(X)) and np.all(np.isfinite(S3))
-            and _hold_along_plan(ctrl, x, dbar, S, Dr, D, X, S3, ctrl._plan_lin.dr(), V_lin)):
-        base, X, S3 = linearize(V_lin)  # the chain re-discretized along the plan: its prediction anew
-    Psi3, Q3, dv, c = ctrl._Psi3, ctrl._Q3, ctrl.Dv, ctrl.cost_scale
+    def finite(*arrays: np.ndarray) -> bool:
+        return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+    base = chain()
+    X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
+    if ctrl._hold_jac is not None and finite(X, S3):
+        # K_i at the stage starts x(k), x(k+1), ..., x(k+Np-1) of this plan, with their own S_i and Dr_i
+        starts = np.vstack([x, X[:-1]])
+        S_start = np.concatenate([S[None], S3[:-1]])
+        Dr_start = np.concatenate([Dr[None], ctrl._plan_lin.dr()[:-1]])
+        D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
+        if ctrl._stage_feedback(starts, V_lin, D_start, S_start, Dr_start):
+            base = chain()  # the chain re-discretized along the plan: its prediction anew
+            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
+    Psi3, dv = ctrl._Psi3, ctrl.Dv
     res: QPResult | None = None
     n = 0
     ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
@@ -172,24 +149,12 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         for it in range(o.linearization_iterations):
             if it:
                 X, S3 = ctrl._plan_lin(base + np.matmul(Psi3, V_lin), D)
-            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(S3))):
+            if not finite(X, S3):
                 break  # a plan the maps have no state for: keep the last solved one (or fail over)
             W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
             free = X - np.matmul(W3, V_lin)
             ctrl._pred_cache = (S, W3, free)
-            e = free - ctrl._ref_X if ctrl._ref is not None else free
-            W = W3.reshape(Np * nx, NU)
-            QW = np.matmul(Q3, W3).reshape(Np * nx, NU)
-            g = W.T @ np.matmul(Q3, e[:, :, None]).reshape(-1)
-            if ctrl._ref is not None:
-                g -= ctrl.Rbar @ ctrl._ref_V
-            H = W.T @ QW + ctrl.Rbar
-            ctrl.H = 0.5 * (H + H.T)
-            ctrl.Hs = dv[:, None] * ctrl.H * dv[None, :] / c
-            ctrl._W = W
-            ctrl._H_moved = True
-            np.multiply(dv, g, out=ctrl._gs)
-            ctrl._gs /= c
+            ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
             rows: dict[str, np.ndarray] = {}
             if ctrl.n_state_rows:
                 rows.update(ctrl._state_rows(S, Dr, x, dbar, z))

@@ -331,26 +331,41 @@ class PredictionMixin:
             Dall = np.zeros((Np + 1, 0))
         Xn = Z @ S.T + Dall[1:] @ Dr.T  # x(k+1..k+Np) = S z + Dr dbar
         X = np.vstack([x, Xn[:-1]])  # the stage starts x(k), x(k+1), ..., x(k+Np-1)
+        moved = self._stage_feedback(X, Vp, Dall[:-1], S, Dr)
+        if self._residual:  # every step: the plan moves even where K does not
+            U = self._hold_plan.res["U"].reshape(nu, Np, order="F").T
+            self._apply_residual(X, U, Vp, Dall)
+            self._write_g0s()
+        return moved
+
+    def _stage_feedback(self, X: np.ndarray, Vp: np.ndarray, D: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
+        """The within-sample feedback ``K_i = dv/dx_i S_i`` at the stage starts X (Np, nx) of the plan Vp,
+        D (Np, n_dbar) the disturbance there, S (nx, nz) and Dr (nx, n_dbar) one for the horizon or one per
+        stage (Np, ...); when K moved from the last step's (shifted as the plan) by more than
+        ``hold_update_tol``, the chain re-discretized per stage and re-condensed (True). A singular point
+        on the plan (K not finite) or a feedback too steep to discretize keeps the last prediction."""
+        Np, nx, nu, nb = self.Np, self.nx, self.nu, self.n_dbar
         f = self._hold_plan
         f.arg["X"][:] = X.T
         f.arg["V"][:] = Vp.reshape(Np, nu).T
         if nb:
-            f.arg["D"][:] = Dall[:-1].T
+            f.arg["D"][:] = D.T
         f()
         Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
         K = Jx @ S
         if not np.all(np.isfinite(K)):
-            return False  # a singular point on the plan: keep the last prediction (the step's guard acts)
+            return False
         old = np.concatenate([self._hold_K[1:], self._hold_K[-1:]])  # last step's stages, shifted as the plan
-        moved = self._moved(K, old)
-        if moved:
-            Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
-            self._stage_hold = self._hold_exp.discretize(K, Jx @ Dr + Jd)
-            self._recondense(K)
-        if self._residual:  # every step: the plan moves even where K does not
-            self._apply_residual(X, f.res["U"].reshape(nu, Np, order="F").T, Vp, Dall)
-            self._write_g0s()
-        return moved
+        if not self._moved(K, old):
+            return False
+        Jd = f.res["Jd"].reshape(nu, nb, Np, order="F").transpose(2, 0, 1) if nb else np.zeros((Np, nu, 0))
+        with np.errstate(over="ignore", invalid="ignore"):
+            hold = self._hold_exp.discretize(K, Jx @ Dr + Jd)
+        if not (np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd))):
+            return False
+        self._stage_hold = hold
+        self._recondense(K)
+        return True
 
     def _after_condense(self) -> None:
         """Push the new terms into their consumers (step function inputs, rows, references)."""
