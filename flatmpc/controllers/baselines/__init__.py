@@ -42,6 +42,7 @@ from flatmpc.controllers.baselines.common import _limit_arrays as _limit_arrays
 from flatmpc.controllers.baselines.common import _scenario_u_limits as _scenario_u_limits
 from flatmpc.controllers.baselines.common import options_from
 from flatmpc.controllers.baselines.linear import discretize as discretize
+from flatmpc.controllers.baselines.linear import dlqr as dlqr
 from flatmpc.controllers.baselines.linear import linearize as linearize
 from flatmpc.controllers.baselines.lqr import LQRController, LQROptions, make_lqr
 from flatmpc.controllers.baselines.passive import PassiveController, PassiveOptions, make_passive

@@ -7,6 +7,9 @@ Call contract
   ``p = system.p_default``.
 * ``discretize(A, B, Ts) -> (Ad, Bd)``: the exact ZOH discretization with sample time Ts [s],
   shapes (nx, nx) and (nx, nu), from the matrix exponential of ``[[A, B], [0, 0]] Ts``.
+* ``dlqr(Ad, Bd, Q, R, N=None) -> (K, P)``: the discrete LQR of the stage cost
+  ``x' Q x + 2 x' N u + u' R u``, K (nu, nx) with ``u = -K x`` and P (nx, nx) the Riccati
+  solution; raises numpy's LinAlgError or ValueError when the Riccati equation has none.
 
 Used by the LQR baseline and by MPC-DF's safeguard.
 """
@@ -43,3 +46,13 @@ def discretize(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.
     M[:nx, :nx], M[:nx, nx:] = A, B
     E = scipy.linalg.expm(M * Ts)
     return E[:nx, :nx], E[:nx, nx:]
+
+
+def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray,
+         N: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete LQR gain K (u = -K x) and the Riccati solution P of (Ad, Bd, Q, R, N) (module docstring)."""
+    Nm = np.zeros(Bd.shape) if N is None else N
+    P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R, s=Nm)
+    K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad + Nm.T)
+    return K, P
+

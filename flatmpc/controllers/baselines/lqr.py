@@ -23,7 +23,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from flatmpc.controllers.baselines.common import (
     ULimits,
@@ -34,7 +33,7 @@ from flatmpc.controllers.baselines.common import (
     _scenario_u_limits,
     options_from,
 )
-from flatmpc.controllers.baselines.linear import discretize, linearize
+from flatmpc.controllers.baselines.linear import discretize, dlqr, linearize
 from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.base import BoundReference, HorizonReader, ReferenceStates, check_reference
@@ -191,13 +190,12 @@ class LQRController(_Base):
             )
         Ad, Bd = discretize(A, B, options.Ts)
         try:
-            P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R, s=N)
+            self.K, P = dlqr(Ad, Bd, Q, R, N)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise ConfigurationError(
                 f"LQRController: the discrete Riccati equation has no stabilizing solution for these weights "
                 f"({exc}). Weight every unstable or undamped mode in Q (or quantity_weights)."
             ) from None
-        self.K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad + N.T)
         self.Ad, self.Bd, self.P = Ad, Bd, P
         self.closed_loop_poles = np.linalg.eigvals(Ad - Bd @ self.K)
         if np.max(np.abs(self.closed_loop_poles)) >= 1.0:

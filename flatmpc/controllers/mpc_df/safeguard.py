@@ -83,14 +83,13 @@ class FallbackLaws:
 
 def _lqr_gain(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray | None:
     """The discrete LQR gain of (Ad, Bd, Q, R), Q regularized to be positive definite; None if none exists."""
-    from scipy.linalg import solve_discrete_are
+    from flatmpc.controllers.baselines import dlqr
 
     n = Ad.shape[0]
     Qs = 0.5 * (Q + Q.T)
     Qs = Qs + (1e-9 * max(float(np.trace(Qs)) / n, 1e-12)) * np.eye(n)  # detectability of every state
     try:
-        P = solve_discrete_are(Ad, Bd, Qs, R)
-        K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        K, _ = dlqr(Ad, Bd, Qs, R)
     except (np.linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(K)) or np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))) >= 1.0:
