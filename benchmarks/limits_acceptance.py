@@ -155,15 +155,13 @@ def _bounded(exp: Any, result: Any, diverged: bool) -> tuple[bool, str]:
     """(bounded, why not): inside the divergence limit and each state within its widened range."""
     if diverged:
         return False, "left the divergence limit"
-    x = result.x[: result.n_steps + 1]
-    for i, s in enumerate(exp.system.states):
-        lo, hi = s.range
-        w = hi - lo
-        col = x[:, i]
-        if not np.all(np.isfinite(col)) or col.min() < lo - w or col.max() > hi + w:
-            worst = col[np.argmax(np.abs(col - 0.5 * (lo + hi)))]
-            return False, f"{s.name} reached {worst:.4g} {s.unit} (range {lo:g}..{hi:g})"
-    return True, ""
+    from flatmpc.controllers.registry import region_exit
+
+    out = region_exit(exp.system, result.x[: result.n_steps + 1])  # the criterion flatmpc simulate exits 1 on
+    if out is None:
+        return True, ""
+    name, worst, lo, hi, unit = out
+    return False, f"{name} reached {worst:.4g} {unit} (range {lo:g}..{hi:g})"
 
 
 def run_one(exp: Any, name: str) -> dict[str, Any]:

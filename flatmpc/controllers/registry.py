@@ -20,7 +20,7 @@ from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
 __all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "controller_names", "fallback_warning", "make_controller",
-           "region_warning"]
+           "region_exit", "region_warning"]
 
 FALLBACK_WARN_SHARE = 0.1
 """Share of the steps that fell back above which :func:`fallback_warning` speaks."""
@@ -84,17 +84,15 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
             "controller's. The 'fallback' events say why at each step.")
 
 
-def region_warning(name: str, system: Any, x: Any) -> str | None:
-    """A one-line message when a closed loop's state left its declared range by more than the range's width.
+def region_exit(system: Any, x: Any) -> tuple[str, float, float, float, str] | None:
+    """The state that left its declared range by more than the range's width, furthest first.
 
-    The ranges (``Signal.range``) are the box on which the flatness maps are verified and in which
-    the scenario operates; a state beyond it by a whole width has lost the operating point (a
-    pendulum that fell, a reactor that ran away) even when it stays inside the divergence limit.
+    Returns ``(name, value, lo, hi, unit)`` with ``value`` the logged value furthest from the range's
+    centre (a non-finite one counts as outside), or None when every state stayed within its range
+    widened by its width on each side.
 
     Parameters
     ----------
-    name : str
-        The controller's name.
     system : FlatSystem
         The plant model (its states' ranges).
     x : numpy.ndarray, shape (N + 1, nx)
@@ -112,13 +110,34 @@ def region_warning(name: str, system: Any, x: Any) -> str | None:
         if not np.isfinite(w) or w <= 0:
             continue
         col = X[:, i]
-        over = max(float(np.max(col)) - hi, lo - float(np.min(col))) / w
+        over = np.inf if not np.all(np.isfinite(col)) else max(float(np.max(col)) - hi, lo - float(np.min(col))) / w
         if over > 1.0 and (worst is None or over > worst[0]):
-            k = int(np.argmax(np.abs(col - 0.5 * (lo + hi))))
+            dist = np.abs(col - 0.5 * (lo + hi))
+            k = int(np.argmax(np.where(np.isfinite(dist), dist, np.inf)))
             worst = (over, sig.name, float(col[k]), lo, hi, sig.unit)
-    if worst is None:
+    return None if worst is None else worst[1:]
+
+
+def region_warning(name: str, system: Any, x: Any) -> str | None:
+    """A one-line message when a closed loop's state left its declared range by more than the range's width.
+
+    The ranges (``Signal.range``) are the box on which the flatness maps are verified and in which
+    the scenario operates; a state beyond it by a whole width has lost the operating point (a
+    pendulum that fell, a reactor that ran away) even when it stays inside the divergence limit
+    (:func:`region_exit`).
+
+    Parameters
+    ----------
+    name : str
+        The controller's name.
+    system : FlatSystem
+        The plant model (its states' ranges).
+    x : numpy.ndarray, shape (N + 1, nx)
+        The logged states.
+    """
+    out = region_exit(system, x)
+    if out is None:
         return None
-    _, nm, val, lo, hi, unit = worst
+    nm, val, lo, hi, unit = out
     return (f"{name}: the closed loop left the operating region: {nm} reached {val:.4g} {unit}, more than one range "
             f"width outside its range [{lo:.4g}, {hi:.4g}] {unit} (where the maps are verified)")
-
