@@ -89,7 +89,8 @@ class ApplyMixin:
         nu = self.nu
         # the shifted plan for a few steps, but not outside the box the maps are verified on: mapped
         # through the input map there it asks for anything (full heating pulses while cooling, measured)
-        inside = not self._outside_box
+        x = self._x_step
+        inside = x is None or not (np.any(x < self._x_lo) or np.any(x > self._x_hi))
         if self._have_plan and inside and self._fallback_run <= min(3, self.Np - 1):
             self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
             what = "applied the shifted previous plan"

@@ -362,7 +362,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._k = 0
         self.n_fallbacks = 0
         self.n_recoveries = 0
-        self._outside_box = False  # the measured state of this step is outside the states' ranges (.apply)
+        self._x_step: np.ndarray | None = None  # the nonlinear path's measured state of the step (.apply)
         self.last_iterations = 0  # QP solves of the last step's linearization iterations (.iterated)
         self.n_iterations = 0
         self._fallback_run = 0

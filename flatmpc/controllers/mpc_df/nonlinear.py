@@ -72,7 +72,7 @@ class NonlinearMapMixin:
             dbar = dbar[: self.n_dbar]
             preview = preview[:, : self.n_dbar]
         z = self._z
-        self._outside_box = bool(np.any(x < self._x_lo) or np.any(x > self._x_hi))
+        self._x_step = x  # the measured state of this step, for the fallback's box test (.apply)
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
             self._read_preview(preview)
