@@ -29,27 +29,14 @@ import numpy as np
 from flatmpc.controllers.limits_support import SoftRowsQP
 from flatmpc.errors import FlatMPCError
 from flatmpc.qp import QPProblem, QPResult
-from flatmpc.scenario import Limits
 
-__all__ = ["RECOVERY_SOLVER", "recovery_solve", "row_widths"]
+__all__ = ["RECOVERY_SOLVER", "recovery_solve"]
 
 RECOVERY_SOLVER = "daqp"
 """The backend of the softened QP, whatever the controller's: a dual active set solves these small dense
 QPs in a few iterations and proves nothing infeasible (measured on an own pendulum whose v bounds
 contradict its input limits: DAQP recovered every step in about the feasible step's time, ProxSuite
 ran into its iteration cap, 38x the feasible step's time)."""
-
-
-def row_widths(ctrl: Any) -> np.ndarray:
-    """The limit width of every QP row of ``ctrl`` (m,): state rows first, then the actuator rows [row unit]."""
-    o = ctrl.options
-    cons = (*o.soft_constraints, *o.state_constraints)
-    w_state = np.tile([Limits.soft_scale(c.lo, c.hi) for c in cons], o.Np) if cons else np.zeros(0)
-    w_force = np.zeros(0)
-    if ctrl.force_limits:
-        fw = [Limits.soft_scale(lo, hi) for lo, hi in zip(ctrl.u_min, ctrl.u_max, strict=True)]
-        w_force = np.tile(fw, ctrl._nK)
-    return np.concatenate([w_state, w_force])
 
 
 def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
@@ -63,7 +50,7 @@ def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
     div = getattr(ctrl, "_force_row_div", None)
     if div is not None and m > nr:
         rs[nr:] = 1.0 / div
-    per_width = rs * row_widths(ctrl)
+    per_width = rs * ctrl._row_width
     per_width[~(per_width > 0)] = 1.0
     l1, l2 = ctrl.options.soft_penalty
     c = ctrl.cost_scale

@@ -66,21 +66,22 @@ class RowsMixin:
         nsc = len(o.soft_constraints)
         self._soft_mask = np.zeros(m, dtype=bool)
         self._force_scale = None
-        widths = []
+        # every row's limit width [row unit]: the soft rows' penalty unit, and the all-soft recovery's (.recovery)
+        fw = (np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
+              if self.force_limits else np.zeros(0))
+        self._row_width = np.concatenate([np.tile([Limits.soft_scale(sc.lo, sc.hi) for sc in cons], o.Np)
+                                          if cons else np.zeros(0), np.tile(fw, self._nK)])
         if nsc:
             self._soft_mask[: self.n_state_rows] = np.tile(np.arange(len(cons)) < nsc, o.Np)
-            widths = list(np.tile([Limits.soft_scale(sc.lo, sc.hi) for sc in cons[:nsc]], o.Np))
         n_hard = (self._nK if o.input_hard_stages is None else min(o.input_hard_stages, self._nK)) * nu
         if self.force_limits and n_hard < self.n_force_rows:
             # stages >= input_hard_stages: exact-penalty soft rows in units of the limit's width
-            fw = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
-            self._force_scale = np.tile(fw, self._nK)
             r0 = self.n_state_rows
+            self._force_scale = self._row_width[r0:].copy()
             self._row_scale[r0:] = 1.0 / self._force_scale
             self._soft_mask[r0 + n_hard:] = True
-            widths += list(self._force_scale[n_hard:])
         if self._soft_mask.any():
-            self._soft_width = np.array(widths)
+            self._soft_width = self._row_width[self._soft_mask]
         # the constructed QP data, kept to rebuild the backend on reset() (its workspace holds the last data)
         self._qp_problem0 = dataclasses.replace(problem, **{
             k: np.array(getattr(problem, k), copy=True) for k in ("H", "g", "lb", "ub", "A", "l", "u")
