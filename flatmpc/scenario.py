@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal
 
 if TYPE_CHECKING:
@@ -20,6 +19,7 @@ if TYPE_CHECKING:
 import numpy as np
 
 from flatmpc.errors import ConfigurationError
+from flatmpc.limits import Limits, frozen_map
 from flatmpc.uncertainty import MeasurementModel, parse_plant_parameters
 
 __all__ = ["CostWeights", "InitialState", "Limits", "Scenario"]
@@ -34,10 +34,6 @@ def _positive_number(value: object) -> bool:
     return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool) and bool(
         np.isfinite(value) and value > 0
     )
-
-
-def _frozen_map(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
-    return MappingProxyType(dict(m or {}))
 
 
 @dataclass(frozen=True)
@@ -66,10 +62,10 @@ class CostWeights:
     quantities: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "Q", _frozen_map(self.Q))
-        object.__setattr__(self, "quantities", _frozen_map(self.quantities))
+        object.__setattr__(self, "Q", frozen_map(self.Q))
+        object.__setattr__(self, "quantities", frozen_map(self.quantities))
         if self.terminal is not None:
-            object.__setattr__(self, "terminal", _frozen_map(self.terminal))
+            object.__setattr__(self, "terminal", frozen_map(self.terminal))
         r = np.atleast_1d(np.asarray(self.R, dtype=float))
         if np.any(~np.isfinite(r)) or np.any(r <= 0):
             raise ConfigurationError(f"CostWeights.R must be finite and > 0, received {self.R}.")
@@ -224,7 +220,7 @@ class Scenario:
         lim = {}
         for k, v in self.limits.items():
             lim[str(k)] = check_limit_pair(v, f"Scenario.limits[{k!r}]")
-        object.__setattr__(self, "limits", _frozen_map(lim))
+        object.__setattr__(self, "limits", frozen_map(lim))
         try:
             l1, l2 = (float(v) for v in self.soft_penalty)
         except (TypeError, ValueError):
@@ -257,9 +253,9 @@ class Scenario:
                 )
         if not _positive_number(self.Np) or int(self.Np) != self.Np:
             raise ConfigurationError(f"Scenario.Np must be a positive integer, received {self.Np!r}.")
-        object.__setattr__(self, "x0", _frozen_map(self.x0))
+        object.__setattr__(self, "x0", frozen_map(self.x0))
         object.__setattr__(
-            self, "controller_options", _frozen_map({k: _frozen_map(v) for k, v in self.controller_options.items()})
+            self, "controller_options", frozen_map({k: frozen_map(v) for k, v in self.controller_options.items()})
         )
         object.__setattr__(self, "plant_parameters", parse_plant_parameters(self.plant_parameters))
         if self.estimator is not None:
@@ -275,7 +271,7 @@ class Scenario:
                     f"{type(self.sensors).__name__}."
                 )
             if isinstance(self.sensors, Mapping):
-                object.__setattr__(self, "sensors", _frozen_map(self.sensors))
+                object.__setattr__(self, "sensors", frozen_map(self.sensors))
             elif not isinstance(self.sensors, SensorSet):
                 object.__setattr__(self, "sensors", tuple(str(n) for n in self.sensors))
         elif self.sensors is not None:
@@ -376,150 +372,3 @@ class Scenario:
             dbar0 = np.zeros(maps.n_dbar)
         pv = system.p_default if p is None else np.asarray(p, dtype=float)
         return maps.evaluate_state(np.zeros(system.nx), dbar0, pv)  # FlatnessDomainError where no state has z = 0
-
-
-@dataclass(frozen=True, eq=False)
-class Limits:
-    """Physical limits of one system, resolved by name (:meth:`Scenario.resolve_limits`).
-
-    Inputs are hard limits (constrained controllers enforce them, the others saturate at them,
-    and every controller clips its applied u to them); states and quantities are soft limits.
-    Arrays hold -inf/inf where a side has no limit.
-
-    Attributes
-    ----------
-    u_lo, u_hi : numpy.ndarray, shape (nu,)
-        Input limits [unit(u)].
-    x_lo, x_hi : numpy.ndarray, shape (nx,)
-        State limits [unit(x)].
-    quantity_index : tuple of int
-        Indices (into ``system.quantity_names``) of the limited quantities.
-    q_lo, q_hi : numpy.ndarray, shape (len(quantity_index),)
-        Their limits [unit(q)].
-    soft_penalty : (float, float)
-        ``(l1, l2)`` of the soft penalty on the excess relative to :meth:`soft_scale`.
-    names : mapping of name to (low, high)
-        Every limited signal or quantity by name.
-    input_names, state_names, quantity_names : tuple of str
-        The system's names (the quantity names of all quantities, limited or not).
-    """
-
-    u_lo: np.ndarray
-    u_hi: np.ndarray
-    x_lo: np.ndarray
-    x_hi: np.ndarray
-    quantity_index: tuple[int, ...]
-    q_lo: np.ndarray
-    q_hi: np.ndarray
-    soft_penalty: tuple[float, float]
-    names: Mapping[str, tuple[float, float]]
-    input_names: tuple[str, ...]
-    state_names: tuple[str, ...]
-    quantity_names: tuple[str, ...]
-
-    @classmethod
-    def resolve(
-        cls,
-        system: FlatSystem,
-        scenario_limits: Mapping[str, tuple[float, float]] | None = None,
-        overrides: Mapping[str, tuple[float, float]] | None = None,
-        soft_penalty: tuple[float, float] = (1e4, 1e6),
-    ) -> Limits:
-        """Declared limits of ``system``, overridden by ``scenario_limits`` then ``overrides``."""
-        from flatmpc.errors import UnknownOptionError
-        from flatmpc.system import check_limit_pair
-
-        merged: dict[str, tuple[float, float] | None] = {}
-        for s in (*system.states, *system.inputs):
-            merged[s.name] = s.limits
-        for q in system.quantities:
-            merged[q.name] = q.limits
-        valid = list(system.state_names + system.input_names + system.quantity_names)
-        for where, layer in (("Scenario.limits", scenario_limits), ("limit override (--limit)", overrides)):
-            for k, v in (layer or {}).items():
-                if k not in merged:
-                    hint = ""
-                    if k in system.disturbance_names or k in system.parameter_names:
-                        hint = f"{k!r} is a disturbance or parameter; only states, inputs and quantities take limits."
-                    raise UnknownOptionError(f"state, input or quantity in {where}", str(k), valid, hint=hint)
-                merged[k] = check_limit_pair(v, f"{where}[{k!r}]")
-
-        def arrays(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-            lo = np.array([(merged[n] or (-np.inf, np.inf))[0] for n in names], dtype=float)
-            hi = np.array([(merged[n] or (-np.inf, np.inf))[1] for n in names], dtype=float)
-            return lo, hi
-
-        u_lo, u_hi = arrays(system.input_names)
-        x_lo, x_hi = arrays(system.state_names)
-        qi = tuple(i for i, n in enumerate(system.quantity_names) if merged[n] is not None)
-        q_lo, q_hi = arrays(tuple(system.quantity_names[i] for i in qi))
-        named = {k: v for k, v in merged.items() if v is not None}
-        for a in (u_lo, u_hi, x_lo, x_hi, q_lo, q_hi):
-            a.flags.writeable = False
-        return cls(u_lo, u_hi, x_lo, x_hi, qi, q_lo, q_hi, (float(soft_penalty[0]), float(soft_penalty[1])),
-                   _frozen_map(named), system.input_names, system.state_names, system.quantity_names)
-
-    @property
-    def has_input_limits(self) -> bool:
-        """True when some input has a finite limit."""
-        return bool(np.any(np.isfinite(self.u_lo)) or np.any(np.isfinite(self.u_hi)))
-
-    @property
-    def soft(self) -> tuple[tuple[str, str, int, float, float], ...]:
-        """The soft limits ``(name, kind, index, low, high)``, kind ``"state"`` or ``"quantity"``.
-
-        ``index`` is the state's index, or the quantity's index in ``quantity_names``.
-        """
-        out = [(n, "state", i, float(self.x_lo[i]), float(self.x_hi[i])) for i, n in enumerate(self.state_names)
-               if np.isfinite(self.x_lo[i]) or np.isfinite(self.x_hi[i])]
-        out += [(self.quantity_names[i], "quantity", i, float(lo), float(hi))
-                for i, lo, hi in zip(self.quantity_index, self.q_lo, self.q_hi, strict=True)]
-        return tuple(out)
-
-    @staticmethod
-    def soft_scale(lo: float, hi: float) -> float:
-        """The width the soft penalty's excess is divided by: hi - lo, or the finite side's magnitude."""
-        if np.isfinite(lo) and np.isfinite(hi):
-            return float(hi - lo)
-        side = lo if np.isfinite(lo) else hi
-        return float(abs(side)) if np.isfinite(side) and side != 0 else 1.0
-
-    def clip_input(self, u: np.ndarray) -> bool:
-        """Clip u (nu,) in place to the input limits; True when the clip acted (a NaN stays NaN)."""
-        acted = bool(np.any(u < self.u_lo) or np.any(u > self.u_hi))
-        if acted:
-            np.clip(u, self.u_lo, self.u_hi, out=u)
-        return acted
-
-    def violations(self, x: np.ndarray, u: np.ndarray, q: np.ndarray) -> dict[str, tuple[int, float]]:
-        """Per limited name: (number of samples beyond the limit, largest excess [unit]).
-
-        Parameters
-        ----------
-        x : numpy.ndarray, shape (N, nx) or (N + 1, nx)
-            Logged states (the first N rows are used, N = len(u)).
-        u : numpy.ndarray, shape (N, nu)
-            Applied inputs.
-        q : numpy.ndarray, shape (N, n_quantities)
-            Logged quantities (all of the system's, in order).
-        """
-        n = len(u)
-        out: dict[str, tuple[int, float]] = {}
-
-        def add(name: str, series: np.ndarray, lo: float, hi: float) -> None:
-            exc = np.maximum(np.maximum(series - hi, lo - series), 0.0)
-            exc = np.where(np.isfinite(series), exc, np.inf)
-            out[name] = (int(np.sum(exc > 0)), float(np.max(exc, initial=0.0)))
-
-        for i, name in enumerate(self.input_names):
-            if np.isfinite(self.u_lo[i]) or np.isfinite(self.u_hi[i]):
-                add(name, u[:, i], self.u_lo[i], self.u_hi[i])
-        for name, kind, i, lo, hi in self.soft:
-            add(name, x[:n, i] if kind == "state" else q[:n, i], lo, hi)
-        return out
-
-    def describe(self) -> str:
-        """One line: every limit by name."""
-        if not self.names:
-            return "no limits"
-        return ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in self.names.items())
