@@ -3,7 +3,7 @@
 Call contract
 -------------
 ``verify_maps(funcs, system, ranges, dbar_names, n_samples, seed, tol, singular_tol, singular_starts,
-relative_degrees) -> Verification`` (:class:`~flatmpc.flatness.maps.Verification`)
+relative_degrees) -> Verification`` (:class:`~flatmpc.flatness.verification.Verification`)
 
 ``funcs`` holds the CasADi Functions ``to_flat``, ``from_flat``, ``flat_input``, ``input_map``,
 ``decoupling`` and the SX decoupling matrix ``Bdec`` with its dbar symbols.
@@ -32,8 +32,9 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.errors import DimensionError, NotFlatError
-from flatmpc.flatness.maps import FlatnessMaps, Verification
+from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.flatness.sampling import sobol_points
+from flatmpc.flatness.verification import Verification
 from flatmpc.system import FlatSystem
 
 __all__ = ["MapFunctions", "round_trip_errors", "verify_maps"]
