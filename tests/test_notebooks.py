@@ -19,8 +19,8 @@ from flatmpc.cli import main  # noqa: E402
 
 NB_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = ("01_quarter_car.ipynb", "02_new_flat_system.ipynb", "03_tuning.ipynb", "04_tracking.ipynb",
-             "05_robustness.ipynb", "06_half_car.ipynb", "07_planning.ipynb",
-             "08_estimation.ipynb")
+             "05_robustness.ipynb", "06_estimation.ipynb", "07_planning.ipynb",
+             "08_half_car.ipynb")
 NEW_MODEL = NB_DIR / "models" / "motor_flexible_shaft.py"
 CELL_TIMEOUT_S = 240
 TOTAL_BUDGET_S = 300.0

@@ -1,4 +1,4 @@
-"""A flat system of our own for estimation and offset-free control (notebook 08 and
+"""A flat system of our own for estimation and offset-free control (notebook 06 and
 tests/test_estimation_offset_free.py; not a bundled model).
 
 ``positioner``: a stage of mass m on a hardening spring with viscous friction, driven through an
