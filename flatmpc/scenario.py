@@ -297,8 +297,7 @@ class Scenario:
         """
         if self.estimator is None:
             return None
-        from flatmpc.estimation.factory import resolve_sensors
-        from flatmpc.sensors import SensorSet
+        from flatmpc.sensors import SensorSet, resolve_sensors
 
         if isinstance(self.sensors, SensorSet):
             sens = self.sensors

@@ -48,7 +48,7 @@ from flatmpc.errors import ConfigurationError, NameClashError, UnknownOptionErro
 if TYPE_CHECKING:
     from flatmpc.system import FlatSystem
 
-__all__ = ["SENSOR_DOMAIN", "Sensor", "SensorSet", "parse_sensor_spec"]
+__all__ = ["SENSOR_DOMAIN", "Sensor", "SensorSet", "parse_sensor_spec", "resolve_sensors"]
 
 SENSOR_DOMAIN = 2
 """Domain of the sensors' noise streams (:func:`flatmpc.uncertainty.signal_stream`; 0 plant, 1 measurement)."""
@@ -331,3 +331,25 @@ def parse_sensor_spec(text: str) -> dict[str, float | None]:
     if not out:
         raise ConfigurationError(f"--sensors: expected at least one sensor name, received {text!r}.")
     return out
+
+
+def resolve_sensors(system: FlatSystem, sensors: SensorSet | None, where: str = "estimator") -> SensorSet:
+    """``sensors``, else the system's declared ones.
+
+    Raises
+    ------
+    ConfigurationError
+        Neither is given.
+    """
+    if sensors is not None:
+        if not isinstance(sensors, SensorSet):
+            raise ConfigurationError(f"{where}: sensors must be a flatmpc.sensors.SensorSet, received "
+                                     f"{type(sensors).__name__}.")
+        return sensors
+    if system.sensors is None:
+        raise ConfigurationError(
+            f"{where}: {system.name!r} declares no sensors and none were given. Declare them on the model "
+            "(FlatSystem(..., sensors=[Sensor('name', noise_density), ...])) or pass "
+            "SimulationOptions(sensors=SensorSet(...))."
+        )
+    return system.sensors  # type: ignore[return-value]

@@ -30,8 +30,6 @@ KNOWN = {
         "the estimator's model integrates as the plant does (lazy, as NMPC; the estimation row says so)",
     ("flatmpc/estimation/model.py", "flatmpc.simulation.plant"):
         "the estimator's model holds the input as the plant does (lazy; the estimation row says so)",
-    ("flatmpc/scenario.py", "flatmpc.estimation.options"): "to review: a scenario validates its estimator (lazy)",
-    ("flatmpc/scenario.py", "flatmpc.estimation.factory"): "to review: a scenario builds its estimator (lazy)",
     ("flatmpc/system.py", "flatmpc.sensors"): "to review: FlatSystem declares sensors; their row sits below system",
 }
 """(importing module, imported module): crossings upward that predate the test, with why."""

@@ -174,7 +174,7 @@ class RowExperiments:
             else:
                 exp = base
             if est is not None:  # the row's controller reads the estimator's estimate from the model's sensors
-                from flatmpc.estimation.factory import resolve_sensors
+                from flatmpc.sensors import resolve_sensors
 
                 sens = exp.options.sensors or resolve_sensors(exp.system, None, f"bench row {spec.label!r}")
                 exp = replace(exp, options=replace(exp.options, estimator=est, sensors=sens, measurement=None))

@@ -17,9 +17,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError
 from flatmpc.estimation.options import EstimatorOptions, as_options
-from flatmpc.sensors import SensorSet
+from flatmpc.sensors import SensorSet, resolve_sensors
 from flatmpc.system import FlatSystem
 
 __all__ = ["Estimator", "make_estimator", "resolve_sensors"]
@@ -47,28 +46,6 @@ class Estimator(Protocol):
     def step(self, y: np.ndarray, w: np.ndarray, predict: bool, update: bool) -> None:
         """Predict with w held over the last step, update with the measurement y."""
         ...
-
-
-def resolve_sensors(system: FlatSystem, sensors: SensorSet | None, where: str = "estimator") -> SensorSet:
-    """``sensors``, else the system's declared ones.
-
-    Raises
-    ------
-    ConfigurationError
-        Neither is given.
-    """
-    if sensors is not None:
-        if not isinstance(sensors, SensorSet):
-            raise ConfigurationError(f"{where}: sensors must be a flatmpc.sensors.SensorSet, received "
-                                     f"{type(sensors).__name__}.")
-        return sensors
-    if system.sensors is None:
-        raise ConfigurationError(
-            f"{where}: {system.name!r} declares no sensors and none were given. Declare them on the model "
-            "(FlatSystem(..., sensors=[Sensor('name', noise_density), ...])) or pass "
-            "SimulationOptions(sensors=SensorSet(...))."
-        )
-    return system.sensors  # type: ignore[return-value]
 
 
 def make_estimator(

@@ -35,8 +35,8 @@ class _Estimation:
     def __init__(self, system: FlatSystem, options: SimulationOptions, Ts: float, N: int, n_orders: int,
                  n_preview: int, p_vec: np.ndarray, model_p: np.ndarray | None, vals: np.ndarray) -> None:
         from flatmpc.estimation import make_estimator
-        from flatmpc.estimation.factory import resolve_sensors
         from flatmpc.estimation.options import as_options
+        from flatmpc.sensors import resolve_sensors
 
         spec = options.estimator
         self.Ts = Ts
