@@ -89,9 +89,32 @@ def test_augmented_model_and_step(qc) -> None:
     est.step(np.zeros(3), np.zeros(1), True, False)
     np.testing.assert_allclose(est.s[4:], [0.01 + 0.1 * 0.005 + 0.005**2, 0.1 + 2.0 * 0.005, 2.0], rtol=1e-12)
     assert np.all(np.isfinite(est.P)) and np.allclose(est.P, est.P.T)
-    hold = make_estimator("ekf", qc, Ts=0.005, n_dbar_orders=3, n_preview=4)  # the default preview: dbar held
+    hold = make_estimator("ekf", qc, Ts=0.005, n_dbar_orders=3, n_preview=4)  # the default preview: d held
     hold.reset(np.zeros(4), s0)
-    np.testing.assert_array_equal(hold.preview, np.tile([0.01, 0.1, 2.0], (4, 1)))
+    np.testing.assert_array_equal(hold.preview, np.tile([0.01, 0.0, 0.0], (4, 1)))
+
+
+def test_held_preview_is_a_trajectory_on_two_roads(loaded_model) -> None:
+    """preview="hold" on the half car (two disturbances, three orders): each d is held over the horizon and its
+    derivatives there are zero, so every previewed sample is a point of one signal that stays put; dbar itself keeps
+    the estimated derivatives."""
+    hc = loaded_model("half_car").system
+    sens = SensorSet([Sensor("front_suspension_deflection", 1e-5), Sensor("rear_suspension_deflection", 1e-5),
+                      Sensor("chassis_acceleration", 2e-3), Sensor("pitch_acceleration", 2e-3)])
+    est = make_estimator("ekf", hc, sensors=sens, Ts=0.005, n_dbar_orders=3, n_preview=5)
+    m = est.model
+    assert m.names[hc.nx:] == ("zrf", "zrf_d1", "zrf_d2", "zrr", "zrr_d1", "zrr_d2")
+    s0 = np.zeros(len(m.names))
+    s0[hc.nx:] = [0.02, 0.5, 30.0, -0.01, -0.2, 10.0]
+    est.reset(np.zeros(hc.nx), s0)
+    np.testing.assert_allclose(est.dbar_hat, [0.02, -0.01, 0.5, -0.2, 30.0, 10.0])  # derivative-major
+    np.testing.assert_array_equal(est.preview, np.tile([0.02, -0.01, 0.0, 0.0, 0.0, 0.0], (5, 1)))
+    rng = np.random.default_rng(3)
+    for _ in range(3):  # the compiled step gives the same: d held, derivatives zero, on every sample
+        est.step(rng.normal(0.0, 1e-3, sens.ny), np.zeros(hc.nu), True, True)
+        np.testing.assert_array_equal(est.preview[:, :2], np.tile(est.dbar_hat[:2], (5, 1)))
+        np.testing.assert_array_equal(est.preview[:, 2:], 0.0)
+        assert np.all(est.dbar_hat[2:] != 0.0)
 
 
 def test_ekf_and_ukf_agree_on_a_nearly_linear_model(qc) -> None:

@@ -23,7 +23,8 @@ s             (ns,)                   the augmented estimate (``model.names``)
 P             (ns, ns)                its covariance
 x_hat         (nx,)                   view of s: the state estimate the controller receives
 dbar_hat      (n_dbar,)               the disturbance and its derivatives the controller receives
-preview       (n_preview, n_dbar)     the chain's prediction over the controller's preview
+preview       (n_preview, n_dbar)     the chain's prediction over the controller's preview, or d
+                                      held there, its derivatives zero (``options.preview``)
 innovation    (ny,)                   y - y_hat of the last update (zeros without one)
 S             (ny, ny)                its predicted covariance
 ============  ======================  ===========================================================
@@ -103,7 +104,9 @@ class KalmanEstimator:
         Sel = ca.DM(m.Sel)
         dbar = ca.mtimes(Sel, s_out) if m.n_dbar else ca.SX(0, 1)
         if m.n_preview and m.n_dbar and self.options.preview == "hold":
-            prev = ca.repmat(dbar, 1, m.n_preview)
+            # d held: its value over the horizon, its derivatives zero there (a signal that stays put)
+            nd = m.system.nd
+            prev = ca.repmat(ca.vertcat(dbar[:nd], ca.SX.zeros(m.n_dbar - nd)), 1, m.n_preview)
         elif m.n_preview and m.n_dbar:
             prev = ca.reshape(ca.mtimes(ca.DM(m.Pre), s_out), m.n_dbar, m.n_preview)
         else:
@@ -130,7 +133,8 @@ class KalmanEstimator:
         if m.n_dbar:
             self.dbar_hat[:] = Sel @ self.s
         if m.n_preview and m.n_dbar and self.options.preview == "hold":
-            self.preview[:] = self.dbar_hat
+            self.preview[:] = 0.0
+            self.preview[:, : m.system.nd] = self.dbar_hat[: m.system.nd]
         elif m.n_preview and m.n_dbar:
             self.preview[:] = (Pre @ self.s).reshape(m.n_preview, m.n_dbar)
         self.innovation[:] = 0.0

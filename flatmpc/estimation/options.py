@@ -152,7 +152,10 @@ class EstimatorOptions:
     preview : {"chain", "hold"}
         What a previewing controller receives as the future dbar: the chains' noise-free
         prediction (``"chain"``: a polynomial extrapolation for pure integrators, decaying with a
-        ``leak``) or the current estimate held over the horizon (``"hold"``).
+        ``leak``) or the current estimate of d held over the horizon (``"hold"``): each previewed
+        sample is d's estimate with its derivatives zero, the samples of a signal that stays put
+        (holding the estimated derivatives too would preview a d that does not move while its rate
+        is not zero, which a model integrating d between the samples reads as a move within each).
     """
 
     kind: EstimatorKind = "ekf"
