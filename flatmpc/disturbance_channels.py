@@ -62,6 +62,9 @@ def with_disturbances(
         A name is not an input / state of the system.
     ConfigurationError
         Nothing to add, or a name given twice.
+    NameClashError
+        A new channel's name (``<input>_offset``, ``<state>_load``) is already an identifier of the
+        system (e.g. an output named ``T_load`` beside a load on ``T``).
     """
     from flatmpc.errors import UnknownOptionError
     from flatmpc.system import FlatSystem  # lazy: flatmpc.system imports this module
@@ -83,6 +86,7 @@ def with_disturbances(
                   {s.name: (-max(map(abs, s.range)), max(map(abs, s.range))) for s in system.states})
     if not in_r and not st_r:
         raise ConfigurationError("with_disturbances: nothing to add; name inputs=[...] and/or states=[...].")
+    _check_free_names(system, [*(f"{n}_offset" for n in in_r), *(f"{n}_load" for n in st_r)])
     new: list[Signal] = []
     u_eff = []
     for i, s in enumerate(system.inputs):
@@ -123,3 +127,26 @@ def with_disturbances(
         + ", ".join([*(f"{n} offset" for n in in_r), *(f"{n} load" for n in st_r)]) + ")",
         sensors=sensors,
     )
+
+
+def _check_free_names(system: FlatSystem, new_names: Sequence[str]) -> None:
+    """Raise NameClashError when a channel ``with_disturbances`` would add is already a name of ``system``."""
+    from flatmpc.errors import NameClashError
+
+    used = {
+        **{n: "parameter" for n in system.parameter_names},
+        **{n: "quantity" for n in system.quantity_names},
+        **{n: "flat output" for n in system.output_names},
+        **{n: "disturbance" for n in system.disturbance_names},
+        **{n: "input" for n in system.input_names},
+        **{n: "state" for n in system.state_names},
+    }
+    for n in new_names:
+        if n in used:
+            kind = "offset on input" if n.endswith("_offset") else "load on state"
+            base = n.rsplit("_", 1)[0]
+            raise NameClashError(
+                f"with_disturbances: the new disturbance channel {n!r} (the {kind} {base!r}) is already the "
+                f"name of a {used[n]} of {system.name!r}; rename that {used[n]} in the model (the channels are "
+                "always named <input>_offset and <state>_load)."
+            )
