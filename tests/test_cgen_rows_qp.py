@@ -76,10 +76,10 @@ def twin_qp(c) -> list[_Twin]:  # an MPCDFController
 
 
 @needs_cc
-@pytest.mark.parametrize(("model", "scenario", "opts"), [
-    ("quarter_car", "highway_bump", {}),
-    (str(MODELS / "tanh_motor.py"), "speed_limit", {}),
-    ("half_car", None, {"Np": 10}),
+@pytest.mark.parametrize(("model", "scenario", "opts"), [  # the rows' twin (test_cgen_force_qp.py) covers these too
+    pytest.param("quarter_car", "highway_bump", {}, marks=pytest.mark.slow),
+    pytest.param(str(MODELS / "tanh_motor.py"), "speed_limit", {}, marks=pytest.mark.slow),
+    pytest.param("half_car", None, {"Np": 10}, marks=pytest.mark.slow),
 ])
 def test_the_c_qp_equals_the_python_solve_along_a_closed_loop(model: str, scenario: str | None, opts: dict) -> None:
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))

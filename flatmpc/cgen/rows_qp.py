@@ -51,9 +51,13 @@ In C so far: step 8's QP, :class:`CompiledSoftQP` below (``templates/flatmpc_sof
 vendored DAQP, :mod:`.daqp_c`): the soft rows as DAQP's own soft constraints (no slack variables:
 weights w = q, rho = 1 / h on both sides give ``SoftRowsQP``'s exact L1 + L2 penalty), equal to the
 Python step's solve to 1e-9 relative along closed loops (tests/test_cgen_rows_qp.py; measured 3e-15
-on highway_bump, 3e-12 on the tanh motor against the explicit slack variables). Steps 3 and 5-7
-are generated CasADi Functions already (their C can join the kernel's translation unit); steps 2,
-4 and the glue of 5 and 7 are numpy.
+on highway_bump, 3e-12 on the tanh motor against the explicit slack variables); and steps 7-8
+together, the actuator rows along a plan with the input map's linearization generated into the same
+translation unit, the QP and the re-linearization loop (:mod:`.force_qp`, tests/test_cgen_force_qp.py:
+rows and plans equal to the Python step's to <= 3e-12 on highway_bump, the half car and three
+nonlinear systems of our own). Steps 3, 5 and 6 are generated CasADi Functions already (their C can
+join the kernel's translation unit); steps 2 and 4, the residual's glue and the free part of the
+prediction the rows take (x_i = Xfree_i + W3_i V) are numpy.
 
 Call contract
 -------------

@@ -1,0 +1,171 @@
+"""Steps 7-8 of MPC-DF's step with rows in C: actuator rows along a plan, the soft-row QP, the re-linearization.
+
+Call contract
+-------------
+``CompiledForceQP(alpha, sizes..., qp data..., limits, Dv, fscale, p, relin_tol, settings)``
+generates the input map's linearization ``alpha`` (the controller's ``mpcdf_alpha_lin_map(X, V, D,
+p) -> U, Jx, Jv``, stages as columns) to C with CasADi's CodeGenerator, compiles it with the
+vendored DAQP, ``templates/flatmpc_softqp.c`` and ``templates/flatmpc_force_qp.c`` into one cached
+library, and sets the QP up on the controller's constructed data. Per use (the data flow of
+:mod:`.rows_qp`, steps 7-8)::
+
+    flag = k.first(x, Xfree, W3, D, Vlin, gs, lstate, ustate, H=None, Astate=None)   # rows along Vlin, one solve
+    flag, n = k.relinearize(flag, n_more)            # while the plan moves, at most n_more more solves
+    k.x                                             # the QP's solution (NU,), scaled variables
+
+Shapes: x (nx,), Xfree and the prediction x_i = Xfree_i + W3_i V (Np, nx) and (Np, nx, NU), D
+(Np, n_dbar) dbar at the stage starts, Vlin and gs (NU,), the state rows' bounds (nr,) and rows
+(nr, NU), H (NU, NU). ``penalty(q, h)`` and ``cold()`` as :class:`.rows_qp.CompiledSoftQP`.
+DAQP's flags: 1 optimal, 2 optimal with a soft row relaxed, < 0 failure (-200: non-finite x).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.cgen.rows_qp import softqp_texts
+from flatmpc.errors import ConfigurationError
+
+__all__ = ["CompiledForceQP", "force_qp_texts"]
+
+_CG = {"casadi_real": "double", "casadi_int": "int", "with_header": False, "with_mem": False}
+
+
+def _dense(f: ca.Function) -> ca.Function:
+    """``f`` with dense outputs (the C reads them at their dense positions; a Jacobian has structural zeros)."""
+    if all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
+        return f
+    ins = [ca.MX.sym(f.name_in(i), *f.size_in(i)) for i in range(f.n_in())]
+    return ca.Function(f.name(), ins, [ca.densify(o) for o in f.call(ins)], f.name_in(), f.name_out())
+
+
+def force_qp_texts(alpha: ca.Function) -> list[str]:
+    """One translation unit's texts: the vendored DAQP, the soft-row QP, ``alpha`` generated as
+    ``flatmpc_rows_alpha`` and the rows' loop."""
+    from flatmpc.cgen.render import TEMPLATES
+
+    cg = ca.CodeGenerator("flatmpc_rows_alpha_cg", _CG)
+    cg.add(_dense(alpha))
+    name = alpha.name()
+    src = re.sub(rf"\b{re.escape(name)}(?=\b|_work\b)", "flatmpc_rows_alpha", cg.dump())
+    return [*softqp_texts(), src, *((TEMPLATES / n).read_text() for n in ("flatmpc_force_qp.h", "flatmpc_force_qp.c"))]
+
+
+def _arr(a: np.ndarray, n: int, what: str) -> np.ndarray:
+    v = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
+    if v.size != n:
+        raise ConfigurationError(f"CompiledForceQP: {what} must have {n} values, received {v.size}.")
+    return v
+
+
+class CompiledForceQP:
+    """Steps 7-8 in C (module docstring).
+
+    Parameters
+    ----------
+    alpha : casadi.Function
+        ``(X (nx, Np), V (nu, Np), D (n_dbar, Np), p) -> U (nu, Np), Jx (nu, nx Np), Jv (nu, nu Np)``.
+    nx, nu, n_dbar, Np, n_stages : int
+        Sizes; ``n_stages`` the stages with actuator rows.
+    soft : numpy.ndarray of bool, shape (m,)
+        The soft rows of the QP (state rows first, then the actuator rows).
+    q, h : numpy.ndarray, shape (n_soft,)
+        Their penalty.
+    problem : QPProblem-like
+        The constructed QP (``H, g, lb, ub, A, l, u``; NU variables, m rows).
+    u_min, u_max : numpy.ndarray, shape (nu,)
+        The input limits [unit(u)].
+    Dv : numpy.ndarray, shape (NU,)
+        The decision scaling.
+    fscale : numpy.ndarray or None
+        Fixed actuator row scales (n_stages nu,), or None: each row's largest entry.
+    p : numpy.ndarray
+        The model parameters.
+    relin_tol, primal_tol : float
+        Re-linearization tolerance; DAQP's primal tolerance.
+    iter_limit : int
+        DAQP's iteration limit.
+    """
+
+    def __init__(self, alpha: ca.Function, nx: int, nu: int, n_dbar: int, Np: int, n_stages: int, soft: np.ndarray,
+                 q: np.ndarray, h: np.ndarray, problem: object, u_min: np.ndarray, u_max: np.ndarray,
+                 Dv: np.ndarray, fscale: np.ndarray | None, p: np.ndarray, relin_tol: float, primal_tol: float,
+                 iter_limit: int) -> None:
+        from flatmpc.compiled.codegen import load_library, one_translation_unit
+
+        lib, why = load_library(one_translation_unit(*force_qp_texts(alpha)), "the actuator rows' QP (DAQP)")
+        if lib is None:
+            raise ConfigurationError(f"CompiledForceQP: {why}")
+        NU = Np * nu
+        mask = np.asarray(soft, dtype=bool).reshape(-1)
+        m = mask.size
+        nr = m - n_stages * nu
+        self.nx, self.nu, self.nb, self.Np, self.NU, self.nr, self.m = nx, nu, n_dbar, Np, NU, nr, m
+        self._soft = np.flatnonzero(mask).astype(np.intc)
+        ns = self._soft.size
+        vp = ctypes.c_void_p
+        P = problem
+        keep = [self._soft, _arr(q, ns, "q"), _arr(h, ns, "h"), _arr(P.H, NU * NU, "H"), _arr(P.g, NU, "g"),
+                _arr(P.lb, NU, "lb"), _arr(P.ub, NU, "ub"), _arr(P.A, m * NU, "A"), _arr(P.l, m, "l"),
+                _arr(P.u, m, "u"), _arr(u_min, nu, "u_min"), _arr(u_max, nu, "u_max"), _arr(Dv, NU, "Dv")]
+        fs = None if fscale is None else _arr(fscale, n_stages * nu, "fscale")
+        pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
+        lib.flatmpc_force_qp_new.restype = ctypes.c_void_p
+        k = lib.flatmpc_force_qp_new(nx, nu, n_dbar, pp.size, Np, n_stages, nr, ns,
+                                     *(vp(a.ctypes.data) for a in keep), None if fs is None else vp(fs.ctypes.data),
+                                     vp(pp.ctypes.data) if pp.size else None, ctypes.c_double(relin_tol),
+                                     ctypes.c_double(primal_tol), int(iter_limit))
+        if not k:
+            raise ConfigurationError("CompiledForceQP: DAQP's setup failed on the constructed QP (H not positive "
+                                     "definite?) or memory ran out.")
+        self._lib, self._k = lib, vp(k)
+        self.x = np.zeros(NU)
+        """The QP's solution (NU,), scaled variables, a buffer."""
+        self._solves = ctypes.c_int()
+
+    def first(self, x: np.ndarray, Xfree: np.ndarray, W3: np.ndarray, D: np.ndarray, Vlin: np.ndarray,
+              gs: np.ndarray, lstate: np.ndarray, ustate: np.ndarray, H: np.ndarray | None = None,
+              Astate: np.ndarray | None = None) -> int:
+        """Rows along Vlin and one solve (module docstring); returns DAQP's exit flag."""
+        nx, Np, NU, nr = self.nx, self.Np, self.NU, self.nr
+        arrs = [_arr(x, nx, "x"), _arr(Xfree, Np * nx, "Xfree"), _arr(W3, Np * nx * NU, "W3"),
+                _arr(D, Np * self.nb, "D") if self.nb else np.zeros(1), _arr(Vlin, NU, "Vlin"), _arr(gs, NU, "gs")]
+        Hc = None if H is None else _arr(H, NU * NU, "H")
+        Ac = None if Astate is None or not nr else _arr(Astate, nr * NU, "Astate")
+        lo, hi = (_arr(lstate, nr, "lstate"), _arr(ustate, nr, "ustate")) if nr else (np.zeros(1), np.zeros(1))
+        vp = ctypes.c_void_p
+        return int(self._lib.flatmpc_force_qp_first(
+            self._k, *(vp(a.ctypes.data) for a in arrs), None if Hc is None else vp(Hc.ctypes.data),
+            None if Ac is None else vp(Ac.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data),
+            vp(self.x.ctypes.data)))
+
+    def relinearize(self, flag: int, n_more: int) -> tuple[int, int]:
+        """``(last exit flag, solves made)`` of at most ``n_more`` re-linearized solves after ``flag``."""
+        f = self._lib.flatmpc_force_qp_relinearize(self._k, int(flag), int(n_more),
+                                                   ctypes.c_void_p(self.x.ctypes.data), ctypes.byref(self._solves))
+        return int(f), int(self._solves.value)
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The QP's current rows ``(A (m, NU), l (m,), u (m,))``, copies (state rows first)."""
+        A, lo, hi = np.zeros((self.m, self.NU)), np.zeros(self.m), np.zeros(self.m)
+        vp = ctypes.c_void_p
+        self._lib.flatmpc_force_qp_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data))
+        return A, lo, hi
+
+    def penalty(self, q: np.ndarray, h: np.ndarray) -> None:
+        """New soft penalty (n_soft,), in effect from the next solve."""
+        qq, hh = _arr(q, self._soft.size, "q"), _arr(h, self._soft.size, "h")
+        self._lib.flatmpc_force_qp_penalty(self._k, ctypes.c_void_p(qq.ctypes.data), ctypes.c_void_p(hh.ctypes.data))
+
+    def cold(self) -> None:
+        """Forget the working set (DAQP set up again on the current data)."""
+        self._lib.flatmpc_force_qp_cold(self._k)
+
+    def __del__(self) -> None:
+        k = getattr(self, "_k", None)
+        if k is not None:
+            self._lib.flatmpc_force_qp_free(k)

@@ -1,0 +1,259 @@
+/* flatmpc_force_qp: see flatmpc_force_qp.h. Mirrors rows._force_rows and rows._relinearize of the
+ * Python step (linear algebra in the same order of the same terms). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "flatmpc_force_qp.h"
+
+int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+
+struct flatmpc_force_qp {
+  int nx, nu, nb, Np, NU, nK, nr, m;
+  double relin_tol;
+  double *umin, *umax, *Dv, *fscale, *p;
+  double *X, *V, *D, *U, *Jx, *Jv;     /* the generated function's inputs and outputs */
+  const double** arg;
+  double** res;
+  int* iw;
+  double* w;
+  double *x0, *Xfree, *W3, *Vlin, *rows, *A, *l, *u, *xq, *sq, *sh;
+  int *soft;
+  flatmpc_softqp_t qp;
+  double *qH, *qf, *qA, *qbu, *qbl, *qw, *qrho, *qlam;
+  int* qsense;
+};
+
+static void* fqp_alloc(size_t n, size_t size, int* ok) {
+  void* p = calloc(n > 0 ? n : 1, size);
+  if (!p) *ok = 0;
+  return p;
+}
+
+void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
+  void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
+                   (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
+                   (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
+                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->A, (void**)&k->l,
+                   (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq, (void**)&k->sh, (void**)&k->soft, (void**)&k->qH,
+                   (void**)&k->qf, (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw,
+                   (void**)&k->qrho, (void**)&k->qlam, (void**)&k->qsense};
+  size_t i;
+  if (!k) return;
+  flatmpc_softqp_free(&k->qp);
+  for (i = 0; i < sizeof(ptrs) / sizeof(ptrs[0]); i++) free(*ptrs[i]);
+  free(k);
+}
+
+/* Actuator rows along k->Vlin (rows._force_rows): into k->A, k->l, k->u from row nr on. */
+static void fqp_rows(flatmpc_force_qp_t* k, const double* x) {
+  int i, a, b, n, j, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nK = k->nK;
+  const double* W3 = k->W3;
+  /* stage starts: x, then x_i = Xfree_i + W3_i Vlin (i = 1..Np-1) */
+  memcpy(k->X, x, sizeof(double) * nx);
+  for (i = 0; i + 1 < Np; i++)
+    for (j = 0; j < nx; j++) {
+      const double* w = W3 + ((long)i * nx + j) * NU;
+      double s = 0.0;
+      for (n = 0; n < NU; n++) s += w[n] * k->Vlin[n];
+      k->X[(i + 1) * nx + j] = k->Xfree[i * nx + j] + s;
+    }
+  memcpy(k->V, k->Vlin, sizeof(double) * NU);
+  k->arg[0] = k->X;
+  k->arg[1] = k->V;
+  k->arg[2] = k->D;
+  k->arg[3] = k->p;
+  k->res[0] = k->U;
+  k->res[1] = k->Jx;
+  k->res[2] = k->Jv;
+  flatmpc_rows_alpha(k->arg, k->res, k->iw, k->w, 0);
+  memset(k->rows, 0, sizeof(double) * nK * nu * NU);
+  for (i = 1; i < nK; i++) /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ... */
+    for (a = 0; a < nu; a++) {
+      double* r = k->rows + ((long)i * nu + a) * NU;
+      for (j = 0; j < nx; j++) {
+        double jx = k->Jx[((long)i * nx + j) * nu + a];
+        const double* w = W3 + ((long)(i - 1) * nx + j) * NU;
+        for (n = 0; n < NU; n++) r[n] += jx * w[n];
+      }
+    }
+  for (i = 0; i < nK; i++) /* du_i/dv_i */
+    for (a = 0; a < nu; a++)
+      for (b = 0; b < nu; b++) k->rows[((long)i * nu + a) * NU + i * nu + b] += k->Jv[((long)i * nu + b) * nu + a];
+  for (i = 0; i < nK * nu; i++) {
+    double* r = k->rows + (long)i * NU;
+    double base = k->U[i], scale = 0.0;
+    double* Ar = k->A + (long)(k->nr + i) * NU;
+    for (n = 0; n < NU; n++) base -= r[n] * k->Vlin[n];
+    for (n = 0; n < NU; n++) {
+      Ar[n] = r[n] * k->Dv[n];
+      if (fabs(Ar[n]) > scale) scale = fabs(Ar[n]);
+    }
+    if (k->fscale) scale = k->fscale[i];
+    else if (scale <= 0.0) scale = 1.0;
+    for (n = 0; n < NU; n++) Ar[n] /= scale;
+    k->l[k->nr + i] = (k->umin[i % nu] - base) / scale;
+    k->u[k->nr + i] = (k->umax[i % nu] - base) / scale;
+  }
+}
+
+static void fqp_bounds(flatmpc_force_qp_t* k) {
+  int i, n = k->NU;
+  for (i = 0; i < k->m; i++) {
+    double lo = k->l[i], hi = k->u[i];
+    k->qbl[n + i] = lo < -1e30 ? -1e30 : (lo > 1e30 ? 1e30 : lo);
+    k->qbu[n + i] = hi > 1e30 ? 1e30 : (hi < -1e30 ? -1e30 : hi);
+  }
+}
+
+static int fqp_solve(flatmpc_force_qp_t* k, int mask, double* x_qp) {
+  int iter, flag, i, finite = 1;
+  memcpy(k->qA, k->A, sizeof(double) * k->m * k->NU);
+  fqp_bounds(k);
+  flag = flatmpc_softqp_solve(&k->qp, mask | DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_v, k->xq, &iter);
+  for (i = 0; i < k->NU; i++) finite &= (k->xq[i] - k->xq[i] == 0.0);
+  memcpy(x_qp, k->xq, sizeof(double) * k->NU);
+  return finite ? flag : -200;
+}
+
+flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np, int nK, int nr, int ns,
+                                         const int* soft, const double* q, const double* h, const double* H,
+                                         const double* g, const double* lb, const double* ub, const double* A,
+                                         const double* l, const double* u, const double* umin,
+                                         const double* umax, const double* Dv, const double* fscale,
+                                         const double* p, double relin_tol, double primal_tol, int iter_limit) {
+  int ok = 1, sz_arg, sz_res, sz_iw, sz_w, NU = Np * nu, m = nr + nK * nu, nt = NU + m, i;
+  flatmpc_force_qp_t* k = calloc(1, sizeof(flatmpc_force_qp_t));
+  if (!k) return NULL;
+  k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nK = nK; k->nr = nr; k->m = m;
+  k->relin_tol = relin_tol;
+  flatmpc_rows_alpha_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  k->umin = fqp_alloc(nu, sizeof(double), &ok);
+  k->umax = fqp_alloc(nu, sizeof(double), &ok);
+  k->Dv = fqp_alloc(NU, sizeof(double), &ok);
+  k->fscale = fscale ? fqp_alloc(nK * nu, sizeof(double), &ok) : NULL;
+  k->p = fqp_alloc(n_p, sizeof(double), &ok);
+  k->X = fqp_alloc(Np * nx, sizeof(double), &ok);
+  k->V = fqp_alloc(NU, sizeof(double), &ok);
+  k->D = fqp_alloc(Np * nb, sizeof(double), &ok);
+  k->U = fqp_alloc(NU, sizeof(double), &ok);
+  k->Jx = fqp_alloc(Np * nu * nx, sizeof(double), &ok);
+  k->Jv = fqp_alloc(Np * nu * nu, sizeof(double), &ok);
+  k->arg = fqp_alloc(sz_arg > 4 ? sz_arg : 4, sizeof(double*), &ok);
+  k->res = fqp_alloc(sz_res > 3 ? sz_res : 3, sizeof(double*), &ok);
+  k->iw = fqp_alloc(sz_iw, sizeof(int), &ok);
+  k->w = fqp_alloc(sz_w, sizeof(double), &ok);
+  k->Xfree = fqp_alloc(Np * nx, sizeof(double), &ok);
+  k->W3 = fqp_alloc((long)Np * nx * NU, sizeof(double), &ok);
+  k->Vlin = fqp_alloc(NU, sizeof(double), &ok);
+  k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
+  k->A = fqp_alloc((long)m * NU, sizeof(double), &ok);
+  k->l = fqp_alloc(m, sizeof(double), &ok);
+  k->u = fqp_alloc(m, sizeof(double), &ok);
+  k->x0 = fqp_alloc(nx, sizeof(double), &ok);
+  k->sq = fqp_alloc(ns, sizeof(double), &ok);
+  k->sh = fqp_alloc(ns, sizeof(double), &ok);
+  k->xq = fqp_alloc(NU, sizeof(double), &ok);
+  k->soft = fqp_alloc(ns, sizeof(int), &ok);
+  k->qH = fqp_alloc((long)NU * NU, sizeof(double), &ok);
+  k->qf = fqp_alloc(NU, sizeof(double), &ok);
+  k->qA = fqp_alloc((long)m * NU, sizeof(double), &ok);
+  k->qbu = fqp_alloc(nt, sizeof(double), &ok);
+  k->qbl = fqp_alloc(nt, sizeof(double), &ok);
+  k->qw = fqp_alloc(nt, sizeof(double), &ok);
+  k->qrho = fqp_alloc(nt, sizeof(double), &ok);
+  k->qlam = fqp_alloc(nt, sizeof(double), &ok);
+  k->qsense = fqp_alloc(nt, sizeof(int), &ok);
+  if (!ok) {
+    flatmpc_force_qp_free(k);
+    return NULL;
+  }
+  memcpy(k->umin, umin, sizeof(double) * nu);
+  memcpy(k->umax, umax, sizeof(double) * nu);
+  memcpy(k->Dv, Dv, sizeof(double) * NU);
+  if (fscale) memcpy(k->fscale, fscale, sizeof(double) * nK * nu);
+  if (n_p) memcpy(k->p, p, sizeof(double) * n_p);
+  memcpy(k->soft, soft, sizeof(int) * ns);
+  memcpy(k->sq, q, sizeof(double) * ns);
+  memcpy(k->sh, h, sizeof(double) * ns);
+  memcpy(k->qH, H, sizeof(double) * NU * NU);
+  memcpy(k->qf, g, sizeof(double) * NU);
+  memcpy(k->qA, A, sizeof(double) * m * NU);
+  memcpy(k->A, A, sizeof(double) * m * NU);
+  memcpy(k->l, l, sizeof(double) * m);
+  memcpy(k->u, u, sizeof(double) * m);
+  for (i = 0; i < NU; i++) {
+    k->qbl[i] = lb[i] < -1e30 ? -1e30 : lb[i];
+    k->qbu[i] = ub[i] > 1e30 ? 1e30 : ub[i];
+  }
+  fqp_bounds(k);
+  flatmpc_softqp_bind(&k->qp, NU, m, ns, k->soft, k->qH, k->qf, k->qA, k->qbu, k->qbl, k->qsense, k->qw,
+                      k->qrho, k->qlam, primal_tol, iter_limit);
+  if (flatmpc_softqp_setup(&k->qp, q, h) < 0) {
+    flatmpc_force_qp_free(k);
+    return NULL;
+  }
+  return k;
+}
+
+int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double* Xfree, const double* W3,
+                           const double* D, const double* Vlin, const double* gs, const double* H,
+                           const double* Astate, const double* lstate, const double* ustate, double* x_qp) {
+  int mask = 0, NU = k->NU;
+  memcpy(k->Xfree, Xfree, sizeof(double) * k->Np * k->nx);
+  memcpy(k->W3, W3, sizeof(double) * (long)k->Np * k->nx * NU);
+  if (k->nb) memcpy(k->D, D, sizeof(double) * k->Np * k->nb);
+  memcpy(k->Vlin, Vlin, sizeof(double) * NU);
+  memcpy(k->qf, gs, sizeof(double) * NU);
+  memcpy(k->x0, x, sizeof(double) * k->nx); /* the stage start of the re-linearizations */
+  if (H) {
+    memcpy(k->qH, H, sizeof(double) * NU * NU);
+    mask |= DAQP_UPDATE_Rinv;
+  }
+  if (k->nr) {
+    if (Astate) memcpy(k->A, Astate, sizeof(double) * k->nr * NU);
+    memcpy(k->l, lstate, sizeof(double) * k->nr);
+    memcpy(k->u, ustate, sizeof(double) * k->nr);
+  }
+  fqp_rows(k, x);
+  return fqp_solve(k, mask, x_qp);
+}
+
+int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves) {
+  int it, n, NU = k->NU;
+  *solves = 0;
+  for (it = 0; it < n_more; it++) {
+    double ref = 0.0, move = 0.0;
+    if (flag != 1 && flag != 2) break;
+    for (n = 0; n < NU; n++) {
+      double v = k->Dv[n] * x_qp[n];
+      if (fabs(v) > ref) ref = fabs(v);
+    }
+    ref += 1e-12;
+    for (n = 0; n < NU; n++) {
+      double d = fabs(k->Dv[n] * x_qp[n] - k->Vlin[n]);
+      if (d > move) move = d;
+    }
+    if (move <= k->relin_tol * ref) break;
+    for (n = 0; n < NU; n++) k->Vlin[n] = k->Dv[n] * x_qp[n];
+    fqp_rows(k, k->x0);
+    flag = fqp_solve(k, 0, x_qp);
+    (*solves)++;
+  }
+  return flag;
+}
+
+void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u) {
+  memcpy(A, k->A, sizeof(double) * k->m * k->NU);
+  memcpy(l, k->l, sizeof(double) * k->m);
+  memcpy(u, k->u, sizeof(double) * k->m);
+}
+
+void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h) {
+  memcpy(k->sq, q, sizeof(double) * k->qp.ns);
+  memcpy(k->sh, h, sizeof(double) * k->qp.ns);
+  flatmpc_softqp_penalty(&k->qp, q, h);
+}
+
+void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) { flatmpc_softqp_setup(&k->qp, k->sq, k->sh); }

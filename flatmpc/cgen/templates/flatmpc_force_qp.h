@@ -1,0 +1,52 @@
+/* flatmpc_force_qp: MPC-DF's actuator rows along a plan, the QP and the re-linearization loop (part of flatmpc, MIT).
+ *
+ * Steps 7 (actuator rows) and 8 (QP, re-linearization) of the step's data flow
+ * (flatmpc/cgen/rows_qp.py), for given state rows. With x_i = Xfree_i + W3_i V (i = 1..Np, the
+ * prediction's free part and its sensitivity to the plan V, NU = Np nu) and the stage starts
+ * X = [x, x_1 .. x_{Np-1}], the input map is linearized along a plan Vlin by the generated function
+ * flatmpc_rows_alpha(X, Vlin, D, p) -> U, Jx, Jv (stages as columns); actuator row (i, a) is
+ *     r = Jx_i W3_{i-1} (i >= 1) + Jv_i on stage i's columns,   u_min - base <= r V <= u_max - base,
+ * base = U_i - r Vlin, scaled by Dv (the decision scaling) and divided by its row scale (the given
+ * soft rows' fixed scale, else the row's largest entry). The QP (flatmpc_softqp) takes the state rows
+ * first, then these; re-linearization: while the new plan Dv x moved from Vlin by more than
+ * tol * (max |V| + 1e-12), the rows are rebuilt along it and the QP solved again.
+ * Every buffer is allocated once by flatmpc_force_qp_new; the solves allocate nothing.
+ */
+#ifndef FLATMPC_FORCE_QP_H
+#define FLATMPC_FORCE_QP_H
+
+#include "flatmpc_softqp.h"
+
+typedef struct flatmpc_force_qp flatmpc_force_qp_t;
+
+/* Sizes; the QP's constructed data (H NU*NU row-major, g, lb, ub (NU), A (m*NU), l, u (m), m = nr + nK nu),
+ * its soft rows (ns indices) and penalty q, h; the input limits umin, umax (nu); Dv (NU); fscale (nK nu, or
+ * NULL: each row's largest entry); p (n_p); relin_tol. Returns NULL when DAQP's setup fails or memory runs out. */
+flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np, int nK, int nr, int ns,
+                                         const int* soft, const double* q, const double* h, const double* H,
+                                         const double* g, const double* lb, const double* ub, const double* A,
+                                         const double* l, const double* u, const double* umin,
+                                         const double* umax, const double* Dv, const double* fscale,
+                                         const double* p, double relin_tol, double primal_tol, int iter_limit);
+
+/* The first solve: rows along Vlin (NU) for the stage start x (nx), Xfree (Np*nx, row-major: x_i's free
+ * part), W3 (Np*nx*NU, row-major (i, x, n)), D (Np*nb: dbar at the stage starts); gs (NU); H (NU*NU;
+ * NULL: unchanged); Astate (nr*NU; NULL: unchanged), lstate, ustate (nr). x_qp (NU): the solution
+ * (scaled variables). Returns DAQP's exit flag (-200: a non-finite solution). */
+int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double* Xfree, const double* W3,
+                           const double* D, const double* Vlin, const double* gs, const double* H,
+                           const double* Astate, const double* lstate, const double* ustate, double* x_qp);
+
+/* Up to n_more re-linearized solves after a solve that returned flag (the loop above, stopping at a
+ * failed solve); returns the last exit flag and writes the number of solves it made into *solves. */
+int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves);
+
+/* The QP's current rows, copied out: A (m*NU, row-major), l, u (m) (inspection and tests). */
+void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u);
+
+/* New soft penalty (ns) for the next solve; forget the working set (cold start); release. */
+void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h);
+void flatmpc_force_qp_cold(flatmpc_force_qp_t* k);
+void flatmpc_force_qp_free(flatmpc_force_qp_t* k);
+
+#endif
