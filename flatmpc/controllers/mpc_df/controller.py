@@ -14,6 +14,7 @@ assembled from one mixin per part; they share the controller's attributes.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -34,8 +35,10 @@ from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
 from flatmpc.controllers.mpc_df.rows import RowsMixin
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
+from flatmpc.controllers.mpc_df.terminal import bounded_cost_to_go, dare_cost_to_go, horizon_law_radius
 from flatmpc.errors import ConfigurationError, DimensionError, SolverUnavailableError, UnknownOptionError
 from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.limits import Limits
 from flatmpc.qp import QPResult, QPStatus, make_qp_solver
 from flatmpc.qp.factory import DEFAULT_SOLVER
 from flatmpc.references.base import BoundReference
@@ -187,7 +190,10 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         )
         self.Wq = np.diag(np.array(list(o.quantities.values()), dtype=float).reshape(nq))
 
-        if o.terminal_cost == "dare":
+        self.horizon_radius: float | None = None  # the unconstrained horizon law's |lambda|, when "auto" decided
+        self.terminal_rho = 1.0  # the tail law's input-weight factor of terminal_cost="bounded_dare" (.terminal)
+        self.terminal_cost = self._resolve_terminal_cost()
+        if self.terminal_cost != "none":
             self.Qf = self.Qf + self._dare_terminal()
         self.Qbar = stage_weights(self.Q, self.Qf, o.Np)
         self._Q3 = np.stack([self.Qbar[i * nx : (i + 1) * nx, i * nx : (i + 1) * nx] for i in range(o.Np)])
@@ -261,6 +267,27 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             "options (MPCDFOptions) and build it there."
         )
 
+    def _stage_weights_flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stage cost in flat coordinates: ``Qz = S' Q S + Cz' W Cz``, ``Rz = R + Cv' W Cv``, ``Nz = Cz' W Cv``."""
+        S = self.S
+        return (S.T @ self.Q @ S + self.Cz.T @ self.Wq @ self.Cz, self.R + self.Cv.T @ self.Wq @ self.Cv,
+                self.Cz.T @ self.Wq @ self.Cv)
+
+    def _resolve_terminal_cost(self) -> str:
+        """``terminal_cost``, with ``"auto"`` decided: ``"bounded_dare"`` where soft rows meet a finite v box and
+        the unconstrained horizon law does not stabilize the chain (spectral radius >= 1, :mod:`.terminal`),
+        else ``"none"``."""
+        o = self.options
+        if o.terminal_cost != "auto":
+            return o.terminal_cost
+        boxed = bool(np.any(np.isfinite(self.v_min)) or np.any(np.isfinite(self.v_max)))
+        if not (o.soft_constraints and boxed):
+            return "none"
+        Qz, Rz, Nz = self._stage_weights_flat()
+        PN = self.S.T @ (self.Q + self.Qf) @ self.S
+        self.horizon_radius = horizon_law_radius(self.Ad, self.Bd, Qz, Rz, Nz, PN, o.Np)
+        return "bounded_dare" if self.horizon_radius >= 1.0 else "none"
+
     def _dare_terminal(self) -> np.ndarray:
         """``S^-T P S^-1 - Q``: the terminal weight that makes x(k+Np)'s weight the DARE's P [weight on x].
 
@@ -270,23 +297,43 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         horizon's cost is ``sum_{k=0}^{Np-1} l(z_k, v_k) + x_Np' (Q + Q_f) x_Np`` up to the
         constant ``x_0' Q x_0`` (the state cost runs over x_1 .. x_Np), so the terminal weight
         that makes it the infinite-horizon cost is ``Q_f = S^-T P S^-1 - Q`` (PSD for Cz = 0).
+        ``"bounded_dare"``: the soft rows' quadratic penalty in Qz and the input weight scaled until
+        the tail law stays inside the v box (:mod:`.terminal`; the factor in ``terminal_rho``).
         """
-        from scipy.linalg import solve_discrete_are
-
         S = self.S
-        Qz = S.T @ self.Q @ S + self.Cz.T @ self.Wq @ self.Cz
-        Rz = self.R + self.Cv.T @ self.Wq @ self.Cv
-        Nz = self.Cz.T @ self.Wq @ self.Cv
+        Qz, Rz, Nz = self._stage_weights_flat()
         try:
-            P = solve_discrete_are(self.Ad, self.Bd, Qz, Rz, s=Nz)
             Si = np.linalg.inv(S)
-        except (np.linalg.LinAlgError, ValueError) as exc:
+        except np.linalg.LinAlgError as exc:
             raise ConfigurationError(
-                f"MPCDFOptions.terminal_cost='dare': the Riccati equation has no stabilizing solution ({exc}). "
-                "Give Q weight on the states the flat output needs, or use terminal_cost='none'."
+                f"MPCDFOptions.terminal_cost={self.terminal_cost!r}: the state map's Jacobian S is singular "
+                f"at the operating point ({exc}). Use terminal_cost='none', or a reference where the maps are regular."
             ) from exc
+        if self.terminal_cost == "bounded_dare":
+            rows, weights, starts = self._soft_rows_flat(S)
+            v_half = 0.5 * (self.v_max - self.v_min)  # inf where a side is unbounded
+            P, self.terminal_rho = bounded_cost_to_go(self.Ad, self.Bd, Qz, Rz, Nz, rows, weights, v_half, starts)
+        else:
+            P = dare_cost_to_go(self.Ad, self.Bd, Qz, Rz, Nz)
         P = Si.T @ P @ Si - self.Q
         return 0.5 * (P + P.T)
+
+    def _soft_rows_flat(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The soft rows in flat coordinates: rows a' S (m, nz), l2 / width^2 (m,), one-width starts (nz, m).
+
+        A row's start is the smallest state deviation (each state in units of its range's
+        magnitude) that puts the row one limit width beyond its limit: ``x = width D^2 a / (a' D^2
+        a)``, mapped to flat coordinates with S^-1.
+        """
+        names = self.system.state_names
+        cons = self.options.soft_constraints
+        l2 = float(self.options.soft_penalty[1])
+        d2 = np.array([max(abs(lo), abs(hi)) if math.isfinite(max(abs(lo), abs(hi))) else 1.0
+                       for lo, hi in (sig.range for sig in self.system.states)], dtype=float) ** 2
+        a = np.array([sc.vector(names) for sc in cons], dtype=float).reshape(-1, self.nx)
+        width = np.array([Limits.soft_scale(sc.lo, sc.hi) for sc in cons], dtype=float)
+        x_start = (a * d2).T * (width / np.maximum(np.einsum("ij,ij->i", a * d2, a), 1e-300))
+        return a @ S, l2 / width**2, np.linalg.solve(S, x_start)
 
     def _check_linear(self, S: np.ndarray, Dr: np.ndarray) -> None:
         """The Jacobians of to_flat must invert state_map_matrices (both describe one affine map)."""

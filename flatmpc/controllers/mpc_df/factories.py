@@ -6,7 +6,8 @@ Call contract
 :class:`~flatmpc.controllers.mpc_df.MPCDFOptions` from the scenario (Ts, Np, cost, v bounds,
 reference, the prediction's hold from ``input_hold``: ``"u"`` for ``"zoh"``, re-discretized per step
 with limits, ``hold_update_tol``; controller options, limits: input limits as ``u_min``/``u_max``, state limits as
-soft rows, DAQP with a capped iteration count) merged with ``overrides`` (unknown names raise
+soft rows, DAQP with a capped iteration count; with soft rows and a finite v box the terminal
+cost ``"auto"``) merged with ``overrides`` (unknown names raise
 UnknownOptionError), and return the controller; ``maps=None`` derives the maps.
 """
 
@@ -16,6 +17,8 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
+
+import numpy as np
 
 from flatmpc.controllers.limits_support import soft_state_rows
 from flatmpc.controllers.mpc_df.controller import MPCDFController
@@ -63,6 +66,9 @@ def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Sce
         )
         base["soft_penalty"] = limits.soft_penalty
     given = {**dict(scenario.controller_options.get(key, {})), **overrides}
+    if limits.soft and (np.any(np.isfinite(vmin)) or np.any(np.isfinite(vmax))):
+        # soft rows against a v box: the horizon alone winds the chain up against the box (.terminal)
+        base["terminal_cost"] = "auto"
     merged = {**base, **given}
     if limited and "max_iter" not in given:
         # a cold active-set solve needs about one iteration per QP variable (measured on highway_bump

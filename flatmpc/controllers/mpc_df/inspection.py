@@ -55,7 +55,9 @@ class InspectionMixin:
         lines = [
             f"{self.name}: MPC-DF on {self.system.name}, Ts = {o.Ts} s, Np = {o.Np}, nu = {self.nu}, "
             f"disturbance model {o.disturbance_model!r} (n_preview = {self.n_preview}), terminal cost "
-            f"{o.terminal_cost!r}",
+            f"{self.terminal_cost!r}" + (f" (chosen by 'auto'; unconstrained horizon law |lambda| "
+                                         f"{self.horizon_radius:.5g})" if self.horizon_radius is not None else "")
+            + (f", tail input weight x{self.terminal_rho:g}" if self.terminal_cost == "bounded_dare" else ""),
             f"state map {self.maps.state_map_kind!r}: "
             + (
                 "z = M x + N dbar from precomputed matrices, constant H (no CasADi call for z)"

@@ -47,8 +47,8 @@ re-discretizes on 24 of 200 steps and the soft travel limit then holds (docs/lim
 
 DisturbanceModel = Literal["paper", "preview"]
 _DIST_MODELS = ("paper", "preview")
-TerminalCost = Literal["none", "dare"]
-_TERMINAL_COSTS = ("none", "dare")
+TerminalCost = Literal["none", "dare", "bounded_dare", "auto"]
+_TERMINAL_COSTS = ("none", "dare", "bounded_dare", "auto")
 _FAST_MODES = ("auto", "buffer", "compiled")
 Engine = Literal["auto", "c", "python"]
 _ENGINES = ("auto", "c", "python")
@@ -162,13 +162,22 @@ class MPCDFOptions:
         Bounds on every v_i over the horizon [unit(v)] (may be +-inf).
     terminal : mapping or array (nx, nx), optional
         Extra weight on x(k+Np).
-    terminal_cost : {"none", "dare"}
+    terminal_cost : {"none", "dare", "bounded_dare", "auto"}
         ``"dare"`` adds the unconstrained infinite-horizon cost-to-go to the terminal weight:
         P from the discrete Riccati equation of (Ad, Bd, S' Q S, R), mapped to x as
         ``S^-T P S^-1`` (S at the origin, or at the reference's state at t = 0, for nonlinear
         maps). With it the unconstrained MPC
         equals the LQR of the stage cost for any Np (standard terminal-cost MPC). ``"none"``
-        (the paper's cost) leaves only ``terminal``.
+        (the paper's cost) leaves only ``terminal``. ``"bounded_dare"``: the same with the soft
+        rows' quadratic penalty (``l2 / width^2`` on each row, as if beyond its limit) in the stage
+        cost and R scaled by the smallest power of 10 for which the tail law ``v = -K z`` stays
+        inside the v box from a state one limit width beyond each soft row
+        (:mod:`flatmpc.controllers.mpc_df.terminal`; the factor in ``terminal_rho``): the cost of a
+        plan that winds up the chain against the box. ``"auto"``: ``"bounded_dare"`` where soft
+        rows meet a finite v box and the unconstrained horizon law (this cost, this Np) does not
+        stabilize the chain (closed-loop spectral radius >= 1), else ``"none"``; the factories
+        give ``"auto"`` when the scenario has soft rows and a finite v box (docs/limits.md). The
+        choice made is ``MPCDFController.terminal_cost``.
     disturbance_model : {"paper", "preview"}
         Drop Dr from the prediction as the paper does, or predict with the previewed dbar.
     solver : str
