@@ -12,6 +12,9 @@ then times, each over the recorded sequence (best of ``--repeat`` passes, per ca
 * the soft-row QP in C (:class:`flatmpc.cgen.rows_qp.CompiledSoftQP`, the recorded sequence
   replayed with its own working set; ctypes and the copies included) against the Python backend's
   solve time recorded in the loop;
+* steps 7-8 in C (:class:`flatmpc.cgen.force_qp.CompiledForceQP`: the actuator rows along the
+  plan, the QP, the re-linearization loop) replayed from the recorded inputs, per step, against
+  the Python step's own ``_force_rows`` + ``_solve_qp`` + ``_relinearize`` time in the loop;
 * the whole Python step (the controller's own step time).
 
     python benchmarks/bench_rows_kernel_parts.py [--model quarter_car] [--scenario highway_bump] [--repeat 5]
@@ -28,6 +31,7 @@ import time
 import numpy as np
 
 from flatmpc.bench import machine_info
+from flatmpc.cgen.force_qp import CompiledForceQP
 from flatmpc.cgen.rows_qp import CompiledSoftQP
 from flatmpc.experiment import Experiment
 
@@ -63,6 +67,78 @@ def _time_calls(rec: _Recorder, repeat: int) -> tuple[float, int]:
             ff()
             best[i] = min(best[i], _ns() - t0)
     return float(np.median(best)) / 1e3, len(calls)
+
+
+def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController with actuator rows
+    """The inputs of every rows + first solve (and its re-linearization budget) of the Python step, and
+    the Python time of that work per step [ns] (recorded during the loop)."""
+    units: list[dict] = []
+    t_py: dict[int, int] = {}
+    state = {"inside": False}
+    force, solve, relin = c._force_rows, c._solve_qp, c._relinearize
+
+    def timed(fn):
+        def call(*a, **k):
+            t0 = _ns()
+            out = fn(*a, **k)
+            t_py[c._k] = t_py.get(c._k, 0) + _ns() - t0
+            return out
+        return call
+
+    def force_rows(S, Dr, x, dbar, z, V=None):
+        out = force(S, Dr, x, dbar, z, V)
+        if not state["inside"]:
+            Np, nx, nb = c.Np, c.nx, c.n_dbar
+            W3, free = ((c._W.reshape(Np, nx, c.NU), np.matmul(c._Phi3, z) @ S.T) if c.linear
+                        else c._prediction(S, z))
+            D = ((np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
+                 if nb else np.zeros((Np, 0)))
+            units.append({"step": c._k, "first": (x.copy(), free + c._offsets(S, Dr, x, dbar, z, for_cost=False),
+                                                  W3.copy(), D, c._Vlin.copy()), "n_more": 0})
+        return out
+
+    def solve_qp(rows, H=None):
+        if not state["inside"]:
+            nr = c.n_state_rows
+            Hq = H if H is not None else (c.Hs if c._H_pending else None)
+            units[-1].update(gs=c._gs.copy(), lo=c._l[:nr].copy(), hi=c._u[:nr].copy(), As=c._A[:nr].copy(),
+                             H=None if Hq is None else np.array(Hq, copy=True),
+                             pen=c._soft_weights() if (not c.linear and c._soft_mask.any()) else None)
+        return solve(rows, H)
+
+    def relinearize(*a):
+        state["inside"] = True
+        try:
+            return relin(*a)
+        finally:
+            state["inside"] = False
+            units[-1]["n_more"] = 0 if c._rows_exact else c.options.relinearize_iter - 1
+
+    c._force_rows, c._solve_qp, c._relinearize = timed(force_rows), timed(solve_qp), timed(relinearize)
+    return units, t_py
+
+
+def _time_rows(c, units: list[dict], repeat: int) -> np.ndarray:
+    """Per step, the best of ``repeat`` replays of its units through CompiledForceQP [ns]."""
+    s = c.options.qp_settings()
+    q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
+    per: dict[int, float] = {}
+    for _ in range(repeat):
+        k = CompiledForceQP(c._alpha.function, c.nx, c.nu, c.n_dbar, c.Np, c._nK, c._soft_mask, q, h,
+                            c._qp_problem0, c.u_min, c.u_max, c.Dv, c._force_scale, c.p,
+                            c.options.relinearize_tol, s.eps_abs, s.max_iter)
+        this: dict[int, int] = {}
+        for un in units:
+            if un["pen"] is not None:
+                k.penalty(*un["pen"])
+            t0 = _ns()
+            flag = k.first(*un["first"], un["gs"], un["lo"], un["hi"], H=un["H"], Astate=un["As"])
+            if un["n_more"]:
+                k.relinearize(flag, un["n_more"])
+            this[un["step"]] = this.get(un["step"], 0) + _ns() - t0
+        for st, t in this.items():
+            per[st] = min(per.get(st, np.inf), t)
+    return np.array([per[st] for st in sorted(per)], dtype=float)
 
 
 def main() -> None:
@@ -105,12 +181,14 @@ def main() -> None:
         record(c.qp)
 
     c._make_qp = make_recorded
+    units, t_rows_py = _record_rows(c) if c.force_limits else ([], {})
     r = exp.run(c)
     steps = len(r.t) - 1
     print(f"{a.model} / {a.scenario}: {steps} steps, Np = {c.Np}, NU = {c.NU}, rows {c._A.shape[0]} "
           f"({int(c._soft_mask.sum())} soft), QP solves {len(qps)}, re-discretizations {c.n_hold_updates}")
     st = np.asarray(r.step_time, dtype=float) * 1e6
-    print(f"{'whole Python step':40s} median {np.median(st):8.1f} us   p99 {np.percentile(st, 99):8.1f} us")
+    print(f"{'whole Python step (recording hooks on)':40s} median {np.median(st):8.1f} us   "
+          f"p99 {np.percentile(st, 99):8.1f} us")
     for name, rec in recs.items():
         t, n = _time_calls(rec, a.repeat)
         print(f"{name:40s} median {t:8.2f} us   {n / steps:5.2f} calls per step")
@@ -132,6 +210,13 @@ def main() -> None:
     tp = np.asarray(t_py, dtype=float)
     print(f"{'QP through the Python backend':40s} median {np.median(tp) / 1e3:8.2f} us   "
           f"p99 {np.percentile(tp, 99) / 1e3:8.2f} us")
+    if units:
+        tc = _time_rows(c, units, a.repeat) / 1e3
+        tpy = np.array([t_rows_py[k] for k in sorted(t_rows_py)], dtype=float) / 1e3
+        print(f"{'steps 7-8 in C (rows + QP + re-lin.)':40s} median {np.median(tc):8.2f} us   "
+              f"p99 {np.percentile(tc, 99):8.2f} us   per step with rows ({tc.size})")
+        print(f"{'steps 7-8 in the Python step':40s} median {np.median(tpy):8.2f} us   "
+              f"p99 {np.percentile(tpy, 99):8.2f} us")
     m = machine_info()
     print(f"machine: {m.cpu_model}, {m.usable_cpus} usable CPUs, load average {os.getloadavg()[0]:.2f}")
 
