@@ -54,6 +54,10 @@ class _Mirror:
         self.mask = 0
         return self.model.setup(H, f, A, bu, bl, sense)
 
+    def soft_weights(self, **kw: np.ndarray) -> None:
+        self.c.soft_weights(**kw)
+        self.model.soft_weights(**kw)
+
     def update(self, **kw: np.ndarray) -> int:
         self.mask |= self._write(**kw)
         return self.model.update(**kw)
@@ -75,6 +79,8 @@ def _mirrored_run(exp: Experiment, **opts: object) -> _Mirror:
     assert inner.name == "daqp"
     s = inner._d.settings
     mirror = _Mirror(inner._d, inner._H, inner._g, inner._Ad, inner._bu, inner._bl, inner._sense, s)
+    if hasattr(inner, "_w"):  # soft rows on DAQP's own soft constraints (flatmpc.qp.daqp_soft)
+        mirror.c.soft_weights(rho_l=inner._rho, rho_u=inner._rho, w_l=inner._w, w_u=inner._w)
     inner._d = mirror
     exp.run(c)
     return mirror

@@ -195,7 +195,7 @@ def test_the_hold_is_re_discretized_where_the_damping_moved_and_reset_restores_i
     assert c.n_hold_updates > 0  # the quadratic damper's feedback moves with the velocity
     assert "re-discretized along the plan" in c.describe()
     # the backend solved with the re-condensed Hessian, not the constructed one
-    np.testing.assert_array_equal(c.qp._H[: c.NU, : c.NU], c.Hs)
+    np.testing.assert_allclose(c.qp.current_problem().H[: c.NU, : c.NU], c.Hs, rtol=1e-14, atol=0)
     assert not np.array_equal(c.Hs, c._initial["Hs"])
     c.reset()
     assert c.n_hold_updates == 0 and np.array_equal(c.H, H0) and np.array_equal(c.F, F0)

@@ -106,6 +106,18 @@ class CompiledDaqp:
                                             ctypes.byref(self._iter))
         return int(flag), int(self._iter.value)
 
+    def soft_weights(self, rho_l: np.ndarray | None = None, rho_u: np.ndarray | None = None,
+                     w_l: np.ndarray | None = None, w_u: np.ndarray | None = None) -> None:
+        """DAQP's weights of the soft constraints, one entry per constraint (``daqp.Model.soft_weights``):
+        ``rho`` the reciprocal quadratic and ``w`` the linear weight of each side, in the problem's scale;
+        None keeps a weight. Call after ``setup`` (which forgets them)."""
+        arrays = [None if a is None else np.ascontiguousarray(a, dtype=float).reshape(self.m)
+                  for a in (rho_l, rho_u, w_l, w_u)]
+        ptrs = [None if a is None else ctypes.c_void_p(a.ctypes.data) for a in arrays]
+        if not self._lib.daqp_set_soft_weights(self._p, *ptrs):  # the workspace is the glue struct's first field
+            raise ConfigurationError("CompiledDaqp.soft_weights: DAQP was built without individual soft weights "
+                                     "(DAQP_SOFT_WEIGHTS) or has no constraints.")
+
     @property
     def fval(self) -> float:
         """The objective of the last solve."""
