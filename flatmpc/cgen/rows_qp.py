@@ -55,9 +55,11 @@ on highway_bump, 3e-12 on the tanh motor against the explicit slack variables); 
 together, the actuator rows along a plan with the input map's linearization generated into the same
 translation unit, the QP and the re-linearization loop (:mod:`.force_qp`, tests/test_cgen_force_qp.py:
 rows and plans equal to the Python step's to <= 3e-12 on highway_bump, the half car and three
-nonlinear systems of our own). Steps 3, 5 and 6 are generated CasADi Functions already (their C can
-join the kernel's translation unit); steps 2 and 4, the residual's glue and the free part of the
-prediction the rows take (x_i = Xfree_i + W3_i V) are numpy.
+nonlinear systems of our own); and step 5, the residual along the plan with the plant's sample
+generated into its translation unit (:mod:`.residual`, tests/test_cgen_residual.py: Zr and its
+gradient equal to 8e-13 on highway_bump, 4e-12 on the half car). Steps 3 and 6 are generated CasADi
+Functions already (their C can join the kernel's translation unit); steps 2 and 4 and the free part
+of the prediction the rows take (x_i = Xfree_i + W3_i V) are numpy.
 
 Call contract
 -------------

@@ -1,0 +1,161 @@
+/* flatmpc_residual: see flatmpc_residual.h. */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "flatmpc_residual.h"
+
+int flatmpc_res_sample(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_res_sample_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+
+struct flatmpc_residual {
+  int nx, nu, nb, nd, Np, NU, K, n_p;
+  double Ts;
+  double *M, *N, *z0, *W1, *W2, *p;
+  double *Xc, *Uc, *D0, *D1, *D2, *Xn, *A1, *A2, *r, *zbar, *zex;
+  const double** arg;
+  double** res;
+  int* iw;
+  double* w;
+};
+
+void flatmpc_residual_free(flatmpc_residual_t* k) {
+  if (!k) return;
+  free(k->M); free(k->N); free(k->z0); free(k->W1); free(k->W2); free(k->p);
+  free(k->Xc); free(k->Uc); free(k->D0); free(k->D1); free(k->D2); free(k->Xn); free(k->A1); free(k->A2);
+  free(k->r); free(k->zbar); free(k->zex); free(k->arg); free(k->res); free(k->iw); free(k->w);
+  free(k);
+}
+
+static double* res_copy(const double* src, long n, int* ok) {
+  double* d = calloc(n > 0 ? n : 1, sizeof(double));
+  if (!d) { *ok = 0; return NULL; }
+  if (src && n > 0) memcpy(d, src, sizeof(double) * n);
+  return d;
+}
+
+flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p, int Np, int hermite_orders,
+                                         double Ts, const double* M, const double* N, const double* z0,
+                                         const double* W1, const double* W2, const double* p) {
+  int ok = 1, sa, sr, si, sw, K = hermite_orders, NU = Np * nu, cols = K ? K * Np : Np;
+  flatmpc_residual_t* k = calloc(1, sizeof(flatmpc_residual_t));
+  if (!k) return NULL;
+  k->nx = nx; k->nu = nu; k->nb = nb; k->nd = nd; k->Np = Np; k->NU = NU; k->K = K; k->n_p = n_p; k->Ts = Ts;
+  flatmpc_res_sample_work(&sa, &sr, &si, &sw);
+  k->M = res_copy(M, (long)nx * nx, &ok);
+  k->N = res_copy(N, (long)nx * nb, &ok);
+  k->z0 = res_copy(z0, nx, &ok);
+  k->W1 = res_copy(W1, (long)Np * (Np + 1), &ok);
+  k->W2 = res_copy(W2, (long)Np * (Np + 1), &ok);
+  k->p = res_copy(p, n_p, &ok);
+  k->Xc = res_copy(NULL, (long)Np * nx, &ok);
+  k->Uc = res_copy(NULL, (long)Np * nu, &ok);
+  k->D0 = res_copy(NULL, (long)nd * cols, &ok);
+  k->D1 = res_copy(NULL, (long)nd * cols, &ok);
+  k->D2 = res_copy(NULL, (long)nd * cols, &ok);
+  k->Xn = res_copy(NULL, (long)Np * nx, &ok);
+  k->A1 = res_copy(NULL, (long)Np * nb, &ok);
+  k->A2 = res_copy(NULL, (long)Np * nb, &ok);
+  k->r = res_copy(NULL, (long)Np * nx, &ok);
+  k->zbar = res_copy(NULL, nx, &ok);
+  k->zex = res_copy(NULL, nx, &ok);
+  k->arg = calloc(sa > 6 ? sa : 6, sizeof(double*));
+  k->res = calloc(sr > 1 ? sr : 1, sizeof(double*));
+  k->iw = calloc(si > 0 ? si : 1, sizeof(int));
+  k->w = calloc(sw > 0 ? sw : 1, sizeof(double));
+  if (!ok || !k->arg || !k->res || !k->iw || !k->w) {
+    flatmpc_residual_free(k);
+    return NULL;
+  }
+  return k;
+}
+
+int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* U, const double* V,
+                          const double* Dall, const double* Ad, const double* Bd, const double* E1,
+                          const double* E2, const double* Gr, double* Zr, double* g) {
+  int i, j, a, b, c, n, nx = k->nx, nu = k->nu, nb = k->nb, nd = k->nd, Np = k->Np, K = k->K, na = 0;
+  int finite = 1;
+  /* a1, a2: the move of every dbar entry over each sample */
+  for (i = 0; i < Np; i++)
+    for (b = 0; b < nb; b++) {
+      double s1 = 0.0, s2 = 0.0;
+      for (c = 0; c <= Np; c++) {
+        s1 += k->W1[i * (Np + 1) + c] * Dall[c * nb + b];
+        s2 += k->W2[i * (Np + 1) + c] * Dall[c * nb + b];
+      }
+      k->A1[i * nb + b] = s1;
+      k->A2[i * nb + b] = s2;
+    }
+  k->arg[na++] = X; /* X (nx, Np) column-major = (Np, nx) row-major */
+  k->arg[na++] = U;
+  if (nd && K) { /* d^(j) Ts^j at both ends of every stage: (nd, Np K) column-major, stage i's column i K + j */
+    for (i = 0; i < Np; i++)
+      for (j = 0; j < K; j++) {
+        double tj = pow(k->Ts, j);
+        for (a = 0; a < nd; a++) {
+          k->D0[(i * K + j) * nd + a] = Dall[i * nb + j * nd + a] * tj;
+          k->D1[(i * K + j) * nd + a] = Dall[(i + 1) * nb + j * nd + a] * tj;
+        }
+      }
+    k->arg[na++] = k->D0;
+    k->arg[na++] = k->D1;
+  } else if (nd) {
+    for (i = 0; i < Np; i++)
+      for (a = 0; a < nd; a++) {
+        k->D0[i * nd + a] = Dall[i * nb + a];
+        k->D1[i * nd + a] = k->A1[i * nb + a];
+        k->D2[i * nd + a] = k->A2[i * nb + a];
+      }
+    k->arg[na++] = k->D0;
+    k->arg[na++] = k->D1;
+    k->arg[na++] = k->D2;
+  }
+  k->arg[na++] = k->p;
+  k->res[0] = k->Xn;
+  flatmpc_res_sample(k->arg, k->res, k->iw, k->w, 0);
+  for (i = 0; i < Np; i++) {
+    double* zbar = k->zbar;
+    double* zex = k->zex;
+    for (a = 0; a < nx; a++) {
+      double sb = k->z0[a], se = k->z0[a];
+      for (b = 0; b < nx; b++) {
+        sb += k->M[a * nx + b] * X[i * nx + b];
+        se += k->M[a * nx + b] * k->Xn[i * nx + b];
+      }
+      for (b = 0; b < nb; b++) {
+        sb += k->N[a * nb + b] * Dall[i * nb + b];
+        se += k->N[a * nb + b] * Dall[(i + 1) * nb + b];
+      }
+      zbar[a] = sb;
+      zex[a] = se;
+    }
+    for (a = 0; a < nx; a++) {
+      double m = 0.0;
+      const double* ad = Ad + ((long)i * nx + a) * nx;
+      const double* bd = Bd + ((long)i * nx + a) * nu;
+      const double* e1 = E1 + ((long)i * nx + a) * nb;
+      const double* e2 = E2 + ((long)i * nx + a) * nb;
+      for (b = 0; b < nx; b++) m += ad[b] * zbar[b];
+      for (b = 0; b < nu; b++) m += bd[b] * V[i * nu + b];
+      for (b = 0; b < nb; b++) m += e1[b] * k->A1[i * nb + b] + e2[b] * k->A2[i * nb + b];
+      k->r[i * nx + a] = zex[a] - m;
+      finite &= (k->r[i * nx + a] - k->r[i * nx + a] == 0.0);
+    }
+  }
+  if (!finite) return 0;
+  memcpy(Zr, k->r, sizeof(double) * nx);
+  for (i = 1; i < Np; i++)
+    for (a = 0; a < nx; a++) {
+      double s = k->r[i * nx + a];
+      const double* ad = Ad + ((long)i * nx + a) * nx;
+      for (b = 0; b < nx; b++) s += ad[b] * Zr[(i - 1) * nx + b];
+      Zr[i * nx + a] = s;
+    }
+  for (n = 0; n < k->NU; n++) {
+    double s = 0.0;
+    const double* gr = Gr + (long)n * Np * nx;
+    for (c = 0; c < Np * nx; c++) s += gr[c] * Zr[c];
+    g[n] = s;
+  }
+  return 1;
+}
