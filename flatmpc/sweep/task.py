@@ -252,10 +252,10 @@ def _metrics(exp: Any, res: Any) -> dict[str, Any]:
     ref = exp.scenario.reference
     v_plant = None
     if exp.maps is not None:
-        from flatmpc.compare import _flat_v
+        from flatmpc.compare import flat_input_along
 
         try:
-            v_plant = _flat_v(exp.maps, res)
+            v_plant = flat_input_along(exp.maps, res)
             out["J_plant"] = closed_loop_cost(res, dict(cost.Q), cost.R, v=v_plant,
                                               quantity_weights=dict(cost.quantities), reference=ref,
                                               maps=exp.maps if ref is not None else None)
