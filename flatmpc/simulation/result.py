@@ -67,80 +67,10 @@ from flatmpc.errors import (
     UnknownOptionError,
 )
 from flatmpc.simulation.csv_table import read_numeric_csv
+from flatmpc.simulation.estimate_log import EstimateLog, name_index
 from flatmpc.simulation.files import atomic_write, atomic_write_text, check_output_file, finite_json
 
 __all__ = ["EstimateLog", "SimulationResult"]
-
-
-@dataclass(frozen=True, eq=False)
-class EstimateLog:
-    """What an estimator gave the controller at each of the N steps (:mod:`flatmpc.estimation`).
-
-    Attributes
-    ----------
-    kind : str
-        The estimator (``"ekf"``, ``"ukf"``).
-    names : tuple of str
-        The augmented estimate's entries: the states, then each disturbance's chain (``zr``,
-        ``zr_d1``, ...).
-    s : numpy.ndarray, shape (N, ns)
-        The estimate the controller used at t_k (after the update with y_k) [units of the entries].
-    P : numpy.ndarray, shape (N, ns, ns)
-        Its covariance.
-    sensor_names : tuple of str
-    y : numpy.ndarray, shape (N, ny)
-        The measurement taken at t_k (noise included; zeros where none was taken).
-    measured : numpy.ndarray, shape (N,), bool
-        Whether a measurement arrived at t_k (multi-rate sensors).
-    innovation : numpy.ndarray, shape (N, ny)
-        y_k - y_hat_k (zeros without a measurement).
-    step_time : numpy.ndarray, shape (N,)
-        The estimator's own time per step [s] (``perf_counter_ns`` around its step, apart from
-        the controller's ``step_time``).
-    """
-
-    kind: str
-    names: tuple[str, ...]
-    s: np.ndarray
-    P: np.ndarray
-    sensor_names: tuple[str, ...]
-    y: np.ndarray
-    measured: np.ndarray
-    innovation: np.ndarray
-    step_time: np.ndarray
-
-    def __post_init__(self) -> None:
-        n, ns = np.shape(self.s) if np.ndim(self.s) == 2 else (-1, -1)
-        ny = len(self.sensor_names)
-        for name, shape in (("s", (n, len(self.names))), ("P", (n, ns, ns)), ("y", (n, ny)), ("measured", (n,)),
-                            ("innovation", (n, ny)), ("step_time", (n,))):
-            if np.shape(getattr(self, name)) != shape:
-                raise DimensionError(f"EstimateLog.{name}: expected shape {shape}, received "
-                                     f"{np.shape(getattr(self, name))}.")
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "sensor_names", tuple(self.sensor_names))
-
-    @property
-    def std(self) -> np.ndarray:
-        """The std of each entry, sqrt(diag P), shape (N, ns)."""
-        return np.sqrt(np.maximum(np.diagonal(self.P, axis1=1, axis2=2), 0.0))
-
-    def entry(self, name: str) -> np.ndarray:
-        """The estimate of one entry by name, shape (N,)."""
-        return self.s[:, _index("estimate entry", name, self.names)]
-
-    def truncated(self, n: int) -> EstimateLog:
-        """The first n steps."""
-        return replace(self, s=self.s[:n].copy(), P=self.P[:n].copy(), y=self.y[:n].copy(),
-                       measured=self.measured[:n].copy(), innovation=self.innovation[:n].copy(),
-                       step_time=self.step_time[:n].copy())
-
-    def _meta(self) -> dict[str, Any]:
-        return {"kind": self.kind, "names": list(self.names), "sensor_names": list(self.sensor_names)}
-
-    def _csv_columns(self) -> list[str]:
-        return ([f"{n}_hat" for n in self.names] + [f"{n}_std" for n in self.names]
-                + [f"{n}_meas" for n in self.sensor_names] + ["estimator_step_time"])
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,21 +156,21 @@ class SimulationResult:
         UnknownOptionError
             No state of that name (the message lists them).
         """
-        return self.x[:, _index("state", name, self.state_names)]
+        return self.x[:, name_index("state", name, self.state_names)]
 
     def input(self, name: str) -> np.ndarray:
         """Time series of the input ``name``, shape (N,)."""
-        return self.u[:, _index("input", name, self.input_names)]
+        return self.u[:, name_index("input", name, self.input_names)]
 
     def quantity(self, name: str) -> np.ndarray:
         """Time series of the performance quantity ``name``, shape (N,)."""
-        return self.q[:, _index("quantity", name, self.quantity_names)]
+        return self.q[:, name_index("quantity", name, self.quantity_names)]
 
     def disturbance(self, name: str, order: int = 0) -> np.ndarray:
         """The disturbance ``name`` (order 0) or its ``order``-th derivative, shape (N+1,)."""
         if order not in (0, 1, 2):
             raise ConfigurationError(f"SimulationResult.disturbance: order must be 0, 1 or 2, received {order}.")
-        return self.d[:, order, _index("disturbance", name, self.disturbance_names)]
+        return self.d[:, order, name_index("disturbance", name, self.disturbance_names)]
 
     def truncated(self, n_steps: int) -> SimulationResult:
         """The first ``n_steps`` steps (samples 0 .. n_steps) of this result; events up to then."""
@@ -505,12 +435,6 @@ class SimulationResult:
             f"SimulationResult({self.system_name!r}, controller={self.controller_name!r}, N={self.n_steps}, "
             f"Ts={self.Ts}, events={len(self.events)})"
         )
-
-
-def _index(kind: str, name: str, names: tuple[str, ...]) -> int:
-    if name not in names:
-        raise UnknownOptionError(kind, name, names)
-    return names.index(name)
 
 
 def _json_default(obj: object) -> object:
