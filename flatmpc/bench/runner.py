@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from flatmpc.bench.checks import check_case, closed_loop_figures, compare_figures, load_reference
+from flatmpc.bench.instrument import BREAKDOWN_NAMES, Instrumented, OverBudgetError, backend_of, fast_mode_of
 from flatmpc.bench.report import BenchReport, CaseResult, StepStats
 from flatmpc.bench.rows import BoxCounter, CStepBoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
 from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_spec
@@ -70,96 +71,6 @@ from flatmpc.controllers.base import Controller, StepStatus
 from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError, is_interrupt
 
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
-
-BREAKDOWN_NAMES: tuple[str, ...] = ("map", "g_update", "solve", "input_map")
-"""Names of MPC-DF's ``timing`` entries (module :mod:`flatmpc.controllers.mpc_df`)."""
-
-# ---------------------------------------------------------------------------- instrumentation
-class _Instrumented:
-    """A controller wrapper that copies the controller's own per-step figures after each step."""
-
-    def __init__(self, ctrl: Controller, n_steps: int, budget: float | None = None) -> None:
-        self.inner = ctrl
-        self.budget = budget
-        self._t0: float | None = None
-        self.name = ctrl.name
-        self.n_preview = ctrl.n_preview
-        self.n_dbar_orders = ctrl.n_dbar_orders
-        self.flat_input_hold = bool(getattr(ctrl, "flat_input_hold", False))
-        tm = getattr(ctrl, "timing", None)
-        self.parts = int(tm.size) if isinstance(tm, np.ndarray) and tm.ndim == 1 else 0
-        names = tuple(getattr(ctrl, "timing_names", ()) or ())
-        if len(names) != self.parts:
-            names = BREAKDOWN_NAMES if self.parts == len(BREAKDOWN_NAMES) else tuple(
-                f"part{i}" for i in range(self.parts))
-        self.part_names = names
-        self.breakdown = np.full((n_steps, self.parts), np.nan) if self.parts else None
-        self.has_solver_time = hasattr(ctrl, "last_solver_time")
-        self.solver_time = np.full(n_steps, np.nan)
-        self.iterations = np.full(n_steps, -1, dtype=np.int64)
-        self._k = 0
-
-    @property
-    def last_v(self) -> np.ndarray | None:
-        return self.inner.last_v
-
-    @property
-    def last_status(self) -> StepStatus:
-        return self.inner.last_status
-
-    @property
-    def events(self) -> list:
-        return self.inner.events
-
-    def reset(self) -> None:
-        self.inner.reset()
-        self._k = 0
-        self._t0 = None
-
-    def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
-        if self.budget is not None:
-            now = time.perf_counter()
-            if self._t0 is None:
-                self._t0 = now
-            elif now - self._t0 > self.budget:
-                raise _OverBudgetError(self._k, now - self._t0)
-        u = self.inner.step(t, x, dbar, preview)
-        k = self._k
-        if k < self.solver_time.size:
-            if self.breakdown is not None:
-                self.breakdown[k] = self.inner.timing  # type: ignore[attr-defined]
-            if self.has_solver_time:
-                self.solver_time[k] = self.inner.last_solver_time  # type: ignore[attr-defined]
-                self.iterations[k] = getattr(self.inner, "last_iterations", -1)
-        self._k = k + 1
-        return u
-
-
-def _fast_mode_of(ctrl: Any) -> str | None:
-    """The FastFunction mode a controller's step actually uses ("buffer"/"compiled"), if it tells.
-
-    Reads a public ``fast_mode`` attribute when the controller has one, else the mode of its
-    per-step FastFunction (MPC-DF ``_step_ff`` or ``_alpha_u``, DF-FF ``_ff``).
-    """
-    for attr in ("fast_mode", "_step_ff", "_alpha_u", "_ff"):
-        obj = getattr(ctrl, attr, None)
-        mode = obj if isinstance(obj, str) else getattr(obj, "mode", None)
-        if mode in ("buffer", "compiled"):
-            return str(mode)
-    return None
-
-
-def _backend_of(ctrl: Any) -> str | None:
-    qp = getattr(ctrl, "qp", None)
-    if qp is not None and hasattr(qp, "name"):
-        return f"{qp.name} ({getattr(qp, 'path', '?')})"
-    opts = getattr(ctrl, "options", None)
-    solver = getattr(opts, "solver", None)
-    if isinstance(solver, str):
-        qpsol = getattr(opts, "qpsol", None)
-        return f"{solver}" + (f" + {qpsol}" if solver == "sqp" and qpsol else "")
-    return None
-
 
 # ---------------------------------------------------------------------------- running
 def _int_or_none(v: Any) -> int | None:
@@ -181,7 +92,7 @@ class _Case:
     fallbacks: int = 0
     diverged: bool = False
     status_counts: dict[str, int] = field(default_factory=dict)
-    instr: _Instrumented | None = None
+    instr: Instrumented | None = None
     instr_times: np.ndarray | None = None
     times: list[np.ndarray] = field(default_factory=list)
     inner_times: list[np.ndarray] = field(default_factory=list)
@@ -198,14 +109,6 @@ def _record_run(case: _Case, result: Any) -> tuple[dict[str, float], dict[str, s
     return closed_loop_figures(result) if result.n_steps else ({}, {})
 
 
-class _OverBudgetError(Exception):
-    """A row's run went over :attr:`BenchOptions.row_budget` (raised from its instrumented step)."""
-
-    def __init__(self, steps: int, seconds: float) -> None:
-        super().__init__(f"over budget after {steps} steps ({seconds:.1f} s)")
-        self.steps, self.seconds = steps, seconds
-
-
 def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
              say: Callable[[str], None], optional: bool = False) -> str | None:
     """Run 0 of a row (instrumented, stopped at the row budget) and its timed runs; the reason it was
@@ -218,10 +121,10 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
         counter = BoxCounter(c.instr_ctrl.qp)  # type: ignore[attr-defined]
         c.instr_ctrl.qp = counter  # type: ignore[attr-defined]
     n_row = round(c.exp.scenario.duration / c.exp.scenario.Ts)  # a named scenario may have its own Ts
-    wrapped = _Instrumented(c.instr_ctrl, n_row, opts.row_budget)
+    wrapped = Instrumented(c.instr_ctrl, n_row, opts.row_budget)
     try:
         res = run(c, wrapped)
-    except _OverBudgetError as over:
+    except OverBudgetError as over:
         per = over.seconds / max(over.steps, 1)
         say(f"  run 0 {c.spec.label}: stopped after {over.steps} of {n_row} steps ({over.seconds:.1f} s, "
             f"{1e3 * per:.3g} ms per step), over the row budget")
@@ -347,7 +250,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             instr = e.make_controller(s.controller, **kw, profile=True)
         c = _Case(s, e, ctrl, instr, build, timed, str(e.options_for(ctrl).input_hold))
         if timed and c.hold == "inner_loop":
-            c.inner = InnerLoopTimer(e, _fast_mode_of(ctrl))
+            c.inner = InnerLoopTimer(e, fast_mode_of(ctrl))
         cases[s.label] = c
 
     def run(case: _Case, ctrl: Any) -> Any:
@@ -434,7 +337,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         inner = StepStats.of(np.concatenate(c.inner_times), deadline) if c.inner_times else None
         est_st = StepStats.of(np.concatenate(c.est_times), deadline) if c.est_times else None
         rows.append(CaseResult(
-            spec=s, fast_mode=_fast_mode_of(c.ctrl), backend=_backend_of(c.ctrl), step=step,
+            spec=s, fast_mode=fast_mode_of(c.ctrl), backend=backend_of(c.ctrl), step=step,
             repeat_medians=medians, instrumented=StepStats.of(it[w:], deadline), breakdown=breakdown, solver=solver,
             iterations=iterations, speedup_vs_ipopt=speed, speedup_range=speed_rng,
             check=check_case(c, cases, refs[s.label], opts, external), figures=dict(c.figures),
