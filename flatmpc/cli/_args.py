@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["LimitAction", "SetpointAction", "add_estimator_arguments", "add_scenario_arguments",
-           "add_setpoint_arguments", "int_list", "limit_spec", "name_value", "nonnegative_int", "positive_float",
-           "positive_int", "sensor_spec", "setpoint_reference", "setpoint_spec"]
+__all__ = ["LimitAction", "SetpointAction", "add_estimator_arguments", "add_plant_arguments", "add_scenario_arguments",
+           "add_setpoint_arguments", "int_list", "limit_spec", "name_value", "nonnegative_int",
+           "plant_note", "positive_float", "positive_int", "sensor_spec", "setpoint_reference",
+           "setpoint_spec"]
 
 
 def positive_int(text: str) -> int:
@@ -158,6 +159,38 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", dest="limits", type=limit_spec, action=LimitAction, default=None,
                         metavar="NAME=LO:HI",
                         help="limit an input (hard), a state or a quantity (soft), e.g. FA=-1500:1500; repeatable")
+
+
+class PlantParameterAction(argparse.Action):
+    """Collect repeated ``--plant-param NAME=VALUE`` into a dict (a repeated name is a usage error)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        name, value = values  # type: ignore[misc]
+        current = dict(getattr(namespace, self.dest, None) or {})
+        if name in current:
+            parser.error(f"--plant-param {name}: given twice; give each name once")
+        current[name] = value
+        setattr(namespace, self.dest, current)
+
+
+def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
+    """Repeatable ``--plant-param NAME=VALUE``: the simulated plant's value of a model parameter."""
+    parser.add_argument("--plant-param", dest="plant_parameters", type=name_value, action=PlantParameterAction,
+                        default=None, metavar="NAME=VALUE",
+                        help="the plant's value of a model parameter [its unit], the controllers keep the model's "
+                        "(plant != model), e.g. ms=260; repeatable (default: the scenario's plant)")
+
+
+def plant_note(system: object, plant_parameters: dict[str, float] | None) -> str | None:
+    """One line naming every ``--plant-param`` beside the model's value, or None without any."""
+    if not plant_parameters:
+        return None
+    nominal = dict(zip(system.parameter_names, system.p_default, strict=True))  # type: ignore[attr-defined]
+    units = {q.name: q.unit for q in system.parameters}  # type: ignore[attr-defined]
+    parts = [f"{n} = {v:g} {units.get(n, '')}".rstrip() + f" (model {float(nominal[n]):g})"
+             for n, v in plant_parameters.items()]
+    return "plant != model: " + ", ".join(parts) + "; the controllers use the model's values"
 
 
 def sensor_spec(text: str) -> dict[str, float | None]:

@@ -23,6 +23,7 @@ import argparse
 
 from flatmpc.cli._args import (
     add_estimator_arguments,
+    add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
     positive_float,
@@ -48,6 +49,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget", type=positive_float, default=None,
                         help="real-time budget per step [s] for the over-budget share (default: Ts)")
     add_scenario_arguments(parser)
+    add_plant_arguments(parser)
     add_setpoint_arguments(parser)
     add_estimator_arguments(parser)
     parser.add_argument("--out", default=None, metavar="DIR", help="write JSON, CSV and the PNG overlay into DIR")
@@ -76,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     reference = setpoint_reference(args)  # compare() checks its outputs (exit 2) before any run
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
-                  estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate)
+                  estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
+                  plant_parameters=args.plant_parameters)
     print(res.table())
     from flatmpc.simulation.loop import WARNING_EVENTS
 

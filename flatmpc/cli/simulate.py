@@ -31,8 +31,10 @@ import re
 
 from flatmpc.cli._args import (
     add_estimator_arguments,
+    add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    plant_note,
     positive_float,
     positive_int,
 )
@@ -55,6 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="dfff", help="controller name (default dfff); see the registry")
     parser.add_argument("--road", default=None, help="road name (default: the scenario's road), e.g. paper, iso8608:C")
     add_scenario_arguments(parser)
+    add_plant_arguments(parser)
     parser.add_argument("--duration", type=positive_float, default=None, help="simulated time [s] (default: scenario)")
     parser.add_argument("--ts", type=positive_float, default=None, help="sample time [s] (default: scenario)")
     parser.add_argument(
@@ -109,8 +112,10 @@ def run(args: argparse.Namespace) -> int:
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
         scenario=args.scenario, limits=args.limits, estimator=args.estimator, sensors=args.sensors,
-        sensor_rate=args.sensor_rate,
+        sensor_rate=args.sensor_rate, plant_parameters=args.plant_parameters,
     )
+    if (note := plant_note(exp.system, args.plant_parameters)) is not None:
+        print(f"note: {note}")
     if exp.model.scenario is None:
         print(f"model {exp.model.name!r} defines no scenario(); using unit weights, Ts = {exp.scenario.Ts} s.")
     if args.road is not None and args.duration is None:  # another road: its natural length, said

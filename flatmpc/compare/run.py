@@ -62,6 +62,7 @@ def compare(
     estimator: Any = None,
     sensors: Any = None,
     sensor_rate: float | None = None,
+    plant_parameters: Mapping[str, Any] | None = None,
 ) -> ComparisonResult:
     """Simulate each controller on the model's scenario and collect the comparison.
 
@@ -94,6 +95,9 @@ def compare(
     estimator, sensors, sensor_rate : optional
         An estimator between the sensors and every controller, its sensors and their rate
         (:meth:`flatmpc.experiment.Experiment.from_model`; None: the scenario's).
+    plant_parameters : mapping of parameter name to value or dispersion, optional
+        The plant's parameters (:mod:`flatmpc.uncertainty`; the controllers keep the model's;
+        None: the scenario's).
 
     Returns
     -------
@@ -131,7 +135,7 @@ def compare(
     exp = Experiment.from_model(
         model, road=road, duration=duration, input_hold=input_hold, keep_going_on_divergence=True,
         scenario=scenario, command="compare", limits=limits, estimator=estimator, sensors=sensors,
-        sensor_rate=sensor_rate,
+        sensor_rate=sensor_rate, plant_parameters=plant_parameters,
     )
     length_note = None
     if road is not None and duration is None:
@@ -235,11 +239,17 @@ def _header(exp: Any, asked: str | None) -> tuple[str, ...]:
         sens = exp.options.sensors
         est = (f"estimator {kind} on the sensors {', '.join(sens.names)} at {sens.sample_rate(sc.Ts):g} Hz: the "
                "controllers read its estimate, not the plant's state and road",)
+    plant = ()
+    if sc.plant_parameters:  # the plant is not the controllers' model: said above every number
+        given = ", ".join(f"{k} = {v:g}" if isinstance(v, (int, float)) else f"{k} ~ {v}"
+                          for k, v in sc.plant_parameters.items())
+        plant = (f"plant != model: {given}; the controllers use the model's values",)
     return (
         f"scenario {name!r}: {sc.description or 'no description'}",
         f"cost: sum over steps of {' + '.join(terms) or '0'} (weights on squared states/quantities) + "
         f"R {', '.join(f'{v:.4g}' for v in r)} on v^2; Np = {sc.Np}",
         f"input hold {exp.options.input_hold} (u held over Ts unless a flat controller runs the inner loop); "
         f"limits: {exp.limits.describe()}",
+        *plant,
         *est,
     )
