@@ -89,3 +89,22 @@ def test_a_setpoint_that_needs_a_limited_quantity_beyond_its_limit_is_warned_abo
     (msg,) = reference_limit_warnings(Setpoint({"L": 10.0}), exp.maps, exp.limits, t_end=1.0)
     assert "quantity suspension_deflection = 0.04614 m" in msg and "[-0.003, 0.003] m" in msg, msg
     assert reference_limit_warnings(Setpoint({"L": 0.5}), exp.maps, exp.limits, t_end=1.0) == []
+
+
+def test_the_warning_says_from_when_a_reference_is_outside_its_limit() -> None:
+    """The tests' CSTR held at 0.5 mol/L needs a coolant temperature; limited below it, the held start is
+    already out of reach, and a later step to 0.4 mol/L (hotter, less coolant) needs the most: the one line
+    names the worst value and time and that the reference leaves the limit from t = 0."""
+    from flatmpc.experiment import Experiment
+    from flatmpc.references import Setpoint, reference_limit_warnings
+
+    exp = Experiment.from_model(str(Path(__file__).with_name("natural_models") / "cstr.py"), duration=30.0)
+    _, u_ref = Setpoint({"conc": 0.5}).bind(exp.maps).state_input(0.0)
+    lo = float(u_ref[0]) + 2.0  # the held start needs 2 K less coolant than allowed
+    lim = Experiment.from_model(str(Path(__file__).with_name("natural_models") / "cstr.py"), duration=30.0,
+                                limits={"Tc": (lo, 350.0)}).limits
+    steps = Setpoint({"conc": [(0.0, 0.5), (10.0, 0.4)]})
+    (msg,) = reference_limit_warnings(steps, exp.maps, lim, t_end=30.0)
+    assert "at t = 10 s" in msg and "(outside it from t = 0 s)" in msg, msg
+    (held,) = reference_limit_warnings(Setpoint({"conc": 0.5}), exp.maps, lim, t_end=30.0)
+    assert "outside it from" not in held, held  # worst and first coincide: said once

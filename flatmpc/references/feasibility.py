@@ -14,7 +14,8 @@ Call contract
   state or input outside the verification box (``Signal.range``) where the maps are verified.
 * One one-line message per state or input whose reference leaves its limit (the limits object
   of :meth:`flatmpc.scenario.Scenario.resolve_limits`: inputs hard, states soft); the message
-  says the needed value, when, the limit, and that the loop saturates instead of holding it.
+  says the largest needed value and when, the limit, from when the reference is outside it (when
+  that is earlier), and that the loop saturates instead of holding it.
 """
 
 from __future__ import annotations
@@ -146,12 +147,14 @@ def reference_limit_warnings(
             bad = ~np.isfinite(vals[:, i]) | (exc > 1e-9 * max(1.0, float(np.nanmax(np.abs(vals[:, i]), initial=0))))
             if not bad.any():
                 continue
-            k = int(np.argmax(np.where(np.isfinite(exc), exc, np.inf)))
+            k = int(np.argmax(np.where(np.isfinite(exc), exc, np.inf)))  # the worst sample
+            first = int(np.argmax(bad))  # the worst need can come after the reference first leaves the limit
+            since = f" (outside it from t = {t[first]:.4g} s)" if t[first] < t[k] else ""
             at = ", ".join(f"{n}={Y[k, c]:.4g}" for n, c in zip(system.output_names, cols, strict=True))
             hard = "the input saturates" if kind == "input" else "the soft limit is violated"
             out.append(
                 f"the reference needs {kind} {sig.name} = {vals[k, i]:.4g} {sig.unit} at t = {t[k]:.4g} s ({at}), "
-                f"outside its limit [{lo[i]:g}, {hi[i]:g}] {sig.unit}: {hard} and the reference cannot be held; "
-                "choose a reachable setpoint or widen the limit (--limit)."
+                f"outside its limit [{lo[i]:g}, {hi[i]:g}] {sig.unit}{since}: {hard} and the reference cannot be "
+                "held; choose a reachable setpoint or widen the limit (--limit)."
             )
     return out
