@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import flatmpc.controllers.mpc_df.recovery as recovery
 from flatmpc.controllers.base import StepStatus
-from flatmpc.controllers.mpc_df import StateConstraint, make_mpc_df
+from flatmpc.controllers.mpc_df import StateConstraint, iterated, make_mpc_df
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
 from flatmpc.experiment import Experiment
 from flatmpc.flatness import derive_flatness
@@ -18,14 +19,15 @@ MAGLEV = str(Path(__file__).with_name("natural_models") / "maglev.py")
 
 
 def test_maglev_from_a_near_zero_coil_current_is_lifted_as_nmpc_lifts_it() -> None:
-    """The decoupling vanishes at i = 0: the first step has no usable QP (infeasible rows, or a plan the
-    maps have no state for); a safeguard takes that step, the QP every later one, and the ball is lifted."""
+    """The decoupling vanishes at i = 0: at 1 mA the first plan (v_ref) has no state in the maps (the ball
+    falls, the magnet would have to push); the iterations start from the flat LQR law's plan instead, any
+    safeguard acts at the singular start only, and the ball is lifted."""
     exp = Experiment.from_model(MAGLEV, scenario="coil_start")
     res = {name: exp.run(name) for name in ("mpc-df", "nmpc-ipopt")}
     gap = {k: float(r.x[-1, 0]) for k, r in res.items()}
     assert abs(gap["mpc-df"] - 0.01) < 0.1 * 0.01 and abs(gap["nmpc-ipopt"] - 0.01) < 0.1 * 0.01, gap
     guarded = [e for e in res["mpc-df"].events if e.kind in ("soft_recovery", "fallback")]
-    assert guarded and all(e.step == 0 for e in guarded), guarded  # the safeguards act at the singular start only
+    assert all(e.step == 0 for e in guarded), guarded  # the safeguards act at the singular start only
     assert np.all(res["mpc-df"].u >= 0.0) and np.all(res["mpc-df"].u <= 30.0)
 
 
@@ -61,3 +63,17 @@ def test_the_plant_law_moves_a_state_the_input_map_cannot() -> None:
     assert x_eq[2] > 0.2  # the operating point's current, inside the verified range
     again = fallback_laws(system, maps, c.Q, c.R, c.options.Ts, c.S, c.Ad, c.Bd, x_eq, c.p, c.u_min, c.u_max)
     assert np.allclose(again.K_x, laws.K_x)  # a pure function of the frozen inputs
+
+
+@pytest.mark.parametrize("Np", [10, 50])
+def test_a_first_plan_without_a_state_starts_the_iterations_from_the_flat_law_plan(Np) -> None:
+    """At 1 mA the chain under v_ref (and, at Np = 50, the shifted plan for the first 14 steps) leaves the maps'
+    domain over the horizon: without a start inside it every such step was a fallback. From the flat LQR law's
+    plan, rolled out over the horizon, the QP solves every step."""
+    exp = Experiment.from_model(MAGLEV, scenario="coil_start", duration=0.06)
+    c = exp.make_controller("mpc-df", Np=Np)
+    V = iterated._law_plan(c, c._z)
+    assert V is not None and V.shape == (c.NU,) and np.all(V >= c.v_min[0]) and np.all(V <= c.v_max[0])
+    r = exp.run(c)
+    assert c.n_fallbacks == 0 and not [e for e in r.events if e.kind == "fallback"]
+    assert c.n_qp >= r.n_steps  # every step's QP was solved (no step left to a safeguard)

@@ -23,7 +23,9 @@ plan moves by at most ``linearization_tol`` (relative, max-norm) or after
 ``linearization_iterations`` solves (a fixed budget: a deterministic step time); a fixed point
 is a KKT point of the flat problem with the exact state map. The first ``V_lin`` is the shifted
 previous plan (v_ref, else zero, before the first one): with one iteration this is the
-real-time iteration. A u-held prediction with ``hold_update_tol`` re-discretizes the chain per stage
+real-time iteration. When that plan has no state in the maps, the first ``V_lin`` is the flat
+chain's LQR law rolled out over the horizon (``_law_plan``: the plan the fallback would apply).
+A u-held prediction with ``hold_update_tol`` re-discretizes the chain per stage
 first, with the within-sample feedback K_i = dv/dz at each stage's start on that plan (where it
 moved by more than the tolerance): held-u feedback that varies with the state (tanh friction is
 4000 times steeper at rest than at speed) is then predicted where the plan goes.
@@ -108,6 +110,28 @@ def _stage_disturbance(ctrl: Any, dbar: np.ndarray) -> np.ndarray:
     return np.tile(dbar, (Np, 1))
 
 
+def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
+    """The flat chain's LQR law rolled out over the horizon from z, (Np*nu,): ``v_i = clip(v_ref_i - K_z (z_i -
+    z_ref_i))``, ``z_{i+1} = Ad z_i + Bd v_i`` (the reference's z at the stage starts, else the operating
+    point); None without a law."""
+    K = ctrl._laws.K_z
+    if K is None:
+        return None
+    Np, nu = ctrl.Np, ctrl.nu
+    if ctrl._ref is not None:
+        Z_ref = np.vstack([ctrl._ref.Z[:1], ctrl._ref.Z[:-1]])  # z_ref at the stage starts t .. t + (Np-1) Ts
+        V_ref = np.asarray(ctrl._ref_V, dtype=float).reshape(Np, nu)
+    else:
+        Z_ref = np.tile(ctrl._z_eq, (Np, 1))
+        V_ref = np.zeros((Np, nu))
+    V = np.empty((Np, nu))
+    zi = np.array(z, dtype=float, copy=True)
+    for i in range(Np):
+        V[i] = np.clip(V_ref[i] - K @ (zi - Z_ref[i]), ctrl.v_min, ctrl.v_max)
+        zi = ctrl.Ad @ zi + ctrl.Bd @ V[i]
+    return V.reshape(-1) if np.all(np.isfinite(V)) else None
+
+
 def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
             Dr: np.ndarray) -> tuple[QPResult | None, int]:
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
@@ -132,6 +156,14 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
 
     base = chain()
     X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
+    if not finite(X, S3):
+        # the first plan has no state in the maps (a ball in free fall under a coil switched on at 1 mA: with
+        # v_ref or the shifted plan the chain keeps falling, and the magnet cannot push): start from the plan of
+        # the flat chain's LQR law instead, the fallback this step would apply, rolled out over the horizon
+        V_law = _law_plan(ctrl, z)
+        if V_law is not None:
+            V_lin = V_law
+            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
     if ctrl._hold_jac is not None and finite(X, S3):
         # K_i at the stage starts x(k), x(k+1), ..., x(k+Np-1) of this plan, with their own S_i and Dr_i
         starts = np.vstack([x, X[:-1]])
