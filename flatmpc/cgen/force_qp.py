@@ -30,7 +30,7 @@ import numpy as np
 from flatmpc.cgen.rows_qp import softqp_texts
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["CompiledForceQP", "force_qp_texts"]
+__all__ = ["CompiledForceQP", "casadi_source", "force_qp_templates", "force_qp_texts"]
 
 _CG = {"casadi_real": "double", "casadi_int": "int", "with_header": False, "with_mem": False}
 
@@ -43,16 +43,29 @@ def _dense(f: ca.Function) -> ca.Function:
     return ca.Function(f.name(), ins, [ca.densify(o) for o in f.call(ins)], f.name_in(), f.name_out())
 
 
-def force_qp_texts(alpha: ca.Function) -> list[str]:
-    """One translation unit's texts: the vendored DAQP, the soft-row QP, ``alpha`` generated as
-    ``flatmpc_rows_alpha`` and the rows' loop."""
+def casadi_source(named: dict[str, ca.Function]) -> str:
+    """The C of several CasADi Functions from one CodeGenerator (their helpers shared, so that they fit one
+    translation unit), each renamed to its key, with dense outputs (``double``, ``int``)."""
+    cg = ca.CodeGenerator("flatmpc_kernel_cg", _CG)
+    for f in named.values():
+        cg.add(_dense(f))
+    src = cg.dump()
+    for new, f in sorted(named.items(), key=lambda kv: -len(kv[1].name())):
+        src = re.sub(rf"\b{re.escape(f.name())}(?=\b|_work\b)", new, src)
+    return src
+
+
+def force_qp_templates() -> list[str]:
+    """The soft-row QP (with the vendored DAQP) and the rows' loop, after the generated functions."""
     from flatmpc.cgen.render import TEMPLATES
 
-    cg = ca.CodeGenerator("flatmpc_rows_alpha_cg", _CG)
-    cg.add(_dense(alpha))
-    name = alpha.name()
-    src = re.sub(rf"\b{re.escape(name)}(?=\b|_work\b)", "flatmpc_rows_alpha", cg.dump())
-    return [*softqp_texts(), src, *((TEMPLATES / n).read_text() for n in ("flatmpc_force_qp.h", "flatmpc_force_qp.c"))]
+    return [*softqp_texts(), *((TEMPLATES / n).read_text() for n in ("flatmpc_force_qp.h", "flatmpc_force_qp.c"))]
+
+
+def force_qp_texts(alpha: ca.Function) -> list[str]:
+    """One translation unit's texts: ``alpha`` generated as ``flatmpc_rows_alpha``, the vendored DAQP,
+    the soft-row QP and the rows' loop."""
+    return [casadi_source({"flatmpc_rows_alpha": alpha}), *force_qp_templates()]
 
 
 def _arr(a: np.ndarray, n: int, what: str) -> np.ndarray:
@@ -89,17 +102,21 @@ class CompiledForceQP:
         Re-linearization tolerance; DAQP's primal tolerance.
     iter_limit : int
         DAQP's iteration limit.
+    library : ctypes.CDLL, optional
+        A loaded library that holds these sources already (a larger kernel's); else they are built.
     """
 
     def __init__(self, alpha: ca.Function, nx: int, nu: int, n_dbar: int, Np: int, n_stages: int, soft: np.ndarray,
                  q: np.ndarray, h: np.ndarray, problem: object, u_min: np.ndarray, u_max: np.ndarray,
                  Dv: np.ndarray, fscale: np.ndarray | None, p: np.ndarray, relin_tol: float, primal_tol: float,
-                 iter_limit: int) -> None:
+                 iter_limit: int, library: ctypes.CDLL | None = None) -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
-        lib, why = load_library(one_translation_unit(*force_qp_texts(alpha)), "the actuator rows' QP (DAQP)")
+        lib = library
         if lib is None:
-            raise ConfigurationError(f"CompiledForceQP: {why}")
+            lib, why = load_library(one_translation_unit(*force_qp_texts(alpha)), "the actuator rows' QP (DAQP)")
+            if lib is None:
+                raise ConfigurationError(f"CompiledForceQP: {why}")
         NU = Np * nu
         mask = np.asarray(soft, dtype=bool).reshape(-1)
         m = mask.size
@@ -164,6 +181,11 @@ class CompiledForceQP:
     def cold(self) -> None:
         """Forget the working set (DAQP set up again on the current data)."""
         self._lib.flatmpc_force_qp_cold(self._k)
+
+    def release(self) -> ctypes.c_void_p:
+        """The C object, handed over to an owner that frees it (this object no longer does)."""
+        k, self._k = self._k, None
+        return k
 
     def __del__(self) -> None:
         k = getattr(self, "_k", None)

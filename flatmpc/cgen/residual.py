@@ -22,12 +22,22 @@ import ctypes
 import casadi as ca
 import numpy as np
 
-from flatmpc.cgen.force_qp import _dense
+from flatmpc.cgen.force_qp import casadi_source
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["CompiledResidual"]
+__all__ = ["CompiledResidual", "residual_templates", "residual_texts"]
 
-_CG = {"casadi_real": "double", "casadi_int": "int", "with_header": False, "with_mem": False}
+
+def residual_templates() -> list[str]:
+    """The residual's C (after the generated ``flatmpc_res_sample``)."""
+    from flatmpc.cgen.render import TEMPLATES
+
+    return [(TEMPLATES / n).read_text() for n in ("flatmpc_residual.h", "flatmpc_residual.c")]
+
+
+def residual_texts(sample: ca.Function) -> list[str]:
+    """One translation unit's texts: ``sample`` generated as ``flatmpc_res_sample``, then the residual's."""
+    return [casadi_source({"flatmpc_res_sample": sample}), *residual_templates()]
 
 
 def _c(a: np.ndarray, n: int, what: str) -> np.ndarray:
@@ -42,19 +52,14 @@ class CompiledResidual:
 
     def __init__(self, sample: ca.Function, nx: int, nu: int, n_dbar: int, nd: int, Np: int, hermite_orders: int,
                  Ts: float, M: np.ndarray, N: np.ndarray, z0: np.ndarray, W1: np.ndarray, W2: np.ndarray,
-                 p: np.ndarray) -> None:
-        import re
-
-        from flatmpc.cgen.render import TEMPLATES
+                 p: np.ndarray, library: ctypes.CDLL | None = None) -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
-        cg = ca.CodeGenerator("flatmpc_res_sample_cg", _CG)
-        cg.add(_dense(sample))
-        src = re.sub(rf"\b{re.escape(sample.name())}(?=\b|_work\b)", "flatmpc_res_sample", cg.dump())
-        texts = [src, *((TEMPLATES / n).read_text() for n in ("flatmpc_residual.h", "flatmpc_residual.c"))]
-        lib, why = load_library(one_translation_unit(*texts), "the residual along the plan")
+        lib = library
         if lib is None:
-            raise ConfigurationError(f"CompiledResidual: {why}")
+            lib, why = load_library(one_translation_unit(*residual_texts(sample)), "the residual along the plan")
+            if lib is None:
+                raise ConfigurationError(f"CompiledResidual: {why}")
         self.nx, self.nu, self.nb, self.Np, self.NU = nx, nu, n_dbar, Np, Np * nu
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
         keep = [_c(M, nx * nx, "M"), _c(N, nx * n_dbar, "N") if n_dbar else np.zeros(1), _c(z0, nx, "z0"),
@@ -82,6 +87,11 @@ class CompiledResidual:
         vp = ctypes.c_void_p
         return bool(self._lib.flatmpc_residual_eval(self._k, *(vp(a.ctypes.data) for a in arrs),
                                                     vp(self.Zr.ctypes.data), vp(self.g.ctypes.data)))
+
+    def release(self) -> ctypes.c_void_p:
+        """The C object, handed over to an owner that frees it (this object no longer does)."""
+        k, self._k = self._k, None
+        return k
 
     def __del__(self) -> None:
         k = getattr(self, "_k", None)

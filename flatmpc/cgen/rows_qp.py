@@ -57,9 +57,10 @@ translation unit, the QP and the re-linearization loop (:mod:`.force_qp`, tests/
 rows and plans equal to the Python step's to <= 3e-12 on highway_bump, the half car and three
 nonlinear systems of our own); and step 5, the residual along the plan with the plant's sample
 generated into its translation unit (:mod:`.residual`, tests/test_cgen_residual.py: Zr and its
-gradient equal to 8e-13 on highway_bump, 4e-12 on the half car). Steps 3 and 6 are generated CasADi
-Functions already (their C can join the kernel's translation unit); steps 2 and 4 and the free part
-of the prediction the rows take (x_i = Xfree_i + W3_i V) are numpy.
+gradient equal to 8e-13 on highway_bump, 4e-12 on the half car). All of steps 1-3 and 5-9 for a
+linear state map run as one library (:mod:`.rows_step`, the controller's engine
+``controllers/mpc_df/c_engine_rows.py``); step 4, the condensing after a re-discretization, stays
+the controller's Python (called from the C step's ``begin``/``finish`` pair when the feedback moved).
 
 Call contract
 -------------

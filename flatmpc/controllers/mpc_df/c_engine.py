@@ -24,7 +24,11 @@ load_library`). Supported: the configurations the export supports (box bounds on
 maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver="boxqp"``, plus a
 reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
 reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
-inputs of the C step); anything else returns the reason and the controller keeps its Python step.
+inputs of the C step). QP rows (input limits, soft or hard state rows) on a linear state map with
+the hold re-discretized along the plan take the C step with rows instead (:mod:`.c_engine_rows`:
+``engine.rows`` is True, one ``begin`` and one ``finish`` call per step, the re-condensing after a
+re-discretization in Python). Anything else returns the reason and the controller keeps its
+Python step.
 
 Agreement with the Python step (``engine="python"``, ``solver="boxqp"``): the same closed loop to
 rounding (tests/test_mpc_df_c_engine.py: 1e-9 relative on u, on systems of our own). Where it can
@@ -112,8 +116,23 @@ def c_engine_unsupported(controller: Any) -> str | None:
     return None
 
 
+def _build_rows_engine(controller: Any, why_box: str | None) -> tuple[Any, str | None]:
+    """The C step with rows (:mod:`.c_engine_rows`), or ``(None, why not)``."""
+    from flatmpc.controllers.mpc_df.c_engine_rows import RowsEngine, rows_engine_unsupported
+
+    why = _no_compiled_code(controller) or rows_engine_unsupported(controller)
+    if why is not None:
+        return None, f"{why_box}; and the C step with rows: {why}"
+    try:
+        return RowsEngine(controller), None
+    except ConfigurationError as e:
+        return None, f"{why_box}; and the C step with rows: {e}"
+
+
 class CEngine:
     """A loaded C step bound to its buffers (module docstring)."""
+
+    rows = False
 
     def __init__(self, lib: ctypes.CDLL, tag: str, data: Any, runtime: list[tuple[str, np.ndarray]]) -> None:
         fn = functools.partial(getattr, lib)
@@ -217,7 +236,11 @@ class CEngineMixin:
         self.engine_reason: str | None = None
         if self.options.engine != "python":
             self._engine, why = build_c_engine(self)
-            if self._engine is None:
+            if self._engine is None and (self._A.shape[0] or self.force_limits):
+                self._engine, why = _build_rows_engine(self, why)
+            if getattr(self._engine, "rows", False):
+                self._setup_rows_engine()
+            elif self._engine is None:
                 if self.options.engine == "c":
                     raise ConfigurationError(
                         f"MPCDFOptions.engine='c': {self.name} cannot run its step in C: {why}. Use engine='auto' "
@@ -241,6 +264,57 @@ class CEngineMixin:
                     self._engine.vref[:] = self._ref_V
         self.engine = "c" if self._engine is not None else "python"
 
+    def _setup_rows_engine(self) -> None:
+        """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`)."""
+        eng = self._engine
+        self._plan = eng.plan
+        self._v = self._plan[: self.nu]
+        self._u_buf = eng.u
+        self._u_ret = self._u_buf
+        if self.n_dbar:
+            self._dpred = eng.dpred  # the previewed dbar is read straight into the C state
+
+    def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
+        and fallback with the C rows."""
+        from flatmpc.cgen.rows_step import NONFINITE
+        from flatmpc.qp import QPResult, QPStatus
+
+        eng = self._engine
+        if self._profile:
+            t0 = time.perf_counter_ns()
+        _copyto(eng.x, x)
+        if self.n_dbar:
+            _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
+            self._read_preview(preview)  # checked, into the C state (_dpred is its view)
+        flag = eng.step()
+        if self._profile:
+            t1 = time.perf_counter_ns()
+        n = eng.last_solves
+        self.n_qp += n
+        self._last_unconstrained = False
+        if flag == 1 or flag == 2:
+            self._have_plan = True
+            self.last_status = _OK
+            self._fallback_run = 0
+            u = eng.u
+        else:
+            eng.copy_rows()
+            res = None if flag == NONFINITE else QPResult(
+                eng.k.fields["x_qp"].copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
+                float("nan"), np.zeros(self._A.shape[0]), np.zeros(self.NU), str(flag))
+            self._apply(t, res)
+            u = self._input_map(x, dbar)
+        self._finish_u(t, x, dbar, u)
+        self._u_ret = u
+        if self._profile:
+            self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
+        self.last_v = self._v
+        self.last_iterations = n
+        self.n_iterations += n
+        self._k += 1
+        return u
+
     def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` as one C call (module docstring); events and counters kept here.
 
@@ -249,6 +323,8 @@ class CEngineMixin:
         status view 0.2 us against 0.25 us per ``int(view[i])``).
         """
         eng = self._engine
+        if eng.rows:
+            return self._step_c_rows(t, x, dbar, preview)
         if self._profile:
             t0 = time.perf_counter_ns()
         _copyto(eng.x, x)
@@ -323,6 +399,12 @@ class CEngineMixin:
         from flatmpc.qp import QPResult, QPStatus
 
         eng = self._engine
+        if eng.rows:  # the C step with rows: its last QP's solution and status
+            xs = eng.k.fields["x_qp"].copy()
+            ok = eng.last_flag in (1, 2)
+            obj = float(0.5 * xs @ self.Hs @ xs + eng.k.fields["gs"] @ xs)
+            return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, eng.last_solves, 0.0, obj,
+                            np.zeros(self._A.shape[0]), np.zeros(self.NU), f"daqp {eng.last_flag}")
         _, qs, iterations, why = eng.status.tolist()
         xs = eng.plan / self.Dv
         grad = self.Hs @ xs + eng.gs

@@ -1,0 +1,318 @@
+/* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors prediction._update_hold_plan, _stage_feedback,
+ * _moved, hot_path.step, rows._state_rows, rows._force_rows, rows._relinearize and apply._apply of the
+ * Python step for a linear state map (same terms, same order of the steps). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "flatmpc_rows_step.h"
+
+int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_step_holdjac_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+int flatmpc_step_umap(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+
+enum {
+  F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_PD, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
+  F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
+  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, N_FIELDS
+};
+/* FLAGS: have_plan, Zr_valid, H_pending */
+
+struct flatmpc_rows_step {
+  int nx, nu, nb, Np, NU, nc, nr, nK, n_more, has_drift, n_p;
+  double tol;
+  double* f[N_FIELDS];
+  int n[N_FIELDS];
+  double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
+  const double** arg;
+  double** res;
+  int* iw;
+  double* w;
+  flatmpc_force_qp_t* force;
+  flatmpc_residual_t* resid;
+};
+
+void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
+  int i;
+  if (!k) return;
+  for (i = 0; i < N_FIELDS; i++) free(k->f[i]);
+  free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->Xfree);
+  free(k->lst); free(k->ust); free(k->dd); free(k->ref); free(k->Ustage); free(k->Jxc); free(k->Jdc);
+  free(k->arg); free(k->res); free(k->iw); free(k->w);
+  flatmpc_force_qp_free(k->force);
+  flatmpc_residual_free(k->resid);
+  free(k);
+}
+
+void flatmpc_rows_step_cold(flatmpc_rows_step_t* k) { flatmpc_force_qp_cold(k->force); }
+
+void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u) {
+  flatmpc_force_qp_rows(k->force, A, l, u);
+}
+
+static double* rs_alloc(long n, int* ok) {
+  double* d = calloc(n > 0 ? n : 1, sizeof(double));
+  if (!d) *ok = 0;
+  return d;
+}
+
+flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int n_more,
+                                           double tol, int has_drift, flatmpc_force_qp_t* force,
+                                           flatmpc_residual_t* res, const double* p) {
+  int ok = 1, i, sa, sr, si, sw, sa2, sr2, si2, sw2, NU = Np * nu, nr = Np * nc;
+  long sizes[N_FIELDS];
+  flatmpc_rows_step_t* k = calloc(1, sizeof(flatmpc_rows_step_t));
+  if (!k) return NULL;
+  k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nc = nc; k->nr = nr; k->nK = nK;
+  k->n_more = n_more; k->tol = tol; k->has_drift = has_drift; k->n_p = n_p; k->force = force; k->resid = res;
+  sizes[F_M] = nx * nx; sizes[F_N] = nx * nb; sizes[F_Z0] = nx; sizes[F_S] = nx * nx; sizes[F_DR] = nx * nb;
+  sizes[F_PHI] = (long)Np * nx * nx; sizes[F_PSI] = (long)Np * nx * NU; sizes[F_PD] = (long)Np * nx * (Np + 1) * nb;
+  sizes[F_FS] = (long)NU * nx; sizes[F_GS] = (long)NU * Np * nb; sizes[F_GDS] = (long)NU * nb; sizes[F_G0S] = NU;
+  sizes[F_GR] = (long)NU * Np * nx; sizes[F_W3] = (long)Np * nx * NU; sizes[F_KZ] = (long)nr * nx;
+  sizes[F_KD] = (long)nc * nb; sizes[F_A] = (long)nc * nx; sizes[F_LO] = nr; sizes[F_HI] = nr; sizes[F_RS] = nr;
+  sizes[F_AST] = (long)nr * NU; sizes[F_AD] = (long)Np * nx * nx; sizes[F_BD] = (long)Np * nx * nu;
+  sizes[F_E1] = (long)Np * nx * nb; sizes[F_E2] = (long)Np * nx * nb; sizes[F_HOLDK] = (long)Np * nu * nx;
+  sizes[F_HS] = (long)NU * NU; sizes[F_PLAN] = NU; sizes[F_ZR] = (long)Np * nx; sizes[F_GRES] = NU;
+  sizes[F_KC] = (long)Np * nu * nx; sizes[F_JX] = (long)Np * nu * nx; sizes[F_JD] = (long)Np * nu * nb;
+  sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 3;
+  sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU;
+  for (i = 0; i < N_FIELDS; i++) {
+    k->f[i] = rs_alloc(sizes[i], &ok);
+    k->n[i] = (int)sizes[i];
+  }
+  flatmpc_step_holdjac_work(&sa, &sr, &si, &sw);
+  flatmpc_step_umap_work(&sa2, &sr2, &si2, &sw2);
+  if (sa2 > sa) sa = sa2;
+  if (sr2 > sr) sr = sr2;
+  if (si2 > si) si = si2;
+  if (sw2 > sw) sw = sw2;
+  k->p = rs_alloc(n_p, &ok);
+  if (ok && n_p) memcpy(k->p, p, sizeof(double) * n_p);
+  k->Vp = rs_alloc(NU, &ok);
+  k->Zm = rs_alloc((long)Np * nx, &ok);
+  k->X = rs_alloc((long)Np * nx, &ok);
+  k->Dall = rs_alloc((long)(Np + 1) * nb, &ok);
+  k->D = rs_alloc((long)Np * nb, &ok);
+  k->drift = rs_alloc((long)Np * nx, &ok);
+  k->Xfree = rs_alloc((long)Np * nx, &ok);
+  k->lst = rs_alloc(nr, &ok);
+  k->ust = rs_alloc(nr, &ok);
+  k->dd = rs_alloc((long)(Np + 1) * nb, &ok);
+  k->ref = rs_alloc(nx, &ok);
+  k->Ustage = rs_alloc(NU, &ok);
+  k->Jxc = rs_alloc((long)Np * nu * nx, &ok);
+  k->Jdc = rs_alloc((long)Np * nu * nb, &ok);
+  k->arg = calloc(sa > 4 ? sa : 4, sizeof(double*));
+  k->res = calloc(sr > 3 ? sr : 3, sizeof(double*));
+  k->iw = calloc(si > 0 ? si : 1, sizeof(int));
+  k->w = calloc(sw > 0 ? sw : 1, sizeof(double));
+  if (!ok || !k->arg || !k->res || !k->iw || !k->w) {
+    flatmpc_rows_step_free(k);
+    return NULL;
+  }
+  return k;
+}
+
+double* flatmpc_rows_step_field(flatmpc_rows_step_t* k, int id, int* n) {
+  if (id < 0 || id >= N_FIELDS) return NULL;
+  *n = k->n[id];
+  return k->f[id];
+}
+
+/* y (rows) = A (rows x cols, row-major) x, added to y when add */
+static void mv(const double* A, const double* x, double* y, int rows, int cols, int add) {
+  int i, j;
+  for (i = 0; i < rows; i++) {
+    double s = add ? y[i] : 0.0;
+    const double* a = A + (long)i * cols;
+    for (j = 0; j < cols; j++) s += a[j] * x[j];
+    y[i] = s;
+  }
+}
+
+/* drift_z = Pd [dbar; preview] (has_drift) + Zr (Zr_valid): the u-held prediction's move (nonlinear._drift_z) */
+static void drift_z(flatmpc_rows_step_t* k) {
+  int i, Np = k->Np, nx = k->nx, nb = k->nb;
+  memset(k->drift, 0, sizeof(double) * Np * nx);
+  if (k->has_drift) {
+    memcpy(k->dd, k->f[F_DBAR], sizeof(double) * nb);
+    memcpy(k->dd + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
+    mv(k->f[F_PD], k->dd, k->drift, Np * nx, (Np + 1) * nb, 0);
+  }
+  if (k->f[F_FLAGS][1] != 0.0)
+    for (i = 0; i < Np * nx; i++) k->drift[i] += k->f[F_ZR][i];
+}
+
+int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
+  int i, a, b, j, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, finite = 1;
+  const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
+  double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
+  double worst = 0.0;
+  /* z = M x + z0 + N dbar */
+  mv(k->f[F_M], x, z, nx, nx, 0);
+  for (i = 0; i < nx; i++) z[i] += k->f[F_Z0][i];
+  if (nb) mv(k->f[F_N], dbar, z, nx, nb, 1);
+  /* the shifted previous plan */
+  if (k->f[F_FLAGS][0] != 0.0) {
+    memcpy(k->Vp, k->f[F_PLAN] + nu, sizeof(double) * (NU - nu));
+    memcpy(k->Vp + NU - nu, k->f[F_PLAN] + NU - nu, sizeof(double) * nu);
+  } else {
+    memset(k->Vp, 0, sizeof(double) * NU);
+  }
+  /* Z = Phi z + Psi Vp (+ the drift), the stage starts X and dbar over the horizon */
+  mv(k->f[F_PHI], z, k->Zm, Np * nx, nx, 0);
+  mv(k->f[F_PSI], k->Vp, k->Zm, Np * nx, NU, 1);
+  memcpy(k->Dall, dbar, sizeof(double) * nb);
+  memcpy(k->Dall + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
+  if (k->has_drift) {
+    drift_z(k);
+    for (i = 0; i < Np * nx; i++) k->Zm[i] += k->drift[i];
+  }
+  memcpy(k->X, x, sizeof(double) * nx);
+  for (i = 0; i + 1 < Np; i++)
+    for (a = 0; a < nx; a++) {
+      double s = 0.0;
+      for (b = 0; b < nx; b++) s += S[a * nx + b] * k->Zm[i * nx + b];
+      for (b = 0; b < nb; b++) s += Dr[a * nb + b] * k->Dall[(i + 1) * nb + b];
+      k->X[(i + 1) * nx + a] = s;
+    }
+  /* the feedback's Jacobians along the plan: U, Jx (nu, nx Np), Jd (nu, nb Np), stages as columns */
+  k->arg[0] = k->X;
+  k->arg[1] = k->Vp;
+  k->arg[2] = k->Dall; /* D: dbar at the stage starts = the first Np rows of Dall */
+  k->arg[3] = k->p;
+  k->res[0] = k->Ustage;
+  k->res[1] = k->Jxc;
+  k->res[2] = k->Jdc;
+  flatmpc_step_holdjac(k->arg, k->res, k->iw, k->w, 0);
+  for (i = 0; i < Np; i++) /* K_i = Jx_i S, and Jx, Jd stage-major for the caller */
+    for (a = 0; a < nu; a++) {
+      for (j = 0; j < nx; j++) {
+        double s = 0.0;
+        for (b = 0; b < nx; b++) s += k->Jxc[((long)i * nx + b) * nu + a] * S[b * nx + j];
+        K[((long)i * nu + a) * nx + j] = s;
+        k->f[F_JX][((long)i * nu + a) * nx + j] = k->Jxc[((long)i * nx + j) * nu + a];
+        finite &= (s - s == 0.0);
+      }
+      for (j = 0; j < nb; j++) k->f[F_JD][((long)i * nu + a) * nb + j] = k->Jdc[((long)i * nb + j) * nu + a];
+    }
+  if (!finite) return FLATMPC_ROWS_CONTINUE;
+  /* moved: |K - old| relative to the largest entry of each column of old (the last step's, shifted) */
+  for (j = 0; j < nx; j++) {
+    double r = 0.0;
+    for (i = 0; i < Np; i++) {
+      int src = i + 1 < Np ? i + 1 : Np - 1;
+      for (a = 0; a < nu; a++) {
+        double v = fabs(old[((long)src * nu + a) * nx + j]);
+        if (v > r) r = v;
+      }
+    }
+    k->ref[j] = r;
+  }
+  {
+    double mref = 0.0;
+    for (j = 0; j < nx; j++) if (k->ref[j] > mref) mref = k->ref[j];
+    for (j = 0; j < nx; j++) {
+      double floor_ = 1e-12 * mref + 1e-300;
+      if (k->ref[j] < floor_) k->ref[j] = floor_;
+    }
+  }
+  for (i = 0; i < Np; i++) {
+    int src = i + 1 < Np ? i + 1 : Np - 1;
+    for (a = 0; a < nu; a++)
+      for (j = 0; j < nx; j++) {
+        double d = fabs(K[((long)i * nu + a) * nx + j] - old[((long)src * nu + a) * nx + j]) / k->ref[j];
+        if (d > worst) worst = d;
+      }
+  }
+  return worst > k->tol ? FLATMPC_ROWS_NEED_HOLD : FLATMPC_ROWS_CONTINUE;
+}
+
+int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) {
+  int i, a, b, c, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, nr = k->nr, nc = k->nc, flag;
+  const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR], *dpred = k->f[F_DPRED];
+  double *z = k->f[F_Z], *gs = k->f[F_GSOUT], *H = NULL, chk = 0.0;
+  *solves = 0;
+  if (accepted) {
+    memcpy(k->f[F_HOLDK], k->f[F_KC], sizeof(double) * Np * nu * nx);
+    k->f[F_FLAGS][2] = 1.0;
+  }
+  if (k->resid) { /* the residual along the plan, every step */
+    if (flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
+                              k->f[F_E2], k->f[F_GR], k->f[F_ZR], k->f[F_GRES]))
+      k->f[F_FLAGS][1] = 1.0;
+    else
+      k->f[F_FLAGS][1] = 0.0;
+  }
+  /* gs = Fs z + Gs preview + Gds dbar + g0s (+ the residual's gradient) */
+  mv(k->f[F_FS], z, gs, NU, nx, 0);
+  mv(k->f[F_GS], dpred, gs, NU, Np * nb, 1);
+  if (nb) mv(k->f[F_GDS], dbar, gs, NU, nb, 1);
+  for (i = 0; i < NU; i++) gs[i] += k->f[F_G0S][i] + (k->f[F_FLAGS][1] != 0.0 ? k->f[F_GRES][i] : 0.0);
+  for (i = 0; i < NU; i++) chk += gs[i];
+  for (i = 0; i < nx; i++) chk += z[i];
+  if (chk - chk != 0.0) return FLATMPC_ROWS_NONFINITE;
+  /* the drift with this step's residual, in x through S */
+  drift_z(k);
+  /* state rows: l = (lo - off) rs, off = Kz z + Kd dbar_i + a' S drift_i */
+  if (nr) {
+    for (i = 0; i < nr; i++) {
+      double s = 0.0;
+      for (a = 0; a < nx; a++) s += k->f[F_KZ][(long)i * nx + a] * z[a];
+      k->lst[i] = s;
+    }
+    for (i = 0; i < Np; i++)
+      for (c = 0; c < nc; c++) {
+        double s = 0.0;
+        for (b = 0; b < nb; b++) s += dpred[i * nb + b] * k->f[F_KD][c * nb + b];
+        for (a = 0; a < nx; a++) {
+          double sx = 0.0;
+          for (b = 0; b < nx; b++) sx += k->drift[i * nx + b] * S[a * nx + b];
+          s += sx * k->f[F_A][c * nx + a];
+        }
+        k->lst[i * nc + c] += s;
+      }
+    for (i = 0; i < nr; i++) {
+      double off = k->lst[i], r = k->f[F_RS][i];
+      k->lst[i] = (k->f[F_LO][i] - off) * r;
+      k->ust[i] = (k->f[F_HI][i] - off) * r;
+    }
+  }
+  /* the rows' free part of x_i: Phi_i z through S, dbar_i through Dr, the drift through S */
+  for (i = 0; i < Np; i++)
+    for (a = 0; a < nx; a++) {
+      double s = 0.0, pz;
+      for (b = 0; b < nx; b++) {
+        pz = 0.0;
+        for (c = 0; c < nx; c++) pz += k->f[F_PHI][((long)i * nx + b) * nx + c] * z[c];
+        s += pz * S[a * nx + b];
+      }
+      for (b = 0; b < nb; b++) s += dpred[i * nb + b] * Dr[a * nb + b];
+      for (b = 0; b < nx; b++) s += k->drift[i * nx + b] * S[a * nx + b];
+      k->Xfree[i * nx + a] = s;
+    }
+  memcpy(k->D, dbar, sizeof(double) * nb);
+  if (Np > 1) memcpy(k->D + nb, dpred, sizeof(double) * (Np - 1) * nb);
+  if (k->f[F_FLAGS][2] != 0.0) H = k->f[F_HS];
+  flag = flatmpc_force_qp_first(k->force, x, k->Xfree, k->f[F_W3], k->D, k->Vp, gs, H, k->f[F_AST], k->lst,
+                                k->ust, k->f[F_XQP]);
+  k->f[F_FLAGS][2] = 0.0;
+  *solves = 1;
+  if (k->n_more) {
+    int more = 0;
+    flag = flatmpc_force_qp_relinearize(k->force, flag, k->n_more, k->f[F_XQP], &more);
+    *solves += more;
+  }
+  if (flag == 1 || flag == 2) { /* the plan, and u = input_map(x, v_0, dbar) */
+    for (i = 0; i < NU; i++) k->f[F_PLAN][i] = k->f[F_DV][i] * k->f[F_XQP][i];
+    k->f[F_FLAGS][0] = 1.0;
+    k->arg[0] = x;
+    k->arg[1] = k->f[F_PLAN];
+    k->arg[2] = dbar;
+    k->arg[3] = k->p;
+    k->res[0] = k->f[F_U];
+    flatmpc_step_umap(k->arg, k->res, k->iw, k->w, 0);
+  }
+  return flag;
+}
