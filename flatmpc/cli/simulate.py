@@ -179,12 +179,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {fb}")
 
     st = result.step_time
+    driven = f"over road {getattr(road, 'name', road_name)!r}" if exp.system.nd else "(no disturbance input)"
+    kinds: dict[str, int] = {}
+    for e in result.events:  # how many of each kind, so that 376 events can be read as 376 saturations
+        kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    said = ", ".join(f"{k} {n}" for k, n in kinds.items())
     print(
-        f"{loaded.name}: {controller.name} over road {getattr(road, 'name', road_name)!r}, "
+        f"{loaded.name}: {controller.name} {driven}, "
         f"{result.duration:g} s ({result.n_steps} steps of {Ts:g} s), input hold {hold}, "
         f"integrator {args.integrator}, initial state {exp.scenario.initial_state}; wall {wall:.3f} s; "
         f"controller step median {np.median(st) * 1e6:.1f} us, "
-        f"max {np.max(st) * 1e6:.1f} us; events {len(result.events)}"
+        f"max {np.max(st) * 1e6:.1f} us; events {len(result.events)}" + (f" ({said})" if said else "")
     )
     from flatmpc.metrics import compute_metrics, metrics_table
 
