@@ -5,8 +5,9 @@ Call contract
 ``k = CompiledRowsStep(functions, nx, nu, n_dbar, n_p, Np, nc, n_stages, n_more, tol, has_drift, p,
 force=dict(...), residual=dict(...))`` generates the four CasADi Functions of the step with one
 CodeGenerator (``functions``: ``holdjac`` the feedback's Jacobians along the plan ``(X, V, D, p) ->
-U, Jx, Jd``, ``umap`` the input map ``(x, v, dbar, p) -> u``, ``alpha`` the input map's
-linearization ``(X, V, D, p) -> U, Jx, Jv``, ``sample`` the plant's sample along the plan), compiles
+U, Jx, Jd``, ``umap`` the input map with the decoupling check's screen ``(x, v, dbar, p) -> u,
+screen``, ``alpha`` the input map's linearization ``(X, V, D, p) -> U, Jx, Jv``, ``sample`` the
+plant's sample along the plan), compiles
 them with the vendored DAQP and ``templates/flatmpc_{softqp,force_qp,residual,rows_step}.c`` into one
 cached library and builds its objects (``force``: the keyword arguments of
 :class:`.force_qp.CompiledForceQP` after ``alpha``; ``residual``: those of
@@ -36,7 +37,7 @@ __all__ = ["FIELDS", "CompiledRowsStep"]
 
 FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Pd", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
-          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv")
+          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen")
 """The C state's fields in the order of ``flatmpc_rows_step.c``'s enum (``flags``: have_plan, Zr_valid,
 H_pending)."""
 

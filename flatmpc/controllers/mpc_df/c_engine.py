@@ -298,6 +298,7 @@ class CEngineMixin:
             self.last_status = _OK
             self._fallback_run = 0
             u = eng.u
+            self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
         else:
             eng.copy_rows()
             res = None if flag == NONFINITE else QPResult(
@@ -305,7 +306,7 @@ class CEngineMixin:
                 float("nan"), np.zeros(self._A.shape[0]), np.zeros(self.NU), str(flag))
             self._apply(t, res)
             u = self._input_map(x, dbar)
-        self._finish_u(t, x, dbar, u)
+            self._finish_u(t, x, dbar, u)
         self._u_ret = u
         if self._profile:
             self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)

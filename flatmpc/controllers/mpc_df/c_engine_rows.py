@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 __all__ = ["RowsEngine", "rows_engine_unsupported"]
@@ -45,6 +46,17 @@ def rows_engine_unsupported(c: Any) -> str | None:
     return None
 
 
+def _input_map_screened(c: Any) -> ca.Function:
+    """``(x, v, dbar, p) -> u, screen``: the input map and the decoupling check's screen at u (inf: none;
+    ``apply._finish_screened`` then takes the full check)."""
+    s, m = c.system, c.maps
+    x, v, d, p = ca.SX.sym("x", s.nx), ca.SX.sym("v", s.nu), ca.SX.sym("dbar", m.n_dbar), ca.SX.sym("p", s.n_p)
+    u = m.input_map(x, v, d, p)
+    scr = c._guard.screen_expression(x, u, d, p)
+    return ca.Function("mpcdf_umap_screened", [x, v, d, p], [u, ca.inf if scr is None else scr],
+                       ["x", "v", "dbar", "p"], ["u", "screen"])
+
+
 def _stack(a: np.ndarray, Np: int) -> np.ndarray:
     """One matrix per stage (Np, ...): a stack as it is, a single matrix repeated."""
     return a if a.ndim == 3 else np.broadcast_to(a, (Np, *a.shape))
@@ -62,7 +74,7 @@ class RowsEngine:
         q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
         W1, W2 = c._W12
         nc = c._a.shape[0]
-        functions = {"holdjac": c._hold_plan.function, "umap": c.maps.input_map, "alpha": c._alpha.function,
+        functions = {"holdjac": c._hold_plan.function, "umap": _input_map_screened(c), "alpha": c._alpha.function,
                      "sample": c._sample.function}
         force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": c._soft_mask,
                  "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
@@ -77,6 +89,7 @@ class RowsEngine:
         f = self.k.fields
         self.c = c
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
+        self.screen = f["screen"]
         self.flags = f["flags"]
         self.last_flag, self.last_solves = 1, 0
         f["M"][:] = c.M.reshape(-1)
