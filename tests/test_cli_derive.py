@@ -57,3 +57,14 @@ def test_python_dash_m_flatmpc_derive(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert "relative degree 2" in proc.stdout and "two_link_arm" in proc.stdout
+
+
+def test_derive_says_on_stderr_when_the_verification_failed_without_strict(capsys: pytest.CaptureFixture[str]) -> None:
+    # the same unreachable tolerance without --strict: exit 0, and one warning line saying so
+    assert main(["derive", "flexible_joint", "--tol", "1e-30"]) == 0
+    captured = capsys.readouterr()
+    assert "FAILED" in captured.out
+    (line,) = captured.err.strip().splitlines()
+    assert line.startswith("warning: the verification FAILED") and "--strict" in line
+    assert main(["derive", "flexible_joint"]) == 0
+    assert capsys.readouterr().err == ""

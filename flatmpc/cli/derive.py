@@ -57,6 +57,11 @@ def run(args: argparse.Namespace) -> int:
     x0 = dict(sc.x0) if sc is not None else {}
     named = bool(x0) and set(x0) == set(model.system.state_names)
     print(render_summary(maps, model.system.state_vector(x0) if named else None, "the scenario's initial state"))
-    if args.strict and not maps.verification.passed:
-        return 1
+    if not maps.verification.passed:
+        if args.strict:
+            return 1
+        import sys
+
+        print("warning: the verification FAILED (see above); exit code 0 because --strict was not given "
+              "(--strict exits 1, e.g. in CI)", file=sys.stderr)
     return 0
