@@ -74,6 +74,8 @@ class CompiledRowsStep:
         if not k:
             raise ConfigurationError("CompiledRowsStep: out of memory.")
         self._lib, self._k = lib, ctypes.c_void_p(k)
+        self.library = str(lib._name)
+        """The shared library's path (in the compiled cache)."""
         lib.flatmpc_rows_step_field.restype = ctypes.c_void_p
         self.fields: dict[str, np.ndarray] = {}
         """Writable views of the C state by name (:data:`FIELDS`)."""

@@ -88,6 +88,7 @@ class RowsEngine:
                                   o.hold_update_tol, c._Pd is not None, c.p, force, residual)
         f = self.k.fields
         self.c = c
+        self.library = self.k.library
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
         self.screen = f["screen"]
         self.flags = f["flags"]

@@ -83,7 +83,11 @@ class InspectionMixin:
             f"input map: {self.maps.input_map.name()} ({self.maps.input_map_kind}), "
             f"FastFunction mode {self._alpha_u.mode}",
         ]
-        if self._engine is not None:
+        if self._engine is not None and self._engine.rows:
+            lines.append(f"step: C with QP rows (engine 'c', {self._engine.library}): flat coordinates, the "
+                         "feedback along the plan, residual, gradient, state and actuator rows, DAQP with its "
+                         "re-linearization, input map; the re-condensing after a re-discretization in Python")
+        elif self._engine is not None:
             lines.append(f"step: one C call per step (engine 'c', {self._engine.library}): flat coordinates, condensed "
                          "gradient" + ("" if self.linear else " and Hessian") + ", box QP (boxqp) and input map")
         else:
