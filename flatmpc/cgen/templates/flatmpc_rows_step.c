@@ -15,7 +15,7 @@ int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 enum {
   F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_PD, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
   F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
-  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, N_FIELDS
+  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, N_FIELDS
 };
 /* FLAGS: have_plan, Zr_valid, H_pending */
 
@@ -77,6 +77,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   sizes[F_KC] = (long)Np * nu * nx; sizes[F_JX] = (long)Np * nu * nx; sizes[F_JD] = (long)Np * nu * nb;
   sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 3;
   sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU; sizes[F_SCREEN] = 1;
+  sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1;
   for (i = 0; i < N_FIELDS; i++) {
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
@@ -314,6 +315,13 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     k->res[0] = k->f[F_U];
     k->res[1] = k->f[F_SCREEN]; /* the decoupling check's screen at u (flatmpc_step_umap's second output) */
     flatmpc_step_umap(k->arg, k->res, k->iw, k->w, 0);
+    k->f[F_UOK][0] = 1.0; /* finite and within the input limits: nothing for the caller to clip */
+    for (i = 0; i < nu; i++) {
+      double ui = k->f[F_U][i];
+      if (!(ui >= k->f[F_ULO][i] && ui <= k->f[F_UHI][i])) k->f[F_UOK][0] = 0.0;
+    }
+  } else {
+    k->f[F_UOK][0] = 0.0;
   }
   return flag;
 }

@@ -222,6 +222,7 @@ def build_c_engine(controller: Any) -> tuple[CEngine | None, str | None]:
         return None, f"cannot bind the C step {lib._name}: {e}"
 
 _copyto = np.copyto
+_INF = float("inf")
 _OK = StepStatus.OK
 _QP_STATUS = {1: "MAX_ITER", 2: "NOT_CONVEX", 3: "NONFINITE"}
 """The box QP's codes (flatmpc_boxqp.h) other than SOLVED = 0, for the fallback events."""
@@ -298,7 +299,10 @@ class CEngineMixin:
             self.last_status = _OK
             self._fallback_run = 0
             u = eng.u
-            self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
+            if eng.u_ok[0] and (self._guard._check is None or self._guard.regular_above < eng.screen[0] < _INF):
+                self._remember_u(u)  # finite, within the limits and regular: nothing to correct
+            else:
+                self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
         else:
             eng.copy_rows()
             res = None if flag == NONFINITE else QPResult(

@@ -90,7 +90,12 @@ class RowsEngine:
         self.c = c
         self.library = self.k.library
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
-        self.screen = f["screen"]
+        self.screen, self.u_ok = f["screen"], f["u_ok"]
+        g = c._guard
+        if g.active:
+            f["u_lo"][:], f["u_hi"][:] = g.u_lo, g.u_hi
+        else:
+            f["u_lo"][:], f["u_hi"][:] = -np.inf, np.inf
         self.flags = f["flags"]
         self.last_flag, self.last_solves = 1, 0
         f["M"][:] = c.M.reshape(-1)
