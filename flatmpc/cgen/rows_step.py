@@ -37,9 +37,11 @@ __all__ = ["FIELDS", "CompiledRowsStep"]
 
 FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Pd", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
-          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok")
+          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof")
 """The C state's fields in the order of ``flatmpc_rows_step.c``'s enum (``flags``: have_plan, Zr_valid,
-H_pending; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``)."""
+H_pending; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``; ``prof``: the last step's wall
+time [s] of the feedback along the plan (begin up to the move test), the residual, gs and the rows'
+inputs, the first rows + QP, the re-linearizations, the plan and u)."""
 
 NEED_HOLD = 1
 """``begin``'s code when the feedback along the plan moved by more than the tolerance."""

@@ -4,8 +4,16 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "flatmpc_rows_step.h"
+
+/* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read */
+static double rs_now(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
 
 int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_step_holdjac_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
@@ -15,7 +23,7 @@ int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 enum {
   F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_PD, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
   F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
-  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, N_FIELDS
+  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, N_FIELDS
 };
 /* FLAGS: have_plan, Zr_valid, H_pending */
 
@@ -77,7 +85,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   sizes[F_KC] = (long)Np * nu * nx; sizes[F_JX] = (long)Np * nu * nx; sizes[F_JD] = (long)Np * nu * nb;
   sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 3;
   sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU; sizes[F_SCREEN] = 1;
-  sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1;
+  sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1; sizes[F_PROF] = 6;
   for (i = 0; i < N_FIELDS; i++) {
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
@@ -149,7 +157,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   int i, a, b, j, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, finite = 1;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
   double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
-  double worst = 0.0;
+  double worst = 0.0, t0 = rs_now();
   /* z = M x + z0 + N dbar */
   mv(k->f[F_M], x, z, nx, nx, 0);
   for (i = 0; i < nx; i++) z[i] += k->f[F_Z0][i];
@@ -198,6 +206,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
       }
       for (j = 0; j < nb; j++) k->f[F_JD][((long)i * nu + a) * nb + j] = k->Jdc[((long)i * nb + j) * nu + a];
     }
+  k->f[F_PROF][0] = rs_now() - t0;
   if (!finite) return FLATMPC_ROWS_CONTINUE;
   /* moved: |K - old| relative to the largest entry of each column of old (the last step's, shifted) */
   for (j = 0; j < nx; j++) {
@@ -233,7 +242,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
 int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) {
   int i, a, b, c, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, nr = k->nr, nc = k->nc, flag;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR], *dpred = k->f[F_DPRED];
-  double *z = k->f[F_Z], *gs = k->f[F_GSOUT], *H = NULL, chk = 0.0;
+  double *z = k->f[F_Z], *gs = k->f[F_GSOUT], *H = NULL, chk = 0.0, t0 = rs_now(), t1;
   *solves = 0;
   if (accepted) {
     memcpy(k->f[F_HOLDK], k->f[F_KC], sizeof(double) * Np * nu * nx);
@@ -246,6 +255,8 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     else
       k->f[F_FLAGS][1] = 0.0;
   }
+  t1 = rs_now();
+  k->f[F_PROF][1] = t1 - t0;
   /* gs = Fs z + Gs preview + Gds dbar + g0s (+ the residual's gradient) */
   mv(k->f[F_FS], z, gs, NU, nx, 0);
   mv(k->f[F_GS], dpred, gs, NU, Np * nb, 1);
@@ -296,15 +307,21 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   memcpy(k->D, dbar, sizeof(double) * nb);
   if (Np > 1) memcpy(k->D + nb, dpred, sizeof(double) * (Np - 1) * nb);
   if (k->f[F_FLAGS][2] != 0.0) H = k->f[F_HS];
+  t0 = rs_now();
+  k->f[F_PROF][2] = t0 - t1;
   flag = flatmpc_force_qp_first(k->force, x, k->Xfree, k->f[F_W3], k->D, k->Vp, gs, H, k->f[F_AST], k->lst,
                                 k->ust, k->f[F_XQP]);
   k->f[F_FLAGS][2] = 0.0;
   *solves = 1;
+  t1 = rs_now();
+  k->f[F_PROF][3] = t1 - t0;
   if (k->n_more) {
     int more = 0;
     flag = flatmpc_force_qp_relinearize(k->force, flag, k->n_more, k->f[F_XQP], &more);
     *solves += more;
   }
+  t0 = rs_now();
+  k->f[F_PROF][4] = t0 - t1;
   if (flag == 1 || flag == 2) { /* the plan, and u = input_map(x, v_0, dbar) */
     for (i = 0; i < NU; i++) k->f[F_PLAN][i] = k->f[F_DV][i] * k->f[F_XQP][i];
     k->f[F_FLAGS][0] = 1.0;
@@ -323,5 +340,6 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   } else {
     k->f[F_UOK][0] = 0.0;
   }
+  k->f[F_PROF][5] = rs_now() - t0;
   return flag;
 }
