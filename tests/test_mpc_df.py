@@ -151,7 +151,8 @@ def test_infeasible_qp_recovers_all_soft(qc) -> None:
     ev = c.events[-1]
     assert ev.kind == "soft_recovery" and ev.step == 0 and "suspension_travel[1]" in ev.message, ev.message
     assert c.n_recoveries == 1 and c.n_fallbacks == 0
-    assert np.allclose(c.last_v, 3000.0, rtol=1e-12, atol=0.0)  # every stage at the v bound that raises the travel fastest
+    # every stage at the v bound that raises the travel fastest
+    assert np.allclose(c.last_v, 3000.0, rtol=1e-12, atol=0.0)
 
 
 def test_state_constraint_rows_match_prediction(qc) -> None:
