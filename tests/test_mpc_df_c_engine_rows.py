@@ -66,3 +66,18 @@ def test_unsupported_configurations_say_why() -> None:
     assert c.engine == "python" and "nonlinear state map" in c.engine_reason
     with pytest.raises(ConfigurationError, match="nonlinear state map"):
         exp.make_controller("mpc-df", engine="c")
+
+
+@needs_cc
+def test_infeasible_hard_rows_take_the_same_recovery() -> None:
+    """The travel limit as a hard row of +-3 mm: the QP is infeasible on most steps of the bump, and the
+    controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop."""
+    import dataclasses
+
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump")
+    sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
+    hard = {"state_constraints": (dataclasses.replace(sc, lo=-0.003, hi=0.003),), "soft_constraints": ()}
+    cp, cc, du = _same_loop(exp, **hard)
+    assert cc.engine == "c" and cc.n_recoveries == cp.n_recoveries > 50
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+    assert du <= 1e-9, du

@@ -170,7 +170,7 @@ class CompiledForceQP:
         """The QP's current rows ``(A (m, NU), l (m,), u (m,))``, copies (state rows first)."""
         A, lo, hi = np.zeros((self.m, self.NU)), np.zeros(self.m), np.zeros(self.m)
         vp = ctypes.c_void_p
-        self._lib.flatmpc_force_qp_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data))
+        self._lib.flatmpc_force_qp_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data), None)
         return A, lo, hi
 
     def penalty(self, q: np.ndarray, h: np.ndarray) -> None:

@@ -86,7 +86,7 @@ class CompiledRowsStep:
             addr = lib.flatmpc_rows_step_field(self._k, i, ctypes.byref(n))
             self.fields[name] = np.frombuffer((ctypes.c_double * max(n.value, 1)).from_address(addr))[: n.value]
         self._solves = ctypes.c_int()
-        self._m, self._NU = Np * nc + n_stages * nu, Np * nu
+        self._m, self._NU, self._n_force = Np * nc + n_stages * nu, Np * nu, n_stages * nu
 
     def begin(self) -> int:
         """Steps 1-3 (module docstring): 0, or :data:`NEED_HOLD` when the feedback along the plan moved."""
@@ -101,13 +101,15 @@ class CompiledRowsStep:
         """Forget the QP's working set (a cold start at the next solve)."""
         self._lib.flatmpc_rows_step_cold(self._k)
 
-    def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The QP's current rows ``(A (m, NU), l, u)``, copies (state rows first, then the actuator rows)."""
+    def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The QP's current rows ``(A (m, NU), l, u, scale)``, copies (state rows first, then the actuator rows;
+        ``scale``: the actuator rows' divisors, each one's u-unit row / scale)."""
         m, NU = self._m, self._NU
-        A, lo, hi = np.zeros((m, NU)), np.zeros(m), np.zeros(m)
+        A, lo, hi, sc = np.zeros((m, NU)), np.zeros(m), np.zeros(m), np.zeros(max(self._n_force, 1))
         vp = ctypes.c_void_p
-        self._lib.flatmpc_rows_step_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data))
-        return A, lo, hi
+        self._lib.flatmpc_rows_step_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data),
+                                         vp(sc.ctypes.data))
+        return A, lo, hi, sc[: self._n_force]
 
     def __del__(self) -> None:
         k = getattr(self, "_k", None)

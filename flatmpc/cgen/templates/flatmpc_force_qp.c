@@ -18,7 +18,7 @@ struct flatmpc_force_qp {
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *W3, *Vlin, *rows, *A, *l, *u, *xq, *sq, *sh;
+  double *x0, *Xfree, *W3, *Vlin, *rows, *A, *l, *u, *xq, *sq, *sh, *rscale;
   int *soft;
   flatmpc_softqp_t qp;
   double *qH, *qf, *qA, *qbu, *qbl, *qw, *qrho, *qlam;
@@ -36,7 +36,7 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
                    (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->A, (void**)&k->l,
-                   (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq, (void**)&k->sh, (void**)&k->soft, (void**)&k->qH,
+                   (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq, (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH,
                    (void**)&k->qf, (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw,
                    (void**)&k->qrho, (void**)&k->qlam, (void**)&k->qsense};
   size_t i;
@@ -92,6 +92,7 @@ static void fqp_rows(flatmpc_force_qp_t* k, const double* x) {
     }
     if (k->fscale) scale = k->fscale[i];
     else if (scale <= 0.0) scale = 1.0;
+    k->rscale[i] = scale;
     for (n = 0; n < NU; n++) Ar[n] /= scale;
     k->l[k->nr + i] = (k->umin[i % nu] - base) / scale;
     k->u[k->nr + i] = (k->umax[i % nu] - base) / scale;
@@ -152,6 +153,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->l = fqp_alloc(m, sizeof(double), &ok);
   k->u = fqp_alloc(m, sizeof(double), &ok);
   k->x0 = fqp_alloc(nx, sizeof(double), &ok);
+  k->rscale = fqp_alloc(nK * nu, sizeof(double), &ok);
   k->sq = fqp_alloc(ns, sizeof(double), &ok);
   k->sh = fqp_alloc(ns, sizeof(double), &ok);
   k->xq = fqp_alloc(NU, sizeof(double), &ok);
@@ -244,10 +246,11 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
   return flag;
 }
 
-void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u) {
+void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u, double* scale) {
   memcpy(A, k->A, sizeof(double) * k->m * k->NU);
   memcpy(l, k->l, sizeof(double) * k->m);
   memcpy(u, k->u, sizeof(double) * k->m);
+  if (scale) memcpy(scale, k->rscale, sizeof(double) * k->nK * k->nu);
 }
 
 void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h) {

@@ -41,8 +41,9 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
  * failed solve); returns the last exit flag and writes the number of solves it made into *solves. */
 int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves);
 
-/* The QP's current rows, copied out: A (m*NU, row-major), l, u (m) (inspection and tests). */
-void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u);
+/* The QP's current rows, copied out: A (m*NU, row-major), l, u (m), and the actuator rows' scales
+ * (nK nu; NULL: not copied), each actuator row in the QP being its u-unit row / scale. */
+void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u, double* scale);
 
 /* New soft penalty (ns) for the next solve; forget the working set (cold start); release. */
 void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h);

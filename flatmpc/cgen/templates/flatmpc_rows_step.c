@@ -55,8 +55,8 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
 
 void flatmpc_rows_step_cold(flatmpc_rows_step_t* k) { flatmpc_force_qp_cold(k->force); }
 
-void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u) {
-  flatmpc_force_qp_rows(k->force, A, l, u);
+void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u, double* scale) {
+  flatmpc_force_qp_rows(k->force, A, l, u, scale);
 }
 
 static double* rs_alloc(long n, int* ok) {

@@ -29,9 +29,10 @@ double* flatmpc_rows_step_field(flatmpc_rows_step_t* k, int id, int* n);
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k);
 /* Returns DAQP's exit flag of the last solve, or FLATMPC_ROWS_NONFINITE; *solves the QP solves. */
 int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves);
-/* The QP's working set forgotten (a cold start); the QP's current rows copied out (A m*NU, l, u m). */
+/* The QP's working set forgotten (a cold start); the QP's current rows copied out (A m*NU, l, u m, the
+ * actuator rows' scales nK nu). */
 void flatmpc_rows_step_cold(flatmpc_rows_step_t* k);
-void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u);
+void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u, double* scale);
 void flatmpc_rows_step_free(flatmpc_rows_step_t* k);
 
 #endif

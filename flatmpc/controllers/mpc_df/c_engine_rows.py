@@ -172,9 +172,10 @@ class RowsEngine:
     def copy_rows(self) -> None:
         """The C step's rows, gs and z into the controller (for its recovery and fallback after a failed QP)."""
         c, f = self.c, self.k.fields
-        A, lo, hi = self.k.force_rows()
+        A, lo, hi, scale = self.k.force_rows()
         c._A[:] = A
         c._l[:] = lo
         c._u[:] = hi
+        c._force_row_div = scale  # the recovery's row units (.recovery)
         c._gs[:] = f["gs"]
         c._z[:] = f["z"]
