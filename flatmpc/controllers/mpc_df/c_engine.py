@@ -278,9 +278,6 @@ class CEngineMixin:
     def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
         and fallback with the C rows."""
-        from flatmpc.cgen.rows_step import NONFINITE
-        from flatmpc.qp import QPResult, QPStatus
-
         eng = self._engine
         if self._profile:
             t0 = time.perf_counter_ns()
@@ -304,6 +301,9 @@ class CEngineMixin:
             else:
                 self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
         else:
+            from flatmpc.cgen.rows_step import NONFINITE
+            from flatmpc.qp import QPResult, QPStatus
+
             eng.copy_rows()
             res = None if flag == NONFINITE else QPResult(
                 eng.k.fields["x_qp"].copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,

@@ -23,6 +23,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.rows_step import NEED_HOLD, CompiledRowsStep
+
 __all__ = ["RowsEngine", "rows_engine_unsupported"]
 
 
@@ -68,8 +70,6 @@ class RowsEngine:
     rows = True
 
     def __init__(self, c: Any) -> None:
-        from flatmpc.cgen.rows_step import CompiledRowsStep
-
         o, s = c.options, c.options.qp_settings()
         q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
         W1, W2 = c._W12
@@ -151,8 +151,6 @@ class RowsEngine:
     def step(self) -> int:
         """One step on the input buffers (x, dbar, dpred written): begin, the controller's re-discretization
         when asked, finish. Returns DAQP's last flag (1, 2 solved)."""
-        from flatmpc.cgen.rows_step import NEED_HOLD
-
         c, k = self.c, self.k
         accepted = False
         if k.begin() == NEED_HOLD:
