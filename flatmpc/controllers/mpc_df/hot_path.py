@@ -154,20 +154,24 @@ class HotPathMixin:
         f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
         ff = FastFunction(f, mode=o.fast_mode)
         a = ff.arg
-        a["p"][:] = self.p
-        a["M"][:] = self.M
-        a["z0"][:] = self.z_offset
+
+        def put(name: str, value: np.ndarray) -> None:  # a matrix with one column has a 1-D buffer
+            a[name][:] = np.reshape(value, a[name].shape)
+
+        put("p", self.p)
+        put("M", self.M)
+        put("z0", self.z_offset)
         if nb:
-            a["N"][:] = self.N
-        a["Fs"][:] = self.Fs
-        a["g0s"][:] = self.g0s
+            put("N", self.N)
+        put("Fs", self.Fs)
+        put("g0s", self.g0s)
         if pv_model:
-            a["Gs"][:] = self.Gs
-            a["Gds"][:] = self.Gds.reshape(a["Gds"].shape)  # one dbar entry: a 1-D buffer
-        a["K"][:] = -np.linalg.inv(self.Hs)
-        a["Dv"][:] = self.Dv
-        a["lbs"][:] = self._lbs
-        a["ubs"][:] = self._ubs
+            put("Gs", self.Gs)
+            put("Gds", self.Gds)
+        put("K", -np.linalg.inv(self.Hs))
+        put("Dv", self.Dv)
+        put("lbs", self._lbs)
+        put("ubs", self._ubs)
         self._step_ff = ff
         self._g0s_arg = a["g0s"]  # written by references._write_g0s (the C step points it at its own field)
         self._ax, self._avqp = a["x"], a["v_qp"]
