@@ -92,7 +92,7 @@ def with_disturbances(
     for i, s in enumerate(system.inputs):
         if s.name in in_r:
             sym = ca.SX.sym(f"{s.name}_offset")
-            new.append(Signal(sym, s.unit, f"unknown offset added to {s.name}", in_r[s.name]))
+            new.append(Signal(sym, s.unit, f"unknown offset added to {s.name}", in_r[s.name], constant=True))
             u_eff.append(system.u[i] + sym)
         else:
             u_eff.append(system.u[i])
@@ -103,7 +103,7 @@ def with_disturbances(
         if s.name in st_r:
             sym = ca.SX.sym(f"{s.name}_load")
             unit = f"{s.unit}/s" if s.unit else "1/s"
-            new.append(Signal(sym, unit, f"unknown load on d{s.name}/dt", st_r[s.name]))
+            new.append(Signal(sym, unit, f"unknown load on d{s.name}/dt", st_r[s.name], constant=True))
             rows[i] = rows[i] + sym
     quants = [dataclasses.replace(q, expression=ca.substitute(q.expression, system.u, u_sub))
               for q in system.quantities]

@@ -70,6 +70,11 @@ class Signal:
         constraints; states: soft constraints), distinct from the verification ``range``; one
         side may be infinite. None: no limit. A scenario may override them
         (:attr:`flatmpc.scenario.Scenario.limits`).
+    constant : bool
+        Disturbances only: the disturbance is a constant of unknown value (an offset, a load),
+        not a signal that moves; estimators model it as one (a random walk,
+        ``DisturbanceModel("constant")``) unless told otherwise. Every channel that
+        :func:`flatmpc.system.with_disturbances` adds is constant.
     """
 
     symbol: ca.SX
@@ -77,9 +82,13 @@ class Signal:
     description: str = ""
     range: tuple[float, float] = (-1.0, 1.0)
     limits: tuple[float, float] | None = None
+    constant: bool = False
 
     def __post_init__(self) -> None:
         _check_scalar_symbol(self.symbol, "Signal")
+        if not isinstance(self.constant, bool):
+            raise ConfigurationError(f"signal {self.name!r}: constant must be True or False, received "
+                                     f"{self.constant!r}.")
         lo, hi = (float(v) for v in self.range)
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise ConfigurationError(

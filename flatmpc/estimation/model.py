@@ -190,7 +190,7 @@ def build_model(
     p0: list[float] = []
     start = nx
     for sig in system.disturbances:
-        dm = options.disturbances.get(sig.name, DisturbanceModel())
+        dm = options.disturbances.get(sig.name, DisturbanceModel("constant" if sig.constant else "chain"))
         assert isinstance(dm, DisturbanceModel)
         r = _half_width(sig.range)
         omega = 2.0 * math.pi * dm.bandwidth

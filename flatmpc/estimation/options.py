@@ -134,7 +134,9 @@ class EstimatorOptions:
         Extended Kalman filter (CasADi Jacobians of the discretized model) or unscented Kalman
         filter (2n + 1 sigma points through the same discretization).
     disturbances : mapping of disturbance name to DisturbanceModel or kind
-        Per disturbance channel (missing ones: ``DisturbanceModel("chain")``); a string is a kind.
+        Per disturbance channel; a string is a kind. A channel not named here: ``DisturbanceModel("constant")``
+        for a disturbance declared constant (``Signal(constant=True)``, every channel of
+        :func:`~flatmpc.system.with_disturbances`), else ``DisturbanceModel("chain")``.
     process_std : float, mapping of state name to float, or None
         Std of the white process noise on each state's derivative [state unit / sqrt(s)] (the
         model's error not captured by the disturbances): Q_x = diag(std^2) Ts. None: 1e-3 of each
