@@ -221,8 +221,8 @@ class FlatnessMaps:
                 self.state_map_kind, "no linear_state_map Function is attached"
             )
             raise ConfigurationError(
-                f"state_map_matrices: expected a linear state map, but {self.system.name!r} has a "
-                f"{self.state_map_kind} one ({why}). Use linearize_state_map(z, dbar, p) for a local S and Dr."
+                f"state_map_matrices: expected a linear state map, but the state map of {self.system.name!r} is "
+                f"{self.state_map_kind} ({why}). Use linearize_state_map(z, dbar, p) for a local S and Dr."
             )
         out = self.linear_state_map(p=self._p(p))
         return np.array(out["S"], dtype=float), np.array(out["Dr"], dtype=float).reshape(self.nz, self.n_dbar)

@@ -300,9 +300,10 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
         )
     c = controller
     if c.n_state_rows or c.force_limits:
+        what = " and ".join([*([f"{c.n_state_rows} state-constraint rows"] if c.n_state_rows else []),
+                             *(["actuator limits"] if c.force_limits else [])])
         raise ConfigurationError(
-            f"flatmpc export: {c.name} has {c.n_state_rows} state-constraint rows and actuator limits "
-            f"{'on' if c.force_limits else 'off'}; the exported C solves the box-constrained QP only. "
+            f"flatmpc export: {c.name} has {what}; the exported C solves the box-constrained QP only. "
             "Drop state_constraints, soft_constraints and u_min/u_max for the export (flatmpc export --set "
             "u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=(); v bounds are "
             "supported; the per-step re-discretization that limits bring goes with them)."
