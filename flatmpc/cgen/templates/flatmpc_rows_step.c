@@ -32,7 +32,7 @@ struct flatmpc_rows_step {
   double tol;
   double* f[N_FIELDS];
   int n[N_FIELDS];
-  double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
+  double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *pdd, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
   const double** arg;
   double** res;
   int* iw;
@@ -45,7 +45,7 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   int i;
   if (!k) return;
   for (i = 0; i < N_FIELDS; i++) free(k->f[i]);
-  free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->Xfree);
+  free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->pdd); free(k->Xfree);
   free(k->lst); free(k->ust); free(k->dd); free(k->ref); free(k->Ustage); free(k->Jxc); free(k->Jdc);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
@@ -104,6 +104,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   k->Dall = rs_alloc((long)(Np + 1) * nb, &ok);
   k->D = rs_alloc((long)Np * nb, &ok);
   k->drift = rs_alloc((long)Np * nx, &ok);
+  k->pdd = rs_alloc((long)Np * nx, &ok);
   k->Xfree = rs_alloc((long)Np * nx, &ok);
   k->lst = rs_alloc(nr, &ok);
   k->ust = rs_alloc(nr, &ok);
@@ -140,17 +141,21 @@ static void mv(const double* A, const double* x, double* y, int rows, int cols, 
   }
 }
 
-/* drift_z = Pd [dbar; preview] (has_drift) + Zr (Zr_valid): the u-held prediction's move (nonlinear._drift_z) */
+/* Pd [dbar; preview] (has_drift), once per step: the disturbance's part of the drift */
+static void drift_pd(flatmpc_rows_step_t* k) {
+  int Np = k->Np, nb = k->nb;
+  memset(k->pdd, 0, sizeof(double) * Np * k->nx);
+  if (!k->has_drift) return;
+  memcpy(k->dd, k->f[F_DBAR], sizeof(double) * nb);
+  memcpy(k->dd + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
+  mv(k->f[F_PD], k->dd, k->pdd, Np * k->nx, (Np + 1) * nb, 0);
+}
+
+/* drift_z = Pd [dbar; preview] + Zr (Zr_valid): the u-held prediction's move (nonlinear._drift_z) */
 static void drift_z(flatmpc_rows_step_t* k) {
-  int i, Np = k->Np, nx = k->nx, nb = k->nb;
-  memset(k->drift, 0, sizeof(double) * Np * nx);
-  if (k->has_drift) {
-    memcpy(k->dd, k->f[F_DBAR], sizeof(double) * nb);
-    memcpy(k->dd + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
-    mv(k->f[F_PD], k->dd, k->drift, Np * nx, (Np + 1) * nb, 0);
-  }
-  if (k->f[F_FLAGS][1] != 0.0)
-    for (i = 0; i < Np * nx; i++) k->drift[i] += k->f[F_ZR][i];
+  int i, n = k->Np * k->nx;
+  const int zr = k->f[F_FLAGS][1] != 0.0;
+  for (i = 0; i < n; i++) k->drift[i] = k->pdd[i] + (zr ? k->f[F_ZR][i] : 0.0);
 }
 
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
@@ -174,6 +179,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   mv(k->f[F_PSI], k->Vp, k->Zm, Np * nx, NU, 1);
   memcpy(k->Dall, dbar, sizeof(double) * nb);
   memcpy(k->Dall + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
+  drift_pd(k);
   if (k->has_drift) {
     drift_z(k);
     for (i = 0; i < Np * nx; i++) k->Zm[i] += k->drift[i];
@@ -244,9 +250,10 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR], *dpred = k->f[F_DPRED];
   double *z = k->f[F_Z], *gs = k->f[F_GSOUT], *H = NULL, chk = 0.0, t0 = rs_now(), t1;
   *solves = 0;
-  if (accepted) {
+  if (accepted) { /* the caller re-condensed: the new K in use, the new Hessian and drift matrix */
     memcpy(k->f[F_HOLDK], k->f[F_KC], sizeof(double) * Np * nu * nx);
     k->f[F_FLAGS][2] = 1.0;
+    drift_pd(k);
   }
   if (k->resid) { /* the residual along the plan, every step */
     if (flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
