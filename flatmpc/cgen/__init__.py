@@ -7,6 +7,11 @@ Call contract
 the CasADi Functions through CasADi's CodeGenerator, the controller and its header from the
 templates (``templates/``), the box-QP solver, the replay harness and the build files.
 
+The step with QP rows (linear state maps): :mod:`.rows_qp` (the data flow, the soft-row QP on the
+vendored DAQP of :mod:`.daqp_c`), :mod:`.force_qp` (actuator rows, QP, re-linearization),
+:mod:`.residual` (the residual along the plan) and :mod:`.rows_step` (the whole step as one
+library), built by ``controllers/mpc_df/c_engine_rows.py`` from the controller's data.
+
 Layers: this package imports the compiled layer, never a controller or the export. The data come
 from :func:`flatmpc.controllers.mpc_df.extraction.extract` (the controller's layer); the
 controller's C step (:mod:`flatmpc.controllers.mpc_df.c_engine`) and ``flatmpc export``
