@@ -18,7 +18,7 @@ from types import MappingProxyType
 import casadi as ca
 import numpy as np
 
-__all__ = ["PER_STEP_INPUTS", "ExportData", "StepFunction"]
+__all__ = ["PER_STEP_INPUTS", "ExportData", "StepFunction", "c_buffer"]
 
 PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v", "xref", "vref")
 """Inputs of the exported CasADi Functions that change per step; every other input is constant."""
@@ -114,3 +114,19 @@ class ExportData:
         """A C identifier naming this controller, e.g. ``mpcdf_quarter_car``."""
         base = "mpcdf_preview" if self.preview else "mpcdf"
         return re.sub(r"[^A-Za-z0-9_]", "_", f"{base}_{self.system_name}").lower()
+
+
+def c_buffer(a: np.ndarray, n: int, what: str) -> np.ndarray:
+    """``a`` as a contiguous float64 copy of n values (the row-major data a C kernel reads).
+
+    Raises
+    ------
+    ConfigurationError
+        ``a`` does not hold n values (``what`` names it in the message).
+    """
+    from flatmpc.errors import ConfigurationError
+
+    v = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
+    if v.size != n:
+        raise ConfigurationError(f"{what} must have {n} values, received {v.size}.")
+    return v

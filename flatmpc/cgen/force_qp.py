@@ -27,6 +27,7 @@ import re
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.rows_qp import softqp_texts
 from flatmpc.errors import ConfigurationError
 
@@ -66,13 +67,6 @@ def force_qp_texts(alpha: ca.Function) -> list[str]:
     """One translation unit's texts: ``alpha`` generated as ``flatmpc_rows_alpha``, the vendored DAQP,
     the soft-row QP and the rows' loop."""
     return [casadi_source({"flatmpc_rows_alpha": alpha}), *force_qp_templates()]
-
-
-def _arr(a: np.ndarray, n: int, what: str) -> np.ndarray:
-    v = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
-    if v.size != n:
-        raise ConfigurationError(f"CompiledForceQP: {what} must have {n} values, received {v.size}.")
-    return v
 
 
 class CompiledForceQP:
@@ -126,10 +120,10 @@ class CompiledForceQP:
         ns = self._soft.size
         vp = ctypes.c_void_p
         P = problem
-        keep = [self._soft, _arr(q, ns, "q"), _arr(h, ns, "h"), _arr(P.H, NU * NU, "H"), _arr(P.g, NU, "g"),
-                _arr(P.lb, NU, "lb"), _arr(P.ub, NU, "ub"), _arr(P.A, m * NU, "A"), _arr(P.l, m, "l"),
-                _arr(P.u, m, "u"), _arr(u_min, nu, "u_min"), _arr(u_max, nu, "u_max"), _arr(Dv, NU, "Dv")]
-        fs = None if fscale is None else _arr(fscale, n_stages * nu, "fscale")
+        keep = [self._soft, _buf(q, ns, "q"), _buf(h, ns, "h"), _buf(P.H, NU * NU, "H"), _buf(P.g, NU, "g"),
+                _buf(P.lb, NU, "lb"), _buf(P.ub, NU, "ub"), _buf(P.A, m * NU, "A"), _buf(P.l, m, "l"),
+                _buf(P.u, m, "u"), _buf(u_min, nu, "u_min"), _buf(u_max, nu, "u_max"), _buf(Dv, NU, "Dv")]
+        fs = None if fscale is None else _buf(fscale, n_stages * nu, "fscale")
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
         lib.flatmpc_force_qp_new.restype = ctypes.c_void_p
         k = lib.flatmpc_force_qp_new(nx, nu, n_dbar, pp.size, Np, n_stages, nr, ns,
@@ -149,11 +143,11 @@ class CompiledForceQP:
               Astate: np.ndarray | None = None) -> int:
         """Rows along Vlin and one solve (module docstring); returns DAQP's exit flag."""
         nx, Np, NU, nr = self.nx, self.Np, self.NU, self.nr
-        arrs = [_arr(x, nx, "x"), _arr(Xfree, Np * nx, "Xfree"), _arr(W3, Np * nx * NU, "W3"),
-                _arr(D, Np * self.nb, "D") if self.nb else np.zeros(1), _arr(Vlin, NU, "Vlin"), _arr(gs, NU, "gs")]
-        Hc = None if H is None else _arr(H, NU * NU, "H")
-        Ac = None if Astate is None or not nr else _arr(Astate, nr * NU, "Astate")
-        lo, hi = (_arr(lstate, nr, "lstate"), _arr(ustate, nr, "ustate")) if nr else (np.zeros(1), np.zeros(1))
+        arrs = [_buf(x, nx, "x"), _buf(Xfree, Np * nx, "Xfree"), _buf(W3, Np * nx * NU, "W3"),
+                _buf(D, Np * self.nb, "D") if self.nb else np.zeros(1), _buf(Vlin, NU, "Vlin"), _buf(gs, NU, "gs")]
+        Hc = None if H is None else _buf(H, NU * NU, "H")
+        Ac = None if Astate is None or not nr else _buf(Astate, nr * NU, "Astate")
+        lo, hi = (_buf(lstate, nr, "lstate"), _buf(ustate, nr, "ustate")) if nr else (np.zeros(1), np.zeros(1))
         vp = ctypes.c_void_p
         return int(self._lib.flatmpc_force_qp_first(
             self._k, *(vp(a.ctypes.data) for a in arrs), None if Hc is None else vp(Hc.ctypes.data),
@@ -175,7 +169,7 @@ class CompiledForceQP:
 
     def penalty(self, q: np.ndarray, h: np.ndarray) -> None:
         """New soft penalty (n_soft,), in effect from the next solve."""
-        qq, hh = _arr(q, self._soft.size, "q"), _arr(h, self._soft.size, "h")
+        qq, hh = _buf(q, self._soft.size, "q"), _buf(h, self._soft.size, "h")
         self._lib.flatmpc_force_qp_penalty(self._k, ctypes.c_void_p(qq.ctypes.data), ctypes.c_void_p(hh.ctypes.data))
 
     def cold(self) -> None:

@@ -22,6 +22,7 @@ import ctypes
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.force_qp import casadi_source
 from flatmpc.errors import ConfigurationError
 
@@ -40,13 +41,6 @@ def residual_texts(sample: ca.Function) -> list[str]:
     return [casadi_source({"flatmpc_res_sample": sample}), *residual_templates()]
 
 
-def _c(a: np.ndarray, n: int, what: str) -> np.ndarray:
-    v = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
-    if v.size != n:
-        raise ConfigurationError(f"CompiledResidual: {what} must have {n} values, received {v.size}.")
-    return v
-
-
 class CompiledResidual:
     """Step 5 in C (module docstring)."""
 
@@ -62,8 +56,8 @@ class CompiledResidual:
                 raise ConfigurationError(f"CompiledResidual: {why}")
         self.nx, self.nu, self.nb, self.Np, self.NU = nx, nu, n_dbar, Np, Np * nu
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
-        keep = [_c(M, nx * nx, "M"), _c(N, nx * n_dbar, "N") if n_dbar else np.zeros(1), _c(z0, nx, "z0"),
-                _c(W1, Np * (Np + 1), "W1"), _c(W2, Np * (Np + 1), "W2"), pp if pp.size else np.zeros(1)]
+        keep = [_buf(M, nx * nx, "M"), _buf(N, nx * n_dbar, "N") if n_dbar else np.zeros(1), _buf(z0, nx, "z0"),
+                _buf(W1, Np * (Np + 1), "W1"), _buf(W2, Np * (Np + 1), "W2"), pp if pp.size else np.zeros(1)]
         vp = ctypes.c_void_p
         lib.flatmpc_residual_new.restype = ctypes.c_void_p
         k = lib.flatmpc_residual_new(nx, nu, n_dbar, nd, pp.size, Np, int(hermite_orders), ctypes.c_double(Ts),
@@ -80,10 +74,10 @@ class CompiledResidual:
              E1: np.ndarray, E2: np.ndarray, Gr: np.ndarray) -> bool:
         """Zr and g for one step (module docstring); False when the residual is not finite."""
         nx, nu, nb, Np, NU = self.nx, self.nu, self.nb, self.Np, self.NU
-        arrs = [_c(X, Np * nx, "X"), _c(U, Np * nu, "U"), _c(V, NU, "V"),
-                _c(Dall, (Np + 1) * nb, "Dall") if nb else np.zeros(1), _c(Ad, Np * nx * nx, "Ad"),
-                _c(Bd, Np * nx * nu, "Bd"), _c(E1, Np * nx * nb, "E1") if nb else np.zeros(1),
-                _c(E2, Np * nx * nb, "E2") if nb else np.zeros(1), _c(Gr, NU * Np * nx, "Gr")]
+        arrs = [_buf(X, Np * nx, "X"), _buf(U, Np * nu, "U"), _buf(V, NU, "V"),
+                _buf(Dall, (Np + 1) * nb, "Dall") if nb else np.zeros(1), _buf(Ad, Np * nx * nx, "Ad"),
+                _buf(Bd, Np * nx * nu, "Bd"), _buf(E1, Np * nx * nb, "E1") if nb else np.zeros(1),
+                _buf(E2, Np * nx * nb, "E2") if nb else np.zeros(1), _buf(Gr, NU * Np * nx, "Gr")]
         vp = ctypes.c_void_p
         return bool(self._lib.flatmpc_residual_eval(self._k, *(vp(a.ctypes.data) for a in arrs),
                                                     vp(self.Zr.ctypes.data), vp(self.g.ctypes.data)))
