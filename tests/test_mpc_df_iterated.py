@@ -45,7 +45,8 @@ def test_a_soft_speed_limit_holds_where_one_linearization_does_not(motor: Experi
         r = motor.run(c)
         out[lin] = (float(np.max(np.abs(r.x[:, 1]))), float(r.x[-1, 0]), c)
     w_plan, th_plan, c = out["plan"]
-    assert c.linearization == "plan" and 1 <= c.n_iterations / 120 <= c.options.linearization_iterations
+    # u held: the chain's iterations, then the plant's samples' (.plan_sample), each within the budget
+    assert c.linearization == "plan" and 1 <= c.n_iterations / 120 <= 2 * c.options.linearization_iterations
     assert w_plan <= 8.0 + 1e-3 and abs(th_plan - 4.0) < 0.1, out
     assert out["state"][0] > 9.0 and abs(out["state"][1] - 4.0) > 1.0, out
 

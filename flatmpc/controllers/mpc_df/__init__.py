@@ -29,6 +29,9 @@ Nonlinear state maps with rows (limits): ``linearization="plan"`` (the default t
 every stage at its own point of the plan instead of once at the measured state, and iterates
 (:mod:`.iterated`): ``x_i ~ from_flat(Z_lin_i) + S_i Psi_i (V - V_lin)``, the cost and the rows
 rebuilt on it, re-solved up to ``linearization_iterations`` times; ``last_iterations`` counts them.
+With the u-held prediction re-discretized along the plan (``hold_update_tol``) the step then
+iterates on the plant's own samples and their exact Jacobians (:mod:`.plan_sample`), from the
+best of the plans by the cost on those samples.
 
 Hot path (linear state maps, the quarter car): steps 1-4 are ONE :class:`FastFunction` call
 (generated C, or CasADi's buffer evaluator without a compiler) from (x, dbar, preview) to z, gs,

@@ -30,6 +30,8 @@ from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
 from flatmpc.controllers.mpc_df.nonlinear_compiled import CompiledNonlinearMixin
 from flatmpc.controllers.mpc_df.options import MPCDFOptions, _per_input, _weight_matrix
+from flatmpc.controllers.mpc_df.plan_sample import PlanSample
+from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supported
 from flatmpc.controllers.mpc_df.prediction import PredictionMixin
 from flatmpc.controllers.mpc_df.quantities import flat_quantity_matrices
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
@@ -254,6 +256,11 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode)
         self._build_nonlinear_terms()
         self._setup_hold_update()
+        # the u-held prediction re-discretized along the plan: the plant's own samples there (.iterated, .plan_sample)
+        self._plan_sample = None
+        if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
+                and plan_sample_supported(maps) is None:
+            self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode)
         self._engine = None
         self._setup_engine()
         self.reset()

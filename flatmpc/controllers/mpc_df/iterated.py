@@ -30,6 +30,16 @@ first, with the within-sample feedback K_i = dv/dz at each stage's start on that
 moved by more than the tolerance): held-u feedback that varies with the state (tanh friction is
 4000 times steeper at rest than at speed) is then predicted where the plan goes.
 
+The chain linearizes the held-u feedback at each sample's start, badly wrong where it is steep
+(the motor's first input 0.050 V where NMPC applies 0.722 V; the maglev's on the 30 V limit where
+NMPC applies 27.8 V). With ``ctrl._plan_sample`` (:mod:`.plan_sample`, built for that u-held
+prediction) those iterations are followed by iterations on the plant's own samples: X and W3 =
+dX/dV of the RK4 samples along the plan (exact Jacobians), the same QP, a real-time iteration /
+SQP step on the sampled model. They start from the lowest-merit plan of the shifted previous plan,
+the chain iterations' plan and the LQR law plan (:func:`_merit`: the cost on the samples with
+every row's excess at the exact penalty), and each QP step is backtracked on that merit
+(:data:`_BACKTRACK`); the first solve with no plan to keep takes its least bad step.
+
 ``PlanLinearization(maps, Np, p, fast_mode)`` is built once (one mapped ``from_flat_linearization``
 call per iteration); ``iterate(ctrl, x, dbar, z, S, Dr) -> (QPResult | None, iterations)`` runs one
 step's iterations on the controller ``ctrl``'s prediction, rows and QP backend.
@@ -39,6 +49,7 @@ Shapes: Z_lin (Np, nz); D (Np, n_dbar); X (Np, nx); S3 (Np, nx, nz); W3 (Np, nx,
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import casadi as ca
@@ -135,7 +146,6 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
 def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
             Dr: np.ndarray) -> tuple[QPResult | None, int]:
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
-    o = ctrl.options
     Np, NU = ctrl.Np, ctrl.NU
     D = _stage_disturbance(ctrl, dbar)
     if ctrl._have_plan:
@@ -144,6 +154,36 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         V_lin = np.array(ctrl._ref_V, dtype=float, copy=True)
     else:
         V_lin = np.zeros(NU)
+    sample = ctrl._plan_sample
+    if sample is not None:  # the plant's own samples along the plan and their Jacobians (.plan_sample)
+        D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
+        res_c, n_c = _iterate_chain(ctrl, x, dbar, z, S, Dr, V_lin.copy(), D)
+        chain_ok = res_c is not None and res_c.ok
+        if chain_ok:
+            res_c = dataclasses.replace(res_c, x=res_c.x.copy())  # the backend's buffer is reused
+        V_law = _law_plan(ctrl, z)
+        cands = [V_lin, ctrl.Dv * res_c.x if chain_ok else None, V_law]
+        start, m_start = 0, np.inf
+        for j, V in enumerate(cands):
+            if V is None:
+                continue
+            Xr, _ = sample(x, V, D_start)
+            m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
+            if m < m_start:
+                start, m_start = j, m
+        # from the chain's plan, a sampled iteration that lowers nothing keeps it (res_s None)
+        res_s, n_s = _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start,
+                                      start != 1)
+        return (res_s if res_s is not None and res_s.ok else res_c), n_s + n_c
+    return _iterate_chain(ctrl, x, dbar, z, S, Dr, V_lin, D)
+
+
+def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
+                   Dr: np.ndarray, V_lin: np.ndarray, D: np.ndarray) -> tuple[QPResult | None, int]:
+    """:func:`iterate` on the chain (module docstring) from the plan V_lin."""
+    o = ctrl.options
+    Np = ctrl.Np
+
     def chain() -> np.ndarray:
         """Z without the plan's part, (Np, nz): the free motion and the u-held prediction's drift."""
         base = np.matmul(ctrl._Phi3, z)
@@ -202,6 +242,109 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
                 break
             res = step
             V_new = dv * step.x
+            moved = float(np.max(np.abs(V_new - V_lin), initial=0.0))
+            V_lin = V_new
+            if moved <= o.linearization_tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12):
+                break
+    finally:
+        ctrl._offsets_zero = False
+    return res, n
+
+
+_BACKTRACK = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
+"""Step lengths tried along a sampled iteration's QP step (the first that lowers the merit is taken)."""
+
+
+def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray) -> float:
+    """The step's cost on the plant's samples X (Np, nx) of the plan V, with every row's excess at the exact
+    penalty (soft_penalty, per unit of the row's width): what the QP minimizes, without its linearization."""
+    e = X - ctrl._ref_X if ctrl._ref is not None else X
+    J = float(np.einsum("ij,ijk,ik->", e, ctrl._Q3, e) + V @ (ctrl.Rbar @ V))
+    if ctrl._ref is not None:
+        J -= 2.0 * float(V @ (ctrl.Rbar @ ctrl._ref_V))
+    exc = []
+    if ctrl.n_state_rows:
+        r = (X @ ctrl._a.T).reshape(-1)  # stage-major, as the rows
+        exc.append(np.maximum(np.maximum(r - ctrl._hi_rows, ctrl._lo_rows - r), 0.0))
+    if ctrl.force_limits:
+        Np, nu, K = ctrl.Np, ctrl.nu, ctrl._nK
+        al = ctrl._alpha
+        al.arg["X"][:] = np.vstack([x, X[:-1]]).T
+        al.arg["V"][:] = V.reshape(Np, nu).T
+        if ctrl.n_dbar:
+            al.arg["D"][:] = D_start.T
+        al()
+        U = al.res["U"].reshape(nu, Np, order="F").T[:K].reshape(-1)
+        exc.append(np.maximum(np.maximum(U - np.tile(ctrl.u_max, K), np.tile(ctrl.u_min, K) - U), 0.0))
+    if exc:
+        l1, l2 = ctrl.options.soft_penalty
+        w = np.concatenate(exc) / ctrl._row_width
+        J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
+    return J
+
+
+def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
+                     Dr: np.ndarray, V_lin: np.ndarray, D_start: np.ndarray,
+                     must_step: bool) -> tuple[QPResult | None, int]:
+    """:func:`iterate` on the plant's own samples (:mod:`.plan_sample`): x_i = X_i + W3_i (V - V_lin) with X, W3
+    the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
+    step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
+    overshoots, e.g. a ball pulled through the magnet's 1/x^2, is not taken whole); none lowers it: the iteration
+    ends with the last plan."""
+    o = ctrl.options
+    dv = ctrl.Dv
+
+    def finite(*arrays: np.ndarray) -> bool:
+        return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+    X, W3 = sample(x, V_lin, D_start)
+    if not finite(X, W3):
+        V_law = _law_plan(ctrl, z)  # a plan the plant cannot follow: the fallback's plan, as in iterate
+        if V_law is not None:
+            V_lin = V_law
+            X, W3 = sample(x, V_lin, D_start)
+    res: QPResult | None = None
+    n = 0
+    ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
+    try:
+        for _ in range(o.linearization_iterations):
+            if not finite(X, W3):
+                break  # keep the last solved plan (or fail over)
+            free = X - np.matmul(W3, V_lin)
+            ctrl._pred_cache = (S, W3, free)
+            ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
+            rows: dict[str, np.ndarray] = {}
+            if ctrl.n_state_rows:
+                rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
+            if ctrl.force_limits:
+                rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
+            if not np.all(np.isfinite(ctrl._gs)):
+                break
+            step = ctrl._solve_qp(rows, H=ctrl.Hs)
+            n += 1
+            if not step.ok:
+                if res is None:
+                    res = step
+                break
+            V_qp = dv * step.x
+            m0 = _merit(ctrl, X, V_lin, x, D_start)
+            taken = None
+            lowest, m_low = None, np.inf
+            for a in _BACKTRACK:
+                V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
+                X_try, W_try = sample(x, V_try, D_start)
+                m_try = _merit(ctrl, X_try, V_try, x, D_start) if finite(X_try, W_try) else np.inf
+                if m_try < m0:
+                    taken = (a, V_try, X_try, W_try)
+                    break
+                if m_try < m_low:
+                    lowest, m_low = (a, V_try, X_try, W_try), m_try
+            if taken is None and res is None and must_step:
+                taken = lowest  # the first solve, and no plan to keep instead: its least bad step
+            if taken is None:
+                break
+            a, V_new, X, W3 = taken
+            res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
             moved = float(np.max(np.abs(V_new - V_lin), initial=0.0))
             V_lin = V_new
             if moved <= o.linearization_tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12):

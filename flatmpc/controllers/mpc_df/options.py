@@ -280,7 +280,10 @@ class MPCDFOptions:
         ``"auto"`` (default): ``"plan"`` when the QP has rows (limits), else ``"state"`` (the
         one-call compiled step). Linear state maps are exact either way (one solve).
     linearization_iterations : int
-        The iteration budget of ``"plan"`` (>= 1; 1 is the real-time iteration). Default 3.
+        The iteration budget of ``"plan"`` (>= 1; 1 is the real-time iteration). Default 3. With
+        ``prediction_hold="u"`` and ``hold_update_tol`` the chain's iterations are followed by as many
+        on the plant's own samples (:mod:`flatmpc.controllers.mpc_df.plan_sample`): up to twice
+        this many QP solves per step.
     linearization_tol : float
         The convergence test of ``"plan"`` (> 0). Default 1e-3.
     """
