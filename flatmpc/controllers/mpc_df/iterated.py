@@ -143,6 +143,24 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
     return V.reshape(-1) if np.all(np.isfinite(V)) else None
 
 
+def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,
+                   X: np.ndarray, W3: np.ndarray, V_lin: np.ndarray) -> QPResult | None:
+    """One QP on the prediction x_i = X_i + W3_i (V - V_lin) (X (Np, nx) along V_lin, W3 (Np, nx, NU) its
+    sensitivity): the condensed cost, the state and actuator rows along it, the solve; None when the cost's
+    gradient is not finite."""
+    free = X - np.matmul(W3, V_lin)
+    ctrl._pred_cache = (S, W3, free)
+    ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
+    rows: dict[str, np.ndarray] = {}
+    if ctrl.n_state_rows:
+        rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
+    if ctrl.force_limits:
+        rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
+    if not np.all(np.isfinite(ctrl._gs)):
+        return None
+    return ctrl._solve_qp(rows, H=ctrl.Hs)
+
+
 def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
             Dr: np.ndarray) -> tuple[QPResult | None, int]:
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
@@ -224,17 +242,9 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
             if not finite(X, S3):
                 break  # a plan the maps have no state for: keep the last solved one (or fail over)
             W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
-            free = X - np.matmul(W3, V_lin)
-            ctrl._pred_cache = (S, W3, free)
-            ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
-            rows: dict[str, np.ndarray] = {}
-            if ctrl.n_state_rows:
-                rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
-            if ctrl.force_limits:
-                rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
-            if not np.all(np.isfinite(ctrl._gs)):
+            step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
+            if step is None:
                 break
-            step = ctrl._solve_qp(rows, H=ctrl.Hs)
             n += 1
             if not step.ok:
                 if res is None:
@@ -310,17 +320,9 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
         for _ in range(o.linearization_iterations):
             if not finite(X, W3):
                 break  # keep the last solved plan (or fail over)
-            free = X - np.matmul(W3, V_lin)
-            ctrl._pred_cache = (S, W3, free)
-            ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
-            rows: dict[str, np.ndarray] = {}
-            if ctrl.n_state_rows:
-                rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
-            if ctrl.force_limits:
-                rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
-            if not np.all(np.isfinite(ctrl._gs)):
+            step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
+            if step is None:
                 break
-            step = ctrl._solve_qp(rows, H=ctrl.Hs)
             n += 1
             if not step.ok:
                 if res is None:
