@@ -12,6 +12,8 @@ place (non-finite or singular: the last input; clipped to the input limits, logg
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from flatmpc.controllers.base import ControllerEvent, StepStatus
@@ -42,7 +44,9 @@ class ApplyMixin:
         if H is None and self._H_pending:  # a re-condensed prediction (.prediction)
             H = self.Hs
         self._H_pending = False
+        t0 = time.perf_counter()
         res = self.qp.solve(self._gs, x0=x0, H=H, **rows)
+        self._qp_seconds += time.perf_counter() - t0  # the step's backend time, for the timing breakdown
         self._last_qp = res
         self.n_qp += 1
         return res

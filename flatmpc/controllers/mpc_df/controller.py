@@ -232,6 +232,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._u_buf = np.zeros(nu)
         self._u_ret = self._u_buf
         self.timing = np.zeros(4)
+        self._qp_seconds = 0.0  # backend time of the current step (the nonlinear path's breakdown, .nonlinear)
         self._profile = bool(o.profile)
 
         # The per-step function (linear state maps): one FastFunction call from (x, dbar, preview)

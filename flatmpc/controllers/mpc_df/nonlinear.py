@@ -80,6 +80,7 @@ class NonlinearMapMixin:
             self._ref_states()
         t1 = time.perf_counter()
         self._last_unconstrained = False
+        self._qp_seconds = 0.0
         if self._plan_lin is not None:  # every stage linearized along the plan, iterated (.iterated)
             res = None
             if np.all(np.isfinite(z)):
@@ -110,8 +111,9 @@ class NonlinearMapMixin:
         self._finish_u(t, x, dbar, u)
         self._u_ret = u
         t4 = time.perf_counter()
-        if self._profile:
-            self.timing[:] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        if self._profile:  # the iterations solve inside the g update: their backend time is booked as solve
+            inner = self._qp_seconds if self._plan_lin is not None else 0.0
+            self.timing[:] = (t1 - t0, t2 - t1 - inner, t3 - t2 + inner, t4 - t3)
         self.last_v = self._v
         self._k += 1
         return u
