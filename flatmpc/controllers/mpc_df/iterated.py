@@ -143,6 +143,17 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
     return V.reshape(-1) if np.all(np.isfinite(V)) else None
 
 
+def _finite(*arrays: np.ndarray) -> bool:
+    """Whether every entry of every array is finite."""
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float) -> bool:
+    """The iterations' convergence test: the plan moved by at most ``tol`` of its largest entry."""
+    moved = float(np.max(np.abs(V_new - V_old), initial=0.0))
+    return moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12)
+
+
 def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,
                    X: np.ndarray, W3: np.ndarray, V_lin: np.ndarray) -> QPResult | None:
     """One QP on the prediction x_i = X_i + W3_i (V - V_lin) (X (Np, nx) along V_lin, W3 (Np, nx, NU) its
@@ -209,12 +220,9 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
             base = base + ctrl._drift_z(dbar)
         return base
 
-    def finite(*arrays: np.ndarray) -> bool:
-        return all(bool(np.all(np.isfinite(a))) for a in arrays)
-
     base = chain()
     X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
-    if not finite(X, S3):
+    if not _finite(X, S3):
         # the first plan has no state in the maps (a ball in free fall under a coil switched on at 1 mA: with
         # v_ref or the shifted plan the chain keeps falling, and the magnet cannot push): start from the plan of
         # the flat chain's LQR law instead, the fallback this step would apply, rolled out over the horizon
@@ -222,7 +230,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         if V_law is not None:
             V_lin = V_law
             X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
-    if ctrl._hold_jac is not None and finite(X, S3):
+    if ctrl._hold_jac is not None and _finite(X, S3):
         # K_i at the stage starts x(k), x(k+1), ..., x(k+Np-1) of this plan, with their own S_i and Dr_i
         starts = np.vstack([x, X[:-1]])
         S_start = np.concatenate([S[None], S3[:-1]])
@@ -239,7 +247,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         for it in range(o.linearization_iterations):
             if it:
                 X, S3 = ctrl._plan_lin(base + np.matmul(Psi3, V_lin), D)
-            if not finite(X, S3):
+            if not _finite(X, S3):
                 break  # a plan the maps have no state for: keep the last solved one (or fail over)
             W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
             step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
@@ -252,9 +260,9 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
                 break
             res = step
             V_new = dv * step.x
-            moved = float(np.max(np.abs(V_new - V_lin), initial=0.0))
+            done = _settled(V_new, V_lin, o.linearization_tol)
             V_lin = V_new
-            if moved <= o.linearization_tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12):
+            if done:
                 break
     finally:
         ctrl._offsets_zero = False
@@ -304,11 +312,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     o = ctrl.options
     dv = ctrl.Dv
 
-    def finite(*arrays: np.ndarray) -> bool:
-        return all(bool(np.all(np.isfinite(a))) for a in arrays)
-
     X, W3 = sample(x, V_lin, D_start)
-    if not finite(X, W3):
+    if not _finite(X, W3):
         V_law = _law_plan(ctrl, z)  # a plan the plant cannot follow: the fallback's plan, as in iterate
         if V_law is not None:
             V_lin = V_law
@@ -318,7 +323,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
     try:
         for _ in range(o.linearization_iterations):
-            if not finite(X, W3):
+            if not _finite(X, W3):
                 break  # keep the last solved plan (or fail over)
             step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
             if step is None:
@@ -335,7 +340,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             for a in _BACKTRACK:
                 V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
                 X_try, W_try = sample(x, V_try, D_start)
-                m_try = _merit(ctrl, X_try, V_try, x, D_start) if finite(X_try, W_try) else np.inf
+                m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try, W_try) else np.inf
                 if m_try < m0:
                     taken = (a, V_try, X_try, W_try)
                     break
@@ -347,9 +352,9 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                 break
             a, V_new, X, W3 = taken
             res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
-            moved = float(np.max(np.abs(V_new - V_lin), initial=0.0))
+            done = _settled(V_new, V_lin, o.linearization_tol)
             V_lin = V_new
-            if moved <= o.linearization_tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12):
+            if done:
                 break
     finally:
         ctrl._offsets_zero = False
