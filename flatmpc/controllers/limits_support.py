@@ -168,7 +168,6 @@ class SoftRowsQP:
             check_qp_setup(n, m, backend)
             self._native = DaqpSoftRowsQP(problem, settings, mask, self._q, self._h)
             self.inner = self._native
-            self.last_slack = np.zeros(ns)
             return
         check_qp_setup(N, M, backend)  # before the arrays below are allocated
         self._H = np.zeros((N, N))
@@ -188,7 +187,7 @@ class SoftRowsQP:
         self._fill_rows(problem.A, problem.l, problem.u)
         self.inner = make_qp_solver(solver_name, QPProblem(self._H, self._g, lb, ub, self._A, self._l, self._u),
                                     settings)
-        self.last_slack = np.zeros(ns)
+        self._slack = np.zeros(ns)
 
     def _fill_rows(self, A: np.ndarray | None, l: np.ndarray | None, u: np.ndarray | None) -> None:
         n, ns, si, hi = self.n, self.n_soft, self._si, self._hi
@@ -202,6 +201,11 @@ class SoftRowsQP:
         if u is not None:
             self._u[ns: 2 * ns] = u[si]
             self._u[2 * ns:] = u[hi]
+
+    @property
+    def last_slack(self) -> np.ndarray:
+        """The soft rows' slacks at the last solve, (n_soft,) [row unit]."""
+        return self._native.last_slack if self._native is not None else self._slack
 
     @property
     def name(self) -> str:
@@ -248,9 +252,7 @@ class SoftRowsQP:
         if x0 is not None:
             raise ConfigurationError("SoftRowsQP.solve: takes no x0 (the backend warm-starts itself).")
         if self._native is not None:
-            res = self._native.solve(g, A=A, l=l, u=u, H=H)
-            self.last_slack = self._native.last_slack
-            return res
+            return self._native.solve(g, A=A, l=l, u=u, H=H)
         if g is not None:
             self._g[:n] = g
         rows = A is not None or l is not None or u is not None
@@ -264,7 +266,7 @@ class SoftRowsQP:
             self._h_dirty = False
         res = self.inner.solve(self._g, A=self._A if A is not None else None, l=self._l if rows else None,
                                u=self._u if rows else None, H=Hn)
-        self.last_slack = res.x[n:].copy()
+        self._slack = res.x[n:].copy()
         y = np.zeros(self.m)
         y[self._si] = res.y[:ns] + res.y[ns: 2 * ns]
         y[self._hi] = res.y[2 * ns:]

@@ -99,7 +99,7 @@ class DaqpSoftRowsQP:
         self._d.settings = {"primal_tol": float(settings.eps_abs), "iter_limit": int(settings.max_iter)}
         self._setup()
         self.set_penalty(linear, quadratic)
-        self.last_slack = np.zeros(self.n_soft)
+        self._x = np.zeros(n)  # the last solve's x (last_slack reads it)
 
     def _setup(self) -> None:
         self._sense[:] = self._sense0
@@ -174,17 +174,22 @@ class DaqpSoftRowsQP:
         t0 = time.perf_counter()
         if kw:
             self._d.update(**kw)
-        x, _fval, flag, info = self._d.solve()
+        x, fval, flag, info = self._d.solve()  # fval: the objective with the soft rows' penalty
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(flag, QPStatus.FAILED)
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
-        ax = self._Ad[self._si] @ x
-        s = np.maximum(np.maximum(ax - self._bu[n + self._si], self._bl[n + self._si] - ax), 0.0)
-        self.last_slack = s
-        obj = float(0.5 * x @ self._H @ x + self._g @ x + self._q @ s + 0.5 * self._h @ (s * s))
+        self._x = x
         lam = info["lam"]
-        return QPResult(x, status, int(info["iterations"]), elapsed, obj, lam[n:].copy(), lam[:n].copy(), str(flag))
+        return QPResult(x, status, int(info["iterations"]), elapsed, float(fval), lam[n:].copy(), lam[:n].copy(),
+                        str(flag))
+
+    @property
+    def last_slack(self) -> np.ndarray:
+        """The soft rows' slacks at the last solve's x, (n_soft,) [row unit]: each row's excess beyond its bounds."""
+        n, si = self.n, self._si
+        ax = self._Ad[si] @ self._x
+        return np.maximum(np.maximum(ax - self._bu[n + si], self._bl[n + si] - ax), 0.0)
 
     def current_problem(self) -> QPProblem:
         """The explicit slack QP this solves (n + n_soft variables, the slacks last), for inspection."""
