@@ -5,7 +5,9 @@ controller (``rows._force_rows`` then ``apply._solve_qp``) and every re-lineariz
 (``rows._relinearize``) is repeated in C from the same inputs (the stage start, the prediction's
 free part and sensitivity, the disturbance, the plan it linearizes along, gs, the state rows), with
 the C QP's own working set; the C solution must equal the Python one to 1e-9 relative after the
-first solve and after the loop, with the same number of solves. Systems: the quarter car's
+first solve and after the loop, with the same number of solves. A second C twin re-solves where the
+loop skips a re-solve (no actuator row active, the re-linearized rows hold at the solution): its
+solution must equal the kept one to 1e-9 (on highway_bump most loops skip). Systems: the quarter car's
 highway_bump (linear state map, soft travel rows), the half car (MIMO, linear map, Np = 10), and
 our own tests/natural_models with nonlinear state maps and binding input limits (the tanh motor
 with its soft speed limit, the CSTR, the maglev from 1 mA), where the plan linearization calls the
@@ -42,6 +44,8 @@ class _Twin:
     def __init__(self, c) -> None:  # an MPCDFController with actuator rows
         self.c = c
         self.k: CompiledForceQP | None = None
+        self.k_full: CompiledForceQP | None = None  # re-solves where the loop skips (exact_skip off)
+        self.full_worst, self.skipped = 0.0, 0
         self.inside = False
         self.worst, self.rows_worst, self.units, self.loops, self.extra_py, self.flag = 0.0, 0.0, 0, 0, 0, 1
         self._wrap()
@@ -59,7 +63,7 @@ class _Twin:
 
         def make_twin() -> None:  # reset(): a fresh backend, a fresh C twin
             make()
-            self.k = None
+            self.k = self.k_full = None
 
         def force_rows(S, Dr, x, dbar, z, V=None):
             out = force(S, Dr, x, dbar, z, V)
@@ -88,10 +92,13 @@ class _Twin:
             gs, lo, hi, As = c._gs.copy(), c._l[:nr].copy(), c._u[:nr].copy(), c._A[:nr].copy()
             res = solve(rows, H)
             if self.k is None:
-                self.k = self._build()
+                self.k, self.k_full = self._build(), self._build()
+                self.k_full.exact_skip(False)
             if not c.linear and c._soft_mask.any():
                 self.k.penalty(*c._soft_weights())
+                self.k_full.penalty(*c._soft_weights())
             self.flag = self.k.first(*self.inputs, gs, lo, hi, H=Hq, Astate=As)
+            self.flag_full = self.k_full.first(*self.inputs, gs, lo, hi, H=Hq, Astate=As)
             A, lo_c, hi_c = self.k.rows()
             self.rows_worst = max(self.rows_worst, _rel(A, c._A), _rel(lo_c, c._l), _rel(hi_c, c._u))
             assert (self.flag in (1, 2)) == res.ok, (self.flag, res.status)
@@ -112,6 +119,12 @@ class _Twin:
             assert (flag in (1, 2)) == out.ok, (flag, out.status)
             if out.ok:
                 self.worst = max(self.worst, _rel(self.k.x, out.x))
+            # the same loop re-solving where it skipped: the same point, at least as many solves
+            flag_f, n_f = self.k_full.relinearize(self.flag_full, n_more)
+            assert n_f >= n and (flag_f in (1, 2)) == out.ok, (n_f, n, flag_f)
+            if out.ok:
+                self.full_worst = max(self.full_worst, _rel(self.k_full.x, out.x))
+            self.skipped += n_f > n
             self.loops += 1
             return out
 
@@ -135,5 +148,6 @@ def test_c_rows_and_qp_equal_the_python_step(model: str, scenario: str | None, o
     assert twin.units >= 100, twin.units
     assert twin.rows_worst <= 1e-9, twin.rows_worst  # the rows themselves (A, l, u), state rows included
     assert twin.worst <= 1e-9, twin.worst
-    if c.linear:  # the re-linearization loop ran at every step
-        assert twin.loops >= 100, twin.loops
+    assert twin.full_worst <= 1e-9, twin.full_worst  # a skipped re-solve returns the point the loop kept
+    if c.linear:  # the re-linearization loop ran at every step, skipping re-solves on many
+        assert twin.loops >= 100 and twin.skipped >= 20, (twin.loops, twin.skipped)

@@ -11,6 +11,8 @@ library, and sets the QP up on the controller's constructed data. Per use (the d
 
     flag = k.first(x, Xfree, W3, D, Vlin, gs, lstate, ustate, H=None, Astate=None)   # rows along Vlin, one solve
     flag, n = k.relinearize(flag, n_more)            # while the plan moves, at most n_more more solves
+                                                    # (none when no actuator row is active and the new
+                                                    # rows hold at the solution: its point is known)
     k.x                                             # the QP's solution (NU,), scaled variables
 
 Shapes: x (nx,), Xfree and the prediction x_i = Xfree_i + W3_i V (Np, nx) and (Np, nx, NU), D
@@ -159,6 +161,11 @@ class CompiledForceQP:
         f = self._lib.flatmpc_force_qp_relinearize(self._k, int(flag), int(n_more),
                                                    ctypes.c_void_p(self.x.ctypes.data), ctypes.byref(self._solves))
         return int(f), int(self._solves.value)
+
+    def exact_skip(self, on: bool) -> None:
+        """``on`` (the default): the re-linearization skips a re-solve whose point is known (no actuator row
+        active, the new rows hold at the solution; ``templates/flatmpc_force_qp.h``); off: it re-solves."""
+        self._lib.flatmpc_force_qp_exact_skip(self._k, int(bool(on)))
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The QP's current rows ``(A (m, NU), l (m,), u (m,))``, copies (state rows first)."""

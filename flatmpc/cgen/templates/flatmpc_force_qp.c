@@ -11,7 +11,8 @@ int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
 struct flatmpc_force_qp {
   int nx, nu, nb, Np, NU, nK, nr, m;
-  double relin_tol;
+  double relin_tol, primal_tol;
+  int exact_skip; /* 1: a re-solve whose point is known (fqp_rows_inactive, fqp_rows_feasible) is skipped */
   double *umin, *umax, *Dv, *fscale, *p;
   double *X, *V, *D, *U, *Jx, *Jv;     /* the generated function's inputs and outputs */
   const double** arg;
@@ -118,6 +119,43 @@ static int fqp_solve(flatmpc_force_qp_t* k, int mask, double* x_qp) {
   return finite ? flag : -200;
 }
 
+/* A x_qp of row r (row-major A, NU entries). */
+static double fqp_row_dot(const flatmpc_force_qp_t* k, int r, const double* x_qp) {
+  const double* a = k->A + (long)r * k->NU;
+  double s = 0.0;
+  int n;
+  for (n = 0; n < k->NU; n++) s += a[n] * x_qp[n];
+  return s;
+}
+
+/* 1 when no actuator row is active at x_qp (rows._rows_inactive): each one's multiplier zero and the row
+ * inside its bounds by more than the primal tolerance, so none is in DAQP's working set. */
+static int fqp_rows_inactive(const flatmpc_force_qp_t* k, const double* x_qp) {
+  int i, r;
+  double tol = k->primal_tol;
+  for (i = 0; i < k->nK * k->nu; i++) {
+    double s;
+    r = k->nr + i;
+    if (k->qlam[k->NU + r] != 0.0) return 0;
+    s = fqp_row_dot(k, r, x_qp);
+    if (!(s > k->l[r] + tol && s < k->u[r] - tol)) return 0;
+  }
+  return 1;
+}
+
+/* 1 when x_qp satisfies every actuator row within the primal tolerance (rows._rows_feasible). */
+static int fqp_rows_feasible(const flatmpc_force_qp_t* k, const double* x_qp) {
+  int i, r;
+  double tol = k->primal_tol;
+  for (i = 0; i < k->nK * k->nu; i++) {
+    double s;
+    r = k->nr + i;
+    s = fqp_row_dot(k, r, x_qp);
+    if (!(s >= k->l[r] - tol && s <= k->u[r] + tol)) return 0;
+  }
+  return 1;
+}
+
 flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np, int nK, int nr, int ns,
                                          const int* soft, const double* q, const double* h, const double* H,
                                          const double* g, const double* lb, const double* ub, const double* A,
@@ -129,6 +167,8 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   if (!k) return NULL;
   k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nK = nK; k->nr = nr; k->m = m;
   k->relin_tol = relin_tol;
+  k->primal_tol = primal_tol;
+  k->exact_skip = 1;
   flatmpc_rows_alpha_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   k->umin = fqp_alloc(nu, sizeof(double), &ok);
   k->umax = fqp_alloc(nu, sizeof(double), &ok);
@@ -223,7 +263,7 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
 }
 
 int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves) {
-  int it, n, NU = k->NU;
+  int it, n, NU = k->NU, inactive;
   *solves = 0;
   for (it = 0; it < n_more; it++) {
     double ref = 0.0, move = 0.0;
@@ -238,8 +278,10 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
       if (d > move) move = d;
     }
     if (move <= k->relin_tol * ref) break;
+    inactive = k->exact_skip && fqp_rows_inactive(k, x_qp);
     for (n = 0; n < NU; n++) k->Vlin[n] = k->Dv[n] * x_qp[n];
     fqp_rows(k, k->x0);
+    if (inactive && fqp_rows_feasible(k, x_qp)) break; /* the re-solve would return x_qp (header) */
     flag = fqp_solve(k, 0, x_qp);
     (*solves)++;
   }
@@ -260,3 +302,5 @@ void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const doub
 }
 
 void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) { flatmpc_softqp_setup(&k->qp, k->sq, k->sh); }
+
+void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on) { k->exact_skip = on != 0; }

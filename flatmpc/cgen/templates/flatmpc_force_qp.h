@@ -9,7 +9,11 @@
  * base = U_i - r Vlin, scaled by Dv (the decision scaling) and divided by its row scale (the given
  * soft rows' fixed scale, else the row's largest entry). The QP (flatmpc_softqp) takes the state rows
  * first, then these; re-linearization: while the new plan Dv x moved from Vlin by more than
- * tol * (max |V| + 1e-12), the rows are rebuilt along it and the QP solved again.
+ * tol * (max |V| + 1e-12), the rows are rebuilt along it and the QP solved again, except when no
+ * actuator row is active at the solution (each one's multiplier zero, the row inside its bounds by
+ * more than the primal tolerance) and the rebuilt rows hold there within the primal tolerance: only
+ * these rows changed, so the solution with its multipliers satisfies the new QP's KKT conditions and
+ * the re-solve would return it (rows._rows_inactive of the Python step); the loop ends there.
  * Every buffer is allocated once by flatmpc_force_qp_new; the solves allocate nothing.
  */
 #ifndef FLATMPC_FORCE_QP_H
@@ -40,6 +44,9 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
 /* Up to n_more re-linearized solves after a solve that returned flag (the loop above, stopping at a
  * failed solve); returns the last exit flag and writes the number of solves it made into *solves. */
 int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves);
+
+/* on = 0: re-solve even when the re-solve's point is known (the comparison of tests); 1 (default): skip. */
+void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on);
 
 /* The QP's current rows, copied out: A (m*NU, row-major), l, u (m), and the actuator rows' scales
  * (nK nu; NULL: not copied), each actuator row in the QP being its u-unit row / scale. */

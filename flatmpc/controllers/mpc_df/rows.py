@@ -8,8 +8,9 @@ after the scaling) allocates A, l, u for the ``n_state_rows`` state rows (soft o
 constructed QP data ``_qp_problem0``. Per step, ``_state_rows(S, Dr, x, dbar, z)`` and
 ``_force_rows(S, Dr, x, dbar, z, V=None)`` update the rows in place and return the keyword
 arguments of the backend's ``solve``; ``_relinearize`` re-linearizes the actuator rows along the
-new plan and re-solves while it moves; ``_violated_rows(res)`` names the hard rows a returned
-point violates (for the fallback event).
+new plan and re-solves while it moves (not when no actuator row is active and the new rows hold at
+the solution: the re-solve would return the same point, ``_rows_inactive``); ``_violated_rows(res)``
+names the hard rows a returned point violates (for the fallback event).
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ class RowsMixin:
         if self.n_state_rows:
             self._build_state_rows()
         self._rows_exact = False
+        self._row_tol = o.qp_settings().eps_abs  # the QP's primal tolerance [scaled row units]
+        self._exact_skip = True  # _relinearize skips a re-solve whose point is known (_rows_inactive)
         if self.force_limits:
             self._alpha = FastFunction(self._input_linearization_function(), mode=o.fast_mode)
             self._alpha.arg["p"][:] = self.p
@@ -232,9 +235,33 @@ class RowsMixin:
             ref = float(np.max(np.abs(V))) + 1e-12
             if float(np.max(np.abs(V - self._Vlin))) <= o.relinearize_tol * ref:
                 break
+            inactive = self._exact_skip and self._rows_inactive(res)
             rows.update(self._force_rows(S, Dr, x, dbar, z, V))
+            if inactive and self._rows_feasible(res):
+                break  # the re-solve's point is res.x (_rows_inactive)
             res = self._solve_qp(rows)
         return res
+
+    def _rows_inactive(self, res: QPResult) -> bool:
+        """True when no actuator row is active at ``res.x``: every one's multiplier zero and the row inside
+        its bounds by more than the primal tolerance (so none is in an active-set solver's working set).
+
+        Re-linearized along the new plan, only these rows change (the cost, the box and the state rows
+        stay). When the new rows also hold at ``res.x`` (:meth:`_rows_feasible`), ``res.x`` with the same
+        multipliers satisfies the KKT conditions of the re-linearized QP (the changed rows feasible, their
+        multipliers zero), the unique optimum of a strictly convex QP: the re-solve would return it, and
+        ``_relinearize`` skips it (tests/test_mpc_df_relinearize_skip.py re-solves and compares)."""
+        r0, tol = self.n_state_rows, self._row_tol
+        if np.any(res.y[r0:] != 0.0):
+            return False
+        s = self._A[r0:] @ res.x
+        return bool(np.all((s > self._l[r0:] + tol) & (s < self._u[r0:] - tol)))
+
+    def _rows_feasible(self, res: QPResult) -> bool:
+        """True when ``res.x`` satisfies every actuator row within the primal tolerance."""
+        r0, tol = self.n_state_rows, self._row_tol
+        s = self._A[r0:] @ res.x
+        return bool(np.all((s >= self._l[r0:] - tol) & (s <= self._u[r0:] + tol)))
 
     def _soft_weights(self) -> tuple[np.ndarray, np.ndarray]:
         """Slack penalty of the soft rows in the scaled QP's units (QP cost = J / (2 c))."""
