@@ -12,14 +12,14 @@ int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 struct flatmpc_force_qp {
   int nx, nu, nb, Np, NU, nK, nr, m;
   double relin_tol, primal_tol;
-  int exact_skip; /* 1: a re-solve whose point is known (fqp_rows_inactive, fqp_rows_feasible) is skipped */
+  int exact_skip; /* 1: a re-solve whose point is known (fqp_rows_inactive, fqp_inputs_within_limits) is skipped */
   double *umin, *umax, *Dv, *fscale, *p;
   double *X, *V, *D, *U, *Jx, *Jv;     /* the generated function's inputs and outputs */
   const double** arg;
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *W3, *Vlin, *rows, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  double *x0, *Xfree, *W3, *Vlin, *rows, *base, *A, *l, *u, *xq, *sq, *sh, *rscale;
   int *soft;
   flatmpc_softqp_t qp;
   double *qH, *qf, *qA, *qbu, *qbl, *qw, *qrho, *qlam;
@@ -36,7 +36,7 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
-                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->A, (void**)&k->l,
+                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->A, (void**)&k->l,
                    (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq, (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH,
                    (void**)&k->qf, (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw,
                    (void**)&k->qrho, (void**)&k->qlam, (void**)&k->qsense};
@@ -47,19 +47,64 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   free(k);
 }
 
-/* Actuator rows along k->Vlin (rows._force_rows): into k->A, k->l, k->u from row nr on. */
-static void fqp_rows(flatmpc_force_qp_t* k, const double* x) {
-  int i, a, b, n, j, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nK = k->nK;
-  const double* W3 = k->W3;
-  /* stage starts: x, then x_i = Xfree_i + W3_i Vlin (i = 1..Np-1) */
-  memcpy(k->X, x, sizeof(double) * nx);
-  for (i = 0; i + 1 < Np; i++)
-    for (j = 0; j < nx; j++) {
-      const double* w = W3 + ((long)i * nx + j) * NU;
-      double s = 0.0;
-      for (n = 0; n < NU; n++) s += w[n] * k->Vlin[n];
-      k->X[(i + 1) * nx + j] = k->Xfree[i * nx + j] + s;
+/* y_j = c_j + sum_n W_jn v_n for j < rows (W row-major, cols wide; c NULL: 0), each sum from 0 in the
+ * order n = 0, 1, ..: four rows at a time, so that four independent sums share the loop (the same result
+ * as one row after the other, without waiting on one addition chain). */
+static void fqp_matvec(const double* W, int rows, int cols, const double* v, const double* c, double* y) {
+  int j = 0, n;
+  for (; j + 4 <= rows; j += 4) {
+    const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    for (n = 0; n < cols; n++) {
+      s0 += w0[n] * v[n];
+      s1 += w1[n] * v[n];
+      s2 += w2[n] * v[n];
+      s3 += w3[n] * v[n];
     }
+    y[j] = c ? c[j] + s0 : s0;
+    y[j + 1] = c ? c[j + 1] + s1 : s1;
+    y[j + 2] = c ? c[j + 2] + s2 : s2;
+    y[j + 3] = c ? c[j + 3] + s3 : s3;
+  }
+  for (; j < rows; j++) {
+    const double* w = W + (long)j * cols;
+    double s = 0.0;
+    for (n = 0; n < cols; n++) s += w[n] * v[n];
+    y[j] = c ? c[j] + s : s;
+  }
+}
+
+/* y_j = c_j - W_j0 v_0 - W_j1 v_1 - ... (in this order) for j < rows, four rows at a time (as fqp_matvec). */
+static void fqp_base(const double* W, int rows, int cols, const double* v, const double* c, double* y) {
+  int j = 0, n;
+  for (; j + 4 <= rows; j += 4) {
+    const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    double s0 = c[j], s1 = c[j + 1], s2 = c[j + 2], s3 = c[j + 3];
+    for (n = 0; n < cols; n++) {
+      s0 -= w0[n] * v[n];
+      s1 -= w1[n] * v[n];
+      s2 -= w2[n] * v[n];
+      s3 -= w3[n] * v[n];
+    }
+    y[j] = s0;
+    y[j + 1] = s1;
+    y[j + 2] = s2;
+    y[j + 3] = s3;
+  }
+  for (; j < rows; j++) {
+    const double* w = W + (long)j * cols;
+    double s = c[j];
+    for (n = 0; n < cols; n++) s -= w[n] * v[n];
+    y[j] = s;
+  }
+}
+
+/* The input map and its Jacobians along k->Vlin (rows._input_linearization): k->U, k->Jx, k->Jv. */
+static void fqp_alpha(flatmpc_force_qp_t* k, const double* x) {
+  int nx = k->nx, NU = k->NU, Np = k->Np;
+  /* stage starts: x, then x_i = Xfree_i + W3_i Vlin (i = 1..Np-1), W3_i (nx, NU) row-major */
+  memcpy(k->X, x, sizeof(double) * nx);
+  if (Np > 1) fqp_matvec(k->W3, (Np - 1) * nx, NU, k->Vlin, k->Xfree, k->X + nx);
   memcpy(k->V, k->Vlin, sizeof(double) * NU);
   k->arg[0] = k->X;
   k->arg[1] = k->V;
@@ -69,6 +114,21 @@ static void fqp_rows(flatmpc_force_qp_t* k, const double* x) {
   k->res[1] = k->Jx;
   k->res[2] = k->Jv;
   flatmpc_rows_alpha(k->arg, k->res, k->iw, k->w, 0);
+}
+
+/* 1 when the inputs k->U of the stages with actuator rows are within their limits (rows._inputs_within_limits). */
+static int fqp_inputs_within_limits(const flatmpc_force_qp_t* k) {
+  int i;
+  for (i = 0; i < k->nK * k->nu; i++)
+    if (!(k->U[i] >= k->umin[i % k->nu] && k->U[i] <= k->umax[i % k->nu])) return 0;
+  return 1;
+}
+
+/* Actuator rows from the linearization along k->Vlin (rows._force_rows_from): into k->A, k->l, k->u from
+ * row nr on. */
+static void fqp_build(flatmpc_force_qp_t* k) {
+  int i, a, b, n, j, nx = k->nx, nu = k->nu, NU = k->NU, nK = k->nK;
+  const double* W3 = k->W3;
   memset(k->rows, 0, sizeof(double) * nK * nu * NU);
   for (i = 1; i < nK; i++) /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ... */
     for (a = 0; a < nu; a++) {
@@ -82,11 +142,11 @@ static void fqp_rows(flatmpc_force_qp_t* k, const double* x) {
   for (i = 0; i < nK; i++) /* du_i/dv_i */
     for (a = 0; a < nu; a++)
       for (b = 0; b < nu; b++) k->rows[((long)i * nu + a) * NU + i * nu + b] += k->Jv[((long)i * nu + b) * nu + a];
+  fqp_base(k->rows, nK * nu, NU, k->Vlin, k->U, k->base); /* base = U - rows Vlin */
   for (i = 0; i < nK * nu; i++) {
     double* r = k->rows + (long)i * NU;
-    double base = k->U[i], scale = 0.0;
+    double base = k->base[i], scale = 0.0;
     double* Ar = k->A + (long)(k->nr + i) * NU;
-    for (n = 0; n < NU; n++) base -= r[n] * k->Vlin[n];
     for (n = 0; n < NU; n++) {
       Ar[n] = r[n] * k->Dv[n];
       if (fabs(Ar[n]) > scale) scale = fabs(Ar[n]);
@@ -143,19 +203,6 @@ static int fqp_rows_inactive(const flatmpc_force_qp_t* k, const double* x_qp) {
   return 1;
 }
 
-/* 1 when x_qp satisfies every actuator row within the primal tolerance (rows._rows_feasible). */
-static int fqp_rows_feasible(const flatmpc_force_qp_t* k, const double* x_qp) {
-  int i, r;
-  double tol = k->primal_tol;
-  for (i = 0; i < k->nK * k->nu; i++) {
-    double s;
-    r = k->nr + i;
-    s = fqp_row_dot(k, r, x_qp);
-    if (!(s >= k->l[r] - tol && s <= k->u[r] + tol)) return 0;
-  }
-  return 1;
-}
-
 flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np, int nK, int nr, int ns,
                                          const int* soft, const double* q, const double* h, const double* H,
                                          const double* g, const double* lb, const double* ub, const double* A,
@@ -189,6 +236,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->W3 = fqp_alloc((long)Np * nx * NU, sizeof(double), &ok);
   k->Vlin = fqp_alloc(NU, sizeof(double), &ok);
   k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
+  k->base = fqp_alloc(nK * nu, sizeof(double), &ok);
   k->A = fqp_alloc((long)m * NU, sizeof(double), &ok);
   k->l = fqp_alloc(m, sizeof(double), &ok);
   k->u = fqp_alloc(m, sizeof(double), &ok);
@@ -258,7 +306,8 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
     memcpy(k->l, lstate, sizeof(double) * k->nr);
     memcpy(k->u, ustate, sizeof(double) * k->nr);
   }
-  fqp_rows(k, x);
+  fqp_alpha(k, x);
+  fqp_build(k);
   return fqp_solve(k, mask, x_qp);
 }
 
@@ -280,8 +329,9 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
     if (move <= k->relin_tol * ref) break;
     inactive = k->exact_skip && fqp_rows_inactive(k, x_qp);
     for (n = 0; n < NU; n++) k->Vlin[n] = k->Dv[n] * x_qp[n];
-    fqp_rows(k, k->x0);
-    if (inactive && fqp_rows_feasible(k, x_qp)) break; /* the re-solve would return x_qp (header) */
+    fqp_alpha(k, k->x0);
+    if (inactive && fqp_inputs_within_limits(k)) break; /* the re-solve would return x_qp (header) */
+    fqp_build(k);
     flag = fqp_solve(k, 0, x_qp);
     (*solves)++;
   }

@@ -11,9 +11,11 @@
  * first, then these; re-linearization: while the new plan Dv x moved from Vlin by more than
  * tol * (max |V| + 1e-12), the rows are rebuilt along it and the QP solved again, except when no
  * actuator row is active at the solution (each one's multiplier zero, the row inside its bounds by
- * more than the primal tolerance) and the rebuilt rows hold there within the primal tolerance: only
- * these rows changed, so the solution with its multipliers satisfies the new QP's KKT conditions and
- * the re-solve would return it (rows._rows_inactive of the Python step); the loop ends there.
+ * more than the primal tolerance) and the inputs along the new plan are within their limits (a row
+ * linearized along a plan takes the input map's value there, so the rebuilt rows hold at the solution):
+ * only these rows change, so the solution with its multipliers satisfies the new QP's KKT conditions
+ * and the re-solve would return it (rows._rows_inactive of the Python step); the loop ends there,
+ * without rebuilding the rows.
  * Every buffer is allocated once by flatmpc_force_qp_new; the solves allocate nothing.
  */
 #ifndef FLATMPC_FORCE_QP_H

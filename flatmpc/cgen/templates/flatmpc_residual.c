@@ -11,7 +11,8 @@ int flatmpc_res_sample_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 struct flatmpc_residual {
   int nx, nu, nb, nd, Np, NU, K, n_p;
   double Ts;
-  double *M, *N, *z0, *W1, *W2, *p;
+  double *M, *N, *z0, *W1, *W2, *p, *tpow;
+  int *wcol, *wstart; /* the columns where W1 or W2 is nonzero, row i's at wcol[wstart[i] .. wstart[i+1]) */
   double *Xc, *Uc, *D0, *D1, *D2, *Xn, *A1, *A2, *r, *zbar, *zex;
   const double** arg;
   double** res;
@@ -21,7 +22,8 @@ struct flatmpc_residual {
 
 void flatmpc_residual_free(flatmpc_residual_t* k) {
   if (!k) return;
-  free(k->M); free(k->N); free(k->z0); free(k->W1); free(k->W2); free(k->p);
+  free(k->M); free(k->N); free(k->z0); free(k->W1); free(k->W2); free(k->p); free(k->tpow);
+  free(k->wcol); free(k->wstart);
   free(k->Xc); free(k->Uc); free(k->D0); free(k->D1); free(k->D2); free(k->Xn); free(k->A1); free(k->A2);
   free(k->r); free(k->zbar); free(k->zex); free(k->arg); free(k->res); free(k->iw); free(k->w);
   free(k);
@@ -59,6 +61,21 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   k->r = res_copy(NULL, (long)Np * nx, &ok);
   k->zbar = res_copy(NULL, nx, &ok);
   k->zex = res_copy(NULL, nx, &ok);
+  k->tpow = res_copy(NULL, K > 0 ? K : 1, &ok);
+  k->wcol = calloc((size_t)Np * (Np + 1) + 1, sizeof(int));
+  k->wstart = calloc((size_t)Np + 1, sizeof(int));
+  if (ok && k->wcol && k->wstart) {
+    int i, c, n = 0;
+    for (i = 0; i < K; i++) k->tpow[i] = pow(Ts, i); /* d^(j) Ts^j */
+    for (i = 0; i < Np; i++) {
+      k->wstart[i] = n;
+      for (c = 0; c <= Np; c++)
+        if (k->W1[i * (Np + 1) + c] != 0.0 || k->W2[i * (Np + 1) + c] != 0.0) k->wcol[n++] = c;
+    }
+    k->wstart[Np] = n;
+  } else {
+    ok = 0;
+  }
   k->arg = calloc(sa > 6 ? sa : 6, sizeof(double*));
   k->res = calloc(sr > 1 ? sr : 1, sizeof(double*));
   k->iw = calloc(si > 0 ? si : 1, sizeof(int));
@@ -70,16 +87,47 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   return k;
 }
 
+/* y = W v (W rows x cols, row-major), each sum from 0 in the order of the columns: four rows at a time, so
+ * that four independent sums share the loop (the same result as one row after the other). */
+static void res_matvec(const double* W, int rows, int cols, const double* v, double* y) {
+  int j = 0, n;
+  for (; j + 4 <= rows; j += 4) {
+    const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    for (n = 0; n < cols; n++) {
+      s0 += w0[n] * v[n];
+      s1 += w1[n] * v[n];
+      s2 += w2[n] * v[n];
+      s3 += w3[n] * v[n];
+    }
+    y[j] = s0;
+    y[j + 1] = s1;
+    y[j + 2] = s2;
+    y[j + 3] = s3;
+  }
+  for (; j < rows; j++) {
+    const double* w = W + (long)j * cols;
+    double s = 0.0;
+    for (n = 0; n < cols; n++) s += w[n] * v[n];
+    y[j] = s;
+  }
+}
+
 int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* U, const double* V,
                           const double* Dall, const double* Ad, const double* Bd, const double* E1,
                           const double* E2, const double* Gr, double* Zr, double* g) {
   int i, j, a, b, c, n, nx = k->nx, nu = k->nu, nb = k->nb, nd = k->nd, Np = k->Np, K = k->K, na = 0;
   int finite = 1;
-  /* a1, a2: the move of every dbar entry over each sample */
+  double chk = 0.0;
+  for (c = 0; c < (Np + 1) * nb; c++) chk += Dall[c] - Dall[c];
+  if (chk != 0.0) return 0; /* (also NaN) a non-finite dbar: a non-finite residual */
+  /* a1, a2: the move of every dbar entry over each sample (over W1's and W2's nonzero columns: the sums
+   * of all columns, the others adding exact zeros to them) */
   for (i = 0; i < Np; i++)
     for (b = 0; b < nb; b++) {
       double s1 = 0.0, s2 = 0.0;
-      for (c = 0; c <= Np; c++) {
+      for (n = k->wstart[i]; n < k->wstart[i + 1]; n++) {
+        c = k->wcol[n];
         s1 += k->W1[i * (Np + 1) + c] * Dall[c * nb + b];
         s2 += k->W2[i * (Np + 1) + c] * Dall[c * nb + b];
       }
@@ -91,7 +139,7 @@ int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* 
   if (nd && K) { /* d^(j) Ts^j at both ends of every stage: (nd, Np K) column-major, stage i's column i K + j */
     for (i = 0; i < Np; i++)
       for (j = 0; j < K; j++) {
-        double tj = pow(k->Ts, j);
+        double tj = k->tpow[j];
         for (a = 0; a < nd; a++) {
           k->D0[(i * K + j) * nd + a] = Dall[i * nb + j * nd + a] * tj;
           k->D1[(i * K + j) * nd + a] = Dall[(i + 1) * nb + j * nd + a] * tj;
@@ -151,11 +199,6 @@ int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* 
       for (b = 0; b < nx; b++) s += ad[b] * Zr[(i - 1) * nx + b];
       Zr[i * nx + a] = s;
     }
-  for (n = 0; n < k->NU; n++) {
-    double s = 0.0;
-    const double* gr = Gr + (long)n * Np * nx;
-    for (c = 0; c < Np * nx; c++) s += gr[c] * Zr[c];
-    g[n] = s;
-  }
+  res_matvec(Gr, k->NU, Np * nx, Zr, g);
   return 1;
 }

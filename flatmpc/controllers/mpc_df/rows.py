@@ -8,9 +8,9 @@ after the scaling) allocates A, l, u for the ``n_state_rows`` state rows (soft o
 constructed QP data ``_qp_problem0``. Per step, ``_state_rows(S, Dr, x, dbar, z)`` and
 ``_force_rows(S, Dr, x, dbar, z, V=None)`` update the rows in place and return the keyword
 arguments of the backend's ``solve``; ``_relinearize`` re-linearizes the actuator rows along the
-new plan and re-solves while it moves (not when no actuator row is active and the new rows hold at
-the solution: the re-solve would return the same point, ``_rows_inactive``); ``_violated_rows(res)``
-names the hard rows a returned point violates (for the fallback event).
+new plan and re-solves while it moves (not when no actuator row is active and the inputs along the
+new plan are within their limits: the re-solve would return the same point, ``_rows_inactive``);
+``_violated_rows(res)`` names the hard rows a returned point violates (for the fallback event).
 """
 
 from __future__ import annotations
@@ -63,6 +63,7 @@ class RowsMixin:
             self._alpha = FastFunction(self._input_linearization_function(), mode=o.fast_mode)
             self._alpha.arg["p"][:] = self.p
             self._rows_exact = self._input_map_is_affine()
+            self._u_min_rows, self._u_max_rows = np.tile(self.u_min, self._nK), np.tile(self.u_max, self._nK)
         self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
                             if self.force_limits else [])
         problem = QPProblem(self.Hs, np.zeros(NU), self._lbs, self._ubs, self._A, self._l, self._u)
@@ -173,6 +174,12 @@ class RowsMixin:
     def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
                     z: np.ndarray, V: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Actuator limits linearized along V, by default the shifted previous plan (package docstring)."""
+        return self._force_rows_from(*self._input_linearization(S, Dr, x, dbar, z, V))
+
+    def _input_linearization(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                             V: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """``(U (Np, nu), Jx (nu, nx, Np), Jv (nu, nu, Np), W3 (Np, nx, NU))``: the input map and its Jacobians
+        at the stages of the prediction along V (default: the shifted previous plan; kept as ``_Vlin``)."""
         Np, nx, nu, NU = self.Np, self.nx, self.nu, self.NU
         if V is not None:
             Vp = V
@@ -200,6 +207,11 @@ class RowsMixin:
         # horzcat over the stages of (nu, nx) and (nu, nu) blocks: stage i is [:, :, i]
         Jx = al.res["Jx"].reshape(nu, nx, Np, order="F")
         Jv = al.res["Jv"].reshape(nu, nu, Np, order="F")
+        return U, Jx, Jv, W3
+
+    def _force_rows_from(self, U: np.ndarray, Jx: np.ndarray, Jv: np.ndarray, W3: np.ndarray) -> dict[str, np.ndarray]:
+        """The actuator rows from the linearization along ``_Vlin`` (:meth:`_input_linearization`)."""
+        Np, nu, NU, Vp = self.Np, self.nu, self.NU, self._Vlin
         nK = self.n_force_rows
         K = self._nK  # only the stages with limit rows (input_limit_stages)
         rows = np.zeros((K, nu, NU))
@@ -236,9 +248,10 @@ class RowsMixin:
             if float(np.max(np.abs(V - self._Vlin))) <= o.relinearize_tol * ref:
                 break
             inactive = self._exact_skip and self._rows_inactive(res)
-            rows.update(self._force_rows(S, Dr, x, dbar, z, V))
-            if inactive and self._rows_feasible(res):
-                break  # the re-solve's point is res.x (_rows_inactive)
+            lin = self._input_linearization(S, Dr, x, dbar, z, V)
+            if inactive and self._inputs_within_limits(lin[0]):
+                break  # the re-solve would return res.x (_rows_inactive)
+            rows.update(self._force_rows_from(*lin))
             res = self._solve_qp(rows)
         return res
 
@@ -246,22 +259,23 @@ class RowsMixin:
         """True when no actuator row is active at ``res.x``: every one's multiplier zero and the row inside
         its bounds by more than the primal tolerance (so none is in an active-set solver's working set).
 
-        Re-linearized along the new plan, only these rows change (the cost, the box and the state rows
-        stay). When the new rows also hold at ``res.x`` (:meth:`_rows_feasible`), ``res.x`` with the same
-        multipliers satisfies the KKT conditions of the re-linearized QP (the changed rows feasible, their
-        multipliers zero), the unique optimum of a strictly convex QP: the re-solve would return it, and
-        ``_relinearize`` skips it (tests/test_mpc_df_relinearize_skip.py re-solves and compares)."""
+        Re-linearized along the new plan V = Dv res.x, only these rows change (the cost, the box and the
+        state rows stay), and a row linearized along V takes at V the input map's value there: the new rows
+        hold at ``res.x`` when the inputs along V are within their limits (:meth:`_inputs_within_limits`).
+        Then ``res.x`` with the same multipliers satisfies the KKT conditions of the re-linearized QP (the
+        changed rows feasible, their multipliers zero), the unique optimum of a strictly convex QP: the
+        re-solve would return it, and ``_relinearize`` skips it (and the rows' rebuild;
+        tests/test_mpc_df_relinearize_skip.py re-solves and compares)."""
         r0, tol = self.n_state_rows, self._row_tol
         if np.any(res.y[r0:] != 0.0):
             return False
         s = self._A[r0:] @ res.x
         return bool(np.all((s > self._l[r0:] + tol) & (s < self._u[r0:] - tol)))
 
-    def _rows_feasible(self, res: QPResult) -> bool:
-        """True when ``res.x`` satisfies every actuator row within the primal tolerance."""
-        r0, tol = self.n_state_rows, self._row_tol
-        s = self._A[r0:] @ res.x
-        return bool(np.all((s >= self._l[r0:] - tol) & (s <= self._u[r0:] + tol)))
+    def _inputs_within_limits(self, U: np.ndarray) -> bool:
+        """True when the inputs U (Np, nu) of the stages with actuator rows are within their limits."""
+        u = U.reshape(-1)[: self.n_force_rows]
+        return bool(np.all((u >= self._u_min_rows) & (u <= self._u_max_rows)))
 
     def _soft_weights(self) -> tuple[np.ndarray, np.ndarray]:
         """Slack penalty of the soft rows in the scaled QP's units (QP cost = J / (2 c))."""
