@@ -60,24 +60,41 @@ def test_a_reset_engine_reproduces_its_first_run() -> None:
 
 @needs_cc
 def test_unsupported_configurations_say_why() -> None:
-    """A nonlinear state map keeps the Python step with the reason; engine='c' refuses it."""
-    exp = Experiment.from_model(str(HERE / "natural_models" / "tanh_motor.py"), scenario="speed_limit")
-    c = exp.make_controller("mpc-df")
-    assert c.engine == "python" and "nonlinear state map" in c.engine_reason
-    with pytest.raises(ConfigurationError, match="nonlinear state map"):
-        exp.make_controller("mpc-df", engine="c")
+    """The hold kept at its constructed feedback keeps the Python step with the reason; engine='c' refuses it."""
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump")
+    c = exp.make_controller("mpc-df", hold_update_tol=None)
+    assert c.engine == "python" and "hold not re-discretized" in c.engine_reason
+    with pytest.raises(ConfigurationError, match="hold not re-discretized"):
+        exp.make_controller("mpc-df", engine="c", hold_update_tol=None)
 
 
 @needs_cc
 def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     """The travel limit as a hard row of +-3 mm: the QP is infeasible on most steps of the bump, and the
-    controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop."""
+    controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop.
+
+    The least-violation plans of that loop reach 1e8 in v and are ill-determined: the Python step with
+    its hold exponential computed by scipy's expm instead of its own Pade (both exact to 1e-15) moves u
+    by 1.7e-4 (relative) from step 88 on, as much as the C step does (measured). So the C step is held
+    to 1e-9 up to the first step where the Python step's two exponentials part by more than 1e-9, and
+    to twice their spread after it."""
     import dataclasses
+
+    from flatmpc.controllers.mpc_df.hold import discretize_feedback
 
     exp = Experiment.from_model("quarter_car", scenario="highway_bump")
     sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
     hard = {"state_constraints": (dataclasses.replace(sc, lo=-0.003, hi=0.003),), "soft_constraints": ()}
-    cp, cc, du = _same_loop(exp, **hard)
+    cp = exp.make_controller("mpc-df", engine="python", **hard)
+    cs = exp.make_controller("mpc-df", engine="python", **hard)
+    cs._hold_exp.discretize = lambda K, Kd: discretize_feedback(cs.maps, cs.options.Ts, K, Kd)
+    cc = exp.make_controller("mpc-df", engine="c", **hard)
+    rp, rs, rc = exp.run(cp), exp.run(cs), exp.run(cc)
+    scale = 1.0 + np.max(np.abs(rp.u), axis=1)
+    spread = np.max(np.abs(rs.u - rp.u), axis=1) / scale
+    du = np.max(np.abs(rc.u - rp.u), axis=1) / scale
     assert cc.engine == "c" and cc.n_recoveries == cp.n_recoveries > 50
     assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
-    assert du <= 1e-9, du
+    ill = int(np.argmax(spread > 1e-9)) if np.any(spread > 1e-9) else len(spread)
+    assert ill > 50 and np.max(du[:ill]) <= 1e-9, (ill, np.max(du[:ill]))
+    assert np.max(du) <= max(1e-9, 2.0 * np.max(spread)), (np.max(du), np.max(spread))

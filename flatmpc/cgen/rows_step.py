@@ -1,25 +1,28 @@
-"""MPC-DF's step with QP rows for a linear state map as one generated C library (steps 1-3, 5-9 of :mod:`.rows_qp`).
+"""MPC-DF's step with QP rows for a linear state map as one generated C library, one call per step (:mod:`.rows_qp`).
 
 Call contract
 -------------
-``k = CompiledRowsStep(functions, nx, nu, n_dbar, n_p, Np, nc, n_stages, n_more, tol, has_drift, p,
-force=dict(...), residual=dict(...))`` generates the four CasADi Functions of the step with one
+``k = CompiledRowsStep(functions, nx, nu, n_dbar, n_p, Np, nc, n_stages, n_more, tol, p, force=dict(...),
+residual=dict(...), condense=dict(...))`` generates the four CasADi Functions of the step with one
 CodeGenerator (``functions``: ``holdjac`` the feedback's Jacobians along the plan ``(X, V, D, p) ->
 U, Jx, Jd``, ``umap`` the input map with the decoupling check's screen ``(x, v, dbar, p) -> u,
 screen``, ``alpha`` the input map's linearization ``(X, V, D, p) -> U, Jx, Jv``, ``sample`` the
-plant's sample along the plan), compiles
-them with the vendored DAQP and ``templates/flatmpc_{softqp,force_qp,residual,rows_step}.c`` into one
-cached library and builds its objects (``force``: the keyword arguments of
-:class:`.force_qp.CompiledForceQP` after ``alpha``; ``residual``: those of
-:class:`.residual.CompiledResidual` after ``sample``). Its data are :attr:`fields`, writable numpy
-views of the C state by name (:data:`FIELDS`; row-major, shapes in ``templates/flatmpc_rows_step.c``).
-Per step::
+plant's sample along the plan), compiles them with the vendored DAQP and
+``templates/flatmpc_{softqp,force_qp,residual,condense,rows_step}.c`` into one cached library and
+builds its objects (``force``: the keyword arguments of :class:`.force_qp.CompiledForceQP` after
+``alpha``; ``residual``: those of :class:`.residual.CompiledResidual` after ``sample``; ``condense``:
+those of :class:`.condense.CompiledCondense`). Its data are :attr:`fields`, writable numpy views of
+the C state by name (:data:`FIELDS`; row-major, shapes in ``templates/flatmpc_rows_step.c``).
+Per step, one C call (``flatmpc_rows_step_step``: the stage starts and the feedback along the shifted
+plan, when it moved the stage hold re-discretized and the prediction re-condensed, the residual, the
+rows, the QP and its re-linearization, the plan and u)::
 
     k.fields["x"][:] = x; k.fields["dbar"][:] = dbar; k.fields["dpred"][:] = preview
-    code = k.begin()              # 0 continue, 1 the feedback moved: fields K, Jx, Jd hold it
-    # (code 1: the caller re-discretizes, re-condenses and writes the new prediction's fields)
-    flag, solves = k.finish(accepted)   # DAQP's last flag (1, 2 solved; -500 non-finite data), QP solves
+    flag = k.step()                     # DAQP's last flag (1, 2 solved; -500 non-finite data)
     k.fields["u"], k.fields["plan"]     # the input and the plan (on a solved QP)
+    k.fields["info"]                    # QP solves, feedback moved, re-condensed, the exponential's doublings
+
+``begin`` / ``recondense`` / ``finish`` run the step's three parts one by one (tests).
 """
 
 from __future__ import annotations
@@ -29,19 +32,22 @@ import ctypes
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.condense import CompiledCondense, condense_templates
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["FIELDS", "CompiledRowsStep"]
 
-FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Pd", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
+FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
-          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof")
+          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof", "info")
 """The C state's fields in the order of ``flatmpc_rows_step.c``'s enum (``flags``: have_plan, Zr_valid,
-H_pending; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``; ``prof``: the last step's wall
-time [s] of the feedback along the plan (begin up to the move test), the residual, gs and the rows'
-inputs, the first rows + QP, the re-linearizations, the plan and u)."""
+H_pending, has_drift; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``; ``prof``: the last
+step's wall time [s] of the feedback along the plan (begin up to the move test), the residual, gs and
+the rows' inputs, the first rows + QP, the re-linearizations, the plan and u, the re-discretization
+and re-condensing; ``info``: the last step's QP solves, 1 when the feedback moved, 1 when it
+re-condensed, the exponential's largest doublings)."""
 
 NEED_HOLD = 1
 """``begin``'s code when the feedback along the plan moved by more than the tolerance."""
@@ -53,26 +59,26 @@ class CompiledRowsStep:
     """The step's C library and its state (module docstring)."""
 
     def __init__(self, functions: dict[str, ca.Function], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
-                 nc: int, n_stages: int, n_more: int, tol: float, has_drift: bool, p: np.ndarray,
-                 force: dict, residual: dict) -> None:
+                 nc: int, n_stages: int, n_more: int, tol: float, p: np.ndarray, force: dict, residual: dict,
+                 condense: dict) -> None:
         from flatmpc.cgen.render import TEMPLATES
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
         src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
                              "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
-        texts = [src, *force_qp_templates(), *residual_templates(),
+        texts = [src, *force_qp_templates(), *residual_templates(), *condense_templates(nx),
                  *((TEMPLATES / n).read_text() for n in ("flatmpc_rows_step.h", "flatmpc_rows_step.c"))]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")
         fq = CompiledForceQP(functions["alpha"], library=lib, **force)
         rs = CompiledResidual(functions["sample"], library=lib, **residual)
+        cd = CompiledCondense(library=lib, **condense)
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
         self._p = pp if pp.size else np.zeros(1)
         lib.flatmpc_rows_step_new.restype = ctypes.c_void_p
         k = lib.flatmpc_rows_step_new(nx, nu, n_dbar, pp.size, Np, nc, n_stages, int(n_more), ctypes.c_double(tol),
-                                      int(bool(has_drift)), fq.release(), rs.release(),
-                                      ctypes.c_void_p(self._p.ctypes.data))
+                                      fq.release(), rs.release(), cd.release(), ctypes.c_void_p(self._p.ctypes.data))
         if not k:
             raise ConfigurationError("CompiledRowsStep: out of memory.")
         self._lib, self._k = lib, ctypes.c_void_p(k)
@@ -88,9 +94,21 @@ class CompiledRowsStep:
         self._solves = ctypes.c_int()
         self._m, self._NU, self._n_force = Np * nc + n_stages * nu, Np * nu, n_stages * nu
 
+        self._step = lib.flatmpc_rows_step_step
+        self._step.argtypes = [ctypes.c_void_p]
+
+    def step(self) -> int:
+        """One whole step on the input fields (module docstring): DAQP's last flag, or :data:`NONFINITE`."""
+        return self._step(self._k)
+
     def begin(self) -> int:
         """Steps 1-3 (module docstring): 0, or :data:`NEED_HOLD` when the feedback along the plan moved."""
         return int(self._lib.flatmpc_rows_step_begin(self._k))
+
+    def recondense(self) -> bool:
+        """Step 4 at the fields K, Jx, Jd (after a ``begin`` that returned :data:`NEED_HOLD`): the stage hold
+        and the condensed prediction into the fields; False (nothing changed) when the hold is not finite."""
+        return bool(self._lib.flatmpc_rows_step_recondense(self._k))
 
     def finish(self, accepted: bool) -> tuple[int, int]:
         """``(DAQP's last flag, QP solves)`` of the rest of the step (module docstring)."""

@@ -21,24 +21,28 @@ int flatmpc_step_umap(const double** arg, double** res, int* iw, double* w, int 
 int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
 enum {
-  F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_PD, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
+  F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
   F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
-  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, N_FIELDS
+  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, F_INFO, N_FIELDS
 };
-/* FLAGS: have_plan, Zr_valid, H_pending */
+/* FLAGS: have_plan, Zr_valid, H_pending, has_drift; INFO (the last step): QP solves, 1 when the feedback
+ * along the plan moved, 1 when it was re-discretized and re-condensed, the largest stage's doublings of
+ * the exponential (see flatmpc_condense.h) */
 
 struct flatmpc_rows_step {
-  int nx, nu, nb, Np, NU, nc, nr, nK, n_more, has_drift, n_p;
+  int nx, nu, nb, Np, NU, nc, nr, nK, n_more, n_p;
   double tol;
   double* f[N_FIELDS];
   int n[N_FIELDS];
   double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *pdd, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
+  double *Kd, *Adn, *Bdn, *E1n, *E2n; /* the re-discretization's feedback and stage hold before acceptance */
   const double** arg;
   double** res;
   int* iw;
   double* w;
   flatmpc_force_qp_t* force;
   flatmpc_residual_t* resid;
+  flatmpc_condense_t* cond;
 };
 
 void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
@@ -47,9 +51,11 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   for (i = 0; i < N_FIELDS; i++) free(k->f[i]);
   free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->pdd); free(k->Xfree);
   free(k->lst); free(k->ust); free(k->dd); free(k->ref); free(k->Ustage); free(k->Jxc); free(k->Jdc);
+  free(k->Kd); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
   flatmpc_residual_free(k->resid);
+  flatmpc_condense_free(k->cond);
   free(k);
 }
 
@@ -66,16 +72,22 @@ static double* rs_alloc(long n, int* ok) {
 }
 
 flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int n_more,
-                                           double tol, int has_drift, flatmpc_force_qp_t* force,
-                                           flatmpc_residual_t* res, const double* p) {
+                                           double tol, flatmpc_force_qp_t* force, flatmpc_residual_t* res,
+                                           flatmpc_condense_t* cond, const double* p) {
   int ok = 1, i, sa, sr, si, sw, sa2, sr2, si2, sw2, NU = Np * nu, nr = Np * nc;
   long sizes[N_FIELDS];
   flatmpc_rows_step_t* k = calloc(1, sizeof(flatmpc_rows_step_t));
-  if (!k) return NULL;
+  if (!k) {
+    flatmpc_force_qp_free(force);
+    flatmpc_residual_free(res);
+    flatmpc_condense_free(cond);
+    return NULL;
+  }
   k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nc = nc; k->nr = nr; k->nK = nK;
-  k->n_more = n_more; k->tol = tol; k->has_drift = has_drift; k->n_p = n_p; k->force = force; k->resid = res;
+  k->n_more = n_more; k->tol = tol; k->n_p = n_p; k->force = force; k->resid = res;
+  k->cond = cond;
   sizes[F_M] = nx * nx; sizes[F_N] = nx * nb; sizes[F_Z0] = nx; sizes[F_S] = nx * nx; sizes[F_DR] = nx * nb;
-  sizes[F_PHI] = (long)Np * nx * nx; sizes[F_PSI] = (long)Np * nx * NU; sizes[F_PD] = (long)Np * nx * (Np + 1) * nb;
+  sizes[F_PHI] = (long)Np * nx * nx; sizes[F_PSI] = (long)Np * nx * NU;
   sizes[F_FS] = (long)NU * nx; sizes[F_GS] = (long)NU * Np * nb; sizes[F_GDS] = (long)NU * nb; sizes[F_G0S] = NU;
   sizes[F_GR] = (long)NU * Np * nx; sizes[F_W3] = (long)Np * nx * NU; sizes[F_KZ] = (long)nr * nx;
   sizes[F_KD] = (long)nc * nb; sizes[F_A] = (long)nc * nx; sizes[F_LO] = nr; sizes[F_HI] = nr; sizes[F_RS] = nr;
@@ -83,9 +95,10 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   sizes[F_E1] = (long)Np * nx * nb; sizes[F_E2] = (long)Np * nx * nb; sizes[F_HOLDK] = (long)Np * nu * nx;
   sizes[F_HS] = (long)NU * NU; sizes[F_PLAN] = NU; sizes[F_ZR] = (long)Np * nx; sizes[F_GRES] = NU;
   sizes[F_KC] = (long)Np * nu * nx; sizes[F_JX] = (long)Np * nu * nx; sizes[F_JD] = (long)Np * nu * nb;
-  sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 3;
+  sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 4;
   sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU; sizes[F_SCREEN] = 1;
-  sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1; sizes[F_PROF] = 6;
+  sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1; sizes[F_PROF] = 7;
+  sizes[F_INFO] = 4;
   for (i = 0; i < N_FIELDS; i++) {
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
@@ -113,11 +126,16 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   k->Ustage = rs_alloc(NU, &ok);
   k->Jxc = rs_alloc((long)Np * nu * nx, &ok);
   k->Jdc = rs_alloc((long)Np * nu * nb, &ok);
+  k->Kd = rs_alloc((long)Np * nu * nb, &ok);
+  k->Adn = rs_alloc((long)Np * nx * nx, &ok);
+  k->Bdn = rs_alloc((long)Np * nx * nu, &ok);
+  k->E1n = rs_alloc((long)Np * nx * nb, &ok);
+  k->E2n = rs_alloc((long)Np * nx * nb, &ok);
   k->arg = calloc(sa > 4 ? sa : 4, sizeof(double*));
   k->res = calloc(sr > 3 ? sr : 3, sizeof(double*));
   k->iw = calloc(si > 0 ? si : 1, sizeof(int));
   k->w = calloc(sw > 0 ? sw : 1, sizeof(double));
-  if (!ok || !k->arg || !k->res || !k->iw || !k->w) {
+  if (!ok || !cond || !k->arg || !k->res || !k->iw || !k->w) {
     flatmpc_rows_step_free(k);
     return NULL;
   }
@@ -141,14 +159,15 @@ static void mv(const double* A, const double* x, double* y, int rows, int cols, 
   }
 }
 
-/* Pd [dbar; preview] (has_drift), once per step: the disturbance's part of the drift */
+/* the drift of the u-held prediction for [dbar; preview] (has_drift), once per step (hold.drift_prediction's
+ * Pd [dbar; preview], by its recursion over the stages: flatmpc_condense_drift) */
 static void drift_pd(flatmpc_rows_step_t* k) {
   int Np = k->Np, nb = k->nb;
   memset(k->pdd, 0, sizeof(double) * Np * k->nx);
-  if (!k->has_drift) return;
+  if (k->f[F_FLAGS][3] == 0.0) return;
   memcpy(k->dd, k->f[F_DBAR], sizeof(double) * nb);
   memcpy(k->dd + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
-  mv(k->f[F_PD], k->dd, k->pdd, Np * k->nx, (Np + 1) * nb, 0);
+  flatmpc_condense_drift(k->cond, k->f[F_AD], k->f[F_E1], k->f[F_E2], k->dd, k->pdd);
 }
 
 /* drift_z = Pd [dbar; preview] + Zr (Zr_valid): the u-held prediction's move (nonlinear._drift_z) */
@@ -180,7 +199,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   memcpy(k->Dall, dbar, sizeof(double) * nb);
   memcpy(k->Dall + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
   drift_pd(k);
-  if (k->has_drift) {
+  if (k->f[F_FLAGS][3] != 0.0) {
     drift_z(k);
     for (i = 0; i < Np * nx; i++) k->Zm[i] += k->drift[i];
   }
@@ -348,5 +367,50 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     k->f[F_UOK][0] = 0.0;
   }
   k->f[F_PROF][5] = rs_now() - t0;
+  return flag;
+}
+
+int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k) {
+  int i, a, j, b, sq = 0, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np;
+  const double *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Dr = k->f[F_DR];
+  /* Kd_i = Jx_i Dr + Jd_i (hold.feedback_at) */
+  for (i = 0; i < Np; i++)
+    for (a = 0; a < nu; a++)
+      for (j = 0; j < nb; j++) {
+        const long r = (long)i * nu + a;
+        double s = 0.0;
+        for (b = 0; b < nx; b++) s += Jx[r * nx + b] * Dr[(long)b * nb + j];
+        k->Kd[r * nb + j] = s + Jd[r * nb + j];
+      }
+  if (!flatmpc_condense_hold(k->cond, k->f[F_KC], k->Kd, k->Adn, k->Bdn, k->E1n, k->E2n, &sq)) {
+    k->f[F_INFO][3] = sq;
+    return 0;
+  }
+  k->f[F_INFO][3] = sq;
+  memcpy(k->f[F_AD], k->Adn, sizeof(double) * Np * nx * nx);
+  memcpy(k->f[F_BD], k->Bdn, sizeof(double) * Np * nx * nu);
+  memcpy(k->f[F_E1], k->E1n, sizeof(double) * Np * nx * nb);
+  memcpy(k->f[F_E2], k->E2n, sizeof(double) * Np * nx * nb);
+  k->f[F_FLAGS][3] = (double)flatmpc_condense_run(
+      k->cond, k->f[F_AD], k->f[F_BD], k->f[F_E1], k->f[F_E2], k->f[F_PHI], k->f[F_PSI], k->f[F_W3],
+      k->f[F_HS], k->f[F_FS], k->f[F_GS], k->f[F_GDS], k->f[F_G0S], k->f[F_GR], k->f[F_KZ], k->f[F_AST]);
+  return 1;
+}
+
+int flatmpc_rows_step_step(flatmpc_rows_step_t* k) {
+  int solves = 0, flag, moved, accepted = 0;
+  double t0;
+  k->f[F_PROF][6] = 0.0;
+  k->f[F_INFO][3] = 0.0;
+  moved = flatmpc_rows_step_begin(k) == FLATMPC_ROWS_NEED_HOLD;
+  if (moved) {
+    t0 = rs_now();
+    accepted = flatmpc_rows_step_recondense(k);
+    k->f[F_PROF][6] = rs_now() - t0;
+  }
+  flag = flatmpc_rows_step_finish(k, accepted, &solves);
+  k->f[F_INFO][0] = solves;
+  k->f[F_INFO][1] = moved;
+  k->f[F_INFO][2] = accepted;
   return flag;
 }

@@ -1,14 +1,18 @@
-/* flatmpc_rows_step: MPC-DF's step with QP rows for a linear state map, steps 1-3 and 5-9 of the data
- * flow in flatmpc/cgen/rows_qp.py, in C (part of flatmpc, MIT). Step 4 (the condensing after a
- * re-discretization) is the caller's: _begin returns FLATMPC_ROWS_NEED_HOLD when the feedback along the
- * plan moved, the caller re-discretizes, re-condenses and writes the new data into the fields, then
- * _finish continues (accepted = 1), or continues with the old prediction (accepted = 0).
+/* flatmpc_rows_step: MPC-DF's step with QP rows for a linear state map, the whole data flow of
+ * flatmpc/cgen/rows_qp.py in C (part of flatmpc, MIT): flatmpc_rows_step_step(k) runs steps 1-3 (_begin:
+ * the stage starts along the shifted plan, the feedback's Jacobians there, the move test), when the
+ * feedback moved step 4 (_recondense: the stage hold re-discretized and the prediction re-condensed,
+ * flatmpc_condense.h) and steps 5-9 (_finish: residual, gs, rows, QP, re-linearization, plan, u). No
+ * allocation after _new, no callback.
  *
- * Fields (flatmpc_rows_step_field(k, id, &n): a pointer to n doubles, row-major): see FLATMPC_ROWS_FIELDS
- * in flatmpc_rows_step.c and flatmpc/cgen/rows_step.py. Every buffer is allocated once by _new. */
+ * Fields (flatmpc_rows_step_field(k, id, &n): a pointer to n doubles, row-major): see the enum in
+ * flatmpc_rows_step.c and flatmpc/cgen/rows_step.py (FIELDS). Before a step the caller writes x, dbar and
+ * dpred (the preview); after it reads u, u_ok, screen, plan, info (solves, moved, re-condensed,
+ * doublings) and, on a failed QP, x_qp, gs, z and the rows (flatmpc_rows_step_rows). */
 #ifndef FLATMPC_ROWS_STEP_H
 #define FLATMPC_ROWS_STEP_H
 
+#include "flatmpc_condense.h"
 #include "flatmpc_force_qp.h"
 #include "flatmpc_residual.h"
 
@@ -19,15 +23,22 @@
 typedef struct flatmpc_rows_step flatmpc_rows_step_t;
 
 /* nc: state constraints (rows nr = Np nc); nK: stages with actuator rows; n_more: re-linearized solves
- * after the first; tol: hold_update_tol; residual: 1 when the residual runs every step; has_drift: 1
- * when the prediction carries the disturbance's drift Pd. force: the rows' QP (owned from here on),
- * res: the residual (owned; NULL without). NULL: out of memory. */
+ * after the first; tol: hold_update_tol. force: the rows' QP, res: the residual (NULL without), cond: the
+ * re-discretization and condensing; all three owned from here on (freed also when _new fails). NULL: out
+ * of memory. */
 flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int n_more,
-                                           double tol, int has_drift, flatmpc_force_qp_t* force,
-                                           flatmpc_residual_t* res, const double* p);
+                                           double tol, flatmpc_force_qp_t* force, flatmpc_residual_t* res,
+                                           flatmpc_condense_t* cond, const double* p);
 double* flatmpc_rows_step_field(flatmpc_rows_step_t* k, int id, int* n);
+/* One step on the inputs written (x, dbar, dpred). Returns DAQP's exit flag of the last solve (1, 2
+ * solved), or FLATMPC_ROWS_NONFINITE; info as above. */
+int flatmpc_rows_step_step(flatmpc_rows_step_t* k);
+/* The step's parts (tests): _begin returns FLATMPC_ROWS_NEED_HOLD when the feedback along the plan moved
+ * (fields K, Jx, Jd hold it); _recondense re-discretizes at them and re-condenses into the fields (returns
+ * 1, or 0 when the hold is not finite: nothing changed); _finish continues with accepted = 1 after a
+ * re-condensing. _finish returns as _step, *solves the QP solves. */
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k);
-/* Returns DAQP's exit flag of the last solve, or FLATMPC_ROWS_NONFINITE; *solves the QP solves. */
+int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k);
 int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves);
 /* The QP's working set forgotten (a cold start); the QP's current rows copied out (A m*NU, l, u m, the
  * actuator rows' scales nK nu). */

@@ -5,15 +5,16 @@ Call contract
 ``rows_engine_unsupported(controller)`` says why a controller's step with rows cannot run in C (or
 None); ``RowsEngine(controller)`` builds :class:`flatmpc.cgen.rows_step.CompiledRowsStep` from the
 controller's own data (its generated Functions, the condensed matrices, the rows, the QP's
-constructed data) and ``load()`` writes the controller's prediction into the C state (at
-construction, on ``reset()`` and after every re-condensing). The step (``CEngineMixin._step_c``):
-the C ``begin``; when the feedback along the plan moved, the controller's own re-discretization and
-re-condensing (:mod:`.prediction`, Python, about one step in six on ``highway_bump``) and ``load()``;
-the C ``finish`` (residual, gs, rows, QP, re-linearization, plan, u); a failed QP goes back to the
-controller's recovery and fallback (:mod:`.apply`) with the C rows copied into the controller.
-Supported: linear state maps with input limits (and soft or hard state rows), the hold
-re-discretized along the plan with the residual, the preview model, no reference, DAQP, an input
-map that can be generated to C.
+constructed data, the constants of the re-condensing: ``condense_constants(controller)``) and
+``load()`` writes the constructed prediction into the C state (at construction and on ``reset()``).
+The step (``CEngineMixin._step_c``) is one C call, ``step()``: the feedback along the shifted plan,
+when it moved the stage hold re-discretized and the prediction re-condensed (in C, about one step
+in six on ``highway_bump``), the residual, gs, rows, QP, re-linearization, plan and u; the
+controller's ``n_hold_updates`` counts the re-condensings and its ``Hs`` is the C state's. A
+failed QP goes back to the controller's recovery and fallback (:mod:`.apply`) with the C rows
+copied into the controller. Supported: linear state maps with input limits (and soft or hard
+state rows), the hold re-discretized along the plan with the residual, the preview model, no
+reference, DAQP, an input map that can be generated to C.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatmpc.cgen.rows_step import NEED_HOLD, CompiledRowsStep
+from flatmpc.cgen.rows_step import CompiledRowsStep
 
-__all__ = ["RowsEngine", "rows_engine_unsupported"]
+__all__ = ["RowsEngine", "condense_constants", "rows_engine_unsupported"]
 
 
 def rows_engine_unsupported(c: Any) -> str | None:
@@ -48,6 +49,23 @@ def rows_engine_unsupported(c: Any) -> str | None:
     return None
 
 
+def condense_constants(c: Any) -> dict[str, Any]:
+    """The keyword arguments of :class:`flatmpc.cgen.condense.CompiledCondense` for a controller: its chain,
+    state map, weights, quantities, drift windows, scaling and state rows (constructed values), the balancing
+    of ``A + B K`` at the constructed feedback."""
+    from flatmpc.controllers.mpc_df.hold_expm import balancing
+
+    m, o = c.maps, c.options
+    A, B = np.asarray(m.A, dtype=float), np.asarray(m.B, dtype=float)
+    W1, W2 = c._W12
+    nr = c.n_state_rows
+    return {"nx": c.nx, "nu": c.nu, "nb": c.n_dbar, "Np": c.Np, "preview": bool(c.preview_model), "A": A, "B": B,
+            "d": balancing((A + B @ np.asarray(c._hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
+            "Dr": c.Dr, "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd, "q0": c.q0, "Wq": c.Wq,
+            "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": c._a,
+            "rs": np.array(c._row_scale[:nr], dtype=float)}
+
+
 def _input_map_screened(c: Any) -> ca.Function:
     """``(x, v, dbar, p) -> u, screen``: the input map and the decoupling check's screen at u (inf: none;
     ``apply._finish_screened`` then takes the full check)."""
@@ -68,6 +86,7 @@ class RowsEngine:
     """The C step with rows of one controller (module docstring)."""
 
     rows = True
+    nonlinear = False
 
     def __init__(self, c: Any) -> None:
         o, s = c.options, c.options.qp_settings()
@@ -85,12 +104,12 @@ class RowsEngine:
                     "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
         n_more = 0 if c._rows_exact else o.relinearize_iter - 1
         self.k = CompiledRowsStep(functions, c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK, n_more,
-                                  o.hold_update_tol, c._Pd is not None, c.p, force, residual)
+                                  o.hold_update_tol, c.p, force, residual, condense_constants(c))
         f = self.k.fields
         self.c = c
         self.library = self.k.library
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
-        self.screen, self.u_ok = f["screen"], f["u_ok"]
+        self.screen, self.u_ok, self.info = f["screen"], f["u_ok"], f["info"]
         g = c._guard
         if g.active:
             f["u_lo"][:], f["u_hi"][:] = g.u_lo, g.u_hi
@@ -105,37 +124,30 @@ class RowsEngine:
         f["Dr"][:] = np.asarray(c.Dr).reshape(-1)
         f["a"][:] = c._a.reshape(-1)
         f["Dv"][:] = c.Dv
+        self._constructed = self._prediction_of(c)
+        self._has_drift = float(c._Pd is not None)
         self.load()
+        c.Hs = f["Hs"].reshape(c.NU, c.NU)  # the C state's Hessian (re-condensed there): the recovery reads it
 
-    def load(self) -> None:
-        """The controller's prediction, rows and stage hold into the C state (module docstring)."""
-        c, f, Np = self.c, self.k.fields, self.c.Np
-        nr = c.n_state_rows
-        f["Phi"][:] = c.Phi.reshape(-1)
-        f["Psi"][:] = c.Psi.reshape(-1)
-        if c._Pd is not None:
-            f["Pd"][:] = c._Pd.reshape(-1)
-        f["Fs"][:] = c.Fs.reshape(-1)
-        f["Gs"][:] = c.Gs.reshape(-1)
-        f["Gds"][:] = c.Gds.reshape(-1)
-        f["g0s"][:] = c.g0s
-        f["Gr"][:] = c._Gr.reshape(-1)
-        f["W3"][:] = c._W.reshape(-1)
-        if nr:
-            f["Kz"][:] = c._Kz.reshape(-1)
-            f["Kd"][:] = c._Kd.reshape(-1)
-            f["lo"][:] = c._lo_rows
-            f["hi"][:] = c._hi_rows
-            f["rs"][:] = c._row_scale[:nr]
-            f["Astate"][:] = c._A[:nr].reshape(-1)
+    @staticmethod
+    def _prediction_of(c: Any) -> dict[str, np.ndarray]:
+        """Copies of the controller's constructed prediction, rows and stage hold by field name."""
+        Np, nr = c.Np, c.n_state_rows
         hold = c._stage_hold if c._stage_hold is not None else c.hold
         E = hold.E if hold.E.ndim == 4 else np.broadcast_to(hold.E, (Np, *hold.E.shape))
-        f["Ad"][:] = _stack(hold.Ad, Np).reshape(-1)
-        f["Bd"][:] = _stack(hold.Bd, Np).reshape(-1)
-        f["E1"][:] = np.ascontiguousarray(E[:, 0]).reshape(-1)
-        f["E2"][:] = np.ascontiguousarray(E[:, 1]).reshape(-1)
-        f["holdK"][:] = c._hold_K.reshape(-1)
-        f["Hs"][:] = c.Hs.reshape(-1)
+        d = {"Phi": c.Phi, "Psi": c.Psi, "Fs": c.Fs, "Gs": c.Gs, "Gds": c.Gds, "g0s": c.g0s, "Gr": c._Gr,
+             "W3": c._W, "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
+             "holdK": c._hold_K, "Hs": c.Hs}
+        if nr:
+            d.update(Kz=c._Kz, Kd=c._Kd, lo=c._lo_rows, hi=c._hi_rows, rs=c._row_scale[:nr], Astate=c._A[:nr])
+        return {k: np.array(v, dtype=float, copy=True).reshape(-1) for k, v in d.items()}
+
+    def load(self) -> None:
+        """The constructed prediction, rows and stage hold into the C state (module docstring)."""
+        f = self.k.fields
+        for name, v in self._constructed.items():
+            f[name][:] = v
+        self.flags[3] = self._has_drift
 
     def reset(self) -> None:
         """A fresh engine's state: the constructed prediction, no plan, no residual, the QP cold with its
@@ -144,28 +156,19 @@ class RowsEngine:
         self.k.fields["plan"][:] = 0.0
         self.k.fields["Zr"][:] = 0.0
         self.k.fields["g_res"][:] = 0.0
-        self.flags[:] = (0.0, 0.0, 1.0)
+        self.flags[:3] = (0.0, 0.0, 1.0)
         self.k.cold()
         self.last_flag, self.last_solves = 1, 0
 
     def step(self) -> int:
-        """One step on the input buffers (x, dbar, dpred written): begin, the controller's re-discretization
-        when asked, finish. Returns DAQP's last flag (1, 2 solved)."""
-        c, k = self.c, self.k
-        accepted = False
-        if k.begin() == NEED_HOLD:
-            f, Np, nu, nx, nb = k.fields, c.Np, c.nu, c.nx, c.n_dbar
-            K = f["K"].reshape(Np, nu, nx).copy()
-            Jx, Jd = f["Jx"].reshape(Np, nu, nx), f["Jd"].reshape(Np, nu, nb)
-            with np.errstate(over="ignore", invalid="ignore"):
-                hold = c._hold_exp.discretize(K, Jx @ c.Dr + Jd)
-            if np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd)):
-                c._stage_hold = hold
-                c._recondense(K)
-                self.load()
-                accepted = True
-        self.last_flag, self.last_solves = k.finish(accepted)
-        return self.last_flag
+        """One step on the input buffers (x, dbar, dpred written), one C call (module docstring). Returns
+        DAQP's last flag (1, 2 solved)."""
+        flag = self.last_flag = self.k.step()
+        info = self.info
+        self.last_solves = int(info[0])
+        if info[2]:
+            self.c.n_hold_updates += 1
+        return flag
 
     def copy_rows(self) -> None:
         """The C step's rows, gs and z into the controller (for its recovery and fallback after a failed QP)."""

@@ -1,0 +1,525 @@
+/* flatmpc_condense: see flatmpc_condense.h. Mirrors hold_expm.HoldExponential.discretize (through the
+ * phi functions of the chain's block, the same exponential), prediction._condense and
+ * rows._build_state_rows(rescale=False) of the Python step. */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "flatmpc_condense.h"
+
+#define CD_DEGREE 16   /* Taylor degree of phi3 on ||Y||_1 <= 1: remainder below 1 / 20! */
+/* FLATMPC_CD_NX (defined before this file, optional): nx known when compiling, the stage products unrolled */
+#ifdef FLATMPC_CD_NX
+#define CD_N(k) FLATMPC_CD_NX
+#else
+#define CD_N(k) ((k)->nx)
+#endif
+#define CD_MAX_SQUARINGS 1100 /* beyond it the exponential overflows anyway (and is refused as not finite) */
+
+struct flatmpc_condense {
+  int nx, nu, nb, Np, NU, nq, nc, preview;
+  double Ts, cost;
+  double *A, *B, *d, *S, *Dr, *Q3, *R, *Cz, *Cv, *Cd, *q0, *Wq, *W1, *W2, *Dv, *a, *rs;
+  double inv_fact[CD_DEGREE + 4];
+  /* the hold's work: nx x nx matrices, and two nx x nu */
+  double *M, *Y, *P0, *P1, *P2, *P3, *Q0, *Q1, *Q2, *Q3w, *T1, *T2;
+  /* the condensing's work */
+  double *QW, *Wq3, *WtW3, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2;
+};
+
+static double* cd_copy(const double* src, long n, int* ok) {
+  double* p = calloc(n > 0 ? n : 1, sizeof(double));
+  if (!p) {
+    *ok = 0;
+    return NULL;
+  }
+  if (src && n > 0) memcpy(p, src, sizeof(double) * n);
+  return p;
+}
+
+void flatmpc_condense_free(flatmpc_condense_t* k) {
+  if (!k) return;
+  free(k->A); free(k->B); free(k->d); free(k->S); free(k->Dr); free(k->Q3); free(k->R); free(k->Cz); free(k->Cv);
+  free(k->Cd); free(k->q0); free(k->Wq); free(k->W1); free(k->W2); free(k->Dv); free(k->a); free(k->rs);
+  free(k->M); free(k->Y); free(k->P0); free(k->P1); free(k->P2); free(k->P3); free(k->Q0); free(k->Q1);
+  free(k->Q2); free(k->Q3w); free(k->T1); free(k->T2);
+  free(k->QW); free(k->Wq3); free(k->WtW3); free(k->SPhi); free(k->H); free(k->F); free(k->G); free(k->Gd);
+  free(k->g0); free(k->Lam); free(k->Lnext); free(k->L1); free(k->L2);
+  free(k);
+}
+
+flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq, int nc, int preview,
+                                         const double* A, const double* B, const double* d, double Ts,
+                                         const double* S, const double* Dr, const double* Q3, const double* R,
+                                         const double* Cz, const double* Cv, const double* Cd, const double* q0,
+                                         const double* Wq, const double* W1, const double* W2, const double* Dv,
+                                         double cost_scale, const double* a, const double* rs) {
+  int ok = 1, j, NU = Np * nu;
+  long n2 = (long)nx * nx;
+  flatmpc_condense_t* k = calloc(1, sizeof(flatmpc_condense_t));
+  if (!k) return NULL;
+  k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nq = nq; k->nc = nc; k->preview = preview;
+  k->Ts = Ts; k->cost = cost_scale;
+  k->inv_fact[0] = 1.0;
+  for (j = 1; j < CD_DEGREE + 4; j++) k->inv_fact[j] = k->inv_fact[j - 1] / (double)j;
+  k->A = cd_copy(A, n2, &ok);
+  k->B = cd_copy(B, (long)nx * nu, &ok);
+  k->d = cd_copy(d, nx, &ok);
+  k->S = cd_copy(S, n2, &ok);
+  k->Dr = cd_copy(Dr, (long)nx * nb, &ok);
+  k->Q3 = cd_copy(Q3, (long)Np * n2, &ok);
+  k->R = cd_copy(R, (long)nu * nu, &ok);
+  k->Cz = cd_copy(Cz, (long)nq * nx, &ok);
+  k->Cv = cd_copy(Cv, (long)nq * nu, &ok);
+  k->Cd = cd_copy(Cd, (long)nq * nb, &ok);
+  k->q0 = cd_copy(q0, nq, &ok);
+  k->Wq = cd_copy(Wq, (long)nq * nq, &ok);
+  k->W1 = cd_copy(W1, (long)Np * (Np + 1), &ok);
+  k->W2 = cd_copy(W2, (long)Np * (Np + 1), &ok);
+  k->Dv = cd_copy(Dv, NU, &ok);
+  k->a = cd_copy(a, (long)nc * nx, &ok);
+  k->rs = cd_copy(rs, (long)Np * nc, &ok);
+  k->M = cd_copy(NULL, n2, &ok); k->Y = cd_copy(NULL, n2, &ok);
+  k->P0 = cd_copy(NULL, n2, &ok); k->P1 = cd_copy(NULL, n2, &ok);
+  k->P2 = cd_copy(NULL, n2, &ok); k->P3 = cd_copy(NULL, n2, &ok);
+  k->Q0 = cd_copy(NULL, n2, &ok); k->Q1 = cd_copy(NULL, n2, &ok);
+  k->Q2 = cd_copy(NULL, n2, &ok); k->Q3w = cd_copy(NULL, n2, &ok);
+  k->T1 = cd_copy(NULL, (long)nx * nu, &ok); k->T2 = cd_copy(NULL, (long)nx * nu, &ok);
+  k->QW = cd_copy(NULL, (long)nx * NU, &ok);
+  k->Wq3 = cd_copy(NULL, (long)nq * NU, &ok);
+  k->WtW3 = cd_copy(NULL, (long)nq * NU, &ok);
+  k->SPhi = cd_copy(NULL, n2, &ok);
+  k->H = cd_copy(NULL, (long)NU * NU, &ok);
+  k->F = cd_copy(NULL, (long)NU * nx, &ok);
+  k->G = cd_copy(NULL, (long)NU * Np * nb, &ok);
+  k->Gd = cd_copy(NULL, (long)NU * nb, &ok);
+  k->g0 = cd_copy(NULL, NU, &ok);
+  k->Lam = cd_copy(NULL, (long)NU * nx, &ok);
+  k->Lnext = cd_copy(NULL, (long)NU * nx, &ok);
+  k->L1 = cd_copy(NULL, (long)NU * nb, &ok);
+  k->L2 = cd_copy(NULL, (long)NU * nb, &ok);
+  if (!ok) {
+    flatmpc_condense_free(k);
+    return NULL;
+  }
+  return k;
+}
+
+/* C (n x n) = X Y (no aliasing) */
+static inline void cd_mm(const int n, const double* X, const double* Y, double* C) {
+  int i, j, l;
+  for (i = 0; i < n; i++) {
+    double* c = C + (long)i * n;
+    for (j = 0; j < n; j++) c[j] = 0.0;
+    for (l = 0; l < n; l++) {
+      const double x = X[(long)i * n + l];
+      const double* y = Y + (long)l * n;
+      for (j = 0; j < n; j++) c[j] += x * y[j];
+    }
+  }
+}
+
+/* P0..P3 = phi_0..phi_3 of Y (n x n, balanced), scaled and doubled; returns the doublings (-1: not finite) */
+static int cd_phis(flatmpc_condense_t* k, double* Y) {
+  const int n = CD_N(k);
+  int i, j, s = 0, step;
+  long n2 = (long)n * n;
+  double norm = 0.0, *t;
+  double *P0 = k->P0, *P1 = k->P1, *P2 = k->P2, *P3 = k->P3;
+  for (j = 0; j < n; j++) {
+    double c = 0.0;
+    for (i = 0; i < n; i++) c += fabs(Y[(long)i * n + j]);
+    if (c > norm) norm = c;
+  }
+  if (!(norm - norm == 0.0)) return -1;
+  if (norm > 1.0) {
+    s = (int)ceil(log2(norm));
+    if (s > CD_MAX_SQUARINGS) s = CD_MAX_SQUARINGS;
+    for (i = 0; i < n2; i++) Y[i] = ldexp(Y[i], -s);
+  }
+  /* phi3 = sum_j c_j Y^j, c_j = 1 / (j + 3)!, j = 0..CD_DEGREE = 16 (Paterson-Stockmeyer in Y^4: Y^2, Y^3,
+   * Y^4 and four products, phi3 = B0 + Y^4 (B1 + Y^4 (B2 + Y^4 (B3 + Y^4 c_16))), B_i = sum_r c_(4i+r) Y^r) */
+  {
+    double *Y2 = k->Q1, *Y3 = k->Q2, *Y4 = k->Q3w, *acc = P3, *tmp = k->Q0;
+    const double* c = k->inv_fact + 3;
+    int blk;
+    cd_mm(n, Y, Y, Y2);
+    cd_mm(n, Y2, Y, Y3);
+    cd_mm(n, Y2, Y2, Y4);
+    for (i = 0; i < n2; i++) acc[i] = 0.0;
+    for (i = 0; i < n; i++) acc[(long)i * n + i] = c[16];
+    for (blk = 3; blk >= 0; blk--) {
+      cd_mm(n, Y4, acc, tmp);
+      for (i = 0; i < n2; i++) tmp[i] += c[4 * blk + 1] * Y[i] + c[4 * blk + 2] * Y2[i] + c[4 * blk + 3] * Y3[i];
+      for (i = 0; i < n; i++) tmp[(long)i * n + i] += c[4 * blk];
+      t = acc; acc = tmp; tmp = t;
+    }
+    P3 = acc;
+    k->Q0 = tmp;
+  }
+  cd_mm(n, Y, P3, P2);
+  for (i = 0; i < n; i++) P2[(long)i * n + i] += 0.5;
+  cd_mm(n, Y, P2, P1);
+  for (i = 0; i < n; i++) P1[(long)i * n + i] += 1.0;
+  cd_mm(n, Y, P1, P0);
+  for (i = 0; i < n; i++) P0[(long)i * n + i] += 1.0;
+  /* phi_k(2X) = 2^-k (phi0 phi_k + sum_{j=1..k} phi_j / (k - j)!) */
+  for (step = 0; step < s; step++) {
+    cd_mm(n, P0, P3, k->Q3w);
+    cd_mm(n, P0, P2, k->Q2);
+    cd_mm(n, P0, P1, k->Q1);
+    cd_mm(n, P0, P0, k->Q0);
+    for (i = 0; i < n2; i++) {
+      k->Q3w[i] = 0.125 * (k->Q3w[i] + 0.5 * P1[i] + P2[i] + P3[i]);
+      k->Q2[i] = 0.25 * (k->Q2[i] + P1[i] + P2[i]);
+      k->Q1[i] = 0.5 * (k->Q1[i] + P1[i]);
+    }
+    t = P0; P0 = k->Q0; k->Q0 = t;
+    t = P1; P1 = k->Q1; k->Q1 = t;
+    t = P2; P2 = k->Q2; k->Q2 = t;
+    t = P3; P3 = k->Q3w; k->Q3w = t;
+  }
+  k->P0 = P0; k->P1 = P1; k->P2 = P2; k->P3 = P3;
+  return s;
+}
+
+int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
+                          double* E1, double* E2, int* squarings) {
+  int nx = k->nx, nu = k->nu, nb = k->nb, i, r, c, u, ok = 1;
+  long n2 = (long)nx * nx;
+  const double Ts = k->Ts, *d = k->d;
+  *squarings = 0;
+  for (i = 0; i < k->Np; i++) {
+    const double *Ki = K + (long)i * nu * nx, *Kdi = Kd + (long)i * nu * nb;
+    double *Adi = Ad + (long)i * n2, *Bdi = Bd + (long)i * nx * nu;
+    double *E1i = E1 + (long)i * nx * nb, *E2i = E2 + (long)i * nx * nb;
+    int s;
+    /* Y = D^-1 (A + B K_i) Ts D */
+    for (r = 0; r < nx; r++)
+      for (c = 0; c < nx; c++) {
+        double m = k->A[(long)r * nx + c];
+        for (u = 0; u < nu; u++) m += k->B[(long)r * nu + u] * Ki[(long)u * nx + c];
+        k->Y[(long)r * nx + c] = m * Ts * d[c] / d[r];
+      }
+    s = cd_phis(k, k->Y);
+    if (s < 0) {
+      ok = 0;
+      continue;
+    }
+    if (s > *squarings) *squarings = s;
+    /* back to the chain's units: phi_k(X) = D phi_k(Y) D^-1 */
+    for (r = 0; r < nx; r++)
+      for (c = 0; c < nx; c++) {
+        const double f = d[r] / d[c];
+        k->P1[(long)r * nx + c] *= f;
+        k->P2[(long)r * nx + c] *= f;
+        k->P3[(long)r * nx + c] *= f;
+      }
+    /* Ad = I + Ts phi1 A, Bd = Ts phi1 B, T1 = Ts phi2 B, T2 = 2 Ts phi3 B */
+    for (r = 0; r < nx; r++) {
+      for (c = 0; c < nx; c++) {
+        double sum = 0.0;
+        int l;
+        for (l = 0; l < nx; l++) sum += k->P1[(long)r * nx + l] * k->A[(long)l * nx + c];
+        Adi[(long)r * nx + c] = (r == c ? 1.0 : 0.0) + Ts * sum;
+      }
+      for (u = 0; u < nu; u++) {
+        double s1 = 0.0, s2 = 0.0, s3 = 0.0;
+        int l;
+        for (l = 0; l < nx; l++) {
+          const double b = k->B[(long)l * nu + u];
+          s1 += k->P1[(long)r * nx + l] * b;
+          s2 += k->P2[(long)r * nx + l] * b;
+          s3 += k->P3[(long)r * nx + l] * b;
+        }
+        Bdi[(long)r * nu + u] = Ts * s1;
+        k->T1[(long)r * nu + u] = Ts * s2;
+        k->T2[(long)r * nu + u] = 2.0 * Ts * s3;
+      }
+      for (c = 0; c < nb; c++) {
+        double s1 = 0.0, s2 = 0.0;
+        for (u = 0; u < nu; u++) {
+          s1 += k->T1[(long)r * nu + u] * Kdi[(long)u * nb + c];
+          s2 += k->T2[(long)r * nu + u] * Kdi[(long)u * nb + c];
+        }
+        E1i[(long)r * nb + c] = s1;
+        E2i[(long)r * nb + c] = s2;
+      }
+    }
+    for (r = 0; r < n2; r++) ok &= (Adi[r] - Adi[r] == 0.0);
+    for (r = 0; r < nx * nu; r++) ok &= (Bdi[r] - Bdi[r] == 0.0);
+  }
+  return ok;
+}
+
+int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
+                         const double* E2, double* Phi, double* Psi, double* W3, double* Hs,
+                         double* Fs, double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate) {
+  const int nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
+  const long n2 = (long)nx * nx, GX = (long)Np * nx, GB = (long)Np * nb;
+  const double *S = k->S, *Dr = k->Dr, *Dv = k->Dv;
+  double *H = k->H, *F = k->F, *G = k->G, *Gd = k->Gd, *g0 = k->g0, *QW = k->QW;
+  int i, r, c, b, m, n, q, drift = 0;
+  /* Phi_i = Ad_i Phi_(i-1), Psi_i = Ad_i Psi_(i-1) + Bd_i on stage i's columns (condensing.varying_prediction) */
+  for (i = 0; i < Np; i++) {
+    const double* Ai = Ad + (long)i * n2;
+    double *Phii = Phi + (long)i * n2, *Psii = Psi + (long)i * nx * NU;
+    const int ci = i * nu;
+    if (i == 0) {
+      memcpy(Phii, Ai, sizeof(double) * n2);
+    } else {
+      cd_mm(nx, Ai, Phi + (long)(i - 1) * n2, Phii);
+    }
+    memset(Psii, 0, sizeof(double) * nx * NU);
+    if (i) {
+      const double* prev = Psi + (long)(i - 1) * nx * NU;
+      for (r = 0; r < nx; r++)
+        for (b = 0; b < nx; b++) {
+          const double x = Ai[(long)r * nx + b];
+          const double* pr = prev + (long)b * NU;
+          double* out = Psii + (long)r * NU;
+          for (n = 0; n < ci; n++) out[n] += x * pr[n];
+        }
+    }
+    for (r = 0; r < nx; r++)
+      for (c = 0; c < nu; c++) Psii[(long)r * NU + ci + c] = Bd[((long)i * nx + r) * nu + c];
+  }
+  /* whether the drift enters: stage i adds E1_i a1_i + E2_i a2_i (hold.drift_prediction) */
+  if (k->preview && nb) {
+    for (i = 0; i < Np * nx * nb && !drift; i++) drift = (E1[i] != 0.0 || E2[i] != 0.0);
+  }
+  /* W3_i = S Psi_i */
+  for (i = 0; i < Np; i++) {
+    const int ci = (i + 1) * nu;
+    const double* Psii = Psi + (long)i * nx * NU;
+    double* Wi = W3 + (long)i * nx * NU;
+    memset(Wi, 0, sizeof(double) * nx * NU);
+    for (r = 0; r < nx; r++)
+      for (b = 0; b < nx; b++) {
+        const double x = S[(long)r * nx + b];
+        for (n = 0; n < ci; n++) Wi[(long)r * NU + n] += x * Psii[(long)b * NU + n];
+      }
+  }
+  memset(H, 0, sizeof(double) * NU * NU);
+  memset(F, 0, sizeof(double) * NU * nx);
+  memset(G, 0, sizeof(double) * NU * GB);
+  memset(Gd, 0, sizeof(double) * NU * (nb ? nb : 1));
+  memset(g0, 0, sizeof(double) * NU);
+  memset(Gr, 0, sizeof(double) * NU * GX);
+  /* the stage costs: H += W3_i' Q3_i W3_i (lower triangle), Gr_i = (Q3_i W3_i)' S, G_i = (Q3_i W3_i)' Dr */
+  for (i = 0; i < Np; i++) {
+    const int ci = (i + 1) * nu;
+    const double *Qi = k->Q3 + (long)i * n2, *Wi = W3 + (long)i * nx * NU;
+    for (r = 0; r < nx; r++) {
+      double* out = QW + (long)r * NU;
+      for (n = 0; n < ci; n++) out[n] = 0.0;
+      for (b = 0; b < nx; b++) {
+        const double x = Qi[(long)r * nx + b];
+        for (n = 0; n < ci; n++) out[n] += x * Wi[(long)b * NU + n];
+      }
+    }
+    for (r = 0; r < nx; r++)
+      for (m = 0; m < ci; m++) {
+        const double x = QW[(long)r * NU + m];
+        const double* w = Wi + (long)r * NU;
+        double* h = H + (long)m * NU;
+        if (x == 0.0) continue;
+        for (n = 0; n <= m; n++) h[n] += x * w[n];
+      }
+    for (m = 0; m < ci; m++) {
+      for (c = 0; c < nx; c++) {
+        double s = 0.0;
+        for (r = 0; r < nx; r++) s += QW[(long)r * NU + m] * S[(long)r * nx + c];
+        Gr[(long)m * GX + (long)i * nx + c] = s;
+      }
+      for (c = 0; c < nb; c++) {
+        double s = 0.0;
+        for (r = 0; r < nx; r++) s += QW[(long)r * NU + m] * Dr[(long)r * nb + c];
+        G[(long)m * GB + (long)i * nb + c] = s;
+      }
+    }
+  }
+  /* the weighted quantities q_k = Cz z_k + Cv v_k (+ Cd dbar_k + q0), z_0 = z, z_k = Phi_(k-1) z + Psi_(k-1) V */
+  for (i = 0; i < Np && nq; i++) {
+    const int cq = (i + 1) * nu;
+    double *Wq3 = k->Wq3, *Wt = k->WtW3;
+    for (q = 0; q < nq; q++) {
+      double* out = Wq3 + (long)q * NU;
+      for (n = 0; n < cq; n++) out[n] = 0.0;
+      if (i)
+        for (b = 0; b < nx; b++) {
+          const double x = k->Cz[(long)q * nx + b];
+          const double* pr = Psi + ((long)(i - 1) * nx + b) * NU;
+          for (n = 0; n < i * nu; n++) out[n] += x * pr[n];
+        }
+      for (c = 0; c < nu; c++) out[i * nu + c] += k->Cv[(long)q * nu + c];
+    }
+    for (q = 0; q < nq; q++) {
+      double* out = Wt + (long)q * NU;
+      for (n = 0; n < cq; n++) out[n] = 0.0;
+      for (b = 0; b < nq; b++) {
+        const double x = k->Wq[(long)q * nq + b];
+        if (x == 0.0) continue;
+        for (n = 0; n < cq; n++) out[n] += x * Wq3[(long)b * NU + n];
+      }
+    }
+    for (q = 0; q < nq; q++)
+      for (m = 0; m < cq; m++) {
+        const double x = Wt[(long)q * NU + m];
+        const double* w = Wq3 + (long)q * NU;
+        double* h = H + (long)m * NU;
+        if (x == 0.0) continue;
+        for (n = 0; n <= m; n++) h[n] += x * w[n];
+      }
+    for (m = 0; m < cq; m++) {
+      double s0 = 0.0;
+      for (q = 0; q < nq; q++) s0 += Wt[(long)q * NU + m] * k->q0[q];
+      g0[m] += s0;
+      for (c = 0; c < nx; c++) {
+        double s = 0.0;
+        for (q = 0; q < nq; q++) s += Wt[(long)q * NU + m] * k->Cz[(long)q * nx + c];
+        if (i)
+          Gr[(long)m * GX + (long)(i - 1) * nx + c] += s; /* z_i = Z_(i-1): with the residual's Zr_(i-1) */
+        else
+          F[(long)m * nx + c] += s; /* z_0 = z */
+      }
+      if (nb && k->preview)
+        for (c = 0; c < nb; c++) {
+          double s = 0.0;
+          for (q = 0; q < nq; q++) s += Wt[(long)q * NU + m] * k->Cd[(long)q * nb + c];
+          if (i)
+            G[(long)m * GB + (long)(i - 1) * nb + c] += s;
+          else
+            Gd[(long)m * nb + c] += s;
+        }
+    }
+  }
+  /* F += sum_i Gr_i Phi_i and the drift's Gd, G += sum_i Gr_i Pd_i, Gr_i being every cost term's weight of
+   * z(k+i+1) (the stage's and the quantities'), by the adjoint of the chain: Lam_m = sum_(i>=m) Gr_i
+   * Ad_i .. Ad_(m+1) (Lam_(Np-1) = Gr_(Np-1), Lam_m = Gr_m + Lam_(m+1) Ad_(m+1)), so that F += Lam_0 Ad_0 and
+   * sum_i Gr_i Pd_i = sum_m Lam_m C_m, C_m = E1_m a1_m + E2_m a2_m on stage m's window of [dbar_0 .. dbar_Np] */
+  {
+    double *Lam = k->Lam, *Ln = k->Lnext, *t;
+    int mm;
+    for (mm = Np - 1; mm >= 0; mm--) {
+      for (m = 0; m < NU; m++) {
+        const double* g = Gr + (long)m * GX + (long)mm * nx;
+        double* l = Lam + (long)m * nx;
+        for (c = 0; c < nx; c++) l[c] = g[c];
+        if (mm + 1 < Np) {
+          const double* A1 = Ad + (long)(mm + 1) * n2;
+          const double* ln = Ln + (long)m * nx;
+          for (b = 0; b < nx; b++) {
+            const double x = ln[b];
+            if (x == 0.0) continue;
+            for (c = 0; c < nx; c++) l[c] += x * A1[(long)b * nx + c];
+          }
+        }
+      }
+      if (drift) {
+        const int jmax = mm + 2 < Np ? mm + 2 : Np;
+        const double *e1 = E1 + (long)mm * nx * nb, *e2 = E2 + (long)mm * nx * nb;
+        int j;
+        for (m = 0; m < NU; m++) {
+          const double* l = Lam + (long)m * nx;
+          for (c = 0; c < nb; c++) {
+            double s1 = 0.0, s2 = 0.0;
+            for (b = 0; b < nx; b++) {
+              s1 += l[b] * e1[(long)b * nb + c];
+              s2 += l[b] * e2[(long)b * nb + c];
+            }
+            k->L1[(long)m * nb + c] = s1;
+            k->L2[(long)m * nb + c] = s2;
+          }
+        }
+        for (j = mm > 0 ? mm - 1 : 0; j <= jmax; j++) {
+          const double w1 = k->W1[(long)mm * (Np + 1) + j], w2 = k->W2[(long)mm * (Np + 1) + j];
+          if (w1 == 0.0 && w2 == 0.0) continue;
+          for (m = 0; m < NU; m++)
+            for (c = 0; c < nb; c++) {
+              const double v = w1 * k->L1[(long)m * nb + c] + w2 * k->L2[(long)m * nb + c];
+              if (j == 0)
+                Gd[(long)m * nb + c] += v;
+              else
+                G[(long)m * GB + (long)(j - 1) * nb + c] += v;
+            }
+        }
+      }
+      t = Lam; Lam = Ln; Ln = t;
+    }
+    /* Ln holds Lam_0 now */
+    for (m = 0; m < NU; m++)
+      for (c = 0; c < nx; c++) {
+        double s = 0.0;
+        for (b = 0; b < nx; b++) s += Ln[(long)m * nx + b] * Ad[(long)b * nx + c];
+        F[(long)m * nx + c] += s;
+      }
+  }
+  /* Rbar, the symmetric H and the scaled terms (Dv, 1 / cost_scale) */
+  for (i = 0; i < Np; i++)
+    for (r = 0; r < nu; r++)
+      for (c = 0; c <= r; c++)
+        H[((long)i * nu + r) * NU + i * nu + c] += 0.5 * (k->R[(long)r * nu + c] + k->R[(long)c * nu + r]);
+  {
+    const double ic = 1.0 / k->cost;
+    for (m = 0; m < NU; m++) {
+      const double dm = Dv[m] * ic;
+      for (n = 0; n <= m; n++) {
+        const double h = dm * H[(long)m * NU + n] * Dv[n];
+        Hs[(long)m * NU + n] = h;
+        Hs[(long)n * NU + m] = h;
+      }
+      for (c = 0; c < nx; c++) Fs[(long)m * nx + c] = dm * F[(long)m * nx + c];
+      for (n = 0; n < GB; n++) Gs[(long)m * GB + n] = dm * G[(long)m * GB + n];
+      for (c = 0; c < nb; c++) Gds[(long)m * nb + c] = dm * Gd[(long)m * nb + c];
+      g0s[m] = dm * g0[m];
+      for (n = 0; n < GX; n++) Gr[(long)m * GX + n] *= dm;
+    }
+  }
+  /* the state rows a_c' x_i: Kz = a_c' S Phi_i, Astate = a_c' W3_i scaled by Dv and the fixed row scale */
+  for (i = 0; i < Np && nc; i++) {
+    const double *Phii = Phi + (long)i * n2, *Wi = W3 + (long)i * nx * NU;
+    cd_mm(nx, S, Phii, k->SPhi);
+    for (c = 0; c < nc; c++) {
+      const long row = (long)i * nc + c;
+      const double* ac = k->a + (long)c * nx;
+      const double rsc = k->rs[row];
+      for (b = 0; b < nx; b++) {
+        double s = 0.0;
+        for (r = 0; r < nx; r++) s += ac[r] * k->SPhi[(long)r * nx + b];
+        Kz[row * nx + b] = s;
+      }
+      for (n = 0; n < NU; n++) {
+        double s = 0.0;
+        for (r = 0; r < nx; r++) s += ac[r] * Wi[(long)r * NU + n];
+        Astate[row * NU + n] = s * Dv[n] * rsc;
+      }
+    }
+  }
+  return drift;
+}
+
+void flatmpc_condense_drift(const flatmpc_condense_t* k, const double* Ad, const double* E1, const double* E2,
+                            const double* Dall, double* Zd) {
+  const int nx = k->nx, nb = k->nb, Np = k->Np;
+  int i, j, r, b;
+  for (i = 0; i < Np; i++) {
+    const int j0 = i > 0 ? i - 1 : 0, j1 = i + 2 < Np ? i + 2 : Np;
+    const double *Ai = Ad + (long)i * nx * nx, *e1 = E1 + (long)i * nx * nb, *e2 = E2 + (long)i * nx * nb;
+    double* zi = Zd + (long)i * nx;
+    for (r = 0; r < nx; r++) {
+      double s = 0.0;
+      if (i)
+        for (b = 0; b < nx; b++) s += Ai[(long)r * nx + b] * Zd[(long)(i - 1) * nx + b];
+      zi[r] = s;
+    }
+    for (b = 0; b < nb; b++) {
+      double a1 = 0.0, a2 = 0.0;
+      for (j = j0; j <= j1; j++) {
+        a1 += k->W1[(long)i * (Np + 1) + j] * Dall[(long)j * nb + b];
+        a2 += k->W2[(long)i * (Np + 1) + j] * Dall[(long)j * nb + b];
+      }
+      for (r = 0; r < nx; r++) zi[r] += e1[(long)r * nb + b] * a1 + e2[(long)r * nb + b] * a2;
+    }
+  }
+}
