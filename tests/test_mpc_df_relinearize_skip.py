@@ -6,9 +6,9 @@ rows hold there, the solution satisfies the new QP's KKT conditions and the re-s
 Here the same closed loops run with the re-solves forced (``_exact_skip`` off): every input, the
 closed-loop cost and the soft limit's excess equal the skipping loop's to 1e-9 relative, with fewer
 solves; the C step with rows (which skips by the same rule) equals both. Systems: the quarter car's
-highway_bump (soft travel rows, hard force rows) and our own drag cart (tests/models_rows/drag_cart.py:
-force and speed limits binding). The C kernel's own re-solve of every skipped one is compared in
-tests/test_cgen_force_qp.py.
+highway_bump (soft travel rows, hard force rows; and with the force rows soft from stage 3 on) and our
+own drag cart (tests/models_rows/drag_cart.py: force and speed limits binding). The C kernel's own
+re-solve of every skipped one is compared in tests/test_cgen_force_qp.py.
 """
 
 from __future__ import annotations
@@ -46,16 +46,17 @@ def _measure(exp: Experiment, c) -> tuple[np.ndarray, float, list[tuple[int, flo
 
 
 @needs_cc
-@pytest.mark.parametrize(("model", "scenario"), [
-    ("quarter_car", "highway_bump"),
-    (str(HERE / "models_rows" / "drag_cart.py"), None),
+@pytest.mark.parametrize(("model", "scenario", "opts"), [
+    ("quarter_car", "highway_bump", {}),
+    ("quarter_car", "highway_bump", {"input_hard_stages": 3}),  # soft actuator rows from stage 3 on
+    (str(HERE / "models_rows" / "drag_cart.py"), None, {}),
 ])
-def test_skipped_resolves_would_return_the_same_plan(model: str, scenario: str | None) -> None:
+def test_skipped_resolves_would_return_the_same_plan(model: str, scenario: str | None, opts: dict) -> None:
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
-    skip = exp.make_controller("mpc-df", engine="python")
-    full = exp.make_controller("mpc-df", engine="python")
+    skip = exp.make_controller("mpc-df", engine="python", **opts)
+    full = exp.make_controller("mpc-df", engine="python", **opts)
     full._exact_skip = False
-    cc = exp.make_controller("mpc-df", engine="c")
+    cc = exp.make_controller("mpc-df", engine="c", **opts)
     (u_s, J_s, soft_s), (u_f, J_f, soft_f), (u_c, J_c, soft_c) = (_measure(exp, c) for c in (skip, full, cc))
     assert full.n_qp - skip.n_qp >= 20, (full.n_qp, skip.n_qp)  # the rule fires
     assert cc.n_qp == skip.n_qp
