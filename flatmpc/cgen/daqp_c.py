@@ -43,13 +43,30 @@ _SOURCES = ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "daqp_prox.c", "
             "hierarchical.c", "presolve.c", "utils.c", "flatmpc_daqp.c")
 
 
+_OBJECTS = {"daqp_1": ("eq_elim.c",), "daqp_2": ("utils.c", "daqp_prox.c", "factorization.c", "flatmpc_daqp.c"),
+            "daqp_3": ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "hierarchical.c", "presolve.c")}
+"""The sources' separately cached objects (:mod:`flatmpc.compiled.objects`): three of about equal compile
+time (eq_elim.c alone takes about 1 s at -O1 on the 2-core development machine, the whole set 2.1-2.6 s),
+so that a library's first build compiles them, and its own part, on two cores at once."""
+_OBJECT_OF = {src: name for name, srcs in _OBJECTS.items() for src in srcs}
+
+
 def daqp_texts() -> list[str]:
-    """The vendored headers, then the sources and the glue, as texts (module docstring)."""
+    """The vendored headers, then the sources and the glue, as texts (module docstring).
+
+    The headers are marked as :func:`~flatmpc.compiled.objects.object_headers` and each source as
+    part of a :func:`~flatmpc.compiled.objects.separate_object` (``daqp_1`` .. ``daqp_3``): every
+    library that holds them links the same cached objects instead of compiling DAQP again (the
+    marks are comments: the joined text is the same C program).
+    """
+    from flatmpc.compiled.objects import object_headers, separate_object
+
     missing = [n for n in (*_HEADERS, *_SOURCES) if not (DAQP_DIR / n).is_file()]
     if missing:
         raise ConfigurationError(f"flatmpc's vendored DAQP sources are incomplete under {DAQP_DIR}: missing "
                                  f"{missing}. Reinstall flatmpc (the wheel ships them as package data).")
-    return [(DAQP_DIR / n).read_text() for n in (*_HEADERS, *_SOURCES)]
+    return [*(object_headers((DAQP_DIR / n).read_text()) for n in _HEADERS),
+            *(separate_object(_OBJECT_OF[n], (DAQP_DIR / n).read_text()) for n in _SOURCES)]
 
 
 _SIZEOF = "\nunsigned long flatmpc_daqp_sizeof(void) { return (unsigned long)sizeof(flatmpc_daqp_t); }\n"

@@ -3,7 +3,9 @@
 Call contract
 -------------
 ``entry = CacheEntry(root, key)`` names ``root/fn_<key>.so``, its C source ``fn_<key>.c`` and its
-manifest ``fn_<key>.json``.
+manifest ``fn_<key>.json``; ``CacheEntry(root, key, prefix="obj_", suffix=".o")`` a separately
+compiled object (:mod:`flatmpc.compiled.objects`) the same way. :attr:`CacheEntry.so` is the
+built file either way.
 
 ``entry.verify() -> str | None``
     None when the shared object exists and matches its manifest (size and sha256 of the whole
@@ -19,13 +21,19 @@ manifest ``fn_<key>.json``.
     then write the manifest (temp file + rename): an entry without a manifest is never trusted,
     so a build interrupted between the two steps is rebuilt, not loaded.
 
-``run_compiler(cmd, build_dir, timeout)`` runs the compiler command and returns
-``(returncode, output)``; raises :class:`CompilerTimeoutError` after ``timeout`` seconds. The
-compiler runs in its own session under a ``/bin/sh`` supervisor that, when the Python process
-dies (Linux ``PR_SET_PDEATHSIG``) or asks it to stop (SIGTERM to its process group on timeout,
-KeyboardInterrupt or any other exception), kills the compiler and everything it started and
-removes ``build_dir``. The timeout is ``$FLATMPC_CC_TIMEOUT`` seconds when set, else
-:data:`DEFAULT_TIMEOUT`.
+``run_compiler(cmd, build_dir, timeout, cwd)`` runs the compiler command and returns
+``(returncode, output)``; raises :class:`CompilerTimeoutError` after ``timeout`` seconds.
+``run_compilers(cmds, build_dir, timeout, jobs, cwd)`` runs several, at most ``jobs`` at once, and
+returns their ``(returncode, output)`` in order (each command has its own timeout, counted from its
+start; one that times out stops them all). Every compiler runs in its own session under a
+``/bin/sh`` supervisor that, when the Python process dies (Linux ``PR_SET_PDEATHSIG``) or asks it
+to stop (SIGTERM to its process group on timeout, KeyboardInterrupt or any other exception), kills
+the compiler and everything it started and removes ``build_dir``; its output goes to a file in
+``build_dir`` (no pipe to fill). A run whose thread has set an event in :data:`CANCEL` stops its
+compilers when the event is set and raises :class:`BuildCancelledError` (a background build,
+:mod:`flatmpc.compiled.deferred`). ``cwd`` (default: unchanged) is the compilers' working folder:
+a build in ``build_dir`` with relative file names gives the same bytes in every process. The
+timeout is ``$FLATMPC_CC_TIMEOUT`` seconds when set, else :data:`DEFAULT_TIMEOUT`.
 
 ``new_build_dir(root)`` creates ``root/build_<pid>_<random>``; ``sweep_stale_builds(root)``
 removes the ``build_*`` folders of processes that no longer exist (left by a ``kill -9`` of the
@@ -34,6 +42,7 @@ whole process group, the one case the supervisor cannot clean up after).
 
 from __future__ import annotations
 
+import contextvars
 import ctypes
 import errno
 import hashlib
@@ -45,17 +54,21 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 from flatmpc.errors import ConfigurationError
 
 __all__ = [
+    "CANCEL",
     "DEFAULT_TIMEOUT",
+    "BuildCancelledError",
     "CacheEntry",
     "CompilerTimeoutError",
     "compiler_timeout",
     "new_build_dir",
     "run_compiler",
+    "run_compilers",
     "sweep_stale_builds",
 ]
 
@@ -77,6 +90,14 @@ _SUPERVISOR = (
 
 class CompilerTimeoutError(Exception):
     """The compiler ran longer than its timeout (it was killed)."""
+
+
+class BuildCancelledError(Exception):
+    """The build was stopped through :data:`CANCEL` (its compilers were killed)."""
+
+
+CANCEL: contextvars.ContextVar[threading.Event | None] = contextvars.ContextVar("flatmpc_cc_cancel", default=None)
+"""Set by a background build's thread: when the event is set, :func:`run_compilers` stops."""
 
 
 def compiler_timeout() -> float:
@@ -106,12 +127,13 @@ def _sha256(path: Path) -> str:
 class CacheEntry:
     """One cached shared object and its manifest (see the module docstring)."""
 
-    def __init__(self, root: Path, key: str) -> None:
+    def __init__(self, root: Path, key: str, prefix: str = "fn_", suffix: str = ".so") -> None:
         self.root = root
         self.key = key
-        self.so = root / f"fn_{key}.so"
-        self.c_file = root / f"fn_{key}.c"
-        self.manifest = root / f"fn_{key}.json"
+        self.prefix = prefix
+        self.so = root / f"{prefix}{key}{suffix}"
+        self.c_file = root / f"{prefix}{key}.c"
+        self.manifest = root / f"{prefix}{key}.json"
 
     def verify(self) -> str | None:
         """None when the shared object matches its manifest, else why not (nothing is loaded)."""
@@ -161,7 +183,7 @@ class CacheEntry:
         os.replace(c_file, self.c_file)  # kept next to the .so for inspection
         os.replace(built_so, self.so)
         text = json.dumps({"format": _MANIFEST_FORMAT, "version": 1, "size": size, "sha256": digest})
-        fd, tmp = tempfile.mkstemp(prefix=f".fn_{self.key}.", suffix=".json.tmp", dir=self.root)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.prefix}{self.key}.", suffix=".json.tmp", dir=self.root)
         try:
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)
@@ -226,7 +248,8 @@ def _death_signal_preexec(parent: int):
     return preexec
 
 
-def run_compiler(cmd: list[str], build_dir: Path, timeout: float | None = None) -> tuple[int, str]:
+def run_compiler(cmd: list[str], build_dir: Path, timeout: float | None = None,
+                 cwd: Path | None = None) -> tuple[int, str]:
     """Run ``cmd`` supervised (module docstring); ``(returncode, stderr + stdout)``.
 
     Raises
@@ -237,28 +260,69 @@ def run_compiler(cmd: list[str], build_dir: Path, timeout: float | None = None) 
     OSError
         The command could not be started.
     """
+    return run_compilers([cmd], build_dir, timeout, 1, cwd)[0]
+
+
+def run_compilers(cmds: list[list[str]], build_dir: Path, timeout: float | None = None, jobs: int = 1,
+                  cwd: Path | None = None) -> list[tuple[int, str]]:
+    """Run ``cmds`` supervised, at most ``jobs`` at once (module docstring); their ``(returncode, output)``.
+
+    Raises
+    ------
+    CompilerTimeoutError
+        One ran longer than ``timeout`` seconds (default :func:`compiler_timeout`); all were
+        killed and ``build_dir`` removed.
+    OSError
+        A command could not be started (the ones running are stopped).
+    """
     limit = compiler_timeout() if timeout is None else float(timeout)
-    proc = subprocess.Popen(
-        ["/bin/sh", "-c", _SUPERVISOR, str(build_dir), *cmd],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        text=True,
-        start_new_session=True,
-        preexec_fn=_death_signal_preexec(os.getpid()),
-    )
+    stop = CANCEL.get()
+    todo = list(enumerate(cmds))
+    running: dict[int, tuple[subprocess.Popen, float, Path]] = {}
+    results: list[tuple[int, str]] = [(0, "")] * len(cmds)
     try:
-        out, _ = proc.communicate(timeout=limit)
-    except subprocess.TimeoutExpired:
-        _stop(proc)
-        raise CompilerTimeoutError(
-            f"the C compiler ran longer than {limit:g} s and was stopped; raise {ENV_TIMEOUT} (seconds) or "
-            "use the buffer mode"
-        ) from None
-    except BaseException:  # KeyboardInterrupt, SystemExit, ...: never leave a compiler behind
-        _stop(proc)
+        while todo or running:
+            if stop is not None and stop.is_set():
+                raise BuildCancelledError("the build was stopped")
+            while todo and len(running) < max(1, int(jobs)):
+                k, cmd = todo.pop(0)
+                log = build_dir / f".cc_{k}.log"
+                with open(log, "w") as fh:
+                    proc = subprocess.Popen(
+                        ["/bin/sh", "-c", _SUPERVISOR, str(build_dir), *cmd],
+                        stdout=fh,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        cwd=cwd,
+                        start_new_session=True,
+                        preexec_fn=_death_signal_preexec(os.getpid()),
+                    )
+                running[k] = (proc, time.monotonic(), log)
+            finished = [k for k, (proc, _, _) in running.items() if proc.poll() is not None]
+            for k in finished:
+                proc, _, log = running.pop(k)
+                results[k] = (proc.returncode, log.read_text(errors="replace"))
+            if finished:
+                continue
+            now = time.monotonic()
+            if any(now - t0 > limit for _, t0, _ in running.values()):
+                raise CompilerTimeoutError(
+                    f"the C compiler ran longer than {limit:g} s and was stopped; raise {ENV_TIMEOUT} (seconds) or "
+                    "use the buffer mode"
+                )
+            if len(running) == 1:
+                proc, t0, _ = next(iter(running.values()))
+                try:
+                    proc.wait(timeout=max(min(limit - (now - t0), 0.05), 0.001))
+                except subprocess.TimeoutExpired:
+                    pass
+            else:
+                time.sleep(0.002)
+    except BaseException:  # a timeout, KeyboardInterrupt, SystemExit, ...: never leave a compiler behind
+        for proc, _, _ in running.values():
+            _stop(proc)
         raise
-    return proc.returncode, out or ""
+    return results
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -268,7 +332,7 @@ def _stop(proc: subprocess.Popen) -> None:
     except (ProcessLookupError, PermissionError):
         pass
     try:
-        proc.communicate(timeout=10)
+        proc.wait(timeout=10)
     except subprocess.TimeoutExpired:
         try:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -40,10 +40,16 @@ its manifest, else it is rebuilt (a truncated ``.so`` would otherwise die with S
 timeout in its own process group, which dies with the Python process
 (:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set (split like a shell word list,
 used as given, never silently replaced), else the first of ``cc``, ``gcc``, ``clang`` on
-``PATH``; flags :func:`cflags_for` the source's size (-O2, -O1 for a large one). A build whose estimated compile time
-(:func:`compile_estimate`) exceeds :data:`NOTE_COMPILE_S` is announced first, once, as
+``PATH``; flags :func:`cflags_for` the source's size (-O2, -O1 for a large one; the toolchain is
+:mod:`flatmpc.compiled.toolchain`). Texts a library shares with others (the vendored DAQP) may be
+marked as separate objects (:mod:`flatmpc.compiled.objects`): they are cached as objects of their
+own and linked in, compiled alongside the rest up to ``$FLATMPC_CC_JOBS`` (default: the CPUs)
+at once. A build whose estimated compile time (:func:`compile_estimate`) exceeds
+:data:`NOTE_COMPILE_S` is announced first, once, as
 ``note: compiling <what> (<size> of C, about <T> s; cached in <folder>)``
 (:func:`flatmpc.notes.note`, whose sink a caller may replace); a cached load says nothing.
+:func:`bind_compiled_later` starts the compile in the background instead
+(:mod:`flatmpc.compiled.deferred`).
 
 Per-call cost
 -------------
@@ -61,31 +67,41 @@ Measured on the 2-core dev machine (ctypes call, quarter-car RK4 step): zero-arg
 from __future__ import annotations
 
 import ctypes
-import functools
 import hashlib
-import os
-import re
 import shlex
 import shutil
 import subprocess
 import threading
-import weakref
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from flatmpc.compiled.cache import CacheEntry, CompilerTimeoutError, new_build_dir, run_compiler, sweep_stale_builds
+from flatmpc.compiled.binding import _LIBS, LOCK, N_SLOTS, check_buffers, evaluator, generate_source, library  # noqa: F401 (_LIBS: the loaded libraries, inspected by tests)
+from flatmpc.compiled.cache import CacheEntry, CompilerTimeoutError, new_build_dir, sweep_stale_builds
+from flatmpc.compiled.objects import CompileFailedError, build_shared, one_translation_unit
 from flatmpc.compiled.size_cap import CodeSizeError, check_estimate, check_source, max_c_bytes
-from flatmpc.errors import ConfigurationError, DimensionError, SolverError, reraise_interrupt
+from flatmpc.compiled.toolchain import (
+    CFLAGS,
+    LARGE_SOURCE_BYTES,
+    cache_dir,
+    cflags_for,
+    compile_estimate,
+    compile_jobs,
+    find_compiler,
+)
+from flatmpc.errors import ConfigurationError, reraise_interrupt
 
 __all__ = [
     "CFLAGS",
     "LARGE_SOURCE_BYTES",
     "N_SLOTS",
     "bind_compiled",
+    "bind_compiled_later",
     "bind_compiled_reason",
+    "build_log",
     "cache_dir",
     "cflags_for",
     "find_compiler",
@@ -96,131 +112,22 @@ __all__ = [
     "stats",
 ]
 
-CFLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared")
-"""Compiler flags of a source up to :data:`LARGE_SOURCE_BYTES` (part of the cache key)."""
-LARGE_SOURCE_BYTES = 200_000
-"""A larger source is built at ``-O1`` (:func:`cflags_for`)."""
-
-
-def cflags_for(n_bytes: int) -> tuple[str, ...]:
-    """The flags a source of ``n_bytes`` is built with: :data:`CFLAGS`, ``-O1`` above :data:`LARGE_SOURCE_BYTES`.
-
-    GCC's -O2 grows much faster than linearly on CasADi's long straight-line functions: measured on
-    the shared 2-core AMD EPYC machine (load ~2.8), a 1.09 MB MPC-DF step function compiles in 44.8 s at -O2
-    and 4.6 s at -O1, and runs 3 % slower at -O1 (151.6 against 156.8 us per evaluation; -O0:
-    2.1 s and 183.4 us); at 330 kB, 5.5 s against 3.7 s. Below 200 kB -O2 costs under a second.
-    """
-    if n_bytes > LARGE_SOURCE_BYTES:
-        return ("-O1", *CFLAGS[1:])
-    return CFLAGS
-N_SLOTS = 16
-"""Zero-argument entry points per shared object (see module docstring)."""
-
-_CG_NAME = "flatmpc_gen"  # CodeGenerator file prefix: fixed, so that the source is reproducible
-_CG_OPTS = {"casadi_real": "double", "casadi_int": "long long int", "verbose": False, "with_header": False}
-_CINT = ctypes.c_longlong
-
 last_failure: str | None = None
 """Why the most recent :func:`bind_compiled` returned None (None after a success)."""
-stats = {"compiled": 0, "loaded": 0, "rebuilt": 0}
-"""Counters: shared objects built by this process, evaluators bound from an existing file, and
-cached files found damaged (or unverified) and rebuilt."""
+stats = {"compiled": 0, "loaded": 0, "rebuilt": 0, "objects": 0}
+"""Counters: shared objects built by this process, evaluators bound from an existing file,
+cached files found damaged (or unverified) and rebuilt, and separate objects compiled
+(:mod:`flatmpc.compiled.objects`)."""
 last_rebuild: str | None = None
 """The most recent damaged cache entry that was discarded and rebuilt, and why (None: none yet)."""
-
-_BINDING = r"""
-/* ---- flatmpc binding layer ---- */
-typedef struct {
-  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w; int mem;
-} flatmpc_ctx;
-typedef void* (*flatmpc_errfmt_t)(void*, const char*, ...);
-static flatmpc_errfmt_t flatmpc_errfmt = 0;
-static void* flatmpc_exc = 0;
-CASADI_SYMBOL_EXPORT void flatmpc_set_error(void* fmt, void* exc) {
-  flatmpc_errfmt = (flatmpc_errfmt_t) fmt; flatmpc_exc = exc;
-}
-static int flatmpc_run(const flatmpc_ctx* c) {
-  int flag = @NAME@(c->arg, c->res, c->iw, c->w, c->mem);
-  if (flag && flatmpc_errfmt) flatmpc_errfmt(flatmpc_exc,
-      "compiled CasADi function '@NAME@' returned error code %d (a failure inside the generated C, "
-      "e.g. a nested solver); check the inputs, or use FastFunction(f, mode='buffer') for "
-      "CasADi's own diagnostics.", flag);
-  return flag;
-}
-CASADI_SYMBOL_EXPORT int flatmpc_eval(const flatmpc_ctx* c) { return flatmpc_run(c); }
-static const flatmpc_ctx* flatmpc_slot[@NSLOT@];
-CASADI_SYMBOL_EXPORT void flatmpc_bind_slot(int k, const flatmpc_ctx* c) { flatmpc_slot[k] = c; }
-#define FLATMPC_SLOT(k) CASADI_SYMBOL_EXPORT int flatmpc_eval_##k(void) { return flatmpc_run(flatmpc_slot[k]); }
-@SLOTS@
-"""
-
-
-class _Ctx(ctypes.Structure):
-    _fields_ = [
-        ("arg", ctypes.c_void_p),
-        ("res", ctypes.c_void_p),
-        ("iw", ctypes.c_void_p),
-        ("w", ctypes.c_void_p),
-        ("mem", ctypes.c_int),
-    ]
-
+build_log: list[dict] = []
+"""The builds of this process, oldest first (at most :data:`BUILD_LOG_SIZE`): ``what``, ``bytes``
+(the whole source), ``seconds`` (wall, compiler calls and link), ``objects_compiled`` (separate
+objects built; the others came from the cache), ``thread`` (a background build's pool thread)."""
+BUILD_LOG_SIZE = 200
 
 # ---------------------------------------------------------------------------------------------
 # compiler and cache
-
-
-def cache_dir() -> Path:
-    """The cache root: ``$FLATMPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/flatmpc``, else ``~/.cache/flatmpc``."""
-    env = os.environ.get("FLATMPC_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "flatmpc"
-
-
-def find_compiler() -> tuple[list[str] | None, str]:
-    """``(command, identity)`` of the C compiler, or ``(None, reason)`` when there is none.
-
-    ``$CC`` when set (its first word must be an executable), else ``cc``, ``gcc``, ``clang`` on
-    ``PATH``. ``identity`` is the command and the first line of ``--version`` (for the cache key).
-    """
-    return _find_compiler(os.environ.get("CC", ""), os.environ.get("PATH", ""))
-
-
-@functools.lru_cache(maxsize=16)
-def _find_compiler(cc_env: str, path_env: str) -> tuple[list[str] | None, str]:
-    if cc_env.strip():
-        argv = shlex.split(cc_env)
-        exe = shutil.which(argv[0], path=path_env)
-        if exe is None:
-            return None, f"CC={cc_env!r} is not an executable"
-        argv[0] = exe
-    else:
-        for name in ("cc", "gcc", "clang"):
-            exe = shutil.which(name, path=path_env)
-            if exe is not None:
-                argv = [exe]
-                break
-        else:
-            return None, "no C compiler (cc, gcc or clang) on PATH and CC is not set"
-    try:
-        out = subprocess.run([*argv, "--version"], capture_output=True, text=True, timeout=60)
-    except (OSError, subprocess.SubprocessError) as e:
-        return None, f"the C compiler {shlex.join(argv)!r} cannot be run: {e}"
-    if out.returncode != 0:
-        return None, f"{shlex.join(argv)} --version failed: {out.stderr.strip()[:300]}"
-    version = (out.stdout or out.stderr).strip().splitlines()
-    return argv, shlex.join(argv) + " | " + (version[0] if version else "?")
-
-
-def generate_source(f: ca.Function) -> str:
-    """The C source compiled for ``f``: CodeGenerator output plus the binding layer."""
-    cg = ca.CodeGenerator(_CG_NAME, _CG_OPTS)
-    cg.add(f)
-    slots = "\n".join(f"FLATMPC_SLOT({k})" for k in range(N_SLOTS))
-    binding = _BINDING.replace("@NAME@", f.name()).replace("@NSLOT@", str(N_SLOTS)).replace("@SLOTS@", slots)
-    return cg.dump() + binding
 
 
 def _cache_key(source: str, identity: str) -> str:
@@ -233,27 +140,14 @@ NOTE_COMPILE_S = 1.0
 """A compile estimated longer than this [s] is announced with a ``note:`` line (module docstring)."""
 
 
-def compile_estimate(n_bytes: int) -> float:
-    """Estimated wall time [s] to compile ``n_bytes`` of generated C with :func:`cflags_for` its size.
-
-    At -O2, ``0.1 + 1e-3 * kB**1.5``: measured on the shared 2-core development machine at load ~4
-    (6.8 kB in 0.2 s, 83 kB in 0.75 s, 331 kB in 6.0 s; GCC -O2 on CasADi output grows faster than
-    linearly with the function's size); at -O1 (above :data:`LARGE_SOURCE_BYTES`) ``1 + 3.5e-3 * kB``
-    (330 kB in 3.7 s, 1087 kB in 4.6 s at load ~2.8). An order of magnitude, not a promise.
-    """
-    n = max(int(n_bytes), 0)
-    if n > LARGE_SOURCE_BYTES:
-        return 1.0 + 3.5e-3 * n / 1e3
-    return 0.1 + 1e-3 * (n / 1e3) ** 1.5
-
-
-def _announce(what: str, source: str, root: Path) -> None:
+def _announce(what: str, sizes: list[int], flags: tuple[str, ...], jobs: int, root: Path) -> None:
+    """The ``note:`` line of a build whose compiles (``sizes`` [bytes], ``jobs`` at once) take long."""
     from flatmpc.notes import note
 
-    n = len(source.encode())
-    est = compile_estimate(n)
+    each = [compile_estimate(n, flags) for n in sizes]
+    est = max(max(each, default=0.0), sum(each) / max(1, min(jobs, len(sizes))))
     if est > NOTE_COMPILE_S:
-        note(f"compiling {what} ({n / 1e3:.0f} kB of C, about {est:.0f} s; once: cached in {root})")
+        note(f"compiling {what} ({sum(sizes) / 1e3:.0f} kB of C, about {est:.0f} s; once: cached in {root})")
 
 
 def _build(source: str, compiler: list[str], identity: str, what: str = "generated C") -> tuple[Path, bool]:
@@ -262,7 +156,9 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
     A cached file is used only when it matches its manifest (:mod:`flatmpc.compiled.cache`);
     a damaged or unverified one is discarded and rebuilt (the reason is kept in
     :data:`last_rebuild`). The compiler runs supervised, with a timeout, and an interrupted
-    build leaves no ``build_*`` folder behind.
+    build leaves no ``build_*`` folder behind. Texts marked as separate objects
+    (:mod:`flatmpc.compiled.objects`) come from the object cache or are compiled alongside the
+    rest, up to :func:`~flatmpc.compiled.toolchain.compile_jobs` compilers at once.
     """
     global last_rebuild
     key = _cache_key(source, identity)
@@ -277,24 +173,29 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
         entry.discard()
     root.mkdir(parents=True, exist_ok=True)
     sweep_stale_builds(root)
-    _announce(what, source, root)
+    flags = cflags_for(len(source.encode()))
+    jobs = compile_jobs()
+    t0 = time.perf_counter()
     tmp = new_build_dir(root)
     try:
-        c_file, tmp_so = tmp / f"fn_{key}.c", tmp / f"fn_{key}.so"
-        c_file.write_text(source)
-        cmd = [*compiler, *cflags_for(len(source.encode())), "-o", str(tmp_so), str(c_file), "-lm"]
+        name = f"fn_{key}.so"
         try:
-            code, output = run_compiler(cmd, tmp)
+            n_objects = build_shared(source, compiler, identity, flags, tmp, root, name, jobs,
+                                     announce=lambda sizes: _announce(what, sizes, flags, jobs, root))
         except CompilerTimeoutError as e:
             raise _BuildError(str(e), fix="") from e
+        except CompileFailedError as e:
+            raise _BuildError(f"{shlex.join(compiler)} failed (exit {e.code}): {e.output.strip()[-800:]}") from e
         except (OSError, subprocess.SubprocessError) as e:
-            raise _BuildError(f"running {shlex.join(cmd)} failed: {e}") from e
-        if code != 0 or not tmp_so.is_file():
-            raise _BuildError(f"{shlex.join(compiler)} failed (exit {code}): {output.strip()[-800:]}")
-        entry.commit(tmp_so, c_file)
+            raise _BuildError(f"running {shlex.join(compiler)} failed: {e}") from e
+        entry.commit(tmp / name, tmp / f"fn_{key}.c")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     stats["compiled"] += 1
+    stats["objects"] += n_objects
+    build_log.append({"what": what, "bytes": len(source.encode()), "seconds": time.perf_counter() - t0,
+                      "objects_compiled": n_objects, "thread": threading.current_thread().name})
+    del build_log[:-BUILD_LOG_SIZE]
     return entry.so, False
 
 
@@ -316,64 +217,12 @@ class _BuildError(Exception):
 # loading and binding
 
 
-class _Library:
-    """One loaded shared object: its ctypes handle and the free zero-argument slots."""
-
-    def __init__(self, path: Path) -> None:
-        self.lib = ctypes.PyDLL(str(path))
-        self.lib.flatmpc_set_error(
-            ctypes.c_void_p(ctypes.cast(ctypes.pythonapi.PyErr_Format, ctypes.c_void_p).value),
-            ctypes.c_void_p(id(SolverError)),
-        )
-        self.free = list(range(N_SLOTS - 1, -1, -1))
-
-
-_LIBS: dict[str, _Library] = {}
-_LOCK = threading.RLock()
-# re-entrant: the garbage collector may run a bound evaluator's finalizer (_release, which takes the
-# lock) inside _library on the same thread; a plain Lock deadlocked there (found by a new-user test)
-
-
 def _discard(path: Path, why: str) -> None:
     """Forget a cached shared object that verified but failed to load, so it is rebuilt."""
     global last_rebuild
     last_rebuild = f"{path}: {why}; rebuilt"
     stats["rebuilt"] += 1
     CacheEntry(path.parent, path.stem[len("fn_"):]).discard()
-
-
-def _library(path: Path) -> _Library:
-    with _LOCK:
-        lib = _LIBS.get(str(path))
-        if lib is None:
-            lib = _LIBS[str(path)] = _Library(path)
-        return lib
-
-
-def _release(lib: _Library, name: str, slot: int | None, mem: int) -> None:
-    with _LOCK:
-        if slot is not None:
-            lib.lib.flatmpc_bind_slot(slot, None)
-            lib.free.append(slot)
-    getattr(lib.lib, f"{name}_release")(mem)
-    getattr(lib.lib, f"{name}_decref")()
-
-
-def _check_buffers(f: ca.Function, args: list[np.ndarray], ress: list[np.ndarray]) -> None:
-    for kind, bufs, n, nnz, name in (
-        ("input", args, f.n_in(), f.nnz_in, f.name_in),
-        ("output", ress, f.n_out(), f.nnz_out, f.name_out),
-    ):
-        if len(bufs) != n:
-            raise DimensionError(f"{f.name()} has {n} {kind}s, received {len(bufs)} buffers.")
-        for i, b in enumerate(bufs):
-            ok = isinstance(b, np.ndarray) and b.dtype == np.float64 and b.size == nnz(i)
-            if not (ok and b.flags.f_contiguous):
-                raise DimensionError(
-                    f"{kind} {name(i)!r} of {f.name()}: expected a contiguous float64 array of "
-                    f"{nnz(i)} nonzeros (column-major), received {getattr(b, 'dtype', type(b))} "
-                    f"of shape {getattr(b, 'shape', '?')}; allocate it as FastFunction does."
-                )
 
 
 def bind_compiled(
@@ -389,23 +238,14 @@ def bind_compiled(
     return ev
 
 
-_LOCAL_INCLUDE = re.compile(r'^[ \t]*#include[ \t]+"[^"]+"[ \t]*$', re.MULTILINE)
-
-
-def one_translation_unit(*texts: str) -> str:
-    """C sources and headers joined into one translation unit: their ``#include "local.h"`` lines
-    dropped (the caller passes every local file once, headers before their users; ``<system>``
-    includes stay)."""
-    return "\n".join(_LOCAL_INCLUDE.sub("", t) for t in texts)
-
-
 _LOADED: dict[tuple[str, str], ctypes.PyDLL] = {}
 """Libraries loaded by :func:`load_library` in this process, by (cache folder, cache key)."""
 
 
 def load_library(source: str, what: str) -> tuple[ctypes.PyDLL | None, str | None]:
     """A C source (one translation unit, libm only) compiled into the cache and loaded:
-    ``(library, None)`` or ``(None, reason)``.
+    ``(library, None)`` or ``(None, reason)``. Texts of it marked as separate objects
+    (:mod:`flatmpc.compiled.objects`, e.g. the vendored DAQP) are linked from the object cache.
 
     The same cache, size cap, supervised compiler and flags as the generated Functions (module
     docstring, "Build and cache"), loaded with ``ctypes.PyDLL`` once per process (a later call with
@@ -418,7 +258,7 @@ def load_library(source: str, what: str) -> tuple[ctypes.PyDLL | None, str | Non
         if compiler is None:
             raise _BuildError(identity)
         memo = (str(cache_dir()), _cache_key(source, identity))
-        with _LOCK:
+        with LOCK:
             lib = _LOADED.get(memo)
         if lib is not None:
             return lib, None
@@ -440,7 +280,7 @@ def load_library(source: str, what: str) -> tuple[ctypes.PyDLL | None, str | Non
         return None, f"{what}: {e}"
     except OSError as e:
         return None, f"{what}: cannot build or load it under {cache_dir()}: {e}"
-    with _LOCK:
+    with LOCK:
         return _LOADED.setdefault(memo, lib), None
 
 
@@ -448,70 +288,94 @@ def bind_compiled_reason(
     f: ca.Function, args: list[np.ndarray], ress: list[np.ndarray], required: bool
 ) -> tuple[Callable[[], object] | None, str | None]:
     """:func:`bind_compiled` returning ``(evaluator, None)`` or ``(None, reason)`` (thread-safe)."""
-    _check_buffers(f, args, ress)
+    check_buffers(f, args, ress)
     try:
-        compiler, identity = find_compiler()
-        if compiler is None:
-            raise _BuildError(identity)
-        cap = max_c_bytes()
-        try:
-            check_estimate(f, cap)
-            source = generate_source(f)
-            check_source(f, source, cap)
-        except CodeSizeError as e:
-            raise _BuildError(str(e), fix="") from e
-        except RuntimeError as e:
-            reraise_interrupt(e)
-            raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
-        try:
-            path, cached = _build(source, compiler, identity, f"CasADi Function {f.name()!r}")
-        except OSError as e:
-            raise _BuildError(f"cannot write the build cache under {cache_dir()}: {e}") from e
-        try:
-            lib = _library(path)
-        except (OSError, AttributeError) as e:
-            if not cached:
-                raise _BuildError(f"cannot load the freshly built {path}: {e}") from e
-            _discard(path, f"dlopen failed ({e})")
-            path, cached = _build(source, compiler, identity, f"CasADi Function {f.name()!r}")
-            try:
-                lib = _library(path)
-            except (OSError, AttributeError) as e2:
-                raise _BuildError(f"cannot load {path} even after a rebuild: {e2}") from e2
+        job = _prepare(f)
+        return _bind_built(f, args, ress, job, *_build_job(job)), None
     except _BuildError as e:
-        reason = f"compiled mode unavailable for {f.name()}: {e}"
-        if required:
-            raise ConfigurationError(f"{reason}. {e.fix}".rstrip()) from e
-        from flatmpc.notes import note
+        return _unavailable(f, e, required)
 
-        cause = str(e)
-        note(f"compiled code unavailable ({cause}); CasADi's own evaluation is used instead (the same results, "
-             "slower)", key=cause.replace(f.name(), "").split(":", 1)[0])  # once per cause, not per Function
-        return None, reason
+
+def bind_compiled_later(f: ca.Function, args: list[np.ndarray], ress: list[np.ndarray]) -> object:
+    """:func:`bind_compiled_reason` (not required) whose compile, when one is needed, runs in the background:
+    ``(evaluator, None)`` or ``(None, reason)`` when nothing must be compiled (a cached build, or no
+    build possible), else a :class:`flatmpc.compiled.deferred.Pending` whose ``result()`` is that pair."""
+    from flatmpc.compiled import deferred
+
+    check_buffers(f, args, ress)
+    try:
+        job = _prepare(f)
+        entry = CacheEntry(cache_dir() / "compiled", _cache_key(job[0], job[2]))
+        if entry.verify() is None:
+            return _bind_built(f, args, ress, job, *_build_job(job)), None
+    except _BuildError as e:
+        return _unavailable(f, e, False)
+
+    def finish(outcome: tuple[Path, bool] | BaseException) -> tuple[Callable[[], object] | None, str | None]:
+        try:
+            if isinstance(outcome, _BuildError):
+                raise outcome
+            path, cached = _build_job(job) if isinstance(outcome, BaseException) else outcome
+            return _bind_built(f, args, ress, job, path, cached), None
+        except _BuildError as e:
+            return _unavailable(f, e, False)
+
+    return deferred.submit(str(entry.so), lambda: _build_job(job), finish)
+
+
+def _prepare(f: ca.Function) -> tuple[str, list[str], str, str]:
+    """``(source, compiler, identity, what)`` of a Function's build, or :class:`_BuildError`."""
+    compiler, identity = find_compiler()
+    if compiler is None:
+        raise _BuildError(identity)
+    cap = max_c_bytes()
+    try:
+        check_estimate(f, cap)
+        source = generate_source(f)
+        check_source(f, source, cap)
+    except CodeSizeError as e:
+        raise _BuildError(str(e), fix="") from e
+    except RuntimeError as e:
+        reraise_interrupt(e)
+        raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
+    return source, compiler, identity, f"CasADi Function {f.name()!r}"
+
+
+def _build_job(job: tuple[str, list[str], str, str]) -> tuple[Path, bool]:
+    try:
+        return _build(*job)
+    except OSError as e:
+        raise _BuildError(f"cannot write the build cache under {cache_dir()}: {e}") from e
+
+
+def _unavailable(f: ca.Function, e: _BuildError, required: bool) -> tuple[None, str]:
+    """``(None, reason)`` of a failed build after its ``note:`` line, or ConfigurationError when required."""
+    reason = f"compiled mode unavailable for {f.name()}: {e}"
+    if required:
+        raise ConfigurationError(f"{reason}. {e.fix}".rstrip()) from e
+    from flatmpc.notes import note
+
+    cause = str(e)
+    note(f"compiled code unavailable ({cause}); CasADi's own evaluation is used instead (the same results, "
+         "slower)", key=cause.replace(f.name(), "").split(":", 1)[0])  # once per cause, not per Function
+    return None, reason
+
+
+def _bind_built(f: ca.Function, args: list[np.ndarray], ress: list[np.ndarray], job: tuple[str, list[str], str, str],
+                path: Path, cached: bool) -> Callable[[], object]:
+    """The evaluator of a built shared object (a cached one that fails to load is rebuilt once)."""
+    try:
+        lib = library(path)
+    except (OSError, AttributeError) as e:
+        if not cached:
+            raise _BuildError(f"cannot load the freshly built {path}: {e}") from e
+        _discard(path, f"dlopen failed ({e})")
+        path, cached = _build_job(job)
+        try:
+            lib = library(path)
+        except (OSError, AttributeError) as e2:
+            raise _BuildError(f"cannot load {path} even after a rebuild: {e2}") from e2
     if cached:
         stats["loaded"] += 1
 
-    name = f.name()
-    sz = [_CINT() for _ in range(4)]
-    getattr(lib.lib, f"{name}_work")(*(ctypes.byref(s) for s in sz))
-    sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sz)
-    argp = (ctypes.c_void_p * max(sz_arg, len(args)))(*[a.ctypes.data for a in args])
-    resp = (ctypes.c_void_p * max(sz_res, len(ress)))(*[r.ctypes.data for r in ress])
-    iw = (_CINT * sz_iw)()
-    w = (ctypes.c_double * sz_w)()
-    getattr(lib.lib, f"{name}_incref")()
-    mem = int(getattr(lib.lib, f"{name}_checkout")())
-    ctx = _Ctx(ctypes.addressof(argp), ctypes.addressof(resp), ctypes.addressof(iw), ctypes.addressof(w), mem)
-    with _LOCK:
-        slot = lib.free.pop() if lib.free else None
-        if slot is not None:
-            lib.lib.flatmpc_bind_slot(slot, ctypes.byref(ctx))
-    if slot is not None:
-        ev = functools.partial(getattr(lib.lib, f"flatmpc_eval_{slot}"))
-    else:
-        ev = functools.partial(lib.lib.flatmpc_eval, ctypes.byref(ctx))
-    ev._keepalive = (lib, list(args), list(ress), argp, resp, iw, w, ctx)  # type: ignore[attr-defined]
-    ev.library = path  # type: ignore[attr-defined]
-    ev.from_cache = cached  # type: ignore[attr-defined]
-    weakref.finalize(ev, _release, lib, name, slot, mem)
-    return ev, None
+    return evaluator(lib, f, args, ress, path, cached)

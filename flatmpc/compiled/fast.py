@@ -34,12 +34,19 @@ its pattern are ignored). ``ff()`` takes no arguments; its return value is unspe
 FastFunction is a ``functools.partial`` over the evaluator (so that ``ff()`` runs no Python
 frame: about 0.4 us per call on top of the work in compiled mode); it is not picklable.
 A compiled evaluator holds the GIL while it runs.
+
+Inside :func:`flatmpc.compiled.deferred.concurrent_builds` (a constructor that builds several),
+an ``"auto"`` FastFunction whose C is not cached yet returns while its compiler runs in the
+background and binds on its first call (or read of ``mode``, ``library``, ``fallback_reason``),
+at the latest when the block ends; after the first call it is the same object as above (its
+``functools.partial`` state replaced in place, so the per-call cost is unchanged).
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import threading
 from pathlib import Path
 from typing import Literal
 
@@ -86,6 +93,28 @@ def effective_mode(mode: FastMode) -> FastMode:
     return mode
 
 
+def _unbound() -> None:  # the placeholder a pending FastFunction is created over (replaced at once)
+    raise RuntimeError("FastFunction: not bound")
+
+
+def _evaluator(g: ca.Function, args: list[np.ndarray], ress: list[np.ndarray], ev: object,
+               reason: str | None) -> tuple[object, tuple, tuple]:
+    """``(func, fargs, (mode, fallback_reason, library, keep))``: the compiled evaluator ``ev``, or
+    CasADi's buffer evaluation when ``ev`` is None."""
+    if ev is not None:
+        return ev.func, ev.args, ("compiled", reason, ev.library, ev)
+    buf, bev = g.buffer()
+    for i, a in enumerate(args):
+        buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+    for i, r in enumerate(ress):
+        buf.set_res(i, memoryview(r.reshape(-1, order="F")))
+    if isinstance(bev, functools.partial) and not bev.keywords:
+        func, fargs = bev.func, bev.args
+    else:
+        func, fargs = bev, ()
+    return func, fargs, ("buffer", reason, None, (buf, bev))  # keep: the buffers, pointers, slot alive
+
+
 class FastFunction(functools.partial):
     """A CasADi Function bound to preallocated numpy buffers (see module docstring).
 
@@ -129,35 +158,71 @@ class FastFunction(functools.partial):
             res[g.name_out(i)] = r.reshape(-1, order="F") if g.size_out(i)[1] == 1 else r
             ress.append(r)
 
-        ev = None
-        reason = None
-        if mode in ("auto", "compiled"):
-            from flatmpc.compiled import codegen
+        self_args = (f, g, arg, res, args, ress)
+        if mode == "auto" or mode == "compiled":
+            from flatmpc.compiled import codegen, deferred
 
-            ev, reason = codegen.bind_compiled_reason(g, args, ress, required=(mode == "compiled"))
-        if ev is not None:
-            func, fargs, used, library, keep = ev.func, ev.args, "compiled", ev.library, ev
-        else:
-            buf, bev = g.buffer()
-            for i, a in enumerate(args):
-                buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
-            for i, r in enumerate(ress):
-                buf.set_res(i, memoryview(r.reshape(-1, order="F")))
-            if isinstance(bev, functools.partial) and not bev.keywords:
-                func, fargs = bev.func, bev.args
+            if mode == "auto" and deferred.active():
+                out = codegen.bind_compiled_later(g, args, ress)
+                if isinstance(out, deferred.Pending):
+                    self = super().__new__(cls, _unbound)
+                    self._setup(*self_args)
+                    self._pending = out
+                    self._lock = threading.Lock()
+                    functools.partial.__setstate__(self, (self._bind_and_call, (), {}, self.__dict__))
+                    deferred.register(self._resolve)
+                    return self
+                ev, reason = out
             else:
-                func, fargs = bev, ()
-            used, library, keep = "buffer", None, (buf, bev)
-
+                ev, reason = codegen.bind_compiled_reason(g, args, ress, required=(mode == "compiled"))
+        else:
+            ev, reason = None, None
+        func, fargs, state = _evaluator(g, args, ress, ev, reason)
         self = super().__new__(cls, func, *fargs)
+        self._setup(*self_args)
+        self._mode, self._fallback_reason, self._library, self._keep = state
+        self._pending = None
+        return self
+
+    def _setup(self, f: ca.Function, g: ca.Function, arg: dict, res: dict, args: list, ress: list) -> None:
         self.function = f
         self.arg, self.res = arg, res
-        self.mode: str = used
-        self.fallback_reason: str | None = reason
-        self.library: Path | None = library
-        self._args, self._ress = args, ress
-        self._keep = keep  # keeps the evaluator (buffers, pointers, slot) alive
-        return self
+        self._g, self._args, self._ress = g, args, ress
+
+    def _resolve(self) -> None:
+        """Bind a FastFunction whose compile ran in the background (:mod:`flatmpc.compiled.deferred`)."""
+        if self._pending is None:
+            return
+        with self._lock:
+            if self._pending is None:
+                return
+            ev, reason = self._pending.result()
+            func, fargs, state = _evaluator(self._g, self._args, self._ress, ev, reason)
+            self._mode, self._fallback_reason, self._library, self._keep = state
+            functools.partial.__setstate__(self, (func, tuple(fargs), {}, self.__dict__))
+            self._pending = None
+
+    def _bind_and_call(self) -> object:
+        self._resolve()
+        return self()
+
+    @property
+    def mode(self) -> str:
+        """The evaluation path actually used (``"buffer"`` or ``"compiled"``)."""
+        self._resolve()
+        return self._mode
+
+    @property
+    def fallback_reason(self) -> str | None:
+        """Why ``"auto"`` ended in ``"buffer"`` (None when compiled, or when buffer was asked for)."""
+        self._resolve()
+        return self._fallback_reason
+
+    @property
+    def library(self) -> Path | None:
+        """The cached shared object in compiled mode."""
+        self._resolve()
+        return self._library
 
     def __init__(self, f: ca.Function, mode: FastMode = "auto") -> None:
         """See :meth:`__new__` (all work happens there)."""
