@@ -40,12 +40,12 @@ CONDENSE_TEXTS = ("flatmpc_condense.h", "flatmpc_condense.c")
 _OUT = ("Phi", "Psi", "W3", "Hs", "Fs", "Gs", "Gds", "g0s", "Gr", "Kz", "Astate")
 
 
-def condense_templates(nx: int | None = None) -> list[str]:
-    """The texts of :data:`CONDENSE_TEXTS` (one translation unit's order); with ``nx`` the stage size compiled
-    in (``FLATMPC_CD_NX``: the small products unrolled)."""
+def condense_templates(nx: int | None = None, nu: int | None = None, nb: int | None = None) -> list[str]:
+    """The texts of :data:`CONDENSE_TEXTS` (one translation unit's order); with the sizes given, compiled in
+    (``FLATMPC_CD_NX``, ``_NU``, ``_NB``: the small products unrolled; the same code without them)."""
     from flatmpc.cgen.render import TEMPLATES
 
-    head = [f"#define FLATMPC_CD_NX {int(nx)}\n"] if nx else []
+    head = [f"#define FLATMPC_CD_{n} {int(v)}\n" for n, v in (("NX", nx), ("NU", nu), ("NB", nb)) if v is not None]
     return [*head, *((TEMPLATES / n).read_text() for n in CONDENSE_TEXTS)]
 
 
@@ -61,7 +61,7 @@ class CompiledCondense:
 
         lib = library
         if lib is None:
-            lib, why = load_library(one_translation_unit(*condense_templates(nx)), "the condensing")
+            lib, why = load_library(one_translation_unit(*condense_templates(nx, nu, nb)), "the condensing")
             if lib is None:
                 raise ConfigurationError(f"CompiledCondense: {why}")
         nq, nc, NU = int(np.shape(q0)[0]), int(np.shape(a)[0]), Np * nu

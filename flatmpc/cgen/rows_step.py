@@ -66,7 +66,7 @@ class CompiledRowsStep:
 
         src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
                              "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
-        texts = [src, *force_qp_templates(), *residual_templates(), *condense_templates(nx),
+        texts = [src, *force_qp_templates(), *residual_templates(), *condense_templates(nx, nu, n_dbar),
                  *((TEMPLATES / n).read_text() for n in ("flatmpc_rows_step.h", "flatmpc_rows_step.c"))]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:

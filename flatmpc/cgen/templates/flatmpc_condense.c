@@ -8,11 +8,22 @@
 #include "flatmpc_condense.h"
 
 #define CD_DEGREE 16   /* Taylor degree of phi3 on ||Y||_1 <= 1: remainder below 1 / 20! */
-/* FLATMPC_CD_NX (defined before this file, optional): nx known when compiling, the stage products unrolled */
+/* FLATMPC_CD_NX, _NU, _NB (defined before this file, optional): the sizes known when compiling, the small
+ * products unrolled */
 #ifdef FLATMPC_CD_NX
 #define CD_N(k) FLATMPC_CD_NX
 #else
 #define CD_N(k) ((k)->nx)
+#endif
+#ifdef FLATMPC_CD_NU
+#define CD_NU(k) FLATMPC_CD_NU
+#else
+#define CD_NU(k) ((k)->nu)
+#endif
+#ifdef FLATMPC_CD_NB
+#define CD_NB(k) FLATMPC_CD_NB
+#else
+#define CD_NB(k) ((k)->nb)
 #endif
 #define CD_MAX_SQUARINGS 1100 /* beyond it the exponential overflows anyway (and is refused as not finite) */
 
@@ -24,7 +35,11 @@ struct flatmpc_condense {
   /* the hold's work: nx x nx matrices, and two nx x nu */
   double *M, *Y, *P0, *P1, *P2, *P3, *Q0, *Q1, *Q2, *Q3w, *T1, *T2;
   /* the condensing's work */
-  double *QW, *Wq3, *WtW3, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2;
+  double *QW, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2;
+  /* the cost per stage in z, the quantities folded in (_new): Mg_i = S' Q3_i' S + Cz' Wq' Cz (i < Np - 1),
+   * Mh_i its symmetric part, MD_i = S' Q3_i' Dr + Cz' Wq' Cd (i < Np - 1); Vz = Cv' Wq' Cz, Vd = Cv' Wq' Cd,
+   * Nh = sym part of Cz' Wq' Cv, Rh = sym(R) + sym(Cv' Wq' Cv), gz = Cz' Wq' q0, gv = Cv' Wq' q0 */
+  double *Mg, *Mh, *MD, *Vz, *Vd, *Nh, *Rh, *gz, *gv;
 };
 
 static double* cd_copy(const double* src, long n, int* ok) {
@@ -43,9 +58,61 @@ void flatmpc_condense_free(flatmpc_condense_t* k) {
   free(k->Cd); free(k->q0); free(k->Wq); free(k->W1); free(k->W2); free(k->Dv); free(k->a); free(k->rs);
   free(k->M); free(k->Y); free(k->P0); free(k->P1); free(k->P2); free(k->P3); free(k->Q0); free(k->Q1);
   free(k->Q2); free(k->Q3w); free(k->T1); free(k->T2);
-  free(k->QW); free(k->Wq3); free(k->WtW3); free(k->SPhi); free(k->H); free(k->F); free(k->G); free(k->Gd);
+  free(k->Mg); free(k->Mh); free(k->MD); free(k->Vz); free(k->Vd); free(k->Nh); free(k->Rh); free(k->gz);
+  free(k->gv);
+  free(k->QW); free(k->SPhi); free(k->H); free(k->F); free(k->G); free(k->Gd);
   free(k->g0); free(k->Lam); free(k->Lnext); free(k->L1); free(k->L2);
   free(k);
+}
+
+/* x' Y (rows x cols matrices, Y (r x cols)): out (xc x cols) += X' W' Y with W (r x r), X (r x xc); used for
+ * the folded stage costs below (construction only) */
+static void cd_quad(int r, int xc, int cols, const double* X, const double* W, const double* Y, double* out) {
+  int a, b, i, j;
+  for (i = 0; i < xc; i++)
+    for (j = 0; j < cols; j++) {
+      double s = 0.0;
+      for (a = 0; a < r; a++)
+        for (b = 0; b < r; b++) s += X[(long)a * xc + i] * W[(long)b * r + a] * Y[(long)b * cols + j];
+      out[(long)i * cols + j] += s;
+    }
+}
+
+/* the stage costs in z with the weighted quantities folded in (struct comment); Cd's terms only when previewed */
+static void cd_stage_costs(flatmpc_condense_t* k) {
+  const int nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, nq = k->nq, cd = k->preview && nb;
+  const long n2 = (long)nx * nx;
+  int i, a, b;
+  for (i = 0; i < Np; i++) {
+    double *Mg = k->Mg + i * n2, *Mh = k->Mh + i * n2, *MD = k->MD + (long)i * nx * nb;
+    const double* Q = k->Q3 + i * n2;
+    cd_quad(nx, nx, nx, k->S, Q, k->S, Mg);
+    cd_quad(nx, nx, nb, k->S, Q, k->Dr, MD);
+    if (i + 1 < Np && nq) {
+      cd_quad(nq, nx, nx, k->Cz, k->Wq, k->Cz, Mg);
+      if (cd) cd_quad(nq, nx, nb, k->Cz, k->Wq, k->Cd, MD);
+    }
+    for (a = 0; a < nx; a++)
+      for (b = 0; b < nx; b++) Mh[(long)a * nx + b] = 0.5 * (Mg[(long)a * nx + b] + Mg[(long)b * nx + a]);
+  }
+  for (a = 0; a < nu; a++)
+    for (b = 0; b < nu; b++) k->Rh[(long)a * nu + b] = 0.5 * (k->R[(long)a * nu + b] + k->R[(long)b * nu + a]);
+  if (!nq) return;
+  cd_quad(nq, nu, nx, k->Cv, k->Wq, k->Cz, k->Vz);
+  if (cd) cd_quad(nq, nu, nb, k->Cv, k->Wq, k->Cd, k->Vd);
+  {
+    double *CzWCv = k->QW, *CvWCv = k->SPhi; /* work buffers (nx NU >= nx nu, nx nx >= nu nu) */
+    memset(CzWCv, 0, sizeof(double) * nx * nu);
+    memset(CvWCv, 0, sizeof(double) * nu * nu);
+    cd_quad(nq, nx, nu, k->Cz, k->Wq, k->Cv, CzWCv);
+    cd_quad(nq, nu, nu, k->Cv, k->Wq, k->Cv, CvWCv);
+    for (a = 0; a < nx; a++)
+      for (b = 0; b < nu; b++) k->Nh[(long)a * nu + b] = 0.5 * (CzWCv[(long)a * nu + b] + k->Vz[(long)b * nx + a]);
+    for (a = 0; a < nu; a++)
+      for (b = 0; b < nu; b++) k->Rh[(long)a * nu + b] += 0.5 * (CvWCv[(long)a * nu + b] + CvWCv[(long)b * nu + a]);
+  }
+  cd_quad(nq, nx, 1, k->Cz, k->Wq, k->q0, k->gz);
+  cd_quad(nq, nu, 1, k->Cv, k->Wq, k->q0, k->gv);
 }
 
 flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq, int nc, int preview,
@@ -86,8 +153,15 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
   k->Q2 = cd_copy(NULL, n2, &ok); k->Q3w = cd_copy(NULL, n2, &ok);
   k->T1 = cd_copy(NULL, (long)nx * nu, &ok); k->T2 = cd_copy(NULL, (long)nx * nu, &ok);
   k->QW = cd_copy(NULL, (long)nx * NU, &ok);
-  k->Wq3 = cd_copy(NULL, (long)nq * NU, &ok);
-  k->WtW3 = cd_copy(NULL, (long)nq * NU, &ok);
+  k->Mg = cd_copy(NULL, (long)Np * n2, &ok);
+  k->Mh = cd_copy(NULL, (long)Np * n2, &ok);
+  k->MD = cd_copy(NULL, (long)Np * nx * nb, &ok);
+  k->Vz = cd_copy(NULL, (long)nu * nx, &ok);
+  k->Vd = cd_copy(NULL, (long)nu * nb, &ok);
+  k->Nh = cd_copy(NULL, (long)nx * nu, &ok);
+  k->Rh = cd_copy(NULL, (long)nu * nu, &ok);
+  k->gz = cd_copy(NULL, nx, &ok);
+  k->gv = cd_copy(NULL, nu, &ok);
   k->SPhi = cd_copy(NULL, n2, &ok);
   k->H = cd_copy(NULL, (long)NU * NU, &ok);
   k->F = cd_copy(NULL, (long)NU * nx, &ok);
@@ -102,6 +176,7 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
     flatmpc_condense_free(k);
     return NULL;
   }
+  cd_stage_costs(k);
   return k;
 }
 
@@ -185,7 +260,8 @@ static int cd_phis(flatmpc_condense_t* k, double* Y) {
 
 int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
                           double* E1, double* E2, int* squarings) {
-  int nx = k->nx, nu = k->nu, nb = k->nb, i, r, c, u, ok = 1;
+  const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k);
+  int i, r, c, u, ok = 1;
   long n2 = (long)nx * nx;
   const double Ts = k->Ts, *d = k->d;
   *squarings = 0;
@@ -255,7 +331,7 @@ int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* 
 int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
                          const double* E2, double* Phi, double* Psi, double* W3, double* Hs,
                          double* Fs, double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate) {
-  const int nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
+  const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k), Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
   const long n2 = (long)nx * nx, GX = (long)Np * nx, GB = (long)Np * nb;
   const double *S = k->S, *Dr = k->Dr, *Dv = k->Dv;
   double *H = k->H, *F = k->F, *G = k->G, *Gd = k->Gd, *g0 = k->g0, *QW = k->QW;
@@ -306,93 +382,70 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
   memset(Gd, 0, sizeof(double) * NU * (nb ? nb : 1));
   memset(g0, 0, sizeof(double) * NU);
   memset(Gr, 0, sizeof(double) * NU * GX);
-  /* the stage costs: H += W3_i' Q3_i W3_i (lower triangle), Gr_i = (Q3_i W3_i)' S, G_i = (Q3_i W3_i)' Dr */
+  /* the stage costs with the quantities folded in (struct comment), Psi_i's nonzero columns only:
+   * H += Psi_i' Mh_i Psi_i (lower triangle), Gr_i = Psi_i' Mg_i + E_(i+1)' Vz, G_i = Psi_i' MD_i + E_(i+1)' Vd
+   * (E_k: v_k's rows), the quantities' cross terms of z_k and v_k in H (Nh), their constant g0 */
   for (i = 0; i < Np; i++) {
     const int ci = (i + 1) * nu;
-    const double *Qi = k->Q3 + (long)i * n2, *Wi = W3 + (long)i * nx * NU;
-    for (r = 0; r < nx; r++) {
+    const double *Mh = k->Mh + (long)i * n2, *Mg = k->Mg + (long)i * n2, *MD = k->MD + (long)i * nx * nb;
+    const double* Psii = Psi + (long)i * nx * NU;
+    for (r = 0; r < nx; r++) { /* QW = Mh_i Psi_i */
       double* out = QW + (long)r * NU;
       for (n = 0; n < ci; n++) out[n] = 0.0;
       for (b = 0; b < nx; b++) {
-        const double x = Qi[(long)r * nx + b];
-        for (n = 0; n < ci; n++) out[n] += x * Wi[(long)b * NU + n];
+        const double x = Mh[(long)r * nx + b];
+        const double* pr = Psii + (long)b * NU;
+        if (x == 0.0) continue;
+        for (n = 0; n < ci; n++) out[n] += x * pr[n];
       }
     }
     for (r = 0; r < nx; r++)
       for (m = 0; m < ci; m++) {
-        const double x = QW[(long)r * NU + m];
-        const double* w = Wi + (long)r * NU;
+        const double x = Psii[(long)r * NU + m];
+        const double* w = QW + (long)r * NU;
         double* h = H + (long)m * NU;
         if (x == 0.0) continue;
         for (n = 0; n <= m; n++) h[n] += x * w[n];
       }
     for (m = 0; m < ci; m++) {
-      for (c = 0; c < nx; c++) {
-        double s = 0.0;
-        for (r = 0; r < nx; r++) s += QW[(long)r * NU + m] * S[(long)r * nx + c];
-        Gr[(long)m * GX + (long)i * nx + c] = s;
+      double* gr = Gr + (long)m * GX + (long)i * nx;
+      double* gg = G + (long)m * GB + (long)i * nb;
+      for (c = 0; c < nx; c++) gr[c] = 0.0;
+      for (c = 0; c < nb; c++) gg[c] = 0.0;
+      for (r = 0; r < nx; r++) {
+        const double x = Psii[(long)r * NU + m];
+        if (x == 0.0) continue;
+        for (c = 0; c < nx; c++) gr[c] += x * Mg[(long)r * nx + c];
+        for (c = 0; c < nb; c++) gg[c] += x * MD[(long)r * nb + c];
       }
-      for (c = 0; c < nb; c++) {
-        double s = 0.0;
-        for (r = 0; r < nx; r++) s += QW[(long)r * NU + m] * Dr[(long)r * nb + c];
-        G[(long)m * GB + (long)i * nb + c] = s;
+    }
+    if (nq && i + 1 < Np) { /* q_(i+1) = Cz Z_i + Cv v_(i+1) (+ Cd dbar_(i+1) + q0) */
+      const int v = (i + 1) * nu;
+      for (q = 0; q < nu; q++) {
+        double* gr = Gr + (long)(v + q) * GX + (long)i * nx;
+        double* gg = G + (long)(v + q) * GB + (long)i * nb;
+        for (c = 0; c < nx; c++) gr[c] = k->Vz[(long)q * nx + c];
+        for (c = 0; c < nb; c++) gg[c] = k->Vd[(long)q * nb + c];
+        for (m = 0; m < ci; m++) { /* H[v_(i+1), m] = Nh' Psi_i[:, m] */
+          double sh = 0.0;
+          for (r = 0; r < nx; r++) sh += k->Nh[(long)r * nu + q] * Psii[(long)r * NU + m];
+          H[(long)(v + q) * NU + m] += sh;
+        }
+      }
+      for (m = 0; m < ci; m++) {
+        double sg = 0.0;
+        for (r = 0; r < nx; r++) sg += Psii[(long)r * NU + m] * k->gz[r];
+        g0[m] += sg;
       }
     }
   }
-  /* the weighted quantities q_k = Cz z_k + Cv v_k (+ Cd dbar_k + q0), z_0 = z, z_k = Phi_(k-1) z + Psi_(k-1) V */
-  for (i = 0; i < Np && nq; i++) {
-    const int cq = (i + 1) * nu;
-    double *Wq3 = k->Wq3, *Wt = k->WtW3;
-    for (q = 0; q < nq; q++) {
-      double* out = Wq3 + (long)q * NU;
-      for (n = 0; n < cq; n++) out[n] = 0.0;
-      if (i)
-        for (b = 0; b < nx; b++) {
-          const double x = k->Cz[(long)q * nx + b];
-          const double* pr = Psi + ((long)(i - 1) * nx + b) * NU;
-          for (n = 0; n < i * nu; n++) out[n] += x * pr[n];
-        }
-      for (c = 0; c < nu; c++) out[i * nu + c] += k->Cv[(long)q * nu + c];
+  if (nq) { /* q_0 = Cz z + Cv v_0 (+ Cd dbar + q0): F and Gd of v_0; every v_k's constant */
+    for (q = 0; q < nu; q++) {
+      for (c = 0; c < nx; c++) F[(long)q * nx + c] += k->Vz[(long)q * nx + c];
+      for (c = 0; c < nb; c++) Gd[(long)q * nb + c] += k->Vd[(long)q * nb + c];
     }
-    for (q = 0; q < nq; q++) {
-      double* out = Wt + (long)q * NU;
-      for (n = 0; n < cq; n++) out[n] = 0.0;
-      for (b = 0; b < nq; b++) {
-        const double x = k->Wq[(long)q * nq + b];
-        if (x == 0.0) continue;
-        for (n = 0; n < cq; n++) out[n] += x * Wq3[(long)b * NU + n];
-      }
-    }
-    for (q = 0; q < nq; q++)
-      for (m = 0; m < cq; m++) {
-        const double x = Wt[(long)q * NU + m];
-        const double* w = Wq3 + (long)q * NU;
-        double* h = H + (long)m * NU;
-        if (x == 0.0) continue;
-        for (n = 0; n <= m; n++) h[n] += x * w[n];
-      }
-    for (m = 0; m < cq; m++) {
-      double s0 = 0.0;
-      for (q = 0; q < nq; q++) s0 += Wt[(long)q * NU + m] * k->q0[q];
-      g0[m] += s0;
-      for (c = 0; c < nx; c++) {
-        double s = 0.0;
-        for (q = 0; q < nq; q++) s += Wt[(long)q * NU + m] * k->Cz[(long)q * nx + c];
-        if (i)
-          Gr[(long)m * GX + (long)(i - 1) * nx + c] += s; /* z_i = Z_(i-1): with the residual's Zr_(i-1) */
-        else
-          F[(long)m * nx + c] += s; /* z_0 = z */
-      }
-      if (nb && k->preview)
-        for (c = 0; c < nb; c++) {
-          double s = 0.0;
-          for (q = 0; q < nq; q++) s += Wt[(long)q * NU + m] * k->Cd[(long)q * nb + c];
-          if (i)
-            G[(long)m * GB + (long)(i - 1) * nb + c] += s;
-          else
-            Gd[(long)m * nb + c] += s;
-        }
-    }
+    for (i = 0; i < Np; i++)
+      for (q = 0; q < nu; q++) g0[i * nu + q] += k->gv[q];
   }
   /* F += sum_i Gr_i Phi_i and the drift's Gd, G += sum_i Gr_i Pd_i, Gr_i being every cost term's weight of
    * z(k+i+1) (the stage's and the quantities'), by the adjoint of the chain: Lam_m = sum_(i>=m) Gr_i
@@ -455,11 +508,10 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
         F[(long)m * nx + c] += s;
       }
   }
-  /* Rbar, the symmetric H and the scaled terms (Dv, 1 / cost_scale) */
+  /* Rbar (with the quantities' v_k terms), the symmetric H and the scaled terms (Dv, 1 / cost_scale) */
   for (i = 0; i < Np; i++)
     for (r = 0; r < nu; r++)
-      for (c = 0; c <= r; c++)
-        H[((long)i * nu + r) * NU + i * nu + c] += 0.5 * (k->R[(long)r * nu + c] + k->R[(long)c * nu + r]);
+      for (c = 0; c <= r; c++) H[((long)i * nu + r) * NU + i * nu + c] += k->Rh[(long)r * nu + c];
   {
     const double ic = 1.0 / k->cost;
     for (m = 0; m < NU; m++) {
@@ -501,7 +553,7 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
 
 void flatmpc_condense_drift(const flatmpc_condense_t* k, const double* Ad, const double* E1, const double* E2,
                             const double* Dall, double* Zd) {
-  const int nx = k->nx, nb = k->nb, Np = k->Np;
+  const int nx = CD_N(k), nb = CD_NB(k), Np = k->Np;
   int i, j, r, b;
   for (i = 0; i < Np; i++) {
     const int j0 = i > 0 ? i - 1 : 0, j1 = i + 2 < Np ? i + 2 : Np;

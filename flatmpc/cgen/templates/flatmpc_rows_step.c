@@ -8,11 +8,16 @@
 
 #include "flatmpc_rows_step.h"
 
-/* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read */
+/* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read (POSIX;
+ * FLATMPC_NO_PROFILE defined: no clock, the profile stays 0) */
 static double rs_now(void) {
+#ifdef FLATMPC_NO_PROFILE
+  return 0.0;
+#else
   struct timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
 }
 
 int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
