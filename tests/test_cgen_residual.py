@@ -3,7 +3,8 @@
 Along closed loops of the Python step (``hold_update_along="plan"`` on a linear state map: the
 residual runs every step), every ``prediction._apply_residual`` is repeated in C from the same stage
 starts, inputs, plan, disturbance and stage hold; the propagated residual Zr and its gradient must
-equal the Python step's to 1e-9 relative. Systems: the quarter car's highway_bump (the Hermite
+equal the Python step's to 1e-9 relative, and a non-finite disturbance gives no residual in both.
+Systems: the quarter car's highway_bump (the Hermite
 polynomial of d and its previewed derivatives) and the half car (MIMO, two road inputs) with the
 re-discretization along the plan.
 """
@@ -51,6 +52,15 @@ def test_c_residual_equals_the_python_step(model: str, scenario: str | None, opt
         assert ok == (c._Zr is not None)
         if ok:
             worst[0] = max(worst[0], _rel(k.Zr, c._Zr), _rel(k.g, c._g_res))
+        if calls[0] == 50:  # a non-finite dbar at the horizon's end: no residual, in C as in Python
+            bad = np.array(Dall, copy=True)
+            bad[-1, 0] = np.nan
+            Zr0, g0 = k.Zr.copy(), k.g.copy()
+            assert not k.eval(X, U, Vp, bad, Ad, Bd, E[:, 0], E[:, 1], c._Gr)
+            assert np.array_equal(k.Zr, Zr0) and np.array_equal(k.g, g0)
+            orig(X, U, Vp, bad)
+            assert c._Zr is None
+            orig(X, U, Vp, Dall)  # the step's own residual again
         calls[0] += 1
 
     c._apply_residual = apply_residual
