@@ -1,10 +1,13 @@
 """MPC-DF's step with QP rows in C (controllers/mpc_df/c_engine_rows.py, flatmpc/cgen/rows_step.py).
 
 ``engine="auto"`` runs the step with input limits and soft state limits in C on a linear state map
-with the hold re-discretized along the plan; the Python step stays the reference: every closed-loop
-input equals the Python step's to 1e-9 relative, with the same QP solves, re-discretizations and
-fallbacks, on the quarter car's highway_bump, the half car (MIMO) and our own drag cart
-(tests/models_rows/drag_cart.py: force and speed limits binding, a previewed gust).
+with the hold re-discretized along the plan, one C call per step (the re-discretization and the
+re-condensing included); the Python step stays the reference: every closed-loop input equals the
+Python step's to 1e-9 relative, with the same QP solves, re-discretizations and fallbacks, on the
+quarter car's highway_bump, the half car (MIMO, Np 40, binding limits), our own drag cart
+(tests/models_rows/drag_cart.py: force and speed limits binding, a previewed gust) and our own stroke
+actuator (tests/natural_models/stroke_actuator.py: voltage and speed limits binding, weighted quantities
+with an offset, a previewed force pulse; also with a hard stroke row).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 import pytest
 
 from flatmpc.compiled.codegen import find_compiler
+from flatmpc.controllers.mpc_df.options import StateConstraint
 from flatmpc.errors import ConfigurationError
 from flatmpc.experiment import Experiment
 
@@ -32,19 +36,42 @@ def _same_loop(exp: Experiment, **opts: object) -> tuple[object, object, float]:
     return cp, cc, du
 
 
+STROKE = str(HERE / "natural_models" / "stroke_actuator.py")
+HARD_STROKE = {"state_constraints": (StateConstraint({"y": 1.0}, lo=-0.031, hi=0.031, name="stroke"),)}
+
+
+def _no_python_condensing(c: object) -> None:
+    """The controller's Python re-discretization and re-condensing made to fail (the C step must not call them)."""
+    def refuse(*_: object, **__: object) -> None:
+        raise AssertionError("the C step called the Python re-condensing")
+
+    c._hold_exp.discretize = refuse
+    c._condense = refuse
+    c._recondense = refuse
+
+
 @needs_cc
-@pytest.mark.parametrize(("model", "scenario", "opts"), [
-    ("quarter_car", "highway_bump", {}),
-    (str(HERE / "models_rows" / "drag_cart.py"), None, {}),
-    pytest.param("half_car", None, {"Np": 10, "hold_update_along": "plan"}, marks=pytest.mark.slow),
+@pytest.mark.parametrize(("model", "scenario", "opts", "min_holds"), [
+    ("quarter_car", "highway_bump", {}, 20),
+    (str(HERE / "models_rows" / "drag_cart.py"), None, {}, 5),
+    (STROKE, None, {}, 40),
+    (STROKE, None, HARD_STROKE, 40),
+    pytest.param("half_car", None, {"Np": 40, "hold_update_along": "plan"}, 20, marks=pytest.mark.slow),
 ])
-def test_the_c_step_with_rows_equals_the_python_step(model: str, scenario: str | None, opts: dict) -> None:
+def test_the_c_step_with_rows_equals_the_python_step(model: str, scenario: str | None, opts: dict,
+                                                     min_holds: int) -> None:
+    """Closed loops with re-condensing steps (min_holds of them at least), the C step's all in C."""
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
-    cp, cc, du = _same_loop(exp, **opts)
+    cp = exp.make_controller("mpc-df", engine="python", **opts)
+    cc = exp.make_controller("mpc-df", engine="c", **opts)
+    _no_python_condensing(cc)
+    rp, rc = exp.run(cp), exp.run(cc)
+    du = float(np.max(np.abs(rc.u - rp.u) / (1.0 + np.abs(rp.u))))
     assert cc.engine == "c" and cp.engine == "python"
     assert du <= 1e-9, du
-    assert cc.n_qp == cp.n_qp > 100 and cc.n_hold_updates == cp.n_hold_updates > 0
+    assert cc.n_qp == cp.n_qp > 100 and cc.n_hold_updates == cp.n_hold_updates >= min_holds
     assert cc.n_fallbacks == cp.n_fallbacks and len(cc.events) == len(cp.events)
+    assert np.sum(np.abs(rp.u) >= cp.u_max - 1e-6) >= 3  # the input limits bind
 
 
 @needs_cc
