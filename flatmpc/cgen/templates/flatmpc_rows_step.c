@@ -1,6 +1,7 @@
-/* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors prediction._update_hold_plan, _stage_feedback,
- * _moved, hot_path.step, rows._state_rows, rows._force_rows, rows._relinearize and apply._apply of the
- * Python step for a linear state map (same terms, same order of the steps). */
+/* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors prediction._update_hold_plan, _stage_feedback
+ * (its re-discretization and _recondense through flatmpc_condense), _moved, hot_path.step,
+ * rows._state_rows, rows._force_rows, rows._relinearize and apply._apply of the Python step for a
+ * linear state map (same terms, same order of the steps). */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
