@@ -2,11 +2,14 @@
 
 Call contract
 -------------
-:class:`ExportData` holds the dimensions, the CasADi Functions the C evaluates per step (each a
-:class:`StepFunction` with the values of its constant inputs) and the scaled box, decision scaling
-and Hessian. It is filled from a controller by
-:func:`flatmpc.controllers.mpc_df.extraction.extract` and rendered by :mod:`flatmpc.cgen.render`;
-nothing here knows the controller.
+:class:`ExportData` (the step without QP rows) holds the dimensions, the CasADi Functions the C
+evaluates per step (each a :class:`StepFunction` with the values of its constant inputs) and the
+scaled box, decision scaling and Hessian. It is filled from a controller by
+:func:`flatmpc.controllers.mpc_df.extraction.extract` and rendered by :mod:`flatmpc.cgen.render`.
+:class:`RowsExportData` (the step with QP rows, :mod:`flatmpc.cgen.rows_step`) holds the kernel's
+generated Functions, the arguments of its C constructors and the values of every field of its C
+state; it is filled by :func:`flatmpc.controllers.mpc_df.extraction_rows.extract_rows` and rendered
+by :mod:`flatmpc.cgen.render_rows`. Nothing here knows the controller.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from types import MappingProxyType
 import casadi as ca
 import numpy as np
 
-__all__ = ["PER_STEP_INPUTS", "ExportData", "StepFunction", "c_buffer"]
+__all__ = ["PER_STEP_INPUTS", "ExportData", "RowsExportData", "StepFunction", "c_buffer", "c_tag"]
 
 PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v", "xref", "vref")
 """Inputs of the exported CasADi Functions that change per step; every other input is constant."""
@@ -112,8 +115,102 @@ class ExportData:
     @property
     def tag(self) -> str:
         """A C identifier naming this controller, e.g. ``mpcdf_quarter_car``."""
-        base = "mpcdf_preview" if self.preview else "mpcdf"
-        return re.sub(r"[^A-Za-z0-9_]", "_", f"{base}_{self.system_name}").lower()
+        return c_tag(self.preview, self.system_name)
+
+
+def c_tag(preview: bool, system_name: str) -> str:
+    """The C prefix of an exported controller: ``mpcdf[_preview]_<model>``, a C identifier."""
+    base = "mpcdf_preview" if preview else "mpcdf"
+    return re.sub(r"[^A-Za-z0-9_]", "_", f"{base}_{system_name}").lower()
+
+
+@dataclass(frozen=True)
+class RowsExportData:
+    """Everything the C export of MPC-DF's step with QP rows needs from one controller.
+
+    Attributes
+    ----------
+    name, system_name : str
+        The controller's and the model's names.
+    functions : mapping of role to casadi.Function
+        The kernel's generated Functions by role (``holdjac``, ``umap``, ``alpha``, ``sample``, and
+        any further one the kernel calls), as :class:`flatmpc.cgen.rows_step.CompiledRowsStep` takes them.
+    sizes : mapping of str to int
+        ``nx, nu, n_dbar, n_p, Np, nc`` (state constraints per stage), ``n_stages`` (stages with
+        actuator rows), ``n_more`` (re-linearized solves after the first), ``has_drift``, ``nd``,
+        ``hermite_orders``, ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's), ``nq`` (weighted
+        quantities of the condensing).
+    reals : mapping of str to float
+        ``tol`` (hold_update_tol), ``Ts`` [s], ``relin_tol``, ``primal_tol``.
+    arrays : mapping of str to numpy.ndarray
+        The constructors' arrays, row-major: ``p``; the rows' QP ``soft`` (indices of the soft rows),
+        ``q, h`` (their penalty), ``H (NU, NU), g, lb, ub (NU,), A (m, NU), l, u (m,), u_min, u_max (nu,),
+        Dv (NU,)``, ``fscale`` (n_stages nu,; empty: each row's largest entry); the residual's
+        ``M (nx, nx), N (nx, n_dbar), z0 (nx,), W1, W2 (Np, Np + 1)``.
+    fields : mapping of str to numpy.ndarray
+        The values written into the C state after construction (names of
+        :data:`flatmpc.cgen.rows_step.FIELDS`, row-major, each of the field's size): what
+        ``RowsEngine`` writes at construction and on ``reset``.
+    condense : mapping of str to numpy.ndarray or float
+        The arguments of the re-discretization and re-condensing's constructor
+        (:class:`flatmpc.cgen.condense.CompiledCondense`: ``preview, A, B, d, Ts, S, Dr, Q3, R, Cz, Cv,
+        Cd, q0, Wq, W1, W2, Dv, cost_scale, a, rs``; shapes there).
+    reset_fields : tuple of str
+        The fields ``reset`` writes again (the prediction a re-condensing replaces).
+    v_lo, v_hi : numpy.ndarray, shape (Np * nu,)
+        The plan's bounds [unit(v)] (the fallback clips the shifted plan to them).
+    hold_last_u : bool
+        A non-finite u is replaced by the last applied u (True) or 0.
+    preview : bool
+        The controller's disturbance model is the preview (the step reads Np previewed dbar).
+    notes : tuple of str
+        Python behaviours the C does not reproduce (printed by ``flatmpc export``).
+    """
+
+    name: str
+    system_name: str
+    functions: MappingProxyType
+    sizes: MappingProxyType
+    reals: MappingProxyType
+    arrays: MappingProxyType
+    fields: MappingProxyType
+    condense: MappingProxyType
+    reset_fields: tuple[str, ...]
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+    hold_last_u: bool
+    preview: bool
+    notes: tuple[str, ...] = ()
+
+    @property
+    def tag(self) -> str:
+        """The C prefix (:func:`c_tag`)."""
+        return c_tag(self.preview, self.system_name)
+
+    @property
+    def nx(self) -> int:
+        return int(self.sizes["nx"])
+
+    @property
+    def nu(self) -> int:
+        return int(self.sizes["nu"])
+
+    @property
+    def n_dbar(self) -> int:
+        return int(self.sizes["n_dbar"])
+
+    @property
+    def Np(self) -> int:
+        return int(self.sizes["Np"])
+
+    @property
+    def NU(self) -> int:
+        return self.Np * self.nu
+
+    @property
+    def linear(self) -> bool:
+        """The step with rows takes linear state maps only."""
+        return True
 
 
 def c_buffer(a: np.ndarray, n: int, what: str) -> np.ndarray:

@@ -17,8 +17,13 @@ many steps took the QP path, the unconstrained path and the fallback, and had an
 A replay with no QP step (a run at rest, or a plan that never reaches the box) did not test the
 C box-QP solver: a warning line says so and how to get QP steps; ``--require-qp`` makes it a
 failed check (exit 1).
-Exit codes: 0 success, 1 a failed check, an unsupported controller (e.g. a scenario with limits:
-the export solves the box QP only) or a C source over the size cap (``FLATMPC_MAX_C_MB``, the
+A scenario with limits (input limits, soft or hard state limits: QP rows, e.g.
+``flatmpc export quarter_car --scenario highway_bump --out DIR``) exports MPC-DF's C step with rows
+(:mod:`flatmpc.cgen.render_rows`); its replay is recorded from the Python step (``engine="python"``,
+the reference implementation, unless ``--set engine=...`` says otherwise) with the whole plan per step,
+and ``--check`` compares u and the plan.
+Exit codes: 0 success, 1 a failed check, an unsupported controller (a configuration with rows the C
+step with rows does not take: the message names it) or a C source over the size cap (``FLATMPC_MAX_C_MB``, the
 estimate is checked before anything is written), 2 an unknown model, scenario, controller or
 option, or ``--require-qp`` without ``--check``. The files are written into a temporary folder
 and moved into DIR only when all of them were written.
@@ -91,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     """Export the controller described by ``args``; returns the exit code."""
     from flatmpc.errors import ConfigurationError, UnknownOptionError
     from flatmpc.experiment import Experiment
-    from flatmpc.export import build_program, compiler_or_reason, export_mpc_df, run_program
+    from flatmpc.export import build_program, compiler_or_reason, export_mpc_df, has_rows, run_program
 
     if args.controller not in CONTROLLERS:
         raise UnknownOptionError("export controller", args.controller, CONTROLLERS)
@@ -105,11 +110,13 @@ def run(args: argparse.Namespace) -> int:
     overrides.setdefault("solver", "daqp")
     exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, command="export")
     controller = exp.make_controller(args.controller, **overrides)
+    if has_rows(controller) and "engine" not in overrides:  # the replay's reference: the Python step
+        controller = exp.make_controller(args.controller, **overrides, engine="python")
     res = export_mpc_df(controller, args.out, experiment=None if args.no_replay else exp)
     d = res.data
     print(f"wrote {d.tag} ({d.name} of {d.system_name}: nx = {d.nx}, nu = {d.nu}, n_dbar = {d.n_dbar}, "
           f"Np = {d.Np}, {'linear' if d.linear else 'nonlinear'} state map) to {res.out_dir}/: "
-          + ", ".join(sorted(p.name for p in res.files.values())))
+          + ", ".join(_listing(res.files, res.out_dir)))
     for note in d.notes:
         print(f"note: {note}")
     if res.recording is not None:
@@ -131,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
     if cc is None:
         print(f"--check skipped: {why}")
         return 1
+    if has_rows(controller):
+        return _check_rows(res)
     from flatmpc.export import compare, load_library
     from flatmpc.export.cgen import double_tolerance
 
@@ -149,6 +158,37 @@ def run(args: argparse.Namespace) -> int:
     if args.require_qp and cmp.n_qp_steps == 0:
         print("FAIL: --require-qp: the replay solved no QP")
         return 1
+    return 0 if code == 0 else 1
+
+
+def _listing(files: dict, out_dir: object) -> list[str]:
+    """The written files' names, a subfolder as one entry (``daqp/ (28 files)``)."""
+    from pathlib import Path
+
+    names = sorted(str(Path(p).relative_to(Path(str(out_dir)))) for p in files.values())
+    top = [n for n in names if "/" not in n]
+    subs: dict[str, int] = {}
+    for n in names:
+        if "/" in n:
+            subs[n.split("/", 1)[0]] = subs.get(n.split("/", 1)[0], 0) + 1
+    return top + [f"{d}/ ({k} files)" for d, k in sorted(subs.items())]
+
+
+def _check_rows(res: object) -> int:
+    """``--check`` of an export of the step with rows: the ctypes replay, then the C test program."""
+    from flatmpc.cgen.render_rows import rows_tolerance
+    from flatmpc.export import build_program, compare_rows, load_library, run_program
+
+    d = res.data  # type: ignore[attr-defined]
+    lib = load_library(res)  # type: ignore[arg-type]
+    cmp = compare_rows(lib, res.recording)  # type: ignore[attr-defined]
+    lib.close()
+    print(f"ctypes replay: max |u_C - u_py| / max(1, |u_py|) = {cmp.max_rel_u:.3g}, max |V_C - V_py| / "
+          f"max(Dv, |V_py|) = {cmp.max_rel_plan:.3g}, status mismatches {cmp.n_status_mismatches}")
+    print(f"replay coverage: {cmp.coverage()}")
+    tol, _ = rows_tolerance(d)
+    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)  # type: ignore[attr-defined]
+    print(out.strip())
     return 0 if code == 0 else 1
 
 

@@ -10,7 +10,13 @@ re-export both) and, with an
 experiment, runs the Python controller in closed loop over it and writes the recording as
 ``replay.bin`` (:mod:`flatmpc.export.replay`) for the C test and bench. Supported: MPC-DF
 (``"paper"`` or ``"preview"`` disturbance model), linear or nonlinear state maps, bounds on v;
-not supported (ConfigurationError): state constraints and actuator limits (QP rows).
+and MPC-DF with QP rows (input limits, soft or hard state limits): the controller's own C step with
+rows (:mod:`flatmpc.cgen.rows_step`), read by
+:func:`flatmpc.controllers.mpc_df.extraction_rows.extract_rows` and written by
+:mod:`flatmpc.cgen.render_rows`, for the configurations that step supports (a linear state map,
+the hold re-discretized along the plan, the preview model, DAQP; anything else: ConfigurationError
+naming it); its recording carries the whole plan per step (replay version 2) and replays through
+:mod:`flatmpc.export.rows`.
 
 Files: the output folder is checked first (:func:`flatmpc.simulation.files.check_output_dir`),
 everything is written into a temporary folder inside it and moved into place only when all of
@@ -37,6 +43,7 @@ from flatmpc.export.cgen import check_export_size, write_sources
 # submodule is imported (an import binds the submodule on the package; this import binds the name after it)
 from flatmpc.export.extract import ExportData, extract
 from flatmpc.export.replay import ExportedLibrary, Recording, compare, read_replay, record, write_replay
+from flatmpc.export.rows import RowsLibrary, RowsReplayComparison, compare_rows
 from flatmpc.simulation.files import check_output_dir
 
 __all__ = [
@@ -44,12 +51,16 @@ __all__ = [
     "ExportResult",
     "ExportedLibrary",
     "Recording",
+    "RowsLibrary",
+    "RowsReplayComparison",
     "build_program",
     "build_shared",
     "compare",
+    "compare_rows",
     "compiler_or_reason",
     "export_mpc_df",
     "extract",
+    "has_rows",
     "load_library",
     "read_replay",
     "record",
@@ -65,8 +76,9 @@ class ExportResult:
     Attributes
     ----------
     out_dir : pathlib.Path
-    data : ExportData
-        The controller's export data (dimensions, functions, constants).
+    data : ExportData or RowsExportData
+        The controller's export data (dimensions, functions, constants); RowsExportData for the
+        step with QP rows.
     files : dict of role to pathlib.Path
         The written sources and build files.
     recording : Recording or None
@@ -76,7 +88,7 @@ class ExportResult:
     """
 
     out_dir: Path
-    data: ExportData
+    data: Any
     files: dict[str, Path]
     recording: Recording | None
     simulation: Any
@@ -105,17 +117,24 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
         The controller uses features the export does not support (the message says which).
     """
     out = check_output_dir(out_dir, "export folder")
-    data = extract(controller)
-    check_export_size(data)  # before the recording run: a refused export costs nothing
+    rows = has_rows(controller)
+    if rows:
+        from flatmpc.cgen.render_rows import write_rows_sources
+        from flatmpc.controllers.mpc_df.extraction_rows import extract_rows
+
+        data, write = extract_rows(controller), write_rows_sources
+    else:
+        data, write = extract(controller), write_sources
+        check_export_size(data)  # before the recording run: a refused export costs nothing
     rec = sim = None
     if experiment is not None:
-        rec, sim = record(experiment, controller)
+        rec, sim = record(experiment, controller, plan=rows)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".partial_{os.getpid()}_", dir=out))
     try:
         try:
-            staged = write_sources(data, stage)
+            staged = write(data, stage)
             if rec is not None:
                 staged["replay"] = write_replay(stage / "replay.bin", rec)
         except OSError as exc:
@@ -124,7 +143,8 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
                             "folder.") from exc
         files = {}
         for role, path in sorted(staged.items(), key=lambda kv: kv[0] == "replay"):  # replay.bin last
-            files[role] = out / path.name
+            files[role] = out / path.relative_to(stage)
+            files[role].parent.mkdir(exist_ok=True)
             os.replace(path, files[role])
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
@@ -135,9 +155,18 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
     return ExportResult(out, data, files, rec, sim)
 
 
-def load_library(result: ExportResult, so_path: str | Path | None = None) -> ExportedLibrary:
-    """Build (unless ``so_path`` is given) and load the double-precision shared library of an export."""
+def has_rows(controller: Any) -> bool:
+    """Whether an MPC-DF controller's QP has rows (input limits or state constraints): the export of the
+    step with rows."""
+    return bool(getattr(controller, "n_state_rows", 0) or getattr(controller, "force_limits", False))
+
+
+def load_library(result: ExportResult, so_path: str | Path | None = None) -> Any:
+    """Build (unless ``so_path`` is given) and load the double-precision shared library of an export:
+    an :class:`ExportedLibrary`, or a :class:`RowsLibrary` for the step with QP rows."""
     d = result.data
     so = Path(so_path) if so_path is not None else build_shared(result.out_dir, d.tag)
+    if not isinstance(d, ExportData):
+        return RowsLibrary(so, d)
     return ExportedLibrary(so, d.tag, d.nx, d.nu, d.n_dbar, d.Np * d.n_dbar if d.preview else 0, v_lo=d.v_lo,
                            v_hi=d.v_hi)

@@ -3,7 +3,9 @@
 Call contract
 -------------
 ``so = build_shared(out_dir, tag)`` compiles the library's translation units
-(:data:`flatmpc.export.cgen.C_SOURCES`) into ``out_dir/lib<tag>.so`` (double precision), the
+(:data:`flatmpc.export.cgen.C_SOURCES`; those of a step with QP rows,
+:data:`flatmpc.cgen.render_rows.ROWS_C_SOURCES` with ``-Idaqp``, when ``out_dir`` holds
+``<tag>_kernel.c``) into ``out_dir/lib<tag>.so`` (double precision), the
 same sources and flags as ``make shared``; the objects are kept in ``out_dir/obj-f64`` (``obj-f32``
 for single precision) and reused by the later builds of the same export.
 ``exe = build_program(out_dir, tag, "test" | "bench", single=False)`` compiles ``test_<tag>`` /
@@ -20,6 +22,7 @@ import subprocess
 from pathlib import Path
 
 from flatmpc.cgen.render import C_SOURCES
+from flatmpc.cgen.render_rows import ROWS_C_SOURCES
 from flatmpc.compiled.codegen import find_compiler
 from flatmpc.errors import ConfigurationError
 
@@ -51,20 +54,34 @@ def _run_cc(cmd: list[str], cwd: Path) -> None:
         )
 
 
+def _is_rows(d: Path, tag: str) -> bool:
+    """Whether the export in ``d`` is the step with QP rows (it has ``<tag>_kernel.c``)."""
+    return (d / f"{tag}_kernel.c").is_file()
+
+
 def _objects(d: Path, tag: str, single: bool) -> list[str]:
     """The library's object files (position independent), compiled once per precision.
 
-    An object is rebuilt when it is older than its source or any header of the export.
+    An object is rebuilt when it is older than its source or any other source or header of the export
+    (the kernel's translation unit includes them).
     """
+    rows = _is_rows(d, tag)
+    if rows and single:
+        raise ConfigurationError(f"the exported step with QP rows {tag} is double precision only; build it without "
+                                 "single=True (make, not make single).")
     sub = d / ("obj-f32" if single else "obj-f64")
     sub.mkdir(exist_ok=True)
-    newest_h = max((h.stat().st_mtime for h in d.glob("*.h")), default=0.0)
+    deps = [*d.glob("*.h"), *(d.glob("daqp/*") if rows else ()), *(d.glob("flatmpc_*.c") if rows else ())]
+    if rows:
+        deps.append(d / f"{tag}_casadi.c")
+    newest_h = max((h.stat().st_mtime for h in deps), default=0.0)
     objs = []
-    for s in (x.format(tag=tag) for x in C_SOURCES):
+    for s in (x.format(tag=tag) for x in (ROWS_C_SOURCES if rows else C_SOURCES)):
         src, obj = d / s, sub / (Path(s).stem + ".o")
         if not obj.is_file() or obj.stat().st_mtime < max(src.stat().st_mtime, newest_h):
             defs = ["-DFLATMPC_SINGLE"] if single else []
-            _run_cc([*_compiler(), *CFLAGS, *defs, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))], d)
+            inc = ["-Idaqp"] if rows else []
+            _run_cc([*_compiler(), *CFLAGS, *defs, *inc, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))], d)
         objs.append(str(obj.relative_to(d)))
     return objs
 

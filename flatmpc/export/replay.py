@@ -10,9 +10,11 @@ and records, per step k, what the controller received and returned::
     preview  (n, Np * n_dbar)    previewed dbar, row-major (zero columns without preview)
     u, v     (n, nu)             the Python controller's input and auxiliary input
     status   (n,)                its StepStatus
+    plan     (n, n_plan)         its whole plan (``record(..., plan=True)``: n_plan = Np * nu; else 0)
 
 ``write_replay(path, rec)`` / ``read_replay(path)`` store it as ``replay.bin`` (little-endian
-float64; layout in the template ``flatmpc_replay.h``), the file the C test and bench read.
+float64; layout in the template ``flatmpc_replay.h``: version 1, or 2 with the plans), the file the
+C test and bench read.
 ``lib = ExportedLibrary(so_path, tag, dims, v_lo=..., v_hi=...)`` loads a built shared library
 through ctypes; ``compare(lib, rec)`` replays the recording through it and returns the per-step
 errors and what each step exercised: the QP path, the unconstrained path or the fallback, and
@@ -33,7 +35,7 @@ from flatmpc.errors import ConfigurationError, DimensionError
 
 __all__ = ["ExportedLibrary", "Recording", "ReplayComparison", "compare", "read_replay", "record", "write_replay"]
 
-_MAGIC, _VERSION = 7466.0, 1.0
+_MAGIC, _VERSION, _VERSION_PLAN = 7466.0, 1.0, 2.0
 _FALLBACK = int(StepStatus.FALLBACK)
 """The status of a step that applied the fallback (the C's ``<TAG>_FALLBACK`` equals it)."""
 
@@ -48,6 +50,7 @@ class Recording:
     u: np.ndarray
     v: np.ndarray
     status: np.ndarray
+    plan: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -58,9 +61,14 @@ class Recording:
 class _Recorder:
     """Delegates to a controller and keeps a copy of every step's arguments and results."""
 
-    def __init__(self, controller: Any) -> None:
+    def __init__(self, controller: Any, plan: bool = False) -> None:
         self._c = controller
         self.rows: list[tuple[np.ndarray, ...]] = []
+        self._plan = None
+        if plan:
+            from flatmpc.controllers.mpc_df.extraction_rows import current_plan
+
+            self._plan = current_plan
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._c, name)
@@ -74,31 +82,41 @@ class _Recorder:
         u = c.step(t, x, dbar, preview)
         nb = c.n_dbar
         pv = np.asarray(preview, dtype=float)[:, :nb].reshape(-1) if c.n_preview and nb else np.zeros(0)
-        self.rows.append((np.array(x, dtype=float), np.array(dbar[:nb], dtype=float), pv, np.array(u, dtype=float),
-                          np.array(c.last_v, dtype=float), np.array([int(c.last_status)], dtype=float)))
+        row = (np.array(x, dtype=float), np.array(dbar[:nb], dtype=float), pv, np.array(u, dtype=float),
+               np.array(c.last_v, dtype=float), np.array([int(c.last_status)], dtype=float))
+        if self._plan is not None:
+            row += (np.array(self._plan(c), dtype=float),)
+        self.rows.append(row)
         return u
 
 
-def record(experiment: Any, controller: Any) -> tuple[Recording, Any]:
-    """Simulate ``controller`` over ``experiment`` (an :class:`~flatmpc.experiment.Experiment`) and record it.
+def record(experiment: Any, controller: Any, plan: bool = False) -> tuple[Recording, Any]:
+    """Simulate ``controller`` over ``experiment`` (an :class:`~flatmpc.experiment.Experiment`) and record it
+    (with ``plan``: its whole plan per step too).
 
     Returns
     -------
     Recording, SimulationResult
     """
-    rec = _Recorder(controller)
+    rec = _Recorder(controller, plan)
     result = experiment.run(rec)
     cols = list(zip(*rec.rows, strict=True))
     arrays = [np.vstack(col) if len(col) else np.zeros((0, 0)) for col in cols]
-    return Recording(arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5].reshape(-1)), result
+    return Recording(arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5].reshape(-1),
+                     arrays[6] if plan else None), result
 
 
 def write_replay(path: str | Path, rec: Recording) -> Path:
     """Write ``rec`` as a replay file (module docstring); returns the path."""
     n, nx = rec.x.shape
     nb, npre, nu = rec.dbar.shape[1], rec.preview.shape[1], rec.u.shape[1]
-    head = np.array([_MAGIC, _VERSION, n, nx, nb, npre, nu, 0.0])
-    body = np.hstack([rec.x, rec.dbar, rec.preview, rec.u, rec.v, rec.status.reshape(-1, 1)])
+    cols = [rec.x, rec.dbar, rec.preview, rec.u, rec.v, rec.status.reshape(-1, 1)]
+    if rec.plan is None:
+        head = np.array([_MAGIC, _VERSION, n, nx, nb, npre, nu, 0.0])
+    else:
+        head = np.array([_MAGIC, _VERSION_PLAN, n, nx, nb, npre, nu, rec.plan.shape[1]])
+        cols.append(rec.plan)
+    body = np.hstack(cols)
     p = Path(path)
     np.concatenate([head, body.reshape(-1)]).astype("<f8").tofile(p)
     return p
@@ -107,15 +125,17 @@ def write_replay(path: str | Path, rec: Recording) -> Path:
 def read_replay(path: str | Path) -> Recording:
     """Read a replay file written by :func:`write_replay`."""
     a = np.fromfile(Path(path), dtype="<f8")
-    if a.size < 8 or a[0] != _MAGIC or a[1] != _VERSION:
-        raise ConfigurationError(f"{path}: not a flatmpc replay file (version 1); re-run flatmpc export.")
+    if a.size < 8 or a[0] != _MAGIC or a[1] not in (_VERSION, _VERSION_PLAN):
+        raise ConfigurationError(f"{path}: not a flatmpc replay file (version 1 or 2); re-run flatmpc export.")
     n, nx, nb, npre, nu = (int(v) for v in a[2:7])
-    stride = nx + nb + npre + 2 * nu + 1
+    n_plan = int(a[7]) if a[1] == _VERSION_PLAN else 0
+    stride = nx + nb + npre + 2 * nu + 1 + n_plan
     if a.size != 8 + n * stride:
         raise DimensionError(f"{path}: expected {8 + n * stride} values, found {a.size}; the file is truncated.")
     b = a[8:].reshape(n, stride)
-    o = np.cumsum([0, nx, nb, npre, nu, nu])
-    return Recording(b[:, o[0]:o[1]], b[:, o[1]:o[2]], b[:, o[2]:o[3]], b[:, o[3]:o[4]], b[:, o[4]:o[5]], b[:, -1])
+    o = np.cumsum([0, nx, nb, npre, nu, nu, 1])
+    return Recording(b[:, o[0]:o[1]], b[:, o[1]:o[2]], b[:, o[2]:o[3]], b[:, o[3]:o[4]], b[:, o[4]:o[5]], b[:, o[5]],
+                     b[:, o[6]:] if n_plan else None)
 
 
 class ExportedLibrary:

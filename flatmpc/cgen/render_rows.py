@@ -1,0 +1,212 @@
+"""C sources of MPC-DF's step with QP rows as a standalone library, from :class:`~flatmpc.cgen.data.RowsExportData`.
+
+Call contract
+-------------
+``paths = write_rows_sources(data, out_dir)`` writes into ``out_dir`` (created if missing)::
+
+    <tag>.h              the API: <tag>_init / _step / _reset / _free, the dimensions, the status codes
+    <tag>.c              the controller's data as C constants (every constructor argument and every
+                         field of the kernel's state) and the API over the kernel
+    <tag>_kernel.c       the kernel as one translation unit (#includes, in the order flatmpc's own C
+                         step compiles them): <tag>_casadi.c, daqp/*.c, flatmpc_softqp.c,
+                         flatmpc_force_qp.c, flatmpc_residual.c, flatmpc_rows_step.c
+    <tag>_casadi.c       the kernel's CasADi Functions (CasADi's CodeGenerator)
+    flatmpc_{softqp,force_qp,residual,rows_step}.c/.h   the kernel's sources (flatmpc, MIT)
+    daqp/                the vendored DAQP C sources with their LICENSE (MIT) and README.md
+    test_<tag>.c         C replay harness: step over replay.bin, compare u and the plan
+    bench_<tag>.c        C benchmark: time step over replay.bin (median, p99, max)
+    flatmpc_replay.h, Makefile, CMakeLists.txt, LICENSE
+
+and returns the written paths by role (``daqp/<file>`` roles for the vendored files). Double
+precision only (the kernel is written in double). ``init`` allocates the kernel's buffers (the
+kernel's constructors, :mod:`flatmpc.cgen.rows_step`); ``step`` allocates nothing. The size cap of
+one C source (``$FLATMPC_MAX_C_MB``) applies to every rendered text.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flatmpc.cgen.daqp_c import _HEADERS, _SOURCES, DAQP_DIR
+from flatmpc.cgen.data import RowsExportData
+from flatmpc.cgen.force_qp import casadi_source
+from flatmpc.cgen.render import TEMPLATES, _c_number
+from flatmpc.cgen.rows_step import FIELDS
+from flatmpc.errors import ConfigurationError
+
+__all__ = ["KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "render_rows_sources", "rows_tolerance",
+           "write_rows_sources"]
+
+ROWS_C_SOURCES = ("{tag}.c", "{tag}_kernel.c")
+"""The library's translation units (the build compiles exactly these, with ``-Idaqp``)."""
+KERNEL_TEMPLATES = ("flatmpc_softqp.h", "flatmpc_softqp.c", "flatmpc_force_qp.h", "flatmpc_force_qp.c",
+                    "flatmpc_residual.h", "flatmpc_residual.c", "flatmpc_condense.h", "flatmpc_condense.c",
+                    "flatmpc_rows_step.h", "flatmpc_rows_step.c")
+"""The kernel's flatmpc sources, copied verbatim (the order of the kernel's translation unit)."""
+CASADI_NAMES = {"holdjac": "flatmpc_step_holdjac", "umap": "flatmpc_step_umap", "alpha": "flatmpc_rows_alpha",
+                "sample": "flatmpc_res_sample"}
+"""The C names the kernel calls its generated Functions by (:class:`~flatmpc.cgen.rows_step.CompiledRowsStep`)."""
+
+STEP_CALL = """  c->qp_flag = flatmpc_rows_step_step(c->k);
+  solves = (int)c->info[0];
+  accepted = c->info[2] != 0.0;"""
+"""The kernel's call of one step (``accepted``: re-condensed, ``solves``: the QP solves; the step's locals)."""
+CONDENSE_ARGS = ("A", "B", "d", "Ts", "S", "Dr", "Q3", "R", "Cz", "Cv", "Cd", "q0", "Wq", "W1", "W2", "Dv",
+                 "cost_scale", "a", "rs")
+"""``flatmpc_condense_new``'s arguments after the sizes (flatmpc_condense.h), in order."""
+
+
+def _array(name: str, values: np.ndarray, ctype: str = "double") -> str:
+    vals = np.asarray(values, dtype=float).reshape(-1)
+    if vals.size == 0:
+        return f"static const {ctype} {name}[1] = {{0}};"
+    fmt = (lambda v: str(int(v))) if ctype == "int" else _c_number
+    body = ",\n  ".join(", ".join(fmt(v) for v in vals[i : i + 4]) for i in range(0, vals.size, 4))
+    return f"static const {ctype} {name}[{vals.size}] = {{\n  {body}\n}};"
+
+
+def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
+    """The replay tolerance of ``make test`` and where it comes from: 1e-9, or ``10 eps cond(H)`` of the
+    rows' QP Hessian when that is larger (a backward-stable solve is accurate to about eps cond)."""
+    nv = data.NU
+    H = np.asarray(data.fields["Hs"], dtype=float).reshape(nv, nv)
+    cond = float(np.linalg.cond(H))
+    tol = max(1e-9, 10.0 * np.finfo(float).eps * cond) if math.isfinite(cond) else 1e-9
+    return f"{tol:.2g}", f"max(1e-9, 10 eps cond(Hs)) with cond(Hs) = {cond:.3g}"
+
+
+def _template(name: str, data: RowsExportData) -> str:
+    text = (TEMPLATES / name).read_text()
+    tag = data.tag
+    tol, why = rows_tolerance(data) if "@TOL_" in text else ("", "")
+    return (text.replace("@tag@", tag).replace("@TAG@", tag.upper()).replace("@system@", data.system_name)
+            .replace("@TOL_DOUBLE@", tol).replace("@TOL_WHY@", why))
+
+
+def _condense_head(nx: int, nu: int, nb: int) -> list[str]:
+    """What the kernel's translation unit puts before the condensing's sources besides the files (its sizes
+    compiled in, :func:`flatmpc.cgen.condense.condense_templates`)."""
+    from flatmpc.cgen.condense import CONDENSE_TEXTS, condense_templates
+
+    files = {(TEMPLATES / n).read_text() for n in CONDENSE_TEXTS}
+    return [t.strip() for t in condense_templates(nx, nu, nb) if t not in files]
+
+
+def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:
+    daqp = [f'#include "daqp/{n}"' for n in _SOURCES]
+    ours = []
+    for n in KERNEL_TEMPLATES:
+        if n == "flatmpc_condense.h":
+            ours.extend(_condense_head(nx, nu, nb))
+        if n.endswith(".c"):
+            ours.append(f'#include "{n}"')
+    return "\n".join([
+        f"/* {tag}_kernel.c: MPC-DF's step with QP rows as one translation unit, the sources in the order",
+        " * flatmpc's own C step compiles them: the generated Functions, the vendored DAQP (daqp/, MIT,",
+        " * daqp/LICENSE), the soft-row QP, the actuator rows, the residual and the step (flatmpc, MIT).",
+        " * Build with -Idaqp. The kernel's per-phase profile reads clock_gettime (POSIX); -DFLATMPC_NO_PROFILE",
+        " * for a target without it (the profile then stays 0). */",
+        "#define _POSIX_C_SOURCE 199309L",
+        f'#include "{tag}_casadi.c"', *daqp, *ours, ""])
+
+
+def _field_ids() -> str:
+    return "\n".join(f"#define F_{n} {i}" for i, n in enumerate(FIELDS))
+
+
+def _check_fields(data: RowsExportData) -> None:
+    unknown = sorted(set(data.fields) - set(FIELDS))
+    if unknown:
+        raise ConfigurationError(f"export: fields {unknown} are not fields of the C step with rows "
+                                 f"(flatmpc.cgen.rows_step.FIELDS); re-run the extraction of this flatmpc version.")
+
+
+def render_rows_sources(data: RowsExportData) -> dict[str, str]:
+    """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
+    _check_fields(data)
+    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+    decls = [_array(f"{tag}_a_soft", a["soft"], "int")]
+    decls += [_array(f"{tag}_a_{k}", v) for k, v in a.items() if k != "soft" and (k != "fscale" or np.size(v))]
+    decls += [_array(f"{tag}_f_{k}", v) for k, v in data.fields.items()]
+    decls += [_array(f"{tag}_v_lo", data.v_lo), _array(f"{tag}_v_hi", data.v_hi)]
+    cd = data.condense
+    cargs = []
+    for k in CONDENSE_ARGS:
+        if np.ndim(cd[k]):
+            decls.append(_array(f"{tag}_c_{k}", cd[k]))
+            cargs.append(f"{tag}_c_{k}")
+        else:
+            cargs.append(_c_number(float(cd[k])))
+    nr = int(z["m"]) - int(z["n_stages"]) * int(z["nu"])
+    fs = f"{tag}_a_fscale" if np.asarray(a["fscale"]).size else "NULL"
+    new = (f"  fq = flatmpc_force_qp_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['n_stages']}, "
+           f"{nr}, {z['n_soft']},\n      {tag}_a_soft, {tag}_a_q, {tag}_a_h, {tag}_a_H, {tag}_a_g, {tag}_a_lb, "
+           f"{tag}_a_ub, {tag}_a_A, {tag}_a_l,\n      {tag}_a_u, {tag}_a_u_min, {tag}_a_u_max, {tag}_a_Dv, {fs}, "
+           f"{(z['n_p'] and f'{tag}_a_p') or 'NULL'}, {_c_number(r['relin_tol'])}, {_c_number(r['primal_tol'])}, "
+           f"{z['iter_limit']});\n"
+           f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
+           f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
+           f"{tag}_a_W2, {tag}_a_p);\n"
+           f"  cd = flatmpc_condense_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['Np']}, {z['nq']}, {z['nc']}, "
+           f"{int(bool(cd['preview']))},\n      " + ", ".join(cargs) + ");")
+    rows_args = (f"{z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['nc']}, {z['n_stages']}, "
+                 f"{z['n_more']}, {_c_number(r['tol'])}")
+    sizes = {k: np.asarray(v).size for k, v in data.fields.items()}
+    puts = {k: f"  ok &= put(c->k, F_{k}, {tag}_f_{k}, {sizes[k]});" for k in data.fields}
+    load = "\n".join(puts[k] for k in data.reset_fields)
+    init = "\n".join(puts[k] for k in data.fields if k not in data.reset_fields)
+    TAG = tag.upper()
+    dims = "\n".join(f"#define {TAG}_{k} {v}" for k, v in (
+        ("NX", data.nx), ("NU", data.nu), ("NDBAR", data.n_dbar), ("NP", data.Np), ("NV", data.NU),
+        ("NPREVIEW", data.Np if data.preview else 0), ("NC", z["nc"]), ("NROWS", z["m"]), ("LINEAR", 1)))
+    body = (_template("rows_controller.c.in", data).replace("@FIELD_IDS@", _field_ids())
+            .replace("@DATA@", "\n\n".join(decls)).replace("@LOAD@", load).replace("@NEW@", new)
+            .replace("@ROWS_NEW_ARGS@", rows_args).replace("@FIELDS_INIT@", init)
+            .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"])))
+            .replace("@ITER_LIMIT@", str(int(z["iter_limit"]))))
+    texts = {"header": _template("rows_controller.h.in", data).replace("@DIMS@", dims), "controller": body,
+             "kernel": _kernel_unit(tag, data.nx, data.nu, data.n_dbar),
+             "casadi": ("/* Generated by flatmpc export with casadi.CodeGenerator; do not edit. */\n"
+                        + casadi_source({CASADI_NAMES[k]: f for k, f in data.functions.items()}))}
+    for name in KERNEL_TEMPLATES:
+        texts[name] = (TEMPLATES / name).read_text()
+    for role, name in (("replay_io", "flatmpc_replay.h"), ("license", "LICENSE")):
+        texts[role] = (TEMPLATES / name).read_text()
+    for role, name in (("test", "test_rows.c.in"), ("bench", "bench_rows.c.in"), ("makefile", "Makefile_rows.in"),
+                       ("cmake", "CMakeLists_rows.txt.in")):
+        texts[role] = _template(name, data)
+    return texts
+
+
+def write_rows_sources(data: RowsExportData, out_dir: str | Path) -> dict[str, Path]:
+    """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
+    from flatmpc.compiled.size_cap import max_c_bytes
+
+    texts = render_rows_sources(data)
+    cap = max_c_bytes()
+    for role, text in texts.items():
+        size = len(text.encode())
+        if size > cap:
+            raise ConfigurationError(
+                f"export: the {role} source of {data.tag} (Np = {data.Np}) is {size / 1e6:.3g} MB, over the size cap "
+                f"of {cap / 1e6:g} MB of one C source (it grows with Np); nothing was written. Export a shorter "
+                "horizon (--set Np=...), or set FLATMPC_MAX_C_MB (megabytes) above that.")
+    out = Path(out_dir)
+    tag = data.tag
+    names = {"header": f"{tag}.h", "controller": f"{tag}.c", "kernel": f"{tag}_kernel.c", "casadi": f"{tag}_casadi.c",
+             "test": f"test_{tag}.c", "bench": f"bench_{tag}.c", "replay_io": "flatmpc_replay.h",
+             "makefile": "Makefile", "cmake": "CMakeLists.txt", "license": "LICENSE"}
+    names.update({n: n for n in KERNEL_TEMPLATES})
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "daqp").mkdir(exist_ok=True)
+    paths: dict[str, Path] = {}
+    for role, name in names.items():
+        paths[role] = out / name
+        paths[role].write_text(texts[role])
+    for name in (*_HEADERS, *_SOURCES, "LICENSE", "README.md"):
+        paths[f"daqp/{name}"] = out / "daqp" / name
+        paths[f"daqp/{name}"].write_text((DAQP_DIR / name).read_text())
+    return paths

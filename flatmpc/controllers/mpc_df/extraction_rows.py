@@ -1,0 +1,142 @@
+"""Reading an MPC-DF controller with QP rows for the export of its C step (``flatmpc export``).
+
+Call contract
+-------------
+``data = extract_rows(controller)`` returns a :class:`flatmpc.cgen.data.RowsExportData`: the
+generated Functions of the step with rows (:mod:`flatmpc.cgen.rows_step`), the arguments of its C
+constructors and the values of every field of its C state, read from the same controller
+attributes, in the same form, as :class:`.c_engine_rows.RowsEngine` passes and writes them (its
+``__init__``, ``load()`` and :func:`.c_engine_rows.condense_constants`, the constants of the
+re-discretization and re-condensing), so the exported kernel starts where the controller's C step starts.
+``rows_export_unsupported(controller)`` says why a controller's step with rows cannot be
+exported (:func:`.c_engine_rows.rows_engine_unsupported`, the C step's own conditions), or None.
+
+The controller must be freshly built (or reset): the prediction read is the constructed one, the
+one ``reset()`` restores.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from flatmpc.cgen.data import RowsExportData
+from flatmpc.controllers.mpc_df.c_engine_rows import (
+    RowsEngine,
+    _input_map_screened,
+    condense_constants,
+    rows_engine_unsupported,
+)
+from flatmpc.errors import ConfigurationError
+
+__all__ = ["INIT_FIELDS", "current_plan", "extract_rows", "rows_export_unsupported"]
+
+INIT_FIELDS = ("u_lo", "u_hi", "M", "N", "z0", "S", "Dr", "a", "Dv")
+"""The fields ``RowsEngine.__init__`` writes once; every other field read is one its ``load()`` writes again on
+``reset()`` (the prediction, rows and stage hold a re-condensing replaces)."""
+
+
+def rows_export_unsupported(c: Any) -> str | None:
+    """Why the step with rows of ``c`` cannot be exported, or None (module docstring)."""
+    return rows_engine_unsupported(c)
+
+
+def current_plan(c: Any) -> np.ndarray:
+    """The controller's plan of its last step, shape (Np * nu,) [unit(v)] (a view; the recording copies it)."""
+    return c._plan
+
+
+def _f(a: Any) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(a, dtype=float)).reshape(-1).copy()
+
+
+def _fields(c: Any) -> dict[str, np.ndarray]:
+    """The C state's values as ``RowsEngine.__init__`` writes them, then its constructed prediction, rows and
+    stage hold (``RowsEngine._prediction_of``, what its ``load()`` writes at construction and on reset)."""
+    g = c._guard
+    f: dict[str, np.ndarray] = {
+        "u_lo": _f(g.u_lo) if g.active else np.full(c.nu, -np.inf),
+        "u_hi": _f(g.u_hi) if g.active else np.full(c.nu, np.inf),
+        "M": _f(c.M), "N": _f(c.N), "z0": _f(c.z_offset), "S": _f(c.S), "Dr": _f(c.Dr), "a": _f(c._a),
+        "Dv": _f(c.Dv),
+    }
+    f.update({k: _f(v) for k, v in RowsEngine._prediction_of(c).items()})
+    return f
+
+
+def extract_rows(controller: Any) -> RowsExportData:
+    """The export data of an MPC-DF controller's step with rows (module docstring).
+
+    Raises
+    ------
+    ConfigurationError
+        Not an MPC-DF controller, or a configuration the C step with rows does not support (the
+        message names it and what to change).
+    """
+    from flatmpc.controllers.mpc_df import MPCDFController
+
+    if not isinstance(controller, MPCDFController):
+        raise ConfigurationError(
+            f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
+            f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview."
+        )
+    c = controller
+    why = rows_export_unsupported(c)
+    if why is not None:
+        raise ConfigurationError(
+            f"flatmpc export: {c.name} has QP rows (input limits or state constraints) and {why}; the exported C "
+            "step with rows takes linear state maps with input limits, the hold re-discretized along the plan with "
+            "the residual, the preview disturbance model, no reference and DAQP. Change that option (e.g. "
+            "--controller mpc-df-preview, --set hold_update_tol=0.05, --set solver=daqp), or drop the limits "
+            "(--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=()) to export "
+            "the box-QP step."
+        )
+    o, s = c.options, c.options.qp_settings()
+    soft = np.asarray(c._soft_mask, dtype=bool).reshape(-1)
+    q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
+    W1, W2 = c._W12
+    P = c._qp_problem0
+    functions = {"holdjac": c._hold_plan.function, "umap": _input_map_screened(c), "alpha": c._alpha.function,
+                 "sample": c._sample.function}
+    sizes = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": int(np.asarray(c.p).size), "Np": c.Np,
+             "nc": int(c._a.shape[0]), "n_stages": int(c._nK), "n_more": 0 if c._rows_exact else o.relinearize_iter - 1,
+             "has_drift": int(c._Pd is not None), "nd": int(c.system.nd),
+             "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
+             "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter)}
+    reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
+             "primal_tol": float(s.eps_abs)}
+    fscale = np.zeros(0) if c._force_scale is None else _f(c._force_scale)
+    arrays = {"p": _f(c.p), "soft": np.flatnonzero(soft).astype(float), "q": _f(q), "h": _f(h), "H": _f(P.H),
+              "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
+              "u_min": _f(c.u_min), "u_max": _f(c.u_max), "Dv": _f(c.Dv), "fscale": fscale, "M": _f(c.M),
+              "N": _f(np.asarray(c.N).reshape(c.nx, c.n_dbar)), "z0": _f(c.z_offset), "W1": _f(W1), "W2": _f(W2)}
+    cond = {k: (np.asarray(v, dtype=float).copy() if np.ndim(v) else v)
+            for k, v in condense_constants(c).items() if k not in ("nx", "nu", "nb", "Np")}
+    sizes["nq"] = int(np.shape(cond["q0"])[0])
+    fields = _fields(c)
+    g = c._guard
+    notes: tuple[str, ...] = (
+        "a failed QP: the C applies the shifted previous plan clipped to the v bounds (the Python controller first "
+        "re-solves with every row soft and may apply the flat chain's LQR law)",
+    )
+    if g._check is not None:
+        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
+                  "the C applies the input map's u there (only a non-finite u is replaced)",)
+    return RowsExportData(
+        name=c.name,
+        system_name=c.system.name,
+        functions=MappingProxyType(functions),
+        sizes=MappingProxyType({k: int(v) for k, v in sizes.items()}),
+        reals=MappingProxyType(reals),
+        arrays=MappingProxyType(arrays),
+        fields=MappingProxyType(fields),
+        condense=MappingProxyType(cond),
+        reset_fields=tuple(n for n in fields if n not in INIT_FIELDS),
+        v_lo=np.tile(np.asarray(c.v_min, dtype=float), c.Np),
+        v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
+        hold_last_u=True,
+        preview=bool(c.preview_model and c.n_dbar),
+        notes=notes,
+    )

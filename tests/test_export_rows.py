@@ -1,0 +1,164 @@
+"""flatmpc export of MPC-DF's step with QP rows: the exported C replays the Python step's closed loop.
+
+Each case exports one controller with rows (input limits, soft state limits), records the Python
+step's closed loop (``engine="python"``, the reference implementation) with its whole plan per step,
+builds the exported C (module-scoped) and replays the recording through it with ctypes and through
+the exported C test harness: every step's u and plan equal to 1e-9 relative (or the documented
+``10 eps cond(Hs)``), the same status. Cases: the quarter car's ``highway_bump`` as it is, our own drag
+cart (tests/models_rows/drag_cart.py: force and speed limits binding, a previewed gust, the hold
+re-discretized along the plan) and the MIMO half car at Np = 10 (slow). Then the refusals of the
+configurations the C step with rows does not take, and the CLI end to end.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.cgen.render_rows import rows_tolerance
+from flatmpc.errors import ConfigurationError
+from flatmpc.experiment import Experiment
+from flatmpc.export import (
+    RowsLibrary,
+    build_program,
+    compare_rows,
+    compiler_or_reason,
+    export_mpc_df,
+    load_library,
+    read_replay,
+    run_program,
+)
+
+HERE = Path(__file__).parent
+CC, WHY = compiler_or_reason()
+needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")
+
+CASES = {
+    "highway_bump": ("quarter_car", "highway_bump", {}),
+    "drag_cart": (str(HERE / "models_rows" / "drag_cart.py"), None, {}),
+    "half_car": ("half_car", None, {"Np": 10, "hold_update_along": "plan"}),
+}
+
+
+def _export(case: str, out: Path) -> tuple[object, object]:
+    model, scenario, opts = CASES[case]
+    exp = Experiment.from_model(model, command="export", **({"scenario": scenario} if scenario else {}))
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", **opts)
+    return export_mpc_df(c, out, experiment=exp), c
+
+
+def _check_replay(case: str, res: object, c: object, lib: RowsLibrary) -> None:
+    cmp = compare_rows(lib, res.recording)
+    tol = float(rows_tolerance(res.data)[0])
+    assert cmp.max_rel_u <= tol, (case, cmp.max_rel_u, cmp.coverage())
+    assert cmp.max_rel_plan <= tol, (case, cmp.max_rel_plan, cmp.coverage())
+    assert cmp.n_status_mismatches == 0
+    # the replay exercised the rows: QP solves every step, re-linearized solves, the hold re-discretized
+    assert int(cmp.solves.sum()) == c.n_qp and int(cmp.solves.max()) >= 2
+    assert int(cmp.hold_updates.sum()) == c.n_hold_updates > 0, cmp.coverage()
+    # the input limits bind somewhere in the run
+    lo, hi = np.asarray(c.u_min, dtype=float), np.asarray(c.u_max, dtype=float)
+    assert np.any(np.isclose(res.recording.u, lo) | np.isclose(res.recording.u, hi)), case
+
+
+@needs_cc
+@pytest.mark.parametrize("case", ["highway_bump", "drag_cart"])
+def test_the_exported_step_replays_the_python_step(case, tmp_path):
+    """One export per case (built once): the ctypes replay, the exported C harness, the bench, a reset."""
+    res, c = _export(case, tmp_path / case)
+    lib = load_library(res)
+    assert isinstance(lib, RowsLibrary)
+    _check_replay(case, res, c, lib)
+    rec = res.recording
+    lib.reset()  # after the whole replay: back to the state of init
+    first = [lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(30)]
+    lib.reset()
+    again = [lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(30)]
+    assert np.array_equal(np.array(first), np.array(again))
+    lib.close()
+    tag, tol = res.data.tag, rows_tolerance(res.data)[0]
+    code, out = run_program(build_program(res.out_dir, tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out and "status mismatches 0" in out, out
+    code, out = run_program(build_program(res.out_dir, tag, "bench"), str(res.files["replay"]), "2")
+    assert code == 0 and re.search(r"all steps +\d+ steps +median [0-9.]+ us", out), out
+    if case == "highway_bump":
+        _check_files_and_docs(res, tmp_path)
+
+
+@needs_cc
+@pytest.mark.slow
+def test_the_exported_mimo_half_car_replays_the_python_step(tmp_path):
+    res, c = _export("half_car", tmp_path / "hc")
+    lib = load_library(res)
+    assert res.data.nu == 2 and res.data.sizes["nc"] > 0
+    _check_replay("half_car", res, c, lib)
+    lib.close()
+
+
+def _check_files_and_docs(res: object, tmp_path: Path) -> None:
+    """The folder's files, the header's API, no allocation in step, the plans in replay.bin, and the C block
+    of docs/export_c.md compiled against this header."""
+    import subprocess
+
+    d, tag = res.out_dir, res.data.tag
+    for name in (f"{tag}.h", f"{tag}.c", f"{tag}_kernel.c", f"{tag}_casadi.c", "flatmpc_rows_step.c",
+                 "flatmpc_force_qp.c", "flatmpc_residual.c", "flatmpc_softqp.c", "flatmpc_condense.c", "daqp/LICENSE",
+                 "daqp/daqp.c", "Makefile", "CMakeLists.txt", "LICENSE", "replay.bin", f"test_{tag}.c",
+                 f"bench_{tag}.c"):
+        assert (d / name).is_file(), name
+    assert "MIT" in (d / "daqp" / "LICENSE").read_text()
+    h = (d / f"{tag}.h").read_text()
+    for fn in ("_init(", "_step(", "_reset(", "_free(", "_last_plan("):
+        assert f"{tag}{fn}" in h
+    assert f"#define {tag.upper()}_NP 20\n" in h and f"#define {tag.upper()}_NU 1\n" in h
+    body = _function_body((d / f"{tag}.c").read_text(), f"int {tag}_step(")
+    assert "alloc" not in body and "free(" not in body
+    rec = read_replay(res.files["replay"])
+    assert rec.plan is not None and rec.plan.shape == (rec.n_steps, 20)
+    doc = HERE.parent / "docs" / "export_c.md"
+    if not doc.is_file():  # the sdist ships no docs/
+        return
+    blocks = [b for b in re.findall(r"```c\n(.*?)```", doc.read_text(), flags=re.DOTALL)
+              if f'#include "{tag}.h"' in b]
+    assert blocks, "docs/export_c.md has no C block including highway_bump's header"
+    for i, block in enumerate(blocks):
+        src = tmp_path / f"snippet_{i}.c"
+        src.write_text(block)
+        out = subprocess.run([*CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-I", str(d), "-c", str(src),
+                              "-o", str(tmp_path / f"snippet_{i}.o")], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+
+
+def _function_body(src: str, head: str) -> str:
+    i = src.index(head)
+    j = src.index("\n}\n", i)
+    return src[i:j]
+
+
+@pytest.mark.parametrize(("model", "opts", "match"), [
+    (str(HERE / "natural_models" / "tanh_motor.py"), {}, "nonlinear state map"),
+    ("quarter_car", {"solver": "osqp"}, "solver 'osqp'"),
+    ("quarter_car", {"hold_update_tol": None}, "hold not re-discretized"),
+])
+def test_unsupported_rows_configurations_say_what_and_what_to_do(tmp_path, model, opts, match):
+    kw = {"scenario": "speed_limit"} if "tanh" in model else {"scenario": "highway_bump"}
+    exp = Experiment.from_model(model, command="export", **kw)
+    c = exp.make_controller("mpc-df", engine="python", **{"solver": "daqp", **opts})
+    with pytest.raises(ConfigurationError, match=match) as e:
+        export_mpc_df(c, tmp_path / "out", experiment=exp)
+    assert "QP rows" in str(e.value) and "--set" in str(e.value)
+    assert not (tmp_path / "out").exists()
+
+
+@needs_cc
+@pytest.mark.slow
+def test_cli_exports_highway_bump_end_to_end(tmp_path, capsys):
+    from flatmpc.cli import main
+
+    out = tmp_path / "hb"
+    assert main(["export", "quarter_car", "--scenario", "highway_bump", "--out", str(out), "--check"]) == 0
+    text = capsys.readouterr().out
+    assert "PASS" in text and "daqp/ (" in text and "ctypes replay" in text
