@@ -35,7 +35,7 @@
 #define CD_MAX_SQUARINGS 1100 /* beyond it the exponential overflows anyway (and is refused as not finite) */
 
 struct flatmpc_condense {
-  int nx, nu, nb, Np, NU, nq, nc, preview;
+  int nx, nu, nb, Np, NU, nq, nc, preview, msym; /* msym: every Mg_i symmetric (then Mh_i = Mg_i) */
   double Ts, cost;
   double *A, *B, *d, *S, *Dr, *Q3, *R, *Cz, *Cv, *Cd, *q0, *Wq, *W1, *W2, *Dv, *a, *rs;
   double inv_fact[CD_DEGREE + 4];
@@ -90,6 +90,7 @@ static void cd_stage_costs(flatmpc_condense_t* k) {
   const int nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, nq = k->nq, cd = k->preview && nb;
   const long n2 = (long)nx * nx;
   int i, a, b;
+  k->msym = 1;
   for (i = 0; i < Np; i++) {
     double *Mg = k->Mg + i * n2, *Mh = k->Mh + i * n2, *MD = k->MD + (long)i * nx * nb;
     const double* Q = k->Q3 + i * n2;
@@ -100,7 +101,10 @@ static void cd_stage_costs(flatmpc_condense_t* k) {
       if (cd) cd_quad(nq, nx, nb, k->Cz, k->Wq, k->Cd, MD);
     }
     for (a = 0; a < nx; a++)
-      for (b = 0; b < nx; b++) Mh[(long)a * nx + b] = 0.5 * (Mg[(long)a * nx + b] + Mg[(long)b * nx + a]);
+      for (b = 0; b < nx; b++) {
+        Mh[(long)a * nx + b] = 0.5 * (Mg[(long)a * nx + b] + Mg[(long)b * nx + a]);
+        if (Mg[(long)a * nx + b] != Mg[(long)b * nx + a]) k->msym = 0;
+      }
   }
   for (a = 0; a < nu; a++)
     for (b = 0; b < nu; b++) k->Rh[(long)a * nu + b] = 0.5 * (k->R[(long)a * nu + b] + k->R[(long)b * nu + a]);
@@ -419,12 +423,16 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
     for (m = 0; m < ci; m++) {
       double* gr = Gr + (long)m * GX + (long)i * nx;
       double* gg = G + (long)m * GB + (long)i * nb;
-      for (c = 0; c < nx; c++) gr[c] = 0.0;
+      if (k->msym) /* Gr_i = Psi_i' Mg_i = (Mh_i Psi_i)' */
+        for (c = 0; c < nx; c++) gr[c] = QW[(long)c * NU + m];
+      else
+        for (c = 0; c < nx; c++) gr[c] = 0.0;
       for (c = 0; c < nb; c++) gg[c] = 0.0;
       for (r = 0; r < nx; r++) {
         const double x = Psii[(long)r * NU + m];
         if (x == 0.0) continue;
-        for (c = 0; c < nx; c++) gr[c] += x * Mg[(long)r * nx + c];
+        if (!k->msym)
+          for (c = 0; c < nx; c++) gr[c] += x * Mg[(long)r * nx + c];
         for (c = 0; c < nb; c++) gg[c] += x * MD[(long)r * nb + c];
       }
     }
