@@ -185,14 +185,16 @@ def test_a_qp_cut_off_falls_back_inside_the_box_and_names_the_status() -> None:
 
 
 def test_what_the_c_step_does_not_run_keeps_the_python_step_and_says_why() -> None:
-    lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows
-    assert lim.engine == "python" and "rows" in lim.engine_reason and lim.solver_name == "daqp"
+    lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows on a nonlinear map: the C step with rows
+    assert lim.engine == "c" and lim._engine.nonlinear and lim.solver_name == "daqp"
+    at_state = _controller("offset_drag", u_min=-4.0, u_max=4.0, linearization="state")
+    assert at_state.engine == "python" and "rows" in at_state.engine_reason
     ref = _controller("bent_chain", reference=Setpoint({"Y": 0.1}), u_min=-30.0, u_max=30.0)
-    assert ref.engine == "python" and "rows" in ref.engine_reason
+    assert ref.engine == "c" and ref._engine.nonlinear
     other = _controller("offset_drag", solver="daqp")
     assert other.engine == "python" and "daqp" in other.engine_reason
     with pytest.raises(ConfigurationError, match=r"engine='c'.*rows"):
-        _controller("bent_chain", engine="c", u_min=-30.0, u_max=30.0)
+        _controller("bent_chain", engine="c", u_min=-30.0, u_max=30.0, linearization="state")
     big = _controller("offset_drag", Np=BOXQP_MAX_NU + 1)
     assert big.solver_name == "daqp"
     assert "engine 'c'" in _controller("offset_drag").describe()

@@ -117,14 +117,20 @@ def c_engine_unsupported(controller: Any) -> str | None:
 
 
 def _build_rows_engine(controller: Any, why_box: str | None) -> tuple[Any, str | None]:
-    """The C step with rows (:mod:`.c_engine_rows`), or ``(None, why not)``."""
-    from flatmpc.controllers.mpc_df.c_engine_rows import RowsEngine, rows_engine_unsupported
+    """The C step with rows, or ``(None, why not)``: :mod:`.c_engine_rows` for a linear state map,
+    :mod:`.c_engine_nonlinear` for a nonlinear one."""
+    if controller.linear:
+        from flatmpc.controllers.mpc_df.c_engine_rows import RowsEngine as Engine
+        from flatmpc.controllers.mpc_df.c_engine_rows import rows_engine_unsupported as unsupported
+    else:
+        from flatmpc.controllers.mpc_df.c_engine_nonlinear import NonlinearEngine as Engine
+        from flatmpc.controllers.mpc_df.c_engine_nonlinear import nonlinear_engine_unsupported as unsupported
 
-    why = _no_compiled_code(controller) or rows_engine_unsupported(controller)
+    why = _no_compiled_code(controller) or unsupported(controller)
     if why is not None:
         return None, f"{why_box}; and the C step with rows: {why}"
     try:
-        return RowsEngine(controller), None
+        return Engine(controller), None
     except ConfigurationError as e:
         return None, f"{why_box}; and the C step with rows: {e}"
 
@@ -133,6 +139,7 @@ class CEngine:
     """A loaded C step bound to its buffers (module docstring)."""
 
     rows = False
+    nonlinear = False
 
     def __init__(self, lib: ctypes.CDLL, tag: str, data: Any, runtime: list[tuple[str, np.ndarray]]) -> None:
         fn = functools.partial(getattr, lib)
@@ -239,7 +246,7 @@ class CEngineMixin:
             self._engine, why = build_c_engine(self)
             if self._engine is None and (self._A.shape[0] or self.force_limits):
                 self._engine, why = _build_rows_engine(self, why)
-            if getattr(self._engine, "rows", False):
+            if getattr(self._engine, "rows", False) or getattr(self._engine, "nonlinear", False):
                 self._setup_rows_engine()
             elif self._engine is None:
                 if self.options.engine == "c":
@@ -266,7 +273,7 @@ class CEngineMixin:
         self.engine = "c" if self._engine is not None else "python"
 
     def _setup_rows_engine(self) -> None:
-        """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`)."""
+        """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`, :mod:`.c_engine_nonlinear`)."""
         eng = self._engine
         self._plan = eng.plan
         self._v = self._plan[: self.nu]
@@ -274,6 +281,8 @@ class CEngineMixin:
         self._u_ret = self._u_buf
         if self.n_dbar:
             self._dpred = eng.dpred  # the previewed dbar is read straight into the C state
+        if getattr(eng, "nonlinear", False):
+            self._z = eng.fields["z"]  # the flat coordinates the C step linearized at (the fallback's law reads them)
 
     def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
@@ -330,6 +339,8 @@ class CEngineMixin:
         eng = self._engine
         if eng.rows:
             return self._step_c_rows(t, x, dbar, preview)
+        if eng.nonlinear:
+            return eng.step(self, t, x, dbar, preview)
         if self._profile:
             t0 = time.perf_counter_ns()
         _copyto(eng.x, x)
@@ -404,6 +415,8 @@ class CEngineMixin:
         from flatmpc.qp import QPResult, QPStatus
 
         eng = self._engine
+        if getattr(eng, "nonlinear", False):
+            return eng.last_qp()
         if eng.rows:  # the C step with rows: its last QP's solution and status
             xs = eng.k.fields["x_qp"].copy()
             ok = eng.last_flag in (1, 2)

@@ -35,9 +35,10 @@ The chain linearizes the held-u feedback at each sample's start, badly wrong whe
 NMPC applies 27.8 V). With ``ctrl._plan_sample`` (:mod:`.plan_sample`, built for that u-held
 prediction) those iterations are followed by iterations on the plant's own samples: X and W3 =
 dX/dV of the RK4 samples along the plan (exact Jacobians), the same QP, a real-time iteration /
-SQP step on the sampled model. They start from the lowest-merit plan of the shifted previous plan,
-the chain iterations' plan and the LQR law plan (:func:`_merit`: the cost on the samples with
-every row's excess at the exact penalty), and each QP step is backtracked on that merit
+SQP step on the sampled model. They start from the lowest-merit plan of the chain iterations' plan,
+the shifted previous plan and the LQR law plan (:func:`_merit`: the cost on the samples with
+every row's excess at the exact penalty; a plan lower by rounding only, :data:`MERIT_RTOL`, does not
+replace one before it in that order), and each QP step is backtracked on that merit
 (:data:`_BACKTRACK`); the first solve with no plan to keep takes its least bad step.
 
 ``PlanLinearization(maps, Np, p, fast_mode)`` is built once (one mapped ``from_flat_linearization``
@@ -148,10 +149,16 @@ def _finite(*arrays: np.ndarray) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
-def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float) -> bool:
-    """The iterations' convergence test: the plan moved by at most ``tol`` of its largest entry."""
+SETTLE_FLOOR = 1e-9
+"""The convergence test's floor, a share of the decision scaling's largest entry (max Dv): a plan of that size
+is zero to the QP's accuracy (a motor at rest: plans of 1e-13 V moving by 5e-13 V between two solves)."""
+
+
+def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float, floor: float) -> bool:
+    """The iterations' convergence test: the plan moved by at most ``tol`` of its largest entry plus ``floor``
+    (:data:`SETTLE_FLOOR` max Dv)."""
     moved = float(np.max(np.abs(V_new - V_old), initial=0.0))
-    return moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + 1e-12)
+    return moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + floor)
 
 
 def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,
@@ -192,13 +199,14 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
             res_c = dataclasses.replace(res_c, x=res_c.x.copy())  # the backend's buffer is reused
         V_law = _law_plan(ctrl, z)
         cands = [V_lin, ctrl.Dv * res_c.x if chain_ok else None, V_law]
-        start, m_start = 0, np.inf
-        for j, V in enumerate(cands):
+        start, m_start = -1, np.inf
+        for j in (1, 0, 2):  # the chain's plan first: a start lower by rounding only does not replace it
+            V = cands[j]
             if V is None:
                 continue
-            Xr, _ = sample(x, V, D_start)
+            Xr = sample.states(x, V, D_start)
             m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
-            if m < m_start:
+            if start < 0 or m < _lowered(m_start):
                 start, m_start = j, m
         # from the chain's plan, a sampled iteration that lowers nothing keeps it (res_s None)
         res_s, n_s = _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start,
@@ -260,7 +268,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
                 break
             res = step
             V_new = dv * step.x
-            done = _settled(V_new, V_lin, o.linearization_tol)
+            done = _settled(V_new, V_lin, o.linearization_tol, SETTLE_FLOOR * float(np.max(dv)))
             V_lin = V_new
             if done:
                 break
@@ -271,6 +279,16 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
 
 _BACKTRACK = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 """Step lengths tried along a sampled iteration's QP step (the first that lowers the merit is taken)."""
+MERIT_RTOL = 1e-9
+"""A tried plan lowers the merit when it is below ``m0 - MERIT_RTOL |m0|``: near the fixed point the QP step
+changes the merit by less than the QP's own accuracy (DAQP's solution to about cond(H) eps: measured 3e-12 of
+the merit apart between two solves of data equal to rounding, on the CSTR), whose sign says nothing. The C step
+(``cgen/templates/flatmpc_nl_step.c``) uses the same."""
+
+
+def _lowered(m: float) -> float:
+    """The merit a plan must be below to lower ``m`` (:data:`MERIT_RTOL`; an infinite one as it is)."""
+    return m - MERIT_RTOL * abs(m) if m - m == 0.0 else m
 
 
 def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray) -> float:
@@ -307,8 +325,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     """:func:`iterate` on the plant's own samples (:mod:`.plan_sample`): x_i = X_i + W3_i (V - V_lin) with X, W3
     the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
     step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
-    overshoots, e.g. a ball pulled through the magnet's 1/x^2, is not taken whole); none lowers it: the iteration
-    ends with the last plan."""
+    overshoots, e.g. a ball pulled through the magnet's 1/x^2, is not taken whole; a tried plan needs its samples
+    only, the taken one's Jacobian is computed once taken); none lowers it: the iteration ends with the last plan."""
     o = ctrl.options
     dv = ctrl.Dv
 
@@ -334,25 +352,26 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                     res = step
                 break
             V_qp = dv * step.x
-            m0 = _merit(ctrl, X, V_lin, x, D_start)
+            m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
             taken = None
             lowest, m_low = None, np.inf
             for a in _BACKTRACK:
                 V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
-                X_try, W_try = sample(x, V_try, D_start)
-                m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try, W_try) else np.inf
+                X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
+                m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else np.inf
                 if m_try < m0:
-                    taken = (a, V_try, X_try, W_try)
+                    taken = V_try
                     break
                 if m_try < m_low:
-                    lowest, m_low = (a, V_try, X_try, W_try), m_try
+                    lowest, m_low = V_try, m_try
             if taken is None and res is None and must_step:
                 taken = lowest  # the first solve, and no plan to keep instead: its least bad step
             if taken is None:
                 break
-            a, V_new, X, W3 = taken
+            V_new = taken
+            X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
             res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
-            done = _settled(V_new, V_lin, o.linearization_tol)
+            done = _settled(V_new, V_lin, o.linearization_tol, SETTLE_FLOOR * float(np.max(dv)))
             V_lin = V_new
             if done:
                 break

@@ -16,7 +16,9 @@ Np*nu), the blocks ``A_i .. A_{j+1} B_j`` (:func:`~.condensing.varying_predictio
 condensed prediction linearized at the plan: :func:`~.iterated.iterate` then runs a real-time
 iteration (SQP step) on the discretized model, and its fixed point is a KKT point of the
 sampled problem (the plant's own zero-order hold). ``PlanSample(maps, Ts, Np, p, fast_mode)`` is
-built once (one mapped call, generated at construction); ``__call__(x, V, D)`` per iteration.
+built once (one mapped call, generated at construction); ``__call__(x, V, D)`` per iteration,
+``states(x, V, D)`` for X alone (a plan whose merit is tested); ``stage`` and ``stage_x`` are one sample
+with and without its Jacobians (SX Functions, for the C step).
 ``supported(maps)`` says why not (None: supported): an input map that is not a closed-form
 expression (a rootfinder), or a disturbance that dbar does not carry.
 """
@@ -83,12 +85,20 @@ class PlanSample:
             k4 = s.f(xk + h * k3, u, d, pp)
             xk = xk + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         # x_{i+1} from x_i: the accumulated input and output come first (mapaccum feeds one to the other)
-        acc = ca.Function("mpcdf_plan_sample", [x, v, db, pp], [xk, ca.jacobian(xk, x), ca.jacobian(xk, v)])
+        acc = ca.Function("mpcdf_plan_sample", [x, v, db, pp], [xk, ca.jacobian(xk, x), ca.jacobian(xk, v)],
+                          ["x", "v", "dbar", "p"], ["x_next", "A", "B"])
+        acc_x = ca.Function("mpcdf_plan_sample_x", [x, v, db, pp], [xk], ["x", "v", "dbar", "p"], ["x_next"])
+        self.stage, self.stage_x = acc, acc_x
+        """One sample ``(x_i, v_i, dbar_i, p) -> x_{i+1}, A_i, B_i`` and the sample alone ``-> x_{i+1}`` (SX)."""
         X0, V, D, P = ca.MX.sym("x0", nx), ca.MX.sym("V", nu, Np), ca.MX.sym("D", nb, Np), ca.MX.sym("p", s.n_p)
         Xn, A, B = acc.mapaccum("mpcdf_plan_samples_acc", Np)(X0, V, D, ca.repmat(P, 1, Np))
         f = ca.Function("mpcdf_plan_samples", [X0, V, D, P], [Xn, A, B], ["x0", "V", "D", "p"], ["X", "A", "B"])
         self._ff = FastFunction(f, mode=fast_mode)
         self._ff.arg["p"][:] = p
+        Xs = acc_x.mapaccum("mpcdf_plan_states_acc", Np)(X0, V, D, ca.repmat(P, 1, Np))
+        self._fx = FastFunction(ca.Function("mpcdf_plan_states", [X0, V, D, P], [Xs], ["x0", "V", "D", "p"], ["X"]),
+                                mode=fast_mode)
+        self._fx.arg["p"][:] = p
         self.Np, self.nx, self.nu, self.nb = Np, nx, nu, nb
 
     def __call__(self, x: np.ndarray, V: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,3 +116,14 @@ class PlanSample:
         A = ff.res["A"].reshape(nx, nx, Np, order="F").transpose(2, 0, 1)
         B = ff.res["B"].reshape(nx, nu, Np, order="F").transpose(2, 0, 1)
         return X, varying_prediction(A, B)[1].reshape(Np, nx, Np * nu)
+
+    def states(self, x: np.ndarray, V: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """``X (Np, nx)`` alone (the samples of :meth:`__call__`, the same values, without their Jacobian)."""
+        ff, Np, nx, nu = self._fx, self.Np, self.nx, self.nu
+        a = ff.arg
+        a["x0"][:] = x
+        a["V"][:] = V.reshape(Np, nu).T if a["V"].ndim == 2 else V.reshape(-1)
+        if self.nb:
+            a["D"][:] = D.T if a["D"].ndim == 2 else D.reshape(-1)
+        ff()
+        return ff.res["X"].reshape(nx, Np, order="F").T.copy()

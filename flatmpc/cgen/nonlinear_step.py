@@ -1,0 +1,170 @@
+"""MPC-DF's step with QP rows for a nonlinear state map as one generated C library.
+
+The data flow (``templates/flatmpc_nl_step.h``) is that of the Python reference
+``controllers/mpc_df/iterated.py``: the state map linearized at the measured state, the chain's
+iterations linearized along the plan (with the feedback along the plan tested against the last
+step's; a moved feedback hands the re-discretization and the re-condensing to the caller, between
+``begin`` and ``finish``), the iterations on the plant's own samples started from the lowest-merit
+plan and backtracked on the merit, the QP of each iteration with the state and actuator rows
+(:mod:`.force_qp` over the vendored DAQP), the plan and the input map with its decoupling screen.
+
+Call contract
+-------------
+``k = CompiledNonlinearStep(functions, nx, nu, n_dbar, n_p, Np, nc, n_stages, iterations, lin_tol,
+hold_tol, cost_scale, soft_penalty, opts, force)`` generates the Functions of ``functions`` with
+one CodeGenerator, compiles them with ``templates/flatmpc_{softqp,force_qp,nl_step}.c`` and the
+vendored DAQP into one cached library and builds the C object. ``functions``: ``lin`` ``(x, dbar,
+p) -> z, Jx, Jd`` (the state map to flat coordinates and its Jacobians; S = Jx^-1 and Dr = -S Jd are
+computed in C, at x and at every stage of the plan), ``ff`` ``(z, dbar, p) -> x`` (from_flat, one
+stage), ``holdjac`` ``(X, V, D, p) -> U, Jx, Jd`` (the within-sample feedback's Jacobians along the
+plan, stages as columns, or None), ``hexp`` ``(K, Kd, h, rate, d) -> Ad, Bd, E1, E2, Eb, norm`` (the
+chain's hold exponential at every stage, :class:`controllers.mpc_df.hold_expm.HoldExponential`'s, or
+None), ``acc`` ``(x, v, dbar, p) -> x_next, A, B`` and ``accx`` ``(x, v,
+dbar, p) -> x_next`` (one sample of the plant with and without its Jacobians, or None), ``alpha``
+``(X, V, D, p) -> U, Jx, Jv`` (the input map's linearization) and ``umap`` ``(x, v, dbar, p) -> u,
+screen``. One sample at a time and one stage at a time: SX code called in a C loop (a mapped MX
+Function's generated code spent ~1.4 us per stage around a 1 us sample on the maglev).
+``opts``: the bits of :data:`OPTS`. ``force``: the keyword arguments of
+:class:`.force_qp.CompiledForceQP` after ``alpha`` (the QP's constructed data, its soft rows).
+
+Per step::
+
+    k.fields["x"][:] = x; k.fields["dbar"][:] = dbar; k.fields["dpred"][:] = preview
+    code = k.begin()                 # 0 done; NEED_HOLD (beyond the generated squarings): fields K, Jx, Jd,
+                                     #   Dr_start hold the feedback
+    code = k.finish(accepted)        # after NEED_HOLD (accepted: fields Phi, Psi re-condensed)
+    flag, solves = k.fields["status"][:2]   # DAQP's flag of the result (1, 2 solved; NONFINITE: none)
+    k.fields["u"], k.fields["plan"], k.fields["x_res"]   # u, the plan [unit(v)], the scaled QP solution
+
+Fields (:data:`FIELDS`, row-major numpy views of the C state): the Python controller's arrays of
+the same meaning (``Q3`` (Np, nx, nx), ``Rbar`` (NU, NU), ``a`` (nc, nx), ``Phi`` (Np, nz, nz), ``Psi``
+(Np, nz, NU), ``holdK`` (Np, nu, nz), ``Kz`` (nu, nz), ``Ad``, ``Bd`` the chain's, ...).
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
+from flatmpc.errors import ConfigurationError
+
+__all__ = ["FIELDS", "NEED_HOLD", "NONFINITE", "OPTS", "CompiledNonlinearStep"]
+
+FIELDS = ("p", "Dv", "Q3", "Rbar", "a", "lo", "hi", "width", "rscale", "umin", "umax", "vmin", "vmax", "Kz", "Ad",
+          "Bd", "zeq", "Phi", "Psi", "holdK", "x", "dbar", "dpred", "refX", "refV", "Zref", "plan", "flags", "u",
+          "screen", "u_ok", "u_lo", "u_hi", "z", "gs", "Hs", "x_res", "status", "K", "Jx", "Jd", "Dr_start", "S",
+          "hexp_d", "hexp_c")
+"""The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan; ``status``: the
+result's flag, the QP solves, the code, the re-discretizations made in C; ``hexp_d``, ``hexp_c``: the hold
+exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1 when u is finite and within
+``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP; ``width``: every row's
+limit width)."""
+
+OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32}
+"""The bits of ``opts``: the feedback along the plan, the plant's samples, a reference, a flat LQR law, the
+preview model, soft state rows."""
+
+NEED_HOLD = 1
+NONFINITE = -500
+
+_TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_step.c")
+
+
+def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
+    """A Function of the given shapes returning zeros (the place of a part this configuration lacks)."""
+    args = [ca.MX.sym(f"a{i}", *s) for i, s in enumerate(ins)]
+    return ca.Function(name, args, [ca.MX.zeros(*s) for s in outs])
+
+
+class CompiledNonlinearStep:
+    """The step's C library and its state (module docstring)."""
+
+    def __init__(self, functions: dict[str, ca.Function | None], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
+                 nc: int, n_stages: int, iterations: int, lin_tol: float, hold_tol: float, cost_scale: float,
+                 soft_penalty: tuple[float, float], opts: int, force: dict) -> None:
+        from flatmpc.cgen.render import TEMPLATES
+        from flatmpc.compiled.codegen import load_library, one_translation_unit
+
+        if nx > 64:
+            raise ConfigurationError(f"CompiledNonlinearStep: at most 64 states, received {nx}.")
+        nb = n_dbar
+        fns = dict(functions)
+        if fns.get("holdjac") is None:
+            fns["holdjac"] = _zeros_like("nl_no_holdjac", [(nx, Np), (nu, Np), (nb, Np), (n_p, 1)],
+                                         [(nu, Np), (nu, nx * Np), (nu, nb * Np)])
+        n_hexp = 1
+        if fns.get("hexp") is None:
+            fns["hexp"] = _zeros_like("nl_no_hexp", [(nu, nx * Np), (nu, nb * Np), (1, 1), (1, 1), (1, 1)],
+                                      [(nx, nx * Np), (nx, nu * Np), (nx, nb * Np), (nx, nb * Np), (1, Np), (1, 1)])
+        else:
+            n_hexp = int(fns["hexp"].size1_in(4))
+        if fns.get("acc") is None:
+            fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
+            fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1)])
+        src = casadi_source({"flatmpc_nl_lin": fns["lin"], "flatmpc_nl_ff": fns["ff"],
+                             "flatmpc_nl_holdjac": fns["holdjac"], "flatmpc_nl_hexp": fns["hexp"],
+                             "flatmpc_nl_acc": fns["acc"],
+                             "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_umap": fns["umap"],
+                             "flatmpc_rows_alpha": fns["alpha"]})
+        texts = [src, *force_qp_templates(), *((TEMPLATES / n).read_text() for n in _TEXTS)]
+        lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
+        if lib is None:
+            raise ConfigurationError(f"CompiledNonlinearStep: {why}")
+        fq = CompiledForceQP(fns["alpha"], library=lib, **force)
+        soft = np.flatnonzero(np.asarray(force["soft"], dtype=bool)).astype(np.intc)
+        self._soft = soft if soft.size else np.zeros(1, dtype=np.intc)
+        lib.flatmpc_nl_step_new.restype = ctypes.c_void_p
+        l1, l2 = soft_penalty
+        d = ctypes.c_double
+        k = lib.flatmpc_nl_step_new(nx, nu, nb, n_p, Np, nc, n_stages, int(soft.size),
+                                    ctypes.c_void_p(self._soft.ctypes.data), int(iterations), d(lin_tol),
+                                    d(hold_tol), d(cost_scale), d(l1), d(l2), int(opts), n_hexp, fq.release())
+        if not k:
+            raise ConfigurationError("CompiledNonlinearStep: out of memory.")
+        self._lib, self._k = lib, ctypes.c_void_p(k)
+        self.library = str(lib._name)
+        """The shared library's path (in the compiled cache)."""
+        lib.flatmpc_nl_step_field.restype = ctypes.c_void_p
+        self.fields: dict[str, np.ndarray] = {}
+        """Writable views of the C state by name (:data:`FIELDS`)."""
+        n = ctypes.c_int()
+        for i, name in enumerate(FIELDS):
+            addr = lib.flatmpc_nl_step_field(self._k, i, ctypes.byref(n))
+            self.fields[name] = np.frombuffer((ctypes.c_double * max(n.value, 1)).from_address(addr))[: n.value]
+        self.begin = _bind(lib.flatmpc_nl_step_begin, self._k)
+        """``begin()``: the step (module docstring); 0 done, :data:`NEED_HOLD`."""
+        self._finish = lib.flatmpc_nl_step_finish
+        self._m, self._NU, self._n_force = Np * nc + n_stages * nu, Np * nu, n_stages * nu
+
+    def finish(self, accepted: bool) -> int:
+        """The rest of the step after :data:`NEED_HOLD` (module docstring)."""
+        return int(self._finish(self._k, int(bool(accepted))))
+
+    def cold(self) -> None:
+        """Forget the QP's working set (a cold start at the next solve)."""
+        self._lib.flatmpc_nl_step_cold(self._k)
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The last QP's rows ``(A (m, NU), l, u, scale)``, copies (state rows first; ``scale``: the actuator
+        rows' divisors)."""
+        m, NU = self._m, self._NU
+        A, lo, hi, sc = np.zeros((m, NU)), np.zeros(m), np.zeros(m), np.zeros(max(self._n_force, 1))
+        vp = ctypes.c_void_p
+        self._lib.flatmpc_nl_step_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data),
+                                       vp(sc.ctypes.data))
+        return A, lo, hi, sc[: self._n_force]
+
+    def __del__(self) -> None:
+        k = getattr(self, "_k", None)
+        if k is not None:
+            self._lib.flatmpc_nl_step_free(k)
+
+
+def _bind(fn: ctypes._CFuncPtr, ptr: ctypes.c_void_p):  # type: ignore[name-defined]
+    """``fn`` with its state pointer bound: one ctypes call, no argument conversion on the step's path."""
+    import functools
+
+    return functools.partial(fn, ptr)

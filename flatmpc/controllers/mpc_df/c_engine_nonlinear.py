@@ -1,0 +1,268 @@
+"""MPC-DF's step with QP rows in C for a nonlinear state map (the engine of ``engine="auto"/"c"`` there).
+
+Call contract
+-------------
+``nonlinear_engine_unsupported(controller)`` says why a controller's step cannot run in this engine
+(or None); ``NonlinearEngine(controller)`` builds :class:`flatmpc.cgen.nonlinear_step.CompiledNonlinearStep`
+from the controller's own data (its generated Functions, the chain's prediction, the stage weights,
+the rows, the QP's constructed data) and ``load()`` writes the controller's prediction and constants
+into the C state (at construction and on ``reset()``). Per step, ``step(ctrl, t, x, dbar, preview)``
+is ``ctrl.step`` (:meth:`CEngineMixin._step_c` calls it): the preview and the reference's terms in
+Python as the Python step has them, one C call (the whole of :func:`.iterated.iterate` with the
+re-discretization along the plan where the feedback moved, the plan and u with its decoupling screen);
+where the re-discretization needs more squarings than generated, the controller's own (:mod:`.prediction`,
+Python) between the C ``begin`` and ``finish``. The re-discretizations made in C leave the controller's
+Python prediction (``_Phi3``, ``_Psi3``, ``_stage_hold``) at the last one it made itself: the C state holds
+the prediction in use, and ``reset()`` writes the constructed one back. A failed QP (or non-finite data) goes
+to the controller's recovery and fallback (:mod:`.apply`) with the C step's last rows, gs and Hessian copied
+into the controller, as the linear rows engine does (:mod:`.c_engine_rows`).
+
+Supported: nonlinear state maps linearized along the plan (``linearization="plan"``, the default with
+rows) with input limits (and soft or hard state rows), with or without the plant's samples
+(:mod:`.plan_sample`) and the feedback along the plan, a reference, the paper or the preview
+disturbance model, DAQP with its warm start, an input map that is a closed-form expression.
+
+Agreement with the Python step (``engine="python"``): u and the plan at every step of a closed loop to
+1e-9 relative (tests/test_mpc_df_c_engine_nonlinear.py, three nonlinear systems of our own with binding
+input limits). The merit's comparisons are made on sums in another order than numpy's; two candidate plans
+whose merits differ by rounding only could be ranked the other way.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from flatmpc.cgen.nonlinear_step import NEED_HOLD, NONFINITE, OPTS, CompiledNonlinearStep
+from flatmpc.controllers.base import StepStatus
+
+__all__ = ["NonlinearEngine", "nonlinear_engine_unsupported"]
+
+_copyto = np.copyto
+_INF = float("inf")
+_OK = StepStatus.OK
+
+
+def nonlinear_engine_unsupported(c: Any) -> str | None:
+    """Why the C step with rows for a nonlinear state map cannot run this controller (module docstring)."""
+    o = c.options
+    if c.linear:
+        return "a linear state map (this C step takes nonlinear ones)"
+    if c._plan_lin is None:
+        return "linearization='state' (the C step linearizes along the plan: linearization='plan')"
+    if not c.force_limits:
+        return "state rows without input limits (the C step needs the actuator rows)"
+    if c._Pd is not None or c._Zr is not None or getattr(c, "_residual", False):
+        return "the disturbance's drift or the residual along the plan (the preview model's u-held drift)"
+    if c.solver_name != "daqp":
+        return f"solver {c.solver_name!r} (the C step with rows solves with DAQP)"
+    if not o.warm_start:
+        return "warm_start=False (the C step's DAQP keeps its working set)"
+    if c.nx > 64:
+        return f"{c.nx} states (the C step takes at most 64)"
+    from flatmpc.controllers.mpc_df.plan_sample import supported
+
+    why = supported(c.maps)
+    if why is not None:
+        return f"{why} (the C step generates the input map)"
+    try:
+        _from_flat_sx(c)
+    except Exception:  # a rootfinder takes numbers only
+        return "a state map whose inverse is not a closed-form expression (the C step generates from_flat)"
+    return None
+
+
+def _from_flat_sx(c: Any) -> ca.Function:
+    """``(z, dbar, p) -> x``: the state map's inverse as SX (one stage)."""
+    m, s = c.maps, c.system
+    z, d, p = ca.SX.sym("z", c.nx), ca.SX.sym("dbar", m.n_dbar), ca.SX.sym("p", s.n_p)
+    return ca.Function("mpcdf_from_flat_sx", [z, d, p], [m.from_flat(z, d, p)], ["z", "dbar", "p"], ["x"])
+
+
+class NonlinearEngine:
+    """The C step with rows of a controller with a nonlinear state map (module docstring)."""
+
+    rows = False
+    nonlinear = True
+
+    def __init__(self, c: Any) -> None:
+        from flatmpc.controllers.mpc_df.c_engine_rows import _input_map_screened
+
+        o, s = c.options, c.options.qp_settings()
+        soft = c._soft_mask
+        q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
+        hold = c._hold_jac is not None
+        ps = c._plan_sample
+        functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c._hold_plan.function if hold else None,
+                     "hexp": c._hold_exp._ff.function if hold else None,
+                     "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
+                     "alpha": c._alpha.function, "umap": _input_map_screened(c)}
+        force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
+                 "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
+                 "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
+                 "iter_limit": s.max_iter}
+        opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
+                | (OPTS["reference"] if c._ref is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
+                | (OPTS["preview"] if c.preview_model else 0)
+                | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0))
+        nc = c._a.shape[0]
+        self.k = CompiledNonlinearStep(functions, c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK,
+                                       o.linearization_iterations, o.linearization_tol,
+                                       o.hold_update_tol if hold else 0.0, c.cost_scale, o.soft_penalty, opts, force)
+        f = self.k.fields
+        self.c = c
+        self.library = self.k.library
+        self.fields = f
+        self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
+        self.screen, self.u_ok, self.status, self.flags = f["screen"], f["u_ok"], f["status"], f["flags"]
+        self.begin = self.k.begin
+        self.last_flag, self.last_solves = 1, 0
+        g = c._guard
+        f["u_lo"][:], f["u_hi"][:] = (g.u_lo, g.u_hi) if g.active else (-np.inf, np.inf)
+        f["p"][:] = c.p
+        f["Dv"][:] = c.Dv
+        f["Q3"][:] = c._Q3.reshape(-1)
+        f["Rbar"][:] = c.Rbar.reshape(-1)
+        if nc:
+            f["a"][:] = c._a.reshape(-1)
+            f["lo"][:] = c._lo_rows
+            f["hi"][:] = c._hi_rows
+        f["width"][:] = c._row_width
+        f["umin"][:], f["umax"][:] = c.u_min, c.u_max
+        f["vmin"][:], f["vmax"][:] = np.broadcast_to(c.v_min, (c.nu,)), np.broadcast_to(c.v_max, (c.nu,))
+        if c._laws.K_z is not None:
+            f["Kz"][:] = np.asarray(c._laws.K_z).reshape(-1)
+        f["Ad"][:] = np.asarray(c.Ad).reshape(-1)
+        f["Bd"][:] = np.asarray(c.Bd).reshape(-1)
+        f["zeq"][:] = c._z_eq
+        if hold:
+            he = c._hold_exp
+            f["hexp_d"][:] = he._ff.arg["d"]
+            f["hexp_c"][:] = (o.Ts, float(he._ff.arg["rate"][0]), he.limit)
+        if c._ref is not None:
+            f["refX"][:] = c._ref_X.reshape(-1)
+            c._ref_X = f["refX"].reshape(c.Np, c.nx)  # _ref_states() fills it in place
+        self.load()
+
+    def load(self) -> None:
+        """The controller's prediction, feedback, row scales and reference into the C state."""
+        c, f = self.c, self.fields
+        f["Phi"][:] = c._Phi3.reshape(-1)
+        f["Psi"][:] = c._Psi3.reshape(-1)
+        if c._hold_jac is not None:
+            f["holdK"][:] = c._hold_K.reshape(-1)
+        f["rscale"][:] = c._row_scale
+        if c._ref is not None:
+            f["refV"][:] = c._ref_V
+            f["Zref"][:] = c._ref.Z.reshape(-1)
+
+    def reset(self) -> None:
+        """A fresh engine's state: the constructed prediction, no plan, the QP cold."""
+        self.load()
+        self.plan[:] = 0.0
+        self.flags[:] = 0.0
+        self.k.cold()
+        self.last_flag, self.last_solves = 1, 0
+
+    def _hold(self, c: Any) -> int:
+        """The feedback along the plan moved: the controller's re-discretization and re-condensing
+        (prediction._stage_feedback), then the rest of the C step."""
+        f, Np, nu, nx, nb = self.fields, c.Np, c.nu, c.nx, c.n_dbar
+        K = f["K"].reshape(Np, nu, nx).copy()
+        Kd = f["Jx"].reshape(Np, nu, nx) @ f["Dr_start"].reshape(Np, nx, nb) + f["Jd"].reshape(Np, nu, nb)
+        with np.errstate(over="ignore", invalid="ignore"):
+            hold = c._hold_exp.discretize(K, Kd)
+        accepted = bool(np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd)))
+        if accepted:
+            c._stage_hold = hold
+            c._recondense(K)
+            f["Phi"][:] = c._Phi3.reshape(-1)
+            f["Psi"][:] = c._Psi3.reshape(-1)
+        return self.k.finish(accepted)
+
+    def copy_rows(self) -> None:
+        """The C step's last QP (rows, row scales, gs, Hessian) into the controller (for its recovery and
+        fallback after a failed QP)."""
+        c, f = self.c, self.fields
+        A, lo, hi, scale = self.k.rows()
+        c._A[:] = A
+        c._l[:] = lo
+        c._u[:] = hi
+        c._force_row_div = scale
+        nr = c.n_state_rows
+        c._row_scale[:nr] = f["rscale"][:nr]
+        c._gs[:] = f["gs"]
+        c.Hs = f["Hs"].reshape(c.NU, c.NU).copy()
+
+    def step(self, c: Any, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """``ctrl.step`` in C (module docstring)."""
+        if c._profile:
+            t0 = time.perf_counter_ns()
+        nb = c.n_dbar
+        if c._slice_dbar:
+            dbar = dbar[:nb]
+            preview = preview[:, :nb]
+        _copyto(self.x, x)
+        if nb:
+            _copyto(self.dbar, dbar)
+        if c.preview_model:
+            c._read_preview(preview)  # checked, into the C state (_dpred is its view)
+        if c._ref_live and (c._ref.update(t) | c._ref_v.update(t) or (c.preview_model and nb)):
+            c._ref_states()  # x_ref into the C state (_ref_X is its view)
+            self.fields["refV"][:] = c._ref_V
+            self.fields["Zref"][:] = c._ref.Z.reshape(-1)
+        if self.begin() == NEED_HOLD:
+            self._hold(c)
+        if c._profile:
+            t1 = time.perf_counter_ns()
+        flag, n, _, holds = self.status.tolist()
+        flag, n = int(flag), int(n)
+        c.n_hold_updates += int(holds)  # the re-discretizations the C step made itself
+        self.last_flag, self.last_solves = flag, n
+        c.n_qp += n
+        c._last_unconstrained = False
+        if flag == 1 or flag == 2:
+            c._have_plan = True
+            c.last_status = _OK
+            c._fallback_run = 0
+            u = self.u
+            g = c._guard
+            if self.u_ok[0] and (g._check is None or g.regular_above < self.screen[0] < _INF):
+                c._remember_u(u)  # finite, within the limits and regular: nothing to correct
+            else:
+                c._finish_screened(t, x, dbar, u, self.screen[0])
+        else:
+            from flatmpc.qp import QPResult, QPStatus
+
+            c._x_step = x
+            self.copy_rows()
+            res = None if flag == NONFINITE else QPResult(
+                self.fields["x_res"].copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
+                float("nan"), np.zeros(c._A.shape[0]), np.zeros(c.NU), str(flag))
+            c._apply(t, res)
+            self.flags[0] = float(c._have_plan)
+            u = c._input_map(x, dbar)
+            c._finish_u(t, x, dbar, u)
+        c._u_ret = u
+        if c._profile:
+            c.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
+        c.last_v = c._v
+        c.last_iterations = n
+        c.n_iterations += n
+        c._k += 1
+        return u
+
+    def last_qp(self) -> Any:
+        """The C step's last result as a QPResult (scaled variables)."""
+        from flatmpc.qp import QPResult, QPStatus
+
+        c, f = self.c, self.fields
+        xs = f["x_res"].copy()
+        ok = self.last_flag in (1, 2)
+        Hs = f["Hs"].reshape(c.NU, c.NU)
+        obj = float(0.5 * xs @ Hs @ xs + f["gs"] @ xs)
+        return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, self.last_solves, 0.0, obj,
+                        np.zeros(c._A.shape[0]), np.zeros(c.NU), f"daqp {self.last_flag}")

@@ -1,0 +1,126 @@
+"""MPC-DF's step with QP rows in C for a nonlinear state map (controllers/mpc_df/c_engine_nonlinear.py,
+flatmpc/cgen/nonlinear_step.py).
+
+``engine="auto"`` runs the iterated step along the plan (the chain's iterations, the plant's samples with
+the merit's backtracking, the rows, DAQP) in C on a nonlinear state map with binding input limits; the
+Python step stays the reference. Both are fed the same measured states (the Python step's own closed
+loop, step by step): u and the plan equal to 1e-9 of their largest entry over the run, with the same
+QP solves, re-discretizations and events, on three systems of our own (tests/natural_models/: the
+magnetic levitation switched on at 1 mA, the CSTR with its coolant limit binding, the tanh-friction
+motor under its soft speed limit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.compiled.codegen import find_compiler
+from flatmpc.errors import ConfigurationError
+from flatmpc.experiment import Experiment
+
+NATURAL = Path(__file__).parent / "natural_models"
+
+needs_cc = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
+pytestmark = pytest.mark.compiled  # the generated-C path (tests/conftest.py)
+
+
+def _experiment(model: str, scenario: str | None, duration: float, Np: int,
+                limits: dict | None = None) -> Experiment:
+    exp = Experiment.from_model(str(NATURAL / f"{model}.py"), scenario=scenario, duration=duration, limits=limits)
+    return replace(exp, scenario=replace(exp.scenario, Np=Np))
+
+
+def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, dict]:
+    """The Python step's closed loop, then both steps fed its inputs one by one (module docstring)."""
+    cp = exp.make_controller("mpc-df", engine="python", **opts)
+    cc = exp.make_controller("mpc-df", engine="c", **opts)
+    inputs: list[tuple] = []
+
+    class Recorder:
+        def __getattr__(self, name: str) -> object:
+            return getattr(cp, name)
+
+        def reset(self) -> None:
+            cp.reset()
+            inputs.clear()
+
+        def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+            inputs.append((t, x.copy(), dbar.copy(), preview.copy()))
+            return cp.step(t, x, dbar, preview)
+
+    exp.run(Recorder())
+    cp.reset()
+    cc.reset()
+    out: dict[str, list] = {"u": [[], []], "plan": [[], []], "qp": [[], []]}
+    for t, x, d, p in inputs:
+        for j, c in enumerate((cp, cc)):
+            n0 = c.n_qp
+            out["u"][j].append(np.array(c.step(t, x, d, p)))
+            out["plan"][j].append(np.array(c._plan))
+            out["qp"][j].append(c.n_qp - n0)
+    U, P = np.array(out["u"]), np.array(out["plan"])
+    return cp, cc, {"du": float(np.max(np.abs(U[1] - U[0])) / np.max(np.abs(U[0]))),
+                    "dplan": float(np.max(np.abs(P[1] - P[0])) / np.max(np.abs(P[0]))),
+                    "qp": out["qp"], "steps": len(inputs), "u_python": out["u"][0]}
+
+
+@needs_cc
+@pytest.mark.parametrize(("model", "scenario", "duration", "Np", "limits"), [
+    ("maglev", "coil_start", 0.2, 10, {"u": (0.0, 12.0)}),
+    ("cstr", None, 40.0, 20, None),
+    ("tanh_motor", "speed_limit", 0.6, 10, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
+])
+def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, duration: float, Np: int,
+                                           limits: dict | None) -> None:
+    """Each system with its input limit binding (the coil at 12 V, the coolant at 285 K and 305 K, the motor at
+    1.2 V), the motor also under its soft speed limit."""
+    exp = _experiment(model, scenario, duration, Np, limits)
+    cp, cc, r = _lockstep(exp)
+    assert cc.engine == "c" and cc._engine.nonlinear and cp.engine == "python"
+    assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
+    assert r["qp"][0] == r["qp"][1] and sum(r["qp"][0]) > 2 * r["steps"]
+    assert cc.n_hold_updates == cp.n_hold_updates > 0
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+    assert cc.n_fallbacks == cp.n_fallbacks and cc.n_recoveries == cp.n_recoveries
+    u, lo, hi = np.array([np.asarray(a) for a in r["u_python"]]), cp.u_min, cp.u_max
+    assert np.sum(np.isclose(u, lo, rtol=0, atol=1e-9) | np.isclose(u, hi, rtol=0, atol=1e-9)) >= 3
+
+
+@needs_cc
+def test_a_reset_engine_reproduces_its_first_run() -> None:
+    """engine='auto' takes the C step; a second run after reset() repeats the first; no input leaves its limits."""
+    exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 12.0)})
+    c = exp.make_controller("mpc-df")
+    assert c.engine == "c" and c._engine.nonlinear
+    r = exp.run(c)
+    r2 = exp.run(c)
+    assert np.max(np.abs(r2.u - r.u)) <= 1e-12 * np.max(np.abs(r.u))
+    assert np.all((r.u >= 0.0) & (r.u <= 12.0)) and c.n_fallbacks == 0
+    assert c.last_qp is not None and c.last_qp.ok
+
+
+@needs_cc
+def test_a_failed_qp_takes_the_controllers_recovery() -> None:
+    """A hard speed band the motor at rest cannot reach at once (3 <= w <= 4 rad/s): an infeasible QP, the
+    all-soft recovery on the C step's rows, the same loop and events as the Python step's."""
+    exp = _experiment("tanh_motor", "speed_limit", 0.3, 10)
+    sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
+    hard = {"state_constraints": (replace(sc, lo=3.0, hi=4.0),), "soft_constraints": ()}
+    cp, cc, r = _lockstep(exp, **hard)
+    assert cc.n_recoveries == cp.n_recoveries > 0
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+    assert r["du"] <= 1e-9, r
+
+
+@needs_cc
+def test_unsupported_configurations_say_why() -> None:
+    """The state map linearized at the state only keeps the Python step with the reason; engine='c' refuses it."""
+    exp = _experiment("maglev", "coil_start", 0.02, 10)
+    c = exp.make_controller("mpc-df", linearization="state", hold_update_tol=None)
+    assert c.engine == "python" and "linearization='state'" in c.engine_reason
+    with pytest.raises(ConfigurationError, match="linearization='state'"):
+        exp.make_controller("mpc-df", engine="c", linearization="state", hold_update_tol=None)
