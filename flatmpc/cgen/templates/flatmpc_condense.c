@@ -7,11 +7,12 @@
 
 #include "flatmpc_condense.h"
 
-/* GCC: this file's short fixed-size loops at -O3 (measured on highway_bump's sizes: the hold 12.7 -> 6.7 us,
- * the condensing 31 -> 25 us against -O2); the rest of a translation unit keeps its flags */
+/* GCC: this file's short fixed-size loops vectorized (measured on highway_bump's sizes, gcc 12, 2-core EPYC
+ * at load ~5: the hold 11.3 -> 7.9 us, the condensing 30.4 -> 24.1 us against -O2 alone, for 0.2 s more
+ * compile; -O3 gives 5.9 and 21.8 us for 1.0 s more); the rest of a translation unit keeps its flags */
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC push_options
-#pragma GCC optimize("O3")
+#pragma GCC optimize("O2", "tree-loop-vectorize")
 #endif
 
 #define CD_DEGREE 16   /* Taylor degree of phi3 on ||Y||_1 <= 1: remainder below 1 / 20! */
