@@ -19,7 +19,7 @@ struct flatmpc_force_qp {
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *W3, *Vlin, *rows, *base, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  double *x0, *Xfree, *W3, *Vlin, *rows, *base, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
   int *soft;
   flatmpc_softqp_t qp;
   double *qH, *qf, *qA, *qbu, *qbl, *qw, *qrho, *qlam;
@@ -36,10 +36,11 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
-                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->A, (void**)&k->l,
-                   (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq, (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH,
-                   (void**)&k->qf, (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw,
-                   (void**)&k->qrho, (void**)&k->qlam, (void**)&k->qsense};
+                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->jx,
+                   (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
+                   (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
+                   (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
+                   (void**)&k->qlam, (void**)&k->qsense};
   size_t i;
   if (!k) return;
   flatmpc_softqp_free(&k->qp);
@@ -129,19 +130,22 @@ static int fqp_inputs_within_limits(const flatmpc_force_qp_t* k) {
 static void fqp_build(flatmpc_force_qp_t* k) {
   int i, a, b, n, j, nx = k->nx, nu = k->nu, NU = k->NU, nK = k->nK;
   const double* W3 = k->W3;
-  memset(k->rows, 0, sizeof(double) * nK * nu * NU);
-  for (i = 1; i < nK; i++) /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ... */
+  for (i = 0; i < nK; i++)
     for (a = 0; a < nu; a++) {
       double* r = k->rows + ((long)i * nu + a) * NU;
-      for (j = 0; j < nx; j++) {
-        double jx = k->Jx[((long)i * nx + j) * nu + a];
-        const double* w = W3 + ((long)(i - 1) * nx + j) * NU;
-        for (n = 0; n < NU; n++) r[n] += jx * w[n];
+      if (i == 0) {
+        memset(r, 0, sizeof(double) * NU);
+      } else { /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ...: each entry summed over x in order */
+        const double* w = W3 + (long)(i - 1) * nx * NU;
+        for (j = 0; j < nx; j++) k->jx[j] = k->Jx[((long)i * nx + j) * nu + a];
+        for (n = 0; n < NU; n++) {
+          double s = 0.0;
+          for (j = 0; j < nx; j++) s += k->jx[j] * w[(long)j * NU + n];
+          r[n] = s;
+        }
       }
+      for (b = 0; b < nu; b++) r[i * nu + b] += k->Jv[((long)i * nu + b) * nu + a]; /* du_i/dv_i */
     }
-  for (i = 0; i < nK; i++) /* du_i/dv_i */
-    for (a = 0; a < nu; a++)
-      for (b = 0; b < nu; b++) k->rows[((long)i * nu + a) * NU + i * nu + b] += k->Jv[((long)i * nu + b) * nu + a];
   fqp_base(k->rows, nK * nu, NU, k->Vlin, k->U, k->base); /* base = U - rows Vlin */
   for (i = 0; i < nK * nu; i++) {
     double* r = k->rows + (long)i * NU;
@@ -237,6 +241,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->Vlin = fqp_alloc(NU, sizeof(double), &ok);
   k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
   k->base = fqp_alloc(nK * nu, sizeof(double), &ok);
+  k->jx = fqp_alloc(nx, sizeof(double), &ok);
   k->A = fqp_alloc((long)m * NU, sizeof(double), &ok);
   k->l = fqp_alloc(m, sizeof(double), &ok);
   k->u = fqp_alloc(m, sizeof(double), &ok);
