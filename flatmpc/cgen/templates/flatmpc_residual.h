@@ -22,7 +22,7 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
 
 /* Zr (Np*nx) and g (NU) for one step; Ad (Np*nx*nx), Bd (Np*nx*nu), E1, E2 (Np*nx*nb) the stage hold
  * and Gr (NU*Np*nx) the gradient of the condensed cost (both move with a re-discretization). Returns 1,
- * or 0 when r is not finite (Zr and g untouched). */
+ * or 0 when r is not finite or Dall holds a non-finite entry (Zr and g untouched). */
 int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* U, const double* V,
                           const double* Dall, const double* Ad, const double* Bd, const double* E1,
                           const double* E2, const double* Gr, double* Zr, double* g);
