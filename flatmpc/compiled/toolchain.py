@@ -35,7 +35,7 @@ __all__ = ["CFLAGS", "ENV_JOBS", "LARGE_SOURCE_BYTES", "cache_dir", "cflags_for"
 
 CFLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared")
 """Compiler flags of a source up to :data:`LARGE_SOURCE_BYTES` (part of the cache key)."""
-LARGE_SOURCE_BYTES = 200_000
+LARGE_SOURCE_BYTES = 100_000
 """A larger source is built at ``-O1`` (:func:`cflags_for`)."""
 ENV_JOBS = "FLATMPC_CC_JOBS"
 
@@ -46,7 +46,9 @@ def cflags_for(n_bytes: int) -> tuple[str, ...]:
     GCC's -O2 grows much faster than linearly on CasADi's long straight-line functions: measured on
     the shared 2-core AMD EPYC machine (load ~2.8), a 1.09 MB MPC-DF step function compiles in 44.8 s at -O2
     and 4.6 s at -O1, and runs 3 % slower at -O1 (151.6 against 156.8 us per evaluation; -O0:
-    2.1 s and 183.4 us); at 330 kB, 5.5 s against 3.7 s. Below 200 kB -O2 costs under a second.
+    2.1 s and 183.4 us); at 330 kB, 5.5 s against 3.7 s; at 120 kB (the quarter car's hold exponential over
+    200 stages) 1.18 s against 0.87 s at load ~0.8, the same evaluation time (0.92-1.04 ms either way, load 5).
+    Below 100 kB -O2 costs well under a second.
     """
     if n_bytes > LARGE_SOURCE_BYTES:
         return ("-O1", *CFLAGS[1:])
@@ -125,7 +127,8 @@ def compile_estimate(n_bytes: int, flags: tuple[str, ...] | None = None) -> floa
     At -O2, ``0.1 + 1e-3 * kB**1.5``: measured on the shared 2-core development machine at load ~4
     (6.8 kB in 0.2 s, 83 kB in 0.75 s, 331 kB in 6.0 s; GCC -O2 on CasADi output grows faster than
     linearly with the function's size); at -O1 (above :data:`LARGE_SOURCE_BYTES`) ``1 + 3.5e-3 * kB``
-    (330 kB in 3.7 s, 1087 kB in 4.6 s at load ~2.8). An order of magnitude, not a promise.
+    (120 kB in 0.9 s at load ~0.8, 330 kB in 3.7 s, 1087 kB in 4.6 s at load ~2.8). An order of magnitude,
+    not a promise.
     """
     n = max(int(n_bytes), 0)
     if "-O1" in (cflags_for(n) if flags is None else flags):
