@@ -11,8 +11,10 @@ int flatmpc_res_sample_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 struct flatmpc_residual {
   int nx, nu, nb, nd, Np, NU, K, n_p;
   double Ts;
-  double *M, *N, *z0, *W1, *W2, *p, *tpow;
-  int *wcol, *wstart; /* the columns where W1 or W2 is nonzero, row i's at wcol[wstart[i] .. wstart[i+1]) */
+  double *M, *N, *z0, *p, *tpow;
+  /* the columns where W1 or W2 is nonzero, row i's at wcol[wstart[i] .. wstart[i+1]), their entries w1, w2 */
+  int *wcol, *wstart;
+  double *w1, *w2;
   double *Xc, *Uc, *D0, *D1, *D2, *Xn, *A1, *A2, *r, *zbar, *zex;
   const double** arg;
   double** res;
@@ -22,8 +24,8 @@ struct flatmpc_residual {
 
 void flatmpc_residual_free(flatmpc_residual_t* k) {
   if (!k) return;
-  free(k->M); free(k->N); free(k->z0); free(k->W1); free(k->W2); free(k->p); free(k->tpow);
-  free(k->wcol); free(k->wstart);
+  free(k->M); free(k->N); free(k->z0); free(k->p); free(k->tpow);
+  free(k->wcol); free(k->wstart); free(k->w1); free(k->w2);
   free(k->Xc); free(k->Uc); free(k->D0); free(k->D1); free(k->D2); free(k->Xn); free(k->A1); free(k->A2);
   free(k->r); free(k->zbar); free(k->zex); free(k->arg); free(k->res); free(k->iw); free(k->w);
   free(k);
@@ -47,8 +49,6 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   k->M = res_copy(M, (long)nx * nx, &ok);
   k->N = res_copy(N, (long)nx * nb, &ok);
   k->z0 = res_copy(z0, nx, &ok);
-  k->W1 = res_copy(W1, (long)Np * (Np + 1), &ok);
-  k->W2 = res_copy(W2, (long)Np * (Np + 1), &ok);
   k->p = res_copy(p, n_p, &ok);
   k->Xc = res_copy(NULL, (long)Np * nx, &ok);
   k->Uc = res_copy(NULL, (long)Np * nu, &ok);
@@ -64,13 +64,19 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   k->tpow = res_copy(NULL, K > 0 ? K : 1, &ok);
   k->wcol = calloc((size_t)Np * (Np + 1) + 1, sizeof(int));
   k->wstart = calloc((size_t)Np + 1, sizeof(int));
+  k->w1 = res_copy(NULL, (long)Np * (Np + 1), &ok);
+  k->w2 = res_copy(NULL, (long)Np * (Np + 1), &ok);
   if (ok && k->wcol && k->wstart) {
     int i, c, n = 0;
     for (i = 0; i < K; i++) k->tpow[i] = pow(Ts, i); /* d^(j) Ts^j */
     for (i = 0; i < Np; i++) {
       k->wstart[i] = n;
       for (c = 0; c <= Np; c++)
-        if (k->W1[i * (Np + 1) + c] != 0.0 || k->W2[i * (Np + 1) + c] != 0.0) k->wcol[n++] = c;
+        if (W1[i * (Np + 1) + c] != 0.0 || W2[i * (Np + 1) + c] != 0.0) {
+          k->w1[n] = W1[i * (Np + 1) + c];
+          k->w2[n] = W2[i * (Np + 1) + c];
+          k->wcol[n++] = c;
+        }
     }
     k->wstart[Np] = n;
   } else {
@@ -128,8 +134,8 @@ int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* 
       double s1 = 0.0, s2 = 0.0;
       for (n = k->wstart[i]; n < k->wstart[i + 1]; n++) {
         c = k->wcol[n];
-        s1 += k->W1[i * (Np + 1) + c] * Dall[c * nb + b];
-        s2 += k->W2[i * (Np + 1) + c] * Dall[c * nb + b];
+        s1 += k->w1[n] * Dall[c * nb + b];
+        s2 += k->w2[n] * Dall[c * nb + b];
       }
       k->A1[i * nb + b] = s1;
       k->A2[i * nb + b] = s2;
