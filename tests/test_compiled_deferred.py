@@ -169,3 +169,26 @@ def test_the_same_function_twice_in_flight_compiles_once(fresh_cache: Path) -> N
         a, b = FastFunction(_function(11)), FastFunction(_function(11))
     assert codegen.stats["compiled"] == before + 1 and a.library == b.library
     assert np.array_equal(_value(a), _value(b))
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no fork")
+def test_a_forked_child_compiles_a_pending_function_itself(fresh_cache: Path) -> None:
+    """A child forked inside a block, while a compile runs in the parent's pool thread, does not wait for that
+    thread (it does not exist in the child): the child builds (or loads) the library itself."""
+    import os
+
+    with concurrent_builds():
+        ff = FastFunction(_function(12))
+        assert ff._pending is not None
+        pid = os.fork()
+        if pid == 0:  # the child: evaluate, report through the exit code, never return into pytest
+            ok = False
+            try:
+                ok = np.allclose(_value(ff), _reference(12), rtol=1e-14, atol=1e-14) and ff.mode == "compiled"
+            except BaseException:  # any failure is the exit code
+                ok = False
+            finally:
+                os._exit(0 if ok else 3)
+        _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    np.testing.assert_allclose(_value(ff), _reference(12), rtol=1e-14, atol=1e-14)

@@ -53,11 +53,14 @@ class _Job:
 
     def __init__(self, key: str, build: Callable[[], Any]) -> None:
         self.key = key
+        self.pid = os.getpid()
         self.stop = threading.Event()
         self._build = build
         self.future: Future = _pool().submit(self._run, build)
 
     def _run(self, build: Callable[[], Any]) -> Any:
+        if self.stop.is_set():  # stopped while still queued
+            raise cache.BuildCancelledError("the build was stopped")
         token = cache.CANCEL.set(self.stop)
         try:
             return build()
@@ -71,8 +74,9 @@ class _Job:
         """The build's outcome, or the exception it raised (as a value); an interrupt here stops it.
 
         A build still queued behind others is taken out of the queue and run here and now (its
-        waiter needs it first)."""
-        if self.future.cancel():
+        waiter needs it first), and so is one of the parent's in a forked child (its thread is not here)."""
+        if self.pid != os.getpid() or self.future.cancel():  # (a parent's future is not touched: its lock may be)
+            self.pid = os.getpid()
             with _POOL_LOCK:
                 if _INFLIGHT.get(self.key) is self:
                     del _INFLIGHT[self.key]
@@ -98,6 +102,8 @@ class _Job:
     def cancel(self) -> None:
         """Stop the compilers (the build raises :class:`~flatmpc.compiled.cache.BuildCancelledError`) and wait."""
         self.stop.set()
+        if self.pid != os.getpid():
+            return
         with contextlib.suppress(BaseException):
             self.future.exception(timeout=30)
 
@@ -128,11 +134,11 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
-def _after_fork() -> None:  # the pool's threads do not exist in a forked child
+def _after_fork() -> None:  # the pool's threads do not exist in a forked child: its builds are not ours
     global _POOL
     _POOL = None
     _INFLIGHT.clear()
-    _local.__dict__.clear()
+    _local.depth, _local.jobs, _local.resolvers = 0, [], []
 
 
 if hasattr(os, "register_at_fork"):

@@ -162,6 +162,8 @@ def build_shared(source: str, compiler: list[str], identity: str, flags: tuple[s
     for unit in objects.values():
         entry = CacheEntry(root, _object_key(unit, identity, cflags), prefix=OBJECT_PREFIX, suffix=".o")
         local = f"{OBJECT_PREFIX}{entry.key}"
+        if f"{local}.o" in linked:  # two names with the same text: one object
+            continue
         linked.append(f"{local}.o")
         if not _cached_copy(entry, build_dir / f"{local}.o"):
             (build_dir / f"{local}.c").write_text(unit)
