@@ -11,6 +11,7 @@ varies with the stroke and the voltage, and MPC-DF re-discretizes its hold along
 quantities: the actuator force (linear in the flat coordinates and d) and the spring force with its
 preload k (y + y_pre) (an offset). ``scenario()``: back from 3 cm to the origin while a 60 N (1 - cos)
 force pulse passes, the voltage limited to +-5 V (hard, binding) and the speed to +-0.25 m/s (soft).
+``build(disturbed=False)``, ``scenario(disturbed=False)``: the same without the disturbance (no dbar).
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ from flatmpc.roads.bump import Bump
 from flatmpc.system import Quantity
 
 
-def build() -> FlatSystem:
-    y, w, F, u, d = (ca.SX.sym(n) for n in ("y", "w", "F", "u", "d"))
+def build(disturbed: bool = True) -> FlatSystem:
+    y, w, F, u = (ca.SX.sym(n) for n in ("y", "w", "F", "u"))
+    d = ca.SX.sym("d") if disturbed else 0.0
     m, k, c, tau, g0, L, y_pre = (ca.SX.sym(n) for n in ("m", "k", "c", "tau", "g0", "L", "y_pre"))
     g = g0 / (1 + (y / L) ** 2)
     return FlatSystem(
@@ -32,7 +34,7 @@ def build() -> FlatSystem:
         states=[Signal(y, "m", "position", (-0.1, 0.1)), Signal(w, "m/s", "speed", (-1.0, 1.0)),
                 Signal(F, "N", "actuator force", (-150.0, 150.0))],
         inputs=[Signal(u, "V", "coil voltage", (-40.0, 40.0), limits=(-5.0, 5.0))],
-        disturbances=[Signal(d, "N", "disturbance force", (-100.0, 100.0))],
+        disturbances=[Signal(d, "N", "disturbance force", (-100.0, 100.0))] if disturbed else [],
         parameters=[Parameter(m, 2.0, "kg", "mass", positive=True),
                     Parameter(k, 200.0, "N/m", "spring stiffness", positive=True),
                     Parameter(c, 4.0, "N s/m", "damping", positive=True),
@@ -48,13 +50,13 @@ def build() -> FlatSystem:
     )
 
 
-def scenario() -> Scenario:
+def scenario(disturbed: bool = True) -> Scenario:
     return Scenario(
         cost=CostWeights(Q={"y": 1e4, "w": 1.0}, R=1e-6,
                          quantities={"actuator_force": 1e-3, "spring_force": 1e-3}),
         Ts=0.005, Np=20, duration=1.0,
         x0={"y": 0.03},
-        road=Bump(height=60.0, length=0.2, speed=1.0, start=0.35),
+        road=Bump(height=60.0, length=0.2, speed=1.0, start=0.35) if disturbed else None,
         dfff_bandwidth=20.0,
         controller_options={"mpc-df": {"disturbance_model": "preview", "solver": "daqp"}},
         input_hold="zoh",

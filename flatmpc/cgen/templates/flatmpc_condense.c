@@ -393,7 +393,7 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
   memset(H, 0, sizeof(double) * NU * NU);
   memset(F, 0, sizeof(double) * NU * nx);
   memset(G, 0, sizeof(double) * NU * GB);
-  memset(Gd, 0, sizeof(double) * NU * (nb ? nb : 1));
+  if (nb) memset(Gd, 0, sizeof(double) * NU * nb);
   memset(g0, 0, sizeof(double) * NU);
   memset(Gr, 0, sizeof(double) * NU * GX);
   /* the stage costs with the quantities folded in (struct comment), Psi_i's nonzero columns only:
