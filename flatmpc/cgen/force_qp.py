@@ -138,6 +138,7 @@ class CompiledForceQP:
         self._lib, self._k = lib, vp(k)
         self.x = np.zeros(NU)
         """The QP's solution (NU,), scaled variables, a buffer."""
+        self._w3: np.ndarray | None = None  # W3 of the last first(), read in place by the C kernel
         self._solves = ctypes.c_int()
 
     def first(self, x: np.ndarray, Xfree: np.ndarray, W3: np.ndarray, D: np.ndarray, Vlin: np.ndarray,
@@ -151,6 +152,7 @@ class CompiledForceQP:
         Ac = None if Astate is None or not nr else _buf(Astate, nr * NU, "Astate")
         lo, hi = (_buf(lstate, nr, "lstate"), _buf(ustate, nr, "ustate")) if nr else (np.zeros(1), np.zeros(1))
         vp = ctypes.c_void_p
+        self._w3 = arrs[2]  # the C kernel reads W3 in place until the re-linearization
         return int(self._lib.flatmpc_force_qp_first(
             self._k, *(vp(a.ctypes.data) for a in arrs), None if Hc is None else vp(Hc.ctypes.data),
             None if Ac is None else vp(Ac.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data),

@@ -19,10 +19,12 @@ struct flatmpc_force_qp {
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *W3, *Vlin, *rows, *base, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  double *x0, *Xfree, *Vlin, *rows, *base, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  const double* W3; /* the caller's, from the first solve to the re-linearization (header) */
+  /* A: the rows, state rows first, also DAQP's (the solver reads them in place) */
   int *soft;
   flatmpc_softqp_t qp;
-  double *qH, *qf, *qA, *qbu, *qbl, *qw, *qrho, *qlam;
+  double *qH, *qf, *qbu, *qbl, *qw, *qrho, *qlam;
   int* qsense;
 };
 
@@ -36,10 +38,10 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
-                   (void**)&k->W3, (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->jx,
+                   (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->jx,
                    (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
                    (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
-                   (void**)&k->qA, (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
+                   (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
                    (void**)&k->qlam, (void**)&k->qsense};
   size_t i;
   if (!k) return;
@@ -175,7 +177,6 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
 
 static int fqp_solve(flatmpc_force_qp_t* k, int mask, double* x_qp) {
   int iter, flag, i, finite = 1;
-  memcpy(k->qA, k->A, sizeof(double) * k->m * k->NU);
   fqp_bounds(k);
   flag = flatmpc_softqp_solve(&k->qp, mask | DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_v, k->xq, &iter);
   for (i = 0; i < k->NU; i++) finite &= (k->xq[i] - k->xq[i] == 0.0);
@@ -237,7 +238,6 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->iw = fqp_alloc(sz_iw, sizeof(int), &ok);
   k->w = fqp_alloc(sz_w, sizeof(double), &ok);
   k->Xfree = fqp_alloc(Np * nx, sizeof(double), &ok);
-  k->W3 = fqp_alloc((long)Np * nx * NU, sizeof(double), &ok);
   k->Vlin = fqp_alloc(NU, sizeof(double), &ok);
   k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
   k->base = fqp_alloc(nK * nu, sizeof(double), &ok);
@@ -253,7 +253,6 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->soft = fqp_alloc(ns, sizeof(int), &ok);
   k->qH = fqp_alloc((long)NU * NU, sizeof(double), &ok);
   k->qf = fqp_alloc(NU, sizeof(double), &ok);
-  k->qA = fqp_alloc((long)m * NU, sizeof(double), &ok);
   k->qbu = fqp_alloc(nt, sizeof(double), &ok);
   k->qbl = fqp_alloc(nt, sizeof(double), &ok);
   k->qw = fqp_alloc(nt, sizeof(double), &ok);
@@ -274,7 +273,6 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   memcpy(k->sh, h, sizeof(double) * ns);
   memcpy(k->qH, H, sizeof(double) * NU * NU);
   memcpy(k->qf, g, sizeof(double) * NU);
-  memcpy(k->qA, A, sizeof(double) * m * NU);
   memcpy(k->A, A, sizeof(double) * m * NU);
   memcpy(k->l, l, sizeof(double) * m);
   memcpy(k->u, u, sizeof(double) * m);
@@ -283,7 +281,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
     k->qbu[i] = ub[i] > 1e30 ? 1e30 : ub[i];
   }
   fqp_bounds(k);
-  flatmpc_softqp_bind(&k->qp, NU, m, ns, k->soft, k->qH, k->qf, k->qA, k->qbu, k->qbl, k->qsense, k->qw,
+  flatmpc_softqp_bind(&k->qp, NU, m, ns, k->soft, k->qH, k->qf, k->A, k->qbu, k->qbl, k->qsense, k->qw,
                       k->qrho, k->qlam, primal_tol, iter_limit);
   if (flatmpc_softqp_setup(&k->qp, q, h) < 0) {
     flatmpc_force_qp_free(k);
@@ -297,7 +295,7 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
                            const double* Astate, const double* lstate, const double* ustate, double* x_qp) {
   int mask = 0, NU = k->NU;
   memcpy(k->Xfree, Xfree, sizeof(double) * k->Np * k->nx);
-  memcpy(k->W3, W3, sizeof(double) * (long)k->Np * k->nx * NU);
+  k->W3 = W3;
   if (k->nb) memcpy(k->D, D, sizeof(double) * k->Np * k->nb);
   memcpy(k->Vlin, Vlin, sizeof(double) * NU);
   memcpy(k->qf, gs, sizeof(double) * NU);

@@ -36,7 +36,8 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
                                          const double* p, double relin_tol, double primal_tol, int iter_limit);
 
 /* The first solve: rows along Vlin (NU) for the stage start x (nx), Xfree (Np*nx, row-major: x_i's free
- * part), W3 (Np*nx*NU, row-major (i, x, n)), D (Np*nb: dbar at the stage starts); gs (NU); H (NU*NU;
+ * part), W3 (Np*nx*NU, row-major (i, x, n); read in place, also by flatmpc_force_qp_relinearize: keep it
+ * unchanged until that returns), D (Np*nb: dbar at the stage starts); gs (NU); H (NU*NU;
  * NULL: unchanged); Astate (nr*NU; NULL: unchanged), lstate, ustate (nr). x_qp (NU): the solution
  * (scaled variables). Returns DAQP's exit flag (-200: a non-finite solution). */
 int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double* Xfree, const double* W3,
