@@ -70,13 +70,13 @@ def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, dict]:
 
 @needs_cc
 @pytest.mark.parametrize(("model", "scenario", "duration", "Np", "limits"), [
-    ("maglev", "coil_start", 0.2, 10, {"u": (0.0, 12.0)}),
+    ("maglev", "coil_start", 0.2, 10, {"u": (0.0, 15.0)}),
     ("cstr", None, 40.0, 20, None),
     ("tanh_motor", "speed_limit", 0.6, 10, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
 ])
 def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, duration: float, Np: int,
                                            limits: dict | None) -> None:
-    """Each system with its input limit binding (the coil at 12 V, the coolant at 285 K and 305 K, the motor at
+    """Each system with its input limit binding (the coil at 15 V, the coolant at 285 K and 305 K, the motor at
     1.2 V), the motor also under its soft speed limit."""
     exp = _experiment(model, scenario, duration, Np, limits)
     cp, cc, r = _lockstep(exp)
@@ -93,13 +93,13 @@ def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, dur
 @needs_cc
 def test_a_reset_engine_reproduces_its_first_run() -> None:
     """engine='auto' takes the C step; a second run after reset() repeats the first; no input leaves its limits."""
-    exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 12.0)})
+    exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 15.0)})
     c = exp.make_controller("mpc-df")
     assert c.engine == "c" and c._engine.nonlinear
     r = exp.run(c)
     r2 = exp.run(c)
     assert np.max(np.abs(r2.u - r.u)) <= 1e-12 * np.max(np.abs(r.u))
-    assert np.all((r.u >= 0.0) & (r.u <= 12.0)) and c.n_fallbacks == 0
+    assert np.all((r.u >= 0.0) & (r.u <= 15.0)) and c.n_fallbacks == 0
     assert c.last_qp is not None and c.last_qp.ok
 
 

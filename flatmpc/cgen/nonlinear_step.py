@@ -70,7 +70,7 @@ preview model, soft state rows."""
 NEED_HOLD = 1
 NONFINITE = -500
 
-_TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_step.c")
+_TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
 
 
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:

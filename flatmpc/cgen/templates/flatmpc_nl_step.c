@@ -1,70 +1,7 @@
 /* flatmpc_nl_step: see flatmpc_nl_step.h. Mirrors controllers/mpc_df/iterated.py (iterate, _iterate_chain,
- * _iterate_sampled, _linearized_qp, _merit, _law_plan) and the rows of rows.py, term by term. */
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-
-#include "flatmpc_nl_step.h"
-
-typedef int (*nl_fn)(const double** arg, double** res, int* iw, double* w, int mem);
-typedef int (*nl_work)(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
-int flatmpc_nl_lin(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_lin_work(int*, int*, int*, int*);
-int flatmpc_nl_ff(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_ff_work(int*, int*, int*, int*);
-int flatmpc_nl_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_holdjac_work(int*, int*, int*, int*);
-int flatmpc_nl_hexp(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_hexp_work(int*, int*, int*, int*);
-int flatmpc_nl_acc(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_acc_work(int*, int*, int*, int*);
-int flatmpc_nl_accx(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_accx_work(int*, int*, int*, int*);
-int flatmpc_nl_umap(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_nl_umap_work(int*, int*, int*, int*);
-int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_rows_alpha_work(int*, int*, int*, int*);
-
-/* The fields by id (flatmpc/cgen/nonlinear_step.py's FIELDS, in this order). */
-enum {
-  F_P, F_DV, F_Q3, F_RBAR, F_A, F_LO, F_HI, F_WIDTH, F_RSCALE, F_UMIN, F_UMAX, F_VMIN, F_VMAX, F_KZ, F_AD, F_BD,
-  F_ZEQ, F_PHI, F_PSI, F_HOLDK, F_X, F_DBAR, F_DPRED, F_REFX, F_REFV, F_ZREF, F_PLAN, F_FLAGS, F_U, F_SCREEN,
-  F_UOK, F_ULO, F_UHI, F_Z, F_GS, F_HS, F_XRES, F_STATUS, F_K, F_JX, F_JD, F_DRS, F_S, F_HEXPD, F_HEXPC, F_N
-};
-
-/* a decrease of the merit within rounding is none (iterated.MERIT_RTOL) */
-#define MERIT_RTOL 1e-9
-static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625};
-
-struct flatmpc_nl_step {
-  int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
-  int has_hold, sampled, has_ref, has_law, preview, soft_state;
-  double lin_tol, hold_tol, cs, l1, l2;
-  flatmpc_force_qp_t* fq;
-  int* soft;
-  double* f[F_N];
-  int fn[F_N];
-  const double** arg;
-  double** res;
-  int* iw;
-  double* w;
-  /* scratch */
-  double *Jxl, *Jdl, *lu, *Dr, *D, *Dst, *Vlin, *V0, *Vlaw, *Vc, *Vs, *Vqp, *Vtry, *Vnew, *base, *Zl, *X, *S3, *Dr3,
-      *cas1, *cas2, *cas3, *W3, *fr, *e, *qe, *QW, *H, *rows, *As, *ls, *us, *xq, *Xt, *Xb, *Ab,
-      *Bb, *st, *U, *q, *h, *dummy, *zi, *hK, *hKd, *hAd, *hBd, *hE1, *hE2, *hEb, *hnorm;
-  int law_state; /* 0 not computed, 1 a plan, -1 none */
-  int have_c, flag_c, have_s, flag_s, solves;
-  void* mem[160];
-  int n_mem;
-};
-
-static void* nl_alloc(flatmpc_nl_step_t* k, long n, size_t size, int* ok) {
-  void* p = calloc(n > 0 ? (size_t)n : 1, size);
-  if (!p) *ok = 0;
-  if (k->n_mem < 160) k->mem[k->n_mem++] = p;
-  else { free(p); p = NULL; *ok = 0; }
-  return p;
-}
+ * _iterate_sampled) and prediction.py's re-discretization along the plan, with the pieces of
+ * flatmpc_nl_parts.h. */
+#include "flatmpc_nl_parts.h"
 
 void flatmpc_nl_step_free(flatmpc_nl_step_t* k) {
   int i;
@@ -72,34 +9,6 @@ void flatmpc_nl_step_free(flatmpc_nl_step_t* k) {
   if (k->fq) flatmpc_force_qp_free(k->fq);
   for (i = 0; i < k->n_mem; i++) free(k->mem[i]);
   free(k);
-}
-
-static int cas(flatmpc_nl_step_t* k, nl_fn fn, const double* a0, const double* a1, const double* a2,
-               const double* a3, double* r0, double* r1, double* r2) {
-  k->arg[0] = a0; k->arg[1] = a1; k->arg[2] = a2; k->arg[3] = a3;
-  k->res[0] = r0; k->res[1] = r1; k->res[2] = r2;
-  return fn(k->arg, k->res, k->iw, k->w, 0);
-}
-
-static int nl_finite(const double* a, long n) {
-  long i;
-  for (i = 0; i < n; i++)
-    if (a[i] - a[i] != 0.0) return 0;
-  return 1;
-}
-
-static double lowered(double m) { return m - m == 0.0 ? m - MERIT_RTOL * fabs(m) : m; }
-
-static double pmax(double a, double b) { return (a != a || b != b) ? NAN : (a > b ? a : b); }
-
-static void sizes(flatmpc_nl_step_t* k, nl_work fw, int* a, int* r, int* iw, int* w) {
-  int sa, sr, si, sw;
-  fw(&sa, &sr, &si, &sw);
-  if (sa > *a) *a = sa;
-  if (sr > *r) *r = sr;
-  if (si > *iw) *iw = si;
-  if (sw > *w) *w = sw;
-  (void)k;
 }
 
 flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int ns,
@@ -174,6 +83,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->us = nl_alloc(k, nr, sizeof(double), &ok);
   k->xq = nl_alloc(k, NU, sizeof(double), &ok);
   k->Xt = nl_alloc(k, Np * nx, sizeof(double), &ok);
+  k->Wt = nl_alloc(k, big, sizeof(double), &ok);
   k->Xb = nl_alloc(k, Np * nx, sizeof(double), &ok);
   k->Ab = nl_alloc(k, Np * nx * nx, sizeof(double), &ok);
   k->Bb = nl_alloc(k, Np * nx * nu, sizeof(double), &ok);
@@ -212,310 +122,6 @@ void flatmpc_nl_step_cold(flatmpc_nl_step_t* k) { flatmpc_force_qp_cold(k->fq); 
 
 void flatmpc_nl_step_rows(const flatmpc_nl_step_t* k, double* A, double* l, double* u, double* scale) {
   flatmpc_force_qp_rows(k->fq, A, l, u, scale);
-}
-
-#define PTR(a) ((a) ? (a) : k->dummy)
-
-/* S = Jx^-1 (LU with partial pivoting, as LAPACK's gesv on the identity); NaN where singular. */
-static void inverse(flatmpc_nl_step_t* k, const double* Jcm, double* S) {
-  int n = k->nx, i, j, c, piv[64];
-  double* a = k->lu;
-  for (i = 0; i < n; i++)
-    for (j = 0; j < n; j++) a[i * n + j] = Jcm[i + n * j];
-  for (c = 0; c < n; c++) {
-    int p = c;
-    for (i = c + 1; i < n; i++)
-      if (fabs(a[i * n + c]) > fabs(a[p * n + c])) p = i;
-    piv[c] = p;
-    if (a[p * n + c] == 0.0) {
-      for (i = 0; i < n * n; i++) S[i] = NAN;
-      return;
-    }
-    if (p != c)
-      for (j = 0; j < n; j++) {
-        double t = a[c * n + j];
-        a[c * n + j] = a[p * n + j];
-        a[p * n + j] = t;
-      }
-    for (i = c + 1; i < n; i++) {
-      a[i * n + c] /= a[c * n + c];
-      for (j = c + 1; j < n; j++) a[i * n + j] -= a[i * n + c] * a[c * n + j];
-    }
-  }
-  for (j = 0; j < n; j++) { /* column j of the inverse: P e_j, forward, backward */
-    double* col = k->zi;
-    for (i = 0; i < n; i++) col[i] = (i == j);
-    for (c = 0; c < n; c++)
-      if (piv[c] != c) {
-        double t = col[c];
-        col[c] = col[piv[c]];
-        col[piv[c]] = t;
-      }
-    for (i = 0; i < n; i++)
-      for (c = 0; c < i; c++) col[i] -= a[i * n + c] * col[c];
-    for (i = n - 1; i >= 0; i--) {
-      for (c = i + 1; c < n; c++) col[i] -= a[i * n + c] * col[c];
-      col[i] /= a[i * n + i];
-    }
-    for (i = 0; i < n; i++) S[i * n + j] = col[i];
-  }
-}
-
-static void shifted_plan(flatmpc_nl_step_t* k, double* out) {
-  int nu = k->nu, NU = k->NU;
-  const double* plan = k->f[F_PLAN];
-  if (!k->f[F_FLAGS][0]) {
-    memset(out, 0, sizeof(double) * NU);
-    return;
-  }
-  memcpy(out, plan + nu, sizeof(double) * (NU - nu));
-  memcpy(out + NU - nu, plan + NU - nu, sizeof(double) * nu);
-}
-
-/* The chain along V: Zl = base + Psi V; at every stage x_i = from_flat(Zl_i, dbar_i) and its derivatives,
- * S_i = (dz/dx)^-1 and Dr_i = -S_i dz/ddbar at x_i (the implicit function's, as from_flat_linearization). */
-static void plan_lin(flatmpc_nl_step_t* k, const double* V) {
-  int i, r, c, n, a, nx = k->nx, nb = k->nb, Np = k->Np, NU = k->NU;
-  const double* Psi = k->f[F_PSI];
-  const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
-  for (i = 0; i < Np; i++) {
-    const double* Di = PTR(nb ? k->D + i * nb : NULL);
-    double *Xi = k->X + i * nx, *Si = k->S3 + i * nx * nx;
-    for (r = 0; r < nx; r++) {
-      const double* q = Psi + ((long)i * nx + r) * NU;
-      double s = 0.0;
-      for (n = 0; n < NU; n++) s += q[n] * V[n];
-      k->Zl[i * nx + r] = k->base[i * nx + r] + s;
-    }
-    cas(k, flatmpc_nl_ff, k->Zl + i * nx, Di, p, NULL, Xi, NULL, NULL);
-    cas(k, flatmpc_nl_lin, Xi, Di, p, NULL, k->zi, k->Jxl, PTR(nb ? k->Jdl : NULL));
-    inverse(k, k->Jxl, Si);
-    for (r = 0; r < nx; r++)
-      for (c = 0; c < nb; c++) {
-        double s = 0.0;
-        for (a = 0; a < nx; a++) s += Si[r * nx + a] * k->Jdl[a + nx * c];
-        k->Dr3[(i * nx + r) * nb + c] = -s;
-      }
-  }
-}
-
-static void chain_base(flatmpc_nl_step_t* k) {
-  int i, r, c, nx = k->nx;
-  const double *Phi = k->f[F_PHI], *z = k->f[F_Z];
-  for (i = 0; i < k->Np; i++)
-    for (r = 0; r < nx; r++) {
-      double s = 0.0;
-      for (c = 0; c < nx; c++) s += Phi[(i * nx + r) * nx + c] * z[c];
-      k->base[i * nx + r] = s;
-    }
-}
-
-/* The flat chain's LQR law rolled out from z (iterated._law_plan), cached for the step. */
-static int law_plan(flatmpc_nl_step_t* k) {
-  int i, a, j, nu = k->nu, nx = k->nx;
-  double *zi = k->zi, *zn = k->zi + nx, *V = k->Vlaw;
-  const double *K = k->f[F_KZ], *Ad = k->f[F_AD], *Bd = k->f[F_BD];
-  if (k->law_state) return k->law_state > 0;
-  if (!k->has_law) {
-    k->law_state = -1;
-    return 0;
-  }
-  memcpy(zi, k->f[F_Z], sizeof(double) * nx);
-  for (i = 0; i < k->Np; i++) {
-    const double* zr = k->has_ref ? k->f[F_ZREF] + (i ? i - 1 : 0) * nx : k->f[F_ZEQ];
-    for (a = 0; a < nu; a++) {
-      double s = 0.0, v;
-      for (j = 0; j < nx; j++) s += K[a * nx + j] * (zi[j] - zr[j]);
-      v = (k->has_ref ? k->f[F_REFV][i * nu + a] : 0.0) - s;
-      if (v < k->f[F_VMIN][a]) v = k->f[F_VMIN][a];
-      if (v > k->f[F_VMAX][a]) v = k->f[F_VMAX][a];
-      V[i * nu + a] = v;
-    }
-    for (j = 0; j < nx; j++) {
-      double s = 0.0, t = 0.0;
-      for (a = 0; a < nx; a++) s += Ad[j * nx + a] * zi[a];
-      for (a = 0; a < nu; a++) t += Bd[j * nu + a] * V[i * nu + a];
-      zn[j] = s + t;
-    }
-    memcpy(zi, zn, sizeof(double) * nx);
-  }
-  k->law_state = nl_finite(V, k->NU) ? 1 : -1;
-  return k->law_state > 0;
-}
-
-/* The plant's samples along V from x, one sample at a time: X (Np, nx) into Xo, and (Wo not NULL) their
- * Jacobian W3 = dX/dV into Wo (condensing.varying_prediction of the samples' A_i, B_i). */
-static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo) {
-  int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, nb = k->nb;
-  const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
-  for (i = 0; i < k->Np; i++) {
-    const double* xi = i ? Xo + (i - 1) * nx : k->f[F_X];
-    const double* Di = PTR(nb ? k->Dst + i * nb : NULL);
-    if (Wo) cas(k, flatmpc_nl_acc, xi, V + i * nu, Di, p, Xo + i * nx, k->Ab + (long)nx * nx * i, k->Bb + (long)nx * nu * i);
-    else cas(k, flatmpc_nl_accx, xi, V + i * nu, Di, p, Xo + i * nx, NULL, NULL);
-  }
-  if (!Wo) return;
-  for (i = 0; i < k->Np; i++) { /* W_i = A_i W_{i-1}, + B_i on stage i */
-    const double* A = k->Ab + (long)nx * nx * i;
-    const double* B = k->Bb + (long)nx * nu * i;
-    for (r = 0; r < nx; r++) {
-      double* wr = Wo + ((long)i * nx + r) * NU;
-      for (n = 0; n < NU; n++) {
-        double s = 0.0;
-        if (i)
-          for (c = 0; c < nx; c++) s += A[r + nx * c] * Wo[((long)(i - 1) * nx + c) * NU + n];
-        wr[n] = s;
-      }
-      for (c = 0; c < nu; c++) wr[i * nu + c] += B[r + nx * c];
-    }
-  }
-}
-
-/* The merit (iterated._merit) of the samples X of the plan V. */
-static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
-  int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
-  const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *refX = k->f[F_REFX], *W = k->f[F_WIDTH];
-  double J = 0.0, vr = 0.0, s1 = 0.0, s2 = 0.0;
-  for (i = 0; i < Np; i++)
-    for (r = 0; r < nx; r++) {
-      double er = X[i * nx + r] - (k->has_ref ? refX[i * nx + r] : 0.0);
-      for (c = 0; c < nx; c++)
-        J += er * Q[(i * nx + r) * nx + c] * (X[i * nx + c] - (k->has_ref ? refX[i * nx + c] : 0.0));
-    }
-  for (n = 0; n < NU; n++) {
-    double s = 0.0;
-    for (c = 0; c < NU; c++) s += R[n * NU + c] * V[c];
-    vr += V[n] * s;
-  }
-  J += vr;
-  if (k->has_ref) {
-    double t = 0.0;
-    for (n = 0; n < NU; n++) {
-      double s = 0.0;
-      for (c = 0; c < NU; c++) s += R[n * NU + c] * k->f[F_REFV][c];
-      t += V[n] * s;
-    }
-    J -= 2.0 * t;
-  }
-  if (!nr && !k->nK) return J;
-  for (i = 0; i < Np; i++)
-    for (c = 0; c < nc; c++) {
-      double rv = 0.0, ex;
-      for (r = 0; r < nx; r++) rv += X[i * nx + r] * k->f[F_A][c * nx + r];
-      ex = pmax(pmax(rv - k->f[F_HI][i * nc + c], k->f[F_LO][i * nc + c] - rv), 0.0) / W[i * nc + c];
-      s1 += ex;
-      s2 += ex * ex;
-    }
-  if (k->nK) {
-    memcpy(k->st, k->f[F_X], sizeof(double) * nx);
-    memcpy(k->st + nx, X, sizeof(double) * (Np - 1) * nx);
-    cas(k, flatmpc_rows_alpha, k->st, V, PTR(k->nb ? k->Dst : NULL), PTR(k->n_p ? k->f[F_P] : NULL), k->U,
-        k->cas1, k->cas2);
-    for (i = 0; i < k->nK * nu; i++) {
-      double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i % nu], k->f[F_UMIN][i % nu] - k->U[i]), 0.0) / W[nr + i];
-      s1 += ex;
-      s2 += ex * ex;
-    }
-  }
-  return J + (k->l1 * s1 + k->l2 * s2);
-}
-
-/* One QP on x_i = X_i + W3_i (V - Vlin) (iterated._linearized_qp): returns DAQP's flag, or NONFINITE. */
-static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
-  int i, r, c, n, j, nx = k->nx, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
-  const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *Dv = k->f[F_DV];
-  double *gs = k->f[F_GS], *Hs = k->f[F_HS], *H = k->H, *rs = k->f[F_RSCALE];
-  for (i = 0; i < Np; i++)
-    for (r = 0; r < nx; r++) {
-      const double* w = W3 + ((long)i * nx + r) * NU;
-      double s = 0.0;
-      for (n = 0; n < NU; n++) s += w[n] * Vlin[n];
-      k->fr[i * nx + r] = X[i * nx + r] - s;
-      k->e[i * nx + r] = k->fr[i * nx + r] - (k->has_ref ? k->f[F_REFX][i * nx + r] : 0.0);
-    }
-  for (i = 0; i < Np; i++) /* Q_i e_i and Q_i W_i */
-    for (r = 0; r < nx; r++) {
-      double s = 0.0;
-      double* qw = k->QW + ((long)i * nx + r) * NU;
-      for (c = 0; c < nx; c++) s += Q[(i * nx + r) * nx + c] * k->e[i * nx + c];
-      k->qe[i * nx + r] = s;
-      for (n = 0; n < NU; n++) qw[n] = 0.0;
-      for (c = 0; c < nx; c++) {
-        double qc = Q[(i * nx + r) * nx + c];
-        const double* w = W3 + ((long)i * nx + c) * NU;
-        for (n = 0; n < NU; n++) qw[n] += qc * w[n];
-      }
-    }
-  for (n = 0; n < NU; n++) {
-    double g = 0.0;
-    for (j = 0; j < Np * nx; j++) g += W3[(long)j * NU + n] * k->qe[j];
-    if (k->has_ref) {
-      double s = 0.0;
-      for (c = 0; c < NU; c++) s += R[n * NU + c] * k->f[F_REFV][c];
-      g -= s;
-    }
-    gs[n] = Dv[n] * g / k->cs;
-  }
-  for (n = 0; n < NU; n++)
-    for (c = 0; c < NU; c++) {
-      double s = 0.0;
-      for (j = 0; j < Np * nx; j++) s += W3[(long)j * NU + n] * k->QW[(long)j * NU + c];
-      H[n * NU + c] = s + R[n * NU + c];
-    }
-  for (n = 0; n < NU; n++)
-    for (c = 0; c < NU; c++) Hs[n * NU + c] = Dv[n] * (0.5 * (H[n * NU + c] + H[c * NU + n])) * Dv[c] / k->cs;
-  if (nr) { /* the state rows along the prediction (rows._state_rows, nonlinear map) */
-    for (i = 0; i < Np; i++)
-      for (c = 0; c < nc; c++) {
-        int row = i * nc + c;
-        double* rw = k->rows + (long)row * NU;
-        double scale = 0.0, off = 0.0;
-        const double* a = k->f[F_A] + c * nx;
-        for (n = 0; n < NU; n++) rw[n] = 0.0;
-        for (r = 0; r < nx; r++) {
-          const double* w = W3 + ((long)i * nx + r) * NU;
-          for (n = 0; n < NU; n++) rw[n] += a[r] * w[n];
-        }
-        for (n = 0; n < NU; n++)
-          if (fabs(rw[n] * Dv[n]) > scale) scale = fabs(rw[n] * Dv[n]);
-        if (!(scale > 0.0)) scale = scale != scale ? scale : 1.0;
-        rs[row] = 1.0 / scale;
-        for (n = 0; n < NU; n++) k->As[(long)row * NU + n] = rw[n] * Dv[n] * rs[row];
-        for (r = 0; r < nx; r++) off += k->fr[i * nx + r] * a[r];
-        k->ls[row] = (k->f[F_LO][row] - off) * rs[row];
-        k->us[row] = (k->f[F_HI][row] - off) * rs[row];
-      }
-    if (k->soft_state) { /* rows._soft_weights with the new scale */
-      for (j = 0; j < k->ns; j++) {
-        int row = k->soft[j];
-        double s = rs[row] * k->f[F_WIDTH][row];
-        k->q[j] = k->l1 / (2.0 * k->cs * s);
-        k->h[j] = k->l2 / (k->cs * (s * s));
-      }
-      flatmpc_force_qp_penalty(k->fq, k->q, k->h);
-    }
-  }
-  if (!nl_finite(gs, NU)) return FLATMPC_NL_NONFINITE;
-  k->solves++;
-  return flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(k->nb ? k->Dst : NULL), Vlin, gs, Hs,
-                                nr ? k->As : NULL, PTR(nr ? k->ls : NULL), PTR(nr ? k->us : NULL), k->xq);
-}
-
-static int solved(int flag) { return flag == 1 || flag == 2; }
-
-/* iterated._settled with its floor SETTLE_FLOOR max(Dv) */
-#define SETTLE_FLOOR 1e-9
-static int settled(const double* Vn, const double* Vo, const double* Dv, int NU, double tol) {
-  int n;
-  double moved = 0.0, big = 0.0, floor = 0.0;
-  for (n = 0; n < NU; n++)
-    if (Dv[n] > floor) floor = Dv[n];
-  for (n = 0; n < NU; n++) {
-    double d = fabs(Vn[n] - Vo[n]);
-    if (d > moved || d != d) moved = d;
-    if (fabs(Vn[n]) > big || Vn[n] != Vn[n]) big = fabs(Vn[n]);
-  }
-  return moved <= tol * (big + SETTLE_FLOOR * floor);
 }
 
 /* The chain's iterations from Vlin (iterated._iterate_chain, after the feedback's test). */
@@ -589,10 +195,11 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
-      sample(k, k->Vtry, k->Xt, NULL);
+      /* the full step is taken most often: its samples come with their Jacobian (the same X) */
+      sample(k, k->Vtry, k->Xt, j ? NULL : k->Wt);
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
       if (mt < m0) {
-        taken = 1;
+        taken = j ? 1 : 2;
         memcpy(k->Vnew, k->Vtry, sizeof(double) * NU);
         break;
       }
@@ -608,7 +215,12 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
       for (n = 0; n < NU; n++) k->Vnew[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
     }
     if (!taken) break;
-    sample(k, k->Vnew, k->X, k->W3); /* the taken plan's samples and their Jacobian */
+    if (taken == 2) { /* the taken plan's samples and their Jacobian */
+      memcpy(k->X, k->Xt, sizeof(double) * nX);
+      memcpy(k->W3, k->Wt, sizeof(double) * nW);
+    } else {
+      sample(k, k->Vnew, k->X, k->W3);
+    }
     k->have_s = 1;
     k->flag_s = flag;
     for (n = 0; n < NU; n++) k->Vs[n] = k->Vnew[n] / Dv[n];
