@@ -154,10 +154,25 @@ double* flatmpc_rows_step_field(flatmpc_rows_step_t* k, int id, int* n) {
   return k->f[id];
 }
 
-/* y (rows) = A (rows x cols, row-major) x, added to y when add */
+/* y (rows) = A (rows x cols, row-major) x, added to y when add; four rows at a time (each row's sum from its
+ * start value in column order, the same result as one row at a time; four addition chains at once) */
 static void mv(const double* A, const double* x, double* y, int rows, int cols, int add) {
-  int i, j;
-  for (i = 0; i < rows; i++) {
+  int i = 0, j;
+  for (; i + 4 <= rows; i += 4) {
+    const double *a0 = A + (long)i * cols, *a1 = a0 + cols, *a2 = a1 + cols, *a3 = a2 + cols;
+    double s0 = add ? y[i] : 0.0, s1 = add ? y[i + 1] : 0.0, s2 = add ? y[i + 2] : 0.0, s3 = add ? y[i + 3] : 0.0;
+    for (j = 0; j < cols; j++) {
+      s0 += a0[j] * x[j];
+      s1 += a1[j] * x[j];
+      s2 += a2[j] * x[j];
+      s3 += a3[j] * x[j];
+    }
+    y[i] = s0;
+    y[i + 1] = s1;
+    y[i + 2] = s2;
+    y[i + 3] = s3;
+  }
+  for (; i < rows; i++) {
     double s = add ? y[i] : 0.0;
     const double* a = A + (long)i * cols;
     for (j = 0; j < cols; j++) s += a[j] * x[j];
