@@ -18,7 +18,14 @@ worst-case iteration count on random QPs of the same Hessian and box (:func:`_st
 against the KKT conditions. With ``--daqp-src`` (DAQP's C sources from its PyPI sdist) DAQP and
 the exported solver are also timed in C on the recorded QPs, and their solutions compared.
 
-    python benchmarks/bench_export.py [--repeats 50] [--out benchmarks/results]
+With QP rows (:data:`ROWS_CASES`: the quarter car's ``highway_bump`` as it is, actuator limits and a
+soft travel limit): the export of the C step with rows, the replay of the Python step's closed loop
+(``engine="python"``: u and the whole plan per step, :func:`flatmpc.export.compare_rows`, <= 1e-9 or the
+export's conditioning bound), and its C bench: median, p99, max over all steps, over the steps that keep
+the hold and those that re-discretize it and re-condense, and the kernel's own per-phase profile
+(medians). Target: median <= 5 us.
+
+    python benchmarks/bench_export.py [--repeats 50] [--out benchmarks/results] [--rows-only]
 """
 
 from __future__ import annotations
@@ -36,8 +43,18 @@ from pathlib import Path
 import numpy as np
 
 from flatmpc.bench.machine import machine_info
+from flatmpc.cgen.render_rows import rows_tolerance
 from flatmpc.experiment import Experiment
-from flatmpc.export import build_program, compare, export_mpc_df, load_library, record, run_program, write_replay
+from flatmpc.export import (
+    build_program,
+    compare,
+    compare_rows,
+    export_mpc_df,
+    load_library,
+    record,
+    run_program,
+    write_replay,
+)
 
 CASES = (
     # name, model, controller, overrides, target statistic, target [us]
@@ -45,6 +62,13 @@ CASES = (
     ("quarter_car paper, box v in [-1e-3, 1e-3] active", "quarter_car", "mpc-df",
      {"v_min": -1e-3, "v_max": 1e-3}, "QP", 1.5),
     ("flexible_joint scenario (box active at the start)", "flexible_joint", "mpc-df", {}, "all", 2.0),
+)
+
+
+ROWS_CASES = (
+    # name, model, scenario, controller, overrides, target statistic, target [us]
+    ("quarter_car highway_bump (input limits, soft travel limit), Np = 20", "quarter_car", "highway_bump", "mpc-df",
+     {}, "all steps", 5.0),
 )
 
 
@@ -312,6 +336,58 @@ def run_case(name, model, controller, overrides, stat, target, repeats, work: Pa
     }
 
 
+def _parse_rows_bench(out: str) -> dict:
+    res: dict = {}
+    for label in ("all steps", "hold kept", "hold re-discretized", "1 QP solve", "2 QP solves", "3 QP solves"):
+        m = re.search(rf"{label}\s+(\d+) steps\s+median (\S+) us\s+p99 (\S+) us\s+max (\S+) us", out)
+        if m:
+            res[label] = {"n": int(m.group(1)), "median_us": float(m.group(2)), "p99_us": float(m.group(3)),
+                          "max_us": float(m.group(4))}
+    res["phases_median_us"] = {m.group(1).strip(): float(m.group(2))
+                               for m in re.finditer(r"phase (.+?)\s+median (\S+) us", out)}
+    return res
+
+
+def run_rows_case(name, model, scenario, controller, overrides, stat, target, repeats, work: Path) -> dict:
+    """One export of the step with rows: replay against the Python step, then the C bench (module docstring)."""
+    exp = Experiment.from_model(model, scenario=scenario, command="export")
+    ctrl = exp.make_controller(controller, solver="daqp", engine="python", **overrides)
+    res = export_mpc_df(ctrl, work, experiment=exp)
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = float(rows_tolerance(res.data)[0])
+    ok = cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol and cmp.n_status_mismatches == 0
+    code, out = run_program(build_program(work, res.tag, "bench"), str(res.files["replay"]), str(repeats))
+    if code != 0:
+        raise RuntimeError(out)
+    b = _parse_rows_bench(out)
+    measured = b[stat]["median_us"]
+    return {"case": name, "model": model, "scenario": scenario, "steps": res.recording.n_steps, "repeats": repeats,
+            "replay": {"max_rel_u": cmp.max_rel_u, "max_rel_plan": cmp.max_rel_plan, "tolerance": tol,
+                       "qp_solves": int(cmp.solves.sum()), "hold_updates": int(cmp.hold_updates.sum()),
+                       "check_passed": bool(ok)},
+            "bench": b, "target": {"statistic": f"median over {stat}", "target_us": target, "measured_us": measured,
+                                   "met": bool(measured <= target)}}
+
+
+def _rows_table(rows: list[dict]) -> str:
+    lines = ["| case (step with rows) | steps (QP solves, re-condensings) | replay max rel u / plan | median / p99 / "
+             "max all [us] | hold kept median | re-condensing steps median | per-phase medians [us] | target | met |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        b, rp = r["bench"], r["replay"]
+        ph = ", ".join(f"{k} {v:.2f}" for k, v in b["phases_median_us"].items())
+        hk, hr = b.get("hold kept", {}), b.get("hold re-discretized", {})
+        lines.append(
+            f"| {r['case']} | {r['steps']} ({rp['qp_solves']}, {rp['hold_updates']}) | {rp['max_rel_u']:.2g} / "
+            f"{rp['max_rel_plan']:.2g}{'' if rp['check_passed'] else ' FAILED'} | {b['all steps']['median_us']:.2f} / "
+            f"{b['all steps']['p99_us']:.2f} / {b['all steps']['max_us']:.1f} | {hk.get('median_us', math.nan):.2f} | "
+            f"{hr.get('median_us', math.nan):.2f} | {ph} | {r['target']['statistic']} <= {r['target']['target_us']} us "
+            f"| {'yes' if r['target']['met'] else 'NO'} ({r['target']['measured_us']:.2f}) |")
+    return "\n".join(lines)
+
+
 def _table(rows: list[dict]) -> str:
     lines = ["| case | steps (QP) | replay max du / dv_rel | median / p99 / max all [us] | QP steps median / p99 "
              "[us] | C QP iter max | DAQP one-shot iter max, setup+solve median [us]; warm iter max, "
@@ -360,22 +436,28 @@ def main(argv: list[str] | None = None) -> int:
                     help="DAQP's C sources (the csrc folder of `pip download --no-deps --no-binary :all: daqp`): "
                     "also time DAQP in C on the same QPs")
     ap.add_argument("--out", default=None, help="directory for bench_export.json / .txt (default: print only)")
+    ap.add_argument("--rows-only", action="store_true", help="only the cases with QP rows (ROWS_CASES)")
     args = ap.parse_args(argv)
     info = machine_info()
-    rows = []
+    rows, rows_qp = [], []
     with tempfile.TemporaryDirectory(prefix="bench_export_") as tmp:
-        for i, case in enumerate(CASES):
+        for i, case in enumerate(() if args.rows_only else CASES):
             rows.append(run_case(*case, args.repeats, Path(tmp) / f"case{i}", args.stress,
                                  Path(args.daqp_src) if args.daqp_src else None))
+        for i, case in enumerate(ROWS_CASES):
+            rows_qp.append(run_rows_case(*case, args.repeats, Path(tmp) / f"rows{i}"))
     text = (f"flatmpc export: C step time, {info.cpu_model}, {info.usable_cpus} usable CPUs, load average "
-            f"{info.load_average[0]:.2f} (shared machine: compare ratios within one run)\n\n" + _table(rows) + "\n")
+            f"{info.load_average[0]:.2f} (shared machine: compare ratios within one run)\n\n"
+            + (_table(rows) + "\n\n" if rows else "") + _rows_table(rows_qp) + "\n")
     print(text)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_export.json").write_text(json.dumps({"machine": info.as_dict(), "cases": rows}, indent=2))
+        (out / "bench_export.json").write_text(json.dumps({"machine": info.as_dict(), "cases": rows,
+                                                            "rows_cases": rows_qp}, indent=2))
         (out / "bench_export.txt").write_text(text)
-    return 0 if all(r["replay"]["check_passed"] and r["qp_stress"]["kkt_ok"] for r in rows) else 1
+    return 0 if all(r["replay"]["check_passed"] and r["qp_stress"]["kkt_ok"] for r in rows) and all(
+        r["replay"]["check_passed"] for r in rows_qp) else 1
 
 
 if __name__ == "__main__":

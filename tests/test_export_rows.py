@@ -35,6 +35,7 @@ from flatmpc.export import (
 HERE = Path(__file__).parent
 CC, WHY = compiler_or_reason()
 needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")
+pytestmark = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
 
 CASES = {
     "highway_bump": ("quarter_car", "highway_bump", {}),
@@ -65,7 +66,7 @@ def _check_replay(case: str, res: object, c: object, lib: RowsLibrary) -> None:
 
 
 @needs_cc
-@pytest.mark.parametrize("case", ["highway_bump", "drag_cart"])
+@pytest.mark.parametrize("case", ["highway_bump", pytest.param("drag_cart", marks=pytest.mark.slow)])
 def test_the_exported_step_replays_the_python_step(case, tmp_path):
     """One export per case (built once): the ctypes replay, the exported C harness, the bench, a reset."""
     res, c = _export(case, tmp_path / case)

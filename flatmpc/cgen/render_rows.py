@@ -8,11 +8,12 @@ Call contract
     <tag>.c              the controller's data as C constants (every constructor argument and every
                          field of the kernel's state) and the API over the kernel
     <tag>_kernel.c       the kernel as one translation unit (#includes, in the order flatmpc's own C
-                         step compiles them): <tag>_casadi.c, daqp/*.c, flatmpc_softqp.c,
-                         flatmpc_force_qp.c, flatmpc_residual.c, flatmpc_rows_step.c
+                         step compiles them): <tag>_casadi.c, flatmpc_softqp.c, flatmpc_force_qp.c,
+                         flatmpc_residual.c, flatmpc_condense.c (its sizes compiled in), flatmpc_rows_step.c
     <tag>_casadi.c       the kernel's CasADi Functions (CasADi's CodeGenerator)
     flatmpc_{softqp,force_qp,residual,rows_step}.c/.h   the kernel's sources (flatmpc, MIT)
-    daqp/                the vendored DAQP C sources with their LICENSE (MIT) and README.md
+    daqp/                the vendored DAQP C sources with their LICENSE (MIT) and README.md, each its own
+                         translation unit (as flatmpc's own C step links them: separate objects)
     test_<tag>.c         C replay harness: step over replay.bin, compare u and the plan
     bench_<tag>.c        C benchmark: time step over replay.bin (median, p99, max)
     flatmpc_replay.h, Makefile, CMakeLists.txt, LICENSE
@@ -37,10 +38,15 @@ from flatmpc.cgen.render import TEMPLATES, _c_number
 from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "render_rows_sources", "rows_tolerance",
+__all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "render_rows_sources", "rows_tolerance",
            "write_rows_sources"]
 
-ROWS_C_SOURCES = ("{tag}.c", "{tag}_kernel.c")
+DAQP_GLUE = "flatmpc_daqp.c"
+"""flatmpc's glue over DAQP (in ``vendor/daqp/``): compiled in the kernel's unit, after DAQP's ``utils.h``
+(it calls ``daqp_update_ldp``, which that header declares)."""
+DAQP_UNITS = tuple(f"daqp/{n}" for n in _SOURCES if n != DAQP_GLUE)
+"""DAQP's own sources, each a translation unit (they compile in parallel; eq_elim.c alone takes ~3 s at -O2)."""
+ROWS_C_SOURCES = ("{tag}.c", "{tag}_kernel.c", *DAQP_UNITS)
 """The library's translation units (the build compiles exactly these, with ``-Idaqp``)."""
 KERNEL_TEMPLATES = ("flatmpc_softqp.h", "flatmpc_softqp.c", "flatmpc_force_qp.h", "flatmpc_force_qp.c",
                     "flatmpc_residual.h", "flatmpc_residual.c", "flatmpc_condense.h", "flatmpc_condense.c",
@@ -83,7 +89,7 @@ def _template(name: str, data: RowsExportData) -> str:
     tag = data.tag
     tol, why = rows_tolerance(data) if "@TOL_" in text else ("", "")
     return (text.replace("@tag@", tag).replace("@TAG@", tag.upper()).replace("@system@", data.system_name)
-            .replace("@TOL_DOUBLE@", tol).replace("@TOL_WHY@", why))
+            .replace("@TOL_DOUBLE@", tol).replace("@TOL_WHY@", why).replace("@DAQP_UNITS@", " ".join(DAQP_UNITS)))
 
 
 def _condense_head(nx: int, nu: int, nb: int) -> list[str]:
@@ -96,7 +102,6 @@ def _condense_head(nx: int, nu: int, nb: int) -> list[str]:
 
 
 def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:
-    daqp = [f'#include "daqp/{n}"' for n in _SOURCES]
     ours = []
     for n in KERNEL_TEMPLATES:
         if n == "flatmpc_condense.h":
@@ -105,12 +110,13 @@ def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:
             ours.append(f'#include "{n}"')
     return "\n".join([
         f"/* {tag}_kernel.c: MPC-DF's step with QP rows as one translation unit, the sources in the order",
-        " * flatmpc's own C step compiles them: the generated Functions, the vendored DAQP (daqp/, MIT,",
-        " * daqp/LICENSE), the soft-row QP, the actuator rows, the residual and the step (flatmpc, MIT).",
+        " * flatmpc's own C step compiles them: the generated Functions, the soft-row QP, the actuator rows,",
+        " * the residual, the re-condensing and the step (flatmpc, MIT), and flatmpc's glue over DAQP; DAQP's",
+        " * own sources (daqp/, MIT, daqp/LICENSE) are translation units of their own.",
         " * Build with -Idaqp. The kernel's per-phase profile reads clock_gettime (POSIX); -DFLATMPC_NO_PROFILE",
         " * for a target without it (the profile then stays 0). */",
         "#define _POSIX_C_SOURCE 199309L",
-        f'#include "{tag}_casadi.c"', *daqp, *ours, ""])
+        f'#include "{tag}_casadi.c"', '#include "utils.h"', f'#include "daqp/{DAQP_GLUE}"', *ours, ""])
 
 
 def _field_ids() -> str:

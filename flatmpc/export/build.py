@@ -71,19 +71,31 @@ def _objects(d: Path, tag: str, single: bool) -> list[str]:
                                  "single=True (make, not make single).")
     sub = d / ("obj-f32" if single else "obj-f64")
     sub.mkdir(exist_ok=True)
-    deps = [*d.glob("*.h"), *(d.glob("daqp/*") if rows else ()), *(d.glob("flatmpc_*.c") if rows else ())]
+    deps = [*d.glob("*.h"), *(d.glob("daqp/*.h") if rows else ()), *(d.glob("flatmpc_*.c") if rows else ())]
     if rows:
         deps.append(d / f"{tag}_casadi.c")
     newest_h = max((h.stat().st_mtime for h in deps), default=0.0)
-    objs = []
+    objs, cmds = [], []
     for s in (x.format(tag=tag) for x in (ROWS_C_SOURCES if rows else C_SOURCES)):
         src, obj = d / s, sub / (Path(s).stem + ".o")
         if not obj.is_file() or obj.stat().st_mtime < max(src.stat().st_mtime, newest_h):
             defs = ["-DFLATMPC_SINGLE"] if single else []
             inc = ["-Idaqp"] if rows else []
-            _run_cc([*_compiler(), *CFLAGS, *defs, *inc, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))], d)
+            cmds.append([*_compiler(), *CFLAGS, *defs, *inc, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))])
         objs.append(str(obj.relative_to(d)))
+    _run_all(cmds, d)
     return objs
+
+
+def _run_all(cmds: list[list[str]], cwd: Path) -> None:
+    """Run the compiler commands, as many at once as there are CPUs; a failure raises (as :func:`_run_cc`)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not cmds:
+        return
+    with ThreadPoolExecutor(max_workers=max(1, min(len(cmds), os.cpu_count() or 1))) as pool:
+        list(pool.map(lambda c: _run_cc(c, cwd), cmds))
 
 
 def build_shared(out_dir: str | Path, tag: str) -> Path:
