@@ -137,3 +137,32 @@ def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     ill = int(np.argmax(spread > 1e-9)) if np.any(spread > 1e-9) else len(spread)
     assert ill > 50 and np.max(du[:ill]) <= 1e-9, (ill, np.max(du[:ill]))
     assert np.max(du) <= max(1e-9, 2.0 * np.max(spread)), (np.max(du), np.max(spread))
+
+
+@needs_cc
+def test_the_step_is_its_three_parts() -> None:
+    """``begin``, ``recondense`` (when the feedback moved) and ``finish`` one by one give the one call's loop
+    bitwise, and the info field counts what the step did."""
+    from flatmpc.cgen.rows_step import NEED_HOLD
+
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump")
+    one = exp.make_controller("mpc-df", engine="c")
+    parts = exp.make_controller("mpc-df", engine="c")
+    eng = parts._engine
+    moved = []
+
+    def by_parts() -> int:
+        k = eng.k
+        accepted = False
+        if k.begin() == NEED_HOLD:
+            accepted = k.recondense()
+            moved.append(accepted)
+        eng.last_flag, eng.last_solves = k.finish(accepted)
+        parts.n_hold_updates += int(accepted)
+        return eng.last_flag
+
+    eng.step = by_parts
+    r1, r2 = exp.run(one), exp.run(parts)
+    assert np.array_equal(r1.u, r2.u)
+    assert one.n_hold_updates == parts.n_hold_updates == sum(moved) > 20
+    assert one._engine.info[1] in (0.0, 1.0) and one.n_qp == parts.n_qp
