@@ -83,7 +83,6 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->us = nl_alloc(k, nr, sizeof(double), &ok);
   k->xq = nl_alloc(k, NU, sizeof(double), &ok);
   k->Xt = nl_alloc(k, Np * nx, sizeof(double), &ok);
-  k->Wt = nl_alloc(k, big, sizeof(double), &ok);
   k->Xb = nl_alloc(k, Np * nx, sizeof(double), &ok);
   k->Ab = nl_alloc(k, Np * nx * nx, sizeof(double), &ok);
   k->Bb = nl_alloc(k, Np * nx * nu, sizeof(double), &ok);
@@ -195,11 +194,10 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
-      /* the full step is taken most often: its samples come with their Jacobian (the same X) */
-      sample(k, k->Vtry, k->Xt, j ? NULL : k->Wt);
+      sample(k, k->Vtry, k->Xt, NULL); /* the merit needs the samples only */
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
       if (mt < m0) {
-        taken = j ? 1 : 2;
+        taken = 1;
         memcpy(k->Vnew, k->Vtry, sizeof(double) * NU);
         break;
       }
@@ -215,12 +213,9 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
       for (n = 0; n < NU; n++) k->Vnew[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
     }
     if (!taken) break;
-    if (taken == 2) { /* the taken plan's samples and their Jacobian */
-      memcpy(k->X, k->Xt, sizeof(double) * nX);
-      memcpy(k->W3, k->Wt, sizeof(double) * nW);
-    } else {
-      sample(k, k->Vnew, k->X, k->W3);
-    }
+    /* the taken plan's samples and their Jacobian (computing the Jacobian with every full step tried instead
+     * measured 104 -> 116 us per maglev step: the last iteration's full step is mostly not taken) */
+    sample(k, k->Vnew, k->X, k->W3);
     k->have_s = 1;
     k->flag_s = flag;
     for (n = 0; n < NU; n++) k->Vs[n] = k->Vnew[n] / Dv[n];
