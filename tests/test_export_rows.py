@@ -35,7 +35,7 @@ from flatmpc.export import (
 HERE = Path(__file__).parent
 CC, WHY = compiler_or_reason()
 needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")
-pytestmark = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
+compiled = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
 
 CASES = {
     "highway_bump": ("quarter_car", "highway_bump", {}),
@@ -66,6 +66,7 @@ def _check_replay(case: str, res: object, c: object, lib: RowsLibrary) -> None:
 
 
 @needs_cc
+@compiled
 @pytest.mark.parametrize("case", ["highway_bump", pytest.param("drag_cart", marks=pytest.mark.slow)])
 def test_the_exported_step_replays_the_python_step(case, tmp_path):
     """One export per case (built once): the ctypes replay, the exported C harness, the bench, a reset."""
@@ -90,6 +91,7 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
 
 
 @needs_cc
+@compiled
 @pytest.mark.slow
 def test_the_exported_mimo_half_car_replays_the_python_step(tmp_path):
     res, c = _export("half_car", tmp_path / "hc")
@@ -139,22 +141,23 @@ def _function_body(src: str, head: str) -> str:
     return src[i:j]
 
 
-@pytest.mark.parametrize(("model", "opts", "match"), [
-    (str(HERE / "natural_models" / "tanh_motor.py"), {}, "nonlinear state map"),
-    ("quarter_car", {"solver": "osqp"}, "solver 'osqp'"),
-    ("quarter_car", {"hold_update_tol": None}, "hold not re-discretized"),
+@pytest.mark.parametrize(("model", "opts", "match", "fix"), [
+    (str(HERE / "natural_models" / "tanh_motor.py"), {}, "nonlinear state map", "--set u_min=None --set u_max=None"),
+    ("quarter_car", {"solver": "osqp"}, "solver 'osqp'", "--set solver=daqp"),
+    ("quarter_car", {"hold_update_tol": None}, "hold not re-discretized", "--set hold_update_tol=0.05"),
 ])
-def test_unsupported_rows_configurations_say_what_and_what_to_do(tmp_path, model, opts, match):
+def test_unsupported_rows_configurations_say_what_and_what_to_do(tmp_path, model, opts, match, fix):
     kw = {"scenario": "speed_limit"} if "tanh" in model else {"scenario": "highway_bump"}
     exp = Experiment.from_model(model, command="export", **kw)
     c = exp.make_controller("mpc-df", engine="python", **{"solver": "daqp", **opts})
     with pytest.raises(ConfigurationError, match=match) as e:
         export_mpc_df(c, tmp_path / "out", experiment=exp)
-    assert "QP rows" in str(e.value) and "--set" in str(e.value)
+    assert "QP rows" in str(e.value) and fix in str(e.value), str(e.value)
     assert not (tmp_path / "out").exists()
 
 
 @needs_cc
+@compiled
 @pytest.mark.slow
 def test_cli_exports_highway_bump_end_to_end(tmp_path, capsys):
     from flatmpc.cli import main

@@ -48,6 +48,29 @@ def current_plan(c: Any) -> np.ndarray:
     return c._plan
 
 
+_DROP_LIMITS = ("--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=() (the "
+                "box-QP step, with v bounds)")
+_FIXES = (
+    ("nonlinear state map", "The step with rows of a nonlinear state map is not exported; export without the limits: "
+     + _DROP_LIMITS + "."),
+    ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...), or drop the state "
+     "rows: " + _DROP_LIMITS + "."),
+    ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),
+    ("reference", "Export without reference= (the export regulates to the flat origin)."),
+    ("disturbance_model", "Use the preview model: --controller mpc-df-preview or --set disturbance_model=preview."),
+    ("solver", "Solve with DAQP: --set solver=daqp."),
+    ("input map", "Give the model an input map CasADi can generate (an explicit one, no rootfinder)."),
+)
+"""What to do about each cause of :func:`rows_export_unsupported` (matched on its text)."""
+
+
+def _what_to_do(why: str) -> str:
+    for key, fix in _FIXES:
+        if key in why:
+            return fix
+    return f"Change that option, or drop the limits: {_DROP_LIMITS}."
+
+
 def _f(a: Any) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(a, dtype=float)).reshape(-1).copy()
 
@@ -88,10 +111,7 @@ def extract_rows(controller: Any) -> RowsExportData:
         raise ConfigurationError(
             f"flatmpc export: {c.name} has QP rows (input limits or state constraints) and {why}; the exported C "
             "step with rows takes linear state maps with input limits, the hold re-discretized along the plan with "
-            "the residual, the preview disturbance model, no reference and DAQP. Change that option (e.g. "
-            "--controller mpc-df-preview, --set hold_update_tol=0.05, --set solver=daqp), or drop the limits "
-            "(--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=()) to export "
-            "the box-QP step."
+            f"the residual, the preview disturbance model, no reference and DAQP. {_what_to_do(why)}"
         )
     o, s = c.options, c.options.qp_settings()
     soft = np.asarray(c._soft_mask, dtype=bool).reshape(-1)
