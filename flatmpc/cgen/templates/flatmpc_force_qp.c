@@ -19,7 +19,7 @@ struct flatmpc_force_qp {
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *Vlin, *rows, *base, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  double *x0, *Xfree, *Vlin, *rows, *base, *ax, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
   const double* W3; /* the caller's, from the first solve to the re-linearization (header) */
   /* A: the rows, state rows first, also DAQP's (the solver reads them in place) */
   int *soft;
@@ -38,7 +38,7 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
-                   (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->jx,
+                   (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->ax, (void**)&k->jx,
                    (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
                    (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
                    (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
@@ -184,26 +184,17 @@ static int fqp_solve(flatmpc_force_qp_t* k, int mask, double* x_qp) {
   return finite ? flag : -200;
 }
 
-/* A x_qp of row r (row-major A, NU entries). */
-static double fqp_row_dot(const flatmpc_force_qp_t* k, int r, const double* x_qp) {
-  const double* a = k->A + (long)r * k->NU;
-  double s = 0.0;
-  int n;
-  for (n = 0; n < k->NU; n++) s += a[n] * x_qp[n];
-  return s;
-}
-
 /* 1 when no actuator row is active at x_qp (rows._rows_inactive): each one's multiplier zero and the row
  * inside its bounds by more than the primal tolerance, so none is in DAQP's working set. */
-static int fqp_rows_inactive(const flatmpc_force_qp_t* k, const double* x_qp) {
-  int i, r;
+static int fqp_rows_inactive(flatmpc_force_qp_t* k, const double* x_qp) {
+  int i, r, n = k->nK * k->nu;
   double tol = k->primal_tol;
-  for (i = 0; i < k->nK * k->nu; i++) {
-    double s;
+  for (i = 0; i < n; i++)
+    if (k->qlam[k->NU + k->nr + i] != 0.0) return 0;
+  fqp_matvec(k->A + (long)k->nr * k->NU, n, k->NU, x_qp, NULL, k->ax); /* the rows at x_qp */
+  for (i = 0; i < n; i++) {
     r = k->nr + i;
-    if (k->qlam[k->NU + r] != 0.0) return 0;
-    s = fqp_row_dot(k, r, x_qp);
-    if (!(s > k->l[r] + tol && s < k->u[r] - tol)) return 0;
+    if (!(k->ax[i] > k->l[r] + tol && k->ax[i] < k->u[r] - tol)) return 0;
   }
   return 1;
 }
@@ -241,6 +232,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->Vlin = fqp_alloc(NU, sizeof(double), &ok);
   k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
   k->base = fqp_alloc(nK * nu, sizeof(double), &ok);
+  k->ax = fqp_alloc(nK * nu, sizeof(double), &ok);
   k->jx = fqp_alloc(nx, sizeof(double), &ok);
   k->A = fqp_alloc((long)m * NU, sizeof(double), &ok);
   k->l = fqp_alloc(m, sizeof(double), &ok);
