@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from flatmpc.cgen.render_rows import rows_tolerance
+from flatmpc.controllers.mpc_df.extraction_rows import extract_rows
 from flatmpc.errors import ConfigurationError
 from flatmpc.experiment import Experiment
 from flatmpc.export import (
@@ -88,6 +89,8 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
     assert code == 0 and re.search(r"all steps +\d+ steps +median [0-9.]+ us", out), out
     if case == "highway_bump":
         _check_files_and_docs(res, tmp_path)
+        again = extract_rows(c)  # c ran the recording: extracted after its reset, the constructed data again
+        assert all(np.array_equal(again.fields[k], v) for k, v in res.data.fields.items())
 
 
 @needs_cc

@@ -11,8 +11,8 @@ re-discretization and re-condensing), so the exported kernel starts where the co
 ``rows_export_unsupported(controller)`` says why a controller's step with rows cannot be
 exported (:func:`.c_engine_rows.rows_engine_unsupported`, the C step's own conditions), or None.
 
-The controller must be freshly built (or reset): the prediction read is the constructed one, the
-one ``reset()`` restores.
+The prediction read is the constructed one, the one ``reset()`` restores: a controller that has
+stepped is reset first.
 """
 
 from __future__ import annotations
@@ -106,6 +106,8 @@ def extract_rows(controller: Any) -> RowsExportData:
             f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview."
         )
     c = controller
+    if c._k:  # it has stepped: back to the constructed prediction, rows and stage hold
+        c.reset()
     why = rows_export_unsupported(c)
     if why is not None:
         raise ConfigurationError(
