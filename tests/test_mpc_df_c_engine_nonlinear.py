@@ -91,6 +91,25 @@ def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, dur
 
 
 @needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize(("model", "scenario", "duration", "limits"), [
+    ("maglev", "coil_start", 0.3, {"u": (0.0, 15.0)}),
+    ("cstr", None, 90.0, None),
+    ("tanh_motor", "speed_limit", 1.0, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
+])
+def test_the_c_step_equals_the_python_step_over_whole_runs_at_np_20(model: str, scenario: str | None,
+                                                                     duration: float, limits: dict | None) -> None:
+    """The whole scenarios at Np = 20. The motor's iterations stop one solve apart on a few steps (an iteration
+    that moves the plan by the QP's accuracy only, 1e-13 of its scale, settles on one side and not the other),
+    so the solves are not compared here."""
+    exp = _experiment(model, scenario, duration, 20, limits)
+    cp, cc, r = _lockstep(exp)
+    assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
+    assert cc.n_hold_updates == cp.n_hold_updates and cc.n_fallbacks == cp.n_fallbacks == 0
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+
+
+@needs_cc
 def test_a_reset_engine_reproduces_its_first_run() -> None:
     """engine='auto' takes the C step; a second run after reset() repeats the first; no input leaves its limits."""
     exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 15.0)})
