@@ -116,3 +116,17 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
     rng = np.random.default_rng(4)
     Dall = rng.standard_normal((c.Np + 1, c.n_dbar))
     assert _rel(k.drift(h, Dall), (c._Pd @ Dall.reshape(-1)).reshape(c.Np, c.nx)) <= 1e-12
+
+
+@needs_cc
+@pytest.mark.parametrize("case", PARAMS)
+def test_the_kernels_path_through_the_holds_factors_equals_the_plain_one(case: str) -> None:
+    """After ``hold``, ``run(held=True)`` (the drift's terms through E = T Kd, what the step calls) equals
+    ``run`` on the hold's own E to 1e-13 of each array's largest entry."""
+    c, k = _setup(case)
+    K, Kd = _feedback(c, 0.3, 5)
+    ok, h, _ = k.hold(K, Kd)
+    assert ok
+    held, plain = k.run(h, held=True), k.run(h)
+    for name in ("Hs", "Fs", "Gs", "Gds", "g0s", "Gr"):
+        assert _rel(held[name], plain[name]) <= 1e-13, (name, _rel(held[name], plain[name]))

@@ -102,8 +102,10 @@ class CompiledCondense:
                                              *(vp(b.ctypes.data) for b in bufs), ctypes.byref(s))
         return bool(ok), out, int(s.value)
 
-    def run(self, hold: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The condensed prediction of a stage hold (module docstring); ``"drift"``: a bool array."""
+    def run(self, hold: dict[str, np.ndarray], held: bool = False) -> dict[str, np.ndarray]:
+        """The condensed prediction of a stage hold (module docstring); ``"drift"``: a bool array. ``held``: the
+        hold is the last :meth:`hold`'s own output, whose factors E = T Kd then carry the drift's terms (the
+        kernel's path, ``flatmpc_condense_run_held``)."""
         nx, nu, nb, Np = self.nx, self.nu, self.nb, self.Np
         ins = [_buf(hold["Ad"], Np * nx * nx, "Ad"), _buf(hold["Bd"], Np * nx * nu, "Bd"),
                _buf(hold["E1"], Np * nx * nb, "E1") if nb else np.zeros(1),
@@ -111,7 +113,8 @@ class CompiledCondense:
         out = {n: np.zeros(self._shapes[n]) for n in _OUT}
         bufs = [o if o.size else np.zeros(1) for o in out.values()]
         vp = ctypes.c_void_p
-        drift = self._lib.flatmpc_condense_run(self._k, *(vp(b.ctypes.data) for b in ins),
+        fn = self._lib.flatmpc_condense_run_held if held else self._lib.flatmpc_condense_run
+        drift = fn(self._k, *(vp(b.ctypes.data) for b in ins),
                                                *(vp(b.ctypes.data) for b in bufs))
         out["drift"] = np.array(bool(drift))
         return out

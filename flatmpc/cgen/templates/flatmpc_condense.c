@@ -43,7 +43,10 @@ struct flatmpc_condense {
   /* the hold's work: nx x nx matrices, and two nx x nu */
   double *M, *Y, *P0, *P1, *P2, *P3, *Q0, *Q1, *Q2, *Q3w, *T1, *T2;
   /* the condensing's work */
-  double *QW, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2;
+  double *QW, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2, *LT1, *LT2;
+  /* the last _hold's factors E1_i = Th1_i Kdh_i, E2_i = Th2_i Kdh_i (Th: nx x nu per stage), for _run_held */
+  double *Th1, *Th2, *Kdh;
+  int held;
   /* the cost per stage in z, the quantities folded in (_new): Mg_i = S' Q3_i' S + Cz' Wq' Cz (i < Np - 1),
    * Mh_i its symmetric part, MD_i = S' Q3_i' Dr + Cz' Wq' Cd (i < Np - 1); Vz = Cv' Wq' Cz, Vd = Cv' Wq' Cd,
    * Nh = sym part of Cz' Wq' Cv, Rh = sym(R) + sym(Cv' Wq' Cv), gz = Cz' Wq' q0, gv = Cv' Wq' q0 */
@@ -69,7 +72,8 @@ void flatmpc_condense_free(flatmpc_condense_t* k) {
   free(k->Mg); free(k->Mh); free(k->MD); free(k->Vz); free(k->Vd); free(k->Nh); free(k->Rh); free(k->gz);
   free(k->gv);
   free(k->QW); free(k->SPhi); free(k->H); free(k->F); free(k->G); free(k->Gd);
-  free(k->g0); free(k->Lam); free(k->Lnext); free(k->L1); free(k->L2);
+  free(k->g0); free(k->Lam); free(k->Lnext); free(k->L1); free(k->L2); free(k->LT1); free(k->LT2);
+  free(k->Th1); free(k->Th2); free(k->Kdh);
   free(k);
 }
 
@@ -184,6 +188,11 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
   k->Lnext = cd_copy(NULL, (long)NU * nx, &ok);
   k->L1 = cd_copy(NULL, (long)NU * nb, &ok);
   k->L2 = cd_copy(NULL, (long)NU * nb, &ok);
+  k->LT1 = cd_copy(NULL, (long)NU * nu, &ok);
+  k->LT2 = cd_copy(NULL, (long)NU * nu, &ok);
+  k->Th1 = cd_copy(NULL, (long)Np * nx * nu, &ok);
+  k->Th2 = cd_copy(NULL, (long)Np * nx * nu, &ok);
+  k->Kdh = cd_copy(NULL, (long)Np * nu * nb, &ok);
   if (!ok) {
     flatmpc_condense_free(k);
     return NULL;
@@ -279,6 +288,7 @@ int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* 
   long n2 = (long)nx * nx;
   const double Ts = k->Ts, *d = k->d;
   *squarings = 0;
+  if (nb) memcpy(k->Kdh, Kd, sizeof(double) * k->Np * nu * nb);
   for (i = 0; i < k->Np; i++) {
     const double *Ki = K + (long)i * nu * nx, *Kdi = Kd + (long)i * nu * nb;
     double *Adi = Ad + (long)i * n2, *Bdi = Bd + (long)i * nx * nu;
@@ -325,6 +335,8 @@ int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* 
         Bdi[(long)r * nu + u] = Ts * s1;
         k->T1[(long)r * nu + u] = Ts * s2;
         k->T2[(long)r * nu + u] = 2.0 * Ts * s3;
+        k->Th1[((long)i * nx + r) * nu + u] = Ts * s2;
+        k->Th2[((long)i * nx + r) * nu + u] = 2.0 * Ts * s3;
       }
       for (c = 0; c < nb; c++) {
         double s1 = 0.0, s2 = 0.0;
@@ -339,12 +351,14 @@ int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* 
     for (r = 0; r < n2; r++) ok &= (Adi[r] - Adi[r] == 0.0);
     for (r = 0; r < nx * nu; r++) ok &= (Bdi[r] - Bdi[r] == 0.0);
   }
+  k->held = ok;
   return ok;
 }
 
-int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
-                         const double* E2, double* Phi, double* Psi, double* W3, double* Hs,
-                         double* Fs, double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate) {
+/* _run and _run_held (flatmpc_condense.h); held: the drift's terms through the last _hold's factors */
+static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1, const double* E2,
+                  double* Phi, double* Psi, double* W3, double* Hs, double* Fs, double* Gs, double* Gds,
+                  double* g0s, double* Gr, double* Kz, double* Astate, int held) {
   const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k), Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
   const long n2 = (long)nx * nx, GX = (long)Np * nx, GB = (long)Np * nb;
   const double *S = k->S, *Dr = k->Dr, *Dv = k->Dv;
@@ -487,7 +501,37 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
           }
         }
       }
-      if (drift) {
+      if (drift && held) { /* Lam_m E_m = (Lam_m Th_m) Kdh_m: rank nu */
+        const int jmax = mm + 2 < Np ? mm + 2 : Np;
+        const double *t1 = k->Th1 + (long)mm * nx * nu, *t2 = k->Th2 + (long)mm * nx * nu;
+        const double* kd = k->Kdh + (long)mm * nu * nb;
+        int j, u;
+        for (m = 0; m < NU; m++) {
+          const double* l = Lam + (long)m * nx;
+          for (u = 0; u < nu; u++) {
+            double s1 = 0.0, s2 = 0.0;
+            for (b = 0; b < nx; b++) {
+              s1 += l[b] * t1[(long)b * nu + u];
+              s2 += l[b] * t2[(long)b * nu + u];
+            }
+            k->LT1[(long)m * nu + u] = s1;
+            k->LT2[(long)m * nu + u] = s2;
+          }
+        }
+        for (j = mm > 0 ? mm - 1 : 0; j <= jmax; j++) {
+          const double w1 = k->W1[(long)mm * (Np + 1) + j], w2 = k->W2[(long)mm * (Np + 1) + j];
+          double* dst = j == 0 ? Gd : G + (long)(j - 1) * nb;
+          const long stride = j == 0 ? nb : GB;
+          if (w1 == 0.0 && w2 == 0.0) continue;
+          for (m = 0; m < NU; m++) {
+            double* out = dst + (long)m * stride;
+            for (u = 0; u < nu; u++) {
+              const double cw = w1 * k->LT1[(long)m * nu + u] + w2 * k->LT2[(long)m * nu + u];
+              for (c = 0; c < nb; c++) out[c] += cw * kd[(long)u * nb + c];
+            }
+          }
+        }
+      } else if (drift) {
         const int jmax = mm + 2 < Np ? mm + 2 : Np;
         const double *e1 = E1 + (long)mm * nx * nb, *e2 = E2 + (long)mm * nx * nb;
         int j;
@@ -567,6 +611,18 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
     }
   }
   return drift;
+}
+
+int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
+                         const double* E2, double* Phi, double* Psi, double* W3, double* Hs, double* Fs,
+                         double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate) {
+  return cd_run(k, Ad, Bd, E1, E2, Phi, Psi, W3, Hs, Fs, Gs, Gds, g0s, Gr, Kz, Astate, 0);
+}
+
+int flatmpc_condense_run_held(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
+                              const double* E2, double* Phi, double* Psi, double* W3, double* Hs, double* Fs,
+                              double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate) {
+  return cd_run(k, Ad, Bd, E1, E2, Phi, Psi, W3, Hs, Fs, Gs, Gds, g0s, Gr, Kz, Astate, k->held);
 }
 
 void flatmpc_condense_drift(const flatmpc_condense_t* k, const double* Ad, const double* E1, const double* E2,

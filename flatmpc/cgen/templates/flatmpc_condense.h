@@ -47,6 +47,12 @@ int flatmpc_condense_run(flatmpc_condense_t* k, const double* Ad, const double* 
                          const double* E2, double* Phi, double* Psi, double* W3, double* Hs, double* Fs,
                          double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate);
 
+/* _run on the last _hold's own outputs (Ad, Bd, E1, E2 as it wrote them), the drift's cost terms through
+ * its factors E_i = T_i Kd_i (rank nu; the same result to rounding); as _run when no finite _hold came before. */
+int flatmpc_condense_run_held(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1,
+                              const double* E2, double* Phi, double* Psi, double* W3, double* Hs, double* Fs,
+                              double* Gs, double* Gds, double* g0s, double* Gr, double* Kz, double* Astate);
+
 /* The drift Zd (Np*nx) of z(k+1..k+Np) for dbar over the horizon Dall ((Np+1)*nb, the current one first):
  * Zd_0 = c_0, Zd_i = Ad_i Zd_(i-1) + c_i, c_i = E1_i a1_i + E2_i a2_i (= Pd Dall of hold.drift_prediction). */
 void flatmpc_condense_drift(const flatmpc_condense_t* k, const double* Ad, const double* E1, const double* E2,

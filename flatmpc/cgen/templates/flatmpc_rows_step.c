@@ -412,7 +412,7 @@ int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k) {
   memcpy(k->f[F_BD], k->Bdn, sizeof(double) * Np * nx * nu);
   memcpy(k->f[F_E1], k->E1n, sizeof(double) * Np * nx * nb);
   memcpy(k->f[F_E2], k->E2n, sizeof(double) * Np * nx * nb);
-  k->f[F_FLAGS][3] = (double)flatmpc_condense_run(
+  k->f[F_FLAGS][3] = (double)flatmpc_condense_run_held(
       k->cond, k->f[F_AD], k->f[F_BD], k->f[F_E1], k->f[F_E2], k->f[F_PHI], k->f[F_PSI], k->f[F_W3],
       k->f[F_HS], k->f[F_FS], k->f[F_GS], k->f[F_GDS], k->f[F_G0S], k->f[F_GR], k->f[F_KZ], k->f[F_AST]);
   return 1;
