@@ -18,16 +18,17 @@ object texts out of a source (the header texts stay) and gives, per object name,
 unit: every header text of the source in order, then the object's texts; a source without marks
 gives ``(source, {})``.
 
-``build_shared(source, compiler, identity, flags, build_dir, root, name, jobs, timeout)`` compiles
-``source`` into ``build_dir/name`` (a shared object) with ``flags`` (:func:`~flatmpc.compiled.toolchain.cflags_for`
-the whole source: every part of one library is built with the same flags):
+``build_shared(source, compiler, identity, flags, build_dir, root, name, jobs, timeout, announce)``
+compiles ``source`` into ``build_dir/name`` (a shared object) with ``flags``
+(:func:`~flatmpc.compiled.toolchain.cflags_for` the whole source: every part of one library is built
+with the same flags; ``announce(sizes)`` is told the bytes of each unit about to be compiled):
 
-* without marks: one compiler call, ``<compiler> <flags> -o name name.c -lm``, as before;
+* without marks: one compiler call, ``<compiler> <flags> -o name name.c -lm``;
 * with marks: each object is looked up in the cache as ``root/obj_<key>.o`` (``key``: sha256 over
   its translation unit, the compiler identity and the flags; the entry verified against its
   manifest, :class:`~flatmpc.compiled.cache.CacheEntry`), the missing ones are compiled together
-  with the rest of the source (``-c``, up to ``jobs`` compilers at once; a build of a few objects
-  on two cores takes about half the time of one translation unit), then linked into the shared
+  with the rest of the source (``-c``, up to ``jobs`` compilers at once, the largest first), then
+  linked into the shared
   object; the objects built are committed to the cache after the link. Every compile runs in
   ``build_dir`` with relative file names, so two processes build byte-identical objects.
 
