@@ -603,11 +603,12 @@ static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, con
         for (r = 0; r < nx; r++) s += ac[r] * k->SPhi[(long)r * nx + b];
         Kz[row * nx + b] = s;
       }
-      for (n = 0; n < NU; n++) {
+      for (n = 0; n < (i + 1) * nu; n++) { /* W3_i's nonzero columns; the rest of the row is zero */
         double s = 0.0;
         for (r = 0; r < nx; r++) s += ac[r] * Wi[(long)r * NU + n];
         Astate[row * NU + n] = s * Dv[n] * rsc;
       }
+      for (; n < NU; n++) Astate[row * NU + n] = 0.0;
     }
   }
   return drift;
