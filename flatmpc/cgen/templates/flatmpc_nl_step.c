@@ -176,7 +176,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
     sample(k, k->Vlin, k->X, k->W3);
   }
   for (it = 0; it < k->L; it++) {
-    int flag, taken = 0, lowest = 0;
+    int flag, taken = 0, lowest = 0, small;
     double m0, m_low = INFINITY, a_low = 1.0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
@@ -191,6 +191,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
     }
     for (n = 0; n < NU; n++) k->Vqp[n] = Dv[n] * k->xq[n];
     m0 = lowered(merit(k, k->X, k->Vlin));
+    small = settled(k->Vqp, k->Vlin, Dv, NU, k->lin_tol); /* its fractions are the same plan */
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
@@ -206,6 +207,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
         m_low = mt;
         a_low = a;
       }
+      if (small) break; /* a QP step within the tolerance that does not lower the merit: converged */
     }
     if (!taken && !k->have_s && must_step && lowest) {
       double a = a_low;

@@ -326,7 +326,9 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
     step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
     overshoots, e.g. a ball pulled through the magnet's 1/x^2, is not taken whole; a tried plan needs its samples
-    only, the taken one's Jacobian is computed once taken); none lowers it: the iteration ends with the last plan."""
+    only, the taken one's Jacobian is computed once taken); none lowers it: the iteration ends with the last plan.
+    A QP step within the convergence test's tolerance is tried whole only: its fractions are the same plan to that
+    tolerance (at the fixed point none lowers the merit, and trying them all cost six passes of samples)."""
     o = ctrl.options
     dv = ctrl.Dv
 
@@ -353,6 +355,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                 break
             V_qp = dv * step.x
             m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
+            floor = SETTLE_FLOOR * float(np.max(dv))
+            small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
             taken = None
             lowest, m_low = None, np.inf
             for a in _BACKTRACK:
@@ -364,6 +368,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                     break
                 if m_try < m_low:
                     lowest, m_low = V_try, m_try
+                if small:
+                    break  # a QP step within the tolerance that does not lower the merit: converged
             if taken is None and res is None and must_step:
                 taken = lowest  # the first solve, and no plan to keep instead: its least bad step
             if taken is None:
@@ -371,7 +377,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             V_new = taken
             X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
             res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
-            done = _settled(V_new, V_lin, o.linearization_tol, SETTLE_FLOOR * float(np.max(dv)))
+            done = _settled(V_new, V_lin, o.linearization_tol, floor)
             V_lin = V_new
             if done:
                 break
