@@ -104,6 +104,29 @@ def test_the_exported_mimo_half_car_replays_the_python_step(tmp_path):
     lib.close()
 
 
+@needs_cc
+@compiled
+@pytest.mark.slow
+def test_infeasible_hard_rows_take_the_all_soft_recovery_in_c(tmp_path):
+    """The travel limit as a hard +-3 mm row: the QP is infeasible on most steps of the bump; the exported C
+    re-solves with every row soft as the Python controller does (the same statuses and recoveries, no
+    fallback). u agrees to 1e-9 on all but the steps whose all-soft QP is ill-conditioned (its 1e6 penalty
+    per limit width against the plan's scale): measured 7e-5 relative on 1 of 200 steps."""
+    import dataclasses
+
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump", command="export")
+    sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
+    hard = {"state_constraints": (dataclasses.replace(sc, lo=-0.003, hi=0.003),), "soft_constraints": ()}
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", **hard)
+    res = export_mpc_df(c, tmp_path / "hard", experiment=exp)
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    assert cmp.n_status_mismatches == 0 and int(np.sum(cmp.status_C == 1)) == c.n_recoveries > 100, cmp.coverage()
+    assert int(np.sum(cmp.status_C == 2)) == c.n_fallbacks == 0
+    assert np.mean(cmp.rel_u <= 1e-9) >= 0.97 and cmp.max_rel_u <= 1e-3, (cmp.max_rel_u, np.mean(cmp.rel_u <= 1e-9))
+
+
 def _check_files_and_docs(res: object, tmp_path: Path) -> None:
     """The folder's files, the header's API, no allocation in step, the plans in replay.bin, and the C block
     of docs/export_c.md compiled against this header."""

@@ -141,7 +141,8 @@ class RowsExportData:
         ``hermite_orders``, ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's), ``nq`` (weighted
         quantities of the condensing).
     reals : mapping of str to float
-        ``tol`` (hold_update_tol), ``Ts`` [s], ``relin_tol``, ``primal_tol``.
+        ``tol`` (hold_update_tol), ``Ts`` [s], ``relin_tol``, ``primal_tol``, ``rec_lin``, ``rec_quad``
+        (the recovery's penalty per row width: l1 / (2 cost_scale), l2 / cost_scale).
     arrays : mapping of str to numpy.ndarray
         The constructors' arrays, row-major: ``p``; the rows' QP ``soft`` (indices of the soft rows),
         ``q, h`` (their penalty), ``H (NU, NU), g, lb, ub (NU,), A (m, NU), l, u (m,), u_min, u_max (nu,),
@@ -157,6 +158,10 @@ class RowsExportData:
         Cd, q0, Wq, W1, W2, Dv, cost_scale, a, rs``; shapes there).
     reset_fields : tuple of str
         The fields ``reset`` writes again (the prediction a re-condensing replaces).
+    recovery : mapping of str to numpy.ndarray
+        The all-soft recovery's data: ``lbs, ubs`` (NU,) the scaled box, ``row_scale`` (nr,) the state
+        rows' scale, ``row_width`` (m,) every row's limit width (``reals`` holds its penalty, ``rec_lin``
+        and ``rec_quad``, per width).
     v_lo, v_hi : numpy.ndarray, shape (Np * nu,)
         The plan's bounds [unit(v)] (the fallback clips the shifted plan to them).
     hold_last_u : bool
@@ -176,6 +181,7 @@ class RowsExportData:
     fields: MappingProxyType
     condense: MappingProxyType
     reset_fields: tuple[str, ...]
+    recovery: MappingProxyType
     v_lo: np.ndarray
     v_hi: np.ndarray
     hold_last_u: bool

@@ -127,8 +127,13 @@ def extract_rows(controller: Any) -> RowsExportData:
              "has_drift": int(c._Pd is not None), "nd": int(c.system.nd),
              "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter)}
+    l1, l2 = o.soft_penalty
     reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
-             "primal_tol": float(s.eps_abs)}
+             "primal_tol": float(s.eps_abs), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
+             "rec_quad": float(l2) / float(c.cost_scale)}
+    nr = c.n_state_rows
+    recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c._row_scale)[:nr]),
+                "row_width": _f(c._row_width)}
     fscale = np.zeros(0) if c._force_scale is None else _f(c._force_scale)
     arrays = {"p": _f(c.p), "soft": np.flatnonzero(soft).astype(float), "q": _f(q), "h": _f(h), "H": _f(P.H),
               "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
@@ -140,8 +145,8 @@ def extract_rows(controller: Any) -> RowsExportData:
     fields = _fields(c)
     g = c._guard
     notes: tuple[str, ...] = (
-        "a failed QP: the C applies the shifted previous plan clipped to the v bounds (the Python controller first "
-        "re-solves with every row soft and may apply the flat chain's LQR law)",
+        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
+        "bounds (the Python controller may apply the flat chain's LQR law there)",
     )
     if g._check is not None:
         notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
@@ -156,6 +161,7 @@ def extract_rows(controller: Any) -> RowsExportData:
         fields=MappingProxyType(fields),
         condense=MappingProxyType(cond),
         reset_fields=tuple(n for n in fields if n not in INIT_FIELDS),
+        recovery=MappingProxyType(recovery),
         v_lo=np.tile(np.asarray(c.v_min, dtype=float), c.Np),
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,
