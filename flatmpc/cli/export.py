@@ -19,9 +19,9 @@ C box-QP solver: a warning line says so and how to get QP steps; ``--require-qp`
 failed check (exit 1).
 A scenario with limits (input limits, soft or hard state limits: QP rows, e.g.
 ``flatmpc export quarter_car --scenario highway_bump --out DIR``) exports MPC-DF's C step with rows
-(:mod:`flatmpc.cgen.render_rows`); its replay is recorded from the Python step (``engine="python"``,
-the reference implementation, unless ``--set engine=...`` says otherwise) with the whole plan per step,
-and ``--check`` compares u and the plan.
+(:mod:`flatmpc.cgen.render_rows`); its replay carries the whole plan per step and ``--check`` compares
+u and the plan. Every replay is recorded from the Python step (``engine="python"``, the reference
+implementation, unless ``--set engine=...`` says otherwise).
 Exit codes: 0 success, 1 a failed check, an unsupported controller (a configuration with rows the C
 step with rows does not take: the message names it) or a C source over the size cap (``FLATMPC_MAX_C_MB``, the
 estimate is checked before anything is written), 2 an unknown model, scenario, controller or
@@ -108,10 +108,11 @@ def run(args: argparse.Namespace) -> int:
     overrides = dict(args.overrides)
     # The replay reference solves the QP exactly (DAQP, active set); the solver does not enter the C.
     overrides.setdefault("solver", "daqp")
+    # The replay's reference is the Python step, the implementation every C step is tested against (and the
+    # controller's own C step would be compiled for nothing: the export writes its own)
+    overrides.setdefault("engine", "python")
     exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, command="export")
     controller = exp.make_controller(args.controller, **overrides)
-    if has_rows(controller) and "engine" not in overrides:  # the replay's reference: the Python step
-        controller = exp.make_controller(args.controller, **overrides, engine="python")
     res = export_mpc_df(controller, args.out, experiment=None if args.no_replay else exp)
     d = res.data
     print(f"wrote {d.tag} ({d.name} of {d.system_name}: nx = {d.nx}, nu = {d.nu}, n_dbar = {d.n_dbar}, "
