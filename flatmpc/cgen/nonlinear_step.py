@@ -21,9 +21,10 @@ plan, stages as columns, or None), ``hexp`` ``(K, Kd, h, rate, d) -> Ad, Bd, E1,
 chain's hold exponential at every stage, :class:`controllers.mpc_df.hold_expm.HoldExponential`'s, or
 None), ``acc`` ``(x, v, dbar, p) -> x_next, A, B`` and ``accx`` ``(x, v,
 dbar, p) -> x_next`` (one sample of the plant with and without its Jacobians, or None), ``alpha``
-``(X, V, D, p) -> U, Jx, Jv`` (the input map's linearization) and ``umap`` ``(x, v, dbar, p) -> u,
-screen``. One sample at a time and one stage at a time: SX code called in a C loop (a mapped MX
-Function's generated code spent ~1.4 us per stage around a 1 us sample on the maglev).
+``(X, V, D, p) -> U, Jx, Jv`` (the input map's linearization), ``u`` ``(x, v, dbar, p) -> u`` (the input
+map, one stage: the merit's inputs) and ``umap`` ``(x, v, dbar, p) -> u, screen``. One sample at a time
+and one stage at a time: SX code called in a C loop (a mapped MX Function's generated code spent ~1.4 us
+per stage around a 1 us sample on the maglev).
 ``opts``: the bits of :data:`OPTS`. ``force``: the keyword arguments of
 :class:`.force_qp.CompiledForceQP` after ``alpha`` (the QP's constructed data, its soft rows).
 
@@ -107,7 +108,7 @@ class CompiledNonlinearStep:
         src = casadi_source({"flatmpc_nl_lin": fns["lin"], "flatmpc_nl_ff": fns["ff"],
                              "flatmpc_nl_holdjac": fns["holdjac"], "flatmpc_nl_hexp": fns["hexp"],
                              "flatmpc_nl_acc": fns["acc"],
-                             "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_umap": fns["umap"],
+                             "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
         texts = [src, *force_qp_templates(), *((TEMPLATES / n).read_text() for n in _TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")

@@ -25,6 +25,8 @@ int flatmpc_nl_acc(const double** arg, double** res, int* iw, double* w, int mem
 int flatmpc_nl_acc_work(int*, int*, int*, int*);
 int flatmpc_nl_accx(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_nl_accx_work(int*, int*, int*, int*);
+int flatmpc_nl_u(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_nl_u_work(int*, int*, int*, int*);
 int flatmpc_nl_umap(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_nl_umap_work(int*, int*, int*, int*);
 int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
@@ -291,11 +293,11 @@ static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
       s1 += ex;
       s2 += ex * ex;
     }
-  if (k->nK) {
-    memcpy(k->st, k->f[F_X], sizeof(double) * nx);
-    memcpy(k->st + nx, X, sizeof(double) * (Np - 1) * nx);
-    cas(k, flatmpc_rows_alpha, k->st, V, PTR(k->nb ? k->Dst : NULL), PTR(k->n_p ? k->f[F_P] : NULL), k->U,
-        k->cas1, k->cas2);
+  if (k->nK) { /* u_i = input_map(x_i, v_i, dbar_i) at the stage starts with actuator rows (the same values as
+                 * the rows' linearization flatmpc_rows_alpha gives, without its Jacobians) */
+    for (i = 0; i < k->nK; i++)
+      cas(k, flatmpc_nl_u, i ? X + (i - 1) * nx : k->f[F_X], V + i * nu, PTR(k->nb ? k->Dst + i * k->nb : NULL),
+          PTR(k->n_p ? k->f[F_P] : NULL), k->U + i * nu, NULL, NULL);
     for (i = 0; i < k->nK * nu; i++) {
       double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i % nu], k->f[F_UMIN][i % nu] - k->U[i]), 0.0) / W[nr + i];
       s1 += ex;

@@ -40,6 +40,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   sizes(k, flatmpc_nl_ff_work, &sa, &sr, &si, &sw);
   sizes(k, flatmpc_nl_holdjac_work, &sa, &sr, &si, &sw);
   sizes(k, flatmpc_nl_acc_work, &sa, &sr, &si, &sw);
+  sizes(k, flatmpc_nl_u_work, &sa, &sr, &si, &sw);
   sizes(k, flatmpc_nl_hexp_work, &sa, &sr, &si, &sw);
   sizes(k, flatmpc_nl_accx_work, &sa, &sr, &si, &sw);
   sizes(k, flatmpc_nl_umap_work, &sa, &sr, &si, &sw);

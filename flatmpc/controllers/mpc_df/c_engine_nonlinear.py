@@ -22,6 +22,12 @@ rows) with input limits (and soft or hard state rows), with or without the plant
 (:mod:`.plan_sample`) and the feedback along the plan, a reference, the paper or the preview
 disturbance model, DAQP with its warm start, an input map that is a closed-form expression.
 
+Cost (measured 2026-12-23 on the shared 2-core AMD EPYC at load 5, Np = 10, CPU time of the C call): maglev
+``coil_start`` 90 us, tanh motor 71 us, CSTR 148 us per step, against 2.5-15 ms for the Python step (load 0.3-7).
+Per maglev step the C step evaluates from_flat at every stage of 2 plans (an unrolled Newton homotopy, 2153
+instructions a stage), the plant's samples with their Jacobians along 2 plans (1657 a stage) and without along
+5 (344 a stage), 7 merits and 4 QPs: the samples and from_flat take about two thirds of it.
+
 Agreement with the Python step (``engine="python"``): u and the plan at every step of a closed loop to
 1e-9 relative (tests/test_mpc_df_c_engine_nonlinear.py, three nonlinear systems of our own with binding
 input limits). The merit's comparisons are made on sums in another order than numpy's; two candidate plans
@@ -75,6 +81,13 @@ def nonlinear_engine_unsupported(c: Any) -> str | None:
     return None
 
 
+def _input_map_stage(c: Any) -> ca.Function:
+    """``(x, v, dbar, p) -> u``: the input map as SX (one stage)."""
+    m, s = c.maps, c.system
+    x, v, d, p = ca.SX.sym("x", c.nx), ca.SX.sym("v", c.nu), ca.SX.sym("dbar", m.n_dbar), ca.SX.sym("p", s.n_p)
+    return ca.Function("mpcdf_input_map_sx", [x, v, d, p], [m.input_map(x, v, d, p)], ["x", "v", "dbar", "p"], ["u"])
+
+
 def _from_flat_sx(c: Any) -> ca.Function:
     """``(z, dbar, p) -> x``: the state map's inverse as SX (one stage)."""
     m, s = c.maps, c.system
@@ -99,7 +112,7 @@ class NonlinearEngine:
         functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c._hold_plan.function if hold else None,
                      "hexp": c._hold_exp._ff.function if hold else None,
                      "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
-                     "alpha": c._alpha.function, "umap": _input_map_screened(c)}
+                     "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
         force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
                  "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
                  "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
