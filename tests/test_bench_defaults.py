@@ -151,3 +151,20 @@ def test_set_rows_that_cannot_run_on_a_model_are_skipped_named_ones_are_not(monk
     assert "mpc-df@fast_mode=buffer" in why
     with pytest.raises(ConfigurationError):
         run_bench(["mpc-df"], steps=40, repeat=1, warmup=5)
+
+
+def test_ipopt_with_fewer_timed_runs_than_the_row_keeps_the_speed_ratio(monkeypatch: pytest.MonkeyPatch) -> None:
+    from flatmpc.controllers.nmpc import NMPCController
+
+    step = NMPCController.step
+
+    def slow(self, t, x, dbar, preview):  # type: ignore[no-untyped-def]
+        time.sleep(0.05)
+        return step(self, t, x, dbar, preview)
+
+    monkeypatch.setattr(NMPCController, "step", slow)  # 20 steps: 1.0 s of sleep + IPOPT's ~0.5 s per run
+    rep = run_bench(["dfff", "nmpc-ipopt"], steps=20, repeat=3, warmup=5, row_budget=3.5)  # 1 or 2 timed runs
+    ipopt, dfff = rep.row("nmpc-ipopt"), rep.row("dfff")
+    assert len(ipopt.repeat_medians) < len(dfff.repeat_medians) == 3
+    lo, hi = dfff.speedup_range
+    assert 0 < lo <= hi and dfff.speedup_vs_ipopt > 0

@@ -331,7 +331,8 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         if ipopt is not None and ipopt.times and c.times:
             ip = np.concatenate(ipopt.times)
             speed = float(np.median(ip) / step.median) if step.median > 0 else None
-            ratios = [float(np.median(a) / np.median(b)) for a, b in zip(ipopt.times, c.times, strict=True)
+            # run by run over the runs both have: the row budget may give NMPC-IPOPT fewer timed runs
+            ratios = [float(np.median(a) / np.median(b)) for a, b in zip(ipopt.times, c.times, strict=False)
                       if a.size and b.size and np.median(b) > 0]
             speed_rng = (min(ratios), max(ratios)) if ratios else None
         inner = StepStats.of(np.concatenate(c.inner_times), deadline) if c.inner_times else None
