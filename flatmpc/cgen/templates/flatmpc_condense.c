@@ -13,6 +13,10 @@
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC push_options
 #pragma GCC optimize("O2", "tree-loop-vectorize")
+/* the hold's small products at -O3 (the hold 9.0 -> 6.4 us on highway_bump's sizes, +0.1 s compile) */
+#define CD_HOT __attribute__((optimize("O3")))
+#else
+#define CD_HOT
 #endif
 
 #define CD_DEGREE 16   /* Taylor degree of phi3 on ||Y||_1 <= 1: remainder below 1 / 20! */
@@ -202,7 +206,7 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
 }
 
 /* C (n x n) = X Y (no aliasing) */
-static inline void cd_mm(const int n, const double* X, const double* Y, double* C) {
+CD_HOT static inline void cd_mm(const int n, const double* X, const double* Y, double* C) {
   int i, j, l;
   for (i = 0; i < n; i++) {
     double* c = C + (long)i * n;
@@ -216,7 +220,7 @@ static inline void cd_mm(const int n, const double* X, const double* Y, double* 
 }
 
 /* P0..P3 = phi_0..phi_3 of Y (n x n, balanced), scaled and doubled; returns the doublings (-1: not finite) */
-static int cd_phis(flatmpc_condense_t* k, double* Y) {
+CD_HOT static int cd_phis(flatmpc_condense_t* k, double* Y) {
   const int n = CD_N(k);
   int i, j, s = 0, step;
   long n2 = (long)n * n;
@@ -281,8 +285,8 @@ static int cd_phis(flatmpc_condense_t* k, double* Y) {
   return s;
 }
 
-int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
-                          double* E1, double* E2, int* squarings) {
+CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad,
+                                 double* Bd, double* E1, double* E2, int* squarings) {
   const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k);
   int i, r, c, u, ok = 1;
   long n2 = (long)nx * nx;
@@ -361,7 +365,7 @@ static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, con
                   double* g0s, double* Gr, double* Kz, double* Astate, int held) {
   const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k), Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
   const long n2 = (long)nx * nx, GX = (long)Np * nx, GB = (long)Np * nb;
-  const double *S = k->S, *Dr = k->Dr, *Dv = k->Dv;
+  const double *S = k->S, *Dv = k->Dv;
   double *H = k->H, *F = k->F, *G = k->G, *Gd = k->Gd, *g0 = k->g0, *QW = k->QW;
   int i, r, c, b, m, n, q, drift = 0;
   /* Phi_i = Ad_i Phi_(i-1), Psi_i = Ad_i Psi_(i-1) + Bd_i on stage i's columns (condensing.varying_prediction) */
