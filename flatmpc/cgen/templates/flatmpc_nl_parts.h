@@ -343,12 +343,16 @@ static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3
     }
     gs[n] = Dv[n] * g / k->cs;
   }
-  for (n = 0; n < NU; n++)
-    for (c = 0; c < NU; c++) {
-      double s = 0.0;
-      for (j = ((n > c ? n : c) / nu) * nx; j < Np * nx; j++) s += W3[(long)j * NU + n] * k->QW[(long)j * NU + c];
-      H[n * NU + c] = s + R[n * NU + c];
+  memset(H, 0, sizeof(double) * NU * NU); /* W' Q W row by row of W (stage i's rows reach v_0 .. v_i only) */
+  for (j = 0; j < Np * nx; j++) {
+    int m = (j / nx + 1) * nu;
+    const double *w = W3 + (long)j * NU, *qw = k->QW + (long)j * NU;
+    for (n = 0; n < m; n++) {
+      double wn = w[n], *hr = H + n * NU;
+      for (c = 0; c < m; c++) hr[c] += wn * qw[c];
     }
+  }
+  for (n = 0; n < NU * NU; n++) H[n] += R[n];
   for (n = 0; n < NU; n++)
     for (c = 0; c < NU; c++) Hs[n * NU + c] = Dv[n] * (0.5 * (H[n * NU + c] + H[c * NU + n])) * Dv[c] / k->cs;
   if (nr) { /* the state rows along the prediction (rows._state_rows, nonlinear map) */
