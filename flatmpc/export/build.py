@@ -10,14 +10,19 @@ same sources and flags as ``make shared``; the objects are kept in ``out_dir/obj
 for single precision) and reused by the later builds of the same export.
 ``exe = build_program(out_dir, tag, "test" | "bench", single=False)`` compiles ``test_<tag>`` /
 ``bench_<tag>`` (``_f32`` with ``single=True``).
-``run_program(exe, *args)`` runs one and returns (exit code, stdout). The compiler is the one
+``run_program(exe, *args)`` runs one and returns (exit code, stdout). DAQP's sources of a rows export are the same in
+every export: their objects are kept in the compiled cache (``<cache>/export_objects``, keyed by the
+sources, the compiler and the flags) and copied from there into later exports. The compiler is the one
 :func:`flatmpc.compiled.codegen.find_compiler` finds (``$CC``, else cc/gcc/clang on PATH);
 :func:`compiler_or_reason` says why there is none (the tests skip with that message).
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import shlex
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -75,26 +80,55 @@ def _objects(d: Path, tag: str, single: bool) -> list[str]:
     if rows:
         deps.append(d / f"{tag}_casadi.c")
     newest_h = max((h.stat().st_mtime for h in deps), default=0.0)
-    objs, cmds = [], []
+    objs, cmds, shared = [], [], []
     for s in (x.format(tag=tag) for x in (ROWS_C_SOURCES if rows else C_SOURCES)):
         src, obj = d / s, sub / (Path(s).stem + ".o")
         if not obj.is_file() or obj.stat().st_mtime < max(src.stat().st_mtime, newest_h):
             defs = ["-DFLATMPC_SINGLE"] if single else []
             inc = ["-Idaqp"] if rows else []
-            cmds.append([*_compiler(), *CFLAGS, *defs, *inc, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))])
+            cmd = [*_compiler(), *CFLAGS, *defs, *inc, "-fPIC", "-c", s, "-o", str(obj.relative_to(d))]
+            cached = _cached_object(d, s, cmd) if s.startswith("daqp/") else None
+            if cached is not None and cached.is_file():
+                shutil.copyfile(cached, obj)
+            else:
+                cmds.append(cmd)
+                if cached is not None:
+                    shared.append((obj, cached))
         objs.append(str(obj.relative_to(d)))
     _run_all(cmds, d)
+    for obj, cached in shared:  # into the cache for the next export (written whole, then renamed)
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+        shutil.copyfile(obj, tmp)
+        os.replace(tmp, cached)
     return objs
+
+
+def _cached_object(d: Path, source: str, cmd: list[str]) -> Path | None:
+    """The compiled cache's path of a vendored source's object: keyed by its text, every header of its folder,
+    the compiler identity and the command (None when the cache folder cannot be named)."""
+    from flatmpc.compiled.codegen import cache_dir, find_compiler
+
+    h = hashlib.sha256()
+    for part in (find_compiler()[1], shlex.join(cmd), (d / source).read_text()):
+        h.update(part.encode())
+    for hdr in sorted((d / source).parent.glob("*.h")):
+        h.update(hdr.read_bytes())
+    try:
+        return cache_dir() / "export_objects" / f"{h.hexdigest()[:40]}.o"
+    except (OSError, RuntimeError):
+        return None
 
 
 def _run_all(cmds: list[list[str]], cwd: Path) -> None:
     """Run the compiler commands, as many at once as there are CPUs; a failure raises (as :func:`_run_cc`)."""
-    import os
     from concurrent.futures import ThreadPoolExecutor
+
+    from flatmpc.compiled.toolchain import compile_jobs
 
     if not cmds:
         return
-    with ThreadPoolExecutor(max_workers=max(1, min(len(cmds), os.cpu_count() or 1))) as pool:
+    with ThreadPoolExecutor(max_workers=max(1, min(len(cmds), compile_jobs()))) as pool:
         list(pool.map(lambda c: _run_cc(c, cwd), cmds))
 
 
