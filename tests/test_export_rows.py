@@ -87,6 +87,13 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
     assert code == 0 and "PASS" in out and "status mismatches 0" in out, out
     code, out = run_program(build_program(res.out_dir, tag, "bench"), str(res.files["replay"]), "2")
     assert code == 0 and re.search(r"all steps +\d+ steps +median [0-9.]+ us", out), out
+    with pytest.raises(ConfigurationError, match="double precision only"):
+        build_program(res.out_dir, tag, "test", single=True)
+    lib = load_library(res)  # a non-finite measurement: the fallback, a finite u within the limits
+    lib.step(rec.x[0], rec.dbar[0], rec.preview[0])
+    u, _, status, _ = lib.step(np.full_like(rec.x[1], np.nan), rec.dbar[1], rec.preview[1])
+    lib.close()
+    assert status == 2 and np.all(np.isfinite(u)) and np.all(u >= c.u_min) and np.all(u <= c.u_max), (status, u)
     if case == "highway_bump":
         _check_files_and_docs(res, tmp_path)
         again = extract_rows(c)  # c ran the recording: extracted after its reset, the constructed data again
