@@ -195,22 +195,27 @@ class RowsExportData:
 
     @property
     def nx(self) -> int:
+        """States."""
         return int(self.sizes["nx"])
 
     @property
     def nu(self) -> int:
+        """Inputs."""
         return int(self.sizes["nu"])
 
     @property
     def n_dbar(self) -> int:
+        """Entries of dbar (the disturbance and its derivatives)."""
         return int(self.sizes["n_dbar"])
 
     @property
     def Np(self) -> int:
+        """Horizon [samples]."""
         return int(self.sizes["Np"])
 
     @property
     def NU(self) -> int:
+        """Entries of the plan, Np * nu."""
         return self.Np * self.nu
 
     @property

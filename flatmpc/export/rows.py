@@ -118,14 +118,17 @@ class RowsReplayComparison:
 
     @property
     def max_rel_u(self) -> float:
+        """The largest :attr:`rel_u`."""
         return float(np.max(self.rel_u, initial=0.0))
 
     @property
     def max_rel_plan(self) -> float:
+        """The largest :attr:`rel_plan`."""
         return float(np.max(self.rel_plan, initial=0.0))
 
     @property
     def n_status_mismatches(self) -> int:
+        """Steps whose C status differs from the Python controller's."""
         return int(np.sum(self.status_C != self.status_py))
 
     def coverage(self) -> str:
