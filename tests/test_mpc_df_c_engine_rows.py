@@ -94,7 +94,7 @@ def test_a_reset_engine_reproduces_its_first_run() -> None:
     r1 = exp.run(c)
     r2 = exp.run(c)
     assert np.max(np.abs(r2.u - r1.u) / (1.0 + np.abs(r1.u))) <= 1e-12
-    assert "C with QP rows" in c.describe() and c.last_qp is not None and c.last_qp.ok
+    assert "one C call with QP rows" in c.describe() and c.last_qp is not None and c.last_qp.ok
 
 
 @needs_cc

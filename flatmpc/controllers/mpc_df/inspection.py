@@ -84,9 +84,15 @@ class InspectionMixin:
             f"FastFunction mode {self._alpha_u.mode}",
         ]
         if self._engine is not None and self._engine.rows:
-            lines.append(f"step: C with QP rows (engine 'c', {self._engine.library}): flat coordinates, the "
-                         "feedback along the plan, residual, gradient, state and actuator rows, DAQP with its "
-                         "re-linearization, input map; the re-condensing after a re-discretization in Python")
+            lines.append(f"step: one C call with QP rows (engine 'c', {self._engine.library}): flat coordinates, "
+                         "the feedback along the plan, the re-discretization and re-condensing when it moved, "
+                         "residual, gradient, state and actuator rows, DAQP with its re-linearization, input map; "
+                         "recovery and fallback in Python")
+        elif self._engine is not None and getattr(self._engine, "nonlinear", False):
+            lines.append(f"step: one C call with QP rows, nonlinear state map (engine 'c', {self._engine.library}): "
+                         "the iterations along the plan (chain, re-discretization, the plant's samples with the "
+                         "merit's backtracking), state and actuator rows, DAQP, input map; recovery and fallback "
+                         "in Python")
         elif self._engine is not None:
             lines.append(f"step: one C call per step (engine 'c', {self._engine.library}): flat coordinates, condensed "
                          "gradient" + ("" if self.linear else " and Hessian") + ", box QP (boxqp) and input map")

@@ -165,9 +165,10 @@ class PredictionMixin:
         self._hold_jac.arg["p"][:] = self.p
         self._hold_K = self._initial_hold_K()
         plan = self.options.hold_update_along == "plan"
-        # the re-discretization: the stages' exponentials in one generated call (.hold_expm), no scipy per step
-        self._hold_exp = HoldExponential(m, self.options.Ts, self.hold.K, self.Np if plan else 1,
-                                         mode=self.options.fast_mode)
+        # the re-discretization: the stages' exponentials in one generated call (.hold_expm), no scipy per step;
+        # built by _hold_exp on first use, at the end of the constructor unless the C step with rows
+        # re-discretizes by itself (c_engine._setup_engine)
+        self._hold_exp_stages = self.Np if plan else 1
         if plan:  # K at every stage of the predicted plan: mapped calls
             Np = self.Np
             X, V, D = ca.MX.sym("X", s.nx, Np), ca.MX.sym("V", s.nu, Np), ca.MX.sym("D", m.n_dbar, Np)
@@ -306,6 +307,16 @@ class PredictionMixin:
         ref = np.max(np.abs(old), axis=tuple(range(old.ndim - 1)))
         ref = np.maximum(ref, 1e-12 * float(np.max(ref, initial=0.0)) + 1e-300)
         return float(np.max(np.abs(K - old) / ref)) > self.options.hold_update_tol
+
+    @property
+    def _hold_exp(self) -> HoldExponential:
+        """The stages' exponentials of the re-discretization (:mod:`.hold_expm`), built on first use."""
+        he = self.__dict__.get("_hold_exp_built")
+        if he is None:
+            he = HoldExponential(self.maps, self.options.Ts, self._hold0.K, self._hold_exp_stages,
+                                 mode=self.options.fast_mode)
+            self._hold_exp_built = he
+        return he
 
     def _recondense(self, K: np.ndarray) -> None:
         """After a re-discretization: the condensed terms and their consumers, the QP's Hessian with the next solve."""
