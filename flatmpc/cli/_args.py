@@ -10,7 +10,8 @@ import argparse
 import math
 
 __all__ = ["LimitAction", "SetpointAction", "add_estimator_arguments", "add_plant_arguments", "add_scenario_arguments",
-           "add_setpoint_arguments", "int_list", "limit_spec", "name_value", "nonnegative_int",
+           "add_setpoint_arguments", "engine_note", "engine_words", "int_list", "limit_spec", "name_value",
+           "nonnegative_int",
            "plant_note", "positive_float", "positive_int", "sensor_spec", "setpoint_reference",
            "setpoint_spec"]
 
@@ -191,6 +192,23 @@ def plant_note(system: object, plant_parameters: dict[str, float] | None) -> str
     parts = [f"{n} = {v:g} {units.get(n, '')}".rstrip() + f" (model {float(nominal[n]):g})"
              for n, v in plant_parameters.items()]
     return "plant != model: " + ", ".join(parts) + "; the controllers use the model's values"
+
+
+def engine_words(metadata: dict[str, object]) -> str:
+    """``", step in C"`` / ``", step in Python"`` for a controller that says where its step runs (MPC-DF's
+    ``controller_engine`` in a result's metadata), else ``""``."""
+    engine = metadata.get("controller_engine")
+    return {"c": ", step in C", "python": ", step in Python"}.get(engine, "") if isinstance(engine, str) else ""
+
+
+def engine_note(name: str, metadata: dict[str, object]) -> str | None:
+    """The note for a controller whose ``engine="auto"`` could not take the C step (its ``engine_reason`` in the
+    result's metadata), or None (the step in C, or Python chosen with ``engine="python"``)."""
+    why = metadata.get("controller_engine_reason")
+    if metadata.get("controller_engine") != "python" or not why:
+        return None
+    return (f"{name} runs its step in Python, not in C: {why}. The closed loop is the same to rounding, only "
+            "slower; engine='python' chooses it without this note, engine='c' raises with this reason.")
 
 
 def sensor_spec(text: str) -> dict[str, float | None]:

@@ -26,6 +26,7 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    engine_note,
     positive_float,
     setpoint_reference,
 )
@@ -81,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
                   plant_parameters=args.plant_parameters)
     print(res.table())
+    for r in res.runs:
+        if (why := engine_note(r.name, r.result.metadata)) is not None:
+            print(f"note: {why}")
     from flatmpc.simulation.loop import WARNING_EVENTS
 
     for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):

@@ -34,6 +34,8 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    engine_note,
+    engine_words,
     plant_note,
     positive_float,
     positive_int,
@@ -189,8 +191,11 @@ def run(args: argparse.Namespace) -> int:
         f"{result.duration:g} s ({result.n_steps} steps of {Ts:g} s), input hold {hold}, "
         f"integrator {args.integrator}, initial state {exp.scenario.initial_state}; wall {wall:.3f} s; "
         f"controller step median {np.median(st) * 1e6:.1f} us, "
-        f"max {np.max(st) * 1e6:.1f} us; events {len(result.events)}" + (f" ({said})" if said else "")
+        f"max {np.max(st) * 1e6:.1f} us{engine_words(result.metadata)}; events {len(result.events)}"
+        + (f" ({said})" if said else "")
     )
+    if (why := engine_note(controller.name, result.metadata)) is not None:
+        print(f"note: {why}")
     from flatmpc.metrics import compute_metrics, metrics_table
 
     print(metrics_table([(controller.name, compute_metrics(result))]))

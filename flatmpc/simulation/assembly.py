@@ -77,10 +77,10 @@ def _build_result(
         "input_units": [sg.unit for sg in system.inputs],
         "disturbance_units": [sg.unit for sg in system.disturbances],
     }
-    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", the QP backend in use and the
-    # input its prediction holds, "v" or "u")
-    for key, attr in (("controller_engine", "engine"), ("controller_solver", "solver_name"),
-                      ("controller_prediction_hold", "prediction_hold")):
+    # how the controller ran its steps, where it says (MPC-DF: "c" or "python", why not "c" under engine="auto",
+    # the QP backend in use and the input its prediction holds, "v" or "u")
+    for key, attr in (("controller_engine", "engine"), ("controller_engine_reason", "engine_reason"),
+                      ("controller_solver", "solver_name"), ("controller_prediction_hold", "prediction_hold")):
         val = getattr(controller, attr, None)
         if isinstance(val, str):
             meta[key] = val
