@@ -315,6 +315,9 @@ class InputGuard:
             span = np.where(np.isfinite(hi - lo), hi - lo, np.maximum(mag, 1.0))
             self.clip_tol = (CLIP_REL_TOL * span + 8.0 * np.spacing(np.maximum(mag, 1.0))
                              + np.broadcast_to(np.asarray(solver_slack, dtype=float), mag.shape))
+            # the per-step test on Python floats (a few inputs: ~1 us, where four numpy reductions take ~15 us)
+            self._bounds = tuple(zip(lo.tolist(), hi.tolist(), (lo - self.clip_tol).tolist(),
+                                     (hi + self.clip_tol).tolist(), strict=True))
         self.p = system.p_default if p is None else np.asarray(p, dtype=float)
         self.system = system
         self.maps = maps
@@ -387,18 +390,22 @@ class InputGuard:
         """
         if not self.active:
             return False
-        lo, hi = self.u_lo, self.u_hi
-        if np.any(u < lo) or np.any(u > hi):  # type: ignore[operator]
-            if np.all(u >= lo - self.clip_tol) and np.all(u <= hi + self.clip_tol):  # type: ignore[operator]
-                np.clip(u, lo, hi, out=u)
+        before = u.tolist()
+        outside = beyond = False
+        for v, (a, b, a_tol, b_tol) in zip(before, self._bounds, strict=True):
+            if v < a or v > b:  # a nan is neither: left to the caller's finiteness check
+                outside = True
+                beyond = beyond or v < a_tol or v > b_tol
+        if outside:
+            u[:] = [min(max(v, a), b) for v, (a, b, _, _) in zip(before, self._bounds, strict=True)]
+            if not beyond:
                 return False
-            before = u.tolist()
-            np.clip(u, lo, hi, out=u)
             self.n_clipped += 1
             if kind == "saturated":
                 msg = f"u = {before} saturated to {u.tolist()}"
             else:
-                msg = f"u = {before} clipped to {u.tolist()} (limits {lo.tolist()} .. {hi.tolist()})"  # type: ignore[union-attr]
+                lo, hi = self.u_lo.tolist(), self.u_hi.tolist()  # type: ignore[union-attr]
+                msg = f"u = {before} clipped to {u.tolist()} (limits {lo} .. {hi})"
             events.append(ControllerEvent(step, float(t), kind, msg))
             return True
         return False
