@@ -9,8 +9,11 @@ templates (``templates/``), the box-QP solver, the replay harness and the build 
 
 The step with QP rows (linear state maps): :mod:`.rows_qp` (the data flow, the soft-row QP on the
 vendored DAQP of :mod:`.daqp_c`), :mod:`.force_qp` (actuator rows, QP, re-linearization),
-:mod:`.residual` (the residual along the plan) and :mod:`.rows_step` (the whole step as one
-library), built by ``controllers/mpc_df/c_engine_rows.py`` from the controller's data.
+:mod:`.residual` (the residual along the plan), :mod:`.condense` (the re-discretization and the
+re-condensing) and :mod:`.rows_step` (the whole step as one library and one call), built by
+``controllers/mpc_df/c_engine_rows.py`` from the controller's data and exported by
+:mod:`.render_rows`; for nonlinear state maps :mod:`.nonlinear_step` (built by
+``controllers/mpc_df/c_engine_nonlinear.py``).
 
 Layers: this package imports the compiled layer, never a controller or the export. The data come
 from :func:`flatmpc.controllers.mpc_df.extraction.extract` (the controller's layer); the

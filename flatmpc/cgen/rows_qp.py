@@ -57,10 +57,10 @@ translation unit, the QP and the re-linearization loop (:mod:`.force_qp`, tests/
 rows and plans equal to the Python step's to <= 3e-12 on highway_bump, the half car and three
 nonlinear systems of our own); and step 5, the residual along the plan with the plant's sample
 generated into its translation unit (:mod:`.residual`, tests/test_cgen_residual.py: Zr and its
-gradient equal to 8e-13 on highway_bump, 4e-12 on the half car). All of steps 1-3 and 5-9 for a
-linear state map run as one library (:mod:`.rows_step`, the controller's engine
-``controllers/mpc_df/c_engine_rows.py``); step 4, the condensing after a re-discretization, stays
-the controller's Python (called from the C step's ``begin``/``finish`` pair when the feedback moved).
+gradient equal to 8e-13 on highway_bump, 4e-12 on the half car); and step 4, the re-discretization
+and the re-condensing (:mod:`.condense`, tests/test_cgen_condense.py). All of steps 1-9 for a linear
+state map run as one library and one call per step (:mod:`.rows_step`, the controller's engine
+``controllers/mpc_df/c_engine_rows.py``); the nonlinear-map counterpart is :mod:`.nonlinear_step`.
 
 Call contract
 -------------

@@ -24,11 +24,12 @@ load_library`). Supported: the configurations the export supports (box bounds on
 maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver="boxqp"``, plus a
 reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
 reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
-inputs of the C step). QP rows (input limits, soft or hard state rows) on a linear state map with
-the hold re-discretized along the plan take the C step with rows instead (:mod:`.c_engine_rows`:
-``engine.rows`` is True, one ``begin`` and one ``finish`` call per step, the re-condensing after a
-re-discretization in Python). Anything else returns the reason and the controller keeps its
-Python step.
+inputs of the C step). QP rows (input limits, soft or hard state rows) take the C step with rows
+instead: on a linear state map with the hold re-discretized along the plan :mod:`.c_engine_rows`
+(``engine.rows`` is True; one ``step`` call per step, the re-discretization and the re-condensing
+included, :mod:`flatmpc.cgen.condense`), on a nonlinear state map :mod:`.c_engine_nonlinear`
+(``engine.nonlinear`` is True; the iterations along the plan in C). Anything else returns the reason
+and the controller keeps its Python step.
 
 Agreement with the Python step (``engine="python"``, ``solver="boxqp"``): the same closed loop to
 rounding (tests/test_mpc_df_c_engine.py: 1e-9 relative on u, on systems of our own). Where it can
