@@ -218,3 +218,32 @@ def test_daqp_libraries_share_their_objects(fresh_cache: Path) -> None:
     CompiledSoftQP(2, 1, np.array([True]), -10 * n, 10 * n, np.ones(1), np.ones(1), np.eye(2), n, np.ones((1, 2)),
                    -np.ones(1), np.ones(1), 1e-9, 100)
     assert len(list(fresh_cache.glob("obj_*.o"))) == 3 and len(list(fresh_cache.glob("fn_*.so"))) == 2
+
+
+_COUNT_FORK_HANDLERS = textwrap.dedent("""
+    import ctypes, os, tempfile
+    from pathlib import Path
+    from flatmpc.compiled import cache
+    n = [0]
+    prepare = ctypes.CFUNCTYPE(None)(lambda: n.__setitem__(0, n[0] + 1))
+    assert ctypes.CDLL(None).__register_atfork(prepare, None, None, None) == 0  # pthread_atfork's glibc entry
+    pid = os.fork()  # a fork runs the handler
+    if pid == 0:
+        os._exit(0)
+    os.waitpid(pid, 0)
+    forked = n[0]
+    res = cache.run_compilers([["/bin/true"]] * 3, Path(tempfile.mkdtemp()), timeout=30, jobs=3)
+    print(forked, n[0] - forked, [code for code, _ in res])
+""")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or not hasattr(__import__("ctypes").CDLL(None),
+                    "__register_atfork"), reason="glibc's pthread_atfork")
+def test_compilers_start_without_running_fork_handlers() -> None:
+    """A background build starts compilers from a pool thread while the constructor's thread runs numpy: a
+    fork() there runs OpenBLAS's fork handler, which can wait for OpenBLAS's own busy threads forever (a cold
+    MPC-DF build inside concurrent_builds deadlocked so). The supervisor is started without a preexec_fn,
+    so CPython uses vfork, which runs no pthread_atfork handler: counted here with a handler of our own."""
+    out = subprocess.run([sys.executable, "-c", _COUNT_FORK_HANDLERS], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "1 0 [0, 0, 0]"

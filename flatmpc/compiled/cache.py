@@ -26,10 +26,14 @@ built file either way.
 ``run_compilers(cmds, build_dir, timeout, jobs, cwd)`` runs several, at most ``jobs`` at once, and
 returns their ``(returncode, output)`` in order (each command has its own timeout, counted from its
 start; one that times out stops them all). Every compiler runs in its own session under a
-``/bin/sh`` supervisor that, when the Python process dies (Linux ``PR_SET_PDEATHSIG``) or asks it
-to stop (SIGTERM to its process group on timeout, KeyboardInterrupt or any other exception), kills
-the compiler and everything it started and removes ``build_dir``; its output goes to a file in
-``build_dir`` (no pipe to fill). A run whose thread has set an event in :data:`CANCEL` stops its
+``/bin/sh`` supervisor that, when the Python process dies (its watchdog notices within a second) or
+asks it to stop (SIGTERM to its process group on timeout, KeyboardInterrupt or any other
+exception), kills the compiler and everything it started and removes ``build_dir``; its output goes
+to a file in ``build_dir`` (no pipe to fill). The supervisor is started without a ``preexec_fn``, so
+CPython uses ``vfork``: no ``pthread_atfork`` handler runs, which matters when the call comes from a
+thread while another one is inside OpenBLAS (whose fork handler then waits for its own threads
+forever: a background build, :mod:`flatmpc.compiled.deferred`, deadlocked so next to the
+constructor's numpy work). A run whose thread has set an event in :data:`CANCEL` stops its
 compilers when the event is set and raises :class:`BuildCancelledError` (a background build,
 :mod:`flatmpc.compiled.deferred`). ``cwd`` (default: unchanged) is the compilers' working folder:
 a build in ``build_dir`` with relative file names gives the same bytes in every process. The
@@ -43,7 +47,6 @@ whole process group, the one case the supervisor cannot clean up after).
 from __future__ import annotations
 
 import contextvars
-import ctypes
 import errno
 import hashlib
 import json
@@ -51,7 +54,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -79,12 +81,19 @@ _MANIFEST_FORMAT = "flatmpc.compiled.manifest"
 _VERIFIED: dict[str, tuple[int, int, int]] = {}
 _VLOCK = threading.Lock()
 
-# The supervisor: runs "$@" in the background, forwards its exit code; on SIGTERM it ignores
+# The supervisor: runs "$@" in the background and forwards its exit code; on SIGTERM it ignores
 # further TERMs, signals its whole process group (the compiler and its children), waits for
-# them and removes the build folder ($0).
+# them and removes the build folder ($0). A watchdog subshell sends it that SIGTERM when the
+# Python process dies: on Linux when the supervisor's parent changes (it is re-parented, even
+# while the dead Python process is a zombie; read from /proc with the shell's own `read`), else
+# when the parent's pid is gone; it is stopped when the compiler ends.
 _SUPERVISOR = (
     'trap \'trap "" TERM; kill -TERM 0 2>/dev/null; wait; rm -rf "$0"; exit 143\' TERM; '
-    '"$@" & wait $!'
+    '"$@" & c=$!; '
+    '( if [ -r /proc/$$/stat ]; then '
+    'while read -r _ _ _ pp _ < /proc/$$/stat && [ "$pp" = "$PPID" ]; do sleep 1; done; '
+    'else while kill -0 "$PPID" 2>/dev/null; do sleep 1; done; fi; kill -TERM $$ ) >/dev/null 2>&1 & w=$!; '
+    'wait $c; r=$?; kill $w 2>/dev/null; exit $r'
 )
 
 
@@ -230,24 +239,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _death_signal_preexec(parent: int):
-    """preexec_fn for Linux: SIGTERM to the child when the parent dies; exits if it already has."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        prctl = libc.prctl
-    except (OSError, AttributeError):
-        return None
-
-    def preexec() -> None:  # runs in the child between fork and exec: no allocations beyond this
-        prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-        if os.getppid() != parent:  # the parent died before prctl took effect
-            os._exit(1)
-
-    return preexec
-
-
 def run_compiler(cmd: list[str], build_dir: Path, timeout: float | None = None,
                  cwd: Path | None = None) -> tuple[int, str]:
     """Run ``cmd`` supervised (module docstring); ``(returncode, stderr + stdout)``.
@@ -295,8 +286,7 @@ def run_compilers(cmds: list[list[str]], build_dir: Path, timeout: float | None 
                         stdin=subprocess.DEVNULL,
                         cwd=cwd,
                         start_new_session=True,
-                        preexec_fn=_death_signal_preexec(os.getpid()),
-                    )
+                    )  # no preexec_fn: CPython then starts the child with vfork, which runs no fork handler
                 running[k] = (proc, time.monotonic(), log)
             finished = [k for k, (proc, _, _) in running.items() if proc.poll() is not None]
             for k in finished:
