@@ -4,7 +4,7 @@ Each case exports one controller with rows (input limits, soft state limits), re
 step's closed loop (``engine="python"``, the reference implementation) with its whole plan per step,
 builds the exported C (module-scoped) and replays the recording through it with ctypes and through
 the exported C test harness: every step's u and plan equal to 1e-9 relative (or the documented
-``10 eps cond(Hs)``), the same status. Cases: the quarter car's ``highway_bump`` as it is, our own drag
+``NU eps cond(Hsoft)``, the soft rows' penalty included), the same status. Cases: the quarter car's ``highway_bump`` as it is, our own drag
 cart (tests/models_rows/drag_cart.py: force and speed limits binding, a previewed gust, the hold
 re-discretized along the plan) and the MIMO half car at Np = 10 (slow). Then the refusals of the
 configurations the C step with rows does not take, and the CLI end to end.
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flatmpc.cgen.render_rows import rows_tolerance
+from flatmpc.cgen.render_rows import rows_tolerance, soft_hessian
 from flatmpc.controllers.mpc_df.extraction_rows import extract_rows
 from flatmpc.errors import ConfigurationError
 from flatmpc.experiment import Experiment
@@ -42,6 +42,7 @@ CASES = {
     "highway_bump": ("quarter_car", "highway_bump", {}),
     "drag_cart": (str(HERE / "models_rows" / "drag_cart.py"), None, {}),
     "half_car": ("half_car", None, {"Np": 10, "hold_update_along": "plan"}),
+    "two_carts": (str(HERE / "models_rows" / "two_carts.py"), None, {}),
 }
 
 
@@ -83,6 +84,8 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
     assert np.array_equal(np.array(first), np.array(again))
     lib.close()
     tag, tol = res.data.tag, rows_tolerance(res.data)[0]
+    if case == "highway_bump":  # well conditioned with its soft rows too: held to 1e-9
+        assert tol == "1e-09", rows_tolerance(res.data)
     code, out = run_program(build_program(res.out_dir, tag, "test"), str(res.files["replay"]), tol, tol)
     assert code == 0 and "PASS" in out and "status mismatches 0" in out, out
     code, out = run_program(build_program(res.out_dir, tag, "bench"), str(res.files["replay"]), "2")
@@ -98,6 +101,30 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
         _check_files_and_docs(res, tmp_path)
         again = extract_rows(c)  # c ran the recording: extracted after its reset, the constructed data again
         assert all(np.array_equal(again.fields[k], v) for k, v in res.data.fields.items())
+
+
+@needs_cc
+@compiled
+def test_the_tolerance_is_the_conditioning_of_the_qp_with_its_soft_rows(tmp_path):
+    """Two carts with soft speed rows under a heavy L2 penalty: cond(Hs) = 1.2e4, with the soft rows'
+    penalty 2.3e7. The replay agrees to about 1e-7 on u (where u sits at its limit 0, absolute), which
+    exceeds 10 eps cond(Hs) (the Hessian alone) and is within NU eps cond(Hsoft), the bound of the QP solved."""
+    res, _ = _export("two_carts", tmp_path / "tc")
+    d = res.data
+    nv = d.NU
+    eps = np.finfo(float).eps
+    cond_hs = np.linalg.cond(d.fields["Hs"].reshape(nv, nv))
+    cond_soft = np.linalg.cond(soft_hessian(d))
+    assert cond_soft > 100 * cond_hs  # the soft rows' penalty dominates the conditioning
+    tol, why = rows_tolerance(d)
+    assert float(tol) == pytest.approx(max(1e-9, nv * eps * cond_soft), rel=0.05) and "soft rows" in why
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    assert cmp.max_rel_u <= float(tol) and cmp.max_rel_plan <= float(tol) and cmp.n_status_mismatches == 0
+    assert cmp.max_rel_u > max(1e-9, 10 * eps * cond_hs)  # the Hessian alone does not bound this QP
+    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out, out
 
 
 @needs_cc

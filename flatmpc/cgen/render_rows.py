@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flatmpc.cgen import rows_step
 from flatmpc.cgen.daqp_c import _HEADERS, _SOURCES, DAQP_DIR
 from flatmpc.cgen.data import RowsExportData
 from flatmpc.cgen.force_qp import casadi_source
@@ -39,7 +40,7 @@ from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "render_rows_sources", "rows_tolerance",
-           "write_rows_sources"]
+           "soft_hessian", "write_rows_sources"]
 
 DAQP_GLUE = "flatmpc_daqp.c"
 """flatmpc's glue over DAQP (in ``vendor/daqp/``): compiled in the kernel's unit, after DAQP's ``utils.h``
@@ -50,7 +51,7 @@ ROWS_C_SOURCES = ("{tag}.c", "{tag}_kernel.c", *DAQP_UNITS)
 """The library's translation units (the build compiles exactly these, with ``-Idaqp``)."""
 KERNEL_TEMPLATES = ("flatmpc_softqp.h", "flatmpc_softqp.c", "flatmpc_force_qp.h", "flatmpc_force_qp.c",
                     "flatmpc_residual.h", "flatmpc_residual.c", "flatmpc_condense.h", "flatmpc_condense.c",
-                    "flatmpc_rows_step.h", "flatmpc_rows_step.c")
+                    *getattr(rows_step, "STEP_TEXTS", ("flatmpc_rows_step.h", "flatmpc_rows_step.c")))
 """The kernel's flatmpc sources, copied verbatim (the order of the kernel's translation unit)."""
 CASADI_NAMES = {"holdjac": "flatmpc_step_holdjac", "umap": "flatmpc_step_umap", "alpha": "flatmpc_rows_alpha",
                 "sample": "flatmpc_res_sample"}
@@ -74,14 +75,39 @@ def _array(name: str, values: np.ndarray, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{vals.size}] = {{\n  {body}\n}};"
 
 
-def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
-    """The replay tolerance of ``make test`` and where it comes from: 1e-9, or ``10 eps cond(H)`` of the
-    rows' QP Hessian when that is larger (a backward-stable solve is accurate to about eps cond)."""
+def soft_hessian(data: RowsExportData) -> np.ndarray:
+    """The Hessian of the QP the kernel solves with its soft rows' slacks active, (NU, NU) (scaled units).
+
+    A soft row ``l_i - s_i <= A_i x <= u_i + s_i`` with the penalty ``q_i s_i + h_i s_i^2 / 2`` adds
+    ``h_i A_i' A_i`` to the Hessian over x wherever its slack is active (the slack eliminated: ``s_i =
+    A_i x - u_i``); the constructed ``Hs`` plus every soft row's term is the QP at its worst-conditioned
+    working set of soft rows (hard rows only restrict x, which does not raise the reduced Hessian's
+    condition number).
+    """
     nv = data.NU
     H = np.asarray(data.fields["Hs"], dtype=float).reshape(nv, nv)
-    cond = float(np.linalg.cond(H))
-    tol = max(1e-9, 10.0 * np.finfo(float).eps * cond) if math.isfinite(cond) else 1e-9
-    return f"{tol:.2g}", f"max(1e-9, 10 eps cond(Hs)) with cond(Hs) = {cond:.3g}"
+    soft = np.asarray(data.arrays["soft"], dtype=float).astype(int)
+    if not soft.size:
+        return H
+    A = np.asarray(data.arrays["A"], dtype=float).reshape(-1, nv)[soft]
+    h = np.asarray(data.arrays["h"], dtype=float).reshape(-1)
+    return H + A.T @ (h[:, None] * A)
+
+
+def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
+    """The replay tolerance of ``make test`` and where it comes from.
+
+    ``max(1e-9, NU eps cond(Hsoft))`` with ``Hsoft`` the QP's Hessian with its soft rows' L2 penalty
+    (:func:`soft_hessian`): a backward-stable factorization of an NU-variable system (DAQP's LDL')
+    determines its solution to about ``NU eps cond`` relative; below that two correct solves (C and
+    Python, with sums in other orders) may differ. Returns the tolerance as C text and the reason.
+    """
+    nv = data.NU
+    cond_h = float(np.linalg.cond(np.asarray(data.fields["Hs"], dtype=float).reshape(nv, nv)))
+    cond = float(np.linalg.cond(soft_hessian(data)))
+    tol = max(1e-9, nv * np.finfo(float).eps * cond) if math.isfinite(cond) else 1e-9
+    return f"{tol:.2g}", (f"max(1e-9, NU eps cond(Hsoft)), NU = {nv}, cond(Hsoft) = {cond:.3g} (the QP's Hessian with "
+                          f"its soft rows' L2 penalty; cond(Hs) = {cond_h:.3g})")
 
 
 def _template(name: str, data: RowsExportData) -> str:
