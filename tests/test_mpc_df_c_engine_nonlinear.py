@@ -34,10 +34,13 @@ def _experiment(model: str, scenario: str | None, duration: float, Np: int,
     return replace(exp, scenario=replace(exp.scenario, Np=Np))
 
 
-def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, dict]:
-    """The Python step's closed loop, then both steps fed its inputs one by one (module docstring)."""
+def _lockstep(exp: Experiment, prepare: object = None, **opts: object) -> tuple[object, object, dict]:
+    """The Python step's closed loop, then both steps fed its inputs one by one (module docstring);
+    ``prepare(cp, cc)`` is called on the two new controllers first."""
     cp = exp.make_controller("mpc-df", engine="python", **opts)
     cc = exp.make_controller("mpc-df", engine="c", **opts)
+    if prepare is not None:
+        prepare(cp, cc)
     inputs: list[tuple] = []
 
     class Recorder:
@@ -107,6 +110,27 @@ def test_the_c_step_equals_the_python_step_over_whole_runs_at_np_20(model: str, 
     assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
     assert cc.n_hold_updates == cp.n_hold_updates and cc.n_fallbacks == cp.n_fallbacks == 0
     assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+
+
+@needs_cc
+def test_squarings_beyond_the_generated_ones_run_in_c() -> None:
+    """The generated exponentials' limit set below the norms the maglev's plans reach (a quarter of the constructed
+    K's): every re-discretization calls them again at Ts / 2^j and squares j times, numpy in the Python step
+    (HoldExponential._squared) and C in the C step; the same loop to 1e-9 and the same count of those calls."""
+    exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 15.0)})
+
+    def below(cp: object, cc: object) -> None:
+        he = cp._hold_exp
+        limit = 0.25 * float(np.max(he.norms(cp._hold0.K)))
+        he.limit = limit
+        cc._engine.fields["hexp_c"][2] = limit
+
+    cp, cc, r = _lockstep(exp, below)
+    assert cp._hold_exp.n_extra_squarings > 0 and cp.n_hold_updates > 0
+    # the Python step ran the loop twice (its own closed loop, then the lockstep; reset keeps this counter)
+    assert 2 * cc._hold_exp.n_extra_squarings == cp._hold_exp.n_extra_squarings
+    assert cc.n_hold_updates == cp.n_hold_updates
+    assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
 
 
 @needs_cc

@@ -3,10 +3,12 @@
 The data flow (``templates/flatmpc_nl_step.h``) is that of the Python reference
 ``controllers/mpc_df/iterated.py``: the state map linearized at the measured state, the chain's
 iterations linearized along the plan (with the feedback along the plan tested against the last
-step's; a moved feedback hands the re-discretization and the re-condensing to the caller, between
-``begin`` and ``finish``), the iterations on the plant's own samples started from the lowest-merit
-plan and backtracked on the merit, the QP of each iteration with the state and actuator rows
-(:mod:`.force_qp` over the vendored DAQP), the plan and the input map with its decoupling screen.
+step's; a moved feedback re-discretizes the chain per stage with the generated exponentials, again at
+``Ts / 2^j`` and squared j times in C where their norm exceeds the generated squarings, as
+``HoldExponential._squared`` in numpy, and re-condenses), the iterations on the plant's own samples
+started from the lowest-merit plan and backtracked on the merit, the QP of each iteration with the
+state and actuator rows (:mod:`.force_qp` over the vendored DAQP), the plan and the input map with its
+decoupling screen.
 
 Call contract
 -------------
@@ -31,9 +33,7 @@ per stage around a 1 us sample on the maglev).
 Per step::
 
     k.fields["x"][:] = x; k.fields["dbar"][:] = dbar; k.fields["dpred"][:] = preview
-    code = k.begin()                 # 0 done; NEED_HOLD (beyond the generated squarings): fields K, Jx, Jd,
-                                     #   Dr_start hold the feedback
-    code = k.finish(accepted)        # after NEED_HOLD (accepted: fields Phi, Psi re-condensed)
+    k.begin()                        # the whole step (0)
     flag, solves = k.fields["status"][:2]   # DAQP's flag of the result (1, 2 solved; NONFINITE: none)
     k.fields["u"], k.fields["plan"], k.fields["x_res"]   # u, the plan [unit(v)], the scaled QP solution
 
@@ -52,14 +52,15 @@ import numpy as np
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["FIELDS", "NEED_HOLD", "NONFINITE", "OPTS", "CompiledNonlinearStep"]
+__all__ = ["FIELDS", "NONFINITE", "OPTS", "TEXTS", "CompiledNonlinearStep"]
 
 FIELDS = ("p", "Dv", "Q3", "Rbar", "a", "lo", "hi", "width", "rscale", "umin", "umax", "vmin", "vmax", "Kz", "Ad",
           "Bd", "zeq", "Phi", "Psi", "holdK", "x", "dbar", "dpred", "refX", "refV", "Zref", "plan", "flags", "u",
           "screen", "u_ok", "u_lo", "u_hi", "z", "gs", "Hs", "x_res", "status", "K", "Jx", "Jd", "Dr_start", "S",
           "hexp_d", "hexp_c")
 """The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan; ``status``: the
-result's flag, the QP solves, the code, the re-discretizations made in C; ``hexp_d``, ``hexp_c``: the hold
+result's flag, the QP solves, the code (0), the re-discretizations, those beyond the generated
+squarings; ``hexp_d``, ``hexp_c``: the hold
 exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1 when u is finite and within
 ``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP; ``width``: every row's
 limit width)."""
@@ -68,10 +69,10 @@ OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_
 """The bits of ``opts``: the feedback along the plan, the plant's samples, a reference, a flat LQR law, the
 preview model, soft state rows."""
 
-NEED_HOLD = 1
 NONFINITE = -500
 
-_TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
+TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
+"""The step's own files in ``templates/``, after the QP's (their order in the translation unit)."""
 
 
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
@@ -110,7 +111,7 @@ class CompiledNonlinearStep:
                              "flatmpc_nl_acc": fns["acc"],
                              "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
-        texts = [src, *force_qp_templates(), *((TEMPLATES / n).read_text() for n in _TEXTS)]
+        texts = [src, *force_qp_templates(), *((TEMPLATES / n).read_text() for n in TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
         if lib is None:
             raise ConfigurationError(f"CompiledNonlinearStep: {why}")
@@ -136,13 +137,8 @@ class CompiledNonlinearStep:
             addr = lib.flatmpc_nl_step_field(self._k, i, ctypes.byref(n))
             self.fields[name] = np.frombuffer((ctypes.c_double * max(n.value, 1)).from_address(addr))[: n.value]
         self.begin = _bind(lib.flatmpc_nl_step_begin, self._k)
-        """``begin()``: the step (module docstring); 0 done, :data:`NEED_HOLD`."""
-        self._finish = lib.flatmpc_nl_step_finish
+        """``begin()``: the step (module docstring); returns 0."""
         self._m, self._NU, self._n_force = Np * nc + n_stages * nu, Np * nu, n_stages * nu
-
-    def finish(self, accepted: bool) -> int:
-        """The rest of the step after :data:`NEED_HOLD` (module docstring)."""
-        return int(self._finish(self._k, int(bool(accepted))))
 
     def cold(self) -> None:
         """Forget the QP's working set (a cold start at the next solve)."""

@@ -30,7 +30,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   n[F_PSI] = (int)big; n[F_HOLDK] = Np * nu * nx; n[F_X] = nx; n[F_DBAR] = nb; n[F_DPRED] = Np * nb;
   n[F_REFX] = Np * nx; n[F_REFV] = NU; n[F_ZREF] = Np * nx; n[F_PLAN] = NU; n[F_FLAGS] = 2; n[F_U] = nu;
   n[F_SCREEN] = 1; n[F_UOK] = 1; n[F_ULO] = nu; n[F_UHI] = nu; n[F_Z] = nx; n[F_GS] = NU; n[F_HS] = NU * NU;
-  n[F_XRES] = NU; n[F_STATUS] = 4; n[F_K] = Np * nu * nx; n[F_JX] = Np * nu * nx; n[F_JD] = Np * nu * nb;
+  n[F_XRES] = NU; n[F_STATUS] = 5; n[F_K] = Np * nu * nx; n[F_JX] = Np * nu * nx; n[F_JD] = Np * nu * nb;
   n[F_DRS] = Np * nx * nb; n[F_S] = nx * nx; n[F_HEXPD] = n_hexp; n[F_HEXPC] = 3;
   for (i = 0; i < F_N; i++) {
     k->f[i] = nl_alloc(k, n[i], sizeof(double), &ok);
@@ -101,6 +101,8 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->hE2 = nl_alloc(k, Np * nx * nb, sizeof(double), &ok);
   k->hEb = nl_alloc(k, (long)Np * n_hexp * n_hexp, sizeof(double), &ok);
   k->hnorm = nl_alloc(k, 1, sizeof(double), &ok);
+  k->hh = nl_alloc(k, 1, sizeof(double), &ok);
+  k->sq = nl_alloc(k, (long)n_hexp * n_hexp, sizeof(double), &ok);
   if (!ok || !force) {
     flatmpc_nl_step_free(k);
     return NULL;
@@ -286,10 +288,38 @@ static int rest(flatmpc_nl_step_t* k) {
   return FLATMPC_NL_DONE;
 }
 
+/* Beyond the generated squarings (hold_expm.HoldExponential._squared): the exponentials again at Ts / 2^j,
+ * j = ceil(log2(norm / limit)), each stage's squared j times here, and Ad, Bd read from them unbalanced
+ * (hold.hold_from_exponential: Ad = I + Ef[:nz, nz:2nz], Bd = Ef[:nz, 2nz:2nz+nu], Ef = D Eb D^-1). */
+static void squared(flatmpc_nl_step_t* k, int j) {
+  int i, s, r, c, a, n = k->n_hexp, nx = k->nx, nu = k->nu, Np = k->Np;
+  const double* d = k->f[F_HEXPD];
+  k->hh[0] = ldexp(k->f[F_HEXPC][0], -j);
+  k->arg[2] = k->hh;
+  flatmpc_nl_hexp(k->arg, k->res, k->iw, k->w, 0);
+  for (i = 0; i < Np; i++) {
+    double* E = k->hEb + (long)i * n * n; /* column-major: (r, c) at r + n c */
+    for (s = 0; s < j; s++) {
+      for (c = 0; c < n; c++)
+        for (r = 0; r < n; r++) {
+          double t = 0.0;
+          for (a = 0; a < n; a++) t += E[r + n * a] * E[a + n * c];
+          k->sq[r + n * c] = t;
+        }
+      memcpy(E, k->sq, sizeof(double) * n * n);
+    }
+    for (r = 0; r < nx; r++) {
+      for (c = 0; c < nx; c++)
+        k->hAd[(long)nx * nx * i + r + nx * c] = (r == c ? 1.0 : 0.0) + E[r + n * (nx + c)] * (d[r] / d[nx + c]);
+      for (c = 0; c < nu; c++)
+        k->hBd[r + nx * (i * nu + c)] = E[r + n * (2 * nx + c)] * (d[r] / d[2 * nx + c]);
+    }
+  }
+}
+
 /* The chain re-discretized along the plan for the moved feedback K (prediction._stage_feedback with
  * hold_expm.HoldExponential.discretize's generated call, then condensing.varying_prediction): 1 done
- * (fields Phi, Psi), 0 not finite (the last prediction kept), -1 beyond the generated squarings (the
- * caller's own discretize, with its extra squarings). */
+ * (fields Phi, Psi), 0 not finite (the last prediction kept). */
 static int rediscretize(flatmpc_nl_step_t* k) {
   int i, a, b, r, c, n, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU;
   const double *K = k->f[F_K], *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Drs = k->f[F_DRS], *hc = k->f[F_HEXPC];
@@ -308,7 +338,10 @@ static int rediscretize(flatmpc_nl_step_t* k) {
   k->res[0] = k->hAd; k->res[1] = k->hBd; k->res[2] = PTR(nb ? k->hE1 : NULL); k->res[3] = PTR(nb ? k->hE2 : NULL);
   k->res[4] = k->hEb; k->res[5] = k->hnorm;
   flatmpc_nl_hexp(k->arg, k->res, k->iw, k->w, 0);
-  if (k->hnorm[0] - k->hnorm[0] == 0.0 && k->hnorm[0] > hc[2]) return -1;
+  if (k->hnorm[0] - k->hnorm[0] == 0.0 && k->hnorm[0] > hc[2]) {
+    squared(k, (int)ceil(log2(k->hnorm[0] / hc[2])));
+    k->f[F_STATUS][4] += 1.0;
+  }
   if (!nl_finite(k->hAd, Np * nx * nx) || !nl_finite(k->hBd, Np * nx * nu)) return 0;
   for (i = 0; i < Np; i++) { /* Phi_i = Ad_i Phi_{i-1}; Psi_i = Ad_i Psi_{i-1}, + Bd_i on stage i */
     const double* Ad = k->hAd + (long)nx * nx * i; /* column-major: (r, c) at r + nx c */
@@ -345,6 +378,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
   status[1] = 0;
   status[2] = FLATMPC_NL_DONE;
   status[3] = 0;
+  status[4] = 0;
   cas(k, flatmpc_nl_lin, k->f[F_X], PTR(nb ? k->f[F_DBAR] : NULL), PTR(k->n_p ? k->f[F_P] : NULL), NULL, z, k->Jxl,
       PTR(nb ? k->Jdl : NULL));
   inverse(k, k->Jxl, S);
@@ -413,12 +447,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
             if (d > moved || d != d) moved = d;
           }
       if (moved > k->hold_tol) {
-        int h = rediscretize(k);
-        if (h < 0) {
-          status[2] = FLATMPC_NL_NEED_HOLD;
-          return FLATMPC_NL_NEED_HOLD;
-        }
-        if (h) {
+        if (rediscretize(k)) {
           status[3] += 1;
           return flatmpc_nl_step_finish(k, 1);
         }

@@ -11,8 +11,7 @@
  *                  chain's LQR law plan where that plan has no state; the feedback K_i = dv/dx_i S_i along
  *                  the plan (flatmpc_nl_holdjac): moved by more than the tolerance, the chain
  *                  re-discretized per stage (flatmpc_nl_hexp, the generated exponentials) and re-condensed;
- *                  beyond the generated squarings _begin returns FLATMPC_NL_NEED_HOLD and the caller
- *                  re-discretizes (Phi, Psi fields), then calls _finish(accepted)
+ *                  beyond the generated squarings the exponentials again at Ts / 2^j, squared j times here
  *   iterations     W3 = S_i Psi_i, the condensed cost (gs, Hs), the state rows, the actuator rows and the
  *                  QP (flatmpc_force_qp_first), until the plan settles or the budget ends
  *   samples        the start with the lowest merit among the shifted plan, the chain's plan and the law
@@ -29,7 +28,6 @@
 #include "flatmpc_force_qp.h"
 
 #define FLATMPC_NL_DONE 0
-#define FLATMPC_NL_NEED_HOLD 1
 #define FLATMPC_NL_NONFINITE (-500) /* non-finite flat coordinates or QP data: no QP result */
 
 typedef struct flatmpc_nl_step flatmpc_nl_step_t;
@@ -43,9 +41,10 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
                                        const int* soft, int L, double lin_tol, double hold_tol, double cost_scale,
                                        double l1, double l2, int opts, int n_hexp, flatmpc_force_qp_t* force);
 double* flatmpc_nl_step_field(flatmpc_nl_step_t* k, int id, int* n);
-/* The step up to the feedback's test; FLATMPC_NL_DONE when it went on to the end (status field). */
+/* One step (the status field: the result's flag, the QP solves, FLATMPC_NL_DONE, the re-discretizations,
+ * those beyond the generated squarings); returns FLATMPC_NL_DONE. */
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k);
-/* After FLATMPC_NL_NEED_HOLD: the rest (accepted: the caller wrote the re-condensed Phi, Psi). */
+/* The step after the feedback's test (accepted: Phi, Psi hold a new prediction, its K the feedback's field). */
 int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted);
 void flatmpc_nl_step_cold(flatmpc_nl_step_t* k);
 /* The last QP's rows copied out: A (m*NU), l, u (m), the actuator rows' scales (nK nu). */

@@ -9,9 +9,8 @@ the rows, the QP's constructed data) and ``load()`` writes the controller's pred
 into the C state (at construction and on ``reset()``). Per step, ``step(ctrl, t, x, dbar, preview)``
 is ``ctrl.step`` (:meth:`CEngineMixin._step_c` calls it): the preview and the reference's terms in
 Python as the Python step has them, one C call (the whole of :func:`.iterated.iterate` with the
-re-discretization along the plan where the feedback moved, the plan and u with its decoupling screen);
-where the re-discretization needs more squarings than generated, the controller's own (:mod:`.prediction`,
-Python) between the C ``begin`` and ``finish``. The re-discretizations made in C leave the controller's
+re-discretization along the plan where the feedback moved, also where it needs more squarings than
+generated, the plan and u with its decoupling screen). The re-discretizations made in C leave the controller's
 Python prediction (``_Phi3``, ``_Psi3``, ``_stage_hold``) at the last one it made itself: the C state holds
 the prediction in use, and ``reset()`` writes the constructed one back. A failed QP (or non-finite data) goes
 to the controller's recovery and fallback (:mod:`.apply`) with the C step's last rows, gs and Hessian copied
@@ -42,7 +41,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatmpc.cgen.nonlinear_step import NEED_HOLD, NONFINITE, OPTS, CompiledNonlinearStep
+from flatmpc.cgen.nonlinear_step import NONFINITE, OPTS, CompiledNonlinearStep
 from flatmpc.controllers.base import StepStatus
 
 __all__ = ["NonlinearEngine", "nonlinear_engine_unsupported"]
@@ -180,22 +179,6 @@ class NonlinearEngine:
         self.k.cold()
         self.last_flag, self.last_solves = 1, 0
 
-    def _hold(self, c: Any) -> int:
-        """The feedback along the plan moved: the controller's re-discretization and re-condensing
-        (prediction._stage_feedback), then the rest of the C step."""
-        f, Np, nu, nx, nb = self.fields, c.Np, c.nu, c.nx, c.n_dbar
-        K = f["K"].reshape(Np, nu, nx).copy()
-        Kd = f["Jx"].reshape(Np, nu, nx) @ f["Dr_start"].reshape(Np, nx, nb) + f["Jd"].reshape(Np, nu, nb)
-        with np.errstate(over="ignore", invalid="ignore"):
-            hold = c._hold_exp.discretize(K, Kd)
-        accepted = bool(np.all(np.isfinite(hold.Ad)) and np.all(np.isfinite(hold.Bd)))
-        if accepted:
-            c._stage_hold = hold
-            c._recondense(K)
-            f["Phi"][:] = c._Phi3.reshape(-1)
-            f["Psi"][:] = c._Psi3.reshape(-1)
-        return self.k.finish(accepted)
-
     def copy_rows(self) -> None:
         """The C step's last QP (rows, row scales, gs, Hessian) into the controller (for its recovery and
         fallback after a failed QP)."""
@@ -227,13 +210,14 @@ class NonlinearEngine:
             c._ref_states()  # x_ref into the C state (_ref_X is its view)
             self.fields["refV"][:] = c._ref_V
             self.fields["Zref"][:] = c._ref.Z.reshape(-1)
-        if self.begin() == NEED_HOLD:
-            self._hold(c)
+        self.begin()
         if c._profile:
             t1 = time.perf_counter_ns()
-        flag, n, _, holds = self.status.tolist()
+        flag, n, _, holds, extra = self.status.tolist()
         flag, n = int(flag), int(n)
-        c.n_hold_updates += int(holds)  # the re-discretizations the C step made itself
+        c.n_hold_updates += int(holds)  # the re-discretizations the C step made
+        if extra:
+            c._hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
         self.last_flag, self.last_solves = flag, n
         c.n_qp += n
         c._last_unconstrained = False
