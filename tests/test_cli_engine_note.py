@@ -13,6 +13,7 @@ from flatmpc.cli import main
 pytestmark = pytest.mark.compiled  # the C step itself
 
 STROKE = str(Path(__file__).with_name("natural_models") / "stroke_actuator.py")
+RADIANT = str(Path(__file__).with_name("natural_models") / "radiant_block.py")
 
 
 def test_simulate_names_the_c_step(capfd: pytest.CaptureFixture[str]) -> None:
@@ -24,16 +25,15 @@ def test_simulate_names_the_c_step(capfd: pytest.CaptureFixture[str]) -> None:
 
 
 def test_simulate_and_compare_say_why_the_step_is_python(capfd: pytest.CaptureFixture[str]) -> None:
-    # input limits on a linear state map with a reference: the C step with rows has no reference terms
-    assert main(["simulate", "--model", STROKE, "--controller", "mpc-df", "--duration", "0.05",
-                 "--setpoint", "position=0.01"]) == 0
+    # input limits with the hold kept at its constructed feedback (the radiant block's scenario): the C step
+    # with rows re-discretizes along the plan only
+    assert main(["simulate", "--model", RADIANT, "--controller", "mpc-df", "--duration", "5"]) == 0
     out, err = capfd.readouterr()
-    (line,) = [ln for ln in out.splitlines() if ln.startswith("stroke_actuator: ")]
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("radiant_block: ")]
     assert "step in Python" in line, line
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "a reference" in notes[0] and "engine=" in notes[0], out + err
-    assert main(["compare", "--model", STROKE, "--controllers", "mpc-df,dfff", "--duration", "0.05",
-                 "--setpoint", "position=0.01"]) == 0
+    assert len(notes) == 1 and "hold not re-discretized" in notes[0] and "engine=" in notes[0], out + err
+    assert main(["compare", "--model", RADIANT, "--controllers", "mpc-df,dfff", "--duration", "5", "--no-plots"]) == 0
     out, err = capfd.readouterr()
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "a reference" in notes[0], out + err
+    assert len(notes) == 1 and "hold not re-discretized" in notes[0], out + err

@@ -151,7 +151,7 @@ def test_the_step_is_its_three_parts() -> None:
     eng = parts._engine
     moved = []
 
-    def by_parts() -> int:
+    def by_parts(t: float = 0.0) -> int:
         k = eng.k
         accepted = False
         if k.begin() == NEED_HOLD:

@@ -8,7 +8,7 @@ CodeGenerator (``functions``: ``holdjac`` the feedback's Jacobians along the pla
 U, Jx, Jd``, ``umap`` the input map with the decoupling check's screen ``(x, v, dbar, p) -> u,
 screen``, ``alpha`` the input map's linearization ``(X, V, D, p) -> U, Jx, Jv``, ``sample`` the
 plant's sample along the plan), compiles them with the vendored DAQP and
-``templates/flatmpc_{softqp,force_qp,residual,condense,rows_step}.c`` into one cached library and
+``templates/flatmpc_{softqp,force_qp,residual,condense,rows_ref,rows_step}.c`` into one cached library and
 builds its objects (``force``: the keyword arguments of :class:`.force_qp.CompiledForceQP` after
 ``alpha``; ``residual``: those of :class:`.residual.CompiledResidual` after ``sample``; ``condense``:
 those of :class:`.condense.CompiledCondense`). Its data are :attr:`fields`, writable numpy views of
@@ -21,6 +21,9 @@ rows, the QP and its re-linearization, the plan and u)::
     flag = k.step()                     # DAQP's last flag (1, 2 solved; -500 non-finite data)
     k.fields["u"], k.fields["plan"]     # the input and the plan (on a solved QP)
     k.fields["info"]                    # QP solves, feedback moved, re-condensed, the exponential's doublings
+
+With a reference (constant ``Q3``, ``R``, ``cost_scale`` written once, ``ref_flags[0] = 1``): before a step
+whose reference moved, ``k.fields["ref"][:] = [Zref; Vref]; k.fields["ref_flags"][1] = 1``.
 
 ``begin`` / ``recondense`` / ``finish`` run the step's three parts one by one (tests).
 """
@@ -37,17 +40,25 @@ from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templ
 from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["FIELDS", "CompiledRowsStep"]
+__all__ = ["FIELDS", "STEP_TEXTS", "CompiledRowsStep"]
 
 FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
-          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof", "info")
+          "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof", "info",
+          "ref", "ref_flags", "g_ref", "Q3", "R", "cost_scale")
 """The C state's fields in the order of ``flatmpc_rows_step.c``'s enum (``flags``: have_plan, Zr_valid,
 H_pending, has_drift; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``; ``prof``: the last
 step's wall time [s] of the feedback along the plan (begin up to the move test), the residual, gs and
 the rows' inputs, the first rows + QP, the re-linearizations, the plan and u, the re-discretization
 and re-condensing; ``info``: the last step's QP solves, 1 when the feedback moved, 1 when it
-re-condensed, the exponential's largest doublings)."""
+re-condensed, the exponential's largest doublings). The reference (``templates/flatmpc_rows_ref.h``):
+``ref`` = [Zref (Np nx): z_ref at t + i Ts, i = 1..Np; Vref (Np nu): v_ref at t + (i + 1/2) Ts], written by
+the caller when it moves; ``ref_flags`` (on, moved: set by the caller with a new ``ref``, cleared by the
+step); ``g_ref`` the scaled reference terms of gs (computed by the step when moved or re-condensed); ``Q3``
+(Np, nx, nx), ``R`` (nu, nu), ``cost_scale`` the cost's constants they take, written once)."""
+
+STEP_TEXTS = ("flatmpc_rows_ref.h", "flatmpc_rows_ref.c", "flatmpc_rows_step.h", "flatmpc_rows_step.c")
+"""The step's own files in ``templates/``, after the QP's, the residual's and the condensing's (the unit's order)."""
 
 NEED_HOLD = 1
 """``begin``'s code when the feedback along the plan moved by more than the tolerance."""
@@ -67,7 +78,7 @@ class CompiledRowsStep:
         src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
                              "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
         texts = [src, *force_qp_templates(), *residual_templates(), *condense_templates(nx, nu, n_dbar),
-                 *((TEMPLATES / n).read_text() for n in ("flatmpc_rows_step.h", "flatmpc_rows_step.c"))]
+                 *((TEMPLATES / n).read_text() for n in STEP_TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")

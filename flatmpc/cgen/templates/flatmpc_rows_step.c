@@ -29,11 +29,14 @@ int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 enum {
   F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
   F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
-  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, F_INFO, N_FIELDS
+  F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, F_INFO, F_REF, F_REFF,
+  F_GREF, F_Q3, F_R, F_CSCALE, N_FIELDS
 };
 /* FLAGS: have_plan, Zr_valid, H_pending, has_drift; INFO (the last step): QP solves, 1 when the feedback
  * along the plan moved, 1 when it was re-discretized and re-condensed, the largest stage's doublings of
- * the exponential (see flatmpc_condense.h) */
+ * the exponential (see flatmpc_condense.h). The reference (flatmpc_rows_ref.h): REF = [Zref (Np nx); Vref (NU)]
+ * written by the caller, REFF = (on, moved: the caller sets it when REF changed, the step clears it), GREF the
+ * reference terms of gs (computed when moved or re-condensed), Q3, R, CSCALE the cost's constants they need. */
 
 struct flatmpc_rows_step {
   int nx, nu, nb, Np, NU, nc, nr, nK, n_more, n_p;
@@ -41,7 +44,7 @@ struct flatmpc_rows_step {
   double* f[N_FIELDS];
   int n[N_FIELDS];
   double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *pdd, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
-  double *Kd, *Adn, *Bdn, *E1n, *E2n; /* the re-discretization's feedback and stage hold before acceptance */
+  double *Kd, *Adn, *Bdn, *E1n, *E2n, *ry; /* the re-discretization's feedback and stage hold before acceptance */
   const double** arg;
   double** res;
   int* iw;
@@ -57,7 +60,7 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   for (i = 0; i < N_FIELDS; i++) free(k->f[i]);
   free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->pdd); free(k->Xfree);
   free(k->lst); free(k->ust); free(k->dd); free(k->ref); free(k->Ustage); free(k->Jxc); free(k->Jdc);
-  free(k->Kd); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
+  free(k->Kd); free(k->ry); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
   flatmpc_residual_free(k->resid);
@@ -104,7 +107,8 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   sizes[F_U] = nu; sizes[F_X] = nx; sizes[F_DBAR] = nb; sizes[F_DPRED] = (long)Np * nb; sizes[F_FLAGS] = 4;
   sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU; sizes[F_SCREEN] = 1;
   sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1; sizes[F_PROF] = 7;
-  sizes[F_INFO] = 4;
+  sizes[F_INFO] = 4; sizes[F_REF] = (long)Np * nx + NU; sizes[F_REFF] = 2; sizes[F_GREF] = NU;
+  sizes[F_Q3] = (long)Np * nx * nx; sizes[F_R] = (long)nu * nu; sizes[F_CSCALE] = 1;
   for (i = 0; i < N_FIELDS; i++) {
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
@@ -133,6 +137,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   k->Jxc = rs_alloc((long)Np * nu * nx, &ok);
   k->Jdc = rs_alloc((long)Np * nu * nb, &ok);
   k->Kd = rs_alloc((long)Np * nu * nb, &ok);
+  k->ry = rs_alloc(2L * nx, &ok);
   k->Adn = rs_alloc((long)Np * nx * nx, &ok);
   k->Bdn = rs_alloc((long)Np * nx * nu, &ok);
   k->E1n = rs_alloc((long)Np * nx * nb, &ok);
@@ -295,6 +300,11 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     k->f[F_FLAGS][2] = 1.0;
     drift_pd(k);
   }
+  if (k->f[F_REFF][0] != 0.0 && (k->f[F_REFF][1] != 0.0 || accepted)) { /* the reference terms at this W3 */
+    flatmpc_rows_ref_grad(nx, nu, Np, k->f[F_W3], k->f[F_Q3], S, k->f[F_R], k->f[F_DV], k->f[F_CSCALE][0],
+                          k->f[F_REF], k->f[F_REF] + (long)Np * nx, k->ry, k->f[F_GREF]);
+    k->f[F_REFF][1] = 0.0;
+  }
   if (k->resid) { /* the residual along the plan, every step */
     if (flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
                               k->f[F_E2], k->f[F_GR], k->f[F_ZR], k->f[F_GRES]))
@@ -308,7 +318,11 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   mv(k->f[F_FS], z, gs, NU, nx, 0);
   mv(k->f[F_GS], dpred, gs, NU, Np * nb, 1);
   if (nb) mv(k->f[F_GDS], dbar, gs, NU, nb, 1);
-  for (i = 0; i < NU; i++) gs[i] += k->f[F_G0S][i] + (k->f[F_FLAGS][1] != 0.0 ? k->f[F_GRES][i] : 0.0);
+  {
+    const int zr = k->f[F_FLAGS][1] != 0.0, rf = k->f[F_REFF][0] != 0.0;
+    for (i = 0; i < NU; i++) /* (g0s + g_ref) + g_res: the sums of references._write_g0s */
+      gs[i] += (rf ? k->f[F_G0S][i] + k->f[F_GREF][i] : k->f[F_G0S][i]) + (zr ? k->f[F_GRES][i] : 0.0);
+  }
   for (i = 0; i < NU; i++) chk += gs[i];
   for (i = 0; i < nx; i++) chk += z[i];
   if (chk - chk != 0.0) return FLATMPC_ROWS_NONFINITE;

@@ -7,7 +7,8 @@
  *
  * Fields (flatmpc_rows_step_field(k, id, &n): a pointer to n doubles, row-major): see the enum in
  * flatmpc_rows_step.c and flatmpc/cgen/rows_step.py (FIELDS). Before a step the caller writes x, dbar and
- * dpred (the preview); after it reads u, u_ok, screen, plan, info (solves, moved, re-condensed,
+ * dpred (the preview), and with a reference its terms' data (fields ref, ref_flags; flatmpc_rows_ref.h); after it
+ * reads u, u_ok, screen, plan, info (solves, moved, re-condensed,
  * doublings) and, on a failed QP, x_qp, gs, z and the rows (flatmpc_rows_step_rows). */
 #ifndef FLATMPC_ROWS_STEP_H
 #define FLATMPC_ROWS_STEP_H
@@ -15,6 +16,7 @@
 #include "flatmpc_condense.h"
 #include "flatmpc_force_qp.h"
 #include "flatmpc_residual.h"
+#include "flatmpc_rows_ref.h"
 
 #define FLATMPC_ROWS_CONTINUE 0
 #define FLATMPC_ROWS_NEED_HOLD 1

@@ -122,7 +122,7 @@ def _build_rows_engine(controller: Any, why_box: str | None) -> tuple[Any, str |
     :mod:`.c_engine_nonlinear` for a nonlinear one."""
     if controller.linear:
         from flatmpc.controllers.mpc_df.c_engine_rows import RowsEngine as Engine
-        from flatmpc.controllers.mpc_df.c_engine_rows import rows_engine_unsupported as unsupported
+        from flatmpc.controllers.mpc_df.c_engine_rows import rows_step_unsupported as unsupported
     else:
         from flatmpc.controllers.mpc_df.c_engine_nonlinear import NonlinearEngine as Engine
         from flatmpc.controllers.mpc_df.c_engine_nonlinear import nonlinear_engine_unsupported as unsupported
@@ -297,7 +297,7 @@ class CEngineMixin:
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
             self._read_preview(preview)  # checked, into the C state (_dpred is its view)
-        flag = eng.step()
+        flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
         if self._profile:
             t1 = time.perf_counter_ns()
         n = eng.last_solves

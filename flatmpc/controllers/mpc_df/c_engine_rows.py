@@ -2,19 +2,28 @@
 
 Call contract
 -------------
-``rows_engine_unsupported(controller)`` says why a controller's step with rows cannot run in C (or
-None); ``RowsEngine(controller)`` builds :class:`flatmpc.cgen.rows_step.CompiledRowsStep` from the
-controller's own data (its generated Functions, the condensed matrices, the rows, the QP's
-constructed data, the constants of the re-condensing: ``condense_constants(controller)``) and
-``load()`` writes the constructed prediction into the C state (at construction and on ``reset()``).
-The step (``CEngineMixin._step_c``) is one C call, ``step()``: the feedback along the shifted plan,
-when it moved the stage hold re-discretized and the prediction re-condensed (in C, about one step
-in six on ``highway_bump``), the residual, gs, rows, QP, re-linearization, plan and u; the
-controller's ``n_hold_updates`` counts the re-condensings and its ``Hs`` is the C state's. A
-failed QP goes back to the controller's recovery and fallback (:mod:`.apply`) with the C rows
-copied into the controller. Supported: linear state maps with input limits (and soft or hard
-state rows), the hold re-discretized along the plan with the residual, the preview model, no
-reference, DAQP, an input map that can be generated to C.
+``rows_step_unsupported(controller)`` says why a controller's step with rows cannot run in C (or
+None); ``rows_engine_unsupported(controller)`` adds a reference to those causes (the conditions of the
+export's step, whose reference is not a run-time input yet); ``RowsEngine(controller)`` builds
+:class:`flatmpc.cgen.rows_step.CompiledRowsStep` from the controller's own data (its generated
+Functions, the condensed matrices, the rows, the QP's constructed data, the constants of the
+re-condensing: ``condense_constants(controller)``) and ``load()`` writes the constructed prediction
+into the C state (at construction and on ``reset()``). The step (``CEngineMixin._step_c``) is one C
+call, ``step(t)``: the feedback along the shifted plan, when it moved the stage hold re-discretized
+and the prediction re-condensed (in C, about one step in six on ``highway_bump``), the residual, gs,
+rows, QP, re-linearization, plan and u; the controller's ``n_hold_updates`` counts the re-condensings
+and its ``Hs`` is the C state's. A failed QP goes back to the controller's recovery and fallback
+(:mod:`.apply`) with the C rows copied into the controller. Supported: linear state maps with input
+limits (and soft or hard state rows), the hold re-discretized along the plan with the residual, the
+preview model, a reference or none, DAQP, an input map that can be generated to C.
+
+References: the C state's fields ``ref`` = [Zref; Vref] (the layout of the controller's ``_ref_buf``,
+:mod:`.references`) and ``ref_flags`` (on, moved) are written by ``step(t)`` when the reference's horizon
+readers moved (a planned trajectory every step, a stepped setpoint on the steps its horizon sees a step,
+a constant one never after ``load()``); the C step computes the reference terms of gs from them at the
+prediction in use (``templates/flatmpc_rows_ref.h``), again after each re-condensing, as the Python
+step's ``_setup_reference_terms`` does with its condensed terms. Per step: two reader updates and one
+copy of Np (nx + nu) doubles when the reference moved; nothing is allocated.
 """
 
 from __future__ import annotations
@@ -26,11 +35,20 @@ import numpy as np
 
 from flatmpc.cgen.rows_step import CompiledRowsStep
 
-__all__ = ["RowsEngine", "condense_constants", "rows_engine_unsupported"]
+__all__ = ["RowsEngine", "condense_constants", "rows_engine_unsupported", "rows_step_unsupported"]
 
 
 def rows_engine_unsupported(c: Any) -> str | None:
-    """Why the C step with rows cannot run this controller's step, or None (module docstring)."""
+    """Why the exported step with rows cannot run this controller's step, or None: the causes of
+    :func:`rows_step_unsupported`, and a reference (the export has no run-time reference input yet)."""
+    why = rows_step_unsupported(c)
+    if why is None and c._ref is not None:
+        return "a reference (the exported step with rows has no run-time reference input yet)"
+    return why
+
+
+def rows_step_unsupported(c: Any) -> str | None:
+    """Why the C step with rows cannot run this controller's step in the process, or None (module docstring)."""
     o = c.options
     if not c.linear:
         return "a nonlinear state map (the C step with rows takes linear ones)"
@@ -38,8 +56,6 @@ def rows_engine_unsupported(c: Any) -> str | None:
         return "state rows without input limits (the C step with rows needs the actuator rows)"
     if o.hold_update_tol is None or o.hold_update_along != "plan" or c._hold_jac is None or not c._residual:
         return "the hold not re-discretized along the plan with the residual (hold_update_tol, hold_update_along)"
-    if c._ref is not None:
-        return "a reference (the C step with rows has no reference terms yet)"
     if c.n_dbar and not c.preview_model:
         return "disturbance_model != 'preview'"
     if c.solver_name != "daqp":
@@ -124,6 +140,11 @@ class RowsEngine:
         f["Dr"][:] = np.asarray(c.Dr).reshape(-1)
         f["a"][:] = c._a.reshape(-1)
         f["Dv"][:] = c.Dv
+        f["Q3"][:] = np.asarray(c._Q3, dtype=float).reshape(-1)
+        f["R"][:] = np.asarray(c.R, dtype=float).reshape(-1)
+        f["cost_scale"][0] = c.cost_scale
+        self._ref_field, self._ref_flags = f["ref"], f["ref_flags"]
+        self._ref_live = bool(c._ref is not None and c._ref_live)
         self._constructed = self._prediction_of(c)
         self._has_drift = float(c._Pd is not None)
         self.load()
@@ -148,6 +169,17 @@ class RowsEngine:
         for name, v in self._constructed.items():
             f[name][:] = v
         self.flags[3] = self._has_drift
+        self.load_reference()
+
+    def load_reference(self) -> None:
+        """The controller's reference over the horizon (its readers' last read) into the C state, marked moved
+        (the C step computes its terms at the next step); no reference: the terms off."""
+        c = self.c
+        if c._ref is None:
+            self._ref_flags[:] = 0.0
+            return
+        np.copyto(self._ref_field, c._ref_buf)
+        self._ref_flags[:] = 1.0
 
     def reset(self) -> None:
         """A fresh engine's state: the constructed prediction, no plan, no residual, the QP cold with its
@@ -160,9 +192,14 @@ class RowsEngine:
         self.k.cold()
         self.last_flag, self.last_solves = 1, 0
 
-    def step(self) -> int:
-        """One step on the input buffers (x, dbar, dpred written), one C call (module docstring). Returns
-        DAQP's last flag (1, 2 solved)."""
+    def step(self, t: float = 0.0) -> int:
+        """One step at t [s] on the input buffers (x, dbar, dpred written), one C call, the reference read at t
+        first when it moves (module docstring). Returns DAQP's last flag (1, 2 solved)."""
+        if self._ref_live:
+            c = self.c
+            if c._ref.update(t) | c._ref_v.update(t):
+                np.copyto(self._ref_field, c._ref_buf)
+                self._ref_flags[1] = 1.0
         flag = self.last_flag = self.k.step()
         info = self.info
         self.last_solves = int(info[0])

@@ -1,0 +1,101 @@
+"""References in MPC-DF's C step with QP rows (controllers/mpc_df/c_engine_rows.py, templates/flatmpc_rows_ref.c).
+
+A setpoint (constant, or stepped mid-run) or a planned trajectory on a linear state map with input limits
+and soft state rows: the C step computes the reference terms of gs from the reference over the horizon
+(the C state's ``ref``, written by the engine when the reference moves) at the prediction in use, again
+after each re-condensing. Every closed-loop input equals the Python step's (engine="python") to 1e-9
+relative, with the same QP solves, re-discretizations and events, on the quarter car's highway_bump with
+a planned ride-height change, our own drag cart (tests/models_rows/drag_cart.py: force limits binding) with
+a position setpoint change and a constant setpoint, and our own stroke actuator
+(tests/natural_models/stroke_actuator.py) with a stroke setpoint change; the re-condensing steps include
+steps after the reference moved.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.compiled.codegen import find_compiler
+from flatmpc.controllers.mpc_df.c_engine_rows import rows_engine_unsupported, rows_step_unsupported
+from flatmpc.experiment import Experiment
+from flatmpc.references import Setpoint, plan_point_to_point
+
+HERE = Path(__file__).parent
+DRAG = str(HERE / "models_rows" / "drag_cart.py")
+STROKE = str(HERE / "natural_models" / "stroke_actuator.py")
+
+needs_cc = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
+pytestmark = pytest.mark.compiled  # the generated-C path (tests/conftest.py)
+
+
+def _reference(exp: Experiment, kind: str) -> tuple[object, float]:
+    """The reference of a case and the time [s] it starts to move (0: constant)."""
+    if kind == "ride_height":  # the quarter car raised by 1 cm over 0.3 s, during the bump
+        return plan_point_to_point(exp.maps, {"L": 0.0}, {"L": 0.01}, T=0.3, t0=0.2), 0.2
+    if kind == "position_step":
+        return Setpoint({"position": [(0.0, 0.0), (1.0, 0.3)]}), 1.0
+    if kind == "position":
+        return Setpoint({"position": 0.1}), 0.0
+    if kind == "stroke_step":
+        return Setpoint({"position": [(0.0, 0.0), (0.5, 0.01)]}), 0.5
+    raise ValueError(kind)
+
+
+def _recording(c: object) -> list[tuple[float, bool]]:
+    """(t, re-condensed) of every step of the C step with rows of ``c``."""
+    eng, seen = c._engine, []
+    step = eng.step
+
+    def recorded(t: float = 0.0) -> int:
+        flag = step(t)
+        seen.append((t, bool(eng.info[2])))
+        return flag
+
+    eng.step = recorded
+    return seen
+
+
+@needs_cc
+@pytest.mark.parametrize(("model", "scenario", "kind", "min_after"), [
+    ("quarter_car", "highway_bump", "ride_height", 5),
+    (DRAG, None, "position_step", 5),
+    (DRAG, None, "position", 0),
+    (STROKE, None, "stroke_step", 5),
+])
+def test_the_c_step_with_a_reference_equals_the_python_step(model: str, scenario: str | None, kind: str,
+                                                            min_after: int) -> None:
+    exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
+    ref, t_move = _reference(exp, kind)
+    cp = exp.make_controller("mpc-df", engine="python", reference=ref)
+    cc = exp.make_controller("mpc-df", engine="c", reference=ref)
+    assert cc.engine == "c" and cp.engine == "python"
+    seen = _recording(cc)
+    rp, rc = exp.run(cp), exp.run(cc)
+    du = float(np.max(np.abs(rc.u - rp.u) / (1.0 + np.abs(rp.u))))
+    assert du <= 1e-9, du
+    assert cc.n_qp == cp.n_qp > 100 and cc.n_hold_updates == cp.n_hold_updates
+    assert cc.n_fallbacks == cp.n_fallbacks and len(cc.events) == len(cp.events)
+    assert np.sum(np.abs(rp.u) >= cp.u_max - 1e-6) >= 2  # the input limits bind
+    assert sum(1 for t, r in seen if r and t >= t_move) >= min_after  # re-condensed after the reference moved
+    # a reset controller reproduces its first run (the reference reloaded, its terms recomputed)
+    again = exp.run(cc)
+    assert np.max(np.abs(again.u - rc.u) / (1.0 + np.abs(rc.u))) <= 1e-12
+
+
+@needs_cc
+def test_the_reference_moves_the_loop_and_the_export_still_refuses_it() -> None:
+    """The reference terms change u (the same loop without them differs by tens of N); the exported step with
+    rows has no run-time reference input yet, so its condition keeps refusing a reference."""
+    exp = Experiment.from_model(DRAG)
+    ref, _ = _reference(exp, "position_step")
+    cc = exp.make_controller("mpc-df", engine="c", reference=ref)
+    c0 = exp.make_controller("mpc-df", engine="c")
+    rc, r0 = exp.run(cc), exp.run(c0)
+    assert np.max(np.abs(rc.u - r0.u)) > 10.0
+    assert abs(rc.x[-1, 0] - 0.3) < 0.01 and abs(r0.x[-1, 0]) < 0.01
+    assert rows_step_unsupported(cc) is None
+    assert "reference" in (rows_engine_unsupported(cc) or "")
+    assert rows_engine_unsupported(c0) is None
