@@ -35,6 +35,8 @@ def _reference(exp: Experiment, kind: str) -> tuple[object, float]:
     """The reference of a case and the time [s] it starts to move (0: constant)."""
     if kind == "ride_height":  # the quarter car raised by 1 cm over 0.3 s, during the bump
         return plan_point_to_point(exp.maps, {"L": 0.0}, {"L": 0.01}, T=0.3, t0=0.2), 0.2
+    if kind == "front_height":  # the half car's front raised by 1 cm over 0.2 s, the rear held
+        return plan_point_to_point(exp.maps, {"y_f": 0.0, "y_r": 0.0}, {"y_f": 0.01, "y_r": 0.0}, T=0.2, t0=0.1), 0.1
     if kind == "position_step":
         return Setpoint({"position": [(0.0, 0.0), (1.0, 0.3)]}), 1.0
     if kind == "position":
@@ -58,19 +60,37 @@ def _recording(c: object) -> list[tuple[float, bool]]:
     return seen
 
 
+def _check_reference_terms(c: object, moving: bool, weighted: bool) -> None:
+    """The C state's g_ref is the Python step's reference terms ``-Dv [W' Qbar blockdiag(S), Rbar] [Zref; Vref] / c``
+    (references._setup_reference_terms) at the C state's own W3 (the last re-condensing's) and reference."""
+    f, Np, nx, NU = c._engine.k.fields, c.Np, c.nx, c.NU
+    WQ = np.matmul(c._Q3, f["W3"].reshape(Np, nx, NU)).reshape(Np * nx, NU).T
+    WQS = np.matmul(WQ.reshape(NU, Np, nx), c.S).reshape(NU, Np * nx)
+    g = (-(c.Dv[:, None] * np.hstack([WQS, c.Rbar])) / c.cost_scale) @ f["ref"]
+    np.testing.assert_allclose(f["g_ref"], g, rtol=1e-12, atol=1e-13 * np.max(np.abs(g)))
+    np.testing.assert_array_equal(f["ref"], c._ref_buf)
+    assert f["ref_flags"][0] == 1.0 and f["ref_flags"][1] == 0.0
+    assert not weighted or np.max(np.abs(g)) > 0  # (Q = 0: the terms are R v_ref, zero after the motion)
+    assert not moving or not np.array_equal(f["W3"], c._W.reshape(-1))  # the last W3 is a re-condensed one
+
+
 @needs_cc
-@pytest.mark.parametrize(("model", "scenario", "kind", "min_after"), [
-    ("quarter_car", "highway_bump", "ride_height", 5),
-    (DRAG, None, "position_step", 5),
-    (DRAG, None, "position", 0),
-    (STROKE, None, "stroke_step", 5),
+@pytest.mark.parametrize(("model", "scenario", "kind", "opts", "min_after"), [
+    # highway_bump weighs quantities only: a weight on the chassis position makes the state part of the terms count
+    ("quarter_car", "highway_bump", "ride_height", {"Q": {"zs": 1e4}}, 5),
+    ("quarter_car", "highway_bump", "ride_height", {}, 5),
+    (DRAG, None, "position_step", {}, 5),
+    (DRAG, None, "position", {}, 0),
+    (STROKE, None, "stroke_step", {}, 5),
+    pytest.param("half_car", None, "front_height", {"Np": 40, "hold_update_along": "plan"}, 5,
+                 marks=pytest.mark.slow),
 ])
-def test_the_c_step_with_a_reference_equals_the_python_step(model: str, scenario: str | None, kind: str,
+def test_the_c_step_with_a_reference_equals_the_python_step(model: str, scenario: str | None, kind: str, opts: dict,
                                                             min_after: int) -> None:
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
     ref, t_move = _reference(exp, kind)
-    cp = exp.make_controller("mpc-df", engine="python", reference=ref)
-    cc = exp.make_controller("mpc-df", engine="c", reference=ref)
+    cp = exp.make_controller("mpc-df", engine="python", reference=ref, **opts)
+    cc = exp.make_controller("mpc-df", engine="c", reference=ref, **opts)
     assert cc.engine == "c" and cp.engine == "python"
     seen = _recording(cc)
     rp, rc = exp.run(cp), exp.run(cc)
@@ -80,6 +100,7 @@ def test_the_c_step_with_a_reference_equals_the_python_step(model: str, scenario
     assert cc.n_fallbacks == cp.n_fallbacks and len(cc.events) == len(cp.events)
     assert np.sum(np.abs(rp.u) >= cp.u_max - 1e-6) >= 2  # the input limits bind
     assert sum(1 for t, r in seen if r and t >= t_move) >= min_after  # re-condensed after the reference moved
+    _check_reference_terms(cc, moving=kind != "position", weighted=bool(np.any(cc._Q3)))
     # a reset controller reproduces its first run (the reference reloaded, its terms recomputed)
     again = exp.run(cc)
     assert np.max(np.abs(again.u - rc.u) / (1.0 + np.abs(rc.u))) <= 1e-12
