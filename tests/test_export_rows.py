@@ -4,10 +4,11 @@ Each case exports one controller with rows (input limits, soft state limits), re
 step's closed loop (``engine="python"``, the reference implementation) with its whole plan per step,
 builds the exported C (module-scoped) and replays the recording through it with ctypes and through
 the exported C test harness: every step's u and plan equal to 1e-9 relative (or the documented
-``NU eps cond(Hsoft)``, the soft rows' penalty included), the same status. Cases: the quarter car's ``highway_bump`` as it is, our own drag
-cart (tests/models_rows/drag_cart.py: force and speed limits binding, a previewed gust, the hold
-re-discretized along the plan) and the MIMO half car at Np = 10 (slow). Then the refusals of the
-configurations the C step with rows does not take, and the CLI end to end.
+``NU eps cond(Hsoft)``, the soft rows' penalty included), the same status. Cases: the quarter car's
+``highway_bump`` as it is, our own drag cart (tests/models_rows/drag_cart.py: force and speed limits
+binding, a previewed gust, the hold re-discretized along the plan), the MIMO half car at Np = 10 (slow)
+and our two carts, whose soft rows' penalty sets the tolerance. Then the refusals of the configurations
+the C step with rows does not take, and the CLI end to end (the nonlinear-map step: test_export_nonlinear.py).
 """
 
 from __future__ import annotations
@@ -202,13 +203,11 @@ def _function_body(src: str, head: str) -> str:
 
 
 @pytest.mark.parametrize(("model", "opts", "match", "fix"), [
-    (str(HERE / "natural_models" / "tanh_motor.py"), {}, "nonlinear state map", "--set u_min=None --set u_max=None"),
     ("quarter_car", {"solver": "osqp"}, "solver 'osqp'", "--set solver=daqp"),
     ("quarter_car", {"hold_update_tol": None}, "hold not re-discretized", "--set hold_update_tol=0.05"),
 ])
 def test_unsupported_rows_configurations_say_what_and_what_to_do(tmp_path, model, opts, match, fix):
-    kw = {"scenario": "speed_limit"} if "tanh" in model else {"scenario": "highway_bump"}
-    exp = Experiment.from_model(model, command="export", **kw)
+    exp = Experiment.from_model(model, command="export", scenario="highway_bump")
     c = exp.make_controller("mpc-df", engine="python", **{"solver": "daqp", **opts})
     with pytest.raises(ConfigurationError, match=match) as e:
         export_mpc_df(c, tmp_path / "out", experiment=exp)

@@ -21,7 +21,8 @@ from types import MappingProxyType
 import casadi as ca
 import numpy as np
 
-__all__ = ["PER_STEP_INPUTS", "ExportData", "RowsExportData", "StepFunction", "c_buffer", "c_tag"]
+__all__ = ["PER_STEP_INPUTS", "ExportData", "NonlinearExportData", "RowsExportData", "StepFunction", "c_buffer",
+           "c_tag"]
 
 PER_STEP_INPUTS = ("x", "dbar", "preview", "v_qp", "v", "xref", "vref")
 """Inputs of the exported CasADi Functions that change per step; every other input is constant."""
@@ -238,3 +239,71 @@ def c_buffer(a: np.ndarray, n: int, what: str) -> np.ndarray:
     if v.size != n:
         raise ConfigurationError(f"{what} must have {n} values, received {v.size}.")
     return v
+
+
+@dataclass(frozen=True)
+class NonlinearExportData:
+    """Everything the C export of MPC-DF's step with QP rows for a nonlinear state map needs from one controller
+    (the kernel of :mod:`flatmpc.cgen.nonlinear_step`).
+
+    Attributes
+    ----------
+    name, system_name : str
+        The controller's and the model's names.
+    functions : mapping of role to casadi.Function
+        The kernel's generated Functions by role (``lin, ff, holdjac, hexp, acc, accx, alpha, u, umap``;
+        None where the configuration lacks that part), as :class:`~flatmpc.cgen.nonlinear_step.CompiledNonlinearStep`
+        takes them.
+    sizes : mapping of str to int
+        ``nx, nu, n_dbar, n_p, Np, nc`` (state constraints per stage), ``n_stages`` (stages with actuator rows),
+        ``iterations`` (linearization_iterations), ``opts`` (the bits of ``nonlinear_step.OPTS``), ``n_hexp``
+        (the hold exponential's size), ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's).
+    reals : mapping of str to float
+        ``lin_tol``, ``hold_tol``, ``cost_scale``, ``l1``, ``l2`` (the soft penalty), ``relin_tol``,
+        ``primal_tol``, ``rec_lin``, ``rec_quad`` (the recovery's penalty per row width).
+    arrays : mapping of str to numpy.ndarray
+        The actuator rows' QP constructor's arrays (as :class:`RowsExportData`'s ``soft, q, h, H, g, lb, ub, A,
+        l, u, u_min, u_max, Dv, fscale, p``).
+    fields : mapping of str to numpy.ndarray
+        The values written into the C state after construction (names of
+        :data:`flatmpc.cgen.nonlinear_step.FIELDS`, flat row-major).
+    reset_fields : tuple of str
+        The fields ``reset`` writes again (the prediction a re-discretization replaces, the rows' scales).
+    recovery : mapping of str to numpy.ndarray
+        The all-soft recovery's ``lbs, ubs`` (NU,) and ``row_width`` (m,).
+    v_lo, v_hi : numpy.ndarray, shape (Np * nu,)
+        The plan's bounds [unit(v)] (the fallback clips the shifted plan to them).
+    hold_last_u : bool
+        A non-finite u is replaced by the last applied u (True) or 0.
+    preview : bool
+        The step reads Np previewed dbar.
+    notes : tuple of str
+        Python behaviours the C does not reproduce (printed by ``flatmpc export``).
+    """
+
+    name: str
+    system_name: str
+    functions: MappingProxyType
+    sizes: MappingProxyType
+    reals: MappingProxyType
+    arrays: MappingProxyType
+    fields: MappingProxyType
+    reset_fields: tuple[str, ...]
+    recovery: MappingProxyType
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+    hold_last_u: bool
+    preview: bool
+    notes: tuple[str, ...] = ()
+
+    tag = RowsExportData.tag
+    nx = RowsExportData.nx
+    nu = RowsExportData.nu
+    n_dbar = RowsExportData.n_dbar
+    Np = RowsExportData.Np
+    NU = RowsExportData.NU
+
+    @property
+    def linear(self) -> bool:
+        """A nonlinear state map."""
+        return False

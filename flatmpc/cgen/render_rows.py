@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "render_rows_sources", "rows_tolerance",
-           "soft_hessian", "write_rows_sources"]
+           "soft_hessian", "write_rows_sources", "write_texts"]
 
 DAQP_GLUE = "flatmpc_daqp.c"
 """flatmpc's glue over DAQP (in ``vendor/daqp/``): compiled in the kernel's unit, after DAQP's ``utils.h``
@@ -75,6 +76,12 @@ def _array(name: str, values: np.ndarray, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{vals.size}] = {{\n  {body}\n}};"
 
 
+def _constructed_hessian(data: RowsExportData) -> np.ndarray:
+    """The QP's scaled Hessian at construction (the ``Hs`` field, or the QP constructor's ``H``), (NU, NU)."""
+    H = data.fields["Hs"] if "Hs" in data.fields else data.arrays["H"]
+    return np.asarray(H, dtype=float).reshape(data.NU, data.NU)
+
+
 def soft_hessian(data: RowsExportData) -> np.ndarray:
     """The Hessian of the QP the kernel solves with its soft rows' slacks active, (NU, NU) (scaled units).
 
@@ -85,7 +92,7 @@ def soft_hessian(data: RowsExportData) -> np.ndarray:
     condition number).
     """
     nv = data.NU
-    H = np.asarray(data.fields["Hs"], dtype=float).reshape(nv, nv)
+    H = _constructed_hessian(data)
     soft = np.asarray(data.arrays["soft"], dtype=float).astype(int)
     if not soft.size:
         return H
@@ -103,7 +110,7 @@ def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
     Python, with sums in other orders) may differ. Returns the tolerance as C text and the reason.
     """
     nv = data.NU
-    cond_h = float(np.linalg.cond(np.asarray(data.fields["Hs"], dtype=float).reshape(nv, nv)))
+    cond_h = float(np.linalg.cond(_constructed_hessian(data)))
     cond = float(np.linalg.cond(soft_hessian(data)))
     tol = max(1e-9, nv * np.finfo(float).eps * cond) if math.isfinite(cond) else 1e-9
     return f"{tol:.2g}", (f"max(1e-9, NU eps cond(Hsoft)), NU = {nv}, cond(Hsoft) = {cond:.3g} (the QP's Hessian with "
@@ -218,9 +225,16 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
 
 def write_rows_sources(data: RowsExportData, out_dir: str | Path) -> dict[str, Path]:
     """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
+    texts = render_rows_sources(data)
+    return write_texts(data, texts, KERNEL_TEMPLATES, out_dir)
+
+
+def write_texts(data: Any, texts: dict[str, str], kernel_templates: tuple[str, ...],
+                out_dir: str | Path) -> dict[str, Path]:
+    """Write a rendered rows export (``texts`` by role, the kernel's files ``kernel_templates`` among them) and
+    the vendored DAQP into ``out_dir``, after checking every text against the size cap; paths by role."""
     from flatmpc.compiled.size_cap import max_c_bytes
 
-    texts = render_rows_sources(data)
     cap = max_c_bytes()
     for role, text in texts.items():
         size = len(text.encode())
@@ -234,7 +248,7 @@ def write_rows_sources(data: RowsExportData, out_dir: str | Path) -> dict[str, P
     names = {"header": f"{tag}.h", "controller": f"{tag}.c", "kernel": f"{tag}_kernel.c", "casadi": f"{tag}_casadi.c",
              "test": f"test_{tag}.c", "bench": f"bench_{tag}.c", "replay_io": "flatmpc_replay.h",
              "makefile": "Makefile", "cmake": "CMakeLists.txt", "license": "LICENSE"}
-    names.update({n: n for n in KERNEL_TEMPLATES})
+    names.update({n: n for n in kernel_templates})
     out.mkdir(parents=True, exist_ok=True)
     (out / "daqp").mkdir(exist_ok=True)
     paths: dict[str, Path] = {}

@@ -19,7 +19,8 @@ C box-QP solver: a warning line says so and how to get QP steps; ``--require-qp`
 failed check (exit 1).
 A scenario with limits (input limits, soft or hard state limits: QP rows, e.g.
 ``flatmpc export quarter_car --scenario highway_bump --out DIR``) exports MPC-DF's C step with rows
-(:mod:`flatmpc.cgen.render_rows`); its replay carries the whole plan per step and ``--check`` compares
+(:mod:`flatmpc.cgen.render_rows`; for a nonlinear state map the nonlinear-map step with rows,
+:mod:`flatmpc.cgen.render_nonlinear`); its replay carries the whole plan per step and ``--check`` compares
 u and the plan. Every replay is recorded from the Python step (``engine="python"``, the reference
 implementation, unless ``--set engine=...`` says otherwise).
 Exit codes: 0 success, 1 a failed check, an unsupported controller (a configuration with rows the C

@@ -15,7 +15,11 @@ rows (:mod:`flatmpc.cgen.rows_step`), read by
 :func:`flatmpc.controllers.mpc_df.extraction_rows.extract_rows` and written by
 :mod:`flatmpc.cgen.render_rows`, for the configurations that step supports (a linear state map,
 the hold re-discretized along the plan, the preview model, DAQP; anything else: ConfigurationError
-naming it); its recording carries the whole plan per step (replay version 2) and replays through
+naming it); for a nonlinear state map the controller's nonlinear-map C step with rows
+(:mod:`flatmpc.cgen.nonlinear_step`), read by
+:func:`flatmpc.controllers.mpc_df.extraction_nonlinear.extract_nonlinear` and written by
+:mod:`flatmpc.cgen.render_nonlinear` (linearized along the plan, input limits, a constant setpoint or
+none, DAQP). Their recording carries the whole plan per step (replay version 2) and replays through
 :mod:`flatmpc.export.rows`.
 
 Files: the output folder is checked first (:func:`flatmpc.simulation.files.check_output_dir`),
@@ -118,7 +122,12 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
     """
     out = check_output_dir(out_dir, "export folder")
     rows = has_rows(controller)
-    if rows:
+    if rows and not getattr(controller, "linear", True):
+        from flatmpc.cgen.render_nonlinear import write_nonlinear_sources
+        from flatmpc.controllers.mpc_df.extraction_nonlinear import extract_nonlinear
+
+        data, write = extract_nonlinear(controller), write_nonlinear_sources
+    elif rows:
         from flatmpc.cgen.render_rows import write_rows_sources
         from flatmpc.controllers.mpc_df.extraction_rows import extract_rows
 

@@ -18,7 +18,10 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   long big = (long)Np * nx * NU;
   flatmpc_nl_step_t* k = calloc(1, sizeof(flatmpc_nl_step_t));
   int n[F_N];
-  if (!k) return NULL;
+  if (!k) {
+    if (force) flatmpc_force_qp_free(force);
+    return NULL;
+  }
   k->nx = nx; k->nu = nu; k->nb = nb; k->n_p = n_p; k->Np = Np; k->NU = NU; k->nc = nc; k->nr = nr;
   k->nK = nK; k->m = m; k->ns = ns; k->L = L; k->lin_tol = lin_tol; k->hold_tol = hold_tol; k->cs = cost_scale;
   k->l1 = l1; k->l2 = l2; k->fq = force; k->n_hexp = n_hexp;

@@ -36,7 +36,8 @@ typedef struct flatmpc_nl_step flatmpc_nl_step_t;
  * (indices into the nr + nK nu rows); L: linearization_iterations; lin_tol, hold_tol: the iterations' and
  * the feedback's tolerances; opts bits: 1 the feedback along the plan (holdjac), 2 the plant's samples,
  * 4 a reference, 8 a flat LQR law, 16 the preview model, 32 soft state rows (their penalty follows the rows'
- * scale). n_hexp: the hold exponential's size. force: the rows' QP (owned from here on). NULL: out of memory. */
+ * scale). n_hexp: the hold exponential's size. force: the rows' QP (owned from here on, freed also when _new
+ * fails). NULL: out of memory. */
 flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int ns,
                                        const int* soft, int L, double lin_tol, double hold_tol, double cost_scale,
                                        double l1, double l2, int opts, int n_hexp, flatmpc_force_qp_t* force);

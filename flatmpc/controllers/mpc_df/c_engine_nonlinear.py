@@ -44,7 +44,8 @@ import numpy as np
 from flatmpc.cgen.nonlinear_step import NONFINITE, OPTS, CompiledNonlinearStep
 from flatmpc.controllers.base import StepStatus
 
-__all__ = ["NonlinearEngine", "nonlinear_engine_unsupported"]
+__all__ = ["NonlinearEngine", "constant_fields", "kernel_arguments", "nonlinear_engine_unsupported",
+           "prediction_fields"]
 
 _copyto = np.copyto
 _INF = float("inf")
@@ -94,6 +95,69 @@ def _from_flat_sx(c: Any) -> ca.Function:
     return ca.Function("mpcdf_from_flat_sx", [z, d, p], [m.from_flat(z, d, p)], ["z", "dbar", "p"], ["x"])
 
 
+def kernel_arguments(c: Any) -> dict[str, Any]:
+    """The arguments of :class:`~flatmpc.cgen.nonlinear_step.CompiledNonlinearStep` for controller ``c``, by
+    name (``functions``, the sizes, ``iterations``, ``lin_tol``, ``hold_tol``, ``cost_scale``, ``soft_penalty``,
+    ``opts``, ``force``): what the engine builds and the export writes."""
+    from flatmpc.controllers.mpc_df.c_engine_rows import _input_map_screened
+
+    o, s = c.options, c.options.qp_settings()
+    soft = c._soft_mask
+    q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
+    hold = c._hold_jac is not None
+    ps = c._plan_sample
+    functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c._hold_plan.function if hold else None,
+                 "hexp": c._hold_exp._ff.function if hold else None,
+                 "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
+                 "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
+    force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
+             "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
+             "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
+             "iter_limit": s.max_iter}
+    opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
+            | (OPTS["reference"] if c._ref is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
+            | (OPTS["preview"] if c.preview_model else 0)
+            | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0))
+    return {"functions": functions, "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": c.system.n_p, "Np": c.Np,
+            "nc": c._a.shape[0], "n_stages": c._nK, "iterations": o.linearization_iterations,
+            "lin_tol": o.linearization_tol, "hold_tol": o.hold_update_tol if hold else 0.0,
+            "cost_scale": c.cost_scale, "soft_penalty": o.soft_penalty, "opts": opts, "force": force}
+
+
+def constant_fields(c: Any) -> dict[str, np.ndarray]:
+    """The C state's fields written once after construction (:data:`~flatmpc.cgen.nonlinear_step.FIELDS`
+    names, flat row-major values)."""
+    o, g, nc = c.options, c._guard, c._a.shape[0]
+    f: dict[str, Any] = {
+        "u_lo": g.u_lo if g.active else np.full(c.nu, -np.inf), "u_hi": g.u_hi if g.active else np.full(c.nu, np.inf),
+        "p": c.p, "Dv": c.Dv, "Q3": c._Q3, "Rbar": c.Rbar, "width": c._row_width, "umin": c.u_min, "umax": c.u_max,
+        "vmin": np.broadcast_to(c.v_min, (c.nu,)), "vmax": np.broadcast_to(c.v_max, (c.nu,)),
+        "Ad": np.asarray(c.Ad), "Bd": np.asarray(c.Bd), "zeq": c._z_eq}
+    if nc:
+        f.update({"a": c._a, "lo": c._lo_rows, "hi": c._hi_rows})
+    if c._laws.K_z is not None:
+        f["Kz"] = np.asarray(c._laws.K_z)
+    if c._hold_jac is not None:
+        he = c._hold_exp
+        f["hexp_d"] = he._ff.arg["d"]
+        f["hexp_c"] = np.array([o.Ts, float(he._ff.arg["rate"][0]), he.limit])
+    if c._ref is not None:
+        f["refX"] = c._ref_X
+    return {k: np.asarray(v, dtype=float).reshape(-1).copy() for k, v in f.items()}
+
+
+def prediction_fields(c: Any) -> dict[str, np.ndarray]:
+    """The fields ``load()`` writes (at construction and on reset): the prediction, the feedback it was
+    discretized at, the rows' scales, the reference's terms (views of the controller's arrays)."""
+    f = {"Phi": c._Phi3.reshape(-1), "Psi": c._Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
+    if c._hold_jac is not None:
+        f["holdK"] = c._hold_K.reshape(-1)
+    if c._ref is not None:
+        f["refV"] = np.asarray(c._ref_V).reshape(-1)
+        f["Zref"] = c._ref.Z.reshape(-1)
+    return f
+
+
 class NonlinearEngine:
     """The C step with rows of a controller with a nonlinear state map (module docstring)."""
 
@@ -101,29 +165,10 @@ class NonlinearEngine:
     nonlinear = True
 
     def __init__(self, c: Any) -> None:
-        from flatmpc.controllers.mpc_df.c_engine_rows import _input_map_screened
-
-        o, s = c.options, c.options.qp_settings()
-        soft = c._soft_mask
-        q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
-        hold = c._hold_jac is not None
-        ps = c._plan_sample
-        functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c._hold_plan.function if hold else None,
-                     "hexp": c._hold_exp._ff.function if hold else None,
-                     "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
-                     "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
-        force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
-                 "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
-                 "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
-                 "iter_limit": s.max_iter}
-        opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
-                | (OPTS["reference"] if c._ref is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
-                | (OPTS["preview"] if c.preview_model else 0)
-                | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0))
-        nc = c._a.shape[0]
-        self.k = CompiledNonlinearStep(functions, c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK,
-                                       o.linearization_iterations, o.linearization_tol,
-                                       o.hold_update_tol if hold else 0.0, c.cost_scale, o.soft_penalty, opts, force)
+        a = kernel_arguments(c)
+        self.k = CompiledNonlinearStep(a["functions"], a["nx"], a["nu"], a["n_dbar"], a["n_p"], a["Np"], a["nc"],
+                                       a["n_stages"], a["iterations"], a["lin_tol"], a["hold_tol"], a["cost_scale"],
+                                       a["soft_penalty"], a["opts"], a["force"])
         f = self.k.fields
         self.c = c
         self.library = self.k.library
@@ -132,44 +177,17 @@ class NonlinearEngine:
         self.screen, self.u_ok, self.status, self.flags = f["screen"], f["u_ok"], f["status"], f["flags"]
         self.begin = self.k.begin
         self.last_flag, self.last_solves = 1, 0
-        g = c._guard
-        f["u_lo"][:], f["u_hi"][:] = (g.u_lo, g.u_hi) if g.active else (-np.inf, np.inf)
-        f["p"][:] = c.p
-        f["Dv"][:] = c.Dv
-        f["Q3"][:] = c._Q3.reshape(-1)
-        f["Rbar"][:] = c.Rbar.reshape(-1)
-        if nc:
-            f["a"][:] = c._a.reshape(-1)
-            f["lo"][:] = c._lo_rows
-            f["hi"][:] = c._hi_rows
-        f["width"][:] = c._row_width
-        f["umin"][:], f["umax"][:] = c.u_min, c.u_max
-        f["vmin"][:], f["vmax"][:] = np.broadcast_to(c.v_min, (c.nu,)), np.broadcast_to(c.v_max, (c.nu,))
-        if c._laws.K_z is not None:
-            f["Kz"][:] = np.asarray(c._laws.K_z).reshape(-1)
-        f["Ad"][:] = np.asarray(c.Ad).reshape(-1)
-        f["Bd"][:] = np.asarray(c.Bd).reshape(-1)
-        f["zeq"][:] = c._z_eq
-        if hold:
-            he = c._hold_exp
-            f["hexp_d"][:] = he._ff.arg["d"]
-            f["hexp_c"][:] = (o.Ts, float(he._ff.arg["rate"][0]), he.limit)
+        for name, v in constant_fields(c).items():
+            f[name][:] = v
         if c._ref is not None:
-            f["refX"][:] = c._ref_X.reshape(-1)
             c._ref_X = f["refX"].reshape(c.Np, c.nx)  # _ref_states() fills it in place
         self.load()
 
     def load(self) -> None:
         """The controller's prediction, feedback, row scales and reference into the C state."""
-        c, f = self.c, self.fields
-        f["Phi"][:] = c._Phi3.reshape(-1)
-        f["Psi"][:] = c._Psi3.reshape(-1)
-        if c._hold_jac is not None:
-            f["holdK"][:] = c._hold_K.reshape(-1)
-        f["rscale"][:] = c._row_scale
-        if c._ref is not None:
-            f["refV"][:] = c._ref_V
-            f["Zref"][:] = c._ref.Z.reshape(-1)
+        f = self.fields
+        for name, v in prediction_fields(self.c).items():
+            f[name][:] = v
 
     def reset(self) -> None:
         """A fresh engine's state: the constructed prediction, no plan, the QP cold."""

@@ -51,8 +51,8 @@ def current_plan(c: Any) -> np.ndarray:
 _DROP_LIMITS = ("--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=() (the "
                 "box-QP step, with v bounds)")
 _FIXES = (
-    ("nonlinear state map", "The step with rows of a nonlinear state map is not exported; export without the limits: "
-     + _DROP_LIMITS + "."),
+    ("nonlinear state map", "A nonlinear state map's step with rows is the export of extraction_nonlinear."
+     "extract_nonlinear (flatmpc export chooses it)."),
     ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...), or drop the state "
      "rows: " + _DROP_LIMITS + "."),
     ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),

@@ -1,0 +1,129 @@
+"""Reading an MPC-DF controller with QP rows and a nonlinear state map for the export of its C step.
+
+Call contract
+-------------
+``data = extract_nonlinear(controller)`` returns a :class:`flatmpc.cgen.data.NonlinearExportData`:
+the generated Functions of the nonlinear-map step with rows (:mod:`flatmpc.cgen.nonlinear_step`), the
+arguments of its C constructors and the values of the fields of its C state, taken from the same
+functions the controller's own C step is built from (:func:`.c_engine_nonlinear.kernel_arguments`,
+:func:`.c_engine_nonlinear.constant_fields`, :func:`.c_engine_nonlinear.prediction_fields`), so the
+exported kernel starts where the controller's C step starts. ``nonlinear_export_unsupported(controller)``
+says why it cannot be exported (the C step's own conditions, and a reference that moves), or None. A
+constant setpoint's terms (x_ref, v_ref, z_ref along the horizon) are constants of the export.
+
+The prediction read is the constructed one, the one ``reset()`` restores: a controller that has
+stepped is reset first.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from flatmpc.cgen.data import NonlinearExportData
+from flatmpc.controllers.mpc_df.c_engine_nonlinear import (
+    constant_fields,
+    kernel_arguments,
+    nonlinear_engine_unsupported,
+    prediction_fields,
+)
+from flatmpc.errors import ConfigurationError
+
+__all__ = ["extract_nonlinear", "nonlinear_export_unsupported"]
+
+_FIXES = (
+    ("linearization='state'", "Linearize along the plan: --set linearization=plan."),
+    ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...)."),
+    ("reference", "Export with a constant setpoint, or without reference=."),
+    ("drift", "Use the paper's disturbance model, or the preview model without the residual along the plan."),
+    ("solver", "Solve with DAQP: --set solver=daqp."),
+    ("warm_start", "Keep DAQP's warm start: --set warm_start=True."),
+    ("input map", "Give the model an input map CasADi can generate (an explicit one, no rootfinder)."),
+    ("inverse", "Give the model a state map whose inverse is a closed-form expression (no rootfinder)."),
+)
+"""What to do about each cause of :func:`nonlinear_export_unsupported` (matched on its text)."""
+
+
+def nonlinear_export_unsupported(c: Any) -> str | None:
+    """Why the nonlinear-map step with rows of ``c`` cannot be exported, or None (module docstring)."""
+    if c._ref is not None and c._ref_live:
+        return ("a reference that moves (a trajectory, or a setpoint whose states follow the previewed disturbance; "
+                "the exported step has no run-time reference input, a constant setpoint is exported as data)")
+    return nonlinear_engine_unsupported(c)
+
+
+def _f(a: Any) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(a, dtype=float)).reshape(-1).copy()
+
+
+def extract_nonlinear(controller: Any) -> NonlinearExportData:
+    """The export data of an MPC-DF controller's nonlinear-map step with rows (module docstring).
+
+    Raises
+    ------
+    ConfigurationError
+        Not an MPC-DF controller, or a configuration the nonlinear-map C step does not support (the message
+        names it and what to change).
+    """
+    from flatmpc.controllers.mpc_df import MPCDFController
+
+    if not isinstance(controller, MPCDFController):
+        raise ConfigurationError(
+            f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
+            f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview.")
+    c = controller
+    if c._k:  # it has stepped: back to the constructed prediction
+        c.reset()
+    why = nonlinear_export_unsupported(c)
+    if why is not None:
+        fix = next((f for key, f in _FIXES if key in why), "Change that option.")
+        raise ConfigurationError(
+            f"flatmpc export: {c.name} has QP rows (input limits or state constraints), a nonlinear state map and "
+            f"{why}; the exported C step for a nonlinear state map takes it linearized along the plan with input "
+            "limits, a constant setpoint or no reference, DAQP with its warm start and generated input and inverse "
+            f"state maps. {fix}")
+    a = kernel_arguments(c)
+    fq, P = a["force"], a["force"]["problem"]
+    soft = np.asarray(fq["soft"], dtype=bool).reshape(-1)
+    fns = a["functions"]
+    n_hexp = int(fns["hexp"].size1_in(4)) if fns["hexp"] is not None else 1
+    l1, l2 = a["soft_penalty"]
+    sizes = {"nx": a["nx"], "nu": a["nu"], "n_dbar": a["n_dbar"], "n_p": a["n_p"], "Np": a["Np"], "nc": a["nc"],
+             "n_stages": a["n_stages"], "iterations": a["iterations"], "opts": a["opts"], "n_hexp": n_hexp,
+             "m": int(soft.size), "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(fq["iter_limit"])}
+    reals = {"lin_tol": float(a["lin_tol"]), "hold_tol": float(a["hold_tol"]), "cost_scale": float(a["cost_scale"]),
+             "l1": float(l1), "l2": float(l2), "relin_tol": float(fq["relin_tol"]),
+             "primal_tol": float(fq["primal_tol"]), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
+             "rec_quad": float(l2) / float(c.cost_scale)}
+    fscale = np.zeros(0) if fq["fscale"] is None else _f(fq["fscale"])
+    arrays = {"p": _f(fq["p"]), "soft": np.flatnonzero(soft).astype(float), "q": _f(fq["q"]), "h": _f(fq["h"]),
+              "H": _f(P.H), "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
+              "u_min": _f(fq["u_min"]), "u_max": _f(fq["u_max"]), "Dv": _f(fq["Dv"]), "fscale": fscale}
+    loaded = {k: _f(v) for k, v in prediction_fields(c).items()}
+    fields = {**constant_fields(c), **loaded}
+    g = c._guard
+    notes: tuple[str, ...] = (
+        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
+        "bounds (the Python controller may apply the flat chain's LQR law there)",
+    )
+    if g._check is not None:
+        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
+                  "the C applies the input map's u there (only a non-finite u is replaced)",)
+    return NonlinearExportData(
+        name=c.name,
+        system_name=c.system.name,
+        functions=MappingProxyType(dict(fns)),
+        sizes=MappingProxyType({k: int(v) for k, v in sizes.items()}),
+        reals=MappingProxyType(reals),
+        arrays=MappingProxyType(arrays),
+        fields=MappingProxyType(fields),
+        reset_fields=tuple(loaded),
+        recovery=MappingProxyType({"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_width": _f(c._row_width)}),
+        v_lo=np.tile(np.asarray(c.v_min, dtype=float), c.Np),
+        v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
+        hold_last_u=True,
+        preview=bool(c.preview_model and c.n_dbar),
+        notes=notes,
+    )

@@ -1,0 +1,142 @@
+"""flatmpc export of MPC-DF's step with QP rows for a nonlinear state map: the exported C replays the Python step.
+
+Each case exports one controller (the Python step records its closed loop with the whole plan per step,
+``engine="python"``, the reference implementation), builds the exported C and replays the recording through
+it with ctypes and through the exported test harness: every step's u and plan equal to 1e-9 relative (or
+``NU eps cond(Hsoft)``), the same status, QP solves and re-discretizations. Cases: the magnetic levitation
+switched on at 1 mA and lifted to a constant 1 cm setpoint (tests/natural_models/maglev.py, u in [0, 15] V
+binding, Np = 10) and the tanh-friction motor back from 1 rad (u in [-1.2, 1.2] V binding, its speed under a
+soft +-8 rad/s limit); the maglev again with the generated exponentials' limit set below its norms, so that
+every re-discretization squares beyond the generated squarings in C. Then the refusals.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.cgen.data import NonlinearExportData
+from flatmpc.cgen.render_rows import rows_tolerance
+from flatmpc.errors import ConfigurationError
+from flatmpc.experiment import Experiment
+from flatmpc.export import (
+    RowsLibrary,
+    build_program,
+    compare_rows,
+    compiler_or_reason,
+    export_mpc_df,
+    load_library,
+    run_program,
+)
+
+NATURAL = Path(__file__).parent / "natural_models"
+CC, WHY = compiler_or_reason()
+needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")
+pytestmark = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
+
+CASES = {
+    "maglev": ("maglev", "coil_start", 0.2, {"u": (0.0, 15.0)}),
+    "tanh_motor": ("tanh_motor", None, 0.6, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
+}
+
+
+def _experiment(case: str) -> Experiment:
+    model, scenario, duration, limits = CASES[case]
+    exp = Experiment.from_model(str(NATURAL / f"{model}.py"), scenario=scenario, duration=duration, limits=limits,
+                                command="export")
+    return replace(exp, scenario=replace(exp.scenario, Np=10))
+
+
+def _export(case: str, out: Path, prepare: object = None) -> tuple[object, object]:
+    exp = _experiment(case)
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    if prepare is not None:
+        prepare(c)
+    return export_mpc_df(c, out, experiment=exp), c
+
+
+def _check_replay(res: object, c: object, lib: RowsLibrary) -> object:
+    cmp = compare_rows(lib, res.recording)
+    tol = float(rows_tolerance(res.data)[0])
+    assert cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol, (cmp.max_rel_u, cmp.max_rel_plan, cmp.coverage())
+    assert cmp.n_status_mismatches == 0
+    assert int(cmp.solves.sum()) == c.n_qp and int(cmp.solves.max()) >= 2  # the iterations' QPs, one by one
+    assert int(cmp.hold_updates.sum()) == c.n_hold_updates > 0, cmp.coverage()
+    lo, hi = np.asarray(c.u_min, dtype=float), np.asarray(c.u_max, dtype=float)
+    u = res.recording.u
+    assert np.sum(np.isclose(u, lo, rtol=0, atol=1e-9) | np.isclose(u, hi, rtol=0, atol=1e-9)) >= 3
+    return cmp
+
+
+@needs_cc
+@pytest.mark.parametrize("case", ["maglev", "tanh_motor"])
+def test_the_exported_nonlinear_step_replays_the_python_step(case, tmp_path):
+    """The ctypes replay, the exported C harness and bench, a reset, a non-finite measurement."""
+    res, c = _export(case, tmp_path / case)
+    assert isinstance(res.data, NonlinearExportData) and not res.data.linear
+    lib = load_library(res)
+    _check_replay(res, c, lib)
+    rec = res.recording
+    lib.reset()
+    first = [lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(30)]
+    lib.reset()
+    again = [lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(30)]
+    assert np.array_equal(np.array(first), np.array(again))
+    lib.step(rec.x[0], rec.dbar[0], rec.preview[0])
+    u, _, status, _ = lib.step(np.full_like(rec.x[1], np.nan), rec.dbar[1], rec.preview[1])
+    lib.close()
+    assert status == 2 and np.all(np.isfinite(u)) and np.all(u >= c.u_min) and np.all(u <= c.u_max), (status, u)
+    tag, tol = res.data.tag, rows_tolerance(res.data)[0]
+    code, out = run_program(build_program(res.out_dir, tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out and "status mismatches 0" in out, out
+    if case == "maglev":
+        code, out = run_program(build_program(res.out_dir, tag, "bench"), str(res.files["replay"]), "2")
+        assert code == 0 and re.search(r"all steps +\d+ steps +median [0-9.]+ us", out), out
+        header = (res.out_dir / f"{tag}.h").read_text()
+        assert f"#define {tag.upper()}_LINEAR 0" in header and "flatmpc_nl_step" in header
+        assert (res.out_dir / "flatmpc_nl_parts.h").exists() and (res.out_dir / "daqp" / "LICENSE").exists()
+
+
+@needs_cc
+def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
+    """The hold exponential's limit set to a quarter of the constructed norm (in the controller, before the export
+    reads it): every re-discretization calls the exponentials again at Ts / 2^j and squares j times, numpy in the
+    recorded Python step, C in the export; the replay is equal all the same."""
+
+    def below(c: object) -> None:
+        he = c._hold_exp
+        he.limit = 0.25 * float(np.max(he.norms(c._hold0.K)))
+
+    res, c = _export("maglev", tmp_path / "sq", below)
+    assert c._hold_exp.n_extra_squarings > 0
+    lib = load_library(res)
+    _check_replay(res, c, lib)
+    squared = lib.lib[f"{res.data.tag}_hold_squared"]
+    squared.argtypes = [ctypes.c_void_p]
+    rec, n = res.recording, 0
+    lib.reset()
+    for k in range(rec.n_steps):
+        lib.step(rec.x[k], rec.dbar[k], rec.preview[k])
+        n += squared(lib._ptr)
+    lib.close()
+    assert n == c._hold_exp.n_extra_squarings  # every one of the Python step's, made in C
+
+
+@pytest.mark.parametrize(("case", "opts", "match"), [
+    ("maglev", {"linearization": "state"}, r"linearization='state'.*--set linearization=plan"),
+    ("tanh_stepped", {}, r"a reference that moves.*constant setpoint"),
+])
+def test_unsupported_nonlinear_configurations_say_what_and_what_to_do(case, opts, match, tmp_path):
+    if case == "tanh_stepped":  # the 4 rad step at 50 ms: the reference moves during the run
+        exp = Experiment.from_model(str(NATURAL / "tanh_motor.py"), scenario="speed_limit", command="export")
+    else:
+        exp = _experiment(case)
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", **opts)
+    with pytest.raises(ConfigurationError, match=match):
+        export_mpc_df(c, tmp_path / "refused")
+    assert not (tmp_path / "refused").exists()
