@@ -7,7 +7,8 @@ it with ctypes and through the exported test harness: every step's u and plan eq
 switched on at 1 mA and lifted to a constant 1 cm setpoint (tests/natural_models/maglev.py, u in [0, 15] V
 binding, Np = 10) and the tanh-friction motor back from 1 rad (u in [-1.2, 1.2] V binding, its speed under a
 soft +-8 rad/s limit); the maglev again with the generated exponentials' limit set below its norms, so that
-every re-discretization squares beyond the generated squarings in C. Then the refusals.
+every re-discretization squares beyond the generated squarings in C; the motor under a hard speed band it
+cannot reach at once (the all-soft recovery in C). Then the refusals.
 """
 
 from __future__ import annotations
@@ -140,3 +141,24 @@ def test_unsupported_nonlinear_configurations_say_what_and_what_to_do(case, opts
     with pytest.raises(ConfigurationError, match=match):
         export_mpc_df(c, tmp_path / "refused")
     assert not (tmp_path / "refused").exists()
+
+
+@needs_cc
+def test_a_failed_qp_takes_the_all_soft_recovery_in_the_exported_c(tmp_path):
+    """A hard speed band the motor at 1 rad cannot reach at once (-4 <= w <= -3 rad/s): infeasible QPs, the
+    all-soft recovery in the Python step and in the exported C on the same steps (status INACCURATE), no
+    fallback, u and plan equal."""
+    model, _, _, limits = CASES["tanh_motor"]
+    exp = Experiment.from_model(str(NATURAL / f"{model}.py"), duration=0.3, limits=limits, command="export")
+    exp = replace(exp, scenario=replace(exp.scenario, Np=10))
+    sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
+    hard = {"state_constraints": (replace(sc, lo=-4.0, hi=-3.0),), "soft_constraints": ()}
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", **hard)
+    res = export_mpc_df(c, tmp_path / "rec", experiment=exp)
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = float(rows_tolerance(res.data)[0])
+    assert c.n_recoveries > 0 and c.n_fallbacks == 0
+    assert int(np.sum(cmp.status_C == 1)) == c.n_recoveries and cmp.n_status_mismatches == 0
+    assert cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol, (cmp.max_rel_u, cmp.max_rel_plan)
