@@ -46,8 +46,10 @@ _SOURCES = ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "daqp_prox.c", "
 _OBJECTS = {"daqp_1": ("eq_elim.c",), "daqp_2": ("utils.c", "daqp_prox.c", "factorization.c", "flatmpc_daqp.c"),
             "daqp_3": ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "hierarchical.c", "presolve.c")}
 """The sources' separately cached objects (:mod:`flatmpc.compiled.objects`): three of about equal compile
-time (eq_elim.c alone takes about 1 s at -O1 on the 2-core development machine, the whole set 2.1-2.6 s),
-so that a library's first build compiles them, and its own part, on two cores at once."""
+time, so that a library's first build compiles them, and its own part, on two cores at once. Measured on
+the 2-core development machine at -O1: eq_elim.c alone about 1 s, the whole set as one unit 2.1-2.6 s
+wall at load ~0.8; at load 6-7, 2.5-2.6 s of CPU as one unit against 2.75-3.2 s for the three objects
+together (each one parses the headers again)."""
 _OBJECT_OF = {src: name for name, srcs in _OBJECTS.items() for src in srcs}
 
 
