@@ -19,11 +19,12 @@ against the KKT conditions. With ``--daqp-src`` (DAQP's C sources from its PyPI 
 the exported solver are also timed in C on the recorded QPs, and their solutions compared.
 
 With QP rows (:data:`ROWS_CASES`: the quarter car's ``highway_bump`` as it is, actuator limits and a
-soft travel limit): the export of the C step with rows, the replay of the Python step's closed loop
-(``engine="python"``: u and the whole plan per step, :func:`flatmpc.export.compare_rows`, <= 1e-9 or the
-export's conditioning bound), and its C bench: median, p99, max over all steps, over the steps that keep
-the hold and those that re-discretize it and re-condense, and the kernel's own per-phase profile
-(medians). Target: median <= 5 us.
+soft travel limit; our maglev with its nonlinear state map, the nonlinear-map step): the export of the
+C step with rows, the replay of the Python step's closed loop (``engine="python"``: u and the whole plan
+per step, :func:`flatmpc.export.compare_rows`, <= 1e-9 or the export's conditioning bound), and its C
+bench: median, p99, max over all steps, over the steps that keep the hold and those that re-discretize
+it and re-condense, and the kernel's own per-phase profile (medians; none for the nonlinear-map
+kernel). Targets: highway_bump median <= 5 us, the maglev <= 25 us.
 
     python benchmarks/bench_export.py [--repeats 50] [--out benchmarks/results] [--rows-only]
 """
@@ -65,10 +66,14 @@ CASES = (
 )
 
 
+NATURAL = Path(__file__).resolve().parent.parent / "tests" / "natural_models"
 ROWS_CASES = (
     # name, model, scenario, controller, overrides, target statistic, target [us]
     ("quarter_car highway_bump (input limits, soft travel limit), Np = 20", "quarter_car", "highway_bump", "mpc-df",
      {}, "all steps", 5.0),
+    # the issue's target of a nonlinear-map step with binding input limits (the controller's C step, the same kernel)
+    ("maglev coil_start (nonlinear state map, u in [0, 15] V binding), Np = 10", str(NATURAL / "maglev.py"),
+     "coil_start", "mpc-df", {"Np": 10, "u_max": 15.0}, "all steps", 25.0),
 )
 
 
