@@ -120,3 +120,24 @@ def test_the_reference_moves_the_loop_and_the_export_still_refuses_it() -> None:
     assert rows_step_unsupported(cc) is None
     assert "reference" in (rows_engine_unsupported(cc) or "")
     assert rows_engine_unsupported(c0) is None
+
+
+@needs_cc
+def test_recoveries_before_the_first_plan_take_the_same_loop() -> None:
+    """The stroke actuator from 30 mm with a hard stroke row of +-12 mm and a setpoint step to 11 mm: the QP is
+    infeasible from the first step, so the controller's all-soft recovery (Python, on the C step's rows) makes
+    the first plans; the C step's next feedback along the plan and rows start from them (its have_plan follows
+    the controller's), and the loop equals the Python step's."""
+    from flatmpc.controllers.mpc_df.options import StateConstraint
+
+    exp = Experiment.from_model(STROKE)
+    hard = {"state_constraints": (StateConstraint({"y": 1.0}, lo=-0.012, hi=0.012, name="stroke"),),
+            "reference": Setpoint({"position": [(0.0, 0.0), (0.5, 0.011)]})}
+    cp = exp.make_controller("mpc-df", engine="python", **hard)
+    cc = exp.make_controller("mpc-df", engine="c", **hard)
+    rp, rc = exp.run(cp), exp.run(cc)
+    du = float(np.max(np.abs(rc.u - rp.u) / (1.0 + np.abs(rp.u))))
+    assert cc.engine == "c" and du <= 1e-9, du
+    assert cc.n_recoveries == cp.n_recoveries >= 10 and cc.n_hold_updates == cp.n_hold_updates
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
+    assert cp.events[0].step == 0 and cp.events[0].kind == "soft_recovery"

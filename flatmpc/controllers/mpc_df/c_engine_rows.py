@@ -194,9 +194,14 @@ class RowsEngine:
 
     def step(self, t: float = 0.0) -> int:
         """One step at t [s] on the input buffers (x, dbar, dpred written), one C call, the reference read at t
-        first when it moves (module docstring). Returns DAQP's last flag (1, 2 solved)."""
+        first when it moves (module docstring). Returns DAQP's last flag (1, 2 solved).
+
+        The C state's have_plan follows the controller's: after a failed QP the controller's recovery or
+        fallback wrote a plan into the C state's ``plan`` (its ``_plan`` is that field), which the feedback
+        along the plan and the rows' linearization then start from, as the Python step's shifted plan does."""
+        c = self.c
+        self.flags[0] = 1.0 if c._have_plan else 0.0
         if self._ref_live:
-            c = self.c
             if c._ref.update(t) | c._ref_v.update(t):
                 np.copyto(self._ref_field, c._ref_buf)
                 self._ref_flags[1] = 1.0
