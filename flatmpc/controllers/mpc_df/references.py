@@ -8,6 +8,10 @@ precomputed terms; nothing for ``reference=None`` (then ``_ref`` is None). Per s
 reference moved: ``_ref_linear_terms()`` (linear map: g0s plus the scaled reference terms, into
 the step function's ``g0s`` input) or ``_ref_states()`` (nonlinear map: x_ref over the horizon).
 ``_ref_x0()`` is the QP warm start before any plan exists.
+
+The C step with rows (:mod:`.c_engine_rows`) reads the same buffer (``_ref_buf`` = [Zref; Vref]) into its
+state when the readers moved and computes the terms of ``_setup_reference_terms`` itself, at the
+prediction it re-condenses in C (``templates/flatmpc_rows_ref.h``); ``_Kref`` is not used there.
 """
 
 from __future__ import annotations
