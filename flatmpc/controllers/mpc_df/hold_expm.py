@@ -170,10 +170,10 @@ class HoldExponential:
         return np.maximum(np.max(cols, axis=-1), self._const_max)
 
     def _call(self, K: np.ndarray, Kd: np.ndarray, h: float) -> None:
-        ff, N = self._ff, self.n_stages
-        ff.arg["K"][:] = K.transpose(1, 0, 2).reshape(self.nu, N * self.nz)
+        ff = self._ff
+        ff.arg["K"][:] = K.transpose(1, 0, 2).reshape(ff.arg["K"].shape)  # (nu, N nz), 1-D for one row or column
         if self.nb:
-            ff.arg["Kd"][:] = Kd.transpose(1, 0, 2).reshape(self.nu, N * self.nb)
+            ff.arg["Kd"][:] = Kd.transpose(1, 0, 2).reshape(ff.arg["Kd"].shape)
         ff.arg["h"][:] = h
         ff()
 

@@ -305,10 +305,10 @@ def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.n
     if ctrl.force_limits:
         Np, nu, K = ctrl.Np, ctrl.nu, ctrl._nK
         al = ctrl._alpha
-        al.arg["X"][:] = np.vstack([x, X[:-1]]).T
-        al.arg["V"][:] = V.reshape(Np, nu).T
+        al.arg["X"][:] = np.vstack([x, X[:-1]]).T.reshape(al.arg["X"].shape)
+        al.arg["V"][:] = V.reshape(Np, nu).T.reshape(al.arg["V"].shape)
         if ctrl.n_dbar:
-            al.arg["D"][:] = D_start.T
+            al.arg["D"][:] = D_start.T.reshape(al.arg["D"].shape)
         al()
         U = al.res["U"].reshape(nu, Np, order="F").T[:K].reshape(-1)
         exc.append(np.maximum(np.maximum(U - np.tile(ctrl.u_max, K), np.tile(ctrl.u_min, K) - U), 0.0))

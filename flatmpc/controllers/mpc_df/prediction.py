@@ -241,8 +241,8 @@ class PredictionMixin:
         (Np + 1, n_dbar) is dbar over the horizon, the current one first."""
         Np, nx, nu, nb, nd = self.Np, self.nx, self.nu, self.n_dbar, self.system.nd
         f = self._sample
-        f.arg["X"][:] = X.T
-        f.arg["U"][:] = U.T
+        f.arg["X"][:] = X.T.reshape(f.arg["X"].shape)
+        f.arg["U"][:] = U.T.reshape(f.arg["U"].shape)
         W1, W2 = self._W12
         A1, A2 = W1 @ Dall, W2 @ Dall  # (Np, nb): the move of every dbar entry over each sample
         if nd and self._hermite:  # d^(j) Ts^j at both ends of every stage, derivative-major in dbar
@@ -357,10 +357,10 @@ class PredictionMixin:
         on the plan (K not finite) or a feedback too steep to discretize keeps the last prediction."""
         Np, nx, nu, nb = self.Np, self.nx, self.nu, self.n_dbar
         f = self._hold_plan
-        f.arg["X"][:] = X.T
-        f.arg["V"][:] = Vp.reshape(Np, nu).T
+        f.arg["X"][:] = X.T.reshape(f.arg["X"].shape)
+        f.arg["V"][:] = Vp.reshape(Np, nu).T.reshape(f.arg["V"].shape)
         if nb:
-            f.arg["D"][:] = D.T
+            f.arg["D"][:] = D.T.reshape(f.arg["D"].shape)
         f()
         Jx = f.res["Jx"].reshape(nu, nx, Np, order="F").transpose(2, 0, 1)  # (Np, nu, nx)
         K = Jx @ S
@@ -382,12 +382,12 @@ class PredictionMixin:
         """Push the new terms into their consumers (step function inputs, rows, references)."""
         ff = self._step_ff
         if ff is not None:
-            a = ff.arg
-            a["Fs"][:] = self.Fs
+            a = ff.arg  # a matrix with one row or column has a 1-D buffer
+            a["Fs"][:] = self.Fs.reshape(a["Fs"].shape)
             if "Gs" in a:
-                a["Gs"][:] = self.Gs
+                a["Gs"][:] = self.Gs.reshape(a["Gs"].shape)
                 a["Gds"][:] = self.Gds.reshape(a["Gds"].shape)
-            a["K"][:] = -np.linalg.inv(self.Hs)
+            a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
         if self.n_state_rows and self.linear:
             self._build_state_rows(rescale=False)
         if self._ref is not None and self.linear:

@@ -194,14 +194,14 @@ class RowsMixin:
         Xp = free + W3 @ Vp + c  # x(k+1..k+Np)
         al = self._alpha
         X = np.vstack([x, Xp[:-1]])  # x(k..k+Np-1)
-        al.arg["X"][:] = X.T
-        al.arg["V"][:] = Vp.reshape(Np, nu).T
+        al.arg["X"][:] = X.T.reshape(al.arg["X"].shape)
+        al.arg["V"][:] = Vp.reshape(Np, nu).T.reshape(al.arg["V"].shape)
         if self.n_dbar:
             if self.preview_model:
                 D = np.vstack([dbar, self._dpred.reshape(Np, self.n_dbar)[:-1]])
             else:
                 D = np.tile(dbar, (Np, 1))
-            al.arg["D"][:] = D.T
+            al.arg["D"][:] = D.T.reshape(al.arg["D"].shape)
         al()
         U = al.res["U"].reshape(nu, Np, order="F").T  # (Np, nu)
         # horzcat over the stages of (nu, nx) and (nu, nu) blocks: stage i is [:, :, i]
