@@ -192,7 +192,7 @@ class RowsEngine:
         self.k.cold()
         self.last_flag, self.last_solves = 1, 0
 
-    def step(self, t: float = 0.0) -> int:
+    def step(self, t: float) -> int:
         """One step at t [s] on the input buffers (x, dbar, dpred written), one C call, the reference read at t
         first when it moves (module docstring). Returns DAQP's last flag (1, 2 solved).
 
