@@ -17,7 +17,10 @@ import numpy as np
 if TYPE_CHECKING:
     from flatmpc.system import FlatSystem
 
-__all__ = ["Limits", "frozen_map"]
+__all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map"]
+
+VIOLATION_REL_TOL = 1e-9
+"""An excess counts as a violation above this fraction of the limit's scale (:meth:`Limits.violations`)."""
 
 
 def frozen_map(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -141,6 +144,11 @@ class Limits:
     def violations(self, x: np.ndarray, u: np.ndarray, q: np.ndarray) -> dict[str, tuple[int, float]]:
         """Per limited name: (number of samples beyond the limit, largest excess [unit]).
 
+        A sample counts when its excess is more than :data:`VIOLATION_REL_TOL` of the limit's scale (its
+        width, or the finite bound's magnitude for a one-sided limit, at least 1 unit): an excess at the
+        level of rounding and of a solver's primal tolerance on a solution at the limit is not a violation.
+        The largest excess is the exact one, whatever its size.
+
         Parameters
         ----------
         x : numpy.ndarray, shape (N, nx) or (N + 1, nx)
@@ -156,7 +164,9 @@ class Limits:
         def add(name: str, series: np.ndarray, lo: float, hi: float) -> None:
             exc = np.maximum(np.maximum(series - hi, lo - series), 0.0)
             exc = np.where(np.isfinite(series), exc, np.inf)
-            out[name] = (int(np.sum(exc > 0)), float(np.max(exc, initial=0.0)))
+            finite = [abs(b) for b in (lo, hi) if np.isfinite(b)]
+            scale = max(hi - lo if np.isfinite(hi - lo) else max(finite, default=1.0), 1.0)
+            out[name] = (int(np.sum(exc > VIOLATION_REL_TOL * scale)), float(np.max(exc, initial=0.0)))
 
         for i, name in enumerate(self.input_names):
             if np.isfinite(self.u_lo[i]) or np.isfinite(self.u_hi[i]):
