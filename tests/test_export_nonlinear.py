@@ -5,10 +5,11 @@ Each case exports one controller (the Python step records its closed loop with t
 it with ctypes and through the exported test harness: every step's u and plan equal to 1e-9 relative (or
 ``NU eps cond(Hsoft)``), the same status, QP solves and re-discretizations. Cases: the magnetic levitation
 switched on at 1 mA and lifted to a constant 1 cm setpoint (tests/natural_models/maglev.py, u in [0, 15] V
-binding, Np = 10) and the tanh-friction motor back from 1 rad (u in [-1.2, 1.2] V binding, its speed under a
-soft +-8 rad/s limit); the maglev again with the generated exponentials' limit set below its norms, so that
-every re-discretization squares beyond the generated squarings in C; the motor under a hard speed band it
-cannot reach at once (the all-soft recovery in C). Then the refusals.
+binding, Np = 10), the tanh-friction motor back from 1 rad under a load torque step (u in [-1.2, 1.2] V
+binding, its speed under a soft +-8 rad/s limit) and the MIMO lagged carts (tests/natural_models/: both force
+limits binding, a soft speed limit; slow); the maglev again with the generated exponentials' limit set
+below its norms, so that every re-discretization squares beyond the generated squarings in C; the motor
+under a hard speed band it cannot reach at once (the all-soft recovery in C). Then the refusals.
 """
 
 from __future__ import annotations
@@ -34,22 +35,26 @@ from flatmpc.export import (
     load_library,
     run_program,
 )
+from flatmpc.roads.bump import Bump
 
 NATURAL = Path(__file__).parent / "natural_models"
 CC, WHY = compiler_or_reason()
 needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")
 pytestmark = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
 
+LOAD_STEP = Bump(height=0.01, length=0.1, speed=1.0, start=0.2)
+"""A 0.01 N m load torque on the motor for 0.1 s from 0.2 s (dbar and its derivative through the step)."""
 CASES = {
-    "maglev": ("maglev", "coil_start", 0.2, {"u": (0.0, 15.0)}),
-    "tanh_motor": ("tanh_motor", None, 0.6, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
+    "maglev": ("maglev", "coil_start", 0.2, {"u": (0.0, 15.0)}, None),
+    "tanh_motor": ("tanh_motor", None, 0.6, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}, LOAD_STEP),
+    "lagged_carts": ("lagged_carts", None, 1.0, None, None),
 }
 
 
 def _experiment(case: str) -> Experiment:
-    model, scenario, duration, limits = CASES[case]
+    model, scenario, duration, limits, road = CASES[case]
     exp = Experiment.from_model(str(NATURAL / f"{model}.py"), scenario=scenario, duration=duration, limits=limits,
-                                command="export")
+                                road=road, command="export")
     return replace(exp, scenario=replace(exp.scenario, Np=10))
 
 
@@ -75,7 +80,7 @@ def _check_replay(res: object, c: object, lib: RowsLibrary) -> object:
 
 
 @needs_cc
-@pytest.mark.parametrize("case", ["maglev", "tanh_motor"])
+@pytest.mark.parametrize("case", ["maglev", "tanh_motor", pytest.param("lagged_carts", marks=pytest.mark.slow)])
 def test_the_exported_nonlinear_step_replays_the_python_step(case, tmp_path):
     """The ctypes replay, the exported C harness and bench, a reset, a non-finite measurement."""
     res, c = _export(case, tmp_path / case)
@@ -148,7 +153,7 @@ def test_a_failed_qp_takes_the_all_soft_recovery_in_the_exported_c(tmp_path):
     """A hard speed band the motor at 1 rad cannot reach at once (-4 <= w <= -3 rad/s): infeasible QPs, the
     all-soft recovery in the Python step and in the exported C on the same steps (status INACCURATE), no
     fallback, u and plan equal."""
-    model, _, _, limits = CASES["tanh_motor"]
+    model, _, _, limits, _ = CASES["tanh_motor"]
     exp = Experiment.from_model(str(NATURAL / f"{model}.py"), duration=0.3, limits=limits, command="export")
     exp = replace(exp, scenario=replace(exp.scenario, Np=10))
     sc = exp.make_controller("mpc-df", engine="python").options.soft_constraints[0]
