@@ -106,6 +106,14 @@ def test_the_exported_nonlinear_step_replays_the_python_step(case, tmp_path):
         header = (res.out_dir / f"{tag}.h").read_text()
         assert f"#define {tag.upper()}_LINEAR 0" in header and "flatmpc_nl_step" in header
         assert (res.out_dir / "flatmpc_nl_parts.h").exists() and (res.out_dir / "daqp" / "LICENSE").exists()
+        src = (res.out_dir / f"{tag}.c").read_text()
+        for head in (f"int {tag}_step(", "static void fallback(", "static int recover("):  # no allocation in step
+            body = src[src.index(head):src.index("\n}\n", src.index(head))]
+            assert "alloc" not in body and "free(" not in body, head
+        kernel = (res.out_dir / "flatmpc_nl_step.c").read_text()
+        begin = kernel[kernel.index("int flatmpc_nl_step_begin("):]
+        assert "alloc" not in begin and "alloc" not in kernel[kernel.index("static void squared("):
+                                                              kernel.index("int flatmpc_nl_step_begin(")]
 
 
 @needs_cc

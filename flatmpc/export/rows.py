@@ -3,7 +3,8 @@
 Call contract
 -------------
 ``lib = RowsLibrary(so_path, data)`` loads a built shared library of a rows export
-(:func:`flatmpc.export.build.build_shared`; ``data`` its :class:`~flatmpc.cgen.data.RowsExportData`)
+(:func:`flatmpc.export.build.build_shared`; ``data`` its :class:`~flatmpc.cgen.data.RowsExportData`, or
+:class:`~flatmpc.cgen.data.NonlinearExportData` for a nonlinear state map: the same API)
 and initializes one controller state (``<tag>_init``; ``close()`` or garbage collection frees it).
 ``u, plan, status, solves = lib.step(x, dbar, preview)`` is one ``<tag>_step`` (copies);
 ``lib.reset()``. ``cmp = compare_rows(lib, rec)`` resets it and replays a
