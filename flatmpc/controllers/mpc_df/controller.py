@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from flatmpc.compiled.deferred import concurrent_builds
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
@@ -82,6 +83,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
 
     flat_input_hold: bool = True  # u is input_map(x, v, dbar): an inner loop may hold v
 
+    @concurrent_builds()  # the generated C of its Functions compiles alongside the rest of the constructor
     def __init__(
         self,
         system: FlatSystem,
