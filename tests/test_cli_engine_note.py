@@ -25,15 +25,15 @@ def test_simulate_names_the_c_step(capfd: pytest.CaptureFixture[str]) -> None:
 
 
 def test_simulate_and_compare_say_why_the_step_is_python(capfd: pytest.CaptureFixture[str]) -> None:
-    # input limits with the hold kept at its constructed feedback (the radiant block's scenario): the C step
-    # with rows re-discretizes along the plan only
+    # input limits on the radiant block's scenario, whose prediction the C step with rows does not run
+    # (its disturbance model): the note names the cause
     assert main(["simulate", "--model", RADIANT, "--controller", "mpc-df", "--duration", "5"]) == 0
     out, err = capfd.readouterr()
     (line,) = [ln for ln in out.splitlines() if ln.startswith("radiant_block: ")]
     assert "step in Python" in line, line
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "hold not re-discretized" in notes[0] and "engine=" in notes[0], out + err
+    assert len(notes) == 1 and "the C step with rows: " in notes[0] and "engine=" in notes[0], out + err
     assert main(["compare", "--model", RADIANT, "--controllers", "mpc-df,dfff", "--duration", "5", "--no-plots"]) == 0
     out, err = capfd.readouterr()
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "hold not re-discretized" in notes[0], out + err
+    assert len(notes) == 1 and "the C step with rows: " in notes[0], out + err

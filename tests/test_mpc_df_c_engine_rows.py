@@ -108,6 +108,22 @@ def test_unsupported_configurations_say_why() -> None:
 
 
 @needs_cc
+@pytest.mark.parametrize(("opts", "cause"), [
+    ({"disturbance_model": "paper"}, "disturbance_model='paper'"),
+    ({"prediction_hold": "v", "hold_update_tol": None}, "prediction_hold='v'"),
+    ({"hold_update_along": "state"}, "hold_update_along='state'"),
+])
+def test_the_reason_names_the_option_that_keeps_the_python_step(opts: dict, cause: str) -> None:
+    """Each cause is named with the setting that takes the C step; following it gives the C step."""
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump")
+    c = exp.make_controller("mpc-df", **opts)
+    assert c.engine == "python" and cause in c.engine_reason, c.engine_reason
+    fixed = {"disturbance_model": "preview", "prediction_hold": "u", "hold_update_tol": 0.05,
+             "hold_update_along": "plan"}
+    assert exp.make_controller("mpc-df", engine="c", **{k: fixed[k] for k in opts}).engine == "c"
+
+
+@needs_cc
 def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     """The travel limit as a hard row of +-3 mm: the QP is infeasible on most steps of the bump, and the
     controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop.

@@ -49,19 +49,38 @@ def rows_engine_unsupported(c: Any) -> str | None:
 
 def rows_step_unsupported(c: Any) -> str | None:
     """Why the C step with rows cannot run this controller's step in the process, or None (module docstring)."""
-    o = c.options
     if not c.linear:
         return "a nonlinear state map (the C step with rows takes linear ones)"
     if not c.force_limits:
         return "state rows without input limits (the C step with rows needs the actuator rows)"
-    if o.hold_update_tol is None or o.hold_update_along != "plan" or c._hold_jac is None or not c._residual:
-        return "the hold not re-discretized along the plan with the residual (hold_update_tol, hold_update_along)"
-    if c.n_dbar and not c.preview_model:
-        return "disturbance_model != 'preview'"
+    why = _hold_unsupported(c)
+    if why is not None:
+        return why
     if c.solver_name != "daqp":
         return f"solver {c.solver_name!r} (the C step with rows solves with DAQP)"
     if not c._fused:
         return "an input map that cannot be generated to C"
+    return None
+
+
+def _hold_unsupported(c: Any) -> str | None:
+    """Why the prediction is not the one the C step with rows runs (the u-held chain re-discretized along
+    the plan, with the plant's sample along it), naming the option to change, or None."""
+    o = c.options
+    if o.prediction_hold != "u":
+        return (f"the hold not re-discretized along the plan: prediction_hold={o.prediction_hold!r} (the C step "
+                "with rows runs the u-held prediction: set prediction_hold='u', hold_update_tol=0.05, "
+                "hold_update_along='plan')")
+    if o.hold_update_tol is None:
+        return "the hold not re-discretized along the plan: hold_update_tol=None (set hold_update_tol=0.05)"
+    if o.hold_update_along != "plan":
+        return f"the hold not re-discretized along the plan: hold_update_along={o.hold_update_along!r} (set 'plan')"
+    if c.n_dbar and not c.preview_model:
+        return (f"disturbance_model={o.disturbance_model!r} (the C step with rows needs the disturbance over the "
+                "horizon for the plant's sample along the plan: disturbance_model='preview')")
+    if c._hold_jac is None or not c._residual:
+        return ("the hold not re-discretized along the plan: its within-sample feedback does not vary with the "
+                "state (nothing to re-discretize; the C step with rows is built for a varying one)")
     return None
 
 
