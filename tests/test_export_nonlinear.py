@@ -9,7 +9,8 @@ binding, Np = 10), the tanh-friction motor back from 1 rad under a load torque s
 binding, its speed under a soft +-8 rad/s limit) and the MIMO lagged carts (tests/natural_models/: both force
 limits binding, a soft speed limit; slow); the maglev again with the generated exponentials' limit set
 below its norms, so that every re-discretization squares beyond the generated squarings in C; the motor
-under a hard speed band it cannot reach at once (the all-soft recovery in C). Then the refusals.
+under a hard speed band it cannot reach at once (the all-soft recovery in C); the motor's stepped setpoint as
+a run-time reference. Then the refusals.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from flatmpc.export import (
     compiler_or_reason,
     export_mpc_df,
     load_library,
+    read_replay,
     run_program,
 )
 from flatmpc.roads.bump import Bump
@@ -141,15 +143,35 @@ def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
     assert n == c._hold_exp.n_extra_squarings  # every one of the Python step's, made in C
 
 
+@needs_cc
+def test_a_reference_that_moves_is_a_run_time_input(tmp_path):
+    """The motor's 4 rad step at 50 ms (speed_limit): the recording carries each step's [z_ref; v_ref] (replay
+    version 3), the exported step takes it through <tag>_set_reference and computes x_ref in C; u and plan
+    equal in the ctypes replay and in the C harness."""
+    exp = Experiment.from_model(str(NATURAL / "tanh_motor.py"), scenario="speed_limit", duration=0.6,
+                                limits={"u": (-1.2, 1.2), "w": (-8.0, 8.0)}, command="export")
+    exp = replace(exp, scenario=replace(exp.scenario, Np=10))
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    res = export_mpc_df(c, tmp_path / "ref", experiment=exp)
+    n_ref = c.Np * c.nx + c.NU
+    assert res.data.sizes["n_ref"] == n_ref and res.recording.ref.shape == (res.recording.n_steps, n_ref)
+    assert read_replay(res.files["replay"]).ref.shape == res.recording.ref.shape
+    assert np.ptp(res.recording.ref[:, 0]) > 1.0  # the setpoint moved during the run
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = rows_tolerance(res.data)[0]
+    assert cmp.max_rel_u <= float(tol) and cmp.max_rel_plan <= float(tol) and cmp.n_status_mismatches == 0
+    code, out = run_program(build_program(res.out_dir, res.data.tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out, out
+
+
 @pytest.mark.parametrize(("case", "opts", "match"), [
     ("maglev", {"linearization": "state"}, r"linearization='state'.*--set linearization=plan"),
-    ("tanh_stepped", {}, r"a reference that moves.*constant setpoint"),
+    ("maglev", {"warm_start": False}, r"warm_start=False.*--set warm_start=True"),
 ])
 def test_unsupported_nonlinear_configurations_say_what_and_what_to_do(case, opts, match, tmp_path):
-    if case == "tanh_stepped":  # the 4 rad step at 50 ms: the reference moves during the run
-        exp = Experiment.from_model(str(NATURAL / "tanh_motor.py"), scenario="speed_limit", command="export")
-    else:
-        exp = _experiment(case)
+    exp = _experiment(case)
     c = exp.make_controller("mpc-df", engine="python", solver="daqp", **opts)
     with pytest.raises(ConfigurationError, match=match):
         export_mpc_df(c, tmp_path / "refused")

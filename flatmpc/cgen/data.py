@@ -257,7 +257,8 @@ class NonlinearExportData:
     sizes : mapping of str to int
         ``nx, nu, n_dbar, n_p, Np, nc`` (state constraints per stage), ``n_stages`` (stages with actuator rows),
         ``iterations`` (linearization_iterations), ``opts`` (the bits of ``nonlinear_step.OPTS``), ``n_hexp``
-        (the hold exponential's size), ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's).
+        (the hold exponential's size), ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's), ``n_ref`` (entries
+        of the run-time reference ``[z_ref (Np nx); v_ref (NU)]``, 0 without one that moves).
     reals : mapping of str to float
         ``lin_tol``, ``hold_tol``, ``cost_scale``, ``l1``, ``l2`` (the soft penalty), ``relin_tol``,
         ``primal_tol``, ``rec_lin``, ``rec_quad`` (the recovery's penalty per row width).

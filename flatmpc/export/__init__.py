@@ -18,9 +18,9 @@ the hold re-discretized along the plan, the preview model, DAQP; anything else: 
 naming it); for a nonlinear state map the controller's nonlinear-map C step with rows
 (:mod:`flatmpc.cgen.nonlinear_step`), read by
 :func:`flatmpc.controllers.mpc_df.extraction_nonlinear.extract_nonlinear` and written by
-:mod:`flatmpc.cgen.render_nonlinear` (linearized along the plan, input limits, a constant setpoint or
-none, DAQP). Their recording carries the whole plan per step (replay version 2) and replays through
-:mod:`flatmpc.export.rows`.
+:mod:`flatmpc.cgen.render_nonlinear` (linearized along the plan, input limits, DAQP; a reference that
+moves as a run-time input). Their recording carries the whole plan per step (replay version 2; 3 with
+the reference per step) and replays through :mod:`flatmpc.export.rows`.
 
 Files: the output folder is checked first (:func:`flatmpc.simulation.files.check_output_dir`),
 everything is written into a temporary folder inside it and moved into place only when all of

@@ -11,9 +11,12 @@ and records, per step k, what the controller received and returned::
     u, v     (n, nu)             the Python controller's input and auxiliary input
     status   (n,)                its StepStatus
     plan     (n, n_plan)         its whole plan (``record(..., plan=True)``: n_plan = Np * nu; else 0)
+    ref      (n, n_ref)          with a plan and a reference that moves: the step's [Zref (Np nx); Vref (NU)]
+                                 (the controller's ``_ref_buf``: z_ref at t + i Ts, v_ref at t + (i + 1/2) Ts)
 
 ``write_replay(path, rec)`` / ``read_replay(path)`` store it as ``replay.bin`` (little-endian
-float64; layout in the template ``flatmpc_replay.h``: version 1, or 2 with the plans), the file the
+float64; layout in the template ``flatmpc_replay.h``: version 1, 2 with the plans, 3 with the plans and
+the references), the file the
 C test and bench read.
 ``lib = ExportedLibrary(so_path, tag, dims, v_lo=..., v_hi=...)`` loads a built shared library
 through ctypes; ``compare(lib, rec)`` replays the recording through it and returns the per-step
@@ -35,7 +38,7 @@ from flatmpc.errors import ConfigurationError, DimensionError
 
 __all__ = ["ExportedLibrary", "Recording", "ReplayComparison", "compare", "read_replay", "record", "write_replay"]
 
-_MAGIC, _VERSION, _VERSION_PLAN = 7466.0, 1.0, 2.0
+_MAGIC, _VERSION, _VERSION_PLAN, _VERSION_REF = 7466.0, 1.0, 2.0, 3.0
 _FALLBACK = int(StepStatus.FALLBACK)
 """The status of a step that applied the fallback (the C's ``<TAG>_FALLBACK`` equals it)."""
 
@@ -51,6 +54,7 @@ class Recording:
     v: np.ndarray
     status: np.ndarray
     plan: np.ndarray | None = None
+    ref: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -65,10 +69,13 @@ class _Recorder:
         self._c = controller
         self.rows: list[tuple[np.ndarray, ...]] = []
         self._plan = None
+        self._ref = None
         if plan:
-            from flatmpc.controllers.mpc_df.extraction_rows import current_plan
+            from flatmpc.controllers.mpc_df.extraction_rows import current_plan, current_reference
 
             self._plan = current_plan
+            if getattr(controller, "_ref", None) is not None and getattr(controller, "_ref_live", False):
+                self._ref = current_reference
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._c, name)
@@ -86,6 +93,8 @@ class _Recorder:
                np.array(c.last_v, dtype=float), np.array([int(c.last_status)], dtype=float))
         if self._plan is not None:
             row += (np.array(self._plan(c), dtype=float),)
+        if self._ref is not None:
+            row += (np.array(self._ref(c), dtype=float),)
         self.rows.append(row)
         return u
 
@@ -103,7 +112,7 @@ def record(experiment: Any, controller: Any, plan: bool = False) -> tuple[Record
     cols = list(zip(*rec.rows, strict=True))
     arrays = [np.vstack(col) if len(col) else np.zeros((0, 0)) for col in cols]
     return Recording(arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5].reshape(-1),
-                     arrays[6] if plan else None), result
+                     arrays[6] if plan else None, arrays[7] if rec._ref is not None else None), result
 
 
 def write_replay(path: str | Path, rec: Recording) -> Path:
@@ -113,9 +122,12 @@ def write_replay(path: str | Path, rec: Recording) -> Path:
     cols = [rec.x, rec.dbar, rec.preview, rec.u, rec.v, rec.status.reshape(-1, 1)]
     if rec.plan is None:
         head = np.array([_MAGIC, _VERSION, n, nx, nb, npre, nu, 0.0])
-    else:
+    elif rec.ref is None:
         head = np.array([_MAGIC, _VERSION_PLAN, n, nx, nb, npre, nu, rec.plan.shape[1]])
         cols.append(rec.plan)
+    else:
+        head = np.array([_MAGIC, _VERSION_REF, n, nx, nb, npre, nu, rec.plan.shape[1], rec.ref.shape[1]])
+        cols += [rec.plan, rec.ref]
     body = np.hstack(cols)
     p = Path(path)
     np.concatenate([head, body.reshape(-1)]).astype("<f8").tofile(p)
@@ -125,17 +137,19 @@ def write_replay(path: str | Path, rec: Recording) -> Path:
 def read_replay(path: str | Path) -> Recording:
     """Read a replay file written by :func:`write_replay`."""
     a = np.fromfile(Path(path), dtype="<f8")
-    if a.size < 8 or a[0] != _MAGIC or a[1] not in (_VERSION, _VERSION_PLAN):
-        raise ConfigurationError(f"{path}: not a flatmpc replay file (version 1 or 2); re-run flatmpc export.")
+    if a.size < 8 or a[0] != _MAGIC or a[1] not in (_VERSION, _VERSION_PLAN, _VERSION_REF):
+        raise ConfigurationError(f"{path}: not a flatmpc replay file (version 1, 2 or 3); re-run flatmpc export.")
     n, nx, nb, npre, nu = (int(v) for v in a[2:7])
-    n_plan = int(a[7]) if a[1] == _VERSION_PLAN else 0
-    stride = nx + nb + npre + 2 * nu + 1 + n_plan
-    if a.size != 8 + n * stride:
-        raise DimensionError(f"{path}: expected {8 + n * stride} values, found {a.size}; the file is truncated.")
-    b = a[8:].reshape(n, stride)
-    o = np.cumsum([0, nx, nb, npre, nu, nu, 1])
+    n_plan = int(a[7]) if a[1] >= _VERSION_PLAN else 0
+    n_head = 9 if a[1] == _VERSION_REF else 8
+    n_ref = int(a[8]) if n_head == 9 and a.size > 8 else 0
+    stride = nx + nb + npre + 2 * nu + 1 + n_plan + n_ref
+    if a.size != n_head + n * stride:
+        raise DimensionError(f"{path}: expected {n_head + n * stride} values, found {a.size}; the file is truncated.")
+    b = a[n_head:].reshape(n, stride)
+    o = np.cumsum([0, nx, nb, npre, nu, nu, 1, n_plan])
     return Recording(b[:, o[0]:o[1]], b[:, o[1]:o[2]], b[:, o[2]:o[3]], b[:, o[3]:o[4]], b[:, o[4]:o[5]], b[:, o[5]],
-                     b[:, o[6]:] if n_plan else None)
+                     b[:, o[6]:o[7]] if n_plan else None, b[:, o[7]:] if n_ref else None)
 
 
 class ExportedLibrary:

@@ -7,6 +7,7 @@ Call contract
 :class:`~flatmpc.cgen.data.NonlinearExportData` for a nonlinear state map: the same API)
 and initializes one controller state (``<tag>_init``; ``close()`` or garbage collection frees it).
 ``u, plan, status, solves = lib.step(x, dbar, preview)`` is one ``<tag>_step`` (copies);
+``lib.set_reference(ref)`` (a reference that moves: ``[z_ref (Np nx); v_ref (NU)]``, before the step);
 ``lib.reset()``. ``cmp = compare_rows(lib, rec)`` resets it and replays a
 :class:`~flatmpc.export.replay.Recording` (recorded with ``plan=True``), returning the per-step
 differences of u and of the whole plan (:class:`RowsReplayComparison`).
@@ -34,6 +35,9 @@ class RowsLibrary:
         self.tag = data.tag
         self.nx, self.nu, self.n_dbar, self.NU = data.nx, data.nu, data.n_dbar, data.NU
         self.n_preview_values = data.Np * data.n_dbar if data.preview else 0
+        self.n_ref = int(data.sizes.get("n_ref", 0))
+        """Entries of the run-time reference (``<tag>_set_reference``; 0 without)."""
+        self._nz_ref = data.Np * data.nx
         dp, vp = ctypes.POINTER(ctypes.c_double), ctypes.c_void_p
         fn = self._fn
         fn("sizeof").restype = ctypes.c_ulong
@@ -51,6 +55,12 @@ class RowsLibrary:
         self._x, self._d = np.zeros(self.nx), np.zeros(max(self.n_dbar, 1))
         self._p, self._u = np.zeros(max(self.n_preview_values, 1)), np.zeros(self.nu)
         self._args = [a.ctypes.data_as(dp) for a in (self._x, self._d, self._p, self._u)]
+        self._ref = np.zeros(max(self.n_ref, 1))
+        if self.n_ref:
+            fn("set_reference").argtypes = [vp, dp, dp]
+            fn("set_reference").restype = None
+            self._ref_args = [self._ref.ctypes.data_as(dp),
+                              self._ref[self._nz_ref:].ctypes.data_as(dp) if self.n_ref > self._nz_ref else None]
         if fn("init")(self._ptr) != 0:
             raise ConfigurationError(f"{self.tag}_init failed (out of memory, or DAQP's setup on the constructed QP).")
         self._open = True
@@ -64,6 +74,13 @@ class RowsLibrary:
     def reset(self) -> None:
         """``<tag>_reset``."""
         self._fn("reset")(self._ptr)
+
+    def set_reference(self, ref: np.ndarray) -> None:
+        """``<tag>_set_reference`` with ``ref = [z_ref (Np nx); v_ref (NU)]`` (a recording's ``ref`` row)."""
+        if not self.n_ref:
+            raise ConfigurationError(f"{self.tag} has no run-time reference (its reference is constant, or none).")
+        self._ref[:] = np.asarray(ref, dtype=float).reshape(-1)
+        self._fn("set_reference")(self._ptr, *self._ref_args)
 
     def step(self, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """One ``<tag>_step``: (u, plan, status, QP solves), copies."""
@@ -150,11 +167,17 @@ def compare_rows(lib: RowsLibrary, rec: Any) -> RowsReplayComparison:
             f"compare_rows: the recording has nx, nu, n_dbar, preview, plan = {rec.x.shape[1]}, {rec.u.shape[1]}, "
             f"{rec.dbar.shape[1]}, {rec.preview.shape[1]}, {rec.plan.shape[1]}; the library {lib.nx}, {lib.nu}, "
             f"{lib.n_dbar}, {lib.n_preview_values}, {lib.NU}. Replay the recording of the same export.")
+    n_ref = 0 if rec.ref is None else rec.ref.shape[1]
+    if n_ref != lib.n_ref:
+        raise DimensionError(f"compare_rows: the recording has {n_ref} reference entries per step, the library "
+                             f"{lib.n_ref}. Replay the recording of the same export.")
     lib.reset()
     n = rec.n_steps
     du, ru, rp = np.zeros((n, lib.nu)), np.zeros(n), np.zeros(n)
     st, so, hu = np.zeros(n, dtype=int), np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
     for k in range(n):
+        if n_ref:
+            lib.set_reference(rec.ref[k])
         u, plan, st[k], so[k] = lib.step(rec.x[k], rec.dbar[k], rec.preview[k])
         hu[k] = lib.hold_update
         du[k] = u - rec.u[k]

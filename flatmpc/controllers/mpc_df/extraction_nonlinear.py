@@ -8,8 +8,9 @@ arguments of its C constructors and the values of the fields of its C state, tak
 functions the controller's own C step is built from (:func:`.c_engine_nonlinear.kernel_arguments`,
 :func:`.c_engine_nonlinear.constant_fields`, :func:`.c_engine_nonlinear.prediction_fields`), so the
 exported kernel starts where the controller's C step starts. ``nonlinear_export_unsupported(controller)``
-says why it cannot be exported (the C step's own conditions, and a reference that moves), or None. A
-constant setpoint's terms (x_ref, v_ref, z_ref along the horizon) are constants of the export.
+says why it cannot be exported (the C step's own conditions), or None. A constant setpoint's terms (x_ref,
+v_ref, z_ref along the horizon) are constants of the export; a reference that moves is a run-time input of
+``n_ref = Np nx + NU`` values (``sizes["n_ref"]``, the controller's ``_ref_buf`` each step).
 
 The prediction read is the constructed one, the one ``reset()`` restores: a controller that has
 stepped is reset first.
@@ -36,7 +37,6 @@ __all__ = ["extract_nonlinear", "nonlinear_export_unsupported"]
 _FIXES = (
     ("linearization='state'", "Linearize along the plan: --set linearization=plan."),
     ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...)."),
-    ("reference", "Export with a constant setpoint, or without reference=."),
     ("drift", "Use the paper's disturbance model, or the preview model without the residual along the plan."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
     ("warm_start", "Keep DAQP's warm start: --set warm_start=True."),
@@ -48,9 +48,6 @@ _FIXES = (
 
 def nonlinear_export_unsupported(c: Any) -> str | None:
     """Why the nonlinear-map step with rows of ``c`` cannot be exported, or None (module docstring)."""
-    if c._ref is not None and c._ref_live:
-        return ("a reference that moves (a trajectory, or a setpoint whose states follow the previewed disturbance; "
-                "the exported step has no run-time reference input, a constant setpoint is exported as data)")
     return nonlinear_engine_unsupported(c)
 
 
@@ -82,8 +79,9 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
         raise ConfigurationError(
             f"flatmpc export: {c.name} has QP rows (input limits or state constraints), a nonlinear state map and "
             f"{why}; the exported C step for a nonlinear state map takes it linearized along the plan with input "
-            "limits, a constant setpoint or no reference, DAQP with its warm start and generated input and inverse "
+            "limits, DAQP with its warm start and generated input and inverse "
             f"state maps. {fix}")
+    live = c._ref is not None and c._ref_live
     a = kernel_arguments(c)
     fq, P = a["force"], a["force"]["problem"]
     soft = np.asarray(fq["soft"], dtype=bool).reshape(-1)
@@ -92,7 +90,8 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
     l1, l2 = a["soft_penalty"]
     sizes = {"nx": a["nx"], "nu": a["nu"], "n_dbar": a["n_dbar"], "n_p": a["n_p"], "Np": a["Np"], "nc": a["nc"],
              "n_stages": a["n_stages"], "iterations": a["iterations"], "opts": a["opts"], "n_hexp": n_hexp,
-             "m": int(soft.size), "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(fq["iter_limit"])}
+             "m": int(soft.size), "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(fq["iter_limit"]),
+             "n_ref": int(c.Np * c.nx + c.NU) if live else 0}
     reals = {"lin_tol": float(a["lin_tol"]), "hold_tol": float(a["hold_tol"]), "cost_scale": float(a["cost_scale"]),
              "l1": float(l1), "l2": float(l2), "relin_tol": float(fq["relin_tol"]),
              "primal_tol": float(fq["primal_tol"]), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
@@ -103,6 +102,8 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
               "u_min": _f(fq["u_min"]), "u_max": _f(fq["u_max"]), "Dv": _f(fq["Dv"]), "fscale": fscale}
     loaded = {k: _f(v) for k, v in prediction_fields(c).items()}
     fields = {**constant_fields(c), **loaded}
+    if live:  # reset restores the constructed reference's x_ref too (the caller sets a new one)
+        loaded["refX"] = fields["refX"]
     g = c._guard
     notes: tuple[str, ...] = (
         "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "

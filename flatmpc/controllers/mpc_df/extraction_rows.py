@@ -31,7 +31,7 @@ from flatmpc.controllers.mpc_df.c_engine_rows import (
 )
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["INIT_FIELDS", "current_plan", "extract_rows", "rows_export_unsupported"]
+__all__ = ["INIT_FIELDS", "current_plan", "current_reference", "extract_rows", "rows_export_unsupported"]
 
 INIT_FIELDS = ("u_lo", "u_hi", "M", "N", "z0", "S", "Dr", "a", "Dv")
 """The fields ``RowsEngine.__init__`` writes once; every other field read is one its ``load()`` writes again on
@@ -46,6 +46,11 @@ def rows_export_unsupported(c: Any) -> str | None:
 def current_plan(c: Any) -> np.ndarray:
     """The controller's plan of its last step, shape (Np * nu,) [unit(v)] (a view; the recording copies it)."""
     return c._plan
+
+
+def current_reference(c: Any) -> np.ndarray:
+    """The reference its last step used, ``[Zref (Np nx); Vref (Np nu)]`` (a view; the recording copies it)."""
+    return c._ref_buf
 
 
 _DROP_LIMITS = ("--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=() (the "
