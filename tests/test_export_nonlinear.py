@@ -159,7 +159,11 @@ def test_a_reference_that_moves_is_a_run_time_input(tmp_path):
     assert np.ptp(res.recording.ref[:, 0]) > 1.0  # the setpoint moved during the run
     lib = load_library(res)
     cmp = compare_rows(lib, res.recording)
+    rec = res.recording
+    lib.reset()  # the reference input matters: without it the C holds the constructed reference
+    u = np.array([lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(rec.n_steps)])
     lib.close()
+    assert np.max(np.abs(u - rec.u)) > 1e-3 * np.max(np.abs(rec.u))
     tol = rows_tolerance(res.data)[0]
     assert cmp.max_rel_u <= float(tol) and cmp.max_rel_plan <= float(tol) and cmp.n_status_mismatches == 0
     code, out = run_program(build_program(res.out_dir, res.data.tag, "test"), str(res.files["replay"]), tol, tol)

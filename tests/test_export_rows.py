@@ -130,6 +130,34 @@ def test_the_tolerance_is_the_conditioning_of_the_qp_with_its_soft_rows(tmp_path
 
 @needs_cc
 @compiled
+@pytest.mark.parametrize("moving", [True, pytest.param(False, marks=pytest.mark.slow)])
+def test_a_reference_is_a_run_time_input_or_data(moving, tmp_path):
+    """The drag cart to 0.3 m at 1 s (a stepped setpoint: <tag>_set_reference each step from the recording's
+    reference, replay version 3) or held at 0.1 m (a constant setpoint: data, no run-time input); u and plan
+    equal to the Python step, and a replay that withholds the moving reference does not follow it."""
+    from flatmpc.references import Setpoint
+
+    exp = Experiment.from_model(str(HERE / "models_rows" / "drag_cart.py"), command="export")
+    ref = Setpoint({"position": [(0.0, 0.0), (1.0, 0.3)]} if moving else {"position": 0.1})
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", reference=ref)
+    res = export_mpc_df(c, tmp_path / "ref", experiment=exp)
+    rec = res.recording
+    assert (rec.ref is not None) == moving and res.data.sizes["n_ref"] == (c.Np * c.nx + c.NU if moving else 0)
+    lib = load_library(res)
+    cmp = compare_rows(lib, rec)
+    tol = rows_tolerance(res.data)[0]
+    assert cmp.max_rel_u <= float(tol) and cmp.max_rel_plan <= float(tol) and cmp.n_status_mismatches == 0
+    if moving:  # the reference input matters: without it the C regulates to the constructed reference
+        lib.reset()
+        u = np.array([lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(rec.n_steps)])
+        assert np.max(np.abs(u - rec.u)) > 1e-3 * np.max(np.abs(rec.u))
+    lib.close()
+    code, out = run_program(build_program(res.out_dir, res.data.tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out, out
+
+
+@needs_cc
+@compiled
 @pytest.mark.slow
 def test_the_exported_mimo_half_car_replays_the_python_step(tmp_path):
     res, c = _export("half_car", tmp_path / "hc")

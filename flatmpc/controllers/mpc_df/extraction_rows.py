@@ -9,7 +9,9 @@ attributes, in the same form, as :class:`.c_engine_rows.RowsEngine` passes and w
 ``__init__``, ``load()`` and :func:`.c_engine_rows.condense_constants`, the constants of the
 re-discretization and re-condensing), so the exported kernel starts where the controller's C step starts.
 ``rows_export_unsupported(controller)`` says why a controller's step with rows cannot be
-exported (:func:`.c_engine_rows.rows_engine_unsupported`, the C step's own conditions), or None.
+exported (:func:`.c_engine_rows.rows_step_unsupported`, the C step's own conditions), or None. A
+reference: its terms are the kernel's own (fields ``ref``, ``ref_flags``, ``Q3``, ``R``, ``cost_scale``);
+a constant one is data, one that moves a run-time input of ``n_ref = Np nx + NU`` values.
 
 The prediction read is the constructed one, the one ``reset()`` restores: a controller that has
 stepped is reset first.
@@ -27,20 +29,21 @@ from flatmpc.controllers.mpc_df.c_engine_rows import (
     RowsEngine,
     _input_map_screened,
     condense_constants,
-    rows_engine_unsupported,
+    rows_step_unsupported,
 )
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["INIT_FIELDS", "current_plan", "current_reference", "extract_rows", "rows_export_unsupported"]
 
-INIT_FIELDS = ("u_lo", "u_hi", "M", "N", "z0", "S", "Dr", "a", "Dv")
+INIT_FIELDS = ("u_lo", "u_hi", "M", "N", "z0", "S", "Dr", "a", "Dv", "Q3", "R", "cost_scale")
 """The fields ``RowsEngine.__init__`` writes once; every other field read is one its ``load()`` writes again on
 ``reset()`` (the prediction, rows and stage hold a re-condensing replaces)."""
 
 
 def rows_export_unsupported(c: Any) -> str | None:
-    """Why the step with rows of ``c`` cannot be exported, or None (module docstring)."""
-    return rows_engine_unsupported(c)
+    """Why the step with rows of ``c`` cannot be exported, or None (module docstring): the conditions of the
+    controller's own C step with rows (:func:`.c_engine_rows.rows_step_unsupported`)."""
+    return rows_step_unsupported(c)
 
 
 def current_plan(c: Any) -> np.ndarray:
@@ -61,7 +64,6 @@ _FIXES = (
     ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...), or drop the state "
      "rows: " + _DROP_LIMITS + "."),
     ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),
-    ("reference", "Export without reference= (the export regulates to the flat origin)."),
     ("disturbance_model", "Use the preview model: --controller mpc-df-preview or --set disturbance_model=preview."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
     ("input map", "Give the model an input map CasADi can generate (an explicit one, no rootfinder)."),
@@ -88,9 +90,12 @@ def _fields(c: Any) -> dict[str, np.ndarray]:
         "u_lo": _f(g.u_lo) if g.active else np.full(c.nu, -np.inf),
         "u_hi": _f(g.u_hi) if g.active else np.full(c.nu, np.inf),
         "M": _f(c.M), "N": _f(c.N), "z0": _f(c.z_offset), "S": _f(c.S), "Dr": _f(c.Dr), "a": _f(c._a),
-        "Dv": _f(c.Dv),
+        "Dv": _f(c.Dv), "Q3": _f(c._Q3), "R": _f(c.R), "cost_scale": _f([c.cost_scale]),
     }
     f.update({k: _f(v) for k, v in RowsEngine._prediction_of(c).items()})
+    if c._ref is not None:  # the reference's terms computed by the first step (on, moved), as RowsEngine.load
+        f["ref"] = _f(c._ref_buf)
+        f["ref_flags"] = np.ones(2)
     return f
 
 
@@ -118,7 +123,7 @@ def extract_rows(controller: Any) -> RowsExportData:
         raise ConfigurationError(
             f"flatmpc export: {c.name} has QP rows (input limits or state constraints) and {why}; the exported C "
             "step with rows takes linear state maps with input limits, the hold re-discretized along the plan with "
-            f"the residual, the preview disturbance model, no reference and DAQP. {_what_to_do(why)}"
+            f"the residual, the preview disturbance model and DAQP. {_what_to_do(why)}"
         )
     o, s = c.options, c.options.qp_settings()
     soft = np.asarray(c._soft_mask, dtype=bool).reshape(-1)
@@ -131,7 +136,8 @@ def extract_rows(controller: Any) -> RowsExportData:
              "nc": int(c._a.shape[0]), "n_stages": int(c._nK), "n_more": 0 if c._rows_exact else o.relinearize_iter - 1,
              "has_drift": int(c._Pd is not None), "nd": int(c.system.nd),
              "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
-             "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter)}
+             "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
+             "n_ref": int(c.Np * c.nx + c.NU) if c._ref is not None and c._ref_live else 0}
     l1, l2 = o.soft_penalty
     reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
              "primal_tol": float(s.eps_abs), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
