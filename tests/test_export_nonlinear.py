@@ -119,6 +119,7 @@ def test_the_exported_nonlinear_step_replays_the_python_step(case, tmp_path):
 
 
 @needs_cc
+@pytest.mark.slow  # the same kernel's squarings run in the default suite in tests/test_mpc_df_c_engine_nonlinear.py
 def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
     """The hold exponential's limit set to a quarter of the constructed norm (in the controller, before the export
     reads it): every re-discretization calls the exponentials again at Ts / 2^j and squares j times, numpy in the
