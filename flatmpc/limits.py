@@ -19,8 +19,9 @@ if TYPE_CHECKING:
 
 __all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map"]
 
-VIOLATION_REL_TOL = 1e-9
-"""An excess counts as a violation above this fraction of the limit's scale (:meth:`Limits.violations`)."""
+VIOLATION_REL_TOL = 1e-6
+"""An excess counts as a violation above this fraction of the limit's scale (:meth:`Limits.violations`): the
+QP solvers' primal tolerance, well below anything a plant feels (0.16 um on a +-8 cm travel limit)."""
 
 
 def frozen_map(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -145,8 +146,9 @@ class Limits:
         """Per limited name: (number of samples beyond the limit, largest excess [unit]).
 
         A sample counts when its excess is more than :data:`VIOLATION_REL_TOL` of the limit's scale (its
-        width, or the finite bound's magnitude for a one-sided limit, at least 1 unit): an excess at the
-        level of rounding and of a solver's primal tolerance on a solution at the limit is not a violation.
+        width, or the finite bound's magnitude for a one-sided limit, 1 unit for a one-sided limit at 0):
+        an excess at the level of rounding and of a solver's primal tolerance on a solution at the limit
+        is not a violation.
         The largest excess is the exact one, whatever its size.
 
         Parameters
@@ -164,8 +166,8 @@ class Limits:
         def add(name: str, series: np.ndarray, lo: float, hi: float) -> None:
             exc = np.maximum(np.maximum(series - hi, lo - series), 0.0)
             exc = np.where(np.isfinite(series), exc, np.inf)
-            finite = [abs(b) for b in (lo, hi) if np.isfinite(b)]
-            scale = max(hi - lo if np.isfinite(hi - lo) else max(finite, default=1.0), 1.0)
+            finite = [abs(b) for b in (lo, hi) if np.isfinite(b) and b != 0.0]
+            scale = hi - lo if np.isfinite(hi - lo) and hi > lo else max(finite, default=1.0)
             out[name] = (int(np.sum(exc > VIOLATION_REL_TOL * scale)), float(np.max(exc, initial=0.0)))
 
         for i, name in enumerate(self.input_names):

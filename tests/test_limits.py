@@ -182,12 +182,13 @@ def test_violations_count_excesses_beyond_rounding_and_report_the_exact_largest(
     lim = own_scenario(5, limits={"rate": (-0.05, 0.05)}).resolve_limits(system)
     u = np.full((4, 1), U_LIM[1])
     u[1, 0] += 1e-12 * (U_LIM[1] - U_LIM[0])  # rounding on a solution at the limit
-    u[2, 0] += 1e-6  # a real excess
+    u[2, 0] += 1e-4  # a real excess
     x = np.zeros((5, system.nx))
     q = np.zeros((4, len(system.quantities)))
     n, worst = lim.violations(x, u, q)["u"]
-    assert n == 1 and worst == pytest.approx(1e-6, rel=1e-6)
-    u[1, 0] = U_LIM[1] + 1e-300
-    assert lim.violations(x, u, q)["u"][0] == 1
+    assert n == 1 and worst == pytest.approx(1e-4, rel=1e-9)
+    u[1, 0] = U_LIM[1] + 2e-6 * (U_LIM[1] - U_LIM[0])  # just beyond the tolerance
+    assert lim.violations(x, u, q)["u"][0] == 2
+    u[1, 0] = U_LIM[1]
     u[3, 0] = np.nan  # a non-finite input is always a violation
     assert lim.violations(x, u, q)["u"] == (2, math.inf)
