@@ -233,6 +233,8 @@ def _function_body(src: str, head: str) -> str:
 @pytest.mark.parametrize(("model", "opts", "match", "fix"), [
     ("quarter_car", {"solver": "osqp"}, "solver 'osqp'", "--set solver=daqp"),
     ("quarter_car", {"hold_update_tol": None}, "hold not re-discretized", "--set hold_update_tol=0.05"),
+    ("quarter_car", {"hold_update_tol": None, "prediction_hold": "v"}, "prediction_hold='v'",
+     "--set prediction_hold=u --set hold_update_tol=0.05"),
 ])
 def test_unsupported_rows_configurations_say_what_and_what_to_do(tmp_path, model, opts, match, fix):
     exp = Experiment.from_model(model, command="export", scenario="highway_bump")

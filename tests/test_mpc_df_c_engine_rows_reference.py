@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from flatmpc.compiled.codegen import find_compiler
-from flatmpc.controllers.mpc_df.c_engine_rows import rows_engine_unsupported, rows_step_unsupported
+from flatmpc.controllers.mpc_df.c_engine_rows import rows_step_unsupported
 from flatmpc.experiment import Experiment
 from flatmpc.references import Setpoint, plan_point_to_point
 
@@ -107,9 +107,8 @@ def test_the_c_step_with_a_reference_equals_the_python_step(model: str, scenario
 
 
 @needs_cc
-def test_the_reference_moves_the_loop_and_the_export_still_refuses_it() -> None:
-    """The reference terms change u (the same loop without them differs by tens of N); the exported step with
-    rows has no run-time reference input yet, so its condition keeps refusing a reference."""
+def test_the_reference_moves_the_loop() -> None:
+    """The reference terms change u (the same loop without them differs by tens of N); the C step takes it."""
     exp = Experiment.from_model(DRAG)
     ref, _ = _reference(exp, "position_step")
     cc = exp.make_controller("mpc-df", engine="c", reference=ref)
@@ -117,9 +116,7 @@ def test_the_reference_moves_the_loop_and_the_export_still_refuses_it() -> None:
     rc, r0 = exp.run(cc), exp.run(c0)
     assert np.max(np.abs(rc.u - r0.u)) > 10.0
     assert abs(rc.x[-1, 0] - 0.3) < 0.01 and abs(r0.x[-1, 0]) < 0.01
-    assert rows_step_unsupported(cc) is None
-    assert "reference" in (rows_engine_unsupported(cc) or "")
-    assert rows_engine_unsupported(c0) is None
+    assert rows_step_unsupported(cc) is None and cc.engine == "c"
 
 
 @needs_cc

@@ -3,8 +3,7 @@
 Call contract
 -------------
 ``rows_step_unsupported(controller)`` says why a controller's step with rows cannot run in C (or
-None); ``rows_engine_unsupported(controller)`` adds a reference to those causes (the conditions of the
-export's step, whose reference is not a run-time input yet); ``RowsEngine(controller)`` builds
+None: the export's condition too); ``RowsEngine(controller)`` builds
 :class:`flatmpc.cgen.rows_step.CompiledRowsStep` from the controller's own data (its generated
 Functions, the condensed matrices, the rows, the QP's constructed data, the constants of the
 re-condensing: ``condense_constants(controller)``) and ``load()`` writes the constructed prediction
@@ -35,16 +34,7 @@ import numpy as np
 
 from flatmpc.cgen.rows_step import CompiledRowsStep
 
-__all__ = ["RowsEngine", "condense_constants", "rows_engine_unsupported", "rows_step_unsupported"]
-
-
-def rows_engine_unsupported(c: Any) -> str | None:
-    """Why the exported step with rows cannot run this controller's step, or None: the causes of
-    :func:`rows_step_unsupported`, and a reference (the export has no run-time reference input yet)."""
-    why = rows_step_unsupported(c)
-    if why is None and c._ref is not None:
-        return "a reference (the exported step with rows has no run-time reference input yet)"
-    return why
+__all__ = ["RowsEngine", "condense_constants", "rows_step_unsupported"]
 
 
 def rows_step_unsupported(c: Any) -> str | None:

@@ -63,6 +63,8 @@ _FIXES = (
      "extract_nonlinear (flatmpc export chooses it)."),
     ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...), or drop the state "
      "rows: " + _DROP_LIMITS + "."),
+    ("prediction_hold", "Predict with u held, re-discretized along the plan: --set prediction_hold=u --set "
+     "hold_update_tol=0.05 --set hold_update_along=plan."),
     ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),
     ("disturbance_model", "Use the preview model: --controller mpc-df-preview or --set disturbance_model=preview."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
