@@ -63,3 +63,21 @@ def test_a_short_compile_and_a_quiet_caller_say_nothing(fresh_cache: Path, monke
     finally:
         notes.set_sink(old)
     assert capsys.readouterr().err == "" and len(said) == 1 and "note_probe_c" in said[0]
+
+
+def test_the_estimate_says_the_load_when_the_machine_is_busy(fresh_cache: Path, monkeypatch: pytest.MonkeyPatch,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """Compilers share the CPUs: on a machine loaded 3x its CPUs the stated time is 3x the idle estimate."""
+    monkeypatch.setattr(codegen, "NOTE_COMPILE_S", 0.0)
+    monkeypatch.setattr(codegen, "compile_estimate", lambda n, flags=None: 2.0)
+    monkeypatch.setattr(codegen, "_load", lambda: (6.0, 2))
+    f, args, ress = _function("note_probe_busy")
+    assert codegen.bind_compiled(f, args, ress, True) is not None
+    err = capsys.readouterr().err
+    assert "about 6 s at this load (6.0 on 2 CPUs)" in err, err
+    notes.forget()
+    monkeypatch.setattr(codegen, "_load", lambda: (0.5, 2))
+    f, args, ress = _function("note_probe_idle")
+    assert codegen.bind_compiled(f, args, ress, True) is not None
+    err = capsys.readouterr().err
+    assert "about 2 s; once" in err and "load" not in err, err

@@ -46,7 +46,8 @@ marked as separate objects (:mod:`flatmpc.compiled.objects`): they are cached as
 own and linked in, compiled alongside the rest up to ``$FLATMPC_CC_JOBS`` (default: the CPUs)
 at once. A build whose estimated compile time (:func:`compile_estimate`) exceeds
 :data:`NOTE_COMPILE_S` is announced first, once, as
-``note: compiling <what> (<size> of C, about <T> s; cached in <folder>)``
+``note: compiling <what> (<size> of C, about <T> s; cached in <folder>)``, T scaled by the load per CPU
+when the machine is busy (and the load named)
 (:func:`flatmpc.notes.note`, whose sink a caller may replace); a cached load says nothing.
 :func:`bind_compiled_later` starts the compile in the background instead
 (:mod:`flatmpc.compiled.deferred`).
@@ -68,6 +69,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import os
 import shlex
 import shutil
 import subprocess
@@ -146,8 +148,21 @@ def _announce(what: str, sizes: list[int], flags: tuple[str, ...], jobs: int, ro
 
     each = [compile_estimate(n, flags) for n in sizes]
     est = max(max(each, default=0.0), sum(each) / max(1, min(jobs, len(sizes))))
-    if est > NOTE_COMPILE_S:
-        note(f"compiling {what} ({sum(sizes) / 1e3:.0f} kB of C, about {est:.0f} s; once: cached in {root})")
+    load, cpus = _load()
+    busy = max(1.0, load / cpus)  # the compilers share the CPUs with what already runs
+    if est > NOTE_COMPILE_S:  # what is announced does not depend on the load, only the time it states
+        at = f" at this load ({load:.1f} on {cpus} CPUs)" if busy >= 1.5 else ""
+        note(f"compiling {what} ({sum(sizes) / 1e3:.0f} kB of C, about {est * busy:.0f} s{at}; once: cached "
+             f"in {root})")
+
+
+def _load() -> tuple[float, int]:
+    """The 1-minute load average and the CPUs (0 load where the platform has no load average)."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        load = 0.0
+    return load, os.cpu_count() or 1
 
 
 def _build(source: str, compiler: list[str], identity: str, what: str = "generated C") -> tuple[Path, bool]:
