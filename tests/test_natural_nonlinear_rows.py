@@ -54,7 +54,10 @@ def _lockstep(exp: Experiment) -> tuple[object, object, np.ndarray, float, float
     return cp, cc, u[0], du, dplan
 
 
-@pytest.mark.parametrize(("model", "duration"), [("lagged_carts", 1.0), ("fluid_heater", 30.0)])
+@pytest.mark.parametrize(("model", "duration"), [
+    pytest.param("lagged_carts", 1.0, marks=pytest.mark.slow),  # 11 s with its first compile
+    ("fluid_heater", 30.0),
+])
 def test_the_c_step_equals_the_python_step(model: str, duration: float) -> None:
     exp = Experiment.from_model(str(NATURAL / f"{model}.py"), duration=duration)
     cp, cc, u, du, dplan = _lockstep(exp)
