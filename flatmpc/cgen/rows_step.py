@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.condense import CompiledCondense, condense_templates
+from flatmpc.cgen.cstate import field_views
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.errors import ConfigurationError
@@ -95,13 +96,8 @@ class CompiledRowsStep:
         self._lib, self._k = lib, ctypes.c_void_p(k)
         self.library = str(lib._name)
         """The shared library's path (in the compiled cache)."""
-        lib.flatmpc_rows_step_field.restype = ctypes.c_void_p
-        self.fields: dict[str, np.ndarray] = {}
+        self.fields: dict[str, np.ndarray] = field_views(lib.flatmpc_rows_step_field, self._k, FIELDS)
         """Writable views of the C state by name (:data:`FIELDS`)."""
-        n = ctypes.c_int()
-        for i, name in enumerate(FIELDS):
-            addr = lib.flatmpc_rows_step_field(self._k, i, ctypes.byref(n))
-            self.fields[name] = np.frombuffer((ctypes.c_double * max(n.value, 1)).from_address(addr))[: n.value]
         self._solves = ctypes.c_int()
         self._m, self._NU, self._n_force = Np * nc + n_stages * nu, Np * nu, n_stages * nu
 
