@@ -29,6 +29,7 @@ import ctypes
 
 import numpy as np
 
+from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.errors import ConfigurationError
 
@@ -49,8 +50,10 @@ def condense_templates(nx: int | None = None, nu: int | None = None, nb: int | N
     return [*head, *((TEMPLATES / n).read_text() for n in CONDENSE_TEXTS)]
 
 
-class CompiledCondense:
+class CompiledCondense(OwnedKernel):
     """Step 4 in C (module docstring)."""
+
+    _FREE = "flatmpc_condense_free"
 
     def __init__(self, nx: int, nu: int, nb: int, Np: int, preview: bool, A: np.ndarray, B: np.ndarray,
                  d: np.ndarray, Ts: float, S: np.ndarray, Dr: np.ndarray, Q3: np.ndarray, R: np.ndarray,
@@ -129,13 +132,3 @@ class CompiledCondense:
         vp = ctypes.c_void_p
         self._lib.flatmpc_condense_drift(self._k, *(vp(b.ctypes.data) for b in ins), vp(out.ctypes.data))
         return out
-
-    def release(self) -> ctypes.c_void_p:
-        """The C object, handed over to an owner that frees it (this object no longer does)."""
-        k, self._k = self._k, None
-        return k
-
-    def __del__(self) -> None:
-        k = getattr(self, "_k", None)
-        if k is not None:
-            self._lib.flatmpc_condense_free(k)

@@ -29,6 +29,7 @@ import re
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.rows_qp import softqp_texts
 from flatmpc.errors import ConfigurationError
@@ -71,7 +72,7 @@ def force_qp_texts(alpha: ca.Function) -> list[str]:
     return [casadi_source({"flatmpc_rows_alpha": alpha}), *force_qp_templates()]
 
 
-class CompiledForceQP:
+class CompiledForceQP(OwnedKernel):
     """Steps 7-8 in C (module docstring).
 
     Parameters
@@ -101,6 +102,8 @@ class CompiledForceQP:
     library : ctypes.CDLL, optional
         A loaded library that holds these sources already (a larger kernel's); else they are built.
     """
+
+    _FREE = "flatmpc_force_qp_free"
 
     def __init__(self, alpha: ca.Function, nx: int, nu: int, n_dbar: int, Np: int, n_stages: int, soft: np.ndarray,
                  q: np.ndarray, h: np.ndarray, problem: object, u_min: np.ndarray, u_max: np.ndarray,
@@ -184,13 +187,3 @@ class CompiledForceQP:
     def cold(self) -> None:
         """Forget the working set (DAQP set up again on the current data)."""
         self._lib.flatmpc_force_qp_cold(self._k)
-
-    def release(self) -> ctypes.c_void_p:
-        """The C object, handed over to an owner that frees it (this object no longer does)."""
-        k, self._k = self._k, None
-        return k
-
-    def __del__(self) -> None:
-        k = getattr(self, "_k", None)
-        if k is not None:
-            self._lib.flatmpc_force_qp_free(k)

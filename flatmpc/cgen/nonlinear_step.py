@@ -49,7 +49,7 @@ import ctypes
 import casadi as ca
 import numpy as np
 
-from flatmpc.cgen.cstate import field_views
+from flatmpc.cgen.cstate import OwnedKernel, field_views
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.errors import ConfigurationError
 
@@ -82,8 +82,10 @@ def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int
     return ca.Function(name, args, [ca.MX.zeros(*s) for s in outs])
 
 
-class CompiledNonlinearStep:
+class CompiledNonlinearStep(OwnedKernel):
     """The step's C library and its state (module docstring)."""
+
+    _FREE = "flatmpc_nl_step_free"
 
     def __init__(self, functions: dict[str, ca.Function | None], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
                  nc: int, n_stages: int, iterations: int, lin_tol: float, hold_tol: float, cost_scale: float,
@@ -150,10 +152,6 @@ class CompiledNonlinearStep:
                                        vp(sc.ctypes.data))
         return A, lo, hi, sc[: self._n_force]
 
-    def __del__(self) -> None:
-        k = getattr(self, "_k", None)
-        if k is not None:
-            self._lib.flatmpc_nl_step_free(k)
 
 
 def _bind(fn: ctypes._CFuncPtr, ptr: ctypes.c_void_p):  # type: ignore[name-defined]

@@ -22,6 +22,7 @@ import ctypes
 import casadi as ca
 import numpy as np
 
+from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.force_qp import casadi_source
 from flatmpc.errors import ConfigurationError
@@ -41,8 +42,10 @@ def residual_texts(sample: ca.Function) -> list[str]:
     return [casadi_source({"flatmpc_res_sample": sample}), *residual_templates()]
 
 
-class CompiledResidual:
+class CompiledResidual(OwnedKernel):
     """Step 5 in C (module docstring)."""
+
+    _FREE = "flatmpc_residual_free"
 
     def __init__(self, sample: ca.Function, nx: int, nu: int, n_dbar: int, nd: int, Np: int, hermite_orders: int,
                  Ts: float, M: np.ndarray, N: np.ndarray, z0: np.ndarray, W1: np.ndarray, W2: np.ndarray,
@@ -81,13 +84,3 @@ class CompiledResidual:
         vp = ctypes.c_void_p
         return bool(self._lib.flatmpc_residual_eval(self._k, *(vp(a.ctypes.data) for a in arrs),
                                                     vp(self.Zr.ctypes.data), vp(self.g.ctypes.data)))
-
-    def release(self) -> ctypes.c_void_p:
-        """The C object, handed over to an owner that frees it (this object no longer does)."""
-        k, self._k = self._k, None
-        return k
-
-    def __del__(self) -> None:
-        k = getattr(self, "_k", None)
-        if k is not None:
-            self._lib.flatmpc_residual_free(k)

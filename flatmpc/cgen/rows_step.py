@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.condense import CompiledCondense, condense_templates
-from flatmpc.cgen.cstate import field_views
+from flatmpc.cgen.cstate import OwnedKernel, field_views
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.errors import ConfigurationError
@@ -67,8 +67,10 @@ NONFINITE = -500
 """``finish``'s flag for non-finite flat coordinates or QP data (no QP solved)."""
 
 
-class CompiledRowsStep:
+class CompiledRowsStep(OwnedKernel):
     """The step's C library and its state (module docstring)."""
+
+    _FREE = "flatmpc_rows_step_free"
 
     def __init__(self, functions: dict[str, ca.Function], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
                  nc: int, n_stages: int, n_more: int, tol: float, p: np.ndarray, force: dict, residual: dict,
@@ -135,8 +137,3 @@ class CompiledRowsStep:
         self._lib.flatmpc_rows_step_rows(self._k, vp(A.ctypes.data), vp(lo.ctypes.data), vp(hi.ctypes.data),
                                          vp(sc.ctypes.data))
         return A, lo, hi, sc[: self._n_force]
-
-    def __del__(self) -> None:
-        k = getattr(self, "_k", None)
-        if k is not None:
-            self._lib.flatmpc_rows_step_free(k)
