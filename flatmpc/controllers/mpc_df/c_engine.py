@@ -300,7 +300,15 @@ class CEngineMixin:
         flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
         if self._profile:
             t1 = time.perf_counter_ns()
-        n = eng.last_solves
+        return self._finish_rows_step(eng, t, x, dbar, flag, eng.last_solves, t0 if self._profile else 0,
+                                      t1 if self._profile else 0)
+
+    def _finish_rows_step(self, eng: Any, t: float, x: np.ndarray, dbar: np.ndarray, flag: int, n: int, t0: int,
+                          t1: int) -> np.ndarray:
+        """The rest of a step with rows in C (linear and nonlinear maps) after its call: counters, u checked
+        (the screen came with it), a failed QP (DAQP's ``flag`` not 1 or 2; ``eng.nonfinite``: no QP solved) to
+        the controller's recovery and fallback with the C step's rows (``eng.copy_rows()``) and its last QP point
+        ``eng.x_qp``; ``t0``, ``t1`` [ns] the call's start and end for the timing breakdown."""
         self.n_qp += n
         self._last_unconstrained = False
         if flag == 1 or flag == 2:
@@ -313,12 +321,11 @@ class CEngineMixin:
             else:
                 self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
         else:
-            from flatmpc.cgen.rows_step import NONFINITE
             from flatmpc.qp import QPResult, QPStatus
 
             eng.copy_rows()
-            res = None if flag == NONFINITE else QPResult(
-                eng.k.fields["x_qp"].copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
+            res = None if flag == eng.nonfinite else QPResult(
+                eng.x_qp.copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
                 float("nan"), np.zeros(self._A.shape[0]), np.zeros(self.NU), str(flag))
             self._apply(t, res)
             u = self._input_map(x, dbar)

@@ -42,14 +42,11 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.nonlinear_step import NONFINITE, OPTS, CompiledNonlinearStep
-from flatmpc.controllers.base import StepStatus
 
 __all__ = ["NonlinearEngine", "constant_fields", "kernel_arguments", "nonlinear_engine_unsupported",
            "prediction_fields"]
 
 _copyto = np.copyto
-_INF = float("inf")
-_OK = StepStatus.OK
 
 
 def nonlinear_engine_unsupported(c: Any) -> str | None:
@@ -163,6 +160,8 @@ class NonlinearEngine:
 
     rows = False
     nonlinear = True
+    nonfinite = NONFINITE
+    """The step's flag for non-finite data (no QP solved)."""
 
     def __init__(self, c: Any) -> None:
         a = kernel_arguments(c)
@@ -175,6 +174,7 @@ class NonlinearEngine:
         self.fields = f
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
         self.screen, self.u_ok, self.status, self.flags = f["screen"], f["u_ok"], f["status"], f["flags"]
+        self.x_qp = f["x_res"]  # the last QP's point (scaled), for the recovery after a failed QP
         self.begin = self.k.begin
         self.last_flag, self.last_solves = 1, 0
         for name, v in constant_fields(c).items():
@@ -237,37 +237,11 @@ class NonlinearEngine:
         if extra:
             c._hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
         self.last_flag, self.last_solves = flag, n
-        c.n_qp += n
-        c._last_unconstrained = False
-        if flag == 1 or flag == 2:
-            c._have_plan = True
-            c.last_status = _OK
-            c._fallback_run = 0
-            u = self.u
-            g = c._guard
-            if self.u_ok[0] and (g._check is None or g.regular_above < self.screen[0] < _INF):
-                c._remember_u(u)  # finite, within the limits and regular: nothing to correct
-            else:
-                c._finish_screened(t, x, dbar, u, self.screen[0])
-        else:
-            from flatmpc.qp import QPResult, QPStatus
-
-            c._x_step = x
-            self.copy_rows()
-            res = None if flag == NONFINITE else QPResult(
-                self.fields["x_res"].copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
-                float("nan"), np.zeros(c._A.shape[0]), np.zeros(c.NU), str(flag))
-            c._apply(t, res)
-            self.flags[0] = float(c._have_plan)
-            u = c._input_map(x, dbar)
-            c._finish_u(t, x, dbar, u)
-        c._u_ret = u
-        if c._profile:
-            c.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        c.last_v = c._v
-        c.last_iterations = n
-        c.n_iterations += n
-        c._k += 1
+        if flag not in (1, 2):
+            c._x_step = x  # the measured state of this step, for the controller's recovery and fallback
+        u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if c._profile else 0, t1 if c._profile else 0)
+        if flag not in (1, 2):
+            self.flags[0] = float(c._have_plan)  # the recovery's plan is the next step's shifted plan
         return u
 
     def last_qp(self) -> Any:

@@ -32,7 +32,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatmpc.cgen.rows_step import CompiledRowsStep
+from flatmpc.cgen.rows_step import NONFINITE, CompiledRowsStep
 
 __all__ = ["RowsEngine", "condense_constants", "rows_step_unsupported"]
 
@@ -112,6 +112,8 @@ class RowsEngine:
 
     rows = True
     nonlinear = False
+    nonfinite = NONFINITE
+    """The step's flag for non-finite data (no QP solved)."""
 
     def __init__(self, c: Any) -> None:
         o, s = c.options, c.options.qp_settings()
@@ -134,6 +136,7 @@ class RowsEngine:
         self.c = c
         self.library = self.k.library
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
+        self.x_qp = f["x_qp"]  # the last QP's point (scaled), for the recovery after a failed QP
         self.screen, self.u_ok, self.info = f["screen"], f["u_ok"], f["info"]
         g = c._guard
         if g.active:
