@@ -30,6 +30,7 @@ from flatmpc.controllers.mpc_df.c_engine_nonlinear import (
     nonlinear_engine_unsupported,
     prediction_fields,
 )
+from flatmpc.controllers.mpc_df.extraction_rows import export_notes, exportable, qp_arrays, recovery_penalty
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["extract_nonlinear", "nonlinear_export_unsupported"]
@@ -64,15 +65,7 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
         Not an MPC-DF controller, or a configuration the nonlinear-map C step does not support (the message
         names it and what to change).
     """
-    from flatmpc.controllers.mpc_df import MPCDFController
-
-    if not isinstance(controller, MPCDFController):
-        raise ConfigurationError(
-            f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
-            f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview.")
-    c = controller
-    if c._k:  # it has stepped: back to the constructed prediction
-        c.reset()
+    c = exportable(controller)
     why = nonlinear_export_unsupported(c)
     if why is not None:
         fix = next((f for key, f in _FIXES if key in why), "Change that option.")
@@ -94,24 +87,12 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
              "n_ref": int(c.Np * c.nx + c.NU) if live else 0}
     reals = {"lin_tol": float(a["lin_tol"]), "hold_tol": float(a["hold_tol"]), "cost_scale": float(a["cost_scale"]),
              "l1": float(l1), "l2": float(l2), "relin_tol": float(fq["relin_tol"]),
-             "primal_tol": float(fq["primal_tol"]), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
-             "rec_quad": float(l2) / float(c.cost_scale)}
-    fscale = np.zeros(0) if fq["fscale"] is None else _f(fq["fscale"])
-    arrays = {"p": _f(fq["p"]), "soft": np.flatnonzero(soft).astype(float), "q": _f(fq["q"]), "h": _f(fq["h"]),
-              "H": _f(P.H), "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
-              "u_min": _f(fq["u_min"]), "u_max": _f(fq["u_max"]), "Dv": _f(fq["Dv"]), "fscale": fscale}
+             "primal_tol": float(fq["primal_tol"]), **recovery_penalty(l1, l2, c.cost_scale)}
+    arrays = qp_arrays(P, soft, fq["q"], fq["h"], fq["p"], fq["u_min"], fq["u_max"], fq["Dv"], fq["fscale"])
     loaded = {k: _f(v) for k, v in prediction_fields(c).items()}
     fields = {**constant_fields(c), **loaded}
     if live:  # reset restores the constructed reference's x_ref too (the caller sets a new one)
         loaded["refX"] = fields["refX"]
-    g = c._guard
-    notes: tuple[str, ...] = (
-        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
-        "bounds (the Python controller may apply the flat chain's LQR law there)",
-    )
-    if g._check is not None:
-        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
-                  "the C applies the input map's u there (only a non-finite u is replaced)",)
     return NonlinearExportData(
         name=c.name,
         system_name=c.system.name,
@@ -126,5 +107,5 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,
         preview=bool(c.preview_model and c.n_dbar),
-        notes=notes,
+        notes=export_notes(c),
     )

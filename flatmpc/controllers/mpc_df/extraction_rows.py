@@ -84,6 +84,53 @@ def _f(a: Any) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(a, dtype=float)).reshape(-1).copy()
 
 
+def exportable(controller: Any) -> Any:
+    """The MPC-DF controller to extract, reset to its constructed state if it has stepped.
+
+    Raises
+    ------
+    ConfigurationError
+        Not an MPC-DF controller.
+    """
+    from flatmpc.controllers.mpc_df import MPCDFController
+
+    if not isinstance(controller, MPCDFController):
+        raise ConfigurationError(
+            f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
+            f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview."
+        )
+    if controller._k:  # it has stepped: back to the constructed prediction, rows and stage hold
+        controller.reset()
+    return controller
+
+
+def qp_arrays(P: Any, soft: np.ndarray, q: Any, h: Any, p: Any, u_min: Any, u_max: Any, Dv: Any,
+              fscale: Any) -> dict[str, np.ndarray]:
+    """The actuator rows' QP constructor's arrays (:class:`flatmpc.cgen.data.RowsExportData`'s ``arrays``):
+    the constructed problem P's data, the soft rows and their penalty, the limits, the scaling."""
+    return {"p": _f(p), "soft": np.flatnonzero(soft).astype(float), "q": _f(q), "h": _f(h), "H": _f(P.H),
+            "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
+            "u_min": _f(u_min), "u_max": _f(u_max), "Dv": _f(Dv), "fscale": np.zeros(0) if fscale is None
+            else _f(fscale)}
+
+
+def recovery_penalty(l1: float, l2: float, cost_scale: float) -> dict[str, float]:
+    """The all-soft recovery's penalty per row width in the QP's units: ``rec_lin``, ``rec_quad``."""
+    return {"rec_lin": float(l1) / (2.0 * float(cost_scale)), "rec_quad": float(l2) / float(cost_scale)}
+
+
+def export_notes(c: Any) -> tuple[str, ...]:
+    """The Python behaviours the exported C step with rows does not reproduce (printed by ``flatmpc export``)."""
+    notes: tuple[str, ...] = (
+        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
+        "bounds (the Python controller may apply the flat chain's LQR law there)",
+    )
+    if c._guard._check is not None:
+        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
+                  "the C applies the input map's u there (only a non-finite u is replaced)",)
+    return notes
+
+
 def _fields(c: Any) -> dict[str, np.ndarray]:
     """The C state's values as ``RowsEngine.__init__`` writes them, then its constructed prediction, rows and
     stage hold (``RowsEngine._prediction_of``, what its ``load()`` writes at construction and on reset)."""
@@ -110,16 +157,7 @@ def extract_rows(controller: Any) -> RowsExportData:
         Not an MPC-DF controller, or a configuration the C step with rows does not support (the
         message names it and what to change).
     """
-    from flatmpc.controllers.mpc_df import MPCDFController
-
-    if not isinstance(controller, MPCDFController):
-        raise ConfigurationError(
-            f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
-            f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview."
-        )
-    c = controller
-    if c._k:  # it has stepped: back to the constructed prediction, rows and stage hold
-        c.reset()
+    c = exportable(controller)
     why = rows_export_unsupported(c)
     if why is not None:
         raise ConfigurationError(
@@ -142,28 +180,16 @@ def extract_rows(controller: Any) -> RowsExportData:
              "n_ref": int(c.Np * c.nx + c.NU) if c._ref is not None and c._ref_live else 0}
     l1, l2 = o.soft_penalty
     reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
-             "primal_tol": float(s.eps_abs), "rec_lin": float(l1) / (2.0 * float(c.cost_scale)),
-             "rec_quad": float(l2) / float(c.cost_scale)}
+             "primal_tol": float(s.eps_abs), **recovery_penalty(l1, l2, c.cost_scale)}
     nr = c.n_state_rows
     recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c._row_scale)[:nr]),
                 "row_width": _f(c._row_width)}
-    fscale = np.zeros(0) if c._force_scale is None else _f(c._force_scale)
-    arrays = {"p": _f(c.p), "soft": np.flatnonzero(soft).astype(float), "q": _f(q), "h": _f(h), "H": _f(P.H),
-              "g": _f(P.g), "lb": _f(P.lb), "ub": _f(P.ub), "A": _f(P.A), "l": _f(P.l), "u": _f(P.u),
-              "u_min": _f(c.u_min), "u_max": _f(c.u_max), "Dv": _f(c.Dv), "fscale": fscale, "M": _f(c.M),
+    arrays = {**qp_arrays(P, soft, q, h, c.p, c.u_min, c.u_max, c.Dv, c._force_scale), "M": _f(c.M),
               "N": _f(np.asarray(c.N).reshape(c.nx, c.n_dbar)), "z0": _f(c.z_offset), "W1": _f(W1), "W2": _f(W2)}
     cond = {k: (np.asarray(v, dtype=float).copy() if np.ndim(v) else v)
             for k, v in condense_constants(c).items() if k not in ("nx", "nu", "nb", "Np")}
     sizes["nq"] = int(np.shape(cond["q0"])[0])
     fields = _fields(c)
-    g = c._guard
-    notes: tuple[str, ...] = (
-        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
-        "bounds (the Python controller may apply the flat chain's LQR law there)",
-    )
-    if g._check is not None:
-        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
-                  "the C applies the input map's u there (only a non-finite u is replaced)",)
     return RowsExportData(
         name=c.name,
         system_name=c.system.name,
@@ -179,5 +205,5 @@ def extract_rows(controller: Any) -> RowsExportData:
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,
         preview=bool(c.preview_model and c.n_dbar),
-        notes=notes,
+        notes=export_notes(c),
     )
