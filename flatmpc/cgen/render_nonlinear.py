@@ -34,7 +34,13 @@ from flatmpc.cgen.data import NonlinearExportData
 from flatmpc.cgen.force_qp import casadi_source
 from flatmpc.cgen.nonlinear_step import FIELDS, TEXTS, _zeros_like
 from flatmpc.cgen.render import _c_number
-from flatmpc.cgen.render_rows import DAQP_GLUE, _array, _template, kernel_and_build_texts, write_texts
+from flatmpc.cgen.render_rows import (
+    DAQP_GLUE,
+    _template,
+    data_declarations,
+    kernel_and_build_texts,
+    write_texts,
+)
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["NL_KERNEL_TEMPLATES", "render_nonlinear_sources", "write_nonlinear_sources"]
@@ -87,11 +93,7 @@ def render_nonlinear_sources(data: NonlinearExportData) -> dict[str, str]:
         raise ConfigurationError(f"export: fields {unknown} are not fields of the nonlinear-map C step "
                                  "(flatmpc.cgen.nonlinear_step.FIELDS); re-run the extraction of this flatmpc version.")
     tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
-    decls = [_array(f"{tag}_a_soft", a["soft"], "int")]
-    decls += [_array(f"{tag}_a_{k}", v) for k, v in a.items() if k != "soft" and (k != "fscale" or np.size(v))]
-    decls += [_array(f"{tag}_f_{k}", v) for k, v in data.fields.items()]
-    decls += [_array(f"{tag}_v_lo", data.v_lo), _array(f"{tag}_v_hi", data.v_hi)]
-    decls += [_array(f"{tag}_rec_{k}", v) for k, v in data.recovery.items()]
+    decls = data_declarations(data)
     nr = int(z["m"]) - int(z["n_stages"]) * int(z["nu"])
     fs = f"{tag}_a_fscale" if np.asarray(a["fscale"]).size else "NULL"
     new = (f"  fq = flatmpc_force_qp_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['n_stages']}, "

@@ -40,8 +40,9 @@ from flatmpc.cgen.render import TEMPLATES, _c_number
 from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "kernel_and_build_texts",
-           "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources", "write_texts"]
+__all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "data_declarations",
+           "kernel_and_build_texts", "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources",
+           "write_texts"]
 
 DAQP_GLUE = "flatmpc_daqp.c"
 """flatmpc's glue over DAQP (in ``vendor/daqp/``): compiled in the kernel's unit, after DAQP's ``utils.h``
@@ -163,15 +164,24 @@ def _check_fields(data: RowsExportData) -> None:
                                  f"(flatmpc.cgen.rows_step.FIELDS); re-run the extraction of this flatmpc version.")
 
 
-def render_rows_sources(data: RowsExportData) -> dict[str, str]:
-    """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
-    _check_fields(data)
-    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+def data_declarations(data: Any) -> list[str]:
+    """The C constants every exported step with rows declares from its data: the actuator QP's arrays
+    (``<tag>_a_*``, the soft rows' indices as int), the C state's fields (``<tag>_f_*``), the plan's bounds
+    and the recovery's data (``<tag>_rec_*``)."""
+    tag, a = data.tag, data.arrays
     decls = [_array(f"{tag}_a_soft", a["soft"], "int")]
     decls += [_array(f"{tag}_a_{k}", v) for k, v in a.items() if k != "soft" and (k != "fscale" or np.size(v))]
     decls += [_array(f"{tag}_f_{k}", v) for k, v in data.fields.items()]
     decls += [_array(f"{tag}_v_lo", data.v_lo), _array(f"{tag}_v_hi", data.v_hi)]
     decls += [_array(f"{tag}_rec_{k}", v) for k, v in data.recovery.items()]
+    return decls
+
+
+def render_rows_sources(data: RowsExportData) -> dict[str, str]:
+    """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
+    _check_fields(data)
+    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+    decls = data_declarations(data)
     cd = data.condense
     cargs = []
     for k in CONDENSE_ARGS:
