@@ -53,18 +53,30 @@ from flatmpc.cgen.cstate import OwnedKernel, field_views
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["FIELDS", "NONFINITE", "OPTS", "TEXTS", "CompiledNonlinearStep"]
+__all__ = ["CALLS", "FIELDS", "NONFINITE", "OPTS", "PROFILE", "TEXTS", "CompiledNonlinearStep"]
 
 FIELDS = ("p", "Dv", "Q3", "Rbar", "a", "lo", "hi", "width", "rscale", "umin", "umax", "vmin", "vmax", "Kz", "Ad",
           "Bd", "zeq", "Phi", "Psi", "holdK", "x", "dbar", "dpred", "refX", "refV", "Zref", "plan", "flags", "u",
           "screen", "u_ok", "u_lo", "u_hi", "z", "gs", "Hs", "x_res", "status", "K", "Jx", "Jd", "Dr_start", "S",
-          "hexp_d", "hexp_c")
+          "hexp_d", "hexp_c", "prof", "calls")
 """The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan; ``status``: the
 result's flag, the QP solves, the code (0), the re-discretizations, those beyond the generated
 squarings; ``hexp_d``, ``hexp_c``: the hold
 exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1 when u is finite and within
 ``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP; ``width``: every row's
-limit width)."""
+limit width; ``prof``: the last step's wall time [s] (:data:`PROFILE`; zeros when built with
+``-DFLATMPC_NO_PROFILE``); ``calls``: the last step's calls of its parts (:data:`CALLS`))."""
+
+PROFILE = ("total", "start", "feedback", "rediscretize", "chain", "starts", "sampled", "output", "plan_lin",
+           "sample_jac", "sample", "merit", "qp", "qp_solve")
+"""The entries of the field ``prof``: the step, its phases in order (the linearization at x and the chain along the
+shifted plan; the feedback along the plan and its test; the re-discretization with the chain along the plan again;
+the chain's iterations; the starts of the samples' iterations; those iterations; u), then the parts the phases
+share (from_flat and the state map's Jacobian along a plan; the plant's samples with and without their Jacobians;
+the merits; the QPs, condensed cost and rows included; their actuator rows and DAQP solves)."""
+
+CALLS = ("plan_lin", "sample_jac", "sample", "merit", "qp")
+"""The entries of the field ``calls``: the parts of :data:`PROFILE` of the same names, counted."""
 
 OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32}
 """The bits of ``opts``: the feedback along the plan, the plant's samples, a reference, a flat LQR law, the

@@ -8,6 +8,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "flatmpc_nl_step.h"
 
@@ -36,8 +37,31 @@ int flatmpc_rows_alpha_work(int*, int*, int*, int*);
 enum {
   F_P, F_DV, F_Q3, F_RBAR, F_A, F_LO, F_HI, F_WIDTH, F_RSCALE, F_UMIN, F_UMAX, F_VMIN, F_VMAX, F_KZ, F_AD, F_BD,
   F_ZEQ, F_PHI, F_PSI, F_HOLDK, F_X, F_DBAR, F_DPRED, F_REFX, F_REFV, F_ZREF, F_PLAN, F_FLAGS, F_U, F_SCREEN,
-  F_UOK, F_ULO, F_UHI, F_Z, F_GS, F_HS, F_XRES, F_STATUS, F_K, F_JX, F_JD, F_DRS, F_S, F_HEXPD, F_HEXPC, F_N
+  F_UOK, F_ULO, F_UHI, F_Z, F_GS, F_HS, F_XRES, F_STATUS, F_K, F_JX, F_JD, F_DRS, F_S, F_HEXPD, F_HEXPC, F_PROF,
+  F_CALLS, F_N
 };
+
+/* The last step's profile (field "prof", wall time [s]): the phases of the step, then the parts they share. */
+enum {
+  P_TOTAL, P_START, P_FEEDBACK, P_REDISC, P_CHAIN, P_STARTS, P_SAMPLED, P_OUTPUT, /* phases, in step order */
+  P_PLANLIN, P_SAMPLE_JAC, P_SAMPLE, P_MERIT, P_QP, P_QP_SOLVE, P_N               /* parts, across phases */
+};
+/* The last step's calls (field "calls"): from_flat along a plan, samples with and without their Jacobians
+ * along a plan, merits, QPs. */
+enum { C_PLANLIN, C_SAMPLE_JAC, C_SAMPLE, C_MERIT, C_QP, C_N };
+
+/* wall time [s] for the profile; a monotonic clock, ~20 ns per read (POSIX's clock_gettime; FLATMPC_NO_PROFILE
+ * defined, or a build without POSIX's clocks, e.g. -std=c99 without _POSIX_C_SOURCE: no clock, the profile
+ * stays 0) */
+static double nl_now(void) {
+#if defined(FLATMPC_NO_PROFILE) || !defined(CLOCK_MONOTONIC)
+  return 0.0;
+#else
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
+}
 
 /* a decrease of the merit within rounding is none (iterated.MERIT_RTOL) */
 #define MERIT_RTOL 1e-9
@@ -62,6 +86,7 @@ struct flatmpc_nl_step {
       *hh, *sq;
   int law_state; /* 0 not computed, 1 a plan, -1 none */
   int have_c, flag_c, have_s, flag_s, solves;
+  double t_begin, t_phase; /* the profile's clock at the step's start and at its current phase's */
   void* mem[160];
   int n_mem;
 };
@@ -166,6 +191,7 @@ static void plan_lin(flatmpc_nl_step_t* k, const double* V) {
   int i, r, c, n, a, nx = k->nx, nb = k->nb, Np = k->Np, NU = k->NU;
   const double* Psi = k->f[F_PSI];
   const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
+  double t0 = nl_now();
   for (i = 0; i < Np; i++) {
     const double* Di = PTR(nb ? k->D + i * nb : NULL);
     double *Xi = k->X + i * nx, *Si = k->S3 + i * nx * nx;
@@ -185,6 +211,8 @@ static void plan_lin(flatmpc_nl_step_t* k, const double* V) {
         k->Dr3[(i * nx + r) * nb + c] = -s;
       }
   }
+  k->f[F_PROF][P_PLANLIN] += nl_now() - t0;
+  k->f[F_CALLS][C_PLANLIN] += 1.0;
 }
 
 static void chain_base(flatmpc_nl_step_t* k) {
@@ -236,13 +264,18 @@ static int law_plan(flatmpc_nl_step_t* k) {
 static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo) {
   int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, nb = k->nb;
   const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
+  double t0 = nl_now();
   for (i = 0; i < k->Np; i++) {
     const double* xi = i ? Xo + (i - 1) * nx : k->f[F_X];
     const double* Di = PTR(nb ? k->Dst + i * nb : NULL);
     if (Wo) cas(k, flatmpc_nl_acc, xi, V + i * nu, Di, p, Xo + i * nx, k->Ab + (long)nx * nx * i, k->Bb + (long)nx * nu * i);
     else cas(k, flatmpc_nl_accx, xi, V + i * nu, Di, p, Xo + i * nx, NULL, NULL);
   }
-  if (!Wo) return;
+  if (!Wo) {
+    k->f[F_PROF][P_SAMPLE] += nl_now() - t0;
+    k->f[F_CALLS][C_SAMPLE] += 1.0;
+    return;
+  }
   for (i = 0; i < k->Np; i++) { /* W_i = A_i W_{i-1}, + B_i on stage i */
     const double* A = k->Ab + (long)nx * nx * i;
     const double* B = k->Bb + (long)nx * nu * i;
@@ -257,10 +290,12 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
       for (c = 0; c < nu; c++) wr[i * nu + c] += B[r + nx * c];
     }
   }
+  k->f[F_PROF][P_SAMPLE_JAC] += nl_now() - t0;
+  k->f[F_CALLS][C_SAMPLE_JAC] += 1.0;
 }
 
 /* The merit (iterated._merit) of the samples X of the plan V. */
-static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
+static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *refX = k->f[F_REFX], *W = k->f[F_WIDTH];
   double J = 0.0, vr = 0.0, s1 = 0.0, s2 = 0.0;
@@ -308,8 +343,15 @@ static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
   return J + (k->l1 * s1 + k->l2 * s2);
 }
 
+static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
+  double t0 = nl_now(), m = merit_of(k, X, V);
+  k->f[F_PROF][P_MERIT] += nl_now() - t0;
+  k->f[F_CALLS][C_MERIT] += 1.0;
+  return m;
+}
+
 /* One QP on x_i = X_i + W3_i (V - Vlin) (iterated._linearized_qp): returns DAQP's flag, or NONFINITE. */
-static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
+static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
   int i, r, c, n, j, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *Dv = k->f[F_DV];
   double *gs = k->f[F_GS], *Hs = k->f[F_HS], *H = k->H, *rs = k->f[F_RSCALE];
@@ -389,8 +431,21 @@ static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3
   }
   if (!nl_finite(gs, NU)) return FLATMPC_NL_NONFINITE;
   k->solves++;
-  return flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(k->nb ? k->Dst : NULL), Vlin, gs, Hs,
-                                nr ? k->As : NULL, PTR(nr ? k->ls : NULL), PTR(nr ? k->us : NULL), k->xq);
+  {
+    double t0 = nl_now();
+    int flag = flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(k->nb ? k->Dst : NULL), Vlin, gs, Hs,
+                                      nr ? k->As : NULL, PTR(nr ? k->ls : NULL), PTR(nr ? k->us : NULL), k->xq);
+    k->f[F_PROF][P_QP_SOLVE] += nl_now() - t0;
+    return flag;
+  }
+}
+
+static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
+  double t0 = nl_now();
+  int flag = linearized_qp_of(k, X, W3, Vlin);
+  k->f[F_PROF][P_QP] += nl_now() - t0;
+  k->f[F_CALLS][C_QP] += 1.0;
+  return flag;
 }
 
 static int solved(int flag) { return flag == 1 || flag == 2; }

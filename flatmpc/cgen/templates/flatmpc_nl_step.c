@@ -35,6 +35,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   n[F_SCREEN] = 1; n[F_UOK] = 1; n[F_ULO] = nu; n[F_UHI] = nu; n[F_Z] = nx; n[F_GS] = NU; n[F_HS] = NU * NU;
   n[F_XRES] = NU; n[F_STATUS] = 5; n[F_K] = Np * nu * nx; n[F_JX] = Np * nu * nx; n[F_JD] = Np * nu * nb;
   n[F_DRS] = Np * nx * nb; n[F_S] = nx * nx; n[F_HEXPD] = n_hexp; n[F_HEXPC] = 3;
+  n[F_PROF] = P_N; n[F_CALLS] = C_N;
   for (i = 0; i < F_N; i++) {
     k->f[i] = nl_alloc(k, n[i], sizeof(double), &ok);
     k->fn[i] = n[i];
@@ -238,9 +239,11 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
 /* The rest of the step after the feedback's test (iterate), the plan and u. */
 static int rest(flatmpc_nl_step_t* k) {
   int n, jj, start = -1, NU = k->NU, nu = k->nu, flag;
-  double m_start = INFINITY, *status = k->f[F_STATUS];
+  double m_start = INFINITY, *status = k->f[F_STATUS], *prof = k->f[F_PROF], t0 = nl_now(), t1;
   const double *Dv = k->f[F_DV], *xr = NULL;
   chain_iterations(k);
+  t1 = nl_now();
+  prof[P_CHAIN] = t1 - t0;
   if (k->sampled) {
     int chain_ok = k->have_c && solved(k->flag_c);
     for (jj = 0; jj < 3; jj++) { /* the chain's plan first (iterated.iterate) */
@@ -263,7 +266,11 @@ static int rest(flatmpc_nl_step_t* k) {
     else if (start == 1)
       for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
     else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
+    t0 = nl_now();
+    prof[P_STARTS] = t0 - t1;
     sampled_iterations(k, start != 1);
+    t1 = nl_now();
+    prof[P_SAMPLED] = t1 - t0;
   }
   if (k->sampled && k->have_s && solved(k->flag_s)) {
     flag = k->flag_s;
@@ -288,6 +295,9 @@ static int rest(flatmpc_nl_step_t* k) {
     for (a = 0; a < nu; a++) ok &= (u[a] - u[a] == 0.0) && u[a] >= k->f[F_ULO][a] && u[a] <= k->f[F_UHI][a];
     k->f[F_UOK][0] = ok;
   }
+  t0 = nl_now();
+  prof[P_OUTPUT] = t0 - t1;
+  prof[P_TOTAL] = t0 - k->t_begin;
   return FLATMPC_NL_DONE;
 }
 
@@ -373,7 +383,10 @@ static int rediscretize(flatmpc_nl_step_t* k) {
 
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
   int i, r, c, a, b, nx = k->nx, nb = k->nb, nu = k->nu, Np = k->Np;
-  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS];
+  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF], t0;
+  k->t_begin = t0 = nl_now();
+  memset(prof, 0, sizeof(double) * P_N);
+  memset(k->f[F_CALLS], 0, sizeof(double) * C_N);
   k->solves = 0;
   k->law_state = 0;
   k->have_c = k->have_s = 0;
@@ -391,7 +404,10 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       for (a = 0; a < nx; a++) s += S[r * nx + a] * k->Jdl[a + nx * c];
       k->Dr[r * nb + c] = -s;
     }
-  if (!nl_finite(z, nx)) return FLATMPC_NL_DONE;
+  if (!nl_finite(z, nx)) {
+    prof[P_TOTAL] = prof[P_START] = nl_now() - t0;
+    return FLATMPC_NL_DONE;
+  }
   for (i = 0; i < Np; i++) /* dbar over the horizon, and at the stage starts */
     for (b = 0; b < nb; b++) {
       k->D[i * nb + b] = k->preview ? k->f[F_DPRED][i * nb + b] : k->f[F_DBAR][b];
@@ -407,6 +423,8 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
     memcpy(k->Vlin, k->Vlaw, sizeof(double) * k->NU);
     plan_lin(k, k->Vlin);
   }
+  k->t_phase = nl_now();
+  prof[P_START] = k->t_phase - t0;
   if (k->has_hold && nl_finite(k->X, Np * nx) && nl_finite(k->S3, Np * nx * nx)) {
     double *K = k->f[F_K], *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Drs = k->f[F_DRS], *old = k->f[F_HOLDK];
     double ref[64], big = 0.0, moved = 0.0;
@@ -450,6 +468,9 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
             if (d > moved || d != d) moved = d;
           }
       if (moved > k->hold_tol) {
+        t0 = nl_now();
+        prof[P_FEEDBACK] = t0 - k->t_phase;
+        k->t_phase = t0;
         if (rediscretize(k)) {
           status[3] += 1;
           return flatmpc_nl_step_finish(k, 1);
@@ -457,6 +478,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       }
     }
   }
+  prof[prof[P_FEEDBACK] > 0.0 ? P_REDISC : P_FEEDBACK] = nl_now() - k->t_phase; /* a failed re-discretization */
   return rest(k);
 }
 
@@ -466,5 +488,6 @@ int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted) {
     chain_base(k);
     plan_lin(k, k->Vlin);
   }
+  k->f[F_PROF][P_REDISC] = nl_now() - k->t_phase;
   return rest(k);
 }
