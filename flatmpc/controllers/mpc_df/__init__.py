@@ -105,7 +105,9 @@ plant's LQR at the operating point replaces it; u is never non-finite (``docs/li
 
 Modules
 -------
-:mod:`.options` (``MPCDFOptions``, ``StateConstraint``), :mod:`.quantities`
+:mod:`.options` (``MPCDFOptions``, ``StateConstraint``), :mod:`.ocp` (``FlatOCP``: the options resolved
+against the system, frozen), :mod:`.problem` (``CondensedProblem``, ``build_problem``, ``condense``: what
+is computed once, frozen and inspectable), :mod:`.quantities`
 (``flat_quantity_matrices``), :mod:`.condensing` (Phi, Psi, H, scaling), :mod:`.rows` (state and
 actuator rows), :mod:`.hot_path` (the linear-map step function and ``step``), :mod:`.nonlinear`
 (the nonlinear-map step), :mod:`.references`, :mod:`.apply` (solve, plan, fallback, applied u),

@@ -6,8 +6,7 @@ Call contract
 (types, finiteness, ranges, names of the solver, disturbance model, terminal cost and fast
 mode) and raises :class:`~flatmpc.errors.ConfigurationError` (or a subclass) with the expected
 and received value; shapes that need the system (Q over the states, one bound per input) are
-checked by :class:`~flatmpc.controllers.mpc_df.MPCDFController` through
-:func:`_weight_matrix` and :func:`_per_input`. ``_LIMITED_SOLVER`` and ``_LIMITED_MAX_ITER``
+checked by :meth:`~flatmpc.controllers.mpc_df.ocp.FlatOCP.build`. ``_LIMITED_SOLVER`` and ``_LIMITED_MAX_ITER``
 are the backend and iteration cap the factories choose when the scenario has limits.
 """
 
@@ -460,33 +459,3 @@ class MPCDFOptions:
         return QPSettings(self.eps_abs, self.eps_rel, self.max_iter, self.warm_start, self.box_as_rows,
                           time_limit=self.Ts)
 
-
-def _weight_matrix(w: WeightSpec | None, names: Sequence[str], what: str) -> np.ndarray:
-    n = len(names)
-    if w is None:
-        return np.zeros((n, n))
-    if isinstance(w, Mapping):
-        q = np.zeros(n)
-        for k, val in w.items():
-            if k not in names:
-                raise UnknownOptionError(f"state in MPCDFOptions.{what}", k, list(names))
-            q[list(names).index(k)] = float(val)
-        M = np.diag(q)
-    else:
-        M = np.asarray(w, dtype=float)
-        if M.shape == (n,):
-            M = np.diag(M)
-        if M.shape != (n, n):
-            raise DimensionError(f"MPCDFOptions.{what}: expected a mapping or an ({n}, {n}) array, received {M.shape}.")
-    if not np.all(np.isfinite(M)) or np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) < -1e-12 * max(1.0, np.abs(M).max()):
-        raise ConfigurationError(f"MPCDFOptions.{what} must be finite, symmetric and positive semidefinite.")
-    return 0.5 * (M + M.T)
-
-
-def _per_input(v: tuple[float, ...], nu: int, what: str) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.size == 1:
-        a = np.full(nu, float(a[0]))
-    if a.size != nu:
-        raise DimensionError(f"MPCDFOptions.{what}: expected 1 or {nu} values, received {a.size}.")
-    return a

@@ -31,9 +31,9 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
-from flatmpc.controllers.mpc_df.condensing import condensed_prediction, decision_scaling, varying_prediction
-from flatmpc.controllers.mpc_df.hold import HoldDiscretization, _window, drift_prediction, flat_input_jacobian
+from flatmpc.controllers.mpc_df.hold import HoldDiscretization, _window, flat_input_jacobian
 from flatmpc.controllers.mpc_df.hold_expm import HoldExponential
+from flatmpc.controllers.mpc_df.problem import CondensedTerms, condense
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["PredictionMixin"]
@@ -55,89 +55,22 @@ class PredictionMixin:
     """Prediction and cost terms of :class:`MPCDFController` (module docstring)."""
 
     def _condense(self) -> None:
-        """Phi, Psi, Pd, H, W, F, G, Gd, g0 and the scaled terms from ``self.hold`` (module docstring)."""
-        o, nx, Np, NU, nb = self.options, self.nx, self.Np, self.NU, self.n_dbar
+        """The running prediction re-condensed from ``self.hold`` (or the stages' holds) with the
+        constructed decision scaling (:func:`~.problem.condense`)."""
         h = self._stage_hold or self.hold  # per stage along the plan, or one for the horizon
-        if h.Ad.ndim == 3:
-            self.Phi, self.Psi = varying_prediction(h.Ad, h.Bd)
-        else:
-            self.Ad, self.Bd = h.Ad, h.Bd
-            self.Phi, self.Psi = condensed_prediction(self.Ad, self.Bd, Np)
-        self._Psi3 = self.Psi.reshape(Np, nx, NU)
-        self._Phi3 = self.Phi.reshape(Np, nx, nx)
-        # the disturbance's change over each sample moves a u-held prediction (only the preview knows it)
-        self._Pd = drift_prediction(h.Ad, h.E, Np) if self.preview_model and h.has_drift else None
-        # the block-diagonal products stage by stage (kron(I, S) and friends cost ~1 ms at Np = 20)
-        S, Dr = self.S, self.Dr
-        W3 = np.matmul(S, self._Psi3)  # x_i's sensitivity to V, (Np, nx, NU)
-        self._W = W3.reshape(Np * nx, NU)
-        WQ = np.matmul(self._Q3, W3).reshape(Np * nx, NU).T  # W' Qbar (Qbar block-diagonal, symmetric)
-        H = WQ @ self._W + self.Rbar
-        self.F = WQ @ np.matmul(S, self._Phi3).reshape(Np * nx, nx)
-        WQ3 = WQ.reshape(NU, Np, nx)
-        self.G = np.matmul(WQ3, Dr).reshape(NU, Np * nb)  # W' Qbar blockdiag(Dr)
-        self.Gd = np.zeros((NU, nb))  # coefficient of the current dbar (quantities, "preview", the drift)
-        self.g0 = np.zeros(NU)  # constant part (quantities with an offset q0)
-        if self._Pd is not None:  # x_i += S (Pd [dbar; preview])_i
-            GP = WQ @ np.matmul(S, self._Pd.reshape(Np, nx, -1)).reshape(Np * nx, -1)
-            self.Gd += GP[:, :nb]
-            self.G += GP[:, nb:]
-        nq = self.Wq.shape[0]
-        if nq:
-            # q_k = Cz z_k + Cv v_k (+ Cd dbar_k + q0), z_0 = z: Wq_stack V + Eq z (condensing.quantity_prediction)
-            Psi0 = np.concatenate([np.zeros((1, nx, NU)), self._Psi3[:-1]])  # z_0 .. z_{Np-1}
-            Phi0 = np.concatenate([np.eye(nx)[None], self._Phi3[:-1]])
-            Wq3 = np.matmul(self.Cz, Psi0)  # (Np, nq, NU)
-            Wq3.reshape(Np, nq, Np, self.nu)[np.arange(Np), :, np.arange(Np), :] += self.Cv
-            WtW3 = np.matmul(self.Wq, Wq3)  # Wbar Wq_stack, stage by stage; its transpose is WtW
-            WtW = WtW3.reshape(Np * nq, NU).T
-            H = H + WtW @ Wq3.reshape(Np * nq, NU)
-            self.F = self.F + WtW @ np.matmul(self.Cz, Phi0).reshape(Np * nq, nx)
-            if nb and self.preview_model:  # dbar_0 = dbar, dbar_k = preview[k-1]; the last row enters no q_k
-                Gq = np.zeros((NU, (Np + 1) * nb))
-                Gq[:, : Np * nb] = np.matmul(WtW.reshape(NU, Np, nq), self.Cd).reshape(NU, Np * nb)
-                if self._Pd is not None:  # z_k (k = 1..Np-1) moved by the drift: Cz (Pd [dbar; preview])_k
-                    Pd3 = self._Pd.reshape(Np, nx, -1)
-                    Gq += WtW[:, nq:] @ np.matmul(self.Cz, Pd3[:-1]).reshape((Np - 1) * nq, -1)
-                self.Gd += Gq[:, :nb]
-                self.G += Gq[:, nb:]
-            self.g0 = WtW @ np.tile(self.q0, Np)
-        self.H = 0.5 * (H + H.T)
-        self._WQS = np.matmul(WQ3, S).reshape(NU, Np * nx)  # W' Qbar blockdiag(S): references, the residual
-        if not hasattr(self, "Dv"):  # the decision scaling: once, at construction
-            if o.scaling:
-                self.Dv, self.cost_scale = decision_scaling(self.H, self.v_min, self.v_max, Np)
-            else:
-                self.Dv, self.cost_scale = np.ones(NU), 1.0
-        dv, c = self.Dv, self.cost_scale
-        if self._residual:  # the gradient of the residual offsets Zr (Np, nz): gs += Gr Zr
-            Gr = self._WQS.copy()
-            if nq:  # q_k = Cz z_k + ..., z_k = Zr[k-1] for k = 1..Np-1
-                Gr[:, : (Np - 1) * nx] += np.matmul(WtW.reshape(NU, Np, nq)[:, 1:], self.Cz).reshape(NU, -1)
-            self._Gr = dv[:, None] * Gr / c
-        self.Hs = dv[:, None] * self.H * dv[None, :] / c
-        self.Fs = dv[:, None] * self.F / c
-        self.Gs = dv[:, None] * self.G / c
-        self.Gds = dv[:, None] * self.Gd / c
-        self.g0s = dv * self.g0 / c
+        self._use_terms(condense(self.ocp, h, self.S, self.Dr, self._Q3, (self.Dv, self.cost_scale),
+                                  self._residual))
 
-    def _feedback_varies(self) -> bool:
-        """Whether dv/dx = d flat_input / dx depends on (x, u), decided symbolically: with a linear state map
-        K is constant otherwise, and there is nothing to re-discretize."""
-        if self._varies is None:  # once per controller (asked by _plans_residual and _setup_hold_update)
-            s, m = self.system, self.maps
-            x, u, d = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("dbar", m.n_dbar)
-            self._varies = bool(ca.depends_on(ca.jacobian(m.flat_input(x, u, d, s.p), x), ca.vertcat(x, u)))
-        return self._varies
-
-    def _plans_residual(self) -> bool:
-        """Whether the steps will add the plant's sample along the plan (constructor, before the first
-        ``_condense``): ``hold_update_along="plan"`` re-discretizing a linear state map whose feedback varies,
-        with the disturbance known over the horizon (none, or the preview with d in dbar)."""
-        o = self.options
-        return (o.hold_update_tol is not None and o.hold_update_along == "plan" and self.linear
-                and (self.system.nd == 0 or (self.preview_model and self.maps.n_dbar_orders >= 1))
-                and self._feedback_varies())
+    def _use_terms(self, t: CondensedTerms) -> None:
+        """Make ``t`` the running prediction: the attributes the steps read (module docstring)."""
+        if t.Ad is not None:
+            self.Ad, self.Bd = t.Ad, t.Bd
+        self.Phi, self.Psi, self._Phi3, self._Psi3, self._Pd, self._W = t.Phi, t.Psi, t.Phi3, t.Psi3, t.Pd, t.W
+        self.H, self.F, self.G, self.Gd, self.g0, self._WQS = t.H, t.F, t.G, t.Gd, t.g0, t.WQS
+        self.Dv, self.cost_scale = t.Dv, t.cost_scale
+        if t.Gr is not None:
+            self._Gr = t.Gr
+        self.Hs, self.Fs, self.Gs, self.Gds, self.g0s = t.Hs, t.Fs, t.Gs, t.Gds, t.g0s
 
     def _initial_hold_K(self) -> np.ndarray:
         """The K the first update compares with: the constructed one, per stage along the plan."""
@@ -157,7 +90,7 @@ class PredictionMixin:
                 f"(received {self.linearization!r}, {self.options.hold_update_along!r}). Set both, or leave "
                 "hold_update_tol None (K at the operating point)."
             )
-        if not self._feedback_varies():
+        if not self._varies:  # decided with the problem (.problem.feedback_varies)
             return  # K is constant: nothing to re-discretize
         s, m = self.system, self.maps
         f = flat_input_jacobian(m)

@@ -21,7 +21,6 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
-from flatmpc.controllers.mpc_df.options import _per_input
 from flatmpc.qp import QPProblem, QPResult
 from flatmpc.scenario import Limits
 
@@ -34,20 +33,15 @@ class RowsMixin:
     def _setup_rows(self) -> None:
         """The rows, the soft-row mask and widths and the constructed QP data (constructor, after the scaling)."""
         system, o = self.system, self.options
-        nx, nu, NU = self.nx, self.nu, self.NU
-        names = system.state_names
+        nu, NU = self.nu, self.NU
         # Rows: state constraints (Np per constraint) and actuator limits (Np*nu).
+        ocp = self.ocp
         cons = (*o.soft_constraints, *o.state_constraints)  # soft ones first (limits_support.SoftRowsQP)
-        self._a = np.array([sc.vector(names) for sc in cons]).reshape(-1, nx)
-        self._a_lo = np.array([sc.lo for sc in cons])
-        self._a_hi = np.array([sc.hi for sc in cons])
+        self._a, self._a_lo, self._a_hi = ocp.row_a, ocp.row_lo, ocp.row_hi
         self.n_state_rows = self._a.shape[0] * o.Np
-        self._row_names = [f"{sc.name}[{i + 1}]" for i in range(o.Np) for sc in cons]
-        self.force_limits = o.u_min is not None
-        self.u_min = _per_input(o.u_min, nu, "u_min") if self.force_limits else None
-        self.u_max = _per_input(o.u_max, nu, "u_max") if self.force_limits else None
-        # stages whose input limits are rows
-        self._nK = o.Np if o.input_limit_stages is None else min(o.input_limit_stages, o.Np)
+        self._row_names = [f"{n}[{i + 1}]" for i in range(o.Np) for n in ocp.row_labels]
+        self.force_limits, self.u_min, self.u_max = ocp.force_limits, ocp.u_min, ocp.u_max
+        self._nK = ocp.n_limit_stages  # stages whose input limits are rows
         self.n_force_rows = self._nK * nu if self.force_limits else 0
         m = self.n_state_rows + self.n_force_rows
         self._A = np.zeros((m, NU))
@@ -77,7 +71,7 @@ class RowsMixin:
                                           if cons else np.zeros(0), np.tile(fw, self._nK)])
         if nsc:
             self._soft_mask[: self.n_state_rows] = np.tile(np.arange(len(cons)) < nsc, o.Np)
-        n_hard = (self._nK if o.input_hard_stages is None else min(o.input_hard_stages, self._nK)) * nu
+        n_hard = ocp.n_hard_stages * nu
         if self.force_limits and n_hard < self.n_force_rows:
             # stages >= input_hard_stages: exact-penalty soft rows in units of the limit's width
             r0 = self.n_state_rows
