@@ -5,6 +5,13 @@
  * flatmpc_nl_step.c, which includes this file once. */
 #ifndef FLATMPC_NL_PARTS_H
 #define FLATMPC_NL_PARTS_H
+/* Built at -O2 under GCC whatever the flags of the library around it (a library with large generated
+ * functions is built at -O1 for their compile time; these short loops vectorize at -O2, with the same
+ * results: GCC does not reorder floating-point sums without -ffast-math). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O2")
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -63,6 +70,8 @@ static double nl_now(void) {
 #endif
 }
 
+/* the merits kept per step (merit) */
+#define NL_MERITS 4
 /* a decrease of the merit within rounding is none (iterated.MERIT_RTOL) */
 #define MERIT_RTOL 1e-9
 static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625};
@@ -87,6 +96,8 @@ struct flatmpc_nl_step {
   int law_state; /* 0 not computed, 1 a plan, -1 none */
   int have_c, flag_c, have_s, flag_s, solves;
   double t_begin, t_phase; /* the profile's clock at the step's start and at its current phase's */
+  double* mc;               /* NL_MERITS points [X (Np nx), V (NU), merit] (merit) */
+  int n_mc, i_mc;           /* points kept this step, the next slot */
   void* mem[160];
   int n_mem;
 };
@@ -279,14 +290,14 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
   for (i = 0; i < k->Np; i++) { /* W_i = A_i W_{i-1}, + B_i on stage i */
     const double* A = k->Ab + (long)nx * nx * i;
     const double* B = k->Bb + (long)nx * nu * i;
-    for (r = 0; r < nx; r++) {
+    for (r = 0; r < nx; r++) { /* W_{i-1} reaches v_0 .. v_{i-1} only */
       double* wr = Wo + ((long)i * nx + r) * NU;
-      for (n = 0; n < NU; n++) {
+      for (n = 0; n < i * nu; n++) {
         double s = 0.0;
-        if (i)
-          for (c = 0; c < nx; c++) s += A[r + nx * c] * Wo[((long)(i - 1) * nx + c) * NU + n];
+        for (c = 0; c < nx; c++) s += A[r + nx * c] * Wo[((long)(i - 1) * nx + c) * NU + n];
         wr[n] = s;
       }
+      for (n = i * nu; n < NU; n++) wr[n] = 0.0;
       for (c = 0; c < nu; c++) wr[i * nu + c] += B[r + nx * c];
     }
   }
@@ -343,8 +354,26 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   return J + (k->l1 * s1 + k->l2 * s2);
 }
 
+/* The merit of (X, V), computed once per step for the same numbers: the last NL_MERITS points evaluated are
+ * kept (a step's start plan, and each taken plan, is evaluated again on its samples with their Jacobians,
+ * the same X; the input map's stage 0 reads the step's x, constant over the step). */
 static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
-  double t0 = nl_now(), m = merit_of(k, X, V);
+  int e, nX = k->Np * k->nx, NU = k->NU;
+  double t0 = nl_now(), m, *slot;
+  for (e = 0; e < k->n_mc; e++) {
+    const double* c = k->mc + (long)e * (nX + NU + 1);
+    if (!memcmp(c, X, sizeof(double) * nX) && !memcmp(c + nX, V, sizeof(double) * NU)) {
+      k->f[F_PROF][P_MERIT] += nl_now() - t0;
+      return c[nX + NU];
+    }
+  }
+  m = merit_of(k, X, V);
+  slot = k->mc + (long)(k->i_mc % NL_MERITS) * (nX + NU + 1);
+  memcpy(slot, X, sizeof(double) * nX);
+  memcpy(slot + nX, V, sizeof(double) * NU);
+  slot[nX + NU] = m;
+  k->i_mc++;
+  if (k->n_mc < NL_MERITS) k->n_mc++;
   k->f[F_PROF][P_MERIT] += nl_now() - t0;
   k->f[F_CALLS][C_MERIT] += 1.0;
   return m;
@@ -408,7 +437,7 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
         for (n = 0; n < NU; n++) rw[n] = 0.0;
         for (r = 0; r < nx; r++) {
           const double* w = W3 + ((long)i * nx + r) * NU;
-          for (n = 0; n < NU; n++) rw[n] += a[r] * w[n];
+          for (n = 0; n < (i + 1) * nu; n++) rw[n] += a[r] * w[n];
         }
         for (n = 0; n < NU; n++)
           if (fabs(rw[n] * Dv[n]) > scale) scale = fabs(rw[n] * Dv[n]);
@@ -464,5 +493,9 @@ static int settled(const double* Vn, const double* Vo, const double* Dv, int NU,
   }
   return moved <= tol * (big + SETTLE_FLOOR * floor);
 }
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif
 
 #endif

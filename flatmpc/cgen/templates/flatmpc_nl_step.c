@@ -2,6 +2,13 @@
  * _iterate_sampled) and prediction.py's re-discretization along the plan, with the pieces of
  * flatmpc_nl_parts.h. */
 #include "flatmpc_nl_parts.h"
+/* Built at -O2 under GCC whatever the flags of the library around it (a library with large generated
+ * functions is built at -O1 for their compile time; these short loops vectorize at -O2, with the same
+ * results: GCC does not reorder floating-point sums without -ffast-math). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O2")
+#endif
 
 void flatmpc_nl_step_free(flatmpc_nl_step_t* k) {
   int i;
@@ -107,6 +114,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->hnorm = nl_alloc(k, 1, sizeof(double), &ok);
   k->hh = nl_alloc(k, 1, sizeof(double), &ok);
   k->sq = nl_alloc(k, (long)n_hexp * n_hexp, sizeof(double), &ok);
+  k->mc = nl_alloc(k, (long)NL_MERITS * (Np * nx + NU + 1), sizeof(double), &ok);
   if (!ok || !force) {
     flatmpc_nl_step_free(k);
     return NULL;
@@ -139,14 +147,15 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
     int flag;
     if (it) plan_lin(k, k->Vlin);
     if (!nl_finite(k->X, k->Np * nx) || !nl_finite(k->S3, k->Np * nx * nx)) break;
-    for (i = 0; i < k->Np; i++) /* W3 = S_i Psi_i */
+    for (i = 0; i < k->Np; i++) /* W3 = S_i Psi_i (stage i's rows reach v_0 .. v_i only) */
       for (r = 0; r < nx; r++) {
         double* w = k->W3 + ((long)i * nx + r) * NU;
+        int m = (i + 1) * k->nu;
         for (n = 0; n < NU; n++) w[n] = 0.0;
         for (c = 0; c < nx; c++) {
           double s = k->S3[(i * nx + r) * nx + c];
           const double* p = k->f[F_PSI] + ((long)i * nx + c) * NU;
-          for (n = 0; n < NU; n++) w[n] += s * p[n];
+          for (n = 0; n < m; n++) w[n] += s * p[n];
         }
       }
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
@@ -389,6 +398,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
   memset(k->f[F_CALLS], 0, sizeof(double) * C_N);
   k->solves = 0;
   k->law_state = 0;
+  k->n_mc = k->i_mc = 0;
   k->have_c = k->have_s = 0;
   status[0] = FLATMPC_NL_NONFINITE;
   status[1] = 0;
@@ -491,3 +501,6 @@ int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted) {
   k->f[F_PROF][P_REDISC] = nl_now() - k->t_phase;
   return rest(k);
 }
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif
