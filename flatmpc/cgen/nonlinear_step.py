@@ -45,6 +45,7 @@ the same meaning (``Q3`` (Np, nx, nx), ``Rbar`` (NU, NU), ``a`` (nc, nx), ``Phi`
 from __future__ import annotations
 
 import ctypes
+import re
 
 import casadi as ca
 import numpy as np
@@ -88,6 +89,29 @@ TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
 """The step's own files in ``templates/``, after the QP's (their order in the translation unit)."""
 
 
+_PUSH_O2 = '#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC push_options\n#pragma GCC optimize("O2")\n#endif\n'
+_POP = "#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC pop_options\n#endif\n"
+
+
+def _at_o2(src: str, name: str) -> str:
+    """``src`` with the generated body of the exported function ``name`` built at -O2 under GCC.
+
+    A library of this size is built at -O1 (its compile time); from_flat, evaluated at every stage of two or
+    three plans per step, is a long straight-line function that -O2 runs in 0.71 instead of 0.96 us on the
+    maglev (its safeguarded Newton iterations unrolled, 2153 instructions), for about 1 s more of compile
+    time. The same code, the same results (no floating-point reordering at -O2). ``src`` unchanged where
+    the body is not found."""
+    call = re.search(rf"CASADI_SYMBOL_EXPORT int {re.escape(name)}\([^)]*\)\s*\{{\s*return (\w+)\(", src)
+    if call is None:
+        return src
+    start = src.find(f"static int {call.group(1)}(")
+    end = src.find("\n}\n", start)
+    if start < 0 or end < 0:
+        return src
+    end += 3
+    return src[:start] + _PUSH_O2 + src[start:end] + _POP + src[end:]
+
+
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
     """A Function of the given shapes returning zeros (the place of a part this configuration lacks)."""
     args = [ca.MX.sym(f"a{i}", *s) for i, s in enumerate(ins)]
@@ -126,7 +150,7 @@ class CompiledNonlinearStep(OwnedKernel):
                              "flatmpc_nl_acc": fns["acc"],
                              "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
-        texts = [src, *force_qp_templates(), *((TEMPLATES / n).read_text() for n in TEXTS)]
+        texts = [_at_o2(src, "flatmpc_nl_ff"), *force_qp_templates(), *((TEMPLATES / n).read_text() for n in TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
         if lib is None:
             raise ConfigurationError(f"CompiledNonlinearStep: {why}")

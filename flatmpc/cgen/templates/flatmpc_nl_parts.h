@@ -5,12 +5,13 @@
  * flatmpc_nl_step.c, which includes this file once. */
 #ifndef FLATMPC_NL_PARTS_H
 #define FLATMPC_NL_PARTS_H
-/* Built at -O2 under GCC whatever the flags of the library around it (a library with large generated
- * functions is built at -O1 for their compile time; these short loops vectorize at -O2, with the same
- * results: GCC does not reorder floating-point sums without -ffast-math). */
+/* Built at -O3 under GCC whatever the flags of the library around it (a library with large generated
+ * functions is built at -O1 for their compile time): these short loops vectorize there (the element-wise
+ * ones, with alias checks), with the same results, GCC reordering no floating-point sum without
+ * -ffast-math. */
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC push_options
-#pragma GCC optimize("O2")
+#pragma GCC optimize("O3")
 #endif
 #include <math.h>
 #include <stdlib.h>

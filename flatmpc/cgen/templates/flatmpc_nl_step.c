@@ -2,12 +2,13 @@
  * _iterate_sampled) and prediction.py's re-discretization along the plan, with the pieces of
  * flatmpc_nl_parts.h. */
 #include "flatmpc_nl_parts.h"
-/* Built at -O2 under GCC whatever the flags of the library around it (a library with large generated
- * functions is built at -O1 for their compile time; these short loops vectorize at -O2, with the same
- * results: GCC does not reorder floating-point sums without -ffast-math). */
+/* Built at -O3 under GCC whatever the flags of the library around it (a library with large generated
+ * functions is built at -O1 for their compile time): these short loops vectorize there (the element-wise
+ * ones, with alias checks), with the same results, GCC reordering no floating-point sum without
+ * -ffast-math. */
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC push_options
-#pragma GCC optimize("O2")
+#pragma GCC optimize("O3")
 #endif
 
 void flatmpc_nl_step_free(flatmpc_nl_step_t* k) {
