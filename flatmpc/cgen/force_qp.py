@@ -56,7 +56,29 @@ def casadi_source(named: dict[str, ca.Function]) -> str:
     src = cg.dump()
     for new, f in sorted(named.items(), key=lambda kv: -len(kv[1].name())):
         src = re.sub(rf"\b{re.escape(f.name())}(?=\b|_work\b)", new, src)
-    return src
+    return _optimized(src)
+
+
+_O2_OPEN = ('#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC push_options\n'
+            '#pragma GCC optimize("O2")\n#endif\n'
+            '#include <math.h>\n#include <string.h>\n'
+            '#if defined(__GNUC__)\n#ifndef GCC_HASCLASSVISIBILITY\n#define GCC_HASCLASSVISIBILITY\n'
+            '#define FLATMPC_CG_VISIBILITY\n#endif\n#pragma GCC visibility push(hidden)\n#endif\n')
+_O2_CLOSE = ('#if defined(__GNUC__)\n#pragma GCC visibility pop\n#ifdef FLATMPC_CG_VISIBILITY\n'
+             '#undef GCC_HASCLASSVISIBILITY\n#undef FLATMPC_CG_VISIBILITY\n#endif\n#endif\n'
+             '#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC pop_options\n#endif\n')
+
+
+def _optimized(src: str) -> str:
+    """The generated C compiled at -O2 under GCC (its small helpers such as ``casadi_sq`` inlined) when it is
+    at most :data:`~flatmpc.compiled.toolchain.LARGE_SOURCE_BYTES` itself, whatever the flags of the library it
+    is part of (a library over that size is built at -O1, the rule's reason being GCC's cost on long generated
+    functions, not these short ones); a larger one keeps the library's flags."""
+    from flatmpc.compiled.toolchain import LARGE_SOURCE_BYTES
+
+    if len(src.encode()) > LARGE_SOURCE_BYTES:
+        return src
+    return _O2_OPEN + src + _O2_CLOSE
 
 
 def force_qp_templates() -> list[str]:

@@ -128,6 +128,11 @@ class CompiledRowsStep(OwnedKernel):
         """Forget the QP's working set (a cold start at the next solve)."""
         self._lib.flatmpc_rows_step_cold(self._k)
 
+    def keep_rows(self, on: bool) -> None:
+        """False: DAQP's M formed for every row at every solve, True (the default): a solve after new actuator
+        rows forms their part only, the same solve bit for bit (``flatmpc_force_qp_keep_rows``; for tests)."""
+        self._lib.flatmpc_rows_step_keep_rows(self._k, int(bool(on)))
+
     def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The QP's current rows ``(A (m, NU), l, u, scale)``, copies (state rows first, then the actuator rows;
         ``scale``: the actuator rows' divisors, each one's u-unit row / scale)."""

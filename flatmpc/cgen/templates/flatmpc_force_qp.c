@@ -6,6 +6,13 @@
 
 #include "flatmpc_force_qp.h"
 
+/* GCC: this file at -O2 with its loops vectorized, whatever the flags of the library it is part of (a large one
+ * is built at -O1 for its generated functions); the rest of the translation unit keeps its flags */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O2", "tree-loop-vectorize")
+#endif
+
 int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
@@ -175,10 +182,12 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
   }
 }
 
-static int fqp_solve(flatmpc_force_qp_t* k, int mask, double* x_qp) {
+/* A solve after new actuator rows (rows nr..) and the data in mask; row0 the first row of A that changed
+ * (nr: the actuator rows only; 0: the state rows too). */
+static int fqp_solve(flatmpc_force_qp_t* k, int mask, int row0, double* x_qp) {
   int iter, flag, i, finite = 1;
   fqp_bounds(k);
-  flag = flatmpc_softqp_solve(&k->qp, mask | DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_v, k->xq, &iter);
+  flag = flatmpc_softqp_solve_rows(&k->qp, mask, row0, k->xq, &iter);
   for (i = 0; i < k->NU; i++) finite &= (k->xq[i] - k->xq[i] == 0.0);
   memcpy(x_qp, k->xq, sizeof(double) * k->NU);
   return finite ? flag : -200;
@@ -285,7 +294,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
 int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double* Xfree, const double* W3,
                            const double* D, const double* Vlin, const double* gs, const double* H,
                            const double* Astate, const double* lstate, const double* ustate, double* x_qp) {
-  int mask = 0, NU = k->NU;
+  int mask = 0, NU = k->NU, row0 = k->nr;
   memcpy(k->Xfree, Xfree, sizeof(double) * k->Np * k->nx);
   k->W3 = W3;
   if (k->nb) memcpy(k->D, D, sizeof(double) * k->Np * k->nb);
@@ -297,13 +306,16 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
     mask |= DAQP_UPDATE_Rinv;
   }
   if (k->nr) {
-    if (Astate) memcpy(k->A, Astate, sizeof(double) * k->nr * NU);
+    if (Astate && memcmp(k->A, Astate, sizeof(double) * k->nr * NU)) { /* new state rows: DAQP's M of all rows */
+      memcpy(k->A, Astate, sizeof(double) * k->nr * NU);
+      row0 = 0;
+    }
     memcpy(k->l, lstate, sizeof(double) * k->nr);
     memcpy(k->u, ustate, sizeof(double) * k->nr);
   }
   fqp_alpha(k, x);
   fqp_build(k);
-  return fqp_solve(k, mask, x_qp);
+  return fqp_solve(k, mask, row0, x_qp);
 }
 
 int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, double* x_qp, int* solves) {
@@ -327,7 +339,7 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
     fqp_alpha(k, k->x0);
     if (inactive && fqp_inputs_within_limits(k)) break; /* the re-solve would return x_qp (header) */
     fqp_build(k);
-    flag = fqp_solve(k, 0, x_qp);
+    flag = fqp_solve(k, 0, k->nr, x_qp);
     (*solves)++;
   }
   return flag;
@@ -349,3 +361,9 @@ void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const doub
 void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) { flatmpc_softqp_setup(&k->qp, k->sq, k->sh); }
 
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on) { k->exact_skip = on != 0; }
+
+void flatmpc_force_qp_keep_rows(flatmpc_force_qp_t* k, int on) { k->qp.keep_rows = on != 0; }
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif

@@ -16,6 +16,8 @@
  * only these rows change, so the solution with its multipliers satisfies the new QP's KKT conditions
  * and the re-solve would return it (rows._rows_inactive of the Python step); the loop ends there,
  * without rebuilding the rows.
+ * The state rows change only with a new prediction (a new Astate, compared with the last one): a solve after
+ * new actuator rows alone forms DAQP's M for those rows only (flatmpc_softqp_solve_rows).
  * Every buffer is allocated once by flatmpc_force_qp_new; the solves allocate nothing.
  */
 #ifndef FLATMPC_FORCE_QP_H
@@ -50,6 +52,10 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
 
 /* on = 0: re-solve even when the re-solve's point is known (the comparison of tests); 1 (default): skip. */
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on);
+
+/* on = 0: DAQP's M formed for every row at every solve (the comparison of tests); 1 (default): a solve after
+ * new actuator rows only forms their part (flatmpc_softqp_solve_rows, the same solve bit for bit). */
+void flatmpc_force_qp_keep_rows(flatmpc_force_qp_t* k, int on);
 
 /* The QP's current rows, copied out: A (m*NU, row-major), l, u (m), and the actuator rows' scales
  * (nK nu; NULL: not copied), each actuator row in the QP being its u-unit row / scale. */

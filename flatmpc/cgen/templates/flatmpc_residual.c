@@ -5,6 +5,13 @@
 
 #include "flatmpc_residual.h"
 
+/* GCC: this file at -O2 with its loops vectorized, whatever the flags of the library it is part of (a large one
+ * is built at -O1 for its generated functions); the rest of the translation unit keeps its flags */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O2", "tree-loop-vectorize")
+#endif
+
 int flatmpc_res_sample(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_res_sample_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
@@ -208,3 +215,7 @@ int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* 
   res_matvec(Gr, k->NU, Np * nx, Zr, g);
   return 1;
 }
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif

@@ -9,6 +9,13 @@
 
 #include "flatmpc_rows_step.h"
 
+/* GCC: this file at -O2 with its loops vectorized, whatever the flags of the library it is part of (a large one
+ * is built at -O1 for its generated functions); the rest of the translation unit keeps its flags */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O2", "tree-loop-vectorize")
+#endif
+
 /* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read (POSIX;
  * FLATMPC_NO_PROFILE defined: no clock, the profile stays 0) */
 static double rs_now(void) {
@@ -69,6 +76,8 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
 }
 
 void flatmpc_rows_step_cold(flatmpc_rows_step_t* k) { flatmpc_force_qp_cold(k->force); }
+
+void flatmpc_rows_step_keep_rows(flatmpc_rows_step_t* k, int on) { flatmpc_force_qp_keep_rows(k->force, on); }
 
 void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u, double* scale) {
   flatmpc_force_qp_rows(k->force, A, l, u, scale);
@@ -449,3 +458,7 @@ int flatmpc_rows_step_step(flatmpc_rows_step_t* k) {
   k->f[F_INFO][2] = accepted;
   return flag;
 }
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif

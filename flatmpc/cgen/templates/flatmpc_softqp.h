@@ -33,6 +33,8 @@ typedef struct {
   double* lam;           /* n + m: DAQP's multipliers */
   double primal_tol;
   int iter_limit;
+  int rows_kept;         /* 1: DAQP's M was last formed with its normalized Rinv (flatmpc_softqp_solve_rows) */
+  int keep_rows;         /* 0: flatmpc_softqp_solve_rows forms all of M (the comparison of tests); bind sets 1 */
   flatmpc_daqp_t daqp;
 } flatmpc_softqp_t;
 
@@ -52,6 +54,15 @@ int flatmpc_softqp_penalty(flatmpc_softqp_t* s, const double* q, const double* h
 /* One solve after the buffers named by mask (DAQP_UPDATE_*) changed. x (n): the solution; *iter
  * DAQP's iterations. Returns DAQP's exit flag (1 optimal, 2 optimal with a soft row relaxed, < 0 failure). */
 int flatmpc_softqp_solve(flatmpc_softqp_t* s, int mask, double* x, int* iter);
+
+/* flatmpc_softqp_solve after new rows row0.. of A and the data in mask (M, d and v are formed whatever the
+ * mask): DAQP's M is formed for those rows only, with DAQP's sums in DAQP's order (the same solve, bit for bit),
+ * when the rows before them and H are unchanged since the last solve, the senses are not updated and the last
+ * update formed M with the normalized factor of H (so not the first solve after a new H: DAQP forms M there
+ * before it normalizes the factor, and again, rounded differently, after); otherwise (also row0 <= 0 and a
+ * workspace this does not cover: flatmpc_softqp.c) all of M, as flatmpc_softqp_solve(s, mask | DAQP_UPDATE_M
+ * | DAQP_UPDATE_d | DAQP_UPDATE_v, x, iter). */
+int flatmpc_softqp_solve_rows(flatmpc_softqp_t* s, int mask, int row0, double* x, int* iter);
 
 /* DAQP's workspace released (the caller's buffers stay). */
 void flatmpc_softqp_free(flatmpc_softqp_t* s);
