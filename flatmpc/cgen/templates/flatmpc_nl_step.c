@@ -232,17 +232,18 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
       for (n = 0; n < NU; n++) k->Vnew[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
     }
     if (!taken) break;
-    /* the taken plan's samples and their Jacobian (computing the Jacobian with every full step tried instead
-     * measured 104 -> 116 us per maglev step: the last iteration's full step is mostly not taken) */
-    sample(k, k->Vnew, k->X, k->W3);
     k->have_s = 1;
     k->flag_s = flag;
     for (n = 0; n < NU; n++) k->Vs[n] = k->Vnew[n] / Dv[n];
     {
       int done = settled(k->Vnew, k->Vlin, Dv, NU, k->lin_tol);
       memcpy(k->Vlin, k->Vnew, sizeof(double) * NU);
-      if (done) break;
+      if (done || it == k->L - 1) break; /* no next iteration: the taken plan's samples are not needed */
     }
+    /* the taken plan's samples and their Jacobian for the next iteration's QP (computing the Jacobian with
+     * every full step tried instead measured 104 -> 116 us per maglev step: the last iteration's full step is
+     * mostly not taken) */
+    sample(k, k->Vlin, k->X, k->W3);
   }
 }
 
