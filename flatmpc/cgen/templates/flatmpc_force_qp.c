@@ -26,7 +26,7 @@ struct flatmpc_force_qp {
   double** res;
   int* iw;
   double* w;
-  double *x0, *Xfree, *Vlin, *rows, *base, *ax, *jx, *A, *l, *u, *xq, *sq, *sh, *rscale;
+  double *x0, *Xfree, *Vlin, *rows, *base, *ax, *A, *l, *u, *xq, *sq, *sh, *rscale;
   const double* W3; /* the caller's, from the first solve to the re-linearization (header) */
   /* A: the rows, state rows first, also DAQP's (the solver reads them in place) */
   int *soft;
@@ -45,7 +45,7 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   void** ptrs[] = {(void**)&k->umin, (void**)&k->umax, (void**)&k->Dv, (void**)&k->fscale, (void**)&k->p,
                    (void**)&k->X, (void**)&k->V, (void**)&k->D, (void**)&k->U, (void**)&k->Jx, (void**)&k->Jv,
                    (void**)&k->arg, (void**)&k->res, (void**)&k->iw, (void**)&k->w, (void**)&k->Xfree,
-                   (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->ax, (void**)&k->jx,
+                   (void**)&k->Vlin, (void**)&k->rows, (void**)&k->base, (void**)&k->ax,
                    (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
                    (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
                    (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
@@ -144,13 +144,12 @@ static void fqp_build(flatmpc_force_qp_t* k) {
       double* r = k->rows + ((long)i * nu + a) * NU;
       if (i == 0) {
         memset(r, 0, sizeof(double) * NU);
-      } else { /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ...: each entry summed over x in order */
+      } else { /* du_i/dx_i dx_i/dV, x_i = W3[i-1] V + ...: each entry summed over x in order (x outermost) */
         const double* w = W3 + (long)(i - 1) * nx * NU;
-        for (j = 0; j < nx; j++) k->jx[j] = k->Jx[((long)i * nx + j) * nu + a];
-        for (n = 0; n < NU; n++) {
-          double s = 0.0;
-          for (j = 0; j < nx; j++) s += k->jx[j] * w[(long)j * NU + n];
-          r[n] = s;
+        for (n = 0; n < NU; n++) r[n] = 0.0;
+        for (j = 0; j < nx; j++) {
+          const double c = k->Jx[((long)i * nx + j) * nu + a], *wj = w + (long)j * NU;
+          for (n = 0; n < NU; n++) r[n] += c * wj[n];
         }
       }
       for (b = 0; b < nu; b++) r[i * nu + b] += k->Jv[((long)i * nu + b) * nu + a]; /* du_i/dv_i */
@@ -242,7 +241,6 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->rows = fqp_alloc((long)nK * nu * NU, sizeof(double), &ok);
   k->base = fqp_alloc(nK * nu, sizeof(double), &ok);
   k->ax = fqp_alloc(nK * nu, sizeof(double), &ok);
-  k->jx = fqp_alloc(nx, sizeof(double), &ok);
   k->A = fqp_alloc((long)m * NU, sizeof(double), &ok);
   k->l = fqp_alloc(m, sizeof(double), &ok);
   k->u = fqp_alloc(m, sizeof(double), &ok);

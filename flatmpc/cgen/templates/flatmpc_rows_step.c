@@ -52,6 +52,7 @@ struct flatmpc_rows_step {
   int n[N_FIELDS];
   double *p, *Vp, *Zm, *X, *Dall, *D, *drift, *pdd, *Xfree, *lst, *ust, *dd, *ref, *Ustage, *Jxc, *Jdc;
   double *Kd, *Adn, *Bdn, *E1n, *E2n, *ry; /* the re-discretization's feedback and stage hold before acceptance */
+  double* pz; /* Phi_i z of one stage (nx) */
   const double** arg;
   double** res;
   int* iw;
@@ -67,7 +68,7 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   for (i = 0; i < N_FIELDS; i++) free(k->f[i]);
   free(k->p); free(k->Vp); free(k->Zm); free(k->X); free(k->Dall); free(k->D); free(k->drift); free(k->pdd); free(k->Xfree);
   free(k->lst); free(k->ust); free(k->dd); free(k->ref); free(k->Ustage); free(k->Jxc); free(k->Jdc);
-  free(k->Kd); free(k->ry); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
+  free(k->Kd); free(k->ry); free(k->pz); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
   flatmpc_residual_free(k->resid);
@@ -147,6 +148,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   k->Jdc = rs_alloc((long)Np * nu * nb, &ok);
   k->Kd = rs_alloc((long)Np * nu * nb, &ok);
   k->ry = rs_alloc(2L * nx, &ok);
+  k->pz = rs_alloc(nx, &ok);
   k->Adn = rs_alloc((long)Np * nx * nx, &ok);
   k->Bdn = rs_alloc((long)Np * nx * nu, &ok);
   k->E1n = rs_alloc((long)Np * nx * nb, &ok);
@@ -362,18 +364,20 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     }
   }
   /* the rows' free part of x_i: Phi_i z through S, dbar_i through Dr, the drift through S */
-  for (i = 0; i < Np; i++)
+  for (i = 0; i < Np; i++) {
+    for (b = 0; b < nx; b++) { /* Phi_i z, once per stage */
+      double pz = 0.0;
+      for (c = 0; c < nx; c++) pz += k->f[F_PHI][((long)i * nx + b) * nx + c] * z[c];
+      k->pz[b] = pz;
+    }
     for (a = 0; a < nx; a++) {
-      double s = 0.0, pz;
-      for (b = 0; b < nx; b++) {
-        pz = 0.0;
-        for (c = 0; c < nx; c++) pz += k->f[F_PHI][((long)i * nx + b) * nx + c] * z[c];
-        s += pz * S[a * nx + b];
-      }
+      double s = 0.0;
+      for (b = 0; b < nx; b++) s += k->pz[b] * S[a * nx + b];
       for (b = 0; b < nb; b++) s += dpred[i * nb + b] * Dr[a * nb + b];
       for (b = 0; b < nx; b++) s += k->drift[i * nx + b] * S[a * nx + b];
       k->Xfree[i * nx + a] = s;
     }
+  }
   memcpy(k->D, dbar, sizeof(double) * nb);
   if (Np > 1) memcpy(k->D + nb, dpred, sizeof(double) * (Np - 1) * nb);
   if (k->f[F_FLAGS][2] != 0.0) H = k->f[F_HS];

@@ -99,16 +99,17 @@ static void sqp_rinv_rows(const double* Rinv, const double** a, double** m, int 
 }
 
 /* DAQP's M (and the rows' normalization) for the general rows row0.. only, as daqp_update_M and
- * daqp_normalize_M form them; 0 when the workspace is not one this covers (then nothing is changed that
- * the full update would not form again): a pending or reduced LDP, a Cholesky factor not inverted, a
- * regularized or diagonal Hessian, an AVI, a hierarchy, branch and bound, or a zero row. */
+ * daqp_normalize_M form them, then the working set reset (its factors are formed again); 0 when the
+ * workspace is not one this covers (nothing changed), -1 at a zero row (rows changed that DAQP's update of
+ * all of M forms again): a pending or reduced LDP, a Cholesky factor not inverted, a regularized or diagonal
+ * Hessian, an AVI, a hierarchy, branch and bound, or a zero row. */
 static int sqp_update_rows(flatmpc_softqp_t* s, int row0) {
   DAQPWorkspace* w = &s->daqp.work;
   const int n = w->n, mA = w->m - w->ms;
   const int ns = (w->state & DAQP_STATE_RINV_NORMALIZED) ? w->ms : 0;
   const double* A = s->daqp.qp.A;
   int i, j, k;
-  if (row0 <= 0 || row0 >= mA || !A || !w->Rinv || !w->M || !w->scaling) return 0;
+  if (row0 < 0 || row0 >= mA || !A || !w->Rinv || !w->M || !w->scaling) return 0;
   if ((w->state & (DAQP_STATE_PENDING | DAQP_STATE_CHOLESKY_PENDING)) || w->n_prox || w->avi || w->bnb ||
       w->hierarchy || w->eq)
     return 0;
@@ -151,9 +152,15 @@ static int sqp_update_rows(flatmpc_softqp_t* s, int row0) {
 int flatmpc_softqp_solve_rows(flatmpc_softqp_t* s, int mask, int row0, double* x, int* iter) {
   const DAQPWorkspace* w = &s->daqp.work;
   int kept;
-  if (s->keep_rows && s->rows_kept && !(mask & (DAQP_UPDATE_Rinv | DAQP_UPDATE_M | DAQP_UPDATE_sense)) && s->daqp.ready &&
-      sqp_update_rows(s, row0) > 0)
-    return flatmpc_softqp_solve(s, mask | DAQP_UPDATE_d | DAQP_UPDATE_v, x, iter);
+  if (s->keep_rows && s->daqp.ready && !(mask & (DAQP_UPDATE_Rinv | DAQP_UPDATE_M | DAQP_UPDATE_sense))) {
+    /* the new rows only when the rest of M is kept, else all of it: M formed here, then d, v by DAQP */
+    kept = (w->state & DAQP_STATE_RINV_NORMALIZED) != 0;
+    if (sqp_update_rows(s, s->rows_kept ? row0 : 0) > 0) {
+      const int flag = flatmpc_softqp_solve(s, mask | DAQP_UPDATE_d | DAQP_UPDATE_v, x, iter);
+      s->rows_kept = kept && !(w->state & DAQP_STATE_PENDING);
+      return flag;
+    }
+  }
   /* DAQP's M formed with the normalized factor: the factor normalized now and kept by this update */
   kept = s->daqp.ready && !(mask & DAQP_UPDATE_Rinv) && (w->state & DAQP_STATE_RINV_NORMALIZED) &&
          !(w->state & (DAQP_STATE_PENDING | DAQP_STATE_CHOLESKY_PENDING));

@@ -56,12 +56,13 @@ int flatmpc_softqp_penalty(flatmpc_softqp_t* s, const double* q, const double* h
 int flatmpc_softqp_solve(flatmpc_softqp_t* s, int mask, double* x, int* iter);
 
 /* flatmpc_softqp_solve after new rows row0.. of A and the data in mask (M, d and v are formed whatever the
- * mask): DAQP's M is formed for those rows only, with DAQP's sums in DAQP's order (the same solve, bit for bit),
- * when the rows before them and H are unchanged since the last solve, the senses are not updated and the last
- * update formed M with the normalized factor of H (so not the first solve after a new H: DAQP forms M there
- * before it normalizes the factor, and again, rounded differently, after); otherwise (also row0 <= 0 and a
- * workspace this does not cover: flatmpc_softqp.c) all of M, as flatmpc_softqp_solve(s, mask | DAQP_UPDATE_M
- * | DAQP_UPDATE_d | DAQP_UPDATE_v, x, iter). */
+ * mask), M formed here with DAQP's sums in DAQP's order (the same solve, bit for bit), DAQP's sums started at
+ * each block of rows' last nonzero column (the rest exact zeros): for rows row0.. only when the rows before
+ * them and H are unchanged since the last solve and the last update formed M with the normalized factor of H
+ * (not the first solve after a new H: DAQP forms M there before it normalizes the factor, and again, rounded
+ * differently, after), else for all rows. DAQP's own update of all of M (flatmpc_softqp_solve(s, mask |
+ * DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_v, x, iter)) when the mask has DAQP_UPDATE_Rinv or
+ * DAQP_UPDATE_sense, keep_rows is 0, or the workspace is one this does not cover (flatmpc_softqp.c). */
 int flatmpc_softqp_solve_rows(flatmpc_softqp_t* s, int mask, int row0, double* x, int* iter);
 
 /* DAQP's workspace released (the caller's buffers stay). */
