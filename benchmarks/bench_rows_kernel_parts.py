@@ -81,7 +81,7 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
         def call(*a, **k):
             t0 = _ns()
             out = fn(*a, **k)
-            t_py[c._k] = t_py.get(c._k, 0) + _ns() - t0
+            t_py[c.state.k] = t_py.get(c.state.k, 0) + _ns() - t0
             return out
         return call
 
@@ -93,14 +93,14 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
                         else c._prediction(S, z))
             D = ((np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
                  if nb else np.zeros((Np, 0)))
-            units.append({"step": c._k, "first": (x.copy(), free + c._offsets(S, Dr, x, dbar, z, for_cost=False),
+            units.append({"step": c.state.k, "first": (x.copy(), free + c._offsets(S, Dr, x, dbar, z, for_cost=False),
                                                   W3.copy(), D, c._Vlin.copy()), "n_more": 0})
         return out
 
     def solve_qp(rows, H=None):
         if not state["inside"]:
             nr = c.n_state_rows
-            Hq = H if H is not None else (c.Hs if c._H_pending else None)
+            Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
             units[-1].update(gs=c._gs.copy(), lo=c._l[:nr].copy(), hi=c._u[:nr].copy(), As=c._A[:nr].copy(),
                              H=None if Hq is None else np.array(Hq, copy=True),
                              pen=c._soft_weights() if (not c.linear and c._soft_mask.any()) else None)

@@ -87,7 +87,7 @@ class _Twin:
                 self.extra_py += 1
                 return solve(rows, H)
             nr = c.n_state_rows
-            Hq = H if H is not None else (c.Hs if c._H_pending else None)
+            Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
             Hq = None if Hq is None else np.array(Hq, copy=True)
             gs, lo, hi, As = c._gs.copy(), c._l[:nr].copy(), c._u[:nr].copy(), c._A[:nr].copy()
             res = solve(rows, H)

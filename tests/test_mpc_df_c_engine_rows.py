@@ -174,7 +174,7 @@ def test_the_step_is_its_three_parts() -> None:
             accepted = k.recondense()
             moved.append(accepted)
         eng.last_flag, eng.last_solves = k.finish(accepted)
-        parts.n_hold_updates += int(accepted)
+        parts.state.n_hold_updates += int(accepted)
         return eng.last_flag
 
     eng.step = by_parts

@@ -19,6 +19,6 @@ def test_the_iterated_path_books_its_qp_time_as_solve() -> None:
     assert c._plan_lin is not None  # the iterated path (linearization along the plan)
     exp.run(c)
     m, g, solve, u = c.timing
-    assert c.last_iterations >= 1 and c._qp_seconds > 0.0
-    assert solve >= c._qp_seconds  # every backend solve of the step, plus the fallback chain's own work
+    assert c.last_iterations >= 1 and c.state.qp_seconds > 0.0
+    assert solve >= c.state.qp_seconds  # every backend solve of the step, plus the fallback chain's own work
     assert min(m, g, solve, u) >= 0.0

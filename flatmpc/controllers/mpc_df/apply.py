@@ -29,7 +29,7 @@ class ApplyMixin:
 
     def _shifted_plan(self) -> np.ndarray:
         """The previous plan shifted one step, its last move repeated [unit(v)]; zeros before any plan."""
-        if not self._have_plan:
+        if not self.state.have_plan:
             return np.zeros(self.NU)
         nu = self.nu
         return np.concatenate([self._plan[nu:], self._plan[-nu:]])
@@ -38,26 +38,28 @@ class ApplyMixin:
         """One backend solve with the current gs (and rows, and a new scaled H), warm-started as the
         options say: backends that take a primal guess get the shifted previous plan (scaled), or
         v_ref before the first plan."""
+        st = self.state
         x0 = None
         if self.qp.accepts_x0 and self.options.warm_start:
-            x0 = self._shifted_plan() / self.Dv if self._have_plan else self._ref_x0()
-        if H is None and self._H_pending:  # a re-condensed prediction (.prediction)
+            x0 = self._shifted_plan() / self.Dv if st.have_plan else self._ref_x0()
+        if H is None and st.H_pending:  # a re-condensed prediction (.prediction)
             H = self.Hs
-        self._H_pending = False
+        st.H_pending = False
         t0 = time.perf_counter()
         res = self.qp.solve(self._gs, x0=x0, H=H, **rows)
-        self._qp_seconds += time.perf_counter() - t0  # the step's backend time, for the timing breakdown
-        self._last_qp = res
-        self.n_qp += 1
+        st.qp_seconds += time.perf_counter() - t0  # the step's backend time, for the timing breakdown
+        st.last_qp = res
+        st.n_qp += 1
         return res
 
     def _apply(self, t: float, res: QPResult | None) -> None:
         """The plan from a QP result; else the all-soft QP of the same data; else the fallback."""
+        st = self.state
         if res is not None and res.ok:
             np.multiply(self.Dv, res.x, out=self._plan)
-            self._have_plan = True
-            self.last_status = StepStatus.OK
-            self._fallback_run = 0
+            st.have_plan = True
+            st.last_status = StepStatus.OK
+            st.fallback_run = 0
             return
         why = "non-finite flat coordinates or QP data" if res is None else (
             f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
@@ -71,31 +73,33 @@ class ApplyMixin:
         """Re-solve this step's QP with every row soft (the exact penalty): the same plan where the hard
         problem is feasible, the least violation where it is not. True when it solved (an event names
         the rows it had to relax)."""
+        st = self.state
         from flatmpc.controllers.mpc_df.recovery import recovery_solve
 
         res, relaxed = recovery_solve(self)
         if res is None or not res.ok:
             return False
         np.multiply(self.Dv, res.x, out=self._plan)
-        self._have_plan = True
-        self.last_status = StepStatus.INACCURATE
-        self.n_recoveries += 1
-        self._fallback_run = 0
-        self.events.append(ControllerEvent(self._k, float(t), "soft_recovery",
+        st.have_plan = True
+        st.last_status = StepStatus.INACCURATE
+        st.n_recoveries += 1
+        st.fallback_run = 0
+        st.events.append(ControllerEvent(st.k, float(t), "soft_recovery",
                                            f"{why}; solved the QP with every row soft (exact penalty): "
                                            f"{relaxed or 'no row had to be relaxed'}."))
         return True
 
     def _fallback(self, t: float, why: str) -> None:
         """The shifted previous plan for a few steps; then (or without a plan) the flat chain's LQR law."""
+        st = self.state
         lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
-        self._fallback_run += 1
+        st.fallback_run += 1
         nu = self.nu
         # the shifted plan for a few steps, but not outside the box the maps are verified on: mapped
         # through the input map there it asks for anything (full heating pulses while cooling, measured)
-        x = self._x_step
+        x = st.x_step
         inside = x is None or not (np.any(x < self._x_lo) or np.any(x > self._x_hi))
-        if self._have_plan and inside and self._fallback_run <= min(3, self.Np - 1):
+        if st.have_plan and inside and st.fallback_run <= min(3, self.Np - 1):
             self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
             what = "applied the shifted previous plan"
         else:
@@ -106,9 +110,9 @@ class ApplyMixin:
             else:
                 self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
                 what = "applied the shifted previous plan (no flat LQR law at this point)"
-        self.last_status = StepStatus.FALLBACK
-        self.n_fallbacks += 1
-        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{why}; {what}."))
+        st.last_status = StepStatus.FALLBACK
+        st.n_fallbacks += 1
+        st.events.append(ControllerEvent(st.k, float(t), "fallback", f"{why}; {what}."))
 
     def _fallback_target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(z_ref, v_ref) of the flat law at t: the reference's, else the operating point at rest."""
@@ -136,50 +140,54 @@ class ApplyMixin:
 
     def _nonfinite_u(self, t: float, u: np.ndarray, x: np.ndarray | None = None) -> None:
         """A non-finite u: the plant's LQR law at x where there is one, else the last input (clipped later)."""
-        self.last_status = StepStatus.FALLBACK
+        st = self.state
+        st.last_status = StepStatus.FALLBACK
         if x is not None and self._laws.physical_u(x, u):
             what = f"applied the plant's LQR law at the operating point, u = {u.tolist()}"
-            self.n_fallbacks += 1
+            st.n_fallbacks += 1
         else:
-            u[:] = self._guard.safe_input(self._u_last)
+            u[:] = self._guard.safe_input(st.u_last)
             what = f"applied the last input clipped to the limits, u = {u.tolist()}"
-        self.events.append(
-            ControllerEvent(self._k, float(t), "nonfinite_u",
+        st.events.append(
+            ControllerEvent(st.k, float(t), "nonfinite_u",
                             f"input map returned a non-finite u (singular decoupling?); {what}.")
         )
 
     def _finish_screened(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, screen: float) -> None:
         """``_finish_u`` with the decoupling screen computed in the step's compiled call: a finite u
         at a point the screen proves regular is only clipped; anything else takes ``_finish_u``."""
+        st = self.state
         s = sum(u.tolist())
         if s - s == 0.0 and self._guard.regular_above < screen < _INF:
-            self._guard.clip(u, self.events, self._k, t)
+            self._guard.clip(u, st.events, st.k, t)
             self._remember_u(u)
         else:
             self._finish_u(t, x, dbar, u)
 
     def _finish_u(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> None:
         """Applied-input safety: non-finite or singular -> safe input; clip to the limits (logged)."""
+        st = self.state
         guard = self._guard
         s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
         if s - s != 0.0:  # nan or inf
             self._nonfinite_u(t, u, x)
         elif guard._check is not None and guard.singular(x, u, dbar):
-            guard.event_singular(self.events, self._k, t, x)
+            guard.event_singular(st.events, st.k, t, x)
             if self._laws.physical_u(x, u):  # the plant's LQR moves a state the input map cannot
-                self.events.append(ControllerEvent(self._k, float(t), "fallback",
+                st.events.append(ControllerEvent(st.k, float(t), "fallback",
                                                    "input map singular here; applied the plant's LQR law at "
                                                    "the operating point, u = u_eq - K (x - x_eq)."))
-                self.n_fallbacks += 1
+                st.n_fallbacks += 1
             else:
-                u[:] = guard.safe_input(self._u_last)
-            self.last_status = StepStatus.FALLBACK
-        guard.clip(u, self.events, self._k, t)  # the linearization's residual overshoot: an event, status kept
+                u[:] = guard.safe_input(st.u_last)
+            st.last_status = StepStatus.FALLBACK
+        guard.clip(u, st.events, st.k, t)  # the linearization's residual overshoot: an event, status kept
         self._remember_u(u)
 
     def _remember_u(self, u: np.ndarray) -> None:
         """Keep a copy of the applied u: the safe input of a later fallback."""
-        if self._u_last is None:
-            self._u_last = u.copy()
+        st = self.state
+        if st.u_last is None:
+            st.u_last = u.copy()
         else:
-            self._u_last[:] = u
+            st.u_last[:] = u

@@ -309,12 +309,13 @@ class CEngineMixin:
         (the screen came with it), a failed QP (DAQP's ``flag`` not 1 or 2; ``eng.nonfinite``: no QP solved) to
         the controller's recovery and fallback with the C step's rows (``eng.copy_rows()``) and its last QP point
         ``eng.x_qp``; ``t0``, ``t1`` [ns] the call's start and end for the timing breakdown."""
-        self.n_qp += n
-        self._last_unconstrained = False
+        st = self.state
+        st.n_qp += n
+        st.last_unconstrained = False
         if flag == 1 or flag == 2:
-            self._have_plan = True
-            self.last_status = _OK
-            self._fallback_run = 0
+            st.have_plan = True
+            st.last_status = _OK
+            st.fallback_run = 0
             u = eng.u
             if eng.u_ok[0] and (self._guard._check is None or self._guard.regular_above < eng.screen[0] < _INF):
                 self._remember_u(u)  # finite, within the limits and regular: nothing to correct
@@ -333,10 +334,10 @@ class CEngineMixin:
         self._u_ret = u
         if self._profile:
             self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        self.last_v = self._v
-        self.last_iterations = n
-        self.n_iterations += n
-        self._k += 1
+        st.last_v = self._v
+        st.last_iterations = n
+        st.n_iterations += n
+        st.k += 1
         return u
 
     def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
@@ -364,20 +365,21 @@ class CEngineMixin:
         if self._profile:
             t1 = time.perf_counter_ns()
         code, qs, iterations, why = eng.status.tolist()
+        st = self.state
         if qs >= 0:
-            self.n_qp += 1
-            self._last_unconstrained = False
+            st.n_qp += 1
+            st.last_unconstrained = False
         elif code == 0:
-            self.n_unconstrained += 1
-            self._last_unconstrained = True
+            st.n_unconstrained += 1
+            st.last_unconstrained = True
         else:
-            self._last_unconstrained = False
-        self._have_plan = True
+            st.last_unconstrained = False
+        st.have_plan = True
         u = eng.u
         if code:
             self._c_fallback(t, why, qs, iterations)
         else:
-            self.last_status = _OK
+            st.last_status = _OK
         if self._guard._check is not None and why < 2:  # (why 2, 3: the C replaced u by a safe input)
             if eng.has_screen and not code:  # the screen came with u (hot_path's _finish_screened)
                 self._finish_screened(t, x, dbar, u, eng.screens[0 if qs < 0 else 1])
@@ -385,8 +387,8 @@ class CEngineMixin:
                 self._finish_u(t, x, dbar, u)
         if self._profile:
             self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        self.last_v = self._v
-        self._k += 1
+        st.last_v = self._v
+        st.k += 1
         return u
 
     def _c_reference(self, t: float) -> None:
@@ -406,18 +408,19 @@ class CEngineMixin:
         """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""
         from flatmpc.controllers.base import ControllerEvent
 
-        self.last_status = StepStatus.FALLBACK
+        st = self.state
+        st.last_status = StepStatus.FALLBACK
         if why == 3:
-            self.events.append(ControllerEvent(
-                self._k, float(t), "nonfinite_u", "input map returned a non-finite u (singular decoupling?); "
+            st.events.append(ControllerEvent(
+                st.k, float(t), "nonfinite_u", "input map returned a non-finite u (singular decoupling?); "
                 f"applied the last input, u = {self._engine.u.tolist()}."))
             return
         if why == 1:
             msg = f"QP status {_QP_STATUS.get(qs, qs)} (boxqp, {iterations} iterations)"
         else:
             msg = "non-finite flat coordinates or QP data"
-        self.n_fallbacks += 1
-        self.events.append(ControllerEvent(self._k, float(t), "fallback", f"{msg}; applied the shifted previous plan."))
+        st.n_fallbacks += 1
+        st.events.append(ControllerEvent(st.k, float(t), "fallback", f"{msg}; applied the shifted previous plan."))
 
     def _c_last_qp(self) -> Any:
         """The C step's last QP as a QPResult (scaled variables): SOLVED with 0 iterations on the

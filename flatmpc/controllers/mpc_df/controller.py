@@ -23,7 +23,6 @@ import numpy as np
 
 from flatmpc.compiled.deferred import concurrent_builds
 from flatmpc.compiled.fast import FastFunction
-from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
 from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
@@ -40,6 +39,7 @@ from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_f
 from flatmpc.controllers.mpc_df.references import ReferenceMixin
 from flatmpc.controllers.mpc_df.rows import RowsMixin
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
+from flatmpc.controllers.mpc_df.state import StepState
 from flatmpc.errors import ConfigurationError, SolverUnavailableError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPResult, QPStatus, make_qp_solver
@@ -95,6 +95,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         # What is asked (.ocp), then what is computed once from it (.problem): frozen stages, each built alone.
         self.ocp = ocp = FlatOCP.build(system, maps, options, p, name)
         self.problem = prob = build_problem(ocp)
+        self.state = StepState()  # what the steps carry from one to the next (.state); reset() makes a new one
         self.system, self.maps, self.options = system, maps, options
         o = options
         nx, nu, NU = ocp.nx, ocp.nu, ocp.NU
@@ -102,6 +103,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.n_dbar, self.n_dbar_orders, self._slice_dbar = ocp.n_dbar, ocp.n_dbar_orders, ocp.slice_dbar
         self.preview_model, self.n_preview, self.linear = ocp.preview_model, ocp.n_preview, ocp.linear
         self.reference: BoundReference | None = ocp.reference
+        self._x_shape, self._dbar_shape = (nx,), (ocp.n_dbar_orders * system.nd,)  # what step checks
         self.Q, self.R, self.Rbar, self.v_min, self.v_max = ocp.Q, ocp.R, ocp.Rbar, ocp.v_min, ocp.v_max
         self.Cz, self.Cv, self.Cd, self.q0, self.Wq = ocp.Cz, ocp.Cv, ocp.Cd, ocp.q0, ocp.Wq
         self.S, self.Dr = prob.S, prob.Dr
@@ -136,7 +138,6 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.solver_name = o.solver if o.solver != "auto" else auto_solver(self)
         self._make_qp()
         self._guard = InputGuard(system, maps, self.u_min, self.u_max, self.name, self.p)
-        self._u_last: np.ndarray | None = None
         # the stabilizing fallback laws (.safeguard): the flat chain's LQR, the plant's LQR at x_lin
         self._z_eq = np.zeros(nx)
         self._linearize(x_lin, np.zeros(nb), self._z_eq)
@@ -158,7 +159,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._u_buf = np.zeros(nu)
         self._u_ret = self._u_buf
         self.timing = np.zeros(4)
-        self._qp_seconds = 0.0  # backend time of the current step (the nonlinear path's breakdown, .nonlinear)
+        self.state.qp_seconds = 0.0  # backend time of the current step (the nonlinear path's breakdown, .nonlinear)
         self._profile = bool(o.profile)
 
         # The per-step function (linear state maps): one FastFunction call from (x, dbar, preview)
@@ -218,18 +219,20 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self.qp = make_qp_solver(self.solver_name, problem, o.qp_settings())
 
     def reset(self) -> None:
-        """Restore the constructed state: plan, warm starts, events, counters, the relinearized Hessian.
+        """Restore the constructed state: a new :class:`~.state.StepState`, the running prediction back
+        to ``problem.terms``, the warm starts, the workspace, the relinearized Hessian.
 
         A reset controller reproduces a freshly built one bitwise (to the QP backend's determinism).
         """
+        st = self.state
         if not hasattr(self, "_initial"):  # the first call, from the constructor: remember that state
             self._initial = {k: np.array(getattr(self, k), copy=True) for k in ("_S_H", "H", "Hs", "_W")}
             self.qp.reset_warm_start()
         else:
-            if self._H_moved:  # the nonlinear path changed H: back to the constructed one
+            if st.H_moved:  # the nonlinear path changed H: back to the constructed one
                 for k, val in self._initial.items():
                     setattr(self, k, val.copy())
-            if self._k:  # the backend's workspace holds the last step's data: a new one on the constructed QP
+            if st.k:  # the backend's workspace holds the last step's data: a new one on the constructed QP
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
@@ -242,34 +245,46 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             self._hold_K = self._initial_hold_K()
             self._use_terms(self.problem.terms)
             self._after_condense()
-        self.n_hold_updates = 0
-        self._H_moved = False
-        self._H_pending = False
+        self.state = StepState()
         if self._engine is not None:
             self._engine.reset()
-        self._u_last = None
         self._pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._guard.reset()
         self._z[:] = 0.0
         self._gs[:] = 0.0
         self._dpred[:] = 0.0
-        self.timing[:] = 0.0
-        self.last_v: np.ndarray | None = None
-        self.last_status = StepStatus.OK
-        self.events: list[ControllerEvent] = []
-        self._last_qp: QPResult | None = None
-        self._last_unconstrained = False
         self._plan[:] = 0.0
-        self._have_plan = False
-        self._k = 0
-        self.n_fallbacks = 0
-        self.n_recoveries = 0
-        self._x_step: np.ndarray | None = None  # the nonlinear path's measured state of the step (.apply)
-        self.last_iterations = 0  # QP solves of the last step's linearization iterations (.iterated)
-        self.n_iterations = 0
-        self._fallback_run = 0
-        self.n_unconstrained = 0
-        self.n_qp = 0
+        self.timing[:] = 0.0
+
+    # The runtime state's public reads (the Controller protocol and the bench's counters).
+    events = property(lambda self: self.state.events, doc="Events since the reset (:class:`~.state.StepState`).")
+    last_status = property(lambda self: self.state.last_status, doc="The last step's status.")
+    last_v = property(lambda self: self.state.last_v, doc="The last step's v(k) [unit(v)]; None before a step.")
+    last_iterations = property(lambda self: self.state.last_iterations, doc="QP solves of the last step.")
+    n_qp = property(lambda self: self.state.n_qp, doc="Backend solves since the reset.")
+    n_unconstrained = property(lambda self: self.state.n_unconstrained, doc="Unconstrained steps since the reset.")
+    n_iterations = property(lambda self: self.state.n_iterations, doc="QP solves of all steps since the reset.")
+    n_fallbacks = property(lambda self: self.state.n_fallbacks, doc="Fallback steps since the reset.")
+    n_recoveries = property(lambda self: self.state.n_recoveries, doc="All-soft recoveries since the reset.")
+    _have_plan = property(lambda self: self.state.have_plan, doc="Whether there is a previous plan (C wrappers).")
+
+    @property
+    def n_hold_updates(self) -> int:
+        """Re-discretizations of the hold since the reset (the C wrappers add theirs)."""
+        return self.state.n_hold_updates
+
+    @n_hold_updates.setter
+    def n_hold_updates(self, value: int) -> None:
+        self.state.n_hold_updates = int(value)
+
+    @property
+    def _x_step(self) -> np.ndarray | None:
+        """The measured state of the current step (the C wrappers set it for the recovery and fallback)."""
+        return self.state.x_step
+
+    @_x_step.setter
+    def _x_step(self, x: np.ndarray | None) -> None:
+        self.state.x_step = x
 
     @property
     def fast_mode(self) -> str:
@@ -284,14 +299,14 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         After a step on the unconstrained path it is built on access from the plan: status
         SOLVED, 0 iterations, zero multipliers, ``backend_status = "unconstrained"``.
         """
-        if self._engine is not None and self._k:
+        if self._engine is not None and self.state.k:
             return self._c_last_qp()
-        if self._last_unconstrained:
+        if self.state.last_unconstrained:
             xs = self._plan / self.Dv
             obj = float(0.5 * xs @ self.Hs @ xs + self._gs @ xs)
             m = self._A.shape[0]
             return QPResult(xs, QPStatus.SOLVED, 0, 0.0, obj, np.zeros(m), np.zeros(self.NU), "unconstrained")
-        return self._last_qp
+        return self.state.last_qp
 
     @property
     def _u_out(self) -> np.ndarray:

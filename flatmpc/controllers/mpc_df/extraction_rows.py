@@ -99,7 +99,7 @@ def exportable(controller: Any) -> Any:
             f"flatmpc export: expected an MPC-DF controller (MPCDFController), received "
             f"{type(controller).__name__}. Build it with make_mpc_df / make_mpc_df_preview."
         )
-    if controller._k:  # it has stepped: back to the constructed prediction, rows and stage hold
+    if controller.state.k:  # it has stepped: back to the constructed prediction, rows and stage hold
         controller.reset()
     return controller
 

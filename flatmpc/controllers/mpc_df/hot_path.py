@@ -23,7 +23,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
-from flatmpc.errors import reraise_interrupt
+from flatmpc.errors import DimensionError, reraise_interrupt
 
 __all__ = ["SX_MAX_PRODUCT_TERMS", "HotPathMixin", "product_terms", "step_symbols"]
 
@@ -192,17 +192,33 @@ class HotPathMixin:
         # input map's own FastFunction instead
         self._fused_qp_u = self._fused and kind == "SX"
 
+    def _wrong_shape(self, x: np.ndarray, dbar: np.ndarray) -> None:
+        """DimensionError naming the argument of ``step`` whose shape is not the system's."""
+        what, got, want = (("x", x.shape, self._x_shape) if x.shape != self._x_shape
+                           else ("dbar", dbar.shape, self._dbar_shape))
+        detail = (f"the states {list(self.system.state_names)}" if what == "x" else
+                  f"{self.n_dbar_orders} derivative order(s) of the disturbances {list(self.system.disturbance_names)}"
+                  ", derivative-major")
+        raise DimensionError(
+            f"{self.name}.step: {what} must have shape {want} ({detail}), received {got}. Pass one sample as a "
+            "1-D numpy array; the simulator builds dbar with controller.n_dbar_orders orders."
+        )
+
     def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
 
-        The returned array is a buffer of the controller, overwritten by the next step.
+        The returned array is a buffer of the controller, overwritten by the next step. Raises
+        DimensionError for an x or dbar of another shape than the system's.
         """
+        if x.shape != self._x_shape or dbar.shape != self._dbar_shape:
+            self._wrong_shape(x, dbar)
         if self._engine is not None:
             return self._step_c(t, x, dbar, preview)
         ff = self._step_ff
         if ff is None:
             return self._step_general(t, x, dbar, preview)
-        n_qp0 = self.n_qp  # QP solves of this step (the rows' re-linearization may re-solve): last_iterations
+        st = self.state
+        n_qp0 = st.n_qp  # QP solves of this step (the rows' re-linearization may re-solve): last_iterations
         prof = self._profile
         if prof:
             t0 = _ns()
@@ -222,10 +238,10 @@ class HotPathMixin:
         if self.unconstrained_path and self._viol[0] <= 0.0 and chk - chk == 0.0:
             # the unconstrained minimizer is inside the box: it is the QP's solution (convex QP)
             self._plan[:] = self._resV
-            self._have_plan = True
-            self._last_unconstrained = True
-            self.last_status = StepStatus.OK
-            self.n_unconstrained += 1
+            st.have_plan = True
+            st.last_unconstrained = True
+            st.last_status = StepStatus.OK
+            st.n_unconstrained += 1
             if self._fused:
                 u = self._u_unc
             else:
@@ -233,7 +249,7 @@ class HotPathMixin:
             if prof:
                 t2 = t3 = _ns()
         else:
-            self._last_unconstrained = False
+            st.last_unconstrained = False
             if chk - chk == 0.0:
                 rows: dict[str, np.ndarray] = {}
                 if self.n_state_rows:
@@ -258,9 +274,9 @@ class HotPathMixin:
                 u = self._u_qp
             else:  # large (MX) step functions: the input map alone, not the whole call again
                 u = self._input_map(x, dbar)
-        if self._screen_unc is not None and (self._last_unconstrained or self._fused_qp_u):
+        if self._screen_unc is not None and (st.last_unconstrained or self._fused_qp_u):
             # the decoupling check's screen came with u
-            self._finish_screened(t, x, dbar, u, (self._screen_unc if self._last_unconstrained else self._screen_qp)[0])
+            self._finish_screened(t, x, dbar, u, (self._screen_unc if st.last_unconstrained else self._screen_qp)[0])
         elif self.force_limits or self._guard._check is not None:
             self._finish_u(t, x, dbar, u)
         else:
@@ -275,8 +291,8 @@ class HotPathMixin:
             tm[1] = (t2 - t1) * 1e-9
             tm[2] = (t3 - t2) * 1e-9
             tm[3] = (t4 - t3) * 1e-9
-        self.last_v = self._v
-        self.last_iterations = self.n_qp - n_qp0
-        self.n_iterations += self.last_iterations
-        self._k += 1
+        st.last_v = self._v
+        st.last_iterations = st.n_qp - n_qp0
+        st.n_iterations += st.last_iterations
+        st.k += 1
         return u

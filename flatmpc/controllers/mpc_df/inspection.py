@@ -73,7 +73,7 @@ class InspectionMixin:
                 + (", K at the operating point" if self._hold_jac is None else
                    f", re-discretized {'along the plan' if o.hold_update_along == 'plan' else 'at the measured state'}"
                    f" when K moves by more than {o.hold_update_tol:g} "
-                   f"({self.n_hold_updates} times since the reset)")
+                   f"({self.state.n_hold_updates} times since the reset)")
             ),
             f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
             f"actuator, the latter linearized along the previous plan); solver {self.qp.name!r} via {self.qp.path}",

@@ -184,7 +184,7 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
     Np, NU = ctrl.Np, ctrl.NU
     D = _stage_disturbance(ctrl, dbar)
-    if ctrl._have_plan:
+    if ctrl.state.have_plan:
         V_lin = ctrl._shifted_plan()
     elif ctrl._ref is not None:
         V_lin = np.array(ctrl._ref_V, dtype=float, copy=True)

@@ -72,22 +72,22 @@ class NonlinearMapMixin:
             dbar = dbar[: self.n_dbar]
             preview = preview[:, : self.n_dbar]
         z = self._z
-        self._x_step = x  # the measured state of this step, for the fallback's box test (.apply)
+        self.state.x_step = x  # the measured state of this step, for the fallback's box test (.apply)
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
             self._read_preview(preview)
         if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or (self.preview_model and self.n_dbar)):
             self._ref_states()
         t1 = time.perf_counter()
-        self._last_unconstrained = False
-        self._qp_seconds = 0.0
+        self.state.last_unconstrained = False
+        self.state.qp_seconds = 0.0
         if self._plan_lin is not None:  # every stage linearized along the plan, iterated (.iterated)
             res = None
             if np.all(np.isfinite(z)):
                 from flatmpc.controllers.mpc_df.iterated import iterate
 
-                res, self.last_iterations = iterate(self, x, dbar, z, S, Dr)
-                self.n_iterations += self.last_iterations
+                res, self.state.last_iterations = iterate(self, x, dbar, z, S, Dr)
+                self.state.n_iterations += self.state.last_iterations
             t2 = time.perf_counter()
         else:
             gs = self._gs
@@ -101,8 +101,8 @@ class NonlinearMapMixin:
             res = None
             if np.isfinite(gs.sum() + z.sum()):
                 res = self._solve_qp(rows, H=H_new)
-                self.last_iterations = 1
-                self.n_iterations += 1
+                self.state.last_iterations = 1
+                self.state.n_iterations += 1
                 if self.force_limits:
                     res = self._relinearize(res, rows, S, Dr, x, dbar, z)
         t3 = time.perf_counter()
@@ -112,10 +112,10 @@ class NonlinearMapMixin:
         self._u_ret = u
         t4 = time.perf_counter()
         if self._profile:  # the iterations solve inside the g update: their backend time is booked as solve
-            inner = self._qp_seconds if self._plan_lin is not None else 0.0
+            inner = self.state.qp_seconds if self._plan_lin is not None else 0.0
             self.timing[:] = (t1 - t0, t2 - t1 - inner, t3 - t2 + inner, t4 - t3)
-        self.last_v = self._v
-        self._k += 1
+        self.state.last_v = self._v
+        self.state.k += 1
         return u
 
     def _offsets(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
@@ -195,5 +195,5 @@ class NonlinearMapMixin:
         self._W = W
         self.H = 0.5 * (H + H.T)
         self.Hs = self.Dv[:, None] * self.H * self.Dv[None, :] / self.cost_scale
-        self._H_moved = True
+        self.state.H_moved = True
         return self.Hs

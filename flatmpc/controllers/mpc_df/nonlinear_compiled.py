@@ -207,7 +207,7 @@ class CompiledNonlinearMixin:
         chk = self._nl_chk[0]
         if self._nl_fast and chk - chk == 0.0 and self._nl_viol[0] <= 0.0:
             return self._finish_unconstrained(t, x, dbar, prof, t0 if prof else 0.0, t1 if prof else 0.0)
-        self._last_unconstrained = False
+        self.state.last_unconstrained = False
         res = None
         if chk - chk == 0.0:
             self._take_terms()  # hessian_update_tol = 0: H is new with every linearization
@@ -225,8 +225,8 @@ class CompiledNonlinearMixin:
         if prof:
             t4 = time.perf_counter()
             self.timing[:] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
-        self.last_v = self._v
-        self._k += 1
+        self.state.last_v = self._v
+        self.state.k += 1
         return u
 
     def _finish_unconstrained(self, t: float, x: np.ndarray, dbar: np.ndarray, prof: bool, t0: float,
@@ -234,10 +234,10 @@ class CompiledNonlinearMixin:
         """The unconstrained minimizer is inside the box: it is the QP's solution (convex QP, exact)."""
         self._take_terms()
         self._plan[:] = self._nl_V
-        self._have_plan = True
-        self._last_unconstrained = True
-        self.last_status = StepStatus.OK
-        self.n_unconstrained += 1
+        self.state.have_plan = True
+        self.state.last_unconstrained = True
+        self.state.last_status = StepStatus.OK
+        self.state.n_unconstrained += 1
         if self._nl_u is not None:
             u = self._u_buf
             u[:] = self._nl_u
@@ -251,14 +251,14 @@ class CompiledNonlinearMixin:
         if prof:
             t4 = time.perf_counter()
             self.timing[:] = (t1 - t0, 0.0, 0.0, t4 - t1)
-        self.last_v = self._v
-        self._k += 1
+        self.state.last_v = self._v
+        self.state.k += 1
         return u
 
     def _take_terms(self) -> None:
         """This step's H, Hs, z and gs from the terms call (H is bound to its output buffer)."""
         r = self._nl_ff.res
         self.H, self.Hs = r["H"], r["Hs"]
-        self._H_moved = True
+        self.state.H_moved = True
         self._z[:] = self._nl_z
         self._gs[:] = self._nl_gs

@@ -80,7 +80,7 @@ class PredictionMixin:
     def _setup_hold_update(self) -> None:
         """The within-sample feedback's Jacobian function for ``hold_update_tol`` (constructor)."""
         self._hold_jac: FastFunction | None = None
-        self.n_hold_updates = 0  # re-discretizations since the last reset
+        self.state.n_hold_updates = 0  # re-discretizations since the last reset
         if self.options.hold_update_tol is None:
             return
         if not self.linear and (self.linearization != "plan" or self.options.hold_update_along != "plan"):
@@ -219,7 +219,7 @@ class PredictionMixin:
         f.arg["x"][:] = x
         if self.n_dbar:
             f.arg["dbar"][:] = dbar
-        f.arg["u"][:] = self._u_ret if self._k else 0.0  # the last applied u (none yet: 0, as at reset)
+        f.arg["u"][:] = self._u_ret if self.state.k else 0.0  # the last applied u (none yet: 0, as at reset)
         f()
         nu, nx = self.nu, self.nx
         jx = f.res["Jx"].reshape(nu, nx, order="F")
@@ -255,9 +255,9 @@ class PredictionMixin:
         """After a re-discretization: the condensed terms and their consumers, the QP's Hessian with the next solve."""
         self._hold_K = K
         self._condense()
-        self._H_moved = True
-        self._H_pending = True  # the backend gets the new Hessian with this step's solve
-        self.n_hold_updates += 1
+        self.state.H_moved = True
+        self.state.H_pending = True  # the backend gets the new Hessian with this step's solve
+        self.state.n_hold_updates += 1
         self._after_condense()
 
     def _update_hold_plan(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
