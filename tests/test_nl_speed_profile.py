@@ -52,7 +52,7 @@ def test_the_profile_splits_each_step_into_its_phases() -> None:
     for prof, calls, n_qp in rows:
         total = prof[PROFILE.index("total")]
         assert total > 0.0 and np.all(prof >= 0.0)
-        assert abs(prof[phases].sum() - total) <= 1e-3 * total + 1e-7  # consecutive clock reads
+        assert abs(prof[phases].sum() - total) <= 1e-6 * total  # each phase ends where the next begins
         assert np.all(prof[parts] <= total)
         assert prof[PROFILE.index("qp_solve")] <= prof[PROFILE.index("qp")]
         assert calls[CALLS.index("qp")] == n_qp and calls[CALLS.index("plan_lin")] >= 1

@@ -89,8 +89,9 @@ TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
 """The step's own files in ``templates/``, after the QP's (their order in the translation unit)."""
 
 
-_PUSH_O2 = '#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC push_options\n#pragma GCC optimize("O2")\n#endif\n'
-_POP = "#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC pop_options\n#endif\n"
+_GCC = "#if defined(__GNUC__) && !defined(__clang__)\n"
+_PUSH_O2 = _GCC + '#pragma GCC push_options\n#pragma GCC optimize("O2")\n#endif\n'
+_POP = _GCC + "#pragma GCC pop_options\n#endif\n"
 
 
 def _at_o2(src: str, name: str) -> str:
@@ -110,6 +111,21 @@ def _at_o2(src: str, name: str) -> str:
         return src
     end += 3
     return src[:start] + _PUSH_O2 + src[start:end] + _POP + src[end:]
+
+
+_HIDDEN_OPEN = ("#include <math.h>\n#include <string.h>\n#if defined(__GNUC__)\n#ifndef GCC_HASCLASSVISIBILITY\n"
+                "#define GCC_HASCLASSVISIBILITY\n#define FLATMPC_NL_VISIBILITY\n#endif\n"
+                "#pragma GCC visibility push(hidden)\n#endif\n")
+_HIDDEN_CLOSE = ("#if defined(__GNUC__)\n#pragma GCC visibility pop\n#ifdef FLATMPC_NL_VISIBILITY\n"
+                 "#undef GCC_HASCLASSVISIBILITY\n#undef FLATMPC_NL_VISIBILITY\n#endif\n#endif\n")
+
+
+def _hidden(src: str) -> str:
+    """``src`` (generated C) with its helpers (``casadi_sq``, ``casadi_fmin``, ...) hidden under GCC: calls to
+    them no longer go through the shared library's PLT and inline (from_flat calls ``casadi_sq`` 52 times and
+    ``casadi_fmin``, ``casadi_fmax`` 50 times each a stage); its exported Functions keep their default
+    visibility (``CASADI_SYMBOL_EXPORT``). The system headers it includes come first, with their own."""
+    return _HIDDEN_OPEN + src + "\n" + _HIDDEN_CLOSE
 
 
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
@@ -150,7 +166,8 @@ class CompiledNonlinearStep(OwnedKernel):
                              "flatmpc_nl_acc": fns["acc"],
                              "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
-        texts = [_at_o2(src, "flatmpc_nl_ff"), *force_qp_templates(), *((TEMPLATES / n).read_text() for n in TEXTS)]
+        texts = [_hidden(_at_o2(src, "flatmpc_nl_ff")), *force_qp_templates(),
+                 *((TEMPLATES / n).read_text() for n in TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
         if lib is None:
             raise ConfigurationError(f"CompiledNonlinearStep: {why}")

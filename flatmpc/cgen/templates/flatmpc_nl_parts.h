@@ -111,6 +111,13 @@ static void* nl_alloc(flatmpc_nl_step_t* k, long n, size_t size, int* ok) {
   return p;
 }
 
+/* The phase id of the profile ends now: the time since the last phase's end added to it. */
+static void phase(flatmpc_nl_step_t* k, int id) {
+  double t = nl_now();
+  k->f[F_PROF][id] += t - k->t_phase;
+  k->t_phase = t;
+}
+
 static int cas(flatmpc_nl_step_t* k, nl_fn fn, const double* a0, const double* a1, const double* a2,
                const double* a3, double* r0, double* r1, double* r2) {
   k->arg[0] = a0; k->arg[1] = a1; k->arg[2] = a2; k->arg[3] = a3;

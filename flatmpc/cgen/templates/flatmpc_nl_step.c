@@ -250,11 +250,10 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
 /* The rest of the step after the feedback's test (iterate), the plan and u. */
 static int rest(flatmpc_nl_step_t* k) {
   int n, jj, start = -1, NU = k->NU, nu = k->nu, flag;
-  double m_start = INFINITY, *status = k->f[F_STATUS], *prof = k->f[F_PROF], t0 = nl_now(), t1;
+  double m_start = INFINITY, *status = k->f[F_STATUS];
   const double *Dv = k->f[F_DV], *xr = NULL;
   chain_iterations(k);
-  t1 = nl_now();
-  prof[P_CHAIN] = t1 - t0;
+  phase(k, P_CHAIN);
   if (k->sampled) {
     int chain_ok = k->have_c && solved(k->flag_c);
     for (jj = 0; jj < 3; jj++) { /* the chain's plan first (iterated.iterate) */
@@ -277,11 +276,9 @@ static int rest(flatmpc_nl_step_t* k) {
     else if (start == 1)
       for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
     else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
-    t0 = nl_now();
-    prof[P_STARTS] = t0 - t1;
+    phase(k, P_STARTS);
     sampled_iterations(k, start != 1);
-    t1 = nl_now();
-    prof[P_SAMPLED] = t1 - t0;
+    phase(k, P_SAMPLED);
   }
   if (k->sampled && k->have_s && solved(k->flag_s)) {
     flag = k->flag_s;
@@ -306,9 +303,8 @@ static int rest(flatmpc_nl_step_t* k) {
     for (a = 0; a < nu; a++) ok &= (u[a] - u[a] == 0.0) && u[a] >= k->f[F_ULO][a] && u[a] <= k->f[F_UHI][a];
     k->f[F_UOK][0] = ok;
   }
-  t0 = nl_now();
-  prof[P_OUTPUT] = t0 - t1;
-  prof[P_TOTAL] = t0 - k->t_begin;
+  phase(k, P_OUTPUT);
+  k->f[F_PROF][P_TOTAL] = k->t_phase - k->t_begin;
   return FLATMPC_NL_DONE;
 }
 
@@ -394,8 +390,8 @@ static int rediscretize(flatmpc_nl_step_t* k) {
 
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
   int i, r, c, a, b, nx = k->nx, nb = k->nb, nu = k->nu, Np = k->Np;
-  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF], t0;
-  k->t_begin = t0 = nl_now();
+  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF];
+  k->t_begin = k->t_phase = nl_now();
   memset(prof, 0, sizeof(double) * P_N);
   memset(k->f[F_CALLS], 0, sizeof(double) * C_N);
   k->solves = 0;
@@ -417,7 +413,8 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       k->Dr[r * nb + c] = -s;
     }
   if (!nl_finite(z, nx)) {
-    prof[P_TOTAL] = prof[P_START] = nl_now() - t0;
+    phase(k, P_START);
+    prof[P_TOTAL] = k->t_phase - k->t_begin;
     return FLATMPC_NL_DONE;
   }
   for (i = 0; i < Np; i++) /* dbar over the horizon, and at the stage starts */
@@ -435,8 +432,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
     memcpy(k->Vlin, k->Vlaw, sizeof(double) * k->NU);
     plan_lin(k, k->Vlin);
   }
-  k->t_phase = nl_now();
-  prof[P_START] = k->t_phase - t0;
+  phase(k, P_START);
   if (k->has_hold && nl_finite(k->X, Np * nx) && nl_finite(k->S3, Np * nx * nx)) {
     double *K = k->f[F_K], *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Drs = k->f[F_DRS], *old = k->f[F_HOLDK];
     double ref[64], big = 0.0, moved = 0.0;
@@ -480,9 +476,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
             if (d > moved || d != d) moved = d;
           }
       if (moved > k->hold_tol) {
-        t0 = nl_now();
-        prof[P_FEEDBACK] = t0 - k->t_phase;
-        k->t_phase = t0;
+        phase(k, P_FEEDBACK);
         if (rediscretize(k)) {
           status[3] += 1;
           return flatmpc_nl_step_finish(k, 1);
@@ -490,7 +484,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       }
     }
   }
-  prof[prof[P_FEEDBACK] > 0.0 ? P_REDISC : P_FEEDBACK] = nl_now() - k->t_phase; /* a failed re-discretization */
+  phase(k, prof[P_FEEDBACK] > 0.0 ? P_REDISC : P_FEEDBACK); /* after a failed re-discretization: REDISC */
   return rest(k);
 }
 
@@ -500,7 +494,7 @@ int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted) {
     chain_base(k);
     plan_lin(k, k->Vlin);
   }
-  k->f[F_PROF][P_REDISC] = nl_now() - k->t_phase;
+  phase(k, P_REDISC);
   return rest(k);
 }
 #if defined(__GNUC__) && !defined(__clang__)
