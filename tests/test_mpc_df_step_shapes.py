@@ -1,4 +1,4 @@
-"""MPC-DF's step checks the shapes of x and dbar once, before any engine: a DimensionError naming them."""
+"""MPC-DF's step checks x and dbar once, before any engine; a diverging run carries the controller's diagnosis."""
 
 from __future__ import annotations
 
@@ -46,3 +46,18 @@ def test_the_nonlinear_map_step_checks_too(maglev: Experiment) -> None:
     with pytest.raises(DimensionError, match=r"x must have shape \(3,\)"):
         c.step(0.0, x[:2], np.zeros(0), np.zeros((c.n_preview, c.n_dbar)))
     assert np.all(np.isfinite(c.step(0.0, x, np.zeros(0), np.zeros((c.n_preview, c.n_dbar)))))
+
+
+def test_a_divergence_names_the_frozen_feedback_and_its_fix() -> None:
+    """friction_link (tanh bearing friction, ws = 0.02 rad/s): the u-held prediction with K frozen at rest,
+    where the friction's slope is 50x its slope in motion, loses the link at Np = 30; the run's DivergenceError
+    says so, and its fix (K re-discretized along the plan) brings the link down."""
+    from flatmpc.errors import DivergenceError
+
+    exp = Experiment.from_model(str(NATURAL / "friction_link.py"), scenario="free", duration=0.5)
+    with pytest.raises(DivergenceError, match=r"frozen at the operating point.*hold_update_tol=0\.05.*linearization"):
+        exp.run(exp.make_controller("mpc-df"))
+    r = exp.run(exp.make_controller("mpc-df", hold_update_tol=0.05, linearization="plan"))
+    # from 1.2 rad to a quarter of it in 0.5 s (0.003 rad at 1.5 s), the link speed within its range
+    assert np.all(np.isfinite(r.x)) and abs(r.x[-1, 0]) < 0.25 * abs(r.x[0, 0])
+    assert np.max(np.abs(r.x[:, 1])) < 8.0

@@ -268,6 +268,10 @@ def simulate(
                         "gains or poles and the sample time; if the motion is physical, raise "
                         "SimulationOptions.divergence_limit."))
         )
+        advice = getattr(controller, "divergence_advice", None)
+        own = advice() if callable(advice) else None
+        if own:
+            msg += f" The controller's own diagnosis: {own}"
         if options.keep_going_on_divergence:
             if not fatal:
                 if not limit_reported:

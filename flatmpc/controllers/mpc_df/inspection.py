@@ -42,6 +42,28 @@ class InspectionMixin:
             "Hs_diag_max": float(np.max(np.diag(self.Hs))),
         }
 
+    def divergence_advice(self) -> str | None:
+        """What in this formulation can let a closed loop diverge, with the fix; None when nothing is known.
+
+        Asked by the simulator when a run diverges. A u-held prediction whose within-sample feedback
+        K = dv/dx varies with the state (decided symbolically) but is frozen at the operating point
+        predicts the chain wrongly away from it, by as much as K changes (a tanh friction's slope at
+        rest is many times its slope in motion).
+        """
+        o = self.options
+        if o.prediction_hold != "u" or o.hold_update_tol is not None:
+            return None
+        from flatmpc.controllers.mpc_df.problem import feedback_varies
+
+        if not feedback_varies(self.ocp):
+            return None
+        plan, cli = ("", "") if self.linear else (", linearization='plan'", " --set linearization=plan")
+        return (f"{self.name} predicts with u held and the within-sample feedback K = dv/dx frozen at the operating "
+                f"point, but K varies with the state of {self.system.name!r}, so the prediction is wrong away from "
+                f"that point. Re-discretize it along the plan (hold_update_tol=0.05{plan}; CLI: --set "
+                f"hold_update_tol=0.05{cli}), or predict with v held (prediction_hold='v'); a longer horizon (Np) "
+                "may be needed as well.")
+
     def __repr__(self) -> str:
         o = getattr(self, "options", None)
         if o is None:
