@@ -4,7 +4,7 @@ Call contract
 -------------
 ::
 
-    report = run_bench(["mpc-df", "mpc-df@solver=daqp", "nmpc-ipopt"], repeat=3, warmup=100)
+    report = run_bench(["mpc-df", "mpc-df@solver=daqp", "nmpc-ipopt"], repeat=3)
     print(report.table())            # per configuration: median/p90/p99/max/mean, share over the
     report.write_json("out.json")    # deadline, speed-up vs NMPC-IPOPT, breakdown, check, machine
     report.passed                    # every configuration passed its correctness check
@@ -29,7 +29,7 @@ Protocol
    gets only as many timed runs, at least one, as fit in the budget beside its run 0).
    Whole-step time per step is the simulator's ``step_time`` (``perf_counter_ns`` around
    ``controller.step``: measurement in, u out); the first ``warmup`` steps of every run are
-   dropped and the rest pooled.
+   dropped (default none: whole runs) and the rest pooled.
 5. Under ``hold=inner_loop`` the plant, not the controller, evaluates the input map
    ``u = input_map(x, v, dbar)`` at every RK4 stage (``4 * substeps + 1`` evaluations per step,
    inside the plant's own CasADi step function, where they cannot be timed apart). After each

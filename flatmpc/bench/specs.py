@@ -343,7 +343,9 @@ class BenchOptions:
     repeat : int
         Timed runs per case (>= 1), on top of the instrumented run 0.
     warmup : int
-        Steps dropped at the start of every run (>= 0, < steps).
+        Steps dropped at the start of every timed run (>= 0, < steps). Default 0: whole runs are
+        timed, the transient (where limits bind) included; run 0 (untimed for the statistics)
+        already takes every first-use cost (compiles, caches).
     deadline : float or None
         Real-time deadline per step [s] for the over-deadline share (None: the sample time Ts).
     backend_rtol : float
@@ -383,7 +385,7 @@ class BenchOptions:
     road: str | None = None
     steps: int | None = None
     repeat: int = 3
-    warmup: int = 100
+    warmup: int = 0
     deadline: float | None = None
     backend_rtol: float = 1e-4
     sqp_rtol: float = 1e-3

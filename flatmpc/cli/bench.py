@@ -71,7 +71,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=positive_int, default=None,
                         help="timed runs per configuration, after the instrumented run 0 (default 3; scaling 1)")
     parser.add_argument("--warmup", type=nonnegative_int, default=None,
-                        help="steps dropped at the start of every run (default 100; scaling 20)")
+                        help="steps dropped at the start of every timed run (default 0: whole runs; scaling 20)")
     parser.add_argument("--hold", choices=("zoh", "inner_loop"), default=None,
                         help="the plant's input hold of rows without @hold= (default: flatmpc compare's, zoh)")
     parser.add_argument("--deadline", type=positive_float, default=None,
