@@ -120,6 +120,22 @@ _HIDDEN_CLOSE = ("#if defined(__GNUC__)\n#pragma GCC visibility pop\n#ifdef FLAT
                  "#undef GCC_HASCLASSVISIBILITY\n#undef FLATMPC_NL_VISIBILITY\n#endif\n#endif\n")
 
 
+_MINMAX = {"fmin": "y < x ? y : (x == x ? x : y)", "fmax": "y > x ? y : (x == x ? x : y)"}
+
+
+def _inline_minmax(src: str) -> str:
+    """``src`` with its ``casadi_fmin``/``casadi_fmax`` bodies written inline where the C library is glibc on
+    x86-64: libm's call (not inlined by GCC without -ffinite-math-only) replaced by the comparison it makes,
+    bitwise the same for every input (on equal operands, signed zeros too, x; a NaN operand: the other;
+    checked against glibc 2.36 over zeros, NaN, infinities, subnormals and 10^6 random pairs). Elsewhere
+    libm's call stays."""
+    for name, expr in _MINMAX.items():
+        src = src.replace(f"#else\n  return {name}(x, y);\n#endif",
+                          f"#elif defined(__GLIBC__) && defined(__x86_64__)\n  return {expr};\n"
+                          f"#else\n  return {name}(x, y);\n#endif")
+    return src
+
+
 def _hidden(src: str) -> str:
     """``src`` (generated C) with its helpers (``casadi_sq``, ``casadi_fmin``, ...) hidden under GCC: calls to
     them no longer go through the shared library's PLT and inline (from_flat calls ``casadi_sq`` 52 times and
@@ -166,7 +182,7 @@ class CompiledNonlinearStep(OwnedKernel):
                              "flatmpc_nl_acc": fns["acc"],
                              "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
-        texts = [_hidden(_at_o2(src, "flatmpc_nl_ff")), *force_qp_templates(),
+        texts = [_hidden(_inline_minmax(_at_o2(src, "flatmpc_nl_ff"))), *force_qp_templates(),
                  *((TEMPLATES / n).read_text() for n in TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
         if lib is None:
