@@ -61,3 +61,19 @@ def test_a_divergence_names_the_frozen_feedback_and_its_fix() -> None:
     # from 1.2 rad to a quarter of it in 0.5 s (0.003 rad at 1.5 s), the link speed within its range
     assert np.all(np.isfinite(r.x)) and abs(r.x[-1, 0]) < 0.25 * abs(r.x[0, 0])
     assert np.max(np.abs(r.x[:, 1])) < 8.0
+
+
+@pytest.mark.slow
+def test_a_prediction_that_overflows_over_the_horizon_gives_events_not_numpy_warnings() -> None:
+    """friction_link with its torque limit at Np = 50: the chain re-discretized along the plan grows past
+    1e308 over the horizon on some steps. The Python step's finiteness checks take the fallback (an event
+    each), numpy's overflow warnings (some 2600 in 300 steps before) do not reach the user."""
+    import warnings
+
+    exp = Experiment.from_model(str(NATURAL / "friction_link.py"), keep_going_on_divergence=True, duration=0.6)
+    c = exp.make_controller("mpc-df", Np=50, engine="python")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        r = exp.run(c)
+    assert any(e.kind == "fallback" and "non-finite" in e.message for e in c.events)
+    assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= 1.2 + 1e-9)

@@ -67,6 +67,13 @@ class NonlinearMapMixin:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
         if self._nl_ff is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
             return self._step_nl_compiled(t, x, dbar, preview)
+        # A prediction that overflows over the horizon (a steep re-discretized chain) is caught by the step's
+        # finiteness checks (the fallback and its event say so), not by numpy's warnings.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._step_iterated(t, x, dbar, preview)
+
+    def _step_iterated(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """``_step_general`` with rows or the iterated linearization, in Python."""
         t0 = time.perf_counter()
         if self._slice_dbar:
             dbar = dbar[: self.n_dbar]

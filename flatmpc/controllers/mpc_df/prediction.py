@@ -254,7 +254,8 @@ class PredictionMixin:
     def _recondense(self, K: np.ndarray) -> None:
         """After a re-discretization: the condensed terms and their consumers, the QP's Hessian with the next solve."""
         self._hold_K = K
-        self._condense()
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflowing chain: the step's checks catch it
+            self._condense()
         self.state.H_moved = True
         self.state.H_pending = True  # the backend gets the new Hessian with this step's solve
         self.state.n_hold_updates += 1
