@@ -360,7 +360,7 @@ CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const d
 }
 
 /* _run and _run_held (flatmpc_condense.h); held: the drift's terms through the last _hold's factors */
-static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1, const double* E2,
+CD_HOT static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* Bd, const double* E1, const double* E2,
                   double* Phi, double* Psi, double* W3, double* Hs, double* Fs, double* Gs, double* Gds,
                   double* g0s, double* Gr, double* Kz, double* Astate, int held) {
   const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k), Np = k->Np, NU = k->NU, nq = k->nq, nc = k->nc;
