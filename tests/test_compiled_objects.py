@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from flatmpc.compiled import cache, codegen
-from flatmpc.compiled.objects import object_headers, one_translation_unit, separate_object, split_objects
+from flatmpc.compiled.objects import object_flags, object_headers, one_translation_unit, separate_object, split_objects
 
 needs_cc = pytest.mark.skipif(codegen.find_compiler()[0] is None, reason="no C compiler")
 
@@ -105,12 +105,17 @@ def test_object_key_follows_the_flags_and_the_compiler(fresh_cache: Path, monkey
     for src in (small, large):
         lib, why = codegen.load_library(src, "flags")
         assert lib is not None and _call(lib, "own", 1.5) == 3.0, why
-    assert len(list(fresh_cache.glob("obj_*.o"))) == 2  # -O2 and -O1 objects
+    # the shared object takes the level of its own size (-O2), also inside the large library built at -O1:
+    # one object for both
+    assert len(list(fresh_cache.glob("obj_*.o"))) == 1
+    unit = next(iter(split_objects(large)[1].values()))
+    assert object_flags(("-O1", "-fPIC"), unit) == ("-O2", "-fPIC") == object_flags(("-O2", "-fPIC"), unit)
+    assert object_flags(("-O2", "-fPIC"), unit + " " * codegen.LARGE_SOURCE_BYTES) == ("-O1", "-fPIC")
     cc = codegen.find_compiler()[0]
     monkeypatch.setenv("CC", " ".join([*cc, "-Wall"]))  # another compiler command: another identity
     lib, why = codegen.load_library(small, "another compiler")
     assert lib is not None and _call(lib, "own", 1.5) == 3.0, why
-    assert len(list(fresh_cache.glob("obj_*.o"))) == 3
+    assert len(list(fresh_cache.glob("obj_*.o"))) == 2
 
 
 @needs_cc

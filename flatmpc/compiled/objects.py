@@ -20,12 +20,13 @@ gives ``(source, {})``.
 
 ``build_shared(source, compiler, identity, flags, build_dir, root, name, jobs, timeout, announce)``
 compiles ``source`` into ``build_dir/name`` (a shared object) with ``flags``
-(:func:`~flatmpc.compiled.toolchain.cflags_for` the whole source: every part of one library is built
-with the same flags; ``announce(sizes)`` is told the bytes of each unit about to be compiled):
+(:func:`~flatmpc.compiled.toolchain.cflags_for` the whole source; an object takes the optimization level
+its own size asks for, so that a small shared solver stays at -O2 inside a large library built at -O1;
+``announce(sizes)`` is told the bytes of each unit about to be compiled):
 
 * without marks: one compiler call, ``<compiler> <flags> -o name name.c -lm``;
 * with marks: each object is looked up in the cache as ``root/obj_<key>.o`` (``key``: sha256 over
-  its translation unit, the compiler identity and the flags; the entry verified against its
+  its translation unit, the compiler identity and its flags; the entry verified against its
   manifest, :class:`~flatmpc.compiled.cache.CacheEntry`), the missing ones are compiled together
   with the rest of the source (``-c``, up to ``jobs`` compilers at once, the largest first), then
   linked into the shared
@@ -46,9 +47,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from flatmpc.compiled.cache import CacheEntry, run_compilers
+from flatmpc.compiled.toolchain import cflags_for
 
-__all__ = ["OBJECT_PREFIX", "CompileFailedError", "build_shared", "object_headers", "one_translation_unit",
-           "separate_object", "split_objects"]
+__all__ = ["OBJECT_PREFIX", "CompileFailedError", "build_shared", "object_flags", "object_headers",
+           "one_translation_unit", "separate_object", "split_objects"]
 
 OBJECT_PREFIX = "obj_"
 """File prefix of a cached object (``obj_<key>.o``, its source ``.c`` and manifest ``.json``)."""
@@ -158,35 +160,46 @@ def build_shared(source: str, compiler: list[str], identity: str, flags: tuple[s
                              build_dir), build_dir, [name])
         return 0
     cflags = tuple(f for f in flags if f != "-shared")
-    todo: list[tuple[CacheEntry, str]] = []  # (entry, local file stem)
+    todo: list[tuple[CacheEntry, str, tuple[str, ...]]] = []  # (entry, local file stem, its flags)
     linked = []
     for unit in objects.values():
-        entry = CacheEntry(root, _object_key(unit, identity, cflags), prefix=OBJECT_PREFIX, suffix=".o")
+        oflags = object_flags(cflags, unit)
+        entry = CacheEntry(root, _object_key(unit, identity, oflags), prefix=OBJECT_PREFIX, suffix=".o")
         local = f"{OBJECT_PREFIX}{entry.key}"
         if f"{local}.o" in linked:  # two names with the same text: one object
             continue
         linked.append(f"{local}.o")
         if not _cached_copy(entry, build_dir / f"{local}.o"):
             (build_dir / f"{local}.c").write_text(unit)
-            todo.append((entry, local))
+            todo.append((entry, local, oflags))
     (build_dir / f"{stem}_rest.c").write_text(rest)
     if not todo:
         say([len(rest.encode())])
         _check(run_compilers([[*compiler, *flags, "-o", name, f"{stem}_rest.c", *linked, "-lm"]], build_dir, timeout,
                              1, build_dir), build_dir, [name])
         return 0
-    stems = [local for _, local in todo] + [f"{stem}_rest"]
+    unit_flags = {local: oflags for _, local, oflags in todo}
+    unit_flags[f"{stem}_rest"] = cflags
+    stems = list(unit_flags)
     sizes = {k: (build_dir / f"{k}.c").stat().st_size for k in stems}
     stems.sort(key=lambda k: -sizes[k])  # the largest first: they finish together on fewer compilers than jobs
     say([sizes[k] for k in stems])
-    results = run_compilers([[*compiler, *cflags, "-c", "-o", f"{k}.o", f"{k}.c"] for k in stems], build_dir,
-                            timeout, jobs, build_dir)
+    results = run_compilers([[*compiler, *unit_flags[k], "-c", "-o", f"{k}.o", f"{k}.c"] for k in stems],
+                            build_dir, timeout, jobs, build_dir)
     _check(results, build_dir, [f"{k}.o" for k in stems])
     _check(run_compilers([[*compiler, *flags, "-o", name, f"{stem}_rest.o", *linked, "-lm"]], build_dir, timeout, 1,
                          build_dir), build_dir, [name])
-    for entry, local in todo:
+    for entry, local, _ in todo:
         entry.commit(build_dir / f"{local}.o", build_dir / f"{local}.c")
     return len(todo)
+
+
+def object_flags(cflags: tuple[str, ...], unit: str) -> tuple[str, ...]:
+    """``cflags`` with the optimization level :func:`~flatmpc.compiled.toolchain.cflags_for` gives ``unit``'s size."""
+    level = next((f for f in cflags_for(len(unit.encode())) if f.startswith("-O")), None)
+    if level is None:
+        return cflags
+    return tuple(level if f.startswith("-O") else f for f in cflags)
 
 
 def _check(results: list[tuple[int, str]], build_dir: Path, outputs: list[str]) -> None:
