@@ -30,8 +30,8 @@ SLOW: set[tuple[str, int]] = set()
 longest (README.md's two_tank with NMPC-IPOPT, the motor's compare, export_c.md's export and
 build) take 1.5-4.5 s each, also on an empty compile cache."""
 CLUSTER = {  # blocks that need a running SLURM or Kubernetes cluster: names checked, not run
-    ("README.md", 2): "a SLURM cluster (dask-jobqueue)",
-    ("README.md", 3): "a Kubernetes cluster with the Dask operator",
+    ("README.md", 3): "a SLURM cluster (dask-jobqueue)",
+    ("README.md", 4): "a Kubernetes cluster with the Dask operator",
 }
 
 

@@ -82,7 +82,8 @@ class InspectionMixin:
             + (f", tail input weight x{self.terminal_rho:g}" if self.terminal_cost == "bounded_dare" else ""),
             f"state map {self.maps.state_map_kind!r}: "
             + (
-                "z = M x + N dbar from precomputed matrices, constant H (no CasADi call for z)"
+                "z = M x + N dbar from precomputed matrices (no CasADi call for z)"
+                + (", constant H" if self._hold_jac is None else ", H re-condensed with the hold (below)")
                 if self.linear
                 else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
                 f"than {o.hessian_update_tol:g} (relative)"
