@@ -1,12 +1,13 @@
-"""The condensed prediction and cost terms of MPC-DF, and their update when the hold moves.
+"""The running prediction of the Python step, and its update when the hold moves.
 
 Call contract
 -------------
-Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_condense()`` (constructor,
-after the weights, the quantity matrices and ``self.hold``; again on every update) computes from
-``self.hold`` (:mod:`.hold`): Phi, Psi (:mod:`.condensing`) and the drift Pd, then H, W, F, G, Gd,
-g0 of ``g = F z + G dbar_pred + Gd dbar + g0`` (quantities included) and their scaled forms with
-the decision scaling fixed at construction (``Dv``, ``cost_scale``).
+Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. The running prediction starts as
+the constructed one (``problem.terms``, :mod:`.problem`, taken by ``_use_terms``); ``_condense()``
+re-condenses it from ``self.hold`` (or the stages' holds) with :func:`~.problem.condense`: Phi, Psi
+and the drift Pd, then H, W, F, G, Gd, g0 of ``g = F z + G dbar_pred + Gd dbar + g0`` (quantities
+included) and their scaled forms with the decision scaling fixed at construction (``Dv``,
+``cost_scale``).
 
 ``hold_update_tol`` (``prediction_hold="u"`` only): ``_update_hold(x, dbar)`` at the start of a
 Python step evaluates the within-sample feedback K, along the shifted previous plan (one K_i per
