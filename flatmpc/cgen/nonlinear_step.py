@@ -182,7 +182,10 @@ class CompiledNonlinearStep(OwnedKernel):
                              "flatmpc_nl_acc": fns["acc"],
                              "flatmpc_nl_accx": fns["accx"], "flatmpc_nl_u": fns["u"], "flatmpc_nl_umap": fns["umap"],
                              "flatmpc_rows_alpha": fns["alpha"]})
-        texts = [_hidden(_inline_minmax(_at_o2(src, "flatmpc_nl_ff"))), *force_qp_templates(),
+        sizes = (f"#define FLATMPC_NL_SIZES 1\n#define FLATMPC_NL_NX {nx}\n#define FLATMPC_NL_NU {nu}\n"
+                 f"#define FLATMPC_NL_NB {nb}\n#define FLATMPC_NL_NP {Np}\n#define FLATMPC_NL_NC {nc}\n"
+                 f"#define FLATMPC_NL_NK {n_stages}\n")  # the step's loops over them unroll (flatmpc_nl_parts.h)
+        texts = [_hidden(_inline_minmax(_at_o2(src, "flatmpc_nl_ff"))), *force_qp_templates(), sizes,
                  *((TEMPLATES / n).read_text() for n in TEXTS)]
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows (nonlinear state map)")
         if lib is None:

@@ -41,6 +41,30 @@ int flatmpc_nl_umap_work(int*, int*, int*, int*);
 int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_rows_alpha_work(int*, int*, int*, int*);
 
+/* The sizes: compiled in when FLATMPC_NL_SIZES is defined (with FLATMPC_NL_NX, _NU, _NB, _NP, _NC, _NK: the
+ * in-process library, built per controller; flatmpc_nl_step_new refuses other sizes), so that the loops over
+ * them unroll and vectorize (the same operations in the same order: the same results); read from the state
+ * otherwise (the export). */
+#ifdef FLATMPC_NL_SIZES
+#define NLS_nx(k) FLATMPC_NL_NX
+#define NLS_nu(k) FLATMPC_NL_NU
+#define NLS_nb(k) FLATMPC_NL_NB
+#define NLS_Np(k) FLATMPC_NL_NP
+#define NLS_NU(k) (FLATMPC_NL_NP * FLATMPC_NL_NU)
+#define NLS_nc(k) FLATMPC_NL_NC
+#define NLS_nr(k) (FLATMPC_NL_NP * FLATMPC_NL_NC)
+#define NLS_nK(k) FLATMPC_NL_NK
+#else
+#define NLS_nx(k) ((k)->nx)
+#define NLS_nu(k) ((k)->nu)
+#define NLS_nb(k) ((k)->nb)
+#define NLS_Np(k) ((k)->Np)
+#define NLS_NU(k) ((k)->NU)
+#define NLS_nc(k) ((k)->nc)
+#define NLS_nr(k) ((k)->nr)
+#define NLS_nK(k) ((k)->nK)
+#endif
+
 /* The fields by id (flatmpc/cgen/nonlinear_step.py's FIELDS, in this order). */
 enum {
   F_P, F_DV, F_Q3, F_RBAR, F_A, F_LO, F_HI, F_WIDTH, F_RSCALE, F_UMIN, F_UMAX, F_VMIN, F_VMAX, F_KZ, F_AD, F_BD,
@@ -150,7 +174,7 @@ static void sizes(flatmpc_nl_step_t* k, nl_work fw, int* a, int* r, int* iw, int
 
 /* S = Jx^-1 (LU with partial pivoting, as LAPACK's gesv on the identity); NaN where singular. */
 static void inverse(flatmpc_nl_step_t* k, const double* Jcm, double* S) {
-  int n = k->nx, i, j, c, piv[64];
+  int n = NLS_nx(k), i, j, c, piv[64];
   double* a = k->lu;
   for (i = 0; i < n; i++)
     for (j = 0; j < n; j++) a[i * n + j] = Jcm[i + n * j];
@@ -194,7 +218,7 @@ static void inverse(flatmpc_nl_step_t* k, const double* Jcm, double* S) {
 }
 
 static void shifted_plan(flatmpc_nl_step_t* k, double* out) {
-  int nu = k->nu, NU = k->NU;
+  int nu = NLS_nu(k), NU = NLS_NU(k);
   const double* plan = k->f[F_PLAN];
   if (!k->f[F_FLAGS][0]) {
     memset(out, 0, sizeof(double) * NU);
@@ -207,7 +231,7 @@ static void shifted_plan(flatmpc_nl_step_t* k, double* out) {
 /* The chain along V: Zl = base + Psi V; at every stage x_i = from_flat(Zl_i, dbar_i) and its derivatives,
  * S_i = (dz/dx)^-1 and Dr_i = -S_i dz/ddbar at x_i (the implicit function's, as from_flat_linearization). */
 static void plan_lin(flatmpc_nl_step_t* k, const double* V) {
-  int i, r, c, n, a, nx = k->nx, nb = k->nb, Np = k->Np, NU = k->NU;
+  int i, r, c, n, a, nx = NLS_nx(k), nb = NLS_nb(k), Np = NLS_Np(k), NU = NLS_NU(k);
   const double* Psi = k->f[F_PSI];
   const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
   double t0 = nl_now();
@@ -235,9 +259,9 @@ static void plan_lin(flatmpc_nl_step_t* k, const double* V) {
 }
 
 static void chain_base(flatmpc_nl_step_t* k) {
-  int i, r, c, nx = k->nx;
+  int i, r, c, nx = NLS_nx(k);
   const double *Phi = k->f[F_PHI], *z = k->f[F_Z];
-  for (i = 0; i < k->Np; i++)
+  for (i = 0; i < NLS_Np(k); i++)
     for (r = 0; r < nx; r++) {
       double s = 0.0;
       for (c = 0; c < nx; c++) s += Phi[(i * nx + r) * nx + c] * z[c];
@@ -247,7 +271,7 @@ static void chain_base(flatmpc_nl_step_t* k) {
 
 /* The flat chain's LQR law rolled out from z (iterated._law_plan), cached for the step. */
 static int law_plan(flatmpc_nl_step_t* k) {
-  int i, a, j, nu = k->nu, nx = k->nx;
+  int i, a, j, nu = NLS_nu(k), nx = NLS_nx(k);
   double *zi = k->zi, *zn = k->zi + nx, *V = k->Vlaw;
   const double *K = k->f[F_KZ], *Ad = k->f[F_AD], *Bd = k->f[F_BD];
   if (k->law_state) return k->law_state > 0;
@@ -256,7 +280,7 @@ static int law_plan(flatmpc_nl_step_t* k) {
     return 0;
   }
   memcpy(zi, k->f[F_Z], sizeof(double) * nx);
-  for (i = 0; i < k->Np; i++) {
+  for (i = 0; i < NLS_Np(k); i++) {
     const double* zr = k->has_ref ? k->f[F_ZREF] + (i ? i - 1 : 0) * nx : k->f[F_ZEQ];
     for (a = 0; a < nu; a++) {
       double s = 0.0, v;
@@ -274,17 +298,17 @@ static int law_plan(flatmpc_nl_step_t* k) {
     }
     memcpy(zi, zn, sizeof(double) * nx);
   }
-  k->law_state = nl_finite(V, k->NU) ? 1 : -1;
+  k->law_state = nl_finite(V, NLS_NU(k)) ? 1 : -1;
   return k->law_state > 0;
 }
 
 /* The plant's samples along V from x, one sample at a time: X (Np, nx) into Xo, and (Wo not NULL) their
  * Jacobian W3 = dX/dV into Wo (condensing.varying_prediction of the samples' A_i, B_i). */
 static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo) {
-  int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, nb = k->nb;
+  int i, r, c, n, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), nb = NLS_nb(k);
   const double* p = PTR(k->n_p ? k->f[F_P] : NULL);
   double t0 = nl_now();
-  for (i = 0; i < k->Np; i++) {
+  for (i = 0; i < NLS_Np(k); i++) {
     const double* xi = i ? Xo + (i - 1) * nx : k->f[F_X];
     const double* Di = PTR(nb ? k->Dst + i * nb : NULL);
     if (Wo) cas(k, flatmpc_nl_acc, xi, V + i * nu, Di, p, Xo + i * nx, k->Ab + (long)nx * nx * i, k->Bb + (long)nx * nu * i);
@@ -295,7 +319,7 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
     k->f[F_CALLS][C_SAMPLE] += 1.0;
     return;
   }
-  for (i = 0; i < k->Np; i++) { /* W_i = A_i W_{i-1}, + B_i on stage i */
+  for (i = 0; i < NLS_Np(k); i++) { /* W_i = A_i W_{i-1}, + B_i on stage i */
     const double* A = k->Ab + (long)nx * nx * i;
     const double* B = k->Bb + (long)nx * nu * i;
     for (r = 0; r < nx; r++) { /* W_{i-1} reaches v_0 .. v_{i-1} only */
@@ -315,7 +339,7 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
 
 /* The merit (iterated._merit) of the samples X of the plan V. */
 static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
-  int i, r, c, n, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
+  int i, r, c, n, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), Np = NLS_Np(k), nr = NLS_nr(k), nc = NLS_nc(k);
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *refX = k->f[F_REFX], *W = k->f[F_WIDTH];
   double J = 0.0, vr = 0.0, s1 = 0.0, s2 = 0.0;
   for (i = 0; i < Np; i++)
@@ -339,7 +363,7 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
     }
     J -= 2.0 * t;
   }
-  if (!nr && !k->nK) return J;
+  if (!nr && !NLS_nK(k)) return J;
   for (i = 0; i < Np; i++)
     for (c = 0; c < nc; c++) {
       double rv = 0.0, ex;
@@ -348,12 +372,12 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
       s1 += ex;
       s2 += ex * ex;
     }
-  if (k->nK) { /* u_i = input_map(x_i, v_i, dbar_i) at the stage starts with actuator rows (the same values as
+  if (NLS_nK(k)) { /* u_i = input_map(x_i, v_i, dbar_i) at the stage starts with actuator rows (the same values as
                  * the rows' linearization flatmpc_rows_alpha gives, without its Jacobians) */
-    for (i = 0; i < k->nK; i++)
-      cas(k, flatmpc_nl_u, i ? X + (i - 1) * nx : k->f[F_X], V + i * nu, PTR(k->nb ? k->Dst + i * k->nb : NULL),
+    for (i = 0; i < NLS_nK(k); i++)
+      cas(k, flatmpc_nl_u, i ? X + (i - 1) * nx : k->f[F_X], V + i * nu, PTR(NLS_nb(k) ? k->Dst + i * NLS_nb(k) : NULL),
           PTR(k->n_p ? k->f[F_P] : NULL), k->U + i * nu, NULL, NULL);
-    for (i = 0; i < k->nK * nu; i++) {
+    for (i = 0; i < NLS_nK(k) * nu; i++) {
       double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i % nu], k->f[F_UMIN][i % nu] - k->U[i]), 0.0) / W[nr + i];
       s1 += ex;
       s2 += ex * ex;
@@ -366,7 +390,7 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
  * kept (a step's start plan, and each taken plan, is evaluated again on its samples with their Jacobians,
  * the same X; the input map's stage 0 reads the step's x, constant over the step). */
 static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
-  int e, nX = k->Np * k->nx, NU = k->NU;
+  int e, nX = NLS_Np(k) * NLS_nx(k), NU = NLS_NU(k);
   double t0 = nl_now(), m, *slot;
   for (e = 0; e < k->n_mc; e++) {
     const double* c = k->mc + (long)e * (nX + NU + 1);
@@ -389,7 +413,7 @@ static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
 
 /* One QP on x_i = X_i + W3_i (V - Vlin) (iterated._linearized_qp): returns DAQP's flag, or NONFINITE. */
 static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
-  int i, r, c, n, j, nx = k->nx, nu = k->nu, NU = k->NU, Np = k->Np, nr = k->nr, nc = k->nc;
+  int i, r, c, n, j, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), Np = NLS_Np(k), nr = NLS_nr(k), nc = NLS_nc(k);
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *Dv = k->f[F_DV];
   double *gs = k->f[F_GS], *Hs = k->f[F_HS], *H = k->H, *rs = k->f[F_RSCALE];
   for (i = 0; i < Np; i++)
@@ -470,7 +494,7 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
   k->solves++;
   {
     double t0 = nl_now();
-    int flag = flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(k->nb ? k->Dst : NULL), Vlin, gs, Hs,
+    int flag = flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(NLS_nb(k) ? k->Dst : NULL), Vlin, gs, Hs,
                                       nr ? k->As : NULL, PTR(nr ? k->ls : NULL), PTR(nr ? k->us : NULL), k->xq);
     k->f[F_PROF][P_QP_SOLVE] += nl_now() - t0;
     return flag;

@@ -26,6 +26,13 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   long big = (long)Np * nx * NU;
   flatmpc_nl_step_t* k = calloc(1, sizeof(flatmpc_nl_step_t));
   int n[F_N];
+#ifdef FLATMPC_NL_SIZES
+  if (nx != FLATMPC_NL_NX || nu != FLATMPC_NL_NU || nb != FLATMPC_NL_NB || Np != FLATMPC_NL_NP ||
+      nc != FLATMPC_NL_NC || nK != FLATMPC_NL_NK) { /* not the sizes compiled in */
+    free(k);
+    k = NULL;
+  }
+#endif
   if (!k) {
     if (force) flatmpc_force_qp_free(force);
     return NULL;
@@ -141,17 +148,17 @@ void flatmpc_nl_step_rows(const flatmpc_nl_step_t* k, double* A, double* l, doub
 
 /* The chain's iterations from Vlin (iterated._iterate_chain, after the feedback's test). */
 static void chain_iterations(flatmpc_nl_step_t* k) {
-  int it, n, i, r, c, NU = k->NU, nx = k->nx;
+  int it, n, i, r, c, NU = NLS_NU(k), nx = NLS_nx(k);
   const double* Dv = k->f[F_DV];
   k->have_c = 0;
   for (it = 0; it < k->L; it++) {
     int flag;
     if (it) plan_lin(k, k->Vlin);
-    if (!nl_finite(k->X, k->Np * nx) || !nl_finite(k->S3, k->Np * nx * nx)) break;
-    for (i = 0; i < k->Np; i++) /* W3 = S_i Psi_i (stage i's rows reach v_0 .. v_i only) */
+    if (!nl_finite(k->X, NLS_Np(k) * nx) || !nl_finite(k->S3, NLS_Np(k) * nx * nx)) break;
+    for (i = 0; i < NLS_Np(k); i++) /* W3 = S_i Psi_i (stage i's rows reach v_0 .. v_i only) */
       for (r = 0; r < nx; r++) {
         double* w = k->W3 + ((long)i * nx + r) * NU;
-        int m = (i + 1) * k->nu;
+        int m = (i + 1) * NLS_nu(k);
         for (n = 0; n < NU; n++) w[n] = 0.0;
         for (c = 0; c < nx; c++) {
           double s = k->S3[(i * nx + r) * nx + c];
@@ -183,7 +190,7 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
 
 /* The iterations on the plant's samples from Vlin (iterated._iterate_sampled). */
 static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
-  int it, j, n, NU = k->NU, nX = k->Np * k->nx;
+  int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
   k->have_s = 0;
@@ -249,7 +256,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
 
 /* The rest of the step after the feedback's test (iterate), the plan and u. */
 static int rest(flatmpc_nl_step_t* k) {
-  int n, jj, start = -1, NU = k->NU, nu = k->nu, flag;
+  int n, jj, start = -1, NU = NLS_NU(k), nu = NLS_nu(k), flag;
   double m_start = INFINITY, *status = k->f[F_STATUS];
   const double *Dv = k->f[F_DV], *xr = NULL;
   chain_iterations(k);
@@ -266,7 +273,7 @@ static int rest(flatmpc_nl_step_t* k) {
       }
       if (j == 2 && !law_plan(k)) continue;
       sample(k, V, k->Xb, NULL);
-      mj = nl_finite(k->Xb, k->Np * k->nx) ? merit(k, k->Xb, V) : INFINITY;
+      mj = nl_finite(k->Xb, NLS_Np(k) * NLS_nx(k)) ? merit(k, k->Xb, V) : INFINITY;
       if (start < 0 || mj < lowered(m_start)) {
         start = j;
         m_start = mj;
@@ -298,7 +305,7 @@ static int rest(flatmpc_nl_step_t* k) {
     int ok = 1, a;
     for (n = 0; n < NU; n++) k->f[F_PLAN][n] = Dv[n] * xr[n];
     k->f[F_FLAGS][0] = 1.0;
-    cas(k, flatmpc_nl_umap, k->f[F_X], k->f[F_PLAN], PTR(k->nb ? k->f[F_DBAR] : NULL),
+    cas(k, flatmpc_nl_umap, k->f[F_X], k->f[F_PLAN], PTR(NLS_nb(k) ? k->f[F_DBAR] : NULL),
         PTR(k->n_p ? k->f[F_P] : NULL), u, k->f[F_SCREEN], NULL);
     for (a = 0; a < nu; a++) ok &= (u[a] - u[a] == 0.0) && u[a] >= k->f[F_ULO][a] && u[a] <= k->f[F_UHI][a];
     k->f[F_UOK][0] = ok;
@@ -312,7 +319,7 @@ static int rest(flatmpc_nl_step_t* k) {
  * j = ceil(log2(norm / limit)), each stage's squared j times here, and Ad, Bd read from them unbalanced
  * (hold.hold_from_exponential: Ad = I + Ef[:nz, nz:2nz], Bd = Ef[:nz, 2nz:2nz+nu], Ef = D Eb D^-1). */
 static void squared(flatmpc_nl_step_t* k, int j) {
-  int i, s, r, c, a, n = k->n_hexp, nx = k->nx, nu = k->nu, Np = k->Np;
+  int i, s, r, c, a, n = k->n_hexp, nx = NLS_nx(k), nu = NLS_nu(k), Np = NLS_Np(k);
   const double* d = k->f[F_HEXPD];
   k->hh[0] = ldexp(k->f[F_HEXPC][0], -j);
   k->arg[2] = k->hh;
@@ -341,7 +348,7 @@ static void squared(flatmpc_nl_step_t* k, int j) {
  * hold_expm.HoldExponential.discretize's generated call, then condensing.varying_prediction): 1 done
  * (fields Phi, Psi), 0 not finite (the last prediction kept). */
 static int rediscretize(flatmpc_nl_step_t* k) {
-  int i, a, b, r, c, n, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU;
+  int i, a, b, r, c, n, nx = NLS_nx(k), nu = NLS_nu(k), nb = NLS_nb(k), Np = NLS_Np(k), NU = NLS_NU(k);
   const double *K = k->f[F_K], *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Drs = k->f[F_DRS], *hc = k->f[F_HEXPC];
   double *Phi = k->f[F_PHI], *Psi = k->f[F_PSI];
   for (i = 0; i < Np; i++)
@@ -389,7 +396,7 @@ static int rediscretize(flatmpc_nl_step_t* k) {
 }
 
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
-  int i, r, c, a, b, nx = k->nx, nb = k->nb, nu = k->nu, Np = k->Np;
+  int i, r, c, a, b, nx = NLS_nx(k), nb = NLS_nb(k), nu = NLS_nu(k), Np = NLS_Np(k);
   double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF];
   k->t_begin = k->t_phase = nl_now();
   memset(prof, 0, sizeof(double) * P_N);
@@ -423,13 +430,13 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       k->Dst[i * nb + b] = i ? k->D[(i - 1) * nb + b] : k->f[F_DBAR][b];
     }
   if (k->f[F_FLAGS][0]) shifted_plan(k, k->Vlin);
-  else if (k->has_ref) memcpy(k->Vlin, k->f[F_REFV], sizeof(double) * k->NU);
-  else memset(k->Vlin, 0, sizeof(double) * k->NU);
-  memcpy(k->V0, k->Vlin, sizeof(double) * k->NU);
+  else if (k->has_ref) memcpy(k->Vlin, k->f[F_REFV], sizeof(double) * NLS_NU(k));
+  else memset(k->Vlin, 0, sizeof(double) * NLS_NU(k));
+  memcpy(k->V0, k->Vlin, sizeof(double) * NLS_NU(k));
   chain_base(k);
   plan_lin(k, k->Vlin);
   if (!(nl_finite(k->X, Np * nx) && nl_finite(k->S3, Np * nx * nx)) && law_plan(k)) {
-    memcpy(k->Vlin, k->Vlaw, sizeof(double) * k->NU);
+    memcpy(k->Vlin, k->Vlaw, sizeof(double) * NLS_NU(k));
     plan_lin(k, k->Vlin);
   }
   phase(k, P_START);
@@ -490,7 +497,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
 
 int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted) {
   if (accepted) {
-    memcpy(k->f[F_HOLDK], k->f[F_K], sizeof(double) * k->Np * k->nu * k->nx);
+    memcpy(k->f[F_HOLDK], k->f[F_K], sizeof(double) * NLS_Np(k) * NLS_nu(k) * NLS_nx(k));
     chain_base(k);
     plan_lin(k, k->Vlin);
   }
