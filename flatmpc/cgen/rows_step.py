@@ -8,7 +8,7 @@ CodeGenerator (``functions``: ``holdjac`` the feedback's Jacobians along the pla
 U, Jx, Jd``, ``umap`` the input map with the decoupling check's screen ``(x, v, dbar, p) -> u,
 screen``, ``alpha`` the input map's linearization ``(X, V, D, p) -> U, Jx, Jv``, ``sample`` the
 plant's sample along the plan), compiles them with the vendored DAQP and
-``templates/flatmpc_{softqp,force_qp,residual,condense,rows_ref,rows_step}.c`` into one cached library and
+``templates/flatmpc_{softqp,force_qp,condense,residual,rows_ref,rows_step}.c`` into one cached library and
 builds its objects (``force``: the keyword arguments of :class:`.force_qp.CompiledForceQP` after
 ``alpha``; ``residual``: those of :class:`.residual.CompiledResidual` after ``sample``; ``condense``:
 those of :class:`.condense.CompiledCondense`). Its data are :attr:`fields`, writable numpy views of
@@ -80,8 +80,8 @@ class CompiledRowsStep(OwnedKernel):
 
         src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
                              "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
-        texts = [src, *force_qp_templates(), *residual_templates(), *condense_templates(nx, nu, n_dbar),
-                 *((TEMPLATES / n).read_text() for n in STEP_TEXTS)]
+        texts = [src, *force_qp_templates(), *condense_templates(nx, nu, n_dbar), *residual_templates(),
+                 *((TEMPLATES / n).read_text() for n in STEP_TEXTS)]  # the sizes (FLATMPC_CD_*) before the residual
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")

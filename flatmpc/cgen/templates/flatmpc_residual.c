@@ -12,6 +12,24 @@
 #pragma GCC optimize("O2", "tree-loop-vectorize")
 #endif
 
+/* FLATMPC_CD_NX, _NU, _NB (defined before this file in the unit, optional): the sizes known when compiling,
+ * the small loops unrolled; without them the same code with the sizes at run time */
+#ifdef FLATMPC_CD_NX
+#define RES_NX(k) FLATMPC_CD_NX
+#else
+#define RES_NX(k) ((k)->nx)
+#endif
+#ifdef FLATMPC_CD_NU
+#define RES_NU(k) FLATMPC_CD_NU
+#else
+#define RES_NU(k) ((k)->nu)
+#endif
+#ifdef FLATMPC_CD_NB
+#define RES_NB(k) FLATMPC_CD_NB
+#else
+#define RES_NB(k) ((k)->nb)
+#endif
+
 int flatmpc_res_sample(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_res_sample_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
@@ -129,7 +147,7 @@ static void res_matvec(const double* W, int rows, int cols, const double* v, dou
 int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* U, const double* V,
                           const double* Dall, const double* Ad, const double* Bd, const double* E1,
                           const double* E2, const double* Gr, double* Zr, double* g) {
-  int i, j, a, b, c, n, nx = k->nx, nu = k->nu, nb = k->nb, nd = k->nd, Np = k->Np, K = k->K, na = 0;
+  int i, j, a, b, c, n, nx = RES_NX(k), nu = RES_NU(k), nb = RES_NB(k), nd = k->nd, Np = k->Np, K = k->K, na = 0;
   int finite = 1;
   double chk = 0.0;
   for (c = 0; c < (Np + 1) * nb; c++) chk += Dall[c] - Dall[c];

@@ -16,6 +16,24 @@
 #pragma GCC optimize("O2", "tree-loop-vectorize")
 #endif
 
+/* FLATMPC_CD_NX, _NU, _NB (the condensing's, defined before it in the unit, optional): the sizes known when
+ * compiling, the step's small loops unrolled; without them the same code with the sizes at run time */
+#ifdef FLATMPC_CD_NX
+#define RS_NX(k) FLATMPC_CD_NX
+#else
+#define RS_NX(k) ((k)->nx)
+#endif
+#ifdef FLATMPC_CD_NU
+#define RS_NU(k) FLATMPC_CD_NU
+#else
+#define RS_NU(k) ((k)->nu)
+#endif
+#ifdef FLATMPC_CD_NB
+#define RS_NB(k) FLATMPC_CD_NB
+#else
+#define RS_NB(k) ((k)->nb)
+#endif
+
 /* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read (POSIX;
  * FLATMPC_NO_PROFILE defined: no clock, the profile stays 0) */
 static double rs_now(void) {
@@ -215,7 +233,7 @@ static void drift_z(flatmpc_rows_step_t* k) {
 }
 
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
-  int i, a, b, j, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, finite = 1;
+  int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, finite = 1;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
   double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
   double worst = 0.0, t0 = rs_now();
@@ -302,7 +320,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
 }
 
 int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) {
-  int i, a, b, c, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np, NU = k->NU, nr = k->nr, nc = k->nc, flag;
+  int i, a, b, c, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, nr = k->nr, nc = k->nc, flag;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR], *dpred = k->f[F_DPRED];
   double *z = k->f[F_Z], *gs = k->f[F_GSOUT], *H = NULL, chk = 0.0, t0 = rs_now(), t1;
   *solves = 0;
@@ -419,7 +437,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
 }
 
 int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k) {
-  int i, a, j, b, sq = 0, nx = k->nx, nu = k->nu, nb = k->nb, Np = k->Np;
+  int i, a, j, b, sq = 0, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np;
   const double *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Dr = k->f[F_DR];
   /* Kd_i = Jx_i Dr + Jd_i (hold.feedback_at) */
   for (i = 0; i < Np; i++)
