@@ -144,6 +144,16 @@ def _hidden(src: str) -> str:
     return _HIDDEN_OPEN + src + "\n" + _HIDDEN_CLOSE
 
 
+def _expanded(f: ca.Function) -> ca.Function:
+    """An MX Function expanded to SX (its generated code without the MX call overhead), else ``f``."""
+    if not f.is_a("MXFunction"):
+        return f
+    try:
+        return f.expand()
+    except Exception:  # a part SX cannot hold (a rootfinder): the MX code as it is
+        return f
+
+
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
     """A Function of the given shapes returning zeros (the place of a part this configuration lacks)."""
     args = [ca.MX.sym(f"a{i}", *s) for i, s in enumerate(ins)]
@@ -177,6 +187,8 @@ class CompiledNonlinearStep(OwnedKernel):
         if fns.get("acc") is None:
             fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
             fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1)])
+        for name in ("alpha", "holdjac"):
+            fns[name] = _expanded(fns[name])
         src = casadi_source({"flatmpc_nl_lin": fns["lin"], "flatmpc_nl_ff": fns["ff"],
                              "flatmpc_nl_holdjac": fns["holdjac"], "flatmpc_nl_hexp": fns["hexp"],
                              "flatmpc_nl_acc": fns["acc"],
