@@ -207,8 +207,11 @@ def engine_note(name: str, metadata: dict[str, object]) -> str | None:
     why = metadata.get("controller_engine_reason")
     if metadata.get("controller_engine") != "python" or not why:
         return None
+    hint = ""
+    if name == "mpc-df" and "disturbance_model='preview'" in str(why):
+        hint = " On the command line, --controller mpc-df-preview is MPC-DF with disturbance_model='preview'."
     return (f"{name} runs its step in Python, not in C: {why}. The closed loop is the same to rounding, only "
-            "slower; engine='python' chooses it without this note, engine='c' raises with this reason.")
+            "slower; engine='python' chooses it without this note, engine='c' raises with this reason." + hint)
 
 
 def sensor_spec(text: str) -> dict[str, float | None]:

@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {note}")
     if res.recording is not None:
         r = controller
-        print(f"replay.bin: {res.recording.n_steps} steps of the Python controller (QP solved on {r.n_qp} steps, "
+        print(f"replay.bin: {res.recording.n_steps} steps of the Python controller ({r.n_qp} QP solves, "
               f"unconstrained path on {r.n_unconstrained}, fallbacks {r.n_fallbacks})")
         import numpy as np
 
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"--check skipped: {why}")
         return 1
     if has_rows(controller):
-        return _check_rows(res)
+        return _check_rows(res, controller)
     from flatmpc.export import compare, load_library
     from flatmpc.export.cgen import double_tolerance
 
@@ -176,8 +176,10 @@ def _listing(files: dict, out_dir: object) -> list[str]:
     return top + [f"{d}/ ({k} files)" for d, k in sorted(subs.items())]
 
 
-def _check_rows(res: object) -> int:
-    """``--check`` of an export of the step with rows: the ctypes replay, then the C test program."""
+def _check_rows(res: object, controller: object = None) -> int:
+    """``--check`` of an export of the step with rows: the ctypes replay, then the C test program; a failed
+    replay names the recorded steps where the Python controller left its QP path (``singular`` and ``fallback``
+    events), which the C step handles otherwise (the notes above)."""
     from flatmpc.cgen.render_rows import rows_tolerance
     from flatmpc.export import build_program, compare_rows, load_library, run_program
 
@@ -191,7 +193,23 @@ def _check_rows(res: object) -> int:
     tol, _ = rows_tolerance(d)
     code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)  # type: ignore[attr-defined]
     print(out.strip())
+    if code != 0 and (hint := _python_fallback_hint(controller)) is not None:
+        print(hint)
     return 0 if code == 0 else 1
+
+
+def _python_fallback_hint(controller: object) -> str | None:
+    """The line that names the recorded run's ``singular`` / ``fallback`` steps of the Python controller, or None."""
+    events = [e for e in getattr(controller, "events", ()) if e.kind in ("singular", "fallback")]
+    if not events:
+        return None
+    steps = sorted({e.step for e in events})
+    shown = ", ".join(str(k) for k in steps[:8]) + (f" and {len(steps) - 8} more" if len(steps) > 8 else "")
+    first = events[0]
+    return (f"note: the recorded Python run left its QP path on step(s) {shown} (step {first.step}, {first.kind}: "
+            f"{first.message}); the C step may handle those steps otherwise (see the notes above), so a mismatch "
+            "on them can be that difference: compare the step the replay names with these, or start the scenario "
+            "away from them (x0) to check the rest.")
 
 
 def _no_qp_hint(cmp: ReplayComparison, v: object, v_hi: object, v_lo: object) -> str:
