@@ -30,6 +30,18 @@ per stage around a 1 us sample on the maglev).
 ``opts``: the bits of :data:`OPTS`. ``force``: the keyword arguments of
 :class:`.force_qp.CompiledForceQP` after ``alpha`` (the QP's constructed data, its soft rows).
 
+Build: the generated C is rewritten before it is compiled, each change with the same results bitwise
+(the closed loops' u on the maglev, CSTR and tanh motor): ``alpha`` and ``holdjac`` generated from their SX
+expansion; the generated helpers hidden (no PLT call, inlined); ``casadi_fmin``/``casadi_fmax`` inline on
+glibc x86-64; from_flat's body at -O2 (the library, over 100 kB, is built at -O1); the sizes compiled in
+(``FLATMPC_NL_SIZES``) and the step's own loops at -O3 (``templates/flatmpc_nl_parts.h``).
+
+Profile: the fields ``prof`` (:data:`PROFILE`, the last step's wall time [s] by phase and by part) and
+``calls`` (:data:`CALLS`). Measured (maglev ``coil_start``, Np = 10, u in [0, 30] V, each step's fastest of
+10 replays of the closed loop, load 3 on the shared 2-core AMD EPYC): 59 us per step, of it from_flat and the
+state map's Jacobian along 2.0 plans 12.5 us, the plant's samples with their Jacobians along 2.0 plans 14.6 us
+and without along 5.1 plans 8.3 us, 4.0 QPs 18.4 us (DAQP and the actuator rows 12.1 us), 5.1 merits 1.7 us.
+
 Per step::
 
     k.fields["x"][:] = x; k.fields["dbar"][:] = dbar; k.fields["dpred"][:] = preview

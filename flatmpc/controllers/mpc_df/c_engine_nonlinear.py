@@ -174,6 +174,7 @@ class NonlinearEngine:
         self.fields = f
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
         self.screen, self.u_ok, self.status, self.flags = f["screen"], f["u_ok"], f["status"], f["flags"]
+        self._refV, self._Zref = f["refV"], f["Zref"]
         self.x_qp = f["x_res"]  # the last QP's point (scaled), for the recovery after a failed QP
         self.begin = self.k.begin
         self.last_flag, self.last_solves = 1, 0
@@ -226,14 +227,15 @@ class NonlinearEngine:
             c._read_preview(preview)  # checked, into the C state (_dpred is its view)
         if c._ref_live and (c._ref.update(t) | c._ref_v.update(t) or (c.preview_model and nb)):
             c._ref_states()  # x_ref into the C state (_ref_X is its view)
-            self.fields["refV"][:] = c._ref_V
-            self.fields["Zref"][:] = c._ref.Z.reshape(-1)
+            self._refV[:] = c._ref_V
+            self._Zref[:] = c._ref.Z.reshape(-1)
         self.begin()
         if c._profile:
             t1 = time.perf_counter_ns()
         flag, n, _, holds, extra = self.status.tolist()
         flag, n = int(flag), int(n)
-        c.n_hold_updates += int(holds)  # the re-discretizations the C step made
+        if holds:
+            c.n_hold_updates += int(holds)  # the re-discretizations the C step made
         if extra:
             c._hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
         self.last_flag, self.last_solves = flag, n
