@@ -9,11 +9,27 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["LimitAction", "SetpointAction", "add_estimator_arguments", "add_plant_arguments", "add_scenario_arguments",
-           "add_setpoint_arguments", "engine_note", "engine_words", "int_list", "limit_spec", "name_value",
-           "nonnegative_int",
-           "plant_note", "positive_float", "positive_int", "sensor_spec", "setpoint_reference",
-           "setpoint_spec"]
+__all__ = [
+    "LimitAction",
+    "SetpointAction",
+    "add_estimator_arguments",
+    "add_plant_arguments",
+    "add_scenario_arguments",
+    "add_setpoint_arguments",
+    "engine_note",
+    "engine_words",
+    "estimator_bandwidth_warning",
+    "int_list",
+    "limit_spec",
+    "name_value",
+    "nonnegative_int",
+    "plant_note",
+    "positive_float",
+    "positive_int",
+    "sensor_spec",
+    "setpoint_reference",
+    "setpoint_spec",
+]
 
 
 def positive_int(text: str) -> int:
@@ -212,6 +228,44 @@ def engine_note(name: str, metadata: dict[str, object]) -> str | None:
         hint = " On the command line, --controller mpc-df-preview is MPC-DF with disturbance_model='preview'."
     return (f"{name} runs its step in Python, not in C: {why}. The closed loop is the same to rounding, only "
             "slower; engine='python' chooses it without this note, engine='c' raises with this reason." + hint)
+
+
+def estimator_bandwidth_warning(system: object, metadata: dict[str, object], Ts: float) -> str | None:
+    """The warning for an estimator whose disturbance chains follow signals faster than its sensors can see.
+
+    A chain driven at the default intensity is tuned to a ``bandwidth`` [Hz] (``DisturbanceModel``, 10 Hz unless
+    given); above the sensors' Nyquist frequency (half their sample rate: the result's ``sensors`` rate, else
+    1 / Ts) the filter lets the disturbance and its derivatives move faster than any measurement can tell, and
+    the controllers act on that noise. None when every chain is within it (or there is no estimator).
+    """
+    from flatmpc.estimation.options import DEFAULT_BANDWIDTH
+
+    est = metadata.get("estimator")
+    if not isinstance(est, dict):
+        return None
+    sensors = metadata.get("sensors")
+    rate = sensors.get("rate") if isinstance(sensors, dict) else None
+    rate = float(rate) if isinstance(rate, (int, float)) and rate > 0 else 1.0 / float(Ts)
+    nyquist = 0.5 * rate
+    given = est.get("disturbances") or {}
+    fast = []
+    for sig in getattr(system, "disturbances", ()):
+        dm = given.get(sig.name) if isinstance(given, dict) else None
+        if dm is None:
+            kind, bw, inten = ("constant" if sig.constant else "chain"), DEFAULT_BANDWIDTH, None
+        else:
+            kind, bw, inten = dm.get("kind"), dm.get("bandwidth"), dm.get("intensity")
+        if kind == "chain" and inten is None and isinstance(bw, (int, float)) and bw > nyquist:
+            fast.append((sig.name, float(bw)))
+    if not fast:
+        return None
+    names = ", ".join(f"{n} ({bw:g} Hz)" for n, bw in fast)
+    first = fast[0][0]
+    return (f"the {est.get('kind', 'estimator')}'s disturbance chains follow signals faster than the sensors' "
+            f"Nyquist frequency {nyquist:g} Hz: {names}; their estimates (and derivatives, which MPC-DF and DF-FF "
+            "read) then move with the measurement noise. Give the model's scenario estimator=EstimatorOptions("
+            f"kind=..., disturbances={{{first!r}: DisturbanceModel('chain', bandwidth=...)}}) below {nyquist:g} Hz, "
+            f"or {first!r}: 'constant' (flatmpc.estimation; docs/estimation.md).")
 
 
 def sensor_spec(text: str) -> dict[str, float | None]:

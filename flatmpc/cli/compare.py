@@ -27,6 +27,7 @@ from flatmpc.cli._args import (
     add_scenario_arguments,
     add_setpoint_arguments,
     engine_note,
+    estimator_bandwidth_warning,
     positive_float,
     setpoint_reference,
 )
@@ -85,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
     for r in res.runs:
         if (why := engine_note(r.name, r.result.metadata)) is not None:
             print(f"note: {why}")
+    if res.runs and (fast := estimator_bandwidth_warning(res.maps.system, res.runs[0].result.metadata,
+                                                           res.Ts)) is not None:
+        print(f"warning: {fast}")
     from flatmpc.simulation.loop import WARNING_EVENTS
 
     for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):

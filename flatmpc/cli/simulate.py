@@ -36,6 +36,7 @@ from flatmpc.cli._args import (
     add_setpoint_arguments,
     engine_note,
     engine_words,
+    estimator_bandwidth_warning,
     plant_note,
     positive_float,
     positive_int,
@@ -207,6 +208,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"estimator {result.estimate.kind} on {', '.join(sens.names)} at {sens.sample_rate(Ts):g} Hz "
               f"({result.metadata.get('estimator_eval')}):")
         print(estimation_table([(controller.name, estimation_metrics(result))]))
+        if (fast := estimator_bandwidth_warning(loaded.system, result.metadata, Ts)) is not None:
+            print(f"warning: {fast}", file=sys.stderr)
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table
 

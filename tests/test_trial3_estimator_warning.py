@@ -1,0 +1,80 @@
+"""simulate and compare warn when the estimator's disturbance chains follow signals faster than the sensors'
+Nyquist frequency: the default 10 Hz chain on a reactor sampled every 2 s makes the estimated feed flow and its
+derivative noise, and MPC-DF's heater chatters between its limits (0 and 15 kW) with a 0.017 mol/L offset."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from flatmpc.cli import main
+from flatmpc.cli._args import estimator_bandwidth_warning
+
+REACTOR = textwrap.dedent('''
+    """Heated stirred reactor, 2 A -> B with an Arrhenius rate; heater power Q, flat output c."""
+    import casadi as ca
+    from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+    from flatmpc.sensors import Sensor
+
+    def build():
+        c, T, Q, Fin = ca.SX.sym("c"), ca.SX.sym("T"), ca.SX.sym("Q"), ca.SX.sym("Fin")
+        V, F, cf, Tf, k0, ER, dH, rcp, UA, Ta = (ca.SX.sym(n) for n in
+            ("V", "F", "cf", "Tf", "k0", "ER", "dH", "rcp", "UA", "Ta"))
+        r = k0 * ca.exp(-ER / T) * c**2
+        D = (F + Fin) / V
+        return FlatSystem(
+            name="heated_reactor",
+            states=[Signal(c, "mol/L", "concentration", (0.5, 1.4)), Signal(T, "K", "temperature", (325.0, 370.0))],
+            inputs=[Signal(Q, "W", "heater power", (-5000.0, 25000.0))],
+            disturbances=[Signal(Fin, "L/s", "feed flow change", (-0.01, 0.01))],
+            parameters=[Parameter(V, 10.0, "L"), Parameter(F, 0.1, "L/s"), Parameter(cf, 2.0, "mol/L"),
+                        Parameter(Tf, 320.0, "K"), Parameter(k0, 1.66e7, "L/(mol s)"), Parameter(ER, 7217.0, "K"),
+                        Parameter(dH, 2.0e4, "J/mol"), Parameter(rcp, 4184.0, "J/(L K)"), Parameter(UA, 20.0, "W/K"),
+                        Parameter(Ta, 300.0, "K")],
+            dynamics=[D * (cf - c) - r, D * (Tf - T) + dH / rcp * r + (Q - UA * (T - Ta)) / (rcp * V)],
+            flat_output=[c], output_names=["conc"],
+            sensors=[Sensor("T", 0.05, description="thermocouple")])
+
+    def scenario():
+        return Scenario(cost=CostWeights(Q={"c": 1e4, "T": 0.25}, R=1e8), Ts=2.0, Np=10, duration=6.0,
+                        x0={"c": 1.0, "T": 339.94}, road="zero", dfff_bandwidth=0.05, limits={"Q": (0.0, 15000.0)})
+''')
+
+
+def _system(constant: bool = False) -> SimpleNamespace:
+    return SimpleNamespace(disturbances=[SimpleNamespace(name="Fin", constant=constant)])
+
+
+def _meta(disturbances: dict, rate: float | None = None) -> dict:
+    return {"estimator": {"kind": "ekf", "disturbances": disturbances}, "sensors": {"rate": rate}}
+
+
+def test_warning_compares_the_chain_with_the_sensors_nyquist_frequency() -> None:
+    msg = estimator_bandwidth_warning(_system(), _meta({}), Ts=2.0)  # the default 10 Hz chain, sampled at 0.5 Hz
+    assert msg is not None and "Nyquist frequency 0.25 Hz: Fin (10 Hz)" in msg and "'Fin': 'constant'" in msg, msg
+    assert estimator_bandwidth_warning(_system(), _meta({}), Ts=0.005) is None  # 100 Hz Nyquist
+    assert estimator_bandwidth_warning(_system(), _meta({}, rate=10.0), Ts=0.005) is not None  # sensors at 10 Hz
+    slow = {"Fin": {"kind": "chain", "bandwidth": 0.01, "intensity": None}}
+    assert estimator_bandwidth_warning(_system(), _meta(slow), Ts=2.0) is None
+    tuned = {"Fin": {"kind": "chain", "bandwidth": 10.0, "intensity": 1e-9}}  # the intensity given, not derived
+    assert estimator_bandwidth_warning(_system(), _meta(tuned), Ts=2.0) is None
+    assert estimator_bandwidth_warning(_system(constant=True), _meta({}), Ts=2.0) is None
+    assert estimator_bandwidth_warning(_system(), {"estimator": None}, Ts=2.0) is None
+
+
+def test_simulate_and_compare_warn_on_the_slow_reactor(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "heated_reactor.py"
+    model.write_text(REACTOR)
+    assert main(["simulate", "--model", str(model), "--controller", "dfff", "--estimator", "ekf"]) == 0
+    out, err = capfd.readouterr()
+    warns = [ln for ln in err.splitlines() if ln.startswith("warning: the ekf's disturbance chains")]
+    assert len(warns) == 1 and "Fin (10 Hz)" in warns[0], out + err
+    assert main(["compare", "--model", str(model), "--controllers", "dfff", "--estimator", "ekf", "--no-plots"]) == 0
+    out, err = capfd.readouterr()
+    assert sum(ln.startswith("warning: the ekf's disturbance chains") for ln in (out + err).splitlines()) == 1
+    assert main(["simulate", "--model", str(model), "--controller", "dfff"]) == 0  # no estimator: no warning
+    out, err = capfd.readouterr()
+    assert "disturbance chains" not in out + err
