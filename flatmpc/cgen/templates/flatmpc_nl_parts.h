@@ -5,14 +5,6 @@
  * flatmpc_nl_step.c, which includes this file once. */
 #ifndef FLATMPC_NL_PARTS_H
 #define FLATMPC_NL_PARTS_H
-/* Built at -O3 under GCC whatever the flags of the library around it (a library with large generated
- * functions is built at -O1 for their compile time): these short loops vectorize there (the element-wise
- * ones, with alias checks), with the same results, GCC reordering no floating-point sum without
- * -ffast-math. */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC push_options
-#pragma GCC optimize("O3")
-#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -40,6 +32,15 @@ int flatmpc_nl_umap(const double** arg, double** res, int* iw, double* w, int me
 int flatmpc_nl_umap_work(int*, int*, int*, int*);
 int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_rows_alpha_work(int*, int*, int*, int*);
+
+/* The rest built at -O3 under GCC whatever the flags of the library around it (a library with large generated
+ * functions is built at -O1 for their compile time): these short loops vectorize there (the element-wise
+ * ones, with alias checks), with the same results, GCC reordering no floating-point sum without
+ * -ffast-math. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("O3")
+#endif
 
 /* The sizes: compiled in when FLATMPC_NL_SIZES is defined (with FLATMPC_NL_NX, _NU, _NB, _NP, _NC, _NK: the
  * in-process library, built per controller; flatmpc_nl_step_new refuses other sizes), so that the loops over
