@@ -21,11 +21,14 @@ rows) with input limits (and soft or hard state rows), with or without the plant
 (:mod:`.plan_sample`) and the feedback along the plan, a reference, the paper or the preview
 disturbance model, DAQP with its warm start, an input map that is a closed-form expression.
 
-Cost (measured 2026-12-23 on the shared 2-core AMD EPYC at load 5, Np = 10, CPU time of the C call): maglev
-``coil_start`` 90 us, tanh motor 71 us, CSTR 148 us per step, against 2.5-15 ms for the Python step (load 0.3-7).
-Per maglev step the C step evaluates from_flat at every stage of 2 plans (an unrolled Newton homotopy, 2153
-instructions a stage), the plant's samples with their Jacobians along 2 plans (1657 a stage) and without along
-5 (344 a stage), 7 merits and 4 QPs: the samples and from_flat take about two thirds of it.
+Cost (measured 2026-12-24 on the shared 2-core AMD EPYC at load 2.4, Np = 10, ``ctrl.step`` over whole closed
+loops, 3 runs each): maglev ``coil_start`` (u in [0, 30] V) 65.5 us median, 103 us p99; CSTR 144 us, 241 us;
+tanh motor (``speed_limit``) 76 us, 229 us; against 2.5-15 ms for the Python step (load 0.3-7). The kernel's
+profile (``fields["prof"]``, :data:`~flatmpc.cgen.nonlinear_step.PROFILE`) of a maglev step (59 us at load 3):
+from_flat (a safeguarded Newton unrolled, 2153 instructions a stage) and the state map's Jacobian along 2.0
+plans 12.5 us, the plant's samples with their Jacobians along 2.0 plans 14.6 us and without along 5.1 plans
+8.3 us, 4.0 QPs 18.4 us (DAQP and the actuator rows 12.1 us), 5.1 merits 1.7 us; the Python around the call
+about 4.5 us (the CSTR's moving reference: about 24 us).
 
 Agreement with the Python step (``engine="python"``): u and the plan at every step of a closed loop to
 1e-9 relative (tests/test_mpc_df_c_engine_nonlinear.py, three nonlinear systems of our own with binding
