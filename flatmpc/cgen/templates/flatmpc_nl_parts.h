@@ -123,6 +123,7 @@ struct flatmpc_nl_step {
   int have_c, flag_c, have_s, flag_s, solves;
   double t_begin, t_phase; /* the profile's clock at the step's start and at its current phase's */
   double* mc;               /* NL_MERITS points [X (Np nx), V (NU), merit] (merit) */
+  double* Rref;             /* Rbar v_ref (NU), the step's (ref_terms) */
   int n_mc, i_mc;           /* points kept this step, the next slot */
   void* mem[160];
   int n_mem;
@@ -134,6 +135,17 @@ static void* nl_alloc(flatmpc_nl_step_t* k, long n, size_t size, int* ok) {
   if (k->n_mem < 160) k->mem[k->n_mem++] = p;
   else { free(p); p = NULL; *ok = 0; }
   return p;
+}
+
+/* Rbar v_ref for the step (the merit's and the condensed cost's reference term; v_ref is constant over it). */
+static void ref_terms(flatmpc_nl_step_t* k) {
+  int n, c, NU = NLS_NU(k);
+  const double *R = k->f[F_RBAR], *v = k->f[F_REFV];
+  for (n = 0; n < NU; n++) {
+    double s = 0.0;
+    for (c = 0; c < NU; c++) s += R[n * NU + c] * v[c];
+    k->Rref[n] = s;
+  }
 }
 
 /* The phase id of the profile ends now: the time since the last phase's end added to it. */
@@ -357,11 +369,7 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   J += vr;
   if (k->has_ref) {
     double t = 0.0;
-    for (n = 0; n < NU; n++) {
-      double s = 0.0;
-      for (c = 0; c < NU; c++) s += R[n * NU + c] * k->f[F_REFV][c];
-      t += V[n] * s;
-    }
+    for (n = 0; n < NU; n++) t += V[n] * k->Rref[n];
     J -= 2.0 * t;
   }
   if (!nr && !NLS_nK(k)) return J;
@@ -441,11 +449,7 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
   for (n = 0; n < NU; n++) {
     double g = 0.0;
     for (j = (n / nu) * nx; j < Np * nx; j++) g += W3[(long)j * NU + n] * k->qe[j];
-    if (k->has_ref) {
-      double s = 0.0;
-      for (c = 0; c < NU; c++) s += R[n * NU + c] * k->f[F_REFV][c];
-      g -= s;
-    }
+    if (k->has_ref) g -= k->Rref[n];
     gs[n] = Dv[n] * g / k->cs;
   }
   memset(H, 0, sizeof(double) * NU * NU); /* W' Q W row by row of W (stage i's rows reach v_0 .. v_i only) */

@@ -123,6 +123,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->hh = nl_alloc(k, 1, sizeof(double), &ok);
   k->sq = nl_alloc(k, (long)n_hexp * n_hexp, sizeof(double), &ok);
   k->mc = nl_alloc(k, (long)NL_MERITS * (Np * nx + NU + 1), sizeof(double), &ok);
+  k->Rref = nl_alloc(k, NU, sizeof(double), &ok);
   if (!ok || !force) {
     flatmpc_nl_step_free(k);
     return NULL;
@@ -404,6 +405,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
   k->solves = 0;
   k->law_state = 0;
   k->n_mc = k->i_mc = 0;
+  if (k->has_ref) ref_terms(k);
   k->have_c = k->have_s = 0;
   status[0] = FLATMPC_NL_NONFINITE;
   status[1] = 0;
