@@ -7,7 +7,9 @@ argparse turns that into a usage error (exit code 2).
 from __future__ import annotations
 
 import argparse
+import ast
 import math
+import re
 
 __all__ = [
     "LimitAction",
@@ -16,6 +18,8 @@ __all__ = [
     "add_plant_arguments",
     "add_scenario_arguments",
     "add_setpoint_arguments",
+    "assignment",
+    "controller_assignment",
     "engine_note",
     "engine_words",
     "estimator_bandwidth_warning",
@@ -208,6 +212,40 @@ def plant_note(system: object, plant_parameters: dict[str, float] | None) -> str
     parts = [f"{n} = {v:g} {units.get(n, '')}".rstrip() + f" (model {float(nominal[n]):g})"
              for n, v in plant_parameters.items()]
     return "plant != model: " + ", ".join(parts) + "; the controllers use the model's values"
+
+
+_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_:.\-]*")
+
+
+def assignment(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` (``--set``) with VALUE a Python literal, inf/-inf, or a bare word taken as a string
+    (``--set prediction_hold=v``, ``--set solver=daqp``: the shell strips quotes)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. v_max=0.001), received {text!r}")
+    v = value.strip()
+    if v.lower() in ("inf", "+inf", "-inf"):
+        return key.strip(), math.copysign(math.inf, -1.0 if v.startswith("-") else 1.0)
+    try:
+        return key.strip(), ast.literal_eval(v)
+    except (ValueError, SyntaxError):
+        if _WORD.fullmatch(v):
+            return key.strip(), v
+        raise argparse.ArgumentTypeError(
+            f"the value of {key.strip()!r} must be a number, a tuple, a word or a quoted string, received {v!r} "
+            "(e.g. --set v_max=0.001, --set 'u_min=(-1.0,)', --set prediction_hold=v)"
+        ) from None
+
+
+def controller_assignment(text: str) -> tuple[str, str, object]:
+    """``CONTROLLER.KEY=VALUE`` (``compare --set``): one option of one compared controller, VALUE as
+    :func:`assignment` reads it, e.g. ``mpc-df.prediction_hold=v``."""
+    key, value = assignment(text)
+    name, dot, option = key.rpartition(".")
+    if not dot or not name or not option:
+        raise argparse.ArgumentTypeError(
+            f"expected CONTROLLER.KEY=VALUE (e.g. mpc-df.Np=30, mpc-df.prediction_hold=v), received {text!r}")
+    return name, option, value
 
 
 def engine_words(metadata: dict[str, object]) -> str:

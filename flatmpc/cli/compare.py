@@ -26,6 +26,7 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    controller_assignment,
     engine_note,
     estimator_bandwidth_warning,
     positive_float,
@@ -56,11 +57,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_estimator_arguments(parser)
     parser.add_argument("--out", default=None, metavar="DIR", help="write JSON, CSV and the PNG overlay into DIR")
     parser.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG")
+    parser.add_argument("--set", dest="overrides", type=controller_assignment, action="append", default=[],
+                        metavar="CONTROLLER.KEY=VALUE",
+                        help="override an option of one compared controller (repeatable), e.g. "
+                        "--set mpc-df.prediction_hold=v --set nmpc-ipopt.Np=30")
     parser.add_argument(
         "--input-hold", choices=("zoh", "inner_loop"), default="zoh",
         help="zoh (default): u held over Ts for every controller, where NMPC is exact; inner_loop: flat "
         "controllers hold v and evaluate their input map continuously",
     )
+
+
+def _overrides(sets: list[tuple[str, str, object]]) -> dict[str, dict[str, object]]:
+    """``--set CONTROLLER.KEY=VALUE`` entries as compare()'s overrides: controller name -> options."""
+    out: dict[str, dict[str, object]] = {}
+    for name, key, value in sets:
+        out.setdefault(name, {})[key] = value
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
-                  plant_parameters=args.plant_parameters)
+                  plant_parameters=args.plant_parameters, overrides=_overrides(args.overrides))
     print(res.table())
     for r in res.runs:
         if (why := engine_note(r.name, r.result.metadata)) is not None:

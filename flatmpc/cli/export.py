@@ -33,11 +33,9 @@ and moved into DIR only when all of them were written.
 from __future__ import annotations
 
 import argparse
-import ast
-import math
-import re
 from typing import TYPE_CHECKING
 
+from flatmpc.cli._args import assignment as _assignment
 from flatmpc.cli._args import positive_float
 
 if TYPE_CHECKING:
@@ -49,29 +47,6 @@ HELP = "write the MPC-DF controller of a model as a self-contained C library (in
 
 CONTROLLERS = ("mpc-df", "mpc-df-preview")
 """The registry's controllers that can be exported."""
-
-
-_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_:.\-]*")
-
-
-def _assignment(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` with VALUE a Python literal, inf/-inf, or a bare word taken as a string
-    (``--set prediction_hold=v``, ``--set solver=daqp``: the shell strips quotes)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. v_max=0.001), received {text!r}")
-    v = value.strip()
-    if v.lower() in ("inf", "+inf", "-inf"):
-        return key.strip(), math.copysign(math.inf, -1.0 if v.startswith("-") else 1.0)
-    try:
-        return key.strip(), ast.literal_eval(v)
-    except (ValueError, SyntaxError):
-        if _WORD.fullmatch(v):
-            return key.strip(), v
-        raise argparse.ArgumentTypeError(
-            f"the value of {key.strip()!r} must be a number, a tuple, a word or a quoted string, received {v!r} "
-            "(e.g. --set v_max=0.001, --set 'u_min=(-1.0,)', --set prediction_hold=v)"
-        ) from None
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

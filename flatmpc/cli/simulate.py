@@ -34,6 +34,7 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    assignment,
     engine_note,
     engine_words,
     estimator_bandwidth_warning,
@@ -83,6 +84,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "the flat outputs and their setpoint / plan, the disturbance")
     add_setpoint_arguments(parser)
     add_estimator_arguments(parser)
+    parser.add_argument("--set", dest="overrides", type=assignment, action="append", default=[], metavar="KEY=VALUE",
+                        help="override an option of the controller (repeatable; those of its options class, e.g. "
+                        "MPCDFOptions for mpc-df): --set prediction_hold=v --set Np=30")
 
 
 def _slug(text: str) -> str:
@@ -141,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         from flatmpc.errors import ConfigurationError
 
         raise ConfigurationError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
+    overrides.update(dict(args.overrides))
     controller = exp.make_controller(args.controller, **overrides)
     hold = exp.options_for(controller).input_hold
     if args.input_hold is not None and hold != args.input_hold:
