@@ -51,8 +51,8 @@ def test_engine_note_names_the_preview_controller() -> None:
            "with rows: disturbance_model='paper' (... disturbance_model='preview')")
     meta = {"controller_engine": "python", "controller_engine_reason": why}
     note = engine_note("mpc-df", meta)
-    assert note is not None and note.endswith("--controller mpc-df-preview is MPC-DF with "
-                                              "disturbance_model='preview'."), note
+    assert note is not None and note.endswith("--controller mpc-df-preview (MPC-DF with disturbance_model="
+                                              "'preview'), or --set disturbance_model=preview."), note
     # another cause, or the preview controller itself, gets no such hint; a C step no note at all
     other = engine_note("mpc-df", {"controller_engine": "python", "controller_engine_reason": "no C compiler"})
     assert other is not None and "mpc-df-preview" not in other

@@ -263,7 +263,8 @@ def engine_note(name: str, metadata: dict[str, object]) -> str | None:
         return None
     hint = ""
     if name == "mpc-df" and "disturbance_model='preview'" in str(why):
-        hint = " On the command line, --controller mpc-df-preview is MPC-DF with disturbance_model='preview'."
+        hint = (" On the command line: --controller mpc-df-preview (MPC-DF with disturbance_model='preview'), or "
+                "--set disturbance_model=preview.")
     return (f"{name} runs its step in Python, not in C: {why}. The closed loop is the same to rounding, only "
             "slower; engine='python' chooses it without this note, engine='c' raises with this reason." + hint)
 
