@@ -125,7 +125,8 @@ def _at_o2(src: str, name: str) -> str:
     return src[:start] + _PUSH_O2 + src[start:end] + _POP + src[end:]
 
 
-_HIDDEN_OPEN = ("#include <math.h>\n#include <string.h>\n#if defined(__GNUC__)\n#ifndef GCC_HASCLASSVISIBILITY\n"
+_HIDDEN_OPEN = ("#include <float.h>\n#include <limits.h>\n#include <math.h>\n#include <stddef.h>\n#include <stdio.h>\n"
+                "#include <stdlib.h>\n#include <string.h>\n#if defined(__GNUC__)\n#ifndef GCC_HASCLASSVISIBILITY\n"
                 "#define GCC_HASCLASSVISIBILITY\n#define FLATMPC_NL_VISIBILITY\n#endif\n"
                 "#pragma GCC visibility push(hidden)\n#endif\n")
 _HIDDEN_CLOSE = ("#if defined(__GNUC__)\n#pragma GCC visibility pop\n#ifdef FLATMPC_NL_VISIBILITY\n"
@@ -152,7 +153,8 @@ def _hidden(src: str) -> str:
     """``src`` (generated C) with its helpers (``casadi_sq``, ``casadi_fmin``, ...) hidden under GCC: calls to
     them no longer go through the shared library's PLT and inline (from_flat calls ``casadi_sq`` 52 times and
     ``casadi_fmin``, ``casadi_fmax`` 50 times each a stage); its exported Functions keep their default
-    visibility (``CASADI_SYMBOL_EXPORT``). The system headers it includes come first, with their own."""
+    visibility (``CASADI_SYMBOL_EXPORT``). The C library's headers generated code includes come first, with
+    their own (a libc function declared hidden would not link)."""
     return _HIDDEN_OPEN + src + "\n" + _HIDDEN_CLOSE
 
 
