@@ -78,3 +78,66 @@ def test_simulate_and_compare_warn_on_the_slow_reactor(tmp_path: Path, capfd: py
     assert main(["simulate", "--model", str(model), "--controller", "dfff"]) == 0  # no estimator: no warning
     out, err = capfd.readouterr()
     assert "disturbance chains" not in out + err
+
+
+def _run(s: list[list[float]], P: list | None = None) -> SimpleNamespace:
+    import numpy as np
+
+    arr = np.array(s, dtype=float)
+    n = arr.shape[1]
+    cov = np.array(P, dtype=float) if P is not None else np.tile(np.eye(n), (arr.shape[0], 1, 1))
+    est = SimpleNamespace(kind="ukf", names=("c", "T", "Fin", "Fin_d1"), s=arr, P=cov)
+    return SimpleNamespace(estimate=est, t=2.0 * np.arange(arr.shape[0] + 1))
+
+
+def _reactor_system() -> SimpleNamespace:
+    sig = SimpleNamespace
+    return SimpleNamespace(states=[sig(name="c", range=(0.5, 1.4), unit="mol/L"), sig(name="T", range=(325.0, 370.0),
+                                                                                         unit="K")],
+                           disturbances=[sig(name="Fin", range=(-0.01, 0.01), unit="L/s", constant=False)])
+
+
+def test_estimate_warning_names_the_first_lost_step() -> None:
+    import numpy as np
+
+    from flatmpc.cli._args import estimate_warning
+
+    good = [[1.0, 340.0, 0.0, 0.0], [0.99, 341.0, 0.005, 0.0]]
+    assert estimate_warning(_run(good), _reactor_system()) is None
+    assert estimate_warning(SimpleNamespace(estimate=None, t=np.zeros(1))) is None
+    nan = [*good, [np.nan, np.nan, 0.0, 0.0]]
+    P = np.tile(np.eye(4), (3, 1, 1))
+    P[1, 1, 1] = -5.0  # lost positive definiteness the step before
+    msg = estimate_warning(_run(nan, P.tolist()))
+    assert msg is not None and "not finite from step 2 (t = 4 s) on (c, T)" in msg, msg
+    assert "negative eigenvalue from step 1 (t = 2 s)" in msg, msg
+    far = [*good, [1.0, 340.0, 0.05, 0.0]]  # Fin 0.05 L/s: beyond [-0.03, 0.03] (the range plus its width)
+    msg = estimate_warning(_run(far), _reactor_system())
+    assert msg is not None and "estimate of Fin left its declared range [-0.01, 0.01] L/s" in msg, msg
+    assert "at step 2 (t = 4 s)" in msg, msg
+    near = [*good, [1.0, 340.0, 0.02, 0.0]]  # outside the range, within its width: not reported
+    assert estimate_warning(_run(near), _reactor_system()) is None
+
+
+def test_simulate_names_the_estimator_before_the_divergence(tmp_path: Path,
+                                                            capfd: pytest.CaptureFixture[str]) -> None:
+    # the UKF with the default 10 Hz chain on the reactor: the estimated feed flow leaves its range at step 1,
+    # DF-FF's v turns non-finite later; the warning comes before the divergence error
+    model = tmp_path / "heated_reactor.py"
+    model.write_text(REACTOR.replace("duration=6.0", "duration=30.0"))
+    rc = main(["simulate", "--model", str(model), "--controller", "dfff", "--estimator", "ukf"])
+    _, err = capfd.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.startswith("warning: the ukf's estimate")]
+    assert len(lines) == 1 and "estimate of Fin left its declared range" in lines[0], err
+    if rc != 0:
+        assert err.index(lines[0]) < err.index("flatmpc simulate: error:"), err
+
+
+def test_sensors_on_a_model_without_sensors_is_refused(capfd: pytest.CaptureFixture[str]) -> None:
+    argv = ["--model", "two_tank", "--estimator", "ekf", "--sensors", "h_lower=0.01"]
+    assert main(["simulate", "--controller", "dfff", *argv]) == 2
+    _, err = capfd.readouterr()
+    assert "'two_tank' declares none" in err and "sensors=[Sensor('h_lower', 0.01)]" in err, err
+    assert main(["compare", "--controllers", "dfff", "--no-plots", *argv]) == 2
+    _, err = capfd.readouterr()
+    assert "'two_tank' declares none" in err, err

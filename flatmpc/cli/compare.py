@@ -26,8 +26,10 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    check_sensor_choice,
     controller_assignment,
     engine_note,
+    estimate_warning,
     estimator_bandwidth_warning,
     positive_float,
     setpoint_reference,
@@ -91,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
 
         check_output_dir(args.out, "--out folder")
     reference = setpoint_reference(args)  # compare() checks its outputs (exit 2) before any run
+    check_sensor_choice(args.model, args.sensors)
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
@@ -102,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
     if res.runs and (fast := estimator_bandwidth_warning(res.maps.system, res.runs[0].result.metadata,
                                                            res.Ts)) is not None:
         print(f"warning: {fast}")
+    for r in res.runs:
+        if (lost := estimate_warning(r.result, res.maps.system)) is not None:
+            print(f"warning: {r.name}: {lost}")
     from flatmpc.simulation.loop import WARNING_EVENTS
 
     for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):

@@ -35,8 +35,10 @@ from flatmpc.cli._args import (
     add_scenario_arguments,
     add_setpoint_arguments,
     assignment,
+    check_sensor_choice,
     engine_note,
     engine_words,
+    estimate_warning,
     estimator_bandwidth_warning,
     plant_note,
     positive_float,
@@ -115,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         from flatmpc.simulation.files import check_output_file
 
         check_output_file(args.plot, "--plot file")
+    check_sensor_choice(args.model, args.sensors)
     exp = Experiment.from_model(
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
@@ -168,6 +171,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = exp.run(controller)
     except DivergenceError as exc:
+        if exc.result is not None and (lost := estimate_warning(exc.result, exp.system)) is not None:
+            print(f"warning: {lost}", file=sys.stderr)
         if out is not None and exc.result is not None:
             out.mkdir(parents=True, exist_ok=True)
             for suffix in (".npz", ".csv"):
@@ -215,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
         print(estimation_table([(controller.name, estimation_metrics(result))]))
         if (fast := estimator_bandwidth_warning(loaded.system, result.metadata, Ts)) is not None:
             print(f"warning: {fast}", file=sys.stderr)
+        if (lost := estimate_warning(result, loaded.system)) is not None:
+            print(f"warning: {lost}", file=sys.stderr)
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table
 
