@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import pytest
 
 from flatmpc.cli import main
-from flatmpc.cli._args import estimator_bandwidth_warning
+from flatmpc.cli._estimation import estimator_bandwidth_warning
 
 REACTOR = textwrap.dedent('''
     """Heated stirred reactor, 2 A -> B with an Arrhenius rate; heater power Q, flat output c."""
@@ -100,7 +100,7 @@ def _reactor_system() -> SimpleNamespace:
 def test_estimate_warning_names_the_first_lost_step() -> None:
     import numpy as np
 
-    from flatmpc.cli._args import estimate_warning
+    from flatmpc.cli._estimation import estimate_warning
 
     good = [[1.0, 340.0, 0.0, 0.0], [0.99, 341.0, 0.005, 0.0]]
     assert estimate_warning(_run(good), _reactor_system()) is None

@@ -26,14 +26,12 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
-    check_sensor_choice,
     controller_assignment,
     engine_note,
-    estimate_warning,
-    estimator_bandwidth_warning,
     positive_float,
     setpoint_reference,
 )
+from flatmpc.cli._estimation import check_sensor_choice, estimate_warning, estimator_bandwidth_warning
 
 __all__ = ["HELP", "configure", "run"]
 

@@ -35,15 +35,13 @@ from flatmpc.cli._args import (
     add_scenario_arguments,
     add_setpoint_arguments,
     assignment,
-    check_sensor_choice,
     engine_note,
     engine_words,
-    estimate_warning,
-    estimator_bandwidth_warning,
     plant_note,
     positive_float,
     positive_int,
 )
+from flatmpc.cli._estimation import check_sensor_choice, estimate_warning, estimator_bandwidth_warning
 
 __all__ = ["HELP", "configure", "run"]
 

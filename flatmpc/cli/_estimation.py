@@ -1,0 +1,139 @@
+"""What the command line says about a run's estimator (simulate, compare): its sensors, its tuning, its loss.
+
+Call contract
+-------------
+* ``check_sensor_choice(model, sensors)`` before any work: ``--sensors`` (``{name: density or None}``) on a
+  model that declares no sensors raises a ConfigurationError marked as a usage error (exit 2).
+* ``estimator_bandwidth_warning(system, metadata, Ts) -> str | None``: a disturbance chain at its default
+  intensity tuned to a bandwidth [Hz] above the sensors' Nyquist frequency (``metadata`` is a
+  SimulationResult's: its ``estimator`` and ``sensors`` entries; Ts [s] the control period).
+* ``estimate_warning(result, system=None) -> str | None``: the first step whose estimate is beyond a declared
+  range by more than the range's width, or not finite (``result.estimate.s`` (n_steps, n_s), ``.P``
+  (n_steps, n_s, n_s), ``result.t`` (n_steps + 1,) [s]).
+
+Each returns the text after ``warning:``; the caller prints it.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["check_sensor_choice", "estimate_warning", "estimator_bandwidth_warning"]
+
+
+def check_sensor_choice(model: str, sensors: dict[str, float | None] | None) -> None:
+    """``--sensors`` chooses among the sensors a model declares: a model that declares none is refused here,
+    with the declaration to write (a ConfigurationError, exit 2), instead of the estimator's "none were given"."""
+    if sensors is None:
+        return
+    import flatmpc
+    from flatmpc.errors import ConfigurationError
+
+    system = flatmpc.load_model(model).system
+    if system.sensors is not None:
+        return
+    example = ", ".join(f"Sensor({n!r}, {d if d is not None else 'NOISE_DENSITY'})" for n, d in sensors.items())
+    err = ConfigurationError(
+        f"--sensors chooses among the sensors a model declares, and {system.name!r} declares none; declare them "
+        f"in the model file, FlatSystem(..., sensors=[{example}]) (flatmpc.sensors.Sensor: a state, input, "
+        "disturbance or quantity by name, its noise density [unit/sqrt(Hz)]).")
+    err.usage_error = True  # type: ignore[attr-defined]
+    raise err
+
+
+def estimator_bandwidth_warning(system: object, metadata: dict[str, object], Ts: float) -> str | None:
+    """The warning for an estimator whose disturbance chains follow signals faster than its sensors can see.
+
+    A chain driven at the default intensity is tuned to a ``bandwidth`` [Hz] (``DisturbanceModel``, 10 Hz unless
+    given); above the sensors' Nyquist frequency (half their sample rate: the result's ``sensors`` rate, else
+    1 / Ts) the filter lets the disturbance and its derivatives move faster than any measurement can tell, and
+    the controllers act on that noise. None when every chain is within it (or there is no estimator).
+    """
+    from flatmpc.estimation.options import DEFAULT_BANDWIDTH
+
+    est = metadata.get("estimator")
+    if not isinstance(est, dict):
+        return None
+    sensors = metadata.get("sensors")
+    rate = sensors.get("rate") if isinstance(sensors, dict) else None
+    rate = float(rate) if isinstance(rate, (int, float)) and rate > 0 else 1.0 / float(Ts)
+    nyquist = 0.5 * rate
+    given = est.get("disturbances") or {}
+    fast = []
+    for sig in getattr(system, "disturbances", ()):
+        dm = given.get(sig.name) if isinstance(given, dict) else None
+        if dm is None:
+            kind, bw, inten = ("constant" if sig.constant else "chain"), DEFAULT_BANDWIDTH, None
+        else:
+            kind, bw, inten = dm.get("kind"), dm.get("bandwidth"), dm.get("intensity")
+        if kind == "chain" and inten is None and isinstance(bw, (int, float)) and bw > nyquist:
+            fast.append((sig.name, float(bw)))
+    if not fast:
+        return None
+    names = ", ".join(f"{n} ({bw:g} Hz)" for n, bw in fast)
+    first = fast[0][0]
+    return (f"the {est.get('kind', 'estimator')}'s disturbance chains follow signals faster than the sensors' "
+            f"Nyquist frequency {nyquist:g} Hz: {names}; their estimates (and derivatives, which MPC-DF and DF-FF "
+            "read) then move with the measurement noise. Give the model's scenario estimator=EstimatorOptions("
+            f"kind=..., disturbances={{{first!r}: DisturbanceModel('chain', bandwidth=...)}}) below {nyquist:g} Hz, "
+            f"or {first!r}: 'constant' (flatmpc.estimation; docs/estimation.md).")
+
+
+def estimate_warning(result: object, system: object = None) -> str | None:
+    """The warning for a run whose estimator lost its estimate, or None (no estimator, or nothing lost).
+
+    Lost: an entry that is not finite (with the first step whose covariance P had a negative eigenvalue before
+    it), or, with ``system``, a state or disturbance estimate beyond its declared range by more than the range's
+    width (the box the flatness maps are verified in).
+    """
+    import numpy as np
+
+    est = getattr(result, "estimate", None)
+    if est is None:
+        return None
+    s = np.asarray(est.s, dtype=float)
+    if s.ndim != 2 or not s.size:
+        return None
+    t = np.asarray(getattr(result, "t", []), dtype=float)
+
+    def at(j: int) -> str:
+        return f"step {j} (t = {t[j]:g} s)" if j < t.size else f"step {j}"
+
+    tail = ("the controllers read it from there, so what fails after it (fallbacks, a non-finite input) follows "
+            "from the estimator. Check its disturbance models and tuning (flatmpc.estimation.EstimatorOptions; "
+            "docs/estimation.md).")
+    bad = np.flatnonzero(~np.all(np.isfinite(s), axis=1))
+    first_nan = int(bad[0]) if bad.size else s.shape[0]
+    ranges = {}
+    for sig in (*getattr(system, "states", ()), *getattr(system, "disturbances", ())):
+        ranges[sig.name] = (sig.range, sig.unit)
+    first_out, out_text = s.shape[0], ""
+    for i, name in enumerate(est.names):
+        if name not in ranges or i >= s.shape[1]:
+            continue
+        (lo, hi), unit = ranges[name]
+        width = hi - lo
+        if not (math.isfinite(lo) and math.isfinite(hi) and width > 0):
+            continue
+        with np.errstate(invalid="ignore"):
+            far = np.flatnonzero((s[:first_nan, i] < lo - width) | (s[:first_nan, i] > hi + width))
+        if far.size and int(far[0]) < first_out:
+            first_out = int(far[0])
+            out_text = (f"its estimate of {name} left its declared range [{lo:g}, {hi:g}] {unit} by more than "
+                        f"the range's width at {at(first_out)} ({s[first_out, i]:.4g} {unit})").replace("  ", " ")
+    if first_out < s.shape[0]:
+        return (f"the {est.kind}'s estimate left the box the maps are verified in: {out_text}; the controllers act "
+                "on it from there. Check its disturbance models and tuning (flatmpc.estimation.EstimatorOptions; "
+                "docs/estimation.md).")
+    if not bad.size:
+        return None
+    names = [n for n, v in zip(est.names, s[first_nan], strict=False) if not np.isfinite(v)]
+    lost = ""
+    P = np.asarray(getattr(est, "P", np.zeros((0, 0, 0))), dtype=float)
+    if P.ndim == 3 and P.shape[0] >= first_nan > 0:
+        for j in range(first_nan):
+            Pj = 0.5 * (P[j] + P[j].T)
+            if np.all(np.isfinite(Pj)) and np.linalg.eigvalsh(Pj)[0] < -1e-9 * max(1.0, float(np.max(np.abs(Pj)))):
+                lost = f"; its covariance P had a negative eigenvalue from {at(j)}"
+                break
+    return (f"the {est.kind}'s estimate is not finite from {at(first_nan)} on ({', '.join(names)}){lost}: " + tail)
