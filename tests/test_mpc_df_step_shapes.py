@@ -77,3 +77,17 @@ def test_a_prediction_that_overflows_over_the_horizon_gives_events_not_numpy_war
         r = exp.run(c)
     assert any(e.kind == "fallback" and "non-finite" in e.message for e in c.events)
     assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= 1.2 + 1e-9)
+
+
+@pytest.mark.parametrize("name", ["mpc-df", "mpc-df-preview"])
+def test_a_start_just_past_a_singular_point_is_brought_to_the_setpoint(name: str) -> None:
+    """lever_link, released 2.4e-4 rad past the point where its moment arm vanishes: the input map asks for
+    8e4 N there (limits +-150 N). The hold's feedback K is evaluated at the input the plant holds (clipped
+    to the limits): before, K at the unclipped 8e4 N was 1.6e5, the prediction re-discretized there grew to
+    1e19 over the horizon and was never replaced; every one of the 200 steps fell back."""
+    exp = Experiment.from_model(str(NATURAL / "lever_link.py"))
+    c = exp.make_controller(name, engine="python")
+    r = exp.run(c)
+    assert sum(e.kind in ("fallback", "soft_recovery") for e in c.events) <= 2
+    np.testing.assert_allclose(r.x[-1], [0.3, 0.0], atol=2e-3)
+    assert np.max(np.abs(r.x[:, 0])) < 1.6  # no swing over the top

@@ -109,6 +109,8 @@ class PredictionMixin:
             pp = ca.MX.sym("p", s.n_p)
             P = ca.repmat(pp, 1, Np)
             U = m.input_map.map(Np, "serial")(X, V, D, P)
+            if self.force_limits:  # K at the input the plant holds: the limits clip what the input map asks for
+                U = ca.fmin(ca.fmax(U, ca.repmat(ca.DM(self.u_min), 1, Np)), ca.repmat(ca.DM(self.u_max), 1, Np))
             Jx, Jd = f.map(Np, "serial")(X, U, D, P)
             g = ca.Function("mpcdf_hold_jac_plan", [X, V, D, pp], [U, Jx, Jd], ["X", "V", "D", "p"], ["U", "Jx", "Jd"])
             self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
@@ -173,7 +175,7 @@ class PredictionMixin:
     def _apply_residual(self, X: np.ndarray, U: np.ndarray, Vp: np.ndarray, Dall: np.ndarray) -> None:
         """Zr and its gradient from the plant's exact sample at the plan's stages (module docstring); ``Dall``
         (Np + 1, n_dbar) is dbar over the horizon, the current one first."""
-        Np, nx, nu, nb, nd = self.Np, self.nx, self.nu, self.n_dbar, self.system.nd
+        Np, nx, nd = self.Np, self.nx, self.system.nd
         f = self._sample
         f.arg["X"][:] = X.T.reshape(f.arg["X"].shape)
         f.arg["U"][:] = U.T.reshape(f.arg["U"].shape)
@@ -190,7 +192,14 @@ class PredictionMixin:
             f.arg["D1"][:] = A1[:, :nd].T
             f.arg["D2"][:] = A2[:, :nd].T
         f()
-        Xn = f.res["Xn"].reshape(nx, Np, order="F").T  # the plant's x(k+i+1) from x_i, u_i held
+        # a plan whose samples overflow (least-violation plans of an infeasible QP reach 1e8) gives no residual
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._residual_offsets(X, Vp, Dall, A1, A2, f.res["Xn"].reshape(nx, Np, order="F").T)
+
+    def _residual_offsets(self, X: np.ndarray, Vp: np.ndarray, Dall: np.ndarray, A1: np.ndarray, A2: np.ndarray,
+                          Xn: np.ndarray) -> None:
+        """Zr and its gradient from the plant's samples Xn (Np, nx) at the stage starts X (``_apply_residual``)."""
+        Np, nx, nu, nb = self.Np, self.nx, self.nu, self.n_dbar
         N = self.N.reshape(nx, nb) if nb else np.zeros((nx, 0))
         zbar = X @ self.M.T + Dall[:-1] @ N.T + self.z_offset
         zexact = Xn @ self.M.T + Dall[1:] @ N.T + self.z_offset
