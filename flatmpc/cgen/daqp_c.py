@@ -67,24 +67,8 @@ def daqp_texts() -> list[str]:
     if missing:
         raise ConfigurationError(f"flatmpc's vendored DAQP sources are incomplete under {DAQP_DIR}: missing "
                                  f"{missing}. Reinstall flatmpc (the wheel ships them as package data).")
-    texts = {n: (DAQP_DIR / n).read_text() for n in _SOURCES}
-    o2 = [n for n in _SOURCES if _OBJECT_OF[n] == _O2_OBJECT]
-    texts[o2[0]] = _O2_PUSH + texts[o2[0]]
-    texts[o2[-1]] = texts[o2[-1]] + _O2_POP
     return [*(object_headers((DAQP_DIR / n).read_text()) for n in _HEADERS),
-            *(separate_object(_OBJECT_OF[n], texts[n]) for n in _SOURCES)]
-
-
-_O2_OBJECT = "daqp_2"
-"""The object compiled at -O2 under GCC whatever the library's flags (a large library is built at -O1 for its
-generated functions): the forming of DAQP's LDP (the factor of H, M, d) and the working set's factors, where
-the C step with rows spends most of its solves (highway_bump, quarter car, Np 20, gcc 12: the first QP after a
-new Hessian 19.0 -> 16.3 us, the others 7.1 -> 6.7 us; the object's compile 0.73 -> 1.16 s CPU, once per
-compiler). Its first source's text opens the option and its last one's closes it (in the joined, unsplit text
-the sources between them get it too)."""
-_O2_PUSH = ('#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC push_options\n#pragma GCC optimize("O2")\n'
-            "#endif\n")
-_O2_POP = "\n#if defined(__GNUC__) && !defined(__clang__)\n#pragma GCC pop_options\n#endif\n"
+            *(separate_object(_OBJECT_OF[n], (DAQP_DIR / n).read_text()) for n in _SOURCES)]
 
 
 _SIZEOF = "\nunsigned long flatmpc_daqp_sizeof(void) { return (unsigned long)sizeof(flatmpc_daqp_t); }\n"
