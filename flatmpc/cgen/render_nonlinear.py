@@ -116,6 +116,7 @@ def render_nonlinear_sources(data: NonlinearExportData) -> dict[str, str]:
             .replace("@NEW@", new).replace("@NL_NEW_ARGS@", nl_args)
             .replace("@FIELDS_INIT@", "\n".join(puts[k] for k in data.fields if k not in data.reset_fields))
             .replace("@STEP_CALL@", STEP_CALL).replace("@ITER_LIMIT@", str(int(z["iter_limit"])))
+            .replace("@REC_ITER_LIMIT@", str(int(z["rec_iter_limit"])))
             .replace("@NFORCE@", str(int(z["n_stages"]) * data.nu))
             .replace("@REC_LIN@", _c_number(r["rec_lin"])).replace("@REC_QUAD@", _c_number(r["rec_quad"]))
             .replace("@PRIMAL_TOL@", _c_number(r["primal_tol"]))

@@ -31,6 +31,7 @@ from flatmpc.controllers.mpc_df.c_engine_nonlinear import (
     prediction_fields,
 )
 from flatmpc.controllers.mpc_df.extraction_rows import export_notes, exportable, qp_arrays, recovery_penalty
+from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["extract_nonlinear", "nonlinear_export_unsupported"]
@@ -84,6 +85,7 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
     sizes = {"nx": a["nx"], "nu": a["nu"], "n_dbar": a["n_dbar"], "n_p": a["n_p"], "Np": a["Np"], "nc": a["nc"],
              "n_stages": a["n_stages"], "iterations": a["iterations"], "opts": a["opts"], "n_hexp": n_hexp,
              "m": int(soft.size), "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(fq["iter_limit"]),
+             "rec_iter_limit": int(fq["iter_limit"]) * RECOVERY_ITER_FACTOR,
              "n_ref": int(c.Np * c.nx + c.NU) if live else 0}
     reals = {"lin_tol": float(a["lin_tol"]), "hold_tol": float(a["hold_tol"]), "cost_scale": float(a["cost_scale"]),
              "l1": float(l1), "l2": float(l2), "relin_tol": float(fq["relin_tol"]),

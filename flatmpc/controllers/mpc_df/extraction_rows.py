@@ -31,6 +31,7 @@ from flatmpc.controllers.mpc_df.c_engine_rows import (
     condense_constants,
     rows_step_unsupported,
 )
+from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["INIT_FIELDS", "current_plan", "current_reference", "extract_rows", "rows_export_unsupported"]
@@ -177,6 +178,7 @@ def extract_rows(controller: Any) -> RowsExportData:
              "has_drift": int(c._Pd is not None), "nd": int(c.system.nd),
              "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
+             "rec_iter_limit": int(s.max_iter) * RECOVERY_ITER_FACTOR,
              "n_ref": int(c.Np * c.nx + c.NU) if c._ref is not None and c._ref_live else 0}
     l1, l2 = o.soft_penalty
     reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),

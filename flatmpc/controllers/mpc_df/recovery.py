@@ -22,6 +22,7 @@ has no rows (nothing to relax) or the QP data are not finite.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,13 @@ from flatmpc.controllers.limits_support import SoftRowsQP
 from flatmpc.errors import FlatMPCError
 from flatmpc.qp import QPProblem, QPResult
 
-__all__ = ["RECOVERY_SOLVER", "recovery_solve"]
+__all__ = ["RECOVERY_ITER_FACTOR", "RECOVERY_SOLVER", "recovery_solve"]
+
+RECOVERY_ITER_FACTOR = 10
+"""The all-soft QP's iteration cap, in multiples of the step's QP cap: the last resort before the fallback,
+where every row can enter the working set at its limit and at its penalty's kink. Measured on
+highway_bump with the travel limit as a hard +-3 mm row (infeasible on most steps of the bump): at the
+step's cap (120) the recovery stopped at the cap on 7 steps and 8 steps fell back; at 5x and more, none."""
 
 RECOVERY_SOLVER = "daqp"
 """The backend of the softened QP, whatever the controller's: a dual active set solves these small dense
@@ -64,7 +71,9 @@ def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
         problem = QPProblem(np.array(ctrl.Hs, copy=True), np.array(ctrl._gs, copy=True), ctrl._lbs, ctrl._ubs,
                             A, lo, hi)
         try:
-            qp = SoftRowsQP(RECOVERY_SOLVER, problem, ctrl.options.qp_settings(), np.ones(m, dtype=bool), lin, quad)
+            settings = ctrl.options.qp_settings()
+            settings = dataclasses.replace(settings, max_iter=settings.max_iter * RECOVERY_ITER_FACTOR)
+            qp = SoftRowsQP(RECOVERY_SOLVER, problem, settings, np.ones(m, dtype=bool), lin, quad)
         except FlatMPCError:  # e.g. a Hessian the backend rejects at a singular point: no recovery here
             return None, ""
         ctrl._qp_recovery = qp
