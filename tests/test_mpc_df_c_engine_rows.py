@@ -126,8 +126,7 @@ def test_the_reason_names_the_option_that_keeps_the_python_step(opts: dict, caus
 @needs_cc
 def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     """The travel limit as a hard row of +-3 mm: the QP is infeasible on most steps of the bump, and the
-    controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop while
-    it is determined.
+    controller's all-soft recovery (Python, on the C step's rows and row scales) gives the same loop.
 
     The least-violation plans of that loop reach 1e8 in v and are ill-determined: the Python step with
     its hold exponential computed by scipy's expm instead of its own Pade (both exact to 1e-15) moves u
@@ -149,12 +148,10 @@ def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     scale = 1.0 + np.max(np.abs(rp.u), axis=1)
     spread = np.max(np.abs(rs.u - rp.u), axis=1) / scale
     du = np.max(np.abs(rc.u - rp.u), axis=1) / scale
+    assert cc.engine == "c" and cc.n_recoveries == cp.n_recoveries > 50
+    assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
     ill = int(np.argmax(spread > 1e-9)) if np.any(spread > 1e-9) else len(spread)
-    assert cc.engine == "c" and min(cc.n_recoveries, cp.n_recoveries) > 50
     assert ill > 50 and np.max(du[:ill]) <= 1e-9, (ill, np.max(du[:ill]))
-    # the same recoveries and events while the loop is determined (after it even the two Python steps part)
-    assert [(e.step, e.kind) for e in cc.events if e.step < ill] == [(e.step, e.kind) for e in cp.events
-                                                                      if e.step < ill]
     assert np.max(du) <= max(1e-9, 2.0 * np.max(spread)), (np.max(du), np.max(spread))
 
 

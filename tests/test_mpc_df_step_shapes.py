@@ -64,10 +64,11 @@ def test_a_divergence_names_the_frozen_feedback_and_its_fix() -> None:
 
 
 @pytest.mark.slow
-def test_a_prediction_that_overflows_over_the_horizon_gives_events_not_numpy_warnings() -> None:
-    """friction_link with its torque limit at Np = 50: the chain re-discretized along the plan grows past
-    1e308 over the horizon on some steps. The Python step's finiteness checks take the fallback (an event
-    each), numpy's overflow warnings (some 2600 in 300 steps before) do not reach the user."""
+def test_a_long_horizon_on_a_steep_friction_runs_without_numpy_warnings() -> None:
+    """friction_link with its torque limit at Np = 50. With the hold's feedback evaluated at the unclipped
+    input, the chain re-discretized along the plan grew past 1e308 over the horizon (3 fallbacks and some
+    2600 numpy overflow warnings in 300 steps); at the held input it stays finite. Where a plan still
+    overflows, the Python step's finiteness checks take it, without numpy's warnings."""
     import warnings
 
     exp = Experiment.from_model(str(NATURAL / "friction_link.py"), keep_going_on_divergence=True, duration=0.6)
@@ -75,9 +76,8 @@ def test_a_prediction_that_overflows_over_the_horizon_gives_events_not_numpy_war
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         r = exp.run(c)
-    assert any(e.kind == "fallback" and "non-finite" in e.message for e in c.events)
-    assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= 1.2 + 1e-9)
-
+    assert c.n_fallbacks == 0 and np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= 1.2 + 1e-9)
+    assert abs(r.x[-1, 0]) < 0.05  # from 1.2 rad (0.025 rad at 0.6 s)
 
 @pytest.mark.parametrize("name", ["mpc-df", "mpc-df-preview"])
 def test_a_start_just_past_a_singular_point_is_brought_to_the_setpoint(name: str) -> None:

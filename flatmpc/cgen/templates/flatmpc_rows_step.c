@@ -232,6 +232,19 @@ static void drift_z(flatmpc_rows_step_t* k) {
   for (i = 0; i < n; i++) k->drift[i] = k->pdd[i] + (zr ? k->f[F_ZR][i] : 0.0);
 }
 
+/* Whether the inputs the plan asks for (Ustage, stage-major) are within u_lo..u_hi to 1 % of the span: along a
+ * plan far beyond the limits the plant's sample measures the plan's infeasibility, not the model's error, and the
+ * residual is left out (prediction._plan_within_limits). A NaN input is not within. */
+static int plan_within_limits(const flatmpc_rows_step_t* k) {
+  int i, a, nu = k->nu;
+  for (i = 0; i < k->Np; i++)
+    for (a = 0; a < nu; a++) {
+      double lo = k->f[F_ULO][a], hi = k->f[F_UHI][a], tol = 0.01 * (hi - lo), u = k->Ustage[i * nu + a];
+      if (!(u >= lo - tol && u <= hi + tol)) return 0;
+    }
+  return 1;
+}
+
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, finite = 1;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
@@ -334,8 +347,9 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
                           k->f[F_REF], k->f[F_REF] + (long)Np * nx, k->ry, k->f[F_GREF]);
     k->f[F_REFF][1] = 0.0;
   }
-  if (k->resid) { /* the residual along the plan, every step */
-    if (flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
+  if (k->resid) { /* the residual along the plan, every step, where the plant can follow the plan */
+    if (plan_within_limits(k) &&
+        flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
                               k->f[F_E2], k->f[F_GR], k->f[F_ZR], k->f[F_GRES]))
       k->f[F_FLAGS][1] = 1.0;
     else

@@ -109,9 +109,10 @@ class PredictionMixin:
             pp = ca.MX.sym("p", s.n_p)
             P = ca.repmat(pp, 1, Np)
             U = m.input_map.map(Np, "serial")(X, V, D, P)
-            if self.force_limits:  # K at the input the plant holds: the limits clip what the input map asks for
-                U = ca.fmin(ca.fmax(U, ca.repmat(ca.DM(self.u_min), 1, Np)), ca.repmat(ca.DM(self.u_max), 1, Np))
-            Jx, Jd = f.map(Np, "serial")(X, U, D, P)
+            Uk = U  # K at the input the plant holds: the limits clip what the input map asks for
+            if self.force_limits:
+                Uk = ca.fmin(ca.fmax(U, ca.repmat(ca.DM(self.u_min), 1, Np)), ca.repmat(ca.DM(self.u_max), 1, Np))
+            Jx, Jd = f.map(Np, "serial")(X, Uk, D, P)
             g = ca.Function("mpcdf_hold_jac_plan", [X, V, D, pp], [U, Jx, Jd], ["X", "V", "D", "p"], ["U", "Jx", "Jd"])
             self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
             self._hold_plan.arg["p"][:] = self.p
@@ -289,9 +290,24 @@ class PredictionMixin:
         moved = self._stage_feedback(X, Vp, Dall[:-1], S, Dr)
         if self._residual:  # every step: the plan moves even where K does not
             U = self._hold_plan.res["U"].reshape(nu, Np, order="F").T
-            self._apply_residual(X, U, Vp, Dall)
+            if self._plan_within_limits(U):
+                self._apply_residual(X, U, Vp, Dall)
+            else:
+                self._Zr = None
             self._write_g0s()
         return moved
+
+    def _plan_within_limits(self, U: np.ndarray) -> bool:
+        """Whether the inputs U (Np, nu) the plan asks for are within the input limits, to 1 % of their span.
+
+        The plant's sample along a plan corrects the one-sample model where the plant can follow the plan;
+        along one that asks far beyond the limits (the least-violation plan of an infeasible QP, the input
+        map near a singular point: 8e4 N against +-150 N) the plant gets the limit, and the sample's
+        difference to the model is the plan's infeasibility, not a model error: the residual is left out."""
+        if not self.force_limits:
+            return True
+        tol = 0.01 * (self.u_max - self.u_min)
+        return bool(np.all((U >= self.u_min - tol) & (U <= self.u_max + tol)))
 
     def _stage_feedback(self, X: np.ndarray, Vp: np.ndarray, D: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """The within-sample feedback ``K_i = dv/dx_i S_i`` at the stage starts X (Np, nx) of the plan Vp,
