@@ -238,15 +238,15 @@ class NonlinearEngine:
         flag, n, _, holds, extra = self.status.tolist()
         flag, n = int(flag), int(n)
         if holds:
-            c.n_hold_updates += int(holds)  # the re-discretizations the C step made
+            c.state.n_hold_updates += int(holds)  # the re-discretizations the C step made
         if extra:
             c._hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
         self.last_flag, self.last_solves = flag, n
         if flag not in (1, 2):
-            c._x_step = x  # the measured state of this step, for the controller's recovery and fallback
+            c.state.x_step = x  # the measured state of this step, for the controller's recovery and fallback
         u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if c._profile else 0, t1 if c._profile else 0)
         if flag not in (1, 2):
-            self.flags[0] = float(c._have_plan)  # the recovery's plan is the next step's shifted plan
+            self.flags[0] = float(c.state.have_plan)  # the recovery's plan is the next step's shifted plan
         return u
 
     def last_qp(self) -> Any:

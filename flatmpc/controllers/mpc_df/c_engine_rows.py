@@ -212,7 +212,7 @@ class RowsEngine:
         fallback wrote a plan into the C state's ``plan`` (its ``_plan`` is that field), which the feedback
         along the plan and the rows' linearization then start from, as the Python step's shifted plan does."""
         c = self.c
-        self.flags[0] = 1.0 if c._have_plan else 0.0
+        self.flags[0] = 1.0 if c.state.have_plan else 0.0
         if self._ref_live:
             if c._ref.update(t) | c._ref_v.update(t):
                 np.copyto(self._ref_field, c._ref_buf)
@@ -221,7 +221,7 @@ class RowsEngine:
         info = self.info
         self.last_solves = int(info[0])
         if info[2]:
-            self.c.n_hold_updates += 1
+            self.c.state.n_hold_updates += 1
         return flag
 
     def copy_rows(self) -> None:

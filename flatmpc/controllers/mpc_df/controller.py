@@ -266,25 +266,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
     n_iterations = property(lambda self: self.state.n_iterations, doc="QP solves of all steps since the reset.")
     n_fallbacks = property(lambda self: self.state.n_fallbacks, doc="Fallback steps since the reset.")
     n_recoveries = property(lambda self: self.state.n_recoveries, doc="All-soft recoveries since the reset.")
-    _have_plan = property(lambda self: self.state.have_plan, doc="Whether there is a previous plan (C wrappers).")
-
-    @property
-    def n_hold_updates(self) -> int:
-        """Re-discretizations of the hold since the reset (the C wrappers add theirs)."""
-        return self.state.n_hold_updates
-
-    @n_hold_updates.setter
-    def n_hold_updates(self, value: int) -> None:
-        self.state.n_hold_updates = int(value)
-
-    @property
-    def _x_step(self) -> np.ndarray | None:
-        """The measured state of the current step (the C wrappers set it for the recovery and fallback)."""
-        return self.state.x_step
-
-    @_x_step.setter
-    def _x_step(self, x: np.ndarray | None) -> None:
-        self.state.x_step = x
+    n_hold_updates = property(lambda self: self.state.n_hold_updates,
+                              doc="Re-discretizations of the hold since the reset (the C steps count theirs).")
 
     @property
     def fast_mode(self) -> str:
