@@ -232,14 +232,15 @@ static void drift_z(flatmpc_rows_step_t* k) {
   for (i = 0; i < n; i++) k->drift[i] = k->pdd[i] + (zr ? k->f[F_ZR][i] : 0.0);
 }
 
-/* Whether the inputs the plan asks for (Ustage, stage-major) are within u_lo..u_hi to 1 % of the span: along a
- * plan far beyond the limits the plant's sample measures the plan's infeasibility, not the model's error, and the
- * residual is left out (prediction._plan_within_limits). A NaN input is not within. */
+/* Whether the inputs the plan asks for (Ustage, stage-major) are within u_lo..u_hi widened by one span on each side
+ * (prediction.PLAN_BEYOND_LIMITS): along a plan far beyond the limits the plant's sample measures the plan's
+ * infeasibility, not the model's error, and the residual is left out (prediction._plan_within_limits). A NaN input
+ * is not within. */
 static int plan_within_limits(const flatmpc_rows_step_t* k) {
   int i, a, nu = k->nu;
   for (i = 0; i < k->Np; i++)
     for (a = 0; a < nu; a++) {
-      double lo = k->f[F_ULO][a], hi = k->f[F_UHI][a], tol = 0.01 * (hi - lo), u = k->Ustage[i * nu + a];
+      double lo = k->f[F_ULO][a], hi = k->f[F_UHI][a], tol = 1.0 * (hi - lo), u = k->Ustage[i * nu + a];
       if (!(u >= lo - tol && u <= hi + tol)) return 0;
     }
   return 1;

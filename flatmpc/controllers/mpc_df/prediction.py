@@ -37,10 +37,18 @@ from flatmpc.controllers.mpc_df.hold_expm import HoldExponential
 from flatmpc.controllers.mpc_df.problem import CondensedTerms, condense
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["PredictionMixin"]
+__all__ = ["PLAN_BEYOND_LIMITS", "PredictionMixin"]
 
 _RESIDUAL_SUBSTEPS = 4
 """RK4 substeps of the plant's sample in the residual (the simulator's default integration)."""
+
+
+PLAN_BEYOND_LIMITS = 1.0
+"""How far beyond its input limits a plan may ask, in spans of the limits, for the plant's sample along it
+to enter the prediction (:meth:`PredictionMixin._plan_within_limits`; the C step with rows: the same
+number in ``flatmpc_rows_step.c``). Measured on highway_bump (+-1.5 kN), whose re-linearized plans ask
+up to a few percent beyond the limits: J 9081.5 with one span, 9086.6 with 10 %, 9139 with 1 % (NMPC-IPOPT
+9078); the lever's singular start asks 270 spans, an infeasible QP's least-violation plans 1e5."""
 
 
 def _hermite_basis(K: int, tau: float) -> tuple[list[float], list[float]]:
@@ -298,7 +306,8 @@ class PredictionMixin:
         return moved
 
     def _plan_within_limits(self, U: np.ndarray) -> bool:
-        """Whether the inputs U (Np, nu) the plan asks for are within the input limits, to 1 % of their span.
+        """Whether the inputs U (Np, nu) the plan asks for are within the input limits widened by
+        :data:`PLAN_BEYOND_LIMITS` of their span on each side.
 
         The plant's sample along a plan corrects the one-sample model where the plant can follow the plan;
         along one that asks far beyond the limits (the least-violation plan of an infeasible QP, the input
@@ -306,7 +315,7 @@ class PredictionMixin:
         difference to the model is the plan's infeasibility, not a model error: the residual is left out."""
         if not self.force_limits:
             return True
-        tol = 0.01 * (self.u_max - self.u_min)
+        tol = PLAN_BEYOND_LIMITS * (self.u_max - self.u_min)
         return bool(np.all((U >= self.u_min - tol) & (U <= self.u_max + tol)))
 
     def _stage_feedback(self, X: np.ndarray, Vp: np.ndarray, D: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
