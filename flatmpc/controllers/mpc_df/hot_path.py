@@ -207,8 +207,12 @@ class HotPathMixin:
     def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
 
-        The returned array is a buffer of the controller, overwritten by the next step. Raises
-        DimensionError for an x or dbar of another shape than the system's.
+        ``x`` (nx,) the measured state; ``dbar`` (n_dbar_orders * nd,) the disturbances and their
+        derivatives, derivative-major; ``preview`` (n_preview, n_dbar) the previewed dbar at the next
+        samples (``n_preview`` is Np under the preview model, else 0: an empty (0, n_dbar) array). The
+        returned array is a buffer of the controller, overwritten by the next step. Raises
+        DimensionError for an x or dbar of another shape than the system's, or a preview of another
+        shape than (Np, n_dbar) under the preview model.
         """
         if x.shape != self._x_shape or dbar.shape != self._dbar_shape:
             self._wrong_shape(x, dbar)

@@ -254,7 +254,11 @@ class FlatOCP:
         )
 
     def __repr__(self) -> str:
-        rows = f", {self.row_a.shape[0]} constraint rows per stage" if self.row_a.shape[0] else ""
-        lim = ", input limits" if self.force_limits else ""
+        nc = self.row_a.shape[0]
+        rows = (f", {nc} constraint row(s) per stage ({self.n_soft_rows} soft: {', '.join(self.row_labels)})"
+                if nc else "")
+        lim = (f", input limits {self.u_min.tolist()} .. {self.u_max.tolist()}"  # type: ignore[union-attr]
+               if self.force_limits else "")
+        ref = f", reference {self.reference!r}" if self.reference is not None else ", regulation to the flat origin"
         return (f"FlatOCP({self.name!r} on {self.system.name!r}: nx={self.nx}, nu={self.nu}, Np={self.Np}, "
-                f"Ts={self.Ts:g} s{rows}{lim})")
+                f"Ts={self.Ts:g} s{rows}{lim}{ref})")
