@@ -57,6 +57,11 @@ from flatmpc.symbols import _NAME_RE, _check_constants, _check_free, _vec
 __all__ = ["FlatSystem", "Parameter", "Quantity", "Signal", "check_limit_pair", "with_disturbances"]
 
 
+def _article(noun: str) -> str:
+    """``"an"`` before a vowel, else ``"a"`` (in messages)."""
+    return "an" if noun[:1].lower() in "aeiou" else "a"
+
+
 @dataclass(frozen=True, eq=False)
 class FlatSystem:
     """A nonlinear system ``x' = f(x, u, d, p)`` with a candidate flat output ``y = h(x, d, p)``.
@@ -199,7 +204,8 @@ class FlatSystem:
             if not _NAME_RE.match(n):
                 raise ConfigurationError(f"output name {n!r} must be an identifier.")
             if n in seen:
-                raise NameClashError(f"output name {n!r} is already used by a {seen[n]}; rename the output.")
+                raise NameClashError(f"output name {n!r} is already used by {_article(seen[n])} {seen[n]}; "
+                                     "rename the output.")
             seen[n] = "output"
         set_("output_names", names)
 
@@ -210,7 +216,8 @@ class FlatSystem:
             if not _NAME_RE.match(q.name):
                 raise ConfigurationError(f"quantity name {q.name!r} must be an identifier.")
             if q.name in seen:
-                raise NameClashError(f"quantity name {q.name!r} is already used by a {seen[q.name]}; rename it.")
+                raise NameClashError(f"quantity name {q.name!r} is already used by {_article(seen[q.name])} "
+                                     f"{seen[q.name]}; rename it.")
             seen[q.name] = "quantity"
             e = _vec([q.expression], f"quantity {q.name!r}")
             self._check_free(e, allowed, f"quantity {q.name!r}")

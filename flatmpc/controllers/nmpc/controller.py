@@ -309,8 +309,9 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         u = self._guard.safe_input(u if u.shape == (self._nu,) else None)
         why = (f"the last plan is {self._plan_age} step(s) old (horizon {self._Np})" if self._have_plan
                else "no plan yet")
-        self._event("fallback", f"{why}: applied the safe input u = {u.tolist()} (input map at v = "
-                                f"{'v_ref' if self._ref is not None else '0'}, clipped to the limits)")
+        self._event("fallback", f"{why}: the safe input u = {u.tolist()} (input map at v = "
+                                f"{'v_ref' if self._ref is not None else '0'}, clipped to the limits; a singular "
+                                "input map replaces it by the last input, with its own event)")
         return u
 
     def __repr__(self) -> str:
