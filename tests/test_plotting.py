@@ -54,6 +54,20 @@ def test_compare_figure_draws_limits_and_each_signal_once() -> None:
         pyplot().close(fig)
 
 
+def test_a_limited_state_has_its_panel_with_its_limits() -> None:
+    """Two carts whose soft limit is on a state (w2, the second cart's speed, not a quantity or an output)."""
+    res = compare(str(Path(__file__).parent / "models_rows" / "two_carts.py"), ["dfff"], duration=0.2)
+    fig = runs_figure([(r.name, r.result) for r in res.runs], maps=res.maps, reference=res.reference,
+                      limits=res.limits)
+    try:
+        _check_units(fig)
+        by_label = {ax.get_ylabel(): ax for ax in _axes(fig)}
+        assert "w2 [m/s]" in by_label and _has_line(by_label["w2 [m/s]"], "limit"), list(by_label)
+        assert "pos1 [m]" in by_label and "w1 [m/s]" not in by_label  # unlimited states stay out
+    finally:
+        pyplot().close(fig)
+
+
 def test_a_motor_is_not_a_road_and_its_voltage_is_drawn_once() -> None:
     if not MOTOR.is_file():
         pytest.skip("notebooks/ not in this tree")

@@ -11,7 +11,8 @@ signal once (an input logged as a quantity of the same unit is drawn as that qua
 
 * with the ``maps``: each flat output and its setpoint / plan (the ``reference``, a Setpoint or
   FlatTrajectory; without one the flat origin the controllers regulate to);
-* every quantity, then every input that is not a quantity;
+* every state with a limit (that is not a flat output or a quantity), every quantity, then every
+  input that is not a quantity;
 * the disturbance channels, named and with units as the model declares them, unless zero over
   every run.
 
@@ -108,12 +109,17 @@ def runs_figure(runs: Sequence[tuple[str, Any]], *, maps: Any = None, reference:
                 ax.plot(r0.t[:n], np.asarray(r0.d)[:n, 0, j], color="k", lw=1.0)
             for k, (lab, r) in enumerate(runs if kind != "d" else ()):
                 n = r.n_steps
-                data = r.q[:n, j] if kind == "q" else r.u[:n, j]
+                data = r.q[:n, j] if kind == "q" else (r.x[:n, j] if kind == "x" else r.u[:n, j])
                 ax.plot(r.t[:n], data, color=run_color(k), lw=1.0, label=lab)
             lo, hi = limits.get(name, quantity_limits.get(name, (math.nan, math.nan)))
             draw_limits(ax, lo, hi)
         return draw
 
+    x_units = list(r0.metadata.get("state_units", ())) or [""] * len(r0.state_names)
+    drawn = {name for name, *_ in outputs} | set(r0.quantity_names)
+    for j, name in enumerate(r0.state_names):  # a limited state: its own panel, with its limits
+        if name in limits and name not in drawn:
+            panels.append((axis_label(name, x_units[j]), series("x", j, name)))
     for j, (name, unit) in enumerate(zip(r0.quantity_names, r0.quantity_units, strict=True)):
         if name not in as_output:
             panels.append((axis_label(name, unit), series("q", j, name)))
