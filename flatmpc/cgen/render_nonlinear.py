@@ -12,6 +12,7 @@ linear one::
                          construction), the all-soft recovery and the fallback
     <tag>_kernel.c       one translation unit: <tag>_casadi.c, DAQP's glue, flatmpc_softqp.c,
                          flatmpc_force_qp.c, flatmpc_nl_step.c (which includes flatmpc_nl_parts.h)
+    <tag>_names.h        the kernel's external C names defined to <tag>_<name> (render_rows.kernel_names_header)
     <tag>_casadi.c       the kernel's CasADi Functions (the state map's linearization, from_flat, the
                          feedback along the plan, the hold exponential, the plant's sample, the input map,
                          its linearization and its screened form)
@@ -83,7 +84,8 @@ def _kernel_unit(tag: str) -> str:
         " * generated Functions, flatmpc's glue over DAQP, the soft-row QP, the actuator rows and the step",
         " * (flatmpc, MIT); DAQP's own sources (daqp/, MIT, daqp/LICENSE) are translation units of their own.",
         " * Build with -Idaqp. */",
-        f'#include "{tag}_casadi.c"', '#include "utils.h"', f'#include "daqp/{DAQP_GLUE}"', *ours, ""])
+        f'#include "{tag}_names.h"', f'#include "{tag}_casadi.c"', '#include "utils.h"',
+        f'#include "daqp/{DAQP_GLUE}"', *ours, ""])
 
 
 def render_nonlinear_sources(data: NonlinearExportData) -> dict[str, str]:
