@@ -1,6 +1,8 @@
 """simulate and compare warn when the estimator's disturbance chains follow signals faster than the sensors'
-Nyquist frequency: the default 10 Hz chain on a reactor sampled every 2 s makes the estimated feed flow and its
-derivative noise, and MPC-DF's heater chatters between its limits (0 and 15 kW) with a 0.017 mol/L offset."""
+Nyquist frequency: a 10 Hz chain (the default before it followed the sensors' rate) on a reactor sampled every
+2 s makes the estimated feed flow and its derivative noise, and MPC-DF's heater chatters between its limits (0
+and 15 kW) with a 0.017 mol/L offset. The default chain (10 Hz, at most a tenth of the sensors' rate: 0.05 Hz
+here) gets no warning."""
 
 from __future__ import annotations
 
@@ -13,10 +15,15 @@ import pytest
 from flatmpc.cli import main
 from flatmpc.cli._estimation import estimator_bandwidth_warning
 
+FAST = ("road=\"zero\", estimator=EstimatorOptions(kind=\"{kind}\", disturbances={{\"Fin\": "
+        "DisturbanceModel(\"chain\", bandwidth=10.0)}}),")
+"""The scenario's estimator with a 10 Hz chain given (replaces ``road="zero",`` in REACTOR)."""
+
 REACTOR = textwrap.dedent('''
     """Heated stirred reactor, 2 A -> B with an Arrhenius rate; heater power Q, flat output c."""
     import casadi as ca
     from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+    from flatmpc.estimation import DisturbanceModel, EstimatorOptions
     from flatmpc.sensors import Sensor
 
     def build():
@@ -53,10 +60,15 @@ def _meta(disturbances: dict, rate: float | None = None) -> dict:
 
 
 def test_warning_compares_the_chain_with_the_sensors_nyquist_frequency() -> None:
-    msg = estimator_bandwidth_warning(_system(), _meta({}), Ts=2.0)  # the default 10 Hz chain, sampled at 0.5 Hz
+    fast = {"Fin": {"kind": "chain", "bandwidth": 10.0, "intensity": None}}
+    msg = estimator_bandwidth_warning(_system(), _meta(fast), Ts=2.0)  # a 10 Hz chain, sampled at 0.5 Hz
     assert msg is not None and "Nyquist frequency 0.25 Hz: Fin (10 Hz)" in msg and "'Fin': 'constant'" in msg, msg
-    assert estimator_bandwidth_warning(_system(), _meta({}), Ts=0.005) is None  # 100 Hz Nyquist
-    assert estimator_bandwidth_warning(_system(), _meta({}, rate=10.0), Ts=0.005) is not None  # sensors at 10 Hz
+    assert estimator_bandwidth_warning(_system(), _meta(fast), Ts=0.005) is None  # 100 Hz Nyquist
+    assert estimator_bandwidth_warning(_system(), _meta(fast, rate=10.0), Ts=0.005) is not None  # sensors at 10 Hz
+    for Ts, rate in ((2.0, None), (0.005, 10.0), (0.005, None)):  # the default follows the sensors' rate
+        assert estimator_bandwidth_warning(_system(), _meta({}, rate=rate), Ts=Ts) is None
+        unset = {"Fin": {"kind": "chain", "bandwidth": None, "intensity": None}}
+        assert estimator_bandwidth_warning(_system(), _meta(unset, rate=rate), Ts=Ts) is None
     slow = {"Fin": {"kind": "chain", "bandwidth": 0.01, "intensity": None}}
     assert estimator_bandwidth_warning(_system(), _meta(slow), Ts=2.0) is None
     tuned = {"Fin": {"kind": "chain", "bandwidth": 10.0, "intensity": 1e-9}}  # the intensity given, not derived
@@ -67,15 +79,20 @@ def test_warning_compares_the_chain_with_the_sensors_nyquist_frequency() -> None
 
 def test_simulate_and_compare_warn_on_the_slow_reactor(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     model = tmp_path / "heated_reactor.py"
-    model.write_text(REACTOR)
-    assert main(["simulate", "--model", str(model), "--controller", "dfff", "--estimator", "ekf"]) == 0
+    model.write_text(REACTOR.replace('road="zero",', FAST.format(kind="ekf")))
+    assert main(["simulate", "--model", str(model), "--controller", "dfff"]) == 0
     out, err = capfd.readouterr()
     warns = [ln for ln in err.splitlines() if ln.startswith("warning: the ekf's disturbance chains")]
     assert len(warns) == 1 and "Fin (10 Hz)" in warns[0], out + err
-    assert main(["compare", "--model", str(model), "--controllers", "dfff", "--estimator", "ekf", "--no-plots"]) == 0
+    assert main(["compare", "--model", str(model), "--controllers", "dfff", "--no-plots"]) == 0
     out, err = capfd.readouterr()
     assert sum(ln.startswith("warning: the ekf's disturbance chains") for ln in (out + err).splitlines()) == 1
-    assert main(["simulate", "--model", str(model), "--controller", "dfff"]) == 0  # no estimator: no warning
+    default = tmp_path / "heated_reactor_default.py"
+    default.write_text(REACTOR)
+    assert main(["simulate", "--model", str(default), "--controller", "dfff", "--estimator", "ekf"]) == 0
+    out, err = capfd.readouterr()
+    assert "disturbance chains" not in out + err  # the default chain follows the sensors' rate
+    assert main(["simulate", "--model", str(default), "--controller", "dfff"]) == 0  # no estimator: no warning
     out, err = capfd.readouterr()
     assert "disturbance chains" not in out + err
 
@@ -121,11 +138,11 @@ def test_estimate_warning_names_the_first_lost_step() -> None:
 
 def test_simulate_names_the_estimator_before_the_divergence(tmp_path: Path,
                                                             capfd: pytest.CaptureFixture[str]) -> None:
-    # the UKF with the default 10 Hz chain on the reactor: the estimated feed flow leaves its range at step 1,
-    # DF-FF's v turns non-finite later; the warning comes before the divergence error
+    # the UKF with a 10 Hz chain on the reactor: the estimated feed flow leaves its range at step 1, DF-FF's v
+    # turns non-finite later; the warning comes before the divergence error
     model = tmp_path / "heated_reactor.py"
-    model.write_text(REACTOR.replace("duration=6.0", "duration=30.0"))
-    rc = main(["simulate", "--model", str(model), "--controller", "dfff", "--estimator", "ukf"])
+    model.write_text(REACTOR.replace("duration=6.0", "duration=30.0").replace('road="zero",', FAST.format(kind="ukf")))
+    rc = main(["simulate", "--model", str(model), "--controller", "dfff"])
     _, err = capfd.readouterr()
     lines = [ln for ln in err.splitlines() if ln.startswith("warning: the ukf's estimate")]
     assert len(lines) == 1 and "estimate of Fin left its declared range" in lines[0], err

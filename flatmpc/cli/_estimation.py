@@ -44,12 +44,13 @@ def check_sensor_choice(model: str, sensors: dict[str, float | None] | None) -> 
 def estimator_bandwidth_warning(system: object, metadata: dict[str, object], Ts: float) -> str | None:
     """The warning for an estimator whose disturbance chains follow signals faster than its sensors can see.
 
-    A chain driven at the default intensity is tuned to a ``bandwidth`` [Hz] (``DisturbanceModel``, 10 Hz unless
-    given); above the sensors' Nyquist frequency (half their sample rate: the result's ``sensors`` rate, else
-    1 / Ts) the filter lets the disturbance and its derivatives move faster than any measurement can tell, and
-    the controllers act on that noise. None when every chain is within it (or there is no estimator).
+    A chain driven at the default intensity is tuned to a ``bandwidth`` [Hz] (``DisturbanceModel``; unless
+    given, 10 Hz at most a tenth of the sensors' rate, ``default_bandwidth``); above the sensors' Nyquist
+    frequency (half their sample rate: the result's ``sensors`` rate, else 1 / Ts) the filter lets the
+    disturbance and its derivatives move faster than any measurement can tell, and the controllers act on
+    that noise. None when every chain is within it (or there is no estimator).
     """
-    from flatmpc.estimation.options import DEFAULT_BANDWIDTH
+    from flatmpc.estimation.options import default_bandwidth
 
     est = metadata.get("estimator")
     if not isinstance(est, dict):
@@ -63,9 +64,10 @@ def estimator_bandwidth_warning(system: object, metadata: dict[str, object], Ts:
     for sig in getattr(system, "disturbances", ()):
         dm = given.get(sig.name) if isinstance(given, dict) else None
         if dm is None:
-            kind, bw, inten = ("constant" if sig.constant else "chain"), DEFAULT_BANDWIDTH, None
+            kind, bw, inten = ("constant" if sig.constant else "chain"), default_bandwidth(rate), None
         else:
             kind, bw, inten = dm.get("kind"), dm.get("bandwidth"), dm.get("intensity")
+            bw = default_bandwidth(rate) if bw is None else bw
         if kind == "chain" and inten is None and isinstance(bw, (int, float)) and bw > nyquist:
             fast.append((sig.name, float(bw)))
     if not fast:

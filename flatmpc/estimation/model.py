@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
-from flatmpc.estimation.options import DisturbanceModel, EstimatorOptions
+from flatmpc.estimation.options import DisturbanceModel, EstimatorOptions, default_bandwidth
 from flatmpc.sensors import SensorSet
 from flatmpc.system import FlatSystem
 
@@ -177,6 +177,7 @@ def build_model(
     if hold == "inner_loop" and maps is None:
         raise ConfigurationError("estimator: the inner-loop hold evaluates the input map and needs the flatness maps.")
     nx, nu, nd = system.nx, system.nu, system.nd
+    rate = sensors.rate if sensors.rate is not None else 1.0 / float(Ts)  # the measurements' rate [Hz]
     for k in options.disturbances:
         if k not in system.disturbance_names:
             raise UnknownOptionError(f"disturbance of {system.name!r} in EstimatorOptions.disturbances", k,
@@ -193,7 +194,7 @@ def build_model(
         dm = options.disturbances.get(sig.name, DisturbanceModel("constant" if sig.constant else "chain"))
         assert isinstance(dm, DisturbanceModel)
         r = _half_width(sig.range)
-        omega = 2.0 * math.pi * dm.bandwidth
+        omega = 2.0 * math.pi * (dm.bandwidth if dm.bandwidth is not None else default_bandwidth(rate))
         if dm.kind == "constant":
             q = 1
             A = np.zeros((1, 1))

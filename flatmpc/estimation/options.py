@@ -39,7 +39,15 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
-__all__ = ["DEFAULT_BANDWIDTH", "DisturbanceKind", "DisturbanceModel", "EstimatorKind", "EstimatorOptions"]
+__all__ = [
+    "DEFAULT_BANDWIDTH",
+    "RATE_BANDWIDTH_SHARE",
+    "DisturbanceKind",
+    "DisturbanceModel",
+    "EstimatorKind",
+    "EstimatorOptions",
+    "default_bandwidth",
+]
 
 EstimatorKind = Literal["ekf", "ukf"]
 ESTIMATOR_KINDS: tuple[str, ...] = ("ekf", "ukf")
@@ -51,6 +59,18 @@ DEFAULT_BANDWIDTH = 10.0
 over dispersed plants (2, 5, 10 Hz with MPC-DF, NMPC and DF-FF), 2 Hz gives the lower closed-loop cost (a smoother
 zr'' in the input map, a lag in the bump) but is not consistent there (zr', zr'' outside 3 sigma on ~10 % of the
 samples): the filter that is right about its error and the one that controls best differ; choose per use."""
+RATE_BANDWIDTH_SHARE = 0.1
+"""The default bandwidth is at most this share of the sensors' sample rate (a fifth of their Nyquist frequency):
+a chain faster than the measurements lets the disturbance move with their noise. Measured on a heated reactor
+sampled every 2 s (a new user's, Arrhenius rate, heater limit binding): with 10 Hz the UKF's feed-flow estimate
+left its declared range at step 1 and was NaN from step 11 (MPC-DF fell back on 148 of 150 steps), the EKF
+ended 0.024 mol/L off; with 0.05 Hz (this rule) 0.0036 and 0.0002 mol/L, no event."""
+
+
+def default_bandwidth(rate: float) -> float:
+    """The bandwidth [Hz] of a chain without one given: :data:`DEFAULT_BANDWIDTH`, at most
+    :data:`RATE_BANDWIDTH_SHARE` of the sensors' sample rate ``rate`` [Hz]."""
+    return min(DEFAULT_BANDWIDTH, RATE_BANDWIDTH_SHARE * float(rate))
 
 
 def _opt_positive(value: object, where: str, allow_zero: bool = False) -> float | None:
@@ -80,8 +100,9 @@ class DisturbanceModel:
     intensity : float or None
         Intensity of the white noise at the top [unit^2 / s^(2q-1)]; None: from ``bandwidth``
         and the declared range (module docstring).
-    bandwidth : float
-        Bandwidth [Hz] of the default intensity of a chain.
+    bandwidth : float or None
+        Bandwidth [Hz] of the default intensity of a chain; None: :func:`default_bandwidth` of the
+        sensors' sample rate (10 Hz, at most a tenth of the rate).
     leak : float
         Poles of a chain at -leak [rad/s] (0: pure integrators).
     initial_std : float or None
@@ -92,7 +113,7 @@ class DisturbanceModel:
     kind: DisturbanceKind = "chain"
     orders: int | None = None
     intensity: float | None = None
-    bandwidth: float = DEFAULT_BANDWIDTH
+    bandwidth: float | None = None
     leak: float = 0.0
     initial_std: float | None = None
 
