@@ -20,7 +20,7 @@ from flatmpc.export import compiler_or_reason, export_mpc_df
 
 NATURAL = Path(__file__).parent / "natural_models"
 CC, WHY = compiler_or_reason()
-pytestmark = [pytest.mark.compiled,
+pytestmark = [pytest.mark.compiled, pytest.mark.slow,  # two exports and four compiles: 9-20 s
               pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C cannot be built: {WHY}")]
 
 
