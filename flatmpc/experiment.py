@@ -135,6 +135,7 @@ class Experiment:
         estimator: Any = None,
         sensors: Any = None,
         sensor_rate: float | None = None,
+        x0: Mapping[str, float] | None = None,
     ) -> Experiment:
         """Resolve a model's scenario, with optional overrides.
 
@@ -165,6 +166,9 @@ class Experiment:
             Replace the scenario's estimator (``"ekf"``, ``"ukf"``, EstimatorOptions), its sensors
             (a SensorSet, names or ``{name: density}`` among the model's) and their rate [Hz]
             (``--estimator``, ``--sensors``, ``--sensor-rate``); checked against the system here.
+        x0 : mapping of state name to value, optional
+            Start there (``--x0``): the named states take these values, the others the scenario's
+            (0 where it names none; a scenario that starts at the flat origin starts at 0 then).
 
         Raises
         ------
@@ -198,6 +202,11 @@ class Experiment:
             changes["sensors"] = sensors
         if sensor_rate is not None:
             changes["sensor_rate"] = float(sensor_rate)
+        if x0 is not None:
+            base = dict(scenario.x0) if scenario.initial_state == "given" else {}
+            changes["x0"] = {**base, **{str(k): float(v) for k, v in x0.items()}}
+            changes["initial_state"] = "given"
+            system.state_vector(changes["x0"])  # unknown state names fail before any work
         if changes:
             scenario = replace(scenario, **changes)
         if scenario.plant_parameters:  # names and the given values checked before any work (draws: per run)

@@ -181,6 +181,40 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
                         help="limit an input (hard), a state or a quantity (soft), e.g. FA=-1500:1500; repeatable")
 
 
+def state_value_spec(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--x0`` (a finite number)."""
+    name, sep, val = text.partition("=")
+    try:
+        value = float(val)
+        ok = bool(sep and name.strip()) and math.isfinite(value)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with a finite number (e.g. theta=1.5712), received "
+                                         f"{text!r}")
+    return name.strip(), value
+
+
+class StateAction(argparse.Action):
+    """Collect repeated ``--x0 NAME=VALUE`` into a dict (a repeated name is a usage error)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        name, value = values  # type: ignore[misc]
+        current = dict(getattr(namespace, self.dest, None) or {})
+        if name in current:
+            parser.error(f"--x0 {name}: given twice; give each state once")
+        current[name] = value
+        setattr(namespace, self.dest, current)
+
+
+def add_x0_argument(parser: argparse.ArgumentParser) -> None:
+    """Repeatable ``--x0 NAME=VALUE``: the initial state's overrides."""
+    parser.add_argument("--x0", dest="x0", type=state_value_spec, action=StateAction, default=None,
+                        metavar="NAME=VALUE",
+                        help="start with this state at VALUE (its unit), the others at the scenario's x0; repeatable")
+
+
 class PlantParameterAction(argparse.Action):
     """Collect repeated ``--plant-param NAME=VALUE`` into a dict (a repeated name is a usage error)."""
 

@@ -26,6 +26,7 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    add_x0_argument,
     controller_assignment,
     engine_note,
     positive_float,
@@ -52,6 +53,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget", type=positive_float, default=None,
                         help="real-time budget per step [s] for the over-budget share (default: Ts)")
     add_scenario_arguments(parser)
+    add_x0_argument(parser)
     add_plant_arguments(parser)
     add_setpoint_arguments(parser)
     add_estimator_arguments(parser)
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
-                  plant_parameters=args.plant_parameters, overrides=_overrides(args.overrides))
+                  plant_parameters=args.plant_parameters, overrides=_overrides(args.overrides), x0=args.x0)
     print(res.table())
     for r in res.runs:
         if (why := engine_note(r.name, r.result.metadata)) is not None:

@@ -34,6 +34,7 @@ from flatmpc.cli._args import (
     add_plant_arguments,
     add_scenario_arguments,
     add_setpoint_arguments,
+    add_x0_argument,
     assignment,
     engine_note,
     engine_words,
@@ -61,6 +62,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="dfff", help="controller name (default dfff); see the registry")
     parser.add_argument("--road", default=None, help="road name (default: the scenario's road), e.g. paper, iso8608:C")
     add_scenario_arguments(parser)
+    add_x0_argument(parser)
     add_plant_arguments(parser)
     parser.add_argument("--duration", type=positive_float, default=None, help="simulated time [s] (default: scenario)")
     parser.add_argument("--ts", type=positive_float, default=None, help="sample time [s] (default: scenario)")
@@ -120,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
         scenario=args.scenario, limits=args.limits, estimator=args.estimator, sensors=args.sensors,
-        sensor_rate=args.sensor_rate, plant_parameters=args.plant_parameters,
+        sensor_rate=args.sensor_rate, plant_parameters=args.plant_parameters, x0=args.x0,
     )
     if (note := plant_note(exp.system, args.plant_parameters)) is not None:
         print(f"note: {note}")

@@ -63,6 +63,7 @@ def compare(
     sensors: Any = None,
     sensor_rate: float | None = None,
     plant_parameters: Mapping[str, Any] | None = None,
+    x0: Mapping[str, float] | None = None,
 ) -> ComparisonResult:
     """Simulate each controller on the model's scenario and collect the comparison.
 
@@ -98,6 +99,8 @@ def compare(
     plant_parameters : mapping of parameter name to value or dispersion, optional
         The plant's parameters (:mod:`flatmpc.uncertainty`; the controllers keep the model's;
         None: the scenario's).
+    x0 : mapping of state name to value, optional
+        The initial state's overrides (:meth:`flatmpc.experiment.Experiment.from_model`).
 
     Returns
     -------
@@ -135,7 +138,7 @@ def compare(
     exp = Experiment.from_model(
         model, road=road, duration=duration, input_hold=input_hold, keep_going_on_divergence=True,
         scenario=scenario, command="compare", limits=limits, estimator=estimator, sensors=sensors,
-        sensor_rate=sensor_rate, plant_parameters=plant_parameters,
+        sensor_rate=sensor_rate, plant_parameters=plant_parameters, x0=x0,
     )
     length_note = None
     if road is not None and duration is None:

@@ -1,0 +1,43 @@
+"""``--x0 NAME=VALUE`` (simulate, compare) and ``Experiment.from_model(x0=...)``: start elsewhere without a copy
+of the model file (a new user's trial wrote one per start angle)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.cli import main
+from flatmpc.errors import UnknownOptionError
+from flatmpc.experiment import Experiment
+
+LEVER = str(Path(__file__).parent / "natural_models" / "lever_link.py")
+
+
+def test_the_given_states_replace_the_scenarios_and_the_others_stay() -> None:
+    base = Experiment.from_model(LEVER)
+    moved = Experiment.from_model(LEVER, x0={"w": 0.5})
+    assert moved.x0[1] == 0.5 and moved.x0[0] == base.x0[0]  # theta stays the scenario's
+    flat = Experiment.from_model("half_car", x0={"zc": 0.01})  # a scenario that starts at the flat origin
+    assert flat.scenario.initial_state == "given" and flat.x0[0] == 0.01 and np.all(flat.x0[1:] == 0.0)
+    with pytest.raises(UnknownOptionError, match="unknown state 'nope'"):
+        Experiment.from_model(LEVER, x0={"nope": 1.0})
+
+
+def test_simulate_and_compare_start_at_x0(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert main(["simulate", "--model", LEVER, "--controller", "dfff", "--x0", "theta=1.2", "--x0", "w=0.1",
+                 "--duration", "0.1", "--out", str(out)]) == 0
+    data = np.load(next(out.glob("*.npz")))
+    np.testing.assert_allclose(data["x"][0], [1.2, 0.1])
+    assert main(["compare", "--model", LEVER, "--controllers", "dfff", "--x0", "theta=1.0", "--duration", "0.1",
+                 "--no-plots"]) == 0
+    capfd.readouterr()
+    for bad in (["--x0", "theta=abc"], ["--x0", "theta=1", "--x0", "theta=2"], ["--x0", "nope=1"]):
+        try:  # argparse's usage errors leave through SystemExit, the model's through the exit code
+            rc = main(["simulate", "--model", LEVER, "--controller", "dfff", "--duration", "0.1", *bad])
+        except SystemExit as exc:
+            rc = exc.code
+        err = capfd.readouterr().err
+        assert rc == 2 and ("--x0" in err or "unknown state 'nope'" in err), (bad, rc, err)
