@@ -12,12 +12,13 @@ import math
 import re
 
 __all__ = [
-    "LimitAction",
+    "NamedValuesAction",
     "SetpointAction",
     "add_estimator_arguments",
     "add_plant_arguments",
     "add_scenario_arguments",
     "add_setpoint_arguments",
+    "add_x0_argument",
     "assignment",
     "controller_assignment",
     "engine_note",
@@ -32,6 +33,7 @@ __all__ = [
     "sensor_spec",
     "setpoint_reference",
     "setpoint_spec",
+    "state_value_spec",
 ]
 
 
@@ -159,16 +161,17 @@ def limit_spec(text: str) -> tuple[str, tuple[float, float]]:
     return name, (lo, hi)
 
 
-class LimitAction(argparse.Action):
-    """Collect repeated ``--limit NAME=LO:HI`` into a dict (a repeated name is a usage error)."""
+class NamedValuesAction(argparse.Action):
+    """Collect a repeatable ``--OPTION NAME=...`` (its ``type`` gives ``(name, value)``) into a dict; a name
+    given twice is a usage error naming the option."""
 
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
                  option_string: str | None = None) -> None:
-        name, pair = values  # type: ignore[misc]
+        name, value = values  # type: ignore[misc]
         current = dict(getattr(namespace, self.dest, None) or {})
         if name in current:
-            parser.error(f"--limit {name}: given twice; give each name once")
-        current[name] = pair
+            parser.error(f"{option_string} {name}: given twice; give each name once")
+        current[name] = value
         setattr(namespace, self.dest, current)
 
 
@@ -176,7 +179,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """``--scenario NAME`` and repeatable ``--limit NAME=LO:HI`` (limits on inputs, states, quantities)."""
     parser.add_argument("--scenario", default=None, metavar="NAME",
                         help="a named scenario of the model file (its scenarios()); default: the command's")
-    parser.add_argument("--limit", dest="limits", type=limit_spec, action=LimitAction, default=None,
+    parser.add_argument("--limit", dest="limits", type=limit_spec, action=NamedValuesAction, default=None,
                         metavar="NAME=LO:HI",
                         help="limit an input (hard), a state or a quantity (soft), e.g. FA=-1500:1500; repeatable")
 
@@ -195,42 +198,16 @@ def state_value_spec(text: str) -> tuple[str, float]:
     return name.strip(), value
 
 
-class StateAction(argparse.Action):
-    """Collect repeated ``--x0 NAME=VALUE`` into a dict (a repeated name is a usage error)."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
-                 option_string: str | None = None) -> None:
-        name, value = values  # type: ignore[misc]
-        current = dict(getattr(namespace, self.dest, None) or {})
-        if name in current:
-            parser.error(f"--x0 {name}: given twice; give each state once")
-        current[name] = value
-        setattr(namespace, self.dest, current)
-
-
 def add_x0_argument(parser: argparse.ArgumentParser) -> None:
     """Repeatable ``--x0 NAME=VALUE``: the initial state's overrides."""
-    parser.add_argument("--x0", dest="x0", type=state_value_spec, action=StateAction, default=None,
+    parser.add_argument("--x0", dest="x0", type=state_value_spec, action=NamedValuesAction, default=None,
                         metavar="NAME=VALUE",
                         help="start with this state at VALUE (its unit), the others at the scenario's x0; repeatable")
 
 
-class PlantParameterAction(argparse.Action):
-    """Collect repeated ``--plant-param NAME=VALUE`` into a dict (a repeated name is a usage error)."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
-                 option_string: str | None = None) -> None:
-        name, value = values  # type: ignore[misc]
-        current = dict(getattr(namespace, self.dest, None) or {})
-        if name in current:
-            parser.error(f"--plant-param {name}: given twice; give each name once")
-        current[name] = value
-        setattr(namespace, self.dest, current)
-
-
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     """Repeatable ``--plant-param NAME=VALUE``: the simulated plant's value of a model parameter."""
-    parser.add_argument("--plant-param", dest="plant_parameters", type=name_value, action=PlantParameterAction,
+    parser.add_argument("--plant-param", dest="plant_parameters", type=name_value, action=NamedValuesAction,
                         default=None, metavar="NAME=VALUE",
                         help="the plant's value of a model parameter [its unit], the controllers keep the model's "
                         "(plant != model), e.g. ms=260; repeatable (default: the scenario's plant)")

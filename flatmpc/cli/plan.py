@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import argparse
 
-from flatmpc.cli._args import LimitAction, limit_spec, name_value, positive_float, positive_int
+from flatmpc.cli._args import NamedValuesAction, limit_spec, name_value, positive_float, positive_int
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -73,7 +73,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=positive_int, default=201, help="samples over the motion (default 201)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write <model>_plan.csv and <model>_plan.png into DIR")
-    parser.add_argument("--limit", dest="limits", type=limit_spec, action=LimitAction, default=None,
+    parser.add_argument("--limit", dest="limits", type=limit_spec, action=NamedValuesAction, default=None,
                         metavar="NAME=LO:HI",
                         help="limit of a state, input or quantity the plan is checked against (over the model's "
                         "declared and scenario limits; enforced with --optimal / --min-time), e.g. u=0:30; "
