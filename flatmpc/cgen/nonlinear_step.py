@@ -97,7 +97,7 @@ preview model, soft state rows."""
 
 NONFINITE = -500
 
-TEXTS = ("flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
+TEXTS = ("flatmpc_clock.h", "flatmpc_nl_step.h", "flatmpc_nl_parts.h", "flatmpc_nl_step.c")
 """The step's own files in ``templates/``, after the QP's (their order in the translation unit)."""
 
 

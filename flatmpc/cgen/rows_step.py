@@ -58,7 +58,8 @@ the caller when it moves; ``ref_flags`` (on, moved: set by the caller with a new
 step); ``g_ref`` the scaled reference terms of gs (computed by the step when moved or re-condensed); ``Q3``
 (Np, nx, nx), ``R`` (nu, nu), ``cost_scale`` the cost's constants they take, written once)."""
 
-STEP_TEXTS = ("flatmpc_rows_ref.h", "flatmpc_rows_ref.c", "flatmpc_rows_step.h", "flatmpc_rows_step.c")
+STEP_TEXTS = ("flatmpc_clock.h", "flatmpc_rows_ref.h", "flatmpc_rows_ref.c", "flatmpc_rows_step.h",
+              "flatmpc_rows_step.c")
 """The step's own files in ``templates/``, after the QP's, the residual's and the condensing's (the unit's order)."""
 
 NEED_HOLD = 1

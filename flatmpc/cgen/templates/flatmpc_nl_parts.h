@@ -8,8 +8,8 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
+#include "flatmpc_clock.h"
 #include "flatmpc_nl_step.h"
 
 typedef int (*nl_fn)(const double** arg, double** res, int* iw, double* w, int mem);
@@ -83,18 +83,7 @@ enum {
  * along a plan, merits, QPs. */
 enum { C_PLANLIN, C_SAMPLE_JAC, C_SAMPLE, C_MERIT, C_QP, C_N };
 
-/* wall time [s] for the profile; a monotonic clock, ~20 ns per read (POSIX's clock_gettime; FLATMPC_NO_PROFILE
- * defined, or a build without POSIX's clocks, e.g. -std=c99 without _POSIX_C_SOURCE: no clock, the profile
- * stays 0) */
-static double nl_now(void) {
-#if defined(FLATMPC_NO_PROFILE) || !defined(CLOCK_MONOTONIC)
-  return 0.0;
-#else
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-#endif
-}
+#define nl_now flatmpc_now /* wall time [s] for the profile (flatmpc_clock.h) */
 
 /* the merits kept per step (merit) */
 #define NL_MERITS 4

@@ -5,8 +5,8 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
+#include "flatmpc_clock.h"
 #include "flatmpc_rows_step.h"
 
 /* GCC: this file at -O2 with its loops vectorized, whatever the flags of the library it is part of (a large one
@@ -34,17 +34,7 @@
 #define RS_NB(k) ((k)->nb)
 #endif
 
-/* wall time [s] for the per-phase profile (field "prof"); a monotonic clock, ~20 ns per read (POSIX;
- * FLATMPC_NO_PROFILE defined: no clock, the profile stays 0) */
-static double rs_now(void) {
-#ifdef FLATMPC_NO_PROFILE
-  return 0.0;
-#else
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-#endif
-}
+#define rs_now flatmpc_now /* wall time [s] for the per-phase profile (flatmpc_clock.h) */
 
 int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_step_holdjac_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
