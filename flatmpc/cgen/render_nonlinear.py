@@ -38,7 +38,10 @@ from flatmpc.cgen.render import _c_number
 from flatmpc.cgen.render_rows import (
     DAQP_GLUE,
     _template,
+    controller_placeholders,
     data_declarations,
+    dimension_defines,
+    force_qp_new_call,
     kernel_and_build_texts,
     write_texts,
 )
@@ -94,34 +97,21 @@ def render_nonlinear_sources(data: NonlinearExportData) -> dict[str, str]:
     if unknown:
         raise ConfigurationError(f"export: fields {unknown} are not fields of the nonlinear-map C step "
                                  "(flatmpc.cgen.nonlinear_step.FIELDS); re-run the extraction of this flatmpc version.")
-    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+    tag, z, r = data.tag, data.sizes, data.reals
     decls = data_declarations(data)
-    nr = int(z["m"]) - int(z["n_stages"]) * int(z["nu"])
-    fs = f"{tag}_a_fscale" if np.asarray(a["fscale"]).size else "NULL"
-    new = (f"  fq = flatmpc_force_qp_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['n_stages']}, "
-           f"{nr}, {z['n_soft']},\n      {tag}_a_soft, {tag}_a_q, {tag}_a_h, {tag}_a_H, {tag}_a_g, {tag}_a_lb, "
-           f"{tag}_a_ub, {tag}_a_A, {tag}_a_l,\n      {tag}_a_u, {tag}_a_u_min, {tag}_a_u_max, {tag}_a_Dv, {fs}, "
-           f"{(z['n_p'] and f'{tag}_a_p') or 'NULL'}, {_c_number(r['relin_tol'])}, {_c_number(r['primal_tol'])}, "
-           f"{z['iter_limit']});")
+    new = force_qp_new_call(data)
     nl_args = (f"{z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['nc']}, {z['n_stages']}, "
                f"{z['n_soft']}, {tag}_a_soft, {z['iterations']}, {_c_number(r['lin_tol'])}, "
                f"{_c_number(r['hold_tol'])}, {_c_number(r['cost_scale'])}, {_c_number(r['l1'])}, "
                f"{_c_number(r['l2'])}, {z['opts']}, {z['n_hexp']}")
     puts = {k: f"  ok &= put(c->k, F_{k}, {tag}_f_{k}, {np.asarray(v).size});" for k, v in data.fields.items()}
-    TAG = tag.upper()
-    dims = "\n".join(f"#define {TAG}_{k} {v}" for k, v in (
-        ("NX", data.nx), ("NU", data.nu), ("NDBAR", data.n_dbar), ("NP", data.Np), ("NV", data.NU),
-        ("NPREVIEW", data.Np if data.preview else 0), ("NC", z["nc"]), ("NROWS", z["m"]), ("LINEAR", 0)))
-    body = (_template("nl_controller.c.in", data)
+    dims = dimension_defines(data, linear=False)
+    body = (controller_placeholders(_template("nl_controller.c.in", data), data)
             .replace("@FIELD_IDS@", "\n".join(f"#define F_{n} {i}" for i, n in enumerate(FIELDS)))
             .replace("@DATA@", "\n\n".join(decls)).replace("@LOAD@", "\n".join(puts[k] for k in data.reset_fields))
             .replace("@NEW@", new).replace("@NL_NEW_ARGS@", nl_args)
             .replace("@FIELDS_INIT@", "\n".join(puts[k] for k in data.fields if k not in data.reset_fields))
-            .replace("@STEP_CALL@", STEP_CALL).replace("@ITER_LIMIT@", str(int(z["iter_limit"])))
-            .replace("@REC_ITER_LIMIT@", str(int(z["rec_iter_limit"])))
-            .replace("@NFORCE@", str(int(z["n_stages"]) * data.nu))
-            .replace("@REC_LIN@", _c_number(r["rec_lin"])).replace("@REC_QUAD@", _c_number(r["rec_quad"]))
-            .replace("@PRIMAL_TOL@", _c_number(r["primal_tol"]))
+            .replace("@STEP_CALL@", STEP_CALL)
             .replace("@REF_PREVIEW@", str(int(bool(data.preview and data.n_dbar))))
             .replace("@P_ARG@", f"{tag}_a_p" if z["n_p"] else "NULL"))
     n_ref = str(int(z.get("n_ref", 0)))

@@ -43,9 +43,9 @@ from flatmpc.cgen.render import TEMPLATES, _c_number
 from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "data_declarations",
-           "kernel_and_build_texts", "kernel_names_header", "render_rows_sources", "rows_tolerance", "soft_hessian",
-           "write_rows_sources",
+__all__ = ["DAQP_UNITS", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL", "controller_placeholders",
+           "data_declarations", "dimension_defines", "force_qp_new_call", "kernel_and_build_texts",
+           "kernel_names_header", "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources",
            "write_texts"]
 
 DAQP_GLUE = "flatmpc_daqp.c"
@@ -57,7 +57,7 @@ ROWS_C_SOURCES = ("{tag}.c", "{tag}_kernel.c", *DAQP_UNITS)
 """The library's translation units (the build compiles exactly these, with ``-Idaqp``)."""
 KERNEL_TEMPLATES = ("flatmpc_softqp.h", "flatmpc_softqp.c", "flatmpc_force_qp.h", "flatmpc_force_qp.c",
                     "flatmpc_residual.h", "flatmpc_residual.c", "flatmpc_condense.h", "flatmpc_condense.c",
-                    *getattr(rows_step, "STEP_TEXTS", ("flatmpc_rows_step.h", "flatmpc_rows_step.c")))
+                    *rows_step.STEP_TEXTS)
 """The kernel's flatmpc sources, copied verbatim (the order of the kernel's translation unit)."""
 CASADI_NAMES = {"holdjac": "flatmpc_step_holdjac", "umap": "flatmpc_step_umap", "alpha": "flatmpc_rows_alpha",
                 "sample": "flatmpc_res_sample"}
@@ -182,10 +182,42 @@ def data_declarations(data: Any) -> list[str]:
     return decls
 
 
+def force_qp_new_call(data: Any) -> str:
+    """The controller's C call that builds the actuator QP (``fq = flatmpc_force_qp_new(...)``), the same in
+    every export with rows (linear and nonlinear state map)."""
+    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+    nr = int(z["m"]) - int(z["n_stages"]) * int(z["nu"])
+    fs = f"{tag}_a_fscale" if np.asarray(a["fscale"]).size else "NULL"
+    return (f"  fq = flatmpc_force_qp_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, "
+            f"{z['n_stages']}, {nr}, {z['n_soft']},\n      {tag}_a_soft, {tag}_a_q, {tag}_a_h, {tag}_a_H, {tag}_a_g, "
+            f"{tag}_a_lb, {tag}_a_ub, {tag}_a_A, {tag}_a_l,\n      {tag}_a_u, {tag}_a_u_min, {tag}_a_u_max, "
+            f"{tag}_a_Dv, {fs}, {(z['n_p'] and f'{tag}_a_p') or 'NULL'}, {_c_number(r['relin_tol'])}, "
+            f"{_c_number(r['primal_tol'])}, {z['iter_limit']});")
+
+
+def controller_placeholders(text: str, data: Any) -> str:
+    """``text`` with the placeholders both exported controllers with rows share filled: the QP's and the
+    recovery's iteration caps, the actuator rows' count, the recovery's penalty, the primal tolerance."""
+    z, r = data.sizes, data.reals
+    return (text.replace("@ITER_LIMIT@", str(int(z["iter_limit"])))
+            .replace("@REC_ITER_LIMIT@", str(int(z["rec_iter_limit"])))
+            .replace("@NFORCE@", str(int(z["n_stages"]) * data.nu))
+            .replace("@REC_LIN@", _c_number(r["rec_lin"])).replace("@REC_QUAD@", _c_number(r["rec_quad"]))
+            .replace("@PRIMAL_TOL@", _c_number(r["primal_tol"])))
+
+
+def dimension_defines(data: Any, linear: bool) -> str:
+    """The header's ``#define <TAG>_NX ...`` block of an export with rows (``<TAG>_LINEAR``: the state map's kind)."""
+    TAG, z = data.tag.upper(), data.sizes
+    return "\n".join(f"#define {TAG}_{k} {v}" for k, v in (
+        ("NX", data.nx), ("NU", data.nu), ("NDBAR", data.n_dbar), ("NP", data.Np), ("NV", data.NU),
+        ("NPREVIEW", data.Np if data.preview else 0), ("NC", z["nc"]), ("NROWS", z["m"]), ("LINEAR", int(linear))))
+
+
 def render_rows_sources(data: RowsExportData) -> dict[str, str]:
     """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
     _check_fields(data)
-    tag, z, r, a = data.tag, data.sizes, data.reals, data.arrays
+    tag, z, r = data.tag, data.sizes, data.reals
     decls = data_declarations(data)
     cd = data.condense
     cargs = []
@@ -195,13 +227,7 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
             cargs.append(f"{tag}_c_{k}")
         else:
             cargs.append(_c_number(float(cd[k])))
-    nr = int(z["m"]) - int(z["n_stages"]) * int(z["nu"])
-    fs = f"{tag}_a_fscale" if np.asarray(a["fscale"]).size else "NULL"
-    new = (f"  fq = flatmpc_force_qp_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['n_stages']}, "
-           f"{nr}, {z['n_soft']},\n      {tag}_a_soft, {tag}_a_q, {tag}_a_h, {tag}_a_H, {tag}_a_g, {tag}_a_lb, "
-           f"{tag}_a_ub, {tag}_a_A, {tag}_a_l,\n      {tag}_a_u, {tag}_a_u_min, {tag}_a_u_max, {tag}_a_Dv, {fs}, "
-           f"{(z['n_p'] and f'{tag}_a_p') or 'NULL'}, {_c_number(r['relin_tol'])}, {_c_number(r['primal_tol'])}, "
-           f"{z['iter_limit']});\n"
+    new = (force_qp_new_call(data) + "\n"
            f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
            f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
            f"{tag}_a_W2, {tag}_a_p);\n"
@@ -213,19 +239,11 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
     puts = {k: f"  ok &= put(c->k, F_{k}, {tag}_f_{k}, {sizes[k]});" for k in data.fields}
     load = "\n".join(puts[k] for k in data.reset_fields)
     init = "\n".join(puts[k] for k in data.fields if k not in data.reset_fields)
-    TAG = tag.upper()
-    dims = "\n".join(f"#define {TAG}_{k} {v}" for k, v in (
-        ("NX", data.nx), ("NU", data.nu), ("NDBAR", data.n_dbar), ("NP", data.Np), ("NV", data.NU),
-        ("NPREVIEW", data.Np if data.preview else 0), ("NC", z["nc"]), ("NROWS", z["m"]), ("LINEAR", 1)))
-    body = (_template("rows_controller.c.in", data).replace("@FIELD_IDS@", _field_ids())
+    dims = dimension_defines(data, linear=True)
+    body = (controller_placeholders(_template("rows_controller.c.in", data), data).replace("@FIELD_IDS@", _field_ids())
             .replace("@DATA@", "\n\n".join(decls)).replace("@LOAD@", load).replace("@NEW@", new)
             .replace("@ROWS_NEW_ARGS@", rows_args).replace("@FIELDS_INIT@", init)
-            .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"])))
-            .replace("@ITER_LIMIT@", str(int(z["iter_limit"])))
-            .replace("@REC_ITER_LIMIT@", str(int(z["rec_iter_limit"])))
-            .replace("@NFORCE@", str(int(z["n_stages"]) * data.nu))
-            .replace("@REC_LIN@", _c_number(r["rec_lin"])).replace("@REC_QUAD@", _c_number(r["rec_quad"]))
-            .replace("@PRIMAL_TOL@", _c_number(r["primal_tol"])))
+            .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"]))))
     n_ref = str(int(z.get("n_ref", 0)))
     texts = {"header": _template("rows_controller.h.in", data).replace("@DIMS@", dims).replace("@NREF@", n_ref),
              "controller": body,
