@@ -6,15 +6,17 @@
 
 #include "flatmpc_force_qp.h"
 
+/* the generated input map (defined earlier in the unit), declared before the -O2 region: a declaration inside
+ * it would carry the region's optimization attribute that the definition does not have (GCC warns) */
+int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
+int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+
 /* GCC: this file at -O2 with its loops vectorized, whatever the flags of the library it is part of (a large one
  * is built at -O1 for its generated functions); the rest of the translation unit keeps its flags */
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC push_options
 #pragma GCC optimize("O2", "tree-loop-vectorize")
 #endif
-
-int flatmpc_rows_alpha(const double** arg, double** res, int* iw, double* w, int mem);
-int flatmpc_rows_alpha_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
 struct flatmpc_force_qp {
   int nx, nu, nb, Np, NU, nK, nr, m;
