@@ -235,12 +235,13 @@ def _soft_rows_flat(ocp: FlatOCP, S: np.ndarray) -> tuple[np.ndarray, np.ndarray
     that puts the row one limit width beyond its limit: ``x = width D^2 a / (a' D^2 a)``, mapped to
     flat coordinates with S^-1.
     """
-    cons = ocp.options.soft_constraints
+    ns = ocp.n_soft_rows
     l2 = float(ocp.options.soft_penalty[1])
     d2 = np.array([max(abs(lo), abs(hi)) if math.isfinite(max(abs(lo), abs(hi))) else 1.0
                    for lo, hi in (sig.range for sig in ocp.system.states)], dtype=float) ** 2
-    a = ocp.row_a[: len(cons)]
-    width = np.array([Limits.soft_scale(sc.lo, sc.hi) for sc in cons], dtype=float)
+    a = ocp.row_a[:ns]
+    width = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(ocp.row_lo[:ns], ocp.row_hi[:ns], strict=True)],
+                     dtype=float)
     x_start = (a * d2).T * (width / np.maximum(np.einsum("ij,ij->i", a * d2, a), 1e-300))
     return a @ S, l2 / width**2, np.linalg.solve(S, x_start)
 

@@ -35,8 +35,7 @@ class RowsMixin:
         system, o = self.system, self.options
         nu, NU = self.nu, self.NU
         # Rows: state constraints (Np per constraint) and actuator limits (Np*nu).
-        ocp = self.ocp
-        cons = (*o.soft_constraints, *o.state_constraints)  # soft ones first (limits_support.SoftRowsQP)
+        ocp = self.ocp  # the rows resolved there, soft ones first (limits_support.SoftRowsQP)
         self._a, self._a_lo, self._a_hi = ocp.row_a, ocp.row_lo, ocp.row_hi
         self.n_state_rows = self._a.shape[0] * o.Np
         self._row_names = [f"{n}[{i + 1}]" for i in range(o.Np) for n in ocp.row_labels]
@@ -61,16 +60,16 @@ class RowsMixin:
         self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
                             if self.force_limits else [])
         problem = QPProblem(self.Hs, np.zeros(NU), self._lbs, self._ubs, self._A, self._l, self._u)
-        nsc = len(o.soft_constraints)
+        nc, nsc = ocp.row_a.shape[0], ocp.n_soft_rows
         self._soft_mask = np.zeros(m, dtype=bool)
         self._force_scale = None
         # every row's limit width [row unit]: the soft rows' penalty unit, and the all-soft recovery's (.recovery)
         fw = (np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
               if self.force_limits else np.zeros(0))
-        self._row_width = np.concatenate([np.tile([Limits.soft_scale(sc.lo, sc.hi) for sc in cons], o.Np)
-                                          if cons else np.zeros(0), np.tile(fw, self._nK)])
+        sw = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(ocp.row_lo, ocp.row_hi, strict=True)])
+        self._row_width = np.concatenate([np.tile(sw, o.Np) if nc else np.zeros(0), np.tile(fw, self._nK)])
         if nsc:
-            self._soft_mask[: self.n_state_rows] = np.tile(np.arange(len(cons)) < nsc, o.Np)
+            self._soft_mask[: self.n_state_rows] = np.tile(np.arange(nc) < nsc, o.Np)
         n_hard = ocp.n_hard_stages * nu
         if self.force_limits and n_hard < self.n_force_rows:
             # stages >= input_hard_stages: exact-penalty soft rows in units of the limit's width
