@@ -15,7 +15,11 @@ the plan is the polynomial of :func:`flatmpc.references.plan_point_to_point`; wi
 the least-cost plan within every limit (:func:`flatmpc.references.plan_optimal`: the model
 scenario's weights, or ``--cost effort`` for the integral of v^2; ``--basis``,
 ``--coefficients``); with ``--min-time`` the shortest plan within every limit
-(:func:`flatmpc.references.plan_minimum_time`), its T and the limit that binds. The plan is
+(:func:`flatmpc.references.plan_minimum_time`), its T and the limit that binds. ``--optimal``
+keeps the inputs continuous at rest ends and ``--min-time`` lets them step there (a bang-bang
+optimum does), so ``--min-time``'s T can be shorter than the shortest ``--optimal`` plan;
+``--free-end-inputs`` / ``--no-free-end-inputs`` choose for either. When no ``--optimal`` plan
+over ``--T`` stays within the limits, the shortest T the message names plans with the same flags. The plan is
 mapped to the state, input and quantities through the flatness maps; the command prints the
 planned extremes and every state, input or quantity that leaves its physical limit
 (``Signal.limits``, ``Quantity.limits``, the model scenario's ``limits``, ``--limit NAME=LO:HI``
@@ -70,6 +74,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="with --optimal / --min-time: the flat outputs' basis (default bspline)")
     parser.add_argument("--coefficients", type=positive_int, default=20,
                         help="with --optimal / --min-time: basis coefficients per flat output (default 20)")
+    parser.add_argument("--free-end-inputs", dest="free_end_inputs", action=argparse.BooleanOptionalAction,
+                        default=None,
+                        help="with --optimal / --min-time: let the inputs step at rest ends (free) or keep them "
+                        "continuous there (--no-free-end-inputs); default continuous with --optimal, free with "
+                        "--min-time (a bang-bang optimum steps), so --min-time's T can be below --optimal's shortest")
     parser.add_argument("--points", type=positive_int, default=201, help="samples over the motion (default 201)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write <model>_plan.csv and <model>_plan.png into DIR")
@@ -173,6 +182,8 @@ def _make_plan(args: argparse.Namespace, maps, scenario):  # the FlatTrajectory 
         return plan_point_to_point(maps, start, end, args.T, args.t0, **ends)
     opts = {"scenario": scenario, "basis": args.basis, "n_coefficients": args.coefficients,
             "cost": None if args.cost == "scenario" else _effort(maps)}
+    if args.free_end_inputs is not None:
+        opts["free_end_inputs"] = args.free_end_inputs
     if args.min_time:
         return plan_minimum_time(maps, start, end, args.t0, **ends, **opts)
     return plan_optimal(maps, start, end, args.T, args.t0, **ends, **opts)

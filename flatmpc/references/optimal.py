@@ -19,15 +19,19 @@ on a grid twice as fine (up to twice). The cost is ``cost`` (None: the integral 
 ``CostWeights``; a callable ``cost(x, u, v)``), or the scenario's weights when only a scenario
 is given.
 
-No plan within the limits over T: :class:`PlanInfeasibleError` names the limit that cannot be
-met, the smallest feasible T (:func:`flatmpc.references.min_time.plan_minimum_time`) and the
+The collocation grid (default :func:`default_intervals`) holds every break of a B-spline
+basis, where v^(r) kinks and an input is most often extreme. No plan within the limits over T
+(the feasibility NLP on the grid, without the back-offs a dense check adds):
+:class:`PlanInfeasibleError` names the limit that cannot be met, the shortest T that plans
+(:mod:`flatmpc.references.infeasible`: searched, then planned again from scratch) and the
 limit that binds there.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -48,7 +52,7 @@ from flatmpc.references.trajectory import (
     segment_from_outputs,
 )
 
-__all__ = ["FEASIBLE_SLACK", "BindingLimit", "PlanInfeasibleError", "PlanReport", "PlanSetup", "infeasible_error",
+__all__ = ["FEASIBLE_SLACK", "BindingLimit", "PlanInfeasibleError", "PlanReport", "PlanSetup", "default_intervals",
            "plan_optimal", "solve_optimal"]
 
 MAX_REFINE = 4
@@ -160,6 +164,16 @@ class PlanReport:
                 f"{self.solves} NLP solve(s)")
 
 
+def default_intervals(basis: Basis) -> int:
+    """Collocation intervals for ``basis``: at least 40 (four per coefficient of a polynomial), and for a
+    B-spline a multiple of its pieces, so that every break (where v^(r) kinks and an input is most
+    often extreme) is a collocation point, also after the grid is refined (doubled)."""
+    if basis.kind != "bspline":
+        return max(40, 4 * basis.n)
+    pieces = basis.n - basis.degree
+    return pieces * max(2, math.ceil(40 / pieces))
+
+
 def _limits_for(maps: FlatnessMaps, scenario: Any, limits: Mapping[str, tuple[float, float]] | None
                 ) -> tuple[dict[str, tuple[float, float]], dict[str, tuple[float, float]]]:
     """(every limit to enforce, the limits given here or by the scenario) by name."""
@@ -198,6 +212,8 @@ class PlanSetup:
     range_backoff: dict[str, float] = field(default_factory=dict)
     nlp: FlatNLP | None = None
     solves: int = 0
+    base_intervals: int = 0
+    built: dict[int, FlatNLP] = field(default_factory=dict, repr=False)
 
     @classmethod
     def make(cls, maps: FlatnessMaps, start: Point, end: Point, t0: float, *, after: After, start_input: Any,
@@ -213,13 +229,14 @@ class PlanSetup:
         r_max = max(int(r) for r in maps.relative_degrees)
         bs = Basis.make(basis, n_coefficients, degree, min_n=2 * r_max + 2, min_degree=r_max + 1)
         if n_intervals is None:
-            n_intervals = max(40, 2 * (bs.n - bs.degree)) if bs.kind == "bspline" else max(40, 4 * bs.n)
+            n_intervals = default_intervals(bs)
         if not (isinstance(n_intervals, (int, np.integer)) and n_intervals >= 2):
             raise ConfigurationError(f"{where}: n_intervals must be an integer >= 2, received {n_intervals!r}.")
         if cost is None and scenario is not None:
             cost = scenario.cost
         free = tuple(w for w, c in (("start", a), ("end", e)) if free_end_inputs and c.given in ("setpoint", "state"))
-        setup = cls(maps, a, e, float(t0), after, lim, named, b, box, pv, db, bs, int(n_intervals), cost, free)
+        setup = cls(maps, a, e, float(t0), after, lim, named, b, box, pv, db, bs, int(n_intervals), cost, free,
+                    base_intervals=int(n_intervals))
         setup._check_ends_within(where)
         return setup
 
@@ -243,10 +260,30 @@ class PlanSetup:
 
     def ensure_nlp(self) -> FlatNLP:
         if self.nlp is None:
+            self.nlp = self.built.get(self.n_intervals)
+        if self.nlp is None:
             x_end, u_end = check_in_box(self.maps, self.end, "end", self.box, self.p, self.dbar)
             self.nlp = FlatNLP(self.maps, self.basis, self.n_intervals, self.limits, self.box, self.cost, self.p,
                                self.dbar, x_end, u_end)
+            self.built[self.n_intervals] = self.nlp
         return self.nlp
+
+    def fresh(self) -> PlanSetup:
+        """This setup as :meth:`make` built it: its first grid, no back-off (the NLPs built so far shared).
+
+        What :func:`plan_optimal` called again with the same arguments starts from, so a duration
+        verified on it plans there too.
+        """
+        return replace(self, n_intervals=self.base_intervals, backoff={}, range_backoff={}, nlp=None, solves=0)
+
+    def has_backoff(self) -> bool:
+        """A dense check tightened some limit or range (:meth:`adjust`)."""
+        return any(v > 0.0 for v in (*self.backoff.values(), *self.range_backoff.values()))
+
+    def drop_backoff(self) -> None:
+        """Forget the back-offs and refine the grid instead (a back-off that made the NLP infeasible)."""
+        self.backoff, self.range_backoff = {}, {}
+        self.refine()
 
     def refine(self) -> None:
         """Twice as many collocation intervals (the NLP is rebuilt at the next solve)."""
@@ -411,12 +448,24 @@ def plan_optimal(
     return solve_optimal(setup, T, "plan_optimal")
 
 
-def solve_optimal(setup: PlanSetup, T: float, where: str) -> FlatTrajectory:
-    """Feasibility, then the optimum, then the dense check (refining the grid), at duration T."""
+def solve_optimal(setup: PlanSetup, T: float, where: str, *, explain: bool = True) -> FlatTrajectory:
+    """Feasibility, then the optimum, then the dense check (refining the grid), at duration T.
+
+    The verdict "no plan" comes from the feasibility NLP on the grid without back-off: when a
+    back-off a dense check added makes it infeasible, the back-off is dropped and the grid refined
+    instead. ``explain`` False: the error is raised without searching the shortest feasible T.
+    """
     traj = None
     for attempt in range(MAX_REFINE + 1):
         feas = setup.solve(T, "feasibility")
+        if not feas.feasible and setup.has_backoff():
+            setup.drop_backoff()
+            continue
         if not feas.feasible:
+            if not explain:
+                raise PlanInfeasibleError(f"{where}: no plan over T = {T:g} s stays within every limit.", T=T)
+            from flatmpc.references.infeasible import infeasible_error
+
             raise infeasible_error(setup, T, feas, where)
         opt = setup.solve(T, "optimal", warm=feas)
         sol = opt if opt.ok else feas
@@ -426,27 +475,3 @@ def solve_optimal(setup: PlanSetup, T: float, where: str) -> FlatTrajectory:
             return traj
         setup.adjust(found, attempt)
     return traj  # type: ignore[return-value]  (the dense check's violations stay visible in traj.check())
-
-
-def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> PlanInfeasibleError:
-    """The error for no plan over T: the limit, the smallest feasible T and what binds there."""
-    from flatmpc.references.min_time import search_minimum_time
-
-    worst = sol.worst()
-    limit = worst[0] if worst else ""
-    what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
-            f"{worst[1]:.3g} of the limit's width beyond it)" if worst else
-            "no plan inside the verification box exists (IPOPT: " + sol.status + ")")
-    try:
-        best, _ = search_minimum_time(setup, T_lo=T)
-    except PlanInfeasibleError as exc:
-        return PlanInfeasibleError(f"{where}: no plan over T = {T:g} s stays within every limit: {what}; {exc}",
-                                   T=T, limit=limit)
-    bind = setup.binding(best)
-    limit = limit or (bind[0].signal if bind else "")
-    at = f", where {'; '.join(str(b) for b in bind)} binds" if bind else ""
-    return PlanInfeasibleError(
-        f"{where}: no plan over T = {T:g} s stays within every limit: {what}. The shortest feasible duration is "
-        f"T = {best.T:.4g} s{at}. Give T >= {best.T:.4g} s, or widen the limit.",
-        T=T, limit=limit, T_min=best.T, binding=bind)
-
