@@ -85,7 +85,7 @@ def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, dur
     cp, cc, r = _lockstep(exp)
     assert cc.engine == "c" and cc._engine.nonlinear and cp.engine == "python"
     assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
-    assert r["qp"][0] == r["qp"][1] and sum(r["qp"][0]) > 2 * r["steps"]
+    assert r["qp"][0] == r["qp"][1] and sum(r["qp"][0]) > 1.5 * r["steps"]
     assert cc.n_hold_updates == cp.n_hold_updates > 0
     assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
     assert cc.n_fallbacks == cp.n_fallbacks and cc.n_recoveries == cp.n_recoveries

@@ -24,9 +24,9 @@ NATURAL = Path(__file__).parent / "natural_models"
 pytestmark = [pytest.mark.compiled, pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")]
 
 
-def _lockstep(exp: Experiment) -> tuple[object, object, np.ndarray, float, float]:
-    cp = exp.make_controller("mpc-df", engine="python")
-    cc = exp.make_controller("mpc-df", engine="c")
+def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, np.ndarray, float, float]:
+    cp = exp.make_controller("mpc-df", engine="python", **opts)
+    cc = exp.make_controller("mpc-df", engine="c", **opts)
     seen: list[tuple] = []
 
     class Recorder:
@@ -54,16 +54,21 @@ def _lockstep(exp: Experiment) -> tuple[object, object, np.ndarray, float, float
     return cp, cc, u[0], du, dplan
 
 
-@pytest.mark.parametrize(("model", "duration"), [
-    pytest.param("lagged_carts", 1.0, marks=pytest.mark.slow),  # 11 s with its first compile
-    ("fluid_heater", 30.0),
+@pytest.mark.parametrize(("model", "duration", "every_step"), [
+    pytest.param("lagged_carts", 1.0, False, marks=pytest.mark.slow),  # 11 s with its first compile
+    ("fluid_heater", 30.0, False),
+    ("fluid_heater", 30.0, True),
 ])
-def test_the_c_step_equals_the_python_step(model: str, duration: float) -> None:
+def test_the_c_step_equals_the_python_step(model: str, duration: float, every_step: bool) -> None:
+    """Also with the chain's iterations on every step (``chain_every_step``), where the heater's hold is
+    re-discretized along the plan; by default its steps continue the samples' converged plan and the chain
+    runs where they do not."""
     exp = Experiment.from_model(str(NATURAL / f"{model}.py"), duration=duration)
-    cp, cc, u, du, dplan = _lockstep(exp)
+    cp, cc, u, du, dplan = _lockstep(exp, chain_every_step=every_step)
     assert cc.engine == "c" and cc._engine.nonlinear and cp.engine == "python"
     assert du <= 1e-9 and dplan <= 1e-9, (du, dplan)
-    assert cc.n_hold_updates == cp.n_hold_updates > 0
+    assert cc.n_hold_updates == cp.n_hold_updates
+    assert cp.n_hold_updates > 0 or not every_step
     assert [(e.step, e.kind) for e in cc.events] == [(e.step, e.kind) for e in cp.events]
     at_limit = np.isclose(u, cp.u_min, rtol=0, atol=1e-9) | np.isclose(u, cp.u_max, rtol=0, atol=1e-9)
     assert np.all(at_limit.sum(axis=0) >= 3), at_limit.sum(axis=0)  # every input's limit binds

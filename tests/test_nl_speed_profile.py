@@ -55,6 +55,10 @@ def test_the_profile_splits_each_step_into_its_phases() -> None:
         assert abs(prof[phases].sum() - total) <= 1e-6 * total  # each phase ends where the next begins
         assert np.all(prof[parts] <= total)
         assert prof[PROFILE.index("qp_solve")] <= prof[PROFILE.index("qp")]
-        assert calls[CALLS.index("qp")] == n_qp and calls[CALLS.index("plan_lin")] >= 1
+        assert calls[CALLS.index("qp")] == n_qp
+    # from_flat along the plan on the cold steps (the first one at least); the steps that continue the samples'
+    # converged plan call it on none
+    plan_lin = [r[1][CALLS.index("plan_lin")] for r in rows]
+    assert plan_lin[0] >= 1 and 0 in plan_lin
     # the plant's samples are tried along several plans per step, with their Jacobians along the taken ones
     assert sum(r[1][CALLS.index("sample")] for r in rows) > sum(r[1][CALLS.index("sample_jac")] for r in rows) > 0

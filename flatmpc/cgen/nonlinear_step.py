@@ -72,12 +72,12 @@ FIELDS = ("p", "Dv", "Q3", "Rbar", "a", "lo", "hi", "width", "rscale", "umin", "
           "Bd", "zeq", "Phi", "Psi", "holdK", "x", "dbar", "dpred", "refX", "refV", "Zref", "plan", "flags", "u",
           "screen", "u_ok", "u_lo", "u_hi", "z", "gs", "Hs", "x_res", "status", "K", "Jx", "Jd", "Dr_start", "S",
           "hexp_d", "hexp_c", "prof", "calls")
-"""The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan; ``status``: the
-result's flag, the QP solves, the code (0), the re-discretizations, those beyond the generated
-squarings; ``hexp_d``, ``hexp_c``: the hold
-exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1 when u is finite and within
-``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP; ``width``: every row's
-limit width; ``prof``: the last step's wall time [s] (:data:`PROFILE`; zeros when built with
+"""The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan, and the plan is one the
+samples' iterations converged to, the next step continues from it (``StepState.sampled_plan``); ``status``: the
+result's flag, the QP solves, the code (0), the re-discretizations, those beyond the generated squarings;
+``hexp_d``, ``hexp_c``: the hold exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1
+when u is finite and within ``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP;
+``width``: every row's limit width; ``prof``: the last step's wall time [s] (:data:`PROFILE`; zeros when built with
 ``-DFLATMPC_NO_PROFILE``); ``calls``: the last step's calls of its parts (:data:`CALLS`))."""
 
 PROFILE = ("total", "start", "feedback", "rediscretize", "chain", "starts", "sampled", "output", "plan_lin",
@@ -91,9 +91,9 @@ the merits; the QPs, condensed cost and rows included; their actuator rows and D
 CALLS = ("plan_lin", "sample_jac", "sample", "merit", "qp")
 """The entries of the field ``calls``: the parts of :data:`PROFILE` of the same names, counted."""
 
-OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32}
+OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32, "every_step": 64}
 """The bits of ``opts``: the feedback along the plan, the plant's samples, a reference, a flat LQR law, the
-preview model, soft state rows."""
+preview model, soft state rows, the chain's iterations on every step (``MPCDFOptions.chain_every_step``)."""
 
 NONFINITE = -500
 

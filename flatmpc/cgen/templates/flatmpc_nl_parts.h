@@ -93,7 +93,7 @@ static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.01
 
 struct flatmpc_nl_step {
   int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
-  int has_hold, sampled, has_ref, has_law, preview, soft_state;
+  int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, warm, converged;
   double lin_tol, hold_tol, cs, l1, l2;
   flatmpc_force_qp_t* fq;
   int* soft;
@@ -506,7 +506,7 @@ static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3
 static int solved(int flag) { return flag == 1 || flag == 2; }
 
 /* iterated._settled with its floor SETTLE_FLOOR max(Dv) */
-#define SETTLE_FLOOR 1e-9
+#define SETTLE_FLOOR 1e-6
 static int settled(const double* Vn, const double* Vo, const double* Dv, int NU, double tol) {
   int n;
   double moved = 0.0, big = 0.0, floor = 0.0;

@@ -42,6 +42,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->l1 = l1; k->l2 = l2; k->fq = force; k->n_hexp = n_hexp;
   k->has_hold = (opts & 1) != 0; k->sampled = (opts & 2) != 0; k->has_ref = (opts & 4) != 0;
   k->has_law = (opts & 8) != 0; k->preview = (opts & 16) != 0; k->soft_state = (opts & 32) != 0;
+  k->every_step = (opts & 64) != 0;
   n[F_P] = n_p; n[F_DV] = NU; n[F_Q3] = Np * nx * nx; n[F_RBAR] = NU * NU; n[F_A] = nc * nx; n[F_LO] = nr;
   n[F_HI] = nr; n[F_WIDTH] = m; n[F_RSCALE] = m; n[F_UMIN] = nu; n[F_UMAX] = nu; n[F_VMIN] = nu; n[F_VMAX] = nu;
   n[F_KZ] = nu * nx; n[F_AD] = nx * nx; n[F_BD] = nx * nu; n[F_ZEQ] = nx; n[F_PHI] = Np * nx * nx;
@@ -195,13 +196,14 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
   k->have_s = 0;
+  k->converged = 0;
   sample(k, k->Vlin, k->X, k->W3);
   if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW)) && law_plan(k)) {
     memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
     sample(k, k->Vlin, k->X, k->W3);
   }
   for (it = 0; it < k->L; it++) {
-    int flag, taken = 0, lowest = 0, small;
+    int flag, taken = 0, full = 0, lowest = 0, small;
     double m0, m_low = INFINITY, a_low = 1.0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
@@ -224,10 +226,11 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
       if (mt < m0) {
         taken = 1;
+        full = a == 1.0;
         memcpy(k->Vnew, k->Vtry, sizeof(double) * NU);
         break;
       }
-      if (mt < m_low) {
+      if (mt < lowered(m_low)) { /* the least bad: a shorter step lower by rounding only is not it */
         lowest = 1;
         m_low = mt;
         a_low = a;
@@ -239,13 +242,17 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
       taken = 1;
       for (n = 0; n < NU; n++) k->Vnew[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
     }
-    if (!taken) break;
+    if (!taken) {
+      k->converged = small;
+      break;
+    }
     k->have_s = 1;
     k->flag_s = flag;
     for (n = 0; n < NU; n++) k->Vs[n] = k->Vnew[n] / Dv[n];
     {
       int done = settled(k->Vnew, k->Vlin, Dv, NU, k->lin_tol);
       memcpy(k->Vlin, k->Vnew, sizeof(double) * NU);
+      k->converged = done || full; /* settled, or a whole QP step that lowered the merit */
       if (done || it == k->L - 1) break; /* no next iteration: the taken plan's samples are not needed */
     }
     /* the taken plan's samples and their Jacobian for the next iteration's QP (computing the Jacobian with
@@ -255,40 +262,44 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
   }
 }
 
-/* The rest of the step after the feedback's test (iterate), the plan and u. */
-static int rest(flatmpc_nl_step_t* k) {
-  int n, jj, start = -1, NU = NLS_NU(k), nu = NLS_nu(k), flag;
-  double m_start = INFINITY, *status = k->f[F_STATUS];
-  const double *Dv = k->f[F_DV], *xr = NULL;
-  chain_iterations(k);
-  phase(k, P_CHAIN);
-  if (k->sampled) {
-    int chain_ok = k->have_c && solved(k->flag_c);
-    for (jj = 0; jj < 3; jj++) { /* the chain's plan first (iterated.iterate) */
-      int j = jj == 0 ? 1 : (jj == 1 ? 0 : 2);
-      const double* V = j == 0 ? k->V0 : (j == 1 ? k->Vnew : k->Vlaw);
-      double mj;
-      if (j == 1) {
-        if (!chain_ok) continue;
-        for (n = 0; n < NU; n++) k->Vnew[n] = Dv[n] * k->Vc[n];
-      }
-      if (j == 2 && !law_plan(k)) continue;
-      sample(k, V, k->Xb, NULL);
-      mj = nl_finite(k->Xb, NLS_Np(k) * NLS_nx(k)) ? merit(k, k->Xb, V) : INFINITY;
-      if (start < 0 || mj < lowered(m_start)) {
-        start = j;
-        m_start = mj;
-      }
+/* The samples' iterations from the lowest-merit start of the chain's plan (when it solved), the shifted previous
+ * plan V0 and the LQR law's, in that order (iterated._sampled_from_starts). */
+static void samples_from_starts(flatmpc_nl_step_t* k) {
+  int n, jj, start = -1, NU = NLS_NU(k);
+  double m_start = INFINITY;
+  const double* Dv = k->f[F_DV];
+  int chain_ok = k->have_c && solved(k->flag_c);
+  for (jj = 0; jj < 3; jj++) {
+    int j = jj == 0 ? 1 : (jj == 1 ? 0 : 2);
+    const double* V = j == 0 ? k->V0 : (j == 1 ? k->Vnew : k->Vlaw);
+    double mj;
+    if (j == 1) {
+      if (!chain_ok) continue;
+      for (n = 0; n < NU; n++) k->Vnew[n] = Dv[n] * k->Vc[n];
     }
-    if (start == 0) memcpy(k->Vlin, k->V0, sizeof(double) * NU);
-    else if (start == 1)
-      for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
-    else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
-    phase(k, P_STARTS);
-    sampled_iterations(k, start != 1);
-    phase(k, P_SAMPLED);
+    if (j == 2 && !law_plan(k)) continue;
+    sample(k, V, k->Xb, NULL);
+    mj = nl_finite(k->Xb, NLS_Np(k) * NLS_nx(k)) ? merit(k, k->Xb, V) : INFINITY;
+    if (start < 0 || mj < lowered(m_start)) {
+      start = j;
+      m_start = mj;
+    }
   }
-  if (k->sampled && k->have_s && solved(k->flag_s)) {
+  if (start == 0) memcpy(k->Vlin, k->V0, sizeof(double) * NU);
+  else if (start == 1)
+    for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
+  else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
+  phase(k, P_STARTS);
+  sampled_iterations(k, start != 1);
+  phase(k, P_SAMPLED);
+}
+
+/* The step's result (iterate's return), the plan and u. */
+static int output(flatmpc_nl_step_t* k) {
+  int n, NU = NLS_NU(k), nu = NLS_nu(k), flag, ok_s = k->sampled && k->have_s && solved(k->flag_s);
+  double* status = k->f[F_STATUS];
+  const double *Dv = k->f[F_DV], *xr = NULL;
+  if (ok_s) {
     flag = k->flag_s;
     xr = k->Vs;
   } else if (k->have_c) {
@@ -297,6 +308,7 @@ static int rest(flatmpc_nl_step_t* k) {
   } else {
     flag = FLATMPC_NL_NONFINITE;
   }
+  k->f[F_FLAGS][1] = ok_s && k->converged; /* the next step continues from this plan */
   if (xr) memcpy(k->f[F_XRES], xr, sizeof(double) * NU);
   status[0] = flag;
   status[1] = k->solves;
@@ -396,45 +408,12 @@ static int rediscretize(flatmpc_nl_step_t* k) {
   return 1;
 }
 
-int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
+/* A cold step's start (iterated._iterate_chain before its iterations): the chain along Vlin (the LQR law's plan
+ * where Vlin has no state in the maps), the feedback along it and its test, the chain re-discretized where the
+ * feedback moved. */
+static void cold_start(flatmpc_nl_step_t* k) {
   int i, r, c, a, b, nx = NLS_nx(k), nb = NLS_nb(k), nu = NLS_nu(k), Np = NLS_Np(k);
-  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF];
-  k->t_begin = k->t_phase = nl_now();
-  memset(prof, 0, sizeof(double) * P_N);
-  memset(k->f[F_CALLS], 0, sizeof(double) * C_N);
-  k->solves = 0;
-  k->law_state = 0;
-  k->n_mc = k->i_mc = 0;
-  if (k->has_ref) ref_terms(k);
-  k->have_c = k->have_s = 0;
-  status[0] = FLATMPC_NL_NONFINITE;
-  status[1] = 0;
-  status[2] = FLATMPC_NL_DONE;
-  status[3] = 0;
-  status[4] = 0;
-  cas(k, flatmpc_nl_lin, k->f[F_X], PTR(nb ? k->f[F_DBAR] : NULL), PTR(k->n_p ? k->f[F_P] : NULL), NULL, z, k->Jxl,
-      PTR(nb ? k->Jdl : NULL));
-  inverse(k, k->Jxl, S);
-  for (r = 0; r < nx; r++) /* Dr = -S Jd */
-    for (c = 0; c < nb; c++) {
-      double s = 0.0;
-      for (a = 0; a < nx; a++) s += S[r * nx + a] * k->Jdl[a + nx * c];
-      k->Dr[r * nb + c] = -s;
-    }
-  if (!nl_finite(z, nx)) {
-    phase(k, P_START);
-    prof[P_TOTAL] = k->t_phase - k->t_begin;
-    return FLATMPC_NL_DONE;
-  }
-  for (i = 0; i < Np; i++) /* dbar over the horizon, and at the stage starts */
-    for (b = 0; b < nb; b++) {
-      k->D[i * nb + b] = k->preview ? k->f[F_DPRED][i * nb + b] : k->f[F_DBAR][b];
-      k->Dst[i * nb + b] = i ? k->D[(i - 1) * nb + b] : k->f[F_DBAR][b];
-    }
-  if (k->f[F_FLAGS][0]) shifted_plan(k, k->Vlin);
-  else if (k->has_ref) memcpy(k->Vlin, k->f[F_REFV], sizeof(double) * NLS_NU(k));
-  else memset(k->Vlin, 0, sizeof(double) * NLS_NU(k));
-  memcpy(k->V0, k->Vlin, sizeof(double) * NLS_NU(k));
+  double *S = k->f[F_S], *prof = k->f[F_PROF];
   chain_base(k);
   plan_lin(k, k->Vlin);
   if (!(nl_finite(k->X, Np * nx) && nl_finite(k->S3, Np * nx * nx)) && law_plan(k)) {
@@ -486,26 +465,75 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
           }
       if (moved > k->hold_tol) {
         phase(k, P_FEEDBACK);
-        if (rediscretize(k)) {
-          status[3] += 1;
-          return flatmpc_nl_step_finish(k, 1);
+        if (rediscretize(k)) { /* accepted: the chain along the plan anew */
+          k->f[F_STATUS][3] += 1;
+          memcpy(k->f[F_HOLDK], K, sizeof(double) * Np * nu * nx);
+          chain_base(k);
+          plan_lin(k, k->Vlin);
+          phase(k, P_REDISC);
+          return;
         }
       }
     }
   }
   phase(k, prof[P_FEEDBACK] > 0.0 ? P_REDISC : P_FEEDBACK); /* after a failed re-discretization: REDISC */
-  return rest(k);
 }
 
-int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted) {
-  if (accepted) {
-    memcpy(k->f[F_HOLDK], k->f[F_K], sizeof(double) * NLS_Np(k) * NLS_nu(k) * NLS_nx(k));
-    chain_base(k);
-    plan_lin(k, k->Vlin);
+int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
+  int i, r, c, a, b, nx = NLS_nx(k), nb = NLS_nb(k), nu = NLS_nu(k), Np = NLS_Np(k);
+  double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF];
+  k->t_begin = k->t_phase = nl_now();
+  memset(prof, 0, sizeof(double) * P_N);
+  memset(k->f[F_CALLS], 0, sizeof(double) * C_N);
+  k->solves = 0;
+  k->law_state = 0;
+  k->n_mc = k->i_mc = 0;
+  if (k->has_ref) ref_terms(k);
+  k->have_c = k->have_s = 0;
+  status[0] = FLATMPC_NL_NONFINITE;
+  status[1] = 0;
+  status[2] = FLATMPC_NL_DONE;
+  status[3] = 0;
+  status[4] = 0;
+  cas(k, flatmpc_nl_lin, k->f[F_X], PTR(nb ? k->f[F_DBAR] : NULL), PTR(k->n_p ? k->f[F_P] : NULL), NULL, z, k->Jxl,
+      PTR(nb ? k->Jdl : NULL));
+  inverse(k, k->Jxl, S);
+  for (r = 0; r < nx; r++) /* Dr = -S Jd */
+    for (c = 0; c < nb; c++) {
+      double s = 0.0;
+      for (a = 0; a < nx; a++) s += S[r * nx + a] * k->Jdl[a + nx * c];
+      k->Dr[r * nb + c] = -s;
+    }
+  k->warm = k->sampled && !k->every_step && k->f[F_FLAGS][0] != 0.0 && k->f[F_FLAGS][1] != 0.0;
+  k->f[F_FLAGS][1] = 0.0;
+  if (!nl_finite(z, nx)) {
+    phase(k, P_START);
+    prof[P_TOTAL] = k->t_phase - k->t_begin;
+    return FLATMPC_NL_DONE;
   }
-  phase(k, P_REDISC);
-  return rest(k);
+  for (i = 0; i < Np; i++) /* dbar over the horizon, and at the stage starts */
+    for (b = 0; b < nb; b++) {
+      k->D[i * nb + b] = k->preview ? k->f[F_DPRED][i * nb + b] : k->f[F_DBAR][b];
+      k->Dst[i * nb + b] = i ? k->D[(i - 1) * nb + b] : k->f[F_DBAR][b];
+    }
+  if (k->f[F_FLAGS][0]) shifted_plan(k, k->Vlin);
+  else if (k->has_ref) memcpy(k->Vlin, k->f[F_REFV], sizeof(double) * NLS_NU(k));
+  else memset(k->Vlin, 0, sizeof(double) * NLS_NU(k));
+  memcpy(k->V0, k->Vlin, sizeof(double) * NLS_NU(k));
+  if (k->warm) { /* the shifted plan of the samples' converged iterations: samples only (iterated.iterate) */
+    phase(k, P_START);
+    k->have_c = 0;
+    samples_from_starts(k);
+    if (k->have_s && solved(k->flag_s)) return output(k);
+    memcpy(k->Vlin, k->V0, sizeof(double) * NLS_NU(k)); /* it failed: the chain's iterations, as on a cold step */
+  }
+  cold_start(k);
+  chain_iterations(k);
+  phase(k, P_CHAIN);
+  if (k->sampled) samples_from_starts(k);
+  return output(k);
 }
+
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC pop_options
 #endif

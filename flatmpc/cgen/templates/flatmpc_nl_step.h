@@ -7,6 +7,8 @@
  *
  *   z, S, Dr       the state map's linearization at the measured x (generated flatmpc_nl_lin, S = Jx^-1)
  *   V_lin          the shifted plan (v_ref, zeros before the first plan)
+ *   warm           a plan the samples' iterations converged to on the step before: the samples' iterations
+ *                  from the shifted plan (or the law plan) only; where they fail, the cold step below
  *   chain          Z = Phi z + Psi V_lin, (X, S_i, Dr_i) = from_flat along Z (flatmpc_nl_planlin); the flat
  *                  chain's LQR law plan where that plan has no state; the feedback K_i = dv/dx_i S_i along
  *                  the plan (flatmpc_nl_holdjac): moved by more than the tolerance, the chain
@@ -36,8 +38,9 @@ typedef struct flatmpc_nl_step flatmpc_nl_step_t;
  * (indices into the nr + nK nu rows); L: linearization_iterations; lin_tol, hold_tol: the iterations' and
  * the feedback's tolerances; opts bits: 1 the feedback along the plan (holdjac), 2 the plant's samples,
  * 4 a reference, 8 a flat LQR law, 16 the preview model, 32 soft state rows (their penalty follows the rows'
- * scale). n_hexp: the hold exponential's size. force: the rows' QP (owned from here on, freed also when _new
- * fails). NULL: out of memory. */
+ * scale), 64 the chain's iterations on every step (no warm start from the samples' plan). n_hexp: the hold
+ * exponential's size. force: the rows' QP (owned from here on, freed also when _new fails). NULL: out of
+ * memory. */
 flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int ns,
                                        const int* soft, int L, double lin_tol, double hold_tol, double cost_scale,
                                        double l1, double l2, int opts, int n_hexp, flatmpc_force_qp_t* force);
@@ -45,8 +48,6 @@ double* flatmpc_nl_step_field(flatmpc_nl_step_t* k, int id, int* n);
 /* One step (the status field: the result's flag, the QP solves, FLATMPC_NL_DONE, the re-discretizations,
  * those beyond the generated squarings); returns FLATMPC_NL_DONE. */
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k);
-/* The step after the feedback's test (accepted: Phi, Psi hold a new prediction, its K the feedback's field). */
-int flatmpc_nl_step_finish(flatmpc_nl_step_t* k, int accepted);
 void flatmpc_nl_step_cold(flatmpc_nl_step_t* k);
 /* The last QP's rows copied out: A (m*NU), l, u (m), the actuator rows' scales (nK nu). */
 void flatmpc_nl_step_rows(const flatmpc_nl_step_t* k, double* A, double* l, double* u, double* scale);

@@ -81,6 +81,7 @@ class ApplyMixin:
             return False
         np.multiply(self.Dv, res.x, out=self._plan)
         st.have_plan = True
+        st.sampled_plan = False
         st.last_status = StepStatus.INACCURATE
         st.n_recoveries += 1
         st.fallback_run = 0
@@ -94,6 +95,7 @@ class ApplyMixin:
         st = self.state
         lo, hi = np.tile(self.v_min, self.Np), np.tile(self.v_max, self.Np)
         st.fallback_run += 1
+        st.sampled_plan = False
         nu = self.nu
         # the shifted plan for a few steps, but not outside the box the maps are verified on: mapped
         # through the input map there it asks for anything (full heating pulses while cooling, measured)

@@ -117,7 +117,8 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
     opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
             | (OPTS["reference"] if c._ref is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
             | (OPTS["preview"] if c.preview_model else 0)
-            | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0))
+            | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0)
+            | (OPTS["every_step"] if o.chain_every_step else 0))
     return {"functions": functions, "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": c.system.n_p, "Np": c.Np,
             "nc": c._a.shape[0], "n_stages": c._nK, "iterations": o.linearization_iterations,
             "lin_tol": o.linearization_tol, "hold_tol": o.hold_update_tol if hold else 0.0,
@@ -247,6 +248,7 @@ class NonlinearEngine:
         u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if c._profile else 0, t1 if c._profile else 0)
         if flag not in (1, 2):
             self.flags[0] = float(c.state.have_plan)  # the recovery's plan is the next step's shifted plan
+            self.flags[1] = 0.0  # a recovered or fallback plan: the next step runs the chain's iterations
         return u
 
     def last_qp(self) -> Any:

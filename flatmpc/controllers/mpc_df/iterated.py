@@ -39,7 +39,15 @@ SQP step on the sampled model. They start from the lowest-merit plan of the chai
 the shifted previous plan and the LQR law plan (:func:`_merit`: the cost on the samples with
 every row's excess at the exact penalty; a plan lower by rounding only, :data:`MERIT_RTOL`, does not
 replace one before it in that order), and each QP step is backtracked on that merit
-(:data:`_BACKTRACK`); the first solve with no plan to keep takes its least bad step.
+(:data:`_BACKTRACK`); the first solve with no plan to keep takes its least bad step. A step whose
+previous plan the samples' iterations ended on near their fixed point (the plan settled, or the last
+iteration's whole QP step lowered the merit: ``state.sampled_plan``) skips the chain's iterations: the
+samples' iterations start from the shifted plan or the LQR law's plan, and only where they do not solve
+does the step run the chain's iterations as a cold step does (``chain_every_step=True``: on every step).
+Measured (tests/natural_models/, Np = 10 and 20, the Python step): the QP solves per step fall from
+3.4-6.0 to 1.9-3.8 (the maglev's from 3.97 to 2.16); the closed-loop cost of the maglev, the CSTR, the
+tanh motor, the fluid heater and the lagged carts stays within 0.01 %, the two-actuator chain's within
+0.02 % at Np = 10 and 0.9 % lower at Np = 20.
 
 ``PlanLinearization(maps, Np, p, fast_mode)`` is built once (one mapped ``from_flat_linearization``
 call per iteration); ``iterate(ctrl, x, dbar, z, S, Dr) -> (QPResult | None, iterations)`` runs one
@@ -149,9 +157,10 @@ def _finite(*arrays: np.ndarray) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
-SETTLE_FLOOR = 1e-9
+SETTLE_FLOOR = 1e-6
 """The convergence test's floor, a share of the decision scaling's largest entry (max Dv): a plan of that size
-is zero to the QP's accuracy (a motor at rest: plans of 1e-13 V moving by 5e-13 V between two solves)."""
+is zero to the QP's accuracy. The tanh motor at rest: plans of 1e-6 moving by 1e-8 between two solves, and by
+about as much between the Python and the C step, where its plans on the way there reach 1.5e5 (max Dv 1e4)."""
 
 
 def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float, floor: float) -> bool:
@@ -192,27 +201,45 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         V_lin = np.zeros(NU)
     sample = ctrl._plan_sample
     if sample is not None:  # the plant's own samples along the plan and their Jacobians (.plan_sample)
+        st = ctrl.state
         D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
+        n_w = 0
+        if st.sampled_plan and st.have_plan and not ctrl.options.chain_every_step:
+            # the previous plan came from the samples' converged iterations: continue from it, without the chain
+            res_s, n_w, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, None, D_start)
+            if res_s is not None and res_s.ok:
+                st.sampled_plan = converged
+                return res_s, n_w
+        # the chain's iterations first (and where continuing failed, again from the shifted plan)
         res_c, n_c = _iterate_chain(ctrl, x, dbar, z, S, Dr, V_lin.copy(), D)
-        chain_ok = res_c is not None and res_c.ok
-        if chain_ok:
+        if res_c is not None and res_c.ok:
             res_c = dataclasses.replace(res_c, x=res_c.x.copy())  # the backend's buffer is reused
-        V_law = _law_plan(ctrl, z)
-        cands = [V_lin, ctrl.Dv * res_c.x if chain_ok else None, V_law]
-        start, m_start = -1, np.inf
-        for j in (1, 0, 2):  # the chain's plan first: a start lower by rounding only does not replace it
-            V = cands[j]
-            if V is None:
-                continue
-            Xr = sample.states(x, V, D_start)
-            m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
-            if start < 0 or m < _lowered(m_start):
-                start, m_start = j, m
-        # from the chain's plan, a sampled iteration that lowers nothing keeps it (res_s None)
-        res_s, n_s = _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start,
-                                      start != 1)
-        return (res_s if res_s is not None and res_s.ok else res_c), n_s + n_c
+        res_s, n_s, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, res_c, D_start)
+        ok_s = res_s is not None and res_s.ok
+        st.sampled_plan = ok_s and converged  # the next step continues from it
+        return (res_s if ok_s else res_c), n_w + n_c + n_s
     return _iterate_chain(ctrl, x, dbar, z, S, Dr, V_lin, D)
+
+
+def _sampled_from_starts(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
+                         Dr: np.ndarray, V_lin: np.ndarray, res_c: QPResult | None,
+                         D_start: np.ndarray) -> tuple[QPResult | None, int, bool]:
+    """The samples' iterations (:func:`_iterate_sampled`) from the lowest-merit plan of the chain's (``res_c``,
+    when it solved), the shifted previous plan ``V_lin`` and the LQR law's, in that order: a start lower by
+    rounding only does not replace one before it. From the chain's plan, an iteration that lowers nothing keeps it
+    (the result None); from the others the first solve takes its least bad step."""
+    V_chain = ctrl.Dv * res_c.x if res_c is not None and res_c.ok else None
+    cands = [V_lin, V_chain, _law_plan(ctrl, z)]
+    start, m_start = -1, np.inf
+    for j in (1, 0, 2):
+        V = cands[j]
+        if V is None:
+            continue
+        Xr = sample.states(x, V, D_start)
+        m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
+        if start < 0 or m < _lowered(m_start):
+            start, m_start = j, m
+    return _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start, start != 1)
 
 
 def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
@@ -321,7 +348,7 @@ def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.n
 
 def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
                      Dr: np.ndarray, V_lin: np.ndarray, D_start: np.ndarray,
-                     must_step: bool) -> tuple[QPResult | None, int]:
+                     must_step: bool) -> tuple[QPResult | None, int, bool]:
     """:func:`iterate` on the plant's own samples (:mod:`.plan_sample`): x_i = X_i + W3_i (V - V_lin) with X, W3
     the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
     step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
@@ -340,6 +367,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             X, W3 = sample(x, V_lin, D_start)
     res: QPResult | None = None
     n = 0
+    converged = False
     ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
     try:
         for _ in range(o.linearization_iterations):
@@ -357,30 +385,32 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
             floor = SETTLE_FLOOR * float(np.max(dv))
             small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
-            taken = None
+            taken, full = None, False
             lowest, m_low = None, np.inf
             for a in _BACKTRACK:
                 V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
                 X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
                 m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else np.inf
                 if m_try < m0:
-                    taken = V_try
+                    taken, full = V_try, a == 1.0
                     break
-                if m_try < m_low:
+                if m_try < _lowered(m_low):  # the least bad: a shorter step lower by rounding only is not it
                     lowest, m_low = V_try, m_try
                 if small:
                     break  # a QP step within the tolerance that does not lower the merit: converged
             if taken is None and res is None and must_step:
                 taken = lowest  # the first solve, and no plan to keep instead: its least bad step
             if taken is None:
+                converged = small
                 break
             V_new = taken
             X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
             res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
             done = _settled(V_new, V_lin, o.linearization_tol, floor)
             V_lin = V_new
+            converged = done or full  # settled, or a whole QP step that lowered the merit: a plan to continue from
             if done:
                 break
     finally:
         ctrl._offsets_zero = False
-    return res, n
+    return res, n, converged

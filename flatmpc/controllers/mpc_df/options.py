@@ -285,6 +285,14 @@ class MPCDFOptions:
         this many QP solves per step.
     linearization_tol : float
         The convergence test of ``"plan"`` (> 0). Default 1e-3.
+    chain_every_step : bool
+        With the plant's samples' iterations: False (default) runs the chain's iterations only on a
+        step that does not continue a plan the samples' iterations converged to on the step before
+        (the first step, after a recovery or a fallback, after iterations that ran out of budget);
+        the others start from the shifted previous plan (or the flat LQR law's plan, whichever has
+        the lower merit). True runs them on every step (about twice the QP solves; measured on the
+        CSTR, the tanh motor, the maglev and the fluid heater at Np = 10 and 20: the same closed-loop
+        cost to 1e-5).
     """
 
     Ts: float
@@ -325,6 +333,7 @@ class MPCDFOptions:
     linearization: Linearization = "auto"
     linearization_iterations: int = 3
     linearization_tol: float = 1e-3
+    chain_every_step: bool = False
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -450,7 +459,7 @@ class MPCDFOptions:
                 )
             qw[str(k)] = float(w)
         object.__setattr__(self, "quantities", MappingProxyType(qw))
-        for k in ("unconstrained_fast_path", "profile", "warm_start", "scaling"):
+        for k in ("unconstrained_fast_path", "profile", "warm_start", "scaling", "chain_every_step"):
             if not isinstance(getattr(self, k), (bool, np.bool_)):
                 raise ConfigurationError(f"MPCDFOptions.{k} must be a bool, received {getattr(self, k)!r}.")
 

@@ -32,6 +32,9 @@ class StepState:
         Steps since the reset.
     have_plan : bool
         There is a previous plan (the next step's warm start and shifted plan).
+    sampled_plan : bool
+        The previous plan came from the iterations on the plant's samples (:mod:`.iterated`): the
+        next step continues from it without the chain's iterations.
     fallback_run : int
         Consecutive fallback steps (the shifted plan is applied for at most 3).
     u_last : numpy.ndarray or None
@@ -61,6 +64,7 @@ class StepState:
 
     k: int = 0
     have_plan: bool = False
+    sampled_plan: bool = False
     fallback_run: int = 0
     u_last: np.ndarray | None = None
     x_step: np.ndarray | None = None
