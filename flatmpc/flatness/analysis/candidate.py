@@ -11,7 +11,10 @@ the original inputs helps (a static feedback that recombines the inputs is neede
 search says so.
 
 Every verdict is checked with the derivation, ``derive_flatness`` on the system (or on
-``extend_system(system, extension)``), and the derivation's answer is reported.
+``extend_system(system, extension)``), and the derivation's answer is reported, with the point
+of the decoupling matrix's singular set its verification found in the box
+(``Verification.singular_point``, the point ``flatmpc derive`` names): an output invertible at
+every sample but singular there is a flat output away from that set only, and says so.
 """
 
 from __future__ import annotations
@@ -24,7 +27,13 @@ from flatmpc.flatness.analysis.relative_degree import CandidateChain, candidate_
 from flatmpc.flatness.extension import derivative_name, extend_system
 from flatmpc.system import FlatSystem
 
-__all__ = ["CandidateReport", "DerivationCheck", "ExtensionReport", "analyze_candidate", "derivation_check"]
+__all__ = ["CandidateReport", "DerivationCheck", "ExtensionReport", "analyze_candidate", "derivation_check",
+           "point_text"]
+
+
+def point_text(point: Mapping[str, float]) -> str:
+    """``name = value, ...`` with six significant digits (as ``flatmpc derive`` prints a singular point)."""
+    return ", ".join(f"{k} = {v:.6g}" for k, v in point.items())
 
 
 @dataclass(frozen=True)
@@ -41,12 +50,17 @@ class DerivationCheck:
         The derivation's relative degrees (from the NotFlatError when it refused).
     message : str
         The verification's message, or the error's.
+    singular_point : dict of str to float or None
+        A point of the decoupling matrix's singular set inside the box, from the verification's
+        search (``Verification.singular_point``; states, inputs, disturbances); None when it
+        found none or the maps were not derived.
     """
 
     derived: bool
     passed: bool
     relative_degrees: tuple[int, ...]
     message: str
+    singular_point: dict[str, float] | None = None
 
     def describe(self) -> str:
         """One line."""
@@ -77,7 +91,8 @@ def derivation_check(
     except (FlatMPCError, RuntimeError) as exc:
         return DerivationCheck(False, False, (), f"{type(exc).__name__}: {' '.join(str(exc).split())}")
     v = maps.verification
-    return DerivationCheck(True, bool(v.passed), tuple(maps.relative_degrees), v.message or "verified")
+    point = None if v.singular_point is None else {str(k): float(x) for k, x in v.singular_point.items()}
+    return DerivationCheck(True, bool(v.passed), tuple(maps.relative_degrees), v.message or "verified", point)
 
 
 @dataclass(frozen=True)
@@ -137,6 +152,9 @@ class CandidateReport:
         Share of the samples where the decoupling matrix is singular.
     singular_point : dict of str to float or None
         The sample where it is closest to singular, when it is singular at some sample.
+    singular_set_point : dict of str to float or None
+        The point of the singular set ``derive_flatness``'s verification found in the box
+        (:attr:`DerivationCheck.singular_point`), also when every sample misses it.
     zero_columns : tuple of str
         Inputs that do not appear in the highest derivatives.
     flat : bool
@@ -163,6 +181,12 @@ class CandidateReport:
     message: str
     derivation: DerivationCheck | None = None
     extension: ExtensionReport | None = field(default=None)
+    singular_set_point: dict[str, float] | None = None
+
+    @property
+    def flat_away_from_singular_set(self) -> bool:
+        """Flat at every sample, but the derivation found a singular point in the box."""
+        return self.flat and self.singular_set_point is not None
 
 
 def _find_extension(
@@ -253,16 +277,22 @@ def analyze_candidate(
         msg = (f"relative degrees {rel}, sum {nx} == nx, but the decoupling matrix is singular at "
                f"{100 * chain.singular_fraction:.0f} % of the samples: flat away from its singular set only; shrink "
                "the box to where the system operates")
-    else:
+    # the derivation's verification searches the singular set between the samples: its point decides
+    check = derivation_check(system, box, seed, rtol) if derive_check else None
+    singular = check.singular_point if check is not None else None
+    if flat and singular is not None:
+        msg = (f"relative degrees {rel}, sum {nx} == nx, decoupling matrix invertible at every sample but singular "
+               f"at {point_text(singular)} (derive_flatness's singular-set search): a flat output away from its "
+               "singular set only; shrink the box to where the system operates")
+    elif flat:
         msg = f"relative degrees {rel}, sum {nx} == nx, decoupling matrix invertible at every sample: a flat output"
     point = chain.worst_point if chain.rank_min < nu else None
-    check = derivation_check(system, box, seed, rtol) if derive_check else None
     return CandidateReport(
         output_names=names, output_text=text, relative_degrees=rel, n_states=nx,
         decoupling_rank_min=chain.rank_min, decoupling_rank_max=chain.rank_max,
         decoupling_margin_min=chain.margin_min, singular_fraction=chain.singular_fraction,
         singular_point=point, zero_columns=chain.zero_columns, flat=flat, message=msg,
-        derivation=check, extension=extension,
+        derivation=check, extension=extension, singular_set_point=singular,
     )
 
 

@@ -8,7 +8,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatmpc.flatness.analysis.candidate import CandidateReport, DerivationCheck, ExtensionReport
+from flatmpc.flatness.analysis.candidate import CandidateReport, DerivationCheck, ExtensionReport, point_text
 from flatmpc.flatness.analysis.linear import LinearFlatOutput
 from flatmpc.flatness.analysis.linearizability import AccessibilityReport, LinearizabilityReport
 
@@ -112,22 +112,33 @@ class FlatnessAnalysis:
         return ()
 
     def verdict(self) -> str:
-        """The answer in one or two sentences."""
+        """The answer in one or two sentences; a singular set the derivation found in the box is named."""
         c = self.candidate
         names = ", ".join(c.output_names)
         if c.flat:
+            if c.singular_set_point is not None:
+                return (f"flat away from its singular set: the output ({names}) is a flat output (static feedback) "
+                        f"except where the decoupling matrix is singular, as at {point_text(c.singular_set_point)} "
+                        "(derive_flatness's singular-set search, the point flatmpc derive names); keep the operating "
+                        "range away from it (Signal.range, --box).")
             return f"flat: the output ({names}) is a flat output (static feedback)."
         ext = self.suggested_extension
         if ext is not None:
+            d = c.extension.derivation if c.extension is not None else None
+            away = (f" It is singular at {point_text(d.singular_point)} (derive_flatness's singular-set search on the "
+                    "extended system): flat away from that set only." if d is not None and d.singular_point else "")
             return (f"flat through the dynamic extension {ext} with the output ({names}): "
-                    f"derive_flatness(system, dynamic_extension={ext}).")
+                    f"derive_flatness(system, dynamic_extension={ext}).{away}")
         if self.linear_check is not None and self.linear_check.flat:
             given = _tuple(f"{n} = {t}" for n, t in zip(c.output_names, c.output_text, strict=True))
             lin, exact = _tuple(self.linear.text), _tuple(self.linear.exact_text)
             found = ("the Brunovsky flat output " + lin + " is a flat output" if self.linear.exact
                      else "the linearization's flat output " + lin + " is also a flat output of the nonlinear system")
+            lc = self.linear_check
+            away = (f" It is singular at {point_text(lc.singular_set_point)} (derive_flatness's singular-set search): "
+                    "flat away from that set only." if lc.singular_set_point is not None else "")
             return (f"flat, but {given} is not a flat output; {found} (flat_output=analysis.suggested_output; "
-                    f"with every digit: {exact}).")
+                    f"with every digit: {exact}).{away}")
         if self.linearizable and self.linear.flat_output is None:
             return f"static feedback linearizable on the box, but {self.linear.message}."
         if self.linearizable:
@@ -208,7 +219,8 @@ class FlatnessAnalysis:
 
         def check(d: DerivationCheck | None) -> dict[str, Any] | None:
             return None if d is None else {"derived": d.derived, "passed": d.passed,
-                                           "relative_degrees": list(d.relative_degrees), "message": d.message}
+                                           "relative_degrees": list(d.relative_degrees), "message": d.message,
+                                           "singular_point": d.singular_point}
 
         def ext(e: ExtensionReport | None) -> dict[str, Any] | None:
             return None if e is None else {
@@ -222,7 +234,8 @@ class FlatnessAnalysis:
                 "relative_degrees": list(c.relative_degrees), "n_states": c.n_states, "flat": c.flat,
                 "decoupling_rank": [c.decoupling_rank_min, c.decoupling_rank_max],
                 "decoupling_margin_min": c.decoupling_margin_min, "singular_fraction": c.singular_fraction,
-                "singular_point": c.singular_point, "zero_columns": list(c.zero_columns), "message": c.message,
+                "singular_point": c.singular_point, "singular_set_point": c.singular_set_point,
+                "zero_columns": list(c.zero_columns), "message": c.message,
                 "derivation": check(c.derivation), "extension": ext(c.extension)}
 
         a, lz, lin = self.accessibility, self.linearizability, self.linear
