@@ -171,6 +171,9 @@ class RowsExportData:
         The controller's disturbance model is the preview (the step reads Np previewed dbar).
     notes : tuple of str
         Python behaviours the C does not reproduce (printed by ``flatmpc export``).
+    fallback : mapping of str to object
+        The fallback's and the input guard's data (:func:`flatmpc.export.fallback.fallback_data`: the flat and
+        the plant LQR laws, the verified box, the decoupling check); filled by :func:`flatmpc.export.export_mpc_df`.
     """
 
     name: str
@@ -188,6 +191,7 @@ class RowsExportData:
     hold_last_u: bool
     preview: bool
     notes: tuple[str, ...] = ()
+    fallback: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def tag(self) -> str:
@@ -280,6 +284,9 @@ class NonlinearExportData:
         The step reads Np previewed dbar.
     notes : tuple of str
         Python behaviours the C does not reproduce (printed by ``flatmpc export``).
+    fallback : mapping of str to object
+        The fallback's and the input guard's data (:func:`flatmpc.export.fallback.fallback_data`: the flat and
+        the plant LQR laws, the verified box, the decoupling check); filled by :func:`flatmpc.export.export_mpc_df`.
     """
 
     name: str
@@ -296,6 +303,7 @@ class NonlinearExportData:
     hold_last_u: bool
     preview: bool
     notes: tuple[str, ...] = ()
+    fallback: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
 
     tag = RowsExportData.tag
     nx = RowsExportData.nx

@@ -41,6 +41,7 @@ from flatmpc.cgen.render_rows import (
     controller_placeholders,
     data_declarations,
     dimension_defines,
+    fallback_functions,
     force_qp_new_call,
     kernel_and_build_texts,
     write_texts,
@@ -77,7 +78,7 @@ def _functions(data: NonlinearExportData) -> dict[str, ca.Function]:
     if fns.get("acc") is None:
         fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
         fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1)])
-    return {CASADI_NAMES[k]: f for k, f in fns.items()}
+    return {**{CASADI_NAMES[k]: f for k, f in fns.items()}, **fallback_functions(data)}
 
 
 def _kernel_unit(tag: str) -> str:

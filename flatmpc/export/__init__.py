@@ -37,6 +37,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 from flatmpc.errors import FileError
@@ -135,6 +136,12 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
     else:
         data, write = extract(controller), write_sources
         check_export_size(data)  # before the recording run: a refused export costs nothing
+    if rows:  # the fallback laws and the input guard's data, and the notes on what the C still does otherwise
+        from dataclasses import replace
+
+        from flatmpc.export.fallback import fallback_data, fallback_notes
+
+        data = replace(data, fallback=MappingProxyType(fallback_data(controller)), notes=fallback_notes(controller))
     rec = sim = None
     if experiment is not None:
         rec, sim = record(experiment, controller, plan=rows)

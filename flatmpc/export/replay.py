@@ -13,7 +13,11 @@ and records, per step k, what the controller received and returned::
     plan     (n, n_plan)         its whole plan (``record(..., plan=True)``: n_plan = Np * nu; else 0)
     ref      (n, n_ref)          with a plan and a reference that moves: the step's [Zref (Np nx); Vref (NU)]
                                  (the controller's ``_ref_buf``: z_ref at t + i Ts, v_ref at t + (i + 1/2) Ts)
+    target   (n, nx + nu)        with those: the flat fallback law's target at the step's t, [z_ref(t); v_ref(t)]
+                                 (:func:`flatmpc.export.fallback.fallback_target`; not in replay.bin)
 
+``record_steps(controller, t, x, dbar, preview)`` records the controller stepped through given inputs
+(open loop: a replay's inputs with a sensor dropout injected, say).
 ``write_replay(path, rec)`` / ``read_replay(path)`` store it as ``replay.bin`` (little-endian
 float64; layout in the template ``flatmpc_replay.h``: version 1, 2 with the plans, 3 with the plans and
 the references), the file the
@@ -36,7 +40,8 @@ import numpy as np
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, DimensionError
 
-__all__ = ["ExportedLibrary", "Recording", "ReplayComparison", "compare", "read_replay", "record", "write_replay"]
+__all__ = ["ExportedLibrary", "Recording", "ReplayComparison", "compare", "read_replay", "record", "record_steps",
+           "write_replay"]
 
 _MAGIC, _VERSION, _VERSION_PLAN, _VERSION_REF = 7466.0, 1.0, 2.0, 3.0
 _FALLBACK = int(StepStatus.FALLBACK)
@@ -55,6 +60,7 @@ class Recording:
     status: np.ndarray
     plan: np.ndarray | None = None
     ref: np.ndarray | None = None
+    target: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -94,7 +100,9 @@ class _Recorder:
         if self._plan is not None:
             row += (np.array(self._plan(c), dtype=float),)
         if self._ref is not None:
-            row += (np.array(self._ref(c), dtype=float),)
+            from flatmpc.export.fallback import fallback_target
+
+            row += (np.array(self._ref(c), dtype=float), fallback_target(c, t))
         self.rows.append(row)
         return u
 
@@ -109,10 +117,37 @@ def record(experiment: Any, controller: Any, plan: bool = False) -> tuple[Record
     """
     rec = _Recorder(controller, plan)
     result = experiment.run(rec)
+    return _recording(rec, plan), result
+
+
+def record_steps(controller: Any, t: np.ndarray, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray,
+                 plan: bool = True) -> Recording:
+    """Reset ``controller`` and step it through given inputs (open loop, no plant), recorded as by :func:`record`.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (n,)
+        The steps' times [s].
+    x, dbar : numpy.ndarray, shape (n, nx), (n, n_dbar)
+        The measured states and disturbance vectors the controller receives.
+    preview : numpy.ndarray, shape (n, Np, n_dbar) or (n, 0)
+        The previewed dbar per step (as ``step`` takes it).
+    """
+    rec = _Recorder(controller, plan)
+    rec.reset()
+    for k in range(len(t)):
+        rec.step(float(t[k]), np.asarray(x[k], dtype=float), np.asarray(dbar[k], dtype=float),
+                 np.asarray(preview[k], dtype=float))
+    return _recording(rec, plan)
+
+
+def _recording(rec: _Recorder, plan: bool) -> Recording:
+    """The recorder's rows as a :class:`Recording`."""
     cols = list(zip(*rec.rows, strict=True))
     arrays = [np.vstack(col) if len(col) else np.zeros((0, 0)) for col in cols]
+    live = rec._ref is not None
     return Recording(arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5].reshape(-1),
-                     arrays[6] if plan else None, arrays[7] if rec._ref is not None else None), result
+                     arrays[6] if plan else None, arrays[7] if live else None, arrays[8] if live else None)
 
 
 def write_replay(path: str | Path, rec: Recording) -> Path:

@@ -8,7 +8,9 @@ Call contract
 and initializes one controller state (``<tag>_init``; ``close()`` or garbage collection frees it).
 ``u, plan, status, solves = lib.step(x, dbar, preview)`` is one ``<tag>_step`` (copies);
 ``lib.set_reference(ref)`` (a reference that moves: ``[z_ref (Np nx); v_ref (NU)]``, before the step);
-``lib.reset()``. ``cmp = compare_rows(lib, rec)`` resets it and replays a
+``lib.set_fallback_target(target)`` (``[z_ref(t); v_ref(t)]``, the flat fallback law's target);
+``lib.fallback_path`` and ``lib.u_fix`` (the last step's fallback plan and input fix, the header's
+``<TAG>_FB_*`` and ``<TAG>_U_*`` codes); ``lib.reset()``. ``cmp = compare_rows(lib, rec)`` resets it and replays a
 :class:`~flatmpc.export.replay.Recording` (recorded with ``plan=True``), returning the per-step
 differences of u and of the whole plan (:class:`RowsReplayComparison`).
 """
@@ -43,10 +45,14 @@ class RowsLibrary:
         fn("sizeof").restype = ctypes.c_ulong
         self._state = ctypes.create_string_buffer(int(fn("sizeof")()) + 16)
         self._ptr = ctypes.cast(self._state, vp)
-        for name in ("init", "step", "qp_flag", "qp_solves", "hold_update"):
+        for name in ("init", "step", "qp_flag", "qp_solves", "hold_update", "fallback_path", "u_fix"):
             fn(name).restype = ctypes.c_int
-        for name in ("init", "reset", "free", "qp_flag", "qp_solves", "hold_update", "last_plan"):
+        for name in ("init", "reset", "free", "qp_flag", "qp_solves", "hold_update", "last_plan", "fallback_path",
+                     "u_fix"):
             fn(name).argtypes = [vp]
+        fn("set_fallback_target").argtypes = [vp, dp, dp]
+        fn("set_fallback_target").restype = None
+        self._target = np.zeros(self.nx + self.nu)
         fn("reset").restype = None
         fn("free").restype = None
         fn("step").argtypes = [vp, dp, dp, dp, dp]
@@ -81,6 +87,24 @@ class RowsLibrary:
             raise ConfigurationError(f"{self.tag} has no run-time reference (its reference is constant, or none).")
         self._ref[:] = np.asarray(ref, dtype=float).reshape(-1)
         self._fn("set_reference")(self._ptr, *self._ref_args)
+
+    def set_fallback_target(self, target: np.ndarray) -> None:
+        """``<tag>_set_fallback_target`` with ``target = [z_ref(t) (nx); v_ref(t) (nu)]`` (a recording's
+        ``target`` row)."""
+        self._target[:] = np.asarray(target, dtype=float).reshape(-1)
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._fn("set_fallback_target")(self._ptr, self._target.ctypes.data_as(dp),
+                                        self._target[self.nx:].ctypes.data_as(dp))
+
+    @property
+    def fallback_path(self) -> int:
+        """The last step's fallback plan: 0 none, 1 the shifted previous plan, 2 the flat chain's LQR law."""
+        return int(self._fn("fallback_path")(self._ptr))
+
+    @property
+    def u_fix(self) -> int:
+        """What replaced the last step's u (bits): 1 not finite, 2 a singular decoupling, 4 the plant's LQR law."""
+        return int(self._fn("u_fix")(self._ptr))
 
     def step(self, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """One ``<tag>_step``: (u, plan, status, QP solves), copies."""
@@ -122,6 +146,9 @@ class RowsReplayComparison:
     status_C, status_py : numpy.ndarray, shape (n,)
     solves : numpy.ndarray, shape (n,)
         The C step's QP solves.
+    fallback_path, u_fix : numpy.ndarray of int, shape (n,)
+        Per step, the C's fallback plan (0 none, 1 shifted, 2 the flat LQR law) and its input fix (bits: 1 not
+        finite, 2 singular, 4 the plant's LQR law).
     hold_updates : numpy.ndarray of bool, shape (n,)
         Steps on which the C re-discretized the hold and re-condensed.
     """
@@ -133,6 +160,8 @@ class RowsReplayComparison:
     status_py: np.ndarray
     solves: np.ndarray
     hold_updates: np.ndarray
+    fallback_path: np.ndarray
+    u_fix: np.ndarray
 
     @property
     def max_rel_u(self) -> float:
@@ -150,11 +179,15 @@ class RowsReplayComparison:
         return int(np.sum(self.status_C != self.status_py))
 
     def coverage(self) -> str:
-        """One line: steps, QP solves, re-discretizations, fallbacks."""
+        """One line: steps, QP solves, re-discretizations, recoveries, fallbacks by plan, the inputs replaced."""
         most = int(self.solves.max(initial=0))
+        fp, uf = self.fallback_path, self.u_fix
         return (f"{self.du.shape[0]} steps: {int(self.solves.sum())} QP solves (at most {most} per step)"
-                f", the hold re-discretized on {int(self.hold_updates.sum())}, fallback on "
-                f"{int(np.sum(self.status_C == 2))}")
+                f", the hold re-discretized on {int(self.hold_updates.sum())}, all-soft recovery on "
+                f"{int(np.sum(self.status_C == 1))}, fallback on {int(np.sum(self.status_C == 2))} (shifted plan "
+                f"{int(np.sum(fp == 1))}, flat LQR law {int(np.sum(fp == 2))}), u replaced on "
+                f"{int(np.sum(uf != 0))} (non-finite {int(np.sum(uf & 1 != 0))}, singular {int(np.sum(uf & 2 != 0))}"
+                f", by the plant's LQR law {int(np.sum(uf & 4 != 0))})")
 
 
 def compare_rows(lib: RowsLibrary, rec: Any) -> RowsReplayComparison:
@@ -175,12 +208,17 @@ def compare_rows(lib: RowsLibrary, rec: Any) -> RowsReplayComparison:
     n = rec.n_steps
     du, ru, rp = np.zeros((n, lib.nu)), np.zeros(n), np.zeros(n)
     st, so, hu = np.zeros(n, dtype=int), np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
+    fp, uf = np.zeros(n, dtype=int), np.zeros(n, dtype=int)
+    target = getattr(rec, "target", None)
     for k in range(n):
         if n_ref:
             lib.set_reference(rec.ref[k])
+        if target is not None:
+            lib.set_fallback_target(target[k])
         u, plan, st[k], so[k] = lib.step(rec.x[k], rec.dbar[k], rec.preview[k])
         hu[k] = lib.hold_update
+        fp[k], uf[k] = lib.fallback_path, lib.u_fix
         du[k] = u - rec.u[k]
         ru[k] = np.max(np.abs(du[k]) / np.maximum(1.0, np.abs(rec.u[k])))
         rp[k] = np.max(np.abs(plan - rec.plan[k]) / np.maximum(lib.v_scale, np.abs(rec.plan[k])))
-    return RowsReplayComparison(du, ru, rp, st, rec.status.astype(int), so, hu)
+    return RowsReplayComparison(du, ru, rp, st, rec.status.astype(int), so, hu, fp, uf)
