@@ -160,7 +160,7 @@ def test_huge_duration_is_refused_with_the_estimate(capsys: pytest.CaptureFixtur
 def test_inner_loop_hold_with_a_non_flat_controller(capsys: pytest.CaptureFixture[str], model: Path) -> None:
     code, _, err = run_cli(capsys, "simulate", "--model", str(model), "--controller", "passive",
                            "--input-hold", "inner_loop", "--duration", "0.1")
-    assert code == 1
+    assert code == 2  # flags that do not go together: a usage error, as in every command (flatmpc.cli)
     assert_one_line(err, "--input-hold inner_loop", "passive")
     code, out, _ = run_cli(capsys, "simulate", "--controller", "passive", "--duration", "0.1")  # scenario: inner_loop
     assert code == 0 and "input hold zoh" in out  # the hold actually used is printed

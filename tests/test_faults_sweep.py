@@ -84,7 +84,7 @@ def test_out_naming_a_file_is_refused_before_any_work(tmp_path: Path, capsys: py
     (tmp_path / "tmp").mkdir()
     monkeypatch.setattr(sweep_runner, "_connect", lambda *a: pytest.fail("started a cluster"))
     code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "taken"), "--no-progress")
-    assert code == 2 and len(err) == 1 and "is not a folder" in err[0], err
+    assert code == 1 and len(err) == 1 and "is not a folder" in err[0], err  # as every command (flatmpc.cli)
     assert (tmp_path / "taken").read_text() == "the user's file" and list((tmp_path / "tmp").iterdir()) == []
     with pytest.raises(FileError, match="is not a folder"):
         run_sweep(load_spec(SPEC), tmp_path / "taken", serial=True, progress=False)

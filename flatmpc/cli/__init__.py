@@ -1,10 +1,18 @@
 """The ``flatmpc`` command line: one module per subcommand.
 
 Each subcommand module defines ``HELP`` (one line), ``configure(parser)`` (adds its arguments;
-no heavy imports at module level) and ``run(args) -> int`` (the exit code). Exit codes: 0
-success, 1 a run that failed (e.g. a diverging simulation, an error in the user's model file,
-an output that cannot be written), 2 a usage error (unknown model, controller, road or solver;
-the message lists the valid names), 130 interrupted (Ctrl-C).
+no heavy imports at module level) and ``run(args) -> int`` (the exit code). Exit codes, the same
+in every command:
+
+* 0 success;
+* 1 a run that failed: a diverging simulation, a solver failure, a controller that refuses the
+  model's configuration (``compare`` runs the others and exits 1 at the end), an error in the
+  user's model file, an output that cannot be written (a folder that is a file, no permission);
+* 2 a usage error, refused before any work: an unknown command, option, model, controller, road,
+  solver or name (the message lists the valid ones), a value of the wrong type or range, flags
+  that do not go together (:class:`flatmpc.cli._args.UsageError`), an option value a controller
+  refuses (``--set``: :class:`flatmpc.compare.build.OptionValueError`);
+* 130 interrupted (Ctrl-C).
 
 Every error is one line on stderr, ``flatmpc <command>: error: <what>``, without a traceback;
 ``--debug`` (before or after the subcommand, or ``FLATMPC_DEBUG=1``) re-raises it so that
@@ -59,14 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
         mod.configure(p)
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the Python traceback of an error")
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _parser=p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flatmpc`` command; returns the exit code (module docstring)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named by the subcommand's parser: "flatmpc plan: error: unrecognized arguments: ..." (exit 2)
+        getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "command", None):
         parser.print_help()
         return 2

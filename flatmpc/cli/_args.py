@@ -11,9 +11,12 @@ import ast
 import math
 import re
 
+from flatmpc.errors import ConfigurationError
+
 __all__ = [
     "NamedValuesAction",
     "SetpointAction",
+    "UsageError",
     "add_estimator_arguments",
     "add_plant_arguments",
     "add_scenario_arguments",
@@ -35,6 +38,13 @@ __all__ = [
     "setpoint_spec",
     "state_value_spec",
 ]
+
+
+class UsageError(ConfigurationError):
+    """A command line that cannot run as given: flags that do not go together, a value refused before any work
+    (a usage error: the dispatcher exits 2 with the message)."""
+
+    usage_error = True
 
 
 def positive_int(text: str) -> int:
@@ -319,14 +329,12 @@ def add_setpoint_arguments(parser: argparse.ArgumentParser) -> None:
 def setpoint_reference(args: argparse.Namespace, maps: object = None) -> object | None:
     """The Setpoint of ``--setpoint``/``--transition`` (None without), checked against ``maps`` if given.
 
-    Raises UnknownOptionError for an unknown or missing output (exit 2) and ConfigurationError
-    for ``--transition`` without ``--setpoint``.
+    Raises UnknownOptionError for an unknown or missing output and UsageError for
+    ``--transition`` without ``--setpoint`` (both exit 2).
     """
     if args.setpoint is None:
         if args.transition is not None:
-            from flatmpc.errors import ConfigurationError
-
-            raise ConfigurationError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
+            raise UsageError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
         return None
     from flatmpc.references import Setpoint
 

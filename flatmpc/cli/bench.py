@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import argparse
 
-from flatmpc.cli._args import int_list, nonnegative_int, positive_float, positive_int
+from flatmpc.cli._args import UsageError, int_list, nonnegative_int, positive_float, positive_int
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -91,7 +91,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark described by ``args``; returns the exit code."""
-    from flatmpc.errors import ConfigurationError
     from flatmpc.simulation.files import check_output_file
 
     for flag in ("json", "png"):  # output targets checked before any work
@@ -101,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_scaling(args)
     for name in ("horizons", "nmpc_steps"):
         if getattr(args, name) is not None:
-            raise ConfigurationError(f"--{name.replace('_', '-')} applies to --scaling only; add --scaling or drop it.")
+            raise UsageError(f"--{name.replace('_', '-')} applies to --scaling only; add --scaling or drop it.")
     from flatmpc.bench import BenchOptions, run_bench
 
     kw = {k: getattr(args, k) for k in ("repeat", "warmup") if getattr(args, k) is not None}
@@ -125,12 +124,11 @@ def _say(line: str) -> None:
 
 def _run_scaling(args: argparse.Namespace) -> int:
     from flatmpc.bench import ScalingOptions, run_scaling
-    from flatmpc.errors import ConfigurationError
 
     if args.reference is not None or args.deadline is not None or args.hold is not None:
-        raise ConfigurationError("--reference, --deadline and --hold apply to the controller bench, not to --scaling.")
+        raise UsageError("--reference, --deadline and --hold apply to the controller bench, not to --scaling.")
     if args.row_budget != DEFAULT_ROW_BUDGET:
-        raise ConfigurationError("--row-budget applies to the controller bench, not to --scaling; drop it.")
+        raise UsageError("--row-budget applies to the controller bench, not to --scaling; drop it.")
     kw: dict = {"model": args.model}
     if args.controllers is not None:
         kw["controllers"] = tuple(p.strip() for p in args.controllers.split(",") if p.strip())

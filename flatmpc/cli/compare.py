@@ -14,7 +14,8 @@ reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``
 scenario's), J of the error to it and the tracking table (peak/RMS/settling per flat output); with
 ``--out DIR``, writes ``compare_<model>_<road>.json``, ``.csv`` and ``_trajectories.png``.
 Exit codes: 0 success, 1 a run diverged or fell back on more than 10 % of its steps (everything is
-still written), 2 an unknown model, controller or road (the message lists the valid names).
+still written), 2 a usage error before any run (an unknown model, controller, road or option, a bad
+value, an option value a controller refuses: the message says which).
 """
 
 from __future__ import annotations
@@ -85,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.errors import UnknownOptionError
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    if not names:
+        from flatmpc.cli._args import UsageError
+
+        raise UsageError(f"--controllers names no controller (received {args.controllers!r}); give at least one, "
+                         f"e.g. --controllers {_DEFAULT}.")
     for n in names:  # before any work: a typo costs nothing
         if n not in controller_names():
             raise UnknownOptionError("controller", n, controller_names())

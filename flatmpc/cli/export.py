@@ -35,8 +35,8 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
+from flatmpc.cli._args import UsageError, positive_float
 from flatmpc.cli._args import assignment as _assignment
-from flatmpc.cli._args import positive_float
 
 if TYPE_CHECKING:
     from flatmpc.export.replay import ReplayComparison
@@ -77,18 +77,21 @@ def run(args: argparse.Namespace) -> int:
     if args.controller not in CONTROLLERS:
         raise UnknownOptionError("export controller", args.controller, CONTROLLERS)
     if args.require_qp and not args.check:
-        err = ConfigurationError("--require-qp applies to the replay of --check, which was not asked for; add --check "
-                                 "(needs a C compiler) or drop --require-qp.")
-        err.usage_error = True  # type: ignore[attr-defined]
-        raise err
+        raise UsageError("--require-qp applies to the replay of --check, which was not asked for; add --check "
+                         "(needs a C compiler) or drop --require-qp.")
+    if args.check and args.no_replay:
+        raise UsageError("flatmpc export --check replays the recorded run; drop --no-replay (or --check).")
     overrides = dict(args.overrides)
+    given = tuple(overrides)
     # The replay reference solves the QP exactly (DAQP, active set); the solver does not enter the C.
     overrides.setdefault("solver", "daqp")
     # The replay's reference is the Python step, the implementation every C step is tested against (and the
     # controller's own C step would be compiled for nothing: the export writes its own)
     overrides.setdefault("engine", "python")
     exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, command="export")
-    controller = exp.make_controller(args.controller, **overrides)
+    from flatmpc.compare.build import build_controller
+
+    controller = build_controller(exp, args.controller, overrides, given=given)  # a refused --set value: exit 2
     res = export_mpc_df(controller, args.out, experiment=None if args.no_replay else exp)
     d = res.data
     print(f"wrote {d.tag} ({d.name} of {d.system_name}: nx = {d.nx}, nu = {d.nu}, n_dbar = {d.n_dbar}, "
@@ -110,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.check:
         return 0
     if res.recording is None:
-        raise ConfigurationError("flatmpc export --check replays the recorded run; drop --no-replay.")
+        raise ConfigurationError("flatmpc export --check: the export recorded no run to replay.")
     cc, why = compiler_or_reason()
     if cc is None:
         print(f"--check skipped: {why}")

@@ -30,6 +30,7 @@ import argparse
 import re
 
 from flatmpc.cli._args import (
+    UsageError,
     add_estimator_arguments,
     add_plant_arguments,
     add_scenario_arguments,
@@ -145,16 +146,15 @@ def run(args: argparse.Namespace) -> int:
         check_reference_in_box(reference, exp.maps)  # unknown/missing outputs, outside the box: exit 2, no work
         overrides["reference"] = reference
     elif args.transition is not None:
-        from flatmpc.errors import ConfigurationError
-
-        raise ConfigurationError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
+        raise UsageError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
     overrides.update(dict(args.overrides))
-    controller = exp.make_controller(args.controller, **overrides)
+    from flatmpc.compare.build import build_controller
+
+    # every override is the user's (--set, --solver, --setpoint): a value the controller refuses exits 2
+    controller = build_controller(exp, args.controller, overrides, given=overrides)
     hold = exp.options_for(controller).input_hold
     if args.input_hold is not None and hold != args.input_hold:
-        from flatmpc.errors import ConfigurationError
-
-        raise ConfigurationError(
+        raise UsageError(
             f"--input-hold {args.input_hold} holds the auxiliary input v of a flat controller, but "
             f"{args.controller!r} computes u itself; use --input-hold zoh (or leave it out) for it."
         )

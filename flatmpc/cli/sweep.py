@@ -1,8 +1,9 @@
 """``flatmpc sweep SPEC.toml --out DIR``: many closed-loop runs on Dask into one results table.
 
-Exit codes: 0 done (diverged or failed runs are rows with their outcome), 2 a bad spec, a spec
-too large, an ``--out`` that cannot be a results folder, or an unreachable scheduler (one line
-on stderr, nothing written).
+Exit codes (as every command, :mod:`flatmpc.cli`): 0 done (diverged or failed runs are rows with
+their outcome), 1 an ``--out`` folder that cannot be written (a file, no permission), 2 a bad
+spec (an unknown key, model, controller or option, a bad value), a spec too large, a results
+folder of another spec, or an unreachable scheduler (one line on stderr, nothing written).
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.simulation.files import check_output_dir
     from flatmpc.sweep import SpecError, load_spec, run_sweep, validate
 
+    check_output_dir(args.out, "--out folder")  # before any work: no cluster for an unusable folder (exit 1)
     try:
-        check_output_dir(args.out, "--out folder")  # before any work: no cluster for an unusable folder
         spec = load_spec(args.spec)
         validate(spec)
     except FlatMPCError as e:

@@ -11,6 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from flatmpc.compare.build import build_controller
 from flatmpc.compare.result import ComparisonResult, ControllerRun, StepTiming
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
@@ -110,7 +111,10 @@ def compare(
     ------
     UnknownOptionError
         A controller name is not registered (the message lists the valid ones), or an override
-        names a controller not being compared.
+        names a controller not being compared, or an unknown option.
+    OptionValueError
+        A controller refuses an option value of ``overrides`` (it builds without them;
+        :func:`flatmpc.compare.build.build_controller`).
     ConfigurationError
         No controllers, a repeated name, or an invalid duration/budget.
     """
@@ -168,7 +172,8 @@ def compare(
     t_runs = time.perf_counter()
     for i, n in enumerate(names):
         t0 = time.perf_counter()
-        ctrl = exp.make_controller(n, **dict(overrides.get(n, {})))
+        given = dict(overrides.get(n, {}))
+        ctrl = build_controller(exp, n, given, given=given)
         t1 = time.perf_counter()
         result = exp.run(ctrl)
         t2 = time.perf_counter()
