@@ -13,9 +13,16 @@ per-step controller time median/p99/max and the share of steps over the budget) 
 reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``; or the
 scenario's), J of the error to it and the tracking table (peak/RMS/settling per flat output); with
 ``--out DIR``, writes ``compare_<model>_<road>.json``, ``.csv`` and ``_trajectories.png``.
-Exit codes: 0 success, 1 a run diverged or fell back on more than 10 % of its steps (everything is
-still written), 2 a usage error before any run (an unknown model, controller, road or option, a bad
-value, an option value a controller refuses: the message says which).
+A controller that refuses the configuration when it is built (e.g. MPC-DF and a soft limit on a
+quantity nonlinear in the state, which only NMPC can express) is not run: its progress line says
+why (the controller's message) and what to do, the table, CSV and JSON show it as "refused", and
+the other controllers run and are written as usual.
+
+Exit codes: 0 every controller ran without diverging or falling back on more than 10 % of its
+steps; 1 some controller did not (it diverged, fell back, or refused the configuration: everything
+else is still run and written, and the last line on stderr names them); 2 a usage error before any
+run (an unknown model, controller, road or option, a bad value, an option value a controller
+refuses: the message says which).
 """
 
 from __future__ import annotations
@@ -37,7 +44,9 @@ from flatmpc.cli._estimation import check_sensor_choice, estimate_warning, estim
 
 __all__ = ["HELP", "configure", "run"]
 
-HELP = "run several controllers on one scenario and compare metrics, closed-loop cost and step time"
+HELP = ("run several controllers on one scenario and compare metrics, closed-loop cost and step time; exit 1 when "
+        "some controller diverged, fell back on > 10 % of its steps or refused the configuration (the others still "
+        "run and are written), 2 on a usage error")
 
 _DEFAULT = "mpc-df,nmpc-ipopt,nmpc-sqp,dfff,passive"
 
@@ -142,12 +151,15 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         paths = res.write(args.out, plots=not args.no_plots)
         print("wrote " + ", ".join(str(p) for p in paths))
-    diverged = [r.name for r in res.runs if r.diverged]
-    if diverged:
-        print(f"diverged: {', '.join(diverged)}")
-        return 1
-    if fell_back:  # the table is kept; the run was not the controllers' own closed loop
-        print(f"flatmpc compare: error: {', '.join(fell_back)} fell back on more than 10 % of the steps "
-              "(the warnings above say why); the comparison is not of the controllers themselves.")
+    failed = [f"{r.name} diverged" for r in res.runs if r.diverged]
+    # fell back: the table is kept, but the run was not the controller's own closed loop
+    failed += [f"{n} fell back on more than 10 % of the steps" for n in fell_back]
+    failed += [f"{r.name} refused the configuration" for r in res.refused]
+    if failed:
+        import sys
+
+        sys.stdout.flush()
+        print(f"flatmpc compare: error: {'; '.join(failed)} (the lines above say why); the table and the files "
+              "hold every controller that ran.", file=sys.stderr)
         return 1
     return 0

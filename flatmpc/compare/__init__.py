@@ -34,13 +34,18 @@ Per controller the comparison records
   :func:`flatmpc.estimation.estimation_metrics` (RMS error per estimated entry, the share within
   3 sigma, NEES) and the estimator's own step time, reported apart from the controller's.
 
-A run that diverges is kept up to the divergence (``keep_going_on_divergence``) and marked.
+A run that diverges is kept up to the divergence (``keep_going_on_divergence``) and marked. A
+controller that refuses the configuration when it is built (a ConfigurationError, e.g. MPC-DF
+and a limit on a quantity nonlinear in the state) is not run: ``ComparisonResult.refused`` holds
+it with the error's message (:class:`RefusedController`), the table, CSV and JSON show it as
+"refused", and the other controllers run. An option value it refuses (``overrides``) is a usage
+error instead (:mod:`flatmpc.compare.build`).
 """
 
 from __future__ import annotations
 
-from flatmpc.compare.result import ComparisonResult, ControllerRun, StepTiming
+from flatmpc.compare.result import ComparisonResult, ControllerRun, RefusedController, StepTiming
 from flatmpc.compare.run import DEFAULT_CONTROLLERS, DEFAULT_INPUT_HOLD, compare, flat_input_along, road_length
 
-__all__ = ["DEFAULT_CONTROLLERS", "DEFAULT_INPUT_HOLD", "ComparisonResult", "ControllerRun", "StepTiming", "compare",
-           "flat_input_along", "road_length"]
+__all__ = ["DEFAULT_CONTROLLERS", "DEFAULT_INPUT_HOLD", "ComparisonResult", "ControllerRun", "RefusedController",
+           "StepTiming", "compare", "flat_input_along", "road_length"]

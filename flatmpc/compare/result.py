@@ -19,7 +19,10 @@ from flatmpc.metrics import Metrics
 from flatmpc.simulation import SimulationResult
 from flatmpc.simulation.files import atomic_write_text, finite_json
 
-__all__ = ["ComparisonResult", "ControllerRun", "StepTiming"]
+__all__ = ["REFUSED", "ComparisonResult", "ControllerRun", "RefusedController", "StepTiming"]
+
+REFUSED = "refused"
+"""The table's and the CSV's cell of a controller that refused the configuration."""
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,37 @@ class ControllerRun:
         }
 
 
+@dataclass(frozen=True)
+class RefusedController:
+    """A controller that refused the comparison's configuration when it was built (no run).
+
+    Attributes
+    ----------
+    name : str
+        Registry name of the controller.
+    error : str
+        The exception's type name (``"ConfigurationError"``).
+    message : str
+        Its message: what the controller cannot do, and what to do instead.
+    position : int
+        Its place in the controllers asked for (0-based): the table keeps that order.
+    """
+
+    name: str
+    error: str
+    message: str
+    position: int
+
+    def line(self) -> str:
+        """The one line that says why and what to do."""
+        return (f"{self.name} refused the configuration ({self.error}): {self.message} The comparison goes on "
+                f"without it; change what the message names, or leave {self.name} out of the controllers.")
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly record."""
+        return {"controller": self.name, "refused": True, "error": self.error, "message": self.message}
+
+
 @dataclass(frozen=True, eq=False)
 class ComparisonResult:
     """All runs of one comparison (see the module docstring).
@@ -131,6 +165,9 @@ class ComparisonResult:
         In the order the controllers were given.
     wall_seconds : float
         Wall time of the whole comparison [s] (derivation, builds and runs).
+    refused : tuple of RefusedController
+        The controllers that refused the configuration (a "refused" column in the table, CSV
+        and JSON, in the order asked for).
     """
 
     model: str
@@ -145,6 +182,14 @@ class ComparisonResult:
     tracking: tuple[tuple[str, Any], ...] = ()
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     maps: Any = None
+    refused: tuple[RefusedController, ...] = ()
+
+    def _columns(self) -> list[ControllerRun | RefusedController]:
+        """The runs and the refused controllers in the order they were asked for."""
+        cols: list[ControllerRun | RefusedController] = list(self.runs)
+        for r in sorted(self.refused, key=lambda x: x.position):
+            cols.insert(min(r.position, len(cols)), r)
+        return cols
 
     def run(self, name: str) -> ControllerRun:
         """The run of one controller by name."""
@@ -195,9 +240,14 @@ class ComparisonResult:
         return out
 
     def table(self) -> str:
-        """One aligned text table: a row per metric, a column per controller."""
-        head = ["metric", "unit", *[r.name + (" (diverged)" if r.diverged else "") for r in self.runs]]
-        body = [[m, u, *[_fmt(v) for v in vals]] for m, u, vals in self.rows()]
+        """One aligned text table: a row per metric, a column per controller ("refused" in every cell of one
+        that refused the configuration)."""
+        cols = self._columns()
+        head = ["metric", "unit", *[c.name + (" (diverged)" if isinstance(c, ControllerRun) and c.diverged else "")
+                                    for c in cols]]
+        body = [[m, u, *_cells(cols, [_fmt(v) for v in vals])] for m, u, vals in self.rows()]
+        if not body and self.refused:
+            body = [["(no run)", "-", *_cells(cols, [])]]
         widths = [max(len(row[j]) for row in [head, *body]) for j in range(len(head))]
 
         def line(row: list[str]) -> str:
@@ -212,7 +262,7 @@ class ComparisonResult:
         """JSON-friendly summary of the comparison."""
         return {"model": self.model, "road": self.road, "Ts": self.Ts, "duration": self.duration,
                 "wall_s": self.wall_seconds, "header": list(self.header),
-                "controllers": [r.as_dict() for r in self.runs]}
+                "controllers": [c.as_dict() for c in self._columns()]}
 
     def write(self, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
         """Write ``<stem>.json``, ``<stem>.csv`` and (``plots``) ``<stem>_trajectories.png`` into out_dir.
@@ -226,12 +276,14 @@ class ComparisonResult:
         text = json.dumps(finite_json(self.as_dict()), indent=2, default=_json_default, allow_nan=False) + "\n"
         buf = io.StringIO(newline="")
         w = csv.writer(buf)
-        w.writerow(["metric", "unit", *[r.name for r in self.runs]])
+        cols = self._columns()
+        w.writerow(["metric", "unit", *[c.name for c in cols]])
         for m, u, vals in self.rows():  # no value (or a non-finite one): an empty cell
-            w.writerow([m, u, *["" if v is None or not math.isfinite(float(v)) else repr(float(v)) for v in vals]])
+            w.writerow([m, u, *_cells(cols, ["" if v is None or not math.isfinite(float(v)) else repr(float(v))
+                                             for v in vals])])
         atomic_write_text(paths[0], text)  # whole files or none (a full disk keeps the old ones)
         atomic_write_text(paths[1], buf.getvalue())
-        if plots:
+        if plots and self.runs:  # every controller refused: nothing to draw
             paths.append(self.plot(out / f"{stem}_trajectories.png"))
         return paths
 
@@ -245,6 +297,12 @@ class ComparisonResult:
             raise ConfigurationError("ComparisonResult.plot: no runs to plot. Compare at least one controller.")
         return plot_runs([(r.name, r.result) for r in self.runs], path, maps=self.maps, reference=self.reference,
                          limits=self.limits, profile=self.road)
+
+
+def _cells(cols: list[ControllerRun | RefusedController], run_cells: list[str]) -> list[str]:
+    """One row's cells in column order: the runs' own, "refused" for a refused controller."""
+    it = iter(run_cells)
+    return [REFUSED if isinstance(c, RefusedController) else next(it) for c in cols]
 
 
 def _fmt(v: float | None) -> str:

@@ -12,7 +12,7 @@ from typing import Any, Literal
 import numpy as np
 
 from flatmpc.compare.build import build_controller
-from flatmpc.compare.result import ComparisonResult, ControllerRun, StepTiming
+from flatmpc.compare.result import ComparisonResult, ControllerRun, RefusedController, StepTiming
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 from flatmpc.metrics import closed_loop_cost, compute_metrics
@@ -106,6 +106,9 @@ def compare(
     Returns
     -------
     ComparisonResult
+        A controller that refuses the configuration when it is built (a ConfigurationError, e.g.
+        MPC-DF and a soft limit on a quantity nonlinear in the state) is not run: it is in
+        ``refused`` with the error's message (``progress`` gets its line), and the others run.
 
     Raises
     ------
@@ -169,11 +172,20 @@ def compare(
     units.update({s.name: s.unit for s in system.disturbances})
 
     runs = []
+    refused: list[RefusedController] = []
     t_runs = time.perf_counter()
     for i, n in enumerate(names):
         t0 = time.perf_counter()
         given = dict(overrides.get(n, {}))
-        ctrl = build_controller(exp, n, given, given=given)
+        try:
+            ctrl = build_controller(exp, n, given, given=given)
+        except ConfigurationError as exc:  # this controller cannot do the configuration: the others still run
+            if getattr(exc, "usage_error", False):
+                raise
+            refused.append(RefusedController(n, type(exc).__name__, " ".join(str(exc).split()), i))
+            if progress is not None:
+                progress(f"  [{i + 1}/{len(names)}] {refused[-1].line()}")
+            continue
         t1 = time.perf_counter()
         result = exp.run(ctrl)
         t2 = time.perf_counter()
@@ -206,7 +218,7 @@ def compare(
                          for r in runs if r.result.n_steps)
     return ComparisonResult(loaded.name, getattr(disturbance, "name", road_name), float(scenario.Ts),
                             float(scenario.duration), tuple(runs), time.perf_counter() - t_start, header, units,
-                            scenario.reference, tracking, dict(lim.names), maps)
+                            scenario.reference, tracking, dict(lim.names), maps, tuple(refused))
 
 
 def road_length(exp: Any) -> tuple[Any, str | None]:
