@@ -33,7 +33,7 @@ USAGE = {
     "compare": {"option": ["--nope"], "value": ["--budget", "0"], "model": ["--model", MISSING],
                 "flags": ["--controllers", ",", "--duration", "0.01"]},
     "bench": {"option": ["--nope"], "value": ["--steps", "0"], "model": ["--model", MISSING],
-              "flags": ["--horizons", "5,10", "--steps", "2"]},
+              "flags": ["--horizons", "5,10", "--steps", "2"], "case": ["--controllers", "dfff@box=binding"]},
     "export": {"option": ["quarter_car", "--out", "{tmp}/x", "--nope"],
                "value": ["quarter_car", "--out", "{tmp}/x", "--duration", "0"],
                "model": [MISSING, "--out", "{tmp}/x"],
@@ -53,6 +53,7 @@ SET_VALUES = {
     "simulate": ["--controller", "mpc-df", "--set", "Np=-1", "--duration", "0.01"],
     "compare": ["--controllers", "mpc-df,passive", "--set", "mpc-df.Np=-1", "--duration", "0.01"],
     "export": ["quarter_car", "--out", "{tmp}/x", "--set", "Np=-1"],
+    "bench": ["--controllers", "mpc-df@Np=-1", "--steps", "2"],
 }
 
 # an output folder that is a file: not a usage error but a run that cannot write (exit 1), in every command

@@ -30,8 +30,9 @@ the step-time distributions (or the scaling plot).
 
 Exit codes: 0 every configuration passed its correctness check, 1 one failed (everything is
 still printed and written), 130 interrupted (the finished rows printed and written), 2 a usage
-error (unknown controller, option, model, scenario or road; the
-message lists the valid names).
+error before any timed run (unknown controller, option, model, scenario or road, the message
+lists the valid names; a malformed case; flags that do not go together; a case's ``@KEY=VALUE``
+that its controller refuses while it builds without it).
 """
 
 from __future__ import annotations
@@ -91,6 +92,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark described by ``args``; returns the exit code."""
+    from flatmpc.errors import ConfigurationError
     from flatmpc.simulation.files import check_output_file
 
     for flag in ("json", "png"):  # output targets checked before any work
@@ -102,12 +104,22 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             raise UsageError(f"--{name.replace('_', '-')} applies to --scaling only; add --scaling or drop it.")
     from flatmpc.bench import BenchOptions, run_bench
+    from flatmpc.bench.specs import expand_specs
 
+    try:  # a malformed case is the command line's (an unknown name raises UnknownOptionError: exit 2 too)
+        expand_specs(args.controllers or "quick")
+    except ConfigurationError as exc:
+        raise UsageError(f"--controllers: {' '.join(str(exc).split())}") from None
     kw = {k: getattr(args, k) for k in ("repeat", "warmup") if getattr(args, k) is not None}
     opts = BenchOptions(model=args.model, road=args.road, steps=args.steps, deadline=args.deadline,
                         input_hold=args.hold, scenario=args.scenario, row_budget=args.row_budget, **kw)
     # run_bench parses every configuration before any work: an unknown name costs nothing
-    report = run_bench(args.controllers or "quick", opts, reference=args.reference, progress=_say)
+    try:
+        report = run_bench(args.controllers or "quick", opts, reference=args.reference, progress=_say)
+    except ConfigurationError as exc:  # built before any timed run: a case's @KEY=VALUE it refuses is a usage error
+        if not getattr(exc, "usage_error", False) and (found := _refused_case_option(args)) is not None:
+            raise found from None
+        raise
     print(report.table())
     if args.json is not None:
         print(f"wrote {report.write_json(args.json)}")
@@ -116,6 +128,29 @@ def run(args: argparse.Namespace) -> int:
     if report.interrupted:
         return 130
     return 0 if report.passed else 1
+
+
+def _refused_case_option(args: argparse.Namespace) -> Exception | None:
+    """The OptionValueError of the first ``--controllers`` case whose own ``@KEY=VALUE`` options its controller
+    refuses (it builds without them; :func:`flatmpc.compare.build.build_controller`), or None."""
+    from flatmpc.bench.specs import SETS, CaseSpec
+    from flatmpc.compare.build import OptionValueError, build_controller
+    from flatmpc.errors import reraise_interrupt
+    from flatmpc.experiment import Experiment
+
+    typed = [p.strip() for p in (args.controllers or "").split(",") if p.strip() and p.strip() not in SETS]
+    for text in typed:
+        spec = CaseSpec.parse(text)
+        if not spec.kwargs:
+            continue
+        try:
+            exp = Experiment.from_model(args.model, scenario=spec.row.get("scenario", args.scenario))
+            build_controller(exp, spec.controller, spec.kwargs, given=spec.kwargs)
+        except OptionValueError as exc:
+            return exc
+        except Exception as exc:  # another refusal: the bench's own error stands
+            reraise_interrupt(exc)
+    return None
 
 
 def _say(line: str) -> None:
