@@ -153,7 +153,7 @@ def test_divergence_at_step_zero_writes_both_finite_files(tmp_path: Path, capsys
 
 def test_huge_duration_is_refused_with_the_estimate(capsys: pytest.CaptureFixture[str], model: Path) -> None:
     code, _, err = run_cli(capsys, "simulate", "--model", str(model), "--duration", "1e9")
-    assert code == 1
+    assert code == 2  # refused before any work, as plan --points and a sweep too large (flatmpc.cli)
     assert_one_line(err, "would need about", "nothing was allocated")
 
 

@@ -40,7 +40,7 @@ def test_bench_with_a_setup_over_the_cap_is_refused_up_front(
                  "--warmup", "0"])
     err = _lines(capsys.readouterr().err)
     assert time.perf_counter() - t0 < 20
-    assert code == 1 and len(err) == 1, err
+    assert code == 2 and len(err) == 1, err  # the case's Np is refused before any run: a usage error
     assert "setting up the QP" in err[0] and "400 variables" in err[0] and "over the cap of 0.001 s" in err[0]
     assert "FLATMPC_MAX_SETUP_S" in err[0]
 

@@ -11,7 +11,9 @@ in every command:
 * 2 a usage error, refused before any work: an unknown command, option, model, controller, road,
   solver or name (the message lists the valid ones), a value of the wrong type or range, flags
   that do not go together (:class:`flatmpc.cli._args.UsageError`), an option value a controller
-  refuses (``--set``: :class:`flatmpc.compare.build.OptionValueError`);
+  refuses (``--set``, a bench case's ``@KEY=VALUE``: :class:`flatmpc.compare.build.OptionValueError`),
+  a run too large for the memory or the setup-time cap (``--duration``, ``--points``, a sweep's
+  size, a controller's Np: :class:`flatmpc.compare.build.RunTooLargeError`);
 * 130 interrupted (Ctrl-C).
 
 Every error is one line on stderr, ``flatmpc <command>: error: <what>``, without a traceback;

@@ -167,6 +167,9 @@ def run(args: argparse.Namespace) -> int:
             for suffix in (".npz", ".csv", ".json"):
                 check_output_file(out / f"{name}{suffix}", "result file")
 
+    from flatmpc.compare.build import check_run_fits
+
+    check_run_fits(exp, controller)  # a duration whose logs cannot fit: exit 2 before any step
     t0 = time.perf_counter()
     try:
         result = exp.run(controller)

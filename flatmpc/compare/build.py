@@ -15,6 +15,11 @@ once more without them: when that build passes, the given options caused the ref
 when it fails too, the configuration itself (the model, its scenario, its limits) is refused and
 the first error is raised unchanged (a run failure: exit code 1, or a "refused" column in
 ``flatmpc compare``). Only the failing path builds twice.
+
+``check_run_fits(exp, controller)`` refuses a run whose logs would not fit in memory
+(:func:`flatmpc.simulation.memory.check_memory` on the experiment's steps) with
+:class:`RunTooLargeError`, a usage error like ``flatmpc plan --points`` and a sweep too large: the
+duration and sample time asked for are refused before any work.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from typing import Any
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError, reraise_interrupt
 
-__all__ = ["OptionValueError", "build_controller"]
+__all__ = ["OptionValueError", "RunTooLargeError", "build_controller", "check_run_fits"]
 
 
 class OptionValueError(ConfigurationError):
@@ -43,6 +48,30 @@ class OptionValueError(ConfigurationError):
     def __init__(self, message: str, controller: str = "", options: tuple[str, ...] = ()) -> None:
         super().__init__(message)
         self.controller, self.options = controller, tuple(options)
+
+
+class RunTooLargeError(ConfigurationError):
+    """A closed-loop run whose logs would not fit in memory, refused before any work (a usage error: exit 2)."""
+
+    usage_error = True
+
+
+def check_run_fits(exp: Any, controller: Any) -> int:
+    """The estimated memory [bytes] of ``exp.run(controller)``'s logs; RunTooLargeError when it does not fit.
+
+    The estimate is :func:`flatmpc.simulation.memory.check_memory`'s for the experiment's steps
+    (its duration over its sample time) and the plant options the controller runs with.
+    """
+    from flatmpc.simulation.grid import _steps
+    from flatmpc.simulation.memory import check_memory
+
+    sc = exp.scenario
+    try:
+        return check_memory(_steps(sc.duration, sc.Ts), exp.system, controller, exp.options_for(controller))
+    except UnknownOptionError:
+        raise
+    except ConfigurationError as exc:
+        raise RunTooLargeError(" ".join(str(exc).split())) from None
 
 
 def build_controller(exp: Any, name: str, overrides: Mapping[str, Any], given: Iterable[str] = ()) -> Any:

@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from flatmpc.compare.build import build_controller
+from flatmpc.compare.build import build_controller, check_run_fits
 from flatmpc.compare.result import ComparisonResult, ControllerRun, RefusedController, StepTiming
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
@@ -187,6 +187,8 @@ def compare(
                 progress(f"  [{i + 1}/{len(names)}] {refused[-1].line()}")
             continue
         t1 = time.perf_counter()
+        if not runs:  # every run has the same steps: one that cannot fit is refused before the first
+            check_run_fits(exp, ctrl)
         result = exp.run(ctrl)
         t2 = time.perf_counter()
         diverged = bool(result.metadata.get("diverged", False)) or any(e.kind == "divergence" for e in result.events)
