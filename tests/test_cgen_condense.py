@@ -107,7 +107,7 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
            "Gr": c._Gr}
     if nr:
         ref.update(Kz=c._Kz, Astate=c._A[:nr])
-    assert bool(out["drift"]) == (c._Pd is not None)
+    assert bool(out["drift"]) == (c.terms.Pd is not None)
     for name, v in ref.items():
         assert _rel(out[name], v) <= 1e-12, (name, _rel(out[name], v))
     assert np.max(np.abs(out["g0s"] - c.g0s)) <= 1e-12 * (1.0 + np.max(np.abs(c.g0s)))
@@ -115,7 +115,7 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
         assert np.max(np.abs(c.g0s)) > 0
     rng = np.random.default_rng(4)
     Dall = rng.standard_normal((c.Np + 1, c.n_dbar))
-    assert _rel(k.drift(h, Dall), (c._Pd @ Dall.reshape(-1)).reshape(c.Np, c.nx)) <= 1e-12
+    assert _rel(k.drift(h, Dall), (c.terms.Pd @ Dall.reshape(-1)).reshape(c.Np, c.nx)) <= 1e-12
 
 
 @needs_cc

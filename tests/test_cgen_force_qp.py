@@ -70,7 +70,7 @@ class _Twin:
             if not self.inside:
                 Np, nx, nb = c.Np, c.nx, c.n_dbar
                 if c.linear:
-                    W3, free = c._W.reshape(Np, nx, c.NU), np.matmul(c._Phi3, z) @ S.T
+                    W3, free = c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T
                 else:
                     W3, free = c._prediction(S, z)
                 if nb:

@@ -74,10 +74,10 @@ def test_general_step_function_mirrors_the_controller(which, structured, own_exp
 
 def test_structure_detection(fj_experiment):
     ctrl = fj_experiment.make_controller("mpc-df", terminal_cost="dare")
-    a = _toeplitz_blocks(np.asarray(ctrl._Psi3), ctrl.nu)
+    a = _toeplitz_blocks(np.asarray(ctrl.terms.Psi3), ctrl.nu)
     assert a is not None and len(a) == ctrl.Np
     np.testing.assert_array_equal(a[0], ctrl.Bd)
-    bad = np.array(ctrl._Psi3)
+    bad = np.array(ctrl.terms.Psi3)
     bad[3, 0, 1] *= 1.5
     assert _toeplitz_blocks(bad, ctrl.nu) is None
     assert _runs(np.asarray(ctrl._Q3)) == [(0, ctrl.Np - 2), (ctrl.Np - 1, ctrl.Np - 1)]  # DARE terminal weight

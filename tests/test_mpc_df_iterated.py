@@ -97,3 +97,23 @@ def test_an_arrhenius_reactor_under_a_binding_coolant_limit_costs_what_nmpc_cost
     J["state"] = cost(exp.run("mpc-df", Np=20, linearization="state"))
     assert J["mpc-df"] <= 1.10 * J["nmpc-ipopt"], J
     assert J["state"] > 1.5 * J["nmpc-ipopt"], J  # what the one-point linearization costs here
+
+
+def test_a_plan_without_a_state_is_named_in_the_fallbacks_reason() -> None:
+    """The maglev (the coil cannot push): a plan whose chain asks for an acceleration beyond gravity has no
+    state in the maps; the reason names the plan, the first stage without a state and the maps' box. A plan the
+    maps hold gives no reason (None: the generic message)."""
+    from dataclasses import replace
+
+    from flatmpc.controllers.mpc_df.iterated import no_state_reason
+
+    exp = Experiment.from_model(str(MODELS / "maglev.py"), scenario="coil_start", duration=0.02)
+    exp = replace(exp, scenario=replace(exp.scenario, Np=10))
+    c = exp.make_controller("mpc-df", engine="python")
+    x, d = np.array([0.012, 0.0, 0.9]), np.zeros(c.n_dbar)
+    c.step(0.0, x, d, np.zeros((c.Np, c.n_dbar)))
+    assert no_state_reason(c, x, d) is None
+    c._plan[:] = 1e3  # v = x''' [m/s^3] pushing up: past stage 6 the coil would have to push
+    why = no_state_reason(c, x, d)
+    assert why is not None and why.startswith("the shifted previous plan leaves the state map's domain: at stage ")
+    assert "of 10" in why and "x in [0.004, 0.02]" in why and "soft state limit" in why

@@ -46,10 +46,10 @@ def test_relinearized_hessian_and_gradient_match_the_einsum_forms(tmp_path):
     x, nb = np.array([0.2, -0.5]), c.n_dbar
     c.step(0.0, x, np.zeros(nb), np.zeros((c.n_preview, nb)))
     S, _ = c._linearize(x, np.zeros(nb), np.zeros(c.nx))
-    W3 = np.matmul(S, c._Psi3)
+    W3 = np.matmul(S, c.terms.Psi3)
     H = np.einsum("ixn,ixy,iym->nm", W3, c._Q3, W3) + c.Rbar
     np.testing.assert_allclose(c.H, 0.5 * (H + H.T), rtol=1e-12, atol=1e-12 * np.max(np.abs(H)))
-    free = np.einsum("xy,iyz,z->ix", S, c._Phi3, c._z)
+    free = np.einsum("xy,iyz,z->ix", S, c.terms.Phi3, c._z)
     W3m, freem = c._prediction(S, c._z)
     np.testing.assert_allclose(freem, free, rtol=1e-13, atol=1e-13)
     e = np.random.default_rng(7).normal(size=free.shape)

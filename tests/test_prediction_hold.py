@@ -246,7 +246,7 @@ def test_the_drift_on_a_nonlinear_state_map_is_the_same_on_every_step_path():
                     "c": {"engine": "c", "solver": "boxqp"},
                     "v_held": {"engine": "python", "solver": "boxqp", "prediction_hold": "v"}}.items():
         ctrl = MPCDFController(system, maps, MPCDFOptions(**{**base, **kw}))
-        assert ctrl._Pd is not None or key == "v_held"
+        assert ctrl.terms.Pd is not None or key == "v_held"
         if key == "compiled":
             assert ctrl._nl_ff is not None
         if key == "c":

@@ -61,13 +61,26 @@ class ApplyMixin:
             st.last_status = StepStatus.OK
             st.fallback_run = 0
             return
-        why = "non-finite flat coordinates or QP data" if res is None else (
+        why = self._why_no_qp() if res is None else (
             f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
             + self._violated_rows(res)
         )
         if res is not None and self._recover(t, why):
             return
         self._fallback(t, why)
+
+    def _why_no_qp(self) -> str:
+        """The reason a step solved no QP (the fallback's event): for a nonlinear state map linearized along the
+        plan, where the maps had no state (:func:`~.iterated.no_state_reason`), else non-finite data."""
+        st = self.state
+        if not self.linear and st.x_step is not None and st.dbar_step is not None:
+            from flatmpc.controllers.mpc_df.iterated import no_state_reason
+
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                why = no_state_reason(self, st.x_step, st.dbar_step)
+            if why is not None:
+                return why
+        return "non-finite flat coordinates or QP data"
 
     def _recover(self, t: float, why: str) -> bool:
         """Re-solve this step's QP with every row soft (the exact penalty): the same plan where the hard

@@ -11,7 +11,7 @@ is ``ctrl.step`` (:meth:`CEngineMixin._step_c` calls it): the preview and the re
 Python as the Python step has them, one C call (the whole of :func:`.iterated.iterate` with the
 re-discretization along the plan where the feedback moved, also where it needs more squarings than
 generated, the plan and u with its decoupling screen). The re-discretizations made in C leave the controller's
-Python prediction (``_Phi3``, ``_Psi3``, ``_stage_hold``) at the last one it made itself: the C state holds
+Python prediction (``terms``, ``_stage_hold``) at the last one it made itself: the C state holds
 the prediction in use, and ``reset()`` writes the constructed one back. A failed QP (or non-finite data) goes
 to the controller's recovery and fallback (:mod:`.apply`) with the C step's last rows, gs and Hessian copied
 into the controller, as the linear rows engine does (:mod:`.c_engine_rows`).
@@ -61,7 +61,7 @@ def nonlinear_engine_unsupported(c: Any) -> str | None:
         return "linearization='state' (the C step linearizes along the plan: linearization='plan')"
     if not c.force_limits:
         return "state rows without input limits (the C step needs the actuator rows)"
-    if c._Pd is not None or c._Zr is not None or getattr(c, "_residual", False):
+    if c.terms.Pd is not None or c._Zr is not None or getattr(c, "_residual", False):
         return "the disturbance's drift or the residual along the plan (the preview model's u-held drift)"
     if c.solver_name != "daqp":
         return f"solver {c.solver_name!r} (the C step with rows solves with DAQP)"
@@ -150,7 +150,8 @@ def constant_fields(c: Any) -> dict[str, np.ndarray]:
 def prediction_fields(c: Any) -> dict[str, np.ndarray]:
     """The fields ``load()`` writes (at construction and on reset): the prediction, the feedback it was
     discretized at, the rows' scales, the reference's terms (views of the controller's arrays)."""
-    f = {"Phi": c._Phi3.reshape(-1), "Psi": c._Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
+    t = c.terms
+    f = {"Phi": t.Phi3.reshape(-1), "Psi": t.Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
     if c._hold_jac is not None:
         f["holdK"] = c._hold_K.reshape(-1)
     if c._ref is not None:
@@ -245,6 +246,7 @@ class NonlinearEngine:
         self.last_flag, self.last_solves = flag, n
         if flag not in (1, 2):
             c.state.x_step = x  # the measured state of this step, for the controller's recovery and fallback
+            c.state.dbar_step = dbar
         u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if c._profile else 0, t1 if c._profile else 0)
         if flag not in (1, 2):
             self.flags[0] = float(c.state.have_plan)  # the recovery's plan is the next step's shifted plan

@@ -158,7 +158,7 @@ class RowsEngine:
         self._ref_field, self._ref_flags = f["ref"], f["ref_flags"]
         self._ref_live = bool(c._ref is not None and c._ref_live)
         self._constructed = self._prediction_of(c)
-        self._has_drift = float(c._Pd is not None)
+        self._has_drift = float(c.terms.Pd is not None)
         self.load()
         c.Hs = f["Hs"].reshape(c.NU, c.NU)  # the C state's Hessian (re-condensed there): the recovery reads it
 
@@ -168,8 +168,9 @@ class RowsEngine:
         Np, nr = c.Np, c.n_state_rows
         hold = c._stage_hold if c._stage_hold is not None else c.hold
         E = hold.E if hold.E.ndim == 4 else np.broadcast_to(hold.E, (Np, *hold.E.shape))
-        d = {"Phi": c.Phi, "Psi": c.Psi, "Fs": c.Fs, "Gs": c.Gs, "Gds": c.Gds, "g0s": c.g0s, "Gr": c._Gr,
-             "W3": c._W, "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
+        t = c.terms
+        d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs, "Gds": t.Gds, "g0s": t.g0s, "Gr": c._Gr, "W3": c._W,
+             "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
              "holdK": c._hold_K, "Hs": c.Hs}
         if nr:
             d.update(Kz=c._Kz, Kd=c._Kd, lo=c._lo_rows, hi=c._hi_rows, rs=c._row_scale[:nr], Astate=c._A[:nr])

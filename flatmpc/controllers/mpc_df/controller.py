@@ -132,6 +132,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._stage_hold = None  # the chain per stage along the plan, once re-discretized (.prediction)
         self._varies = prob.varies
         self._residual = prob.residual  # the steps add the plant's sample along the plan (.prediction)
+        self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
         self._use_terms(prob.terms)
 
         self._setup_rows()

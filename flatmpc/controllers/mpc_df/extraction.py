@@ -31,7 +31,7 @@ attribute                   used as
                             ``u_qp``) and every input other than x, dbar, preview, v_qp is
                             constant data taken from ``_step_ff.arg``
 ``_lin``                    general path: ``to_flat`` and its Jacobians (x, dbar, p) -> z, Jx, Jd
-``_Psi3, _Phi3, _Q3``       general path: prediction blocks and stage weights (Psi's block-
+``terms.Psi3, .Phi3, _Q3`` general path: prediction blocks and stage weights (Psi's block-
                             Toeplitz structure and the runs of equal Q blocks are detected)
 ``Rbar``                    general path: blockdiag(R)
 ``_S_H, Hs``                general path: the S the current Hessian was built at, and that Hs
@@ -187,7 +187,7 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
         ins["xref"] = ca.SX.sym("xref", Np * nx)
         ins["vref"] = ca.SX.sym("vref", NU)
     p = ca.SX.sym("p", lin.size1_in(2))
-    Psi3, Q3 = np.asarray(c._Psi3), np.asarray(c._Q3)
+    Psi3, Q3 = np.asarray(c.terms.Psi3), np.asarray(c._Q3)
     a_num = _toeplitz_blocks(Psi3, nu) if structured else None
     runs = _runs(Q3) if a_num is not None else [(i, i) for i in range(Np)]
     consts: dict[str, np.ndarray] = {"p": np.asarray(c.p, dtype=float)}
@@ -197,7 +197,7 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     else:
         Psi, consts["Psi"] = _sparse_sym("Psi", Psi3.reshape(Np * nx, NU))
         ins["p"], ins["Psi"] = p, Psi
-    Phi, consts["Phi"] = _sparse_sym("Phi", np.asarray(c._Phi3).reshape(Np * nx, nx))
+    Phi, consts["Phi"] = _sparse_sym("Phi", np.asarray(c.terms.Phi3).reshape(Np * nx, nx))
     Q, consts["Q"] = _sparse_sym("Q", np.hstack([Q3[r0] for r0, _ in runs]))
     Rbar, consts["Rbar"] = _sparse_sym("Rbar", c.Rbar)
     # the scaling as multipliers: gs = (Dv / c) g, Hs = (Dv Dv' / c) .* H (no divisions per step)
@@ -206,8 +206,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     consts["Dv_c"], consts["DvDv_c"] = dv / cost, (np.outer(dv, dv) / cost).reshape(-1, order="F")
     ins.update({"Phi": Phi, "Q": Q, "Rbar": Rbar, "Dv_c": Dvc, "DvDv_c": DD})
     zd = None
-    if getattr(c, "_Pd", None) is not None and "preview" in ins:  # a u-held prediction's drift (mpc_df.hold)
-        Pd, consts["Pd"] = _sparse_sym("Pd", np.asarray(c._Pd, dtype=float))
+    if c.terms.Pd is not None and "preview" in ins:  # a u-held prediction's drift (mpc_df.hold)
+        Pd, consts["Pd"] = _sparse_sym("Pd", np.asarray(c.terms.Pd, dtype=float))
         ins["Pd"] = Pd
         zd = ca.mtimes(Pd, ca.vertcat(d, ins["preview"]))  # z(k+1..k+Np) moved by dbar's change per sample
 

@@ -163,11 +163,11 @@ class HotPathMixin:
         put("z0", self.z_offset)
         if nb:
             put("N", self.N)
-        put("Fs", self.Fs)
-        put("g0s", self.g0s)
+        put("Fs", self.terms.Fs)
+        put("g0s", self.terms.g0s)
         if pv_model:
-            put("Gs", self.Gs)
-            put("Gds", self.Gds)
+            put("Gs", self.terms.Gs)
+            put("Gds", self.terms.Gds)
         put("K", -np.linalg.inv(self.Hs))
         put("Dv", self.Dv)
         put("lbs", self._lbs)

@@ -92,7 +92,7 @@ class InspectionMixin:
                 "v held over each sample (the Brunovsky chain's exact ZOH; the plant must hold v: inner loop)"
                 if o.prediction_hold == "v"
                 else "u held over each sample (the plant's zero-order hold), v moving inside it with the state"
-                + (" and the previewed disturbance" if self._Pd is not None else "")
+                + (" and the previewed disturbance" if self.terms.Pd is not None else "")
                 + (", K at the operating point" if self._hold_jac is None else
                    f", re-discretized {'along the plan' if o.hold_update_along == 'plan' else 'at the measured state'}"
                    f" when K moves by more than {o.hold_update_tol:g} "

@@ -68,7 +68,7 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPResult
 
-__all__ = ["PlanLinearization", "iterate"]
+__all__ = ["PlanLinearization", "iterate", "no_state_reason"]
 
 
 class PlanLinearization:
@@ -150,6 +150,41 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
         V[i] = np.clip(V_ref[i] - K @ (zi - Z_ref[i]), ctrl.v_min, ctrl.v_max)
         zi = ctrl.Ad @ zi + ctrl.Bd @ V[i]
     return V.reshape(-1) if np.all(np.isfinite(V)) else None
+
+
+def no_state_reason(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> str | None:
+    """Why a step of the plan linearization found no QP to solve, for the fallback's event (a failure path: it
+    evaluates the maps again): the measured state without flat coordinates, or the first stage of the shifted
+    plan (then the LQR law's) where the chain asks for flat coordinates ``from_flat`` has no state for. None when
+    neither is the cause (non-finite QP data)."""
+    names = ctrl.system.state_names
+    lo, hi = ctrl._x_lo, ctrl._x_hi
+    box = ", ".join(f"{n} in [{a:.4g}, {b:.4g}]" for n, a, b in zip(names, lo, hi, strict=True))
+    z = ctrl._z
+    if not np.all(np.isfinite(z)):
+        out = [f"{n} = {v:.4g}" for n, v, a, b in zip(names, x, lo, hi, strict=True) if not a <= v <= b]
+        at = ", ".join(out) if out else "a state inside the box"
+        return f"the measured state has no flat coordinates (to_flat is not finite at {at}; the maps' box {box})"
+    if ctrl._plan_lin is None:
+        return None
+    D = _stage_disturbance(ctrl, dbar)
+    base = np.matmul(ctrl.terms.Phi3, z)
+    if ctrl.terms.Pd is not None or ctrl._Zr is not None:
+        base = base + ctrl._drift_z(dbar)
+    for what, V in (("the shifted previous plan", ctrl._shifted_plan() if ctrl.state.have_plan else None),
+                    ("the flat LQR law's plan", _law_plan(ctrl, z))):
+        if V is None:
+            continue
+        Z = base + np.matmul(ctrl.terms.Psi3, V)
+        X, _ = ctrl._plan_lin(Z, D)
+        bad = np.nonzero(~np.all(np.isfinite(X), axis=1))[0]
+        if bad.size:
+            i = int(bad[0])
+            return (f"{what} leaves the state map's domain: at stage {i + 1} of {ctrl.Np} "
+                    f"(t + {(i + 1) * ctrl.options.Ts:g} s) from_flat has no state for z = "
+                    f"{np.array2string(Z[i], precision=4)} (the inverse state map is solved on the maps' box {box}); "
+                    "a soft state limit inside the box keeps the plans there, a shorter horizon asks less")
+    return None
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -250,13 +285,13 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
 
     def chain() -> np.ndarray:
         """Z without the plan's part, (Np, nz): the free motion and the u-held prediction's drift."""
-        base = np.matmul(ctrl._Phi3, z)
-        if ctrl._Pd is not None or ctrl._Zr is not None:
+        base = np.matmul(ctrl.terms.Phi3, z)
+        if ctrl.terms.Pd is not None or ctrl._Zr is not None:
             base = base + ctrl._drift_z(dbar)
         return base
 
     base = chain()
-    X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
+    X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
     if not _finite(X, S3):
         # the first plan has no state in the maps (a ball in free fall under a coil switched on at 1 mA: with
         # v_ref or the shifted plan the chain keeps falling, and the magnet cannot push): start from the plan of
@@ -264,7 +299,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         V_law = _law_plan(ctrl, z)
         if V_law is not None:
             V_lin = V_law
-            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
+            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
     if ctrl._hold_jac is not None and _finite(X, S3):
         # K_i at the stage starts x(k), x(k+1), ..., x(k+Np-1) of this plan, with their own S_i and Dr_i
         starts = np.vstack([x, X[:-1]])
@@ -273,8 +308,8 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
         if ctrl._stage_feedback(starts, V_lin, D_start, S_start, Dr_start):
             base = chain()  # the chain re-discretized along the plan: its prediction anew
-            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl._Psi3, V_lin), D)
-    Psi3, dv = ctrl._Psi3, ctrl.Dv
+            X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
+    Psi3, dv = ctrl.terms.Psi3, ctrl.Dv
     res: QPResult | None = None
     n = 0
     ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone

@@ -80,6 +80,7 @@ class NonlinearMapMixin:
             preview = preview[:, : self.n_dbar]
         z = self._z
         self.state.x_step = x  # the measured state of this step, for the fallback's box test (.apply)
+        self.state.dbar_step = dbar
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
             self._read_preview(preview)
@@ -139,7 +140,7 @@ class NonlinearMapMixin:
                 c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
             elif not for_cost:
                 c += Dr @ dbar  # constraints in the paper model: current dbar held over the horizon
-        if self._Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold), in x through S
+        if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold), in x through S
             c += self._drift_z(dbar) @ S.T
         return c
 
@@ -149,11 +150,11 @@ class NonlinearMapMixin:
         propagated residual of the one-sample model along the plan (``_Zr``, :mod:`.prediction`)."""
         nb = self.n_dbar
         out = np.zeros((self.Np, self.nx))
-        if self._Pd is not None:
+        if self.terms.Pd is not None:
             d = self._dall
             d[:nb] = dbar
             d[nb:] = self._dpred
-            out += (self._Pd @ d).reshape(self.Np, self.nx)
+            out += (self.terms.Pd @ d).reshape(self.Np, self.nx)
         if self._Zr is not None:  # the one-sample model's residual along the plan (.prediction)
             out += self._Zr
         return out
@@ -167,8 +168,8 @@ class NonlinearMapMixin:
         cache = self._pred_cache
         if cache is not None and cache[0] is S:
             return cache[1], cache[2]
-        W3 = np.matmul(S, self._Psi3)
-        free = np.matmul(self._Phi3, z) @ S.T
+        W3 = np.matmul(S, self.terms.Psi3)
+        free = np.matmul(self.terms.Phi3, z) @ S.T
         self._pred_cache = (S, W3, free)
         return W3, free
 

@@ -116,7 +116,7 @@ class CompiledNonlinearMixin:
             ins["vref"] = sym("vref", NU)
         ins.update({"Psi": sym("Psi", Np * nx, NU), "Phi": sym("Phi", Np * nx, nx), "Qh": sym("Qh", nx, Np * nx),
                     "Rbar": sym("Rbar", NU, NU), "Dv": sym("Dv", NU), "cinv": sym("cinv", 1)})
-        drift = pv_model and self._Pd is not None  # a u-held prediction's drift (.hold)
+        drift = pv_model and self.terms.Pd is not None  # a u-held prediction's drift (.hold)
         if drift:
             ins["Pd"] = sym("Pd", Np * nx, (Np + 1) * nb)
         x, d = ins["x"], ins["dbar"]
@@ -160,10 +160,10 @@ class CompiledNonlinearMixin:
         ff = FastFunction(f, mode=o.fast_mode)
         a = ff.arg
         a["p"][:] = self.p
-        a["Psi"][:] = self.Psi
-        a["Phi"][:] = self.Phi
+        a["Psi"][:] = self.terms.Psi
+        a["Phi"][:] = self.terms.Phi
         if drift:
-            a["Pd"][:] = self._Pd
+            a["Pd"][:] = self.terms.Pd
         a["Qh"][:] = np.hstack(list(self._Q3))
         a["Rbar"][:] = self.Rbar
         a["Dv"][:] = self.Dv

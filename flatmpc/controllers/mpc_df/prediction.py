@@ -71,15 +71,26 @@ class PredictionMixin:
                                   self._residual))
 
     def _use_terms(self, t: CondensedTerms) -> None:
-        """Make ``t`` the running prediction: the attributes the steps read (module docstring)."""
-        if t.Ad is not None:
+        """Make ``t`` the running prediction (``self.terms``, replaced whole, never written into), with the
+        Hessian the steps start from (``H``, ``Hs``, ``_W``: the nonlinear path re-linearizes them per step)."""
+        self.terms = t
+        if t.Ad is not None:  # one chain for the horizon (per-stage holds keep the last one's)
             self.Ad, self.Bd = t.Ad, t.Bd
-        self.Phi, self.Psi, self._Phi3, self._Psi3, self._Pd, self._W = t.Phi, t.Psi, t.Phi3, t.Psi3, t.Pd, t.W
-        self.H, self.F, self.G, self.Gd, self.g0, self._WQS = t.H, t.F, t.G, t.Gd, t.g0, t.WQS
-        self.Dv, self.cost_scale = t.Dv, t.cost_scale
         if t.Gr is not None:
             self._Gr = t.Gr
-        self.Hs, self.Fs, self.Gs, self.Gds, self.g0s = t.Hs, t.Fs, t.Gs, t.Gds, t.g0s
+        self.H, self.Hs, self._W = t.H, t.Hs, t.W
+
+    # The running prediction's public reads (the condensed prediction and the gradient matrices).
+    Phi = property(lambda self: self.terms.Phi, doc="Z = Phi z + Psi V + drift: the free motion (Np*nz, nz).")
+    Psi = property(lambda self: self.terms.Psi, doc="The plan's part of Z (Np*nz, Np*nu).")
+    F = property(lambda self: self.terms.F, doc="g = F z + G dbar_pred + Gd dbar + g0: F (Np*nu, nz), unscaled.")
+    G = property(lambda self: self.terms.G, doc="The preview's gradient matrix (Np*nu, Np*n_dbar), unscaled.")
+    Gd = property(lambda self: self.terms.Gd, doc="The current disturbance's gradient matrix, unscaled.")
+    g0 = property(lambda self: self.terms.g0, doc="The gradient's constant part, unscaled.")
+    Fs = property(lambda self: self.terms.Fs, doc="F scaled (the decision scaling and cost scale).")
+    Gs = property(lambda self: self.terms.Gs, doc="G scaled.")
+    Gds = property(lambda self: self.terms.Gds, doc="Gd scaled.")
+    g0s = property(lambda self: self.terms.g0s, doc="g0 scaled.")
 
     def _initial_hold_K(self) -> np.ndarray:
         """The K the first update compares with: the constructed one, per stage along the plan."""
@@ -285,11 +296,11 @@ class PredictionMixin:
         Np, nx, nu, nb = self.Np, self.nx, self.nu, self.n_dbar
         z = self.M @ x + self.z_offset + (self.N.reshape(nx, nb) @ dbar if nb else 0.0)
         Vp = self._shifted_plan()
-        Z = (self.Phi @ z + self.Psi @ Vp).reshape(Np, nx)
+        Z = (self.terms.Phi @ z + self.terms.Psi @ Vp).reshape(Np, nx)
         if nb:  # dbar over the horizon, the current one first: the preview, or the current one held
             Dall = (np.vstack([dbar, self._dpred.reshape(Np, nb)]) if self.preview_model
                     else np.tile(dbar, (Np + 1, 1)))
-            if self._Pd is not None:
+            if self.terms.Pd is not None:
                 Z = Z + self._drift_z(dbar)
         else:
             Dall = np.zeros((Np + 1, 0))
@@ -352,10 +363,10 @@ class PredictionMixin:
         ff = self._step_ff
         if ff is not None:
             a = ff.arg  # a matrix with one row or column has a 1-D buffer
-            a["Fs"][:] = self.Fs.reshape(a["Fs"].shape)
+            a["Fs"][:] = self.terms.Fs.reshape(a["Fs"].shape)
             if "Gs" in a:
-                a["Gs"][:] = self.Gs.reshape(a["Gs"].shape)
-                a["Gds"][:] = self.Gds.reshape(a["Gds"].shape)
+                a["Gs"][:] = self.terms.Gs.reshape(a["Gs"].shape)
+                a["Gds"][:] = self.terms.Gds.reshape(a["Gds"].shape)
             a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
         if self.n_state_rows and self.linear:
             self._build_state_rows(rescale=False)

@@ -56,7 +56,7 @@ class ReferenceMixin:
         """Linear state map: the reference's gradient matrix from the condensed terms, and g0s with it."""
         dv, c = self.Dv, self.cost_scale
         # g0s + K [Zref; Vref] with K = -Dv [W' Qbar blockdiag(S), Rbar] / c (package docstring)
-        self._Kref = -(dv[:, None] * np.hstack([self._WQS, self.Rbar])) / c
+        self._Kref = -(dv[:, None] * np.hstack([self.terms.WQS, self.Rbar])) / c
         self._ref_linear_terms()
 
     def _ref_linear_terms(self) -> None:
@@ -69,9 +69,9 @@ class ReferenceMixin:
         the reference terms and the gradient of the residual along the plan (:mod:`.prediction`)."""
         arg = self._g0s_arg
         if self._ref is not None:
-            np.add(self.g0s, self._ref_g, out=arg)
+            np.add(self.terms.g0s, self._ref_g, out=arg)
         else:
-            arg[:] = self.g0s
+            arg[:] = self.terms.g0s
         if self._Zr is not None:
             arg += self._g_res
 

@@ -129,7 +129,7 @@ class RowsMixin:
             self._row_scale[:nr] = 1.0 / scale
         self._A[:nr] = rows * self.Dv[None, :] * self._row_scale[:nr, None]
         # offsets: a' (S Phi_i z + c_i) = Kz z + Kd dbar_i
-        S3Phi = np.einsum("xy,iyz->ixz", self.S, self._Phi3)
+        S3Phi = np.einsum("xy,iyz->ixz", self.S, self.terms.Phi3)
         self._Kz = np.einsum("cx,ixz->icz", a, S3Phi).reshape(nr, nx)
         self._Kd = a @ self.Dr  # (nc, n_dbar)
         self._lo_rows = np.tile(self._a_lo, Np)
@@ -144,7 +144,7 @@ class RowsMixin:
             if self.n_dbar:
                 d = self._dpred.reshape(Np, self.n_dbar) if self.preview_model else np.tile(dbar, (Np, 1))
                 off += (d @ self._Kd.T).reshape(-1)
-            if self._Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold, .prediction)
+            if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold, .prediction)
                 off += ((self._drift_z(dbar) @ S.T) @ self._a.T).reshape(-1)
         else:
             W3, free = self._prediction(S, z)
@@ -180,7 +180,7 @@ class RowsMixin:
             Vp = self._shifted_plan()
         self._Vlin = Vp.copy()
         if self.linear:
-            W3, free = self._W.reshape(Np, nx, NU), np.matmul(self._Phi3, z) @ S.T
+            W3, free = self._W.reshape(Np, nx, NU), np.matmul(self.terms.Phi3, z) @ S.T
         else:
             W3, free = self._prediction(S, z)
         c = self._offsets(S, Dr, x, dbar, z, for_cost=False)

@@ -41,6 +41,8 @@ class StepState:
         The last applied u (nu,) [unit(u)]: the safe input of a later fallback.
     x_step : numpy.ndarray or None
         The measured state of the current step (nonlinear maps; the fallback's box test).
+    dbar_step : numpy.ndarray or None
+        The current step's dbar, with x_step (the fallback's diagnosis of a plan without a state).
     last_status : StepStatus
         The last step's status.
     last_v : numpy.ndarray or None
@@ -68,6 +70,7 @@ class StepState:
     fallback_run: int = 0
     u_last: np.ndarray | None = None
     x_step: np.ndarray | None = None
+    dbar_step: np.ndarray | None = None
     last_status: StepStatus = StepStatus.OK
     last_v: np.ndarray | None = None
     last_qp: QPResult | None = None
