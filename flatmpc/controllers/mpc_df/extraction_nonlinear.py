@@ -30,7 +30,7 @@ from flatmpc.controllers.mpc_df.c_engine_nonlinear import (
     nonlinear_engine_unsupported,
     prediction_fields,
 )
-from flatmpc.controllers.mpc_df.extraction_rows import export_notes, exportable, qp_arrays, recovery_penalty
+from flatmpc.controllers.mpc_df.extraction_rows import exportable, qp_arrays, recovery_penalty
 from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
 
@@ -109,5 +109,4 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,
         preview=bool(c.preview_model and c.n_dbar),
-        notes=export_notes(c),
     )

@@ -120,18 +120,6 @@ def recovery_penalty(l1: float, l2: float, cost_scale: float) -> dict[str, float
     return {"rec_lin": float(l1) / (2.0 * float(cost_scale)), "rec_quad": float(l2) / float(cost_scale)}
 
 
-def export_notes(c: Any) -> tuple[str, ...]:
-    """The Python behaviours the exported C step with rows does not reproduce (printed by ``flatmpc export``)."""
-    notes: tuple[str, ...] = (
-        "a failed QP whose all-soft re-solve fails too: the C applies the shifted previous plan clipped to the v "
-        "bounds (the Python controller may apply the flat chain's LQR law there)",
-    )
-    if c._guard._check is not None:
-        notes += ("the Python controller checks the decoupling matrix where the screen cannot prove it regular; "
-                  "the C applies the input map's u there (only a non-finite u is replaced)",)
-    return notes
-
-
 def _fields(c: Any) -> dict[str, np.ndarray]:
     """The C state's values as ``RowsEngine.__init__`` writes them, then its constructed prediction, rows and
     stage hold (``RowsEngine._prediction_of``, what its ``load()`` writes at construction and on reset)."""
@@ -207,5 +195,4 @@ def extract_rows(controller: Any) -> RowsExportData:
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,
         preview=bool(c.preview_model and c.n_dbar),
-        notes=export_notes(c),
     )
