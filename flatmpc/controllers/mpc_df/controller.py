@@ -125,15 +125,12 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         # The chain over one sample under the options' hold (.hold), condensed (.problem); the running
         # prediction starts as the constructed one and is re-condensed from it (.prediction).
         self.prediction_hold = o.prediction_hold  # the simulator warns when the plant holds the other input
-        self.hold = self._hold0 = prob.hold
         self._dall = np.zeros((o.Np + 1) * nb)  # [dbar; preview] for a u-held prediction's drift (per step)
-        self._Zr: np.ndarray | None = None  # the one-sample model's residual along the plan (.prediction)
         self._g_res = np.zeros(self.NU)
-        self._stage_hold = None  # the chain per stage along the plan, once re-discretized (.prediction)
         self._varies = prob.varies
         self._residual = prob.residual  # the steps add the plant's sample along the plan (.prediction)
         self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
-        self._use_terms(prob.terms)
+        self._init_prediction(prob)
 
         self._setup_rows()
         self.solver_name = o.solver if o.solver != "auto" else auto_solver(self)
@@ -237,15 +234,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
-        had_residual = self._Zr is not None
-        self._Zr = None
-        if self.hold is not self._hold0 or self._stage_hold is not None or had_residual:
-            # re-discretized while running (.prediction): back to the constructed one
-            self.hold = self._hold0
-            self._stage_hold = None
-            self._hold_K = self._initial_hold_K()
-            self._use_terms(self.problem.terms)
-            self._after_condense()
+        self._reset_prediction()
         self.state = StepState()
         if self._engine is not None:
             self._engine.reset()

@@ -34,7 +34,7 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.hold import HoldDiscretization, _window, flat_input_jacobian
 from flatmpc.controllers.mpc_df.hold_expm import HoldExponential
-from flatmpc.controllers.mpc_df.problem import CondensedTerms, condense
+from flatmpc.controllers.mpc_df.problem import CondensedProblem, CondensedTerms, condense
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["PLAN_BEYOND_LIMITS", "PredictionMixin"]
@@ -62,6 +62,26 @@ def _hermite_basis(K: int, tau: float) -> tuple[list[float], list[float]]:
 
 class PredictionMixin:
     """Prediction and cost terms of :class:`MPCDFController` (module docstring)."""
+
+    def _init_prediction(self, prob: CondensedProblem) -> None:
+        """The running prediction of a new controller: the constructed hold and terms (``prob``, the
+        :class:`~.problem.CondensedProblem`), no stage holds, no residual."""
+        self.hold = self._hold0 = prob.hold
+        self._stage_hold = None  # the chain per stage along the plan, once re-discretized
+        self._Zr: np.ndarray | None = None  # the one-sample model's residual along the plan
+        self._use_terms(prob.terms)
+
+    def _reset_prediction(self) -> None:
+        """Back to the constructed prediction (``reset``): the hold, the stage holds, the residual, the
+        feedback compared with, the terms and what follows them (the step function's inputs, the rows)."""
+        had_residual = self._Zr is not None
+        self._Zr = None
+        if self.hold is not self._hold0 or self._stage_hold is not None or had_residual:
+            self.hold = self._hold0
+            self._stage_hold = None
+            self._hold_K = self._initial_hold_K()
+            self._use_terms(self.problem.terms)
+            self._after_condense()
 
     def _condense(self) -> None:
         """The running prediction re-condensed from ``self.hold`` (or the stages' holds) with the
