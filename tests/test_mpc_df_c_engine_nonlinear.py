@@ -113,6 +113,23 @@ def test_the_c_step_equals_the_python_step_over_whole_runs_at_np_20(model: str, 
 
 
 @needs_cc
+@pytest.mark.parametrize("opts", [{"linearization_iterations": 1},
+                                  pytest.param({"chain_every_step": True}, marks=pytest.mark.slow)],
+                         ids=["real-time-iteration", "chain-every-step"])
+def test_the_c_step_equals_the_python_step_in_the_other_iteration_modes(opts: dict) -> None:
+    """The real-time iteration (one QP per step once the plans continue) and the chain's iterations on every
+    step: the maglev with its coil at 15 V, the same u, plans and QP solves in C as in Python; the real-time
+    iteration solves about one QP per step, the chain on every step at least two."""
+    exp = _experiment("maglev", "coil_start", 0.2, 10, {"u": (0.0, 15.0)})
+    cp, cc, r = _lockstep(exp, **opts)
+    assert cc.engine == "c" and cp.engine == "python"
+    assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
+    assert r["qp"][0] == r["qp"][1]
+    per_step = sum(r["qp"][0]) / r["steps"]
+    assert per_step < 1.3 if "linearization_iterations" in opts else per_step >= 2.0, per_step
+
+
+@needs_cc
 def test_squarings_beyond_the_generated_ones_run_in_c() -> None:
     """The generated exponentials' limit set below the norms the maglev's plans reach (a quarter of the constructed
     K's): every re-discretization calls them again at Ts / 2^j and squares j times, numpy in the Python step
