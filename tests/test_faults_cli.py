@@ -209,7 +209,8 @@ def test_closed_stdout_ends_quietly(tmp_path: Path, model: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "flatmpc", "simulate", "--model", str(model), "--duration", "0.2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(tmp_path))
     assert proc.stdout is not None and proc.stderr is not None
-    proc.stdout.readline()  # like `| head -1`
+    # the reader gone before the first line (like `| head -0`): reading one line first raced with the run, which
+    # can write all of its output into the pipe's buffer before the reader closes it, and then exits 0
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=300) == 1
