@@ -245,9 +245,15 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
             status, msg, res = self._solve_once(self._solve_conv, rti=False)
         w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]
         f = float(res["f"][0])
+        # the singular guard protects u computed by the input map: every u with decision v, and the
+        # safe input of a fallback; a u that is the NLP's own decision needs no decoupling
+        from_map = self.decision == "v"
         if status is StepStatus.FALLBACK:
+            if from_map and self._guard.singular(x, self._u_guess(), self._P_D[: self._n_dbar_maps, 0]):
+                msg += self._singular_advice(x)
             self._event("nonfinite" if msg.startswith("solver returned non-finite") else "solver_failed", msg)
-            self._u_out[:] = self._fallback(x)
+            self._u_out[:], mapped = self._fallback(x)
+            from_map = from_map or mapped
             self.last_cost = math.nan
             ev = self._v_of
             ev.arg["x"][:], ev.arg["u"][:], ev.arg["dbar"][:] = x, self._u_out, self._P_D[: self._n_dbar_maps, 0]
@@ -267,7 +273,8 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
             self._u_out[:] = guard.safe_input(self._u_last)
             self._event("nonfinite", f"non-finite input replaced by the last one clipped, u = {self._u_out.tolist()}")
             status = StepStatus.FALLBACK
-        elif guard._check is not None and guard.singular(x, self._u_out, self._P_D[: self._n_dbar_maps, 0]):
+        elif from_map and guard._check is not None and guard.singular(x, self._u_out,
+                                                                        self._P_D[: self._n_dbar_maps, 0]):
             guard.event_singular(self.events, self._step, self._t, x)
             self._u_out[:] = guard.safe_input(self._u_last)
             status = StepStatus.FALLBACK
@@ -288,12 +295,31 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         self._P_Xref[:, :] = self._ref_X.T
         self._P_Vref[:, :] = r.V[:-1].T
 
-    def _fallback(self, x: np.ndarray) -> np.ndarray:
+    def _u_guess(self) -> np.ndarray:
+        """The input the singular check of a failed step is taken at: the last applied one, else 0."""
+        return np.zeros(self._nu) if self._u_last is None else self._u_last
+
+    def _singular_advice(self, x: np.ndarray) -> str:
+        """What a solve that failed at a singular point of the input map should say (decision v)."""
+        names = self.system.state_names
+        point = ", ".join(f"{n} = {float(v):.4g}" for n, v in zip(names, x, strict=True))
+        return (f"; the input map is singular at the measured state ({point}: the decoupling dy^(r)/du "
+                "vanishes), where decision='v' makes the NLP evaluate u_0 = input_map(x, v_0) (inf/NaN). "
+                f"Use decision='u' (flatmpc: --set {self.name}.decision=u), whose NLP needs no input map")
+
+    def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
         """The previous plan shifted by the steps since it was computed, while it covers the step.
 
         Before any plan, or once the plan is Np steps old (its horizon has run out), the safe
         input: u = input_map(x, v_ref(t), dbar) (v_ref = 0 without a reference), clipped into the
         limits (the v bounds clip v first), 0 clipped when that is not finite.
+
+        Returns
+        -------
+        u : numpy.ndarray, shape (nu,)
+            The input [unit(u)].
+        from_map : bool
+            True when u is the safe input computed by the input map (the singular guard applies).
         """
         self.n_fallbacks += 1
         if self._have_plan:
@@ -301,7 +327,7 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
             if self._plan_age < self._Np:
                 k = self._plan_age
                 self._event("fallback", f"using the plan of {k} step(s) ago, entry {k} of {self._Np}")
-                return self._plan_U[:, k]
+                return self._plan_U[:, k], False
         v = np.zeros(self._nu) if self._ref is None else np.array(self._ref.V[0], dtype=float)
         v = np.clip(v, self.v_min, self.v_max)
         nbm = self._n_dbar_maps
@@ -312,7 +338,7 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         self._event("fallback", f"{why}: the safe input u = {u.tolist()} (input map at v = "
                                 f"{'v_ref' if self._ref is not None else '0'}, clipped to the limits; a singular "
                                 "input map replaces it by the last input, with its own event)")
-        return u
+        return u, True
 
     def __repr__(self) -> str:
         o = getattr(self, "options", None)
