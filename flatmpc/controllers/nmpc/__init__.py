@@ -89,7 +89,13 @@ why the violation is always checked. Anything else (solver error, non-finite num
 infeasible point) applies the **shifted previous plan** (``StepStatus.FALLBACK`` plus a
 :class:`ControllerEvent`) while that plan still covers the step; before any plan, and once it is
 Np steps old, the **safe input** u = input_map(x, v_ref) clipped to the limits; u is never
-non-finite. :meth:`NMPCController.describe` counts the fallbacks (and the CLI warns,
+non-finite. Where the decoupling matrix is singular the input map has no value, so an input it
+computed (every u with ``decision="v"``, the safe input) is replaced by the last applied one (a
+``"singular"`` event); with ``decision="u"`` a solved u is the NLP's own and is applied there as
+it is (clipped), so a plant that starts on its singular set (a series-wound motor at zero
+current) can leave it. With ``decision="v"`` the NLP itself evaluates u_0 = input_map(x, v_0) at
+the measured state and fails there; that step's event names the state and advises ``decision="u"``.
+:meth:`NMPCController.describe` counts the fallbacks (and the CLI warns,
 :func:`flatmpc.controllers.registry.fallback_warning`).
 
 With ``solver="sqp"`` and ``max_sqp_iter < cold_sqp_iter`` a second, converging sqpmethod (line
