@@ -19,7 +19,8 @@ and not on its own noise). A case passes when
   overridden (``backend_rtol``); other cases are their own reference (repeat check only). The
   row keys (scenario, hold, box) are kept, so the reference runs the same experiment. A
   reference not among the cases is run once, untimed;
-* it has no more fallback steps than its reference and did not diverge;
+* it has no more fallback steps than its reference, fell back on at most ``FALLBACK_FAIL_SHARE``
+  (half) of run 0's steps, and did not diverge;
 * a ``box=binding`` row has its box active on at least half of the steps (``"not binding"``);
 * when an external ``reference`` (a JSON written by :meth:`BenchReport.write_json` on the same
   scenario) holds the case's label, it agrees with the recorded figures within ``backend_rtol``.
@@ -46,8 +47,15 @@ SCHEMA = "flatmpc-bench/1"
 """``schema`` field of :meth:`~flatmpc.bench.report.BenchReport.as_dict` (bumped on an incompatible change),
 required of a reference file."""
 
-__all__ = ["SCHEMA", "CorrectnessCheck", "FigureComparison", "check_case", "closed_loop_figures", "compare_figures",
-           "load_reference"]
+FALLBACK_FAIL_SHARE = 0.5
+"""Largest share of run 0's steps that may fall back: beyond half, most applied inputs are the fallback's
+(a shifted older plan, a safe input), so the row's step times and figures describe the fallback and not
+the controller's solve, whatever its reference does. A row of a set is skipped at the same share
+(:mod:`flatmpc.bench.runner`). ``flatmpc compare`` warns from 10 % on: a warning about the closed loop's
+quality, where this is whether the row measured the controller at all."""
+
+__all__ = ["FALLBACK_FAIL_SHARE", "SCHEMA", "CorrectnessCheck", "FigureComparison", "check_case",
+           "closed_loop_figures", "compare_figures", "load_reference"]
 
 # ---------------------------------------------------------------------------- figures
 def closed_loop_figures(result: Any) -> tuple[dict[str, float], dict[str, str]]:
@@ -162,7 +170,7 @@ class CorrectnessCheck:
     messages : tuple of str
         What failed.
     failed : tuple of str
-        Which parts failed: ``"repeat"``, ``"reference"``, ``"external"``, ``"fallbacks"``,
+        Which parts failed: ``"repeat"``, ``"reference"``, ``"external"``, ``"fallbacks"``, ``"fallback share"``,
         ``"diverged"``, ``"no figures"``.
     """
 
@@ -260,6 +268,11 @@ def check_case(c: Any, cases: Mapping[str, Any], ref_info: tuple[CaseSpec, str],
     if c.fallbacks > ref.fallbacks:
         failed.append("fallbacks")
         msgs.append(f"{c.fallbacks} fallback steps, the reference has {ref.fallbacks}")
+    n_steps = sum(getattr(c, "status_counts", {}).values())  # run 0's steps (none recorded: no share to check)
+    if n_steps and c.fallbacks > FALLBACK_FAIL_SHARE * n_steps:
+        failed.append("fallback share")
+        msgs.append(f"fell back on {c.fallbacks} of {n_steps} steps ({100 * c.fallbacks / n_steps:.0f} %, more than "
+                    f"{100 * FALLBACK_FAIL_SHARE:.0f} %): the closed loop is the fallback's, not the controller's")
     if c.diverged:
         failed.append("diverged")
         msgs.append("the closed loop diverged")

@@ -102,6 +102,8 @@ class CaseResult:
         Unit of each figure.
     status_counts : dict of str to int
         Steps per StepStatus name in run 0.
+    cost : float
+        Closed-loop cost J of run 0 (:func:`flatmpc.bench.cost.run_cost`, as ``flatmpc compare``) [-].
     qp_calls : int or None
         MPC-DF: steps of the last timed run that called the QP backend (``n_qp``; the others
         took the exact unconstrained path), None for other controllers.
@@ -150,6 +152,7 @@ class CaseResult:
     inner_loop_evaluations: int | None = None
     box_share: float | None = None
     estimator: StepStats | None = None
+    cost: float = math.nan
 
     @property
     def label(self) -> str:
@@ -176,6 +179,7 @@ class CaseResult:
             "figures": dict(self.figures),
             "figure_units": dict(self.figure_units),
             "status_counts": dict(self.status_counts),
+            "closed_loop_cost": self.cost if math.isfinite(self.cost) else None,
             "qp_calls": self.qp_calls,
             "build_s": self.build_s,
             "run_s": self.run_s,
@@ -305,7 +309,7 @@ class BenchReport:
         """The report as text: timing table, breakdown, solver times, targets, machine."""
         us = 1e6
         head = ["configuration", "hold", "fast", "QP calls", "box %", "inner us", "median us", "p90", "p99", "max",
-                "mean", f">{us * self.deadline:g}us %", "vs IPOPT", "check"]
+                "mean", f">{us * self.deadline:g}us %", "vs IPOPT", "J", "check"]
         with_est = any(r.estimator is not None for r in self.rows)
         if with_est:
             head.insert(6, "est us")
@@ -320,7 +324,7 @@ class BenchReport:
             inner = "-" if r.inner_loop is None else _fmt(us * r.inner_loop.median)
             row = [r.label, r.input_hold, r.fast_mode or "-", qp, box, inner, _fmt(us * s.median),
                    _fmt(us * s.p90), _fmt(us * s.p99), _fmt(us * s.max), _fmt(us * s.mean),
-                   _fmt(100 * s.over_budget), sp, chk]
+                   _fmt(100 * s.over_budget), sp, "-" if not math.isfinite(r.cost) else f"{r.cost:.6g}", chk]
             if with_est:
                 row.insert(6, "-" if r.estimator is None else _fmt(us * r.estimator.median))
             body.append(row)
@@ -331,7 +335,9 @@ class BenchReport:
             f"{self.options.warmup} warm-up steps each, default input hold {self.input_hold}; {self.date_utc}",
             f"machine: {self.machine.summary()}",
             "hold: the row's plant input hold; under inner_loop the step time includes the plant's input-map "
-            "evaluations ('inner us', median, timed by replay); box %: steps with a bound active (box=binding rows)"
+            "evaluations ('inner us', median, timed by replay); box %: steps with a bound active (box=binding rows); "
+            "vs IPOPT: against the nmpc-ipopt row of the same scenario, road, Np and Ts; J: run 0's closed-loop cost "
+            "(as flatmpc compare)"
             + ("; est us: the estimator's own step (median), apart from the controller's" if with_est else ""),
             "",
             *_align(head, body, left=3),

@@ -40,9 +40,14 @@ Protocol
    ``step`` statistics are then the controller's cost under that hold.
 6. Statistics per case (:class:`~flatmpc.bench.report.StepStats`): median, p90, p99, max,
    mean [s], share of steps above the deadline (default Ts); the speed-up against NMPC-IPOPT is
-   the ratio of the pooled medians of ``"nmpc-ipopt"`` on the same scenario and road (a row
-   ``mpc-df@scenario=default`` against ``nmpc-ipopt@scenario=default``) and the case, both measured in this run
-   (its spread over the repeats is the range of the per-repeat ratios).
+   the ratio of the pooled medians of an ``"nmpc-ipopt"`` row (no implementation overrides) of the
+   same configuration and the case, both measured in this run (its spread over the repeats is the
+   range of the per-repeat ratios): the same scenario and road (a row ``mpc-df@scenario=default``
+   against ``nmpc-ipopt@scenario=default``) and the same problem (:data:`~flatmpc.bench.specs.
+   PROBLEM_KEYS`: ``mpc-df@Np=20`` against ``nmpc-ipopt@Np=20``; Np and Ts compared as run, so a
+   row that overrides them with the scenario's values meets the plain row); '-' without one.
+   The row's closed-loop cost J is run 0's, the number ``flatmpc compare`` prints
+   (:func:`flatmpc.bench.cost.run_cost`).
 
 The correctness check is in :mod:`flatmpc.bench.checks`.
 """
@@ -60,11 +65,12 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.bench.checks import check_case, closed_loop_figures, compare_figures, load_reference
+from flatmpc.bench.checks import FALLBACK_FAIL_SHARE, check_case, closed_loop_figures, compare_figures, load_reference
+from flatmpc.bench.cost import run_cost
 from flatmpc.bench.instrument import BREAKDOWN_NAMES, Instrumented, OverBudgetError, backend_of, fast_mode_of
 from flatmpc.bench.report import BenchReport, CaseResult, StepStats
 from flatmpc.bench.rows import BoxCounter, CStepBoxCounter, InnerLoopTimer, RowExperiments, stdout_to_devnull
-from flatmpc.bench.specs import BenchOptions, CaseSpec, expand_specs, reference_spec
+from flatmpc.bench.specs import PROBLEM_KEYS, BenchOptions, CaseSpec, expand_specs, reference_spec
 from flatmpc.bench.specs import option_fields as _option_fields
 from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
@@ -90,6 +96,7 @@ class _Case:
     figures: dict[str, float] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=dict)
     fallbacks: int = 0
+    cost: float = math.nan
     diverged: bool = False
     status_counts: dict[str, int] = field(default_factory=dict)
     instr: Instrumented | None = None
@@ -138,6 +145,7 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
     if counter is not None:
         c.box_share = counter.active / max(res.n_steps, 1)
     c.figures, c.units = _record_run(c, res)
+    c.cost = run_cost(c.exp, res)
     c.fallbacks = int(np.sum(res.status == int(StepStatus.FALLBACK)))
     c.status_counts = {st.name: int(np.sum(res.status == int(st))) for st in StepStatus}
     if c.timed:
@@ -151,7 +159,7 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
     if optional and c.diverged:  # e.g. passive on a plant that needs control: no step time to report
         return (f"its closed loop diverged on this scenario after {res.n_steps} of {n_row} steps; a row of the "
                 "set that cannot run here (name it to run it and see its check)")
-    if optional and 2 * c.fallbacks > max(res.n_steps, 1):  # a backend that does not solve these QPs
+    if optional and c.fallbacks > FALLBACK_FAIL_SHARE * max(res.n_steps, 1):  # a backend that does not solve these QPs
         return (f"it fell back on {c.fallbacks} of {res.n_steps} steps: its solver does not solve this scenario's "
                 "QPs within its settings, so there is no solve to time (name it to run it and see its check)")
     n_rep = opts.repeat
@@ -188,9 +196,16 @@ def bench_scenario_name(loaded: Any, name: str | None) -> str | None:
     return name
 
 
-def _ipopt_key(spec: CaseSpec, scenario: str | None) -> tuple[str | None, Any]:
-    """What a row's NMPC-IPOPT comparison must share with it: the scenario and the road."""
-    return spec.row.get("scenario", scenario), spec.row.get("road")
+def _ipopt_key(c: _Case, scenario: str | None) -> tuple[Any, ...]:
+    """What a row's NMPC-IPOPT comparison must share with it: the scenario, the road and the problem.
+
+    The problem is :data:`~flatmpc.bench.specs.PROBLEM_KEYS`: Np and Ts as the row runs them (its
+    override, else its scenario's, so ``mpc-df@Np=10`` meets ``nmpc-ipopt`` where the scenario's Np
+    is 10), the other keys as overridden (None: the scenario's)."""
+    spec, sc = c.spec, c.exp.scenario
+    kw = spec.kwargs
+    problem = tuple((k, repr(kw.get(k, getattr(sc, k, None) if k in ("Np", "Ts") else None))) for k in PROBLEM_KEYS)
+    return spec.row.get("scenario", scenario), spec.row.get("road"), problem
 
 
 def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any,
@@ -300,9 +315,11 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
     specs = [s for s in specs if s.label not in dropped]
 
     # 4. statistics, checks, speed-ups
-    ipopts = {_ipopt_key(c.spec, scenario): c for lab, c in cases.items()  # plain nmpc-ipopt, per scenario/road
-              if lab in timed_labels and c.spec.controller == "nmpc-ipopt" and set(c.spec.kwargs) == set()
-              and set(c.spec.row) <= {"scenario", "road"}}
+    ipopts: dict[tuple[Any, ...], _Case] = {}  # nmpc-ipopt as configured by default, per scenario/road/problem
+    for lab, c in cases.items():
+        if (lab in timed_labels and c.spec.controller == "nmpc-ipopt" and set(c.spec.kwargs) <= set(PROBLEM_KEYS)
+                and set(c.spec.row) <= {"scenario", "road"}):
+            ipopts.setdefault(_ipopt_key(c, scenario), c)
     rows: list[CaseResult] = []
     for s in specs:
         c = cases[s.label]
@@ -327,7 +344,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             its = its[its >= 0]
             iterations = {"median": float(np.median(its)), "max": float(its.max())} if its.size else None
         speed = speed_rng = None
-        ipopt = ipopts.get(_ipopt_key(s, scenario))
+        ipopt = ipopts.get(_ipopt_key(c, scenario))
         if ipopt is not None and ipopt.times and c.times:
             ip = np.concatenate(ipopt.times)
             speed = float(np.median(ip) / step.median) if step.median > 0 else None
@@ -342,7 +359,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             repeat_medians=medians, instrumented=StepStats.of(it[w:], deadline), breakdown=breakdown, solver=solver,
             iterations=iterations, speedup_vs_ipopt=speed, speedup_range=speed_rng,
             check=check_case(c, cases, refs[s.label], opts, external), figures=dict(c.figures),
-            figure_units=dict(c.units), status_counts=dict(c.status_counts),
+            figure_units=dict(c.units), status_counts=dict(c.status_counts), cost=c.cost,
             qp_calls=_int_or_none(getattr(c.ctrl, "n_qp", None)), build_s=c.build_s, run_s=c.run_s, samples=pooled,
             input_hold=c.hold, scenario=s.row.get("scenario", scenario), inner_loop=inner, box_share=c.box_share,
             inner_loop_evaluations=None if c.inner is None else c.inner.n_eval, estimator=est_st,

@@ -54,8 +54,8 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
-__all__ = ["ROW_KEYS", "SETS", "BenchOptions", "CaseSpec", "expand_specs", "quick_specs", "reference_spec",
-           "suite_specs"]
+__all__ = ["PROBLEM_KEYS", "ROW_KEYS", "SETS", "BenchOptions", "CaseSpec", "expand_specs", "quick_specs",
+           "reference_spec", "suite_specs"]
 
 ROW_KEYS: tuple[str, ...] = ("scenario", "road", "hold", "box", "estimator")
 """Override keys that select the row's experiment and are not passed to the controller's factory."""
@@ -74,6 +74,9 @@ _IMPLEMENTATION_KEYS: dict[str, frozenset[str]] = {
 }
 """Options that change how a controller computes its answer but not the answer itself."""
 _IMPLEMENTATION_KEYS["mpc-df-preview"] = _IMPLEMENTATION_KEYS["mpc-df"]
+PROBLEM_KEYS: tuple[str, ...] = ("Np", "Ts", "Q", "R", "terminal", "reference", "soft_penalty")
+"""Options that define the optimal-control problem itself, shared by MPC-DF and NMPC: a row's speed-up is
+taken against the NMPC-IPOPT row with the same values (:mod:`flatmpc.bench.runner`)."""
 _CROSS_REFERENCE = {"nmpc-sqp": "nmpc-ipopt"}
 """Controllers whose reference is another controller solving the same problem."""
 
