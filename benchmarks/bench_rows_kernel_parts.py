@@ -85,16 +85,17 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
             return out
         return call
 
-    def force_rows(S, Dr, x, dbar, z, V=None):
-        out = force(S, Dr, x, dbar, z, V)
+    def force_rows(S, Dr, x, dbar, z, V=None, pred=None):
+        out = force(S, Dr, x, dbar, z, V, pred)
         if not state["inside"]:
             Np, nx, nb = c.Np, c.nx, c.n_dbar
             W3, free = ((c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T) if c.linear
-                        else c._prediction(S, z))
+                        else pred if pred is not None else c._prediction(S, z))
             D = ((np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
                  if nb else np.zeros((Np, 0)))
-            units.append({"step": c.state.k, "first": (x.copy(), free + c._offsets(S, Dr, x, dbar, z, for_cost=False),
-                                                  W3.copy(), D, c._Vlin.copy()), "n_more": 0})
+            off = 0.0 if pred is not None else c._offsets(S, Dr, x, dbar, z, for_cost=False)
+            units.append({"step": c.state.k, "first": (x.copy(), free + off, W3.copy(), D, c._Vlin.copy()),
+                          "n_more": 0})
         return out
 
     def solve_qp(rows, H=None):

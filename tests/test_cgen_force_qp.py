@@ -65,11 +65,13 @@ class _Twin:
             make()
             self.k = self.k_full = None
 
-        def force_rows(S, Dr, x, dbar, z, V=None):
-            out = force(S, Dr, x, dbar, z, V)
+        def force_rows(S, Dr, x, dbar, z, V=None, pred=None):
+            out = force(S, Dr, x, dbar, z, V, pred)
             if not self.inside:
                 Np, nx, nb = c.Np, c.nx, c.n_dbar
-                if c.linear:
+                if pred is not None:  # the prediction along the plan (.iterated): all of x_i
+                    W3, free = pred
+                elif c.linear:
                     W3, free = c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T
                 else:
                     W3, free = c._prediction(S, z)
@@ -78,8 +80,8 @@ class _Twin:
                          else np.tile(dbar, (Np, 1)))
                 else:
                     D = np.zeros((Np, 0))
-                self.inputs = (x.copy(), free + c._offsets(S, Dr, x, dbar, z, for_cost=False), W3.copy(), D,
-                               c._Vlin.copy())
+                off = 0.0 if pred is not None else c._offsets(S, Dr, x, dbar, z, for_cost=False)
+                self.inputs = (x.copy(), free + off, W3.copy(), D, c._Vlin.copy())
             return out
 
         def solve_qp(rows, H=None):

@@ -175,7 +175,6 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             o.linearization if o.linearization != "auto" else ("plan" if (self._A.shape[0] or self.force_limits)
                                                                else "state"))
         self._plan_lin = None
-        self._offsets_zero = False
         if self.linearization == "plan":
             from flatmpc.controllers.mpc_df.iterated import PlanLinearization
 

@@ -211,13 +211,13 @@ def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     sensitivity): the condensed cost, the state and actuator rows along it, the solve; None when the cost's
     gradient is not finite."""
     free = X - np.matmul(W3, V_lin)
-    ctrl._pred_cache = (S, W3, free)
     ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
     rows: dict[str, np.ndarray] = {}
+    pred = (W3, free)  # the rows' prediction: all of x_i, no offsets
     if ctrl.n_state_rows:
-        rows.update(ctrl._state_rows(S, Dr, x, dbar, z))
+        rows.update(ctrl._state_rows(S, Dr, x, dbar, z, pred))
     if ctrl.force_limits:
-        rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin))
+        rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin, pred))
     if not np.all(np.isfinite(ctrl._gs)):
         return None
     return ctrl._solve_qp(rows, H=ctrl.Hs)
@@ -312,30 +312,26 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     Psi3, dv = ctrl.terms.Psi3, ctrl.Dv
     res: QPResult | None = None
     n = 0
-    ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
-    try:
-        for it in range(o.linearization_iterations):
-            if it:
-                X, S3 = ctrl._plan_lin(base + np.matmul(Psi3, V_lin), D)
-            if not _finite(X, S3):
-                break  # a plan the maps have no state for: keep the last solved one (or fail over)
-            W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
-            step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
-            if step is None:
-                break
-            n += 1
-            if not step.ok:
-                if res is None:
-                    res = step  # the first solve failed: the caller's recovery and fallback take it
-                break
-            res = step
-            V_new = dv * step.x
-            done = _settled(V_new, V_lin, o.linearization_tol, SETTLE_FLOOR * float(np.max(dv)))
-            V_lin = V_new
-            if done:
-                break
-    finally:
-        ctrl._offsets_zero = False
+    for it in range(o.linearization_iterations):
+        if it:
+            X, S3 = ctrl._plan_lin(base + np.matmul(Psi3, V_lin), D)
+        if not _finite(X, S3):
+            break  # a plan the maps have no state for: keep the last solved one (or fail over)
+        W3 = np.matmul(S3, Psi3)  # (Np, nx, NU)
+        step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
+        if step is None:
+            break
+        n += 1
+        if not step.ok:
+            if res is None:
+                res = step  # the first solve failed: the caller's recovery and fallback take it
+            break
+        res = step
+        V_new = dv * step.x
+        done = _settled(V_new, V_lin, o.linearization_tol, SETTLE_FLOOR * float(np.max(dv)))
+        V_lin = V_new
+        if done:
+            break
     return res, n
 
 
@@ -403,49 +399,45 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     res: QPResult | None = None
     n = 0
     converged = False
-    ctrl._offsets_zero = True  # the rows read x_i = X_i + W_i (V - V_lin) from the prediction cache alone
-    try:
-        for _ in range(o.linearization_iterations):
-            if not _finite(X, W3):
-                break  # keep the last solved plan (or fail over)
-            step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
-            if step is None:
+    for _ in range(o.linearization_iterations):
+        if not _finite(X, W3):
+            break  # keep the last solved plan (or fail over)
+        step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
+        if step is None:
+            break
+        n += 1
+        if not step.ok:
+            if res is None:
+                res = step
+            break
+        V_qp = dv * step.x
+        m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
+        floor = SETTLE_FLOOR * float(np.max(dv))
+        small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
+        taken, full = None, False
+        lowest, m_low = None, np.inf
+        for a in _BACKTRACK:
+            V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
+            X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
+            m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else np.inf
+            if m_try < m0:
+                taken, full = V_try, a == 1.0
                 break
-            n += 1
-            if not step.ok:
-                if res is None:
-                    res = step
-                break
-            V_qp = dv * step.x
-            m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
-            floor = SETTLE_FLOOR * float(np.max(dv))
-            small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
-            taken, full = None, False
-            lowest, m_low = None, np.inf
-            for a in _BACKTRACK:
-                V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
-                X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
-                m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else np.inf
-                if m_try < m0:
-                    taken, full = V_try, a == 1.0
-                    break
-                if m_try < _lowered(m_low):  # the least bad: a shorter step lower by rounding only is not it
-                    lowest, m_low = V_try, m_try
-                if small:
-                    break  # a QP step within the tolerance that does not lower the merit: converged
-            if taken is None and res is None and must_step:
-                taken = lowest  # the first solve, and no plan to keep instead: its least bad step
-            if taken is None:
-                converged = small
-                break
-            V_new = taken
-            X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
-            res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
-            done = _settled(V_new, V_lin, o.linearization_tol, floor)
-            V_lin = V_new
-            converged = done or full  # settled, or a whole QP step that lowered the merit: a plan to continue from
-            if done:
-                break
-    finally:
-        ctrl._offsets_zero = False
+            if m_try < _lowered(m_low):  # the least bad: a shorter step lower by rounding only is not it
+                lowest, m_low = V_try, m_try
+            if small:
+                break  # a QP step within the tolerance that does not lower the merit: converged
+        if taken is None and res is None and must_step:
+            taken = lowest  # the first solve, and no plan to keep instead: its least bad step
+        if taken is None:
+            converged = small
+            break
+        V_new = taken
+        X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
+        res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
+        done = _settled(V_new, V_lin, o.linearization_tol, floor)
+        V_lin = V_new
+        converged = done or full  # settled, or a whole QP step that lowered the merit: a plan to continue from
+        if done:
+            break
     return res, n, converged

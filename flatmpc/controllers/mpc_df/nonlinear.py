@@ -131,8 +131,6 @@ class NonlinearMapMixin:
         """c_i (Np, nx): the disturbance/linearization part of x_i = S Z_i + c_i."""
         Np = self.Np
         c = np.zeros((Np, self.nx))
-        if self._offsets_zero:  # linearized along the plan (.iterated): the prediction cache holds all of x_i
-            return c
         if not self.linear:
             c += x - S @ z - (Dr @ dbar if self.n_dbar else 0.0)
         if self.n_dbar:

@@ -135,8 +135,10 @@ class RowsMixin:
         self._lo_rows = np.tile(self._a_lo, Np)
         self._hi_rows = np.tile(self._a_hi, Np)
 
-    def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
-                    z: np.ndarray) -> dict[str, np.ndarray]:
+    def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """The state rows at this step's prediction (nonlinear maps: ``pred = (W3, free)``, x_i = W3_i V + free_i
+        along the plan (.iterated), else the prediction at S with its offsets)."""
         nr, Np = self.n_state_rows, self.Np
         out: dict[str, np.ndarray] = {}
         if self.linear:
@@ -147,7 +149,7 @@ class RowsMixin:
             if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold, .prediction)
                 off += ((self._drift_z(dbar) @ S.T) @ self._a.T).reshape(-1)
         else:
-            W3, free = self._prediction(S, z)
+            W3, free = pred if pred is not None else self._prediction(S, z)
             rows = np.matmul(self._a, W3).reshape(nr, self.NU)  # row (i, c): a_c' W_i
             scale = np.max(np.abs(rows * self.Dv[None, :]), axis=1)
             scale[scale <= 0] = 1.0
@@ -155,7 +157,7 @@ class RowsMixin:
             if self.options.soft_constraints:
                 self.qp.set_penalty(*self._soft_weights())  # type: ignore[union-attr]
             self._A[:nr] = rows * self.Dv[None, :] * self._row_scale[:nr, None]
-            e = free + self._offsets(S, Dr, x, dbar, z, for_cost=False)
+            e = free if pred is not None else free + self._offsets(S, Dr, x, dbar, z, for_cost=False)
             off = (e @ self._a.T).reshape(-1)
             out["A"] = self._A
         rs = self._row_scale[:nr]
@@ -164,27 +166,33 @@ class RowsMixin:
         out["l"], out["u"] = self._l, self._u
         return out
 
-    def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
-                    z: np.ndarray, V: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                    V: np.ndarray | None = None,
+                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Actuator limits linearized along V, by default the shifted previous plan (package docstring)."""
-        return self._force_rows_from(*self._input_linearization(S, Dr, x, dbar, z, V))
+        return self._force_rows_from(*self._input_linearization(S, Dr, x, dbar, z, V, pred))
 
     def _input_linearization(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
-                             V: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+                             V: np.ndarray | None = None,
+                             pred: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
         """``(U (Np, nu), Jx (nu, nx, Np), Jv (nu, nu, Np), W3 (Np, nx, NU))``: the input map and its Jacobians
-        at the stages of the prediction along V (default: the shifted previous plan; kept as ``_Vlin``)."""
+        at the stages of the prediction along V (default: the shifted previous plan; kept as ``_Vlin``); ``pred
+        = (W3, free)`` is the prediction x_i = W3_i V + free_i itself (.iterated), else the one at S."""
         Np, nx, nu, NU = self.Np, self.nx, self.nu, self.NU
         if V is not None:
             Vp = V
         else:
             Vp = self._shifted_plan()
         self._Vlin = Vp.copy()
-        if self.linear:
-            W3, free = self._W.reshape(Np, nx, NU), np.matmul(self.terms.Phi3, z) @ S.T
+        if pred is not None:
+            W3, free = pred
+            Xp = free + W3 @ Vp  # x(k+1..k+Np)
         else:
-            W3, free = self._prediction(S, z)
-        c = self._offsets(S, Dr, x, dbar, z, for_cost=False)
-        Xp = free + W3 @ Vp + c  # x(k+1..k+Np)
+            if self.linear:
+                W3, free = self._W.reshape(Np, nx, NU), np.matmul(self.terms.Phi3, z) @ S.T
+            else:
+                W3, free = self._prediction(S, z)
+            Xp = free + W3 @ Vp + self._offsets(S, Dr, x, dbar, z, for_cost=False)
         al = self._alpha
         X = np.vstack([x, Xp[:-1]])  # x(k..k+Np-1)
         al.arg["X"][:] = X.T.reshape(al.arg["X"].shape)
