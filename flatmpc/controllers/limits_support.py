@@ -17,7 +17,10 @@ Call contract
   raises ConfigurationError naming it (no silent linearization).
 * :class:`InputGuard` clips an applied u to the input limits (logging a ``"clip"`` event when it
   acts) and checks the decoupling matrix's conditioning before the input map is trusted
-  (``"singular"`` events, or :class:`~flatmpc.errors.SingularityError` outside a closed loop).
+  (``"singular"`` events, or :class:`~flatmpc.errors.SingularityError` outside a closed loop);
+  where the input map cannot be used, :meth:`InputGuard.target_law` gives the safe input toward
+  the controller's current target (the plant's LQR about the reference at t), or the last applied
+  input where the plan asks away from that target.
 
 The decoupling check on the hot path
 ------------------------------------
@@ -337,6 +340,16 @@ class InputGuard:
             self._B = ff.res.get("B")
             self._nu1 = self._B is None  # one input: the screen is |B|, the measure itself
             self._screened = self._screen is not None
+            # the current target's state and input, for the plant law at a singular point
+            zs, vs = ca.MX.sym("z", maps.from_flat.size1_in(0)), ca.MX.sym("v", system.nu)
+            ds, ps = ca.MX.sym("dbar", maps.from_flat.size1_in(1)), ca.MX.sym("p", system.n_p)
+            xr = maps.from_flat(zs, ds, ps)
+            self._target = tf = FastFunction(
+                ca.Function("target_state_input", [zs, vs, ds, ps], [xr, maps.input_map(xr, vs, ds, ps)],
+                            ["z", "v", "dbar", "p"], ["x", "u"]), "buffer")
+            tf.arg["p"][:] = self.p
+            self._tz, self._tv, self._td = tf.arg["z"], tf.arg["v"], tf.arg["dbar"]
+            self._tx, self._tu = tf.res["x"], tf.res["u"]
 
     def screen_expression(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX, dbar: ca.SX | ca.MX,
                           p: ca.SX | ca.MX) -> ca.SX | ca.MX | None:
@@ -417,6 +430,66 @@ class InputGuard:
         if self.active:
             np.clip(u, self.u_lo, self.u_hi, out=u)
         return u
+
+    def target_law(self, x: np.ndarray, z_ref: np.ndarray, v_ref: np.ndarray, dbar: np.ndarray,
+                   K_x: np.ndarray | None, out: np.ndarray, u_last: np.ndarray | None = None) -> str:
+        """The safe input where the input map is singular or not finite, toward the current target.
+
+        The plant's LQR law about the target the controller tracks at this step,
+        ``u = u_ref - K_x (x - x_ref)`` with ``x_ref = from_flat(z_ref, dbar)`` and ``u_ref =
+        input_map(x_ref, v_ref, dbar)`` (the reference at t, or the operating point at rest
+        without one), so a setpoint that moved since t = 0 moves the fallback's target with it.
+        Where the input map's own request (``out`` on entry) is finite and points away from that
+        law relative to the last applied input, ``(u - u_last) . (request - u_last) <= 0``, the
+        plan is heading elsewhere (a setpoint step the horizon already sees, a coast the plan
+        keeps): the last applied input, which does not fight it. Near the singular set the
+        request's size is meaningless, its direction is still the plan's.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (nx,)
+            The measured state [unit(x)].
+        z_ref : numpy.ndarray, shape (nz,)
+            The flat coordinates of the target [unit(z)].
+        v_ref : numpy.ndarray, shape (nu,)
+            The target's flat input [unit(v)].
+        dbar : numpy.ndarray, shape (>= n_dbar,)
+            The disturbance and its derivatives now.
+        K_x : numpy.ndarray, shape (nu, nx), or None
+            The plant's LQR gain [unit(u) per unit(x)] (a linearization at the operating point).
+        out : numpy.ndarray, shape (nu,)
+            In: the input map's request at x [unit(u)] (may be non-finite). Out: the safe input
+            [unit(u)], not yet clipped, unless the result is ``""``.
+        u_last : numpy.ndarray, shape (nu,), optional
+            The last applied input [unit(u)] (None before the first step).
+
+        Returns
+        -------
+        str
+            ``"target"`` (the law about the target), ``"last"`` (the last applied input clipped
+            to the limits), or ``""`` with ``out`` untouched: no decoupling check, no gain, or a
+            target whose state or input is not finite (a target on the singular set itself).
+        """
+        if self._check is None or K_x is None:
+            return ""
+        self._tz[:] = z_ref
+        self._tv[:] = v_ref
+        if self._td.size:
+            self._td[:] = dbar[: self._td.size]
+        try:
+            self._target()
+        except RuntimeError:  # a rootfinder state map that found no state for the target
+            return ""
+        xr, ur = self._tx, self._tu
+        u = ur - K_x @ (x - xr)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(xr))):
+            return ""
+        if (u_last is not None and np.all(np.isfinite(u_last)) and np.all(np.isfinite(out))
+                and float(np.dot(u - u_last, out - u_last)) <= 0.0):
+            out[:] = self.safe_input(u_last)
+            return "last"
+        out[:] = u
+        return "target"
 
     def measure(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> float:
         """|det| (one input) or the smallest singular value of the decoupling matrix at (x, u, dbar).

@@ -153,11 +153,15 @@ class ApplyMixin:
         u[:] = a.res["u"]
         return u
 
-    def _nonfinite_u(self, t: float, u: np.ndarray, x: np.ndarray | None = None) -> None:
+    def _nonfinite_u(self, t: float, u: np.ndarray, x: np.ndarray | None = None,
+                     dbar: np.ndarray | None = None) -> None:
         """A non-finite u: the plant's LQR law at x where there is one, else the last input (clipped later)."""
         st = self.state
         st.last_status = StepStatus.FALLBACK
-        if x is not None and self._laws.physical_u(x, u):
+        if x is not None and dbar is not None and self._target_law(t, x, dbar, u) == "target":
+            what = f"applied the plant's LQR law about the current target, u = {u.tolist()}"
+            st.n_fallbacks += 1
+        elif x is not None and self._laws.physical_u(x, u):
             what = f"applied the plant's LQR law at the operating point, u = {u.tolist()}"
             st.n_fallbacks += 1
         else:
@@ -167,6 +171,11 @@ class ApplyMixin:
             ControllerEvent(st.k, float(t), "nonfinite_u",
                             f"input map returned a non-finite u (singular decoupling?); {what}.")
         )
+
+    def _target_law(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> str:
+        """The safe input toward the flat law's target at t into u (:meth:`InputGuard.target_law`)."""
+        z_ref, v_ref = self._fallback_target(t)
+        return self._guard.target_law(x, z_ref, v_ref, dbar, self._laws.K_x, u, self.state.u_last)
 
     def _finish_screened(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, screen: float) -> None:
         """``_finish_u`` with the decoupling screen computed in the step's compiled call: a finite u
@@ -185,10 +194,18 @@ class ApplyMixin:
         guard = self._guard
         s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
         if s - s != 0.0:  # nan or inf
-            self._nonfinite_u(t, u, x)
+            self._nonfinite_u(t, u, x, dbar)
         elif guard._check is not None and guard.singular(x, u, dbar):
             guard.event_singular(st.events, st.k, t, x)
-            if self._laws.physical_u(x, u):  # the plant's LQR moves a state the input map cannot
+            safe = self._target_law(t, x, dbar, u)
+            if safe == "last":
+                pass  # the plan asks away from the target: its last input, clipped below
+            elif safe:  # the plant's LQR moves a state the input map cannot
+                st.events.append(ControllerEvent(st.k, float(t), "fallback",
+                                                   "input map singular here; applied the plant's LQR law about "
+                                                   f"the current target, u = u_ref - K (x - x_ref) = {u.tolist()}."))
+                st.n_fallbacks += 1
+            elif self._laws.physical_u(x, u):
                 st.events.append(ControllerEvent(st.k, float(t), "fallback",
                                                    "input map singular here; applied the plant's LQR law at "
                                                    "the operating point, u = u_eq - K (x - x_eq)."))
