@@ -86,8 +86,15 @@ def fallback_data(c: Any) -> dict[str, Any]:
 
 def fallback_notes(c: Any) -> tuple[str, ...]:
     """The Python behaviours the exported C step with rows does not reproduce (module docstring)."""
+    notes: tuple[str, ...] = ()
     if getattr(c, "_ref_live", False):
-        return ("a reference that moves: the C's flat fallback law aims at the target the caller sets with "
-                "<tag>_set_fallback_target (the reference at t); the C test harness replays without it (the target "
-                "at t = 0), so it may differ from the Python controller on fallback steps that apply that law",)
-    return ()
+        notes += ("a reference that moves: the C's flat fallback law aims at the target the caller sets with "
+                  "<tag>_set_fallback_target (the reference at t); the C test harness replays without it (the "
+                  "target at t = 0), so it may differ from the Python controller on fallback steps that apply "
+                  "that law",)
+    if c._guard._check is not None and c._laws.K_x is not None:
+        notes += ("where the input map is singular or its u not finite, the Python controller applies the plant's "
+                  "LQR law about the current target (x_ref = from_flat(z_ref, dbar)) and holds the last input where "
+                  "the input map's request points away from that law; the C applies the law at the operating point "
+                  "(the same u where the target is the operating point at dbar = 0 and the request points toward it)",)
+    return notes

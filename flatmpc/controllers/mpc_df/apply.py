@@ -7,7 +7,9 @@ backend solve with the current gs, warm-started as the options say; ``_apply(t, 
 plan from a solved result or applies the fallback (the shifted previous plan clipped to the v
 bounds, an event, ``last_status = FALLBACK``); ``_input_map(x, dbar)`` evaluates u for the
 plan's first move into the u buffer; ``_finish_u(t, x, dbar, u)`` makes the applied u safe in
-place (non-finite or singular: the last input; clipped to the input limits, logged).
+place (non-finite or singular: the plant's LQR law about the current target, or the last input
+where the input map's request points away from it, else the law at the operating point; clipped to
+the input limits, logged).
 """
 
 from __future__ import annotations
