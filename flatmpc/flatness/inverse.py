@@ -19,14 +19,21 @@ of the block's unknowns is solved for it and substituted into the others (tearin
 - a block linear in its unknowns: solved exactly (one scalar division, or a symbolic linear solve);
 - a scalar nonlinear block: a safeguarded Newton iteration (Newton inside a bracket kept by
   bisection, a fixed number of iterations, then one plain Newton step so that derivatives of the
-  result are the implicit function's). The bracket is the unknown's box range, widened on one side,
-  then the other, then both, by factors of two up to 2^7 of its width, until the residual changes
-  sign; none: NaN. Written as SX, so the whole inverse
-  stays an explicit expression that can be generated to C with the rest;
-- any other block: CasADi's Newton rootfinder along a homotopy from the box's nominal point,
-  ``H(w, s) = R(w) - (1 - s) R(w_nom)`` at s = 1/K, ..., 1, each stage seeded with the previous
-  one's solution (a continuation that follows the solution branch through the nominal point), its
-  result replaced by NaN when the final residual is not small.
+  result are the implicit function's). The bracket is the unknown's box range; else an end of the
+  range where the Newton step is within 1e-12 of it relative (a root on the box's edge, whose
+  residual rounds to the other end's sign); else the range widened on one side, then the other,
+  then both, by factors of two up to 2^7 of its width, until the residual changes sign; none: NaN.
+  Written as SX, so the whole inverse stays an explicit expression that can be generated to C with
+  the rest;
+- any other block: CasADi's Newton rootfinder along a homotopy from a seed w_0,
+  ``H(w, s) = R(w) - (1 - s) R(w_0)`` at s = 1/K, ..., 1, each stage seeded with the previous
+  one's solution (a continuation that follows the solution branch through the seed). The seed is
+  the box's nominal point; when that attempt does not converge, the box's low corner moved into the
+  box by 1/64, then by 1/4096 of its widths, then its high corner by 1/64 (a Newton step from afar
+  overshoots a root next to a domain boundary such as a sqrt of a level near zero; from a seed
+  between the boundary and the root it does not). An attempt converges when the final residual is
+  finite and small; none does: NaN. Each retry runs only when the attempt before it failed (a
+  CasADi Switch).
 
 Solutions are unique on a block exactly when the verification's round trips pass there; the
 verification (``verify.py``) is what says so for the box.
@@ -53,6 +60,8 @@ _NEWTON_OPTS = {
     "show_eval_warnings": False,
 }
 _RESIDUAL_TOL = 1e-8
+_SEED_INSETS = (1.0 / 64.0, 1.0 / 4096.0)  # of the box widths, from a corner
+_STEP_TOL = 1e-12  # relative: a Newton step this small from a point means the point is the root
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,10 +140,16 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
     for k in range(1, _WIDENINGS + 1):
         grow = (2.0**k - 1.0) * width  # each side alone first: one side may be a domain boundary (sqrt, log)
         candidates += [(lo, hi + grow), (lo - grow, hi), (lo - grow, hi + grow)]
+    tests = [(ak, bk, g(ak) * g(bk) <= 0) for ak, bk in candidates]
+    # A root on an end of the box to rounding: the residual there may round to the sign of the
+    # other end, and widening past that end may leave the domain (a sqrt of a negative level).
+    # The end counts as a bracket of zero width when the Newton step from it is within
+    # _STEP_TOL of it; the final Newton step below then lands on the root.
+    ends = [(e, e, _at_root(g(e), dg(e), e)) for e in (lo, hi)]
+    tests = tests[:1] + ends + tests[1:]
     a = ca.SX(np.nan)
     b = ca.SX(np.nan)
-    for ak, bk in reversed(candidates):  # the first candidate with a sign change wins
-        brackets = g(ak) * g(bk) <= 0
+    for ak, bk, brackets in reversed(tests):  # the first candidate with a sign change wins
         a = ca.if_else(brackets, ak, a)
         b = ca.if_else(brackets, bk, b)
     ga = g(a)
@@ -148,7 +163,12 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
         inside = (tn > ca.fmin(a, b)) * (tn < ca.fmax(a, b))
         t = ca.if_else(inside, tn, 0.5 * (a + b))
     step = g(t) / dg(t)
-    return ca.if_else(ca.fabs(step) <= ca.fabs(b - a) + 1e-12 * (1 + ca.fabs(t)), t - step, t)
+    return ca.if_else(ca.fabs(step) <= ca.fabs(b - a) + _STEP_TOL * (1 + ca.fabs(t)), t - step, t)
+
+
+def _at_root(ge: ca.SX, dge: ca.SX, e: float) -> ca.SX:
+    """Whether the Newton step ``ge / dge`` from ``e`` is within ``_STEP_TOL (1 + |e|)`` (an infinite slope: no)."""
+    return (ca.fabs(ge) <= _STEP_TOL * (1 + abs(e)) * ca.fabs(dge)) * (ca.fabs(dge) < ca.inf)
 
 
 def _linear_solution(R: ca.SX, wb: ca.SX, w0: np.ndarray) -> ca.SX:
@@ -204,9 +224,11 @@ def _tear(
 
 
 def _newton_block(
-    residual: ca.SX, eqs: list[int], unk: list[int], w: ca.SX, par: ca.SX, nominal: np.ndarray, name: str
+    residual: ca.SX, eqs: list[int], unk: list[int], w: ca.SX, par: ca.SX, lo: np.ndarray, hi: np.ndarray,
+    nominal: np.ndarray, name: str,
 ) -> ca.Function:
-    """``block(w, par) -> w[unk]`` by Newton along the homotopy from the nominal point (MX)."""
+    """``block(w, par) -> w[unk]`` by Newton along the homotopy from the nominal point, then from the
+    other seeds (:func:`_seeds`) while no attempt has converged (MX)."""
     n = w.numel()
     wb = ca.vertcat(*[w[j] for j in unk])
     others = [j for j in range(n) if j not in unk]
@@ -217,17 +239,55 @@ def _newton_block(
     H = ca.Function(f"{name}_homotopy", [wb, ca.vertcat(w_other, par, s, r0)], [Rb - (1 - s) * r0])
     rf = ca.rootfinder(f"{name}_newton", "newton", H, _NEWTON_OPTS)
     R_fun = ca.Function(f"{name}_block_residual", [wb, w_other, par], [Rb])
+
+    def attempt(seed: np.ndarray) -> ca.Function:
+        """``(w_other, par) -> (w_block, converged)`` along the homotopy from ``seed``."""
+        w_o, p_o = ca.MX.sym("w_other", w_other.numel()), ca.MX.sym("par", par.numel())
+        seed_dm = ca.DM(seed)
+        r_seed = R_fun(seed_dm, w_o, p_o)
+        sol = ca.MX(seed_dm)
+        for k in range(1, _HOMOTOPY_STAGES + 1):
+            sol = rf(sol, ca.vertcat(w_o, p_o, k / _HOMOTOPY_STAGES, r_seed))
+        res = R_fun(sol, w_o, p_o)
+        scale = 1.0 + _finite_norm(R_fun(ca.DM.zeros(len(unk)), w_o, p_o)) + _finite_norm(r_seed)
+        # norm_1 is NaN when an entry is (norm_inf would skip it): a solution outside the domain fails
+        ok = ca.norm_1(res) <= _RESIDUAL_TOL * scale
+        return ca.Function(f"{name}_attempt", [w_o, p_o], [sol, ok])
+
+    # From the last seed back: tail(w_other, par) runs the attempts from seed k on, each only when the
+    # one before failed (a Switch evaluates one branch), NaN when none converges.
+    x_in, w_o, p_o = ca.MX.sym("x", len(unk)), ca.MX.sym("w_other", w_other.numel()), ca.MX.sym("par", par.numel())
+    tail = ca.Function(f"{name}_none", [w_o, p_o], [ca.MX(ca.DM.nan(len(unk)))])
+    keep = ca.Function(f"{name}_keep", [x_in, w_o, p_o], [x_in])
+    for k, seed in reversed(list(enumerate(_seeds(lo[unk], hi[unk], nominal[unk])))):
+        x_k, ok_k = attempt(seed)(w_o, p_o)
+        retry = ca.Function(f"{name}_retry{k}", [x_in, w_o, p_o], [tail(w_o, p_o)])
+        switch = ca.Function.if_else(f"{name}_switch{k}", keep, retry)
+        tail = ca.Function(f"{name}_from_seed{k}", [w_o, p_o], [switch(ok_k, x_k, w_o, p_o)])
     w_m, par_m = ca.MX.sym("w", n), ca.MX.sym("par", par.numel())
     w_other_m = ca.vertcat(*[w_m[j] for j in others]) if others else ca.MX(0, 1)
-    wb_nom = ca.DM(nominal[unk])
-    r_nom = R_fun(wb_nom, w_other_m, par_m)
-    sol = ca.MX(wb_nom)
-    for k in range(1, _HOMOTOPY_STAGES + 1):
-        sol = rf(sol, ca.vertcat(w_other_m, par_m, k / _HOMOTOPY_STAGES, r_nom))
-    res = R_fun(sol, w_other_m, par_m)
-    scale = 1.0 + ca.norm_inf(R_fun(ca.DM.zeros(len(unk)), w_other_m, par_m)) + ca.norm_inf(r_nom)
-    sol = ca.if_else(ca.norm_inf(res) <= _RESIDUAL_TOL * scale, sol, ca.MX(ca.DM.nan(len(unk))))
-    return ca.Function(f"{name}_block", [w_m, par_m], [sol])
+    return ca.Function(f"{name}_block", [w_m, par_m], [tail(w_other_m, par_m)])
+
+
+def _seeds(lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray) -> list[np.ndarray]:
+    """Where the homotopies of a block start, in order: the box's nominal point, then the low corner moved
+    into the box by each of _SEED_INSETS of its widths, then the high corner by the first.
+
+    A Newton step overshoots a root next to a domain boundary (a sqrt of a level near zero) when it comes
+    from more than a few times the root's distance to the boundary; a seed between the boundary and the
+    root approaches it from that side.
+    """
+    width = hi - lo
+    return [np.asarray(nominal, dtype=float), *(lo + f * width for f in _SEED_INSETS), hi - _SEED_INSETS[0] * width]
+
+
+def _finite_norm(r: ca.MX) -> ca.MX:
+    """``max |r_i|`` over the finite entries of ``r`` (0 when none is)."""
+    out = ca.MX(0)
+    for i in range(r.numel()):
+        a = ca.fabs(r[i])
+        out = ca.fmax(out, ca.if_else(a < ca.inf, a, 0))
+    return out
 
 
 def solve_equations(
@@ -250,7 +310,7 @@ def solve_equations(
     for b, (eqs, unk) in enumerate(plan):
         sols = _tear(residual[eqs], unk, w, [w, par], lo, hi, nominal, notes)
         if sols is None:
-            steps.append((unk, _newton_block(residual, eqs, unk, w, par, nominal, f"{name}{b}")))
+            steps.append((unk, _newton_block(residual, eqs, unk, w, par, lo, hi, nominal, f"{name}{b}")))
             notes.append(f"Newton homotopy ({', '.join(str(w[j]) for j in unk)})")
         else:
             steps.append((unk, ca.Function(f"{name}_block{b}", [w, par], [ca.vertcat(*[sols[j] for j in unk])])))

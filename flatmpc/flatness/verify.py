@@ -212,7 +212,7 @@ def _singular_search(
     try:
         solver = ca.nlpsol(f"{system.name}_singular_search", "ipopt", {"x": w, "f": f},
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100,
-                            "ipopt.tol": 1e-14, "error_on_fail": False})
+                            "ipopt.tol": 1e-14, "error_on_fail": False, "show_eval_warnings": False})
         meas_fn = ca.Function("m", [w], [ca.substitute(Bdec, system.p, ca.DM(system.p_default))])
         for k in np.argsort(meas)[: max(1, int(n_starts))]:
             sol = solver(x0=W[:, k], lbx=lo, ubx=hi)
@@ -246,6 +246,25 @@ def _why(err: dict[str, np.ndarray], k: int, tol: float) -> tuple[str, str]:
     if err["v"][k] >= tol:
         return "input_map", "the input map's u does not reproduce v"
     return "input_map", "the input map returned another input with the same v (another branch)"
+
+
+def _failure_message(
+    worst_map: str, reason: str, point: Mapping[str, float], worst: float, tol: float, n_failing: int,
+    n_samples: int, searched: bool,
+) -> str:
+    """The round-trip failure in one sentence: how many samples fail, the worst point (repr digits, so that
+    it reproduces the failure), the failing map's error there and why.
+
+    A sample or point whose inverse returns NaN has an infinite error and counts as failing; a worst point
+    found by the local search between the samples is said to be one, whatever the samples' count.
+    """
+    share = f"{n_failing} of {n_samples} samples ({100 * n_failing / n_samples:.3g} %)"
+    head = f"{worst_map} fails on {share}" if not searched else (
+        f"{worst_map} fails on {share} and at a point between them found by the local search")
+    error = f"relative round-trip error {worst:.3g}" if np.isfinite(worst) else "no finite round trip"
+    where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+    return (f"{head}; worst: {error} (tolerance {tol:g}) at {where}: {reason}; shrink the box (Signal.range or "
+            "derive_flatness(box=...)) to the region where the inverse is unique")
 
 
 def verify_maps(
@@ -293,7 +312,8 @@ def verify_maps(
     score = _worst_score(err)
     failing = score >= tol
     worst_w, worst = _local_search(checker, W, score, lo, hi, seed)
-    if worst > float(np.max(score)):
+    searched = worst > float(np.max(score))  # the worst point lies between the samples
+    if searched:
         k_err, at = checker.errors(worst_w[:, None]), 0
     else:
         k_err, at = err, int(np.argmax(score))
@@ -308,12 +328,9 @@ def verify_maps(
     if worst >= tol:
         worst_map, worst_reason = _why(k_err, at, tol)
         worst_point = {k: float(v) for k, v in zip(names, worst_w, strict=True)}
-        where = ", ".join(f"{k} = {v:.6g}" for k, v in worst_point.items())
-        reasons.append(
-            f"{worst_map} fails on {int(np.sum(failing))} of {n_samples} samples ({100 * np.mean(failing):.2g} %), "
-            f"worst relative round-trip error {worst:.3g} (tolerance {tol:g}) at {where}: {worst_reason}; shrink the "
-            "box (Signal.range or derive_flatness(box=...)) to the region where the inverse is unique"
-        )
+        map_err = float(k_err["x"][at]) if worst_map == "from_flat" else float(max(k_err["u"][at], k_err["v"][at]))
+        reasons.append(_failure_message(worst_map, worst_reason, worst_point, map_err, tol, int(np.sum(failing)),
+                                        n_samples, searched))
     if np.any(singular):
         reasons.append(f"decoupling matrix numerically singular at {int(np.sum(singular))} of {n_samples} samples")
     if search["point"] is not None:
