@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from flatmpc.controllers.base import ControllerEvent, StepStatus
+from flatmpc.controllers.mpc_df.recovery import StepQP
 from flatmpc.qp import QPResult
 
 _INF = float("inf")
@@ -54,8 +55,14 @@ class ApplyMixin:
         st.n_qp += 1
         return res
 
-    def _apply(self, t: float, res: QPResult | None) -> None:
-        """The plan from a QP result; else the all-soft QP of the same data; else the fallback."""
+    def _step_qp(self) -> StepQP:
+        """The QP the Python step solved this step, as its recovery reads it (views of the step's arrays)."""
+        return StepQP(self.Hs, self._gs, self._A, self._l, self._u, self._row_scale,
+                      getattr(self, "_force_row_div", None))
+
+    def _apply(self, t: float, res: QPResult | None, step: StepQP | None = None) -> None:
+        """The plan from a QP result; else the all-soft QP of the same data (``step``: the QP a C kernel solved;
+        None: the Python step's own); else the fallback."""
         st = self.state
         if res is not None and res.ok:
             np.multiply(self.Dv, res.x, out=self._plan)
@@ -63,11 +70,12 @@ class ApplyMixin:
             st.last_status = StepStatus.OK
             st.fallback_run = 0
             return
+        qp = step if step is not None else self._step_qp()
         why = self._why_no_qp() if res is None else (
             f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
-            + self._violated_rows(res)
+            + self._violated_rows(res, qp)
         )
-        if res is not None and self._recover(t, why):
+        if res is not None and self._recover(t, why, qp):
             return
         self._fallback(t, why)
 
@@ -84,14 +92,14 @@ class ApplyMixin:
                 return why
         return "non-finite flat coordinates or QP data"
 
-    def _recover(self, t: float, why: str) -> bool:
+    def _recover(self, t: float, why: str, qp: StepQP) -> bool:
         """Re-solve this step's QP with every row soft (the exact penalty): the same plan where the hard
         problem is feasible, the least violation where it is not. True when it solved (an event names
         the rows it had to relax)."""
         st = self.state
         from flatmpc.controllers.mpc_df.recovery import recovery_solve
 
-        res, relaxed = recovery_solve(self)
+        res, relaxed = recovery_solve(self, qp)
         if res is None or not res.ok:
             return False
         np.multiply(self.Dv, res.x, out=self._plan)

@@ -284,8 +284,8 @@ class CEngineMixin:
         self._u_ret = self._u_buf
         if self.n_dbar:
             self._dpred = eng.dpred  # the previewed dbar is read straight into the C state
-        if getattr(eng, "nonlinear", False):
-            self._z = eng.fields["z"]  # the flat coordinates the C step linearized at (the fallback's law reads them)
+        # the flat coordinates the C step computed (the fallback's law reads them)
+        self._z = eng.fields["z"] if getattr(eng, "nonlinear", False) else eng.k.fields["z"]
 
     def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
@@ -307,7 +307,7 @@ class CEngineMixin:
                           t1: int) -> np.ndarray:
         """The rest of a step with rows in C (linear and nonlinear maps) after its call: counters, u checked
         (the screen came with it), a failed QP (DAQP's ``flag`` not 1 or 2; ``eng.nonfinite``: no QP solved) to
-        the controller's recovery and fallback with the C step's rows (``eng.copy_rows()``) and its last QP point
+        the controller's recovery and fallback with the C step's QP (``eng.step_qp()``) and its last QP point
         ``eng.x_qp``; ``t0``, ``t1`` [ns] the call's start and end for the timing breakdown."""
         st = self.state
         st.n_qp += n
@@ -324,11 +324,10 @@ class CEngineMixin:
         else:
             from flatmpc.qp import QPResult, QPStatus
 
-            eng.copy_rows()
             res = None if flag == eng.nonfinite else QPResult(
                 eng.x_qp.copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
                 float("nan"), np.zeros(self._A.shape[0]), np.zeros(self.NU), str(flag))
-            self._apply(t, res)
+            self._apply(t, res, eng.step_qp())
             u = self._input_map(x, dbar)
             self._finish_u(t, x, dbar, u)
         self._u_ret = u

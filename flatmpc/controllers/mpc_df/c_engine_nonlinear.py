@@ -13,8 +13,9 @@ re-discretization along the plan where the feedback moved, also where it needs m
 generated, the plan and u with its decoupling screen). The re-discretizations made in C leave the controller's
 Python prediction (``terms``, ``_stage_hold``) at the last one it made itself: the C state holds
 the prediction in use, and ``reset()`` writes the constructed one back. A failed QP (or non-finite data) goes
-to the controller's recovery and fallback (:mod:`.apply`) with the C step's last rows, gs and Hessian copied
-into the controller, as the linear rows engine does (:mod:`.c_engine_rows`).
+to the controller's recovery and fallback (:mod:`.apply`) with the C step's last QP handed over
+(``step_qp()``: a :class:`~.recovery.StepQP` of its rows, gs and Hessian), as the linear rows engine does
+(:mod:`.c_engine_rows`).
 
 Supported: nonlinear state maps linearized along the plan (``linearization="plan"``, the default with
 rows) with input limits (and soft or hard state rows), with or without the plant's samples
@@ -45,6 +46,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.nonlinear_step import NONFINITE, OPTS, CompiledNonlinearStep
+from flatmpc.controllers.mpc_df.recovery import StepQP
 
 __all__ = ["NonlinearEngine", "constant_fields", "kernel_arguments", "nonlinear_engine_unsupported",
            "prediction_fields"]
@@ -203,19 +205,15 @@ class NonlinearEngine:
         self.k.cold()
         self.last_flag, self.last_solves = 1, 0
 
-    def copy_rows(self) -> None:
-        """The C step's last QP (rows, row scales, gs, Hessian) into the controller (for its recovery and
-        fallback after a failed QP)."""
+    def step_qp(self) -> StepQP:
+        """The C step's last QP (rows, row scales, gs, Hessian; copies) for the controller's recovery and
+        fallback after a failed QP."""
         c, f = self.c, self.fields
         A, lo, hi, scale = self.k.rows()
-        c._A[:] = A
-        c._l[:] = lo
-        c._u[:] = hi
-        c._force_row_div = scale
         nr = c.n_state_rows
-        c._row_scale[:nr] = f["rscale"][:nr]
-        c._gs[:] = f["gs"]
-        c.Hs = f["Hs"].reshape(c.NU, c.NU).copy()
+        rs = np.array(c._row_scale, dtype=float, copy=True)
+        rs[:nr] = f["rscale"][:nr]  # the state rows' scales the C step's last QP wrote
+        return StepQP(f["Hs"].reshape(c.NU, c.NU).copy(), f["gs"].copy(), A, lo, hi, rs, scale)
 
     def step(self, c: Any, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``ctrl.step`` in C (module docstring)."""

@@ -12,9 +12,9 @@ call, ``step(t)``: the feedback along the shifted plan, when it moved the stage 
 and the prediction re-condensed (in C, about one step in six on ``highway_bump``), the residual, gs,
 rows, QP, re-linearization, plan and u; the controller's ``n_hold_updates`` counts the re-condensings
 and its ``Hs`` is the C state's. A failed QP goes back to the controller's recovery and fallback
-(:mod:`.apply`) with the C rows copied into the controller. Supported: linear state maps with input
-limits (and soft or hard state rows), the hold re-discretized along the plan with the residual, the
-preview model, a reference or none, DAQP, an input map that can be generated to C.
+(:mod:`.apply`) with the C step's QP (``step_qp()``, a :class:`~.recovery.StepQP`). Supported: linear
+state maps with input limits (and soft or hard state rows), the hold re-discretized along the plan with the
+residual, the preview model, a reference or none, DAQP, an input map that can be generated to C.
 
 References: the C state's fields ``ref`` = [Zref; Vref] (the layout of the controller's ``_ref_buf``,
 :mod:`.references`) and ``ref_flags`` (on, moved) are written by ``step(t)`` when the reference's horizon
@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.rows_step import NONFINITE, CompiledRowsStep
+from flatmpc.controllers.mpc_df.recovery import StepQP
 
 __all__ = ["RowsEngine", "condense_constants", "rows_step_unsupported"]
 
@@ -225,13 +226,10 @@ class RowsEngine:
             self.c.state.n_hold_updates += 1
         return flag
 
-    def copy_rows(self) -> None:
-        """The C step's rows, gs and z into the controller (for its recovery and fallback after a failed QP)."""
+    def step_qp(self) -> StepQP:
+        """The C step's last QP (its rows, gs and Hessian, copies) for the controller's recovery and fallback
+        after a failed QP."""
         c, f = self.c, self.k.fields
         A, lo, hi, scale = self.k.force_rows()
-        c._A[:] = A
-        c._l[:] = lo
-        c._u[:] = hi
-        c._force_row_div = scale  # the recovery's row units (.recovery)
-        c._gs[:] = f["gs"]
-        c._z[:] = f["z"]
+        return StepQP(np.array(c.Hs, copy=True), f["gs"].copy(), A, lo, hi, np.array(c._row_scale, copy=True),
+                      scale)

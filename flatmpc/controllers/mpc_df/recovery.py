@@ -2,8 +2,9 @@
 
 Call contract
 -------------
-``recovery_solve(ctrl) -> (QPResult | None, relaxed)`` re-solves the step's QP (the current
-scaled Hessian, linear term, v box and rows of ``ctrl``) with **every** row soft: one slack per row
+``recovery_solve(ctrl, qp) -> (QPResult | None, relaxed)`` re-solves the step's QP (``qp``, a
+:class:`StepQP`: the scaled Hessian, linear term and rows the step solved, from the Python step's
+own arrays or a C kernel's; ``ctrl``'s v box) with **every** row soft: one slack per row
 with the exact penalty ``l1 e + l2 e^2`` of ``options.soft_penalty``, e the row's excess in units
 of its limit's width (the input limits' for actuator rows, the constraint's for state rows), as
 the soft state rows already have (:class:`~flatmpc.controllers.limits_support.SoftRowsQP`).
@@ -31,7 +32,36 @@ from flatmpc.controllers.limits_support import SoftRowsQP
 from flatmpc.errors import FlatMPCError
 from flatmpc.qp import QPProblem, QPResult
 
-__all__ = ["RECOVERY_ITER_FACTOR", "RECOVERY_SOLVER", "recovery_solve"]
+__all__ = ["RECOVERY_ITER_FACTOR", "RECOVERY_SOLVER", "StepQP", "recovery_solve"]
+
+
+@dataclasses.dataclass(frozen=True, slots=True, eq=False)
+class StepQP:
+    """The QP a step solved, handed to its recovery and to the fallback's event (module docstring).
+
+    Attributes
+    ----------
+    Hs : numpy.ndarray, shape (NU, NU)
+        The scaled Hessian.
+    gs : numpy.ndarray, shape (NU,)
+        The scaled linear term.
+    A : numpy.ndarray, shape (m, NU)
+        The rows (state rows first, then the actuator rows), scaled.
+    l, u : numpy.ndarray, shape (m,)
+        Their bounds.
+    row_scale : numpy.ndarray, shape (m,)
+        Scaled row units per physical unit (the state rows' entries are read).
+    force_div : numpy.ndarray or None, shape (m - n_state_rows,)
+        The actuator rows' divisors (their u-unit row / divisor is the QP's row); None: row_scale's.
+    """
+
+    Hs: np.ndarray
+    gs: np.ndarray
+    A: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    row_scale: np.ndarray
+    force_div: np.ndarray | None
 
 RECOVERY_ITER_FACTOR = 10
 """The all-soft QP's iteration cap, in multiples of the step's QP cap: the last resort before the fallback,
@@ -46,15 +76,15 @@ contradict its input limits: DAQP recovered every step in about the feasible ste
 ran into its iteration cap, 38x the feasible step's time)."""
 
 
-def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
-    """The step's QP with every row soft (module docstring)."""
-    A, lo, hi = ctrl._A, ctrl._l, ctrl._u
+def recovery_solve(ctrl: Any, step: StepQP) -> tuple[QPResult | None, str]:
+    """The step's QP ``step`` with every row soft (module docstring)."""
+    A, lo, hi = step.A, step.l, step.u
     m = A.shape[0]
-    if m == 0 or not (np.all(np.isfinite(ctrl._gs)) and np.all(np.isfinite(A)) and np.all(np.isfinite(ctrl.Hs))):
+    if m == 0 or not (np.all(np.isfinite(step.gs)) and np.all(np.isfinite(A)) and np.all(np.isfinite(step.Hs))):
         return None, ""
     nr = ctrl.n_state_rows
-    rs = np.array(ctrl._row_scale, dtype=float, copy=True)  # scaled row units per physical unit
-    div = getattr(ctrl, "_force_row_div", None)
+    rs = np.array(step.row_scale, dtype=float, copy=True)  # scaled row units per physical unit
+    div = step.force_div
     if div is not None and m > nr:
         rs[nr:] = 1.0 / div
     per_width = rs * ctrl._row_width
@@ -68,7 +98,7 @@ def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
     lin, quad = ones * (l1 / (2.0 * c)), ones * (l2 / c)
     qp = ctrl._qp_recovery
     if qp is None:
-        problem = QPProblem(np.array(ctrl.Hs, copy=True), np.array(ctrl._gs, copy=True), ctrl._lbs, ctrl._ubs,
+        problem = QPProblem(np.array(step.Hs, copy=True), np.array(step.gs, copy=True), ctrl._lbs, ctrl._ubs,
                             A, lo, hi)
         try:
             settings = ctrl.options.qp_settings()
@@ -79,13 +109,13 @@ def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
         ctrl._qp_recovery = qp
     else:
         qp.set_penalty(lin, quad)
-    res = _solve(qp, ctrl, A, lo, hi)
+    res = _solve(qp, step, A, lo, hi)
     stage0 = ""
     if (res is None or not res.ok) and m - nr > ctrl.nu:
         # the later actuator rows are linearized along a plan the prediction no longer supports (their bounds
         # then reach 1e8 widths and more): keep the measured stage's rows, exact in v_0, and drop the others
         lo[nr + ctrl.nu:], hi[nr + ctrl.nu:] = -np.inf, np.inf
-        res = _solve(qp, ctrl, A, lo, hi)
+        res = _solve(qp, step, A, lo, hi)
         stage0 = "; the actuator rows after stage 0 dropped (linearized along an unusable plan)"
     if res is None or not res.ok:
         return res, ""
@@ -100,8 +130,8 @@ def recovery_solve(ctrl: Any) -> tuple[QPResult | None, str]:
                  f"{ctrl._row_names[worst]}){stage0}")
 
 
-def _solve(qp: SoftRowsQP, ctrl: Any, A: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QPResult | None:
+def _solve(qp: SoftRowsQP, step: StepQP, A: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QPResult | None:
     try:
-        return qp.solve(ctrl._gs, A=A, l=lo, u=hi, H=ctrl.Hs)
+        return qp.solve(step.gs, A=A, l=lo, u=hi, H=step.Hs)
     except FlatMPCError:  # a backend error on these data: no recovery at this step
         return None

@@ -10,12 +10,13 @@ constructed QP data ``_qp_problem0``. Per step, ``_state_rows(S, Dr, x, dbar, z)
 arguments of the backend's ``solve``; ``_relinearize`` re-linearizes the actuator rows along the
 new plan and re-solves while it moves (not when no actuator row is active and the inputs along the
 new plan are within their limits: the re-solve would return the same point, ``_rows_inactive``);
-``_violated_rows(res)`` names the hard rows a returned point violates (for the fallback event).
+``_violated_rows(res, qp)`` names the hard rows a returned point violates (for the fallback event).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -23,6 +24,9 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.qp import QPProblem, QPResult
 from flatmpc.scenario import Limits
+
+if TYPE_CHECKING:
+    from flatmpc.controllers.mpc_df.recovery import StepQP
 
 __all__ = ["RowsMixin"]
 
@@ -285,13 +289,14 @@ class RowsMixin:
         c = self.cost_scale
         return l1 / (2.0 * c * rs), l2 / (c * rs**2)
 
-    def _violated_rows(self, res: QPResult) -> str:
-        """The names of the rows the returned point violates (for the fallback event)."""
+    def _violated_rows(self, res: QPResult, qp: StepQP) -> str:
+        """The names of the rows of the step's QP ``qp`` (a :class:`~.recovery.StepQP`) the returned point
+        violates (for the fallback event)."""
         if not self._row_names or not np.all(np.isfinite(res.x)):
             return ""
-        r = self._A @ res.x
+        r = qp.A @ res.x
         tol = 1e-6 * (1.0 + np.abs(r))
-        bad = np.flatnonzero(((self._l - r > tol) | (r - self._u > tol)) & ~self._soft_mask)  # soft rows: slack
+        bad = np.flatnonzero(((qp.l - r > tol) | (r - qp.u > tol)) & ~self._soft_mask)  # soft rows: slack
         if not bad.size:
             return ""
         names = [self._row_names[i] for i in bad[:8]]
