@@ -92,3 +92,17 @@ def test_a_coupled_block_next_to_a_domain_boundary_returns_the_root_or_nan_never
     W_rt = np.asarray(inv.function.map(n)(Z), dtype=float)
     np.testing.assert_allclose(W_rt, W, rtol=1e-9, atol=1e-12)
     assert np.all(np.isnan(np.asarray(inv.function([-1.0, 0.0]), dtype=float)))  # no solution: NaN
+
+
+def test_twin_tanks_levels_below_the_box_down_to_the_domain_boundary() -> None:
+    """h1 below its range's low end 0.02 (a plan leaving the box): widening the bracket by one width
+    would end at h1 < 0 where sqrt has no value; it stops at the boundary instead."""
+    system, maps = _twin()
+    p = np.asarray(system.p_default, dtype=float)
+    for h1 in (0.019, 0.01, 1e-3, 1e-4):
+        x = np.array([h1, 0.02 * h1 / 0.019, 0.5, 0.3])  # both headers below their boxes
+        z = np.asarray(maps.to_flat(x, np.zeros(0), p), dtype=float).reshape(-1)
+        np.testing.assert_allclose(maps.evaluate_state(z), x, rtol=1e-12)
+    ver = derive_flatness(system, box={"h1": (-0.3, 1.5)}).verification  # past the boundary: its h1 < 0 fail
+    assert not ver.passed and abs(ver.failed_fraction - 0.3 / 1.8) < 0.02
+    assert f"{round(ver.failed_fraction * ver.n_samples)} of {ver.n_samples} samples" in ver.message

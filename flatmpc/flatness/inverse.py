@@ -23,6 +23,9 @@ of the block's unknowns is solved for it and substituted into the others (tearin
   range where the Newton step is within 1e-12 of it relative (a root on the box's edge, whose
   residual rounds to the other end's sign); else the range widened on one side, then the other,
   then both, by factors of two up to 2^7 of its width, until the residual changes sign; none: NaN.
+  The first widening (one width) stops at a domain boundary on its way (a sqrt's zero below a
+  level's range: the point nearest it where the residual is finite, by 16 bisections), so that a
+  root between the box and the boundary is found.
   Written as SX, so the whole inverse stays an explicit expression that can be generated to C with
   the rest;
 - any other block: CasADi's Newton rootfinder along a homotopy from a seed w_0,
@@ -50,6 +53,7 @@ __all__ = ["Inverse", "solve_equations"]
 
 _SCALAR_ITERATIONS = 48
 _WIDENINGS = 7
+_DOMAIN_BISECTIONS = 16
 _HOMOTOPY_STAGES = 8
 _NEWTON_OPTS = {
     "abstol": 1e-13,
@@ -135,9 +139,20 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
     def dg(t: ca.SX) -> ca.SX:
         return dg_fun(t, *args)
 
+    def in_domain(far: float) -> ca.SX:
+        """``far`` where g is finite there, else the point of [far, nominal] nearest it where g is (bisection
+        on finiteness: a domain boundary such as a sqrt's zero, to 2^-_DOMAIN_BISECTIONS of that interval)."""
+        near, out = ca.SX(nominal), ca.SX(far)
+        for _ in range(_DOMAIN_BISECTIONS):
+            mid = 0.5 * (near + out)
+            ok = _finite(g(mid))
+            near, out = ca.if_else(ok, mid, near), ca.if_else(ok, out, mid)
+        return ca.if_else(_finite(g(far)), far, near)
+
     width = hi - lo
-    candidates = [(lo, hi)]
-    for k in range(1, _WIDENINGS + 1):
+    lo1, hi1 = in_domain(lo - width), in_domain(hi + width)
+    candidates = [(lo, hi), (lo, hi1), (lo1, hi), (lo1, hi1)]  # the first widening stops at a domain boundary
+    for k in range(2, _WIDENINGS + 1):
         grow = (2.0**k - 1.0) * width  # each side alone first: one side may be a domain boundary (sqrt, log)
         candidates += [(lo, hi + grow), (lo - grow, hi), (lo - grow, hi + grow)]
     tests = [(ak, bk, g(ak) * g(bk) <= 0) for ak, bk in candidates]
@@ -166,9 +181,14 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
     return ca.if_else(ca.fabs(step) <= ca.fabs(b - a) + _STEP_TOL * (1 + ca.fabs(t)), t - step, t)
 
 
+def _finite(e: ca.SX) -> ca.SX:
+    """1 where ``e`` is finite (neither inf nor NaN), else 0."""
+    return ca.fabs(e) < ca.inf
+
+
 def _at_root(ge: ca.SX, dge: ca.SX, e: float) -> ca.SX:
     """Whether the Newton step ``ge / dge`` from ``e`` is within ``_STEP_TOL (1 + |e|)`` (an infinite slope: no)."""
-    return (ca.fabs(ge) <= _STEP_TOL * (1 + abs(e)) * ca.fabs(dge)) * (ca.fabs(dge) < ca.inf)
+    return (ca.fabs(ge) <= _STEP_TOL * (1 + abs(e)) * ca.fabs(dge)) * _finite(dge)
 
 
 def _linear_solution(R: ca.SX, wb: ca.SX, w0: np.ndarray) -> ca.SX:

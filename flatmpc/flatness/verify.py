@@ -205,7 +205,8 @@ def _singular_search(
     if nu == 1:
         scale = box_max**2
     else:
-        dets = np.abs(np.linalg.det(B_all.reshape(nu, n, nu).transpose(1, 0, 2)))
+        with np.errstate(invalid="ignore"):  # NaN blocks where the maps have no value
+            dets = np.abs(np.linalg.det(B_all.reshape(nu, n, nu).transpose(1, 0, 2)))
         scale = float(np.max(np.where(np.isfinite(dets), dets, 0.0))) ** 2 or 1.0
     f = ca.substitute(det**2 / scale, system.p, ca.DM(system.p_default))
     best_val, best_w = float(np.min(meas)), W[:, int(np.argmin(meas))]
