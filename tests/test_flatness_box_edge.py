@@ -6,6 +6,7 @@ widened bracket leaves the domain (a sqrt of a negative level), the solve found 
 the verification failed. A coupled block's Newton overshoots a root next to a domain boundary
 from the box's centre, and a residual NaN in one entry passed the convergence test. The systems:
 the trial's twin tanks (``tests/natural_models/twin_tanks.py``) and small residuals of our own.
+Last, the verification's failure message: the samples' count, a point between them, its digits.
 """
 
 from __future__ import annotations
@@ -106,3 +107,15 @@ def test_twin_tanks_levels_below_the_box_down_to_the_domain_boundary() -> None:
     ver = derive_flatness(system, box={"h1": (-0.3, 1.5)}).verification  # past the boundary: its h1 < 0 fail
     assert not ver.passed and abs(ver.failed_fraction - 0.3 / 1.8) < 0.02
     assert f"{round(ver.failed_fraction * ver.n_samples)} of {ver.n_samples} samples" in ver.message
+
+
+def test_the_failure_message_counts_the_samples_and_names_a_point_between_them() -> None:
+    from flatmpc.flatness.verify import _failure_message
+
+    point = {"h1": 0.02, "h4": 0.05162032818381916}
+    between = _failure_message("from_flat", "no solution", point, float("inf"), 1e-8, 0, 1024, True)
+    assert between.startswith("from_flat fails on 0 of 1024 samples (0 %) and at a point between them")
+    assert "no finite round trip" in between and "inf" not in between
+    assert "h4 = 0.05162032818381916" in between  # every digit: the point reproduces the failure
+    sampled = _failure_message("from_flat", "another branch", point, 0.25, 1e-8, 15, 1024, False)
+    assert sampled.startswith("from_flat fails on 15 of 1024 samples (1.46 %); worst: relative round-trip error 0.25")

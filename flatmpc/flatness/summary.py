@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import tempfile
@@ -154,8 +155,10 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
                  f"{ver.tolerance:g})")
     lines.append(f"  round trip state  max |from_flat(to_flat(x)) - x| / (1 + |x|)      = {ver.round_trip_state:.3e}")
     lines.append(f"  round trip input  max |flat_input(input_map(v)) - v| / (1 + |v|)   = {ver.round_trip_input:.3e}")
-    lines.append(f"  failing samples   {100 * ver.failed_fraction:.3g} %, worst relative error found "
-                 f"{ver.worst_error:.3e}")
+    worst = f"{ver.worst_error:.3e}" if math.isfinite(ver.worst_error) else "inf (an inverse has no solution there)"
+    between = ver.failed_fraction == 0 and ver.worst_error >= ver.tolerance  # the local search's point
+    lines.append(f"  failing samples   {100 * ver.failed_fraction:.3g} %, worst relative error found {worst}"
+                 + (" at a point between the samples" if between else ""))
     if sys_.nu == 1:
         lines.append(
             f"  decoupling |dv/du| over the box: smallest {ver.decoupling_min:.4g}, largest sampled "
