@@ -46,6 +46,9 @@ def test_twin_tanks_inverse_on_the_faces_of_its_box() -> None:
     np.testing.assert_allclose(np.asarray(maps.from_flat(z, np.zeros(0), p), dtype=float).reshape(-1), x,
                                rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(maps.evaluate_state(z), x, rtol=1e-13, atol=1e-15)
+    _, S, _ = maps.linearize_state_map(z, [])  # the implicit function's derivatives there: (dz/dx)^-1
+    J = ca.Function("J", [system.x, system.p], [ca.jacobian(maps.z_expr, system.x)])
+    np.testing.assert_allclose(S, np.linalg.inv(np.asarray(J(x, p), dtype=float)), rtol=1e-10, atol=1e-12)
     lo = np.array([s.range[0] for s in system.states])
     hi = np.array([s.range[1] for s in system.states])
     rng = np.random.default_rng(3)
