@@ -121,6 +121,7 @@ def _natural(model: str, scenario: str | None, duration: float, limits: dict, ro
     return replace(exp, scenario=replace(exp.scenario, Np=10))
 
 
+@pytest.mark.slow  # 14 s: the nonlinear export's compile
 def test_maglev_off_box_and_singular_coil_take_the_python_laws_in_the_exported_c(tmp_path):
     exp = _natural("maglev", "coil_start", 0.2, {"u": (0.0, 15.0)})
     c = exp.make_controller("mpc-df", engine="python", solver="daqp")
