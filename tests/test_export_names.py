@@ -3,8 +3,9 @@
 Each exported kernel has its sizes compiled in; two exports sharing a kernel function's name would,
 linked together, run one definition for both (a static archive gives the first one, shared libraries
 interpose). ``<tag>_names.h`` prefixes every external name of the kernel's translation unit with the
-tag: here the quarter car's highway_bump (the step with rows, linear map) and the maglev (the
-nonlinear-map step), compiled, share no global symbol but CasADi's standard helpers.
+tag, CasADi's helpers (casadi_sq, casadi_fmax, ...) through its CODEGEN_PREFIX: here the quarter car's
+highway_bump (the step with rows, linear map) and the maglev (the nonlinear-map step), compiled, share no
+global symbol, and a program linked against both libraries initializes and runs each.
 """
 
 from __future__ import annotations
@@ -53,7 +54,30 @@ def test_two_exported_kernels_share_no_symbol(tmp_path: Path) -> None:
     assert f"#define cd_run {ta}_cd_run" in header  # the re-condensing's sizes are compiled in
     ga, gb = _globals(a.out_dir, ta), _globals(b.out_dir, tb)
     assert f"{ta}_flatmpc_force_qp_first" in ga and f"{tb}_flatmpc_force_qp_first" in gb
-    shared = ga & gb
-    # CasADi's own helpers (copy, fmin, ...): the same code in every generated source
-    assert all(n.startswith("flatmpc_kernel_cg_") for n in shared), sorted(shared)
-    assert all(n.startswith(f"{ta}_") or n.startswith("flatmpc_kernel_cg_") for n in ga), sorted(ga)[:10]
+    assert not ga & gb, sorted(ga & gb)
+    assert all(n.startswith(f"{ta}_") for n in ga), sorted(n for n in ga if not n.startswith(f"{ta}_"))[:10]
+    assert f"{ta}_cg_fmax" in ga or f"{ta}_cg_sq" in ga  # CasADi's helpers carry the tag too
+    # one program linked against both static libraries (DAQP's objects are the same code in both archives)
+    for out, tag in ((a.out_dir, ta), (b.out_dir, tb)):
+        subprocess.run(["make", "-s", "-C", str(out), f"lib{tag}.a"], check=True, capture_output=True)
+    main = tmp_path / "two.c"
+    main.write_text(f"""#include <stdio.h>
+#include <stdlib.h>
+#include "{ta}.h"
+#include "{tb}.h"
+int main(void) {{
+  {ta}_t* a = calloc(1, {ta}_sizeof());
+  {tb}_t* b = calloc(1, {tb}_sizeof());
+  int ok = a && b && {ta}_init(a) == 0 && {tb}_init(b) == 0;
+  printf("%d\\n", ok);
+  if (a) {ta}_free(a);
+  if (b) {tb}_free(b);
+  free(a); free(b);
+  return ok ? 0 : 1;
+}}
+""")
+    exe = tmp_path / "two"
+    subprocess.run([*CC, "-std=c99", f"-I{a.out_dir}", f"-I{b.out_dir}", str(main), str(a.out_dir / f"lib{ta}.a"),
+                    str(b.out_dir / f"lib{tb}.a"), "-lm", "-o", str(exe)], check=True, capture_output=True, text=True)
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and run.stdout.strip() == "1", (run.stdout, run.stderr)

@@ -173,7 +173,26 @@ def _check_rows(res: object, controller: object = None) -> int:
     print(out.strip())
     if code != 0 and (hint := _python_fallback_hint(controller)) is not None:
         print(hint)
+    if code != 0 and (hint := _iteration_tolerance_hint(d, cmp)) is not None:
+        print(hint)
     return 0 if code == 0 else 1
+
+
+def _iteration_tolerance_hint(data: object, cmp: object) -> str | None:
+    """The line that says a nonlinear export's replay differs by less than the iterations' stopping tolerance
+    (the C and the Python step may stop at iterates that differ by rounding), or None."""
+    reals = getattr(data, "reals", None)
+    if reals is None or "lin_tol" not in reals:
+        return None
+    lin_tol = float(reals["lin_tol"])
+    worst = max(float(cmp.max_rel_u), float(cmp.max_rel_plan))  # type: ignore[attr-defined]
+    if not worst <= lin_tol:
+        return None
+    return (f"note: the replay differs by {worst:.3g} (relative), within the iterations' stopping tolerance "
+            f"linearization_tol = {lin_tol:g}: the iterations along the plan stop where the plan moves by less than "
+            "that, and the C and the Python step can stop at iterates that differ by rounding (both within the "
+            "tolerance of the same fixed point). Export with a tighter one (--set linearization_tol=1e-6, more QP "
+            "solves per step) to check the kernel to 1e-9.")
 
 
 def _python_fallback_hint(controller: object) -> str | None:
