@@ -191,7 +191,7 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
 }
 
 /* The iterations on the plant's samples from Vlin (iterated._iterate_sampled). */
-static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
+static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_start) {
   int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
@@ -203,8 +203,8 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
     sample(k, k->Vlin, k->X, k->W3);
   }
   for (it = 0; it < k->L; it++) {
-    int flag, taken = 0, full = 0, lowest = 0, small;
-    double m0, m_low = INFINITY, a_low = 1.0;
+    int flag, taken = 0, full = 0, small;
+    double m0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
     if (flag == FLATMPC_NL_NONFINITE) break;
@@ -230,19 +230,14 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step) {
         memcpy(k->Vnew, k->Vtry, sizeof(double) * NU);
         break;
       }
-      if (mt < lowered(m_low)) { /* the least bad: a shorter step lower by rounding only is not it */
-        lowest = 1;
-        m_low = mt;
-        a_low = a;
-      }
       if (small) break; /* a QP step within the tolerance that does not lower the merit: converged */
     }
-    if (!taken && !k->have_s && must_step && lowest) {
-      double a = a_low;
-      taken = 1;
-      for (n = 0; n < NU; n++) k->Vnew[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
-    }
-    if (!taken) {
+    if (!taken) { /* nothing lowers the start's merit: the first solve keeps the start (iterated._iterate_sampled) */
+      if (!k->have_s && (must_step || (keep_start && small))) {
+        k->have_s = 1;
+        k->flag_s = flag;
+        for (n = 0; n < NU; n++) k->Vs[n] = k->Vlin[n] / Dv[n];
+      }
       k->converged = small;
       break;
     }
@@ -290,7 +285,7 @@ static void samples_from_starts(flatmpc_nl_step_t* k) {
     for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
   else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
   phase(k, P_STARTS);
-  sampled_iterations(k, start != 1);
+  sampled_iterations(k, start != 1 && !k->warm, k->warm);
   phase(k, P_SAMPLED);
 }
 
@@ -526,6 +521,7 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
     samples_from_starts(k);
     if (k->have_s && solved(k->flag_s)) return output(k);
     memcpy(k->Vlin, k->V0, sizeof(double) * NLS_NU(k)); /* it failed: the chain's iterations, as on a cold step */
+    k->warm = 0;
   }
   cold_start(k);
   chain_iterations(k);

@@ -39,11 +39,14 @@ SQP step on the sampled model. They start from the lowest-merit plan of the chai
 the shifted previous plan and the LQR law plan (:func:`_merit`: the cost on the samples with
 every row's excess at the exact penalty; a plan lower by rounding only, :data:`MERIT_RTOL`, does not
 replace one before it in that order), and each QP step is backtracked on that merit
-(:data:`_BACKTRACK`); the first solve with no plan to keep takes its least bad step. A step whose
+(:data:`_BACKTRACK`); a first solve that lowers nothing keeps its start (its samples are finite: a plan
+to apply; its least bad step measured up to 1e5 times the start's merit near a singular set). A step whose
 previous plan the samples' iterations ended on near their fixed point (the plan settled, or the last
 iteration's whole QP step lowered the merit: ``state.sampled_plan``) skips the chain's iterations: the
-samples' iterations start from the shifted plan or the LQR law's plan, and only where they do not solve
-does the step run the chain's iterations as a cold step does (``chain_every_step=True``: on every step).
+samples' iterations start from the shifted plan or the LQR law's plan (a first QP step within the
+tolerance that lowers nothing keeps that start: converged), and where they do not solve, or their first QP
+step beyond the tolerance lowers nothing, the step runs the chain's iterations as a cold step does
+(``chain_every_step=True``: on every step).
 Measured (tests/natural_models/, Np = 10 and 20, the Python step): the QP solves per step fall from
 3.4-6.0 to 1.9-3.8 (the maglev's from 3.97 to 2.16); the closed-loop cost of the maglev, the CSTR, the
 tanh motor, the fluid heater and the lagged carts stays within 0.01 %, the two-actuator chain's within
@@ -241,7 +244,8 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         n_w = 0
         if st.sampled_plan and st.have_plan and not ctrl.options.chain_every_step:
             # the previous plan came from the samples' converged iterations: continue from it, without the chain
-            res_s, n_w, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, None, D_start)
+            res_s, n_w, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, None, D_start,
+                                                         warm=True)
             if res_s is not None and res_s.ok:
                 st.sampled_plan = converged
                 return res_s, n_w
@@ -258,11 +262,13 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
 
 def _sampled_from_starts(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
                          Dr: np.ndarray, V_lin: np.ndarray, res_c: QPResult | None,
-                         D_start: np.ndarray) -> tuple[QPResult | None, int, bool]:
+                         D_start: np.ndarray, warm: bool = False) -> tuple[QPResult | None, int, bool]:
     """The samples' iterations (:func:`_iterate_sampled`) from the lowest-merit plan of the chain's (``res_c``,
     when it solved), the shifted previous plan ``V_lin`` and the LQR law's, in that order: a start lower by
     rounding only does not replace one before it. From the chain's plan, an iteration that lowers nothing keeps it
-    (the result None); from the others the first solve takes its least bad step."""
+    (the result None: the chain's own); from the others a first solve that lowers nothing keeps that start, except
+    on a ``warm`` step (one that continues a converged plan): there only a first QP step within the tolerance keeps
+    the start (converged), one beyond it that lowers nothing gives None (the caller runs the cold step)."""
     V_chain = ctrl.Dv * res_c.x if res_c is not None and res_c.ok else None
     cands = [V_lin, V_chain, _law_plan(ctrl, z)]
     start, m_start = -1, np.inf
@@ -274,7 +280,8 @@ def _sampled_from_starts(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray
         m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
         if start < 0 or m < _lowered(m_start):
             start, m_start = j, m
-    return _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start, start != 1)
+    return _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start,
+                            start != 1 and not warm, warm)
 
 
 def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
@@ -379,7 +386,7 @@ def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.n
 
 def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
                      Dr: np.ndarray, V_lin: np.ndarray, D_start: np.ndarray,
-                     must_step: bool) -> tuple[QPResult | None, int, bool]:
+                     must_step: bool, keep_start: bool = False) -> tuple[QPResult | None, int, bool]:
     """:func:`iterate` on the plant's own samples (:mod:`.plan_sample`): x_i = X_i + W3_i (V - V_lin) with X, W3
     the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
     step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
@@ -415,7 +422,6 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
         floor = SETTLE_FLOOR * float(np.max(dv))
         small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
         taken, full = None, False
-        lowest, m_low = None, np.inf
         for a in _BACKTRACK:
             V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
             X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
@@ -423,12 +429,14 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             if m_try < m0:
                 taken, full = V_try, a == 1.0
                 break
-            if m_try < _lowered(m_low):  # the least bad: a shorter step lower by rounding only is not it
-                lowest, m_low = V_try, m_try
             if small:
                 break  # a QP step within the tolerance that does not lower the merit: converged
-        if taken is None and res is None and must_step:
-            taken = lowest  # the first solve, and no plan to keep instead: its least bad step
+        if taken is None and res is None and (must_step or (keep_start and small)):
+            # nothing lowers the start's merit: the start is the best plan there is (finite samples, finite merit;
+            # the first solve's least bad step measured up to 1e5 times the start's merit near a singular set)
+            res = dataclasses.replace(step, x=V_lin / dv)
+            converged = small
+            break
         if taken is None:
             converged = small
             break
