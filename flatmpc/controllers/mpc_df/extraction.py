@@ -316,8 +316,10 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
         )
     if getattr(c, "reference", None) is not None and sparse_constants:
         raise ConfigurationError(
-            f"flatmpc export: {c.name} tracks a reference ({type(c.reference).__name__}); the exported C "
-            "regulates to the flat origin only. Export without reference= (references are not exported yet)."
+            f"flatmpc export: {c.name} tracks a setpoint or trajectory, and without QP rows (no input or state "
+            "limits) the exported C is the box-QP step, which regulates to the flat origin only; the export with "
+            "QP rows takes references (as data, or at run time through <tag>_set_reference). Keep the model's "
+            "input limits (no --set u_min=None / u_max=None), or export a scenario without a setpoint."
         )
     guard = getattr(c, "_guard", None)
     singular_guard = guard is not None and getattr(guard, "_check", None) is not None
