@@ -251,12 +251,14 @@ class MPCDFOptions:
         ``Experiment``) choose the one matching the scenario's ``input_hold``.
     hold_update_tol : float or None
         ``prediction_hold="u"`` only. None (default): the within-sample feedback K is evaluated
-        once, at the operating point. A number: at every Python step K is evaluated anew
+        once, at the operating point. A number: at every step K is evaluated anew
         (``hold_update_along``), and when it moved by more than this (relative to the largest
         entry of its column) the chain is re-discretized and the condensed terms and the QP's
-        Hessian are rebuilt (:mod:`flatmpc.controllers.mpc_df.prediction`; the C step does not do
-        this, so it runs the Python step). For plants whose damping or stiffness varies with the
-        state under binding limits (docs/limits.md measures it). Linear state maps only.
+        Hessian are rebuilt (:mod:`flatmpc.controllers.mpc_df.prediction`; the C steps with QP rows
+        do the same, linear and nonlinear state maps, and the export writes them; the box-QP C step
+        does not, so it runs the Python step). For plants whose damping or stiffness varies with the
+        state under binding limits (docs/limits.md measures it); a nonlinear state map needs
+        ``linearization="plan"`` and ``hold_update_along="plan"``.
     hold_update_along : {"plan", "state"}
         Where ``hold_update_tol`` evaluates K: ``"plan"`` (default), at every stage's state and
         input along the prediction of the shifted previous plan (a chain that varies over the
