@@ -475,7 +475,7 @@ static void cold_start(flatmpc_nl_step_t* k) {
 }
 
 int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
-  int i, r, c, a, b, nx = NLS_nx(k), nb = NLS_nb(k), nu = NLS_nu(k), Np = NLS_Np(k);
+  int i, r, c, a, b, nx = NLS_nx(k), nb = NLS_nb(k), Np = NLS_Np(k);
   double *S = k->f[F_S], *z = k->f[F_Z], *status = k->f[F_STATUS], *prof = k->f[F_PROF];
   k->t_begin = k->t_phase = nl_now();
   memset(prof, 0, sizeof(double) * P_N);
