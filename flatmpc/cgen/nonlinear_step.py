@@ -38,9 +38,11 @@ glibc x86-64; from_flat's body at -O2 (the library, over 100 kB, is built at -O1
 
 Profile: the fields ``prof`` (:data:`PROFILE`, the last step's wall time [s] by phase and by part) and
 ``calls`` (:data:`CALLS`). Measured (maglev ``coil_start``, Np = 10, u in [0, 30] V, each step's fastest of
-10 replays of the closed loop, load 3 on the shared 2-core AMD EPYC): 59 us per step, of it from_flat and the
-state map's Jacobian along 2.0 plans 12.5 us, the plant's samples with their Jacobians along 2.0 plans 14.6 us
-and without along 5.1 plans 8.3 us, 4.0 QPs 18.4 us (DAQP and the actuator rows 12.1 us), 5.1 merits 1.7 us.
+10 replays of the closed loop, load 0.8 on the shared 2-core AMD EPYC): 35.0 us per step, of it the plant's
+samples with their Jacobians along 2.15 plans 15.1 us and without along 4.2 plans 6.9 us, 2.16 QPs 9.6 us
+(DAQP and the actuator rows 6.1 us), 4.2 merits 1.3 us; from_flat along the plan 0.02 times per step (the
+steps that continue a converged plan skip the chain's iterations; with ``chain_every_step=True`` 2.0 times,
+and 4.0 QPs: 59 us at load 3).
 
 Per step::
 
