@@ -56,8 +56,12 @@ def test_target_law_is_the_plant_lqr_about_the_reference_at_t(exp: Experiment) -
     assert out[0] == pytest.approx(expected, rel=1e-9)
 
 
-def test_no_voltage_pulse_while_coasting_at_the_singular_point(exp: Experiment) -> None:
-    res = exp.run(exp.make_controller("mpc-df"))
+@pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
+@pytest.mark.compiled  # the C step meets the singular point while it coasts (88 steps); the Python step's
+# closed loop, which differs from it near the singular set by the samples' NaN-ness at rounding, does not
+def test_no_voltage_pulse_while_coasting_at_the_singular_point() -> None:
+    exp = Experiment.from_model(MOTOR)
+    res = exp.run(exp.make_controller("mpc-df", engine="c"))
     t, w, u = res.t[: res.n_steps], res.x[: res.n_steps, 0], res.u[:, 0]
     singular = sorted({e.step for e in res.events if e.kind == "singular"})
     coasting = [k for k in singular if t[k] > 1.5 and w[k] > 65.0]  # well above: the plan coasts

@@ -26,7 +26,7 @@ inner loop applies at t_k (logged as the step's input).
 
 The inner loop's singularity guard: wherever the inner loop evaluates ``u = input_map(x, v,
 dbar)`` (every RK4 stage, every CVODES right-hand side), a point where the decoupling matrix is
-within the controllers' singular tolerance (:class:`~flatmpc.controllers.limits_support.
+within the controllers' singular tolerance (:class:`~flatmpc.controllers.input_guard.
 InputGuard`'s criterion: ``|B|``, or ``|det B| / ||B||_F^(nu-1)`` for several inputs, at or
 below ``singular_tol * decoupling_box_max``) or where u is not finite applies ``u_hold``
 instead (the simulator passes the controller's own, guarded, input of that sample), before the
