@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from flatmpc import Experiment
+from flatmpc.compiled.codegen import find_compiler
 
 MOTOR = str(Path(__file__).with_name("natural_models") / "series_field_motor.py")
 J_, KF, R_, B, FC, WS, C0, W0 = 0.01, 0.02, 0.5, 1e-3, 0.1, 0.5, 0.05, 50.0  # the model file's values
