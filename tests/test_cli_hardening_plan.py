@@ -31,6 +31,7 @@ def maps():
     return derive_flatness(load_model(str(CSTR)).system)
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_the_shortest_T_the_refusal_names_plans_and_is_the_minimum_time(maps):
     with pytest.raises(PlanInfeasibleError) as info:
         plan_optimal(maps, START, END, T=25.0, limits=LIMITS)
@@ -69,6 +70,7 @@ def test_a_backoff_that_makes_the_plan_infeasible_is_dropped(maps):
     assert setup.backoff.get("Tc", 0.0) < 0.01 and setup.n_intervals >= 2 * setup.base_intervals
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_plan_cli_names_a_T_that_plans_and_the_end_input_flag(capsys):
     common = ["plan", str(CSTR), "--from", "conc=0.5", "--to", "conc=0.4", "--optimal", "--cost", "effort",
               "--limit", "Tc=285:305"]

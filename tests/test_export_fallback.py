@@ -99,6 +99,7 @@ def _replay_with_faults(c: object, res: object, inject: object,
     return cmp, plan, fix, faulty
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_quarter_car_dropouts_take_the_python_fallbacks_in_the_exported_c(tmp_path):
     exp = Experiment.from_model("quarter_car", scenario="highway_bump", command="export")
     c = exp.make_controller("mpc-df", engine="python", solver="daqp")

@@ -146,6 +146,7 @@ def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
 
 
 @needs_cc
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_a_reference_that_moves_is_a_run_time_input(tmp_path):
     """The motor's 4 rad step at 50 ms (speed_limit): the recording carries each step's [z_ref; v_ref] (replay
     version 3), the exported step takes it through <tag>_set_reference and computes x_ref in C; u and plan
@@ -185,6 +186,7 @@ def test_unsupported_nonlinear_configurations_say_what_and_what_to_do(case, opts
 
 
 @needs_cc
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_a_failed_qp_takes_the_all_soft_recovery_in_the_exported_c(tmp_path):
     """A hard speed band the motor at 1 rad cannot reach at once (-4 <= w <= -3 rad/s): infeasible QPs, the
     all-soft recovery in the Python step and in the exported C on the same steps (status INACCURATE), no

@@ -106,6 +106,7 @@ def test_the_exported_step_replays_the_python_step(case, tmp_path):
 
 @needs_cc
 @compiled
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_the_tolerance_is_the_conditioning_of_the_qp_with_its_soft_rows(tmp_path):
     """Two carts with soft speed rows under a heavy L2 penalty: cond(Hs) = 1.2e4, with the soft rows'
     penalty 2.3e7. The replay agrees to about 1e-7 on u (where u sits at its limit 0, absolute), which

@@ -304,6 +304,7 @@ def test_damaged_or_missing_csv_and_npz(result: SimulationResult, tmp_path: Path
 # ------------------------------------------------------------------------------------------ reproduce
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_interrupted_reproduction_keeps_the_old_one(tmp_path: Path) -> None:
     from flatmpc.reproduce import DEFAULT_RUNS, reproduce
 

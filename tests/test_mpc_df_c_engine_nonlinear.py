@@ -113,8 +113,8 @@ def test_the_c_step_equals_the_python_step_over_whole_runs_at_np_20(model: str, 
 
 
 @needs_cc
-@pytest.mark.parametrize("opts", [{"linearization_iterations": 1},
-                                  pytest.param({"chain_every_step": True}, marks=pytest.mark.slow)],
+@pytest.mark.slow  # two closed loops with a compile: 8-16 s
+@pytest.mark.parametrize("opts", [{"linearization_iterations": 1}, {"chain_every_step": True}],
                          ids=["real-time-iteration", "chain-every-step"])
 def test_the_c_step_equals_the_python_step_in_the_other_iteration_modes(opts: dict) -> None:
     """The real-time iteration (one QP per step once the plans continue) and the chain's iterations on every

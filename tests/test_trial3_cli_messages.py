@@ -87,6 +87,7 @@ def test_export_counts_qp_solves(tmp_path: Path, capfd: pytest.CaptureFixture[st
 
 
 @pytest.mark.compiled
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_failed_check_names_the_singular_start(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     # started at the lever's singular point: the Python step falls back there, the exported C step does not
     from flatmpc.export import compiler_or_reason
