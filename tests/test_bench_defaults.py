@@ -153,6 +153,7 @@ def test_set_rows_that_cannot_run_on_a_model_are_skipped_named_ones_are_not(monk
         run_bench(["mpc-df"], steps=40, repeat=1, warmup=5)
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_ipopt_with_fewer_timed_runs_than_the_row_keeps_the_speed_ratio(monkeypatch: pytest.MonkeyPatch) -> None:
     from flatmpc.controllers.nmpc import NMPCController
 

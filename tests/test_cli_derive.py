@@ -50,6 +50,7 @@ def test_derive_strict_fails_when_verification_fails(capsys: pytest.CaptureFixtu
     assert "FAILED" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_python_dash_m_flatmpc_derive(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "flatmpc", "derive", "two_link_arm"], cwd=tmp_path, capture_output=True, text=True,

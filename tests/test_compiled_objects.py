@@ -173,6 +173,7 @@ _WORKER = textwrap.dedent("""
 
 
 @needs_cc
+@pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_two_processes_building_daqp_at_once_share_the_cache(tmp_path: Path) -> None:
     """Two fresh processes build the vendored DAQP (three objects and a library) into one empty cache at
     the same time: both solve, and every entry left verifies against its manifest."""
