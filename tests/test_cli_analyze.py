@@ -56,6 +56,7 @@ def test_analyze_zu_output(capsys: pytest.CaptureFixture[str]) -> None:
     assert "L = zu is not a flat output" in out and "derive_flatness" not in out
 
 
+@pytest.mark.slow  # over 4 s: the default run stays within its 3 minutes
 def test_analyze_model_file_with_extension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "quad2d.py"
     path.write_text(QUADROTOR)

@@ -14,6 +14,7 @@ from flatmpc.controllers.registry import controller_names
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
 
+@pytest.mark.slow  # over 4 s: the default run stays within its 3 minutes
 def test_cli_smoke_writes_table_json_csv_png(tmp_path, capsys):
     rc = main(["compare", "--controllers", "mpc-df,nmpc-ipopt,nmpc-sqp,passive", "--road", "paper",
                "--duration", "0.25", "--out", str(tmp_path)])

@@ -11,6 +11,8 @@ import pytest
 from flatmpc.experiment import Experiment
 from flatmpc.model_loader import load_model
 
+pytestmark = pytest.mark.slow  # its closed loops with the estimator take 17 s to set up
+
 CONTROLLERS = ("mpc-df", "nmpc-ipopt", "dfff")
 
 

@@ -82,8 +82,8 @@ def _check_replay(res: object, c: object, lib: RowsLibrary) -> object:
 
 
 @needs_cc
-@pytest.mark.parametrize("case", ["maglev", pytest.param("tanh_motor", marks=pytest.mark.slow),
-                                  pytest.param("lagged_carts", marks=pytest.mark.slow)])
+@pytest.mark.slow  # 11 s and more: an export's compile
+@pytest.mark.parametrize("case", ["maglev", "tanh_motor", "lagged_carts"])
 def test_the_exported_nonlinear_step_replays_the_python_step(case, tmp_path):
     """The ctypes replay, the exported C harness and bench, a reset, a non-finite measurement."""
     res, c = _export(case, tmp_path / case)

@@ -70,7 +70,8 @@ def _check_replay(case: str, res: object, c: object, lib: RowsLibrary) -> None:
 
 @needs_cc
 @compiled
-@pytest.mark.parametrize("case", ["highway_bump", pytest.param("drag_cart", marks=pytest.mark.slow)])
+@pytest.mark.slow  # 12 s: an export's compile
+@pytest.mark.parametrize("case", ["highway_bump", "drag_cart"])
 def test_the_exported_step_replays_the_python_step(case, tmp_path):
     """One export per case (built once): the ctypes replay, the exported C harness, the bench, a reset."""
     res, c = _export(case, tmp_path / case)

@@ -128,6 +128,7 @@ def test_quarter_car_own_output_is_flat(loaded_model) -> None:
     assert [d.rank_min for d in a.linearizability.distributions] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow  # over 4 s: the default run stays within its 3 minutes
 def test_planar_quadrotor_through_its_dynamic_extension() -> None:
     system = planar_quadrotor()
     a = analyze(system)

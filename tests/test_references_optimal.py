@@ -70,6 +70,7 @@ def test_optimal_plan_respects_binding_state_and_input_limits(dint):
     np.testing.assert_allclose(plan.z(np.array([-1.0, 0.0, 3.6, 9.0]))[:, 0], [0.0, 0.0, 1.0, 1.0], atol=1e-9)
 
 
+@pytest.mark.slow  # over 4 s: the default run stays within its 3 minutes
 def test_nonlinear_plan_with_a_quantity_limit_and_its_minimum_time(pendulum):
     p2p = plan_point_to_point(pendulum, {"angle": 0.0}, {"angle": 0.6}, T=0.5)
     assert {v.signal for v in p2p.check()} >= {"tau", "power"}  # a quantity limit is checked too
