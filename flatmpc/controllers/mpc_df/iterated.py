@@ -155,6 +155,14 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
     return V.reshape(-1) if np.all(np.isfinite(V)) else None
 
 
+def _chain_base(ctrl: Any, z: np.ndarray, dbar: np.ndarray) -> np.ndarray:
+    """Z without the plan's part, (Np, nz): the chain's free motion from z and the u-held prediction's drift."""
+    base = np.matmul(ctrl.terms.Phi3, z)
+    if ctrl.terms.Pd is not None or ctrl._Zr is not None:
+        base = base + ctrl._drift_z(dbar)
+    return base
+
+
 def no_state_reason(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> str | None:
     """Why a step of the plan linearization found no QP to solve, for the fallback's event (a failure path: it
     evaluates the maps again): the measured state without flat coordinates, or the first stage of the shifted
@@ -171,9 +179,7 @@ def no_state_reason(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> str | None:
     if ctrl._plan_lin is None:
         return None
     D = _stage_disturbance(ctrl, dbar)
-    base = np.matmul(ctrl.terms.Phi3, z)
-    if ctrl.terms.Pd is not None or ctrl._Zr is not None:
-        base = base + ctrl._drift_z(dbar)
+    base = _chain_base(ctrl, z, dbar)
     for what, V in (("the shifted previous plan", ctrl._shifted_plan() if ctrl.state.have_plan else None),
                     ("the flat LQR law's plan", _law_plan(ctrl, z))):
         if V is None:
@@ -290,14 +296,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     o = ctrl.options
     Np = ctrl.Np
 
-    def chain() -> np.ndarray:
-        """Z without the plan's part, (Np, nz): the free motion and the u-held prediction's drift."""
-        base = np.matmul(ctrl.terms.Phi3, z)
-        if ctrl.terms.Pd is not None or ctrl._Zr is not None:
-            base = base + ctrl._drift_z(dbar)
-        return base
-
-    base = chain()
+    base = _chain_base(ctrl, z, dbar)
     X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
     if not _finite(X, S3):
         # the first plan has no state in the maps (a ball in free fall under a coil switched on at 1 mA: with
@@ -314,7 +313,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         Dr_start = np.concatenate([Dr[None], ctrl._plan_lin.dr()[:-1]])
         D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
         if ctrl._stage_feedback(starts, V_lin, D_start, S_start, Dr_start):
-            base = chain()  # the chain re-discretized along the plan: its prediction anew
+            base = _chain_base(ctrl, z, dbar)  # the chain re-discretized along the plan: its prediction anew
             X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
     Psi3, dv = ctrl.terms.Psi3, ctrl.Dv
     res: QPResult | None = None
