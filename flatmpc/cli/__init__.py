@@ -65,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name != f"flatmpc.cli.{name}":
                 raise
             continue
-        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        # argparse %-formats a subcommand's help (not its description): a literal "%" is written "%%" there
+        p = sub.add_parser(name, help=mod.HELP.replace("%", "%%"), description=mod.HELP)
         mod.configure(p)
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the Python traceback of an error")
