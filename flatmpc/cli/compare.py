@@ -19,7 +19,8 @@ why (the controller's message) and what to do, the table, CSV and JSON show it a
 the other controllers run and are written as usual.
 
 Exit codes: 0 every controller ran without diverging or falling back on more than 10 % of its
-steps; 1 some controller did not (it diverged, fell back, or refused the configuration: everything
+steps; 1 some controller did not (it diverged, fell back or applied a safe or last input instead of its own
+on more than 10 % of its steps, or refused the configuration: everything
 else is still run and written, and the last line on stderr names them); 2 a usage error before any
 run (an unknown model, controller, road or option, a bad value, an option value a controller
 refuses: the message says which).
@@ -138,11 +139,16 @@ def run(args: argparse.Namespace) -> int:
         ahead = [f"{n} ({k} samples)" for n, k in reads.items() if k]
         print(f"note: {', '.join(ahead)} read the disturbance ahead, {', '.join(blind)} only its present value: "
               "the comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead.")
-    fell_back = []
+    from flatmpc.cli._replaced import replaced_input_warning
+
+    fell_back, replaced = [], []
     for r in res.runs:
         if (fb := fallback_warning(r.name, r.result.events, r.result.n_steps)) is not None:
             print(f"warning: {fb}")
             fell_back.append(r.name)
+        elif (rep := replaced_input_warning(r.name, r.result.events, r.result.n_steps)) is not None:
+            print(f"warning: {rep}")
+            replaced.append(r.name)
     if res.tracking:
         from flatmpc.metrics import tracking_table
 
@@ -154,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
     failed = [f"{r.name} diverged" for r in res.runs if r.diverged]
     # fell back: the table is kept, but the run was not the controller's own closed loop
     failed += [f"{n} fell back on more than 10 % of the steps" for n in fell_back]
+    failed += [f"{n} applied a safe or last input instead of its own on more than 10 % of the steps" for n in replaced]
     failed += [f"{r.name} refused the configuration" for r in res.refused]
     if failed:
         import sys

@@ -12,7 +12,8 @@ saves the trajectories as PNG (:func:`flatmpc.plotting.plot_runs`). A ``--road``
 scenario's without ``--duration`` runs the road's natural length (its events plus 2.5 s) and says
 so in a ``note:`` line. Exit codes: 0
 success, 1 a diverging run (the truncated log is still written with ``--out``) or a run whose
-controller fell back on more than ``FALLBACK_WARN_SHARE`` (10 %) of its steps (the table and files
+controller fell back, or applied a safe or last input instead of its own (a singular decoupling
+matrix, a non-finite input), on more than ``FALLBACK_WARN_SHARE`` (10 %) of its steps (the table and files
 are still written: the run is not the controller's closed loop) or whose state left its range by more
 than the range's width (a pendulum that fell, a reactor that ran away: the operating point is lost
 although the state stays inside the divergence limit), 2 an unknown
@@ -188,9 +189,11 @@ def run(args: argparse.Namespace) -> int:
     for e in result.events:
         if e.kind in WARNING_EVENTS:
             print(f"warning: {e.message}")
+    from flatmpc.cli._replaced import replaced_input_warning
     from flatmpc.controllers.registry import fallback_warning
 
-    fb = fallback_warning(controller.name, result.events, result.n_steps)
+    fb = (fallback_warning(controller.name, result.events, result.n_steps)
+          or replaced_input_warning(controller.name, result.events, result.n_steps))
     if fb is not None:
         print(f"warning: {fb}")
 
