@@ -190,14 +190,15 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
   }
 }
 
-/* The iterations on the plant's samples from Vlin (iterated._iterate_sampled). */
-static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_start) {
+/* The iterations on the plant's samples from Vlin (iterated._iterate_sampled); have_start: X and W3 hold Vlin's
+ * samples and their Jacobian already (samples_from_starts evaluated that start with it). */
+static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start) {
   int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
   k->have_s = 0;
   k->converged = 0;
-  sample(k, k->Vlin, k->X, k->W3);
+  if (!have_start) sample(k, k->Vlin, k->X, k->W3);
   if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW)) && law_plan(k)) {
     memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
     sample(k, k->Vlin, k->X, k->W3);
@@ -258,9 +259,12 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
 }
 
 /* The samples' iterations from the lowest-merit start of the chain's plan (when it solved), the shifted previous
- * plan V0 and the LQR law's, in that order (iterated._sampled_from_starts). */
+ * plan V0 and the LQR law's, in that order (iterated._sampled_from_starts). The first start evaluated is sampled
+ * with its Jacobian into X, W3 (the samples the same values as without it): it is mostly the one taken (the
+ * chain's plan on a cold step, V0 on a warm one: 197 of 202 steps on the tanh motor, 149 of 150 on the maglev),
+ * whose iterations then start without sampling it again. */
 static void samples_from_starts(flatmpc_nl_step_t* k) {
-  int n, jj, start = -1, NU = NLS_NU(k);
+  int n, jj, start = -1, first = -1, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
   double m_start = INFINITY;
   const double* Dv = k->f[F_DV];
   int chain_ok = k->have_c && solved(k->flag_c);
@@ -273,8 +277,14 @@ static void samples_from_starts(flatmpc_nl_step_t* k) {
       for (n = 0; n < NU; n++) k->Vnew[n] = Dv[n] * k->Vc[n];
     }
     if (j == 2 && !law_plan(k)) continue;
-    sample(k, V, k->Xb, NULL);
-    mj = nl_finite(k->Xb, NLS_Np(k) * NLS_nx(k)) ? merit(k, k->Xb, V) : INFINITY;
+    if (first < 0) {
+      first = j;
+      sample(k, V, k->X, k->W3);
+      mj = nl_finite(k->X, nX) ? merit(k, k->X, V) : INFINITY;
+    } else {
+      sample(k, V, k->Xb, NULL);
+      mj = nl_finite(k->Xb, nX) ? merit(k, k->Xb, V) : INFINITY;
+    }
     if (start < 0 || mj < lowered(m_start)) {
       start = j;
       m_start = mj;
@@ -285,7 +295,7 @@ static void samples_from_starts(flatmpc_nl_step_t* k) {
     for (n = 0; n < NU; n++) k->Vlin[n] = Dv[n] * k->Vc[n];
   else memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
   phase(k, P_STARTS);
-  sampled_iterations(k, start != 1 && !k->warm, k->warm);
+  sampled_iterations(k, start != 1 && !k->warm, k->warm, start == first);
   phase(k, P_SAMPLED);
 }
 
