@@ -269,3 +269,45 @@ def test_repr_and_not_picklable(rk4: ca.Function) -> None:
     assert repr(ff) == "FastFunction('quarter_car_plant_step', mode='buffer')"
     with pytest.raises(TypeError, match="pickled"):
         pickle.dumps(ff)
+
+
+@needs_cc
+def test_a_lazy_function_builds_on_prepare_or_its_first_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Nothing is compiled at construction; ``prepare`` (in the background inside concurrent_builds) or the first
+    call builds it; either way it evaluates as the eager one."""
+    from flatmpc.compiled.deferred import concurrent_builds
+
+    monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path))
+    x = np.array([0.3, -1.2, 2.0])
+    M = np.arange(6.0).reshape(3, 2) - 2.5
+    y = np.array([0.7, -0.4])
+    eager = FastFunction(mimo(), mode="compiled")
+    fill([eager], {"x": x, "M": M, "y": y})
+    eager()
+    monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path / "empty"))
+    before = codegen.stats["compiled"]
+    called, prepared = FastFunction(mimo(), lazy=True), FastFunction(mimo(), lazy=True)
+    assert codegen.stats["compiled"] == before and not (tmp_path / "empty").exists()
+    with concurrent_builds():
+        prepared.prepare()
+        prepared.prepare()  # a second prepare does nothing
+    assert prepared._pending is None and prepared.mode == "compiled"
+    assert codegen.stats["compiled"] == before + 1  # built once, into the empty cache
+    fill([called, prepared], {"x": x, "M": M, "y": y})
+    called()  # built now, from the cache the prepared one filled
+    prepared()
+    assert called.mode == "compiled" and codegen.stats["compiled"] == before + 1
+    for ff in (called, prepared):
+        np.testing.assert_array_equal(ff.res["Mt"], eager.res["Mt"])
+        np.testing.assert_array_equal(ff.res["v"], eager.res["v"])
+
+
+def test_a_lazy_function_in_buffer_mode_is_built_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``lazy`` defers a compile only: in buffer mode there is none, the function is bound at construction."""
+    monkeypatch.setenv("FLATMPC_FAST_MODE", "buffer")
+    ff = FastFunction(mimo(), lazy=True)
+    assert ff._pending is None and ff.mode == "buffer"
+    ff.prepare()
+    fill([ff], {"x": np.ones(3), "M": np.ones((3, 2)), "y": np.ones(2)})
+    ff()
+    assert np.all(np.isfinite(ff.res["v"]))

@@ -220,10 +220,34 @@ def test_daqp_libraries_share_their_objects(fresh_cache: Path) -> None:
     assert sorted(objects) == ["daqp_1", "daqp_2", "daqp_3"]
     assert len(rest) < 0.2 * sum(len(u) for u in objects.values())  # the headers only
     CompiledDaqp(2, 2, 0)
+    daqp = set(fresh_cache.glob("obj_*.o"))
+    assert len(daqp) == 3
     n = np.ones(2)
     CompiledSoftQP(2, 1, np.array([True]), -10 * n, 10 * n, np.ones(1), np.ones(1), np.eye(2), n, np.ones((1, 2)),
                    -np.ones(1), np.ones(1), 1e-9, 100)
-    assert len(list(fresh_cache.glob("obj_*.o"))) == 3 and len(list(fresh_cache.glob("fn_*.so"))) == 2
+    objs = set(fresh_cache.glob("obj_*.o"))  # DAQP's three, shared, and the soft-row QP's own (flatmpc_qp)
+    assert daqp < objs and len(objs) == 4 and len(list(fresh_cache.glob("fn_*.so"))) == 2
+
+
+def test_an_object_takes_the_header_groups_it_names() -> None:
+    """Its unit holds the headers of its groups in the source's order (all of them when it names none), so
+    that a solver's object does not change with the headers of the library it is part of."""
+    src = one_translation_unit(
+        "int rest;", object_headers("#define A 1", "a"), object_headers("#define SIZE 4", "sizes"),
+        object_headers("#define ALL 1"), separate_object("solver", "int solver;", ("a",)),
+        separate_object("kernel", "int kernel;", ("a", "sizes")),
+        separate_object("kernel", "int kernel2;", ("a", "sizes")),
+        separate_object("everything", "int e;"), separate_object("alone", "int alone;", ()))
+    rest, objects = split_objects(src)
+    assert objects["solver"] == "#define A 1\nint solver;\n"
+    assert objects["kernel"] == "#define A 1\n#define SIZE 4\nint kernel;\nint kernel2;\n"
+    assert objects["everything"] == "#define A 1\n#define SIZE 4\n#define ALL 1\nint e;\n"
+    assert objects["alone"] == "\nint alone;\n"
+    assert "#define SIZE 4" in rest and "int kernel;" not in rest and "int rest;" in rest
+    with pytest.raises(ValueError, match="different header groups"):
+        split_objects(separate_object("k", "int x;", ("a",)) + separate_object("k", "int y;"))
+    with pytest.raises(ValueError, match="letters, digits"):
+        object_headers("#define B 1", "no spaces")
 
 
 _COUNT_FORK_HANDLERS = textwrap.dedent("""

@@ -33,7 +33,7 @@ from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["CONDENSE_TEXTS", "CompiledCondense", "condense_templates"]
+__all__ = ["CONDENSE_TEXTS", "CompiledCondense", "condense_defines", "condense_templates"]
 
 CONDENSE_TEXTS = ("flatmpc_condense.h", "flatmpc_condense.c")
 """The re-discretization's and condensing's files in ``templates/``."""
@@ -41,13 +41,19 @@ CONDENSE_TEXTS = ("flatmpc_condense.h", "flatmpc_condense.c")
 _OUT = ("Phi", "Psi", "W3", "Hs", "Fs", "Gs", "Gds", "g0s", "Gr", "Kz", "Astate")
 
 
-def condense_templates(nx: int | None = None, nu: int | None = None, nb: int | None = None) -> list[str]:
-    """The texts of :data:`CONDENSE_TEXTS` (one translation unit's order); with the sizes given, compiled in
-    (``FLATMPC_CD_NX``, ``_NU``, ``_NB``: the small products unrolled; the same code without them)."""
-    from flatmpc.cgen.render import TEMPLATES
+def condense_defines(nx: int | None = None, nu: int | None = None, nb: int | None = None) -> list[str]:
+    """The lines ``#define FLATMPC_CD_NX nx`` (``_NU``, ``_NB``) of the sizes given."""
+    return [f"#define FLATMPC_CD_{n} {int(v)}" for n, v in (("NX", nx), ("NU", nu), ("NB", nb)) if v is not None]
 
-    head = [f"#define FLATMPC_CD_{n} {int(v)}\n" for n, v in (("NX", nx), ("NU", nu), ("NB", nb)) if v is not None]
-    return [*head, *((TEMPLATES / n).read_text() for n in CONDENSE_TEXTS)]
+
+def condense_templates(nx: int | None = None, nu: int | None = None, nb: int | None = None) -> list[str]:
+    """The texts of :data:`CONDENSE_TEXTS` for a library build (one translation unit's order,
+    :mod:`flatmpc.cgen.units`); with the sizes given, compiled in (``FLATMPC_CD_NX``, ``_NU``, ``_NB``: the
+    small products unrolled; the same code without them)."""
+    from flatmpc.cgen.units import sizes, template
+
+    head = condense_defines(nx, nu, nb)
+    return [*([sizes("\n".join(head) + "\n")] if head else []), *(template(n) for n in CONDENSE_TEXTS)]
 
 
 class CompiledCondense(OwnedKernel):

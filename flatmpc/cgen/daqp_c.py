@@ -67,8 +67,8 @@ def daqp_texts() -> list[str]:
     if missing:
         raise ConfigurationError(f"flatmpc's vendored DAQP sources are incomplete under {DAQP_DIR}: missing "
                                  f"{missing}. Reinstall flatmpc (the wheel ships them as package data).")
-    return [*(object_headers((DAQP_DIR / n).read_text()) for n in _HEADERS),
-            *(separate_object(_OBJECT_OF[n], (DAQP_DIR / n).read_text()) for n in _SOURCES)]
+    return [*(object_headers((DAQP_DIR / n).read_text(), "daqp") for n in _HEADERS),
+            *(separate_object(_OBJECT_OF[n], (DAQP_DIR / n).read_text(), ("daqp",)) for n in _SOURCES)]
 
 
 _SIZEOF = "\nunsigned long flatmpc_daqp_sizeof(void) { return (unsigned long)sizeof(flatmpc_daqp_t); }\n"

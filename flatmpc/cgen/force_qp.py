@@ -32,6 +32,7 @@ import numpy as np
 from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.rows_qp import softqp_texts
+from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["CompiledForceQP", "casadi_source", "force_qp_templates", "force_qp_texts"]
@@ -88,9 +89,7 @@ def _optimized(src: str) -> str:
 
 def force_qp_templates() -> list[str]:
     """The soft-row QP (with the vendored DAQP) and the rows' loop, after the generated functions."""
-    from flatmpc.cgen.render import TEMPLATES
-
-    return [*softqp_texts(), *((TEMPLATES / n).read_text() for n in ("flatmpc_force_qp.h", "flatmpc_force_qp.c"))]
+    return [*softqp_texts(), *(template(n) for n in ("flatmpc_force_qp.h", "flatmpc_force_qp.c"))]
 
 
 def force_qp_texts(alpha: ca.Function) -> list[str]:

@@ -132,11 +132,10 @@ def _template(name: str, data: RowsExportData) -> str:
 
 def _condense_head(nx: int, nu: int, nb: int) -> list[str]:
     """What the kernel's translation unit puts before the condensing's sources besides the files (its sizes
-    compiled in, :func:`flatmpc.cgen.condense.condense_templates`)."""
-    from flatmpc.cgen.condense import CONDENSE_TEXTS, condense_templates
+    compiled in, :func:`flatmpc.cgen.condense.condense_defines`)."""
+    from flatmpc.cgen.condense import condense_defines
 
-    files = {(TEMPLATES / n).read_text() for n in CONDENSE_TEXTS}
-    return [t.strip() for t in condense_templates(nx, nu, nb) if t not in files]
+    return condense_defines(nx, nu, nb)
 
 
 def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:

@@ -25,6 +25,7 @@ import numpy as np
 from flatmpc.cgen.cstate import OwnedKernel
 from flatmpc.cgen.data import c_buffer as _buf
 from flatmpc.cgen.force_qp import casadi_source
+from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["CompiledResidual", "residual_templates", "residual_texts"]
@@ -32,9 +33,7 @@ __all__ = ["CompiledResidual", "residual_templates", "residual_texts"]
 
 def residual_templates() -> list[str]:
     """The residual's C (after the generated ``flatmpc_res_sample``)."""
-    from flatmpc.cgen.render import TEMPLATES
-
-    return [(TEMPLATES / n).read_text() for n in ("flatmpc_residual.h", "flatmpc_residual.c")]
+    return [template(n) for n in ("flatmpc_residual.h", "flatmpc_residual.c")]
 
 
 def residual_texts(sample: ca.Function) -> list[str]:

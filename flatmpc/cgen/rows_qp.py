@@ -79,6 +79,7 @@ import ctypes
 import numpy as np
 
 from flatmpc.cgen.daqp_c import daqp_texts
+from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError, DimensionError
 
 __all__ = ["SOFTQP_TEXTS", "CompiledSoftQP", "softqp_texts"]
@@ -94,9 +95,7 @@ _UPDATE_RINV, _UPDATE_M, _UPDATE_V, _UPDATE_D = 1, 2, 4, 8  # DAQP_UPDATE_* (con
 
 def softqp_texts() -> list[str]:
     """The vendored DAQP's texts, then the soft-row QP's (one translation unit's order)."""
-    from flatmpc.cgen.render import TEMPLATES
-
-    return [*daqp_texts(), *((TEMPLATES / n).read_text() for n in SOFTQP_TEXTS)]
+    return [*daqp_texts(), *(template(n) for n in SOFTQP_TEXTS)]
 
 
 def _vec(a: np.ndarray | None, n: int, what: str) -> np.ndarray:

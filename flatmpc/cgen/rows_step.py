@@ -39,6 +39,7 @@ from flatmpc.cgen.condense import CompiledCondense, condense_templates
 from flatmpc.cgen.cstate import OwnedKernel, field_views
 from flatmpc.cgen.force_qp import CompiledForceQP, casadi_source, force_qp_templates
 from flatmpc.cgen.residual import CompiledResidual, residual_templates
+from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["FIELDS", "STEP_TEXTS", "CompiledRowsStep"]
@@ -76,13 +77,12 @@ class CompiledRowsStep(OwnedKernel):
     def __init__(self, functions: dict[str, ca.Function], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
                  nc: int, n_stages: int, n_more: int, tol: float, p: np.ndarray, force: dict, residual: dict,
                  condense: dict) -> None:
-        from flatmpc.cgen.render import TEMPLATES
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
         src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
                              "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
         texts = [src, *force_qp_templates(), *condense_templates(nx, nu, n_dbar), *residual_templates(),
-                 *((TEMPLATES / n).read_text() for n in STEP_TEXTS)]  # the sizes (FLATMPC_CD_*) before the residual
+                 *(template(n) for n in STEP_TEXTS)]  # the sizes (FLATMPC_CD_*) before the residual
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")

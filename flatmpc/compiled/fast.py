@@ -40,6 +40,12 @@ an ``"auto"`` FastFunction whose C is not cached yet returns while its compiler 
 background and binds on its first call (or read of ``mode``, ``library``, ``fallback_reason``),
 at the latest when the block ends; after the first call it is the same object as above (its
 ``functools.partial`` state replaced in place, so the per-call cost is unchanged).
+
+``FastFunction(f, mode, lazy=True)`` (``"auto"`` or ``"compiled"``) builds nothing yet: ``ff.prepare()``
+starts its build (in the background inside :func:`~flatmpc.compiled.deferred.concurrent_builds`, as
+above), and a first call, or a read of ``mode``, ``library`` or ``fallback_reason``, before it builds it
+then, in the calling thread. For a Function that only some configurations evaluate (a reference path
+beside a C kernel): never prepared, never called, never compiled.
 """
 
 from __future__ import annotations
@@ -97,6 +103,10 @@ def _unbound() -> None:  # the placeholder a pending FastFunction is created ove
     raise RuntimeError("FastFunction: not bound")
 
 
+_LAZY = object()
+"""``FastFunction._pending`` of a lazy FastFunction not prepared yet."""
+
+
 def _evaluator(g: ca.Function, args: list[np.ndarray], ress: list[np.ndarray], ev: object,
                reason: str | None) -> tuple[object, tuple, tuple]:
     """``(func, fargs, (mode, fallback_reason, library, keep))``: the compiled evaluator ``ev``, or
@@ -124,7 +134,9 @@ class FastFunction(functools.partial):
         Function with named inputs and outputs.
     mode : {"auto", "buffer", "compiled"}
         Evaluation path; ``"compiled"`` raises :class:`~flatmpc.errors.ConfigurationError` when
-        the C build is not possible.
+        the C build is not possible (with ``lazy``, when it is built).
+    lazy : bool
+        Build on :meth:`prepare` or the first call, not now (module docstring).
 
     Attributes
     ----------
@@ -142,7 +154,7 @@ class FastFunction(functools.partial):
         ``f``.
     """
 
-    def __new__(cls, f: ca.Function, mode: FastMode = "auto") -> FastFunction:
+    def __new__(cls, f: ca.Function, mode: FastMode = "auto", lazy: bool = False) -> FastFunction:
         mode = effective_mode(mode)
         g = _dense(f)
         arg: dict[str, np.ndarray] = {}
@@ -159,6 +171,12 @@ class FastFunction(functools.partial):
             ress.append(r)
 
         self_args = (f, g, arg, res, args, ress)
+        if lazy and mode in ("auto", "compiled"):
+            self = super().__new__(cls, _unbound)
+            self._setup(*self_args)
+            self._pending, self._lazy_mode, self._lock = _LAZY, mode, threading.Lock()
+            functools.partial.__setstate__(self, (self._bind_and_call, (), {}, self.__dict__))
+            return self
         if mode == "auto" or mode == "compiled":
             from flatmpc.compiled import codegen, deferred
 
@@ -190,17 +208,48 @@ class FastFunction(functools.partial):
         self._g, self._args, self._ress = g, args, ress
 
     def _resolve(self) -> None:
-        """Bind a FastFunction whose compile ran in the background (:mod:`flatmpc.compiled.deferred`)."""
+        """Bind a FastFunction whose compile ran in the background (:mod:`flatmpc.compiled.deferred`), or
+        build a lazy one now."""
         if self._pending is None:
             return
         with self._lock:
             if self._pending is None:
                 return
-            ev, reason = self._pending.result()
-            func, fargs, state = _evaluator(self._g, self._args, self._ress, ev, reason)
-            self._mode, self._fallback_reason, self._library, self._keep = state
-            functools.partial.__setstate__(self, (func, tuple(fargs), {}, self.__dict__))
-            self._pending = None
+            if self._pending is _LAZY:
+                from flatmpc.compiled import codegen
+
+                ev, reason = codegen.bind_compiled_reason(self._g, self._args, self._ress,
+                                                          required=(self._lazy_mode == "compiled"))
+            else:
+                ev, reason = self._pending.result()
+            self._bind(ev, reason)
+
+    def _bind(self, ev: object, reason: str | None) -> None:
+        func, fargs, state = _evaluator(self._g, self._args, self._ress, ev, reason)
+        self._mode, self._fallback_reason, self._library, self._keep = state
+        functools.partial.__setstate__(self, (func, tuple(fargs), {}, self.__dict__))
+        self._pending = None
+
+    def prepare(self) -> None:
+        """Start a lazy FastFunction's build: in the background inside
+        :func:`~flatmpc.compiled.deferred.concurrent_builds` (``mode="auto"``), else now. Nothing for one
+        that is built or building."""
+        if self._pending is not _LAZY:
+            return
+        from flatmpc.compiled import codegen, deferred
+
+        if self._lazy_mode != "auto" or not deferred.active():
+            self._resolve()
+            return
+        with self._lock:
+            if self._pending is not _LAZY:
+                return
+            out = codegen.bind_compiled_later(self._g, self._args, self._ress)
+            if isinstance(out, deferred.Pending):
+                self._pending = out
+                deferred.register(self._resolve)
+                return
+            self._bind(*out)
 
     def _bind_and_call(self) -> object:
         self._resolve()
@@ -224,7 +273,7 @@ class FastFunction(functools.partial):
         self._resolve()
         return self._library
 
-    def __init__(self, f: ca.Function, mode: FastMode = "auto") -> None:
+    def __init__(self, f: ca.Function, mode: FastMode = "auto", lazy: bool = False) -> None:
         """See :meth:`__new__` (all work happens there)."""
 
     def __repr__(self) -> str:

@@ -6,17 +6,21 @@ A caller that joins texts into one translation unit (:func:`flatmpc.compiled.cod
 then :func:`~flatmpc.compiled.codegen.load_library`) marks the texts that are the same in many of
 its libraries (a vendored solver's sources)::
 
-    object_headers(text) -> text          a header those sources need (it stays in the library's own
-                                          translation unit as well)
-    separate_object(name, text) -> text   a source compiled into the object ``name`` instead of into
-                                          the library's translation unit (texts of one name join in order)
+    object_headers(text, group="") -> text
+        a header those sources need (it stays in the library's own translation unit as well), in the
+        header group ``group``
+    separate_object(name, text, headers=None) -> text
+        a source compiled into the object ``name`` instead of into the library's translation unit
+        (texts of one name join in order); ``headers``: the header groups its unit takes (None: all)
 
 ``one_translation_unit(*texts)`` joins texts, their ``#include "local.h"`` lines dropped. The
 marks are C comments on their own lines: an unmarked build (e.g. a caller's own ``cc`` on the
 joined text) compiles the same program. ``split_objects(source) -> (rest, objects)`` takes the
 object texts out of a source (the header texts stay) and gives, per object name, its translation
-unit: every header text of the source in order, then the object's texts; a source without marks
-gives ``(source, {})``.
+unit: the header texts of the source in the groups it takes (all of them when it names none), in
+order, then the object's texts; a source without marks gives ``(source, {})``. An object's cache key is
+its unit's text: an object that takes only the header groups it needs (a solver's own headers, not the
+sizes of the library it is part of) is shared by every library that holds the same text.
 
 ``build_shared(source, compiler, identity, flags, build_dir, root, name, jobs, timeout, announce)``
 compiles ``source`` into ``build_dir/name`` (a shared object) with ``flags``
@@ -57,8 +61,8 @@ OBJECT_PREFIX = "obj_"
 
 _OPEN = "/*<flatmpc:{kind}{name}>*/"
 _CLOSE = "/*</flatmpc:{kind}>*/"
-_BLOCK = re.compile(r"\n/\*<flatmpc:(object|headers)(?: ([A-Za-z0-9_.-]+))?>\*/\n(.*?)\n/\*</flatmpc:\1>\*/\n",
-                    re.DOTALL)
+_BLOCK = re.compile(r"\n/\*<flatmpc:(object|headers)(?: ([A-Za-z0-9_.-]+))?(?: ([A-Za-z0-9_.,-]+))?>\*/\n(.*?)"
+                    r"\n/\*</flatmpc:\1>\*/\n", re.DOTALL)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -76,38 +80,71 @@ def _mark(kind: str, name: str, text: str) -> str:
     return f"\n{_OPEN.format(kind=kind, name=name)}\n{text}\n{_CLOSE.format(kind=kind)}\n"
 
 
-def object_headers(text: str) -> str:
-    """``text`` (a header) marked as needed by every separately compiled object (module docstring)."""
-    return _mark("headers", "", text)
+def _check_name(what: str, name: str) -> None:
+    if not _NAME.match(name):
+        raise ValueError(f"{what}: expected a name of letters, digits, '_', '.', '-', received {name!r}")
 
 
-def separate_object(name: str, text: str) -> str:
-    """``text`` (a C source) marked to be compiled into the cached object ``name`` (module docstring).
+def object_headers(text: str, group: str = "") -> str:
+    """``text`` (a header) marked as needed by the separately compiled objects that take the header group
+    ``group`` (module docstring).
 
     Raises
     ------
     ValueError
-        ``name`` is not made of letters, digits, ``_``, ``.``, ``-``.
+        ``group`` (when given) is not made of letters, digits, ``_``, ``.``, ``-``.
     """
-    if not _NAME.match(name):
-        raise ValueError(f"separate_object: expected a name of letters, digits, '_', '.', '-', received {name!r}")
-    return _mark("object", f" {name}", text)
+    if group:
+        _check_name("object_headers", group)
+    return _mark("headers", f" {group}" if group else "", text)
+
+
+def separate_object(name: str, text: str, headers: tuple[str, ...] | None = None) -> str:
+    """``text`` (a C source) marked to be compiled into the cached object ``name`` (module docstring), its
+    unit taking the header groups ``headers`` (None: every header of the source; ``()``: none).
+
+    Raises
+    ------
+    ValueError
+        ``name`` or a group is not made of letters, digits, ``_``, ``.``, ``-``.
+    """
+    _check_name("separate_object", name)
+    for g in headers or ():
+        _check_name("separate_object", g)
+    groups = "" if headers is None else " " + (",".join(headers) or ",")
+    return _mark("object", f" {name}{groups}", text)
 
 
 def split_objects(source: str) -> tuple[str, dict[str, str]]:
-    """``(rest, {object name: its translation unit})`` of a marked source (module docstring)."""
-    headers: list[str] = []
+    """``(rest, {object name: its translation unit})`` of a marked source (module docstring).
+
+    Raises
+    ------
+    ValueError
+        Two texts of one object name take different header groups.
+    """
+    headers: list[tuple[str, str]] = []  # (group, text)
     parts: dict[str, list[str]] = {}
+    needs: dict[str, frozenset[str] | None] = {}
     for m in _BLOCK.finditer(source):
         if m.group(1) == "headers":
-            headers.append(m.group(3))
-        else:
-            parts.setdefault(m.group(2), []).append(m.group(3))
+            headers.append((m.group(2) or "", m.group(4)))
+            continue
+        name, groups = m.group(2), m.group(3)
+        want = None if groups is None else frozenset(g for g in groups.split(",") if g)
+        if name in needs and needs[name] != want:
+            raise ValueError(f"split_objects: the texts of object {name!r} take different header groups "
+                             f"({sorted(needs[name] or ['all'])} and {sorted(want or ['all'])}); mark them alike")
+        needs[name] = want
+        parts.setdefault(name, []).append(m.group(4))
     if not parts:
         return source, {}
-    rest = _BLOCK.sub(lambda m: "\n" + m.group(3) + "\n" if m.group(1) == "headers" else "\n", source)
-    head = "\n".join(headers)
-    return rest, {name: head + "\n" + "\n".join(texts) + "\n" for name, texts in parts.items()}
+    rest = _BLOCK.sub(lambda m: "\n" + m.group(4) + "\n" if m.group(1) == "headers" else "\n", source)
+
+    def head(want: frozenset[str] | None) -> str:
+        return "\n".join(t for g, t in headers if want is None or g in want)
+
+    return rest, {name: head(needs[name]) + "\n" + "\n".join(texts) + "\n" for name, texts in parts.items()}
 
 
 _LOCAL_INCLUDE = re.compile(r'^[ \t]*#include[ \t]+"[^"]+"[ \t]*$', re.MULTILINE)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.deferred import concurrent_builds
@@ -118,6 +119,9 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         x_lin = ocp.x_lin
         nb = self.n_dbar
 
+        # The Python step's own per-step Functions (_reference_function): compiled once the step is known to
+        # run in Python (_setup_engine); beside a C step they stay unbuilt.
+        self._reference_functions: list[FastFunction] = []
         # The flat coordinates and the Jacobians of the state map, per step (nonlinear maps, the fallback's z).
         self._lin = FastFunction(to_flat_jacobian_function(ocp), mode=o.fast_mode)
         self._lin.arg["p"][:] = self.p
@@ -199,6 +203,17 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             "options (MPCDFOptions) and build it there."
         )
 
+    def _reference_function(self, f: ca.Function) -> FastFunction:
+        """A per-step Function of the Python step (``f``'s inputs by name, ``p`` set): built lazily when the
+        options may give the step to a C kernel (``engine`` not ``"python"``), prepared by ``_setup_engine``
+        when the Python step runs after all, so that a controller whose C step is built compiles none of them
+        (the C step generates its own from the same Functions, ``.function``)."""
+        ff = FastFunction(f, mode=self.options.fast_mode, lazy=self.options.engine != "python")
+        if "p" in ff.arg:
+            ff.arg["p"][:] = self.p
+        self._reference_functions.append(ff)
+        return ff
+
     def _make_qp(self) -> None:
         """The QP backend on the constructed problem (soft rows wrapped when there are any)."""
         o, p0 = self.options, self._qp_problem0
@@ -261,6 +276,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
     @property
     def fast_mode(self) -> str:
         """Evaluation path of the per-step CasADi calls in use: ``"compiled"`` or ``"buffer"``."""
+        if self._engine is not None:
+            return "compiled"  # the step's calls are the C kernel's
         ff = getattr(self, "_step_ff", None) or self._alpha_u
         return str(ff.mode)
 

@@ -21,7 +21,6 @@ import time
 import casadi as ca
 import numpy as np
 
-from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import DimensionError, reraise_interrupt
 
@@ -103,7 +102,7 @@ class HotPathMixin:
         ``casadi_mtimes`` loops in the generated C, whose size does not depend on Np; with SX
         every product expands into its scalar operations (NU^2 for K gs alone).
         """
-        s, o = self.system, self.options
+        s = self.system
         nx, nu, nb, Np, NU = self.nx, self.nu, self.n_dbar, self.Np, self.NU
         pv_model = self.preview_model and nb > 0
         kind = step_symbols(NU, nx, nb if pv_model else 0, Np)
@@ -152,7 +151,7 @@ class HotPathMixin:
                 outs["screen_qp"] = self._guard.screen_expression(x, outs["u_qp"], d, ins["p"])
         tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
         f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
-        ff = FastFunction(f, mode=o.fast_mode)
+        ff = self._reference_function(f)
         a = ff.arg
 
         def put(name: str, value: np.ndarray) -> None:  # a matrix with one column has a 1-D buffer

@@ -134,8 +134,7 @@ class PredictionMixin:
             return  # K is constant: nothing to re-discretize
         s, m = self.system, self.maps
         f = flat_input_jacobian(m)
-        self._hold_jac = FastFunction(f, mode=self.options.fast_mode)
-        self._hold_jac.arg["p"][:] = self.p
+        self._hold_jac = self._reference_function(f)
         self._hold_K = self._initial_hold_K()
         plan = self.options.hold_update_along == "plan"
         # the re-discretization: the stages' exponentials in one generated call (.hold_expm), no scipy per step;
@@ -153,8 +152,7 @@ class PredictionMixin:
                 Uk = ca.fmin(ca.fmax(U, ca.repmat(ca.DM(self.u_min), 1, Np)), ca.repmat(ca.DM(self.u_max), 1, Np))
             Jx, Jd = f.map(Np, "serial")(X, Uk, D, P)
             g = ca.Function("mpcdf_hold_jac_plan", [X, V, D, pp], [U, Jx, Jd], ["X", "V", "D", "p"], ["U", "Jx", "Jd"])
-            self._hold_plan = FastFunction(g, mode=self.options.fast_mode)
-            self._hold_plan.arg["p"][:] = self.p
+            self._hold_plan = self._reference_function(g)
             if self._residual:
                 self._setup_residual()
 
@@ -202,9 +200,8 @@ class PredictionMixin:
         pp = ca.MX.sym("p", s.n_p)
         Xn = one.map(Np, "serial")(X, U, *dmx, ca.repmat(pp, 1, Np))
         dnames = [f"D{i}" for i in range(len(dsyms))] if nd else []
-        self._sample = FastFunction(ca.Function("mpcdf_zoh_samples", [X, U, *(dmx if nd else []), pp], [Xn],
-                                                ["X", "U", *dnames, "p"], ["Xn"]), mode=self.options.fast_mode)
-        self._sample.arg["p"][:] = self.p
+        self._sample = self._reference_function(ca.Function("mpcdf_zoh_samples", [X, U, *(dmx if nd else []), pp],
+                                                            [Xn], ["X", "U", *dnames, "p"], ["Xn"]))
         self._d_orders = K
         W1, W2 = np.zeros((Np, Np + 1)), np.zeros((Np, Np + 1))  # a1, a2 of stage i from dbar_0..dbar_Np
         for i in range(Np):

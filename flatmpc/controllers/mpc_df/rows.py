@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from flatmpc.compiled.fast import FastFunction
 from flatmpc.qp import QPProblem, QPResult
 from flatmpc.scenario import Limits
 
@@ -57,8 +56,7 @@ class RowsMixin:
         self._row_tol = o.qp_settings().eps_abs  # the QP's primal tolerance [scaled row units]
         self._exact_skip = True  # _relinearize skips a re-solve whose point is known (_rows_inactive)
         if self.force_limits:
-            self._alpha = FastFunction(self._input_linearization_function(), mode=o.fast_mode)
-            self._alpha.arg["p"][:] = self.p
+            self._alpha = self._reference_function(self._input_linearization_function())
             self._rows_exact = self._input_map_is_affine()
             self._u_min_rows, self._u_max_rows = np.tile(self.u_min, self._nK), np.tile(self.u_max, self._nK)
         self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
