@@ -105,7 +105,7 @@ struct flatmpc_nl_step {
   double* w;
   /* scratch */
   double *Jxl, *Jdl, *lu, *Dr, *D, *Dst, *Vlin, *V0, *Vlaw, *Vc, *Vs, *Vqp, *Vtry, *Vnew, *base, *Zl, *X, *S3, *Dr3,
-      *cas1, *cas2, *cas3, *W3, *fr, *e, *qe, *QW, *H, *rows, *As, *ls, *us, *xq, *Xt, *Xb, *Ab,
+      *cas1, *cas2, *cas3, *W3, *W3t, *fr, *e, *qe, *QW, *H, *rows, *As, *ls, *us, *xq, *Xt, *Xb, *Ab,
       *Bb, *st, *U, *q, *h, *dummy, *zi, *hK, *hKd, *hAd, *hBd, *hE1, *hE2, *hEb, *hnorm,
       *hh, *sq;
   int law_state; /* 0 not computed, 1 a plan, -1 none */

@@ -104,6 +104,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->us = nl_alloc(k, nr, sizeof(double), &ok);
   k->xq = nl_alloc(k, NU, sizeof(double), &ok);
   k->Xt = nl_alloc(k, Np * nx, sizeof(double), &ok);
+  k->W3t = nl_alloc(k, big, sizeof(double), &ok);
   k->Xb = nl_alloc(k, Np * nx, sizeof(double), &ok);
   k->Ab = nl_alloc(k, Np * nx * nx, sizeof(double), &ok);
   k->Bb = nl_alloc(k, Np * nx * nu, sizeof(double), &ok);
@@ -204,7 +205,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
     sample(k, k->Vlin, k->X, k->W3);
   }
   for (it = 0; it < k->L; it++) {
-    int flag, taken = 0, full = 0, small;
+    int flag, taken = 0, full = 0, small, have_jac = 0;
     double m0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
@@ -222,12 +223,16 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
     small = settled(k->Vqp, k->Vlin, Dv, NU, k->lin_tol); /* its fractions are the same plan */
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
+      /* the merit needs the samples only; the whole step beyond the tolerance before the last iteration is sampled
+       * with its Jacobian: taken, the next iteration's QP needs it (mostly taken: the maglev's first iteration) */
+      int jac = a == 1.0 && !small && it < k->L - 1;
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
-      sample(k, k->Vtry, k->Xt, NULL); /* the merit needs the samples only */
+      sample(k, k->Vtry, k->Xt, jac ? k->W3t : NULL);
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
       if (mt < m0) {
         taken = 1;
         full = a == 1.0;
+        have_jac = jac;
         memcpy(k->Vnew, k->Vtry, sizeof(double) * NU);
         break;
       }
@@ -251,10 +256,16 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
       k->converged = done || full; /* settled, or a whole QP step that lowered the merit */
       if (done || it == k->L - 1) break; /* no next iteration: the taken plan's samples are not needed */
     }
-    /* the taken plan's samples and their Jacobian for the next iteration's QP (computing the Jacobian with
-     * every full step tried instead measured 104 -> 116 us per maglev step: the last iteration's full step is
-     * mostly not taken) */
-    sample(k, k->Vlin, k->X, k->W3);
+    /* the taken plan's samples and their Jacobian for the next iteration's QP: those of the trial when it had
+     * them (the same values), else computed now */
+    if (have_jac) {
+      double* t = k->X;
+      k->X = k->Xt;
+      k->Xt = t;
+      t = k->W3;
+      k->W3 = k->W3t;
+      k->W3t = t;
+    } else sample(k, k->Vlin, k->X, k->W3);
   }
 }
 
