@@ -46,7 +46,8 @@ from flatmpc.errors import ConfigurationError
 __all__ = ["DAQP_UNITS", "FALLBACK_DEC", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL",
            "controller_placeholders", "data_declarations", "dimension_defines", "fallback_functions",
            "fallback_source", "force_qp_new_call", "kernel_and_build_texts", "kernel_names_header",
-           "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources", "write_texts"]
+           "plan_tolerance", "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources",
+           "write_texts"]
 
 DAQP_GLUE = "flatmpc_daqp.c"
 """flatmpc's glue over DAQP (in ``vendor/daqp/``): compiled in the kernel's unit, after DAQP's ``utils.h``
@@ -122,12 +123,34 @@ def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
                           f"its soft rows' L2 penalty; cond(Hs) = {cond_h:.3g})")
 
 
+def plan_tolerance(data: RowsExportData) -> tuple[str, str]:
+    """The replay tolerance of ``make test`` on the plan, and where it comes from: :func:`rows_tolerance`, or for a
+    nonlinear state map (the iterations along the plan) the larger of it and their stopping tolerance
+    ``linearization_tol``.
+
+    The iterations stop at the first iterate that moves the plan by less than ``linearization_tol`` (relative to
+    its scale): a plan is a point within that tolerance of the iterations' fixed point, and two correct steps
+    whose sums differ by rounding (C and Python) can end at iterates that differ by up to it, where every
+    iterate's QP amplifies the rounding by its conditioning. The input, the plan's first move through the input
+    map, keeps :func:`rows_tolerance`. Returns the tolerance as C text and the reason.
+    """
+    tol, why = rows_tolerance(data)
+    lin_tol = (getattr(data, "reals", None) or {}).get("lin_tol")
+    if lin_tol is None or not float(lin_tol) > float(tol):
+        return tol, why
+    why = (f"the iterations' stopping tolerance linearization_tol = {float(lin_tol):g} (the C and the Python plan are "
+           "both within it of the same fixed point)")
+    return f"{float(lin_tol):.2g}", why
+
+
 def _template(name: str, data: RowsExportData) -> str:
     text = (TEMPLATES / name).read_text()
     tag = data.tag
     tol, why = rows_tolerance(data) if "@TOL_" in text else ("", "")
+    tol_plan, why_plan = plan_tolerance(data) if "@TOL_PLAN" in text else ("", "")
     return (text.replace("@tag@", tag).replace("@TAG@", tag.upper()).replace("@system@", data.system_name)
-            .replace("@TOL_DOUBLE@", tol).replace("@TOL_WHY@", why).replace("@DAQP_UNITS@", " ".join(DAQP_UNITS)))
+            .replace("@TOL_DOUBLE@", tol).replace("@TOL_WHY@", why).replace("@TOL_PLAN@", tol_plan)
+            .replace("@TOL_PLAN_WHY@", why_plan).replace("@DAQP_UNITS@", " ".join(DAQP_UNITS)))
 
 
 def _condense_head(nx: int, nu: int, nb: int) -> list[str]:

@@ -158,7 +158,7 @@ def _check_rows(res: object, controller: object = None) -> int:
     """``--check`` of an export of the step with rows: the ctypes replay, then the C test program; a failed
     replay names the recorded steps where the Python controller left its QP path (``singular`` and ``fallback``
     events), which the C step handles otherwise (the notes above)."""
-    from flatmpc.cgen.render_rows import rows_tolerance
+    from flatmpc.cgen.render_rows import plan_tolerance, rows_tolerance
     from flatmpc.export import build_program, compare_rows, load_library, run_program
 
     d = res.data  # type: ignore[attr-defined]
@@ -169,7 +169,10 @@ def _check_rows(res: object, controller: object = None) -> int:
           f"max(Dv, |V_py|) = {cmp.max_rel_plan:.3g}, status mismatches {cmp.n_status_mismatches}")
     print(f"replay coverage: {cmp.coverage()}")
     tol, _ = rows_tolerance(d)
-    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)  # type: ignore[attr-defined]
+    tol_plan, why_plan = plan_tolerance(d)
+    if tol_plan != tol:
+        print(f"tolerances: u {tol} (the QP's conditioning), the plan {tol_plan}: {why_plan}")
+    code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol_plan)  # type: ignore[attr-defined]
     print(out.strip())
     if code != 0 and (hint := _python_fallback_hint(controller)) is not None:
         print(hint)
