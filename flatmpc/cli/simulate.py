@@ -216,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.metrics import compute_metrics, metrics_table
 
     print(metrics_table([(controller.name, compute_metrics(result))]))
+    for line in _limit_lines(exp, result):
+        print(line)
     if result.estimate is not None and result.n_steps:
         from flatmpc.estimation import estimation_metrics
         from flatmpc.estimation.metrics import estimation_table
@@ -254,3 +256,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"flatmpc simulate: error: {lost}. The run is reported and saved, but it failed.", file=sys.stderr)
         return 1
     return 0
+
+
+def _limit_lines(exp: object, result: object) -> list[str]:
+    """One line per limit of the run (input hard, state or quantity soft): samples beyond it, largest excess."""
+    lim = exp.limits  # type: ignore[attr-defined]
+    if not lim.names or not len(result.u):  # type: ignore[attr-defined]
+        return []
+    system = exp.system  # type: ignore[attr-defined]
+    units = {s.name: s.unit for s in (*system.states, *system.inputs)}
+    units.update({q.name: q.unit for q in system.quantities})
+    viol = lim.violations(result.x, result.u, result.q)  # type: ignore[attr-defined]
+    out = []
+    for name, (count, excess) in viol.items():
+        lo, hi = lim.names[name]
+        unit = units.get(name, "")
+        kind = "hard" if name in system.input_names else "soft"
+        out.append(f"limit {name} in [{lo:g}, {hi:g}] {unit} ({kind}): {count} of {len(result.u)} samples "
+                   f"beyond it, largest excess {excess:.4g} {unit}")
+    return out
