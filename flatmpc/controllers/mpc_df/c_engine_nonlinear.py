@@ -51,8 +51,6 @@ from flatmpc.controllers.mpc_df.recovery import StepQP
 __all__ = ["NonlinearEngine", "constant_fields", "kernel_arguments", "nonlinear_engine_unsupported",
            "prediction_fields"]
 
-_copyto = np.copyto
-
 
 def nonlinear_engine_unsupported(c: Any) -> str | None:
     """Why the C step with rows for a nonlinear state map cannot run this controller (module docstring)."""
@@ -185,6 +183,7 @@ class NonlinearEngine:
         self.x_qp = f["x_res"]  # the last QP's point (scaled), for the recovery after a failed QP
         self.begin = self.k.begin
         self.last_flag, self.last_solves = 1, 0
+        self._nb, self._slice, self._preview = c.n_dbar, c._slice_dbar, c.preview_model  # fixed at construction
         for name, v in constant_fields(c).items():
             f[name][:] = v
         if c._ref is not None:
@@ -217,23 +216,24 @@ class NonlinearEngine:
 
     def step(self, c: Any, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``ctrl.step`` in C (module docstring)."""
-        if c._profile:
+        prof = c._profile
+        if prof:
             t0 = time.perf_counter_ns()
-        nb = c.n_dbar
-        if c._slice_dbar:
+        nb = self._nb
+        if self._slice:
             dbar = dbar[:nb]
             preview = preview[:, :nb]
-        _copyto(self.x, x)
+        self.x[...] = x  # (shape checked by the controller) 0.12 us against np.copyto's 0.34 us for 3 values
         if nb:
-            _copyto(self.dbar, dbar)
-        if c.preview_model:
+            self.dbar[...] = dbar
+        if self._preview:
             c._read_preview(preview)  # checked, into the C state (_dpred is its view)
-        if c._ref_live and (c._ref.update(t) | c._ref_v.update(t) or (c.preview_model and nb)):
+        if c._ref_live and (c._ref.update(t) | c._ref_v.update(t) or (self._preview and nb)):
             c._ref_states()  # x_ref into the C state (_ref_X is its view)
             self._refV[:] = c._ref_V
             self._Zref[:] = c._ref.Z.reshape(-1)
         self.begin()
-        if c._profile:
+        if prof:
             t1 = time.perf_counter_ns()
         flag, n, _, holds, extra = self.status.tolist()
         flag, n = int(flag), int(n)
@@ -245,7 +245,7 @@ class NonlinearEngine:
         if flag not in (1, 2):
             c.state.x_step = x  # the measured state of this step, for the controller's recovery and fallback
             c.state.dbar_step = dbar
-        u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if c._profile else 0, t1 if c._profile else 0)
+        u = c._finish_rows_step(self, t, x, dbar, flag, n, t0 if prof else 0, t1 if prof else 0)
         if flag not in (1, 2):
             self.flags[0] = float(c.state.have_plan)  # the recovery's plan is the next step's shifted plan
             self.flags[1] = 0.0  # a recovered or fallback plan: the next step runs the chain's iterations
