@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
     if cc is None:
         print(f"--check skipped: {why}")
         return 1
+    # the library and the test program are compiled here, silently otherwise: 5-20 s on a loaded 2-core host
+    print(f"--check: compiling the exported library with {cc[0]} and replaying {res.recording.n_steps} steps through "
+          "it (ctypes), then the C test program ...", flush=True)
     if has_rows(controller):
         return _check_rows(res, controller)
     from flatmpc.export import compare, load_library
