@@ -60,5 +60,8 @@ def test_the_profile_splits_each_step_into_its_phases() -> None:
     # converged plan call it on none
     plan_lin = [r[1][CALLS.index("plan_lin")] for r in rows]
     assert plan_lin[0] >= 1 and 0 in plan_lin
-    # the plant's samples with their Jacobians along the plans iterated from, without them along the others tried
-    assert sum(r[1][CALLS.index("sample_jac")] for r in rows) > 0 and sum(r[1][CALLS.index("sample")] for r in rows) > 0
+    # the plant's samples with their Jacobians along the plans iterated from, without them along the others tried;
+    # a start or a trial whose merit is taken with its Jacobian is not sampled again, so that fewer passes go
+    # without Jacobians than merits are computed (one per start and per trial)
+    n = {name: sum(r[1][CALLS.index(name)] for r in rows) for name in ("sample_jac", "sample", "merit")}
+    assert n["sample_jac"] > 0 and 0 < n["sample"] < n["merit"], n
