@@ -37,6 +37,7 @@ cannot be written.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from flatmpc.cli._args import NamedValuesAction, limit_spec, name_value, positive_float, positive_int
 
@@ -286,6 +287,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {v}")
     else:
         print("the plan stays inside every state's, input's and quantity's limits and declared range")
+    from flatmpc.cli._plan_singular import crossing_message, singular_crossings
+
+    for c in singular_crossings(plan, maps, t, X, U):
+        j = system.input_names.index(c.input_name)
+        print(f"warning: {crossing_message(c, (float(np.min(U[:, j])), float(np.max(U[:, j]))))}", file=sys.stderr)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         cols = ["t", *maps.z_names, *maps.v_names, *system.state_names, *system.input_names]
