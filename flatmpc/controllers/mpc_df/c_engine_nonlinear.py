@@ -22,14 +22,16 @@ rows) with input limits (and soft or hard state rows), with or without the plant
 (:mod:`.plan_sample`) and the feedback along the plan, a reference, the paper or the preview
 disturbance model, DAQP with its warm start, an input map that is a closed-form expression.
 
-Cost (measured 2026-12-24 on the shared 2-core AMD EPYC at load 0.8-1.2, Np = 10, ``flatmpc bench`` over whole
-closed loops, 5 runs each): maglev ``coil_start`` (u in [0, 30] V) 38.9-46.8 us median, 80-98 us p99 (66-70 us
-with ``chain_every_step=True``; 24.4-26.1 us as the real-time iteration, ``linearization_iterations=1``);
-against 2.5-15 ms for the Python step (load 0.3-7). The kernel's profile (``fields["prof"]``,
-:data:`~flatmpc.cgen.nonlinear_step.PROFILE`) of a maglev step (each step's fastest of 10 replays, load 0.8):
-35.0 us, of it the plant's samples with their Jacobians along 2.15 plans 15.1 us and without along 4.2 plans
-6.9 us, 2.16 QPs 9.6 us (DAQP and the actuator rows 6.1 us), 4.2 merits 1.3 us, from_flat along the plan on
-the few cold steps only (0.02 calls per step); the Python around the call about 4.4 us.
+Cost (measured 2026-12-24 on the shared 2-core AMD EPYC, Np = 10, whole closed loops): maglev ``coil_start``
+(u in [0, 30] V) 35.1 us median, 69-79 us p99 at load 2.3 (CSTR 68-71 us, tanh motor
+70-73 us); ``flatmpc bench``, 5 runs each, at load 4.1-5.1: 37.2-49.9 us median (23.8-31.2
+us as the real-time iteration, ``linearization_iterations=1``); against 1.6-2.6 ms for the Python step. The
+kernel's profile (``fields["prof"]``, :data:`~flatmpc.cgen.nonlinear_step.PROFILE`) of a maglev step (each
+step's fastest of 10 replays, load 4): 31.7 us, of it the plant's samples with their Jacobians along 2.15 plans
+15.5 us and without along 2.0 plans 3.5 us, 2.16 QPs 9.4 us (DAQP and the actuator rows 6.0 us), 4.2 merits
+1.3 us, from_flat along the plan on the few cold steps only (0.02 calls per step); ctrl.step's time around it
+about 4 us (2.0 us of it this engine's ``step`` without the C call, 1.2-1.3 us of that the controller's
+``_finish_rows_step``).
 
 Agreement with the Python step (``engine="python"``): u and the plan at every step of a closed loop to
 1e-9 relative (tests/test_mpc_df_c_engine_nonlinear.py, three nonlinear systems of our own with binding
