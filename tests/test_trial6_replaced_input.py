@@ -3,7 +3,9 @@
 A propeller carriage started at rest (thrust kT n|n|: the decoupling vanishes at n = 0) gave MPC-DF a
 non-finite input on every step (the last input, 0, applied: the carriage never moved) and DF-FF a
 singular decoupling on every step, and ``flatmpc simulate`` exited 0. Now such a run exits 1 with the
-event kind and the remedy, as a run that fell back does.
+event kind and the remedy, as a run that fell back does. With its torque limit both now leave the singular
+start (the input map's request just off it, clipped: test_singular_start_escape.py); without one (below)
+that request is unbounded, nothing is applied but the last input, and the run still exits 1.
 """
 
 from pathlib import Path
@@ -25,7 +27,7 @@ def build():
         name="prop_cart",
         states=[Signal(x, "m", "position", (-5.0, 15.0)), Signal(v, "m/s", "speed", (-3.0, 3.0)),
                 Signal(n, "rev/s", "propeller speed", (-60.0, 60.0))],
-        inputs=[Signal(tau, "N m", "motor torque", (-5.0, 5.0), limits=(-2.0, 2.0))],
+        inputs=[Signal(tau, "N m", "motor torque", (-5.0, 5.0))],
         parameters=[Parameter(m, 50.0, "kg"), Parameter(kT, 0.05, "N s^2"), Parameter(Fc, 5.0, "N"),
                     Parameter(vs, 0.05, "m/s"), Parameter(J, 0.01, "kg m^2"), Parameter(kQ, 0.002, "N m s^2")],
         dynamics=[v, (kT * n * ca.fabs(n) - Fc * ca.tanh(v / vs)) / m, (tau - kQ * n * ca.fabs(n)) / J],
@@ -58,12 +60,15 @@ def test_share_at_or_below_ten_percent_is_none() -> None:
     assert replaced_input_warning("dfff", [], 0) is None
 
 
-@pytest.mark.parametrize("controller", ["mpc-df", "dfff"])
-def test_simulate_from_the_singular_start_exits_1(tmp_path: Path, controller: str,
+@pytest.mark.parametrize(("controller", "says"), [
+    ("mpc-df", "10 of 10 steps (100 %) fell back"),  # its fallback laws' input, not its own
+    ("dfff", "the applied input was not the controller's own"),
+])
+def test_simulate_from_the_singular_start_exits_1(tmp_path: Path, controller: str, says: str,
                                                    capfd: pytest.CaptureFixture[str]) -> None:
     model = tmp_path / "prop_cart.py"
     model.write_text(_MODEL)
     rc = main(["simulate", "--model", str(model), "--controller", controller])
     err = capfd.readouterr().err
     assert rc == 1, err
-    assert "the applied input was not the controller's own" in err and "decision=u" in err
+    assert says in err, err

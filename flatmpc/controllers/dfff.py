@@ -304,7 +304,8 @@ class DFFFController:
         status = StepStatus.OK
         if not np.isfinite(u.sum()) or (g._check is not None and g.singular(x, u, dbar)):
             g.event_singular(self.events, self._k, t, x)  # the input map is not defined here
-            u[:] = g.safe_input(self._u_last)
+            if not g.regular_side(x, self._v, dbar, u):  # the law's request just off the singular set, else
+                u[:] = g.safe_input(self._u_last)        # the last input
             status = StepStatus.FALLBACK
         if g.clip(u, self.events, self._k, t, kind="saturated") and status is StepStatus.OK:
             status = StepStatus.SATURATED

@@ -7,7 +7,8 @@ Call contract
   (``"singular"`` events, or :class:`~flatmpc.errors.SingularityError` outside a closed loop);
   where the input map cannot be used, :meth:`InputGuard.target_law` gives the safe input toward
   the controller's current target (the plant's LQR about the reference at t), or the last applied
-  input where the plan asks away from that target.
+  input where the plan asks away from that target; :meth:`InputGuard.regular_side` the input map's
+  own request just off the singular set (a start on it, where no linear law moves the plant).
 
 The decoupling check on the hot path
 ------------------------------------
@@ -44,7 +45,7 @@ from flatmpc.errors import SingularityError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.system import FlatSystem
 
-__all__ = ["CLIP_REL_TOL", "SCREEN_MAX_NU", "InputGuard", "decoupling_screen"]
+__all__ = ["CLIP_REL_TOL", "NUDGE_REL", "SCREEN_MAX_NU", "InputGuard", "decoupling_screen"]
 
 CLIP_REL_TOL = 1e-9
 """Overshoot of an input limit, relative to the limit span, that :meth:`InputGuard.clip` treats as rounding."""
@@ -53,6 +54,9 @@ _INF = float("inf")
 
 SCREEN_MAX_NU = 4
 """Largest number of inputs for which the decoupling check screens with ``|det B| / ||B||_F^(nu-1)``."""
+
+NUDGE_REL = 1e-6
+"""How far :meth:`InputGuard.regular_side` moves one state off the singular set, relative to its range's width."""
 
 
 def decoupling_screen(decoupling: ca.Function) -> ca.Function:
@@ -152,6 +156,76 @@ class InputGuard:
             tf.arg["p"][:] = self.p
             self._tz, self._tv, self._td = tf.arg["z"], tf.arg["v"], tf.arg["dbar"]
             self._tx, self._tu = tf.res["x"], tf.res["u"]
+            self._off: FastFunction | None = None  # regular_side's input map and screen, built on first use
+
+    def _off_function(self) -> FastFunction:
+        """``(x, v, dbar, p) -> (u, screen)``: the input map and the decoupling screen at its u (buffer mode:
+        the rare path of a start on the singular set compiles nothing)."""
+        if self._off is None:
+            m, s = self.maps, self.system
+            xs, vs = ca.MX.sym("x", s.nx), ca.MX.sym("v", s.nu)
+            ds, ps = ca.MX.sym("dbar", m.input_map.size1_in(2)), ca.MX.sym("p", s.n_p)
+            u = m.input_map(xs, vs, ds, ps)
+            scr = self._screen_fn(xs, u, ds[: self._nb], ps)
+            scr = scr[0] if isinstance(scr, (list, tuple)) else scr
+            if self._screen is None:  # nu > SCREEN_MAX_NU: no screen; the exact measure below
+                scr = ca.MX.zeros(1)
+            self._off = ff = FastFunction(ca.Function("input_map_off_singular", [xs, vs, ds, ps], [u, scr],
+                                                      ["x", "v", "dbar", "p"], ["u", "screen"]), "buffer")
+            ff.arg["p"][:] = self.p
+            lo, hi = (np.array([sig.range[j] for sig in s.states], dtype=float) for j in (0, 1))
+            self._nudge = NUDGE_REL * np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)
+        return self._off
+
+    def regular_side(self, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, out: np.ndarray) -> int:
+        """The input map's request just off the singular set, where x is on it: the safe input of a start there.
+
+        On the singular set the input map is 0/0 or infinite, and a linear law about a point of that set
+        (the plant's LQR) may not move the plant at all (a propeller at rest: its thrust has no first-order
+        effect). One state at a time is moved by ``+-NUDGE_REL`` of its range's width (``Signal.range``);
+        of the moved points where the input map is finite and the decoupling regular, the most regular one
+        (the largest screen; the first of equals) gives ``u = input_map(x + dx, v, dbar)``: the flat law's
+        own request from just beside the set, near it large, so the caller clips it to the limits. Only with
+        finite limits on every input (without them that request is unbounded) and a decoupling that varies.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (nx,)
+            The measured state [unit(x)], on the singular set.
+        v : numpy.ndarray, shape (nu,)
+            The flat law's input [unit(v)] (the plan's first move).
+        dbar : numpy.ndarray, shape (>= n_dbar,)
+            The disturbance and its derivatives now.
+        out : numpy.ndarray, shape (nu,)
+            The request [unit(u)], not clipped (untouched when the result is 0).
+
+        Returns
+        -------
+        int
+            1 + the index of the moved state, or 0: no finite limits, no check, v not finite, or no
+            moved point regular.
+        """
+        if (self._check is None or not self.active or not (np.all(np.isfinite(self.u_lo))
+                                                          and np.all(np.isfinite(self.u_hi)))
+                or not np.all(np.isfinite(v)) or not np.all(np.isfinite(x))):
+            return 0
+        ff = self._off_function()
+        ax, res_u, res_s = ff.arg["x"], ff.res["u"], ff.res["screen"]
+        ff.arg["v"][:] = v
+        ff.arg["dbar"][:] = dbar[: ff.arg["dbar"].size]
+        best, best_screen = 0, -_INF
+        for i in range(x.size):
+            for sign in (1.0, -1.0):
+                ax[:] = x
+                ax[i] += sign * self._nudge[i]
+                ff()
+                if not np.all(np.isfinite(res_u)):
+                    continue
+                scr = float(res_s[0]) if self._screen is not None else self.measure(ax, res_u, dbar)
+                if self._tol < scr < _INF and scr > best_screen:
+                    best, best_screen = i + 1, scr
+                    out[:] = res_u
+        return best
 
     def screen_expression(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX, dbar: ca.SX | ca.MX,
                           p: ca.SX | ca.MX) -> ca.SX | ca.MX | None:

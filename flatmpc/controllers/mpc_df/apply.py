@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from flatmpc.controllers.base import ControllerEvent, StepStatus
+from flatmpc.controllers.input_guard import NUDGE_REL
 from flatmpc.controllers.mpc_df.recovery import StepQP
 from flatmpc.qp import QPResult
 
@@ -174,6 +175,8 @@ class ApplyMixin:
         elif x is not None and self._laws.physical_u(x, u):
             what = f"applied the plant's LQR law at the operating point, u = {u.tolist()}"
             st.n_fallbacks += 1
+        elif x is not None and dbar is not None and (i := self._guard.regular_side(x, self._v, dbar, u)):
+            what = self._off_singular(i, u)
         else:
             u[:] = self._guard.safe_input(st.u_last)
             what = f"applied the last input clipped to the limits, u = {u.tolist()}"
@@ -181,6 +184,12 @@ class ApplyMixin:
             ControllerEvent(st.k, float(t), "nonfinite_u",
                             f"input map returned a non-finite u (singular decoupling?); {what}.")
         )
+
+    def _off_singular(self, i: int, u: np.ndarray) -> str:
+        """The event text of :meth:`InputGuard.regular_side`'s input (state ``i - 1`` moved); counts a fallback."""
+        self.state.n_fallbacks += 1
+        return (f"applied the input map's request just off the singular set ({self.system.state_names[i - 1]} "
+                f"moved by {NUDGE_REL:g} of its range), u = {u.tolist()} before the limits")
 
     def _target_law(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray) -> str:
         """The safe input toward the flat law's target at t into u (:meth:`InputGuard.target_law`)."""
@@ -220,6 +229,9 @@ class ApplyMixin:
                                                    "input map singular here; applied the plant's LQR law at "
                                                    "the operating point, u = u_eq - K (x - x_eq)."))
                 st.n_fallbacks += 1
+            elif i := guard.regular_side(x, self._v, dbar, u):
+                st.events.append(ControllerEvent(st.k, float(t), "fallback",
+                                                   f"input map singular here; {self._off_singular(i, u)}."))
             else:
                 u[:] = guard.safe_input(st.u_last)
             st.last_status = StepStatus.FALLBACK
