@@ -65,7 +65,7 @@ def _replaced(c: object) -> int:
 
 @pytest.mark.parametrize(("controller", "opts", "most_replaced"), [
     ("mpc-df", {"engine": "python"}, 4),
-    pytest.param("mpc-df", {"engine": "c"}, 4, marks=pytest.mark.compiled),
+    pytest.param("mpc-df", {"engine": "c"}, 4, marks=[pytest.mark.compiled, pytest.mark.slow]),  # its compile: 9 s
     ("dfff", {}, 20),
 ])
 def test_the_carriage_leaves_its_singular_start(model_file: Path, controller: str, opts: dict,
