@@ -41,6 +41,32 @@ def check_sensor_choice(model: str, sensors: dict[str, float | None] | None) -> 
     raise err
 
 
+def check_sensor_rate(model: str, scenario: str | None, command: str | None, ts: float | None,
+                      rate: float | None) -> None:
+    """``--sensor-rate`` must be the control rate 1/Ts divided by a whole number: refused here, before any work,
+    as a usage error naming the flag (exit 2), instead of the estimator's ``SensorSet.rate`` error (exit 1) after
+    the maps were derived. Ts is ``--ts`` or the chosen scenario's; without either nothing is checked here."""
+    if rate is None:
+        return
+    import flatmpc
+
+    if ts is None:
+        sc = flatmpc.load_model(model).select_scenario(scenario, command)
+        if sc is None:
+            return
+        ts = float(sc.Ts)
+    m = 1.0 / (float(rate) * float(ts))
+    mi = round(m)
+    if mi < 1 or abs(m - mi) > 1e-9 * max(1.0, m):
+        from flatmpc.cli._args import UsageError
+
+        near = sorted({max(int(m), 1), max(int(m) + 1, 1)})
+        raise UsageError(
+            f"--sensor-rate {rate:g} Hz: expected the control rate {1.0 / ts:g} Hz (Ts = {ts:g} s) divided by a whole "
+            f"number (a measurement every m control steps), received {m:.6g} steps per measurement; give e.g. "
+            + " or ".join(f"--sensor-rate {1.0 / (k * ts):.6g}" for k in near) + ".")
+
+
 def estimator_bandwidth_warning(system: object, metadata: dict[str, object], Ts: float) -> str | None:
     """The warning for an estimator whose disturbance chains follow signals faster than its sensors can see.
 

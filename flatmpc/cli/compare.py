@@ -41,7 +41,12 @@ from flatmpc.cli._args import (
     positive_float,
     setpoint_reference,
 )
-from flatmpc.cli._estimation import check_sensor_choice, estimate_warning, estimator_bandwidth_warning
+from flatmpc.cli._estimation import (
+    check_sensor_choice,
+    check_sensor_rate,
+    estimate_warning,
+    estimator_bandwidth_warning,
+)
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -110,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(args.out, "--out folder")
     reference = setpoint_reference(args)  # compare() checks its outputs (exit 2) before any run
     check_sensor_choice(args.model, args.sensors)
+    check_sensor_rate(args.model, args.scenario, 'compare', None, args.sensor_rate)
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,

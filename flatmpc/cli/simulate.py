@@ -44,7 +44,12 @@ from flatmpc.cli._args import (
     positive_float,
     positive_int,
 )
-from flatmpc.cli._estimation import check_sensor_choice, estimate_warning, estimator_bandwidth_warning
+from flatmpc.cli._estimation import (
+    check_sensor_choice,
+    check_sensor_rate,
+    estimate_warning,
+    estimator_bandwidth_warning,
+)
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -120,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
         check_output_file(args.plot, "--plot file")
     check_sensor_choice(args.model, args.sensors)
+    check_sensor_rate(args.model, args.scenario, 'simulate', args.ts, args.sensor_rate)
     exp = Experiment.from_model(
         args.model, road=args.road, duration=args.duration, Ts=args.ts, input_hold=args.input_hold,
         disturbance_derivatives=args.derivatives, integrator=args.integrator, substeps=args.substeps,
