@@ -46,3 +46,19 @@ def test_reversal_through_the_singular_set_is_named(tmp_path: Path, capfd: pytes
 def test_regular_plan_has_no_warning(capfd: pytest.CaptureFixture[str]) -> None:
     assert main(["plan", "two_tank", "--from", "h2=10", "--to", "h2=15", "--T", "120"]) == 0
     assert "singular set" not in capfd.readouterr().err
+
+
+def test_min_time_says_it_searches_before_it_starts(monkeypatch: pytest.MonkeyPatch,
+                                                     capfd: pytest.CaptureFixture[str]) -> None:
+    # the search itself takes 5-60 s (covered by the slow planning tests); here only what is said before it
+    import flatmpc.references
+    from flatmpc.errors import ConfigurationError
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        print("search started")
+        raise ConfigurationError("no plan")
+
+    monkeypatch.setattr(flatmpc.references, "plan_minimum_time", refuse)
+    assert main(["plan", "two_tank", "--from", "h2=10", "--to", "h2=15", "--min-time"]) == 2
+    cap = capfd.readouterr()
+    assert "note: --min-time searches T by bisection" in cap.err and "search started" in cap.out
