@@ -27,13 +27,19 @@ def _built(c: object) -> list[str]:
     return [ff.function.name() for ff in c._reference_functions if ff._pending is None]
 
 
-def test_the_c_step_compiles_none_of_the_python_steps_functions() -> None:
-    exp = Experiment.from_model("quarter_car", scenario="highway_bump", duration=0.25)
-    cc = exp.make_controller("mpc-df", Np=5, engine="c")
-    cp = exp.make_controller("mpc-df", Np=5, engine="python")
+@pytest.mark.parametrize(("model", "scenario", "Np", "some"), [
+    ("quarter_car", "highway_bump", 5, {"mpcdf_hold_jac_plan", "mpcdf_zoh_samples", "mpcdf_alpha_lin_map"}),
+    (str(HERE / "natural_models" / "maglev.py"), "coil_start", 10,  # a nonlinear state map: the iterations' too
+     {"mpcdf_plan_lin", "mpcdf_plan_samples", "mpcdf_plan_states", "hold_expm_3x1x0_s0_n10"}),
+])
+def test_the_c_step_compiles_none_of_the_python_steps_functions(model: str, scenario: str, Np: int,
+                                                                some: set[str]) -> None:
+    exp = Experiment.from_model(model, scenario=scenario, duration=0.25)
+    cc = exp.make_controller("mpc-df", Np=Np, engine="c")
+    cp = exp.make_controller("mpc-df", Np=Np, engine="python")
     assert cc.engine == "c" and cp.engine == "python"
     names = {ff.function.name() for ff in cp._reference_functions}
-    assert {"mpcdf_hold_jac_plan", "mpcdf_zoh_samples", "mpcdf_alpha_lin_map"} <= names
+    assert some <= names, names
     assert _built(cc) == [] and sorted(_built(cp)) == sorted(names)
     assert all(ff.mode == "compiled" for ff in cp._reference_functions)
     rc, rp = exp.run(cc), exp.run(cp)

@@ -272,9 +272,9 @@ def test_repr_and_not_picklable(rk4: ca.Function) -> None:
 
 
 @needs_cc
-def test_a_lazy_function_builds_on_prepare_or_its_first_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Nothing is compiled at construction; ``prepare`` (in the background inside concurrent_builds) or the first
-    call builds it; either way it evaluates as the eager one."""
+def test_a_lazy_function_compiles_on_prepare_only(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Nothing is compiled at construction; ``prepare`` compiles (in the background inside concurrent_builds); a
+    call before any ``prepare`` evaluates in buffer mode for good. Either way it evaluates as the eager one."""
     from flatmpc.compiled.deferred import concurrent_builds
 
     monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path))
@@ -293,13 +293,14 @@ def test_a_lazy_function_builds_on_prepare_or_its_first_call(tmp_path, monkeypat
         prepared.prepare()  # a second prepare does nothing
     assert prepared._pending is None and prepared.mode == "compiled"
     assert codegen.stats["compiled"] == before + 1  # built once, into the empty cache
-    fill([called, prepared], {"x": x, "M": M, "y": y})
-    called()  # built now, from the cache the prepared one filled
-    prepared()
-    assert called.mode == "compiled" and codegen.stats["compiled"] == before + 1
-    for ff in (called, prepared):
-        np.testing.assert_array_equal(ff.res["Mt"], eager.res["Mt"])
-        np.testing.assert_array_equal(ff.res["v"], eager.res["v"])
+    fill([called, prepared], {"x": x, "M": M, "y": y})  # called before any prepare: buffer mode
+    called.prepare()  # too late: it stays in buffer mode
+    assert called.mode == "buffer" and "prepare()" in called.fallback_reason
+    assert codegen.stats["compiled"] == before + 1
+    np.testing.assert_array_equal(prepared.res["Mt"], eager.res["Mt"])
+    np.testing.assert_array_equal(prepared.res["v"], eager.res["v"])
+    np.testing.assert_allclose(called.res["Mt"], eager.res["Mt"], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(called.res["v"], eager.res["v"], rtol=1e-14, atol=0)
 
 
 def test_a_lazy_function_in_buffer_mode_is_built_at_once(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -41,11 +41,12 @@ background and binds on its first call (or read of ``mode``, ``library``, ``fall
 at the latest when the block ends; after the first call it is the same object as above (its
 ``functools.partial`` state replaced in place, so the per-call cost is unchanged).
 
-``FastFunction(f, mode, lazy=True)`` (``"auto"`` or ``"compiled"``) builds nothing yet: ``ff.prepare()``
+``FastFunction(f, mode, lazy=True)`` (``"auto"`` or ``"compiled"``) compiles nothing yet: ``ff.prepare()``
 starts its build (in the background inside :func:`~flatmpc.compiled.deferred.concurrent_builds`, as
-above), and a first call, or a read of ``mode``, ``library`` or ``fallback_reason``, before it builds it
-then, in the calling thread. For a Function that only some configurations evaluate (a reference path
-beside a C kernel): never prepared, never called, never compiled.
+above); a call, or a read of ``mode``, ``library`` or ``fallback_reason``, before any ``prepare()``
+binds it in ``"buffer"`` mode for good (no compiler on that path; ``fallback_reason`` says so). For a
+Function that only some configurations evaluate often (a reference path beside a C kernel, which a
+rare diagnosis may still call): never prepared, never compiled.
 """
 
 from __future__ import annotations
@@ -136,7 +137,7 @@ class FastFunction(functools.partial):
         Evaluation path; ``"compiled"`` raises :class:`~flatmpc.errors.ConfigurationError` when
         the C build is not possible (with ``lazy``, when it is built).
     lazy : bool
-        Build on :meth:`prepare` or the first call, not now (module docstring).
+        Compile on :meth:`prepare` only; evaluated before it, in buffer mode (module docstring).
 
     Attributes
     ----------
@@ -216,10 +217,7 @@ class FastFunction(functools.partial):
             if self._pending is None:
                 return
             if self._pending is _LAZY:
-                from flatmpc.compiled import codegen
-
-                ev, reason = codegen.bind_compiled_reason(self._g, self._args, self._ress,
-                                                          required=(self._lazy_mode == "compiled"))
+                ev, reason = None, "evaluated before prepare() (a lazy FastFunction): buffer mode"
             else:
                 ev, reason = self._pending.result()
             self._bind(ev, reason)
@@ -233,16 +231,23 @@ class FastFunction(functools.partial):
     def prepare(self) -> None:
         """Start a lazy FastFunction's build: in the background inside
         :func:`~flatmpc.compiled.deferred.concurrent_builds` (``mode="auto"``), else now. Nothing for one
-        that is built or building."""
+        that is bound or building.
+
+        Raises
+        ------
+        ConfigurationError
+            ``mode="compiled"`` and the build is not possible.
+        """
         if self._pending is not _LAZY:
             return
         from flatmpc.compiled import codegen, deferred
 
-        if self._lazy_mode != "auto" or not deferred.active():
-            self._resolve()
-            return
         with self._lock:
             if self._pending is not _LAZY:
+                return
+            if self._lazy_mode != "auto" or not deferred.active():
+                self._bind(*codegen.bind_compiled_reason(self._g, self._args, self._ress,
+                                                         required=(self._lazy_mode == "compiled")))
                 return
             out = codegen.bind_compiled_later(self._g, self._args, self._ress)
             if isinstance(out, deferred.Pending):

@@ -272,11 +272,11 @@ class CEngineMixin:
                     self._ref_X = xr  # _ref_states() fills it in place
                     self._engine.vref[:] = self._ref_V
         self.engine = "c" if self._engine is not None else "python"
+        if getattr(self, "_hold_exp_stages", None) and not getattr(self._engine, "rows", False):
+            _ = self._hold_exp  # the Python re-discretization built now, not on the first step that needs it
         if self._engine is None:  # the Python step runs: its Functions compile now (in the background, where
             for ff in self._reference_functions:  # the constructor runs concurrent_builds)
                 ff.prepare()
-        if getattr(self, "_hold_exp_stages", None) and not getattr(self._engine, "rows", False):
-            _ = self._hold_exp  # the Python re-discretization built now, not on the first step that needs it
 
     def _setup_rows_engine(self) -> None:
         """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`, :mod:`.c_engine_nonlinear`)."""

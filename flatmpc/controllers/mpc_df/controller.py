@@ -182,14 +182,16 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         if self.linearization == "plan":
             from flatmpc.controllers.mpc_df.iterated import PlanLinearization
 
-            self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode)
+            self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
+            self._reference_functions.extend(self._plan_lin.functions)
         self._build_nonlinear_terms()
         self._setup_hold_update()
         # the u-held prediction re-discretized along the plan: the plant's own samples there (.iterated, .plan_sample)
         self._plan_sample = None
         if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
                 and plan_sample_supported(maps) is None:
-            self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode)
+            self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
+            self._reference_functions.extend(self._plan_sample.functions)
         self._engine = None
         self._setup_engine()
         self.reset()

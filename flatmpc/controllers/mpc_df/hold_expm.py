@@ -111,7 +111,7 @@ class HoldExponential:
     """
 
     def __init__(self, maps: FlatnessMaps, Ts: float, K0: np.ndarray, n_stages: int, mode: FastMode = "auto",
-                 squarings: int | None = None) -> None:
+                 squarings: int | None = None, lazy: bool = False) -> None:
         A, B = np.asarray(maps.A, dtype=float), np.asarray(maps.B, dtype=float)
         nz, nu = B.shape
         self.A, self.B, self.Ts, self.nz, self.nu, self.n_stages = A, B, float(Ts), nz, nu, int(n_stages)
@@ -158,10 +158,14 @@ class HoldExponential:
         res[-1] = ca.mmax(res[-1])  # the largest stage's balanced norm
         f = ca.Function(f"hold_expm_{nz}x{nu}x{nb}_s{self.squarings}_n{N}", [Km, Kdm, hm, rm, dm], res,
                         ["K", "Kd", "h", "rate", "d"], names)
-        self._ff = FastFunction(f, mode=mode)
+        self._ff = FastFunction(f, mode=mode, lazy=lazy)
         self._ff.arg["rate"][:] = 1.0 / self.Ts
         self._ff.arg["d"][:] = d
-        self.mode = self._ff.mode
+
+    @property
+    def mode(self) -> str:
+        """The exponentials' evaluation path (``"compiled"`` or ``"buffer"``)."""
+        return str(self._ff.mode)
 
     def norms(self, K: np.ndarray) -> np.ndarray:
         """The balanced ``||D^-1 G Ts D||_1`` per stage for K (m, nu, nz) (numpy, no CasADi)."""

@@ -87,9 +87,11 @@ class PlanLinearization:
         Parameters.
     fast_mode : str
         Evaluation path (:class:`~flatmpc.compiled.fast.FastFunction`).
+    lazy : bool
+        Compiled only when prepared (``FastFunction(lazy=True)``: beside a C step, :attr:`functions`).
     """
 
-    def __init__(self, maps: FlatnessMaps, Np: int, p: np.ndarray, fast_mode: str) -> None:
+    def __init__(self, maps: FlatnessMaps, Np: int, p: np.ndarray, fast_mode: str, lazy: bool = False) -> None:
         s = maps.system
         nz, nb, nx = maps.nz, maps.n_dbar, s.nx
         f = maps.from_flat_linearization
@@ -99,8 +101,10 @@ class PlanLinearization:
         P = ca.MX.sym("p", s.n_p)
         X, S, Dr = fm(Z, D, ca.repmat(P, 1, Np))
         self._ff = FastFunction(ca.Function("mpcdf_plan_lin", [Z, D, P], [X, S, Dr], ["Z", "D", "p"],
-                                            ["X", "S", "Dr"]), mode=fast_mode)
+                                            ["X", "S", "Dr"]), mode=fast_mode, lazy=lazy)
         self._ff.arg["p"][:] = p
+        self.functions = (self._ff,)
+        """Its FastFunctions (to prepare when lazy)."""
         self.Np, self.nx, self.nz, self.nb = Np, nx, nz, nb
 
     def __call__(self, Zlin: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -68,9 +68,12 @@ class PlanSample:
         Parameters.
     fast_mode : str
         Evaluation path (:class:`~flatmpc.compiled.fast.FastFunction`).
+    lazy : bool
+        Compiled only when prepared (``FastFunction(lazy=True)``: beside a C step, :attr:`functions`).
     """
 
-    def __init__(self, maps: FlatnessMaps, Ts: float, Np: int, p: np.ndarray, fast_mode: str) -> None:
+    def __init__(self, maps: FlatnessMaps, Ts: float, Np: int, p: np.ndarray, fast_mode: str,
+                 lazy: bool = False) -> None:
         s = maps.system
         nx, nu, nb, nd = s.nx, s.nu, maps.n_dbar, s.nd
         x, v, db, pp = ca.SX.sym("x", nx), ca.SX.sym("v", nu), ca.SX.sym("dbar", nb), ca.SX.sym("p", s.n_p)
@@ -93,12 +96,14 @@ class PlanSample:
         X0, V, D, P = ca.MX.sym("x0", nx), ca.MX.sym("V", nu, Np), ca.MX.sym("D", nb, Np), ca.MX.sym("p", s.n_p)
         Xn, A, B = acc.mapaccum("mpcdf_plan_samples_acc", Np)(X0, V, D, ca.repmat(P, 1, Np))
         f = ca.Function("mpcdf_plan_samples", [X0, V, D, P], [Xn, A, B], ["x0", "V", "D", "p"], ["X", "A", "B"])
-        self._ff = FastFunction(f, mode=fast_mode)
+        self._ff = FastFunction(f, mode=fast_mode, lazy=lazy)
         self._ff.arg["p"][:] = p
         Xs = acc_x.mapaccum("mpcdf_plan_states_acc", Np)(X0, V, D, ca.repmat(P, 1, Np))
         self._fx = FastFunction(ca.Function("mpcdf_plan_states", [X0, V, D, P], [Xs], ["x0", "V", "D", "p"], ["X"]),
-                                mode=fast_mode)
+                                mode=fast_mode, lazy=lazy)
         self._fx.arg["p"][:] = p
+        self.functions = (self._ff, self._fx)
+        """Its FastFunctions (to prepare when lazy)."""
         self.Np, self.nx, self.nu, self.nb = Np, nx, nu, nb
 
     def __call__(self, x: np.ndarray, V: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -294,7 +294,8 @@ class PredictionMixin:
         he = self.__dict__.get("_hold_exp_built")
         if he is None:
             he = HoldExponential(self.maps, self.options.Ts, self._hold0.K, self._hold_exp_stages,
-                                 mode=self.options.fast_mode)
+                                 mode=self.options.fast_mode, lazy=self.options.engine != "python")
+            self._reference_functions.append(he._ff)
             self._hold_exp_built = he
         return he
 
