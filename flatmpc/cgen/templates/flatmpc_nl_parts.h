@@ -428,11 +428,10 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
       double* qw = k->QW + ((long)i * nx + r) * NU;
       for (c = 0; c < nx; c++) s += Q[(i * nx + r) * nx + c] * k->e[i * nx + c];
       k->qe[i * nx + r] = s;
-      for (n = 0; n < (i + 1) * nu; n++) qw[n] = 0.0; /* x_i depends on v_0 .. v_i only (W3 causal) */
-      for (c = 0; c < nx; c++) {
-        double qc = Q[(i * nx + r) * nx + c];
-        const double* w = W3 + ((long)i * nx + c) * NU;
-        for (n = 0; n < (i + 1) * nu; n++) qw[n] += qc * w[n];
+      for (n = 0; n < (i + 1) * nu; n++) { /* x_i depends on v_0 .. v_i only (W3 causal) */
+        double t = 0.0;
+        for (c = 0; c < nx; c++) t += Q[(i * nx + r) * nx + c] * W3[((long)i * nx + c) * NU + n];
+        qw[n] = t;
       }
     }
   for (n = 0; n < NU; n++) {
@@ -441,13 +440,19 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
     if (k->has_ref) g -= k->Rref[n];
     gs[n] = Dv[n] * g / k->cs;
   }
-  memset(H, 0, sizeof(double) * NU * NU); /* W' Q W row by row of W (stage i's rows reach v_0 .. v_i only) */
-  for (j = 0; j < Np * nx; j++) {
-    int m = (j / nx + 1) * nu;
-    const double *w = W3 + (long)j * NU, *qw = k->QW + (long)j * NU;
+  /* W' Q W stage by stage (stage i's rows reach v_0 .. v_i only), each entry's sum in the order of W's rows; a
+   * stage's nx rows are added in one pass over H */
+  memset(H, 0, sizeof(double) * NU * NU);
+  for (i = 0; i < Np; i++) {
+    int m = (i + 1) * nu;
+    const double *w = W3 + (long)i * nx * NU, *qw = k->QW + (long)i * nx * NU;
     for (n = 0; n < m; n++) {
-      double wn = w[n], *hr = H + n * NU;
-      for (c = 0; c < m; c++) hr[c] += wn * qw[c];
+      double* hr = H + n * NU;
+      for (c = 0; c < m; c++) {
+        double h = hr[c];
+        for (r = 0; r < nx; r++) h += w[r * NU + n] * qw[r * NU + c];
+        hr[c] = h;
+      }
     }
   }
   for (n = 0; n < NU * NU; n++) H[n] += R[n];
