@@ -19,8 +19,8 @@ from flatmpc.flatness.maps import FlatnessMaps, check_maps_match
 from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
-__all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "controller_names", "fallback_warning", "make_controller",
-           "region_exit", "region_warning"]
+__all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "REPLACED_KINDS", "controller_names", "fallback_warning",
+           "make_controller", "region_exit", "region_warning", "replaced_input_warning"]
 
 FALLBACK_WARN_SHARE = 0.1
 """Share of the steps that fell back above which :func:`fallback_warning` speaks."""
@@ -82,6 +82,39 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or a fallback "
             "law (the solver failed, or the maps have no state for its plan); the closed loop is not the "
             "controller's. The 'fallback' events say why at each step.")
+
+
+REPLACED_KINDS = ("singular", "nonfinite_u", "nonfinite")
+"""Event kinds whose step applied an input other than the controller's own."""
+
+
+def replaced_input_warning(name: str, events: Any, n_steps: int) -> str | None:
+    """One line when more than 10 % of the steps replaced the controller's input, else None.
+
+    Parameters
+    ----------
+    name : str
+        The controller's name.
+    events : iterable of ControllerEvent
+        The run's events (``SimulationResult.events``).
+    n_steps : int
+        Control steps of the run.
+    """
+    first: dict[str, Any] = {}
+    steps: set[int] = set()
+    for i, e in enumerate(events):
+        kind = getattr(e, "kind", None)
+        if kind in REPLACED_KINDS:
+            steps.add(int(getattr(e, "step", i)))
+            first.setdefault(kind, e)
+    n = len(steps)
+    if n_steps <= 0 or n <= FALLBACK_WARN_SHARE * n_steps:
+        return None
+    why = "; ".join(f"{k} (first at step {e.step}: {e.message.rstrip('.')})" for k, e in first.items())
+    return (f"{name}: on {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) the applied input was not the "
+            f"controller's own but a safe or last input: {why}. The closed loop is not the controller's; start "
+            "away from the singular point (--x0), or use a controller that needs no input map there "
+            "(nmpc-ipopt with --set decision=u).")
 
 
 def region_exit(system: Any, x: Any) -> tuple[str, float, float, float, str] | None:

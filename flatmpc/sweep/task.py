@@ -3,10 +3,15 @@
 Call contract
 -------------
 ``run_row(spec, row) -> dict`` never raises for a failing run: the record's ``outcome`` is
-``"completed"``, ``"diverged"`` (the plant left the divergence limit or became non-finite: the
-run ends there, with the metrics of the part before, ``steps`` the steps done, and the
-simulator's message) or ``"error"`` (with ``message``). The record holds the row's id,
-controller, sample, seed and axis values, the sampled plant parameters (``p_<name>``), peak
+``"completed"``, ``"fell_back"`` (the run ended, but the controller did not choose the applied input
+on many steps: more than 10 % of them fell back, or had their input replaced at a singular decoupling
+or a non-finite u, :func:`~flatmpc.controllers.registry.fallback_warning` and
+:func:`~flatmpc.controllers.registry.replaced_input_warning`, whose line is the ``message``; the
+closed loop is not the controller's, as ``flatmpc simulate`` exits 1 on it), ``"diverged"`` (the
+plant left the divergence limit or became non-finite: the run ends there, with the metrics of the
+part before, ``steps`` the steps done, and the simulator's message) or ``"error"`` (with
+``message``). ``fallback_steps`` and ``replaced_input_steps`` count those steps in every run. The
+record holds the row's id, controller, sample, seed and axis values, the sampled plant parameters (``p_<name>``), peak
 and RMS of every quantity (``<quantity>_peak``, ``<quantity>_rms``), the W_k comfort figure and
 actuator energy (only where they apply: no such column for a model without a comfort quantity),
 the closed-loop cost ``J`` (to the spec's reference; empty for a controller without v; with an
@@ -219,6 +224,9 @@ def run_row(spec: SweepSpec, row: Row) -> dict[str, Any]:
         try:
             res = exp.run(ctrl, realization=realization)
             rec["outcome"], rec["message"] = "completed", ""
+            why = _not_its_own(row.controller, res)
+            if why:
+                rec["outcome"], rec["message"] = "fell_back", why
         except DivergenceError as e:  # the run ends where the plant leaves the divergence limit
             reraise_interrupt(e)
             res = e.result
@@ -234,10 +242,27 @@ def run_row(spec: SweepSpec, row: Row) -> dict[str, Any]:
     return finite_json(rec)  # a non-finite value is an empty cell (CSV) / null (Parquet), never NaN text
 
 
+def _not_its_own(name: str, res: Any) -> str:
+    """The line saying the controller did not choose the applied input on many of the run's steps, or ""."""
+    from flatmpc.controllers.registry import fallback_warning, replaced_input_warning
+
+    return fallback_warning(name, res.events, res.n_steps) or replaced_input_warning(name, res.events,
+                                                                                     res.n_steps) or ""
+
+
+def _step_counts(res: Any) -> dict[str, int]:
+    """Steps that fell back, and steps whose input was replaced (the registry's event kinds)."""
+    from flatmpc.controllers.registry import REPLACED_KINDS
+
+    fell = {getattr(e, "step", i) for i, e in enumerate(res.events) if getattr(e, "kind", None) == "fallback"}
+    replaced = {getattr(e, "step", i) for i, e in enumerate(res.events) if getattr(e, "kind", None) in REPLACED_KINDS}
+    return {"fallback_steps": len(fell), "replaced_input_steps": len(replaced)}
+
+
 def _metrics(exp: Any, res: Any) -> dict[str, Any]:
     from flatmpc.metrics import closed_loop_cost, compute_metrics
 
-    out: dict[str, Any] = {"steps": res.n_steps}
+    out: dict[str, Any] = {"steps": res.n_steps, **_step_counts(res)}
     if res.n_steps == 0:
         return out
     m = compute_metrics(res)
