@@ -22,7 +22,9 @@ def test_paper_road_on_the_engineering_scenario_runs_its_length() -> None:
     res = compare("quarter_car", ["passive", "dfff"], "paper", progress=lines.append)
     assert res.duration == pytest.approx(14.0)  # highway_bump's own 1 s never reaches the bump at 3.5 s
     assert any("natural length of road 'paper'" in h and "1 s" in h for h in res.header)
-    assert lines[0].startswith("  [1/2] passive:") and "s left" in lines[0] and lines[1].startswith("  [2/2] dfff:")
+    assert lines[0] == "  [1/2] passive: building, then 2800 steps ..."
+    assert lines[1].startswith("  [1/2] passive: built")
+    assert lines[2].startswith("  [2/2] dfff: building") and lines[3].startswith("  [2/2] dfff: built")
     short = compare("quarter_car", ["passive"], "paper", duration=2.0)  # an explicit duration wins, silently
     assert short.duration == pytest.approx(2.0) and not any("natural length" in h for h in short.header)
 

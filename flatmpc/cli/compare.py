@@ -7,10 +7,10 @@ Example::
 builds every controller from the model's ``scenario()`` (same Ts, Np, Q, R, v bounds), simulates
 each on the same road (:func:`flatmpc.compare.compare`; a ``--road`` other than the scenario's
 without ``--duration`` runs the road's natural length, its events plus 2.5 s, and the header
-says so), prints a progress line per controller with the time left, then one table (peak/RMS of the model's
-quantities, ISO 2631 comfort, actuator force, closed-loop cost J with the scenario's Q and R,
-per-step controller time median/p99/max and the share of steps over the budget) and, with a
-reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``; or the
+says so), prints a progress line before and after each controller (what runs, then its times and J),
+then one table (peak/RMS of the model's quantities, ISO 2631 comfort, actuator force, closed-loop
+cost J with the scenario's Q and R, per-step controller time median/p99/max and the share of steps
+over the budget) and, with a reference (``--setpoint y=0.01``, steps ``y=0.01@0,0.015@0.5``, ``--transition``; or the
 scenario's), J of the error to it and the tracking table (peak/RMS/settling per flat output); with
 ``--out DIR``, writes ``compare_<model>_<road>.json``, ``.csv`` and ``_trajectories.png``.
 A controller that refuses the configuration when it is built (e.g. MPC-DF and a soft limit on a

@@ -87,8 +87,10 @@ def compare(
         Plant options (default: RK4 with 4 substeps, the scenario's input hold; divergence is
         recorded, not raised).
     progress : callable, optional
-        Called with one line of text after each controller's run, ``[i/n]`` and the time left
-        (the CLI prints it).
+        Called with one line of text before each controller's build and run (``[i/n] name: building, then
+        N steps ...``, so that a slow one is never silent) and one after it (its build and run times,
+        step median and J); the CLI prints them. No time left is guessed: controllers differ by 100x and more
+        per step (MPC-DF against NMPC).
     input_hold : {"zoh", "inner_loop"}
         ``"zoh"`` (default): every controller drives the plant through a zero-order hold of u,
         the digital implementation for which NMPC solves the exact problem. ``"inner_loop"``:
@@ -173,9 +175,11 @@ def compare(
 
     runs = []
     refused: list[RefusedController] = []
-    t_runs = time.perf_counter()
     for i, n in enumerate(names):
         t0 = time.perf_counter()
+        if progress is not None:
+            steps = round(scenario.duration / scenario.Ts)
+            progress(f"  [{i + 1}/{len(names)}] {n}: building, then {steps} steps ...")
         given = dict(overrides.get(n, {}))
         try:
             ctrl = build_controller(exp, n, given, given=given)
@@ -207,11 +211,9 @@ def compare(
                             diverged, counts, viol, estm)
         runs.append(run)
         if progress is not None:
-            done, left = time.perf_counter() - t_runs, len(names) - i - 1
             progress(f"  [{i + 1}/{len(names)}] {n}: built in {t1 - t0:.2f} s, ran {result.n_steps} steps in "
                      f"{t2 - t1:.2f} s, step median {1e3 * run.timing.median:.3f} ms, J = {cost:.6g}"
-                     + (" (diverged)" if diverged else "")
-                     + (f"; about {max(1.0, done / (i + 1) * left):.0f} s left" if left else ""))
+                     + (" (diverged)" if diverged else ""))
     tracking: tuple[tuple[str, Any], ...] = ()
     if scenario.reference is not None:
         from flatmpc.metrics import tracking_metrics
