@@ -38,9 +38,9 @@ glibc x86-64; from_flat's body at -O2 (the library, over 100 kB, is built at -O1
 
 Profile: the fields ``prof`` (:data:`PROFILE`, the last step's wall time [s] by phase and by part) and
 ``calls`` (:data:`CALLS`). Measured (maglev ``coil_start``, Np = 10, u in [0, 30] V, each step's fastest of
-10 replays of the closed loop, load 4 on the shared 2-core AMD EPYC): 31.7 us per step, of it the plant's
-samples with their Jacobians along 2.15 plans 15.5 us and without along 2.0 plans 3.5 us, 2.16 QPs 9.4 us
-(DAQP and the actuator rows 6.0 us), 4.2 merits 1.3 us; from_flat along the plan 0.02 times per step (the
+10 replays of the closed loop, load 4.1 on the shared 2-core AMD EPYC): 28.5-29.1 us per step, of it the
+plant's samples with their Jacobians along 2.15 plans 14.5 us and without along 2.0 plans 3.3 us, 2.16 QPs
+8.2 us (DAQP and the actuator rows 6.0 us), 4.2 merits 1.3 us; from_flat along the plan 0.02 times per step (the
 steps that continue a converged plan skip the chain's iterations; with ``chain_every_step=True`` 2.0 times,
 and 4.0 QPs: 59 us at load 3). The samples along a plan are computed once per plan: the first start and the
 whole QP steps the next iteration linearizes at are sampled with their Jacobians (the merit takes their
