@@ -50,6 +50,8 @@ RANGE_BACKOFF = 1e-7
 """States and inputs stay this fraction of their range's half width inside it at collocation points."""
 FEASIBLE_SLACK = 1e-6
 """Largest slack (relative to the limit's width) still taken as within the limit."""
+START_TOL = 1e-7
+"""Largest residual of the maps' (scaled) equations at a start point still taken as a plan."""
 
 
 @dataclass
@@ -74,6 +76,9 @@ class Solution:
         The duration solved for [s].
     w : numpy.ndarray
         The raw decision vector (a warm start).
+    plan : FlatTrajectory or None
+        A plan outside the basis standing for this solution (the rest-to-rest polynomial, checked
+        densely within every limit); coeffs, X, U and w are then its projection on the basis.
     """
 
     ok: bool
@@ -85,6 +90,7 @@ class Solution:
     cost: float
     T: float
     w: np.ndarray
+    plan: Any = None
 
     @property
     def feasible(self) -> bool:
@@ -231,6 +237,7 @@ class FlatNLP:
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 400,
                 "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.mu_strategy": "adaptive"}
         prob = {"x": w, "p": P, "f": f, "g": ca.vertcat(*g)}
+        self._g = ca.Function("plan_g", [w, P], [prob["g"]])
         try:
             self._solver = ca.nlpsol("flat_plan", "ipopt", prob, {**opts, "expand": True})
         except RuntimeError as exc:  # a map CasADi cannot expand to SX: keep MX
@@ -279,13 +286,15 @@ class FlatNLP:
 
     def solve(self, P: np.ndarray, w0: np.ndarray, phase: str, free_v: tuple[str, ...] = (),
               backoff: Mapping[str, float] | None = None,
-              range_backoff: Mapping[str, float] | None = None) -> Solution:
+              range_backoff: Mapping[str, float] | None = None, start_only: bool = False) -> Solution:
         """Solve with parameters P from w0; ``phase`` "feasibility" (slacks free) or "optimal" (slacks 0).
 
         ``free_v`` names the ends (``"start"``, ``"end"``) whose v is left free (not matched);
         ``backoff`` adds to a limit's back-off (relative to its width), where the plan left it
         between collocation points; ``range_backoff`` the same for a state's or input's verification
-        range (relative to its half width).
+        range (relative to its half width). A feasibility solve IPOPT ends outside a limit returns
+        the start point instead when that is a plan within every limit (:meth:`_start_solution`);
+        ``start_only`` returns that start point (or, when it is none, w0 marked not ok) without IPOPT.
         """
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
         for name, extra in (backoff or {}).items():
@@ -309,6 +318,9 @@ class FlatNLP:
         w0 = np.array(w0, dtype=float)
         if phase != "feasibility" and nl:
             w0[-nl:] = 0.0
+        if start_only:
+            start = self._start_solution(P, w0, (lbg, ubg), (lbx, ubx), "not run")
+            return start if start is not None else self._unpack(w0, P, False, "the start point leaves a limit")
         try:
             res = self._solver(x0=w0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             stats = self._solver.stats()
@@ -319,7 +331,89 @@ class FlatNLP:
             status, ok, w = f"evaluation failed: {' '.join(str(exc).split())[:120]}", False, w0
         if not np.all(np.isfinite(w)):
             ok, w = False, w0
-        return self._unpack(w, P, ok, status)
+        sol = self._unpack(w, P, ok, status)
+        if phase == "feasibility" and not sol.feasible:
+            start = self._start_solution(P, w0, (lbg, ubg), (lbx, ubx), status)
+            if start is not None:
+                return start
+        return sol
+
+    def _start_solution(self, P: np.ndarray, w0: np.ndarray, gb: tuple[np.ndarray, np.ndarray],
+                        xb: tuple[np.ndarray, np.ndarray], status: str) -> Solution | None:
+        """The start point as the solution when it meets every constraint within every limit (IPOPT failed from it).
+
+        A start mapped from a plan (:meth:`guess`) satisfies the maps' equations to rounding; where
+        IPOPT cannot converge from it (the maps not smooth at a singular point on the way), the
+        start is still a plan within the limits, and a failure to improve on it is no verdict.
+        """
+        no, n, nx, nu, m, nl, _ = self._layout
+        ne = self._n_eq
+        (lbg, ubg), (lbx, ubx) = gb, xb
+        w = np.array(w0, dtype=float)
+        if nl:
+            w[-nl:] = 0.0
+        w[: no * n] = self._onto_ends(w[: no * n], P, lbg)
+        X, U = self._mapped(w, P)
+        w[no * n : no * n + nx * m] = ((X - self.x_mid) / self.x_sc).reshape(-1)
+        w[no * n + nx * m : no * n + nx * m + nu * m] = np.nan_to_num((U - self.u_mid) / self.u_sc, nan=0.0).reshape(-1)
+        k = w.size - nl
+        if not np.all(np.isfinite(w)) or np.any(w[:k] < lbx[:k]) or np.any(w[:k] > ubx[:k]):
+            return None
+        g = np.array(self._g(w, P), dtype=float).reshape(-1)
+        eq = np.maximum(lbg[:ne] - g[:ne], g[:ne] - ubg[:ne])
+        if not np.all(np.isfinite(g)) or float(np.max(eq, initial=0.0)) > START_TOL:
+            return None
+        for j, name in enumerate(self.limit_names):
+            rows = self._limit_rows[name]
+            if rows:
+                w[w.size - nl + j] = max(0.0, float(np.max(lbg[rows] - g[rows])))
+        sol = self._unpack(w, P, True, f"the start point (IPOPT from it: {status})")
+        return sol if sol.feasible else None
+
+    def _onto_ends(self, cs: np.ndarray, P: np.ndarray, lbg: np.ndarray) -> np.ndarray:
+        """The scaled coefficients ``cs`` moved least (in norm) onto the end conditions (a fit misses them).
+
+        An end whose v is free (its rows' lower bound -inf in ``lbg``) keeps v unconstrained.
+        """
+        no, n, _, _, _, _, nzv = self._layout
+        T = float(P[0])
+        za, zb = P[1 : 1 + nzv], P[1 + nzv : 1 + 2 * nzv]
+        ysc = P[1 + 2 * nzv : 1 + 2 * nzv + no]
+        free = {w for w in ("start", "end") if self._v_rows[w] and np.all(np.isneginf(lbg[self._v_rows[w]]))}
+        out = np.array(cs, dtype=float).reshape(no, n)
+        for i, (c0, r) in enumerate(zip(output_offsets(self.maps), self.r, strict=True)):
+            rows, rhs = [], []
+            for j in range(r + 1):
+                for s_end, zz, which in ((0.0, za, "start"), (1.0, zb, "end")):
+                    if j == r and which in free:
+                        continue
+                    rows.append(self.basis.matrix(np.array([s_end]), j)[0])
+                    rhs.append((zz[c0 + j] if j < r else zz[self.maps.nz + i]) * T**j / ysc[i])
+            A, b = np.array(rows), np.array(rhs)
+            out[i] += A.T @ np.linalg.lstsq(A @ A.T, b - A @ out[i], rcond=None)[0]
+        return out.reshape(-1)
+
+    def _mapped(self, w: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(X (m, nx), U (m, nu)): the coefficients' plan at the collocation points through from_flat and
+        input_map (NaN where the input map is 0/0, on the singular set)."""
+        no, n, nx, nu, m, _, nzv = self._layout
+        T = float(P[0])
+        ysc = P[1 + 2 * nzv : 1 + 2 * nzv + no]
+        c = w[: no * n].reshape(no, n) * ysc[:, None]
+        Z, V = np.zeros((m, self.maps.nz)), np.zeros((m, no))
+        for i, (c0, r) in enumerate(zip(output_offsets(self.maps), self.r, strict=True)):
+            for j in range(r + 1):
+                col = self.basis.matrix(self.s, j) @ c[i] / T**j
+                if j < r:
+                    Z[:, c0 + j] = col
+                else:
+                    V[:, i] = col
+        Db = np.tile(self.dbar[:, None], (1, m)) if self.dbar.size else np.zeros((0, m))
+        Pp = np.tile(self.p[:, None], (1, m))
+        with np.errstate(all="ignore"):
+            X = np.array(self.maps.from_flat.map(m)(Z.T, Db, Pp), dtype=float).reshape(nx, m).T
+            U = np.array(self.maps.input_map.map(m)(X.T, V.T, Db, Pp), dtype=float).reshape(nu, m).T
+        return X, U
 
     def _unpack(self, w: np.ndarray, P: np.ndarray, ok: bool, status: str) -> Solution:
         no, n, nx, nu, m, nl, nzv = self._layout

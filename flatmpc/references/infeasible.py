@@ -74,9 +74,13 @@ def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> P
     """The error for no plan over T: the limit, the shortest T that plans (verified) and what binds there."""
     worst = sol.worst()
     limit = worst[0] if worst else ""
-    what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
-            f"{worst[1]:.3g} of the limit's width beyond it)" if worst else
-            "no plan inside the verification box exists (IPOPT: " + sol.status + ")")
+    if worst:
+        what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
+                f"{worst[1]:.3g} of the limit's width beyond it)")
+    elif sol.status.startswith("its plan passes a singular point"):
+        what = "the NLP finds no plan within every limit: " + sol.status
+    else:
+        what = "no plan inside the verification box exists (IPOPT: " + sol.status + ")"
     steps = ""
     if not setup.free_v and any(c.given in ("setpoint", "state") for c in (setup.start, setup.end)):
         steps = (" These durations keep the inputs continuous at the ends; letting them step there "

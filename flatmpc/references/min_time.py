@@ -24,7 +24,8 @@ of that fixed shape within every limit and range.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -43,8 +44,14 @@ T_GROW = 1e6
 
 
 def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: float | None = None,
-                        rtol: float = 1e-3) -> tuple[Solution, float | None]:
+                        rtol: float = 1e-3, progress: Callable[[str], None] | None = None
+                        ) -> tuple[Solution, float | None]:
     """(the feasible solution at the shortest T found, the longest T found infeasible or None).
+
+    A duration is feasible when the feasibility NLP's plan is within every limit at the collocation
+    points and, where it passes a singular point of the maps, densely (:meth:`PlanSetup.verified`;
+    else the start point, the rest-to-rest polynomial in the basis, when that is). ``progress``
+    receives one line per duration tried.
 
     Raises
     ------
@@ -55,10 +62,17 @@ def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: fl
 
     def ok(T: float) -> bool:
         sol = setup.solve(T, "feasibility", warm=feasible[min(feasible)] if feasible else None)
-        if not sol.feasible and feasible:  # a warm start far away may fail: retry cold
+        if not (sol.feasible and setup.verified(sol)) and feasible:  # a warm start far away may fail: retry cold
             sol = setup.solve(T, "feasibility")
+        if sol.feasible and not setup.verified(sol):  # the input unbounded at a singular point: the start point
+            sol = setup.solve(T, "feasibility", start_only=True)
+            sol = sol if sol.feasible and setup.verified(sol) else replace(sol, ok=False)
+        if not sol.feasible:  # what the NLP misses, the rest-to-rest polynomial may still hold
+            sol = setup.polynomial(T) or sol
         if sol.feasible:
             feasible[T] = sol
+        if progress is not None:
+            progress(f"T = {T:.6g} s: {'a plan within every limit' if sol.feasible else 'none found'} ({sol.status})")
         return sol.feasible
 
     if T_hi is None:
@@ -122,6 +136,7 @@ def plan_minimum_time(
     p: np.ndarray | None = None,
     dbar: np.ndarray | None = None,
     box: Mapping[str, tuple[float, float]] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> FlatTrajectory:
     """The plan from ``start`` to ``end`` of the shortest duration within every limit (module docstring).
 
@@ -138,6 +153,9 @@ def plan_minimum_time(
         Ends given without inputs leave v free there (default True: the input may step at t0 and
         at the end, as a bang-bang optimum does; z still matches the end points). False: v = 0
         at a rest end, continuous (the time is then longer by about 1 / n_coefficients).
+    progress : callable, optional
+        ``progress(line)`` with one line per duration the search tries (a long search says what
+        it does).
 
     Returns
     -------
@@ -165,9 +183,9 @@ def plan_minimum_time(
     lo = None
     hi = T_guess
     for attempt in range(MAX_REFINE + 1):
-        best, lo = search_minimum_time(setup, T_lo=lo if attempt else None, T_hi=hi, rtol=rtol)
-        opt = setup.solve(best.T, "optimal", warm=best)
-        sol = opt if opt.feasible else best
+        best, lo = search_minimum_time(setup, T_lo=lo if attempt else None, T_hi=hi, rtol=rtol, progress=progress)
+        opt = setup.solve(best.T, "optimal", warm=best) if best.plan is None else best
+        sol = opt if opt.feasible and setup.verified(opt) else best
         traj = setup.trajectory(sol, "minimum_time", T_infeasible=lo)
         found = traj.check()
         if not found or attempt == MAX_REFINE:

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError
+from flatmpc.errors import ConfigurationError, FlatMPCError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.basis import Basis
 from flatmpc.references.endpoints import Conditions, Point, box_of, check_in_box
@@ -159,9 +159,10 @@ class PlanReport:
         head = (f"minimum-time plan: T = {self.T:.6g} s" if self.kind == "minimum_time"
                 else f"optimal plan over T = {self.T:.6g} s")
         extra = f" (infeasible at {self.T_infeasible:.6g} s)" if self.T_infeasible is not None else ""
-        return (f"{head}{extra}, cost {self.cost:.6g}, binding limits: {bind}; {self.basis} basis, "
-                f"{self.n_coefficients} coefficients per output, {self.n_intervals} collocation intervals, "
-                f"{self.solves} NLP solve(s)")
+        shape = (f"{self.basis} basis, {self.n_coefficients} coefficients per output" if self.basis != "polynomial"
+                 else "the rest-to-rest polynomial (no NLP plan held the limits densely)")
+        return (f"{head}{extra}, cost {self.cost:.6g}, binding limits: {bind}; {shape}, "
+                f"{self.n_intervals} collocation intervals, {self.solves} NLP solve(s)")
 
 
 def default_intervals(basis: Basis) -> int:
@@ -306,8 +307,9 @@ class PlanSetup:
                 w = nlp.widths[v.signal][2]
                 self.backoff[v.signal] = self.backoff.get(v.signal, 0.0) + 2.0 * excess / w
 
-    def solve(self, T: float, phase: str, warm: Solution | None = None) -> Solution:
-        """One NLP solve at duration T [s] (warm-started from ``warm`` when given)."""
+    def solve(self, T: float, phase: str, warm: Solution | None = None, start_only: bool = False) -> Solution:
+        """One NLP solve at duration T [s] (warm-started from ``warm`` when given; ``start_only``: the
+        start point itself, the rest-to-rest polynomial in the basis, when it is within every limit)."""
         nlp = self.ensure_nlp()
         P = nlp.parameters(T, self.start, self.end, 1.0)
         if warm is not None and warm.w.size == nlp.nw:
@@ -321,11 +323,68 @@ class PlanSetup:
             P[-1] = 1.0 / j0 if j0 > 1e-300 else 1.0
         else:
             P[-1] = 1e-6 / max(abs(nlp.cost_of(w0, P)), 1e-300)
-        self.solves += 1
-        return nlp.solve(P, w0, phase, self.free_v, self.backoff, self.range_backoff)
+        self.solves += 0 if start_only else 1
+        return nlp.solve(P, w0, phase, self.free_v, self.backoff, self.range_backoff, start_only=start_only)
+
+    def singular_note(self, sol: Solution) -> str:
+        """What the plan of ``sol`` needs at the singular points of the maps it passes (its dense check)."""
+        found = self.trajectory(sol, "optimal").check()
+        left = "; ".join(str(v) for v in found) or "no limit left"
+        return (f"its plan passes a singular point of the flatness maps (the decoupling dv/du vanishes there, so "
+                f"the input is unbounded unless the flat output's highest derivative vanishes with it), between "
+                f"collocation points within the limits: {left}")
+
+    def verified(self, sol: Solution) -> bool:
+        """False when the plan of a feasible ``sol`` passes a singular point of the maps (the decoupling
+        singular between collocation points) and its dense check finds a limit left; True otherwise.
+
+        At a singular point the input can grow without bound between two collocation points that
+        are both within the limits; a plan free of singular points is left to the dense check after
+        the search, as before.
+        """
+        from flatmpc.references.singular import singular_points
+
+        if sol.plan is not None:  # checked densely when it was made
+            return True
+        traj = self.trajectory(sol, "optimal")
+        t = self.t0 + self.ensure_nlp().s * sol.T  # the collocation points bracket every singular point
+        if singular_points(traj, t, sol.X, sol.U, self.dbar, self.p)[0].size == 0:
+            return True
+        return not traj.check()
+
+    def polynomial(self, T: float) -> Solution | None:
+        """The rest-to-rest polynomial over T [s] as a solution (its ``plan``), None unless its dense check
+        (singular points included) finds every limit and range held.
+
+        The floor of every search here: a plan of the fixed polynomial shape that holds the limits
+        exists whatever the NLP finds (its plans can pass a singular point of the maps, where the
+        input is unbounded between collocation points). Its cost and binding limits are those of
+        its projection on the basis at the collocation points.
+        """
+        try:
+            poly = _plan(self.maps, self.start, self.end, T, self.t0, self.box_arg, self.p, self.dbar,
+                         after=self.after)
+            poly = FlatTrajectory(self.maps, poly._segments, (poly._start_z, poly._start_v),
+                                  (poly._end_z, poly._end_v), self.box_arg, self.p, self.dbar, after=self.after,
+                                  motions=((self.t0, T),), limits=self.named_limits)
+            if poly.check():
+                return None
+        except FlatMPCError as exc:
+            reraise_interrupt(exc)
+            return None
+        start = self.solve(T, "feasibility", start_only=True)
+        nlp = self.ensure_nlp()
+        X, U = poly.state_input(self.t0 + nlp.s * T, self.dbar, self.p)
+        return replace(start, ok=True, status="the rest-to-rest polynomial (no NLP plan verified within the limits)",
+                       X=X, U=np.nan_to_num(U), slack=dict.fromkeys(start.slack, 0.0), plan=poly)
 
     def trajectory(self, sol: Solution, kind: str, **report: Any) -> FlatTrajectory:
-        """The solution as a FlatTrajectory (one piece per basis piece) with its PlanReport."""
+        """The solution as a FlatTrajectory (one piece per basis piece, or its ``plan``) with its PlanReport."""
+        if sol.plan is not None:
+            traj = sol.plan
+            traj.report = PlanReport(kind, sol.T, sol.cost, self.binding(sol), "polynomial", 0, self.n_intervals,
+                                     sol.status, solves=self.solves, limits=dict(self.limits), **report)
+            return traj
         segs = []
         T = sol.T
         pieces = [self.basis.local_polys(sol.coeffs[i]) for i in range(sol.coeffs.shape[0])]
@@ -458,20 +517,30 @@ def solve_optimal(setup: PlanSetup, T: float, where: str, *, explain: bool = Tru
     traj = None
     for attempt in range(MAX_REFINE + 1):
         feas = setup.solve(T, "feasibility")
+        if feas.feasible and not setup.verified(feas):  # unbounded at a singular point: the start point if within
+            start = setup.solve(T, "feasibility", start_only=True)
+            feas = start if start.feasible and setup.verified(start) else replace(
+                feas, ok=False, status=setup.singular_note(feas))
         if not feas.feasible and setup.has_backoff():
             setup.drop_backoff()
             continue
         if not feas.feasible:
+            poly = setup.polynomial(T)
+            if poly is not None:
+                return setup.trajectory(poly, "optimal")
             if not explain:
                 raise PlanInfeasibleError(f"{where}: no plan over T = {T:g} s stays within every limit.", T=T)
             from flatmpc.references.infeasible import infeasible_error
 
             raise infeasible_error(setup, T, feas, where)
         opt = setup.solve(T, "optimal", warm=feas)
-        sol = opt if opt.ok else feas
+        sol = opt if opt.ok and (setup.verified(opt) or not setup.verified(feas)) else feas
         traj = setup.trajectory(sol, "optimal")
         found = traj.check()
         if not found:
             return traj
         setup.adjust(found, attempt)
+    poly = setup.polynomial(T)
+    if poly is not None:
+        return setup.trajectory(poly, "optimal")
     return traj  # type: ignore[return-value]  (the dense check's violations stay visible in traj.check())

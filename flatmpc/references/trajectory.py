@@ -55,6 +55,7 @@ from flatmpc.references.endpoints import (
     not_at_rest_error,
 )
 from flatmpc.references.plan_limits import LimitViolation, limit_layers, quantities_along, violations
+from flatmpc.references.singular import defined_samples, singular_samples
 
 __all__ = ["AFTER", "After", "FlatTrajectory", "LimitViolation", "PlanEndedError", "plan_point_to_point"]
 
@@ -315,6 +316,14 @@ class FlatTrajectory(BoundReference):
         times = self.sample_times(n_per_motion)
         db = dbar if dbar is not None else self._plan_dbar
         X, U = self.state_input(times, db, self._plan_p)
+        extra = singular_samples(self, times, X, U, db, self._plan_p)
+        if extra.size:  # the input's approach to a singular point of the maps, where a grid misses it
+            times = np.concatenate([times, extra])
+            order = np.argsort(times, kind="stable")
+            Xe, Ue = self.state_input(extra, db, self._plan_p)
+            times, X, U = times[order], np.vstack([X, Xe])[order], np.vstack([U, Ue])[order]
+        keep = defined_samples(self.maps, X, U, db, self._plan_p)
+        times, X, U = times[keep], X[keep], U[keep]
         Q = quantities_along(system, X, U, db, self._plan_p)
         return violations(system, times, X, U, Q, layers)
 
