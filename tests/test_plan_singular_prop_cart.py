@@ -87,6 +87,8 @@ def test_min_time_and_optimal_on_the_cart_hold_the_torque(cart):
     assert plan.report.T <= T_p * (1 + 1e-9)
     assert not plan.check(scenario=sc)
     assert lines and all(line.startswith("T = ") for line in lines)
+    if plan.report.T_infeasible is not None and plan.report.basis != "polynomial":
+        assert any(b.signal == "tau" for b in plan.report.binding)  # what stopped the shorter plan is named
     with pytest.raises(PlanInfeasibleError) as err:
         plan_optimal(maps, {"pos": 0.0}, {"pos": 5.0}, 8.0, scenario=sc)
     assert err.value.T_min is not None and err.value.T_min <= 1.01 * T_p

@@ -187,6 +187,11 @@ def plan_minimum_time(
         opt = setup.solve(best.T, "optimal", warm=best) if best.plan is None else best
         sol = opt if opt.feasible and setup.verified(opt) else best
         traj = setup.trajectory(sol, "minimum_time", T_infeasible=lo)
+        if lo is not None and setup.singular_failures.get(lo) and traj.report is not None:
+            from flatmpc.references.singular_plans import singular_binding
+
+            extra = singular_binding(setup, setup.singular_failures[lo], lo, sol.T)
+            traj.report = replace(traj.report, binding=traj.report.binding + extra)
         found = traj.check()
         if not found or attempt == MAX_REFINE:
             return traj

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from flatmpc.errors import ConfigurationError, FlatMPCError, reraise_interrupt
+from flatmpc.errors import ConfigurationError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.basis import Basis
 from flatmpc.references.endpoints import Conditions, Point, box_of, check_in_box
@@ -98,7 +98,9 @@ class BindingLimit:
     t : float
         Where the plan comes closest to it [s].
     source : str
-        ``"limit"`` (a physical limit) or ``"range"`` (the verification range).
+        ``"limit"`` (a physical limit), ``"range"`` (the verification range) or ``"singular"`` (a
+        limit the input reaches where the plan passes a singular point of the maps: the shorter
+        duration the search found infeasible needed more there).
     unit : str
         The signal's unit.
     """
@@ -112,6 +114,9 @@ class BindingLimit:
     unit: str = ""
 
     def __str__(self) -> str:
+        if self.source == "singular":
+            return (f"{self.kind} {self.signal} at its {self.side} limit {self.bound:g} {self.unit} where the plan "
+                    f"passes a singular point of the maps (t = {self.t:.4g} s: a shorter plan needs more there)")
         what = "limit" if self.source == "limit" else "verification range"
         return f"{self.kind} {self.signal} at its {self.side} {what} {self.bound:g} {self.unit} (t = {self.t:.4g} s)"
 
@@ -215,6 +220,7 @@ class PlanSetup:
     solves: int = 0
     base_intervals: int = 0
     built: dict[int, FlatNLP] = field(default_factory=dict, repr=False)
+    singular_failures: dict[float, list[Any]] = field(default_factory=dict, repr=False)
 
     @classmethod
     def make(cls, maps: FlatnessMaps, start: Point, end: Point, t0: float, *, after: After, start_input: Any,
@@ -275,7 +281,8 @@ class PlanSetup:
         What :func:`plan_optimal` called again with the same arguments starts from, so a duration
         verified on it plans there too.
         """
-        return replace(self, n_intervals=self.base_intervals, backoff={}, range_backoff={}, nlp=None, solves=0)
+        return replace(self, n_intervals=self.base_intervals, backoff={}, range_backoff={}, nlp=None, solves=0,
+                       singular_failures={})
 
     def has_backoff(self) -> bool:
         """A dense check tightened some limit or range (:meth:`adjust`)."""
@@ -328,55 +335,27 @@ class PlanSetup:
 
     def singular_note(self, sol: Solution) -> str:
         """What the plan of ``sol`` needs at the singular points of the maps it passes (its dense check)."""
-        found = self.trajectory(sol, "optimal").check()
-        left = "; ".join(str(v) for v in found) or "no limit left"
-        return (f"its plan passes a singular point of the flatness maps (the decoupling dv/du vanishes there, so "
-                f"the input is unbounded unless the flat output's highest derivative vanishes with it), between "
-                f"collocation points within the limits: {left}")
+        from flatmpc.references.singular_plans import singular_note
+
+        return singular_note(self.singular_failures.get(sol.T) or self.trajectory(sol, "optimal").check())
 
     def verified(self, sol: Solution) -> bool:
-        """False when the plan of a feasible ``sol`` passes a singular point of the maps (the decoupling
-        singular between collocation points) and its dense check finds a limit left; True otherwise.
+        """False when the plan of a feasible ``sol`` passes a singular point of the maps and its dense check
+        finds a limit left there (kept in ``singular_failures`` by T); True otherwise
+        (:func:`~flatmpc.references.singular_plans.singular_violations`)."""
+        from flatmpc.references.singular_plans import singular_violations
 
-        At a singular point the input can grow without bound between two collocation points that
-        are both within the limits; a plan free of singular points is left to the dense check after
-        the search, as before.
-        """
-        from flatmpc.references.singular import singular_points
-
-        if sol.plan is not None:  # checked densely when it was made
-            return True
-        traj = self.trajectory(sol, "optimal")
-        t = self.t0 + self.ensure_nlp().s * sol.T  # the collocation points bracket every singular point
-        if singular_points(traj, t, sol.X, sol.U, self.dbar, self.p)[0].size == 0:
-            return True
-        return not traj.check()
+        found = singular_violations(self, sol)
+        if found:
+            self.singular_failures[sol.T] = found
+        return not found
 
     def polynomial(self, T: float) -> Solution | None:
-        """The rest-to-rest polynomial over T [s] as a solution (its ``plan``), None unless its dense check
-        (singular points included) finds every limit and range held.
+        """The rest-to-rest polynomial over T [s] as a solution, None unless it holds every limit densely
+        (:func:`~flatmpc.references.singular_plans.polynomial_solution`)."""
+        from flatmpc.references.singular_plans import polynomial_solution
 
-        The floor of every search here: a plan of the fixed polynomial shape that holds the limits
-        exists whatever the NLP finds (its plans can pass a singular point of the maps, where the
-        input is unbounded between collocation points). Its cost and binding limits are those of
-        its projection on the basis at the collocation points.
-        """
-        try:
-            poly = _plan(self.maps, self.start, self.end, T, self.t0, self.box_arg, self.p, self.dbar,
-                         after=self.after)
-            poly = FlatTrajectory(self.maps, poly._segments, (poly._start_z, poly._start_v),
-                                  (poly._end_z, poly._end_v), self.box_arg, self.p, self.dbar, after=self.after,
-                                  motions=((self.t0, T),), limits=self.named_limits)
-            if poly.check():
-                return None
-        except FlatMPCError as exc:
-            reraise_interrupt(exc)
-            return None
-        start = self.solve(T, "feasibility", start_only=True)
-        nlp = self.ensure_nlp()
-        X, U = poly.state_input(self.t0 + nlp.s * T, self.dbar, self.p)
-        return replace(start, ok=True, status="the rest-to-rest polynomial (no NLP plan verified within the limits)",
-                       X=X, U=np.nan_to_num(U), slack=dict.fromkeys(start.slack, 0.0), plan=poly)
+        return polynomial_solution(self, T)
 
     def trajectory(self, sol: Solution, kind: str, **report: Any) -> FlatTrajectory:
         """The solution as a FlatTrajectory (one piece per basis piece, or its ``plan``) with its PlanReport."""
