@@ -117,3 +117,15 @@ def test_cli_check_warns_when_no_qp_step_and_require_qp_fails(model: Path, tmp_p
     assert not [s for s in out.splitlines() if s.startswith("warning:")] and "PASS" in out
     cov = next(s for s in out.splitlines() if s.startswith("replay coverage:"))
     assert "QP path on 0," not in cov and "an active v bound on 0" not in cov, cov
+
+
+def test_cli_x0_starts_the_recorded_run_there(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``flatmpc export --x0 NAME=VALUE`` records the replay from that state (the others at the scenario's x0),
+    as simulate's ``--x0`` does: a run at rest can be given an initial offset without a scenario of its own."""
+    from flatmpc.export.replay import read_replay
+
+    out = tmp_path / "x0"
+    assert main(["export", "quarter_car", "--out", str(out), "--duration", "0.05", "--x0", "zs=0.01"]) == 0
+    rec = read_replay(out / "replay.bin")
+    assert rec.x[0, 0] == pytest.approx(0.01) and np.all(rec.x[0, 1:] == 0.0)
+    assert "at rest" not in capsys.readouterr().out

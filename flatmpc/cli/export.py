@@ -35,7 +35,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from flatmpc.cli._args import UsageError, positive_float
+from flatmpc.cli._args import UsageError, add_x0_argument, positive_float
 from flatmpc.cli._args import assignment as _assignment
 
 if TYPE_CHECKING:
@@ -61,6 +61,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="override an MPCDFOptions field (repeatable), e.g. --set v_max=0.001")
     parser.add_argument("--duration", type=positive_float, default=None,
                         help="length of the recorded closed-loop run [s] (default: the scenario's)")
+    add_x0_argument(parser)  # the recorded run's start
     parser.add_argument("--no-replay", action="store_true", help="do not simulate or write replay.bin")
     parser.add_argument("--check", action="store_true",
                         help="compile the library and replay the recorded run through it (needs a C compiler)")
@@ -88,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     # The replay's reference is the Python step, the implementation every C step is tested against (and the
     # controller's own C step would be compiled for nothing: the export writes its own)
     overrides.setdefault("engine", "python")
-    exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, command="export")
+    exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, x0=args.x0,
+                                command="export")
     from flatmpc.compare.build import build_controller
 
     controller = build_controller(exp, args.controller, overrides, given=given)  # a refused --set value: exit 2
@@ -108,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
         at_rest = not (np.any(np.asarray(res.recording.u) != 0) or np.any(np.asarray(res.recording.v) != 0))
         if at_rest and not args.check:  # --check says it below, with what to do about the QP
             print("warning: the recorded run is at rest (u = v = 0 at every step), so its replay checks nothing; "
-                  "record one with a disturbance or an initial offset (--scenario NAME with x0 or a road)")
+                  "record one with a disturbance or an initial offset (--x0 NAME=VALUE, or --scenario NAME with "
+                  "x0 or a road)")
     print(f"build: make -C {res.out_dir}   (test: make -C {res.out_dir} test, timing: make -C {res.out_dir} bench)")
     if not args.check:
         return 0
@@ -224,7 +227,8 @@ def _no_qp_hint(cmp: ReplayComparison, v: object, v_hi: object, v_lo: object) ->
             "fallback), so --check did not test the C box-QP solver")
     if not np.any(vmax > 0):
         return (f"{head}; the run is at rest (v = 0 on every step): start it away from rest or add a disturbance "
-                "(a model scenario with x0 or a road, --scenario NAME), then tighten the v bounds if needed.")
+                "(--x0 NAME=VALUE, or a model scenario with x0 or a road, --scenario NAME), then tighten the v bounds "
+                "if needed.")
     half = ", ".join(f"{0.5 * m:.3g}" for m in vmax)
     bounds = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(np.asarray(v_lo), np.asarray(v_hi), strict=True))
     sets = (f"--set v_max={0.5 * vmax[0]:.3g} --set v_min={-0.5 * vmax[0]:.3g}" if vmax.size == 1 else
