@@ -384,6 +384,27 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   return J + (k->l1 * s1 + k->l2 * s2);
 }
 
+/* iterated.HARD_TOL: a start whose applied input exceeds a limit by more than this (relative to the limit's width)
+ * takes a QP step that halves the excess even where the merit does not fall (sampled_iterations) */
+#define NL_HARD_TOL 1e-6
+
+/* The applied input's largest excess over its limits relative to their width (iterated._merit_excess's second):
+ * stage 0's u = input_map(x, v_0, dbar_0) (into k->U, which every user fills before it reads); 0 without input
+ * limits. */
+static double stage0_excess(flatmpc_nl_step_t* k, const double* V) {
+  int i, nu = NLS_nu(k), nr = NLS_nr(k);
+  const double* W = k->f[F_WIDTH];
+  double h = 0.0;
+  if (!NLS_nK(k)) return 0.0;
+  cas(k, flatmpc_nl_u, k->f[F_X], V, PTR(NLS_nb(k) ? k->Dst : NULL), PTR(k->n_p ? k->f[F_P] : NULL), k->U, NULL,
+      NULL);
+  for (i = 0; i < nu; i++) {
+    double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i], k->f[F_UMIN][i] - k->U[i]), 0.0) / W[nr + i];
+    if (ex > h || ex != ex) h = ex; /* a NaN stays (numpy's max): it neither restores nor is restored */
+  }
+  return h;
+}
+
 /* The merit of (X, V), computed once per step for the same numbers: the last NL_MERITS points evaluated are
  * kept (a step's start plan, and each taken plan, is evaluated again on its samples with their Jacobians,
  * the same X; the input map's stage 0 reads the step's x, constant over the step). */

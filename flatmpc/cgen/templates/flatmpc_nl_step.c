@@ -205,8 +205,8 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
     sample(k, k->Vlin, k->X, k->W3);
   }
   for (it = 0; it < k->L; it++) {
-    int flag, taken = 0, full = 0, small, have_jac = 0;
-    double m0;
+    int flag, taken = 0, full = 0, small, have_jac = 0, restore;
+    double m0, h0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
     flag = linearized_qp(k, k->X, k->W3, k->Vlin);
     if (flag == FLATMPC_NL_NONFINITE) break;
@@ -220,6 +220,8 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
     }
     for (n = 0; n < NU; n++) k->Vqp[n] = Dv[n] * k->xq[n];
     m0 = lowered(merit(k, k->X, k->Vlin));
+    h0 = stage0_excess(k, k->Vlin);
+    restore = h0 > NL_HARD_TOL; /* an infeasible start: a step that halves its input's excess is taken */
     small = settled(k->Vqp, k->Vlin, Dv, NU, k->lin_tol); /* its fractions are the same plan */
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
@@ -229,7 +231,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
       sample(k, k->Vtry, k->Xt, jac ? k->W3t : NULL);
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
-      if (mt < m0) {
+      if (mt < m0 || (restore && mt < INFINITY && stage0_excess(k, k->Vtry) <= 0.5 * h0)) {
         taken = 1;
         full = a == 1.0;
         have_jac = jac;

@@ -359,14 +359,30 @@ def _lowered(m: float) -> float:
     return m - MERIT_RTOL * abs(m) if m - m == 0.0 else m
 
 
+HARD_TOL = 1e-6
+"""A start whose applied input (stage 0, from the measured state) exceeds a limit by more than this, relative to
+the limit's width, is infeasible: a QP step that halves that excess is taken even where it does not lower the
+merit (:func:`_iterate_sampled`). The merit's penalty on the excess (``soft_penalty``) is exact only above the
+limit's multiplier, which a cost of large magnitude exceeds (a heater's 8000 W limit: the merit kept a shifted
+plan asking 8009-8016 W, clipped, on every binding step)."""
+
+
 def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray) -> float:
     """The step's cost on the plant's samples X (Np, nx) of the plan V, with every row's excess at the exact
     penalty (soft_penalty, per unit of the row's width): what the QP minimizes, without its linearization."""
+    return _merit_excess(ctrl, X, V, x, D_start)[0]
+
+
+def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
+                  D_start: np.ndarray) -> tuple[float, float]:
+    """``(`` :func:`_merit` ``, the applied input's largest excess over its limits relative to their width)``
+    (the second 0 without input limits): stage 0's u = input_map(x, v_0, dbar), as the merit computes it."""
     e = X - ctrl._ref_X if ctrl._ref is not None else X
     J = float(np.einsum("ij,ijk,ik->", e, ctrl._Q3, e) + V @ (ctrl.Rbar @ V))
     if ctrl._ref is not None:
         J -= 2.0 * float(V @ (ctrl.Rbar @ ctrl._ref_V))
     exc = []
+    h = 0.0
     if ctrl.n_state_rows:
         r = (X @ ctrl._a.T).reshape(-1)  # stage-major, as the rows
         exc.append(np.maximum(np.maximum(r - ctrl._hi_rows, ctrl._lo_rows - r), 0.0))
@@ -380,11 +396,12 @@ def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.n
         al()
         U = al.res["U"].reshape(nu, Np, order="F").T[:K].reshape(-1)
         exc.append(np.maximum(np.maximum(U - np.tile(ctrl.u_max, K), np.tile(ctrl.u_min, K) - U), 0.0))
+        h = float(np.max(exc[-1][:nu] / ctrl._row_width[ctrl.n_state_rows: ctrl.n_state_rows + nu]))
     if exc:
         l1, l2 = ctrl.options.soft_penalty
         w = np.concatenate(exc) / ctrl._row_width
         J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
-    return J
+    return J, h
 
 
 def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
@@ -421,15 +438,17 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                 res = step
             break
         V_qp = dv * step.x
-        m0 = _lowered(_merit(ctrl, X, V_lin, x, D_start))
+        m_start, h0 = _merit_excess(ctrl, X, V_lin, x, D_start)
+        m0 = _lowered(m_start)
+        restore = h0 > HARD_TOL  # an infeasible start: a step that halves its input's excess is taken
         floor = SETTLE_FLOOR * float(np.max(dv))
         small = _settled(V_qp, V_lin, o.linearization_tol, floor)  # its fractions are the same plan
         taken, full = None, False
         for a in _BACKTRACK:
             V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
             X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
-            m_try = _merit(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else np.inf
-            if m_try < m0:
+            m_try, h_try = _merit_excess(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else (np.inf, np.inf)
+            if m_try < m0 or (restore and h_try <= 0.5 * h0):
                 taken, full = V_try, a == 1.0
                 break
             if small:
