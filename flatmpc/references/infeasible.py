@@ -74,11 +74,17 @@ def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> P
     """The error for no plan over T: the limit, the shortest T that plans (verified) and what binds there."""
     worst = sol.worst()
     limit = worst[0] if worst else ""
+    converged = sol.ok or sol.status.startswith("Infeasible")
     if worst:
         what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
-                f"{worst[1]:.3g} of the limit's width beyond it)")
+                f"{worst[1]:.3g} of the limit's width beyond it")
+        what += ")" if converged else f" where IPOPT stopped without converging: {sol.status})"
     elif sol.status.startswith("its plan passes a singular point"):
         what = "the NLP finds no plan within every limit: " + sol.status
+    elif sol.status.startswith("evaluation failed"):
+        what = (f"the NLP's maps are not finite on the way ({sol.status}): a singular point of the flatness maps "
+                "(print(maps) names the singular set) or a state outside their domain; a longer T or other end "
+                "points may avoid it")
     else:
         what = "no plan inside the verification box exists (IPOPT: " + sol.status + ")"
     steps = ""

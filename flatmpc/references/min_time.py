@@ -62,12 +62,14 @@ def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: fl
 
     def ok(T: float) -> bool:
         sol = setup.solve(T, "feasibility", warm=feasible[min(feasible)] if feasible else None)
-        if not (sol.feasible and setup.verified(sol)) and feasible:  # a warm start far away may fail: retry cold
+        good = sol.feasible and setup.verified(sol)
+        if not good and feasible:  # a warm start far away may fail: retry cold
             sol = setup.solve(T, "feasibility")
-        if sol.feasible and not setup.verified(sol):  # the input unbounded at a singular point: the start point
+            good = sol.feasible and setup.verified(sol)
+        if sol.feasible and not good:  # the input unbounded at a singular point: the start point
             sol = setup.solve(T, "feasibility", start_only=True)
             sol = sol if sol.feasible and setup.verified(sol) else replace(sol, ok=False)
-        if not sol.feasible:  # what the NLP misses, the rest-to-rest polynomial may still hold
+        if not sol.ok:  # IPOPT did not converge, or its plan is unbounded at a singular point: the polynomial may hold
             sol = setup.polynomial(T) or sol
         if sol.feasible:
             feasible[T] = sol

@@ -41,15 +41,15 @@ import numpy as np
 from flatmpc.errors import reraise_interrupt
 
 __all__ = ["DEPTH", "DROP", "FIRST", "PROBES", "ROUNDS", "SINGULAR_FRACTION", "ZERO_FRACTION", "decoupling_measure",
-           "defined_samples", "singular_points", "singular_samples"]
+           "defined_samples", "may_be_singular", "singular_points", "singular_samples"]
 
 SINGULAR_FRACTION = 0.25
 """A sample's |det B| below this fraction of the plan's largest is a candidate singular point."""
 ZERO_FRACTION = 1e-6
 """|det B| below this fraction of the plan's largest, after narrowing: a singular point."""
-PROBES = 17
+PROBES = 33
 """Probes per narrowing round."""
-ROUNDS = 12
+ROUNDS = 7
 """Narrowing rounds (the bracket shrinks by (PROBES - 1) / 2 per round)."""
 FIRST = 4
 """The first approach offset: L 10^(-FIRST/2) (L the motion's duration)."""
@@ -94,6 +94,21 @@ def defined_samples(maps: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray, p
     scale = float(np.nanmax(d, initial=0.0))
     keep[bad & (d <= ZERO_FRACTION * scale)] = False
     return keep
+
+
+def may_be_singular(maps: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> bool:
+    """Whether samples X (n, nx), U (n, nu) hold a candidate singular point (:func:`singular_points`'s
+    first test, without the plan): a local minimum of |det B| below ``SINGULAR_FRACTION`` of the largest."""
+    d = decoupling_measure(maps, X, U, dbar, p)
+    if d is None or d.size < 3:
+        return False
+    scale = float(np.nanmax(d, initial=0.0))
+    if not np.isfinite(scale) or scale <= 0.0:
+        return False
+    dd = np.where(np.isfinite(d), d, np.inf)
+    left = np.concatenate([[np.inf], dd[:-1]])
+    right = np.concatenate([dd[1:], [np.inf]])
+    return bool(np.any((dd <= left) & (dd <= right) & (dd <= SINGULAR_FRACTION * scale)))
 
 
 def _measure_at(traj: Any, t: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> np.ndarray:

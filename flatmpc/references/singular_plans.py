@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flatmpc.errors import FlatMPCError, reraise_interrupt
-from flatmpc.references.singular import singular_points
+from flatmpc.references.singular import may_be_singular, singular_points
 from flatmpc.references.trajectory import FlatTrajectory, _plan
 
 if TYPE_CHECKING:
@@ -42,8 +42,8 @@ __all__ = ["polynomial_solution", "singular_binding", "singular_note", "singular
 
 def singular_violations(setup: PlanSetup, sol: Solution) -> list[Any]:
     """The dense check's LimitViolations of ``sol``'s plan when it passes a singular point of the maps, else []."""
-    if sol.plan is not None:  # checked densely when it was made
-        return []
+    if sol.plan is not None or not may_be_singular(setup.maps, sol.X, sol.U, setup.dbar, setup.p):
+        return []  # checked densely when it was made; or no collocation point near a singular one
     traj = setup.trajectory(sol, "optimal")
     t = setup.t0 + setup.ensure_nlp().s * sol.T
     if singular_points(traj, t, sol.X, sol.U, setup.dbar, setup.p)[0].size == 0:
