@@ -74,7 +74,9 @@ def _check_constants(expr: ca.SX, args: ca.SX, where: str, rows: Sequence[str]) 
                 raise ConfigurationError(
                     f"{where}: the expression of {row} holds the constant {fn.instruction_constant(k)}; expected "
                     "finite constants. Check the model's numeric values (a nan or inf in a constant, or a "
-                    "division by zero of constants), or make the value a Parameter."
+                    "division by zero of constants), or make the value a Parameter. A function of Python's "
+                    "math module (or numpy's) applied to a CasADi symbol also gives nan, e.g. math.exp(x): "
+                    "use CasADi's (ca.exp, ca.sqrt, ca.tanh, ...)."
                 )
 
 
