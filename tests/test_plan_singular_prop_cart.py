@@ -103,3 +103,17 @@ def test_no_singular_point_no_extra_sample():
     times = plan.sample_times()
     X, U = plan.state_input(times)
     assert singular_samples(plan, times, X, U, plan._plan_dbar, plan._plan_p).size == 0
+
+
+def test_a_start_within_the_limits_is_a_solution_without_ipopt():
+    from planning_systems import build_double_integrator
+
+    maps = derive_flatness(build_double_integrator())
+    for free in (False, True):
+        setup = PlanSetup.make(maps, {"p": 0.0}, {"p": 1.0}, 0.0, after="hold", start_input=None, end_input=None,
+                               cost=None, scenario=None, limits=None, basis="bspline", n_coefficients=20, degree=None,
+                               n_intervals=None, p=None, dbar=None, box=None, where="test", free_end_inputs=free)
+        start = setup.solve(3.0, "feasibility", start_only=True)  # the polynomial projected on the basis
+        assert start.feasible and start.status.startswith("the start point")
+        assert np.max(np.abs(start.U[:, 0])) < 1.0 and abs(start.X[-1, 0] - 1.0) < 1e-9
+        assert not setup.solve(1.0, "feasibility", start_only=True).feasible  # |u| 5.8 > 1 over 1 s

@@ -13,7 +13,11 @@ Call contract
 (a plan within every limit exists iff its slacks vanish), from a bracket [T_lo, T_hi] found by
 halving and doubling, until ``(T_hi - T_lo) <= rtol T_hi``; the plan returned is the optimal one
 (the cost as in :func:`~flatmpc.references.optimal.plan_optimal`) at T_hi, checked densely (the
-grid refined where it leaves a limit between collocation points, and the search repeated).
+grid refined where it leaves a limit between collocation points, and the search repeated). A
+duration counts as feasible only with a plan that holds the limits also where it passes a singular
+point of the maps (:mod:`flatmpc.references.singular_plans`), or with the rest-to-rest polynomial
+when IPOPT does not converge there; the limit a shorter plan left at such a point is reported as
+binding (``source == "singular"``). ``progress`` hears one line per duration tried.
 The bang-bang optimum is approached as the basis grows (a double integrator with |u| <= 1 from
 rest to rest over D: 2 sqrt(D), within 0.1 % with 20 B-spline coefficients and the inputs free to step at the ends).
 

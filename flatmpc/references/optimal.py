@@ -25,6 +25,11 @@ basis, where v^(r) kinks and an input is most often extreme. No plan within the 
 :class:`PlanInfeasibleError` names the limit that cannot be met, the shortest T that plans
 (:mod:`flatmpc.references.infeasible`: searched, then planned again from scratch) and the
 limit that binds there.
+
+A feasibility plan that passes a singular point of the maps and leaves a limit there between
+collocation points within them is no plan (:mod:`flatmpc.references.singular_plans`); the
+rest-to-rest polynomial, when its dense check holds every limit, is the floor: it is returned
+(``report.basis == "polynomial"``) when no NLP plan holds them densely.
 """
 
 from __future__ import annotations

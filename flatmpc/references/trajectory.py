@@ -27,7 +27,10 @@ the end of the last motion). A :class:`FlatTrajectory` is a reference
 (an optimal plan's B-spline is one piece per knot interval). :meth:`FlatTrajectory.check` samples
 the planned state, input and quantities and reports every signal that leaves its limits (the
 signal, the first time it leaves, the worst value and its time), the limits the plan was planned
-under included.
+under included; where the plan passes a singular point of the maps (the decoupling dv/du
+vanishing, e.g. at a rest end or a reversal) it also samples the input's approach to it
+(:mod:`flatmpc.references.singular`), and a sample on the point itself, where the input map is
+0/0, stands for nothing.
 
 The end points must lie in the verification box of the maps (the states' and inputs'
 ``Signal.range``, or the ``box`` passed to ``derive_flatness`` and here): outside it the maps
