@@ -97,3 +97,14 @@ def test_regular_side_needs_finite_limits_and_a_finite_request(model_file: Path)
     assert g.regular_side(x0, np.array([np.nan]), dbar, out) == 0 and out[0] == 7.0
     free = InputGuard(sys_, maps, np.array([-np.inf]), np.array([np.inf]), "t")
     assert free.regular_side(x0, v, dbar, out) == 0 and out[0] == 7.0
+
+
+def test_derive_says_the_state_maps_linearization_at_the_start_is_singular(model_file: Path) -> None:
+    """At rest (n = 0) to_flat's Jacobian is singular: the printed dx/dz (entries of 1e15) is rounding's, and the
+    summary says so; at a regular point it says nothing."""
+    from flatmpc.flatness import derive_flatness
+    from flatmpc.flatness.summary import render_summary
+
+    maps = derive_flatness(load_model(str(model_file)).system)
+    assert "singular to rounding" in render_summary(maps, np.zeros(3), "the start")
+    assert "singular to rounding" not in render_summary(maps, np.array([0.0, 0.5, 20.0]), "a cruise")

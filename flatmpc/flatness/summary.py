@@ -144,6 +144,11 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
             at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(sys_.state_names, x_lin, strict=True))
             lines.append(f"  linearization dx/dz at {where} ({at}), dbar = 0, default parameters:")
             lines.append(_matrix(S, "    "))
+            cond = float(np.linalg.cond(S))
+            if not cond < 1.0 / math.sqrt(np.finfo(float).eps):
+                lines.append(f"  (cond(dx/dz) = {cond:.3g}: to_flat's Jacobian is singular to rounding at this point, "
+                             "so these entries are rounding's; the state map is not differentiable here and a law "
+                             "linearized here has unbounded gains)")
     lines.append(f"input map u = input_map(x, v, dbar, p): {maps.input_map_kind}")
     lines.append(f"  {maps.input_map_note}")
     if maps.decoupling is not None:
