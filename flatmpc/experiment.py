@@ -179,6 +179,7 @@ class Experiment:
 
         loaded = model if isinstance(model, LoadedModel) else load_model(model)
         system = loaded.system
+        asked = f"scenario {scenario!r}" if isinstance(scenario, str) else "the scenario"
         chosen = scenario if isinstance(scenario, Scenario) else loaded.select_scenario(scenario, command)
         scenario = chosen or default_scenario(system)
         changes: dict[str, Any] = {}
@@ -202,6 +203,14 @@ class Experiment:
             changes["sensors"] = sensors
         if sensor_rate is not None:
             changes["sensor_rate"] = float(sensor_rate)
+        if scenario.initial_state == "given" and scenario.x0:  # the model file's own names, named as its
+            for k in scenario.x0:                                 # (not as a --x0's)
+                if k not in system.state_names:
+                    from flatmpc.errors import UnknownOptionError
+
+                    raise UnknownOptionError(
+                        f"state in the x0 of {asked} of {loaded.path}", str(k), system.state_names,
+                        "Fix the name in the model file's scenario (its x0), or start elsewhere with --x0 NAME=VALUE.")
         if x0 is not None:
             base = dict(scenario.x0) if scenario.initial_state == "given" else {}
             changes["x0"] = {**base, **{str(k): float(v) for k, v in x0.items()}}
