@@ -188,7 +188,8 @@ def _make_plan(args: argparse.Namespace, maps, scenario):  # the FlatTrajectory 
     if args.min_time:  # a bisection over T, one NLP per trial: 5-60 s measured, said before it starts
         print(f"note: --min-time searches T by bisection, one IPOPT NLP ({args.coefficients} coefficients per output) "
               "per trial duration; this takes from seconds to about a minute", file=sys.stderr, flush=True)
-        return plan_minimum_time(maps, start, end, args.t0, **ends, **opts)
+        return plan_minimum_time(maps, start, end, args.t0, **ends, **opts,
+                                 progress=lambda line: print(f"  searching: {line}", file=sys.stderr, flush=True))
     return plan_optimal(maps, start, end, args.T, args.t0, **ends, **opts)
 
 
