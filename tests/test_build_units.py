@@ -49,7 +49,7 @@ def test_the_c_step_compiles_none_of_the_python_steps_functions(model: str, scen
 
 @pytest.mark.slow
 def test_the_templates_compile_into_shared_objects(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Fresh cache: the first C step with rows compiles DAQP's 3 objects and the templates' 3 (the QP, the
+    """Fresh cache: the first C step with rows compiles DAQP's 2 objects and the templates' 3 (the QP, the
     condensing, the rest), another horizon of the same system none, another system of other sizes 2 (the QP's
     object is shared)."""
     monkeypatch.setenv("FLATMPC_CACHE_DIR", str(tmp_path))
@@ -63,7 +63,7 @@ def test_the_templates_compile_into_shared_objects(tmp_path: Path, monkeypatch: 
         (log,) = [b for b in codegen.build_log[n:] if b["what"] == "the MPC-DF step with rows"]
         return int(log["objects_compiled"])
 
-    assert objects_compiled("quarter_car", "highway_bump", 5) == 6
+    assert objects_compiled("quarter_car", "highway_bump", 5) == 5
     assert objects_compiled("quarter_car", "highway_bump", 7) == 0
     assert objects_compiled(str(HERE / "models_rows" / "drag_cart.py"), None, 5) == 2
-    assert len(list((tmp_path / "compiled").glob("obj_*.o"))) == 8
+    assert len(list((tmp_path / "compiled").glob("obj_*.o"))) == 7

@@ -175,7 +175,7 @@ _WORKER = textwrap.dedent("""
 @needs_cc
 @pytest.mark.slow  # over 5 s: the default run stays within its 3 minutes
 def test_two_processes_building_daqp_at_once_share_the_cache(tmp_path: Path) -> None:
-    """Two fresh processes build the vendored DAQP (three objects and a library) into one empty cache at
+    """Two fresh processes build the vendored DAQP (two objects and a library) into one empty cache at
     the same time: both solve, and every entry left verifies against its manifest."""
     import os
 
@@ -189,7 +189,7 @@ def test_two_processes_building_daqp_at_once_share_the_cache(tmp_path: Path) -> 
         assert int(flag) == 1 and np.allclose([float(v) for v in x], [-0.5, 0.5])
     root = tmp_path / "cache" / "compiled"
     objs = list(root.glob("obj_*.o"))
-    assert len(objs) == 3 and len(list(root.glob("fn_*.so"))) == 1
+    assert len(objs) == 2 and len(list(root.glob("fn_*.so"))) == 1
     for o in objs:
         assert cache.CacheEntry(root, o.stem[4:], prefix="obj_", suffix=".o").verify() is None
     assert not list(root.glob("build_*"))
@@ -217,16 +217,16 @@ def test_daqp_libraries_share_their_objects(fresh_cache: Path) -> None:
     from flatmpc.cgen.rows_qp import CompiledSoftQP
 
     rest, objects = split_objects(one_translation_unit(*daqp_texts()))
-    assert sorted(objects) == ["daqp_1", "daqp_2", "daqp_3"]
+    assert sorted(objects) == ["daqp_1", "daqp_2"]
     assert len(rest) < 0.2 * sum(len(u) for u in objects.values())  # the headers only
     CompiledDaqp(2, 2, 0)
     daqp = set(fresh_cache.glob("obj_*.o"))
-    assert len(daqp) == 3
+    assert len(daqp) == 2
     n = np.ones(2)
     CompiledSoftQP(2, 1, np.array([True]), -10 * n, 10 * n, np.ones(1), np.ones(1), np.eye(2), n, np.ones((1, 2)),
                    -np.ones(1), np.ones(1), 1e-9, 100)
-    objs = set(fresh_cache.glob("obj_*.o"))  # DAQP's three, shared, and the soft-row QP's own (flatmpc_qp)
-    assert daqp < objs and len(objs) == 4 and len(list(fresh_cache.glob("fn_*.so"))) == 2
+    objs = set(fresh_cache.glob("obj_*.o"))  # DAQP's two, shared, and the soft-row QP's own (flatmpc_qp)
+    assert daqp < objs and len(objs) == 3 and len(list(fresh_cache.glob("fn_*.so"))) == 2
 
 
 def test_an_object_takes_the_header_groups_it_names() -> None:

@@ -43,13 +43,13 @@ _SOURCES = ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "daqp_prox.c", "
             "hierarchical.c", "presolve.c", "utils.c", "flatmpc_daqp.c")
 
 
-_OBJECTS = {"daqp_1": ("eq_elim.c",), "daqp_2": ("utils.c", "daqp_prox.c", "factorization.c", "flatmpc_daqp.c"),
-            "daqp_3": ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "hierarchical.c", "presolve.c")}
-"""The sources' separately cached objects (:mod:`flatmpc.compiled.objects`): three of about equal compile
-time, so that a library's first build compiles them, and its own part, on two cores at once. Measured on
-the 2-core development machine at -O1: eq_elim.c alone about 1 s, the whole set as one unit 2.1-2.6 s
-wall at load ~0.8; at load 6-7, 2.5-2.6 s of CPU as one unit against 2.75-3.2 s for the three objects
-together (each one parses the headers again)."""
+_OBJECTS = {"daqp_1": ("eq_elim.c", "utils.c", "daqp_prox.c", "factorization.c", "flatmpc_daqp.c"),
+            "daqp_2": ("api.c", "auxiliary.c", "avi.c", "bnb.c", "daqp.c", "hierarchical.c", "presolve.c")}
+"""The sources' separately cached objects (:mod:`flatmpc.compiled.objects`): two, both over
+:data:`~flatmpc.compiled.toolchain.LARGE_SOURCE_BYTES` so that both compile at -O1 (the same IEEE
+arithmetic: no flag changes a result), compiled beside the library's own units on two cores. Measured
+on the shared 2-core AMD EPYC at load 1.4 (gcc 12): eq_elim.c alone (87 kB with the headers, -O2 by its
+size) took 1.82 s and its old partner 0.63 s at -O1; together at -O1 1.35 s; the second 0.88 s."""
 _OBJECT_OF = {src: name for name, srcs in _OBJECTS.items() for src in srcs}
 
 
@@ -57,7 +57,7 @@ def daqp_texts() -> list[str]:
     """The vendored headers, then the sources and the glue, as texts (module docstring).
 
     The headers are marked as :func:`~flatmpc.compiled.objects.object_headers` and each source as
-    part of a :func:`~flatmpc.compiled.objects.separate_object` (``daqp_1`` .. ``daqp_3``): every
+    part of a :func:`~flatmpc.compiled.objects.separate_object` (``daqp_1``, ``daqp_2``): every
     library that holds them links the same cached objects instead of compiling DAQP again (the
     marks are comments: the joined text is the same C program).
     """
