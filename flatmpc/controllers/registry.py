@@ -20,7 +20,7 @@ from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
 __all__ = ["CONTROLLERS", "FALLBACK_WARN_SHARE", "REPLACED_KINDS", "controller_names", "fallback_warning",
-           "make_controller", "region_exit", "region_warning", "replaced_input_warning"]
+           "make_controller", "region_exit", "region_warning", "replaced_input_warning", "steps_with"]
 
 FALLBACK_WARN_SHARE = 0.1
 """Share of the steps that fell back above which :func:`fallback_warning` speaks."""
@@ -64,6 +64,12 @@ def make_controller(
     return make(system, maps, scenario, **overrides)
 
 
+def steps_with(events: Any, kinds: tuple[str, ...]) -> set[int]:
+    """The steps of the run's events (``SimulationResult.events``) of these kinds (an event without a step: its
+    index)."""
+    return {int(getattr(e, "step", i)) for i, e in enumerate(events) if getattr(e, "kind", None) in kinds}
+
+
 def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     """A one-line warning when more than ``FALLBACK_WARN_SHARE`` of a run's steps fell back, else None.
 
@@ -76,7 +82,7 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     n_steps : int
         Control steps of the run.
     """
-    n = len({getattr(e, "step", i) for i, e in enumerate(events) if getattr(e, "kind", None) == "fallback"})
+    n = len(steps_with(events, ("fallback",)))
     if n_steps <= 0 or n <= FALLBACK_WARN_SHARE * n_steps:
         return None
     return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or a fallback "
@@ -100,16 +106,13 @@ def replaced_input_warning(name: str, events: Any, n_steps: int) -> str | None:
     n_steps : int
         Control steps of the run.
     """
-    first: dict[str, Any] = {}
-    steps: set[int] = set()
-    for i, e in enumerate(events):
-        kind = getattr(e, "kind", None)
-        if kind in REPLACED_KINDS:
-            steps.add(int(getattr(e, "step", i)))
-            first.setdefault(kind, e)
-    n = len(steps)
+    n = len(steps_with(events, REPLACED_KINDS))
     if n_steps <= 0 or n <= FALLBACK_WARN_SHARE * n_steps:
         return None
+    first: dict[str, Any] = {}
+    for e in events:
+        if getattr(e, "kind", None) in REPLACED_KINDS:
+            first.setdefault(e.kind, e)
     why = "; ".join(f"{k} (first at step {e.step}: {e.message.rstrip('.')})" for k, e in first.items())
     return (f"{name}: on {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) the applied input was not the "
             f"controller's own but a safe or last input: {why}. The closed loop is not the controller's; start "

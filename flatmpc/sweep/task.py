@@ -252,11 +252,10 @@ def _not_its_own(name: str, res: Any) -> str:
 
 def _step_counts(res: Any) -> dict[str, int]:
     """Steps that fell back, and steps whose input was replaced (the registry's event kinds)."""
-    from flatmpc.controllers.registry import REPLACED_KINDS
+    from flatmpc.controllers.registry import REPLACED_KINDS, steps_with
 
-    fell = {getattr(e, "step", i) for i, e in enumerate(res.events) if getattr(e, "kind", None) == "fallback"}
-    replaced = {getattr(e, "step", i) for i, e in enumerate(res.events) if getattr(e, "kind", None) in REPLACED_KINDS}
-    return {"fallback_steps": len(fell), "replaced_input_steps": len(replaced)}
+    return {"fallback_steps": len(steps_with(res.events, ("fallback",))),
+            "replaced_input_steps": len(steps_with(res.events, REPLACED_KINDS))}
 
 
 def _metrics(exp: Any, res: Any) -> dict[str, Any]:
