@@ -44,8 +44,8 @@ def test_bench_j_is_the_j_compare_prints(report) -> None:
 
 
 def test_a_row_that_falls_back_on_most_steps_fails_its_check() -> None:
-    rep = run_bench(["nmpc-ipopt"], model=MOTOR, scenario="cold_start", steps=10, repeat=1)
-    row = rep.row("nmpc-ipopt")
+    rep = run_bench(["nmpc-ipopt@decision=v"], model=MOTOR, scenario="cold_start", steps=10, repeat=1)
+    row = rep.row("nmpc-ipopt@decision=v")
     assert row.status_counts["FALLBACK"] > FALLBACK_FAIL_SHARE * 10  # decision v at i = 0: every step
     assert not row.check.passed and "fallback share" in row.check.failed
     assert not rep.passed

@@ -24,8 +24,23 @@ from flatmpc.scenario import Scenario
 from flatmpc.system import FlatSystem
 
 
+def _starts_singular(system: FlatSystem, maps: FlatnessMaps, scenario: Scenario) -> bool:
+    """Whether the scenario's initial state is on the singular set of the decoupling (at u inside its limits, the
+    limits' midpoint or 0, and dbar = 0): there the v-parametrized NLP's u_0 = input_map(x_0, v_0) is undefined."""
+    from flatmpc.controllers.input_guard import InputGuard
+
+    if scenario.initial_state != "given" or maps.decoupling is None:
+        return False
+    limits = scenario.resolve_limits(system)
+    lo, hi = (np.asarray(b, dtype=float) for b in (limits.u_lo, limits.u_hi))
+    u0 = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), np.clip(0.0, lo, hi))
+    guard = InputGuard(system, maps, None, None, "nmpc", fast_mode="buffer")
+    return bool(guard.singular(system.state_vector(scenario.x0), u0, np.zeros(maps.n_dbar)))
+
+
 def _options_from_scenario(
-    system: FlatSystem, scenario: Scenario, solver: NMPCSolver, overrides: Mapping[str, Any]
+    system: FlatSystem, scenario: Scenario, solver: NMPCSolver, overrides: Mapping[str, Any],
+    maps: FlatnessMaps | None = None,
 ) -> NMPCOptions:
     cost = scenario.cost
     base: dict[str, Any] = {
@@ -51,6 +66,8 @@ def _options_from_scenario(
         base.update(soft_limits=limits.soft, soft_penalty=limits.soft_penalty)
     base.update(dict(scenario.controller_options.get(name, {})))
     base.update(overrides)
+    if base.get("decision", "auto") == "auto" and maps is not None and _starts_singular(system, maps, scenario):
+        base["decision"] = "u"  # u_0 = input_map(x_0, v_0) is undefined there: the NLP optimizes u itself
     if base.get("bound_on", "v") == "u" and "v_bounds" not in overrides:
         base["v_bounds"] = (-math.inf, math.inf)
     valid = {f.name for f in fields(NMPCOptions)}
@@ -67,7 +84,7 @@ def make_nmpc_ipopt(
 
     With ``bound_on="u"`` the scenario's v bounds are dropped (give ``u_bounds``).
     """
-    return NMPCController(system, maps, _options_from_scenario(system, scenario, "ipopt", overrides))
+    return NMPCController(system, maps, _options_from_scenario(system, scenario, "ipopt", overrides, maps))
 
 
 def make_nmpc_sqp(
@@ -77,4 +94,4 @@ def make_nmpc_sqp(
 
     ``overrides`` are NMPCOptions fields (e.g. ``max_sqp_iter=50`` to converge, ``qpsol="osqp"``).
     """
-    return NMPCController(system, maps, _options_from_scenario(system, scenario, "sqp", overrides))
+    return NMPCController(system, maps, _options_from_scenario(system, scenario, "sqp", overrides, maps))

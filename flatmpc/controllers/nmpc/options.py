@@ -127,7 +127,9 @@ class NMPCOptions:
         bounds and the cost's R block is diagonal; the (x, u) form is badly conditioned on the
         quarter car, where v = L^(4) moves by 6e3 per newton of u, and qrqp cycles on it);
         ``"u"`` optimizes u with v = flat_input(x_k, u_k, dbar_k); ``"auto"``: v when the input
-        map is explicit (linear/affine kinds), else u.
+        map is explicit (linear/affine kinds), else u; the factories (``make_nmpc_ipopt``, ``_sqp``)
+        take u too where the scenario starts on the singular set of the decoupling (a propeller or a
+        series motor at rest), where the v form's u_0 = input_map(x_0, v_0) is undefined.
     solver_options : mapping
         Extra options merged into the CasADi plugin options (IPOPT options go under
         ``{"ipopt": {...}}``), for experiments.
