@@ -33,7 +33,9 @@ def _starts_singular(system: FlatSystem, maps: FlatnessMaps, scenario: Scenario)
         return False
     limits = scenario.resolve_limits(system)
     lo, hi = (np.asarray(b, dtype=float) for b in (limits.u_lo, limits.u_hi))
-    u0 = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), np.clip(0.0, lo, hi))
+    both = np.isfinite(lo) & np.isfinite(hi)
+    u0 = np.clip(np.zeros_like(lo), lo, hi)
+    u0[both] = 0.5 * (lo[both] + hi[both])
     guard = InputGuard(system, maps, None, None, "nmpc", fast_mode="buffer")
     return bool(guard.singular(system.state_vector(scenario.x0), u0, np.zeros(maps.n_dbar)))
 
