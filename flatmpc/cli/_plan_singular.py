@@ -1,33 +1,29 @@
-"""Where a planned motion passes through the singular set of the decoupling matrix.
+"""Where a planned motion passes through the singular set of the decoupling matrix: the plan command's warning.
 
 Call contract
 -------------
 ``singular_crossings(plan, maps, t, X, U) -> list[Crossing]``: ``t`` (N,) [s] the plan's samples,
-``X`` (N, nx) and ``U`` (N, nu) its states and inputs there. The measure is ``|det B(x, u)|`` of the
-decoupling matrix ``maps.decoupling`` (dv/du) along the samples; every interior local minimum of it
-is refined by a golden-section search between its neighbours, and one whose refined value is below
-``REL_TOL`` of the largest sampled value is a crossing. At such a point the input map divides by a
-vanishing factor: the input is unbounded unless the flat output's highest derivative vanishes with
+``X`` (N, nx) and ``U`` (N, nu) its states and inputs there. The points are the planner's own
+(:func:`flatmpc.references.singular.singular_points`: the local minima of ``|det B(x, u)|`` of the
+decoupling matrix dv/du along the samples, narrowed, where it vanishes), the plan's ends left out: a
+plan at rest may start on the singular set with a finite input. At such a point the input map divides
+by a vanishing factor: the input is unbounded unless the flat output's highest derivative vanishes with
 it, and a fixed grid of samples steps over the spike (a propeller whose thrust is kT n|n| reversing at
-n = 0). Each crossing carries the largest input found on a fine grid around it, for the message.
-The held end points are not searched: a plan at rest may start on the singular set with a finite input.
+n = 0). Each crossing carries ``|det B|`` there relative to its largest on the samples and the largest
+input found on a fine grid between its neighbouring samples, for the message.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["REL_TOL", "Crossing", "crossing_message", "singular_crossings"]
-
-REL_TOL = 1e-6
-"""A refined |det B| below this fraction of the largest sampled |det B| is a crossing of the singular set."""
+__all__ = ["Crossing", "crossing_message", "singular_crossings"]
 
 _FINE = 401
-"""Samples of the input on the refined interval around a crossing."""
+"""Samples of the input between a crossing's neighbouring samples."""
 
 
 @dataclass(frozen=True)
@@ -39,14 +35,6 @@ class Crossing:
     input_name: str
     worst: float
     unit: str
-
-
-def _measure(maps: Any, x: np.ndarray, u: np.ndarray, db: np.ndarray, p: np.ndarray) -> float:
-    B = np.asarray(maps.decoupling(x, u, db, p), dtype=float).reshape(maps.system.nu, -1)
-    if not np.all(np.isfinite(B)):  # no state for the flat coordinates there: no measure
-        return 0.0
-    d = abs(float(np.linalg.det(B)))
-    return d if math.isfinite(d) else 0.0
 
 
 def singular_crossings(plan: Any, maps: Any, t: np.ndarray, X: np.ndarray, U: np.ndarray) -> list[Crossing]:
@@ -63,50 +51,26 @@ def singular_crossings(plan: Any, maps: Any, t: np.ndarray, X: np.ndarray, U: np
     X, U : numpy.ndarray, shapes (N, nx), (N, nu)
         The planned states and inputs at ``t``.
     """
-    if getattr(maps, "decoupling", None) is None or len(t) < 3:
-        return []
+    from flatmpc.references.singular import decoupling_measure, singular_points
+
     system = maps.system
     db = np.zeros(maps.n_dbar)
     p = np.asarray(system.p_default, dtype=float)
-    D = np.array([_measure(maps, X[k], U[k], db, p) for k in range(len(t))])
-    scale = float(np.max(D))
-    if not scale > 0.0:
+    tc, h = singular_points(plan, t, X, U, db, p)
+    inner = (tc - h > t[0]) & (tc + h < t[-1])  # the held ends are not crossings
+    if not inner.any():
         return []
-
-    def at(tk: float) -> float:
-        xk, uk = plan.state_input(np.array([tk]))
-        return _measure(maps, xk[0], uk[0], db, p)
-
+    scale = float(np.nanmax(decoupling_measure(maps, X, U, db, p)))
+    Xc, Uc = plan.state_input(tc[inner])
+    rel = decoupling_measure(maps, np.atleast_2d(Xc), np.atleast_2d(Uc), db, p) / scale
     out: list[Crossing] = []
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    for k in range(1, len(t) - 1):
-        if not (D[k] <= D[k - 1] and D[k] <= D[k + 1]):
-            continue
-        a, b = float(t[k - 1]), float(t[k + 1])
-        c, d = b - g * (b - a), a + g * (b - a)
-        fc, fd = at(c), at(d)
-        for _ in range(60):
-            if fc <= fd:
-                b, d, fd = d, c, fc
-                c = b - g * (b - a)
-                fc = at(c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + g * (b - a)
-                fd = at(d)
-        tm = 0.5 * (a + b)
-        rel = min(fc, fd, D[k]) / scale
-        if rel >= REL_TOL:
-            continue
-        fine = np.linspace(float(t[k - 1]), float(t[k + 1]), _FINE)
-        _, Uf = plan.state_input(fine)
+    for tm, hm, r in zip(tc[inner], h[inner], rel, strict=True):
+        _, Uf = plan.state_input(np.linspace(tm - hm, tm + hm, _FINE))
         Uf = np.where(np.isfinite(Uf), Uf, np.inf)
         j = int(np.argmax(np.max(np.abs(Uf), axis=0)))
         col = Uf[:, j]
         worst = float(col[int(np.argmax(np.abs(col)))])
-        if out and abs(out[-1].t - tm) < 1e-9 * max(1.0, abs(tm)):
-            continue
-        out.append(Crossing(tm, rel, system.inputs[j].name, worst, system.inputs[j].unit))
+        out.append(Crossing(float(tm), float(r), system.inputs[j].name, worst, system.inputs[j].unit))
     return out
 
 

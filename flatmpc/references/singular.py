@@ -96,19 +96,25 @@ def defined_samples(maps: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray, p
     return keep
 
 
-def may_be_singular(maps: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> bool:
-    """Whether samples X (n, nx), U (n, nu) hold a candidate singular point (:func:`singular_points`'s
-    first test, without the plan): a local minimum of |det B| below ``SINGULAR_FRACTION`` of the largest."""
-    d = decoupling_measure(maps, X, U, dbar, p)
+def _candidates(d: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(indices, |det B| with non-finite as inf, its largest)`` of the samples' local minima of |det B| below
+    ``SINGULAR_FRACTION`` of the largest (none for fewer than 3 samples or no positive largest)."""
+    none = np.zeros(0, dtype=int)
     if d is None or d.size < 3:
-        return False
+        return none, np.zeros(0), 0.0
     scale = float(np.nanmax(d, initial=0.0))
     if not np.isfinite(scale) or scale <= 0.0:
-        return False
+        return none, np.zeros(0), 0.0
     dd = np.where(np.isfinite(d), d, np.inf)
     left = np.concatenate([[np.inf], dd[:-1]])
     right = np.concatenate([dd[1:], [np.inf]])
-    return bool(np.any((dd <= left) & (dd <= right) & (dd <= SINGULAR_FRACTION * scale)))
+    return np.flatnonzero((dd <= left) & (dd <= right) & (dd <= SINGULAR_FRACTION * scale)), dd, scale
+
+
+def may_be_singular(maps: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> bool:
+    """Whether samples X (n, nx), U (n, nu) hold a candidate singular point (:func:`singular_points`'s
+    first test, without the plan): a local minimum of |det B| below ``SINGULAR_FRACTION`` of the largest."""
+    return bool(_candidates(decoupling_measure(maps, X, U, dbar, p))[0].size)
 
 
 def _measure_at(traj: Any, t: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -156,19 +162,9 @@ def singular_points(traj: Any, times: np.ndarray, X: np.ndarray, U: np.ndarray, 
     dbar, p : numpy.ndarray
         What the plan is mapped with.
     """
-    none = (np.zeros(0), np.zeros(0))
-    d = decoupling_measure(traj.maps, X, U, dbar, p)
-    if d is None or times.size < 3:
-        return none
-    scale = float(np.nanmax(d, initial=0.0))
-    if not np.isfinite(scale) or scale <= 0.0:
-        return none
-    dd = np.where(np.isfinite(d), d, np.inf)
-    left = np.concatenate([[np.inf], dd[:-1]])
-    right = np.concatenate([dd[1:], [np.inf]])
-    cand = np.flatnonzero((dd <= left) & (dd <= right) & (dd <= SINGULAR_FRACTION * scale))
+    cand, dd, scale = _candidates(decoupling_measure(traj.maps, X, U, dbar, p))
     if cand.size == 0:
-        return none
+        return np.zeros(0), np.zeros(0)
     a = times[np.maximum(cand - 1, 0)]
     b = times[np.minimum(cand + 1, times.size - 1)]
     h = 0.5 * (b - a)
