@@ -31,7 +31,7 @@ import numpy as np
 
 from flatmpc.errors import FlatMPCError, reraise_interrupt
 from flatmpc.references.singular import may_be_singular, singular_points
-from flatmpc.references.trajectory import FlatTrajectory, _plan
+from flatmpc.references.trajectory import _plan
 
 if TYPE_CHECKING:
     from flatmpc.references.flatnlp import Solution
@@ -68,10 +68,7 @@ def polynomial_solution(setup: PlanSetup, T: float) -> Solution | None:
     """
     try:
         poly = _plan(setup.maps, setup.start, setup.end, T, setup.t0, setup.box_arg, setup.p, setup.dbar,
-                     after=setup.after)
-        poly = FlatTrajectory(setup.maps, poly._segments, (poly._start_z, poly._start_v), (poly._end_z, poly._end_v),
-                              setup.box_arg, setup.p, setup.dbar, after=setup.after, motions=((setup.t0, T),),
-                              limits=setup.named_limits)
+                     after=setup.after, limits=setup.named_limits)
         if poly.check():
             return None
     except FlatMPCError as exc:

@@ -377,7 +377,8 @@ def resolve_ends(maps: FlatnessMaps, start: Point | Conditions, end: Point | Con
 
 def _plan(maps: FlatnessMaps, start: Point | Conditions, end: Point | Conditions, T: float, t0: float,
           box: Mapping[str, tuple[float, float]] | None, p: np.ndarray, dbar: np.ndarray, *, after: After = "hold",
-          start_input: Any = None, end_input: Any = None) -> FlatTrajectory:
+          start_input: Any = None, end_input: Any = None,
+          limits: Mapping[str, tuple[float, float]] | None = None) -> FlatTrajectory:
     T, t0 = check_duration(T, t0)
     after = check_after(after)
     a, e = resolve_ends(maps, start, end, box_of(maps, box), p, dbar, after, start_input, end_input)
@@ -390,7 +391,7 @@ def _plan(maps: FlatnessMaps, start: Point | Conditions, end: Point | Conditions
         yb = np.concatenate([e.z[c0 : c0 + r], [e.v[i]]]) * sc
         polys.append(np.linalg.solve(_poly_matrix(r), np.concatenate([ya, yb])))
     seg = segment_from_outputs(maps, t0, T, polys)
-    return FlatTrajectory(maps, (seg,), (a.z, a.v), (e.z, e.v), box, p, dbar, after=after)
+    return FlatTrajectory(maps, (seg,), (a.z, a.v), (e.z, e.v), box, p, dbar, after=after, limits=limits)
 
 
 def plan_vectors(maps: FlatnessMaps, p: np.ndarray | None, dbar: np.ndarray | None,
