@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from flatmpc.cgen import rows_step
+from flatmpc.cgen.condense import condense_defines
 from flatmpc.cgen.daqp_c import _HEADERS, _SOURCES, DAQP_DIR
 from flatmpc.cgen.data import RowsExportData
 from flatmpc.cgen.force_qp import casadi_source
@@ -153,19 +154,11 @@ def _template(name: str, data: RowsExportData) -> str:
             .replace("@TOL_PLAN_WHY@", why_plan).replace("@DAQP_UNITS@", " ".join(DAQP_UNITS)))
 
 
-def _condense_head(nx: int, nu: int, nb: int) -> list[str]:
-    """What the kernel's translation unit puts before the condensing's sources besides the files (its sizes
-    compiled in, :func:`flatmpc.cgen.condense.condense_defines`)."""
-    from flatmpc.cgen.condense import condense_defines
-
-    return condense_defines(nx, nu, nb)
-
-
 def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:
     ours = []
     for n in KERNEL_TEMPLATES:
         if n == "flatmpc_condense.h":
-            ours.extend(_condense_head(nx, nu, nb))
+            ours.extend(condense_defines(nx, nu, nb))  # its sizes compiled in, before the condensing's sources
         if n.endswith(".c"):
             ours.append(f'#include "{n}"')
     return "\n".join([
