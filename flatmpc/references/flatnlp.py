@@ -29,7 +29,7 @@ one build serves every T of a minimum-time search.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -180,15 +180,12 @@ class FlatNLP:
         self._v_rows: dict[str, list[int]] = {"start": [], "end": []}
         for i, (c0, r) in enumerate(zip(offs, self.r, strict=True)):
             ci = C[i, :].T * ysc[i]
-            for j in range(r + 1):
-                for s_end, zz, which in ((0.0, za, "start"), (1.0, zb, "end")):
-                    row = ca.DM(basis.matrix(np.array([s_end]), j))  # (1, n)
-                    target = zz[c0 + j] if j < r else zz[maps.nz + i]
-                    if j == r:
-                        self._v_rows[which].append(len(lbg))
-                    g.append((ca.mtimes(row, ci) - target * T**j) / ysc[i])
-                    lbg.append(0.0)
-                    ubg.append(0.0)
+            for j, which, row, k in self._end_terms(i, c0, r):
+                if j == r:
+                    self._v_rows[which].append(len(lbg))
+                g.append((ca.mtimes(ca.DM(row[None, :]), ci) - (za if which == "start" else zb)[k] * T**j) / ysc[i])
+                lbg.append(0.0)
+                ubg.append(0.0)
             for j in range(r + 1):
                 Mj = ca.DM(basis.matrix(self.s, j))  # (m, n)
                 along = Zx[c0 + j, :].T if j < r else Vx[i, :].T
@@ -370,6 +367,14 @@ class FlatNLP:
         sol = self._unpack(w, P, True, f"the start point (IPOPT from it: {status})")
         return sol if sol.feasible else None
 
+    def _end_terms(self, i: int, c0: int, r: int) -> Iterator[tuple[int, str, np.ndarray, int]]:
+        """Flat output i's end conditions (its first flat coordinate at ``c0``, relative degree ``r``), in the NLP's
+        row order: ``(order j, "start" or "end", the basis row of y^(j) at that end (n,), the index of its target in
+        the ends' [z; v])``."""
+        for j in range(r + 1):
+            for s_end, which in ((0.0, "start"), (1.0, "end")):
+                yield j, which, self.basis.matrix(np.array([s_end]), j)[0], c0 + j if j < r else self.maps.nz + i
+
     def _onto_ends(self, cs: np.ndarray, P: np.ndarray, lbg: np.ndarray) -> np.ndarray:
         """The scaled coefficients ``cs`` moved least (in norm) onto the end conditions (a fit misses them).
 
@@ -383,12 +388,11 @@ class FlatNLP:
         out = np.array(cs, dtype=float).reshape(no, n)
         for i, (c0, r) in enumerate(zip(output_offsets(self.maps), self.r, strict=True)):
             rows, rhs = [], []
-            for j in range(r + 1):
-                for s_end, zz, which in ((0.0, za, "start"), (1.0, zb, "end")):
-                    if j == r and which in free:
-                        continue
-                    rows.append(self.basis.matrix(np.array([s_end]), j)[0])
-                    rhs.append((zz[c0 + j] if j < r else zz[self.maps.nz + i]) * T**j / ysc[i])
+            for j, which, row, k in self._end_terms(i, c0, r):
+                if j == r and which in free:
+                    continue
+                rows.append(row)
+                rhs.append((za if which == "start" else zb)[k] * T**j / ysc[i])
             A, b = np.array(rows), np.array(rhs)
             out[i] += A.T @ np.linalg.lstsq(A @ A.T, b - A @ out[i], rcond=None)[0]
         return out.reshape(-1)
