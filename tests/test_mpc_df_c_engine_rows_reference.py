@@ -62,13 +62,13 @@ def _recording(c: object) -> list[tuple[float, bool]]:
 
 def _check_reference_terms(c: object, moving: bool, weighted: bool) -> None:
     """The C state's g_ref is the Python step's reference terms ``-Dv [W' Qbar blockdiag(S), Rbar] [Zref; Vref] / c``
-    (references._setup_reference_terms) at the C state's own W3 (the last re-condensing's) and reference."""
+    (ReferenceTracker.set_terms) at the C state's own W3 (the last re-condensing's) and reference."""
     f, Np, nx, NU = c._engine.k.fields, c.Np, c.nx, c.NU
     WQ = np.matmul(c._Q3, f["W3"].reshape(Np, nx, NU)).reshape(Np * nx, NU).T
     WQS = np.matmul(WQ.reshape(NU, Np, nx), c.S).reshape(NU, Np * nx)
     g = (-(c.Dv[:, None] * np.hstack([WQS, c.Rbar])) / c.cost_scale) @ f["ref"]
     np.testing.assert_allclose(f["g_ref"], g, rtol=1e-12, atol=1e-13 * np.max(np.abs(g)))
-    np.testing.assert_array_equal(f["ref"], c._ref_buf)
+    np.testing.assert_array_equal(f["ref"], c._tracker.buf)
     assert f["ref_flags"][0] == 1.0 and f["ref_flags"][1] == 0.0
     assert not weighted or np.max(np.abs(g)) > 0  # (Q = 0: the terms are R v_ref, zero after the motion)
     assert not moving or not np.array_equal(f["W3"], c._W.reshape(-1))  # the last W3 is a re-condensed one

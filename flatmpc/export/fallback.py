@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from flatmpc.controllers.mpc_df.extraction_rows import reference_moves
 from flatmpc.errors import ConfigurationError
 
 __all__ = ["fallback_data", "fallback_notes", "fallback_target"]
@@ -87,7 +88,7 @@ def fallback_data(c: Any) -> dict[str, Any]:
 def fallback_notes(c: Any) -> tuple[str, ...]:
     """The Python behaviours the exported C step with rows does not reproduce (module docstring)."""
     notes: tuple[str, ...] = ()
-    if getattr(c, "_ref_live", False):
+    if reference_moves(c):
         notes += ("a reference that moves: the C's flat fallback law aims at the target the caller sets with "
                   "<tag>_set_fallback_target (the reference at t); the C test harness replays without it (the "
                   "target at t = 0), so it may differ from the Python controller on fallback steps that apply "

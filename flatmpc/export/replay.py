@@ -12,7 +12,7 @@ and records, per step k, what the controller received and returned::
     status   (n,)                its StepStatus
     plan     (n, n_plan)         its whole plan (``record(..., plan=True)``: n_plan = Np * nu; else 0)
     ref      (n, n_ref)          with a plan and a reference that moves: the step's [Zref (Np nx); Vref (NU)]
-                                 (the controller's ``_ref_buf``: z_ref at t + i Ts, v_ref at t + (i + 1/2) Ts)
+                                 (the controller's reference buffer: z_ref at t + i Ts, v_ref at t + (i + 1/2) Ts)
     target   (n, nx + nu)        with those: the flat fallback law's target at the step's t, [z_ref(t); v_ref(t)]
                                  (:func:`flatmpc.export.fallback.fallback_target`; not in replay.bin)
 
@@ -77,10 +77,10 @@ class _Recorder:
         self._plan = None
         self._ref = None
         if plan:
-            from flatmpc.controllers.mpc_df.extraction_rows import current_plan, current_reference
+            from flatmpc.controllers.mpc_df.extraction_rows import current_plan, current_reference, reference_moves
 
             self._plan = current_plan
-            if getattr(controller, "_ref", None) is not None and getattr(controller, "_ref_live", False):
+            if reference_moves(controller):
                 self._ref = current_reference
 
     def __getattr__(self, name: str) -> Any:

@@ -45,7 +45,8 @@ class ApplyMixin:
         st = self.state
         x0 = None
         if self.qp.accepts_x0 and self.options.warm_start:
-            x0 = self._shifted_plan() / self.Dv if st.have_plan else self._ref_x0()
+            x0 = self._shifted_plan() / self.Dv if st.have_plan else (
+                None if self._tracker is None else self._tracker.warm_start(self.Dv))
         if H is None and st.H_pending:  # a re-condensed prediction (.prediction)
             H = self.Hs
         st.H_pending = False

@@ -264,13 +264,12 @@ class CEngineMixin:
                 self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
                 if self._engine.n_preview:  # the previewed dbar is read straight into the C input
                     self._dpred = self._engine.preview[: self._engine.n_preview]
-                if self._ref is not None and self.linear:  # the reference terms go into the C step's g0s
+                if self._tracker is not None and self.linear:  # the reference terms go into the C step's g0s
                     self._g0s_arg = self._engine.field("step_g0s")
-                elif self._ref is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
+                elif self._tracker is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
                     xr = self._engine.xref.reshape(self.Np, self.nx)
-                    xr[:] = self._ref_X
-                    self._ref_X = xr  # _ref_states() fills it in place
-                    self._engine.vref[:] = self._ref_V
+                    self._tracker.bind_states(xr)  # x_ref is written straight into the input buffer
+                    self._engine.vref[:] = self._tracker.V
         self.engine = "c" if self._engine is not None else "python"
         if getattr(self, "_hold_exp_stages", None) and not getattr(self._engine, "rows", False):
             _ = self._hold_exp  # the Python re-discretization built now, not on the first step that needs it
@@ -361,7 +360,7 @@ class CEngineMixin:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
         if eng.n_preview:
             self._read_preview(preview)  # checked, into the C input buffer (_dpred is its view)
-        if self._ref_live:
+        if self._tracker is not None and self._tracker.live:
             self._c_reference(t)
         eng.call()
         if self._profile:
@@ -394,17 +393,17 @@ class CEngineMixin:
         return u
 
     def _c_reference(self, t: float) -> None:
-        """The reference's terms for this step, into the C state (references.py): g0s (linear map), or
-        x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
-        moved = self._ref.update(t) | self._ref_v.update(t)
+        """The reference's terms for this step, into the C state (:class:`~.references.ReferenceTracker`):
+        g0s (linear map), or x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
+        moved = self._tracker.update(t)
         if self.linear:
             if moved:
-                self._ref_linear_terms()
+                self._refresh_reference_terms()
             return
         if not (moved or self._engine.n_preview):  # x_ref depends on the previewed dbar (read in _step_c)
             return
         self._ref_states()
-        self._engine.vref[:] = self._ref_V
+        self._engine.vref[:] = self._tracker.V
 
     def _c_fallback(self, t: float, why: int, qs: int, iterations: int) -> None:
         """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""

@@ -117,7 +117,7 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
              "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
              "iter_limit": s.max_iter}
     opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
-            | (OPTS["reference"] if c._ref is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
+            | (OPTS["reference"] if c._tracker is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
             | (OPTS["preview"] if c.preview_model else 0)
             | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0)
             | (OPTS["every_step"] if o.chain_every_step else 0))
@@ -144,8 +144,8 @@ def constant_fields(c: Any) -> dict[str, np.ndarray]:
         he = c._hold_exp
         f["hexp_d"] = he._ff.arg["d"]
         f["hexp_c"] = np.array([o.Ts, float(he._ff.arg["rate"][0]), he.limit])
-    if c._ref is not None:
-        f["refX"] = c._ref_X
+    if c._tracker is not None:
+        f["refX"] = c._tracker.X
     return {k: np.asarray(v, dtype=float).reshape(-1).copy() for k, v in f.items()}
 
 
@@ -156,9 +156,9 @@ def prediction_fields(c: Any) -> dict[str, np.ndarray]:
     f = {"Phi": t.Phi3.reshape(-1), "Psi": t.Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
     if c._hold_jac is not None:
         f["holdK"] = c._hold_K.reshape(-1)
-    if c._ref is not None:
-        f["refV"] = np.asarray(c._ref_V).reshape(-1)
-        f["Zref"] = c._ref.Z.reshape(-1)
+    if c._tracker is not None:
+        f["refV"] = np.asarray(c._tracker.V).reshape(-1)
+        f["Zref"] = c._tracker.Z.reshape(-1)
     return f
 
 
@@ -188,8 +188,8 @@ class NonlinearEngine:
         self._nb, self._slice, self._preview = c.n_dbar, c._slice_dbar, c.preview_model  # fixed at construction
         for name, v in constant_fields(c).items():
             f[name][:] = v
-        if c._ref is not None:
-            c._ref_X = f["refX"].reshape(c.Np, c.nx)  # _ref_states() fills it in place
+        if c._tracker is not None:
+            c._tracker.bind_states(f["refX"].reshape(c.Np, c.nx))  # x_ref is written there from now on
         self.load()
 
     def load(self) -> None:
@@ -230,10 +230,10 @@ class NonlinearEngine:
             self.dbar[...] = dbar
         if self._preview:
             c._read_preview(preview)  # checked, into the C state (_dpred is its view)
-        if c._ref_live and (c._ref.update(t) | c._ref_v.update(t) or (self._preview and nb)):
-            c._ref_states()  # x_ref into the C state (_ref_X is its view)
-            self._refV[:] = c._ref_V
-            self._Zref[:] = c._ref.Z.reshape(-1)
+        if c._tracker is not None and c._tracker.live and (c._tracker.update(t) or (self._preview and nb)):
+            c._ref_states()  # x_ref into the C state (the tracker's X is its view)
+            self._refV[:] = c._tracker.V
+            self._Zref[:] = c._tracker.Z.reshape(-1)
         self.begin()
         if prof:
             t1 = time.perf_counter_ns()

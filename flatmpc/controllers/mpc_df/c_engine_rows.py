@@ -157,7 +157,7 @@ class RowsEngine:
         f["R"][:] = np.asarray(c.R, dtype=float).reshape(-1)
         f["cost_scale"][0] = c.cost_scale
         self._ref_field, self._ref_flags = f["ref"], f["ref_flags"]
-        self._ref_live = bool(c._ref is not None and c._ref_live)
+        self._ref_live = bool(c._tracker is not None and c._tracker.live)
         self._constructed = self._prediction_of(c)
         self._has_drift = float(c.terms.Pd is not None)
         self.load()
@@ -189,10 +189,10 @@ class RowsEngine:
         """The controller's reference over the horizon (its readers' last read) into the C state, marked moved
         (the C step computes its terms at the next step); no reference: the terms off."""
         c = self.c
-        if c._ref is None:
+        if c._tracker is None:
             self._ref_flags[:] = 0.0
             return
-        np.copyto(self._ref_field, c._ref_buf)
+        np.copyto(self._ref_field, c._tracker.buf)
         self._ref_flags[:] = 1.0
 
     def reset(self) -> None:
@@ -216,8 +216,8 @@ class RowsEngine:
         c = self.c
         self.flags[0] = 1.0 if c.state.have_plan else 0.0
         if self._ref_live:
-            if c._ref.update(t) | c._ref_v.update(t):
-                np.copyto(self._ref_field, c._ref_buf)
+            if c._tracker.update(t):
+                np.copyto(self._ref_field, c._tracker.buf)
                 self._ref_flags[1] = 1.0
         flag = self.last_flag = self.k.step()
         info = self.info

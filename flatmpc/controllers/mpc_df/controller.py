@@ -7,7 +7,7 @@ data to the next: :class:`~.ocp.FlatOCP` (what is asked: weights, limits, rows, 
 operating point; ``controller.ocp``) -> :class:`~.problem.CondensedProblem` (what is computed once:
 the linearization, the hold, the terminal weight, the condensed and scaled terms;
 ``controller.problem``) -> the step's runtime (the QP backend, the rows (:mod:`.rows`), the
-per-step function (:mod:`.hot_path`), the reference terms (:mod:`.references`), or a C step
+per-step function (:mod:`.hot_path`), the reference's tracker (:class:`~.references.ReferenceTracker`), or a C step
 kernel (:mod:`.c_engine`) with its own state). ``step`` then returns u per sample; ``reset()``
 returns the running prediction to ``problem.terms`` and restores the constructed runtime state
 bitwise (to the QP backend's determinism). The Python step, the reference every C kernel is
@@ -37,7 +37,7 @@ from flatmpc.controllers.mpc_df.plan_sample import PlanSample
 from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supported
 from flatmpc.controllers.mpc_df.prediction import PredictionMixin
 from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_function
-from flatmpc.controllers.mpc_df.references import ReferenceMixin
+from flatmpc.controllers.mpc_df.references import ReferenceTracker
 from flatmpc.controllers.mpc_df.rows import RowsMixin
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
 from flatmpc.controllers.mpc_df.state import StepState
@@ -52,7 +52,7 @@ __all__ = ["MPCDFController"]
 
 
 class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, PredictionMixin, RowsMixin,
-                     ReferenceMixin, ApplyMixin, InspectionMixin):
+                     ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -173,7 +173,14 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.unconstrained_path = bool(
             self.linear and o.unconstrained_fast_path and o.scaling and self._A.shape[0] == 0
         )
-        self._setup_reference()
+        # the reference's horizon and its terms (.references): one owner of the reference's runtime state
+        self._tracker = None if ocp.reference is None else ReferenceTracker(
+            ocp.reference, o.Ts, o.Np, nx, nu, linear=self.linear, maps=maps, p=self.p, fast_mode=o.fast_mode,
+            preview_states=bool(self.preview_model and nb))
+        if self._tracker is not None and self.linear:
+            self._set_reference_terms()
+        elif self._tracker is not None:
+            self._ref_states()
         # where a nonlinear state map is linearized: along the plan, iterated (.iterated), or at the state
         self.linearization = "state" if self.linear else (
             o.linearization if o.linearization != "auto" else ("plan" if (self._A.shape[0] or self.force_limits)

@@ -10,7 +10,8 @@ functions the controller's own C step is built from (:func:`.c_engine_nonlinear.
 exported kernel starts where the controller's C step starts. ``nonlinear_export_unsupported(controller)``
 says why it cannot be exported (the C step's own conditions), or None. A constant setpoint's terms (x_ref,
 v_ref, z_ref along the horizon) are constants of the export; a reference that moves is a run-time input of
-``n_ref = Np nx + NU`` values (``sizes["n_ref"]``, the controller's ``_ref_buf`` each step).
+``n_ref = Np nx + NU`` values (``sizes["n_ref"]``, the controller's reference buffer each step,
+:func:`.extraction_rows.current_reference`).
 
 The prediction read is the constructed one, the one ``reset()`` restores: a controller that has
 stepped is reset first.
@@ -30,7 +31,7 @@ from flatmpc.controllers.mpc_df.c_engine_nonlinear import (
     nonlinear_engine_unsupported,
     prediction_fields,
 )
-from flatmpc.controllers.mpc_df.extraction_rows import exportable, qp_arrays, recovery_penalty
+from flatmpc.controllers.mpc_df.extraction_rows import exportable, qp_arrays, recovery_penalty, reference_moves
 from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
 
@@ -75,7 +76,7 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
             f"{why}; the exported C step for a nonlinear state map takes it linearized along the plan with input "
             "limits, DAQP with its warm start and generated input and inverse "
             f"state maps. {fix}")
-    live = c._ref is not None and c._ref_live
+    live = reference_moves(c)
     a = kernel_arguments(c)
     fq, P = a["force"], a["force"]["problem"]
     soft = np.asarray(fq["soft"], dtype=bool).reshape(-1)

@@ -34,7 +34,8 @@ from flatmpc.controllers.mpc_df.c_engine_rows import (
 from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["INIT_FIELDS", "current_plan", "current_reference", "extract_rows", "rows_export_unsupported"]
+__all__ = ["INIT_FIELDS", "current_plan", "current_reference", "extract_rows", "reference_moves",
+           "rows_export_unsupported"]
 
 INIT_FIELDS = ("u_lo", "u_hi", "M", "N", "z0", "S", "Dr", "a", "Dv", "Q3", "R", "cost_scale")
 """The fields ``RowsEngine.__init__`` writes once; every other field read is one its ``load()`` writes again on
@@ -52,9 +53,15 @@ def current_plan(c: Any) -> np.ndarray:
     return c._plan
 
 
+def reference_moves(c: Any) -> bool:
+    """Whether controller ``c`` tracks a reference whose horizon moves (its terms are then a run-time input)."""
+    tr = getattr(c, "_tracker", None)
+    return tr is not None and tr.live
+
+
 def current_reference(c: Any) -> np.ndarray:
     """The reference its last step used, ``[Zref (Np nx); Vref (Np nu)]`` (a view; the recording copies it)."""
-    return c._ref_buf
+    return c._tracker.buf
 
 
 _DROP_LIMITS = ("--set u_min=None --set u_max=None --set soft_constraints=() --set state_constraints=() (the "
@@ -131,8 +138,8 @@ def _fields(c: Any) -> dict[str, np.ndarray]:
         "Dv": _f(c.Dv), "Q3": _f(c._Q3), "R": _f(c.R), "cost_scale": _f([c.cost_scale]),
     }
     f.update({k: _f(v) for k, v in RowsEngine._prediction_of(c).items()})
-    if c._ref is not None:  # the reference's terms computed by the first step (on, moved), as RowsEngine.load
-        f["ref"] = _f(c._ref_buf)
+    if c._tracker is not None:  # the reference's terms computed by the first step (on, moved), as RowsEngine.load
+        f["ref"] = _f(c._tracker.buf)
         f["ref_flags"] = np.ones(2)
     return f
 
@@ -167,7 +174,7 @@ def extract_rows(controller: Any) -> RowsExportData:
              "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
              "rec_iter_limit": int(s.max_iter) * RECOVERY_ITER_FACTOR,
-             "n_ref": int(c.Np * c.nx + c.NU) if c._ref is not None and c._ref_live else 0}
+             "n_ref": int(c.Np * c.nx + c.NU) if reference_moves(c) else 0}
     l1, l2 = o.soft_penalty
     reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
              "primal_tol": float(s.eps_abs), **recovery_penalty(l1, l2, c.cost_scale)}

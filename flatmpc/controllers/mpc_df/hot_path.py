@@ -172,7 +172,7 @@ class HotPathMixin:
         put("lbs", self._lbs)
         put("ubs", self._ubs)
         self._step_ff = ff
-        self._g0s_arg = a["g0s"]  # written by references._write_g0s (the C step points it at its own field)
+        self._g0s_arg = a["g0s"]  # written by prediction._write_g0s (the C step points it at its own field)
         self._ax, self._avqp = a["x"], a["v_qp"]
         self._ad = a["dbar"] if nb else None
         if pv_model:
@@ -232,8 +232,8 @@ class HotPathMixin:
         self._ax[:] = x
         if self._ad is not None:
             self._ad[:] = dbar
-        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t)):
-            self._ref_linear_terms()
+        if self._tracker is not None and self._tracker.live and self._tracker.update(t):
+            self._refresh_reference_terms()
         ff()
         if prof:
             t1 = _ns()

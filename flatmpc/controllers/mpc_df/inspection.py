@@ -131,7 +131,7 @@ class InspectionMixin:
             )
         lines.append("reference: flat origin (regulation)" if self.reference is None else
                      f"reference: {self.reference!r}, previewed over the horizon"
-                     + (" (constant: folded into g once)" if not self._ref_live else ""))
+                     + (" (constant: folded into g once)" if not self._tracker.live else ""))
         if self.options.quantities:
             lines.append("quantity weights: " + ", ".join(f"{k} {w:g}" for k, w in self.options.quantities.items())
                          + " (linear in z, v, dbar; stages k = 0 .. Np-1)")

@@ -145,9 +145,9 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
     if K is None:
         return None
     Np, nu = ctrl.Np, ctrl.nu
-    if ctrl._ref is not None:
-        Z_ref = np.vstack([ctrl._ref.Z[:1], ctrl._ref.Z[:-1]])  # z_ref at the stage starts t .. t + (Np-1) Ts
-        V_ref = np.asarray(ctrl._ref_V, dtype=float).reshape(Np, nu)
+    if ctrl._tracker is not None:
+        Z_ref = np.vstack([ctrl._tracker.Z[:1], ctrl._tracker.Z[:-1]])  # z_ref at the stage starts t .. t + (Np-1) Ts
+        V_ref = np.asarray(ctrl._tracker.V, dtype=float).reshape(Np, nu)
     else:
         Z_ref = np.tile(ctrl._z_eq, (Np, 1))
         V_ref = np.zeros((Np, nu))
@@ -224,7 +224,7 @@ def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     sensitivity): the condensed cost, the state and actuator rows along it, the solve; None when the cost's
     gradient is not finite."""
     free = X - np.matmul(W3, V_lin)
-    ctrl._condensed_cost(W3, free - ctrl._ref_X if ctrl._ref is not None else free, ctrl._gs, True)
+    ctrl._condensed_cost(W3, free - ctrl._tracker.X if ctrl._tracker is not None else free, ctrl._gs, True)
     rows: dict[str, np.ndarray] = {}
     pred = (W3, free)  # the rows' prediction: all of x_i, no offsets
     if ctrl.n_state_rows:
@@ -243,8 +243,8 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
     D = _stage_disturbance(ctrl, dbar)
     if ctrl.state.have_plan:
         V_lin = ctrl._shifted_plan()
-    elif ctrl._ref is not None:
-        V_lin = np.array(ctrl._ref_V, dtype=float, copy=True)
+    elif ctrl._tracker is not None:
+        V_lin = np.array(ctrl._tracker.V, dtype=float, copy=True)
     else:
         V_lin = np.zeros(NU)
     sample = ctrl._plan_sample
@@ -377,10 +377,10 @@ def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
                   D_start: np.ndarray) -> tuple[float, float]:
     """``(`` :func:`_merit` ``, the applied input's largest excess over its limits relative to their width)``
     (the second 0 without input limits): stage 0's u = input_map(x, v_0, dbar), as the merit computes it."""
-    e = X - ctrl._ref_X if ctrl._ref is not None else X
+    e = X - ctrl._tracker.X if ctrl._tracker is not None else X
     J = float(np.einsum("ij,ijk,ik->", e, ctrl._Q3, e) + V @ (ctrl.Rbar @ V))
-    if ctrl._ref is not None:
-        J -= 2.0 * float(V @ (ctrl.Rbar @ ctrl._ref_V))
+    if ctrl._tracker is not None:
+        J -= 2.0 * float(V @ (ctrl.Rbar @ ctrl._tracker.V))
     exc = []
     h = 0.0
     if ctrl.n_state_rows:

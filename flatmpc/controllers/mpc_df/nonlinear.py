@@ -63,6 +63,12 @@ class NonlinearMapMixin:
             )
         self._dpred[:] = preview.reshape(-1)
 
+    def _ref_states(self) -> None:
+        """Nonlinear state map: x_ref over the horizon (:meth:`~.references.ReferenceTracker.fill_states`) at
+        the prediction's previewed dbar_i (a preview model with dbar) or none."""
+        nb = self.n_dbar
+        self._tracker.fill_states(self._dpred.reshape(self.Np, nb) if (self.preview_model and nb) else None)
+
     def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
         if self._nl_ff is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
@@ -84,7 +90,8 @@ class NonlinearMapMixin:
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
             self._read_preview(preview)
-        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or (self.preview_model and self.n_dbar)):
+        tr = self._tracker
+        if tr is not None and tr.live and (tr.update(t) or (self.preview_model and self.n_dbar)):
             self._ref_states()
         t1 = time.perf_counter()
         self.state.last_unconstrained = False
@@ -177,8 +184,8 @@ class NonlinearMapMixin:
         self._pred_cache = None  # a new step: S and z are new
         W3, free = self._prediction(S, z)  # (Np, nx, NU), (Np, nx)
         e = free + self._offsets(S, Dr, x, dbar, z, for_cost=True)
-        if self._ref is not None:
-            e -= self._ref_X  # the predicted states' error to x_ref = from_flat(z_ref, dbar_i)
+        if self._tracker is not None:
+            e -= self._tracker.X  # the predicted states' error to x_ref = from_flat(z_ref, dbar_i)
         ref = np.max(np.abs(self._S_H))
         build_H = bool(np.max(np.abs(S - self._S_H)) > self.options.hessian_update_tol * ref and np.all(np.isfinite(S)))
         if build_H:
@@ -191,8 +198,8 @@ class NonlinearMapMixin:
         ``H = sum_i W_i' Q_i W_i + Rbar``, its scaled form (returned) and ``_W``; else None."""
         W = W3.reshape(-1, self.NU)
         g = W.T @ np.matmul(self._Q3, e[:, :, None]).reshape(-1)
-        if self._ref is not None:
-            g -= self.Rbar @ self._ref_V
+        if self._tracker is not None:
+            g -= self.Rbar @ self._tracker.V
         np.multiply(self.Dv, g, out=gs)
         gs /= self.cost_scale
         if not build_H:

@@ -172,8 +172,7 @@ class CompiledNonlinearMixin:
         a["ubs"][:] = self._ubs
         if self.reference is not None:  # x_ref is filled straight into the input buffer
             xr = a["xref"].reshape(Np, nx)
-            xr[:] = self._ref_X
-            self._ref_X = xr
+            self._tracker.bind_states(xr)  # x_ref is written straight into the input buffer
         self._nl_ff = ff
         self._nl_x, self._nl_d = a["x"], a["dbar"]
         self._nl_pv = a["preview"] if pv_model else None
@@ -197,10 +196,10 @@ class CompiledNonlinearMixin:
         if self._nl_pv is not None:
             self._read_preview(preview)
             self._nl_pv[:] = self._dpred
-        if self._ref_live and (self._ref.update(t) | self._ref_v.update(t) or self._nl_pv is not None):
+        if self._tracker is not None and self._tracker.live and (self._tracker.update(t) or self._nl_pv is not None):
             self._ref_states()
         if self._nl_vref is not None:
-            self._nl_vref[:] = self._ref_V
+            self._nl_vref[:] = self._tracker.V
         ff()
         if prof:
             t1 = time.perf_counter()

@@ -334,6 +334,28 @@ class PredictionMixin:
             self._write_g0s()
         return moved
 
+    def _write_g0s(self) -> None:
+        """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
+        the reference terms (:class:`~.references.ReferenceTracker`) and the gradient of the residual along
+        the plan."""
+        arg = self._g0s_arg
+        if self._tracker is not None:
+            np.add(self.terms.g0s, self._tracker.g, out=arg)
+        else:
+            arg[:] = self.terms.g0s
+        if self._Zr is not None:
+            arg += self._g_res
+
+    def _set_reference_terms(self) -> None:
+        """Linear state map: the reference's terms from the running condensed terms, then g0s with them."""
+        self._tracker.set_terms(self.terms.WQS, self.Rbar, self.Dv, self.cost_scale)
+        self._write_g0s()
+
+    def _refresh_reference_terms(self) -> None:
+        """Linear state map: the reference's terms at its moved horizon, then g0s with them."""
+        self._tracker.refresh_terms()
+        self._write_g0s()
+
     def _plan_within_limits(self, U: np.ndarray) -> bool:
         """Whether the inputs U (Np, nu) the plan asks for are within the input limits widened by
         :data:`PLAN_BEYOND_LIMITS` of their span on each side.
@@ -388,8 +410,8 @@ class PredictionMixin:
             a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
         if self.n_state_rows and self.linear:
             self._build_state_rows(rescale=False)
-        if self._ref is not None and self.linear:
-            self._setup_reference_terms()  # writes g0s with the new reference terms
+        if self._tracker is not None and self.linear:
+            self._set_reference_terms()  # writes g0s with the new reference terms
         elif ff is not None:
             self._write_g0s()
         self._pred_cache = None

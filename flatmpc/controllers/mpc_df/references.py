@@ -1,92 +1,118 @@
-"""Reference tracking terms of MPC-DF (package docstring, "References").
+"""Reference tracking of MPC-DF (package docstring, "References"): the reference's horizon and its terms.
 
 Call contract
 -------------
-Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_setup_reference()``
-(constructor, after the step function) sets the horizon readers of z_ref and v_ref and the
-precomputed terms; nothing for ``reference=None`` (then ``_ref`` is None). Per step, when the
-reference moved: ``_ref_linear_terms()`` (linear map: g0s plus the scaled reference terms, into
-the step function's ``g0s`` input) or ``_ref_states()`` (nonlinear map: x_ref over the horizon).
-``_ref_x0()`` is the QP warm start before any plan exists.
+``ReferenceTracker(reference, Ts, Np, nx, nu, linear=..., maps=..., p=..., fast_mode=..., preview_states=...)``
+owns the reference's runtime state: the horizon readers of z_ref (at t + i Ts, i = 1..Np) and v_ref
+(at t + (i + 1/2) Ts, i = 0..Np-1, the middle of v_i's hold interval: a held v follows a smooth v_ref
+to O(Ts^2), not O(Ts)), one buffer :attr:`buf` = [Zref (Np nx); Vref (NU)] both readers write into,
+and what the step reads from it:
 
-The C step with rows (:mod:`.c_engine_rows`) reads the same buffer (``_ref_buf`` = [Zref; Vref]) into its
-state when the readers moved and computes the terms of ``_setup_reference_terms`` itself, at the
-prediction it re-condenses in C (``templates/flatmpc_rows_ref.h``); ``_Kref`` is not used there.
+- a linear state map: :attr:`g` (NU,), the scaled reference terms ``K [Zref; Vref]`` of the linear
+  term, ``K = -Dv [W' Qbar blockdiag(S), Rbar] / c`` from the condensed terms (:meth:`set_terms`,
+  again whenever the prediction is re-condensed), refreshed by :meth:`refresh_terms` when the
+  readers moved;
+- a nonlinear state map: :attr:`X` (Np, nx), x_ref = from_flat(z_ref, dbar_i) at k+1..k+Np
+  (:meth:`fill_states`, dbar_i the prediction's previewed one or None). A C step binds X to its own
+  input buffer (:meth:`bind_states`): the tracker then writes x_ref there.
+
+Per step the owner calls :meth:`update` (both readers; True when the buffer changed) while
+:attr:`live`; a constant reference (and, on a nonlinear map, no previewed dbar) is read once, at
+construction. :meth:`warm_start` is the QP's start before any plan exists.
+
+The C step with rows (:mod:`.c_engine_rows`) copies :attr:`buf` into its state when the readers
+moved and computes the terms of :meth:`set_terms` itself, at the prediction it re-condenses in C
+(``templates/flatmpc_rows_ref.h``); K is not used there.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from flatmpc.references.base import HorizonReader, ReferenceStates
+from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.references.base import BoundReference, HorizonReader, ReferenceStates
 
-__all__ = ["ReferenceMixin"]
+__all__ = ["ReferenceTracker"]
 
 
-class ReferenceMixin:
-    """Reference tracking terms of :class:`MPCDFController` (module docstring)."""
+class ReferenceTracker:
+    """The reference's horizon and its terms in MPC-DF's QP (module docstring).
 
-    def _setup_reference(self) -> None:
-        """Precomputed reference terms (package docstring, "References"); nothing for reference=None."""
-        self._ref: HorizonReader | None = None
-        self._ref_live = False
-        ref = self.reference
-        if ref is None:
-            return
-        o, Np, nx, NU, nb = self.options, self.Np, self.nx, self.NU, self.n_dbar
-        # z_ref at the predicted samples t + i Ts, i = 1..Np; v_ref at the middle of each hold interval
-        # [t + i Ts, t + (i+1) Ts), i = 0..Np-1 (a held v follows a smooth v_ref to O(Ts^2), not O(Ts))
-        # one buffer [Zref (Np*nz); Vref (NU)] that both readers write into (views)
-        self._ref_buf = np.zeros(Np * nx + NU)
-        Zv, Vv = self._ref_buf[: Np * nx].reshape(Np, nx), self._ref_buf[Np * nx :].reshape(Np, self.nu)
-        self._ref = HorizonReader(ref, o.Ts, np.arange(1, Np + 1), Z=Zv, V=np.zeros((Np, self.nu)))
-        self._ref_v = HorizonReader(ref, o.Ts, np.arange(Np) + 0.5, Z=np.zeros((Np, nx)), V=Vv)
-        self._ref_V = self._ref_buf[Np * nx :]  # v_ref at the hold intervals' middles, a view
-        if self.linear:
-            self._ref_g = np.zeros(NU)
-            self._setup_reference_terms()
-            self._ref_live = not self._ref.constant
-            return
-        self._ref_xs = ReferenceStates(self.maps, self.p, o.fast_mode, capacity=8 * Np)
-        self._ref_X = np.zeros((Np, nx))  # x_ref(k+1..k+Np)
-        self._ref_live = not (self._ref.constant and not (self.preview_model and nb))  # else x_ref is fixed
-        self._ref_states()
+    Parameters
+    ----------
+    reference : BoundReference
+        The reference bound to the flat output's chain.
+    Ts : float
+        Sample time [s].
+    Np, nx, nu : int
+        Horizon, flat coordinates (= states) and inputs.
+    linear : bool
+        True for a linear state map (the terms :attr:`g`), False for a nonlinear one (the states :attr:`X`).
+    maps : FlatnessMaps
+        The maps (``from_flat`` for x_ref; nonlinear maps only).
+    p : numpy.ndarray
+        Parameters (n_p,).
+    fast_mode : str
+        Evaluation path of ``from_flat``.
+    preview_states : bool
+        True when x_ref depends on the previewed disturbance (a preview model with dbar): it is then
+        recomputed every step even for a constant reference.
+    """
 
-    def _setup_reference_terms(self) -> None:
-        """Linear state map: the reference's gradient matrix from the condensed terms, and g0s with it."""
-        dv, c = self.Dv, self.cost_scale
-        # g0s + K [Zref; Vref] with K = -Dv [W' Qbar blockdiag(S), Rbar] / c (package docstring)
-        self._Kref = -(dv[:, None] * np.hstack([self.terms.WQS, self.Rbar])) / c
-        self._ref_linear_terms()
+    def __init__(self, reference: BoundReference, Ts: float, Np: int, nx: int, nu: int, *, linear: bool,
+                 maps: FlatnessMaps, p: np.ndarray, fast_mode: str, preview_states: bool) -> None:
+        self.Np, self.nx, self.nu, self.linear = Np, nx, nu, linear
+        NU = Np * nu
+        self.buf = np.zeros(Np * nx + NU)
+        """[Zref (Np nx); Vref (NU)] [unit(z), unit(v)]: the readers' buffer (the C steps' reference input)."""
+        Zv, Vv = self.buf[: Np * nx].reshape(Np, nx), self.buf[Np * nx :].reshape(Np, nu)
+        self.z = HorizonReader(reference, Ts, np.arange(1, Np + 1), Z=Zv, V=np.zeros((Np, nu)))
+        """The reader of z_ref at t + i Ts, i = 1..Np (its ``Z`` (Np, nx) is a view of :attr:`buf`)."""
+        self.v = HorizonReader(reference, Ts, np.arange(Np) + 0.5, Z=np.zeros((Np, nx)), V=Vv)
+        """The reader of v_ref at the hold intervals' middles (its ``V`` is a view of :attr:`buf`)."""
+        self.V = self.buf[Np * nx :]
+        """v_ref over the horizon (NU,) [unit(v)], a view of :attr:`buf`."""
+        self.g = np.zeros(NU) if linear else None
+        """Linear state map: the scaled reference terms of the QP's linear term (NU,)."""
+        self._K: np.ndarray | None = None
+        self.X = None if linear else np.zeros((Np, nx))
+        """Nonlinear state map: x_ref(k+1..k+Np) (Np, nx) [unit(x)]."""
+        self._states = None if linear else ReferenceStates(maps, p, fast_mode, capacity=8 * Np)
+        self.live = not self.z.constant or (not linear and preview_states)
+        """Whether the step reads the reference again (else its terms are fixed after construction)."""
 
-    def _ref_linear_terms(self) -> None:
-        """Linear state map: the scaled reference terms, then g0s with them (:meth:`_write_g0s`)."""
-        np.matmul(self._Kref, self._ref_buf, out=self._ref_g)
-        self._write_g0s()
+    @property
+    def Z(self) -> np.ndarray:
+        """z_ref at t + i Ts, i = 1..Np (Np, nx) [unit(z)], a view of :attr:`buf`."""
+        return self.z.Z
 
-    def _write_g0s(self) -> None:
-        """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
-        the reference terms and the gradient of the residual along the plan (:mod:`.prediction`)."""
-        arg = self._g0s_arg
-        if self._ref is not None:
-            np.add(self.terms.g0s, self._ref_g, out=arg)
-        else:
-            arg[:] = self.terms.g0s
-        if self._Zr is not None:
-            arg += self._g_res
+    def update(self, t: float) -> bool:
+        """Read both readers at time t [s]; True when :attr:`buf` changed (both are always read)."""
+        return self.z.update(t) | self.v.update(t)
 
-    def _ref_states(self) -> None:
-        """Nonlinear state map: x_ref = from_flat(z_ref, dbar_i) at k+1..k+Np (dbar_i as the prediction's).
+    def set_terms(self, WQS: np.ndarray, Rbar: np.ndarray, Dv: np.ndarray, cost_scale: float) -> None:
+        """Linear state map: K from the condensed terms (WQS = W' Qbar blockdiag(S), (NU, Np nx); Rbar
+        (NU, NU); the decision scaling Dv (NU,) and cost scale c), then :attr:`g` with it."""
+        self._K = -(Dv[:, None] * np.hstack([WQS, Rbar])) / cost_scale
+        self.refresh_terms()
 
-        One from_flat call per distinct (z_ref, dbar_i) point, remembered (a stepped setpoint has
-        a few distinct points; a planned trajectory's are new every step).
+    def refresh_terms(self) -> None:
+        """Linear state map: :attr:`g` = K [Zref; Vref] at the buffer's current reference."""
+        np.matmul(self._K, self.buf, out=self.g)
+
+    def fill_states(self, D: np.ndarray | None) -> None:
+        """Nonlinear state map: :attr:`X` = from_flat(z_ref_i, dbar_i), dbar_i the rows of D (Np, n_dbar) or 0.
+
+        One from_flat call per distinct (z_ref, dbar_i) point, remembered (a stepped setpoint has a few
+        distinct points; a planned trajectory's are new every step).
         """
-        nb = self.n_dbar
-        D = self._dpred.reshape(self.Np, nb) if (self.preview_model and nb) else None
-        self._ref_xs.fill(self._ref.Z, D, self._ref_X)
+        self._states.fill(self.z.Z, D, self.X)
 
-    def _ref_x0(self) -> np.ndarray | None:
-        """QP warm start before any plan exists: v_ref over the horizon (scaled), or None."""
-        if self._ref is None:
-            return None
-        return self._ref_V / self.Dv
+    def bind_states(self, out: np.ndarray) -> None:
+        """Nonlinear state map: write x_ref into ``out`` (Np, nx) from now on (a C step's input buffer)."""
+        out[:] = self.X
+        self.X = out
+
+    def warm_start(self, Dv: np.ndarray) -> np.ndarray:
+        """The scaled QP start before any plan exists: v_ref over the horizon / Dv (NU,)."""
+        return self.V / Dv
