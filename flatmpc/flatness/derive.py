@@ -323,7 +323,10 @@ def _state_map(
         Jx = _at_centre(Jx, x, system.state_names, ranges)  # the same values, without the cancelling x terms
         if ca.depends_on(Jd, xd) and _free_by_value(Jd, xd, system, dbar, dbar_names, ranges):
             Jd = _at_centre(Jd, xd, system.state_names + dbar_names, ranges)
-        g = ca.simplify(ca.substitute(z_expr - ca.mtimes(Jx, x), x, ca.SX.zeros(system.nx)))  # z = Jx x + g(dbar, p)
+        # z = Jx x + g(dbar, p), g taken at the box's centre: where dz/dx is constant only by value on the box
+        # (a saturated tanh), the offset at x = 0 outside it would be another one; exact maps give the same g
+        x_c = ca.DM(_box(system.state_names, ranges)[2])
+        g = ca.simplify(ca.substitute(z_expr - ca.mtimes(Jx, x), x, x_c))
         x_expr = ca.simplify(ca.solve(Jx, z_sym - g))
         from_flat = ca.Function(name, [z_sym, dbar, p], [x_expr], ["z", "dbar", "p"], ["x"])
         g0 = ca.substitute(g, dbar, ca.SX.zeros(dbar.numel()))
@@ -337,7 +340,8 @@ def _state_map(
             "affine",
             from_flat,
             None,
-            "exact: dz/dx does not depend on x, x = (dz/dx)^-1 (z - to_flat(0, dbar, p)) with dbar-dependent terms.",
+            "exact: dz/dx does not depend on x, x = (dz/dx)^-1 (z - g(dbar, p)), "
+            "g = to_flat(x_c, dbar, p) - (dz/dx) x_c (x_c the box's centre), with dbar-dependent terms.",
             True,
         )
     lo, hi, nom = _box(system.state_names, ranges)
@@ -356,10 +360,12 @@ def _input_map(
     name = f"{system.name}_input_map"
     if _free_by_value(Bdec, u, system, dbar, dbar_names, ranges):
         Bdec = _at_centre(Bdec, u, system.input_names, ranges)
-        a = ca.simplify(ca.substitute(v_expr - ca.mtimes(Bdec, u), u, ca.SX.zeros(system.nu)))
+        u_c = ca.DM(_box(system.input_names, ranges)[2])  # the offset at the box's centre, as the state map's
+        a = ca.simplify(ca.substitute(v_expr - ca.mtimes(Bdec, u), u, u_c))
         u_expr = ca.simplify(ca.solve(Bdec, v_sym - a))
         fun = ca.Function(name, [x, v_sym, dbar, p], [u_expr], ["x", "v", "dbar", "p"], ["u"])
-        note = "exact (control-affine): u = Bdec(x, dbar)^-1 (v - a(x, dbar)), a = flat_input at u = 0."
+        note = ("exact (control-affine): u = Bdec(x, dbar)^-1 (v - a(x, dbar)), a = flat_input - Bdec u at the box's "
+                "centre u_c.")
         return "affine", fun, note, True
     lo, hi, nom = _box(system.input_names, ranges)
     inv = solve_equations(v_expr - v_sym, u, [x, v_sym, dbar, p], ["x", "v", "dbar", "p"], lo, hi, nom, name, "u")

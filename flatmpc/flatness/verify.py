@@ -92,12 +92,17 @@ class _Checker:
         X_rt = _mapped(f.from_flat, Z, DB, P)
         V = _mapped(f.flat_input, X, U, DB, P)
         U_rt = _mapped(f.input_map, X, V, DB, P)
+        okx = np.all(np.isfinite(X_rt), axis=0)
+        Z_rt = np.full_like(Z, np.nan)
+        if np.any(okx):
+            Z_rt[:, okx] = _mapped(f.to_flat, X_rt[:, okx], DB[:, okx], P[:, okx])
         ok = np.all(np.isfinite(U_rt), axis=0)
         V_rt = np.full_like(V, np.nan)
         if np.any(ok):
             V_rt[:, ok] = _mapped(f.flat_input, X[:, ok], U_rt[:, ok], DB[:, ok], P[:, ok])
         return {
             "x": _rel(X_rt, X),
+            "z": _rel(Z_rt, Z),
             "v": _rel(V_rt, V),
             "u": _rel(U_rt, U),
             "x_nan": ~np.all(np.isfinite(X_rt), axis=0),
@@ -239,6 +244,10 @@ def _why(err: dict[str, np.ndarray], k: int, tol: float) -> tuple[str, str]:
     """(map, reason) of the failure at column k."""
     if err["x_nan"][k]:
         return "from_flat", "the inverse state map found no solution (no bracket or Newton did not converge)"
+    if err["x"][k] >= tol and err["z"][k] >= tol:
+        return "from_flat", ("the inverse state map returned a state whose flat coordinates differ from the "
+                             "given ones (to_flat(from_flat(z)) != z): the inverse is wrong there, not another "
+                             "branch")
     if err["x"][k] >= tol:
         return "from_flat", ("the inverse state map returned another state with the same flat coordinates "
                              "(another branch)")
