@@ -207,7 +207,7 @@ def test_rti_tracks_ipopt_in_closed_loop(qc):
 def test_fallback_uses_shifted_plan_and_stays_finite(qc):
     """A solve that fails the checks applies the previous plan one step on (FALLBACK + event)."""
     system, maps, sc = qc
-    c = make_nmpc_ipopt(system, maps, sc, max_iter=1, warm_start=False, feasibility_tol=1e-15)
+    c = make_nmpc_ipopt(system, maps, sc, max_iter=1, cold_max_iter=1, warm_start=False, feasibility_tol=1e-15)
     d, pv = np.zeros(c.n_dbar_orders), np.zeros((c.n_preview, c.n_dbar_orders))
     c.step(0.0, np.zeros(4), d, pv)  # x = 0, d = 0: the zero guess is optimal
     assert c.last_status in (StepStatus.OK, StepStatus.INACCURATE)
@@ -306,3 +306,21 @@ def test_closed_loop_paper_road_cost_matches_mpc_df(record_property):
     assert not any(r.diverged for r in res.runs)
     assert res.run("nmpc-ipopt").status_counts["FALLBACK"] == 0
     assert 1 / 1.02 <= J_nmpc / J_df <= 1.02
+
+
+def test_a_cold_ipopt_solve_continues_past_max_iter(qc):
+    """A cold start that stops at max_iter continues from its last iterate up to cold_max_iter in the step:
+    with 1 iteration per solve the first step still converges (and counts every iteration), without the
+    cold budget (cold_max_iter = max_iter) it falls back."""
+    system, maps, sc = qc
+    x = _random_states(system, 1, np.random.default_rng(SEED), 0.3)[0]
+    d0, prev = _smooth_road(np.random.default_rng(SEED + 1), sc.Ts, 5)
+    cold = make_nmpc_ipopt(system, maps, sc, max_iter=1, cold_max_iter=1000)
+    u = cold.step(0.0, x, d0, prev).copy()
+    assert cold.last_status is StepStatus.OK and cold.last_iterations > 1
+    ref = make_nmpc_ipopt(system, maps, sc)  # the same optimum with the whole budget in one solve
+    np.testing.assert_allclose(u, ref.step(0.0, x, d0, prev), rtol=1e-6, atol=1e-6 * np.max(np.abs(u)))
+    short = make_nmpc_ipopt(system, maps, sc, max_iter=1, cold_max_iter=1)
+    short.step(0.0, x, d0, prev)
+    assert short.last_status is StepStatus.FALLBACK and short.last_iterations == 1
+    assert "1 iterations per solve (1000 on cold starts)" in cold.describe()

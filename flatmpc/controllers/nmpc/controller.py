@@ -243,6 +243,8 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         if status is StepStatus.FALLBACK and not conv and self._solve_conv is not None:
             self.n_retries += 1  # the short solve was rejected: converge from the same guess
             status, msg, res = self._solve_once(self._solve_conv, rti=False)
+        if self._solve_conv is None and not (self.options.warm_start and self._have_plan and self._plan_age == 0):
+            status, msg, res = self._continue_cold(status, msg, res)
         w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]
         f = float(res["f"][0])
         # the singular guard protects u computed by the input map: every u with decision v, and the
@@ -350,7 +352,8 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         """One paragraph: solver, horizon, bounds and how the steps so far went (fallbacks, retries)."""
         o = self.options
         sqp = (f", {o.max_sqp_iter} SQP iteration(s) per step ({o.cold_sqp_iter} on cold starts), qpsol {o.qpsol}"
-               if o.solver == "sqp" else f", IPOPT tol {o.tol:g}")
+               if o.solver == "sqp"
+               else f", IPOPT tol {o.tol:g}, {o.max_iter} iterations per solve ({o.cold_max_iter} on cold starts)")
         text = (f"{self.name}: multiple-shooting NMPC, Np = {o.Np}, Ts = {o.Ts:g} s, decision {self.decision}, "
                 f"bounds on {o.bound_on}{sqp}.")
         if self._step:

@@ -92,7 +92,14 @@ class NMPCOptions:
     qpsol : {"qrqp", "osqp", "proxqp"}
         QP solver of the SQP; only with ``solver="sqp"``.
     max_iter : int
-        IPOPT iteration limit per step.
+        IPOPT iteration limit per solve.
+    cold_max_iter : int
+        IPOPT iterations a cold start may spend (no plan converged on the previous step: the first
+        step, after :meth:`~NMPCController.reset` or a fallback, ``warm_start=False``): a solve that
+        stops at ``max_iter`` there continues from its last iterate, ``max_iter`` iterations at a
+        time, up to this many in the step. A warm-started step converges in a few iterations; a cold
+        one far from the target may need several hundred (measured: 220-950 on a three-wheel robot
+        at a 3 rad heading, which fell back on every step with 200 and so never got a plan).
     tol : float
         IPOPT convergence tolerance (``tol``; ``acceptable_tol`` is 1e3 times it).
     max_sqp_iter : int
@@ -162,6 +169,7 @@ class NMPCOptions:
     solver: NMPCSolver = "ipopt"
     qpsol: NMPCQPSolver = "qrqp"
     max_iter: int = 200
+    cold_max_iter: int = 1000
     tol: float = 1e-10
     max_sqp_iter: int = 1
     cold_sqp_iter: int = 100
@@ -188,7 +196,7 @@ class NMPCOptions:
         if isinstance(self.Ts, bool) or not (isinstance(self.Ts, (int, float)) and self.Ts > 0
                                              and math.isfinite(self.Ts)):
             raise ConfigurationError(f"NMPCOptions.Ts must be a finite float > 0 [s], received {self.Ts!r}.")
-        for k in ("Np", "substeps", "max_iter", "max_sqp_iter", "cold_sqp_iter"):
+        for k in ("Np", "substeps", "max_iter", "cold_max_iter", "max_sqp_iter", "cold_sqp_iter"):
             val = getattr(self, k)
             if (isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating))
                     or not math.isfinite(val) or int(val) != val or val < 1):

@@ -147,6 +147,19 @@ class _SolverMixin:
         status, msg = self._classify(st, res["x"], res["lam_x"], res["lam_g"], float(res["f"][0]), res["g"], rti)
         return status, msg, res
 
+    def _continue_cold(self, status: StepStatus, msg: str, res: dict[str, np.ndarray]
+                       ) -> tuple[StepStatus, str, dict[str, np.ndarray]]:
+        """IPOPT on a cold start: a solve stopped at ``max_iter`` (rejected, or feasible but not converged)
+        continues from its last iterate and multipliers until it converges or ``cold_max_iter`` iterations are
+        spent in the step."""
+        o = self.options
+        while (status is not StepStatus.OK and o.solver == "ipopt"
+               and self.last_return_status == "Maximum_Iterations_Exceeded"
+               and self.last_iterations + o.max_iter <= o.cold_max_iter):
+            self._w[:], self._lam_x[:], self._lam_g[:] = res["x"], res["lam_x"], res["lam_g"]
+            status, msg, res = self._solve_once(self._solve, rti=False)
+        return status, msg, res
+
     def _classify(
         self, st: Mapping[str, Any], w: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, f: float, g: np.ndarray,
         rti: bool = True,
