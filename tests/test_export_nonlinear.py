@@ -173,6 +173,27 @@ def test_a_reference_that_moves_is_a_run_time_input(tmp_path):
     assert code == 0 and "PASS" in out, out
 
 
+@needs_cc
+@pytest.mark.slow  # an export's compile
+def test_x_ref_holds_the_current_disturbance_in_the_exported_c(tmp_path):
+    """The motor's step to 4 rad with a load torque through it: x_ref = from_flat(z_ref, dbar) at the current dbar
+    held over the horizon, as the prediction sees it, computed in C every step (REF_HOLD); u and plan equal to the
+    Python step's."""
+    exp = Experiment.from_model(str(NATURAL / "tanh_motor.py"), scenario="speed_limit", duration=0.6,
+                                limits={"u": (-1.2, 1.2), "w": (-8.0, 8.0)}, road=LOAD_STEP, command="export")
+    exp = replace(exp, scenario=replace(exp.scenario, Np=10))
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    assert c._tracker.holds_dbar
+    res = export_mpc_df(c, tmp_path / "hold", experiment=exp)
+    assert "#define REF_HOLD 1" in (res.out_dir / f"{res.data.tag}.c").read_text()
+    assert np.ptp(res.recording.dbar[:, 0]) > 0.0  # the load moved during the run
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = float(rows_tolerance(res.data)[0])
+    assert cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol and cmp.n_status_mismatches == 0, cmp.coverage()
+
+
 @pytest.mark.parametrize(("case", "opts", "match"), [
     ("maglev", {"linearization": "state"}, r"linearization='state'.*--set linearization=plan"),
     ("maglev", {"warm_start": False}, r"warm_start=False.*--set warm_start=True"),

@@ -30,7 +30,7 @@ def valve():
 
 def _tracker(maps, reference, linear: bool, p) -> ReferenceTracker:
     return ReferenceTracker(reference.bind(maps), TS, NP, maps.nz, len(maps.v_names), linear=linear, maps=maps,
-                            p=p, fast_mode="buffer", preview_states=False)
+                            p=p, fast_mode="buffer", preview_states=False, n_dbar=0)
 
 
 def test_the_readers_write_one_buffer_at_the_documented_times(valve):
@@ -97,9 +97,32 @@ def test_the_controller_owns_one_tracker(valve, reference):
     c = MPCDFController(system, maps, MPCDFOptions(Ts=TS, Np=NP, Q={"q": 1.0}, R=1e-2, reference=reference,
                                                    engine="python"))
     tr = c._tracker
-    assert isinstance(tr, ReferenceTracker) and tr.live == (reference is STEP)
+    assert isinstance(tr, ReferenceTracker) and tr.moves == (reference is STEP)
+    assert tr.holds_dbar and tr.live  # x_ref follows the valve's inflow disturbance, held over the horizon
     x0 = reference.bind(maps).x(0.0, dbar=np.zeros(maps.n_dbar))
     c.step(0.0, x0, np.zeros(maps.n_dbar), np.zeros((0, maps.n_dbar)))
     np.testing.assert_allclose(tr.X[0], reference.bind(maps).x(TS, dbar=np.zeros(maps.n_dbar)), rtol=1e-9)
     c.reset()
     assert c._tracker is tr  # what the reference reads is its own, not the runtime's: kept over a reset
+
+
+@pytest.mark.parametrize("engine", ["python", pytest.param("c", marks=[pytest.mark.slow, pytest.mark.compiled])])
+@pytest.mark.parametrize("limits", [False, True], ids=["state", "plan"])
+def test_a_constant_disturbance_leaves_no_offset(valve, engine, limits):
+    """The valve at a 1.5 m setpoint with a constant 0.04 m/s inflow and the opening weighted too: x_ref and the
+    cost's prediction see the same (held) disturbance, so MPC-DF settles on the setpoint (x_ref at dbar = 0 had
+    left 1.5 cm with input limits, 0.35 mm without, measured) with its default disturbance model, on the
+    linearization at the state (no rows) and along the plan (input limits), in Python and in C."""
+    from references_systems import ConstantDisturbance
+
+    from flatmpc.simulation import simulate
+
+    system, maps = valve
+    ref, w = Setpoint({"y": 1.5}), 0.04
+    kw = {"u_min": [0.0], "u_max": [10.0]} if limits else {}
+    c = MPCDFController(system, maps, MPCDFOptions(Ts=TS, Np=20, Q={"q": 1.0, "s": 1.0}, R=1e-2, reference=ref,
+                                                   engine=engine, **kw))
+    assert c.linearization == ("plan" if limits else "state") and c.options.disturbance_model == "paper"
+    x0 = ref.bind(maps).x(0.0, dbar=np.array([w, 0.0])) * np.array([1.0, 0.8])
+    r = simulate(system, c, ConstantDisturbance(w), 30.0, TS, x0=x0)
+    assert abs(r.x[-1, 1] - 1.5) <= 1e-9, r.x[-1]

@@ -114,6 +114,7 @@ def render_nonlinear_sources(data: NonlinearExportData) -> dict[str, str]:
             .replace("@FIELDS_INIT@", "\n".join(puts[k] for k in data.fields if k not in data.reset_fields))
             .replace("@STEP_CALL@", STEP_CALL)
             .replace("@REF_PREVIEW@", str(int(bool(data.preview and data.n_dbar))))
+            .replace("@REF_HOLD@", str(int(bool("Zref" in data.fields and data.n_dbar and not data.preview))))
             .replace("@P_ARG@", f"{tag}_a_p" if z["n_p"] else "NULL"))
     n_ref = str(int(z.get("n_ref", 0)))
     texts = {"header": _template("nl_controller.h.in", data).replace("@DIMS@", dims).replace("@NREF@", n_ref),

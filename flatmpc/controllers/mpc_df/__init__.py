@@ -18,7 +18,9 @@ Hessian and box (:func:`flatmpc.qp.make_qp_solver`). Per ``step(t, x, dbar, prev
    solver) when S moved by more than ``hessian_update_tol`` (relative, max-norm).
 2. the predicted states ``x_i = S Z_i + c_i``, i = 1..Np, where
    ``"paper"``: ``c_i = 0`` for a linear map (the paper drops Dr), ``x - S z - Dr dbar`` when
-   linearized (the same prediction with the disturbance set to zero);
+   linearized (the same prediction with the disturbance set to zero), ``x - S z`` (the current dbar
+   held) when a reference on a nonlinear map holds it in x_ref too, so that the two see the same
+   disturbance and a constant one leaves no offset;
    ``"preview"``: ``c_i = Dr dbar_i`` with dbar_i = ``preview[i-1]`` (plus ``x - S z - Dr dbar``
    when linearized).
 3. the scaled linear term ``gs = Dv (F z + G dbar_pred) / c`` into a preallocated buffer, one

@@ -395,7 +395,7 @@ class CEngineMixin:
     def _c_reference(self, t: float) -> None:
         """The reference's terms for this step, into the C state (:class:`~.references.ReferenceTracker`):
         g0s (linear map), or x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
-        moved = self._tracker.update(t)
+        moved = self._tracker.update(t) | self._tracker.hold(self._engine.dbar)
         if self.linear:
             if moved:
                 self._refresh_reference_terms()

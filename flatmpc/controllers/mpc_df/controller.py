@@ -176,7 +176,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         # the reference's horizon and its terms (.references): one owner of the reference's runtime state
         self._tracker = None if ocp.reference is None else ReferenceTracker(
             ocp.reference, o.Ts, o.Np, nx, nu, linear=self.linear, maps=maps, p=self.p, fast_mode=o.fast_mode,
-            preview_states=bool(self.preview_model and nb))
+            preview_states=bool(self.preview_model and nb), n_dbar=nb)
         if self._tracker is not None and self.linear:
             self._set_reference_terms()
         elif self._tracker is not None:

@@ -154,7 +154,8 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     Mirrors ``_linearize`` and ``_relinearized_terms`` of the controller: ``z, Jx, Jd =
     to_flat(x, dbar)`` and its Jacobians, ``S = Jx^-1``, ``Dr = -S Jd``, per stage
     ``W_i = S Psi_i``, ``e_i = S Phi_i z + (x - S z - Dr dbar) + Dr dbar_i`` (the last term with
-    the preview model; with a u-held prediction's drift also ``+ S (Pd [dbar; preview])_i``, Pd a
+    the preview model; ``- Dr dbar`` is left out where x_ref holds the current dbar, ``holds_dbar`` of
+    :class:`~.references.ReferenceTracker`; with a u-held prediction's drift also ``+ S (Pd [dbar; preview])_i``, Pd a
     constant input, :mod:`flatmpc.controllers.mpc_df.hold`), ``gs = Dv (sum_i W_i' Q_i e_i) / c`` and
     ``Hs = Dv (sum_i W_i' Q_i W_i + Rbar) Dv / c`` (symmetric by construction here; the scaling
     is applied as the constant multipliers Dv / c and Dv Dv' / c, equal up to rounding). The constant
@@ -214,7 +215,10 @@ def general_step_function(controller: Any, structured: bool = True) -> StepFunct
     z, Jx, Jd = lin(x, d, p)
     S = ca.solve(Jx, ca.SX.eye(nx))
     Dr = -ca.mtimes(S, Jd)
-    base = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb else 0)
+    # the disturbance dropped from the cost's prediction ("paper"), or held where x_ref holds it (.references)
+    tr = getattr(c, "_tracker", None)
+    held = tr is not None and tr.holds_dbar
+    base = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb and not held else 0)
     run_of = {i: r for r, (r0, r1) in enumerate(runs) for i in range(r0, r1 + 1)}
     Qr = [Q[:, r * nx : (r + 1) * nx] for r in range(len(runs))]
     # w_i = S' Q_i e_i, so that g = sum_i Psi_i' w_i

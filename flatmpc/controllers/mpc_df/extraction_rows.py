@@ -56,7 +56,7 @@ def current_plan(c: Any) -> np.ndarray:
 def reference_moves(c: Any) -> bool:
     """Whether controller ``c`` tracks a reference whose horizon moves (its terms are then a run-time input)."""
     tr = getattr(c, "_tracker", None)
-    return tr is not None and tr.live
+    return tr is not None and tr.moves
 
 
 def current_reference(c: Any) -> np.ndarray:

@@ -65,7 +65,7 @@ class NonlinearMapMixin:
 
     def _ref_states(self) -> None:
         """Nonlinear state map: x_ref over the horizon (:meth:`~.references.ReferenceTracker.fill_states`) at
-        the prediction's previewed dbar_i (a preview model with dbar) or none."""
+        the prediction's dbar_i: the previewed one (a preview model with dbar), else the held current one."""
         nb = self.n_dbar
         self._tracker.fill_states(self._dpred.reshape(self.Np, nb) if (self.preview_model and nb) else None)
 
@@ -91,7 +91,7 @@ class NonlinearMapMixin:
         if self.preview_model:
             self._read_preview(preview)
         tr = self._tracker
-        if tr is not None and tr.live and (tr.update(t) or (self.preview_model and self.n_dbar)):
+        if tr is not None and tr.live and (tr.update(t) | tr.hold(dbar) or (self.preview_model and self.n_dbar)):
             self._ref_states()
         t1 = time.perf_counter()
         self.state.last_unconstrained = False
@@ -143,8 +143,9 @@ class NonlinearMapMixin:
         if self.n_dbar:
             if self.preview_model:
                 c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
-            elif not for_cost:
-                c += Dr @ dbar  # constraints in the paper model: current dbar held over the horizon
+            elif not for_cost or (self._tracker is not None and self._tracker.holds_dbar):
+                # the paper model's rows, and its cost where x_ref holds dbar: the current dbar held over the horizon
+                c += Dr @ dbar
         if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold), in x through S
             c += self._drift_z(dbar) @ S.T
         return c

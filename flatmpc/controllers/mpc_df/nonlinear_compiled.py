@@ -121,7 +121,9 @@ class CompiledNonlinearMixin:
             ins["Pd"] = sym("Pd", Np * nx, (Np + 1) * nb)
         x, d = ins["x"], ins["dbar"]
         z, S, Dr = lin(x, d, ins["p"])
-        c0 = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb else 0)  # x_i = S Z_i + c0 (+ Dr dbar_i)
+        # x_i = S Z_i + c0 (+ Dr dbar_i): the disturbance dropped ("paper"), or held where x_ref holds it
+        held = self._tracker is not None and self._tracker.holds_dbar
+        c0 = x - ca.mtimes(S, z) - (ca.mtimes(Dr, d) if nb and not held else 0)
         zd = ca.mtimes(ins["Pd"], ca.vertcat(d, ins["preview"])) if drift else None
         g = ca.SX.zeros(NU)
         H = ins["Rbar"]
@@ -196,7 +198,8 @@ class CompiledNonlinearMixin:
         if self._nl_pv is not None:
             self._read_preview(preview)
             self._nl_pv[:] = self._dpred
-        if self._tracker is not None and self._tracker.live and (self._tracker.update(t) or self._nl_pv is not None):
+        tr = self._tracker
+        if tr is not None and tr.live and (tr.update(t) | tr.hold(self._nl_d) or self._nl_pv is not None):
             self._ref_states()
         if self._nl_vref is not None:
             self._nl_vref[:] = self._tracker.V

@@ -178,7 +178,10 @@ class MPCDFOptions:
         give ``"auto"`` when the scenario has soft rows and a finite v box (docs/limits.md). The
         choice made is ``MPCDFController.terminal_cost``.
     disturbance_model : {"paper", "preview"}
-        Drop Dr from the prediction as the paper does, or predict with the previewed dbar.
+        Drop Dr from the prediction as the paper does, or predict with the previewed dbar. With a
+        reference on a nonlinear state map, ``"paper"`` holds the current dbar over the horizon in the
+        cost's prediction and in x_ref = from_flat(z_ref, dbar) alike (offset-free under a constant
+        disturbance; :class:`~flatmpc.controllers.mpc_df.references.ReferenceTracker`).
     solver : str
         QP backend (:mod:`flatmpc.qp.factory`): ``"auto"`` (default: :func:`~flatmpc.controllers.
         mpc_df.c_engine.auto_solver`, ``"boxqp"`` for a box-only QP of at most

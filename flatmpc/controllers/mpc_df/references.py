@@ -13,11 +13,15 @@ and what the step reads from it:
   again whenever the prediction is re-condensed), refreshed by :meth:`refresh_terms` when the
   readers moved;
 - a nonlinear state map: :attr:`X` (Np, nx), x_ref = from_flat(z_ref, dbar_i) at k+1..k+Np
-  (:meth:`fill_states`, dbar_i the prediction's previewed one or None). A C step binds X to its own
-  input buffer (:meth:`bind_states`): the tracker then writes x_ref there.
+  (:meth:`fill_states`), dbar_i the disturbance the prediction sees there: the previewed one (a preview
+  model), or the current dbar held over the horizon (``holds_dbar``: the owner passes it each step to
+  :meth:`hold`). The predicted states and x_ref then see the same disturbance, so a constant one
+  leaves no offset (with x_ref at dbar = 0 the state weights had pulled the output off its setpoint by
+  the state map's move Dr dbar: 5 cm on a 1 m lane change, 0.13 K on a furnace zone). A C step binds X
+  to its own input buffer (:meth:`bind_states`): the tracker then writes x_ref there.
 
-Per step the owner calls :meth:`update` (both readers; True when the buffer changed) while
-:attr:`live`; a constant reference (and, on a nonlinear map, no previewed dbar) is read once, at
+Per step the owner calls :meth:`update` (both readers; True when the buffer changed) and :meth:`hold`
+while :attr:`live`; a constant reference (and, on a nonlinear map, no disturbance) is read once, at
 construction. :meth:`warm_start` is the QP's start before any plan exists.
 
 The C step with rows (:mod:`.c_engine_rows`) copies :attr:`buf` into its state when the readers
@@ -57,10 +61,14 @@ class ReferenceTracker:
     preview_states : bool
         True when x_ref depends on the previewed disturbance (a preview model with dbar): it is then
         recomputed every step even for a constant reference.
+    n_dbar : int
+        Disturbance entries of the maps; on a nonlinear map without a preview model, x_ref holds the
+        current ones (:meth:`hold`).
     """
 
     def __init__(self, reference: BoundReference, Ts: float, Np: int, nx: int, nu: int, *, linear: bool,
-                 maps: FlatnessMaps, p: np.ndarray, fast_mode: str, preview_states: bool) -> None:
+                 maps: FlatnessMaps, p: np.ndarray, fast_mode: str, preview_states: bool,
+                 n_dbar: int) -> None:
         self.Np, self.nx, self.nu, self.linear = Np, nx, nu, linear
         NU = Np * nu
         self.buf = np.zeros(Np * nx + NU)
@@ -78,8 +86,16 @@ class ReferenceTracker:
         self.X = None if linear else np.zeros((Np, nx))
         """Nonlinear state map: x_ref(k+1..k+Np) (Np, nx) [unit(x)]."""
         self._states = None if linear else ReferenceStates(maps, p, fast_mode, capacity=8 * Np)
-        self.live = not self.z.constant or (not linear and preview_states)
+        self.holds_dbar = bool(not linear and not preview_states and n_dbar)
+        """Whether x_ref holds the current dbar over the horizon (:meth:`hold`)."""
+        self._D = np.zeros((Np, n_dbar)) if self.holds_dbar else None
+        self.live = not self.z.constant or (not linear and preview_states) or self.holds_dbar
         """Whether the step reads the reference again (else its terms are fixed after construction)."""
+
+    @property
+    def moves(self) -> bool:
+        """Whether the reference's horizon moves (else [Zref; Vref] is fixed at construction)."""
+        return not self.z.constant
 
     @property
     def Z(self) -> np.ndarray:
@@ -89,6 +105,15 @@ class ReferenceTracker:
     def update(self, t: float) -> bool:
         """Read both readers at time t [s]; True when :attr:`buf` changed (both are always read)."""
         return self.z.update(t) | self.v.update(t)
+
+    def hold(self, dbar: np.ndarray) -> bool:
+        """Hold this step's dbar (n_dbar,) for x_ref (``holds_dbar``); True when it changed (else False, and
+        always False when x_ref does not hold dbar)."""
+        D = self._D
+        if D is None or np.array_equal(D[0], dbar):
+            return False
+        D[:] = dbar
+        return True
 
     def set_terms(self, WQS: np.ndarray, Rbar: np.ndarray, Dv: np.ndarray, cost_scale: float) -> None:
         """Linear state map: K from the condensed terms (WQS = W' Qbar blockdiag(S), (NU, Np nx); Rbar
@@ -101,12 +126,13 @@ class ReferenceTracker:
         np.matmul(self._K, self.buf, out=self.g)
 
     def fill_states(self, D: np.ndarray | None) -> None:
-        """Nonlinear state map: :attr:`X` = from_flat(z_ref_i, dbar_i), dbar_i the rows of D (Np, n_dbar) or 0.
+        """Nonlinear state map: :attr:`X` = from_flat(z_ref_i, dbar_i), dbar_i the rows of D (Np, n_dbar), else the
+        held dbar (``holds_dbar``), else 0.
 
         One from_flat call per distinct (z_ref, dbar_i) point, remembered (a stepped setpoint has a few
         distinct points; a planned trajectory's are new every step).
         """
-        self._states.fill(self.z.Z, D, self.X)
+        self._states.fill(self.z.Z, D if D is not None else self._D, self.X)
 
     def bind_states(self, out: np.ndarray) -> None:
         """Nonlinear state map: write x_ref into ``out`` (Np, nx) from now on (a C step's input buffer)."""
