@@ -112,3 +112,22 @@ def test_bench(name: str, capfd: pytest.CaptureFixture[str]) -> None:
                  "--repeat", "1", "--warmup", "2"])
     assert code in (0, 1)
     _quiet(capfd)
+
+
+def test_plan_at_a_constant_disturbance(capfd: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """--disturbance plans at a constant load (the plan's states, inputs and checks at it): at rest after the
+    motion the motor holds tau_l = 0.02 N m with i = tau_l / Kt = 0.4 A; without it the plan says it is at 0."""
+    import numpy as np
+
+    argv = ["plan", _model("tanh_motor"), "--from", "angle=0", "--to", "angle=3", "--T", "0.5"]
+    assert main([*argv, "--out", str(tmp_path / "none")]) == 0
+    assert "planned at the constant disturbance tau_l = 0 N m (--disturbance NAME=VALUE" in _quiet(capfd)
+    assert main([*argv, "--disturbance", "tau_l=0.02", "--out", str(tmp_path / "load")]) == 0
+    assert "planned at the constant disturbance tau_l = 0.02 N m\n" in _quiet(capfd)
+    end = {}
+    for case in ("none", "load"):
+        data = np.genfromtxt(tmp_path / case / "tanh_motor_plan.csv", delimiter=",", names=True)
+        end[case] = float(data["i"][-1])
+    assert end["none"] == pytest.approx(0.0, abs=1e-9) and end["load"] == pytest.approx(0.4, rel=1e-9)
+    assert main([*argv, "--disturbance", "load=1"]) == 2
+    assert "unknown disturbance in --disturbance 'load'; valid: tau_l" in _quiet(capfd)

@@ -224,3 +224,21 @@ def test_a_rootfinder_input_map_works_in_dfff_and_the_inner_loop(qc, qc_maps):
         assert np.max(np.abs(runs[0].x)) > 1e-2  # the 5 cm bump (0.5 s to 0.9 s) moved the car
         np.testing.assert_allclose(runs[1].x, runs[0].x, rtol=0, atol=1e-10)
         np.testing.assert_allclose(runs[1].u, runs[0].u, rtol=1e-9, atol=1e-6)
+
+
+def test_poles_too_fast_for_the_sample_time_are_warned_with_the_stable_bound(qc, qc_maps):
+    """The law is continuous-time: at Ts = 5 ms the paper's 20 rad/s samples a stable loop (no warning); 2000
+    rad/s does not, and the warning's bound is where the sampled chain's spectral radius crosses 1."""
+    sys_ = qc.system
+    assert DFFFController(sys_, qc_maps, DFFFOptions(bandwidth=20.0)).sample_time_warning(0.005) is None
+    fast = DFFFController(sys_, qc_maps, DFFFOptions(bandwidth=2000.0))
+    text = fast.sample_time_warning(0.005)
+    assert text is not None and "too fast for the sample time Ts = 0.005 s" in text, text
+    bound = float(text.split("below about ")[1].split(" rad/s")[0])
+    Ad, Bd = qc_maps.brunovsky_discrete(0.005)
+
+    def radius(w: float) -> float:
+        K = chain_gains(qc_maps.relative_degrees, DFFFOptions(bandwidth=w))
+        return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
+
+    assert radius(0.95 * bound) < 1.0 < radius(1.05 * bound)

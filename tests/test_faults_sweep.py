@@ -160,3 +160,17 @@ def test_scheduler_that_never_answers_is_a_one_line_error(
     assert code == 2 and len(err) == 1, err
     assert "cannot reach the Dask scheduler" in err[0] and "no answer within 2 s" in err[0]
     assert not out.exists()
+
+
+def test_a_dispersion_of_a_parameter_whose_nominal_is_zero_is_refused(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """A [plant] dispersion is a factor of the nominal value: on a nominal 0 every run would get 0 (it had run
+    with exit 0 and p = 0 in every row); one line says so and how to give absolute values."""
+    model = tmp_path / "zero_drift.py"
+    model.write_text(OWN_MODEL.read_text().replace('Parameter(e, 0.4, "1/(m s)"', 'Parameter(e, 0.0, "1/(m s)"'))
+    spec_file = tmp_path / "spec.toml"
+    dispersed = '\n[plant]\ne = ["uniform", 0.5, 1.5]\n'
+    spec_file.write_text(SPEC.replace(OWN_MODEL.as_posix(), model.as_posix()) + dispersed)
+    code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "out"), "--serial", "--no-progress")
+    assert code == 2 and len(err) == 1 and "nominal value is 0" in err[0] and '"plant.e" = [' in err[0], err
+    assert not (tmp_path / "out").exists()

@@ -205,3 +205,16 @@ def test_check_takes_resolved_limits() -> None:
     got = tr.check(exp.limits)
     assert [v.signal for v in got] == [v.signal for v in tr.check(dict(exp.limits.names))]
     assert any(v.signal == "h_lower" and v.hi == 12.0 for v in got), got
+
+
+def test_a_plan_maps_its_states_and_inputs_at_the_disturbance_it_was_planned_at(cubic):
+    """x, u and state_input of a plan made with dbar default to that dbar (as its check() does): at rest at the
+    end the inflow w = 0.03 is held, with a smaller opening than at w = 0."""
+    w = np.array([0.03, 0.0])
+    plan = plan_point_to_point(cubic, {"y": 1.0}, {"y": 1.5}, T=4.0, dbar=w)
+    x, u = plan.state_input(5.0)
+    np.testing.assert_array_equal(x, plan.x(5.0, dbar=w))
+    np.testing.assert_array_equal(u, plan.u(5.0, dbar=w))
+    f = np.asarray(cubic.system.f(x, u, [0.03], cubic.system.p_default)).ravel()
+    np.testing.assert_allclose(f, 0.0, atol=1e-12)
+    assert x[0] < plan.x(5.0, dbar=np.zeros(2))[0]

@@ -170,3 +170,14 @@ def test_bad_optimal_input_is_a_flatmpc_error(dint, kwargs, error, match):
     args = {"start": {"p": 0.0}, "end": {"p": 1.0}, "T": 3.0, **kwargs}
     with pytest.raises(error, match=match):
         plan_optimal(dint, **args)
+
+
+def test_tracking_measures_settling_from_the_start_of_the_whole_motion(dint):
+    """A minimum-time plan is one motion of many spline pieces: settling is measured from the motion's start
+    (0.5 s) with the band on its whole step, not from its last piece (it had been 2 % of that piece's move)."""
+    from flatmpc.metrics.tracking import _output_changes
+
+    plan = plan_minimum_time(dint, {"p": 0.0}, {"p": 1.0}, t0=0.5)
+    bound = plan.bind(dint)
+    assert len(bound.segments) > 1 and bound.motions == ((0.5, bound.motions[0][1]),)
+    assert _output_changes(bound, [0], 0.0).tolist() == [0.5]

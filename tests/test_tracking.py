@@ -92,3 +92,19 @@ def test_table_and_bad_arguments(setup):
         tracking_metrics(runs["dfff"], STEP, maps, band_abs={"q": 0.1})
     with pytest.raises(ConfigurationError, match="expected a reference"):
         tracking_metrics(runs["dfff"], {"y": 1.0}, maps)
+
+
+def test_disturbance_orders_beyond_the_logged_ones_are_differenced():
+    """Maps that need d''' (a relative degree 4 chain with a disturbance on its first state): the result logs d,
+    d', d''; the metrics difference d'' over t (exact for a cubic d(t) = t^3: d''' = 6)."""
+    from types import SimpleNamespace
+
+    from flatmpc.metrics.tracking import _dbar
+
+    t = np.linspace(0.0, 1.0, 11)
+    d = np.stack([t**3, 3 * t**2, 6 * t], axis=1)[:, :, None]  # (N+1, 3, nd = 1)
+    res = SimpleNamespace(x=np.zeros((t.size, 2)), t=t, d=d)
+    out = _dbar(res, SimpleNamespace(n_dbar_orders=4))
+    assert out.shape == (t.size, 4)
+    np.testing.assert_allclose(out[:, :3], d[:, :, 0], rtol=0, atol=0)
+    np.testing.assert_allclose(out[:, 3], 6.0, rtol=1e-12)

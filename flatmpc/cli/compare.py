@@ -20,7 +20,8 @@ the other controllers run and are written as usual.
 
 Exit codes: 0 every controller ran without diverging or falling back on more than 10 % of its
 steps; 1 some controller did not (it diverged, fell back or applied a safe or last input instead of its own
-on more than 10 % of its steps, or refused the configuration: everything
+on more than 10 % of its steps, left the operating region as simulate's rule says (a state beyond its range by
+more than the range's width), or refused the configuration: everything
 else is still run and written, and the last line on stderr names them); 2 a usage error before any
 run (an unknown model, controller, road or option, a bad value, an option value a controller
 refuses: the message says which).
@@ -124,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
     for r in res.runs:
         if (why := engine_note(r.name, r.result.metadata)) is not None:
             print(f"note: {why}")
+        if (warn := r.result.metadata.get("controller_warning")) is not None:
+            print(f"warning: {warn}")
     if res.runs and (fast := estimator_bandwidth_warning(res.maps.system, res.runs[0].result.metadata,
                                                            res.Ts)) is not None:
         print(f"warning: {fast}")
@@ -146,8 +149,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {', '.join(ahead)} read the disturbance ahead, {', '.join(blind)} only its present value: "
               "the comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead.")
     from flatmpc.cli._replaced import replaced_input_warning
+    from flatmpc.controllers.registry import region_warning
 
-    fell_back, replaced = [], []
+    system = res.maps.system if res.maps is not None else None
+    if system is None and res.runs:
+        from flatmpc.model_loader import load_model
+
+        system = load_model(args.model).system
+    fell_back, replaced, left = [], [], []
     for r in res.runs:
         if (fb := fallback_warning(r.name, r.result.events, r.result.n_steps)) is not None:
             print(f"warning: {fb}")
@@ -155,6 +164,9 @@ def run(args: argparse.Namespace) -> int:
         elif (rep := replaced_input_warning(r.name, r.result.events, r.result.n_steps)) is not None:
             print(f"warning: {rep}")
             replaced.append(r.name)
+        if not r.diverged and (lost := region_warning(r.name, system, r.result.x)) is not None:
+            print(f"warning: {lost}")  # the same rule as simulate's
+            left.append(r.name)
     if res.tracking:
         from flatmpc.metrics import tracking_table
 
@@ -167,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
     # fell back: the table is kept, but the run was not the controller's own closed loop
     failed += [f"{n} fell back on more than 10 % of the steps" for n in fell_back]
     failed += [f"{n} applied a safe or last input instead of its own on more than 10 % of the steps" for n in replaced]
+    failed += [f"{n} left the operating region" for n in left]
     failed += [f"{r.name} refused the configuration" for r in res.refused]
     if failed:
         import sys

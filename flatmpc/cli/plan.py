@@ -88,6 +88,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="limit of a state, input or quantity the plan is checked against (over the model's "
                         "declared and scenario limits; enforced with --optimal / --min-time), e.g. u=0:30; "
                         "repeatable")
+    parser.add_argument("--disturbance", dest="disturbance", type=name_value, action="append", default=None,
+                        metavar="NAME=VALUE",
+                        help="plan at this constant disturbance (its derivatives zero), in its unit, e.g. "
+                        "Q_leak=300; repeatable; the others are 0 (default: every disturbance 0)")
+
+
+def _dbar(args: argparse.Namespace, maps):  # (n_dbar,) held constant: the named disturbances, derivatives 0
+    import numpy as np
+
+    from flatmpc.errors import UnknownOptionError
+
+    system = maps.system
+    given = _point(args.disturbance or [], "--disturbance")
+    for k in given:
+        if k not in system.disturbance_names:
+            raise UnknownOptionError("disturbance in --disturbance", k, system.disturbance_names)
+    dbar = np.zeros(maps.n_dbar)
+    if maps.n_dbar:  # derivative-major: [d; d'; ...], d the system's disturbances
+        dbar[: system.nd] = [given.get(n, 0.0) for n in system.disturbance_names]
+    return dbar
 
 
 def _point(pairs: list[tuple[str, float]], flag: str) -> dict[str, float]:
@@ -101,9 +121,9 @@ def _point(pairs: list[tuple[str, float]], flag: str) -> dict[str, float]:
     return out
 
 
-def _plan_figure(t, Z, X, U, maps, limits):  # arrays (n, .), FlatnessMaps, name -> (lo, hi); a Figure
+def _plan_figure(t, Z, X, U, maps, limits, d):  # arrays (n, .), FlatnessMaps, name -> (lo, hi), d (nd,); a Figure
     """One panel per signal, each in its unit: the flat outputs (the plan), the states, the inputs and the
-    quantities (the plan mapped through them, the disturbance at 0), each with its limits and range."""
+    quantities (the plan mapped through them at the planned constant disturbance d), each with its limits and range."""
     import math
 
     import numpy as np
@@ -130,8 +150,8 @@ def _plan_figure(t, Z, X, U, maps, limits):  # arrays (n, .), FlatnessMaps, name
         panels.append((axis_label(s.name, s.unit), U[:, j], False, limits.get(s.name), s.range))
     if system.quantities:
         qf = system.quantities_function.map(n)
-        Q = np.array(qf(X.T, U.T, np.zeros((system.nd, n)), np.tile(system.p_default[:, None], (1, n))),
-                     dtype=float).reshape(-1, n).T
+        D = np.tile(np.asarray(d, dtype=float)[:, None], (1, n))
+        Q = np.array(qf(X.T, U.T, D, np.tile(system.p_default[:, None], (1, n))), dtype=float).reshape(-1, n).T
         for j, q in enumerate(system.quantities):
             if any(np.array_equal(Q[:, j], U[:, k]) and q.unit == s.unit for k, s in enumerate(system.inputs)):
                 continue  # an input under another name: drawn once
@@ -178,7 +198,8 @@ def _make_plan(args: argparse.Namespace, maps, scenario):  # the FlatTrajectory 
 
     start, end = _point(args.start, "--from"), _point(args.end, "--to")
     ends = {"start_input": _point(args.start_input, "--start-input") if args.start_input else None,
-            "end_input": _point(args.end_input, "--end-input") if args.end_input else None, "after": args.after}
+            "end_input": _point(args.end_input, "--end-input") if args.end_input else None, "after": args.after,
+            "dbar": _dbar(args, maps)}
     if not (args.optimal or args.min_time):
         return plan_point_to_point(maps, start, end, args.T, args.t0, **ends)
     opts = {"scenario": scenario, "basis": args.basis, "n_coefficients": args.coefficients,
@@ -204,7 +225,8 @@ def _too_fast(plan, maps, scenario, args) -> str:
     T_min = point_to_point_minimum_duration(
         maps, _point(args.start, "--from"), _point(args.end, "--to"), scenario=scenario, after=args.after,
         start_input=_point(args.start_input, "--start-input") if args.start_input else None,
-        end_input=_point(args.end_input, "--end-input") if args.end_input else None, T_start=args.T)
+        end_input=_point(args.end_input, "--end-input") if args.end_input else None, T_start=args.T,
+        dbar=_dbar(args, maps))
     if T_min is None:
         return "no duration of the polynomial plan stays within every limit; try --min-time."
     return (f"the shortest polynomial plan within every limit and range takes T = {T_min:.4g} s (--T {T_min:.4g}); "
@@ -256,7 +278,7 @@ def run(args: argparse.Namespace) -> int:
         plan = _make_plan(args, maps, scenario)
     except FlatMPCError as exc:  # bad input, or no plan within the limits: a usage error
         text = " ".join(str(exc).split())
-        return _fail(text if "--from" in text or args.optimal or args.min_time
+        return _fail(text if "--from" in text or "--disturbance" in text or args.optimal or args.min_time
                      else f"{text} (--from is the planner's start, --to its end)")
     system = maps.system
     t = np.linspace(plan.t_start, plan.t_end, args.points)
@@ -269,8 +291,14 @@ def run(args: argparse.Namespace) -> int:
                      f"the verification box); {_too_fast(plan, maps, scenario, args)}")
     from flatmpc.references.plan_limits import quantities_along
 
-    Q = quantities_along(system, X, U, np.zeros(maps.n_dbar), system.p_default)
+    dbar = _dbar(args, maps)
+    Q = quantities_along(system, X, U, dbar, system.p_default)
     print(f"{loaded.name}: {plan!r}")
+    if system.nd:
+        held = ", ".join(f"{n} = {v:g} {s.unit}" for n, v, s in zip(system.disturbance_names, dbar[: system.nd],
+                                                                     system.disturbances, strict=True))
+        print(f"  planned at the constant disturbance {held}"
+              + ("" if args.disturbance else " (--disturbance NAME=VALUE plans at another)"))
     if plan.report is not None:
         print(f"  {plan.report}")
     rows = [*zip(system.states, X.T, strict=True), *zip(system.inputs, U.T, strict=True),
@@ -304,7 +332,7 @@ def run(args: argparse.Namespace) -> int:
         png = out / f"{loaded.name}_plan.png"
         from flatmpc.plotting.style import save
 
-        save(_plan_figure(t, Z, X, U, maps, dict(declared)), png)
+        save(_plan_figure(t, Z, X, U, maps, dict(declared), dbar[: system.nd]), png)
         print(f"wrote {csv}, {png}")
     given = [v for v in violations if v.signal in (args.limits or {}) and v.source == "limit"]
     if given:

@@ -219,6 +219,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if (why := engine_note(controller.name, result.metadata)) is not None:
         print(f"note: {why}")
+    if (warn := result.metadata.get("controller_warning")) is not None:
+        print(f"warning: {warn}", file=sys.stderr)
     from flatmpc.metrics import compute_metrics, metrics_table
 
     print(metrics_table([(controller.name, compute_metrics(result))]))

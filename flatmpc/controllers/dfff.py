@@ -36,6 +36,7 @@ the wheel follows the road and the chassis moves as ``-(mu/ms) zr``.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -321,6 +322,36 @@ class DFFFController:
     def z(self) -> np.ndarray:
         """Flat coordinates of the last step, shape (nx,) (a buffer overwritten by the next step)."""
         return self._ff.res["z"]
+
+    def sample_time_warning(self, Ts: float) -> str | None:
+        """A one-line warning when the poles are too fast for the sample time ``Ts`` [s], else None.
+
+        The law is continuous-time; applied every Ts with its v held, the flat chain closes as
+        ``z+ = (Ad - Bd K) z`` (``maps.brunovsky_discrete(Ts)``). Beyond spectral radius 1 that loop is
+        unstable (bandwidth 20 rad/s at Ts = 10 s: 0/3500 W heater pulses at steady state, measured); the
+        message gives the fastest scale of the poles for which it is stable (bisection on the radius).
+        """
+        def radius(scale: float) -> float:
+            opts = (dataclasses.replace(self.options, bandwidth=self.options.bandwidth * scale)
+                    if self.options.poles is None else
+                    dataclasses.replace(self.options, poles=tuple(np.asarray(self.options.poles) * scale)))
+            K = chain_gains(self.maps.relative_degrees, opts)
+            Ad, Bd = self.maps.brunovsky_discrete(float(Ts))
+            return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
+
+        rho = radius(1.0)
+        if rho < 1.0:
+            return None
+        lo, hi = 0.0, 1.0  # slow enough poles are stable: the radius tends to 1 from below as the scale -> 0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+        fastest = float(np.max(np.abs(self.closed_loop_poles))) * lo
+        what = ("its bandwidth" if self.options.poles is None else "its fastest pole")
+        return (f"{self.name}: {what} {float(np.max(np.abs(self.closed_loop_poles))):.4g} rad/s is too fast for the "
+                f"sample time Ts = {float(Ts):g} s: the law applied every Ts closes the flat chain with spectral "
+                f"radius {rho:.3g} > 1, so the loop chatters or diverges; below about {fastest:.3g} rad/s it is "
+                "stable (the scenario's dfff_bandwidth, or DF-FF's option bandwidth).")
 
     def describe(self) -> str:
         """One line: the poles and what is tracked."""

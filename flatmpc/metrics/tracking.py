@@ -117,9 +117,18 @@ def _dbar(result: Any, maps: FlatnessMaps) -> np.ndarray:
         return np.zeros((n, 0))
     d = np.asarray(result.d, dtype=float)
     if d.shape[1] < orders:
-        raise DimensionError(
-            f"tracking metrics: the maps need {orders} derivative orders of d, the result logs {d.shape[1]}."
-        )
+        # the result logs d, d', d'': higher orders by central differences of the last logged one over t
+        # (second order in Ts; zero for a constant disturbance, exact for one quadratic in t)
+        t = np.asarray(result.t, dtype=float)
+        if t.size < 2:
+            raise DimensionError(
+                f"tracking metrics: the maps need {orders} derivative orders of d, the result logs {d.shape[1]} "
+                f"and has {t.size} sample(s) to difference; simulate at least one step."
+            )
+        extra = [d[:, -1, :]]
+        for _ in range(orders - d.shape[1]):
+            extra.append(np.gradient(extra[-1], t, axis=0))
+        d = np.concatenate([d, np.stack(extra[1:], axis=1)], axis=1)
     return d[:, :orders, :].reshape(n, -1)
 
 
@@ -146,7 +155,8 @@ def _output_changes(bound: BoundReference, cols: Sequence[int], t0: float, t_end
     """The time each flat output's reference last changes in [t0, t_end] [s] (t0 for one that never does).
 
     A setpoint step counts for the outputs whose value differs across it; a planned motion
-    (segment t0..t0+T) for the outputs that move in it (its start time is the change). Changes
+    (t0..t0+T, the whole motion, not one of its polynomial pieces) for the outputs that move in it (its
+    start time is the change). Changes
     after ``t_end`` (the end of the run) are not part of the run and do not count.
     """
     last = np.full(len(cols), float(t0))
@@ -157,7 +167,9 @@ def _output_changes(bound: BoundReference, cols: Sequence[int], t0: float, t_end
         zz = bound.z(np.array([float(tc) - eps, float(tc)]))[:, cols]
         moved = np.abs(zz[1] - zz[0]) > 0
         last[moved] = np.maximum(last[moved], float(tc))
-    for a, T in getattr(bound, "segments", None) or ():
+    # a planned trajectory's motions (an optimal or minimum-time plan is one motion of many spline pieces)
+    motions = getattr(bound, "motions", None)
+    for a, T in (motions if motions is not None else getattr(bound, "segments", None)) or ():
         if float(a) > t_end:
             continue
         zz = bound.z(np.linspace(float(a), float(a) + float(T), 9))[:, cols]

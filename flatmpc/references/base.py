@@ -191,7 +191,8 @@ class BoundReference(ABC):
     def state_input(
         self, t: float | np.ndarray, dbar: np.ndarray | None = None, p: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(x_ref, u_ref) at time(s) t through the maps, with dbar (default zero) and p (default p_default).
+        """(x_ref, u_ref) at time(s) t through the maps, with dbar (default zero; a planned trajectory's: the
+        one it was planned at) and p (default p_default).
 
         Shapes (nx,), (nu,) for a scalar t, else (n, nx), (n, nu).
         """

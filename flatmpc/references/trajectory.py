@@ -175,6 +175,11 @@ class FlatTrajectory(BoundReference):
             self._tails = (_chain_tail(maps, self.t_start, self._start_z, self._start_v),
                            _chain_tail(maps, self.t_end, self._end_z, self._end_v))
 
+    def _dbar(self, dbar: np.ndarray | None, n: int) -> np.ndarray:
+        """dbar for the maps: the given one, else the one the plan was planned at (so ``x``, ``u`` and
+        ``state_input`` agree with :meth:`check` and with the plan's own limits)."""
+        return super()._dbar(self._plan_dbar if dbar is None else dbar, n)
+
     @property
     def segments(self) -> tuple[tuple[float, float], ...]:
         """(t0, T) of each polynomial piece [s] (one per point-to-point motion)."""

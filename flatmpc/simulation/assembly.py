@@ -85,6 +85,9 @@ def _build_result(
         if isinstance(val, str):
             meta[key] = val
     meta["controller_n_preview"] = int(getattr(controller, "n_preview", 0) or 0)  # disturbance samples it reads ahead
+    warn = getattr(controller, "sample_time_warning", None)  # a law too fast for this Ts (DF-FF's poles)
+    if callable(warn) and (text := warn(Ts)) is not None:
+        meta["controller_warning"] = text
     return SimulationResult(
         system_name=system.name,
         controller_name=controller.name,

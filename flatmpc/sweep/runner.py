@@ -74,9 +74,16 @@ def validate(spec: SweepSpec) -> list[Row]:
     check_parameter_names(exp.system, [a.key.split(".", 1)[1] for a in (*spec.grid, *spec.ranges)
                                        if a.prefix == "plant"])
     params = {par.name: par for par in exp.system.parameters}
+    p_nominal = dict(zip(exp.system.parameter_names, (float(v) for v in exp.system.p_default), strict=True))
     for k, v in spec.plant.items():  # every plant value the sweep can give, finite and physical, up front
         if not isinstance(v, Dispersion):
             params[k].check(v, "plant:")
+        elif p_nominal[k] == 0.0:  # a factor of 0 is 0: the dispersion would change nothing
+            raise SpecError(
+                f"plant.{k}: a dispersion is a factor of the nominal value, and {k}'s nominal value is 0, so every run "
+                f"would have {k} = 0. Give absolute values instead: a grid axis, e.g. \"plant.{k}\" = [0.1, 0.2] "
+                f"under [grid], or (random or lhs sampling) a range \"plant.{k}\" = [lo, hi] under [ranges]."
+            )
     for a in spec.grid:
         if a.prefix == "plant":
             for v in a.values:
