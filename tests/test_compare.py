@@ -68,3 +68,9 @@ def test_compare_argument_errors():
         compare("quarter_car", ["passive", "passive"], duration=0.05)
     with pytest.raises(UnknownOptionError, match="overrides"):
         compare("quarter_car", ["passive"], duration=0.05, overrides={"dfff": {}})
+
+
+def test_the_header_names_the_horizons_the_overrides_give():
+    res = compare("quarter_car", ["mpc-df", "passive"], duration=0.02, overrides={"mpc-df": {"Np": 40}})
+    line = next(h for h in res.header if h.startswith("cost:"))
+    assert line.endswith("Np = 20 (mpc-df: 40 by the overrides)"), line

@@ -102,7 +102,7 @@ def test_tracking_figure_draws_the_setpoint_on_the_output_once() -> None:
 
 
 def test_simulate_plot_writes_a_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    png = tmp_path / "run.png"
+    png = tmp_path / "new" / "folder" / "run.png"  # the folder is made, as --out makes its own
     assert main(["simulate", "--model", "quarter_car", "--controller", "dfff", "--duration", "0.3",
                  "--plot", str(png)]) == 0
     assert f"wrote {png}" in capsys.readouterr().out

@@ -167,7 +167,7 @@ def compare(
     scenario.cost.quantity_vector(system.quantity_names)  # unknown quantity names fail before any run
     tb = scenario.Ts if budget is None else float(budget)
     lim = exp.limits
-    header = _header(exp, asked) + (() if length_note is None else (length_note,))
+    header = _header(exp, asked, overrides) + (() if length_note is None else (length_note,))
     units = {n: s.unit for n, s in zip(system.state_names + system.input_names,
                                         (*system.states, *system.inputs), strict=True)}
     units.update({q.name: q.unit for q in system.quantities})
@@ -249,9 +249,10 @@ def road_length(exp: Any) -> tuple[Any, str | None]:
                  f"{sc.duration:g} s; --duration to change it")
 
 
-def _header(exp: Any, asked: str | None) -> tuple[str, ...]:
-    """Lines printed above the table: scenario, cost, input hold, limits."""
+def _header(exp: Any, asked: str | None, overrides: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
+    """Lines printed above the table: scenario, cost (with the horizons the overrides give), input hold, limits."""
     sc = exp.scenario
+    own = [f"{n}: {o['Np']}" for n, o in overrides.items() if "Np" in o and o["Np"] != sc.Np]
     name = asked or next((k for k, v in exp.model.scenarios.items() if v is sc), None)
     name = name or exp.model.command_scenarios.get("compare") or "default"
     cost = sc.cost
@@ -271,7 +272,8 @@ def _header(exp: Any, asked: str | None) -> tuple[str, ...]:
     return (
         f"scenario {name!r}: {sc.description or 'no description'}",
         f"cost: sum over steps of {' + '.join(terms) or '0'} (weights on squared states/quantities) + "
-        f"R {', '.join(f'{v:.4g}' for v in r)} on v^2; Np = {sc.Np}",
+        f"R {', '.join(f'{v:.4g}' for v in r)} on v^2; Np = {sc.Np}"
+        + (f" ({', '.join(own)} by the overrides)" if own else ""),
         f"input hold {exp.options.input_hold} (u held over Ts unless a flat controller runs the inner loop); "
         f"limits: {exp.limits.describe()}",
         *plant,

@@ -77,10 +77,17 @@ def draw_range(ax: Any, low: float, high: float, label: str = "verified range") 
 
 
 def save(fig: Any, path: str | Path) -> Path:
-    """Write ``fig`` as PNG to ``path`` (whole or not at all) and close it; returns the path."""
+    """Write ``fig`` as PNG to ``path`` (whole or not at all; its folder made when missing, as ``--out`` makes
+    its own) and close it; returns the path."""
+    from flatmpc.errors import FileError
     from flatmpc.simulation.files import atomic_write
 
     p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FileError(f"cannot make the folder {str(p.parent)!r} for {p.name!r}: {exc.strerror or exc}. Give "
+                        "another path.") from exc
     fig.tight_layout()
     atomic_write(p, lambda fh: fig.savefig(fh, format="png", dpi=DPI))
     pyplot().close(fig)

@@ -40,7 +40,9 @@ __all__ = ["extract_nonlinear", "nonlinear_export_unsupported"]
 _FIXES = (
     ("linearization='state'", "Linearize along the plan: --set linearization=plan."),
     ("without input limits", "Give the controller input limits (--set u_min=... --set u_max=...)."),
-    ("drift", "Use the paper's disturbance model, or the preview model without the residual along the plan."),
+    ("drift", "Keep the paper's disturbance model (--set disturbance_model=paper, the default: with a reference it "
+              "holds the current dbar in the prediction and in x_ref alike, offset-free under a constant disturbance), "
+              "or predict with v held: --set prediction_hold=v (the previewed dbar then moves no drift term)."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
     ("warm_start", "Keep DAQP's warm start: --set warm_start=True."),
     ("input map", "Give the model an input map CasADi can generate (an explicit one, no rootfinder)."),
