@@ -121,9 +121,10 @@ def _point(pairs: list[tuple[str, float]], flag: str) -> dict[str, float]:
     return out
 
 
-def _plan_figure(t, Z, X, U, maps, limits, d):  # arrays (n, .), FlatnessMaps, name -> (lo, hi), d (nd,); a Figure
+def _plan_figure(t, Z, X, U, maps, limits, d=None):  # arrays (n, .), FlatnessMaps, name -> (lo, hi), d (nd,)
     """One panel per signal, each in its unit: the flat outputs (the plan), the states, the inputs and the
-    quantities (the plan mapped through them at the planned constant disturbance d), each with its limits and range."""
+    quantities (the plan mapped through them at the planned constant disturbance d, zero when None), each with its
+    limits and range."""
     import math
 
     import numpy as np
@@ -150,7 +151,8 @@ def _plan_figure(t, Z, X, U, maps, limits, d):  # arrays (n, .), FlatnessMaps, n
         panels.append((axis_label(s.name, s.unit), U[:, j], False, limits.get(s.name), s.range))
     if system.quantities:
         qf = system.quantities_function.map(n)
-        D = np.tile(np.asarray(d, dtype=float)[:, None], (1, n))
+        d = np.zeros(system.nd) if d is None else np.asarray(d, dtype=float)
+        D = np.tile(d[:, None], (1, n))
         Q = np.array(qf(X.T, U.T, D, np.tile(system.p_default[:, None], (1, n))), dtype=float).reshape(-1, n).T
         for j, q in enumerate(system.quantities):
             if any(np.array_equal(Q[:, j], U[:, k]) and q.unit == s.unit for k, s in enumerate(system.inputs)):
