@@ -135,8 +135,16 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {r.name}: {lost}")
     from flatmpc.simulation.loop import WARNING_EVENTS
 
-    for msg in dict.fromkeys(e.message for r in res.runs for e in r.result.events if e.kind in WARNING_EVENTS):
-        print(f"warning: {msg}")
+    said: dict[str, list[str]] = {}  # one line per message; one naming its controller is said once for all
+    for r in res.runs:
+        for e in r.result.events:
+            if e.kind in WARNING_EVENTS:
+                own = e.message.startswith(f"{r.name} ")
+                said.setdefault(e.message[len(r.name) + 1:] if own else e.message, []).append(r.name if own else "")
+    for msg, names in said.items():
+        who = [n for n in dict.fromkeys(names) if n]
+        print(f"warning: {msg}" if not who else f"warning: {who[0]} {msg}" if len(who) == 1
+              else f"warning: {', '.join(who)}: each {msg}")
     import numpy as np
 
     from flatmpc.controllers.registry import fallback_warning

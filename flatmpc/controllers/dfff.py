@@ -350,8 +350,8 @@ class DFFFController:
         what = ("its bandwidth" if self.options.poles is None else "its fastest pole")
         return (f"{self.name}: {what} {float(np.max(np.abs(self.closed_loop_poles))):.4g} rad/s is too fast for the "
                 f"sample time Ts = {float(Ts):g} s: the law applied every Ts closes the flat chain with spectral "
-                f"radius {rho:.3g} > 1, so the loop chatters or diverges; below about {fastest:.3g} rad/s it is "
-                "stable (the scenario's dfff_bandwidth, or DF-FF's option bandwidth).")
+                f"radius {rho:.4g} (stable below 1), so the loop chatters or diverges; below about {fastest:.3g} "
+                "rad/s it is stable (the scenario's dfff_bandwidth, or DF-FF's option bandwidth).")
 
     def describe(self) -> str:
         """One line: the poles and what is tracked."""

@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.rows_step import NONFINITE, CompiledRowsStep
+from flatmpc.controllers.mpc_df.problem import cost_disturbance_map
 from flatmpc.controllers.mpc_df.recovery import StepQP
 
 __all__ = ["RowsEngine", "condense_constants", "rows_step_unsupported"]
@@ -87,7 +88,8 @@ def condense_constants(c: Any) -> dict[str, Any]:
     nr = c.n_state_rows
     return {"nx": c.nx, "nu": c.nu, "nb": c.n_dbar, "Np": c.Np, "preview": bool(c.preview_model), "A": A, "B": B,
             "d": balancing((A + B @ np.asarray(c._hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
-            "Dr": c.Dr, "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd, "q0": c.q0, "Wq": c.Wq,
+            "Dr": cost_disturbance_map(c.ocp, c.Dr), "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd,
+            "q0": c.q0, "Wq": c.Wq,
             "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": c._a,
             "rs": np.array(c._row_scale[:nr], dtype=float)}
 

@@ -78,6 +78,18 @@ class CondensedTerms:
     g0s: np.ndarray
 
 
+def cost_disturbance_map(ocp: FlatOCP, Dr: np.ndarray) -> np.ndarray:
+    """The Dr the cost's states see: zero for a linear state map with a reference under the preview model, else Dr.
+
+    There x_i = S Z_i + Dr dbar_i and x_ref_i = from_flat(z_ref_i, dbar_i) = S z_ref_i + Dr dbar_i see the same
+    previewed dbar_i, so the error is S (Z_i - z_ref_i) and Dr cancels (the reference's terms,
+    :class:`~.references.ReferenceTracker`, take S z_ref_i alone). Kept, it pulled the states toward S z_ref_i: a
+    van of ours at rest on its gap setpoint with a road grade braked at its -300 N m limit for 1.5 s."""
+    if ocp.linear and ocp.reference is not None and ocp.preview_model:
+        return np.zeros_like(Dr)
+    return Dr
+
+
 def condense(ocp: FlatOCP, hold: HoldDiscretization, S: np.ndarray, Dr: np.ndarray, Q3: np.ndarray,
              scale: tuple[np.ndarray, float] | None, residual: bool) -> CondensedTerms:
     """The condensed terms of ``hold`` (one for the horizon, or per stage: ``hold.Ad.ndim == 3``).
@@ -106,7 +118,7 @@ def condense(ocp: FlatOCP, hold: HoldDiscretization, S: np.ndarray, Dr: np.ndarr
     H = WQ @ W + ocp.Rbar
     F = WQ @ np.matmul(S, Phi3).reshape(Np * nx, nx)
     WQ3 = WQ.reshape(NU, Np, nx)
-    G = np.matmul(WQ3, Dr).reshape(NU, Np * nb)  # W' Qbar blockdiag(Dr)
+    G = np.matmul(WQ3, cost_disturbance_map(ocp, Dr)).reshape(NU, Np * nb)  # W' Qbar blockdiag(Dr)
     Gd = np.zeros((NU, nb))  # coefficient of the current dbar (quantities, "preview", the drift)
     g0 = np.zeros(NU)  # constant part (quantities with an offset q0)
     if Pd is not None:  # x_i += S (Pd [dbar; preview])_i
