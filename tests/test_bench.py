@@ -192,3 +192,15 @@ def test_bench_report_plot_writes_a_png(tmp_path) -> None:
     rep = run_bench(["passive"], model="two_link_arm", steps=40, repeat=1, warmup=5)
     out = rep.plot(tmp_path / "sub" / "bench.png")
     assert out == tmp_path / "sub" / "bench.png" and out.stat().st_size > 1000
+
+
+def test_a_fast_row_with_a_much_worse_closed_loop_is_noted() -> None:
+    """MPC-DF with its v box shrunk to +-0.05 on the two-link arm barely acts (its own check passes: no other
+    MPC-DF row to disagree with): J 7.3 times NMPC-IPOPT's on the same problem, said under the table."""
+    rep = run_bench(["mpc-df@v_min=-0.05@v_max=0.05", "nmpc-ipopt"], model="two_link_arm", steps=100, repeat=1,
+                    warmup=5)
+    slow, ipopt = rep.rows
+    assert slow.ipopt_cost == pytest.approx(ipopt.cost) and slow.cost > 1.5 * ipopt.cost
+    notes = [ln for ln in rep.table().splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and "times nmpc-ipopt's" in notes[0] and slow.label in notes[0], notes
+    assert slow.as_dict()["nmpc_ipopt_cost"] == pytest.approx(ipopt.cost)

@@ -22,7 +22,12 @@ from flatmpc.errors import ConfigurationError, UnknownOptionError
 if TYPE_CHECKING:
     from flatmpc.bench.targets import TargetResult
 
-__all__ = ["SCHEMA", "BenchReport", "CaseResult", "StepStats", "write_report_json"]
+__all__ = ["J_NOTE_RATIO", "SCHEMA", "BenchReport", "CaseResult", "StepStats", "write_report_json"]
+
+J_NOTE_RATIO = 1.5
+"""A row whose closed-loop J exceeds the nmpc-ipopt row's by this factor gets a note under the table (MPC-DF solves
+the flat problem, NMPC the nonlinear one: within ten percent or so they differ legitimately; a van of ours whose
+MPC-DF braked at its limit from its own setpoint had J 6.9 times NMPC's and passed every check)."""
 
 
 # ---------------------------------------------------------------------------- statistics
@@ -125,6 +130,9 @@ class CaseResult:
         ``box=binding`` rows: share of run 0's steps whose QP solution has a bound active [-].
     estimator : StepStats or None
         ``estimator=`` rows: the estimator's own time per step over the timed runs [s] (not in ``step``).
+    ipopt_cost : float
+        J of the ``nmpc-ipopt`` row the speed-up is against (NaN: none): :meth:`BenchReport.table` notes a row
+        whose J is more than :data:`J_NOTE_RATIO` times it (a fast but worse closed loop).
     """
 
     spec: CaseSpec
@@ -153,6 +161,7 @@ class CaseResult:
     box_share: float | None = None
     estimator: StepStats | None = None
     cost: float = math.nan
+    ipopt_cost: float = math.nan
 
     @property
     def label(self) -> str:
@@ -175,6 +184,7 @@ class CaseResult:
             "iterations": self.iterations,
             "speedup_vs_nmpc_ipopt": self.speedup_vs_ipopt,
             "speedup_range": None if self.speedup_range is None else list(self.speedup_range),
+            "nmpc_ipopt_cost": None if not math.isfinite(self.ipopt_cost) else self.ipopt_cost,
             "check": self.check.as_dict(),
             "figures": dict(self.figures),
             "figure_units": dict(self.figure_units),
@@ -342,6 +352,12 @@ class BenchReport:
             "",
             *_align(head, body, left=3),
         ]
+        for r in self.rows:  # a speed-up of a worse closed loop: said, the check compares like with like only
+            if r.label != "nmpc-ipopt" and math.isfinite(r.cost) and r.ipopt_cost > 0 \
+                    and r.cost > J_NOTE_RATIO * r.ipopt_cost:
+                lines.append(f"note: {r.label}'s closed-loop J {r.cost:.6g} is {r.cost / r.ipopt_cost:.3g} times "
+                             f"nmpc-ipopt's {r.ipopt_cost:.6g} on the same scenario: its speed-up compares a worse "
+                             "closed loop (flatmpc compare shows where it departs)")
         bd = [r for r in self.rows if r.breakdown]
         if bd:
             names = list(bd[0].breakdown or {})

@@ -358,6 +358,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             spec=s, fast_mode=fast_mode_of(c.ctrl), backend=backend_of(c.ctrl), step=step,
             repeat_medians=medians, instrumented=StepStats.of(it[w:], deadline), breakdown=breakdown, solver=solver,
             iterations=iterations, speedup_vs_ipopt=speed, speedup_range=speed_rng,
+            ipopt_cost=float(ipopt.cost) if ipopt is not None and ipopt.times else math.nan,
             check=check_case(c, cases, refs[s.label], opts, external), figures=dict(c.figures),
             figure_units=dict(c.units), status_counts=dict(c.status_counts), cost=c.cost,
             qp_calls=_int_or_none(getattr(c.ctrl, "n_qp", None)), build_s=c.build_s, run_s=c.run_s, samples=pooled,
