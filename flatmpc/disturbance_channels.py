@@ -53,7 +53,7 @@ def with_disturbances(
     -------
     FlatSystem
         Named ``<name>_dist``; the original disturbances first, then the input offsets in the
-        order given, then the loads. Its disturbance profile needs the extra channels (zero for a
+        order given, then the loads in the order given. Its disturbance profile needs the extra channels (zero for a
         plant without them: :class:`flatmpc.roads.ZeroDisturbance`, or ``pad_disturbance``).
 
     Raises
@@ -87,24 +87,18 @@ def with_disturbances(
     if not in_r and not st_r:
         raise ConfigurationError("with_disturbances: nothing to add; name inputs=[...] and/or states=[...].")
     _check_free_names(system, [*(f"{n}_offset" for n in in_r), *(f"{n}_load" for n in st_r)])
-    new: list[Signal] = []
-    u_eff = []
-    for i, s in enumerate(system.inputs):
-        if s.name in in_r:
-            sym = ca.SX.sym(f"{s.name}_offset")
-            new.append(Signal(sym, s.unit, f"unknown offset added to {s.name}", in_r[s.name], constant=True))
-            u_eff.append(system.u[i] + sym)
-        else:
-            u_eff.append(system.u[i])
-    u_sub = ca.vertcat(*u_eff)
+    # the new channels in the order given (inputs, then states), whatever the system's own order
+    inp, st = {s.name: s for s in system.inputs}, {s.name: s for s in system.states}
+    offset = {n: ca.SX.sym(f"{n}_offset") for n in in_r}
+    load = {n: ca.SX.sym(f"{n}_load") for n in st_r}
+    new: list[Signal] = [Signal(offset[n], inp[n].unit, f"unknown offset added to {n}", in_r[n], constant=True)
+                         for n in in_r]
+    new += [Signal(load[n], f"{st[n].unit}/s" if st[n].unit else "1/s", f"unknown load on d{n}/dt", st_r[n],
+                   constant=True) for n in st_r]
+    u_sub = ca.vertcat(*(system.u[i] + offset[s.name] if s.name in offset else system.u[i]
+                         for i, s in enumerate(system.inputs)))
     f_expr = ca.substitute(system.f_expr, system.u, u_sub)
-    rows = [f_expr[i] for i in range(system.nx)]
-    for i, s in enumerate(system.states):
-        if s.name in st_r:
-            sym = ca.SX.sym(f"{s.name}_load")
-            unit = f"{s.unit}/s" if s.unit else "1/s"
-            new.append(Signal(sym, unit, f"unknown load on d{s.name}/dt", st_r[s.name], constant=True))
-            rows[i] = rows[i] + sym
+    rows = [f_expr[i] + load[s.name] if s.name in load else f_expr[i] for i, s in enumerate(system.states)]
     quants = [dataclasses.replace(q, expression=ca.substitute(q.expression, system.u, u_sub))
               for q in system.quantities]
     sensors = None

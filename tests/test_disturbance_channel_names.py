@@ -44,3 +44,20 @@ def test_a_channel_name_already_in_the_model_is_named_in_the_error(output, quant
 def test_free_names_add_the_channels() -> None:
     aug = with_disturbances(_heater("temp", "loss"), inputs=["P"], states=["T"])
     assert aug.disturbance_names == ("P_offset", "T_load")
+
+
+def test_the_channels_follow_the_order_given():
+    """Offsets, then loads, each in the order given (not the system's): a profile written in that order drives
+    the channels it names. A two-zone block of our own, inputs (delta, Q) and states (c, T), asked in reverse."""
+    c, T, delta, Q = (ca.SX.sym(n) for n in ("c", "T", "delta", "Q"))
+    s = FlatSystem(name="two_zone", states=[Signal(c, "mol/L", range=(0.0, 1.0)), Signal(T, "K", range=(300.0, 400.0))],
+                   inputs=[Signal(delta, "1", range=(-1.0, 1.0)), Signal(Q, "W", range=(0.0, 10.0))],
+                   dynamics=[-c + delta, -T + Q], flat_output=[c, T])
+    w = with_disturbances(s, inputs=["Q", "delta"], states=["T", "c"])
+    assert w.disturbance_names == ("Q_offset", "delta_offset", "T_load", "c_load")
+    f = ca.Function("f", [w.x, w.u, w.d], [w.f_expr])
+    # each channel acts where its name says: Q's offset on T', delta's on c', the loads on their own states
+    out = [float(v) for v in ca.vertsplit(f([0.5, 350.0], [0.0, 0.0], [1.0, 0.0, 0.0, 0.0]))]
+    assert out == pytest.approx([-0.5, -349.0])
+    out = [float(v) for v in ca.vertsplit(f([0.5, 350.0], [0.0, 0.0], [0.0, 0.0, 0.0, 2.0]))]
+    assert out == pytest.approx([1.5, -350.0])

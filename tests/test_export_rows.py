@@ -26,6 +26,7 @@ from flatmpc.experiment import Experiment
 from flatmpc.export import (
     RowsLibrary,
     build_program,
+    compare,
     compare_rows,
     compiler_or_reason,
     export_mpc_df,
@@ -149,6 +150,8 @@ def test_a_reference_is_a_run_time_input_or_data(moving, tmp_path):
     cmp = compare_rows(lib, rec)
     tol = rows_tolerance(res.data)[0]
     assert cmp.max_rel_u <= float(tol) and cmp.max_rel_plan <= float(tol) and cmp.n_status_mismatches == 0
+    same = compare(lib, rec)  # the documented call takes either library
+    assert same.max_rel_u == cmp.max_rel_u and same.max_rel_plan == cmp.max_rel_plan
     if moving:  # the reference input matters: without it the C regulates to the constructed reference
         lib.reset()
         u = np.array([lib.step(rec.x[k], rec.dbar[k], rec.preview[k])[0] for k in range(rec.n_steps)])

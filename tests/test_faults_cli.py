@@ -237,3 +237,14 @@ def test_ctrl_c_during_a_run(tmp_path: Path, model: Path) -> None:
     assert len(ours) == 1 and "interrupted" in ours[0], stderr
     leftovers = list(out.iterdir()) if out.exists() else []
     assert leftovers == []  # interrupted before the files: none, and no temporary one
+
+
+def test_a_message_that_names_its_command_is_not_prefixed_twice(tmp_path, capsys) -> None:
+    """The export's refusal starts with "flatmpc export:"; the CLI's line says the command once."""
+    from pathlib import Path
+
+    motor = str(Path(__file__).with_name("natural_models") / "tanh_motor.py")
+    assert main(["export", motor, "--out", str(tmp_path / "x"), "--set", "disturbance_model=preview"]) == 1
+    err = capsys.readouterr().err
+    assert_one_line(err, "flatmpc export: error: ConfigurationError: mpc-df has QP rows")
+    assert err.count("flatmpc export:") == 1, err

@@ -107,6 +107,8 @@ def _report(where: str, exc: BaseException) -> int:
         _say(f"{where}: error: {' '.join(str(exc).split())}")
         return 2
     text = " ".join(str(exc).split()) or "(no message)"
+    if text.startswith(f"{where}: "):  # a message that names the command already: said once
+        text = text[len(where) + 2:]
     if isinstance(exc, FlatMPCError):
         _say(f"{where}: error: {type(exc).__name__}: {text}")
     elif isinstance(exc, MemoryError):

@@ -349,8 +349,17 @@ class ReplayComparison:
                 f"{self.n_active_bound_steps}")
 
 
-def compare(lib: ExportedLibrary, rec: Recording) -> ReplayComparison:
-    """Reset ``lib`` and step it through ``rec``; the differences to the recorded Python outputs."""
+def compare(lib: Any, rec: Recording) -> Any:
+    """Reset ``lib`` and step it through ``rec``; the differences to the recorded Python outputs.
+
+    ``lib`` is what :func:`~flatmpc.export.load_library` returns: an :class:`ExportedLibrary` (the box-QP step,
+    a :class:`ReplayComparison`) or a step with QP rows (:class:`~flatmpc.export.rows.RowsLibrary`: the comparison of
+    :func:`~flatmpc.export.rows.compare_rows`, u and the whole plan per step).
+    """
+    from flatmpc.export.rows import RowsLibrary, compare_rows
+
+    if isinstance(lib, RowsLibrary):
+        return compare_rows(lib, rec)
     if (rec.x.shape[1], rec.u.shape[1], rec.dbar.shape[1], rec.preview.shape[1]) != (
         lib.nx, lib.nu, lib.n_dbar, lib.n_preview_values
     ):
