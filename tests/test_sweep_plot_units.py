@@ -25,7 +25,7 @@ def test_a_tracking_sweep_is_plotted_over_its_errors_with_units(tmp_path: Path,
     table = pd.DataFrame({
         "controller": ["mpc-df"] * (n // 2) + ["dfff"] * (n // 2), "outcome": ["completed"] * n,
         "link_angle_rms": 1.0 + rng.random(n), "theta_error_rms": 1e-2 * rng.random(n),
-        "motor_torque_rms": rng.random(n),
+        "motor_torque_rms": rng.random(n), "J": 10.0 + rng.random(n),
     })
     seen: dict[str, object] = {}
     real_pareto, real_dist = plots.plot_pareto, plots.plot_distributions
@@ -48,3 +48,6 @@ def test_a_tracking_sweep_is_plotted_over_its_errors_with_units(tmp_path: Path,
     assert [p.name for p in paths] == ["pareto.png", "distributions.png"] and all(p.is_file() for p in paths)
     assert seen["metrics"] == ["theta_error_rms"]  # the tracking error, not the absolute link angle
     assert seen["x"] == "theta_error_rms [rad]" and seen["ylabels"] == ["theta_error_rms [rad]"]
+    assert seen["y"].startswith("J")  # one tracked output: its error against the closed-loop cost, not itself
+    paths = plots.write_plots(table.drop(columns=["J"]), tmp_path / "no_cost", units=units)
+    assert [p.name for p in paths] == ["distributions.png"]  # a front over one objective is its minimum

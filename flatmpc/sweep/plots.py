@@ -106,8 +106,8 @@ def plot_pareto(
     sc = None
     for i, (name, grp) in enumerate(ok.groupby("controller", sort=False)):
         m = _MARKERS[i % len(_MARKERS)]
-        sc = ax.scatter(grp[x], grp[y], c=grp[color] if color else None, marker=m, s=22, label=name,
-                        cmap="viridis")
+        sc = ax.scatter(grp[x], grp[y], marker=m, s=22, label=name,
+                        **({"c": grp[color], "cmap": "viridis"} if color else {}))
         f = front[front["controller"] == name]
         ax.scatter(f[x], f[y], marker=m, s=80, facecolors="none", edgecolors="red", linewidths=1.0)
     if color and sc is not None:
@@ -155,7 +155,8 @@ def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OB
 
     Metrics missing from the table are skipped; when none is present (a model without the
     suspension quantities) the tracking errors (``*_error_rms``) are used, else the table's first
-    three ``*_rms`` columns.
+    three ``*_rms`` columns. A front needs two objectives: a single metric (one tracked output) is
+    plotted against the closed-loop cost ``J``, and without ``J`` there is no ``pareto.png``.
     """
     import matplotlib
 
@@ -163,6 +164,7 @@ def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OB
     import matplotlib.pyplot as plt
 
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     present = [m for m in metrics if m in table.columns]
     if not present:  # a tracking sweep: how far from the reference, not where the outputs are
         present = [c for c in table.columns if c.endswith("_error_rms")][:3]
@@ -170,12 +172,16 @@ def write_plots(table: Any, out: str | Path, metrics: Sequence[str] = DEFAULT_OB
         present = [c for c in table.columns if c.endswith("_rms")][:3]
     if not present:
         raise ConfigurationError(f"sweep plot: none of {', '.join(metrics)} is in the results table.")
+    # a front needs two objectives: one metric alone (one flat output tracked) is traded against the cost J
+    front_axes = present if len(present) > 1 else present + [c for c in ("J",) if c in table.columns
+                                                             and table[c].notna().any()]
     paths = []
-    ax = plot_pareto(table, present[0], present[1] if len(present) > 1 else present[0],
-                     present[2] if len(present) > 2 else None, units=units)
-    paths.append(out / "pareto.png")
-    ax.figure.savefig(paths[-1], dpi=120, bbox_inches="tight")
-    plt.close(ax.figure)
+    if len(front_axes) > 1:  # over one objective a front is its minimum: the distributions say it
+        ax = plot_pareto(table, front_axes[0], front_axes[1], front_axes[2] if len(front_axes) > 2 else None,
+                         units=units)
+        paths.append(out / "pareto.png")
+        ax.figure.savefig(paths[-1], dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
     fig = plot_distributions(table, present, units=units)
     paths.append(out / "distributions.png")
     fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
