@@ -83,6 +83,22 @@ def default_scenario(system: FlatSystem) -> Scenario:
     return Scenario(cost=CostWeights(Q={n: 1.0 for n in system.state_names}, R=1.0))
 
 
+
+def _check_start(system: FlatSystem, x: np.ndarray, given: Mapping[str, float]) -> None:
+    """Refuse a given start beyond a state's range by more than the range's width: a run from there has left the
+    operating region before its first step (the rule ``simulate`` fails a run on, ``registry.region_exit``)."""
+    from flatmpc.controllers.registry import region_exit
+    from flatmpc.errors import ConfigurationError
+
+    out = region_exit(system, np.asarray(x, dtype=float)[None, :])
+    if out is not None and out[0] in given:
+        name, value, lo, hi, unit = out
+        raise ConfigurationError(
+            f"x0: {name} = {value:g} {unit} lies beyond its range [{lo:g}, {hi:g}] {unit} by more than the range's "
+            "width, where a run counts as having left its operating region; start inside it, or widen the state's "
+            "Signal.range (the box the flatness maps are verified on)."
+        )
+
 @dataclass(frozen=True, eq=False)
 class Experiment:
     """Everything a closed-loop run of one model needs, resolved once.
@@ -215,7 +231,7 @@ class Experiment:
             base = dict(scenario.x0) if scenario.initial_state == "given" else {}
             changes["x0"] = {**base, **{str(k): float(v) for k, v in x0.items()}}
             changes["initial_state"] = "given"
-            system.state_vector(changes["x0"])  # unknown state names fail before any work
+            _check_start(system, system.state_vector(changes["x0"]), x0)  # unknown names, a lost start: no work
         if changes:
             scenario = replace(scenario, **changes)
         if scenario.plant_parameters:  # names and the given values checked before any work (draws: per run)

@@ -41,3 +41,16 @@ def test_simulate_and_compare_start_at_x0(tmp_path: Path, capfd: pytest.CaptureF
             rc = exc.code
         err = capfd.readouterr().err
         assert rc == 2 and ("--x0" in err or "unknown state 'nope'" in err), (bad, rc, err)
+
+
+def test_a_start_beyond_the_operating_region_is_refused_before_any_work(capfd: pytest.CaptureFixture[str]) -> None:
+    """A given state beyond its range by more than the range's width would fail the region rule at once; a start
+    outside the range but within that margin (a coil switched on below the box) is allowed."""
+    from flatmpc.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match=r"x0: zs = 2 m lies beyond its range \[-0.15, 0.15\] m"):
+        Experiment.from_model("quarter_car", x0={"zs": 2.0})
+    assert Experiment.from_model("quarter_car", x0={"zs": 0.2}).x0[0] == 0.2
+    assert main(["export", "quarter_car", "--out", "/nonexistent_never", "--x0", "zs=2"]) == 1
+    err = capfd.readouterr().err
+    assert "x0: zs = 2 m lies beyond its range" in err and len(err.strip().splitlines()) == 1, err
