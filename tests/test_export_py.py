@@ -131,7 +131,9 @@ def test_cli_export(tmp_path, capsys):
                  "--set", "v_min=-0.001"]) == 0
     assert (out / "mpcdf_quarter_car.h").is_file() and (out / "Makefile").is_file()
     assert not (out / "replay.bin").exists()
-    assert "make -C" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "make -C" in text and "make test and make bench need an export without --no-replay" in text
+    assert " test, timing:" not in text  # no test to advertise without its replay
     assert main(["export", "quarter_car", "--out", str(out), "--controller", "lqr", "--no-replay"]) == 2
     assert main(["export", "quarter_car", "--out", str(out), "--scenario", "no_such", "--no-replay"]) == 2
     assert main(["export", "quarter_car", "--out", str(out), "--no-replay", "--set", "bogus=1"]) == 2

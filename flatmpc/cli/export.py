@@ -112,7 +112,11 @@ def run(args: argparse.Namespace) -> int:
             print("warning: the recorded run is at rest (u = v = 0 at every step), so its replay checks nothing; "
                   "record one with a disturbance or an initial offset (--x0 NAME=VALUE, or --scenario NAME with "
                   "x0 or a road)")
-    print(f"build: make -C {res.out_dir}   (test: make -C {res.out_dir} test, timing: make -C {res.out_dir} bench)")
+    if args.no_replay:  # make test and make bench read replay.bin, which was not written
+        print(f"build: make -C {res.out_dir}   (no replay.bin: make test and make bench need an export without "
+              "--no-replay)")
+    else:
+        print(f"build: make -C {res.out_dir}   (test: make -C {res.out_dir} test, timing: make -C {res.out_dir} bench)")
     if not args.check:
         return 0
     if res.recording is None:
