@@ -181,3 +181,12 @@ def test_tracking_measures_settling_from_the_start_of_the_whole_motion(dint):
     bound = plan.bind(dint)
     assert len(bound.segments) > 1 and bound.motions == ((0.5, bound.motions[0][1]),)
     assert _output_changes(bound, [0], 0.0).tolist() == [0.5]
+
+
+def test_a_binding_limit_of_a_dimensionless_signal_reads_without_a_unit():
+    from flatmpc.references.plan_report import BindingLimit
+
+    assert str(BindingLimit("u", "input", "upper", 1.0, 2.5, "limit", "1")) == \
+        "input u at its upper limit 1 (t = 2.5 s)"
+    assert str(BindingLimit("T", "state", "lower", 300.0, 1.0, "range", "K")) == \
+        "state T at its lower verification range 300 K (t = 1 s)"

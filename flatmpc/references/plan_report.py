@@ -76,11 +76,13 @@ class BindingLimit:
     unit: str = ""
 
     def __str__(self) -> str:
+        # the bound with its unit; a dimensionless one ("1", "-" or none) is the number alone
+        bound = f"{self.bound:g}" + (f" {self.unit}" if self.unit not in ("", "1", "-") else "")
         if self.source == "singular":
-            return (f"{self.kind} {self.signal} at its {self.side} limit {self.bound:g} {self.unit} where the plan "
+            return (f"{self.kind} {self.signal} at its {self.side} limit {bound} where the plan "
                     f"passes a singular point of the maps (t = {self.t:.4g} s: a shorter plan needs more there)")
         what = "limit" if self.source == "limit" else "verification range"
-        return f"{self.kind} {self.signal} at its {self.side} {what} {self.bound:g} {self.unit} (t = {self.t:.4g} s)"
+        return f"{self.kind} {self.signal} at its {self.side} {what} {bound} (t = {self.t:.4g} s)"
 
 
 @dataclass(frozen=True)
