@@ -261,5 +261,33 @@ def test_a_scenario_setpoint_at_a_singular_point_is_refused_before_any_run(tmp_p
         "                    x0={'T': 320.0, 'i': 1.0}, reference=Setpoint({'temp': 300.0}))\n"
     )
     exp = Experiment.from_model(tmp_path / "coil_heater.py")
-    with pytest.raises(ReferenceInputError, match="has no i: the flatness maps have no value there"):
+    with pytest.raises(ReferenceInputError, match="has no state in the verification box: the inverse state map finds "
+                       "no i for it inside"):
         exp.run("mpc-df")
+
+
+def test_a_scenario_setpoint_whose_state_is_off_the_box_names_it_before_any_work(tmp_path, capfd) -> None:
+    """A valve-fed chamber p' = k u sqrt(ps - p) - d p (ps = 150 bar, box p in [5, 145] bar) asked to hold 158 bar:
+    the state exists, the input map has no value there; simulate refuses the scenario's setpoint before building
+    the controller, naming the state and the box (it had said "a singular point" after the compile)."""
+    from flatmpc.cli import main
+
+    (tmp_path / "chamber.py").write_text(
+        "import casadi as ca\n"
+        "from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal\n"
+        "from flatmpc.references import Setpoint\n"
+        "def build():\n"
+        "    p, u = ca.SX.sym('p'), ca.SX.sym('u')\n"
+        "    k, d, ps = ca.SX.sym('k'), ca.SX.sym('d'), ca.SX.sym('ps')\n"
+        "    return FlatSystem(name='chamber', states=[Signal(p, 'bar', 'pressure', (5.0, 145.0))],\n"
+        "                      inputs=[Signal(u, '1', 'valve opening', (0.0, 1.0))],\n"
+        "                      parameters=[Parameter(k, 40.0, 'bar/s'), Parameter(d, 0.5, '1/s'),\n"
+        "                                  Parameter(ps, 150.0, 'bar')],\n"
+        "                      dynamics=[k * u * ca.sqrt(ps - p) - d * p], flat_output=[p], output_names=['press'])\n"
+        "def scenario():\n"
+        "    return Scenario(cost=CostWeights(Q={'p': 1.0}, R=1e-3), Ts=0.01, Np=10, duration=0.5,\n"
+        "                    x0={'p': 50.0}, reference=Setpoint({'press': [(0.0, 50.0), (0.1, 158.0)]}))\n"
+    )
+    code = main(["simulate", "--model", str(tmp_path / "chamber.py"), "--controller", "mpc-df"])
+    err = capfd.readouterr().err
+    assert code == 2 and "has no u: it maps to p = 158 bar, outside the verification box [5, 145] bar" in err, err

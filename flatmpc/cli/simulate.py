@@ -154,6 +154,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["reference"] = reference
     elif args.transition is not None:
         raise UsageError("--transition applies to --setpoint steps; give --setpoint OUTPUT=V@T,... too.")
+    elif reference is not None and exp.maps is not None:  # the scenario's own: where the maps have a value, no work
+        from flatmpc.references import check_reference_in_box
+
+        check_reference_in_box(reference, exp.maps, defined_only=True)
     overrides.update(dict(args.overrides))
     from flatmpc.compare.build import build_controller
 

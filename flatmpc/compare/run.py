@@ -159,6 +159,10 @@ def compare(
 
         check_reference_in_box(reference, exp.maps)  # unknown/missing outputs, outside the box: before any run
         exp = replace(exp, scenario=replace(exp.scenario, reference=reference))
+    elif exp.scenario.reference is not None and exp.maps is not None:  # the scenario's own, as Experiment.run
+        from flatmpc.references import check_reference_in_box
+
+        check_reference_in_box(exp.scenario.reference, exp.maps, defined_only=True)
     loaded, system, scenario, maps, disturbance = exp.model, exp.system, exp.scenario, exp.maps, exp.disturbance
     road_name = exp.road_name
     Q = scenario.cost.Q_matrix(system.state_names) + 0.0

@@ -67,7 +67,8 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
 
     system = maps.system
     for k in range(t.size):
-        for sig, val in [*zip(system.states, X[k], strict=True), *zip(system.inputs, U[k], strict=True)]:
+        signals = [*zip(system.states, X[k], strict=True), *zip(system.inputs, U[k], strict=True)]
+        for j, (sig, val) in enumerate(signals):
             lo, hi = (float(v) for v in sig.range)
             if defined_only and np.isfinite(val):
                 continue
@@ -75,6 +76,24 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
                 ys = ", ".join(f"{n}={Y[k, c]:.4g}" for n, c in zip(system.output_names, output_offsets(maps),
                                                                      strict=True))
                 when = "" if k == 0 else f" from t = {t[k]:g} s"
+                if not np.isfinite(val) and j < system.nx:  # a state: the inverse state map found none
+                    raise ReferenceInputError(
+                        f"the setpoint {ys}{when} has no state in the verification box: the inverse state map "
+                        f"finds no {sig.name} for it inside [{lo:g}, {hi:g}] {sig.unit} (its state lies beyond the "
+                        "box, or at a singular point of the maps), so no controller can hold it. Choose a setpoint "
+                        "whose state lies inside the box away from the singular set (flatmpc derive reports it), or "
+                        "widen the states' ranges in the model."
+                    )
+                beyond = [(st, xv) for st, xv in zip(system.states, X[k], strict=True)
+                          if np.isfinite(xv) and not float(st.range[0]) <= xv <= float(st.range[1])]
+                if not np.isfinite(val) and beyond:  # the input map has no value where the state is off the box
+                    st, xv = beyond[0]
+                    raise ReferenceInputError(
+                        f"the setpoint {ys}{when} has no {sig.name}: it maps to {st.name} = {xv:.4g} {st.unit}, "
+                        f"outside the verification box [{st.range[0]:g}, {st.range[1]:g}] {st.unit}, where the input "
+                        "map has no value. Choose a setpoint whose state lies inside the box, or widen the signal's "
+                        "range in the model."
+                    )
                 if not np.isfinite(val):
                     raise ReferenceInputError(
                         f"the setpoint {ys}{when} has no {sig.name}: the flatness maps have no value there (a "
