@@ -174,3 +174,22 @@ def test_a_dispersion_of_a_parameter_whose_nominal_is_zero_is_refused(tmp_path: 
     code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "out"), "--serial", "--no-progress")
     assert code == 2 and len(err) == 1 and "nominal value is 0" in err[0] and '"plant.e" = [' in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+def test_road_options_set_the_scenarios_named_road_and_refuse_an_object(tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """A "road.<option>" axis without a road name sets the scenario's own named road (our system's "bump"); a
+    scenario whose road is an object has no options to set: one line, exit 2, before any run (the options had been
+    handed to a "zero" road the spec never named)."""
+    from flatmpc.sweep import runner
+
+    named = tmp_path / "named.toml"
+    named.write_text(SPEC + '\n[grid]\n"road.height" = [0.01, 0.02]\n')
+    assert len(runner.validate(load_spec(named))) == 2
+    model = tmp_path / "object_road.py"
+    model.write_text(OWN_MODEL.read_text().replace('road="bump"', 'road=__import__("flatmpc.roads", fromlist=["Bump"])'
+                                                   '.Bump(height=0.01, length=0.1, speed=1.0, start=0.1)'))
+    spec_file = tmp_path / "object.toml"
+    spec_file.write_text(SPEC.replace(OWN_MODEL.as_posix(), model.as_posix()) + '\n[grid]\n"road.height" = [0.01]\n')
+    code, err = _cli(capsys, "sweep", str(spec_file), "--out", str(tmp_path / "out"), "--serial", "--no-progress")
+    assert code == 2 and len(err) == 1 and "road options apply to a named road" in err[0] and "Bump object" in err[0]

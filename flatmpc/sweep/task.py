@@ -95,6 +95,23 @@ def _experiment_def(spec: SweepSpec, values: Mapping[str, Any]) -> dict[str, Any
             "noise": noise, "reference": _plain(spec.reference) if spec.reference is not None else None}
 
 
+def scenario_road_name(model: str, scenario: str | None) -> str:
+    """The named road of the model's scenario, which a sweep's ``road.<option>`` axes configure (without a
+    ``road`` axis or key); a scenario whose road is an object (or none) has no options to set: SpecError."""
+    from flatmpc.experiment import default_scenario
+    from flatmpc.model_loader import load_model
+    from flatmpc.sweep.spec import SpecError
+
+    lm = load_model(model)
+    sc = lm.select_scenario(scenario, "sweep") or default_scenario(lm.system)
+    if isinstance(sc.road, str):
+        return sc.road
+    what = "no road" if sc.road is None else f"a {type(sc.road).__name__} object"
+    raise SpecError(f"road options apply to a named road (flatmpc.roads.make_road), and the scenario of {lm.name!r} "
+                    f"has {what}; name the road too (\"road\" = [\"bump\"] under [grid], or road = \"...\"), or "
+                    "give the disturbance's options in the model file.")
+
+
 def build_experiment(definition: Mapping[str, Any]) -> Any:
     """The Experiment of one experiment definition (see :func:`_experiment_def`), uncached."""
     from flatmpc.experiment import Experiment
@@ -104,7 +121,8 @@ def build_experiment(definition: Mapping[str, Any]) -> Any:
     d = definition
     road = d["road"]
     if d["road_options"]:
-        road = make_road(road if road is not None else "zero", **d["road_options"])
+        road = make_road(road if road is not None else scenario_road_name(d["model"], d["scenario_name"]),
+                         **d["road_options"])
     meas = None
     if d["noise"] is not None:
         n = dict(d["noise"])
