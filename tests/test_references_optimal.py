@@ -190,3 +190,40 @@ def test_a_binding_limit_of_a_dimensionless_signal_reads_without_a_unit():
         "input u at its upper limit 1 (t = 2.5 s)"
     assert str(BindingLimit("T", "state", "lower", 300.0, 1.0, "range", "K")) == \
         "state T at its lower verification range 300 K (t = 1 s)"
+
+
+def _hydraulic_press():
+    """A cylinder of our own lifting 500 kg on a progressive spring through a sqrt-law valve (supply 150 bar)."""
+    import casadi as ca
+
+    from flatmpc.system import FlatSystem, Parameter, Signal
+
+    y, w, p, u, FL = (ca.SX.sym(n) for n in ("y", "w", "p", "u", "F_L"))
+    m, A, k1, k3, c, g, V0, beta, Kv, Kl, ps = (
+        ca.SX.sym(n) for n in ("m", "A", "k1", "k3", "c", "g", "V0", "beta", "Kv", "Kl", "ps"))
+    force = 1e5 * A * p - k1 * y - k3 * y**3 - m * g - c * w - FL
+    flow = Kv * u * ca.sqrt(ps - p) - Kl * ca.sqrt(p) - A * w
+    return FlatSystem(
+        name="hydraulic_press",
+        states=[Signal(y, "m", "rod position", (0.0, 0.3)), Signal(w, "m/s", "rod speed", (-0.6, 0.6)),
+                Signal(p, "bar", "chamber pressure", (5.0, 145.0))],
+        inputs=[Signal(u, "1", "valve opening", (-0.2, 1.2))],
+        disturbances=[Signal(FL, "N", "load force", (-2000.0, 8000.0))],
+        parameters=[Parameter(m, 500.0, "kg"), Parameter(A, 2.0e-3, "m^2"), Parameter(k1, 5.0e4, "N/m"),
+                    Parameter(k3, 5.0e5, "N/m^3"), Parameter(c, 2000.0, "N s/m"), Parameter(g, 9.81, "m/s^2"),
+                    Parameter(V0, 1.0e-4, "m^3"), Parameter(beta, 1.4e4, "bar"),
+                    Parameter(Kv, 1.0e-4, "m^3/s/sqrt(bar)"), Parameter(Kl, 4.5e-5, "m^3/s/sqrt(bar)"),
+                    Parameter(ps, 150.0, "bar")],
+        dynamics=[w, force / m, beta / (V0 + A * y) * flow],
+        flat_output=[y], output_names=["height"],
+    )
+
+
+def test_an_infeasible_plan_names_the_limit_that_binds_not_the_least_violations_worst():
+    """A 10 cm lift in 0.3 s: the valve's opening binds (at the shortest feasible 0.52 s too), while the
+    least-violation plan spreads its excess and leaves the pressure limit by 11 widths; the message and the
+    error's limit name the valve (they had named the pressure)."""
+    maps = derive_flatness(_hydraulic_press())
+    with pytest.raises(PlanInfeasibleError, match=r"u cannot stay within its limit \(the least-violation plan") as e:
+        plan_optimal(maps, {"height": 0.1}, {"height": 0.2}, T=0.3, limits={"u": (0.0, 1.0), "p": (0.0, 140.0)})
+    assert e.value.limit == "u" and e.value.T_min > 0.3

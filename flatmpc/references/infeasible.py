@@ -97,6 +97,13 @@ def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> P
     except PlanInfeasibleError as exc:
         return PlanInfeasibleError(f"{where}: no plan over T = {T:g} s stays within every limit: {what}; {exc}",
                                    T=T, limit=limit)
+    binding = list(dict.fromkeys(b.signal for b in bind))
+    if worst and binding and limit not in binding:
+        # the least-violation plan spreads its excess over the limits: name what binds where a plan exists
+        what = (f"{', '.join(binding)} cannot stay within {'its limit' if len(binding) == 1 else 'their limits'} "
+                f"(the least-violation plan over T spreads its excess; it leaves {limit} by {worst[1]:.3g} of its "
+                "width)")
+        limit = binding[0]
     limit = limit or (bind[0].signal if bind else "")
     at = f", where {'; '.join(str(b) for b in bind)} binds" if bind else ""
     return PlanInfeasibleError(
