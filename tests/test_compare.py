@@ -74,3 +74,11 @@ def test_the_header_names_the_horizons_the_overrides_give():
     res = compare("quarter_car", ["mpc-df", "passive"], duration=0.02, overrides={"mpc-df": {"Np": 40}})
     line = next(h for h in res.header if h.startswith("cost:"))
     assert line.endswith("Np = 20 (mpc-df: 40 by the overrides)"), line
+
+
+def test_the_header_says_a_given_reference_replaces_the_scenarios():
+    from flatmpc.references import Setpoint
+
+    res = compare("quarter_car", ["passive"], duration=0.02, reference=Setpoint({"L": 0.0}))
+    assert any(h.startswith("reference Setpoint(L=0)") and "replaces the scenario's" in h for h in res.header), \
+        res.header

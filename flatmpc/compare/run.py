@@ -172,6 +172,8 @@ def compare(
     tb = scenario.Ts if budget is None else float(budget)
     lim = exp.limits
     header = _header(exp, asked, overrides) + (() if length_note is None else (length_note,))
+    if reference is not None:  # the scenario's description above speaks of its own reference, if any
+        header += (f"reference {reference!r} (given: it replaces the scenario's)",)
     units = {n: s.unit for n, s in zip(system.state_names + system.input_names,
                                         (*system.states, *system.inputs), strict=True)}
     units.update({q.name: q.unit for q in system.quantities})
