@@ -260,3 +260,22 @@ def test_cli_exports_highway_bump_end_to_end(tmp_path, capsys):
     assert main(["export", "quarter_car", "--scenario", "highway_bump", "--out", str(out), "--check"]) == 0
     text = capsys.readouterr().out
     assert "PASS" in text and "daqp/ (" in text and "ctypes replay" in text
+
+
+@needs_cc
+@compiled
+@pytest.mark.slow  # an export's compile and its check
+def test_cli_exports_a_setpoint_given_on_the_command_line(tmp_path, capsys):
+    """export --setpoint as simulate's: the exported step tracks it (a stepped setpoint: a run-time input of the
+    replay) and --check replays the Python controller on it."""
+    from flatmpc.cli import main
+
+    out = tmp_path / "sp"
+    assert main(["export", str(HERE / "models_rows" / "drag_cart.py"), "--out", str(out),
+                 "--setpoint", "position=0@0,0.3@1", "--check"]) == 0
+    text = capsys.readouterr().out
+    assert "PASS" in text
+    rec = read_replay(next(out.glob("*.bin")))
+    assert rec.ref is not None and np.ptp(rec.ref[:, 0]) > 0.2  # the step to 0.3 m is in the recording
+    assert main(["export", str(HERE / "models_rows" / "drag_cart.py"), "--out", str(tmp_path / "bad"),
+                 "--setpoint", "nope=1"]) == 2

@@ -35,7 +35,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from flatmpc.cli._args import UsageError, add_x0_argument, positive_float
+from flatmpc.cli._args import UsageError, add_setpoint_arguments, add_x0_argument, positive_float, setpoint_reference
 from flatmpc.cli._args import assignment as _assignment
 
 if TYPE_CHECKING:
@@ -62,6 +62,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=positive_float, default=None,
                         help="length of the recorded closed-loop run [s] (default: the scenario's)")
     add_x0_argument(parser)  # the recorded run's start
+    add_setpoint_arguments(parser)  # the reference the exported step tracks (data, or a run-time input when it moves)
     parser.add_argument("--no-replay", action="store_true", help="do not simulate or write replay.bin")
     parser.add_argument("--check", action="store_true",
                         help="compile the library and replay the recorded run through it (needs a C compiler)")
@@ -91,6 +92,12 @@ def run(args: argparse.Namespace) -> int:
     overrides.setdefault("engine", "python")
     exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, x0=args.x0,
                                 command="export")
+    reference = setpoint_reference(args, exp.maps)  # checked against the maps' box before any work
+    if reference is not None:  # the controller tracks it, and the recorded run is of that reference
+        from dataclasses import replace
+
+        overrides["reference"] = reference
+        exp = replace(exp, scenario=replace(exp.scenario, reference=reference))
     from flatmpc.compare.build import build_controller
 
     controller = build_controller(exp, args.controller, overrides, given=given)  # a refused --set value: exit 2
