@@ -395,12 +395,10 @@ class CEngineMixin:
     def _c_reference(self, t: float) -> None:
         """The reference's terms for this step, into the C state (:class:`~.references.ReferenceTracker`):
         g0s (linear map), or x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
-        moved = self._tracker.update(t) | self._tracker.hold(self._engine.dbar)
-        if self.linear:
-            if moved:
-                self._refresh_reference_terms()
+        if not self._tracker.moved(t, self._engine.dbar):  # (x_ref follows a previewed dbar: moved every step)
             return
-        if not (moved or self._engine.n_preview):  # x_ref depends on the previewed dbar (read in _step_c)
+        if self.linear:
+            self._refresh_reference_terms()
             return
         self._ref_states()
         self._engine.vref[:] = self._tracker.V

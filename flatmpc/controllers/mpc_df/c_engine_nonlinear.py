@@ -230,8 +230,7 @@ class NonlinearEngine:
             self.dbar[...] = dbar
         if self._preview:
             c._read_preview(preview)  # checked, into the C state (_dpred is its view)
-        tr = c._tracker
-        if tr is not None and tr.live and (tr.update(t) | tr.hold(self.dbar) or (self._preview and nb)):
+        if c._tracker is not None and c._tracker.moved(t, self.dbar):
             c._ref_states()  # x_ref into the C state (the tracker's X is its view)
             self._refV[:] = c._tracker.V
             self._Zref[:] = c._tracker.Z.reshape(-1)

@@ -90,8 +90,7 @@ class NonlinearMapMixin:
         S, Dr = self._linearize(x, dbar, z)
         if self.preview_model:
             self._read_preview(preview)
-        tr = self._tracker
-        if tr is not None and tr.live and (tr.update(t) | tr.hold(dbar) or (self.preview_model and self.n_dbar)):
+        if self._tracker is not None and self._tracker.moved(t, dbar):
             self._ref_states()
         t1 = time.perf_counter()
         self.state.last_unconstrained = False

@@ -198,8 +198,7 @@ class CompiledNonlinearMixin:
         if self._nl_pv is not None:
             self._read_preview(preview)
             self._nl_pv[:] = self._dpred
-        tr = self._tracker
-        if tr is not None and tr.live and (tr.update(t) | tr.hold(self._nl_d) or self._nl_pv is not None):
+        if self._tracker is not None and self._tracker.moved(t, self._nl_d):
             self._ref_states()
         if self._nl_vref is not None:
             self._nl_vref[:] = self._tracker.V

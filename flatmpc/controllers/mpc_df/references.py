@@ -20,8 +20,8 @@ and what the step reads from it:
   the state map's move Dr dbar: 5 cm on a 1 m lane change, 0.13 K on a furnace zone). A C step binds X
   to its own input buffer (:meth:`bind_states`): the tracker then writes x_ref there.
 
-Per step the owner calls :meth:`update` (both readers; True when the buffer changed) and :meth:`hold`
-while :attr:`live`; a constant reference (and, on a nonlinear map, no disturbance) is read once, at
+Per step the owner calls :meth:`moved` (both readers and the held dbar; True when the terms or x_ref are
+to be recomputed); a constant reference (and, on a nonlinear map, no disturbance) is read once, at
 construction. :meth:`warm_start` is the QP's start before any plan exists.
 
 The C step with rows (:mod:`.c_engine_rows`) copies :attr:`buf` into its state when the readers
@@ -89,7 +89,8 @@ class ReferenceTracker:
         self.holds_dbar = bool(not linear and not preview_states and n_dbar)
         """Whether x_ref holds the current dbar over the horizon (:meth:`hold`)."""
         self._D = np.zeros((Np, n_dbar)) if self.holds_dbar else None
-        self.live = not self.z.constant or (not linear and preview_states) or self.holds_dbar
+        self._follows_preview = not linear and preview_states  # x_ref anew every step, at the previewed dbar
+        self.live = not self.z.constant or self._follows_preview or self.holds_dbar
         """Whether the step reads the reference again (else its terms are fixed after construction)."""
 
     @property
@@ -114,6 +115,12 @@ class ReferenceTracker:
             return False
         D[:] = dbar
         return True
+
+    def moved(self, t: float, dbar: np.ndarray) -> bool:
+        """One step's reading of a live tracker: both readers at time t [s] and the held dbar (n_dbar,); True
+        when the step must recompute the terms (:meth:`refresh_terms`) or x_ref (:meth:`fill_states`): the
+        buffer or the held dbar changed, or x_ref follows the previewed dbar. False when not :attr:`live`."""
+        return self.live and (self.update(t) | self.hold(dbar) or self._follows_preview)
 
     def set_terms(self, WQS: np.ndarray, Rbar: np.ndarray, Dv: np.ndarray, cost_scale: float) -> None:
         """Linear state map: K from the condensed terms (WQS = W' Qbar blockdiag(S), (NU, Np nx); Rbar
