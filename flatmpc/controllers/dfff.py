@@ -331,12 +331,13 @@ class DFFFController:
         unstable (bandwidth 20 rad/s at Ts = 10 s: 0/3500 W heater pulses at steady state, measured); the
         message gives the fastest scale of the poles for which it is stable (bisection on the radius).
         """
+        Ad, Bd = self.maps.brunovsky_discrete(float(Ts))  # the chain over one sample, once for the bisection
+
         def radius(scale: float) -> float:
             opts = (dataclasses.replace(self.options, bandwidth=self.options.bandwidth * scale)
                     if self.options.poles is None else
                     dataclasses.replace(self.options, poles=tuple(np.asarray(self.options.poles) * scale)))
             K = chain_gains(self.maps.relative_degrees, opts)
-            Ad, Bd = self.maps.brunovsky_discrete(float(Ts))
             return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
 
         rho = radius(1.0)

@@ -84,9 +84,10 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
                         "whose state lies inside the box away from the singular set (flatmpc derive reports it), or "
                         "widen the states' ranges in the model."
                     )
-                beyond = [(st, xv) for st, xv in zip(system.states, X[k], strict=True)
-                          if np.isfinite(xv) and not float(st.range[0]) <= xv <= float(st.range[1])]
-                if not np.isfinite(val) and beyond:  # the input map has no value where the state is off the box
+                beyond = [] if np.isfinite(val) else [
+                    (st, xv) for st, xv in zip(system.states, X[k], strict=True)
+                    if np.isfinite(xv) and not float(st.range[0]) <= xv <= float(st.range[1])]
+                if beyond:  # the input map has no value where the state is off the box
                     st, xv = beyond[0]
                     raise ReferenceInputError(
                         f"the setpoint {ys}{when} has no {sig.name}: it maps to {st.name} = {xv:.4g} {st.unit}, "
