@@ -18,6 +18,14 @@ typedef struct {
   double* data;
 } flatmpc_replay;
 
+/* "step k" of a test's largest difference, or "equal at every step" where every step agreed exactly (k < 0);
+ * buf (n chars) holds the text of the first. */
+static inline const char* flatmpc_replay_at_step(long k, char* buf, size_t n) {
+  if (k < 0) return "equal at every step";
+  snprintf(buf, n, "step %ld", k);
+  return buf;
+}
+
 static int flatmpc_replay_load(const char* path, flatmpc_replay* r) {
   double h[9];
   size_t n;
