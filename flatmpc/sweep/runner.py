@@ -94,9 +94,9 @@ def validate(spec: SweepSpec) -> list[Row]:
                 params[r.key.split(".", 1)[1]].check(v, f"ranges.{r.key}:")
     road_axes = [a.key for a in (*spec.grid, *spec.ranges) if a.prefix == "road"]
     if any(k.startswith("road.") for k in road_axes) and spec.road is None and "road" not in road_axes:
-        from flatmpc.sweep.task import scenario_road_name
+        from flatmpc.sweep.task import named_road
 
-        scenario_road_name(spec.model, spec.scenario)  # options of the scenario's own road: it must be a named one
+        named_road(exp.scenario.road, exp.model.name)  # options of the scenario's own road: it must be a named one
     if spec.noise is not None:
         spec.noise.check_names(exp.system.state_names, exp.system.disturbance_names, exp.maps.n_dbar_orders)
     if spec.reference is not None:  # every flat output named, and only those

@@ -95,19 +95,15 @@ def _experiment_def(spec: SweepSpec, values: Mapping[str, Any]) -> dict[str, Any
             "noise": noise, "reference": _plain(spec.reference) if spec.reference is not None else None}
 
 
-def scenario_road_name(model: str, scenario: str | None) -> str:
-    """The named road of the model's scenario, which a sweep's ``road.<option>`` axes configure (without a
-    ``road`` axis or key); a scenario whose road is an object (or none) has no options to set: SpecError."""
-    from flatmpc.experiment import default_scenario
-    from flatmpc.model_loader import load_model
+def named_road(road: Any, model_name: str) -> str:
+    """``road``, a scenario's road, as the name a sweep's ``road.<option>`` axes configure (without a ``road``
+    axis or key); an object (or no road) has no options to set: SpecError."""
     from flatmpc.sweep.spec import SpecError
 
-    lm = load_model(model)
-    sc = lm.select_scenario(scenario, "sweep") or default_scenario(lm.system)
-    if isinstance(sc.road, str):
-        return sc.road
-    what = "no road" if sc.road is None else f"a {type(sc.road).__name__} object"
-    raise SpecError(f"road options apply to a named road (flatmpc.roads.make_road), and the scenario of {lm.name!r} "
+    if isinstance(road, str):
+        return road
+    what = "no road" if road is None else f"a {type(road).__name__} object"
+    raise SpecError(f"road options apply to a named road (flatmpc.roads.make_road), and the scenario of {model_name!r} "
                     f"has {what}; name the road too (\"road\" = [\"bump\"] under [grid], or road = \"...\"), or "
                     "give the disturbance's options in the model file.")
 
@@ -121,8 +117,14 @@ def build_experiment(definition: Mapping[str, Any]) -> Any:
     d = definition
     road = d["road"]
     if d["road_options"]:
-        road = make_road(road if road is not None else scenario_road_name(d["model"], d["scenario_name"]),
-                         **d["road_options"])
+        if road is None:  # the scenario's own road
+            from flatmpc.experiment import default_scenario
+            from flatmpc.model_loader import load_model
+
+            lm = load_model(d["model"])
+            road = named_road((lm.select_scenario(d["scenario_name"]) or default_scenario(lm.system)).road,
+                              lm.name)
+        road = make_road(road, **d["road_options"])
     meas = None
     if d["noise"] is not None:
         n = dict(d["noise"])
