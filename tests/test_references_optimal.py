@@ -190,6 +190,12 @@ def test_a_binding_limit_of_a_dimensionless_signal_reads_without_a_unit():
         "input u at its upper limit 1 (t = 2.5 s)"
     assert str(BindingLimit("T", "state", "lower", 300.0, 1.0, "range", "K")) == \
         "state T at its lower verification range 300 K (t = 1 s)"
+    from flatmpc.references.plan_limits import LimitViolation
+
+    assert str(LimitViolation("u", "input", "1", 0.0, 1.0, 0.5, 0.7, 1.25, "limit")) == \
+        "input u leaves [0, 1] at t = 0.5 s (worst 1.25 at t = 0.7 s) [limit]"
+    assert str(LimitViolation("P", "input", "W", 0.0, 10.0, 0.5, 0.7, 12.5)) == \
+        "input P leaves [0, 10] W at t = 0.5 s (worst 12.5 W at t = 0.7 s)"
 
 
 def _hydraulic_press():

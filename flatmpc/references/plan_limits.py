@@ -25,7 +25,12 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
-__all__ = ["LimitViolation", "limit_layers", "quantities_along", "violations"]
+__all__ = ["LimitViolation", "limit_layers", "quantities_along", "violations", "with_unit"]
+
+
+def with_unit(text: str, unit: str) -> str:
+    """``"<text> <unit>"``; a dimensionless unit ("1", "-" or none) leaves the number alone (not "1 1")."""
+    return text if unit in ("", "1", "-") else f"{text} {unit}"
 
 
 @dataclass(frozen=True)
@@ -66,11 +71,12 @@ class LimitViolation:
     def __str__(self) -> str:
         src = {"limit": " [limit]", "range": " [verification range]"}.get(self.source, "")
         if not np.isfinite(self.value):  # the plan's flat coordinates have no state (or input) there
-            return (f"{self.kind} {self.signal} leaves [{self.lo:g}, {self.hi:g}] {self.unit} at t = "
+            return (f"{self.kind} {self.signal} leaves {with_unit(f'[{self.lo:g}, {self.hi:g}]', self.unit)} at t = "
                     f"{self.t_first:.4g} s and has no value at t = {self.t_worst:.4g} s: the plan leaves the region "
                     f"where the flatness maps have a solution (too fast a motion){src}")
-        return (f"{self.kind} {self.signal} leaves [{self.lo:g}, {self.hi:g}] {self.unit} at t = {self.t_first:.4g} s "
-                f"(worst {self.value:.4g} {self.unit} at t = {self.t_worst:.4g} s){src}")
+        return (f"{self.kind} {self.signal} leaves {with_unit(f'[{self.lo:g}, {self.hi:g}]', self.unit)} at t = "
+                f"{self.t_first:.4g} s (worst {with_unit(f'{self.value:.4g}', self.unit)} at t = {self.t_worst:.4g} s)"
+                f"{src}")
 
 
 def _signals(system: Any) -> dict[str, tuple[str, int, str]]:

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from flatmpc.errors import ConfigurationError
+from flatmpc.references.plan_limits import with_unit
 
 __all__ = ["BindingLimit", "PlanInfeasibleError", "PlanReport"]
 
@@ -76,8 +77,7 @@ class BindingLimit:
     unit: str = ""
 
     def __str__(self) -> str:
-        # the bound with its unit; a dimensionless one ("1", "-" or none) is the number alone
-        bound = f"{self.bound:g}" + (f" {self.unit}" if self.unit not in ("", "1", "-") else "")
+        bound = with_unit(f"{self.bound:g}", self.unit)
         if self.source == "singular":
             return (f"{self.kind} {self.signal} at its {self.side} limit {bound} where the plan "
                     f"passes a singular point of the maps (t = {self.t:.4g} s: a shorter plan needs more there)")
