@@ -1,0 +1,93 @@
+"""A tank fed through an inline heater, started on its singular set (pump off, F = 0).
+
+The heating gain is proportional to the pump flow F, a state: the decoupling matrix
+[[Kp/tau, 0], [0, F/M]] is singular at the rig's natural start (pump off, tank at ambient).
+MPC-DF and NMPC-IPOPT must leave that start within the input limits, reach the setpoint without
+offset, and MPC-DF's closed-loop cost must stay near NMPC's (measured: 7.630e5 against 7.611e5).
+The model, in natural units (kg/s, K, V), is written to a temporary file as a user writes one::
+
+    tau F' = -F + Kp up                    pump command up [V], 0..10 V
+    M cp T' = F cp (Th - T) - UA (T - Ta)  heater outlet temperature Th [K], Ta..368 K
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatmpc.compare import compare
+from flatmpc.compare.result import ComparisonResult
+
+MODEL = '''
+import casadi as ca
+from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+from flatmpc.references import Setpoint
+
+TA = 293.15
+
+
+def build():
+    F, T, up, Th = (ca.SX.sym(n) for n in ("F", "T", "up", "Th"))
+    tau, Kp, M, cp, UA, Ta = (ca.SX.sym(n) for n in ("tau", "Kp", "M", "cp", "UA", "Ta"))
+    return FlatSystem(
+        name="flow_heater",
+        states=[Signal(F, "kg/s", "pump flow", (0.0, 0.6)),
+                Signal(T, "K", "tank temperature", (280.0, 370.0), limits=(0.0, 355.0))],
+        inputs=[Signal(up, "V", "pump command", (0.0, 12.0), limits=(0.0, 10.0)),
+                Signal(Th, "K", "heater outlet temperature", (280.0, 380.0), limits=(TA, 368.0))],
+        parameters=[Parameter(tau, 3.0, "s", positive=True), Parameter(Kp, 0.05, "kg/(s V)", positive=True),
+                    Parameter(M, 200.0, "kg", positive=True), Parameter(cp, 4.18, "kJ/(kg K)", positive=True),
+                    Parameter(UA, 0.05, "kW/K", positive=True), Parameter(Ta, TA, "K")],
+        dynamics=[(-F + Kp * up) / tau, (F * cp * (Th - T) - UA * (T - Ta)) / (M * cp)],
+        flat_output=[F, T],
+        output_names=["flow", "temp"],
+    )
+
+
+def scenario():
+    return Scenario(
+        cost=CostWeights(Q={"F": 1.0 / 0.01**2, "T": 1.0 / 0.5**2}, R=[1.0 / 0.05**2, 1.0 / 0.05**2]),
+        Ts=1.0, Np=20, duration=600.0, x0={"F": 0.0, "T": TA}, road="zero",
+        reference=Setpoint({"flow": 0.3, "temp": 333.15}),
+    )
+'''
+
+LIMITS = np.array([[0.0, 293.15], [10.0, 368.0]])
+
+
+@pytest.fixture(scope="module")
+def comparison(tmp_path_factory: pytest.TempPathFactory) -> ComparisonResult:
+    path = Path(tmp_path_factory.mktemp("trial4b")) / "flow_heater.py"
+    path.write_text(MODEL)
+    return compare(str(path), ["mpc-df", "nmpc-ipopt"])
+
+
+@pytest.fixture(scope="module")
+def runs(comparison: ComparisonResult) -> dict:
+    return {r.name: r.result for r in comparison.runs}
+
+
+@pytest.mark.parametrize("name", ["mpc-df", "nmpc-ipopt"])
+def test_leaves_the_singular_start_within_the_limits(runs: dict, name: str) -> None:
+    res = runs[name]
+    u, x = np.asarray(res.u), np.asarray(res.x)
+    assert np.all(np.isfinite(u)) and np.all(np.isfinite(x))
+    assert np.all(u >= LIMITS[0] - 1e-9) and np.all(u <= LIMITS[1] + 1e-9)
+    assert u[0, 0] > 1.0  # the pump starts at once: not the last input (0 V) held on the singular set
+    assert x[3, 0] > 0.05  # flow after 3 s [kg/s]
+    assert np.all(x[:, 1] <= 355.0 + 0.05)  # the soft temperature limit holds
+
+
+@pytest.mark.parametrize("name", ["mpc-df", "nmpc-ipopt"])
+def test_reaches_the_setpoint_without_offset(runs: dict, name: str) -> None:
+    x = np.asarray(runs[name].x)
+    assert abs(x[-1, 0] - 0.3) < 1e-4  # kg/s
+    assert abs(x[-1, 1] - 333.15) < 0.01  # K
+
+
+def test_mpc_df_cost_near_nmpc(comparison: ComparisonResult) -> None:
+    J = {r.name: r.cost for r in comparison.runs}
+    assert np.isfinite(J["mpc-df"]) and J["nmpc-ipopt"] > 0
+    assert J["mpc-df"] <= 1.01 * J["nmpc-ipopt"]
