@@ -27,6 +27,7 @@ from flatmpc.model_loader import LoadedModel, load_model
 from flatmpc.roads.base import Disturbance
 from flatmpc.scenario import CostWeights, Limits, Scenario
 from flatmpc.simulation import SimulationOptions, SimulationResult, simulate
+from flatmpc.simulation.progress import ProgressCallback
 from flatmpc.system import FlatSystem
 from flatmpc.uncertainty import (
     Dispersion,
@@ -308,7 +309,8 @@ class Experiment:
         return self.options.estimator
 
     def run(
-        self, controller: Controller | str, *, realization: PlantRealization | None = None, **overrides: Any
+        self, controller: Controller | str, *, realization: PlantRealization | None = None,
+        progress: ProgressCallback | None = None, **overrides: Any
     ) -> SimulationResult:
         """Simulate a controller (or the registry's controller of that name) over the scenario.
 
@@ -320,6 +322,9 @@ class Experiment:
         ``overrides`` are the named controller's option fields; ``reference=`` (a
         :class:`~flatmpc.references.Setpoint`, a planned trajectory, or None for the flat origin)
         replaces the scenario's reference for this run.
+
+        ``progress`` is :func:`~flatmpc.simulation.simulate`'s: called with a
+        :class:`~flatmpc.simulation.progress.LoopProgress` every few seconds of a long run.
 
         A reference whose x_ref / u_ref leaves the limits (:func:`flatmpc.references.
         reference_limit_warnings`) is logged as a ``"reference_limits"`` event at step 0 of the
@@ -347,6 +352,7 @@ class Experiment:
         if realization is None and not sc.plant_parameters and sc.measurement is None:
             res = simulate(
                 self.system, ctrl, self.disturbance, sc.duration, sc.Ts, x0=self.x0, options=self.options_for(ctrl),
+                progress=progress,
             )
             return self._warn_reference(res, reference)
         r = realization if realization is not None else self.realize(0)
@@ -356,7 +362,7 @@ class Experiment:
             opts = replace(opts, sensors=opts.sensors.with_seed(r.seed))
         res = simulate(
             self.system, ctrl, self.disturbance, sc.duration, sc.Ts, x0=x0, p=r.p,
-            options=opts, model_p=self.system.p_default,
+            options=opts, model_p=self.system.p_default, progress=progress,
         )
         res = replace(res, metadata={**res.metadata, "seed": r.seed, "plant_parameters": dict(r.sampled)})
         return self._warn_reference(res, reference)

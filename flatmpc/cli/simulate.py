@@ -183,7 +183,9 @@ def run(args: argparse.Namespace) -> int:
     check_run_fits(exp, controller)  # a duration whose logs cannot fit: exit 2 before any step
     t0 = time.perf_counter()
     try:
-        result = exp.run(controller)
+        # a long run says where it is (stderr: stdout keeps the report)
+        result = exp.run(controller, progress=lambda r: print(f"  {r.line(args.controller)}", file=sys.stderr,
+                                                                 flush=True))
     except DivergenceError as exc:
         if exc.result is not None and (lost := estimate_warning(exc.result, exp.system)) is not None:
             print(f"warning: {lost}", file=sys.stderr)

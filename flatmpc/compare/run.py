@@ -88,9 +88,11 @@ def compare(
         recorded, not raised).
     progress : callable, optional
         Called with one line of text before each controller's build and run (``[i/n] name: building, then
-        N steps ...``, so that a slow one is never silent) and one after it (its build and run times,
-        step median and J); the CLI prints them. No time left is guessed: controllers differ by 100x and more
-        per step (MPC-DF against NMPC).
+        N steps ...``, so that a slow one is never silent), every few seconds of a long run (its step, the
+        time so far and left at its pace, its slowest step: :class:`~flatmpc.simulation.progress.LoopProgress`)
+        and one after it (its build and run times, step median and J); the CLI prints them. No time is guessed
+        before a controller runs (controllers differ by 100x and more per step, MPC-DF against NMPC); a long run's
+        own lines say the time left at its pace.
     input_hold : {"zoh", "inner_loop"}
         ``"zoh"`` (default): every controller drives the plant through a zero-order hold of u,
         the digital implementation for which NMPC solves the exact problem. ``"inner_loop"``:
@@ -199,7 +201,9 @@ def compare(
         t1 = time.perf_counter()
         if not runs:  # every run has the same steps: one that cannot fit is refused before the first
             check_run_fits(exp, ctrl)
-        result = exp.run(ctrl)
+        tag = f"  [{i + 1}/{len(names)}] {n}"
+        result = exp.run(ctrl, progress=None if progress is None else (
+            lambda r, tag=tag: progress(r.line(tag))))
         t2 = time.perf_counter()
         diverged = bool(result.metadata.get("diverged", False)) or any(e.kind == "divergence" for e in result.events)
         metrics = compute_metrics(result)

@@ -17,6 +17,8 @@ Call contract
   ``time.perf_counter_ns``; u copied and checked; the plant integrated over [t_k, t_k + Ts) with
   u held (``input_hold="zoh"``) or with ``controller.last_v`` held and the input map evaluated
   at every stage (``"inner_loop"``; the logged u is then the input applied at t_k).
+* ``progress`` (optional): a long loop's progress, every few seconds of wall time
+  (:mod:`~flatmpc.simulation.progress`).
 * The plant sees the disturbance at the stage times (RK4) or as a Hermite polynomial through
   d, d', d'' at both ends of the step (CVODES); the samples at the step's ends are taken
   1e-9 Ts inside the step, so that a profile with a kink or a jump in d'' on the grid gives
@@ -59,6 +61,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+import flatmpc.simulation.progress as loop_progress
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import Controller, ControllerEvent
 from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError
@@ -70,6 +73,7 @@ from flatmpc.simulation.inner_loop import _inner_loop_model
 from flatmpc.simulation.memory import check_memory
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.simulation.plant import make_plant
+from flatmpc.simulation.progress import LoopProgress, ProgressCallback
 from flatmpc.simulation.quiet import casadi_output
 from flatmpc.simulation.result import SimulationResult
 from flatmpc.simulation.sensing import _Estimation
@@ -93,6 +97,7 @@ def simulate(
     options: SimulationOptions = _DEFAULT_OPTIONS,
     model_p: np.ndarray | None = None,
     estimator: Any = None,
+    progress: ProgressCallback | None = None,
 ) -> SimulationResult:
     """Simulate ``controller`` in closed loop with the nonlinear plant of ``system``.
 
@@ -121,6 +126,10 @@ def simulate(
         use ``p``.
     estimator : {"ekf", "ukf"}, EstimatorOptions, a built estimator, or None
         Shorthand for ``options.estimator`` (replaces it when given).
+    progress : callable, optional
+        Called with a :class:`~flatmpc.simulation.progress.LoopProgress` while a long loop runs
+        (after :data:`~flatmpc.simulation.progress.FIRST_REPORT` s of wall time, then every
+        :data:`~flatmpc.simulation.progress.REPORT_EVERY` s; never for a short run).
 
     Returns
     -------
@@ -294,9 +303,19 @@ def simulate(
     if est is not None:
         est.reset(x_init)
     wall_start = time.perf_counter()
+    loop_start = perf()
+
+    def report(callback: ProgressCallback, k: int, now: int) -> None:
+        slow = int(np.argmax(times[:k]))
+        callback(LoopProgress(k, N, Ts, (now - loop_start) * 1e-9, float(times[slow]) * 1e-9, slow))
+
     def run_loop() -> SimulationResult:
         nonlocal has_v
+        next_report = loop_start + int(loop_progress.FIRST_REPORT * 1e9)
         for k in range(N):
+            if progress is not None and k and (now := perf()) >= next_report:  # a long run says where it is
+                report(progress, k, now)
+                next_report = now + int(loop_progress.REPORT_EVERY * 1e9)
             tk = k * Ts
             j = k
             if est is not None:  # the sensors on the plant, the estimator's step: what the controller sees
