@@ -162,9 +162,6 @@ def test_car_mpc_df_from_rest_with_the_engine_limit_binding_at_nmpc_cost():
     assert _cost(exp, df) == pytest.approx(_cost(exp, nm), rel=0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="the C step's closed-form check accepts a state map whose inverse is a "
-                   "Newton rootfinder (CasADi 3.8 calls it on SX symbols without raising); the export then "
-                   "writes C with '#error Code generation not supported for Newton'")
 def test_boost_rootfinder_state_map_is_refused_by_the_c_step_with_rows():
     from flatmpc.controllers.mpc_df.c_engine_nonlinear import nonlinear_engine_unsupported
 
@@ -172,3 +169,20 @@ def test_boost_rootfinder_state_map_is_refused_by_the_c_step_with_rows():
     c = exp.make_controller("mpc-df", engine="python")
     why = nonlinear_engine_unsupported(c)
     assert why is not None and "closed-form" in why
+
+
+def test_a_rootfinder_is_refused_before_any_compiler_runs(capsys):
+    # CasADi writes '#error' for a Newton rootfinder and warns on stderr: the generated source is refused with
+    # the rootfinder named, nothing of CasADi's reaches the user, and no build is attempted
+    import casadi as ca
+
+    from flatmpc.compiled.binding import generate_source
+
+    x, z = ca.SX.sym("x"), ca.SX.sym("z")
+    rf = ca.rootfinder("cubic_inverse", "newton", ca.Function("g", [x, z], [x**3 + x - z]))
+    f = ca.Function("f", [z], [rf(ca.SX(0.5), z)])
+    with pytest.raises(RuntimeError, match=r"cubic_inverse \(a Newton rootfinder\)"):
+        generate_source(f)
+    assert "CasADi" not in capsys.readouterr().err
+    ok = ca.Function("g2", [z], [z**3])
+    assert "#error" not in generate_source(ok)

@@ -28,6 +28,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from flatmpc.compiled.generatable import codegen_warnings, not_generatable
 from flatmpc.errors import DimensionError, SolverError
 
 __all__ = ["LOCK", "N_SLOTS", "check_buffers", "evaluator", "generate_source", "library"]
@@ -78,12 +79,18 @@ class _Ctx(ctypes.Structure):
 
 
 def generate_source(f: ca.Function) -> str:
-    """The C source compiled for ``f``: CodeGenerator output plus the binding layer."""
-    cg = ca.CodeGenerator(_CG_NAME, _CG_OPTS)
-    cg.add(f)
+    """The C source compiled for ``f``: CodeGenerator output plus the binding layer (RuntimeError naming what
+    CasADi cannot generate, e.g. a Newton rootfinder: :mod:`.generatable`)."""
+    with codegen_warnings() as lines:
+        cg = ca.CodeGenerator(_CG_NAME, _CG_OPTS)
+        cg.add(f)
+        src = cg.dump()
+    why = not_generatable(src, lines)
+    if why is not None:
+        raise RuntimeError(f"it calls {why}, which CasADi cannot write as C")
     slots = "\n".join(f"FLATMPC_SLOT({k})" for k in range(N_SLOTS))
     binding = _BINDING.replace("@NAME@", f.name()).replace("@NSLOT@", str(N_SLOTS)).replace("@SLOTS@", slots)
-    return cg.dump() + binding
+    return src + binding
 
 
 

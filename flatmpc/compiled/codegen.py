@@ -352,7 +352,9 @@ def _prepare(f: ca.Function) -> tuple[str, list[str], str, str]:
         raise _BuildError(str(e), fix="") from e
     except RuntimeError as e:
         reraise_interrupt(e)
-        raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}") from e
+        raise _BuildError(f"CasADi cannot generate C for {f.name()}: {str(e).strip()[:400]}",
+                          fix="Use fast_mode='buffer' (CasADi's own evaluation), or give the model maps without a "
+                          "rootfinder (closed-form expressions).") from e
     return source, compiler, identity, f"CasADi Function {f.name()!r}"
 
 

@@ -76,9 +76,13 @@ def nonlinear_engine_unsupported(c: Any) -> str | None:
     why = supported(c.maps)
     if why is not None:
         return f"{why} (the C step generates the input map)"
+    if not c.maps.input_map_explicit:  # a rootfinder: CasADi calls it from SX but cannot generate it
+        return "the input map is not a closed-form expression (the C step generates the input map)"
+    if not c.maps.state_map_explicit:
+        return "a state map whose inverse is not a closed-form expression (the C step generates from_flat)"
     try:
         _from_flat_sx(c)
-    except Exception:  # a rootfinder takes numbers only
+    except Exception:  # maps built elsewhere whose inverse takes numbers only
         return "a state map whose inverse is not a closed-form expression (the C step generates from_flat)"
     return None
 
