@@ -6,6 +6,9 @@ Call contract
 * ``_startup_events(system, controller, options) -> list[ControllerEvent]``: the loop's events at
   step 0: ``"hold_mismatch"`` (the controller predicts with another input hold than the plant's)
   and ``"unverified_maps"`` (its flatness maps failed their verification); empty when neither.
+* ``_integrator_events(system, options, Ts, x0, p)``: ``"unstable_integrator"`` at step 0 when the
+  plant's RK4 at ``options.substeps`` lets a decaying mode of df/dx grow on the box or at x0
+  (:mod:`flatmpc.stiffness`: a slider's tanh friction at rest), with the substeps that hold it.
 * ``_events_before(controller, sim_events) -> str``: the events reported so far (the
   controller's and the loop's, warnings left out) as counts by kind and the last one, for a
   divergence message; ``""`` without any.
@@ -14,14 +17,17 @@ Call contract
 
 from __future__ import annotations
 
+import numpy as np
+
 from flatmpc.controllers.base import Controller, ControllerEvent
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.system import FlatSystem
 
-WARNING_EVENTS = ("reference_limits", "hold_mismatch", "unverified_maps")
+WARNING_EVENTS = ("reference_limits", "hold_mismatch", "unverified_maps", "unstable_integrator")
 """Event kinds the command line prints as warnings: a reference outside the limits (Experiment), a
-controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0), and a
-controller built on flatness maps that failed their verification (``unverified_maps``, step 0)."""
+controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0), a
+controller built on flatness maps that failed their verification (``unverified_maps``, step 0), and a
+plant whose RK4 substeps are too long for its stiffest decaying mode (``unstable_integrator``, step 0)."""
 
 
 def _events_before(controller: Controller, sim_events: list[ControllerEvent]) -> str:
@@ -58,6 +64,38 @@ def _startup_events(system: FlatSystem, controller: Controller, options: Simulat
             f"{ver.message}. Its inputs may be wrong where the maps fail; shrink the box to where the system operates "
             "(Signal.range or derive_flatness(box=...)) and derive again.")))
     return sim_events
+
+
+def _integrator_events(system: FlatSystem, options: SimulationOptions, Ts: float, x0: np.ndarray,
+                       p: np.ndarray) -> list[ControllerEvent]:
+    """The plant's RK4 unstable on the box or at x0 (module docstring): one step-0 event, or none."""
+    if options.integrator != "rk4":
+        return []
+    from flatmpc.stiffness import box_points, stable_substeps, stiff_mode
+
+    u = np.array([0.5 * (s.range[0] + s.range[1]) for s in system.inputs], dtype=float)
+    try:
+        mode = stiff_mode(system, box_points(system, [x0]), u, np.zeros(system.nd), p)
+    except (RuntimeError, ValueError, np.linalg.LinAlgError):  # a Jacobian CasADi cannot evaluate: nothing to say
+        return []
+    h = Ts / options.substeps
+    growth = mode.growth(h)
+    if not growth > 1.0 + 1e-9:
+        return []
+    need = stable_substeps(mode, Ts, options.substeps)
+    lam = mode.largest
+    at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(system.state_names, mode.at.tolist(), strict=True))
+    return [ControllerEvent(0, 0.0, "unstable_integrator", (
+        f"the plant's RK4 ({options.substeps} substeps of {h:.3g} s) is unstable for its stiffest mode: df/dx has "
+        f"the eigenvalue {_eigenvalue(lam)} 1/s at {at} (h lambda = {h * lam.real:.3g}, RK4 keeps a "
+        f"decaying mode decaying for h lambda down to -2.79), so rounding grows {growth:.3g} times per substep "
+        f"there and the simulated plant is not the model's. Simulate with --substeps {need} "
+        f"(SimulationOptions(substeps={need})) or --integrator cvodes."))]
+
+
+def _eigenvalue(lam: complex) -> str:
+    """An eigenvalue as text: its real part alone when it is real."""
+    return f"{lam.real:.4g}" if abs(lam.imag) <= 1e-9 * abs(lam) else f"{lam.real:.4g}{lam.imag:+.4g}j"
 
 
 _SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "

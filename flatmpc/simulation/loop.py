@@ -67,7 +67,13 @@ from flatmpc.controllers.base import Controller, ControllerEvent
 from flatmpc.errors import ConfigurationError, DimensionError, DivergenceError
 from flatmpc.roads.base import Disturbance
 from flatmpc.simulation.assembly import _build_result, _with_casadi_lines
-from flatmpc.simulation.events import _SINGULAR_HINT, WARNING_EVENTS, _events_before, _startup_events
+from flatmpc.simulation.events import (
+    _SINGULAR_HINT,
+    WARNING_EVENTS,
+    _events_before,
+    _integrator_events,
+    _startup_events,
+)
 from flatmpc.simulation.grid import _backward_differences, _evaluate, _plant_disturbance, _readonly, _steps
 from flatmpc.simulation.inner_loop import _inner_loop_model
 from flatmpc.simulation.memory import check_memory
@@ -235,7 +241,7 @@ def simulate(
     u0 = ff.res.get("u0")
     held0 = ff.res.get("held")
     arg_hold = ff.arg.get("u_hold")
-    sim_events = _startup_events(system, controller, options)
+    sim_events = _startup_events(system, controller, options) + _integrator_events(system, options, Ts, x_init, p_vec)
     has_v = False
     limit_reported = False
     ushape = (nu,)

@@ -33,7 +33,7 @@ from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
 from flatmpc.controllers.mpc_df.nonlinear_compiled import CompiledNonlinearMixin
 from flatmpc.controllers.mpc_df.ocp import FlatOCP
 from flatmpc.controllers.mpc_df.options import MPCDFOptions
-from flatmpc.controllers.mpc_df.plan_sample import PlanSample
+from flatmpc.controllers.mpc_df.plan_sample import PlanSample, sample_substeps
 from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supported
 from flatmpc.controllers.mpc_df.prediction import PredictionMixin
 from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_function
@@ -97,6 +97,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.ocp = ocp = FlatOCP.build(system, maps, options, p, name)
         self.problem = prob = build_problem(ocp)
         self.state = StepState()  # what the steps carry from one to the next (.state); reset() makes a new one
+        self._n_sample_substeps: int | None = None  # the plant's samples' RK4 substeps, when first asked
         self.system, self.maps, self.options = system, maps, options
         o = options
         nx, nu, NU = ocp.nx, ocp.nu, ocp.NU
@@ -197,7 +198,8 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self._plan_sample = None
         if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
                 and plan_sample_supported(maps) is None:
-            self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
+            self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode, lazy=o.engine != "python",
+                                           substeps=self._sample_substeps())
             self._reference_functions.extend(self._plan_sample.functions)
         self._engine = None
         self._setup_engine()
@@ -211,6 +213,13 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
             "MPCDFController(system, maps, options) or make_mpc_df(...); to send it to a worker, send the frozen "
             "options (MPCDFOptions) and build it there."
         )
+
+    def _sample_substeps(self) -> int:
+        """The RK4 substeps of the plant's samples in the residual and along the plan (computed once:
+        :func:`~.plan_sample.sample_substeps`)."""
+        if self._n_sample_substeps is None:
+            self._n_sample_substeps = sample_substeps(self.system, self.options.Ts, self.p, self.ocp.x_lin)
+        return self._n_sample_substeps
 
     def _reference_function(self, f: ca.Function) -> FastFunction:
         """A per-step Function of the Python step (``f``'s inputs by name, ``p`` set): built lazily when the

@@ -10,7 +10,8 @@ current rising from 1 mA to 0.9 A inside one sample), the chain linearized at ea
     x_{i+1} = F(x_i, u_i, d_i),   u_i = input_map(x_i, v_i, dbar_i)      i = 0 .. Np-1, x_0 = x(k)
     A_i = d x_{i+1} / d x_i,      B_i = d x_{i+1} / d v_i                (u_i's dependence on x_i included)
 
-with F the simulator's integration of one sample (RK4, :data:`SUBSTEPS` substeps, u and d held),
+with F the simulator's integration of one sample (RK4, :data:`SUBSTEPS` substeps, more where the plant is
+stiff: :func:`sample_substeps`; u and d held),
 d_i the disturbance's value in dbar_i. ``X (Np, nx)`` = x(k+1 .. k+Np) and ``W3 = dX/dV`` (Np, nx,
 Np*nu), the blocks ``A_i .. A_{j+1} B_j`` (:func:`~.condensing.varying_prediction`), are the
 condensed prediction linearized at the plan: :func:`~.iterated.iterate` then runs a real-time
@@ -31,11 +32,26 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import varying_prediction
 from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.stiffness import box_points, stable_substeps, stiff_mode
+from flatmpc.system import FlatSystem
 
-__all__ = ["SUBSTEPS", "PlanSample", "supported"]
+__all__ = ["SUBSTEPS", "PlanSample", "sample_substeps", "supported"]
 
 SUBSTEPS = 4
-"""RK4 substeps of one sample (the simulator's default integration)."""
+"""RK4 substeps of one sample (the simulator's default integration), where RK4 is stable at them
+(:func:`sample_substeps`)."""
+
+
+def sample_substeps(system: FlatSystem, Ts: float, p: np.ndarray, x_lin: np.ndarray) -> int:
+    """The RK4 substeps of the controller's samples of the plant (these, and the residual's along the plan,
+    :mod:`.prediction`): :data:`SUBSTEPS`, the simulator's default, doubled until RK4 keeps every decaying mode of
+    df/dx over the box (and at the operating point ``x_lin``) decaying (:mod:`flatmpc.stiffness`). A stiff plant
+    (tanh friction at rest: lambda = -7500 1/s, Ts = 2 ms) takes more: at 4 its sample multiplied rounding by
+    about 200 per step, and the Python and the C step, equal to rounding, drifted apart by 2 %."""
+    u = np.array([0.5 * (s.range[0] + s.range[1]) for s in system.inputs], dtype=float)
+    d = np.zeros(system.nd)
+    mode = stiff_mode(system, box_points(system, [x_lin]), u, d, np.asarray(p, dtype=float))
+    return stable_substeps(mode, Ts, SUBSTEPS)
 
 
 def supported(maps: FlatnessMaps) -> str | None:
@@ -70,18 +86,20 @@ class PlanSample:
         Evaluation path (:class:`~flatmpc.compiled.fast.FastFunction`).
     lazy : bool
         Compiled only when prepared (``FastFunction(lazy=True)``: beside a C step, :attr:`functions`).
+    substeps : int
+        RK4 substeps of a sample (:func:`sample_substeps`).
     """
 
     def __init__(self, maps: FlatnessMaps, Ts: float, Np: int, p: np.ndarray, fast_mode: str,
-                 lazy: bool = False) -> None:
+                 lazy: bool = False, substeps: int = SUBSTEPS) -> None:
         s = maps.system
         nx, nu, nb, nd = s.nx, s.nu, maps.n_dbar, s.nd
         x, v, db, pp = ca.SX.sym("x", nx), ca.SX.sym("v", nu), ca.SX.sym("dbar", nb), ca.SX.sym("p", s.n_p)
         u = maps.input_map(x, v, db, pp)
         d = db[:nd] if nd else ca.SX.zeros(0)  # dbar is derivative-major: its first nd entries are d
-        h = float(Ts) / SUBSTEPS
+        h = float(Ts) / substeps
         xk = x
-        for _ in range(SUBSTEPS):
+        for _ in range(substeps):
             k1 = s.f(xk, u, d, pp)
             k2 = s.f(xk + 0.5 * h * k1, u, d, pp)
             k3 = s.f(xk + 0.5 * h * k2, u, d, pp)

@@ -40,7 +40,8 @@ from flatmpc.errors import ConfigurationError
 __all__ = ["PLAN_BEYOND_LIMITS", "PredictionMixin"]
 
 _RESIDUAL_SUBSTEPS = 4
-"""RK4 substeps of the plant's sample in the residual (the simulator's default integration)."""
+"""RK4 substeps of the plant's sample in the residual (the simulator's default integration), more where RK4 is
+unstable at them on the box (:func:`~.plan_sample.sample_substeps`)."""
 
 
 PLAN_BEYOND_LIMITS = 1.0
@@ -157,9 +158,9 @@ class PredictionMixin:
                 self._setup_residual()
 
     def _setup_residual(self) -> None:
-        """The plant's exact sample at the plan's stages (module docstring): a mapped RK4 (4 substeps, u held,
-        d the Hermite polynomial of d and its previewed derivatives, or the quadratic through three previewed
-        samples when dbar holds d alone)."""
+        """The plant's exact sample at the plan's stages (module docstring): a mapped RK4 (4 substeps, more on a
+        stiff plant, u held, d the Hermite polynomial of d and its previewed derivatives, or the quadratic through
+        three previewed samples when dbar holds d alone)."""
         s, Np, nd = self.system, self.Np, self.system.nd
         x, u, p = ca.SX.sym("x", s.nx), ca.SX.sym("u", s.nu), ca.SX.sym("p", s.n_p)
         K = min(self.maps.n_dbar_orders, 3) if nd else 0
@@ -180,7 +181,7 @@ class PredictionMixin:
                 return d0 + a1 * tau + a2 * tau**2
 
             dsyms = [d0, a1, a2]
-        n_sub = _RESIDUAL_SUBSTEPS
+        n_sub = self._sample_substeps()  # the simulator's 4, more on a stiff plant (.plan_sample)
         h = Ts / n_sub
 
         def f(xx: ca.SX, tau: float) -> ca.SX:
