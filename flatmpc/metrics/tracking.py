@@ -19,9 +19,10 @@ Call contract
   ``|e_k| <= band_i`` for every later sample, with band_i = ``band * |step_i|`` (step_i the
   change of y_ref,i at ``since``, or ``y_ref,i - y_i(t_0)`` for a constant reference) or
   ``band_abs[name]`` in the output's unit. Without a step (the run starts on a constant
-  reference) the scale is the output's verification range width (when it is a state), else
-  ``|y_ref,i|``. ``inf`` when the run ends outside the band (the table says "not settled"
-  with the final error).
+  reference, or the step is within 1024 float spacings of the output's magnitude, i.e. rounding:
+  a setpoint typed as 0.0032 * 590 against the value computed from x0) the scale is the output's
+  verification range width (when it is a state), else ``|y_ref,i|``. ``inf`` when the run ends
+  outside the band (the table says "not settled" with the final error).
 * ``tracking_cost`` is the stage cost MPC-DF and NMPC minimise with a reference,
   ``J = sum_{k=0}^{N-1} (x_k - x_ref,k)' Q (x_k - x_ref,k) + (v_k - v_ref,k)' R (v_k - v_ref,k)
   + q_k' W q_k`` with ``x_ref,k = from_flat(z_ref(t_k), dbar_k)`` and v_ref at t_k (weighted
@@ -41,6 +42,9 @@ from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionErro
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.metrics.core import _weight_matrix
 from flatmpc.references.base import BoundReference, output_offsets
+
+# a step within this many float spacings of the output's magnitude is rounding's, not a step
+_ROUNDING_STEPS = 1024
 
 __all__ = ["TrackingMetrics", "TrackingStats", "tracking_cost", "tracking_errors", "tracking_metrics",
            "tracking_table"]
@@ -178,6 +182,17 @@ def _output_changes(bound: BoundReference, cols: Sequence[int], t0: float, t_end
     return last
 
 
+def _rounding_step(step: float, after: float, before: float, width: float) -> bool:
+    """Whether a reference step is no step: zero, or within rounding of the output's magnitude.
+
+    Magnitude: the larger of ``|after|``, ``|before|`` and the output's range width (NaN when it has
+    none) [output unit]; a step up to ``_ROUNDING_STEPS`` times its spacing of floats (e.g. a setpoint
+    0.0032 * 590 against the initial value computed from x0) is rounding's.
+    """
+    size = max(abs(float(after)), abs(float(before)), float(width) if math.isfinite(width) else 0.0)
+    return not (step > _ROUNDING_STEPS * float(np.spacing(size)))
+
+
 def _range_width(maps: FlatnessMaps, i: int) -> float:
     """The verification range width of flat output i when it is a state (NaN otherwise)."""
     import casadi as ca
@@ -254,10 +269,11 @@ def tracking_metrics(
         else:  # a constant reference: the step is from the output's initial value
             before = float(y[0, i])
         step = abs(after[i] - before)
+        width = _range_width(maps, i)
         if band_abs and name in band_abs:
             b = float(band_abs[name])
-        else:  # no step (started on a constant reference): the output's range, else its size, sets the scale
-            scale = step if step > 0 else _range_width(maps, i)
+        else:  # no step (or one of rounding's size): the output's range, else its size, sets the scale
+            scale = step if not _rounding_step(step, after[i], before, width) else width
             if not (scale > 0):
                 scale = abs(float(after[i])) or float(np.max(np.abs(e[:, i])))
             b = band * scale
