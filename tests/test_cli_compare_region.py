@@ -38,7 +38,8 @@ def test_a_loop_that_leaves_its_region_fails_compare_as_it_fails_simulate(tmp_pa
     model.write_text(LAG)
     assert main(["compare", "--model", str(model), "--controllers", "passive,lqr", "--out", str(tmp_path)]) == 1
     out, err = capfd.readouterr()
-    assert "warning: passive: the closed loop left the operating region: x reached 3.6" in out, out
+    assert "warning: passive: the closed loop left the operating region: x reached 3.6" in err, err
+    assert "warning:" not in out  # every warning on stderr, the table on stdout
     errors = [ln for ln in err.splitlines() if ln.startswith("flatmpc compare: error:")]
     assert len(errors) == 1 and "passive left the operating region" in errors[0] and "lqr" not in errors[0], err
     assert list(tmp_path.glob("compare_*.csv"))  # the table is kept

@@ -68,14 +68,14 @@ def test_an_unreachable_setpoint_is_warned_in_the_result_and_the_cli(capsys):
     # a step later in the run is checked at its value; one line per signal in the CLI
     assert main(["simulate", "--model", MODEL, "--controller", "dfff", "--setpoint", "y1=1",
                  "--setpoint", "y2=1@0,4.5@0.5", "--duration", "1"]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("warning:")]
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("warning:")]  # on stderr
     assert len(lines) == 1 and "input u2 = 1.061 m/s at t = 0.5 s" in lines[0]
 
 
 def test_compare_prints_the_unreachable_setpoint_warning_once(capsys):
     assert main(["compare", "--model", MODEL, "--controllers", "mpc-df,dfff", "--duration", "0.5",
                  "--setpoint", "y1=5", "--setpoint", "y2=1"]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("warning:")]
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("warning:")]  # on stderr
     assert len(lines) == 1 and "input u1 = 1.118 m/s" in lines[0]
 
 

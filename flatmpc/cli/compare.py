@@ -96,7 +96,9 @@ def _overrides(sets: list[tuple[str, str, object]]) -> dict[str, dict[str, objec
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the comparison described by ``args``; returns the exit code."""
+    """Run the comparison described by ``args``; returns the exit code (warnings on stderr, as every command's)."""
+    import sys
+
     from flatmpc.compare import compare
     from flatmpc.controllers.registry import controller_names
     from flatmpc.errors import UnknownOptionError
@@ -126,13 +128,13 @@ def run(args: argparse.Namespace) -> int:
         if (why := engine_note(r.name, r.result.metadata)) is not None:
             print(f"note: {why}")
         if (warn := r.result.metadata.get("controller_warning")) is not None:
-            print(f"warning: {warn}")
+            print(f"warning: {warn}", file=sys.stderr)
     if res.runs and (fast := estimator_bandwidth_warning(res.maps.system, res.runs[0].result.metadata,
                                                            res.Ts)) is not None:
-        print(f"warning: {fast}")
+        print(f"warning: {fast}", file=sys.stderr)
     for r in res.runs:
         if (lost := estimate_warning(r.result, res.maps.system)) is not None:
-            print(f"warning: {r.name}: {lost}")
+            print(f"warning: {r.name}: {lost}", file=sys.stderr)
     from flatmpc.simulation.loop import WARNING_EVENTS
 
     said: dict[str, list[str]] = {}  # one line per message; one naming its controller is said once for all
@@ -144,20 +146,10 @@ def run(args: argparse.Namespace) -> int:
     for msg, names in said.items():
         who = [n for n in dict.fromkeys(names) if n]
         print(f"warning: {msg}" if not who else f"warning: {who[0]} {msg}" if len(who) == 1
-              else f"warning: {', '.join(who)}: each {msg}")
-    import numpy as np
+              else f"warning: {', '.join(who)}: each {msg}", file=sys.stderr)
 
-    from flatmpc.controllers.registry import fallback_warning
-
-    reads = {r.name: int(r.result.metadata.get("controller_n_preview", 0)) for r in res.runs}
-    if any(reads.values()) and not all(reads.values()) and res.runs and res.runs[0].result.d.size \
-            and np.any(res.runs[0].result.d != 0.0):
-        blind = [n for n, k in reads.items() if not k]
-        ahead = [f"{n} ({k} samples)" for n, k in reads.items() if k]
-        print(f"note: {', '.join(ahead)} read the disturbance ahead, {', '.join(blind)} only its present value: "
-              "the comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead.")
     from flatmpc.cli._replaced import replaced_input_warning
-    from flatmpc.controllers.registry import region_warning
+    from flatmpc.controllers.registry import fallback_warning, region_warning
 
     system = res.maps.system if res.maps is not None else None
     if system is None and res.runs:
@@ -167,13 +159,13 @@ def run(args: argparse.Namespace) -> int:
     fell_back, replaced, left = [], [], []
     for r in res.runs:
         if (fb := fallback_warning(r.name, r.result.events, r.result.n_steps)) is not None:
-            print(f"warning: {fb}")
+            print(f"warning: {fb}", file=sys.stderr)
             fell_back.append(r.name)
         elif (rep := replaced_input_warning(r.name, r.result.events, r.result.n_steps)) is not None:
-            print(f"warning: {rep}")
+            print(f"warning: {rep}", file=sys.stderr)
             replaced.append(r.name)
         if not r.diverged and (lost := region_warning(r.name, system, r.result.x)) is not None:
-            print(f"warning: {lost}")  # the same rule as simulate's
+            print(f"warning: {lost}", file=sys.stderr)  # the same rule as simulate's
             left.append(r.name)
     if res.tracking:
         from flatmpc.metrics import tracking_table
@@ -190,8 +182,6 @@ def run(args: argparse.Namespace) -> int:
     failed += [f"{n} left the operating region" for n in left]
     failed += [f"{r.name} refused the configuration" for r in res.refused]
     if failed:
-        import sys
-
         sys.stdout.flush()
         print(f"flatmpc compare: error: {'; '.join(failed)} (the lines above say why); the table and the files "
               "hold every controller that ran.", file=sys.stderr)

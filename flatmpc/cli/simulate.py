@@ -200,14 +200,14 @@ def run(args: argparse.Namespace) -> int:
 
     for e in result.events:
         if e.kind in WARNING_EVENTS:
-            print(f"warning: {e.message}")
+            print(f"warning: {e.message}", file=sys.stderr)
     from flatmpc.cli._replaced import replaced_input_warning
     from flatmpc.controllers.registry import fallback_warning
 
     fb = (fallback_warning(controller.name, result.events, result.n_steps)
           or replaced_input_warning(controller.name, result.events, result.n_steps))
     if fb is not None:
-        print(f"warning: {fb}")
+        print(f"warning: {fb}", file=sys.stderr)
 
     st = result.step_time
     driven = f"over road {getattr(road, 'name', road_name)!r}" if exp.system.nd else "(no disturbance input)"

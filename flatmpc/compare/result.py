@@ -239,9 +239,22 @@ class ComparisonResult:
             out.append(("estimator step p99", "ms", [None if e is None else 1e3 * e.step_p99 for e in ests]))
         return out
 
+    def preview_note(self) -> str | None:
+        """A note when some runs read the disturbance ahead (a preview) and others only its present value, on a
+        disturbance that moves: the costs are then not like for like (None otherwise)."""
+        reads = {r.name: int(r.result.metadata.get("controller_n_preview", 0)) for r in self.runs}
+        if not (any(reads.values()) and not all(reads.values()) and self.runs and self.runs[0].result.d.size
+                and np.any(self.runs[0].result.d != 0.0)):
+            return None
+        blind = [n for n, k in reads.items() if not k]
+        ahead = [f"{n} ({k} samples)" for n, k in reads.items() if k]
+        return (f"{', '.join(ahead)} read the disturbance ahead, {', '.join(blind)} only its present value: the "
+                "comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead, "
+                "nmpc's preview=False does not.")
+
     def table(self) -> str:
         """One aligned text table: a row per metric, a column per controller ("refused" in every cell of one
-        that refused the configuration)."""
+        that refused the configuration), under the header and the :meth:`preview_note`."""
         cols = self._columns()
         head = ["metric", "unit", *[c.name + (" (diverged)" if isinstance(c, ControllerRun) and c.diverged else "")
                                     for c in cols]]
@@ -256,7 +269,10 @@ class ComparisonResult:
 
         title = (f"{self.model}: road {self.road!r}, {self.duration:g} s at Ts = {1e3 * self.Ts:g} ms; "
                  f"comparison wall time {self.wall_seconds:.1f} s")
-        return "\n".join([title, *self.header, line(head), line(["-" * w for w in widths]), *[line(b) for b in body]])
+        note = self.preview_note()
+        notes = [f"note: {note}"] if note is not None else []
+        return "\n".join([title, *self.header, *notes, line(head), line(["-" * w for w in widths]),
+                          *[line(b) for b in body]])
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly summary of the comparison."""
