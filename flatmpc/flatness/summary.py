@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -14,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.errors import FlatMPCError
+from flatmpc.flatness.sampling import sobol_points
 
 if TYPE_CHECKING:
     from flatmpc.flatness.maps import FlatnessMaps
@@ -23,9 +25,34 @@ __all__ = ["render_summary"]
 _MAX_EXPR = 400
 
 
+# CasADi prints a structural zero (an entry a sparse matrix does not store) as the token "00"
+_STRUCTURAL_ZERO = re.compile(r"(?<![\w.@])00(?![\w.])")
+
+
 def _expr(e: ca.SX) -> str:
+    """One expression (or matrix of them) on one line, cut at ``_MAX_EXPR`` characters; structural zeros as 0."""
     s = str(ca.simplify(e)).replace("\n", " ")
+    if e.nnz() < e.numel():
+        s = _STRUCTURAL_ZERO.sub("0", s)
     return s if len(s) <= _MAX_EXPR else s[: _MAX_EXPR - 5] + " ..."
+
+
+def _held_at(maps: FlatnessMaps, names: tuple[str, ...]) -> str:
+    """Where the expressions hold the cancelled signals: their box centre, a constant that shows in them.
+
+    The derivation fixes a signal that cancels at the centre of the verification box (the signals'
+    own ranges unless derive_flatness was given a box); any other value gives the same expressions'
+    values, so the constant it leaves in them is that signal's, not a parameter of the model.
+    """
+    sys_ = maps.system
+    ranges = {s.name: s.range for s in (*sys_.states, *sys_.inputs)}
+    centre = {n: 0.5 * (float(ranges[n][0]) + float(ranges[n][1])) for n in names if n in ranges}
+    if not any(centre.values()):  # held at 0: the terms drop out and leave no constant
+        return ""
+    held = ", ".join(f"{n} = {c:.6g}" for n, c in centre.items())
+    where = "the centre of its range" if len(centre) == 1 else "the centres of their ranges"
+    return (f"; the expressions below take {held}, {where} (a constant there may come from it; any other value "
+            "gives the same values)")
 
 
 def _matrix(M: np.ndarray, indent: str) -> str:
@@ -84,13 +111,67 @@ def _state_map_linearization(maps: FlatnessMaps, x_op: np.ndarray | None, x_op_l
     return None
 
 
+def _z_spans(maps: FlatnessMaps, n: int = 256, seed: int = 0) -> np.ndarray:
+    """Each flat coordinate's span over Sobol points of the states' ranges (dbar = 0, default p), shape (nz,).
+
+    The natural scale of z_j [its unit]; where the span is zero or not finite (to_flat undefined on
+    the whole box), the largest finite ``|z_j|`` found, else 1.
+    """
+    sys_ = maps.system
+    names = sys_.state_names
+    X = sobol_points(names, {s.name: (float(s.range[0]), float(s.range[1])) for s in sys_.states}, n, seed)
+    P = np.tile(np.asarray(sys_.p_default, dtype=float)[:, None], (1, n))
+    with _quiet_stderr(), np.errstate(invalid="ignore"):
+        Z = np.asarray(maps.to_flat.map(n)(X, np.zeros((maps.n_dbar, n)), P), dtype=float).reshape(-1, n)
+    spans = np.ones(Z.shape[0])
+    for j, row in enumerate(Z):
+        ok = row[np.isfinite(row)]
+        if ok.size and np.ptp(ok) > 0:
+            spans[j] = float(np.ptp(ok))
+        elif ok.size and np.max(np.abs(ok)) > 0:
+            spans[j] = float(np.max(np.abs(ok)))
+    return spans
+
+
+def _conditioning(maps: FlatnessMaps, x: np.ndarray, S: np.ndarray) -> tuple[float, float]:
+    """cond(dx/dz) raw and with rows per the states' range widths, columns per the z spans (:func:`_z_spans`).
+
+    The scaled number is unit-free: ``cond(diag(1/w_x) S diag(span_z))``, each x_i measured in its
+    range width (``1 + |x_i|`` for an unbounded one) and each z_j in its span over the box.
+    """
+    width = np.array([float(s.range[1]) - float(s.range[0]) for s in maps.system.states])
+    width = np.where(np.isfinite(width) & (width > 0), width, 1.0 + np.abs(x))
+    scaled = S * _z_spans(maps)[None, :] / width[:, None]
+    return float(np.linalg.cond(S)), float(np.linalg.cond(scaled))
+
+
+def _conditioning_lines(maps: FlatnessMaps, x: np.ndarray, S: np.ndarray) -> list[str]:
+    """What the summary says of dx/dz's condition number: nothing when it is small in units and scaled.
+
+    Judged scaled by the signals' ranges (:func:`_conditioning`): beyond ``1/sqrt(eps)`` to_flat's
+    Jacobian is singular to rounding; a large number in the signals' units alone comes from the units.
+    """
+    raw, scaled = _conditioning(maps, x, S)
+    limit = 1.0 / math.sqrt(np.finfo(float).eps)
+    both = (f"cond(dx/dz) = {raw:.3g} in the signals' units, {scaled:.3g} with each x_i per its range width and "
+            "each z_j per its span over the box")
+    if not scaled < limit:
+        return [f"  ({both}: to_flat's Jacobian is singular to rounding at this point, so these entries are "
+                "rounding's; the state map is not differentiable here and a law linearized here has unbounded gains)"]
+    if not raw < limit:
+        return [f"  ({both}: well conditioned; the large number comes from the units)"]
+    return []
+
+
 def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_label: str = "") -> str:
     """The summary text: relative degrees, dbar, flat coordinates, state and input maps, checks.
 
     A nonlinear state map is shown linearized at ``x_op`` (e.g. the scenario's initial state,
     described by ``x_op_label``), else at the centre of the verification box, else at x = 0:
     the first of them where the maps are finite; the text says which. CasADi's own warnings
-    while trying (NaN at a singular point) are not printed.
+    while trying (NaN at a singular point) are not printed. Its condition number is judged with
+    each state per its range width and each z_j per its span over the box (both numbers are
+    printed when either is beyond ``1/sqrt(eps)``). Structural zeros of a matrix print as 0.
     """
     sys_ = maps.system
     lines: list[str] = []
@@ -108,7 +189,7 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
     lines.append(f"  sum of relative degrees {sum(maps.relative_degrees)} == nx = {sys_.nx}")
     for out, order, names in maps.cancellations:
         lines.append(f"  {out}^({order}): the terms in {', '.join(names)} cancel algebraically (checked by value on "
-                     "the box)")
+                     f"the box){_held_at(maps, names)}")
     if maps.n_dbar:
         lines.append(
             f"  dbar ({maps.n_dbar_orders} derivative orders, derivative-major) = [{', '.join(maps.dbar_names)}]"
@@ -144,11 +225,7 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
             at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(sys_.state_names, x_lin, strict=True))
             lines.append(f"  linearization dx/dz at {where} ({at}), dbar = 0, default parameters:")
             lines.append(_matrix(S, "    "))
-            cond = float(np.linalg.cond(S))
-            if not cond < 1.0 / math.sqrt(np.finfo(float).eps):
-                lines.append(f"  (cond(dx/dz) = {cond:.3g}: to_flat's Jacobian is singular to rounding at this point, "
-                             "so these entries are rounding's; the state map is not differentiable here and a law "
-                             "linearized here has unbounded gains)")
+            lines.extend(_conditioning_lines(maps, x_lin, S))
     lines.append(f"input map u = input_map(x, v, dbar, p): {maps.input_map_kind}")
     lines.append(f"  {maps.input_map_note}")
     if maps.decoupling is not None:
