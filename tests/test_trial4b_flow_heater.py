@@ -91,3 +91,19 @@ def test_mpc_df_cost_near_nmpc(comparison: ComparisonResult) -> None:
     J = {r.name: r.cost for r in comparison.runs}
     assert np.isfinite(J["mpc-df"]) and J["nmpc-ipopt"] > 0
     assert J["mpc-df"] <= 1.01 * J["nmpc-ipopt"]
+
+
+def test_the_python_step_at_the_singular_start_prints_no_raw_numpy_warning(tmp_path: Path) -> None:
+    # the actuator rows of a plan without a state are non-finite: the loop makes that step a fallback event, and
+    # numpy's "invalid value encountered" lines stay off the console
+    import warnings
+
+    from flatmpc.experiment import Experiment
+
+    model = tmp_path / "flow_heater.py"
+    model.write_text(MODEL)
+    exp = Experiment.from_model(str(model), duration=2.0)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        exp.run("mpc-df", engine="python")
+    assert not [w for w in seen if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in seen]

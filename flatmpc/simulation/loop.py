@@ -55,6 +55,7 @@ sensors and the estimator (:mod:`~flatmpc.simulation.sensing`), the loop's own e
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import Any
 
@@ -400,7 +401,10 @@ def simulate(
     # one BLAS thread while the loop runs: its linear algebra is small (a condensed Hessian of at most a
     # few hundred rows), and OpenBLAS's threads on a loaded or shared machine spin against each other
     # (a 100 x 100 inverse: 75 ms with them, 0.8 ms without, measured on a 2-core machine)
-    with casadi_output() as casadi_lines, threadpool_limits(limits=1, user_api="blas"):
+    # numpy's "invalid value" / "overflow" lines of a controller's arithmetic on non-finite data (a plan at a singular
+    # start) are kept off the console as CasADi's are: the loop turns every such step into its own event
+    quiet = {} if os.environ.get("FLATMPC_DEBUG") else {"invalid": "ignore", "divide": "ignore", "over": "ignore"}
+    with casadi_output() as casadi_lines, threadpool_limits(limits=1, user_api="blas"), np.errstate(**quiet):
         try:
             res = run_loop()
         except DivergenceError as exc:
