@@ -10,6 +10,10 @@ Call contract
 * ``estimate_warning(result, system=None) -> str | None``: the first step whose estimate is beyond a declared
   range by more than the range's width, or not finite (``result.estimate.s`` (n_steps, n_s), ``.P``
   (n_steps, n_s, n_s), ``result.t`` (n_steps + 1,) [s]).
+* ``inconsistency_warning(metrics, system, kind) -> str | None``: an estimate whose state errors lie within
+  3 sigma of its own covariance on fewer than :data:`CONSISTENT_SHARE` of the samples (a consistent filter:
+  99.7 %): biased by a plant that differs from the model beyond the process noise (the states only: a
+  disturbance channel that absorbs that difference has no truth to compare with).
 
 Each returns the text after ``warning:``; the caller prints it.
 """
@@ -18,7 +22,29 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["check_sensor_choice", "estimate_warning", "estimator_bandwidth_warning"]
+__all__ = ["CONSISTENT_SHARE", "check_sensor_choice", "estimate_warning", "estimator_bandwidth_warning",
+           "inconsistency_warning"]
+
+CONSISTENT_SHARE = 0.5
+"""The least share of samples a state's estimate error lies within 3 sigma on before the run is warned of (a
+consistent filter: 99.7 %; a motor whose resistance and flux were 40 % and 10 % off the model: 6.4 %, its
+measured speed estimated 2.2 % off)."""
+
+
+def inconsistency_warning(metrics: object, system: object, kind: str) -> str | None:
+    """The warning for an estimate inconsistent with its own covariance (module docstring), or None."""
+    shares = getattr(metrics, "within_3sigma", {})
+    states = [n for n in getattr(system, "state_names", ()) if n in shares and math.isfinite(shares[n])]
+    low = [n for n in states if shares[n] < CONSISTENT_SHARE]
+    if not low:
+        return None
+    said = ", ".join(f"{n} on {100.0 * shares[n]:.1f} %" for n in low)
+    nees = float(getattr(metrics, "nees", math.nan))
+    return (f"the {kind}'s estimate is inconsistent with its own covariance: the error lies within 3 sigma for "
+            f"{said} of the samples (a consistent filter: 99.7 %; NEES/nx = {nees:.3g}, 1 when consistent). The plant "
+            "differs from the model beyond the process noise and the estimate is biased: declare the unmodelled "
+            "effect as a disturbance channel (with_disturbances in the model's build()) or raise the process noise "
+            "(flatmpc.estimation.EstimatorOptions; docs/estimation.md).")
 
 
 def check_sensor_choice(model: str, sensors: dict[str, float | None] | None) -> None:

@@ -47,6 +47,7 @@ from flatmpc.cli._estimation import (
     check_sensor_rate,
     estimate_warning,
     estimator_bandwidth_warning,
+    inconsistency_warning,
 )
 
 __all__ = ["HELP", "configure", "run"]
@@ -135,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     for r in res.runs:
         if (lost := estimate_warning(r.result, res.maps.system)) is not None:
             print(f"warning: {r.name}: {lost}", file=sys.stderr)
+        elif r.estimation is not None and (off := inconsistency_warning(r.estimation, res.maps.system,
+                                                                          r.result.estimate.kind)) is not None:
+            print(f"warning: {r.name}: {off}", file=sys.stderr)
     from flatmpc.simulation.loop import WARNING_EVENTS
 
     said: dict[str, list[str]] = {}  # one line per message; one naming its controller is said once for all

@@ -49,6 +49,7 @@ from flatmpc.cli._estimation import (
     check_sensor_rate,
     estimate_warning,
     estimator_bandwidth_warning,
+    inconsistency_warning,
 )
 
 __all__ = ["HELP", "configure", "run"]
@@ -239,11 +240,14 @@ def run(args: argparse.Namespace) -> int:
         sens = exp.options.sensors
         print(f"estimator {result.estimate.kind} on {', '.join(sens.names)} at {sens.sample_rate(Ts):g} Hz "
               f"({result.metadata.get('estimator_eval')}):")
-        print(estimation_table([(controller.name, estimation_metrics(result))]))
+        em = estimation_metrics(result)
+        print(estimation_table([(controller.name, em)]))
         if (fast := estimator_bandwidth_warning(loaded.system, result.metadata, Ts)) is not None:
             print(f"warning: {fast}", file=sys.stderr)
         if (lost := estimate_warning(result, loaded.system)) is not None:
             print(f"warning: {lost}", file=sys.stderr)
+        elif (off := inconsistency_warning(em, loaded.system, result.estimate.kind)) is not None:
+            print(f"warning: {off}", file=sys.stderr)
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table
 
