@@ -49,6 +49,7 @@ from flatmpc.cli._estimation import (
     estimator_bandwidth_warning,
     inconsistency_warning,
 )
+from flatmpc.cli._limits import soft_limit_note
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -171,6 +172,20 @@ def run(args: argparse.Namespace) -> int:
         if not r.diverged and (lost := region_warning(r.name, system, r.result.x)) is not None:
             print(f"warning: {lost}", file=sys.stderr)  # the same rule as simulate's
             left.append(r.name)
+    inputs = set(system.input_names) if system is not None else set()
+    for name, (lo, hi) in res.limits.items():  # a soft limit many runs exceed: one note naming them
+        if name in inputs:
+            continue
+        notes = {r.name: soft_limit_note(name, r.violations[name][0], r.result.n_steps, r.violations[name][1], lo,
+                                         hi, res.limit_units.get(name, ""),
+                                         flag=f"--set {r.name}.soft_penalty=L1,L2")
+                 for r in res.runs if name in r.violations}
+        over = [n for n, t in notes.items() if t is not None]
+        if over:
+            text = notes[over[0]] or ""
+            if len(over) > 1:
+                text = text.replace(f"--set {over[0]}.soft_penalty", "--set <controller>.soft_penalty")
+            print(f"note: {', '.join(over)}: {text}")
     if res.tracking:
         from flatmpc.metrics import tracking_table
 

@@ -51,6 +51,7 @@ from flatmpc.cli._estimation import (
     estimator_bandwidth_warning,
     inconsistency_warning,
 )
+from flatmpc.cli._limits import soft_limit_note
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -231,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
     from flatmpc.metrics import compute_metrics, metrics_table
 
     print(metrics_table([(controller.name, compute_metrics(result))]))
-    for line in _limit_lines(exp, result):
+    for line in _limit_lines(exp, result, getattr(getattr(controller, "options", None), "soft_penalty", None)):
         print(line)
     if result.estimate is not None and result.n_steps:
         from flatmpc.estimation import estimation_metrics
@@ -276,8 +277,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _limit_lines(exp: object, result: object) -> list[str]:
-    """One line per limit of the run (input hard, state or quantity soft): samples beyond it, largest excess."""
+def _limit_lines(exp: object, result: object, penalty: object = None) -> list[str]:
+    """One line per limit of the run (input hard, state or quantity soft): samples beyond it, largest excess; a note
+    on a soft limit exceeded on many samples (``penalty``: the controller's soft_penalty, named in it)."""
     lim = exp.limits  # type: ignore[attr-defined]
     if not lim.names or not len(result.u):  # type: ignore[attr-defined]
         return []
@@ -285,11 +287,14 @@ def _limit_lines(exp: object, result: object) -> list[str]:
     units = {s.name: s.unit for s in (*system.states, *system.inputs)}
     units.update({q.name: q.unit for q in system.quantities})
     viol = lim.violations(result.x, result.u, result.q)  # type: ignore[attr-defined]
-    out = []
+    out, notes = [], []
+    n = len(result.u)  # type: ignore[attr-defined]
     for name, (count, excess) in viol.items():
         lo, hi = lim.names[name]
         unit = units.get(name, "")
         kind = "hard" if name in system.input_names else "soft"
-        out.append(f"limit {name} in [{lo:g}, {hi:g}] {unit} ({kind}): {count} of {len(result.u)} samples "
+        out.append(f"limit {name} in [{lo:g}, {hi:g}] {unit} ({kind}): {count} of {n} samples "
                    f"beyond it, largest excess {excess:.4g} {unit}")
-    return out
+        if kind == "soft" and (note := soft_limit_note(name, count, n, excess, lo, hi, unit, penalty)) is not None:
+            notes.append(f"note: {note}")
+    return out + notes

@@ -1,0 +1,39 @@
+"""What the command line says about a run's soft limits (simulate, compare).
+
+``soft_limit_note(name, count, n, excess, lo, hi, unit, penalty=None) -> str | None``: the note on a soft limit
+exceeded on more than :data:`SOFT_NOTE_SHARE` of the ``n`` samples by more than :data:`SOFT_NOTE_EXCESS` of its
+width (``penalty``: the controller's ``soft_penalty`` pair, named in the note; ``flag`` the option that raises
+it). The text follows ``note:``.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["SOFT_NOTE_EXCESS", "SOFT_NOTE_SHARE", "soft_limit_note"]
+
+SOFT_NOTE_SHARE, SOFT_NOTE_EXCESS = 0.1, 1e-3
+"""A soft limit is noted when it is exceeded on more than this share of the samples by more than this share of
+its width (a satellite's wheel-speed limit: 89 of 120 samples, 4.67 rad/s beyond 600 rad/s, by MPC-DF and NMPC
+alike, under the default penalty)."""
+
+
+def soft_limit_note(name: str, count: int, n: int, excess: float, lo: float, hi: float, unit: str,
+                    penalty: object = None, flag: str = "--set soft_penalty=L1,L2") -> str | None:
+    """The note on a soft limit the run exceeds on many samples (:data:`SOFT_NOTE_SHARE`), or None."""
+    width = hi - lo if math.isfinite(hi - lo) and hi > lo else max(abs(lo), abs(hi), 1.0)
+    if not (n and count > SOFT_NOTE_SHARE * n and excess > SOFT_NOTE_EXCESS * width):
+        return None
+    return (f"the soft limit {name} is exceeded on {count} of {n} samples, by up to {excess:.4g} {unit} "
+            f"({100.0 * excess / width:.2g} % of its width): its penalty holds it only where the penalty's weight "
+            f"exceeds what the cost gains beyond it; raise it{_penalty_now(penalty)} ({flag}, or "
+            "the scenario's soft_penalty) or give the limit a margin.").replace("  ", " ")
+
+
+def _penalty_now(penalty: object) -> str:
+    """`` (now l1, l2 per unit of the width)`` for a controller's soft_penalty pair, else ''."""
+    try:
+        l1, l2 = (float(v) for v in penalty)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        return ""
+    return f" (now {l1:g}, {l2:g} per unit of the limit's width)"
