@@ -87,7 +87,8 @@ def default_scenario(system: FlatSystem) -> Scenario:
 
 def _check_start(system: FlatSystem, x: np.ndarray, given: Mapping[str, float]) -> None:
     """Refuse a given start beyond a state's range by more than the range's width: a run from there has left the
-    operating region before its first step (the rule ``simulate`` fails a run on, ``registry.region_exit``)."""
+    operating region before its first step (the rule ``simulate`` fails a run on, ``registry.region_exit``); note
+    one outside the range (the box the maps are verified on) but within that."""
     from flatmpc.controllers.registry import region_exit
     from flatmpc.errors import ConfigurationError
 
@@ -99,6 +100,15 @@ def _check_start(system: FlatSystem, x: np.ndarray, given: Mapping[str, float]) 
             "width, where a run counts as having left its operating region; start inside it, or widen the state's "
             "Signal.range (the box the flatness maps are verified on)."
         )
+    outside = [(s.name, float(v), s.range, s.unit) for s, v in zip(system.states, np.asarray(x, dtype=float),
+                                                                    strict=True)
+               if s.name in given and not s.range[0] <= v <= s.range[1]]
+    if outside:
+        from flatmpc.notes import note
+
+        said = "; ".join(f"{n} = {v:g} {u} outside [{r[0]:g}, {r[1]:g}] {u}" for n, v, r, u in outside)
+        note(f"x0: {said}, the box the flatness maps are verified on: the run starts where the maps were not "
+             "checked (widen the state's Signal.range to verify them there)")
 
 @dataclass(frozen=True, eq=False)
 class Experiment:

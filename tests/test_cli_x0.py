@@ -51,6 +51,21 @@ def test_a_start_beyond_the_operating_region_is_refused_before_any_work(capfd: p
     with pytest.raises(ConfigurationError, match=r"x0: zs = 2 m lies beyond its range \[-0.15, 0.15\] m"):
         Experiment.from_model("quarter_car", x0={"zs": 2.0})
     assert Experiment.from_model("quarter_car", x0={"zs": 0.2}).x0[0] == 0.2
+    capfd.readouterr()  # (that start's note: outside the verified box)
     assert main(["export", "quarter_car", "--out", "/nonexistent_never", "--x0", "zs=2"]) == 1
     err = capfd.readouterr().err
     assert "x0: zs = 2 m lies beyond its range" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_start_outside_the_verified_box_is_noted() -> None:
+    """Inside the operating region but outside a state's range (the box the maps are verified on): a note, no error."""
+    from flatmpc.notes import forget, notes_said
+
+    forget()
+    exp = Experiment.from_model("quarter_car", x0={"zs": 0.2})  # range [-0.15, 0.15] m
+    assert exp.x0[0] == 0.2
+    said = [t for t in notes_said() if t.startswith("x0: zs = 0.2 m outside [-0.15, 0.15] m")]
+    assert len(said) == 1, notes_said()
+    forget()
+    Experiment.from_model("quarter_car", x0={"zs": 0.1})
+    assert not [t for t in notes_said() if t.startswith("x0:")]
