@@ -242,3 +242,16 @@ def test_poles_too_fast_for_the_sample_time_are_warned_with_the_stable_bound(qc,
         return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
 
     assert radius(0.95 * bound) < 1.0 < radius(1.05 * bound)
+
+
+def test_the_sampling_warning_names_the_edge_and_the_sampled_design_bandwidth(qc, qc_maps):
+    """A bandwidth just past the bound is said to be at the edge of stability; the warning names bandwidth Ts =
+    SAMPLED_DESIGN beside the bound (a law stable but far from its continuous design there)."""
+    from flatmpc.controllers.dfff import SAMPLED_DESIGN
+
+    sys_ = qc.system
+    text = DFFFController(sys_, qc_maps, DFFFOptions(bandwidth=2000.0)).sample_time_warning(0.005)
+    bound = float(text.split("below about ")[1].split(" rad/s")[0])
+    assert "edge of stability" not in text and f"about {SAMPLED_DESIGN / 0.005:.3g} rad/s here" in text
+    edge = DFFFController(sys_, qc_maps, DFFFOptions(bandwidth=1.02 * bound)).sample_time_warning(0.005)
+    assert edge is not None and "(at the edge of stability)" in edge

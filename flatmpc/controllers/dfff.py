@@ -55,6 +55,11 @@ from flatmpc.system import FlatSystem
 
 __all__ = ["DFFFController", "DFFFOptions", "chain_gains", "make_dfff"]
 
+SAMPLED_DESIGN = 0.3
+"""The bandwidth Ts below which a continuous-time law applied every Ts behaves about as designed (about 20 samples
+per time constant); the sampling warning names it beside the stability bound, which alone still left a satellite
+tumbling to 25 degrees under a saturated torque at 1.0 rad/s against its 1.35 rad/s bound (Ts = 0.5 s)."""
+
 _FAST_MODES = ("auto", "buffer", "compiled")
 
 
@@ -347,12 +352,16 @@ class DFFFController:
         for _ in range(40):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
-        fastest = float(np.max(np.abs(self.closed_loop_poles))) * lo
+        now = float(np.max(np.abs(self.closed_loop_poles)))
+        fastest = now * lo
         what = ("its bandwidth" if self.options.poles is None else "its fastest pole")
-        return (f"{self.name}: {what} {float(np.max(np.abs(self.closed_loop_poles))):.4g} rad/s is too fast for the "
-                f"sample time Ts = {float(Ts):g} s: the law applied every Ts closes the flat chain with spectral "
-                f"radius {rho:.4g} (stable below 1), so the loop chatters or diverges; below about {fastest:.3g} "
-                "rad/s it is stable (the scenario's dfff_bandwidth, or DF-FF's option bandwidth).")
+        edge = " (at the edge of stability)" if lo > 0.9 else ""
+        return (f"{self.name}: {what} {now:.4g} rad/s is too fast for the sample time Ts = {float(Ts):g} s{edge}: "
+                f"the law applied every Ts closes the flat chain with spectral radius {rho:.4g} (stable below 1), so "
+                f"the loop chatters or diverges. It is stable below about {fastest:.4g} rad/s, and behaves as the "
+                f"continuous design only well below that (bandwidth Ts <= {SAMPLED_DESIGN:g}: about "
+                f"{SAMPLED_DESIGN / float(Ts):.3g} rad/s here); set the scenario's dfff_bandwidth, or DF-FF's option "
+                "bandwidth.")
 
     def describe(self) -> str:
         """One line: the poles and what is tracked."""
