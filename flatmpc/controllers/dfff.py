@@ -56,8 +56,8 @@ from flatmpc.system import FlatSystem
 __all__ = ["DFFFController", "DFFFOptions", "chain_gains", "make_dfff"]
 
 SAMPLED_DESIGN = 0.3
-"""The bandwidth Ts below which a continuous-time law applied every Ts behaves about as designed (about 20 samples
-per time constant); the sampling warning names it beside the stability bound, which alone still left a satellite
+"""The bandwidth Ts below which a continuous-time law applied every Ts behaves about as designed (2 pi / 0.3: about 21
+samples per period); the sampling warning names it beside the stability bound, which alone still left a satellite
 tumbling to 25 degrees under a saturated torque at 1.0 rad/s against its 1.35 rad/s bound (Ts = 0.5 s)."""
 
 _FAST_MODES = ("auto", "buffer", "compiled")
