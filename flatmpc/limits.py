@@ -3,6 +3,8 @@
 :meth:`Limits.resolve` merges the limits a system declares on its signals and quantities with a
 scenario's and the command line's overrides (``--limit``); :meth:`flatmpc.scenario.Scenario.
 resolve_limits` is the usual way in. Arrays hold -inf/inf where a side has no limit.
+:func:`limit_pairs` reads a ``limits=`` argument: a mapping ``{name: (lo, hi)}`` or a resolved
+:class:`Limits` (e.g. ``Experiment.limits``: its named limits).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 if TYPE_CHECKING:
     from flatmpc.system import FlatSystem
 
-__all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map"]
+__all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map", "limit_pairs"]
 
 VIOLATION_REL_TOL = 1e-6
 """An excess counts as a violation above this fraction of the limit's scale (:meth:`Limits.violations`): the
@@ -27,6 +29,28 @@ QP solvers' primal tolerance, well below anything a plant feels (0.16 um on a +-
 def frozen_map(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
     """A read-only copy of ``m`` (an empty one for None)."""
     return MappingProxyType(dict(m or {}))
+
+
+def limit_pairs(limits: object, where: str) -> Mapping[str, Any] | None:
+    """A ``limits=`` argument as ``{name: (lo, hi)}``: a mapping as given, a :class:`Limits` by its
+    :attr:`~Limits.names`, None as None.
+
+    Raises
+    ------
+    ConfigurationError
+        Anything else: says what to pass (``where`` names the function called).
+    """
+    if limits is None or isinstance(limits, Mapping):
+        return limits
+    if isinstance(limits, Limits):
+        return dict(limits.names)
+    from flatmpc.errors import ConfigurationError
+
+    raise ConfigurationError(
+        f"{where}: limits must be a mapping {{name: (lo, hi)}} of states, inputs and quantities (e.g. "
+        f"{{'u': (0.0, 10.0)}}) or a Limits object (Experiment.limits, Scenario.resolve_limits(system)), received "
+        f"{type(limits).__name__} {limits!r:.80}."
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,11 +96,15 @@ class Limits:
     def resolve(
         cls,
         system: FlatSystem,
-        scenario_limits: Mapping[str, tuple[float, float]] | None = None,
-        overrides: Mapping[str, tuple[float, float]] | None = None,
+        scenario_limits: Mapping[str, tuple[float, float]] | Limits | None = None,
+        overrides: Mapping[str, tuple[float, float]] | Limits | None = None,
         soft_penalty: tuple[float, float] = (1e4, 1e6),
     ) -> Limits:
-        """Declared limits of ``system``, overridden by ``scenario_limits`` then ``overrides``."""
+        """Declared limits of ``system``, overridden by ``scenario_limits`` then ``overrides``.
+
+        Each layer is a mapping ``{name: (lo, hi)}`` or a resolved :class:`Limits` (its named limits,
+        :func:`limit_pairs`).
+        """
         from flatmpc.errors import UnknownOptionError
         from flatmpc.system import check_limit_pair
 
@@ -86,7 +114,8 @@ class Limits:
         for q in system.quantities:
             merged[q.name] = q.limits
         valid = list(system.state_names + system.input_names + system.quantity_names)
-        for where, layer in (("Scenario.limits", scenario_limits), ("limit override (--limit)", overrides)):
+        for where, given in (("Scenario.limits", scenario_limits), ("limit override (--limit)", overrides)):
+            layer = limit_pairs(given, f"Limits.resolve ({where})")
             for k, v in (layer or {}).items():
                 if k not in merged:
                     hint = ""

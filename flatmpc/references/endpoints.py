@@ -4,7 +4,8 @@ Call contract
 -------------
 ::
 
-    cond = end_conditions(maps, point, what, p, dbar, inputs=None, box=None)   # -> Conditions
+    cond = end_conditions(maps, point, what, p, dbar, inputs=None, where="plan_point_to_point")   # -> Conditions
+    x, u = check_in_box(maps, cond, what, box, p, dbar, where="plan_point_to_point")
 
 A *point* is one of
 
@@ -18,7 +19,11 @@ A *point* is one of
 z = ``to_flat(x)`` and, with inputs, v = ``flat_input(x, u)``; a state without inputs has v = 0.
 :attr:`Conditions.at_rest` says whether the point is an equilibrium of the flat chain (every
 derivative of every flat output, v included, zero): only such a point can be held.
-:func:`check_in_box` refuses a point whose state or input leaves the verification box.
+:func:`check_in_box` refuses a point whose state or input leaves the verification box, and one where
+the input map is 0/0 because the decoupling vanishes there (a singular point). A value beyond a bound
+by no more than :data:`END_ROUNDING_TOL` of the bound's width (:func:`within_bound`) is on the bound:
+a point at rest on a limit (a pump off, a heater at ambient) maps there up to rounding. ``where``
+names the function the user called in every message.
 """
 
 from __future__ import annotations
@@ -33,8 +38,16 @@ from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionErro
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.base import MissingNameError, output_offsets
 
-__all__ = ["Conditions", "Point", "box_of", "check_in_box", "check_not_singular", "end_conditions",
-           "rest_tolerance"]
+__all__ = ["END_ROUNDING_TOL", "Conditions", "Point", "bound_scale", "box_of", "check_in_box", "check_not_singular",
+           "end_conditions", "rest_tolerance", "within_bound"]
+
+END_ROUNDING_TOL = 1e-9
+"""Largest excess of an end point's state, input or quantity beyond a bound, as a fraction of the bound's
+width (:func:`bound_scale`), still taken as on the bound. The maps' arithmetic rounds a point exactly on a
+bound to a few 1e-16 relative (amplified by the maps' conditioning: 8e-16 V on a [0, 12] V pump command,
+6e-14 K on a [293.15, 368] K heater outlet); anything a plan or a plant could feel, and the planning NLP's
+feasibility tolerance (1e-6 of the width), is far above it, so an end point beyond a bound by more is
+refused as outside it."""
 
 Point = Mapping[str, float] | Sequence[float] | np.ndarray
 """A setpoint {output: value} (with derivatives optionally), a state {state: value} (with inputs
@@ -85,6 +98,22 @@ def rest_tolerance(z: np.ndarray, maps: FlatnessMaps) -> float:
     return 1e-8 * (1.0 + max(ys, default=0.0))
 
 
+def bound_scale(lo: float, hi: float) -> float:
+    """The width a bound's excess is measured against: hi - lo, or for a one-sided or empty interval the
+    largest finite bound's magnitude (1 when there is none or it is 0) [unit of the signal]."""
+    if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+        return float(hi - lo)
+    return max((abs(float(b)) for b in (lo, hi) if np.isfinite(b) and b != 0.0), default=1.0)
+
+
+def within_bound(val: float, lo: float, hi: float) -> bool:
+    """True when ``val`` is finite and in [lo, hi] up to :data:`END_ROUNDING_TOL` of :func:`bound_scale`."""
+    if not np.isfinite(val):
+        return False
+    tol = END_ROUNDING_TOL * bound_scale(lo, hi)
+    return bool(lo - tol <= val <= hi + tol)
+
+
 def box_of(maps: FlatnessMaps, box: Mapping[str, tuple[float, float]] | None) -> dict[str, tuple[float, float]]:
     """The verification box by state and input name: the signals' ranges, overridden by ``box``."""
     system = maps.system
@@ -99,7 +128,7 @@ def _number(v: object) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
-def _inputs(maps: FlatnessMaps, inputs: object, what: str) -> np.ndarray:
+def _inputs(maps: FlatnessMaps, inputs: object, what: str, where: str) -> np.ndarray:
     system = maps.system
     names = tuple(system.input_names)
     if isinstance(inputs, Mapping):
@@ -108,8 +137,8 @@ def _inputs(maps: FlatnessMaps, inputs: object, what: str) -> np.ndarray:
                 raise UnknownOptionError(f"input in {what}_input", str(k), names)
             if not _number(v):
                 raise ConfigurationError(
-                    f"plan: {what}_input[{k!r}] must be a finite number, received {v!r}. Give a value in the input's "
-                    "unit."
+                    f"{where}: {what}_input[{k!r}] must be a finite number, received {v!r}. Give a value in the "
+                    "input's unit."
                 )
         missing = [n for n in names if n not in inputs]
         if missing:
@@ -119,16 +148,17 @@ def _inputs(maps: FlatnessMaps, inputs: object, what: str) -> np.ndarray:
     u = np.asarray(inputs, dtype=float).reshape(-1)
     if u.shape != (system.nu,):
         raise DimensionError(
-            f"plan: {what}_input must have shape ({system.nu},) ({', '.join(names)}), received {np.shape(inputs)}."
+            f"{where}: {what}_input must have shape ({system.nu},) ({', '.join(names)}), received {np.shape(inputs)}."
         )
     if not np.all(np.isfinite(u)):
-        raise ConfigurationError(f"plan: {what}_input must be finite, received {u.tolist()}.")
+        raise ConfigurationError(f"{where}: {what}_input must be finite, received {u.tolist()}.")
     return u
 
 
 def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, dbar: np.ndarray,
-                   inputs: Mapping[str, float] | Sequence[float] | np.ndarray | None = None) -> Conditions:
-    """Flat coordinates and v of one end point (module docstring), validated.
+                   inputs: Mapping[str, float] | Sequence[float] | np.ndarray | None = None,
+                   where: str = "plan_point_to_point") -> Conditions:
+    """Flat coordinates and v of one end point (module docstring), validated; messages start with ``where``.
 
     Raises
     ------
@@ -150,7 +180,7 @@ def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, d
         for k in keys:
             if not _number(point[k]):
                 raise ConfigurationError(
-                    f"plan_point_to_point: {what}[{k!r}] must be a finite number, received {point[k]!r}. Give a "
+                    f"{where}: {what}[{k!r}] must be a finite number, received {point[k]!r}. Give a "
                     "value in the signal's unit."
                 )
         if keys and all(k in flat_names for k in keys) and any(k in outputs for k in keys):
@@ -160,7 +190,7 @@ def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, d
                                        hint=f"Give every flat output of {system.name!r}.")
             if inputs is not None:
                 raise ConfigurationError(
-                    f"plan: {what}_input is given with a {what} of flat outputs; inputs go with a state. Give the "
+                    f"{where}: {what}_input is given with a {what} of flat outputs; inputs go with a state. Give the "
                     f"flat outputs' derivatives instead ({', '.join(flat_names)}), or the {what} as a state."
                 )
             z = np.array([float(point.get(n, 0.0)) for n in maps.z_names])
@@ -176,10 +206,10 @@ def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, d
             if given_u:
                 if inputs is not None:
                     raise ConfigurationError(
-                        f"plan: the {what}'s inputs are given twice ({what} names {', '.join(given_u)} and "
+                        f"{where}: the {what}'s inputs are given twice ({what} names {', '.join(given_u)} and "
                         f"{what}_input is given); give them once."
                     )
-                u = _inputs(maps, given_u, what)
+                u = _inputs(maps, given_u, what, where)
         else:
             bad = next((k for k in keys if k not in flat_names and k not in states and k not in ins),
                        keys[0] if keys else "")
@@ -193,14 +223,14 @@ def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, d
         x = np.asarray(point, dtype=float).reshape(-1)
         if x.shape != (system.nx,):
             raise DimensionError(
-                f"plan_point_to_point: {what} as a state must have shape ({system.nx},) "
+                f"{where}: {what} as a state must have shape ({system.nx},) "
                 f"({', '.join(states)}), received {np.shape(point)}. Or give a setpoint {{output: value}}."
             )
         if not np.all(np.isfinite(x)):
-            raise ConfigurationError(f"plan_point_to_point: {what} must be finite, received {x.tolist()}.")
+            raise ConfigurationError(f"{where}: {what} must be finite, received {x.tolist()}.")
     if inputs is not None:
-        u = _inputs(maps, inputs, what)
-    check_not_singular(maps, x, what, p, dbar)
+        u = _inputs(maps, inputs, what, where)
+    check_not_singular(maps, x, what, p, dbar, where)
     z = np.asarray(maps.to_flat(x, dbar, p), dtype=float).reshape(-1)
     if u is None:
         return Conditions(z, np.zeros(system.nu), "state")
@@ -208,7 +238,8 @@ def end_conditions(maps: FlatnessMaps, point: Point, what: str, p: np.ndarray, d
     return Conditions(z, v, "state+input")
 
 
-def check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarray, dbar: np.ndarray) -> None:
+def check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarray, dbar: np.ndarray,
+                       where: str = "plan_point_to_point") -> None:
     """A state where the decoupling matrix vanishes cannot start or end a plan through the flat output."""
     ver = maps.verification
     if maps.decoupling is None or not ver.decoupling_varies or not np.isfinite(ver.decoupling_box_max):
@@ -224,7 +255,7 @@ def check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarr
         xs = ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, x, strict=True))
         point = dict(zip(system.state_names, (float(v) for v in x), strict=True))
         raise SingularityError(
-            f"plan_point_to_point: the {what} state ({xs}) is a singular point of the flatness maps: the decoupling "
+            f"{where}: the {what} state ({xs}) is a singular point of the flatness maps: the decoupling "
             f"matrix dy^(r)/du is {meas:.3g} there ({ver.decoupling_box_max:.3g} elsewhere in the box), so the inputs "
             "do not act on the flat outputs' highest derivatives and no plan through the flat outputs can start or "
             f"end there; a larger box does not help. Give a {what} state where the inputs act (e.g. with the "
@@ -234,8 +265,17 @@ def check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarr
 
 
 def check_in_box(maps: FlatnessMaps, cond: Conditions, what: str, box: dict[str, tuple[float, float]],
-                 p: np.ndarray, dbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x, u) of the end point, after checking both lie in the verification box (ConfigurationError)."""
+                 p: np.ndarray, dbar: np.ndarray, where: str = "plan_point_to_point") -> tuple[np.ndarray, np.ndarray]:
+    """(x, u) of the end point, after checking both lie in the verification box (:func:`within_bound`).
+
+    Raises
+    ------
+    ConfigurationError
+        No state has the point's flat coordinates, or the state or input leaves the box by more than
+        :data:`END_ROUNDING_TOL` of its width.
+    SingularityError
+        The input is 0/0 at the point: the decoupling matrix vanishes there.
+    """
     system = maps.system
     z = cond.z
     try:
@@ -244,35 +284,37 @@ def check_in_box(maps: FlatnessMaps, cond: Conditions, what: str, box: dict[str,
     except RuntimeError as exc:  # a Newton map that does not converge: far outside
         reraise_interrupt(exc)
         raise ConfigurationError(
-            f"plan_point_to_point: {what} has no state through the maps ({exc}); choose a point inside the "
+            f"{where}: {what} has no state through the maps ({exc}); choose a point inside the "
             "verification box."
         ) from None
     zs = ", ".join(f"{n}={v:.4g}" for n, v in zip(maps.z_names, z, strict=True))
     if not np.all(np.isfinite(x)):
         raise ConfigurationError(
-            f"plan_point_to_point: no state has the {what}'s flat coordinates ({zs}) on the branch the maps were "
+            f"{where}: no state has the {what}'s flat coordinates ({zs}) on the branch the maps were "
             f"verified on (the inverse state map finds no solution there: {maps.state_map_note}). Choose {what} "
             "inside the verification box (print(maps) shows it)."
         )
+    if not np.all(np.isfinite(u)):  # 0/0 in the input map: a singular point says so, by name
+        check_not_singular(maps, x, what, p, dbar, where)
     for sig, val in [*zip(system.states, x, strict=True), *zip(system.inputs, u, strict=True)]:
         lo, hi = box[sig.name]
-        if not (np.isfinite(val) and lo <= val <= hi):
+        if not within_bound(float(val), lo, hi):
             raise ConfigurationError(
-                f"plan_point_to_point: {what} ({zs}) maps to {sig.name} = {val:.4g} {sig.unit}, outside the "
+                f"{where}: {what} ({zs}) maps to {sig.name} = {val:.4g} {sig.unit}, outside the "
                 f"verification box [{lo:g}, {hi:g}] {sig.unit} where the flatness maps are verified. Choose "
                 f"{what} inside it, or derive the maps with a larger box and pass the same box= here."
             )
     return x, u
 
 
-def not_at_rest_error(maps: FlatnessMaps, cond: Conditions, what: str) -> ConfigurationError:
+def not_at_rest_error(maps: FlatnessMaps, cond: Conditions, what: str, where: str = "plan") -> ConfigurationError:
     """The error for an end point in motion planned with ``after='hold'``."""
     moving = ", ".join(f"{n} = {val:.4g}" for n, val in cond.moving(maps))
     how = {"state": " (a state given without inputs has v = 0)",
            "state+input": " (the state and input given are no equilibrium)"}.get(cond.given, "")
     when = "after T" if what == "end" else "before t0"
     return PlanInputError(
-        f"plan: the {what} point is not at rest: {moving}{how}, so nothing can hold it {when} (a held point has "
+        f"{where}: the {what} point is not at rest: {moving}{how}, so nothing can hold it {when} (a held point has "
         "every derivative of the flat outputs zero). Give an equilibrium (a setpoint, or a state and input at rest), "
         "or plan a motion that ends in motion with after='continue' (the flat chain continues with the last v) or "
         "after='end' (the plan ends at T; reading it later is an error)."

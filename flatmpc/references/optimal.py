@@ -44,7 +44,7 @@ import numpy as np
 from flatmpc.errors import ConfigurationError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.basis import Basis
-from flatmpc.references.endpoints import Conditions, Point, box_of, check_in_box
+from flatmpc.references.endpoints import Conditions, Point, box_of, check_in_box, within_bound
 from flatmpc.references.flatnlp import FEASIBLE_SLACK, FlatNLP, Solution
 from flatmpc.references.plan_report import BindingLimit, PlanInfeasibleError, PlanReport
 from flatmpc.references.trajectory import (
@@ -74,10 +74,13 @@ def default_intervals(basis: Basis) -> int:
     return pieces * max(2, math.ceil(40 / pieces))
 
 
-def _limits_for(maps: FlatnessMaps, scenario: Any, limits: Mapping[str, tuple[float, float]] | None
+def _limits_for(maps: FlatnessMaps, scenario: Any, limits: Any, where: str
                 ) -> tuple[dict[str, tuple[float, float]], dict[str, tuple[float, float]]]:
-    """(every limit to enforce, the limits given here or by the scenario) by name."""
-    from flatmpc.scenario import Limits
+    """(every limit to enforce, the limits given here or by the scenario) by name; ``limits`` a mapping or a
+    resolved Limits (:func:`~flatmpc.limits.limit_pairs`)."""
+    from flatmpc.limits import Limits, limit_pairs
+
+    limits = limit_pairs(limits, where)
 
     system = maps.system
     if scenario is not None:
@@ -115,6 +118,8 @@ class PlanSetup:
     base_intervals: int = 0
     built: dict[int, FlatNLP] = field(default_factory=dict, repr=False)
     singular_failures: dict[float, list[Any]] = field(default_factory=dict, repr=False)
+    where: str = "plan_optimal"
+    """The function the user called: every message starts with it."""
 
     @classmethod
     def make(cls, maps: FlatnessMaps, start: Point, end: Point, t0: float, *, after: After, start_input: Any,
@@ -125,8 +130,8 @@ class PlanSetup:
         after = check_after(after, where)
         check_duration(1.0, t0, where)
         b = box_of(maps, box)
-        a, e = resolve_ends(maps, start, end, b, pv, db, after, start_input, end_input)
-        lim, named = _limits_for(maps, scenario, limits)
+        a, e = resolve_ends(maps, start, end, b, pv, db, after, start_input, end_input, where)
+        lim, named = _limits_for(maps, scenario, limits, where)
         r_max = max(int(r) for r in maps.relative_degrees)
         bs = Basis.make(basis, n_coefficients, degree, min_n=2 * r_max + 2, min_degree=r_max + 1)
         if n_intervals is None:
@@ -137,33 +142,38 @@ class PlanSetup:
             cost = scenario.cost
         free = tuple(w for w, c in (("start", a), ("end", e)) if free_end_inputs and c.given in ("setpoint", "state"))
         setup = cls(maps, a, e, float(t0), after, lim, named, b, box, pv, db, bs, int(n_intervals), cost, free,
-                    base_intervals=int(n_intervals))
-        setup._check_ends_within(where)
+                    base_intervals=int(n_intervals), where=where)
+        setup._check_ends_within()
         return setup
 
-    def _check_ends_within(self, where: str) -> None:
-        """An end point outside a limit: no duration helps (ConfigurationError naming it)."""
+    def _check_ends_within(self) -> None:
+        """An end point outside a limit: no duration helps (PlanInfeasibleError naming it). A value on a limit
+        up to rounding (:func:`~flatmpc.references.endpoints.within_bound`) is within it."""
+        where = self.where
         system = self.maps.system
-        from flatmpc.references.plan_limits import quantities_along
+        from flatmpc.references.plan_limits import quantities_along, with_unit
 
+        units = {s.name: s.unit for s in (*system.states, *system.inputs, *system.quantities)}
         for what, cond in (("start", self.start), ("end", self.end)):
-            x, u = check_in_box(self.maps, cond, what, self.box, self.p, self.dbar)
+            x, u = check_in_box(self.maps, cond, what, self.box, self.p, self.dbar, where)
             q = quantities_along(system, x[None, :], u[None, :], self.dbar, self.p)[0]
             vals = {**dict(zip(system.state_names, x, strict=True)), **dict(zip(system.input_names, u, strict=True)),
                     **dict(zip(system.quantity_names, q, strict=True))}
             for name, (lo, hi) in self.limits.items():
                 val = float(vals[name])
-                if not lo <= val <= hi:
+                if not within_bound(val, lo, hi):
+                    unit = units.get(name, "")
+                    by = f" by {with_unit(f'{max(val - hi, lo - val):.3g}', unit)}" if np.isfinite(val) else ""
                     raise PlanInfeasibleError(
-                        f"{where}: the {what} point itself has {name} = {val:.6g}, outside its limit [{lo:g}, {hi:g}]: "
-                        f"no plan of any duration starts or ends there within the limits. Move the {what} point or "
-                        "widen the limit.", limit=name)
+                        f"{where}: the {what} point itself has {name} = {with_unit(f'{val:.10g}', unit)}, outside its "
+                        f"limit {with_unit(f'[{lo:g}, {hi:g}]', unit)}{by}: no plan of any duration starts or ends "
+                        f"there within the limits. Move the {what} point or widen the limit.", limit=name)
 
     def ensure_nlp(self) -> FlatNLP:
         if self.nlp is None:
             self.nlp = self.built.get(self.n_intervals)
         if self.nlp is None:
-            x_end, u_end = check_in_box(self.maps, self.end, "end", self.box, self.p, self.dbar)
+            x_end, u_end = check_in_box(self.maps, self.end, "end", self.box, self.p, self.dbar, self.where)
             self.nlp = FlatNLP(self.maps, self.basis, self.n_intervals, self.limits, self.box, self.cost, self.p,
                                self.dbar, x_end, u_end)
             self.built[self.n_intervals] = self.nlp
@@ -343,8 +353,9 @@ def plan_optimal(
         None: the scenario's weights if a scenario is given, else the integral of |v|^2.
     scenario : Scenario, optional
         Its limits override the declared ones; its cost is the default.
-    limits : mapping of name to (lo, hi), optional
-        Limits on states, inputs and quantities (over the scenario's and the declared ones).
+    limits : mapping of name to (lo, hi), or Limits, optional
+        Limits on states, inputs and quantities (over the scenario's and the declared ones); a
+        resolved :class:`~flatmpc.scenario.Limits` (``Experiment.limits``) gives its named ones.
     basis : {"bspline", "poly"}
         The flat outputs' basis.
     n_coefficients : int

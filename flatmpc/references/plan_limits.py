@@ -7,6 +7,7 @@ Call contract
     layers = limit_layers(system, limits, scenario, planned)   # [(source, {name: (lo, hi)}), ...]
     found = violations(system, times, X, U, Q, layers)          # -> list[LimitViolation]
 
+``limits`` is a mapping or a resolved :class:`~flatmpc.scenario.Limits` (its named limits).
 ``limits=None`` checks the declared physical limits (``Signal.limits``, ``Quantity.limits``,
 overridden by the scenario's, then by the limits the plan was planned under) and every state's
 and input's verification range; given ``limits`` are checked alone. X (n, nx), U (n, nu) and
@@ -68,6 +69,11 @@ class LimitViolation:
     value: float
     source: str = ""
 
+    @property
+    def excess(self) -> float:
+        """How far beyond [lo, hi] the worst value is [unit] (inf when it has no value)."""
+        return max(self.value - self.hi, self.lo - self.value) if np.isfinite(self.value) else float("inf")
+
     def __str__(self) -> str:
         src = {"limit": " [limit]", "range": " [verification range]"}.get(self.source, "")
         if not np.isfinite(self.value):  # the plan's flat coordinates have no state (or input) there
@@ -112,7 +118,10 @@ def limit_layers(system: Any, limits: Mapping[str, tuple[float, float]] | None, 
     ConfigurationError
         A limit is not a pair lo <= hi, or is NaN.
     """
+    from flatmpc.limits import limit_pairs
+
     signals = _signals(system)
+    limits = limit_pairs(limits, where)
     if limits is not None:
         for k in limits:
             if k not in signals:

@@ -168,7 +168,9 @@ class FlatTrajectory(BoundReference):
         self.t_end = segments[-1].t0 + segments[-1].T
         self.after: After = after
         self._motions = motions if motions is not None else tuple((s.t0, s.T) for s in segments)
-        self._limits = dict(limits or {})
+        from flatmpc.limits import limit_pairs
+
+        self._limits = dict(limit_pairs(limits, "FlatTrajectory") or {})
         self.report = report
         self._tails = (None, None)
         if after == "continue":
@@ -316,10 +318,9 @@ class FlatTrajectory(BoundReference):
             A limit is not a pair lo <= hi, or is NaN.
         """
         system = self.maps.system
-        from flatmpc.scenario import Limits
+        from flatmpc.limits import limit_pairs
 
-        if isinstance(limits, Limits):  # resolved limits (Experiment.limits, Scenario.resolve_limits): their names
-            limits = dict(limits.names)
+        limits = limit_pairs(limits, "FlatTrajectory.check")  # a resolved Limits: its names
         layers = limit_layers(system, limits, scenario, self._limits)
         times = self.sample_times(n_per_motion)
         db = dbar if dbar is not None else self._plan_dbar
@@ -365,17 +366,18 @@ def check_duration(T: object, t0: object, where: str = "plan_point_to_point") ->
 
 def resolve_ends(maps: FlatnessMaps, start: Point | Conditions, end: Point | Conditions, box: dict, p: np.ndarray,
                  dbar: np.ndarray, after: After, start_input: Any = None,
-                 end_input: Any = None) -> tuple[Conditions, Conditions]:
-    """Both ends as flat conditions, checked inside the box and, for ``after='hold'``, at rest."""
+                 end_input: Any = None, where: str = "plan_point_to_point") -> tuple[Conditions, Conditions]:
+    """Both ends as flat conditions, checked inside the box and, for ``after='hold'``, at rest (messages start
+    with ``where``, the function the user called)."""
     ends = []
     for what, point, inp in (("start", start, start_input), ("end", end, end_input)):
         if isinstance(point, Conditions):
             cond = point
         else:
-            cond = end_conditions(maps, point, what, p, dbar, inp)
-            check_in_box(maps, cond, what, box, p, dbar)
+            cond = end_conditions(maps, point, what, p, dbar, inp, where)
+            check_in_box(maps, cond, what, box, p, dbar, where)
         if after == "hold" and not cond.at_rest(maps):
-            raise not_at_rest_error(maps, cond, what)
+            raise not_at_rest_error(maps, cond, what, where)
         ends.append(cond)
     return ends[0], ends[1]
 

@@ -171,12 +171,12 @@ def plan_waypoints(
     for k, pt in enumerate(pts):
         what = "start" if k == 0 else "end" if k == len(pts) - 1 else f"waypoint {k}"
         inp = start_input if k == 0 else end_input if k == len(pts) - 1 else None
-        c = end_conditions(maps, pt, what, pv, db, inp)
-        check_in_box(maps, c, what, bx, pv, db)
+        c = end_conditions(maps, pt, what, pv, db, inp, "plan_waypoints")
+        check_in_box(maps, c, what, bx, pv, db, "plan_waypoints")
         conds.append(c)
     for k in (0, len(conds) - 1):
         if after == "hold" and not conds[k].at_rest(maps):
-            raise not_at_rest_error(maps, conds[k], "start" if k == 0 else "end")
+            raise not_at_rest_error(maps, conds[k], "start" if k == 0 else "end", "plan_waypoints")
     times = [t0]
     if durations is not None and not optimal:
         free = [0 < k < len(conds) - 1 and not stop and c.given == "setpoint" for k, c in enumerate(conds)]

@@ -1,0 +1,79 @@
+"""An end point on a limit up to rounding is on it: planning from rest on a limit is not refused.
+
+A tank fed through an inline heater (pump flow F a first-order lag of the command up; tank
+temperature T heated by the inflow at the heater outlet Th): at rest at ambient, Th = T = Ta,
+the heater outlet's lower limit. The maps give Th 6e-14 K below it one step off the pump-off
+state, which the planners refused as "outside its limit [293.15, 368]"; pump off itself is a
+singular point of the maps (the flow multiplies Th), named as such instead of the pump command's
+-8e-16 V "outside the verification box [0, 12]". A real violation, 1e-5 K below the limit, is
+still refused.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from flatmpc import FlatSystem, Parameter, Signal
+from flatmpc.errors import SingularityError
+from flatmpc.flatness import derive_flatness
+from flatmpc.references import PlanInfeasibleError, plan_optimal, plan_point_to_point
+
+TA = 293.15
+
+
+def _tank() -> FlatSystem:
+    F, T, up, Th = (ca.SX.sym(n) for n in ("F", "T", "up", "Th"))
+    tau, Kp, M, cp, UA, Ta = (ca.SX.sym(n) for n in ("tau", "Kp", "M", "cp", "UA", "Ta"))
+    return FlatSystem(
+        name="inline_heater_tank",
+        states=[Signal(F, "kg/s", "pump flow", (0.0, 0.6)),
+                Signal(T, "K", "tank temperature", (280.0, 370.0), limits=(0.0, 355.0))],
+        inputs=[Signal(up, "V", "pump command", (0.0, 12.0), limits=(0.0, 10.0)),
+                Signal(Th, "K", "heater outlet temperature", (280.0, 380.0), limits=(TA, 368.0))],
+        parameters=[Parameter(tau, 3.0, "s", positive=True), Parameter(Kp, 0.05, "kg/(s V)", positive=True),
+                    Parameter(M, 200.0, "kg", positive=True), Parameter(cp, 4.18, "kJ/(kg K)", positive=True),
+                    Parameter(UA, 0.05, "kW/K", positive=True), Parameter(Ta, TA, "K")],
+        dynamics=[(-F + Kp * up) / tau, (F * cp * (Th - T) - UA * (T - Ta)) / (M * cp)],
+        flat_output=[F, T],
+        output_names=["flow", "temp"],
+    )
+
+
+@pytest.fixture(scope="module")
+def maps():
+    return derive_flatness(_tank())
+
+
+def test_a_start_on_a_limit_up_to_rounding_plans(maps) -> None:
+    # the inputs step at the ends (as plan_minimum_time's default): the heater's outlet leaves ambient at once
+    plan = plan_optimal(maps, {"flow": 0.001, "temp": TA}, {"flow": 0.3, "temp": 333.15}, 400.0,
+                        free_end_inputs=True)
+    assert plan.check() == []
+    assert plan.report is not None and plan.report.T == 400.0
+
+
+def test_a_real_violation_of_the_limit_is_still_refused(maps) -> None:
+    # 1e-6 K below ambient at rest needs Th 1.3e-5 K below its limit: far above rounding, refused
+    with pytest.raises(PlanInfeasibleError, match=r"plan_optimal: the start point itself has Th = 293\.1499") as e:
+        plan_optimal(maps, {"flow": 0.001, "temp": TA - 1e-6}, {"flow": 0.3, "temp": 333.15}, 400.0)
+    assert e.value.limit == "Th"
+    assert "by 1.3e-05 K" in str(e.value)  # 1e-6 K (1 + UA / (F cp))
+
+
+def test_pump_off_is_named_a_singular_point_not_a_rounding_excess(maps) -> None:
+    with pytest.raises(SingularityError, match="plan_point_to_point: the start state .* singular point") as e:
+        plan_point_to_point(maps, {"flow": 0.0, "temp": TA}, {"flow": 0.3, "temp": 333.15}, 300.0)
+    assert "verification box" not in str(e.value)
+
+
+def test_within_bound_takes_rounding_relative_to_the_width() -> None:
+    from flatmpc.references.endpoints import END_ROUNDING_TOL, within_bound
+
+    width = 368.0 - TA
+    assert within_bound(TA - 0.5 * END_ROUNDING_TOL * width, TA, 368.0)
+    assert not within_bound(TA - 2.0 * END_ROUNDING_TOL * width, TA, 368.0)
+    assert within_bound(-8.3e-16, 0.0, 12.0) and not within_bound(-1e-6, 0.0, 12.0)
+    assert within_bound(5.0 + 1e-9, -np.inf, 5.0) and not within_bound(5.0 + 1e-7, -np.inf, 5.0)  # one-sided: |5|
+    assert not within_bound(float("nan"), 0.0, 1.0)
