@@ -286,9 +286,16 @@ class Experiment:
         return self.scenario.resolve_limits(self.system)
 
     def make_controller(self, name: str, **overrides: Any) -> Controller:
-        """The registry's controller ``name`` built from this experiment's scenario and maps."""
+        """The registry's controller ``name`` built from this experiment's scenario and maps.
+
+        NMPC predicts with the plant's RK4 substeps (``substeps=`` of :meth:`from_model`, ``--substeps``) unless
+        its options give their own: the prediction is then the simulated plant's, also where a stiff plant needs
+        more than the default 4."""
         from flatmpc.controllers.registry import make_controller
 
+        if (name.startswith("nmpc") and "substeps" not in overrides and self.options.integrator == "rk4"
+                and "substeps" not in self.scenario.controller_options.get(name, {})):
+            overrides = {**overrides, "substeps": self.options.substeps}
         return make_controller(name, self.system, self.maps, self.scenario, **overrides)
 
     def options_for(self, controller: Controller) -> SimulationOptions:

@@ -102,3 +102,10 @@ def test_cvodes_is_not_checked():
     from flatmpc.simulation.events import _integrator_events
 
     assert _integrator_events(exp.system, opts, 0.002, np.zeros(2), exp.system.p_default) == []
+
+
+def test_nmpc_predicts_with_the_plants_substeps():
+    exp = _experiment(duration=0.02, substeps=8)
+    assert exp.make_controller("nmpc-ipopt").options.substeps == 8
+    assert exp.make_controller("nmpc-ipopt", substeps=2).options.substeps == 2  # its own option stands
+    assert _experiment(duration=0.02).make_controller("nmpc-sqp").options.substeps == 4
