@@ -63,7 +63,7 @@ def test_a_real_violation_of_the_limit_is_still_refused(maps) -> None:
 
 
 def test_pump_off_is_named_a_singular_point_not_a_rounding_excess(maps) -> None:
-    with pytest.raises(SingularityError, match="plan_point_to_point: the start state .* singular point") as e:
+    with pytest.raises(SingularityError, match=r"plan_point_to_point: the start state .* singular point") as e:
         plan_point_to_point(maps, {"flow": 0.0, "temp": TA}, {"flow": 0.3, "temp": 333.15}, 300.0)
     assert "verification box" not in str(e.value)
 

@@ -25,6 +25,7 @@ import math
 
 from flatmpc.references.flatnlp import Solution
 from flatmpc.references.optimal import BindingLimit, PlanInfeasibleError, PlanSetup, solve_optimal
+from flatmpc.references.outcome import solver_words
 
 __all__ = ["VERIFY_STEPS", "infeasible_error", "shortest_planning_duration"]
 
@@ -78,7 +79,7 @@ def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> P
     if worst:
         what = (f"{limit} cannot stay within [{setup.limits[limit][0]:g}, {setup.limits[limit][1]:g}] (it needs "
                 f"{worst[1]:.3g} of the limit's width beyond it")
-        what += ")" if converged else f" where IPOPT stopped without converging: {sol.status})"
+        what += ")" if converged else f" where the solver stopped: {solver_words(sol.status) or 'not converged'})"
     elif sol.status.startswith("its plan passes a singular point"):
         what = "the NLP finds no plan within every limit: " + sol.status
     elif sol.status.startswith("evaluation failed"):
@@ -86,7 +87,8 @@ def infeasible_error(setup: PlanSetup, T: float, sol: Solution, where: str) -> P
                 "(print(maps) names the singular set) or a state outside their domain; a longer T or other end "
                 "points may avoid it")
     else:
-        what = "no plan inside the verification box exists (IPOPT: " + sol.status + ")"
+        what = ("no plan inside the verification box exists ("
+                + (solver_words(sol.status) or "the solver found none") + ")")
     steps = ""
     if not setup.free_v and any(c.given in ("setpoint", "state") for c in (setup.start, setup.end)):
         steps = (" These durations keep the inputs continuous at the ends; letting them step there "

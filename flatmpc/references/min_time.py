@@ -6,7 +6,8 @@ Call contract
 
     plan = plan_minimum_time(maps, start, end, t0=0.0, *, limits=None, scenario=None,
                              basis="bspline", n_coefficients=20, rtol=1e-3)
-    plan.report.T, plan.report.binding            # the shortest T [s] and what binds there
+    plan.report.T, plan.report.binding            # the shortest T [s] (T_min) and what binds there
+    plan.report.T_infeasible                      # the longest T found infeasible [s] (the bracket's low end)
     T = point_to_point_minimum_duration(maps, start, end, limits=...)   # the fixed polynomial's
 
 :func:`plan_minimum_time` bisects T on the feasibility NLP of :mod:`flatmpc.references.flatnlp`
@@ -17,7 +18,11 @@ grid refined where it leaves a limit between collocation points, and the search 
 duration counts as feasible only with a plan that holds the limits also where it passes a singular
 point of the maps (:mod:`flatmpc.references.singular_plans`), or with the rest-to-rest polynomial
 when IPOPT does not converge there; the limit a shorter plan left at such a point is reported as
-binding (``source == "singular"``). ``progress`` hears one line per duration tried.
+binding (``source == "singular"``). ``progress`` hears one line per duration tried, in words
+(:func:`~flatmpc.references.outcome.solve_outcome`: a plan within every limit, the limit the closest
+plan leaves and by how much, or why the solver stopped), and one line when the dense check sends the
+search again (the limit the plan left between collocation points): the lines after it are on the
+finer grid, the one the verdict (``report.T`` and ``report.T_infeasible``) comes from.
 The bang-bang optimum is approached as the basis grows (a double integrator with |u| <= 1 from
 rest to rest over D: 2 sqrt(D), within 0.1 % with 20 B-spline coefficients and the inputs free to step at the ends).
 
@@ -39,6 +44,7 @@ from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.references.endpoints import Point
 from flatmpc.references.flatnlp import Solution
 from flatmpc.references.optimal import MAX_REFINE, PlanInfeasibleError, PlanSetup
+from flatmpc.references.outcome import solve_outcome
 from flatmpc.references.trajectory import After, FlatTrajectory, check_duration, plan_point_to_point
 
 __all__ = ["plan_minimum_time", "point_to_point_minimum_duration", "search_minimum_time"]
@@ -55,7 +61,7 @@ def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: fl
     A duration is feasible when the feasibility NLP's plan is within every limit at the collocation
     points and, where it passes a singular point of the maps, densely (:meth:`PlanSetup.verified`;
     else the start point, the rest-to-rest polynomial in the basis, when that is). ``progress``
-    receives one line per duration tried.
+    receives one line per duration tried, saying what the solve found in words.
 
     Raises
     ------
@@ -70,15 +76,22 @@ def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: fl
         if not good and feasible:  # a warm start far away may fail: retry cold
             sol = setup.solve(T, "feasibility")
             good = sol.feasible and setup.verified(sol)
+        singular: list[Any] = []
         if sol.feasible and not good:  # the input unbounded at a singular point: the start point
-            sol = setup.solve(T, "feasibility", start_only=True)
-            sol = sol if sol.feasible and setup.verified(sol) else replace(sol, ok=False)
+            singular = list(setup.singular_failures.get(T, ()))
+            start = setup.solve(T, "feasibility", start_only=True)
+            if start.feasible and setup.verified(start):
+                sol, singular = start, []
+            else:
+                sol = replace(sol, ok=False)
         if not sol.ok:  # IPOPT did not converge, or its plan is unbounded at a singular point: the polynomial may hold
-            sol = setup.polynomial(T) or sol
+            poly = setup.polynomial(T)
+            if poly is not None:
+                sol, singular = poly, []
         if sol.feasible:
             feasible[T] = sol
         if progress is not None:
-            progress(f"T = {T:.6g} s: {'a plan within every limit' if sol.feasible else 'none found'} ({sol.status})")
+            progress(f"T = {T:.6g} s: {solve_outcome(setup, sol, singular)}")
         return sol.feasible
 
     if T_hi is None:
@@ -90,9 +103,9 @@ def search_minimum_time(setup: PlanSetup, *, T_lo: float | None = None, T_hi: fl
         T_hi *= 2.0
         if T_hi > T_GROW * start:
             raise PlanInfeasibleError(
-                f"no duration up to {T_hi:.3g} s gives a plan within every limit (the limits cannot be met on the "
-                "way, however slowly: a limit the flat outputs' end values need, or a basis too small). Widen the "
-                "limits or move the end points.", limit="")
+                f"{setup.where}: no duration up to {T_hi:.3g} s gives a plan within every limit (the limits cannot be "
+                "met on the way, however slowly: a limit the flat outputs' end values need, or a basis too small). "
+                "Widen the limits or move the end points.", limit="")
     if lo is None:
         lo = T_hi / 2.0
         while ok(lo):
@@ -166,8 +179,9 @@ def plan_minimum_time(
     Returns
     -------
     FlatTrajectory
-        Over [t0, t0 + T_min]; ``report`` (:class:`~flatmpc.references.optimal.PlanReport`) holds
-        T_min, the bracket's infeasible end and the binding limits.
+        Over [t0, t0 + T_min]; ``report`` (:class:`~flatmpc.references.plan_report.PlanReport`) holds
+        T_min as ``report.T`` [s], the bracket's infeasible end as ``report.T_infeasible`` [s] (None when
+        every duration tried planned) and the binding limits as ``report.binding``.
 
     Raises
     ------
@@ -199,11 +213,29 @@ def plan_minimum_time(
             extra = singular_binding(setup, setup.singular_failures[lo], lo, sol.T)
             traj.report = replace(traj.report, binding=traj.report.binding + extra)
         found = traj.check()
-        if not found or attempt == MAX_REFINE:
+        if not found:
+            return traj
+        if attempt == MAX_REFINE:
+            if progress is not None:
+                progress(f"the plan at T = {sol.T:.6g} s still leaves a limit between collocation points after "
+                         f"{MAX_REFINE} refinements: {_by(found[0])}; it is returned as it is (its check() names it)")
             return traj
         setup.adjust(found, attempt)  # it leaves a limit between collocation points: the search again
         hi = best.T * (1.0 + 4 * rtol)
+        if progress is not None:
+            how = (f"a grid of {setup.n_intervals} collocation intervals" if setup.nlp is None
+                   else "the limits it left tightened at the collocation points")
+            progress(f"the plan at T = {sol.T:.6g} s leaves a limit between collocation points ({_by(found[0])}): "
+                     f"searching again with {how}; the durations below are judged that way (one found infeasible "
+                     "above stays so: the search again only adds constraints)")
     return traj
+
+
+def _by(v: Any) -> str:
+    """A LimitViolation with its excess: ``"<violation>, by <excess> <unit>"``."""
+    from flatmpc.references.plan_limits import with_unit
+
+    return f"{v}, by {with_unit(f'{v.excess:.3g}', v.unit)}" if np.isfinite(v.excess) else str(v)
 
 
 def point_to_point_minimum_duration(

@@ -94,7 +94,8 @@ class PlanReport:
     kind : str
         ``"optimal"`` or ``"minimum_time"``.
     T : float
-        Duration of the motion [s].
+        Duration of the motion [s]; for a minimum-time plan the shortest duration found (T_min, within
+        ``rtol`` of ``T_infeasible``).
     cost : float
         The cost of the plan (the integral over [t0, t0 + T]).
     binding : tuple of BindingLimit
@@ -104,7 +105,8 @@ class PlanReport:
     n_intervals : int
         Collocation intervals of the last solve.
     status : str
-        IPOPT's return status of the last solve.
+        IPOPT's return status of the last solve (or a sentence when the plan is not IPOPT's: the
+        start point, the rest-to-rest polynomial).
     T_infeasible : float or None
         Minimum time: the longest duration found infeasible [s] (the bracket's lower end).
     solves : int
