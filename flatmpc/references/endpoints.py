@@ -252,7 +252,7 @@ def check_not_singular(maps: FlatnessMaps, x: np.ndarray, what: str, p: np.ndarr
     if meas <= ver.singular_tol * ver.decoupling_box_max:
         from flatmpc.errors import SingularityError
 
-        xs = ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, x, strict=True))
+        xs = ", ".join(f"{n}={v:.6g}" for n, v in zip(system.state_names, x, strict=True))
         point = dict(zip(system.state_names, (float(v) for v in x), strict=True))
         raise SingularityError(
             f"{where}: the {what} state ({xs}) is a singular point of the flatness maps: the decoupling "

@@ -82,7 +82,7 @@ def solve_outcome(setup: Any, sol: Any, singular: Sequence[Any] = ()) -> str:
         if sol.ok:
             return f"no plan within the limits: the solve converged, and its closest plan leaves {name} {bound} {by}"
         why = solver_words(sol.status) or "the solver stopped"
-        return f"no plan found: {why}, at a plan that leaves {name} {bound} {by}"
+        return f"no plan found: {why} (where it stopped, the plan leaves {name} {bound} {by})"
     if sol.ok:  # converged within the limits but refused (a start point that leaves one)
         return "no plan within the limits: " + (solver_words(sol.status) or "the plan was refused")
     return "no plan found: " + (solver_words(sol.status) or "the solver stopped without converging")
