@@ -15,7 +15,10 @@ the plan is the polynomial of :func:`flatmpc.references.plan_point_to_point`; wi
 the least-cost plan within every limit (:func:`flatmpc.references.plan_optimal`: the model
 scenario's weights, or ``--cost effort`` for the integral of v^2; ``--basis``,
 ``--coefficients``); with ``--min-time`` the shortest plan within every limit
-(:func:`flatmpc.references.plan_minimum_time`), its T and the limit that binds. ``--optimal``
+(:func:`flatmpc.references.plan_minimum_time`), its T and the limit that binds, with one
+``searching:`` line per duration tried on stderr (a plan within every limit, the limit the closest
+plan leaves and by how much, or why the solver stopped) and one when the dense check sends the
+search again on a finer grid (the verdict comes from the lines after it). ``--optimal``
 keeps the inputs continuous at rest ends and ``--min-time`` lets them step there (a bang-bang
 optimum does), so ``--min-time``'s T can be shorter than the shortest ``--optimal`` plan;
 ``--free-end-inputs`` / ``--no-free-end-inputs`` choose for either. When no ``--optimal`` plan
