@@ -21,8 +21,10 @@ computed in C, at x and at every stage of the plan), ``ff`` ``(z, dbar, p) -> x`
 stage), ``holdjac`` ``(X, V, D, p) -> U, Jx, Jd`` (the within-sample feedback's Jacobians along the
 plan, stages as columns, or None), ``hexp`` ``(K, Kd, h, rate, d) -> Ad, Bd, E1, E2, Eb, norm`` (the
 chain's hold exponential at every stage, :class:`controllers.mpc_df.hold_expm.HoldExponential`'s, or
-None), ``acc`` ``(x, v, dbar, p) -> x_next, A, B`` and ``accx`` ``(x, v,
-dbar, p) -> x_next`` (one sample of the plant with and without its Jacobians, or None), ``alpha``
+None), ``acc`` ``(x, v, dbar2, p) -> x_next, A, B`` and ``accx`` ``(x, v,
+dbar2, p) -> x_next`` (one sample of the plant with and without its Jacobians, dbar2 (2 n_dbar,) the stage's
+dbar at its start and end, the disturbance moving inside the sample: :mod:`controllers.mpc_df.plan_sample`;
+or None), ``alpha``
 ``(X, V, D, p) -> U, Jx, Jv`` (the input map's linearization), ``u`` ``(x, v, dbar, p) -> u`` (the input
 map, one stage: the merit's inputs) and ``umap`` ``(x, v, dbar, p) -> u, screen``. One sample at a time
 and one stage at a time: SX code called in a C loop (a mapped MX Function's generated code spent ~1.4 us
@@ -79,11 +81,13 @@ __all__ = ["CALLS", "FIELDS", "NONFINITE", "OPTS", "PROFILE", "TEXTS", "Compiled
 FIELDS = ("p", "Dv", "Q3", "Rbar", "a", "lo", "hi", "width", "rscale", "umin", "umax", "vmin", "vmax", "Kz", "Ad",
           "Bd", "zeq", "Phi", "Psi", "holdK", "x", "dbar", "dpred", "refX", "refV", "Zref", "plan", "flags", "u",
           "screen", "u_ok", "u_lo", "u_hi", "z", "gs", "Hs", "x_res", "status", "K", "Jx", "Jd", "Dr_start", "S",
-          "hexp_d", "hexp_c", "prof", "calls")
+          "hexp_d", "hexp_c", "dhold", "prof", "calls")
 """The C state's fields in the order of ``flatmpc_nl_step.c``'s enum (``flags``: have_plan, and the plan is one the
 samples' iterations converged to, the next step continues from it (``StepState.sampled_plan``); ``status``: the
 result's flag, the QP solves, the code (0), the re-discretizations, those beyond the generated squarings;
-``hexp_d``, ``hexp_c``: the hold exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``u_ok``: 1
+``hexp_d``, ``hexp_c``: the hold exponential's balancing and (Ts, 1/Ts, the norm its squarings cover); ``dhold``
+(n_dbar, n_dbar): the plant's samples' dbar_1 .. dbar_Np = dhold dbar without the preview
+(``PlanSample.hold_map``); ``u_ok``: 1
 when u is finite and within ``u_lo .. u_hi``; ``rscale``: every row's scale, the state rows' rewritten by each QP;
 ``width``: every row's limit width; ``prof``: the last step's wall time [s] (:data:`PROFILE`; zeros when built with
 ``-DFLATMPC_NO_PROFILE``); ``calls``: the last step's calls of its parts (:data:`CALLS`))."""
@@ -207,8 +211,9 @@ class CompiledNonlinearStep(OwnedKernel):
         else:
             n_hexp = int(fns["hexp"].size1_in(4))
         if fns.get("acc") is None:
-            fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
-            fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1)])
+            fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)],
+                                     [(nx, 1), (nx, nx), (nx, nu)])
+            fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)], [(nx, 1)])
         for name in ("alpha", "holdjac"):
             fns[name] = _expanded(fns[name])
         src = casadi_source({"flatmpc_nl_lin": fns["lin"], "flatmpc_nl_ff": fns["ff"],

@@ -76,8 +76,8 @@ def _functions(data: NonlinearExportData) -> dict[str, ca.Function]:
         fns["hexp"] = _zeros_like("nl_no_hexp", [(nu, nx * Np), (nu, nb * Np), (1, 1), (1, 1), (1, 1)],
                                   [(nx, nx * Np), (nx, nu * Np), (nx, nb * Np), (nx, nb * Np), (1, Np), (1, 1)])
     if fns.get("acc") is None:
-        fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
-        fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (nb, 1), (n_p, 1)], [(nx, 1)])
+        fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)], [(nx, 1), (nx, nx), (nx, nu)])
+        fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)], [(nx, 1)])
     return {**{CASADI_NAMES[k]: f for k, f in fns.items()}, **fallback_functions(data)}
 
 

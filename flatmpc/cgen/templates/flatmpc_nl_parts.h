@@ -70,8 +70,8 @@ int flatmpc_rows_alpha_work(int*, int*, int*, int*);
 enum {
   F_P, F_DV, F_Q3, F_RBAR, F_A, F_LO, F_HI, F_WIDTH, F_RSCALE, F_UMIN, F_UMAX, F_VMIN, F_VMAX, F_KZ, F_AD, F_BD,
   F_ZEQ, F_PHI, F_PSI, F_HOLDK, F_X, F_DBAR, F_DPRED, F_REFX, F_REFV, F_ZREF, F_PLAN, F_FLAGS, F_U, F_SCREEN,
-  F_UOK, F_ULO, F_UHI, F_Z, F_GS, F_HS, F_XRES, F_STATUS, F_K, F_JX, F_JD, F_DRS, F_S, F_HEXPD, F_HEXPC, F_PROF,
-  F_CALLS, F_N
+  F_UOK, F_ULO, F_UHI, F_Z, F_GS, F_HS, F_XRES, F_STATUS, F_K, F_JX, F_JD, F_DRS, F_S, F_HEXPD, F_HEXPC, F_DHOLD,
+  F_PROF, F_CALLS, F_N
 };
 
 /* The last step's profile (field "prof", wall time [s]): the phases of the step, then the parts they share. */
@@ -104,7 +104,7 @@ struct flatmpc_nl_step {
   int* iw;
   double* w;
   /* scratch */
-  double *Jxl, *Jdl, *lu, *Dr, *D, *Dst, *Vlin, *V0, *Vlaw, *Vc, *Vs, *Vqp, *Vtry, *Vnew, *base, *Zl, *X, *S3, *Dr3,
+  double *Jxl, *Jdl, *lu, *Dr, *D, *Dst, *Dsm, *Vlin, *V0, *Vlaw, *Vc, *Vs, *Vqp, *Vtry, *Vnew, *base, *Zl, *X, *S3, *Dr3,
       *cas1, *cas2, *cas3, *W3, *W3t, *fr, *e, *qe, *QW, *H, *rows, *As, *ls, *us, *xq, *Xt, *Xb, *Ab,
       *Bb, *st, *U, *q, *h, *dummy, *zi, *hK, *hKd, *hAd, *hBd, *hE1, *hE2, *hEb, *hnorm,
       *hh, *sq;
@@ -312,7 +312,7 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
   double t0 = nl_now();
   for (i = 0; i < NLS_Np(k); i++) {
     const double* xi = i ? Xo + (i - 1) * nx : k->f[F_X];
-    const double* Di = PTR(nb ? k->Dst + i * nb : NULL);
+    const double* Di = PTR(nb ? k->Dsm + i * nb : NULL); /* the samples' dbar_i, dbar_i+1 */
     if (Wo) cas(k, flatmpc_nl_acc, xi, V + i * nu, Di, p, Xo + i * nx, k->Ab + (long)nx * nx * i, k->Bb + (long)nx * nu * i);
     else cas(k, flatmpc_nl_accx, xi, V + i * nu, Di, p, Xo + i * nx, NULL, NULL);
   }
@@ -373,7 +373,7 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   if (NLS_nK(k)) { /* u_i = input_map(x_i, v_i, dbar_i) at the stage starts with actuator rows (the same values as
                  * the rows' linearization flatmpc_rows_alpha gives, without its Jacobians) */
     for (i = 0; i < NLS_nK(k); i++)
-      cas(k, flatmpc_nl_u, i ? X + (i - 1) * nx : k->f[F_X], V + i * nu, PTR(NLS_nb(k) ? k->Dst + i * NLS_nb(k) : NULL),
+      cas(k, flatmpc_nl_u, i ? X + (i - 1) * nx : k->f[F_X], V + i * nu, PTR(NLS_nb(k) ? k->Dsm + i * NLS_nb(k) : NULL),
           PTR(k->n_p ? k->f[F_P] : NULL), k->U + i * nu, NULL, NULL);
     for (i = 0; i < NLS_nK(k) * nu; i++) {
       double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i % nu], k->f[F_UMIN][i % nu] - k->U[i]), 0.0) / W[nr + i];
@@ -430,8 +430,10 @@ static double merit(flatmpc_nl_step_t* k, const double* X, const double* V) {
   return m;
 }
 
-/* One QP on x_i = X_i + W3_i (V - Vlin) (iterated._linearized_qp): returns DAQP's flag, or NONFINITE. */
-static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
+/* One QP on x_i = X_i + W3_i (V - Vlin) (iterated._linearized_qp), the actuator rows' input map at dbar Dq (Np, nb)
+ * at the stage starts (the chain's Dst, the samples' Dsm): returns DAQP's flag, or NONFINITE. */
+static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin,
+                            const double* Dq) {
   int i, r, c, n, j, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), Np = NLS_Np(k), nr = NLS_nr(k), nc = NLS_nc(k);
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *Dv = k->f[F_DV];
   double *gs = k->f[F_GS], *Hs = k->f[F_HS], *H = k->H, *rs = k->f[F_RSCALE];
@@ -514,16 +516,17 @@ static int linearized_qp_of(flatmpc_nl_step_t* k, const double* X, const double*
   k->solves++;
   {
     double t0 = nl_now();
-    int flag = flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(NLS_nb(k) ? k->Dst : NULL), Vlin, gs, Hs,
+    int flag = flatmpc_force_qp_first(k->fq, k->f[F_X], k->fr, W3, PTR(NLS_nb(k) ? Dq : NULL), Vlin, gs, Hs,
                                       nr ? k->As : NULL, PTR(nr ? k->ls : NULL), PTR(nr ? k->us : NULL), k->xq);
     k->f[F_PROF][P_QP_SOLVE] += nl_now() - t0;
     return flag;
   }
 }
 
-static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin) {
+static int linearized_qp(flatmpc_nl_step_t* k, const double* X, const double* W3, const double* Vlin,
+                         const double* Dq) {
   double t0 = nl_now();
-  int flag = linearized_qp_of(k, X, W3, Vlin);
+  int flag = linearized_qp_of(k, X, W3, Vlin, Dq);
   k->f[F_PROF][P_QP] += nl_now() - t0;
   k->f[F_CALLS][C_QP] += 1.0;
   return flag;

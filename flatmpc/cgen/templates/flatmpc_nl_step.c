@@ -50,7 +50,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   n[F_REFX] = Np * nx; n[F_REFV] = NU; n[F_ZREF] = Np * nx; n[F_PLAN] = NU; n[F_FLAGS] = 2; n[F_U] = nu;
   n[F_SCREEN] = 1; n[F_UOK] = 1; n[F_ULO] = nu; n[F_UHI] = nu; n[F_Z] = nx; n[F_GS] = NU; n[F_HS] = NU * NU;
   n[F_XRES] = NU; n[F_STATUS] = 5; n[F_K] = Np * nu * nx; n[F_JX] = Np * nu * nx; n[F_JD] = Np * nu * nb;
-  n[F_DRS] = Np * nx * nb; n[F_S] = nx * nx; n[F_HEXPD] = n_hexp; n[F_HEXPC] = 3;
+  n[F_DRS] = Np * nx * nb; n[F_S] = nx * nx; n[F_HEXPD] = n_hexp; n[F_HEXPC] = 3; n[F_DHOLD] = nb * nb;
   n[F_PROF] = P_N; n[F_CALLS] = C_N;
   for (i = 0; i < F_N; i++) {
     k->f[i] = nl_alloc(k, n[i], sizeof(double), &ok);
@@ -74,8 +74,12 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->Jdl = nl_alloc(k, nx * nb, sizeof(double), &ok);
   k->lu = nl_alloc(k, nx * nx, sizeof(double), &ok);
   k->Dr = nl_alloc(k, nx * nb, sizeof(double), &ok);
-  k->D = nl_alloc(k, Np * nb, sizeof(double), &ok);
-  k->Dst = nl_alloc(k, Np * nb, sizeof(double), &ok);
+  /* dbar_0 .. dbar_Np in one array: Dst its rows 0 .. Np-1 (the stage starts), D its rows 1 .. Np (x(k+1..k+Np)),
+   * and Dst + i nb the pair (dbar_i, dbar_i+1) a plant's sample reads (plan_sample.PlanSample) */
+  k->Dst = nl_alloc(k, (long)(Np + 1) * nb, sizeof(double), &ok);
+  k->D = k->Dst ? k->Dst + nb : NULL;
+  /* the plant's samples' dbar_0 .. dbar_Np: the preview's (Dst), or dbar and dhold dbar (plan_sample.disturbance) */
+  k->Dsm = k->preview ? k->Dst : nl_alloc(k, (long)(Np + 1) * nb, sizeof(double), &ok);
   k->Vlin = nl_alloc(k, NU, sizeof(double), &ok);
   k->V0 = nl_alloc(k, NU, sizeof(double), &ok);
   k->Vlaw = nl_alloc(k, NU, sizeof(double), &ok);
@@ -169,7 +173,7 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
           for (n = 0; n < m; n++) w[n] += s * p[n];
         }
       }
-    flag = linearized_qp(k, k->X, k->W3, k->Vlin);
+    flag = linearized_qp(k, k->X, k->W3, k->Vlin, k->Dst);
     if (flag == FLATMPC_NL_NONFINITE) break;
     if (!solved(flag)) {
       if (!k->have_c) {
@@ -208,7 +212,7 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
     int flag, taken = 0, full = 0, small, have_jac = 0, restore;
     double m0, h0;
     if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW))) break;
-    flag = linearized_qp(k, k->X, k->W3, k->Vlin);
+    flag = linearized_qp(k, k->X, k->W3, k->Vlin, k->Dsm);
     if (flag == FLATMPC_NL_NONFINITE) break;
     if (!solved(flag)) {
       if (!k->have_s) {
@@ -534,6 +538,16 @@ int flatmpc_nl_step_begin(flatmpc_nl_step_t* k) {
       k->D[i * nb + b] = k->preview ? k->f[F_DPRED][i * nb + b] : k->f[F_DBAR][b];
       k->Dst[i * nb + b] = i ? k->D[(i - 1) * nb + b] : k->f[F_DBAR][b];
     }
+  if (k->sampled && !k->preview && nb) {
+    const double* T = k->f[F_DHOLD];
+    memcpy(k->Dsm, k->f[F_DBAR], sizeof(double) * nb);
+    for (b = 0; b < nb; b++) {
+      double s = 0.0;
+      for (a = 0; a < nb; a++) s += T[b * nb + a] * k->f[F_DBAR][a];
+      k->Dsm[nb + b] = s;
+    }
+    for (i = 2; i <= Np; i++) memcpy(k->Dsm + i * nb, k->Dsm + nb, sizeof(double) * nb);
+  }
   if (k->f[F_FLAGS][0]) shifted_plan(k, k->Vlin);
   else if (k->has_ref) memcpy(k->Vlin, k->f[F_REFV], sizeof(double) * NLS_NU(k));
   else memset(k->Vlin, 0, sizeof(double) * NLS_NU(k));

@@ -150,6 +150,8 @@ def constant_fields(c: Any) -> dict[str, np.ndarray]:
         f["hexp_c"] = np.array([o.Ts, float(he._ff.arg["rate"][0]), he.limit])
     if c._tracker is not None:
         f["refX"] = c._tracker.X
+    if c._plan_sample is not None and c.n_dbar:
+        f["dhold"] = c._plan_sample.hold_map
     return {k: np.asarray(v, dtype=float).reshape(-1).copy() for k, v in f.items()}
 
 

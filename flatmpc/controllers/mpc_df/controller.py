@@ -199,7 +199,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
                 and plan_sample_supported(maps) is None:
             self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode, lazy=o.engine != "python",
-                                           substeps=self._sample_substeps())
+                                           substeps=self._sample_substeps(), preview=self.preview_model)
             self._reference_functions.extend(self._plan_sample.functions)
         self._engine = None
         self._setup_engine()

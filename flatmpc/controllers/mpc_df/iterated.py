@@ -219,10 +219,11 @@ def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float, floor: float) -> 
 
 
 def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,
-                   X: np.ndarray, W3: np.ndarray, V_lin: np.ndarray) -> QPResult | None:
+                   X: np.ndarray, W3: np.ndarray, V_lin: np.ndarray,
+                   D_start: np.ndarray | None = None) -> QPResult | None:
     """One QP on the prediction x_i = X_i + W3_i (V - V_lin) (X (Np, nx) along V_lin, W3 (Np, nx, NU) its
-    sensitivity): the condensed cost, the state and actuator rows along it, the solve; None when the cost's
-    gradient is not finite."""
+    sensitivity): the condensed cost, the state and actuator rows along it (the input map at dbar ``D_start``
+    (Np, n_dbar), the samples', else the horizon's), the solve; None when the cost's gradient is not finite."""
     free = X - np.matmul(W3, V_lin)
     ctrl._condensed_cost(W3, free - ctrl._tracker.X if ctrl._tracker is not None else free, ctrl._gs, True)
     rows: dict[str, np.ndarray] = {}
@@ -230,7 +231,7 @@ def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     if ctrl.n_state_rows:
         rows.update(ctrl._state_rows(S, Dr, x, dbar, z, pred))
     if ctrl.force_limits:
-        rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin, pred))
+        rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin, pred, *(() if D_start is None else (D_start,))))
     if not np.all(np.isfinite(ctrl._gs)):
         return None
     return ctrl._solve_qp(rows, H=ctrl.Hs)
@@ -239,7 +240,7 @@ def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
 def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
             Dr: np.ndarray) -> tuple[QPResult | None, int]:
     """One step's iterations (module docstring): the last QP result and the number of QP solves."""
-    Np, NU = ctrl.Np, ctrl.NU
+    NU = ctrl.NU
     D = _stage_disturbance(ctrl, dbar)
     if ctrl.state.have_plan:
         V_lin = ctrl._shifted_plan()
@@ -250,11 +251,12 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
     sample = ctrl._plan_sample
     if sample is not None:  # the plant's own samples along the plan and their Jacobians (.plan_sample)
         st = ctrl.state
-        D_start = np.vstack([dbar, D[:-1]]) if ctrl.n_dbar else np.zeros((Np, 0))
+        # dbar_0 .. dbar_Np: the samples' disturbance at their starts and ends (rows 0 .. Np-1: the starts)
+        Dall = sample.disturbance(dbar, D)
         n_w = 0
         if st.sampled_plan and st.have_plan and not ctrl.options.chain_every_step:
             # the previous plan came from the samples' converged iterations: continue from it, without the chain
-            res_s, n_w, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, None, D_start,
+            res_s, n_w, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, None, Dall,
                                                          warm=True)
             if res_s is not None and res_s.ok:
                 st.sampled_plan = converged
@@ -263,7 +265,7 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
         res_c, n_c = _iterate_chain(ctrl, x, dbar, z, S, Dr, V_lin.copy(), D)
         if res_c is not None and res_c.ok:
             res_c = dataclasses.replace(res_c, x=res_c.x.copy())  # the backend's buffer is reused
-        res_s, n_s, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, res_c, D_start)
+        res_s, n_s, converged = _sampled_from_starts(ctrl, sample, x, dbar, z, S, Dr, V_lin, res_c, Dall)
         ok_s = res_s is not None and res_s.ok
         st.sampled_plan = ok_s and converged  # the next step continues from it
         return (res_s if ok_s else res_c), n_w + n_c + n_s
@@ -272,13 +274,15 @@ def iterate(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.nda
 
 def _sampled_from_starts(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
                          Dr: np.ndarray, V_lin: np.ndarray, res_c: QPResult | None,
-                         D_start: np.ndarray, warm: bool = False) -> tuple[QPResult | None, int, bool]:
+                         Dall: np.ndarray, warm: bool = False) -> tuple[QPResult | None, int, bool]:
     """The samples' iterations (:func:`_iterate_sampled`) from the lowest-merit plan of the chain's (``res_c``,
     when it solved), the shifted previous plan ``V_lin`` and the LQR law's, in that order: a start lower by
     rounding only does not replace one before it. From the chain's plan, an iteration that lowers nothing keeps it
     (the result None: the chain's own); from the others a first solve that lowers nothing keeps that start, except
     on a ``warm`` step (one that continues a converged plan): there only a first QP step within the tolerance keeps
-    the start (converged), one beyond it that lowers nothing gives None (the caller runs the cold step)."""
+    the start (converged), one beyond it that lowers nothing gives None (the caller runs the cold step). ``Dall``
+    (Np + 1, n_dbar): dbar_0 .. dbar_Np (:class:`~.plan_sample.PlanSample`)."""
+    D_start = Dall[:-1]
     V_chain = ctrl.Dv * res_c.x if res_c is not None and res_c.ok else None
     cands = [V_lin, V_chain, _law_plan(ctrl, z)]
     start, m_start = -1, np.inf
@@ -286,11 +290,11 @@ def _sampled_from_starts(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray
         V = cands[j]
         if V is None:
             continue
-        Xr = sample.states(x, V, D_start)
+        Xr = sample.states(x, V, Dall)
         m = _merit(ctrl, Xr, V, x, D_start) if np.all(np.isfinite(Xr)) else np.inf
         if start < 0 or m < _lowered(m_start):
             start, m_start = j, m
-    return _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), D_start,
+    return _iterate_sampled(ctrl, sample, x, dbar, z, S, Dr, np.array(cands[start], copy=True), Dall,
                             start != 1 and not warm, warm)
 
 
@@ -405,10 +409,11 @@ def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
 
 
 def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
-                     Dr: np.ndarray, V_lin: np.ndarray, D_start: np.ndarray,
+                     Dr: np.ndarray, V_lin: np.ndarray, Dall: np.ndarray,
                      must_step: bool, keep_start: bool = False) -> tuple[QPResult | None, int, bool]:
     """:func:`iterate` on the plant's own samples (:mod:`.plan_sample`): x_i = X_i + W3_i (V - V_lin) with X, W3
-    the samples along V_lin and their exact Jacobian; D_start (Np, n_dbar) is dbar at the stage starts. Each QP
+    the samples along V_lin and their exact Jacobian; Dall (Np + 1, n_dbar) is dbar_0 .. dbar_Np, its first Np
+    rows (D_start) dbar at the stage starts. Each QP
     step is taken at the longest of :data:`_BACKTRACK` that lowers :func:`_merit` (a plan whose linearization
     overshoots, e.g. a ball pulled through the magnet's 1/x^2, is not taken whole; a tried plan needs its samples
     only, the taken one's Jacobian is computed once taken); none lowers it: the iteration ends with the last plan.
@@ -416,20 +421,23 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     tolerance (at the fixed point none lowers the merit, and trying them all cost six passes of samples)."""
     o = ctrl.options
     dv = ctrl.Dv
+    D_start = Dall[:-1]
 
-    X, W3 = sample(x, V_lin, D_start)
+    X, W3 = sample(x, V_lin, Dall)
     if not _finite(X, W3):
         V_law = _law_plan(ctrl, z)  # a plan the plant cannot follow: the fallback's plan, as in iterate
         if V_law is not None:
             V_lin = V_law
-            X, W3 = sample(x, V_lin, D_start)
+            X, W3 = sample(x, V_lin, Dall)
     res: QPResult | None = None
     n = 0
     converged = False
     for _ in range(o.linearization_iterations):
         if not _finite(X, W3):
             break  # keep the last solved plan (or fail over)
-        step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin)
+        # the samples' dbar differs from the horizon's without the preview (.plan_sample): their rows read it
+        step = _linearized_qp(ctrl, x, dbar, z, S, Dr, X, W3, V_lin,
+                              D_start if ctrl.n_dbar and not ctrl.preview_model else None)
         if step is None:
             break
         n += 1
@@ -446,7 +454,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
         taken, full = None, False
         for a in _BACKTRACK:
             V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
-            X_try = sample.states(x, V_try, D_start)  # the merit needs the samples, not their Jacobian
+            X_try = sample.states(x, V_try, Dall)  # the merit needs the samples, not their Jacobian
             m_try, h_try = _merit_excess(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else (np.inf, np.inf)
             if m_try < m0 or (restore and h_try <= 0.5 * h0):
                 taken, full = V_try, a == 1.0
@@ -463,7 +471,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             converged = small
             break
         V_new = taken
-        X, W3 = sample(x, V_new, D_start)  # the taken plan's samples (the same values) and their Jacobian
+        X, W3 = sample(x, V_new, Dall)  # the taken plan's samples (the same values) and their Jacobian
         res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
         done = _settled(V_new, V_lin, o.linearization_tol, floor)
         V_lin = V_new

@@ -34,6 +34,7 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.hold import HoldDiscretization, _window, flat_input_jacobian
 from flatmpc.controllers.mpc_df.hold_expm import HoldExponential
+from flatmpc.controllers.mpc_df.plan_sample import hermite_basis
 from flatmpc.controllers.mpc_df.problem import CondensedProblem, CondensedTerms, condense
 from flatmpc.errors import ConfigurationError
 
@@ -50,15 +51,6 @@ to enter the prediction (:meth:`PredictionMixin._plan_within_limits`; the C step
 number in ``flatmpc_rows_step.c``). Measured on highway_bump (+-1.5 kN), whose re-linearized plans ask
 up to a few percent beyond the limits: J 9081.5 with one span, 9086.6 with 10 %, 9139 with 1 % (NMPC-IPOPT
 9078); the lever's singular start asks 270 spans, an infeasible QP's least-violation plans 1e5."""
-
-
-def _hermite_basis(K: int, tau: float) -> tuple[list[float], list[float]]:
-    """Hermite weights at tau in [0, 1] of d^(j) Ts^j at the start and the end, j < K (K = 2: cubic, 3: quintic)."""
-    t2, t3, t4, t5 = tau**2, tau**3, tau**4, tau**5
-    if K == 2:
-        return [2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + tau], [-2 * t3 + 3 * t2, t3 - t2]
-    return ([1 - 10 * t3 + 15 * t4 - 6 * t5, tau - 6 * t3 + 8 * t4 - 3 * t5, 0.5 * (t2 - 3 * t3 + 3 * t4 - t5)],
-            [10 * t3 - 15 * t4 + 6 * t5, -4 * t3 + 7 * t4 - 3 * t5, 0.5 * (t3 - 2 * t4 + t5)])
 
 
 class PredictionMixin:
@@ -170,7 +162,7 @@ class PredictionMixin:
             e0, e1 = ca.SX.sym("e0", nd, K), ca.SX.sym("e1", nd, K)  # d^(j) Ts^j at t_k and t_k+1
 
             def d_of(tau: float) -> ca.SX:
-                b0, b1 = _hermite_basis(K, tau)
+                b0, b1 = hermite_basis(K, tau)
                 return sum((b0[j] * e0[:, j] + b1[j] * e1[:, j] for j in range(K)), ca.SX.zeros(nd))
 
             dsyms = [e0, e1]

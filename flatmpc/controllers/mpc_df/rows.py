@@ -169,14 +169,15 @@ class RowsMixin:
         return out
 
     def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
-                    V: np.ndarray | None = None,
-                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-        """Actuator limits linearized along V, by default the shifted previous plan (package docstring)."""
-        return self._force_rows_from(*self._input_linearization(S, Dr, x, dbar, z, V, pred))
+                    V: np.ndarray | None = None, pred: tuple[np.ndarray, np.ndarray] | None = None,
+                    D_start: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Actuator limits linearized along V, by default the shifted previous plan (package docstring); D_start
+        (Np, n_dbar): dbar at the stage starts (default: the preview's, or dbar held)."""
+        return self._force_rows_from(*self._input_linearization(S, Dr, x, dbar, z, V, pred, D_start))
 
     def _input_linearization(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
-                             V: np.ndarray | None = None,
-                             pred: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
+                             V: np.ndarray | None = None, pred: tuple[np.ndarray, np.ndarray] | None = None,
+                             D_start: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """``(U (Np, nu), Jx (nu, nx, Np), Jv (nu, nu, Np), W3 (Np, nx, NU))``: the input map and its Jacobians
         at the stages of the prediction along V (default: the shifted previous plan; kept as ``_Vlin``); ``pred
         = (W3, free)`` is the prediction x_i = W3_i V + free_i itself (.iterated), else the one at S."""
@@ -200,7 +201,9 @@ class RowsMixin:
         al.arg["X"][:] = X.T.reshape(al.arg["X"].shape)
         al.arg["V"][:] = Vp.reshape(Np, nu).T.reshape(al.arg["V"].shape)
         if self.n_dbar:
-            if self.preview_model:
+            if D_start is not None:  # the plant's samples' (.plan_sample)
+                D = D_start
+            elif self.preview_model:
                 D = np.vstack([dbar, self._dpred.reshape(Np, self.n_dbar)[:-1]])
             else:
                 D = np.tile(dbar, (Np, 1))
