@@ -131,3 +131,27 @@ def test_the_c_step_equals_the_python_step_under_the_ramp() -> None:
     assert np.sum(np.isclose(u, 60.2, rtol=0.0, atol=1e-9)) >= 3, u.max()
     d = np.asarray(cp._plan_sample.hold_map)
     assert d[0, 1] == pytest.approx(exp.scenario.Ts)  # d + d' Ts: the first sample's end
+
+
+@needs_cc
+@pytest.mark.compiled
+@pytest.mark.slow  # an export's compile: over 10 s
+def test_the_exported_step_replays_the_python_step_under_the_ramp(tmp_path: Path) -> None:
+    """``flatmpc export`` of the same paper-model step (``dhold`` among its data): the exported C replays the
+    Python step's closed loop under the ramp, u and plan within the export's tolerance, the same status and
+    QP solves, the pump on its limit."""
+    from flatmpc.cgen.render_rows import rows_tolerance
+    from flatmpc.export import compare_rows, export_mpc_df, load_library
+
+    exp = Experiment.from_model(_model(), road=_Ramp(T=10.0, amp=0.1), duration=30.0, limits={"u": (0.0, 60.2)},
+                                command="export")
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    res = export_mpc_df(c, tmp_path / "tank", experiment=exp)
+    assert "dhold" in res.data.fields and np.any(res.data.fields["dhold"] != 0.0)
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = float(rows_tolerance(res.data)[0])
+    assert cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol, (cmp.max_rel_u, cmp.max_rel_plan, tol)
+    assert cmp.n_status_mismatches == 0 and int(cmp.solves.sum()) == c.n_qp
+    assert np.sum(np.isclose(res.recording.u, 60.2, rtol=0.0, atol=1e-9)) >= 3
