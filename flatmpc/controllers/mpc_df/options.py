@@ -181,7 +181,10 @@ class MPCDFOptions:
         Drop Dr from the prediction as the paper does, or predict with the previewed dbar. With a
         reference on a nonlinear state map, ``"paper"`` holds the current dbar over the horizon in the
         cost's prediction and in x_ref = from_flat(z_ref, dbar) alike (offset-free under a constant
-        disturbance; :class:`~flatmpc.controllers.mpc_df.references.ReferenceTracker`).
+        disturbance; :class:`~flatmpc.controllers.mpc_df.references.ReferenceTracker`). The plant's
+        samples along the plan (:mod:`~flatmpc.controllers.mpc_df.plan_sample`) move d inside each
+        sample: the preview's Hermite polynomial, or under ``"paper"`` the first sample's Taylor
+        polynomial of dbar, its end value held after it (docs/limits.md, "A disturbance that moves").
     solver : str
         QP backend (:mod:`flatmpc.qp.factory`): ``"auto"`` (default: :func:`~flatmpc.controllers.
         mpc_df.c_engine.auto_solver`, ``"boxqp"`` for a box-only QP of at most
