@@ -204,3 +204,15 @@ def test_a_fast_row_with_a_much_worse_closed_loop_is_noted() -> None:
     notes = [ln for ln in rep.table().splitlines() if ln.startswith("note:")]
     assert len(notes) == 1 and "times nmpc-ipopt's" in notes[0] and slow.label in notes[0], notes
     assert slow.as_dict()["nmpc_ipopt_cost"] == pytest.approx(ipopt.cost)
+
+
+def test_a_row_whose_loop_is_partly_another_is_noted() -> None:
+    """Fallbacks or replaced inputs beyond 10 % of run 0's steps (the share simulate and compare fail at) are noted;
+    the row's check fails only from half on."""
+    from flatmpc.bench.report import partial_loop_note
+
+    assert partial_loop_note("mpc-df", {"OK": 95, "FALLBACK": 5}, 0) is None
+    note = partial_loop_note("mpc-df", {"OK": 76, "SATURATED": 24}, 24)
+    assert note is not None and note.startswith("mpc-df applied a safe or last input instead of its own on 24 of its 100")
+    fb = partial_loop_note("nmpc-sqp", {"OK": 68, "FALLBACK": 32}, 3)
+    assert fb is not None and fb.startswith("nmpc-sqp fell back on 32 of its 100 steps in run 0 (32 %)")

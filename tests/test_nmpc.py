@@ -324,3 +324,41 @@ def test_a_cold_ipopt_solve_continues_past_max_iter(qc):
     short.step(0.0, x, d0, prev)
     assert short.last_status is StepStatus.FALLBACK and short.last_iterations == 1
     assert "1 iterations per solve (1000 on cold starts)" in cold.describe()
+
+
+def test_auto_decision_is_u_where_the_gain_is_not_finite_at_a_limit() -> None:
+    """A heater through a valve whose heat is Pmax sqrt(u), started closed: the decoupling is not finite at u = 0
+    (the lower limit), so the v-parametrized NLP is undefined there; 'auto' optimizes u (IPOPT had stopped at
+    'Invalid_Number_Detected' on every step)."""
+    import casadi as ca
+
+    from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+    from flatmpc.controllers.nmpc.factories import _starts_singular
+    from flatmpc.flatness import derive_flatness
+
+    T, u = ca.SX.sym("T"), ca.SX.sym("u")
+    P, C, k = ca.SX.sym("P"), ca.SX.sym("C"), ca.SX.sym("k")
+    s = FlatSystem(name="valve_heater", states=[Signal(T, "K", "temperature", (280.0, 400.0))],
+                   inputs=[Signal(u, "1", "valve", (0.0, 1.0), limits=(0.0, 1.0))],
+                   parameters=[Parameter(P, 5000.0, "W"), Parameter(C, 1000.0, "J/K"), Parameter(k, 20.0, "W/K")],
+                   dynamics=[(P * ca.sqrt(u) - k * (T - 293.15)) / C], flat_output=[T])
+    maps = derive_flatness(s)
+    sc = Scenario(cost=CostWeights(Q={"T": 1.0}, R=1e-6), Ts=0.5, Np=10, duration=5.0, x0={"T": 293.15},
+                  limits={"u": (0.0, 1.0)})
+    assert _starts_singular(s, maps, sc)
+    wide = Scenario(cost=CostWeights(Q={"T": 1.0}, R=1e-6), Ts=0.5, Np=10, duration=5.0, x0={"T": 293.15},
+                    limits={"u": (0.04, 1.0)})
+    assert not _starts_singular(s, maps, wide)  # finite gain at every candidate input
+
+
+def test_the_fallback_warning_quotes_the_first_cause() -> None:
+    """A command-line user never sees the events: the warning names the first fallback's cause."""
+    from flatmpc.controllers.base import ControllerEvent
+    from flatmpc.controllers.registry import fallback_warning
+
+    events = [ControllerEvent(k, 0.1 * k, kind, msg) for k in range(3, 10) for kind, msg in (
+        ("solver_failed", f"ipopt returned 'Invalid_Number_Detected' (step {k})"),
+        ("fallback", "using the plan of 1 step(s) ago"))]
+    text = fallback_warning("nmpc-ipopt", events, 20)
+    assert text is not None and "The first, at step 3: ipopt returned 'Invalid_Number_Detected' (step 3)." in text
+    assert fallback_warning("nmpc-ipopt", events[:2], 20) is None  # 1 of 20: under the share

@@ -17,12 +17,14 @@ import numpy as np
 from flatmpc.bench.checks import SCHEMA, CorrectnessCheck
 from flatmpc.bench.specs import BenchOptions, CaseSpec
 from flatmpc.compare import StepTiming
+from flatmpc.controllers.registry import FALLBACK_WARN_SHARE
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
 if TYPE_CHECKING:
     from flatmpc.bench.targets import TargetResult
 
-__all__ = ["J_NOTE_RATIO", "SCHEMA", "BenchReport", "CaseResult", "StepStats", "write_report_json"]
+__all__ = ["J_NOTE_RATIO", "SCHEMA", "BenchReport", "CaseResult", "StepStats", "partial_loop_note",
+           "write_report_json"]
 
 J_NOTE_RATIO = 1.5
 """A row whose closed-loop J exceeds the nmpc-ipopt row's by this factor gets a note under the table (MPC-DF solves
@@ -107,6 +109,9 @@ class CaseResult:
         Unit of each figure.
     status_counts : dict of str to int
         Steps per StepStatus name in run 0.
+    replaced_inputs : int
+        Steps of run 0 whose applied input was a safe or last one instead of the controller's (its
+        ``singular`` / ``nonfinite_u`` events).
     cost : float
         Closed-loop cost J of run 0 (:func:`flatmpc.bench.cost.run_cost`, as ``flatmpc compare``) [-].
     qp_calls : int or None
@@ -162,6 +167,7 @@ class CaseResult:
     estimator: StepStats | None = None
     cost: float = math.nan
     ipopt_cost: float = math.nan
+    replaced_inputs: int = 0
 
     @property
     def label(self) -> str:
@@ -189,6 +195,7 @@ class CaseResult:
             "figures": dict(self.figures),
             "figure_units": dict(self.figure_units),
             "status_counts": dict(self.status_counts),
+            "replaced_inputs": int(self.replaced_inputs),
             "closed_loop_cost": self.cost if math.isfinite(self.cost) else None,
             "qp_calls": self.qp_calls,
             "build_s": self.build_s,
@@ -204,6 +211,21 @@ class CaseResult:
 
 
 
+
+
+def partial_loop_note(label: str, status_counts: Mapping[str, int], replaced: int) -> str | None:
+    """The note on a row whose run 0 fell back, or applied a safe or last input, on more than
+    ``FALLBACK_WARN_SHARE`` of its steps (the share ``flatmpc simulate`` and ``compare`` fail a run at), or None.
+    The row's check fails only from ``FALLBACK_FAIL_SHARE`` of fallbacks on: below it the row still measured the
+    controller, but its closed loop is partly another's (a valve started closed: 24 % of the inputs replaced)."""
+    n = sum(status_counts.values())
+    fb = int(status_counts.get("FALLBACK", 0))
+    worst = max(fb, int(replaced))
+    if not n or worst <= FALLBACK_WARN_SHARE * n:
+        return None
+    what = f"fell back on {fb}" if fb >= replaced else f"applied a safe or last input instead of its own on {replaced}"
+    return (f"{label} {what} of its {n} steps in run 0 ({100 * worst / n:.0f} %): its closed loop and step times are "
+            "partly not the controller's (flatmpc simulate and compare fail such a run)")
 
 @dataclass(frozen=True, eq=False)
 class BenchReport:
@@ -352,6 +374,9 @@ class BenchReport:
             "",
             *_align(head, body, left=3),
         ]
+        for r in self.rows:  # a row whose closed loop is partly another's: said, as flatmpc compare warns of it
+            if (part := partial_loop_note(r.label, r.status_counts, r.replaced_inputs)) is not None:
+                lines.append(f"note: {part}")
         for r in self.rows:  # a speed-up of a worse closed loop: said, the check compares like with like only
             if r.label != "nmpc-ipopt" and math.isfinite(r.cost) and r.ipopt_cost > 0 \
                     and r.cost > J_NOTE_RATIO * r.ipopt_cost:

@@ -74,6 +74,7 @@ from flatmpc.bench.specs import PROBLEM_KEYS, BenchOptions, CaseSpec, expand_spe
 from flatmpc.bench.specs import option_fields as _option_fields
 from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
+from flatmpc.controllers.registry import REPLACED_KINDS, steps_with
 from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError, is_interrupt
 
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
@@ -99,6 +100,7 @@ class _Case:
     cost: float = math.nan
     diverged: bool = False
     status_counts: dict[str, int] = field(default_factory=dict)
+    replaced: int = 0
     instr: Instrumented | None = None
     instr_times: np.ndarray | None = None
     times: list[np.ndarray] = field(default_factory=list)
@@ -148,6 +150,7 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
     c.cost = run_cost(c.exp, res)
     c.fallbacks = int(np.sum(res.status == int(StepStatus.FALLBACK)))
     c.status_counts = {st.name: int(np.sum(res.status == int(st))) for st in StepStatus}
+    c.replaced = len(steps_with(res.events, REPLACED_KINDS))
     if c.timed:
         c.instr = wrapped
         c.instr_times = np.asarray(res.step_time, dtype=float).copy()
@@ -360,7 +363,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
             iterations=iterations, speedup_vs_ipopt=speed, speedup_range=speed_rng,
             ipopt_cost=float(ipopt.cost) if ipopt is not None and ipopt.times else math.nan,
             check=check_case(c, cases, refs[s.label], opts, external), figures=dict(c.figures),
-            figure_units=dict(c.units), status_counts=dict(c.status_counts), cost=c.cost,
+            figure_units=dict(c.units), status_counts=dict(c.status_counts), cost=c.cost, replaced_inputs=c.replaced,
             qp_calls=_int_or_none(getattr(c.ctrl, "n_qp", None)), build_s=c.build_s, run_s=c.run_s, samples=pooled,
             input_hold=c.hold, scenario=s.row.get("scenario", scenario), inner_loop=inner, box_share=c.box_share,
             inner_loop_evaluations=None if c.inner is None else c.inner.n_eval, estimator=est_st,

@@ -85,9 +85,13 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     n = len(steps_with(events, ("fallback",)))
     if n_steps <= 0 or n <= FALLBACK_WARN_SHARE * n_steps:
         return None
+    first = next((e for e in events if getattr(e, "kind", None) == "fallback"), None)
+    cause = next((e for e in events if getattr(e, "kind", None) in ("solver_failed", "qp_failed")
+                  and first is not None and e.step == first.step), None)
+    said = f" The first, at step {first.step}: {(cause or first).message.rstrip('.')}." if first is not None else ""
     return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or a fallback "
             "law (the solver failed, or the maps have no state for its plan); the closed loop is not the "
-            "controller's. The 'fallback' events say why at each step.")
+            f"controller's.{said} The 'fallback' events say why at each step.")
 
 
 REPLACED_KINDS = ("singular", "nonfinite_u", "nonfinite")
@@ -114,10 +118,12 @@ def replaced_input_warning(name: str, events: Any, n_steps: int) -> str | None:
         if getattr(e, "kind", None) in REPLACED_KINDS:
             first.setdefault(e.kind, e)
     why = "; ".join(f"{k} (first at step {e.step}: {e.message.rstrip('.')})" for k, e in first.items())
+    where = ("start away from the singular point (--x0)" if "singular" in first else
+             "bound the auxiliary input where the input map has no finite u for it (--set v_min=... --set v_max=...: "
+             "a request beyond what the actuator gives, or a gain that vanishes or is not finite at a limit)")
     return (f"{name}: on {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) the applied input was not the "
-            f"controller's own but a safe or last input: {why}. The closed loop is not the controller's; start "
-            "away from the singular point (--x0), or use a controller that needs no input map there "
-            "(nmpc-ipopt with --set decision=u).")
+            f"controller's own but a safe or last input: {why}. The closed loop is not the controller's; {where}, "
+            "or use a controller that needs no input map there (nmpc-ipopt with --set decision=u).")
 
 
 def region_exit(system: Any, x: Any) -> tuple[str, float, float, float, str] | None:

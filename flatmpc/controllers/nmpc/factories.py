@@ -25,8 +25,10 @@ from flatmpc.system import FlatSystem
 
 
 def _starts_singular(system: FlatSystem, maps: FlatnessMaps, scenario: Scenario) -> bool:
-    """Whether the scenario's initial state is on the singular set of the decoupling (at u inside its limits, the
-    limits' midpoint or 0, and dbar = 0): there the v-parametrized NLP's u_0 = input_map(x_0, v_0) is undefined."""
+    """Whether the scenario's initial state is on the singular set of the decoupling, or where it is not finite (at
+    u the limits' midpoint or 0, and at each finite limit; dbar = 0): there the v-parametrized NLP's
+    u_0 = input_map(x_0, v_0) is undefined or its derivatives are (a valve heating as sqrt(u), started closed: IPOPT
+    stopped at 'Invalid_Number_Detected' on every step, the valve never opened)."""
     from flatmpc.controllers.input_guard import InputGuard
 
     if scenario.initial_state != "given" or maps.decoupling is None:
@@ -37,7 +39,9 @@ def _starts_singular(system: FlatSystem, maps: FlatnessMaps, scenario: Scenario)
     u0 = np.clip(np.zeros_like(lo), lo, hi)
     u0[both] = 0.5 * (lo[both] + hi[both])
     guard = InputGuard(system, maps, None, None, "nmpc", fast_mode="buffer")
-    return bool(guard.singular(system.state_vector(scenario.x0), u0, np.zeros(maps.n_dbar)))
+    x0, d0 = system.state_vector(scenario.x0), np.zeros(maps.n_dbar)
+    at_limits = [np.where(np.isfinite(b), b, u0) for b in (lo, hi)]
+    return any(bool(guard.singular(x0, u, d0)) for u in (u0, *at_limits))
 
 
 def _options_from_scenario(
