@@ -371,7 +371,7 @@ class Experiment:
                 self.system, ctrl, self.disturbance, sc.duration, sc.Ts, x0=self.x0, options=self.options_for(ctrl),
                 progress=progress,
             )
-            return self._warn_reference(res, reference)
+            return self._warn_reference(res, reference, ctrl)
         r = realization if realization is not None else self.realize(0)
         x0 = self.x0 if not r.sampled else sc.initial_state_vector(self.system, self.maps, self.disturbance, p=r.p)
         opts = replace(self.options_for(ctrl), measurement=r.measurement)
@@ -382,18 +382,27 @@ class Experiment:
             options=opts, model_p=self.system.p_default, progress=progress,
         )
         res = replace(res, metadata={**res.metadata, "seed": r.seed, "plant_parameters": dict(r.sampled)})
-        return self._warn_reference(res, reference)
+        return self._warn_reference(res, reference, ctrl)
 
-    def _warn_reference(self, result: SimulationResult, reference: Any) -> SimulationResult:
-        """``result`` with a ``"reference_limits"`` event per limit the reference cannot be held within."""
+    def _warn_reference(self, result: SimulationResult, reference: Any, ctrl: Any = None) -> SimulationResult:
+        """``result`` with a ``"reference_limits"`` event per limit the reference cannot be held within, and a
+        ``"reference_unweighted"`` event when the controller's cost weighs no state (its Q is zero: a cost on
+        quantities alone, which stay absolute), so that the reference enters it nowhere."""
         from flatmpc.controllers.base import ControllerEvent
         from flatmpc.references import reference_limit_warnings
 
         msgs = reference_limit_warnings(reference, self.maps, self.limits, t_end=self.scenario.duration)
-        if not msgs:
+        events = [ControllerEvent(0, 0.0, "reference_limits", m) for m in msgs]
+        Q = getattr(ctrl, "Q", None)
+        if reference is not None and isinstance(Q, np.ndarray) and Q.size and not np.any(Q):
+            name = getattr(ctrl, "name", "the controller")
+            events.append(ControllerEvent(0, 0.0, "reference_unweighted", (
+                f"{name}'s cost weighs no state (Q = 0: the cost is on quantities and v, which stay absolute), so "
+                f"the reference {reference!r} enters it nowhere and the loop does not follow it; weigh the states "
+                "the flat outputs set (CostWeights(Q={...})), or follow it with dfff.")))
+        if not events:
             return result
-        events = tuple(ControllerEvent(0, 0.0, "reference_limits", m) for m in msgs)
-        return replace(result, events=events + tuple(result.events))
+        return replace(result, events=tuple(events) + tuple(result.events))
 
     def describe(self) -> str:
         """One line: model, road, duration, Ts, input hold, initial state."""

@@ -108,3 +108,18 @@ def test_the_warning_says_from_when_a_reference_is_outside_its_limit() -> None:
     assert "at t = 10 s" in msg and "(outside it from t = 0 s)" in msg, msg
     (held,) = reference_limit_warnings(Setpoint({"conc": 0.5}), exp.maps, lim, t_end=30.0)
     assert "outside it from" not in held, held  # worst and first coincide: said once
+
+
+def test_a_reference_the_cost_does_not_weigh_is_warned(capsys):
+    """The quarter car's highway_bump weighs quantities only (Q = 0): MPC-DF and NMPC do not follow a setpoint there,
+    DF-FF (no cost) does; the first two are warned."""
+    from flatmpc.experiment import Experiment
+    from flatmpc.references import Setpoint
+
+    exp = Experiment.from_model("quarter_car", scenario="highway_bump", duration=0.05)
+    ref = Setpoint({"L": 0.5})
+    for name, warned in (("mpc-df", True), ("dfff", False)):
+        r = exp.run(name, reference=ref)
+        assert [e.kind for e in r.events if e.kind == "reference_unweighted"] == (["reference_unweighted"] if warned
+                                                                                 else [])
+    assert not [e for e in exp.run("mpc-df").events if e.kind == "reference_unweighted"]  # no reference: nothing

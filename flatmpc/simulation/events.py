@@ -23,11 +23,13 @@ from flatmpc.controllers.base import Controller, ControllerEvent
 from flatmpc.simulation.options import SimulationOptions
 from flatmpc.system import FlatSystem
 
-WARNING_EVENTS = ("reference_limits", "hold_mismatch", "unverified_maps", "unstable_integrator")
-"""Event kinds the command line prints as warnings: a reference outside the limits (Experiment), a
-controller that predicts with another input hold than the plant's (``hold_mismatch``, step 0), a
-controller built on flatness maps that failed their verification (``unverified_maps``, step 0), and a
-plant whose RK4 substeps are too long for its stiffest decaying mode (``unstable_integrator``, step 0)."""
+WARNING_EVENTS = ("reference_limits", "reference_unweighted", "hold_mismatch", "unverified_maps",
+                  "unstable_integrator")
+"""Event kinds the command line prints as warnings: a reference outside the limits, or one the controller's cost
+does not weigh (Experiment), a controller that predicts with another input hold than the plant's
+(``hold_mismatch``, step 0), a controller built on flatness maps that failed their verification
+(``unverified_maps``, step 0), and a plant whose RK4 substeps are too long for its stiffest decaying mode
+(``unstable_integrator``, step 0)."""
 
 
 def _events_before(controller: Controller, sim_events: list[ControllerEvent]) -> str:
