@@ -21,3 +21,15 @@ def test_the_cli_prints_it_once():
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
         assert main(["compare", "--controllers", "mpc-df-preview,skyhook", "--road", "paper", "--duration", "0.1"]) == 0
     assert out.getvalue().count("not like for like") == 1
+
+
+def test_the_table_says_when_some_horizons_end_with_a_terminal_weight():
+    res = compare("two_link_arm", ["mpc-df", "nmpc-ipopt"], duration=0.1,
+                  overrides={"mpc-df": {"terminal_cost": "dare"}})
+    note = res.terminal_note()
+    assert note is not None and note.startswith("mpc-df (terminal_cost='dare') ends the horizon with a terminal "
+                                                "weight, nmpc-ipopt without")
+    assert f"note: {note}" in res.table()
+    same = compare("two_link_arm", ["mpc-df", "nmpc-ipopt"], duration=0.1,
+                   overrides={"mpc-df": {"terminal_cost": "none"}})
+    assert same.terminal_note() is None

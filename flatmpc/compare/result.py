@@ -252,6 +252,19 @@ class ComparisonResult:
                 "comparison is not like for like; mpc-df-preview (or disturbance_model='preview') reads it ahead, "
                 "nmpc's preview=False does not.")
 
+    def terminal_note(self) -> str | None:
+        """A note when some predictive runs end their horizon with a terminal weight and others without: their costs
+        are of different problems (a half car's MPC-DF with the DARE weight 22 % below NMPC's J, equal without it)."""
+        ends = {r.name: r.result.metadata.get("controller_terminal_cost") for r in self.runs}
+        ends = {n: t for n, t in ends.items() if isinstance(t, str)}
+        weighted = [f"{n} (terminal_cost={t!r})" for n, t in ends.items() if t != "none"]
+        plain = [n for n, t in ends.items() if t == "none"]
+        if not weighted or not plain:
+            return None
+        verb = "ends" if len(weighted) == 1 else "end"
+        return (f"{', '.join(weighted)} {verb} the horizon with a terminal weight, {', '.join(plain)} without: the "
+                "closed loops answer different problems; --set <controller>.terminal_cost=none compares like for like.")
+
     def table(self) -> str:
         """One aligned text table: a row per metric, a column per controller ("refused" in every cell of one
         that refused the configuration), under the header and the :meth:`preview_note`."""
@@ -269,8 +282,7 @@ class ComparisonResult:
 
         title = (f"{self.model}: road {self.road!r}, {self.duration:g} s at Ts = {1e3 * self.Ts:g} ms; "
                  f"comparison wall time {self.wall_seconds:.1f} s")
-        note = self.preview_note()
-        notes = [f"note: {note}"] if note is not None else []
+        notes = [f"note: {n}" for n in (self.preview_note(), self.terminal_note()) if n is not None]
         return "\n".join([title, *self.header, *notes, line(head), line(["-" * w for w in widths]),
                           *[line(b) for b in body]])
 

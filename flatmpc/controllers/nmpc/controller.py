@@ -69,6 +69,7 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
 
 
     flat_input_hold: bool = False  # computes u itself: the plant holds u (zero-order hold)
+    terminal_cost: str = "none"  # the horizon ends without a terminal weight (MPC-DF's option names it)
 
     def __init__(
         self, system: FlatSystem, maps: FlatnessMaps, options: NMPCOptions, p: np.ndarray | None = None
