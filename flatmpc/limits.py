@@ -206,6 +206,28 @@ class Limits:
             add(name, x[:n, i] if kind == "state" else q[:n, i], lo, hi)
         return out
 
+    def saturated_beyond(self, name: str, x: np.ndarray, u: np.ndarray, q: np.ndarray) -> tuple[int, int]:
+        """``(samples beyond the soft limit name, those of them with an input on its hard limit)``: where the inputs
+        are on their limits the controller cannot hold the soft one, and no penalty makes it (within
+        :data:`VIOLATION_REL_TOL` of a limit's scale counts as on it). ``(0, 0)`` for a name that is no soft limit.
+        Shapes as :meth:`violations`."""
+        n = len(u)
+        soft = next(((kind, i, lo, hi) for nm, kind, i, lo, hi in self.soft if nm == name), None)
+        if soft is None or not n:
+            return 0, 0
+        kind, i, lo, hi = soft
+        series = x[:n, i] if kind == "state" else q[:n, i]
+        finite = [abs(b) for b in (lo, hi) if np.isfinite(b) and b != 0.0]
+        scale = hi - lo if np.isfinite(hi - lo) and hi > lo else max(finite, default=1.0)
+        beyond = np.maximum(series - hi, lo - series) > VIOLATION_REL_TOL * scale
+        on = np.zeros(n, dtype=bool)
+        for j in range(len(self.input_names)):
+            a, b = self.u_lo[j], self.u_hi[j]
+            w = b - a if np.isfinite(b - a) and b > a else max([abs(c) for c in (a, b) if np.isfinite(c)], default=1.0)
+            tol = VIOLATION_REL_TOL * w
+            on |= (np.isfinite(a) & (u[:, j] <= a + tol)) | (np.isfinite(b) & (u[:, j] >= b - tol))
+        return int(np.sum(beyond)), int(np.sum(beyond & on))
+
     def describe(self) -> str:
         """One line: every limit by name."""
         if not self.names:

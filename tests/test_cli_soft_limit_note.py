@@ -26,3 +26,24 @@ def test_simulate_prints_it_after_the_limit_lines(capsys):
     limit = [i for i, ln in enumerate(out) if ln.startswith("limit suspension_deflection")]
     assert len(lines) == 1 and limit and lines[0] > limit[0]
     assert "(now " in out[lines[0]]  # MPC-DF's own soft_penalty named
+
+
+def test_a_limit_the_saturated_actuators_cannot_hold_is_said_so():
+    note = soft_limit_note("travel_f", 40, 200, 0.0214, -0.03, 0.03, "m", (1e4, 1e6), saturated=40)
+    assert note is not None and "on 40 of those samples an input was on its hard limit" in note
+    assert "raise it" not in note  # a larger penalty cannot help there
+
+
+def test_saturated_beyond_counts_the_samples_with_an_input_on_its_limit():
+    import numpy as np
+
+    from flatmpc.limits import Limits
+    from flatmpc.model_loader import load_model
+
+    s = load_model("quarter_car").system
+    lim = Limits.resolve(s, {"FA": (-1500.0, 1500.0), "zs": (-0.01, 0.01)})
+    x = np.zeros((6, 4))
+    x[:, 0] = [0.0, 0.02, 0.02, 0.02, 0.0, 0.0]  # beyond on samples 1..3
+    u = np.array([[0.0], [1500.0], [200.0], [-1500.0], [1500.0], [0.0]])  # on its limit on 1, 3 (and 4, not beyond)
+    assert lim.saturated_beyond("zs", x, u, np.zeros((6, len(s.quantities)))) == (3, 2)
+    assert lim.saturated_beyond("FA", x, u, np.zeros((6, len(s.quantities)))) == (0, 0)  # not a soft limit

@@ -173,12 +173,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {lost}", file=sys.stderr)  # the same rule as simulate's
             left.append(r.name)
     inputs = set(system.input_names) if system is not None else set()
+    from flatmpc.limits import Limits
+
+    resolved = Limits.resolve(system, res.limits) if system is not None and res.limits else None
     for name, (lo, hi) in res.limits.items():  # a soft limit many runs exceed: one note naming them
         if name in inputs:
             continue
         notes = {r.name: soft_limit_note(name, r.violations[name][0], r.result.n_steps, r.violations[name][1], lo,
                                          hi, res.limit_units.get(name, ""),
-                                         flag=f"--set {r.name}.soft_penalty=L1,L2")
+                                         flag=f"--set {r.name}.soft_penalty=L1,L2",
+                                         saturated=resolved.saturated_beyond(name, r.result.x, r.result.u,
+                                                                             r.result.q)[1] if resolved else 0)
                  for r in res.runs if name in r.violations}
         over = [n for n, t in notes.items() if t is not None]
         if over:

@@ -295,6 +295,8 @@ def _limit_lines(exp: object, result: object, penalty: object = None) -> list[st
         kind = "hard" if name in system.input_names else "soft"
         out.append(f"limit {name} in [{lo:g}, {hi:g}] {unit} ({kind}): {count} of {n} samples "
                    f"beyond it, largest excess {excess:.4g} {unit}")
-        if kind == "soft" and (note := soft_limit_note(name, count, n, excess, lo, hi, unit, penalty)) is not None:
+        held = lim.saturated_beyond(name, result.x, result.u, result.q)[1] if kind == "soft" else 0  # type: ignore[attr-defined]
+        if kind == "soft" and (note := soft_limit_note(name, count, n, excess, lo, hi, unit, penalty,
+                                                       saturated=held)) is not None:
             notes.append(f"note: {note}")
     return out + notes
