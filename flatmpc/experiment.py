@@ -85,6 +85,22 @@ def default_scenario(system: FlatSystem) -> Scenario:
 
 
 
+def _axle_road(source: object, scenario_road: object, nd: int) -> Disturbance | None:
+    """A road named for a two-axle model whose scenario drives an :class:`~flatmpc.roads.AxleRoad`: that profile
+    under the front wheel and, delayed by the scenario's wheelbase, the rear (``--road iso8608:C`` on the half car);
+    None otherwise."""
+    from flatmpc.roads import AxleRoad, make_road
+
+    if not (isinstance(source, str) and isinstance(scenario_road, AxleRoad) and nd == 2
+            and source.strip().lower() != "zero"):
+        return None
+    front = make_road(source)
+    if front.nd != 1:
+        return None
+    return AxleRoad(front, wheelbase=scenario_road.wheelbase,
+                    speed=None if getattr(front, "speed", None) is not None else scenario_road.speed)
+
+
 def _check_start(system: FlatSystem, x: np.ndarray, given: Mapping[str, float]) -> None:
     """Refuse a given start beyond a state's range by more than the range's width: a run from there has left the
     operating region before its first step (the rule ``simulate`` fails a run on, ``registry.region_exit``); note
@@ -250,15 +266,17 @@ class Experiment:
             sample_plant_parameters(system, {k: v for k, v in scenario.plant_parameters.items()
                                              if not isinstance(v, Dispersion)}, 0)
         source = road if road is not None else (scenario.road or "zero")
-        disturbance = resolve_road(source, system.nd)
+        disturbance = _axle_road(source, scenario.road, system.nd) or resolve_road(source, system.nd)
         road_name = source if isinstance(source, str) else str(getattr(source, "name", type(source).__name__))
         if scenario.estimator is None and (scenario.sensors is not None or scenario.sensor_rate is not None):
             from flatmpc.errors import ConfigurationError
 
-            raise ConfigurationError(
+            err = ConfigurationError(
                 "sensors (--sensors / --sensor-rate) are read by an estimator, but none is chosen; give "
                 "estimator='ekf' (--estimator ekf) too."
             )
+            err.usage_error = True  # type: ignore[attr-defined]  # a command line missing a flag: exit 2
+            raise err
         sensor_set = scenario.resolve_sensors(system)  # names checked before any work
         maps = _maps_if_flat(system, scenario)
         options = SimulationOptions(

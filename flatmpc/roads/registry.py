@@ -160,9 +160,14 @@ def resolve_road(road: str | Disturbance | None, nd: int) -> Disturbance:
             f"Valid names: {', '.join(_REGISTRY)}."
         )
     if d.nd != nd:
-        raise DimensionError(
+        err = DimensionError(
             f"road {d.name!r} has {d.nd} channel(s) but the system has {nd} disturbance(s). "
             + ("Use road=None (or 'zero') for a system without disturbances." if nd == 0 else
-               "Give a disturbance with one channel per system disturbance.")
+               "Give a disturbance with one channel per system disturbance (a two-axle vehicle: "
+               "flatmpc.roads.AxleRoad(road, wheelbase=...) in its scenario, whose wheelbase a named --road then "
+               "takes).")
         )
+        if isinstance(road, str):  # a road name given on the command line: a usage error (exit 2)
+            err.usage_error = True  # type: ignore[attr-defined]
+        raise err
     return d
