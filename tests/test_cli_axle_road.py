@@ -18,3 +18,18 @@ def test_mismatched_road_and_sensors_without_estimator_exit_2(capsys):
     assert "channel" in capsys.readouterr().err
     assert main(["simulate", "--controller", "passive", "--sensors", "zs"]) == 2
     assert "none is chosen" in capsys.readouterr().err
+
+
+def test_a_setpoint_on_some_outputs_keeps_the_scenarios_for_the_others(capsys):
+    """--setpoint names one of two flat outputs: the other keeps the scenario's steps (it had been refused as
+    missing); a scenario without a reference still needs every output named."""
+    import argparse
+
+    from flatmpc.cli._args import setpoint_reference
+    from flatmpc.references import Setpoint
+
+    args = argparse.Namespace(setpoint={"y1": [(0.0, 3.0)]}, transition=None)
+    base = Setpoint({"y1": 1.0, "y2": [(0.0, 0.5), (2.0, 1.5)]})
+    ref = setpoint_reference(args, None, base)
+    assert dict(ref.steps) == {"y1": ((0.0, 3.0),), "y2": ((0.0, 0.5), (2.0, 1.5))}
+    assert dict(setpoint_reference(args).steps) == {"y1": ((0.0, 3.0),)}  # no scenario reference: as given

@@ -326,8 +326,9 @@ def add_setpoint_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def setpoint_reference(args: argparse.Namespace, maps: object = None) -> object | None:
-    """The Setpoint of ``--setpoint``/``--transition`` (None without), checked against ``maps`` if given.
+def setpoint_reference(args: argparse.Namespace, maps: object = None, base: object = None) -> object | None:
+    """The Setpoint of ``--setpoint``/``--transition`` (None without), checked against ``maps`` if given; the flat
+    outputs it does not name keep the steps of ``base`` (the scenario's reference) when that is a Setpoint.
 
     Raises UnknownOptionError for an unknown or missing output and UsageError for
     ``--transition`` without ``--setpoint`` (both exit 2).
@@ -338,7 +339,11 @@ def setpoint_reference(args: argparse.Namespace, maps: object = None) -> object 
         return None
     from flatmpc.references import Setpoint
 
-    reference = Setpoint(args.setpoint, transition=args.transition)
+    values = dict(args.setpoint)
+    if isinstance(base, Setpoint):  # --setpoint surge=2 on a scenario that also sets sway: sway keeps its steps
+        for name, steps in base.steps.items():
+            values.setdefault(name, [tuple(st) for st in steps])
+    reference = Setpoint(values, transition=args.transition)
     if maps is not None:
         reference.bind(maps)  # type: ignore[arg-type]
     return reference

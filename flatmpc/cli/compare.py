@@ -118,7 +118,12 @@ def run(args: argparse.Namespace) -> int:
         from flatmpc.simulation.files import check_output_dir
 
         check_output_dir(args.out, "--out folder")
-    reference = setpoint_reference(args)  # compare() checks its outputs (exit 2) before any run
+    base = None
+    if args.setpoint is not None:  # the outputs --setpoint does not name keep the scenario's steps
+        from flatmpc.model_loader import load_model
+
+        base = getattr(load_model(args.model).select_scenario(args.scenario, "compare"), "reference", None)
+    reference = setpoint_reference(args, None, base)  # compare() checks its outputs (exit 2) before any run
     check_sensor_choice(args.model, args.sensors)
     check_sensor_rate(args.model, args.scenario, 'compare', None, args.sensor_rate)
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     overrides.setdefault("engine", "python")
     exp = Experiment.from_model(args.model, duration=args.duration, scenario=args.scenario, x0=args.x0,
                                 command="export")
-    reference = setpoint_reference(args, exp.maps)  # checked against the maps' box before any work
+    reference = setpoint_reference(args, exp.maps, exp.scenario.reference)  # checked against the box, no work
     if reference is not None:  # the controller tracks it, and the recorded run is of that reference
         from dataclasses import replace
 

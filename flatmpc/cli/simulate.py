@@ -43,6 +43,7 @@ from flatmpc.cli._args import (
     plant_note,
     positive_float,
     positive_int,
+    setpoint_reference,
 )
 from flatmpc.cli._estimation import (
     check_sensor_choice,
@@ -149,9 +150,9 @@ def run(args: argparse.Namespace) -> int:
     overrides: dict[str, object] = {} if args.solver is None else {"solver": args.solver}
     reference = exp.scenario.reference
     if args.setpoint is not None:
-        from flatmpc.references import Setpoint, check_reference_in_box
+        from flatmpc.references import check_reference_in_box
 
-        reference = Setpoint(args.setpoint, transition=args.transition)
+        reference = setpoint_reference(args, None, exp.scenario.reference)  # unnamed outputs: the scenario's
         check_reference_in_box(reference, exp.maps)  # unknown/missing outputs, outside the box: exit 2, no work
         overrides["reference"] = reference
     elif args.transition is not None:
