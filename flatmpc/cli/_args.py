@@ -318,7 +318,7 @@ def add_setpoint_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--setpoint", type=setpoint_spec, action=SetpointAction, default=None, metavar="OUTPUT=VALUE[@T,...]",
         help="track a setpoint of a flat output instead of the scenario's reference, e.g. y=0.01 or steps "
-        "h2=10@0,15@20 (value@time [s]); repeat for each output",
+        "h2=10@0,15@20 (value@time [s]); repeat for each output (one not named keeps the scenario setpoint's)",
     )
     parser.add_argument(
         "--transition", type=positive_float, default=None, metavar="SECONDS",

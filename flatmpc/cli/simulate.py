@@ -21,8 +21,9 @@ model, controller, road, solver or option (the message lists the valid names), o
 ``--setpoint``.
 
 ``--setpoint h2=10@0,15@20`` replaces the scenario's reference (:mod:`flatmpc.references`) with
-level steps (``--transition 120`` plans each step as a 120 s motion); the tracking error of
-each flat output (peak, RMS, settling time to 2 % of the last step) is printed after the metrics.
+level steps (the outputs it does not name keep a scenario setpoint's steps; ``--transition 120`` plans each
+step as a 120 s motion); the tracking error of each flat output (peak, RMS, settling time to 2 % of the last
+step) is printed after the metrics.
 """
 
 from __future__ import annotations
