@@ -77,3 +77,22 @@ def test_within_bound_takes_rounding_relative_to_the_width() -> None:
     assert within_bound(-8.3e-16, 0.0, 12.0) and not within_bound(-1e-6, 0.0, 12.0)
     assert within_bound(5.0 + 1e-9, -np.inf, 5.0) and not within_bound(5.0 + 1e-7, -np.inf, 5.0)  # one-sided: |5|
     assert not within_bound(float("nan"), 0.0, 1.0)
+
+
+def test_a_planned_signal_on_its_limit_up_to_rounding_is_no_violation():
+    """A valve closed at rest maps to u = -1.8e-15 on [0, 1]: on the limit; 1e-6 beyond is a violation."""
+    import numpy as np
+
+    from flatmpc.model_loader import load_model
+    from flatmpc.references.plan_limits import violations
+
+    s = load_model("quarter_car").system
+    times = np.linspace(0.0, 1.0, 5)
+    X = np.zeros((5, s.nx))
+    Q = np.zeros((5, len(s.quantities)))
+    layers = [("limit", {"FA": (0.0, 1.0)})]
+    U = np.array([[-1.8e-15], [0.5], [1.0], [0.2], [0.0]])
+    assert violations(s, times, X, U, Q, layers) == []
+    U[3, 0] = 1.0 + 1e-6
+    (v,) = violations(s, times, X, U, Q, layers)
+    assert v.signal == "FA" and v.t_first == 0.75

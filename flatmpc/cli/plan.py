@@ -311,7 +311,9 @@ def run(args: argparse.Namespace) -> int:
     for sig, col in rows:
         lim = declared.get(sig.name)
         rng = getattr(sig, "range", None)
-        print(f"  {sig.name:12s} planned [{np.min(col):.5g}, {np.max(col):.5g}] {sig.unit}"
+        fin = col[np.isfinite(col)]  # the samples where the maps have a value (a singular point has none)
+        span = f"[{np.min(fin):.5g}, {np.max(fin):.5g}]" if fin.size else "[no finite value]"
+        print(f"  {sig.name:12s} planned {span} {sig.unit}"
               + (f"   range [{rng[0]:g}, {rng[1]:g}]" if rng is not None else "")
               + (f"   limits [{lim[0]:g}, {lim[1]:g}]" if lim else ""))
     for j, n in enumerate(maps.v_names):

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from flatmpc.errors import ConfigurationError, UnknownOptionError
+from flatmpc.references.endpoints import END_ROUNDING_TOL, bound_scale
 
 __all__ = ["LimitViolation", "limit_layers", "quantities_along", "violations", "with_unit"]
 
@@ -152,7 +153,8 @@ def quantities_along(system: Any, X: np.ndarray, U: np.ndarray, dbar: np.ndarray
 
 def violations(system: Any, times: np.ndarray, X: np.ndarray, U: np.ndarray, Q: np.ndarray,
                layers: list[tuple[str, dict[str, tuple[float, float]]]]) -> list[LimitViolation]:
-    """One LimitViolation per signal that leaves a layer's limit (module docstring), states first."""
+    """One LimitViolation per signal that leaves a layer's limit by more than rounding (:data:`~.endpoints.
+    END_ROUNDING_TOL` of its width: a valve closed at rest planned at -1.8e-15), states first (module docstring)."""
     signals = _signals(system)
     arrays = {"state": X, "input": U, "quantity": Q}
     out = []
@@ -163,9 +165,10 @@ def violations(system: Any, times: np.ndarray, X: np.ndarray, U: np.ndarray, Q: 
                 continue
             lo, hi = layer[name]
             exc = np.maximum(vals - hi, lo - vals)
-            if np.any(exc > 0) or not np.all(np.isfinite(vals)):
+            tol = END_ROUNDING_TOL * bound_scale(lo, hi)  # a plan at rest on a limit maps onto it to rounding
+            if np.any(exc > tol) or not np.all(np.isfinite(vals)):
                 exc = np.where(np.isfinite(exc), exc, np.inf)
-                first = int(np.argmax(exc > 0))
+                first = int(np.argmax(exc > tol))
                 worst = int(np.argmax(exc))
                 out.append(LimitViolation(name, kind, unit, lo, hi, float(times[first]), float(times[worst]),
                                           float(vals[worst]), source))
