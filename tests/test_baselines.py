@@ -135,3 +135,23 @@ def test_lqr_per_input_limits_on_two_input_system(tmp_path):
         LQROptions(Ts=0.02, Q={}, u_limits=[(-1, 1), (3, 2)])
     with pytest.raises(DimensionError, match="one per input"):
         exp.run("lqr", u_limits=[(-1, 1), (0, 2), (0, 3)])
+
+
+def test_passive_holds_the_nearest_input_inside_the_limits() -> None:
+    """u = 0 outside the limits (a flow that may not go below 0.05): passive holds 0.05, one 'saturated' event;
+    inside them (the quarter car's +-1500 N) it is 0 and says nothing."""
+    from flatmpc.controllers.base import StepStatus
+    from flatmpc.controllers.baselines.passive import PassiveController, PassiveOptions
+    from flatmpc.model_loader import load_model
+
+    s = load_model("quarter_car").system
+    c = PassiveController(s, PassiveOptions(u_limits=(50.0, 1500.0)))
+    x, d = np.zeros(4), np.zeros(1)
+    for k in range(3):
+        u = c.step(0.005 * k, x, d, np.zeros((0, 1)))
+        assert u.tolist() == [50.0] and c.last_status is StepStatus.SATURATED
+    assert [e.kind for e in c.events] == ["saturated"]
+    c.reset()
+    assert c.events == [] and c.step(0.0, x, d, np.zeros((0, 1))).tolist() == [50.0] and len(c.events) == 1
+    free = PassiveController(s, PassiveOptions(u_limits=(-1500.0, 1500.0)))
+    assert free.step(0.0, x, d, np.zeros((0, 1))).tolist() == [0.0] and free.events == []
