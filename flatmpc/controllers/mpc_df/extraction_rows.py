@@ -73,6 +73,10 @@ _FIXES = (
      "rows: " + _DROP_LIMITS + "."),
     ("prediction_hold", "Predict with u held, re-discretized along the plan: --set prediction_hold=u --set "
      "hold_update_tol=0.05 --set hold_update_along=plan."),
+    ("does not vary", "No option makes this configuration exportable: the exported step with rows is built for a "
+     "within-sample feedback that varies with the state, and this one is constant (a linear plant under input "
+     "limits). Its Python step (flatmpc simulate, the same closed loop) runs it; or export it without the rows: "
+     + _DROP_LIMITS + "."),
     ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),
     ("disturbance_model", "Use the preview model: --controller mpc-df-preview or --set disturbance_model=preview."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
