@@ -47,3 +47,18 @@ def test_saturated_beyond_counts_the_samples_with_an_input_on_its_limit():
     u = np.array([[0.0], [1500.0], [200.0], [-1500.0], [1500.0], [0.0]])  # on its limit on 1, 3 (and 4, not beyond)
     assert lim.saturated_beyond("zs", x, u, np.zeros((6, len(s.quantities)))) == (3, 2)
     assert lim.saturated_beyond("FA", x, u, np.zeros((6, len(s.quantities)))) == (0, 0)  # not a soft limit
+
+
+def test_an_offset_on_a_plant_that_is_not_the_model_is_noted():
+    import math
+    from types import SimpleNamespace
+
+    from flatmpc.cli._limits import offset_note
+
+    out = SimpleNamespace(output="hot_out", unit="K", final=4.2, settling_time=math.inf)
+    ok = SimpleNamespace(output="cold_out", unit="K", final=1e-9, settling_time=12.0)
+    tm = SimpleNamespace(outputs=(out, ok))
+    note = offset_note(tm, True, SimpleNamespace(disturbance_names=()))
+    assert note is not None and "(hot_out 4.2 K)" in note and "with_disturbances" in note and "cold_out" not in note
+    assert offset_note(tm, False, None) is None  # the model's own plant: an offset there is another matter
+    assert offset_note(SimpleNamespace(outputs=(ok,)), True, None) is None

@@ -4,13 +4,16 @@
 exceeded on more than :data:`SOFT_NOTE_SHARE` of the ``n`` samples by more than :data:`SOFT_NOTE_EXCESS` of its
 width (``penalty``: the controller's ``soft_penalty`` pair, named in the note; ``flag`` the option that raises
 it). The text follows ``note:``.
+
+``offset_note(tracking, plant_differs, system) -> str | None``: a run on a plant that is not the model whose flat
+outputs end outside their settling band: the offset of a loop without a disturbance channel for the difference.
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["SOFT_NOTE_EXCESS", "SOFT_NOTE_SHARE", "soft_limit_note"]
+__all__ = ["SOFT_NOTE_EXCESS", "SOFT_NOTE_SHARE", "offset_note", "soft_limit_note"]
 
 SOFT_NOTE_SHARE, SOFT_NOTE_EXCESS = 0.1, 1e-3
 """A soft limit is noted when it is exceeded on more than this share of the samples by more than this share of
@@ -44,3 +47,18 @@ def _penalty_now(penalty: object) -> str:
     except (TypeError, ValueError):
         return ""
     return f" (now {l1:g}, {l2:g} per unit of the limit's width)"
+
+
+def offset_note(tracking: object, plant_differs: bool, system: object) -> str | None:
+    """The note on a plant != model run ending off its setpoint (module docstring), or None."""
+    if not plant_differs:
+        return None
+    off = [o for o in getattr(tracking, "outputs", ()) if not math.isfinite(o.settling_time) and math.isfinite(o.final)]
+    if not off:
+        return None
+    said = ", ".join(f"{o.output} {o.final:.4g} {o.unit}".rstrip() for o in off)
+    channels = getattr(system, "disturbance_names", ())
+    have = f" (the model's disturbances: {', '.join(channels)})" if channels else ""
+    return (f"the run ends off its setpoint ({said}) on a plant that is not the model: a loop without a disturbance "
+            f"channel for that difference keeps an offset{have}; declare one (flatmpc.with_disturbances in the "
+            "model's build(), estimated with --estimator ekf) for an offset-free loop (docs/estimation.md).")

@@ -53,7 +53,7 @@ from flatmpc.cli._estimation import (
     estimator_bandwidth_warning,
     inconsistency_warning,
 )
-from flatmpc.cli._limits import soft_limit_note
+from flatmpc.cli._limits import offset_note, soft_limit_note
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -255,7 +255,10 @@ def run(args: argparse.Namespace) -> int:
         from flatmpc.metrics import tracking_metrics, tracking_table
 
         print(f"tracking {reference!r}:")
-        print(tracking_table([(controller.name, tracking_metrics(result, reference, exp.maps))]))
+        tm = tracking_metrics(result, reference, exp.maps)
+        print(tracking_table([(controller.name, tm)]))
+        if (off := offset_note(tm, bool(exp.scenario.plant_parameters), exp.system)) is not None:
+            print(f"note: {off}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         written = [result.save(out / f"{stem}{suffix}") for suffix in (".npz", ".csv")]
