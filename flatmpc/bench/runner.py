@@ -164,7 +164,8 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
                 "set that cannot run here (name it to run it and see its check)")
     if optional and c.fallbacks > FALLBACK_FAIL_SHARE * max(res.n_steps, 1):  # a backend that does not solve these QPs
         return (f"it fell back on {c.fallbacks} of {res.n_steps} steps: its solver does not solve this scenario's "
-                "QPs within its settings, so there is no solve to time (name it to run it and see its check)")
+                "problems (QPs or NLPs) within its settings, so there is no solve to time (name it to run it and see "
+                "its check)")
     n_rep = opts.repeat
     if opts.row_budget is not None and c.run_s > 0:  # the timed runs too stay within the row budget (at least one)
         n_rep = max(1, min(opts.repeat, int((opts.row_budget - c.run_s) / c.run_s)))
