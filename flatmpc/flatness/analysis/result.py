@@ -144,6 +144,9 @@ class FlatnessAnalysis:
         if self.linearizable:
             return ("static feedback linearizable on the box, but no flat output was found here: the linearization's "
                     "flat output is not one of the nonlinear system (a flat output y solves dy G_(n-1) = 0).")
+        if len(self.input_names) == 1:  # one input: flat exactly where static feedback linearizable
+            return ("not static feedback linearizable on the box, so not flat there: a system with one input is "
+                    "flat exactly when it is static feedback linearizable (no output, no dynamic extension helps).")
         return "not static feedback linearizable on the box, and no flat output was found (candidate or extension)."
 
     # ------------------------------------------------------------------ text
