@@ -352,6 +352,11 @@ void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, do
   if (scale) memcpy(scale, k->rscale, sizeof(double) * k->nK * k->nu);
 }
 
+void flatmpc_force_qp_multipliers(const flatmpc_force_qp_t* k, double* y, double* scale) {
+  memcpy(y, k->qlam + k->NU, sizeof(double) * k->m);
+  if (scale) memcpy(scale, k->rscale, sizeof(double) * k->nK * k->nu);
+}
+
 void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h) {
   memcpy(k->sq, q, sizeof(double) * k->qp.ns);
   memcpy(k->sh, h, sizeof(double) * k->qp.ns);

@@ -61,6 +61,10 @@ void flatmpc_force_qp_keep_rows(flatmpc_force_qp_t* k, int on);
  * (nK nu; NULL: not copied), each actuator row in the QP being its u-unit row / scale. */
 void flatmpc_force_qp_rows(const flatmpc_force_qp_t* k, double* A, double* l, double* u, double* scale);
 
+/* The last solve's row multipliers y (m: the state rows, then the actuator rows; DAQP's, of the scaled rows) and
+ * the actuator rows' scales (nK nu; NULL: not copied). */
+void flatmpc_force_qp_multipliers(const flatmpc_force_qp_t* k, double* y, double* scale);
+
 /* New soft penalty (ns) for the next solve; forget the working set (cold start); release. */
 void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const double* h);
 void flatmpc_force_qp_cold(flatmpc_force_qp_t* k);

@@ -95,8 +95,12 @@ struct flatmpc_nl_step {
   int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
   int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, warm, converged;
   double lin_tol, hold_tol, cs, l1, l2;
+  double rho;  /* the hard rows' merit weight in the samples' iterations (iterated.MERIT_WEIGHT) */
+  int use_rho; /* 1: the merit weighs the hard rows by rho (the samples' iterations), 0: by l1, l2 */
   flatmpc_force_qp_t* fq;
   int* soft;
+  int* hard;   /* m: 1 for a hard row, 0 for a soft one */
+  double *ym, *fsc; /* m, nK nu: the last QP's row multipliers and actuator row scales (multiplier_weight) */
   double* f[F_N];
   int fn[F_N];
   const double** arg;
@@ -343,7 +347,7 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
 static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   int i, r, c, n, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), Np = NLS_Np(k), nr = NLS_nr(k), nc = NLS_nc(k);
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *refX = k->f[F_REFX], *W = k->f[F_WIDTH];
-  double J = 0.0, vr = 0.0, s1 = 0.0, s2 = 0.0;
+  double J = 0.0, vr = 0.0, s1 = 0.0, s2 = 0.0, sh = 0.0;
   for (i = 0; i < Np; i++)
     for (r = 0; r < nx; r++) {
       double er = X[i * nx + r] - (k->has_ref ? refX[i * nx + r] : 0.0);
@@ -367,8 +371,11 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
       double rv = 0.0, ex;
       for (r = 0; r < nx; r++) rv += X[i * nx + r] * k->f[F_A][c * nx + r];
       ex = pmax(pmax(rv - k->f[F_HI][i * nc + c], k->f[F_LO][i * nc + c] - rv), 0.0) / W[i * nc + c];
-      s1 += ex;
-      s2 += ex * ex;
+      if (k->use_rho && k->hard[i * nc + c]) sh += ex;
+      else {
+        s1 += ex;
+        s2 += ex * ex;
+      }
     }
   if (NLS_nK(k)) { /* u_i = input_map(x_i, v_i, dbar_i) at the stage starts with actuator rows (the same values as
                  * the rows' linearization flatmpc_rows_alpha gives, without its Jacobians) */
@@ -377,11 +384,34 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
           PTR(k->n_p ? k->f[F_P] : NULL), k->U + i * nu, NULL, NULL);
     for (i = 0; i < NLS_nK(k) * nu; i++) {
       double ex = pmax(pmax(k->U[i] - k->f[F_UMAX][i % nu], k->f[F_UMIN][i % nu] - k->U[i]), 0.0) / W[nr + i];
-      s1 += ex;
-      s2 += ex * ex;
+      if (k->use_rho && k->hard[nr + i]) sh += ex;
+      else {
+        s1 += ex;
+        s2 += ex * ex;
+      }
     }
   }
-  return J + (k->l1 * s1 + k->l2 * s2);
+  return k->use_rho ? J + (k->l1 * s1 + k->l2 * s2 + k->rho * sh) : J + (k->l1 * s1 + k->l2 * s2);
+}
+
+/* The largest multiplier of a hard row of the QP just solved, in the merit's units (iterated._multiplier_weight):
+ * cost per unit of the row's width, |y_r| width_r 2 cs times the state row's scale rs or 1 / the actuator row's
+ * scale; 0 without hard rows. */
+static double multiplier_weight(flatmpc_nl_step_t* k) {
+  int r, nr = NLS_nr(k), m = k->m;
+  const double *W = k->f[F_WIDTH], *rs = k->f[F_RSCALE];
+  double best = 0.0;
+  if (!m) return 0.0;
+  flatmpc_force_qp_multipliers(k->fq, k->ym, NLS_nK(k) ? k->fsc : NULL);
+  for (r = 0; r < m; r++) {
+    double lam;
+    if (!k->hard[r]) continue;
+    lam = fabs(k->ym[r]) * W[r];
+    lam = r < nr ? lam * rs[r] : lam / k->fsc[r - nr];
+    lam *= 2.0 * k->cs;
+    if (lam > best) best = lam;
+  }
+  return best;
 }
 
 /* iterated.HARD_TOL: a start whose applied input exceeds a limit by more than this (relative to the limit's width)

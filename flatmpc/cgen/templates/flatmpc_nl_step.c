@@ -70,6 +70,9 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->iw = nl_alloc(k, si, sizeof(int), &ok);
   k->w = nl_alloc(k, sw, sizeof(double), &ok);
   k->soft = nl_alloc(k, ns, sizeof(int), &ok);
+  k->hard = nl_alloc(k, m, sizeof(int), &ok);
+  k->ym = nl_alloc(k, m, sizeof(double), &ok);
+  k->fsc = nl_alloc(k, (long)nK * nu, sizeof(double), &ok);
   k->Jxl = nl_alloc(k, nx * nx, sizeof(double), &ok);
   k->Jdl = nl_alloc(k, nx * nb, sizeof(double), &ok);
   k->lu = nl_alloc(k, nx * nx, sizeof(double), &ok);
@@ -135,6 +138,10 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
     return NULL;
   }
   if (ns) memcpy(k->soft, soft, sizeof(int) * ns);
+  if (k->hard) {
+    for (i = 0; i < m; i++) k->hard[i] = 1;
+    for (i = 0; i < ns; i++) k->hard[soft[i]] = 0;
+  }
   return k;
 }
 
@@ -197,7 +204,23 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
 
 /* The iterations on the plant's samples from Vlin (iterated._iterate_sampled); have_start: X and W3 hold Vlin's
  * samples and their Jacobian already (samples_from_starts evaluated that start with it). */
+static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start);
+
+/* iterated.MERIT_WEIGHT: the hard rows' merit weight in the samples' iterations, in largest multipliers */
+#define NL_MERIT_WEIGHT 2.0
+
+/* sampled_iterations_rho with the merit's hard rows weighed by rho from 0 (iterated._iterate_sampled), the merits
+ * kept before and after it weighed by l1, l2 (the starts' merits, samples_from_starts) */
 static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start) {
+  k->use_rho = 1;
+  k->rho = 0.0;
+  k->n_mc = 0;
+  sampled_iterations_rho(k, must_step, keep_start, have_start);
+  k->use_rho = 0;
+  k->n_mc = 0;
+}
+
+static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start) {
   int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
@@ -223,6 +246,13 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
       break;
     }
     for (n = 0; n < NU; n++) k->Vqp[n] = Dv[n] * k->xq[n];
+    {
+      double rho = NL_MERIT_WEIGHT * multiplier_weight(k);
+      if (rho > k->rho) {
+        k->rho = rho;
+        k->n_mc = 0; /* the merits kept were weighed by the old rho */
+      }
+    }
     m0 = lowered(merit(k, k->X, k->Vlin));
     h0 = stage0_excess(k, k->Vlin);
     restore = h0 > NL_HARD_TOL; /* an infeasible start: a step that halves its input's excess is taken */

@@ -39,8 +39,9 @@ SQP step on the sampled model. They start from the lowest-merit plan of the chai
 the shifted previous plan and the LQR law plan (:func:`_merit`: the cost on the samples with
 every row's excess at the exact penalty; a plan lower by rounding only, :data:`MERIT_RTOL`, does not
 replace one before it in that order), and each QP step is backtracked on that merit
-(:data:`_BACKTRACK`); a first solve that lowers nothing keeps its start (its samples are finite: a plan
-to apply; its least bad step measured up to 1e5 times the start's merit near a singular set). A step whose
+(:data:`_BACKTRACK`; the hard rows weighed by the QPs' multipliers, :data:`MERIT_WEIGHT`); a first solve
+that lowers nothing keeps its start (its samples are finite: a plan to apply; its least bad step measured up to
+1e5 times the start's merit near a singular set). A step whose
 previous plan the samples' iterations ended on near their fixed point (the plan settled, or the last
 iteration's whole QP step lowered the merit: ``state.sampled_plan``) skips the chain's iterations: the
 samples' iterations start from the shifted plan or the LQR law's plan (a first QP step within the
@@ -371,14 +372,46 @@ limit's multiplier, which a cost of large magnitude exceeds (a heater's 8000 W l
 plan asking 8009-8016 W, clipped, on every binding step)."""
 
 
-def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray) -> float:
+MERIT_WEIGHT = 2.0
+"""The samples' iterations weigh a hard row's excess (per width) by this many times the largest hard-row multiplier
+of the step's QPs so far (:func:`_multiplier_weight`; from 0, non-decreasing): an exact penalty needs a weight above
+the multipliers (Nocedal and Wright, 15.5); a far larger one rejects every step of a plan riding a limit, which the
+QP's rows hold to first order and the samples exceed to second (the Maratos effect). Soft rows and the starts'
+merits keep ``soft_penalty``. Measured with ``soft_penalty`` (1e4 per width) on the hard rows: a chemostat whose
+plans hold the dilution at 0 for 10-15 stages after a setpoint step kept the shifted plan on 9 consecutive steps,
+J 13.3 % above NMPC-IPOPT's (10 iterations 3.8 %, 30 at tolerance 1e-6 12.6 %); with this weight 1.3 %, -0.19 %,
+-0.16 %. The CSTR (tests/natural_models/cstr.py): 3.0 % -> 0.001 %."""
+
+
+def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray,
+           rho: float | None = None) -> float:
     """The step's cost on the plant's samples X (Np, nx) of the plan V, with every row's excess at the exact
-    penalty (soft_penalty, per unit of the row's width): what the QP minimizes, without its linearization."""
-    return _merit_excess(ctrl, X, V, x, D_start)[0]
+    penalty (per unit of the row's width: ``soft_penalty``, or for the hard rows ``rho`` [cost units] where given):
+    what the QP minimizes, without its linearization."""
+    return _merit_excess(ctrl, X, V, x, D_start, rho)[0]
+
+
+def _multiplier_weight(ctrl: Any, y: np.ndarray | None) -> float:
+    """The largest multiplier of a hard row of the QP just solved (``y`` (m,), its rows' multipliers), in the
+    merit's units: cost per unit of the row's width (the QP's objective is J / (2 cost_scale), its row r the row in
+    its own unit times the row scale: state rows ``_row_scale``, actuator rows 1 / ``_force_row_div``); 0 without
+    hard rows; ``soft_penalty``'s l1 / MERIT_WEIGHT where the backend gave no multipliers for the rows."""
+    m = ctrl._A.shape[0]
+    if not m:
+        return 0.0
+    if y is None or y.shape[0] != m:
+        return ctrl.options.soft_penalty[0] / MERIT_WEIGHT
+    nr = ctrl.n_state_rows
+    lam = np.abs(y) * ctrl._row_width
+    lam[:nr] *= ctrl._row_scale[:nr]
+    if ctrl.force_limits:
+        lam[nr:] /= ctrl._force_row_div
+    lam *= 2.0 * ctrl.cost_scale
+    return float(np.max(lam[~ctrl._soft_mask], initial=0.0))
 
 
 def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
-                  D_start: np.ndarray) -> tuple[float, float]:
+                  D_start: np.ndarray, rho: float | None = None) -> tuple[float, float]:
     """``(`` :func:`_merit` ``, the applied input's largest excess over its limits relative to their width)``
     (the second 0 without input limits): stage 0's u = input_map(x, v_0, dbar), as the merit computes it."""
     e = X - ctrl._tracker.X if ctrl._tracker is not None else X
@@ -404,7 +437,12 @@ def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
     if exc:
         l1, l2 = ctrl.options.soft_penalty
         w = np.concatenate(exc) / ctrl._row_width
-        J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
+        if rho is None:
+            J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
+        else:
+            soft = ctrl._soft_mask
+            ws = w[soft]
+            J += float(l1 * np.sum(ws) + l2 * np.sum(ws * ws)) + rho * float(np.sum(w[~soft]))
     return J, h
 
 
@@ -432,6 +470,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     res: QPResult | None = None
     n = 0
     converged = False
+    rho = 0.0  # the hard rows' merit weight (MERIT_WEIGHT), non-decreasing over the iterations
     for _ in range(o.linearization_iterations):
         if not _finite(X, W3):
             break  # keep the last solved plan (or fail over)
@@ -446,7 +485,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                 res = step
             break
         V_qp = dv * step.x
-        m_start, h0 = _merit_excess(ctrl, X, V_lin, x, D_start)
+        rho = max(rho, MERIT_WEIGHT * _multiplier_weight(ctrl, step.y))
+        m_start, h0 = _merit_excess(ctrl, X, V_lin, x, D_start, rho)
         m0 = _lowered(m_start)
         restore = h0 > HARD_TOL  # an infeasible start: a step that halves its input's excess is taken
         floor = SETTLE_FLOOR * float(np.max(dv))
@@ -455,7 +495,7 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
         for a in _BACKTRACK:
             V_try = V_lin + a * (V_qp - V_lin) if a != 1.0 else V_qp
             X_try = sample.states(x, V_try, Dall)  # the merit needs the samples, not their Jacobian
-            m_try, h_try = _merit_excess(ctrl, X_try, V_try, x, D_start) if _finite(X_try) else (np.inf, np.inf)
+            m_try, h_try = _merit_excess(ctrl, X_try, V_try, x, D_start, rho) if _finite(X_try) else (np.inf, np.inf)
             if m_try < m0 or (restore and h_try <= 0.5 * h0):
                 taken, full = V_try, a == 1.0
                 break
