@@ -213,6 +213,7 @@ def test_a_row_whose_loop_is_partly_another_is_noted() -> None:
 
     assert partial_loop_note("mpc-df", {"OK": 95, "FALLBACK": 5}, 0) is None
     note = partial_loop_note("mpc-df", {"OK": 76, "SATURATED": 24}, 24)
-    assert note is not None and note.startswith("mpc-df applied a safe or last input instead of its own on 24 of its 100")
+    assert note is not None
+    assert note.startswith("mpc-df applied a safe or last input instead of its own on 24 of its 100")
     fb = partial_loop_note("nmpc-sqp", {"OK": 68, "FALLBACK": 32}, 3)
     assert fb is not None and fb.startswith("nmpc-sqp fell back on 32 of its 100 steps in run 0 (32 %)")

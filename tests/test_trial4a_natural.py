@@ -112,6 +112,7 @@ def arm_runs(tmp_path_factory):
     return {r.name: r for r in cmp.runs}
 
 
+@pytest.mark.slow
 def test_arm_far_from_zero_mpc_df_reaches_nmpc_cost_with_binding_torques(arm_runs) -> None:
     mpc, nmpc = arm_runs["mpc-df"], arm_runs["nmpc-ipopt"]
     assert abs(mpc.cost - nmpc.cost) <= 0.01 * nmpc.cost, (mpc.cost, nmpc.cost)

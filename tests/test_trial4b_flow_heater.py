@@ -69,6 +69,7 @@ def runs(comparison: ComparisonResult) -> dict:
     return {r.name: r.result for r in comparison.runs}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["mpc-df", "nmpc-ipopt"])
 def test_leaves_the_singular_start_within_the_limits(runs: dict, name: str) -> None:
     res = runs[name]
@@ -80,6 +81,7 @@ def test_leaves_the_singular_start_within_the_limits(runs: dict, name: str) -> N
     assert np.all(x[:, 1] <= 355.0 + 0.05)  # the soft temperature limit holds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["mpc-df", "nmpc-ipopt"])
 def test_reaches_the_setpoint_without_offset(runs: dict, name: str) -> None:
     x = np.asarray(runs[name].x)
@@ -87,6 +89,7 @@ def test_reaches_the_setpoint_without_offset(runs: dict, name: str) -> None:
     assert abs(x[-1, 1] - 333.15) < 0.01  # K
 
 
+@pytest.mark.slow
 def test_mpc_df_cost_near_nmpc(comparison: ComparisonResult) -> None:
     J = {r.name: r.cost for r in comparison.runs}
     assert np.isfinite(J["mpc-df"]) and J["nmpc-ipopt"] > 0

@@ -128,6 +128,7 @@ def test_boost_energy_output_is_flat_through_an_algebraic_cancellation():
     assert maps.cancellations, "E' = Vin i - v^2/R loses d only algebraically: the summary should list it"
 
 
+@pytest.mark.slow
 def test_boost_mpc_df_settles_at_24_volt_with_the_duty_cycle_in_its_box():
     exp = _experiment(boost_system(), boost_scenario())
     res = exp.run("mpc-df")
@@ -140,6 +141,7 @@ def test_boost_mpc_df_settles_at_24_volt_with_the_duty_cycle_in_its_box():
     assert res.x[:, 1].min() < 12.0  # the non-minimum-phase dip of the output voltage
 
 
+@pytest.mark.slow
 def test_pmsm_mpc_df_reaches_3000_rpm_under_binding_voltage_limits_at_nmpc_cost():
     exp = _experiment(pmsm_system(), pmsm_scenario())
     df, nm = exp.run("mpc-df"), exp.run("nmpc-ipopt")
@@ -150,6 +152,7 @@ def test_pmsm_mpc_df_reaches_3000_rpm_under_binding_voltage_limits_at_nmpc_cost(
     assert _cost(exp, df) == pytest.approx(_cost(exp, nm), rel=0.01)
 
 
+@pytest.mark.slow
 def test_car_mpc_df_from_rest_with_the_engine_limit_binding_at_nmpc_cost():
     exp = _experiment(car_system(), car_scenario())
     df, nm = exp.run("mpc-df"), exp.run("nmpc-ipopt")

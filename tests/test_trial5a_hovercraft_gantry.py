@@ -109,6 +109,7 @@ def test_hovercraft_flat_through_surge_and_sway(model_dir):
     assert a.candidate.flat
 
 
+@pytest.mark.slow
 def test_hovercraft_mpc_df_cost_equals_nmpc_with_thrust_limits_binding(model_dir):
     cmp = compare(str(model_dir / "hovercraft_trial5a.py"), ["mpc-df", "nmpc-ipopt"])
     runs = {r.name: r for r in cmp.runs}
