@@ -410,7 +410,10 @@ class InputGuard:
         self._au[:] = u
         if self._nb:
             self._ad[:] = dbar[: self._nb]
-        if not self._singular_here():
+        self._fast()  # type: ignore[misc]
+        if self._screened and self._tol < self._screen[0] < _INF:  # type: ignore[index]
+            return False  # the regular point: one call, one comparison
+        if not self._decide():
             return False
         if not self.active:
             return True
@@ -419,11 +422,13 @@ class InputGuard:
             if a_tol <= ui < a or b < ui <= b_tol:
                 self._au[i] = a if ui < a else b
                 rounded = True
-        return not rounded or self._singular_here()
-
-    def _singular_here(self) -> bool:
-        """The decision of :meth:`singular` at the point in the check's input buffers."""
+        if not rounded:
+            return True
         self._fast()  # type: ignore[misc]
+        return self._decide()
+
+    def _decide(self) -> bool:
+        """:meth:`singular`'s decision from the check's output buffers (its Function evaluated)."""
         if self._screened:
             if self._tol < self._screen[0] < _INF:  # type: ignore[index]
                 return False
