@@ -1,6 +1,6 @@
 /* flatmpc_nl_parts: the state and the linear algebra of flatmpc_nl_step.c (part of flatmpc, MIT): the chain
  * along a plan, the plant's samples, the flat LQR law's plan, the merit and one QP on a linearized prediction,
- * mirroring controllers/mpc_df/iterated.py (_law_plan, _merit, _linearized_qp, _settled), rows.py's rows and
+ * mirroring controllers/mpc_df/iterated.py and merit.py (_law_plan, _merit, _linearized_qp, _settled), rows.py's rows and
  * nonlinear.py's condensed cost term by term. Static functions for the one translation unit of
  * flatmpc_nl_step.c, which includes this file once. */
 #ifndef FLATMPC_NL_PARTS_H
@@ -87,7 +87,7 @@ enum { C_PLANLIN, C_SAMPLE_JAC, C_SAMPLE, C_MERIT, C_QP, C_N };
 
 /* the merits kept per step (merit) */
 #define NL_MERITS 4
-/* a decrease of the merit within rounding is none (iterated.MERIT_RTOL) */
+/* a decrease of the merit within rounding is none (merit.MERIT_RTOL) */
 #define MERIT_RTOL 1e-9
 static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625};
 
@@ -95,7 +95,7 @@ struct flatmpc_nl_step {
   int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
   int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, warm, converged;
   double lin_tol, hold_tol, cs, l1, l2;
-  double rho;  /* the hard rows' merit weight in the samples' iterations (iterated.MERIT_WEIGHT) */
+  double rho;  /* the hard rows' merit weight in the samples' iterations (merit.MERIT_WEIGHT) */
   int use_rho; /* 1: the merit weighs the hard rows by rho (the samples' iterations), 0: by l1, l2 */
   flatmpc_force_qp_t* fq;
   int* soft;
@@ -343,7 +343,7 @@ static void sample(flatmpc_nl_step_t* k, const double* V, double* Xo, double* Wo
   k->f[F_CALLS][C_SAMPLE_JAC] += 1.0;
 }
 
-/* The merit (iterated._merit) of the samples X of the plan V. */
+/* The merit (merit._merit) of the samples X of the plan V. */
 static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   int i, r, c, n, nx = NLS_nx(k), nu = NLS_nu(k), NU = NLS_NU(k), Np = NLS_Np(k), nr = NLS_nr(k), nc = NLS_nc(k);
   const double *Q = k->f[F_Q3], *R = k->f[F_RBAR], *refX = k->f[F_REFX], *W = k->f[F_WIDTH];
@@ -394,7 +394,7 @@ static double merit_of(flatmpc_nl_step_t* k, const double* X, const double* V) {
   return k->use_rho ? J + (k->l1 * s1 + k->l2 * s2 + k->rho * sh) : J + (k->l1 * s1 + k->l2 * s2);
 }
 
-/* The largest multiplier of a hard row of the QP just solved, in the merit's units (iterated._multiplier_weight):
+/* The largest multiplier of a hard row of the QP just solved, in the merit's units (merit._multiplier_weight):
  * cost per unit of the row's width, |y_r| width_r 2 cs times the state row's scale rs or 1 / the actuator row's
  * scale; 0 without hard rows. */
 static double multiplier_weight(flatmpc_nl_step_t* k) {
@@ -414,11 +414,11 @@ static double multiplier_weight(flatmpc_nl_step_t* k) {
   return best;
 }
 
-/* iterated.HARD_TOL: a start whose applied input exceeds a limit by more than this (relative to the limit's width)
+/* merit.HARD_TOL: a start whose applied input exceeds a limit by more than this (relative to the limit's width)
  * takes a QP step that halves the excess even where the merit does not fall (sampled_iterations) */
 #define NL_HARD_TOL 1e-6
 
-/* The applied input's largest excess over its limits relative to their width (iterated._merit_excess's second):
+/* The applied input's largest excess over its limits relative to their width (merit._merit_excess's second):
  * stage 0's u = input_map(x, v_0, dbar_0) (into k->U, which every user fills before it reads); 0 without input
  * limits. */
 static double stage0_excess(flatmpc_nl_step_t* k, const double* V) {

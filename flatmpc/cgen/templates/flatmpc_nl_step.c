@@ -206,7 +206,7 @@ static void chain_iterations(flatmpc_nl_step_t* k) {
  * samples and their Jacobian already (samples_from_starts evaluated that start with it). */
 static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start);
 
-/* iterated.MERIT_WEIGHT: the hard rows' merit weight in the samples' iterations, in largest multipliers */
+/* merit.MERIT_WEIGHT: the hard rows' merit weight in the samples' iterations, in largest multipliers */
 #define NL_MERIT_WEIGHT 2.0
 
 /* sampled_iterations_rho with the merit's hard rows weighed by rho from 0 (iterated._iterate_sampled), the merits

@@ -69,6 +69,14 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.fast import FastFunction
+from flatmpc.controllers.mpc_df.merit import (
+    HARD_TOL,
+    MERIT_WEIGHT,
+    _lowered,
+    _merit,
+    _merit_excess,
+    _multiplier_weight,
+)
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPResult
 
@@ -352,100 +360,6 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
 
 _BACKTRACK = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 """Step lengths tried along a sampled iteration's QP step (the first that lowers the merit is taken)."""
-MERIT_RTOL = 1e-9
-"""A tried plan lowers the merit when it is below ``m0 - MERIT_RTOL |m0|``: near the fixed point the QP step
-changes the merit by less than the QP's own accuracy (DAQP's solution to about cond(H) eps: measured 3e-12 of
-the merit apart between two solves of data equal to rounding, on the CSTR), whose sign says nothing. The C step
-(``cgen/templates/flatmpc_nl_step.c``) uses the same."""
-
-
-def _lowered(m: float) -> float:
-    """The merit a plan must be below to lower ``m`` (:data:`MERIT_RTOL`; an infinite one as it is)."""
-    return m - MERIT_RTOL * abs(m) if m - m == 0.0 else m
-
-
-HARD_TOL = 1e-6
-"""A start whose applied input (stage 0, from the measured state) exceeds a limit by more than this, relative to
-the limit's width, is infeasible: a QP step that halves that excess is taken even where it does not lower the
-merit (:func:`_iterate_sampled`). The merit's penalty on the excess (``soft_penalty``) is exact only above the
-limit's multiplier, which a cost of large magnitude exceeds (a heater's 8000 W limit: the merit kept a shifted
-plan asking 8009-8016 W, clipped, on every binding step)."""
-
-
-MERIT_WEIGHT = 2.0
-"""The samples' iterations weigh a hard row's excess (per width) by this many times the largest hard-row multiplier
-of the step's QPs so far (:func:`_multiplier_weight`; from 0, non-decreasing): an exact penalty needs a weight above
-the multipliers (Nocedal and Wright, 15.5); a far larger one rejects every step of a plan riding a limit, which the
-QP's rows hold to first order and the samples exceed to second (the Maratos effect). Soft rows and the starts'
-merits keep ``soft_penalty``. Measured with ``soft_penalty`` (1e4 per width) on the hard rows: a chemostat whose
-plans hold the dilution at 0 for 10-15 stages after a setpoint step kept the shifted plan on 9 consecutive steps,
-J 13.3 % above NMPC-IPOPT's (10 iterations 3.8 %, 30 at tolerance 1e-6 12.6 %); with this weight 1.3 %, -0.19 %,
--0.16 %. The CSTR (tests/natural_models/cstr.py): 3.0 % -> 0.001 %."""
-
-
-def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.ndarray,
-           rho: float | None = None) -> float:
-    """The step's cost on the plant's samples X (Np, nx) of the plan V, with every row's excess at the exact
-    penalty (per unit of the row's width: ``soft_penalty``, or for the hard rows ``rho`` [cost units] where given):
-    what the QP minimizes, without its linearization."""
-    return _merit_excess(ctrl, X, V, x, D_start, rho)[0]
-
-
-def _multiplier_weight(ctrl: Any, y: np.ndarray | None) -> float:
-    """The largest multiplier of a hard row of the QP just solved (``y`` (m,), its rows' multipliers), in the
-    merit's units: cost per unit of the row's width (the QP's objective is J / (2 cost_scale), its row r the row in
-    its own unit times the row scale: state rows ``_row_scale``, actuator rows 1 / ``_force_row_div``); 0 without
-    hard rows; ``soft_penalty``'s l1 / MERIT_WEIGHT where the backend gave no multipliers for the rows."""
-    m = ctrl._A.shape[0]
-    if not m:
-        return 0.0
-    if y is None or y.shape[0] != m:
-        return ctrl.options.soft_penalty[0] / MERIT_WEIGHT
-    nr = ctrl.n_state_rows
-    lam = np.abs(y) * ctrl._row_width
-    lam[:nr] *= ctrl._row_scale[:nr]
-    if ctrl.force_limits:
-        lam[nr:] /= ctrl._force_row_div
-    lam *= 2.0 * ctrl.cost_scale
-    return float(np.max(lam[~ctrl._soft_mask], initial=0.0))
-
-
-def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
-                  D_start: np.ndarray, rho: float | None = None) -> tuple[float, float]:
-    """``(`` :func:`_merit` ``, the applied input's largest excess over its limits relative to their width)``
-    (the second 0 without input limits): stage 0's u = input_map(x, v_0, dbar), as the merit computes it."""
-    e = X - ctrl._tracker.X if ctrl._tracker is not None else X
-    J = float(np.einsum("ij,ijk,ik->", e, ctrl._Q3, e) + V @ (ctrl.Rbar @ V))
-    if ctrl._tracker is not None:
-        J -= 2.0 * float(V @ (ctrl.Rbar @ ctrl._tracker.V))
-    exc = []
-    h = 0.0
-    if ctrl.n_state_rows:
-        r = (X @ ctrl._a.T).reshape(-1)  # stage-major, as the rows
-        exc.append(np.maximum(np.maximum(r - ctrl._hi_rows, ctrl._lo_rows - r), 0.0))
-    if ctrl.force_limits:
-        Np, nu, K = ctrl.Np, ctrl.nu, ctrl._nK
-        al = ctrl._alpha
-        al.arg["X"][:] = np.vstack([x, X[:-1]]).T.reshape(al.arg["X"].shape)
-        al.arg["V"][:] = V.reshape(Np, nu).T.reshape(al.arg["V"].shape)
-        if ctrl.n_dbar:
-            al.arg["D"][:] = D_start.T.reshape(al.arg["D"].shape)
-        al()
-        U = al.res["U"].reshape(nu, Np, order="F").T[:K].reshape(-1)
-        exc.append(np.maximum(np.maximum(U - np.tile(ctrl.u_max, K), np.tile(ctrl.u_min, K) - U), 0.0))
-        h = float(np.max(exc[-1][:nu] / ctrl._row_width[ctrl.n_state_rows: ctrl.n_state_rows + nu]))
-    if exc:
-        l1, l2 = ctrl.options.soft_penalty
-        w = np.concatenate(exc) / ctrl._row_width
-        if rho is None:
-            J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
-        else:
-            soft = ctrl._soft_mask
-            ws = w[soft]
-            J += float(l1 * np.sum(ws) + l2 * np.sum(ws * ws)) + rho * float(np.sum(w[~soft]))
-    return J, h
-
-
 def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray,
                      Dr: np.ndarray, V_lin: np.ndarray, Dall: np.ndarray,
                      must_step: bool, keep_start: bool = False) -> tuple[QPResult | None, int, bool]:
