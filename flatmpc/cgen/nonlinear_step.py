@@ -103,9 +103,11 @@ the merits; the QPs, condensed cost and rows included; their actuator rows and D
 CALLS = ("plan_lin", "sample_jac", "sample", "merit", "qp")
 """The entries of the field ``calls``: the parts of :data:`PROFILE` of the same names, counted."""
 
-OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32, "every_step": 64}
+OPTS = {"hold": 1, "sampled": 2, "reference": 4, "law": 8, "preview": 16, "soft_state": 32, "every_step": 64,
+        "merit_rho": 128}
 """The bits of ``opts``: the feedback along the plan, the plant's samples, a reference, a flat LQR law, the
-preview model, soft state rows, the chain's iterations on every step (``MPCDFOptions.chain_every_step``)."""
+preview model, soft state rows, the chain's iterations on every step (``MPCDFOptions.chain_every_step``), the
+samples' merit weighing the hard rows by their multipliers (``MPCDFOptions.merit_multipliers``)."""
 
 NONFINITE = -500
 

@@ -93,7 +93,7 @@ static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.01
 
 struct flatmpc_nl_step {
   int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
-  int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, warm, converged;
+  int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, merit_rho, warm, converged;
   double lin_tol, hold_tol, cs, l1, l2;
   double rho;  /* the hard rows' merit weight in the samples' iterations (merit.MERIT_WEIGHT) */
   int use_rho; /* 1: the merit weighs the hard rows by rho (the samples' iterations), 0: by l1, l2 */

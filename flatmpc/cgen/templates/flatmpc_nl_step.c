@@ -42,7 +42,7 @@ flatmpc_nl_step_t* flatmpc_nl_step_new(int nx, int nu, int nb, int n_p, int Np, 
   k->l1 = l1; k->l2 = l2; k->fq = force; k->n_hexp = n_hexp;
   k->has_hold = (opts & 1) != 0; k->sampled = (opts & 2) != 0; k->has_ref = (opts & 4) != 0;
   k->has_law = (opts & 8) != 0; k->preview = (opts & 16) != 0; k->soft_state = (opts & 32) != 0;
-  k->every_step = (opts & 64) != 0;
+  k->every_step = (opts & 64) != 0; k->merit_rho = (opts & 128) != 0;
   n[F_P] = n_p; n[F_DV] = NU; n[F_Q3] = Np * nx * nx; n[F_RBAR] = NU * NU; n[F_A] = nc * nx; n[F_LO] = nr;
   n[F_HI] = nr; n[F_WIDTH] = m; n[F_RSCALE] = m; n[F_UMIN] = nu; n[F_UMAX] = nu; n[F_VMIN] = nu; n[F_VMAX] = nu;
   n[F_KZ] = nu * nx; n[F_AD] = nx * nx; n[F_BD] = nx * nu; n[F_ZEQ] = nx; n[F_PHI] = Np * nx * nx;
@@ -209,10 +209,11 @@ static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep
 /* merit.MERIT_WEIGHT: the hard rows' merit weight in the samples' iterations, in largest multipliers */
 #define NL_MERIT_WEIGHT 2.0
 
-/* sampled_iterations_rho with the merit's hard rows weighed by rho from 0 (iterated._iterate_sampled), the merits
- * kept before and after it weighed by l1, l2 (the starts' merits, samples_from_starts) */
+/* sampled_iterations_rho with the merit's hard rows weighed by rho from 0 where the options ask for it
+ * (MPCDFOptions.merit_multipliers; iterated._iterate_sampled), else by l1, l2 as every other merit (the starts'
+ * merits, samples_from_starts) */
 static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start) {
-  k->use_rho = 1;
+  k->use_rho = k->merit_rho;
   k->rho = 0.0;
   k->n_mc = 0;
   sampled_iterations_rho(k, must_step, keep_start, have_start);

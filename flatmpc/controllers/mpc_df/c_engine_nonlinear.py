@@ -124,7 +124,7 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
             | (OPTS["reference"] if c._tracker is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
             | (OPTS["preview"] if c.preview_model else 0)
             | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0)
-            | (OPTS["every_step"] if o.chain_every_step else 0))
+            | (OPTS["every_step"] if o.chain_every_step else 0) | (OPTS["merit_rho"] if o.merit_multipliers else 0))
     return {"functions": functions, "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": c.system.n_p, "Np": c.Np,
             "nc": c._a.shape[0], "n_stages": c._nK, "iterations": o.linearization_iterations,
             "lin_tol": o.linearization_tol, "hold_tol": o.hold_update_tol if hold else 0.0,

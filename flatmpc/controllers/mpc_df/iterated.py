@@ -384,7 +384,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
     res: QPResult | None = None
     n = 0
     converged = False
-    rho = 0.0  # the hard rows' merit weight (MERIT_WEIGHT), non-decreasing over the iterations
+    # the hard rows' merit weight (MERIT_WEIGHT), non-decreasing over the iterations; None: soft_penalty's
+    rho: float | None = 0.0 if o.merit_multipliers else None
     for _ in range(o.linearization_iterations):
         if not _finite(X, W3):
             break  # keep the last solved plan (or fail over)
@@ -399,7 +400,8 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
                 res = step
             break
         V_qp = dv * step.x
-        rho = max(rho, MERIT_WEIGHT * _multiplier_weight(ctrl, step.y))
+        if rho is not None:
+            rho = max(rho, MERIT_WEIGHT * _multiplier_weight(ctrl, step.y))
         m_start, h0 = _merit_excess(ctrl, X, V_lin, x, D_start, rho)
         m0 = _lowered(m_start)
         restore = h0 > HARD_TOL  # an infeasible start: a step that halves its input's excess is taken

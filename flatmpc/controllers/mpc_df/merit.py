@@ -41,7 +41,9 @@ shifted plan asking 8009-8016 W, clipped, on every binding step)."""
 
 
 MERIT_WEIGHT = 2.0
-"""The samples' iterations weigh a hard row's excess (per width) by this many times the largest hard-row multiplier
+"""With ``MPCDFOptions.merit_multipliers`` (not the default: the maglev's coil start at Np = 50 went from 2.9 % to 16 %
+above NMPC-IPOPT's J with it, steps whose samples ask beyond the coil's voltage limit taken), the samples'
+iterations weigh a hard row's excess (per width) by this many times the largest hard-row multiplier
 of the step's QPs so far (:func:`_multiplier_weight`; from 0, non-decreasing): an exact penalty needs a weight above
 the multipliers (Nocedal and Wright, 15.5); a far larger one rejects every step of a plan riding a limit, which the
 QP's rows hold to first order and the samples exceed to second (the Maratos effect). Soft rows and the starts'

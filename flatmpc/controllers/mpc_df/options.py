@@ -301,6 +301,14 @@ class MPCDFOptions:
         the lower merit). True runs them on every step (about twice the QP solves; measured on the
         CSTR, the tanh motor, the maglev and the fluid heater at Np = 10 and 20: the same closed-loop
         cost to 1e-5).
+    merit_multipliers : bool
+        With the plant's samples' iterations: weigh a hard row's excess in their merit by twice the QPs'
+        largest hard-row multiplier (the exact penalty at its smallest weight, from no weight until a QP
+        has one) instead of ``soft_penalty``. It lets a plan riding a limit, which the QP's rows hold to
+        first order and the samples exceed to second, take its steps (the Maratos effect): measured
+        against NMPC-IPOPT, a chemostat-like bioreactor's J +13.3 % -> +1.3 %, the CSTR at Np = 20
+        +3.0 % -> +0.001 %; but the maglev's coil start at Np = 50 +2.9 % -> +16 % (steps whose samples
+        ask beyond the coil's voltage limit, which the plant clips, are taken). Default False.
     """
 
     Ts: float
@@ -342,6 +350,7 @@ class MPCDFOptions:
     linearization_iterations: int = 3
     linearization_tol: float = 1e-3
     chain_every_step: bool = False
+    merit_multipliers: bool = False
 
     def __post_init__(self) -> None:
         check_reference(self.reference, "MPCDFOptions.reference")
@@ -467,7 +476,8 @@ class MPCDFOptions:
                 )
             qw[str(k)] = float(w)
         object.__setattr__(self, "quantities", MappingProxyType(qw))
-        for k in ("unconstrained_fast_path", "profile", "warm_start", "scaling", "chain_every_step"):
+        for k in ("unconstrained_fast_path", "profile", "warm_start", "scaling", "chain_every_step",
+                  "merit_multipliers"):
             if not isinstance(getattr(self, k), (bool, np.bool_)):
                 raise ConfigurationError(f"MPCDFOptions.{k} must be a bool, received {getattr(self, k)!r}.")
 
