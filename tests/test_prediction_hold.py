@@ -350,6 +350,8 @@ def test_the_re_discretization_goes_with_the_limits_and_export_refuses_it():
         extract(exp.make_controller("mpc-df", u_min=None, u_max=None, soft_constraints=(), hold_update_tol=0.05))
     assert _assignment("prediction_hold=v") == ("prediction_hold", "v")
     assert _assignment("u_min=None") == ("u_min", None) and _assignment("solver=qpsolvers:osqp")[1] == "qpsolvers:osqp"
+    assert _assignment("chain_every_step=true") == ("chain_every_step", True)  # as a shell user writes it
+    assert _assignment("warm_start=FALSE") == ("warm_start", False) and _assignment("scaling=True")[1] is True
     import argparse
 
     with pytest.raises(argparse.ArgumentTypeError, match="prediction_hold=v"):

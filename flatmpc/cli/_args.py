@@ -238,14 +238,16 @@ _WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_:.\-]*")
 
 
 def assignment(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` (``--set``) with VALUE a Python literal, inf/-inf, or a bare word taken as a string
-    (``--set prediction_hold=v``, ``--set solver=daqp``: the shell strips quotes)."""
+    """``KEY=VALUE`` (``--set``) with VALUE a Python literal, inf/-inf, true/false in any case (a bool), or a bare
+    word taken as a string (``--set prediction_hold=v``, ``--set solver=daqp``: the shell strips quotes)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. v_max=0.001), received {text!r}")
     v = value.strip()
     if v.lower() in ("inf", "+inf", "-inf"):
         return key.strip(), math.copysign(math.inf, -1.0 if v.startswith("-") else 1.0)
+    if v.lower() in ("true", "false"):  # a shell user writes --set chain_every_step=true
+        return key.strip(), v.lower() == "true"
     try:
         return key.strip(), ast.literal_eval(v)
     except (ValueError, SyntaxError):
