@@ -166,15 +166,14 @@ def test_a_partly_reachable_mimo_request() -> None:
 
 
 def test_a_closed_valve_is_not_a_singular_decoupling() -> None:
-    """|dv/du| = inf at u = 0 and a u below 0 by rounding: a vertical tangent (du/dv = 0), told apart."""
+    """|dv/du| = inf at u = 0 (a vertical tangent, du/dv = 0) and a u below 0 by rounding: regular."""
     g = _guard(press(1))
     x, d = np.array([0.01, 0.0, 1.0]), np.zeros(0)
     assert g.measure(x, np.zeros(1), d) == float("inf")
-    for u in (0.0, -1e-20):  # singular for a v-parametrized NLP (derivatives not finite), not for an applied u
-        assert g.singular(x, np.array([u]), d) and g.vertical_tangent()
-    assert g.singular(x, np.array([-0.1]), d) and not g.vertical_tangent()  # outside sqrt's domain
-    assert g.singular(np.array([float("nan"), 0.0, 1.0]), np.zeros(1), d) and not g.vertical_tangent()
-    assert not g.singular(x, np.array([0.25]), d)
+    assert not g.singular(x, np.zeros(1), d)
+    assert not g.singular(x, np.array([-1e-20]), d)
+    assert g.singular(x, np.array([-0.1]), d)  # outside the limits, outside sqrt's domain
+    assert g.singular(np.array([float("nan"), 0.0, 1.0]), np.zeros(1), d)
 
 
 def test_the_input_maps_closed_valve_is_applied_without_a_singular_event() -> None:
@@ -188,7 +187,7 @@ def test_the_input_maps_closed_valve_is_applied_without_a_singular_event() -> No
         xv = np.array(x)
         u = np.array([float(maps.input_map(xv, float(maps.flat_input(xv, 0.0, [], p)), [], p))])
         assert abs(u[0]) < 1e-12, (x, u)
-        assert not g.singular(xv, u, d) or g.vertical_tangent()
+        assert not g.singular(xv, u, d)
         g.clip(u, events, 0, 0.0)
         assert 0.0 <= u[0] < 1e-12
     assert not events

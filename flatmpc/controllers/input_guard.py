@@ -17,8 +17,7 @@ The decoupling check on the hot path
 ------------------------------------
 ``B = dv/du`` (nu x nu) is *singular* at (x, u, dbar) iff its measure (``|B|`` for one input, the
 smallest singular value otherwise) is not ``> singular_tol * decoupling_box_max`` or is not
-finite (for one input at a finite (x, u), ``|B| = inf`` is a vertical tangent, du/dv = 0:
-:meth:`InputGuard.vertical_tangent` tells it apart for a caller that applies the input map's u).
+finite; for one input at a finite (x, u), ``|B| = inf`` is regular (a vertical tangent: du/dv = 0).
 :meth:`InputGuard.singular` decides this with one call of a generated CasADi Function
 through :class:`~flatmpc.compiled.fast.FastFunction` (compiled C or CasADi's buffer mode,
 ``fast_mode``), whose input buffers are written in place (no per-call arrays), and a screening
@@ -434,16 +433,12 @@ class InputGuard:
             if self._tol < self._screen[0] < _INF:  # type: ignore[index]
                 return False
             if self._nu1:  # the screen is the measure: at or below the tolerance, or not finite
-                return True
+                return not (self._screen[0] == _INF and self._finite_point())  # type: ignore[index]
         return not self._exact() > self._tol
 
-    def vertical_tangent(self) -> bool:
-        """Whether the last :meth:`singular` that returned True saw one input with ``|dv/du| = inf`` at a finite
-        (x, u): a vertical tangent (a square-root valve at 0), where du/dv = 0 and the input map's u is its own
-        value, not undefined. (:meth:`singular` counts it singular: a v-parametrized NLP's derivatives are not
-        finite there; an applied u from the input map is.)"""
-        if self._check is None or not self._nu1 or not self._screen[0] == _INF:  # type: ignore[index]
-            return False
+    def _finite_point(self) -> bool:
+        """Whether the point in the check's input buffers is finite: where it is, an infinite |dv/du| of one
+        input (a vertical tangent, a square-root valve at 0) means du/dv = 0, a regular input map."""
         s = sum(self._ax.tolist()) + sum(self._au.tolist())
         return s - s == 0.0
 

@@ -256,7 +256,7 @@ class ApplyMixin:
         s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
         if s - s != 0.0:  # nan or inf
             self._nonfinite_u(t, u, x, dbar)
-        elif guard._check is not None and guard.singular(x, u, dbar) and not guard.vertical_tangent():
+        elif guard._check is not None and guard.singular(x, u, dbar):
             # every input asked beyond its limits: those limits (no input of the map's is trusted here)
             n = 0 if guard.reach is None else guard.reach.beyond(x, self._v, dbar, st.u_last)
             if n == u.size and self._at_limits(t, x, dbar, u, "the decoupling matrix is singular here", n):
