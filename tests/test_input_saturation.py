@@ -202,10 +202,6 @@ def test_evaluate_input_names_the_inverse_reach() -> None:
     msg = str(ei.value)
     assert "the inverse found no u within 2^7 x the range (u1 in 0 .. 1) around it (u would be u1 = 200)" in msg
     assert "singular" not in msg
-    with pytest.raises(FlatnessDomainError) as ei:  # below what a closed valve gives, and sqrt has no u < 0
-        maps.evaluate_input(np.zeros(3), np.array([-1.0]))
-    assert ("ram1_d3 = -1 lies outside the 0 .. 4000 that u1 gives over its range 0 .. 1 here, and no u1 outside "
-            "the range gives it either") in str(ei.value)
     maps2 = derive_flatness(press(2))
     with pytest.raises(FlatnessDomainError) as ei:
         maps2.evaluate_input(np.zeros(6), np.array([V_OPEN * math.sqrt(300.0), 0.5 * V_OPEN]))

@@ -384,14 +384,6 @@ class FlatnessMaps:
             if smin == 0.0:
                 why = ("the decoupling matrix dy^(r)/du is singular there (smallest singular value 0 at the middle of "
                        "the inputs' range)")
-        if why == "the inverse found no solution" and self.system.nu == 1 and np.isfinite(lo[0] + hi[0]):
-            with np.errstate(all="ignore"):
-                ends = [float(np.asarray(self.flat_input(x, e, dbar, p)).reshape(-1)[0]) for e in (lo[0], hi[0])]
-            if all(np.isfinite(ends)) and not min(ends) <= float(v[0]) <= max(ends):
-                return (f"{self.v_names[0]} = {float(v[0]):.6g} lies outside the {ends[0]:.6g} .. {ends[1]:.6g} that "
-                        f"{names[0]} gives over its range {lo[0]:g} .. {hi[0]:g} here, and no {names[0]} outside the "
-                        "range gives it either", "Expected a v the input can give at this state; bound v (v_min, "
-                        "v_max) to what the input gives.")
         return why, ("Expected a state where the inputs act on the outputs' highest derivatives; start away from the "
                      "singular set (print(maps) names it) or choose another flat output.")
 
