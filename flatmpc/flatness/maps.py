@@ -335,9 +335,8 @@ class FlatnessMaps:
         Raises
         ------
         FlatnessDomainError
-            No finite input gives v at x: the u it needs lies beyond the inverse's reach (2^7 x the
-            inputs' range widths around them; the error gives that u), the decoupling matrix is
-            singular there, or the inverse found no solution; the error names the point.
+            No finite input gives v at x: the decoupling matrix is singular there, or the inverse
+            found no solution; the error names the point and the decoupling measure.
         DimensionError
             An argument has the wrong shape.
         ConfigurationError
@@ -362,14 +361,13 @@ class FlatnessMaps:
 
     def _no_input_reason(self, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> tuple[str, str]:
         """Why the input map returned no finite u at (x, v), and what to do: a u outside the inverse's reach
-        (:func:`~flatmpc.flatness.inverse.solve_beyond_reach`, on this error path alone), or a decoupling
-        singular at the middle of the inputs' range."""
-        from flatmpc.flatness.inverse import REACH_WIDENINGS, solve_beyond_reach
+        (found here by :func:`_far_input`, the error path alone), or a decoupling singular in the inputs' range."""
+        from flatmpc.flatness.inverse import REACH_WIDENINGS
 
         lo = np.array([s.range[0] for s in self.system.inputs], dtype=float)
         hi = np.array([s.range[1] for s in self.system.inputs], dtype=float)
         names = self.system.input_names
-        u_far = solve_beyond_reach(self.flat_input, x, v, dbar, p, lo, hi)
+        u_far = _far_input(self.flat_input, x, v, dbar, p, lo, hi)
         if u_far is not None:
             would = ", ".join(f"{n} = {val:.6g}" for n, val in zip(names, u_far.tolist(), strict=True))
             rng = ", ".join(f"{n} in {a:g} .. {b:g}" for n, a, b in zip(names, lo.tolist(), hi.tolist(), strict=True))
@@ -424,6 +422,55 @@ class FlatnessMaps:
             f"state_map={self.state_map_kind}, input_map={self.input_map_kind}, "
             f"verified={self.verification.passed})"
         )
+
+
+def _far_input(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray,
+               lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """A u with ``flat_input(x, u) = v`` outside the inverse's reach, or None (error messages only).
+
+    One input: a bracket grown from the range by factors of two (to 2^60 of its width) on each side,
+    then bisection. More inputs: Newton on ``flat_input`` from the range's middle with a finite-difference
+    Jacobian, accepted when the residual is below 1e-8 relative to v. Neither searches the range itself.
+    """
+    def g(u: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return np.asarray(flat_input(x, u, dbar, p), dtype=float).reshape(-1) - v
+
+    width = np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)
+    mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+    if v.size == 1:
+        for side in (1.0, -1.0):
+            a = np.array([hi[0] if side > 0 else lo[0]])
+            a = mid if not np.isfinite(a[0]) else a
+            ga = g(a)[0]
+            for k in range(1, 61):
+                b = a + side * (2.0**k) * width
+                gb = g(b)[0]
+                if np.isfinite(ga) and np.isfinite(gb) and ga * gb <= 0:
+                    for _ in range(200):
+                        m = 0.5 * (a + b)
+                        gm = g(m)[0]
+                        if not np.isfinite(gm) or gm * ga > 0:
+                            a, ga = m, gm if np.isfinite(gm) else ga
+                        else:
+                            b = m
+                    return 0.5 * (a + b)
+        return None
+    u = mid.astype(float).copy()
+    scale = 1e-8 * (1.0 + float(np.max(np.abs(v))))
+    for _ in range(60):
+        r = g(u)
+        if not np.all(np.isfinite(r)):
+            return None
+        if float(np.max(np.abs(r))) <= scale:
+            return u if np.any((u < lo) | (u > hi)) else None
+        h = 1e-7 * np.maximum(np.abs(u), width)
+        J = np.column_stack([(g(u + h[j] * np.eye(u.size)[j]) - r) / h[j] for j in range(u.size)])
+        try:
+            u = u - np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            return None
+    return None
 
 
 def check_maps_match(system: FlatSystem, maps: object, who: str) -> FlatnessMaps:
