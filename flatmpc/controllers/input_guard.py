@@ -410,10 +410,7 @@ class InputGuard:
         self._au[:] = u
         if self._nb:
             self._ad[:] = dbar[: self._nb]
-        self._fast()  # type: ignore[misc]
-        if self._screened and self._tol < self._screen[0] < _INF:  # type: ignore[index]
-            return False  # the regular point: one call, one comparison
-        if not self._decide():
+        if not self._singular_here():
             return False
         if not self.active:
             return True
@@ -422,13 +419,11 @@ class InputGuard:
             if a_tol <= ui < a or b < ui <= b_tol:
                 self._au[i] = a if ui < a else b
                 rounded = True
-        if not rounded:
-            return True
-        self._fast()  # type: ignore[misc]
-        return self._decide()
+        return not rounded or self._singular_here()
 
-    def _decide(self) -> bool:
-        """:meth:`singular`'s decision from the check's output buffers (its Function evaluated)."""
+    def _singular_here(self) -> bool:
+        """The decision of :meth:`singular` at the point in the check's input buffers."""
+        self._fast()  # type: ignore[misc]
         if self._screened:
             if self._tol < self._screen[0] < _INF:  # type: ignore[index]
                 return False
