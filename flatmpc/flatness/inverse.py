@@ -22,8 +22,7 @@ of the block's unknowns is solved for it and substituted into the others (tearin
   result are the implicit function's). The bracket is the unknown's box range; else an end of the
   range where the Newton step is within 1e-12 of it relative (a root on the box's edge, whose
   residual rounds to the other end's sign); else the range widened on one side, then the other,
-  then both, by factors of two up to 2^7 of its width (``REACH_WIDENINGS``), until the residual
-  changes sign; none: NaN.
+  then both, by factors of two up to 2^7 of its width, until the residual changes sign; none: NaN.
   The first widening (one width) stops at a domain boundary on its way (a sqrt's zero below a
   level's range: the point nearest it where the residual is finite, by 16 bisections), so that a
   root between the box and the boundary is found.
@@ -50,12 +49,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["REACH_WIDENINGS", "Inverse", "solve_equations"]
+__all__ = ["Inverse", "solve_equations"]
 
 _SCALAR_ITERATIONS = 48
-REACH_WIDENINGS = 7
-"""A scalar block's bracket widens up to ``2**REACH_WIDENINGS`` of its range's width: its reach."""
-_WIDENINGS = REACH_WIDENINGS
+_WIDENINGS = 7
 _DOMAIN_BISECTIONS = 16
 _HOMOTOPY_STAGES = 8
 _NEWTON_OPTS = {

@@ -352,38 +352,20 @@ class FlatnessMaps:
             return u
         point = self._names_point(self.system.state_names + self.v_names + self.dbar_names, xv, vv, dv)
         where = ", ".join(f"{k} = {val:.6g}" for k, val in point.items())
-        why, what = self._no_input_reason(xv, vv, dv, pv)
+        why = "the inverse found no solution"
+        if self.decoupling is not None:
+            u_probe = np.zeros(self.system.nu)
+            B = np.asarray(self.decoupling(xv, u_probe, dv, pv), dtype=float).reshape(self.system.nu, -1)
+            smin = float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else float("nan")
+            if not smin > 0:
+                why = f"the decoupling matrix dy^(r)/du is singular there (smallest singular value {smin:.3g})"
         raise FlatnessDomainError(
-            f"input_map: no finite input of {self.system.name!r} gives {where}: {why}. {what}",
+            f"input_map: no finite input of {self.system.name!r} gives {where}: {why}. Expected a state where the "
+            "inputs act on the outputs' highest derivatives; start away from the singular set (print(maps) names "
+            "it) or choose another flat output.",
             point=point,
             map_name="input_map",
         )
-
-    def _no_input_reason(self, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> tuple[str, str]:
-        """Why the input map returned no finite u at (x, v), and what to do: a u outside the inverse's reach
-        (found here by :func:`_far_input`, the error path alone), or a decoupling singular in the inputs' range."""
-        from flatmpc.flatness.inverse import REACH_WIDENINGS
-
-        lo = np.array([s.range[0] for s in self.system.inputs], dtype=float)
-        hi = np.array([s.range[1] for s in self.system.inputs], dtype=float)
-        names = self.system.input_names
-        u_far = _far_input(self.flat_input, x, v, dbar, p, lo, hi)
-        if u_far is not None:
-            would = ", ".join(f"{n} = {val:.6g}" for n, val in zip(names, u_far.tolist(), strict=True))
-            rng = ", ".join(f"{n} in {a:g} .. {b:g}" for n, a, b in zip(names, lo.tolist(), hi.tolist(), strict=True))
-            return (f"the inverse found no u within 2^{REACH_WIDENINGS} x the range ({rng}) around it (u would be "
-                    f"{would})", "Expected a v that an input near its declared range gives; ask for less (a v "
-                    "bound, an input limit) or widen the input's range and derive again.")
-        why = "the inverse found no solution"
-        if self.decoupling is not None:
-            u_mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
-            B = np.asarray(self.decoupling(x, u_mid, dbar, p), dtype=float).reshape(self.system.nu, -1)
-            smin = float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else float("nan")
-            if smin == 0.0:
-                why = ("the decoupling matrix dy^(r)/du is singular there (smallest singular value 0 at the middle of "
-                       "the inputs' range)")
-        return why, ("Expected a state where the inputs act on the outputs' highest derivatives; start away from the "
-                     "singular set (print(maps) names it) or choose another flat output.")
 
     def brunovsky_discrete(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact zero-order-hold discretization (Ad, Bd) of (A, B) with sample time Ts [s].
@@ -422,55 +404,6 @@ class FlatnessMaps:
             f"state_map={self.state_map_kind}, input_map={self.input_map_kind}, "
             f"verified={self.verification.passed})"
         )
-
-
-def _far_input(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray,
-               lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
-    """A u with ``flat_input(x, u) = v`` outside the inverse's reach, or None (error messages only).
-
-    One input: a bracket grown from the range by factors of two (to 2^60 of its width) on each side,
-    then bisection. More inputs: Newton on ``flat_input`` from the range's middle with a finite-difference
-    Jacobian, accepted when the residual is below 1e-8 relative to v. Neither searches the range itself.
-    """
-    def g(u: np.ndarray) -> np.ndarray:
-        with np.errstate(all="ignore"):
-            return np.asarray(flat_input(x, u, dbar, p), dtype=float).reshape(-1) - v
-
-    width = np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)
-    mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
-    if v.size == 1:
-        for side in (1.0, -1.0):
-            a = np.array([hi[0] if side > 0 else lo[0]])
-            a = mid if not np.isfinite(a[0]) else a
-            ga = g(a)[0]
-            for k in range(1, 61):
-                b = a + side * (2.0**k) * width
-                gb = g(b)[0]
-                if np.isfinite(ga) and np.isfinite(gb) and ga * gb <= 0:
-                    for _ in range(200):
-                        m = 0.5 * (a + b)
-                        gm = g(m)[0]
-                        if not np.isfinite(gm) or gm * ga > 0:
-                            a, ga = m, gm if np.isfinite(gm) else ga
-                        else:
-                            b = m
-                    return 0.5 * (a + b)
-        return None
-    u = mid.astype(float).copy()
-    scale = 1e-8 * (1.0 + float(np.max(np.abs(v))))
-    for _ in range(60):
-        r = g(u)
-        if not np.all(np.isfinite(r)):
-            return None
-        if float(np.max(np.abs(r))) <= scale:
-            return u if np.any((u < lo) | (u > hi)) else None
-        h = 1e-7 * np.maximum(np.abs(u), width)
-        J = np.column_stack([(g(u + h[j] * np.eye(u.size)[j]) - r) / h[j] for j in range(u.size)])
-        try:
-            u = u - np.linalg.solve(J, r)
-        except np.linalg.LinAlgError:
-            return None
-    return None
 
 
 def check_maps_match(system: FlatSystem, maps: object, who: str) -> FlatnessMaps:
