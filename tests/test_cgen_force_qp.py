@@ -65,8 +65,8 @@ class _Twin:
             make()
             self.k = self.k_full = None
 
-        def force_rows(S, Dr, x, dbar, z, V=None, pred=None):
-            out = force(S, Dr, x, dbar, z, V, pred)
+        def force_rows(S, Dr, x, dbar, z, V=None, pred=None, D_start=None):
+            out = force(S, Dr, x, dbar, z, V, pred, D_start)
             if not self.inside:
                 Np, nx, nb = c.Np, c.nx, c.n_dbar
                 if pred is not None:  # the prediction along the plan (.iterated): all of x_i
@@ -75,7 +75,9 @@ class _Twin:
                     W3, free = c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T
                 else:
                     W3, free = c._prediction(S, z)
-                if nb:
+                if D_start is not None:  # the samples' dbar at the stage starts (.plan_sample, no preview)
+                    D = np.array(D_start, copy=True)
+                elif nb:
                     D = (np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model
                          else np.tile(dbar, (Np, 1)))
                 else:
