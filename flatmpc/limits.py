@@ -19,11 +19,19 @@ import numpy as np
 if TYPE_CHECKING:
     from flatmpc.system import FlatSystem
 
-__all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map", "limit_pairs"]
+__all__ = ["VIOLATION_REL_TOL", "Limits", "frozen_map", "limit_pairs", "limit_scale"]
 
 VIOLATION_REL_TOL = 1e-6
 """An excess counts as a violation above this fraction of the limit's scale (:meth:`Limits.violations`): the
 QP solvers' primal tolerance, well below anything a plant feels (0.16 um on a +-8 cm travel limit)."""
+
+
+def limit_scale(lo: float, hi: float) -> float:
+    """The width a limit's excess is measured against [unit of the signal]: hi - lo, or for a one-sided or empty
+    interval the largest finite bound's magnitude (1 when there is none or it is 0)."""
+    if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+        return float(hi - lo)
+    return max((abs(float(b)) for b in (lo, hi) if np.isfinite(b) and b != 0.0), default=1.0)
 
 
 def frozen_map(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -195,8 +203,7 @@ class Limits:
         def add(name: str, series: np.ndarray, lo: float, hi: float) -> None:
             exc = np.maximum(np.maximum(series - hi, lo - series), 0.0)
             exc = np.where(np.isfinite(series), exc, np.inf)
-            finite = [abs(b) for b in (lo, hi) if np.isfinite(b) and b != 0.0]
-            scale = hi - lo if np.isfinite(hi - lo) and hi > lo else max(finite, default=1.0)
+            scale = limit_scale(lo, hi)
             out[name] = (int(np.sum(exc > VIOLATION_REL_TOL * scale)), float(np.max(exc, initial=0.0)))
 
         for i, name in enumerate(self.input_names):
@@ -217,14 +224,11 @@ class Limits:
             return 0, 0
         kind, i, lo, hi = soft
         series = x[:n, i] if kind == "state" else q[:n, i]
-        finite = [abs(b) for b in (lo, hi) if np.isfinite(b) and b != 0.0]
-        scale = hi - lo if np.isfinite(hi - lo) and hi > lo else max(finite, default=1.0)
-        beyond = np.maximum(series - hi, lo - series) > VIOLATION_REL_TOL * scale
+        beyond = np.maximum(series - hi, lo - series) > VIOLATION_REL_TOL * limit_scale(lo, hi)
         on = np.zeros(n, dtype=bool)
         for j in range(len(self.input_names)):
             a, b = self.u_lo[j], self.u_hi[j]
-            w = b - a if np.isfinite(b - a) and b > a else max([abs(c) for c in (a, b) if np.isfinite(c)], default=1.0)
-            tol = VIOLATION_REL_TOL * w
+            tol = VIOLATION_REL_TOL * limit_scale(a, b)
             on |= (np.isfinite(a) & (u[:, j] <= a + tol)) | (np.isfinite(b) & (u[:, j] >= b - tol))
         return int(np.sum(beyond)), int(np.sum(beyond & on))
 

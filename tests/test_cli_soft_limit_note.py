@@ -62,3 +62,12 @@ def test_an_offset_on_a_plant_that_is_not_the_model_is_noted():
     assert note is not None and "(hot_out 4.2 K)" in note and "with_disturbances" in note and "cold_out" not in note
     assert offset_note(tm, False, None) is None  # the model's own plant: an offset there is another matter
     assert offset_note(SimpleNamespace(outputs=(ok,)), True, None) is None
+
+
+def test_a_one_sided_soft_limit_is_noted_against_its_bound():
+    """A limit with one infinite bound is measured against its finite bound's magnitude (the limits' own rule,
+    flatmpc.limits.limit_scale): its width had been infinite, so it was never noted."""
+    import math
+
+    note = soft_limit_note("Om", 89, 120, 4.665, -math.inf, 600.0, "rad/s")
+    assert note is not None and "(0.78 % of its width)" in note

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+from flatmpc.limits import limit_scale
+
 __all__ = ["SOFT_NOTE_EXCESS", "SOFT_NOTE_SHARE", "offset_note", "soft_limit_note"]
 
 SOFT_NOTE_SHARE, SOFT_NOTE_EXCESS = 0.1, 1e-3
@@ -26,7 +28,7 @@ def soft_limit_note(name: str, count: int, n: int, excess: float, lo: float, hi:
                     saturated: int = 0) -> str | None:
     """The note on a soft limit the run exceeds on many samples (:data:`SOFT_NOTE_SHARE`), or None; ``saturated``:
     how many of those samples had an input on its hard limit (:meth:`flatmpc.limits.Limits.saturated_beyond`)."""
-    width = hi - lo if math.isfinite(hi - lo) and hi > lo else max(abs(lo), abs(hi), 1.0)
+    width = limit_scale(lo, hi)  # a one-sided limit: its finite bound's magnitude
     if not (n and count > SOFT_NOTE_SHARE * n and excess > SOFT_NOTE_EXCESS * width):
         return None
     said = (f"the soft limit {name} is exceeded on {count} of {n} samples, by up to {excess:.4g} {unit} "

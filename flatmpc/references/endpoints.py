@@ -36,6 +36,7 @@ import numpy as np
 
 from flatmpc.errors import ConfigurationError, DimensionError, UnknownOptionError, reraise_interrupt
 from flatmpc.flatness.maps import FlatnessMaps
+from flatmpc.limits import limit_scale
 from flatmpc.references.base import MissingNameError, output_offsets
 
 __all__ = ["END_ROUNDING_TOL", "Conditions", "Point", "bound_scale", "box_of", "check_in_box", "check_not_singular",
@@ -100,10 +101,9 @@ def rest_tolerance(z: np.ndarray, maps: FlatnessMaps) -> float:
 
 def bound_scale(lo: float, hi: float) -> float:
     """The width a bound's excess is measured against: hi - lo, or for a one-sided or empty interval the
-    largest finite bound's magnitude (1 when there is none or it is 0) [unit of the signal]."""
-    if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
-        return float(hi - lo)
-    return max((abs(float(b)) for b in (lo, hi) if np.isfinite(b) and b != 0.0), default=1.0)
+    largest finite bound's magnitude (1 when there is none or it is 0) [unit of the signal]; the limits' own rule
+    (:func:`flatmpc.limits.limit_scale`)."""
+    return limit_scale(lo, hi)
 
 
 def within_bound(val: float, lo: float, hi: float) -> bool:
