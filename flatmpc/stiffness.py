@@ -16,7 +16,8 @@ the largest magnitude over ``points`` (n, nx) at the inputs ``u`` and disturbanc
 :data:`MAX_SUBSTEPS`, at which RK4 keeps that mode decaying (``base`` itself when it does);
 ``box_points(system, extra)`` the points where the box is checked: its centre, each state at its
 ends and at 0 (where friction is steepest) with the others at the centre, 32 fixed random points, and
-``extra`` (a start, an operating point). One CasADi Jacobian evaluated there (about a millisecond): at
+``extra`` (a start, an operating point); ``box_mode(system, p, extra)`` both, at the inputs' range centre and
+d = 0. One CasADi Jacobian evaluated there (about a millisecond): at
 construction, never per step.
 """
 
@@ -29,7 +30,7 @@ import numpy as np
 
 from flatmpc.system import FlatSystem
 
-__all__ = ["MAX_SUBSTEPS", "StiffMode", "box_points", "rk4_growth", "stable_substeps", "stiff_mode"]
+__all__ = ["MAX_SUBSTEPS", "StiffMode", "box_mode", "box_points", "rk4_growth", "stable_substeps", "stiff_mode"]
 
 MAX_SUBSTEPS = 256
 """The most substeps :func:`stable_substeps` gives (a mode stiffer than that is left to the caller's warning)."""
@@ -110,6 +111,13 @@ def stiff_mode(system: FlatSystem, points: np.ndarray, u: np.ndarray, d: np.ndar
             if abs(ev[j]) > abs(best):
                 best, at = complex(ev[j]), points[k]
     return StiffMode(np.concatenate(lams) if lams else np.zeros(0, dtype=complex), best, np.array(at, copy=True))
+
+
+def box_mode(system: FlatSystem, p: np.ndarray, extra: list[np.ndarray] | tuple[np.ndarray, ...] = ()) -> StiffMode:
+    """:func:`stiff_mode` over :func:`box_points` (with ``extra``), the inputs at their ranges' centre and the
+    disturbances at 0: the check the controllers' samples and the simulator make."""
+    u = np.array([0.5 * (s.range[0] + s.range[1]) for s in system.inputs], dtype=float)
+    return stiff_mode(system, box_points(system, extra), u, np.zeros(system.nd), np.asarray(p, dtype=float))
 
 
 def stable_substeps(mode: StiffMode, Ts: float, base: int) -> int:

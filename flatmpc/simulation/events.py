@@ -73,11 +73,10 @@ def _integrator_events(system: FlatSystem, options: SimulationOptions, Ts: float
     """The plant's RK4 unstable on the box or at x0 (module docstring): one step-0 event, or none."""
     if options.integrator != "rk4":
         return []
-    from flatmpc.stiffness import box_points, stable_substeps, stiff_mode
+    from flatmpc.stiffness import box_mode, stable_substeps
 
-    u = np.array([0.5 * (s.range[0] + s.range[1]) for s in system.inputs], dtype=float)
     try:
-        mode = stiff_mode(system, box_points(system, [x0]), u, np.zeros(system.nd), p)
+        mode = box_mode(system, p, [x0])
     except (RuntimeError, ValueError, np.linalg.LinAlgError):  # a Jacobian CasADi cannot evaluate: nothing to say
         return []
     h = Ts / options.substeps

@@ -44,7 +44,7 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import varying_prediction
 from flatmpc.flatness.maps import FlatnessMaps
-from flatmpc.stiffness import box_points, stable_substeps, stiff_mode
+from flatmpc.stiffness import box_mode, stable_substeps
 from flatmpc.system import FlatSystem
 
 __all__ = ["SUBSTEPS", "PlanSample", "hermite_basis", "sample_disturbance", "sample_substeps", "sample_taylor",
@@ -93,10 +93,7 @@ def sample_substeps(system: FlatSystem, Ts: float, p: np.ndarray, x_lin: np.ndar
     df/dx over the box (and at the operating point ``x_lin``) decaying (:mod:`flatmpc.stiffness`). A stiff plant
     (tanh friction at rest: lambda = -7500 1/s, Ts = 2 ms) takes more: at 4 its sample multiplied rounding by
     about 200 per step, and the Python and the C step, equal to rounding, drifted apart by 2 %."""
-    u = np.array([0.5 * (s.range[0] + s.range[1]) for s in system.inputs], dtype=float)
-    d = np.zeros(system.nd)
-    mode = stiff_mode(system, box_points(system, [x_lin]), u, d, np.asarray(p, dtype=float))
-    return stable_substeps(mode, Ts, SUBSTEPS)
+    return stable_substeps(box_mode(system, p, [x_lin]), Ts, SUBSTEPS)
 
 
 def supported(maps: FlatnessMaps) -> str | None:
