@@ -11,34 +11,22 @@ still refused.
 
 from __future__ import annotations
 
-import casadi as ca
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from flatmpc import FlatSystem, Parameter, Signal
+from flatmpc import FlatSystem
 from flatmpc.errors import SingularityError
 from flatmpc.flatness import derive_flatness
+from flatmpc.model_loader import load_model
 from flatmpc.references import PlanInfeasibleError, plan_optimal, plan_point_to_point
 
 TA = 293.15
 
 
 def _tank() -> FlatSystem:
-    F, T, up, Th = (ca.SX.sym(n) for n in ("F", "T", "up", "Th"))
-    tau, Kp, M, cp, UA, Ta = (ca.SX.sym(n) for n in ("tau", "Kp", "M", "cp", "UA", "Ta"))
-    return FlatSystem(
-        name="inline_heater_tank",
-        states=[Signal(F, "kg/s", "pump flow", (0.0, 0.6)),
-                Signal(T, "K", "tank temperature", (280.0, 370.0), limits=(0.0, 355.0))],
-        inputs=[Signal(up, "V", "pump command", (0.0, 12.0), limits=(0.0, 10.0)),
-                Signal(Th, "K", "heater outlet temperature", (280.0, 380.0), limits=(TA, 368.0))],
-        parameters=[Parameter(tau, 3.0, "s", positive=True), Parameter(Kp, 0.05, "kg/(s V)", positive=True),
-                    Parameter(M, 200.0, "kg", positive=True), Parameter(cp, 4.18, "kJ/(kg K)", positive=True),
-                    Parameter(UA, 0.05, "kW/K", positive=True), Parameter(Ta, TA, "K")],
-        dynamics=[(-F + Kp * up) / tau, (F * cp * (Th - T) - UA * (T - Ta)) / (M * cp)],
-        flat_output=[F, T],
-        output_names=["flow", "temp"],
-    )
+    return load_model(str(Path(__file__).with_name("natural_models") / "flow_heater.py")).system
 
 
 @pytest.fixture(scope="module")

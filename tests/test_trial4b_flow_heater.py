@@ -20,48 +20,14 @@ import pytest
 from flatmpc.compare import compare
 from flatmpc.compare.result import ComparisonResult
 
-MODEL = '''
-import casadi as ca
-from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
-from flatmpc.references import Setpoint
-
-TA = 293.15
-
-
-def build():
-    F, T, up, Th = (ca.SX.sym(n) for n in ("F", "T", "up", "Th"))
-    tau, Kp, M, cp, UA, Ta = (ca.SX.sym(n) for n in ("tau", "Kp", "M", "cp", "UA", "Ta"))
-    return FlatSystem(
-        name="flow_heater",
-        states=[Signal(F, "kg/s", "pump flow", (0.0, 0.6)),
-                Signal(T, "K", "tank temperature", (280.0, 370.0), limits=(0.0, 355.0))],
-        inputs=[Signal(up, "V", "pump command", (0.0, 12.0), limits=(0.0, 10.0)),
-                Signal(Th, "K", "heater outlet temperature", (280.0, 380.0), limits=(TA, 368.0))],
-        parameters=[Parameter(tau, 3.0, "s", positive=True), Parameter(Kp, 0.05, "kg/(s V)", positive=True),
-                    Parameter(M, 200.0, "kg", positive=True), Parameter(cp, 4.18, "kJ/(kg K)", positive=True),
-                    Parameter(UA, 0.05, "kW/K", positive=True), Parameter(Ta, TA, "K")],
-        dynamics=[(-F + Kp * up) / tau, (F * cp * (Th - T) - UA * (T - Ta)) / (M * cp)],
-        flat_output=[F, T],
-        output_names=["flow", "temp"],
-    )
-
-
-def scenario():
-    return Scenario(
-        cost=CostWeights(Q={"F": 1.0 / 0.01**2, "T": 1.0 / 0.5**2}, R=[1.0 / 0.05**2, 1.0 / 0.05**2]),
-        Ts=1.0, Np=20, duration=600.0, x0={"F": 0.0, "T": TA}, road="zero",
-        reference=Setpoint({"flow": 0.3, "temp": 333.15}),
-    )
-'''
+MODEL = Path(__file__).with_name("natural_models") / "flow_heater.py"
 
 LIMITS = np.array([[0.0, 293.15], [10.0, 368.0]])
 
 
 @pytest.fixture(scope="module")
-def comparison(tmp_path_factory: pytest.TempPathFactory) -> ComparisonResult:
-    path = Path(tmp_path_factory.mktemp("trial4b")) / "flow_heater.py"
-    path.write_text(MODEL)
-    return compare(str(path), ["mpc-df", "nmpc-ipopt"])
+def comparison() -> ComparisonResult:
+    return compare(str(MODEL), ["mpc-df", "nmpc-ipopt"])
 
 
 @pytest.fixture(scope="module")
@@ -96,16 +62,14 @@ def test_mpc_df_cost_near_nmpc(comparison: ComparisonResult) -> None:
     assert J["mpc-df"] <= 1.01 * J["nmpc-ipopt"]
 
 
-def test_the_python_step_at_the_singular_start_prints_no_raw_numpy_warning(tmp_path: Path) -> None:
+def test_the_python_step_at_the_singular_start_prints_no_raw_numpy_warning() -> None:
     # the actuator rows of a plan without a state are non-finite: the loop makes that step a fallback event, and
     # numpy's "invalid value encountered" lines stay off the console
     import warnings
 
     from flatmpc.experiment import Experiment
 
-    model = tmp_path / "flow_heater.py"
-    model.write_text(MODEL)
-    exp = Experiment.from_model(str(model), duration=2.0)
+    exp = Experiment.from_model(str(MODEL), duration=2.0)
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         exp.run("mpc-df", engine="python")
