@@ -29,8 +29,9 @@ def _built(c: object) -> list[str]:
 
 @pytest.mark.parametrize(("model", "scenario", "Np", "some"), [
     ("quarter_car", "highway_bump", 5, {"mpcdf_hold_jac_plan", "mpcdf_zoh_samples", "mpcdf_alpha_lin_map"}),
-    (str(HERE / "natural_models" / "maglev.py"), "coil_start", 10,  # a nonlinear state map: the iterations' too
-     {"mpcdf_plan_lin", "mpcdf_plan_samples", "mpcdf_plan_states", "hold_expm_3x1x0_s0_n10"}),
+    pytest.param(str(HERE / "natural_models" / "maglev.py"), "coil_start", 10,  # a nonlinear state map: the
+                 {"mpcdf_plan_lin", "mpcdf_plan_samples", "mpcdf_plan_states", "hold_expm_3x1x0_s0_n10"},  # iterations'
+                 marks=pytest.mark.slow),  # its own C step's compile: over 10 s
 ])
 def test_the_c_step_compiles_none_of_the_python_steps_functions(model: str, scenario: str, Np: int,
                                                                 some: set[str]) -> None:

@@ -52,8 +52,9 @@ def _feedback(c: object, spread: float, seed: int) -> tuple[np.ndarray, np.ndarr
     return K, Kd
 
 
-PARAMS = ["quarter_car", "stroke_actuator", pytest.param("half_car", marks=pytest.mark.slow)]
-"""The half car's controller takes ~10 s to build."""
+PARAMS = ["quarter_car", pytest.param("stroke_actuator", marks=pytest.mark.slow),
+          pytest.param("half_car", marks=pytest.mark.slow)]
+"""The half car's controller takes ~10 s to build, the stroke actuator's first condensing compile about as long."""
 
 
 @needs_cc

@@ -102,7 +102,8 @@ def test_the_rule_reads_the_states_only(tmp_path: Path):
     assert inconsistency_warning(ok, system, "ekf") is None
 
 
-@pytest.mark.parametrize("plant, warned", [pytest.param((), False, marks=pytest.mark.slow), (PLANT_OFF, True)])
+@pytest.mark.slow  # two simulate runs under an EKF: about 10 s each
+@pytest.mark.parametrize("plant, warned", [((), False), (PLANT_OFF, True)])
 def test_simulate_warns_of_a_biased_estimate(tmp_path: Path, plant: tuple[str, ...], warned: bool):
     (tmp_path / "pmsm.py").write_text(MODEL)
     err = io.StringIO()

@@ -259,6 +259,7 @@ def test_non_finite_measurement_falls_back_like_python(case, exports):
 
 
 @needs_cc
+@pytest.mark.slow  # cmake and a build: about 10 s
 def test_cmake_project_builds_and_its_replay_test_passes(exports, tmp_path):
     cmake, ctest = shutil.which("cmake"), shutil.which("ctest")
     if cmake is None or ctest is None:

@@ -197,7 +197,9 @@ def test_x_ref_holds_the_current_disturbance_in_the_exported_c(tmp_path):
 @pytest.mark.parametrize(("case", "opts", "match"), [
     ("maglev", {"linearization": "state"}, r"linearization='state'.*--set linearization=plan"),
     ("maglev", {"warm_start": False}, r"warm_start=False.*--set warm_start=True"),
-    ("tanh_motor", {"disturbance_model": "preview"}, r"drift.*--set disturbance_model=paper.*--set prediction_hold=v"),
+    pytest.param("tanh_motor", {"disturbance_model": "preview"},
+                 r"drift.*--set disturbance_model=paper.*--set prediction_hold=v",
+                 marks=pytest.mark.slow),  # a controller built for its message: about 8 s
 ])
 def test_unsupported_nonlinear_configurations_say_what_and_what_to_do(case, opts, match, tmp_path):
     exp = _experiment(case)

@@ -133,7 +133,8 @@ def test_the_tolerance_is_the_conditioning_of_the_qp_with_its_soft_rows(tmp_path
 
 @needs_cc
 @compiled
-@pytest.mark.parametrize("moving", [True, pytest.param(False, marks=pytest.mark.slow)])
+@pytest.mark.slow  # two exports' compiles: 15-30 s
+@pytest.mark.parametrize("moving", [True, False])
 def test_a_reference_is_a_run_time_input_or_data(moving, tmp_path):
     """The drag cart to 0.3 m at 1 s (a stepped setpoint: <tag>_set_reference each step from the recording's
     reference, replay version 3) or held at 0.1 m (a constant setpoint: data, no run-time input); u and plan

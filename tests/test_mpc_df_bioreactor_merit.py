@@ -41,6 +41,7 @@ def test_the_samples_iterations_reach_nmpc_cost_where_the_plans_ride_a_limit(cst
 
 @needs_cc
 @pytest.mark.compiled
+@pytest.mark.slow  # a C step's first compile and two closed loops: over 10 s
 def test_the_c_step_weighs_the_merit_as_the_python_step(cstr: Experiment) -> None:
     """The C step's closed loop (flatmpc_nl_parts.h's merit and multiplier_weight) equals the Python step's."""
     r = cstr.run(cstr.make_controller("mpc-df", engine="python", merit_multipliers=True))

@@ -184,6 +184,7 @@ def test_a_qp_cut_off_falls_back_inside_the_box_and_names_the_status() -> None:
     assert c.last_qp is not None
 
 
+@pytest.mark.slow  # five controllers built: about 8 s
 def test_what_the_c_step_does_not_run_keeps_the_python_step_and_says_why() -> None:
     lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows on a nonlinear map: the C step with rows
     assert lim.engine == "c" and lim._engine.nonlinear and lim.solver_name == "daqp"

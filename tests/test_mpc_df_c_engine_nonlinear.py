@@ -75,7 +75,8 @@ def _lockstep(exp: Experiment, prepare: object = None, **opts: object) -> tuple[
 @pytest.mark.parametrize(("model", "scenario", "duration", "Np", "limits"), [
     ("maglev", "coil_start", 0.2, 10, {"u": (0.0, 15.0)}),
     ("cstr", None, 40.0, 20, None),
-    ("tanh_motor", "speed_limit", 0.6, 10, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)}),
+    pytest.param("tanh_motor", "speed_limit", 0.6, 10, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)},
+                 marks=pytest.mark.slow),  # its own compile: over 10 s
 ])
 def test_the_c_step_equals_the_python_step(model: str, scenario: str | None, duration: float, Np: int,
                                            limits: dict | None) -> None:

@@ -66,7 +66,7 @@ def _no_python_condensing(c: object) -> None:
     (str(HERE / "models_rows" / "drag_cart.py"), None, {}, 5),
     (STROKE, None, {}, 40),
     (STROKE, None, HARD_STROKE, 40),
-    ("stroke_undisturbed", None, {}, 10),
+    pytest.param("stroke_undisturbed", None, {}, 10, marks=pytest.mark.slow),  # its own compile: about 8 s
     pytest.param("half_car", None, {"Np": 40, "hold_update_along": "plan"}, 20, marks=pytest.mark.slow),
 ])
 def test_the_c_step_with_rows_equals_the_python_step(model: str, scenario: str | None, opts: dict,

@@ -25,7 +25,8 @@ pytestmark = pytest.mark.compiled  # the generated-C path (tests/conftest.py)
 
 @needs_cc
 @pytest.mark.parametrize("model", [
-    pytest.param(HERE / "models_rows" / "two_carts.py", id="linear_two_carts"),
+    pytest.param(HERE / "models_rows" / "two_carts.py", id="linear_two_carts",
+                 marks=pytest.mark.slow),  # its C step's first compile: over 10 s
     pytest.param(HERE / "natural_models" / "lagged_carts.py", id="nonlinear_lagged_carts",
                  marks=pytest.mark.slow),  # its own C step's first compile: 10-40 s
 ])

@@ -116,6 +116,7 @@ needs_cc = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler"
 
 @needs_cc
 @pytest.mark.compiled
+@pytest.mark.slow  # its C step's compile: about 10 s
 def test_the_c_step_equals_the_python_step_under_the_ramp() -> None:
     """The paper model's C step (the samples' dbar from ``dhold``) fed the Python step's states under the ramp,
     the pump's command on its 60.2 rad/s limit while the draw rises: u and the plan equal to 1e-9, the same QP

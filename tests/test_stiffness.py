@@ -68,6 +68,7 @@ def test_the_slider_is_found_stiff_at_rest():
 
 
 @pytest.mark.compiled
+@pytest.mark.slow  # its C step's compile and two closed loops: about 10 s
 def test_mpc_df_samples_the_stiff_plant_stably_and_the_c_step_equals_python():
     exp = _experiment(substeps=8)  # the plant integrated stably: it does not amplify rounding itself
     c = exp.make_controller("mpc-df")
