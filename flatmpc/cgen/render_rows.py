@@ -9,7 +9,9 @@ Call contract
                          field of the kernel's state) and the API over the kernel
     <tag>_kernel.c       the kernel as one translation unit (#includes, in the order flatmpc's own C
                          step compiles them): <tag>_casadi.c, flatmpc_softqp.c, flatmpc_force_qp.c,
-                         flatmpc_residual.c, flatmpc_condense.c (its sizes compiled in), flatmpc_rows_step.c
+                         flatmpc_residual.c, flatmpc_condense.c (its sizes compiled in), flatmpc_rows_step.c;
+                         for a constant within-sample feedback (``sizes["fixed_hold"]``) without the
+                         residual and with FLATMPC_RS_FIXED_HOLD defined (flatmpc.cgen.rows_step)
     <tag>_names.h        every external C name of the kernel defined to <tag>_<name> (exports of different
                          controllers link into one program), included by <tag>.c and <tag>_kernel.c
     <tag>_casadi.c       the kernel's CasADi Functions (CasADi's CodeGenerator)
@@ -46,7 +48,8 @@ from flatmpc.errors import ConfigurationError
 
 __all__ = ["DAQP_UNITS", "FALLBACK_DEC", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL",
            "controller_placeholders", "data_declarations", "dimension_defines", "fallback_functions",
-           "fallback_source", "force_qp_new_call", "kernel_and_build_texts", "kernel_names_header",
+           "fallback_source", "force_qp_new_call", "is_fixed_hold", "kernel_and_build_texts", "kernel_names_header",
+           "kernel_templates",
            "plan_tolerance", "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources",
            "write_texts"]
 
@@ -154,11 +157,26 @@ def _template(name: str, data: RowsExportData) -> str:
             .replace("@TOL_PLAN_WHY@", why_plan).replace("@DAQP_UNITS@", " ".join(DAQP_UNITS)))
 
 
-def _kernel_unit(tag: str, nx: int, nu: int, nb: int) -> str:
+def kernel_templates(data: RowsExportData) -> tuple[str, ...]:
+    """The kernel's flatmpc sources of ``data``: :data:`KERNEL_TEMPLATES`, without the residual's C for a constant
+    within-sample feedback (``sizes["fixed_hold"]``: the kernel then neither calls nor ships it)."""
+    if not is_fixed_hold(data):
+        return KERNEL_TEMPLATES
+    return tuple(n for n in KERNEL_TEMPLATES if n != "flatmpc_residual.c")
+
+
+def is_fixed_hold(data: Any) -> bool:
+    """Whether ``data`` is the step of a constant within-sample feedback (:mod:`flatmpc.cgen.rows_step`)."""
+    return bool(int(data.sizes.get("fixed_hold", 0)))
+
+
+def _kernel_unit(tag: str, nx: int, nu: int, nb: int, templates: tuple[str, ...], fixed: bool) -> str:
     ours = []
-    for n in KERNEL_TEMPLATES:
+    for n in templates:
         if n == "flatmpc_condense.h":
             ours.extend(condense_defines(nx, nu, nb))  # its sizes compiled in, before the condensing's sources
+        if n == "flatmpc_rows_step.h" and fixed:
+            ours.append(rows_step.FIXED_HOLD)  # the constructed stage hold, no residual (before the step's source)
         if n.endswith(".c"):
             ours.append(f'#include "{n}"')
     return "\n".join([
@@ -280,10 +298,12 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
             cargs.append(f"{tag}_c_{k}")
         else:
             cargs.append(_c_number(float(cd[k])))
-    new = (force_qp_new_call(data) + "\n"
-           f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
-           f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
-           f"{tag}_a_W2, {tag}_a_p);\n"
+    fixed = is_fixed_hold(data)
+    rs_new = ("  rs = NULL; /* a constant within-sample feedback: no residual */\n" if fixed else
+              f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
+              f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
+              f"{tag}_a_W2, {tag}_a_p);\n")
+    new = (force_qp_new_call(data) + "\n" + rs_new +
            f"  cd = flatmpc_condense_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['Np']}, {z['nq']}, {z['nc']}, "
            f"{int(bool(cd['preview']))},\n      " + ", ".join(cargs) + ");")
     rows_args = (f"{z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['nc']}, {z['n_stages']}, "
@@ -296,15 +316,16 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
     body = (controller_placeholders(_template("rows_controller.c.in", data), data).replace("@FIELD_IDS@", _field_ids())
             .replace("@DATA@", "\n\n".join(decls)).replace("@LOAD@", load).replace("@NEW@", new)
             .replace("@ROWS_NEW_ARGS@", rows_args).replace("@FIELDS_INIT@", init)
-            .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"]))))
+            .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"])))
+            .replace("@HAS_RESIDUAL@", str(int(not fixed))))
     n_ref = str(int(z.get("n_ref", 0)))
     texts = {"header": _template("rows_controller.h.in", data).replace("@DIMS@", dims).replace("@NREF@", n_ref),
              "controller": body,
-             "kernel": _kernel_unit(tag, data.nx, data.nu, data.n_dbar),
+             "kernel": _kernel_unit(tag, data.nx, data.nu, data.n_dbar, kernel_templates(data), fixed),
              "casadi": ("/* Generated by flatmpc export with casadi.CodeGenerator; do not edit. */\n"
                         + casadi_source({**{CASADI_NAMES[k]: f for k, f in data.functions.items()},
                                          **fallback_functions(data)}))}
-    texts.update(kernel_and_build_texts(data, KERNEL_TEMPLATES))
+    texts.update(kernel_and_build_texts(data, kernel_templates(data)))
     return texts
 
 
@@ -348,7 +369,7 @@ def kernel_names_header(tag: str, texts: list[str]) -> str:
 def write_rows_sources(data: RowsExportData, out_dir: str | Path) -> dict[str, Path]:
     """Write the C library of ``data`` into ``out_dir`` (module docstring); returns paths by role."""
     texts = render_rows_sources(data)
-    return write_texts(data, texts, KERNEL_TEMPLATES, out_dir)
+    return write_texts(data, texts, kernel_templates(data), out_dir)
 
 
 def write_texts(data: Any, texts: dict[str, str], kernel_templates: tuple[str, ...],

@@ -26,6 +26,13 @@ With a reference (constant ``Q3``, ``R``, ``cost_scale`` written once, ``ref_fla
 whose reference moved, ``k.fields["ref"][:] = [Zref; Vref]; k.fields["ref_flags"][1] = 1``.
 
 ``begin`` / ``recondense`` / ``finish`` run the step's three parts one by one (tests).
+
+A constant within-sample feedback (a linear plant: the Python step never re-discretizes its hold and adds no
+residual): ``functions`` without ``holdjac`` and ``sample`` and ``residual=None`` build the same kernel with
+``FLATMPC_RS_FIXED_HOLD`` defined (:data:`FIXED_HOLD`; ``fixed_hold`` is then True): its stage hold stays the
+constructed one (fields ``Ad``, ``Bd``, ``E1``, ``E2``), ``begin`` computes z, the shifted plan and the drift
+and never asks for a re-condensing, ``tol`` is not read; the unit holds neither the feedback's Jacobians nor
+the residual's C.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["FIELDS", "STEP_TEXTS", "CompiledRowsStep"]
+__all__ = ["FIELDS", "FIXED_HOLD", "STEP_TEXTS", "CompiledRowsStep", "fixed_hold_define"]
 
 FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
@@ -63,10 +70,36 @@ STEP_TEXTS = ("flatmpc_clock.h", "flatmpc_rows_ref.h", "flatmpc_rows_ref.c", "fl
               "flatmpc_rows_step.c")
 """The step's own files in ``templates/``, after the QP's, the residual's and the condensing's (the unit's order)."""
 
+FIXED_HOLD = "#define FLATMPC_RS_FIXED_HOLD 1"
+"""The line that builds the step for a constant within-sample feedback (module docstring), before the step's
+files in the unit."""
+
+
+def fixed_hold_define() -> str:
+    """:data:`FIXED_HOLD` as a text of a library build: a header of the step's object (group ``"rows"``,
+    :mod:`.units`), so that only that object is compiled apart for it."""
+    from flatmpc.cgen.units import HEADER_GROUPS
+    from flatmpc.compiled.objects import object_headers
+
+    return object_headers(FIXED_HOLD + "\n", HEADER_GROUPS["flatmpc_rows_step.h"])
+
+
 NEED_HOLD = 1
 """``begin``'s code when the feedback along the plan moved by more than the tolerance."""
 NONFINITE = -500
 """``finish``'s flag for non-finite flat coordinates or QP data (no QP solved)."""
+
+
+def _fixed_hold(functions: dict[str, ca.Function], residual: dict | None) -> bool:
+    """Whether the arguments ask for the kernel of a constant feedback (module docstring); raises
+    ConfigurationError for a mix (the feedback's Jacobians without the residual's sample, or the reverse)."""
+    varying = [k for k in ("holdjac", "sample") if k in functions] + (["residual"] if residual is not None else [])
+    if varying and len(varying) < 3:
+        raise ConfigurationError(
+            "CompiledRowsStep: the step re-discretized along the plan takes the functions 'holdjac' and 'sample' "
+            f"and the residual's arguments, the step of a constant feedback none of them; received {varying}. Pass "
+            "all three, or none.")
+    return not varying
 
 
 class CompiledRowsStep(OwnedKernel):
@@ -75,25 +108,32 @@ class CompiledRowsStep(OwnedKernel):
     _FREE = "flatmpc_rows_step_free"
 
     def __init__(self, functions: dict[str, ca.Function], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
-                 nc: int, n_stages: int, n_more: int, tol: float, p: np.ndarray, force: dict, residual: dict,
-                 condense: dict) -> None:
+                 nc: int, n_stages: int, n_more: int, tol: float | None, p: np.ndarray, force: dict,
+                 residual: dict | None, condense: dict) -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
-        src = casadi_source({"flatmpc_step_holdjac": functions["holdjac"], "flatmpc_step_umap": functions["umap"],
-                             "flatmpc_rows_alpha": functions["alpha"], "flatmpc_res_sample": functions["sample"]})
-        texts = [src, *force_qp_templates(), *condense_templates(nx, nu, n_dbar), *residual_templates(),
+        self.fixed_hold = _fixed_hold(functions, residual)
+        """True: built for a constant within-sample feedback (module docstring)."""
+        names = {"flatmpc_step_umap": "umap", "flatmpc_rows_alpha": "alpha"}
+        if not self.fixed_hold:
+            names.update(flatmpc_step_holdjac="holdjac", flatmpc_res_sample="sample")
+        src = casadi_source({n: functions[role] for n, role in names.items()})
+        texts = [src, *force_qp_templates(), *condense_templates(nx, nu, n_dbar),
+                 *([*residual_templates()[:1], fixed_hold_define()] if self.fixed_hold else residual_templates()),
                  *(template(n) for n in STEP_TEXTS)]  # the sizes (FLATMPC_CD_*) before the residual
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")
         fq = CompiledForceQP(functions["alpha"], library=lib, **force)
-        rs = CompiledResidual(functions["sample"], library=lib, **residual)
+        rs = None if self.fixed_hold else CompiledResidual(functions["sample"], library=lib, **residual)
         cd = CompiledCondense(library=lib, **condense)
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
         self._p = pp if pp.size else np.zeros(1)
         lib.flatmpc_rows_step_new.restype = ctypes.c_void_p
-        k = lib.flatmpc_rows_step_new(nx, nu, n_dbar, pp.size, Np, nc, n_stages, int(n_more), ctypes.c_double(tol),
-                                      fq.release(), rs.release(), cd.release(), ctypes.c_void_p(self._p.ctypes.data))
+        k = lib.flatmpc_rows_step_new(nx, nu, n_dbar, pp.size, Np, nc, n_stages, int(n_more),
+                                      ctypes.c_double(0.0 if tol is None else tol), fq.release(),
+                                      None if rs is None else rs.release(), cd.release(),
+                                      ctypes.c_void_p(self._p.ctypes.data))
         if not k:
             raise ConfigurationError("CompiledRowsStep: out of memory.")
         self._lib, self._k = lib, ctypes.c_void_p(k)

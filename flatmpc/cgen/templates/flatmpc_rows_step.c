@@ -1,7 +1,12 @@
 /* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors prediction._update_hold_plan, _stage_feedback
  * (its re-discretization and _recondense through flatmpc_condense), _moved, hot_path.step,
  * rows._state_rows, rows._force_rows, rows._relinearize and apply._apply of the Python step for a
- * linear state map (same terms, same order of the steps). */
+ * linear state map (same terms, same order of the steps).
+ *
+ * FLATMPC_RS_FIXED_HOLD (defined before this file in the unit): the within-sample feedback is constant (a
+ * linear plant), the stage hold stays the constructed one: no feedback along the plan, no re-discretization,
+ * no residual (the Python step's hot_path.step without _update_hold). The unit then holds neither
+ * flatmpc_step_holdjac nor flatmpc_residual.c. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -36,8 +41,10 @@
 
 #define rs_now flatmpc_now /* wall time [s] for the per-phase profile (flatmpc_clock.h) */
 
+#ifndef FLATMPC_RS_FIXED_HOLD
 int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_step_holdjac_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
+#endif
 int flatmpc_step_umap(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_step_umap_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
 
@@ -79,7 +86,9 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   free(k->Kd); free(k->ry); free(k->pz); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
+#ifndef FLATMPC_RS_FIXED_HOLD
   flatmpc_residual_free(k->resid);
+#endif
   flatmpc_condense_free(k->cond);
   free(k);
 }
@@ -106,7 +115,9 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   flatmpc_rows_step_t* k = calloc(1, sizeof(flatmpc_rows_step_t));
   if (!k) {
     flatmpc_force_qp_free(force);
+#ifndef FLATMPC_RS_FIXED_HOLD
     flatmpc_residual_free(res);
+#endif
     flatmpc_condense_free(cond);
     return NULL;
   }
@@ -131,7 +142,11 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
   }
+#ifdef FLATMPC_RS_FIXED_HOLD
+  sa = sr = si = sw = 0; /* no feedback along the plan: the input map's work alone */
+#else
   flatmpc_step_holdjac_work(&sa, &sr, &si, &sw);
+#endif
   flatmpc_step_umap_work(&sa2, &sr2, &si2, &sw2);
   if (sa2 > sa) sa = sa2;
   if (sr2 > sr) sr = sr2;
@@ -222,6 +237,7 @@ static void drift_z(flatmpc_rows_step_t* k) {
   for (i = 0; i < n; i++) k->drift[i] = k->pdd[i] + (zr ? k->f[F_ZR][i] : 0.0);
 }
 
+#ifndef FLATMPC_RS_FIXED_HOLD
 /* Whether the inputs the plan asks for (Ustage, stage-major) are within u_lo..u_hi widened by one span on each side
  * (prediction.PLAN_BEYOND_LIMITS): along a plan far beyond the limits the plant's sample measures the plan's
  * infeasibility, not the model's error, and the residual is left out (prediction._plan_within_limits). A NaN input
@@ -235,23 +251,38 @@ static int plan_within_limits(const flatmpc_rows_step_t* k) {
     }
   return 1;
 }
+#endif
 
-int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
-  int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, finite = 1;
-  const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
-  double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
-  double worst = 0.0, t0 = rs_now();
-  /* z = M x + z0 + N dbar */
-  mv(k->f[F_M], x, z, nx, nx, 0);
+/* z = M x + z0 + N dbar and the shifted previous plan Vp (zeros before any plan): every step's start */
+static void rs_start(flatmpc_rows_step_t* k) {
+  int i, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), NU = k->NU;
+  double* z = k->f[F_Z];
+  mv(k->f[F_M], k->f[F_X], z, nx, nx, 0);
   for (i = 0; i < nx; i++) z[i] += k->f[F_Z0][i];
-  if (nb) mv(k->f[F_N], dbar, z, nx, nb, 1);
-  /* the shifted previous plan */
+  if (nb) mv(k->f[F_N], k->f[F_DBAR], z, nx, nb, 1);
   if (k->f[F_FLAGS][0] != 0.0) {
     memcpy(k->Vp, k->f[F_PLAN] + nu, sizeof(double) * (NU - nu));
     memcpy(k->Vp + NU - nu, k->f[F_PLAN] + NU - nu, sizeof(double) * nu);
   } else {
     memset(k->Vp, 0, sizeof(double) * NU);
   }
+}
+
+#ifdef FLATMPC_RS_FIXED_HOLD
+int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
+  double t0 = rs_now();
+  rs_start(k);
+  drift_pd(k); /* the constructed stage hold's drift of [dbar; preview] (the rows' free part) */
+  k->f[F_PROF][0] = rs_now() - t0;
+  return FLATMPC_ROWS_CONTINUE;
+}
+#else
+int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
+  int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, finite = 1;
+  const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
+  double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
+  double worst = 0.0, t0 = rs_now();
+  rs_start(k);
   /* Z = Phi z + Psi Vp (+ the drift), the stage starts X and dbar over the horizon */
   mv(k->f[F_PHI], z, k->Zm, Np * nx, nx, 0);
   mv(k->f[F_PSI], k->Vp, k->Zm, Np * nx, NU, 1);
@@ -322,6 +353,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   }
   return worst > k->tol ? FLATMPC_ROWS_NEED_HOLD : FLATMPC_ROWS_CONTINUE;
 }
+#endif
 
 int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) {
   int i, a, b, c, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, nr = k->nr, nc = k->nc, flag;
@@ -338,6 +370,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
                           k->f[F_REF], k->f[F_REF] + (long)Np * nx, k->ry, k->f[F_GREF]);
     k->f[F_REFF][1] = 0.0;
   }
+#ifndef FLATMPC_RS_FIXED_HOLD
   if (k->resid) { /* the residual along the plan, every step, where the plant can follow the plan */
     if (plan_within_limits(k) &&
         flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
@@ -346,6 +379,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     else
       k->f[F_FLAGS][1] = 0.0;
   }
+#endif
   t1 = rs_now();
   k->f[F_PROF][1] = t1 - t0;
   /* gs = Fs z + Gs preview + Gds dbar + g0s (+ the residual's gradient) */

@@ -9,7 +9,12 @@
  * flatmpc_rows_step.c and flatmpc/cgen/rows_step.py (FIELDS). Before a step the caller writes x, dbar and
  * dpred (the preview), and with a reference its terms' data (fields ref, ref_flags; flatmpc_rows_ref.h); after it
  * reads u, u_ok, screen, plan, info (solves, moved, re-condensed,
- * doublings) and, on a failed QP, x_qp, gs, z and the rows (flatmpc_rows_step_rows). */
+ * doublings) and, on a failed QP, x_qp, gs, z and the rows (flatmpc_rows_step_rows).
+ *
+ * Built with FLATMPC_RS_FIXED_HOLD defined (a constant within-sample feedback: a linear plant), the stage hold
+ * stays the one written into the fields: _begin computes z, the shifted plan and the drift only and never
+ * returns FLATMPC_ROWS_NEED_HOLD, there is no residual (res NULL; flatmpc_residual.c is not part of the unit),
+ * tol is not read, and the unit needs no flatmpc_step_holdjac. */
 #ifndef FLATMPC_ROWS_STEP_H
 #define FLATMPC_ROWS_STEP_H
 
@@ -25,7 +30,8 @@
 typedef struct flatmpc_rows_step flatmpc_rows_step_t;
 
 /* nc: state constraints (rows nr = Np nc); nK: stages with actuator rows; n_more: re-linearized solves
- * after the first; tol: hold_update_tol. force: the rows' QP, res: the residual (NULL without), cond: the
+ * after the first; tol: hold_update_tol. force: the rows' QP, res: the residual (NULL without; always NULL
+ * with FLATMPC_RS_FIXED_HOLD), cond: the
  * re-discretization and condensing; all three owned from here on (freed also when _new fails). NULL: out
  * of memory. */
 flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int Np, int nc, int nK, int n_more,

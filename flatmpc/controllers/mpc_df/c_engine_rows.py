@@ -16,6 +16,13 @@ and its ``Hs`` is the C state's. A failed QP goes back to the controller's recov
 state maps with input limits (and soft or hard state rows), the hold re-discretized along the plan with the
 residual, the preview model, a reference or none, DAQP, an input map that can be generated to C.
 
+A constant within-sample feedback (a linear plant under input limits: ``fixed_hold(controller)``): the Python
+step keeps its constructed stage hold and adds no residual (whatever ``prediction_hold``,
+``hold_update_tol`` and ``hold_update_along`` say, nothing moves), and so does the same kernel built with its
+fixed-hold flag (:mod:`flatmpc.cgen.rows_step`): no feedback along the plan, no re-condensing, no residual;
+the rows, the QP, its re-linearization, the plan, u and everything after them as above. The disturbance:
+none, or the preview model.
+
 References: the C state's fields ``ref`` = [Zref; Vref] (the layout of the controller's ``_ref_buf``,
 :mod:`.references`) and ``ref_flags`` (on, moved) are written by ``step(t)`` when the reference's horizon
 readers moved (a planned trajectory every step, a stepped setpoint on the steps its horizon sees a step,
@@ -33,10 +40,11 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.cgen.rows_step import NONFINITE, CompiledRowsStep
-from flatmpc.controllers.mpc_df.problem import cost_disturbance_map
+from flatmpc.controllers.mpc_df.hold import _window_weights
+from flatmpc.controllers.mpc_df.problem import cost_disturbance_map, feedback_varies
 from flatmpc.controllers.mpc_df.recovery import StepQP
 
-__all__ = ["RowsEngine", "condense_constants", "rows_step_unsupported"]
+__all__ = ["RowsEngine", "condense_constants", "fixed_hold", "rows_step_unsupported", "step_functions"]
 
 
 def rows_step_unsupported(c: Any) -> str | None:
@@ -55,10 +63,23 @@ def rows_step_unsupported(c: Any) -> str | None:
     return None
 
 
+def fixed_hold(c: Any) -> bool:
+    """Whether the Python step of ``c`` keeps its constructed stage hold because its within-sample feedback is
+    constant (a linear plant; decided symbolically, :func:`~.problem.feedback_varies`): the C step with rows then
+    runs its fixed-hold kernel (module docstring)."""
+    return bool(c.linear and c._hold_jac is None and not c._residual and not feedback_varies(c.ocp))
+
+
 def _hold_unsupported(c: Any) -> str | None:
-    """Why the prediction is not the one the C step with rows runs (the u-held chain re-discretized along
-    the plan, with the plant's sample along it), naming the option to change, or None."""
+    """Why the prediction is not one the C step with rows runs (the u-held chain re-discretized along the
+    plan, with the plant's sample along it, or the constructed hold of a constant feedback), naming the option
+    to change, or None."""
     o = c.options
+    if fixed_hold(c):
+        if c.n_dbar and not c.preview_model:
+            return (f"disturbance_model={o.disturbance_model!r} (the C step with rows reads the disturbance over "
+                    "the horizon: disturbance_model='preview')")
+        return None
     if o.prediction_hold != "u":
         return (f"the hold not re-discretized along the plan: prediction_hold={o.prediction_hold!r} (the C step "
                 "with rows runs the u-held prediction: set prediction_hold='u', hold_update_tol=0.05, "
@@ -71,9 +92,26 @@ def _hold_unsupported(c: Any) -> str | None:
         return (f"disturbance_model={o.disturbance_model!r} (the C step with rows needs the disturbance over the "
                 "horizon for the plant's sample along the plan: disturbance_model='preview')")
     if c._hold_jac is None or not c._residual:
-        return ("the hold not re-discretized along the plan: its within-sample feedback does not vary with the "
-                "state (nothing to re-discretize; the C step with rows is built for a varying one)")
+        return ("the plant's sample along the plan not added to the re-discretized prediction (it needs the "
+                "disturbance's derivatives over the horizon: n_dbar_orders >= 1 with disturbance_model='preview')")
     return None
+
+
+def step_functions(c: Any) -> dict[str, ca.Function]:
+    """The generated Functions of the C step with rows by role (:class:`~flatmpc.cgen.rows_step.CompiledRowsStep`):
+    the input map with its screen and its linearization, and, for a feedback that varies, its Jacobians along
+    the plan and the plant's sample."""
+    f = {"umap": _input_map_screened(c), "alpha": c._alpha.function}
+    if not fixed_hold(c):
+        f.update(holdjac=c._hold_plan.function, sample=c._sample.function)
+    return f
+
+
+def drift_windows(c: Any) -> tuple[np.ndarray, np.ndarray]:
+    """W1, W2 (Np, Np + 1): the disturbance's move over each sample from dbar over the horizon (the drift's and
+    the residual's, :func:`~.hold._window_weights`), copies."""
+    W1, W2 = c._W12 if c._residual else _window_weights(c.Np)
+    return np.array(W1, copy=True), np.array(W2, copy=True)
 
 
 def condense_constants(c: Any) -> dict[str, Any]:
@@ -84,7 +122,7 @@ def condense_constants(c: Any) -> dict[str, Any]:
 
     m, o = c.maps, c.options
     A, B = np.asarray(m.A, dtype=float), np.asarray(m.B, dtype=float)
-    W1, W2 = c._W12
+    W1, W2 = drift_windows(c)
     nr = c.n_state_rows
     return {"nx": c.nx, "nu": c.nu, "nb": c.n_dbar, "Np": c.Np, "preview": bool(c.preview_model), "A": A, "B": B,
             "d": balancing((A + B @ np.asarray(c._hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
@@ -121,20 +159,20 @@ class RowsEngine:
     def __init__(self, c: Any) -> None:
         o, s = c.options, c.options.qp_settings()
         q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
-        W1, W2 = c._W12
+        W1, W2 = drift_windows(c)
         nc = c._a.shape[0]
-        functions = {"holdjac": c._hold_plan.function, "umap": _input_map_screened(c), "alpha": c._alpha.function,
-                     "sample": c._sample.function}
+        fixed = fixed_hold(c)
         force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": c._soft_mask,
                  "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
                  "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
                  "iter_limit": s.max_iter}
-        residual = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
-                    "hermite_orders": c._d_orders if c._hermite else 0, "Ts": o.Ts, "M": c.M,
-                    "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
+        residual = None if fixed else {
+            "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
+            "hermite_orders": c._d_orders if c._hermite else 0, "Ts": o.Ts, "M": c.M,
+            "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
         n_more = 0 if c._rows_exact else o.relinearize_iter - 1
-        self.k = CompiledRowsStep(functions, c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK, n_more,
-                                  o.hold_update_tol, c.p, force, residual, condense_constants(c))
+        self.k = CompiledRowsStep(step_functions(c), c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK, n_more,
+                                  None if fixed else o.hold_update_tol, c.p, force, residual, condense_constants(c))
         f = self.k.fields
         self.c = c
         self.library = self.k.library
@@ -172,9 +210,11 @@ class RowsEngine:
         hold = c._stage_hold if c._stage_hold is not None else c.hold
         E = hold.E if hold.E.ndim == 4 else np.broadcast_to(hold.E, (Np, *hold.E.shape))
         t = c.terms
-        d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs, "Gds": t.Gds, "g0s": t.g0s, "Gr": c._Gr, "W3": c._W,
+        d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs, "Gds": t.Gds, "g0s": t.g0s,
+             "Gr": c._Gr if c._residual else np.zeros((c.NU, Np * c.nx)), "W3": c._W,
              "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
-             "holdK": c._hold_K, "Hs": c.Hs}
+             "holdK": c._hold_K if c._hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
+             "Hs": c.Hs}
         if nr:
             d.update(Kz=c._Kz, Kd=c._Kd, lo=c._lo_rows, hi=c._hi_rows, rs=c._row_scale[:nr], Astate=c._A[:nr])
         return {k: np.array(v, dtype=float, copy=True).reshape(-1) for k, v in d.items()}

@@ -27,9 +27,11 @@ import numpy as np
 from flatmpc.cgen.data import RowsExportData
 from flatmpc.controllers.mpc_df.c_engine_rows import (
     RowsEngine,
-    _input_map_screened,
     condense_constants,
+    drift_windows,
+    fixed_hold,
     rows_step_unsupported,
+    step_functions,
 )
 from flatmpc.controllers.mpc_df.recovery import RECOVERY_ITER_FACTOR
 from flatmpc.errors import ConfigurationError
@@ -73,10 +75,8 @@ _FIXES = (
      "rows: " + _DROP_LIMITS + "."),
     ("prediction_hold", "Predict with u held, re-discretized along the plan: --set prediction_hold=u --set "
      "hold_update_tol=0.05 --set hold_update_along=plan."),
-    ("does not vary", "No option makes this configuration exportable: the exported step with rows is built for a "
-     "within-sample feedback that varies with the state, and this one is constant (a linear plant under input "
-     "limits). Its Python step (flatmpc simulate, the same closed loop) runs it; or export it without the rows: "
-     + _DROP_LIMITS + "."),
+    ("sample along the plan", "Give the disturbance with its derivatives over the horizon: the preview model "
+     "(--set disturbance_model=preview) with a model whose dbar holds d' (n_dbar_orders >= 1)."),
     ("hold", "Re-discretize the hold along the plan: --set hold_update_tol=0.05 --set hold_update_along=plan."),
     ("disturbance_model", "Use the preview model: --controller mpc-df-preview or --set disturbance_model=preview."),
     ("solver", "Solve with DAQP: --set solver=daqp."),
@@ -163,25 +163,28 @@ def extract_rows(controller: Any) -> RowsExportData:
         raise ConfigurationError(
             f"flatmpc export: {c.name} has QP rows (input limits or state constraints) and {why}; the exported C "
             "step with rows takes linear state maps with input limits, the hold re-discretized along the plan with "
-            f"the residual, the preview disturbance model and DAQP. {_what_to_do(why)}"
+            "the residual (or a constant within-sample feedback: a linear plant), the preview disturbance model and "
+            f"DAQP. {_what_to_do(why)}"
         )
     o, s = c.options, c.options.qp_settings()
     soft = np.asarray(c._soft_mask, dtype=bool).reshape(-1)
     q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
-    W1, W2 = c._W12
+    W1, W2 = drift_windows(c)
     P = c._qp_problem0
-    functions = {"holdjac": c._hold_plan.function, "umap": _input_map_screened(c), "alpha": c._alpha.function,
-                 "sample": c._sample.function}
+    fixed = fixed_hold(c)
+    functions = step_functions(c)
     sizes = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": int(np.asarray(c.p).size), "Np": c.Np,
              "nc": int(c._a.shape[0]), "n_stages": int(c._nK), "n_more": 0 if c._rows_exact else o.relinearize_iter - 1,
              "has_drift": int(c.terms.Pd is not None), "nd": int(c.system.nd),
-             "hermite_orders": int(c._d_orders if c._hermite else 0), "m": int(soft.size),
+             "hermite_orders": int(c._d_orders if not fixed and c._hermite else 0), "m": int(soft.size),
+             "fixed_hold": int(fixed),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
              "rec_iter_limit": int(s.max_iter) * RECOVERY_ITER_FACTOR,
              "n_ref": int(c.Np * c.nx + c.NU) if reference_moves(c) else 0}
     l1, l2 = o.soft_penalty
-    reals = {"tol": float(o.hold_update_tol), "Ts": float(o.Ts), "relin_tol": float(o.relinearize_tol),
-             "primal_tol": float(s.eps_abs), **recovery_penalty(l1, l2, c.cost_scale)}
+    reals = {"tol": 0.0 if fixed else float(o.hold_update_tol), "Ts": float(o.Ts),
+             "relin_tol": float(o.relinearize_tol), "primal_tol": float(s.eps_abs),
+             **recovery_penalty(l1, l2, c.cost_scale)}
     nr = c.n_state_rows
     recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c._row_scale)[:nr]),
                 "row_width": _f(c._row_width)}
