@@ -5,7 +5,8 @@ re-discretization, no residual: flatmpc/cgen/rows_step.py); it replays the Pytho
 step's u and whole plan to 1e-9 relative, or the documented ``NU eps cond(Hsoft)``; the same status), through
 ctypes and through the exported C test harness. Cases: our two-mass spring chain (tests/models_rows/
 spring_chain.py: the force limit binding, a soft travel limit, a previewed push) and the MIMO thermal zones in
-kelvin (tests/models_rows/thermal_zones.py: both heaters' [0, Pmax] binding, no disturbance); the CLI end to end.
+kelvin (tests/models_rows/thermal_zones.py: both heaters' [0, Pmax] binding, no disturbance); the spring chain
+under the paper disturbance model too (dbar held over the horizon); the CLI end to end.
 """
 
 from __future__ import annotations
@@ -38,13 +39,19 @@ CASES = {"spring_chain": str(HERE / "models_rows" / "spring_chain.py"),
 
 @needs_cc
 @compiled
-@pytest.mark.parametrize("case", ["spring_chain", pytest.param("thermal_zones", marks=pytest.mark.slow)])
-def test_the_exported_fixed_hold_step_replays_the_python_step(case, tmp_path):
+@pytest.mark.parametrize(("case", "opts"), [
+    pytest.param("spring_chain", {}, marks=pytest.mark.slow),  # 7-19 s: an export's compile
+    pytest.param("spring_chain", {"disturbance_model": "paper"}, marks=pytest.mark.slow),
+    pytest.param("thermal_zones", {}, marks=pytest.mark.slow),
+])
+def test_the_exported_fixed_hold_step_replays_the_python_step(case, opts, tmp_path):
+    """Under the paper disturbance model the exported step holds dbar over the horizon itself (no preview input)."""
     exp = Experiment.from_model(CASES[case], command="export")
-    c = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    c = exp.make_controller("mpc-df", engine="python", solver="daqp", **opts)
     res = export_mpc_df(c, tmp_path / case, experiment=exp)
     d = res.data
     assert d.sizes["fixed_hold"] == 1 and set(d.functions) == {"umap", "alpha"}
+    assert d.preview == bool(c.preview_model and c.n_dbar)
     kernel = res.files["kernel"].read_text()
     assert "FLATMPC_RS_FIXED_HOLD" in kernel and "flatmpc_residual.c" not in kernel
     assert not (res.out_dir / "flatmpc_residual.c").exists()

@@ -5,9 +5,10 @@ The Python step of a linear plant keeps its constructed stage hold (nothing to r
 controllers/mpc_df/c_engine_rows.py ``fixed_hold``). The Python step stays the reference: every closed-loop
 input and whole plan equals the Python step's to 1e-9 relative, with the same QP solves and events, on our own
 linear plants (tests/models_rows/): the two-mass spring chain (a hard force limit that binds, a soft travel
-limit on a quantity, a previewed push: the u-held prediction's drift), the same with the v-held prediction and
-with a hard travel row, and the MIMO thermal zones in kelvin (both heaters' [0, Pmax] binding, no
-disturbance, an operating point at 300 K), also with a soft temperature limit.
+limit on a quantity, a previewed push: the u-held prediction's drift), the same with the v-held prediction, with
+a hard travel row and under the paper disturbance model (dbar held over the horizon), and the MIMO thermal
+zones in kelvin (both heaters' [0, Pmax] binding, no disturbance, an operating point at 300 K), also with a soft
+temperature limit.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import pytest
 
 from flatmpc.compiled.codegen import find_compiler
 from flatmpc.controllers.mpc_df.options import StateConstraint
-from flatmpc.errors import ConfigurationError
 from flatmpc.experiment import Experiment
 from flatmpc.export.replay import record
 
@@ -42,6 +42,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     (CHAIN, {}, None),
     (CHAIN, {"prediction_hold": "v", "hold_update_tol": None}, None),
     (CHAIN, {"hold_update_tol": None, **HARD_TRAVEL}, None),
+    (CHAIN, {"disturbance_model": "paper"}, None),
     (ZONES, {}, None),
     (ZONES, {}, {"P1": (0.0, 400.0), "P2": (0.0, 400.0), "T1": (250.0, 306.2)}),
 ])
@@ -97,10 +98,3 @@ def test_a_reset_fixed_hold_engine_reproduces_its_first_run() -> None:
     assert c.engine == "c" and _rel(r2.u, r1.u) <= 1e-12
 
 
-@needs_cc
-def test_the_paper_disturbance_model_keeps_the_python_step_with_its_reason() -> None:
-    exp = Experiment.from_model(CHAIN)
-    c = exp.make_controller("mpc-df", disturbance_model="paper")
-    assert c.engine == "python" and "disturbance_model='paper'" in c.engine_reason, c.engine_reason
-    with pytest.raises(ConfigurationError, match="disturbance_model='paper'"):
-        exp.make_controller("mpc-df", engine="c", disturbance_model="paper")

@@ -298,7 +298,10 @@ class CEngineMixin:
         _copyto(eng.x, x)
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
-            self._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            if self.preview_model:
+                self._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            else:  # the paper model (a constant feedback's kernel): dbar held over the horizon, as the rows hold it
+                _copyto(eng.dpred_stages, eng.dbar)
         flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
         if self._profile:
             t1 = time.perf_counter_ns()

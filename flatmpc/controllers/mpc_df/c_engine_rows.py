@@ -21,7 +21,9 @@ step keeps its constructed stage hold and adds no residual (whatever ``predictio
 ``hold_update_tol`` and ``hold_update_along`` say, nothing moves), and so does the same kernel built with its
 fixed-hold flag (:mod:`flatmpc.cgen.rows_step`): no feedback along the plan, no re-condensing, no residual;
 the rows, the QP, its re-linearization, the plan, u and everything after them as above. The disturbance:
-none, or the preview model.
+none, the preview model, or the paper model (dbar held over the horizon: ``step`` is given the current dbar
+as every stage's ``dpred``, ``dpred_stages``, and the gradient's preview terms Gs, Gds are zero, as the
+Python step's gs has none).
 
 References: the C state's fields ``ref`` = [Zref; Vref] (the layout of the controller's ``_ref_buf``,
 :mod:`.references`) and ``ref_flags`` (on, moved) are written by ``step(t)`` when the reference's horizon
@@ -76,9 +78,6 @@ def _hold_unsupported(c: Any) -> str | None:
     to change, or None."""
     o = c.options
     if fixed_hold(c):
-        if c.n_dbar and not c.preview_model:
-            return (f"disturbance_model={o.disturbance_model!r} (the C step with rows reads the disturbance over "
-                    "the horizon: disturbance_model='preview')")
         return None
     if o.prediction_hold != "u":
         return (f"the hold not re-discretized along the plan: prediction_hold={o.prediction_hold!r} (the C step "
@@ -177,6 +176,8 @@ class RowsEngine:
         self.c = c
         self.library = self.k.library
         self.x, self.dbar, self.dpred, self.u, self.plan = f["x"], f["dbar"], f["dpred"], f["u"], f["plan"]
+        self.dpred_stages = self.dpred.reshape(c.Np, c.n_dbar)
+        """``dpred`` by stage (Np, n_dbar): the paper model writes dbar into every row (module docstring)."""
         self.x_qp = f["x_qp"]  # the last QP's point (scaled), for the recovery after a failed QP
         self.screen, self.u_ok, self.info = f["screen"], f["u_ok"], f["info"]
         g = c._guard
@@ -210,7 +211,9 @@ class RowsEngine:
         hold = c._stage_hold if c._stage_hold is not None else c.hold
         E = hold.E if hold.E.ndim == 4 else np.broadcast_to(hold.E, (Np, *hold.E.shape))
         t = c.terms
-        d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs, "Gds": t.Gds, "g0s": t.g0s,
+        pv = c.preview_model  # the paper model's gs has no preview terms (hot_path): Gs, Gds zero
+        d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs if pv else np.zeros((c.NU, Np * c.n_dbar)),
+             "Gds": t.Gds if pv else np.zeros((c.NU, c.n_dbar)), "g0s": t.g0s,
              "Gr": c._Gr if c._residual else np.zeros((c.NU, Np * c.nx)), "W3": c._W,
              "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
              "holdK": c._hold_K if c._hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
