@@ -68,6 +68,12 @@ def test_the_exported_fixed_hold_step_replays_the_python_step(case, opts, tmp_pa
     assert np.all(np.sum(np.isclose(u, lo) | np.isclose(u, hi), axis=0) >= 2)  # every limited input binds
     code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol)
     assert code == 0 and "PASS" in out and "status mismatches 0" in out, out
+    rec = res.recording
+    lib = load_library(res)  # a non-finite measurement: the fallback, a finite u within the limits
+    lib.step(rec.x[0], rec.dbar[0], rec.preview[0])
+    u1, _, status, _ = lib.step(np.full_like(rec.x[1], np.nan), rec.dbar[1], rec.preview[1])
+    lib.close()
+    assert status == 2 and np.all(np.isfinite(u1)) and np.all(u1 >= lo) and np.all(u1 <= hi), (status, u1)
 
 
 @needs_cc
