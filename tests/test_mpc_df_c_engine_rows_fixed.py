@@ -96,5 +96,6 @@ def test_a_reset_fixed_hold_engine_reproduces_its_first_run() -> None:
     c = exp.make_controller("mpc-df")
     r1, r2 = exp.run(c), exp.run(c)
     assert c.engine == "c" and _rel(r2.u, r1.u) <= 1e-12
+    assert "one C call with QP rows" in c.describe() and "constructed stage hold" in c.describe()
 
 

@@ -107,9 +107,11 @@ class InspectionMixin:
             f"FastFunction mode {self._alpha_u.mode}",
         ]
         if self._engine is not None and self._engine.rows:
+            hold = ("the constructed stage hold (a constant within-sample feedback: nothing to re-discretize, no "
+                    "residual), " if self._engine.k.fixed_hold else
+                    "the feedback along the plan, the re-discretization and re-condensing when it moved, residual, ")
             lines.append(f"step: one C call with QP rows (engine 'c', {self._engine.library}): flat coordinates, "
-                         "the feedback along the plan, the re-discretization and re-condensing when it moved, "
-                         "residual, gradient, state and actuator rows, DAQP with its re-linearization, input map; "
+                         + hold + "gradient, state and actuator rows, DAQP with its re-linearization, input map; "
                          "recovery and fallback in Python")
         elif self._engine is not None and getattr(self._engine, "nonlinear", False):
             lines.append(f"step: one C call with QP rows, nonlinear state map (engine 'c', {self._engine.library}): "
