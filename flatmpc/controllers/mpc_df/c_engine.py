@@ -25,7 +25,8 @@ maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver=
 reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
 reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
 inputs of the C step). QP rows (input limits, soft or hard state rows) take the C step with rows
-instead: on a linear state map with the hold re-discretized along the plan :mod:`.c_engine_rows`
+instead: on a linear state map with the hold re-discretized along the plan, or with a constant
+within-sample feedback (a linear plant: its constructed hold), :mod:`.c_engine_rows`
 (``engine.rows`` is True; one ``step`` call per step, the re-discretization and the re-condensing
 included, :mod:`flatmpc.cgen.condense`), on a nonlinear state map :mod:`.c_engine_nonlinear`
 (``engine.nonlinear`` is True; the iterations along the plan in C). Anything else returns the reason
