@@ -6,7 +6,8 @@ step's u and whole plan to 1e-9 relative, or the documented ``NU eps cond(Hsoft)
 ctypes and through the exported C test harness. Cases: our two-mass spring chain (tests/models_rows/
 spring_chain.py: the force limit binding, a soft travel limit, a previewed push) and the MIMO thermal zones in
 kelvin (tests/models_rows/thermal_zones.py: both heaters' [0, Pmax] binding, no disturbance); the spring chain
-under the paper disturbance model too (dbar held over the horizon); the CLI end to end.
+under the paper disturbance model too (dbar held over the horizon); two spring-coupled carts (tests/models_rows/
+linear_carts.py: MIMO, both motors' limits binding, a previewed gust, soft speed limits); the CLI end to end.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ needs_cc = pytest.mark.skipif(CC is None, reason=f"no C compiler, the exported C
 compiled = pytest.mark.compiled  # the Python reference runs on its compiled Functions (tests/conftest.py)
 
 CASES = {"spring_chain": str(HERE / "models_rows" / "spring_chain.py"),
-         "thermal_zones": str(HERE / "models_rows" / "thermal_zones.py")}
+         "thermal_zones": str(HERE / "models_rows" / "thermal_zones.py"),
+         "linear_carts": str(HERE / "models_rows" / "linear_carts.py")}
 
 
 @needs_cc
@@ -43,6 +45,7 @@ CASES = {"spring_chain": str(HERE / "models_rows" / "spring_chain.py"),
     pytest.param("spring_chain", {}, marks=pytest.mark.slow),  # 7-19 s: an export's compile
     pytest.param("spring_chain", {"disturbance_model": "paper"}, marks=pytest.mark.slow),
     pytest.param("thermal_zones", {}, marks=pytest.mark.slow),
+    pytest.param("linear_carts", {}, marks=pytest.mark.slow),
 ])
 def test_the_exported_fixed_hold_step_replays_the_python_step(case, opts, tmp_path):
     """Under the paper disturbance model the exported step holds dbar over the horizon itself (no preview input)."""

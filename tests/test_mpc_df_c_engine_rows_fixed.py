@@ -8,7 +8,8 @@ linear plants (tests/models_rows/): the two-mass spring chain (a hard force limi
 limit on a quantity, a previewed push: the u-held prediction's drift), the same with the v-held prediction, with
 a hard travel row and under the paper disturbance model (dbar held over the horizon), and the MIMO thermal
 zones in kelvin (both heaters' [0, Pmax] binding, no disturbance, an operating point at 300 K), also with a soft
-temperature limit.
+temperature limit, and two spring-coupled carts with their own limited motors (MIMO with a previewed gust, soft
+speed limits).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from flatmpc.export.replay import record
 HERE = Path(__file__).parent
 CHAIN = str(HERE / "models_rows" / "spring_chain.py")
 ZONES = str(HERE / "models_rows" / "thermal_zones.py")
+CARTS = str(HERE / "models_rows" / "linear_carts.py")
 
 needs_cc = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
 pytestmark = pytest.mark.compiled  # the generated-C path (tests/conftest.py)
@@ -45,6 +47,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     (CHAIN, {"disturbance_model": "paper"}, None),
     (ZONES, {}, None),
     (ZONES, {}, {"P1": (0.0, 400.0), "P2": (0.0, 400.0), "T1": (250.0, 306.2)}),
+    (CARTS, {}, None),
 ])
 def test_the_fixed_hold_c_step_equals_the_python_step(model: str, opts: dict, limits: dict | None) -> None:
     """Closed loops with the input limits binding: u and the whole plan per step to 1e-9, the same QP solves,
