@@ -25,7 +25,8 @@ maps, and nonlinear ones within the compiled-nonlinear size rule) with ``solver=
 reference (linear map: its terms are the runtime data ``g0s``, rewritten from Python when the
 reference moves, :mod:`.references`; nonlinear map: x_ref and v_ref over the horizon, per-step
 inputs of the C step). QP rows (input limits, soft or hard state rows) take the C step with rows
-instead: on a linear state map with the hold re-discretized along the plan :mod:`.c_engine_rows`
+instead: on a linear state map with the hold re-discretized along the plan, or with a constant
+within-sample feedback (a linear plant: its constructed hold), :mod:`.c_engine_rows`
 (``engine.rows`` is True; one ``step`` call per step, the re-discretization and the re-condensing
 included, :mod:`flatmpc.cgen.condense`), on a nonlinear state map :mod:`.c_engine_nonlinear`
 (``engine.nonlinear`` is True; the iterations along the plan in C). Anything else returns the reason
@@ -298,7 +299,10 @@ class CEngineMixin:
         _copyto(eng.x, x)
         if self.n_dbar:
             _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
-            self._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            if self.preview_model:
+                self._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            else:  # the paper model (a constant feedback's kernel): dbar held over the horizon, as the rows hold it
+                _copyto(eng.dpred_stages, eng.dbar)
         flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
         if self._profile:
             t1 = time.perf_counter_ns()
