@@ -9,12 +9,17 @@ Call contract
   the controller's current target (the plant's LQR about the reference at t), or the last applied
   input where the plan asks away from that target; :meth:`InputGuard.regular_side` the input map's
   own request just off the singular set (a start on it, where no linear law moves the plant).
+* :attr:`InputGuard.reach` (:class:`~flatmpc.controllers.input_reach.InputReach`, None without two
+  finite limits on some input) decides, where the input map returned no u, which inputs the flat
+  input v asks beyond their limits, and puts those on the limit in v's direction.
 
 The decoupling check on the hot path
 ------------------------------------
 ``B = dv/du`` (nu x nu) is *singular* at (x, u, dbar) iff its measure (``|B|`` for one input, the
 smallest singular value otherwise) is not ``> singular_tol * decoupling_box_max`` or is not
-finite. :meth:`InputGuard.singular` decides this with one call of a generated CasADi Function
+finite (for one input at a finite (x, u), ``|B| = inf`` is a vertical tangent, du/dv = 0:
+:meth:`InputGuard.vertical_tangent` tells it apart for a caller that applies the input map's u).
+:meth:`InputGuard.singular` decides this with one call of a generated CasADi Function
 through :class:`~flatmpc.compiled.fast.FastFunction` (compiled C or CasADi's buffer mode,
 ``fast_mode``), whose input buffers are written in place (no per-call arrays), and a screening
 quantity computed in the same call:
@@ -41,6 +46,7 @@ import numpy as np
 
 from flatmpc.compiled.fast import FastFunction, FastMode
 from flatmpc.controllers.base import ControllerEvent
+from flatmpc.controllers.input_reach import InputReach
 from flatmpc.errors import SingularityError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.system import FlatSystem
@@ -157,6 +163,9 @@ class InputGuard:
             self._tz, self._tv, self._td = tf.arg["z"], tf.arg["v"], tf.arg["dbar"]
             self._tx, self._tu = tf.res["x"], tf.res["u"]
             self._off: FastFunction | None = None  # regular_side's input map and screen, built on first use
+        self.reach: InputReach | None = None  # InputReach: precomputed where an input has two finite limits
+        if maps is not None and self.active and np.any(np.isfinite(self.u_lo) & np.isfinite(self.u_hi)):
+            self.reach = InputReach(system, maps, self.u_lo, self.u_hi, self.p)
 
     def _off_function(self) -> FastFunction:
         """``(x, v, dbar, p) -> (u, screen)``: the input map and the decoupling screen at its u (buffer mode:
@@ -392,7 +401,9 @@ class InputGuard:
         """True when the decoupling matrix is within the derivation's singular tolerance (or not finite).
 
         One FastFunction call; the SVD runs only when the screening bound does not prove the point
-        regular (module docstring).
+        regular (module docstring). A u outside the limits by rounding alone (within ``clip_tol``, which
+        :meth:`clip` removes silently) is judged where it will be applied, on the limit: a valve's
+        opening of -1e-23 is not outside a square root's domain.
         """
         if self._check is None:
             return False
@@ -401,12 +412,40 @@ class InputGuard:
         if self._nb:
             self._ad[:] = dbar[: self._nb]
         self._fast()  # type: ignore[misc]
+        if self._screened and self._tol < self._screen[0] < _INF:  # type: ignore[index]
+            return False  # the regular point: one call, one comparison
+        if not self._decide():
+            return False
+        if not self.active:
+            return True
+        rounded = False
+        for i, (ui, (a, b, a_tol, b_tol)) in enumerate(zip(u.tolist(), self._bounds, strict=True)):
+            if a_tol <= ui < a or b < ui <= b_tol:
+                self._au[i] = a if ui < a else b
+                rounded = True
+        if not rounded:
+            return True
+        self._fast()  # type: ignore[misc]
+        return self._decide()
+
+    def _decide(self) -> bool:
+        """:meth:`singular`'s decision from the check's output buffers (its Function evaluated)."""
         if self._screened:
             if self._tol < self._screen[0] < _INF:  # type: ignore[index]
                 return False
             if self._nu1:  # the screen is the measure: at or below the tolerance, or not finite
                 return True
         return not self._exact() > self._tol
+
+    def vertical_tangent(self) -> bool:
+        """Whether the last :meth:`singular` that returned True saw one input with ``|dv/du| = inf`` at a finite
+        (x, u): a vertical tangent (a square-root valve at 0), where du/dv = 0 and the input map's u is its own
+        value, not undefined. (:meth:`singular` counts it singular: a v-parametrized NLP's derivatives are not
+        finite there; an applied u from the input map is.)"""
+        if self._check is None or not self._nu1 or not self._screen[0] == _INF:  # type: ignore[index]
+            return False
+        s = sum(self._ax.tolist()) + sum(self._au.tolist())
+        return s - s == 0.0
 
     def require_regular(self, x: np.ndarray, u: np.ndarray, dbar: np.ndarray) -> None:
         """Raise SingularityError when (x, u, dbar) is near the singular set (outside a closed loop)."""

@@ -22,7 +22,8 @@ of the block's unknowns is solved for it and substituted into the others (tearin
   result are the implicit function's). The bracket is the unknown's box range; else an end of the
   range where the Newton step is within 1e-12 of it relative (a root on the box's edge, whose
   residual rounds to the other end's sign); else the range widened on one side, then the other,
-  then both, by factors of two up to 2^7 of its width, until the residual changes sign; none: NaN.
+  then both, by factors of two up to 2^7 of its width (``REACH_WIDENINGS``), until the residual
+  changes sign; none: NaN.
   The first widening (one width) stops at a domain boundary on its way (a sqrt's zero below a
   level's range: the point nearest it where the residual is finite, by 16 bisections), so that a
   root between the box and the boundary is found.
@@ -40,6 +41,9 @@ of the block's unknowns is solved for it and substituted into the others (tearin
 
 Solutions are unique on a block exactly when the verification's round trips pass there; the
 verification (``verify.py``) is what says so for the box.
+
+``solve_beyond_reach(flat_input, x, v, dbar, p, lo, hi) -> u or None`` finds, for an error message
+only (numpy, not generated), the u an input map would need outside that reach.
 """
 
 from __future__ import annotations
@@ -49,10 +53,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Inverse", "solve_equations"]
+__all__ = ["REACH_WIDENINGS", "Inverse", "solve_beyond_reach", "solve_equations"]
 
 _SCALAR_ITERATIONS = 48
-_WIDENINGS = 7
+REACH_WIDENINGS = 7
+"""A scalar block's bracket widens up to ``2**REACH_WIDENINGS`` of its range's width: its reach."""
+_WIDENINGS = REACH_WIDENINGS
 _DOMAIN_BISECTIONS = 16
 _HOMOTOPY_STAGES = 8
 _NEWTON_OPTS = {
@@ -348,3 +354,52 @@ def solve_equations(
         w_cur = ca.simplify(w_cur)
     fun = ca.Function(name, outer, [w_cur], arg_names, [out_name])
     return Inverse(fun, explicit, tuple(notes))
+
+
+def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray,
+               lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """A u with ``flat_input(x, u) = v`` outside the inverse's reach, or None: for error messages (numpy, slow).
+
+    One input: a bracket grown from the range by factors of two (to 2^60 of its width) on each side,
+    then bisection. More inputs: Newton on ``flat_input`` from the range's middle with a finite-difference
+    Jacobian, accepted when the residual is below 1e-8 relative to v. Neither searches the range itself.
+    """
+    def g(u: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return np.asarray(flat_input(x, u, dbar, p), dtype=float).reshape(-1) - v
+
+    width = np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)
+    mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+    if v.size == 1:
+        for side in (1.0, -1.0):
+            a = np.array([hi[0] if side > 0 else lo[0]])
+            a = mid if not np.isfinite(a[0]) else a
+            ga = g(a)[0]
+            for k in range(1, 61):
+                b = a + side * (2.0**k) * width
+                gb = g(b)[0]
+                if np.isfinite(ga) and np.isfinite(gb) and ga * gb <= 0:
+                    for _ in range(200):
+                        m = 0.5 * (a + b)
+                        gm = g(m)[0]
+                        if not np.isfinite(gm) or gm * ga > 0:
+                            a, ga = m, gm if np.isfinite(gm) else ga
+                        else:
+                            b = m
+                    return 0.5 * (a + b)
+        return None
+    u = mid.astype(float).copy()
+    scale = 1e-8 * (1.0 + float(np.max(np.abs(v))))
+    for _ in range(60):
+        r = g(u)
+        if not np.all(np.isfinite(r)):
+            return None
+        if float(np.max(np.abs(r))) <= scale:
+            return u if np.any((u < lo) | (u > hi)) else None
+        h = 1e-7 * np.maximum(np.abs(u), width)
+        J = np.column_stack([(g(u + h[j] * np.eye(u.size)[j]) - r) / h[j] for j in range(u.size)])
+        try:
+            u = u - np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            return None
+    return None

@@ -7,9 +7,11 @@ backend solve with the current gs, warm-started as the options say; ``_apply(t, 
 plan from a solved result or applies the fallback (the shifted previous plan clipped to the v
 bounds, an event, ``last_status = FALLBACK``); ``_input_map(x, dbar)`` evaluates u for the
 plan's first move into the u buffer; ``_finish_u(t, x, dbar, u)`` makes the applied u safe in
-place (non-finite or singular: the plant's LQR law about the current target, or the last input
-where the input map's request points away from it, else the law at the operating point; clipped to
-the input limits, logged).
+place: where the input map gives no u (non-finite or singular) and the plan's v asks beyond every
+input's limits, those limits in v's direction (``InputGuard.reach``, a ``"clip"`` event);
+else the plant's LQR law about the current target, or the last input where the input map's request
+points away from it, else the law at the operating point (inputs asked beyond their limits kept
+at those); clipped to the input limits, logged.
 """
 
 from __future__ import annotations
@@ -167,8 +169,16 @@ class ApplyMixin:
 
     def _nonfinite_u(self, t: float, u: np.ndarray, x: np.ndarray | None = None,
                      dbar: np.ndarray | None = None) -> None:
-        """A non-finite u: the plant's LQR law at x where there is one, else the last input (clipped later)."""
+        """A non-finite u. Inputs the plan's v asks beyond their limits (``InputGuard.reach``)
+        take that limit; where the others are finite, that is all (:meth:`_at_limits`: a ``"clip"`` event, the
+        step's status kept); else the others the plant's LQR law at x where there is one, else the last input
+        (clipped later)."""
         st = self.state
+        guard = self._guard
+        reach = guard.reach
+        n = 0 if reach is None or x is None or dbar is None else reach.beyond(x, self._v, dbar, st.u_last)
+        if n and self._at_limits(t, x, dbar, u, "the input map has no u for the plan's v", n):
+            return
         st.last_status = StepStatus.FALLBACK
         if x is not None and dbar is not None and self._target_law(t, x, dbar, u) == "target":
             what = f"applied the plant's LQR law about the current target, u = {u.tolist()}"
@@ -181,10 +191,41 @@ class ApplyMixin:
         else:
             u[:] = self._guard.safe_input(st.u_last)
             what = f"applied the last input clipped to the limits, u = {u.tolist()}"
+        why = "the inverse found no u for the plan's v, or the decoupling is singular here"
+        if n:  # some inputs asked beyond their limits: those at the limit, the law for the rest
+            for i, on in enumerate(reach.sat_mask):  # type: ignore[union-attr]
+                if on:
+                    u[i] = reach.u_sat[i]  # type: ignore[union-attr]
+            why = reach.text(self._v)  # type: ignore[union-attr]
+            what += f", then the inputs asked beyond their limits at those limits, u = {u.tolist()}"
         st.events.append(
-            ControllerEvent(st.k, float(t), "nonfinite_u",
-                            f"input map returned a non-finite u (singular decoupling?); {what}.")
+            ControllerEvent(st.k, float(t), "nonfinite_u", f"input map returned a non-finite u ({why}); {what}.")
         )
+
+    def _at_limits(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, why: str, n: int) -> bool:
+        """The inputs the plan's v asks beyond their limits at those limits in v's direction
+        (``n`` of them, ``InputGuard.reach`` called just before), where that leaves every other
+        input finite (the input map's own value, an input map solved channel by channel): a ``"clip"`` event
+        naming why the input map's u was not used, the step's status kept, the u remembered. True when it acted."""
+        st = self.state
+        guard = self._guard
+        if not n:
+            return False
+        reach = guard.reach
+        mask, before = reach.sat_mask, u.tolist()  # type: ignore[union-attr]
+        rest = [ui for ui, on in zip(before, mask, strict=True) if not on]
+        s = sum(rest)
+        if s - s != 0.0:  # an input not asked beyond its limits has no finite u either: the caller's law
+            return False
+        for i, on in enumerate(mask):
+            if on:
+                u[i] = reach.u_sat[i]  # type: ignore[union-attr]
+        guard.n_clipped += 1
+        st.events.append(ControllerEvent(st.k, float(t), "clip", (
+            f"u = {before} ({why}: {reach.text(self._v)}) clipped to the limit in v's direction, "  # type: ignore[union-attr]
+            f"u = {u.tolist()}")))
+        self._remember_u(u)
+        return True
 
     def _off_singular(self, i: int, u: np.ndarray) -> str:
         """The event text of :meth:`InputGuard.regular_side`'s input (state ``i - 1`` moved); counts a fallback."""
@@ -215,7 +256,11 @@ class ApplyMixin:
         s = sum(u.tolist())  # a Python sum: ~0.3 us against ~2.8 us for np.isfinite(u.sum()) on a few entries
         if s - s != 0.0:  # nan or inf
             self._nonfinite_u(t, u, x, dbar)
-        elif guard._check is not None and guard.singular(x, u, dbar):
+        elif guard._check is not None and guard.singular(x, u, dbar) and not guard.vertical_tangent():
+            # every input asked beyond its limits: those limits (no input of the map's is trusted here)
+            n = 0 if guard.reach is None else guard.reach.beyond(x, self._v, dbar, st.u_last)
+            if n == u.size and self._at_limits(t, x, dbar, u, "the decoupling matrix is singular here", n):
+                return
             guard.event_singular(st.events, st.k, t, x)
             safe = self._target_law(t, x, dbar, u)
             if safe == "last":
