@@ -11,7 +11,9 @@ Call contract
   own request just off the singular set (a start on it, where no linear law moves the plant).
 * :attr:`InputGuard.reach` (:class:`~flatmpc.controllers.input_reach.InputReach`, None without two
   finite limits on some input) decides, where the input map returned no u, which inputs the flat
-  input v asks beyond their limits, and puts those on the limit in v's direction.
+  input v asks beyond their limits, and puts those on the limit in v's direction (an input whose
+  range moves its v by no more than ``singular_tol * decoupling_box_max`` times the range's width:
+  none, it does not act there).
 
 The decoupling check on the hot path
 ------------------------------------
@@ -165,7 +167,9 @@ class InputGuard:
             self._off: FastFunction | None = None  # regular_side's input map and screen, built on first use
         self.reach: InputReach | None = None  # InputReach: precomputed where an input has two finite limits
         if maps is not None and self.active and np.any(np.isfinite(self.u_lo) & np.isfinite(self.u_hi)):
-            self.reach = InputReach(system, maps, self.u_lo, self.u_hi, self.p)
+            # an input acts on v where its mean gain over the limits exceeds the decoupling's singular tolerance
+            self.reach = InputReach(system, maps, self.u_lo, self.u_hi, self.p,
+                                    self._tol if self._check is not None else 0.0)
 
     def _off_function(self) -> FastFunction:
         """``(x, v, dbar, p) -> (u, screen)``: the input map and the decoupling screen at its u (buffer mode:

@@ -2,15 +2,20 @@
 
 Call contract
 -------------
-``InputReach(system, maps, u_lo, u_hi, p)`` precomputes one Function (:func:`flat_input_at_limits`,
+``InputReach(system, maps, u_lo, u_hi, p, gain_tol)`` precomputes one Function (:func:`flat_input_at_limits`,
 CasADi's buffer mode); ``beyond(x, v, dbar, u_last) -> n`` says how many inputs the flat input v asks
 beyond their limits at x, with ``sat_mask`` (list of bool, nu) and ``u_sat`` (nu,) [unit(u)] the inputs
 set and their limits; ``text(v)`` the reason, for an event. Per input i with two finite limits, v_i is
 compared with ``flat_input(x, u)_i`` with u_i at each of its limits and the other inputs at the last
 applied input (explicit: no inversion). An input map monotone in each input near x reaches nothing
 beyond those values, so the input goes to the limit in v's direction (a valve asked for more heat than
-fully open gives, where the inverse finds no u). Called only where the input map gave no usable u: a
-step whose u is finite never reaches it; a call allocates nothing but the ``tolist`` of a few floats.
+fully open gives, where the inverse finds no u). An input whose mean gain over its limits,
+``|v_hi - v_lo| / (u_hi - u_lo)``, is not above ``gain_tol`` (the decoupling's singular tolerance) does not
+act on v at x: it has no direction there (a lever at its dead point, where rounding alone would pick
+one), and is never set. The exported C step makes the same decision with the same data
+(:attr:`InputReach.export_data`, ``flatmpc/cgen/templates/fallback.c.in``). Called only where the input map
+gave no usable u: a step whose u is finite never reaches it; a call allocates nothing but the ``tolist`` of a
+few floats.
 """
 
 from __future__ import annotations
@@ -70,18 +75,26 @@ class InputReach:
         Input limits [unit(u)]; an input without two finite ones is never set.
     p : numpy.ndarray, shape (np,)
         Parameters, written into the Function's buffer once, here.
+    gain_tol : float
+        An input acts on its v only where ``|v_hi - v_lo| > gain_tol * (u_hi - u_lo)`` [unit(v) per unit(u)]
+        (0: wherever the two differ).
     """
 
     def __init__(self, system: FlatSystem, maps: FlatnessMaps, u_lo: np.ndarray, u_hi: np.ndarray,
-                 p: np.ndarray) -> None:
+                 p: np.ndarray, gain_tol: float = 0.0) -> None:
         self.u_lo, self.u_hi = u_lo, u_hi
         self.input_names, self.v_names = system.input_names, maps.v_names
-        self._fn = sf = FastFunction(flat_input_at_limits(maps.flat_input, u_lo, u_hi), "buffer")
+        self.function = flat_input_at_limits(maps.flat_input, u_lo, u_hi)
+        self._fn = sf = FastFunction(self.function, "buffer")
         sf.arg["p"][:] = p
         lo, hi = u_lo, u_hi
         # the other inputs before any applied input: the middle of finite limits, else the finite one, else 0
         self._u_rest = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
                                 np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
+        # |v_hi - v_lo| at or below this is no direction (an infinite limit: never compared, NaN v)
+        with np.errstate(invalid="ignore"):
+            span = np.where(np.isfinite(lo) & np.isfinite(hi), hi - lo, 0.0)
+        self._span_tol = (float(gain_tol) * span).tolist()
         self.u_sat = np.zeros(system.nu)
         self.sat_mask = [False] * system.nu
 
@@ -91,8 +104,9 @@ class InputReach:
         For each input i with two finite limits, ``v_lo[i]``, ``v_hi[i]`` are the flat input's i-th entry
         with u_i at its low and high limit and the other inputs at ``u_last`` clipped to the limits (the
         middle of the limits before any input): :func:`flat_input_at_limits`, one call. Where the input
-        map is monotone in u_i near x (its direction ``sign(v_hi[i] - v_lo[i])``), a v_i beyond the value
-        at a limit has no u_i inside the limits: u_i is that limit. ``sat_mask[i]`` says which inputs were
+        map is monotone in u_i near x (its direction ``sign(v_hi[i] - v_lo[i])``, where ``|v_hi[i] - v_lo[i]|``
+        exceeds the gain tolerance times the limits' width), a v_i beyond the value at a limit has no u_i
+        inside the limits: u_i is that limit. ``sat_mask[i]`` says which inputs were
         set, ``u_sat`` holds their limits [unit(u)], :meth:`text` says why.
 
         Parameters
@@ -127,9 +141,10 @@ class InputReach:
         sf()
         n = 0
         out, mask = self.u_sat, self.sat_mask
-        for i, (vi, a, b) in enumerate(zip(vl, sf.res["v_lo"].tolist(), sf.res["v_hi"].tolist(), strict=True)):
+        for i, (vi, a, b, tol) in enumerate(zip(vl, sf.res["v_lo"].tolist(), sf.res["v_hi"].tolist(), self._span_tol,
+                                                strict=True)):
             mask[i] = False
-            if not (a - a == 0.0 and b - b == 0.0) or a == b:  # an infinite limit, or no direction at x
+            if not (a - a == 0.0 and b - b == 0.0) or not abs(b - a) > tol:  # an infinite limit, or no direction
                 continue
             up = b > a
             if (vi > b) if up else (vi < b):
@@ -138,6 +153,14 @@ class InputReach:
                 out[i], mask[i] = self.u_lo[i], True
             n += mask[i]
         return n
+
+    @property
+    def export_data(self) -> dict[str, object]:
+        """What the exported C step needs for the same decision: ``function`` (:func:`flat_input_at_limits`),
+        ``u_lo``, ``u_hi``, ``u_rest`` (the other inputs before any applied input) and ``span_tol``, each (nu,)."""
+        return {"function": self.function, "u_lo": np.asarray(self.u_lo, dtype=float).copy(),
+                "u_hi": np.asarray(self.u_hi, dtype=float).copy(), "u_rest": self._u_rest.copy(),
+                "span_tol": np.array(self._span_tol, dtype=float)}
 
     def text(self, v: np.ndarray) -> str:
         """Why the last :meth:`beyond` set its inputs: each asked v_i against what its input reaches."""
