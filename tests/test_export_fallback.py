@@ -50,7 +50,7 @@ pytestmark = [pytest.mark.skipif(CC is None, reason=f"no C compiler, the exporte
 
 SHIFTED, FLAT_LAW = 1, 2
 """The C's fallback plans (``<TAG>_FB_SHIFTED``, ``<TAG>_FB_FLAT_LAW``)."""
-NONFINITE, SINGULAR, PLANT_LAW = 1, 2, 4
+NONFINITE, SINGULAR, PLANT_LAW, REACH = 1, 2, 4, 8
 """The C's input-fix bits (``<TAG>_U_*``)."""
 
 
@@ -64,6 +64,9 @@ def _python_paths(events: list, n: int) -> tuple[np.ndarray, np.ndarray]:
             plan[e.step] = FLAT_LAW if "flat chain's LQR law" in e.message else SHIFTED
         elif e.kind == "nonfinite_u":
             fix[e.step] |= NONFINITE | (PLANT_LAW if "plant's LQR law" in e.message else 0)
+            fix[e.step] |= REACH if "then the inputs asked beyond their limits" in e.message else 0
+        elif e.kind == "clip" and "clipped to the limit in v's direction" in e.message:
+            fix[e.step] |= REACH | (NONFINITE if "the input map has no u" in e.message else SINGULAR)
         elif e.kind == "singular":
             fix[e.step] |= SINGULAR
     return plan, fix

@@ -127,6 +127,7 @@ def _loop(model: LoadedModel, monkeypatch: pytest.MonkeyPatch | None = None) -> 
     return exp.run(exp.make_controller("mpc-df", engine="python"))
 
 
+@pytest.mark.slow  # two closed loops of 250 steps each (16 s and 27 s at load 3 on 2 cores)
 @pytest.mark.parametrize("n", [1, 2])
 def test_a_cold_start_opens_the_valves_fully(n: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """The first plans ask beyond the inverse's reach: the valves open fully, no fallback law, no singular
@@ -228,18 +229,37 @@ def test_a_finite_u_never_reaches_the_decision(monkeypatch: pytest.MonkeyPatch) 
     assert np.all(np.isfinite(r.u)) and not r.events
 
 
-@pytest.mark.slow  # compiles the C step with rows once (~30 s at load 2 on 2 cores)
+@pytest.mark.slow  # compiles the C step with rows and the export once (~40 s at load 3 on 2 cores)
 @pytest.mark.compiled
-def test_the_c_step_with_rows_puts_the_valve_on_its_limit_as_the_python_step() -> None:
-    """The C step with rows hands a non-finite u back to the Python guard: the same closed loop to 1e-9."""
-    from flatmpc.compiled.codegen import find_compiler
+def test_the_c_step_with_rows_and_the_export_put_the_valve_on_its_limit_as_the_python_step(tmp_path) -> None:
+    """The C step with rows hands a non-finite u back to the Python guard, the exported C decides it itself
+    (fallback.c.in): the same inputs to 1e-9 and the C's input fix (8: on the limit in v's direction, with 1: no
+    u from the input map) on every step the Python events name. Over the 55 steps of the cold start and the
+    valve's first closing: from step 57 on (x equal to 4e-16) the Python step runs 6 iterations along the plan
+    and the C kernel 3 (their convergence test at its tolerance, no guard there), and the loops part."""
+    from flatmpc.cgen.render_rows import rows_tolerance
+    from flatmpc.export import compare_rows, compiler_or_reason, export_mpc_df, load_library
 
-    if find_compiler()[0] is None:
+    if compiler_or_reason()[0] is None:
         pytest.skip("no C compiler")
-    exp = Experiment.from_model(press_model(1, Np=5))
+    model = press_model(1, Np=5)
+    exp = Experiment.from_model(dataclasses.replace(model, scenario=dataclasses.replace(model.scenario, duration=0.11)))
     cp, cc = exp.make_controller("mpc-df", engine="python"), exp.make_controller("mpc-df", engine="c")
     rp, rc = exp.run(cp), exp.run(cc)
-    assert cc.engine == "c"
-    assert rp.u[0].tolist() == [1.0] and sum(e.kind == "clip" for e in rc.events) >= 3
+    assert cc.engine == "c" and cc._engine.nonlinear
+    assert rp.u[0].tolist() == [1.0] and sum(e.kind == "clip" for e in rc.events) >= 40
     assert [e.kind for e in rc.events] == [e.kind for e in rp.events]
     assert float(np.max(np.abs(rc.u - rp.u) / (1.0 + np.abs(rp.u)))) < 1e-9
+
+    ce = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    res = export_mpc_df(ce, tmp_path / "press", experiment=exp)
+    lib = load_library(res)
+    cmp = compare_rows(lib, res.recording)
+    lib.close()
+    tol = float(rows_tolerance(res.data)[0])
+    assert cmp.n_status_mismatches == 0 and cmp.max_rel_u <= tol and cmp.max_rel_plan <= tol, cmp.coverage()
+    fix = np.zeros(res.recording.n_steps, dtype=int)
+    for e in ce.state.events:
+        if e.kind == "clip" and "the input map has no u" in e.message:
+            fix[e.step] = 9
+    assert np.array_equal(cmp.u_fix, fix) and int(np.sum(fix == 9)) >= 40, cmp.coverage()

@@ -44,7 +44,7 @@ from flatmpc.cgen.render import TEMPLATES, _c_number
 from flatmpc.cgen.rows_step import FIELDS
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["DAQP_UNITS", "FALLBACK_DEC", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL",
+__all__ = ["DAQP_UNITS", "FALLBACK_DEC", "FALLBACK_REACH", "KERNEL_TEMPLATES", "ROWS_C_SOURCES", "STEP_CALL",
            "controller_placeholders", "data_declarations", "dimension_defines", "fallback_functions",
            "fallback_source", "force_qp_new_call", "kernel_and_build_texts", "kernel_names_header",
            "plan_tolerance", "render_rows_sources", "rows_tolerance", "soft_hessian", "write_rows_sources",
@@ -223,7 +223,10 @@ def controller_placeholders(text: str, data: Any) -> str:
 
 
 FALLBACK_DEC = "flatmpc_fb_dec"
-"""The C name of the generated decoupling matrix the fallback's singular-value check calls (``check`` 2)."""
+"""The C name of the generated decoupling matrix the fallback's singular-value check calls (``check`` 2) and its
+rounding test (``round``)."""
+FALLBACK_REACH = "flatmpc_fb_reach"
+"""The C name of the generated flat input at the input limits (``reach``: InputReach's decision)."""
 
 
 def fallback_source(data: Any) -> str:
@@ -245,18 +248,30 @@ def fallback_source(data: Any) -> str:
     used = ("z_eq", "z_t0", "v_t0", *(("x_lo", "x_hi") if fb["box"] else ()), *(("K_z",) if flat else ()),
             *(("K_x", "x_eq", "u_eq") if plant else ()))  # the arrays the C reads (no unused constant)
     arrays = {k: fb[k] for k in used}
+    rounding, reach = bool(fb.get("round")), fb.get("reach")
+    if rounding:
+        arrays.update({k: fb[k] for k in ("u_lo", "u_hi", "tol_lo", "tol_hi")})
+    if reach is not None:
+        arrays.update({"r_lo": reach["u_lo"], "r_hi": reach["u_hi"], "r_rest": reach["u_rest"],
+                       "r_tol": reach["span_tol"]})
     decls = "\n".join(_array(f"{tag}_fb_{k}", v) for k, v in arrays.items())
     text = (TEMPLATES / "fallback.c.in").read_text()
     return (text.replace("@FB_DATA@", decls).replace("@FB_RUN_MAX@", str(int(fb["run_max"])))
             .replace("@FB_BOX@", str(int(bool(fb["box"])))).replace("@FB_FLAT@", str(int(flat)))
             .replace("@FB_PLANT@", str(int(plant))).replace("@FB_CHECK@", str(int(fb["check"])))
+            .replace("@FB_ROUND@", str(int(rounding))).replace("@FB_DEC@", str(int(fb.get("decoupling") is not None)))
+            .replace("@FB_REACH@", str(int(reach is not None)))
             .replace("@FB_TOL@", _c_number(float(fb["tol"]))).replace("@tag@", tag).replace("@TAG@", tag.upper()))
 
 
 def fallback_functions(data: Any) -> dict[str, Any]:
-    """The generated Functions the fallback calls, by C name (the decoupling matrix for ``check`` 2)."""
-    dec = data.fallback.get("decoupling")
-    return {} if dec is None else {FALLBACK_DEC: dec}
+    """The generated Functions the fallback calls, by C name (the decoupling matrix for ``check`` 2 and the
+    rounding test, the flat input at the input limits for the reach)."""
+    dec, reach = data.fallback.get("decoupling"), data.fallback.get("reach")
+    out = {} if dec is None else {FALLBACK_DEC: dec}
+    if reach is not None:
+        out[FALLBACK_REACH] = reach["function"]
+    return out
 
 
 def dimension_defines(data: Any, linear: bool) -> str:

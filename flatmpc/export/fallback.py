@@ -22,7 +22,14 @@ Python controller's own failure paths (:mod:`flatmpc.controllers.mpc_df.apply`, 
     check       int            the decoupling check: 0 none, 1 the screen is the measure (one input),
                                2 the screen, else the smallest singular value of ``decoupling``
     tol         float          the singular tolerance (``InputGuard.regular_above``; 0 without a check)
-    decoupling  casadi.Function or None  ``(x, u, dbar, p) -> B`` (nu, nu), for check 2
+    decoupling  casadi.Function or None  ``(x, u, dbar, p) -> B`` (nu, nu), for check 2 and for ``round``
+    round       bool           a singular point's u outside the input limits by rounding alone is judged again
+                               on the limit (``InputGuard.singular``: a check and input limits)
+    u_lo, u_hi  (nu,)          with ``round``: the input limits [unit(u)] (infinite: none)
+    tol_lo, tol_hi (nu,)       with ``round``: those limits widened by the guard's ``clip_tol`` [unit(u)]
+    reach       dict or None   ``InputGuard.reach``'s data (:attr:`~flatmpc.controllers.input_reach.InputReach.
+                               export_data`: ``function``, ``u_lo``, ``u_hi``, ``u_rest``, ``span_tol``), None
+                               without an input with two finite limits
 
 ``fallback_notes(controller)`` are the Python behaviours the exported C still does not reproduce (printed by
 ``flatmpc export``). ``fallback_target(controller, t)`` is the flat law's target at t, (nx + nu,), what a
@@ -69,20 +76,32 @@ def fallback_data(c: Any) -> dict[str, Any]:
         "z_eq": _vec(c._z_eq, nx), "z_t0": target[:nx], "v_t0": target[nx:],
         "K_x": np.zeros(0) if laws.K_x is None else np.asarray(laws.K_x, dtype=float).reshape(nu, nx).copy(),
         "x_eq": _vec(laws.x_eq, nx), "u_eq": _vec(laws.u_eq, nu), "check": 0, "tol": 0.0, "decoupling": None,
+        "round": False, "reach": None,
     }
     if guard._check is not None:
         out["tol"] = float(guard.regular_above)
         out["check"] = 1 if guard._nu1 else 2
-        if not guard._nu1:
-            dec = guard._check
-            nb = int(dec.size1_in(2) * dec.size2_in(2))
-            if nb > c.n_dbar:
-                raise ConfigurationError(
-                    f"export: the decoupling matrix reads {nb} disturbance entries, the step has {c.n_dbar}; "
-                    "export a controller whose disturbance model covers the input map's (disturbance_model="
-                    "'preview' or the model's dbar orders).")
-            out["decoupling"] = dec
+        out["round"] = bool(guard.active)
+        if not guard._nu1 or out["round"]:
+            out["decoupling"] = _covered(guard._check, c.n_dbar, "the decoupling matrix")
+        if out["round"]:
+            lo, hi, tol_lo, tol_hi = (np.array(b, dtype=float) for b in zip(*guard._bounds, strict=True))
+            out.update(u_lo=lo, u_hi=hi, tol_lo=tol_lo, tol_hi=tol_hi)
+    if guard.reach is not None:
+        reach = dict(guard.reach.export_data)
+        _covered(reach["function"], c.n_dbar, "the flat input")
+        out["reach"] = reach
     return out
+
+
+def _covered(fn: Any, n_dbar: int, what: str) -> Any:
+    """``fn`` (``(x, u, dbar, p) -> ...``) after checking the step's n_dbar disturbance entries cover its dbar."""
+    nb = int(fn.size1_in(2) * fn.size2_in(2))
+    if nb > n_dbar:
+        raise ConfigurationError(
+            f"export: {what} reads {nb} disturbance entries, the step has {n_dbar}; export a controller whose "
+            "disturbance model covers the input map's (disturbance_model='preview' or the model's dbar orders).")
+    return fn
 
 
 def fallback_notes(c: Any) -> tuple[str, ...]:

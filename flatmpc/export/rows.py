@@ -148,7 +148,8 @@ class RowsReplayComparison:
         The C step's QP solves.
     fallback_path, u_fix : numpy.ndarray of int, shape (n,)
         Per step, the C's fallback plan (0 none, 1 shifted, 2 the flat LQR law) and its input fix (bits: 1 not
-        finite, 2 singular, 4 the plant's LQR law).
+        finite, 2 singular, 4 the plant's LQR law, 8 inputs the plan's v asks beyond their limits on the limit
+        in v's direction).
     hold_updates : numpy.ndarray of bool, shape (n,)
         Steps on which the C re-discretized the hold and re-condensed.
     """
@@ -187,7 +188,8 @@ class RowsReplayComparison:
                 f"{int(np.sum(self.status_C == 1))}, fallback on {int(np.sum(self.status_C == 2))} (shifted plan "
                 f"{int(np.sum(fp == 1))}, flat LQR law {int(np.sum(fp == 2))}), u replaced on "
                 f"{int(np.sum(uf != 0))} (non-finite {int(np.sum(uf & 1 != 0))}, singular {int(np.sum(uf & 2 != 0))}"
-                f", by the plant's LQR law {int(np.sum(uf & 4 != 0))})")
+                f", by the plant's LQR law {int(np.sum(uf & 4 != 0))}, at the limit in v's direction "
+                f"{int(np.sum(uf & 8 != 0))})")
 
 
 def compare_rows(lib: RowsLibrary, rec: Any) -> RowsReplayComparison:
