@@ -176,3 +176,18 @@ def test_the_export_data_carry_the_reach() -> None:
     wall = 20.0 * 1500.0 * 0.5 / (300.0 * 300.0)
     assert v_lo.tolist() == pytest.approx([wall, 0.0], abs=1e-12)
     assert v_hi.tolist() == pytest.approx([4000.0 * 50.0 / (50.0 * 300.0) + wall, 5.0], rel=1e-12)
+
+
+def test_the_box_only_c_step_never_carries_the_reach() -> None:
+    """Without input limits as QP rows (the only controllers the box-only C step runs, c_engine_unsupported) the
+    guard has no limits and no reach: its C fallback (a non-finite u: the last input, as the Python step then)
+    has no such decision to make."""
+    from flatmpc.controllers.mpc_df.c_engine import c_engine_unsupported
+
+    exp = Experiment.from_model(heater_model(1))
+    limited = exp.make_controller("mpc-df", engine="python", solver="daqp")
+    free = exp.make_controller("mpc-df", engine="python", solver="boxqp", u_min=None, u_max=None)
+    assert limited.force_limits and limited._guard.reach is not None
+    assert "QP rows" in (c_engine_unsupported(limited) or "")
+    assert not free.force_limits and free._guard.reach is None and not free._guard.active
+    assert "QP rows" not in (c_engine_unsupported(free) or "")
