@@ -172,14 +172,26 @@ def _hidden(src: str) -> str:
     return _HIDDEN_OPEN + src + "\n" + _HIDDEN_CLOSE
 
 
+EXPAND_MAX_INSTRUCTIONS = 20000
+"""The largest SX expansion :func:`_expanded` takes instead of the MX Function (instructions).
+
+Expanding unrolls the MX's maps over the horizon: an input map with a bracketed Newton inside (a
+servo valve's square-root law) became 367k instructions for Np = 30, 14 MB of C that gcc did not
+compile in 600 s, where the MX Function's loops generate 1.2 MB. Below the cap the expansion saves
+the MX call overhead (0.3-0.4 us per call on the maglev, whose expansion has 1.5k instructions).
+"""
+
+
 def _expanded(f: ca.Function) -> ca.Function:
-    """An MX Function expanded to SX (its generated code without the MX call overhead), else ``f``."""
+    """An MX Function expanded to SX (its generated code without the MX call overhead) when the expansion
+    has at most :data:`EXPAND_MAX_INSTRUCTIONS` instructions, else ``f``."""
     if not f.is_a("MXFunction"):
         return f
     try:
-        return f.expand()
+        g = f.expand()
     except Exception:  # a part SX cannot hold (a rootfinder): the MX code as it is
         return f
+    return g if g.n_instructions() <= EXPAND_MAX_INSTRUCTIONS else f
 
 
 def _zeros_like(name: str, ins: list[tuple[int, int]], outs: list[tuple[int, int]]) -> ca.Function:
