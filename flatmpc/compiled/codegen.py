@@ -38,7 +38,10 @@ place, then a manifest (size and sha256) is written; a cached file is loaded onl
 its manifest, else it is rebuilt (a truncated ``.so`` would otherwise die with SIGBUS inside
 ``dlopen``), so concurrent processes and damaged caches are safe. The compiler runs with a
 timeout in its own process group, which dies with the Python process
-(:mod:`flatmpc.compiled.cache`). The compiler is ``$CC`` when set (split like a shell word list,
+(:mod:`flatmpc.compiled.cache`); a build the timeout stopped is recorded (``fn_<sha256>.timeout``, the
+seconds it was given) and not started again while ``$FLATMPC_CC_TIMEOUT`` is at most that: each later
+run fails at once with the same reason, instead of running the compiler for the whole timeout again.
+The compiler is ``$CC`` when set (split like a shell word list,
 used as given, never silently replaced), else the first of ``cc``, ``gcc``, ``clang`` on
 ``PATH``; flags :func:`cflags_for` the source's size (-O2, -O1 for a large one; the toolchain is
 :mod:`flatmpc.compiled.toolchain`). Texts a library shares with others (the vendored DAQP) may be
@@ -82,7 +85,14 @@ import casadi as ca
 import numpy as np
 
 from flatmpc.compiled.binding import _LIBS, LOCK, N_SLOTS, check_buffers, evaluator, generate_source, library  # noqa: F401 (_LIBS: the loaded libraries, inspected by tests)
-from flatmpc.compiled.cache import CacheEntry, CompilerTimeoutError, new_build_dir, sweep_stale_builds
+from flatmpc.compiled.cache import (
+    ENV_TIMEOUT,
+    CacheEntry,
+    CompilerTimeoutError,
+    compiler_timeout,
+    new_build_dir,
+    sweep_stale_builds,
+)
 from flatmpc.compiled.objects import CompileFailedError, build_shared, one_translation_unit
 from flatmpc.compiled.size_cap import CodeSizeError, check_estimate, check_source, max_c_bytes
 from flatmpc.compiled.toolchain import (
@@ -187,6 +197,15 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
         stats["rebuilt"] += 1
         entry.discard()
     root.mkdir(parents=True, exist_ok=True)
+    limit = compiler_timeout()
+    earlier = _timed_out_before(root, key)
+    if earlier is not None and earlier >= limit:
+        raise _BuildError(
+            f"the C compiler ran longer than {earlier:g} s on this source in an earlier run and was stopped, so it "
+            f"is not started again at a timeout of {limit:g} s; raise {ENV_TIMEOUT} above {earlier:g} (seconds) to "
+            "try again, or use the buffer mode",
+            fix="",
+        )
     sweep_stale_builds(root)
     flags = cflags_for(len(source.encode()))
     jobs = compile_jobs()
@@ -195,15 +214,17 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
     try:
         name = f"fn_{key}.so"
         try:
-            n_objects = build_shared(source, compiler, identity, flags, tmp, root, name, jobs,
+            n_objects = build_shared(source, compiler, identity, flags, tmp, root, name, jobs, limit,
                                      announce=lambda sizes: _announce(what, sizes, flags, jobs, root))
         except CompilerTimeoutError as e:
+            _record_timeout(root, key, limit)
             raise _BuildError(str(e), fix="") from e
         except CompileFailedError as e:
             raise _BuildError(f"{shlex.join(compiler)} failed (exit {e.code}): {e.output.strip()[-800:]}") from e
         except (OSError, subprocess.SubprocessError) as e:
             raise _BuildError(f"running {shlex.join(compiler)} failed: {e}") from e
         entry.commit(tmp / name, tmp / f"fn_{key}.c")
+        _timeout_marker(root, key).unlink(missing_ok=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     stats["compiled"] += 1
@@ -212,6 +233,31 @@ def _build(source: str, compiler: list[str], identity: str, what: str = "generat
                       "objects_compiled": n_objects, "thread": threading.current_thread().name})
     del build_log[:-BUILD_LOG_SIZE]
     return entry.so, False
+
+
+def _timeout_marker(root: Path, key: str) -> Path:
+    """The file that records a build of ``fn_<key>`` stopped by the compiler timeout (its seconds, as text)."""
+    return root / f"fn_{key}.timeout"
+
+
+def _timed_out_before(root: Path, key: str) -> float | None:
+    """The timeout [s] at which an earlier build of ``fn_<key>`` was stopped, None when none was (or unreadable)."""
+    try:
+        value = float(_timeout_marker(root, key).read_text().strip())
+    except (OSError, ValueError):
+        return None
+    return value if value > 0 else None
+
+
+def _record_timeout(root: Path, key: str, limit: float) -> None:
+    """Remember that a build of ``fn_<key>`` ran past ``limit`` seconds (temp file + rename; best effort)."""
+    marker = _timeout_marker(root, key)
+    tmp = marker.with_name(f".{marker.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(f"{limit:g}\n")
+        os.replace(tmp, marker)
+    except OSError:
+        tmp.unlink(missing_ok=True)
 
 
 _COMPILER_FIX = (
