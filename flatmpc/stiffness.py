@@ -12,6 +12,8 @@ equal to rounding drift apart).
 
 ``stiff_mode(system, points, u, d, p) -> StiffMode`` is the decaying eigenvalue of ``df/dx`` with
 the largest magnitude over ``points`` (n, nx) at the inputs ``u`` and disturbances ``d``;
+``mode.fastest_growing(h) -> (lambda, x)`` the decaying eigenvalue RK4 with step h amplifies most (a lightly
+damped oscillation grows beyond ``|h Im lambda|`` of about 2.83) and the state where it was found;
 ``stable_substeps(mode, Ts, base) -> int`` the fewest substeps, ``base`` doubled up to
 :data:`MAX_SUBSTEPS`, at which RK4 keeps that mode decaying (``base`` itself when it does);
 ``box_points(system, extra)`` the points where the box is checked: its centre, each state at its
@@ -55,15 +57,30 @@ class StiffMode:
         The one of largest magnitude [1/s] (0 when none decays).
     at : numpy.ndarray
         The state where it was found (nx,) [units of x].
+    where : numpy.ndarray or None
+        The state where each of ``eigenvalues`` was found (len(eigenvalues), nx) [units of x]; None: not kept.
     """
 
     eigenvalues: np.ndarray
     largest: complex
     at: np.ndarray
+    where: np.ndarray | None = None
 
     def growth(self, h: float) -> float:
         """The largest RK4 growth factor per step of length h [s] over the decaying modes."""
         return float(np.max(rk4_growth(h * self.eigenvalues), initial=0.0))
+
+    def fastest_growing(self, h: float) -> tuple[complex, np.ndarray]:
+        """The decaying eigenvalue [1/s] RK4 with step h [s] amplifies most, and the state where it was found.
+
+        Not always :attr:`largest`: a lightly damped oscillation grows once ``|h Im lambda|`` passes about
+        2.83, where a faster real mode of smaller ``|h lambda|`` than 2.785 still decays.
+        """
+        if self.eigenvalues.size == 0:
+            return self.largest, self.at
+        k = int(np.argmax(rk4_growth(h * self.eigenvalues)))
+        at = self.where[k] if self.where is not None else self.at
+        return complex(self.eigenvalues[k]), np.array(at, copy=True)
 
 
 def box_points(system: FlatSystem, extra: list[np.ndarray] | tuple[np.ndarray, ...] = ()) -> np.ndarray:
@@ -98,7 +115,7 @@ def stiff_mode(system: FlatSystem, points: np.ndarray, u: np.ndarray, d: np.ndar
     n = len(points)
     J = np.array(jac(points.T, np.tile(np.reshape(u, (-1, 1)), n), np.tile(np.reshape(d, (-1, 1)), n),
                      np.tile(np.reshape(p, (-1, 1)), n))).reshape(system.nx, n, system.nx)
-    lams, best, at = [], 0j, points[0]
+    lams, where, best, at = [], [], 0j, points[0]
     for k in range(n):
         Jk = J[:, k, :]
         if not np.all(np.isfinite(Jk)):
@@ -107,10 +124,13 @@ def stiff_mode(system: FlatSystem, points: np.ndarray, u: np.ndarray, d: np.ndar
         ev = ev[ev.real < 0.0]
         if ev.size:
             lams.append(ev)
+            where.append(np.tile(points[k], (ev.size, 1)))
             j = int(np.argmax(np.abs(ev)))
             if abs(ev[j]) > abs(best):
                 best, at = complex(ev[j]), points[k]
-    return StiffMode(np.concatenate(lams) if lams else np.zeros(0, dtype=complex), best, np.array(at, copy=True))
+    if not lams:
+        return StiffMode(np.zeros(0, dtype=complex), best, np.array(at, copy=True), np.zeros((0, system.nx)))
+    return StiffMode(np.concatenate(lams), best, np.array(at, copy=True), np.concatenate(where))
 
 
 def box_mode(system: FlatSystem, p: np.ndarray, extra: list[np.ndarray] | tuple[np.ndarray, ...] = ()) -> StiffMode:

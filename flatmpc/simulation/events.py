@@ -84,19 +84,25 @@ def _integrator_events(system: FlatSystem, options: SimulationOptions, Ts: float
     if not growth > 1.0 + 1e-9:
         return []
     need = stable_substeps(mode, Ts, options.substeps)
-    lam = mode.largest
-    at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(system.state_names, mode.at.tolist(), strict=True))
+    lam, where = mode.fastest_growing(h)
+    at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(system.state_names, where.tolist(), strict=True))
+    if abs(lam.imag) <= 1e-9 * abs(lam):
+        bound = f"h lambda = {h * lam.real:.3g}, RK4 keeps a decaying mode decaying for h lambda down to -2.79"
+    else:
+        bound = (f"h lambda = {_eigenvalue(h * lam, 3)}, RK4 keeps a lightly damped oscillation decaying only "
+                 "while |h Im lambda| stays below about 2.83")
     return [ControllerEvent(0, 0.0, "unstable_integrator", (
-        f"the plant's RK4 ({options.substeps} substeps of {h:.3g} s) is unstable for its stiffest mode: df/dx has "
-        f"the eigenvalue {_eigenvalue(lam)} 1/s at {at} (h lambda = {h * lam.real:.3g}, RK4 keeps a "
-        f"decaying mode decaying for h lambda down to -2.79), so rounding grows {growth:.3g} times per substep "
-        f"there and the simulated plant is not the model's. Simulate with --substeps {need} "
+        f"the plant's RK4 ({options.substeps} substeps of {h:.3g} s) is unstable for a mode of the box: df/dx has "
+        f"the eigenvalue {_eigenvalue(lam)} 1/s at {at} ({bound}), so rounding grows {growth:.3g} times per "
+        f"substep there and the simulated plant is not the model's. Simulate with --substeps {need} "
         f"(SimulationOptions(substeps={need})) or --integrator cvodes."))]
 
 
-def _eigenvalue(lam: complex) -> str:
+def _eigenvalue(lam: complex, digits: int = 4) -> str:
     """An eigenvalue as text: its real part alone when it is real."""
-    return f"{lam.real:.4g}" if abs(lam.imag) <= 1e-9 * abs(lam) else f"{lam.real:.4g}{lam.imag:+.4g}j"
+    if abs(lam.imag) <= 1e-9 * abs(lam):
+        return f"{lam.real:.{digits}g}"
+    return f"{lam.real:.{digits}g}{lam.imag:+.{digits}g}j"
 
 
 _SINGULAR_HINT = ("The flatness input map is not defined there (a singular decoupling matrix or a non-finite "
