@@ -309,6 +309,17 @@ def _box(names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> t
     return lo, hi, 0.5 * (lo + hi)
 
 
+def _affine_reason(coefficients_vary: bool, g0: ca.SX, system: FlatSystem) -> str:
+    """Why an exactly solved state map is not ``x = S z + Dr dbar``: coefficients that depend on dbar, or an
+    offset ``g(0, p)`` at the default parameters (a constant term of the dynamics, e.g. an ambient temperature)."""
+    if coefficients_vary:
+        return "with coefficients that depend on dbar"
+    val = np.asarray(ca.Function("g0", [system.p], [ca.densify(g0)])(system.p_default), dtype=float).ravel()
+    return (f"with the constant offset g(0, p) = [{', '.join(f'{v:.4g}' for v in val)}] (a constant term of the "
+            "dynamics at dbar = 0, e.g. an ambient temperature), not x = S z + Dr dbar, so MPC-DF treats it as a "
+            "nonlinear state map")
+
+
 def _state_map(
     system: FlatSystem, z_expr: ca.SX, z_sym: ca.SX, dbar: ca.SX, dbar_names: tuple[str, ...],
     ranges: Mapping[str, tuple[float, float]],
@@ -330,20 +341,16 @@ def _state_map(
         x_expr = ca.simplify(ca.solve(Jx, z_sym - g))
         from_flat = ca.Function(name, [z_sym, dbar, p], [x_expr], ["z", "dbar", "p"], ["x"])
         g0 = ca.substitute(g, dbar, ca.SX.zeros(dbar.numel()))
-        if not ca.depends_on(ca.vertcat(ca.vec(Jx), ca.vec(Jd)), xd) and _zero_by_value(g0, system):
+        coefficients_vary = bool(ca.depends_on(ca.vertcat(ca.vec(Jx), ca.vec(Jd)), xd))
+        if not coefficients_vary and _zero_by_value(g0, system):
             S = ca.solve(Jx, ca.SX.eye(system.nx))
             lin = ca.Function(
                 f"{system.name}_linear_state_map", [p], [ca.simplify(S), ca.simplify(-S @ Jd)], ["p"], ["S", "Dr"]
             )
             return "linear", from_flat, lin, "exact: x = S z + Dr dbar with S = (dz/dx)^-1, Dr = -S dz/ddbar.", True
-        return (
-            "affine",
-            from_flat,
-            None,
-            "exact: dz/dx does not depend on x, x = (dz/dx)^-1 (z - g(dbar, p)), "
-            "g = to_flat(x_c, dbar, p) - (dz/dx) x_c (x_c the box's centre), with dbar-dependent terms.",
-            True,
-        )
+        note = ("exact: dz/dx does not depend on x, x = (dz/dx)^-1 (z - g(dbar, p)), "
+                "g = to_flat(x_c, dbar, p) - (dz/dx) x_c (x_c the box's centre), ")
+        return "affine", from_flat, None, note + _affine_reason(coefficients_vary, g0, system) + ".", True
     lo, hi, nom = _box(system.state_names, ranges)
     inv = solve_equations(z_expr - z_sym, x, [z_sym, dbar, p], ["z", "dbar", "p"], lo, hi, nom, name, "x")
     note = f"{inv.method} of to_flat(x, dbar, p) = z; NaN where it finds no solution."

@@ -217,7 +217,8 @@ class FlatnessMaps:
             ``p`` has the wrong shape.
         """
         if self.state_map_kind != "linear" or self.linear_state_map is None:
-            why = {"affine": "its coefficients depend on dbar", "nonlinear": "x depends nonlinearly on z"}.get(
+            why = {"affine": "its coefficients depend on dbar, or it has a constant offset: " + self.state_map_note,
+                   "nonlinear": "x depends nonlinearly on z"}.get(
                 self.state_map_kind, "no linear_state_map Function is attached"
             )
             raise ConfigurationError(

@@ -1,0 +1,63 @@
+"""An exactly solved state map that is not x = S z + Dr dbar says why: a constant offset, or coefficients in dbar.
+
+Systems of this file: a room heated through its wall (two temperatures in kelvin, ambient a parameter), the same
+room with the ambient as a disturbance (no offset: linear), and a tank whose outflow coefficient is a disturbance.
+"""
+
+import casadi as ca
+import pytest
+
+import flatmpc
+from flatmpc.errors import ConfigurationError
+from flatmpc.system import FlatSystem, Parameter, Signal
+
+
+def _room(ambient_as_disturbance: bool) -> FlatSystem:
+    Tw, Tr, Q = ca.SX.sym("Tw"), ca.SX.sym("Tr"), ca.SX.sym("Q")
+    Cw, Cr, G, Ga = (ca.SX.sym(n) for n in ("Cw", "Cr", "G", "Ga"))
+    params = [Parameter(Cw, 2e5, "J/K", positive=True), Parameter(Cr, 1e5, "J/K", positive=True),
+              Parameter(G, 40.0, "W/K", positive=True), Parameter(Ga, 20.0, "W/K", positive=True)]
+    if ambient_as_disturbance:
+        Ta = ca.SX.sym("Ta")
+        extra = {"disturbances": [Signal(Ta, "K", "ambient", (250.0, 300.0))]}
+    else:
+        Ta = ca.SX.sym("Ta")
+        params.append(Parameter(Ta, 273.15, "K", positive=True))
+        extra = {}
+    return FlatSystem(
+        name="room", states=[Signal(Tw, "K", "wall", (270.0, 330.0)), Signal(Tr, "K", "room", (270.0, 310.0))],
+        inputs=[Signal(Q, "W", "heater", (0.0, 3000.0))], parameters=params,
+        dynamics=[(Q - G * (Tw - Tr)) / Cw, (G * (Tw - Tr) - Ga * (Tr - Ta)) / Cr],
+        flat_output=[Tr], output_names=["room"], **extra)
+
+
+def test_a_constant_offset_is_named_as_the_reason():
+    maps = flatmpc.derive_flatness(_room(ambient_as_disturbance=False))
+    assert maps.state_map_kind == "affine"
+    assert "constant offset g(0, p) = [0, 0.05463]" in maps.state_map_note   # Ga Ta / Cr [K/s]
+    assert "depend on dbar" not in maps.state_map_note
+    with pytest.raises(ConfigurationError, match="constant offset"):
+        maps.state_map_matrices()
+
+
+def test_the_same_room_with_the_ambient_as_a_disturbance_is_linear():
+    maps = flatmpc.derive_flatness(_room(ambient_as_disturbance=True))
+    assert maps.state_map_kind == "linear"
+    S, Dr = maps.state_map_matrices()
+    assert S.shape == (2, 2) and Dr.shape[0] == 2
+
+
+def test_coefficients_in_dbar_are_named_as_the_reason():
+    h1, h2, q, k = ca.SX.sym("h1"), ca.SX.sym("h2"), ca.SX.sym("q"), ca.SX.sym("k")
+    A1, A2, c = ca.SX.sym("A1"), ca.SX.sym("A2"), ca.SX.sym("c")
+    system = FlatSystem(
+        name="tanks", states=[Signal(h1, "m", "upper level", (0.1, 2.0)), Signal(h2, "m", "lower level", (0.1, 2.0))],
+        inputs=[Signal(q, "m^3/s", "inflow", (0.0, 1.0))],
+        disturbances=[Signal(k, "m^2/s", "upper outflow coefficient", (0.1, 0.5))],
+        parameters=[Parameter(A1, 1.5, "m^2", positive=True), Parameter(A2, 2.0, "m^2", positive=True),
+                    Parameter(c, 0.2, "m^2/s", positive=True)],
+        dynamics=[(q - k * h1) / A1, (k * h1 - c * h2) / A2], flat_output=[h2], output_names=["level"])
+    maps = flatmpc.derive_flatness(system)
+    assert maps.state_map_kind == "affine"
+    assert "coefficients that depend on dbar" in maps.state_map_note
+    assert "constant offset" not in maps.state_map_note
