@@ -61,3 +61,15 @@ def test_coefficients_in_dbar_are_named_as_the_reason():
     assert maps.state_map_kind == "affine"
     assert "coefficients that depend on dbar" in maps.state_map_note
     assert "constant offset" not in maps.state_map_note
+
+
+def test_a_constant_mimo_decoupling_is_not_called_1_of_the_largest():
+    T1, T2, Q1, Q2 = (ca.SX.sym(n) for n in ("T1", "T2", "Q1", "Q2"))
+    system = FlatSystem(
+        name="two_rooms", states=[Signal(T1, "K", "room 1", (270.0, 310.0)), Signal(T2, "K", "room 2", (270.0, 310.0))],
+        inputs=[Signal(Q1, "W", "heater 1", (0.0, 3000.0)), Signal(Q2, "W", "heater 2", (0.0, 3000.0))],
+        dynamics=[(Q1 - 50.0 * (T1 - T2)) / 1e5, (Q2 + 50.0 * (T1 - T2)) / 4e5],
+        flat_output=[T1, T2], output_names=["room1", "room2"])
+    text = str(flatmpc.derive_flatness(system))
+    assert "smallest singular value 2.5e-06, the same over the box (constant)" in text   # 1 / 4e5 [K/J]
+    assert "of the largest" not in text

@@ -251,7 +251,9 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
         lines.append(
             f"  decoupling matrix min rank {ver.decoupling_rank_min} (nu = {sys_.nu}), max condition number "
             f"{ver.decoupling_cond_max:.3g}, singular at {100 * ver.decoupling_singular_fraction:.0f} % of the "
-            f"samples; smallest singular value {ver.decoupling_min:.4g} ({ver.decoupling_ratio:.3g} of the largest)"
+            f"samples; smallest singular value {ver.decoupling_min:.4g}, "
+            + (f"{ver.decoupling_ratio:.3g} of its largest sampled value {ver.decoupling_box_max:.4g}"
+               if ver.decoupling_varies else "the same over the box (constant)")
         )
     if ver.decoupling_varies:
         if ver.singular_point is not None:
