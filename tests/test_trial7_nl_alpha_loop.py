@@ -1,0 +1,69 @@
+"""The C step with rows for a nonlinear state map generates the input map's linearization along the plan
+as a loop over the stages (flatmpc/cgen/nonlinear_step.py), not Np copies of the stage's code.
+
+System of this file: a diode-like heater element (P = V Is (exp(V / V0) - 1), a Newton input map) bonded to
+a plate, with the ambient in kelvin (an affine, not linear, state map: the nonlinear kernel), under a voltage
+limit. Unrolled, its Np = 20 kernel was 6 MB of C and took 7 minutes of cc on a loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import casadi as ca
+import pytest
+
+import flatmpc.cgen.nonlinear_step as nonlinear_step
+from flatmpc.compiled.codegen import find_compiler
+from flatmpc.experiment import Experiment
+from flatmpc.model_loader import LoadedModel
+from flatmpc.references import Setpoint
+from flatmpc.scenario import CostWeights, Scenario
+from flatmpc.system import FlatSystem, Parameter, Signal
+
+pytestmark = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
+
+
+class _CapturedError(Exception):
+    pass
+
+
+def _heater() -> FlatSystem:
+    Te, Tp, V = (ca.SX.sym(n) for n in ("Te", "Tp", "V"))
+    Ce, Cp, G, Ga, Ta, Is, V0 = (ca.SX.sym(n) for n in ("Ce", "Cp", "G", "Ga", "Ta", "Is", "V0"))
+    P = V * Is * (ca.exp(V / V0) - 1)
+    return FlatSystem(
+        name="diode_plate",
+        states=[Signal(Te, "K", "element", (330.0, 500.0)), Signal(Tp, "K", "plate", (320.0, 420.0))],
+        inputs=[Signal(V, "V", "drive voltage", (2.0, 26.0), limits=(2.0, 24.0))],
+        parameters=[Parameter(Ce, 50.0, "J/K", positive=True), Parameter(Cp, 2000.0, "J/K", positive=True),
+                    Parameter(G, 5.0, "W/K", positive=True), Parameter(Ga, 1.8, "W/K", positive=True),
+                    Parameter(Ta, 295.0, "K", positive=True), Parameter(Is, 0.436, "A", positive=True),
+                    Parameter(V0, 8.0, "V", positive=True)],
+        dynamics=[(P - G * (Te - Tp)) / Ce, (G * (Te - Tp) - Ga * (Tp - Ta)) / Cp],
+        flat_output=[Tp], output_names=["plate"])
+
+
+def _alpha_source_size(monkeypatch: pytest.MonkeyPatch, Np: int) -> int:
+    captured = {}
+
+    def record(functions: dict) -> str:
+        captured.update(functions)
+        raise _CapturedError
+
+    monkeypatch.setattr(nonlinear_step, "casadi_source", record)
+    scenario = Scenario(cost=CostWeights(Q={"Te": 0.01, "Tp": 1.0}, R=1e-2), Ts=2.0, Np=Np, duration=10.0,
+                        x0={"Te": 340.0, "Tp": 330.0}, road="zero", reference=Setpoint({"plate": 350.0}))
+    system = _heater()
+    exp = Experiment.from_model(LoadedModel(system.name, Path(__file__), system, scenario, sys.modules[__name__]))
+    with pytest.raises(_CapturedError):
+        exp.make_controller("mpc-df", engine="c", fast_mode="compiled")
+    cg = ca.CodeGenerator("alpha.c")
+    cg.add(captured["flatmpc_rows_alpha"])
+    return len(cg.dump())
+
+
+def test_the_input_maps_linearization_is_generated_once_not_per_stage(monkeypatch):
+    small, large = _alpha_source_size(monkeypatch, 5), _alpha_source_size(monkeypatch, 20)
+    assert large < 1.2 * small, (small, large)   # unrolled: about 4x (20 stages against 5)
