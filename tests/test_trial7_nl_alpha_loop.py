@@ -1,5 +1,6 @@
 """The C step with rows for a nonlinear state map generates the input map's linearization along the plan
-as a loop over the stages (flatmpc/cgen/nonlinear_step.py), not Np copies of the stage's code.
+as a loop over the stages (flatmpc/cgen/nonlinear_step.py), not Np copies of the stage's code, when the
+copies would exceed ``EXPAND_MAX_INSTRUCTIONS``.
 
 System of this file: a diode-like heater element (P = V Is (exp(V / V0) - 1), a Newton input map) bonded to
 a plate, with the ambient in kelvin (an affine, not linear, state map: the nonlinear kernel), under a voltage

@@ -228,9 +228,11 @@ class CompiledNonlinearStep(OwnedKernel):
             fns["acc"] = _zeros_like("nl_no_acc", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)],
                                      [(nx, 1), (nx, nx), (nx, nu)])
             fns["accx"] = _zeros_like("nl_no_accx", [(nx, 1), (nu, 1), (2 * nb, 1), (n_p, 1)], [(nx, 1)])
-        # alpha stays the serial map over the stages (a C loop): expanded to SX it would copy the stage's code
-        # Np times, 6 MB of C and 7 minutes of cc for an exponential heater's Newton input map at Np = 20
-        fns["holdjac"] = _expanded(fns["holdjac"])
+        # both are serial maps over the stages (C loops); expanded to SX they copy the stage's code Np times,
+        # which pays below EXPAND_MAX_INSTRUCTIONS only (an exponential heater's Newton input map at Np = 20:
+        # 6 MB of C and 7 minutes of cc expanded, 1 MB as the loop)
+        for name in ("alpha", "holdjac"):
+            fns[name] = _expanded(fns[name])
         src = casadi_source({"flatmpc_nl_lin": fns["lin"], "flatmpc_nl_ff": fns["ff"],
                              "flatmpc_nl_holdjac": fns["holdjac"], "flatmpc_nl_hexp": fns["hexp"],
                              "flatmpc_nl_acc": fns["acc"],
