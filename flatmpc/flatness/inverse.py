@@ -31,7 +31,11 @@ of the block's unknowns is solved for it and substituted into the others (tearin
   the rest;
 - any other block: CasADi's Newton rootfinder along a homotopy from a seed w_0,
   ``H(w, s) = R(w) - (1 - s) R(w_0)`` at s = 1/K, ..., 1, each stage seeded with the previous
-  one's solution (a continuation that follows the solution branch through the seed). The seed is
+  one's solution (a continuation that follows the solution branch through the seed), the last stage
+  (the equations themselves) with a larger iteration budget than the others: CasADi's Newton with its
+  line search may need many damped steps there when the path came from a seed near a singular point
+  (a crane's cable slack at the box's centre: rest points 20 m from it converged in 200 iterations
+  and not in 100). The seed is
   the box's nominal point; when that attempt does not converge, the box's low corner moved into the
   box by 1/64, then by 1/4096 of its widths, then its high corner by 1/64 (a Newton step from afar
   overshoots a root next to a domain boundary such as a sqrt of a level near zero; from a seed
@@ -69,6 +73,9 @@ _NEWTON_OPTS = {
     "print_iteration": False,
     "show_eval_warnings": False,
 }
+_FINAL_MAX_ITER = 200
+"""The last homotopy stage's Newton iteration budget (the others: ``_NEWTON_OPTS["max_iter"]``); a
+converging point stops early, so it costs only where the stages before left the path."""
 _RESIDUAL_TOL = 1e-8
 _SEED_INSETS = (1.0 / 64.0, 1.0 / 4096.0)  # of the box widths, from a corner
 _STEP_TOL = 1e-12  # relative: a Newton step this small from a point means the point is the root
@@ -264,6 +271,7 @@ def _newton_block(
     r0 = ca.SX.sym("r0", len(eqs))
     H = ca.Function(f"{name}_homotopy", [wb, ca.vertcat(w_other, par, s, r0)], [Rb - (1 - s) * r0])
     rf = ca.rootfinder(f"{name}_newton", "newton", H, _NEWTON_OPTS)
+    rf_final = ca.rootfinder(f"{name}_newton_final", "newton", H, {**_NEWTON_OPTS, "max_iter": _FINAL_MAX_ITER})
     R_fun = ca.Function(f"{name}_block_residual", [wb, w_other, par], [Rb])
 
     def attempt(seed: np.ndarray) -> ca.Function:
@@ -273,7 +281,8 @@ def _newton_block(
         r_seed = R_fun(seed_dm, w_o, p_o)
         sol = ca.MX(seed_dm)
         for k in range(1, _HOMOTOPY_STAGES + 1):
-            sol = rf(sol, ca.vertcat(w_o, p_o, k / _HOMOTOPY_STAGES, r_seed))
+            stage = rf_final if k == _HOMOTOPY_STAGES else rf
+            sol = stage(sol, ca.vertcat(w_o, p_o, k / _HOMOTOPY_STAGES, r_seed))
         res = R_fun(sol, w_o, p_o)
         scale = 1.0 + _finite_norm(R_fun(ca.DM.zeros(len(unk)), w_o, p_o)) + _finite_norm(r_seed)
         # norm_1 is NaN when an entry is (norm_inf would skip it): a solution outside the domain fails
