@@ -182,22 +182,14 @@ def _scalar_solve(expr: ca.SX, t_sym: ca.SX, args: list[ca.SX], lo: float, hi: f
         b = ca.if_else(brackets, bk, b)
     ga = g(a)
     t = ca.fmin(ca.fmax(nominal, a), b)
-    step_before = b - a  # the step before the last (rtsafe's dxold)
-    step_last = b - a
     for _ in range(_SCALAR_ITERATIONS):
         gt = g(t)
         same = gt * ga > 0
         a, ga = ca.if_else(same, t, a), ca.if_else(same, gt, ga)
         b = ca.if_else(same, b, t)
-        newton = gt / dg(t)
-        tn = t - newton
-        # Newton only while inside the bracket and at least halving the step before the last; else bisect
-        # (a Newton iteration crawling on a double exponential moves 1 / e^t per step)
-        fast = ca.fabs(newton) <= 0.5 * ca.fabs(step_before)
-        take = (tn > ca.fmin(a, b)) * (tn < ca.fmax(a, b)) * fast
-        t_next = ca.if_else(take, tn, 0.5 * (a + b))
-        step_before, step_last = step_last, t_next - t
-        t = t_next
+        tn = t - gt / dg(t)
+        inside = (tn > ca.fmin(a, b)) * (tn < ca.fmax(a, b))
+        t = ca.if_else(inside, tn, 0.5 * (a + b))
     step = g(t) / dg(t)
     return ca.if_else(ca.fabs(step) <= ca.fabs(b - a) + _STEP_TOL * (1 + ca.fabs(t)), t - step, t)
 
