@@ -308,11 +308,13 @@ class DFFFController:
         u = self._u_out
         u[:] = self._u
         status = StepStatus.OK
-        if not np.isfinite(u.sum()) or (g._check is not None and g.singular(x, u, dbar)):
-            g.event_singular(self.events, self._k, t, x)  # the input map is not defined here
-            if not g.regular_side(x, self._v, dbar, u):  # the law's request just off the singular set, else
-                u[:] = g.safe_input(self._u_last)        # the last input
-            status = StepStatus.FALLBACK
+        finite = np.isfinite(u.sum())
+        if not finite or (g._check is not None and g.singular(x, u, dbar) and not g.vertical_tangent()):
+            if not self._at_reach(t, x, dbar, u, finite):
+                g.event_singular(self.events, self._k, t, x)  # the input map is not defined here
+                if not g.regular_side(x, self._v, dbar, u):  # the law's request just off the singular set,
+                    u[:] = g.safe_input(self._u_last)        # else the last input
+                status = StepStatus.FALLBACK
         if g.clip(u, self.events, self._k, t, kind="saturated") and status is StepStatus.OK:
             status = StepStatus.SATURATED
         self.last_status = status
@@ -322,6 +324,30 @@ class DFFFController:
             self._u_last[:] = u
         self._k += 1
         return u
+
+    def _at_reach(self, t: float, x: np.ndarray, dbar: np.ndarray, u: np.ndarray, finite: bool) -> bool:
+        """The inputs the law's v asks beyond what they give at their limits, on those limits in v's direction
+        (``InputGuard.reach``; MPC-DF's decision): where the input map has no u (``finite`` False) and every
+        other input is finite, or where the decoupling is singular and every input is asked beyond. A
+        ``"clip"`` event naming the cause; True when it acted (``u`` set), else ``u`` untouched."""
+        reach = self._guard.reach
+        if reach is None:
+            return False
+        n = reach.beyond(x, self._v, dbar, self._u_last)
+        if not n or (finite and n < u.size):
+            return False
+        before = u.tolist()
+        rest = sum(ui for ui, on in zip(before, reach.sat_mask, strict=True) if not on)
+        if rest - rest != 0.0:  # an input not asked beyond its limits has no finite u either
+            return False
+        for i, on in enumerate(reach.sat_mask):
+            if on:
+                u[i] = reach.u_sat[i]
+        self._guard.n_clipped += 1
+        why = "the input map has no u for the law's v" if not finite else "the decoupling matrix is singular here"
+        self.events.append(ControllerEvent(self._k, float(t), "clip", (
+            f"u = {before} ({why}: {reach.text(self._v)}) clipped to the limit in v's direction, u = {u.tolist()}")))
+        return True
 
     @property
     def z(self) -> np.ndarray:
