@@ -13,30 +13,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from flatmpc.experiment import Experiment
-from flatmpc.model_loader import LoadedModel
+from flatmpc.model_loader import LoadedModel, load_model
 from flatmpc.references import Setpoint
 from flatmpc.scenario import CostWeights, Scenario
-from flatmpc.system import FlatSystem, Parameter, Signal
+from flatmpc.system import FlatSystem
 
 
 def _heater() -> FlatSystem:
-    Te, Tp, V = (ca.SX.sym(n) for n in ("Te", "Tp", "V"))
-    Ce, Cp, G, Ga, Ta, Is, V0 = (ca.SX.sym(n) for n in ("Ce", "Cp", "G", "Ga", "Ta", "Is", "V0"))
-    P = V * Is * (ca.exp(V / V0) - 1)
-    return FlatSystem(
-        name="diode_plate_dfff",
-        states=[Signal(Te, "K", "element", (300.0, 500.0)), Signal(Tp, "K", "plate", (300.0, 420.0))],
-        inputs=[Signal(V, "V", "drive voltage", (0.0, 26.0), limits=(0.0, 24.0))],
-        parameters=[Parameter(Ce, 50.0, "J/K", positive=True), Parameter(Cp, 2000.0, "J/K", positive=True),
-                    Parameter(G, 5.0, "W/K", positive=True), Parameter(Ga, 1.8, "W/K", positive=True),
-                    Parameter(Ta, 295.0, "K", positive=True), Parameter(Is, 0.436, "A", positive=True),
-                    Parameter(V0, 8.0, "V", positive=True)],
-        dynamics=[(P - G * (Te - Tp)) / Ce, (G * (Te - Tp) - Ga * (Tp - Ta)) / Cp],
-        flat_output=[Tp], output_names=["plate"])
+    return load_model(str(Path(__file__).with_name("natural_models") / "diode_plate.py")).system
 
 
 def test_dfff_puts_the_voltage_on_its_limit_instead_of_holding_full_power() -> None:

@@ -18,10 +18,10 @@ import pytest
 import flatmpc.cgen.nonlinear_step as nonlinear_step
 from flatmpc.compiled.codegen import find_compiler
 from flatmpc.experiment import Experiment
-from flatmpc.model_loader import LoadedModel
+from flatmpc.model_loader import LoadedModel, load_model
 from flatmpc.references import Setpoint
 from flatmpc.scenario import CostWeights, Scenario
-from flatmpc.system import FlatSystem, Parameter, Signal
+from flatmpc.system import FlatSystem
 
 pytestmark = pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
 
@@ -31,19 +31,7 @@ class _CapturedError(Exception):
 
 
 def _heater() -> FlatSystem:
-    Te, Tp, V = (ca.SX.sym(n) for n in ("Te", "Tp", "V"))
-    Ce, Cp, G, Ga, Ta, Is, V0 = (ca.SX.sym(n) for n in ("Ce", "Cp", "G", "Ga", "Ta", "Is", "V0"))
-    P = V * Is * (ca.exp(V / V0) - 1)
-    return FlatSystem(
-        name="diode_plate",
-        states=[Signal(Te, "K", "element", (330.0, 500.0)), Signal(Tp, "K", "plate", (320.0, 420.0))],
-        inputs=[Signal(V, "V", "drive voltage", (2.0, 26.0), limits=(2.0, 24.0))],
-        parameters=[Parameter(Ce, 50.0, "J/K", positive=True), Parameter(Cp, 2000.0, "J/K", positive=True),
-                    Parameter(G, 5.0, "W/K", positive=True), Parameter(Ga, 1.8, "W/K", positive=True),
-                    Parameter(Ta, 295.0, "K", positive=True), Parameter(Is, 0.436, "A", positive=True),
-                    Parameter(V0, 8.0, "V", positive=True)],
-        dynamics=[(P - G * (Te - Tp)) / Ce, (G * (Te - Tp) - Ga * (Tp - Ta)) / Cp],
-        flat_output=[Tp], output_names=["plate"])
+    return load_model(str(Path(__file__).with_name("natural_models") / "diode_plate.py")).system
 
 
 def _alpha_source_size(monkeypatch: pytest.MonkeyPatch, Np: int) -> int:
