@@ -336,17 +336,12 @@ class DFFFController:
         n = reach.beyond(x, self._v, dbar, self._u_last)
         if not n or (finite and n < u.size):
             return False
-        before = u.tolist()
-        rest = sum(ui for ui, on in zip(before, reach.sat_mask, strict=True) if not on)
-        if rest - rest != 0.0:  # an input not asked beyond its limits has no finite u either
-            return False
-        for i, on in enumerate(reach.sat_mask):
-            if on:
-                u[i] = reach.u_sat[i]
-        self._guard.n_clipped += 1
         why = "the input map has no u for the law's v" if not finite else "the decoupling matrix is singular here"
-        self.events.append(ControllerEvent(self._k, float(t), "clip", (
-            f"u = {before} ({why}: {reach.text(self._v)}) clipped to the limit in v's direction, u = {u.tolist()}")))
+        text = reach.put_on_limits(u, self._v, why)
+        if text is None:  # an input not asked beyond its limits has no finite u either
+            return False
+        self._guard.n_clipped += 1
+        self.events.append(ControllerEvent(self._k, float(t), "clip", text))
         return True
 
     @property

@@ -5,7 +5,9 @@ Call contract
 ``InputReach(system, maps, u_lo, u_hi, p, gain_tol)`` precomputes one Function (:func:`flat_input_at_limits`,
 CasADi's buffer mode); ``beyond(x, v, dbar, u_last) -> n`` says how many inputs the flat input v asks
 beyond their limits at x, with ``sat_mask`` (list of bool, nu) and ``u_sat`` (nu,) [unit(u)] the inputs
-set and their limits; ``text(v)`` the reason, for an event. Per input i with two finite limits, v_i is
+set and their limits; ``text(v)`` the reason, for an event; ``set_limits(u)`` puts them on their limits in
+u, ``put_on_limits(u, v, why)`` only where the other inputs of u are finite, returning the event's text.
+Per input i with two finite limits, v_i is
 compared with ``flat_input(x, u)_i`` with u_i at each of its limits and the other inputs at the last
 applied input (explicit: no inversion). An input map monotone in each input near x reaches nothing
 beyond those values, so the input goes to the limit in v's direction (a valve asked for more heat than
@@ -153,6 +155,23 @@ class InputReach:
                 out[i], mask[i] = self.u_lo[i], True
             n += mask[i]
         return n
+
+    def set_limits(self, u: np.ndarray) -> None:
+        """The inputs the last :meth:`beyond` set, on their limits in ``u`` (nu,) [unit(u)], in place."""
+        for i, on in enumerate(self.sat_mask):
+            if on:
+                u[i] = self.u_sat[i]
+
+    def put_on_limits(self, u: np.ndarray, v: np.ndarray, why: str) -> str | None:
+        """The inputs the last :meth:`beyond` set, on their limits in ``u``, where every other input of ``u``
+        is finite (the input map's own value): the ``"clip"`` event's text naming ``why`` the input map's u
+        was not used. None, ``u`` untouched, when an input not set has no finite u either (the caller's law)."""
+        before = u.tolist()
+        rest = sum(ui for ui, on in zip(before, self.sat_mask, strict=True) if not on)
+        if rest - rest != 0.0:
+            return None
+        self.set_limits(u)
+        return f"u = {before} ({why}: {self.text(v)}) clipped to the limit in v's direction, u = {u.tolist()}"
 
     @property
     def export_data(self) -> dict[str, object]:

@@ -193,9 +193,7 @@ class ApplyMixin:
             what = f"applied the last input clipped to the limits, u = {u.tolist()}"
         why = "the inverse found no u for the plan's v, or the decoupling is singular here"
         if n:  # some inputs asked beyond their limits: those at the limit, the law for the rest
-            for i, on in enumerate(reach.sat_mask):  # type: ignore[union-attr]
-                if on:
-                    u[i] = reach.u_sat[i]  # type: ignore[union-attr]
+            reach.set_limits(u)  # type: ignore[union-attr]
             why = reach.text(self._v)  # type: ignore[union-attr]
             what += f", then the inputs asked beyond their limits at those limits, u = {u.tolist()}"
         st.events.append(
@@ -211,19 +209,11 @@ class ApplyMixin:
         guard = self._guard
         if not n:
             return False
-        reach = guard.reach
-        mask, before = reach.sat_mask, u.tolist()  # type: ignore[union-attr]
-        rest = [ui for ui, on in zip(before, mask, strict=True) if not on]
-        s = sum(rest)
-        if s - s != 0.0:  # an input not asked beyond its limits has no finite u either: the caller's law
+        text = guard.reach.put_on_limits(u, self._v, why)  # type: ignore[union-attr]
+        if text is None:  # an input not asked beyond its limits has no finite u either: the caller's law
             return False
-        for i, on in enumerate(mask):
-            if on:
-                u[i] = reach.u_sat[i]  # type: ignore[union-attr]
         guard.n_clipped += 1
-        st.events.append(ControllerEvent(st.k, float(t), "clip", (
-            f"u = {before} ({why}: {reach.text(self._v)}) clipped to the limit in v's direction, "  # type: ignore[union-attr]
-            f"u = {u.tolist()}")))
+        st.events.append(ControllerEvent(st.k, float(t), "clip", text))
         self._remember_u(u)
         return True
 
