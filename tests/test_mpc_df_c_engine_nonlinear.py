@@ -74,7 +74,7 @@ def _lockstep(exp: Experiment, prepare: object = None, **opts: object) -> tuple[
 @needs_cc
 @pytest.mark.parametrize(("model", "scenario", "duration", "Np", "limits"), [
     ("maglev", "coil_start", 0.2, 10, {"u": (0.0, 15.0)}),
-    ("cstr", None, 40.0, 20, None),
+    pytest.param("cstr", None, 40.0, 20, None, marks=pytest.mark.slow),  # its own compile at Np 20: 12-25 s
     pytest.param("tanh_motor", "speed_limit", 0.6, 10, {"u": (-1.2, 1.2), "w": (-8.0, 8.0)},
                  marks=pytest.mark.slow),  # its own compile: over 10 s
 ])

@@ -57,7 +57,7 @@ def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, np.ndarr
 @pytest.mark.parametrize(("model", "duration", "every_step"), [
     pytest.param("lagged_carts", 1.0, False, marks=pytest.mark.slow),  # 11 s with its first compile
     ("fluid_heater", 30.0, False),
-    ("fluid_heater", 30.0, True),
+    pytest.param("fluid_heater", 30.0, True, marks=pytest.mark.slow),  # the same library, one more closed loop
 ])
 def test_the_c_step_equals_the_python_step(model: str, duration: float, every_step: bool) -> None:
     """Also with the chain's iterations on every step (``chain_every_step``), where the heater's hold is

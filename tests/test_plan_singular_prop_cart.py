@@ -63,6 +63,7 @@ def test_rest_ends_are_approached_to_their_bounded_limit(cart):
     assert np.all(np.isfinite(tau)) and np.allclose(tau, 0.22643, rtol=2e-3)  # tau(0+), not the 0/0 at t = 0
 
 
+@pytest.mark.slow  # a minimum-time search over the limits: 7-14 s
 def test_a_slow_polynomial_is_within_the_limits_and_is_the_planners_floor(cart):
     maps, sc = cart
     T_p = point_to_point_minimum_duration(maps, {"pos": 0.0}, {"pos": 5.0}, scenario=sc)

@@ -58,6 +58,7 @@ def test_target_law_is_the_plant_lqr_about_the_reference_at_t(exp: Experiment) -
 
 
 @pytest.mark.skipif(find_compiler()[0] is None, reason="no C compiler")
+@pytest.mark.slow  # its C step's compile and a 600-step closed loop: 7-11 s
 @pytest.mark.compiled  # the C step meets the singular point while it coasts (88 steps); the Python step's
 # closed loop, which differs from it near the singular set by the samples' NaN-ness at rounding, does not
 def test_no_voltage_pulse_while_coasting_at_the_singular_point() -> None:
