@@ -38,7 +38,8 @@ def test_a_map_affine_by_value_inverts_on_its_box():
     system = _drive_train()
     maps = derive_flatness(system)
     assert maps.verification.passed, maps.verification.reasons
-    assert maps.state_map_kind == "affine"
+    assert maps.state_map_kind == "linear"  # x = S z + x0, S and x0 those on the box
+    S, _ = maps.state_map_matrices()
     p = system.p_default
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -46,6 +47,7 @@ def test_a_map_affine_by_value_inverts_on_its_box():
         z = np.asarray(maps.to_flat(x, np.zeros(maps.n_dbar), p)).reshape(-1)
         x_rt = np.asarray(maps.from_flat(z, np.zeros(maps.n_dbar), p)).reshape(-1)
         np.testing.assert_allclose(x_rt, x, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(S @ z + maps.state_map_offset(), x, rtol=1e-10, atol=1e-9)
 
 
 def test_a_wrong_inverse_is_not_called_another_branch():

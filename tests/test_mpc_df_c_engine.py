@@ -4,7 +4,7 @@ Oracle: the Python step of the same controller with the same backend (``engine="
 ``solver="boxqp"``: the same box-QP C through its adapter), in closed loop on systems of our own,
 none bundled:
 
-* ``offset_drag``: an affine state map (the flat output is x1 - 0.3, so the cost on x regulates
+* ``offset_drag``: a linear state map with an offset (the flat output is x1 - 0.3, so the cost on x regulates
   the flat coordinates to z = (-0.3, 0), away from z = 0) and a cubic drag in the input map;
 * ``bent_chain``: a nonlinear state map (z2 = x2 + 0.5 x1^2), relinearized every step in C;
 * ``skew_pair``: two inputs through a state-dependent decoupling matrix (the run-time decoupling
@@ -83,7 +83,7 @@ def _skew_pair() -> FlatSystem:
 
 CASES = {
     # system, x0, Q, v bound (binding), kind of state map
-    "offset_drag": (_offset_drag, [1.2, 0.0], {"x1": 40.0, "x2": 1.0}, 6.0, "affine"),
+    "offset_drag": (_offset_drag, [1.2, 0.0], {"x1": 40.0, "x2": 1.0}, 6.0, "linear"),
     "bent_chain": (_bent_chain, [1.0, -0.5], {"x1": 40.0, "x2": 1.0}, 5.0, "nonlinear"),
     "skew_pair": (_skew_pair, [1.0, 0.0, -0.8, 0.0], {"px": 40.0, "py": 40.0, "vx": 1.0, "vy": 1.0}, 4.0, "linear"),
 }
@@ -186,9 +186,9 @@ def test_a_qp_cut_off_falls_back_inside_the_box_and_names_the_status() -> None:
 
 @pytest.mark.slow  # five controllers built: about 8 s
 def test_what_the_c_step_does_not_run_keeps_the_python_step_and_says_why() -> None:
-    lim = _controller("offset_drag", u_min=-4.0, u_max=4.0)  # rows on a nonlinear map: the C step with rows
+    lim = _controller("bent_chain", u_min=-4.0, u_max=4.0)  # rows on a nonlinear map: the C step with rows
     assert lim.engine == "c" and lim._engine.nonlinear and lim.solver_name == "daqp"
-    at_state = _controller("offset_drag", u_min=-4.0, u_max=4.0, linearization="state")
+    at_state = _controller("bent_chain", u_min=-4.0, u_max=4.0, linearization="state")
     assert at_state.engine == "python" and "rows" in at_state.engine_reason
     ref = _controller("bent_chain", reference=Setpoint({"Y": 0.1}), u_min=-30.0, u_max=30.0)
     assert ref.engine == "c" and ref._engine.nonlinear

@@ -7,6 +7,7 @@ linearization and the hold's Jacobians expanded to SX; gcc did not finish in 600
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -90,6 +91,8 @@ def test_servo_valve_cylinder_step_source_stays_compilable(monkeypatch: pytest.M
     real = codegen.load_library
     monkeypatch.setattr(codegen, "load_library", capture)
     exp = Experiment.from_model(LoadedModel(system.name, Path(__file__), system, scenario, sys.modules[__name__]))
+    # its state map is linear with an offset (the weight m g): taken as nonlinear, the kernel of this file
+    exp = dataclasses.replace(exp, maps=dataclasses.replace(exp.maps, state_map_kind="affine", linear_state_map=None))
     c = exp.make_controller("mpc-df")
     assert sizes, "the nonlinear-map C step was not generated"
     assert sizes[0] < 4_000_000, f"{sizes[0] / 1e6:.1f} MB of C for a 3-state step"

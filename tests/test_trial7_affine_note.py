@@ -1,10 +1,12 @@
-"""An exactly solved state map that is not x = S z + Dr dbar says why: a constant offset, or coefficients in dbar.
+"""An exactly solved state map with a constant offset is linear, x = S z + Dr dbar + x0; one with coefficients in dbar
+says why it is not.
 
 Systems of this file: a room heated through its wall (two temperatures in kelvin, ambient a parameter), the same
 room with the ambient as a disturbance (no offset: linear), and a tank whose outflow coefficient is a disturbance.
 """
 
 import casadi as ca
+import numpy as np
 import pytest
 
 import flatmpc
@@ -31,13 +33,14 @@ def _room(ambient_as_disturbance: bool) -> FlatSystem:
         flat_output=[Tr], output_names=["room"], **extra)
 
 
-def test_a_constant_offset_is_named_as_the_reason():
+def test_a_constant_offset_is_carried_as_the_linear_maps_offset():
     maps = flatmpc.derive_flatness(_room(ambient_as_disturbance=False))
-    assert maps.state_map_kind == "affine"
-    assert "constant offset g(0, p) = [0, 0.05463]" in maps.state_map_note   # Ga Ta / Cr [K/s]
+    assert maps.state_map_kind == "linear"
+    assert "constant offset x0 = -S g(0, p) = [-136.6, 0]" in maps.state_map_note  # Tw = -Ga Ta / G at Tr = 0
     assert "depend on dbar" not in maps.state_map_note
-    with pytest.raises(ConfigurationError, match="constant offset"):
-        maps.state_map_matrices()
+    S, _ = maps.state_map_matrices()
+    np.testing.assert_allclose(maps.state_map_offset(), [-20.0 * 273.15 / 40.0, 0.0], rtol=1e-12)
+    assert S.shape == (2, 2)
 
 
 def test_the_same_room_with_the_ambient_as_a_disturbance_is_linear():
@@ -61,6 +64,8 @@ def test_coefficients_in_dbar_are_named_as_the_reason():
     assert maps.state_map_kind == "affine"
     assert "coefficients that depend on dbar" in maps.state_map_note
     assert "constant offset" not in maps.state_map_note
+    with pytest.raises(ConfigurationError, match="depend on dbar"):
+        maps.state_map_offset()
 
 
 def test_a_constant_mimo_decoupling_is_not_called_1_of_the_largest():

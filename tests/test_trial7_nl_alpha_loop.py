@@ -3,12 +3,14 @@ as a loop over the stages (flatmpc/cgen/nonlinear_step.py), not Np copies of the
 copies would exceed ``EXPAND_MAX_INSTRUCTIONS``.
 
 System of this file: a diode-like heater element (P = V Is (exp(V / V0) - 1), a Newton input map) bonded to
-a plate, with the ambient in kelvin (an affine, not linear, state map: the nonlinear kernel), under a voltage
-limit. Unrolled, its Np = 20 kernel was 6 MB of C and took 7 minutes of cc on a loaded 2-core machine.
+a plate, with the ambient in kelvin (a linear state map with an offset, taken as nonlinear here for the
+nonlinear kernel), under a voltage limit. Unrolled, its Np = 20 kernel was 6 MB of C and took 7 minutes of cc on a
+loaded 2-core machine.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -30,6 +32,12 @@ class _CapturedError(Exception):
     pass
 
 
+def as_nonlinear(maps):
+    """The same maps with the state map taken as nonlinear (the kernel of this file): the heater's state map is
+    linear with an offset (the ambient in kelvin), which MPC-DF would run on its linear path."""
+    return dataclasses.replace(maps, state_map_kind="affine", linear_state_map=None)
+
+
 def _heater() -> FlatSystem:
     return load_model(str(Path(__file__).with_name("natural_models") / "diode_plate.py")).system
 
@@ -46,6 +54,7 @@ def _alpha_source_size(monkeypatch: pytest.MonkeyPatch, Np: int) -> int:
                         x0={"Te": 340.0, "Tp": 330.0}, road="zero", reference=Setpoint({"plate": 350.0}))
     system = _heater()
     exp = Experiment.from_model(LoadedModel(system.name, Path(__file__), system, scenario, sys.modules[__name__]))
+    exp = dataclasses.replace(exp, maps=as_nonlinear(exp.maps))
     with pytest.raises(_CapturedError):
         exp.make_controller("mpc-df", engine="c", fast_mode="compiled")
     cg = ca.CodeGenerator("alpha.c")

@@ -3,7 +3,7 @@
 Call contract
 -------------
 ``k = CompiledCondense(nx, nu, nb, Np, preview, A, B, d, Ts, S, Dr, Q3, R, Cz, Cv, Cd, q0, Wq, W1, W2, Dv,
-cost_scale, a, rs)`` compiles ``templates/flatmpc_condense.c`` (hand-written C, no generated code:
+cost_scale, a, rs, xc=None)`` compiles ``templates/flatmpc_condense.c`` (hand-written C, no generated code:
 one cached library for every model) and copies the constants in; ``library=`` binds a larger
 kernel's library that holds the same sources instead (:mod:`.rows_step`). Per use::
 
@@ -20,7 +20,8 @@ balanced norm ``||D^-1 (A + B K_i) Ts D||_1``, d (nx,) powers of two); ``run`` i
 Constants: the chain A (nx, nx), B (nx, nu); the state map S (nx, nx), Dr (nx, nb); Q3 (Np, nx, nx)
 the stage weights (terminal included), R (nu, nu); the weighted quantities Cz (nq, nx), Cv (nq, nu),
 Cd (nq, nb), q0 (nq,), Wq (nq, nq); W1, W2 (Np, Np + 1) the drift windows; Dv (NU,), cost_scale the
-scaling; a (nc, nx) the state constraints, rs (Np nc,) their rows' fixed scale.
+scaling; a (nc, nx) the state constraints, rs (Np nc,) their rows' fixed scale; xc (nx,) the cost's state offset
+(x = S z + Dr dbar + xc in the stage cost: a linear state map's offset without a reference; None: zeros).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ class CompiledCondense(OwnedKernel):
                  d: np.ndarray, Ts: float, S: np.ndarray, Dr: np.ndarray, Q3: np.ndarray, R: np.ndarray,
                  Cz: np.ndarray, Cv: np.ndarray, Cd: np.ndarray, q0: np.ndarray, Wq: np.ndarray, W1: np.ndarray,
                  W2: np.ndarray, Dv: np.ndarray, cost_scale: float, a: np.ndarray, rs: np.ndarray,
-                 library: ctypes.CDLL | None = None) -> None:
+                 xc: np.ndarray | None = None, library: ctypes.CDLL | None = None) -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
         lib = library
@@ -83,7 +84,8 @@ class CompiledCondense(OwnedKernel):
                 opt(Dr, nx * nb, "Dr"), _buf(Q3, Np * nx * nx, "Q3"), _buf(R, nu * nu, "R"), opt(Cz, nq * nx, "Cz"),
                 opt(Cv, nq * nu, "Cv"), opt(Cd, nq * nb, "Cd"), opt(q0, nq, "q0"), opt(Wq, nq * nq, "Wq"),
                 _buf(W1, Np * (Np + 1), "W1"), _buf(W2, Np * (Np + 1), "W2"), _buf(Dv, NU, "Dv"),
-                opt(a, nc * nx, "a"), opt(rs, Np * nc, "rs")]
+                opt(a, nc * nx, "a"), opt(rs, Np * nc, "rs"),
+                _buf(np.zeros(nx) if xc is None else xc, nx, "xc")]
         vp = ctypes.c_void_p
         ptr = [vp(x.ctypes.data) for x in keep]
         lib.flatmpc_condense_new.restype = ctypes.c_void_p

@@ -134,7 +134,8 @@ class CompiledForceQP(OwnedKernel):
     def __init__(self, alpha: ca.Function, nx: int, nu: int, n_dbar: int, Np: int, n_stages: int, soft: np.ndarray,
                  q: np.ndarray, h: np.ndarray, problem: object, u_min: np.ndarray, u_max: np.ndarray,
                  Dv: np.ndarray, fscale: np.ndarray | None, p: np.ndarray, relin_tol: float, primal_tol: float,
-                 iter_limit: int, library: ctypes.CDLL | None = None) -> None:
+                 iter_limit: int, library: ctypes.CDLL | None = None, x_lo: np.ndarray | None = None,
+                 x_hi: np.ndarray | None = None) -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
         lib = library
@@ -165,6 +166,10 @@ class CompiledForceQP(OwnedKernel):
             raise ConfigurationError("CompiledForceQP: DAQP's setup failed on the constructed QP (H not positive "
                                      "definite?) or memory ran out.")
         self._lib, self._k = lib, vp(k)
+        if x_lo is not None and x_hi is not None:  # the maps' box: the input map's linearization clipped to it
+            lo, hi = _buf(x_lo, nx, "x_lo"), _buf(x_hi, nx, "x_hi")
+            if not lib.flatmpc_force_qp_box(self._k, vp(lo.ctypes.data), vp(hi.ctypes.data)):
+                raise ConfigurationError("CompiledForceQP: out of memory.")
         self.x = np.zeros(NU)
         """The QP's solution (NU,), scaled variables, a buffer."""
         self._w3: np.ndarray | None = None  # W3 of the last first(), read in place by the C kernel

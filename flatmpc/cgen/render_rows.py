@@ -73,7 +73,7 @@ STEP_CALL = """  c->qp_flag = flatmpc_rows_step_step(c->k);
   accepted = c->info[2] != 0.0;"""
 """The kernel's call of one step (``accepted``: re-condensed, ``solves``: the QP solves; the step's locals)."""
 CONDENSE_ARGS = ("A", "B", "d", "Ts", "S", "Dr", "Q3", "R", "Cz", "Cv", "Cd", "q0", "Wq", "W1", "W2", "Dv",
-                 "cost_scale", "a", "rs")
+                 "cost_scale", "a", "rs", "xc")
 """``flatmpc_condense_new``'s arguments after the sizes (flatmpc_condense.h), in order."""
 
 
@@ -114,17 +114,30 @@ def soft_hessian(data: RowsExportData) -> np.ndarray:
 def rows_tolerance(data: RowsExportData) -> tuple[str, str]:
     """The replay tolerance of ``make test`` and where it comes from.
 
-    ``max(1e-9, NU eps cond(Hsoft))`` with ``Hsoft`` the QP's Hessian with its soft rows' L2 penalty
-    (:func:`soft_hessian`): a backward-stable factorization of an NU-variable system (DAQP's LDL')
-    determines its solution to about ``NU eps cond`` relative; below that two correct solves (C and
-    Python, with sums in other orders) may differ. Returns the tolerance as C text and the reason.
+    ``max(1e-9, NU eps max(cond(Hs), cond(Hsoft)), 2 spread_u)`` with ``Hs`` the QP's constructed Hessian and
+    ``Hsoft`` the same with its soft rows' L2 penalty (:func:`soft_hessian`): a backward-stable factorization of
+    an NU-variable system (DAQP's LDL') determines its solution to about ``NU eps cond`` relative, and the QP
+    solved is between the two (no soft row beyond its limit: Hs; all of them: Hsoft); below that two correct
+    solves (C and Python, with sums in other orders) may differ. ``spread_u`` (``data.reals``, measured at
+    export: :func:`flatmpc.export.replay.self_spread`) is how far the Python step moves from its own recording
+    when its measured states are perturbed by 1e-15: where the closed loop's QPs amplify rounding over many
+    steps (a plant in kelvin re-discretized along the plan), the C step moves as far. Returns the tolerance as
+    C text and the reason.
     """
     nv = data.NU
     cond_h = float(np.linalg.cond(_constructed_hessian(data)))
-    cond = float(np.linalg.cond(soft_hessian(data)))
+    cond_s = float(np.linalg.cond(soft_hessian(data)))
+    cond = max(cond_h, cond_s)
     tol = max(1e-9, nv * np.finfo(float).eps * cond) if math.isfinite(cond) else 1e-9
-    return f"{tol:.2g}", (f"max(1e-9, NU eps cond(Hsoft)), NU = {nv}, cond(Hsoft) = {cond:.3g} (the QP's Hessian with "
-                          f"its soft rows' L2 penalty; cond(Hs) = {cond_h:.3g})")
+    which = "cond(Hsoft)" if cond_s >= cond_h else "cond(Hs)"
+    why = (f"max(1e-9, NU eps max(cond(Hs), cond(Hsoft))), NU = {nv}, {which} the larger: cond(Hs) = {cond_h:.3g}, "
+           f"cond(Hsoft) = {cond_s:.3g} (the QP's Hessian without and with its soft rows' L2 penalty)")
+    spread = float((getattr(data, "reals", None) or {}).get("spread_u", 0.0))
+    if 2.0 * spread > tol:
+        tol = 2.0 * spread
+        why = (f"twice the Python step's own spread {spread:.3g}: perturbed by 1e-15 in its measured states it "
+               f"moves u that far from its recording (above the QP's conditioning: {why})")
+    return f"{tol:.2g}", why
 
 
 def plan_tolerance(data: RowsExportData) -> tuple[str, str]:
@@ -139,6 +152,10 @@ def plan_tolerance(data: RowsExportData) -> tuple[str, str]:
     map, keeps :func:`rows_tolerance`. Returns the tolerance as C text and the reason.
     """
     tol, why = rows_tolerance(data)
+    spread = float((getattr(data, "reals", None) or {}).get("spread_plan", 0.0))
+    if 2.0 * spread > float(tol):
+        tol, why = f"{2.0 * spread:.2g}", (f"twice the Python step's own spread {spread:.3g} on the plan (perturbed by "
+                                           "1e-15 in its measured states)")
     lin_tol = (getattr(data, "reals", None) or {}).get("lin_tol")
     if lin_tol is None or not float(lin_tol) > float(tol):
         return tol, why
@@ -318,7 +335,9 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
               f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
               f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
               f"{tag}_a_W2, {tag}_a_p);\n")
-    new = (force_qp_new_call(data) + "\n" + rs_new +
+    box = (f"  if (fq && !flatmpc_force_qp_box(fq, {tag}_a_box_lo, {tag}_a_box_hi)) {{ /* the maps' box */\n"
+           "    flatmpc_force_qp_free(fq);\n    fq = NULL;\n  }\n")
+    new = (force_qp_new_call(data) + "\n" + box + rs_new +
            f"  cd = flatmpc_condense_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['Np']}, {z['nq']}, {z['nc']}, "
            f"{int(bool(cd['preview']))},\n      " + ", ".join(cargs) + ");")
     rows_args = (f"{z['nx']}, {z['nu']}, {z['n_dbar']}, {z['n_p']}, {z['Np']}, {z['nc']}, {z['n_stages']}, "

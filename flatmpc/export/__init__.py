@@ -47,7 +47,7 @@ from flatmpc.export.cgen import check_export_size, write_sources
 # through the re-exporting submodule, so that ``flatmpc.export.extract`` stays the function once that
 # submodule is imported (an import binds the submodule on the package; this import binds the name after it)
 from flatmpc.export.extract import ExportData, extract
-from flatmpc.export.replay import ExportedLibrary, Recording, compare, read_replay, record, write_replay
+from flatmpc.export.replay import ExportedLibrary, Recording, compare, read_replay, record, self_spread, write_replay
 from flatmpc.export.rows import RowsLibrary, RowsReplayComparison, compare_rows
 from flatmpc.simulation.files import check_output_dir
 
@@ -145,6 +145,16 @@ def export_mpc_df(controller: Any, out_dir: str | Path, *, experiment: Any = Non
     rec = sim = None
     if experiment is not None:
         rec, sim = record(experiment, controller, plan=rows)
+        if rows and getattr(controller, "linear", True):
+            # the Python step's own spread under rounding of its measurements, the replay tolerance's floor: measured
+            # on a twin, so that the exported controller keeps the recording's state and counters
+            from dataclasses import replace
+
+            twin = type(controller)(controller.system, controller.maps, replace(controller.options, engine="python"),
+                                    p=controller.p, name=controller.name)
+            base = rec if getattr(controller, "engine", "python") == "python" else None
+            su, sp = self_spread(twin, rec, float(controller.options.Ts), base=base)
+            data = replace(data, reals=MappingProxyType({**data.reals, "spread_u": su, "spread_plan": sp}))
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".partial_{os.getpid()}_", dir=out))

@@ -41,7 +41,7 @@ from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, DimensionError
 
 __all__ = ["ExportedLibrary", "Recording", "ReplayComparison", "compare", "read_replay", "record", "record_steps",
-           "write_replay"]
+           "self_spread", "write_replay"]
 
 _MAGIC, _VERSION, _VERSION_PLAN, _VERSION_REF = 7466.0, 1.0, 2.0, 3.0
 _FALLBACK = int(StepStatus.FALLBACK)
@@ -139,6 +139,34 @@ def record_steps(controller: Any, t: np.ndarray, x: np.ndarray, dbar: np.ndarray
         rec.step(float(t[k]), np.asarray(x[k], dtype=float), np.asarray(dbar[k], dtype=float),
                  np.asarray(preview[k], dtype=float))
     return _recording(rec, plan)
+
+
+def self_spread(controller: Any, rec: Recording, Ts: float, rel: float = 1e-15,
+                base: Recording | None = None) -> tuple[float, float]:
+    """How far a Python controller moves from itself when the measured states of ``rec`` are perturbed by
+    ``rel`` (relative): ``(max over steps and inputs of |du| / max(1, |u|), max over the plans of |dV| /
+    max(Dv, |V|))``, the metrics of :func:`flatmpc.export.rows.compare_rows`.
+
+    Two correct steps whose sums differ by rounding (the exported C and the Python step) move apart by as much
+    as this where the closed loop's QPs amplify rounding; the replay's tolerance takes it into account
+    (:func:`flatmpc.cgen.render_rows.rows_tolerance`). ``base``: this controller's own recording of ``rec``'s
+    inputs (``rec`` itself where ``controller`` recorded it), else stepped here first. Resets and steps
+    ``controller`` (open loop on the recording's dbar and preview; t = k Ts [s]).
+    """
+    t = np.arange(rec.n_steps) * float(Ts)
+    pv = rec.preview
+    if int(getattr(controller, "n_preview", 0) or 0) and pv.size:  # recorded flat per step: (n, Np n_dbar)
+        pv = pv.reshape(rec.n_steps, int(controller.n_preview), -1)
+    if base is None:
+        base = record_steps(controller, t, rec.x, rec.dbar, pv, plan=rec.plan is not None)
+    again = record_steps(controller, t, rec.x * (1.0 + rel), rec.dbar, pv, plan=rec.plan is not None)
+    rec = base
+    su = float(np.max(np.abs(again.u - rec.u) / np.maximum(1.0, np.abs(rec.u)), initial=0.0))
+    sp = 0.0
+    if rec.plan is not None:
+        scale = np.maximum(np.asarray(controller.Dv, dtype=float)[None, :], np.abs(rec.plan))
+        sp = float(np.max(np.abs(again.plan - rec.plan) / scale, initial=0.0))
+    return su, sp
 
 
 def _recording(rec: _Recorder, plan: bool) -> Recording:

@@ -17,7 +17,8 @@ Method
 3. ``z`` stacks ``y_i, ..., y_i^(r_i - 1)`` per output; ``v_i = y_i^(r_i)``; ``dbar`` stacks
    ``d, d', ..., d^(m)`` (derivative-major) with m the highest order that appears in z or v.
 4. ``from_flat`` inverts ``to_flat``: exactly when dz/dx does not depend on x (``"linear"``:
-   ``x = S(p) z + Dr(p) dbar``; ``"affine"``: coefficients depending on dbar), otherwise
+   ``x = S(p) z + Dr(p) dbar + x0(p)``, x0 a constant offset such as an ambient temperature's;
+   ``"affine"``: coefficients depending on dbar), otherwise
    (``"nonlinear"``) block by block in block-triangular order (:mod:`flatmpc.flatness.inverse`:
    linear blocks exactly, scalar blocks by a bracketed Newton written as SX, other blocks by
    Newton along a homotopy from the box's centre). ``input_map`` solves ``y^(r)(x, u, dbar) = v``
@@ -309,15 +310,10 @@ def _box(names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> t
     return lo, hi, 0.5 * (lo + hi)
 
 
-def _affine_reason(coefficients_vary: bool, g0: ca.SX, system: FlatSystem) -> str:
-    """Why an exactly solved state map is not ``x = S z + Dr dbar``: coefficients that depend on dbar, or an
-    offset ``g(0, p)`` at the default parameters (a constant term of the dynamics, e.g. an ambient temperature)."""
-    if coefficients_vary:
-        return "with coefficients that depend on dbar"
-    val = np.asarray(ca.Function("g0", [system.p], [ca.densify(g0)])(system.p_default), dtype=float).ravel()
-    return (f"with the constant offset g(0, p) = [{', '.join(f'{v:.4g}' for v in val)}] (a constant term of the "
-            "dynamics at dbar = 0, e.g. an ambient temperature), not x = S z + Dr dbar, so MPC-DF treats it as a "
-            "nonlinear state map")
+def _offset_text(x0: ca.SX, system: FlatSystem) -> str:
+    """The state map's offset x0(p) at the default parameters, as a comma-separated list."""
+    val = np.asarray(ca.Function("x0", [system.p], [ca.densify(x0)])(system.p_default), dtype=float).ravel()
+    return ", ".join(f"{v:.4g}" for v in val)
 
 
 def _state_map(
@@ -342,15 +338,21 @@ def _state_map(
         from_flat = ca.Function(name, [z_sym, dbar, p], [x_expr], ["z", "dbar", "p"], ["x"])
         g0 = ca.substitute(g, dbar, ca.SX.zeros(dbar.numel()))
         coefficients_vary = bool(ca.depends_on(ca.vertcat(ca.vec(Jx), ca.vec(Jd)), xd))
-        if not coefficients_vary and _zero_by_value(g0, system):
+        if not coefficients_vary:
             S = ca.solve(Jx, ca.SX.eye(system.nx))
-            lin = ca.Function(
-                f"{system.name}_linear_state_map", [p], [ca.simplify(S), ca.simplify(-S @ Jd)], ["p"], ["S", "Dr"]
-            )
-            return "linear", from_flat, lin, "exact: x = S z + Dr dbar with S = (dz/dx)^-1, Dr = -S dz/ddbar.", True
+            x0 = ca.simplify(-ca.mtimes(S, g0))
+            lin = ca.Function(f"{system.name}_linear_state_map", [p], [ca.simplify(S), ca.simplify(-S @ Jd), x0],
+                              ["p"], ["S", "Dr", "x0"])
+            if _zero_by_value(g0, system):
+                return "linear", from_flat, lin, "exact: x = S z + Dr dbar with S = (dz/dx)^-1, Dr = -S dz/ddbar.", True
+            return "linear", from_flat, lin, (
+                "exact: x = S z + Dr dbar + x0 with S = (dz/dx)^-1, Dr = -S dz/ddbar and the constant offset "
+                f"x0 = -S g(0, p) = [{_offset_text(x0, system)}] (a constant term of the dynamics, e.g. an ambient "
+                "temperature: z = 0 is x = x0)."), True
         note = ("exact: dz/dx does not depend on x, x = (dz/dx)^-1 (z - g(dbar, p)), "
-                "g = to_flat(x_c, dbar, p) - (dz/dx) x_c (x_c the box's centre), ")
-        return "affine", from_flat, None, note + _affine_reason(coefficients_vary, g0, system) + ".", True
+                "g = to_flat(x_c, dbar, p) - (dz/dx) x_c (x_c the box's centre), with coefficients that depend on "
+                "dbar, not x = S z + Dr dbar + x0, so MPC-DF treats it as a nonlinear state map.")
+        return "affine", from_flat, None, note, True
     lo, hi, nom = _box(system.state_names, ranges)
     inv = solve_equations(z_expr - z_sym, x, [z_sym, dbar, p], ["z", "dbar", "p"], lo, hi, nom, name, "x")
     note = f"{inv.method} of to_flat(x, dbar, p) = z; NaN where it finds no solution."

@@ -46,9 +46,9 @@ MapKind = Literal["linear", "affine", "nonlinear"]
 """How a map is inverted.
 
 ``"linear"``: linear in the knowns with constant (parameter-only) matrices, exposed as numpy
-arrays (state map: exactly ``x = S(p) z + Dr(p) dbar``, no offset);
-``"affine"``: affine in the unknown with coefficients depending on x or dbar (or a nonzero
-offset), solved exactly;
+arrays (state map: exactly ``x = S(p) z + Dr(p) dbar + x0(p)``, x0 a constant offset, zero
+unless the dynamics have a constant term such as an ambient temperature's heat flow);
+``"affine"``: affine in the unknown with coefficients depending on x or dbar, solved exactly;
 ``"nonlinear"``: solved by a CasADi Newton rootfinder (``RuntimeError`` from CasADi when Newton
 does not converge; :meth:`FlatnessMaps.linearize_state_map` turns it into ``SolverError``).
 """
@@ -94,7 +94,8 @@ class FlatnessMaps:
     decoupling : casadi.Function or None
         ``decoupling(x, u, dbar, p) -> Bdec``, the decoupling matrix dv/du, shape (nu, nu).
     linear_state_map : casadi.Function or None
-        ``linear_state_map(p) -> (S, Dr)`` when ``state_map_kind == "linear"``, else None.
+        ``linear_state_map(p) -> (S, Dr, x0)`` when ``state_map_kind == "linear"`` (``x0`` may be
+        absent from a hand-built Function: zero), else None.
     from_flat_linearization : casadi.Function or None
         ``from_flat_linearization(z, dbar, p) -> (x, S, Dr)``: from_flat and its Jacobians
         with respect to z and dbar (any kind; implicit-function derivatives for the rootfinder).
@@ -194,10 +195,11 @@ class FlatnessMaps:
         return arr.reshape(-1).copy()
 
     def state_map_matrices(self, p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """S and Dr of the linear state map ``x = S z + Dr dbar`` at parameters p.
+        """S and Dr of the linear state map ``x = S z + Dr dbar + x0`` at parameters p.
 
         Only for ``state_map_kind == "linear"`` (for the quarter car these are the paper's S and
-        Dr, with Dr's columns ordered as dbar).
+        Dr, with Dr's columns ordered as dbar). The offset x0 is :meth:`state_map_offset` (zero
+        for the quarter car).
 
         Parameters
         ----------
@@ -217,7 +219,7 @@ class FlatnessMaps:
             ``p`` has the wrong shape.
         """
         if self.state_map_kind != "linear" or self.linear_state_map is None:
-            why = {"affine": "its coefficients depend on dbar, or it has a constant offset: " + self.state_map_note,
+            why = {"affine": "its coefficients depend on dbar: " + self.state_map_note,
                    "nonlinear": "x depends nonlinearly on z"}.get(
                 self.state_map_kind, "no linear_state_map Function is attached"
             )
@@ -227,6 +229,35 @@ class FlatnessMaps:
             )
         out = self.linear_state_map(p=self._p(p))
         return np.array(out["S"], dtype=float), np.array(out["Dr"], dtype=float).reshape(self.nz, self.n_dbar)
+
+    def state_map_offset(self, p: np.ndarray | None = None) -> np.ndarray:
+        """The constant offset x0 of the linear state map ``x = S z + Dr dbar + x0`` at parameters p.
+
+        Zero unless the dynamics have a constant term at dbar = 0 (an ambient temperature's heat flow, a
+        weight): then z = 0 is the state x0, not x = 0.
+
+        Parameters
+        ----------
+        p : numpy.ndarray, shape (np,), optional
+            Parameters (default :attr:`FlatSystem.p_default`).
+
+        Returns
+        -------
+        x0 : numpy.ndarray, shape (nx,)
+            [unit(x)]
+
+        Raises
+        ------
+        ConfigurationError
+            The state map is not linear (see :meth:`state_map_matrices`).
+        DimensionError
+            ``p`` has the wrong shape.
+        """
+        self.state_map_matrices(p)  # the same checks and messages
+        lin = self.linear_state_map
+        if lin is None or "x0" not in lin.name_out():
+            return np.zeros(self.nz)
+        return np.array(lin(p=self._p(p))["x0"], dtype=float).reshape(self.nz)
 
     def linearize_state_map(
         self, z: np.ndarray, dbar: np.ndarray, p: np.ndarray | None = None

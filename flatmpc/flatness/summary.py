@@ -209,9 +209,13 @@ def render_summary(maps: FlatnessMaps, x_op: np.ndarray | None = None, x_op_labe
     lines.append(f"  {maps.state_map_note}")
     if maps.state_map_kind == "linear":
         S, Dr = maps.state_map_matrices()
-        lines.append("  at the default parameters, x = S z + Dr dbar with")
+        x0 = maps.state_map_offset()
+        offset = bool(np.any(x0 != 0.0))
+        lines.append(f"  at the default parameters, x = S z + Dr dbar{' + x0' if offset else ''} with")
         lines.append("  S =")
         lines.append(_matrix(S, "    "))
+        if offset:
+            lines.append(f"  x0 = [{', '.join(f'{v:.6g}' for v in x0)}]")
         if maps.n_dbar:
             lines.append(f"  Dr (columns {', '.join(maps.dbar_names)}) =")
             lines.append(_matrix(Dr, "    "))

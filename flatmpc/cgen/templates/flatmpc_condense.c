@@ -37,15 +37,18 @@
 #else
 #define CD_NB(k) ((k)->nb)
 #endif
+#define CD_REBALANCE_GAIN 1024.0 /* hold_expm.REBALANCE_GAIN: a re-balancing taken where it saves ten doublings */
 #define CD_MAX_SQUARINGS 1100 /* beyond it the exponential overflows anyway (and is refused as not finite) */
 
 struct flatmpc_condense {
   int nx, nu, nb, Np, NU, nq, nc, preview, msym; /* msym: every Mg_i symmetric (then Mh_i = Mg_i) */
   double Ts, cost;
-  double *A, *B, *d, *S, *Dr, *Q3, *R, *Cz, *Cv, *Cd, *q0, *Wq, *W1, *W2, *Dv, *a, *rs;
+  double *A, *B, *d, *S, *Dr, *Q3, *R, *Cz, *Cv, *Cd, *q0, *Wq, *W1, *W2, *Dv, *a, *rs, *xc;
+  int has_xc; /* xc not all zero: gx_i = S' Q3_i' xc (Np*nx) enters g0 */
+  double* gx;
   double inv_fact[CD_DEGREE + 4];
   /* the hold's work: nx x nx matrices, and two nx x nu */
-  double *M, *Y, *P0, *P1, *P2, *P3, *Q0, *Q1, *Q2, *Q3w, *T1, *T2;
+  double *M, *Y, *ds, *fb, *P0, *P1, *P2, *P3, *Q0, *Q1, *Q2, *Q3w, *T1, *T2;
   /* the condensing's work */
   double *QW, *SPhi, *H, *F, *G, *Gd, *g0, *Lam, *Lnext, *L1, *L2, *LT1, *LT2;
   /* the last _hold's factors E1_i = Th1_i Kdh_i, E2_i = Th2_i Kdh_i (Th: nx x nu per stage), for _run_held */
@@ -71,7 +74,8 @@ void flatmpc_condense_free(flatmpc_condense_t* k) {
   if (!k) return;
   free(k->A); free(k->B); free(k->d); free(k->S); free(k->Dr); free(k->Q3); free(k->R); free(k->Cz); free(k->Cv);
   free(k->Cd); free(k->q0); free(k->Wq); free(k->W1); free(k->W2); free(k->Dv); free(k->a); free(k->rs);
-  free(k->M); free(k->Y); free(k->P0); free(k->P1); free(k->P2); free(k->P3); free(k->Q0); free(k->Q1);
+  free(k->xc); free(k->gx);
+  free(k->M); free(k->Y); free(k->ds); free(k->fb); free(k->P0); free(k->P1); free(k->P2); free(k->P3); free(k->Q0); free(k->Q1);
   free(k->Q2); free(k->Q3w); free(k->T1); free(k->T2);
   free(k->Mg); free(k->Mh); free(k->MD); free(k->Vz); free(k->Vd); free(k->Nh); free(k->Rh); free(k->gz);
   free(k->gv);
@@ -105,6 +109,7 @@ static void cd_stage_costs(flatmpc_condense_t* k) {
     const double* Q = k->Q3 + i * n2;
     cd_quad(nx, nx, nx, k->S, Q, k->S, Mg);
     cd_quad(nx, nx, nb, k->S, Q, k->Dr, MD);
+    if (k->has_xc) cd_quad(nx, nx, 1, k->S, Q, k->xc, k->gx + (long)i * nx);
     if (i + 1 < Np && nq) {
       cd_quad(nq, nx, nx, k->Cz, k->Wq, k->Cz, Mg);
       if (cd) cd_quad(nq, nx, nb, k->Cz, k->Wq, k->Cd, MD);
@@ -140,7 +145,8 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
                                          const double* S, const double* Dr, const double* Q3, const double* R,
                                          const double* Cz, const double* Cv, const double* Cd, const double* q0,
                                          const double* Wq, const double* W1, const double* W2, const double* Dv,
-                                         double cost_scale, const double* a, const double* rs) {
+                                         double cost_scale, const double* a, const double* rs,
+                                         const double* xc) {
   int ok = 1, j, NU = Np * nu;
   long n2 = (long)nx * nx;
   flatmpc_condense_t* k = calloc(1, sizeof(flatmpc_condense_t));
@@ -166,7 +172,12 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
   k->Dv = cd_copy(Dv, NU, &ok);
   k->a = cd_copy(a, (long)nc * nx, &ok);
   k->rs = cd_copy(rs, (long)Np * nc, &ok);
+  k->xc = cd_copy(xc, nx, &ok);
+  k->gx = cd_copy(NULL, (long)Np * nx, &ok);
+  for (j = 0; ok && j < nx; j++)
+    if (k->xc[j] != 0.0) k->has_xc = 1;
   k->M = cd_copy(NULL, n2, &ok); k->Y = cd_copy(NULL, n2, &ok);
+  k->ds = cd_copy(NULL, nx, &ok); k->fb = cd_copy(NULL, nx, &ok);
   k->P0 = cd_copy(NULL, n2, &ok); k->P1 = cd_copy(NULL, n2, &ok);
   k->P2 = cd_copy(NULL, n2, &ok); k->P3 = cd_copy(NULL, n2, &ok);
   k->Q0 = cd_copy(NULL, n2, &ok); k->Q1 = cd_copy(NULL, n2, &ok);
@@ -215,6 +226,47 @@ CD_HOT static inline void cd_mm(const int n, const double* X, const double* Y, d
       const double x = X[(long)i * n + l];
       const double* y = Y + (long)l * n;
       for (j = 0; j < n; j++) c[j] += x * y[j];
+    }
+  }
+}
+
+/* the largest column 1-norm of Y (n x n) */
+CD_HOT static double cd_norm1(const int n, const double* Y) {
+  int i, j;
+  double norm = 0.0;
+  for (j = 0; j < n; j++) {
+    double c = 0.0;
+    for (i = 0; i < n; i++) c += fabs(Y[(long)i * n + j]);
+    if (c > norm) norm = c;
+  }
+  return norm;
+}
+
+/* Y <- F^-1 Y F in place, F = diag(f) powers of two (f starts at ones): Parlett and Reinsch's iteration on each
+ * row's off-diagonal 1-norm against its column's, as hold_expm.balance_powers_of_two (exact in floating point) */
+static void cd_balance(const int n, double* Y, double* f) {
+  int i, j, sweep, moved = 1;
+  for (sweep = 0; sweep < 30 && moved; sweep++) {
+    moved = 0;
+    for (i = 0; i < n; i++) {
+      double c = 0.0, r = 0.0, g;
+      int e;
+      for (j = 0; j < n; j++)
+        if (j != i) {
+          c += fabs(Y[(long)j * n + i]);
+          r += fabs(Y[(long)i * n + j]);
+        }
+      if (!(c > 0.0 && r > 0.0) || !(c - c == 0.0) || !(r - r == 0.0)) continue;
+      e = (int)lround(0.5 * log2(r / c));
+      if (e == 0) continue;
+      g = ldexp(1.0, e);
+      if (!(c * g + r / g < 0.95 * (c + r))) continue;
+      for (j = 0; j < n; j++) {
+        Y[(long)j * n + i] *= g;
+        Y[(long)i * n + j] /= g;
+      }
+      f[i] *= g;
+      moved = 1;
     }
   }
 }
@@ -305,6 +357,22 @@ CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const d
         for (u = 0; u < nu; u++) m += k->B[(long)r * nu + u] * Ki[(long)u * nx + c];
         k->Y[(long)r * nx + c] = m * Ts * d[c] / d[r];
       }
+    /* the constructed balancing can be far off at the plan's K (a valve's feedback 1e4 where it was chosen at
+     * 1e2: balanced norms of 1e13 for an exponential near the identity, and the doublings then amplify the
+     * rounding): the stage re-balanced where that lowers the norm the doublings cover by CD_REBALANCE_GAIN */
+    for (r = 0; r < nx; r++) k->ds[r] = d[r];
+    {
+      const double norm = cd_norm1(nx, k->Y);
+      if (norm > 1.0 && norm - norm == 0.0) {
+        memcpy(k->M, k->Y, sizeof(double) * n2);
+        for (r = 0; r < nx; r++) k->fb[r] = 1.0;
+        cd_balance(nx, k->M, k->fb);
+        if (cd_norm1(nx, k->M) * CD_REBALANCE_GAIN < norm) {
+          memcpy(k->Y, k->M, sizeof(double) * n2);
+          for (r = 0; r < nx; r++) k->ds[r] = d[r] * k->fb[r];
+        }
+      }
+    }
     s = cd_phis(k, k->Y);
     if (s < 0) {
       ok = 0;
@@ -314,7 +382,7 @@ CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const d
     /* back to the chain's units: phi_k(X) = D phi_k(Y) D^-1 */
     for (r = 0; r < nx; r++)
       for (c = 0; c < nx; c++) {
-        const double f = d[r] / d[c];
+        const double f = k->ds[r] / k->ds[c];
         k->P1[(long)r * nx + c] *= f;
         k->P2[(long)r * nx + c] *= f;
         k->P3[(long)r * nx + c] *= f;
@@ -455,6 +523,12 @@ CD_HOT static int cd_run(flatmpc_condense_t* k, const double* Ad, const double* 
         for (c = 0; c < nb; c++) gg[c] += x * MD[(long)r * nb + c];
       }
     }
+    if (k->has_xc) /* x_(i+1) = S Z_i + Dr dbar_(i+1) + xc: g0 += Psi_i' S' Q3_i' xc */
+      for (m = 0; m < ci; m++) {
+        double sg = 0.0;
+        for (r = 0; r < nx; r++) sg += Psii[(long)r * NU + m] * k->gx[(long)i * nx + r];
+        g0[m] += sg;
+      }
     if (nq && i + 1 < Np) { /* q_(i+1) = Cz Z_i + Cv v_(i+1) (+ Cd dbar_(i+1) + q0) */
       const int v = (i + 1) * nu;
       for (q = 0; q < nu; q++) {

@@ -28,13 +28,15 @@ typedef struct flatmpc_condense flatmpc_condense_t;
  * and the Cd terms then enter); the chain A (nx*nx), B (nx*nu), the balancing d (nx), Ts [s]; S (nx*nx),
  * Dr (nx*nb), the stage weights Q3 (Np*nx*nx), R (nu*nu), Cz (nq*nx), Cv (nq*nu), Cd (nq*nb), q0 (nq),
  * Wq (nq*nq), the drift windows W1, W2 (Np*(Np+1)), Dv (NU), cost_scale, the constraints a (nc*nx) and
- * the rows' scale rs (Np*nc). NULL: out of memory. */
+ * the rows' scale rs (Np*nc), the cost's state offset xc (nx: x = S z + Dr dbar + xc in x' Q x, a linear state
+ * map's constant offset; zeros for none). NULL: out of memory. */
 flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq, int nc, int preview,
                                          const double* A, const double* B, const double* d, double Ts,
                                          const double* S, const double* Dr, const double* Q3, const double* R,
                                          const double* Cz, const double* Cv, const double* Cd, const double* q0,
                                          const double* Wq, const double* W1, const double* W2, const double* Dv,
-                                         double cost_scale, const double* a, const double* rs);
+                                         double cost_scale, const double* a, const double* rs,
+                                         const double* xc);
 
 /* The stage hold for K, Kd (header comment). Returns 1 when Ad and Bd are finite (0: the outputs are not
  * to be used); *squarings: the largest stage's doublings. */

@@ -23,6 +23,7 @@ struct flatmpc_force_qp {
   double relin_tol, primal_tol;
   int exact_skip; /* 1: a re-solve whose point is known (fqp_rows_inactive, fqp_inputs_within_limits) is skipped */
   double *umin, *umax, *Dv, *fscale, *p;
+  double *xlo, *xhi; /* the maps' box (flatmpc_force_qp_box), NULL: none */
   double *X, *V, *D, *U, *Jx, *Jv;     /* the generated function's inputs and outputs */
   const double** arg;
   double** res;
@@ -51,7 +52,7 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
                    (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
                    (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
                    (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
-                   (void**)&k->qlam, (void**)&k->qsense};
+                   (void**)&k->qlam, (void**)&k->qsense, (void**)&k->xlo, (void**)&k->xhi};
   size_t i;
   if (!k) return;
   flatmpc_softqp_free(&k->qp);
@@ -111,6 +112,17 @@ static void fqp_base(const double* W, int rows, int cols, const double* v, const
   }
 }
 
+/* 1 when the input map and its Jacobians are finite on stage i (rows._stages_not_finite; the stages are
+ * columns of U (nu, Np), Jx (nu, nx Np) and Jv (nu, nu Np), column-major). */
+static int fqp_stage_finite(const flatmpc_force_qp_t* k, int i) {
+  long j, nu = k->nu, nx = k->nx;
+  double s = 0.0;
+  for (j = 0; j < nu; j++) s += k->U[(long)i * nu + j] - k->U[(long)i * nu + j];
+  for (j = 0; j < nu * nx; j++) s += k->Jx[(long)i * nu * nx + j] - k->Jx[(long)i * nu * nx + j];
+  for (j = 0; j < nu * nu; j++) s += k->Jv[(long)i * nu * nu + j] - k->Jv[(long)i * nu * nu + j];
+  return s == 0.0;
+}
+
 /* The input map and its Jacobians along k->Vlin (rows._input_linearization): k->U, k->Jx, k->Jv. */
 static void fqp_alpha(flatmpc_force_qp_t* k, const double* x) {
   int nx = k->nx, NU = k->NU, Np = k->Np;
@@ -126,6 +138,20 @@ static void fqp_alpha(flatmpc_force_qp_t* k, const double* x) {
   k->res[1] = k->Jx;
   k->res[2] = k->Jv;
   flatmpc_rows_alpha(k->arg, k->res, k->iw, k->w, 0);
+  if (k->xlo) { /* a stage with actuator rows not finite: its states clipped to the maps' box, evaluated again */
+    int i, a, moved = 0;
+    for (i = 0; i < k->nK; i++) {
+      if (fqp_stage_finite(k, i)) continue;
+      for (a = 0; a < nx; a++) {
+        double v = k->X[(long)i * nx + a];
+        if (v < k->xlo[a]) v = k->xlo[a];
+        if (v > k->xhi[a]) v = k->xhi[a];
+        if (v != k->X[(long)i * nx + a]) moved = 1;
+        k->X[(long)i * nx + a] = v;
+      }
+    }
+    if (moved) flatmpc_rows_alpha(k->arg, k->res, k->iw, k->w, 0);
+  }
 }
 
 /* 1 when the inputs k->U of the stages with actuator rows are within their limits (rows._inputs_within_limits). */
@@ -366,6 +392,25 @@ void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const doub
 void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) { flatmpc_softqp_setup(&k->qp, k->sq, k->sh); }
 
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on) { k->exact_skip = on != 0; }
+
+int flatmpc_force_qp_box(flatmpc_force_qp_t* k, const double* lo, const double* hi) {
+  int ok = 1, a;
+  free(k->xlo);
+  free(k->xhi);
+  k->xlo = fqp_alloc(k->nx, sizeof(double), &ok);
+  k->xhi = fqp_alloc(k->nx, sizeof(double), &ok);
+  if (!ok) {
+    free(k->xlo);
+    free(k->xhi);
+    k->xlo = k->xhi = NULL;
+    return 0;
+  }
+  for (a = 0; a < k->nx; a++) {
+    k->xlo[a] = lo[a];
+    k->xhi[a] = hi[a];
+  }
+  return 1;
+}
 
 void flatmpc_force_qp_keep_rows(flatmpc_force_qp_t* k, int on) { k->qp.keep_rows = on != 0; }
 

@@ -70,4 +70,9 @@ void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const doub
 void flatmpc_force_qp_cold(flatmpc_force_qp_t* k);
 void flatmpc_force_qp_free(flatmpc_force_qp_t* k);
 
+/* The maps' verified box lo, hi (nx each, copied; once, at setup): where the input map or its Jacobians are not
+ * finite at the stages' predicted states, they are evaluated again at the states clipped to it
+ * (rows._input_linearization). Without a call: no box. Returns 0 when memory ran out. */
+int flatmpc_force_qp_box(flatmpc_force_qp_t* k, const double* lo, const double* hi);
+
 #endif

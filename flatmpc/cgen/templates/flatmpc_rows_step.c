@@ -297,7 +297,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   for (i = 0; i + 1 < Np; i++)
     for (a = 0; a < nx; a++) {
       double s = 0.0;
-      for (b = 0; b < nx; b++) s += S[a * nx + b] * k->Zm[i * nx + b];
+      for (b = 0; b < nx; b++) s += S[a * nx + b] * (k->Zm[i * nx + b] - k->f[F_Z0][b]); /* x = S (z - z0) + Dr dbar */
       for (b = 0; b < nb; b++) s += Dr[a * nb + b] * k->Dall[(i + 1) * nb + b];
       k->X[(i + 1) * nx + a] = s;
     }
@@ -425,7 +425,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
     for (b = 0; b < nx; b++) { /* Phi_i z, once per stage */
       double pz = 0.0;
       for (c = 0; c < nx; c++) pz += k->f[F_PHI][((long)i * nx + b) * nx + c] * z[c];
-      k->pz[b] = pz;
+      k->pz[b] = pz - k->f[F_Z0][b]; /* x = S (z - z0) + Dr dbar: the state map's offset */
     }
     for (a = 0; a < nx; a++) {
       double s = 0.0;

@@ -128,7 +128,7 @@ def condense_constants(c: Any) -> dict[str, Any]:
             "Dr": cost_disturbance_map(c.ocp, c.Dr), "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd,
             "q0": c.q0, "Wq": c.Wq,
             "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": c._a,
-            "rs": np.array(c._row_scale[:nr], dtype=float)}
+            "rs": np.array(c._row_scale[:nr], dtype=float), "xc": np.asarray(c.ocp.cost_offset, dtype=float)}
 
 
 def _input_map_screened(c: Any) -> ca.Function:
@@ -164,7 +164,7 @@ class RowsEngine:
         force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": c._soft_mask,
                  "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
                  "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
-                 "iter_limit": s.max_iter}
+                 "iter_limit": s.max_iter, "x_lo": c._x_lo, "x_hi": c._x_hi}
         residual = None if fixed else {
             "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
             "hermite_orders": c._d_orders if c._hermite else 0, "Ts": o.Ts, "M": c.M,

@@ -113,6 +113,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         if self.linear:
             self.M, self.N, self.z_offset = prob.M, prob.N, prob.z_offset
             self._has_offset = bool(np.any(self.z_offset != 0.0))
+            self._x_off = -(self.S @ self.z_offset)  # x = S (z - z0) + Dr dbar: the state at z = 0, dbar = 0
         self.terminal_cost, self.horizon_radius, self.terminal_rho = (prob.terminal_cost, prob.horizon_radius,
                                                                       prob.terminal_rho)
         self.Qf, self.Qbar, self._Q3 = prob.Qf, prob.Qbar, prob.Q3

@@ -19,9 +19,11 @@ library serves every controller of that structure. Per re-discretization::
 equal to ``discretize_feedback(maps, Ts, K, Kd)`` (scipy's expm) to rounding (tests: 1e-12 relative
 to each array's largest entry): one FastFunction call and a few numpy reshapes. Guard: when some
 stage's balanced ``||G Ts||_1`` (an output of the same call) exceeds what s squarings cover
-(``THETA_13 2^s``; the plan's K moved far from K0), the call is repeated at ``h = Ts / 2^j`` and the
-stack squared j more times in numpy, so the result keeps the approximant's accuracy whatever K
-(``n_extra_squarings`` counts those calls).
+(``THETA_13 2^s``; the plan's K moved far from K0), the generator is first re-balanced at the plan's K where
+that lowers the norm by :data:`REBALANCE_GAIN` (``rebalance=True``; a valve whose position gain went from 0
+to 1e4: balanced norm 1e13 for an exponential near the identity; ``n_rebalanced`` counts them); where the
+norm still exceeds it, the call is repeated at ``h = Ts / 2^j`` and the stack squared j more times in numpy,
+so the result keeps the approximant's accuracy whatever K (``n_extra_squarings`` counts those calls).
 
 Cost (quarter car, ``highway_bump``, Np = 20, n = 11 per stage, measured 2026-12-23 on the shared
 2-core machine at load 4-7): the call 57-77 us compiled, ``discretize`` about 110 us; scipy's
@@ -40,7 +42,8 @@ from flatmpc.compiled.fast import FastFunction, FastMode
 from flatmpc.controllers.mpc_df.hold import HoldDiscretization, hold_from_exponential, hold_generator
 from flatmpc.flatness.maps import FlatnessMaps
 
-__all__ = ["PADE_13", "SQUARING_MARGIN", "THETA_13", "HoldExponential", "balancing", "pade_expm", "squarings_for"]
+__all__ = ["PADE_13", "REBALANCE_GAIN", "SQUARING_MARGIN", "THETA_13", "HoldExponential", "balance_powers_of_two",
+           "balancing", "pade_expm", "squarings_for"]
 
 THETA_13 = 5.371920351148152
 """Largest ``||X||_1`` for which the [13/13] Pade approximant of e^X is accurate to double precision
@@ -50,6 +53,11 @@ PADE_13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353
            129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0, 40840800.0,
            960960.0, 16380.0, 182.0, 1.0)
 """Coefficients b_0..b_13 of the [13/13] Pade approximant's numerator (the denominator's alternate sign)."""
+
+REBALANCE_GAIN = 1024.0
+"""A re-balancing at the plan's K is taken where it lowers the largest balanced norm by at least this factor
+(ten squarings fewer): a balancing far off, not the rounding-level choice between two good ones (the C
+condensing's hold, ``flatmpc_condense.c``, uses the same factor per stage)."""
 
 SQUARING_MARGIN = 4.0
 """The norm the generated squarings cover, as a multiple of the largest constructed stage's balanced
@@ -80,6 +88,36 @@ def squarings_for(norm: float, margin: float = SQUARING_MARGIN) -> int:
     return max(0, math.ceil(math.log2(x))) if x > 1.0 else 0
 
 
+def balance_powers_of_two(G: np.ndarray, d0: np.ndarray | None = None, sweeps: int = 30) -> np.ndarray:
+    """Powers of two f (n,) that balance ``D0^-1 G D0`` further (``D = D0 diag(f)``; Parlett and Reinsch's
+    iteration on the 1-norms of each row against its column, LAPACK's gebal without permutation, in numpy: the
+    step's re-balancing, where scipy is not called). Exact in floating point, as :func:`balancing`."""
+    M = np.abs(np.asarray(G, dtype=float))
+    if d0 is not None:
+        M = M * (d0[None, :] / d0[:, None])
+    n = M.shape[0]
+    f = np.ones(n)
+    np.fill_diagonal(M, 0.0)
+    for _ in range(sweeps):
+        moved = False
+        for i in range(n):
+            c, r = float(np.sum(M[:, i])), float(np.sum(M[i, :]))
+            if not (c > 0.0 and r > 0.0 and np.isfinite(c) and np.isfinite(r)):
+                continue
+            e = round(0.5 * math.log2(r / c))  # column times 2^e, row divided: c 2^e = r 2^-e
+            if e == 0:
+                continue
+            g = 2.0**e
+            if c * g + r / g < 0.95 * (c + r):
+                M[:, i] *= g
+                M[i, :] /= g
+                f[i] *= g
+                moved = True
+        if not moved:
+            break
+    return f
+
+
 def balancing(G: np.ndarray) -> np.ndarray:
     """Powers of two d (n,) that balance G's rows against its columns (``D^-1 G D``, D = diag(d); LAPACK's
     gebal without permutation). Exact in floating point: ``e^G = D e^(D^-1 G D) D^-1`` to the last bit of
@@ -108,10 +146,12 @@ class HoldExponential:
         The FastFunction mode.
     squarings : int, optional
         Override the number of generated squarings (tests: the guard's path).
+    rebalance : bool
+        Whether the guard re-balances at the plan's K (:data:`REBALANCE_GAIN`) before it squares more.
     """
 
     def __init__(self, maps: FlatnessMaps, Ts: float, K0: np.ndarray, n_stages: int, mode: FastMode = "auto",
-                 squarings: int | None = None, lazy: bool = False) -> None:
+                 squarings: int | None = None, lazy: bool = False, rebalance: bool = True) -> None:
         A, B = np.asarray(maps.A, dtype=float), np.asarray(maps.B, dtype=float)
         nz, nu = B.shape
         self.A, self.B, self.Ts, self.nz, self.nu, self.n_stages = A, B, float(Ts), nz, nu, int(n_stages)
@@ -121,17 +161,16 @@ class HoldExponential:
         G0 = hold_generator(A, B, Ts)
         Gk = G0.copy()
         Gk[:nz, :nz] = A + B @ K0[0]
+        self._G0, self.rebalance = G0, bool(rebalance)
         d = balancing(Gk * self.Ts)
-        self._scale = d[None, :] / d[:, None]  # (D^-1 X D)_ij = X_ij d_j / d_i
-        self._unscale = d[:, None] / d[None, :]
-        self._col_const = self.Ts * np.sum(np.abs(G0 * self._scale), axis=0)  # M's block is zero in G0
-        self._const_max = float(np.max(self._col_const[nz:], initial=0.0))
-        self._scale_M = self.Ts * self._scale[:nz, :nz]
+        self._set_balancing(d)
         self.squarings = squarings_for(float(np.max(self.norms(K0)))) if squarings is None else int(squarings)
         self.limit = THETA_13 * 2.0**self.squarings
         """Largest balanced stage norm ``||D^-1 G Ts D||_1`` the generated squarings cover."""
         self.n_extra_squarings = 0
         """Calls that squared in numpy beyond the generated squarings (module docstring)."""
+        self.n_rebalanced = 0
+        """Calls that re-balanced the generator at the plan's K (module docstring's guard)."""
         # the chain's structure is compiled in, its numbers (K, Kd, h, 1 / Ts and the balancing d) are inputs:
         # one cached library serves every controller of that structure
         Ks, Kds, h = ca.SX.sym("K", nu, nz), ca.SX.sym("Kd", nu, nb), ca.SX.sym("h")
@@ -161,6 +200,36 @@ class HoldExponential:
         self._ff = FastFunction(f, mode=mode, lazy=lazy)
         self._ff.arg["rate"][:] = 1.0 / self.Ts
         self._ff.arg["d"][:] = d
+
+    def _set_balancing(self, d: np.ndarray) -> None:
+        """Take the powers of two d (n,) as the balancing: the scales of :meth:`norms` and of the unbalancing."""
+        self._d = d = np.asarray(d, dtype=float)
+        self._scale = d[None, :] / d[:, None]  # (D^-1 X D)_ij = X_ij d_j / d_i
+        self._unscale = d[:, None] / d[None, :]
+        self._col_const = self.Ts * np.sum(np.abs(self._G0 * self._scale), axis=0)  # M's block is zero in G0
+        self._const_max = float(np.max(self._col_const[self.nz :], initial=0.0))
+        self._scale_M = self.Ts * self._scale[: self.nz, : self.nz]
+        ff = getattr(self, "_ff", None)
+        if ff is not None:
+            ff.arg["d"][:] = d
+
+    def _rebalance(self, K: np.ndarray, worst: float) -> float:
+        """Re-balance the generator at the stage of K (n_stages, nu, nz) with the largest balanced norm when
+        that lowers the largest norm by REBALANCE_GAIN (the plan's K far from the constructed one: a valve's
+        position gain 1e4 where the constructed balancing was chosen at 0 gives balanced norms of 1e13 for an
+        exponential near the identity, and the squarings then amplify the rounding to overflow); returns the
+        largest balanced norm of the balancing kept."""
+        old = self._d
+        i = int(np.argmax(self.norms(K)))
+        G = self._G0.copy()
+        G[: self.nz, : self.nz] = self.A + self.B @ K[i]
+        self._set_balancing(old * balance_powers_of_two(G * self.Ts, old))
+        new = float(np.max(self.norms(K)))
+        if not new * REBALANCE_GAIN < worst:
+            self._set_balancing(old)
+            return worst
+        self.n_rebalanced += 1
+        return new
 
     @property
     def mode(self) -> str:
@@ -194,19 +263,28 @@ class HoldExponential:
 
     def _exponentials(self, K: np.ndarray, Kd: np.ndarray) -> np.ndarray:
         self._call(K, Kd, self.Ts)
-        return self._squared(K, Kd)
+        return self._squared(K, Kd)[0]
 
-    def _squared(self, K: np.ndarray, Kd: np.ndarray) -> np.ndarray:
-        """e^(G Ts) from the last call, re-called at ``Ts / 2^j`` and squared j times when its norm asks."""
+    def _squared(self, K: np.ndarray, Kd: np.ndarray) -> tuple[np.ndarray, int]:
+        """e^(G Ts) from the last call, re-balanced at K when that lowers its norm, re-called at ``Ts / 2^j`` and
+        squared j times when its norm asks."""
         worst = float(self._ff.res["norm"][0])
+        if self.rebalance and np.isfinite(worst) and worst > self.limit:
+            better = self._rebalance(K, worst)
+            if better < worst:
+                worst = better
+                self._call(K, Kd, self.Ts)
         extra = math.ceil(math.log2(worst / self.limit)) if np.isfinite(worst) and worst > self.limit else 0
         if extra:
             self.n_extra_squarings += 1
             self._call(K, Kd, self.Ts / 2.0**extra)
-        Eb = self._stack("Eb", self.n)
+        # squared in the chain's own units: the balancing chosen at the constructed K can make the balanced
+        # matrix's entries overflow under squaring where the exponential itself is moderate (a valve's steep
+        # feedback: balanced entries past 1e308, e^(G Ts) within 2)
+        E = self._stack("Eb", self.n) * self._unscale
         for _ in range(extra):
-            Eb = np.matmul(Eb, Eb)
-        return Eb * self._unscale
+            E = np.matmul(E, E)
+        return E, extra
 
     def discretize(self, K: np.ndarray, Kd: np.ndarray) -> HoldDiscretization:
         """The stacked :class:`~.hold.HoldDiscretization` of :func:`~.hold.discretize_feedback` for (K, Kd),
@@ -217,6 +295,14 @@ class HoldExponential:
         self._call(K, Kd, self.Ts)
         worst = float(self._ff.res["norm"][0])
         if np.isfinite(worst) and worst > self.limit:
-            return hold_from_exponential(self._squared(K, Kd), K, Kd, nz, nu)
+            E, extra = self._squared(K, Kd)
+            if not extra:  # re-balanced within the generated squarings: the last call's outputs are the hold
+                return self._held(K, Kd)
+            return hold_from_exponential(E, K, Kd, nz, nu)
+        return self._held(K, Kd)
+
+    def _held(self, K: np.ndarray, Kd: np.ndarray) -> HoldDiscretization:
+        """The last call's hold outputs as a :class:`~.hold.HoldDiscretization`."""
+        nz, nu, nb = self.nz, self.nu, self.nb
         E = np.stack([self._stack("E1", nb), self._stack("E2", nb)], axis=1)
         return HoldDiscretization("u", self._stack("Ad", nz), self._stack("Bd", nu), E, K.copy(), Kd.copy())

@@ -139,6 +139,8 @@ class NonlinearMapMixin:
         c = np.zeros((Np, self.nx))
         if not self.linear:
             c += x - S @ z - (Dr @ dbar if self.n_dbar else 0.0)
+        elif not for_cost:
+            c += self._x_off  # the linear state map's offset (the cost is on z: it regulates to z = 0 without it)
         if self.n_dbar:
             if self.preview_model:
                 c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T

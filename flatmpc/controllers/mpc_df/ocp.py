@@ -18,7 +18,7 @@ quantities, n_dbar = maps.n_dbar): ``Q``, ``Qf`` (nx, nx) [1/unit(x)^2]; ``R`` (
 ``Rbar`` (NU, NU) [1/unit(v)^2]; ``v_min``, ``v_max`` (nu,) [unit(v)]; ``u_min``, ``u_max`` (nu,)
 [unit(u)] or None; ``row_a`` (nc, nx), ``row_lo``, ``row_hi`` (nc,) [unit of the row], soft rows
 first; ``Cz`` (nq, nx), ``Cv`` (nq, nu), ``Cd`` (nq, n_dbar), ``q0`` (nq,), ``Wq`` (nq, nq);
-``x_lin``, ``x_lo``, ``x_hi`` (nx,) [unit(x)].
+``x_lin``, ``x_lo``, ``x_hi``, ``cost_offset`` (nx,) [unit(x)].
 """
 
 from __future__ import annotations
@@ -121,6 +121,10 @@ class FlatOCP:
     x_lin, x_lo, x_hi : numpy.ndarray
         The operating point the constructed prediction is linearized at (the reference at t = 0,
         else the origin) and the box the maps are verified on.
+    cost_offset : numpy.ndarray
+        (nx,) [unit(x)]: the constant part of x in the cost on the flat coordinates, x = S z + Dr dbar +
+        cost_offset: a linear state map's offset x0 without a reference (the cost x'Qx regulates x to 0),
+        else 0 (a reference's x_ref carries x0 too).
     """
 
     system: FlatSystem
@@ -165,6 +169,7 @@ class FlatOCP:
     x_lin: np.ndarray
     x_lo: np.ndarray
     x_hi: np.ndarray
+    cost_offset: np.ndarray
 
     @classmethod
     def build(cls, system: FlatSystem, maps: FlatnessMaps, options: MPCDFOptions, p: np.ndarray | None = None,
@@ -229,6 +234,9 @@ class FlatOCP:
         n_hard = n_limit if o.input_hard_stages is None else min(o.input_hard_stages, n_limit)
         x_lin = (np.zeros(nx) if reference is None
                  else np.asarray(reference.x(0.0, p=p_arr), dtype=float).reshape(-1))
+        # the cost weighs x (x'Qx, or x - x_ref): where x = S z + Dr dbar + x0 and no reference cancels x0, the
+        # cost in z keeps it (a linear term)
+        cost_offset = maps.state_map_offset(p_arr) if linear and reference is None else np.zeros(nx)
         return cls(
             system=system, maps=maps, options=o, p=_frozen(p_arr),
             name=name or ("mpc-df-preview" if preview else "mpc-df"),
@@ -248,7 +256,7 @@ class FlatOCP:
             u_min=_frozen(per_input(o.u_min, nu, "u_min")) if force else None,
             u_max=_frozen(per_input(o.u_max, nu, "u_max")) if force else None,
             n_limit_stages=n_limit, n_hard_stages=n_hard,
-            x_lin=_frozen(x_lin),
+            x_lin=_frozen(x_lin), cost_offset=_frozen(cost_offset),
             x_lo=_frozen(np.array([sig.range[0] for sig in system.states], dtype=float)),
             x_hi=_frozen(np.array([sig.range[1] for sig in system.states], dtype=float)),
         )

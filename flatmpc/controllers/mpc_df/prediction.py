@@ -270,6 +270,8 @@ class PredictionMixin:
             return False
         Kd = jx @ Dr + f.res["Jd"].reshape(nu, self.n_dbar, order="F") if self.n_dbar else np.zeros((nu, 0))
         h = self._hold_exp.discretize(K[None], Kd[None])
+        if not (np.all(np.isfinite(h.Ad)) and np.all(np.isfinite(h.Bd))):
+            return False  # a feedback too steep to discretize: keep the last prediction
         self.hold = HoldDiscretization("u", h.Ad[0], h.Bd[0], h.E[0], h.K[0], h.Kd[0])
         self._recondense(K)
         return True
@@ -286,8 +288,11 @@ class PredictionMixin:
         """The stages' exponentials of the re-discretization (:mod:`.hold_expm`), built on first use."""
         he = self.__dict__.get("_hold_exp_built")
         if he is None:
+            # the nonlinear path's C step evaluates the same generated exponential and its squarings, not a
+            # re-balancing: the Python step keeps the constructed balancing there, so that both stay one step
             he = HoldExponential(self.maps, self.options.Ts, self._hold0.K, self._hold_exp_stages,
-                                 mode=self.options.fast_mode, lazy=self.options.engine != "python")
+                                 mode=self.options.fast_mode, lazy=self.options.engine != "python",
+                                 rebalance=self.linear)
             self._reference_functions.append(he._ff)
             self._hold_exp_built = he
         return he
@@ -315,7 +320,7 @@ class PredictionMixin:
                 Z = Z + self._drift_z(dbar)
         else:
             Dall = np.zeros((Np + 1, 0))
-        Xn = Z @ S.T + Dall[1:] @ Dr.T  # x(k+1..k+Np) = S z + Dr dbar
+        Xn = Z @ S.T + Dall[1:] @ Dr.T + self._x_off  # x(k+1..k+Np) = S z + Dr dbar + x0
         X = np.vstack([x, Xn[:-1]])  # the stage starts x(k), x(k+1), ..., x(k+Np-1)
         moved = self._stage_feedback(X, Vp, Dall[:-1], S, Dr)
         if self._residual:  # every step: the plan moves even where K does not

@@ -120,7 +120,7 @@ def condense(ocp: FlatOCP, hold: HoldDiscretization, S: np.ndarray, Dr: np.ndarr
     WQ3 = WQ.reshape(NU, Np, nx)
     G = np.matmul(WQ3, cost_disturbance_map(ocp, Dr)).reshape(NU, Np * nb)  # W' Qbar blockdiag(Dr)
     Gd = np.zeros((NU, nb))  # coefficient of the current dbar (quantities, "preview", the drift)
-    g0 = np.zeros(NU)  # constant part (quantities with an offset q0)
+    g0 = np.zeros(NU)  # constant part (quantities with an offset q0, a linear state map's offset x0)
     if Pd is not None:  # x_i += S (Pd [dbar; preview])_i
         GP = WQ @ np.matmul(S, Pd.reshape(Np, nx, -1)).reshape(Np * nx, -1)
         Gd += GP[:, :nb]
@@ -146,6 +146,8 @@ def condense(ocp: FlatOCP, hold: HoldDiscretization, S: np.ndarray, Dr: np.ndarr
             Gd += Gq[:, :nb]
             G += Gq[:, nb:]
         g0 = WtW @ np.tile(ocp.q0, Np)
+    if np.any(ocp.cost_offset != 0.0):  # x_i = S z_i + Dr dbar_i + x0 in x_i' Q x_i: its linear term
+        g0 = g0 + WQ @ np.tile(ocp.cost_offset, Np)
     H = 0.5 * (H + H.T)
     WQS = np.matmul(WQ3, S).reshape(NU, Np * nx)  # W' Qbar blockdiag(S): references, the residual
     if scale is None:  # the decision scaling: once, at construction
@@ -185,17 +187,25 @@ def state_map_linearization(ocp: FlatOCP) -> tuple[np.ndarray, np.ndarray, tuple
     f = to_flat_jacobian_function(ocp)
     if ocp.linear:
         S, Dr = ocp.maps.state_map_matrices(p)
-        z0, Jx, Jd = (np.asarray(v, dtype=float) for v in f(np.zeros(nx), np.zeros(nb), p))
-        M, N = Jx.reshape(nx, nx), Jd.reshape(nx, nb)
         S, Dr = np.asarray(S, dtype=float), np.asarray(Dr, dtype=float).reshape(nx, nb)
+        x0 = ocp.maps.state_map_offset(p)
+        # z = M x + N dbar + z0, the inverse of x = S z + Dr dbar + x0 (z0 = -M x0: exactly 0 without an offset);
+        # M and N are to_flat's Jacobians at the box's centre, where a map linear by value on the box only (a
+        # saturated friction law) has them, and are checked against S and Dr, z0 against to_flat there
+        xc = np.where(np.isfinite(ocp.x_lo + ocp.x_hi), 0.5 * (ocp.x_lo + ocp.x_hi), 0.0)
+        zc, Jx, Jd = (np.asarray(v, dtype=float) for v in f(xc, np.zeros(nb), p))
+        M, N = Jx.reshape(nx, nx), Jd.reshape(nx, nb)
+        z0 = -M @ x0
         err = np.max(np.abs(M @ S - np.eye(nx)))
         err_d = np.max(np.abs(M @ Dr + N), initial=0.0)
-        if err > 1e-8 or err_d > 1e-8 * max(1.0, np.max(np.abs(N), initial=0.0)):
+        err_z = np.max(np.abs(M @ xc + z0 - zc.reshape(nx))) / max(1.0, float(np.max(np.abs(M @ xc))))
+        if not (err <= 1e-8 and err_d <= 1e-8 * max(1.0, np.max(np.abs(N), initial=0.0)) and err_z <= 1e-8):
             raise ConfigurationError(
-                f"MPCDFController: maps.state_map_matrices() is not the inverse of to_flat's Jacobian "
-                f"(|M S - I| = {err:.2e}, |M Dr + N| = {err_d:.2e}); the maps are inconsistent. Re-derive them."
+                f"MPCDFController: maps.state_map_matrices() and state_map_offset() are not the inverse of to_flat "
+                f"at the box's centre (|dz/dx S - I| = {err:.2e}, |dz/dx Dr + dz/ddbar| = {err_d:.2e}, relative "
+                f"|M x + z0 - z| = {err_z:.2e}); the maps are inconsistent. Re-derive them."
             )
-        return S, Dr, (M, N, z0.reshape(nx))
+        return S, Dr, (M, N, z0)
     x_lin = ocp.x_lin
     _, Jx, Jd = (np.asarray(v, dtype=float) for v in f(x_lin, np.zeros(nb), p))
     with np.errstate(all="ignore"):

@@ -134,8 +134,10 @@ class RowsMixin:
         S3Phi = np.einsum("xy,iyz->ixz", self.S, self.terms.Phi3)
         self._Kz = np.einsum("cx,ixz->icz", a, S3Phi).reshape(nr, nx)
         self._Kd = a @ self.Dr  # (nc, n_dbar)
-        self._lo_rows = np.tile(self._a_lo, Np)
-        self._hi_rows = np.tile(self._a_hi, Np)
+        # the state map's offset (x = S z + Dr dbar + x0) is constant: it moves the rows' limits
+        a_x0 = a @ self._x_off if self.linear else np.zeros(a.shape[0])
+        self._lo_rows = np.tile(self._a_lo - a_x0, Np)
+        self._hi_rows = np.tile(self._a_hi - a_x0, Np)
 
     def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
                     pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
@@ -209,11 +211,34 @@ class RowsMixin:
                 D = np.tile(dbar, (Np, 1))
             al.arg["D"][:] = D.T.reshape(al.arg["D"].shape)
         al()
+        if self.linear:
+            # a stage beyond the input map's domain (a valve past its supply pressure): its states clipped to the
+            # maps' box, where the map is verified (a stage inside the box keeps its value: a vertical tangent
+            # is the rows' to handle)
+            bad = self._stages_not_finite(*self._alpha_outputs())
+            Xc = X.copy()
+            Xc[bad] = np.clip(X[bad], self._x_lo, self._x_hi)
+            if not np.array_equal(Xc, X):
+                al.arg["X"][:] = Xc.T.reshape(al.arg["X"].shape)
+                al()
+        U, Jx, Jv = self._alpha_outputs()
+        return U, Jx, Jv, W3
+
+    def _alpha_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last input-map linearization: U (Np, nu), Jx (nu, nx, Np), Jv (nu, nu, Np)."""
+        al, Np, nx, nu = self._alpha, self.Np, self.nx, self.nu
         U = al.res["U"].reshape(nu, Np, order="F").T  # (Np, nu)
         # horzcat over the stages of (nu, nx) and (nu, nu) blocks: stage i is [:, :, i]
         Jx = al.res["Jx"].reshape(nu, nx, Np, order="F")
         Jv = al.res["Jv"].reshape(nu, nu, Np, order="F")
-        return U, Jx, Jv, W3
+        return U, Jx, Jv
+
+    def _stages_not_finite(self, U: np.ndarray, Jx: np.ndarray, Jv: np.ndarray) -> np.ndarray:
+        """(Np,) bool: the stages with actuator rows whose input map or Jacobians are not finite."""
+        bad = ~(np.all(np.isfinite(U), axis=1) & np.all(np.isfinite(Jx), axis=(0, 1))
+                & np.all(np.isfinite(Jv), axis=(0, 1)))
+        bad[self._nK :] = False
+        return bad
 
     def _force_rows_from(self, U: np.ndarray, Jx: np.ndarray, Jv: np.ndarray, W3: np.ndarray) -> dict[str, np.ndarray]:
         """The actuator rows from the linearization along ``_Vlin`` (:meth:`_input_linearization`)."""
