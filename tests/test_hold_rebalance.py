@@ -2,10 +2,10 @@
 
 A servo-valve cylinder (tests/test_trial6_nonlinear_step_size.py's ``_cylinder``: position, velocity and
 chamber pressure, the pressure in Pa) has a linear state map with an offset (the weight m g), so MPC-DF runs
-its linear path and re-discretizes the hold along the plan. The constructed feedback (dv/dz, K = (0, -1.75e4, -5)) is
-balanced with powers of two about 1e10 apart; along the plan its position gain reaches 1e4 and its
-pressure gain 90 (the valve near its closed position), and with the constructed balancing the generator's
-balanced norm reaches 1e13 while the
+its linear path and re-discretizes the hold along the plan. The constructed feedback (dv/dz, K = (-4.9e-24,
+-1.75e4, -5): the position gain 0 up to the input map's rounding) is balanced with powers of two about 1e10
+apart; along the plan its position gain reaches 1e4 and its pressure gain 90 (the valve near its closed
+position), and with the constructed balancing the generator's balanced norm reaches 1e13 while the
 exponential is within 2 of the identity: the squarings then amplified the rounding to overflow, the Python
 step refused 108 of 109 re-discretizations (keeping a stale prediction, two fallbacks) while the C step took
 them all. Both now re-balance at the plan's K where that lowers the norm. Checked: the re-balanced
@@ -63,7 +63,11 @@ def test_the_moved_feedback_is_re_balanced_and_matches_scipy(cylinder: Experimen
     c = cylinder.make_controller("mpc-df", engine="python")
     assert c.linear and c.maps.state_map_kind == "linear"
     K, Kd = _moved_feedback(c)
-    he = HoldExponential(c.maps, c.options.Ts, c._hold0.K, c.Np, mode="buffer")
+    # the constructed feedback as the closed loop has it: its position gain is 0 up to the input map's rounding,
+    # -4.9e-24, and balancing scales that tiny entry up by 2^35 (exactly 0, it would leave it alone)
+    K0 = np.array([[-4.9e-24, -1.75e4, -5.0]])
+    np.testing.assert_allclose(np.asarray(c._hold0.K, dtype=float).reshape(K0.shape), K0, rtol=1e-6, atol=1e-6)
+    he = HoldExponential(c.maps, c.options.Ts, K0, c.Np, mode="buffer")
     assert float(np.max(he.norms(K))) > 1e9 * he.limit  # the constructed balancing is far off at this K
     h = he.discretize(K, Kd)
     ref = discretize_feedback(c.maps, c.options.Ts, K, Kd)
