@@ -2,7 +2,8 @@
 
 A servo-valve cylinder (tests/test_trial6_nonlinear_step_size.py's ``_cylinder``: position, velocity and
 chamber pressure, the pressure in Pa) has a linear state map with an offset (the weight m g), so MPC-DF runs
-its linear path and re-discretizes the hold along the plan. The constructed feedback (dv/dz, K = (-4.9e-24,
+its linear path (``state_map_path="linear"``: its input map is nonlinear in v, so "auto" would take the exact
+path) and re-discretizes the hold along the plan. The constructed feedback (dv/dz, K = (-4.9e-24,
 -1.75e4, -5): the position gain 0 up to the input map's rounding) is balanced with powers of two about 1e10
 apart; along the plan its position gain reaches 1e4 and its pressure gain 90 (the valve near its closed
 position), and with the constructed balancing the generator's balanced norm reaches 1e13 while the
@@ -60,7 +61,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def test_the_moved_feedback_is_re_balanced_and_matches_scipy(cylinder: Experiment) -> None:
-    c = cylinder.make_controller("mpc-df", engine="python")
+    c = cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")
     assert c.linear and c.maps.state_map_kind == "linear"
     K, Kd = _moved_feedback(c)
     # the constructed feedback as the closed loop has it: its position gain is 0 up to the input map's rounding,
@@ -108,7 +109,7 @@ def test_the_c_condensings_hold_is_re_balanced_per_stage(cylinder: Experiment) -
     from flatmpc.cgen.condense import CompiledCondense
     from flatmpc.controllers.mpc_df.c_engine_rows import condense_constants
 
-    c = cylinder.make_controller("mpc-df", engine="python")
+    c = cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")
     K, Kd = _moved_feedback(c)
     ok, h, _ = CompiledCondense(**condense_constants(c)).hold(K, Kd)
     ref = discretize_feedback(c.maps, c.options.Ts, K, Kd)
@@ -117,7 +118,7 @@ def test_the_c_condensings_hold_is_re_balanced_per_stage(cylinder: Experiment) -
 
 
 def test_the_closed_loop_keeps_re_discretizing(cylinder: Experiment) -> None:
-    c = cylinder.make_controller("mpc-df", engine="python")
+    c = cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")
     r = cylinder.run(c)
     assert not [e for e in r.events if e.kind == "fallback"], [e.message for e in r.events][:3]
     assert c.n_hold_updates >= 80  # 107 measured; 1 before the re-balancing
@@ -128,8 +129,8 @@ def test_the_closed_loop_keeps_re_discretizing(cylinder: Experiment) -> None:
 @pytest.mark.compiled
 @pytest.mark.slow
 def test_the_c_step_equals_the_python_step_on_the_cylinder(cylinder: Experiment) -> None:
-    cp = cylinder.make_controller("mpc-df", engine="python")
-    cc = cylinder.make_controller("mpc-df", engine="auto")
+    cp = cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")
+    cc = cylinder.make_controller("mpc-df", engine="auto", state_map_path="linear")
     assert cc.engine == "c", cc.engine_reason
     rp, rc = cylinder.run(cp), cylinder.run(cc)
     assert cc.n_hold_updates == cp.n_hold_updates
@@ -139,7 +140,6 @@ def test_the_c_step_equals_the_python_step_on_the_cylinder(cylinder: Experiment)
 def test_the_nonlinear_path_keeps_the_constructed_balancing(cylinder: Experiment) -> None:
     """Its C step evaluates the same generated exponential and squarings (not a re-balancing): the Python step
     stays that step."""
-    maps = dataclasses.replace(cylinder.maps, state_map_kind="affine", linear_state_map=None)
-    c = dataclasses.replace(cylinder, maps=maps).make_controller("mpc-df", engine="python")
+    c = cylinder.make_controller("mpc-df", engine="python", state_map_path="exact")
     assert not c.linear and not c._hold_exp.rebalance
-    assert cylinder.make_controller("mpc-df", engine="python")._hold_exp.rebalance
+    assert cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")._hold_exp.rebalance

@@ -362,7 +362,7 @@ class BenchReport:
             body.append(row)
         lines = [
             f"{self.model}: scenario {_scenario_text(self.scenario)}, road {self.road!r}, "
-            f"{self.steps} steps at Ts = {1e3 * self.Ts:g} ms "
+            f"{self.steps} steps at Ts = {f'{self.Ts:g} s' if self.Ts >= 1.0 else f'{1e3 * self.Ts:g} ms'} "
             f"({self.duration:g} s), {self.options.repeat} timed run(s) per configuration after "
             f"{self.options.warmup} warm-up steps each, default input hold {self.input_hold}; {self.date_utc}",
             f"machine: {self.machine.summary()}",

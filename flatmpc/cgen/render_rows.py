@@ -219,13 +219,18 @@ def _check_fields(data: RowsExportData) -> None:
                                  f"(flatmpc.cgen.rows_step.FIELDS); re-run the extraction of this flatmpc version.")
 
 
-def data_declarations(data: Any) -> list[str]:
+RESIDUAL_ARRAYS = ("M", "N", "z0", "W1", "W2")
+"""The actuator arrays only the residual reads (a step without one, the fixed hold, does not declare them)."""
+
+
+def data_declarations(data: Any, skip: tuple[str, ...] = ()) -> list[str]:
     """The C constants every exported step with rows declares from its data: the actuator QP's arrays
-    (``<tag>_a_*``, the soft rows' indices as int), the C state's fields (``<tag>_f_*``), the plan's bounds
-    and the recovery's data (``<tag>_rec_*``)."""
+    (``<tag>_a_*``, the soft rows' indices as int; not those in ``skip``), the C state's fields
+    (``<tag>_f_*``), the plan's bounds and the recovery's data (``<tag>_rec_*``)."""
     tag, a = data.tag, data.arrays
     decls = [_array(f"{tag}_a_soft", a["soft"], "int")]
-    decls += [_array(f"{tag}_a_{k}", v) for k, v in a.items() if k != "soft" and (k != "fscale" or np.size(v))]
+    decls += [_array(f"{tag}_a_{k}", v) for k, v in a.items()
+              if k != "soft" and k not in skip and (k != "fscale" or np.size(v))]
     decls += [_array(f"{tag}_f_{k}", v) for k, v in data.fields.items()]
     decls += [_array(f"{tag}_v_lo", data.v_lo), _array(f"{tag}_v_hi", data.v_hi)]
     decls += [_array(f"{tag}_rec_{k}", v) for k, v in data.recovery.items()]
@@ -321,7 +326,8 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
     """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
     _check_fields(data)
     tag, z, r = data.tag, data.sizes, data.reals
-    decls = data_declarations(data)
+    fixed = is_fixed_hold(data)
+    decls = data_declarations(data, RESIDUAL_ARRAYS if fixed else ())
     cd = data.condense
     cargs = []
     for k in CONDENSE_ARGS:
@@ -330,7 +336,6 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
             cargs.append(f"{tag}_c_{k}")
         else:
             cargs.append(_c_number(float(cd[k])))
-    fixed = is_fixed_hold(data)
     rs_new = ("  rs = NULL; /* a constant within-sample feedback: no residual */\n" if fixed else
               f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
               f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "

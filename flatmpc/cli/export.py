@@ -185,10 +185,10 @@ def _check_rows(res: object, controller: object = None) -> int:
     print(f"ctypes replay: max |u_C - u_py| / max(1, |u_py|) = {cmp.max_rel_u:.3g}, max |V_C - V_py| / "
           f"max(Dv, |V_py|) = {cmp.max_rel_plan:.3g}, status mismatches {cmp.n_status_mismatches}")
     print(f"replay coverage: {cmp.coverage()}")
-    tol, _ = rows_tolerance(d)
+    tol, why = rows_tolerance(d)
     tol_plan, why_plan = plan_tolerance(d)
     if tol_plan != tol:
-        print(f"tolerances: u {tol} (the QP's conditioning), the plan {tol_plan}: {why_plan}")
+        print(f"tolerances: u {tol} ({why}), the plan {tol_plan}: {why_plan}")
     code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol_plan)  # type: ignore[attr-defined]
     print(out.strip())
     if code != 0 and (hint := _python_fallback_hint(controller)) is not None:

@@ -280,7 +280,8 @@ class ComparisonResult:
             cells = enumerate(zip(row, widths, strict=True))
             return "  ".join(c.ljust(w) if j < 2 else c.rjust(w) for j, (c, w) in cells)
 
-        title = (f"{self.model}: road {self.road!r}, {self.duration:g} s at Ts = {1e3 * self.Ts:g} ms; "
+        ts = f"{self.Ts:g} s" if self.Ts >= 1.0 else f"{1e3 * self.Ts:g} ms"
+        title = (f"{self.model}: road {self.road!r}, {self.duration:g} s at Ts = {ts}; "
                  f"comparison wall time {self.wall_seconds:.1f} s")
         notes = [f"note: {n}" for n in (self.preview_note(), self.terminal_note()) if n is not None]
         return "\n".join([title, *self.header, *notes, line(head), line(["-" * w for w in widths]),

@@ -95,6 +95,12 @@ def _objects(d: Path, tag: str, single: bool) -> list[str]:
                 if cached is not None:
                     shared.append((obj, cached))
         objs.append(str(obj.relative_to(d)))
+    if cmds:
+        from flatmpc.notes import note
+
+        size = sum((d / c[c.index("-c") + 1]).stat().st_size for c in cmds)
+        note(f"compiling the exported {tag} ({len(cmds)} C file(s), {size / 1e3:.0f} kB; about "
+             f"{max(1, round(size / 1e5))} s, once: the objects are kept in {sub.name})", key=f"export-build:{d}:{sub}")
     _run_all(cmds, d)
     for obj, cached in shared:  # into the cache for the next export (written whole, then renamed)
         cached.parent.mkdir(parents=True, exist_ok=True)

@@ -22,6 +22,7 @@ import numpy as np
 
 from flatmpc.controllers.limits_support import soft_state_rows
 from flatmpc.controllers.mpc_df.controller import MPCDFController
+from flatmpc.controllers.mpc_df.ocp import linear_path
 from flatmpc.controllers.mpc_df.options import (
     _LIMITED_HOLD_UPDATE_TOL,
     _LIMITED_MAX_ITER,
@@ -81,10 +82,12 @@ def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Sce
         merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
     rows_left = (merged.get("u_min") is not None or merged.get("u_max") is not None
                  or bool(merged.get("soft_constraints")) or bool(merged.get("state_constraints")))
-    nonlinear_plan = maps.state_map_kind != "linear" and merged.get("linearization", "auto") in ("auto", "plan") \
+    linear = linear_path(system, maps, str(merged.get("state_map_path", "auto")),
+                         merged.get("u_min") is not None or merged.get("u_max") is not None)
+    nonlinear_plan = not linear and merged.get("linearization", "auto") in ("auto", "plan") \
         and merged.get("hold_update_along", "plan") == "plan"
     if (rows_left and merged["prediction_hold"] == "u" and "hold_update_tol" not in given
-            and (maps.state_map_kind == "linear" or nonlinear_plan)):
+            and (linear or nonlinear_plan)):
         # with limits left after the overrides the step runs in Python (QP rows) and the prediction decides the
         # violations:
         # re-discretize the u-held chain where the state moved its within-sample feedback (.prediction)

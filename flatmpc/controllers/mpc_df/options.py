@@ -53,6 +53,8 @@ Engine = Literal["auto", "c", "python"]
 _ENGINES = ("auto", "c", "python")
 Linearization = Literal["auto", "state", "plan"]
 _LINEARIZATIONS = ("auto", "state", "plan")
+StateMapPath = Literal["auto", "linear", "exact"]
+_STATE_MAP_PATHS = ("auto", "linear", "exact")
 
 WeightSpec = Mapping[str, float] | np.ndarray | Sequence[Sequence[float]]
 
@@ -278,6 +280,16 @@ class MPCDFOptions:
         width, one slack each), so that a v box cannot make them infeasible; measured on
         highway_bump at Np = 100 the slacks cost 57 ms per step against 18 ms with hard rows, for
         the same closed loop (the penalty is exact there).
+    state_map_path : {"auto", "linear", "exact"}
+        How the step sees a linear state map. ``"linear"``: its matrices, precomputed (the linear path:
+        one condensed problem, the C step with rows). ``"exact"``: as a nonlinear map, re-linearized along
+        the plan with the iterations of ``linearization`` (slower; every kind of map). ``"auto"``
+        (default): ``"linear"``, except for a map with a constant offset (x = S z + Dr dbar + x0,
+        ``maps.state_map_offset``) under input limits whose input map is nonlinear in v, which takes
+        ``"exact"``: the linear path's actuator rows are the input map linearized along the previous plan
+        without the exact path's merit, and a strongly nonlinear one misleads them (two tanks fed by an
+        equal-percentage valve, s = 1 + ln(Q / Qmax) / ln(Rv), the valve binding: J 97453 on the linear
+        path against 35038 exact and 34484 for NMPC). Nonlinear maps always run exact.
     linearization : {"auto", "state", "plan"}
         Nonlinear state maps: where the state map is linearized for the prediction
         (:mod:`flatmpc.controllers.mpc_df.iterated`). ``"state"``: once, at the measured state, one S
@@ -346,6 +358,7 @@ class MPCDFOptions:
     prediction_hold: PredictionHold = "v"
     hold_update_tol: float | None = None
     hold_update_along: HoldUpdateAlong = "plan"
+    state_map_path: StateMapPath = "auto"
     linearization: Linearization = "auto"
     linearization_iterations: int = 3
     linearization_tol: float = 1e-3
@@ -421,6 +434,8 @@ class MPCDFOptions:
                     "prediction_hold='u', or leave hold_update_tol None."
                 )
             object.__setattr__(self, "hold_update_tol", float(self.hold_update_tol))
+        if self.state_map_path not in _STATE_MAP_PATHS:
+            raise UnknownOptionError("MPC-DF state_map_path", str(self.state_map_path), _STATE_MAP_PATHS)
         if self.linearization not in _LINEARIZATIONS:
             raise UnknownOptionError("MPC-DF linearization", str(self.linearization), _LINEARIZATIONS)
         if self.linearization_iterations < 1:
