@@ -89,6 +89,10 @@ def fallback_warning(name: str, events: Any, n_steps: int) -> str | None:
     cause = next((e for e in events if getattr(e, "kind", None) in ("solver_failed", "qp_failed")
                   and first is not None and e.step == first.step), None)
     said = f" The first, at step {first.step}: {(cause or first).message.rstrip('.')}." if first is not None else ""
+    if name.startswith("nmpc") and "Invalid_Number_Detected" in said:
+        # the v decision's u = input_map(x, v) is NaN where the input map has no u for a planned v
+        said += (f" IPOPT met a NaN; with the v decision that is often the input map without a u for a planned v "
+                 f"(a valve law's logarithm): --set {name}.decision=u optimizes u instead.")
     return (f"{name}: {n} of {n_steps} steps ({100.0 * n / n_steps:.0f} %) fell back to an older plan or a fallback "
             "law (the solver failed, or the maps have no state for its plan); the closed loop is not the "
             f"controller's.{said} The 'fallback' events say why at each step.")
