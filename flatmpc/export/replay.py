@@ -160,12 +160,11 @@ def self_spread(controller: Any, rec: Recording, Ts: float, rel: float = 1e-15,
     if base is None:
         base = record_steps(controller, t, rec.x, rec.dbar, pv, plan=rec.plan is not None)
     again = record_steps(controller, t, rec.x * (1.0 + rel), rec.dbar, pv, plan=rec.plan is not None)
-    rec = base
-    su = float(np.max(np.abs(again.u - rec.u) / np.maximum(1.0, np.abs(rec.u)), initial=0.0))
+    su = float(np.max(np.abs(again.u - base.u) / np.maximum(1.0, np.abs(base.u)), initial=0.0))
     sp = 0.0
-    if rec.plan is not None:
-        scale = np.maximum(np.asarray(controller.Dv, dtype=float)[None, :], np.abs(rec.plan))
-        sp = float(np.max(np.abs(again.plan - rec.plan) / scale, initial=0.0))
+    if base.plan is not None:
+        scale = np.maximum(np.asarray(controller.Dv, dtype=float)[None, :], np.abs(base.plan))
+        sp = float(np.max(np.abs(again.plan - base.plan) / scale, initial=0.0))
     return su, sp
 
 

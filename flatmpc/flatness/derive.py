@@ -293,20 +293,15 @@ def _at_centre(M: ca.SX, syms: ca.SX, names: tuple[str, ...], ranges: Mapping[st
     return ca.substitute(M, syms, ca.DM(_box(names, ranges)[2]))
 
 
-def _zero_by_value(e: ca.SX, system: FlatSystem, scale: ca.SX | None = None) -> bool:
-    """Whether ``e(p)`` is zero: symbolically, or at the default parameters to rounding (1e-12, or 64 eps
-    relative to ``scale(p)``, the size of the terms ``e`` is the difference of, where that is larger)."""
+def _zero_by_value(e: ca.SX, system: FlatSystem) -> bool:
+    """Whether ``e(p)`` is zero: symbolically, or at the default parameters to rounding."""
     e = ca.simplify(e)
     if all(e[i].is_zero() for i in range(e.numel())):
         return True
     if ca.depends_on(e, ca.vertcat(system.x, system.u)):
         return False
     val = np.asarray(ca.Function("g0", [system.p], [e])(system.p_default), dtype=float)
-    tol = np.full(val.shape, 1e-12)
-    if scale is not None:
-        ref = np.abs(np.asarray(ca.Function("scale", [system.p], [ca.densify(scale)])(system.p_default), dtype=float))
-        tol = np.maximum(tol, 64.0 * np.finfo(float).eps * ref.reshape(val.shape))
-    return bool(np.all(np.abs(val) <= tol))
+    return bool(np.all(np.abs(val) <= 1e-12))
 
 
 def _box(names: tuple[str, ...], ranges: Mapping[str, tuple[float, float]]) -> tuple[np.ndarray, ...]:
@@ -347,9 +342,8 @@ def _state_map(
             S = ca.solve(Jx, ca.SX.eye(system.nx))
             # g0 is to_flat at the box's centre minus dz/dx there: its rounding is that of those terms, and an
             # entry within it is 0 (at every p: a parameter that is 0 by default may be dispersed)
-            scale = ca.fabs(ca.mtimes(Jx, x_c))
-            no_offset = _zero_by_value(g0, system, scale=scale)
-            g0 = ca.if_else(ca.fabs(g0) <= 64.0 * float(np.finfo(float).eps) * scale, 0.0, g0)
+            g0 = ca.if_else(ca.fabs(g0) <= 64.0 * float(np.finfo(float).eps) * ca.fabs(ca.mtimes(Jx, x_c)), 0.0, g0)
+            no_offset = _zero_by_value(g0, system)
             x0 = ca.simplify(-ca.mtimes(S, g0))
             lin = ca.Function(f"{system.name}_linear_state_map", [p], [ca.simplify(S), ca.simplify(-S @ Jd), x0],
                               ["p"], ["S", "Dr", "x0"])

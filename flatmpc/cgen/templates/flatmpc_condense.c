@@ -274,15 +274,10 @@ static void cd_balance(const int n, double* Y, double* f) {
 /* P0..P3 = phi_0..phi_3 of Y (n x n, balanced), scaled and doubled; returns the doublings (-1: not finite) */
 CD_HOT static int cd_phis(flatmpc_condense_t* k, double* Y) {
   const int n = CD_N(k);
-  int i, j, s = 0, step;
+  int i, s = 0, step;
   long n2 = (long)n * n;
-  double norm = 0.0, *t;
+  double norm = cd_norm1(n, Y), *t;
   double *P0 = k->P0, *P1 = k->P1, *P2 = k->P2, *P3 = k->P3;
-  for (j = 0; j < n; j++) {
-    double c = 0.0;
-    for (i = 0; i < n; i++) c += fabs(Y[(long)i * n + j]);
-    if (c > norm) norm = c;
-  }
   if (!(norm - norm == 0.0)) return -1;
   if (norm > 1.0) {
     s = (int)ceil(log2(norm));
@@ -357,8 +352,8 @@ CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const d
         for (u = 0; u < nu; u++) m += k->B[(long)r * nu + u] * Ki[(long)u * nx + c];
         k->Y[(long)r * nx + c] = m * Ts * d[c] / d[r];
       }
-    /* the constructed balancing can be far off at the plan's K (a valve's feedback 1e4 where it was chosen at
-     * 1e2: balanced norms of 1e13 for an exponential near the identity, and the doublings then amplify the
+    /* the constructed balancing can be far off at the plan's K (a valve's position gain 1e4 where it was chosen
+     * at 0: balanced norms of 1e13 for an exponential near the identity, and the doublings then amplify the
      * rounding): the stage re-balanced where that lowers the norm the doublings cover by CD_REBALANCE_GAIN */
     for (r = 0; r < nx; r++) k->ds[r] = d[r];
     {
