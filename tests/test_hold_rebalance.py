@@ -2,8 +2,8 @@
 
 A servo-valve cylinder (tests/test_trial6_nonlinear_step_size.py's ``_cylinder``: position, velocity and
 chamber pressure, the pressure in Pa) has a linear state map with an offset (the weight m g), so MPC-DF runs
-its linear path (``state_map_path="linear"``: its input map is nonlinear in v, so "auto" would take the exact
-path) and re-discretizes the hold along the plan. The constructed feedback (dv/dz, K = (-4.9e-24,
+its linear path (``state_map_path="linear"``, the default's choice, stated) and re-discretizes the hold along
+the plan. The constructed feedback (dv/dz, K = (-4.9e-24,
 -1.75e4, -5): the position gain 0 up to the input map's rounding) is balanced with powers of two about 1e10
 apart; along the plan its position gain reaches 1e4 and its pressure gain 90 (the valve near its closed
 position), and with the constructed balancing the generator's balanced norm reaches 1e13 while the

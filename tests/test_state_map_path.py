@@ -2,12 +2,13 @@
 
 The linear path sees the map through precomputed matrices; its actuator rows are the input map linearized
 along the previous plan. The exact path re-linearizes along the plan with the iterations and the merit of
-the nonlinear maps. "auto" keeps the linear path except for a linear map with a constant offset under
-input limits whose input map is nonlinear in v. Checked on two tanks fed by an equal-percentage valve with a
-constant side inflow (tests/models_rows/valve_tanks.py: s = 1 + ln(Q / Qmax) / ln(Rv), the valve binding both
-ways): "auto" takes the exact path and ends at the 0.8 m setpoint, where the linear path (forced) loses it;
-the heated room of wall_room.py (offset, heater limit, input map linear in v) stays on the linear path; the
-option's errors.
+the nonlinear maps. "auto" takes the linear path for every linear map: neither is better everywhere. Two
+tanks fed by an equal-percentage valve with a constant side inflow (tests/models_rows/valve_tanks.py:
+s = 1 + ln(Q / Qmax) / ln(Rv), the valve binding both ways) end at their 0.8 m setpoint only on the exact
+path; a resistor heater started at V = 0, the singular point of its input map (tests/models_rows/
+joule_block.py), reaches its setpoint only on the linear path (its input reach puts the voltage on its
+limit; the exact path's law stays at rest). Both maps have an offset and an input map nonlinear in v.
+Also: the option's errors.
 """
 
 from __future__ import annotations
@@ -23,34 +24,33 @@ from flatmpc.experiment import Experiment
 HERE = Path(__file__).parent
 
 
-@pytest.fixture(scope="module")
-def tanks() -> Experiment:
-    return Experiment.from_model(str(HERE / "models_rows" / "valve_tanks.py"))
-
-
-def _level_error(exp: Experiment, **opts: object) -> tuple[bool, float, float]:
+def _end(exp: Experiment, **opts: object) -> tuple[bool, np.ndarray, float]:
     c = exp.make_controller("mpc-df", engine="python", **opts)
     r = exp.run(c)
-    return c.linear, float(abs(r.x[-1, 1] - 0.8)), float(np.max(r.u))  # h2 at the end, 1000 s after the 0.8 m step
+    return c.linear, r.x[-1], float(np.max(r.u))
 
 
 @pytest.mark.slow
-def test_auto_takes_the_exact_path_for_a_bent_input_map_under_limits(tanks: Experiment) -> None:
+def test_the_valve_tanks_hold_their_setpoint_on_the_exact_path() -> None:
+    tanks = Experiment.from_model(str(HERE / "models_rows" / "valve_tanks.py"))
     assert tanks.maps.state_map_kind == "linear" and np.any(tanks.maps.state_map_offset() != 0.0)
-    linear, err, u_max = _level_error(tanks)
-    assert not linear
-    assert err < 0.05 and u_max <= 1.0  # 0.027 m measured (NMPC-IPOPT with decision="u": 0.02 m)
+    linear, x, u_max = _end(tanks, state_map_path="exact")
+    assert not linear and abs(x[1] - 0.8) < 0.05 and u_max <= 1.0  # 0.027 m (NMPC-IPOPT, decision="u": 0.02)
+    linear, x, _ = _end(tanks)  # auto: the linear path, which the bent valve law misleads
+    assert linear and abs(x[1] - 0.8) > 0.2  # 0.61 m measured: the valve chatters between its limits
 
 
-@pytest.mark.slow
-def test_the_linear_path_forced_loses_the_setpoint(tanks: Experiment) -> None:
-    linear, err, _ = _level_error(tanks, state_map_path="linear")
-    assert linear and err > 0.2  # 0.61 m measured: the valve chatters between its limits
+def test_the_heater_leaves_its_singular_start_on_the_linear_path() -> None:
+    block = Experiment.from_model(str(HERE / "models_rows" / "joule_block.py"))
+    assert np.any(block.maps.state_map_offset() != 0.0)
+    linear, x, u_max = _end(block)
+    assert linear and abs(x[1] - 340.0) < 0.5 and u_max == 24.0  # at 340 K, as NMPC-IPOPT
+    linear, x, _ = _end(block, state_map_path="exact")
+    assert not linear and abs(x[1] - 290.0) < 0.5  # the exact path's law at V = 0 keeps it at rest
 
 
-def test_a_map_linear_in_v_keeps_the_linear_path() -> None:
+def test_the_room_runs_either_path_on_request() -> None:
     room = Experiment.from_model(str(HERE / "models_rows" / "wall_room.py"))
-    assert np.any(room.maps.state_map_offset() != 0.0)
     assert room.make_controller("mpc-df", engine="python").linear
     assert not room.make_controller("mpc-df", engine="python", state_map_path="exact").linear
 

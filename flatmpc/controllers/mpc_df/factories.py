@@ -82,8 +82,7 @@ def _options_from_scenario(system: FlatSystem, maps: FlatnessMaps, scenario: Sce
         merged["max_iter"] = max(_LIMITED_MAX_ITER, 2 * n_qp)
     rows_left = (merged.get("u_min") is not None or merged.get("u_max") is not None
                  or bool(merged.get("soft_constraints")) or bool(merged.get("state_constraints")))
-    linear = linear_path(system, maps, str(merged.get("state_map_path", "auto")),
-                         merged.get("u_min") is not None or merged.get("u_max") is not None)
+    linear = linear_path(system, maps, str(merged.get("state_map_path", "auto")))
     nonlinear_plan = not linear and merged.get("linearization", "auto") in ("auto", "plan") \
         and merged.get("hold_update_along", "plan") == "plan"
     if (rows_left and merged["prediction_hold"] == "u" and "hold_update_tol" not in given

@@ -81,37 +81,18 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def linear_path(system: FlatSystem, maps: FlatnessMaps, path: str, input_limits: bool,
-                p: np.ndarray | None = None) -> bool:
-    """Whether MPC-DF runs its linear path (``MPCDFOptions.state_map_path``, whose docstring gives the rule).
-
-    ``"linear"`` on a map that is not linear raises ConfigurationError; ``"auto"`` takes the exact path for a
-    linear map with a constant offset, input limits and an input map nonlinear in v (decided symbolically; an
-    input map that cannot be called on SX counts as nonlinear).
-    """
+def linear_path(system: FlatSystem, maps: FlatnessMaps, path: str) -> bool:
+    """Whether MPC-DF runs its linear path (``MPCDFOptions.state_map_path``): a linear state map unless
+    ``"exact"`` is asked; ``"linear"`` on a map that is not linear raises ConfigurationError."""
     linear = maps.state_map_kind == "linear" and maps.linear_state_map is not None
     if path == "exact":
         return False
-    if path == "linear":
-        if not linear:
-            raise ConfigurationError(
-                f"MPCDFOptions.state_map_path='linear' needs a linear state map; {system.name!r} has a "
-                f"{maps.state_map_kind} one. Use state_map_path='auto' or 'exact'."
-            )
-        return True
-    if not linear or not input_limits or not np.any(maps.state_map_offset(p) != 0.0):
-        return linear
-    import casadi as ca
-
-    x, v = ca.SX.sym("x", system.nx), ca.SX.sym("v", system.nu)
-    d = ca.SX.sym("dbar", maps.n_dbar)
-    par = system.p_default if p is None else np.asarray(p, dtype=float)
-    try:
-        u = maps.input_map(x, v, d, par)
-        bent = bool(ca.depends_on(ca.jacobian(ca.SX(u), v), v))
-    except (RuntimeError, NotImplementedError, TypeError):
-        bent = True
-    return not bent
+    if path == "linear" and not linear:
+        raise ConfigurationError(
+            f"MPCDFOptions.state_map_path='linear' needs a linear state map; {system.name!r} has a "
+            f"{maps.state_map_kind} one. Use state_map_path='auto' or 'exact'."
+        )
+    return linear
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -234,7 +215,7 @@ class FlatOCP:
         if p_arr.shape != (system.n_p,):
             raise DimensionError(f"MPCDFController: p must have shape ({system.n_p},), received {p_arr.shape}.")
         preview = o.disturbance_model == "preview"
-        linear = linear_path(system, maps, o.state_map_path, o.u_min is not None or o.u_max is not None, p_arr)
+        linear = linear_path(system, maps, o.state_map_path)
         names = system.state_names
         reference = o.reference.bind(maps) if o.reference is not None else None
 
