@@ -120,14 +120,15 @@ def test_the_c_step_equals_the_python_step_over_whole_runs_at_np_20(model: str, 
 def test_the_c_step_equals_the_python_step_in_the_other_iteration_modes(opts: dict) -> None:
     """The real-time iteration (one QP per step once the plans continue) and the chain's iterations on every
     step: the maglev with its coil at 15 V, the same u, plans and QP solves in C as in Python; the real-time
-    iteration solves about one QP per step, the chain on every step at least two."""
+    iteration solves about one QP per step, the chain on every step more (its iterations from a plan the maps have
+    no state for solve none: 0 on the first steps at 1 mA, then one or more before the samples' own)."""
     exp = _experiment("maglev", "coil_start", 0.2, 10, {"u": (0.0, 15.0)})
     cp, cc, r = _lockstep(exp, **opts)
     assert cc.engine == "c" and cp.engine == "python"
     assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
     assert r["qp"][0] == r["qp"][1]
     per_step = sum(r["qp"][0]) / r["steps"]
-    assert per_step < 1.3 if "linearization_iterations" in opts else per_step >= 2.0, per_step
+    assert per_step < 1.3 if "linearization_iterations" in opts else per_step >= 1.5, per_step
 
 
 @needs_cc

@@ -39,15 +39,16 @@ glibc x86-64; from_flat's body at -O2 (the library, over 100 kB, is built at -O1
 (``FLATMPC_NL_SIZES``) and the step's own loops at -O3 (``templates/flatmpc_nl_parts.h``).
 
 Profile: the fields ``prof`` (:data:`PROFILE`, the last step's wall time [s] by phase and by part) and
-``calls`` (:data:`CALLS`). Measured (maglev ``coil_start``, Np = 10, u in [0, 30] V, each step's fastest of
-10 replays of the closed loop, load 4.1 on the shared 2-core AMD EPYC): 28.5-29.1 us per step, of it the
-plant's samples with their Jacobians along 2.15 plans 14.5 us and without along 2.0 plans 3.3 us, 2.16 QPs
-8.2 us (DAQP and the actuator rows 6.0 us), 4.2 merits 1.3 us; from_flat along the plan 0.02 times per step (the
-steps that continue a converged plan skip the chain's iterations; with ``chain_every_step=True`` 2.0 times,
-and 4.0 QPs: 59 us at load 3). The samples along a plan are computed once per plan: the first start and the
-whole QP steps the next iteration linearizes at are sampled with their Jacobians (the merit takes their
-samples), the other plans tried without (2.0 passes without Jacobians per step for 4.2 merits). The sample's
-generated code (an RK4 of SX operations, 1657 on the maglev, ~0.75 us a stage with its Jacobians) is
+``calls`` (:data:`CALLS`). Measured (maglev ``coil_start``, Np = 10, u in [0, 30] V, one closed loop, load 0.9
+on the shared 2-core AMD EPYC): 16.2 us median per step, of it the plant's samples with their Jacobians along
+1.01 plans 7.1 us and without along 2.0 plans 3.3 us, 1.01 QPs 3.4 us (DAQP 2.6 us), 4.0 merits 0.9 us;
+from_flat along the plan 0.02 times per step (the steps that continue a converged plan skip the chain's
+iterations, and their samples' iterations end after one QP where the next would settle:
+``iterated._next_settles``; before that test 2.16 QPs and 2.15 Jacobian passes, 28.5-29.1 us). The samples
+along a plan are computed once per plan: the first start, and the whole QP steps the next iteration linearizes
+at, are sampled with their Jacobians (the merit takes their samples), the other plans tried without; a whole
+step is tried without its Jacobian after a step whose iterations ended on that test (mostly so again). The
+sample's generated code (an RK4 of SX operations, 1657 on the maglev, ~0.75 us a stage with its Jacobians) is
 compute-bound: -O2 or -O3 run it no faster than -O1; its Jacobians by reverse mode (1164 operations) run in
 0.65 us but differ from the Python reference's by rounding, which moves the iterations' merit test
 (``MERIT_RTOL``) on a CSTR step.

@@ -94,6 +94,7 @@ static const double BACKTRACK[7] = {1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.01
 struct flatmpc_nl_step {
   int nx, nu, nb, n_p, Np, NU, nc, nr, nK, m, ns, L, n_hexp;
   int has_hold, sampled, has_ref, has_law, preview, soft_state, every_step, merit_rho, warm, converged;
+  int estimated; /* the last samples' iterations ended on next_settles (a timing hint only: no value depends on it) */
   double lin_tol, hold_tol, cs, l1, l2;
   double rho;  /* the hard rows' merit weight in the samples' iterations (merit.MERIT_WEIGHT) */
   int use_rho; /* 1: the merit weighs the hard rows by rho (the samples' iterations), 0: by l1, l2 */
@@ -577,6 +578,37 @@ static int settled(const double* Vn, const double* Vo, const double* Dv, int NU,
     if (fabs(Vn[n]) > big || Vn[n] != Vn[n]) big = fabs(Vn[n]);
   }
   return moved <= tol * (big + SETTLE_FLOOR * floor);
+}
+
+/* iterated._next_settles: whether the iteration after the QP step Vo -> Vn would settle, estimated from its
+ * contraction (the samples' miss of their linearization X + W3 (Vn - Vo) over their move, per state, the largest)
+ * times its move. X, W3: the samples along Vo and their Jacobian; Xn: the samples along Vn. */
+static int next_settles(const double* X, const double* W3, const double* Xn, const double* Vo, const double* Vn,
+                        const double* Dv, int Np, int nx, int NU, double tol) {
+  double move[64], miss[64], ratio = 0.0, moved = 0.0, big = 0.0, floor = 0.0;
+  int i, j, n;
+  for (j = 0; j < nx; j++) move[j] = miss[j] = 0.0;
+  for (i = 0; i < Np; i++)
+    for (j = 0; j < nx; j++) {
+      const double* w = W3 + ((long)i * nx + j) * NU;
+      double lin = 0.0, d = Xn[i * nx + j] - X[i * nx + j], e;
+      for (n = 0; n < NU; n++) lin += w[n] * (Vn[n] - Vo[n]);
+      e = fabs(d - lin);
+      if (fabs(d) > move[j]) move[j] = fabs(d);
+      if (e > miss[j] || e != e) miss[j] = e;
+    }
+  for (j = 0; j < nx; j++) {
+    if (miss[j] != miss[j] || (move[j] == 0.0 && miss[j] > 0.0)) return 0;
+    if (move[j] > 0.0 && miss[j] / move[j] > ratio) ratio = miss[j] / move[j];
+  }
+  for (n = 0; n < NU; n++)
+    if (Dv[n] > floor) floor = Dv[n];
+  for (n = 0; n < NU; n++) {
+    double d = fabs(Vn[n] - Vo[n]);
+    if (d > moved) moved = d;
+    if (fabs(Vn[n]) > big) big = fabs(Vn[n]);
+  }
+  return ratio * moved <= tol * (big + SETTLE_FLOOR * floor);
 }
 
 #if defined(__GNUC__) && !defined(__clang__)

@@ -222,11 +222,12 @@ static void sampled_iterations(flatmpc_nl_step_t* k, int must_step, int keep_sta
 }
 
 static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep_start, int have_start) {
-  int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k);
+  int it, j, n, NU = NLS_NU(k), nX = NLS_Np(k) * NLS_nx(k), estimated = k->estimated;
   long nW = (long)nX * NU;
   const double* Dv = k->f[F_DV];
   k->have_s = 0;
   k->converged = 0;
+  k->estimated = 0;
   if (!have_start) sample(k, k->Vlin, k->X, k->W3);
   if (!(nl_finite(k->X, nX) && nl_finite(k->W3, nW)) && law_plan(k)) {
     memcpy(k->Vlin, k->Vlaw, sizeof(double) * NU);
@@ -261,8 +262,9 @@ static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep
     for (j = 0; j < 7; j++) {
       double a = BACKTRACK[j], mt;
       /* the merit needs the samples only; the whole step beyond the tolerance before the last iteration is sampled
-       * with its Jacobian: taken, the next iteration's QP needs it (mostly taken: the maglev's first iteration) */
-      int jac = a == 1.0 && !small && it < k->L - 1;
+       * with its Jacobian: taken, the next iteration's QP needs it (mostly taken: the maglev's first iteration),
+       * unless the last step's iterations ended on next_settles (mostly the case again: the Jacobian unused) */
+      int jac = a == 1.0 && !small && it < k->L - 1 && !estimated;
       for (n = 0; n < NU; n++) k->Vtry[n] = a != 1.0 ? k->Vlin[n] + a * (k->Vqp[n] - k->Vlin[n]) : k->Vqp[n];
       sample(k, k->Vtry, k->Xt, jac ? k->W3t : NULL);
       mt = nl_finite(k->Xt, nX) ? merit(k, k->Xt, k->Vtry) : INFINITY;
@@ -289,6 +291,12 @@ static void sampled_iterations_rho(flatmpc_nl_step_t* k, int must_step, int keep
     for (n = 0; n < NU; n++) k->Vs[n] = k->Vnew[n] / Dv[n];
     {
       int done = settled(k->Vnew, k->Vlin, Dv, NU, k->lin_tol);
+      if (!done && full &&
+          next_settles(k->X, k->W3, k->Xt, k->Vlin, k->Vnew, Dv, NLS_Np(k), NLS_nx(k), NU, k->lin_tol)) {
+        k->converged = 1; /* the next iteration's step, estimated, is within the tolerance */
+        k->estimated = 1;
+        break;
+      }
       memcpy(k->Vlin, k->Vnew, sizeof(double) * NU);
       k->converged = done || full; /* settled, or a whole QP step that lowered the merit */
       if (done || it == k->L - 1) break; /* no next iteration: the taken plan's samples are not needed */

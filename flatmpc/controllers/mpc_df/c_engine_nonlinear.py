@@ -23,15 +23,15 @@ rows) with input limits (and soft or hard state rows), with or without the plant
 disturbance model, DAQP with its warm start, an input map that is a closed-form expression.
 
 Cost (measured 2026-12-24 on the shared 2-core AMD EPYC, Np = 10, whole closed loops): maglev ``coil_start``
-(u in [0, 30] V) ``flatmpc bench``, 5 runs each, at load 2.4-2.6: 33.5-35.1 us median, 68-219 us p99 (21.4-21.7
-us as the real-time iteration, ``linearization_iterations=1``; 3.5-3.8 ms for NMPC-IPOPT); CSTR 68-73 us, tanh
-motor 68-70 us median (3 runs each, load 2.4-2.6); against 1.6-2.6 ms for the Python step. The kernel's profile
-(``fields["prof"]``, :data:`~flatmpc.cgen.nonlinear_step.PROFILE`) of a maglev step (each step's fastest of 10
-replays, load 4.1): 28.5-29.1 us, of it the plant's samples with their Jacobians along 2.15 plans 14.5 us and
-without along 2.0 plans 3.3 us, 2.16 QPs 8.2 us (DAQP and the actuator rows 6.0 us), 4.2 merits 1.3 us,
+(u in [0, 30] V) ``flatmpc bench``, 5 runs, load 0.9: 21.9 us median, 81 us p99, 102x NMPC-IPOPT (2.2 ms) in the
+same run, the same J (221.27 against 221.47); before the samples' iterations stopped where the next would settle
+(``iterated._next_settles``) 33.5-35.1 us at load 2.4-2.6. ``benchmarks/limits_acceptance.py`` (load ~1): CSTR
+66 us, tanh motor 45 us median. The kernel's profile (``fields["prof"]``,
+:data:`~flatmpc.cgen.nonlinear_step.PROFILE`) of a maglev step: 16.2 us median, of it the plant's samples with
+their Jacobians along 1.01 plans 7.1 us and without along 2.0 plans 3.3 us, 1.01 QPs 3.4 us, 4.0 merits 0.9 us,
 from_flat along the plan on the few cold steps only (0.02 calls per step); ctrl.step's time around it about
-4 us (2.0 us of it this engine's ``step`` without the C call, 1.2-1.3 us of that the controller's
-``_finish_rows_step``; on the CSTR's moving reference 20 us, the reference's update and x_ref in Python).
+3 us (this engine's ``step`` without the C call and the controller's ``_finish_rows_step``; on the CSTR's
+moving reference 20 us, the reference's update and x_ref in Python).
 
 Agreement with the Python step (``engine="python"``): u and the plan at every step of a closed loop to
 1e-9 relative (tests/test_mpc_df_c_engine_nonlinear.py, three nonlinear systems of our own with binding

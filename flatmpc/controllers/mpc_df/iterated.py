@@ -53,6 +53,19 @@ Measured (tests/natural_models/, Np = 10 and 20, the Python step): the QP solves
 tanh motor, the fluid heater and the lagged carts stays within 0.01 %, the two-actuator chain's within
 0.02 % at Np = 10 and 0.9 % lower at Np = 20.
 
+The samples' iterations also stop where the next one would settle (:func:`_next_settles`): a whole QP
+step that lowered the merit, times its contraction (how far the samples along the new plan miss their
+linearization, against how far they moved), within the tolerance. The maglev's steps continuing a
+converged plan moved it by 0.2 of its scale and the next by 9e-4, settled: its confirming QP and the new
+plan's Jacobian are not computed. Measured against the iterations without this test (the 14 systems of
+tests/natural_models/ with the plant's samples, their scenarios at Np = 10 and 20, the Python step): on the
+28 runs bounded both ways 1 to 53 % fewer QP solves (the maglev's coil start at Np = 10: 324 to 152); the
+closed-loop cost within 0.5 % on 24, lower on 2 (the tanh motor at Np = 10 by 12 %, 8 % above NMPC-IPOPT
+instead of 23 %; the propeller cart by 3 %), higher on 2 (the isolation stack by 3.6 % at Np = 10, now equal
+to NMPC-IPOPT's, and by 3.0 % at Np = 20, 30 % above it instead of 26 %). The maglev's default scenario at
+Np = 10 stays bounded (it diverged); the winch trolley's at Np = 20, which ended at a cost of 1.2e11 (4e4
+times its Np = 10 cost), diverges.
+
 ``PlanLinearization(maps, Np, p, fast_mode)`` is built once (one mapped ``from_flat_linearization``
 call per iteration); ``iterate(ctrl, x, dbar, z, S, Dr) -> (QPResult | None, iterations)`` runs one
 step's iterations on the controller ``ctrl``'s prediction, rows and QP backend.
@@ -225,6 +238,26 @@ def _settled(V_new: np.ndarray, V_old: np.ndarray, tol: float, floor: float) -> 
     (:data:`SETTLE_FLOOR` max Dv)."""
     moved = float(np.max(np.abs(V_new - V_old), initial=0.0))
     return moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + floor)
+
+
+def _next_settles(X: np.ndarray, W3: np.ndarray, X_new: np.ndarray, V_old: np.ndarray, V_new: np.ndarray,
+                  tol: float, floor: float) -> bool:
+    """Whether the iteration after the QP step V_old -> V_new would move the plan within :func:`_settled`'s
+    tolerance, estimated from this step's contraction: its move times the samples' miss of their
+    linearization. Per state, the miss is max_i |X_new_i - X_i - W3_i (V_new - V_old)| over the samples' move
+    max_i |X_new_i - X_i| (a state whose samples did not move while their linearization did: no estimate,
+    the iterations go on); the largest ratio counts. X (Np, nx), W3 (Np, nx, NU) the samples along V_old and
+    their Jacobian, X_new the samples along V_new.
+
+    A step the linearization predicts to rounding settles the iterations at once; a Newton-like contraction
+    of 0.005 per iteration (the maglev's steps: 0.2 of the plan's scale, then 1e-3) stops after one."""
+    move = np.max(np.abs(X_new - X), axis=0)
+    miss = np.max(np.abs(X_new - X - np.matmul(W3, V_new - V_old)), axis=0)
+    if not np.all(np.isfinite(miss)) or np.any((move == 0.0) & (miss > 0.0)):
+        return False
+    ratio = float(np.max(np.divide(miss, move, out=np.zeros_like(miss), where=move > 0.0), initial=0.0))
+    moved = float(np.max(np.abs(V_new - V_old), initial=0.0))
+    return ratio * moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + floor)
 
 
 def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,
@@ -427,11 +460,15 @@ def _iterate_sampled(ctrl: Any, sample: Any, x: np.ndarray, dbar: np.ndarray, z:
             converged = small
             break
         V_new = taken
-        X, W3 = sample(x, V_new, Dall)  # the taken plan's samples (the same values) and their Jacobian
         res = dataclasses.replace(step, x=V_new / dv)  # its own copy: the backend's buffer is reused
         done = _settled(V_new, V_lin, o.linearization_tol, floor)
+        if not done and full and _next_settles(X, W3, X_try, V_lin, V_new, o.linearization_tol, floor):
+            converged = True  # the next iteration's step, estimated, is within the tolerance: no need to take it
+            break
+        X, W3 = sample(x, V_new, Dall)  # the taken plan's samples (the same values) and their Jacobian
         V_lin = V_new
         converged = done or full  # settled, or a whole QP step that lowered the merit: a plan to continue from
         if done:
             break
     return res, n, converged
+

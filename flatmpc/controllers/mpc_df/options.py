@@ -305,7 +305,8 @@ class MPCDFOptions:
         on the plant's own samples (:mod:`flatmpc.controllers.mpc_df.plan_sample`): up to twice
         this many QP solves per step.
     linearization_tol : float
-        The convergence test of ``"plan"`` (> 0). Default 1e-3.
+        The convergence test of ``"plan"`` (> 0; the samples' iterations also end where the next one,
+        estimated from the last one's contraction, would pass it: ``iterated._next_settles``). Default 1e-3.
     chain_every_step : bool
         With the plant's samples' iterations: False (default) runs the chain's iterations only on a
         step that does not continue a plan the samples' iterations converged to on the step before
