@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from flatmpc.errors import NotFlatError
+
 __all__ = ["REACH_WIDENINGS", "Inverse", "solve_beyond_reach", "solve_equations"]
 
 _SCALAR_ITERATIONS = 48
@@ -340,6 +342,15 @@ def solve_equations(
     n = w.numel()
     par = ca.vertcat(*[ca.vec(a) for a in args]) if args else ca.SX(0, 1)
     plan = _blocks(ca.jacobian(residual, w).sparsity(), n)
+    under = [w[j] for eqs, unk in plan if len(eqs) < len(unk) for j in unk]
+    if under or any(len(eqs) != len(unk) for eqs, unk in plan):
+        what = (f"no equation determines {', '.join(str(e) for e in under)} (structurally singular)" if under
+                else "more equations than unknowns in a block (structurally singular)")
+        raise NotFlatError(
+            f"{name}: the equations for {out_name} cannot be solved: {what}. The candidate output does not fix "
+            "every state and input; choose another flat output (flatmpc analyze MODEL --output EXPR checks a "
+            "candidate)."
+        )
     notes: list[str] = []
     steps: list[tuple[list[int], ca.Function]] = []
     for b, (eqs, unk) in enumerate(plan):
