@@ -1,13 +1,14 @@
 """MPCDFOptions.state_map_path: which path MPC-DF runs a linear state map on.
 
 The linear path sees the map through precomputed matrices; its actuator rows are the input map linearized
-along the previous plan. The exact path re-linearizes along the plan with the iterations and the merit of
-the nonlinear maps. "auto" takes the linear path for every linear map: neither is better everywhere. Two
-tanks fed by an equal-percentage valve with a constant side inflow (tests/models_rows/valve_tanks.py:
-s = 1 + ln(Q / Qmax) / ln(Rv), the valve binding both ways) end at their 0.8 m setpoint only on the exact
-path; a resistor heater started at V = 0, the singular point of its input map (tests/models_rows/
-joule_block.py), reaches its setpoint only on the linear path (its input reach puts the voltage on its
-limit; the exact path's law stays at rest). Both maps have an offset and an input map nonlinear in v.
+along the previous plan, or exact rows where the input map is monotone in one affine combination
+(.monotone_rows). The exact path re-linearizes along the plan with the iterations and the merit of the
+nonlinear maps. "auto" takes the linear path for every linear map. Two tanks fed by an equal-percentage
+valve with a constant side inflow (tests/models_rows/valve_tanks.py: s = 1 + ln(Q / Qmax) / ln(Rv), the valve
+binding both ways) end at their 0.8 m setpoint on both paths; a resistor heater started at V = 0, the singular
+point of its input map (tests/models_rows/joule_block.py), reaches its setpoint only on the linear path (its
+input reach puts the voltage on its limit; the exact path's law stays at rest). Both maps have an offset and
+an input map nonlinear in v.
 Also: the option's errors.
 """
 
@@ -31,13 +32,13 @@ def _end(exp: Experiment, **opts: object) -> tuple[bool, np.ndarray, float]:
 
 
 @pytest.mark.slow
-def test_the_valve_tanks_hold_their_setpoint_on_the_exact_path() -> None:
+def test_the_valve_tanks_hold_their_setpoint_on_both_paths() -> None:
     tanks = Experiment.from_model(str(HERE / "models_rows" / "valve_tanks.py"))
     assert tanks.maps.state_map_kind == "linear" and np.any(tanks.maps.state_map_offset() != 0.0)
     linear, x, u_max = _end(tanks, state_map_path="exact")
     assert not linear and abs(x[1] - 0.8) < 0.05 and u_max <= 1.0  # 0.027 m (NMPC-IPOPT, decision="u": 0.02)
-    linear, x, _ = _end(tanks)  # auto: the linear path, which the bent valve law misleads
-    assert linear and abs(x[1] - 0.8) > 0.2  # 0.61 m measured: the valve chatters between its limits
+    linear, x, u_max = _end(tanks)  # auto: the linear path, its valve rows exact (.monotone_rows)
+    assert linear and abs(x[1] - 0.8) < 0.03 and u_max <= 1.0  # 0.024 m (with tangent rows: 0.61 m)
 
 
 def test_the_heater_leaves_its_singular_start_on_the_linear_path() -> None:

@@ -117,7 +117,7 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
                  "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
                  "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
     force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
-             "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
+             "q": q, "h": h, "problem": c._qp_problem0, "u_min": c._row_u_min, "u_max": c._row_u_max, "Dv": c.Dv,
              "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
              "iter_limit": s.max_iter}
     opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)

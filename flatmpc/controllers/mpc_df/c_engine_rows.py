@@ -162,7 +162,7 @@ class RowsEngine:
         nc = c._a.shape[0]
         fixed = fixed_hold(c)
         force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": c._soft_mask,
-                 "q": q, "h": h, "problem": c._qp_problem0, "u_min": c.u_min, "u_max": c.u_max, "Dv": c.Dv,
+                 "q": q, "h": h, "problem": c._qp_problem0, "u_min": c._row_u_min, "u_max": c._row_u_max, "Dv": c.Dv,
                  "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
                  "iter_limit": s.max_iter, "x_lo": c._x_lo, "x_hi": c._x_hi}
         residual = None if fixed else {

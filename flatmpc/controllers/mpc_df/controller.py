@@ -138,10 +138,10 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
         self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
         self._init_prediction(prob)
 
+        self._guard = InputGuard(system, maps, ocp.u_min, ocp.u_max, self.name, self.p)
         self._setup_rows()
         self.solver_name = o.solver if o.solver != "auto" else auto_solver(self)
         self._make_qp()
-        self._guard = InputGuard(system, maps, self.u_min, self.u_max, self.name, self.p)
         # the stabilizing fallback laws (.safeguard): the flat chain's LQR, the plant's LQR at x_lin
         self._z_eq = np.zeros(nx)
         self._linearize(x_lin, np.zeros(nb), self._z_eq)

@@ -188,7 +188,7 @@ def extract_rows(controller: Any) -> RowsExportData:
     nr = c.n_state_rows
     recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c._row_scale)[:nr]),
                 "row_width": _f(c._row_width)}
-    arrays = {**qp_arrays(P, soft, q, h, c.p, c.u_min, c.u_max, c.Dv, c._force_scale), "M": _f(c.M),
+    arrays = {**qp_arrays(P, soft, q, h, c.p, c._row_u_min, c._row_u_max, c.Dv, c._force_scale), "M": _f(c.M),
               "N": _f(np.asarray(c.N).reshape(c.nx, c.n_dbar)), "z0": _f(c.z_offset), "W1": _f(W1), "W2": _f(W2),
               "box_lo": _f(np.broadcast_to(c._x_lo, (c.nx,))), "box_hi": _f(np.broadcast_to(c._x_hi, (c.nx,)))}
     cond = {k: (np.asarray(v, dtype=float).copy() if np.ndim(v) else v)

@@ -71,6 +71,13 @@ class InspectionMixin:
         return (f"{type(self).__name__}({self.name!r}, {self.system.name!r}, Ts={o.Ts:g}, Np={o.Np}, "
                 f"engine={getattr(self, 'engine', '?')!r}, solver={getattr(self, 'solver_name', '?')!r})")
 
+    def _force_rows_kind(self) -> str:
+        """How the actuator rows see the input map (for :meth:`describe`)."""
+        if self.monotone_rows is not None:
+            return "exact on the input map's affine combination: " + self.monotone_rows.describe(
+                self.system.input_names, self.maps.v_names)
+        return "exact (the input map affine)" if self._rows_exact else "linearized along the previous plan"
+
     def describe(self) -> str:
         """Readable summary of the formulation, the hot path and the solver."""
         o = self.options
@@ -99,7 +106,7 @@ class InspectionMixin:
                    f"({self.state.n_hold_updates} times since the reset)")
             ),
             f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
-            f"actuator, the latter linearized along the previous plan); solver {self.qp.name!r} via {self.qp.path}",
+            f"actuator, the latter {self._force_rows_kind()}); solver {self.qp.name!r} via {self.qp.path}",
             f"scaling: {'on' if o.scaling else 'OFF'}, cond(H) = {np.linalg.cond(self.H):.3g}, "
             f"cond(Hs) = {np.linalg.cond(self.Hs):.3g}, max diag H = {np.max(np.diag(self.H)):.3g}, cost scale "
             f"c = {self.cost_scale:.3g}",

@@ -284,13 +284,14 @@ class MPCDFOptions:
         How the step sees a linear state map. ``"linear"``: its matrices, precomputed (the linear path:
         one condensed problem, the C step with rows). ``"exact"``: as a nonlinear map, re-linearized along
         the plan with the iterations and the merit of ``linearization`` (slower; every kind of map).
-        ``"auto"`` (default): ``"linear"`` for a linear map, offset or not. Neither is better everywhere:
-        the linear path's actuator rows are the input map linearized along the previous plan, without the
-        exact path's merit, and a strongly nonlinear input map under binding limits can mislead them (two
-        tanks fed by an equal-percentage valve, s = 1 + ln(Q / Qmax) / ln(Rv): J 97453 linear, 35038 exact,
-        NMPC 34484); the exact path's law at a singular start does not leave it where the linear path's
-        input reach does (a resistor heater, P = V^2 / R, from V = 0: at rest on every step exact, at its
-        340 K setpoint linear, as NMPC). Nonlinear maps always run exact.
+        ``"auto"`` (default): ``"linear"`` for a linear map, offset or not. The linear path's actuator rows
+        are exact where the input map is affine, or monotone in one affine combination of (x, v, dbar)
+        (:mod:`~flatmpc.controllers.mpc_df.monotone_rows`: two tanks fed by an equal-percentage valve,
+        s = 1 + ln(Q / Qmax) / ln(Rv), J equal to NMPC's to 1e-10; 35038 exact); else they are the input map
+        linearized along the previous plan, without the exact path's merit. The exact path's law at a
+        singular start does not leave it where the linear path's input reach does (a resistor heater,
+        P = V^2 / R, from V = 0: at rest exact, at its 340 K setpoint linear, as NMPC). Nonlinear maps
+        always run exact.
     linearization : {"auto", "state", "plan"}
         Nonlinear state maps: where the state map is linearized for the prediction
         (:mod:`flatmpc.controllers.mpc_df.iterated`). ``"state"``: once, at the measured state, one S

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from flatmpc.controllers.mpc_df.monotone_rows import MonotoneRows, monotone_rows
 from flatmpc.qp import QPProblem, QPResult
 from flatmpc.scenario import Limits
 
@@ -55,10 +56,26 @@ class RowsMixin:
         self._rows_exact = False
         self._row_tol = o.qp_settings().eps_abs  # the QP's primal tolerance [scaled row units]
         self._exact_skip = True  # _relinearize skips a re-solve whose point is known (_rows_inactive)
+        # the actuator rows' limits: u's, or on a linear map an input map monotone in one affine combination
+        # ell of (x, v, dbar) gives exact rows on ell (.monotone_rows)
+        self._row_u_min, self._row_u_max = self.u_min, self.u_max
+        self.monotone_rows: MonotoneRows | None = None
         if self.force_limits:
-            self._alpha = self._reference_function(self._input_linearization_function())
             self._rows_exact = self._input_map_is_affine()
-            self._u_min_rows, self._u_max_rows = np.tile(self.u_min, self._nK), np.tile(self.u_max, self._nK)
+            if self.linear and not self._rows_exact:
+                g = self._guard
+                self.monotone_rows = monotone_rows(
+                    self.maps, self.p, self.u_min, self.u_max, ocp.x_lo, ocp.x_hi, self.Np,
+                    None if g._check is None else (lambda x, u, d: not g.singular(x, u, d)))
+            if self.monotone_rows is not None:
+                mr = self.monotone_rows
+                self._alpha = self._reference_function(mr.function)
+                self._rows_exact = True
+                self._row_u_min, self._row_u_max = mr.lo, mr.hi
+            else:
+                self._alpha = self._reference_function(self._input_linearization_function())
+            self._u_min_rows = np.tile(self._row_u_min, self._nK)
+            self._u_max_rows = np.tile(self._row_u_max, self._nK)
         self._row_names += ([f"{n}[{i}]" for i in range(self._nK) for n in system.input_names]
                             if self.force_limits else [])
         problem = QPProblem(self.Hs, np.zeros(NU), self._lbs, self._ubs, self._A, self._l, self._u)
@@ -66,7 +83,7 @@ class RowsMixin:
         self._soft_mask = np.zeros(m, dtype=bool)
         self._force_scale = None
         # every row's limit width [row unit]: the soft rows' penalty unit, and the all-soft recovery's (.recovery)
-        fw = (np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self.u_min, self.u_max, strict=True)])
+        fw = (np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(self._row_u_min, self._row_u_max, strict=True)])
               if self.force_limits else np.zeros(0))
         sw = np.array([Limits.soft_scale(lo, hi) for lo, hi in zip(ocp.row_lo, ocp.row_hi, strict=True)])
         self._row_width = np.concatenate([np.tile(sw, o.Np) if nc else np.zeros(0), np.tile(fw, self._nK)])
@@ -252,8 +269,8 @@ class RowsMixin:
         rows.reshape(K, nu, Np, nu)[idx, :, idx, :] += Jv[:, :, :K].transpose(2, 0, 1)  # du_i/dv_i
         rows = rows.reshape(nK, NU)
         base = U.reshape(-1)[:nK] - rows @ Vp
-        lo = np.tile(self.u_min, self._nK) - base
-        hi = np.tile(self.u_max, self._nK) - base
+        lo = self._u_min_rows - base
+        hi = self._u_max_rows - base
         r0 = self.n_state_rows
         As = rows * self.Dv[None, :]
         if self._force_scale is not None:  # fixed: the soft stages' penalty stays constant
