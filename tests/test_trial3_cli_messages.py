@@ -47,8 +47,8 @@ def _lever(tmp_path: Path, theta0: str) -> str:
 
 
 def test_engine_note_names_the_preview_controller() -> None:
-    why = ("QP rows (input limits or state constraints): the C step solves box bounds on v only; and the C step "
-           "with rows: disturbance_model='paper' (... disturbance_model='preview')")
+    why = ("the C step with QP rows (input limits, state constraints): disturbance_model='paper' (... "
+           "disturbance_model='preview')")
     meta = {"controller_engine": "python", "controller_engine_reason": why}
     note = engine_note("mpc-df", meta)
     assert note is not None and note.endswith("--controller mpc-df-preview (MPC-DF with disturbance_model="

@@ -135,6 +135,9 @@ class CaseResult:
         ``box=binding`` rows: share of run 0's steps whose QP solution has a bound active [-].
     estimator : StepStats or None
         ``estimator=`` rows: the estimator's own time per step over the timed runs [s] (not in ``step``).
+    engine : str or None
+        Where the controller's step ran: ``"c"`` (a generated C step) or ``"python"`` (MPC-DF's
+        ``engine`` after construction; None for controllers without one).
     ipopt_cost : float
         J of the ``nmpc-ipopt`` row the speed-up is against (NaN: none): :meth:`BenchReport.table` notes a row
         whose J is more than :data:`J_NOTE_RATIO` times it (a fast but worse closed loop).
@@ -168,6 +171,7 @@ class CaseResult:
     cost: float = math.nan
     ipopt_cost: float = math.nan
     replaced_inputs: int = 0
+    engine: str | None = None
 
     @property
     def label(self) -> str:
@@ -181,6 +185,7 @@ class CaseResult:
             "controller": self.spec.controller,
             "overrides": {k: v for k, v in self.spec.overrides},
             "fast_mode": self.fast_mode,
+            "engine": self.engine,
             "backend": self.backend,
             "step_time_s": self.step.as_dict(),
             "repeat_medians_s": list(self.repeat_medians),
@@ -340,11 +345,11 @@ class BenchReport:
     def table(self) -> str:
         """The report as text: timing table, breakdown, solver times, targets, machine."""
         us = 1e6
-        head = ["configuration", "hold", "fast", "QP calls", "box %", "inner us", "median us", "p90", "p99", "max",
-                "mean", f">{us * self.deadline:g}us %", "vs IPOPT", "J", "check"]
+        head = ["configuration", "hold", "engine", "fast", "QP calls", "box %", "inner us", "median us", "p90", "p99",
+                "max", "mean", f">{us * self.deadline:g}us %", "vs IPOPT", "J", "check"]
         with_est = any(r.estimator is not None for r in self.rows)
         if with_est:
-            head.insert(6, "est us")
+            head.insert(7, "est us")
         body = []
         for r in self.rows:
             s = r.step
@@ -354,11 +359,11 @@ class BenchReport:
             qp = "-" if r.qp_calls is None else str(r.qp_calls)
             box = "-" if r.box_share is None else f"{100 * r.box_share:.0f}"
             inner = "-" if r.inner_loop is None else _fmt(us * r.inner_loop.median)
-            row = [r.label, r.input_hold, r.fast_mode or "-", qp, box, inner, _fmt(us * s.median),
+            row = [r.label, r.input_hold, r.engine or "-", r.fast_mode or "-", qp, box, inner, _fmt(us * s.median),
                    _fmt(us * s.p90), _fmt(us * s.p99), _fmt(us * s.max), _fmt(us * s.mean),
                    _fmt(100 * s.over_budget), sp, "-" if not math.isfinite(r.cost) else f"{r.cost:.6g}", chk]
             if with_est:
-                row.insert(6, "-" if r.estimator is None else _fmt(us * r.estimator.median))
+                row.insert(7, "-" if r.estimator is None else _fmt(us * r.estimator.median))
             body.append(row)
         lines = [
             f"{self.model}: scenario {_scenario_text(self.scenario)}, road {self.road!r}, "
@@ -396,7 +401,8 @@ class BenchReport:
             lines += ["", "NMPC solver's own time (run 0) [us] and iterations per step"]
             h = ["configuration", "solver median", "solver p99", "whole step median", "iterations median", "max"]
             b = [[r.label, _fmt(us * r.solver.median), _fmt(us * r.solver.p99),  # type: ignore[union-attr]
-                  _fmt(us * r.step.median), _fmt((r.iterations or {})["median"]), _fmt((r.iterations or {})["max"])]
+                  _fmt(us * r.instrumented.median), _fmt((r.iterations or {})["median"]),
+                  _fmt((r.iterations or {})["max"])]
                  for r in sv]
             lines += _align(h, b, left=1)
         if self.skipped:

@@ -80,6 +80,12 @@ from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError,
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
 
 # ---------------------------------------------------------------------------- running
+def _engine_of(ctrl: Any) -> str | None:
+    """Where a controller's step runs (``"c"``, ``"python"``), for controllers that say (MPC-DF's ``engine``)."""
+    e = getattr(ctrl, "engine", None)
+    return e if isinstance(e, str) else None
+
+
 def _int_or_none(v: Any) -> int | None:
     return int(v) if isinstance(v, (int, np.integer)) and not isinstance(v, bool) else None
 
@@ -359,7 +365,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         inner = StepStats.of(np.concatenate(c.inner_times), deadline) if c.inner_times else None
         est_st = StepStats.of(np.concatenate(c.est_times), deadline) if c.est_times else None
         rows.append(CaseResult(
-            spec=s, fast_mode=fast_mode_of(c.ctrl), backend=backend_of(c.ctrl), step=step,
+            spec=s, fast_mode=fast_mode_of(c.ctrl), engine=_engine_of(c.ctrl), backend=backend_of(c.ctrl), step=step,
             repeat_medians=medians, instrumented=StepStats.of(it[w:], deadline), breakdown=breakdown, solver=solver,
             iterations=iterations, speedup_vs_ipopt=speed, speedup_range=speed_rng,
             ipopt_cost=float(ipopt.cost) if ipopt is not None and ipopt.times else math.nan,

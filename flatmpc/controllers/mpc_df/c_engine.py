@@ -118,7 +118,7 @@ def c_engine_unsupported(controller: Any) -> str | None:
     return None
 
 
-def _build_rows_engine(controller: Any, why_box: str | None) -> tuple[Any, str | None]:
+def _build_rows_engine(controller: Any) -> tuple[Any, str | None]:
     """The C step with rows, or ``(None, why not)``: :mod:`.c_engine_rows` for a linear state map,
     :mod:`.c_engine_nonlinear` for a nonlinear one."""
     if controller.linear:
@@ -128,13 +128,14 @@ def _build_rows_engine(controller: Any, why_box: str | None) -> tuple[Any, str |
         from flatmpc.controllers.mpc_df.c_engine_nonlinear import NonlinearEngine as Engine
         from flatmpc.controllers.mpc_df.c_engine_nonlinear import nonlinear_engine_unsupported as unsupported
 
+    # the box-only step's reason (the rows themselves) says nothing here: the C step with rows is the one that applies
     why = _no_compiled_code(controller) or unsupported(controller)
     if why is not None:
-        return None, f"{why_box}; and the C step with rows: {why}"
+        return None, f"the C step with QP rows (input limits, state constraints): {why}"
     try:
         return Engine(controller), None
     except ConfigurationError as e:
-        return None, f"{why_box}; and the C step with rows: {e}"
+        return None, f"the C step with QP rows (input limits, state constraints): {e}"
 
 
 class CEngine:
@@ -247,7 +248,7 @@ class CEngineMixin:
         if self.options.engine != "python":
             self._engine, why = build_c_engine(self)
             if self._engine is None and (self._A.shape[0] or self.force_limits):
-                self._engine, why = _build_rows_engine(self, why)
+                self._engine, why = _build_rows_engine(self)
             if getattr(self._engine, "rows", False) or getattr(self._engine, "nonlinear", False):
                 self._setup_rows_engine()
             elif self._engine is None:
