@@ -32,8 +32,9 @@ def test_simulate_and_compare_say_why_the_step_is_python(capfd: pytest.CaptureFi
     (line,) = [ln for ln in out.splitlines() if ln.startswith("radiant_block: ")]
     assert "step in Python" in line, line
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "the C step with QP rows (input limits, state constraints): " in notes[0] and "engine=" in notes[0], out + err
+    rows = "the C step with QP rows (input limits, state constraints): "
+    assert len(notes) == 1 and rows in notes[0] and "engine=" in notes[0], out + err
     assert main(["compare", "--model", RADIANT, "--controllers", "mpc-df,dfff", "--duration", "5", "--no-plots"]) == 0
     out, err = capfd.readouterr()
     notes = [ln for ln in (out + err).splitlines() if ln.startswith("note: mpc-df runs its step in Python")]
-    assert len(notes) == 1 and "the C step with QP rows (input limits, state constraints): " in notes[0], out + err
+    assert len(notes) == 1 and rows in notes[0], out + err
