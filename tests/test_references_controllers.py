@@ -261,8 +261,8 @@ def test_a_scenario_setpoint_at_a_singular_point_is_refused_before_any_run(tmp_p
         "                    x0={'T': 320.0, 'i': 1.0}, reference=Setpoint({'temp': 300.0}))\n"
     )
     exp = Experiment.from_model(tmp_path / "coil_heater.py")
-    with pytest.raises(ReferenceInputError, match="has no state in the verification box: the inverse state map finds "
-                       "no i for it inside"):
+    with pytest.raises(ReferenceInputError, match=r"has no state in the verification box: the inverse state map finds "
+                       r"no i in \[0.05, 3\] A for it"):
         exp.run("mpc-df")
 
 

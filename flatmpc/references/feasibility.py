@@ -77,9 +77,12 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
                                                                      strict=True))
                 when = "" if k == 0 else f" from t = {t[k]:g} s"
                 if not np.isfinite(val) and j < system.nx:  # a state: the inverse state map found none
+                    # every state without a value (a block solved together fails together: name them all)
+                    none = ", ".join(f"{st.name} in [{float(st.range[0]):g}, {float(st.range[1]):g}] {st.unit}"
+                                     for st, xv in zip(system.states, X[k], strict=True) if not np.isfinite(xv))
                     raise ReferenceInputError(
                         f"the setpoint {ys}{when} has no state in the verification box: the inverse state map "
-                        f"finds no {sig.name} for it inside [{lo:g}, {hi:g}] {sig.unit} (its state lies beyond the "
+                        f"finds no {none} for it (its state lies beyond the "
                         "box, or at a singular point of the maps), so no controller can hold it. Choose a setpoint "
                         "whose state lies inside the box away from the singular set (flatmpc derive reports it), or "
                         "widen the states' ranges in the model."
