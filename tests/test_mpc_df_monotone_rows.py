@@ -121,7 +121,8 @@ def test_the_heater_from_its_singular_start_equals_nmpc() -> None:
 @needs_cc
 @pytest.mark.compiled
 @pytest.mark.slow  # two C libraries' first compile
-@pytest.mark.parametrize("path", [ROWS / "valve_tanks.py", ROWS / "joule_block.py"], ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", [ROWS / "valve_tanks.py", ROWS / "joule_block.py", ROWS / "valve_pair.py"],
+                         ids=lambda p: p.stem)
 def test_the_c_step_takes_the_same_rows(path: Path) -> None:
     """The C step with rows (its alpha the rows' combination, its limits the rows'), fed the Python step's states."""
     from flatmpc.export.replay import record, record_steps
@@ -134,3 +135,20 @@ def test_the_c_step_takes_the_same_rows(path: Path) -> None:
     t = np.arange(rec.n_steps) * exp.scenario.Ts
     rc = record_steps(cc, t, rec.x, rec.dbar, rec.preview, plan=True)
     assert float(np.max(np.abs(rc.u - rec.u))) <= 1e-8 * max(1.0, float(np.max(np.abs(rec.u))))
+
+
+def test_two_valves_mimo_rows_exact_and_nmpcs_cost() -> None:
+    """Two coupled tanks, each with its own equal-percentage valve (tests/models_rows/valve_pair.py): both inputs'
+    rows exact, each valve on both of its limits, one QP per step, NMPC-IPOPT's closed-loop cost (decision u) to
+    1e-8 (measured 3e-10; tangent rows: 38 % above it, 475 QPs, 53 events)."""
+    exp = Experiment.from_model(str(ROWS / "valve_pair.py"))
+    c = exp.make_controller("mpc-df", engine="python")
+    mr = c.monotone_rows
+    assert mr is not None and mr.c_v.shape == (2, 2) and np.count_nonzero(mr.c_v - np.diag(np.diag(mr.c_v))) == 0
+    r = exp.run(c)
+    u = np.asarray(r.u)
+    for j in range(2):
+        assert np.sum(np.isclose(u[:, j], 1.0)) >= 10 and np.sum(np.isclose(u[:, j], 0.0)) >= 1, j
+    assert c.n_qp == r.n_steps and not r.events
+    J, J_nmpc = run_cost(exp, r), run_cost(exp, exp.run(exp.make_controller("nmpc-ipopt", decision="u")))
+    assert abs(J / J_nmpc - 1.0) < 1e-8, (J, J_nmpc)
