@@ -1,4 +1,4 @@
-"""The estimators' own step time (issue 26), apart from any controller's.
+"""The estimators' own step time, apart from any controller's.
 
     python benchmarks/bench_estimator.py [--steps 3000] [--repeat 5]
 

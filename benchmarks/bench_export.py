@@ -6,7 +6,7 @@ max |v_C - v_py| / v_scale <= 1e-9, every status equal; a case that fails the ch
 as FAILED and the script exits 1), then run the C ``bench`` program (each ``step`` timed alone
 with ``clock_gettime``, ``--repeats`` passes over the recording): median, p99 and max over all
 steps, over the unconstrained-path steps and over the QP steps, and the largest QP iteration
-count. Targets (issue 16, this machine): quarter car unconstrained median <= 0.3 us, quarter car
+count. Targets (this machine): quarter car unconstrained median <= 0.3 us, quarter car
 with the box active median of the QP steps <= 1.5 us, flexible_joint median <= 2 us.
 
 QP solver choice: on the QPs of the same run (``controller.qp_problem()`` after each QP step),

@@ -1,4 +1,4 @@
-"""Robustness with sensors and an estimator (issue 26): run (or read) the sweep, summarize, plot.
+"""Robustness with sensors and an estimator: run (or read) the sweep, summarize, plot.
 
     python benchmarks/robustness_estimation.py                       # run the sweep on 2 local Dask workers
     python benchmarks/robustness_estimation.py --results DIR          # summarize a finished sweep's DIR

@@ -20,7 +20,7 @@ from flatmpc.bench import (
     run_scaling,
     suite_specs,
 )
-from flatmpc.bench.targets import ISSUE13_TARGETS, target_specs
+from flatmpc.bench.targets import STEP_TARGETS, target_specs
 from flatmpc.cli import main
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 
@@ -103,7 +103,7 @@ def test_targets_pick_the_rows_on_their_scenario() -> None:
     for name in (BOX, PROX):  # no binding row on the paper scenario: n/a, naming the row it needs
         assert t[name].met is None and t[name].value is None
         assert "mpc-df@box=binding@scenario=default" in t[name].note, t[name].note
-    assert t[DEFAULT_TARGETS[0].name].row == "mpc-df@scenario=default"  # issue 7's, also the paper scenario
+    assert t[DEFAULT_TARGETS[0].name].row == "mpc-df@scenario=default"  # a whole-step target: the paper scenario
 
 
 def test_targets_na_without_a_row_on_their_scenario_or_road() -> None:
@@ -114,7 +114,7 @@ def test_targets_na_without_a_row_on_their_scenario_or_road() -> None:
     assert nl.met is None and "flexible_joint" in nl.note
     assert t[BOX].met is None
     first = {}
-    for r in rep.targets:  # the first target of each quantity: issue 7's, on the fastest configuration
+    for r in rep.targets:  # the first target of each quantity: the whole-step one, on the fastest configuration
         first.setdefault(r.target.quantity, r)
     assert first["speedup"].met is None and "not measured" in first["speedup"].note
     assert first["median"].met is None and "scenario 'default'" in first["median"].note
@@ -136,7 +136,7 @@ def test_speedup_against_nmpc_ipopt_of_the_same_scenario() -> None:
 
 
 def test_suite_adds_the_target_rows_once() -> None:
-    targets = (*DEFAULT_TARGETS, *ISSUE13_TARGETS)
+    targets = (*DEFAULT_TARGETS, *STEP_TARGETS)
     extra = target_specs(targets, "quarter_car", "highway_bump", QC_SCENARIOS)
     labels = [s.label for s in extra]
     assert {"mpc-df@scenario=default", "mpc-df@box=binding@scenario=default",

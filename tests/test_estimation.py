@@ -1,6 +1,6 @@
 """flatmpc.sensors and flatmpc.estimation: the sensors declared on a model, the augmented model, the filters'
 step, the closed loop with an estimator (the result's estimate, its files), and the EKF's consistency on the
-quarter car with its declared sensors (issue 26)."""
+quarter car with its declared sensors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Offset-free control through the estimator (issue 26): a constant 10 % parameter error on a system of our own
+"""Offset-free control through the estimator: a constant 10 % parameter error on a system of our own
 (notebooks/models/positioner.py, the plant's spring 10 % stiffer than the model's). The load channel
 added by with_disturbances is estimated as a constant; MPC-DF, NMPC and DF-FF, built through their public
 factories, then end on the setpoint (below 1e-6 of it), and without the estimator they show the offset."""

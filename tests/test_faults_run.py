@@ -1,7 +1,7 @@
 """Fault injection, run layer: QP backends that raise, return nan or time out; a road that turns nan
 mid-run; result files on a full, read-only or damaged disk; an interrupted reproduction.
 
-Every case checks the contract of issue 14: a FlatMPCError (or the controller's logged
+Every case checks the fault contract: a FlatMPCError (or the controller's logged
 fallback), no non-finite value in the plant or in any file, no partial file left.
 """
 

@@ -5,7 +5,7 @@ Measured on the shared 2-core dev machine, with MPC-DF's input rows on every sta
 MPC-DF J = 9310, NMPC-IPOPT 9061 (+2.7 %), DF-FF 11043, passive 18763; travel beyond 8 cm at 2
 samples for MPC-DF (0.94 mm) and 1 for NMPC (0.18 mm), 5 for DF-FF (14.7 mm) and passive (11.2 mm).
 
-Issue 12 asks for MPC-DF's soft-limit violations to be no larger than NMPC's; that does not hold
+The limits acceptance asks for MPC-DF's soft-limit violations to be no larger than NMPC's; that does not hold
 (docs/limits.md: the penalty (1e4, 1e6) is not exact here and MPC-DF predicts with v held while the
 zoh plant holds u), and ``test_highway_bump_soft_violations_no_larger_than_nmpc`` records it as a
 strict expected failure, so that it reports when a change makes it hold.
@@ -46,7 +46,7 @@ def test_highway_bump_limits_hold_and_mpc_df_matches_nmpc():
 @pytest.mark.slow
 @pytest.mark.parametrize("Np", [5, 20, 50])
 def test_highway_bump_soft_violations_no_larger_than_nmpc(Np):
-    """Issue 12's item: on the binding-limits scenario (zoh; Np = 20 is its horizon) MPC-DF's soft travel
+    """The acceptance item: on the binding-limits scenario (zoh; Np = 20 is its horizon) MPC-DF's soft travel
     violations are no larger than NMPC-IPOPT's and its cost within 10 %. It holds since MPC-DF predicts with u
     held, along the plan, with the plant's sample there, and the scenario's penalty is exact (docs/limits.md;
     with the v-held prediction: 2 samples, 0.94 mm, against NMPC's 1 sample, 0.18 mm at Np = 20)."""

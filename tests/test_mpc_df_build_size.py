@@ -1,4 +1,4 @@
-"""MPC-DF's per-step function: generated C size independent of Np, results unchanged (issue 13 item 2).
+"""MPC-DF's per-step function: generated C size independent of Np, results unchanged.
 
 The step function of a linear state map is built with MX symbols beyond
 ``hot_path.SX_MAX_PRODUCT_TERMS`` product terms, so the matrix products are ``casadi_mtimes``

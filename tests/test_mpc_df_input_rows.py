@@ -1,4 +1,4 @@
-"""MPC-DF's actuator-limit rows on every stage against an independent oracle (issue 12, item 2).
+"""MPC-DF's actuator-limit rows on every stage against an independent oracle.
 
 The rows linearize ``u_i = input_map(x_i, v_i, dbar_i)`` along a plan V, i = 0..Np-1, with x_i
 the v-held prediction. For a linear state map that prediction is exact, so the oracle needs no

@@ -1,4 +1,4 @@
-"""MPC-DF's one-call step for nonlinear state maps against the numpy path it replaces (issue 13, item 1).
+"""MPC-DF's one-call step for nonlinear state maps against the numpy path it replaces.
 
 Own systems, not bundled: ``whirl`` (flat output y = th + 0.3 th^3, a nonlinear state map; operating
 point away from x = 0 through a setpoint) and a two-state system with a disturbance in the flat

@@ -3,7 +3,7 @@ new-system notebook's model file usable from the command line.
 
 The execution test runs each notebook in a fresh ``python3`` kernel with nbclient (cwd =
 ``notebooks/``), fails on the first cell error, and checks the three together stay within the
-5-minute budget of issue 8; it takes about a minute, hence ``slow``.
+5-minute budget; it takes about a minute, hence ``slow``.
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ def test_inner_loop_uses_the_model_parameters(own_exp: Experiment) -> None:
 
 
 def test_quarter_car_dfff_cancellation_artefact_disappears() -> None:
-    """DF-FF's 1e-12 m tire deflection is an artefact of perfect knowledge (issue 15)."""
+    """DF-FF's 1e-12 m tire deflection is an artefact of perfect knowledge."""
     perfect = Experiment.from_model("quarter_car", duration=2.0)
     unc = Experiment.from_model(
         "quarter_car", duration=2.0, plant_parameters={"ms": ("uniform", 0.8, 1.2), "kt": ("uniform", 0.9, 1.1)},

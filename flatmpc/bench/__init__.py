@@ -11,7 +11,7 @@ module             what it holds
                    inner loop's input-map evaluations timed into the step
 ``checks``         closed-loop figures and the correctness check of every row
 ``report``         :class:`StepStats`, :class:`CaseResult`, :class:`BenchReport` (table, JSON, plot)
-``targets``        the issue's targets evaluated on a report
+``targets``        the performance targets evaluated on a report
 ``qp_cases``       box-active QPs recorded from closed-loop steps, every backend replayed on them
 ``scaling``        :func:`run_scaling`: step time against the horizon Np
 ``machine``        :func:`machine_info`: where a run was measured

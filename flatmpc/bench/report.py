@@ -260,7 +260,7 @@ class BenchReport:
     skipped : tuple of (str, str)
         Configurations of the suite that could not run here and why.
     targets : tuple of TargetResult
-        The issue's targets on this report.
+        The performance targets on this report.
     wall_s : float
         Wall time of the whole benchmark [s].
     scenario : str or None

@@ -1,4 +1,4 @@
-"""The issue's performance targets, evaluated on a bench report."""
+"""The performance targets, evaluated on a bench report."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ if TYPE_CHECKING:
     from flatmpc.bench.report import BenchReport, CaseResult
     from flatmpc.bench.specs import CaseSpec
 
-__all__ = ["DEFAULT_TARGETS", "ISSUE13_TARGETS", "Target", "TargetResult", "evaluate_targets", "target_specs"]
+__all__ = ["DEFAULT_TARGETS", "STEP_TARGETS", "Target", "TargetResult", "evaluate_targets", "target_specs"]
 
 
 @dataclass(frozen=True)
 class Target:
-    """A performance target of an issue, stated for one scenario of the model.
+    """A performance target, stated for one scenario of the model.
 
     Attributes
     ----------
@@ -71,11 +71,11 @@ DEFAULT_TARGETS: tuple[Target, ...] = (
     Target("MPC-DF pure-Python (buffer) mode: median <= 40 us", "pure_python_median", 40e-6, scenario=_PAPER),
     Target("MPC-DF >= 300x faster than NMPC-IPOPT (median step, same run)", "speedup", 300.0, scenario=_PAPER),
 )
-"""The targets of issue 7, stated for the paper scenario (quarter car, paper road): measured on the
+"""The whole-step targets, stated for the paper scenario (quarter car, paper road): measured on the
 rows that ran on the model's ``default`` scenario (on another model, its ``scenario()``, with a
 note that it is not the paper scenario)."""
 
-ISSUE13_TARGETS: tuple[Target, ...] = (
+STEP_TARGETS: tuple[Target, ...] = (
     Target("Quarter car unconstrained (mpc-df): median <= 3 us", "median", 3e-6, ("mpc-df",), ("quarter_car",),
            scenario=_PAPER),
     Target("Quarter car, box active >= 50 %, default backend: median <= 8 us", "median", 8e-6,
@@ -90,7 +90,7 @@ ISSUE13_TARGETS: tuple[Target, ...] = (
     Target("Nonlinear model MPC-DF (Np = 5): p99 <= 20 us", "p99", 20e-6, ("mpc-df@Np=5", "mpc-df"),
            ("flexible_joint", "two_link_arm"), scenario=_PAPER),
 )
-"""The targets of issue 13 that a controller bench measures, each stated for the model's
+"""The per-configuration step targets that a controller bench measures, each stated for the model's
 ``default`` scenario (the quarter car's paper scenario, Np = 5, unconstrained fast path, where
 ``box=binding`` makes the v box bind; the nonlinear models' ``scenario()``). On the quarter car
 ``flatmpc bench`` runs ``highway_bump`` (with actuator and travel limits), so its suite adds the
@@ -100,7 +100,7 @@ else ``mpc-df`` at the scenario's Np, and say which; the Np = 200 targets are th
 and ``bench_qp_box.py``'s. For the ProxSuite row, ``mpc-df@box=binding`` counts only while its
 backend is ProxSuite; the row used is reported."""
 
-DEFAULT_TARGETS = DEFAULT_TARGETS + ISSUE13_TARGETS
+DEFAULT_TARGETS = DEFAULT_TARGETS + STEP_TARGETS
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The nonlinear-state-map step in one compiled call (issue 13, item 1).
+"""The nonlinear-state-map step in one compiled call.
 
 Call contract
 -------------
