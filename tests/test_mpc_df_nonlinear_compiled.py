@@ -2,8 +2,8 @@
 
 Own systems, not bundled: ``whirl`` (flat output y = th + 0.3 th^3, a nonlinear state map; operating
 point away from x = 0 through a setpoint) and a two-state system with a disturbance in the flat
-output (``preview`` model). The compiled call (``_nl_ff``) must give the closed loop of the numpy
-path (``_nl_ff = None``) to rounding, on the unconstrained shortcut and on steps where the v box
+output (``preview`` model). The compiled call (``_nl_call``) must give the closed loop of the numpy
+path (``_nl_call = None``) to rounding, on the unconstrained shortcut and on steps where the v box
 binds and the QP runs.
 """
 
@@ -33,7 +33,7 @@ def _pair(system, maps, **opts):
     opts = {"engine": "python", **opts}
     a = MPCDFController(system, maps, MPCDFOptions(**opts))
     b = MPCDFController(system, maps, MPCDFOptions(**opts))
-    b._nl_ff = None
+    b._nl_call = None
     return a, b
 
 
@@ -44,7 +44,7 @@ def test_compiled_nonlinear_step_equals_the_numpy_path(v_box):
     assert maps.state_map_kind == "nonlinear"
     a, b = _pair(system, maps, Ts=0.01, Np=8, Q={"th": 10.0, "w": 0.1}, R=1e-3, v_min=-v_box, v_max=v_box,
                  reference=Setpoint({"y": 0.6}))
-    assert a._nl_ff is not None
+    assert a._nl_call is not None
     ra = simulate(system, a, None, 1.0, 0.01, x0={"th": 0.0})
     rb = simulate(system, b, None, 1.0, 0.01, x0={"th": 0.0})
     scale = np.max(np.abs(rb.u))
@@ -74,7 +74,7 @@ def test_compiled_nonlinear_step_with_a_previewed_disturbance():
     maps = derive_flatness(system)
     assert maps.state_map_kind == "nonlinear"
     a, b = _pair(system, maps, Ts=0.01, Np=6, Q={"x1": 20.0, "x2": 0.2}, R=1e-3, disturbance_model="preview")
-    assert a._nl_ff is not None and a.n_preview == 6 and np.any(a.Dr != 0)  # d enters the flat coordinates
+    assert a._nl_call is not None and a.n_preview == 6 and np.any(a.Dr != 0)  # d enters the flat coordinates
     road = resolve_road("bump", 1)
     ra = simulate(system, a, road, 0.8, 0.01, x0={"x1": 0.1})
     rb = simulate(system, b, road, 0.8, 0.01, x0={"x1": 0.1})
@@ -85,10 +85,10 @@ def test_large_horizons_and_rows_keep_the_numpy_path():
     system = _whirl()
     maps = derive_flatness(system)
     big = MPCDFController(system, maps, MPCDFOptions(Ts=0.01, Np=40, Q={"th": 1.0}, R=1e-3))
-    assert big._nl_ff is None  # NU^2 Np nx above the expanded-code cap: BLAS path
+    assert big._nl_call is None  # NU^2 Np nx above the expanded-code cap: BLAS path
     limited = MPCDFController(system, maps, MPCDFOptions(Ts=0.01, Np=8, Q={"th": 1.0}, R=1e-3,
                                                          u_min=-2.5, u_max=2.5))
-    assert limited._nl_ff is None  # input-limit rows: the per-stage prediction of the numpy path
+    assert limited._nl_call is None  # input-limit rows: the per-stage prediction of the numpy path
 
 
 @pytest.mark.parametrize(("Q", "R"), [({"x1": 1e4, "x2": 1e-4}, 1e-10), ({"x1": 1e6, "x2": 1e-3}, 1e-12)])
@@ -110,7 +110,7 @@ def test_the_compiled_step_solves_an_ill_conditioned_qp_as_accurately_as_numpy(Q
     def rel_error() -> float:
         a = MPCDFController(system, maps, MPCDFOptions(**base))  # the compiled step
         b = MPCDFController(system, maps, MPCDFOptions(**base, hessian_update_tol=1e-300))  # numpy path
-        assert a._nl_ff is not None and b._nl_ff is None
+        assert a._nl_call is not None and b._nl_call is None
         a.step(0.0, x, d, pv)
         b.step(0.0, x, d, pv)
         assert np.linalg.cond(a.Hs) > 1e5

@@ -248,7 +248,7 @@ def test_the_drift_on_a_nonlinear_state_map_is_the_same_on_every_step_path():
         ctrl = MPCDFController(system, maps, MPCDFOptions(**{**base, **kw}))
         assert ctrl.terms.Pd is not None or key == "v_held"
         if key == "compiled":
-            assert ctrl._nl_ff is not None
+            assert ctrl._nl_call is not None
         if key == "c":
             assert ctrl.engine == "c", ctrl.engine_reason
         runs[key] = simulate(system, ctrl, _Wave(), 1.0, 0.02, x0=np.array([0.8, -0.3]),

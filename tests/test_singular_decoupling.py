@@ -134,7 +134,7 @@ def test_mpc_df_compiled_step_checks_the_decoupling_at_the_singular_point(x1):
     system = singular_system()
     maps = derive_flatness(system)
     ctrl = MPCDFController(system, maps, MPCDFOptions(Ts=0.02, Np=5, Q={"x1": 10.0, "x2": 1.0}, R=0.1))
-    assert ctrl._nl_ff is not None and ctrl._nl_screen is not None  # the screen is in the compiled call
+    assert ctrl._nl_call is not None and ctrl._nl_call.screen is not None  # the screen is in the compiled call
     u = ctrl.step(0.0, np.array([x1, 0.3]), np.zeros(ctrl.n_dbar), np.zeros((0, ctrl.n_dbar)))
     assert np.all(np.isfinite(u))
     assert {e.kind for e in ctrl.events} & {"singular", "nonfinite_u"}

@@ -30,7 +30,7 @@ from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
 from flatmpc.controllers.mpc_df.hot_path import HotPathMixin
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
-from flatmpc.controllers.mpc_df.nonlinear_compiled import CompiledNonlinearMixin
+from flatmpc.controllers.mpc_df.nonlinear_compiled import build_terms_call
 from flatmpc.controllers.mpc_df.ocp import FlatOCP
 from flatmpc.controllers.mpc_df.options import MPCDFOptions
 from flatmpc.controllers.mpc_df.plan_sample import PlanSample, sample_substeps
@@ -51,7 +51,7 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, NonlinearMapMixin, PredictionMixin, RowsMixin,
+class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionMixin, RowsMixin,
                      ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
@@ -193,7 +193,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, CompiledNonlinearMixin, Nonlin
 
             self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
             self._reference_functions.extend(self._plan_lin.functions)
-        self._build_nonlinear_terms()
+        self._nl_call = build_terms_call(self)  # the one-call step of a nonlinear map without rows, or None
         self._setup_hold_update()
         # the u-held prediction re-discretized along the plan: the plant's own samples there (.iterated, .plan_sample)
         self._plan_sample = None

@@ -19,6 +19,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from flatmpc.controllers.mpc_df.nonlinear_compiled import step_compiled
 from flatmpc.errors import DimensionError
 
 __all__ = ["NonlinearMapMixin"]
@@ -71,8 +72,8 @@ class NonlinearMapMixin:
 
     def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
-        if self._nl_ff is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
-            return self._step_nl_compiled(t, x, dbar, preview)
+        if self._nl_call is not None:  # no rows: the same step in one compiled call (.nonlinear_compiled)
+            return step_compiled(self, self._nl_call, t, x, dbar, preview)
         # A prediction that overflows over the horizon (a steep re-discretized chain) is caught by the step's
         # finiteness checks (the fallback and its event say so), not by numpy's warnings.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
