@@ -343,7 +343,7 @@ def solve_equations(
     par = ca.vertcat(*[ca.vec(a) for a in args]) if args else ca.SX(0, 1)
     plan = _blocks(ca.jacobian(residual, w).sparsity(), n)
     under = [w[j] for eqs, unk in plan if len(eqs) < len(unk) for j in unk]
-    if under or any(len(eqs) != len(unk) for eqs, unk in plan):
+    if any(len(eqs) != len(unk) for eqs, unk in plan):
         what = (f"no equation determines {', '.join(str(e) for e in under)} (structurally singular)" if under
                 else "more equations than unknowns in a block (structurally singular)")
         raise NotFlatError(

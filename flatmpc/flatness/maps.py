@@ -218,6 +218,12 @@ class FlatnessMaps:
         DimensionError
             ``p`` has the wrong shape.
         """
+        out = self._linear_state_map_at(p)
+        return np.array(out["S"], dtype=float), np.array(out["Dr"], dtype=float).reshape(self.nz, self.n_dbar)
+
+    def _linear_state_map_at(self, p: np.ndarray | None) -> dict:
+        """``linear_state_map`` evaluated at p, or the ConfigurationError of a map that is not linear (the checks
+        and messages of :meth:`state_map_matrices` and :meth:`state_map_offset`)."""
         if self.state_map_kind != "linear" or self.linear_state_map is None:
             why = {"affine": "its coefficients depend on dbar: " + self.state_map_note,
                    "nonlinear": "x depends nonlinearly on z"}.get(
@@ -227,8 +233,7 @@ class FlatnessMaps:
                 f"state_map_matrices: expected a linear state map, but the state map of {self.system.name!r} is "
                 f"{self.state_map_kind} ({why}). Use linearize_state_map(z, dbar, p) for a local S and Dr."
             )
-        out = self.linear_state_map(p=self._p(p))
-        return np.array(out["S"], dtype=float), np.array(out["Dr"], dtype=float).reshape(self.nz, self.n_dbar)
+        return self.linear_state_map(p=self._p(p))
 
     def state_map_offset(self, p: np.ndarray | None = None) -> np.ndarray:
         """The constant offset x0 of the linear state map ``x = S z + Dr dbar + x0`` at parameters p.
@@ -253,11 +258,10 @@ class FlatnessMaps:
         DimensionError
             ``p`` has the wrong shape.
         """
-        self.state_map_matrices(p)  # the same checks and messages
-        lin = self.linear_state_map
-        if lin is None or "x0" not in lin.name_out():
+        out = self._linear_state_map_at(p)
+        if "x0" not in out:  # a hand-built Function without the offset
             return np.zeros(self.nz)
-        return np.array(lin(p=self._p(p))["x0"], dtype=float).reshape(self.nz)
+        return np.array(out["x0"], dtype=float).reshape(self.nz)
 
     def linearize_state_map(
         self, z: np.ndarray, dbar: np.ndarray, p: np.ndarray | None = None

@@ -585,7 +585,7 @@ static int settled(const double* Vn, const double* Vo, const double* Dv, int NU,
  * times its move. X, W3: the samples along Vo and their Jacobian; Xn: the samples along Vn. */
 static int next_settles(const double* X, const double* W3, const double* Xn, const double* Vo, const double* Vn,
                         const double* Dv, int Np, int nx, int NU, double tol) {
-  double move[64], miss[64], ratio = 0.0, moved = 0.0, big = 0.0, floor = 0.0;
+  double move[64], miss[64], ratio = 0.0;
   int i, j, n;
   for (j = 0; j < nx; j++) move[j] = miss[j] = 0.0;
   for (i = 0; i < Np; i++)
@@ -601,14 +601,7 @@ static int next_settles(const double* X, const double* W3, const double* Xn, con
     if (miss[j] != miss[j] || (move[j] == 0.0 && miss[j] > 0.0)) return 0;
     if (move[j] > 0.0 && miss[j] / move[j] > ratio) ratio = miss[j] / move[j];
   }
-  for (n = 0; n < NU; n++)
-    if (Dv[n] > floor) floor = Dv[n];
-  for (n = 0; n < NU; n++) {
-    double d = fabs(Vn[n] - Vo[n]);
-    if (d > moved) moved = d;
-    if (fabs(Vn[n]) > big) big = fabs(Vn[n]);
-  }
-  return ratio * moved <= tol * (big + SETTLE_FLOOR * floor);
+  return ratio == 0.0 || settled(Vn, Vo, Dv, NU, tol / ratio); /* the move within tol / contraction */
 }
 
 #if defined(__GNUC__) && !defined(__clang__)

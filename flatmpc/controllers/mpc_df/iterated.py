@@ -256,8 +256,7 @@ def _next_settles(X: np.ndarray, W3: np.ndarray, X_new: np.ndarray, V_old: np.nd
     if not np.all(np.isfinite(miss)) or np.any((move == 0.0) & (miss > 0.0)):
         return False
     ratio = float(np.max(np.divide(miss, move, out=np.zeros_like(miss), where=move > 0.0), initial=0.0))
-    moved = float(np.max(np.abs(V_new - V_old), initial=0.0))
-    return ratio * moved <= tol * (float(np.max(np.abs(V_new), initial=0.0)) + floor)
+    return ratio == 0.0 or _settled(V_new, V_old, tol / ratio, floor)  # the move within tol / contraction
 
 
 def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S: np.ndarray, Dr: np.ndarray,

@@ -141,6 +141,7 @@ def monotone_rows(maps: FlatnessMaps, p: np.ndarray, u_min: np.ndarray, u_max: n
     w = ca.vertcat(x, v, d)
     alpha = maps.input_map(x, v, d, ca.DM(p))
     grad = ca.Function("grad", [w], [alpha, ca.jacobian(alpha, w)])
+    phi = ca.Function("phi", [w], [alpha])  # the bounds' bisection: the map without its Jacobian
     u_lo = np.where(np.isfinite(u_min), u_min, -1.0)
     u_hi = np.where(np.isfinite(u_max), u_max, u_lo + 2.0)
     pts, grads = [], []
@@ -177,7 +178,6 @@ def monotone_rows(maps: FlatnessMaps, p: np.ndarray, u_min: np.ndarray, u_max: n
         C[j] = r[0]
         ell = W @ r[0]
         step = max(1e-3 * float(np.max(ell) - np.min(ell)), 1e-9 * (1.0 + float(np.max(np.abs(ell)))))
-        phi = ca.Function("phi", [w], [alpha])
         base = pts[0]
         lim = (phi, base, j, m, float(u_min[j]), float(u_max[j]), step)
         up, down = _bound(*lim, 1.0, None, nx, nu), _bound(*lim, -1.0, None, nx, nu)
