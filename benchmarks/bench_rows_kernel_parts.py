@@ -151,15 +151,15 @@ def main() -> None:
     exp = Experiment.from_model(a.model, scenario=a.scenario)
     c = exp.make_controller("mpc-df", engine="python")
     recs = {}
-    for name, attr in (("hold_plan", "_hold_plan"), ("sample", "_sample"), ("alpha", "_alpha"),
-                       ("step function", "_step_ff")):
-        ff = getattr(c, attr, None)
+    for name, owner, attr in (("hold_plan", c.pred, "hold_plan"), ("sample", c.pred, "sample"), ("alpha", c, "_alpha"),
+                              ("step function", c, "_step_ff")):
+        ff = getattr(owner, attr, None)
         if ff is not None:
             recs[name] = _Recorder(ff)
-            setattr(c, attr, recs[name])
-    if getattr(c, "_hold_exp", None) is not None:
-        recs["hold_exp (per re-discretization)"] = _Recorder(c._hold_exp._ff)
-        c._hold_exp._ff = recs["hold_exp (per re-discretization)"]
+            setattr(owner, attr, recs[name])
+    if c.pred.rediscretizes:
+        recs["hold_exp (per re-discretization)"] = _Recorder(c.pred.hold_exp._ff)
+        c.pred.hold_exp._ff = recs["hold_exp (per re-discretization)"]
     qps, t_py = [], []
 
     def record(qp) -> None:

@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.compiled, needs_cc]
 
 
 def _built(c: object) -> list[str]:
-    return [ff.function.name() for ff in c._reference_functions if ff._pending is None]
+    return [ff.function.name() for ff in c._python_step_functions() if ff._pending is None]
 
 
 @pytest.mark.parametrize(("model", "scenario", "Np", "some"), [
@@ -39,10 +39,10 @@ def test_the_c_step_compiles_none_of_the_python_steps_functions(model: str, scen
     cc = exp.make_controller("mpc-df", Np=Np, engine="c")
     cp = exp.make_controller("mpc-df", Np=Np, engine="python")
     assert cc.engine == "c" and cp.engine == "python"
-    names = {ff.function.name() for ff in cp._reference_functions}
+    names = {ff.function.name() for ff in cp._python_step_functions()}
     assert some <= names, names
     assert _built(cc) == [] and sorted(_built(cp)) == sorted(names)
-    assert all(ff.mode == "compiled" for ff in cp._reference_functions)
+    assert all(ff.mode == "compiled" for ff in cp._python_step_functions())
     rc, rp = exp.run(cc), exp.run(cp)
     assert _built(cc) == []  # the closed loop did not call them either
     assert np.max(np.abs(rc.u - rp.u)) <= 1e-9 * np.max(np.abs(rp.u))

@@ -46,9 +46,9 @@ def _setup(case: str) -> tuple[object, object]:
 def _feedback(c: object, spread: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-stage K around the constructed one (relative spread) and a Kd of the constructed one's scale."""
     rng = np.random.default_rng(seed)
-    K0 = c._hold0.K
+    K0 = c.pred.hold0.K
     K = K0[None] * (1.0 + spread * rng.standard_normal((c.Np, *K0.shape)))
-    Kd = (1.0 + np.abs(c._hold0.Kd)) * rng.standard_normal((c.Np, c.nu, c.n_dbar))
+    Kd = (1.0 + np.abs(c.pred.hold0.Kd)) * rng.standard_normal((c.Np, c.nu, c.n_dbar))
     return K, Kd
 
 
@@ -71,7 +71,7 @@ def test_the_stage_hold_equals_the_python_exponential_and_scipy(case: str) -> No
         K, Kd = _feedback(c, spread, seed)
         ok, h, s = k.hold(K, Kd)
         most = max(most, s)
-        ref = c._hold_exp.discretize(K, Kd)
+        ref = c.pred.hold_exp.discretize(K, Kd)
         exact = discretize_feedback(c.maps, c.options.Ts, K, Kd)
         assert ok
         for r in (ref, exact):
@@ -96,16 +96,17 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
     same stage hold: 1e-12 relative to each array's largest entry (measured <= 1e-15)."""
     c, k = _setup(case)
     K, Kd = _feedback(c, 0.3, 3)
-    hold = c._hold_exp.discretize(K, Kd)
-    c._stage_hold = hold
-    c._condense()
+    hold = c.pred.hold_exp.discretize(K, Kd)
+    c.pred.stage_hold = hold
+    c.pred.condense()
+    c._use_running_terms()
     if c.n_state_rows:
         c._build_state_rows(rescale=False)
     h = {"Ad": hold.Ad, "Bd": hold.Bd, "E1": hold.E[:, 0], "E2": hold.E[:, 1]}
     out = k.run(h)
     nr = c.n_state_rows
     ref = {"Phi": c.Phi, "Psi": c.Psi, "W3": c._W, "Hs": c.Hs, "Fs": c.Fs, "Gs": c.Gs, "Gds": c.Gds,
-           "Gr": c._Gr}
+           "Gr": c.pred.Gr}
     if nr:
         ref.update(Kz=c._Kz, Astate=c._A[:nr])
     assert bool(out["drift"]) == (c.terms.Pd is not None)

@@ -1,7 +1,7 @@
 """Step 5 of MPC-DF's step in C (flatmpc.cgen.residual.CompiledResidual) against the Python step.
 
 Along closed loops of the Python step (``hold_update_along="plan"`` on a linear state map: the
-residual runs every step), every ``prediction._apply_residual`` is repeated in C from the same stage
+residual runs every step), every ``RunningPrediction.apply_residual`` is repeated in C from the same stage
 starts, inputs, plan, disturbance and stage hold; the propagated residual Zr and its gradient must
 equal the Python step's to 1e-9 relative, and a non-finite disturbance gives no residual in both.
 Systems: the quarter car's highway_bump (the Hermite
@@ -33,37 +33,37 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
 def test_c_residual_equals_the_python_step(model: str, scenario: str | None, opts: dict) -> None:
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
     c = exp.make_controller("mpc-df", engine="python", **opts)
-    assert c._residual
-    W1, W2 = c._W12
-    k = CompiledResidual(c._sample.function, c.nx, c.nu, c.n_dbar, c.system.nd, c.Np,
-                         c._d_orders if c._hermite else 0, c.options.Ts, c.M, c.N.reshape(c.nx, c.n_dbar),
+    assert c.pred.residual
+    W1, W2 = c.pred.W12
+    k = CompiledResidual(c.pred.sample.function, c.nx, c.nu, c.n_dbar, c.system.nd, c.Np,
+                         c.pred.d_orders if c.pred.hermite else 0, c.options.Ts, c.M, c.N.reshape(c.nx, c.n_dbar),
                          c.z_offset, W1, W2, c.p)
     worst, calls = [0.0], [0]
-    orig = c._apply_residual
+    orig = c.pred.apply_residual
 
     def apply_residual(X, U, Vp, Dall):
         orig(X, U, Vp, Dall)
         Np = c.Np
-        h = c._stage_hold if c._stage_hold is not None else c.hold
+        h = c.pred.stage_hold if c.pred.stage_hold is not None else c.pred.hold
         Ad = h.Ad if h.Ad.ndim == 3 else np.broadcast_to(h.Ad, (Np, *h.Ad.shape))
         Bd = h.Bd if h.Bd.ndim == 3 else np.broadcast_to(h.Bd, (Np, *h.Bd.shape))
         E = h.E if h.E.ndim == 4 else np.broadcast_to(h.E, (Np, *h.E.shape))
-        ok = k.eval(X, U, Vp, Dall, Ad, Bd, E[:, 0], E[:, 1], c._Gr)
-        assert ok == (c._Zr is not None)
+        ok = k.eval(X, U, Vp, Dall, Ad, Bd, E[:, 0], E[:, 1], c.pred.Gr)
+        assert ok == (c.pred.Zr is not None)
         if ok:
-            worst[0] = max(worst[0], _rel(k.Zr, c._Zr), _rel(k.g, c._g_res))
+            worst[0] = max(worst[0], _rel(k.Zr, c.pred.Zr), _rel(k.g, c.pred.g_res))
         if calls[0] == 50:  # a non-finite dbar at the horizon's end: no residual, in C as in Python
             bad = np.array(Dall, copy=True)
             bad[-1, 0] = np.nan
             Zr0, g0 = k.Zr.copy(), k.g.copy()
-            assert not k.eval(X, U, Vp, bad, Ad, Bd, E[:, 0], E[:, 1], c._Gr)
+            assert not k.eval(X, U, Vp, bad, Ad, Bd, E[:, 0], E[:, 1], c.pred.Gr)
             assert np.array_equal(k.Zr, Zr0) and np.array_equal(k.g, g0)
             orig(X, U, Vp, bad)
-            assert c._Zr is None
+            assert c.pred.Zr is None
             orig(X, U, Vp, Dall)  # the step's own residual again
         calls[0] += 1
 
-    c._apply_residual = apply_residual
+    c.pred.apply_residual = apply_residual
     exp.run(c)
     assert calls[0] >= 100 and c.n_hold_updates > 0, (calls[0], c.n_hold_updates)
     assert worst[0] <= 1e-9, worst[0]

@@ -127,11 +127,11 @@ def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
     recorded Python step, C in the export; the replay is equal all the same."""
 
     def below(c: object) -> None:
-        he = c._hold_exp
-        he.limit = 0.25 * float(np.max(he.norms(c._hold0.K)))
+        he = c.pred.hold_exp
+        he.limit = 0.25 * float(np.max(he.norms(c.pred.hold0.K)))
 
     res, c = _export("maglev", tmp_path / "sq", below)
-    assert c._hold_exp.n_extra_squarings > 0
+    assert c.pred.hold_exp.n_extra_squarings > 0
     lib = load_library(res)
     _check_replay(res, c, lib)
     squared = lib.lib[f"{res.data.tag}_hold_squared"]
@@ -142,7 +142,7 @@ def test_squarings_beyond_the_generated_ones_run_in_the_exported_c(tmp_path):
         lib.step(rec.x[k], rec.dbar[k], rec.preview[k])
         n += squared(lib._ptr)
     lib.close()
-    assert n == c._hold_exp.n_extra_squarings  # every one of the Python step's, made in C
+    assert n == c.pred.hold_exp.n_extra_squarings  # every one of the Python step's, made in C
 
 
 @needs_cc

@@ -48,7 +48,7 @@ def cylinder() -> Experiment:
 
 def _moved_feedback(c) -> tuple[np.ndarray, np.ndarray]:
     """A plan's K of the cylinder's closed loop (the constructed one is (0, -1.75e4, -5))."""
-    K0 = np.asarray(c._hold0.K, dtype=float).reshape(c.nu, c.nx)
+    K0 = np.asarray(c.pred.hold0.K, dtype=float).reshape(c.nu, c.nx)
     K = np.broadcast_to(K0, (c.Np, c.nu, c.nx)).copy()
     K[:, 0, 0] = np.linspace(-8.3e3, -2.3e4, c.Np)  # the valve's position gain near its closed position
     K[:, 0, 1] = -1.79e4
@@ -67,7 +67,7 @@ def test_the_moved_feedback_is_re_balanced_and_matches_scipy(cylinder: Experimen
     # the constructed feedback as the closed loop has it: its position gain is 0 up to the input map's rounding,
     # -4.9e-24, and balancing scales that tiny entry up by 2^35 (exactly 0, it would leave it alone)
     K0 = np.array([[-4.9e-24, -1.75e4, -5.0]])
-    np.testing.assert_allclose(np.asarray(c._hold0.K, dtype=float).reshape(K0.shape), K0, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(c.pred.hold0.K, dtype=float).reshape(K0.shape), K0, rtol=1e-6, atol=1e-6)
     he = HoldExponential(c.maps, c.options.Ts, K0, c.Np, mode="buffer")
     assert float(np.max(he.norms(K))) > 1e9 * he.limit  # the constructed balancing is far off at this K
     h = he.discretize(K, Kd)
@@ -141,5 +141,5 @@ def test_the_nonlinear_path_keeps_the_constructed_balancing(cylinder: Experiment
     """Its C step evaluates the same generated exponential and squarings (not a re-balancing): the Python step
     stays that step."""
     c = cylinder.make_controller("mpc-df", engine="python", state_map_path="exact")
-    assert not c.linear and not c._hold_exp.rebalance
-    assert cylinder.make_controller("mpc-df", engine="python", state_map_path="linear")._hold_exp.rebalance
+    assert not c.linear and not c.pred.hold_exp.rebalance
+    assert cylinder.make_controller("mpc-df", engine="python", state_map_path="linear").pred.hold_exp.rebalance

@@ -139,15 +139,15 @@ def test_squarings_beyond_the_generated_ones_run_in_c() -> None:
     exp = _experiment("maglev", "coil_start", 0.1, 10, {"u": (0.0, 15.0)})
 
     def below(cp: object, cc: object) -> None:
-        he = cp._hold_exp
-        limit = 0.25 * float(np.max(he.norms(cp._hold0.K)))
+        he = cp.pred.hold_exp
+        limit = 0.25 * float(np.max(he.norms(cp.pred.hold0.K)))
         he.limit = limit
         cc._engine.fields["hexp_c"][2] = limit
 
     cp, cc, r = _lockstep(exp, below)
-    assert cp._hold_exp.n_extra_squarings > 0 and cp.n_hold_updates > 0
+    assert cp.pred.hold_exp.n_extra_squarings > 0 and cp.n_hold_updates > 0
     # the Python step ran the loop twice (its own closed loop, then the lockstep; reset keeps this counter)
-    assert 2 * cc._hold_exp.n_extra_squarings == cp._hold_exp.n_extra_squarings
+    assert 2 * cc.pred.hold_exp.n_extra_squarings == cp.pred.hold_exp.n_extra_squarings
     assert cc.n_hold_updates == cp.n_hold_updates
     assert r["du"] <= 1e-9 and r["dplan"] <= 1e-9, r
 

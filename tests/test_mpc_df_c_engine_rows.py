@@ -55,9 +55,9 @@ def _no_python_condensing(c: object) -> None:
     def refuse(*_: object, **__: object) -> None:
         raise AssertionError("the C step called the Python re-condensing")
 
-    c._hold_exp.discretize = refuse
-    c._condense = refuse
-    c._recondense = refuse
+    c.pred.hold_exp.discretize = refuse
+    c.pred.condense = refuse
+    c._recondensed = refuse
 
 
 @needs_cc
@@ -142,7 +142,7 @@ def test_infeasible_hard_rows_take_the_same_recovery() -> None:
     hard = {"state_constraints": (dataclasses.replace(sc, lo=-0.003, hi=0.003),), "soft_constraints": ()}
     cp = exp.make_controller("mpc-df", engine="python", **hard)
     cs = exp.make_controller("mpc-df", engine="python", **hard)
-    cs._hold_exp.discretize = lambda K, Kd: discretize_feedback(cs.maps, cs.options.Ts, K, Kd)
+    cs.pred.hold_exp.discretize = lambda K, Kd: discretize_feedback(cs.maps, cs.options.Ts, K, Kd)
     cc = exp.make_controller("mpc-df", engine="c", **hard)
     rp, rs, rc = exp.run(cp), exp.run(cs), exp.run(cc)
     scale = 1.0 + np.max(np.abs(rp.u), axis=1)

@@ -211,7 +211,7 @@ def test_a_linear_plant_is_never_re_discretized(cart):
     system, maps = cart
     opts = MPCDFOptions(Ts=TS, Np=8, Q={"y": 1e4}, R=1e-6, prediction_hold="u", hold_update_tol=0.0)
     c = MPCDFController(system, maps, opts)
-    assert c._hold_jac is None and c.n_hold_updates == 0
+    assert c.pred.hold_jac is None and c.n_hold_updates == 0
 
 
 class _Wave(Disturbance):
@@ -378,14 +378,16 @@ def test_the_replay_tolerance_follows_the_conditioning():
 @pytest.mark.slow
 def test_the_plants_sample_along_the_plan_removes_the_linearization_residual(monkeypatch):
     """The hard case (7 cm, 160 N, 2.2 cm): with the residual of the one-sample model at the plan's stages (the
-    plant's RK4 sample, prediction._apply_residual) the excess is 5.8e-7 m (NMPC 2.2e-7 m); without it 1.7e-5 m."""
+    plant's RK4 sample, RunningPrediction.apply_residual) the
+    excess is 5.8e-7 m (NMPC 2.2e-7 m); without it 1.7e-5 m."""
     import flatmpc.controllers.mpc_df.prediction as prediction
     from flatmpc.compare import compare
 
     exp = _base_experiment(road=Bump(height=0.07, length=1.0, speed=8.0, start=0.1),
                            limits={"F": (-160.0, 160.0), "x": (-0.022, 0.022)})
     on = compare(exp.model, ["mpc-df"]).runs[0].violations["x"][1]
-    monkeypatch.setattr(prediction.PredictionMixin, "_setup_residual", lambda self: setattr(self, "_residual", False))
+    monkeypatch.setattr(prediction.RunningPrediction, "_setup_residual",
+                        lambda self, n: setattr(self, "residual", False))
     off = compare(exp.model, ["mpc-df"]).runs[0].violations["x"][1]
     assert on < 0.1 * off, (on, off)
     assert on < 5e-6
@@ -398,5 +400,5 @@ def test_the_residual_is_rounding_on_a_linear_plant(cart):
     opts = MPCDFOptions(Ts=TS, Np=8, Q={"y": 1e4}, R=1e-6, prediction_hold="u", hold_update_tol=0.0,
                         disturbance_model="preview", u_min=-40.0, u_max=40.0)
     c = MPCDFController(system, maps, opts)
-    assert c._hold_jac is None  # dv/dx constant: no plan-mode functions, no residual
-    assert c._Zr is None
+    assert c.pred.hold_jac is None  # dv/dx constant: no plan-mode functions, no residual
+    assert c.pred.Zr is None

@@ -68,13 +68,13 @@ def _recorded(exp):
     """The controller of ``exp`` and the (K, Kd) stacks it re-discretized at in one closed-loop run."""
     c = exp.make_controller("mpc-df")
     seen = []
-    real = c._hold_exp.discretize
+    real = c.pred.hold_exp.discretize
 
     def record(K, Kd):
         seen.append((np.array(K), np.array(Kd)))
         return real(K, Kd)
 
-    c._hold_exp.discretize = record
+    c.pred.hold_exp.discretize = record
     exp.run(c)
     return c, seen
 
@@ -90,8 +90,8 @@ def test_the_generated_exponential_equals_scipys_on_highway_bump(highway_stages)
     _, c, seen = highway_stages
     assert c.Np == 20 and c.n_hold_updates == len(seen) >= 3
     for K, Kd in seen[:: max(1, len(seen) // 3)][:3]:
-        _check_against_scipy(c._hold_exp, c.maps, c.options.Ts, K, Kd)
-    assert c._hold_exp.n_extra_squarings == 0  # the constructed squarings cover the plan's stages
+        _check_against_scipy(c.pred.hold_exp, c.maps, c.options.Ts, K, Kd)
+    assert c.pred.hold_exp.n_extra_squarings == 0  # the constructed squarings cover the plan's stages
 
 
 def test_the_step_calls_no_scipy(highway_stages, monkeypatch):
@@ -152,7 +152,7 @@ def test_the_generated_exponential_equals_scipys_on_a_nonlinear_input_map():
     K = np.concatenate([k for k, _ in seen])
     assert np.max(np.ptp(K, axis=0) / np.max(np.abs(K), axis=0)) > 0.1  # the feedback moved
     for K, Kd in seen[:: max(1, len(seen) // 3)][:3]:
-        _check_against_scipy(c._hold_exp, c.maps, c.options.Ts, K, Kd)
+        _check_against_scipy(c.pred.hold_exp, c.maps, c.options.Ts, K, Kd)
 
 
 def test_the_generated_exponential_equals_scipys_on_the_motors_sampled_states():

@@ -6,7 +6,7 @@ Call contract
 generates the plant's sample along the plan (the controller's ``mpcdf_zoh_samples(X, U, D..., p)
 -> Xn``, :mod:`flatmpc.controllers.mpc_df.prediction`) into C with
 ``templates/flatmpc_residual.c`` (one cached library). ``ok = k.eval(X, U, V, Dall, Ad, Bd, E1, E2,
-Gr)`` computes, as ``prediction._apply_residual`` of the Python step, the propagated residual
+Gr)`` computes, as ``RunningPrediction.apply_residual`` of the Python step, the propagated residual
 :attr:`Zr` (Np, nx) and its gradient :attr:`g` (NU,) (``ok`` False: a non-finite residual, both
 untouched). Shapes: X (Np, nx) the stage starts, U (Np, nu) the inputs there, V (NU,) the plan,
 Dall (Np + 1, n_dbar) dbar over the horizon (the current one first), the stage hold Ad (Np, nx, nx),

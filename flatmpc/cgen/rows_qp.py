@@ -12,21 +12,21 @@ this order:
    V (NU,) [unit(v)] (``_plan``; shifted: ``Vp = [V[nu:], V[-nu:]]``, zeros before the first),
    the per-stage feedback in use ``K_i`` (Np, nu, nz) (``_hold_K``) and the stage hold it was
    discretized at (``_stage_hold``: Ad_i, Bd_i, E_i), the condensed terms below, DAQP's working set.
-2. *Stage starts along the shifted plan* (``prediction._update_hold_plan``): z = M x + z0 + N dbar;
+2. *Stage starts along the shifted plan* (``RunningPrediction.update_along_plan``): z = M x + z0 + N dbar;
    Z = Phi z + Psi Vp (+ the drift of the u-held prediction, ``_drift_z``); x_i = S z_i + Dr dbar_i,
    X = [x, x_1 .. x_{Np-1}]; dbar over the horizon ``Dall = [dbar; preview]``.
-3. *Per-stage hold discretization* (``_stage_feedback``): one mapped generated call
+3. *Per-stage hold discretization* (``RunningPrediction.stage_feedback``): one mapped generated call
    ``mpcdf_hold_jac_plan(X, Vp, D) -> U, Jx, Jd`` (u_i = input_map, Jx = dv/dx, Jd = dv/ddbar);
    K_i = Jx_i S. If K moved from the last step's K (shifted as the plan) by more than
    ``hold_update_tol`` relative to each column's largest entry: ``HoldExponential.discretize(K,
    Jx Dr + Jd)`` (every stage's exponential of the u-held chain in one generated call) gives
-   Ad_i, Bd_i, E_i, and ``_recondense`` re-runs the condensing and pushes its consumers.
+   Ad_i, Bd_i, E_i, and the controller's ``_recondensed`` re-runs the condensing and pushes its consumers.
 4. *Condensing* (``_condense``, only after a re-discretization): Phi, Psi of the time-varying chain
    (``condensing.varying_prediction``), the drift Pd, W = blockdiag(S) Psi, then H = W' Q W + R
    (+ the quantities' terms), F, G, Gd, g0, the residual's gradient Gr and their scaled forms with
    the scaling fixed at construction (Dv, cost_scale): Hs, Fs, Gs, Gds, g0s, K = -Hs^-1; the state
    rows' constant parts (``rows._build_state_rows``: A rows a_c' W_i scaled, Kz, Kd).
-5. *Residual* (``_apply_residual``, every step): the plant's sample at every stage (one mapped
+5. *Residual* (``RunningPrediction.apply_residual``, every step): the plant's sample at every stage (one mapped
    RK4 call, u held, d the Hermite polynomial of the previewed dbar), minus the model's
    Ad_i zbar_i + Bd_i v_i + E_i [a1; a2]_i; propagated Zr_i = Ad_i Zr_{i-1} + r_i; gs gets Gr Zr
    (through g0s, ``_write_g0s``).

@@ -418,7 +418,7 @@ static void squared(flatmpc_nl_step_t* k, int j) {
   }
 }
 
-/* The chain re-discretized along the plan for the moved feedback K (prediction._stage_feedback with
+/* The chain re-discretized along the plan for the moved feedback K (RunningPrediction.stage_feedback with
  * hold_expm.HoldExponential.discretize's generated call, then condensing.varying_prediction): 1 done
  * (fields Phi, Psi), 0 not finite (the last prediction kept). */
 static int rediscretize(flatmpc_nl_step_t* k) {

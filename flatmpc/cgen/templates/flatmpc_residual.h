@@ -1,5 +1,5 @@
 /* flatmpc_residual: the one-sample model's residual along the plan, step 5 of MPC-DF's step with rows
- * (flatmpc/cgen/rows_qp.py; prediction._apply_residual of the Python step). Part of flatmpc, MIT.
+ * (flatmpc/cgen/rows_qp.py; RunningPrediction.apply_residual of the Python step). Part of flatmpc, MIT.
  *
  * For the stage starts X (Np x nx), the inputs U (Np x nu) and plan V (Np x nu) along it and dbar over
  * the horizon Dall ((Np + 1) x nb, the current one first), the plant's sample from every stage

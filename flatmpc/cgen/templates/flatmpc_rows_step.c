@@ -1,5 +1,5 @@
-/* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors prediction._update_hold_plan, _stage_feedback
- * (its re-discretization and _recondense through flatmpc_condense), _moved, hot_path.step,
+/* flatmpc_rows_step: see flatmpc_rows_step.h. Mirrors RunningPrediction.update_along_plan, stage_feedback
+ * (its re-discretization and re-condensing through flatmpc_condense), _moved, hot_path.step,
  * rows._state_rows, rows._force_rows, rows._relinearize and apply._apply of the Python step for a
  * linear state map (same terms, same order of the steps).
  *
@@ -388,7 +388,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   if (nb) mv(k->f[F_GDS], dbar, gs, NU, nb, 1);
   {
     const int zr = k->f[F_FLAGS][1] != 0.0, rf = k->f[F_REFF][0] != 0.0;
-    for (i = 0; i < NU; i++) /* (g0s + g_ref) + g_res: the sums of references._write_g0s */
+    for (i = 0; i < NU; i++) /* (g0s + g_ref) + g_res: the sums of the controller._write_g0s */
       gs[i] += (rf ? k->f[F_G0S][i] + k->f[F_GREF][i] : k->f[F_G0S][i]) + (zr ? k->f[F_GRES][i] : 0.0);
   }
   for (i = 0; i < NU; i++) chk += gs[i];

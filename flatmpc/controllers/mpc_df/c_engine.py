@@ -273,10 +273,10 @@ class CEngineMixin:
                     self._tracker.bind_states(xr)  # x_ref is written straight into the input buffer
                     self._engine.vref[:] = self._tracker.V
         self.engine = "c" if self._engine is not None else "python"
-        if getattr(self, "_hold_exp_stages", None) and not getattr(self._engine, "rows", False):
-            _ = self._hold_exp  # the Python re-discretization built now, not on the first step that needs it
+        if self.pred.rediscretizes and not getattr(self._engine, "rows", False):
+            _ = self.pred.hold_exp  # the Python re-discretization built now, not on the first step that needs it
         if self._engine is None:  # the Python step runs: its Functions compile now (in the background, where
-            for ff in self._reference_functions:  # the constructor runs concurrent_builds)
+            for ff in self._python_step_functions():  # the constructor runs concurrent_builds)
                 ff.prepare()
 
     def _setup_rows_engine(self) -> None:

@@ -63,7 +63,7 @@ def nonlinear_engine_unsupported(c: Any) -> str | None:
         return "linearization='state' (the C step linearizes along the plan: linearization='plan')"
     if not c.force_limits:
         return "state rows without input limits (the C step needs the actuator rows)"
-    if c.terms.Pd is not None or c._Zr is not None or getattr(c, "_residual", False):
+    if c.terms.Pd is not None or c.pred.Zr is not None or c.pred.residual:
         return "the disturbance's drift or the residual along the plan (the preview model's u-held drift)"
     if c.solver_name != "daqp":
         return f"solver {c.solver_name!r} (the C step with rows solves with DAQP)"
@@ -110,10 +110,10 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
     o, s = c.options, c.options.qp_settings()
     soft = c._soft_mask
     q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
-    hold = c._hold_jac is not None
+    hold = c.pred.hold_jac is not None
     ps = c._plan_sample
-    functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c._hold_plan.function if hold else None,
-                 "hexp": c._hold_exp._ff.function if hold else None,
+    functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c.pred.hold_plan.function if hold else None,
+                 "hexp": c.pred.hold_exp._ff.function if hold else None,
                  "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
                  "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
     force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
@@ -144,8 +144,8 @@ def constant_fields(c: Any) -> dict[str, np.ndarray]:
         f.update({"a": c._a, "lo": c._lo_rows, "hi": c._hi_rows})
     if c._laws.K_z is not None:
         f["Kz"] = np.asarray(c._laws.K_z)
-    if c._hold_jac is not None:
-        he = c._hold_exp
+    if c.pred.hold_jac is not None:
+        he = c.pred.hold_exp
         f["hexp_d"] = he._ff.arg["d"]
         f["hexp_c"] = np.array([o.Ts, float(he._ff.arg["rate"][0]), he.limit])
     if c._tracker is not None:
@@ -160,8 +160,8 @@ def prediction_fields(c: Any) -> dict[str, np.ndarray]:
     discretized at, the rows' scales, the reference's terms (views of the controller's arrays)."""
     t = c.terms
     f = {"Phi": t.Phi3.reshape(-1), "Psi": t.Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
-    if c._hold_jac is not None:
-        f["holdK"] = c._hold_K.reshape(-1)
+    if c.pred.hold_jac is not None:
+        f["holdK"] = c.pred.hold_K.reshape(-1)
     if c._tracker is not None:
         f["refV"] = np.asarray(c._tracker.V).reshape(-1)
         f["Zref"] = c._tracker.Z.reshape(-1)
@@ -248,7 +248,7 @@ class NonlinearEngine:
         if holds:
             c.state.n_hold_updates += int(holds)  # the re-discretizations the C step made
         if extra:
-            c._hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
+            c.pred.hold_exp.n_extra_squarings += int(extra)  # those beyond the generated squarings
         self.last_flag, self.last_solves = flag, n
         if flag not in (1, 2):
             c.state.x_step = x  # the measured state of this step, for the controller's recovery and fallback

@@ -69,7 +69,7 @@ def fixed_hold(c: Any) -> bool:
     """Whether the Python step of ``c`` keeps its constructed stage hold because its within-sample feedback is
     constant (a linear plant; decided symbolically, :func:`~.problem.feedback_varies`): the C step with rows then
     runs its fixed-hold kernel (module docstring)."""
-    return bool(c.linear and c._hold_jac is None and not c._residual and not feedback_varies(c.ocp))
+    return bool(c.linear and c.pred.hold_jac is None and not c.pred.residual and not feedback_varies(c.ocp))
 
 
 def _hold_unsupported(c: Any) -> str | None:
@@ -90,7 +90,7 @@ def _hold_unsupported(c: Any) -> str | None:
     if c.n_dbar and not c.preview_model:
         return (f"disturbance_model={o.disturbance_model!r} (the C step with rows needs the disturbance over the "
                 "horizon for the plant's sample along the plan: disturbance_model='preview')")
-    if c._hold_jac is None or not c._residual:
+    if c.pred.hold_jac is None or not c.pred.residual:
         return ("the plant's sample along the plan not added to the re-discretized prediction (it needs the "
                 "disturbance's derivatives over the horizon: n_dbar_orders >= 1 with disturbance_model='preview')")
     return None
@@ -102,14 +102,14 @@ def step_functions(c: Any) -> dict[str, ca.Function]:
     the plan and the plant's sample."""
     f = {"umap": _input_map_screened(c), "alpha": c._alpha.function}
     if not fixed_hold(c):
-        f.update(holdjac=c._hold_plan.function, sample=c._sample.function)
+        f.update(holdjac=c.pred.hold_plan.function, sample=c.pred.sample.function)
     return f
 
 
 def drift_windows(c: Any) -> tuple[np.ndarray, np.ndarray]:
     """W1, W2 (Np, Np + 1): the disturbance's move over each sample from dbar over the horizon (the drift's and
     the residual's, :func:`~.hold._window_weights`), copies."""
-    W1, W2 = c._W12 if c._residual else _window_weights(c.Np)
+    W1, W2 = c.pred.W12 if c.pred.residual else _window_weights(c.Np)
     return np.array(W1, copy=True), np.array(W2, copy=True)
 
 
@@ -124,7 +124,7 @@ def condense_constants(c: Any) -> dict[str, Any]:
     W1, W2 = drift_windows(c)
     nr = c.n_state_rows
     return {"nx": c.nx, "nu": c.nu, "nb": c.n_dbar, "Np": c.Np, "preview": bool(c.preview_model), "A": A, "B": B,
-            "d": balancing((A + B @ np.asarray(c._hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
+            "d": balancing((A + B @ np.asarray(c.pred.hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
             "Dr": cost_disturbance_map(c.ocp, c.Dr), "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd,
             "q0": c.q0, "Wq": c.Wq,
             "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": c._a,
@@ -167,7 +167,7 @@ class RowsEngine:
                  "iter_limit": s.max_iter, "x_lo": c._x_lo, "x_hi": c._x_hi}
         residual = None if fixed else {
             "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
-            "hermite_orders": c._d_orders if c._hermite else 0, "Ts": o.Ts, "M": c.M,
+            "hermite_orders": c.pred.d_orders if c.pred.hermite else 0, "Ts": o.Ts, "M": c.M,
             "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
         n_more = 0 if c._rows_exact else o.relinearize_iter - 1
         self.k = CompiledRowsStep(step_functions(c), c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK, n_more,
@@ -208,15 +208,15 @@ class RowsEngine:
     def _prediction_of(c: Any) -> dict[str, np.ndarray]:
         """Copies of the controller's constructed prediction, rows and stage hold by field name."""
         Np, nr = c.Np, c.n_state_rows
-        hold = c._stage_hold if c._stage_hold is not None else c.hold
+        hold = c.pred.stage_hold if c.pred.stage_hold is not None else c.pred.hold
         E = hold.E if hold.E.ndim == 4 else np.broadcast_to(hold.E, (Np, *hold.E.shape))
         t = c.terms
         pv = c.preview_model  # the paper model's gs has no preview terms (hot_path): Gs, Gds zero
         d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs if pv else np.zeros((c.NU, Np * c.n_dbar)),
              "Gds": t.Gds if pv else np.zeros((c.NU, c.n_dbar)), "g0s": t.g0s,
-             "Gr": c._Gr if c._residual else np.zeros((c.NU, Np * c.nx)), "W3": c._W,
+             "Gr": c.pred.Gr if c.pred.residual else np.zeros((c.NU, Np * c.nx)), "W3": c._W,
              "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
-             "holdK": c._hold_K if c._hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
+             "holdK": c.pred.hold_K if c.pred.hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
              "Hs": c.Hs}
         if nr:
             d.update(Kz=c._Kz, Kd=c._Kd, lo=c._lo_rows, hi=c._hi_rows, rs=c._row_scale[:nr], Astate=c._A[:nr])

@@ -35,7 +35,7 @@ from flatmpc.controllers.mpc_df.ocp import FlatOCP
 from flatmpc.controllers.mpc_df.options import MPCDFOptions
 from flatmpc.controllers.mpc_df.plan_sample import PlanSample, sample_substeps
 from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supported
-from flatmpc.controllers.mpc_df.prediction import PredictionMixin
+from flatmpc.controllers.mpc_df.prediction import RunningPrediction
 from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_function
 from flatmpc.controllers.mpc_df.references import ReferenceTracker
 from flatmpc.controllers.mpc_df.rows import RowsMixin
@@ -51,8 +51,7 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionMixin, RowsMixin,
-                     ApplyMixin, InspectionMixin):
+class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -128,15 +127,26 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
         self._lin = FastFunction(to_flat_jacobian_function(ocp), mode=o.fast_mode)
         self._lin.arg["p"][:] = self.p
 
+        # where a nonlinear state map is linearized: along the plan, iterated (.iterated), or at the state
+        self.linearization = "state" if self.linear else (
+            o.linearization if o.linearization != "auto" else ("plan" if (ocp.row_a.shape[0] or ocp.force_limits)
+                                                               else "state"))
+        if o.hold_update_tol is not None and not self.linear and (self.linearization != "plan"
+                                                                  or o.hold_update_along != "plan"):
+            raise ConfigurationError(
+                f"MPCDFOptions.hold_update_tol: re-discretizing the u-held prediction of {system.name!r}'s "
+                f"{maps.state_map_kind} state map needs linearization='plan' and hold_update_along='plan' "
+                f"(received {self.linearization!r}, {o.hold_update_along!r}). Set both, or leave "
+                "hold_update_tol None (K at the operating point)."
+            )
         # The chain over one sample under the options' hold (.hold), condensed (.problem); the running
-        # prediction starts as the constructed one and is re-condensed from it (.prediction).
+        # prediction (.prediction, its one owner) starts as the constructed one and is re-condensed from it.
         self.prediction_hold = o.prediction_hold  # the simulator warns when the plant holds the other input
-        self._dall = np.zeros((o.Np + 1) * nb)  # [dbar; preview] for a u-held prediction's drift (per step)
-        self._g_res = np.zeros(self.NU)
-        self._varies = prob.varies
-        self._residual = prob.residual  # the steps add the plant's sample along the plan (.prediction)
         self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
-        self._init_prediction(prob)
+        self.pred = RunningPrediction(ocp, prob, fast_mode=o.fast_mode, lazy=o.engine != "python",
+                                      substeps=self._sample_substeps)
+        # the running Hessian the steps start from (the nonlinear path re-linearizes it per step)
+        self.H, self.Hs, self._W = prob.terms.H, prob.terms.Hs, prob.terms.W
 
         self._guard = InputGuard(system, maps, ocp.u_min, ocp.u_max, self.name, self.p)
         self._setup_rows()
@@ -183,10 +193,6 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
             self._set_reference_terms()
         elif self._tracker is not None:
             self._ref_states()
-        # where a nonlinear state map is linearized: along the plan, iterated (.iterated), or at the state
-        self.linearization = "state" if self.linear else (
-            o.linearization if o.linearization != "auto" else ("plan" if (self._A.shape[0] or self.force_limits)
-                                                               else "state"))
         self._plan_lin = None
         if self.linearization == "plan":
             from flatmpc.controllers.mpc_df.iterated import PlanLinearization
@@ -194,7 +200,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
             self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
             self._reference_functions.extend(self._plan_lin.functions)
         self._nl_call = build_terms_call(self)  # the one-call step of a nonlinear map without rows, or None
-        self._setup_hold_update()
+        self.state.n_hold_updates = 0
         # the u-held prediction re-discretized along the plan: the plant's own samples there (.iterated, .plan_sample)
         self._plan_sample = None
         if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
@@ -233,6 +239,10 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
         self._reference_functions.append(ff)
         return ff
 
+    def _python_step_functions(self) -> list[FastFunction]:
+        """Every per-step FastFunction of the Python step: the controller's and its running prediction's."""
+        return [*self._reference_functions, *self.pred.functions]
+
     def _make_qp(self) -> None:
         """The QP backend on the constructed problem (soft rows wrapped when there are any)."""
         o, p0 = self.options, self._qp_problem0
@@ -267,7 +277,9 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
                 self._make_qp()
             else:
                 self.qp.reset_warm_start()
-        self._reset_prediction()
+        if self.pred.reset():  # the running prediction back to the constructed one: its consumers follow
+            self._use_running_terms()
+            self._after_condense()
         self.state = StepState()
         if self._engine is not None:
             self._engine.reset()
@@ -278,6 +290,99 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, PredictionM
         self._dpred[:] = 0.0
         self._plan[:] = 0.0
         self.timing[:] = 0.0
+
+    # The running prediction (.prediction) and its consumers.
+    terms = property(lambda self: self.pred.terms, doc="The running terms (:class:`~.problem.CondensedTerms`).")
+    Ad = property(lambda self: self.pred.Ad, doc="The chain over one sample (nz, nz): the last hold for the horizon.")
+    Bd = property(lambda self: self.pred.Bd, doc="The chain's input matrix over one sample (nz, nu).")
+    Phi = property(lambda self: self.terms.Phi, doc="Z = Phi z + Psi V + drift: the free motion (Np*nz, nz).")
+    Psi = property(lambda self: self.terms.Psi, doc="The plan's part of Z (Np*nz, Np*nu).")
+    F = property(lambda self: self.terms.F, doc="g = F z + G dbar_pred + Gd dbar + g0: F (Np*nu, nz), unscaled.")
+    G = property(lambda self: self.terms.G, doc="The preview's gradient matrix (Np*nu, Np*n_dbar), unscaled.")
+    Gd = property(lambda self: self.terms.Gd, doc="The current disturbance's gradient matrix, unscaled.")
+    g0 = property(lambda self: self.terms.g0, doc="The gradient's constant part, unscaled.")
+    Fs = property(lambda self: self.terms.Fs, doc="F scaled (the decision scaling and cost scale).")
+    Gs = property(lambda self: self.terms.Gs, doc="G scaled.")
+    Gds = property(lambda self: self.terms.Gds, doc="Gd scaled.")
+    g0s = property(lambda self: self.terms.g0s, doc="g0 scaled.")
+
+    def _use_running_terms(self) -> None:
+        """The running Hessian from the running prediction's terms (H, Hs, W: the nonlinear path re-linearizes
+        them per step)."""
+        t = self.pred.terms
+        self.H, self.Hs, self._W = t.H, t.Hs, t.W
+
+    def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
+        """``hold_update_tol``: the running prediction's update at the start of a Python step (at x, or along the
+        shifted previous plan with the residual there); its consumers follow. Returns whether it re-condensed."""
+        pred = self.pred
+        if self.options.hold_update_along == "plan":
+            moved = pred.update_along_plan(x, dbar, S, Dr, self._shifted_plan(), self._dpred)
+        else:  # at x and the last applied u (none yet: 0, as at reset)
+            moved = pred.update_at_state(x, dbar, S, Dr, self._u_ret if self.state.k else 0.0)
+        if moved:
+            self._recondensed()
+        if pred.residual and self.options.hold_update_along == "plan":  # every step: the residual moved
+            self._write_g0s()
+        return moved
+
+    def _stage_feedback(self, X: np.ndarray, Vp: np.ndarray, D: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
+        """:meth:`~.prediction.RunningPrediction.stage_feedback`, its consumers following a re-condensing."""
+        if not self.pred.stage_feedback(X, Vp, D, S, Dr):
+            return False
+        self._recondensed()
+        return True
+
+    def _recondensed(self) -> None:
+        """After the running prediction re-condensed: the running Hessian, the QP's with the next solve, the
+        counters and the terms' consumers."""
+        self._use_running_terms()
+        st = self.state
+        st.H_moved = True
+        st.H_pending = True  # the backend gets the new Hessian with this step's solve
+        st.n_hold_updates += 1
+        self._after_condense()
+
+    def _after_condense(self) -> None:
+        """Push the running terms into their consumers (the step function's inputs, the rows, the references)."""
+        terms = self.pred.terms
+        ff = self._step_ff
+        if ff is not None:
+            a = ff.arg  # a matrix with one row or column has a 1-D buffer
+            a["Fs"][:] = terms.Fs.reshape(a["Fs"].shape)
+            if "Gs" in a:
+                a["Gs"][:] = terms.Gs.reshape(a["Gs"].shape)
+                a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
+            a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
+        if self.n_state_rows and self.linear:
+            self._build_state_rows(rescale=False)
+        if self._tracker is not None and self.linear:
+            self._set_reference_terms()  # writes g0s with the new reference terms
+        elif ff is not None:
+            self._write_g0s()
+        self._pred_cache = None
+
+    def _write_g0s(self) -> None:
+        """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
+        the reference terms (:class:`~.references.ReferenceTracker`) and the gradient of the residual along
+        the plan."""
+        arg, pred = self._g0s_arg, self.pred
+        if self._tracker is not None:
+            np.add(pred.terms.g0s, self._tracker.g, out=arg)
+        else:
+            arg[:] = pred.terms.g0s
+        if pred.Zr is not None:
+            arg += pred.g_res
+
+    def _set_reference_terms(self) -> None:
+        """Linear state map: the reference's terms from the running condensed terms, then g0s with them."""
+        self._tracker.set_terms(self.pred.terms.WQS, self.Rbar, self.Dv, self.cost_scale)
+        self._write_g0s()
+
+    def _refresh_reference_terms(self) -> None:
+        """Linear state map: the reference's terms at its moved horizon, then g0s with them."""
+        self._tracker.refresh_terms()
+        self._write_g0s()
 
     # The runtime state's public reads (the Controller protocol and the bench's counters).
     events = property(lambda self: self.state.events, doc="Events since the reset (:class:`~.state.StepState`).")

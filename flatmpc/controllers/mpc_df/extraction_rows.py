@@ -176,7 +176,7 @@ def extract_rows(controller: Any) -> RowsExportData:
     sizes = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": int(np.asarray(c.p).size), "Np": c.Np,
              "nc": int(c._a.shape[0]), "n_stages": int(c._nK), "n_more": 0 if c._rows_exact else o.relinearize_iter - 1,
              "has_drift": int(c.terms.Pd is not None), "nd": int(c.system.nd),
-             "hermite_orders": int(c._d_orders if not fixed and c._hermite else 0), "m": int(soft.size),
+             "hermite_orders": int(c.pred.d_orders if not fixed and c.pred.hermite else 0), "m": int(soft.size),
              "fixed_hold": int(fixed),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
              "rec_iter_limit": int(s.max_iter) * RECOVERY_ITER_FACTOR,

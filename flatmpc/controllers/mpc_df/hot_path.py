@@ -227,7 +227,7 @@ class HotPathMixin:
             t0 = _ns()
         if self._reads_preview:
             self._read_preview(preview)  # checked, into the step function's preview input (_dpred)
-        if self._hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
+        if self.pred.hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
             self._update_hold(x, dbar, self.S, self.Dr)
         self._ax[:] = x
         if self._ad is not None:

@@ -90,7 +90,7 @@ class InspectionMixin:
             f"state map {self.maps.state_map_kind!r}: "
             + (
                 "z = M x + N dbar from precomputed matrices (no CasADi call for z)"
-                + (", constant H" if self._hold_jac is None else ", H re-condensed with the hold (below)")
+                + (", constant H" if self.pred.hold_jac is None else ", H re-condensed with the hold (below)")
                 if self.linear
                 else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
                 f"than {o.hessian_update_tol:g} (relative)"
@@ -100,7 +100,7 @@ class InspectionMixin:
                 if o.prediction_hold == "v"
                 else "u held over each sample (the plant's zero-order hold), v moving inside it with the state"
                 + (" and the previewed disturbance" if self.terms.Pd is not None else "")
-                + (", K at the operating point" if self._hold_jac is None else
+                + (", K at the operating point" if self.pred.hold_jac is None else
                    f", re-discretized {'along the plan' if o.hold_update_along == 'plan' else 'at the measured state'}"
                    f" when K moves by more than {o.hold_update_tol:g} "
                    f"({self.state.n_hold_updates} times since the reset)")

@@ -184,7 +184,7 @@ def _law_plan(ctrl: Any, z: np.ndarray) -> np.ndarray | None:
 def _chain_base(ctrl: Any, z: np.ndarray, dbar: np.ndarray) -> np.ndarray:
     """Z without the plan's part, (Np, nz): the chain's free motion from z and the u-held prediction's drift."""
     base = np.matmul(ctrl.terms.Phi3, z)
-    if ctrl.terms.Pd is not None or ctrl._Zr is not None:
+    if ctrl.terms.Pd is not None or ctrl.pred.Zr is not None:
         base = base + ctrl._drift_z(dbar)
     return base
 
@@ -355,7 +355,7 @@ def _iterate_chain(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
         if V_law is not None:
             V_lin = V_law
             X, S3 = ctrl._plan_lin(base + np.matmul(ctrl.terms.Psi3, V_lin), D)
-    if ctrl._hold_jac is not None and _finite(X, S3):
+    if ctrl.pred.hold_jac is not None and _finite(X, S3):
         # K_i at the stage starts x(k), x(k+1), ..., x(k+Np-1) of this plan, with their own S_i and Dr_i
         starts = np.vstack([x, X[:-1]])
         S_start = np.concatenate([S[None], S3[:-1]])

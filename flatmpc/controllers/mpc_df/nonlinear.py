@@ -148,24 +148,14 @@ class NonlinearMapMixin:
             elif not for_cost or (self._tracker is not None and self._tracker.holds_dbar):
                 # the paper model's rows, and its cost where x_ref holds dbar: the current dbar held over the horizon
                 c += Dr @ dbar
-        if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold), in x through S
+        if self.terms.Pd is not None or self.pred.Zr is not None:  # the u-held drift (.hold), in x through S
             c += self._drift_z(dbar) @ S.T
         return c
 
     def _drift_z(self, dbar: np.ndarray) -> np.ndarray:
-        """(Np, nz): ``Pd [dbar; preview]``, the u-held prediction's move of z(k+1..k+Np) by the
-        disturbance's change over each sample (:mod:`.hold`; needs this step's preview), plus the
-        propagated residual of the one-sample model along the plan (``_Zr``, :mod:`.prediction`)."""
-        nb = self.n_dbar
-        out = np.zeros((self.Np, self.nx))
-        if self.terms.Pd is not None:
-            d = self._dall
-            d[:nb] = dbar
-            d[nb:] = self._dpred
-            out += (self.terms.Pd @ d).reshape(self.Np, self.nx)
-        if self._Zr is not None:  # the one-sample model's residual along the plan (.prediction)
-            out += self._Zr
-        return out
+        """(Np, nz): the u-held prediction's drift and the residual along the plan at this step's preview
+        (:meth:`~.prediction.RunningPrediction.drift_z`)."""
+        return self.pred.drift_z(dbar, self._dpred)
 
     def _prediction(self, S: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(W3, free) of x(k+i) = W3_i V + free_i + c_i at this step's linearization S (computed once per S).

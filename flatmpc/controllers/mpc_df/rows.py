@@ -167,7 +167,7 @@ class RowsMixin:
             if self.n_dbar:
                 d = self._dpred.reshape(Np, self.n_dbar) if self.preview_model else np.tile(dbar, (Np, 1))
                 off += (d @ self._Kd.T).reshape(-1)
-            if self.terms.Pd is not None or self._Zr is not None:  # the u-held prediction's drift (.hold, .prediction)
+            if self.terms.Pd is not None or self.pred.Zr is not None:  # the u-held drift (.hold, .prediction)
                 off += ((self._drift_z(dbar) @ S.T) @ self._a.T).reshape(-1)
         else:
             W3, free = pred if pred is not None else self._prediction(S, z)
