@@ -94,7 +94,7 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
             D = ((np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
                  if nb else np.zeros((Np, 0)))
             off = 0.0 if pred is not None else c._offsets(S, Dr, x, dbar, z, for_cost=False)
-            units.append({"step": c.state.k, "first": (x.copy(), free + off, W3.copy(), D, c._Vlin.copy()),
+            units.append({"step": c.state.k, "first": (x.copy(), free + off, W3.copy(), D, c.rows.Vlin.copy()),
                           "n_more": 0})
         return out
 
@@ -102,9 +102,9 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
         if not state["inside"]:
             nr = c.n_state_rows
             Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
-            units[-1].update(gs=c._gs.copy(), lo=c._l[:nr].copy(), hi=c._u[:nr].copy(), As=c._A[:nr].copy(),
+            units[-1].update(gs=c._gs.copy(), lo=c.rows.l[:nr].copy(), hi=c.rows.u[:nr].copy(), As=c.rows.A[:nr].copy(),
                              H=None if Hq is None else np.array(Hq, copy=True),
-                             pen=c._soft_weights() if (not c.linear and c._soft_mask.any()) else None)
+                             pen=c._soft_weights() if (not c.linear and c.rows.layout.soft_mask.any()) else None)
         return solve(rows, H)
 
     def relinearize(*a):
@@ -113,7 +113,7 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
             return relin(*a)
         finally:
             state["inside"] = False
-            units[-1]["n_more"] = 0 if c._rows_exact else c.options.relinearize_iter - 1
+            units[-1]["n_more"] = 0 if c.rows.layout.exact else c.options.relinearize_iter - 1
 
     c._force_rows, c._solve_qp, c._relinearize = timed(force_rows), timed(solve_qp), timed(relinearize)
     return units, t_py
@@ -121,12 +121,13 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
 
 def _time_rows(c, units: list[dict], repeat: int) -> np.ndarray:
     """Per step, the best of ``repeat`` replays of its units through CompiledForceQP [ns]."""
+    rl = c.rows.layout
     s = c.options.qp_settings()
-    q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
+    q, h = c._soft_weights() if rl.soft_mask.any() else (np.zeros(0), np.zeros(0))
     per: dict[int, float] = {}
     for _ in range(repeat):
-        k = CompiledForceQP(c._alpha.function, c.nx, c.nu, c.n_dbar, c.Np, c._nK, c._soft_mask, q, h,
-                            c._qp_problem0, c.u_min, c.u_max, c.Dv, c._force_scale, c.p,
+        k = CompiledForceQP(c.rows.alpha.function, c.nx, c.nu, c.n_dbar, c.Np, rl.n_limit_stages, rl.soft_mask, q, h,
+                            c._qp_problem0, c.u_min, c.u_max, c.Dv, rl.force_scale, c.p,
                             c.options.relinearize_tol, s.eps_abs, s.max_iter)
         this: dict[int, int] = {}
         for un in units:
@@ -185,8 +186,8 @@ def main() -> None:
     units, t_rows_py = _record_rows(c) if c.force_limits else ([], {})
     r = exp.run(c)
     steps = len(r.t) - 1
-    print(f"{a.model} / {a.scenario}: {steps} steps, Np = {c.Np}, NU = {c.NU}, rows {c._A.shape[0]} "
-          f"({int(c._soft_mask.sum())} soft), QP solves {len(qps)}, re-discretizations {c.n_hold_updates}")
+    print(f"{a.model} / {a.scenario}: {steps} steps, Np = {c.Np}, NU = {c.NU}, rows {c.rows.A.shape[0]} "
+          f"({int(c.rows.layout.soft_mask.sum())} soft), QP solves {len(qps)}, re-discretizations {c.n_hold_updates}")
     st = np.asarray(r.step_time, dtype=float) * 1e6
     print(f"{'whole Python step (recording hooks on)':40s} median {np.median(st):8.1f} us   "
           f"p99 {np.percentile(st, 99):8.1f} us")
@@ -194,10 +195,11 @@ def main() -> None:
         t, n = _time_calls(rec, a.repeat)
         print(f"{name:40s} median {t:8.2f} us   {n / steps:5.2f} calls per step")
     p, s = c._qp_problem0, c.options.qp_settings()
-    w = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
+    w = c._soft_weights() if c.rows.layout.soft_mask.any() else (np.zeros(0), np.zeros(0))
     best, again = np.full(len(qps), np.inf), np.full(len(qps), np.inf)
     for _ in range(a.repeat):
-        cq = CompiledSoftQP(p.n, p.m, c._soft_mask, p.lb, p.ub, *w, p.H, p.g, p.A, p.l, p.u, s.eps_abs, s.max_iter)
+        cq = CompiledSoftQP(p.n, p.m, c.rows.layout.soft_mask, p.lb, p.ub, *w, p.H, p.g, p.A, p.l, p.u, s.eps_abs,
+                            s.max_iter)
         for i, (g, H, A, lo, hi) in enumerate(qps):
             t0 = _ns()
             cq.solve(g, H=H, A=A, l=lo, u=hi)

@@ -52,9 +52,11 @@ class _Twin:
 
     def _build(self) -> CompiledForceQP:
         c, s = self.c, self.c.options.qp_settings()
-        q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
-        return CompiledForceQP(c._alpha.function, c.nx, c.nu, c.n_dbar, c.Np, c._nK, c._soft_mask, q, h,
-                               c._qp_problem0, c.u_min, c.u_max, c.Dv, c._force_scale, c.p,
+        rl = c.rows.layout
+        q, h = c._soft_weights() if rl.soft_mask.any() else (np.zeros(0), np.zeros(0))
+        return CompiledForceQP(c.rows.alpha.function, c.nx, c.nu, c.n_dbar, c.Np, rl.n_limit_stages, rl.soft_mask,
+                               q, h,
+                               c._qp_problem0, c.u_min, c.u_max, c.Dv, rl.force_scale, c.p,
                                c.options.relinearize_tol, s.eps_abs, s.max_iter)
 
     def _wrap(self) -> None:
@@ -83,7 +85,7 @@ class _Twin:
                 else:
                     D = np.zeros((Np, 0))
                 off = 0.0 if pred is not None else c._offsets(S, Dr, x, dbar, z, for_cost=False)
-                self.inputs = (x.copy(), free + off, W3.copy(), D, c._Vlin.copy())
+                self.inputs = (x.copy(), free + off, W3.copy(), D, c.rows.Vlin.copy())
             return out
 
         def solve_qp(rows, H=None):
@@ -93,18 +95,18 @@ class _Twin:
             nr = c.n_state_rows
             Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
             Hq = None if Hq is None else np.array(Hq, copy=True)
-            gs, lo, hi, As = c._gs.copy(), c._l[:nr].copy(), c._u[:nr].copy(), c._A[:nr].copy()
+            gs, lo, hi, As = c._gs.copy(), c.rows.l[:nr].copy(), c.rows.u[:nr].copy(), c.rows.A[:nr].copy()
             res = solve(rows, H)
             if self.k is None:
                 self.k, self.k_full = self._build(), self._build()
                 self.k_full.exact_skip(False)
-            if not c.linear and c._soft_mask.any():
+            if not c.linear and c.rows.layout.soft_mask.any():
                 self.k.penalty(*c._soft_weights())
                 self.k_full.penalty(*c._soft_weights())
             self.flag = self.k.first(*self.inputs, gs, lo, hi, H=Hq, Astate=As)
             self.flag_full = self.k_full.first(*self.inputs, gs, lo, hi, H=Hq, Astate=As)
             A, lo_c, hi_c = self.k.rows()
-            self.rows_worst = max(self.rows_worst, _rel(A, c._A), _rel(lo_c, c._l), _rel(hi_c, c._u))
+            self.rows_worst = max(self.rows_worst, _rel(A, c.rows.A), _rel(lo_c, c.rows.l), _rel(hi_c, c.rows.u))
             assert (self.flag in (1, 2)) == res.ok, (self.flag, res.status)
             if res.ok:
                 self.worst = max(self.worst, _rel(self.k.x, res.x))
@@ -117,7 +119,7 @@ class _Twin:
                 out = relin(res, rows, S, Dr, x, dbar, z)
             finally:
                 self.inside = False
-            n_more = 0 if c._rows_exact else c.options.relinearize_iter - 1
+            n_more = 0 if c.rows.layout.exact else c.options.relinearize_iter - 1
             flag, n = self.k.relinearize(self.flag, n_more)
             assert n == self.extra_py, (n, self.extra_py)
             assert (flag in (1, 2)) == out.ok, (flag, out.status)

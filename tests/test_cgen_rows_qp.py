@@ -32,7 +32,8 @@ class _Twin:
     def __init__(self, qp, c) -> None:  # a SoftRowsQP and its MPCDFController
         self.qp = qp
         p, s = c._qp_problem0, c.options.qp_settings()
-        self.c = CompiledSoftQP(p.n, p.m, c._soft_mask, p.lb, p.ub, *c._soft_weights(), p.H, p.g, p.A, p.l, p.u,
+        self.c = CompiledSoftQP(p.n, p.m, c.rows.layout.soft_mask, p.lb, p.ub, *c._soft_weights(), p.H, p.g, p.A,
+                                p.l, p.u,
                                 s.eps_abs, s.max_iter)
         self.worst, self.solves, self.failed = 0.0, 0, 0
 

@@ -33,7 +33,7 @@ def test_the_samples_iterations_reach_nmpc_cost_where_the_plans_ride_a_limit(cst
     NMPC-IPOPT's closed-loop J (measured 0.07 % below; with the hard rows at soft_penalty 3.0 % above)."""
     J_nmpc = run_cost(cstr, cstr.run("nmpc-ipopt"))
     c = cstr.make_controller("mpc-df", engine="python", merit_multipliers=True)
-    assert c._plan_sample is not None and c.force_limits and not c._soft_mask.any()
+    assert c._plan_sample is not None and c.force_limits and not c.rows.layout.soft_mask.any()
     r = cstr.run(c)
     J = run_cost(cstr, r)
     assert J / J_nmpc - 1.0 < 5e-4, (J, J_nmpc)

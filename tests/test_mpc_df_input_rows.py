@@ -134,11 +134,11 @@ def test_affine_input_maps_skip_the_relinearization():
                      dynamics=[w, f - 0.4 * w - 2.0 * p], flat_output=[p], output_names=["y"])
     opts = {"Ts": 0.02, "Np": 10, "Q": {"p": 50.0, "w": 1.0}, "R": 1e-3, "u_min": -1.0, "u_max": 1.0}
     ctrl = MPCDFController(lin, derive_flatness(lin), MPCDFOptions(**opts))
-    assert ctrl._rows_exact
+    assert ctrl.rows.layout.exact
     res = simulate(lin, ctrl, None, 0.6, 0.02, x0={"p": 0.8})
     assert np.min(res.u) == pytest.approx(-1.0)  # the limit binds
     assert ctrl.n_qp == res.n_steps  # one solve per step
-    assert not _nonaffine_controller()._rows_exact  # tanh(px) fx and cubic drag
+    assert not _nonaffine_controller().rows.layout.exact  # tanh(px) fx and cubic drag
 
 
 def _nonaffine_controller():

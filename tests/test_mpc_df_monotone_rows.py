@@ -96,7 +96,7 @@ def test_the_valve_tanks_linear_path_equals_nmpc() -> None:
     (measured 8e-11); the tangent rows had J 97453 against 34484."""
     exp = Experiment.from_model(str(ROWS / "valve_tanks.py"))
     c = exp.make_controller("mpc-df", engine="python")
-    assert c.linear and c.monotone_rows is not None and c._rows_exact
+    assert c.linear and c.monotone_rows is not None and c.rows.layout.exact
     r = exp.run(c)
     J = run_cost(exp, r)
     assert c.n_qp == r.n_steps and not [e for e in r.events if e.kind != "unverified_maps"]

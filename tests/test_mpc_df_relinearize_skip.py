@@ -3,7 +3,7 @@
 After a solve, the actuator rows are linearized again along the new plan; when none of them is active
 at the solution (multiplier zero, inside its bounds by more than the primal tolerance) and the new
 rows hold there, the solution satisfies the new QP's KKT conditions and the re-solve would return it.
-Here the same closed loops run with the re-solves forced (``_exact_skip`` off): every input, the
+Here the same closed loops run with the re-solves forced (``rows.exact_skip`` off): every input, the
 closed-loop cost and the soft limit's excess equal the skipping loop's to 1e-9 relative, with fewer
 solves; the C step with rows (which skips by the same rule) equals both. Systems: the quarter car's
 highway_bump (soft travel rows, hard force rows; and with the force rows soft from stage 3 on) and our
@@ -55,7 +55,7 @@ def test_skipped_resolves_would_return_the_same_plan(model: str, scenario: str |
     exp = Experiment.from_model(model, **({"scenario": scenario} if scenario else {}))
     skip = exp.make_controller("mpc-df", engine="python", **opts)
     full = exp.make_controller("mpc-df", engine="python", **opts)
-    full._exact_skip = False
+    full.rows.exact_skip = False
     cc = exp.make_controller("mpc-df", engine="c", **opts)
     (u_s, J_s, soft_s), (u_f, J_f, soft_f), (u_c, J_c, soft_c) = (_measure(exp, c) for c in (skip, full, cc))
     assert full.n_qp - skip.n_qp >= 20, (full.n_qp, skip.n_qp)  # the rule fires

@@ -61,8 +61,8 @@ class ApplyMixin:
 
     def _step_qp(self) -> StepQP:
         """The QP the Python step solved this step, as its recovery reads it (views of the step's arrays)."""
-        return StepQP(self.Hs, self._gs, self._A, self._l, self._u, self._row_scale,
-                      getattr(self, "_force_row_div", None))
+        return StepQP(self.Hs, self._gs, self.rows.A, self.rows.l, self.rows.u, self.rows.row_scale,
+                      self.rows.force_row_div)
 
     def _apply(self, t: float, res: QPResult | None, step: StepQP | None = None) -> None:
         """The plan from a QP result; else the all-soft QP of the same data (``step``: the QP a C kernel solved;
@@ -77,7 +77,7 @@ class ApplyMixin:
         qp = step if step is not None else self._step_qp()
         why = self._why_no_qp() if res is None else (
             f"QP status {res.status.name} ({res.backend_status}, {res.iterations} iterations)"
-            + self._violated_rows(res, qp)
+            + self.rows.violated_rows(res, qp)
         )
         if res is not None and self._recover(t, why, qp):
             return

@@ -89,7 +89,7 @@ def auto_solver(controller: Any) -> str:
     from flatmpc.qp.factory import DEFAULT_SOLVER
 
     c = controller
-    if c._A.shape[0] or c.force_limits or c.NU > BOXQP_MAX_NU or _no_compiled_code(c) is not None:
+    if c.rows.A.shape[0] or c.force_limits or c.NU > BOXQP_MAX_NU or _no_compiled_code(c) is not None:
         return DEFAULT_SOLVER
     return "boxqp"
 
@@ -99,7 +99,7 @@ def c_engine_unsupported(controller: Any) -> str | None:
     from flatmpc.controllers.mpc_df.nonlinear_compiled import expanded_size_reason
 
     c, o = controller, controller.options
-    if c._A.shape[0] or c.force_limits:
+    if c.rows.A.shape[0] or c.force_limits:
         return "QP rows (input limits or state constraints): the C step solves box bounds on v only"
     if o.hold_update_tol is not None:
         return "hold_update_tol: the prediction is re-discretized by the Python step"
@@ -247,7 +247,7 @@ class CEngineMixin:
         self.engine_reason: str | None = None
         if self.options.engine != "python":
             self._engine, why = build_c_engine(self)
-            if self._engine is None and (self._A.shape[0] or self.force_limits):
+            if self._engine is None and (self.rows.A.shape[0] or self.force_limits):
                 self._engine, why = _build_rows_engine(self)
             if getattr(self._engine, "rows", False) or getattr(self._engine, "nonlinear", False):
                 self._setup_rows_engine()
@@ -333,7 +333,7 @@ class CEngineMixin:
 
             res = None if flag == eng.nonfinite else QPResult(
                 eng.x_qp.copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
-                float("nan"), np.zeros(self._A.shape[0]), np.zeros(self.NU), str(flag))
+                float("nan"), np.zeros(self.rows.A.shape[0]), np.zeros(self.NU), str(flag))
             self._apply(t, res, eng.step_qp())
             u = self._input_map(x, dbar)
             self._finish_u(t, x, dbar, u)
@@ -439,7 +439,7 @@ class CEngineMixin:
             ok = eng.last_flag in (1, 2)
             obj = float(0.5 * xs @ self.Hs @ xs + eng.k.fields["gs"] @ xs)
             return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, eng.last_solves, 0.0, obj,
-                            np.zeros(self._A.shape[0]), np.zeros(self.NU), f"daqp {eng.last_flag}")
+                            np.zeros(self.rows.A.shape[0]), np.zeros(self.NU), f"daqp {eng.last_flag}")
         _, qs, iterations, why = eng.status.tolist()
         xs = eng.plan / self.Dv
         grad = self.Hs @ xs + eng.gs
@@ -448,6 +448,6 @@ class CEngineMixin:
         if why == 2 or (why == 1 and qs < 0):
             status = QPStatus.FAILED
         obj = float(0.5 * xs @ self.Hs @ xs + eng.gs @ xs)
-        m = self._A.shape[0]
+        m = self.rows.A.shape[0]
         return QPResult(xs, status, max(iterations, 0), 0.0, obj, np.zeros(m), np.where(at, -grad, 0.0),
                         "unconstrained" if qs < 0 else f"boxqp {qs}")

@@ -105,20 +105,21 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
     """The arguments of :class:`~flatmpc.cgen.nonlinear_step.CompiledNonlinearStep` for controller ``c``, by
     name (``functions``, the sizes, ``iterations``, ``lin_tol``, ``hold_tol``, ``cost_scale``, ``soft_penalty``,
     ``opts``, ``force``): what the engine builds and the export writes."""
+    rl = c.rows.layout
     from flatmpc.controllers.mpc_df.c_engine_rows import _input_map_screened
 
     o, s = c.options, c.options.qp_settings()
-    soft = c._soft_mask
+    soft = rl.soft_mask
     q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
     hold = c.pred.hold_jac is not None
     ps = c._plan_sample
     functions = {"lin": c._lin.function, "ff": _from_flat_sx(c), "holdjac": c.pred.hold_plan.function if hold else None,
                  "hexp": c.pred.hold_exp._ff.function if hold else None,
                  "acc": ps.stage if ps is not None else None, "accx": ps.stage_x if ps is not None else None,
-                 "alpha": c._alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
-    force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": soft,
-             "q": q, "h": h, "problem": c._qp_problem0, "u_min": c._row_u_min, "u_max": c._row_u_max, "Dv": c.Dv,
-             "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
+                 "alpha": c.rows.alpha.function, "u": _input_map_stage(c), "umap": _input_map_screened(c)}
+    force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": rl.n_limit_stages, "soft": soft,
+             "q": q, "h": h, "problem": c._qp_problem0, "u_min": rl.row_u_min, "u_max": rl.row_u_max, "Dv": c.Dv,
+             "fscale": rl.force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
              "iter_limit": s.max_iter}
     opts = ((OPTS["hold"] if hold else 0) | (OPTS["sampled"] if c._plan_sample is not None else 0)
             | (OPTS["reference"] if c._tracker is not None else 0) | (OPTS["law"] if c._laws.K_z is not None else 0)
@@ -126,7 +127,7 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
             | (OPTS["soft_state"] if o.soft_constraints and c.n_state_rows else 0)
             | (OPTS["every_step"] if o.chain_every_step else 0) | (OPTS["merit_rho"] if o.merit_multipliers else 0))
     return {"functions": functions, "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": c.system.n_p, "Np": c.Np,
-            "nc": c._a.shape[0], "n_stages": c._nK, "iterations": o.linearization_iterations,
+            "nc": rl.a.shape[0], "n_stages": rl.n_limit_stages, "iterations": o.linearization_iterations,
             "lin_tol": o.linearization_tol, "hold_tol": o.hold_update_tol if hold else 0.0,
             "cost_scale": c.cost_scale, "soft_penalty": o.soft_penalty, "opts": opts, "force": force}
 
@@ -134,14 +135,15 @@ def kernel_arguments(c: Any) -> dict[str, Any]:
 def constant_fields(c: Any) -> dict[str, np.ndarray]:
     """The C state's fields written once after construction (:data:`~flatmpc.cgen.nonlinear_step.FIELDS`
     names, flat row-major values)."""
-    o, g, nc = c.options, c._guard, c._a.shape[0]
+    rl = c.rows.layout
+    o, g, nc = c.options, c._guard, rl.a.shape[0]
     f: dict[str, Any] = {
         "u_lo": g.u_lo if g.active else np.full(c.nu, -np.inf), "u_hi": g.u_hi if g.active else np.full(c.nu, np.inf),
-        "p": c.p, "Dv": c.Dv, "Q3": c._Q3, "Rbar": c.Rbar, "width": c._row_width, "umin": c.u_min, "umax": c.u_max,
+        "p": c.p, "Dv": c.Dv, "Q3": c._Q3, "Rbar": c.Rbar, "width": rl.row_width, "umin": c.u_min, "umax": c.u_max,
         "vmin": np.broadcast_to(c.v_min, (c.nu,)), "vmax": np.broadcast_to(c.v_max, (c.nu,)),
         "Ad": np.asarray(c.Ad), "Bd": np.asarray(c.Bd), "zeq": c._z_eq}
     if nc:
-        f.update({"a": c._a, "lo": c._lo_rows, "hi": c._hi_rows})
+        f.update({"a": rl.a, "lo": c.rows.lo_rows, "hi": c.rows.hi_rows})
     if c._laws.K_z is not None:
         f["Kz"] = np.asarray(c._laws.K_z)
     if c.pred.hold_jac is not None:
@@ -159,7 +161,7 @@ def prediction_fields(c: Any) -> dict[str, np.ndarray]:
     """The fields ``load()`` writes (at construction and on reset): the prediction, the feedback it was
     discretized at, the rows' scales, the reference's terms (views of the controller's arrays)."""
     t = c.terms
-    f = {"Phi": t.Phi3.reshape(-1), "Psi": t.Psi3.reshape(-1), "rscale": np.asarray(c._row_scale).reshape(-1)}
+    f = {"Phi": t.Phi3.reshape(-1), "Psi": t.Psi3.reshape(-1), "rscale": np.asarray(c.rows.row_scale).reshape(-1)}
     if c.pred.hold_jac is not None:
         f["holdK"] = c.pred.hold_K.reshape(-1)
     if c._tracker is not None:
@@ -218,7 +220,7 @@ class NonlinearEngine:
         c, f = self.c, self.fields
         A, lo, hi, scale = self.k.rows()
         nr = c.n_state_rows
-        rs = np.array(c._row_scale, dtype=float, copy=True)
+        rs = np.array(c.rows.row_scale, dtype=float, copy=True)
         rs[:nr] = f["rscale"][:nr]  # the state rows' scales the C step's last QP wrote
         return StepQP(f["Hs"].reshape(c.NU, c.NU).copy(), f["gs"].copy(), A, lo, hi, rs, scale)
 
@@ -269,4 +271,4 @@ class NonlinearEngine:
         Hs = f["Hs"].reshape(c.NU, c.NU)
         obj = float(0.5 * xs @ Hs @ xs + f["gs"] @ xs)
         return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, self.last_solves, 0.0, obj,
-                        np.zeros(c._A.shape[0]), np.zeros(c.NU), f"daqp {self.last_flag}")
+                        np.zeros(c.rows.A.shape[0]), np.zeros(c.NU), f"daqp {self.last_flag}")

@@ -100,7 +100,7 @@ def step_functions(c: Any) -> dict[str, ca.Function]:
     """The generated Functions of the C step with rows by role (:class:`~flatmpc.cgen.rows_step.CompiledRowsStep`):
     the input map with its screen and its linearization, and, for a feedback that varies, its Jacobians along
     the plan and the plant's sample."""
-    f = {"umap": _input_map_screened(c), "alpha": c._alpha.function}
+    f = {"umap": _input_map_screened(c), "alpha": c.rows.alpha.function}
     if not fixed_hold(c):
         f.update(holdjac=c.pred.hold_plan.function, sample=c.pred.sample.function)
     return f
@@ -117,6 +117,7 @@ def condense_constants(c: Any) -> dict[str, Any]:
     """The keyword arguments of :class:`flatmpc.cgen.condense.CompiledCondense` for a controller: its chain,
     state map, weights, quantities, drift windows, scaling and state rows (constructed values), the balancing
     of ``A + B K`` at the constructed feedback."""
+    rl = c.rows.layout
     from flatmpc.controllers.mpc_df.hold_expm import balancing
 
     m, o = c.maps, c.options
@@ -127,8 +128,8 @@ def condense_constants(c: Any) -> dict[str, Any]:
             "d": balancing((A + B @ np.asarray(c.pred.hold0.K, dtype=float)) * o.Ts), "Ts": o.Ts, "S": c.S,
             "Dr": cost_disturbance_map(c.ocp, c.Dr), "Q3": c._Q3, "R": c.R, "Cz": c.Cz, "Cv": c.Cv, "Cd": c.Cd,
             "q0": c.q0, "Wq": c.Wq,
-            "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": c._a,
-            "rs": np.array(c._row_scale[:nr], dtype=float), "xc": np.asarray(c.ocp.cost_offset, dtype=float)}
+            "W1": W1, "W2": W2, "Dv": c.Dv, "cost_scale": c.cost_scale, "a": rl.a,
+            "rs": np.array(c.rows.row_scale[:nr], dtype=float), "xc": np.asarray(c.ocp.cost_offset, dtype=float)}
 
 
 def _input_map_screened(c: Any) -> ca.Function:
@@ -156,21 +157,24 @@ class RowsEngine:
     """The step's flag for non-finite data (no QP solved)."""
 
     def __init__(self, c: Any) -> None:
+        rl = c.rows.layout
         o, s = c.options, c.options.qp_settings()
-        q, h = c._soft_weights() if c._soft_mask.any() else (np.zeros(0), np.zeros(0))
+        q, h = c._soft_weights() if rl.soft_mask.any() else (np.zeros(0), np.zeros(0))
         W1, W2 = drift_windows(c)
-        nc = c._a.shape[0]
+        nc = rl.a.shape[0]
         fixed = fixed_hold(c)
-        force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": c._nK, "soft": c._soft_mask,
-                 "q": q, "h": h, "problem": c._qp_problem0, "u_min": c._row_u_min, "u_max": c._row_u_max, "Dv": c.Dv,
-                 "fscale": c._force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
+        force = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "Np": c.Np, "n_stages": rl.n_limit_stages,
+                 "soft": rl.soft_mask, "q": q, "h": h, "problem": c._qp_problem0, "u_min": rl.row_u_min,
+                 "u_max": rl.row_u_max, "Dv": c.Dv,
+                 "fscale": rl.force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
                  "iter_limit": s.max_iter, "x_lo": c._x_lo, "x_hi": c._x_hi}
         residual = None if fixed else {
             "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
             "hermite_orders": c.pred.d_orders if c.pred.hermite else 0, "Ts": o.Ts, "M": c.M,
             "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
-        n_more = 0 if c._rows_exact else o.relinearize_iter - 1
-        self.k = CompiledRowsStep(step_functions(c), c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, c._nK, n_more,
+        n_more = 0 if rl.exact else o.relinearize_iter - 1
+        self.k = CompiledRowsStep(step_functions(c), c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, rl.n_limit_stages,
+                                  n_more,
                                   None if fixed else o.hold_update_tol, c.p, force, residual, condense_constants(c))
         f = self.k.fields
         self.c = c
@@ -192,7 +196,7 @@ class RowsEngine:
         f["z0"][:] = c.z_offset
         f["S"][:] = c.S.reshape(-1)
         f["Dr"][:] = np.asarray(c.Dr).reshape(-1)
-        f["a"][:] = c._a.reshape(-1)
+        f["a"][:] = rl.a.reshape(-1)
         f["Dv"][:] = c.Dv
         f["Q3"][:] = np.asarray(c._Q3, dtype=float).reshape(-1)
         f["R"][:] = np.asarray(c.R, dtype=float).reshape(-1)
@@ -219,7 +223,8 @@ class RowsEngine:
              "holdK": c.pred.hold_K if c.pred.hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
              "Hs": c.Hs}
         if nr:
-            d.update(Kz=c._Kz, Kd=c._Kd, lo=c._lo_rows, hi=c._hi_rows, rs=c._row_scale[:nr], Astate=c._A[:nr])
+            r = c.rows
+            d.update(Kz=r.Kz, Kd=r.Kd, lo=r.lo_rows, hi=r.hi_rows, rs=r.row_scale[:nr], Astate=r.A[:nr])
         return {k: np.array(v, dtype=float, copy=True).reshape(-1) for k, v in d.items()}
 
     def load(self) -> None:
@@ -276,5 +281,5 @@ class RowsEngine:
         after a failed QP."""
         c, f = self.c, self.k.fields
         A, lo, hi, scale = self.k.force_rows()
-        return StepQP(np.array(c.Hs, copy=True), f["gs"].copy(), A, lo, hi, np.array(c._row_scale, copy=True),
+        return StepQP(np.array(c.Hs, copy=True), f["gs"].copy(), A, lo, hi, np.array(c.rows.row_scale, copy=True),
                       scale)

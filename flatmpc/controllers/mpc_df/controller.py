@@ -38,12 +38,12 @@ from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supp
 from flatmpc.controllers.mpc_df.prediction import RunningPrediction
 from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_function
 from flatmpc.controllers.mpc_df.references import ReferenceTracker
-from flatmpc.controllers.mpc_df.rows import RowsMixin
+from flatmpc.controllers.mpc_df.rows import QPRows, force_rows, relinearize, row_layout, state_rows
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
 from flatmpc.controllers.mpc_df.state import StepState
 from flatmpc.errors import ConfigurationError, SolverUnavailableError
 from flatmpc.flatness.maps import FlatnessMaps
-from flatmpc.qp import QPResult, QPStatus, make_qp_solver
+from flatmpc.qp import QPProblem, QPResult, QPStatus, make_qp_solver
 from flatmpc.qp.factory import DEFAULT_SOLVER
 from flatmpc.references.base import BoundReference
 from flatmpc.system import FlatSystem
@@ -51,7 +51,7 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, ApplyMixin, InspectionMixin):
+class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -149,7 +149,12 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
         self.H, self.Hs, self._W = prob.terms.H, prob.terms.Hs, prob.terms.W
 
         self._guard = InputGuard(system, maps, ocp.u_min, ocp.u_max, self.name, self.p)
-        self._setup_rows()
+        # the QP rows (.rows): what they are, decided once, and their one owner, which the steps update
+        self.rows = QPRows(row_layout(ocp, self._guard), ocp, self._W, prob.terms.Phi3, self.S, self.Dr, self.Dv,
+                           self._x_off if self.linear else None, self._reference_function)
+        # the constructed QP data, kept to rebuild the backend on reset() (its workspace holds the last data)
+        self._qp_problem0 = QPProblem(self.Hs.copy(), np.zeros(NU), self._lbs.copy(), self._ubs.copy(),
+                                      self.rows.A.copy(), self.rows.l.copy(), self.rows.u.copy())
         self.solver_name = o.solver if o.solver != "auto" else auto_solver(self)
         self._make_qp()
         # the stabilizing fallback laws (.safeguard): the flat chain's LQR, the plant's LQR at x_lin
@@ -183,7 +188,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
         if self.linear:
             self._build_step_function()
         self.unconstrained_path = bool(
-            self.linear and o.unconstrained_fast_path and o.scaling and self._A.shape[0] == 0
+            self.linear and o.unconstrained_fast_path and o.scaling and self.rows.A.shape[0] == 0
         )
         # the reference's horizon and its terms (.references): one owner of the reference's runtime state
         self._tracker = None if ocp.reference is None else ReferenceTracker(
@@ -248,8 +253,9 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
         o, p0 = self.options, self._qp_problem0
         problem = dataclasses.replace(p0, **{k: np.array(getattr(p0, k), copy=True) for k in
                                              ("H", "g", "lb", "ub", "A", "l", "u") if getattr(p0, k) is not None})
-        if self._soft_mask.any():
-            self.qp = SoftRowsQP(self.solver_name, problem, o.qp_settings(), self._soft_mask, *self._soft_weights())
+        if self.rows.layout.soft_mask.any():
+            self.qp = SoftRowsQP(self.solver_name, problem, o.qp_settings(), self.rows.layout.soft_mask,
+                                 *self._soft_weights())
             return
         try:
             self.qp = make_qp_solver(self.solver_name, problem, o.qp_settings())
@@ -306,6 +312,35 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
     Gds = property(lambda self: self.terms.Gds, doc="Gd scaled.")
     g0s = property(lambda self: self.terms.g0s, doc="g0 scaled.")
 
+    # The rows' constants (.rows: RowLayout) and the soft rows' penalty.
+    n_state_rows = property(lambda self: self.rows.layout.n_state_rows, doc="State-constraint rows (nc Np).")
+    n_force_rows = property(lambda self: self.rows.layout.n_force_rows, doc="Actuator rows.")
+    force_limits = property(lambda self: self.rows.layout.force_limits, doc="The input limits are QP rows.")
+    u_min = property(lambda self: self.rows.layout.u_min, doc="The input limits (nu,) [unit(u)], or None.")
+    u_max = property(lambda self: self.rows.layout.u_max, doc="The input limits (nu,) [unit(u)], or None.")
+    monotone_rows = property(lambda self: self.rows.layout.monotone,
+                             doc="The exact actuator rows of a monotone input map (.monotone_rows), or None.")
+
+    def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """This step's state rows (:func:`~.rows.state_rows`)."""
+        return state_rows(self, S, Dr, x, dbar, z, pred)
+
+    def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
+                    V: np.ndarray | None = None, pred: tuple[np.ndarray, np.ndarray] | None = None,
+                    D_start: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """This step's actuator rows along V (:func:`~.rows.force_rows`)."""
+        return force_rows(self, S, Dr, x, dbar, z, V, pred, D_start)
+
+    def _relinearize(self, res: QPResult, rows: dict[str, np.ndarray], S: np.ndarray, Dr: np.ndarray,
+                     x: np.ndarray, dbar: np.ndarray, z: np.ndarray) -> QPResult:
+        """The actuator rows re-linearized along the new plan while it moves (:func:`~.rows.relinearize`)."""
+        return relinearize(self, res, rows, S, Dr, x, dbar, z)
+
+    def _soft_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """The soft rows' slack penalty in the scaled QP's units (:meth:`~.rows.QPRows.soft_weights`)."""
+        return self.rows.soft_weights(self.options.soft_penalty, self.cost_scale)
+
     def _use_running_terms(self) -> None:
         """The running Hessian from the running prediction's terms (H, Hs, W: the nonlinear path re-linearizes
         them per step)."""
@@ -355,7 +390,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
                 a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
             a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
         if self.n_state_rows and self.linear:
-            self._build_state_rows(rescale=False)
+            self.rows.build_state_rows(self._W, terms.Phi3, self.S, self.Dr, rescale=False)
         if self._tracker is not None and self.linear:
             self._set_reference_terms()  # writes g0s with the new reference terms
         elif ff is not None:
@@ -417,7 +452,7 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, RowsMixin, 
         if self.state.last_unconstrained:
             xs = self._plan / self.Dv
             obj = float(0.5 * xs @ self.Hs @ xs + self._gs @ xs)
-            m = self._A.shape[0]
+            m = self.rows.A.shape[0]
             return QPResult(xs, QPStatus.SOLVED, 0, 0.0, obj, np.zeros(m), np.zeros(self.NU), "unconstrained")
         return self.state.last_qp
 

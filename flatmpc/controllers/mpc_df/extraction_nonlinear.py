@@ -107,7 +107,7 @@ def extract_nonlinear(controller: Any) -> NonlinearExportData:
         arrays=MappingProxyType(arrays),
         fields=MappingProxyType(fields),
         reset_fields=tuple(loaded),
-        recovery=MappingProxyType({"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_width": _f(c._row_width)}),
+        recovery=MappingProxyType({"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_width": _f(c.rows.layout.row_width)}),
         v_lo=np.tile(np.asarray(c.v_min, dtype=float), c.Np),
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         hold_last_u=True,

@@ -134,11 +134,12 @@ def recovery_penalty(l1: float, l2: float, cost_scale: float) -> dict[str, float
 def _fields(c: Any) -> dict[str, np.ndarray]:
     """The C state's values as ``RowsEngine.__init__`` writes them, then its constructed prediction, rows and
     stage hold (``RowsEngine._prediction_of``, what its ``load()`` writes at construction and on reset)."""
+    rl = c.rows.layout
     g = c._guard
     f: dict[str, np.ndarray] = {
         "u_lo": _f(g.u_lo) if g.active else np.full(c.nu, -np.inf),
         "u_hi": _f(g.u_hi) if g.active else np.full(c.nu, np.inf),
-        "M": _f(c.M), "N": _f(c.N), "z0": _f(c.z_offset), "S": _f(c.S), "Dr": _f(c.Dr), "a": _f(c._a),
+        "M": _f(c.M), "N": _f(c.N), "z0": _f(c.z_offset), "S": _f(c.S), "Dr": _f(c.Dr), "a": _f(rl.a),
         "Dv": _f(c.Dv), "Q3": _f(c._Q3), "R": _f(c.R), "cost_scale": _f([c.cost_scale]),
     }
     f.update({k: _f(v) for k, v in RowsEngine._prediction_of(c).items()})
@@ -167,14 +168,16 @@ def extract_rows(controller: Any) -> RowsExportData:
             f"DAQP. {_what_to_do(why)}"
         )
     o, s = c.options, c.options.qp_settings()
-    soft = np.asarray(c._soft_mask, dtype=bool).reshape(-1)
+    rl = c.rows.layout
+    soft = np.asarray(rl.soft_mask, dtype=bool).reshape(-1)
     q, h = c._soft_weights() if soft.any() else (np.zeros(0), np.zeros(0))
     W1, W2 = drift_windows(c)
     P = c._qp_problem0
     fixed = fixed_hold(c)
     functions = step_functions(c)
     sizes = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": int(np.asarray(c.p).size), "Np": c.Np,
-             "nc": int(c._a.shape[0]), "n_stages": int(c._nK), "n_more": 0 if c._rows_exact else o.relinearize_iter - 1,
+             "nc": int(rl.a.shape[0]), "n_stages": int(rl.n_limit_stages),
+             "n_more": 0 if rl.exact else o.relinearize_iter - 1,
              "has_drift": int(c.terms.Pd is not None), "nd": int(c.system.nd),
              "hermite_orders": int(c.pred.d_orders if not fixed and c.pred.hermite else 0), "m": int(soft.size),
              "fixed_hold": int(fixed),
@@ -186,9 +189,9 @@ def extract_rows(controller: Any) -> RowsExportData:
              "relin_tol": float(o.relinearize_tol), "primal_tol": float(s.eps_abs),
              **recovery_penalty(l1, l2, c.cost_scale)}
     nr = c.n_state_rows
-    recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c._row_scale)[:nr]),
-                "row_width": _f(c._row_width)}
-    arrays = {**qp_arrays(P, soft, q, h, c.p, c._row_u_min, c._row_u_max, c.Dv, c._force_scale), "M": _f(c.M),
+    recovery = {"lbs": _f(c._lbs), "ubs": _f(c._ubs), "row_scale": _f(np.asarray(c.rows.row_scale)[:nr]),
+                "row_width": _f(rl.row_width)}
+    arrays = {**qp_arrays(P, soft, q, h, c.p, rl.row_u_min, rl.row_u_max, c.Dv, rl.force_scale), "M": _f(c.M),
               "N": _f(np.asarray(c.N).reshape(c.nx, c.n_dbar)), "z0": _f(c.z_offset), "W1": _f(W1), "W2": _f(W2),
               "box_lo": _f(np.broadcast_to(c._x_lo, (c.nx,))), "box_hi": _f(np.broadcast_to(c._x_hi, (c.nx,)))}
     cond = {k: (np.asarray(v, dtype=float).copy() if np.ndim(v) else v)

@@ -25,7 +25,7 @@ class InspectionMixin:
         Built from the controller's own data (H, the last gs, the box and rows), so it is the
         step's QP also when the unconstrained path did not call the backend.
         """
-        p = QPProblem(self.Hs, self._gs, self._lbs, self._ubs, self._A, self._l, self._u)
+        p = QPProblem(self.Hs, self._gs, self._lbs, self._ubs, self.rows.A, self.rows.l, self.rows.u)
         if scaled:
             return p
         dv, c = self.Dv, self.cost_scale
@@ -76,7 +76,7 @@ class InspectionMixin:
         if self.monotone_rows is not None:
             return "exact on the input map's affine combination: " + self.monotone_rows.describe(
                 self.system.input_names, self.maps.v_names)
-        return "exact (the input map affine)" if self._rows_exact else "linearized along the previous plan"
+        return "exact (the input map affine)" if self.rows.layout.exact else "linearized along the previous plan"
 
     def describe(self) -> str:
         """Readable summary of the formulation, the hot path and the solver."""
@@ -105,7 +105,7 @@ class InspectionMixin:
                    f" when K moves by more than {o.hold_update_tol:g} "
                    f"({self.state.n_hold_updates} times since the reset)")
             ),
-            f"QP: {self.NU} variables, {self._A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
+            f"QP: {self.NU} variables, {self.rows.A.shape[0]} rows ({self.n_state_rows} state, {self.n_force_rows} "
             f"actuator, the latter {self._force_rows_kind()}); solver {self.qp.name!r} via {self.qp.path}",
             f"scaling: {'on' if o.scaling else 'OFF'}, cond(H) = {np.linalg.cond(self.H):.3g}, "
             f"cond(Hs) = {np.linalg.cond(self.Hs):.3g}, max diag H = {np.max(np.diag(self.H)):.3g}, cost scale "

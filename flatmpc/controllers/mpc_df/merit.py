@@ -64,20 +64,20 @@ def _merit(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray, D_start: np.n
 def _multiplier_weight(ctrl: Any, y: np.ndarray | None) -> float:
     """The largest multiplier of a hard row of the QP just solved (``y`` (m,), its rows' multipliers), in the
     merit's units: cost per unit of the row's width (the QP's objective is J / (2 cost_scale), its row r the row in
-    its own unit times the row scale: state rows ``_row_scale``, actuator rows 1 / ``_force_row_div``); 0 without
-    hard rows; ``soft_penalty``'s l1 / MERIT_WEIGHT where the backend gave no multipliers for the rows."""
-    m = ctrl._A.shape[0]
+    its own unit times the row scale: state rows ``rows.row_scale``, actuator rows 1 / ``rows.force_row_div``); 0
+    without hard rows; ``soft_penalty``'s l1 / MERIT_WEIGHT where the backend gave no multipliers for the rows."""
+    m = ctrl.rows.A.shape[0]
     if not m:
         return 0.0
     if y is None or y.shape[0] != m:
         return ctrl.options.soft_penalty[0] / MERIT_WEIGHT
     nr = ctrl.n_state_rows
-    lam = np.abs(y) * ctrl._row_width
-    lam[:nr] *= ctrl._row_scale[:nr]
+    lam = np.abs(y) * ctrl.rows.layout.row_width
+    lam[:nr] *= ctrl.rows.row_scale[:nr]
     if ctrl.force_limits:
-        lam[nr:] /= ctrl._force_row_div
+        lam[nr:] /= ctrl.rows.force_row_div
     lam *= 2.0 * ctrl.cost_scale
-    return float(np.max(lam[~ctrl._soft_mask], initial=0.0))
+    return float(np.max(lam[~ctrl.rows.layout.soft_mask], initial=0.0))
 
 
 def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
@@ -91,11 +91,11 @@ def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
     exc = []
     h = 0.0
     if ctrl.n_state_rows:
-        r = (X @ ctrl._a.T).reshape(-1)  # stage-major, as the rows
-        exc.append(np.maximum(np.maximum(r - ctrl._hi_rows, ctrl._lo_rows - r), 0.0))
+        r = (X @ ctrl.rows.layout.a.T).reshape(-1)  # stage-major, as the rows
+        exc.append(np.maximum(np.maximum(r - ctrl.rows.hi_rows, ctrl.rows.lo_rows - r), 0.0))
     if ctrl.force_limits:
-        Np, nu, K = ctrl.Np, ctrl.nu, ctrl._nK
-        al = ctrl._alpha
+        Np, nu, K = ctrl.Np, ctrl.nu, ctrl.rows.layout.n_limit_stages
+        al = ctrl.rows.alpha
         al.arg["X"][:] = np.vstack([x, X[:-1]]).T.reshape(al.arg["X"].shape)
         al.arg["V"][:] = V.reshape(Np, nu).T.reshape(al.arg["V"].shape)
         if ctrl.n_dbar:
@@ -103,14 +103,14 @@ def _merit_excess(ctrl: Any, X: np.ndarray, V: np.ndarray, x: np.ndarray,
         al()
         U = al.res["U"].reshape(nu, Np, order="F").T[:K].reshape(-1)
         exc.append(np.maximum(np.maximum(U - np.tile(ctrl.u_max, K), np.tile(ctrl.u_min, K) - U), 0.0))
-        h = float(np.max(exc[-1][:nu] / ctrl._row_width[ctrl.n_state_rows: ctrl.n_state_rows + nu]))
+        h = float(np.max(exc[-1][:nu] / ctrl.rows.layout.row_width[ctrl.n_state_rows: ctrl.n_state_rows + nu]))
     if exc:
         l1, l2 = ctrl.options.soft_penalty
-        w = np.concatenate(exc) / ctrl._row_width
+        w = np.concatenate(exc) / ctrl.rows.layout.row_width
         if rho is None:
             J += float(l1 * np.sum(w) + l2 * np.sum(w * w))
         else:
-            soft = ctrl._soft_mask
+            soft = ctrl.rows.layout.soft_mask
             ws = w[soft]
             J += float(l1 * np.sum(ws) + l2 * np.sum(ws * ws)) + rho * float(np.sum(w[~soft]))
     return J, h

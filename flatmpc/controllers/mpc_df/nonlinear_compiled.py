@@ -116,7 +116,7 @@ def build_terms_call(ctrl: Any) -> TermsCall | None:
     """The terms call of the controller ``ctrl`` (constructor, after the reference is set up), or None where the
     numpy path runs (module docstring)."""
     o = ctrl.options
-    if (ctrl.linear or ctrl._A.shape[0] or ctrl.force_limits or o.hessian_update_tol != 0.0
+    if (ctrl.linear or ctrl.rows.A.shape[0] or ctrl.force_limits or o.hessian_update_tol != 0.0
             or o.linearization == "plan"
             or expanded_size_reason(ctrl.nx, ctrl.NU, ctrl.Np) is not None):
         return None

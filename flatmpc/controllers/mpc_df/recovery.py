@@ -87,7 +87,7 @@ def recovery_solve(ctrl: Any, step: StepQP) -> tuple[QPResult | None, str]:
     div = step.force_div
     if div is not None and m > nr:
         rs[nr:] = 1.0 / div
-    per_width = rs * ctrl._row_width
+    per_width = rs * ctrl.rows.layout.row_width
     per_width[~(per_width > 0)] = 1.0
     l1, l2 = ctrl.options.soft_penalty
     c = ctrl.cost_scale
@@ -123,11 +123,11 @@ def recovery_solve(ctrl: Any, step: StepQP) -> tuple[QPResult | None, str]:
     bad = np.flatnonzero(slack > 1e-9 * (1.0 + np.abs(slack).max()))
     if not bad.size:
         return res, stage0.lstrip("; ")
-    names = [ctrl._row_names[i] for i in bad[:8]]
+    names = [ctrl.rows.layout.names[i] for i in bad[:8]]
     worst = int(bad[np.argmax(slack[bad])])
     more = f" and {bad.size - 8} more" if bad.size > 8 else ""
     return res, (f"relaxed {', '.join(names)}{more} (largest excess {slack[worst]:.3g} limit widths, row "
-                 f"{ctrl._row_names[worst]}){stage0}")
+                 f"{ctrl.rows.layout.names[worst]}){stage0}")
 
 
 def _solve(qp: SoftRowsQP, step: StepQP, A: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QPResult | None:
