@@ -25,6 +25,7 @@ Prints a table and the machine with its load (the numbers scatter with the load 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -152,12 +153,15 @@ def main() -> None:
     exp = Experiment.from_model(a.model, scenario=a.scenario)
     c = exp.make_controller("mpc-df", engine="python")
     recs = {}
-    for name, owner, attr in (("hold_plan", c.pred, "hold_plan"), ("sample", c.pred, "sample"), ("alpha", c, "_alpha"),
-                              ("step function", c, "_step_ff")):
+    for name, owner, attr in (("hold_plan", c.pred, "hold_plan"), ("sample", c.pred, "sample"),
+                              ("alpha", c.rows, "alpha")):
         ff = getattr(owner, attr, None)
         if ff is not None:
             recs[name] = _Recorder(ff)
             setattr(owner, attr, recs[name])
+    if c._sf is not None:  # the step function: its frozen record with the recorder in place of the call
+        recs["step function"] = _Recorder(c._sf.ff)
+        c._sf = dataclasses.replace(c._sf, ff=recs["step function"])
     if c.pred.rediscretizes:
         recs["hold_exp (per re-discretization)"] = _Recorder(c.pred.hold_exp._ff)
         c.pred.hold_exp._ff = recs["hold_exp (per re-discretization)"]

@@ -27,7 +27,7 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
 from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
-from flatmpc.controllers.mpc_df.hot_path import HotPathMixin
+from flatmpc.controllers.mpc_df.hot_path import StepFunction, build_step_function, linear_step, wrong_shape
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
 from flatmpc.controllers.mpc_df.nonlinear_compiled import build_terms_call
@@ -51,7 +51,7 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, ApplyMixin, InspectionMixin):
+class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMixin):
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -183,10 +183,12 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, ApplyMixin,
 
         # The per-step function (linear state maps): one FastFunction call from (x, dbar, preview)
         # to z, the scaled linear term gs, the unconstrained plan and its input (package docstring).
-        self._fused = False
-        self._step_ff: FastFunction | None = None
+        self._sf: StepFunction | None = None
         if self.linear:
-            self._build_step_function()
+            self._sf = sf = build_step_function(ocp, prob, self.Hs, self._guard, self._reference_function)
+            self._z, self._gs, self._g0s_arg = sf.z, sf.gs, sf.g0s  # the step function's buffers
+            if sf.preview is not None:
+                self._dpred = sf.preview  # the previewed dbar, read by the rows too
         self.unconstrained_path = bool(
             self.linear and o.unconstrained_fast_path and o.scaling and self.rows.A.shape[0] == 0
         )
@@ -243,6 +245,30 @@ class MPCDFController(CEngineMixin, HotPathMixin, NonlinearMapMixin, ApplyMixin,
             ff.arg["p"][:] = self.p
         self._reference_functions.append(ff)
         return ff
+
+    def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+        """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
+
+        ``x`` (nx,) the measured state; ``dbar`` (n_dbar_orders * nd,) the disturbances and their
+        derivatives, derivative-major; ``preview`` (n_preview, n_dbar) the previewed dbar at the next
+        samples (``n_preview`` is Np under the preview model, else 0: an empty (0, n_dbar) array). The
+        returned array is a buffer of the controller, overwritten by the next step. Raises
+        DimensionError for an x or dbar of another shape than the system's, or a preview of another
+        shape than (Np, n_dbar) under the preview model.
+        """
+        if x.shape != self._x_shape or dbar.shape != self._dbar_shape:
+            raise wrong_shape(self, x, dbar)
+        if self._engine is not None:
+            return self._step_c(t, x, dbar, preview)
+        sf = self._sf
+        if sf is None:
+            return self._step_general(t, x, dbar, preview)
+        return linear_step(self, sf, t, x, dbar, preview)
+
+    _step_ff = property(lambda self: None if self._sf is None else self._sf.ff,
+                        doc="The linear state map's per-step FastFunction (.hot_path), or None.")
+    _fused = property(lambda self: self._sf is not None and self._sf.fused,
+                      doc="The step function returns u too (an explicit input map).")
 
     def _python_step_functions(self) -> list[FastFunction]:
         """Every per-step FastFunction of the Python step: the controller's and its running prediction's."""

@@ -2,29 +2,39 @@
 
 Call contract
 -------------
-Mixed into :class:`~flatmpc.controllers.mpc_df.MPCDFController`. ``_build_step_function()``
-(constructor, linear state maps only; MX symbols beyond a small size, :func:`step_symbols`, so
-that the generated C does not grow with Np) generates the per-step FastFunction from (x, dbar,
-preview, v_qp) and the constant matrices (passed as inputs, set once) to z, gs, the
-unconstrained plan, its largest scaled bound violation, ``chk`` and, for an explicit input map,
-u; it binds the argument and result buffers as attributes. ``step(t, x, dbar, preview)``
-returns u (a buffer of the controller): one call, the QP backend only when the plan leaves the
-box or there are rows, then one more call for u; a nonlinear state map is delegated to
-``_step_general`` (:mod:`.nonlinear`).
+``build_step_function(ocp, problem, Hs, guard, make_function) -> StepFunction`` (constructor,
+linear state maps only; MX symbols beyond a small size, :func:`step_symbols`, so that the generated
+C does not grow with Np) generates the per-step FastFunction from (x, dbar, preview, v_qp) and the
+constant matrices (passed as inputs, set once) to z, gs, the unconstrained plan, its largest
+scaled bound violation, ``chk`` and, for an explicit input map, u; the frozen
+:class:`StepFunction` names its argument and result buffers (the controller's z, gs and preview
+are views of them). ``linear_step(ctrl, sf, t, x, dbar, preview)`` is the controller's Python
+step on it and returns u (a buffer of the controller): one call, the QP backend only when the plan
+leaves the box or there are rows, then one more call for u.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
+from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.base import StepStatus
+from flatmpc.controllers.mpc_df.ocp import FlatOCP
 from flatmpc.errors import DimensionError, reraise_interrupt
 
-__all__ = ["SX_MAX_PRODUCT_TERMS", "HotPathMixin", "product_terms", "step_symbols"]
+if TYPE_CHECKING:
+    from flatmpc.controllers.input_guard import InputGuard
+    from flatmpc.controllers.mpc_df.problem import CondensedProblem
+
+__all__ = ["SX_MAX_PRODUCT_TERMS", "StepFunction", "build_step_function", "linear_step", "product_terms",
+           "step_symbols", "wrong_shape"]
 
 _ns = time.perf_counter_ns
 
@@ -84,218 +94,230 @@ def _sx_callable(f: ca.Function, nx: int, nu: int, nb: int, n_p: int) -> bool:
     return True
 
 
-class HotPathMixin:
-    """The linear-state-map step of :class:`MPCDFController` (module docstring)."""
+@dataclasses.dataclass(frozen=True, eq=False)
+class StepFunction:
+    """The per-step FastFunction of a linear state map and its buffers (module docstring).
 
-    def _build_step_function(self) -> None:
-        """The per-step FastFunction of a linear state map (package docstring, "Hot path").
+    Inputs written per step: ``x`` (nx,), ``dbar`` (n_dbar,) or None, ``preview`` (Np n_dbar,) or None
+    (the preview model only), ``v_qp`` (nu,) the QP's first move, ``g0s`` (NU,) the constant part of gs
+    (the reference's terms and the residual's gradient added by the controller). Outputs: ``z``, ``gs``,
+    ``V`` (the unconstrained plan [unit(v)]), ``viol`` (its largest scaled bound violation), ``chk``
+    (non-finite when z or gs is) and, for an explicit input map (``fused``), ``u`` = input_map(x, V_0,
+    dbar), ``u_qp`` = input_map(x, v_qp, dbar) and the decoupling check's ``screen`` / ``screen_qp`` at
+    them (None without the check). ``fused_qp_u``: u after a QP solve from a second call of the whole
+    function (small SX functions; else the input map's own call).
+    """
 
-        Inputs: x, dbar, preview (row-major (Np, n_dbar)), v_qp, and the constant matrices, set
-        once here (they are inputs, not constants, so the generated C depends only on the
-        dimensions and the input map and is compiled once per model, horizon and model kind).
-        Outputs: z, gs, the unconstrained plan V = Dv (-Hs^-1 gs) [unit(v)], viol = the largest
-        scaled bound violation of that plan (<= 0: inside the box), chk = sum(gs) + sum(z) (non-finite
-        when any of them is), and, for an explicit input map, u = input_map(x, V_0, dbar) and
-        u_qp = input_map(x, v_qp, dbar).
+    ff: FastFunction
+    x: np.ndarray
+    dbar: np.ndarray | None
+    preview: np.ndarray | None
+    v_qp: np.ndarray
+    g0s: np.ndarray
+    z: np.ndarray
+    gs: np.ndarray
+    V: np.ndarray
+    viol: np.ndarray
+    chk: np.ndarray
+    u: np.ndarray | None
+    u_qp: np.ndarray | None
+    screen: np.ndarray | None
+    screen_qp: np.ndarray | None
+    fused: bool
+    fused_qp_u: bool
 
-        Symbols: see :func:`step_symbols`. With MX the products with the constant matrices are
-        ``casadi_mtimes`` loops in the generated C, whose size does not depend on Np; with SX
-        every product expands into its scalar operations (NU^2 for K gs alone).
-        """
-        s = self.system
-        nx, nu, nb, Np, NU = self.nx, self.nu, self.n_dbar, self.Np, self.NU
-        pv_model = self.preview_model and nb > 0
-        kind = step_symbols(NU, nx, nb if pv_model else 0, Np)
-        T = ca.SX if kind == "SX" else ca.MX
-        sx = T.sym
-        ins: dict[str, ca.SX | ca.MX] = {"x": sx("x", nx)}
-        if nb:
-            ins["dbar"] = sx("dbar", nb)
-        if pv_model:
-            ins["preview"] = sx("preview", Np * nb)
-        ins.update({"v_qp": sx("v_qp", nu), "p": sx("p", s.n_p), "M": sx("M", nx, nx), "z0": sx("z0", nx)})
-        if nb:
-            ins["N"] = sx("N", nx, nb)
-        ins.update({"Fs": sx("Fs", NU, nx), "g0s": sx("g0s", NU)})
-        if pv_model:
-            ins.update({"Gs": sx("Gs", NU, Np * nb), "Gds": sx("Gds", NU, nb)})
-        ins.update({"K": sx("K", NU, NU), "Dv": sx("Dv", NU), "lbs": sx("lbs", NU), "ubs": sx("ubs", NU)})
-        x = ins["x"]
-        d = ins.get("dbar", T(0, 1))
-        z = ca.mtimes(ins["M"], x) + ins["z0"]
-        if nb:
-            z += ca.mtimes(ins["N"], d)
-        gs = ca.mtimes(ins["Fs"], z) + ins["g0s"]
-        if pv_model:
-            gs += ca.mtimes(ins["Gs"], ins["preview"]) + ca.mtimes(ins["Gds"], d)
-        Vs = ca.mtimes(ins["K"], gs)
-        V = ins["Dv"] * Vs
-        outs: dict[str, ca.SX | ca.MX] = {
-            "z": z,
-            "gs": gs,
-            "V": V,
-            "viol": ca.mmax(ca.vertcat(Vs - ins["ubs"], ins["lbs"] - Vs)),
-            "chk": ca.sum1(gs) + ca.sum1(z),
-        }
-        # Fused only for an input map that can be generated to C (SX-callable): an MX call would
-        # accept a rootfinder map too, but CasADi's Newton rootfinder has no C code generation,
-        # so the whole step function would lose its compiled build.
-        self._fused = _sx_callable(self.maps.input_map, nx, nu, nb, s.n_p)
-        if self._fused:
-            outs["u"] = self.maps.input_map(x, V[:nu], d, ins["p"])
-            outs["u_qp"] = self.maps.input_map(x, ins["v_qp"], d, ins["p"])
-            # the decoupling check's screen at both inputs, in the same call (InputGuard.screen_expression)
-            scr = self._guard.screen_expression(x, outs["u"], d, ins["p"])
-            if scr is not None:
-                outs["screen"] = scr
-                outs["screen_qp"] = self._guard.screen_expression(x, outs["u_qp"], d, ins["p"])
-        tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
-        f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
-        ff = self._reference_function(f)
-        a = ff.arg
 
-        def put(name: str, value: np.ndarray) -> None:  # a matrix with one column has a 1-D buffer
-            a[name][:] = np.reshape(value, a[name].shape)
+def build_step_function(ocp: FlatOCP, problem: CondensedProblem, Hs: np.ndarray, guard: InputGuard,
+                        make_function: Callable[[ca.Function], FastFunction]) -> StepFunction:
+    """The per-step FastFunction of a linear state map (package docstring, "Hot path").
 
-        put("p", self.p)
-        put("M", self.M)
-        put("z0", self.z_offset)
-        if nb:
-            put("N", self.N)
-        put("Fs", self.terms.Fs)
-        put("g0s", self.terms.g0s)
-        if pv_model:
-            put("Gs", self.terms.Gs)
-            put("Gds", self.terms.Gds)
-        put("K", -np.linalg.inv(self.Hs))
-        put("Dv", self.Dv)
-        put("lbs", self._lbs)
-        put("ubs", self._ubs)
-        self._step_ff = ff
-        self._g0s_arg = a["g0s"]  # written by prediction._write_g0s (the C step points it at its own field)
-        self._ax, self._avqp = a["x"], a["v_qp"]
-        self._ad = a["dbar"] if nb else None
-        if pv_model:
-            self._dpred = a["preview"]  # the previewed dbar, used by the rows too
-        self._reads_preview = pv_model
-        r = ff.res
-        self._z = r["z"]
-        self._gs = r["gs"]
-        self._resV = r["V"]
-        self._viol, self._chk = r["viol"], r["chk"]
-        self._u_unc = r["u"] if self._fused else None
-        self._u_qp = r["u_qp"] if self._fused else None
-        self._screen_unc, self._screen_qp = r.get("screen"), r.get("screen_qp")
-        # after a QP solve, u from a second call of the whole function while it is small (SX); with
-        # MX (large horizons) that call repeats the Np-sized products (~100 us at Np = 200): the
-        # input map's own FastFunction instead
-        self._fused_qp_u = self._fused and kind == "SX"
+    Inputs: x, dbar, preview (row-major (Np, n_dbar)), v_qp, and the constant matrices, set
+    once here (they are inputs, not constants, so the generated C depends only on the
+    dimensions and the input map and is compiled once per model, horizon and model kind).
+    Outputs: z, gs, the unconstrained plan V = Dv (-Hs^-1 gs) [unit(v)], viol = the largest
+    scaled bound violation of that plan (<= 0: inside the box), chk = sum(gs) + sum(z) (non-finite
+    when any of them is), and, for an explicit input map, u = input_map(x, V_0, dbar) and
+    u_qp = input_map(x, v_qp, dbar).
 
-    def _wrong_shape(self, x: np.ndarray, dbar: np.ndarray) -> None:
-        """DimensionError naming the argument of ``step`` whose shape is not the system's."""
-        what, got, want = (("x", x.shape, self._x_shape) if x.shape != self._x_shape
-                           else ("dbar", dbar.shape, self._dbar_shape))
-        detail = (f"the states {list(self.system.state_names)}" if what == "x" else
-                  f"{self.n_dbar_orders} derivative order(s) of the disturbances {list(self.system.disturbance_names)}"
-                  ", derivative-major")
-        raise DimensionError(
-            f"{self.name}.step: {what} must have shape {want} ({detail}), received {got}. Pass one sample as a "
-            "1-D numpy array; the simulator builds dbar with controller.n_dbar_orders orders."
-        )
+    Symbols: see :func:`step_symbols`. With MX the products with the constant matrices are
+    ``casadi_mtimes`` loops in the generated C, whose size does not depend on Np; with SX
+    every product expands into its scalar operations (NU^2 for K gs alone).
+    """
+    s, maps, terms = ocp.system, ocp.maps, problem.terms
+    nx, nu, nb, Np, NU = ocp.nx, ocp.nu, ocp.n_dbar, ocp.Np, ocp.NU
+    pv_model = ocp.preview_model and nb > 0
+    kind = step_symbols(NU, nx, nb if pv_model else 0, Np)
+    T = ca.SX if kind == "SX" else ca.MX
+    sx = T.sym
+    ins: dict[str, ca.SX | ca.MX] = {"x": sx("x", nx)}
+    if nb:
+        ins["dbar"] = sx("dbar", nb)
+    if pv_model:
+        ins["preview"] = sx("preview", Np * nb)
+    ins.update({"v_qp": sx("v_qp", nu), "p": sx("p", s.n_p), "M": sx("M", nx, nx), "z0": sx("z0", nx)})
+    if nb:
+        ins["N"] = sx("N", nx, nb)
+    ins.update({"Fs": sx("Fs", NU, nx), "g0s": sx("g0s", NU)})
+    if pv_model:
+        ins.update({"Gs": sx("Gs", NU, Np * nb), "Gds": sx("Gds", NU, nb)})
+    ins.update({"K": sx("K", NU, NU), "Dv": sx("Dv", NU), "lbs": sx("lbs", NU), "ubs": sx("ubs", NU)})
+    x = ins["x"]
+    d = ins.get("dbar", T(0, 1))
+    z = ca.mtimes(ins["M"], x) + ins["z0"]
+    if nb:
+        z += ca.mtimes(ins["N"], d)
+    gs = ca.mtimes(ins["Fs"], z) + ins["g0s"]
+    if pv_model:
+        gs += ca.mtimes(ins["Gs"], ins["preview"]) + ca.mtimes(ins["Gds"], d)
+    Vs = ca.mtimes(ins["K"], gs)
+    V = ins["Dv"] * Vs
+    outs: dict[str, ca.SX | ca.MX] = {
+        "z": z,
+        "gs": gs,
+        "V": V,
+        "viol": ca.mmax(ca.vertcat(Vs - ins["ubs"], ins["lbs"] - Vs)),
+        "chk": ca.sum1(gs) + ca.sum1(z),
+    }
+    # Fused only for an input map that can be generated to C (SX-callable): an MX call would
+    # accept a rootfinder map too, but CasADi's Newton rootfinder has no C code generation,
+    # so the whole step function would lose its compiled build.
+    fused = _sx_callable(maps.input_map, nx, nu, nb, s.n_p)
+    if fused:
+        outs["u"] = maps.input_map(x, V[:nu], d, ins["p"])
+        outs["u_qp"] = maps.input_map(x, ins["v_qp"], d, ins["p"])
+        # the decoupling check's screen at both inputs, in the same call (InputGuard.screen_expression)
+        scr = guard.screen_expression(x, outs["u"], d, ins["p"])
+        if scr is not None:
+            outs["screen"] = scr
+            outs["screen_qp"] = guard.screen_expression(x, outs["u_qp"], d, ins["p"])
+    tag = re.sub(r"[^A-Za-z0-9]", "_", f"{s.name}_{nx}_{nu}_{nb}_{Np}_{'pv' if pv_model else 'nopv'}")
+    f = ca.Function(f"mpcdf_step_{tag}", list(ins.values()), list(outs.values()), list(ins), list(outs))
+    ff = make_function(f)
+    a = ff.arg
 
-    def step(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
-        """Input u (nu,) [unit(u)] for the sample at t [s] (see the package docstring).
+    def put(name: str, value: np.ndarray) -> None:  # a matrix with one column has a 1-D buffer
+        a[name][:] = np.reshape(value, a[name].shape)
 
-        ``x`` (nx,) the measured state; ``dbar`` (n_dbar_orders * nd,) the disturbances and their
-        derivatives, derivative-major; ``preview`` (n_preview, n_dbar) the previewed dbar at the next
-        samples (``n_preview`` is Np under the preview model, else 0: an empty (0, n_dbar) array). The
-        returned array is a buffer of the controller, overwritten by the next step. Raises
-        DimensionError for an x or dbar of another shape than the system's, or a preview of another
-        shape than (Np, n_dbar) under the preview model.
-        """
-        if x.shape != self._x_shape or dbar.shape != self._dbar_shape:
-            self._wrong_shape(x, dbar)
-        if self._engine is not None:
-            return self._step_c(t, x, dbar, preview)
-        ff = self._step_ff
-        if ff is None:
-            return self._step_general(t, x, dbar, preview)
-        st = self.state
-        n_qp0 = st.n_qp  # QP solves of this step (the rows' re-linearization may re-solve): last_iterations
-        prof = self._profile
-        if prof:
-            t0 = _ns()
-        if self._reads_preview:
-            self._read_preview(preview)  # checked, into the step function's preview input (_dpred)
-        if self.pred.hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
-            self._update_hold(x, dbar, self.S, self.Dr)
-        self._ax[:] = x
-        if self._ad is not None:
-            self._ad[:] = dbar
-        if self._tracker is not None and self._tracker.live and self._tracker.update(t):
-            self._refresh_reference_terms()
-        ff()
-        if prof:
-            t1 = _ns()
-        chk = self._chk[0]
-        if self.unconstrained_path and self._viol[0] <= 0.0 and chk - chk == 0.0:
-            # the unconstrained minimizer is inside the box: it is the QP's solution (convex QP)
-            self._plan[:] = self._resV
-            st.have_plan = True
-            st.last_unconstrained = True
-            st.last_status = StepStatus.OK
-            st.n_unconstrained += 1
-            if self._fused:
-                u = self._u_unc
-            else:
-                u = self._input_map(x, dbar)
-            if prof:
-                t2 = t3 = _ns()
+    put("p", ocp.p)
+    put("M", problem.M)
+    put("z0", problem.z_offset)
+    if nb:
+        put("N", problem.N)
+    put("Fs", terms.Fs)
+    put("g0s", terms.g0s)
+    if pv_model:
+        put("Gs", terms.Gs)
+        put("Gds", terms.Gds)
+    put("K", -np.linalg.inv(Hs))
+    put("Dv", terms.Dv)
+    put("lbs", problem.lbs)
+    put("ubs", problem.ubs)
+    r = ff.res
+    # after a QP solve, u from a second call of the whole function while it is small (SX); with
+    # MX (large horizons) that call repeats the Np-sized products (~100 us at Np = 200): the
+    # input map's own FastFunction instead
+    return StepFunction(
+        ff=ff, x=a["x"], dbar=a["dbar"] if nb else None, preview=a["preview"] if pv_model else None, v_qp=a["v_qp"],
+        g0s=a["g0s"], z=r["z"], gs=r["gs"], V=r["V"], viol=r["viol"], chk=r["chk"], u=r["u"] if fused else None,
+        u_qp=r["u_qp"] if fused else None, screen=r.get("screen"), screen_qp=r.get("screen_qp"), fused=fused,
+        fused_qp_u=fused and kind == "SX")
+
+
+def wrong_shape(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> DimensionError:
+    """The DimensionError naming the argument of ``step`` whose shape is not the system's."""
+    what, got, want = (("x", x.shape, ctrl._x_shape) if x.shape != ctrl._x_shape
+                       else ("dbar", dbar.shape, ctrl._dbar_shape))
+    detail = (f"the states {list(ctrl.system.state_names)}" if what == "x" else
+              f"{ctrl.n_dbar_orders} derivative order(s) of the disturbances {list(ctrl.system.disturbance_names)}"
+              ", derivative-major")
+    return DimensionError(
+        f"{ctrl.name}.step: {what} must have shape {want} ({detail}), received {got}. Pass one sample as a "
+        "1-D numpy array; the simulator builds dbar with controller.n_dbar_orders orders."
+    )
+
+
+def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.ndarray,
+                preview: np.ndarray) -> np.ndarray:
+    """The Python step of a linear state map on its step function ``sf`` (module docstring): u (nu,)."""
+    st = ctrl.state
+    n_qp0 = st.n_qp  # QP solves of this step (the rows' re-linearization may re-solve): last_iterations
+    prof = ctrl._profile
+    if prof:
+        t0 = _ns()
+    if sf.preview is not None:
+        ctrl._read_preview(preview)  # checked, into the step function's preview input (ctrl._dpred)
+    pred = ctrl.pred
+    if pred.hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
+        ctrl._update_hold(x, dbar, ctrl.S, ctrl.Dr)
+    sf.x[:] = x
+    if sf.dbar is not None:
+        sf.dbar[:] = dbar
+    tracker = ctrl._tracker
+    if tracker is not None and tracker.live and tracker.update(t):
+        ctrl._refresh_reference_terms()
+    sf.ff()
+    if prof:
+        t1 = _ns()
+    chk = sf.chk[0]
+    if ctrl.unconstrained_path and sf.viol[0] <= 0.0 and chk - chk == 0.0:
+        # the unconstrained minimizer is inside the box: it is the QP's solution (convex QP)
+        ctrl._plan[:] = sf.V
+        st.have_plan = True
+        st.last_unconstrained = True
+        st.last_status = StepStatus.OK
+        st.n_unconstrained += 1
+        if sf.fused:
+            u = sf.u
         else:
-            st.last_unconstrained = False
-            if chk - chk == 0.0:
-                rows: dict[str, np.ndarray] = {}
-                if self.n_state_rows:
-                    rows.update(self._state_rows(self.S, self.Dr, x, dbar, self._z))
-                if self.force_limits:
-                    rows.update(self._force_rows(self.S, self.Dr, x, dbar, self._z))
-                if prof:
-                    t2 = _ns()
-                res = self._solve_qp(rows)
-                if self.force_limits:
-                    res = self._relinearize(res, rows, self.S, self.Dr, x, dbar, self._z)
-            else:
-                if prof:
-                    t2 = _ns()
-                res = None
-            if prof:
-                t3 = _ns()
-            self._apply(t, res)
-            if self._fused_qp_u:
-                self._avqp[:] = self._v
-                ff()
-                u = self._u_qp
-            else:  # large (MX) step functions: the input map alone, not the whole call again
-                u = self._input_map(x, dbar)
-        if self._screen_unc is not None and (st.last_unconstrained or self._fused_qp_u):
-            # the decoupling check's screen came with u
-            self._finish_screened(t, x, dbar, u, (self._screen_unc if st.last_unconstrained else self._screen_qp)[0])
-        elif self.force_limits or self._guard._check is not None:
-            self._finish_u(t, x, dbar, u)
-        else:
-            s = sum(u.tolist())
-            if s - s != 0.0:  # nan or inf
-                self._nonfinite_u(t, u, x)
-        self._u_ret = u
+            u = ctrl._input_map(x, dbar)
         if prof:
-            t4 = _ns()
-            tm = self.timing
-            tm[0] = (t1 - t0) * 1e-9
-            tm[1] = (t2 - t1) * 1e-9
-            tm[2] = (t3 - t2) * 1e-9
-            tm[3] = (t4 - t3) * 1e-9
-        st.last_v = self._v
-        st.last_iterations = st.n_qp - n_qp0
-        st.n_iterations += st.last_iterations
-        st.k += 1
-        return u
+            t2 = t3 = _ns()
+    else:
+        st.last_unconstrained = False
+        if chk - chk == 0.0:
+            rows: dict[str, np.ndarray] = {}
+            if ctrl.n_state_rows:
+                rows.update(ctrl._state_rows(ctrl.S, ctrl.Dr, x, dbar, sf.z))
+            if ctrl.force_limits:
+                rows.update(ctrl._force_rows(ctrl.S, ctrl.Dr, x, dbar, sf.z))
+            if prof:
+                t2 = _ns()
+            res = ctrl._solve_qp(rows)
+            if ctrl.force_limits:
+                res = ctrl._relinearize(res, rows, ctrl.S, ctrl.Dr, x, dbar, sf.z)
+        else:
+            if prof:
+                t2 = _ns()
+            res = None
+        if prof:
+            t3 = _ns()
+        ctrl._apply(t, res)
+        if sf.fused_qp_u:
+            sf.v_qp[:] = ctrl._v
+            sf.ff()
+            u = sf.u_qp
+        else:  # large (MX) step functions: the input map alone, not the whole call again
+            u = ctrl._input_map(x, dbar)
+    guard = ctrl._guard
+    if sf.screen is not None and (st.last_unconstrained or sf.fused_qp_u):
+        # the decoupling check's screen came with u
+        ctrl._finish_screened(t, x, dbar, u, (sf.screen if st.last_unconstrained else sf.screen_qp)[0])
+    elif ctrl.force_limits or guard._check is not None:
+        ctrl._finish_u(t, x, dbar, u)
+    else:
+        s = sum(u.tolist())
+        if s - s != 0.0:  # nan or inf
+            ctrl._nonfinite_u(t, u, x)
+    ctrl._u_ret = u
+    if prof:
+        t4 = _ns()
+        tm = ctrl.timing
+        tm[0] = (t1 - t0) * 1e-9
+        tm[1] = (t2 - t1) * 1e-9
+        tm[2] = (t3 - t2) * 1e-9
+        tm[3] = (t4 - t3) * 1e-9
+    st.last_v = ctrl._v
+    st.last_iterations = st.n_qp - n_qp0
+    st.n_iterations += st.last_iterations
+    st.k += 1
+    return u
