@@ -92,7 +92,7 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
             Np, nx, nb = c.Np, c.nx, c.n_dbar
             W3, free = ((c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T) if c.linear
                         else pred if pred is not None else c._prediction(S, z))
-            D = ((np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
+            D = ((np.vstack([dbar, c.ws.dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
                  if nb else np.zeros((Np, 0)))
             off = 0.0 if pred is not None else c._offsets(S, Dr, x, dbar, z, for_cost=False)
             units.append({"step": c.state.k, "first": (x.copy(), free + off, W3.copy(), D, c.rows.Vlin.copy()),
@@ -103,7 +103,8 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
         if not state["inside"]:
             nr = c.n_state_rows
             Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
-            units[-1].update(gs=c._gs.copy(), lo=c.rows.l[:nr].copy(), hi=c.rows.u[:nr].copy(), As=c.rows.A[:nr].copy(),
+            r = c.rows
+            units[-1].update(gs=c.ws.gs.copy(), lo=r.l[:nr].copy(), hi=r.u[:nr].copy(), As=r.A[:nr].copy(),
                              H=None if Hq is None else np.array(Hq, copy=True),
                              pen=c._soft_weights() if (not c.linear and c.rows.layout.soft_mask.any()) else None)
         return solve(rows, H)

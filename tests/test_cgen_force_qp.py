@@ -80,7 +80,7 @@ class _Twin:
                 if D_start is not None:  # the samples' dbar at the stage starts (.plan_sample, no preview)
                     D = np.array(D_start, copy=True)
                 elif nb:
-                    D = (np.vstack([dbar, c._dpred.reshape(Np, nb)[:-1]]) if c.preview_model
+                    D = (np.vstack([dbar, c.ws.dpred.reshape(Np, nb)[:-1]]) if c.preview_model
                          else np.tile(dbar, (Np, 1)))
                 else:
                     D = np.zeros((Np, 0))
@@ -95,7 +95,7 @@ class _Twin:
             nr = c.n_state_rows
             Hq = H if H is not None else (c.Hs if c.state.H_pending else None)
             Hq = None if Hq is None else np.array(Hq, copy=True)
-            gs, lo, hi, As = c._gs.copy(), c.rows.l[:nr].copy(), c.rows.u[:nr].copy(), c.rows.A[:nr].copy()
+            gs, lo, hi, As = c.ws.gs.copy(), c.rows.l[:nr].copy(), c.rows.u[:nr].copy(), c.rows.A[:nr].copy()
             res = solve(rows, H)
             if self.k is None:
                 self.k, self.k_full = self._build(), self._build()

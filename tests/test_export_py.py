@@ -35,7 +35,7 @@ def _python_terms(ctrl, x, dbar, preview):
     z = np.zeros(ctrl.nx)
     S, Dr = ctrl._linearize(x, dbar, z)
     if ctrl.preview_model:
-        ctrl._dpred[:] = preview.reshape(-1)
+        ctrl.ws.dpred[:] = preview.reshape(-1)
     gs = np.zeros(ctrl.NU)
     ctrl._S_H[:] = np.nan_to_num(ctrl._S_H) + 1.0  # force the Hessian rebuild
     Hs = ctrl._relinearized_terms(S, Dr, x, dbar, z, gs)

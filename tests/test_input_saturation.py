@@ -154,7 +154,7 @@ def test_a_partly_reachable_mimo_request() -> None:
     exp = Experiment.from_model(press_model(2))
     c = exp.make_controller("mpc-df", engine="python")
     x, d = np.zeros(6), np.zeros(0)
-    c._v[:] = [20.0 * V_OPEN, 0.25 * V_OPEN]
+    c.ws.v[:] = [20.0 * V_OPEN, 0.25 * V_OPEN]
     u = np.array([float("nan"), 0.0625])
     c._nonfinite_u(0.0, u, x, d)
     assert u.tolist() == [1.0, 0.0625]

@@ -68,7 +68,7 @@ def test_unconstrained_solution_is_minus_Hinv_g(qc, model: str) -> None:
     P = c.qp_problem(scaled=False)
     Vstar = np.linalg.solve(P.H, -P.g)
     assert np.all(np.abs(Vstar) < 3000.0), "the test point must leave the bounds inactive"
-    assert np.max(np.abs(c._plan - Vstar)) <= 1e-8 * np.max(np.abs(Vstar))
+    assert np.max(np.abs(c.ws.plan - Vstar)) <= 1e-8 * np.max(np.abs(Vstar))
     # the unscaled linear term is F z (+ G dbar_pred)
     z = c.M @ X_TEST + c.N @ D_TEST
     g = c.F @ z + (c.G @ preview.reshape(-1) if model == "preview" else 0.0)
@@ -114,7 +114,7 @@ def test_unscaled_qp_fails_kkt_scaled_passes(qc) -> None:
             c.step(0.0, X_TEST, D_TEST, NO_PREVIEW)
             assert c.last_status == StepStatus.OK  # the solver reports success either way
             P = c.qp_problem(scaled=False)
-            k = kkt_residuals(P, (c._plan, np.zeros(0), np.zeros(P.n)))
+            k = kkt_residuals(P, (c.ws.plan, np.zeros(0), np.zeros(P.n)))
             rel[scaling, solver] = k.stationarity_rel
     assert c.condition_numbers()["H_minus_R_max"] < 1e-12
     for solver in ("proxsuite", "daqp"):
@@ -133,7 +133,7 @@ def test_active_bounds_kkt_and_backends_agree(qc) -> None:
         c.step(0.0, x, D_TEST, NO_PREVIEW)
         assert c.last_status == StepStatus.OK, solver
         assert kkt_residuals(c.qp_problem(scaled=True), c.last_qp).ok(1e-6), solver
-        plans[solver] = c._plan.copy()
+        plans[solver] = c.ws.plan.copy()
     ref = plans["daqp"]
     assert np.sum(np.abs(ref) >= 3000 - 1e-6) >= 1, "the point must activate a bound"
     for solver, V in plans.items():
@@ -187,7 +187,7 @@ def test_actuator_limits_linearization(qc) -> None:
     assert -2500.0 - 1e-6 <= u0 <= 2500.0 + 1e-6
     # the first row is u(k) itself: exact for the affine-in-v input map
     P = c.qp_problem(scaled=False)
-    row0 = P.A[0] @ c._plan
+    row0 = P.A[0] @ c.ws.plan
     lo, hi = P.l[0], P.u[0]
     # the row is normalized: u(k) = -2500 + (row0 - lo) * (5000 / (hi - lo))
     assert np.isclose(-2500.0 + (row0 - lo) * 5000.0 / (hi - lo), u0, rtol=1e-8)

@@ -137,7 +137,7 @@ def test_reset_reproduces_a_fresh_c_step_bitwise() -> None:
     c = _controller("bent_chain", 8, engine="c")
     r1 = _run(c, "bent_chain", 0.6)
     c.reset()
-    assert c.n_qp == 0 and not c.events and np.array_equal(c._plan, np.zeros(c.NU))
+    assert c.n_qp == 0 and not c.events and np.array_equal(c.ws.plan, np.zeros(c.NU))
     r2 = _run(c, "bent_chain", 0.6)
     fresh = _run(_controller("bent_chain", 8, engine="c"), "bent_chain", 0.6)
     assert np.array_equal(r1.u, r2.u) and np.array_equal(r1.u, fresh.u)
@@ -171,7 +171,7 @@ def test_a_nan_state_falls_back_with_a_finite_input_and_an_event() -> None:
     assert np.all(np.isfinite(u)) and c.last_status == StepStatus.FALLBACK
     kinds = [e.kind for e in c.events]
     assert kinds and kinds[-1] in ("fallback", "nonfinite_u"), kinds
-    assert np.all(np.abs(c._plan) <= 5.0 + 1e-12)  # the shifted plan, clipped to the v box
+    assert np.all(np.abs(c.ws.plan) <= 5.0 + 1e-12)  # the shifted plan, clipped to the v box
     assert np.all(np.isfinite(u0))
 
 

@@ -63,7 +63,7 @@ def _lockstep(exp: Experiment, prepare: object = None, **opts: object) -> tuple[
         for j, c in enumerate((cp, cc)):
             n0 = c.n_qp
             out["u"][j].append(np.array(c.step(t, x, d, p)))
-            out["plan"][j].append(np.array(c._plan))
+            out["plan"][j].append(np.array(c.ws.plan))
             out["qp"][j].append(c.n_qp - n0)
     U, P = np.array(out["u"]), np.array(out["plan"])
     return cp, cc, {"du": float(np.max(np.abs(U[1] - U[0])) / np.max(np.abs(U[0]))),

@@ -115,7 +115,7 @@ def test_planned_inputs_respect_the_limits_on_every_stage(setup) -> None:
     x = np.array([0.9, 0.8, -0.7, 0.5])  # far from the origin: the regulator wants more than 3 N / 6 N
     u = ctrl.step(0.0, x, np.zeros(ctrl.n_dbar), np.zeros((0, 0)))
     assert ctrl.last_status.name == "OK", [e.message for e in ctrl.events]
-    U = _oracle(system, maps, x, ctrl._plan.copy())
+    U = _oracle(system, maps, x, ctrl.ws.plan.copy())
     span = ctrl.u_max - ctrl.u_min
     assert np.all(U >= ctrl.u_min - 1e-4 * span) and np.all(U <= ctrl.u_max + 1e-4 * span), U
     assert np.any(np.isclose(U, ctrl.u_min, atol=1e-3 * span) | np.isclose(U, ctrl.u_max, atol=1e-3 * span)), \

@@ -60,11 +60,11 @@ def test_iterations_converge_to_a_fixed_point(motor: Experiment) -> None:
     nb = c.n_dbar
     c.step(0.0, x, np.zeros(nb), np.zeros((c.n_preview, nb)))
     assert 2 <= c.last_iterations < 30, c.last_iterations
-    first = c._plan.copy()
+    first = c.ws.plan.copy()
     c2 = motor.make_controller("mpc-df", Np=10, linearization="plan", linearization_iterations=30,
                                linearization_tol=1e-10)
     c2.step(0.0, x, np.zeros(nb), np.zeros((c2.n_preview, nb)))
-    np.testing.assert_allclose(c2._plan, first, rtol=1e-9, atol=1e-9 * np.max(np.abs(first)))
+    np.testing.assert_allclose(c2.ws.plan, first, rtol=1e-9, atol=1e-9 * np.max(np.abs(first)))
 
 
 def test_options_are_checked(motor: Experiment) -> None:
@@ -113,7 +113,7 @@ def test_a_plan_without_a_state_is_named_in_the_fallbacks_reason() -> None:
     x, d = np.array([0.012, 0.0, 0.9]), np.zeros(c.n_dbar)
     c.step(0.0, x, d, np.zeros((c.Np, c.n_dbar)))
     assert no_state_reason(c, x, d) is None
-    c._plan[:] = 1e3  # v = x''' [m/s^3] pushing up: past stage 6 the coil would have to push
+    c.ws.plan[:] = 1e3  # v = x''' [m/s^3] pushing up: past stage 6 the coil would have to push
     why = no_state_reason(c, x, d)
     assert why is not None and why.startswith("the shifted previous plan leaves the state map's domain: at stage ")
     assert "of 10" in why and "x in [0.004, 0.02]" in why and "soft state limit" in why

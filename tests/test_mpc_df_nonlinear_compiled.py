@@ -114,7 +114,7 @@ def test_the_compiled_step_solves_an_ill_conditioned_qp_as_accurately_as_numpy(Q
         a.step(0.0, x, d, pv)
         b.step(0.0, x, d, pv)
         assert np.linalg.cond(a.Hs) > 1e5
-        return float(np.max(np.abs(a._plan - b._plan)) / np.max(np.abs(b._plan)))
+        return float(np.max(np.abs(a.ws.plan - b.ws.plan)) / np.max(np.abs(b.ws.plan)))
 
     assert rel_error() < 1e-10
     monkeypatch.setattr(nc, "spd_solve", lambda H, g: ca.solve(H, g))

@@ -141,7 +141,7 @@ def test_condensed_qp_is_the_stage_cost_and_unconstrained_optimum(qc) -> None:
                         unconstrained_fast_path=fast)
         c.step(0.0, X_TEST, D_TEST, preview)
         assert c.last_status == StepStatus.OK and (c.n_unconstrained, c.n_qp) == ((1, 0) if fast else (0, 1))
-        plans[fast] = c._plan.copy()
+        plans[fast] = c.ws.plan.copy()
     P = c.qp_problem(scaled=False)
     z = c.M @ X_TEST + c.N @ D_TEST
     g = c.F @ z + c.G @ preview.reshape(-1) + c.Gd @ D_TEST + c.g0
@@ -170,7 +170,7 @@ def test_quantity_weights_active_bounds_kkt(qc) -> None:
         c.step(0.0, x, D_TEST, np.tile(D_TEST, (sc.Np, 1)))
         assert c.last_status == StepStatus.OK and c.n_qp == 1, solver
         assert kkt_residuals(c.qp_problem(scaled=True), c.last_qp).ok(1e-6), solver
-        plans[solver] = c._plan.copy()
+        plans[solver] = c.ws.plan.copy()
     ref = plans["daqp"]
     assert np.sum(np.abs(ref) >= 3000 - 1e-6) >= 1, "the point must activate a bound"
     for solver, V in plans.items():

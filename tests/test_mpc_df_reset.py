@@ -49,8 +49,8 @@ def test_relinearized_hessian_and_gradient_match_the_einsum_forms(tmp_path):
     W3 = np.matmul(S, c.terms.Psi3)
     H = np.einsum("ixn,ixy,iym->nm", W3, c._Q3, W3) + c.Rbar
     np.testing.assert_allclose(c.H, 0.5 * (H + H.T), rtol=1e-12, atol=1e-12 * np.max(np.abs(H)))
-    free = np.einsum("xy,iyz,z->ix", S, c.terms.Phi3, c._z)
-    W3m, freem = c._prediction(S, c._z)
+    free = np.einsum("xy,iyz,z->ix", S, c.terms.Phi3, c.ws.z)
+    W3m, freem = c._prediction(S, c.ws.z)
     np.testing.assert_allclose(freem, free, rtol=1e-13, atol=1e-13)
     e = np.random.default_rng(7).normal(size=free.shape)
     g = np.einsum("ixn,ixy,iy->n", W3, c._Q3, e)

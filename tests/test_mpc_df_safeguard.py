@@ -43,7 +43,7 @@ def test_without_a_plan_and_a_recovery_the_flat_lqr_law_is_applied(monkeypatch) 
     assert c.last_status == StepStatus.FALLBACK and np.all(np.isfinite(u))
     assert c.events[-1].kind == "fallback" and "flat chain's LQR law" in c.events[-1].message
     K = c._laws.K_z
-    expect = np.clip(-K @ (c._z - c._z_eq), c.v_min, c.v_max)
+    expect = np.clip(-K @ (c.ws.z - c._z_eq), c.v_min, c.v_max)
     assert np.allclose(c.last_v, expect, rtol=1e-12, atol=0.0)
     assert np.max(np.abs(np.linalg.eigvals(c.Ad - c.Bd @ K))) < 1.0  # a stabilizing gain of the chain
 
@@ -72,7 +72,7 @@ def test_a_first_plan_without_a_state_starts_the_iterations_from_the_flat_law_pl
     plan, rolled out over the horizon, the QP solves every step."""
     exp = Experiment.from_model(MAGLEV, scenario="coil_start", duration=0.06)
     c = exp.make_controller("mpc-df", Np=Np)
-    V = iterated._law_plan(c, c._z)
+    V = iterated._law_plan(c, c.ws.z)
     assert V is not None and V.shape == (c.NU,) and np.all(V >= c.v_min[0]) and np.all(V <= c.v_max[0])
     r = exp.run(c)
     assert c.n_fallbacks == 0 and not [e for e in r.events if e.kind == "fallback"]

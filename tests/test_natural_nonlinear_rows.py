@@ -47,7 +47,7 @@ def _lockstep(exp: Experiment, **opts: object) -> tuple[object, object, np.ndarr
     for t, x, d, p in seen:
         for j, c in enumerate((cp, cc)):
             U[j].append(np.array(c.step(t, x, d, p)))
-            P[j].append(np.array(c._plan))
+            P[j].append(np.array(c.ws.plan))
     u, plan = np.array(U), np.array(P)
     du = float(np.max(np.abs(u[1] - u[0])) / np.max(np.abs(u[0])))
     dplan = float(np.max(np.abs(plan[1] - plan[0])) / np.max(np.abs(plan[0])))

@@ -47,7 +47,7 @@ def _mpc_df_plan_on_plant(system, maps, mpc, x, Ts, substeps):
     cannot cost more. Returns U (nu, Np).
     """
     Np, nu = mpc.Np, system.nu
-    V = np.asarray(mpc._plan, dtype=float).reshape(Np, nu).T  # [v(k) ... v(k+Np-1)]
+    V = np.asarray(mpc.ws.plan, dtype=float).reshape(Np, nu).T  # [v(k) ... v(k+Np-1)]
     F = make_rk4(system, Ts, substeps)
     U = np.zeros((nu, Np))
     xk = x.copy()
@@ -83,7 +83,7 @@ def test_first_input_and_cost_agree_with_mpc_df(qc):
         u_mpc = mpc.step(0.0, x, dbar[: maps.n_dbar], np.zeros((mpc.n_preview, maps.n_dbar))).copy()
         u_nmpc = nmpc.step(0.0, x, dbar, preview).copy()
         assert nmpc.last_status is StepStatus.OK, nmpc.last_return_status
-        V = np.asarray(mpc._plan, dtype=float)
+        V = np.asarray(mpc.ws.plan, dtype=float)
         gain = abs(float(np.asarray(maps.decoupling(x, u_mpc, dbar[: maps.n_dbar], system.p_default)).ravel()[0]))
         tol = 5.0 * float(np.max(np.abs(np.diff(V)))) / gain + 1e-6 * abs(float(u_mpc[0]))
         err = float(np.max(np.abs(u_nmpc - u_mpc)))

@@ -168,7 +168,8 @@ def test_linear_map_reference_term_is_the_tracking_gradient(loaded_model, derive
     V = ref.bind(maps).v(t + Ts * (np.arange(Np) + 0.5))
     W = np.kron(np.eye(Np), a.S) @ a.Psi
     g_ref = -(W.T @ a.Qbar @ np.kron(np.eye(Np), a.S) @ Z.reshape(-1) + a.Rbar @ V.reshape(-1))
-    np.testing.assert_allclose(b._gs - a._gs, a.Dv * g_ref / a.cost_scale, rtol=1e-9, atol=1e-12 * np.abs(a._gs).max())
+    np.testing.assert_allclose(b.ws.gs - a.ws.gs, a.Dv * g_ref / a.cost_scale, rtol=1e-9,
+                               atol=1e-12 * np.abs(a.ws.gs).max())
     assert np.max(np.abs(Z[:, 0])) > 0 and (kind == "steps" or np.max(np.abs(V)) > 0)  # the horizon sees it
 
 

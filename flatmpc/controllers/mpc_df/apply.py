@@ -38,7 +38,7 @@ class ApplyMixin:
         if not self.state.have_plan:
             return np.zeros(self.NU)
         nu = self.nu
-        return np.concatenate([self._plan[nu:], self._plan[-nu:]])
+        return np.concatenate([self.ws.plan[nu:], self.ws.plan[-nu:]])
 
     def _solve_qp(self, rows: dict[str, np.ndarray], H: np.ndarray | None = None) -> QPResult:
         """One backend solve with the current gs (and rows, and a new scaled H), warm-started as the
@@ -53,7 +53,7 @@ class ApplyMixin:
             H = self.Hs
         st.H_pending = False
         t0 = time.perf_counter()
-        res = self.qp.solve(self._gs, x0=x0, H=H, **rows)
+        res = self.qp.solve(self.ws.gs, x0=x0, H=H, **rows)
         st.qp_seconds += time.perf_counter() - t0  # the step's backend time, for the timing breakdown
         st.last_qp = res
         st.n_qp += 1
@@ -61,7 +61,7 @@ class ApplyMixin:
 
     def _step_qp(self) -> StepQP:
         """The QP the Python step solved this step, as its recovery reads it (views of the step's arrays)."""
-        return StepQP(self.Hs, self._gs, self.rows.A, self.rows.l, self.rows.u, self.rows.row_scale,
+        return StepQP(self.Hs, self.ws.gs, self.rows.A, self.rows.l, self.rows.u, self.rows.row_scale,
                       self.rows.force_row_div)
 
     def _apply(self, t: float, res: QPResult | None, step: StepQP | None = None) -> None:
@@ -69,7 +69,7 @@ class ApplyMixin:
         None: the Python step's own); else the fallback."""
         st = self.state
         if res is not None and res.ok:
-            np.multiply(self.Dv, res.x, out=self._plan)
+            np.multiply(self.Dv, res.x, out=self.ws.plan)
             st.have_plan = True
             st.last_status = StepStatus.OK
             st.fallback_run = 0
@@ -106,7 +106,7 @@ class ApplyMixin:
         res, relaxed = recovery_solve(self, qp)
         if res is None or not res.ok:
             return False
-        np.multiply(self.Dv, res.x, out=self._plan)
+        np.multiply(self.Dv, res.x, out=self.ws.plan)
         st.have_plan = True
         st.sampled_plan = False
         st.last_status = StepStatus.INACCURATE
@@ -129,15 +129,15 @@ class ApplyMixin:
         x = st.x_step
         inside = x is None or not (np.any(x < self._x_lo) or np.any(x > self._x_hi))
         if st.have_plan and inside and st.fallback_run <= min(3, self.Np - 1):
-            self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
+            self.ws.plan[:] = np.clip(self._shifted_plan(), lo, hi)
             what = "applied the shifted previous plan"
         else:
             z_ref, v_ref = self._fallback_target(t)
-            if self._laws.flat_v(self._z, z_ref, v_ref, self.v_min, self.v_max, self._plan[:nu]):
-                self._plan[nu:] = np.tile(self._plan[:nu], self.Np - 1)
+            if self._laws.flat_v(self.ws.z, z_ref, v_ref, self.v_min, self.v_max, self.ws.plan[:nu]):
+                self.ws.plan[nu:] = np.tile(self.ws.plan[:nu], self.Np - 1)
                 what = "applied the flat chain's LQR law v = v_ref - K (z - z_ref), clipped to the v bounds"
             else:
-                self._plan[:] = np.clip(self._shifted_plan(), lo, hi)
+                self.ws.plan[:] = np.clip(self._shifted_plan(), lo, hi)
                 what = "applied the shifted previous plan (no flat LQR law at this point)"
         st.last_status = StepStatus.FALLBACK
         st.n_fallbacks += 1
@@ -160,10 +160,10 @@ class ApplyMixin:
         """u = input_map(x, v(k), dbar) through its own FastFunction, into the u buffer."""
         a = self._alpha_u
         a.arg["x"][:] = x
-        a.arg["v"][:] = self._v
+        a.arg["v"][:] = self.ws.v
         a.arg["dbar"][:] = dbar[: self.n_dbar] if self._slice_dbar else dbar
         a()
-        u = self._u_buf
+        u = self.ws.u
         u[:] = a.res["u"]
         return u
 
@@ -176,7 +176,7 @@ class ApplyMixin:
         st = self.state
         guard = self._guard
         reach = guard.reach
-        n = 0 if reach is None or x is None or dbar is None else reach.beyond(x, self._v, dbar, st.u_last)
+        n = 0 if reach is None or x is None or dbar is None else reach.beyond(x, self.ws.v, dbar, st.u_last)
         if n and self._at_limits(t, x, dbar, u, "the input map has no u for the plan's v", n):
             return
         st.last_status = StepStatus.FALLBACK
@@ -186,7 +186,7 @@ class ApplyMixin:
         elif x is not None and self._laws.physical_u(x, u):
             what = f"applied the plant's LQR law at the operating point, u = {u.tolist()}"
             st.n_fallbacks += 1
-        elif x is not None and dbar is not None and (i := self._guard.regular_side(x, self._v, dbar, u)):
+        elif x is not None and dbar is not None and (i := self._guard.regular_side(x, self.ws.v, dbar, u)):
             what = self._off_singular(i, u)
         else:
             u[:] = self._guard.safe_input(st.u_last)
@@ -194,7 +194,7 @@ class ApplyMixin:
         why = "the inverse found no u for the plan's v, or the decoupling is singular here"
         if n:  # some inputs asked beyond their limits: those at the limit, the law for the rest
             reach.set_limits(u)  # type: ignore[union-attr]
-            why = reach.text(self._v)  # type: ignore[union-attr]
+            why = reach.text(self.ws.v)  # type: ignore[union-attr]
             what += f", then the inputs asked beyond their limits at those limits, u = {u.tolist()}"
         st.events.append(
             ControllerEvent(st.k, float(t), "nonfinite_u", f"input map returned a non-finite u ({why}); {what}.")
@@ -209,7 +209,7 @@ class ApplyMixin:
         guard = self._guard
         if not n:
             return False
-        text = guard.reach.put_on_limits(u, self._v, why)  # type: ignore[union-attr]
+        text = guard.reach.put_on_limits(u, self.ws.v, why)  # type: ignore[union-attr]
         if text is None:  # an input not asked beyond its limits has no finite u either: the caller's law
             return False
         guard.n_clipped += 1
@@ -248,7 +248,7 @@ class ApplyMixin:
             self._nonfinite_u(t, u, x, dbar)
         elif guard._check is not None and guard.singular(x, u, dbar) and not guard.vertical_tangent():
             # every input asked beyond its limits: those limits (no input of the map's is trusted here)
-            n = 0 if guard.reach is None else guard.reach.beyond(x, self._v, dbar, st.u_last)
+            n = 0 if guard.reach is None else guard.reach.beyond(x, self.ws.v, dbar, st.u_last)
             if n == u.size and self._at_limits(t, x, dbar, u, "the decoupling matrix is singular here", n):
                 return
             guard.event_singular(st.events, st.k, t, x)
@@ -265,7 +265,7 @@ class ApplyMixin:
                                                    "input map singular here; applied the plant's LQR law at "
                                                    "the operating point, u = u_eq - K (x - x_eq)."))
                 st.n_fallbacks += 1
-            elif i := guard.regular_side(x, self._v, dbar, u):
+            elif i := guard.regular_side(x, self.ws.v, dbar, u):
                 st.events.append(ControllerEvent(st.k, float(t), "fallback",
                                                    f"input map singular here; {self._off_singular(i, u)}."))
             else:

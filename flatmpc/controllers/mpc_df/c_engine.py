@@ -259,19 +259,18 @@ class CEngineMixin:
                     )
                 self.engine_reason = why
             else:
-                self._plan = self._engine.plan  # the plan, v and u live in the C state
-                self._v = self._plan[: self.nu]
-                self._u_buf = self._engine.u
-                self._u_ret = self._u_buf
-                self._gs, self._z, self.Hs = self._engine.gs, self._engine.z, self._engine.Hs
-                if self._engine.n_preview:  # the previewed dbar is read straight into the C input
-                    self._dpred = self._engine.preview[: self._engine.n_preview]
+                eng = self._engine  # the plan, v, u, gs and z live in the C state
+                bind = {"plan": eng.plan, "u": eng.u, "gs": eng.gs, "z": eng.z}
+                self.Hs = eng.Hs
+                if eng.n_preview:  # the previewed dbar is read straight into the C input
+                    bind["dpred"] = eng.preview[: eng.n_preview]
                 if self._tracker is not None and self.linear:  # the reference terms go into the C step's g0s
-                    self._g0s_arg = self._engine.field("step_g0s")
+                    bind["g0s"] = eng.field("step_g0s")
                 elif self._tracker is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
-                    xr = self._engine.xref.reshape(self.Np, self.nx)
+                    xr = eng.xref.reshape(self.Np, self.nx)
                     self._tracker.bind_states(xr)  # x_ref is written straight into the input buffer
-                    self._engine.vref[:] = self._tracker.V
+                    eng.vref[:] = self._tracker.V
+                self.ws = self.ws.bound(**bind)
         self.engine = "c" if self._engine is not None else "python"
         if self.pred.rediscretizes and not getattr(self._engine, "rows", False):
             _ = self.pred.hold_exp  # the Python re-discretization built now, not on the first step that needs it
@@ -282,14 +281,12 @@ class CEngineMixin:
     def _setup_rows_engine(self) -> None:
         """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`, :mod:`.c_engine_nonlinear`)."""
         eng = self._engine
-        self._plan = eng.plan
-        self._v = self._plan[: self.nu]
-        self._u_buf = eng.u
-        self._u_ret = self._u_buf
+        bind = {"plan": eng.plan, "u": eng.u}
         if self.n_dbar:
-            self._dpred = eng.dpred  # the previewed dbar is read straight into the C state
+            bind["dpred"] = eng.dpred  # the previewed dbar is read straight into the C state
         # the flat coordinates the C step computed (the fallback's law reads them)
-        self._z = eng.fields["z"] if getattr(eng, "nonlinear", False) else eng.k.fields["z"]
+        bind["z"] = eng.fields["z"] if getattr(eng, "nonlinear", False) else eng.k.fields["z"]
+        self.ws = self.ws.bound(**bind)
 
     def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
@@ -337,10 +334,10 @@ class CEngineMixin:
             self._apply(t, res, eng.step_qp())
             u = self._input_map(x, dbar)
             self._finish_u(t, x, dbar, u)
-        self._u_ret = u
+        self.state.u_out = u
         if self._profile:
             self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        st.last_v = self._v
+        st.last_v = self.ws.v
         st.last_iterations = n
         st.n_iterations += n
         st.k += 1
@@ -393,7 +390,7 @@ class CEngineMixin:
                 self._finish_u(t, x, dbar, u)
         if self._profile:
             self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        st.last_v = self._v
+        st.last_v = self.ws.v
         st.k += 1
         return u
 

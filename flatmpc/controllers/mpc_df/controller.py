@@ -40,7 +40,7 @@ from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_f
 from flatmpc.controllers.mpc_df.references import ReferenceTracker
 from flatmpc.controllers.mpc_df.rows import QPRows, force_rows, relinearize, row_layout, state_rows
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
-from flatmpc.controllers.mpc_df.state import StepState
+from flatmpc.controllers.mpc_df.state import StepState, Workspace
 from flatmpc.errors import ConfigurationError, SolverUnavailableError
 from flatmpc.flatness.maps import FlatnessMaps
 from flatmpc.qp import QPProblem, QPResult, QPStatus, make_qp_solver
@@ -170,13 +170,9 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self._alpha_u.arg["p"][:] = self.p
 
         # Buffers.
-        self._z = np.zeros(nx)
-        self._gs = np.zeros(NU)
-        self._dpred = np.zeros(o.Np * nb)
-        self._plan = np.zeros(NU)
-        self._v = self._plan[:nu]  # last_v: a view of the plan's first move
-        self._u_buf = np.zeros(nu)
-        self._u_ret = self._u_buf
+        # the buffers the steps write in place (.state.Workspace): numpy ones here, the step function's or a
+        # C kernel's once those are built
+        self.ws = Workspace.zeros(nx, nu, NU, o.Np * nb)
         self.timing = np.zeros(4)
         self.state.qp_seconds = 0.0  # backend time of the current step (the nonlinear path's breakdown, .nonlinear)
         self._profile = bool(o.profile)
@@ -186,9 +182,8 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self._sf: StepFunction | None = None
         if self.linear:
             self._sf = sf = build_step_function(ocp, prob, self.Hs, self._guard, self._reference_function)
-            self._z, self._gs, self._g0s_arg = sf.z, sf.gs, sf.g0s  # the step function's buffers
-            if sf.preview is not None:
-                self._dpred = sf.preview  # the previewed dbar, read by the rows too
+            self.ws = self.ws.bound(z=sf.z, gs=sf.gs, g0s=sf.g0s,  # the step function's buffers
+                                    **({} if sf.preview is None else {"dpred": sf.preview}))
         self.unconstrained_path = bool(
             self.linear and o.unconstrained_fast_path and o.scaling and self.rows.A.shape[0] == 0
         )
@@ -317,10 +312,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
             self._engine.reset()
         self._pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._guard.reset()
-        self._z[:] = 0.0
-        self._gs[:] = 0.0
-        self._dpred[:] = 0.0
-        self._plan[:] = 0.0
+        self.ws.clear()
         self.timing[:] = 0.0
 
     # The running prediction (.prediction) and its consumers.
@@ -378,9 +370,9 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         shifted previous plan with the residual there); its consumers follow. Returns whether it re-condensed."""
         pred = self.pred
         if self.options.hold_update_along == "plan":
-            moved = pred.update_along_plan(x, dbar, S, Dr, self._shifted_plan(), self._dpred)
+            moved = pred.update_along_plan(x, dbar, S, Dr, self._shifted_plan(), self.ws.dpred)
         else:  # at x and the last applied u (none yet: 0, as at reset)
-            moved = pred.update_at_state(x, dbar, S, Dr, self._u_ret if self.state.k else 0.0)
+            moved = pred.update_at_state(x, dbar, S, Dr, self.state.u_out if self.state.k else 0.0)
         if moved:
             self._recondensed()
         if pred.residual and self.options.hold_update_along == "plan":  # every step: the residual moved
@@ -427,7 +419,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
         the reference terms (:class:`~.references.ReferenceTracker`) and the gradient of the residual along
         the plan."""
-        arg, pred = self._g0s_arg, self.pred
+        arg, pred = self.ws.g0s, self.pred
         if self._tracker is not None:
             np.add(pred.terms.g0s, self._tracker.g, out=arg)
         else:
@@ -476,8 +468,8 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         if self._engine is not None and self.state.k:
             return self._c_last_qp()
         if self.state.last_unconstrained:
-            xs = self._plan / self.Dv
-            obj = float(0.5 * xs @ self.Hs @ xs + self._gs @ xs)
+            xs = self.ws.plan / self.Dv
+            obj = float(0.5 * xs @ self.Hs @ xs + self.ws.gs @ xs)
             m = self.rows.A.shape[0]
             return QPResult(xs, QPStatus.SOLVED, 0, 0.0, obj, np.zeros(m), np.zeros(self.NU), "unconstrained")
         return self.state.last_qp
@@ -485,4 +477,4 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
     @property
     def _u_out(self) -> np.ndarray:
         """The buffer holding the last returned u (nu,)."""
-        return self._u_ret
+        return self.state.u_out if self.state.u_out is not None else self.ws.u

@@ -52,7 +52,7 @@ def rows_export_unsupported(c: Any) -> str | None:
 
 def current_plan(c: Any) -> np.ndarray:
     """The controller's plan of its last step, shape (Np * nu,) [unit(v)] (a view; the recording copies it)."""
-    return c._plan
+    return c.ws.plan
 
 
 def reference_moves(c: Any) -> bool:

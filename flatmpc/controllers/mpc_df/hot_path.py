@@ -245,7 +245,7 @@ def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.n
     if prof:
         t0 = _ns()
     if sf.preview is not None:
-        ctrl._read_preview(preview)  # checked, into the step function's preview input (ctrl._dpred)
+        ctrl._read_preview(preview)  # checked, into the step function's preview input (ctrl.ws.dpred)
     pred = ctrl.pred
     if pred.hold_jac is not None:  # hold_update_tol: K at x or along the plan (.prediction), before gs
         ctrl._update_hold(x, dbar, ctrl.S, ctrl.Dr)
@@ -261,7 +261,7 @@ def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.n
     chk = sf.chk[0]
     if ctrl.unconstrained_path and sf.viol[0] <= 0.0 and chk - chk == 0.0:
         # the unconstrained minimizer is inside the box: it is the QP's solution (convex QP)
-        ctrl._plan[:] = sf.V
+        ctrl.ws.plan[:] = sf.V
         st.have_plan = True
         st.last_unconstrained = True
         st.last_status = StepStatus.OK
@@ -293,7 +293,7 @@ def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.n
             t3 = _ns()
         ctrl._apply(t, res)
         if sf.fused_qp_u:
-            sf.v_qp[:] = ctrl._v
+            sf.v_qp[:] = ctrl.ws.v
             sf.ff()
             u = sf.u_qp
         else:  # large (MX) step functions: the input map alone, not the whole call again
@@ -308,7 +308,7 @@ def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.n
         s = sum(u.tolist())
         if s - s != 0.0:  # nan or inf
             ctrl._nonfinite_u(t, u, x)
-    ctrl._u_ret = u
+    ctrl.state.u_out = u
     if prof:
         t4 = _ns()
         tm = ctrl.timing
@@ -316,7 +316,7 @@ def linear_step(ctrl: Any, sf: StepFunction, t: float, x: np.ndarray, dbar: np.n
         tm[1] = (t2 - t1) * 1e-9
         tm[2] = (t3 - t2) * 1e-9
         tm[3] = (t4 - t3) * 1e-9
-    st.last_v = ctrl._v
+    st.last_v = ctrl.ws.v
     st.last_iterations = st.n_qp - n_qp0
     st.n_iterations += st.last_iterations
     st.k += 1

@@ -25,7 +25,7 @@ class InspectionMixin:
         Built from the controller's own data (H, the last gs, the box and rows), so it is the
         step's QP also when the unconstrained path did not call the backend.
         """
-        p = QPProblem(self.Hs, self._gs, self._lbs, self._ubs, self.rows.A, self.rows.l, self.rows.u)
+        p = QPProblem(self.Hs, self.ws.gs, self._lbs, self._ubs, self.rows.A, self.rows.l, self.rows.u)
         if scaled:
             return p
         dv, c = self.Dv, self.cost_scale

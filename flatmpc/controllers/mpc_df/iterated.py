@@ -155,7 +155,7 @@ def _stage_disturbance(ctrl: Any, dbar: np.ndarray) -> np.ndarray:
     if not nb:
         return np.zeros((Np, 0))
     if ctrl.preview_model:
-        return ctrl._dpred.reshape(Np, nb)
+        return ctrl.ws.dpred.reshape(Np, nb)
     return np.tile(dbar, (Np, 1))
 
 
@@ -197,7 +197,7 @@ def no_state_reason(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> str | None:
     names = ctrl.system.state_names
     lo, hi = ctrl._x_lo, ctrl._x_hi
     box = ", ".join(f"{n} in [{a:.4g}, {b:.4g}]" for n, a, b in zip(names, lo, hi, strict=True))
-    z = ctrl._z
+    z = ctrl.ws.z
     if not np.all(np.isfinite(z)):
         out = [f"{n} = {v:.4g}" for n, v, a, b in zip(names, x, lo, hi, strict=True) if not a <= v <= b]
         at = ", ".join(out) if out else "a state inside the box"
@@ -266,14 +266,14 @@ def _linearized_qp(ctrl: Any, x: np.ndarray, dbar: np.ndarray, z: np.ndarray, S:
     sensitivity): the condensed cost, the state and actuator rows along it (the input map at dbar ``D_start``
     (Np, n_dbar), the samples', else the horizon's), the solve; None when the cost's gradient is not finite."""
     free = X - np.matmul(W3, V_lin)
-    ctrl._condensed_cost(W3, free - ctrl._tracker.X if ctrl._tracker is not None else free, ctrl._gs, True)
+    ctrl._condensed_cost(W3, free - ctrl._tracker.X if ctrl._tracker is not None else free, ctrl.ws.gs, True)
     rows: dict[str, np.ndarray] = {}
     pred = (W3, free)  # the rows' prediction: all of x_i, no offsets
     if ctrl.n_state_rows:
         rows.update(ctrl._state_rows(S, Dr, x, dbar, z, pred))
     if ctrl.force_limits:
         rows.update(ctrl._force_rows(S, Dr, x, dbar, z, V_lin, pred, *(() if D_start is None else (D_start,))))
-    if not np.all(np.isfinite(ctrl._gs)):
+    if not np.all(np.isfinite(ctrl.ws.gs)):
         return None
     return ctrl._solve_qp(rows, H=ctrl.Hs)
 

@@ -62,13 +62,13 @@ class NonlinearMapMixin:
                 f"{self.name}.step: preview must have shape ({self.Np}, {self.n_dbar}), received "
                 f"{preview.shape}; the simulator must honour controller.n_preview."
             )
-        self._dpred[:] = preview.reshape(-1)
+        self.ws.dpred[:] = preview.reshape(-1)
 
     def _ref_states(self) -> None:
         """Nonlinear state map: x_ref over the horizon (:meth:`~.references.ReferenceTracker.fill_states`) at
         the prediction's dbar_i: the previewed one (a preview model with dbar), else the held current one."""
         nb = self.n_dbar
-        self._tracker.fill_states(self._dpred.reshape(self.Np, nb) if (self.preview_model and nb) else None)
+        self._tracker.fill_states(self.ws.dpred.reshape(self.Np, nb) if (self.preview_model and nb) else None)
 
     def _step_general(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """The step of a nonlinear state map: linearize at (x, dbar), rebuild g (and H), solve."""
@@ -85,7 +85,7 @@ class NonlinearMapMixin:
         if self._slice_dbar:
             dbar = dbar[: self.n_dbar]
             preview = preview[:, : self.n_dbar]
-        z = self._z
+        z = self.ws.z
         self.state.x_step = x  # the measured state of this step, for the fallback's box test (.apply)
         self.state.dbar_step = dbar
         S, Dr = self._linearize(x, dbar, z)
@@ -105,7 +105,7 @@ class NonlinearMapMixin:
                 self.state.n_iterations += self.state.last_iterations
             t2 = time.perf_counter()
         else:
-            gs = self._gs
+            gs = self.ws.gs
             H_new = self._relinearized_terms(S, Dr, x, dbar, z, gs)
             rows: dict[str, np.ndarray] = {}
             if self.n_state_rows:
@@ -124,12 +124,12 @@ class NonlinearMapMixin:
         self._apply(t, res)
         u = self._input_map(x, dbar)
         self._finish_u(t, x, dbar, u)
-        self._u_ret = u
+        self.state.u_out = u
         t4 = time.perf_counter()
         if self._profile:  # the iterations solve inside the g update: their backend time is booked as solve
             inner = self.state.qp_seconds if self._plan_lin is not None else 0.0
             self.timing[:] = (t1 - t0, t2 - t1 - inner, t3 - t2 + inner, t4 - t3)
-        self.state.last_v = self._v
+        self.state.last_v = self.ws.v
         self.state.k += 1
         return u
 
@@ -144,7 +144,7 @@ class NonlinearMapMixin:
             c += self._x_off  # the linear state map's offset (the cost is on z: it regulates to z = 0 without it)
         if self.n_dbar:
             if self.preview_model:
-                c += self._dpred.reshape(Np, self.n_dbar) @ Dr.T
+                c += self.ws.dpred.reshape(Np, self.n_dbar) @ Dr.T
             elif not for_cost or (self._tracker is not None and self._tracker.holds_dbar):
                 # the paper model's rows, and its cost where x_ref holds dbar: the current dbar held over the horizon
                 c += Dr @ dbar
@@ -155,7 +155,7 @@ class NonlinearMapMixin:
     def _drift_z(self, dbar: np.ndarray) -> np.ndarray:
         """(Np, nz): the u-held prediction's drift and the residual along the plan at this step's preview
         (:meth:`~.prediction.RunningPrediction.drift_z`)."""
-        return self.pred.drift_z(dbar, self._dpred)
+        return self.pred.drift_z(dbar, self.ws.dpred)
 
     def _prediction(self, S: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(W3, free) of x(k+i) = W3_i V + free_i + c_i at this step's linearization S (computed once per S).

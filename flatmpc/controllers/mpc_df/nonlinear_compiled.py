@@ -214,7 +214,7 @@ def step_compiled(ctrl: Any, call: TermsCall, t: float, x: np.ndarray, dbar: np.
         call.dbar[:] = dbar[: ctrl.n_dbar] if ctrl._slice_dbar else dbar
     if call.preview is not None:
         ctrl._read_preview(preview)
-        call.preview[:] = ctrl._dpred
+        call.preview[:] = ctrl.ws.dpred
     if ctrl._tracker is not None and ctrl._tracker.moved(t, call.dbar):
         ctrl._ref_states()
     if call.vref is not None:
@@ -239,11 +239,11 @@ def step_compiled(ctrl: Any, call: TermsCall, t: float, x: np.ndarray, dbar: np.
     ctrl._apply(t, res)
     u = ctrl._input_map(x, dbar)
     ctrl._finish_u(t, x, dbar, u)
-    ctrl._u_ret = u
+    ctrl.state.u_out = u
     if prof:
         t4 = time.perf_counter()
         ctrl.timing[:] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
-    ctrl.state.last_v = ctrl._v
+    ctrl.state.last_v = ctrl.ws.v
     ctrl.state.k += 1
     return u
 
@@ -251,13 +251,13 @@ def _finish_unconstrained(ctrl: Any, call: TermsCall, t: float, x: np.ndarray, d
                           t0: float, t1: float) -> np.ndarray:
     """The unconstrained minimizer is inside the box: it is the QP's solution (convex QP, exact)."""
     _take_terms(ctrl, call)
-    ctrl._plan[:] = call.V
+    ctrl.ws.plan[:] = call.V
     ctrl.state.have_plan = True
     ctrl.state.last_unconstrained = True
     ctrl.state.last_status = StepStatus.OK
     ctrl.state.n_unconstrained += 1
     if call.u is not None:
-        u = ctrl._u_buf
+        u = ctrl.ws.u
         u[:] = call.u
     else:
         u = ctrl._input_map(x, dbar)
@@ -265,11 +265,11 @@ def _finish_unconstrained(ctrl: Any, call: TermsCall, t: float, x: np.ndarray, d
         ctrl._finish_screened(t, x, dbar, u, call.screen[0])
     else:
         ctrl._finish_u(t, x, dbar, u)
-    ctrl._u_ret = u
+    ctrl.state.u_out = u
     if prof:
         t4 = time.perf_counter()
         ctrl.timing[:] = (t1 - t0, 0.0, 0.0, t4 - t1)
-    ctrl.state.last_v = ctrl._v
+    ctrl.state.last_v = ctrl.ws.v
     ctrl.state.k += 1
     return u
 
@@ -278,5 +278,5 @@ def _take_terms(ctrl: Any, call: TermsCall) -> None:
     r = call.ff.res
     ctrl.H, ctrl.Hs = r["H"], r["Hs"]
     ctrl.state.H_moved = True
-    ctrl._z[:] = call.z
-    ctrl._gs[:] = call.gs
+    ctrl.ws.z[:] = call.z
+    ctrl.ws.gs[:] = call.gs

@@ -379,7 +379,7 @@ def state_rows(ctrl: Any, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np
     if ctrl.linear:
         off = rows.Kz @ z
         if ctrl.n_dbar:
-            d = ctrl._dpred.reshape(Np, ctrl.n_dbar) if ctrl.preview_model else np.tile(dbar, (Np, 1))
+            d = ctrl.ws.dpred.reshape(Np, ctrl.n_dbar) if ctrl.preview_model else np.tile(dbar, (Np, 1))
             off += (d @ rows.Kd.T).reshape(-1)
         if ctrl.terms.Pd is not None or ctrl.pred.Zr is not None:  # the u-held drift (.hold, .prediction)
             off += ((ctrl._drift_z(dbar) @ S.T) @ rows.layout.a.T).reshape(-1)
@@ -431,7 +431,7 @@ def input_linearization(ctrl: Any, S: np.ndarray, Dr: np.ndarray, x: np.ndarray,
         if D_start is not None:  # the plant's samples' (.plan_sample)
             D = D_start
         elif ctrl.preview_model:
-            D = np.vstack([dbar, ctrl._dpred.reshape(Np, ctrl.n_dbar)[:-1]])
+            D = np.vstack([dbar, ctrl.ws.dpred.reshape(Np, ctrl.n_dbar)[:-1]])
         else:
             D = np.tile(dbar, (Np, 1))
         al.arg["D"][:] = D.T.reshape(al.arg["D"].shape)

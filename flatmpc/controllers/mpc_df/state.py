@@ -1,4 +1,4 @@
-"""What an MPC-DF controller carries from one step to the next: :class:`StepState`.
+"""What an MPC-DF controller carries from one step to the next: :class:`StepState` and :class:`Workspace`.
 
 Call contract
 -------------
@@ -6,8 +6,16 @@ Call contract
 reference step or a C kernel's wrapper) updates it in place, and ``reset()`` replaces it with a
 new one. It holds the step counter, whether there is a previous plan (the warm start and the
 shifted plan of the fallback), the last status, QP result and applied input, the events and the
-counters. The numeric buffers the step writes (the plan, v, u, z, gs) are the step's workspace,
-not part of this record: they are zeroed on reset, and a C kernel holds them in its own memory.
+counters.
+
+``Workspace`` names the numeric buffers the step writes in place (the plan, v, u, z, gs, the previewed
+dbar, g0s). It is frozen: which memory backs each buffer is decided at construction, numpy arrays of
+its own (:meth:`Workspace.zeros`), then the step function's (linear state maps, :mod:`.hot_path`) or a
+C kernel's (:mod:`.c_engine`), each a new record (:meth:`Workspace.bound`). The buffers are zeroed on
+reset.
+
+Shapes: ``plan`` (Np nu,) [unit(v)], ``v`` its first move (a view), ``u`` (nu,) [unit(u)], ``z`` (nz,),
+``gs`` (Np nu,), ``dpred`` (Np n_dbar,), ``g0s`` (Np nu,) or None.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ import numpy as np
 from flatmpc.controllers.base import ControllerEvent, StepStatus
 from flatmpc.qp import QPResult
 
-__all__ = ["StepState"]
+__all__ = ["StepState", "Workspace"]
 
 
 @dataclasses.dataclass(slots=True, eq=False)
@@ -58,6 +66,8 @@ class StepState:
     n_qp, n_unconstrained, n_iterations, n_fallbacks, n_recoveries, n_hold_updates : int
         Counters since the reset: backend solves, unconstrained steps, QP solves of the
         linearization iterations, fallbacks, all-soft recoveries, re-discretizations of the hold.
+    u_out : numpy.ndarray or None
+        The buffer holding the last returned u (None before a step).
     H_moved, H_pending : bool
         The running Hessian differs from the constructed one; the backend has not received it yet.
     qp_seconds : float
@@ -83,6 +93,40 @@ class StepState:
     n_fallbacks: int = 0
     n_recoveries: int = 0
     n_hold_updates: int = 0
+    u_out: np.ndarray | None = None
     H_moved: bool = False
     H_pending: bool = False
     qp_seconds: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Workspace:
+    """The buffers a step writes in place (module docstring)."""
+
+    plan: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    gs: np.ndarray
+    dpred: np.ndarray
+    g0s: np.ndarray | None = None
+
+    @classmethod
+    def zeros(cls, nz: int, nu: int, NU: int, n_dpred: int) -> Workspace:
+        """Numpy buffers of its own, zero."""
+        plan = np.zeros(NU)
+        return cls(plan=plan, v=plan[:nu], u=np.zeros(nu), z=np.zeros(nz), gs=np.zeros(NU), dpred=np.zeros(n_dpred))
+
+    def bound(self, **buffers: np.ndarray) -> Workspace:
+        """A new record with ``buffers`` (by field name) in place of these; v is the plan's first move."""
+        ws = dataclasses.replace(self, **buffers)
+        if "plan" in buffers:
+            object.__setattr__(ws, "v", ws.plan[: self.v.size])
+        return ws
+
+    def clear(self) -> None:
+        """Zero the buffers a reset restores (the plan, z, gs and the previewed dbar)."""
+        self.z[:] = 0.0
+        self.gs[:] = 0.0
+        self.dpred[:] = 0.0
+        self.plan[:] = 0.0
