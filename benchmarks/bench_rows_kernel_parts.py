@@ -90,7 +90,7 @@ def _record_rows(c) -> tuple[list[dict], dict[int, int]]:  # an MPCDFController 
         out = force(S, Dr, x, dbar, z, V, pred)
         if not state["inside"]:
             Np, nx, nb = c.Np, c.nx, c.n_dbar
-            W3, free = ((c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T) if c.linear
+            W3, free = ((c.hess.W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T) if c.linear
                         else pred if pred is not None else c._prediction(S, z))
             D = ((np.vstack([dbar, c.ws.dpred.reshape(Np, nb)[:-1]]) if c.preview_model else np.tile(dbar, (Np, 1)))
                  if nb else np.zeros((Np, 0)))

@@ -101,11 +101,11 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
     c.pred.condense()
     c._use_running_terms()
     if c.n_state_rows:
-        c.rows.build_state_rows(c._W, c.terms.Phi3, c.S, c.Dr, rescale=False)
+        c.rows.build_state_rows(c.hess.W, c.terms.Phi3, c.S, c.Dr, rescale=False)
     h = {"Ad": hold.Ad, "Bd": hold.Bd, "E1": hold.E[:, 0], "E2": hold.E[:, 1]}
     out = k.run(h)
     nr = c.n_state_rows
-    ref = {"Phi": c.Phi, "Psi": c.Psi, "W3": c._W, "Hs": c.Hs, "Fs": c.Fs, "Gs": c.Gs, "Gds": c.Gds,
+    ref = {"Phi": c.Phi, "Psi": c.Psi, "W3": c.hess.W, "Hs": c.Hs, "Fs": c.Fs, "Gs": c.Gs, "Gds": c.Gds,
            "Gr": c.pred.Gr}
     if nr:
         ref.update(Kz=c.rows.Kz, Astate=c.rows.A[:nr])

@@ -74,7 +74,7 @@ class _Twin:
                 if pred is not None:  # the prediction along the plan (.iterated): all of x_i
                     W3, free = pred
                 elif c.linear:
-                    W3, free = c._W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T
+                    W3, free = c.hess.W.reshape(Np, nx, c.NU), np.matmul(c.terms.Phi3, z) @ S.T
                 else:
                     W3, free = c._prediction(S, z)
                 if D_start is not None:  # the samples' dbar at the stage starts (.plan_sample, no preview)

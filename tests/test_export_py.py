@@ -37,7 +37,7 @@ def _python_terms(ctrl, x, dbar, preview):
     if ctrl.preview_model:
         ctrl.ws.dpred[:] = preview.reshape(-1)
     gs = np.zeros(ctrl.NU)
-    ctrl._S_H[:] = np.nan_to_num(ctrl._S_H) + 1.0  # force the Hessian rebuild
+    ctrl.hess.S_H[:] = np.nan_to_num(ctrl.hess.S_H) + 1.0  # force the Hessian rebuild
     Hs = ctrl._relinearized_terms(S, Dr, x, dbar, z, gs)
     return z, S, gs, Hs
 

@@ -71,7 +71,7 @@ def _check_reference_terms(c: object, moving: bool, weighted: bool) -> None:
     np.testing.assert_array_equal(f["ref"], c._tracker.buf)
     assert f["ref_flags"][0] == 1.0 and f["ref_flags"][1] == 0.0
     assert not weighted or np.max(np.abs(g)) > 0  # (Q = 0: the terms are R v_ref, zero after the motion)
-    assert not moving or not np.array_equal(f["W3"], c._W.reshape(-1))  # the last W3 is a re-condensed one
+    assert not moving or not np.array_equal(f["W3"], c.hess.W.reshape(-1))  # the last W3 is a re-condensed one
 
 
 @needs_cc

@@ -196,7 +196,7 @@ def test_the_hold_is_re_discretized_where_the_damping_moved_and_reset_restores_i
     assert "re-discretized along the plan" in c.describe()
     # the backend solved with the re-condensed Hessian, not the constructed one
     np.testing.assert_allclose(c.qp.current_problem().H[: c.NU, : c.NU], c.Hs, rtol=1e-14, atol=0)
-    assert not np.array_equal(c.Hs, c._initial["Hs"])
+    assert not np.array_equal(c.Hs, c.hess._constructed["Hs"])
     c.reset()
     assert c.n_hold_updates == 0 and np.array_equal(c.H, H0) and np.array_equal(c.F, F0)
     again = exp.run(c)

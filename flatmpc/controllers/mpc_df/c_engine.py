@@ -261,7 +261,7 @@ class CEngineMixin:
             else:
                 eng = self._engine  # the plan, v, u, gs and z live in the C state
                 bind = {"plan": eng.plan, "u": eng.u, "gs": eng.gs, "z": eng.z}
-                self.Hs = eng.Hs
+                self.hess.bind(eng.Hs)
                 if eng.n_preview:  # the previewed dbar is read straight into the C input
                     bind["dpred"] = eng.preview[: eng.n_preview]
                 if self._tracker is not None and self.linear:  # the reference terms go into the C step's g0s

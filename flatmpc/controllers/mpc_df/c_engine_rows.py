@@ -206,7 +206,7 @@ class RowsEngine:
         self._constructed = self._prediction_of(c)
         self._has_drift = float(c.terms.Pd is not None)
         self.load()
-        c.Hs = f["Hs"].reshape(c.NU, c.NU)  # the C state's Hessian (re-condensed there): the recovery reads it
+        c.hess.bind(f["Hs"].reshape(c.NU, c.NU))  # the C state's Hessian (re-condensed there): the recovery reads it
 
     @staticmethod
     def _prediction_of(c: Any) -> dict[str, np.ndarray]:
@@ -218,7 +218,7 @@ class RowsEngine:
         pv = c.preview_model  # the paper model's gs has no preview terms (hot_path): Gs, Gds zero
         d = {"Phi": t.Phi, "Psi": t.Psi, "Fs": t.Fs, "Gs": t.Gs if pv else np.zeros((c.NU, Np * c.n_dbar)),
              "Gds": t.Gds if pv else np.zeros((c.NU, c.n_dbar)), "g0s": t.g0s,
-             "Gr": c.pred.Gr if c.pred.residual else np.zeros((c.NU, Np * c.nx)), "W3": c._W,
+             "Gr": c.pred.Gr if c.pred.residual else np.zeros((c.NU, Np * c.nx)), "W3": c.hess.W,
              "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
              "holdK": c.pred.hold_K if c.pred.hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
              "Hs": c.Hs}

@@ -27,6 +27,7 @@ from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
 from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
+from flatmpc.controllers.mpc_df.hessian import RunningHessian
 from flatmpc.controllers.mpc_df.hot_path import StepFunction, build_step_function, linear_step, wrong_shape
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
 from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
@@ -108,7 +109,6 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self.Q, self.R, self.Rbar, self.v_min, self.v_max = ocp.Q, ocp.R, ocp.Rbar, ocp.v_min, ocp.v_max
         self.Cz, self.Cv, self.Cd, self.q0, self.Wq = ocp.Cz, ocp.Cv, ocp.Cd, ocp.q0, ocp.Wq
         self.S, self.Dr = prob.S, prob.Dr
-        self._S_H = prob.S.copy()
         if self.linear:
             self.M, self.N, self.z_offset = prob.M, prob.N, prob.z_offset
             self._has_offset = bool(np.any(self.z_offset != 0.0))
@@ -145,12 +145,12 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
         self.pred = RunningPrediction(ocp, prob, fast_mode=o.fast_mode, lazy=o.engine != "python",
                                       substeps=self._sample_substeps)
-        # the running Hessian the steps start from (the nonlinear path re-linearizes it per step)
-        self.H, self.Hs, self._W = prob.terms.H, prob.terms.Hs, prob.terms.W
+        # the Hessian the QP solves with (.hessian): the nonlinear path re-linearizes it per step
+        self.hess = RunningHessian(prob.terms, prob.S)
 
         self._guard = InputGuard(system, maps, ocp.u_min, ocp.u_max, self.name, self.p)
         # the QP rows (.rows): what they are, decided once, and their one owner, which the steps update
-        self.rows = QPRows(row_layout(ocp, self._guard), ocp, self._W, prob.terms.Phi3, self.S, self.Dr, self.Dv,
+        self.rows = QPRows(row_layout(ocp, self._guard), ocp, self.hess.W, prob.terms.Phi3, self.S, self.Dr, self.Dv,
                            self._x_off if self.linear else None, self._reference_function)
         # the constructed QP data, kept to rebuild the backend on reset() (its workspace holds the last data)
         self._qp_problem0 = QPProblem(self.Hs.copy(), np.zeros(NU), self._lbs.copy(), self._ubs.copy(),
@@ -212,6 +212,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
             self._reference_functions.extend(self._plan_sample.functions)
         self._engine = None
         self._setup_engine()
+        self.hess.keep_constructed()  # what reset() returns the Hessian to
         self.reset()
 
     def __reduce_ex__(self, protocol: object) -> tuple:
@@ -293,17 +294,12 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         A reset controller reproduces a freshly built one bitwise (to the QP backend's determinism).
         """
         st = self.state
-        if not hasattr(self, "_initial"):  # the first call, from the constructor: remember that state
-            self._initial = {k: np.array(getattr(self, k), copy=True) for k in ("_S_H", "H", "Hs", "_W")}
-            self.qp.reset_warm_start()
+        if st.H_moved:  # the nonlinear path changed H: back to the constructed one
+            self.hess.restore()
+        if st.k:  # the backend's workspace holds the last step's data: a new one on the constructed QP
+            self._make_qp()
         else:
-            if st.H_moved:  # the nonlinear path changed H: back to the constructed one
-                for k, val in self._initial.items():
-                    setattr(self, k, val.copy())
-            if st.k:  # the backend's workspace holds the last step's data: a new one on the constructed QP
-                self._make_qp()
-            else:
-                self.qp.reset_warm_start()
+            self.qp.reset_warm_start()
         if self.pred.reset():  # the running prediction back to the constructed one: its consumers follow
             self._use_running_terms()
             self._after_condense()
@@ -359,11 +355,13 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         """The soft rows' slack penalty in the scaled QP's units (:meth:`~.rows.QPRows.soft_weights`)."""
         return self.rows.soft_weights(self.options.soft_penalty, self.cost_scale)
 
+    H = property(lambda self: self.hess.H, doc="The running unscaled Hessian (NU, NU) (.hessian).")
+    Hs = property(lambda self: self.hess.Hs, doc="The running scaled Hessian the QP solves with (NU, NU).")
+
     def _use_running_terms(self) -> None:
         """The running Hessian from the running prediction's terms (H, Hs, W: the nonlinear path re-linearizes
         them per step)."""
-        t = self.pred.terms
-        self.H, self.Hs, self._W = t.H, t.Hs, t.W
+        self.hess.use(self.pred.terms)
 
     def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
         """``hold_update_tol``: the running prediction's update at the start of a Python step (at x, or along the
@@ -408,7 +406,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
                 a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
             a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
         if self.n_state_rows and self.linear:
-            self.rows.build_state_rows(self._W, terms.Phi3, self.S, self.Dr, rescale=False)
+            self.rows.build_state_rows(self.hess.W, terms.Phi3, self.S, self.Dr, rescale=False)
         if self._tracker is not None and self.linear:
             self._set_reference_terms()  # writes g0s with the new reference terms
         elif ff is not None:

@@ -374,7 +374,7 @@ def extract(controller: Any, *, sparse_constants: bool = True) -> ExportData:
         v_lo=np.tile(np.asarray(c.v_min, dtype=float), c.Np),
         v_hi=np.tile(np.asarray(c.v_max, dtype=float), c.Np),
         Hs=np.asarray(c.Hs, dtype=float).copy(),
-        S_H=np.asarray(c._S_H, dtype=float).copy(),
+        S_H=np.asarray(c.hess.S_H, dtype=float).copy(),
         hessian_update_tol=float(c.options.hessian_update_tol),
         fast_path=bool(c.unconstrained_path),
         max_iter=int(c.options.max_iter),

@@ -179,16 +179,14 @@ class NonlinearMapMixin:
         e = free + self._offsets(S, Dr, x, dbar, z, for_cost=True)
         if self._tracker is not None:
             e -= self._tracker.X  # the predicted states' error to x_ref = from_flat(z_ref, dbar_i)
-        ref = np.max(np.abs(self._S_H))
-        build_H = bool(np.max(np.abs(S - self._S_H)) > self.options.hessian_update_tol * ref and np.all(np.isfinite(S)))
-        if build_H:
-            self._S_H[:] = S
+        build_H = self.hess.moved_from(S, self.options.hessian_update_tol)
         return self._condensed_cost(W3, e, gs, build_H)
 
     def _condensed_cost(self, W3: np.ndarray, e: np.ndarray, gs: np.ndarray, build_H: bool) -> np.ndarray | None:
         """The condensed cost of ``x_i = W3_i V + e_i`` (e_i the error to the reference without the plan's part):
         the scaled ``g = sum_i W_i' Q_i e_i - Rbar v_ref`` into gs, and with ``build_H`` the Hessian
-        ``H = sum_i W_i' Q_i W_i + Rbar``, its scaled form (returned) and ``_W``; else None."""
+        ``H = sum_i W_i' Q_i W_i + Rbar``, its scaled form (returned) and W (:class:`~.hessian.RunningHessian`);
+        else None."""
         W = W3.reshape(-1, self.NU)
         g = W.T @ np.matmul(self._Q3, e[:, :, None]).reshape(-1)
         if self._tracker is not None:
@@ -198,8 +196,6 @@ class NonlinearMapMixin:
         if not build_H:
             return None
         H = W.T @ np.matmul(self._Q3, W3).reshape(-1, self.NU) + self.Rbar
-        self._W = W
-        self.H = 0.5 * (H + H.T)
-        self.Hs = self.Dv[:, None] * self.H * self.Dv[None, :] / self.cost_scale
+        Hs = self.hess.rebuild(W, H, self.Dv, self.cost_scale)
         self.state.H_moved = True
-        return self.Hs
+        return Hs

@@ -276,7 +276,7 @@ def _finish_unconstrained(ctrl: Any, call: TermsCall, t: float, x: np.ndarray, d
 def _take_terms(ctrl: Any, call: TermsCall) -> None:
     """This step's H, Hs, z and gs from the terms call (H is bound to its output buffer)."""
     r = call.ff.res
-    ctrl.H, ctrl.Hs = r["H"], r["Hs"]
+    ctrl.hess.take(r["H"], r["Hs"])
     ctrl.state.H_moved = True
     ctrl.ws.z[:] = call.z
     ctrl.ws.gs[:] = call.gs

@@ -419,7 +419,7 @@ def input_linearization(ctrl: Any, S: np.ndarray, Dr: np.ndarray, x: np.ndarray,
         Xp = free + W3 @ Vp  # x(k+1..k+Np)
     else:
         if ctrl.linear:
-            W3, free = ctrl._W.reshape(Np, nx, NU), np.matmul(ctrl.terms.Phi3, z) @ S.T
+            W3, free = ctrl.hess.W.reshape(Np, nx, NU), np.matmul(ctrl.terms.Phi3, z) @ S.T
         else:
             W3, free = ctrl._prediction(S, z)
         Xp = free + W3 @ Vp + ctrl._offsets(S, Dr, x, dbar, z, for_cost=False)
