@@ -238,55 +238,50 @@ _QP_STATUS = {1: "MAX_ITER", 2: "NOT_CONVEX", 3: "NONFINITE"}
 """The box QP's codes (flatmpc_boxqp.h) other than SOLVED = 0, for the fallback events."""
 
 
-class CEngineMixin:
-    """The C step inside :class:`MPCDFController` (module docstring)."""
+def build_engine(c: Any) -> tuple[Any | None, str | None]:
+    """The C step of controller ``c`` as its options say: ``(engine, None)``, or ``(None, why)`` where the step
+    stays in Python (``engine="auto"``; ``engine="python"``: ``(None, None)``); ConfigurationError for
+    ``engine="c"`` where it cannot run in C."""
+    o = c.options
+    if o.engine == "python":
+        return None, None
+    eng, why = build_c_engine(c)
+    if eng is None and (c.rows.A.shape[0] or c.force_limits):
+        eng, why = _build_rows_engine(c)
+    if eng is not None:
+        return eng, None
+    if o.engine == "c":
+        raise ConfigurationError(
+            f"MPCDFOptions.engine='c': {c.name} cannot run its step in C: {why}. Use engine='auto' "
+            "(the C step where possible, else Python) or engine='python'."
+        )
+    return None, why
 
-    def _setup_engine(self) -> None:
-        """Build the C step as the options say (constructor, after every other part)."""
-        self._engine: CEngine | None = None
-        self.engine_reason: str | None = None
-        if self.options.engine != "python":
-            self._engine, why = build_c_engine(self)
-            if self._engine is None and (self.rows.A.shape[0] or self.force_limits):
-                self._engine, why = _build_rows_engine(self)
-            if getattr(self._engine, "rows", False) or getattr(self._engine, "nonlinear", False):
-                self._setup_rows_engine()
-            elif self._engine is None:
-                if self.options.engine == "c":
-                    raise ConfigurationError(
-                        f"MPCDFOptions.engine='c': {self.name} cannot run its step in C: {why}. Use engine='auto' "
-                        "(the C step where possible, else Python) or engine='python'."
-                    )
-                self.engine_reason = why
-            else:
-                eng = self._engine  # the plan, v, u, gs and z live in the C state
-                bind = {"plan": eng.plan, "u": eng.u, "gs": eng.gs, "z": eng.z}
-                self.hess.bind(eng.Hs)
-                if eng.n_preview:  # the previewed dbar is read straight into the C input
-                    bind["dpred"] = eng.preview[: eng.n_preview]
-                if self._tracker is not None and self.linear:  # the reference terms go into the C step's g0s
-                    bind["g0s"] = eng.field("step_g0s")
-                elif self._tracker is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
-                    xr = eng.xref.reshape(self.Np, self.nx)
-                    self._tracker.bind_states(xr)  # x_ref is written straight into the input buffer
-                    eng.vref[:] = self._tracker.V
-                self.ws = self.ws.bound(**bind)
-        self.engine = "c" if self._engine is not None else "python"
-        if self.pred.rediscretizes and not getattr(self._engine, "rows", False):
-            _ = self.pred.hold_exp  # the Python re-discretization built now, not on the first step that needs it
-        if self._engine is None:  # the Python step runs: its Functions compile now (in the background, where
-            for ff in self._python_step_functions():  # the constructor runs concurrent_builds)
-                ff.prepare()
 
-    def _setup_rows_engine(self) -> None:
-        """The controller's buffers on the C step with rows (:mod:`.c_engine_rows`, :mod:`.c_engine_nonlinear`)."""
-        eng = self._engine
+def engine_buffers(c: Any, eng: Any) -> dict[str, np.ndarray]:
+    """The workspace's buffers (:class:`~.state.Workspace` fields) in the C step ``eng``'s memory: the plan, u,
+    z and the previewed dbar, and for the box step gs and the reference's g0s; a reference on a nonlinear map
+    writes x_ref straight into the box step's input (bound to the tracker here)."""
+    if getattr(eng, "rows", False) or getattr(eng, "nonlinear", False):  # (.c_engine_rows, .c_engine_nonlinear)
         bind = {"plan": eng.plan, "u": eng.u}
-        if self.n_dbar:
+        if c.n_dbar:
             bind["dpred"] = eng.dpred  # the previewed dbar is read straight into the C state
         # the flat coordinates the C step computed (the fallback's law reads them)
         bind["z"] = eng.fields["z"] if getattr(eng, "nonlinear", False) else eng.k.fields["z"]
-        self.ws = self.ws.bound(**bind)
+        return bind
+    bind = {"plan": eng.plan, "u": eng.u, "gs": eng.gs, "z": eng.z}
+    if eng.n_preview:  # the previewed dbar is read straight into the C input
+        bind["dpred"] = eng.preview[: eng.n_preview]
+    if c._tracker is not None and c.linear:  # the reference terms go into the C step's g0s
+        bind["g0s"] = eng.field("step_g0s")
+    elif c._tracker is not None:  # x_ref and v_ref over the horizon are per-step inputs of the C step
+        c._tracker.bind_states(eng.xref.reshape(c.Np, c.nx))  # x_ref is written straight into the input buffer
+        eng.vref[:] = c._tracker.V
+    return bind
+
+
+class CEngineMixin:
+    """The C step inside :class:`MPCDFController` (module docstring)."""
 
     def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
         """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery

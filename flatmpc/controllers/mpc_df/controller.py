@@ -26,7 +26,7 @@ from flatmpc.compiled.deferred import concurrent_builds
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
 from flatmpc.controllers.mpc_df.apply import ApplyMixin
-from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver
+from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver, build_engine, engine_buffers
 from flatmpc.controllers.mpc_df.hessian import RunningHessian
 from flatmpc.controllers.mpc_df.hot_path import StepFunction, build_step_function, linear_step, wrong_shape
 from flatmpc.controllers.mpc_df.inspection import InspectionMixin
@@ -121,7 +121,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         nb = self.n_dbar
 
         # The Python step's own per-step Functions (_reference_function): compiled once the step is known to
-        # run in Python (_setup_engine); beside a C step they stay unbuilt.
+        # run in Python (after build_engine); beside a C step they stay unbuilt.
         self._reference_functions: list[FastFunction] = []
         # The flat coordinates and the Jacobians of the state map, per step (nonlinear maps, the fallback's z).
         self._lin = FastFunction(to_flat_jacobian_function(ocp), mode=o.fast_mode)
@@ -210,8 +210,18 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
             self._plan_sample = PlanSample(maps, o.Ts, o.Np, self.p, o.fast_mode, lazy=o.engine != "python",
                                            substeps=self._sample_substeps(), preview=self.preview_model)
             self._reference_functions.extend(self._plan_sample.functions)
-        self._engine = None
-        self._setup_engine()
+        # the C step where the options allow it (.c_engine), holding the workspace's buffers in its memory
+        self._engine, self.engine_reason = build_engine(self)
+        self.engine = "c" if self._engine is not None else "python"
+        if self._engine is not None:
+            self.ws = self.ws.bound(**engine_buffers(self, self._engine))
+            if not (getattr(self._engine, "rows", False) or getattr(self._engine, "nonlinear", False)):
+                self.hess.bind(self._engine.Hs)  # the box step re-linearizes H in C
+        if self.pred.rediscretizes and not getattr(self._engine, "rows", False):
+            _ = self.pred.hold_exp  # the Python re-discretization built now, not on the first step that needs it
+        if self._engine is None:  # the Python step runs: its Functions compile now (in the background, where
+            for ff in self._python_step_functions():  # the constructor runs concurrent_builds)
+                ff.prepare()
         self.hess.keep_constructed()  # what reset() returns the Hessian to
         self.reset()
 
@@ -233,7 +243,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
 
     def _reference_function(self, f: ca.Function) -> FastFunction:
         """A per-step Function of the Python step (``f``'s inputs by name, ``p`` set): built lazily when the
-        options may give the step to a C kernel (``engine`` not ``"python"``), prepared by ``_setup_engine``
+        options may give the step to a C kernel (``engine`` not ``"python"``), prepared by the constructor
         when the Python step runs after all, so that a controller whose C step is built compiles none of them
         (the C step generates its own from the same Functions, ``.function``)."""
         ff = FastFunction(f, mode=self.options.fast_mode, lazy=self.options.engine != "python")
@@ -306,7 +316,6 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self.state = StepState()
         if self._engine is not None:
             self._engine.reset()
-        self._pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._guard.reset()
         self.ws.clear()
         self.timing[:] = 0.0
@@ -411,7 +420,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
             self._set_reference_terms()  # writes g0s with the new reference terms
         elif ff is not None:
             self._write_g0s()
-        self._pred_cache = None
+        self.state.pred_cache = None
 
     def _write_g0s(self) -> None:
         """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,

@@ -163,18 +163,18 @@ class NonlinearMapMixin:
         W3 (Np, nx, NU) = S Psi_i and free (Np, nx) = S Phi_i z, as matmuls (the three-operand
         einsums they replace took ~2 ms of a 6 ms step at Np = 30).
         """
-        cache = self._pred_cache
+        cache = self.state.pred_cache
         if cache is not None and cache[0] is S:
             return cache[1], cache[2]
         W3 = np.matmul(S, self.terms.Psi3)
         free = np.matmul(self.terms.Phi3, z) @ S.T
-        self._pred_cache = (S, W3, free)
+        self.state.pred_cache = (S, W3, free)
         return W3, free
 
     def _relinearized_terms(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray,
                             z: np.ndarray, gs: np.ndarray) -> np.ndarray | None:
         """Nonlinear state map: scaled g into gs; a new scaled H when S moved (else None)."""
-        self._pred_cache = None  # a new step: S and z are new
+        self.state.pred_cache = None  # a new step: S and z are new
         W3, free = self._prediction(S, z)  # (Np, nx, NU), (Np, nx)
         e = free + self._offsets(S, Dr, x, dbar, z, for_cost=True)
         if self._tracker is not None:

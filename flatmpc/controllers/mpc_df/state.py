@@ -68,6 +68,9 @@ class StepState:
         linearization iterations, fallbacks, all-soft recoveries, re-discretizations of the hold.
     u_out : numpy.ndarray or None
         The buffer holding the last returned u (None before a step).
+    pred_cache : tuple or None
+        The nonlinear path's prediction at this step's S: ``(S, W3, free)`` (:mod:`.nonlinear`), None when S,
+        z or the running terms moved.
     H_moved, H_pending : bool
         The running Hessian differs from the constructed one; the backend has not received it yet.
     qp_seconds : float
@@ -94,6 +97,7 @@ class StepState:
     n_recoveries: int = 0
     n_hold_updates: int = 0
     u_out: np.ndarray | None = None
+    pred_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     H_moved: bool = False
     H_pending: bool = False
     qp_seconds: float = 0.0
