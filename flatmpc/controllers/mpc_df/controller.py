@@ -38,6 +38,7 @@ from flatmpc.controllers.mpc_df.plan_sample import PlanSample, sample_substeps
 from flatmpc.controllers.mpc_df.plan_sample import supported as plan_sample_supported
 from flatmpc.controllers.mpc_df.prediction import RunningPrediction
 from flatmpc.controllers.mpc_df.problem import build_problem, to_flat_jacobian_function
+from flatmpc.controllers.mpc_df.recovery import RecoveryQP
 from flatmpc.controllers.mpc_df.references import ReferenceTracker
 from flatmpc.controllers.mpc_df.rows import QPRows, force_rows, relinearize, row_layout, state_rows
 from flatmpc.controllers.mpc_df.safeguard import fallback_laws
@@ -162,7 +163,7 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
         self._linearize(x_lin, np.zeros(nb), self._z_eq)
         self._laws = fallback_laws(system, maps, self.Q, self.R, o.Ts, self.S, self.Ad, self.Bd, x_lin, self.p,
                                    self.u_min, self.u_max)
-        self._qp_recovery = None  # the all-soft QP, built on the first infeasible step (.apply)
+        self._qp_recovery = RecoveryQP()  # the all-soft QP, built on the first infeasible step (.recovery)
         self._x_lo, self._x_hi = ocp.x_lo, ocp.x_hi  # the maps' verified box
 
         # Input map.

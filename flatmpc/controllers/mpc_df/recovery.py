@@ -16,8 +16,8 @@ QP fails (the later actuator rows are linearized along a plan the prediction no 
 their bounds at 1e8 widths and more), it is solved once more with the measured stage's actuator
 rows only, which are exact in v_0 for a control-affine input map.
 
-The softened backend (:data:`RECOVERY_SOLVER`) is built on the first failure of a controller and kept on it
-(``ctrl._qp_recovery``): a failure-free run never pays for it. Returns (None, "") when the step
+The softened backend (:data:`RECOVERY_SOLVER`) is built on the first failure of a controller and kept in
+its :class:`RecoveryQP` (``ctrl._qp_recovery``): a failure-free run never pays for it. Returns (None, "") when the step
 has no rows (nothing to relax) or the QP data are not finite.
 """
 
@@ -32,7 +32,20 @@ from flatmpc.controllers.limits_support import SoftRowsQP
 from flatmpc.errors import FlatMPCError
 from flatmpc.qp import QPProblem, QPResult
 
-__all__ = ["RECOVERY_ITER_FACTOR", "RECOVERY_SOLVER", "StepQP", "recovery_solve"]
+__all__ = ["RECOVERY_ITER_FACTOR", "RECOVERY_SOLVER", "RecoveryQP", "StepQP", "recovery_solve"]
+
+
+class RecoveryQP:
+    """The all-soft backend of a controller's recovery, built on the first step that needs it (module docstring)."""
+
+    def __init__(self) -> None:
+        self.qp: SoftRowsQP | None = None
+
+    def get(self, make: Any) -> SoftRowsQP:
+        """The backend, made by ``make()`` on the first call (FlatMPCError from ``make`` propagates)."""
+        if self.qp is None:
+            self.qp = make()
+        return self.qp
 
 
 @dataclasses.dataclass(frozen=True, slots=True, eq=False)
@@ -96,18 +109,21 @@ def recovery_solve(ctrl: Any, step: StepQP) -> tuple[QPResult | None, str]:
     lo, hi = lo / per_width, hi / per_width
     ones = np.ones(m)
     lin, quad = ones * (l1 / (2.0 * c)), ones * (l2 / c)
-    qp = ctrl._qp_recovery
-    if qp is None:
+    holder = ctrl._qp_recovery
+    fresh = holder.qp is None
+
+    def make() -> SoftRowsQP:
         problem = QPProblem(np.array(step.Hs, copy=True), np.array(step.gs, copy=True), ctrl._lbs, ctrl._ubs,
                             A, lo, hi)
-        try:
-            settings = ctrl.options.qp_settings()
-            settings = dataclasses.replace(settings, max_iter=settings.max_iter * RECOVERY_ITER_FACTOR)
-            qp = SoftRowsQP(RECOVERY_SOLVER, problem, settings, np.ones(m, dtype=bool), lin, quad)
-        except FlatMPCError:  # e.g. a Hessian the backend rejects at a singular point: no recovery here
-            return None, ""
-        ctrl._qp_recovery = qp
-    else:
+        settings = ctrl.options.qp_settings()
+        settings = dataclasses.replace(settings, max_iter=settings.max_iter * RECOVERY_ITER_FACTOR)
+        return SoftRowsQP(RECOVERY_SOLVER, problem, settings, np.ones(m, dtype=bool), lin, quad)
+
+    try:
+        qp = holder.get(make)
+    except FlatMPCError:  # e.g. a Hessian the backend rejects at a singular point: no recovery here
+        return None, ""
+    if not fresh:
         qp.set_penalty(lin, quad)
     res = _solve(qp, step, A, lo, hi)
     stage0 = ""
