@@ -1,11 +1,11 @@
 """MPC-DF's state has one owner each (controllers/mpc_df/controller.py's docstring), checked on the source.
 
-The controller's attributes are assigned in controller.py only (its constructor and reset, and the few
-methods there that hand the running prediction on); the parts that contribute behaviour (the mixins of
-the C step, the nonlinear path, the plan's application, the inspection) and the module functions that
-take the controller read its owners and call their methods. The owners (RunningPrediction, QPRows,
-RunningHessian, the frozen Workspace and StepFunction) are written only by their own modules. A new
-assignment in the wrong place fails here with its file and line.
+The controller's attributes are assigned in controller.py only (its constructor and reset); the parts
+that contribute behaviour (the C step around its call, the nonlinear path, the plan's application, the
+consumers of the running prediction, the inspection) are module functions of the controller, bound as
+its methods, that read its owners and call their methods. The controller has no base class. The owners
+(RunningPrediction, QPRows, RunningHessian, the frozen Workspace and StepFunction) are written only by
+their own modules. A new assignment in the wrong place fails here with its file and line.
 """
 
 from __future__ import annotations
@@ -73,6 +73,13 @@ def test_the_owners_are_written_only_by_their_own_modules() -> None:
                         and t.value.attr in OWNERS and OWNERS[t.value.attr] != path.name):
                     bad.append(f"{path.name}:{t.lineno} {t.value.value.id}.{t.value.attr}.{t.attr}")
     assert not bad, "an owner written from outside its module:\n" + "\n".join(bad)
+
+
+def test_the_controller_is_one_class_with_its_parts_bound_by_name() -> None:
+    from flatmpc.controllers.mpc_df import MPCDFController, apply, inspection
+
+    assert MPCDFController.__bases__ == (object,)
+    assert MPCDFController._apply is apply.apply_result and MPCDFController.describe is inspection.describe
 
 
 def test_the_check_finds_a_planted_assignment() -> None:

@@ -108,19 +108,21 @@ plant's LQR at the operating point replaces it; u is never non-finite (``docs/li
 Modules
 -------
 :mod:`.options` (``MPCDFOptions``, ``StateConstraint``), :mod:`.ocp` (``FlatOCP``: the options resolved
-against the system, frozen), :mod:`.problem` (``CondensedProblem``, ``build_problem``, ``condense``: what
-is computed once, frozen and inspectable), :mod:`.quantities`
-(``flat_quantity_matrices``), :mod:`.condensing` (Phi, Psi, H, scaling), :mod:`.rows` (state and
-actuator rows), :mod:`.hot_path` (the linear-map step function and ``step``), :mod:`.nonlinear`
-(the nonlinear-map step), :mod:`.nonlinear_compiled` (that step in one compiled call without rows: a frozen
-``TermsCall`` built once, ``step_compiled``), :mod:`.monotone_rows` (exact actuator rows of a monotone input
-map), :mod:`.state_constraint`, :mod:`.references`, :mod:`.apply` (solve, plan, fallback, applied u),
-:mod:`.iterated` (nonlinear state maps linearized along the plan, iterated), :mod:`.hold_expm` (the
-u-held chain's exponential, generated), :mod:`.extraction` (the data the generated C step and the
-export share), :mod:`.recovery` (the all-soft re-solve), :mod:`.safeguard` (the fallback laws),
-:mod:`.inspection`, :mod:`.controller` (``MPCDFController``, assembled from the mixins of the modules
-above that still are) and
-:mod:`.factories` (``make_mpc_df``, ``make_mpc_df_preview``).
+against the system, frozen), :mod:`.problem` (``CondensedProblem``, ``build_problem``, ``condense``: what is
+computed once, frozen and inspectable), :mod:`.quantities` (``flat_quantity_matrices``), :mod:`.condensing`
+(Phi, Psi, H, scaling), :mod:`.rows` (state and actuator rows: ``RowLayout``, ``QPRows``), :mod:`.hot_path`
+(the linear-map ``StepFunction`` and its step), :mod:`.nonlinear` (the nonlinear-map step),
+:mod:`.nonlinear_compiled` (that step in one compiled call without rows: a frozen ``TermsCall`` built once,
+``step_compiled``), :mod:`.monotone_rows` (exact actuator rows of a monotone input map),
+:mod:`.state_constraint`, :mod:`.references`, :mod:`.apply` (solve, plan, fallback, applied u),
+:mod:`.iterated` (nonlinear state maps linearized along the plan, iterated), :mod:`.hold_expm` (the u-held
+chain's exponential, generated), :mod:`.extraction` (the data the generated C step and the export share),
+:mod:`.recovery` (the all-soft re-solve), :mod:`.safeguard` (the fallback laws), :mod:`.prediction`
+(``RunningPrediction``: the hold in use and the running terms), :mod:`.hessian` (``RunningHessian``),
+:mod:`.state` (``StepState``, ``Workspace``), :mod:`.consumers` (what follows the running prediction),
+:mod:`.inspection`, :mod:`.controller` (``MPCDFController``: the constructor, reset, ``step`` and the
+protocol; every part's state has one owner and every part's behaviour is a module of functions bound as its
+methods) and :mod:`.factories` (``make_mpc_df``, ``make_mpc_df_preview``).
 """
 
 from __future__ import annotations

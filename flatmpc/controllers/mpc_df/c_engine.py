@@ -12,7 +12,11 @@ Call contract
     engine.status                   # int32 view: status, qp_status (-1: no QP), qp_iterations,
                                     #   fallback_why (0, 1 QP failed, 2 non-finite data, 3 non-finite u)
 
-``engine.reset()`` is ``<tag>_reset`` plus the constructed Hessian written back.
+``engine.reset()`` is ``<tag>_reset`` plus the constructed Hessian written back. In the controller,
+``build_engine(ctrl)`` chooses the C step (or says why not) and ``engine_buffers(ctrl, engine)`` names the
+workspace's buffers in its memory; ``step_c(ctrl, t, x, dbar, preview)`` (bound as the controller's
+``_step_c``) is the step around the C call: the counters, the events, the fallback and the recovery of a
+failed QP with rows (``finish_rows_step``), the applied input's checks.
 
 What runs in C is exactly what ``flatmpc export`` writes (:mod:`flatmpc.export`: the same
 extraction, templates and box-QP solver ``flatmpc_boxqp``), compiled as one translation unit with
@@ -50,14 +54,18 @@ from __future__ import annotations
 import ctypes
 import functools
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["BOXQP_MAX_NU", "CEngine", "CEngineMixin", "auto_solver", "build_c_engine", "c_engine_unsupported"]
+if TYPE_CHECKING:
+    from flatmpc.controllers.mpc_df.controller import MPCDFController
+
+__all__ = ["BOXQP_MAX_NU", "CEngine", "auto_solver", "build_c_engine", "build_engine", "c_engine_unsupported",
+           "c_fallback", "c_last_qp", "c_reference", "engine_buffers", "finish_rows_step", "step_c", "step_c_rows"]
 
 _ORDER = ("config", "qp_header", "header", "qp", "casadi", "controller")
 """The export's texts in the order of one translation unit (headers before their users)."""
@@ -280,166 +288,168 @@ def engine_buffers(c: Any, eng: Any) -> dict[str, np.ndarray]:
     return bind
 
 
-class CEngineMixin:
-    """The C step inside :class:`MPCDFController` (module docstring)."""
+def step_c_rows(ctrl: MPCDFController, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+    """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
+    and fallback with the C rows."""
+    eng = ctrl._engine
+    if ctrl._profile:
+        t0 = time.perf_counter_ns()
+    _copyto(eng.x, x)
+    if ctrl.n_dbar:
+        _copyto(eng.dbar, dbar[: ctrl.n_dbar] if ctrl._slice_dbar else dbar)
+        if ctrl.preview_model:
+            ctrl._read_preview(preview)  # checked, into the C state (_dpred is its view)
+        else:  # the paper model (a constant feedback's kernel): dbar held over the horizon, as the rows hold it
+            _copyto(eng.dpred_stages, eng.dbar)
+    flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
+    if ctrl._profile:
+        t1 = time.perf_counter_ns()
+    return ctrl._finish_rows_step(eng, t, x, dbar, flag, eng.last_solves, t0 if ctrl._profile else 0,
+                                  t1 if ctrl._profile else 0)
 
-    def _step_c_rows(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
-        """``step`` with rows in C (:mod:`.c_engine_rows`); a failed QP goes to the controller's recovery
-        and fallback with the C rows."""
-        eng = self._engine
-        if self._profile:
-            t0 = time.perf_counter_ns()
-        _copyto(eng.x, x)
-        if self.n_dbar:
-            _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
-            if self.preview_model:
-                self._read_preview(preview)  # checked, into the C state (_dpred is its view)
-            else:  # the paper model (a constant feedback's kernel): dbar held over the horizon, as the rows hold it
-                _copyto(eng.dpred_stages, eng.dbar)
-        flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
-        if self._profile:
-            t1 = time.perf_counter_ns()
-        return self._finish_rows_step(eng, t, x, dbar, flag, eng.last_solves, t0 if self._profile else 0,
-                                      t1 if self._profile else 0)
 
-    def _finish_rows_step(self, eng: Any, t: float, x: np.ndarray, dbar: np.ndarray, flag: int, n: int, t0: int,
-                          t1: int) -> np.ndarray:
-        """The rest of a step with rows in C (linear and nonlinear maps) after its call: counters, u checked
-        (the screen came with it), a failed QP (DAQP's ``flag`` not 1 or 2; ``eng.nonfinite``: no QP solved) to
-        the controller's recovery and fallback with the C step's QP (``eng.step_qp()``) and its last QP point
-        ``eng.x_qp``; ``t0``, ``t1`` [ns] the call's start and end for the timing breakdown."""
-        st = self.state
-        st.n_qp += n
-        st.last_unconstrained = False
-        if flag == 1 or flag == 2:
-            st.have_plan = True
-            st.last_status = _OK
-            st.fallback_run = 0
-            u = eng.u
-            if eng.u_ok[0] and (self._guard._check is None or self._guard.regular_above < eng.screen[0] < _INF):
-                self._remember_u(u)  # finite, within the limits and regular: nothing to correct
-            else:
-                self._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
-        else:
-            from flatmpc.qp import QPResult, QPStatus
-
-            res = None if flag == eng.nonfinite else QPResult(
-                eng.x_qp.copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
-                float("nan"), np.zeros(self.rows.A.shape[0]), np.zeros(self.NU), str(flag))
-            self._apply(t, res, eng.step_qp())
-            u = self._input_map(x, dbar)
-            self._finish_u(t, x, dbar, u)
-        self.state.u_out = u
-        if self._profile:
-            self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        st.last_v = self.ws.v
-        st.last_iterations = n
-        st.n_iterations += n
-        st.k += 1
-        return u
-
-    def _step_c(self, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
-        """``step`` as one C call (module docstring); events and counters kept here.
-
-        Written for its cost: ~2 us of Python around the C call (0.9 us) on the quarter car
-        (np.copyto 0.56 us per input against 0.66 us for a slice assignment; one ``tolist`` of the
-        status view 0.2 us against 0.25 us per ``int(view[i])``).
-        """
-        eng = self._engine
-        if eng.rows:
-            return self._step_c_rows(t, x, dbar, preview)
-        if eng.nonlinear:
-            return eng.step(self, t, x, dbar, preview)
-        if self._profile:
-            t0 = time.perf_counter_ns()
-        _copyto(eng.x, x)
-        if self.n_dbar:
-            _copyto(eng.dbar, dbar[: self.n_dbar] if self._slice_dbar else dbar)
-        if eng.n_preview:
-            self._read_preview(preview)  # checked, into the C input buffer (_dpred is its view)
-        if self._tracker is not None and self._tracker.live:
-            self._c_reference(t)
-        eng.call()
-        if self._profile:
-            t1 = time.perf_counter_ns()
-        code, qs, iterations, why = eng.status.tolist()
-        st = self.state
-        if qs >= 0:
-            st.n_qp += 1
-            st.last_unconstrained = False
-        elif code == 0:
-            st.n_unconstrained += 1
-            st.last_unconstrained = True
-        else:
-            st.last_unconstrained = False
+def finish_rows_step(ctrl: MPCDFController, eng: Any, t: float, x: np.ndarray, dbar: np.ndarray, flag: int, n: int,
+                     t0: int, t1: int) -> np.ndarray:
+    """The rest of a step with rows in C (linear and nonlinear maps) after its call: counters, u checked
+    (the screen came with it), a failed QP (DAQP's ``flag`` not 1 or 2; ``eng.nonfinite``: no QP solved) to
+    the controller's recovery and fallback with the C step's QP (``eng.step_qp()``) and its last QP point
+    ``eng.x_qp``; ``t0``, ``t1`` [ns] the call's start and end for the timing breakdown."""
+    st = ctrl.state
+    st.n_qp += n
+    st.last_unconstrained = False
+    if flag == 1 or flag == 2:
         st.have_plan = True
+        st.last_status = _OK
+        st.fallback_run = 0
         u = eng.u
-        if code:
-            self._c_fallback(t, why, qs, iterations)
+        if eng.u_ok[0] and (ctrl._guard._check is None or ctrl._guard.regular_above < eng.screen[0] < _INF):
+            ctrl._remember_u(u)  # finite, within the limits and regular: nothing to correct
         else:
-            st.last_status = _OK
-        if self._guard._check is not None and why < 2:  # (why 2, 3: the C replaced u by a safe input)
-            if eng.has_screen and not code:  # the screen came with u (hot_path's _finish_screened)
-                self._finish_screened(t, x, dbar, u, eng.screens[0 if qs < 0 else 1])
-            else:
-                self._finish_u(t, x, dbar, u)
-        if self._profile:
-            self.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
-        st.last_v = self.ws.v
-        st.k += 1
-        return u
-
-    def _c_reference(self, t: float) -> None:
-        """The reference's terms for this step, into the C state (:class:`~.references.ReferenceTracker`):
-        g0s (linear map), or x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
-        if not self._tracker.moved(t, self._engine.dbar):  # (x_ref follows a previewed dbar: moved every step)
-            return
-        if self.linear:
-            self._refresh_reference_terms()
-            return
-        self._ref_states()
-        self._engine.vref[:] = self._tracker.V
-
-    def _c_fallback(self, t: float, why: int, qs: int, iterations: int) -> None:
-        """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""
-        from flatmpc.controllers.base import ControllerEvent
-
-        st = self.state
-        st.last_status = StepStatus.FALLBACK
-        if why == 3:
-            st.events.append(ControllerEvent(
-                st.k, float(t), "nonfinite_u", "input map returned a non-finite u (singular decoupling?); "
-                f"applied the last input, u = {self._engine.u.tolist()}."))
-            return
-        if why == 1:
-            msg = f"QP status {_QP_STATUS.get(qs, qs)} (boxqp, {iterations} iterations)"
-        else:
-            msg = "non-finite flat coordinates or QP data"
-        st.n_fallbacks += 1
-        st.events.append(ControllerEvent(st.k, float(t), "fallback", f"{msg}; applied the shifted previous plan."))
-
-    def _c_last_qp(self) -> Any:
-        """The C step's last QP as a QPResult (scaled variables): SOLVED with 0 iterations on the
-        unconstrained path, else the box QP's status; multipliers of the box from the gradient."""
+            ctrl._finish_screened(t, x, dbar, u, eng.screen[0])  # the screen came with u (inf: the full check)
+    else:
         from flatmpc.qp import QPResult, QPStatus
 
-        eng = self._engine
-        if getattr(eng, "nonlinear", False):
-            return eng.last_qp()
-        if eng.rows:  # the C step with rows: its last QP's solution and status
-            xs = eng.k.fields["x_qp"].copy()
-            ok = eng.last_flag in (1, 2)
-            obj = float(0.5 * xs @ self.Hs @ xs + eng.k.fields["gs"] @ xs)
-            return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, eng.last_solves, 0.0, obj,
-                            np.zeros(self.rows.A.shape[0]), np.zeros(self.NU), f"daqp {eng.last_flag}")
-        _, qs, iterations, why = eng.status.tolist()
-        xs = eng.plan / self.Dv
-        grad = self.Hs @ xs + eng.gs
-        at = (xs <= self._lbs) | (xs >= self._ubs)
-        status = {0: QPStatus.SOLVED, 1: QPStatus.MAX_ITER}.get(qs, QPStatus.SOLVED if qs < 0 else QPStatus.FAILED)
-        if why == 2 or (why == 1 and qs < 0):
-            status = QPStatus.FAILED
-        obj = float(0.5 * xs @ self.Hs @ xs + eng.gs @ xs)
-        m = self.rows.A.shape[0]
-        return QPResult(xs, status, max(iterations, 0), 0.0, obj, np.zeros(m), np.where(at, -grad, 0.0),
-                        "unconstrained" if qs < 0 else f"boxqp {qs}")
+        res = None if flag == eng.nonfinite else QPResult(
+            eng.x_qp.copy(), QPStatus.PRIMAL_INFEASIBLE if flag == -1 else QPStatus.FAILED, 0, 0.0,
+            float("nan"), np.zeros(ctrl.rows.A.shape[0]), np.zeros(ctrl.NU), str(flag))
+        ctrl._apply(t, res, eng.step_qp())
+        u = ctrl._input_map(x, dbar)
+        ctrl._finish_u(t, x, dbar, u)
+    ctrl.state.u_out = u
+    if ctrl._profile:
+        ctrl.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
+    st.last_v = ctrl.ws.v
+    st.last_iterations = n
+    st.n_iterations += n
+    st.k += 1
+    return u
+
+
+def step_c(ctrl: MPCDFController, t: float, x: np.ndarray, dbar: np.ndarray, preview: np.ndarray) -> np.ndarray:
+    """``step`` as one C call (module docstring); events and counters kept here.
+
+    Written for its cost: ~2 us of Python around the C call (0.9 us) on the quarter car
+    (np.copyto 0.56 us per input against 0.66 us for a slice assignment; one ``tolist`` of the
+    status view 0.2 us against 0.25 us per ``int(view[i])``).
+    """
+    eng = ctrl._engine
+    if eng.rows:
+        return ctrl._step_c_rows(t, x, dbar, preview)
+    if eng.nonlinear:
+        return eng.step(ctrl, t, x, dbar, preview)
+    if ctrl._profile:
+        t0 = time.perf_counter_ns()
+    _copyto(eng.x, x)
+    if ctrl.n_dbar:
+        _copyto(eng.dbar, dbar[: ctrl.n_dbar] if ctrl._slice_dbar else dbar)
+    if eng.n_preview:
+        ctrl._read_preview(preview)  # checked, into the C input buffer (_dpred is its view)
+    if ctrl._tracker is not None and ctrl._tracker.live:
+        ctrl._c_reference(t)
+    eng.call()
+    if ctrl._profile:
+        t1 = time.perf_counter_ns()
+    code, qs, iterations, why = eng.status.tolist()
+    st = ctrl.state
+    if qs >= 0:
+        st.n_qp += 1
+        st.last_unconstrained = False
+    elif code == 0:
+        st.n_unconstrained += 1
+        st.last_unconstrained = True
+    else:
+        st.last_unconstrained = False
+    st.have_plan = True
+    u = eng.u
+    if code:
+        ctrl._c_fallback(t, why, qs, iterations)
+    else:
+        st.last_status = _OK
+    if ctrl._guard._check is not None and why < 2:  # (why 2, 3: the C replaced u by a safe input)
+        if eng.has_screen and not code:  # the screen came with u (hot_path's _finish_screened)
+            ctrl._finish_screened(t, x, dbar, u, eng.screens[0 if qs < 0 else 1])
+        else:
+            ctrl._finish_u(t, x, dbar, u)
+    if ctrl._profile:
+        ctrl.timing[:] = (0.0, 0.0, (t1 - t0) * 1e-9, (time.perf_counter_ns() - t1) * 1e-9)
+    st.last_v = ctrl.ws.v
+    st.k += 1
+    return u
+
+
+def c_reference(ctrl: MPCDFController, t: float) -> None:
+    """The reference's terms for this step, into the C state (:class:`~.references.ReferenceTracker`):
+    g0s (linear map), or x_ref (from_flat of z_ref, with the previewed dbar under the preview model) and v_ref."""
+    if not ctrl._tracker.moved(t, ctrl._engine.dbar):  # (x_ref follows a previewed dbar: moved every step)
+        return
+    if ctrl.linear:
+        ctrl._refresh_reference_terms()
+        return
+    ctrl._ref_states()
+    ctrl._engine.vref[:] = ctrl._tracker.V
+
+
+def c_fallback(ctrl: MPCDFController, t: float, why: int, qs: int, iterations: int) -> None:
+    """The event of a C step that fell back (``why`` = the C state's ``fallback_why``)."""
+    from flatmpc.controllers.base import ControllerEvent
+
+    st = ctrl.state
+    st.last_status = StepStatus.FALLBACK
+    if why == 3:
+        st.events.append(ControllerEvent(
+            st.k, float(t), "nonfinite_u", "input map returned a non-finite u (singular decoupling?); "
+            f"applied the last input, u = {ctrl._engine.u.tolist()}."))
+        return
+    if why == 1:
+        msg = f"QP status {_QP_STATUS.get(qs, qs)} (boxqp, {iterations} iterations)"
+    else:
+        msg = "non-finite flat coordinates or QP data"
+    st.n_fallbacks += 1
+    st.events.append(ControllerEvent(st.k, float(t), "fallback", f"{msg}; applied the shifted previous plan."))
+
+
+def c_last_qp(ctrl: MPCDFController) -> Any:
+    """The C step's last QP as a QPResult (scaled variables): SOLVED with 0 iterations on the
+    unconstrained path, else the box QP's status; multipliers of the box from the gradient."""
+    from flatmpc.qp import QPResult, QPStatus
+
+    eng = ctrl._engine
+    if getattr(eng, "nonlinear", False):
+        return eng.last_qp()
+    if eng.rows:  # the C step with rows: its last QP's solution and status
+        xs = eng.k.fields["x_qp"].copy()
+        ok = eng.last_flag in (1, 2)
+        obj = float(0.5 * xs @ ctrl.Hs @ xs + eng.k.fields["gs"] @ xs)
+        return QPResult(xs, QPStatus.SOLVED if ok else QPStatus.FAILED, eng.last_solves, 0.0, obj,
+                        np.zeros(ctrl.rows.A.shape[0]), np.zeros(ctrl.NU), f"daqp {eng.last_flag}")
+    _, qs, iterations, why = eng.status.tolist()
+    xs = eng.plan / ctrl.Dv
+    grad = ctrl.Hs @ xs + eng.gs
+    at = (xs <= ctrl._lbs) | (xs >= ctrl._ubs)
+    status = {0: QPStatus.SOLVED, 1: QPStatus.MAX_ITER}.get(qs, QPStatus.SOLVED if qs < 0 else QPStatus.FAILED)
+    if why == 2 or (why == 1 and qs < 0):
+        status = QPStatus.FAILED
+    obj = float(0.5 * xs @ ctrl.Hs @ xs + eng.gs @ xs)
+    m = ctrl.rows.A.shape[0]
+    return QPResult(xs, status, max(iterations, 0), 0.0, obj, np.zeros(m), np.where(at, -grad, 0.0),
+                    "unconstrained" if qs < 0 else f"boxqp {qs}")

@@ -7,7 +7,7 @@ Call contract
 from the controller's own data (its generated Functions, the chain's prediction, the stage weights,
 the rows, the QP's constructed data) and ``load()`` writes the controller's prediction and constants
 into the C state (at construction and on ``reset()``). Per step, ``step(ctrl, t, x, dbar, preview)``
-is ``ctrl.step`` (:meth:`CEngineMixin._step_c` calls it): the preview and the reference's terms in
+is ``ctrl.step`` (:func:`~.c_engine.step_c` calls it): the preview and the reference's terms in
 Python as the Python step has them, one C call (the whole of :func:`.iterated.iterate` with the
 re-discretization along the plan where the feedback moved, also where it needs more squarings than
 generated, the plan and u with its decoupling screen). The re-discretizations made in C leave the controller's

@@ -7,7 +7,7 @@ None: the export's condition too); ``RowsEngine(controller)`` builds
 :class:`flatmpc.cgen.rows_step.CompiledRowsStep` from the controller's own data (its generated
 Functions, the condensed matrices, the rows, the QP's constructed data, the constants of the
 re-condensing: ``condense_constants(controller)``) and ``load()`` writes the constructed prediction
-into the C state (at construction and on ``reset()``). The step (``CEngineMixin._step_c``) is one C
+into the C state (at construction and on ``reset()``). The step (:func:`~.c_engine.step_c`) is one C
 call, ``step(t)``: the feedback along the shifted plan, when it moved the stage hold re-discretized
 and the prediction re-condensed (in C, about one step in six on ``highway_bump``), the residual, gs,
 rows, QP, re-linearization, plan and u; the controller's ``n_hold_updates`` counts the re-condensings

@@ -6,13 +6,31 @@ Call contract
 data to the next: :class:`~.ocp.FlatOCP` (what is asked: weights, limits, rows, reference, the
 operating point; ``controller.ocp``) -> :class:`~.problem.CondensedProblem` (what is computed once:
 the linearization, the hold, the terminal weight, the condensed and scaled terms;
-``controller.problem``) -> the step's runtime (the QP backend, the rows (:mod:`.rows`), the
-per-step function (:mod:`.hot_path`), the reference's tracker (:class:`~.references.ReferenceTracker`), or a C step
-kernel (:mod:`.c_engine`) with its own state). ``step`` then returns u per sample; ``reset()``
-returns the running prediction to ``problem.terms`` and restores the constructed runtime state
-bitwise (to the QP backend's determinism). The Python step, the reference every C kernel is
-tested against, is assembled from one mixin per part; they read the frozen stages and share the
-runtime's attributes.
+``controller.problem``) -> the step's runtime, each part with one owner:
+
+================  ===============================================  ================================
+attribute         owner (module)                                   what it holds
+================  ===============================================  ================================
+``pred``          :class:`~.prediction.RunningPrediction`          the hold in use, the residual,
+                                                                   the running condensed terms
+``hess``          :class:`~.hessian.RunningHessian`                H, Hs, W and the S they are at
+``rows``          :class:`~.rows.QPRows` (``rows.layout``: frozen  A, l, u, the row scale, the
+                  :class:`~.rows.RowLayout`)                       plan the rows are linearized at
+``ws``            :class:`~.state.Workspace` (frozen)              the buffers the step writes
+``state``         :class:`~.state.StepState`                       counters, events, last results
+``_sf``           :class:`~.hot_path.StepFunction` (frozen)        a linear map's per-step call
+``_engine``       :mod:`.c_engine` (and ``_rows``, ``_nonlinear``)  a C step kernel and its memory
+``_tracker``      :class:`~.references.ReferenceTracker`           the reference over the horizon
+``qp``            :func:`~flatmpc.qp.make_qp_solver`               the QP backend
+================  ===============================================  ================================
+
+``step`` then returns u per sample; ``reset()`` returns the running prediction to ``problem.terms``
+and restores the constructed runtime state bitwise (to the QP backend's determinism). What each part
+does is a module of functions of the controller (:mod:`.consumers`, :mod:`.nonlinear`, :mod:`.apply`,
+:mod:`.c_engine`, :mod:`.inspection`, :mod:`.rows`, :mod:`.hot_path`), bound as its methods by name
+in the class body; they read the owners and call their methods, and only this module assigns the
+controller's attributes (tests/test_mpc_df_structure.py). The Python step is the reference every C
+kernel is tested against.
 """
 
 from __future__ import annotations
@@ -25,12 +43,10 @@ import numpy as np
 from flatmpc.compiled.deferred import concurrent_builds
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.limits_support import InputGuard, SoftRowsQP
-from flatmpc.controllers.mpc_df.apply import ApplyMixin
-from flatmpc.controllers.mpc_df.c_engine import CEngineMixin, auto_solver, build_engine, engine_buffers
+from flatmpc.controllers.mpc_df import apply, c_engine, consumers, inspection, nonlinear
+from flatmpc.controllers.mpc_df.c_engine import auto_solver, build_engine, engine_buffers
 from flatmpc.controllers.mpc_df.hessian import RunningHessian
 from flatmpc.controllers.mpc_df.hot_path import StepFunction, build_step_function, linear_step, wrong_shape
-from flatmpc.controllers.mpc_df.inspection import InspectionMixin
-from flatmpc.controllers.mpc_df.nonlinear import NonlinearMapMixin
 from flatmpc.controllers.mpc_df.nonlinear_compiled import build_terms_call
 from flatmpc.controllers.mpc_df.ocp import FlatOCP
 from flatmpc.controllers.mpc_df.options import MPCDFOptions
@@ -53,7 +69,7 @@ from flatmpc.system import FlatSystem
 __all__ = ["MPCDFController"]
 
 
-class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMixin):
+class MPCDFController:
     """MPC-DF (see the package docstring of :mod:`flatmpc.controllers.mpc_df` for the per-step algorithm).
 
     Parameters
@@ -345,22 +361,6 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
     monotone_rows = property(lambda self: self.rows.layout.monotone,
                              doc="The exact actuator rows of a monotone input map (.monotone_rows), or None.")
 
-    def _state_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
-                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-        """This step's state rows (:func:`~.rows.state_rows`)."""
-        return state_rows(self, S, Dr, x, dbar, z, pred)
-
-    def _force_rows(self, S: np.ndarray, Dr: np.ndarray, x: np.ndarray, dbar: np.ndarray, z: np.ndarray,
-                    V: np.ndarray | None = None, pred: tuple[np.ndarray, np.ndarray] | None = None,
-                    D_start: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """This step's actuator rows along V (:func:`~.rows.force_rows`)."""
-        return force_rows(self, S, Dr, x, dbar, z, V, pred, D_start)
-
-    def _relinearize(self, res: QPResult, rows: dict[str, np.ndarray], S: np.ndarray, Dr: np.ndarray,
-                     x: np.ndarray, dbar: np.ndarray, z: np.ndarray) -> QPResult:
-        """The actuator rows re-linearized along the new plan while it moves (:func:`~.rows.relinearize`)."""
-        return relinearize(self, res, rows, S, Dr, x, dbar, z)
-
     def _soft_weights(self) -> tuple[np.ndarray, np.ndarray]:
         """The soft rows' slack penalty in the scaled QP's units (:meth:`~.rows.QPRows.soft_weights`)."""
         return self.rows.soft_weights(self.options.soft_penalty, self.cost_scale)
@@ -368,82 +368,35 @@ class MPCDFController(CEngineMixin, NonlinearMapMixin, ApplyMixin, InspectionMix
     H = property(lambda self: self.hess.H, doc="The running unscaled Hessian (NU, NU) (.hessian).")
     Hs = property(lambda self: self.hess.Hs, doc="The running scaled Hessian the QP solves with (NU, NU).")
 
-    def _use_running_terms(self) -> None:
-        """The running Hessian from the running prediction's terms (H, Hs, W: the nonlinear path re-linearizes
-        them per step)."""
-        self.hess.use(self.pred.terms)
-
-    def _update_hold(self, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
-        """``hold_update_tol``: the running prediction's update at the start of a Python step (at x, or along the
-        shifted previous plan with the residual there); its consumers follow. Returns whether it re-condensed."""
-        pred = self.pred
-        if self.options.hold_update_along == "plan":
-            moved = pred.update_along_plan(x, dbar, S, Dr, self._shifted_plan(), self.ws.dpred)
-        else:  # at x and the last applied u (none yet: 0, as at reset)
-            moved = pred.update_at_state(x, dbar, S, Dr, self.state.u_out if self.state.k else 0.0)
-        if moved:
-            self._recondensed()
-        if pred.residual and self.options.hold_update_along == "plan":  # every step: the residual moved
-            self._write_g0s()
-        return moved
-
-    def _stage_feedback(self, X: np.ndarray, Vp: np.ndarray, D: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
-        """:meth:`~.prediction.RunningPrediction.stage_feedback`, its consumers following a re-condensing."""
-        if not self.pred.stage_feedback(X, Vp, D, S, Dr):
-            return False
-        self._recondensed()
-        return True
-
-    def _recondensed(self) -> None:
-        """After the running prediction re-condensed: the running Hessian, the QP's with the next solve, the
-        counters and the terms' consumers."""
-        self._use_running_terms()
-        st = self.state
-        st.H_moved = True
-        st.H_pending = True  # the backend gets the new Hessian with this step's solve
-        st.n_hold_updates += 1
-        self._after_condense()
-
-    def _after_condense(self) -> None:
-        """Push the running terms into their consumers (the step function's inputs, the rows, the references)."""
-        terms = self.pred.terms
-        ff = self._step_ff
-        if ff is not None:
-            a = ff.arg  # a matrix with one row or column has a 1-D buffer
-            a["Fs"][:] = terms.Fs.reshape(a["Fs"].shape)
-            if "Gs" in a:
-                a["Gs"][:] = terms.Gs.reshape(a["Gs"].shape)
-                a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
-            a["K"][:] = -np.linalg.inv(self.Hs).reshape(a["K"].shape)
-        if self.n_state_rows and self.linear:
-            self.rows.build_state_rows(self.hess.W, terms.Phi3, self.S, self.Dr, rescale=False)
-        if self._tracker is not None and self.linear:
-            self._set_reference_terms()  # writes g0s with the new reference terms
-        elif ff is not None:
-            self._write_g0s()
-        self.state.pred_cache = None
-
-    def _write_g0s(self) -> None:
-        """Linear state map: the step's g0s input (the step function's, or the C step's): the constant part,
-        the reference terms (:class:`~.references.ReferenceTracker`) and the gradient of the residual along
-        the plan."""
-        arg, pred = self.ws.g0s, self.pred
-        if self._tracker is not None:
-            np.add(pred.terms.g0s, self._tracker.g, out=arg)
-        else:
-            arg[:] = pred.terms.g0s
-        if pred.Zr is not None:
-            arg += pred.g_res
-
-    def _set_reference_terms(self) -> None:
-        """Linear state map: the reference's terms from the running condensed terms, then g0s with them."""
-        self._tracker.set_terms(self.pred.terms.WQS, self.Rbar, self.Dv, self.cost_scale)
-        self._write_g0s()
-
-    def _refresh_reference_terms(self) -> None:
-        """Linear state map: the reference's terms at its moved horizon, then g0s with them."""
-        self._tracker.refresh_terms()
-        self._write_g0s()
+    # What each part does, bound as methods: module functions of the controller (``ctrl`` first) that read the
+    # owners above and call their methods (tests/test_mpc_df_structure.py: they assign no attribute of it).
+    # The per-step rows (.rows)
+    _state_rows, _force_rows, _relinearize = state_rows, force_rows, relinearize
+    # what follows the running prediction (.consumers)
+    _use_running_terms, _update_hold = consumers.use_running_terms, consumers.update_hold
+    _stage_feedback, _recondensed = consumers.stage_feedback, consumers.recondensed
+    _after_condense, _write_g0s = consumers.after_condense, consumers.write_g0s
+    _set_reference_terms, _refresh_reference_terms = consumers.set_reference_terms, consumers.refresh_reference_terms
+    # the nonlinear state map's path (.nonlinear)
+    _linearization_function, _linearize = nonlinear.linearization_function, nonlinear.linearize
+    _read_preview, _ref_states = nonlinear.read_preview, nonlinear.ref_states
+    _step_general, _step_iterated = nonlinear.step_general, nonlinear.step_iterated
+    _offsets, _drift_z, _prediction = nonlinear.offsets, nonlinear.drift_z, nonlinear.prediction
+    _relinearized_terms, _condensed_cost = nonlinear.relinearized_terms, nonlinear.condensed_cost
+    # from the QP to the applied input (.apply)
+    _shifted_plan, _solve_qp, _step_qp, _apply = apply.shifted_plan, apply.solve_qp, apply.step_qp, apply.apply_result
+    _why_no_qp, _recover, _fallback, _fallback_target = (apply.why_no_qp, apply.recover, apply.fallback,
+                                                         apply.fallback_target)
+    _input_map, _nonfinite_u, _at_limits = apply.input_map, apply.nonfinite_u, apply.at_limits
+    _off_singular, _target_law, _remember_u = apply.off_singular, apply.target_law, apply.remember_u
+    _finish_screened, _finish_u = apply.finish_screened, apply.finish_u
+    # the C step around its call (.c_engine)
+    _step_c, _step_c_rows, _finish_rows_step = c_engine.step_c, c_engine.step_c_rows, c_engine.finish_rows_step
+    _c_reference, _c_fallback, _c_last_qp = c_engine.c_reference, c_engine.c_fallback, c_engine.c_last_qp
+    # read-only views (.inspection)
+    qp_problem, condition_numbers = inspection.qp_problem, inspection.condition_numbers
+    divergence_advice, describe = inspection.divergence_advice, inspection.describe
+    __repr__, _force_rows_kind = inspection.controller_repr, inspection.force_rows_kind
 
     # The runtime state's public reads (the Controller protocol and the bench's counters).
     events = property(lambda self: self.state.events, doc="Events since the reset (:class:`~.state.StepState`).")
