@@ -298,7 +298,7 @@ def step_c_rows(ctrl: MPCDFController, t: float, x: np.ndarray, dbar: np.ndarray
     if ctrl.n_dbar:
         _copyto(eng.dbar, dbar[: ctrl.n_dbar] if ctrl._slice_dbar else dbar)
         if ctrl.preview_model:
-            ctrl._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            ctrl._read_preview(preview)  # checked, into the C state (ws.dpred is its view)
         else:  # the paper model (a constant feedback's kernel): dbar held over the horizon, as the rows hold it
             _copyto(eng.dpred_stages, eng.dbar)
     flag = eng.step(t)  # the reference read at t first (.c_engine_rows)
@@ -363,7 +363,7 @@ def step_c(ctrl: MPCDFController, t: float, x: np.ndarray, dbar: np.ndarray, pre
     if ctrl.n_dbar:
         _copyto(eng.dbar, dbar[: ctrl.n_dbar] if ctrl._slice_dbar else dbar)
     if eng.n_preview:
-        ctrl._read_preview(preview)  # checked, into the C input buffer (_dpred is its view)
+        ctrl._read_preview(preview)  # checked, into the C input buffer (ws.dpred is its view)
     if ctrl._tracker is not None and ctrl._tracker.live:
         ctrl._c_reference(t)
     eng.call()

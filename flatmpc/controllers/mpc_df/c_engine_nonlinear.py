@@ -237,7 +237,7 @@ class NonlinearEngine:
         if nb:
             self.dbar[...] = dbar
         if self._preview:
-            c._read_preview(preview)  # checked, into the C state (_dpred is its view)
+            c._read_preview(preview)  # checked, into the C state (ws.dpred is its view)
         if c._tracker is not None and c._tracker.moved(t, self.dbar):
             c._ref_states()  # x_ref into the C state (the tracker's X is its view)
             self._refV[:] = c._tracker.V

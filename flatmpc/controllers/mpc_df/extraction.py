@@ -34,7 +34,7 @@ attribute                   used as
 ``terms.Psi3, .Phi3, _Q3`` general path: prediction blocks and stage weights (Psi's block-
                             Toeplitz structure and the runs of equal Q blocks are detected)
 ``Rbar``                    general path: blockdiag(R)
-``_S_H, Hs``                general path: the S the current Hessian was built at, and that Hs
+``hess.S_H, Hs``           general path: the S the current Hessian was built at, and that Hs
 ``maps.input_map``          general path: u = input_map(x, v, dbar, p)
 ``reference``               must be None (references are not exported; the C engine's
                             runtime data admit one on a linear map: ``g0s``)

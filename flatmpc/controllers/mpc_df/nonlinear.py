@@ -63,7 +63,7 @@ def linearize(ctrl: MPCDFController, x: np.ndarray, dbar: np.ndarray, z_out: np.
 
 
 def read_preview(ctrl: MPCDFController, preview: np.ndarray) -> None:
-    """The previewed dbar (Np, n_dbar) into ``_dpred``, or DimensionError naming the shapes."""
+    """The previewed dbar (Np, n_dbar) into ``ctrl.ws.dpred``, or DimensionError naming the shapes."""
     if preview.shape != (ctrl.Np, ctrl.n_dbar):
         raise DimensionError(
             f"{ctrl.name}.step: preview must have shape ({ctrl.Np}, {ctrl.n_dbar}), received "
