@@ -48,10 +48,6 @@ from flatmpc.controllers.mpc_df.problem import CondensedProblem, CondensedTerms,
 
 __all__ = ["PLAN_BEYOND_LIMITS", "RunningPrediction"]
 
-_RESIDUAL_SUBSTEPS = 4
-"""RK4 substeps of the plant's sample in the residual (the simulator's default integration), more where RK4 is
-unstable at them on the box (:func:`~.plan_sample.sample_substeps`)."""
-
 
 PLAN_BEYOND_LIMITS = 1.0
 """How far beyond its input limits a plan may ask, in spans of the limits, for the plant's sample along it
