@@ -214,10 +214,11 @@ class Limits:
         return out
 
     def saturated_beyond(self, name: str, x: np.ndarray, u: np.ndarray, q: np.ndarray) -> tuple[int, int]:
-        """``(samples beyond the soft limit name, those of them with an input on its hard limit)``: where the inputs
-        are on their limits the controller cannot hold the soft one, and no penalty makes it (within
-        :data:`VIOLATION_REL_TOL` of a limit's scale counts as on it). ``(0, 0)`` for a name that is no soft limit.
-        Shapes as :meth:`violations`."""
+        """``(samples beyond the soft limit name, those of them with every input on one of its hard limits)``: where
+        all the inputs are on their limits the controller has no authority left to hold the soft one, and no
+        penalty makes it (within :data:`VIOLATION_REL_TOL` of a limit's scale counts as on it). One input of several
+        on a limit is not that: the others can still act (two pumps, the cold one at 0 V, the hot one free).
+        ``(0, 0)`` for a name that is no soft limit. Shapes as :meth:`violations`."""
         n = len(u)
         soft = next(((kind, i, lo, hi) for nm, kind, i, lo, hi in self.soft if nm == name), None)
         if soft is None or not n:
@@ -225,11 +226,11 @@ class Limits:
         kind, i, lo, hi = soft
         series = x[:n, i] if kind == "state" else q[:n, i]
         beyond = np.maximum(series - hi, lo - series) > VIOLATION_REL_TOL * limit_scale(lo, hi)
-        on = np.zeros(n, dtype=bool)
+        on = np.ones(n, dtype=bool) if len(self.input_names) else np.zeros(n, dtype=bool)
         for j in range(len(self.input_names)):
             a, b = self.u_lo[j], self.u_hi[j]
             tol = VIOLATION_REL_TOL * limit_scale(a, b)
-            on |= (np.isfinite(a) & (u[:, j] <= a + tol)) | (np.isfinite(b) & (u[:, j] >= b - tol))
+            on &= (np.isfinite(a) & (u[:, j] <= a + tol)) | (np.isfinite(b) & (u[:, j] >= b - tol))
         return int(np.sum(beyond)), int(np.sum(beyond & on))
 
     def describe(self) -> str:

@@ -30,8 +30,10 @@ def test_simulate_prints_it_after_the_limit_lines(capsys):
 
 def test_a_limit_the_saturated_actuators_cannot_hold_is_said_so():
     note = soft_limit_note("travel_f", 40, 200, 0.0214, -0.03, 0.03, "m", (1e4, 1e6), saturated=40)
-    assert note is not None and "on 40 of those samples an input was on its hard limit" in note
+    assert note is not None and "on 40 of those samples the input was on its hard limit" in note
     assert "raise it" not in note  # a larger penalty cannot help there
+    mimo = soft_limit_note("travel_f", 40, 200, 0.0214, -0.03, 0.03, "m", (1e4, 1e6), saturated=40, multi=True)
+    assert mimo is not None and "every input was on a hard limit" in mimo
 
 
 def test_saturated_beyond_counts_the_samples_with_an_input_on_its_limit():
@@ -47,6 +49,22 @@ def test_saturated_beyond_counts_the_samples_with_an_input_on_its_limit():
     u = np.array([[0.0], [1500.0], [200.0], [-1500.0], [1500.0], [0.0]])  # on its limit on 1, 3 (and 4, not beyond)
     assert lim.saturated_beyond("zs", x, u, np.zeros((6, len(s.quantities)))) == (3, 2)
     assert lim.saturated_beyond("FA", x, u, np.zeros((6, len(s.quantities)))) == (0, 0)  # not a soft limit
+
+
+def test_one_input_of_two_on_its_limit_is_not_saturation():
+    """Two actuators: where one is on its limit and the other free, the free one can still act (a mixing tank's
+    cold pump at 0 V, its hot pump below 10 V: a larger penalty held the level there); both on limits is."""
+    import numpy as np
+
+    from flatmpc.limits import Limits
+    from flatmpc.model_loader import load_model
+
+    s = load_model("half_car").system
+    lim = Limits.resolve(s, {"Ff": (-1500.0, 1500.0), "Fr": (-1500.0, 1500.0), "zc": (-0.01, 0.01)})
+    x = np.zeros((4, s.nx))
+    x[:, 0] = 0.02  # beyond on every sample
+    u = np.array([[1500.0, 0.0], [0.0, -1500.0], [1500.0, -1500.0], [-1500.0, -1500.0]])
+    assert lim.saturated_beyond("zc", x, u, np.zeros((4, len(s.quantities)))) == (4, 2)
 
 
 def test_an_offset_on_a_plant_that_is_not_the_model_is_noted():

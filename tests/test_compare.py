@@ -82,3 +82,15 @@ def test_the_header_says_a_given_reference_replaces_the_scenarios():
     res = compare("quarter_car", ["passive"], duration=0.02, reference=Setpoint({"L": 0.0}))
     assert any(h.startswith("reference Setpoint(L=0)") and "replaces the scenario's" in h for h in res.header), \
         res.header
+
+
+def test_the_plants_integrator_and_substeps_reach_the_runs(capsys):
+    """``--substeps`` / ``--integrator`` (what the RK4-stability warning asks for) set the plant's integration,
+    and NMPC's prediction takes the same substeps."""
+    res = compare("quarter_car", ["passive", "nmpc-ipopt"], duration=0.02, substeps=8)
+    assert all(r.result.metadata["substeps"] == 8 for r in res.runs)
+    assert main(["compare", "--controllers", "passive", "--duration", "0.02", "--substeps", "8",
+                 "--integrator", "rk4"]) == 0
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--controllers", "passive", "--substeps", "0"])
+    assert exc.value.code == 2 and "positive integer" in capsys.readouterr().err

@@ -23,8 +23,12 @@ from flatmpc.errors import ConfigurationError, UnknownOptionError
 if TYPE_CHECKING:
     from flatmpc.bench.targets import TargetResult
 
-__all__ = ["J_NOTE_RATIO", "SCHEMA", "BenchReport", "CaseResult", "StepStats", "partial_loop_note",
+__all__ = ["C_CALL_PARTS", "J_NOTE_RATIO", "SCHEMA", "BenchReport", "CaseResult", "StepStats", "partial_loop_note",
            "write_report_json"]
+
+C_CALL_PARTS = ("map", "g_update")
+"""Breakdown parts a C step does not time apart: they are inside its one call (shown as "-", the call under
+"solve")."""
 
 J_NOTE_RATIO = 1.5
 """A row whose closed-loop J exceeds the nmpc-ipopt row's by this factor gets a note under the table (MPC-DF solves
@@ -393,9 +397,17 @@ class BenchReport:
             names = list(bd[0].breakdown or {})
             lines += ["", "MPC-DF breakdown (run 0, median per step [us]; 'other' = whole step minus the parts)"]
             h = ["configuration", *names, "whole step"]
-            b = [[r.label, *[_fmt(us * (r.breakdown or {})[n].median) if n in (r.breakdown or {}) else "-"
-                             for n in names], _fmt(us * r.instrumented.median)] for r in bd]
+
+            def part(r: CaseResult, n: str) -> str:
+                if n not in (r.breakdown or {}) or (r.engine == "c" and n in C_CALL_PARTS):
+                    return "-"  # the C step is one call: its parts are inside "solve"
+                return _fmt(us * (r.breakdown or {})[n].median)
+
+            b = [[r.label, *[part(r, n) for n in names], _fmt(us * r.instrumented.median)] for r in bd]
             lines += _align(h, b, left=1)
+            if any(r.engine == "c" for r in bd):
+                lines.append("engine c: the whole C call (flat coordinates, gradient, rows, QP, input map) is under "
+                             "'solve'; 'input_map' and 'other' are the Python around it")
         sv = [r for r in self.rows if r.solver is not None and r.iterations is not None]
         if sv:
             lines += ["", "NMPC solver's own time (run 0) [us] and iterations per step"]

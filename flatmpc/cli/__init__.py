@@ -85,6 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     debug = bool(getattr(args, "debug", False)) or os.environ.get("FLATMPC_DEBUG", "").strip() not in ("", "0")
     where = f"flatmpc {args.command}"
+    _line_buffered()  # stdout and stderr interleave line by line in one pipe (2>&1), as on a terminal
     try:
         code = int(args._run(args))
         sys.stdout.flush()
@@ -96,6 +97,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug or isinstance(exc, SystemExit):
             raise
         return _report(where, exc)
+
+
+def _line_buffered() -> None:
+    """Make stdout line-buffered where it is a pipe or a file: a warning on stderr then lands between whole
+    lines of the output, not inside one."""
+    reconfigure = getattr(sys.stdout, "reconfigure", None)
+    if reconfigure is not None:
+        try:
+            reconfigure(line_buffering=True)
+        except (ValueError, OSError):  # a stream that cannot be reconfigured: keep its buffering
+            pass
 
 
 def _report(where: str, exc: BaseException) -> int:

@@ -25,16 +25,17 @@ alike, under the default penalty)."""
 
 def soft_limit_note(name: str, count: int, n: int, excess: float, lo: float, hi: float, unit: str,
                     penalty: object = None, flag: str = "--set soft_penalty=L1,L2",
-                    saturated: int = 0) -> str | None:
+                    saturated: int = 0, multi: bool = False) -> str | None:
     """The note on a soft limit the run exceeds on many samples (:data:`SOFT_NOTE_SHARE`), or None; ``saturated``:
-    how many of those samples had an input on its hard limit (:meth:`flatmpc.limits.Limits.saturated_beyond`)."""
+    how many of those samples had every input on a hard limit (:meth:`flatmpc.limits.Limits.saturated_beyond`)."""
     width = limit_scale(lo, hi)  # a one-sided limit: its finite bound's magnitude
     if not (n and count > SOFT_NOTE_SHARE * n and excess > SOFT_NOTE_EXCESS * width):
         return None
     said = (f"the soft limit {name} is exceeded on {count} of {n} samples, by up to {excess:.4g} {unit} "
             f"({100.0 * excess / width:.2g} % of its width)")
     if saturated > 0.5 * count:  # the inputs could not do more there: a larger penalty changes nothing
-        return (f"{said}; on {saturated} of those samples an input was on its hard limit, so the actuators cannot "
+        on = "every input was on a hard limit" if multi else "the input was on its hard limit"
+        return (f"{said}; on {saturated} of those samples {on}, so the actuators cannot "
                 "hold it there and a larger penalty does not help: give the limit a margin the actuators can reach, "
                 "or more actuator authority.").replace("  ", " ")
     return (f"{said}: its penalty holds it only where the penalty's weight exceeds what the cost gains beyond it; "

@@ -40,6 +40,7 @@ from flatmpc.cli._args import (
     controller_assignment,
     engine_note,
     positive_float,
+    positive_int,
     setpoint_reference,
 )
 from flatmpc.cli._estimation import (
@@ -82,6 +83,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         metavar="CONTROLLER.KEY=VALUE",
                         help="override an option of one compared controller (repeatable), e.g. "
                         "--set mpc-df.prediction_hold=v --set nmpc-ipopt.Np=30")
+    parser.add_argument("--integrator", choices=("rk4", "cvodes"), default="rk4", help="plant integrator (default rk4)")
+    parser.add_argument("--substeps", type=positive_int, default=4,
+                        help="RK4 substeps per Ts of the plant and of NMPC's prediction (default 4)")
     parser.add_argument(
         "--input-hold", choices=("zoh", "inner_loop"), default="zoh",
         help="zoh (default): u held over Ts for every controller, where NMPC is exact; inner_loop: flat "
@@ -129,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     res = compare(args.model, names, args.road, duration=args.duration, budget=args.budget, progress=print,
                   input_hold=args.input_hold, scenario=args.scenario, limits=args.limits, reference=reference,
                   estimator=args.estimator, sensors=args.sensors, sensor_rate=args.sensor_rate,
-                  plant_parameters=args.plant_parameters, overrides=_overrides(args.overrides), x0=args.x0)
+                  plant_parameters=args.plant_parameters, overrides=_overrides(args.overrides), x0=args.x0,
+                  integrator=args.integrator, substeps=args.substeps)
     print(res.table())
     for r in res.runs:
         if (why := engine_note(r.name, r.result.metadata)) is not None:
@@ -189,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
                                          hi, res.limit_units.get(name, ""),
                                          flag=f"--set {r.name}.soft_penalty=L1,L2",
                                          saturated=resolved.saturated_beyond(name, r.result.x, r.result.u,
-                                                                             r.result.q)[1] if resolved else 0)
+                                                                             r.result.q)[1] if resolved else 0,
+                                         multi=len(inputs) > 1)
                  for r in res.runs if name in r.violations}
         over = [n for n, t in notes.items() if t is not None]
         if over:

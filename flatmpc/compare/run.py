@@ -65,6 +65,8 @@ def compare(
     sensor_rate: float | None = None,
     plant_parameters: Mapping[str, Any] | None = None,
     x0: Mapping[str, float] | None = None,
+    integrator: Literal["rk4", "cvodes"] = "rk4",
+    substeps: int = 4,
 ) -> ComparisonResult:
     """Simulate each controller on the model's scenario and collect the comparison.
 
@@ -106,6 +108,9 @@ def compare(
         None: the scenario's).
     x0 : mapping of state name to value, optional
         The initial state's overrides (:meth:`flatmpc.experiment.Experiment.from_model`).
+    integrator, substeps : optional
+        The plant's integrator and RK4's substeps per Ts (default RK4 with 4; NMPC predicts with the same
+        substeps): more where the run warns that RK4 is unstable on the box.
 
     Returns
     -------
@@ -149,7 +154,7 @@ def compare(
     exp = Experiment.from_model(
         model, road=road, duration=duration, input_hold=input_hold, keep_going_on_divergence=True,
         scenario=scenario, command="compare", limits=limits, estimator=estimator, sensors=sensors,
-        sensor_rate=sensor_rate, plant_parameters=plant_parameters, x0=x0,
+        sensor_rate=sensor_rate, plant_parameters=plant_parameters, x0=x0, integrator=integrator, substeps=substeps,
     )
     length_note = None
     if road is not None and duration is None:

@@ -94,8 +94,8 @@ def _integrator_events(system: FlatSystem, options: SimulationOptions, Ts: float
     return [ControllerEvent(0, 0.0, "unstable_integrator", (
         f"the plant's RK4 ({options.substeps} substeps of {h:.3g} s) is unstable for a mode of the box: df/dx has "
         f"the eigenvalue {_eigenvalue(lam)} 1/s at {at} ({bound}), so rounding grows {growth:.3g} times per "
-        f"substep there and the simulated plant is not the model's. Simulate with --substeps {need} "
-        f"(SimulationOptions(substeps={need})) or --integrator cvodes."))]
+        f"substep there and the simulated plant is not the model's. Run with --substeps {need} (flatmpc simulate, "
+        f"flatmpc compare; SimulationOptions(substeps={need}) in Python) or --integrator cvodes."))]
 
 
 def _eigenvalue(lam: complex, digits: int = 4) -> str:

@@ -101,8 +101,10 @@ def describe(ctrl: MPCDFController) -> str:
             "z = M x + N dbar from precomputed matrices (no CasADi call for z)"
             + (", constant H" if ctrl.pred.hold_jac is None else ", H re-condensed with the hold (below)")
             if ctrl.linear
-            else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
-            f"than {o.hessian_update_tol:g} (relative)"
+            else (f"linearized along the plan, stage by stage (each stage's S at its own point), and iterated "
+                  f"(linearization_iterations = {o.linearization_iterations})" if ctrl.linearization == "plan"
+                  else "linearized at (x, dbar) every step (one FastFunction call); H rebuilt when S moves by more "
+                  f"than {o.hessian_update_tol:g} (relative)")
         ),
         "prediction: " + (
             "v held over each sample (the Brunovsky chain's exact ZOH; the plant must hold v: inner loop)"
@@ -112,7 +114,7 @@ def describe(ctrl: MPCDFController) -> str:
             + (", K at the operating point" if ctrl.pred.hold_jac is None else
                f", re-discretized {'along the plan' if o.hold_update_along == 'plan' else 'at the measured state'}"
                f" when K moves by more than {o.hold_update_tol:g} "
-               f"({ctrl.state.n_hold_updates} times since the reset)")
+               f"({ctrl.n_hold_updates} times since the reset)")
         ),
         f"QP: {ctrl.NU} variables, {ctrl.rows.A.shape[0]} rows ({ctrl.n_state_rows} state, {ctrl.n_force_rows} "
         f"actuator, the latter {ctrl._force_rows_kind()}); solver {ctrl.qp.name!r} via {ctrl.qp.path}",
