@@ -186,7 +186,6 @@ class MPCDFController:
         self._alpha_u = FastFunction(maps.input_map, mode=o.fast_mode)
         self._alpha_u.arg["p"][:] = self.p
 
-        # Buffers.
         # the buffers the steps write in place (.state.Workspace): numpy ones here, the step function's or a
         # C kernel's once those are built
         self.ws = Workspace.zeros(nx, nu, NU, o.Np * nb)
@@ -219,7 +218,6 @@ class MPCDFController:
             self._plan_lin = PlanLinearization(maps, o.Np, self.p, o.fast_mode, lazy=o.engine != "python")
             self._reference_functions.extend(self._plan_lin.functions)
         self._nl_call = build_terms_call(self)  # the one-call step of a nonlinear map without rows, or None
-        self.state.n_hold_updates = 0
         # the u-held prediction re-discretized along the plan: the plant's own samples there (.iterated, .plan_sample)
         self._plan_sample = None
         if self._plan_lin is not None and o.prediction_hold == "u" and o.hold_update_tol is not None \
