@@ -101,7 +101,7 @@ def test_the_condensed_prediction_equals_the_python_condensing(case: str) -> Non
     c.pred.condense()
     c._use_running_terms()
     if c.n_state_rows:
-        c.rows.build_state_rows(c.hess.W, c.terms.Phi3, c.S, c.Dr, rescale=False)
+        c.rows.build_state_rows(c.hess.W, c.terms.Phi3, rescale=False)
     h = {"Ad": hold.Ad, "Bd": hold.Bd, "E1": hold.E[:, 0], "E2": hold.E[:, 1]}
     out = k.run(h)
     nr = c.n_state_rows

@@ -64,8 +64,7 @@ def test_the_rows_alone_are_the_controllers(bump: Experiment) -> None:
     ocp, prob = _stages(c)
     guard = InputGuard(c.system, c.maps, ocp.u_min, ocp.u_max, c.name, ocp.p)
     layout = row_layout(ocp, guard)
-    rows = QPRows(layout, ocp, prob.terms.W, prob.terms.Phi3, prob.S, prob.Dr, prob.terms.Dv,
-                  -(prob.S @ prob.z_offset), lambda f: FastFunction(f, mode=c.options.fast_mode))
+    rows = QPRows(layout, prob, lambda f: FastFunction(f, mode=c.options.fast_mode))
     ref = c.rows
     assert layout.names == ref.layout.names and layout.n_force_rows == ref.layout.n_force_rows == c.Np
     assert np.array_equal(layout.soft_mask, ref.layout.soft_mask) and layout.soft_mask.sum() == 20

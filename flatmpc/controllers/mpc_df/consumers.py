@@ -70,20 +70,14 @@ def recondensed(ctrl: MPCDFController) -> None:
 
 def after_condense(ctrl: MPCDFController) -> None:
     """Push the running terms into their consumers (the step function's inputs, the rows, the references)."""
-    terms = ctrl.pred.terms
-    ff = ctrl._step_ff
-    if ff is not None:
-        a = ff.arg  # a matrix with one row or column has a 1-D buffer
-        a["Fs"][:] = terms.Fs.reshape(a["Fs"].shape)
-        if "Gs" in a:
-            a["Gs"][:] = terms.Gs.reshape(a["Gs"].shape)
-            a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
-        a["K"][:] = -np.linalg.inv(ctrl.Hs).reshape(a["K"].shape)
+    terms, sf = ctrl.pred.terms, ctrl._sf
+    if sf is not None:
+        sf.load_terms(terms, ctrl.Hs)
     if ctrl.n_state_rows and ctrl.linear:
-        ctrl.rows.build_state_rows(ctrl.hess.W, terms.Phi3, ctrl.S, ctrl.Dr, rescale=False)
+        ctrl.rows.build_state_rows(ctrl.hess.W, terms.Phi3, rescale=False)
     if ctrl._tracker is not None and ctrl.linear:
         ctrl._set_reference_terms()  # writes g0s with the new reference terms
-    elif ff is not None:
+    elif sf is not None:
         ctrl._write_g0s()
     ctrl.state.pred_cache = None
 

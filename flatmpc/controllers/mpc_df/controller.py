@@ -128,8 +128,7 @@ class MPCDFController:
         self.S, self.Dr = prob.S, prob.Dr
         if self.linear:
             self.M, self.N, self.z_offset = prob.M, prob.N, prob.z_offset
-            self._has_offset = bool(np.any(self.z_offset != 0.0))
-            self._x_off = -(self.S @ self.z_offset)  # x = S (z - z0) + Dr dbar: the state at z = 0, dbar = 0
+            self._x_off = prob.x_off  # x = S (z - z0) + Dr dbar: the state at z = 0, dbar = 0
         self.terminal_cost, self.horizon_radius, self.terminal_rho = (prob.terminal_cost, prob.horizon_radius,
                                                                       prob.terminal_rho)
         self.Qf, self.Qbar, self._Q3 = prob.Qf, prob.Qbar, prob.Q3
@@ -167,8 +166,7 @@ class MPCDFController:
 
         self._guard = InputGuard(system, maps, ocp.u_min, ocp.u_max, self.name, self.p)
         # the QP rows (.rows): what they are, decided once, and their one owner, which the steps update
-        self.rows = QPRows(row_layout(ocp, self._guard), ocp, self.hess.W, prob.terms.Phi3, self.S, self.Dr, self.Dv,
-                           self._x_off if self.linear else None, self._reference_function)
+        self.rows = QPRows(row_layout(ocp, self._guard), prob, self._reference_function)
         # the constructed QP data, kept to rebuild the backend on reset() (its workspace holds the last data)
         self._qp_problem0 = QPProblem(self.Hs.copy(), np.zeros(NU), self._lbs.copy(), self._ubs.copy(),
                                       self.rows.A.copy(), self.rows.l.copy(), self.rows.u.copy())

@@ -31,7 +31,7 @@ from flatmpc.errors import DimensionError, reraise_interrupt
 
 if TYPE_CHECKING:
     from flatmpc.controllers.input_guard import InputGuard
-    from flatmpc.controllers.mpc_df.problem import CondensedProblem
+    from flatmpc.controllers.mpc_df.problem import CondensedProblem, CondensedTerms
 
 __all__ = ["SX_MAX_PRODUCT_TERMS", "StepFunction", "build_step_function", "linear_step", "product_terms",
            "step_symbols", "wrong_shape"]
@@ -126,6 +126,16 @@ class StepFunction:
     fused: bool
     fused_qp_u: bool
 
+    def load_terms(self, terms: CondensedTerms, Hs: np.ndarray) -> None:
+        """The condensed terms' matrices into the function's inputs: Fs, with the preview model Gs and Gds, and
+        K = -Hs^-1 (at construction, and after a re-condensed prediction; g0s is the caller's)."""
+        a = self.ff.arg  # a matrix with one row or column has a 1-D buffer
+        a["Fs"][:] = terms.Fs.reshape(a["Fs"].shape)
+        if "Gs" in a:
+            a["Gs"][:] = terms.Gs.reshape(a["Gs"].shape)
+            a["Gds"][:] = terms.Gds.reshape(a["Gds"].shape)
+        a["K"][:] = -np.linalg.inv(Hs).reshape(a["K"].shape)
+
 
 def build_step_function(ocp: FlatOCP, problem: CondensedProblem, Hs: np.ndarray, guard: InputGuard,
                         make_function: Callable[[ca.Function], FastFunction]) -> StepFunction:
@@ -203,12 +213,7 @@ def build_step_function(ocp: FlatOCP, problem: CondensedProblem, Hs: np.ndarray,
     put("z0", problem.z_offset)
     if nb:
         put("N", problem.N)
-    put("Fs", terms.Fs)
     put("g0s", terms.g0s)
-    if pv_model:
-        put("Gs", terms.Gs)
-        put("Gds", terms.Gds)
-    put("K", -np.linalg.inv(Hs))
     put("Dv", terms.Dv)
     put("lbs", problem.lbs)
     put("ubs", problem.ubs)
@@ -216,11 +221,13 @@ def build_step_function(ocp: FlatOCP, problem: CondensedProblem, Hs: np.ndarray,
     # after a QP solve, u from a second call of the whole function while it is small (SX); with
     # MX (large horizons) that call repeats the Np-sized products (~100 us at Np = 200): the
     # input map's own FastFunction instead
-    return StepFunction(
+    sf = StepFunction(
         ff=ff, x=a["x"], dbar=a["dbar"] if nb else None, preview=a["preview"] if pv_model else None, v_qp=a["v_qp"],
         g0s=a["g0s"], z=r["z"], gs=r["gs"], V=r["V"], viol=r["viol"], chk=r["chk"], u=r["u"] if fused else None,
         u_qp=r["u_qp"] if fused else None, screen=r.get("screen"), screen_qp=r.get("screen_qp"), fused=fused,
         fused_qp_u=fused and kind == "SX")
+    sf.load_terms(terms, Hs)
+    return sf
 
 
 def wrong_shape(ctrl: Any, x: np.ndarray, dbar: np.ndarray) -> DimensionError:

@@ -89,7 +89,6 @@ class RunningPrediction:
         self.hold_plan: FastFunction | None = None
         self.hold_K: np.ndarray | None = None
         self._dall = np.zeros((ocp.Np + 1) * ocp.n_dbar)  # [dbar; preview] for the drift (per step)
-        self._x_off = None if problem.M is None else -(problem.S @ problem.z_offset)  # x at z = 0, dbar = 0
         self._use(problem.terms)
         self._hold_exp_stages = 0
         self._hold_exp_built: HoldExponential | None = None
@@ -286,7 +285,7 @@ class RunningPrediction:
                 Z = Z + self.drift_z(dbar, dpred)
         else:
             Dall = np.zeros((Np + 1, 0))
-        Xn = Z @ S.T + Dall[1:] @ Dr.T + self._x_off  # x(k+1..k+Np) = S z + Dr dbar + x0
+        Xn = Z @ S.T + Dall[1:] @ Dr.T + prob.x_off  # x(k+1..k+Np) = S z + Dr dbar + x0
         X = np.vstack([x, Xn[:-1]])  # the stage starts x(k), x(k+1), ..., x(k+Np-1)
         moved = self.stage_feedback(X, Vp, Dall[:-1], S, Dr)
         if self.residual:  # every step: the plan moves even where K does not

@@ -24,6 +24,7 @@ or None, ``Dv`` (NU,), the scaled ``Hs``, ``Fs``, ``Gs``, ``Gds``, ``g0s``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import casadi as ca
@@ -331,7 +332,8 @@ class CondensedProblem:
     S, Dr : numpy.ndarray
         The inverse state map's Jacobians at ``ocp.x_lin`` (constant for a linear state map).
     M, N, z_offset : numpy.ndarray or None
-        ``z = M x + N dbar + z_offset`` for a linear state map; None otherwise.
+        ``z = M x + N dbar + z_offset`` for a linear state map; None otherwise (``x_off``: its inverse's
+        offset, derived).
     hold : HoldDiscretization
         The chain over one sample at the operating point.
     terminal_cost, horizon_radius, terminal_rho, Qf : str, float or None, float, numpy.ndarray
@@ -370,6 +372,16 @@ class CondensedProblem:
     def __post_init__(self) -> None:
         _frozen(self.S, self.Dr, self.M, self.N, self.z_offset, self.Qf, self.Qbar, self.Q3, self.lbs, self.ubs,
                 *(getattr(self.terms, f.name) for f in dataclasses.fields(CondensedTerms)))
+
+    @functools.cached_property
+    def x_off(self) -> np.ndarray | None:
+        """A linear state map's offset x0 = -S z_offset (nx,) [unit(x)]: ``x = S z + Dr dbar + x0``, the state at
+        z = 0, dbar = 0 (read-only); None for a nonlinear map."""
+        if self.M is None:
+            return None
+        x0 = -(self.S @ self.z_offset)
+        x0.setflags(write=False)
+        return x0
 
     @property
     def Dv(self) -> np.ndarray:

@@ -40,6 +40,7 @@ from flatmpc.scenario import Limits
 
 if TYPE_CHECKING:
     from flatmpc.controllers.input_guard import InputGuard
+    from flatmpc.controllers.mpc_df.problem import CondensedProblem
     from flatmpc.controllers.mpc_df.recovery import StepQP
 
 __all__ = ["QPRows", "RowLayout", "force_rows", "input_linearization", "relinearize", "row_layout", "state_rows"]
@@ -195,27 +196,21 @@ class QPRows:
     ----------
     layout : RowLayout
         What the rows are.
-    ocp : FlatOCP
-        What is asked.
-    W, Phi3 : numpy.ndarray
-        The constructed prediction: W = blockdiag(S) Psi (Np nx, NU), Phi (Np, nz, nz).
-    S, Dr : numpy.ndarray
-        The state map's linearization x = S z + Dr dbar (+ x0).
-    Dv : numpy.ndarray
-        The decision scaling (NU,).
-    x_off : numpy.ndarray or None
-        The linear state map's offset x0 (None for a nonlinear map).
+    problem : CondensedProblem
+        What was computed once: the constructed prediction (W, Phi3), the state map's linearization S, Dr and
+        offset ``x_off`` (x = S z + Dr dbar + x0), the decision scaling Dv.
     make_function : callable
         ``make_function(f) -> FastFunction``: the controller's per-step Functions (the input map's
         linearization along the plan).
     """
 
-    def __init__(self, layout: RowLayout, ocp: FlatOCP, W: np.ndarray, Phi3: np.ndarray, S: np.ndarray,
-                 Dr: np.ndarray, Dv: np.ndarray, x_off: np.ndarray | None,
+    def __init__(self, layout: RowLayout, problem: CondensedProblem,
                  make_function: Callable[[ca.Function], FastFunction]) -> None:
         self.layout = L = layout
-        self._Np, self._nx, self._NU, self._linear = ocp.Np, ocp.nx, ocp.NU, ocp.linear
-        self._Dv, self._x_off = Dv, x_off
+        self._problem = problem
+        ocp = problem.ocp
+        self._Np, self._nx, self._nu, self._NU = ocp.Np, ocp.nx, ocp.nu, ocp.NU
+        self._Dv = problem.Dv
         m = L.m
         self.A = np.zeros((m, ocp.NU))
         self.l = np.full(m, -np.inf)
@@ -225,7 +220,7 @@ class QPRows:
         self.force_row_div: np.ndarray | None = None  # actuator row r in the QP = (its u-unit row) / div[r]
         self.exact_skip = True  # relinearize skips a re-solve whose point is known (rows_inactive)
         if L.n_state_rows:
-            self.build_state_rows(W, Phi3, S, Dr)
+            self.build_state_rows(problem.terms.W, problem.terms.Phi3)
         if L.force_scale is not None:
             self.row_scale[L.n_state_rows:] = 1.0 / L.force_scale
         self.alpha: FastFunction | None = None  # the input map's linearization along the plan (actuator rows)
@@ -233,13 +228,14 @@ class QPRows:
             self.alpha = make_function(L.monotone.function if L.monotone is not None
                                        else input_linearization_function(ocp))
 
-    def build_state_rows(self, W: np.ndarray, Phi3: np.ndarray, S: np.ndarray, Dr: np.ndarray,
-                         rescale: bool = True) -> None:
-        """Constant parts of the state-constraint rows (linear maps; rebuilt per step otherwise).
+    def build_state_rows(self, W: np.ndarray, Phi3: np.ndarray, rescale: bool = True) -> None:
+        """Constant parts of the state-constraint rows of the prediction W (Np nx, NU), Phi3 (Np, nz, nz) at the
+        constructed S, Dr (linear maps; rebuilt per step otherwise).
 
         ``rescale=False`` (a re-condensed prediction, :mod:`.prediction`) keeps the rows' scale, so that the
         soft rows' penalty in the backend stays valid."""
         L, Np, nx, NU, Dv = self.layout, self._Np, self._nx, self._NU, self._Dv
+        S, Dr, x_off = self._problem.S, self._problem.Dr, self._problem.x_off
         a = L.a
         W3 = W.reshape(Np, nx, NU)
         rows = np.einsum("cx,ixn->icn", a, W3).reshape(-1, NU)  # row (i, c): a_c' W_i
@@ -255,7 +251,7 @@ class QPRows:
         self.Kz = np.einsum("cx,ixz->icz", a, S3Phi).reshape(nr, nx)
         self.Kd = a @ Dr  # (nc, n_dbar)
         # the state map's offset (x = S z + Dr dbar + x0) is constant: it moves the rows' limits
-        a_x0 = a @ self._x_off if self._linear else np.zeros(a.shape[0])
+        a_x0 = a @ x_off if x_off is not None else np.zeros(a.shape[0])
         self.lo_rows = np.tile(L.lo - a_x0, Np)
         self.hi_rows = np.tile(L.hi - a_x0, Np)
 
@@ -278,8 +274,7 @@ class QPRows:
 
     def alpha_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The last input-map linearization: U (Np, nu), Jx (nu, nx, Np), Jv (nu, nu, Np)."""
-        al, Np, nx = self.alpha, self._Np, self._nx
-        nu = self._NU // Np
+        al, Np, nx, nu = self.alpha, self._Np, self._nx, self._nu
         U = al.res["U"].reshape(nu, Np, order="F").T  # (Np, nu)
         # horzcat over the stages of (nu, nx) and (nu, nu) blocks: stage i is [:, :, i]
         Jx = al.res["Jx"].reshape(nu, nx, Np, order="F")
@@ -296,8 +291,7 @@ class QPRows:
     def force_rows_from(self, U: np.ndarray, Jx: np.ndarray, Jv: np.ndarray, W3: np.ndarray) -> dict[str, np.ndarray]:
         """The actuator rows from the linearization along ``Vlin`` (:func:`input_linearization`)."""
         L = self.layout
-        Np, NU, Vp = self._Np, self._NU, self.Vlin
-        nu = NU // Np
+        Np, nu, NU, Vp = self._Np, self._nu, self._NU, self.Vlin
         nK = L.n_force_rows
         K = L.n_limit_stages  # only the stages with limit rows (input_limit_stages)
         rows = np.zeros((K, nu, NU))

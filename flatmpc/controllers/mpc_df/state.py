@@ -123,10 +123,9 @@ class Workspace:
 
     def bound(self, **buffers: np.ndarray) -> Workspace:
         """A new record with ``buffers`` (by field name) in place of these; v is the plan's first move."""
-        ws = dataclasses.replace(self, **buffers)
         if "plan" in buffers:
-            object.__setattr__(ws, "v", ws.plan[: self.v.size])
-        return ws
+            buffers = {**buffers, "v": buffers["plan"][: self.v.size]}
+        return dataclasses.replace(self, **buffers)
 
     def clear(self) -> None:
         """Zero the buffers a reset restores (the plan, z, gs and the previewed dbar)."""
