@@ -36,14 +36,14 @@ def use_running_terms(ctrl: MPCDFController) -> None:
 def update_hold(ctrl: MPCDFController, x: np.ndarray, dbar: np.ndarray, S: np.ndarray, Dr: np.ndarray) -> bool:
     """``hold_update_tol``: the running prediction's update at the start of a Python step (at x, or along the
     shifted previous plan with the residual there); its consumers follow. Returns whether it re-condensed."""
-    pred = ctrl.pred
-    if ctrl.options.hold_update_along == "plan":
+    pred, along_plan = ctrl.pred, ctrl.options.hold_update_along == "plan"
+    if along_plan:
         moved = pred.update_along_plan(x, dbar, S, Dr, ctrl._shifted_plan(), ctrl.ws.dpred)
     else:  # at x and the last applied u (none yet: 0, as at reset)
         moved = pred.update_at_state(x, dbar, S, Dr, ctrl.state.u_out if ctrl.state.k else 0.0)
     if moved:
         ctrl._recondensed()
-    if pred.residual and ctrl.options.hold_update_along == "plan":  # every step: the residual moved
+    if pred.residual and along_plan:  # every step: the residual moved
         ctrl._write_g0s()
     return moved
 
