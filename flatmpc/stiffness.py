@@ -19,8 +19,10 @@ damped oscillation grows beyond ``|h Im lambda|`` of about 2.83) and the state w
 ``box_points(system, extra)`` the points where the box is checked: its centre, each state at its
 ends and at 0 (where friction is steepest) with the others at the centre, 32 fixed random points, and
 ``extra`` (a start, an operating point); ``box_mode(system, p, extra)`` both, at the inputs' range centre and
-d = 0. One CasADi Jacobian evaluated there (about a millisecond): at
-construction, never per step.
+d = 0. ``accurate_substeps(mode, Ts, tol, cap)`` the fewest substeps (1, 2, 4, ... up to ``cap``) at which RK4
+is stable there and its sample multiplies every mode found (growing ones too) by ``e^(lambda Ts)`` to a
+relative ``tol``: a slow plant needs one RK4 step per sample where a stiff one needs many. One CasADi
+Jacobian evaluated there (about a millisecond): at construction, never per step.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ import numpy as np
 
 from flatmpc.system import FlatSystem
 
-__all__ = ["MAX_SUBSTEPS", "StiffMode", "box_mode", "box_points", "rk4_growth", "stable_substeps", "stiff_mode"]
+__all__ = ["MAX_SUBSTEPS", "StiffMode", "accurate_substeps", "box_mode", "box_points", "rk4_growth", "rk4_sample_error",
+           "stable_substeps", "stiff_mode"]
 
 MAX_SUBSTEPS = 256
 """The most substeps :func:`stable_substeps` gives (a mode stiffer than that is left to the caller's warning)."""
@@ -43,6 +46,18 @@ def rk4_growth(z: np.ndarray | complex) -> np.ndarray:
     """``|R(z)|``, RK4's growth factor per step of a mode with z = h lambda."""
     z = np.asarray(z, dtype=complex)
     return np.abs(1.0 + z + z**2 / 2.0 + z**3 / 6.0 + z**4 / 24.0)
+
+
+def rk4_sample_error(lam: np.ndarray, Ts: float, n: int) -> float:
+    """The largest relative error ``|R(lambda Ts / n)^n - e^(lambda Ts)| / |e^(lambda Ts)|`` of a sample Ts [s]
+    in n RK4 steps over the eigenvalues ``lam`` [1/s] (0 without any)."""
+    lam = np.asarray(lam, dtype=complex).reshape(-1)
+    if lam.size == 0:
+        return 0.0
+    z = lam * (float(Ts) / n)
+    exact = np.exp(lam * float(Ts))
+    R = (1.0 + z + z**2 / 2.0 + z**3 / 6.0 + z**4 / 24.0) ** n
+    return float(np.max(np.abs(R - exact) / np.maximum(np.abs(exact), 1e-300)))
 
 
 @dataclass(frozen=True)
@@ -59,12 +74,16 @@ class StiffMode:
         The state where it was found (nx,) [units of x].
     where : numpy.ndarray or None
         The state where each of ``eigenvalues`` was found (len(eigenvalues), nx) [units of x]; None: not kept.
+    modes : numpy.ndarray or None
+        Every eigenvalue found, growing and marginal ones too [1/s] (complex, 1-D); None: not kept (then
+        :attr:`eigenvalues` stands for them).
     """
 
     eigenvalues: np.ndarray
     largest: complex
     at: np.ndarray
     where: np.ndarray | None = None
+    modes: np.ndarray | None = None
 
     def growth(self, h: float) -> float:
         """The largest RK4 growth factor per step of length h [s] over the decaying modes."""
@@ -115,12 +134,13 @@ def stiff_mode(system: FlatSystem, points: np.ndarray, u: np.ndarray, d: np.ndar
     n = len(points)
     J = np.array(jac(points.T, np.tile(np.reshape(u, (-1, 1)), n), np.tile(np.reshape(d, (-1, 1)), n),
                      np.tile(np.reshape(p, (-1, 1)), n))).reshape(system.nx, n, system.nx)
-    lams, where, best, at = [], [], 0j, points[0]
+    lams, where, every, best, at = [], [], [], 0j, points[0]
     for k in range(n):
         Jk = J[:, k, :]
         if not np.all(np.isfinite(Jk)):
             continue
         ev = np.linalg.eigvals(Jk)
+        every.append(ev)
         ev = ev[ev.real < 0.0]
         if ev.size:
             lams.append(ev)
@@ -128,9 +148,10 @@ def stiff_mode(system: FlatSystem, points: np.ndarray, u: np.ndarray, d: np.ndar
             j = int(np.argmax(np.abs(ev)))
             if abs(ev[j]) > abs(best):
                 best, at = complex(ev[j]), points[k]
+    modes = np.concatenate(every) if every else np.zeros(0, dtype=complex)
     if not lams:
-        return StiffMode(np.zeros(0, dtype=complex), best, np.array(at, copy=True), np.zeros((0, system.nx)))
-    return StiffMode(np.concatenate(lams), best, np.array(at, copy=True), np.concatenate(where))
+        return StiffMode(np.zeros(0, dtype=complex), best, np.array(at, copy=True), np.zeros((0, system.nx)), modes)
+    return StiffMode(np.concatenate(lams), best, np.array(at, copy=True), np.concatenate(where), modes)
 
 
 def box_mode(system: FlatSystem, p: np.ndarray, extra: list[np.ndarray] | tuple[np.ndarray, ...] = ()) -> StiffMode:
@@ -147,3 +168,16 @@ def stable_substeps(mode: StiffMode, Ts: float, base: int) -> int:
     while n < MAX_SUBSTEPS and mode.growth(Ts / n) > 1.0 + 1e-9:
         n *= 2
     return min(n, max(int(base), MAX_SUBSTEPS))
+
+
+def accurate_substeps(mode: StiffMode, Ts: float, tol: float, cap: int) -> int:
+    """The fewest substeps n in 1, 2, 4, ... (at most ``cap``) at which RK4 keeps every decaying mode decaying
+    and :func:`rk4_sample_error` of every mode (:attr:`StiffMode.modes`) is at most ``tol``; ``cap`` when none
+    below it is."""
+    lam = mode.modes if mode.modes is not None else mode.eigenvalues
+    n = 1
+    while n < cap:
+        if mode.growth(Ts / n) <= 1.0 + 1e-9 and rk4_sample_error(lam, Ts, n) <= tol:
+            return n
+        n *= 2
+    return int(cap)

@@ -10,11 +10,21 @@ import numpy as np
 import pytest
 
 from flatmpc import CostWeights, FlatSystem, Parameter, Scenario, Signal
+from flatmpc.controllers.mpc_df.plan_sample import SAMPLE_TOL
 from flatmpc.experiment import Experiment
 from flatmpc.model_loader import LoadedModel
 from flatmpc.references import Setpoint
 from flatmpc.simulation import SimulationOptions
-from flatmpc.stiffness import box_points, rk4_growth, stable_substeps, stiff_mode
+from flatmpc.stiffness import (
+    StiffMode,
+    accurate_substeps,
+    box_mode,
+    box_points,
+    rk4_growth,
+    rk4_sample_error,
+    stable_substeps,
+    stiff_mode,
+)
 
 
 def _slider() -> FlatSystem:
@@ -81,9 +91,29 @@ def test_mpc_df_samples_the_stiff_plant_stably_and_the_c_step_equals_python():
     assert float(np.max(np.abs(rc.u - rp.u))) <= 1e-9 * scale
 
 
-def test_quarter_car_samples_keep_four_substeps():
+def test_quarter_car_samples_take_the_substeps_its_wheel_hop_needs():
     exp = Experiment.from_model("quarter_car", scenario="highway_bump")
-    assert exp.make_controller("mpc-df")._sample_substeps() == 4
+    c = exp.make_controller("mpc-df")
+    mode = box_mode(exp.system, c.p, [c.ocp.x_lin])
+    # the wheel hop at lambda Ts = 0.42: 1 substep errs by 1.2e-4, 2 by 6.9e-6 (<= SAMPLE_TOL), 4 by 4.2e-7
+    assert c._sample_substeps() == 2
+    assert rk4_sample_error(mode.modes, 0.005, 2) <= SAMPLE_TOL < rk4_sample_error(mode.modes, 0.005, 1)
+
+
+def test_accurate_substeps_counts_growing_modes_and_keeps_the_stable_cap():
+    slow = StiffMode(np.array([-1.0 + 0j]), -1.0 + 0j, np.zeros(1), modes=np.array([-1.0 + 0j]))
+    assert accurate_substeps(slow, 0.01, 1e-5, 4) == 1  # lambda Ts = 0.01: 8e-13 at one step
+    # an unstable mode (a levitated ball's +60 1/s) is not among the decaying eigenvalues but sets the error
+    unstable = StiffMode(np.array([-1.0 + 0j]), -1.0 + 0j, np.zeros(1), modes=np.array([-1.0 + 0j, 60.0 + 0j]))
+    n = accurate_substeps(unstable, 0.05, 1e-5, 64)
+    assert rk4_sample_error(unstable.modes, 0.05, n) <= 1e-5 < rk4_sample_error(unstable.modes, 0.05, n // 2)
+    assert n > 1
+    # never above the cap (the stable count): a mode too fast for the tolerance there keeps the cap
+    fast = StiffMode(np.array([-400.0 + 0j]), -400.0 + 0j, np.zeros(1), modes=np.array([-400.0 + 0j]))
+    assert accurate_substeps(fast, 0.005, 1e-12, 4) == 4
+    # and never where RK4 grows a decaying mode, however small the error elsewhere
+    stiff = StiffMode(np.array([-7500.0 + 0j]), -7500.0 + 0j, np.zeros(1), modes=np.array([-7500.0 + 0j]))
+    assert accurate_substeps(stiff, 0.002, 1.0, 8) == 8
 
 
 def test_the_simulator_warns_of_its_unstable_rk4():

@@ -44,15 +44,20 @@ import numpy as np
 from flatmpc.compiled.fast import FastFunction
 from flatmpc.controllers.mpc_df.condensing import varying_prediction
 from flatmpc.flatness.maps import FlatnessMaps
-from flatmpc.stiffness import box_mode, stable_substeps
+from flatmpc.stiffness import accurate_substeps, box_mode, stable_substeps
 from flatmpc.system import FlatSystem
 
-__all__ = ["SUBSTEPS", "PlanSample", "hermite_basis", "sample_disturbance", "sample_substeps", "sample_taylor",
-           "supported"]
+__all__ = ["SAMPLE_TOL", "SUBSTEPS", "PlanSample", "hermite_basis", "sample_disturbance", "sample_substeps",
+           "sample_taylor", "supported"]
 
 SUBSTEPS = 4
 """RK4 substeps of one sample (the simulator's default integration), where RK4 is stable at them
 (:func:`sample_substeps`)."""
+
+SAMPLE_TOL = 1e-5
+"""The relative error of the controller's RK4 sample on every mode of the box (:func:`sample_substeps`): the
+quarter car's wheel hop (lambda Ts = 0.42) takes 2 substeps at it (6.9e-6; 4 give 4.2e-7, 1 gives 1.2e-4), a
+model's parameters are seldom known to better than 1e-3."""
 
 
 def hermite_basis(K: int, tau: float) -> tuple[list[float], list[float]]:
@@ -89,11 +94,18 @@ def sample_taylor(db0: ca.SX, nd: int, orders: int, Ts: float, tau: float) -> ca
 
 def sample_substeps(system: FlatSystem, Ts: float, p: np.ndarray, x_lin: np.ndarray) -> int:
     """The RK4 substeps of the controller's samples of the plant (these, and the residual's along the plan,
-    :mod:`.prediction`): :data:`SUBSTEPS`, the simulator's default, doubled until RK4 keeps every decaying mode of
-    df/dx over the box (and at the operating point ``x_lin``) decaying (:mod:`flatmpc.stiffness`). A stiff plant
-    (tanh friction at rest: lambda = -7500 1/s, Ts = 2 ms) takes more: at 4 its sample multiplied rounding by
-    about 200 per step, and the Python and the C step, equal to rounding, drifted apart by 2 %."""
-    return stable_substeps(box_mode(system, p, [x_lin]), Ts, SUBSTEPS)
+    :mod:`.prediction`), from the modes of df/dx over the box and at the operating point ``x_lin``
+    (:mod:`flatmpc.stiffness`).
+
+    At most :data:`SUBSTEPS`, the simulator's default, doubled until RK4 keeps every decaying mode decaying: a
+    stiff plant (tanh friction at rest: lambda = -7500 1/s, Ts = 2 ms) takes more; at 4 its sample multiplied
+    rounding by about 200 per step, and the Python and the C step, equal to rounding, drifted apart by 2 %.
+    Fewer where they already give the sample to :data:`SAMPLE_TOL` on every mode (:func:`~flatmpc.stiffness.
+    accurate_substeps`): the residual along the plan is the step's largest part on a nonlinear plant, and one
+    RK4 step holds a slow plant's sample to about 1e-9.
+    """
+    mode = box_mode(system, p, [x_lin])
+    return accurate_substeps(mode, Ts, SAMPLE_TOL, stable_substeps(mode, Ts, SUBSTEPS))
 
 
 def supported(maps: FlatnessMaps) -> str | None:
