@@ -202,7 +202,11 @@ def test_a_singular_value_check_where_the_screen_cannot_decide_runs_in_the_expor
     tol = guard.regular_above
     res = export_mpc_df(c, tmp_path / "carts", experiment=exp)
     assert res.data.fallback["check"] == 2  # two inputs: the screen, else the generated matrix's singular values
-    cases = {20: 1.2, 35: 0.5}  # the gain (1 + p1) / m at these steps, in units of the singular tolerance
+    # the gain (1 + p1) / m at these steps, in units of the singular tolerance. At 38 the plan's request is 40 N
+    # from the last input: the target law's direction test (InputGuard.target_law) is decided. Where the plan
+    # holds both inputs at their limits (steps 26-35) the request differs from the last input by its rounding
+    # (1e-6 N, amplified 1e6 by the gain) and that test by the rounding too: the two steps may part there.
+    cases = {20: 1.2, 38: 0.5}
 
     def inject(x: np.ndarray, d: np.ndarray, pv: np.ndarray) -> None:
         for k, f in cases.items():
@@ -220,7 +224,7 @@ def test_a_singular_value_check_where_the_screen_cannot_decide_runs_in_the_expor
     amplified = 1.0 / (1.2 * tol)
     cmp, _, fix, _ = _replay_with_faults(c, res, inject, u_tol=lambda k: tol_u * (amplified if k in cases else 1.0))
     assert fix[20] == 0 and cmp.status_C[20] == 0, cmp.coverage()  # regular by its singular values: u as mapped
-    assert fix[35] == SINGULAR | PLANT_LAW and cmp.status_C[35] == 2, cmp.coverage()
+    assert fix[38] == SINGULAR | PLANT_LAW and cmp.status_C[38] == 2, cmp.coverage()
 
 
 @pytest.mark.slow

@@ -45,6 +45,9 @@ CASES = {
     "drag_cart": (str(HERE / "models_rows" / "drag_cart.py"), None, {}),
     "half_car": ("half_car", None, {"Np": 10, "hold_update_along": "plan"}),
     "two_carts": (str(HERE / "models_rows" / "two_carts.py"), None, {}),
+    # one feedback for the horizon at the measured state and the last u (the half car scenario's own choice)
+    "half_car_state": ("half_car", None, {"Np": 40}),
+    "drag_cart_state": (str(HERE / "models_rows" / "drag_cart.py"), None, {"hold_update_along": "state"}),
 }
 
 
@@ -171,6 +174,24 @@ def test_the_exported_mimo_half_car_replays_the_python_step(tmp_path):
     assert res.data.nu == 2 and res.data.sizes["nc"] > 0
     _check_replay("half_car", res, c, lib)
     lib.close()
+
+
+@needs_cc
+@compiled
+@pytest.mark.slow  # the half car at Np = 40: a 20 s compile
+@pytest.mark.parametrize("case", ["half_car_state", "drag_cart_state"])
+def test_the_exported_feedback_at_the_measured_state_replays_the_python_step(case, tmp_path):
+    """hold_update_along="state": the kernel without the residual, K at x and the last applied u; the replay
+    equal to the Python step to the tolerance, re-discretizations included, and the exported C harness too."""
+    res, c = _export(case, tmp_path / case)
+    assert res.data.sizes["state_hold"] == 1 and res.data.sizes["fixed_hold"] == 0
+    assert not (res.out_dir / "flatmpc_residual.c").exists()
+    lib = load_library(res)
+    _check_replay(case, res, c, lib)
+    lib.close()
+    tol = rows_tolerance(res.data)[0]
+    code, out = run_program(build_program(res.out_dir, res.data.tag, "test"), str(res.files["replay"]), tol, tol)
+    assert code == 0 and "PASS" in out, out
 
 
 @needs_cc

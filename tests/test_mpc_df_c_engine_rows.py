@@ -68,6 +68,11 @@ def _no_python_condensing(c: object) -> None:
     (STROKE, None, HARD_STROKE, 40),
     pytest.param("stroke_undisturbed", None, {}, 10, marks=pytest.mark.slow),  # its own compile: about 8 s
     pytest.param("half_car", None, {"Np": 40, "hold_update_along": "plan"}, 20, marks=pytest.mark.slow),
+    # one feedback for the horizon at x and the last u (hold_update_along="state"): its own kernel
+    ("quarter_car", "highway_bump", {"hold_update_along": "state"}, 20),
+    (str(HERE / "models_rows" / "drag_cart.py"), None, {"hold_update_along": "state"}, 40),
+    (STROKE, None, {"hold_update_along": "state", **HARD_STROKE}, 30),
+    pytest.param("half_car", None, {"Np": 40}, 60, marks=pytest.mark.slow),  # the scenario's own: "state"
 ])
 def test_the_c_step_with_rows_equals_the_python_step(model: str, scenario: str | None, opts: dict,
                                                      min_holds: int) -> None:
@@ -111,7 +116,6 @@ def test_unsupported_configurations_say_why() -> None:
 @pytest.mark.parametrize(("opts", "cause"), [
     ({"disturbance_model": "paper"}, "disturbance_model='paper'"),
     ({"prediction_hold": "v", "hold_update_tol": None}, "prediction_hold='v'"),
-    ({"hold_update_along": "state"}, "hold_update_along='state'"),
 ])
 def test_the_reason_names_the_option_that_keeps_the_python_step(opts: dict, cause: str) -> None:
     """Each cause is named with the setting that takes the C step; following it gives the C step."""

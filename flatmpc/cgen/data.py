@@ -135,14 +135,16 @@ class RowsExportData:
         The controller's and the model's names.
     functions : mapping of role to casadi.Function
         The kernel's generated Functions by role (``holdjac``, ``umap``, ``alpha``, ``sample`` (the first and
-        the last not with ``fixed_hold``), and any further one the kernel calls), as
+        the last not with ``fixed_hold``, the last not with ``state_hold``), and any further one the kernel calls), as
         :class:`flatmpc.cgen.rows_step.CompiledRowsStep` takes them.
     sizes : mapping of str to int
         ``nx, nu, n_dbar, n_p, Np, nc`` (state constraints per stage), ``n_stages`` (stages with
         actuator rows), ``n_more`` (re-linearized solves after the first), ``has_drift``, ``nd``,
         ``hermite_orders``, ``m`` (QP rows), ``n_soft``, ``iter_limit`` (DAQP's), ``nq`` (weighted
         quantities of the condensing), ``fixed_hold`` (1: a constant within-sample feedback, the kernel
-        without the feedback along the plan and the residual, :mod:`flatmpc.cgen.rows_step`; absent: 0).
+        without the feedback along the plan and the residual, :mod:`flatmpc.cgen.rows_step`; absent: 0),
+        ``state_hold`` (1: one feedback at the measured state and the last u, ``hold_update_along="state"``,
+        no residual; absent: 0).
     reals : mapping of str to float
         ``tol`` (hold_update_tol), ``Ts`` [s], ``relin_tol``, ``primal_tol``, ``rec_lin``, ``rec_quad``
         (the recovery's penalty per row width: l1 / (2 cost_scale), l2 / cost_scale).

@@ -33,6 +33,12 @@ residual): ``functions`` without ``holdjac`` and ``sample`` and ``residual=None`
 constructed one (fields ``Ad``, ``Bd``, ``E1``, ``E2``), ``begin`` computes z, the shifted plan and the drift
 and never asks for a re-condensing, ``tol`` is not read; the unit holds neither the feedback's Jacobians nor
 the residual's C.
+
+``along="state"`` (``hold_update_along="state"``: the Python step's ``update_at_state``): ``holdjac`` is the
+feedback's Jacobians at one point, ``(x, u, dbar, p) -> Jx, Jd``, without ``sample`` and with
+``residual=None``; the kernel is built with ``FLATMPC_RS_STATE_HOLD`` (:data:`STATE_HOLD`): ``begin`` takes K
+at x and the field ``u_last`` (the caller writes the last applied u there before each step, 0 before the
+first), and a moved K is discretized once and held at every stage; no residual.
 """
 
 from __future__ import annotations
@@ -49,12 +55,12 @@ from flatmpc.cgen.residual import CompiledResidual, residual_templates
 from flatmpc.cgen.units import template
 from flatmpc.errors import ConfigurationError
 
-__all__ = ["FIELDS", "FIXED_HOLD", "STEP_TEXTS", "CompiledRowsStep", "fixed_hold_define"]
+__all__ = ["ALONG", "FIELDS", "FIXED_HOLD", "STATE_HOLD", "STEP_TEXTS", "CompiledRowsStep", "hold_define"]
 
 FIELDS = ("M", "N", "z0", "S", "Dr", "Phi", "Psi", "Fs", "Gs", "Gds", "g0s", "Gr", "W3", "Kz", "Kd", "a", "lo",
           "hi", "rs", "Astate", "Ad", "Bd", "E1", "E2", "holdK", "Hs", "plan", "Zr", "g_res", "K", "Jx", "Jd", "u",
           "x", "dbar", "dpred", "flags", "x_qp", "gs", "z", "Dv", "screen", "u_lo", "u_hi", "u_ok", "prof", "info",
-          "ref", "ref_flags", "g_ref", "Q3", "R", "cost_scale")
+          "ref", "ref_flags", "g_ref", "Q3", "R", "cost_scale", "u_last")
 """The C state's fields in the order of ``flatmpc_rows_step.c``'s enum (``flags``: have_plan, Zr_valid,
 H_pending, has_drift; ``u_ok``: 1 when u is finite and within ``u_lo .. u_hi``; ``prof``: the last
 step's wall time [s] of the feedback along the plan (begin up to the move test), the residual, gs and
@@ -64,7 +70,8 @@ re-condensed, the exponential's largest doublings). The reference (``templates/f
 ``ref`` = [Zref (Np nx): z_ref at t + i Ts, i = 1..Np; Vref (Np nu): v_ref at t + (i + 1/2) Ts], written by
 the caller when it moves; ``ref_flags`` (on, moved: set by the caller with a new ``ref``, cleared by the
 step); ``g_ref`` the scaled reference terms of gs (computed by the step when moved or re-condensed); ``Q3``
-(Np, nx, nx), ``R`` (nu, nu), ``cost_scale`` the cost's constants they take, written once)."""
+(Np, nx, nx), ``R`` (nu, nu), ``cost_scale`` the cost's constants they take, written once). ``u_last``
+(nu,): the last applied u, read by the kernel built ``along="state"``."""
 
 STEP_TEXTS = ("flatmpc_clock.h", "flatmpc_rows_ref.h", "flatmpc_rows_ref.c", "flatmpc_rows_step.h",
               "flatmpc_rows_step.c")
@@ -75,13 +82,20 @@ FIXED_HOLD = "#define FLATMPC_RS_FIXED_HOLD 1"
 files in the unit."""
 
 
-def fixed_hold_define() -> str:
-    """:data:`FIXED_HOLD` as a text of a library build: a header of the step's object (group ``"rows"``,
-    :mod:`.units`), so that only that object is compiled apart for it."""
+STATE_HOLD = "#define FLATMPC_RS_STATE_HOLD 1"
+"""The line that builds the step for one feedback over the horizon at the measured state (``along="state"``)."""
+
+ALONG = ("plan", "state")
+"""Where a varying feedback is evaluated: at the stages of the shifted plan, or once at x and the last u."""
+
+
+def hold_define(line: str) -> str:
+    """A define line (:data:`FIXED_HOLD`, :data:`STATE_HOLD`) as a text of a library build: a header of the step's
+    object (group ``"rows"``, :mod:`.units`), so that only that object is compiled apart for it."""
     from flatmpc.cgen.units import HEADER_GROUPS
     from flatmpc.compiled.objects import object_headers
 
-    return object_headers(FIXED_HOLD + "\n", HEADER_GROUPS["flatmpc_rows_step.h"])
+    return object_headers(line + "\n", HEADER_GROUPS["flatmpc_rows_step.h"])
 
 
 NEED_HOLD = 1
@@ -90,10 +104,19 @@ NONFINITE = -500
 """``finish``'s flag for non-finite flat coordinates or QP data (no QP solved)."""
 
 
-def _fixed_hold(functions: dict[str, ca.Function], residual: dict | None) -> bool:
+def _fixed_hold(functions: dict[str, ca.Function], residual: dict | None, along: str) -> bool:
     """Whether the arguments ask for the kernel of a constant feedback (module docstring); raises
     ConfigurationError for a mix (the feedback's Jacobians without the residual's sample, or the reverse)."""
+    if along not in ALONG:
+        raise ConfigurationError(f"CompiledRowsStep: along must be one of {', '.join(map(repr, ALONG))}; received "
+                                 f"{along!r}.")
     varying = [k for k in ("holdjac", "sample") if k in functions] + (["residual"] if residual is not None else [])
+    if along == "state":
+        if varying != ["holdjac"]:
+            raise ConfigurationError(
+                "CompiledRowsStep: the step with one feedback at the measured state (along='state') takes the "
+                f"function 'holdjac' and neither 'sample' nor the residual's arguments; received {varying}.")
+        return False
     if varying and len(varying) < 3:
         raise ConfigurationError(
             "CompiledRowsStep: the step re-discretized along the plan takes the functions 'holdjac' and 'sample' "
@@ -109,23 +132,29 @@ class CompiledRowsStep(OwnedKernel):
 
     def __init__(self, functions: dict[str, ca.Function], nx: int, nu: int, n_dbar: int, n_p: int, Np: int,
                  nc: int, n_stages: int, n_more: int, tol: float | None, p: np.ndarray, force: dict,
-                 residual: dict | None, condense: dict) -> None:
+                 residual: dict | None, condense: dict, along: str = "plan") -> None:
         from flatmpc.compiled.codegen import load_library, one_translation_unit
 
-        self.fixed_hold = _fixed_hold(functions, residual)
+        self.fixed_hold = _fixed_hold(functions, residual, along)
         """True: built for a constant within-sample feedback (module docstring)."""
+        self.along = along
+        """Where a varying feedback is evaluated (:data:`ALONG`)."""
         names = {"flatmpc_step_umap": "umap", "flatmpc_rows_alpha": "alpha"}
-        if not self.fixed_hold:
+        if along == "state":
+            names.update(flatmpc_step_holdjac="holdjac")
+        elif not self.fixed_hold:
             names.update(flatmpc_step_holdjac="holdjac", flatmpc_res_sample="sample")
         src = casadi_source({n: functions[role] for n, role in names.items()})
+        no_residual = self.fixed_hold or along == "state"
+        define = FIXED_HOLD if self.fixed_hold else STATE_HOLD
         texts = [src, *force_qp_templates(), *condense_templates(nx, nu, n_dbar),
-                 *([*residual_templates()[:1], fixed_hold_define()] if self.fixed_hold else residual_templates()),
+                 *([*residual_templates()[:1], hold_define(define)] if no_residual else residual_templates()),
                  *(template(n) for n in STEP_TEXTS)]  # the sizes (FLATMPC_CD_*) before the residual
         lib, why = load_library(one_translation_unit(*texts), "the MPC-DF step with rows")
         if lib is None:
             raise ConfigurationError(f"CompiledRowsStep: {why}")
         fq = CompiledForceQP(functions["alpha"], library=lib, **force)
-        rs = None if self.fixed_hold else CompiledResidual(functions["sample"], library=lib, **residual)
+        rs = None if no_residual else CompiledResidual(functions["sample"], library=lib, **residual)
         cd = CompiledCondense(library=lib, **condense)
         pp = np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1))
         self._p = pp if pp.size else np.zeros(1)

@@ -332,15 +332,16 @@ CD_HOT static int cd_phis(flatmpc_condense_t* k, double* Y) {
   return s;
 }
 
-CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad,
-                                 double* Bd, double* E1, double* E2, int* squarings) {
+/* the stage holds of stages 0 .. n - 1 (flatmpc_condense_hold for n = Np) */
+CD_HOT static int cd_hold(flatmpc_condense_t* k, int n, const double* K, const double* Kd, double* Ad, double* Bd,
+                          double* E1, double* E2, int* squarings) {
   const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k);
   int i, r, c, u, ok = 1;
   long n2 = (long)nx * nx;
   const double Ts = k->Ts, *d = k->d;
   *squarings = 0;
-  if (nb) memcpy(k->Kdh, Kd, sizeof(double) * k->Np * nu * nb);
-  for (i = 0; i < k->Np; i++) {
+  if (nb) memcpy(k->Kdh, Kd, sizeof(double) * n * nu * nb);
+  for (i = 0; i < n; i++) {
     const double *Ki = K + (long)i * nu * nx, *Kdi = Kd + (long)i * nu * nb;
     double *Adi = Ad + (long)i * n2, *Bdi = Bd + (long)i * nx * nu;
     double *E1i = E1 + (long)i * nx * nb, *E2i = E2 + (long)i * nx * nb;
@@ -419,6 +420,29 @@ CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const d
     for (r = 0; r < nx * nu; r++) ok &= (Bdi[r] - Bdi[r] == 0.0);
   }
   k->held = ok;
+  return ok;
+}
+
+CD_HOT int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad,
+                                 double* Bd, double* E1, double* E2, int* squarings) {
+  return cd_hold(k, k->Np, K, Kd, Ad, Bd, E1, E2, squarings);
+}
+
+int flatmpc_condense_hold_once(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
+                               double* E1, double* E2, int* squarings) {
+  const int nx = CD_N(k), nu = CD_NU(k), nb = CD_NB(k), Np = k->Np;
+  int i, ok = cd_hold(k, 1, K, Kd, Ad, Bd, E1, E2, squarings);
+  for (i = 1; i < Np; i++) { /* the same hold at every stage, its factors with it */
+    if (nb) memcpy(k->Kdh + (long)i * nu * nb, k->Kdh, sizeof(double) * nu * nb);
+    memcpy(Ad + (long)i * nx * nx, Ad, sizeof(double) * nx * nx);
+    memcpy(Bd + (long)i * nx * nu, Bd, sizeof(double) * nx * nu);
+    if (nb) {
+      memcpy(E1 + (long)i * nx * nb, E1, sizeof(double) * nx * nb);
+      memcpy(E2 + (long)i * nx * nb, E2, sizeof(double) * nx * nb);
+    }
+    memcpy(k->Th1 + (long)i * nx * nu, k->Th1, sizeof(double) * nx * nu);
+    memcpy(k->Th2 + (long)i * nx * nu, k->Th2, sizeof(double) * nx * nu);
+  }
   return ok;
 }
 

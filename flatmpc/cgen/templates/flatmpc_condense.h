@@ -42,6 +42,10 @@ flatmpc_condense_t* flatmpc_condense_new(int nx, int nu, int nb, int Np, int nq,
  * to be used); *squarings: the largest stage's doublings. */
 int flatmpc_condense_hold(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
                           double* E1, double* E2, int* squarings);
+/* The same for one feedback over the horizon: stage 0's K, Kd (the first nu nx, nu nb entries read) discretized
+ * once and its hold written into every stage. */
+int flatmpc_condense_hold_once(flatmpc_condense_t* k, const double* K, const double* Kd, double* Ad, double* Bd,
+                               double* E1, double* E2, int* squarings);
 
 /* The condensed prediction from the stage hold (header comment). Returns 1 when it carries the drift
  * (preview, nb > 0 and some E entry nonzero; else the drift enters nothing). */

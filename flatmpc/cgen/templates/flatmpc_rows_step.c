@@ -6,7 +6,12 @@
  * FLATMPC_RS_FIXED_HOLD (defined before this file in the unit): the within-sample feedback is constant (a
  * linear plant), the stage hold stays the constructed one: no feedback along the plan, no re-discretization,
  * no residual (the Python step's hot_path.step without _update_hold). The unit then holds neither
- * flatmpc_step_holdjac nor flatmpc_residual.c. */
+ * flatmpc_step_holdjac nor flatmpc_residual.c.
+ *
+ * FLATMPC_RS_STATE_HOLD: hold_update_along="state" (RunningPrediction.update_at_state): one feedback for the
+ * horizon, K = Jx S at x and the last applied u (field u_last), re-discretized once and held at every stage
+ * when it moved; no residual. flatmpc_step_holdjac is then the feedback's Jacobians at one point,
+ * (x, u, dbar, p) -> (Jx, Jd), and flatmpc_residual.c is not part of the unit. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -41,6 +46,10 @@
 
 #define rs_now flatmpc_now /* wall time [s] for the per-phase profile (flatmpc_clock.h) */
 
+#if defined(FLATMPC_RS_FIXED_HOLD) || defined(FLATMPC_RS_STATE_HOLD)
+#define RS_NO_RESIDUAL 1 /* the unit holds no flatmpc_residual.c */
+#endif
+
 #ifndef FLATMPC_RS_FIXED_HOLD
 int flatmpc_step_holdjac(const double** arg, double** res, int* iw, double* w, int mem);
 int flatmpc_step_holdjac_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w);
@@ -52,13 +61,14 @@ enum {
   F_M, F_N, F_Z0, F_S, F_DR, F_PHI, F_PSI, F_FS, F_GS, F_GDS, F_G0S, F_GR, F_W3, F_KZ, F_KD, F_A, F_LO, F_HI,
   F_RS, F_AST, F_AD, F_BD, F_E1, F_E2, F_HOLDK, F_HS, F_PLAN, F_ZR, F_GRES, F_KC, F_JX, F_JD, F_U, F_X, F_DBAR,
   F_DPRED, F_FLAGS, F_XQP, F_GSOUT, F_Z, F_DV, F_SCREEN, F_ULO, F_UHI, F_UOK, F_PROF, F_INFO, F_REF, F_REFF,
-  F_GREF, F_Q3, F_R, F_CSCALE, N_FIELDS
+  F_GREF, F_Q3, F_R, F_CSCALE, F_ULAST, N_FIELDS
 };
 /* FLAGS: have_plan, Zr_valid, H_pending, has_drift; INFO (the last step): QP solves, 1 when the feedback
  * along the plan moved, 1 when it was re-discretized and re-condensed, the largest stage's doublings of
  * the exponential (see flatmpc_condense.h). The reference (flatmpc_rows_ref.h): REF = [Zref (Np nx); Vref (NU)]
  * written by the caller, REFF = (on, moved: the caller sets it when REF changed, the step clears it), GREF the
- * reference terms of gs (computed when moved or re-condensed), Q3, R, CSCALE the cost's constants they need. */
+ * reference terms of gs (computed when moved or re-condensed), Q3, R, CSCALE the cost's constants they need.
+ * ULAST: the last applied u (0 before any step), written by the caller (read with FLATMPC_RS_STATE_HOLD). */
 
 struct flatmpc_rows_step {
   int nx, nu, nb, Np, NU, nc, nr, nK, n_more, n_p;
@@ -86,7 +96,7 @@ void flatmpc_rows_step_free(flatmpc_rows_step_t* k) {
   free(k->Kd); free(k->ry); free(k->pz); free(k->Adn); free(k->Bdn); free(k->E1n); free(k->E2n);
   free(k->arg); free(k->res); free(k->iw); free(k->w);
   flatmpc_force_qp_free(k->force);
-#ifndef FLATMPC_RS_FIXED_HOLD
+#ifndef RS_NO_RESIDUAL
   flatmpc_residual_free(k->resid);
 #endif
   flatmpc_condense_free(k->cond);
@@ -115,7 +125,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   flatmpc_rows_step_t* k = calloc(1, sizeof(flatmpc_rows_step_t));
   if (!k) {
     flatmpc_force_qp_free(force);
-#ifndef FLATMPC_RS_FIXED_HOLD
+#ifndef RS_NO_RESIDUAL
     flatmpc_residual_free(res);
 #endif
     flatmpc_condense_free(cond);
@@ -137,7 +147,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   sizes[F_XQP] = NU; sizes[F_GSOUT] = NU; sizes[F_Z] = nx; sizes[F_DV] = NU; sizes[F_SCREEN] = 1;
   sizes[F_ULO] = nu; sizes[F_UHI] = nu; sizes[F_UOK] = 1; sizes[F_PROF] = 7;
   sizes[F_INFO] = 4; sizes[F_REF] = (long)Np * nx + NU; sizes[F_REFF] = 2; sizes[F_GREF] = NU;
-  sizes[F_Q3] = (long)Np * nx * nx; sizes[F_R] = (long)nu * nu; sizes[F_CSCALE] = 1;
+  sizes[F_Q3] = (long)Np * nx * nx; sizes[F_R] = (long)nu * nu; sizes[F_CSCALE] = 1; sizes[F_ULAST] = nu;
   for (i = 0; i < N_FIELDS; i++) {
     k->f[i] = rs_alloc(sizes[i], &ok);
     k->n[i] = (int)sizes[i];
@@ -237,7 +247,7 @@ static void drift_z(flatmpc_rows_step_t* k) {
   for (i = 0; i < n; i++) k->drift[i] = k->pdd[i] + (zr ? k->f[F_ZR][i] : 0.0);
 }
 
-#ifndef FLATMPC_RS_FIXED_HOLD
+#ifndef RS_NO_RESIDUAL
 /* Whether the inputs the plan asks for (Ustage, stage-major) are within u_lo..u_hi widened by one span on each side
  * (prediction.PLAN_BEYOND_LIMITS): along a plan far beyond the limits the plant's sample measures the plan's
  * infeasibility, not the model's error, and the residual is left out (prediction._plan_within_limits). A NaN input
@@ -268,6 +278,37 @@ static void rs_start(flatmpc_rows_step_t* k) {
   }
 }
 
+/* |K - old| of one stage (nu x nx) relative to the largest entry of each column of old (RunningPrediction.moved) */
+static double rs_moved(flatmpc_rows_step_t* k, const double* K, const double* old, int stages, int shift) {
+  int i, a, j, nx = RS_NX(k), nu = RS_NU(k);
+  double worst = 0.0, mref = 0.0;
+  for (j = 0; j < nx; j++) {
+    double r = 0.0;
+    for (i = 0; i < stages; i++) {
+      int src = shift && i + 1 < stages ? i + 1 : (shift ? stages - 1 : i);
+      for (a = 0; a < nu; a++) {
+        double v = fabs(old[((long)src * nu + a) * nx + j]);
+        if (v > r) r = v;
+      }
+    }
+    k->ref[j] = r;
+  }
+  for (j = 0; j < nx; j++) if (k->ref[j] > mref) mref = k->ref[j];
+  for (j = 0; j < nx; j++) {
+    double floor_ = 1e-12 * mref + 1e-300;
+    if (k->ref[j] < floor_) k->ref[j] = floor_;
+  }
+  for (i = 0; i < stages; i++) {
+    int src = shift && i + 1 < stages ? i + 1 : (shift ? stages - 1 : i);
+    for (a = 0; a < nu; a++)
+      for (j = 0; j < nx; j++) {
+        double d = fabs(K[((long)i * nu + a) * nx + j] - old[((long)src * nu + a) * nx + j]) / k->ref[j];
+        if (d > worst) worst = d;
+      }
+  }
+  return worst;
+}
+
 #ifdef FLATMPC_RS_FIXED_HOLD
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   double t0 = rs_now();
@@ -276,12 +317,44 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   k->f[F_PROF][0] = rs_now() - t0;
   return FLATMPC_ROWS_CONTINUE;
 }
+#elif defined(FLATMPC_RS_STATE_HOLD)
+int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
+  int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, finite = 1;
+  const double* S = k->f[F_S];
+  double *K = k->f[F_KC], t0 = rs_now();
+  rs_start(k);
+  drift_pd(k); /* the hold in use's drift of [dbar; preview] */
+  /* the feedback's Jacobians at x and the last applied u: Jx (nu, nx), Jd (nu, nb) column-major */
+  k->arg[0] = k->f[F_X];
+  k->arg[1] = k->f[F_ULAST];
+  k->arg[2] = k->f[F_DBAR];
+  k->arg[3] = k->p;
+  k->res[0] = k->Jxc;
+  k->res[1] = k->Jdc;
+  flatmpc_step_holdjac(k->arg, k->res, k->iw, k->w, 0);
+  for (a = 0; a < nu; a++) { /* K = Jx S, and Jx, Jd row-major for the caller (stage 0) */
+    for (j = 0; j < nx; j++) {
+      double s = 0.0;
+      for (b = 0; b < nx; b++) s += k->Jxc[(long)b * nu + a] * S[b * nx + j];
+      K[(long)a * nx + j] = s;
+      k->f[F_JX][(long)a * nx + j] = k->Jxc[(long)j * nu + a];
+      finite &= (s - s == 0.0);
+    }
+    for (j = 0; j < nb; j++) k->f[F_JD][(long)a * nb + j] = k->Jdc[(long)j * nu + a];
+  }
+  k->f[F_PROF][0] = rs_now() - t0;
+  if (!finite) return FLATMPC_ROWS_CONTINUE; /* a singular point: the prediction in use kept */
+  if (rs_moved(k, K, k->f[F_HOLDK], 1, 0) <= k->tol) return FLATMPC_ROWS_CONTINUE;
+  for (i = 1; i < Np; i++) /* the one feedback at every stage */
+    memcpy(K + (long)i * nu * nx, K, sizeof(double) * nu * nx);
+  return FLATMPC_ROWS_NEED_HOLD;
+}
 #else
 int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   int i, a, b, j, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np, NU = k->NU, finite = 1;
   const double *x = k->f[F_X], *dbar = k->f[F_DBAR], *S = k->f[F_S], *Dr = k->f[F_DR];
   double *z = k->f[F_Z], *K = k->f[F_KC], *old = k->f[F_HOLDK];
-  double worst = 0.0, t0 = rs_now();
+  double t0 = rs_now();
   rs_start(k);
   /* Z = Phi z + Psi Vp (+ the drift), the stage starts X and dbar over the horizon */
   mv(k->f[F_PHI], z, k->Zm, Np * nx, nx, 0);
@@ -323,35 +396,8 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
     }
   k->f[F_PROF][0] = rs_now() - t0;
   if (!finite) return FLATMPC_ROWS_CONTINUE;
-  /* moved: |K - old| relative to the largest entry of each column of old (the last step's, shifted) */
-  for (j = 0; j < nx; j++) {
-    double r = 0.0;
-    for (i = 0; i < Np; i++) {
-      int src = i + 1 < Np ? i + 1 : Np - 1;
-      for (a = 0; a < nu; a++) {
-        double v = fabs(old[((long)src * nu + a) * nx + j]);
-        if (v > r) r = v;
-      }
-    }
-    k->ref[j] = r;
-  }
-  {
-    double mref = 0.0;
-    for (j = 0; j < nx; j++) if (k->ref[j] > mref) mref = k->ref[j];
-    for (j = 0; j < nx; j++) {
-      double floor_ = 1e-12 * mref + 1e-300;
-      if (k->ref[j] < floor_) k->ref[j] = floor_;
-    }
-  }
-  for (i = 0; i < Np; i++) {
-    int src = i + 1 < Np ? i + 1 : Np - 1;
-    for (a = 0; a < nu; a++)
-      for (j = 0; j < nx; j++) {
-        double d = fabs(K[((long)i * nu + a) * nx + j] - old[((long)src * nu + a) * nx + j]) / k->ref[j];
-        if (d > worst) worst = d;
-      }
-  }
-  return worst > k->tol ? FLATMPC_ROWS_NEED_HOLD : FLATMPC_ROWS_CONTINUE;
+  /* moved: against the last step's K, shifted by a stage */
+  return rs_moved(k, K, old, Np, 1) > k->tol ? FLATMPC_ROWS_NEED_HOLD : FLATMPC_ROWS_CONTINUE;
 }
 #endif
 
@@ -370,7 +416,7 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
                           k->f[F_REF], k->f[F_REF] + (long)Np * nx, k->ry, k->f[F_GREF]);
     k->f[F_REFF][1] = 0.0;
   }
-#ifndef FLATMPC_RS_FIXED_HOLD
+#ifndef RS_NO_RESIDUAL
   if (k->resid) { /* the residual along the plan, every step, where the plant can follow the plan */
     if (plan_within_limits(k) &&
         flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
@@ -478,8 +524,13 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
 int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k) {
   int i, a, j, b, sq = 0, nx = RS_NX(k), nu = RS_NU(k), nb = RS_NB(k), Np = k->Np;
   const double *Jx = k->f[F_JX], *Jd = k->f[F_JD], *Dr = k->f[F_DR];
+#ifdef FLATMPC_RS_STATE_HOLD
+  const int stages = 1; /* one feedback for the horizon */
+#else
+  const int stages = Np;
+#endif
   /* Kd_i = Jx_i Dr + Jd_i (hold.feedback_at) */
-  for (i = 0; i < Np; i++)
+  for (i = 0; i < stages; i++)
     for (a = 0; a < nu; a++)
       for (j = 0; j < nb; j++) {
         const long r = (long)i * nu + a;
@@ -487,7 +538,11 @@ int flatmpc_rows_step_recondense(flatmpc_rows_step_t* k) {
         for (b = 0; b < nx; b++) s += Jx[r * nx + b] * Dr[(long)b * nb + j];
         k->Kd[r * nb + j] = s + Jd[r * nb + j];
       }
+#ifdef FLATMPC_RS_STATE_HOLD
+  if (!flatmpc_condense_hold_once(k->cond, k->f[F_KC], k->Kd, k->Adn, k->Bdn, k->E1n, k->E2n, &sq)) {
+#else
   if (!flatmpc_condense_hold(k->cond, k->f[F_KC], k->Kd, k->Adn, k->Bdn, k->E1n, k->E2n, &sq)) {
+#endif
     k->f[F_INFO][3] = sq;
     return 0;
   }

@@ -14,7 +14,12 @@
  * Built with FLATMPC_RS_FIXED_HOLD defined (a constant within-sample feedback: a linear plant), the stage hold
  * stays the one written into the fields: _begin computes z, the shifted plan and the drift only and never
  * returns FLATMPC_ROWS_NEED_HOLD, there is no residual (res NULL; flatmpc_residual.c is not part of the unit),
- * tol is not read, and the unit needs no flatmpc_step_holdjac. */
+ * tol is not read, and the unit needs no flatmpc_step_holdjac.
+ *
+ * Built with FLATMPC_RS_STATE_HOLD defined (hold_update_along="state"): one feedback for the horizon, at x and
+ * the last applied u (field u_last, written by the caller before each step; 0 before the first), compared with
+ * the one in use and, when it moved, discretized once and held at every stage; no residual (res NULL;
+ * flatmpc_residual.c is not part of the unit); flatmpc_step_holdjac is (x, u, dbar, p) -> (Jx, Jd). */
 #ifndef FLATMPC_ROWS_STEP_H
 #define FLATMPC_ROWS_STEP_H
 

@@ -14,7 +14,13 @@ rows, QP, re-linearization, plan and u; the controller's ``n_hold_updates`` coun
 and its ``Hs`` is the C state's. A failed QP goes back to the controller's recovery and fallback
 (:mod:`.apply`) with the C step's QP (``step_qp()``, a :class:`~.recovery.StepQP`). Supported: linear
 state maps with input limits (and soft or hard state rows), the hold re-discretized along the plan with the
-residual, the preview model, a reference or none, DAQP, an input map that can be generated to C.
+residual and the preview model, or at the measured state (below), a reference or none, DAQP, an input map that
+can be generated to C.
+
+``hold_update_along="state"`` (``hold_along(controller)``): the kernel built ``along="state"``
+(:mod:`flatmpc.cgen.rows_step`): K at x and the last applied u (the controller's ``u_out``, written into the C
+state's ``u_last`` before each step, 0 before the first, as the Python step's ``update_at_state``), discretized
+once and held at every stage when it moved; no residual; either disturbance model.
 
 A constant within-sample feedback (a linear plant under input limits: ``fixed_hold(controller)``): the Python
 step keeps its constructed stage hold and adds no residual (whatever ``prediction_hold``,
@@ -46,7 +52,7 @@ from flatmpc.controllers.mpc_df.hold import _window_weights
 from flatmpc.controllers.mpc_df.problem import cost_disturbance_map, feedback_varies
 from flatmpc.controllers.mpc_df.recovery import StepQP
 
-__all__ = ["RowsEngine", "condense_constants", "fixed_hold", "rows_step_unsupported", "step_functions"]
+__all__ = ["RowsEngine", "condense_constants", "fixed_hold", "hold_along", "rows_step_unsupported", "step_functions"]
 
 
 def rows_step_unsupported(c: Any) -> str | None:
@@ -85,8 +91,8 @@ def _hold_unsupported(c: Any) -> str | None:
                 "hold_update_along='plan')")
     if o.hold_update_tol is None:
         return "the hold not re-discretized along the plan: hold_update_tol=None (set hold_update_tol=0.05)"
-    if o.hold_update_along != "plan":
-        return f"the hold not re-discretized along the plan: hold_update_along={o.hold_update_along!r} (set 'plan')"
+    if o.hold_update_along == "state":
+        return None if c.pred.hold_jac is not None else "the feedback's Jacobian at the measured state not built"
     if c.n_dbar and not c.preview_model:
         return (f"disturbance_model={o.disturbance_model!r} (the C step with rows needs the disturbance over the "
                 "horizon for the plant's sample along the plan: disturbance_model='preview')")
@@ -96,12 +102,20 @@ def _hold_unsupported(c: Any) -> str | None:
     return None
 
 
+def hold_along(c: Any) -> str:
+    """Where the C step with rows evaluates a varying feedback (:data:`~flatmpc.cgen.rows_step.ALONG`): the
+    controller's ``hold_update_along``."""
+    return "state" if not fixed_hold(c) and c.options.hold_update_along == "state" else "plan"
+
+
 def step_functions(c: Any) -> dict[str, ca.Function]:
     """The generated Functions of the C step with rows by role (:class:`~flatmpc.cgen.rows_step.CompiledRowsStep`):
     the input map with its screen and its linearization, and, for a feedback that varies, its Jacobians along
-    the plan and the plant's sample."""
+    the plan and the plant's sample, or its Jacobians at one point (``hold_update_along="state"``)."""
     f = {"umap": _input_map_screened(c), "alpha": c.rows.alpha.function}
-    if not fixed_hold(c):
+    if hold_along(c) == "state":
+        f.update(holdjac=c.pred.hold_jac.function)
+    elif not fixed_hold(c):
         f.update(holdjac=c.pred.hold_plan.function, sample=c.pred.sample.function)
     return f
 
@@ -168,14 +182,16 @@ class RowsEngine:
                  "u_max": rl.row_u_max, "Dv": c.Dv,
                  "fscale": rl.force_scale, "p": c.p, "relin_tol": o.relinearize_tol, "primal_tol": s.eps_abs,
                  "iter_limit": s.max_iter, "x_lo": c._x_lo, "x_hi": c._x_hi}
-        residual = None if fixed else {
+        along = hold_along(c)
+        residual = None if fixed or along == "state" else {
             "nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "nd": c.system.nd, "Np": c.Np,
             "hermite_orders": c.pred.d_orders if c.pred.hermite else 0, "Ts": o.Ts, "M": c.M,
             "N": c.N.reshape(c.nx, c.n_dbar), "z0": c.z_offset, "W1": W1, "W2": W2, "p": c.p}
         n_more = 0 if rl.exact else o.relinearize_iter - 1
         self.k = CompiledRowsStep(step_functions(c), c.nx, c.nu, c.n_dbar, c.system.n_p, c.Np, nc, rl.n_limit_stages,
                                   n_more,
-                                  None if fixed else o.hold_update_tol, c.p, force, residual, condense_constants(c))
+                                  None if fixed else o.hold_update_tol, c.p, force, residual, condense_constants(c),
+                                  along=along)
         f = self.k.fields
         self.c = c
         self.library = self.k.library
@@ -190,6 +206,8 @@ class RowsEngine:
         else:
             f["u_lo"][:], f["u_hi"][:] = -np.inf, np.inf
         self.flags = f["flags"]
+        self._u_last = f["u_last"] if along == "state" else None
+        """The kernel's last applied u, written before each step (``hold_update_along="state"``), else None."""
         self.last_flag, self.last_solves = 1, 0
         f["M"][:] = c.M.reshape(-1)
         f["N"][:] = c.N.reshape(-1)
@@ -220,7 +238,7 @@ class RowsEngine:
              "Gds": t.Gds if pv else np.zeros((c.NU, c.n_dbar)), "g0s": t.g0s,
              "Gr": c.pred.Gr if c.pred.residual else np.zeros((c.NU, Np * c.nx)), "W3": c.hess.W,
              "Ad": _stack(hold.Ad, Np), "Bd": _stack(hold.Bd, Np), "E1": E[:, 0], "E2": E[:, 1],
-             "holdK": c.pred.hold_K if c.pred.hold_jac is not None else np.broadcast_to(hold.K, (Np, *hold.K.shape)),
+             "holdK": _stack(c.pred.hold_K if c.pred.hold_jac is not None else hold.K, Np),
              "Hs": c.Hs}
         if nr:
             r = c.rows
@@ -265,6 +283,11 @@ class RowsEngine:
         along the plan and the rows' linearization then start from, as the Python step's shifted plan does."""
         c = self.c
         self.flags[0] = 1.0 if c.state.have_plan else 0.0
+        if self._u_last is not None:  # K at x and the last applied u (none yet: 0, as the Python step)
+            if c.state.k:
+                np.copyto(self._u_last, c.state.u_out)
+            else:
+                self._u_last[:] = 0.0
         if self._ref_live:
             if c._tracker.update(t):
                 np.copyto(self._ref_field, c._tracker.buf)

@@ -30,6 +30,7 @@ from flatmpc.controllers.mpc_df.c_engine_rows import (
     condense_constants,
     drift_windows,
     fixed_hold,
+    hold_along,
     rows_step_unsupported,
     step_functions,
 )
@@ -164,8 +165,8 @@ def extract_rows(controller: Any) -> RowsExportData:
         raise ConfigurationError(
             f"flatmpc export: {c.name} has QP rows (input limits or state constraints) and {why}; the exported C "
             "step with rows takes linear state maps with input limits, the hold re-discretized along the plan with "
-            "the residual (or a constant within-sample feedback: a linear plant), the preview disturbance model and "
-            f"DAQP. {_what_to_do(why)}"
+            "the residual and the preview disturbance model, or at the measured state, or a constant within-sample "
+            f"feedback (a linear plant), and DAQP. {_what_to_do(why)}"
         )
     o, s = c.options, c.options.qp_settings()
     rl = c.rows.layout
@@ -174,13 +175,14 @@ def extract_rows(controller: Any) -> RowsExportData:
     W1, W2 = drift_windows(c)
     P = c._qp_problem0
     fixed = fixed_hold(c)
+    at_state = hold_along(c) == "state"
     functions = step_functions(c)
     sizes = {"nx": c.nx, "nu": c.nu, "n_dbar": c.n_dbar, "n_p": int(np.asarray(c.p).size), "Np": c.Np,
              "nc": int(rl.a.shape[0]), "n_stages": int(rl.n_limit_stages),
              "n_more": 0 if rl.exact else o.relinearize_iter - 1,
              "has_drift": int(c.terms.Pd is not None), "nd": int(c.system.nd),
-             "hermite_orders": int(c.pred.d_orders if not fixed and c.pred.hermite else 0), "m": int(soft.size),
-             "fixed_hold": int(fixed),
+             "hermite_orders": int(c.pred.d_orders if not (fixed or at_state) and c.pred.hermite else 0),
+             "m": int(soft.size), "fixed_hold": int(fixed), "state_hold": int(at_state),
              "n_soft": int(np.count_nonzero(soft)), "iter_limit": int(s.max_iter),
              "rec_iter_limit": int(s.max_iter) * RECOVERY_ITER_FACTOR,
              "n_ref": int(c.Np * c.nx + c.NU) if reference_moves(c) else 0}

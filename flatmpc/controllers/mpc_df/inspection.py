@@ -127,6 +127,8 @@ def describe(ctrl: MPCDFController) -> str:
     if ctrl._engine is not None and ctrl._engine.rows:
         hold = ("the constructed stage hold (a constant within-sample feedback: nothing to re-discretize, no "
                 "residual), " if ctrl._engine.k.fixed_hold else
+                "the feedback at the measured state, the re-discretization and re-condensing when it moved, "
+                if ctrl._engine.k.along == "state" else
                 "the feedback along the plan, the re-discretization and re-condensing when it moved, residual, ")
         lines.append(f"step: one C call with QP rows (engine 'c', {ctrl._engine.library}): flat coordinates, "
                      + hold + "gradient, state and actuator rows, DAQP with its re-linearization, input map; "
