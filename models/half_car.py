@@ -180,9 +180,10 @@ def scenario() -> Scenario:
         controller_options={
             # K evaluated at the measured state (one K per horizon): measured on this scenario with the linear
             # state map, J 3054 with 2 + 4 samples at most 2e-9 m beyond the travel limits; along the plan
-            # J 3196-3199, 7 + 4 samples at most 2e-10 m. The choice is J against speed: along the plan the
-            # step runs in C (flatmpc bench, 2026-12-24, load ~3: 91 us median against 536 us for this Python
-            # step; NMPC-IPOPT 47 ms, J 3247); --set hold_update_along=plan chooses it
+            # J 3196-3199, 7 + 4 samples at most 2e-10 m (--set hold_update_along=plan chooses it). Both run
+            # as one C call per step; at Np = 40 (flatmpc bench, 2026-12-25): 208 us median, max 1.18 ms,
+            # J 2241.3 at the state, 270 us, max 1.34 ms, J 2238.0 along the plan (mpc-df-preview); NMPC-IPOPT
+            # 24 ms, J 2238.5
             "mpc-df": {"disturbance_model": "preview", "solver": "daqp", "hold_update_along": "state"},
             "mpc-df-preview": {"solver": "daqp"},
         },
