@@ -358,7 +358,10 @@ def _state_map(
                 "dbar, not x = S z + Dr dbar + x0, so MPC-DF treats it as a nonlinear state map.")
         return "affine", from_flat, None, note, True
     lo, hi, nom = _box(system.state_names, ranges)
-    inv = solve_equations(z_expr - z_sym, x, [z_sym, dbar, p], ["z", "dbar", "p"], lo, hi, nom, name, "x")
+    d_c = _box(dbar_names, ranges)[2]
+    z_c = np.asarray(ca.Function("z_c", [x, dbar, p], [z_expr])(nom, d_c, system.p_default), dtype=float)
+    inv = solve_equations(z_expr - z_sym, x, [z_sym, dbar, p], ["z", "dbar", "p"], lo, hi, nom, name, "x",
+                          arg_values=[z_c, d_c, system.p_default])
     note = f"{inv.method} of to_flat(x, dbar, p) = z; NaN where it finds no solution."
     return "nonlinear", inv.function, None, note, inv.explicit
 
@@ -381,5 +384,8 @@ def _input_map(
                 "centre u_c.")
         return "affine", fun, note, True
     lo, hi, nom = _box(system.input_names, ranges)
-    inv = solve_equations(v_expr - v_sym, u, [x, v_sym, dbar, p], ["x", "v", "dbar", "p"], lo, hi, nom, name, "u")
+    x_c, d_c = _box(system.state_names, ranges)[2], _box(dbar_names, ranges)[2]
+    v_c = np.asarray(ca.Function("v_c", [x, u, dbar, p], [v_expr])(x_c, nom, d_c, system.p_default), dtype=float)
+    inv = solve_equations(v_expr - v_sym, u, [x, v_sym, dbar, p], ["x", "v", "dbar", "p"], lo, hi, nom, name, "u",
+                          arg_values=[x_c, v_c, d_c, system.p_default])
     return "nonlinear", inv.function, f"{inv.method} of flat_input(x, u, dbar, p) = v; NaN where none.", inv.explicit

@@ -59,7 +59,7 @@ import numpy as np
 
 from flatmpc.errors import NotFlatError
 
-__all__ = ["REACH_WIDENINGS", "Inverse", "solve_beyond_reach", "solve_equations"]
+__all__ = ["REACH_WIDENINGS", "TEAR_TOL", "Inverse", "solve_beyond_reach", "solve_equations"]
 
 _SCALAR_ITERATIONS = 48
 REACH_WIDENINGS = 7
@@ -81,6 +81,12 @@ converging point stops early, so it costs only where the stages before left the 
 _RESIDUAL_TOL = 1e-8
 _SEED_INSETS = (1.0 / 64.0, 1.0 / 4096.0)  # of the box widths, from a corner
 _STEP_TOL = 1e-12  # relative: a Newton step this small from a point means the point is the root
+TEAR_TOL = 1e-3
+"""The least share of an equation's sensitivity over the box (``|dR_i/dw_m| width_m``, the largest over the
+block's unknowns m) that its torn unknown must carry at every point checked: a tear below it would amplify the
+rounding of the rest by more than ``1 / TEAR_TOL`` (two junctions' collector currents Is exp(V1 / VT) + gm V2,
+torn for V2 through gm: 4.5e-6, the remaining scalar equation steeper than double precision resolves)."""
+_TEAR_POINTS = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,14 +220,42 @@ def _linear_solution(R: ca.SX, wb: ca.SX, w0: np.ndarray) -> ca.SX:
     return w0 - (R0 / J0 if wb.numel() == 1 else ca.solve(J0, R0))
 
 
+def _tear_points(lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    """The unknowns' values (n_points, n) where the tears' conditioning is checked: the nominal point and
+    fixed random points of the box (the same on every build)."""
+    rng = np.random.default_rng(7)
+    lo_f = np.where(np.isfinite(lo), lo, nominal - 1.0)
+    hi_f = np.where(np.isfinite(hi), hi, nominal + 1.0)
+    return np.vstack([nominal, lo_f + (hi_f - lo_f) * rng.random((_TEAR_POINTS, lo.size))])
+
+
+def _well_conditioned_tear(Ji: ca.SX, k: int, w: ca.SX, par: ca.SX | None, par_value: np.ndarray | None,
+                           points: np.ndarray, width: np.ndarray) -> bool:
+    """Whether equation i's row of the block Jacobian ``Ji`` (1, nb) gives its unknown k at least
+    :data:`TEAR_TOL` of the row's scaled sensitivity at every point checked (True where it cannot be
+    evaluated: no parameter values given, or not finite there)."""
+    if par is None or par_value is None:
+        return True
+    f = ca.Function("tear_row", [w, par], [Ji])
+    rows = np.asarray(f.map(points.shape[0])(points.T, np.tile(par_value.reshape(-1, 1), points.shape[0])))
+    scaled = np.abs(rows.reshape(width.size, -1, order="F")) * width[:, None] if rows.size else rows
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = scaled[k] / np.max(scaled, axis=0)
+    share = share[np.isfinite(share)]
+    return bool(share.size == 0 or np.min(share) >= TEAR_TOL)
+
+
 def _tear(
     R: ca.SX, idx: list[int], w: ca.SX, free: list[ca.SX], lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray,
-    notes: list[str],
+    notes: list[str], par_value: np.ndarray | None = None,
 ) -> dict[int, ca.SX] | None:
     """Solutions of the block ``R(w[idx]) = 0`` as SX, eliminating unknowns that enter an equation linearly.
 
     An equation linear in one unknown with a coefficient free of the block's unknowns gives that
-    unknown in terms of the others; substituted into the rest, the block shrinks by one. A block
+    unknown in terms of the others; substituted into the rest, the block shrinks by one. Such a tear is
+    taken only where that unknown carries at least :data:`TEAR_TOL` of the equation's sensitivity over
+    the box (scaled by the unknowns' widths, checked at the nominal point and fixed random points with the
+    parameters ``par_value``, the values of ``free[1]``; None: not checked). A block
     linear in all its unknowns is solved at once; one unknown left, by the bracketed Newton. None
     when neither applies (the block then needs a Newton rootfinder).
     """
@@ -243,12 +277,17 @@ def _tear(
             if ca.simplify(c).is_zero() or ca.depends_on(c, wb):
                 continue
             pairs.append((0 if c.is_constant() or not ca.depends_on(c, w) else 1, i, k))
+    par = free[1] if len(free) > 1 else None
+    points = _tear_points(lo, hi, nominal) if pairs and par_value is not None else None
+    width = np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)[idx]
     for _, i, k in sorted(pairs):
+        if points is not None and not _well_conditioned_tear(J[i, :], k, w, par, par_value, points, width):
+            continue
         j = idx[k]
         expr = _linear_solution(R[i], w[j], nominal[[j]])  # w_j in terms of the block's other unknowns
         rest = [r for r in range(R.numel()) if r != i]
         R_rest = ca.substitute(R[rest], w[j], expr)
-        sub = _tear(R_rest, [m for m in idx if m != j], w, free, lo, hi, nominal, notes)
+        sub = _tear(R_rest, [m for m in idx if m != j], w, free, lo, hi, nominal, notes, par_value)
         if sub is None:
             return None
         others = [m for m in idx if m != j]
@@ -337,8 +376,10 @@ def solve_equations(
     nominal: np.ndarray,
     name: str,
     out_name: str,
+    arg_values: list[np.ndarray] | None = None,
 ) -> Inverse:
-    """Solve ``residual(w, args) = 0`` for w (module docstring)."""
+    """Solve ``residual(w, args) = 0`` for w (module docstring); ``arg_values`` (typical values of ``args``, in
+    order) let the tears be checked for their conditioning (:data:`TEAR_TOL`; None: every tear taken)."""
     n = w.numel()
     par = ca.vertcat(*[ca.vec(a) for a in args]) if args else ca.SX(0, 1)
     plan = _blocks(ca.jacobian(residual, w).sparsity(), n)
@@ -352,9 +393,11 @@ def solve_equations(
             "candidate)."
         )
     notes: list[str] = []
+    par_value = (np.concatenate([np.asarray(a, dtype=float).reshape(-1, order="F") for a in arg_values])
+                 if arg_values is not None else None)
     steps: list[tuple[list[int], ca.Function]] = []
     for b, (eqs, unk) in enumerate(plan):
-        sols = _tear(residual[eqs], unk, w, [w, par], lo, hi, nominal, notes)
+        sols = _tear(residual[eqs], unk, w, [w, par], lo, hi, nominal, notes, par_value)
         if sols is None:
             steps.append((unk, _newton_block(residual, eqs, unk, w, par, lo, hi, nominal, f"{name}{b}")))
             notes.append(f"Newton homotopy ({', '.join(str(w[j]) for j in unk)})")
