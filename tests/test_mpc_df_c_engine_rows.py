@@ -70,6 +70,7 @@ def _no_python_condensing(c: object) -> None:
     pytest.param("half_car", None, {"Np": 40, "hold_update_along": "plan"}, 20, marks=pytest.mark.slow),
     # one feedback for the horizon at x and the last u (hold_update_along="state"): its own kernel
     ("quarter_car", "highway_bump", {"hold_update_along": "state"}, 20),
+    ("quarter_car", "highway_bump", {"hold_update_along": "state", "disturbance_model": "paper"}, 20),
     (str(HERE / "models_rows" / "drag_cart.py"), None, {"hold_update_along": "state"}, 40),
     (STROKE, None, {"hold_update_along": "state", **HARD_STROKE}, 30),
     pytest.param("half_car", None, {"Np": 40}, 60, marks=pytest.mark.slow),  # the scenario's own: "state"
