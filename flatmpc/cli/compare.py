@@ -179,8 +179,9 @@ def run(args: argparse.Namespace) -> int:
         elif (rep := replaced_input_warning(r.name, r.result.events, r.result.n_steps)) is not None:
             print(f"warning: {rep}", file=sys.stderr)
             replaced.append(r.name)
-        if not r.diverged and (lost := region_warning(r.name, system, r.result.x,
-                                                      r.result.metadata.get("controller_terminal_cost"))) is not None:
+        meta = r.result.metadata
+        if not r.diverged and (lost := region_warning(r.name, system, r.result.x, meta.get("controller_terminal_cost"),
+                                                      meta.get("controller_terminal_option"))) is not None:
             print(f"warning: {lost}", file=sys.stderr)  # the same rule as simulate's
             left.append(r.name)
     inputs = set(system.input_names) if system is not None else set()

@@ -275,8 +275,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     from flatmpc.controllers.registry import region_warning
 
-    lost = region_warning(controller.name, loaded.system, result.x,
-                          result.metadata.get("controller_terminal_cost"))
+    lost = region_warning(controller.name, loaded.system, result.x, result.metadata.get("controller_terminal_cost"),
+                          result.metadata.get("controller_terminal_option"))
     if lost is not None:
         print(f"flatmpc simulate: error: {lost}. The run is reported and saved, but it failed.", file=sys.stderr)
         return 1

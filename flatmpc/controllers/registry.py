@@ -164,7 +164,8 @@ def region_exit(system: Any, x: Any) -> tuple[str, float, float, float, str] | N
     return None if worst is None else worst[1:]
 
 
-def region_warning(name: str, system: Any, x: Any, terminal_cost: str | None = None) -> str | None:
+def region_warning(name: str, system: Any, x: Any, terminal_cost: str | None = None,
+                   terminal_option: str | None = None) -> str | None:
     """A one-line message when a closed loop's state left its declared range by more than the range's width.
 
     The ranges (``Signal.range``) are the box on which the flatness maps are verified and in which
@@ -184,13 +185,16 @@ def region_warning(name: str, system: Any, x: Any, terminal_cost: str | None = N
         The terminal weight the controller's horizon ends with (an MPC-DF result's
         ``metadata["controller_terminal_cost"]``); ``"none"`` adds what to try, as
         docs/define_your_own_system.md measures it: a short horizon without one need not stabilize.
+    terminal_option : str, optional
+        The controller's own option that adds a terminal weight, as the hint names it (a result's
+        ``metadata["controller_terminal_option"]``); None: MPC-DF's ``terminal_cost='dare'``.
     """
     out = region_exit(system, x)
     if out is None:
         return None
     nm, val, lo, hi, unit = out
+    option = terminal_option or "terminal_cost='dare' (the unconstrained infinite-horizon cost-to-go)"
     hint = ("; its horizon ends without a terminal cost, and a short horizon need not stabilize a lightly damped or "
-            "unstable system: try terminal_cost='dare' (the unconstrained infinite-horizon cost-to-go) or a longer Np"
-            if terminal_cost == "none" else "")
+            f"unstable system: try {option} or a longer Np" if terminal_cost == "none" else "")
     return (f"{name}: the closed loop left the operating region: {nm} reached {val:.4g} {unit}, more than one range "
             f"width outside its range [{lo:.4g}, {hi:.4g}] {unit} (where the maps are verified){hint}")

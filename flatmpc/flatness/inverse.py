@@ -424,8 +424,10 @@ def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, db
     """A u with ``flat_input(x, u) = v`` outside the inverse's reach, or None: for error messages (numpy, slow).
 
     One input: a bracket grown from the range by factors of two (to 2^60 of its width) on each side,
-    then bisection. More inputs: Newton on ``flat_input`` from the range's middle with a finite-difference
-    Jacobian, accepted when the residual is below 1e-8 relative to v. Neither searches the range itself.
+    then bisection; where the residual does not change sign over a bracket, the smallest |residual| on it
+    (:func:`_touching_root`: a root of even multiplicity, such as P = V^2 / R at rest, V = 0), accepted
+    when below 1e-8 relative to v. More inputs: Newton on ``flat_input`` from the range's middle with a
+    finite-difference Jacobian, accepted at the same residual. Neither searches the range itself.
     """
     def g(u: np.ndarray) -> np.ndarray:
         with np.errstate(all="ignore"):
@@ -433,11 +435,13 @@ def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, db
 
     width = np.where(np.isfinite(hi - lo) & (hi > lo), hi - lo, 1.0)
     mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+    scale = 1e-8 * (1.0 + float(np.max(np.abs(v))))
     if v.size == 1:
         for side in (1.0, -1.0):
             a = np.array([hi[0] if side > 0 else lo[0]])
             a = mid if not np.isfinite(a[0]) else a
             ga = g(a)[0]
+            start = float(a[0])
             for k in range(1, 61):
                 b = a + side * (2.0**k) * width
                 gb = g(b)[0]
@@ -450,9 +454,11 @@ def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, db
                         else:
                             b = m
                     return 0.5 * (a + b)
+                touch = _touching_root(lambda t: g(np.array([t]))[0], start, float(b[0]), scale)
+                if touch is not None:
+                    return np.array([touch])
         return None
     u = mid.astype(float).copy()
-    scale = 1e-8 * (1.0 + float(np.max(np.abs(v))))
     for _ in range(60):
         r = g(u)
         if not np.all(np.isfinite(r)):
@@ -466,3 +472,32 @@ def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, db
         except np.linalg.LinAlgError:
             return None
     return None
+
+
+def _touching_root(g: object, a: float, b: float, tol: float, n: int = 32) -> float | None:
+    """A point of [a, b] (excluding a) where |g| <= tol, g a scalar function without a sign change there: the
+    smallest |g| of n + 1 even samples, refined by golden-section search between its neighbours; None when
+    that minimum is above tol (or nowhere finite)."""
+    ts = np.linspace(a, b, n + 1)[1:]
+    vals = np.array([abs(g(t)) for t in ts])  # type: ignore[operator]
+    vals = np.where(np.isfinite(vals), vals, np.inf)
+    i = int(np.argmin(vals))
+    if not np.isfinite(vals[i]):
+        return None
+    lo_t, hi_t = (ts[i - 1] if i else a), (ts[i + 1] if i + 1 < ts.size else b)
+    lo_t, hi_t = min(lo_t, hi_t), max(lo_t, hi_t)
+    r = 0.5 * (np.sqrt(5.0) - 1.0)
+    c, d = hi_t - r * (hi_t - lo_t), lo_t + r * (hi_t - lo_t)
+    fc, fd = abs(g(c)), abs(g(d))  # type: ignore[operator]
+    for _ in range(120):
+        if not fc > fd:  # also a NaN at d: keep the c side
+            hi_t, d, fd = d, c, fc
+            c = hi_t - r * (hi_t - lo_t)
+            fc = abs(g(c))  # type: ignore[operator]
+        else:
+            lo_t, c, fc = c, d, fd
+            d = lo_t + r * (hi_t - lo_t)
+            fd = abs(g(d))  # type: ignore[operator]
+    best, fbest = min(((t, f) for t, f in ((c, fc), (d, fd), (ts[i], vals[i])) if np.isfinite(f)),
+                      key=lambda tf: tf[1], default=(None, np.inf))
+    return float(best) if best is not None and fbest <= tol else None

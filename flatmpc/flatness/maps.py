@@ -389,47 +389,14 @@ class FlatnessMaps:
             return u
         point = self._names_point(self.system.state_names + self.v_names + self.dbar_names, xv, vv, dv)
         where = ", ".join(f"{k} = {val:.6g}" for k, val in point.items())
-        why, what = self._no_input_reason(xv, vv, dv, pv)
+        from flatmpc.flatness.no_input import no_input_reason
+
+        why, what = no_input_reason(self, xv, vv, dv, pv)
         raise FlatnessDomainError(
             f"input_map: no finite input of {self.system.name!r} gives {where}: {why}. {what}",
             point=point,
             map_name="input_map",
         )
-
-    def _no_input_reason(self, x: np.ndarray, v: np.ndarray, dbar: np.ndarray, p: np.ndarray) -> tuple[str, str]:
-        """Why the input map returned no finite u at (x, v), and what to do: a u outside the inverse's reach
-        (:func:`~flatmpc.flatness.inverse.solve_beyond_reach`, on this error path alone), or a decoupling
-        singular at the middle of the inputs' range."""
-        from flatmpc.flatness.inverse import REACH_WIDENINGS, solve_beyond_reach
-
-        lo = np.array([s.range[0] for s in self.system.inputs], dtype=float)
-        hi = np.array([s.range[1] for s in self.system.inputs], dtype=float)
-        names = self.system.input_names
-        u_far = solve_beyond_reach(self.flat_input, x, v, dbar, p, lo, hi)
-        if u_far is not None:
-            would = ", ".join(f"{n} = {val:.6g}" for n, val in zip(names, u_far.tolist(), strict=True))
-            rng = ", ".join(f"{n} in {a:g} .. {b:g}" for n, a, b in zip(names, lo.tolist(), hi.tolist(), strict=True))
-            return (f"the inverse found no u within 2^{REACH_WIDENINGS} x the range ({rng}) around it (u would be "
-                    f"{would})", "Expected a v that an input near its declared range gives; ask for less (a v "
-                    "bound, an input limit) or widen the input's range and derive again.")
-        why = "the inverse found no solution"
-        if self.decoupling is not None:
-            u_mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
-            B = np.asarray(self.decoupling(x, u_mid, dbar, p), dtype=float).reshape(self.system.nu, -1)
-            smin = float(np.linalg.svd(B, compute_uv=False)[-1]) if np.all(np.isfinite(B)) else float("nan")
-            if smin == 0.0:
-                why = ("the decoupling matrix dy^(r)/du is singular there (smallest singular value 0 at the middle of "
-                       "the inputs' range)")
-        if why == "the inverse found no solution" and self.system.nu == 1 and np.isfinite(lo[0] + hi[0]):
-            with np.errstate(all="ignore"):
-                ends = [float(np.asarray(self.flat_input(x, e, dbar, p)).reshape(-1)[0]) for e in (lo[0], hi[0])]
-            if all(np.isfinite(ends)) and not min(ends) <= float(v[0]) <= max(ends):
-                return (f"{self.v_names[0]} = {float(v[0]):.6g} lies outside the {ends[0]:.6g} .. {ends[1]:.6g} that "
-                        f"{names[0]} gives over its range {lo[0]:g} .. {hi[0]:g} here, and no {names[0]} outside the "
-                        "range gives it either", "Expected a v the input can give at this state; bound v (v_min, "
-                        "v_max) to what the input gives.")
-        return why, ("Expected a state where the inputs act on the outputs' highest derivatives; start away from the "
-                     "singular set (print(maps) names it) or choose another flat output.")
 
     def brunovsky_discrete(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact zero-order-hold discretization (Ad, Bd) of (A, B) with sample time Ts [s].

@@ -73,7 +73,7 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
             if defined_only and np.isfinite(val):
                 continue
             if not (np.isfinite(val) and lo <= val <= hi):
-                ys = ", ".join(f"{n}={Y[k, c]:.4g}" for n, c in zip(system.output_names, output_offsets(maps),
+                ys = ", ".join(f"{n}={Y[k, c]:.6g}" for n, c in zip(system.output_names, output_offsets(maps),
                                                                      strict=True))
                 when = "" if k == 0 else f" from t = {t[k]:g} s"
                 if not np.isfinite(val) and j < system.nx:  # a state: the inverse state map found none
@@ -99,6 +99,9 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
                         "range in the model."
                     )
                 if not np.isfinite(val):
+                    beside = _input_beside_range(maps, X[k]) if j >= system.nx and np.all(np.isfinite(X[k])) else None
+                    if beside is not None:  # an input outside the declared range gives it
+                        raise ReferenceInputError(f"the setpoint {ys}{when} has no {sig.name} in its range: {beside}")
                     raise ReferenceInputError(
                         f"the setpoint {ys}{when} has no {sig.name}: the flatness maps have no value there (a "
                         "singular point, where the input does not act on the flat output, or no state at all), so "
@@ -110,6 +113,17 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
                     f"box [{lo:g}, {hi:g}] {sig.unit} where the flatness maps are verified. Choose a setpoint inside "
                     "it, or widen the signal's range in the model."
                 )
+
+
+def _input_beside_range(maps: FlatnessMaps, x: np.ndarray) -> str | None:
+    """At a held setpoint's state x (v = 0, dbar = 0, nominal p), the diagnosis when an input outside the
+    declared range holds it (:func:`~flatmpc.flatness.no_input.no_input_reason`), else None."""
+    from flatmpc.flatness.no_input import no_input_reason
+
+    s = maps.system
+    why, what = no_input_reason(maps, np.asarray(x, dtype=float), np.zeros(s.nu), np.zeros(len(maps.dbar_names)),
+                                np.asarray(s.p_default, dtype=float))
+    return f"{why}. {what}" if why.startswith(("u would be", "the inverse found no u within")) else None
 
 
 def _times(bound: Any, t_start: float, t_end: float) -> np.ndarray:
@@ -173,7 +187,7 @@ def reference_limit_warnings(
             k = int(np.argmax(np.where(np.isfinite(exc), exc, np.inf)))  # the worst sample
             first = int(np.argmax(bad))  # the worst need can come after the reference first leaves the limit
             since = f" (outside it from t = {t[first]:.4g} s)" if t[first] < t[k] else ""
-            at = ", ".join(f"{n}={Y[k, c]:.4g}" for n, c in zip(system.output_names, cols, strict=True))
+            at = ", ".join(f"{n}={Y[k, c]:.6g}" for n, c in zip(system.output_names, cols, strict=True))
             hard = "the input saturates" if kind == "input" else "the soft limit is violated"
             out.append(
                 f"the reference needs {kind} {sig.name} = {vals[k, i]:.4g} {sig.unit} at t = {t[k]:.4g} s ({at}), "

@@ -81,7 +81,8 @@ def _build_result(
     # the QP backend in use, the input its prediction holds, "v" or "u", and the terminal weight its horizon ends with)
     for key, attr in (("controller_engine", "engine"), ("controller_engine_reason", "engine_reason"),
                       ("controller_solver", "solver_name"), ("controller_prediction_hold", "prediction_hold"),
-                      ("controller_terminal_cost", "terminal_cost")):
+                      ("controller_terminal_cost", "terminal_cost"),
+                      ("controller_terminal_option", "terminal_option")):
         val = getattr(controller, attr, None)
         if isinstance(val, str):
             meta[key] = val

@@ -69,7 +69,9 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
 
 
     flat_input_hold: bool = False  # computes u itself: the plant holds u (zero-order hold)
-    terminal_cost: str = "none"  # the horizon ends without a terminal weight (MPC-DF's option names it)
+    terminal_option: str = ("a terminal weight on x(k+Np) (its option terminal, e.g. the DARE solution of the "
+                            "linearization at the operating point)")
+    """The option that adds a terminal weight, as the closed loop's warnings name it."""
 
     def __init__(
         self, system: FlatSystem, maps: FlatnessMaps, options: NMPCOptions, p: np.ndarray | None = None
@@ -85,6 +87,8 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
                 "pass maps=derive_flatness(system)."
             )
         self.system, self.maps, self.options = system, maps, options
+        self.terminal_cost = "none" if options.terminal is None else "weight"
+        """``"none"``: the horizon ends without a terminal weight; ``"weight"``: with the option's ``terminal``."""
         o = options
         nx, nu, nd, Np = system.nx, system.nu, system.nd, o.Np
         self._nx, self._nu, self._nd, self._Np = nx, nu, nd, Np
