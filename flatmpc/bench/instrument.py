@@ -34,6 +34,8 @@ class Instrumented:
         self.n_preview = ctrl.n_preview
         self.n_dbar_orders = ctrl.n_dbar_orders
         self.flat_input_hold = bool(getattr(ctrl, "flat_input_hold", False))
+        if getattr(ctrl, "maps", None) is not None:  # the loop's step-0 warning on maps that failed verification
+            self.maps = ctrl.maps
         tm = getattr(ctrl, "timing", None)
         self.parts = int(tm.size) if isinstance(tm, np.ndarray) and tm.ndim == 1 else 0
         names = tuple(getattr(ctrl, "timing_names", ()) or ())

@@ -273,6 +273,9 @@ class BenchReport:
     interrupted : bool
         The run was interrupted (Ctrl-C): ``rows`` holds the configurations finished before it,
         ``skipped`` the others.
+    warnings : tuple of (str, str)
+        ``(configuration, message)`` of every warning event of the configurations' instrumented runs (the
+        kinds ``flatmpc compare`` prints: :data:`flatmpc.simulation.WARNING_EVENTS`).
     """
 
     options: BenchOptions
@@ -292,6 +295,7 @@ class BenchReport:
     wall_s: float = 0.0
     scenario: str | None = None
     interrupted: bool = False
+    warnings: tuple[tuple[str, str], ...] = ()
 
     @property
     def passed(self) -> bool:

@@ -76,6 +76,7 @@ from flatmpc.bench.targets import Target, evaluate_targets, target_specs
 from flatmpc.controllers.base import Controller, StepStatus
 from flatmpc.controllers.registry import REPLACED_KINDS, steps_with
 from flatmpc.errors import ConfigurationError, FlatMPCError, UnknownOptionError, is_interrupt
+from flatmpc.simulation.loop import WARNING_EVENTS
 
 __all__ = ["BREAKDOWN_NAMES", "bench_scenario_name", "run_bench"]
 
@@ -116,6 +117,7 @@ class _Case:
     repeat_msgs: list[str] = field(default_factory=list)
     box_share: float | None = None
     inner: InnerLoopTimer | None = None
+    warnings: tuple[str, ...] = ()
 
 
 def _record_run(case: _Case, result: Any) -> tuple[dict[str, float], dict[str, str]]:
@@ -157,6 +159,7 @@ def _run_row(c: _Case, run: Callable[[_Case, Any], Any], opts: BenchOptions,
     c.fallbacks = int(np.sum(res.status == int(StepStatus.FALLBACK)))
     c.status_counts = {st.name: int(np.sum(res.status == int(st))) for st in StepStatus}
     c.replaced = len(steps_with(res.events, REPLACED_KINDS))
+    c.warnings = tuple(e.message for e in res.events if e.kind in WARNING_EVENTS)
     if c.timed:
         c.instr = wrapped
         c.instr_times = np.asarray(res.step_time, dtype=float).copy()
@@ -381,9 +384,10 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
                           str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped),
                           scenario=scenario, interrupted=interrupted)
     tres = evaluate_targets(partial, targets)
+    warned = tuple((lab, w) for lab, c in cases.items() for w in c.warnings)
     return BenchReport(opts, exp.model.name, str(road), float(sc.Ts), float(sc.duration), deadline, steps,
                        str(opts.input_hold), date, machine, tuple(rows), references, tuple(skipped), tres,
-                       time.perf_counter() - t_start, scenario, interrupted)
+                       time.perf_counter() - t_start, scenario, interrupted, warned)
 
 
 def run_bench(

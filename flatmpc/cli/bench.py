@@ -38,6 +38,7 @@ that its controller refuses while it builds without it).
 from __future__ import annotations
 
 import argparse
+import sys
 
 from flatmpc.cli._args import UsageError, int_list, nonnegative_int, positive_float, positive_int
 
@@ -121,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
             raise found from None
         raise
     print(report.table())
+    from flatmpc.cli._warnings import warning_lines
+
+    for line in warning_lines(report.warnings):  # as flatmpc compare says them
+        print(line, file=sys.stderr)
     if args.json is not None:
         print(f"wrote {report.write_json(args.json)}")
     if args.png is not None and report.rows:

@@ -150,18 +150,12 @@ def run(args: argparse.Namespace) -> int:
         elif r.estimation is not None and (off := inconsistency_warning(r.estimation, res.maps.system,
                                                                           r.result.estimate.kind)) is not None:
             print(f"warning: {r.name}: {off}", file=sys.stderr)
+    from flatmpc.cli._warnings import warning_lines
     from flatmpc.simulation.loop import WARNING_EVENTS
 
-    said: dict[str, list[str]] = {}  # one line per message; one naming its controller is said once for all
-    for r in res.runs:
-        for e in r.result.events:
-            if e.kind in WARNING_EVENTS:
-                own = e.message.startswith(f"{r.name} ")
-                said.setdefault(e.message[len(r.name) + 1:] if own else e.message, []).append(r.name if own else "")
-    for msg, names in said.items():
-        who = [n for n in dict.fromkeys(names) if n]
-        print(f"warning: {msg}" if not who else f"warning: {who[0]} {msg}" if len(who) == 1
-              else f"warning: {', '.join(who)}: each {msg}", file=sys.stderr)
+    for line in warning_lines((r.name, e.message) for r in res.runs for e in r.result.events
+                              if e.kind in WARNING_EVENTS):
+        print(line, file=sys.stderr)
 
     from flatmpc.cli._replaced import replaced_input_warning
     from flatmpc.controllers.registry import fallback_warning, region_warning

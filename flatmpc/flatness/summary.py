@@ -56,7 +56,13 @@ def _held_at(maps: FlatnessMaps, names: tuple[str, ...]) -> str:
 
 
 def _matrix(M: np.ndarray, indent: str) -> str:
-    txt = np.array2string(np.asarray(M), precision=6, suppress_small=False, max_line_width=110)
+    """M printed to 6 digits; entries below 1e-12 of their row's largest magnitude printed as 0 (the
+    rounding of a numerical linearization, where the exact entry is 0)."""
+    M = np.array(M, dtype=float, copy=True)
+    if M.ndim == 2 and M.size:
+        scale = np.max(np.abs(np.where(np.isfinite(M), M, 0.0)), axis=1, keepdims=True)
+        M[np.abs(M) <= 1e-12 * scale] = 0.0
+    txt = np.array2string(M, precision=6, suppress_small=False, max_line_width=110)
     return "\n".join(indent + line for line in txt.splitlines())
 
 
