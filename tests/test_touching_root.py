@@ -78,3 +78,11 @@ def test_the_region_warning_names_each_controllers_terminal_option(tmp_path) -> 
     assert nmpc.terminal_cost == "none" and "its option terminal" in msg and "terminal_cost" not in msg, msg
     r = exp.run(nmpc)
     assert r.metadata["controller_terminal_option"] == nmpc.terminal_option
+
+
+def test_a_singular_point_at_an_inputs_range_end_is_named_so() -> None:
+    """With V's range from 0 the box holds the heater's V = 0: derive names the end of V's range (no other flat
+    output removes it) instead of advising another flat output."""
+    maps = derive_flatness(_heater(0.0))
+    msg = maps.verification.message
+    assert "at the end of V's range" in msg and "choose another flat output" not in msg, msg

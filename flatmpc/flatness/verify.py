@@ -277,6 +277,18 @@ def _failure_message(
             "derive_flatness(box=...)) to the region where the inverse is unique")
 
 
+def _inputs_at_range_end(system: FlatSystem, point: Mapping[str, float],
+                         ranges: Mapping[str, tuple[float, float]]) -> list[str]:
+    """The inputs whose value at ``point`` lies within 1e-3 of their range's width from one end of it."""
+    out = []
+    for name in system.input_names:
+        lo, hi = (float(v) for v in ranges[name])
+        val = float(point.get(name, np.nan))
+        if np.isfinite(lo + hi) and hi > lo and min(abs(val - lo), abs(val - hi)) <= 1e-3 * (hi - lo):
+            out.append(name)
+    return out
+
+
 def verify_maps(
     funcs: MapFunctions,
     system: FlatSystem,
@@ -345,11 +357,17 @@ def verify_maps(
         reasons.append(f"decoupling matrix numerically singular at {int(np.sum(singular))} of {n_samples} samples")
     if search["point"] is not None:
         where = ", ".join(f"{k} = {v:.6g}" for k, v in search["point"].items())
+        ends = _inputs_at_range_end(system, search["point"], ranges)
+        what = ("shrink the box (Signal.range or derive_flatness(box=...)) to the region the system operates in, or "
+                "choose another flat output")
+        if ends:
+            what = (f"it lies at the end of {' and '.join(ends)}'s range, where an input's own effect may vanish (a "
+                    "heater's P = V^2 / R at V = 0, singular for every flat output): start that range past it to "
+                    "leave it out, or keep it where the system starts there (the controllers' guard takes such "
+                    "starts: the plant's LQR law at the singular point)")
         reasons.append(
             f"the verification box contains a singular point of the decoupling matrix: |.| = {search['min']:.3g} "
-            f"({search['ratio']:.3g} of the box's largest {search['max']:.3g}) at {where}; shrink the box "
-            "(Signal.range or derive_flatness(box=...)) to the region the system operates in, or choose another "
-            "flat output"
+            f"({search['ratio']:.3g} of the box's largest {search['max']:.3g}) at {where}; {what}"
         )
     return Verification(
         n_samples=int(n_samples),
