@@ -89,3 +89,8 @@ def test_a_one_sided_soft_limit_is_noted_against_its_bound():
 
     note = soft_limit_note("Om", 89, 120, 4.665, -math.inf, 600.0, "rad/s")
     assert note is not None and "(0.78 % of its width)" in note
+
+
+def test_a_controller_without_soft_limits_is_not_told_to_raise_a_penalty() -> None:
+    note = soft_limit_note("Om", 89, 120, 4.7, -600.0, 600.0, "rad/s", takes_soft=False)
+    assert note is not None and "does not take soft limits" in note and "soft_penalty" not in note

@@ -25,14 +25,18 @@ alike, under the default penalty)."""
 
 def soft_limit_note(name: str, count: int, n: int, excess: float, lo: float, hi: float, unit: str,
                     penalty: object = None, flag: str = "--set soft_penalty=L1,L2",
-                    saturated: int = 0, multi: bool = False) -> str | None:
+                    saturated: int = 0, multi: bool = False, takes_soft: bool = True) -> str | None:
     """The note on a soft limit the run exceeds on many samples (:data:`SOFT_NOTE_SHARE`), or None; ``saturated``:
-    how many of those samples had every input on a hard limit (:meth:`flatmpc.limits.Limits.saturated_beyond`)."""
+    how many of those samples had every input on a hard limit (:meth:`flatmpc.limits.Limits.saturated_beyond`);
+    ``takes_soft`` False: the controller has no soft limits (no penalty to raise: a passive law, a tracking law)."""
     width = limit_scale(lo, hi)  # a one-sided limit: its finite bound's magnitude
     if not (n and count > SOFT_NOTE_SHARE * n and excess > SOFT_NOTE_EXCESS * width):
         return None
     said = (f"the soft limit {name} is exceeded on {count} of {n} samples, by up to {excess:.4g} {unit} "
             f"({100.0 * excess / width:.2g} % of its width)")
+    if not takes_soft:
+        return (f"{said}; this controller does not take soft limits (it has no penalty to raise): the limit "
+                "applies to the predictive controllers.")
     if saturated > 0.5 * count:  # the inputs could not do more there: a larger penalty changes nothing
         on = "every input was on a hard limit" if multi else "the input was on its hard limit"
         return (f"{said}; on {saturated} of those samples {on}, so the actuators cannot "

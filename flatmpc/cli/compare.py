@@ -190,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
                                          flag=f"--set {r.name}.soft_penalty=L1,L2",
                                          saturated=resolved.saturated_beyond(name, r.result.x, r.result.u,
                                                                              r.result.q)[1] if resolved else 0,
-                                         multi=len(inputs) > 1)
+                                         multi=len(inputs) > 1,
+                                         takes_soft="controller_soft_penalty" in r.result.metadata)
                  for r in res.runs if name in r.violations}
         over = [n for n, t in notes.items() if t is not None]
         if over:

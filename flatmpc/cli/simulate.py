@@ -303,6 +303,7 @@ def _limit_lines(exp: object, result: object, penalty: object = None) -> list[st
                    f"beyond it, largest excess {excess:.4g} {unit}")
         held = lim.saturated_beyond(name, result.x, result.u, result.q)[1] if kind == "soft" else 0  # type: ignore[attr-defined]
         if kind == "soft" and (note := soft_limit_note(name, count, n, excess, lo, hi, unit, penalty,
-                                                       saturated=held, multi=system.nu > 1)) is not None:
+                                                       saturated=held, multi=system.nu > 1,
+                                                       takes_soft=penalty is not None)) is not None:
             notes.append(f"note: {note}")
     return out + notes

@@ -87,6 +87,9 @@ def _build_result(
         if isinstance(val, str):
             meta[key] = val
     meta["controller_n_preview"] = int(getattr(controller, "n_preview", 0) or 0)  # disturbance samples it reads ahead
+    penalty = getattr(getattr(controller, "options", None), "soft_penalty", None)  # a controller that takes soft limits
+    if isinstance(penalty, tuple) and len(penalty) == 2:
+        meta["controller_soft_penalty"] = [float(v) for v in penalty]
     warn = getattr(controller, "sample_time_warning", None)  # a law too fast for this Ts (DF-FF's poles)
     if callable(warn) and (text := warn(Ts)) is not None:
         meta["controller_warning"] = text
