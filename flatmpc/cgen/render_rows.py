@@ -227,7 +227,8 @@ def _check_fields(data: RowsExportData) -> None:
 
 
 RESIDUAL_ARRAYS = ("M", "N", "z0", "W1", "W2")
-"""The actuator arrays only the residual reads (a step without one, the fixed hold, does not declare them)."""
+"""The actuator arrays only the residual reads (a step without one, the fixed or the state hold, does not declare
+them)."""
 
 
 def data_declarations(data: Any, skip: tuple[str, ...] = ()) -> list[str]:
@@ -333,10 +334,10 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
     """The library's texts by role (module docstring); the vendored DAQP files are not among them."""
     _check_fields(data)
     tag, z, r = data.tag, data.sizes, data.reals
-    fixed = is_fixed_hold(data) or is_state_hold(data)  # no residual
     define = (rows_step.FIXED_HOLD if is_fixed_hold(data) else rows_step.STATE_HOLD if is_state_hold(data)
               else None)
-    decls = data_declarations(data, RESIDUAL_ARRAYS if fixed else ())
+    no_residual = define is not None
+    decls = data_declarations(data, RESIDUAL_ARRAYS if no_residual else ())
     cd = data.condense
     cargs = []
     for k in CONDENSE_ARGS:
@@ -345,7 +346,7 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
             cargs.append(f"{tag}_c_{k}")
         else:
             cargs.append(_c_number(float(cd[k])))
-    rs_new = ("  rs = NULL; /* a constant within-sample feedback: no residual */\n" if fixed else
+    rs_new = ("  rs = NULL; /* a constant feedback, or one at the measured state: no residual */\n" if no_residual else
               f"  rs = flatmpc_residual_new({z['nx']}, {z['nu']}, {z['n_dbar']}, {z['nd']}, {z['n_p']}, {z['Np']}, "
               f"{z['hermite_orders']}, {_c_number(r['Ts'])},\n      {tag}_a_M, {tag}_a_N, {tag}_a_z0, {tag}_a_W1, "
               f"{tag}_a_W2, {tag}_a_p);\n")
@@ -365,7 +366,7 @@ def render_rows_sources(data: RowsExportData) -> dict[str, str]:
             .replace("@DATA@", "\n\n".join(decls)).replace("@LOAD@", load).replace("@NEW@", new)
             .replace("@ROWS_NEW_ARGS@", rows_args).replace("@FIELDS_INIT@", init)
             .replace("@STEP_CALL@", STEP_CALL).replace("@HAS_DRIFT@", str(int(z["has_drift"])))
-            .replace("@HAS_RESIDUAL@", str(int(not fixed))))
+            .replace("@HAS_RESIDUAL@", str(int(not no_residual))))
     n_ref = str(int(z.get("n_ref", 0)))
     texts = {"header": _template("rows_controller.h.in", data).replace("@DIMS@", dims).replace("@NREF@", n_ref),
              "controller": body,

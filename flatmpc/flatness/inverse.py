@@ -52,6 +52,7 @@ only (numpy, not generated), the u an input map would need outside that reach.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -474,12 +475,12 @@ def solve_beyond_reach(flat_input: ca.Function, x: np.ndarray, v: np.ndarray, db
     return None
 
 
-def _touching_root(g: object, a: float, b: float, tol: float, n: int = 32) -> float | None:
+def _touching_root(g: Callable[[float], float], a: float, b: float, tol: float, n: int = 32) -> float | None:
     """A point of [a, b] (excluding a) where |g| <= tol, g a scalar function without a sign change there: the
     smallest |g| of n + 1 even samples, refined by golden-section search between its neighbours; None when
     that minimum is above tol (or nowhere finite)."""
     ts = np.linspace(a, b, n + 1)[1:]
-    vals = np.array([abs(g(t)) for t in ts])  # type: ignore[operator]
+    vals = np.array([abs(g(t)) for t in ts])
     vals = np.where(np.isfinite(vals), vals, np.inf)
     i = int(np.argmin(vals))
     if not np.isfinite(vals[i]):
@@ -488,16 +489,16 @@ def _touching_root(g: object, a: float, b: float, tol: float, n: int = 32) -> fl
     lo_t, hi_t = min(lo_t, hi_t), max(lo_t, hi_t)
     r = 0.5 * (np.sqrt(5.0) - 1.0)
     c, d = hi_t - r * (hi_t - lo_t), lo_t + r * (hi_t - lo_t)
-    fc, fd = abs(g(c)), abs(g(d))  # type: ignore[operator]
+    fc, fd = abs(g(c)), abs(g(d))
     for _ in range(120):
         if not fc > fd:  # also a NaN at d: keep the c side
             hi_t, d, fd = d, c, fc
             c = hi_t - r * (hi_t - lo_t)
-            fc = abs(g(c))  # type: ignore[operator]
+            fc = abs(g(c))
         else:
             lo_t, c, fc = c, d, fd
             d = lo_t + r * (hi_t - lo_t)
-            fd = abs(g(d))  # type: ignore[operator]
+            fd = abs(g(d))
     best, fbest = min(((t, f) for t, f in ((c, fc), (d, fd), (ts[i], vals[i])) if np.isfinite(f)),
                       key=lambda tf: tf[1], default=(None, np.inf))
     return float(best) if best is not None and fbest <= tol else None

@@ -117,13 +117,13 @@ def check_reference_in_box(reference: Any, maps: FlatnessMaps, *, defined_only: 
 
 def _input_beside_range(maps: FlatnessMaps, x: np.ndarray) -> str | None:
     """At a held setpoint's state x (v = 0, dbar = 0, nominal p), the diagnosis when an input outside the
-    declared range holds it (:func:`~flatmpc.flatness.no_input.no_input_reason`), else None."""
-    from flatmpc.flatness.no_input import no_input_reason
+    declared range holds it (:func:`~flatmpc.flatness.no_input.input_beyond_range`), else None."""
+    from flatmpc.flatness.no_input import input_beyond_range
 
     s = maps.system
-    why, what = no_input_reason(maps, np.asarray(x, dtype=float), np.zeros(s.nu), np.zeros(len(maps.dbar_names)),
+    beyond = input_beyond_range(maps, np.asarray(x, dtype=float), np.zeros(s.nu), np.zeros(len(maps.dbar_names)),
                                 np.asarray(s.p_default, dtype=float))
-    return f"{why}. {what}" if why.startswith(("u would be", "the inverse found no u within")) else None
+    return None if beyond is None else f"{beyond[0]}. {beyond[1]}"
 
 
 def _times(bound: Any, t_start: float, t_end: float) -> np.ndarray:

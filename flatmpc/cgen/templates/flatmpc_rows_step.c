@@ -278,14 +278,21 @@ static void rs_start(flatmpc_rows_step_t* k) {
   }
 }
 
-/* |K - old| of one stage (nu x nx) relative to the largest entry of each column of old (RunningPrediction.moved) */
+/* The stage of old that stage i of K is compared with: itself, or (shift) the next one, the last repeated. */
+static int rs_old_stage(int i, int stages, int shift) {
+  if (!shift) return i;
+  return i + 1 < stages ? i + 1 : stages - 1;
+}
+
+/* The largest |K - old| over the stages (each nu x nx) relative to the largest entry of each column of old
+ * (RunningPrediction.moved) */
 static double rs_moved(flatmpc_rows_step_t* k, const double* K, const double* old, int stages, int shift) {
   int i, a, j, nx = RS_NX(k), nu = RS_NU(k);
   double worst = 0.0, mref = 0.0;
   for (j = 0; j < nx; j++) {
     double r = 0.0;
     for (i = 0; i < stages; i++) {
-      int src = shift && i + 1 < stages ? i + 1 : (shift ? stages - 1 : i);
+      const int src = rs_old_stage(i, stages, shift);
       for (a = 0; a < nu; a++) {
         double v = fabs(old[((long)src * nu + a) * nx + j]);
         if (v > r) r = v;
@@ -299,7 +306,7 @@ static double rs_moved(flatmpc_rows_step_t* k, const double* K, const double* ol
     if (k->ref[j] < floor_) k->ref[j] = floor_;
   }
   for (i = 0; i < stages; i++) {
-    int src = shift && i + 1 < stages ? i + 1 : (shift ? stages - 1 : i);
+    const int src = rs_old_stage(i, stages, shift);
     for (a = 0; a < nu; a++)
       for (j = 0; j < nx; j++) {
         double d = fabs(K[((long)i * nu + a) * nx + j] - old[((long)src * nu + a) * nx + j]) / k->ref[j];
