@@ -203,6 +203,11 @@ class CompiledForceQP(OwnedKernel):
         active, the new rows hold at the solution; ``templates/flatmpc_force_qp.h``); off: it re-solves."""
         self._lib.flatmpc_force_qp_exact_skip(self._k, int(bool(on)))
 
+    def unconstrained_first(self, on: bool) -> None:
+        """``on`` (the default): a solve whose unconstrained minimizer is strictly inside every bound returns it
+        without calling DAQP; off: DAQP at every solve (``templates/flatmpc_force_qp.h``)."""
+        self._lib.flatmpc_force_qp_unconstrained_first(self._k, int(bool(on)))
+
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The QP's current rows ``(A (m, NU), l (m,), u (m,))``, copies (state rows first)."""
         A, lo, hi = np.zeros((self.m, self.NU)), np.zeros(self.m), np.zeros(self.m)

@@ -195,10 +195,8 @@ def is_state_hold(data: Any) -> bool:
 
 
 def _kernel_unit(tag: str, nx: int, nu: int, nb: int, templates: tuple[str, ...], define: str | None) -> str:
-    ours = []
+    ours = list(condense_defines(nx, nu, nb))  # the sizes compiled in, before the residual's and condensing's sources
     for n in templates:
-        if n == "flatmpc_condense.h":
-            ours.extend(condense_defines(nx, nu, nb))  # its sizes compiled in, before the condensing's sources
         if n == "flatmpc_rows_step.h" and define:
             ours.append(define)  # the fixed or the state hold, no residual (before the step's source)
         if n.endswith(".c"):

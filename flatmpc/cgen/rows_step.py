@@ -203,6 +203,19 @@ class CompiledRowsStep(OwnedKernel):
         rows forms their part only, the same solve bit for bit (``flatmpc_force_qp_keep_rows``; for tests)."""
         self._lib.flatmpc_rows_step_keep_rows(self._k, int(bool(on)))
 
+    def unconstrained_first(self, on: bool) -> None:
+        """True (the default): a solve whose unconstrained minimizer is strictly inside every bound returns it
+        without calling DAQP (the QP's unique solution, zero multipliers); False: DAQP at every solve
+        (``flatmpc_force_qp_unconstrained_first``; for tests)."""
+        self._lib.flatmpc_rows_step_unconstrained_first(self._k, int(bool(on)))
+
+    @property
+    def unconstrained_solves(self) -> int:
+        """The solves decided without DAQP (:meth:`unconstrained_first`) since the construction."""
+        f = self._lib.flatmpc_rows_step_unconstrained_solves
+        f.restype = ctypes.c_long
+        return int(f(self._k))
+
     def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The QP's current rows ``(A (m, NU), l, u, scale)``, copies (state rows first, then the actuator rows;
         ``scale``: the actuator rows' divisors, each one's u-unit row / scale)."""

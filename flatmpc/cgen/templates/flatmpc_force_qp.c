@@ -22,6 +22,16 @@ struct flatmpc_force_qp {
   int nx, nu, nb, Np, NU, nK, nr, m;
   double relin_tol, primal_tol;
   int exact_skip; /* 1: a re-solve whose point is known (fqp_rows_inactive, fqp_inputs_within_limits) is skipped */
+  int unc_first;  /* 1: a solve whose unconstrained minimizer is strictly inside every bound returns it (fqp_unc) */
+  int lh_ok;      /* 1: Lh is the Cholesky factor of qH */
+  long n_unc;    /* the solves fqp_unc decided since the construction */
+  int pend_mask, pend_row0; /* DAQP's updates the solves returned by fqp_unc left for its next call */
+  /* the ends of the nonzero columns: W3's rows (the prediction is causal: x_{i+1}'s row block (i, .) depends on
+   * the plan's first (i + 1) nu entries only) and A's (the state rows as given, an actuator row of stage i:
+   * W3_{i-1} and stage i's own columns) */
+  int *w3_hi, *a_hi;
+  double *Lh, *Ldi, *xu, *au; /* qH = Lh Lh' (NU x NU, row-major, lower), 1 / its diagonal, the unconstrained
+                               * minimizer, A xu (m) */
   double *umin, *umax, *Dv, *fscale, *p;
   double *xlo, *xhi; /* the maps' box (flatmpc_force_qp_box), NULL: none */
   double *X, *V, *D, *U, *Jx, *Jv;     /* the generated function's inputs and outputs */
@@ -52,7 +62,8 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
                    (void**)&k->A, (void**)&k->l, (void**)&k->u, (void**)&k->x0, (void**)&k->xq, (void**)&k->sq,
                    (void**)&k->sh, (void**)&k->rscale, (void**)&k->soft, (void**)&k->qH, (void**)&k->qf,
                    (void**)&k->qbu, (void**)&k->qbl, (void**)&k->qw, (void**)&k->qrho,
-                   (void**)&k->qlam, (void**)&k->qsense, (void**)&k->xlo, (void**)&k->xhi};
+                   (void**)&k->qlam, (void**)&k->qsense, (void**)&k->xlo, (void**)&k->xhi,
+                   (void**)&k->Lh, (void**)&k->Ldi, (void**)&k->xu, (void**)&k->au, (void**)&k->w3_hi, (void**)&k->a_hi};
   size_t i;
   if (!k) return;
   flatmpc_softqp_free(&k->qp);
@@ -60,15 +71,27 @@ void flatmpc_force_qp_free(flatmpc_force_qp_t* k) {
   free(k);
 }
 
+/* The end of the nonzero columns of four rows j.. (hi: each row's, NULL: all cols) */
+static int fqp_block_end(const int* hi, int j, int rows, int cols) {
+  int e = 0, i;
+  if (!hi) return cols;
+  for (i = j; i < j + 4 && i < rows; i++)
+    if (hi[i] > e) e = hi[i];
+  return e < cols ? e : cols;
+}
+
 /* y_j = c_j + sum_n W_jn v_n for j < rows (W row-major, cols wide; c NULL: 0), each sum from 0 in the
  * order n = 0, 1, ..: four rows at a time, so that four independent sums share the loop (the same result
- * as one row after the other, without waiting on one addition chain). */
-static void fqp_matvec(const double* W, int rows, int cols, const double* v, const double* c, double* y) {
+ * as one row after the other, without waiting on one addition chain). hi (NULL: none): row j's entries from
+ * hi[j] on are zeros, left out of its sum (the same sum: the terms are exact zeros). */
+static void fqp_matvec(const double* W, int rows, int cols, const int* hi, const double* v, const double* c,
+                       double* y) {
   int j = 0, n;
   for (; j + 4 <= rows; j += 4) {
     const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    const int e = fqp_block_end(hi, j, rows, cols);
     double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
-    for (n = 0; n < cols; n++) {
+    for (n = 0; n < e; n++) {
       s0 += w0[n] * v[n];
       s1 += w1[n] * v[n];
       s2 += w2[n] * v[n];
@@ -81,19 +104,22 @@ static void fqp_matvec(const double* W, int rows, int cols, const double* v, con
   }
   for (; j < rows; j++) {
     const double* w = W + (long)j * cols;
+    const int e = fqp_block_end(hi, j, j + 1, cols);
     double s = 0.0;
-    for (n = 0; n < cols; n++) s += w[n] * v[n];
+    for (n = 0; n < e; n++) s += w[n] * v[n];
     y[j] = c ? c[j] + s : s;
   }
 }
 
 /* y_j = c_j - W_j0 v_0 - W_j1 v_1 - ... (in this order) for j < rows, four rows at a time (as fqp_matvec). */
-static void fqp_base(const double* W, int rows, int cols, const double* v, const double* c, double* y) {
+static void fqp_base(const double* W, int rows, int cols, const int* hi, const double* v, const double* c,
+                     double* y) {
   int j = 0, n;
   for (; j + 4 <= rows; j += 4) {
     const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    const int e = fqp_block_end(hi, j, rows, cols);
     double s0 = c[j], s1 = c[j + 1], s2 = c[j + 2], s3 = c[j + 3];
-    for (n = 0; n < cols; n++) {
+    for (n = 0; n < e; n++) {
       s0 -= w0[n] * v[n];
       s1 -= w1[n] * v[n];
       s2 -= w2[n] * v[n];
@@ -106,9 +132,20 @@ static void fqp_base(const double* W, int rows, int cols, const double* v, const
   }
   for (; j < rows; j++) {
     const double* w = W + (long)j * cols;
+    const int e = fqp_block_end(hi, j, j + 1, cols);
     double s = c[j];
-    for (n = 0; n < cols; n++) s -= w[n] * v[n];
+    for (n = 0; n < e; n++) s -= w[n] * v[n];
     y[j] = s;
+  }
+}
+
+/* hi[j] = 1 + the last nonzero column of row j of W (rows x cols, row-major; 0: a zero row) */
+static void fqp_row_ends(const double* W, int rows, int cols, int* hi) {
+  int j, n;
+  for (j = 0; j < rows; j++) {
+    for (n = cols; n > 0 && W[(long)j * cols + n - 1] == 0.0; n--) {
+    }
+    hi[j] = n;
   }
 }
 
@@ -128,7 +165,7 @@ static void fqp_alpha(flatmpc_force_qp_t* k, const double* x) {
   int nx = k->nx, NU = k->NU, Np = k->Np;
   /* stage starts: x, then x_i = Xfree_i + W3_i Vlin (i = 1..Np-1), W3_i (nx, NU) row-major */
   memcpy(k->X, x, sizeof(double) * nx);
-  if (Np > 1) fqp_matvec(k->W3, (Np - 1) * nx, NU, k->Vlin, k->Xfree, k->X + nx);
+  if (Np > 1) fqp_matvec(k->W3, (Np - 1) * nx, NU, k->w3_hi, k->Vlin, k->Xfree, k->X + nx);
   memcpy(k->V, k->Vlin, sizeof(double) * NU);
   k->arg[0] = k->X;
   k->arg[1] = k->V;
@@ -177,24 +214,27 @@ static void fqp_build(flatmpc_force_qp_t* k) {
         for (n = 0; n < NU; n++) r[n] = 0.0;
         for (j = 0; j < nx; j++) {
           const double c = k->Jx[((long)i * nx + j) * nu + a], *wj = w + (long)j * NU;
-          for (n = 0; n < NU; n++) r[n] += c * wj[n];
+          const int e = k->w3_hi[(long)(i - 1) * nx + j];
+          for (n = 0; n < e; n++) r[n] += c * wj[n];
         }
       }
       for (b = 0; b < nu; b++) r[i * nu + b] += k->Jv[((long)i * nu + b) * nu + a]; /* du_i/dv_i */
     }
-  fqp_base(k->rows, nK * nu, NU, k->Vlin, k->U, k->base); /* base = U - rows Vlin */
+  fqp_base(k->rows, nK * nu, NU, k->a_hi + k->nr, k->Vlin, k->U, k->base); /* base = U - rows Vlin */
   for (i = 0; i < nK * nu; i++) {
     double* r = k->rows + (long)i * NU;
     double base = k->base[i], scale = 0.0;
     double* Ar = k->A + (long)(k->nr + i) * NU;
-    for (n = 0; n < NU; n++) {
+    const int e = k->a_hi[k->nr + i]; /* the row's zeros from e on (a_hi) */
+    for (n = 0; n < e; n++) {
       Ar[n] = r[n] * k->Dv[n];
       if (fabs(Ar[n]) > scale) scale = fabs(Ar[n]);
     }
+    for (; n < NU; n++) Ar[n] = 0.0;
     if (k->fscale) scale = k->fscale[i];
     else if (scale <= 0.0) scale = 1.0;
     k->rscale[i] = scale;
-    for (n = 0; n < NU; n++) Ar[n] /= scale;
+    for (n = 0; n < e; n++) Ar[n] /= scale;
     k->l[k->nr + i] = (k->umin[i % nu] - base) / scale;
     k->u[k->nr + i] = (k->umax[i % nu] - base) / scale;
   }
@@ -209,11 +249,70 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
   }
 }
 
+/* Lh Lh' = qH (lh_ok = 0 when qH is not positive definite to working precision: the solves then all go to DAQP) */
+static void fqp_factor(flatmpc_force_qp_t* k) {
+  int i, j, c, n = k->NU;
+  double* L = k->Lh;
+  k->lh_ok = 0;
+  for (j = 0; j < n; j++) {
+    double d = k->qH[(long)j * n + j];
+    for (c = 0; c < j; c++) d -= L[(long)j * n + c] * L[(long)j * n + c];
+    if (!(d > 1e-14 * fabs(k->qH[(long)j * n + j]) && d > 0.0)) return;
+    d = sqrt(d);
+    L[(long)j * n + j] = d;
+    k->Ldi[j] = 1.0 / d;
+    for (i = j + 1; i < n; i++) {
+      double s = k->qH[(long)i * n + j];
+      for (c = 0; c < j; c++) s -= L[(long)i * n + c] * L[(long)j * n + c];
+      L[(long)i * n + j] = s / d;
+    }
+  }
+  k->lh_ok = 1;
+}
+
+/* 1 when the unconstrained minimizer xu = -qH^-1 qf lies inside every bound (the simple bounds and all rows, soft
+ * ones too) by more than the primal tolerance: no constraint can be active at the QP's solution, which is xu with
+ * every multiplier zero (a soft row inside its bounds needs no slack). */
+static int fqp_unc(flatmpc_force_qp_t* k) {
+  int i, c, n = k->NU;
+  const double *L = k->Lh, tol = k->primal_tol;
+  double* x = k->xu;
+  for (i = 0; i < n; i++) { /* L y = -f */
+    double s = -k->qf[i];
+    for (c = 0; c < i; c++) s -= L[(long)i * n + c] * x[c];
+    x[i] = s * k->Ldi[i];
+  }
+  for (i = n - 1; i >= 0; i--) { /* L' x = y */
+    double s = x[i];
+    for (c = i + 1; c < n; c++) s -= L[(long)c * n + i] * x[c];
+    x[i] = s * k->Ldi[i];
+  }
+  for (i = 0; i < n; i++)
+    if (!(x[i] > k->qbl[i] + tol && x[i] < k->qbu[i] - tol)) return 0; /* (also NaN) */
+  fqp_matvec(k->A, k->m, n, k->a_hi, x, NULL, k->au);
+  for (i = 0; i < k->m; i++)
+    if (!(k->au[i] > k->qbl[n + i] + tol && k->au[i] < k->qbu[n + i] - tol)) return 0;
+  return 1;
+}
+
 /* A solve after new actuator rows (rows nr..) and the data in mask; row0 the first row of A that changed
- * (nr: the actuator rows only; 0: the state rows too). */
+ * (nr: the actuator rows only; 0: the state rows too). A solve that fqp_unc decides leaves DAQP alone: what
+ * changed for it (mask, row0) waits for its next call. */
 static int fqp_solve(flatmpc_force_qp_t* k, int mask, int row0, double* x_qp) {
   int iter, flag, i, finite = 1;
   fqp_bounds(k);
+  if (k->unc_first && k->lh_ok && fqp_unc(k)) {
+    memcpy(x_qp, k->xu, sizeof(double) * k->NU);
+    memset(k->qlam, 0, sizeof(double) * (k->NU + k->m));
+    k->pend_mask |= mask;
+    if (row0 < k->pend_row0) k->pend_row0 = row0;
+    k->n_unc++;
+    return 1; /* DAQP's exit flag of an optimal solution */
+  }
+  mask |= k->pend_mask;
+  if (k->pend_row0 < row0) row0 = k->pend_row0;
+  k->pend_mask = 0;
+  k->pend_row0 = k->m;
   flag = flatmpc_softqp_solve_rows(&k->qp, mask, row0, k->xq, &iter);
   for (i = 0; i < k->NU; i++) finite &= (k->xq[i] - k->xq[i] == 0.0);
   memcpy(x_qp, k->xq, sizeof(double) * k->NU);
@@ -227,7 +326,7 @@ static int fqp_rows_inactive(flatmpc_force_qp_t* k, const double* x_qp) {
   double tol = k->primal_tol;
   for (i = 0; i < n; i++)
     if (k->qlam[k->NU + k->nr + i] != 0.0) return 0;
-  fqp_matvec(k->A + (long)k->nr * k->NU, n, k->NU, x_qp, NULL, k->ax); /* the rows at x_qp */
+  fqp_matvec(k->A + (long)k->nr * k->NU, n, k->NU, k->a_hi + k->nr, x_qp, NULL, k->ax); /* the rows at x_qp */
   for (i = 0; i < n; i++) {
     r = k->nr + i;
     if (!(k->ax[i] > k->l[r] + tol && k->ax[i] < k->u[r] - tol)) return 0;
@@ -248,6 +347,9 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->relin_tol = relin_tol;
   k->primal_tol = primal_tol;
   k->exact_skip = 1;
+  k->unc_first = 1;
+  k->pend_mask = 0;
+  k->pend_row0 = m;
   flatmpc_rows_alpha_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   k->umin = fqp_alloc(nu, sizeof(double), &ok);
   k->umax = fqp_alloc(nu, sizeof(double), &ok);
@@ -286,6 +388,12 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->qrho = fqp_alloc(nt, sizeof(double), &ok);
   k->qlam = fqp_alloc(nt, sizeof(double), &ok);
   k->qsense = fqp_alloc(nt, sizeof(int), &ok);
+  k->Lh = fqp_alloc((long)NU * NU, sizeof(double), &ok);
+  k->Ldi = fqp_alloc(NU, sizeof(double), &ok);
+  k->xu = fqp_alloc(NU, sizeof(double), &ok);
+  k->au = fqp_alloc(m, sizeof(double), &ok);
+  k->w3_hi = fqp_alloc((long)Np * nx, sizeof(int), &ok);
+  k->a_hi = fqp_alloc(m, sizeof(int), &ok);
   if (!ok) {
     flatmpc_force_qp_free(k);
     return NULL;
@@ -299,8 +407,12 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   memcpy(k->sq, q, sizeof(double) * ns);
   memcpy(k->sh, h, sizeof(double) * ns);
   memcpy(k->qH, H, sizeof(double) * NU * NU);
+  fqp_factor(k);
   memcpy(k->qf, g, sizeof(double) * NU);
   memcpy(k->A, A, sizeof(double) * m * NU);
+  for (i = 0; i < Np * nx; i++) k->w3_hi[i] = (i / nx + 1) * nu;
+  fqp_row_ends(k->A, nr, NU, k->a_hi);
+  for (i = 0; i < nK * nu; i++) k->a_hi[nr + i] = (i / nu + 1) * nu;
   memcpy(k->l, l, sizeof(double) * m);
   memcpy(k->u, u, sizeof(double) * m);
   for (i = 0; i < NU; i++) {
@@ -329,11 +441,13 @@ int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double*
   memcpy(k->x0, x, sizeof(double) * k->nx); /* the stage start of the re-linearizations */
   if (H) {
     memcpy(k->qH, H, sizeof(double) * NU * NU);
+    fqp_factor(k);
     mask |= DAQP_UPDATE_Rinv;
   }
   if (k->nr) {
     if (Astate && memcmp(k->A, Astate, sizeof(double) * k->nr * NU)) { /* new state rows: DAQP's M of all rows */
       memcpy(k->A, Astate, sizeof(double) * k->nr * NU);
+      fqp_row_ends(k->A, k->nr, NU, k->a_hi);
       row0 = 0;
     }
     memcpy(k->l, lstate, sizeof(double) * k->nr);
@@ -389,9 +503,17 @@ void flatmpc_force_qp_penalty(flatmpc_force_qp_t* k, const double* q, const doub
   flatmpc_softqp_penalty(&k->qp, q, h);
 }
 
-void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) { flatmpc_softqp_setup(&k->qp, k->sq, k->sh); }
+void flatmpc_force_qp_cold(flatmpc_force_qp_t* k) {
+  flatmpc_softqp_setup(&k->qp, k->sq, k->sh); /* (forms all of DAQP's data: nothing left pending) */
+  k->pend_mask = 0;
+  k->pend_row0 = k->m;
+}
 
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on) { k->exact_skip = on != 0; }
+
+void flatmpc_force_qp_unconstrained_first(flatmpc_force_qp_t* k, int on) { k->unc_first = on != 0; }
+
+long flatmpc_force_qp_unconstrained_solves(const flatmpc_force_qp_t* k) { return k->n_unc; }
 
 int flatmpc_force_qp_box(flatmpc_force_qp_t* k, const double* lo, const double* hi) {
   int ok = 1, a;

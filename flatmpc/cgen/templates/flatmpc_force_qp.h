@@ -39,7 +39,8 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
 
 /* The first solve: rows along Vlin (NU) for the stage start x (nx), Xfree (Np*nx, row-major: x_i's free
  * part), W3 (Np*nx*NU, row-major (i, x, n); read in place, also by flatmpc_force_qp_relinearize: keep it
- * unchanged until that returns), D (Np*nb: dbar at the stage starts); gs (NU); H (NU*NU;
+ * unchanged until that returns; causal: the entries of row block i from column (i + 1) nu on are zeros, and
+ * are not read), D (Np*nb: dbar at the stage starts); gs (NU); H (NU*NU;
  * NULL: unchanged); Astate (nr*NU; NULL: unchanged), lstate, ustate (nr). x_qp (NU): the solution
  * (scaled variables). Returns DAQP's exit flag (-200: a non-finite solution). */
 int flatmpc_force_qp_first(flatmpc_force_qp_t* k, const double* x, const double* Xfree, const double* W3,
@@ -52,6 +53,14 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
 
 /* on = 0: re-solve even when the re-solve's point is known (the comparison of tests); 1 (default): skip. */
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on);
+
+/* on = 0: every solve by DAQP (the comparison of tests); 1 (default): a solve whose unconstrained minimizer
+ * -H^-1 g is inside every bound (the simple bounds and all rows) by more than the primal tolerance returns it with
+ * zero multipliers and exit flag 1, without a DAQP call (the QP's unique solution: no constraint is active). */
+void flatmpc_force_qp_unconstrained_first(flatmpc_force_qp_t* k, int on);
+
+/* The solves decided so (without DAQP) since the construction. */
+long flatmpc_force_qp_unconstrained_solves(const flatmpc_force_qp_t* k);
 
 /* on = 0: DAQP's M formed for every row at every solve (the comparison of tests); 1 (default): a solve after
  * new actuator rows only forms their part (flatmpc_softqp_solve_rows, the same solve bit for bit). */

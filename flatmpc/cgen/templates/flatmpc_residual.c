@@ -41,6 +41,7 @@ struct flatmpc_residual {
   int *wcol, *wstart;
   double *w1, *w2;
   double *Xc, *Uc, *D0, *D1, *D2, *Xn, *A1, *A2, *r, *zbar, *zex;
+  int *glo, *ghi; /* Gr's rows: their nonzero columns within [glo, ghi) (flatmpc_residual_ranges; all of them) */
   const double** arg;
   double** res;
   int* iw;
@@ -52,7 +53,7 @@ void flatmpc_residual_free(flatmpc_residual_t* k) {
   free(k->M); free(k->N); free(k->z0); free(k->p); free(k->tpow);
   free(k->wcol); free(k->wstart); free(k->w1); free(k->w2);
   free(k->Xc); free(k->Uc); free(k->D0); free(k->D1); free(k->D2); free(k->Xn); free(k->A1); free(k->A2);
-  free(k->r); free(k->zbar); free(k->zex); free(k->arg); free(k->res); free(k->iw); free(k->w);
+  free(k->r); free(k->zbar); free(k->zex); free(k->glo); free(k->ghi); free(k->arg); free(k->res); free(k->iw); free(k->w);
   free(k);
 }
 
@@ -89,10 +90,13 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   k->tpow = res_copy(NULL, K > 0 ? K : 1, &ok);
   k->wcol = calloc((size_t)Np * (Np + 1) + 1, sizeof(int));
   k->wstart = calloc((size_t)Np + 1, sizeof(int));
+  k->glo = calloc((size_t)NU + 1, sizeof(int));
+  k->ghi = calloc((size_t)NU + 1, sizeof(int));
   k->w1 = res_copy(NULL, (long)Np * (Np + 1), &ok);
   k->w2 = res_copy(NULL, (long)Np * (Np + 1), &ok);
-  if (ok && k->wcol && k->wstart) {
+  if (ok && k->wcol && k->wstart && k->glo && k->ghi) {
     int i, c, n = 0;
+    for (i = 0; i < NU; i++) k->ghi[i] = Np * nx;
     for (i = 0; i < K; i++) k->tpow[i] = pow(Ts, i); /* d^(j) Ts^j */
     for (i = 0; i < Np; i++) {
       k->wstart[i] = n;
@@ -118,14 +122,34 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
   return k;
 }
 
+void flatmpc_residual_ranges(flatmpc_residual_t* k, const double* Gr) {
+  int j, cols = k->Np * k->nx;
+  for (j = 0; j < k->NU; j++) {
+    const double* g = Gr + (long)j * cols;
+    int lo = 0, hi = cols;
+    while (lo < cols && g[lo] == 0.0) lo++;
+    while (hi > lo && g[hi - 1] == 0.0) hi--;
+    k->glo[j] = lo;
+    k->ghi[j] = hi;
+  }
+}
+
 /* y = W v (W rows x cols, row-major), each sum from 0 in the order of the columns: four rows at a time, so
- * that four independent sums share the loop (the same result as one row after the other). */
-static void res_matvec(const double* W, int rows, int cols, const double* v, double* y) {
+ * that four independent sums share the loop (the same result as one row after the other). Row j's nonzero
+ * columns are within [lo[j], hi[j]): the sum runs over the union of the four rows' (the terms outside it are
+ * exact zeros, the same sums). */
+static void res_matvec(const double* W, int rows, int cols, const int* lo, const int* hi, const double* v,
+                       double* y) {
   int j = 0, n;
   for (; j + 4 <= rows; j += 4) {
     const double *w0 = W + (long)j * cols, *w1 = w0 + cols, *w2 = w1 + cols, *w3 = w2 + cols;
+    int b = lo[j], e = hi[j], i;
     double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
-    for (n = 0; n < cols; n++) {
+    for (i = j + 1; i < j + 4; i++) {
+      if (lo[i] < b) b = lo[i];
+      if (hi[i] > e) e = hi[i];
+    }
+    for (n = b; n < e; n++) {
       s0 += w0[n] * v[n];
       s1 += w1[n] * v[n];
       s2 += w2[n] * v[n];
@@ -139,7 +163,7 @@ static void res_matvec(const double* W, int rows, int cols, const double* v, dou
   for (; j < rows; j++) {
     const double* w = W + (long)j * cols;
     double s = 0.0;
-    for (n = 0; n < cols; n++) s += w[n] * v[n];
+    for (n = lo[j]; n < hi[j]; n++) s += w[n] * v[n];
     y[j] = s;
   }
 }
@@ -230,7 +254,7 @@ int flatmpc_residual_eval(flatmpc_residual_t* k, const double* X, const double* 
       for (b = 0; b < nx; b++) s += ad[b] * Zr[(i - 1) * nx + b];
       Zr[i * nx + a] = s;
     }
-  res_matvec(Gr, k->NU, Np * nx, Zr, g);
+  res_matvec(Gr, k->NU, Np * nx, k->glo, k->ghi, Zr, g);
   return 1;
 }
 

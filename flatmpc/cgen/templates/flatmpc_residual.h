@@ -20,6 +20,10 @@ flatmpc_residual_t* flatmpc_residual_new(int nx, int nu, int nb, int nd, int n_p
                                          double Ts, const double* M, const double* N, const double* z0,
                                          const double* W1, const double* W2, const double* p);
 
+/* Records the nonzero columns of each row of Gr (NU*Np*nx, row-major): flatmpc_residual_eval sums those alone.
+ * Call it whenever Gr's zero pattern may have changed; until the first call every column is summed. */
+void flatmpc_residual_ranges(flatmpc_residual_t* k, const double* Gr);
+
 /* Zr (Np*nx) and g (NU) for one step; Ad (Np*nx*nx), Bd (Np*nx*nu), E1, E2 (Np*nx*nb) the stage hold
  * and Gr (NU*Np*nx) the gradient of the condensed cost (both move with a re-discretization). Returns 1,
  * or 0 when r is not finite or Dall holds a non-finite entry (Zr and g untouched). */

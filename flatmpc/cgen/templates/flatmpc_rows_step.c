@@ -107,6 +107,14 @@ void flatmpc_rows_step_cold(flatmpc_rows_step_t* k) { flatmpc_force_qp_cold(k->f
 
 void flatmpc_rows_step_keep_rows(flatmpc_rows_step_t* k, int on) { flatmpc_force_qp_keep_rows(k->force, on); }
 
+void flatmpc_rows_step_unconstrained_first(flatmpc_rows_step_t* k, int on) {
+  flatmpc_force_qp_unconstrained_first(k->force, on);
+}
+
+long flatmpc_rows_step_unconstrained_solves(const flatmpc_rows_step_t* k) {
+  return flatmpc_force_qp_unconstrained_solves(k->force);
+}
+
 void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u, double* scale) {
   flatmpc_force_qp_rows(k->force, A, l, u, scale);
 }
@@ -204,13 +212,16 @@ double* flatmpc_rows_step_field(flatmpc_rows_step_t* k, int id, int* n) {
 }
 
 /* y (rows) = A (rows x cols, row-major) x, added to y when add; four rows at a time (each row's sum from its
- * start value in column order, the same result as one row at a time; four addition chains at once) */
-static void mv(const double* A, const double* x, double* y, int rows, int cols, int add) {
+ * start value in column order, the same result as one row at a time; four addition chains at once). per > 0:
+ * A is causal in blocks of per rows, row block i's entries from column (i + 1) nu on zeros, left out of the
+ * sums (exact zeros: the same sums); per = 0: every column. */
+static void mv_causal(const double* A, const double* x, double* y, int rows, int cols, int add, int per, int nu) {
   int i = 0, j;
   for (; i + 4 <= rows; i += 4) {
     const double *a0 = A + (long)i * cols, *a1 = a0 + cols, *a2 = a1 + cols, *a3 = a2 + cols;
+    const int e0 = per ? ((i + 3) / per + 1) * nu : cols, e = e0 < cols ? e0 : cols;
     double s0 = add ? y[i] : 0.0, s1 = add ? y[i + 1] : 0.0, s2 = add ? y[i + 2] : 0.0, s3 = add ? y[i + 3] : 0.0;
-    for (j = 0; j < cols; j++) {
+    for (j = 0; j < e; j++) {
       s0 += a0[j] * x[j];
       s1 += a1[j] * x[j];
       s2 += a2[j] * x[j];
@@ -222,11 +233,16 @@ static void mv(const double* A, const double* x, double* y, int rows, int cols, 
     y[i + 3] = s3;
   }
   for (; i < rows; i++) {
+    const int e0 = per ? (i / per + 1) * nu : cols, e = e0 < cols ? e0 : cols;
     double s = add ? y[i] : 0.0;
     const double* a = A + (long)i * cols;
-    for (j = 0; j < cols; j++) s += a[j] * x[j];
+    for (j = 0; j < e; j++) s += a[j] * x[j];
     y[i] = s;
   }
+}
+
+static void mv(const double* A, const double* x, double* y, int rows, int cols, int add) {
+  mv_causal(A, x, y, rows, cols, add, 0, 0);
 }
 
 /* the drift of the u-held prediction for [dbar; preview] (has_drift), once per step (hold.drift_prediction's
@@ -365,7 +381,7 @@ int flatmpc_rows_step_begin(flatmpc_rows_step_t* k) {
   rs_start(k);
   /* Z = Phi z + Psi Vp (+ the drift), the stage starts X and dbar over the horizon */
   mv(k->f[F_PHI], z, k->Zm, Np * nx, nx, 0);
-  mv(k->f[F_PSI], k->Vp, k->Zm, Np * nx, NU, 1);
+  mv_causal(k->f[F_PSI], k->Vp, k->Zm, Np * nx, NU, 1, nx, nu); /* z_{i+1}: the plan's first (i + 1) nu */
   memcpy(k->Dall, dbar, sizeof(double) * nb);
   memcpy(k->Dall + nb, k->f[F_DPRED], sizeof(double) * Np * nb);
   drift_pd(k);
@@ -425,6 +441,8 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves) 
   }
 #ifndef RS_NO_RESIDUAL
   if (k->resid) { /* the residual along the plan, every step, where the plant can follow the plan */
+    if (k->f[F_FLAGS][2] != 0.0) /* a new prediction (re-condensed, or loaded by the caller): Gr's zero pattern */
+      flatmpc_residual_ranges(k->resid, k->f[F_GR]);
     if (plan_within_limits(k) &&
         flatmpc_residual_eval(k->resid, k->X, k->Ustage, k->Vp, k->Dall, k->f[F_AD], k->f[F_BD], k->f[F_E1],
                               k->f[F_E2], k->f[F_GR], k->f[F_ZR], k->f[F_GRES]))

@@ -56,6 +56,10 @@ int flatmpc_rows_step_finish(flatmpc_rows_step_t* k, int accepted, int* solves);
 /* The QP's working set forgotten (a cold start); the QP's current rows copied out (A m*NU, l, u m, the
  * actuator rows' scales nK nu). */
 void flatmpc_rows_step_cold(flatmpc_rows_step_t* k);
+/* flatmpc_force_qp_unconstrained_first of the step's QP (on = 0: DAQP at every solve; tests) */
+void flatmpc_rows_step_unconstrained_first(flatmpc_rows_step_t* k, int on);
+long flatmpc_rows_step_unconstrained_solves(const flatmpc_rows_step_t* k);
+
 /* flatmpc_force_qp_keep_rows of the step's QP (on = 0: DAQP's M of every row at every solve; tests) */
 void flatmpc_rows_step_keep_rows(flatmpc_rows_step_t* k, int on);
 void flatmpc_rows_step_rows(const flatmpc_rows_step_t* k, double* A, double* l, double* u, double* scale);

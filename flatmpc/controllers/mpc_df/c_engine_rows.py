@@ -51,6 +51,7 @@ from flatmpc.cgen.rows_step import NONFINITE, CompiledRowsStep
 from flatmpc.controllers.mpc_df.hold import _window_weights
 from flatmpc.controllers.mpc_df.problem import cost_disturbance_map, feedback_varies
 from flatmpc.controllers.mpc_df.recovery import StepQP
+from flatmpc.errors import ConfigurationError
 
 __all__ = ["RowsEngine", "condense_constants", "fixed_hold", "hold_along", "rows_step_unsupported", "step_functions"]
 
@@ -162,6 +163,18 @@ def _stack(a: np.ndarray, Np: int) -> np.ndarray:
     return a if a.ndim == 3 else np.broadcast_to(a, (Np, *a.shape))
 
 
+def causal(W: np.ndarray, per: int, nu: int) -> bool:
+    """Whether W (rows in blocks of ``per``, one per stage) is causal: row block i zero from column (i + 1) nu on.
+
+    The C step reads the prediction's sensitivities to the plan (``Psi`` by z, ``W3`` by x) so, summing the
+    columns up to the block's end only (``templates/flatmpc_rows_step.c``, ``flatmpc_force_qp.c``): a stage's
+    state depends on the plan's entries up to its own stage."""
+    for i in range(W.shape[0] // per):
+        if np.any(W[i * per:(i + 1) * per, (i + 1) * nu:]):
+            return False
+    return True
+
+
 class RowsEngine:
     """The C step with rows of one controller (module docstring)."""
 
@@ -222,6 +235,12 @@ class RowsEngine:
         self._ref_field, self._ref_flags = f["ref"], f["ref_flags"]
         self._ref_live = bool(c._tracker is not None and c._tracker.live)
         self._constructed = self._prediction_of(c)
+        for name in ("Psi", "W3"):
+            if not causal(self._constructed[name].reshape(c.Np * c.nx, c.NU), c.nx, c.nu):
+                raise ConfigurationError(
+                    f"flatmpc internal error: the prediction's {name} is not causal (a stage's state depending on "
+                    "later entries of the plan); the C step with rows assumes it. Please report it, with the model; "
+                    "engine='python' runs meanwhile.")
         self._has_drift = float(c.terms.Pd is not None)
         self.load()
         c.hess.bind(f["Hs"].reshape(c.NU, c.NU))  # the C state's Hessian (re-condensed there): the recovery reads it
