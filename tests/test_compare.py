@@ -94,3 +94,18 @@ def test_the_plants_integrator_and_substeps_reach_the_runs(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["compare", "--controllers", "passive", "--substeps", "0"])
     assert exc.value.code == 2 and "positive integer" in capsys.readouterr().err
+
+
+def test_the_json_says_how_each_controller_ran(tmp_path):
+    """Each run's entry carries its configuration (engine, solver, the held input, where a u-held prediction's
+    feedback is re-evaluated): the numbers of two runs with different options are told apart."""
+    out = tmp_path / "a"
+    rc = main(["compare", "--scenario", "highway_bump", "--controllers", "mpc-df,passive", "--duration", "0.05",
+               "--set", "mpc-df.hold_update_along=state", "--no-plots", "--out", str(out)])
+    assert rc == 0
+    data = json.loads(next(out.glob("*.json")).read_text())
+    runs = {r["controller"]: r for r in data["controllers"]}
+    how = runs["mpc-df"]["configuration"]
+    assert how["engine"] in ("c", "python") and how["solver"] == "daqp" and how["prediction_hold"] == "u"
+    assert how["hold_update"] == "state"
+    assert "hold_update" not in runs["passive"]["configuration"]

@@ -10,10 +10,11 @@ Call contract
 * ``estimate_warning(result, system=None) -> str | None``: the first step whose estimate is beyond a declared
   range by more than the range's width, or not finite (``result.estimate.s`` (n_steps, n_s), ``.P``
   (n_steps, n_s, n_s), ``result.t`` (n_steps + 1,) [s]).
-* ``inconsistency_warning(metrics, system, kind) -> str | None``: an estimate whose state errors lie within
-  3 sigma of its own covariance on fewer than :data:`CONSISTENT_SHARE` of the samples (a consistent filter:
-  99.7 %): biased by a plant that differs from the model beyond the process noise (the states only: a
-  disturbance channel that absorbs that difference has no truth to compare with).
+* ``inconsistency_warning(metrics, system, kind, unobservable=()) -> str | None``: an estimate whose state errors
+  lie within 3 sigma of its own covariance on fewer than :data:`CONSISTENT_SHARE` of the samples (a consistent filter:
+  99.7 %): biased by a plant that differs from the model beyond the process noise, or (``unobservable``, the run's
+  ``estimator_unobservable``) not seen by the sensors (the states only: a disturbance channel that absorbs that
+  difference has no truth to compare with).
 
 Each returns the text after ``warning:``; the caller prints it.
 """
@@ -31,20 +32,41 @@ consistent filter: 99.7 %; a motor whose resistance and flux were 40 % and 10 % 
 measured speed estimated 2.2 % off)."""
 
 
-def inconsistency_warning(metrics: object, system: object, kind: str) -> str | None:
-    """The warning for an estimate inconsistent with its own covariance (module docstring), or None."""
+def inconsistency_warning(metrics: object, system: object, kind: str,
+                          unobservable: list[dict[str, float]] | tuple = ()) -> str | None:
+    """The warning for an estimate inconsistent with its own covariance (module docstring), or None.
+
+    ``unobservable``: the directions of the estimate the sensors do not observe (a run's metadata
+    ``estimator_unobservable``, :func:`flatmpc.estimation.observability.unobservable_directions`); a low share on
+    a state in one of them is said to be that, not a model error."""
+    from flatmpc.estimation.observability import direction_text
+
     shares = getattr(metrics, "within_3sigma", {})
     states = [n for n in getattr(system, "state_names", ()) if n in shares and math.isfinite(shares[n])]
     low = [n for n in states if shares[n] < CONSISTENT_SHARE]
     if not low:
         return None
-    said = ", ".join(f"{n} on {100.0 * shares[n]:.1f} %" for n in low)
+    dirs = [d for d in unobservable if any(n in d and abs(d[n]) >= 0.1 for n in low)]
+    blind = [n for n in low if any(n in d and abs(d[n]) >= 0.1 for d in dirs)]
+    biased = [n for n in low if n not in blind]
     nees = float(getattr(metrics, "nees", math.nan))
-    return (f"the {kind}'s estimate is inconsistent with its own covariance: the error lies within 3 sigma for "
-            f"{said} of the samples (a consistent filter: 99.7 %; NEES/nx = {nees:.3g}, 1 when consistent). The plant "
-            "differs from the model beyond the process noise and the estimate is biased: declare the unmodelled "
-            "effect as a disturbance channel (with_disturbances in the model's build()) or raise the process noise "
-            "(flatmpc.estimation.EstimatorOptions; docs/estimation.md).")
+    parts = []
+    if blind:
+        parts.append(
+            f"the sensors do not observe {', '.join(direction_text(d) for d in dirs)} (no measurement moves the "
+            f"estimate along {'these directions' if len(dirs) > 1 else 'this direction'}, in the model linearized "
+            f"along the run): it drifts with the process noise, and the error of {', '.join(blind)} lies within 3 "
+            f"sigma on {', '.join(f'{100.0 * shares[n]:.1f} %' for n in blind)} of the samples. Add a sensor that "
+            "sees it (flatmpc.sensors.Sensor in the model's sensors, then --sensors) or keep it out of the "
+            "controller's cost")
+    if biased:
+        said = ", ".join(f"{n} on {100.0 * shares[n]:.1f} %" for n in biased)
+        parts.append(
+            f"the error lies within 3 sigma for {said} of the samples (a consistent filter: 99.7 %; NEES/nx = "
+            f"{nees:.3g}, 1 when consistent). The plant differs from the model beyond the process noise and the "
+            "estimate is biased: declare the unmodelled effect as a disturbance channel (with_disturbances in the "
+            "model's build()) or raise the process noise (flatmpc.estimation.EstimatorOptions; docs/estimation.md)")
+    return f"the {kind}'s estimate is inconsistent with its own covariance: " + "; and ".join(parts) + "."
 
 
 def check_sensor_choice(model: str, sensors: dict[str, float | None] | None) -> None:

@@ -147,8 +147,9 @@ def run(args: argparse.Namespace) -> int:
     for r in res.runs:
         if (lost := estimate_warning(r.result, res.maps.system)) is not None:
             print(f"warning: {r.name}: {lost}", file=sys.stderr)
-        elif r.estimation is not None and (off := inconsistency_warning(r.estimation, res.maps.system,
-                                                                          r.result.estimate.kind)) is not None:
+        elif r.estimation is not None and (off := inconsistency_warning(
+                r.estimation, res.maps.system, r.result.estimate.kind,
+                r.result.metadata.get("estimator_unobservable", ()))) is not None:
             print(f"warning: {r.name}: {off}", file=sys.stderr)
     from flatmpc.cli._warnings import warning_lines
     from flatmpc.simulation.loop import WARNING_EVENTS

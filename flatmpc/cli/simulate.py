@@ -249,7 +249,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {fast}", file=sys.stderr)
         if (lost := estimate_warning(result, loaded.system)) is not None:
             print(f"warning: {lost}", file=sys.stderr)
-        elif (off := inconsistency_warning(em, loaded.system, result.estimate.kind)) is not None:
+        elif (off := inconsistency_warning(em, loaded.system, result.estimate.kind,
+                                           result.metadata.get("estimator_unobservable", ()))) is not None:
             print(f"warning: {off}", file=sys.stderr)
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table

@@ -100,8 +100,12 @@ class ControllerRun:
         """JSON-friendly summary (no time series)."""
         tm = self.timing
         extra = {} if self.estimation is None else {"estimation": self.estimation.as_dict()}
+        meta = self.result.metadata
+        how = {k.removeprefix("controller_"): v for k, v in meta.items()  # how the controller ran (assembly)
+               if k.startswith("controller_") and k != "controller_warning"}
         return {**extra,
             "controller": self.name,
+            "configuration": how,
             "metrics": self.metrics.as_dict(),
             "closed_loop_cost": float(self.cost),
             "step_time_s": {"median": tm.median, "p99": tm.p99, "max": tm.max, "budget": tm.budget},

@@ -79,6 +79,8 @@ class KalmanEstimator:
         fn = self._step_function()
         self._ff = FastFunction(fn, mode=self.options.fast_mode)  # type: ignore[arg-type]
         self._ff.arg["p"][:] = pv
+        self.p = pv.copy()
+        """The model's parameters the filter runs on (np,)."""
         self.mode = self._ff.mode
         a, r = self._ff.arg, self._ff.res
         self._a_s, self._a_P, self._a_w, self._a_y, self._a_f = a["s"], a["P"], a["w"], a["y"], a["flags"]

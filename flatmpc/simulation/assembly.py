@@ -78,9 +78,11 @@ def _build_result(
         "disturbance_units": [sg.unit for sg in system.disturbances],
     }
     # how the controller ran its steps, where it says (MPC-DF: "c" or "python", why not "c" under engine="auto",
-    # the QP backend in use, the input its prediction holds, "v" or "u", and the terminal weight its horizon ends with)
+    # the QP backend in use, the input its prediction holds, "v" or "u", where it re-evaluates a u-held
+    # prediction's feedback, "plan" or "state", and the terminal weight its horizon ends with)
     for key, attr in (("controller_engine", "engine"), ("controller_engine_reason", "engine_reason"),
                       ("controller_solver", "solver_name"), ("controller_prediction_hold", "prediction_hold"),
+                      ("controller_hold_update", "hold_update"),
                       ("controller_terminal_cost", "terminal_cost"),
                       ("controller_terminal_option", "terminal_option")):
         val = getattr(controller, attr, None)

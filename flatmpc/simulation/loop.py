@@ -256,7 +256,7 @@ def simulate(
         )
         if est is not None:
             res = dataclasses.replace(res, estimate=est.log(n_done),
-                                      metadata={**res.metadata, **est.describe()})
+                                      metadata={**res.metadata, **est.describe(n_done)})
         if meas is None and model_p is None:
             return res
         extra: dict[str, Any] = {"model_p": (p_vec if model_p is None else np.asarray(model_p, float)).tolist()}

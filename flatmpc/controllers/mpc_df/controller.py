@@ -158,6 +158,8 @@ class MPCDFController:
         # The chain over one sample under the options' hold (.hold), condensed (.problem); the running
         # prediction (.prediction, its one owner) starts as the constructed one and is re-condensed from it.
         self.prediction_hold = o.prediction_hold  # the simulator warns when the plant holds the other input
+        # where the u-held prediction's feedback is re-evaluated ("plan", "state"), None: fixed (the run's metadata)
+        self.hold_update = o.hold_update_along if o.prediction_hold == "u" and o.hold_update_tol is not None else None
         self.Dv, self.cost_scale = prob.terms.Dv, prob.terms.cost_scale  # the decision scaling, fixed
         self.pred = RunningPrediction(ocp, prob, fast_mode=o.fast_mode, lazy=o.engine != "python",
                                       substeps=self._sample_substeps)
