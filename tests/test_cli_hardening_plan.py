@@ -82,3 +82,11 @@ def test_plan_cli_names_a_T_that_plans_and_the_end_input_flag(capsys):
     assert "stays inside every state's, input's and quantity's limits" in capsys.readouterr().out
     # letting the coolant step at the ends plans faster than the continuous-input shortest
     assert main([*common, "--T", f"{0.97 * float(named):.4g}", "--free-end-inputs"]) == 0
+
+
+def test_several_names_in_one_option_are_told_to_repeat_it(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["plan", "two_tank", "--from", "h2=10,h1=3", "--to", "h2=15", "--T", "100"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "repeat the option, one NAME=VALUE each (e.g. --from y1=0 --from y2=1)" in err

@@ -109,3 +109,4 @@ def test_the_json_says_how_each_controller_ran(tmp_path):
     assert how["engine"] in ("c", "python") and how["solver"] == "daqp" and how["prediction_hold"] == "u"
     assert how["hold_update"] == "state"
     assert "hold_update" not in runs["passive"]["configuration"]
+

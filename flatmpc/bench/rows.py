@@ -25,16 +25,39 @@ from flatmpc.errors import ConfigurationError
 __all__ = ["BoxCounter", "InnerLoopTimer", "RowExperiments", "stdout_to_devnull"]
 
 
+class _Silenced:
+    """What :func:`stdout_to_devnull` yields: ``say(line)`` writes one line to the real standard output (the
+    redirect paused around it), so that a long run's progress still reaches the user."""
+
+    def __init__(self, fd: int | None = None, saved: int | None = None, null: int | None = None) -> None:
+        self._fd, self._saved, self._null = fd, saved, null
+
+    def say(self, say: Any, line: str) -> None:
+        if self._fd is None:
+            say(line)
+            return
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        os.dup2(self._saved, self._fd)
+        try:
+            say(line)
+            with contextlib.suppress(Exception):
+                sys.stdout.flush()
+        finally:
+            os.dup2(self._null, self._fd)
+
+
 @contextlib.contextmanager
-def stdout_to_devnull(active: bool) -> Iterator[None]:
-    """Redirect file descriptor 1 to /dev/null (C libraries' printf included) while active."""
+def stdout_to_devnull(active: bool) -> Iterator[_Silenced]:
+    """Redirect file descriptor 1 to /dev/null (C libraries' printf included) while active; the yielded
+    object's ``say(callback, line)`` passes a line through."""
     if not active:
-        yield
+        yield _Silenced()
         return
     try:
         fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
     except (AttributeError, ValueError, OSError):
-        yield
+        yield _Silenced()
         return
     with contextlib.suppress(Exception):
         sys.stdout.flush()
@@ -42,14 +65,13 @@ def stdout_to_devnull(active: bool) -> Iterator[None]:
     null = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(null, fd)
-        yield
+        yield _Silenced(fd, saved, null)
     finally:
         with contextlib.suppress(Exception):
             sys.stdout.flush()
         os.dup2(saved, fd)
         os.close(saved)
         os.close(null)
-
 
 
 class BoxCounter:

@@ -284,8 +284,8 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
     def run(case: _Case, ctrl: Any) -> Any:
         gc.collect()
         t0 = time.perf_counter()
-        with stdout_to_devnull(opts.silence_backends):
-            res = case.exp.run(ctrl)
+        with stdout_to_devnull(opts.silence_backends) as quiet:  # a long run says where it stands (10 s, every 15 s)
+            res = case.exp.run(ctrl, progress=lambda r, lab=case.spec.label: quiet.say(say, f"    {r.line(lab)}"))
         case.run_s += time.perf_counter() - t0
         return res
 
@@ -318,7 +318,7 @@ def _bench(exp: Any, specs: Sequence[CaseSpec], opts: BenchOptions, machine: Any
         done = time.perf_counter() - t_rows
         left = len(todo) - i - 1
         say(f"  [{i + 1}/{len(todo)}] {c.spec.label} done; {done:.0f} s so far"
-            + (f", about {done / (i + 1) * left:.0f} s left" if left else ""))
+            + (f", about {done / (i + 1) * left:.0f} s left at the pace of the rows so far" if left else ""))
     for c in cases.values():  # a row whose reference did not finish cannot be checked
         ref = refs.get(c.spec.label, (c.spec, ""))[0].label
         if c.spec.label not in dropped and (ref in dropped or ref not in cases):

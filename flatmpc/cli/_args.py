@@ -99,7 +99,10 @@ def name_value(text: str) -> tuple[str, float]:
     except ValueError:
         value = math.nan
     if not sep or not name.strip() or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with a finite number, e.g. h2=10, received {text!r}")
+        several = "," in text and text.count("=") > 1
+        raise argparse.ArgumentTypeError(
+            f"expected NAME=VALUE with a finite number, e.g. h2=10, received {text!r}"
+            + ("; repeat the option, one NAME=VALUE each (e.g. --from y1=0 --from y2=1)" if several else ""))
     return name.strip(), value
 
 

@@ -189,6 +189,8 @@ def _check_rows(res: object, controller: object = None) -> int:
     tol_plan, why_plan = plan_tolerance(d)
     if tol_plan != tol:
         print(f"tolerances: u {tol} ({why}), the plan {tol_plan}: {why_plan}")
+    else:  # the test's tolerance, and why it is what it is (1e-9, or the conditioning bound above it)
+        print(f"tolerance: u and the plan {tol} ({why})")
     code, out = run_program(build_program(res.out_dir, d.tag, "test"), str(res.files["replay"]), tol, tol_plan)  # type: ignore[attr-defined]
     print(out.strip())
     if code != 0 and (hint := _python_fallback_hint(controller)) is not None:

@@ -58,7 +58,9 @@ Solvers
 ``solver="ipopt"``: the reference, tight tolerance (``tol`` 1e-10 by default), warm-started
 from the shifted previous primal and dual solution (``warm_start_init_point``).
 ``solver="sqp"``: CasADi ``sqpmethod`` with the exact Hessian (``convexify_strategy`` left
-unset: on this problem 'regularize' over-damps and 'eigen-clip' can abort silently) and a
+unset: on this problem 'regularize' over-damps and 'eigen-clip' can abort silently), a solve that
+fails retried from the same guess with the cost's Gauss-Newton Hessian (``hessian="auto"``; its
+QPs are convex where a model's non-convex forces make the exact one's indefinite), and a
 CasADi QP solver ``qpsol``: ``"qrqp"`` (active set, default), ``"osqp"`` (ADMM; its tolerance is
 set from ``qp_tol``, CasADi's ``warm_start_primal``/``warm_start_dual`` are used since OSQP's own
 ``warm_start`` option is rejected; tolerances looser than 1e-6 visibly degrade control) or

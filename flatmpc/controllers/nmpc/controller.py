@@ -244,10 +244,10 @@ class NMPCController(_TranscriptionMixin, _SolverMixin, _InitialGuessMixin):
         conv = self._solve_conv is not None and not (
             self.options.warm_start and self._have_plan and self._plan_age == 0)
         self.last_solver_time, self.last_iterations = 0.0, 0
-        status, msg, res = self._solve_once(self._solve_conv if conv else self._solve, rti=not conv)
+        status, msg, res = self._converge() if conv else self._solve_with_retry(self._solve, self._solve_alt, rti=True)
         if status is StepStatus.FALLBACK and not conv and self._solve_conv is not None:
             self.n_retries += 1  # the short solve was rejected: converge from the same guess
-            status, msg, res = self._solve_once(self._solve_conv, rti=False)
+            status, msg, res = self._converge()
         if self._solve_conv is None and not (self.options.warm_start and self._have_plan and self._plan_age == 0):
             status, msg, res = self._continue_cold(status, msg, res)
         w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]

@@ -27,6 +27,9 @@ Decision = Literal["auto", "v", "u"]
 """NLP decision per step: v (u_k = input_map(x_k, v_k, dbar_k), same OCP, well scaled) or u itself."""
 BoundOn = Literal["v", "u", "both"]
 """Where the input bounds act: on v through ``flat_input`` (as MPC-DF), on u directly, or on both."""
+SQPHessian = Literal["auto", "exact", "gauss-newton"]
+"""The Hessian of sqpmethod's QPs: the Lagrangian's exact one, the cost's Gauss-Newton one (convex), or the first
+with the second where it fails."""
 
 _ArrayLike = Any  # numpy-style array-like (float, sequence, ndarray)
 
@@ -91,6 +94,18 @@ class NMPCOptions:
         NLP solver (see the package docstring, :mod:`flatmpc.controllers.nmpc`).
     qpsol : {"qrqp", "osqp", "proxqp"}
         QP solver of the SQP; only with ``solver="sqp"``.
+    hessian : {"auto", "exact", "gauss-newton"}
+        The SQP's Hessian (``solver="sqp"``). ``"exact"``: the Lagrangian's, with the dynamics' second
+        derivatives (Newton's convergence); on a model whose forces are not convex in the state (tanh friction,
+        hardening springs, saturating gains) its QPs can be indefinite, which qrqp cannot solve.
+        ``"gauss-newton"``: the cost's, each quadratic term ``e' M e`` contributing ``2 J_e' M J_e`` (J_e its
+        Jacobian in the decision), the constraints' curvature left out (as acados' SQP-RTI for least-squares
+        costs): positive semidefinite, every QP convex, but only linear convergence. ``"auto"`` (default): each
+        solve (the real-time iteration, the converging one) with the exact Hessian and, when it fails, again from
+        the same guess with Gauss-Newton's. Measured: a linear-motor stage with tanh friction and a saturating
+        force fell back on 200 of 200 steps with the exact Hessian ("Non_Regular_Sensitivities"), on 1 with
+        "auto", at IPOPT's closed-loop cost; the tanh motor's speed-limit scenario on 10 with "exact" and
+        "auto", on 103 with Gauss-Newton alone.
     max_iter : int
         IPOPT iteration limit per solve.
     cold_max_iter : int
@@ -150,7 +165,7 @@ class NMPCOptions:
     Raises
     ------
     UnknownOptionError
-        ``solver``, ``qpsol`` or ``bound_on`` is not one of the valid choices.
+        ``solver``, ``qpsol``, ``hessian`` or ``bound_on`` is not one of the valid choices.
     ConfigurationError
         A number is out of range, or a bound is given for the quantity ``bound_on`` does not
         select.
@@ -168,6 +183,7 @@ class NMPCOptions:
     u_bounds: _ArrayLike = (-math.inf, math.inf)
     solver: NMPCSolver = "ipopt"
     qpsol: NMPCQPSolver = "qrqp"
+    hessian: SQPHessian = "auto"
     max_iter: int = 200
     cold_max_iter: int = 1000
     tol: float = 1e-10
@@ -191,6 +207,7 @@ class NMPCOptions:
         check_reference(self.reference, "NMPCOptions.reference")
         _check_choice("NMPC solver", self.solver, NMPCSolver)
         _check_choice("NMPC QP solver (qpsol)", self.qpsol, NMPCQPSolver)
+        _check_choice("NMPC SQP hessian", self.hessian, SQPHessian)
         _check_choice("NMPC bound_on", self.bound_on, BoundOn)
         _check_choice("NMPC decision", self.decision, Decision)
         if isinstance(self.Ts, bool) or not (isinstance(self.Ts, (int, float)) and self.Ts > 0
@@ -207,6 +224,11 @@ class NMPCOptions:
             if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) or not (
                     val > 0 and math.isfinite(val)):
                 raise ConfigurationError(f"NMPCOptions.{k} must be finite and > 0, received {val!r}.")
+        if self.solver != "sqp" and self.hessian != "auto":
+            raise ConfigurationError(
+                f"NMPCOptions.hessian={self.hessian!r} only applies to solver='sqp' (IPOPT uses the exact Hessian), "
+                f"received solver={self.solver!r}. Drop hessian or set solver='sqp'."
+            )
         if self.solver != "sqp" and self.qpsol != "qrqp":
             raise ConfigurationError(
                 f"NMPCOptions.qpsol={self.qpsol!r} only applies to solver='sqp', received solver={self.solver!r}. "

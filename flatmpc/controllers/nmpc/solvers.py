@@ -80,6 +80,8 @@ class _SolverMixin:
         self._solve = _BufferedSolver(self.solver)
         arg = self._solve.arg
         self._solve_conv = None if self._solver_conv is None else _BufferedSolver(self._solver_conv, arg)
+        self._solve_conv_alt = None if self._solver_conv_alt is None else _BufferedSolver(self._solver_conv_alt, arg)
+        self._solve_alt = None if self._solver_alt is None else _BufferedSolver(self._solver_alt, arg)
         self._w, self._par, self._lam_x, self._lam_g = arg["x0"], arg["p"], arg["lam_x0"], arg["lam_g0"]
         self._par[self._p_idx["p"]] = self.p
         self._lbx, self._ubx, self._lbg, self._ubg = arg["lbx"], arg["ubx"], arg["lbg"], arg["ubg"]
@@ -146,6 +148,21 @@ class _SolverMixin:
         res = solver.res
         status, msg = self._classify(st, res["x"], res["lam_x"], res["lam_g"], float(res["f"][0]), res["g"], rti)
         return status, msg, res
+
+    def _solve_with_retry(self, solver: _BufferedSolver, alt: _BufferedSolver | None, rti: bool
+                          ) -> tuple[StepStatus, str, dict[str, np.ndarray]]:
+        """One solve from the prepared guess and, when it fails and there is one (``hessian="auto"``), the same
+        solve with the Gauss-Newton Hessian from the same guess."""
+        status, msg, res = self._solve_once(solver, rti=rti)
+        if status is StepStatus.FALLBACK and alt is not None:
+            status, msg2, res = self._solve_once(alt, rti=rti)
+            if status is StepStatus.FALLBACK:
+                msg = f"{msg}; with the Gauss-Newton Hessian: {msg2}"
+        return status, msg, res
+
+    def _converge(self) -> tuple[StepStatus, str, dict[str, np.ndarray]]:
+        """The converging SQP from the prepared guess (its retry with Gauss-Newton's Hessian included)."""
+        return self._solve_with_retry(self._solve_conv, self._solve_conv_alt, rti=False)
 
     def _continue_cold(self, status: StepStatus, msg: str, res: dict[str, np.ndarray]
                        ) -> tuple[StepStatus, str, dict[str, np.ndarray]]:

@@ -31,6 +31,18 @@ def _signal_scale(lo_hi: tuple[float, float]) -> float:
     return max(abs(lo_hi[0]), abs(lo_hi[1]))
 
 
+def _gauss_newton(squares: list[tuple[ca.SX, ca.DM]], w: ca.SX, par: ca.SX, g: ca.SX) -> ca.Function:
+    """sqpmethod's ``nlp_hess_l`` from the cost's quadratic terms ``e' M e``: ``lam_f sum 2 J_e' M J_e`` (J_e = de/dw),
+    the constraints' curvature left out (NMPCOptions.hessian); symmetric, positive semidefinite."""
+    H = ca.SX(w.numel(), w.numel())
+    for e, M in squares:
+        Je = ca.jacobian(e, w)
+        H += 2.0 * ca.mtimes([Je.T, M, Je])
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+    return ca.Function("nlp_hess_l", [w, par, lam_f, lam_g], [lam_f * H], ["x", "p", "lam_f", "lam_g"],
+                       ["hess_gamma_x_x"])
+
+
 class _TranscriptionMixin:
     """Builds the NLP, the plan unpacker and the rollout once (module docstring)."""
 
@@ -89,10 +101,16 @@ class _TranscriptionMixin:
                 return ca.SX(0)
             d_k = D[0:nd, k] if nd else ca.SX(0, 1)
             q_k = qfun(x_k, u_k, d_k, pp)[self._q_idx]
-            return ca.bilin(Wq, q_k, q_k)
+            return square(Wq, q_k)
 
         U_cols, V_cols, ends = [], [], []
         J = ca.SX(0)
+        squares: list[tuple[ca.SX, ca.DM]] = []  # the cost's quadratic terms e' M e (its Gauss-Newton Hessian)
+
+        def square(M: ca.DM, e: ca.SX) -> ca.SX:
+            squares.append((e, M))
+            return ca.bilin(M, e, e)
+
         for k in range(Np):
             if self.decision == "v":
                 v_k, u_k = C[:, k], maps.input_map(X[:, k], C[:, k], Dn[0:nbm, k], p)
@@ -102,10 +120,10 @@ class _TranscriptionMixin:
             V_cols.append(v_k)
             ends.append(rk4_symbolic(sysm.f, X[:, k], u_k, d_stages(k, Dn), p, Ts, M))
             ev, ex = (v_k - VR[:, k], X[:, k + 1] - XR[:, k + 1]) if has_ref else (v_k, X[:, k + 1])
-            J += ca.bilin(ca.DM(Rm), ev, ev) + ca.bilin(ca.DM(Qm), ex, ex)
+            J += square(ca.DM(Rm), ev) + square(ca.DM(Qm), ex)
             J += quantity_cost(X[:, k], u_k, Dn, k, p)
         exN = X[:, Np] - XR[:, Np] if has_ref else X[:, Np]
-        J += ca.bilin(ca.DM(Pm), exN, exN)
+        J += square(ca.DM(Pm), exN)
 
         # soft limits (states, quantities) at the nodes k = 1..Np: excess e >= 0 relative to the limit's
         # width, penalty l1 e + l2 e^2 per node (the same exact penalty as MPC-DF's slack rows)
@@ -125,7 +143,7 @@ class _TranscriptionMixin:
                     e = Ss[j, k - 1]
                     slo.append((val - lo) / wdt + e if math.isfinite(lo) else e)
                     shi.append((val - hi) / wdt - e if math.isfinite(hi) else -e)
-            J += l1 * ca.sum1(ca.vec(Ss)) + l2 * ca.sumsqr(Ss)
+            J += l1 * ca.sum1(ca.vec(Ss)) + square(l2 * ca.DM.eye(ns * Np), ca.vec(Ss))
 
         ixs = ca.DM(1.0 / self._xs)
         g_parts = {
@@ -156,12 +174,24 @@ class _TranscriptionMixin:
         g = ca.vertcat(*[g_parts[k] for k in self._g_idx])
         nlp = {"x": w, "p": par, "f": J, "g": g}
         plugin = "ipopt" if o.solver == "ipopt" else "sqpmethod"
-        self.solver: ca.Function = ca.nlpsol(f"{self._fname}_solver", plugin, nlp, self._plugin_options())
+        # the SQP's Hessian (NMPCOptions.hessian): the exact one, Gauss-Newton's, or the first with the second as
+        # the retry of a failed solve (the "_alt" solvers, from the same guess)
+        gn = {"cache": {"nlp_hess_l": _gauss_newton(squares, w, par, g)}} if (
+            o.solver == "sqp" and o.hessian != "exact") else {}
+        first = gn if o.hessian == "gauss-newton" else {}
+        alt = gn if o.hessian == "auto" else None
+        self.solver: ca.Function = ca.nlpsol(f"{self._fname}_solver", plugin, nlp, {**self._plugin_options(), **first})
+        self._solver_alt: ca.Function | None = None
+        if alt is not None:
+            self._solver_alt = ca.nlpsol(f"{self._fname}_solver_gn", plugin, nlp, {**self._plugin_options(), **alt})
         # the converging SQP (cold starts, after a fallback, retries of a rejected short solve)
         self._solver_conv: ca.Function | None = None
+        self._solver_conv_alt: ca.Function | None = None
         if o.solver == "sqp" and o.cold_sqp_iter > o.max_sqp_iter:
-            self._solver_conv = ca.nlpsol(f"{self._fname}_solver_conv", plugin, nlp,
-                                          self._plugin_options(converge=True))
+            conv = self._plugin_options(converge=True)
+            self._solver_conv = ca.nlpsol(f"{self._fname}_solver_conv", plugin, nlp, {**conv, **first})
+            if alt is not None:
+                self._solver_conv_alt = ca.nlpsol(f"{self._fname}_solver_conv_gn", plugin, nlp, {**conv, **alt})
         # the plan in physical units from (w, par): evaluated once per step through a buffer
         unpack = ca.Function(
             f"{self._fname}_unpack", [w, par], [X, ca.horzcat(*U_cols), ca.horzcat(*V_cols)],
