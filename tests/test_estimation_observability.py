@@ -4,39 +4,27 @@ the model.
 Two carts on a rail joined by a hardening spring, a force on the first: a sensor of the spring's deflection alone
 leaves the pair's common position and speed unobserved; one on the first cart's position too observes every state.
 The quarter car's own sensors (suspension travel, two accelerations) leave the common offset of the chassis, the
-wheel and the road, and their common speed.
+wheel and the road, and their common speed where the road's chain holds its rate.
 """
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 
-from flatmpc import FlatSystem, Parameter, Signal
+from flatmpc import FlatSystem
 from flatmpc.cli._estimation import inconsistency_warning
 from flatmpc.estimation import make_estimator
 from flatmpc.estimation.metrics import EstimationMetrics
 from flatmpc.estimation.observability import direction_text, observable_basis, unobservable_directions
 from flatmpc.model_loader import load_model
-from flatmpc.sensors import Sensor
 
 
-def _carts(sensors: list[Sensor]) -> FlatSystem:
-    x1, v1, x2, v2, F = (ca.SX.sym(n) for n in ("x1", "v1", "x2", "v2", "F"))
-    m1, m2, k, kn = (ca.SX.sym(n) for n in ("m1", "m2", "k", "kn"))
-    f = k * (x1 - x2) + kn * (x1 - x2) ** 3
-    return FlatSystem(
-        name="spring_carts",
-        states=[Signal(x1, "m", "cart 1", (-1.0, 1.0)), Signal(v1, "m/s", "cart 1 speed", (-2.0, 2.0)),
-                Signal(x2, "m", "cart 2", (-1.0, 1.0)), Signal(v2, "m/s", "cart 2 speed", (-2.0, 2.0))],
-        inputs=[Signal(F, "N", "force on cart 1", (-100.0, 100.0))],
-        parameters=[Parameter(m1, 2.0, "kg"), Parameter(m2, 3.0, "kg"), Parameter(k, 400.0, "N/m"),
-                    Parameter(kn, 4.0e4, "N/m^3")],
-        dynamics=[v1, (F - f) / m1, v2, f / m2],
-        flat_output=[x2],
-        sensors=sensors,
-    )
+def _carts(tmp_path, sensor: str) -> FlatSystem:
+    """The two carts (CARTS_MODEL) with one sensor, e.g. ``Sensor("x1", 1e-4)``."""
+    model = tmp_path / "carts.py"
+    model.write_text(CARTS_MODEL.replace("SENSOR", sensor))
+    return load_model(str(model)).system
 
 
 def _directions(system: FlatSystem, points: int = 3) -> list[dict[str, float]]:
@@ -46,17 +34,13 @@ def _directions(system: FlatSystem, points: int = 3) -> list[dict[str, float]]:
     return unobservable_directions(est.model, est.p, pts)
 
 
-def test_a_position_sensor_observes_every_state():
-    assert _directions(_carts([Sensor("x1", 1e-4, description="cart 1 position")])) == []
+def test_a_position_sensor_observes_every_state(tmp_path):
+    assert _directions(_carts(tmp_path, 'Sensor("x1", 1e-4, description="cart 1 position")')) == []
 
 
 def test_the_deflection_alone_leaves_two_directions(tmp_path):
-    model = tmp_path / "carts.py"
-    model.write_text(CARTS_MODEL)
-    dirs = _directions(load_model(str(model)).system)
-    texts = sorted(direction_text(d) for d in dirs)
-    assert len(dirs) == 2
-    assert texts == ["v1 + v2", "x1 + x2"]
+    dirs = _directions(_carts(tmp_path, 'Sensor("deflection", 1e-4, description="spring deflection")'))
+    assert sorted(direction_text(d) for d in dirs) == ["v1 + v2", "x1 + x2"]
 
 
 def test_the_quarter_cars_sensors_leave_the_common_offset_and_speed():
@@ -121,7 +105,7 @@ def build():
         dynamics=[v1, (F - f) / m1, v2, f / m2],
         flat_output=[x2],
         quantities=[Quantity("deflection", x1 - x2, "m")],
-        sensors=[Sensor("deflection", 1e-4, description="spring deflection")],
+        sensors=[SENSOR],
     )
 '''
 

@@ -179,7 +179,7 @@ class _TranscriptionMixin:
         gn = {"cache": {"nlp_hess_l": _gauss_newton(squares, w, par, g)}} if (
             o.solver == "sqp" and o.hessian != "exact") else {}
         first = gn if o.hessian == "gauss-newton" else {}
-        alt = gn if o.hessian == "auto" else None
+        alt = gn if (o.hessian == "auto" and gn) else None  # (IPOPT: none)
         self.solver: ca.Function = ca.nlpsol(f"{self._fname}_solver", plugin, nlp, {**self._plugin_options(), **first})
         self._solver_alt: ca.Function | None = None
         if alt is not None:
