@@ -43,6 +43,7 @@ def test_gauss_newton_is_the_costs_hessian_for_residuals_linear_in_the_decision(
     assert np.all(np.linalg.eigvalsh(got) >= -1e-12)
 
 
+@pytest.mark.slow  # about 4 s: the exact Hessian's 20 failed cold solves
 def test_auto_solves_what_the_exact_hessian_cannot():
     res = compare(str(LIFT), ["nmpc-ipopt", "nmpc-sqp"], duration=0.1)
     exact = compare(str(LIFT), ["nmpc-sqp"], duration=0.1, overrides={"nmpc-sqp": {"hessian": "exact"}})
