@@ -40,7 +40,7 @@ def test_simulate_runs_the_plant_with_the_given_parameter(tmp_path: Path, capfd:
 def test_compare_says_the_plant_differs(capfd: pytest.CaptureFixture[str]) -> None:
     assert main(["compare", "--model", str(MODELS / "two_actuator_chain.py"), "--controllers", "dfff,lqr",
                  "--duration", "0.2", "--plant-param", "m3=4.4", "--no-plots"]) == 0
-    assert "plant != model: m3 = 4.4; the controllers use the model's values" in capfd.readouterr().out
+    assert "plant != model: m3 = 4.4 kg (model 4); the controllers use the model's values" in capfd.readouterr().out
 
 
 @pytest.mark.parametrize(("extra", "says"), [

@@ -16,15 +16,21 @@ Call contract
   ``estimator_unobservable``) not seen by the sensors (the states only: a disturbance channel that absorbs that
   difference has no truth to compare with).
 
-Each returns the text after ``warning:``; the caller prints it.
+* ``unobservable_note(unobservable, said="") -> str | None``: the directions the sensors do not observe
+  (``estimator_unobservable``) that ``said`` (the inconsistency warning) does not already name.
+* ``estimation_warnings(result, metrics, system, name=None) -> list[str]``: the lines (``warning: ...``,
+  ``note: ...``) simulate and compare print for a run with an estimator: a lost estimate, an inconsistent one
+  (both when both hold), what the sensors do not observe.
+
+Each ``*_warning`` / ``*_note`` returns the text after ``warning:`` / ``note:``; the caller prints it.
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["CONSISTENT_SHARE", "check_sensor_choice", "estimate_warning", "estimator_bandwidth_warning",
-           "inconsistency_warning"]
+__all__ = ["CONSISTENT_SHARE", "check_sensor_choice", "estimate_warning", "estimation_warnings",
+           "estimator_bandwidth_warning", "inconsistency_warning", "unobservable_note"]
 
 CONSISTENT_SHARE = 0.5
 """The least share of samples a state's estimate error lies within 3 sigma on before the run is warned of (a
@@ -213,3 +219,35 @@ def estimate_warning(result: object, system: object = None) -> str | None:
                 lost = f"; its covariance P had a negative eigenvalue from {at(j)}"
                 break
     return (f"the {est.kind}'s estimate is not finite from {at(first_nan)} on ({', '.join(names)}){lost}: " + tail)
+
+
+def unobservable_note(unobservable: list[dict[str, float]] | tuple = (), said: str = "") -> str | None:
+    """The note on the directions of the estimate the sensors do not observe (module docstring), or None: none, or
+    each already named in ``said`` (the inconsistency warning's text)."""
+    from flatmpc.estimation.observability import direction_text
+
+    rest = [direction_text(d) for d in unobservable]
+    rest = [t for t in rest if t not in said]
+    if not rest:
+        return None
+    return (f"the sensors do not observe {', '.join(rest)} (no measurement moves the estimate along "
+            f"{'these directions' if len(rest) > 1 else 'this direction'}, in the model linearized at the run's "
+            "estimates): the estimate there drifts with the process noise, and so does what the controller does "
+            "with it. Add a sensor that sees it (flatmpc.sensors.Sensor in the model's sensors, then --sensors), "
+            "or keep it out of the controller's cost.")
+
+
+def estimation_warnings(result: object, metrics: object, system: object, name: str | None = None) -> list[str]:
+    """The lines a command prints for a run with an estimator (module docstring)."""
+    who = f"{name}: " if name else ""
+    kind = getattr(getattr(result, "estimate", None), "kind", "estimator")
+    unobs = (getattr(result, "metadata", None) or {}).get("estimator_unobservable", ())
+    lines = []
+    if (lost := estimate_warning(result, system)) is not None:
+        lines.append(f"warning: {who}{lost}")
+    off = inconsistency_warning(metrics, system, kind, unobs) if metrics is not None else None
+    if off is not None:
+        lines.append(f"warning: {who}{off}")
+    if (blind := unobservable_note(unobs, off or "")) is not None:
+        lines.append(f"note: {who}{blind}")
+    return lines

@@ -5,8 +5,9 @@ exceeded on more than :data:`SOFT_NOTE_SHARE` of the ``n`` samples by more than 
 width (``penalty``: the controller's ``soft_penalty`` pair, named in the note; ``flag`` the option that raises
 it). The text follows ``note:``.
 
-``offset_note(tracking, plant_differs, system) -> str | None``: a run on a plant that is not the model whose flat
-outputs end outside their settling band: the offset of a loop without a disturbance channel for the difference.
+``offset_note(tracking, plant_differs, system, estimated=False) -> str | None``: a run on a plant that is not the
+model whose flat outputs end outside their settling band: the offset of a loop without a disturbance channel for the
+difference (``estimated``: or the estimator's loss or bias).
 """
 
 from __future__ import annotations
@@ -56,8 +57,9 @@ def _penalty_now(penalty: object) -> str:
     return f" (now {l1:g}, {l2:g} per unit of the limit's width)"
 
 
-def offset_note(tracking: object, plant_differs: bool, system: object) -> str | None:
-    """The note on a plant != model run ending off its setpoint (module docstring), or None."""
+def offset_note(tracking: object, plant_differs: bool, system: object, estimated: bool = False) -> str | None:
+    """The note on a plant != model run ending off its setpoint (module docstring), or None. ``estimated``: the
+    run had an estimator (its own warnings say when it lost or biased the estimate)."""
     if not plant_differs:
         return None
     off = [o for o in getattr(tracking, "outputs", ()) if not math.isfinite(o.settling_time) and math.isfinite(o.final)]
@@ -66,6 +68,12 @@ def offset_note(tracking: object, plant_differs: bool, system: object) -> str | 
     said = ", ".join(f"{o.output} {o.final:.4g} {o.unit}".rstrip() for o in off)
     channels = getattr(system, "disturbance_names", ())
     have = f" (the model's disturbances: {', '.join(channels)})" if channels else ""
+    if estimated:
+        return (f"the run ends off its setpoint ({said}) on a plant that is not the model, under the estimator: "
+                "either the estimate is lost or biased (the warnings above say so when they see it), or no "
+                f"disturbance channel absorbs that difference{have}. Compare the run without --estimator (the exact "
+                "state): an offset there too needs a channel (flatmpc.with_disturbances in the model's build()); one "
+                "only here is the estimator's (its tuning, its sensors; docs/estimation.md).")
     return (f"the run ends off its setpoint ({said}) on a plant that is not the model: a loop without a disturbance "
             f"channel for that difference keeps an offset{have}; declare one (flatmpc.with_disturbances in the "
             "model's build(), estimated with --estimator ekf) for an offset-free loop (docs/estimation.md).")

@@ -46,9 +46,8 @@ from flatmpc.cli._args import (
 from flatmpc.cli._estimation import (
     check_sensor_choice,
     check_sensor_rate,
-    estimate_warning,
+    estimation_warnings,
     estimator_bandwidth_warning,
-    inconsistency_warning,
 )
 from flatmpc.cli._limits import soft_limit_note
 
@@ -145,12 +144,9 @@ def run(args: argparse.Namespace) -> int:
                                                            res.Ts)) is not None:
         print(f"warning: {fast}", file=sys.stderr)
     for r in res.runs:
-        if (lost := estimate_warning(r.result, res.maps.system)) is not None:
-            print(f"warning: {r.name}: {lost}", file=sys.stderr)
-        elif r.estimation is not None and (off := inconsistency_warning(
-                r.estimation, res.maps.system, r.result.estimate.kind,
-                r.result.metadata.get("estimator_unobservable", ()))) is not None:
-            print(f"warning: {r.name}: {off}", file=sys.stderr)
+        if r.result.estimate is not None:
+            for line in estimation_warnings(r.result, r.estimation, res.maps.system, r.name):
+                print(line, file=sys.stderr)
     from flatmpc.cli._warnings import warning_lines
     from flatmpc.simulation.loop import WARNING_EVENTS
 

@@ -50,8 +50,8 @@ from flatmpc.cli._estimation import (
     check_sensor_choice,
     check_sensor_rate,
     estimate_warning,
+    estimation_warnings,
     estimator_bandwidth_warning,
-    inconsistency_warning,
 )
 from flatmpc.cli._limits import offset_note, soft_limit_note
 
@@ -247,18 +247,16 @@ def run(args: argparse.Namespace) -> int:
         print(estimation_table([(controller.name, em)]))
         if (fast := estimator_bandwidth_warning(loaded.system, result.metadata, Ts)) is not None:
             print(f"warning: {fast}", file=sys.stderr)
-        if (lost := estimate_warning(result, loaded.system)) is not None:
-            print(f"warning: {lost}", file=sys.stderr)
-        elif (off := inconsistency_warning(em, loaded.system, result.estimate.kind,
-                                           result.metadata.get("estimator_unobservable", ()))) is not None:
-            print(f"warning: {off}", file=sys.stderr)
+        for line in estimation_warnings(result, em, loaded.system):
+            print(line, file=sys.stderr)
     if reference is not None:
         from flatmpc.metrics import tracking_metrics, tracking_table
 
         print(f"tracking {reference!r}:")
         tm = tracking_metrics(result, reference, exp.maps)
         print(tracking_table([(controller.name, tm)]))
-        if (off := offset_note(tm, bool(exp.scenario.plant_parameters), exp.system)) is not None:
+        if (off := offset_note(tm, bool(exp.scenario.plant_parameters), exp.system,
+                               result.estimate is not None)) is not None:
             print(f"note: {off}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -235,7 +235,7 @@ class ComparisonResult:
             names = next(e for e in ests if e is not None).rms
             units = dict(self.limit_units)
             for k in names:
-                out.append((f"estimation error rms {k}", units.get(k, ""),
+                out.append((f"estimation error rms {k}", _entry_unit(k, units),
                             [None if e is None else e.rms.get(k) for e in ests]))
             out.append(("estimate within 3 sigma", "%", [None if e is None else 100.0 * e.within_3sigma_all
                                                           for e in ests]))
@@ -249,6 +249,8 @@ class ComparisonResult:
         reads = {r.name: int(r.result.metadata.get("controller_n_preview", 0)) for r in self.runs}
         if not (any(reads.values()) and not all(reads.values()) and self.runs and self.runs[0].result.d.size
                 and np.any(self.runs[0].result.d != 0.0)):
+            return None
+        if any(r.result.estimate is not None for r in self.runs):  # the preview is the estimate's: none sees ahead
             return None
         blind = [n for n, k in reads.items() if not k]
         ahead = [f"{n} ({k} samples)" for n, k in reads.items() if k]
@@ -368,3 +370,14 @@ def _duplicate_input_rows(result: SimulationResult) -> set[str]:
                 out.update({f"peak {name}", f"rms {name}"})
                 break
     return out
+
+
+def _entry_unit(name: str, units: Mapping[str, str]) -> str:
+    """The unit of an estimate's entry: its own, or a disturbance chain's derivative ``d_dK`` its base's per s^K."""
+    if name in units:
+        return units[name]
+    base, sep, order = name.rpartition("_d")
+    if sep and order.isdigit() and units.get(base):
+        k = int(order)
+        return f"{units[base]}/s" + (f"^{k}" if k > 1 else "")
+    return ""

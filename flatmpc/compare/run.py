@@ -281,9 +281,16 @@ def _header(exp: Any, asked: str | None, overrides: Mapping[str, Mapping[str, An
                "controllers read its estimate, not the plant's state and road",)
     plant = ()
     if sc.plant_parameters:  # the plant is not the controllers' model: said above every number
-        given = ", ".join(f"{k} = {v:g}" if isinstance(v, (int, float)) else f"{k} ~ {v}"
-                          for k, v in sc.plant_parameters.items())
-        plant = (f"plant != model: {given}; the controllers use the model's values",)
+        system = exp.system
+        nominal = dict(zip(system.parameter_names, system.p_default, strict=True))
+        units = {q.name: q.unit for q in system.parameters}
+
+        def one(k: str, v: object) -> str:
+            value = f"{k} = {v:g} {units.get(k, '')}".rstrip() if isinstance(v, (int, float)) else f"{k} ~ {v}"
+            return value + (f" (model {float(nominal[k]):g})" if k in nominal else "")
+
+        plant = ("plant != model: " + ", ".join(one(k, v) for k, v in sc.plant_parameters.items())
+                 + "; the controllers use the model's values",)
     return (
         f"scenario {name!r}: {sc.description or 'no description'}",
         f"cost: sum over steps of {' + '.join(terms) or '0'} (weights on squared states/quantities) + "

@@ -4,11 +4,12 @@ Call contract
 -------------
 ``unobservable_directions(model, p, points) -> list[dict[str, float]]``: ``model`` an
 :class:`~flatmpc.estimation.model.AugmentedModel`, ``p`` (np,) its parameters, ``points`` a sequence of
-``(s (ns,), w (nw,))`` at which F and H are linearized. The directions of the estimate outside the observable
-subspace of every ``(A, C) = (dF/ds, dH/ds)`` (spanned by C' and its images under A' up to ns - 1 times, in the
-coordinates where every entry is scaled by its prior standard deviation and every sensor by its noise, the ranks
-decided by the singular values above :data:`RANK_TOL` of the largest), each as entry -> coefficient in the
-entries' units. ``direction_text(d) -> str`` writes one as a combination (``"zs + zu + zr"``).
+``(s (ns,), w (nw,))`` at which F and H are linearized. Where at every point the observable subspace of
+``(A, C) = (dF/ds, dH/ds)`` (spanned by C' and its images under A' up to ns - 1 times, in the coordinates where
+every entry is scaled by its prior standard deviation and every sensor by its noise, the ranks decided by the
+singular values above :data:`RANK_TOL` of the largest) leaves some direction out: the directions it leaves at the
+last point (a direction that turns with the state is unobserved all the same), each as entry -> coefficient in
+the entries' units. ``direction_text(d) -> str`` writes one as a combination (``"zs + zu + zr"``).
 
 A sensor set that sees only relative motion leaves the common offset of the positions so: the estimator then drifts
 there with its process noise, whatever the plant (the quarter car's suspension-travel and acceleration sensors:
@@ -78,12 +79,14 @@ def _unobservable_basis(model: AugmentedModel, p: np.ndarray, points: Sequence[t
 
 def unobservable_directions(model: AugmentedModel, p: np.ndarray, points: Sequence[tuple[np.ndarray, np.ndarray]]
                             ) -> list[dict[str, float]]:
-    """The directions of the estimate the sensors do not observe at any of ``points``: one mapping entry name ->
-    coefficient per direction (in the entries' units, the largest 1, entries below 1e-3 of it left out), each with
-    an entry of its own that the others do not hold (a reduced basis). Empty: all observed."""
-    N, scale = _unobservable_basis(model, p, points)
-    if N.shape[1] == 0:
+    """The directions of the estimate the sensors do not observe, where at every one of ``points`` some direction is
+    unobserved: those at the last point, one mapping entry name -> coefficient per direction (in the entries' units,
+    the largest 1, entries below 1e-3 of it left out), each with an entry of its own that the others do not hold
+    (a reduced basis). Empty: at some point every direction is observed."""
+    nulls = [_unobservable_basis(model, p, [pt]) for pt in points]
+    if not nulls or any(N.shape[1] == 0 for N, _ in nulls):
         return []
+    N, scale = nulls[-1]  # unobserved at every point (the direction may turn with the state): the last point's
     from scipy.linalg import qr
 
     _, _, piv = qr(N.T, pivoting=True)  # the entries that carry the directions most, one each

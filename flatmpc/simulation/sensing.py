@@ -141,7 +141,7 @@ class _Estimation:
     def describe(self, n: int = 0) -> dict[str, Any]:
         """The run's metadata on its estimation; with the n logged steps, also the directions of the estimate the
         sensors do not observe along the run (:func:`flatmpc.estimation.observability.unobservable_directions` at
-        its first, middle and last estimate)."""
+        its middle and last estimate)."""
         out = {"estimator": self.spec_desc, "sensors": self.sensors.describe(self.Ts), "estimator_eval":
                getattr(self.est, "mode", None)}
         model = getattr(self.est, "model", None)
@@ -149,6 +149,6 @@ class _Estimation:
             from flatmpc.estimation.observability import unobservable_directions
 
             p = np.asarray(self.est.p, dtype=float)
-            pts = [(self.s_log[k].copy(), self.w.copy()) for k in sorted({0, n // 2, n - 1})]
+            pts = [(self.s_log[k].copy(), self.w.copy()) for k in sorted({n // 2, n - 1})]  # where it runs
             out["estimator_unobservable"] = unobservable_directions(model, p, pts)
         return out
