@@ -204,8 +204,9 @@ class CompiledForceQP(OwnedKernel):
         self._lib.flatmpc_force_qp_exact_skip(self._k, int(bool(on)))
 
     def unconstrained_first(self, on: bool) -> None:
-        """``on`` (the default): a solve whose unconstrained minimizer is strictly inside every bound returns it
-        without calling DAQP; off: DAQP at every solve (``templates/flatmpc_force_qp.h``)."""
+        """``on``: a solve whose unconstrained minimizer is strictly inside every bound returns it without calling
+        DAQP; off (the default of this kernel alone; the step with rows turns it on): DAQP at every solve
+        (``templates/flatmpc_force_qp.h``)."""
         self._lib.flatmpc_force_qp_unconstrained_first(self._k, int(bool(on)))
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

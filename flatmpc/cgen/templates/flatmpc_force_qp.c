@@ -249,16 +249,23 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
   }
 }
 
-/* Lh Lh' = qH (lh_ok = 0 when qH is not positive definite to working precision: the solves then all go to DAQP) */
+/* Lh Lh' = qH. lh_ok = 0 (the solves then all go to DAQP) when qH is not positive definite to working precision or
+ * is ill-conditioned: the squared ratio of the factor's largest to smallest pivot (a lower bound of cond(qH)) above
+ * UNC_COND, where the unconstrained minimizer is not determined to the accuracy its bound test needs (a plant beside
+ * a singular point of its input map: cond 1e10-1e18, measured). */
+#define UNC_COND 1e8
 static void fqp_factor(flatmpc_force_qp_t* k) {
   int i, j, c, n = k->NU;
   double* L = k->Lh;
+  double dmin = HUGE_VAL, dmax = 0.0;
   k->lh_ok = 0;
   for (j = 0; j < n; j++) {
     double d = k->qH[(long)j * n + j];
     for (c = 0; c < j; c++) d -= L[(long)j * n + c] * L[(long)j * n + c];
     if (!(d > 1e-14 * fabs(k->qH[(long)j * n + j]) && d > 0.0)) return;
     d = sqrt(d);
+    if (d < dmin) dmin = d;
+    if (d > dmax) dmax = d;
     L[(long)j * n + j] = d;
     k->Ldi[j] = 1.0 / d;
     for (i = j + 1; i < n; i++) {
@@ -267,7 +274,7 @@ static void fqp_factor(flatmpc_force_qp_t* k) {
       L[(long)i * n + j] = s / d;
     }
   }
-  k->lh_ok = 1;
+  k->lh_ok = (dmax / dmin) * (dmax / dmin) <= UNC_COND;
 }
 
 /* 1 when the unconstrained minimizer xu = -qH^-1 qf lies inside every bound (the simple bounds and all rows, soft
@@ -347,7 +354,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->relin_tol = relin_tol;
   k->primal_tol = primal_tol;
   k->exact_skip = 1;
-  k->unc_first = 1;
+  k->unc_first = 0; /* the linear-map step turns it on (flatmpc_rows_step_new) */
   k->pend_mask = 0;
   k->pend_row0 = m;
   flatmpc_rows_alpha_work(&sz_arg, &sz_res, &sz_iw, &sz_w);

@@ -54,9 +54,13 @@ int flatmpc_force_qp_relinearize(flatmpc_force_qp_t* k, int flag, int n_more, do
 /* on = 0: re-solve even when the re-solve's point is known (the comparison of tests); 1 (default): skip. */
 void flatmpc_force_qp_exact_skip(flatmpc_force_qp_t* k, int on);
 
-/* on = 0: every solve by DAQP (the comparison of tests); 1 (default): a solve whose unconstrained minimizer
- * -H^-1 g is inside every bound (the simple bounds and all rows) by more than the primal tolerance returns it with
- * zero multipliers and exit flag 1, without a DAQP call (the QP's unique solution: no constraint is active). */
+/* on = 1: a solve whose unconstrained minimizer -H^-1 g is inside every bound (the simple bounds and all rows) by
+ * more than the primal tolerance returns it with zero multipliers and exit flag 1, without a DAQP call (the QP's
+ * unique solution: no constraint is active), where H is well conditioned (its Cholesky pivots' squared ratio at most
+ * 1e8). 0 (default): every solve by DAQP. The step with rows of a linear state map turns it on (its H is constant
+ * between re-condensings); the nonlinear-map step leaves it off: its H, rebuilt at every iteration, loses its rank
+ * beside a singular point of the input map (measured: cond 1e10-1e18 on a propeller carriage leaving n = 0), where
+ * DAQP's answer and the minimizer's differ by far more than rounding. */
 void flatmpc_force_qp_unconstrained_first(flatmpc_force_qp_t* k, int on);
 
 /* The solves decided so (without DAQP) since the construction. */

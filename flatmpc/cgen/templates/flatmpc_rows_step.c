@@ -142,6 +142,7 @@ flatmpc_rows_step_t* flatmpc_rows_step_new(int nx, int nu, int nb, int n_p, int 
   k->nx = nx; k->nu = nu; k->nb = nb; k->Np = Np; k->NU = NU; k->nc = nc; k->nr = nr; k->nK = nK;
   k->n_more = n_more; k->tol = tol; k->n_p = n_p; k->force = force; k->resid = res;
   k->cond = cond;
+  if (force) flatmpc_force_qp_unconstrained_first(force, 1); /* a QP with no active constraint: without DAQP */
   sizes[F_M] = nx * nx; sizes[F_N] = nx * nb; sizes[F_Z0] = nx; sizes[F_S] = nx * nx; sizes[F_DR] = nx * nb;
   sizes[F_PHI] = (long)Np * nx * nx; sizes[F_PSI] = (long)Np * nx * NU;
   sizes[F_FS] = (long)NU * nx; sizes[F_GS] = (long)NU * Np * nb; sizes[F_GDS] = (long)NU * nb; sizes[F_G0S] = NU;
