@@ -250,10 +250,12 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
 }
 
 /* Lh Lh' = qH. lh_ok = 0 (the solves then all go to DAQP) when qH is not positive definite to working precision or
- * is ill-conditioned: the squared ratio of the factor's largest to smallest pivot (a lower bound of cond(qH)) above
- * UNC_COND, where the unconstrained minimizer is not determined to the accuracy its bound test needs (a plant beside
- * a singular point of its input map: cond 1e10-1e18, measured). */
+ * is ill-conditioned: the squared ratio of the factor's largest to smallest pivot, or the estimate of cond(qH) by
+ * UNC_ITER power iterations on qH and on its inverse (through the factor, from a fixed start), above UNC_COND,
+ * where the unconstrained minimizer is not determined to the accuracy its bound test needs (a plant beside a
+ * singular point of its input map: cond 1e10-1e18, measured). */
 #define UNC_COND 1e8
+#define UNC_ITER 8
 static void fqp_factor(flatmpc_force_qp_t* k) {
   int i, j, c, n = k->NU;
   double* L = k->Lh;
@@ -274,7 +276,43 @@ static void fqp_factor(flatmpc_force_qp_t* k) {
       L[(long)i * n + j] = s / d;
     }
   }
-  k->lh_ok = (dmax / dmin) * (dmax / dmin) <= UNC_COND;
+  if (!((dmax / dmin) * (dmax / dmin) <= UNC_COND)) return;
+  {
+    double big = 0.0, small = 0.0, *v = k->xu, *y = k->au; /* (scratch: the solves overwrite both) */
+    int it;
+    for (i = 0; i < n; i++) v[i] = 1.0 + 0.618 * (double)((i * 7) % 11);
+    for (it = 0; it < UNC_ITER; it++) { /* |qH v| / |v|: to the largest eigenvalue */
+      double nv = 0.0, ny = 0.0;
+      for (i = 0; i < n; i++) {
+        double t = 0.0;
+        for (c = 0; c < n; c++) t += k->qH[(long)i * n + c] * v[c];
+        y[i] = t;
+        ny += t * t;
+        nv += v[i] * v[i];
+      }
+      big = sqrt(ny / nv);
+      for (i = 0; i < n; i++) v[i] = y[i] / sqrt(ny);
+    }
+    for (i = 0; i < n; i++) v[i] = 1.0 + 0.618 * (double)((i * 7) % 11);
+    for (it = 0; it < UNC_ITER; it++) { /* |qH^-1 v| / |v|: to the inverse of the smallest */
+      double nv = 0.0, ny = 0.0;
+      for (i = 0; i < n; i++) nv += v[i] * v[i];
+      for (i = 0; i < n; i++) { /* L y = v, L' y = y */
+        double t = v[i];
+        for (c = 0; c < i; c++) t -= L[(long)i * n + c] * y[c];
+        y[i] = t * k->Ldi[i];
+      }
+      for (i = n - 1; i >= 0; i--) {
+        double t = y[i];
+        for (c = i + 1; c < n; c++) t -= L[(long)c * n + i] * y[c];
+        y[i] = t * k->Ldi[i];
+      }
+      for (i = 0; i < n; i++) ny += y[i] * y[i];
+      small = sqrt(ny / nv);
+      for (i = 0; i < n; i++) v[i] = y[i] / sqrt(ny);
+    }
+    k->lh_ok = big * small <= UNC_COND && big * small == big * small;
+  }
 }
 
 /* 1 when the unconstrained minimizer xu = -qH^-1 qf lies inside every bound (the simple bounds and all rows, soft
@@ -398,7 +436,7 @@ flatmpc_force_qp_t* flatmpc_force_qp_new(int nx, int nu, int nb, int n_p, int Np
   k->Lh = fqp_alloc((long)NU * NU, sizeof(double), &ok);
   k->Ldi = fqp_alloc(NU, sizeof(double), &ok);
   k->xu = fqp_alloc(NU, sizeof(double), &ok);
-  k->au = fqp_alloc(m, sizeof(double), &ok);
+  k->au = fqp_alloc(m > NU ? m : NU, sizeof(double), &ok); /* (also the factor's scratch, NU) */
   k->w3_hi = fqp_alloc((long)Np * nx, sizeof(int), &ok);
   k->a_hi = fqp_alloc(m, sizeof(int), &ok);
   if (!ok) {
