@@ -249,6 +249,22 @@ static void fqp_bounds(flatmpc_force_qp_t* k) {
   }
 }
 
+/* x = qH^-1 b through the factor (L y = b, L' x = y; x may be b) */
+static void fqp_chol_solve(const flatmpc_force_qp_t* k, const double* b, double* x) {
+  int i, c, n = k->NU;
+  const double* L = k->Lh;
+  for (i = 0; i < n; i++) {
+    double s = b[i];
+    for (c = 0; c < i; c++) s -= L[(long)i * n + c] * x[c];
+    x[i] = s * k->Ldi[i];
+  }
+  for (i = n - 1; i >= 0; i--) {
+    double s = x[i];
+    for (c = i + 1; c < n; c++) s -= L[(long)c * n + i] * x[c];
+    x[i] = s * k->Ldi[i];
+  }
+}
+
 /* Lh Lh' = qH. lh_ok = 0 (the solves then all go to DAQP) when qH is not positive definite to working precision or
  * is ill-conditioned: the squared ratio of the factor's largest to smallest pivot, or the estimate of cond(qH) by
  * UNC_ITER power iterations on qH and on its inverse (through the factor, from a fixed start), above UNC_COND,
@@ -297,16 +313,7 @@ static void fqp_factor(flatmpc_force_qp_t* k) {
     for (it = 0; it < UNC_ITER; it++) { /* |qH^-1 v| / |v|: to the inverse of the smallest */
       double nv = 0.0, ny = 0.0;
       for (i = 0; i < n; i++) nv += v[i] * v[i];
-      for (i = 0; i < n; i++) { /* L y = v, L' y = y */
-        double t = v[i];
-        for (c = 0; c < i; c++) t -= L[(long)i * n + c] * y[c];
-        y[i] = t * k->Ldi[i];
-      }
-      for (i = n - 1; i >= 0; i--) {
-        double t = y[i];
-        for (c = i + 1; c < n; c++) t -= L[(long)c * n + i] * y[c];
-        y[i] = t * k->Ldi[i];
-      }
+      fqp_chol_solve(k, v, y);
       for (i = 0; i < n; i++) ny += y[i] * y[i];
       small = sqrt(ny / nv);
       for (i = 0; i < n; i++) v[i] = y[i] / sqrt(ny);
@@ -319,19 +326,11 @@ static void fqp_factor(flatmpc_force_qp_t* k) {
  * ones too) by more than the primal tolerance: no constraint can be active at the QP's solution, which is xu with
  * every multiplier zero (a soft row inside its bounds needs no slack). */
 static int fqp_unc(flatmpc_force_qp_t* k) {
-  int i, c, n = k->NU;
-  const double *L = k->Lh, tol = k->primal_tol;
+  int i, n = k->NU;
+  const double tol = k->primal_tol;
   double* x = k->xu;
-  for (i = 0; i < n; i++) { /* L y = -f */
-    double s = -k->qf[i];
-    for (c = 0; c < i; c++) s -= L[(long)i * n + c] * x[c];
-    x[i] = s * k->Ldi[i];
-  }
-  for (i = n - 1; i >= 0; i--) { /* L' x = y */
-    double s = x[i];
-    for (c = i + 1; c < n; c++) s -= L[(long)c * n + i] * x[c];
-    x[i] = s * k->Ldi[i];
-  }
+  for (i = 0; i < n; i++) x[i] = -k->qf[i];
+  fqp_chol_solve(k, x, x);
   for (i = 0; i < n; i++)
     if (!(x[i] > k->qbl[i] + tol && x[i] < k->qbu[i] - tol)) return 0; /* (also NaN) */
   fqp_matvec(k->A, k->m, n, k->a_hi, x, NULL, k->au);
