@@ -49,6 +49,7 @@ __all__ = [
     "check_parameter_names",
     "dbar_signal_names",
     "parse_plant_parameters",
+    "plant_parameters_text",
     "sample_plant_parameters",
     "signal_stream",
 ]
@@ -135,6 +136,22 @@ def parse_plant_parameters(spec: Mapping[str, Any] | None) -> Mapping[str, float
     if not isinstance(spec, Mapping):
         raise ConfigurationError(f"plant_parameters: expected a mapping of parameter name to value, received {spec!r}.")
     return MappingProxyType({str(k): _as_value(str(k), v) for k, v in spec.items()})
+
+
+def plant_parameters_text(system: FlatSystem, plant_parameters: Mapping[str, Any] | None) -> str | None:
+    """One line naming every plant parameter beside the model's value with its unit (a dispersion as given), e.g.
+    ``plant != model: ms = 260 kg (model 216.75); the controllers use the model's values``; None without any."""
+    if not plant_parameters:
+        return None
+    nominal = dict(zip(system.parameter_names, system.p_default, strict=True))
+    units = {q.name: q.unit for q in system.parameters}
+
+    def one(k: str, v: object) -> str:
+        value = f"{k} = {v:g} {units.get(k, '')}".rstrip() if isinstance(v, (int, float)) else f"{k} ~ {v}"
+        return value + (f" (model {float(nominal[k]):g})" if k in nominal else "")
+
+    return ("plant != model: " + ", ".join(one(k, v) for k, v in plant_parameters.items())
+            + "; the controllers use the model's values")
 
 
 def check_parameter_names(system: FlatSystem, names: Sequence[str]) -> None:

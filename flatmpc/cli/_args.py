@@ -228,13 +228,9 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
 
 def plant_note(system: object, plant_parameters: dict[str, float] | None) -> str | None:
     """One line naming every ``--plant-param`` beside the model's value, or None without any."""
-    if not plant_parameters:
-        return None
-    nominal = dict(zip(system.parameter_names, system.p_default, strict=True))  # type: ignore[attr-defined]
-    units = {q.name: q.unit for q in system.parameters}  # type: ignore[attr-defined]
-    parts = [f"{n} = {v:g} {units.get(n, '')}".rstrip() + f" (model {float(nominal[n]):g})"
-             for n, v in plant_parameters.items()]
-    return "plant != model: " + ", ".join(parts) + "; the controllers use the model's values"
+    from flatmpc.uncertainty import plant_parameters_text
+
+    return plant_parameters_text(system, plant_parameters)  # type: ignore[arg-type]
 
 
 _WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_:.\-]*")

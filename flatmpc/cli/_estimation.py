@@ -52,19 +52,19 @@ def inconsistency_warning(metrics: object, system: object, kind: str,
     low = [n for n in states if shares[n] < CONSISTENT_SHARE]
     if not low:
         return None
-    dirs = [d for d in unobservable if any(n in d and abs(d[n]) >= 0.1 for n in low)]
-    blind = [n for n in low if any(n in d and abs(d[n]) >= 0.1 for d in dirs)]
+    def holds(d: dict[str, float], n: str) -> bool:  # the state n has a part in the direction d
+        return abs(d.get(n, 0.0)) >= 0.1
+
+    dirs = [d for d in unobservable if any(holds(d, n) for n in low)]
+    blind = [n for n in low if any(holds(d, n) for d in dirs)]
     biased = [n for n in low if n not in blind]
     nees = float(getattr(metrics, "nees", math.nan))
     parts = []
     if blind:
         parts.append(
-            f"the sensors do not observe {', '.join(direction_text(d) for d in dirs)} (no measurement moves the "
-            f"estimate along {'these directions' if len(dirs) > 1 else 'this direction'}, in the model linearized "
-            f"along the run): it drifts with the process noise, and the error of {', '.join(blind)} lies within 3 "
-            f"sigma on {', '.join(f'{100.0 * shares[n]:.1f} %' for n in blind)} of the samples. Add a sensor that "
-            "sees it (flatmpc.sensors.Sensor in the model's sensors, then --sensors) or keep it out of the "
-            "controller's cost")
+            f"{_unobserved([direction_text(d) for d in dirs])}: it drifts with the process noise, and the error of "
+            f"{', '.join(blind)} lies within 3 sigma on {', '.join(f'{100.0 * shares[n]:.1f} %' for n in blind)} of "
+            f"the samples. {_ADD_SENSOR}")
     if biased:
         said = ", ".join(f"{n} on {100.0 * shares[n]:.1f} %" for n in biased)
         parts.append(
@@ -226,15 +226,22 @@ def unobservable_note(unobservable: list[dict[str, float]] | tuple = (), said: s
     each already named in ``said`` (the inconsistency warning's text)."""
     from flatmpc.estimation.observability import direction_text
 
-    rest = [direction_text(d) for d in unobservable]
-    rest = [t for t in rest if t not in said]
+    rest = [t for t in (direction_text(d) for d in unobservable) if t not in said]
     if not rest:
         return None
-    return (f"the sensors do not observe {', '.join(rest)} (no measurement moves the estimate along "
-            f"{'these directions' if len(rest) > 1 else 'this direction'}, in the model linearized at the run's "
-            "estimates): the estimate there drifts with the process noise, and so does what the controller does "
-            "with it. Add a sensor that sees it (flatmpc.sensors.Sensor in the model's sensors, then --sensors), "
-            "or keep it out of the controller's cost.")
+    return (f"{_unobserved(rest)}: the estimate there drifts with the process noise, and so does what the "
+            f"controller does with it. {_ADD_SENSOR}.")
+
+
+_ADD_SENSOR = ("Add a sensor that sees it (flatmpc.sensors.Sensor in the model's sensors, then --sensors) or keep it "
+               "out of the controller's cost")
+
+
+def _unobserved(texts: list[str]) -> str:
+    """``the sensors do not observe a + b (...)``: the directions as combinations, and what that means."""
+    return (f"the sensors do not observe {', '.join(texts)} (no measurement moves the estimate along "
+            f"{'these directions' if len(texts) > 1 else 'this direction'}, in the model linearized at the run's "
+            "estimates)")
 
 
 def estimation_warnings(result: object, metrics: object, system: object, name: str | None = None) -> list[str]:

@@ -17,6 +17,7 @@ from flatmpc.controllers.base import StepStatus
 from flatmpc.errors import ConfigurationError, UnknownOptionError
 from flatmpc.metrics import closed_loop_cost, compute_metrics
 from flatmpc.simulation import SimulationOptions, SimulationResult
+from flatmpc.uncertainty import plant_parameters_text
 
 __all__ = ["DEFAULT_CONTROLLERS", "DEFAULT_INPUT_HOLD", "compare", "flat_input_along", "road_length"]
 
@@ -279,18 +280,8 @@ def _header(exp: Any, asked: str | None, overrides: Mapping[str, Mapping[str, An
         sens = exp.options.sensors
         est = (f"estimator {kind} on the sensors {', '.join(sens.names)} at {sens.sample_rate(sc.Ts):g} Hz: the "
                "controllers read its estimate, not the plant's state and road",)
-    plant = ()
-    if sc.plant_parameters:  # the plant is not the controllers' model: said above every number
-        system = exp.system
-        nominal = dict(zip(system.parameter_names, system.p_default, strict=True))
-        units = {q.name: q.unit for q in system.parameters}
-
-        def one(k: str, v: object) -> str:
-            value = f"{k} = {v:g} {units.get(k, '')}".rstrip() if isinstance(v, (int, float)) else f"{k} ~ {v}"
-            return value + (f" (model {float(nominal[k]):g})" if k in nominal else "")
-
-        plant = ("plant != model: " + ", ".join(one(k, v) for k, v in sc.plant_parameters.items())
-                 + "; the controllers use the model's values",)
+    line = plant_parameters_text(exp.system, sc.plant_parameters)  # the plant is not the model: said above every number
+    plant = () if line is None else (line,)
     return (
         f"scenario {name!r}: {sc.description or 'no description'}",
         f"cost: sum over steps of {' + '.join(terms) or '0'} (weights on squared states/quantities) + "

@@ -30,6 +30,7 @@ __all__ = ["RANK_TOL", "direction_text", "observable_basis", "unobservable_direc
 RANK_TOL = 1e-9
 """Singular values of the scaled observability directions below this share of the largest count as zero."""
 
+
 def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = RANK_TOL) -> np.ndarray:
     """An orthonormal basis (ns, r) of the observable subspace of (A, C): span{C', A'C', ..., A'^(ns-1) C'}."""
     n = A.shape[0]
@@ -54,39 +55,30 @@ def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = RANK_TOL) -> np.
     return V
 
 
-def _unobservable_basis(model: AugmentedModel, p: np.ndarray, points: Sequence[tuple[np.ndarray, np.ndarray]]
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """An orthonormal basis (ns, k) of the directions unobservable at every point, in the scaled entries, and the
-    entries' scales (their prior std)."""
+def unobservable_directions(model: AugmentedModel, p: np.ndarray, points: Sequence[tuple[np.ndarray, np.ndarray]]
+                            ) -> list[dict[str, float]]:
+    """The directions of the estimate the sensors do not observe, where at every one of ``points`` some direction is
+    unobserved: those at the last point, one mapping entry name -> coefficient per direction (in the entries' units,
+    the largest 1, entries below 1e-3 of it left out), each with an entry of its own that the others do not hold
+    (a reduced basis). Empty: at some point every direction is observed (or no point has finite Jacobians)."""
     s, w, pp = model.s_sym, model.w_sym, model.p_sym
     jac = ca.Function("obs_jac", [s, w, pp], [ca.jacobian(model.f_expr, s), ca.jacobian(model.h_expr, s)])
     scale = np.sqrt(np.maximum(np.asarray(model.P0_diag, dtype=float), 0.0))
     scale[scale == 0.0] = 1.0
     noise = np.sqrt(np.maximum(np.diag(model.R), 0.0))
     noise[noise == 0.0] = 1.0
-    seen = [np.zeros((model.ns, 0))]
-    for sv, wv in points:
+    N = np.zeros((model.ns, 0))
+    for sv, wv in points:  # unobserved at every point (the direction may turn with the state): the last point's
         A, C = (np.asarray(m, dtype=float) for m in jac(sv, wv, p))
-        if np.all(np.isfinite(A)) and np.all(np.isfinite(C)):
-            seen.append(observable_basis(A * scale[None, :] / scale[:, None], C * scale[None, :] / noise[:, None]))
-    V = np.hstack(seen)
-    if V.shape[1] == 0:
-        return np.zeros((model.ns, 0)), scale
-    U, sv, _ = np.linalg.svd(V, full_matrices=True)
-    rank = int(np.sum(sv > RANK_TOL * sv[0])) if sv.size and sv[0] > 0 else 0
-    return U[:, rank:], scale
-
-
-def unobservable_directions(model: AugmentedModel, p: np.ndarray, points: Sequence[tuple[np.ndarray, np.ndarray]]
-                            ) -> list[dict[str, float]]:
-    """The directions of the estimate the sensors do not observe, where at every one of ``points`` some direction is
-    unobserved: those at the last point, one mapping entry name -> coefficient per direction (in the entries' units,
-    the largest 1, entries below 1e-3 of it left out), each with an entry of its own that the others do not hold
-    (a reduced basis). Empty: at some point every direction is observed."""
-    nulls = [_unobservable_basis(model, p, [pt]) for pt in points]
-    if not nulls or any(N.shape[1] == 0 for N, _ in nulls):
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(C))):
+            return []
+        V = observable_basis(A * scale[None, :] / scale[:, None], C * scale[None, :] / noise[:, None])
+        if V.shape[1] == model.ns:
+            return []
+        U, _, _ = np.linalg.svd(V, full_matrices=True)
+        N = U[:, V.shape[1]:]  # the orthonormal complement of the observable subspace (scaled entries)
+    if N.shape[1] == 0:
         return []
-    N, scale = nulls[-1]  # unobserved at every point (the direction may turn with the state): the last point's
     from scipy.linalg import qr
 
     _, _, piv = qr(N.T, pivoting=True)  # the entries that carry the directions most, one each
